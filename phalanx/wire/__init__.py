@@ -1,0 +1,1 @@
+"""The wire: message definitions, key expressions, Zenoh session and access-control config."""
