@@ -1,0 +1,1 @@
+"""Robot agents: clock model, scan perception, controller, the agent and its process."""

@@ -1,0 +1,1 @@
+"""The operator: sigma computation from body-frame commands, scripts, CLI and teleop."""

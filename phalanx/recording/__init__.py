@@ -1,0 +1,1 @@
+"""MCAP recordings (JSON messages with JSON Schema) and reading them back."""

@@ -1,0 +1,1 @@
+"""The distributed runtime: router, recorder process, launcher."""

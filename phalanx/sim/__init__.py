@@ -1,0 +1,1 @@
+"""Lock-step simulation of the whole fleet in one process, on simulated time."""

@@ -1,0 +1,1 @@
+"""The world: kinematics, LIDAR ray casting, the world model and its server process."""
