@@ -402,7 +402,40 @@ def parse_scenario_file(text: str, source: str = "<scenario>", overrides: list[s
             valid = ", ".join(section.__struct_fields__) if section else "see docs/SCENARIOS.md"
             where = f"{field}.{fname}" if m else fname
             raise ScenarioError(where, f"unknown field {fname!r}; valid fields here are: {valid}", source) from None
-        raise ScenarioError(field, f"{detail}; see docs/SCENARIOS.md for this field", source) from None
+        value = _value_at(data, field)
+        choices = _choices(field)
+        if choices:
+            raise ScenarioError(field, f"{value!r} is not one of: {', '.join(choices)}", source) from None
+        shown = "" if value is _MISSING else f"{value!r}: "
+        raise ScenarioError(field, f"{shown}{detail}; see docs/SCENARIOS.md for this field", source) from None
+
+
+_MISSING = object()
+
+
+def _value_at(data: Any, field: str) -> Any:
+    node = data
+    for part in re.findall(r"[^.\[\]]+", field):
+        try:
+            node = node[int(part)] if isinstance(node, list) else node[part]
+        except (KeyError, IndexError, ValueError, TypeError):
+            return _MISSING
+    return node
+
+
+def _choices(field: str) -> list[str]:
+    """The allowed values of a Literal field, if ``field`` is one."""
+    if "." in field:
+        parent, name = field.rsplit(".", 1)
+    else:
+        parent, name = "(top level)", field
+    section = _section_type(parent)
+    if section is None or name not in section.__struct_fields__:
+        return []
+    ftype = dict(zip(section.__struct_fields__, (f.type for f in msgspec.structs.fields(section))))[name]
+    if getattr(ftype, "__origin__", None) is Literal:
+        return [str(a) for a in ftype.__args__]
+    return []
 
 
 def _section_type(field: str):

@@ -1,0 +1,129 @@
+"""Scenario files: typed decoding, overrides, seeded defaults, and errors that name the fix."""
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from phalanx.cli import app
+from phalanx.errors import ScenarioError
+from phalanx.scenario import ScenarioFile, agent_config, load_scenario, parse_scenario_file, resolve
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def resolve_text(text: str, overrides=()):
+    return resolve(parse_scenario_file(text, "test.toml", list(overrides)), "test.toml")
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in EXAMPLES.glob("*.toml")))
+def test_every_example_resolves(name):
+    scn = load_scenario(EXAMPLES / name)
+    assert scn.n >= 3
+    assert len(scn.estimates) == len(scn.edges)
+
+
+def test_paper_square_graph_and_assignment():
+    scn = load_scenario(EXAMPLES / "paper_static_calibrated.toml")
+    assert scn.edges == [(1, 2), (2, 3), (2, 4), (1, 4), (3, 4)]
+    np.testing.assert_allclose(scn.distances_m, [1, 1, math.sqrt(2), 1, 1])
+    assert [r.range_bias_m for r in scn.robots] == [0.004, -0.002, 0.003, -0.003]
+
+
+def test_seeded_defaults_are_reproducible_and_independent_per_field():
+    a = resolve_text("seed = 3")
+    b = resolve_text("seed = 3")
+    c = resolve_text("seed = 4")
+    assert a == b
+    assert a.robots[0].range_bias_m != c.robots[0].range_bias_m
+    # setting one robot's field leaves the other robots' draws alone
+    d = resolve_text("seed = 3\n[[robots]]\nid = 2\nrange_bias_m = 0.001")
+    assert d.robots[1].range_bias_m == 0.001
+    assert d.robots[0] == a.robots[0] and d.robots[2] == a.robots[2]
+
+
+def test_overrides_reach_nested_fields_and_robots_by_id():
+    scn = resolve_text("", ["gains.c=0.5", "world.lidar.beams=720", "robots.3.range_bias_m=-0.004", 'sensor="ideal"'])
+    assert scn.gains.c == 0.5 and scn.world.lidar.beams == 720 and scn.sensor == "ideal"
+    assert scn.robots[2].range_bias_m == -0.004
+
+
+def test_agent_config_holds_only_the_robots_own_knowledge():
+    scn = load_scenario(EXAMPLES / "paper_static_calibrated.toml")
+    cfg = agent_config(scn, 4)
+    assert cfg.neighbors == [2, 1, 3]
+    assert cfg.estimates == [False, False, True]  # robot 4 controls 2-4 and 1-4, estimates 3-4
+    fields = set(cfg.__struct_fields__)
+    assert not fields & {"range_bias_m", "range_scale_error", "position_m", "heading_rad", "robots"}
+
+
+def test_lattice_and_polygon_scale_up():
+    assert resolve_text('[formation]\nshape = "lattice"\nrobots = 16').n == 16
+    assert resolve_text('[formation]\nshape = "polygon"\nrobots = 7').n == 7
+
+
+def test_custom_shape_from_distances_only():
+    text = '[formation]\nshape = "custom"\nedges = [[1, 2], [2, 3], [1, 3]]\ndistances_m = [1.0, 1.0, 1.0]'
+    scn = resolve_text(text)
+    p = np.asarray(scn.shape_m)
+    assert np.linalg.norm(p[0] - p[1]) == pytest.approx(1.0)
+
+
+BAD = [
+    ("[gains]\nkapa = 1.0", "gains.kapa", "valid fields here are: kappa, c"),
+    ("[gains]\nc = nan", "gains.c", "not a finite number"),
+    ('[formation]\nshape = "custom"\npositions_m = [[0,0],[1,0],[1,1],[0,1]]\nedges = [[1,2],[2,3],[3,4],[1,4]]', "formation", "not infinitesimally rigid"),
+    ('[formation]\nshape = "custom"\npositions_m = [[0,0],[1,0],[0,1]]\nedges = [[1,2],[2,5],[1,3]]', "formation.edges[1]", "robot 5 is not in the fleet (robots 1-3)"),
+    ('[formation]\nshape = "custom"\nedges = [[1,2],[2,3],[1,3]]\ndistances_m = [1.0, -1.0, 1.0]', "formation.distances_m[1]", "positive distance"),
+    ("[[robots]]\nid = 9", "robots[0].id", "robot 9 is not in the fleet (robots 1-4)"),
+    ('[estimators]\nmode = "explicit"\nassignment = [{edge=[1,2], by=[1]}, {edge=[2,3], by=[2]}, {edge=[2,4], by=[2]}, {edge=[1,4], by=[1]}, {edge=[3,4], by=[3]}]',
+     "estimators", "robot 4 controls 3 edges"),
+    ('[estimators]\nmode = "sometimes"', "estimators.mode", "'sometimes' is not one of: auto, explicit, off"),
+    ('[world.lidar]\nbeams = "many"', "world.lidar.beams", "'many': Expected `int`"),
+    ("[world.lidar]\nbeams = 2", "world.lidar.beams", "too few"),
+    ("duration_s = -5", "duration_s", "greater than zero"),
+]
+
+
+@pytest.mark.parametrize("text, field, fix", BAD, ids=[b[1] for b in BAD])
+def test_bad_scenarios_name_the_field_and_the_fix(text, field, fix):
+    with pytest.raises(ScenarioError) as err:
+        resolve_text(text)
+    assert err.value.field == field
+    assert fix in str(err.value)
+
+
+@pytest.mark.parametrize("text, field, fix", BAD[:4], ids=[b[1] for b in BAD[:4]])
+def test_cli_exits_2_with_one_message_and_no_traceback(tmp_path, text, field, fix):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    result = CliRunner().invoke(app, ["validate", str(bad)])
+    assert result.exit_code == 2
+    out = result.output
+    assert field in out and fix in out
+    assert "Traceback" not in out
+
+
+def test_console_script_exit_status_for_a_typo(tmp_path):
+    bad = tmp_path / "typo.toml"
+    bad.write_text("[world]\nmax_sped_m_s = 2\n")
+    proc = subprocess.run([sys.executable, "-m", "phalanx", "sim", str(bad)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "world.max_sped_m_s" in proc.stderr and "max_speed_m_s" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_scenario_round_trips_through_json():
+    from phalanx.scenario import scenario_from_json, scenario_to_json
+
+    scn = load_scenario(EXAMPLES / "paper_office_motion.toml")
+    assert scenario_from_json(scenario_to_json(scn)) == scn
+
+
+def test_default_file_struct_is_the_paper_square():
+    scn = resolve(ScenarioFile())
+    assert scn.shape_name == "square" and scn.n == 4
