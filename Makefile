@@ -1,0 +1,31 @@
+# Phalanx: the two commands of the quick start, and a few more.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+
+.PHONY: demo test test-fast bench clean
+
+$(BIN)/phalanx: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	@touch $@
+
+## demo: set up and run the paper's 4-robot calibrated square; writes runs/paper_static_calibrated/
+demo: $(BIN)/phalanx
+	$(BIN)/phalanx sim examples/paper_static_calibrated.toml
+
+## test: set up and run the whole test suite (multi-process tests included)
+test: $(BIN)/phalanx
+	$(BIN)/pytest
+
+## test-fast: skip the tests that start real processes and a router
+test-fast: $(BIN)/phalanx
+	$(BIN)/pytest -m "not multiprocess"
+
+## bench: print the performance figures
+bench: $(BIN)/phalanx
+	for b in benchmarks/bench_*.py; do $(BIN)/python $$b; done
+
+clean:
+	rm -rf runs .pytest_cache
