@@ -1,0 +1,147 @@
+"""The Zenoh router of a run: a Python session in router mode with the fleet's ACL.
+
+``phalanx router [--run-dir DIR] [--print-config]`` calls :func:`router_main`. The same
+configuration works with the official ``zenohd``::
+
+    phalanx router --run-dir DIR --print-config > router.json5 && zenohd -c router.json5
+
+Log lines (stable, greppable)::
+
+    router run dir /tmp/phalanx-paper-x1 (created)
+    router listening on tcp/127.0.0.1:7447 fleet=paper robots=4
+    router stopping (signal SIGTERM)
+    router stopped
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from phalanx.errors import InputError
+from phalanx.wire import session as wire_session
+from phalanx.wire.session import DEFAULT_ENDPOINT, RUN_FILE, RunDir
+
+log = logging.getLogger("phalanx.router")
+
+_POLL_S = 0.2
+
+
+class RouterError(InputError):
+    """The router could not start (port in use, bad dictionary); the message says why."""
+
+
+def install_stop_signals(stop: threading.Event, role: str = "process") -> dict:
+    """Make SIGINT and SIGTERM set ``stop`` (main thread only); returns the previous handlers.
+
+    Logs ``<role> stopping (signal SIGTERM)`` when a signal arrives.
+
+    Does nothing outside the main thread (signals can only be handled there).
+    """
+    previous: dict = {}
+    if threading.current_thread() is not threading.main_thread():
+        return previous
+
+    def _handler(signum, _frame):
+        log.info("%s stopping (signal %s)", role, signal.Signals(signum).name)
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, _handler)
+    return previous
+
+
+def restore_signals(previous: dict) -> None:
+    """Put back handlers returned by :func:`install_stop_signals`."""
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+
+
+def run_router(run_dir: RunDir, stop: threading.Event | None = None, duration_s: float | None = None,
+               *, listen: str | None = None) -> None:
+    """Run the router until ``stop`` is set, ``duration_s`` [s] has passed, or SIGINT/SIGTERM.
+
+    Opens a router-mode session with :func:`phalanx.wire.session.router_config`, logs
+    ``router listening on <endpoint> fleet=<fleet> robots=<n>``, blocks, closes the session.
+    Raises :class:`RouterError` if the session cannot be opened (e.g. the port is in use).
+    """
+    stop = stop or threading.Event()
+    endpoint = listen or run_dir.endpoint
+    conf = zenoh.Config.from_json5(wire_session.router_config_json5(run_dir, listen=listen))
+    previous = install_stop_signals(stop, "router")
+    try:
+        try:
+            session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            raise RouterError(f"router could not listen on {endpoint}: {exc}; is another router "
+                              "running there? pick another port with the run directory's endpoint") from None
+        with session:
+            log.info("router listening on %s fleet=%s robots=%d", endpoint, run_dir.fleet, len(run_dir.robots))
+            deadline = None if duration_s is None else time.monotonic() + duration_s
+            while not stop.is_set():
+                timeout = _POLL_S if deadline is None else min(_POLL_S, deadline - time.monotonic())
+                if timeout <= 0:
+                    break
+                stop.wait(timeout)
+        log.info("router stopped")
+    finally:
+        restore_signals(previous)
+
+
+def prepare_run_dir(run_dir: Path | None, fleet: str = "paper", robots: list[int] | None = None,
+                    endpoint: str = DEFAULT_ENDPOINT) -> RunDir:
+    """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None)."""
+    if run_dir is not None and (Path(run_dir) / RUN_FILE).exists():
+        run = wire_session.load_run_dir(run_dir)
+        log.info("router run dir %s (loaded)", run.path)
+        return run
+    robots = list(robots) if robots is not None else [1, 2, 3, 4]
+    run = wire_session.create_run_dir(fleet, robots, endpoint, path=run_dir)
+    log.info("router run dir %s (created)", run.path)
+    return run
+
+
+def router_main(run_dir: Path | None = None, print_config: bool = False, *, fleet: str = "paper",
+                robots: list[int] | None = None, endpoint: str = DEFAULT_ENDPOINT,
+                listen: str | None = None, duration_s: float | None = None) -> int:
+    """``phalanx router``: run the router of ``run_dir`` (created if missing) or print its config.
+
+    ``fleet``, ``robots`` and ``endpoint`` are used only when a new run directory is created.
+    ``listen`` overrides the listening endpoint (e.g. ``tcp/0.0.0.0:7447`` in a container).
+    With ``print_config`` the json5 configuration goes to stdout and nothing runs. Returns the
+    process exit status.
+    """
+    run = prepare_run_dir(run_dir, fleet, robots, endpoint)
+    if print_config:
+        sys.stdout.write(wire_session.router_config_json5(run, listen=listen))
+        return 0
+    run_router(run, duration_s=duration_s, listen=listen)
+    return 0
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m phalanx.runtime.router", description=router_main.__doc__)
+    parser.add_argument("--run-dir", type=Path, default=None, help="run directory (created if it has no run.json)")
+    parser.add_argument("--print-config", action="store_true", help="print the json5 router config and exit")
+    parser.add_argument("--fleet", default="paper", help="fleet name for a new run directory")
+    parser.add_argument("--robots", type=int, default=4, help="number of robots (ids 1..N) for a new run directory")
+    parser.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="router endpoint for a new run directory")
+    parser.add_argument("--listen", default=None, help="listen here instead of the run's endpoint")
+    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        sys.exit(router_main(args.run_dir, args.print_config, fleet=args.fleet,
+                             robots=list(range(1, args.robots + 1)), endpoint=args.endpoint,
+                             listen=args.listen, duration_s=args.duration))
+    except InputError as exc:
+        log.error("%s", exc)
+        sys.exit(2)
