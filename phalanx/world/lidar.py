@@ -1,0 +1,258 @@
+"""LIDAR ray casting and the range sensor model: pure, vectorised numpy (no per-beam loops).
+
+Conventions: every array is split into x and y components [m; world frame]; rays are rows
+``r`` (any number, e.g. all beams of one or several sweeps), robots are columns ``j``. A ray
+starts at its sensor position ``(ox, oy)`` and points along the unit vector ``(dx, dy)``.
+
+What a beam can hit:
+
+- the LIDAR housing of another robot, a circle of radius ``sensor_radius_m`` at its position;
+- the chassis of another robot, a ``chassis_length_m`` x ``chassis_width_m`` rectangle centred
+  ``chassis_offset_m`` behind the sensor along that robot's heading. The scan plane is above
+  it: a beam that crosses a chassis footprint before anything else returns from it only when
+  the caller's draw says so (probability ``outlier_probability``: the paper's spikes, when the
+  laser "hits other parts of the neighbouring robots"), otherwise it passes over;
+- obstacles (circles, rotated rectangles, wall segments), which are always hit.
+
+A robot never sees itself. Distances are along the ray [m]; ``inf`` means no hit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from phalanx.scenario import BodySpec, CircleObstacle, LidarSpec, Obstacle, RectangleObstacle, WallObstacle
+
+_TINY = 1e-15
+
+
+@dataclass(frozen=True, eq=False)
+class Obstacles:
+    """Static obstacles as arrays [m; world frame].
+
+    ``circles`` (c, 3): centre x, y and radius. ``rectangles`` (q, 6): centre x, y, half length
+    and half width along the rectangle's own axes, and the cosine and sine of its angle.
+    ``walls`` (w, 4): start x, y and end x, y of each segment.
+    """
+
+    circles: np.ndarray
+    rectangles: np.ndarray
+    walls: np.ndarray
+
+    @property
+    def empty(self) -> bool:
+        return not (len(self.circles) or len(self.rectangles) or len(self.walls))
+
+
+def obstacles_from_spec(obstacles: list[Obstacle]) -> Obstacles:
+    """Arrays of the scenario's obstacles (``scenario.obstacles``)."""
+    circles, rects, walls = [], [], []
+    for k, ob in enumerate(obstacles):
+        if isinstance(ob, CircleObstacle):
+            circles.append((*ob.center_m, ob.radius_m))
+        elif isinstance(ob, RectangleObstacle):
+            a = math.radians(ob.angle_deg)
+            rects.append((*ob.center_m, ob.size_m[0] / 2, ob.size_m[1] / 2, math.cos(a), math.sin(a)))
+        elif isinstance(ob, WallObstacle):
+            if ob.start_m == ob.end_m:
+                raise ValueError(f"obstacles[{k}]: wall from {ob.start_m} to {ob.end_m} has no length; "
+                                 "give two different end points")
+            walls.append((*ob.start_m, *ob.end_m))
+        else:
+            raise TypeError(f"obstacles[{k}]: {type(ob).__name__} is not an obstacle type the LIDAR knows")
+    return Obstacles(
+        np.asarray(circles, dtype=float).reshape(-1, 3),
+        np.asarray(rects, dtype=float).reshape(-1, 6),
+        np.asarray(walls, dtype=float).reshape(-1, 4),
+    )
+
+
+# ---------------------------------------------------------------- primitive intersections
+# Each takes ray components of shape (r, 1) (or broadcastable) and shape parameters of shape
+# (r, m) or (m,), and returns the entry distance (r, m) [m], inf where the ray misses or
+# starts inside the shape.
+
+
+def ray_circles(ox, oy, dx, dy, cx, cy, radius) -> np.ndarray:
+    """Distance along each ray to where it enters each circle (centre ``cx, cy``, ``radius``)."""
+    wx = cx - ox
+    wy = cy - oy
+    along = wx * dx + wy * dy
+    across = wx * dy - wy * dx
+    disc = radius * radius - across * across
+    near = along - np.sqrt(np.maximum(disc, 0.0))
+    return np.where((disc >= 0.0) & (near > 0.0), near, np.inf)
+
+
+def ray_rectangles(ox, oy, dx, dy, cx, cy, ux, uy, half_length, half_width) -> np.ndarray:
+    """Distance to where each ray enters each rectangle (slab method).
+
+    The rectangle is centred at ``cx, cy``, its length axis along the unit vector ``ux, uy``
+    with half extent ``half_length``, its width axis perpendicular with ``half_width``.
+    """
+    rx = ox - cx
+    ry = oy - cy
+    qx = rx * ux + ry * uy
+    qy = ry * ux - rx * uy
+    ex = dx * ux + dy * uy
+    ey = dy * ux - dx * uy
+    ex = np.where(np.abs(ex) < _TINY, _TINY, ex)
+    ey = np.where(np.abs(ey) < _TINY, _TINY, ey)
+    ix = 1.0 / ex
+    iy = 1.0 / ey
+    ax = (-half_length - qx) * ix
+    bx = (half_length - qx) * ix
+    ay = (-half_width - qy) * iy
+    by = (half_width - qy) * iy
+    t_in = np.maximum(np.minimum(ax, bx), np.minimum(ay, by))
+    t_out = np.minimum(np.maximum(ax, bx), np.maximum(ay, by))
+    return np.where((t_out >= t_in) & (t_in > 0.0), t_in, np.inf)
+
+
+def ray_segments(ox, oy, dx, dy, x0, y0, x1, y1) -> np.ndarray:
+    """Distance along each ray to where it crosses each segment from ``(x0, y0)`` to ``(x1, y1)``."""
+    ex = x1 - x0
+    ey = y1 - y0
+    denom = dx * ey - dy * ex
+    safe = np.where(np.abs(denom) < _TINY, _TINY, denom)
+    wx = x0 - ox
+    wy = y0 - oy
+    t = (wx * ey - wy * ex) / safe
+    s = (wx * dy - wy * dx) / safe
+    ok = (np.abs(denom) >= _TINY) & (t > 0.0) & (s >= 0.0) & (s <= 1.0)
+    return np.where(ok, t, np.inf)
+
+
+def obstacle_ranges(ox, oy, dx, dy, obstacles: Obstacles) -> np.ndarray:
+    """Nearest obstacle hit along each ray (r,) [m], inf if none. Ray components are (r,)."""
+    ox, oy, dx, dy = (np.asarray(a, dtype=float).reshape(-1, 1) for a in (ox, oy, dx, dy))
+    best = np.full(ox.shape[0], np.inf)
+    c = obstacles.circles
+    if len(c):
+        best = np.minimum(best, ray_circles(ox, oy, dx, dy, c[:, 0], c[:, 1], c[:, 2]).min(axis=1))
+    q = obstacles.rectangles
+    if len(q):
+        best = np.minimum(best, ray_rectangles(ox, oy, dx, dy, q[:, 0], q[:, 1], q[:, 4], q[:, 5],
+                                               q[:, 2], q[:, 3]).min(axis=1))
+    w = obstacles.walls
+    if len(w):
+        best = np.minimum(best, ray_segments(ox, oy, dx, dy, w[:, 0], w[:, 1], w[:, 2], w[:, 3]).min(axis=1))
+    return best
+
+
+# ---------------------------------------------------------------- the LIDAR
+
+
+@dataclass(frozen=True, eq=False)
+class SweepGeometry:
+    """Direction-only terms of one robot's sweep against m other robots, fixed by the headings.
+
+    ``dx, dy`` (b,) unit beam directions [world frame]; ``ux, uy`` (m, 1) the targets' heading
+    unit vectors; ``mid_x, mid_y`` (m, b) the slab factors ``-1 / e`` of each beam's direction
+    ``e`` in each target's chassis frame; ``half_x, half_y`` (m, b) the chassis half extents
+    over ``|e|`` (how long the beam takes to cross each slab) [m].
+    """
+
+    dx: np.ndarray
+    dy: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    mid_x: np.ndarray
+    mid_y: np.ndarray
+    half_x: np.ndarray
+    half_y: np.ndarray
+
+
+def beam_angles(heading: float, beams: int) -> np.ndarray:
+    """World-frame angles (b,) [rad] of a sweep's beams: ``heading + b * 2 pi / beams``."""
+    if beams < 1:
+        raise ValueError(f"beams={beams}: a sweep needs at least one beam")
+    return heading + (2.0 * math.pi / beams) * np.arange(beams)
+
+
+def sweep_geometry(heading: float, beams: int, target_headings, body: BodySpec) -> SweepGeometry:
+    """The :class:`SweepGeometry` of a sensor with ``heading`` [rad] against targets' headings (m,) [rad]."""
+    ang = beam_angles(heading, beams)
+    dx, dy = np.cos(ang), np.sin(ang)
+    th = np.asarray(target_headings, dtype=float).reshape(-1, 1)
+    ux, uy = np.cos(th), np.sin(th)
+    ex = dx[None, :] * ux + dy[None, :] * uy
+    ey = dy[None, :] * ux - dx[None, :] * uy
+    ex = np.where(np.abs(ex) < _TINY, _TINY, ex)
+    ey = np.where(np.abs(ey) < _TINY, _TINY, ey)
+    return SweepGeometry(dx, dy, ux, uy, -1.0 / ex, -1.0 / ey,
+                         0.5 * body.chassis_length_m / np.abs(ex), 0.5 * body.chassis_width_m / np.abs(ey))
+
+
+def cast_sweep(ox, oy, px, py, geometry: SweepGeometry, body: BodySpec, obstacles: Obstacles,
+               chassis_hit=None) -> np.ndarray:
+    """True ranges (b,) [m] of one sweep's b beams; inf where nothing is hit.
+
+    ``ox, oy`` (b,) the sensor's position at each beam's time and ``px, py`` (m, b) the other
+    robots' positions at those times [m; world frame] (the sensor's own robot is not among
+    them). ``chassis_hit`` (m, b) bool says whether beam b would return from robot j's chassis
+    if it crossed it first (draw it as ``rng.random((m, b)) < outlier_probability``); None means
+    never (beams always pass over the chassis).
+    """
+    g = geometry
+    wx = px - ox
+    wy = py - oy
+    along = wx * g.dx + wy * g.dy
+    across = wx * g.dy - wy * g.dx
+    r = body.sensor_radius_m
+    disc = r * r - across * across
+    near = along - np.sqrt(np.maximum(disc, 0.0))
+    hit = np.where((disc >= 0.0) & (near > 0.0), near, np.inf)
+    if chassis_hit is not None:
+        # Sensor relative to the chassis centre (offset behind the sensor), in the chassis frame.
+        qx = body.chassis_offset_m - (wx * g.ux + wy * g.uy)
+        qy = wx * g.uy - wy * g.ux
+        cx = qx * g.mid_x
+        cy = qy * g.mid_y
+        t_in = np.maximum(cx - g.half_x, cy - g.half_y)
+        t_out = np.minimum(cx + g.half_x, cy + g.half_y)
+        spike = chassis_hit & (t_out >= t_in) & (t_in > 0.0)
+        hit = np.minimum(hit, np.where(spike, t_in, np.inf))
+    best = hit.min(axis=0)
+    if not obstacles.empty:
+        best = np.minimum(best, obstacle_ranges(ox, oy, g.dx, g.dy, obstacles))
+    return best
+
+
+def measure(true_ranges, scale_error, bias, lidar: LidarSpec, normals) -> np.ndarray:
+    """The sensor's reading of true ranges (r,) [m]: scale error, bias, noise, range limits.
+
+    ``measured = true * (1 + scale_error) + bias + noise`` with
+    ``noise ~ N(0, (noise_fraction * true)^2 + noise_floor_m^2)`` built from the standard
+    normals ``normals`` (r,). ``scale_error`` and ``bias`` [m] broadcast against the ranges.
+    A reading outside ``[min_range_m, max_range_m]`` or with no hit (inf) is 0.0 (no return).
+    """
+    true = np.asarray(true_ranges, dtype=float)
+    finite = np.isfinite(true)
+    r = np.where(finite, true, 0.0)
+    sigma = np.sqrt((lidar.noise_fraction * r) ** 2 + lidar.noise_floor_m ** 2)
+    out = r * (1.0 + scale_error) + bias + sigma * normals
+    ok = finite & (out >= lidar.min_range_m) & (out <= lidar.max_range_m)
+    return np.where(ok, out, 0.0)
+
+
+def ideal(ox: float, oy: float, heading: float, tx, ty, scale_error: float, bias: float, lidar: LidarSpec,
+          range_normals, bearing_normals, bearing_sigma_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ideal sensor: ranges (k,) [m] and bearings (k,) [rad; body frame, in (-pi, pi]] of k targets.
+
+    ``ox, oy`` the sensor and ``tx, ty`` (k,) the targets [m; world frame], ``heading`` the
+    sensor's [rad]. The range model is that of :func:`measure` without occlusion and without
+    range limits; the bearing gets Gaussian noise ``bearing_sigma_rad`` [rad] from the standard
+    normals ``bearing_normals`` (k,).
+    """
+    rx = np.asarray(tx, dtype=float) - ox
+    ry = np.asarray(ty, dtype=float) - oy
+    true = np.hypot(rx, ry)
+    sigma = np.sqrt((lidar.noise_fraction * true) ** 2 + lidar.noise_floor_m ** 2)
+    ranges = true * (1.0 + scale_error) + bias + sigma * range_normals
+    raw = np.arctan2(ry, rx) - heading + bearing_sigma_rad * bearing_normals
+    bearings = np.pi - np.mod(np.pi - raw, 2.0 * np.pi)
+    return ranges, bearings

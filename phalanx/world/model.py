@@ -1,0 +1,288 @@
+"""The world model: ground truth, physics and sensors of a fleet, stateful and free of I/O.
+
+:class:`World` owns the robots' poses, their sensor errors and the obstacles. It advances a
+fixed-rate physics grid (:mod:`phalanx.world.kinematics`) and sweeps every robot's LIDAR beam by
+beam in time (:mod:`phalanx.world.lidar`). The world server and the lock-step simulator drive
+it with the same calls::
+
+    world = World(scenario, rng)
+    world.apply_command(cmd)                 # VelocityCommand, body frame
+    scans = world.advance(world.next_scan_time())
+
+Timing rules (all on the world clock [s]):
+
+- Physics ticks are at ``k / physics_rate_hz``; ``advance(until)`` runs every tick ``<= until``.
+- A command applied at world time ``t`` is latched at the first tick strictly after ``t`` and
+  held from there (zero-order hold). Robots start stopped. A robot whose last command was
+  applied more than ``command_timeout_s`` before a tick stops at that tick (motor watchdog).
+- Between ticks a robot moves in a straight line at its latched velocity, so its position is
+  defined at any time; ``positions`` and ``truth()`` give it at ``world.time``.
+- Robot ``i``'s sweep ``s`` starts at ``phase_i + s * sweep_period_s`` (``phase_i`` is
+  ``sweep_phase_s`` modulo the sweep period); beam ``b`` is taken at
+  ``start + b * sweep_period_s / beams`` against the bodies where they were then (a ring
+  buffer of poses at physics rate), and the scan is stamped with the time of its last beam.
+
+Randomness comes only from the injected generator, drawn scan by scan in time order, so the
+output depends on the seed and the command times, not on how ``advance`` calls split time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from phalanx.scenario import Scenario, scenario_to_json
+from phalanx.wire.messages import RangeBearing, Scan, ScanMessage, Truth, VelocityCommand, WorldMeta, pack_f32
+from phalanx.world import kinematics as kin
+from phalanx.world import lidar as lid
+
+BEARING_NOISE_RAD = math.radians(0.2)
+"""Standard deviation of the ideal sensor's bearing noise [rad]."""
+
+_TICK_TOLERANCE = 1e-9
+
+
+class World:
+    """Ground truth and sensors of the fleet in ``scenario``; randomness from ``rng`` only.
+
+    Arrays follow the robots' order ``scenario.robots`` (index ``i`` is robot id ``i + 1``).
+    """
+
+    def __init__(self, scenario: Scenario, rng: np.random.Generator):
+        if not isinstance(scenario, Scenario):
+            raise TypeError(f"scenario is a {type(scenario).__name__}; pass a resolved phalanx.scenario.Scenario")
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng is a {type(rng).__name__}; pass a numpy.random.Generator, "
+                            "e.g. numpy.random.default_rng(scenario.seed)")
+        ids = [r.id for r in scenario.robots]
+        if ids != list(range(1, len(ids) + 1)):
+            raise ValueError(f"robot ids {ids} are not 1..n in order; resolve the scenario with phalanx.scenario.resolve")
+        self._scenario = scenario
+        self._rng = rng
+        w = scenario.world
+        self._lidar = w.lidar
+        self._body = w.body
+        self._rate = float(w.physics_rate_hz)
+        self._timeout = float(w.command_timeout_s)
+        self._max_speed = float(w.max_speed_m_s)
+        self._deadzone = float(w.friction_deadzone_m_s)
+        self._ideal = scenario.sensor == "ideal"
+        n = len(ids)
+        self._n = n
+        self._ids = ids
+        robots = scenario.robots
+        self._headings = np.array([r.heading_rad for r in robots], dtype=float)
+        self._scale = np.array([r.range_scale_error for r in robots], dtype=float)
+        self._bias = np.array([r.range_bias_m for r in robots], dtype=float)
+        self._neighbors = [list(r.neighbors) for r in robots]
+        self._neighbor_index = [np.asarray(r.neighbors, dtype=np.int64) - 1 for r in robots]
+        self._obstacles = lid.obstacles_from_spec(scenario.obstacles)
+
+        self._motion = kin.Motion.at_rest([r.position_m for r in robots])
+        self._tick = 0
+        self._time = 0.0
+        self._pending: dict[int, tuple[float, float, float]] = {}
+
+        # Sweep schedule.
+        beams = int(self._lidar.beams)
+        period = float(self._lidar.sweep_period_s)
+        self._beams = beams
+        self._period = period
+        self._beam_dt = period / beams
+        self._increment = 2.0 * math.pi / beams
+        self._phase = [float(r.sweep_phase_s % period) for r in robots]
+        self._sweep = [0] * n
+        self._seq = [0] * n
+        self._beam_index = np.arange(beams, dtype=float)
+        self._stamps = [self._sweep_stamp(i) for i in range(n)]
+        self._next_stamp = min(self._stamps)
+        self._others = [np.array([j for j in range(n) if j != i], dtype=np.int64) for i in range(n)]
+        self._geometry = [lid.sweep_geometry(self._headings[i], beams, self._headings[self._others[i]], self._body)
+                          for i in range(n)]
+
+        # Pose ring buffer at physics rate: slot k % H holds tick k.
+        sweep_ticks = math.ceil(period * self._rate)
+        self._chunk = sweep_ticks + 4
+        self._hist_len = self._chunk + sweep_ticks + 4
+        # _hist[0..3] are x, y [m; world], vx, vy [m/s; world], each (n, H).
+        self._hist = np.zeros((4, n, self._hist_len))
+        self._hist[0] = self._motion.anchor[:, 0:1]
+        self._hist[1] = self._motion.anchor[:, 1:2]
+        self._scenario_json: str | None = None
+
+    # ---------------------------------------------------------------- state
+
+    @property
+    def time(self) -> float:
+        """World clock [s]; 0 at construction."""
+        return self._time
+
+    @property
+    def robot_ids(self) -> list[int]:
+        """Robot ids ``1..n``, in array order."""
+        return list(self._ids)
+
+    @property
+    def command_timeout_s(self) -> float:
+        """Watchdog timeout [s]: a robot whose last command is older than this stops."""
+        return self._timeout
+
+    @property
+    def physics_rate_hz(self) -> float:
+        return self._rate
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Robot positions (n, 2) [m; world frame] at ``time`` (= their LIDAR positions)."""
+        return kin.positions_at_time(self._motion, self._time, self._rate)
+
+    @property
+    def headings(self) -> np.ndarray:
+        """Robot headings (n,) [rad; world frame]: the body x axis; fixed."""
+        return self._headings.copy()
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """Robot velocities (n, 2) [m/s; world frame] in force at ``time``."""
+        return kin.velocities_at_ticks(self._motion, [self._tick])[0]
+
+    def truth(self) -> Truth:
+        """Ground truth at ``time``, for recording."""
+        return Truth(stamp=self._time, positions=pack_f32(self.positions), headings=pack_f32(self._headings),
+                     velocities=pack_f32(self.velocities))
+
+    def meta(self) -> WorldMeta:
+        """The resolved scenario (biases included), for recording."""
+        if self._scenario_json is None:
+            self._scenario_json = scenario_to_json(self._scenario)
+        return WorldMeta(fleet=self._scenario.fleet, stamp=self._time, sensor=self._scenario.sensor,
+                         scenario_json=self._scenario_json)
+
+    # ---------------------------------------------------------------- inputs and time
+
+    def apply_command(self, cmd: VelocityCommand) -> None:
+        """Hold ``cmd`` (vx, vy) [m/s; body frame of robot ``cmd.robot``] from the next physics tick on.
+
+        ``cmd.stamp`` is the robot's own clock and is not used; the watchdog counts from the
+        world time at which the command is applied. A later command before that tick replaces it.
+        """
+        if not isinstance(cmd, VelocityCommand):
+            raise TypeError(f"cmd is a {type(cmd).__name__}; pass a phalanx.wire.messages.VelocityCommand")
+        if not 1 <= cmd.robot <= self._n:
+            raise ValueError(f"command for robot {cmd.robot}: not in the fleet (robots 1-{self._n})")
+        if not (math.isfinite(cmd.vx) and math.isfinite(cmd.vy)):
+            raise ValueError(f"command for robot {cmd.robot}: velocity ({cmd.vx}, {cmd.vy}) is not finite; "
+                             "drop the message at decoding")
+        self._pending[cmd.robot - 1] = (float(cmd.vx), float(cmd.vy), self._time)
+
+    def next_scan_time(self) -> float:
+        """World time [s] at which the next scan (of any robot) completes, after ``time``."""
+        return self._next_stamp
+
+    def advance(self, until: float) -> list[ScanMessage]:
+        """Run the physics ticks in ``(time, until]`` and return the scans finished in that interval.
+
+        Scans come in time order (ties by robot id): :class:`Scan` for the LIDAR, or
+        :class:`RangeBearing` for the ideal sensor. Afterwards ``time == until``.
+        """
+        until = float(until)
+        if not math.isfinite(until):
+            raise ValueError(f"until={until!r} is not a finite time [s]")
+        if until < self._time:
+            raise ValueError(f"until={until!r} is before the world time {self._time!r}; time only moves forward")
+        target = math.floor(until * self._rate + _TICK_TOLERANCE)
+        out: list[ScanMessage] = []
+        while True:
+            k_end = min(target, self._tick + self._chunk)
+            if k_end > self._tick:
+                self._run_ticks(k_end)
+            horizon = until if k_end == target else k_end / self._rate
+            if self._next_stamp <= horizon:
+                out.extend(self._finish_scans(horizon))
+            if k_end == target:
+                break
+        self._time = until
+        return out
+
+    # ---------------------------------------------------------------- physics
+
+    def _run_ticks(self, k_end: int) -> None:
+        first = self._tick + 1
+        if self._pending:
+            self._latch(first)
+        ticks = np.arange(first, k_end + 1, dtype=np.int64)
+        slots = ticks % self._hist_len
+        p = kin.positions_at_ticks(self._motion, ticks, self._rate)
+        v = kin.velocities_at_ticks(self._motion, ticks)
+        self._hist[0:2, :, slots] = p.transpose(2, 1, 0)
+        self._hist[2:4, :, slots] = v.transpose(2, 1, 0)
+        self._tick = k_end
+
+    def _latch(self, tick: int) -> None:
+        idx = list(self._pending.keys())
+        cmds = list(self._pending.values())
+        self._pending.clear()
+        u = kin.actuate([c[:2] for c in cmds], self._max_speed, self._deadzone)
+        v = kin.body_to_world(u, self._headings[idx])
+        stop = [max(kin.watchdog_tick(c[2], self._timeout, self._rate), tick) for c in cmds]
+        self._motion = kin.relatch(self._motion, idx, tick, v, stop, self._rate)
+
+    def _poses_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions x, y (n, r) [m; world frame] of every robot at times ``t`` (r,) within the ring buffer."""
+        k = np.floor(t * self._rate + _TICK_TOLERANCE).astype(np.int64)
+        if k[0] <= self._tick - self._hist_len or k[-1] > self._tick:
+            raise RuntimeError(f"pose history covers ticks {self._tick - self._hist_len + 1}..{self._tick}, "
+                               f"a beam needs {k[0]}..{k[-1]}")
+        slots = k % self._hist_len
+        frac = t - k / self._rate
+        g = self._hist.take(slots, axis=2)
+        return g[0] + g[2] * frac, g[1] + g[3] * frac
+
+    # ---------------------------------------------------------------- sensors
+
+    def _sweep_stamp(self, i: int) -> float:
+        """World time [s] of the last beam of robot ``i``'s next sweep."""
+        return self._phase[i] + (self._sweep[i] * self._beams + self._beams - 1) * self._beam_dt
+
+    def _finish_scans(self, horizon: float) -> list[ScanMessage]:
+        due: list[tuple[float, int, int]] = []
+        stamps = self._stamps
+        for i in range(self._n):
+            while stamps[i] <= horizon:
+                due.append((stamps[i], i, self._sweep[i]))
+                self._sweep[i] += 1
+                stamps[i] = self._sweep_stamp(i)
+        self._next_stamp = min(stamps)
+        due.sort()
+        make = self._range_bearing if self._ideal else self._scan
+        return [make(stamp, i, s) for stamp, i, s in due]
+
+    def _next_seq(self, i: int) -> int:
+        self._seq[i] += 1
+        return self._seq[i]
+
+    def _scan(self, stamp: float, i: int, sweep: int) -> Scan:
+        beams = self._beams
+        t = self._phase[i] + (sweep * beams + self._beam_index) * self._beam_dt
+        px, py = self._poses_at(t)
+        p_out = self._lidar.outlier_probability
+        others = self._others[i]
+        normals = self._rng.standard_normal(beams)
+        chassis_hit = self._rng.random((len(others), beams)) < p_out if p_out > 0.0 else None
+        true = lid.cast_sweep(px[i], py[i], px[others], py[others], self._geometry[i], self._body,
+                              self._obstacles, chassis_hit)
+        ranges = lid.measure(true, self._scale[i], self._bias[i], self._lidar, normals)
+        return Scan(robot=i + 1, seq=self._next_seq(i), stamp=stamp, angle_min=0.0,
+                    angle_increment=self._increment, sweep_period=self._period, ranges=pack_f32(ranges))
+
+    def _range_bearing(self, stamp: float, i: int, sweep: int) -> RangeBearing:
+        px, py = self._poses_at(np.array([stamp]))
+        nb = self._neighbor_index[i]
+        k = len(nb)
+        range_normals = self._rng.standard_normal(k)
+        bearing_normals = self._rng.standard_normal(k)
+        ranges, bearings = lid.ideal(px[i, 0], py[i, 0], self._headings[i], px[nb, 0], py[nb, 0], self._scale[i],
+                                     self._bias[i], self._lidar, range_normals, bearing_normals, BEARING_NOISE_RAD)
+        return RangeBearing(robot=i + 1, seq=self._next_seq(i), stamp=stamp, neighbors=list(self._neighbors[i]),
+                            ranges=pack_f32(ranges), bearings=pack_f32(bearings))
