@@ -1,0 +1,538 @@
+"""Reading recordings back as numpy arrays for analysis.
+
+:func:`read_recording` returns a :class:`Recording`: the resolved scenario (from the latest
+``WorldMeta``), ground truth, and per-robot telemetry, velocity commands and operator commands.
+
+Time: every series carries ``log_time_ns`` [ns; the recording's time base: world time in the
+lock-step simulator, wall time at receipt in the distributed recorder] and ``t`` [s], the log
+time mapped onto the world clock: ``t = (log_time_ns - time_origin_ns) / 1e9`` where
+``time_origin_ns`` is the (lower) median of ``log_time_ns - stamp`` over the truth samples (0 in the
+lock-step simulator). So telemetry, commands and truth share one axis and are aligned by log
+time, never by the senders' own stamps (each agent stamps with its own offset, skewed clock).
+
+A file whose writer crashed (no summary, maybe a truncated last chunk) is read linearly up to
+the last complete record; :attr:`Recording.complete` and :attr:`Recording.truncated` say so.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, NamedTuple
+
+import numpy as np
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from phalanx.errors import InputError, WireError
+from phalanx.recording import codec
+from phalanx.scenario import Scenario, scenario_from_json
+from phalanx.wire import keys
+from phalanx.wire.messages import (
+    OperatorCommand,
+    RangeBearing,
+    Scan,
+    Telemetry,
+    Truth,
+    VelocityCommand,
+    WorldMeta,
+    unpack_f32,
+)
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+class RecordedMessage(NamedTuple):
+    """One decoded message: its topic (key expression), log time [ns] and the message."""
+
+    topic: str
+    log_time_ns: int
+    message: object
+
+
+@dataclass(frozen=True)
+class RawRead:
+    """Everything decoded from a file, in log-time order, plus how the read went."""
+
+    messages: list[RecordedMessage]
+    complete: bool
+    truncated: bool
+    problems: list[str]
+    metadata: dict[str, dict[str, str]]
+
+
+# ---------------------------------------------------------------------- raw reading
+
+
+def _decode(schema: Schema | None, channel: Channel, data: bytes) -> object:
+    if channel.message_encoding != codec.MESSAGE_ENCODING:
+        raise WireError(f"channel {channel.topic!r} has message encoding {channel.message_encoding!r}, not json")
+    cls = codec.type_for_schema(schema.name) if schema is not None else None
+    return codec.decode_json(data, cls)
+
+
+def _linear(f, skip_topic, problems: list[str]) -> tuple[list[tuple[Schema | None, Channel, Message]], bool, dict]:
+    """Every message record from the start of the file, stopping quietly at a damaged tail.
+
+    Returns the messages, whether bytes after the last complete record were skipped, and the
+    metadata records.
+    """
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    out = []
+    truncated = False
+    size = f.seek(0, 2)
+    f.seek(0)
+    good_end = 0
+    records = StreamReader(f, skip_magic=False).records
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            break
+        except Exception as exc:  # a crashed writer leaves a partial record: keep what came before
+            if good_end < size:
+                truncated = True
+                problems.append(f"skipped {size - good_end} bytes of a damaged or truncated record at the end "
+                                f"({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})")
+            break
+        good_end = f.tell()
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+        elif isinstance(record, Message):
+            ch = channels.get(record.channel_id)
+            if ch is None:
+                problems.append(f"message on unknown channel {record.channel_id} skipped")
+                continue
+            if skip_topic(ch.topic):
+                continue
+            out.append((schemas.get(ch.schema_id), ch, record))
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+    return out, truncated, metadata
+
+
+def _indexed(f, skip_topic) -> tuple[list[tuple[Schema | None, Channel, Message]], dict] | None:
+    """Messages via the summary and chunk index, or None if the file has no usable summary."""
+    f.seek(-8, 2)
+    if f.read(8) != MAGIC:
+        return None
+    f.seek(0)
+    try:
+        reader = SeekingReader(f)
+        summary = reader.get_summary()
+        if summary is None or not summary.chunk_indexes:
+            return None
+        topics = [c.topic for c in summary.channels.values() if not skip_topic(c.topic)]
+        out = list(reader.iter_messages(topics=topics, log_time_order=False))
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        return out, metadata
+    except Exception:  # no footer, or a summary a crash left half-written: read linearly instead
+        return None
+
+
+def read_messages(path: str | Path, include_scans: bool = True) -> RawRead:
+    """Decode every message of a recording, sorted by log time (stable for equal times).
+
+    Uses the summary and index when the file has them, and otherwise reads the data records
+    linearly, tolerating a truncated tail. Messages that fail to decode are skipped and listed
+    in ``problems``.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"recording {p} does not exist; check the path")
+
+    def skip_topic(topic: str) -> bool:
+        if include_scans:
+            return False
+        try:
+            return keys.parse(topic)[1] == "scan"
+        except ValueError:
+            return False
+
+    problems: list[str] = []
+    with open(p, "rb") as f:
+        if f.read(8) != MAGIC:
+            raise InputError(f"{p} is not an MCAP file (bad magic); give a recording written by phalanx")
+        f.seek(0)
+        indexed = _indexed(f, skip_topic)
+        if indexed is not None:
+            raw, metadata = indexed
+            complete, truncated = True, False
+        else:
+            f.seek(0)
+            raw, truncated, metadata = _linear(f, skip_topic, problems)
+            complete = False
+    messages = []
+    bad = 0
+    for schema, channel, record in raw:
+        try:
+            msg = _decode(schema, channel, record.data)
+        except WireError as exc:
+            bad += 1
+            if bad <= 5:
+                problems.append(f"{channel.topic} at {record.log_time} ns: {exc}")
+            continue
+        messages.append(RecordedMessage(channel.topic, int(record.log_time), msg))
+    if bad > 5:
+        problems.append(f"{bad} messages in all could not be decoded and were skipped")
+    messages.sort(key=lambda m: m.log_time_ns)
+    for line in problems:
+        log.warning("%s: %s", p, line)
+    return RawRead(messages=messages, complete=complete, truncated=truncated, problems=problems, metadata=metadata)
+
+
+def iter_messages(path: str | Path, include_scans: bool = True) -> Iterator[RecordedMessage]:
+    """The decoded messages of a recording in log-time order (see :func:`read_messages`)."""
+    yield from read_messages(path, include_scans=include_scans).messages
+
+
+# ---------------------------------------------------------------------- series
+
+
+@dataclass(frozen=True, eq=False)
+class TruthSeries:
+    """Ground truth samples.
+
+    ``t`` (T,) [s; world clock] (the ``Truth`` stamps), ``log_time_ns`` (T,) [ns],
+    ``positions`` (T, n, 2) [m; world frame], ``headings`` (T, n) [rad; world frame],
+    ``velocities`` (T, n, 2) [m/s; world frame], ``dropped`` (T,) the world's dropped-message count.
+    """
+
+    t: np.ndarray
+    log_time_ns: np.ndarray
+    positions: np.ndarray
+    headings: np.ndarray
+    velocities: np.ndarray
+    dropped: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def speeds(self) -> np.ndarray:
+        """Speed of each robot (T, n) [m/s]."""
+        return np.linalg.norm(self.velocities, axis=2)
+
+    @property
+    def centroids(self) -> np.ndarray:
+        """Centroid of the fleet (T, 2) [m; world frame]."""
+        return self.positions.mean(axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class TelemetrySeries:
+    """Robot ``robot``'s telemetry, one row per tick, in log-time order.
+
+    Per-neighbour arrays are (K, len(neighbors)), columns in ``neighbors`` order (robot ids):
+    ``ranges`` measured rho [m], ``bearings`` [rad; body frame], ``errors`` e_k as this robot sees
+    them [m], ``muhat`` [m]; NaN where a tick did not report that neighbour. ``estimates`` and
+    ``tracked`` are booleans (False where not reported). Per-tick arrays (K,): ``t`` [s; world
+    clock via log time], ``log_time_ns`` [ns], ``stamp`` [s; the robot's own clock], ``seq``,
+    ``tick_period`` [s; own clock], ``compute_time`` [s], ``scan_seq``, ``scan_age`` [s],
+    ``scale``, ``vx``, ``vy`` [m/s; body frame], ``operator_seq``, ``dropped``; ``received`` maps a
+    key suffix (``scan/3``) to its running count (K,) (0 before it first appears).
+    """
+
+    robot: int
+    neighbors: list[int]
+    t: np.ndarray
+    log_time_ns: np.ndarray
+    stamp: np.ndarray
+    seq: np.ndarray
+    tick_period: np.ndarray
+    compute_time: np.ndarray
+    scan_seq: np.ndarray
+    scan_age: np.ndarray
+    ranges: np.ndarray
+    bearings: np.ndarray
+    errors: np.ndarray
+    muhat: np.ndarray
+    estimates: np.ndarray
+    tracked: np.ndarray
+    scale: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    operator_seq: np.ndarray
+    dropped: np.ndarray
+    received: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def column(self, neighbor: int) -> int:
+        """Column of neighbour ``neighbor`` (robot id) in the per-neighbour arrays."""
+        try:
+            return self.neighbors.index(neighbor)
+        except ValueError:
+            raise InputError(f"robot {self.robot} never reported neighbour {neighbor}; "
+                             f"its neighbours are {self.neighbors}") from None
+
+
+@dataclass(frozen=True, eq=False)
+class CommandSeries:
+    """Robot ``robot``'s velocity commands: ``t`` [s; world clock via log time], ``log_time_ns``,
+    ``stamp`` [s; its own clock], ``seq``, ``vx``, ``vy`` [m/s; body frame], all (K,)."""
+
+    robot: int
+    t: np.ndarray
+    log_time_ns: np.ndarray
+    stamp: np.ndarray
+    seq: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass(frozen=True, eq=False)
+class OperatorSeries:
+    """Operator commands sent to robot ``robot`` (republished ones included), in log-time order.
+
+    ``t`` [s; world clock via log time], ``log_time_ns``, ``seq``, ``scale``, ``scale_target``,
+    ``scale_rate`` [1/s] (K,), ``labels`` and ``messages`` (the :class:`OperatorCommand` s).
+    """
+
+    robot: int
+    t: np.ndarray
+    log_time_ns: np.ndarray
+    seq: np.ndarray
+    scale: np.ndarray
+    scale_target: np.ndarray
+    scale_rate: np.ndarray
+    labels: list[str]
+    messages: list[OperatorCommand]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """A recording as arrays. See the module docstring for the time axis.
+
+    ``scenario`` is the resolved scenario of the latest ``WorldMeta`` (None if the file has
+    none); ``truth`` ground truth; ``telemetry``, ``commands``, ``operator`` per robot id;
+    ``scans`` per robot id as ``(t, message)`` pairs when read with ``include_scans=True``.
+    ``complete`` is False for a file without summary (its writer did not finish), ``truncated``
+    True if a damaged tail was skipped; ``problems`` lists what the reader skipped.
+    """
+
+    path: Path
+    fleet: str
+    scenario: Scenario | None
+    time_origin_ns: int
+    truth: TruthSeries
+    telemetry: dict[int, TelemetrySeries]
+    commands: dict[int, CommandSeries]
+    operator: dict[int, OperatorSeries]
+    scans: dict[int, list[tuple[float, Scan | RangeBearing]]]
+    metas: list[WorldMeta]
+    message_counts: dict[str, int]
+    start_ns: int
+    end_ns: int
+    complete: bool
+    truncated: bool
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def duration_s(self) -> float:
+        """Span of the log times of all messages [s]."""
+        return max(0.0, (self.end_ns - self.start_ns) / 1e9)
+
+    @property
+    def robots(self) -> list[int]:
+        """Robot ids (1..n), from the scenario, else from the truth arrays and the per-robot keys."""
+        if self.scenario is not None:
+            return [r.id for r in self.scenario.robots]
+        ids = set(self.telemetry) | set(self.commands) | set(self.operator)
+        if len(self.truth):
+            ids |= set(range(1, self.truth.positions.shape[1] + 1))
+        return sorted(ids)
+
+    @property
+    def n(self) -> int:
+        return len(self.robots)
+
+    def to_t(self, log_time_ns) -> np.ndarray:
+        """Log times [ns] as times on the recording's axis [s; world clock]."""
+        return (np.asarray(log_time_ns, dtype=np.int64) - self.time_origin_ns) / 1e9
+
+
+def _f(values) -> np.ndarray:
+    return np.asarray(values, dtype=float)
+
+
+def _truth_series(items: list[tuple[int, Truth]], n_hint: int | None, problems: list[str]) -> TruthSeries:
+    rows = []
+    n = n_hint
+    for log_ns, msg in items:
+        pos = unpack_f32(msg.positions)
+        if n is None:
+            n = len(pos) // 2
+        if len(pos) != 2 * n or len(unpack_f32(msg.velocities)) != 2 * n or len(unpack_f32(msg.headings)) != n:
+            problems.append(f"truth at {log_ns} ns has arrays for a different fleet size; skipped")
+            continue
+        rows.append((log_ns, msg, pos))
+    n = n or 0
+    if not rows:
+        empty = np.zeros((0,))
+        return TruthSeries(empty, np.zeros((0,), np.int64), np.zeros((0, n, 2)), np.zeros((0, n)),
+                           np.zeros((0, n, 2)), np.zeros((0,), np.int64))
+    return TruthSeries(
+        t=_f([m.stamp for _, m, _ in rows]),
+        log_time_ns=np.array([ns for ns, _, _ in rows], dtype=np.int64),
+        positions=np.stack([p.reshape(n, 2) for _, _, p in rows]),
+        headings=np.stack([unpack_f32(m.headings) for _, m, _ in rows]),
+        velocities=np.stack([unpack_f32(m.velocities).reshape(n, 2) for _, m, _ in rows]),
+        dropped=np.array([m.dropped for _, m, _ in rows], dtype=np.int64),
+    )
+
+
+def _telemetry_series(robot: int, items: list[tuple[int, Telemetry]], to_t) -> TelemetrySeries:
+    neighbors: list[int] = []
+    for _, m in items:
+        for j in m.neighbors:
+            if j not in neighbors:
+                neighbors.append(j)
+    K, d = len(items), len(neighbors)
+    per = {name: np.full((K, d), np.nan) for name in ("ranges", "bearings", "errors", "muhat")}
+    estimates = np.zeros((K, d), dtype=bool)
+    tracked = np.zeros((K, d), dtype=bool)
+    suffixes = sorted({s for _, m in items for s in m.received})
+    received = {s: np.zeros(K, dtype=np.int64) for s in suffixes}
+    for row, (_, m) in enumerate(items):
+        cols = [neighbors.index(j) for j in m.neighbors]
+        for name, arr in per.items():
+            values = unpack_f32(getattr(m, name))
+            if len(values) == len(cols):
+                arr[row, cols] = values
+        if len(m.estimates) == len(cols):
+            estimates[row, cols] = m.estimates
+        if len(m.tracked) == len(cols):
+            tracked[row, cols] = m.tracked
+        for s, count in m.received.items():
+            received[s][row] = count
+    log_ns = np.array([ns for ns, _ in items], dtype=np.int64)
+    return TelemetrySeries(
+        robot=robot,
+        neighbors=neighbors,
+        t=to_t(log_ns),
+        log_time_ns=log_ns,
+        stamp=_f([m.stamp for _, m in items]),
+        seq=np.array([m.seq for _, m in items], dtype=np.int64),
+        tick_period=_f([m.tick_period for _, m in items]),
+        compute_time=_f([m.compute_time for _, m in items]),
+        scan_seq=np.array([m.scan_seq for _, m in items], dtype=np.int64),
+        scan_age=_f([m.scan_age for _, m in items]),
+        ranges=per["ranges"],
+        bearings=per["bearings"],
+        errors=per["errors"],
+        muhat=per["muhat"],
+        estimates=estimates,
+        tracked=tracked,
+        scale=_f([m.scale for _, m in items]),
+        vx=_f([m.vx for _, m in items]),
+        vy=_f([m.vy for _, m in items]),
+        operator_seq=np.array([m.operator_seq for _, m in items], dtype=np.int64),
+        dropped=np.array([m.dropped for _, m in items], dtype=np.int64),
+        received=received,
+    )
+
+
+def read_recording(path: str | Path, include_scans: bool = False) -> Recording:
+    """Read a Phalanx MCAP recording (finished or not) into a :class:`Recording`.
+
+    ``include_scans`` also decodes the (big) ``Scan`` / ``RangeBearing`` messages into
+    ``Recording.scans``. Raises :class:`phalanx.errors.InputError` if the file is missing or not
+    an MCAP file.
+    """
+    raw = read_messages(path, include_scans=include_scans)
+    problems = list(raw.problems)
+    by_kind: dict[str, list] = defaultdict(list)
+    counts: dict[str, int] = defaultdict(int)
+    fleet = raw.metadata.get("phalanx", {}).get("fleet", "")
+    for rm in raw.messages:
+        counts[rm.topic] += 1
+        try:
+            f, kind, robot = keys.parse(rm.topic)
+        except ValueError:
+            problems.append(f"topic {rm.topic!r} is outside the Phalanx key space; ignored")
+            continue
+        fleet = fleet or f
+        by_kind[kind].append((robot, rm.log_time_ns, rm.message))
+
+    metas = [m for _, _, m in by_kind["world/meta"] if isinstance(m, WorldMeta)]
+    scenario = None
+    if metas:
+        try:
+            scenario = scenario_from_json(metas[-1].scenario_json)
+        except Exception as exc:  # a scenario from another version of Phalanx: keep the data
+            problems.append(f"the latest world/meta scenario could not be decoded ({exc}); scenario is None")
+    truth_items = [(ns, m) for _, ns, m in by_kind["truth"] if isinstance(m, Truth)]
+    truth = _truth_series(truth_items, scenario.n if scenario is not None else None, problems)
+
+    all_ns = [rm.log_time_ns for rm in raw.messages]
+    if len(truth):
+        offsets = np.sort(truth.log_time_ns - np.round(truth.t * 1e9).astype(np.int64))
+        origin = int(offsets[(len(offsets) - 1) // 2])  # median in integer ns (float64 would round epoch times)
+    else:
+        origin = min(all_ns) if all_ns else 0
+
+    def to_t(log_ns):
+        return (np.asarray(log_ns, dtype=np.int64) - origin) / 1e9
+
+    per_robot: dict[str, dict[int, list]] = {k: defaultdict(list) for k in ("telemetry", "cmd", "op", "scan")}
+    for kind in per_robot:
+        for robot, ns, m in by_kind[kind]:
+            per_robot[kind][robot].append((ns, m))
+
+    telemetry = {r: _telemetry_series(r, items, to_t) for r, items in sorted(per_robot["telemetry"].items())}
+    commands = {}
+    for r, items in sorted(per_robot["cmd"].items()):
+        ns = np.array([n for n, _ in items], dtype=np.int64)
+        commands[r] = CommandSeries(
+            robot=r, t=to_t(ns), log_time_ns=ns,
+            stamp=_f([m.stamp for _, m in items]),
+            seq=np.array([m.seq for _, m in items], dtype=np.int64),
+            vx=_f([m.vx for _, m in items]), vy=_f([m.vy for _, m in items]),
+        )
+    operator = {}
+    for r, items in sorted(per_robot["op"].items()):
+        ns = np.array([n for n, _ in items], dtype=np.int64)
+        msgs = [m for _, m in items]
+        operator[r] = OperatorSeries(
+            robot=r, t=to_t(ns), log_time_ns=ns,
+            seq=np.array([m.seq for m in msgs], dtype=np.int64),
+            scale=_f([m.scale for m in msgs]), scale_target=_f([m.scale_target for m in msgs]),
+            scale_rate=_f([m.scale_rate for m in msgs]),
+            labels=[m.label for m in msgs], messages=msgs,
+        )
+    scans = {r: [(float(to_t(ns)), m) for ns, m in items] for r, items in sorted(per_robot["scan"].items())}
+    return Recording(
+        path=Path(path),
+        fleet=fleet,
+        scenario=scenario,
+        time_origin_ns=origin,
+        truth=truth,
+        telemetry=telemetry,
+        commands=commands,
+        operator=operator,
+        scans=scans,
+        metas=metas,
+        message_counts=dict(counts),
+        start_ns=min(all_ns) if all_ns else 0,
+        end_ns=max(all_ns) if all_ns else 0,
+        complete=raw.complete,
+        truncated=raw.truncated,
+        problems=problems,
+    )
