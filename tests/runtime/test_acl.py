@@ -1,0 +1,147 @@
+"""The router's ACL, through a real router subprocess and real client sessions on loopback.
+
+Each denial is checked next to a positive control in the same test: the allowed receiver
+does get the traffic, so "nothing arrived" means "denied", not "nothing was sent".
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+import zenoh
+
+from phalanx.wire import keys
+from phalanx.wire import session as wire_session
+from tests.runtime.conftest import SETTLE_S, Collector
+
+pytestmark = pytest.mark.multiprocess
+
+DENIAL_WAIT_S = 0.5
+N = 5
+
+
+def _publish(session, key: str, n: int = N, declared: bool = False) -> None:
+    pub = session.declare_publisher(key) if declared else None
+    for i in range(n):
+        (pub.put if pub else lambda p: session.put(key, p))(f"{key}#{i}".encode())
+        time.sleep(0.01)
+
+
+def test_agent_cannot_receive_another_agents_scan_or_operator_command(router, open_client):
+    f = router.run_dir.fleet
+    world, operator = open_client("world"), open_client("operator")
+    agent1, agent2 = open_client("agent-1"), open_client("agent-2")
+    got1, got2 = Collector(), Collector()
+    for key in (keys.scan(f, 1), keys.op(f, 1)):
+        agent1.declare_subscriber(key, got1)
+        agent2.declare_subscriber(key, got2)  # denied: not agent 2's keys
+    time.sleep(SETTLE_S)
+    _publish(world, keys.scan(f, 1), declared=True)
+    _publish(operator, keys.op(f, 1))
+
+    assert got1.wait_for(N, keys.scan(f, 1)) and got1.wait_for(N, keys.op(f, 1)), got1.keys()
+    time.sleep(DENIAL_WAIT_S)
+    assert got2.keys() == []
+
+
+def test_agent_cannot_subscribe_a_wildcard_of_other_robots(router, open_client):
+    f = router.run_dir.fleet
+    world, agent2 = open_client("world"), open_client("agent-2")
+    own, star = Collector(), Collector()
+    agent2.declare_subscriber(keys.scan(f, "*"), star)  # denied: a rule on scan/2 does not allow scan/*
+    time.sleep(SETTLE_S)
+    for robot in (1, 2, 3):
+        _publish(world, keys.scan(f, robot), n=2)
+    time.sleep(DENIAL_WAIT_S)
+    assert star.keys() == []
+
+    # Its own key works; and with its own subscription in place, scan/* sees only its own key
+    # (the session dispatches what the router delivered to it, and that is scan/2 only).
+    agent2.declare_subscriber(keys.scan(f, 2), own)
+    time.sleep(SETTLE_S)
+    for robot in (1, 2, 3):
+        _publish(world, keys.scan(f, robot), n=2)
+    assert own.wait_for(2, keys.scan(f, 2))
+    time.sleep(DENIAL_WAIT_S)
+    assert set(star.keys()) == {keys.scan(f, 2)}
+    assert set(own.keys()) == {keys.scan(f, 2)}
+
+
+def test_agent_cannot_move_another_robot(router, open_client):
+    f = router.run_dir.fleet
+    world, recorder = open_client("world"), open_client("recorder")
+    agent1, agent2 = open_client("agent-1"), open_client("agent-2")
+    at_world, at_recorder = Collector(), Collector()
+    world.declare_subscriber(keys.cmd(f, "*"), at_world)
+    for key in wire_session.record_key_exprs(f):
+        recorder.declare_subscriber(key, at_recorder)
+    time.sleep(SETTLE_S)
+    _publish(agent2, keys.cmd(f, 1))                      # forged: agent 2 on robot 1's key
+    _publish(agent2, keys.cmd(f, 1), declared=True)
+    _publish(agent2, keys.scan(f, 1))                     # agents cannot publish scans either
+    _publish(agent1, keys.cmd(f, 1))                      # positive control
+
+    assert at_world.wait_for(N, keys.cmd(f, 1))
+    time.sleep(DENIAL_WAIT_S)
+    assert at_world.count(keys.cmd(f, 1)) == N
+    assert all(p.startswith(keys.cmd(f, 1).encode()) for _, p in at_world.samples)
+    assert at_recorder.count(keys.cmd(f, 1)) == N
+    assert at_recorder.count(keys.scan(f, 1)) == 0
+
+
+@pytest.mark.parametrize("declared", [False, True], ids=["session_put", "declared_publisher"])
+def test_agent_publishes_its_own_command_and_telemetry(router, open_client, declared):
+    f = router.run_dir.fleet
+    world, recorder, agent3 = open_client("world"), open_client("recorder"), open_client("agent-3")
+    at_world, at_recorder = Collector(), Collector()
+    world.declare_subscriber(keys.cmd(f, "*"), at_world)
+    for key in wire_session.record_key_exprs(f):
+        recorder.declare_subscriber(key, at_recorder)
+    time.sleep(SETTLE_S)
+    _publish(agent3, keys.cmd(f, 3), declared=declared)
+    _publish(agent3, keys.telemetry(f, 3), declared=declared)
+
+    assert at_world.wait_for(N, keys.cmd(f, 3))
+    assert at_recorder.wait_for(N, keys.cmd(f, 3)) and at_recorder.wait_for(N, keys.telemetry(f, 3))
+    time.sleep(0.1)
+    assert at_world.count() == N  # the world never sees telemetry
+
+
+def test_recorder_sees_the_whole_fleet_and_publishes_nothing(router, open_client):
+    f = router.run_dir.fleet
+    world, operator, agent1 = open_client("world"), open_client("operator"), open_client("agent-1")
+    recorder = open_client("recorder")
+    at_recorder, at_agent1 = Collector(), Collector()
+    for key in wire_session.record_key_exprs(f):
+        recorder.declare_subscriber(key, at_recorder)
+    agent1.declare_subscriber(keys.op(f, 1), at_agent1)
+    time.sleep(SETTLE_S)
+    sent = [keys.scan(f, 2), keys.truth(f), keys.world_meta(f)]
+    for key in sent:
+        _publish(world, key, n=2, declared=True)
+    _publish(operator, keys.op(f, 3), n=2, declared=True)
+    _publish(agent1, keys.telemetry(f, 1), n=2, declared=True)
+    _publish(recorder, keys.op(f, 1), n=2)                # the recorder may not publish
+
+    for key in [*sent, keys.op(f, 3), keys.telemetry(f, 1)]:
+        assert at_recorder.wait_for(2, key), (key, at_recorder.keys())
+    time.sleep(DENIAL_WAIT_S)
+    assert at_agent1.keys() == []
+
+
+def test_wrong_password_is_refused_at_once(router):
+    creds = router.run_dir.credentials("agent-1")
+    forged = wire_session.Credentials(creds.user, creds.password + "x", creds.fleet, creds.endpoint)
+    conf = zenoh.Config.from_json5(json.dumps(wire_session.client_config_dict(forged)))
+    t0 = time.monotonic()
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(conf)
+    assert time.monotonic() - t0 < 2.0
+    # Another user's password is no better than a wrong one.
+    other = wire_session.Credentials("agent-1", router.run_dir.password("agent-2"), creds.fleet, creds.endpoint)
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zenoh.Config.from_json5(json.dumps(wire_session.client_config_dict(other))))
+    with wire_session.open_client(creds.path):
+        pass  # the right one works
