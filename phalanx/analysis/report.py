@@ -1,0 +1,504 @@
+"""Metrics of a recorded run, as data.
+
+:func:`compute_report` turns a :class:`phalanx.recording.Recording` into a :class:`Report`
+(msgspec Structs, so :func:`report_to_json` gives one JSON object); :func:`format_report` is
+the human summary. The helper functions (``commanded_scale``, ``shape_errors``,
+``true_discrepancy``, ...) return the time series the report and the figures are built from.
+
+Conventions: edge ``k = (i, j)`` is (tail, head) as in the scenario; times are on the
+recording's axis [s; world clock] (see :mod:`phalanx.recording.reader`); "the window" is the
+last ``window_s`` seconds before the last truth sample.
+
+Shape error: ``|D_k(t) - s(t) d_k|`` with ``D_k`` the TRUE distance from ground truth, ``d_k``
+the desired distance at scale 1 and ``s(t)`` the scale the operator commanded at that time
+(1 without operator commands).
+
+True discrepancy ``mu_k``: the difference of the two ends' range readings at the true distance
+``D``, with ``reading_r = D (1 + range_scale_error_r) + range_bias_m_r``: the estimating robot's
+reading minus the other's; for an edge nobody estimates, tail minus head; for an edge estimated
+at both ends (redundant edges), the tail counts as ``estimator`` and ``mu_hat_other_m`` holds the
+head's estimate (which, as the head sees it, tends to minus the same discrepancy).
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+
+from phalanx.errors import InputError
+from phalanx.recording.reader import Recording
+from phalanx.scenario import Scenario
+from phalanx.wire.messages import unpack_f32
+
+TOLERANCE_M = 0.02
+WINDOW_S = 5.0
+TRANSIENT_S = 2.0
+
+
+class EdgeReport(msgspec.Struct, kw_only=True):
+    """One edge at the end of the run; see the module docstring for the sign conventions.
+
+    Distances [m] at the last truth sample; means [m] over the window (None where no sample).
+    """
+
+    edge: tuple[int, int]
+    estimator: int | None
+    estimated_by: list[int]
+    desired_distance_m: float
+    true_distance_m: float
+    shape_error_m: float
+    mu_true_m: float
+    mu_hat_m: float | None
+    mu_hat_other_m: float | None
+    error_tail_m: float | None
+    error_head_m: float | None
+
+
+class RobotReport(msgspec.Struct, kw_only=True):
+    """One robot's run, from its telemetry and commands.
+
+    ``tick_rate_hz`` ticks per second of world time; ``tick_period_mean_s`` on its own clock;
+    ``compute_time_*_s`` [s]; ``dropped`` the last reported count of malformed messages dropped;
+    ``lost_fraction`` the share of (tick, neighbour) pairs with the neighbour not tracked, over
+    the whole run, and per neighbour (keys are robot ids as strings); ``final_speed_m_s`` true
+    speed averaged over the window.
+    """
+
+    robot: int
+    ticks: int
+    commands: int
+    tick_rate_hz: float | None
+    tick_period_mean_s: float | None
+    compute_time_mean_s: float | None
+    compute_time_max_s: float | None
+    dropped: int
+    lost_fraction: float | None
+    lost_fraction_by_neighbor: dict[str, float]
+    final_speed_m_s: float | None
+
+
+class OperatorSegment(msgspec.Struct, kw_only=True):
+    """How the shape followed one operator command (one ``seq``), from ``start_s`` to ``end_s`` [s].
+
+    ``commanded_velocity_m_s`` the centroid velocity (vx, vy) [m/s; shape frame] and
+    ``commanded_omega_rad_s`` [rad/s] that the robots' sigmas produce at the desired shape;
+    measured after ``transient_s`` into the segment: ``centroid_speed_m_s`` mean true centroid
+    speed, ``velocity_error_m_s`` mean |true centroid velocity - commanded velocity rotated into
+    the world by the shape's fitted frame|, ``omega_rad_s`` rotation rate of the fitted frame
+    (in the shape frame's sense). None where the segment is too short to measure.
+    """
+
+    seq: int
+    label: str
+    start_s: float
+    end_s: float
+    scale: float
+    commanded_velocity_m_s: tuple[float, float] | None
+    commanded_speed_m_s: float | None
+    commanded_omega_rad_s: float | None
+    centroid_speed_m_s: float | None
+    velocity_error_m_s: float | None
+    omega_rad_s: float | None
+
+
+class Report(msgspec.Struct, kw_only=True):
+    """Metrics of one run. Times [s] are from the first truth sample; lengths [m]; speeds [m/s].
+
+    ``settling_time_s``: first time after which every true inter-robot distance stays within
+    ``tolerance_m`` of desired to the end (None if never). ``centroid_drift_m``: centroid
+    displacement from settling to the end (None if never settled). ``final_shape_error_m``: max
+    over edges of the shape error at the end; ``rms_shape_error_m``: RMS over edges and samples
+    in the window. ``final_speed_max_m_s``: max over robots of the speed averaged over the window.
+    """
+
+    fleet: str
+    shape: str
+    sensor: str
+    robots: int
+    duration_s: float
+    complete: bool
+    truncated: bool
+    tolerance_m: float
+    window_s: float
+    settling_time_s: float | None
+    centroid_drift_m: float | None
+    final_shape_error_m: float
+    rms_shape_error_m: float
+    final_speed_max_m_s: float
+    final_scale: float
+    truth_samples: int
+    truth_dropped: int
+    edges: list[EdgeReport]
+    per_robot: list[RobotReport]
+    operator_following: list[OperatorSegment]
+
+
+# ---------------------------------------------------------------------- helpers (data)
+
+
+def _num(x) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _mean(values) -> float | None:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else None
+
+
+def _require(recording: Recording) -> Scenario:
+    if recording.scenario is None:
+        raise InputError(f"{recording.path}: the recording has no world/meta message, so its scenario is unknown; "
+                         "record the world's world/meta key")
+    if len(recording.truth) == 0:
+        raise InputError(f"{recording.path}: the recording has no truth samples; record the world's truth key")
+    n = recording.truth.positions.shape[1]
+    if n != recording.scenario.n:
+        raise InputError(f"{recording.path}: truth has {n} robots but the scenario {recording.scenario.n}")
+    return recording.scenario
+
+
+def scale_events(recording: Recording) -> list[tuple[float, int, float, float, float, str]]:
+    """Distinct operator commands in time order: ``(t [s], seq, scale, scale_target, scale_rate [1/s], label)``.
+
+    A command counts from the first time any robot's copy of that ``seq`` was recorded.
+    """
+    first: dict[int, tuple] = {}
+    for series in recording.operator.values():
+        for k in range(len(series)):
+            seq = int(series.seq[k])
+            t = float(series.t[k])
+            if seq not in first or t < first[seq][0]:
+                first[seq] = (t, seq, float(series.scale[k]), float(series.scale_target[k]),
+                              float(series.scale_rate[k]), series.labels[k])
+    return sorted(first.values())
+
+
+def _scale_and_rate(events, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(t, dtype=float)
+    s = np.ones_like(t)
+    rate = np.zeros_like(t)
+    for idx, (t0, _seq, s0, target, r, _label) in enumerate(events):
+        t1 = events[idx + 1][0] if idx + 1 < len(events) else np.inf
+        sel = (t >= t0) & (t < t1)
+        gap = target - s0
+        ramp = np.minimum(abs(r) * (t[sel] - t0), abs(gap))
+        s[sel] = s0 + np.sign(gap) * ramp
+        rate[sel] = np.where(ramp < abs(gap), np.sign(gap) * abs(r), 0.0)
+    return s, rate
+
+
+def commanded_scale(recording: Recording, t) -> np.ndarray:
+    """The scale the operator commanded at times ``t`` [s] (1 before any command), ramps included."""
+    return _scale_and_rate(scale_events(recording), t)[0]
+
+
+def edge_distances(recording: Recording) -> np.ndarray:
+    """True distances (T, m) [m] of the scenario's edges at the truth samples."""
+    scenario = _require(recording)
+    e = scenario.edge_index()
+    p = recording.truth.positions
+    return np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2)
+
+
+def desired_distances(recording: Recording) -> np.ndarray:
+    """Desired distances (T, m) [m] at the truth samples: ``d_k`` times the commanded scale."""
+    scenario = _require(recording)
+    s = commanded_scale(recording, recording.truth.t)
+    return s[:, None] * np.asarray(scenario.distances_m)[None, :]
+
+
+def shape_errors(recording: Recording) -> np.ndarray:
+    """Signed shape errors (T, m) [m]: true distance minus desired distance, per edge."""
+    return edge_distances(recording) - desired_distances(recording)
+
+
+def edge_roles(scenario: Scenario) -> list[tuple[int | None, list[int], int, int]]:
+    """Per edge: ``(estimator, estimated_by, first, second)`` with ``mu_k = reading(first) - reading(second)``."""
+    roles = []
+    for (i, j), (a, b) in zip(scenario.edges, scenario.estimates):
+        by = ([i] if a else []) + ([j] if b else [])
+        if a:
+            roles.append((i, by, i, j))
+        elif b:
+            roles.append((j, by, j, i))
+        else:
+            roles.append((None, by, i, j))
+    return roles
+
+
+def true_discrepancy(recording: Recording) -> np.ndarray:
+    """True range discrepancy ``mu_k`` (T, m) [m] at the truth samples (module docstring convention)."""
+    scenario = _require(recording)
+    D = edge_distances(recording)
+    bias = np.array([r.range_bias_m for r in scenario.robots])
+    gain = np.array([1.0 + r.range_scale_error for r in scenario.robots])
+    roles = edge_roles(scenario)
+    first = np.array([r[2] for r in roles]) - 1
+    second = np.array([r[3] for r in roles]) - 1
+    return D * (gain[first] - gain[second])[None, :] + (bias[first] - bias[second])[None, :]
+
+
+def telemetry_column(recording: Recording, robot: int, neighbor: int, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(t [s], values)`` of robot ``robot``'s per-neighbour telemetry field ``name`` for ``neighbor``.
+
+    ``name`` is ``errors``, ``muhat``, ``ranges`` or ``bearings``; values are NaN where the tick
+    did not report the neighbour, and for ``errors`` where it was not tracked. Empty arrays if
+    the robot sent no telemetry.
+    """
+    if name not in ("errors", "muhat", "ranges", "bearings"):
+        raise InputError(f"telemetry field {name!r} is not per-neighbour; use errors, muhat, ranges or bearings")
+    series = recording.telemetry.get(robot)
+    if series is None or neighbor not in series.neighbors:
+        return np.zeros(0), np.zeros(0)
+    col = series.column(neighbor)
+    values = getattr(series, name)[:, col].copy()
+    if name == "errors":
+        values[~series.tracked[:, col]] = np.nan
+    elif name == "muhat":
+        values[~series.estimates[:, col]] = np.nan
+    return series.t, values
+
+
+def fitted_frames(recording: Recording) -> tuple[np.ndarray, np.ndarray]:
+    """The shape frame fitted to the truth (orthogonal Procrustes, reflection allowed).
+
+    Returns ``Q`` (T, 2, 2) mapping shape-frame vectors to world-frame vectors, and ``angle``
+    (T,) [rad; unwrapped] of its rotation part, in the shape frame's sense of rotation (a
+    reflected formation turns the other way in the world).
+    """
+    scenario = _require(recording)
+    shape = scenario.shape_positions()
+    shape = shape - shape.mean(axis=0)
+    X = recording.truth.positions - recording.truth.centroids[:, None, :]
+    H = np.einsum("ni,tnj->tij", shape, X)  # (T, 2, 2)
+    U, _, Vt = np.linalg.svd(H)
+    Q = np.einsum("tji,tkj->tik", Vt, U)  # Vt^T U^T
+    det = np.sign(np.linalg.det(Q))
+    det[det == 0] = 1.0
+    angle = np.unwrap(np.arctan2(Q[:, 1, 0] * det, Q[:, 0, 0]))
+    return Q, angle * det
+
+
+def _commanded_motion(recording: Recording, scenario: Scenario, seq: int, scale: float, rate: float):
+    """Centroid velocity (2,) [m/s; shape frame] and omega [rad/s] the sigmas of ``seq`` produce."""
+    shape = scenario.shape_positions()
+    v = np.zeros((scenario.n, 2))
+    for r in range(1, scenario.n + 1):
+        series = recording.operator.get(r)
+        if series is None:
+            return None
+        msg = None
+        for k in range(len(series)):
+            if series.seq[k] <= seq:
+                msg = series.messages[k]
+        if msg is None:
+            return None
+        sig = unpack_f32(msg.sigma_translation) + scale * unpack_f32(msg.sigma_rotation) + rate * unpack_f32(msg.sigma_scaling)
+        if len(sig) != len(msg.neighbors):
+            return None
+        for s_ij, j in zip(sig, msg.neighbors):
+            z = shape[r - 1] - shape[j - 1]
+            v[r - 1] += s_ij * z / np.linalg.norm(z)
+    rel = scale * (shape - shape.mean(axis=0))
+    omega = float(np.sum(rel[:, 0] * v[:, 1] - rel[:, 1] * v[:, 0]) / np.sum(rel * rel))
+    return v.mean(axis=0), omega
+
+
+def _operator_following(recording: Recording, scenario: Scenario, transient_s: float) -> list[OperatorSegment]:
+    events = scale_events(recording)
+    if not events:
+        return []
+    truth = recording.truth
+    Q, angle = fitted_frames(recording)
+    vc = truth.velocities.mean(axis=1)
+    t_end = float(truth.t[-1])
+    out = []
+    for idx, (t0, seq, s0, _target, _r, label) in enumerate(events):
+        t1 = events[idx + 1][0] if idx + 1 < len(events) else t_end
+        s_at, rate_at = _scale_and_rate(events, np.array([t0]))
+        motion = _commanded_motion(recording, scenario, seq, float(s_at[0]), float(rate_at[0]))
+        sel = (truth.t >= t0 + transient_s) & (truth.t <= t1)
+        v_cmd = omega_cmd = speed = err = omega = None
+        if motion is not None:
+            v_cmd, omega_cmd = motion
+            if sel.sum() >= 2:
+                world_cmd = np.einsum("tij,j->ti", Q[sel], v_cmd)
+                speed = float(np.linalg.norm(vc[sel], axis=1).mean())
+                err = float(np.linalg.norm(vc[sel] - world_cmd, axis=1).mean())
+                omega = float(np.polyfit(truth.t[sel], angle[sel], 1)[0])
+        out.append(OperatorSegment(
+            seq=int(seq), label=label, start_s=float(t0 - truth.t[0]), end_s=float(t1 - truth.t[0]), scale=float(s_at[0]),
+            commanded_velocity_m_s=None if v_cmd is None else (float(v_cmd[0]), float(v_cmd[1])),
+            commanded_speed_m_s=None if v_cmd is None else float(np.linalg.norm(v_cmd)),
+            commanded_omega_rad_s=_num(omega_cmd), centroid_speed_m_s=_num(speed),
+            velocity_error_m_s=_num(err), omega_rad_s=_num(omega),
+        ))
+    return out
+
+
+def settling_index(ok: np.ndarray) -> int | None:
+    """First index after which ``ok`` (T,) stays True to the end, or None if its last entry is False."""
+    ok = np.asarray(ok, dtype=bool)
+    if len(ok) == 0 or not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return int(bad[-1] + 1) if len(bad) else 0
+
+
+# ---------------------------------------------------------------------- the report
+
+
+def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, window_s: float = WINDOW_S,
+                   transient_s: float = TRANSIENT_S) -> Report:
+    """Metrics of a recorded run (see :class:`Report`).
+
+    ``tolerance_m`` [m] the settling band on every true distance, ``window_s`` [s] the final
+    averaging window, ``transient_s`` [s] what is skipped at the start of each operator command
+    before measuring how the shape follows it. Raises :class:`phalanx.errors.InputError` if the
+    recording has no scenario (world/meta) or no truth.
+    """
+    if not tolerance_m > 0:
+        raise InputError(f"tolerance_m={tolerance_m!r} must be > 0 m; the default is {TOLERANCE_M}")
+    if not window_s > 0:
+        raise InputError(f"window_s={window_s!r} must be > 0 s; the default is {WINDOW_S}")
+    if transient_s < 0:
+        raise InputError(f"transient_s={transient_s!r} must be >= 0 s; the default is {TRANSIENT_S}")
+    scenario = _require(recording)
+    truth = recording.truth
+    t = truth.t
+    t0, t_end = float(t[0]), float(t[-1])
+    window = t >= t_end - window_s
+
+    D = edge_distances(recording)
+    desired = desired_distances(recording)
+    err = D - desired
+    ok = np.all(np.abs(err) <= tolerance_m, axis=1)
+    i_settle = settling_index(ok)
+    centroids = truth.centroids
+    settling_time = None if i_settle is None else float(t[i_settle] - t0)
+    drift = None if i_settle is None else float(np.linalg.norm(centroids[-1] - centroids[i_settle]))
+
+    mean_speed = truth.speeds[window].mean(axis=0)  # (n,)
+    mu_true = true_discrepancy(recording)[-1]
+
+    edges = []
+    for k, ((i, j), (estimator, by, first, second)) in enumerate(zip(scenario.edges, edge_roles(scenario))):
+        mu_hat = mu_hat_other = None
+        if estimator is not None:
+            tt, mh = telemetry_column(recording, first, second, "muhat")
+            mu_hat = _mean(mh[tt >= t_end - window_s])
+            if len(by) == 2:
+                tt, mh = telemetry_column(recording, second, first, "muhat")
+                mu_hat_other = _mean(mh[tt >= t_end - window_s])
+        tt, e_tail = telemetry_column(recording, i, j, "errors")
+        th, e_head = telemetry_column(recording, j, i, "errors")
+        edges.append(EdgeReport(
+            edge=(i, j), estimator=estimator, estimated_by=by,
+            desired_distance_m=float(desired[-1, k]), true_distance_m=float(D[-1, k]), shape_error_m=float(err[-1, k]),
+            mu_true_m=float(mu_true[k]), mu_hat_m=mu_hat, mu_hat_other_m=mu_hat_other,
+            error_tail_m=_mean(e_tail[tt >= t_end - window_s]), error_head_m=_mean(e_head[th >= t_end - window_s]),
+        ))
+
+    per_robot = []
+    for idx, r in enumerate(recording.robots):
+        tel = recording.telemetry.get(r)
+        cmds = recording.commands.get(r)
+        if tel is not None and len(tel):
+            span = float(tel.t[-1] - tel.t[0])
+            rate = (len(tel) - 1) / span if span > 0 else None
+            tracked = tel.tracked
+            lost = None if tracked.size == 0 else float(1.0 - tracked.sum() / tracked.size)
+            by_nbr = {str(j): float(1.0 - tracked[:, c].sum() / len(tel)) for c, j in enumerate(tel.neighbors)}
+            per_robot.append(RobotReport(
+                robot=r, ticks=len(tel), commands=len(cmds) if cmds is not None else 0, tick_rate_hz=_num(rate),
+                tick_period_mean_s=_mean(tel.tick_period), compute_time_mean_s=_mean(tel.compute_time),
+                compute_time_max_s=_num(np.max(tel.compute_time)), dropped=int(tel.dropped[-1]), lost_fraction=lost,
+                lost_fraction_by_neighbor=by_nbr, final_speed_m_s=_num(mean_speed[idx]),
+            ))
+        else:
+            per_robot.append(RobotReport(
+                robot=r, ticks=0, commands=len(cmds) if cmds is not None else 0, tick_rate_hz=None,
+                tick_period_mean_s=None, compute_time_mean_s=None, compute_time_max_s=None, dropped=0,
+                lost_fraction=None, lost_fraction_by_neighbor={}, final_speed_m_s=_num(mean_speed[idx]),
+            ))
+
+    return Report(
+        fleet=scenario.fleet,
+        shape=scenario.shape_name,
+        sensor=scenario.sensor,
+        robots=scenario.n,
+        duration_s=recording.duration_s,
+        complete=recording.complete,
+        truncated=recording.truncated,
+        tolerance_m=tolerance_m,
+        window_s=window_s,
+        settling_time_s=settling_time,
+        centroid_drift_m=drift,
+        final_shape_error_m=float(np.max(np.abs(err[-1]))),
+        rms_shape_error_m=float(np.sqrt(np.mean(err[window] ** 2))),
+        final_speed_max_m_s=float(np.max(mean_speed)),
+        final_scale=float(commanded_scale(recording, [t_end])[0]),
+        truth_samples=len(truth),
+        truth_dropped=int(truth.dropped[-1]),
+        edges=edges,
+        per_robot=per_robot,
+        operator_following=_operator_following(recording, scenario, transient_s),
+    )
+
+
+def report_to_json(report: Report) -> str:
+    """The report as one JSON object."""
+    return msgspec.json.encode(report).decode()
+
+
+def report_from_json(text: str) -> Report:
+    """A report back from :func:`report_to_json`."""
+    return msgspec.json.decode(text, type=Report)
+
+
+def _mm(x: float | None) -> str:
+    return "   n/a" if x is None else f"{x * 1000:+6.1f}"
+
+
+def format_report(report: Report) -> str:
+    """A short human summary of a report (lengths in mm where they are small)."""
+    settle = "never" if report.settling_time_s is None else f"{report.settling_time_s:.2f} s"
+    drift = "n/a (never settled)" if report.centroid_drift_m is None else f"{report.centroid_drift_m:.3f} m"
+    status = "complete" if report.complete else ("crashed writer, truncated tail skipped" if report.truncated
+                                                 else "crashed writer (no summary)")
+    lines = [
+        f"fleet {report.fleet}: {report.robots} robots, shape {report.shape}, sensor {report.sensor}, "
+        f"{report.duration_s:.1f} s recorded ({status})",
+        f"settling (all distances within {report.tolerance_m * 1000:.0f} mm): {settle}",
+        f"centroid drift since settling: {drift}",
+        f"final shape error: max {report.final_shape_error_m * 1000:.1f} mm, "
+        f"RMS over the last {report.window_s:.0f} s {report.rms_shape_error_m * 1000:.1f} mm (scale {report.final_scale:g})",
+        f"final speed (max over robots, mean over the last {report.window_s:.0f} s): {report.final_speed_max_m_s * 100:.2f} cm/s",
+        "",
+        "edge     estimator  mu_true  mu_hat  err_tail err_head  [mm]",
+    ]
+    for e in report.edges:
+        who = "-" if e.estimator is None else ("both" if len(e.estimated_by) == 2 else str(e.estimator))
+        lines.append(f"{e.edge[0]}-{e.edge[1]:<6} {who:>9}  {_mm(e.mu_true_m)}  {_mm(e.mu_hat_m)}  "
+                     f"{_mm(e.error_tail_m)}   {_mm(e.error_head_m)}")
+    lines += ["", "robot  ticks  rate[Hz]  lost[%]  dropped  compute[ms]"]
+    for r in report.per_robot:
+        rate = "  n/a" if r.tick_rate_hz is None else f"{r.tick_rate_hz:5.2f}"
+        lost = "  n/a" if r.lost_fraction is None else f"{r.lost_fraction * 100:5.1f}"
+        comp = "  n/a" if r.compute_time_mean_s is None else f"{r.compute_time_mean_s * 1000:5.2f}"
+        lines.append(f"{r.robot:>5}  {r.ticks:>5}  {rate:>8}  {lost:>7}  {r.dropped:>7}  {comp:>11}")
+    if report.operator_following:
+        lines += ["", "operator command  from[s]  cmd speed[m/s]  centroid[m/s]  vel error[m/s]  omega cmd/meas[rad/s]"]
+        for s in report.operator_following:
+            def f(x, w=6, p=3):
+                return f"{'n/a':>{w}}" if x is None else f"{x:{w}.{p}f}"
+            lines.append(f"{s.seq:>4} {s.label[:11]:<11} {s.start_s:7.1f}  {f(s.commanded_speed_m_s, 14)}  "
+                         f"{f(s.centroid_speed_m_s, 13)}  {f(s.velocity_error_m_s, 14)}  "
+                         f"{f(s.commanded_omega_rad_s)}/{f(s.omega_rad_s)}")
+    return "\n".join(lines)
