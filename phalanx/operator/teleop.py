@@ -1,0 +1,154 @@
+"""Keyboard teleop in a terminal, standing in for the paper's joystick.
+
+Keys: arrows or w/a/s/d change the translation velocity [m/s; shape frame] (up/w +y,
+down/s -y, right/d +x, left/a -x) by ``translate_step`` per press; q/e rotate counter-clockwise
+/ clockwise by ``rotate_step_deg`` per press; +/- scale the formation up / down by
+``scale_step`` over ``scale_over_s``; space stops translating and rotating; x (or Ctrl-C,
+Ctrl-D) quits.
+
+:class:`Teleop` maps keys to shape motions and does no I/O; :func:`parse_keys` turns a byte
+stream (escape sequences included) into key names; :func:`run_terminal` reads the terminal in
+raw mode. Tests feed keys to the first two directly.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from typing import Callable, Iterable, Iterator
+
+from phalanx.operator.commands import ShapeMotion
+
+QUIT = "quit"
+
+_ESCAPES = {b"\x1b[A": "up", b"\x1b[B": "down", b"\x1b[C": "right", b"\x1b[D": "left",
+            b"\x1bOA": "up", b"\x1bOB": "down", b"\x1bOC": "right", b"\x1bOD": "left"}
+_ALIASES = {"w": "up", "s": "down", "d": "right", "a": "left", " ": "space", "=": "+", "_": "-",
+            "\x03": "x", "\x04": "x", "X": "x"}
+
+
+def parse_keys(data: Iterable[bytes]) -> Iterator[str]:
+    """Key names from raw terminal bytes (chunks of any size): ``up``, ``q``, ``space``, ..."""
+    buf = b""
+    for chunk in data:
+        buf += chunk
+        while buf:
+            if buf[:1] == b"\x1b":
+                if len(buf) < 3:
+                    break
+                seq = buf[:3]
+                buf = buf[3:]
+                if seq in _ESCAPES:
+                    yield _ESCAPES[seq]
+                continue
+            ch = buf[:1].decode("latin-1")
+            buf = buf[1:]
+            yield _ALIASES.get(ch, ch.lower())
+
+
+@dataclass
+class Teleop:
+    """The joystick's state: the shape motion in force, changed key by key."""
+
+    motion: ShapeMotion = ShapeMotion()
+    translate_step: float = 0.02
+    max_speed: float = 0.3
+    rotate_step_deg: float = 2.0
+    max_rotate_deg: float = 20.0
+    scale_step: float = 1.1
+    scale_over_s: float = 2.0
+
+    def key(self, name: str) -> ShapeMotion | str | None:
+        """The new motion for key ``name``, :data:`QUIT`, or None (key ignored, nothing to send)."""
+        m = self.motion
+        step = self.translate_step
+        moves = {"up": (0.0, step), "down": (0.0, -step), "right": (step, 0.0), "left": (-step, 0.0)}
+        if name in moves:
+            dx, dy = moves[name]
+            vx = _clamp(m.vx + dx, self.max_speed)
+            vy = _clamp(m.vy + dy, self.max_speed)
+            new = m.translated(round(vx, 6), round(vy, 6))
+        elif name in ("q", "e"):
+            sign = 1.0 if name == "q" else -1.0
+            lim = math.radians(self.max_rotate_deg)
+            new = m.rotated(_clamp(m.omega + sign * math.radians(self.rotate_step_deg), lim))
+        elif name in ("+", "-"):
+            factor = m.scale_target * (self.scale_step if name == "+" else 1.0 / self.scale_step)
+            new = m.scaling(m.scale, round(factor, 6), self.scale_over_s)
+        elif name == "space":
+            new = m.stopped()
+        elif name == "x":
+            return QUIT
+        else:
+            return None
+        self.motion = new
+        return new
+
+    def feed(self, names: Iterable[str], send: Callable[[ShapeMotion], object]) -> int:
+        """Apply keys in order, calling ``send`` for every change; stops at quit. Returns sends."""
+        sent = 0
+        for name in names:
+            out = self.key(name)
+            if out == QUIT:
+                break
+            if out is not None:
+                send(out)
+                sent += 1
+        return sent
+
+    def line(self) -> str:
+        m = self.motion
+        return (f"vx {m.vx:+.2f} vy {m.vy:+.2f} m/s  omega {math.degrees(m.omega):+.1f} deg/s  "
+                f"scale {m.scale:.2f} -> {m.scale_target:.2f}")
+
+
+def _clamp(x: float, lim: float) -> float:
+    return max(-lim, min(lim, x))
+
+
+HELP = "arrows/wasd translate, q/e rotate, +/- scale, space stop, x quit"
+
+
+def run_terminal(teleop: Teleop, send: Callable[[ShapeMotion], object], stdin=None, out=None) -> int:
+    """Read keys from the terminal in raw mode until x; ``send`` each new motion."""
+    import os
+    import select
+
+    stdin = stdin or sys.stdin
+    out = out or sys.stderr
+    fd = stdin.fileno()
+    old = None
+    if os.isatty(fd):
+        import termios
+        import tty
+
+        old = termios.tcgetattr(fd)
+        tty.setcbreak(fd)
+    out.write(f"drive: {HELP}\r\n{teleop.line()}\r\n")
+    out.flush()
+
+    def chunks() -> Iterator[bytes]:
+        while True:
+            ready, _, _ = select.select([fd], [], [], 0.5)
+            if not ready:
+                continue
+            data = os.read(fd, 16)
+            if not data:
+                return
+            yield data
+
+    def send_and_show(m: ShapeMotion) -> None:
+        send(m)
+        out.write(teleop.line() + "\r\n")
+        out.flush()
+
+    try:
+        return teleop.feed(parse_keys(chunks()), send_and_show)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if old is not None:
+            import termios
+
+            termios.tcsetattr(fd, termios.TCSADRAIN, old)

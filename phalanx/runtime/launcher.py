@@ -1,0 +1,457 @@
+"""``phalanx up``: a whole run as separate OS processes, one command.
+
+:class:`Fleet` starts, in this order, the router, the recorder, the world, the operator's
+keeper (``phalanx operator serve``, playing the scenario's script) and N agents, each with
+:mod:`subprocess` (this process never forks after a Zenoh session is open: its own monitoring
+session opens only once every child is running). Each child gets the path of its own
+credentials file in the run directory and writes its log to ``<run dir>/logs/<name>.log``.
+
+:func:`up` adds the live status table (per agent: ticks, rate, largest edge error, mu-hats;
+per process: alive), a clean stop on SIGINT/SIGTERM or at the end of the duration (SIGINT,
+then SIGTERM, then SIGKILL, each bounded), the report from the recording, and the exit status:
+0 only if every process stayed up until the stop and exited cleanly.
+
+Log lines (stable, greppable)::
+
+    up run dir /tmp/phalanx-paper-... fleet=paper robots=4 port=7447
+    up started name=agent-3 pid=12345
+    up status t=10.0 alive=8/8 ticks=200 worst_edge_error_mm=3.1
+    up died name=agent-2 rc=-9
+    up stopped name=world rc=0 how=SIGINT
+    up done exit=0 died=0 unclean=0
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from phalanx.errors import InputError
+from phalanx.wire import keys
+
+log = logging.getLogger("phalanx.up")
+
+COMMAND = [sys.executable, "-m", "phalanx.runtime.commands"]
+"""How a child process is started: the runtime verbs, independent of the main CLI module."""
+
+
+@dataclass
+class LaunchOptions:
+    """What ``phalanx up`` was asked for. ``duration_s`` [s] of wall time (None: the scenario's)."""
+
+    scenario: Path | None = None
+    agents: int | None = None
+    duration_s: float | None = None
+    record: Path | None = None
+    overrides: list[str] = field(default_factory=list)
+    port: int = 7447
+    run_dir: Path | None = None
+    status: bool = True
+    report: bool = True
+    include_scans: bool = True
+    extra_agent_args: list[str] = field(default_factory=list)
+    stop_timeout_s: float = 5.0
+
+
+def fleet_overrides(scenario_path: Path | None, overrides: list[str], agents: int | None) -> list[str]:
+    """Scenario overrides for ``--agents N``: the scenario's own shape when it has N robots,
+    otherwise the rigid lattice of N robots (the triangle for 3)."""
+    from phalanx.scenario import default_scenario_path, load_scenario
+
+    out = list(overrides)
+    if agents is None:
+        return out
+    if agents < 3:
+        raise InputError(f"--agents {agents}: a rigid formation in the plane needs at least 3 robots")
+    scn = load_scenario(scenario_path or default_scenario_path(), out)
+    if scn.n == agents:
+        return out
+    if agents == 3:
+        return out + ['formation.shape="triangle"', "formation.robots=3"]
+    return out + ['formation.shape="lattice"', f"formation.robots={agents}"]
+
+
+@dataclass
+class Child:
+    """One child process of the run."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    started_at: float = 0.0
+    died: bool = False
+    stop_how: str = ""
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self.proc is None else self.proc.returncode
+
+
+def wait_for_port(host: str, port: int, timeout_s: float, proc: subprocess.Popen | None = None) -> None:
+    """Wait until ``host:port`` accepts TCP connections (the router is up)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise InputError(f"the router exited with status {proc.returncode} before listening on {host}:{port}; "
+                             "see its log in the run directory")
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise InputError(f"the router did not listen on {host}:{port} within {timeout_s:g} s; is the port taken?")
+
+
+def port_free(port: int, host: str = "127.0.0.1") -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+class Fleet:
+    """The processes of one run. ``start()`` them, ``stop()`` them; a context manager too.
+
+    ``scenario`` is resolved once here (for the fleet, robots and the status table); every
+    child resolves the same file with the same ``overrides`` itself.
+    """
+
+    def __init__(self, scenario_path: Path | None, overrides: list[str], *, port: int = 7447,
+                 run_dir: Path | None = None, record: Path | None = None, include_scans: bool = True,
+                 play_script: bool = True, agents: list[int] | None = None,
+                 extra_agent_args: list[str] | None = None, stop_timeout_s: float = 5.0):
+        from phalanx.scenario import default_scenario_path, load_scenario
+        from phalanx.wire.session import create_run_dir
+
+        self.scenario_path = Path(scenario_path or default_scenario_path()).resolve()
+        self.overrides = list(overrides)
+        self.scenario = load_scenario(self.scenario_path, self.overrides)
+        self.robots = [r.id for r in self.scenario.robots]
+        self.agent_ids = list(self.robots if agents is None else agents)
+        self.port = int(port)
+        if not port_free(self.port):
+            raise InputError(f"port {self.port} on 127.0.0.1 is in use; pass --port with a free one")
+        self.run = create_run_dir(self.scenario.fleet, self.robots, f"tcp/127.0.0.1:{self.port}",
+                                  path=run_dir)
+        self.logs = self.run.path / "logs"
+        self.logs.mkdir(mode=0o700, exist_ok=True)
+        self.record = Path(record) if record is not None else self.run.path / "run.mcap"
+        self.include_scans = include_scans
+        self.play_script = play_script
+        self.extra_agent_args = list(extra_agent_args or [])
+        self.stop_timeout_s = stop_timeout_s
+        self.children: dict[str, Child] = {}
+        self.stopping = False
+
+    # ------------------------------------------------------------ argv
+
+    def _sets(self) -> list[str]:
+        out = []
+        for s in self.overrides:
+            out += ["--set", s]
+        return out
+
+    def creds(self, user: str) -> str:
+        return str(self.run.credentials_file(user))
+
+    def router_argv(self) -> list[str]:
+        return [*COMMAND, "router", "--run-dir", str(self.run.path)]
+
+    def recorder_argv(self) -> list[str]:
+        return [*COMMAND, "record", "--out", str(self.record), "--credentials", self.creds("recorder"),
+                "--scans" if self.include_scans else "--no-scans"]
+
+    def world_argv(self) -> list[str]:
+        return [*COMMAND, "world", str(self.scenario_path), *self._sets(), "--credentials", self.creds("world")]
+
+    def operator_argv(self) -> list[str]:
+        return [*COMMAND, "operator", "--scenario", str(self.scenario_path), *self._sets(),
+                "--credentials", self.creds("operator"), "serve",
+                "--play-scenario" if self.play_script else "--no-play-scenario"]
+
+    def agent_argv(self, robot: int) -> list[str]:
+        from phalanx.wire.session import agent_user
+
+        return [*COMMAND, "agent", str(self.scenario_path), *self._sets(), "--id", str(robot),
+                "--credentials", self.creds(agent_user(robot)), *self.extra_agent_args]
+
+    # ------------------------------------------------------------ lifecycle
+
+    def spawn(self, name: str, argv: list[str]) -> Child:
+        """Start one child (replacing a stopped one of the same name)."""
+        child = Child(name, argv, self.logs / f"{name}.log")
+        fh = open(child.log_path, "ab")
+        try:
+            env = dict(os.environ, PYTHONUNBUFFERED="1")
+            env.pop("PHALANX_CREDENTIALS", None)
+            child.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+                                          env=env, start_new_session=True)
+        finally:
+            fh.close()
+        child.started_at = time.monotonic()
+        self.children[name] = child
+        log.info("up started name=%s pid=%d", name, child.pid)
+        return child
+
+    def start(self, router_timeout_s: float = 15.0) -> "Fleet":
+        log.info("up run dir %s fleet=%s robots=%d port=%d", self.run.path, self.scenario.fleet, len(self.robots), self.port)
+        router = self.spawn("router", self.router_argv())
+        wait_for_port("127.0.0.1", self.port, router_timeout_s, router.proc)
+        self.spawn("recorder", self.recorder_argv())
+        self.spawn("world", self.world_argv())
+        self.spawn("operator", self.operator_argv())
+        for r in self.agent_ids:
+            self.spawn(f"agent-{r}", self.agent_argv(r))
+        return self
+
+    def check(self) -> list[Child]:
+        """Children that exited on their own since the last check (logged once as died)."""
+        newly = []
+        if self.stopping:
+            return newly
+        for c in self.children.values():
+            if not c.died and c.proc is not None and c.proc.poll() is not None:
+                c.died = True
+                newly.append(c)
+                log.warning("up died name=%s rc=%s", c.name, c.returncode)
+        return newly
+
+    def stop_child(self, child: Child, timeout_s: float | None = None) -> None:
+        self.stop_group([child], timeout_s)
+
+    def stop_group(self, group: list[Child], timeout_s: float | None = None) -> None:
+        """SIGINT every child of ``group``, then SIGTERM, then SIGKILL, each bounded."""
+        timeout_s = self.stop_timeout_s if timeout_s is None else timeout_s
+        live = [c for c in group if c.alive()]
+        for how, sig, wait in (("SIGINT", signal.SIGINT, timeout_s), ("SIGTERM", signal.SIGTERM, 2.0),
+                               ("SIGKILL", signal.SIGKILL, 2.0)):
+            for c in live:
+                try:
+                    c.proc.send_signal(sig)
+                    c.stop_how = how
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            for c in live:
+                try:
+                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+            live = [c for c in live if c.alive()]
+            if not live:
+                break
+        for c in group:
+            if c.proc is not None and not c.died:
+                log.info("up stopped name=%s rc=%s how=%s", c.name, c.returncode, c.stop_how or "exited")
+
+    def stop(self) -> None:
+        """Stop everything: agents and operator, then world, recorder (it flushes), router last."""
+        self.check()
+        self.stopping = True
+        order = [[c for n, c in self.children.items() if n.startswith("agent-") or n == "operator"],
+                 [c for n, c in self.children.items() if n == "world"],
+                 [c for n, c in self.children.items() if n == "recorder"],
+                 [c for n, c in self.children.items() if n == "router"]]
+        for group in order:
+            if group:
+                self.stop_group(group)
+
+    def unclean(self) -> list[Child]:
+        """Children that did not exit with status 0 on SIGINT (or that died)."""
+        return [c for c in self.children.values()
+                if c.died or c.stop_how in ("SIGTERM", "SIGKILL") or (c.returncode not in (0, None))]
+
+    def __enter__(self) -> "Fleet":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+# ---------------------------------------------------------------- live status
+
+
+@dataclass
+class AgentRow:
+    ticks: int = 0
+    last_seq: int = -1
+    times: list[float] = field(default_factory=list)
+    worst_error: float = math.nan
+    muhat: dict[int, float] = field(default_factory=dict)
+    dropped: int = 0
+
+
+class StatusBoard:
+    """Per-agent numbers from telemetry samples (fed from a subscriber thread)."""
+
+    def __init__(self, fleet: str, robots: list[int]):
+        from phalanx.wire.codec import decoder_for_kind
+
+        self.rows = {r: AgentRow() for r in robots}
+        self.decoder = decoder_for_kind("telemetry", fleet)
+        self._lock = threading.Lock()
+
+    def receive(self, key: str, payload: bytes, now: float | None = None) -> None:
+        from phalanx.wire.messages import Telemetry, unpack_f32
+
+        msg = self.decoder.decode(key, payload)
+        if not isinstance(msg, Telemetry) or msg.robot not in self.rows:
+            return
+        t = time.monotonic() if now is None else now
+        errors = unpack_f32(msg.errors)
+        mu = unpack_f32(msg.muhat)
+        with self._lock:
+            row = self.rows[msg.robot]
+            row.ticks += 1
+            row.last_seq = msg.seq
+            row.times.append(t)
+            del row.times[:-30]
+            row.worst_error = float(np.max(np.abs(errors))) if len(errors) else math.nan
+            row.muhat = {int(j): float(m) for j, m, e in zip(msg.neighbors, mu, msg.estimates) if e}
+            row.dropped = msg.dropped
+
+    def rate(self, row: AgentRow) -> float:
+        if len(row.times) < 2:
+            return 0.0
+        return (len(row.times) - 1) / max(row.times[-1] - row.times[0], 1e-9)
+
+    def summary(self) -> tuple[int, float]:
+        with self._lock:
+            ticks = sum(r.ticks for r in self.rows.values())
+            errs = [r.worst_error for r in self.rows.values() if not math.isnan(r.worst_error)]
+        return ticks, (max(errs) if errs else math.nan)
+
+    def table(self, fleet: Fleet, elapsed: float, duration: float):
+        from rich.table import Table
+
+        t = Table(title=f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  run dir {fleet.run.path}")
+        for col in ("process", "pid", "alive", "ticks", "rate [Hz]", "max |e| [mm]", "mu-hat [mm]", "dropped"):
+            t.add_column(col)
+        with self._lock:
+            for name, c in fleet.children.items():
+                alive = "yes" if c.alive() else f"no (rc={c.returncode})"
+                if name.startswith("agent-"):
+                    row = self.rows.get(int(name.split("-")[1]), AgentRow())
+                    mu = " ".join(f"{j}:{m * 1e3:+.1f}" for j, m in sorted(row.muhat.items()))
+                    err = "-" if math.isnan(row.worst_error) else f"{row.worst_error * 1e3:.1f}"
+                    t.add_row(name, str(c.pid), alive, str(row.ticks), f"{self.rate(row):.1f}", err, mu, str(row.dropped))
+                else:
+                    t.add_row(name, str(c.pid), alive, "", "", "", "", "")
+        return t
+
+
+def _monitor(fleet: Fleet, board: StatusBoard):
+    """Open the launcher's own session (as the recorder role: it may only listen)."""
+    from phalanx.wire.session import open_client
+
+    session = open_client(fleet.creds("recorder"), connect_timeout_ms=5000)
+    sub = session.declare_subscriber(keys.telemetry(fleet.scenario.fleet, "*"),
+                                     lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
+    return session, sub
+
+
+def write_report(recording: Path) -> str:
+    """Compute the report of a recording, write ``<recording>.report.json``, return its text."""
+    from phalanx.analysis.report import compute_report, format_report, report_to_json
+    from phalanx.recording import read_recording
+
+    rep = compute_report(read_recording(recording))
+    recording.with_suffix(".report.json").write_text(report_to_json(rep) + "\n")
+    return format_report(rep)
+
+
+def up(opts: LaunchOptions) -> int:
+    """Run a fleet until ``opts.duration_s`` or SIGINT/SIGTERM; returns the exit status."""
+    overrides = fleet_overrides(opts.scenario, opts.overrides, opts.agents)
+    fleet = Fleet(opts.scenario, overrides, port=opts.port, run_dir=opts.run_dir, record=opts.record,
+                  include_scans=opts.include_scans, extra_agent_args=opts.extra_agent_args,
+                  stop_timeout_s=opts.stop_timeout_s)
+    duration = float(opts.duration_s if opts.duration_s is not None else fleet.scenario.duration_s)
+    if duration <= 0:
+        raise InputError(f"--duration {duration!r} must be greater than zero seconds")
+    stop = threading.Event()
+
+    def handler(signum, _frame):
+        log.info("up stopping (signal %s)", signal.Signals(signum).name)
+        stop.set()
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    session = sub = None
+    board = StatusBoard(fleet.scenario.fleet, fleet.robots)
+    died = 0
+    try:
+        fleet.start()
+        t0 = time.monotonic()
+        try:
+            session, sub = _monitor(fleet, board)
+        except Exception as exc:  # the run goes on without the table
+            log.warning("up status unavailable: %s", exc)
+        live = None
+        if opts.status and sys.stderr.isatty():
+            from rich.console import Console
+            from rich.live import Live
+
+            live = Live(board.table(fleet, 0.0, duration), console=Console(stderr=True), refresh_per_second=2)
+            live.start()
+        next_line = 5.0
+        try:
+            while not stop.is_set():
+                elapsed = time.monotonic() - t0
+                if elapsed >= duration:
+                    break
+                died += len(fleet.check())
+                if not fleet.children["router"].alive():
+                    log.warning("up router gone; stopping the run")
+                    break
+                if live is not None:
+                    live.update(board.table(fleet, elapsed, duration))
+                elif opts.status and elapsed >= next_line:
+                    ticks, worst = board.summary()
+                    alive = sum(c.alive() for c in fleet.children.values())
+                    log.info("up status t=%.1f alive=%d/%d ticks=%d worst_edge_error_mm=%.1f", elapsed, alive,
+                             len(fleet.children), ticks, worst * 1e3)
+                    next_line += 5.0
+                stop.wait(0.5)
+        finally:
+            if live is not None:
+                live.stop()
+    finally:
+        if sub is not None:
+            sub.undeclare()
+        if session is not None:
+            session.close()
+        died += len(fleet.check())
+        fleet.stop()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    unclean = [c for c in fleet.unclean() if not c.died]
+    if opts.report and fleet.record.exists():
+        try:
+            print(write_report(fleet.record))
+            print(f"recording {fleet.record}  report {fleet.record.with_suffix('.report.json')}")
+        except Exception as exc:
+            log.warning("up report failed: %s", exc)
+    code = 1 if died or unclean else 0
+    log.info("up done exit=%d died=%d unclean=%d run_dir=%s", code, died, len(unclean), fleet.run.path)
+    return code
