@@ -214,7 +214,12 @@ class Decoder:
         self._log.drop(reason, key, detail)
 
     def _decode(self, key: str, payload: Any) -> Message:
-        data = payload if isinstance(payload, (bytes, bytearray, memoryview)) else payload.to_bytes()
+        if isinstance(payload, (bytes, bytearray, memoryview)):
+            data = payload
+        elif isinstance(payload, int) or not callable(getattr(payload, "to_bytes", None)):
+            raise _Invalid("invalid", f"payload of type {type(payload).__name__} is not bytes")
+        else:
+            data = payload.to_bytes()
         if len(data) > self.max_bytes:
             raise _Invalid("oversize", f"{len(data)} bytes > limit {self.max_bytes}")
         try:
