@@ -1,0 +1,414 @@
+"""From a robot's own LIDAR scan to its neighbours' relative positions, in its own body frame.
+
+Pipeline, vectorised over beams and clusters (one scan costs a few tens of numpy calls):
+
+1. **Despike.** An isolated return much shorter than both adjacent beams, at a range where a
+   neighbour's housing would show at least two beams, is a spike (a beam that hit another part
+   of a neighbour, the chassis); an isolated return much longer than two adjacent beams that
+   agree with each other is a dropout through an object. Both are removed and bridged.
+2. **Segment.** Consecutive kept beams form a cluster unless the range jumps by more than
+   ``jump_m + sensor_radius + jump_fraction * range`` or more than ``max_gap_beams`` beams are
+   missing between them. A full 360-degree scan wraps around.
+3. **Prefilter.** A cluster is a candidate only if its beam count fits a circle of radius
+   ``sensor_radius_m`` at its range (not too few, not too many) and its chord is not wider than
+   the circle: walls, furniture faces and chassis spikes go here.
+4. **Fit.** Each candidate is fitted with a circle of the known radius (Gauss-Newton on the
+   centre, batched over clusters), then refitted on its inliers; a cluster whose inlier residual
+   is too large is not a small circle and is rejected.
+5. **Associate and track.** (:class:`Perception`) each neighbour's track is predicted with the
+   robot's own last command (the relative position of ``j`` changes by ``-u_i dt``), circles are
+   matched to tracks greedily by distance within ``gate_m``, one circle per neighbour. A
+   neighbour not seen coasts on its prediction for up to ``lost_timeout_s`` and is then flagged
+   not tracked (it is re-acquired when a circle appears inside its gate again).
+
+The range reported for a matched neighbour is the fitted centre distance, unfiltered: the
+controller and the bias estimator must see what the sensor says.
+
+Frames: every position is [m; the robot's body frame = sensor frame], bearings [rad; body frame],
+counter-clockwise from the body x axis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from phalanx.scenario import AgentConfig
+from phalanx.wire.messages import F32, RangeBearing, Scan
+
+_EMPTY2 = np.zeros((0, 2))
+_FAR = 1e6  # stands for "no return" when comparing a beam with its neighbours [m]
+
+
+@dataclass(frozen=True)
+class PerceptionParams:
+    """Tuning of the scan pipeline. ``from_config`` fills the robot-specific values.
+
+    ``sensor_radius_m`` radius of a neighbour's LIDAR housing [m]; ``min_range_m``/``max_range_m``
+    returns outside are ignored [m]; ``jump_m`` + ``jump_fraction`` * range: the range jump that
+    separates clusters beyond the housing's own depth [m]; ``max_gap_beams`` missing beams bridged
+    inside a cluster; ``extra_beams`` beams tolerated above a circle's expected count;
+    ``width_margin_m`` chord tolerance over the housing diameter [m]; ``inlier_m`` +
+    ``inlier_fraction`` * range: a beam farther than this from the first fit is an outlier [m];
+    ``residual_m`` + ``residual_fraction`` * range: largest RMS inlier residual of a circle [m];
+    ``fit_iterations`` Gauss-Newton steps before and after outlier rejection.
+    """
+
+    sensor_radius_m: float = 0.035
+    min_range_m: float = 0.05
+    max_range_m: float = 6.0
+    jump_m: float = 0.03
+    jump_fraction: float = 0.01
+    max_gap_beams: int = 1
+    extra_beams: int = 2
+    width_margin_m: float = 0.02
+    inlier_m: float = 0.008
+    inlier_fraction: float = 0.006
+    residual_m: float = 0.003
+    residual_fraction: float = 0.004
+    fit_iterations: int = 2
+
+    @classmethod
+    def from_config(cls, config: AgentConfig, **overrides) -> PerceptionParams:
+        """Defaults with the robot's housing radius and maximum range."""
+        return cls(sensor_radius_m=config.sensor_radius_m, max_range_m=config.max_range_m, **overrides)
+
+    def __post_init__(self):
+        if not self.sensor_radius_m > 0:
+            raise ValueError(f"sensor_radius_m {self.sensor_radius_m!r} must be a positive radius in metres")
+        if not 0 <= self.min_range_m < self.max_range_m:
+            raise ValueError(f"min_range_m {self.min_range_m!r} must be in [0, max_range_m={self.max_range_m!r})")
+        if self.max_gap_beams < 0 or self.extra_beams < 0 or self.fit_iterations < 1:
+            raise ValueError("max_gap_beams and extra_beams must be >= 0 and fit_iterations >= 1")
+
+
+@dataclass(frozen=True, eq=False)
+class Circles:
+    """Small circles found in one scan: ``centers`` (m, 2) [m; body frame], ``rho`` (m,) centre
+    distances [m], ``beams`` (m,) beams per circle, ``residual`` (m,) RMS inlier residual [m]."""
+
+    centers: np.ndarray
+    rho: np.ndarray
+    beams: np.ndarray
+    residual: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.rho)
+
+
+_NO_CIRCLES = Circles(_EMPTY2, np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0))
+
+
+class ScanGeometry:
+    """Beam directions of a scan layout: ``cos``/``sin`` (beams,), ``full_circle``, ``increment`` [rad]."""
+
+    __slots__ = ("key", "cos", "sin", "full_circle", "increment", "beams")
+
+    def __init__(self, angle_min: float, angle_increment: float, beams: int):
+        if not (math.isfinite(angle_min) and math.isfinite(angle_increment) and angle_increment > 0 and beams > 0):
+            raise ValueError(
+                f"scan layout angle_min={angle_min!r}, angle_increment={angle_increment!r}, beams={beams}: "
+                "need finite angles, a positive increment and at least one beam")
+        self.key = (angle_min, angle_increment, beams)
+        a = angle_min + angle_increment * np.arange(beams)
+        self.cos = np.cos(a)
+        self.sin = np.sin(a)
+        self.increment = float(angle_increment)
+        self.beams = int(beams)
+        self.full_circle = abs(beams * angle_increment - 2 * math.pi) < 0.5 * angle_increment
+
+
+def detect_circles(
+    ranges: np.ndarray,
+    geometry: ScanGeometry,
+    params: PerceptionParams,
+    near: np.ndarray | None = None,
+    near_radius_m: float = math.inf,
+) -> Circles:
+    """Every cluster of ``ranges`` (beams,) [m] that is a circle of radius ``params.sensor_radius_m``.
+
+    ``near`` (k, 2) [m; body frame] with ``near_radius_m`` [m]: fit only clusters whose rough
+    centre lies within that distance of one of these points (saves work; None fits all).
+    Returns the circles in beam order (from the first cluster that does not wrap around).
+    """
+    R = params.sensor_radius_m
+    n = geometry.beams
+    r = np.asarray(ranges, dtype=float)
+    if r.shape != (n,):
+        raise ValueError(f"ranges has shape {r.shape}, expected ({n},) for this scan layout")
+    full = geometry.full_circle
+    valid = (r >= params.min_range_m) & (r <= params.max_range_m)
+    jump = params.jump_fraction * r
+    jump += params.jump_m + R
+
+    # 1. spikes and dropouts: compare each beam with both neighbours (wrapping on a full circle)
+    buf = np.empty(n + 2)
+    rv = buf[1:-1]
+    np.copyto(rv, _FAR)
+    np.copyto(rv, r, where=valid)
+    buf[0] = rv[-1] if full else _FAR
+    buf[-1] = rv[0] if full else _FAR
+    dp = buf[:-2] - r
+    dn = buf[2:] - r
+    # a housing at range r shows >= 2 beams when 2 asin(R / (r + R)) >= 2 increments
+    spike_range = R / math.sin(min(geometry.increment, math.pi / 2)) - R
+    short = (np.minimum(dp, dn) > jump) & (r < spike_range)
+    long_ = (np.maximum(dp, dn) < -jump) & (np.abs(dp - dn) < jump)
+    short |= long_
+    valid &= ~short
+    idx = np.flatnonzero(valid)
+    L = len(idx)
+    if L == 0:
+        return _NO_CIRCLES
+
+    # 2. segmentation: link[i] says beams idx[i] and idx[i + 1] (cyclically) are one object
+    rk = r[idx]
+    jk = jump[idx]
+    gaps = np.empty(L, dtype=np.int64)
+    np.subtract(idx[1:], idx[:-1], out=gaps[:-1])
+    gaps[-1] = idx[0] + n - idx[-1]
+    steps = np.empty(L)
+    np.subtract(rk[1:], rk[:-1], out=steps[:-1])
+    steps[-1] = rk[0] - rk[-1]
+    thr = np.empty(L)
+    np.minimum(jk[1:], jk[:-1], out=thr[:-1])
+    thr[-1] = min(jk[0], jk[-1])
+    max_step = params.max_gap_beams + 1
+    link = (gaps <= max_step) & (np.abs(steps) <= thr)
+    if not full:
+        link[-1] = False
+    brk = np.flatnonzero(~link)
+    if len(brk) == 0:
+        return _NO_CIRCLES  # one closed contour all around: a room, not a neighbour
+    if link[-1]:  # the last cluster wraps around the scan's seam: start the sequence with it
+        shift = int(brk[-1]) + 1
+        order = np.arange(shift, shift + L) % L
+        idx, rk, jk, link, gaps = idx[order], rk[order], jk[order], link[order], gaps[order]
+        brk = brk - shift + L
+        brk[-1] = L - 1
+    starts = np.empty(len(brk), dtype=np.int64)
+    starts[0] = 0
+    starts[1:] = brk[:-1] + 1
+    ends = brk
+    counts = ends - starts + 1
+
+    # 3. prefilter: beam count and chord of a circle of radius R at this range, not occluded
+    cos, sin = geometry.cos, geometry.sin
+    rmin = np.minimum.reduceat(rk, starts)
+    expected = np.minimum(1.0, R / (rmin + R))
+    np.arcsin(expected, out=expected)
+    expected *= 2.0 / geometry.increment
+    i0, i1 = idx[starts], idx[ends]
+    r0, r1 = rk[starts], rk[ends]
+    chord = np.hypot(r1 * cos[i1] - r0 * cos[i0], r1 * sin[i1] - r0 * sin[i0])
+    # a neighbour's housing stands in front of what is beside it: a cluster split by a range
+    # jump from a nearer return right next to it is occluded, or a piece of a surface seen at
+    # a grazing angle (gaps[j] and steps join kept beam j to j + 1)
+    before = starts - 1  # -1 is the last beam: the wrap, masked below for a partial scan
+    occluded = (gaps[before] <= max_step) & (rk[before] < r0)
+    after = ends + 1
+    after[-1] = 0
+    occluded |= (gaps[ends] <= max_step) & (rk[after] < r1)
+    if not full:  # the scan's two ends are not neighbours
+        occluded[0] = (gaps[ends[0]] <= max_step) & (rk[after[0]] < r1[0]) if len(ends) > 1 else False
+        occluded[-1] = (gaps[before[-1]] <= max_step) & (rk[before[-1]] < r0[-1]) if len(ends) > 1 else False
+    cand = (counts <= np.ceil(expected) + params.extra_beams)
+    cand &= counts >= np.maximum(1.0, np.floor(0.85 * expected) - 1.0)
+    cand &= chord <= 2.0 * R + params.width_margin_m + params.jump_fraction * rmin
+    cand &= ~occluded
+    if near is not None:
+        near = np.asarray(near, dtype=float).reshape(-1, 2)
+        mid = idx[(starts + ends) // 2]
+        dist = rmin + R
+        gx = dist * cos[mid]
+        gy = dist * sin[mid]
+        dd = np.min(np.hypot(gx[:, None] - near[:, 0], gy[:, None] - near[:, 1]), axis=1, initial=np.inf)
+        cand &= dd <= near_radius_m + 2.0 * R
+    sel = np.flatnonzero(cand)
+    m = len(sel)
+    if m == 0:
+        return _NO_CIRCLES
+
+    # 4. known-radius circle fit, batched over the m candidates (beams labelled g = 0..m-1)
+    lens = counts[sel]
+    total = int(lens.sum())
+    first = np.cumsum(lens) - lens
+    pos = np.repeat(starts[sel] - first, lens) + np.arange(total)
+    g = np.repeat(np.arange(m), lens)
+    beam = idx[pos]
+    br = rk[pos]
+    bx = br * cos[beam]
+    by = br * sin[beam]
+    cnt = lens.astype(float)
+    mx = np.bincount(g, bx, m) / cnt
+    my = np.bincount(g, by, m) / cnt
+    grow = 1.0 + 0.8 * R / np.hypot(mx, my)
+    ccx, ccy = mx * grow, my * grow
+    tol = params.inlier_m + params.inlier_fraction * br
+    w = None
+    for it in range(params.fit_iterations + 1):
+        ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, w, m, R)
+        if it == params.fit_iterations - 1:  # the last step refits on the inliers so far
+            w = (np.abs(f) <= tol).astype(float)
+    f = np.hypot(bx - ccx[g], by - ccy[g]) - R
+    n_in = np.bincount(g, w, m)
+    rms = np.sqrt(np.bincount(g, w * f * f, m) / np.maximum(n_in, 1.0))
+    rho = np.hypot(ccx, ccy)
+    ok = (n_in >= np.maximum(1.0, 0.5 * cnt)) & (rms <= params.residual_m + params.residual_fraction * rho)
+    ok &= rho - R >= params.min_range_m
+    if not ok.all():
+        ccx, ccy, rho, rms, lens = ccx[ok], ccy[ok], rho[ok], rms[ok], lens[ok]
+    return Circles(np.column_stack((ccx, ccy)), rho, lens.astype(np.int64), rms)
+
+
+def _gauss_newton(cx, cy, bx, by, g, w, m, R):
+    """One Gauss-Newton step of ``min sum w (|p - c| - R)^2`` for each cluster's centre ``c``.
+
+    Returns the new centres and the residuals ``|p - c| - R`` at the old ones. ``w`` None: all 1.
+    """
+    dx = cx[g] - bx
+    dy = cy[g] - by
+    dist = np.hypot(dx, dy)
+    f = dist - R
+    ux = dx / dist
+    uy = dy / dist
+    if w is None:
+        wux, wuy = ux, uy
+    else:
+        wux = w * ux
+        wuy = w * uy
+    sxx = np.bincount(g, wux * ux, m)
+    sxy = np.bincount(g, wux * uy, m)
+    syy = np.bincount(g, wuy * uy, m)
+    rx = np.bincount(g, wux * f, m)
+    ry = np.bincount(g, wuy * f, m)
+    lam = 1e-6 * (sxx + syy) + 1e-12  # keeps a one-beam cluster on its beam
+    sxx += lam
+    syy += lam
+    det = sxx * syy - sxy * sxy
+    return cx - (syy * rx - sxy * ry) / det, cy - (sxx * ry - sxy * rx) / det, f
+
+
+def associate(predicted: np.ndarray, detected: np.ndarray, gate_m: float) -> np.ndarray:
+    """Match detections to tracks: for each of the k ``predicted`` (k, 2) [m] the index of its
+    detection in ``detected`` (m, 2) [m], or -1. Greedy by distance, one detection per track and
+    one track per detection, only pairs closer than ``gate_m`` [m]."""
+    k = len(predicted)
+    match = np.full(k, -1, dtype=np.int64)
+    if k == 0 or len(detected) == 0:
+        return match
+    dist = np.hypot(predicted[:, None, 0] - detected[None, :, 0], predicted[:, None, 1] - detected[None, :, 1])
+    m = dist.shape[1]
+    flat = dist.ravel()
+    order = np.argsort(flat, kind="stable")
+    order = order[flat[order] <= gate_m]
+    used = set()
+    for pair in order.tolist():
+        i, j = divmod(pair, m)
+        if match[i] < 0 and j not in used:
+            match[i] = j
+            used.add(j)
+    return match
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """What perception says about each neighbour (``neighbors`` order) at one tick.
+
+    ``position`` (k, 2) [m; body frame]: the measured centre where ``measured``, else the
+    coasted prediction. ``rho`` (k,) [m] the raw measured centre distance where ``measured``,
+    else ``|position|``. ``bearing`` (k,) [rad; body frame]. ``measured`` (k,): seen in the scan
+    in use; ``tracked`` (k,): measured or coasting (seen within ``lost_timeout_s``).
+    """
+
+    position: np.ndarray
+    rho: np.ndarray
+    bearing: np.ndarray
+    measured: np.ndarray
+    tracked: np.ndarray
+
+
+class Perception:
+    """Neighbour tracking for one robot: holds tracks, consumes scans, answers per tick.
+
+    ``predict(velocity, dt)`` moves every track by ``-velocity * dt`` (the robot's own motion);
+    ``update(msg, received_at)`` associates a new scan; ``observe(now)`` reports. Times are the
+    robot's own clock [s].
+    """
+
+    def __init__(self, config: AgentConfig, params: PerceptionParams | None = None):
+        self.neighbors = list(config.neighbors)
+        k = len(self.neighbors)
+        self.params = params if params is not None else PerceptionParams.from_config(config)
+        self.gate_m = float(config.gate_m)
+        self.lost_timeout_s = float(config.lost_timeout_s)
+        guess = np.asarray(config.guess_m, dtype=float).reshape(-1, 2)
+        if len(guess) != k:
+            raise ValueError(f"robot {config.robot}: {len(guess)} guesses for {k} neighbours; give one per neighbour")
+        self.track = guess.copy()
+        self.last_seen = np.full(k, -np.inf)
+        self._index = {j: n for n, j in enumerate(self.neighbors)}
+        self._meas_pos = np.zeros((k, 2))
+        self._meas_rho = np.zeros(k)
+        self._measured = np.zeros(k, dtype=bool)
+        self._geometry: ScanGeometry | None = None
+        self.last_circles: Circles = _NO_CIRCLES
+
+    def predict(self, velocity: np.ndarray, dt: float) -> None:
+        """Coast every track by the robot's own displacement: ``track -= velocity * dt``.
+
+        ``velocity`` (2,) [m/s; body frame] the robot's last command, ``dt`` [s; own clock].
+        """
+        if dt > 0:
+            self.track -= np.asarray(velocity, dtype=float) * dt
+
+    def update(self, msg: Scan | RangeBearing, received_at: float) -> None:
+        """Consume a new scan received at ``received_at`` [s; own clock]."""
+        if isinstance(msg, RangeBearing):
+            self._update_ideal(msg, received_at)
+        else:
+            self._update_lidar(msg, received_at)
+
+    def _update_lidar(self, msg: Scan, received_at: float) -> None:
+        ranges = np.frombuffer(msg.ranges, dtype=F32)
+        geo = self._geometry
+        if geo is None or geo.key != (msg.angle_min, msg.angle_increment, len(ranges)):
+            geo = self._geometry = ScanGeometry(msg.angle_min, msg.angle_increment, len(ranges))
+        circles = detect_circles(ranges, geo, self.params, near=self.track, near_radius_m=self.gate_m)
+        self.last_circles = circles
+        match = associate(self.track, circles.centers, self.gate_m)
+        hit = match >= 0
+        self._measured = hit
+        if hit.any():
+            centers = circles.centers[match[hit]]
+            self.track[hit] = centers
+            self._meas_pos[hit] = centers
+            self._meas_rho[hit] = circles.rho[match[hit]]
+            self.last_seen[hit] = received_at
+
+    def _update_ideal(self, msg: RangeBearing, received_at: float) -> None:
+        rho = np.frombuffer(msg.ranges, dtype=F32).astype(float)
+        bearing = np.frombuffer(msg.bearings, dtype=F32).astype(float)
+        measured = np.zeros(len(self.neighbors), dtype=bool)
+        for n, j in enumerate(msg.neighbors):
+            slot = self._index.get(j)
+            if slot is None or not (rho[n] > 0 and math.isfinite(rho[n]) and math.isfinite(bearing[n])):
+                continue
+            pos = (rho[n] * math.cos(bearing[n]), rho[n] * math.sin(bearing[n]))
+            self.track[slot] = pos
+            self._meas_pos[slot] = pos
+            self._meas_rho[slot] = rho[n]
+            self.last_seen[slot] = received_at
+            measured[slot] = True
+        self._measured = measured
+
+    def observe(self, now: float) -> Observation:
+        """Every neighbour's state at ``now`` [s; own clock]."""
+        tracked = (now - self.last_seen) <= self.lost_timeout_s
+        measured = self._measured & tracked
+        position = np.where(measured[:, None], self._meas_pos, self.track)
+        rho = np.where(measured, self._meas_rho, np.hypot(position[:, 0], position[:, 1]))
+        bearing = np.arctan2(position[:, 1], position[:, 0])
+        return Observation(position, rho, bearing, measured, tracked)
