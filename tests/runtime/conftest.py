@@ -91,7 +91,7 @@ class Process:
         self.log_path = log_path
         self._log = open(log_path, "wb")
         self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO,
-                                      env=env or _child_env(), start_new_session=True)
+                                      env=env or child_env(), start_new_session=True)
 
     @property
     def pid(self) -> int:
@@ -119,7 +119,8 @@ class Process:
         return self.popen.returncode
 
 
-def _child_env() -> dict:
+def child_env() -> dict:
+    """This environment with the repository on PYTHONPATH (for subprocesses)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env.setdefault("PYTHONUNBUFFERED", "1")
