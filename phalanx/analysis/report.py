@@ -281,7 +281,8 @@ def fitted_frames(recording: Recording) -> tuple[np.ndarray, np.ndarray]:
     Q = np.einsum("tji,tkj->tik", Vt, U)  # Vt^T U^T
     det = np.sign(np.linalg.det(Q))
     det[det == 0] = 1.0
-    angle = np.unwrap(np.arctan2(Q[:, 1, 0] * det, Q[:, 0, 0]))
+    # Q = R(angle) or R(angle) diag(1, -1): either way its first column is (cos, sin) of the angle.
+    angle = np.unwrap(np.arctan2(Q[:, 1, 0], Q[:, 0, 0]))
     return Q, angle * det
 
 

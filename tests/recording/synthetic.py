@@ -54,8 +54,14 @@ class Run:
             rec.write(key, msg, ns)
 
 
-def world_positions(scn: Scenario, t: float, settle_at: float, T: float, drift_m: float, scale_fn=None) -> np.ndarray:
+def world_positions(scn: Scenario, t: float, settle_at: float, T: float, drift_m: float, scale_fn=None,
+                    spin: float = 0.0, reflect: bool = False) -> np.ndarray:
     shape = scn.shape_positions()
+    if reflect:
+        shape = shape * np.array([1.0, -1.0])
+    if spin and t >= settle_at:
+        a = spin * (t - settle_at) * (-1.0 if reflect else 1.0)
+        shape = shape @ np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]).T
     c, s = math.cos(THETA), math.sin(THETA)
     R = np.array([[c, -s], [s, c]])
     if scale_fn is not None:
@@ -80,9 +86,12 @@ def build(
     lose: tuple[int, int, int] = (3, 2, 10),
     op_messages: list[tuple[float, OperatorCommand]] = (),
     scale_fn=None,
+    spin: float = 0.0,
+    reflect: bool = False,
 ) -> Run:
     """Messages of a synthetic run; ``lose = (robot, neighbor, ticks)``: that robot does not track
-    that neighbour for its first ``ticks`` ticks."""
+    that neighbour for its first ``ticks`` ticks; ``spin`` [rad/s; shape frame] turns the shape about
+    its centroid from ``settle_at`` on; ``reflect`` mirrors the shape (a flipped formation)."""
     scn = scn or scenario()
     n = scn.n
     msgs = []
@@ -90,7 +99,7 @@ def build(
     pos_all = []
     v_drift = drift_m / (T - settle_at)
     for k, t in enumerate(truth_t):
-        p = world_positions(scn, t, settle_at, T, drift_m, scale_fn)
+        p = world_positions(scn, t, settle_at, T, drift_m, scale_fn, spin, reflect)
         pos_all.append(p)
         v = np.zeros((n, 2))
         if t >= settle_at:
@@ -112,7 +121,7 @@ def build(
                 est[a] = eb
         for k, t in enumerate(ticks):
             stamp = float(1000.0 * i + 1.01 * t)
-            p = world_positions(scn, t, settle_at, T, drift_m, scale_fn)
+            p = world_positions(scn, t, settle_at, T, drift_m, scale_fn, spin, reflect)
             ranges, errors, muhat, tracked = [], [], [], []
             for j in r.neighbors:
                 D = float(np.linalg.norm(p[i - 1] - p[j - 1]))

@@ -133,21 +133,22 @@ def test_desired_distance_follows_the_commanded_scale(tmp_path):
     assert compute_report(unscaled).final_shape_error_m == pytest.approx(0.5 * math.sqrt(2), rel=1e-5)
 
 
-def _translate_ops(scn, v_world):
+def _translate_ops(scn, v_world, omega=0.0):
     shape = scn.shape_positions()
     e = scn.edge_index()
     basis = motion_basis(e, shape)
     c, s = math.cos(synthetic.THETA), math.sin(synthetic.THETA)
     v_shape = np.array([[c, s], [-s, c]]) @ np.asarray(v_world)  # R(theta)^T
     out = []
-    for seq, t, v in ((1, 0.0, (0.0, 0.0)), (2, 3.0, tuple(v_shape))):
+    for seq, t, v, w in ((1, 0.0, (0.0, 0.0), 0.0), (2, 3.0, tuple(v_shape), omega)):
         for i in range(scn.n):
             ks = basis.edge_index[i]
             others = np.where(e[ks, 0] == i, e[ks, 1], e[ks, 0])
             sig = basis.sigmas(i, vx=v[0], vy=v[1])
             zero = pack_f32(np.zeros(len(sig)))
+            rot = pack_f32(basis.sigmas(i, omega=w))
             out.append((t, OperatorCommand(robot=i + 1, seq=seq, neighbors=[int(o) + 1 for o in others],
-                                           sigma_translation=pack_f32(sig), sigma_rotation=zero, sigma_scaling=zero,
+                                           sigma_translation=pack_f32(sig), sigma_rotation=rot, sigma_scaling=zero,
                                            label="stop" if seq == 1 else "translate")))
     return out
 
@@ -165,6 +166,19 @@ def test_operator_following_compares_centroid_velocity_with_the_command(tmp_path
     assert second.velocity_error_m_s < 1e-5
     assert abs(second.omega_rad_s) < 1e-6 and abs(second.commanded_omega_rad_s) < 1e-6
     assert "translate" in format_report(rep)
+
+
+@pytest.mark.parametrize("reflect", [False, True])
+def test_operator_following_measures_rotation_in_the_shape_frame(tmp_path, reflect):
+    """A spinning formation (mirrored or not) turns at the commanded rate in its own frame."""
+    scn = synthetic.scenario()
+    rec, _ = _read(tmp_path, scn=scn, drift_m=0.0, spin=0.1, reflect=reflect,
+                   op_messages=_translate_ops(scn, (0.0, 0.0), omega=0.1))
+    rep = compute_report(rec)
+    seg = rep.operator_following[1]
+    assert seg.commanded_omega_rad_s == pytest.approx(0.1, rel=1e-5)
+    assert seg.omega_rad_s == pytest.approx(0.1, rel=1e-4)
+    assert rep.final_shape_error_m < 1e-5
 
 
 def test_json_round_trip_and_summary(settled):
