@@ -256,6 +256,12 @@ def detect_circles(
     n_in = np.bincount(g, w, m)
     rms = np.sqrt(np.bincount(g, w * f * f, m) / np.maximum(n_in, 1.0))
     rho = np.hypot(ccx, ccy)
+    one = lens == 1
+    if one.any():
+        # one beam cannot tell where across the housing it hit: its offset is uniform over the
+        # diameter, so the centre is on average (pi / 4) R behind the return, not R
+        shrink = np.where(one, (br[first] + 0.25 * math.pi * R) / rho, 1.0)
+        ccx, ccy, rho = ccx * shrink, ccy * shrink, rho * shrink
     ok = (n_in >= np.maximum(1.0, 0.5 * cnt)) & (rms <= params.residual_m + params.residual_fraction * rho)
     ok &= rho - R >= params.min_range_m
     if not ok.all():
