@@ -6,7 +6,7 @@ the world is advanced event by event (next command or next scan, whichever comes
 way the lock-step simulator drives it. Runs the LIDAR and the ideal sensor and prints the wall
 time and the real-time factor of each.
 
-    .venv/bin/python benchmarks/bench_world.py [--duration 300] [--profile]
+    .venv/bin/python benchmarks/bench_world.py [--duration 300] [--repeat 3] [--profile]
 """
 
 from __future__ import annotations
@@ -32,43 +32,47 @@ def run(sensor: str, duration_s: float) -> tuple[float, int, int]:
     scenario = resolve(with_overrides(ScenarioFile(), sensor=sensor))
     world = World(scenario, np.random.default_rng(scenario.seed))
     n = scenario.n
-    phases = np.array([r.tick_phase_s for r in scenario.robots]) % COMMAND_PERIOD_S
-    next_cmd = phases.copy()
-    seq = np.zeros(n, dtype=int)
+    next_cmd = [r.tick_phase_s % COMMAND_PERIOD_S for r in scenario.robots]
+    seq = [0] * n
     scans = calls = 0
     start = time.perf_counter()
     while world.time < duration_s:
-        t_cmd = float(next_cmd.min())
+        t_cmd = min(next_cmd)
         until = min(t_cmd, world.next_scan_time(), duration_s)
         scans += len(world.advance(until))
         calls += 1
         if until == t_cmd:
-            i = int(np.argmin(next_cmd))
+            i = next_cmd.index(t_cmd)
             angle = 0.3 * until + i
             seq[i] += 1
-            world.apply_command(VelocityCommand(robot=i + 1, seq=int(seq[i]), stamp=until,
+            world.apply_command(VelocityCommand(robot=i + 1, seq=seq[i], stamp=until,
                                                 vx=SPEED_M_S * math.cos(angle), vy=SPEED_M_S * math.sin(angle)))
             next_cmd[i] += COMMAND_PERIOD_S
     return time.perf_counter() - start, scans, calls
 
 
-def main(duration_s: float, profile: bool) -> None:
+def main(duration_s: float, repeat: int, profile: bool) -> None:
     for sensor in ("lidar", "ideal"):
         if profile:
             prof = cProfile.Profile()
             prof.enable()
-        wall, scans, calls = run(sensor, duration_s)
+        walls = []
+        for _ in range(repeat):
+            wall, scans, calls = run(sensor, duration_s)
+            walls.append(wall)
         if profile:
             prof.disable()
             pstats.Stats(prof).sort_stats("tottime").print_stats(15)
-        print(f"{sensor:6s} {duration_s:.0f} s simulated in {wall:.3f} s wall "
-              f"(real-time factor {duration_s / wall:.0f}x; {scans} scans, {calls} advance calls, "
-              f"{1e6 * wall / calls:.1f} us per call)")
+        best = min(walls)
+        print(f"{sensor:6s} {duration_s:.0f} s simulated in {best:.3f} s wall, best of {repeat} "
+              f"(median {sorted(walls)[len(walls) // 2]:.3f} s; real-time factor {duration_s / best:.0f}x; "
+              f"{scans} scans, {calls} advance calls, {1e6 * best / calls:.1f} us per call)")
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=300.0, help="simulated time [s]")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per sensor; the best wall time is reported")
     parser.add_argument("--profile", action="store_true", help="print the top of a cProfile run")
     args = parser.parse_args()
-    main(args.duration, args.profile)
+    main(args.duration, max(1, args.repeat), args.profile)

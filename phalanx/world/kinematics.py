@@ -157,9 +157,11 @@ def relatch(motion: Motion, robots, tick: int, velocity, stop_tick, rate_hz: flo
     anchor = motion.anchor.copy()
     vel = motion.velocity.copy()
     stop = motion.stop_tick.copy()
-    if np.any(tick < anchor_tick[idx]):
-        raise ValueError(f"tick {tick} is before an anchor tick {anchor_tick[idx].max()}; latches go forward in time")
-    anchor[idx] = positions_at_ticks(motion, [tick], rate_hz)[0, idx]
+    since = anchor_tick[idx]
+    if tick < since.max():
+        raise ValueError(f"tick {tick} is before an anchor tick {since.max()}; latches go forward in time")
+    # Where the old motion puts them at ``tick`` (the formula of positions_at_ticks, for idx only).
+    anchor[idx] = anchor[idx] + vel[idx] * ((np.minimum(tick, stop[idx]) - since) / rate_hz)[:, None]
     anchor_tick[idx] = tick
     vel[idx] = np.asarray(velocity, dtype=float).reshape(-1, 2)
     stop[idx] = np.asarray(stop_tick, dtype=np.int64).reshape(-1)

@@ -150,8 +150,8 @@ def obstacle_ranges(ox, oy, dx, dy, obstacles: Obstacles) -> np.ndarray:
 class SweepGeometry:
     """Direction-only terms of one robot's sweep against m other robots, fixed by the headings.
 
-    ``dx, dy`` (b,) unit beam directions [world frame]; ``ux, uy`` (m, 1) the targets' heading
-    unit vectors; ``mid_x, mid_y`` (m, b) the slab factors ``-1 / e`` of each beam's direction
+    ``dx, dy`` (b,) unit beam directions [world frame]; ``ux, uy`` (m, b) the targets' heading
+    unit vectors (repeated along the beams); ``mid_x, mid_y`` (m, b) the slab factors ``-1 / e`` of each beam's direction
     ``e`` in each target's chassis frame; ``half_x, half_y`` (m, b) the chassis half extents
     over ``|e|`` (how long the beam takes to cross each slab) [m].
     """
@@ -183,6 +183,7 @@ def sweep_geometry(heading: float, beams: int, target_headings, body: BodySpec) 
     ey = dy[None, :] * ux - dx[None, :] * uy
     ex = np.where(np.abs(ex) < _TINY, _TINY, ex)
     ey = np.where(np.abs(ey) < _TINY, _TINY, ey)
+    ux, uy = np.broadcast_to(ux, ex.shape).copy(), np.broadcast_to(uy, ex.shape).copy()
     return SweepGeometry(dx, dy, ux, uy, -1.0 / ex, -1.0 / ey,
                          0.5 * body.chassis_length_m / np.abs(ex), 0.5 * body.chassis_width_m / np.abs(ey))
 
@@ -207,16 +208,20 @@ def cast_sweep(ox, oy, px, py, geometry: SweepGeometry, body: BodySpec, obstacle
     near = along - np.sqrt(np.maximum(disc, 0.0))
     hit = np.where((disc >= 0.0) & (near > 0.0), near, np.inf)
     if chassis_hit is not None:
-        # Sensor relative to the chassis centre (offset behind the sensor), in the chassis frame.
-        qx = body.chassis_offset_m - (wx * g.ux + wy * g.uy)
-        qy = wx * g.uy - wy * g.ux
-        cx = qx * g.mid_x
-        cy = qy * g.mid_y
-        t_in = np.maximum(cx - g.half_x, cy - g.half_y)
-        t_out = np.minimum(cx + g.half_x, cy + g.half_y)
-        spike = chassis_hit & (t_out >= t_in) & (t_in > 0.0)
-        hit = np.minimum(hit, np.where(spike, t_in, np.inf))
-    best = hit.min(axis=0)
+        # Only the (robot, beam) pairs drawn to return from a chassis need the slab test.
+        k = np.flatnonzero(chassis_hit)
+        if len(k):
+            kx, ky = wx.ravel()[k], wy.ravel()[k]
+            ux, uy = g.ux.ravel()[k], g.uy.ravel()[k]
+            # The sensor relative to the chassis centre (offset behind the robot's sensor), in the chassis frame.
+            cx = (body.chassis_offset_m - (kx * ux + ky * uy)) * g.mid_x.ravel()[k]
+            cy = (kx * uy - ky * ux) * g.mid_y.ravel()[k]
+            hx, hy = g.half_x.ravel()[k], g.half_y.ravel()[k]
+            t_in = np.maximum(cx - hx, cy - hy)
+            t_out = np.minimum(cx + hx, cy + hy)
+            flat = hit.ravel()
+            flat[k] = np.where((t_out >= t_in) & (t_in > 0.0), np.minimum(flat[k], t_in), flat[k])
+    best = hit.min(axis=0, initial=np.inf)
     if not obstacles.empty:
         best = np.minimum(best, obstacle_ranges(ox, oy, g.dx, g.dy, obstacles))
     return best

@@ -239,6 +239,16 @@ class World:
         g = self._hist.take(slots, axis=2)
         return g[0] + g[2] * frac, g[1] + g[3] * frac
 
+    def _pose_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Positions x, y (n,) [m; world frame] of every robot at one time ``t`` within the ring buffer."""
+        k = math.floor(t * self._rate + _TICK_TOLERANCE)
+        if not self._tick - self._hist_len < k <= self._tick:
+            raise RuntimeError(f"pose history covers ticks {self._tick - self._hist_len + 1}..{self._tick}, "
+                               f"time {t} needs tick {k}")
+        g = self._hist[:, :, k % self._hist_len]
+        frac = t - k / self._rate
+        return g[0] + g[2] * frac, g[1] + g[3] * frac
+
     # ---------------------------------------------------------------- sensors
 
     def _sweep_stamp(self, i: int) -> float:
@@ -277,12 +287,12 @@ class World:
                     angle_increment=self._increment, sweep_period=self._period, ranges=pack_f32(ranges))
 
     def _range_bearing(self, stamp: float, i: int, sweep: int) -> RangeBearing:
-        px, py = self._poses_at(np.array([stamp]))
+        px, py = self._pose_at(stamp)
         nb = self._neighbor_index[i]
         k = len(nb)
         range_normals = self._rng.standard_normal(k)
         bearing_normals = self._rng.standard_normal(k)
-        ranges, bearings = lid.ideal(px[i, 0], py[i, 0], self._headings[i], px[nb, 0], py[nb, 0], self._scale[i],
+        ranges, bearings = lid.ideal(px[i], py[i], self._headings[i], px[nb], py[nb], self._scale[i],
                                      self._bias[i], self._lidar, range_normals, bearing_normals, BEARING_NOISE_RAD)
         return RangeBearing(robot=i + 1, seq=self._next_seq(i), stamp=stamp, neighbors=list(self._neighbors[i]),
                             ranges=pack_f32(ranges), bearings=pack_f32(bearings))
