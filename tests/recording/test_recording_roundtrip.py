@@ -208,3 +208,11 @@ def test_operator_commands_are_read_per_robot(tmp_path):
     np.testing.assert_allclose(series.t, [2.0, 3.0], atol=1e-8)
     assert series.labels == ["grow", "grow"] and series.messages[0] == op
     np.testing.assert_allclose(series.scale_target, 1.5)
+
+
+def test_messages_validate_against_their_schemas_when_jsonschema_is_installed(recorded):
+    jsonschema = pytest.importorskip("jsonschema")
+    path, _ = recorded
+    with open(path, "rb") as f:
+        for schema, _channel, message in make_reader(f).iter_messages():
+            jsonschema.validate(json.loads(message.data), json.loads(schema.data))
