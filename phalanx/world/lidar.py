@@ -1,8 +1,10 @@
 """LIDAR ray casting and the range sensor model: pure, vectorised numpy (no per-beam loops).
 
-Conventions: every array is split into x and y components [m; world frame]; rays are rows
-``r`` (any number, e.g. all beams of one or several sweeps), robots are columns ``j``. A ray
-starts at its sensor position ``(ox, oy)`` and points along the unit vector ``(dx, dy)``.
+Conventions: every array is split into x and y components [m; world frame]. A ray starts at
+its sensor position ``(ox, oy)`` and points along the unit vector ``(dx, dy)``. The obstacle
+primitives take rays as rows and shapes as columns; a sweep (:func:`cast_sweep`) takes the
+other robots as rows ``j`` and its beams as columns ``b``, each beam with the poses of its own
+time, so one call casts a whole sweep.
 
 What a beam can hit:
 
@@ -150,12 +152,15 @@ def obstacle_ranges(ox, oy, dx, dy, obstacles: Obstacles) -> np.ndarray:
 class SweepGeometry:
     """Direction-only terms of one robot's sweep against m other robots, fixed by the headings.
 
-    ``dx, dy`` (b,) unit beam directions [world frame]; ``ux, uy`` (m, b) the targets' heading
-    unit vectors (repeated along the beams); ``mid_x, mid_y`` (m, b) the slab factors ``-1 / e`` of each beam's direction
+    ``beam_dx, beam_dy`` (b,) unit beam directions [world frame], ``dx, dy`` (m, b) the same
+    repeated for each target; ``ux, uy`` (m, b) the targets' heading unit vectors (repeated
+    along the beams); ``mid_x, mid_y`` (m, b) the slab factors ``-1 / e`` of each beam's direction
     ``e`` in each target's chassis frame; ``half_x, half_y`` (m, b) the chassis half extents
     over ``|e|`` (how long the beam takes to cross each slab) [m].
     """
 
+    beam_dx: np.ndarray
+    beam_dy: np.ndarray
     dx: np.ndarray
     dy: np.ndarray
     ux: np.ndarray
@@ -183,8 +188,9 @@ def sweep_geometry(heading: float, beams: int, target_headings, body: BodySpec) 
     ey = dy[None, :] * ux - dx[None, :] * uy
     ex = np.where(np.abs(ex) < _TINY, _TINY, ex)
     ey = np.where(np.abs(ey) < _TINY, _TINY, ey)
-    ux, uy = np.broadcast_to(ux, ex.shape).copy(), np.broadcast_to(uy, ex.shape).copy()
-    return SweepGeometry(dx, dy, ux, uy, -1.0 / ex, -1.0 / ey,
+    full = ex.shape
+    dxm, dym, ux, uy = (np.broadcast_to(a, full).copy() for a in (dx, dy, ux, uy))
+    return SweepGeometry(dx, dy, dxm, dym, ux, uy, -1.0 / ex, -1.0 / ey,
                          0.5 * body.chassis_length_m / np.abs(ex), 0.5 * body.chassis_width_m / np.abs(ey))
 
 
@@ -223,7 +229,7 @@ def cast_sweep(ox, oy, px, py, geometry: SweepGeometry, body: BodySpec, obstacle
             flat[k] = np.where((t_out >= t_in) & (t_in > 0.0), np.minimum(flat[k], t_in), flat[k])
     best = hit.min(axis=0, initial=np.inf)
     if not obstacles.empty:
-        best = np.minimum(best, obstacle_ranges(ox, oy, g.dx, g.dy, obstacles))
+        best = np.minimum(best, obstacle_ranges(ox, oy, g.beam_dx, g.beam_dy, obstacles))
     return best
 
 
