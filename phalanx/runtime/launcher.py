@@ -92,6 +92,7 @@ class Child:
     proc: subprocess.Popen | None = None
     started_at: float = 0.0
     died: bool = False
+    stopped: bool = False
     stop_how: str = ""
 
     @property
@@ -140,7 +141,8 @@ class Fleet:
     def __init__(self, scenario_path: Path | None, overrides: list[str], *, port: int = 7447,
                  run_dir: Path | None = None, record: Path | None = None, include_scans: bool = True,
                  play_script: bool = True, agents: list[int] | None = None,
-                 extra_agent_args: list[str] | None = None, stop_timeout_s: float = 5.0):
+                 extra_agent_args: list[str] | None = None, stop_timeout_s: float = 5.0,
+                 router_config: Path | None = None):
         from phalanx.scenario import default_scenario_path, load_scenario
         from phalanx.wire.session import create_run_dir
 
@@ -161,7 +163,9 @@ class Fleet:
         self.play_script = play_script
         self.extra_agent_args = list(extra_agent_args or [])
         self.stop_timeout_s = stop_timeout_s
+        self.router_config = router_config
         self.children: dict[str, Child] = {}
+        self.died: list[Child] = []
         self.stopping = False
 
     # ------------------------------------------------------------ argv
@@ -176,6 +180,8 @@ class Fleet:
         return str(self.run.credentials_file(user))
 
     def router_argv(self) -> list[str]:
+        if self.router_config is not None:
+            return [sys.executable, "-m", "phalanx.runtime.launcher", "--router-config", str(self.router_config)]
         return [*COMMAND, "router", "--run-dir", str(self.run.path)]
 
     def recorder_argv(self) -> list[str]:
@@ -231,14 +237,21 @@ class Fleet:
         if self.stopping:
             return newly
         for c in self.children.values():
-            if not c.died and c.proc is not None and c.proc.poll() is not None:
+            if not c.died and not c.stopped and c.proc is not None and c.proc.poll() is not None:
                 c.died = True
+                self.died.append(c)
                 newly.append(c)
                 log.warning("up died name=%s rc=%s", c.name, c.returncode)
         return newly
 
     def stop_child(self, child: Child, timeout_s: float | None = None) -> None:
         self.stop_group([child], timeout_s)
+
+    def restart(self, name: str) -> Child:
+        """Stop child ``name`` (SIGINT, bounded) and start it again with the same command."""
+        old = self.children[name]
+        self.stop_child(old)
+        return self.spawn(name, old.argv)
 
     def stop_group(self, group: list[Child], timeout_s: float | None = None) -> None:
         """SIGINT every child of ``group``, then SIGTERM, then SIGKILL, each bounded."""
@@ -250,6 +263,7 @@ class Fleet:
                 try:
                     c.proc.send_signal(sig)
                     c.stop_how = how
+                    c.stopped = True
                 except ProcessLookupError:
                     pass
             deadline = time.monotonic() + wait
@@ -281,6 +295,9 @@ class Fleet:
         """Children that did not exit with status 0 on SIGINT (or that died)."""
         return [c for c in self.children.values()
                 if c.died or c.stop_how in ("SIGTERM", "SIGKILL") or (c.returncode not in (0, None))]
+
+    def stop_lines(self) -> str:
+        return "\n".join(f"{c.name} pid={c.pid} rc={c.returncode} how={c.stop_how}" for c in self.children.values())
 
     def __enter__(self) -> "Fleet":
         return self.start()
@@ -455,3 +472,29 @@ def up(opts: LaunchOptions) -> int:
     code = 1 if died or unclean else 0
     log.info("up done exit=%d died=%d unclean=%d run_dir=%s", code, died, len(unclean), fleet.run.path)
     return code
+
+
+def serve_router_config(path: Path) -> None:
+    """Run a router from a json5 configuration file until SIGINT/SIGTERM (a stand-in for
+    ``zenohd -c FILE``; tests use it for a router with an extra, privileged user)."""
+    import zenoh
+
+    from phalanx.runtime.router import install_stop_signals
+
+    stop = threading.Event()
+    install_stop_signals(stop, "router")
+    with zenoh.open(zenoh.Config.from_file(str(path))):
+        log.info("router listening on config %s", path)
+        while not stop.wait(0.2):
+            pass
+    log.info("router stopped")
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m phalanx.runtime.launcher")
+    parser.add_argument("--router-config", type=Path, required=True, help="json5 router configuration to serve")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    serve_router_config(args.router_config)
