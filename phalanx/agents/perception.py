@@ -248,8 +248,9 @@ def detect_circles(
     ccx, ccy = mx * grow, my * grow
     tol = params.inlier_m + params.inlier_fraction * br
     w = None
+    g5 = (g + m * np.arange(5)[:, None]).ravel()
     for it in range(params.fit_iterations + 1):
-        ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, w, m, R)
+        ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, g5, w, m, R)
         if it == params.fit_iterations - 1:  # the last step refits on the inliers so far
             w = (np.abs(f) <= tol).astype(float)
     f = np.hypot(bx - ccx[g], by - ccy[g]) - R
@@ -269,9 +270,10 @@ def detect_circles(
     return Circles(np.column_stack((ccx, ccy)), rho, lens.astype(np.int64), rms)
 
 
-def _gauss_newton(cx, cy, bx, by, g, w, m, R):
+def _gauss_newton(cx, cy, bx, by, g, g5, w, m, R):
     """One Gauss-Newton step of ``min sum w (|p - c| - R)^2`` for each cluster's centre ``c``.
 
+    ``g5`` stacks ``g`` five times (offset by m) so one bincount sums the normal equations.
     Returns the new centres and the residuals ``|p - c| - R`` at the old ones. ``w`` None: all 1.
     """
     dx = cx[g] - bx
@@ -280,16 +282,14 @@ def _gauss_newton(cx, cy, bx, by, g, w, m, R):
     f = dist - R
     ux = dx / dist
     uy = dy / dist
-    if w is None:
-        wux, wuy = ux, uy
-    else:
-        wux = w * ux
-        wuy = w * uy
-    sxx = np.bincount(g, wux * ux, m)
-    sxy = np.bincount(g, wux * uy, m)
-    syy = np.bincount(g, wuy * uy, m)
-    rx = np.bincount(g, wux * f, m)
-    ry = np.bincount(g, wuy * f, m)
+    terms = np.empty((5, len(g)))
+    wux, wuy = (ux, uy) if w is None else (np.multiply(w, ux, out=terms[3]), np.multiply(w, uy, out=terms[4]))
+    np.multiply(wux, ux, out=terms[0])
+    np.multiply(wux, uy, out=terms[1])
+    np.multiply(wuy, uy, out=terms[2])
+    np.multiply(wux, f, out=terms[3])
+    np.multiply(wuy, f, out=terms[4])
+    sxx, sxy, syy, rx, ry = np.bincount(g5, terms.ravel(), 5 * m).reshape(5, m)
     lam = 1e-6 * (sxx + syy) + 1e-12  # keeps a one-beam cluster on its beam
     sxx += lam
     syy += lam
@@ -303,19 +303,20 @@ def associate(predicted: np.ndarray, detected: np.ndarray, gate_m: float) -> np.
     one track per detection, only pairs closer than ``gate_m`` [m]."""
     k = len(predicted)
     match = np.full(k, -1, dtype=np.int64)
-    if k == 0 or len(detected) == 0:
+    m = len(detected)
+    if k == 0 or m == 0:
         return match
     dist = np.hypot(predicted[:, None, 0] - detected[None, :, 0], predicted[:, None, 1] - detected[None, :, 1])
-    m = dist.shape[1]
+    dist[dist > gate_m] = np.inf
     flat = dist.ravel()
-    order = np.argsort(flat, kind="stable")
-    order = order[flat[order] <= gate_m]
-    used = set()
-    for pair in order.tolist():
+    for _ in range(min(k, m)):
+        pair = int(np.argmin(flat))
+        if flat[pair] == np.inf:
+            break
         i, j = divmod(pair, m)
-        if match[i] < 0 and j not in used:
-            match[i] = j
-            used.add(j)
+        match[i] = j
+        dist[i, :] = np.inf
+        dist[:, j] = np.inf
     return match
 
 
