@@ -154,7 +154,9 @@ class WorldServer:
             self.stats.dropped = dropped
             self._put(self._truth_key, _with_dropped(truth, dropped))
             self.stats.truths += 1
-            self._next_truth = (np.floor(t / self.truth_period) + 1) * self.truth_period
+            self._next_truth += self.truth_period
+            if self._next_truth <= t:  # far behind (a stall): resume on the grid ahead
+                self._next_truth = (np.floor(t / self.truth_period + 1e-6) + 1) * self.truth_period
         if t + 1e-9 >= self._next_meta:
             self._put(self._meta_key, self.world.meta())
             self._next_meta = t + self.meta_period
