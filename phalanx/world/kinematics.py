@@ -2,18 +2,19 @@
 
 Each robot ``i`` is a point ``p_i`` [m; world frame] with a fixed heading ``h_i`` [rad; world
 frame]. It is commanded in its own body frame, ``u_i`` [m/s; body frame], and moves with
-``p_i' = R(h_i) u_i`` [m/s; world frame].
+``p_i' = R(h_i) u_i`` [m/s; world frame], after the wheels' dead-zone and speed limit
+(:func:`actuate`).
 
 Time is a grid of physics ticks ``k = 0, 1, 2, ...`` at ``t_k = k / rate`` [s; world clock].
-A velocity is *latched* at a tick and held (zero-order hold) until the next latch, so motion is
-piecewise linear in time with corners on ticks only. Between events the velocity is constant,
-so positions on any set of ticks follow in closed form from the last latch (:class:`Motion`):
+A velocity is *latched* at a tick and held (zero-order hold) until the next latch or until the
+watchdog tick that stops the robot; both are ticks, so motion is piecewise linear in time with
+corners on ticks only. Between corners the velocity is constant, so positions follow in closed
+form from the last latch (:class:`Motion`)::
 
-    p(t_k) = anchor + v * (min(k, stop) - a) / rate          for k >= a
+    p(t) = anchor + v * (min(t, stop) - start)          for t >= start
 
-``a`` is the anchor tick (where ``v`` was latched), ``stop`` the watchdog tick at which the
-robot halts. This is tick-by-tick Euler integration of a piecewise constant velocity, written
-so that it does not depend on how the caller splits time into calls.
+which is tick-by-tick Euler integration of that piecewise constant velocity, written so that it
+does not depend on how a caller splits time into calls.
 """
 
 from __future__ import annotations
@@ -22,9 +23,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-NEVER = np.iinfo(np.int64).max // 4
-"""A tick that never comes (a robot that is stopped, or has no watchdog pending)."""
 
 _TICK_TOLERANCE = 1e-9
 
@@ -97,75 +95,95 @@ def watchdog_tick(t_applied: float, timeout_s: float, rate_hz: float) -> int:
     return tick_at_or_before(t_applied + timeout_s, rate_hz) + 1
 
 
+def command_velocity(vx: float, vy: float, heading: float, max_speed: float, deadzone: float) -> tuple[float, float]:
+    """One robot's world-frame velocity [m/s] for the body-frame command ``(vx, vy)`` [m/s].
+
+    The scalar form of ``body_to_world(actuate(...))`` for the command path (one robot at a
+    time): dead-zone, then saturation, then rotation by ``heading`` [rad].
+    """
+    speed = math.hypot(vx, vy)
+    if speed < deadzone or speed == 0.0:
+        return 0.0, 0.0
+    if speed > max_speed:
+        vx, vy = vx * (max_speed / speed), vy * (max_speed / speed)
+    c, s = math.cos(heading), math.sin(heading)
+    return c * vx - s * vy, s * vx + c * vy
+
+
 @dataclass(frozen=True, eq=False)
 class Motion:
-    """The piecewise-linear motion of n robots since their last latch.
+    """The piecewise-linear motion of n robots since each one's last latch.
 
-    ``anchor_tick`` (n,) int: tick at which the current velocity was latched; ``anchor`` (n, 2)
-    [m; world frame]: position at that tick; ``velocity`` (n, 2) [m/s; world frame]: the
-    latched velocity; ``stop_tick`` (n,) int: watchdog tick from which the robot stands still
-    (:data:`NEVER` if none).
+    Robot ``i`` is at ``anchor[i]`` [m; world frame] at time ``start[i]`` [s] (the tick at
+    which its velocity was latched) and moves at ``velocity[i]`` [m/s; world frame] until
+    ``stop[i]`` [s] (its watchdog tick; ``inf`` if none), then stands still.
     """
 
-    anchor_tick: np.ndarray
+    start: np.ndarray
     anchor: np.ndarray
     velocity: np.ndarray
-    stop_tick: np.ndarray
+    stop: np.ndarray
 
     @staticmethod
     def at_rest(positions) -> "Motion":
-        """Robots standing still at ``positions`` (n, 2) [m; world frame] at tick 0."""
+        """Robots standing still at ``positions`` (n, 2) [m; world frame] from time 0."""
         p = np.array(positions, dtype=float).reshape(-1, 2)
         n = len(p)
-        return Motion(np.zeros(n, dtype=np.int64), p, np.zeros((n, 2)), np.full(n, NEVER, dtype=np.int64))
+        return Motion(np.zeros(n), p, np.zeros((n, 2)), np.full(n, np.inf))
 
 
-def positions_at_ticks(motion: Motion, ticks, rate_hz: float) -> np.ndarray:
-    """Positions (k, n, 2) [m; world frame] at physics ticks ``ticks`` (k,), each at or after the anchors."""
-    k = np.asarray(ticks, dtype=np.int64).reshape(-1, 1)
-    moved = (np.minimum(k, motion.stop_tick[None, :]) - motion.anchor_tick[None, :]) / rate_hz
-    return motion.anchor[None, :, :] + motion.velocity[None, :, :] * moved[:, :, None]
+def track(anchor_x, anchor_y, vx, vy, start, stop, t) -> tuple[np.ndarray, np.ndarray]:
+    """Straight-line motion held until ``stop``: ``x = anchor_x + vx * (min(t, stop) - start)``.
+
+    Arguments broadcast: anchors [m], velocities [m/s], ``start``, ``stop`` and ``t`` [s], with
+    ``t >= start``. Returns the positions x, y [m].
+    """
+    moved = np.minimum(t, stop) - start
+    return anchor_x + vx * moved, anchor_y + vy * moved
 
 
-def velocities_at_ticks(motion: Motion, ticks) -> np.ndarray:
-    """Velocities (k, n, 2) [m/s; world frame] held from each tick in ``ticks`` (k,) to the next."""
-    k = np.asarray(ticks, dtype=np.int64).reshape(-1, 1)
-    moving = (k < motion.stop_tick[None, :])
+def positions_at(motion: Motion, t) -> np.ndarray:
+    """Positions [m; world frame] at time ``t`` [s]: (n, 2) for a scalar, (k, n, 2) for times (k,)."""
+    if np.ndim(t) == 0:
+        moved = np.minimum(t, motion.stop) - motion.start
+        return motion.anchor + motion.velocity * moved[:, None]
+    tt = np.asarray(t, dtype=float)
+    tk = tt.reshape(-1, 1)
+    x, y = track(motion.anchor[:, 0], motion.anchor[:, 1], motion.velocity[:, 0], motion.velocity[:, 1],
+                 motion.start, motion.stop, tk)
+    return np.stack([x, y], axis=-1)
+
+
+def velocities_at(motion: Motion, t) -> np.ndarray:
+    """Velocities [m/s; world frame] in force at time ``t`` [s]: (n, 2), or (k, n, 2) for times (k,)."""
+    if np.ndim(t) == 0:
+        return motion.velocity * (t < motion.stop)[:, None]
+    moving = np.asarray(t, dtype=float).reshape(-1, 1) < motion.stop[None, :]
     return motion.velocity[None, :, :] * moving[:, :, None]
 
 
-def positions_at_time(motion: Motion, t: float, rate_hz: float) -> np.ndarray:
-    """Positions (n, 2) [m; world frame] at time ``t`` [s], at or after every anchor tick."""
-    stop_t = np.where(motion.stop_tick >= NEVER, np.inf, motion.stop_tick / rate_hz)
-    moved = np.minimum(t, stop_t) - motion.anchor_tick / rate_hz
-    return motion.anchor + motion.velocity * moved[:, None]
+def relatch(motion: Motion, robots, t_latch: float, velocity, stop) -> Motion:
+    """Latch new world-frame ``velocity`` (r, 2) [m/s] for ``robots`` (r,) indices at time ``t_latch`` [s].
 
-
-def velocities_at_time(motion: Motion, t: float, rate_hz: float) -> np.ndarray:
-    """Velocities (n, 2) [m/s; world frame] in force at time ``t`` [s]."""
-    return velocities_at_ticks(motion, [tick_at_or_before(t, rate_hz)])[0]
-
-
-def relatch(motion: Motion, robots, tick: int, velocity, stop_tick, rate_hz: float) -> Motion:
-    """Latch new world-frame ``velocity`` (r, 2) [m/s] for ``robots`` (r,) indices at ``tick``.
-
-    Their new anchor is where the old motion put them at ``tick``; ``stop_tick`` (r,) gives each
-    one's watchdog tick. Returns a new :class:`Motion`; the input is not changed.
+    Each one's new anchor is where the old motion put it at ``t_latch``; ``stop`` (r,) [s] gives
+    each one's watchdog time (``inf`` for none). Returns a new :class:`Motion`; the input is
+    not changed.
     """
-    idx = np.asarray(robots, dtype=np.int64).reshape(-1)
-    anchor_tick = motion.anchor_tick.copy()
+    start = motion.start.copy()
     anchor = motion.anchor.copy()
     vel = motion.velocity.copy()
-    stop = motion.stop_tick.copy()
-    since = anchor_tick[idx]
-    if tick < since.max():
-        raise ValueError(f"tick {tick} is before an anchor tick {since.max()}; latches go forward in time")
-    # Where the old motion puts them at ``tick`` (the formula of positions_at_ticks, for idx only).
-    anchor[idx] = anchor[idx] + vel[idx] * ((np.minimum(tick, stop[idx]) - since) / rate_hz)[:, None]
-    anchor_tick[idx] = tick
-    vel[idx] = np.asarray(velocity, dtype=float).reshape(-1, 2)
-    stop[idx] = np.asarray(stop_tick, dtype=np.int64).reshape(-1)
-    return Motion(anchor_tick, anchor, vel, stop)
+    halt = motion.stop.copy()
+    for i, (vx, vy), s in zip(robots, velocity, stop):
+        if t_latch < start[i]:
+            raise ValueError(f"robot index {i}: latch time {t_latch} is before its last latch {start[i]}; "
+                             "latches go forward in time")
+        moved = min(t_latch, halt[i]) - start[i]
+        anchor[i, 0] = anchor[i, 0] + vel[i, 0] * moved
+        anchor[i, 1] = anchor[i, 1] + vel[i, 1] * moved
+        start[i] = t_latch
+        vel[i, 0], vel[i, 1] = vx, vy
+        halt[i] = s
+    return Motion(start, anchor, vel, halt)
 
 
 def euler_step(positions, velocities, dt: float) -> np.ndarray:

@@ -19,8 +19,10 @@ Timing rules (all on the world clock [s]):
   defined at any time; ``positions`` and ``truth()`` give it at ``world.time``.
 - Robot ``i``'s sweep ``s`` starts at ``phase_i + s * sweep_period_s`` (``phase_i`` is
   ``sweep_phase_s`` modulo the sweep period); beam ``b`` is taken at
-  ``start + b * sweep_period_s / beams`` against the bodies where they were then (a ring
-  buffer of poses at physics rate), and the scan is stamped with the time of its last beam.
+  ``start + b * sweep_period_s / beams`` against the bodies where they were then, and the
+  scan is stamped with the time of its last beam. The pose history that makes this possible
+  is the motion in force since each of the latest latches (a small ring covering more than a
+  sweep): it gives every robot's exact position at any tick or time in it, in closed form.
 
 Randomness comes only from the injected generator, drawn scan by scan in time order, so the
 output depends on the seed and the command times, not on how ``advance`` calls split time.
@@ -40,7 +42,6 @@ from phalanx.world import lidar as lid
 BEARING_NOISE_RAD = math.radians(0.2)
 """Standard deviation of the ideal sensor's bearing noise [rad]."""
 
-_TICK_TOLERANCE = 1e-9
 
 
 class World:
@@ -73,6 +74,7 @@ class World:
         self._ids = ids
         robots = scenario.robots
         self._headings = np.array([r.heading_rad for r in robots], dtype=float)
+        self._headings_list = [float(h) for h in self._headings]
         self._scale = np.array([r.range_scale_error for r in robots], dtype=float)
         self._bias = np.array([r.range_bias_m for r in robots], dtype=float)
         self._neighbors = [list(r.neighbors) for r in robots]
@@ -101,14 +103,15 @@ class World:
         self._geometry = [lid.sweep_geometry(self._headings[i], beams, self._headings[self._others[i]], self._body)
                           for i in range(n)]
 
-        # Pose ring buffer at physics rate: slot k % H holds tick k.
-        sweep_ticks = math.ceil(period * self._rate)
-        self._chunk = sweep_ticks + 4
-        self._hist_len = self._chunk + sweep_ticks + 4
-        # _hist[0..3] are x, y [m; world], vx, vy [m/s; world], each (n, H).
-        self._hist = np.zeros((4, n, self._hist_len))
-        self._hist[0] = self._motion.anchor[:, 0:1]
-        self._hist[1] = self._motion.anchor[:, 1:2]
+        # Pose history: the motion in force from each of the latest latches on. Latches fall on
+        # distinct ticks, so ``keep`` of them cover more than a sweep; the buffer holds twice that
+        # and drops the older half when full. Rows of ``_hist``: anchor x, y [m; world],
+        # velocity x, y [m/s; world], start, stop [s]; columns: robots; last axis: latches.
+        self._keep = math.ceil(period * self._rate) + 4
+        self._hist = np.zeros((6, n, 2 * self._keep))
+        self._hist_start = np.full(2 * self._keep, np.inf)
+        self._nhist = 0
+        self._record(0.0)
         self._scenario_json: str | None = None
 
     # ---------------------------------------------------------------- state
@@ -135,7 +138,7 @@ class World:
     @property
     def positions(self) -> np.ndarray:
         """Robot positions (n, 2) [m; world frame] at ``time`` (= their LIDAR positions)."""
-        return kin.positions_at_time(self._motion, self._time, self._rate)
+        return kin.positions_at(self._motion, self._time)
 
     @property
     def headings(self) -> np.ndarray:
@@ -145,7 +148,7 @@ class World:
     @property
     def velocities(self) -> np.ndarray:
         """Robot velocities (n, 2) [m/s; world frame] in force at ``time``."""
-        return kin.velocities_at_ticks(self._motion, [self._tick])[0]
+        return kin.velocities_at(self._motion, self._tick / self._rate)
 
     def truth(self) -> Truth:
         """Ground truth at ``time``, for recording."""
@@ -191,63 +194,67 @@ class World:
             raise ValueError(f"until={until!r} is not a finite time [s]")
         if until < self._time:
             raise ValueError(f"until={until!r} is before the world time {self._time!r}; time only moves forward")
-        target = math.floor(until * self._rate + _TICK_TOLERANCE)
-        out: list[ScanMessage] = []
-        while True:
-            k_end = min(target, self._tick + self._chunk)
-            if k_end > self._tick:
-                self._run_ticks(k_end)
-            horizon = until if k_end == target else k_end / self._rate
-            if self._next_stamp <= horizon:
-                out.extend(self._finish_scans(horizon))
-            if k_end == target:
-                break
+        target = kin.tick_at_or_before(until, self._rate)
+        if target > self._tick:
+            if self._pending:
+                self._latch(self._tick + 1)
+            self._tick = target
+        out = self._finish_scans(until) if self._next_stamp <= until else []
         self._time = until
         return out
 
     # ---------------------------------------------------------------- physics
 
-    def _run_ticks(self, k_end: int) -> None:
-        first = self._tick + 1
-        if self._pending:
-            self._latch(first)
-        ticks = np.arange(first, k_end + 1, dtype=np.int64)
-        slots = ticks % self._hist_len
-        p = kin.positions_at_ticks(self._motion, ticks, self._rate)
-        v = kin.velocities_at_ticks(self._motion, ticks)
-        self._hist[0:2, :, slots] = p.transpose(2, 1, 0)
-        self._hist[2:4, :, slots] = v.transpose(2, 1, 0)
-        self._tick = k_end
-
     def _latch(self, tick: int) -> None:
-        idx = list(self._pending.keys())
-        cmds = list(self._pending.values())
+        """Latch the pending commands at ``tick`` and record the new motion in the pose history."""
+        t_latch = tick / self._rate
+        idx, vel, stop = [], [], []
+        for i, (vx, vy, t_applied) in self._pending.items():
+            idx.append(i)
+            vel.append(kin.command_velocity(vx, vy, self._headings_list[i], self._max_speed, self._deadzone))
+            stop.append(max(kin.watchdog_tick(t_applied, self._timeout, self._rate), tick) / self._rate)
         self._pending.clear()
-        u = kin.actuate([c[:2] for c in cmds], self._max_speed, self._deadzone)
-        v = kin.body_to_world(u, self._headings[idx])
-        stop = [max(kin.watchdog_tick(c[2], self._timeout, self._rate), tick) for c in cmds]
-        self._motion = kin.relatch(self._motion, idx, tick, v, stop, self._rate)
+        self._motion = kin.relatch(self._motion, idx, t_latch, vel, stop)
+        self._record(t_latch)
+
+    def _record(self, t_latch: float) -> None:
+        if self._nhist == self._hist.shape[2]:
+            keep = self._keep
+            self._hist[:, :, :keep] = self._hist[:, :, -keep:]
+            self._hist_start[:keep] = self._hist_start[-keep:]
+            self._hist_start[keep:] = np.inf
+            self._nhist = keep
+        j = self._nhist
+        m = self._motion
+        h = self._hist
+        h[0, :, j] = m.anchor[:, 0]
+        h[1, :, j] = m.anchor[:, 1]
+        h[2, :, j] = m.velocity[:, 0]
+        h[3, :, j] = m.velocity[:, 1]
+        h[4, :, j] = m.start
+        h[5, :, j] = m.stop
+        self._hist_start[j] = t_latch
+        self._nhist = j + 1
 
     def _poses_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions x, y (n, r) [m; world frame] of every robot at times ``t`` (r,) within the ring buffer."""
-        k = np.floor(t * self._rate + _TICK_TOLERANCE).astype(np.int64)
-        if k[0] <= self._tick - self._hist_len or k[-1] > self._tick:
-            raise RuntimeError(f"pose history covers ticks {self._tick - self._hist_len + 1}..{self._tick}, "
-                               f"a beam needs {k[0]}..{k[-1]}")
-        slots = k % self._hist_len
-        frac = t - k / self._rate
-        g = self._hist.take(slots, axis=2)
-        return g[0] + g[2] * frac, g[1] + g[3] * frac
+        """Positions x, y (n, r) [m; world frame] of every robot at sorted times ``t`` (r,)."""
+        seg = np.searchsorted(self._hist_start, t, side="right") - 1
+        first, last = int(seg[0]), int(seg[-1])
+        if first < 0:
+            raise RuntimeError(f"pose history starts at {self._hist_start[0]} s; time {t[0]} s is older")
+        if first == last:
+            g = self._hist[:, :, first, None]
+        else:
+            g = self._hist.take(seg, axis=2)
+        return kin.track(g[0], g[1], g[2], g[3], g[4], g[5], t)
 
     def _pose_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Positions x, y (n,) [m; world frame] of every robot at one time ``t`` within the ring buffer."""
-        k = math.floor(t * self._rate + _TICK_TOLERANCE)
-        if not self._tick - self._hist_len < k <= self._tick:
-            raise RuntimeError(f"pose history covers ticks {self._tick - self._hist_len + 1}..{self._tick}, "
-                               f"time {t} needs tick {k}")
-        g = self._hist[:, :, k % self._hist_len]
-        frac = t - k / self._rate
-        return g[0] + g[2] * frac, g[1] + g[3] * frac
+        """Positions x, y (n,) [m; world frame] of every robot at one time ``t`` [s]."""
+        j = int(np.searchsorted(self._hist_start, t, side="right")) - 1
+        if j < 0:
+            raise RuntimeError(f"pose history starts at {self._hist_start[0]} s; time {t} s is older")
+        g = self._hist[:, :, j]
+        return kin.track(g[0], g[1], g[2], g[3], g[4], g[5], t)
 
     # ---------------------------------------------------------------- sensors
 

@@ -149,3 +149,26 @@ def test_pure_functions():
         kin.actuate([[1.0, 0.0]], max_speed=0.0, deadzone=0.0)
     with pytest.raises(ValueError, match="headings"):
         kin.body_to_world([[1.0, 0.0]], [0.0, 1.0])
+
+
+def test_scalar_command_path_matches_the_vector_functions():
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        u = rng.uniform(-1.5, 1.5, 2) * rng.choice([1.0, 0.01])
+        h = rng.uniform(-math.pi, math.pi)
+        vector = kin.body_to_world(kin.actuate([u], 1.0, 0.015), [h])[0]
+        np.testing.assert_allclose(kin.command_velocity(u[0], u[1], h, 1.0, 0.015), vector, atol=1e-15)
+
+
+def test_motion_relatch_is_continuous_and_stops_at_the_watchdog():
+    m = kin.Motion.at_rest([(0.0, 0.0), (1.0, 1.0)])
+    m = kin.relatch(m, [0], 0.1, [(1.0, 0.0)], [0.5])
+    np.testing.assert_allclose(kin.positions_at(m, 0.3), [[0.2, 0.0], [1.0, 1.0]])
+    np.testing.assert_allclose(kin.positions_at(m, [0.5, 2.0])[:, 0], [[0.4, 0.0], [0.4, 0.0]])
+    np.testing.assert_allclose(kin.velocities_at(m, [0.49, 0.5])[:, 0], [[1.0, 0.0], [0.0, 0.0]])
+    m2 = kin.relatch(m, [0], 0.3, [(0.0, -1.0)], [np.inf])
+    np.testing.assert_allclose(kin.positions_at(m2, 0.3), kin.positions_at(m, 0.3))
+    np.testing.assert_allclose(kin.positions_at(m2, 1.3)[0], [0.2, -1.0])
+    assert m.start[0] == 0.1  # the input motion is unchanged
+    with pytest.raises(ValueError, match="forward in time"):
+        kin.relatch(m2, [0], 0.2, [(0.0, 0.0)], [np.inf])
