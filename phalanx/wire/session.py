@@ -29,6 +29,7 @@ Never fork after a session is open; start processes with :mod:`subprocess`.
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import re
@@ -324,7 +325,7 @@ def router_config(run_dir: RunDir, *, listen: str | None = None,
     return {
         "mode": "router",
         "listen": {"endpoints": [check_endpoint(listen or run_dir.endpoint)]},
-        "scouting": json.loads(json.dumps(_NO_SCOUTING)),
+        "scouting": copy.deepcopy(_NO_SCOUTING),
         "timestamping": {"enabled": {"router": False, "peer": False, "client": False}},
         "transport": {"auth": {"usrpwd": {"dictionary_file": str(dictionary_file or run_dir.dictionary_file)}}},
         "access_control": acl_rules(run_dir.fleet, run_dir.robots),
@@ -350,7 +351,7 @@ def client_config_dict(credentials: Credentials, endpoint: str | None = None,
     data: dict[str, Any] = {
         "mode": "client",
         "connect": {"endpoints": [check_endpoint(endpoint or credentials.endpoint)]},
-        "scouting": json.loads(json.dumps(_NO_SCOUTING)),
+        "scouting": copy.deepcopy(_NO_SCOUTING),
         "transport": {
             "auth": {"usrpwd": {"user": credentials.user, "password": credentials.password}},
             "link": {"tx": {"lease": CLIENT_LEASE_MS}},
