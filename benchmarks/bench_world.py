@@ -1,9 +1,10 @@
 """Wall time of the world model alone on the paper's default scenario.
 
 Advances 300 simulated seconds (``--duration``) with every robot commanded to move slowly: each
-robot gets a new VelocityCommand every 0.2 s on its own phase, as its agent would send one, and
-the world is advanced event by event (next command or next scan, whichever comes first), the
-way the lock-step simulator drives it. Runs the LIDAR and the ideal sensor and prints the wall
+robot gets a new VelocityCommand every 0.2 s on its own phase, as its agent would send one, a
+truth sample is taken at ``world.truth_rate_hz``, and the world is advanced event by event
+(next command, truth sample or scan, whichever comes first), the way the lock-step simulator
+drives it. Runs the LIDAR and the ideal sensor and prints the wall
 time and the real-time factor of each.
 
     .venv/bin/python benchmarks/bench_world.py [--duration 300] [--repeat 3] [--profile]
@@ -33,14 +34,19 @@ def run(sensor: str, duration_s: float) -> tuple[float, int, int]:
     world = World(scenario, np.random.default_rng(scenario.seed))
     n = scenario.n
     next_cmd = [r.tick_phase_s % COMMAND_PERIOD_S for r in scenario.robots]
+    truth_dt = 1.0 / scenario.world.truth_rate_hz
+    next_truth = 0.0
     seq = [0] * n
     scans = calls = 0
     start = time.perf_counter()
     while world.time < duration_s:
         t_cmd = min(next_cmd)
-        until = min(t_cmd, world.next_scan_time(), duration_s)
+        until = min(t_cmd, next_truth, world.next_scan_time(), duration_s)
         scans += len(world.advance(until))
         calls += 1
+        if until == next_truth:
+            world.truth()
+            next_truth += truth_dt
         if until == t_cmd:
             i = next_cmd.index(t_cmd)
             angle = 0.3 * until + i

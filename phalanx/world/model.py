@@ -238,13 +238,13 @@ class World:
 
     def _poses_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions x, y (n, r) [m; world frame] of every robot at sorted times ``t`` (r,)."""
-        seg = np.searchsorted(self._hist_start, t, side="right") - 1
-        first, last = int(seg[0]), int(seg[-1])
-        if first < 0:
-            raise RuntimeError(f"pose history starts at {self._hist_start[0]} s; time {t[0]} s is older")
-        if first == last:
-            g = self._hist[:, :, first, None]
+        newest = self._nhist - 1
+        if t[0] >= self._hist_start[newest]:  # the whole sweep since the last latch
+            g = self._hist[:, :, newest, None]
         else:
+            seg = np.searchsorted(self._hist_start, t, side="right") - 1
+            if seg[0] < 0:
+                raise RuntimeError(f"pose history starts at {self._hist_start[0]} s; time {t[0]} s is older")
             g = self._hist.take(seg, axis=2)
         return kin.track(g[0], g[1], g[2], g[3], g[4], g[5], t)
 
