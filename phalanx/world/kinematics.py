@@ -185,7 +185,3 @@ def relatch(motion: Motion, robots, t_latch: float, velocity, stop) -> Motion:
         halt[i] = s
     return Motion(start, anchor, vel, halt)
 
-
-def euler_step(positions, velocities, dt: float) -> np.ndarray:
-    """One explicit tick: ``p + v dt`` for positions (n, 2) [m] and velocities (n, 2) [m/s]."""
-    return np.asarray(positions, dtype=float) + np.asarray(velocities, dtype=float) * dt

@@ -235,3 +235,41 @@ def test_cast_sweep_pure_function():
     np.testing.assert_array_equal(measured, [1.0, 0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="no length"):
         lid.obstacles_from_spec([WallObstacle(start_m=(1.0, 1.0), end_m=(1.0, 1.0))])
+
+
+def test_many_commands_within_a_sweep_keep_the_beam_timing_exact():
+    """A new command every physics tick (well past the history's length): hits still lie on the
+    neighbour where a plain tick-by-tick integration puts it at each beam's time."""
+    rate = 100.0
+    world = make_world([(0, 0), (0.8, 0.0)], [0, 30.0])
+    h2 = math.radians(30.0)
+    vel = {}
+    scans = []
+    for k in range(150):
+        t = k / rate
+        scans += world.advance(t)
+        vy = (-1) ** k * (0.1 + 0.05 * (k % 7))  # changes every tick, always above the dead-zone
+        world.apply_command(VelocityCommand(robot=2, seq=k, stamp=0.0, vx=0.0, vy=vy))
+        vel[k + 1] = (-math.sin(h2) * vy, math.cos(h2) * vy)  # latched at the next tick
+    scans = [s for s in scans + world.advance(1.5) if s.robot == 1]
+
+    p = np.array([0.8, 0.0])
+    ticks = [p.copy()]
+    for k in range(0, 200):
+        p = p + np.array(vel.get(k, (0.0, 0.0))) * (1 / rate)
+        ticks.append(p.copy())
+
+    def where(t):
+        k = math.floor(t * rate + 1e-9)
+        return ticks[k] + np.array(vel.get(k, (0.0, 0.0))) * (t - k / rate)
+
+    checked = 0
+    for scan in scans[2:]:
+        ranges = unpack_f32(scan.ranges)
+        for b in np.flatnonzero(ranges):
+            t_b = scan.stamp - (359 - b) * scan.sweep_period / 360
+            angle = b * scan.angle_increment
+            hit = ranges[b] * np.array([math.cos(angle), math.sin(angle)])
+            assert np.linalg.norm(hit - where(t_b)) == pytest.approx(RADIUS, abs=1e-5)
+            checked += 1
+    assert checked >= 20
