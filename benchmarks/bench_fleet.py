@@ -98,13 +98,27 @@ def latencies(recording_path: Path) -> list[float]:
     return out
 
 
+def wait_ready(fleet: Fleet, timeout_s: float) -> float:
+    """Wait until the world and every agent have logged their start line; returns the seconds."""
+    t0 = time.monotonic()
+    names = [n for n in fleet.children if n.startswith("agent-")] + ["world"]
+    pending = set(names)
+    while pending and time.monotonic() - t0 < timeout_s:
+        for name in list(pending):
+            if " started" in (fleet.logs / f"{name}.log").read_text():
+                pending.discard(name)
+        time.sleep(0.5)
+    time.sleep(3.0)  # the first scans and commands flow
+    return time.monotonic() - t0
+
+
 def bench(n: int, duration: float, workdir: Path) -> dict:
     overrides = fleet_overrides(None, [], n)
-    fleet = Fleet(None, overrides, port=free_port(), run_dir=workdir / f"n{n}", include_scans=True,
+    fleet = Fleet(None, overrides, port=free_port(), run_dir=workdir / f"n{n}-{time.strftime('%H%M%S')}", include_scans=True,
                   play_script=False, stop_timeout_s=10.0)
     try:
         fleet.start()
-        time.sleep(min(8.0, 3.0 + n * 0.1))  # let every agent connect
+        ready_s = wait_ready(fleet, timeout_s=240.0)
         agents = {name: c.pid for name, c in fleet.children.items() if name.startswith("agent-")}
         world = fleet.children["world"].pid
         cpu0 = {p: cpu_seconds(p) for p in [*agents.values(), world]}
@@ -130,6 +144,7 @@ def bench(n: int, duration: float, workdir: Path) -> dict:
     agent_rss = [rss[p] for p in agents.values()]
     return {
         "agents": n,
+        "startup_s": ready_s,
         "died": died,
         "ticks": ticks,
         "on_time": (ticks - late) / ticks if ticks else float("nan"),
@@ -153,14 +168,14 @@ def main() -> None:
     args = parser.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     print(f"{'N':>4} {'on time':>8} {'scan->cmd p50/p99 [ms]':>23} {'rtt p50/p99 [ms]':>17} "
-          f"{'agent CPU [%]':>13} {'agent RSS [MB]':>14} {'world CPU [%]':>13} died")
+          f"{'agent CPU [%]':>13} {'agent RSS [MB]':>14} {'world CPU [%]':>13} {'startup [s]':>11} died")
     for n in args.agents:
         r = bench(n, args.duration, args.workdir)
         if args.json:
             print(json.dumps(r))
         print(f"{n:>4} {r['on_time'] * 100:7.1f}% {r['latency_p50_ms']:11.1f} / {r['latency_p99_ms']:<9.1f}"
               f"{r['rtt_p50_ms']:8.2f} / {r['rtt_p99_ms']:<7.2f} {r['agent_cpu_pct']:13.1f} {r['agent_rss_mb']:14.1f} "
-              f"{r['world_cpu_pct']:13.1f} {len(r['died'])}", flush=True)
+              f"{r['world_cpu_pct']:13.1f} {r['startup_s']:11.1f} {len(r['died'])}", flush=True)
 
 
 if __name__ == "__main__":
