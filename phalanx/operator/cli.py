@@ -322,7 +322,7 @@ def translate(
     vx: Annotated[float, typer.Argument(help="Centroid velocity x [m/s; shape frame].")],
     vy: Annotated[float, typer.Argument(help="Centroid velocity y [m/s; shape frame].")],
 ) -> None:
-    """Translate the formation at (VX, VY) [m/s, shape frame]; rotation and scale stay."""
+    """Translate the formation at (VX, VY) in m/s, shape frame; rotation and scale stay."""
     _change(ctx, lambda m: m.translated(vx, vy))
 
 
@@ -331,7 +331,7 @@ def rotate(
     ctx: typer.Context,
     omega: Annotated[float, typer.Argument(help="Angular velocity about the centroid [deg/s], counter-clockwise positive.")],
 ) -> None:
-    """Rotate the formation about its centroid at OMEGA [deg/s]; translation and scale stay."""
+    """Rotate the formation about its centroid at OMEGA deg/s; translation and scale stay."""
     _change(ctx, lambda m: m.rotated(math.radians(omega)))
 
 
