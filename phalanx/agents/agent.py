@@ -32,14 +32,15 @@ class Agent:
     """Robot ``config.robot``: everything it knows is ``config`` and the messages it is given.
 
     ``timer`` is only used to measure the CPU time of a tick for telemetry (``compute_time``)
-    [s]; inject a fake one for deterministic telemetry.
+    [s] (default ``time.thread_time``: this thread's CPU time, blind to preemption); inject a
+    fake one for deterministic telemetry.
     """
 
     def __init__(
         self,
         config: AgentConfig,
         *,
-        timer: Callable[[], float] = time.perf_counter,
+        timer: Callable[[], float] = time.thread_time,
         perception_params: PerceptionParams | None = None,
     ):
         self.config = config

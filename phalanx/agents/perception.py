@@ -1,20 +1,23 @@
 """From a robot's own LIDAR scan to its neighbours' relative positions, in its own body frame.
 
-Pipeline, vectorised over beams and clusters (one scan costs a few tens of numpy calls):
+Pipeline, vectorised over beams and clusters (one scan costs about a hundred numpy calls):
 
-1. **Despike.** An isolated return much shorter than both adjacent beams, at a range where a
-   neighbour's housing would show at least two beams, is a spike (a beam that hit another part
-   of a neighbour, the chassis); an isolated return much longer than two adjacent beams that
-   agree with each other is a dropout through an object. Both are removed and bridged.
+1. **Despike.** A return nearer than both adjacent beams by more than a housing's curvature
+   allows (plus noise), at a range where a housing would show at least two beams, is a spike (a
+   beam that hit another part of a neighbour, the chassis); an isolated return much longer than
+   two adjacent beams that agree with each other is a dropout through an object. Both are
+   removed and bridged.
 2. **Segment.** Consecutive kept beams form a cluster unless the range jumps by more than
    ``jump_m + sensor_radius + jump_fraction * range`` or more than ``max_gap_beams`` beams are
    missing between them. A full 360-degree scan wraps around.
 3. **Prefilter.** A cluster is a candidate only if its beam count fits a circle of radius
-   ``sensor_radius_m`` at its range (not too few, not too many) and its chord is not wider than
-   the circle: walls, furniture faces and chassis spikes go here.
-4. **Fit.** Each candidate is fitted with a circle of the known radius (Gauss-Newton on the
-   centre, batched over clusters), then refitted on its inliers; a cluster whose inlier residual
-   is too large is not a small circle and is rejected.
+   ``sensor_radius_m`` at its range (not too few, not too many), its chord is not wider than
+   the circle, and it is not a piece of a surface seen at a grazing angle (on the line through
+   the returns beside it): walls, furniture and lone chassis spikes go here.
+4. **Fit.** Each candidate starts from the circle of the known radius through two of its beams
+   that most of its beams agree with (chassis returns inside a housing's cluster are nearer than
+   the housing, never behind it, and do not vote), then Gauss-Newton on that circle's inliers,
+   batched over clusters; a cluster whose inlier residual is too large is not a small circle.
 5. **Associate and track.** (:class:`Perception`) each neighbour's track is predicted with the
    robot's own last command (the relative position of ``j`` changes by ``-u_i dt``), circles are
    matched to tracks greedily by distance within ``gate_m``, one circle per neighbour. A
@@ -50,10 +53,13 @@ class PerceptionParams:
     returns outside are ignored [m]; ``jump_m`` + ``jump_fraction`` * range: the range jump that
     separates clusters beyond the housing's own depth [m]; ``max_gap_beams`` missing beams bridged
     inside a cluster; ``extra_beams`` beams tolerated above a circle's expected count;
-    ``width_margin_m`` chord tolerance over the housing diameter [m]; ``inlier_m`` +
-    ``inlier_fraction`` * range: a beam farther than this from the first fit is an outlier [m];
+    ``spike_m`` + ``spike_fraction`` * range: how much nearer than both beams beside it (beyond
+    a housing's own curvature) a return must be to count as a spike [m]; ``surface_m`` +
+    ``surface_fraction`` * range: a short cluster this close to the line through the returns on
+    both sides of it is a piece of a surface [m]; ``inlier_m`` + ``inlier_fraction`` * range: a
+    beam this far from the circle is an outlier (twice that when voting for a start) [m];
     ``residual_m`` + ``residual_fraction`` * range: largest RMS inlier residual of a circle [m];
-    ``fit_iterations`` Gauss-Newton steps before and after outlier rejection.
+    ``fit_iterations`` Gauss-Newton steps on the inliers of the consensus circle.
     """
 
     sensor_radius_m: float = 0.035
@@ -63,9 +69,12 @@ class PerceptionParams:
     jump_fraction: float = 0.01
     max_gap_beams: int = 1
     extra_beams: int = 2
-    width_margin_m: float = 0.02
-    inlier_m: float = 0.008
-    inlier_fraction: float = 0.006
+    spike_m: float = 0.003
+    spike_fraction: float = 0.006
+    surface_m: float = 0.01
+    surface_fraction: float = 0.005
+    inlier_m: float = 0.003
+    inlier_fraction: float = 0.005
     residual_m: float = 0.003
     residual_fraction: float = 0.004
     fit_iterations: int = 2
@@ -152,9 +161,14 @@ def detect_circles(
     buf[-1] = rv[0] if full else _FAR
     dp = buf[:-2] - r
     dn = buf[2:] - r
-    # a housing at range r shows >= 2 beams when 2 asin(R / (r + R)) >= 2 increments
+    # a housing at range r shows >= 2 beams when 2 asin(R / (r + R)) >= 2 increments; there a
+    # beam is nearer than both beside it by at most the housing's curvature over one beam
+    # spacing (plus noise), and a beam nearer than that is a chassis return
     spike_range = R / math.sin(min(geometry.increment, math.pi / 2)) - R
-    short = (np.minimum(dp, dn) > jump) & (r < spike_range)
+    spacing = np.minimum(r * geometry.increment, R)
+    curve = R - np.sqrt(R * R - spacing * spacing)
+    curve += params.spike_m + params.spike_fraction * r
+    short = (np.minimum(dp, dn) > curve) & (r < spike_range)
     long_ = (np.maximum(dp, dn) < -jump) & (np.abs(dp - dn) < jump)
     short |= long_
     valid &= ~short
@@ -168,7 +182,7 @@ def detect_circles(
     jk = jump[idx]
     gaps = np.empty(L, dtype=np.int64)
     np.subtract(idx[1:], idx[:-1], out=gaps[:-1])
-    gaps[-1] = idx[0] + n - idx[-1]
+    gaps[-1] = idx[0] + n - idx[-1] if full else n  # a partial scan's two ends are not neighbours
     steps = np.empty(L)
     np.subtract(rk[1:], rk[:-1], out=steps[:-1])
     steps[-1] = rk[0] - rk[-1]
@@ -177,8 +191,6 @@ def detect_circles(
     thr[-1] = min(jk[0], jk[-1])
     max_step = params.max_gap_beams + 1
     link = (gaps <= max_step) & (np.abs(steps) <= thr)
-    if not full:
-        link[-1] = False
     brk = np.flatnonzero(~link)
     if len(brk) == 0:
         return _NO_CIRCLES  # one closed contour all around: a room, not a neighbour
@@ -194,7 +206,7 @@ def detect_circles(
     ends = brk
     counts = ends - starts + 1
 
-    # 3. prefilter: beam count and chord of a circle of radius R at this range, not occluded
+    # 3. prefilter: beam count and chord of a circle of radius R at this range, not part of a surface
     cos, sin = geometry.cos, geometry.sin
     rmin = np.minimum.reduceat(rk, starts)
     expected = np.minimum(1.0, R / (rmin + R))
@@ -202,22 +214,27 @@ def detect_circles(
     expected *= 2.0 / geometry.increment
     i0, i1 = idx[starts], idx[ends]
     r0, r1 = rk[starts], rk[ends]
-    chord = np.hypot(r1 * cos[i1] - r0 * cos[i0], r1 * sin[i1] - r0 * sin[i0])
-    # a neighbour's housing stands in front of what is beside it: a cluster split by a range
-    # jump from a nearer return right next to it is occluded, or a piece of a surface seen at
-    # a grazing angle (gaps[j] and steps join kept beam j to j + 1)
-    before = starts - 1  # -1 is the last beam: the wrap, masked below for a partial scan
-    occluded = (gaps[before] <= max_step) & (rk[before] < r0)
-    after = ends + 1
-    after[-1] = 0
-    occluded |= (gaps[ends] <= max_step) & (rk[after] < r1)
-    if not full:  # the scan's two ends are not neighbours
-        occluded[0] = (gaps[ends[0]] <= max_step) & (rk[after[0]] < r1[0]) if len(ends) > 1 else False
-        occluded[-1] = (gaps[before[-1]] <= max_step) & (rk[before[-1]] < r0[-1]) if len(ends) > 1 else False
+    x0, y0, x1, y1 = r0 * cos[i0], r0 * sin[i0], r1 * cos[i1], r1 * sin[i1]
     cand = (counts <= np.ceil(expected) + params.extra_beams)
-    cand &= counts >= np.maximum(1.0, np.floor(0.85 * expected) - 1.0)
-    cand &= chord <= 2.0 * R + params.width_margin_m + params.jump_fraction * rmin
-    cand &= ~occluded
+    cand &= counts >= np.maximum(1.0, np.floor(expected) - 1.0)
+    # a surface seen at a grazing angle breaks into short pieces by range jumps; a piece lies on
+    # the line through the returns right beside it (before and after, or two on one side),
+    # a housing stands out of it (gaps[j] joins kept beam j to j + 1, cyclically)
+    before = (starts - 1) % L
+    after = (ends + 1) % L
+    near_b = gaps[before] <= max_step
+    near_a = gaps[ends] <= max_step
+    surface_tol = params.surface_m + params.surface_fraction * rmin
+    for a, b, ok in ((before, after, near_b & near_a),
+                     ((before - 1) % L, before, near_b & (gaps[before - 1] <= max_step)),
+                     (after, (after + 1) % L, near_a & (gaps[after] <= max_step))):
+        if ok.any():
+            ia, ib = idx[a], idx[b]
+            px, py = rk[a] * cos[ia], rk[a] * sin[ia]
+            lx, ly = rk[b] * cos[ib] - px, rk[b] * sin[ib] - py
+            norm = np.maximum(np.hypot(lx, ly), 1e-9)
+            off = np.maximum(np.abs(lx * (y0 - py) - ly * (x0 - px)), np.abs(lx * (y1 - py) - ly * (x1 - px))) / norm
+            cand &= ~(ok & (off <= surface_tol))
     if near is not None:
         near = np.asarray(near, dtype=float).reshape(-1, 2)
         mid = idx[(starts + ends) // 2]
@@ -241,18 +258,17 @@ def detect_circles(
     br = rk[pos]
     bx = br * cos[beam]
     by = br * sin[beam]
+    ux, uy = cos[beam], sin[beam]
     cnt = lens.astype(float)
-    mx = np.bincount(g, bx, m) / cnt
-    my = np.bincount(g, by, m) / cnt
-    grow = 1.0 + 0.8 * R / np.hypot(mx, my)
-    ccx, ccy = mx * grow, my * grow
     tol = params.inlier_m + params.inlier_fraction * br
-    w = None
+    ccx, ccy, w = _consensus(bx, by, br, ux, uy, g, first, lens, 2.0 * tol, R)
     g5 = (g + m * np.arange(5)[:, None]).ravel()
-    for it in range(params.fit_iterations + 1):
+    ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, g5, w, m, R)
+    # the inliers of the refined circle (a two-beam hypothesis is noisier than the fit)
+    f = np.hypot(bx - ccx[g], by - ccy[g]) - R
+    w = (np.abs(f) <= tol).astype(float)
+    for _ in range(params.fit_iterations):
         ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, g5, w, m, R)
-        if it == params.fit_iterations - 1:  # the last step refits on the inliers so far
-            w = (np.abs(f) <= tol).astype(float)
     f = np.hypot(bx - ccx[g], by - ccy[g]) - R
     n_in = np.bincount(g, w, m)
     rms = np.sqrt(np.bincount(g, w * f * f, m) / np.maximum(n_in, 1.0))
@@ -268,6 +284,74 @@ def detect_circles(
     if not ok.all():
         ccx, ccy, rho, rms, lens = ccx[ok], ccy[ok], rho[ok], rms[ok], lens[ok]
     return Circles(np.column_stack((ccx, ccy)), rho, lens.astype(np.int64), rms)
+
+
+def _consensus(bx, by, br, ux, uy, g, first, lens, tol, R):
+    """Robust start for the fit: per cluster, the circle through two of its beams that most beams agree with.
+
+    Hypotheses are the circles of radius ``R`` through beams ``(k, k + 1)`` and ``(k, k + 2)``
+    of a cluster, centred on the far side of the chord. A beam agrees when its range is within
+    ``tol`` of where it would hit the circle; a beam that would have to pass through the
+    circle's front to reach its return is impossible and counts against the hypothesis, while a
+    return in front of the circle (a chassis spike) or beside it is only an outlier.
+
+    Returns the centres (m,) x and y [m] and inlier weights (N,) (all ones for a cluster with a
+    single beam, whose centre is put ``R`` behind its return).
+    """
+    m = len(lens)
+    n = len(g)
+    w = np.ones(n)
+    # one-beam clusters (and the fallback): R behind the return along the beam
+    start = first
+    cx = (br[start] + R) * ux[start]
+    cy = (br[start] + R) * uy[start]
+    same1 = g[1:] == g[:-1]
+    same2 = g[2:] == g[:-2]
+    ha = np.concatenate((np.flatnonzero(same1), np.flatnonzero(same2)))
+    if len(ha) == 0:
+        return cx, cy, w
+    hb = np.concatenate((np.flatnonzero(same1) + 1, np.flatnonzero(same2) + 2))
+    order = np.argsort(ha, kind="stable")  # hypotheses grouped by cluster
+    ha, hb = ha[order], hb[order]
+    hc = g[ha]
+    mx = 0.5 * (bx[ha] + bx[hb])
+    my = 0.5 * (by[ha] + by[hb])
+    dx = bx[hb] - bx[ha]
+    dy = by[hb] - by[ha]
+    chord = np.maximum(np.hypot(dx, dy), 1e-12)
+    depth = np.sqrt(np.maximum(R * R - 0.25 * chord * chord, 0.0)) / chord
+    side = np.where(dy * mx - dx * my > 0, 1.0, -1.0)  # the normal pointing away from the robot
+    hx = mx + side * dy * depth
+    hy = my - side * dx * depth
+    # every beam of the hypothesis' cluster against it
+    nb = lens[hc]
+    total = int(nb.sum())
+    eh = np.repeat(np.arange(len(ha)), nb)
+    ej = np.repeat(first[hc] - (np.cumsum(nb) - nb), nb) + np.arange(total)
+    cxe, cye = hx[eh], hy[eh]
+    t = ux[ej] * cxe + uy[ej] * cye
+    disc = R * R - (cxe * cxe + cye * cye - t * t)
+    hit = disc >= 0.0
+    err = br[ej] - (t - np.sqrt(np.maximum(disc, 0.0)))
+    te = tol[ej]
+    agree = hit & (np.abs(err) <= te)
+    score = np.bincount(eh, agree - 2.0 * (hit & (err > te)), len(ha))
+    # the best hypothesis of each cluster
+    ranked = np.lexsort((-(hx * hx + hy * hy), -score, hc))  # equals: the farther (spikes pull forward)
+    hr = hc[ranked]
+    lead = np.empty(len(ranked), dtype=bool)
+    lead[0] = True
+    np.not_equal(hr[1:], hr[:-1], out=lead[1:])
+    best = ranked[lead]
+    clusters = hc[best]
+    cx[clusters] = hx[best]
+    cy[clusters] = hy[best]
+    is_best = np.zeros(len(ha), dtype=bool)
+    is_best[best] = True
+    rows = is_best[eh]
+    w[lens[g] > 1] = 0.0  # every cluster of two beams or more has hypotheses
+    w[ej[rows]] = agree[rows]
+    return cx, cy, w
 
 
 def _gauss_newton(cx, cy, bx, by, g, g5, w, m, R):

@@ -120,13 +120,35 @@ def test_chassis_spikes_are_rejected_and_do_not_bias_the_range():
     np.testing.assert_allclose(rho, expected, atol=2e-3)
 
 
+@pytest.mark.parametrize("which", [0, 1, -1])
+@pytest.mark.parametrize("short_by", [0.03, 0.05, 0.07])
+def test_a_chassis_return_inside_a_housing_cluster_is_outvoted(which, short_by):
+    """Returns a few centimetres short stay in the housing's cluster (less than a range jump);
+    the fit must follow the housing's own beams, not the spike (with noise, and with as few as
+    two good beams left at 1.4 m, a few millimetres is what the geometry allows)."""
+    rng = np.random.default_rng(11)
+    clean = S.cast(housings(NEIGHBOURS), WALLS + TABLE)
+    expected = true_rho(NEIGHBOURS[np.argsort(np.arctan2(NEIGHBOURS[:, 1], NEIGHBOURS[:, 0]))])
+    errors = []
+    for _ in range(10):
+        ranges = clean * (1.0 + 0.002 * rng.standard_normal(clean.shape))
+        for c in NEIGHBOURS:
+            ranges[beams_on(c, clean)[which]] -= short_by
+        circles = detect_circles(ranges, GEOMETRY, PARAMS)
+        assert len(circles) == 3
+        errors.append(sort_by_bearing(circles)[1] - expected)
+    errors = np.abs(errors)
+    assert errors.max() < 0.02
+    assert np.median(errors) < 3e-3
+
+
 def test_a_partial_scan_does_not_wrap_around():
     inc = math.radians(1.0)
     angle_min = -math.radians(135.0)
     beams = 271
     geo = ScanGeometry(angle_min, inc, beams)
     assert not geo.full_circle
-    centers = np.array([(1.0, 0.5), (-0.5, -0.5)])
+    centers = np.array([(1.0, 0.5), (0.3, -0.9)])
     ranges = S.cast(housings(centers), WALLS, beams=beams, angle_min=angle_min, increment=inc)
     circles = detect_circles(ranges, geo, PARAMS)
     assert len(circles) == 2
