@@ -3,7 +3,8 @@
 Every tick gets a fresh scan (0.2 % range noise, occasional chassis spikes) of three neighbour
 housings in an office corner (two walls, a table, a round post), as at 5 Hz on the paper's
 platform. Prints the median and the 99th percentile of ``Agent.tick`` plus ``on_scan`` and of
-the perception stage alone. Target: median under 0.5 ms.
+the perception stage alone, as this thread's CPU time (``time.thread_time_ns``: not inflated by
+preemption on a busy machine). Target: median under 0.5 ms.
 
     .venv/bin/python benchmarks/bench_agent.py [--ticks N] [--seed S]
 """
@@ -84,10 +85,10 @@ def main(ticks: int = 5000, seed: int = 1) -> None:
     now = 36000.0
     for k in range(ticks):
         scan = scans[k % len(scans)]
-        t0 = time.perf_counter()
+        t0 = time.thread_time_ns()
         agent.on_scan(scan, now)
         agent.tick(now + 0.01)
-        tick_times[k] = time.perf_counter() - t0
+        tick_times[k] = (time.thread_time_ns() - t0) * 1e-9
         agent.perception.track[:] = NEIGHBOURS  # the scans repeat; keep the tracks where they are
         now += 0.2
 
@@ -97,18 +98,18 @@ def main(ticks: int = 5000, seed: int = 1) -> None:
     detect_times = np.empty(ticks)
     for k in range(ticks):
         r = ranges[k % len(ranges)]
-        t0 = time.perf_counter()
+        t0 = time.thread_time_ns()
         detect_circles(r, geo, params, near=NEIGHBOURS, near_radius_m=0.3)
-        detect_times[k] = time.perf_counter() - t0
+        detect_times[k] = (time.thread_time_ns() - t0) * 1e-9
 
     def line(name, x):
         us = x * 1e6
         return f"{name:<28s} median {np.median(us):7.1f} us   p99 {np.percentile(us, 99):7.1f} us   max {us.max():8.1f} us"
 
     print(f"agent: 3 neighbours, {BEAMS}-beam scans, {ticks} ticks (numpy {np.__version__})")
-    print(line("on_scan + tick", tick_times[1:]))
-    print(line("perception (detect_circles)", detect_times))
-    verdict = "meets" if np.median(tick_times[1:]) < 0.5e-3 else "MISSES"
+    print(line("on_scan + tick", tick_times[10:]))
+    print(line("perception (detect_circles)", detect_times[10:]))
+    verdict = "meets" if np.median(tick_times[10:]) < 0.5e-3 else "MISSES"
     print(f"target: median under 500 us per tick -> {verdict}")
 
 

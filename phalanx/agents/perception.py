@@ -217,24 +217,6 @@ def detect_circles(
     x0, y0, x1, y1 = r0 * cos[i0], r0 * sin[i0], r1 * cos[i1], r1 * sin[i1]
     cand = (counts <= np.ceil(expected) + params.extra_beams)
     cand &= counts >= np.maximum(1.0, np.floor(expected) - 1.0)
-    # a surface seen at a grazing angle breaks into short pieces by range jumps; a piece lies on
-    # the line through the returns right beside it (before and after, or two on one side),
-    # a housing stands out of it (gaps[j] joins kept beam j to j + 1, cyclically)
-    before = (starts - 1) % L
-    after = (ends + 1) % L
-    near_b = gaps[before] <= max_step
-    near_a = gaps[ends] <= max_step
-    surface_tol = params.surface_m + params.surface_fraction * rmin
-    for a, b, ok in ((before, after, near_b & near_a),
-                     ((before - 1) % L, before, near_b & (gaps[before - 1] <= max_step)),
-                     (after, (after + 1) % L, near_a & (gaps[after] <= max_step))):
-        if ok.any():
-            ia, ib = idx[a], idx[b]
-            px, py = rk[a] * cos[ia], rk[a] * sin[ia]
-            lx, ly = rk[b] * cos[ib] - px, rk[b] * sin[ib] - py
-            norm = np.maximum(np.hypot(lx, ly), 1e-9)
-            off = np.maximum(np.abs(lx * (y0 - py) - ly * (x0 - px)), np.abs(lx * (y1 - py) - ly * (x1 - px))) / norm
-            cand &= ~(ok & (off <= surface_tol))
     if near is not None:
         near = np.asarray(near, dtype=float).reshape(-1, 2)
         mid = idx[(starts + ends) // 2]
@@ -244,6 +226,33 @@ def detect_circles(
         dd = np.min(np.hypot(gx[:, None] - near[:, 0], gy[:, None] - near[:, 1]), axis=1, initial=np.inf)
         cand &= dd <= near_radius_m + 2.0 * R
     sel = np.flatnonzero(cand)
+    if len(sel) == 0:
+        return _NO_CIRCLES
+    # a surface seen at a grazing angle breaks into short pieces by range jumps; a piece lies on
+    # the line through the returns right beside it (before and after, or two on one side),
+    # a housing stands out of it (gaps[j] joins kept beam j to j + 1, cyclically)
+    s0, e0 = starts[sel], ends[sel]
+    before = (s0 - 1) % L
+    after = (e0 + 1) % L
+    near_b = gaps[before] <= max_step
+    near_a = gaps[e0] <= max_step
+    surface_tol = params.surface_m + params.surface_fraction * rmin[sel]
+    x0, y0, x1, y1 = x0[sel], y0[sel], x1[sel], y1[sel]
+    # the three lines of each candidate, stacked: (before, after), (before-1, before), (after, after+1)
+    a = np.concatenate((before, (before - 1) % L, after))
+    b = np.concatenate((after, before, (after + 1) % L))
+    ok = np.concatenate((near_b & near_a, near_b & (gaps[before - 1] <= max_step), near_a & (gaps[after] <= max_step)))
+    if ok.any():
+        ia, ib = idx[a], idx[b]
+        px, py = rk[a] * cos[ia], rk[a] * sin[ia]
+        lx, ly = rk[b] * cos[ib] - px, rk[b] * sin[ib] - py
+        x0, y0, x1, y1 = (np.tile(v, 3) for v in (x0, y0, x1, y1))
+        off = np.maximum(np.abs(lx * (y0 - py) - ly * (x0 - px)), np.abs(lx * (y1 - py) - ly * (x1 - px)))
+        on_line = ok & (off <= np.tile(surface_tol, 3) * np.maximum(np.hypot(lx, ly), 1e-9))
+        keep = ~on_line.reshape(3, -1).any(axis=0)
+    else:
+        keep = np.ones(len(sel), dtype=bool)
+    sel = sel[keep]
     m = len(sel)
     if m == 0:
         return _NO_CIRCLES
@@ -258,18 +267,33 @@ def detect_circles(
     br = rk[pos]
     bx = br * cos[beam]
     by = br * sin[beam]
-    ux, uy = cos[beam], sin[beam]
     cnt = lens.astype(float)
-    tol = params.inlier_m + params.inlier_fraction * br
-    ccx, ccy, w = _consensus(bx, by, br, ux, uy, g, first, lens, 2.0 * tol, R)
+    mx = np.bincount(g, bx, m) / cnt
+    my = np.bincount(g, by, m) / cnt
+    grow = 1.0 + 0.8 * R / np.hypot(mx, my)
+    ccx, ccy = mx * grow, my * grow
     g5 = (g + m * np.arange(5)[:, None]).ravel()
-    ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, g5, w, m, R)
-    # the inliers of the refined circle (a two-beam hypothesis is noisier than the fit)
-    f = np.hypot(bx - ccx[g], by - ccy[g]) - R
-    w = (np.abs(f) <= tol).astype(float)
     for _ in range(params.fit_iterations):
-        ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, g5, w, m, R)
+        ccx, ccy, _f = _gauss_newton(ccx, ccy, bx, by, g, g5, None, m, R)
     f = np.hypot(bx - ccx[g], by - ccy[g]) - R
+    tol = params.inlier_m + params.inlier_fraction * br
+    inlier = np.abs(f) <= tol
+    if not inlier.all():
+        # a beam off the least-squares circle: restart those clusters from the consensus
+        # circle (robust to chassis returns), then refit every cluster on its inliers
+        w = inlier.astype(float)
+        redo = (np.bincount(g, 1.0 - w, m) > 0) & (lens >= 3)
+        if redo.any():
+            ccx, ccy, w = _consensus(bx, by, br, cos[beam], sin[beam], g, first, lens, 2.0 * tol, R, ccx, ccy, w, redo)
+            ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, g5, w, m, R)
+            # the inliers of the refined circle (a two-beam hypothesis is noisier than the fit)
+            f = np.hypot(bx - ccx[g], by - ccy[g]) - R
+            w = np.where(redo[g], np.abs(f) <= tol, w)
+        for _ in range(params.fit_iterations):
+            ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, g5, w, m, R)
+        f = np.hypot(bx - ccx[g], by - ccy[g]) - R
+    else:
+        w = inlier.astype(float)
     n_in = np.bincount(g, w, m)
     rms = np.sqrt(np.bincount(g, w * f * f, m) / np.maximum(n_in, 1.0))
     rho = np.hypot(ccx, ccy)
@@ -286,31 +310,26 @@ def detect_circles(
     return Circles(np.column_stack((ccx, ccy)), rho, lens.astype(np.int64), rms)
 
 
-def _consensus(bx, by, br, ux, uy, g, first, lens, tol, R):
-    """Robust start for the fit: per cluster, the circle through two of its beams that most beams agree with.
+def _consensus(bx, by, br, ux, uy, g, first, lens, tol, R, cx, cy, w, redo):
+    """Robust start for the clusters ``redo`` (m,): the circle through two of a cluster's beams
+    that most of its beams agree with.
 
     Hypotheses are the circles of radius ``R`` through beams ``(k, k + 1)`` and ``(k, k + 2)``
     of a cluster, centred on the far side of the chord. A beam agrees when its range is within
     ``tol`` of where it would hit the circle; a beam that would have to pass through the
     circle's front to reach its return is impossible and counts against the hypothesis, while a
-    return in front of the circle (a chassis spike) or beside it is only an outlier.
+    return in front of the circle (a chassis spike) or beside it is only an outlier. Of equal
+    hypotheses the farther wins (spikes pull circles forward).
 
-    Returns the centres (m,) x and y [m] and inlier weights (N,) (all ones for a cluster with a
-    single beam, whose centre is put ``R`` behind its return).
+    Returns the centres ``cx, cy`` (m,) [m] and inlier weights ``w`` (N,), replaced for the
+    clusters in ``redo`` (each of which must have at least two beams).
     """
-    m = len(lens)
-    n = len(g)
-    w = np.ones(n)
-    # one-beam clusters (and the fallback): R behind the return along the beam
-    start = first
-    cx = (br[start] + R) * ux[start]
-    cy = (br[start] + R) * uy[start]
-    same1 = g[1:] == g[:-1]
-    same2 = g[2:] == g[:-2]
-    ha = np.concatenate((np.flatnonzero(same1), np.flatnonzero(same2)))
-    if len(ha) == 0:
-        return cx, cy, w
-    hb = np.concatenate((np.flatnonzero(same1) + 1, np.flatnonzero(same2) + 2))
+    cx, cy, w = cx.copy(), cy.copy(), w.copy()
+    want = redo[g]
+    k1 = np.flatnonzero((g[1:] == g[:-1]) & want[1:])
+    k2 = np.flatnonzero((g[2:] == g[:-2]) & want[2:])
+    ha = np.concatenate((k1, k2))
+    hb = np.concatenate((k1 + 1, k2 + 2))
     order = np.argsort(ha, kind="stable")  # hypotheses grouped by cluster
     ha, hb = ha[order], hb[order]
     hc = g[ha]
@@ -349,7 +368,7 @@ def _consensus(bx, by, br, ux, uy, g, first, lens, tol, R):
     is_best = np.zeros(len(ha), dtype=bool)
     is_best[best] = True
     rows = is_best[eh]
-    w[lens[g] > 1] = 0.0  # every cluster of two beams or more has hypotheses
+    w[want] = 0.0
     w[ej[rows]] = agree[rows]
     return cx, cy, w
 
