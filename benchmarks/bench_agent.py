@@ -32,7 +32,8 @@ NEIGHBOURS = np.array([(1.0, 0.0), (1.0, 1.0), (0.0, 1.0)])
 def _segments():
     walls = [((-2.0, -1.5), (4.0, -1.5)), ((4.0, -1.5), (4.0, 3.0))]
     c, s = math.cos(0.3), math.sin(0.3)
-    corners = [np.array((-1.2, 0.5)) + (c * x - s * y, s * x + c * y) for x, y in ((0.4, 0.25), (-0.4, 0.25), (-0.4, -0.25), (0.4, -0.25))]
+    half = ((0.4, 0.25), (-0.4, 0.25), (-0.4, -0.25), (0.4, -0.25))  # a 0.8 x 0.5 m table
+    corners = [np.array((-1.2, 0.5)) + (c * x - s * y, s * x + c * y) for x, y in half]
     return walls + [(corners[i], corners[(i + 1) % 4]) for i in range(4)]
 
 

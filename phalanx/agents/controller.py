@@ -89,14 +89,16 @@ class Controller:
         if len(ids) != len(self.neighbors) or set(ids) != self._neighbor_set:
             return OperatorOutcome.MISMATCH
         try:
-            arrays = [np.frombuffer(b, dtype=F32) for b in (msg.sigma_translation, msg.sigma_rotation, msg.sigma_scaling)]
+            fields = (msg.sigma_translation, msg.sigma_rotation, msg.sigma_scaling)
+            arrays = [np.frombuffer(b, dtype=F32) for b in fields]
         except ValueError:
             return OperatorOutcome.MISMATCH
         if any(len(a) != len(ids) for a in arrays):
             return OperatorOutcome.MISMATCH
         basis = np.asarray(arrays, dtype=float)
         scalars = (msg.scale, msg.scale_target, msg.scale_rate)
-        if not (np.isfinite(basis).all() and all(math.isfinite(x) for x in scalars)) or msg.scale <= 0 or msg.scale_target <= 0:
+        finite = np.isfinite(basis).all() and all(math.isfinite(x) for x in scalars)
+        if not finite or msg.scale <= 0 or msg.scale_target <= 0:
             return OperatorOutcome.MISMATCH
         order = [ids.index(j) for j in self.neighbors]
         self.sigma_basis = basis[:, order]

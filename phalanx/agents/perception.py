@@ -20,9 +20,11 @@ Pipeline, vectorised over beams and clusters (one scan costs about a hundred num
    batched over clusters; a cluster whose inlier residual is too large is not a small circle.
 5. **Associate and track.** (:class:`Perception`) each neighbour's track is predicted with the
    robot's own last command (the relative position of ``j`` changes by ``-u_i dt``), circles are
-   matched to tracks greedily by distance within ``gate_m``, one circle per neighbour. A
-   neighbour not seen coasts on its prediction for up to ``lost_timeout_s`` and is then flagged
-   not tracked (it is re-acquired when a circle appears inside its gate again).
+   matched to tracks greedily by distance within ``gate_m``, one circle per neighbour. A match
+   that jumps from a recent track's prediction is held back until the next scan confirms it
+   (a one-scan glitch is never used). A neighbour not seen coasts on its prediction for up to
+   ``lost_timeout_s`` and is then flagged not tracked (it is re-acquired when a circle appears
+   inside its gate again).
 
 The range reported for a matched neighbour is the fitted centre distance, unfiltered: the
 controller and the bias estimator must see what the sensor says.
@@ -59,7 +61,10 @@ class PerceptionParams:
     both sides of it is a piece of a surface [m]; ``inlier_m`` + ``inlier_fraction`` * range: a
     beam this far from the circle is an outlier (twice that when voting for a start) [m];
     ``residual_m`` + ``residual_fraction`` * range: largest RMS inlier residual of a circle [m];
-    ``fit_iterations`` Gauss-Newton steps on the inliers of the consensus circle.
+    ``fit_iterations`` Gauss-Newton steps on the inliers of the consensus circle;
+    ``validate_m`` + ``validate_speed_m_s`` * (time since last seen): how far from its prediction
+    a tracked neighbour may be measured before the measurement waits for confirmation by the
+    next scan [m; m/s].
     """
 
     sensor_radius_m: float = 0.035
@@ -71,6 +76,8 @@ class PerceptionParams:
     extra_beams: int = 2
     spike_m: float = 0.003
     spike_fraction: float = 0.006
+    validate_m: float = 0.02
+    validate_speed_m_s: float = 0.05
     surface_m: float = 0.01
     surface_fraction: float = 0.005
     inlier_m: float = 0.003
@@ -206,7 +213,7 @@ def detect_circles(
     ends = brk
     counts = ends - starts + 1
 
-    # 3. prefilter: beam count and chord of a circle of radius R at this range, not part of a surface
+    # 3. prefilter: the beam count of a circle of radius R at this range, near a track, not a surface
     cos, sin = geometry.cos, geometry.sin
     rmin = np.minimum.reduceat(rk, starts)
     expected = np.minimum(1.0, R / (rmin + R))
@@ -463,6 +470,8 @@ class Perception:
         self._meas_pos = np.zeros((k, 2))
         self._meas_rho = np.zeros(k)
         self._measured = np.zeros(k, dtype=bool)
+        self._suspect = np.zeros((k, 2))
+        self._has_suspect = np.zeros(k, dtype=bool)
         self._geometry: ScanGeometry | None = None
         self.last_circles: Circles = _NO_CIRCLES
 
@@ -472,7 +481,9 @@ class Perception:
         ``velocity`` (2,) [m/s; body frame] the robot's last command, ``dt`` [s; own clock].
         """
         if dt > 0:
-            self.track -= np.asarray(velocity, dtype=float) * dt
+            step = np.asarray(velocity, dtype=float) * dt
+            self.track -= step
+            self._suspect -= step
 
     def update(self, msg: Scan | RangeBearing, received_at: float) -> None:
         """Consume a new scan received at ``received_at`` [s; own clock]."""
@@ -490,13 +501,28 @@ class Perception:
         self.last_circles = circles
         match = associate(self.track, circles.centers, self.gate_m)
         hit = match >= 0
-        self._measured = hit
-        if hit.any():
-            centers = circles.centers[match[hit]]
-            self.track[hit] = centers
-            self._meas_pos[hit] = centers
-            self._meas_rho[hit] = circles.rho[match[hit]]
-            self.last_seen[hit] = received_at
+        if not hit.any():
+            self._measured = hit
+            self._has_suspect = np.zeros_like(hit)
+            return
+        centers = circles.centers[np.maximum(match, 0)]
+        # validation: a neighbour tracked a moment ago cannot jump; a measurement far from its
+        # prediction is held back once (a glitch, e.g. most of a housing's beams off the chassis)
+        # and taken when the next scan confirms it
+        age = received_at - self.last_seen
+        limit = self.params.validate_m + self.params.validate_speed_m_s * age
+        jump = np.hypot(*(centers - self.track).T) > limit
+        suspect = hit & jump & (age <= self.lost_timeout_s)
+        confirmed = suspect & self._has_suspect & (np.hypot(*(centers - self._suspect).T) <= limit)
+        use = hit & (~suspect | confirmed)
+        self._suspect[suspect] = centers[suspect]
+        self._has_suspect = suspect & ~confirmed
+        self._measured = use
+        if use.any():
+            self.track[use] = centers[use]
+            self._meas_pos[use] = centers[use]
+            self._meas_rho[use] = circles.rho[match[use]]
+            self.last_seen[use] = received_at
 
     def _update_ideal(self, msg: RangeBearing, received_at: float) -> None:
         rho = np.frombuffer(msg.ranges, dtype=F32).astype(float)

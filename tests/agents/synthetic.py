@@ -28,7 +28,8 @@ def rectangle(center, size, angle_rad: float = 0.0) -> list[tuple[np.ndarray, np
     """The four sides of a rectangle as segments."""
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     hx, hy = size[0] / 2, size[1] / 2
-    corners = [np.array(center) + np.array([c * x - s * y, s * x + c * y]) for x, y in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))]
+    half = ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
+    corners = [np.array(center) + np.array([c * x - s * y, s * x + c * y]) for x, y in half]
     return [(corners[i], corners[(i + 1) % 4]) for i in range(4)]
 
 

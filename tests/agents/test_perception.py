@@ -222,6 +222,32 @@ def test_tracks_follow_the_robots_own_motion_then_coast_and_get_lost():
     np.testing.assert_allclose(obs.position[1], truth[1], atol=2e-3)
 
 
+def test_a_one_scan_jump_of_a_tracked_neighbour_is_held_back_and_a_lasting_one_confirmed():
+    truth = np.array([(1.0, 0.0), (0.0, 1.0)])
+    p = perception_for([2, 3], [tuple(x) for x in truth])
+    t = 0.0
+    for _ in range(3):
+        t += 0.2
+        p.update(S.scan(S.cast(housings(truth))), received_at=t)
+    assert p.observe(t).measured.all()
+    glitch = truth + [(-0.05, 0.0), (0.0, 0.0)]  # robot 2 reads 5 cm short for one sweep
+    t += 0.2
+    p.update(S.scan(S.cast(housings(glitch))), received_at=t)
+    obs = p.observe(t)
+    assert obs.measured.tolist() == [False, True] and obs.tracked.all()
+    np.testing.assert_allclose(obs.position[0], truth[0], atol=2e-3)  # coasting where it was
+    t += 0.2
+    p.update(S.scan(S.cast(housings(truth))), received_at=t)
+    assert p.observe(t).measured.all()
+    moved = truth + [(0.2, 0.0), (0.0, 0.0)]  # robot 2 really is somewhere else now
+    for expect in (False, True, True):
+        t += 0.2
+        p.update(S.scan(S.cast(housings(moved))), received_at=t)
+        obs = p.observe(t)
+        assert obs.measured[0] == expect
+    np.testing.assert_allclose(obs.position[0], moved[0], atol=2e-3)
+
+
 def test_a_circle_outside_every_gate_is_not_taken():
     p = perception_for([2], [(1.0, 0.0)], gate_m=0.3)
     p.update(S.scan(S.cast(housings([(1.0, 0.5)]))), received_at=1.0)
