@@ -72,9 +72,8 @@ def run_lockstep(
     for rid, seq in zip(ids, agents_seed.spawn(len(ids))):
         cfg = agent_config(scenario, rid)
         agents[rid] = Agent(cfg)
-        clocks[rid] = ClockModel(cfg.clock_offset_s, cfg.clock_skew)
-        schedules[rid] = TickSchedule(cfg.rate_hz, cfg.clock_jitter_s, cfg.tick_phase_s, np.random.default_rng(seq),
-                                      start=clocks[rid].local_from_world(0.0))
+        clocks[rid] = ClockModel.for_agent(cfg)
+        schedules[rid] = TickSchedule.for_agent(cfg, start_s=clocks[rid].local(0.0), rng=np.random.default_rng(seq))
     operator = OperatorModel(scenario)
     player = ScriptPlayer(scenario.script)
 
@@ -92,8 +91,14 @@ def run_lockstep(
             heapq.heappush(events, (t, _OPERATOR, 0))
     truth_dt = 1.0 / scenario.world.truth_rate_hz
     heapq.heappush(events, (0.0, _TRUTH, 0))
+    def next_tick(rid: int) -> float:
+        t = clocks[rid].world(schedules[rid].next())
+        while t < 0.0:  # a first tick jittered to before the start
+            t = clocks[rid].world(schedules[rid].next())
+        return t
+
     for rid in ids:
-        heapq.heappush(events, (clocks[rid].world_from_local(schedules[rid].next()), _TICK, rid))
+        heapq.heappush(events, (next_tick(rid), _TICK, rid))
 
     op_seq = 0
     next_progress = 0.0
@@ -107,24 +112,24 @@ def run_lockstep(
                 result.scans += 1
                 agent = agents[scan.robot]
                 agent.note_received(keys.suffix("scan", scan.robot))
-                agent.on_scan(scan, clocks[scan.robot].local_from_world(scan.stamp))
+                agent.on_scan(scan, clocks[scan.robot].local(scan.stamp))
                 sink.write(keys.scan(fleet, scan.robot), scan, scan.stamp)
             if kind == _OPERATOR:
                 op_seq += 1
                 for cmd in operator.commands(player.motion_at(t), op_seq):
                     agents[cmd.robot].note_received(keys.suffix("op", cmd.robot))
-                    agents[cmd.robot].on_operator(cmd, clocks[cmd.robot].local_from_world(t))
+                    agents[cmd.robot].on_operator(cmd, clocks[cmd.robot].local(t))
                     sink.write(keys.op(fleet, cmd.robot), cmd, t)
             elif kind == _TRUTH:
                 sink.write(keys.truth(fleet), world.truth(), t)
                 heapq.heappush(events, (t + truth_dt, _TRUTH, 0))
             else:
-                command, telemetry = agents[rid].tick(clocks[rid].local_from_world(t))
+                command, telemetry = agents[rid].tick(clocks[rid].local(t))
                 world.apply_command(command)
                 result.ticks[rid] += 1
                 sink.write(keys.cmd(fleet, rid), command, t)
                 sink.write(keys.telemetry(fleet, rid), telemetry, t)
-                heapq.heappush(events, (clocks[rid].world_from_local(schedules[rid].next()), _TICK, rid))
+                heapq.heappush(events, (next_tick(rid), _TICK, rid))
             if progress is not None and t >= next_progress:
                 progress(t, duration)
                 next_progress = t + 1.0
