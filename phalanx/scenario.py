@@ -89,9 +89,14 @@ class RobotSpec(_Spec):
 
 
 class AgentSpec(_Spec):
+    """What every robot's software is set to. ``friction_compensation_m_s`` is the robot's own
+    belief of its base's breakaway speed (0 turns compensation off; see agents/actuation.py)."""
+
     rate_hz: float = 5.0
     lost_timeout_s: float = 2.0
     gate_m: float = 0.3
+    friction_compensation_m_s: float = 0.015
+    compensation_leak_s: float = 5.0
 
 
 class LidarSpec(_Spec):
@@ -281,6 +286,8 @@ class AgentConfig(_Spec):
     sensor_radius_m: float
     max_range_m: float
     seed: int
+    friction_compensation_m_s: float = 0.0
+    compensation_leak_s: float = 5.0
 
 
 def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
@@ -313,6 +320,8 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
         tick_phase_s=r.tick_phase_s,
         lost_timeout_s=scenario.agent.lost_timeout_s,
         gate_m=scenario.agent.gate_m,
+        friction_compensation_m_s=scenario.agent.friction_compensation_m_s,
+        compensation_leak_s=scenario.agent.compensation_leak_s,
         sensor=scenario.sensor,
         sensor_radius_m=scenario.world.body.sensor_radius_m,
         max_range_m=scenario.world.lidar.max_range_m,
@@ -588,6 +597,8 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
     _positive(scn.agent.rate_hz, "agent.rate_hz", source)
     _positive(scn.agent.lost_timeout_s, "agent.lost_timeout_s", source)
     _positive(scn.agent.gate_m, "agent.gate_m", source)
+    _positive(scn.agent.friction_compensation_m_s, "agent.friction_compensation_m_s", source, allow_zero=True)
+    _positive(scn.agent.compensation_leak_s, "agent.compensation_leak_s", source)
     w = scn.world
     for name in ("physics_rate_hz", "max_speed_m_s", "command_timeout_s", "truth_rate_hz"):
         _positive(getattr(w, name), f"world.{name}", source)

@@ -22,6 +22,7 @@ from typing import Callable
 
 import numpy as np
 
+from phalanx.agents.actuation import FrictionCompensator
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.perception import Perception, PerceptionParams
 from phalanx.scenario import AgentConfig
@@ -46,6 +47,11 @@ class Agent:
         self.config = config
         self.perception = Perception(config, perception_params)
         self.controller = Controller(config)
+        self.actuation = FrictionCompensator(
+            config.friction_compensation_m_s,
+            1.0 / config.rate_hz,
+            config.compensation_leak_s,
+        )
         self._timer = timer
         self._k = len(config.neighbors)
         self._neighbors = list(config.neighbors)
@@ -112,7 +118,7 @@ class Agent:
         if self._scan is None:
             u = np.zeros(2)
         else:
-            u = out.velocity
+            u = self.actuation.command(out.velocity, period)
         self._velocity = u
         vx, vy = float(u[0]), float(u[1])
         seq = self._seq
