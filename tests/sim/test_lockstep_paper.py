@@ -1,0 +1,96 @@
+"""The paper's experiments, lock-stepped on simulated time, judged from their recordings."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phalanx.analysis.report import compute_report, report_to_json
+from phalanx.recording import read_recording
+from phalanx.scenario import load_scenario
+from phalanx.sim.lockstep import run_lockstep
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+def run(tmp_path, name, overrides=(), duration=None):
+    scn = load_scenario(EXAMPLES / name, list(overrides))
+    out = tmp_path / f"{Path(name).stem}.mcap"
+    run_lockstep(scn, duration, out)
+    rec = read_recording(out)
+    return rec, json.loads(report_to_json(compute_report(rec)))
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    return run(tmp_path_factory.mktemp("cal"), "paper_static_calibrated.toml")
+
+
+def test_calibrated_square_settles_fast_and_stays_put(calibrated):
+    rec, rep = calibrated
+    assert rep["duration_s"] == pytest.approx(120, abs=0.5)
+    assert rep["settling_time_s"] is not None and rep["settling_time_s"] < 5.0
+    assert rep["final_shape_error_m"] < 0.02
+    # While the estimators converge the square translates by a centimetre or two (their
+    # transient acts as a passing bias; docs/REPRODUCTION.md); after that it stays put.
+    assert rep["centroid_drift_m"] < 0.03
+    centroid = rec.truth_positions.mean(axis=1)
+    after_transient = centroid[np.searchsorted(rec.truth_t, 30.0):]
+    assert np.linalg.norm(after_transient - after_transient[0], axis=1).max() < 0.01
+
+
+def test_calibrated_mu_hats_match_the_true_discrepancies(calibrated):
+    _, rep = calibrated
+    for edge in rep["edges"]:
+        assert edge["estimator"] is not None
+        assert abs(edge["mu_hat_m"] - edge["mu_true_m"]) < 0.001, edge
+
+
+def test_calibrated_edge_errors_go_to_zero_at_both_ends(calibrated):
+    _, rep = calibrated
+    for edge in rep["edges"]:
+        # the estimating end's error is net of its estimate; both ends see ~0 in steady state
+        assert abs(edge["error_tail_m"]) < 0.003 and abs(edge["error_head_m"]) < 0.003, edge
+
+
+def test_agents_ran_on_their_own_clocks(calibrated):
+    rec, _ = calibrated
+    scn = rec.scenario
+    offsets = [r.clock_offset_s for r in scn.robots]
+    assert max(offsets) - min(offsets) > 600  # minutes to hours apart
+
+
+def test_uncalibrated_square_wanders(tmp_path):
+    _, rep = run(tmp_path, "paper_static_uncalibrated.toml")
+    assert rep["duration_s"] == pytest.approx(300, abs=0.5)
+    assert rep["settling_time_s"] is not None and rep["settling_time_s"] < 10.0
+    assert rep["centroid_drift_m"] > 0.10  # tens of centimetres in five minutes
+
+
+def test_office_drive_follows_the_script_without_losing_a_neighbour(tmp_path):
+    rec, rep = run(tmp_path, "paper_office_motion.toml")
+    scn = rec.scenario
+    t = rec.truth_t
+    centroid = rec.truth_positions.mean(axis=1)
+    start = centroid[np.searchsorted(t, 4.5)]
+    # the script goes out along a corridor (about 4.5 m east) and comes back home, turned 90 deg
+    far = centroid[np.searchsorted(t, 40.0)]
+    assert far[0] - start[0] > 3.5
+    end = centroid[-1]
+    assert np.linalg.norm(end - start) < 0.5
+    assert rep["final_shape_error_m"] < 0.03
+    for robot, tel in rec.telemetry.items():
+        after_start = tel.log_t > 5.0
+        assert tel.tracked[after_start].all(), f"robot {robot} lost a neighbour"
+
+
+def test_same_seed_same_recording(tmp_path):
+    scn = load_scenario(EXAMPLES / "paper_static_calibrated.toml", ["sensor=ideal"])
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    run_lockstep(scn, 10.0, a)
+    run_lockstep(scn, 10.0, b)
+    ra, rb = read_recording(a), read_recording(b)
+    np.testing.assert_array_equal(ra.truth_positions, rb.truth_positions)
+    for robot in ra.telemetry:
+        np.testing.assert_array_equal(ra.telemetry[robot].muhat, rb.telemetry[robot].muhat)
