@@ -14,11 +14,8 @@ A test process session (the recorder's role: it may only listen) audits every sa
 session id its publisher stamped in ``source_info``. The tests then judge the recording, the
 audit, the agents' logs and their sockets.
 
-The run turns the floor friction off (``world.friction_deadzone_m_s=0``): with the paper's
-1.5 cm/s dead-zone and ``kappa = 1`` a robot stalls with up to 15 mm of edge error, and the
-estimators cannot converge. That is the same in a lock-step loop of the same World and Agent
-(measured: mu-hat of edge 3-4 at -17 mm against -7 mm true after 30 s); these tests are about the
-runtime, so they remove it.
+The run keeps the paper's floor friction (1.5 cm/s dead-zone); the agents' friction
+compensation (phalanx/agents/actuation.py) is what lets the estimators converge through it.
 """
 
 from __future__ import annotations
@@ -42,7 +39,7 @@ pytestmark = pytest.mark.multiprocess
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
-OVERRIDES = ["world.friction_deadzone_m_s=0.0"]
+OVERRIDES: list[str] = []
 TRANSLATE_AT, ROTATE_AT, STOP_AT, RESTART_AT, END_AT = 25.0, 33.0, 41.0, 43.0, 48.0
 V, OMEGA_DEG = 0.1, 10.0
 
