@@ -6,7 +6,6 @@ that names the field and the fix; only this module turns it into exit status 2.
 
 from __future__ import annotations
 
-import json
 import logging
 import sys
 from pathlib import Path

@@ -37,7 +37,6 @@ from phalanx.wire.messages import (
     Scan,
     Telemetry,
     Truth,
-    VelocityCommand,
     WorldMeta,
     unpack_f32,
 )

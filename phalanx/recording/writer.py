@@ -24,15 +24,9 @@ from phalanx.errors import InputError, WireError
 from phalanx.recording import codec
 from phalanx.wire import keys
 from phalanx.wire.messages import (
+    KIND_TYPES,
     MESSAGE_TYPES,
     Message,
-    OperatorCommand,
-    RangeBearing,
-    Scan,
-    Telemetry,
-    Truth,
-    VelocityCommand,
-    WorldMeta,
 )
 
 log = logging.getLogger(__name__)
@@ -41,15 +35,6 @@ PROFILE = ""
 LIBRARY = "phalanx-recording"
 FORMAT = "phalanx-recording/1"
 
-KIND_TYPES: dict[str, tuple[type, ...]] = {
-    "scan": (Scan, RangeBearing),
-    "cmd": (VelocityCommand,),
-    "op": (OperatorCommand,),
-    "telemetry": (Telemetry,),
-    "truth": (Truth,),
-    "world/meta": (WorldMeta,),
-}
-"""Which message types may travel on each kind of key."""
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 

@@ -69,7 +69,7 @@ def load(scenario: Path | None, overrides: list[str] | None):
 
 
 def _stop_event(role: str) -> tuple[threading.Event, dict]:
-    from phalanx.runtime.router import install_stop_signals
+    from phalanx.runtime.lifecycle import install_stop_signals
 
     stop = threading.Event()
     return stop, install_stop_signals(stop, role)

@@ -533,7 +533,7 @@ def serve_router_config(path: Path) -> None:
     ``zenohd -c FILE``; tests use it for a router with an extra, privileged user)."""
     import zenoh
 
-    from phalanx.runtime.router import install_stop_signals
+    from phalanx.runtime.lifecycle import install_stop_signals
 
     stop = threading.Event()
     install_stop_signals(stop, "router")

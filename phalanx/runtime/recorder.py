@@ -30,7 +30,7 @@ from typing import Any
 import zenoh
 
 from phalanx.errors import InputError
-from phalanx.runtime.router import install_stop_signals, restore_signals
+from phalanx.runtime.lifecycle import POLL_S as _POLL_S, install_stop_signals, restore_signals, wait_for_stop
 from phalanx.wire import codec
 from phalanx.wire import session as wire_session
 
@@ -41,7 +41,6 @@ QUEUE_SIZE = 65536
 
 FLUSH_INTERVAL_S = 1.0
 PROGRESS_INTERVAL_S = 10.0
-_POLL_S = 0.2
 
 
 @dataclass
@@ -214,12 +213,7 @@ def run_recorder(credentials_file: str | Path, path: str | Path, *, endpoint: st
     try:
         with wire_session.open_client(credentials_file, endpoint, connect_timeout_ms) as session:
             with Recorder(session, creds.fleet, path, include_scans=include_scans) as recorder:
-                deadline = None if duration_s is None else time.monotonic() + duration_s
-                while not stop.is_set():
-                    timeout = _POLL_S if deadline is None else min(_POLL_S, deadline - time.monotonic())
-                    if timeout <= 0:
-                        break
-                    stop.wait(timeout)
+                wait_for_stop(stop, duration_s)
             return recorder.stats
     finally:
         restore_signals(previous)

@@ -16,51 +16,22 @@ Log lines (stable, greppable)::
 from __future__ import annotations
 
 import logging
-import signal
 import sys
 import threading
-import time
 from pathlib import Path
 
 import zenoh
 
 from phalanx.errors import InputError
+from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
 from phalanx.wire import session as wire_session
 from phalanx.wire.session import DEFAULT_ENDPOINT, RUN_FILE, RunDir
 
 log = logging.getLogger("phalanx.router")
 
-_POLL_S = 0.2
-
 
 class RouterError(InputError):
     """The router could not start (port in use, bad dictionary); the message says why."""
-
-
-def install_stop_signals(stop: threading.Event, role: str = "process") -> dict:
-    """Make SIGINT and SIGTERM set ``stop`` (main thread only); returns the previous handlers.
-
-    Logs ``<role> stopping (signal SIGTERM)`` when a signal arrives.
-
-    Does nothing outside the main thread (signals can only be handled there).
-    """
-    previous: dict = {}
-    if threading.current_thread() is not threading.main_thread():
-        return previous
-
-    def _handler(signum, _frame):
-        log.info("%s stopping (signal %s)", role, signal.Signals(signum).name)
-        stop.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        previous[sig] = signal.signal(sig, _handler)
-    return previous
-
-
-def restore_signals(previous: dict) -> None:
-    """Put back handlers returned by :func:`install_stop_signals`."""
-    for sig, handler in previous.items():
-        signal.signal(sig, handler)
 
 
 def run_router(run_dir: RunDir, stop: threading.Event | None = None, duration_s: float | None = None,
@@ -83,12 +54,7 @@ def run_router(run_dir: RunDir, stop: threading.Event | None = None, duration_s:
                               "running there? pick another port with the run directory's endpoint") from None
         with session:
             log.info("router listening on %s fleet=%s robots=%d", endpoint, run_dir.fleet, len(run_dir.robots))
-            deadline = None if duration_s is None else time.monotonic() + duration_s
-            while not stop.is_set():
-                timeout = _POLL_S if deadline is None else min(_POLL_S, deadline - time.monotonic())
-                if timeout <= 0:
-                    break
-                stop.wait(timeout)
+            wait_for_stop(stop, duration_s)
         log.info("router stopped")
     finally:
         restore_signals(previous)

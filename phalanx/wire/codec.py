@@ -35,6 +35,7 @@ import numpy as np
 
 from phalanx.wire import keys
 from phalanx.wire.messages import (
+    KIND_TYPES,
     F32,
     MESSAGE_TYPES,
     Message,
@@ -43,7 +44,6 @@ from phalanx.wire.messages import (
     Scan,
     Telemetry,
     Truth,
-    VelocityCommand,
     WorldMeta,
 )
 
@@ -55,15 +55,6 @@ MAX_PAYLOAD_BYTES = 1 << 20
 LOG_INTERVAL_S = 5.0
 """At most one drop log line per reason per this many seconds."""
 
-KIND_TYPES: dict[str, tuple[type, ...]] = {
-    "scan": (Scan, RangeBearing),
-    "cmd": (VelocityCommand,),
-    "op": (OperatorCommand,),
-    "telemetry": (Telemetry,),
-    "truth": (Truth,),
-    "world/meta": (WorldMeta,),
-}
-"""Which message types may travel on each key kind (see docs/WIRE.md)."""
 
 REASONS = ("oversize", "bad_key", "wrong_fleet", "undecodable", "schema", "wrong_kind",
            "robot_mismatch", "non_finite", "bad_array", "bad_neighbors", "invalid")

@@ -160,3 +160,13 @@ class WorldMeta(_Message, tag="world_meta"):
 ScanMessage = Union[Scan, RangeBearing]
 Message = Union[Scan, RangeBearing, VelocityCommand, OperatorCommand, Telemetry, Truth, WorldMeta]
 MESSAGE_TYPES = (Scan, RangeBearing, VelocityCommand, OperatorCommand, Telemetry, Truth, WorldMeta)
+
+KIND_TYPES: dict[str, tuple[type, ...]] = {
+    "scan": (Scan, RangeBearing),
+    "cmd": (VelocityCommand,),
+    "op": (OperatorCommand,),
+    "telemetry": (Telemetry,),
+    "truth": (Truth,),
+    "world/meta": (WorldMeta,),
+}
+"""Which message types may travel on each key kind (``phalanx.wire.keys``; docs/WIRE.md)."""

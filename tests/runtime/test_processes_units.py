@@ -14,10 +14,10 @@ from phalanx.agents.process import AgentProcess
 from phalanx.operator.cli import CommandKeeper, OperatorLink, motion_from_commands, play_script
 from phalanx.operator.commands import OperatorModel, ShapeMotion
 from phalanx.operator.teleop import QUIT, Teleop, parse_keys
-from phalanx.scenario import agent_config, load_scenario
+from phalanx.scenario import load_scenario
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
-from phalanx.wire.messages import OperatorCommand, Telemetry, Truth, VelocityCommand, WorldMeta
+from phalanx.wire.messages import Truth, VelocityCommand
 from phalanx.world.model import World
 from phalanx.world.server import WorldServer
 

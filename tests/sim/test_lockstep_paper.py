@@ -56,8 +56,7 @@ def test_calibrated_edge_errors_go_to_zero_at_both_ends(calibrated):
 
 def test_agents_ran_on_their_own_clocks(calibrated):
     rec, _ = calibrated
-    scn = rec.scenario
-    offsets = [r.clock_offset_s for r in scn.robots]
+    offsets = [r.clock_offset_s for r in rec.scenario.robots]
     assert max(offsets) - min(offsets) > 600  # minutes to hours apart
 
 
@@ -70,7 +69,6 @@ def test_uncalibrated_square_wanders(tmp_path):
 
 def test_office_drive_follows_the_script_without_losing_a_neighbour(tmp_path):
     rec, rep = run(tmp_path, "paper_office_motion.toml")
-    scn = rec.scenario
     t = rec.truth_t
     centroid = rec.truth_positions.mean(axis=1)
     start = centroid[np.searchsorted(t, 4.5)]
