@@ -35,6 +35,7 @@ import typer
 from phalanx.core.motion import motion_basis
 from phalanx.errors import InputError
 from phalanx.operator.commands import OperatorModel, ScriptPlayer, ShapeMotion
+from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.wire import keys
 from phalanx.wire.messages import OperatorCommand, unpack_f32
 
@@ -281,21 +282,6 @@ def _with_wire(ctx: typer.Context, body: Callable[[object, _Wire], None]) -> Non
         fail(f"cannot open the operator's session ({exc}); is the router running?", 1)
 
 
-def _install_stop(stop_event: threading.Event, role: str) -> None:
-    """SIGINT and SIGTERM set ``stop_event`` (main thread only)."""
-    import signal
-
-    if threading.current_thread() is not threading.main_thread():
-        return
-
-    def handler(signum, _frame):
-        log.info("%s stopping (signal %s)", role, signal.Signals(signum).name)
-        stop_event.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, handler)
-
-
 def fail(message: str, code: int = 2) -> None:
     """Print an error and exit with ``code`` (2: bad input), no traceback."""
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
@@ -410,7 +396,7 @@ def play(
     """Play a timed sequence of commands, starting from the command in force."""
     steps = load_script(script)
     stop_event = threading.Event()
-    _install_stop(stop_event, "operator play")
+    install_stop_signals(stop_event, "operator play")
 
     def body(scn, wire: _Wire) -> None:
         link = OperatorLink(scn, wire.keeper, wire.publish, wire.encode)
@@ -432,7 +418,7 @@ def serve(
     if period <= 0 or period > 1.0:
         raise typer.BadParameter(f"{period!r} s; pick a period in (0, 1] s so late joiners get the command within a second")
     stop_event = threading.Event()
-    _install_stop(stop_event, "operator")
+    install_stop_signals(stop_event, "operator")
     if duration is not None:
         t = threading.Timer(duration, stop_event.set)
         t.daemon = True
