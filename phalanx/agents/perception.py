@@ -64,7 +64,8 @@ class PerceptionParams:
     ``fit_iterations`` Gauss-Newton steps on the inliers of the consensus circle;
     ``validate_m`` + ``validate_speed_m_s`` * (time since last seen): how far from its prediction
     a tracked neighbour may be measured before the measurement waits for confirmation by the
-    next scan [m; m/s].
+    next scan [m; m/s]; ``velocity_smoothing`` the weight of each new estimate of a neighbour's
+    own velocity (from two measurements at most ``velocity_window_s`` [s] apart).
     """
 
     sensor_radius_m: float = 0.035
@@ -78,6 +79,8 @@ class PerceptionParams:
     spike_fraction: float = 0.006
     validate_m: float = 0.02
     validate_speed_m_s: float = 0.05
+    velocity_smoothing: float = 0.3
+    velocity_window_s: float = 1.0
     surface_m: float = 0.01
     surface_fraction: float = 0.005
     inlier_m: float = 0.003
@@ -472,18 +475,26 @@ class Perception:
         self._measured = np.zeros(k, dtype=bool)
         self._suspect = np.zeros((k, 2))
         self._has_suspect = np.zeros(k, dtype=bool)
+        self._neighbor_velocity = np.zeros((k, 2))  # v_j [m/s; body frame], smoothed
+        self._ego_since = np.zeros((k, 2))  # own displacement since j was last measured [m]
         self._geometry: ScanGeometry | None = None
         self.last_circles: Circles = _NO_CIRCLES
 
     def predict(self, velocity: np.ndarray, dt: float) -> None:
-        """Coast every track by the robot's own displacement: ``track -= velocity * dt``.
+        """Coast every track by its relative motion: ``track += (v_j - velocity) * dt``.
 
-        ``velocity`` (2,) [m/s; body frame] the robot's last command, ``dt`` [s; own clock].
+        ``velocity`` (2,) [m/s; body frame] the robot's last command, ``dt`` [s; own clock];
+        ``v_j`` each neighbour's own velocity as estimated from its recent measurements (zero
+        until it has been measured twice). In a formation moving as one body the relative
+        positions then stay put, and a neighbour standing still is coasted by the robot's own
+        motion alone.
         """
         if dt > 0:
-            step = np.asarray(velocity, dtype=float) * dt
-            self.track -= step
-            self._suspect -= step
+            own = np.asarray(velocity, dtype=float) * dt
+            step = self._neighbor_velocity * dt - own
+            self.track += step
+            self._suspect += step
+            self._ego_since += own
 
     def update(self, msg: Scan | RangeBearing, received_at: float) -> None:
         """Consume a new scan received at ``received_at`` [s; own clock]."""
@@ -519,10 +530,23 @@ class Perception:
         self._has_suspect = suspect & ~confirmed
         self._measured = use
         if use.any():
+            self._learn_velocity(use, centers, received_at)
             self.track[use] = centers[use]
             self._meas_pos[use] = centers[use]
             self._meas_rho[use] = circles.rho[match[use]]
             self.last_seen[use] = received_at
+
+    def _learn_velocity(self, use: np.ndarray, centers: np.ndarray, received_at: float) -> None:
+        """Update ``v_j`` of the neighbours measured now from their last measured position."""
+        dt = received_at - self.last_seen
+        ok = use & (dt > 1e-3) & (dt <= self.params.velocity_window_s)
+        if ok.any():
+            raw = (centers[ok] - self._meas_pos[ok] + self._ego_since[ok]) / dt[ok, None]
+            beta = self.params.velocity_smoothing
+            self._neighbor_velocity[ok] += beta * (raw - self._neighbor_velocity[ok])
+        stale = use & ~ok
+        self._neighbor_velocity[stale] = 0.0
+        self._ego_since[use] = 0.0
 
     def _update_ideal(self, msg: RangeBearing, received_at: float) -> None:
         rho = np.frombuffer(msg.ranges, dtype=F32).astype(float)

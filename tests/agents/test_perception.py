@@ -273,3 +273,23 @@ def test_bad_layouts_and_parameters_are_refused_with_the_value():
         PerceptionParams(sensor_radius_m=0.0)
     with pytest.raises(ValueError, match=r"expected \(360,\)"):
         detect_circles(np.zeros(10), GEOMETRY, PARAMS)
+
+
+def test_neighbours_moving_with_the_robot_stay_measured_scan_after_scan():
+    """A formation translating as one body: the relative positions stay put while the robot's
+    own command says it moves; the tracks learn the neighbours' velocity and keep measuring."""
+    truth = np.array([(1.0, 0.0), (1.0, 1.0), (0.0, 1.0)])
+    p = perception_for([2, 3, 4], [tuple(x) for x in truth + 0.03])
+    velocity = np.array([0.15, 0.1])  # the robot and its neighbours all move like this
+    t, dt = 0.0, 0.2
+    measured = []
+    for i in range(25):
+        p.predict(velocity, dt)
+        t += dt
+        p.update(S.scan(S.cast(housings(truth), WALLS)), received_at=t)
+        obs = p.observe(t)
+        measured.append(bool(obs.measured.all()))
+        if i >= 5:
+            np.testing.assert_allclose(obs.position, truth, atol=3e-3)
+    assert all(measured[5:]), measured  # once the neighbours' velocity is learnt
+    np.testing.assert_allclose(p._neighbor_velocity, np.tile(velocity, (3, 1)), atol=0.01)

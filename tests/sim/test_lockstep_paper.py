@@ -81,6 +81,9 @@ def test_office_drive_follows_the_script_without_losing_a_neighbour(tmp_path):
     for robot, tel in rec.telemetry.items():
         after_start = tel.log_t > 5.0
         assert tel.tracked[after_start].all(), f"robot {robot} lost a neighbour"
+        # and it actually measures them while the square moves, not just coasts
+        measured = tel.ranges[after_start] > 0
+        assert measured.mean() > 0.98, f"robot {robot} measured its neighbours on {measured.mean():.1%} of ticks"
 
 
 def test_same_seed_same_recording(tmp_path):
