@@ -712,7 +712,7 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
         for j in range(i + 1, n):
             gap = float(np.linalg.norm(pos[i] - pos[j]))
             if gap < 2 * w.body.sensor_radius_m:
-                raise ScenarioError(f"robots[{i + 1}].position_m", f"robots {i + 1} and {j + 1} start {gap:.3f} m apart, "
+                raise ScenarioError(f"robots.{i + 1}.position_m", f"robots {i + 1} and {j + 1} start {gap:.3f} m apart, "
                                     "inside each other; move them apart", source)
     return Scenario(
         fleet=scn.fleet,
