@@ -33,6 +33,7 @@ import pytest
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from phalanx.wire.codec import any_decoder
+from tests.runtime.conftest import free_port
 
 pytestmark = pytest.mark.multiprocess
 
@@ -42,13 +43,6 @@ OVERRIDES: list[str] = []
 TRANSLATE_AT, ROTATE_AT, STOP_AT, RESTART_AT, END_AT = 25.0, 33.0, 41.0, 43.0, 48.0
 V, OMEGA_DEG = 0.1, 10.0
 
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 # ---------------------------------------------------------------- /proc: an agent's sockets

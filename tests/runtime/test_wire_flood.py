@@ -24,6 +24,7 @@ from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand, Scan, Telemetry, Truth, VelocityCommand, pack_f32
+from tests.runtime.conftest import free_port
 
 pytestmark = pytest.mark.multiprocess
 
@@ -31,13 +32,6 @@ REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
 FLOOD_S = 6.0
 
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def privileged_router(fleet, path: Path) -> tuple[Path, dict]:
