@@ -1,0 +1,101 @@
+"""``phalanx up`` as a user runs it: one OS process that starts the fleet, ends it, reports.
+
+Two real runs of the paper's square on loopback, each bounded in time:
+
+- to the end of ``--duration``: exit 0, every child stopped by SIGINT with status 0, the
+  recording finished and its report written;
+- an agent killed mid-run, then Ctrl-C (SIGINT) to ``phalanx up``: the death is seen and
+  logged, everything else still stops cleanly, the report is still written, and the exit
+  status is 1.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+
+from phalanx.recording import read_recording
+from tests.runtime.conftest import REPO, Process, free_port, wait_until
+
+pytestmark = pytest.mark.multiprocess
+
+SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
+START_BOUND_S = 40.0
+"""Router, recorder, world, operator and four agents up and ticking on a loaded 2-core machine."""
+STOP_BOUND_S = 45.0
+"""Duration end or SIGINT to exit: staged stops (each bounded by 5 + 2 + 2 s) and the report."""
+CHILDREN = ("router", "recorder", "world", "operator", "agent-1", "agent-2", "agent-3", "agent-4")
+
+
+def start_up(tmp_path: Path, *args: str) -> tuple[Process, Path]:
+    record = tmp_path / "run.mcap"
+    argv = [sys.executable, "-m", "phalanx", "up", str(SCENARIO), "--port", str(free_port()),
+            "--run-dir", str(tmp_path / "run"), "--record", str(record), "--no-scans", *args]
+    return Process(argv, tmp_path / "up.log"), record
+
+
+def stop_lines(log: str) -> dict[str, tuple[str, str]]:
+    """``name -> (rc, how)`` from the launcher's ``up stopped`` lines."""
+    return {m[1]: (m[2], m[3]) for m in re.finditer(r"up stopped name=(\S+) rc=(\S+) how=(\S+)", log)}
+
+
+def started_pids(log: str) -> dict[str, int]:
+    return {m[1]: int(m[2]) for m in re.finditer(r"up started name=(\S+) pid=(\d+)", log)}
+
+
+def check_recording_and_report(record: Path) -> dict:
+    rec = read_recording(record)
+    assert sorted(rec.telemetry) == [1, 2, 3, 4]
+    assert all(len(series) > 10 for series in rec.telemetry.values())
+    report = json.loads(record.with_suffix(".report.json").read_text())
+    assert report["robots"] == 4 and len(report["edges"]) == 5
+    return report
+
+
+def test_up_runs_to_its_duration_stops_every_process_cleanly_and_reports(tmp_path):
+    up, record = start_up(tmp_path, "--duration", "12")
+    try:
+        assert wait_until(lambda: up.popen.poll() is not None, START_BOUND_S + 12 + STOP_BOUND_S, 0.2), \
+            f"phalanx up did not end by itself:\n{up.log_text()[-3000:]}"
+    finally:
+        rc = up.stop()
+    log = up.log_text()
+    assert rc == 0, log[-3000:]
+    assert "up done exit=0 died=0 unclean=0" in log
+    assert re.search(r"up status t=\d+\.\d alive=8/8 ticks=[1-9]", log), "no status line with all 8 alive"
+    stops = stop_lines(log)
+    assert sorted(stops) == sorted(CHILDREN)
+    assert all(v == ("0", "SIGINT") for v in stops.values()), stops
+    report = check_recording_and_report(record)
+    assert report["final_shape_error_m"] < 0.02
+    assert "settling" in log  # the printed summary
+
+
+def test_up_reports_a_dead_agent_stops_the_rest_on_ctrl_c_and_exits_1(tmp_path):
+    up, record = start_up(tmp_path, "--duration", "120")
+    try:
+        assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
+        victim = started_pids(up.log_text())["agent-2"]
+        os.kill(victim, signal.SIGKILL)
+        assert up.wait_for_log("up died name=agent-2 rc=-9", 10.0), up.log_text()[-3000:]
+        assert up.wait_for_log("alive=7/8", 10.0), up.log_text()[-3000:]
+        up.popen.send_signal(signal.SIGINT)
+        assert wait_until(lambda: up.popen.poll() is not None, STOP_BOUND_S, 0.2), \
+            f"phalanx up did not stop on SIGINT:\n{up.log_text()[-3000:]}"
+    finally:
+        rc = up.stop()
+    log = up.log_text()
+    assert rc == 1, log[-3000:]
+    assert "up stopping (signal SIGINT)" in log
+    assert "up done exit=1 died=1 unclean=0" in log
+    stops = stop_lines(log)
+    assert "agent-2" not in stops  # it died; it was not stopped
+    assert sorted(stops) == sorted(c for c in CHILDREN if c != "agent-2")
+    assert all(v == ("0", "SIGINT") for v in stops.values()), stops
+    check_recording_and_report(record)
