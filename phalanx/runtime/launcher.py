@@ -15,6 +15,7 @@ Log lines (stable, greppable)::
 
     up run dir /tmp/phalanx-paper-... fleet=paper robots=4 port=7447
     up started name=agent-3 pid=12345
+    up operator commands: phalanx operator --scenario ... --credentials ... translate 0.1 0 (...)
     up status t=10.0 alive=8/8 ticks=200 worst_edge_error_mm=3.1
     up died name=agent-2 rc=-9
     up stopped name=world rc=0 how=SIGINT
@@ -26,6 +27,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import shlex
 import signal
 import socket
 import subprocess
@@ -229,7 +231,14 @@ class Fleet:
         self.spawn("operator", self.operator_argv())
         for r in self.agent_ids:
             self.spawn(f"agent-{r}", self.agent_argv(r))
+        log.info("up operator commands: %s translate 0.1 0 (or rotate, scale, stop, status, drive)",
+                 shlex.join(self.operator_cli_prefix()))
         return self
+
+    def operator_cli_prefix(self) -> list[str]:
+        """``phalanx operator`` with this run's scenario, overrides and operator credentials."""
+        return ["phalanx", "operator", "--scenario", str(self.scenario_path), *self._sets(),
+                "--credentials", self.creds("operator")]
 
     def check(self) -> list[Child]:
         """Children that exited on their own since the last check (logged once as died)."""

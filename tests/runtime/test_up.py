@@ -2,8 +2,9 @@
 
 Two real runs of the paper's square on loopback, each bounded in time:
 
-- to the end of ``--duration``: exit 0, every child stopped by SIGINT with status 0, the
-  recording finished and its report written;
+- to the end of ``--duration``, asked for the command in force with the operator command
+  line it prints: exit 0, every child stopped by SIGINT with status 0, the recording
+  finished and its report written;
 - an agent killed mid-run, then Ctrl-C (SIGINT) to ``phalanx up``: the death is seen and
   logged, everything else still stops cleanly, the report is still written, and the exit
   status is 1.
@@ -14,7 +15,9 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import signal
+import subprocess
 import sys
 from pathlib import Path
 
@@ -58,10 +61,24 @@ def check_recording_and_report(record: Path) -> dict:
     return report
 
 
+def operator_command(log: str, *verb: str) -> list[str]:
+    """The operator command line ``phalanx up`` printed for its run, with ``verb``."""
+    m = re.search(r"up operator commands: (.*?) translate 0.1 0", log)
+    assert m, "phalanx up did not print how to reach its operator"
+    argv = shlex.split(m[1])
+    assert argv[:2] == ["phalanx", "operator"]
+    return [sys.executable, "-m", "phalanx", *argv[1:], *verb]
+
+
 def test_up_runs_to_its_duration_stops_every_process_cleanly_and_reports(tmp_path):
-    up, record = start_up(tmp_path, "--duration", "12")
+    up, record = start_up(tmp_path, "--duration", "20")
     try:
-        assert wait_until(lambda: up.popen.poll() is not None, START_BOUND_S + 12 + STOP_BOUND_S, 0.2), \
+        assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
+        status = subprocess.run(operator_command(up.log_text(), "status"), capture_output=True, text=True,
+                                timeout=20, cwd=tmp_path)
+        assert status.returncode == 0, status.stderr
+        assert "label='stop'" in status.stdout, status.stdout  # the keeper's command in force
+        assert wait_until(lambda: up.popen.poll() is not None, START_BOUND_S + 20 + STOP_BOUND_S, 0.2), \
             f"phalanx up did not end by itself:\n{up.log_text()[-3000:]}"
     finally:
         rc = up.stop()
