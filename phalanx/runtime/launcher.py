@@ -194,9 +194,14 @@ class Fleet:
         return [*COMMAND, "world", str(self.scenario_path), *self._sets(), "--credentials", self.creds("world")]
 
     def operator_argv(self) -> list[str]:
-        return [*COMMAND, "operator", "--scenario", str(self.scenario_path), *self._sets(),
-                "--credentials", self.creds("operator"), "serve",
+        return [*COMMAND, *self.operator_cli_prefix()[1:], "serve",
                 "--play-scenario" if self.play_script else "--no-play-scenario"]
+
+    def operator_cli_prefix(self) -> list[str]:
+        """``phalanx operator`` with this run's scenario, overrides and operator credentials
+        (the keeper runs its ``serve`` verb; a user at another terminal its other verbs)."""
+        return ["phalanx", "operator", "--scenario", str(self.scenario_path), *self._sets(),
+                "--credentials", self.creds("operator")]
 
     def agent_argv(self, robot: int) -> list[str]:
         from phalanx.wire.session import agent_user
@@ -234,11 +239,6 @@ class Fleet:
         log.info("up operator commands: %s translate 0.1 0 (or rotate, scale, stop, status, drive)",
                  shlex.join(self.operator_cli_prefix()))
         return self
-
-    def operator_cli_prefix(self) -> list[str]:
-        """``phalanx operator`` with this run's scenario, overrides and operator credentials."""
-        return ["phalanx", "operator", "--scenario", str(self.scenario_path), *self._sets(),
-                "--credentials", self.creds("operator")]
 
     def check(self) -> list[Child]:
         """Children that exited on their own since the last check (logged once as died)."""
