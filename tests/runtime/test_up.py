@@ -43,6 +43,13 @@ def start_up(tmp_path: Path, *args: str) -> tuple[Process, Path]:
     return Process(argv, tmp_path / "up.log"), record
 
 
+def wait_for_exit(up: Process, timeout_s: float, what: str) -> tuple[int, str]:
+    """Wait (bounded) for ``phalanx up`` to exit; returns its status and its whole log."""
+    assert wait_until(lambda: up.popen.poll() is not None, timeout_s, 0.2), \
+        f"phalanx up did not {what}:\n{up.log_text()[-3000:]}"
+    return up.stop(), up.log_text()
+
+
 def stop_lines(log: str) -> dict[str, tuple[str, str]]:
     """``name -> (rc, how)`` from the launcher's ``up stopped`` lines."""
     return {m[1]: (m[2], m[3]) for m in re.finditer(r"up stopped name=(\S+) rc=(\S+) how=(\S+)", log)}
@@ -78,11 +85,9 @@ def test_up_runs_to_its_duration_stops_every_process_cleanly_and_reports(tmp_pat
                                 timeout=20, cwd=tmp_path)
         assert status.returncode == 0, status.stderr
         assert "label='stop'" in status.stdout, status.stdout  # the keeper's command in force
-        assert wait_until(lambda: up.popen.poll() is not None, START_BOUND_S + 20 + STOP_BOUND_S, 0.2), \
-            f"phalanx up did not end by itself:\n{up.log_text()[-3000:]}"
+        rc, log = wait_for_exit(up, START_BOUND_S + 20 + STOP_BOUND_S, "end by itself")
     finally:
-        rc = up.stop()
-    log = up.log_text()
+        up.stop()
     assert rc == 0, log[-3000:]
     assert "up done exit=0 died=0 unclean=0" in log
     assert re.search(r"up status t=\d+\.\d alive=8/8 ticks=[1-9]", log), "no status line with all 8 alive"
@@ -103,11 +108,9 @@ def test_up_reports_a_dead_agent_stops_the_rest_on_ctrl_c_and_exits_1(tmp_path):
         assert up.wait_for_log("up died name=agent-2 rc=-9", 10.0), up.log_text()[-3000:]
         assert up.wait_for_log("alive=7/8", 10.0), up.log_text()[-3000:]
         up.popen.send_signal(signal.SIGINT)
-        assert wait_until(lambda: up.popen.poll() is not None, STOP_BOUND_S, 0.2), \
-            f"phalanx up did not stop on SIGINT:\n{up.log_text()[-3000:]}"
+        rc, log = wait_for_exit(up, STOP_BOUND_S, "stop on SIGINT")
     finally:
-        rc = up.stop()
-    log = up.log_text()
+        up.stop()
     assert rc == 1, log[-3000:]
     assert "up stopping (signal SIGINT)" in log
     assert "up done exit=1 died=1 unclean=0" in log
