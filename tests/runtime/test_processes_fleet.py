@@ -44,7 +44,6 @@ TRANSLATE_AT, ROTATE_AT, STOP_AT, RESTART_AT, END_AT = 25.0, 33.0, 41.0, 43.0, 4
 V, OMEGA_DEG = 0.1, 10.0
 
 
-
 # ---------------------------------------------------------------- /proc: an agent's sockets
 
 
@@ -140,8 +139,7 @@ class RunResult:
 def operator_cli(fleet, *args: str, timeout: float = 20.0) -> str:
     from phalanx.runtime.launcher import COMMAND
 
-    argv = [*COMMAND, "operator", "--scenario", str(SCENARIO), *sum((["--set", s] for s in OVERRIDES), []),
-            "--credentials", fleet.creds("operator"), *args]
+    argv = [*COMMAND, *fleet.operator_cli_prefix()[1:], *args]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout)
     assert done.returncode == 0, done.stderr
     return done.stdout

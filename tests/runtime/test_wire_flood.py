@@ -33,7 +33,6 @@ SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
 FLOOD_S = 6.0
 
 
-
 def privileged_router(fleet, path: Path) -> tuple[Path, dict]:
     """The fleet's router config plus user ``flooder`` who may put anywhere in the fleet."""
     run = fleet.run
