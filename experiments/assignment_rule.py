@@ -13,13 +13,13 @@ from __future__ import annotations
 import numpy as np
 
 from phalanx.core import assignment, control, graph, shapes
+from pure_law import biased_edges
 
 
 def settle(shape, est, bias, steps=2000, dt=0.1):
     e = shape.edges
-    offsets = np.column_stack([bias[e[:, 0]], bias[e[:, 1]]])
-    estimator = np.where(est[:, 0], e[:, 0], e[:, 1])
-    reading_offset = np.where(est[:, 0], offsets[:, 0], offsets[:, 1])
+    b = biased_edges(e, est, bias)
+    offsets, estimator, reading_offset = b.offsets, b.estimator, b.reading_offset
     p = shape.positions.copy()
     mu = np.zeros(len(e))
     for _ in range(steps):
@@ -28,12 +28,10 @@ def settle(shape, est, bias, steps=2000, dt=0.1):
         p = p + dt * u
     # what the controlling ends' own sensors define: the controller of edge k keeps d_k as it
     # reads it, so the best reachable true length is d_k - b_controller; measure beyond that
-    controller_offset = np.where(est[:, 0], offsets[:, 1], offsets[:, 0])
-    controller_offset = np.where(est.all(axis=1), 0.0, controller_offset)
+    controller_offset = np.where(est.all(axis=1), 0.0, b.other_offset)
     shape_error = np.max(np.abs(graph.edge_lengths(e, p) - (shape.distances - controller_offset)))
     speed = np.max(np.linalg.norm(control.stacked_velocity(e, p, shape.distances, range_offsets=offsets, muhat=mu, estimator=estimator), axis=1))
-    other = np.where(est[:, 0], offsets[:, 1], offsets[:, 0])
-    mu_error = np.max(np.abs(mu - (reading_offset - other)))
+    mu_error = np.max(np.abs(mu - b.mu_true))
     return shape_error, mu_error, speed
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from phalanx.core import assignment, control, graph, shapes
+from pure_law import biased_edges
 
 DT = 0.05
 DURATION_S = 120.0
@@ -38,20 +39,17 @@ def run(shape, est, spread: float, seed: int, c: float, start_s: float, band: fl
     e = shape.edges
     bias = rng.uniform(-0.003, 0.003, shape.n)
     p = shape.positions + rng.uniform(-spread, spread, shape.positions.shape)
-    offsets = np.column_stack([bias[e[:, 0]], bias[e[:, 1]]])
-    estimator = np.where(est[:, 0], e[:, 0], e[:, 1])
-    reading_offset = np.where(est[:, 0], offsets[:, 0], offsets[:, 1])
-    other_offset = np.where(est[:, 0], offsets[:, 1], offsets[:, 0])
+    b = biased_edges(e, est, bias)
     start = p.mean(axis=0)
     mu = np.zeros(len(e))
     for n in range(int(DURATION_S / DT)):
-        u = control.stacked_velocity(e, p, shape.distances, range_offsets=offsets, muhat=mu, estimator=estimator)
+        u = control.stacked_velocity(e, p, shape.distances, range_offsets=b.offsets, muhat=mu, estimator=b.estimator)
         if n * DT >= start_s:
-            reading = graph.edge_lengths(e, p) + reading_offset
+            reading = graph.edge_lengths(e, p) + b.reading_offset
             learn = np.abs(reading - shape.distances) < band
             mu[learn] = control.estimator_step(mu[learn], reading[learn], shape.distances[learn], 1.0, c, DT)
         p = p + DT * u
-    return float(np.linalg.norm(p.mean(axis=0) - start)), float(np.max(np.abs(mu - (reading_offset - other_offset))))
+    return float(np.linalg.norm(p.mean(axis=0) - start)), float(np.max(np.abs(mu - b.mu_true)))
 
 
 def main() -> None:

@@ -1,0 +1,34 @@
+"""The pure law's inputs for an estimator assignment and per-robot range biases (shared by the experiments)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class BiasedEdges:
+    """Per edge, for ``control.stacked_velocity`` and the estimators: ``offsets`` (m, 2) what the
+    tail and head add to their reading [m], ``estimator`` (m,) the estimating robot (the head
+    where ``est`` marks neither end), ``reading_offset`` (m,) the estimating end's offset and
+    ``other_offset`` (m,) the other end's [m]."""
+
+    offsets: np.ndarray
+    estimator: np.ndarray
+    reading_offset: np.ndarray
+    other_offset: np.ndarray
+
+    @property
+    def mu_true(self) -> np.ndarray:
+        """The discrepancy each estimator should find (m,) [m]."""
+        return self.reading_offset - self.other_offset
+
+
+def biased_edges(edges: np.ndarray, est: np.ndarray, bias: np.ndarray) -> BiasedEdges:
+    """``edges`` (m, 2), ``est`` (m, 2) tail/head estimates flags, ``bias`` (n,) per robot [m]."""
+    offsets = np.column_stack([bias[edges[:, 0]], bias[edges[:, 1]]])
+    return BiasedEdges(offsets=offsets,
+                       estimator=np.where(est[:, 0], edges[:, 0], edges[:, 1]),
+                       reading_offset=np.where(est[:, 0], offsets[:, 0], offsets[:, 1]),
+                       other_offset=np.where(est[:, 0], offsets[:, 1], offsets[:, 0]))
