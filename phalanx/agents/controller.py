@@ -11,8 +11,8 @@ body frame::
 with ``sigma = sigma_translation + s sigma_rotation + s' sigma_scaling`` from the last accepted
 :class:`~phalanx.wire.messages.OperatorCommand`. The scale ``s`` ramps on the robot's own clock:
 on each accepted command ``s = msg.scale``, then it moves toward ``msg.scale_target`` at
-``|msg.scale_rate|`` per second and stops there; ``s'`` is that signed rate while ramping, else
-0. Before any command: ``s = 1``, ``sigma = 0``.
+``|msg.scale_rate|`` per second and stops there (:func:`phalanx.core.motion.scale_ramp`); ``s'``
+is that signed rate while ramping, else 0. Before any command: ``s = 1``, ``sigma = 0``.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import numpy as np
 
 from phalanx.agents.perception import Observation
 from phalanx.core.control import edge_errors, estimator_step, robot_velocity
+from phalanx.core.motion import combined_sigma, scale_ramp
 from phalanx.scenario import AgentConfig
 from phalanx.wire.messages import F32, OperatorCommand
 
@@ -111,20 +112,14 @@ class Controller:
 
     def scale_at(self, now: float) -> tuple[float, float]:
         """``(s, s')`` at ``now`` [s; own clock]: the scale and its rate [1/s]."""
-        if self._t0 is None or self._rate == 0.0 or self._s0 == self._target:
+        if self._t0 is None:
             return self._s0, 0.0
-        elapsed = max(0.0, now - self._t0)
-        gap = self._target - self._s0
-        step = self._rate * elapsed
-        if step >= abs(gap):
-            return self._target, 0.0
-        sign = 1.0 if gap > 0 else -1.0
-        return self._s0 + sign * step, sign * self._rate
+        return scale_ramp(self._s0, self._target, self._rate, now - self._t0)
 
     def sigma_at(self, scale: float, scale_rate: float) -> np.ndarray:
         """Motion parameters (k,) [m/s] for the scale ``scale`` and scale rate ``scale_rate`` [1/s]."""
         b = self.sigma_basis
-        return b[0] + scale * b[1] + scale_rate * b[2]
+        return combined_sigma(b[0], b[1], b[2], scale, scale_rate)
 
     # ------------------------------------------------------------------ control
 

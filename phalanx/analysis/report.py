@@ -27,6 +27,7 @@ import math
 import msgspec
 import numpy as np
 
+from phalanx.core.motion import motion_basis, motion_from_sigmas, scale_ramp
 from phalanx.errors import InputError
 from phalanx.recording.reader import Recording
 from phalanx.scenario import Scenario
@@ -180,16 +181,14 @@ def scale_events(recording: Recording) -> list[tuple[float, int, float, float, f
 
 
 def _scale_and_rate(events, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Commanded scale and scale rate [1/s] at times ``t`` [s]: each event's ramp until the next."""
     t = np.asarray(t, dtype=float)
     s = np.ones_like(t)
     rate = np.zeros_like(t)
     for idx, (t0, _seq, s0, target, r, _label) in enumerate(events):
         t1 = events[idx + 1][0] if idx + 1 < len(events) else np.inf
         sel = (t >= t0) & (t < t1)
-        gap = target - s0
-        ramp = np.minimum(abs(r) * (t[sel] - t0), abs(gap))
-        s[sel] = s0 + np.sign(gap) * ramp
-        rate[sel] = np.where(ramp < abs(gap), np.sign(gap) * abs(r), 0.0)
+        s[sel], rate[sel] = scale_ramp(s0, target, r, t[sel] - t0)
     return s, rate
 
 
@@ -286,10 +285,9 @@ def fitted_frames(recording: Recording) -> tuple[np.ndarray, np.ndarray]:
     return Q, angle * det
 
 
-def _commanded_motion(recording: Recording, scenario: Scenario, seq: int, scale: float, rate: float):
-    """Centroid velocity (2,) [m/s; shape frame] and omega [rad/s] the sigmas of ``seq`` produce."""
-    shape = scenario.shape_positions()
-    v = np.zeros((scenario.n, 2))
+def _commanded_motion(recording: Recording, scenario: Scenario, seq: int):
+    """Centroid velocity (2,) [m/s; shape frame] and omega [rad/s] the sigmas of ``seq`` command."""
+    heard = {}
     for r in range(1, scenario.n + 1):
         series = recording.operator.get(r)
         if series is None:
@@ -300,15 +298,12 @@ def _commanded_motion(recording: Recording, scenario: Scenario, seq: int, scale:
                 msg = series.messages[k]
         if msg is None:
             return None
-        sig = unpack_f32(msg.sigma_translation) + scale * unpack_f32(msg.sigma_rotation) + rate * unpack_f32(msg.sigma_scaling)
-        if len(sig) != len(msg.neighbors):
-            return None
-        for s_ij, j in zip(sig, msg.neighbors):
-            z = shape[r - 1] - shape[j - 1]
-            v[r - 1] += s_ij * z / np.linalg.norm(z)
-    rel = scale * (shape - shape.mean(axis=0))
-    omega = float(np.sum(rel[:, 0] * v[:, 1] - rel[:, 1] * v[:, 0]) / np.sum(rel * rel))
-    return v.mean(axis=0), omega
+        heard[r - 1] = (unpack_f32(msg.sigma_translation), unpack_f32(msg.sigma_rotation))
+    found = motion_from_sigmas(motion_basis(scenario.edge_index(), scenario.shape_positions()), heard)
+    if found is None or len(heard) != scenario.n:
+        return None
+    vx, vy, omega = found
+    return np.array([vx, vy]), omega
 
 
 def _operator_following(recording: Recording, scenario: Scenario, transient_s: float) -> list[OperatorSegment]:
@@ -322,8 +317,8 @@ def _operator_following(recording: Recording, scenario: Scenario, transient_s: f
     out = []
     for idx, (t0, seq, s0, _target, _r, label) in enumerate(events):
         t1 = events[idx + 1][0] if idx + 1 < len(events) else t_end
-        s_at, rate_at = _scale_and_rate(events, np.array([t0]))
-        motion = _commanded_motion(recording, scenario, seq, float(s_at[0]), float(rate_at[0]))
+        s_at, _ = _scale_and_rate(events, np.array([t0]))
+        motion = _commanded_motion(recording, scenario, seq)
         sel = (truth.t >= t0 + transient_s) & (truth.t <= t1)
         v_cmd = omega_cmd = speed = err = omega = None
         if motion is not None:

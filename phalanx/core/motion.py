@@ -9,13 +9,12 @@ scaling rate); each robot's sigmas are the minimum-norm solution of the 2 x deg(
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 
 from phalanx.core.graph import as_edges, neighbors
 from phalanx.errors import ShapeError
-
-MOTION_COMPONENTS = ("vx", "vy", "omega", "scale_rate")
 
 
 def shape_velocities(positions: np.ndarray, vx: float, vy: float, omega: float, scale_rate: float) -> np.ndarray:
@@ -43,6 +42,97 @@ class MotionBasis:
     def sigmas(self, robot: int, vx: float = 0.0, vy: float = 0.0, omega: float = 0.0, scale_rate: float = 0.0) -> np.ndarray:
         """Robot ``robot``'s sigmas (deg,) [m/s] for a shape motion."""
         return self.per_robot[robot] @ np.array([vx, vy, omega, scale_rate], dtype=float)
+
+    def sigma_bases(self, robot: int, vx: float, vy: float, omega: float) -> SigmaBases:
+        """What an operator command carries for robot ``robot`` (index): its three sigma bases.
+
+        ``translation`` moves the shape at (vx, vy) [m/s; shape frame], ``rotation`` turns it at
+        ``omega`` [rad/s] at scale 1, ``scaling`` grows it at 1/s. A robot combines them with
+        :func:`combined_sigma`.
+        """
+        b = self.per_robot[robot]
+        return SigmaBases(
+            translation=b[:, :2] @ np.array([vx, vy], dtype=float),
+            rotation=b[:, 2] * float(omega),
+            scaling=b[:, 3].copy(),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class SigmaBases:
+    """One robot's sigma bases (deg,) [m/s], in its edge order: translation, rotation (at scale
+    1), scaling (per unit scale rate)."""
+
+    translation: np.ndarray
+    rotation: np.ndarray
+    scaling: np.ndarray
+
+
+def combined_sigma(translation, rotation, scaling, scale: float, scale_rate: float) -> np.ndarray:
+    """The motion parameters (deg,) [m/s] a robot applies at scale ``s`` and scale rate ``s'`` [1/s].
+
+    ``sigma = translation + s rotation + s' scaling``: rotating a shape of scale ``s`` at
+    ``omega`` moves every robot ``s`` times as fast as at scale 1; translation does not scale.
+    """
+    return (np.asarray(translation, dtype=float) + scale * np.asarray(rotation, dtype=float)
+            + scale_rate * np.asarray(scaling, dtype=float))
+
+
+def motion_from_sigmas(basis: MotionBasis, heard: dict[int, tuple[np.ndarray, np.ndarray]]) -> tuple[float, float, float] | None:
+    """The shape motion ``(vx, vy, omega)`` [m/s; shape frame], [rad/s] that produced the sigmas heard.
+
+    ``heard`` maps robot index to its ``(translation, rotation)`` sigma bases. Sigmas are linear
+    in the motion (``sigma_i = B_i m``), so this is the least-squares solution over every robot
+    heard (exact for sigmas from :meth:`MotionBasis.sigma_bases`, up to their float32 rounding
+    on the wire). Robots whose arrays do not fit their degree are left out; None if none fit.
+    """
+    rows_t, rhs_t, rows_r, rhs_r = [], [], [], []
+    for i, (translation, rotation) in heard.items():
+        if not 0 <= i < len(basis.per_robot):
+            continue
+        b = basis.per_robot[i]
+        t = np.asarray(translation, dtype=float)
+        r = np.asarray(rotation, dtype=float)
+        if t.shape != (b.shape[0],) or r.shape != (b.shape[0],):
+            continue
+        rows_t.append(b[:, :2])
+        rhs_t.append(t)
+        rows_r.append(b[:, 2:3])
+        rhs_r.append(r)
+    if not rows_t:
+        return None
+    vxy = np.linalg.lstsq(np.vstack(rows_t), np.concatenate(rhs_t), rcond=None)[0]
+    omega = np.linalg.lstsq(np.vstack(rows_r), np.concatenate(rhs_r), rcond=None)[0]
+    return float(vxy[0]), float(vxy[1]), float(omega[0])
+
+
+@overload
+def scale_ramp(scale0: float, target: float, rate: float, elapsed: float) -> tuple[float, float]: ...
+
+
+@overload
+def scale_ramp(scale0: float, target: float, rate: float, elapsed: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+def scale_ramp(scale0, target, rate, elapsed):
+    """The scale ``s`` and its rate ``s'`` [1/s] ``elapsed`` [s] after a ramp was commanded.
+
+    The ramp starts at ``scale0`` and moves toward ``target`` at ``|rate|`` per second (the sign
+    of ``rate`` is not trusted: the direction is always toward the target), then holds the
+    target with ``s' = 0``. Before the ramp (``elapsed < 0``) it is at ``scale0``. ``elapsed``
+    may be an array; the result then has its shape.
+    """
+    raw = np.asarray(elapsed, dtype=float)
+    e = np.maximum(raw, 0.0)
+    gap = float(target) - float(scale0)
+    speed = abs(float(rate))
+    step = np.minimum(speed * e, abs(gap))
+    direction = float(np.sign(gap))
+    s = float(scale0) + direction * step
+    s_dot = np.where((step < abs(gap)) & (raw >= 0), direction * speed, 0.0)
+    if np.ndim(elapsed) == 0:
+        return float(s), float(s_dot)
+    return s, s_dot
 
 
 def motion_basis(edges, positions: np.ndarray) -> MotionBasis:

@@ -32,7 +32,7 @@ from typing import Annotated, Callable, Optional
 import numpy as np
 import typer
 
-from phalanx.core.motion import motion_basis
+from phalanx.core.motion import scale_ramp
 from phalanx.errors import InputError
 from phalanx.operator.commands import OperatorModel, ScriptPlayer, ShapeMotion
 from phalanx.runtime.lifecycle import install_stop_signals
@@ -50,39 +50,8 @@ def clock_ms() -> int:
 
 
 def motion_from_commands(scenario, commands: dict[int, OperatorCommand]) -> ShapeMotion | None:
-    """The shape motion that produced ``commands`` (robot id -> command), or None if empty.
-
-    Sigmas are linear in the motion (``sigma_i = B_i m``), so the translation and rotation are
-    the least-squares solution over every robot heard; scale fields are read directly.
-    """
-    if not commands:
-        return None
-    basis = motion_basis(scenario.edge_index(), scenario.shape_positions())
-    rows_t, rhs_t, rows_r, rhs_r = [], [], [], []
-    for robot, cmd in commands.items():
-        if not 1 <= robot <= len(basis.per_robot):
-            continue
-        b = basis.per_robot[robot - 1]
-        st, sr = unpack_f32(cmd.sigma_translation), unpack_f32(cmd.sigma_rotation)
-        if len(st) != b.shape[0] or len(sr) != b.shape[0]:
-            continue
-        rows_t.append(b[:, :2])
-        rhs_t.append(st)
-        rows_r.append(b[:, 2:3])
-        rhs_r.append(sr)
-    if not rows_t:
-        return None
-    vxy = np.linalg.lstsq(np.vstack(rows_t), np.concatenate(rhs_t), rcond=None)[0]
-    omega = float(np.linalg.lstsq(np.vstack(rows_r), np.concatenate(rhs_r), rcond=None)[0][0])
-    any_cmd = max(commands.values(), key=lambda c: c.seq)
-    return ShapeMotion(vx=_clean(vxy[0]), vy=_clean(vxy[1]), omega=_clean(omega), scale=any_cmd.scale,
-                       scale_target=any_cmd.scale_target, scale_rate=any_cmd.scale_rate,
-                       label=any_cmd.label or "stop")
-
-
-def _clean(x: float, eps: float = 1e-6) -> float:
-    """Round float32 noise away (sigmas travel as float32)."""
-    return 0.0 if abs(x) < eps else float(round(x, 6))
+    """The shape motion that produced ``commands`` (robot id -> command), or None if empty."""
+    return OperatorModel(scenario).motion(commands) if commands else None
 
 
 @dataclass
@@ -134,8 +103,7 @@ class CommandKeeper:
         for h in held:
             cmd = h.cmd
             if cmd.scale_rate != 0.0:
-                scale = ShapeMotion(scale=cmd.scale, scale_target=cmd.scale_target,
-                                    scale_rate=cmd.scale_rate).scale_at(now - h.since)
+                scale, _ = scale_ramp(cmd.scale, cmd.scale_target, cmd.scale_rate, now - h.since)
                 cmd = replace_cmd(cmd, scale=scale)
             self.publish(keys.op(self.fleet, cmd.robot), self.encode(cmd))
         self.republished += len(held)

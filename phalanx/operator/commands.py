@@ -13,10 +13,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from phalanx.core.motion import motion_basis
+from phalanx.core.motion import motion_basis, motion_from_sigmas, scale_ramp
 from phalanx.errors import InputError
 from phalanx.scenario import RotateStep, ScaleStep, Scenario, ScriptStep, StopStep, TranslateStep
-from phalanx.wire.messages import OperatorCommand, pack_f32
+from phalanx.wire.messages import OperatorCommand, pack_f32, unpack_f32
 
 
 @dataclass(frozen=True)
@@ -37,11 +37,8 @@ class ShapeMotion:
     label: str = "stop"
 
     def scale_at(self, dt: float) -> float:
-        """The scale ``dt`` seconds after this motion was commanded."""
-        if self.scale_rate == 0.0:
-            return self.scale
-        s = self.scale + self.scale_rate * dt
-        return min(s, self.scale_target) if self.scale_rate > 0 else max(s, self.scale_target)
+        """The scale ``dt`` seconds after this motion was commanded (:func:`scale_ramp`)."""
+        return scale_ramp(self.scale, self.scale_target, self.scale_rate, dt)[0]
 
     def translated(self, vx: float, vy: float) -> "ShapeMotion":
         return replace(self, vx=vx, vy=vy, label=f"translate {vx:g} {vy:g}")
@@ -78,17 +75,14 @@ class OperatorModel:
         return list(self._neighbors[robot - 1])
 
     def command(self, robot: int, motion: ShapeMotion, seq: int) -> OperatorCommand:
-        basis = self._basis.per_robot[robot - 1]  # (deg, 4): vx, vy, omega, scale_rate
-        translation = basis @ np.array([motion.vx, motion.vy, 0.0, 0.0])
-        rotation = basis @ np.array([0.0, 0.0, motion.omega, 0.0])
-        scaling = basis @ np.array([0.0, 0.0, 0.0, 1.0])
+        bases = self._basis.sigma_bases(robot - 1, motion.vx, motion.vy, motion.omega)
         return OperatorCommand(
             robot=robot,
             seq=seq,
             neighbors=self.neighbors(robot),
-            sigma_translation=pack_f32(translation),
-            sigma_rotation=pack_f32(rotation),
-            sigma_scaling=pack_f32(scaling),
+            sigma_translation=pack_f32(bases.translation),
+            sigma_rotation=pack_f32(bases.rotation),
+            sigma_scaling=pack_f32(bases.scaling),
             scale=float(motion.scale),
             scale_target=float(motion.scale_target),
             scale_rate=float(motion.scale_rate),
@@ -98,6 +92,28 @@ class OperatorModel:
     def commands(self, motion: ShapeMotion, seq: int) -> list[OperatorCommand]:
         """One command per robot, all with the same ``seq``."""
         return [self.command(r, motion, seq) for r in self.robot_ids]
+
+    def motion(self, commands: dict[int, OperatorCommand]) -> ShapeMotion | None:
+        """The shape motion that produced ``commands`` (robot id -> command), or None if none fits.
+
+        Translation and rotation come back from the sigmas (:func:`motion_from_sigmas`); the
+        scale fields and the label are those of the newest command.
+        """
+        heard = {robot - 1: (unpack_f32(c.sigma_translation), unpack_f32(c.sigma_rotation))
+                 for robot, c in commands.items()}
+        found = motion_from_sigmas(self._basis, heard)
+        if found is None:
+            return None
+        vx, vy, omega = found
+        newest = max(commands.values(), key=lambda c: c.seq)
+        return ShapeMotion(vx=_clean(vx), vy=_clean(vy), omega=_clean(omega), scale=newest.scale,
+                           scale_target=newest.scale_target, scale_rate=newest.scale_rate,
+                           label=newest.label or "stop")
+
+
+def _clean(x: float, eps: float = 1e-6) -> float:
+    """Round float32 noise away (sigmas travel as float32)."""
+    return 0.0 if abs(x) < eps else float(round(x, 6))
 
 
 def apply_step(motion: ShapeMotion, step: ScriptStep, elapsed_since_motion: float) -> ShapeMotion:

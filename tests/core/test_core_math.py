@@ -234,7 +234,7 @@ def test_auto_assignment_errors_when_no_order_exists():
 
 
 def test_core_imports_nothing_impure():
-    allowed = {"numpy", "math", "dataclasses", "__future__", "phalanx"}
+    allowed = {"numpy", "math", "dataclasses", "typing", "__future__", "phalanx"}
     for path in pathlib.Path(__file__).resolve().parents[2].joinpath("phalanx", "core").glob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
