@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from phalanx.agents.agent import Agent
+from phalanx.agents.inputs import operator_input, scan_input
 from phalanx.agents.perception import PerceptionParams, ScanGeometry, detect_circles
 from phalanx.scenario import AgentConfig
 from phalanx.wire.messages import OperatorCommand, Scan, pack_f32
@@ -80,14 +81,14 @@ def main(ticks: int = 5000, seed: int = 1) -> None:
                           sweep_period=0.2, ranges=pack_f32(r)))
     agent = Agent(config())
     zero = pack_f32([0.0, 0.0, 0.0])
-    agent.on_operator(OperatorCommand(robot=1, seq=1, neighbors=[2, 3, 4], sigma_translation=zero,
-                                      sigma_rotation=zero, sigma_scaling=zero), 36000.0)
+    agent.on_operator(operator_input(OperatorCommand(robot=1, seq=1, neighbors=[2, 3, 4], sigma_translation=zero,
+                                                     sigma_rotation=zero, sigma_scaling=zero)), 36000.0)
     tick_times = np.empty(ticks)
     now = 36000.0
     for k in range(ticks):
         scan = scans[k % len(scans)]
         t0 = time.thread_time_ns()
-        agent.on_scan(scan, now)
+        agent.on_scan(scan_input(scan), now)
         agent.tick(now + 0.01)
         tick_times[k] = (time.thread_time_ns() - t0) * 1e-9
         agent.perception.track[:] = NEIGHBOURS  # the scans repeat; keep the tracks where they are

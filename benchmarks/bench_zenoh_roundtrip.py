@@ -1,6 +1,6 @@
 """Round trip client -> router -> client -> router -> client through a router with the fleet's ACL.
 
-Starts a router (``python -m phalanx.runtime.router``) and a pong process as separate OS
+Starts a router (``phalanx router``) and a pong process as separate OS
 processes on 127.0.0.1. The ping side is agent 1: it puts on ``cmd/1``; the pong side is the
 world: it receives ``cmd/*`` and puts the same payload back on ``scan/1``, which only agent 1
 may receive. One message in flight at a time; prints median and p99 per payload size.
@@ -85,7 +85,7 @@ def main(count: int, sizes: list[int], warmup: int) -> None:
     base = Path(tempfile.mkdtemp(prefix="phalanx-bench-"))
     run = wire_session.create_run_dir(FLEET, [1, 2, 3, 4], f"tcp/127.0.0.1:{_free_port()}", path=base / "run")
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    router = subprocess.Popen([sys.executable, "-m", "phalanx.runtime.router", "--run-dir", str(run.path)],
+    router = subprocess.Popen([sys.executable, "-m", "phalanx", "router", "--run-dir", str(run.path)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     procs = [router]
     try:

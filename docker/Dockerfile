@@ -11,6 +11,6 @@ COPY examples ./examples
 RUN pip install . && useradd --create-home --uid 1000 phalanx
 USER phalanx
 
-# The runtime verbs; the main CLI works too (`phalanx sim`, `phalanx report`).
-ENTRYPOINT ["python", "-m", "phalanx.runtime.commands"]
+# The one command line: every process is `phalanx <role> ...`.
+ENTRYPOINT ["phalanx"]
 CMD ["--help"]

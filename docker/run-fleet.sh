@@ -10,7 +10,7 @@ set -eu
 
 PYTHON=${PYTHON:-python3}
 PORT=${PORT:-7447}
-PX="$PYTHON -m phalanx.runtime.commands"
+PX="$PYTHON -m phalanx"
 HERE=$(cd "$(dirname "$0")" && pwd)
 
 if [ "${1:-}" = "--setup" ]; then

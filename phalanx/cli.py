@@ -1,19 +1,31 @@
-"""The ``phalanx`` command line: thin shells over the library.
+"""The ``phalanx`` command line: the one entry point of every process, thin shells over the library.
 
-Library code raises :class:`phalanx.errors.InputError` (scenario files, values) with a message
-that names the field and the fix; only this module turns it into exit status 2.
+``phalanx <verb>`` (or ``python -m phalanx <verb>``) runs the science (``sim``, ``report``,
+``validate``) and every process of a distributed run (``router``, ``world``, ``agent``,
+``record``, ``operator``, ``up``). Library code raises :class:`phalanx.errors.InputError` with
+a message that names the field and the fix; only the command line turns it into exit status 2.
+Results go to stdout; log lines go to stderr, set up once here (``-q``, ``-v``, ``--log-level``).
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import sys
+from importlib.metadata import version as package_version
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from phalanx.errors import InputError
+from phalanx.runtime.commands import register as register_runtime
+from phalanx.scenario import Scenario, default_scenario_path, load_scenario
+
+log = logging.getLogger("phalanx")
+
+LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
+LOG_LEVELS = ("debug", "info", "warning", "error")
 
 app = typer.Typer(
     name="phalanx",
@@ -21,7 +33,36 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
 )
+
+
+def setup_logging(level: str = "info") -> None:
+    """Stable one-line log records on stderr, once per process; Zenoh's own at WARNING."""
+    logging.basicConfig(level=level.upper(), format=LOG_FORMAT, stream=sys.stderr, force=True)
+    logging.getLogger("zenoh").setLevel(logging.WARNING)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"phalanx {package_version('phalanx')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _global_options(
+    quiet: Annotated[bool, typer.Option("-q", "--quiet", help="Log warnings and errors only.")] = False,
+    verbose: Annotated[bool, typer.Option("-v", "--verbose", help="Log debug lines too.")] = False,
+    log_level: Annotated[Optional[str], typer.Option("--log-level", help=f"Log level: {', '.join(LOG_LEVELS)} (default info; overrides -q and -v).")] = None,
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")] = False,
+) -> None:
+    level = "warning" if quiet else "debug" if verbose else "info"
+    if log_level is not None:
+        if log_level.lower() not in LOG_LEVELS:
+            fail(f"--log-level {log_level!r}: choose one of {', '.join(LOG_LEVELS)}")
+        level = log_level.lower()
+    setup_logging(level)
+
 
 ScenarioArg = Annotated[
     Optional[Path],
@@ -39,12 +80,13 @@ def fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
-def load(scenario: Path | None, overrides: list[str] | None, **extra: str):
-    from phalanx.scenario import default_scenario_path, load_scenario
-
+def load(scenario: Path | None, overrides: list[str] | None, **extra: str) -> Scenario:
     path = scenario if scenario is not None else default_scenario_path()
     sets = list(overrides or []) + [f"{k}={v}" for k, v in extra.items()]
     return load_scenario(path, sets)
+
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of the text summary.")]
 
 
 @app.command()
@@ -57,9 +99,12 @@ def sim(
     figures: Annotated[bool, typer.Option(help="Also write the report's figures next to the recording.")] = True,
     scans: Annotated[bool, typer.Option(help="Record every LIDAR scan too (large files).")] = False,
     set_: SetOpt = None,
-    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar (on a terminal).")] = True,
+    json_: JsonOpt = False,
 ) -> None:
     """Run a scenario lock-stepped on simulated time in one process, record it, and report."""
+    from phalanx.sim.lockstep import run_lockstep  # the simulator's imports only for this verb
+
     extra = {}
     if seed is not None:
         extra["seed"] = str(seed)
@@ -77,23 +122,25 @@ def sim(
     total = float(duration if duration is not None else scn.duration_s)
     if total <= 0:
         fail(f"--duration {total!r} must be greater than zero")
-    from phalanx.sim.lockstep import run_lockstep
-
-    typer.echo(f"sim scenario={scn.source} fleet={scn.fleet} robots={scn.n} sensor={scn.sensor} seed={scn.seed} duration={total:g}s")
+    log.info("sim scenario=%s fleet=%s robots=%d sensor=%s seed=%d duration=%gs", scn.source, scn.fleet, scn.n,
+             scn.sensor, scn.seed, total)
     if progress and sys.stderr.isatty():
-        from rich.progress import Progress
+        from rich.progress import Progress  # only on a terminal
 
         with Progress(transient=True) as bar:
             task = bar.add_task("simulating", total=total)
-            result = run_lockstep(scn, total, out_path, include_scans=scans, progress=lambda t, d: bar.update(task, completed=t))
+            result = run_lockstep(scn, total, out_path, include_scans=scans,
+                                  progress=lambda t, d: bar.update(task, completed=t))
     else:
         result = run_lockstep(scn, total, out_path, include_scans=scans)
-    typer.echo(f"recorded {out_path} ({sum(result.ticks.values())} agent ticks, {result.scans} scans)")
-    _report_and_figures(out_path, out_path.parent / "figures" if figures else None, as_json=False, write_json=out_path.with_suffix(".report.json"))
+    log.info("sim recorded %s ticks=%d scans=%d dropped=%d", out_path, sum(result.ticks.values()), result.scans,
+             result.dropped)
+    _report_and_figures(out_path, out_path.parent / "figures" if figures else None, as_json=json_,
+                        write_json=out_path.with_suffix(".report.json"))
 
 
 def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool, write_json: Path | None = None) -> None:
-    from phalanx.analysis.report import compute_report, format_report, report_to_json
+    from phalanx.analysis.report import compute_report, format_report, report_to_json  # analysis: only here
     from phalanx.recording import read_recording
 
     rec = read_recording(recording)
@@ -101,24 +148,19 @@ def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool
     text = report_to_json(rep)
     if write_json is not None:
         write_json.write_text(text + "\n")
-    if as_json:
-        typer.echo(text)
-    else:
-        typer.echo(format_report(rep))
-        if write_json is not None:
-            typer.echo(f"report written to {write_json}")
+        log.info("report written to %s", write_json)
+    typer.echo(text if as_json else format_report(rep))
     if figures_dir is not None:
-        from phalanx.analysis.figures import write_figures
+        from phalanx.analysis.figures import write_figures  # matplotlib: seconds of start-up, only here
 
         paths = write_figures(rec, figures_dir)
-        if not as_json:
-            typer.echo(f"figures written to {figures_dir}: {', '.join(p.name for p in paths)}")
+        log.info("figures written to %s: %s", figures_dir, ", ".join(p.name for p in paths))
 
 
 @app.command()
 def report(
     recording: Annotated[Path, typer.Argument(help="MCAP recording from `phalanx sim`, `phalanx record` or `phalanx up`.")],
-    json_: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the summary.")] = False,
+    json_: JsonOpt = False,
     figures: Annotated[Optional[Path], typer.Option(help="Directory to write the figures (PNG) into.")] = None,
 ) -> None:
     """Summarise a recording: settling, drift, shape error, mu-hat against the true discrepancies."""
@@ -134,31 +176,31 @@ def report(
 def validate(
     scenario: ScenarioArg = None,
     set_: SetOpt = None,
+    json_: JsonOpt = False,
 ) -> None:
     """Check a scenario file and print what it resolves to (shape, estimator assignment, robots)."""
     try:
         scn = load(scenario, set_)
     except InputError as exc:
         fail(str(exc))
-    typer.echo(f"{scn.source}: ok: fleet={scn.fleet} shape={scn.shape_name} robots={scn.n} edges={len(scn.edges)} sensor={scn.sensor}")
+    edges = []
     for (a, b), d, (ta, tb) in zip(scn.edges, scn.distances_m, scn.estimates):
-        by = [r for r, flag in ((a, ta), (b, tb)) if flag]
+        edges.append({"edge": [a, b], "distance_m": d, "estimated_by": [r for r, flag in ((a, ta), (b, tb)) if flag]})
+    if json_:
+        typer.echo(json.dumps({"source": scn.source, "ok": True, "fleet": scn.fleet, "shape": scn.shape_name,
+                               "robots": scn.n, "sensor": scn.sensor, "edges": edges}))
+        return
+    typer.echo(f"{scn.source}: ok: fleet={scn.fleet} shape={scn.shape_name} robots={scn.n} edges={len(scn.edges)} sensor={scn.sensor}")
+    for e in edges:
+        by = e["estimated_by"]
         who = "nobody" if not by else (" and ".join(f"robot {r}" for r in by))
-        typer.echo(f"  edge {a}-{b}: d = {d:.3f} m, estimated by {who}")
+        typer.echo(f"  edge {e['edge'][0]}-{e['edge'][1]}: d = {e['distance_m']:.3f} m, estimated by {who}")
 
 
-def _register_runtime() -> None:
-    from phalanx.runtime.commands import register
-
-    register(app)
-
-
-_register_runtime()
+register_runtime(app)
 
 
 def main() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    logging.getLogger("zenoh").setLevel(logging.WARNING)
     try:
         app()
     except InputError as exc:

@@ -1,7 +1,8 @@
 """The robot agent: perception and controller on the robot's own clock, no I/O.
 
-A transport shell (the Zenoh process or the lock-step simulator) feeds it messages with the
-agent's own clock reading and calls :meth:`Agent.tick` on the agent's own schedule::
+Its loop (:class:`phalanx.agents.process.AgentProcess`, hosted by the Zenoh process or the
+lock-step simulator) feeds it decoded inputs (:mod:`phalanx.agents.inputs`, numpy arrays) with
+the agent's own clock reading and calls :meth:`Agent.tick` on the agent's own schedule::
 
     agent = Agent(config)
     agent.on_scan(scan, now)           # keeps the newest scan only
@@ -26,7 +27,8 @@ from phalanx.agents.actuation import FrictionCompensator
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.perception import Perception, PerceptionParams
 from phalanx.scenario import AgentConfig
-from phalanx.wire.messages import F32, OperatorCommand, RangeBearing, Scan, Telemetry, VelocityCommand, pack_f32
+from phalanx.agents.inputs import OperatorInput, ScanInput
+from phalanx.wire.messages import F32, Telemetry, VelocityCommand, pack_f32
 
 
 class Agent:
@@ -57,7 +59,7 @@ class Agent:
         self._neighbors = list(config.neighbors)
         self._estimates = list(bool(x) for x in config.estimates)
         self._estimates_arr = np.asarray(config.estimates, dtype=bool)
-        self._scan: Scan | RangeBearing | None = None
+        self._scan: ScanInput | None = None
         self._scan_received = 0.0
         self._scan_used = True
         self._last_tick: float | None = None
@@ -68,20 +70,21 @@ class Agent:
 
     # ------------------------------------------------------------------ inputs
 
-    def on_scan(self, msg: Scan | RangeBearing, now: float) -> None:
+    def on_scan(self, msg: ScanInput, now: float) -> None:
         """Keep ``msg`` (received at ``now`` [s; own clock]) as the newest scan if it is this robot's.
 
-        A scan for another robot, or one whose arrays do not fit together, counts as dropped.
-        "Newer" is arrival order (a restarted world may start its ``seq`` again).
+        A scan for another robot counts as dropped (the decoder has already checked that its
+        arrays fit together). "Newer" is arrival order (a restarted world may start its ``seq``
+        again).
         """
-        if msg.robot != self.config.robot or not _well_formed(msg):
+        if msg.robot != self.config.robot:
             self.dropped += 1
             return
         self._scan = msg
         self._scan_received = float(now)
         self._scan_used = False
 
-    def on_operator(self, msg: OperatorCommand, now: float) -> None:
+    def on_operator(self, msg: OperatorInput, now: float) -> None:
         """Accept an operator command at ``now`` [s; own clock] unless stale; a command that does
         not fit this robot (its id, neighbour ids, array lengths) counts as dropped."""
         if self.controller.accept_operator(msg, now) is OperatorOutcome.MISMATCH:
@@ -155,17 +158,3 @@ class Agent:
             dropped=self.dropped,
         )
         return cmd, telemetry
-
-
-def _well_formed(msg: Scan | RangeBearing) -> bool:
-    """Arrays of whole float32 values that fit the message's own layout."""
-    if isinstance(msg, RangeBearing):
-        n = len(msg.neighbors)
-        return len(msg.ranges) == 4 * n and len(msg.bearings) == 4 * n
-    return (
-        len(msg.ranges) % 4 == 0
-        and len(msg.ranges) > 0
-        and msg.angle_increment > 0
-        and np.isfinite(msg.angle_min)
-        and np.isfinite(msg.angle_increment)
-    )

@@ -9,7 +9,7 @@ body frame::
     muhat_j' = c (rho_j - s d_j - muhat_j)         (edges this robot estimates, when j is measured)
 
 with ``sigma = sigma_translation + s sigma_rotation + s' sigma_scaling`` from the last accepted
-:class:`~phalanx.wire.messages.OperatorCommand`. The scale ``s`` ramps on the robot's own clock:
+:class:`~phalanx.agents.inputs.OperatorInput`. The scale ``s`` ramps on the robot's own clock:
 on each accepted command ``s = msg.scale``, then it moves toward ``msg.scale_target`` at
 ``|msg.scale_rate|`` per second and stops there (:func:`phalanx.core.motion.scale_ramp`); ``s'``
 is that signed rate while ramping, else 0. Before any command: ``s = 1``, ``sigma = 0``.
@@ -27,7 +27,7 @@ from phalanx.agents.perception import Observation
 from phalanx.core.control import edge_errors, estimator_step, robot_velocity
 from phalanx.core.motion import combined_sigma, scale_ramp
 from phalanx.scenario import AgentConfig
-from phalanx.wire.messages import F32, OperatorCommand
+from phalanx.agents.inputs import OperatorInput
 
 
 class OperatorOutcome(enum.Enum):
@@ -80,7 +80,7 @@ class Controller:
 
     # ------------------------------------------------------------------ operator
 
-    def accept_operator(self, msg: OperatorCommand, now: float) -> OperatorOutcome:
+    def accept_operator(self, msg: OperatorInput, now: float) -> OperatorOutcome:
         """Take ``msg`` at ``now`` [s; own clock] if it is new and fits this robot."""
         if msg.robot != self.robot:
             return OperatorOutcome.MISMATCH
@@ -89,12 +89,8 @@ class Controller:
         ids = list(msg.neighbors)
         if len(ids) != len(self.neighbors) or set(ids) != self._neighbor_set:
             return OperatorOutcome.MISMATCH
-        try:
-            fields = (msg.sigma_translation, msg.sigma_rotation, msg.sigma_scaling)
-            arrays = [np.frombuffer(b, dtype=F32) for b in fields]
-        except ValueError:
-            return OperatorOutcome.MISMATCH
-        if any(len(a) != len(ids) for a in arrays):
+        arrays = (msg.translation, msg.rotation, msg.scaling)
+        if any(a.shape != (len(ids),) for a in arrays):
             return OperatorOutcome.MISMATCH
         basis = np.asarray(arrays, dtype=float)
         scalars = (msg.scale, msg.scale_target, msg.scale_rate)

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from phalanx.scenario import AgentConfig
-from phalanx.wire.messages import F32, RangeBearing, Scan
+from phalanx.agents.inputs import LidarSweep, RangeBearingReading, ScanInput
 
 _EMPTY2 = np.zeros((0, 2))
 _FAR = 1e6  # stands for "no return" when comparing a beam with its neighbours [m]
@@ -496,15 +496,15 @@ class Perception:
             self._suspect += step
             self._ego_since += own
 
-    def update(self, msg: Scan | RangeBearing, received_at: float) -> None:
+    def update(self, msg: ScanInput, received_at: float) -> None:
         """Consume a new scan received at ``received_at`` [s; own clock]."""
-        if isinstance(msg, RangeBearing):
+        if isinstance(msg, RangeBearingReading):
             self._update_ideal(msg, received_at)
         else:
             self._update_lidar(msg, received_at)
 
-    def _update_lidar(self, msg: Scan, received_at: float) -> None:
-        ranges = np.frombuffer(msg.ranges, dtype=F32)
+    def _update_lidar(self, msg: LidarSweep, received_at: float) -> None:
+        ranges = msg.ranges
         geo = self._geometry
         if geo is None or geo.key != (msg.angle_min, msg.angle_increment, len(ranges)):
             geo = self._geometry = ScanGeometry(msg.angle_min, msg.angle_increment, len(ranges))
@@ -548,9 +548,9 @@ class Perception:
         self._neighbor_velocity[stale] = 0.0
         self._ego_since[use] = 0.0
 
-    def _update_ideal(self, msg: RangeBearing, received_at: float) -> None:
-        rho = np.frombuffer(msg.ranges, dtype=F32).astype(float)
-        bearing = np.frombuffer(msg.bearings, dtype=F32).astype(float)
+    def _update_ideal(self, msg: RangeBearingReading, received_at: float) -> None:
+        rho = msg.ranges.astype(float)
+        bearing = msg.bearings.astype(float)
         measured = np.zeros(len(self.neighbors), dtype=bool)
         for n, j in enumerate(msg.neighbors):
             slot = self._index.get(j)

@@ -1,16 +1,13 @@
-"""One robot as its own OS process: the agent's loop on its own clock, over Zenoh.
+"""One robot's loop: the agent on its own clock, fed by a transport.
 
-:class:`AgentProcess` is the loop and knows nothing of Zenoh: it takes an
-:class:`AgentTransport` (newest scan, pending operator commands, publish), the agent's own
-clock and tick schedule, and a decoder. Every tick it takes the *newest* scan only (never a
-backlog of stale ones), every operator command that arrived, runs
-:meth:`phalanx.agents.agent.Agent.tick` and publishes ``cmd/K`` and ``telemetry/K``. A sample
-that fails to decode is dropped and counted in the agent's telemetry.
-
-:func:`serve` is the process shell (``phalanx agent SCENARIO --id K``): it builds the agent from
-:func:`phalanx.scenario.agent_config` only (nothing of the other robots), subscribes ``scan/K``
-and ``op/K`` and nothing else, and stamps its samples with its session's id
-(``source_info``) so an audit can tell who sent what.
+:class:`AgentProcess` is a loop (:mod:`phalanx.loop`) and knows nothing of Zenoh. It subscribes
+``scan/K`` (newest sample only, with its arrival time on the agent's clock) and ``op/K``
+(every command, in a small mailbox), and on each tick of its own schedule decodes what arrived
+with the wire's validating decoders, hands the agent the decoded arrays
+(:mod:`phalanx.agents.inputs`), runs :meth:`phalanx.agents.agent.Agent.tick` and publishes
+``cmd/K`` and ``telemetry/K``. A sample that fails to decode is dropped and counted in the
+agent's telemetry. ``phalanx agent`` (:mod:`phalanx.runtime.agent`) hosts it over Zenoh on
+wall time; ``phalanx sim`` hosts the same object on the in-memory bus and simulated time.
 """
 
 from __future__ import annotations
@@ -18,31 +15,28 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass
-from typing import Callable, Protocol
 
-import numpy as np
-
+from phalanx.agents.agent import Agent
+from phalanx.agents.clock import TickSchedule
+from phalanx.agents.inputs import operator_input, scan_input
+from phalanx.clock import Clock
+from phalanx.loop import run_loops
 from phalanx.wire import keys
-from phalanx.wire.messages import OperatorCommand, Scan, RangeBearing
+from phalanx.wire.codec import DropStats, decoder_for_kind, encode
+from phalanx.wire.messages import OperatorCommand, RangeBearing, Scan
+from phalanx.wire.transport import Mailbox, NewestSample, Transport
 
 log = logging.getLogger("phalanx.agent")
 
-
-class AgentTransport(Protocol):
-    """What the loop needs from the wire. Payloads are raw bytes, keys full key expressions."""
-
-    def newest_scan(self) -> tuple[str, bytes] | None: ...
-
-    def operator_samples(self) -> list[tuple[str, bytes]]: ...
-
-    def publish(self, key: str, payload: bytes) -> None: ...
+OPERATOR_MAILBOX = 64
+"""Operator samples kept between two ticks (the keeper republishes, so losing one is harmless)."""
 
 
 @dataclass
 class AgentStats:
     """Tick timing and message counts of one run, for the stop line and tests.
 
-    A tick is *on time* when it starts within ``late_tolerance_s`` [s; wall] of its schedule.
+    A tick is *on time* when it starts within ``late_tolerance_s`` [s] of its schedule.
     """
 
     ticks: int = 0
@@ -54,65 +48,66 @@ class AgentStats:
 
 
 class AgentProcess:
-    """Drives ``agent`` (an :class:`phalanx.agents.agent.Agent`) at its scheduled ticks.
+    """Drives ``agent`` at the ticks of ``schedule`` on ``clock``, over ``transport``.
 
-    ``clock``: the agent's own clock (``now()``, ``sleep_until(local, max_sleep_s)`` [s;
-    local]); ``schedule``: its :class:`phalanx.agents.clock.TickSchedule`; ``decoders`` maps
-    the key kinds ``"scan"`` and ``"op"`` to decoders with ``decode(key, payload) -> message |
-    None`` (:func:`phalanx.wire.codec.decoder_for_kind`); ``encode(msg) -> bytes``.
+    ``clock``: the agent's own clock (:class:`phalanx.clock.Clock`); ``schedule``: its
+    :class:`~phalanx.agents.clock.TickSchedule` on that clock. A tick scheduled before the loop
+    starts (jittered before the start) is skipped.
     """
 
-    def __init__(self, agent, robot: int, fleet: str, transport: AgentTransport, clock, schedule,
-                 decoders: dict, encode: Callable[[object], bytes], *, late_tolerance_s: float = 0.02):
+    priority = 2
+    reactive = False
+
+    def __init__(self, agent: Agent, transport: Transport, clock: Clock, schedule: TickSchedule, *,
+                 late_tolerance_s: float = 0.02):
+        config = agent.config
         self.agent = agent
-        self.robot = robot
+        self.robot = config.robot
         self.transport = transport
         self.clock = clock
         self.schedule = schedule
-        self.decoders = decoders
-        self.encode = encode
         self.late_tolerance_s = late_tolerance_s
         self.stats = AgentStats()
-        self._cmd_key = keys.cmd(fleet, robot)
-        self._telemetry_key = keys.telemetry(fleet, robot)
+        self.drops = DropStats()
+        self._scan_decoder = decoder_for_kind("scan", config.fleet, stats=self.drops)
+        self._op_decoder = decoder_for_kind("op", config.fleet, stats=self.drops)
+        self._scan_suffix = keys.suffix("scan", self.robot)
+        self._op_suffix = keys.suffix("op", self.robot)
+        self._cmd_key = keys.cmd(config.fleet, self.robot)
+        self._telemetry_key = keys.telemetry(config.fleet, self.robot)
+        self._scans = NewestSample(clock.now)
+        self._operator = Mailbox(OPERATOR_MAILBOX)
+        transport.subscribe(keys.scan(config.fleet, self.robot), self._scans.put)
+        transport.subscribe(keys.op(config.fleet, self.robot), self._operator.put)
+        start = clock.now()
+        self._next = schedule.next()
+        while self._next < start:
+            self._next = schedule.next()
 
-    def _decode(self, key: str, payload: bytes, kind: str):
-        try:
-            _, key_kind, robot = keys.parse(key)
-            suffix = keys.suffix(key_kind, robot)
-        except ValueError:
-            suffix = None
-        try:
-            msg = self.decoders[kind].decode(key, payload)
-        except Exception:  # the decoder must not raise; a process must not die of a payload
-            msg = None
-        if msg is None:
-            self.agent.note_dropped()
-            self.stats.dropped += 1
-            return None
-        if suffix is not None:
-            self.agent.note_received(suffix)
-        return msg
+    def _dropped(self) -> None:
+        self.agent.note_dropped()
+        self.stats.dropped += 1
 
     def take_input(self, now: float) -> None:
         """Hand the agent every operator command that arrived and the newest scan."""
-        for key, payload in self.transport.operator_samples():
-            msg = self._decode(key, payload, "op")
+        for key, payload in self._operator.drain():
+            msg = self._op_decoder.decode(key, payload)
             if isinstance(msg, OperatorCommand):
-                self.agent.on_operator(msg, now)
+                self.agent.note_received(self._op_suffix)
+                self.agent.on_operator(operator_input(msg), now)
                 self.stats.operator += 1
-            elif msg is not None:
-                self.agent.note_dropped()
-                self.stats.dropped += 1
-        sample = self.transport.newest_scan()
+            else:
+                self._dropped()
+        sample = self._scans.take()
         if sample is not None:
-            msg = self._decode(*sample, "scan")
+            key, payload, arrived = sample
+            msg = self._scan_decoder.decode(key, payload)
             if isinstance(msg, (Scan, RangeBearing)):
-                self.agent.on_scan(msg, now)
+                self.agent.note_received(self._scan_suffix)
+                self.agent.on_scan(scan_input(msg), arrived)
                 self.stats.scans += 1
-            elif msg is not None:
-                self.agent.note_dropped()
-                self.stats.dropped += 1
+            else:
+                self._dropped()
 
     def tick_once(self, scheduled: float) -> None:
         """One control tick scheduled at ``scheduled`` [s; local clock]."""
@@ -123,103 +118,26 @@ class AgentProcess:
         self.stats.max_late_s = max(self.stats.max_late_s, late)
         self.take_input(now)
         cmd, telemetry = self.agent.tick(now)
-        self.transport.publish(self._cmd_key, self.encode(cmd))
-        self.transport.publish(self._telemetry_key, self.encode(telemetry))
+        self.transport.publish(self._cmd_key, encode(cmd))
+        self.transport.publish(self._telemetry_key, encode(telemetry))
         self.stats.ticks += 1
 
-    def run(self, stop: threading.Event, max_ticks: int | None = None) -> AgentStats:
-        """Tick until ``stop`` is set (or ``max_ticks`` ticks); returns the stats."""
-        while not stop.is_set():
-            t = self.schedule.next()
-            while not stop.is_set() and not self.clock.sleep_until(t, 0.25):
-                pass
-            if stop.is_set():
-                break
-            try:
-                self.tick_once(t)
-            except Exception:  # the loop goes on; the failure is logged, never per tick twice
-                log.exception("agent %d tick failed", self.robot)
-            if max_ticks is not None and self.stats.ticks >= max_ticks:
-                break
+    # ------------------------------------------------------------ the loop
+
+    def next_wake(self) -> float:
+        return self._next
+
+    def wake(self) -> None:
+        scheduled = self._next
+        self._next = self.schedule.next()
+        self.tick_once(scheduled)
+
+    def run(self, stop: threading.Event, duration_s: float | None = None) -> AgentStats:
+        """Tick on this clock's timebase until ``stop`` is set (or ``duration_s`` [s]); the stats."""
+        timebase = self.clock.timebase
+        until = None if duration_s is None else timebase.now() + duration_s
+        run_loops([self], timebase, stop=stop, until=until, on_error=self._log_error)
         return self.stats
 
-
-class ZenohAgentTransport:
-    """The agent's two subscriptions and two publishers on one Zenoh session.
-
-    ``scan/K`` through a one-slot ring (newest only); ``op/K`` through a small ring (drained
-    every tick; the operator republishes the command in force, so losing one is harmless).
-    Puts carry ``source_info`` with this session's id.
-    """
-
-    def __init__(self, session, fleet: str, robot: int):
-        import zenoh
-
-        from phalanx.wire.session import newest_only_subscriber
-
-        self._zenoh = zenoh
-        self._scan = newest_only_subscriber(session, keys.scan(fleet, robot))
-        self._op = session.declare_subscriber(keys.op(fleet, robot), zenoh.handlers.RingChannel(8))
-        self._publishers = {
-            keys.cmd(fleet, robot): session.declare_publisher(
-                keys.cmd(fleet, robot), congestion_control=zenoh.CongestionControl.DROP, express=True),
-            keys.telemetry(fleet, robot): session.declare_publisher(
-                keys.telemetry(fleet, robot), congestion_control=zenoh.CongestionControl.DROP),
-        }
-        self._sn = 0
-
-    def newest_scan(self) -> tuple[str, bytes] | None:
-        s = self._scan.try_recv()
-        return None if s is None else (str(s.key_expr), s.payload.to_bytes())
-
-    def operator_samples(self) -> list[tuple[str, bytes]]:
-        out = []
-        for _ in range(64):
-            s = self._op.try_recv()
-            if s is None:
-                break
-            out.append((str(s.key_expr), s.payload.to_bytes()))
-        return out
-
-    def publish(self, key: str, payload: bytes) -> None:
-        pub = self._publishers[key]
-        self._sn += 1
-        pub.put(payload, source_info=self._zenoh.SourceInfo(pub.id, self._sn))
-
-    def close(self) -> None:
-        for pub in self._publishers.values():
-            pub.undeclare()
-        self._scan.undeclare()
-        self._op.undeclare()
-
-
-def serve(scenario, robot: int, credentials, stop: threading.Event, endpoint: str | None = None) -> AgentStats:
-    """``phalanx agent``: robot ``robot``'s process, until ``stop`` is set."""
-    from phalanx.agents.agent import Agent
-    from phalanx.agents.clock import TickSchedule, WallClock
-    from phalanx.scenario import agent_config
-    from phalanx.wire.codec import DropStats, decoder_for_kind, encode
-    from phalanx.wire.session import open_client
-
-    config = agent_config(scenario, robot)
-    del scenario  # from here on the process knows only what robot K may know
-    agent = Agent(config)
-    clock = WallClock(config.clock_offset_s, config.clock_skew)
-    rng = np.random.default_rng(config.seed + 7919)
-    schedule = TickSchedule(config.rate_hz, config.clock_jitter_s, config.tick_phase_s, rng, start_s=clock.now())
-    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session:
-        transport = ZenohAgentTransport(session, config.fleet, robot)
-        log.info("agent %d started fleet=%s zid=%s neighbors=%s clock_offset_s=%.3f clock_skew=%.4f rate_hz=%g",
-                 robot, config.fleet, session.zid(), config.neighbors, config.clock_offset_s,
-                 config.clock_skew, config.rate_hz)
-        drops = DropStats()
-        decoders = {"scan": decoder_for_kind("scan", config.fleet, stats=drops),
-                    "op": decoder_for_kind("op", config.fleet, stats=drops)}
-        proc = AgentProcess(agent, robot, config.fleet, transport, clock, schedule, decoders, encode)
-        try:
-            stats = proc.run(stop)
-        finally:
-            transport.close()
-        log.info("agent %d stopped ticks=%d late_ticks=%d max_late_ms=%.1f scans=%d operator=%d dropped=%d",
-                 robot, stats.ticks, stats.late_ticks, stats.max_late_s * 1e3, stats.scans, stats.operator, stats.dropped)
-        return stats
+    def _log_error(self, loop, exc: Exception) -> None:
+        log.error("agent %d tick failed: %s", self.robot, exc, exc_info=exc)

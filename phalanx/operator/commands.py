@@ -133,7 +133,7 @@ def apply_step(motion: ShapeMotion, step: ScriptStep, elapsed_since_motion: floa
     raise InputError(f"unknown script step {step!r}")
 
 
-class ScriptPlayer:
+class ScriptTimeline:
     """A timed operator script: the motion in force at any time since the script started."""
 
     def __init__(self, script: list[ScriptStep], initial: ShapeMotion = ShapeMotion()):

@@ -12,15 +12,22 @@ into the run directory.
 
 from __future__ import annotations
 
-import logging
-import sys
 import threading
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+import zenoh
 
 from phalanx.errors import InputError
+from phalanx.runtime.agent import serve as serve_agent
+from phalanx.runtime.launcher import LaunchOptions, up
+from phalanx.runtime.lifecycle import install_stop_signals
+from phalanx.runtime.operator import app as operator_app
+from phalanx.runtime.recorder import run_recorder
+from phalanx.runtime.router import router_main, serve_router_config
+from phalanx.runtime.world import serve as serve_world
+from phalanx.scenario import Scenario, agent_config, default_scenario_path, load_scenario
 
 ScenarioArg = Annotated[
     Optional[Path],
@@ -46,31 +53,18 @@ DurationOpt = Annotated[
     typer.Option("--duration", help="Stop after this many seconds of wall time (default: run until SIGINT/SIGTERM)."),
 ]
 
-LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
-
-
-def setup_logging(verbose: bool = False) -> None:
-    """Stable one-line log records on stderr."""
-    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format=LOG_FORMAT, stream=sys.stderr,
-                        force=True)
-
-
 def fail(message: str, code: int = 2) -> None:
     """Print an error and exit with ``code`` (2: bad input), no traceback."""
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
     raise typer.Exit(code=code)
 
 
-def load(scenario: Path | None, overrides: list[str] | None):
+def load(scenario: Path | None, overrides: list[str] | None) -> Scenario:
     """The resolved scenario (the paper's square when no path is given)."""
-    from phalanx.scenario import default_scenario_path, load_scenario
-
     return load_scenario(scenario if scenario is not None else default_scenario_path(), list(overrides or []))
 
 
 def _stop_event(role: str) -> tuple[threading.Event, dict]:
-    from phalanx.runtime.lifecycle import install_stop_signals
-
     stop = threading.Event()
     return stop, install_stop_signals(stop, role)
 
@@ -86,7 +80,6 @@ def _timer(stop: threading.Event, duration: float | None) -> None:
 
 def _run_guarded(fn) -> None:
     """Run ``fn()``; InputError -> exit 2, a router that cannot be reached -> exit 1."""
-    import zenoh
 
     try:
         fn()
@@ -108,14 +101,14 @@ def register(app: typer.Typer) -> None:
         endpoint: Annotated[str, typer.Option(help="Endpoint a new run directory's clients connect to (loopback).")] = "tcp/127.0.0.1:7447",
         listen: Annotated[Optional[str], typer.Option(help="Listen here instead (e.g. tcp/0.0.0.0:7447 in a container).")] = None,
         duration: DurationOpt = None,
+        config: Annotated[Optional[Path], typer.Option(help="Serve a router from this json5 file as it is (as `zenohd -c FILE` would).")] = None,
     ) -> None:
         """Run the Zenoh router of a run: loopback, scouting off, usrpwd, ACL generated from the fleet."""
-        from phalanx.runtime.router import router_main
-
-        if not print_config:
-            setup_logging()
 
         def go():
+            if config is not None:
+                serve_router_config(config)
+                return
             fleet, robots = "paper", [1, 2, 3, 4]
             if scenario is not None or set_:
                 scn = load(scenario, set_)
@@ -136,15 +129,12 @@ def register(app: typer.Typer) -> None:
         duration: DurationOpt = None,
     ) -> None:
         """Run the world model in real time: physics, each robot's LIDAR, scans on scan/K, truth."""
-        from phalanx.world.server import serve
-
-        setup_logging()
 
         def go():
             scn = load(scenario, set_)
             stop, _ = _stop_event("world")
             _timer(stop, duration)
-            serve(scn, credentials, stop, endpoint)
+            serve_world(scn, credentials, stop, endpoint)
 
         _run_guarded(go)
 
@@ -158,15 +148,12 @@ def register(app: typer.Typer) -> None:
         duration: DurationOpt = None,
     ) -> None:
         """Run robot K: its own clock, its own scan only, the control law at 5 Hz, cmd/K + telemetry/K."""
-        from phalanx.agents.process import serve
-
-        setup_logging()
 
         def go():
-            scn = load(scenario, set_)
+            config = agent_config(load(scenario, set_), robot)
             stop, _ = _stop_event(f"agent {robot}")
             _timer(stop, duration)
-            serve(scn, robot, credentials, stop, endpoint)
+            serve_agent(config, credentials, stop, endpoint)
 
         _run_guarded(go)
 
@@ -179,17 +166,12 @@ def register(app: typer.Typer) -> None:
         duration: DurationOpt = None,
     ) -> None:
         """Record everything of the fleet to MCAP until SIGINT/SIGTERM."""
-        setup_logging()
 
         def go():
-            from phalanx.runtime.recorder import run_recorder
-
             run_recorder(credentials, out, endpoint=endpoint, duration_s=duration, include_scans=scans,
                          connect_timeout_ms=10000)
 
         _run_guarded(go)
-
-    from phalanx.operator.cli import app as operator_app
 
     app.add_typer(operator_app, name="operator")
 
@@ -207,9 +189,7 @@ def register(app: typer.Typer) -> None:
         scans: Annotated[bool, typer.Option(help="Record every LIDAR scan (large files with many agents).")] = True,
     ) -> None:
         """Start the router, world, operator, recorder and N agents as separate processes; stop them cleanly."""
-        from phalanx.runtime.launcher import LaunchOptions, up
 
-        setup_logging()
         code = 0
 
         def go():
@@ -221,14 +201,3 @@ def register(app: typer.Typer) -> None:
         _run_guarded(go)
         if code:
             raise typer.Exit(code)
-
-
-def main() -> None:
-    """Run these verbs on their own (``python -m phalanx.runtime.commands``), as the launcher does."""
-    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, no_args_is_help=True)
-    register(app)
-    app()
-
-
-if __name__ == "__main__":
-    main()

@@ -1,7 +1,7 @@
 """The recorder process: every message of a fleet, decoded and validated, into one MCAP file.
 
 It connects as user ``recorder`` (read-only by the ACL), subscribes each key kind of the fleet
-(:func:`phalanx.wire.session.record_key_exprs`) with a callback that only copies the sample
+(:func:`phalanx.wire.keys.record_key_exprs`) with a callback that only copies the sample
 into a bounded queue, and a writer thread decodes with :func:`phalanx.wire.codec.any_decoder`
 and writes with :class:`phalanx.recording.McapRecorder` (log time = wall time at receipt [ns]).
 The file is flushed about once a second, so a crash loses at most about a second; a normal
@@ -31,7 +31,7 @@ import zenoh
 
 from phalanx.errors import InputError
 from phalanx.runtime.lifecycle import POLL_S as _POLL_S, install_stop_signals, restore_signals, wait_for_stop
-from phalanx.wire import codec
+from phalanx.wire import codec, keys
 from phalanx.wire import session as wire_session
 
 log = logging.getLogger("phalanx.recorder")
@@ -113,7 +113,7 @@ class Recorder:
         self._writer = self._make_writer()
         self._thread = threading.Thread(target=self._run, name="phalanx-recorder-writer", daemon=True)
         self._thread.start()
-        for key in wire_session.record_key_exprs(self.fleet):
+        for key in keys.record_key_exprs(self.fleet):
             self._subscribers.append(self.session.declare_subscriber(key, self._on_sample))
         log.info("recorder writing %s fleet=%s", self.path, self.fleet)
 
@@ -217,36 +217,3 @@ def run_recorder(credentials_file: str | Path, path: str | Path, *, endpoint: st
             return recorder.stats
     finally:
         restore_signals(previous)
-
-
-def recorder_main(credentials_file: Path, out: Path, *, endpoint: str | None = None,
-                  duration_s: float | None = None, include_scans: bool = True,
-                  connect_timeout_ms: int = 0) -> int:
-    """``phalanx record``: record a fleet to ``out`` until stopped; returns the exit status."""
-    try:
-        run_recorder(credentials_file, out, endpoint=endpoint, duration_s=duration_s,
-                     include_scans=include_scans, connect_timeout_ms=connect_timeout_ms)
-    except zenoh.ZError as exc:
-        raise InputError(f"recorder could not connect to its router: {exc}; start the router first "
-                         "or check the endpoint and credentials") from None
-    return 0
-
-
-if __name__ == "__main__":
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m phalanx.runtime.recorder", description=recorder_main.__doc__)
-    parser.add_argument("--credentials", type=Path, required=True, help="the recorder's credentials file")
-    parser.add_argument("--out", type=Path, required=True, help="MCAP file to write")
-    parser.add_argument("--endpoint", default=None, help="router endpoint (default: from the credentials file)")
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    parser.add_argument("--no-scans", action="store_true", help="do not record scans (the biggest messages)")
-    parser.add_argument("--connect-timeout-ms", type=int, default=0, help="keep trying to reach the router this long")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        sys.exit(recorder_main(args.credentials, args.out, endpoint=args.endpoint, duration_s=args.duration,
-                               include_scans=not args.no_scans, connect_timeout_ms=args.connect_timeout_ms))
-    except InputError as exc:
-        log.error("%s", exc)
-        sys.exit(2)

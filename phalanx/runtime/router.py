@@ -91,23 +91,15 @@ def router_main(run_dir: Path | None = None, print_config: bool = False, *, flee
     return 0
 
 
-if __name__ == "__main__":
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m phalanx.runtime.router", description=router_main.__doc__)
-    parser.add_argument("--run-dir", type=Path, default=None, help="run directory (created if it has no run.json)")
-    parser.add_argument("--print-config", action="store_true", help="print the json5 router config and exit")
-    parser.add_argument("--fleet", default="paper", help="fleet name for a new run directory")
-    parser.add_argument("--robots", type=int, default=4, help="number of robots (ids 1..N) for a new run directory")
-    parser.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="router endpoint for a new run directory")
-    parser.add_argument("--listen", default=None, help="listen here instead of the run's endpoint")
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+def serve_router_config(path: Path, stop: threading.Event | None = None) -> None:
+    """Run a router from a json5 configuration file until ``stop`` or SIGINT/SIGTERM (a stand-in
+    for ``zenohd -c FILE``; tests use it for a router with an extra, privileged user)."""
+    stop = stop or threading.Event()
+    previous = install_stop_signals(stop, "router")
     try:
-        sys.exit(router_main(args.run_dir, args.print_config, fleet=args.fleet,
-                             robots=list(range(1, args.robots + 1)), endpoint=args.endpoint,
-                             listen=args.listen, duration_s=args.duration))
-    except InputError as exc:
-        log.error("%s", exc)
-        sys.exit(2)
+        with zenoh.open(zenoh.Config.from_file(str(path))):
+            log.info("router listening on config %s", path)
+            wait_for_stop(stop)
+    finally:
+        restore_signals(previous)
+    log.info("router stopped")

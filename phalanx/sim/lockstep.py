@@ -1,15 +1,17 @@
-"""The whole fleet in one process, lock-stepped on simulated world time.
+"""The whole fleet in one process, lock-stepped on simulated time: the same loops as ``up``.
 
-The same :class:`~phalanx.world.model.World` and :class:`~phalanx.agents.agent.Agent` classes as
-the distributed runtime, with the transport replaced by direct calls: each finished scan goes to
-its own robot only, each command to the world, the operator's commands to each robot. Every
-agent ticks on its own clock (offset, skew, jitter, phase) mapped to world time, so the run is
-as asynchronous as the real one, and deterministic for a seed.
+``phalanx sim`` builds the very loop objects the distributed runtime hosts in separate
+processes (:class:`~phalanx.world.server.WorldServer`, one
+:class:`~phalanx.agents.process.AgentProcess` per robot, the operator's
+:class:`~phalanx.operator.keeper.CommandKeeper` and :class:`~phalanx.operator.keeper.ScriptPlayer`),
+connects them through an :class:`~phalanx.sim.bus.InMemoryBus` that carries encoded bytes to
+validating decoders exactly as Zenoh does, and runs them with :func:`phalanx.loop.run_loops` on
+a :class:`~phalanx.clock.SimTimebase`. Every agent ticks on its own clock (offset, skew, jitter,
+phase), so the run is as asynchronous as the real one, and deterministic for a seed.
 """
 
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -17,14 +19,21 @@ from typing import Callable
 import numpy as np
 
 from phalanx.agents.agent import Agent
-from phalanx.agents.clock import ClockModel, TickSchedule
-from phalanx.operator.commands import OperatorModel, ScriptPlayer
+from phalanx.agents.clock import TickSchedule
+from phalanx.agents.process import AgentProcess
+from phalanx.clock import SimClock, SimTimebase
+from phalanx.loop import run_loops
+from phalanx.operator.keeper import ScriptPlayer, keeper_for
+from phalanx.recording import McapRecorder
 from phalanx.scenario import Scenario, agent_config
+from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
+from phalanx.wire.codec import any_decoder, encode
 from phalanx.world.model import World
+from phalanx.world.server import WorldServer
 
-# event kinds, in the order they are handled at equal times
-_OPERATOR, _TRUTH, _TICK = 0, 1, 2
+KEEPER_PERIOD_S = 0.5
+"""The operator keeper republishes the command in force this often [s], as under ``up``."""
 
 
 @dataclass
@@ -34,18 +43,45 @@ class SimResult:
     duration_s: float
     ticks: dict[int, int] = field(default_factory=dict)
     scans: int = 0
+    dropped: int = 0
     recording: Path | None = None
 
 
-class _Sink:
-    """Where messages go: a recording (which decides whether it keeps scans), or nowhere."""
+class RecordingSink:
+    """Everything on the bus, decoded as the recorder process decodes it, into ``writer``.
 
-    def __init__(self, recorder):
-        self.recorder = recorder
+    Log time is the simulated time of delivery [ns].
+    """
 
-    def write(self, key: str, msg, t: float) -> None:
-        if self.recorder is not None:
-            self.recorder.write(key, msg, int(round(t * 1e9)))
+    def __init__(self, writer: McapRecorder, fleet: str, timebase: SimTimebase):
+        self.writer = writer
+        self.timebase = timebase
+        self.decoder = any_decoder(fleet)
+
+    def receive(self, key: str, payload: bytes) -> None:
+        msg = self.decoder.decode(key, payload)
+        if msg is not None:
+            self.writer.write(key, msg, int(round(self.timebase.now() * 1e9)))
+
+
+class Progress:
+    """A loop that reports ``progress(t, duration)`` every simulated second."""
+
+    priority = 3
+    reactive = False
+
+    def __init__(self, clock: SimClock, duration: float, report: Callable[[float, float], None]):
+        self.clock = clock
+        self.duration = duration
+        self.report = report
+        self._next = 0.0
+
+    def next_wake(self) -> float:
+        return self._next
+
+    def wake(self) -> None:
+        self.report(self.clock.now(), self.duration)
+        self._next += 1.0
 
 
 def run_lockstep(
@@ -61,84 +97,44 @@ def run_lockstep(
     every simulated second.
     """
     duration = float(scenario.duration_s if duration_s is None else duration_s)
-    seeds = np.random.SeedSequence(scenario.seed)
-    world_seed, agents_seed = seeds.spawn(2)
-    world = World(scenario, np.random.default_rng(world_seed))
+    world_seed, agents_seed = np.random.SeedSequence(scenario.seed).spawn(2)
+    timebase = SimTimebase()
+    bus = InMemoryBus()
     fleet = scenario.fleet
-    ids = [r.id for r in scenario.robots]
-    agents: dict[int, Agent] = {}
-    clocks: dict[int, ClockModel] = {}
-    schedules: dict[int, TickSchedule] = {}
-    for rid, seq in zip(ids, agents_seed.spawn(len(ids))):
-        cfg = agent_config(scenario, rid)
-        agents[rid] = Agent(cfg)
-        clocks[rid] = ClockModel.for_agent(cfg)
-        schedules[rid] = TickSchedule.for_agent(cfg, start_s=clocks[rid].local(0.0), rng=np.random.default_rng(seq))
-    operator = OperatorModel(scenario)
-    player = ScriptPlayer(scenario.script)
-
-    recorder = None
-    if out is not None:
-        from phalanx.recording import McapRecorder
-
-        recorder = McapRecorder(Path(out), fleet, include_scans=include_scans)
-    sink = _Sink(recorder)
-    result = SimResult(duration_s=duration, ticks={rid: 0 for rid in ids}, recording=Path(out) if out else None)
-
-    events: list[tuple[float, int, int]] = []
-    for t in player.change_times():
-        if t <= duration:
-            heapq.heappush(events, (t, _OPERATOR, 0))
-    truth_dt = 1.0 / scenario.world.truth_rate_hz
-    heapq.heappush(events, (0.0, _TRUTH, 0))
-    def next_tick(rid: int) -> float:
-        t = clocks[rid].world(schedules[rid].next())
-        while t < 0.0:  # a first tick jittered to before the start
-            t = clocks[rid].world(schedules[rid].next())
-        return t
-
-    for rid in ids:
-        heapq.heappush(events, (next_tick(rid), _TICK, rid))
-
-    op_seq = 0
-    next_progress = 0.0
+    writer = McapRecorder(Path(out), fleet, include_scans=include_scans) if out is not None else None
+    if writer is not None:
+        sink = RecordingSink(writer, fleet, timebase)
+        for key_expr in keys.record_key_exprs(fleet):
+            bus.subscribe(key_expr, sink.receive)
+    world = World(scenario, np.random.default_rng(world_seed))
+    server = WorldServer(world, bus, SimClock(timebase), physics_rate_hz=scenario.world.physics_rate_hz,
+                         truth_rate_hz=scenario.world.truth_rate_hz)
+    keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=KEEPER_PERIOD_S,
+                        seq_clock=lambda: int(timebase.now() * 1000))
+    loops: list = [server, keeper, ScriptPlayer(keeper.link, scenario.script, SimClock(timebase))]
+    agents: list[AgentProcess] = []
+    for robot, seed in zip((r.id for r in scenario.robots), agents_seed.spawn(scenario.n)):
+        config = agent_config(scenario, robot)
+        clock = SimClock(timebase, config.clock_offset_s, config.clock_skew)
+        schedule = TickSchedule.for_agent(config, start_s=clock.now(), rng=np.random.default_rng(seed))
+        agents.append(AgentProcess(Agent(config), bus, clock, schedule))
+    loops += agents
+    if progress is not None:
+        loops.append(Progress(SimClock(timebase), duration, progress))
     try:
-        sink.write(keys.world_meta(fleet), world.meta(), 0.0)
-        while events:
-            t, kind, rid = heapq.heappop(events)
-            if t > duration:
-                break
-            for scan in world.advance(t):
-                result.scans += 1
-                agent = agents[scan.robot]
-                agent.note_received(keys.suffix("scan", scan.robot))
-                agent.on_scan(scan, clocks[scan.robot].local(scan.stamp))
-                sink.write(keys.scan(fleet, scan.robot), scan, scan.stamp)
-            if kind == _OPERATOR:
-                op_seq += 1
-                for cmd in operator.commands(player.motion_at(t), op_seq):
-                    agents[cmd.robot].note_received(keys.suffix("op", cmd.robot))
-                    agents[cmd.robot].on_operator(cmd, clocks[cmd.robot].local(t))
-                    sink.write(keys.op(fleet, cmd.robot), cmd, t)
-            elif kind == _TRUTH:
-                sink.write(keys.truth(fleet), world.truth(), t)
-                heapq.heappush(events, (t + truth_dt, _TRUTH, 0))
-            else:
-                command, telemetry = agents[rid].tick(clocks[rid].local(t))
-                world.apply_command(command)
-                result.ticks[rid] += 1
-                sink.write(keys.cmd(fleet, rid), command, t)
-                sink.write(keys.telemetry(fleet, rid), telemetry, t)
-                heapq.heappush(events, (next_tick(rid), _TICK, rid))
-            if progress is not None and t >= next_progress:
-                progress(t, duration)
-                next_progress = t + 1.0
+        run_loops(loops, timebase, until=duration)
         world.advance(duration)
-        sink.write(keys.truth(fleet), world.truth(), duration)
-        sink.write(keys.world_meta(fleet), world.meta(), duration)
+        bus.publish(keys.truth(fleet), encode(world.truth()))
+        bus.publish(keys.world_meta(fleet), encode(world.meta()))
         if progress is not None:
             progress(duration, duration)
     finally:
-        if recorder is not None:
-            recorder.close()
-    return result
+        if writer is not None:
+            writer.close()
+    return SimResult(
+        duration_s=duration,
+        ticks={a.robot: a.stats.ticks for a in agents},
+        scans=server.stats.scans,
+        dropped=server.dropped + sum(a.stats.dropped for a in agents),
+        recording=Path(out) if out is not None else None,
+    )

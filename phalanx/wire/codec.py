@@ -259,6 +259,9 @@ class Decoder:
             for name in _PER_NEIGHBOR_LISTS.get(t, ()):
                 if len(getattr(msg, name)) != len(neighbors):
                     raise _Invalid("bad_array", f"{name}: {len(getattr(msg, name))} flags for {len(neighbors)} neighbours")
+        if t is Scan and (counts["ranges"] == 0 or msg.angle_increment <= 0 or msg.sweep_period < 0):
+            raise _Invalid("bad_array", f"ranges: {counts['ranges']} beams, angle_increment={msg.angle_increment}, "
+                           f"sweep_period={msg.sweep_period}")
         if t is Scan and self.beams is not None and counts["ranges"] != self.beams:
             raise _Invalid("bad_array", f"ranges: {counts['ranges']} beams, expected {self.beams}")
         if t is Truth:

@@ -56,6 +56,18 @@ def everything(fleet: str) -> str:
     return f"{ROOT}/{check_fleet(fleet)}/**"
 
 
+def record_key_exprs(fleet: str) -> list[str]:
+    """The key expressions that cover a fleet's traffic, one per kind: subscribe these (not
+    ``phalanx/<fleet>/**``) to see everything.
+
+    A declared publisher is only told about subscriptions its ACL ``matching`` rule includes;
+    a ``**`` subscription is included by none, so it would get only each publisher's first
+    sample (measured).
+    """
+    f = check_fleet(fleet)
+    return [*(robot_key(f, kind, "*") for kind in PER_ROBOT), truth(f), world_meta(f)]
+
+
 def parse(key: str) -> tuple[str, str, int | None]:
     """``(fleet, kind, robot)`` of a key; kind is one of PER_ROBOT, ``truth`` or ``world/meta``.
 

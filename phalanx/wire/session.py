@@ -21,7 +21,7 @@ ingress. A denied operation is silent.
 Every session is a client of one router, with multicast scouting and gossip off::
 
     with open_client(credentials_file) as session:
-        sub = newest_only_subscriber(session, keys.scan(fleet, 3))
+        transport = ZenohTransport(session)     # phalanx.runtime.transport
         ...
 
 Never fork after a session is open; start processes with :mod:`subprocess`.
@@ -281,7 +281,7 @@ def acl_rules(fleet: str, robots: list[int]) -> dict:
     Every publisher is also told about matching subscriptions at the kind level (egress
     ``declare_subscriber`` on ``cmd/*``, ``telemetry/*`` for agents), so declared publishers
     work. Subscribers that must see declared publishers subscribe per kind, not ``**``: see
-    :func:`record_key_exprs`.
+    :func:`phalanx.wire.keys.record_key_exprs`.
     """
     robots = _check_robots(robots)
     rules: list[dict] = []
@@ -294,18 +294,6 @@ def acl_rules(fleet: str, robots: list[int]) -> dict:
         policies.append({"id": u, "rules": [x["id"] for x in r], "subjects": [u]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
-
-
-def record_key_exprs(fleet: str) -> list[str]:
-    """The key expressions that cover a fleet's traffic, one per kind: subscribe these (not
-    ``phalanx/<fleet>/**``) to see everything.
-
-    A declared publisher is only told about subscriptions its ACL ``matching`` rule includes;
-    a ``**`` subscription is included by none, so it would get only each publisher's first
-    sample (measured).
-    """
-    f = keys.check_fleet(fleet)
-    return [*(keys.robot_key(f, kind, "*") for kind in keys.PER_ROBOT), keys.truth(f), keys.world_meta(f)]
 
 
 # --- configs --------------------------------------------------------------------------------
@@ -410,23 +398,3 @@ def open_client(credentials_file: str | Path, endpoint: str | None = None,
     The entry point every process shell uses: ``with open_client(args.credentials) as s:``.
     """
     return zenoh.open(client_config_from_credentials(credentials_file, endpoint, connect_timeout_ms))
-
-
-def newest_only_subscriber(session: zenoh.Session, key: str) -> zenoh.Subscriber:
-    """A subscriber that keeps only the newest sample: poll it with ``try_recv()`` each tick.
-
-    Backed by ``zenoh.handlers.RingChannel(1)``: a slow reader never stalls the session and
-    never sees a stale backlog.
-    """
-    return session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
-
-
-def fifo_subscriber(session: zenoh.Session, key: str, capacity: int = 1024) -> zenoh.Subscriber:
-    """A subscriber with a bounded FIFO of ``capacity`` samples; drain it with ``try_recv()``.
-
-    For streams where every sample matters (commands to the world). If the reader falls more
-    than ``capacity`` behind, the session's delivery blocks: drain it every loop iteration.
-    """
-    if capacity < 1:
-        raise InputError(f"subscriber capacity {capacity} must be >= 1")
-    return session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))

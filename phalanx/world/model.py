@@ -122,6 +122,11 @@ class World:
         return self._time
 
     @property
+    def fleet(self) -> str:
+        """The fleet's name (the key space ``phalanx/<fleet>/...``)."""
+        return self._scenario.fleet
+
+    @property
     def robot_ids(self) -> list[int]:
         """Robot ids ``1..n``, in array order."""
         return list(self._ids)

@@ -1,52 +1,35 @@
-"""The world server: the world model run in real time on its own clock, over Zenoh.
+"""The world server loop: the world model run on its own clock, publishing what it produces.
 
-:class:`WorldServer` owns the loop and knows nothing of Zenoh: it takes a ``publish(key,
-payload)`` callback, a clock (``now()`` / ``sleep_until(t)`` [s; the world's own monotonic
-clock]) and a decoder, so tests drive it with an in-memory bus and a simulated clock. Commands
-arrive through :meth:`WorldServer.receive` from any thread (the subscriber's) and are applied
-from the next physics tick on; the loop itself never waits for an agent, so a slow, missing or
-misbehaving agent cannot slow the world down (its robot just stops when the motor watchdog
-fires). :func:`serve` is the process shell (``phalanx world SCENARIO``).
+:class:`WorldServer` is a loop (:mod:`phalanx.loop`) and knows nothing of Zenoh: it takes a
+transport (:mod:`phalanx.wire.transport`) and a clock (:mod:`phalanx.clock`). ``phalanx world``
+(:mod:`phalanx.runtime.world`) hosts it over Zenoh on wall time; ``phalanx sim`` hosts the same
+object on an in-memory bus and simulated time. Commands arrive on ``cmd/*`` (from any thread),
+are decoded and validated like every sample, and are applied from the next physics tick on; the
+loop never waits for an agent, so a slow, missing or misbehaving agent cannot slow the world
+down (its robot just stops when the motor watchdog fires).
+
+The world wakes when a scan completes, when truth or world/meta is due, and as soon as a
+command is pending; physics between wake-ups is integrated exactly by the model.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
-import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
 
 import msgspec
 import numpy as np
 
+from phalanx.clock import Clock
+from phalanx.loop import run_loops
 from phalanx.wire import keys
+from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import Truth, VelocityCommand
+from phalanx.wire.transport import Transport
+from phalanx.world.model import World
 
 log = logging.getLogger("phalanx.world")
-
-Publish = Callable[[str, bytes], None]
-
-
-class Clock(Protocol):
-    def now(self) -> float: ...
-
-    def sleep_until(self, t: float) -> None: ...
-
-
-class MonotonicClock:
-    """The world's own clock: seconds of ``time.monotonic()`` since construction."""
-
-    def __init__(self) -> None:
-        self._t0 = time.monotonic()
-
-    def now(self) -> float:
-        return time.monotonic() - self._t0
-
-    def sleep_until(self, t: float) -> None:
-        delay = t - self.now()
-        if delay > 0:
-            time.sleep(delay)
 
 
 @dataclass
@@ -64,47 +47,47 @@ class WorldStats:
 
 
 class WorldServer:
-    """Runs ``world`` at its physics rate on ``clock`` and publishes what it produces.
+    """Runs ``world`` on ``clock`` and publishes what it produces on ``transport``.
 
-    ``world`` follows :class:`phalanx.world.model.World`; ``decoder`` has ``decode(key,
-    payload) -> message | None``; ``encode(msg) -> bytes``. Each finished scan goes out on
-    ``scan/<robot>`` only; ``truth`` at ``truth_rate_hz`` and ``world/meta`` every
-    ``meta_period_s`` [s] are for the recorder.
+    Each finished scan goes out on ``scan/<robot>`` only; ``truth`` at ``truth_rate_hz`` and
+    ``world/meta`` every ``meta_period_s`` [s] are for the recorder. A wake-up later than one
+    physics period [s] after its time counts as a late step (a stalled machine).
     """
+
+    priority = 0
+    reactive = True
 
     def __init__(
         self,
-        world,
-        fleet: str,
-        robots: list[int],
-        publish: Publish,
+        world: World,
+        transport: Transport,
         clock: Clock,
-        decoder,
-        encode: Callable[[object], bytes],
         *,
         physics_rate_hz: float,
         truth_rate_hz: float,
         meta_period_s: float = 5.0,
     ):
         self.world = world
-        self.fleet = fleet
-        self.robots = set(robots)
-        self.publish = publish
+        self.fleet = world.fleet
+        self.robots = set(world.robot_ids)
+        self.transport = transport
         self.clock = clock
-        self.decoder = decoder
-        self.encode = encode
+        self.decoder = decoder_for_kind("cmd", self.fleet)
         self.dt = 1.0 / physics_rate_hz
         self.truth_period = 1.0 / truth_rate_hz
         self.meta_period = meta_period_s
         self.stats = WorldStats()
         self._lock = threading.Lock()
         self._pending: dict[int, VelocityCommand] = {}
-        self._scan_keys = {r: keys.scan(fleet, r) for r in robots}
-        self._truth_key = keys.truth(fleet)
-        self._meta_key = keys.world_meta(fleet)
-        self._next_truth = 0.0
-        self._next_meta = 0.0
+        self._scan_keys = {r: keys.scan(self.fleet, r) for r in self.robots}
+        self._truth_key = keys.truth(self.fleet)
+        self._meta_key = keys.world_meta(self.fleet)
+        self._origin = clock.now() - world.time  # clock reading at world time 0
+        self._next_truth = world.time
+        self._next_meta = world.time
+        self._scheduled = clock.now()
         self._extra_dropped = 0
+        transport.subscribe(keys.cmd(self.fleet, "*"), self.receive)
 
     # ------------------------------------------------------------ input (any thread)
 
@@ -128,31 +111,50 @@ class WorldServer:
     @property
     def dropped(self) -> int:
         """Malformed or mislabelled command samples dropped so far."""
-        return int(getattr(self.decoder, "dropped", 0)) + self._extra_dropped
+        return self.decoder.dropped + self._extra_dropped
 
     # ------------------------------------------------------------ the loop
 
+    def next_wake(self) -> float:
+        """Now if a command is pending, else the next scan completion, truth or meta [s; clock]."""
+        with self._lock:
+            pending = bool(self._pending)
+        if pending:
+            t = self.clock.now()
+        else:
+            t = self._origin + min(self.world.next_scan_time(), self._next_truth, self._next_meta)
+        self._scheduled = t
+        return t
+
+    def wake(self) -> None:
+        now = self.clock.now()
+        lag = now - self._scheduled
+        if lag > self.dt:
+            self.stats.late_steps += 1
+            self.stats.max_lag_s = max(self.stats.max_lag_s, lag)
+        # never short of the time woken for (a clock read a hair early must still finish that scan)
+        self.step(max(now, self._scheduled) - self._origin)
+
     def step(self, until: float) -> int:
-        """Apply the pending commands, advance the world to ``until`` [s; world clock], publish.
+        """Advance the world to ``until`` [s; world time], publish, then apply the pending commands.
 
         Returns the number of scans published.
         """
+        scans = self.world.advance(until)
+        for scan in scans:
+            self._put(self._scan_keys[scan.robot], scan)
+        self.stats.scans += len(scans)
         with self._lock:
             pending, self._pending = self._pending, {}
         for cmd in pending.values():
             self.world.apply_command(cmd)
             self.stats.commands += 1
             self.stats.commands_by_robot[cmd.robot] = self.stats.commands_by_robot.get(cmd.robot, 0) + 1
-        scans = self.world.advance(until)
-        for scan in scans:
-            self._put(self._scan_keys[scan.robot], scan)
-        self.stats.scans += len(scans)
         t = self.world.time
         if t + 1e-9 >= self._next_truth:
-            truth = self.world.truth()
             dropped = self.dropped
             self.stats.dropped = dropped
-            self._put(self._truth_key, _with_dropped(truth, dropped))
+            self._put(self._truth_key, _with_dropped(self.world.truth(), dropped))
             self.stats.truths += 1
             self._next_truth += self.truth_period
             if self._next_truth <= t:  # far behind (a stall): resume on the grid ahead
@@ -165,76 +167,21 @@ class WorldServer:
 
     def _put(self, key: str, msg) -> None:
         try:
-            self.publish(key, self.encode(msg))
+            self.transport.publish(key, encode(msg))
         except Exception as exc:  # a transport hiccup must not stop the physics
             log.warning("world publish failed key=%s error=%s", key, exc)
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> WorldStats:
-        """The real-time loop: a physics step on every ``dt`` of the clock, and at each scan
-        completion in between, until ``stop`` is set (or ``duration_s`` [s] of world time)."""
-        start = self.clock.now()
-        k = 0
-        while not stop.is_set():
-            now = self.clock.now() - start
-            if duration_s is not None and now >= duration_s:
-                break
-            lag = now - k * self.dt
-            if lag > self.dt:
-                self.stats.late_steps += 1
-                self.stats.max_lag_s = max(self.stats.max_lag_s, lag)
-                # Behind schedule (a stalled machine): catch up at once, without a burst of
-                # sleeps-of-zero, and resume the fixed grid from here.
-                k = int(now / self.dt)
-            self.step(now)
-            k += 1
-            next_tick = k * self.dt
-            next_scan = self.world.next_scan_time()
-            self.clock.sleep_until(start + min(next_tick, max(next_scan, now)))
+        """Run on this clock's timebase until ``stop`` is set (or ``duration_s`` [s] have passed)."""
+        timebase = self.clock.timebase
+        until = None if duration_s is None else timebase.now() + duration_s
+        run_loops([self], timebase, stop=stop, until=until, max_sleep_s=self.dt, on_error=_log_error)
         return self.stats
+
+
+def _log_error(loop, exc: Exception) -> None:
+    log.error("world step failed: %s", exc, exc_info=exc)
 
 
 def _with_dropped(truth: Truth, dropped: int) -> Truth:
     return msgspec.structs.replace(truth, dropped=int(dropped))
-
-
-# ---------------------------------------------------------------- process shell
-
-
-def serve(scenario, credentials, stop: threading.Event, endpoint: str | None = None,
-          duration_s: float | None = None) -> WorldStats:
-    """``phalanx world``: open the world's session from its credentials file, run until ``stop``."""
-    import zenoh
-
-    from phalanx.wire.codec import decoder_for_kind, encode
-    from phalanx.wire.session import open_client
-    from phalanx.world.model import World
-
-    world = World(scenario, np.random.default_rng(scenario.seed))
-    robots = [r.id for r in scenario.robots]
-    fleet = scenario.fleet
-    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session:
-        publishers: dict[str, object] = {}
-
-        def publish(key: str, payload: bytes) -> None:
-            pub = publishers.get(key)
-            if pub is None:
-                pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP, express=True)
-                publishers[key] = pub
-            pub.put(payload)
-
-        server = WorldServer(
-            world, fleet, robots, publish, MonotonicClock(), decoder_for_kind("cmd", fleet), encode,
-            physics_rate_hz=scenario.world.physics_rate_hz, truth_rate_hz=scenario.world.truth_rate_hz,
-        )
-        sub = session.declare_subscriber(
-            keys.cmd(fleet, "*"), lambda s: server.receive(str(s.key_expr), s.payload.to_bytes())
-        )
-        log.info("world started fleet=%s robots=%d physics_hz=%g sensor=%s", fleet, len(robots),
-                 scenario.world.physics_rate_hz, scenario.sensor)
-        try:
-            stats = server.run(stop, duration_s)
-        finally:
-            sub.undeclare()
-        log.info("world stopped steps=%d late_steps=%d max_lag_ms=%.1f scans=%d commands=%d dropped=%d",
-                 stats.steps, stats.late_steps, stats.max_lag_s * 1e3, stats.scans, stats.commands, server.dropped)
-        return stats

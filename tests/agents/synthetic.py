@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from phalanx.agents.inputs import LidarSweep, RangeBearingReading, scan_input
 from phalanx.scenario import AgentConfig
 from phalanx.wire.messages import RangeBearing, Scan, pack_f32
 
@@ -66,16 +67,22 @@ def cast(
     return np.where(best <= max_range, best, 0.0)
 
 
-def scan(ranges, robot: int = 1, seq: int = 0, stamp: float = 0.0, angle_min: float = ANGLE_MIN,
-         increment: float = INCREMENT) -> Scan:
+def scan_message(ranges, robot: int = 1, seq: int = 0, stamp: float = 0.0, angle_min: float = ANGLE_MIN,
+                 increment: float = INCREMENT) -> Scan:
     return Scan(robot=robot, seq=seq, stamp=stamp, angle_min=angle_min, angle_increment=increment,
                 sweep_period=0.2, ranges=pack_f32(ranges))
 
 
-def range_bearing(robot: int, neighbors, positions, seq: int = 0) -> RangeBearing:
+def scan(ranges, **kw) -> LidarSweep:
+    """What the agent is handed for that scan, as its transport decodes it."""
+    return scan_input(scan_message(ranges, **kw))
+
+
+def range_bearing(robot: int, neighbors, positions, seq: int = 0) -> RangeBearingReading:
     p = np.asarray(positions, dtype=float).reshape(-1, 2)
-    return RangeBearing(robot=robot, seq=seq, stamp=0.0, neighbors=list(neighbors),
-                        ranges=pack_f32(np.hypot(p[:, 0], p[:, 1])), bearings=pack_f32(np.arctan2(p[:, 1], p[:, 0])))
+    return scan_input(RangeBearing(robot=robot, seq=seq, stamp=0.0, neighbors=list(neighbors),
+                                   ranges=pack_f32(np.hypot(p[:, 0], p[:, 1])),
+                                   bearings=pack_f32(np.arctan2(p[:, 1], p[:, 0]))))
 
 
 def config(

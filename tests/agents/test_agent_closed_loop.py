@@ -11,7 +11,9 @@ import math
 import numpy as np
 
 from phalanx.agents.agent import Agent
-from phalanx.agents.clock import ClockModel, TickSchedule
+from phalanx.agents.clock import TickSchedule
+from phalanx.clock import ClockModel
+from phalanx.agents.inputs import scan_input
 from phalanx.scenario import AgentConfig
 from phalanx.wire.messages import unpack_f32
 from tests.agents import synthetic as S
@@ -58,9 +60,9 @@ def test_three_agents_form_the_triangle_and_calibrate_without_sharing_anything()
     for i in START:
         cfg = config(i, rng)
         agents[i] = Agent(cfg)
-        clocks[i] = ClockModel.for_agent(cfg)
+        clocks[i] = ClockModel(cfg.clock_offset_s, cfg.clock_skew)
         schedules[i] = TickSchedule.for_agent(cfg, start_s=clocks[i].local(0.0))
-        next_tick[i] = clocks[i].world(schedules[i].next())
+        next_tick[i] = clocks[i].base(schedules[i].next())
     scan_period = 0.2
     next_scan = {1: 0.03, 2: 0.11, 3: 0.17}
     seq = {i: 0 for i in START}
@@ -84,7 +86,7 @@ def test_three_agents_form_the_triangle_and_calibrate_without_sharing_anything()
                 cmd, tel = agents[i].tick(clocks[i].local(t))
                 vel[i] = world_from_body(i, (cmd.vx, cmd.vy))
                 last[i] = tel
-                next_tick[i] = clocks[i].world(schedules[i].next())
+                next_tick[i] = clocks[i].base(schedules[i].next())
     for a, b in EDGES:
         controller = b if ESTIMATOR[(a, b)] == a else a
         estimator = a if controller == b else b

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from phalanx.agents.agent import Agent
+from phalanx.agents.inputs import operator_input
 from phalanx.wire.messages import OperatorCommand, Scan, pack_f32, unpack_f32
 from tests.agents import synthetic as S
 
@@ -35,8 +36,9 @@ def agent(**kw):
 
 def op(seq, translation=(0.0, 0.0, 0.0), neighbors=(2, 3, 4), robot=1, **kw):
     zero = pack_f32([0.0] * len(neighbors))
-    return OperatorCommand(robot=robot, seq=seq, neighbors=list(neighbors), sigma_translation=pack_f32(translation),
-                           sigma_rotation=zero, sigma_scaling=zero, **kw)
+    return operator_input(OperatorCommand(robot=robot, seq=seq, neighbors=list(neighbors),
+                                          sigma_translation=pack_f32(translation), sigma_rotation=zero,
+                                          sigma_scaling=zero, **kw))
 
 
 def test_a_tick_before_any_scan_commands_zero():
@@ -114,15 +116,12 @@ def test_a_neighbour_missing_from_the_scan_reads_zero_but_stays_tracked_while_co
     assert tel.tracked == [True, False, True]
 
 
-def test_scans_for_another_robot_or_malformed_are_dropped():
+def test_scans_for_another_robot_are_dropped_and_transport_drops_counted():
     a = agent()
     a.on_scan(lidar(robot=2), 0.0)
-    bad = Scan(robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.0, sweep_period=0.2, ranges=pack_f32([1.0]))
-    a.on_scan(bad, 0.0)
-    a.on_scan(Scan(robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2, ranges=b"abc"), 0.0)
-    a.note_dropped()
+    a.note_dropped()  # what the transport's decoder dropped (tests/agents/test_agent_process.py)
     cmd, tel = a.tick(0.1)
-    assert tel.dropped == 4
+    assert tel.dropped == 2
     assert tel.scan_seq == -1 and (cmd.vx, cmd.vy) == (0.0, 0.0)
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from phalanx.agents.controller import Controller, OperatorOutcome
+from phalanx.agents.inputs import operator_input
 from phalanx.agents.perception import Observation
 from phalanx.wire.messages import OperatorCommand, pack_f32
 from tests.agents import synthetic as S
@@ -23,8 +24,9 @@ def observation(positions, measured=None, tracked=None, rho=None):
 def command(seq, neighbors=(2, 3), translation=None, rotation=None, scaling=None, robot=1, **kw):
     zero = [0.0] * len(neighbors)
     translation, rotation, scaling = (zero if x is None else x for x in (translation, rotation, scaling))
-    return OperatorCommand(robot=robot, seq=seq, neighbors=list(neighbors), sigma_translation=pack_f32(translation),
-                           sigma_rotation=pack_f32(rotation), sigma_scaling=pack_f32(scaling), **kw)
+    return operator_input(OperatorCommand(robot=robot, seq=seq, neighbors=list(neighbors),
+                                          sigma_translation=pack_f32(translation), sigma_rotation=pack_f32(rotation),
+                                          sigma_scaling=pack_f32(scaling), **kw))
 
 
 def test_the_command_is_the_papers_law_by_hand():

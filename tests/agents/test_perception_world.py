@@ -9,6 +9,7 @@ beams return from the chassis in front of it.
 
 import numpy as np
 
+from phalanx.agents.inputs import scan_input
 from phalanx.agents.perception import Perception
 from phalanx.scenario import agent_config, parse_scenario_file, resolve
 from phalanx.world.model import World
@@ -50,7 +51,7 @@ def test_ranges_from_the_worlds_lidar_match_each_robots_biased_truth():
         for scan in world.advance(t):
             i = scan.robot
             p = perception[i]
-            p.update(scan, received_at=t)
+            p.update(scan_input(scan), received_at=t)
             obs = p.observe(t)
             me = scenario.robots[i - 1]
             for n, j in enumerate(configs[i].neighbors):

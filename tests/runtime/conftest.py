@@ -5,7 +5,7 @@ is stopped at teardown.
 
 - ``make_run_dir(fleet="test", robots=(1, 2, 3))`` -> :class:`RunDir` on a free loopback port.
 - ``run_dir``: ``make_run_dir()`` (fleet ``test``, robots 1-3).
-- ``start_router(run_dir)`` -> :class:`RouterProcess`: ``python -m phalanx.runtime.router`` in a
+- ``start_router(run_dir)`` -> :class:`RouterProcess`: ``phalanx router`` in a
   subprocess, returned once it logs ``router listening``; stopped with SIGINT at teardown.
 - ``router``: ``start_router(run_dir)``.
 - ``open_client(user, run_dir=None)`` -> an open client ``zenoh.Session`` for ``user`` of
@@ -127,9 +127,9 @@ def child_env() -> dict:
     return env
 
 
-def spawn(module: str, *args: str, log_path: Path) -> Process:
-    """Start ``python -m <module> <args>`` with this interpreter; its output goes to ``log_path``."""
-    return Process([sys.executable, "-m", module, *args], log_path)
+def spawn(verb: str, *args: str, log_path: Path) -> Process:
+    """Start ``phalanx <verb> <args>`` with this interpreter; its output goes to ``log_path``."""
+    return Process([sys.executable, "-m", "phalanx", *verb.split(), *args], log_path)
 
 
 @dataclass
@@ -177,7 +177,7 @@ def start_router(tmp_path: Path) -> Iterator[Callable[[RunDir], RouterProcess]]:
 
     def _start(run: RunDir) -> RouterProcess:
         log_path = tmp_path / f"router-{len(routers) + 1}.log"
-        proc = spawn("phalanx.runtime.router", "--run-dir", str(run.path), log_path=log_path)
+        proc = spawn("router", "--run-dir", str(run.path), log_path=log_path)
         router = RouterProcess(run, proc)
         routers.append(router)
         if not proc.wait_for_log("router listening on", ROUTER_START_TIMEOUT_S):

@@ -75,7 +75,7 @@ def test_agent_cannot_move_another_robot(router, open_client):
     agent1, agent2 = open_client("agent-1"), open_client("agent-2")
     at_world, at_recorder = Collector(), Collector()
     world.declare_subscriber(keys.cmd(f, "*"), at_world)
-    for key in wire_session.record_key_exprs(f):
+    for key in keys.record_key_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     time.sleep(SETTLE_S)
     _publish(agent2, keys.cmd(f, 1))                      # forged: agent 2 on robot 1's key
@@ -97,7 +97,7 @@ def test_agent_publishes_its_own_command_and_telemetry(router, open_client, decl
     world, recorder, agent3 = open_client("world"), open_client("recorder"), open_client("agent-3")
     at_world, at_recorder = Collector(), Collector()
     world.declare_subscriber(keys.cmd(f, "*"), at_world)
-    for key in wire_session.record_key_exprs(f):
+    for key in keys.record_key_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     time.sleep(SETTLE_S)
     _publish(agent3, keys.cmd(f, 3), declared=declared)
@@ -114,7 +114,7 @@ def test_recorder_sees_the_whole_fleet_and_publishes_nothing(router, open_client
     world, operator, agent1 = open_client("world"), open_client("operator"), open_client("agent-1")
     recorder = open_client("recorder")
     at_recorder, at_agent1 = Collector(), Collector()
-    for key in wire_session.record_key_exprs(f):
+    for key in keys.record_key_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     agent1.declare_subscriber(keys.op(f, 1), at_agent1)
     time.sleep(SETTLE_S)

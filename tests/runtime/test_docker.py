@@ -35,7 +35,7 @@ def scenario():
 def test_compose_file_is_the_one_generated_from_the_scenario(scenario):
     text = (DOCKER / "compose.yaml").read_text()
     assert text == compose_yaml(SCENARIO_IN_IMAGE, scenario), \
-        "docker/compose.yaml is stale: python -m phalanx.runtime.launcher --compose " + SCENARIO_IN_IMAGE
+        "docker/compose.yaml is stale: regenerate it with phalanx.runtime.launcher.compose_yaml"
 
 
 def test_compose_has_one_service_per_process_and_per_robot(scenario):
@@ -65,10 +65,7 @@ def test_dockerfile_copies_what_exists_and_enters_the_runtime_verbs():
     for src in re.findall(r"^COPY (.+?) \S+$", text, flags=re.M):
         for path in src.split():
             assert (REPO / path).exists(), f"Dockerfile copies {path}, which is missing"
-    assert 'ENTRYPOINT ["python", "-m", "phalanx.runtime.commands"]' in text
-    import phalanx.runtime.commands as cmds
-
-    assert hasattr(cmds, "main")
+    assert 'ENTRYPOINT ["phalanx"]' in text
 
 
 def test_run_fleet_script_is_valid_shell():

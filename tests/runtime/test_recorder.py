@@ -74,7 +74,7 @@ def _expected(traffic) -> list[tuple[str, object]]:
 def test_recorder_process_finishes_its_file_on_sigterm(router, open_client, tmp_path):
     run, fleet = router.run_dir, router.run_dir.fleet
     out = tmp_path / "run.mcap"
-    proc = spawn("phalanx.runtime.recorder", "--credentials", str(run.credentials_file("recorder")),
+    proc = spawn("record", "--credentials", str(run.credentials_file("recorder")),
                  "--out", str(out), log_path=tmp_path / "recorder.log")
     try:
         assert proc.wait_for_log("recorder writing", 15), proc.log_text()
@@ -117,7 +117,7 @@ def test_recorder_in_process_with_stop_event(router, open_client, tmp_path):
 def test_recorder_crash_loses_at_most_about_a_second(router, open_client, tmp_path):
     run, fleet = router.run_dir, router.run_dir.fleet
     out = tmp_path / "crash.mcap"
-    proc = spawn("phalanx.runtime.recorder", "--credentials", str(run.credentials_file("recorder")),
+    proc = spawn("record", "--credentials", str(run.credentials_file("recorder")),
                  "--out", str(out), log_path=tmp_path / "recorder.log")
     try:
         assert proc.wait_for_log("recorder writing", 15), proc.log_text()

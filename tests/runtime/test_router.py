@@ -118,7 +118,7 @@ def test_client_config_is_a_loopback_client_without_scouting(run_dir):
 
 
 def test_print_config_output_reloads_into_zenoh(run_dir):
-    out = subprocess.run([sys.executable, "-m", "phalanx.runtime.router", "--run-dir", str(run_dir.path),
+    out = subprocess.run([sys.executable, "-m", "phalanx", "router", "--run-dir", str(run_dir.path),
                           "--print-config"], capture_output=True, text=True, timeout=30, cwd=REPO, env=child_env())
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout) == wire_session.router_config(run_dir)
@@ -147,7 +147,7 @@ def test_router_logs_listening_and_stops_on_sigterm(router, open_client):
 
 @pytest.mark.multiprocess
 def test_second_router_on_a_busy_port_fails_clearly(router, tmp_path):
-    proc = spawn("phalanx.runtime.router", "--run-dir", str(router.run_dir.path), log_path=tmp_path / "second.log")
+    proc = spawn("router", "--run-dir", str(router.run_dir.path), log_path=tmp_path / "second.log")
     try:
         proc.popen.wait(20)
     finally:

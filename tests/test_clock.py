@@ -1,11 +1,12 @@
-"""The agents' own clocks: offset and skew, jittery tick schedules, simulated and wall clocks."""
+"""The processes' own clocks: offset and skew, jittery tick schedules, simulated and wall clocks."""
 
 import math
 
 import numpy as np
 import pytest
 
-from phalanx.agents.clock import ClockModel, SimClock, TickSchedule, WallClock
+from phalanx.agents.clock import TickSchedule
+from phalanx.clock import ClockModel, SimClock, SimTimebase, WallClock
 from tests.agents import synthetic as S
 
 
@@ -14,9 +15,9 @@ def test_local_and_world_time_invert_each_other():
     for world in (0.0, 1.5, 1234.5678):
         local = clock.local(world)
         assert local == pytest.approx(36000.0 + 1.03 * world, rel=1e-15)
-        assert clock.world(local) == pytest.approx(world, abs=1e-9)
+        assert clock.base(local) == pytest.approx(world, abs=1e-9)
     assert clock.local_duration(10.0) == pytest.approx(10.3)
-    assert clock.world_duration(10.3) == pytest.approx(10.0)
+    assert clock.base_duration(10.3) == pytest.approx(10.0)
 
 
 @pytest.mark.parametrize("skew", [-1.0, -2.0, float("nan")])
@@ -31,9 +32,9 @@ def test_two_agents_with_different_clocks_disagree_about_the_same_instant():
     world = 42.0
     assert a.local(world) - b.local(world) == pytest.approx(107.5 + 0.03 * world)
     # "tick at local time 150" happens at different world times on each robot
-    assert a.world(150.0) != pytest.approx(b.world(150.0), abs=1.0)
+    assert a.base(150.0) != pytest.approx(b.base(150.0), abs=1.0)
     # and a 0.2 s period on each robot's clock lasts differently long in world time
-    assert a.world_duration(0.2) < 0.2 < b.world_duration(0.2)
+    assert a.base_duration(0.2) < 0.2 < b.base_duration(0.2)
 
 
 def test_the_tick_schedule_without_jitter_is_period_and_phase():
@@ -67,7 +68,6 @@ def test_the_schedule_of_an_agent_comes_from_its_config():
     sched = TickSchedule.for_agent(cfg, start_s=3.0)
     assert sched.rate_hz == cfg.rate_hz
     assert sched.next() == pytest.approx(3.0)
-    assert ClockModel.for_agent(cfg).offset_s == cfg.clock_offset_s
 
 
 def test_a_jittery_schedule_needs_a_generator_and_sane_numbers():
@@ -79,14 +79,18 @@ def test_a_jittery_schedule_needs_a_generator_and_sane_numbers():
         TickSchedule(5.0, -1.0, 0.0)
 
 
-def test_the_simulated_clock_reads_local_time_and_sleeps_by_moving_world_time():
-    clock = SimClock(ClockModel(offset_s=50.0, skew=0.25))
-    clock.set_world(4.0)
+def test_the_simulated_clock_reads_local_time_and_sleeps_by_moving_the_shared_timebase():
+    timebase = SimTimebase()
+    clock = SimClock(timebase, offset_s=50.0, skew=0.25)
+    other = SimClock(timebase, offset_s=-3.0, skew=0.0)
+    timebase.t = 4.0
     assert clock.now() == pytest.approx(55.0)
     assert clock.sleep_until(60.0)
-    assert clock.world_s == pytest.approx(8.0)
+    assert timebase.now() == pytest.approx(8.0)
+    assert other.now() == pytest.approx(5.0)  # every clock on the timebase moved with it
     clock.sleep_until(51.0)  # in the past: time does not go back
-    assert clock.world_s == pytest.approx(8.0)
+    assert timebase.now() == pytest.approx(8.0)
+    assert clock.base_time(clock.now()) == pytest.approx(8.0)
 
 
 class FakeMonotonic:

@@ -1,0 +1,224 @@
+"""The operator's loops: the keeper that holds the command in force, and the script player.
+
+The only operator traffic is ``op/K``: each robot gets its own :class:`OperatorCommand`. The
+state lives on the wire:
+
+- :class:`CommandKeeper` subscribes ``op/*``, keeps the newest command of every robot (largest
+  ``seq``) and, as a loop, republishes it every ``period_s``, so an agent that starts late or
+  restarts gets the command in force within a second without hearing from any other agent. A
+  republished command keeps its ``seq`` (agents ignore it) but carries the scale reached so far
+  (:func:`phalanx.core.motion.scale_ramp`), so a late joiner starts a ramp where the others are.
+  If it has heard nothing ``listen_s`` after it starts, it puts a stop at scale 1 in force.
+- :class:`OperatorLink` learns the command in force from a keeper (the shape motion comes back
+  exactly from the sigmas, :meth:`OperatorModel.motion`), and publishes every robot its new
+  command with a larger ``seq``.
+- :class:`ScriptPlayer` (a loop) sends each change of a timed script at its time.
+
+All of them take their transport and clock as arguments: ``phalanx operator`` hosts them over
+Zenoh on wall time (:mod:`phalanx.runtime.operator`), ``phalanx sim`` on the in-memory bus.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import msgspec
+
+from phalanx.clock import Clock
+from phalanx.core.motion import scale_ramp
+from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion
+from phalanx.scenario import Scenario, ScriptStep
+from phalanx.wire import keys
+from phalanx.wire.codec import decoder_for_kind, encode
+from phalanx.wire.messages import OperatorCommand
+from phalanx.wire.transport import Transport
+
+log = logging.getLogger("phalanx.operator")
+
+
+def clock_ms() -> int:
+    """The operator's own wall clock [ms since the epoch]: sequence numbers of new commands."""
+    return time.time_ns() // 1_000_000
+
+
+@dataclass
+class _Held:
+    cmd: OperatorCommand
+    since: float  # [s; keeper's clock] when this seq was first heard
+
+
+class CommandKeeper:
+    """Holds the newest command of every robot of ``model``'s fleet and republishes it.
+
+    ``receive(key, payload)`` (subscribed to ``op/*``) may run on any thread. As a loop it
+    republishes every ``period_s`` [s]; pass ``period_s=None`` for a keeper that only listens
+    (the one-shot verbs).
+    """
+
+    priority = 1
+    reactive = False
+
+    def __init__(self, model: OperatorModel, transport: Transport, clock: Clock, *,
+                 period_s: float | None = 0.5, listen_s: float = 0.0,
+                 seq_clock: Callable[[], int] = clock_ms):
+        self.model = model
+        self.fleet = model.fleet
+        self.robots = list(model.robot_ids)
+        self.transport = transport
+        self.clock = clock
+        self.period_s = period_s
+        self.decoder = decoder_for_kind("op", self.fleet)
+        self.link = OperatorLink(model, self, transport, seq_clock=seq_clock)
+        self._held: dict[int, _Held] = {}
+        self._lock = threading.Lock()
+        self._next = clock.now() + listen_s
+        self._started = False
+        self.dropped = 0
+        self.republished = 0
+        transport.subscribe(keys.op(self.fleet, "*"), self.receive)
+
+    def receive(self, key: str, payload: bytes) -> None:
+        msg = self.decoder.decode(key, payload)
+        if not isinstance(msg, OperatorCommand) or msg.robot not in self.robots:
+            self.dropped += 1
+            return
+        now = self.clock.now()
+        with self._lock:
+            held = self._held.get(msg.robot)
+            if held is None or msg.seq > held.cmd.seq:
+                self._held[msg.robot] = _Held(msg, now)
+
+    def in_force(self) -> dict[int, OperatorCommand]:
+        with self._lock:
+            return {r: h.cmd for r, h in self._held.items()}
+
+    def current(self) -> ShapeMotion | None:
+        """The shape motion in force as heard, or None if nothing has been heard."""
+        held = self.in_force()
+        return self.model.motion(held) if held else None
+
+    def republish(self, now: float) -> int:
+        """Publish every command in force, its scale evaluated at ``now`` [s; keeper's clock]."""
+        with self._lock:
+            held = list(self._held.values())
+        for h in held:
+            cmd = h.cmd
+            if cmd.scale_rate != 0.0:
+                scale, _ = scale_ramp(cmd.scale, cmd.scale_target, cmd.scale_rate, now - h.since)
+                cmd = msgspec.structs.replace(cmd, scale=scale)
+            self.transport.publish(keys.op(self.fleet, cmd.robot), encode(cmd))
+        self.republished += len(held)
+        return len(held)
+
+    # ------------------------------------------------------------ the loop
+
+    def next_wake(self) -> float:
+        return self._next if self.period_s is not None else math.inf
+
+    def wake(self) -> None:
+        now = self.clock.now()
+        if not self._started:
+            self._started = True
+            if not self.in_force():
+                self.link.send(ShapeMotion())
+            log.info("operator keeper started fleet=%s robots=%d period_s=%g", self.fleet, len(self.robots),
+                     self.period_s)
+        else:
+            self.republish(now)
+        self._next = now + self.period_s
+
+
+class OperatorLink:
+    """The operator's side of the wire: learn the command in force, publish new ones.
+
+    ``keeper`` collects what is heard on ``op/*``; ``seq_clock()`` [ms] seeds new sequence
+    numbers (the wall clock, so commands from successive processes grow).
+    """
+
+    def __init__(self, model: OperatorModel, keeper: CommandKeeper, transport: Transport, *,
+                 seq_clock: Callable[[], int] = clock_ms):
+        self.model = model
+        self.keeper = keeper
+        self.transport = transport
+        self.seq_clock = seq_clock
+        self.last_seq = 0
+
+    def wait_for_state(self, timeout_s: float, sleep: Callable[[float], None] = time.sleep) -> ShapeMotion | None:
+        """Listen up to ``timeout_s`` [s; wall] until every robot's command in force has been heard."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if len(self.keeper.in_force()) == len(self.model.robot_ids):
+                break
+            sleep(0.05)
+        return self.current()
+
+    def current(self) -> ShapeMotion | None:
+        return self.keeper.current()
+
+    def send(self, motion: ShapeMotion) -> int:
+        """Publish ``motion`` to every robot with a fresh sequence number; returns it."""
+        heard = max((c.seq for c in self.keeper.in_force().values()), default=0)
+        seq = max(self.seq_clock(), heard + 1, self.last_seq + 1)
+        self.last_seq = seq
+        for cmd in self.model.commands(motion, seq):
+            payload = encode(cmd)
+            key = keys.op(self.model.fleet, cmd.robot)
+            self.transport.publish(key, payload)
+            self.keeper.receive(key, payload)
+        log.info("operator sent %s seq=%d robots=%d", motion.label, seq, len(self.model.robot_ids))
+        return seq
+
+
+class ScriptPlayer:
+    """A loop that sends each change of a timed script at its time [s since the player started].
+
+    It starts ``start_after_s`` [s] after construction, from the motion in force at its first
+    change (``link.current()``, else stop). A change at 0 s is sent only if the script has a
+    step at 0 s.
+    """
+
+    priority = 1
+    reactive = False
+
+    def __init__(self, link: OperatorLink, steps: list[ScriptStep], clock: Clock, *, start_after_s: float = 0.0):
+        self.link = link
+        self.steps = list(steps)
+        self.clock = clock
+        self._t0 = clock.now() + start_after_s
+        self._timeline: ScriptTimeline | None = None
+        starts_at_zero = any(s.at_s == 0.0 for s in self.steps)
+        timeline = ScriptTimeline(self.steps)
+        self._times = [t for t in timeline.change_times() if t > 0.0 or starts_at_zero]
+        self.sent = 0
+
+    @property
+    def done(self) -> bool:
+        return self.sent >= len(self._times)
+
+    def next_wake(self) -> float:
+        return math.inf if self.done else self._t0 + self._times[self.sent]
+
+    def wake(self) -> None:
+        if self._timeline is None:
+            self._timeline = ScriptTimeline(self.steps, initial=self.link.current() or ShapeMotion())
+        t = self._times[self.sent]
+        self.link.send(self._timeline.motion_at(t))
+        self.sent += 1
+
+
+def describe(motion: ShapeMotion | None) -> str:
+    if motion is None:
+        return "no command in force (is `phalanx operator serve` running?)"
+    return (f"vx={motion.vx:g} m/s vy={motion.vy:g} m/s omega={math.degrees(motion.omega):g} deg/s "
+            f"scale={motion.scale:g} target={motion.scale_target:g} rate={motion.scale_rate:g} 1/s "
+            f"label={motion.label!r}")
+
+
+def keeper_for(scenario: Scenario, transport: Transport, clock: Clock, **kwargs) -> CommandKeeper:
+    """A keeper for ``scenario``'s fleet (its desired shape and graph only)."""
+    return CommandKeeper(OperatorModel(scenario), transport, clock, **kwargs)

@@ -1,0 +1,87 @@
+"""The real transport: a loop's publish and subscribe over one Zenoh session.
+
+Every loop (:mod:`phalanx.loop`) takes a :class:`phalanx.wire.transport.Transport`; this one
+declares one publisher per key on first use and one callback subscriber per key expression.
+Callbacks run on Zenoh's thread and only copy the sample into the loop's inbox; an exception in
+a handler is logged (at a limited rate) and never reaches Zenoh. Puts carry ``source_info``
+(the publisher's id and a sequence number), so an audit can tell who sent every sample.
+
+Congestion control per key kind: ``op`` blocks (an operator's command must not be dropped
+locally); everything else drops under congestion, and ``scan`` and ``cmd`` are sent express
+(no batching: they are on the control path).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import zenoh
+
+from phalanx.wire import keys
+from phalanx.wire.transport import Handler
+
+log = logging.getLogger("phalanx.transport")
+
+_EXPRESS = ("scan", "cmd")
+_BLOCKING = ("op",)
+
+
+class ZenohTransport:
+    """:class:`phalanx.wire.transport.Transport` over ``session``; :meth:`close` undeclares."""
+
+    def __init__(self, session: zenoh.Session):
+        self.session = session
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._sn = 0
+        self._last_error_log = -1e9
+        self.handler_errors = 0
+
+    def publish(self, key: str, payload: bytes) -> None:
+        pub = self._publishers.get(key)
+        if pub is None:
+            try:
+                kind = keys.parse(key)[1]
+            except ValueError:
+                kind = ""
+            congestion = zenoh.CongestionControl.BLOCK if kind in _BLOCKING else zenoh.CongestionControl.DROP
+            pub = self.session.declare_publisher(key, congestion_control=congestion, express=kind in _EXPRESS)
+            self._publishers[key] = pub
+        self._sn += 1
+        pub.put(payload, source_info=zenoh.SourceInfo(pub.id, self._sn))
+
+    def subscribe(self, key_expr: str, handler: Handler) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                handler(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception as exc:  # noqa: BLE001 - never raise into Zenoh
+                self.handler_errors += 1
+                now = time.monotonic()
+                if now - self._last_error_log >= 5.0:
+                    self._last_error_log = now
+                    log.warning("sample handler failed key=%s error=%s errors=%d", sample.key_expr, exc,
+                                self.handler_errors)
+
+        self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def close(self) -> None:
+        """Undeclare every subscriber and publisher (before the session closes)."""
+        for sub in self._subscribers:
+            try:
+                sub.undeclare()
+            except zenoh.ZError:
+                pass
+        for pub in self._publishers.values():
+            try:
+                pub.undeclare()
+            except zenoh.ZError:
+                pass
+        self._subscribers.clear()
+        self._publishers.clear()
+
+    def __enter__(self) -> ZenohTransport:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,99 @@
+"""The agent's loop driven directly: its own skewed clock on simulated time, an in-memory bus."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phalanx.agents.agent import Agent
+from phalanx.agents.clock import TickSchedule
+from phalanx.agents.inputs import LidarSweep, OperatorInput
+from phalanx.agents.process import AgentProcess
+from phalanx.clock import SimClock, SimTimebase
+from phalanx.loop import run_loops
+from phalanx.sim.bus import InMemoryBus
+from phalanx.wire import keys
+from phalanx.wire.codec import decoder_for_kind, encode
+from phalanx.wire.messages import OperatorCommand, Scan, Telemetry, VelocityCommand, pack_f32
+from tests.agents import synthetic as S
+
+
+class RecordingAgent(Agent):
+    """The real agent, remembering what it was handed."""
+
+    def __init__(self, config):
+        super().__init__(config)
+        self.scans, self.ops, self.ticks = [], [], []
+
+    def on_scan(self, msg, now):
+        self.scans.append((msg, now))
+        super().on_scan(msg, now)
+
+    def on_operator(self, msg, now):
+        self.ops.append(msg)
+        super().on_operator(msg, now)
+
+    def tick(self, now):
+        self.ticks.append(now)
+        return super().tick(now)
+
+
+def scan_payload(seq, **kw):
+    return encode(Scan(robot=1, seq=seq, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2,
+                       ranges=pack_f32(np.ones(360)), **kw))
+
+
+def test_agent_process_ticks_on_its_own_clock_takes_the_newest_scan_and_counts_drops():
+    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
+    fleet = cfg.fleet
+    timebase = SimTimebase()
+    clock = SimClock(timebase, offset_s=36000.0, skew=0.03)
+    bus = InMemoryBus()
+    out = []
+    bus.subscribe(keys.cmd(fleet, 1), lambda k, p: out.append(k))
+    bus.subscribe(keys.telemetry(fleet, 1), lambda k, p: out.append(k))
+    agent = RecordingAgent(cfg)
+    proc = AgentProcess(agent, bus, clock, TickSchedule(5.0, 0.0, 0.17, start_s=clock.now()))
+    timebase.t = 0.1
+    bus.publish(keys.scan(fleet, 1), scan_payload(6))
+    timebase.t = 0.15
+    bus.publish(keys.scan(fleet, 1), scan_payload(7))  # newer: the only one the tick takes
+    arrived = clock.now()
+    zero = pack_f32([0.0, 0.0])
+    op = OperatorCommand(robot=1, seq=5, neighbors=[2, 3], sigma_translation=zero, sigma_rotation=zero, sigma_scaling=zero)
+    bus.publish(keys.op(fleet, 1), encode(op))
+    bus.publish(keys.op(fleet, 1), b"\xc1junk")
+    bus.publish(keys.scan(fleet, 2), scan_payload(8))  # another robot's key: never subscribed
+    run_loops([proc], timebase, until=timebase.now() + 1.9)
+    assert len(agent.ticks) == 10
+    assert np.diff(agent.ticks) == pytest.approx(0.2)  # 5 Hz on the agent's own clock
+    assert agent.ticks[0] > 36000.0
+    assert len(agent.scans) == 1 and isinstance(agent.scans[0][0], LidarSweep)
+    assert agent.scans[0][0].seq == 7 and agent.scans[0][1] == pytest.approx(arrived)  # arrival on its clock
+    assert [o.seq for o in agent.ops] == [5] and isinstance(agent.ops[0], OperatorInput)
+    assert agent.received == {"scan/1": 1, "op/1": 1}
+    assert proc.stats.dropped == 1 and proc.drops.counts == {"undecodable": 1}
+    assert out.count(keys.cmd(fleet, 1)) == 10 and out.count(keys.telemetry(fleet, 1)) == 10
+
+
+def test_the_agent_loop_drops_what_its_decoder_refuses_and_reports_it_in_telemetry():
+    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
+    timebase = SimTimebase()
+    bus = InMemoryBus()
+    tel = []
+    bus.subscribe(keys.telemetry(cfg.fleet, 1), lambda k, p: tel.append(decoder_for_kind("telemetry", cfg.fleet).decode(k, p)))
+    proc = AgentProcess(Agent(cfg), bus, SimClock(timebase), TickSchedule(5.0, 0.0, 0.0, start_s=0.0))
+    key = keys.scan(cfg.fleet, 1)
+    bad = [
+        encode(Scan(robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.0, sweep_period=0.2, ranges=pack_f32([1.0]))),
+        encode(Scan(robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2, ranges=b"abc")),
+        encode(Scan(robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2, ranges=b"")),
+        encode(VelocityCommand(robot=1, seq=0, stamp=0.0, vx=0.0, vy=0.0)),  # a valid message of the wrong kind
+        encode(Scan(robot=2, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2,
+                    ranges=pack_f32(np.ones(360)))),  # another robot's scan on robot 1's key
+    ]
+    for payload in bad:
+        bus.publish(key, payload)
+        proc.wake()  # one tick per sample: the newest-only inbox keeps just the last
+    assert proc.stats.dropped == len(bad) and proc.stats.scans == 0
+    assert isinstance(tel[-1], Telemetry) and tel[-1].dropped == len(bad) and tel[-1].scan_seq == -1

@@ -1,0 +1,112 @@
+"""The operator's loops driven directly: the keeper, the link, the script player, teleop."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from phalanx.clock import SimClock, SimTimebase
+from phalanx.loop import run_loops
+from phalanx.operator.commands import OperatorModel, ShapeMotion
+from phalanx.operator.keeper import ScriptPlayer, keeper_for
+from phalanx.operator.teleop import QUIT, Teleop, parse_keys
+from phalanx.scenario import RotateStep, StopStep, TranslateStep, load_scenario
+from phalanx.sim.bus import InMemoryBus
+from phalanx.wire import keys
+from phalanx.wire.codec import decoder_for_kind, encode
+
+SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(SCENARIO)
+
+
+class Tap:
+    def __init__(self, bus, fleet):
+        self.sent = []
+        self.decoder = decoder_for_kind("op", fleet)
+        bus.subscribe(keys.op(fleet, "*"), lambda k, p: self.sent.append(self.decoder.decode(k, p)))
+
+
+def test_the_shape_motion_is_recovered_from_the_sigmas(scenario):
+    model = OperatorModel(scenario)
+    m = ShapeMotion(vx=0.1, vy=-0.05, omega=math.radians(7.0)).scaling(1.0, 1.5, 4.0)
+    back = model.motion({c.robot: c for c in model.commands(m, 3)})
+    assert (back.vx, back.vy) == pytest.approx((0.1, -0.05), abs=1e-5)
+    assert back.omega == pytest.approx(math.radians(7.0), abs=1e-5)
+    assert (back.scale_target, back.scale_rate) == pytest.approx((1.5, 0.125))
+    assert model.motion({}) is None
+
+
+def test_keeper_keeps_the_newest_per_robot_and_republishes_the_scale_reached(scenario):
+    timebase = SimTimebase()
+    bus = InMemoryBus()
+    keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=0.5)
+    model = OperatorModel(scenario)
+    for c in model.commands(ShapeMotion().scaling(1.0, 2.0, 10.0), 100):
+        bus.publish(keys.op(scenario.fleet, c.robot), encode(c))
+    timebase.t = 1.0
+    for c in model.commands(ShapeMotion(), 50):  # older seq: ignored
+        bus.publish(keys.op(scenario.fleet, c.robot), encode(c))
+    bus.publish(keys.op(scenario.fleet, 1), b"junk")
+    assert keeper.dropped == 1
+    tap = Tap(bus, scenario.fleet)
+    timebase.t = 5.0
+    assert keeper.republish(timebase.now()) == 4
+    assert {o.seq for o in tap.sent} == {100}
+    assert all(o.scale == pytest.approx(1.5) for o in tap.sent)  # 5 s into a 1 -> 2 ramp over 10 s
+
+
+def test_a_keeper_that_hears_nothing_puts_a_stop_in_force_then_republishes_every_period(scenario):
+    timebase = SimTimebase()
+    bus = InMemoryBus()
+    tap = Tap(bus, scenario.fleet)
+    keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=0.5, listen_s=1.0, seq_clock=lambda: 0)
+    run_loops([keeper], timebase, until=3.0)
+    first = tap.sent[:4]
+    assert {o.label for o in first} == {"stop"} and {o.seq for o in first} == {1}
+    assert len(tap.sent) == 4 * (1 + 4)  # the stop at 1.0 s, then republished at 1.5, 2, 2.5 and 3 s
+    assert keeper.current().label == "stop"
+
+
+def test_operator_link_composes_commands_with_growing_seq(scenario):
+    bus = InMemoryBus()
+    keeper = keeper_for(scenario, bus, SimClock(SimTimebase()), period_s=None)
+    tap = Tap(bus, scenario.fleet)
+    s1 = keeper.link.send(ShapeMotion().translated(0.1, 0.0))
+    s2 = keeper.link.send(keeper.link.current().rotated(math.radians(10)))
+    assert s2 > s1
+    now = keeper.link.current()
+    assert (now.vx, now.omega) == pytest.approx((0.1, math.radians(10)), abs=1e-5)
+    assert len(tap.sent) == 8
+
+
+def test_the_script_player_sends_each_change_at_its_time(scenario):
+    timebase = SimTimebase()
+    bus = InMemoryBus()
+    keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=None)
+    sent_at = []
+    bus.subscribe(keys.op(scenario.fleet, 1), lambda k, p: sent_at.append(timebase.now()))
+    steps = [TranslateStep(at_s=0.0, vx_m_s=0.1, vy_m_s=0.0), RotateStep(at_s=1.0, omega_deg_s=5.0), StopStep(at_s=2.0)]
+    player = ScriptPlayer(keeper.link, steps, SimClock(timebase), start_after_s=0.5)
+    run_loops([player], timebase)  # ends by itself when the script is done
+    assert player.sent == 3 and sent_at == pytest.approx([0.5, 1.5, 2.5])
+    assert keeper.link.current().label == "stop"
+
+
+def test_teleop_maps_keys_to_motions():
+    tele = Teleop()
+    names = list(parse_keys([b"w", b"\x1b[", b"C", b"dq+ ", b"x", b"w"]))
+    assert names == ["up", "right", "right", "q", "+", "space", "x", "up"]
+    sent = []
+    assert tele.feed(names, sent.append) == 6
+    assert len(sent) == 6  # stops at x
+    assert (sent[2].vx, sent[2].vy) == pytest.approx((0.04, 0.02))
+    assert sent[3].omega == pytest.approx(math.radians(2.0))
+    assert sent[4].scale_target == pytest.approx(1.1)
+    assert (sent[5].vx, sent[5].vy, sent[5].omega) == (0.0, 0.0, 0.0)
+    assert tele.key("x") == QUIT and tele.key("z") is None
