@@ -19,6 +19,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -103,6 +104,10 @@ def test_up_reports_a_dead_agent_stops_the_rest_on_ctrl_c_and_exits_1(tmp_path):
     up, record = start_up(tmp_path, "--duration", "120")
     try:
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
+        # the victim ticking for a few seconds (on a loaded machine a process is alive long before it ticks)
+        agent_log = tmp_path / "run" / "logs" / "agent-2.log"
+        assert wait_until(lambda: agent_log.exists() and "agent 2 started" in agent_log.read_text(), START_BOUND_S)
+        time.sleep(4.0)
         victim = started_pids(up.log_text())["agent-2"]
         os.kill(victim, signal.SIGKILL)
         assert up.wait_for_log("up died name=agent-2 rc=-9", 10.0), up.log_text()[-3000:]
