@@ -1,31 +1,45 @@
 """Scenario files: TOML decoded into typed Structs, validated, then resolved once.
 
-``load_scenario(path, overrides)`` reads the file, applies ``--set dotted.key=value``
-overrides, decodes with unknown fields forbidden, fills seeded random defaults, builds the
-desired shape, checks rigidity and the estimator assignment, and returns a frozen
+``load_scenario(path_or_name, overrides)`` reads the file (or a packaged example by name),
+applies ``--set dotted.key=value`` overrides, decodes with unknown fields forbidden and every
+range declared on the schema (``Annotated[..., Meta(...)]``), fills seeded random defaults,
+builds the desired shape, checks rigidity and the estimator assignment, and returns a frozen
 :class:`Scenario`. Every problem raises :class:`phalanx.errors.ScenarioError` naming the field,
 the value and the fix.
 
 Units are in the field names (``_m``, ``_s``, ``_deg``, ``_hz``); frames: robot positions are
 in the world frame, shape positions in the shape frame (centroid at 0).
+
+Adding a field: give it a type, a default and a ``Meta`` with its range and a one-line
+``description`` (``extra={"hint": ...}`` adds advice to its range error, ``extra={"unit": ...}``
+names a unit its name does not carry), then regenerate docs/SCENARIOS.md with
+``python -m phalanx.scenario_doc --write``. Rules that tie two fields together go in
+:func:`resolve`, raising ``ScenarioError`` the same way.
 """
 
 from __future__ import annotations
 
 import math
 import re
+import shutil
 import tomllib
+import typing
+from functools import cache
+from importlib import resources
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 import msgspec
+import msgspec.inspect as mi
 import numpy as np
+from msgspec import Meta
 
 from phalanx.core import assignment as core_assignment
 from phalanx.core import shapes as core_shapes
-from phalanx.errors import AssignmentError, ScenarioError, ShapeError
+from phalanx.errors import AssignmentError, InputError, ScenarioError, ShapeError
 
 Vec2 = tuple[float, float]
+Positive = Annotated[float, Meta(gt=0)]
 
 
 class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
@@ -35,147 +49,160 @@ class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=Tru
 class FormationSpec(_Spec):
     """The desired shape: a named one, or a custom graph with coordinates or distances."""
 
-    shape: Literal["square", "triangle", "polygon", "lattice", "custom"] = "square"
-    robots: int | None = None
-    side_m: float = 1.0
-    positions_m: list[Vec2] | None = None
-    edges: list[tuple[int, int]] | None = None
-    distances_m: list[float] | None = None
+    shape: Annotated[Literal["square", "triangle", "polygon", "lattice", "custom"], Meta(
+        description="`square` (the paper's 4 robots, edges 1-2, 2-3, 2-4, 1-4, 3-4), `triangle`, `polygon` "
+        "(zig-zag triangulated regular n-gon), `lattice` (triangular lattice, all neighbour pairs), `custom`")] = "square"
+    robots: Annotated[int, Meta(ge=2, description="number of robots for `polygon` and `lattice` (default: the shape's own)")] | None = None
+    side_m: Annotated[float, Meta(gt=0, description="side (lattice spacing) of the named shapes")] = 1.0
+    positions_m: Annotated[list[Vec2], Meta(description="custom: coordinates of robots 1..n [shape frame]")] | None = None
+    edges: Annotated[list[tuple[int, int]], Meta(
+        description="custom: `[[i, j], ...]` robot ids, tail first (the sign convention of the errors)")] | None = None
+    distances_m: Annotated[list[Positive], Meta(
+        description="custom: one per edge; alone (without `positions_m`) the shape is realised from them")] | None = None
 
 
 class GainsSpec(_Spec):
-    kappa: float = 1.0
-    c: float = 1.0
+    kappa: Annotated[float, Meta(gt=0, description="distance-error gain", extra={"unit": "1/s"})] = 1.0
+    c: Annotated[float, Meta(gt=0, description="estimator gain (the paper's c = 1)", extra={"unit": "1/s"})] = 1.0
 
 
 class EdgeEstimatorSpec(_Spec):
     """``edge = [i, j]`` is estimated ``by = [i]`` (one end) or ``by = [i, j]`` (both ends)."""
 
-    edge: tuple[int, int]
-    by: list[int]
+    edge: Annotated[tuple[int, int], Meta(description="an edge of the formation, robot ids")]
+    by: Annotated[list[int], Meta(description="the end(s) that estimate it: `[i]`, `[j]` or `[i, j]`")]
 
 
 class EstimatorSpec(_Spec):
-    mode: Literal["auto", "explicit", "off"] = "auto"
-    assignment: list[EdgeEstimatorSpec] = []
+    mode: Annotated[Literal["auto", "explicit", "off"], Meta(
+        description="`auto` picks a valid assignment, `explicit` uses `assignment`, `off` runs uncalibrated")] = "auto"
+    assignment: Annotated[list[EdgeEstimatorSpec], Meta(
+        description="explicit mode: `[{edge = [1, 2], by = [1]}, ...]`, one entry per edge")] = []
 
 
 class RandomizeSpec(_Spec):
     """Spreads of the seeded random defaults for robot fields left out of ``[[robots]]``."""
 
-    position_spread_m: float = 0.05
-    range_bias_m: float = 0.005
-    range_scale_error: float = 0.002
-    clock_offset_s: float = 36000.0
-    clock_skew: float = 0.03
-    clock_jitter_s: float = 0.01
-    guess_error_m: float = 0.1
+    position_spread_m: Annotated[float, Meta(ge=0, description="initial position = desired shape position + uniform(+-spread)")] = 0.05
+    range_bias_m: Annotated[float, Meta(ge=0, description="range bias drawn uniform(+-this)")] = 0.005
+    range_scale_error: Annotated[float, Meta(ge=0, description="range scale error drawn uniform(+-this)")] = 0.002
+    clock_offset_s: Annotated[float, Meta(ge=0, description="clock offset drawn uniform(0, this) (10 h)")] = 36000.0
+    clock_skew: Annotated[float, Meta(ge=0, lt=0.5, description="clock skew drawn uniform(+-this) (3 %)")] = 0.03
+    clock_jitter_s: Annotated[float, Meta(ge=0, description="per-tick jitter std, drawn uniform(0.5, 1) x this")] = 0.01
+    guess_error_m: Annotated[float, Meta(ge=0, description="std of the error of each robot's a-priori guess of its neighbours")] = 0.1
 
 
 class RobotSpec(_Spec):
     """One robot's ground truth and private parameters; any field left out is drawn from the seed."""
 
-    id: int
-    position_m: Vec2 | None = None
-    heading_deg: float | None = None
-    range_bias_m: float | None = None
-    range_scale_error: float | None = None
-    clock_offset_s: float | None = None
-    clock_skew: float | None = None
-    clock_jitter_s: float | None = None
-    tick_phase_s: float | None = None
-    sweep_phase_s: float | None = None
-    guess_error_m: float | None = None
+    id: Annotated[int, Meta(ge=1, description="robot id, 1..n")]
+    position_m: Annotated[Vec2, Meta(description="initial position [world frame]")] | None = None
+    heading_deg: Annotated[float, Meta(description="the body frame's fixed heading, unknown to the robot")] | None = None
+    range_bias_m: Annotated[float, Meta(description="additive bias of every range it measures")] | None = None
+    range_scale_error: Annotated[float, Meta(description="relative scale error of every range it measures")] | None = None
+    clock_offset_s: Annotated[float, Meta(description="its clock's offset from world time")] | None = None
+    clock_skew: Annotated[float, Meta(gt=-0.5, description="its clock's rate error (0.01 = 1 % fast)",
+                                      extra={"hint": "-0.5 or less would stop the clock; use a few percent"})] | None = None
+    clock_jitter_s: Annotated[float, Meta(ge=0, description="std of its tick jitter")] | None = None
+    tick_phase_s: Annotated[float, Meta(ge=0, description="its first control tick after start")] | None = None
+    sweep_phase_s: Annotated[float, Meta(ge=0, description="its LIDAR's first sweep start after start")] | None = None
+    guess_error_m: Annotated[float, Meta(ge=0, description="std of the error of its a-priori guess of its neighbours")] | None = None
 
 
 class AgentSpec(_Spec):
     """What every robot's software is set to. ``friction_compensation_m_s`` is the robot's own
     belief of its base's breakaway speed (0 turns compensation off; see agents/actuation.py)."""
 
-    rate_hz: float = 5.0
-    lost_timeout_s: float = 2.0
-    gate_m: float = 0.3
-    friction_compensation_m_s: float = 0.015
-    compensation_leak_s: float = 5.0
+    rate_hz: Annotated[float, Meta(gt=0, description="control rate (the paper's 5 Hz)")] = 5.0
+    lost_timeout_s: Annotated[float, Meta(gt=0, description="how long a lost neighbour is coasted on prediction")] = 2.0
+    gate_m: Annotated[float, Meta(gt=0, description="association gate of perception")] = 0.3
+    friction_compensation_m_s: Annotated[float, Meta(ge=0, description=(
+        "the robot's belief of its base's breakaway speed, added to small commands; 0 turns compensation off"))] = 0.015
+    compensation_leak_s: Annotated[float, Meta(gt=0, description=(
+        "time constant with which the friction compensation fades while the robot is commanded to rest"))] = 5.0
 
 
 class LidarSpec(_Spec):
-    beams: int = 360
-    sweep_period_s: float = 0.2
-    max_range_m: float = 6.0
-    min_range_m: float = 0.15
-    noise_fraction: float = 0.002
-    noise_floor_m: float = 0.0005
-    outlier_probability: float = 0.02
+    beams: Annotated[int, Meta(ge=8, description="beams per sweep (360: 1 degree)", extra={"hint": "the paper's LIDAR has 360"})] = 360
+    sweep_period_s: Annotated[float, Meta(gt=0, description="one 360 degree sweep")] = 0.2
+    max_range_m: Annotated[float, Meta(gt=0, description="no return (0.0) beyond")] = 6.0
+    min_range_m: Annotated[float, Meta(ge=0, description="no return (0.0) below")] = 0.15
+    noise_fraction: Annotated[float, Meta(ge=0, description="range noise std = sqrt((fraction x range)^2 + floor^2)")] = 0.002
+    noise_floor_m: Annotated[float, Meta(ge=0, description="the floor of the range noise std")] = 0.0005
+    outlier_probability: Annotated[float, Meta(ge=0, le=1, description=(
+        "chance that a beam crossing a neighbour's chassis hits it (the paper's spikes)"))] = 0.02
 
 
 class BodySpec(_Spec):
     """Robot geometry: the LIDAR housing (what neighbours range to) and the chassis below it."""
 
-    sensor_radius_m: float = 0.035
-    chassis_length_m: float = 0.45
-    chassis_width_m: float = 0.35
-    chassis_offset_m: float = 0.15
+    sensor_radius_m: Annotated[float, Meta(gt=0, description="the LIDAR housing neighbours range to")] = 0.035
+    chassis_length_m: Annotated[float, Meta(gt=0, description="chassis footprint, along the heading")] = 0.45
+    chassis_width_m: Annotated[float, Meta(gt=0, description="chassis footprint, across the heading")] = 0.35
+    chassis_offset_m: Annotated[float, Meta(description="the chassis is centred this far behind the sensor")] = 0.15
 
 
 class WorldSpec(_Spec):
-    physics_rate_hz: float = 100.0
-    max_speed_m_s: float = 1.0
-    friction_deadzone_m_s: float = 0.015
-    command_timeout_s: float = 0.6
-    truth_rate_hz: float = 20.0
-    formation_offset_m: Vec2 = (0.0, 0.0)
-    formation_rotation_deg: float = 0.0
+    physics_rate_hz: Annotated[float, Meta(gt=0, description="fixed integration rate, zero-order hold on each robot's last command")] = 100.0
+    max_speed_m_s: Annotated[float, Meta(gt=0, description="speed saturation")] = 1.0
+    friction_deadzone_m_s: Annotated[float, Meta(ge=0, description=(
+        "commanded speeds below this do not move the robot (the paper's floor friction)"))] = 0.015
+    command_timeout_s: Annotated[float, Meta(gt=0, description="motor watchdog: a robot with no fresh command stops")] = 0.6
+    truth_rate_hz: Annotated[float, Meta(gt=0, description="ground-truth samples for recording")] = 20.0
+    formation_offset_m: Annotated[Vec2, Meta(description="where the desired shape is placed for the default initial positions")] = (0.0, 0.0)
+    formation_rotation_deg: Annotated[float, Meta(description="how the desired shape is turned for the default initial positions")] = 0.0
     lidar: LidarSpec = LidarSpec()
     body: BodySpec = BodySpec()
 
 
 class CircleObstacle(_Spec, tag="circle", tag_field="type"):
-    center_m: Vec2
-    radius_m: float
+    center_m: Annotated[Vec2, Meta(description="centre [world frame]")]
+    radius_m: Annotated[float, Meta(gt=0, description="radius")]
 
 
 class RectangleObstacle(_Spec, tag="rectangle", tag_field="type"):
-    center_m: Vec2
-    size_m: Vec2
-    angle_deg: float = 0.0
+    center_m: Annotated[Vec2, Meta(description="centre [world frame]")]
+    size_m: Annotated[tuple[Positive, Positive], Meta(description="length and width")]
+    angle_deg: Annotated[float, Meta(description="rotation of the length axis from the world x axis")] = 0.0
 
 
 class WallObstacle(_Spec, tag="wall", tag_field="type"):
-    start_m: Vec2
-    end_m: Vec2
+    start_m: Annotated[Vec2, Meta(description="one end [world frame]")]
+    end_m: Annotated[Vec2, Meta(description="the other end [world frame]")]
 
 
 Obstacle = Union[CircleObstacle, RectangleObstacle, WallObstacle]
+
+StepTime = Annotated[float, Meta(ge=0, description="when the step takes effect (steps in time order)")]
 
 
 class TranslateStep(_Spec, tag="translate", tag_field="action"):
     """From ``at_s`` on, translate the shape at (vx, vy) [m/s; shape frame]."""
 
-    at_s: float
-    vx_m_s: float
-    vy_m_s: float
+    at_s: StepTime
+    vx_m_s: Annotated[float, Meta(description="velocity along the shape frame's x axis")]
+    vy_m_s: Annotated[float, Meta(description="velocity along the shape frame's y axis")]
 
 
 class RotateStep(_Spec, tag="rotate", tag_field="action"):
     """From ``at_s`` on, rotate the shape about its centroid at ``omega_deg_s`` [deg/s]."""
 
-    at_s: float
-    omega_deg_s: float
+    at_s: StepTime
+    omega_deg_s: Annotated[float, Meta(description="turn rate about the centroid (counter-clockwise positive)")]
 
 
 class ScaleStep(_Spec, tag="scale", tag_field="action"):
     """From ``at_s``, ramp the scale factor to ``factor`` over ``over_s`` seconds."""
 
-    at_s: float
-    factor: float
-    over_s: float = 5.0
+    at_s: StepTime
+    factor: Annotated[float, Meta(gt=0, description="the scale factor to reach (1 is the shape as given)")]
+    over_s: Annotated[float, Meta(gt=0, description="length of the ramp")] = 5.0
 
 
 class StopStep(_Spec, tag="stop", tag_field="action"):
     """At ``at_s``, stop translating and rotating (the scale stays)."""
 
-    at_s: float
+    at_s: StepTime
 
 
 ScriptStep = Union[TranslateStep, RotateStep, ScaleStep, StopStep]
@@ -184,10 +211,13 @@ ScriptStep = Union[TranslateStep, RotateStep, ScaleStep, StopStep]
 class ScenarioFile(_Spec):
     """A scenario file as written."""
 
-    fleet: str = "paper"
-    seed: int = 1
-    duration_s: float = 60.0
-    sensor: Literal["lidar", "ideal"] = "lidar"
+    fleet: Annotated[str, Meta(pattern=r"^[A-Za-z0-9_-]+$", description="name used in every key (`phalanx/<fleet>/...`)",
+                               extra={"hint": "use letters, digits, - and _ only"})] = "paper"
+    seed: Annotated[int, Meta(ge=0, description="seeds every random default and all noise; same seed, same run")] = 1
+    duration_s: Annotated[float, Meta(gt=0, description="how long `phalanx sim` / `phalanx up` run")] = 60.0
+    sensor: Annotated[Literal["lidar", "ideal"], Meta(description=(
+        "`lidar`: ray-cast scans and perception; `ideal`: each robot gets its neighbours' range and bearing "
+        "(bias and noise applied)"))] = "lidar"
     formation: FormationSpec = FormationSpec()
     gains: GainsSpec = GainsSpec()
     estimators: EstimatorSpec = EstimatorSpec()
@@ -329,14 +359,90 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
     )
 
 
+# ---------------------------------------------------------------- packaged examples
+
+DEFAULT_EXAMPLE = "paper_static_calibrated"
+"""The example every command runs when it is given no scenario: the paper's calibrated square."""
+
+
+def _examples_dir():
+    return resources.files("phalanx") / "examples"
+
+
+def example_names() -> list[str]:
+    """The packaged example scenarios, by name (file stem), sorted."""
+    return sorted(p.name[: -len(".toml")] for p in _examples_dir().iterdir() if p.name.endswith(".toml"))
+
+
+def example_path(name: str) -> Path:
+    """The file of the packaged example ``name`` (``.toml`` optional)."""
+    stem = name.removesuffix(".toml")
+    path = _examples_dir() / f"{stem}.toml"
+    if not path.is_file():
+        raise ScenarioError("(scenario)", f"{name!r} is not a packaged example; choose one of: {', '.join(example_names())}")
+    return Path(str(path))
+
+
+def find_scenario(ref: str | Path | None = None) -> Path:
+    """The file a scenario argument names: an existing path, else a packaged example's name.
+
+    ``None`` is the default example, :data:`DEFAULT_EXAMPLE`.
+    """
+    if ref is None or str(ref) == "":
+        return example_path(DEFAULT_EXAMPLE)
+    path = Path(ref)
+    if path.is_file():
+        return path
+    if path.is_dir():
+        raise ScenarioError("(file)", "is a directory; name a scenario TOML file or a packaged example "
+                            "(`phalanx examples` lists them)", str(path))
+    names = example_names()
+    stem = path.name.removesuffix(".toml")
+    if stem in names:
+        if len(path.parts) == 1:
+            return example_path(stem)
+        raise ScenarioError("(file)", f"cannot read: no such file; to run the packaged example of that name, give just {stem!r}", str(path))
+    raise ScenarioError("(file)", f"cannot read: no such file, and no packaged example has that name; give a file or "
+                        f"one of: {', '.join(names)}", str(path))
+
+
+def default_scenario_path() -> Path:
+    """The packaged default example's file (the paper's calibrated static square)."""
+    return find_scenario(None)
+
+
+def example_summary(name: str) -> str:
+    """The first line of the packaged example's leading comment."""
+    first = example_path(name).read_text().splitlines()[:1] or [""]
+    text = first[0].lstrip("#").strip()
+    return text if text.endswith((".", ")")) or not text else text.rstrip(",;:") + " ..."
+
+
+def copy_examples(dest: str | Path) -> list[Path]:
+    """Copy every packaged example into directory ``dest`` (created if missing); never overwrites."""
+    out = Path(dest)
+    targets = [(example_path(name), out / f"{name}.toml") for name in example_names()]
+    taken = [t for _, t in targets if t.exists()]
+    if taken:
+        raise InputError(f"{taken[0]} exists; remove it or copy into another directory")
+    out.mkdir(parents=True, exist_ok=True)
+    for src, dst in targets:
+        shutil.copyfile(src, dst)
+    return [dst for _, dst in targets]
+
+
 # ---------------------------------------------------------------- loading and overrides
 
-_ERR_PATH = re.compile(r"- at `\$(?P<path>[^`]*)`")
 
-
-def _dotted(path: str) -> str:
-    """msgspec's ``$.a.b[0].c`` as ``a.b[0].c``."""
-    return path.lstrip(".") or "(top level)"
+def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> Scenario:
+    """Read, override, validate and resolve a scenario: a file, or a packaged example by name
+    (see :func:`find_scenario`; ``None`` is the default example)."""
+    p = find_scenario(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ScenarioError("(file)", f"cannot read it: {exc.strerror}; check the path", str(p)) from None
+    return resolve(parse_scenario_file(text, str(p), overrides), source=str(p))
 
 
 def _apply_override(data: dict, assignment: str, source: str) -> None:
@@ -376,16 +482,36 @@ def _apply_override(data: dict, assignment: str, source: str) -> None:
     node[parts[-1]] = value
 
 
-def _check_finite(obj: Any, path: str, source: str) -> None:
+# A path into a scenario is a tuple of field names (str) and list indices (int); a [[robots]]
+# entry is named by its id, ``robots.2.range_bias_m`` (the address ``--set`` takes), unless its id
+# is itself the problem: ``robots[0].id``.
+
+def _dotted(path: tuple) -> str:
+    out = ""
+    for part in path:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "(top level)"
+
+
+def _item_path(path: tuple, k: int, item: Any) -> tuple:
+    if path == ("robots",) and isinstance(item, dict):
+        rid = item.get("id")
+        if isinstance(rid, int) and not isinstance(rid, bool) and rid >= 1:
+            return ("robots", str(rid))
+    return (*path, k)
+
+
+def _check_finite(obj: Any, path: tuple, source: str) -> None:
+    """NaN and infinity are refused everywhere (TOML allows them; no field means them)."""
     if isinstance(obj, float):
         if not math.isfinite(obj):
-            raise ScenarioError(path, f"{obj!r} is not a finite number; give a real value", source)
+            raise ScenarioError(_dotted(path), f"{obj!r} is not a finite number; give a real value", source)
     elif isinstance(obj, dict):
         for k, v in obj.items():
-            _check_finite(v, f"{path}.{k}" if path else str(k), source)
+            _check_finite(v, (*path, str(k)), source)
     elif isinstance(obj, list):
         for i, v in enumerate(obj):
-            _check_finite(v, f"{path}[{i}]", source)
+            _check_finite(v, _item_path(path, i, v), source)
 
 
 def parse_scenario_file(text: str, source: str = "<scenario>", overrides: list[str] = ()) -> ScenarioFile:
@@ -396,110 +522,264 @@ def parse_scenario_file(text: str, source: str = "<scenario>", overrides: list[s
         raise ScenarioError("(file)", f"not valid TOML: {exc}", source) from None
     for item in overrides:
         _apply_override(data, item, source)
-    _check_finite(data, "", source)
+    return decode_scenario_data(data, source)
+
+
+def decode_scenario_data(data: dict, source: str = "<scenario>") -> ScenarioFile:
+    """Check plain data (a TOML document's tables) against the schema and decode it.
+
+    msgspec decodes; when it refuses, :func:`_locate` walks the schema (``msgspec.inspect``) over
+    the same data to find the first bad field and say what it must be, so no error message
+    depends on msgspec's wording.
+    """
+    _check_finite(data, (), source)
     try:
         return msgspec.convert(data, ScenarioFile)
     except msgspec.ValidationError as exc:
-        msg = str(exc)
-        m = _ERR_PATH.search(msg)
-        field = _dotted(m.group("path")) if m else "(file)"
-        detail = _ERR_PATH.sub("", msg).strip()
-        unknown = re.match(r"Object contains unknown field `(?P<f>[^`]+)`", detail)
-        if unknown:
-            fname = unknown.group("f")
-            section = _section_type(field)
-            valid = ", ".join(section.__struct_fields__) if section else "see docs/SCENARIOS.md"
-            where = f"{field}.{fname}" if m else fname
-            raise ScenarioError(where, f"unknown field {fname!r}; valid fields here are: {valid}", source) from None
-        value = _value_at(data, field)
-        choices = _choices(field)
-        if choices:
-            raise ScenarioError(field, f"{value!r} is not one of: {', '.join(choices)}", source) from None
-        shown = "" if value is _MISSING else f"{value!r}: "
-        raise ScenarioError(field, f"{shown}{detail}; see docs/SCENARIOS.md for this field", source) from None
+        _locate(data, _schema(), (), None, source)
+        raise ScenarioError("(file)", f"does not fit the scenario schema ({exc}); check it with phalanx validate", source) from None
 
 
-_MISSING = object()
+@cache
+def _schema() -> mi.StructType:
+    return mi.type_info(ScenarioFile)
 
 
-def _value_at(data: Any, field: str) -> Any:
-    node = data
-    for part in re.findall(r"[^.\[\]]+", field):
-        try:
-            node = node[int(part)] if isinstance(node, list) else node[part]
-        except (KeyError, IndexError, ValueError, TypeError):
-            return _MISSING
-    return node
+# ---- the schema walk (runs only on data msgspec refused)
+
+_KIND = [(bool, "a boolean"), (int, "an integer"), (float, "a number"), (str, "a string"), ((list, tuple), "an array"),
+         (dict, "a table")]
 
 
-def _choices(field: str) -> list[str]:
-    """The allowed values of a Literal field, if ``field`` is one."""
-    if "." in field:
-        parent, name = field.rsplit(".", 1)
-    else:
-        parent, name = "(top level)", field
-    section = _section_type(parent)
-    if section is None or name not in section.__struct_fields__:
-        return []
-    ftype = dict(zip(section.__struct_fields__, (f.type for f in msgspec.structs.fields(section))))[name]
-    if getattr(ftype, "__origin__", None) is Literal:
-        return [str(a) for a in ftype.__args__]
-    return []
+def _kind(value: Any) -> str:
+    for cls, name in _KIND:
+        if isinstance(value, cls):
+            return name
+    return f"a {type(value).__name__}"
 
 
-def _section_type(field: str):
-    node: Any = ScenarioFile
-    if field == "(top level)":
-        return node
-    for part in re.sub(r"\[\d+\]", "", field).split("."):
-        hints = {f: t for f, t in zip(node.__struct_fields__, msgspec.structs.fields(node))}
-        info = hints.get(part)
-        if info is None:
-            return None
-        t = info.type
-        for cand in (t, *getattr(t, "__args__", ())):
-            if isinstance(cand, type) and issubclass(cand, msgspec.Struct):
-                node = cand
-                break
-            for inner in getattr(cand, "__args__", ()):
-                if isinstance(inner, type) and issubclass(inner, msgspec.Struct):
-                    node = inner
-                    break
-        else:
-            return None
-    return node
+def _toml(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return repr(value)
 
 
-def load_scenario(path: str | Path, overrides: list[str] = ()) -> Scenario:
-    """Read, override, validate and resolve a scenario file."""
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ScenarioError("(file)", f"cannot read {p}: {exc.strerror}; check the path", str(p)) from None
-    return resolve(parse_scenario_file(text, str(p), overrides), source=str(p))
+def _num(x: float) -> str:
+    return f"{x:g}"
 
 
-def default_scenario_path() -> Path:
-    """The paper's calibrated static square, shipped in ``examples/`` (or next to the package)."""
-    here = Path(__file__).resolve().parent
-    for cand in (here.parent / "examples" / "paper_static_calibrated.toml", here / "examples" / "paper_static_calibrated.toml"):
-        if cand.exists():
-            return cand
-    raise ScenarioError("(file)", "the default scenario file is missing; pass a scenario path")
+def bounds_text(t: Any) -> str:
+    """A numeric type's range in words: ``greater than 0``, ``between 0 and 1``, ``at least 8``."""
+    if t.ge is not None and t.le is not None:
+        return f"between {_num(t.ge)} and {_num(t.le)}"
+    words = [(t.ge, "at least"), (t.gt, "greater than"), (t.le, "at most"), (t.lt, "less than")]
+    return " and ".join(f"{word} {_num(v)}" for v, word in words if v is not None)
+
+
+def type_text(t: Any) -> str:
+    """A schema type in words, as the scenario docs and errors name it."""
+    t = t.type if isinstance(t, mi.Metadata) else t
+    if isinstance(t, mi.FloatType):
+        return "number"
+    if isinstance(t, mi.IntType):
+        return "integer"
+    if isinstance(t, mi.StrType):
+        return "string"
+    if isinstance(t, mi.BoolType):
+        return "boolean"
+    if isinstance(t, mi.LiteralType):
+        return " | ".join(_toml(v) for v in t.values)
+    if isinstance(t, mi.TupleType):
+        if len(t.item_types) == 2 and all(isinstance(_bare(i), mi.FloatType) for i in t.item_types):
+            return "[x, y]"
+        return "[" + ", ".join(type_text(i) for i in t.item_types) + "]"
+    if isinstance(t, (mi.ListType, mi.VarTupleType)):
+        item = type_text(t.item_type)
+        if item.startswith("table"):
+            return "array of tables"
+        return f"array of {item}s" if item in ("number", "integer", "string", "boolean") else f"array of {item}"
+    if isinstance(t, mi.StructType):
+        return "table"
+    if isinstance(t, mi.UnionType):
+        members = [m for m in t.types if not isinstance(m, mi.NoneType)]
+        if members and all(isinstance(m, mi.StructType) and m.tag_field for m in members):
+            return "table (" + " | ".join(str(m.tag) for m in members) + ")"
+        return " or ".join(type_text(m) for m in members)
+    return "value"
+
+
+def _bare(t: Any) -> Any:
+    return t.type if isinstance(t, mi.Metadata) else t
+
+
+def _example(t: Any) -> str:
+    t = _bare(t)
+    if isinstance(t, (mi.FloatType, mi.IntType)):
+        lo = t.ge if t.ge is not None else t.gt
+        hi = t.le if t.le is not None else t.lt
+        v = 0 if lo is None and hi is None and isinstance(t, mi.FloatType) else 1
+        if t.ge is not None and v < t.ge:
+            v = t.ge
+        if t.gt is not None and v <= t.gt:
+            v = t.gt + 1
+        if hi is not None and v >= hi:
+            v = (lo + hi) / 2 if lo is not None else hi - 1
+        return str(int(v)) if isinstance(t, mi.IntType) else _num(float(v)) if v != int(v) else f"{float(v):.1f}"
+    if isinstance(t, mi.StrType):
+        return '"name"'
+    if isinstance(t, mi.BoolType):
+        return "true"
+    if isinstance(t, mi.LiteralType):
+        return _toml(t.values[0])
+    if isinstance(t, mi.TupleType):
+        return "[" + ", ".join(_example(i) for i in t.item_types) + "]"
+    if isinstance(t, (mi.ListType, mi.VarTupleType)):
+        return "[" + _example(t.item_type) + "]"
+    if isinstance(t, mi.UnionType):
+        members = [m for m in t.types if not isinstance(m, mi.NoneType)]
+        return _example(members[0]) if members else "..."
+    return "..."
+
+
+def declared_choices(cls: type, name: str) -> tuple | None:
+    """A Literal field's values in the order its Struct declares them (``msgspec.inspect`` sorts them)."""
+    stack = [typing.get_type_hints(cls, include_extras=True)[name]]
+    while stack:
+        hint = stack.pop()
+        if typing.get_origin(hint) is Literal:
+            return typing.get_args(hint)
+        stack.extend(typing.get_args(hint))
+    return None
+
+
+def _locate(value: Any, t: Any, path: tuple, field: mi.Field | None, source: str, owner: type | None = None) -> None:
+    """Raise ``ScenarioError`` for the first place in ``value`` that type ``t`` refuses; else return."""
+    hint = ""
+    if isinstance(t, mi.Metadata):
+        hint = (t.extra or {}).get("hint", "")
+        t = t.type
+    where = _dotted(path)
+    name = field.encode_name if field is not None else where
+    has_default = field is not None and field.default is not msgspec.NODEFAULT and field.default is not None
+    default = f" (default {_toml(field.default)})" if has_default else ""
+    example = _toml(field.default) if has_default else _example(t)
+
+    def wrong_type(expected: str) -> ScenarioError:
+        fix = f"write e.g. {name} = {example}" if field is not None else f"give e.g. {example}"
+        if expected == "an array of tables":
+            fix = f"write [[{name}]] tables"
+        return ScenarioError(where, f"{_toml(value)} is {_kind(value)}, not {expected}; {fix}", source)
+
+    if isinstance(t, mi.AnyType):
+        return
+    if isinstance(t, mi.NoneType):
+        if value is not None:
+            raise wrong_type("empty")
+        return
+    if isinstance(t, mi.StructType):
+        _locate_struct(value, t, path, source)
+        return
+    if isinstance(t, mi.UnionType):
+        members = [m for m in t.types if not isinstance(m, mi.NoneType)]
+        if value is None and len(members) < len(t.types):
+            return
+        tagged = [m for m in members if isinstance(m, mi.StructType) and m.tag_field]
+        if tagged and len(tagged) == len(members):
+            if not isinstance(value, dict):
+                raise wrong_type("a table")
+            tag_field = tagged[0].tag_field
+            tags = {m.tag: m for m in tagged}
+            choices = ", ".join(str(k) for k in tags)
+            if tag_field not in value:
+                raise ScenarioError(_dotted((*path, tag_field)), f"missing; set {tag_field} to one of: {choices}", source)
+            if value[tag_field] not in tags:
+                raise ScenarioError(_dotted((*path, tag_field)), f"{_toml(value[tag_field])} is not one of: {choices}", source)
+            _locate_struct(value, tags[value[tag_field]], path, source)
+            return
+        if len(members) == 1:
+            _locate(value, _with_hint(members[0], hint), path, field, source, owner)
+        return
+    if isinstance(t, mi.LiteralType):
+        if value not in t.values or isinstance(value, bool) != any(isinstance(v, bool) for v in t.values):
+            choices = (declared_choices(owner, field.name) if owner is not None and field is not None else None) or t.values
+            raise ScenarioError(where, f"{_toml(value)} is not one of: {', '.join(str(v) for v in choices)}", source)
+        return
+    if isinstance(t, mi.BoolType):
+        if not isinstance(value, bool):
+            raise wrong_type("true or false")
+        return
+    if isinstance(t, (mi.IntType, mi.FloatType)):
+        is_int = isinstance(t, mi.IntType)
+        ok = isinstance(value, int) if is_int else isinstance(value, (int, float))
+        if isinstance(value, bool) or not ok:
+            raise wrong_type("an integer" if is_int else "a number")
+        low = (t.ge is not None and value < t.ge) or (t.gt is not None and value <= t.gt)
+        high = (t.le is not None and value > t.le) or (t.lt is not None and value >= t.lt)
+        if low or high:
+            raise ScenarioError(where, f"{_toml(value)} must be {bounds_text(t)}{default}" + (f"; {hint}" if hint else ""), source)
+        if t.multiple_of is not None and value % t.multiple_of:
+            raise ScenarioError(where, f"{_toml(value)} must be a multiple of {_num(t.multiple_of)}{default}", source)
+        return
+    if isinstance(t, mi.StrType):
+        if not isinstance(value, str):
+            raise wrong_type("a string")
+        short = t.min_length is not None and len(value) < t.min_length
+        long = t.max_length is not None and len(value) > t.max_length
+        if short or long or (t.pattern is not None and re.search(t.pattern, value) is None):
+            rule = hint or (f"it must match {t.pattern}" if t.pattern else f"give {t.min_length or 0} to {t.max_length} characters")
+            raise ScenarioError(where, f"{_toml(value)} is not allowed here; {rule}{default}", source)
+        return
+    if isinstance(t, mi.TupleType):
+        if not isinstance(value, (list, tuple)):
+            raise wrong_type(type_text(t))
+        if len(value) != len(t.item_types):
+            raise ScenarioError(where, f"{_toml(value)} has {len(value)} entr{'y' if len(value) == 1 else 'ies'}, not {len(t.item_types)}; "
+                                f"write e.g. {name} = {example}", source)
+        for k, (item, item_type) in enumerate(zip(value, t.item_types)):
+            _locate(item, item_type, (*path, k), None, source)
+        return
+    if isinstance(t, (mi.ListType, mi.VarTupleType)):
+        if not isinstance(value, (list, tuple)):
+            raise wrong_type(f"an {type_text(t)}")
+        n = len(value)
+        if (t.min_length is not None and n < t.min_length) or (t.max_length is not None and n > t.max_length):
+            raise ScenarioError(where, f"has {n} entries; give {t.min_length or 0} to {t.max_length or 'any number of'}", source)
+        for k, item in enumerate(value):
+            _locate(item, t.item_type, _item_path(path, k, item), None, source)
+        return
+
+
+def _with_hint(t: Any, hint: str) -> Any:
+    return mi.Metadata(t, None, {"hint": hint}) if hint and not isinstance(t, mi.Metadata) else t
+
+
+def _locate_struct(value: Any, t: mi.StructType, path: tuple, source: str) -> None:
+    if not isinstance(value, dict):
+        raise ScenarioError(_dotted(path), f"{_toml(value)} is {_kind(value)}, not a table; "
+                            f"write its fields under [{_dotted(path)}]", source)
+    fields = {f.encode_name: f for f in t.fields}
+    for key in value:
+        if key != t.tag_field and key not in fields:
+            where = _dotted((*path, key))
+            raise ScenarioError(where, f"unknown field {key!r}; valid fields here are: {', '.join(fields)}", source)
+    for name, f in fields.items():
+        if name not in value:
+            if f.required:
+                item = _dotted(path) if path else "the file"
+                raise ScenarioError(_dotted((*path, name)), f"missing; {item} needs {name} = {_example(f.type)} "
+                                    f"({type_text(f.type)})", source)
+            continue
+        _locate(value[name], f.type, (*path, name), f, source, t.cls)
 
 
 # ---------------------------------------------------------------- resolution
 
 
-def _positive(value: float, field: str, source: str, allow_zero: bool = False) -> None:
-    if value < 0 or (value == 0 and not allow_zero):
-        need = "zero or more" if allow_zero else "greater than zero"
-        raise ScenarioError(field, f"{value!r} must be {need}", source)
-
-
 def _build_shape(f: FormationSpec, rng: np.random.Generator, source: str) -> core_shapes.Shape:
-    _positive(f.side_m, "formation.side_m", source)
     try:
         if f.shape != "custom":
             if f.positions_m is not None or f.edges is not None or f.distances_m is not None:
@@ -509,8 +789,6 @@ def _build_shape(f: FormationSpec, rng: np.random.Generator, source: str) -> cor
             if f.shape in ("square", "triangle") and f.robots not in (None, 4 if f.shape == "square" else 3):
                 raise ScenarioError("formation.robots", f"{f.robots} robots do not fit shape {f.shape!r}; "
                                     "use shape = \"polygon\" or \"lattice\" for other sizes", source)
-            if f.robots is not None and f.robots < 2:
-                raise ScenarioError("formation.robots", f"{f.robots} is too few; a formation needs at least 2 robots", source)
             return core_shapes.named_shape(f.shape, f.robots, f.side_m)
         if f.edges is None:
             raise ScenarioError("formation.edges", "a custom shape needs edges = [[i, j], ...] (robot ids)", source)
@@ -530,10 +808,6 @@ def _build_shape(f: FormationSpec, rng: np.random.Generator, source: str) -> cor
             if len(f.distances_m) != len(f.edges):
                 raise ScenarioError("formation.distances_m", f"{len(f.distances_m)} distances for {len(f.edges)} edges; "
                                     "give one per edge", source)
-            for k, d in enumerate(f.distances_m):
-                if d <= 0:
-                    raise ScenarioError(f"formation.distances_m[{k}]", f"{d!r} for edge {tuple(f.edges[k])} must be a "
-                                        "positive distance in metres", source)
         if f.positions_m is not None:
             shape = core_shapes.from_coordinates(f.positions_m, edges)
             if f.distances_m is not None and not np.allclose(shape.distances, f.distances_m, atol=1e-6):
@@ -587,43 +861,21 @@ def _rot(theta: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+def _numpy_scalar(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise NotImplementedError(f"{type(obj).__name__} is not a scenario value")
+
+
 def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
     """Fill seeded defaults, build the shape, check everything, and return a :class:`Scenario`."""
+    # The declared ranges hold for Structs built in code too: check them on the plain data.
+    scn = decode_scenario_data(msgspec.to_builtins(scn, enc_hook=_numpy_scalar), source)
     rng = np.random.default_rng(scn.seed)
-    for name in ("duration_s",):
-        _positive(getattr(scn, name), name, source)
-    _positive(scn.gains.kappa, "gains.kappa", source)
-    _positive(scn.gains.c, "gains.c", source)
-    _positive(scn.agent.rate_hz, "agent.rate_hz", source)
-    _positive(scn.agent.lost_timeout_s, "agent.lost_timeout_s", source)
-    _positive(scn.agent.gate_m, "agent.gate_m", source)
-    _positive(scn.agent.friction_compensation_m_s, "agent.friction_compensation_m_s", source, allow_zero=True)
-    _positive(scn.agent.compensation_leak_s, "agent.compensation_leak_s", source)
     w = scn.world
-    for name in ("physics_rate_hz", "max_speed_m_s", "command_timeout_s", "truth_rate_hz"):
-        _positive(getattr(w, name), f"world.{name}", source)
-    _positive(w.friction_deadzone_m_s, "world.friction_deadzone_m_s", source, allow_zero=True)
-    lid = w.lidar
-    if lid.beams < 8:
-        raise ScenarioError("world.lidar.beams", f"{lid.beams} beams is too few; use at least 8 (the paper's LIDAR has 360)", source)
-    for name in ("sweep_period_s", "max_range_m"):
-        _positive(getattr(lid, name), f"world.lidar.{name}", source)
-    for name in ("min_range_m", "noise_fraction", "noise_floor_m"):
-        _positive(getattr(lid, name), f"world.lidar.{name}", source, allow_zero=True)
-    if not 0 <= lid.outlier_probability <= 1:
-        raise ScenarioError("world.lidar.outlier_probability", f"{lid.outlier_probability!r} must be between 0 and 1", source)
-    for name in ("sensor_radius_m", "chassis_length_m", "chassis_width_m"):
-        _positive(getattr(w.body, name), f"world.body.{name}", source)
-    for k, ob in enumerate(scn.obstacles):
-        if isinstance(ob, CircleObstacle):
-            _positive(ob.radius_m, f"obstacles[{k}].radius_m", source)
-        elif isinstance(ob, RectangleObstacle):
-            _positive(min(ob.size_m), f"obstacles[{k}].size_m", source)
-    for k, step in enumerate(scn.script):
-        _positive(step.at_s, f"script[{k}].at_s", source, allow_zero=True)
-        if isinstance(step, ScaleStep):
-            _positive(step.factor, f"script[{k}].factor", source)
-            _positive(step.over_s, f"script[{k}].over_s", source)
+    if w.lidar.min_range_m >= w.lidar.max_range_m:
+        raise ScenarioError("world.lidar.min_range_m", f"{w.lidar.min_range_m!r} is not below max_range_m "
+                            f"({w.lidar.max_range_m!r}); make the LIDAR's range window non-empty", source)
     for k in range(1, len(scn.script)):
         if scn.script[k].at_s < scn.script[k - 1].at_s:
             raise ScenarioError(f"script[{k}].at_s", f"{scn.script[k].at_s} comes before the step above it "
@@ -644,12 +896,6 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
                                 "remove it or enlarge the formation", source)
         if r.id in specs:
             raise ScenarioError(f"robots[{idx}].id", f"robot {r.id} is listed twice; merge the entries", source)
-        if r.clock_skew is not None and r.clock_skew <= -0.5:
-            raise ScenarioError(f"robots[{idx}].clock_skew", f"{r.clock_skew!r} would stop the clock; use a few percent", source)
-        for name in ("clock_jitter_s", "guess_error_m"):
-            v = getattr(r, name)
-            if v is not None:
-                _positive(v, f"robots[{idx}].{name}", source, allow_zero=True)
         specs[r.id] = r
 
     rnd = scn.randomize
