@@ -25,7 +25,8 @@ app = typer.Typer(
 
 ScenarioArg = Annotated[
     Optional[Path],
-    typer.Argument(help="Scenario TOML file (default: the paper's calibrated static square, examples/paper_static_calibrated.toml)."),
+    typer.Argument(help="Scenario TOML file, or the name of a packaged example (`phalanx examples` lists them; "
+                   "default: paper_static_calibrated, the paper's calibrated static square)."),
 ]
 SetOpt = Annotated[
     Optional[list[str]],
@@ -40,11 +41,10 @@ def fail(message: str) -> None:
 
 
 def load(scenario: Path | None, overrides: list[str] | None, **extra: str):
-    from phalanx.scenario import default_scenario_path, load_scenario
+    from phalanx.scenario import load_scenario
 
-    path = scenario if scenario is not None else default_scenario_path()
     sets = list(overrides or []) + [f"{k}={v}" for k, v in extra.items()]
-    return load_scenario(path, sets)
+    return load_scenario(scenario, sets)
 
 
 @app.command()
@@ -145,6 +145,26 @@ def validate(
         by = [r for r, flag in ((a, ta), (b, tb)) if flag]
         who = "nobody" if not by else (" and ".join(f"robot {r}" for r in by))
         typer.echo(f"  edge {a}-{b}: d = {d:.3f} m, estimated by {who}")
+
+
+@app.command()
+def examples(
+    copy: Annotated[Optional[Path], typer.Option(help="Copy every example into this directory (created if missing) to edit.")] = None,
+) -> None:
+    """List the example scenarios shipped with Phalanx (run one by name: `phalanx sim paper_office_motion`)."""
+    from phalanx.scenario import DEFAULT_EXAMPLE, copy_examples, example_names, example_summary
+
+    if copy is not None:
+        try:
+            paths = copy_examples(copy)
+        except InputError as exc:
+            fail(str(exc))
+        for path in paths:
+            typer.echo(str(path))
+        return
+    for name in example_names():
+        mark = " (default)" if name == DEFAULT_EXAMPLE else ""
+        typer.echo(f"{name}{mark}: {example_summary(name)}")
 
 
 def _register_runtime() -> None:

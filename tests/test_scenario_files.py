@@ -3,7 +3,6 @@
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,24 +10,22 @@ from typer.testing import CliRunner
 
 from phalanx.cli import app
 from phalanx.errors import ScenarioError
-from phalanx.scenario import ScenarioFile, agent_config, load_scenario, parse_scenario_file, resolve
-
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+from phalanx.scenario import ScenarioFile, agent_config, example_names, load_scenario, parse_scenario_file, resolve
 
 
 def resolve_text(text: str, overrides=()):
     return resolve(parse_scenario_file(text, "test.toml", list(overrides)), "test.toml")
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in EXAMPLES.glob("*.toml")))
+@pytest.mark.parametrize("name", example_names())
 def test_every_example_resolves(name):
-    scn = load_scenario(EXAMPLES / name)
+    scn = load_scenario(name)
     assert scn.n >= 3
     assert len(scn.estimates) == len(scn.edges)
 
 
 def test_paper_square_graph_and_assignment():
-    scn = load_scenario(EXAMPLES / "paper_static_calibrated.toml")
+    scn = load_scenario("paper_static_calibrated")
     assert scn.edges == [(1, 2), (2, 3), (2, 4), (1, 4), (3, 4)]
     np.testing.assert_allclose(scn.distances_m, [1, 1, math.sqrt(2), 1, 1])
     assert [r.range_bias_m for r in scn.robots] == [0.004, -0.002, 0.003, -0.003]
@@ -53,7 +50,7 @@ def test_overrides_reach_nested_fields_and_robots_by_id():
 
 
 def test_agent_config_holds_only_the_robots_own_knowledge():
-    scn = load_scenario(EXAMPLES / "paper_static_calibrated.toml")
+    scn = load_scenario("paper_static_calibrated")
     cfg = agent_config(scn, 4)
     assert cfg.neighbors == [2, 1, 3]
     assert cfg.estimates == [False, False, True]  # robot 4 controls 2-4 and 1-4, estimates 3-4
@@ -134,7 +131,7 @@ def test_console_script_exit_status_for_a_typo(tmp_path):
 def test_scenario_round_trips_through_json():
     from phalanx.scenario import scenario_from_json, scenario_to_json
 
-    scn = load_scenario(EXAMPLES / "paper_office_motion.toml")
+    scn = load_scenario("paper_office_motion")
     assert scenario_from_json(scenario_to_json(scn)) == scn
 
 

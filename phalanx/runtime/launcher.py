@@ -145,10 +145,10 @@ class Fleet:
                  play_script: bool = True, agents: list[int] | None = None,
                  extra_agent_args: list[str] | None = None, stop_timeout_s: float = 5.0,
                  router_config: Path | None = None):
-        from phalanx.scenario import default_scenario_path, load_scenario
+        from phalanx.scenario import find_scenario, load_scenario
         from phalanx.wire.session import create_run_dir
 
-        self.scenario_path = Path(scenario_path or default_scenario_path()).resolve()
+        self.scenario_path = find_scenario(scenario_path).resolve()
         self.overrides = list(overrides)
         self.scenario = load_scenario(self.scenario_path, self.overrides)
         self.robots = [r.id for r in self.scenario.robots]
