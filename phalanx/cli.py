@@ -135,7 +135,10 @@ def validate(
     scenario: ScenarioArg = None,
     set_: SetOpt = None,
 ) -> None:
-    """Check a scenario file and print what it resolves to (shape, estimator assignment, robots)."""
+    """Check a scenario file and print what it resolves to (shape, estimator assignment, robots).
+
+    Every field with its type, default, range and unit: `python -m phalanx.scenario_doc`.
+    """
     try:
         scn = load(scenario, set_)
     except InputError as exc:
