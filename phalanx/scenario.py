@@ -537,7 +537,8 @@ def decode_scenario_data(data: dict, source: str = "<scenario>") -> ScenarioFile
         return msgspec.convert(data, ScenarioFile)
     except msgspec.ValidationError as exc:
         _locate(data, _schema(), (), None, source)
-        raise ScenarioError("(file)", f"does not fit the scenario schema ({exc}); check it with phalanx validate", source) from None
+        raise ScenarioError("(file)", f"does not fit the scenario schema (msgspec: {exc}); see phalanx validate --help",
+                            source) from None
 
 
 @cache
