@@ -20,7 +20,7 @@ import typer
 
 from phalanx.errors import InputError
 from phalanx.runtime.commands import register as register_runtime
-from phalanx.scenario import Scenario, default_scenario_path, load_scenario
+from phalanx.scenario import DEFAULT_EXAMPLE, Scenario, copy_examples, example_names, example_summary, load_scenario
 
 log = logging.getLogger("phalanx")
 
@@ -66,7 +66,8 @@ def _global_options(
 
 ScenarioArg = Annotated[
     Optional[Path],
-    typer.Argument(help="Scenario TOML file (default: the paper's calibrated static square, examples/paper_static_calibrated.toml)."),
+    typer.Argument(help="Scenario TOML file, or the name of a packaged example (`phalanx examples` lists them; "
+                   "default: paper_static_calibrated, the paper's calibrated static square)."),
 ]
 SetOpt = Annotated[
     Optional[list[str]],
@@ -81,9 +82,8 @@ def fail(message: str) -> None:
 
 
 def load(scenario: Path | None, overrides: list[str] | None, **extra: str) -> Scenario:
-    path = scenario if scenario is not None else default_scenario_path()
     sets = list(overrides or []) + [f"{k}={v}" for k, v in extra.items()]
-    return load_scenario(path, sets)
+    return load_scenario(scenario, sets)
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of the text summary.")]
@@ -178,7 +178,10 @@ def validate(
     set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:
-    """Check a scenario file and print what it resolves to (shape, estimator assignment, robots)."""
+    """Check a scenario file and print what it resolves to (shape, estimator assignment, robots).
+
+    Every field with its type, default, range and unit: `python -m phalanx.scenario_doc`.
+    """
     try:
         scn = load(scenario, set_)
     except InputError as exc:
@@ -195,6 +198,24 @@ def validate(
         by = e["estimated_by"]
         who = "nobody" if not by else (" and ".join(f"robot {r}" for r in by))
         typer.echo(f"  edge {e['edge'][0]}-{e['edge'][1]}: d = {e['distance_m']:.3f} m, estimated by {who}")
+
+
+@app.command()
+def examples(
+    copy: Annotated[Optional[Path], typer.Option(help="Copy every example into this directory (created if missing) to edit.")] = None,
+) -> None:
+    """List the example scenarios shipped with Phalanx (run one by name: `phalanx sim paper_office_motion`)."""
+    if copy is not None:
+        try:
+            paths = copy_examples(copy)
+        except InputError as exc:
+            fail(str(exc))
+        for path in paths:
+            typer.echo(str(path))
+        return
+    for name in example_names():
+        mark = " (default)" if name == DEFAULT_EXAMPLE else ""
+        typer.echo(f"{name}{mark}: {example_summary(name)}")
 
 
 register_runtime(app)

@@ -27,7 +27,7 @@ from phalanx.runtime.operator import app as operator_app
 from phalanx.runtime.recorder import run_recorder
 from phalanx.runtime.router import router_main, serve_router_config
 from phalanx.runtime.world import serve as serve_world
-from phalanx.scenario import Scenario, agent_config, default_scenario_path, load_scenario
+from phalanx.scenario import Scenario, agent_config, load_scenario
 
 ScenarioArg = Annotated[
     Optional[Path],
@@ -61,7 +61,7 @@ def fail(message: str, code: int = 2) -> None:
 
 def load(scenario: Path | None, overrides: list[str] | None) -> Scenario:
     """The resolved scenario (the paper's square when no path is given)."""
-    return load_scenario(scenario if scenario is not None else default_scenario_path(), list(overrides or []))
+    return load_scenario(scenario, list(overrides or []))
 
 
 def _stop_event(role: str) -> tuple[threading.Event, dict]:
