@@ -17,9 +17,14 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from rich.progress import Progress
 
+from phalanx import scenario_doc
+from phalanx.analysis.report import compute_report, format_report, report_to_json
 from phalanx.errors import InputError
+from phalanx.recording import read_recording
 from phalanx.runtime.commands import register as register_runtime
+from phalanx.sim.lockstep import run_lockstep
 from phalanx.scenario import DEFAULT_EXAMPLE, Scenario, copy_examples, example_names, example_summary, load_scenario
 
 log = logging.getLogger("phalanx")
@@ -103,8 +108,6 @@ def sim(
     json_: JsonOpt = False,
 ) -> None:
     """Run a scenario lock-stepped on simulated time in one process, record it, and report."""
-    from phalanx.sim.lockstep import run_lockstep  # the simulator's imports only for this verb
-
     extra = {}
     if seed is not None:
         extra["seed"] = str(seed)
@@ -125,8 +128,6 @@ def sim(
     log.info("sim scenario=%s fleet=%s robots=%d sensor=%s seed=%d duration=%gs", scn.source, scn.fleet, scn.n,
              scn.sensor, scn.seed, total)
     if progress and sys.stderr.isatty():
-        from rich.progress import Progress  # only on a terminal
-
         with Progress(transient=True) as bar:
             task = bar.add_task("simulating", total=total)
             result = run_lockstep(scn, total, out_path, include_scans=scans,
@@ -140,9 +141,6 @@ def sim(
 
 
 def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool, write_json: Path | None = None) -> None:
-    from phalanx.analysis.report import compute_report, format_report, report_to_json  # analysis: only here
-    from phalanx.recording import read_recording
-
     rec = read_recording(recording)
     rep = compute_report(rec)
     text = report_to_json(rep)
@@ -177,11 +175,17 @@ def validate(
     scenario: ScenarioArg = None,
     set_: SetOpt = None,
     json_: JsonOpt = False,
+    fields: Annotated[bool, typer.Option("--fields", help="Print every scenario field with its type, default, range and unit, and exit.")] = False,
+    check_doc: Annotated[Optional[Path], typer.Option(hidden=True, help="With --fields: exit 1 if this file's field tables differ from the schema.")] = None,
+    write_doc: Annotated[Optional[Path], typer.Option(hidden=True, help="With --fields: rewrite this file's field tables from the schema.")] = None,
 ) -> None:
     """Check a scenario file and print what it resolves to (shape, estimator assignment, robots).
 
-    Every field with its type, default, range and unit: `python -m phalanx.scenario_doc`.
+    Every field with its type, default, range and unit: `phalanx validate --fields`.
     """
+    if fields:
+        _field_reference(check_doc, write_doc)
+        return
     try:
         scn = load(scenario, set_)
     except InputError as exc:
@@ -198,6 +202,16 @@ def validate(
         by = e["estimated_by"]
         who = "nobody" if not by else (" and ".join(f"robot {r}" for r in by))
         typer.echo(f"  edge {e['edge'][0]}-{e['edge'][1]}: d = {e['distance_m']:.3f} m, estimated by {who}")
+
+
+def _field_reference(check: Path | None, write: Path | None) -> None:
+    if check is None and write is None:
+        typer.echo(scenario_doc.render_all(), nl=False)
+        return
+    problem = scenario_doc.check_or_write(write or check, write is not None)
+    if problem:
+        typer.echo(problem, err=True)
+        raise typer.Exit(code=1)
 
 
 @app.command()

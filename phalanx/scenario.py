@@ -13,7 +13,7 @@ in the world frame, shape positions in the shape frame (centroid at 0).
 Adding a field: give it a type, a default and a ``Meta`` with its range and a one-line
 ``description`` (``extra={"hint": ...}`` adds advice to its range error, ``extra={"unit": ...}``
 names a unit its name does not carry), then regenerate docs/SCENARIOS.md with
-``python -m phalanx.scenario_doc --write``. Rules that tie two fields together go in
+``phalanx validate --fields --write-doc docs/SCENARIOS.md``. Rules that tie two fields together go in
 :func:`resolve`, raising ``ScenarioError`` the same way.
 """
 

@@ -4,9 +4,9 @@ Every table of docs/SCENARIOS.md between ``<!-- fields: SECTION -->`` and ``<!--
 is rendered here from ``msgspec.inspect``: field, type, default, allowed range, unit and the
 ``description`` declared on the field. The prose around the markers is written by hand.
 
-    python -m phalanx.scenario_doc                    # print every section's table
-    python -m phalanx.scenario_doc --check FILE       # exit 1 if FILE's tables differ from the schema
-    python -m phalanx.scenario_doc --write FILE       # rewrite FILE's tables from the schema
+    phalanx validate --fields                        # print every section's table
+    phalanx validate --fields --check-doc FILE       # exit 1 if FILE's tables differ from the schema
+    phalanx validate --fields --write-doc FILE       # rewrite FILE's tables from the schema
 """
 
 from __future__ import annotations
@@ -14,11 +14,10 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Any
 
 import msgspec
 import msgspec.inspect as mi
-import typer
 
 from phalanx.scenario import ScenarioFile, bounds_text, declared_choices, type_text
 
@@ -205,23 +204,5 @@ def check_or_write(path: Path, write: bool) -> str | None:
             path.write_text(new)
         return None
     if new != text:
-        return f"{path}: field tables differ from the schema; run python -m phalanx.scenario_doc --write {path}"
+        return f"{path}: field tables differ from the schema; run phalanx validate --fields --write-doc {path}"
     return None
-
-
-def main(
-    check: Annotated[Optional[Path], typer.Option(help="Exit 1 if this file's field tables differ from the schema.")] = None,
-    write: Annotated[Optional[Path], typer.Option(help="Rewrite this file's field tables from the schema.")] = None,
-) -> None:
-    """Print the scenario field reference, or check / rewrite the tables of docs/SCENARIOS.md."""
-    if check is None and write is None:
-        typer.echo(render_all(), nl=False)
-        return
-    problem = check_or_write(write or check, write is not None)
-    if problem:
-        typer.echo(problem, err=True)
-        raise typer.Exit(code=1)
-
-
-if __name__ == "__main__":
-    typer.run(main)

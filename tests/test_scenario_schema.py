@@ -147,7 +147,7 @@ def test_the_doc_tables_are_the_schema():
     text = DOC.read_text()
     assert scenario_doc.missing_sections(text) == []
     assert scenario_doc.check_or_write(DOC, write=False) is None, (
-        "docs/SCENARIOS.md differs from the schema; run python -m phalanx.scenario_doc --write docs/SCENARIOS.md")
+        "docs/SCENARIOS.md differs from the schema; run phalanx validate --fields --write-doc docs/SCENARIOS.md")
     for name in ("friction_compensation_m_s", "compensation_leak_s"):
         assert f"| `{name}` |" in text
 

@@ -21,6 +21,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
@@ -45,8 +46,6 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def _colors(count: int) -> list:
-    from matplotlib import colormaps
-
     cmap = colormaps["tab10"]
     return [cmap(k % 10) for k in range(count)]
 

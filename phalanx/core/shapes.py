@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from phalanx.core.rigidity import rigidity_matrix
 from phalanx.core.graph import as_edges, edge_lengths, is_connected
 from phalanx.core.rigidity import is_infinitesimally_rigid
 from phalanx.errors import ShapeError
@@ -151,8 +152,6 @@ def realize(edges, distances, n: int, rng: np.random.Generator, attempts: int = 
         raise ShapeError(f"need one distance per edge: {len(e)} edges, {d.shape[0] if d.ndim else 0} distances")
     if not is_connected(e, n):
         raise ShapeError("the graph is not connected")
-    from phalanx.core.rigidity import rigidity_matrix
-
     best = None
     for _ in range(attempts):
         p = rng.normal(scale=float(d.mean()), size=(n, 2))

@@ -14,6 +14,8 @@ raw mode. Tests feed keys to the first two directly.
 from __future__ import annotations
 
 import math
+import os
+import select
 import sys
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
@@ -112,16 +114,13 @@ HELP = "arrows/wasd translate, q/e rotate, +/- scale, space stop, x quit"
 
 def run_terminal(teleop: Teleop, send: Callable[[ShapeMotion], object], stdin=None, out=None) -> int:
     """Read keys from the terminal in raw mode until x; ``send`` each new motion."""
-    import os
-    import select
-
     stdin = stdin or sys.stdin
     out = out or sys.stderr
     fd = stdin.fileno()
     old = None
     if os.isatty(fd):
-        import termios
-        import tty
+        import termios  # POSIX terminals only: imported where a terminal is used
+        import tty  # POSIX terminals only
 
         old = termios.tcgetattr(fd)
         tty.setcbreak(fd)
@@ -149,6 +148,6 @@ def run_terminal(teleop: Teleop, send: Callable[[ShapeMotion], object], stdin=No
         return 0
     finally:
         if old is not None:
-            import termios
+            import termios  # POSIX terminals only
 
             termios.tcsetattr(fd, termios.TCSADRAIN, old)

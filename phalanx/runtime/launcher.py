@@ -38,8 +38,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
 
 from phalanx.errors import InputError
+from phalanx.analysis.report import compute_report, format_report, report_to_json
+from phalanx.recording import read_recording
+from phalanx.scenario import find_scenario, load_scenario
+from phalanx.wire.codec import decoder_for_kind
+from phalanx.wire.messages import Telemetry, unpack_f32
+from phalanx.wire.session import agent_user
+from phalanx.wire.session import create_run_dir
+from phalanx.wire.session import open_client
 from phalanx.wire import keys
 
 log = logging.getLogger("phalanx.up")
@@ -69,8 +80,6 @@ class LaunchOptions:
 def fleet_overrides(scenario_path: Path | None, overrides: list[str], agents: int | None) -> list[str]:
     """Scenario overrides for ``--agents N``: the scenario's own shape when it has N robots,
     otherwise the rigid lattice of N robots (the triangle for 3)."""
-    from phalanx.scenario import default_scenario_path, load_scenario
-
     out = list(overrides)
     if agents is None:
         return out
@@ -145,9 +154,6 @@ class Fleet:
                  play_script: bool = True, agents: list[int] | None = None,
                  extra_agent_args: list[str] | None = None, stop_timeout_s: float = 5.0,
                  router_config: Path | None = None):
-        from phalanx.scenario import find_scenario, load_scenario
-        from phalanx.wire.session import create_run_dir
-
         self.scenario_path = find_scenario(scenario_path).resolve()
         self.overrides = list(overrides)
         self.scenario = load_scenario(self.scenario_path, self.overrides)
@@ -204,8 +210,6 @@ class Fleet:
                 "--credentials", self.creds("operator")]
 
     def agent_argv(self, robot: int) -> list[str]:
-        from phalanx.wire.session import agent_user
-
         return [*COMMAND, "agent", str(self.scenario_path), *self._sets(), "--id", str(robot),
                 "--credentials", self.creds(agent_user(robot)), *self.extra_agent_args]
 
@@ -332,15 +336,11 @@ class StatusBoard:
     """Per-agent numbers from telemetry samples (fed from a subscriber thread)."""
 
     def __init__(self, fleet: str, robots: list[int]):
-        from phalanx.wire.codec import decoder_for_kind
-
         self.rows = {r: AgentRow() for r in robots}
         self.decoder = decoder_for_kind("telemetry", fleet)
         self._lock = threading.Lock()
 
     def receive(self, key: str, payload: bytes, now: float | None = None) -> None:
-        from phalanx.wire.messages import Telemetry, unpack_f32
-
         msg = self.decoder.decode(key, payload)
         if not isinstance(msg, Telemetry) or msg.robot not in self.rows:
             return
@@ -369,8 +369,6 @@ class StatusBoard:
         return ticks, (max(errs) if errs else math.nan)
 
     def table(self, fleet: Fleet, elapsed: float, duration: float):
-        from rich.table import Table
-
         t = Table(title=f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  run dir {fleet.run.path}")
         for col in ("process", "pid", "alive", "ticks", "rate [Hz]", "max |e| [mm]", "mu-hat [mm]", "dropped"):
             t.add_column(col)
@@ -389,8 +387,6 @@ class StatusBoard:
 
 def _monitor(fleet: Fleet, board: StatusBoard):
     """Open the launcher's own session (as the recorder role: it may only listen)."""
-    from phalanx.wire.session import open_client
-
     session = open_client(fleet.creds("recorder"), connect_timeout_ms=5000)
     sub = session.declare_subscriber(keys.telemetry(fleet.scenario.fleet, "*"),
                                      lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
@@ -399,9 +395,6 @@ def _monitor(fleet: Fleet, board: StatusBoard):
 
 def write_report(recording: Path) -> str:
     """Compute the report of a recording, write ``<recording>.report.json``, return its text."""
-    from phalanx.analysis.report import compute_report, format_report, report_to_json
-    from phalanx.recording import read_recording
-
     rep = compute_report(read_recording(recording))
     recording.with_suffix(".report.json").write_text(report_to_json(rep) + "\n")
     return format_report(rep)
@@ -435,9 +428,6 @@ def up(opts: LaunchOptions) -> int:
             log.warning("up status unavailable: %s", exc)
         live = None
         if opts.status and sys.stderr.isatty():
-            from rich.console import Console
-            from rich.live import Live
-
             live = Live(board.table(fleet, 0.0, duration), console=Console(stderr=True), refresh_per_second=2)
             live.start()
         next_line = 5.0

@@ -30,6 +30,7 @@ from typing import Any
 import zenoh
 
 from phalanx.errors import InputError
+from phalanx.recording import McapRecorder
 from phalanx.runtime.lifecycle import POLL_S as _POLL_S, install_stop_signals, restore_signals, wait_for_stop
 from phalanx.wire import codec, keys
 from phalanx.wire import session as wire_session
@@ -101,8 +102,6 @@ class Recorder:
     def _make_writer(self) -> Any:
         if self._writer_factory is not None:
             return self._writer_factory(self.path, self.fleet)
-        from phalanx.recording import McapRecorder
-
         return McapRecorder(self.path, self.fleet, include_scans=self._include_scans,
                             flush_interval_s=self._flush_interval_s)
 

@@ -238,17 +238,24 @@ class Decoder:
     def _check_values(self, msg: Any, t: type) -> None:
         spec = _SPECS[t]
         for name in spec.floats:
-            if not math.isfinite(getattr(msg, name)):
-                raise _Invalid("non_finite", f"{name}={getattr(msg, name)}")
+            v = getattr(msg, name)
+            if v - v != 0.0:  # inf - inf and nan - nan are nan: not finite
+                raise _Invalid("non_finite", f"{name}={v}")
         counts: dict[str, int] = {}
+        datas = []
         for name in spec.arrays:
             data = getattr(msg, name)
             if len(data) % F32.itemsize:
                 raise _Invalid("bad_array", f"{name}: {len(data)} bytes is not a whole number of float32")
-            arr = np.frombuffer(data, dtype=F32)
-            if not np.isfinite(arr).all():
-                raise _Invalid("non_finite", f"{name} has non-finite values")
-            counts[name] = arr.size
+            counts[name] = len(data) // F32.itemsize
+            datas.append(data)
+        if datas:
+            # one pass over every array: a float64 sum of float32 values cannot overflow, and is
+            # finite exactly when every value is
+            joined = datas[0] if len(datas) == 1 else b"".join(datas)
+            if not math.isfinite(np.frombuffer(joined, dtype=F32).sum(dtype=np.float64)):
+                bad = next(n for n, d in zip(spec.arrays, datas) if not np.isfinite(np.frombuffer(d, dtype=F32)).all())
+                raise _Invalid("non_finite", f"{bad} has non-finite values")
         neighbors = getattr(msg, "neighbors", None)
         if neighbors is not None:
             if len(set(neighbors)) != len(neighbors) or any(n < 1 or n == msg.robot for n in neighbors):

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import functools
 import re
 
 from phalanx.errors import InputError
@@ -68,10 +69,12 @@ def record_key_exprs(fleet: str) -> list[str]:
     return [*(robot_key(f, kind, "*") for kind in PER_ROBOT), truth(f), world_meta(f)]
 
 
+@functools.lru_cache(maxsize=4096)
 def parse(key: str) -> tuple[str, str, int | None]:
     """``(fleet, kind, robot)`` of a key; kind is one of PER_ROBOT, ``truth`` or ``world/meta``.
 
-    Raises ``ValueError`` for a key outside the key space.
+    Raises ``ValueError`` for a key outside the key space. Results are cached (a process sees a
+    handful of keys, millions of times).
     """
     parts = str(key).split("/")
     if len(parts) < 3 or parts[0] != ROOT:

@@ -1,0 +1,103 @@
+"""docs/ARCHITECTURE.md's layer table, as a test: every import of every module, top level or
+inside a function, goes down the table, never back up; Zenoh only in the session module and the
+process shells; a function-local import says on its line why it is not at the top."""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+
+import pytest
+
+PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "phalanx"
+
+# layer -> the Phalanx layers it may import (its own always allowed); "*" = any
+ALLOWED: dict[str, set[str]] = {
+    "errors": set(),
+    "core": {"errors"},
+    "clock": set(),
+    "loop": {"clock"},
+    "scenario": {"core", "errors"},
+    "scenario_doc": {"scenario", "errors"},
+    "wire": {"errors", "core"},
+    "world": {"core", "errors", "scenario", "wire", "clock", "loop"},
+    "agents": {"core", "errors", "scenario", "wire", "clock", "loop"},
+    "operator": {"core", "errors", "scenario", "wire", "clock", "loop"},
+    "recording": {"errors", "wire", "scenario"},  # the reader resolves world/meta's scenario JSON
+    "analysis": {"core", "errors", "scenario", "wire", "recording"},
+    "sim": {"core", "errors", "scenario", "wire", "clock", "loop", "world", "agents", "operator", "recording"},
+    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},
+    "runtime": {"*"},
+    "cli": {"*"},
+    "__main__": {"cli"},
+    "__init__": set(),
+}
+# third-party modules only some layers may touch
+RESTRICTED = {
+    "zenoh": {"wire/session.py", "runtime"},
+    "matplotlib": {"analysis"},
+    "typer": {"cli", "runtime"},
+    "rich": {"cli", "runtime"},
+    "mcap": {"recording", "runtime"},
+}
+PURE_CORE = {"numpy", "math", "dataclasses", "typing", "__future__", "phalanx"}
+
+
+def layer_of(path: pathlib.Path) -> str:
+    rel = path.relative_to(PACKAGE)
+    return rel.parts[0] if len(rel.parts) > 1 else rel.stem
+
+
+def imports(path: pathlib.Path) -> list[tuple[int, str, bool]]:
+    """``(line, module, at top level)`` of every import in ``path``."""
+    tree = ast.parse(path.read_text())
+    top = {id(n) for n in tree.body}
+    top |= {id(n) for stmt in tree.body if isinstance(stmt, ast.If) for n in stmt.body}  # TYPE_CHECKING blocks
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name, id(node) in top) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            out.append((node.lineno, node.module or "", id(node) in top))
+    return out
+
+
+MODULES = sorted(PACKAGE.rglob("*.py"))
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_every_import_goes_down_the_layer_table(path):
+    layer = layer_of(path)
+    assert layer in ALLOWED, f"{path.relative_to(PACKAGE)}: layer {layer!r} is not in the table; add it here and in docs/ARCHITECTURE.md"
+    allowed = ALLOWED[layer]
+    rel = str(path.relative_to(PACKAGE))
+    for line, module, _ in imports(path):
+        root, *rest = module.split(".")
+        if root == "phalanx" and rest:
+            target = rest[0]
+            assert "*" in allowed or target == layer or target in allowed, \
+                f"{rel}:{line} imports {module}: {layer} may import only {sorted(allowed)}"
+        if root in RESTRICTED:
+            places = RESTRICTED[root]
+            assert rel in places or layer in places, f"{rel}:{line} imports {root}, allowed only in {sorted(places)}"
+        if layer == "core":
+            assert root in PURE_CORE, f"{rel}:{line} imports {module}: the core is pure numpy"
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_a_function_local_import_says_why(path):
+    lines = path.read_text().splitlines()
+    for line, module, at_top in imports(path):
+        if not at_top:
+            text = lines[line - 1]
+            block = lines[line - 1:line + 1]
+            assert "#" in text or any("#" in b for b in block), \
+                f"{path.relative_to(PACKAGE)}:{line} imports {module} inside a function without saying why"
+
+
+def test_domain_code_never_parses_wire_bytes():
+    for layer in ("agents", "world", "operator", "core"):
+        for path in (PACKAGE / layer).glob("*.py"):
+            if path.name == "inputs.py":  # the one place an agent's messages become arrays
+                continue
+            assert "frombuffer" not in path.read_text(), f"{path.relative_to(PACKAGE)} parses bytes; decode in the transport layer"
