@@ -18,9 +18,10 @@ import math
 import pstats
 import time
 
+import msgspec
 import numpy as np
 
-from phalanx.scenario import ScenarioFile, resolve, with_overrides
+from phalanx.scenario import ScenarioFile, resolve
 from phalanx.wire.messages import VelocityCommand
 from phalanx.world.model import World
 
@@ -30,7 +31,7 @@ SPEED_M_S = 0.03
 
 def run(sensor: str, duration_s: float) -> tuple[float, int, int]:
     """Advance the paper scenario ``duration_s`` [s] with ``sensor``; returns (wall s, scans, advance calls)."""
-    scenario = resolve(with_overrides(ScenarioFile(), sensor=sensor))
+    scenario = resolve(msgspec.structs.replace(ScenarioFile(), sensor=sensor))
     world = World(scenario, np.random.default_rng(scenario.seed))
     n = scenario.n
     next_cmd = [r.tick_phase_s % COMMAND_PERIOD_S for r in scenario.robots]

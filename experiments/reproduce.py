@@ -38,8 +38,8 @@ def one(name: str, overrides: list[str], seed: int, sensor: str, tmp: Path) -> d
     run_lockstep(scn, None, out)
     rec = read_recording(out)
     rep = json.loads(report_to_json(compute_report(rec)))
-    centroid = rec.truth_positions.mean(axis=1)
-    late = centroid[np.searchsorted(rec.truth_t, 30.0):]
+    centroid = rec.truth.positions.mean(axis=1)
+    late = centroid[np.searchsorted(rec.truth.t, 30.0):]
     mu_err = [abs(e["mu_hat_m"] - e["mu_true_m"]) for e in rep["edges"] if e["mu_hat_m"] is not None]
     return dict(
         settle=rep["settling_time_s"],

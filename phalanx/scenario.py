@@ -983,11 +983,6 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
     )
 
 
-def with_overrides(base: ScenarioFile, **fields) -> ScenarioFile:
-    """A copy of a scenario file with top-level fields replaced (for programmatic use)."""
-    return msgspec.structs.replace(base, **fields)
-
-
 def scenario_to_json(scenario: Scenario) -> str:
     return msgspec.json.encode(scenario).decode()
 

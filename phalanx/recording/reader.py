@@ -267,11 +267,6 @@ class TelemetrySeries:
     def __len__(self) -> int:
         return len(self.t)
 
-    @property
-    def log_t(self) -> np.ndarray:
-        """Tick times (K,) [s; world clock via log time]; the same array as ``t``."""
-        return self.t
-
     def column(self, neighbor: int) -> int:
         """Column of neighbour ``neighbor`` (robot id) in the per-neighbour arrays."""
         try:
@@ -366,26 +361,6 @@ class Recording:
     @property
     def n(self) -> int:
         return len(self.robots)
-
-    @property
-    def truth_t(self) -> np.ndarray:
-        """Truth sample times (T,) [s; world clock] (``truth.t``)."""
-        return self.truth.t
-
-    @property
-    def truth_positions(self) -> np.ndarray:
-        """Truth positions (T, n, 2) [m; world frame] (``truth.positions``)."""
-        return self.truth.positions
-
-    @property
-    def truth_velocities(self) -> np.ndarray:
-        """Truth velocities (T, n, 2) [m/s; world frame] (``truth.velocities``)."""
-        return self.truth.velocities
-
-    @property
-    def truth_headings(self) -> np.ndarray:
-        """Truth headings (T, n) [rad; world frame] (``truth.headings``)."""
-        return self.truth.headings
 
     def to_t(self, log_time_ns) -> np.ndarray:
         """Log times [ns] as times on the recording's axis [s; world clock]."""

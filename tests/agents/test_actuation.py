@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from phalanx.agents.actuation import FrictionCompensator
-from phalanx.world.kinematics import actuate
+from tests.world.kinematics_reference import actuate
 
 
 def drive(comp, commands, dt=0.2, deadzone=0.015):

@@ -117,8 +117,6 @@ def test_read_recording_returns_truth_telemetry_and_scenario(recorded):
     np.testing.assert_allclose(rec.truth.positions, run.positions, atol=1e-6)
     assert rec.truth.velocities.shape == (len(run.truth_t), 4, 2)
     assert rec.truth.headings.shape == (len(run.truth_t), 4)
-    assert rec.truth_t is rec.truth.t and rec.truth_positions is rec.truth.positions
-    assert rec.telemetry[1].log_t is rec.telemetry[1].t
     tel = rec.telemetry[2]
     assert tel.neighbors == [1, 3, 4]
     assert len(tel) == 66

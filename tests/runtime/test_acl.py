@@ -14,7 +14,7 @@ import zenoh
 
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
-from tests.runtime.conftest import SETTLE_S, Collector
+from tests.runtime.helpers import SETTLE_S, Collector
 
 pytestmark = pytest.mark.multiprocess
 

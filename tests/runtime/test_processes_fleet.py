@@ -33,7 +33,7 @@ import pytest
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from phalanx.wire.codec import any_decoder
-from tests.runtime.conftest import free_port
+from tests.runtime.helpers import free_port
 
 pytestmark = pytest.mark.multiprocess
 

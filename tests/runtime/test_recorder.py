@@ -22,7 +22,7 @@ from phalanx.wire.messages import (
     WorldMeta,
     pack_f32,
 )
-from tests.runtime.conftest import SETTLE_S, spawn, wait_until
+from tests.runtime.helpers import SETTLE_S, spawn, wait_until
 
 pytestmark = pytest.mark.multiprocess
 

@@ -15,7 +15,7 @@ from phalanx.errors import InputError
 from phalanx.runtime import router as runtime_router
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
-from tests.runtime.conftest import REPO, child_env, free_port, spawn
+from tests.runtime.helpers import REPO, child_env, free_port, spawn
 
 
 def _mode(path) -> int:
@@ -169,7 +169,7 @@ def test_client_without_router_fails_at_once_or_waits_if_asked(run_dir):
 
 @pytest.mark.multiprocess
 def test_client_reconnects_after_router_restart(run_dir, start_router, open_client):
-    from tests.runtime.conftest import Collector
+    from tests.runtime.helpers import Collector
 
     f = run_dir.fleet
     first = start_router(run_dir)

@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 
 from phalanx.recording import read_recording
-from tests.runtime.conftest import REPO, Process, free_port, wait_until
+from tests.runtime.helpers import REPO, Process, free_port, wait_until
 
 pytestmark = pytest.mark.multiprocess
 

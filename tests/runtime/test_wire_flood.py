@@ -24,7 +24,7 @@ from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand, Scan, Telemetry, Truth, VelocityCommand, pack_f32
-from tests.runtime.conftest import free_port
+from tests.runtime.helpers import free_port
 
 pytestmark = pytest.mark.multiprocess
 

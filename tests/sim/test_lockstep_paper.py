@@ -35,8 +35,8 @@ def test_calibrated_square_settles_fast_and_stays_put(calibrated):
     # While the estimators converge the square translates by a centimetre or two (their
     # transient acts as a passing bias; docs/REPRODUCTION.md); after that it stays put.
     assert rep["centroid_drift_m"] < 0.03
-    centroid = rec.truth_positions.mean(axis=1)
-    after_transient = centroid[np.searchsorted(rec.truth_t, 30.0):]
+    centroid = rec.truth.positions.mean(axis=1)
+    after_transient = centroid[np.searchsorted(rec.truth.t, 30.0):]
     assert np.linalg.norm(after_transient - after_transient[0], axis=1).max() < 0.01
 
 
@@ -55,9 +55,23 @@ def test_calibrated_edge_errors_go_to_zero_at_both_ends(calibrated):
 
 
 def test_agents_ran_on_their_own_clocks(calibrated):
+    """From the run itself: each robot's telemetry stamps (its own clock) against the log time
+    (the simulated world clock) give its offset, skew and jittery period."""
     rec, _ = calibrated
-    offsets = [r.clock_offset_s for r in rec.scenario.robots]
-    assert max(offsets) - min(offsets) > 600  # minutes to hours apart
+    offsets, slopes = {}, {}
+    for robot, tel in rec.telemetry.items():
+        world = tel.log_time_ns / 1e9
+        slope, offset = np.polyfit(world, tel.stamp, 1)
+        slopes[robot], offsets[robot] = slope, offset
+        periods = np.diff(tel.stamp)
+        assert periods.mean() == pytest.approx(0.2, rel=0.01)  # 5 Hz on its own clock
+        assert periods.std() > 0.002  # jittery
+        assert np.all(periods > 0)  # never reordered
+    assert max(offsets.values()) - min(offsets.values()) > 600  # minutes to hours apart
+    assert max(slopes.values()) - min(slopes.values()) > 0.01  # skews a few percent apart
+    for r in rec.scenario.robots:  # and they are the clocks the scenario gave each robot
+        assert offsets[r.id] == pytest.approx(r.clock_offset_s, abs=0.05)
+        assert slopes[r.id] == pytest.approx(1.0 + r.clock_skew, abs=1e-3)
 
 
 def test_uncalibrated_square_wanders(tmp_path):
@@ -69,8 +83,8 @@ def test_uncalibrated_square_wanders(tmp_path):
 
 def test_office_drive_follows_the_script_without_losing_a_neighbour(tmp_path):
     rec, rep = run(tmp_path, "paper_office_motion.toml")
-    t = rec.truth_t
-    centroid = rec.truth_positions.mean(axis=1)
+    t = rec.truth.t
+    centroid = rec.truth.positions.mean(axis=1)
     start = centroid[np.searchsorted(t, 4.5)]
     # the script goes out along a corridor (about 4.5 m east) and comes back home, turned 90 deg
     far = centroid[np.searchsorted(t, 40.0)]
@@ -79,7 +93,7 @@ def test_office_drive_follows_the_script_without_losing_a_neighbour(tmp_path):
     assert np.linalg.norm(end - start) < 0.5
     assert rep["final_shape_error_m"] < 0.03
     for robot, tel in rec.telemetry.items():
-        after_start = tel.log_t > 5.0
+        after_start = tel.t > 5.0
         assert tel.tracked[after_start].all(), f"robot {robot} lost a neighbour"
         # and it actually measures them while the square moves, not just coasts
         measured = tel.ranges[after_start] > 0
@@ -92,6 +106,6 @@ def test_same_seed_same_recording(tmp_path):
     run_lockstep(scn, 10.0, a)
     run_lockstep(scn, 10.0, b)
     ra, rb = read_recording(a), read_recording(b)
-    np.testing.assert_array_equal(ra.truth_positions, rb.truth_positions)
+    np.testing.assert_array_equal(ra.truth.positions, rb.truth.positions)
     for robot in ra.telemetry:
         np.testing.assert_array_equal(ra.telemetry[robot].muhat, rb.telemetry[robot].muhat)

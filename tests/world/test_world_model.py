@@ -8,7 +8,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from phalanx.scenario import LidarSpec, Scenario, ScenarioFile, WorldSpec, resolve, scenario_from_json, with_overrides
+from phalanx.scenario import LidarSpec, Scenario, ScenarioFile, WorldSpec, resolve, scenario_from_json
 from phalanx.wire.messages import RangeBearing, Scan, Truth, VelocityCommand, WorldMeta, unpack_f32
 from phalanx.world.model import BEARING_NOISE_RAD, World
 
@@ -143,7 +143,7 @@ def test_input_checks():
     with pytest.raises(TypeError, match="Generator"):
         World(scenario, 1)
     with pytest.raises(TypeError, match="Scenario"):
-        World(with_overrides(ScenarioFile()), np.random.default_rng(0))
+        World(ScenarioFile(), np.random.default_rng(0))
 
 
 def test_scan_type_follows_the_sensor():

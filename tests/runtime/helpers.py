@@ -1,0 +1,139 @@
+"""Helpers for tests that start real processes and a real Zenoh router (the fixtures that use
+them are in conftest.py).
+
+- :func:`free_port`, :func:`wait_until`, :func:`child_env`;
+- :class:`Process` and :func:`spawn` (start any ``phalanx <verb>`` with its log in a file);
+- :class:`Collector` (a callback that records samples, with bounded waits);
+- :class:`RouterProcess`.
+
+Never fork after a session is open: processes are started with :mod:`subprocess` only.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from phalanx.wire.session import RunDir
+
+REPO = Path(__file__).resolve().parents[2]
+ROUTER_START_TIMEOUT_S = 15.0
+STOP_TIMEOUT_S = 10.0
+SETTLE_S = 0.3
+"""How long to let subscription declarations propagate through the router before publishing."""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float, interval_s: float = 0.02) -> bool:
+    """Poll ``predicate`` until it is true or ``timeout_s`` [s] passes; returns its last value."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(interval_s)
+
+
+@dataclass
+class Collector:
+    """A subscriber callback that keeps every sample's key and payload (thread-safe)."""
+
+    samples: list[tuple[str, bytes]] = field(default_factory=list)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __call__(self, sample) -> None:
+        with self._lock:
+            self.samples.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def keys(self) -> list[str]:
+        with self._lock:
+            return [k for k, _ in self.samples]
+
+    def count(self, key: str | None = None) -> int:
+        return sum(1 for k in self.keys() if key is None or k == key)
+
+    def wait_for(self, n: int, key: str | None = None, timeout_s: float = 5.0) -> bool:
+        """Wait (bounded) until at least ``n`` samples (on ``key``, if given) have arrived."""
+        return wait_until(lambda: self.count(key) >= n, timeout_s)
+
+
+class Process:
+    """A subprocess with its combined stdout/stderr in a log file."""
+
+    def __init__(self, args: list[str], log_path: Path, env: dict | None = None):
+        self.args = args
+        self.log_path = log_path
+        self._log = open(log_path, "wb")
+        self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO,
+                                      env=env or child_env(), start_new_session=True)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def log_text(self) -> str:
+        """Everything the process has written so far."""
+        return self.log_path.read_text(errors="replace")
+
+    def wait_for_log(self, text: str, timeout_s: float) -> bool:
+        """Wait (bounded) until ``text`` appears in the log, or the process exits."""
+        return wait_until(lambda: text in self.log_text() or self.popen.poll() is not None, timeout_s) \
+            and text in self.log_text()
+
+    def stop(self, sig: int = signal.SIGINT, timeout_s: float = STOP_TIMEOUT_S) -> int:
+        """Send ``sig``, wait up to ``timeout_s``, then SIGKILL; returns the exit status."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+            try:
+                self.popen.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(timeout_s)
+        self._log.close()
+        return self.popen.returncode
+
+
+def child_env() -> dict:
+    """This environment with the repository on PYTHONPATH (for subprocesses)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def spawn(verb: str, *args: str, log_path: Path) -> Process:
+    """Start ``phalanx <verb> <args>`` with this interpreter; its output goes to ``log_path``."""
+    return Process([sys.executable, "-m", "phalanx", *verb.split(), *args], log_path)
+
+
+@dataclass
+class RouterProcess:
+    """A running router subprocess of ``run_dir``."""
+
+    run_dir: RunDir
+    process: Process
+
+    @property
+    def endpoint(self) -> str:
+        return self.run_dir.endpoint
+
+    def log_text(self) -> str:
+        return self.process.log_text()
+
+    def stop(self, sig: int = signal.SIGINT) -> int:
+        return self.process.stop(sig)
