@@ -85,7 +85,7 @@ def fleet_overrides(scenario_path: Path | None, overrides: list[str], agents: in
         return out
     if agents < 3:
         raise InputError(f"--agents {agents}: a rigid formation in the plane needs at least 3 robots")
-    scn = load_scenario(scenario_path or default_scenario_path(), out)
+    scn = load_scenario(scenario_path, out)
     if scn.n == agents:
         return out
     if agents == 3:

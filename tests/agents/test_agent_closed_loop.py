@@ -13,7 +13,6 @@ import numpy as np
 from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
 from phalanx.clock import ClockModel
-from phalanx.agents.inputs import scan_input
 from phalanx.scenario import AgentConfig
 from phalanx.wire.messages import unpack_f32
 from tests.agents import synthetic as S
