@@ -1,45 +1,91 @@
-"""Real-time factor of the lock-step simulator on the paper's square, LIDAR and ideal sensor.
+"""Real-time factor of ``phalanx sim`` on the paper's square, end to end and by part.
 
-    python benchmarks/bench_sim.py [--duration 300] [--repeat 3] [--record]
+    python benchmarks/bench_sim.py [--duration 300] [--repeat 3]
 
-Prints simulated seconds per wall second (best of N). Target on a 2-core machine: 300 simulated
-seconds with the LIDAR in under 3 s (a real-time factor above 100).
+For the LIDAR and the ideal sensor, best of N:
+
+- end to end: ``phalanx sim examples/paper_static_calibrated.toml --duration D --no-figures``
+  as a user runs it (a new process: start-up, the loops, the recording, the report);
+- start-up: ``phalanx --version`` (interpreter, imports, the command line);
+- the loops alone (in this process, no recording), the recording's cost (the same run writing
+  its MCAP file, minus the loops alone) and the report (reading the file and computing it).
+
+Wall seconds and CPU seconds (user + system: less sensitive to a busy machine) are printed;
+the real-time factor is simulated seconds per wall second. Targets (issue: one loop): end to
+end at least 100x with the LIDAR and 400x with the ideal sensor.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
+from phalanx.analysis.report import compute_report
+from phalanx.recording import read_recording
 from phalanx.scenario import load_scenario
 from phalanx.sim.lockstep import run_lockstep
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "paper_static_calibrated.toml"
 
 
+def _cpu_children() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _cpu_self() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def best_process(argv: list[str], repeat: int, cwd: str) -> tuple[float, float]:
+    """Best wall and CPU seconds of running ``argv`` as a new process."""
+    wall, cpu = float("inf"), float("inf")
+    for _ in range(repeat):
+        c0, t0 = _cpu_children(), time.perf_counter()
+        subprocess.run(argv, cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, _cpu_children() - c0)
+    return wall, cpu
+
+
+def best_call(fn, repeat: int) -> tuple[float, float]:
+    wall, cpu = float("inf"), float("inf")
+    for _ in range(repeat):
+        c0, t0 = _cpu_self(), time.perf_counter()
+        fn()
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, _cpu_self() - c0)
+    return wall, cpu
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--duration", type=float, default=300.0)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--record", action="store_true", help="also write the MCAP recording (as `phalanx sim` does)")
+    ap.add_argument("--duration", type=float, default=300.0, help="simulated seconds per run")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per figure (the best is printed)")
     args = ap.parse_args()
-    print(f"lock-step simulator, paper square (4 robots), {args.duration:g} simulated s, best of {args.repeat}")
-    for sensor in ("lidar", "ideal"):
-        scn = load_scenario(EXAMPLE, [f"sensor={sensor}"])
-        best = float("inf")
-        ticks = 0
-        for _ in range(args.repeat):
-            with tempfile.TemporaryDirectory() as d:
-                out = Path(d) / "run.mcap" if args.record else None
-                t0 = time.perf_counter()
-                result = run_lockstep(scn, args.duration, out)
-                best = min(best, time.perf_counter() - t0)
-                ticks = sum(result.ticks.values())
-        print(f"  {sensor:5s}: {best:6.2f} s wall, real-time factor {args.duration / best:7.1f}, "
-              f"{ticks} agent ticks, {best / ticks * 1e6:6.1f} us per agent tick all in"
-              f"{' (recording)' if args.record else ''}")
+    d = args.duration
+    print(f"phalanx sim, paper square (4 robots), {d:g} simulated s, best of {args.repeat}; wall s / cpu s")
+    with tempfile.TemporaryDirectory() as tmp:
+        start = best_process([sys.executable, "-m", "phalanx", "--version"], args.repeat, tmp)
+        print(f"  start-up (phalanx --version): {start[0]:6.2f} / {start[1]:6.2f}")
+        for sensor in ("lidar", "ideal"):
+            argv = [sys.executable, "-m", "phalanx", "sim", str(EXAMPLE), "--duration", str(d), "--no-figures",
+                    "--sensor", sensor, "--out", str(Path(tmp) / "e2e.mcap")]
+            e2e = best_process(argv, args.repeat, tmp)
+            scn = load_scenario(EXAMPLE, [f'sensor="{sensor}"'])
+            loops = best_call(lambda: run_lockstep(scn, d), args.repeat)
+            out = Path(tmp) / f"{sensor}.mcap"
+            recorded = best_call(lambda: run_lockstep(scn, d, out), args.repeat)
+            report = best_call(lambda: compute_report(read_recording(out)), args.repeat)
+            print(f"  {sensor:5s}: end to end {e2e[0]:6.2f} / {e2e[1]:6.2f}  (real-time factor {d / e2e[0]:6.1f}; "
+                  f"{d / e2e[1]:6.1f} per cpu s)")
+            print(f"         loops alone {loops[0]:6.2f} / {loops[1]:6.2f} (factor {d / loops[0]:6.1f}), "
+                  f"recording +{recorded[0] - loops[0]:5.2f} / +{recorded[1] - loops[1]:5.2f}, "
+                  f"report {report[0]:5.2f} / {report[1]:5.2f}")
 
 
 if __name__ == "__main__":
