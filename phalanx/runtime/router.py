@@ -9,13 +9,23 @@ Log lines (stable, greppable)::
 
     router run dir /tmp/phalanx-paper-x1 (created)
     router listening on tcp/127.0.0.1:7447 fleet=paper robots=4
+    router login user=agent-1 session=6f1c... sessions=1      (see phalanx/runtime/logins.py)
     router stopping (signal SIGTERM)
     router stopped
+
+Several hosts (docs/DEPLOY.md): the hub runs on the world's host; each host of agents runs an
+edge router that connects to it::
+
+    phalanx router --run-dir DIR --listen tcp/10.77.1.1:7447                      # hub
+    phalanx router --run-dir DIR --edge robots-a --connect tcp/10.77.1.1:7447 \
+        --uplink-interface eth0 --listen tcp/127.0.0.1:7447                       # edge
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import resource
 import sys
 import threading
 from pathlib import Path
@@ -34,17 +44,53 @@ class RouterError(InputError):
     """The router could not start (port in use, bad dictionary); the message says why."""
 
 
+def raise_file_limit(needed: int) -> tuple[int, int]:
+    """Raise this process's open-file soft limit towards ``needed`` (up to the hard limit).
+
+    Every pending handshake holds a socket; with the default soft limit (often 1024) a flood
+    would exhaust the router's descriptors before :data:`~phalanx.wire.session.ACCEPT_PENDING`.
+    Returns (old, new) soft limits.
+    """
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = needed if hard == resource.RLIM_INFINITY else min(hard, needed)
+    if soft != resource.RLIM_INFINITY and want > soft:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+        return soft, want
+    return soft, soft
+
+
+def _ports(endpoints: list[str]) -> set[int]:
+    out = set()
+    for e in endpoints:
+        tail = e.split("#", 1)[0].rpartition(":")[2]
+        if tail.isdigit():
+            out.add(int(tail))
+    return out
+
+
 def run_router(run_dir: RunDir, stop: threading.Event | None = None, duration_s: float | None = None,
-               *, listen: str | None = None) -> None:
+               *, listen: str | list[str] | None = None, edge: str | None = None,
+               connect: list[str] | None = None, uplink_interfaces: list[str] | None = None) -> None:
     """Run the router until ``stop`` is set, ``duration_s`` [s] has passed, or SIGINT/SIGTERM.
 
-    Opens a router-mode session with :func:`phalanx.wire.session.router_config`, logs
-    ``router listening on <endpoint> fleet=<fleet> robots=<n>``, blocks, closes the session.
+    Opens a router-mode session with :func:`phalanx.wire.session.router_config` (``edge``,
+    ``connect`` and ``uplink_interfaces`` make it an edge router, see there), logs
+    ``router listening on <endpoint> fleet=<fleet> robots=<n>``, runs the login census and the
+    failed-login watch (:mod:`phalanx.runtime.logins`), blocks, closes the session.
     Raises :class:`RouterError` if the session cannot be opened (e.g. the port is in use).
     """
+    from phalanx.runtime.logins import FailedLoginWatch, SessionCensus
+
     stop = stop or threading.Event()
-    endpoint = listen or run_dir.endpoint
-    conf = zenoh.Config.from_json5(wire_session.router_config_json5(run_dir, listen=listen))
+    data = wire_session.router_config(run_dir, listen=listen, edge=edge, connect=connect,
+                                      uplink_interfaces=uplink_interfaces)
+    endpoints = data["listen"]["endpoints"]
+    endpoint = " ".join(endpoints)
+    conf = zenoh.Config.from_json5(json.dumps(data))
+    zenoh.try_init_log_from_env()  # RUST_LOG=zenoh_transport=debug shows why handshakes fail
+    old, new = raise_file_limit(wire_session.ACCEPT_PENDING + wire_session.MAX_SESSIONS + 256)
+    if new != old:
+        log.info("router file limit %d -> %d", old, new)
     previous = install_stop_signals(stop, "router")
     try:
         try:
@@ -53,41 +99,55 @@ def run_router(run_dir: RunDir, stop: threading.Event | None = None, duration_s:
             raise RouterError(f"router could not listen on {endpoint}: {exc}; is another router "
                               "running there? pick another port with the run directory's endpoint") from None
         with session:
-            log.info("router listening on %s fleet=%s robots=%d", endpoint, run_dir.fleet, len(run_dir.robots))
-            wait_for_stop(stop, duration_s)
+            census = SessionCensus(session, run_dir.fleet)
+            watch = FailedLoginWatch(session, _ports(endpoints), wire_session.ACCEPT_TIMEOUT_MS / 1000.0)
+            try:
+                if edge is None:
+                    log.info("router listening on %s fleet=%s robots=%d", endpoint, run_dir.fleet, len(run_dir.robots))
+                else:
+                    log.info("router listening on %s fleet=%s robots=%d edge=%s hub=%s", endpoint, run_dir.fleet,
+                             len(run_dir.edges[edge]), edge, ",".join(connect or []))
+                wait_for_stop(stop, duration_s)
+            finally:
+                watch.close()
+                census.close()
         log.info("router stopped")
     finally:
         restore_signals(previous)
 
 
 def prepare_run_dir(run_dir: Path | None, fleet: str = "paper", robots: list[int] | None = None,
-                    endpoint: str = DEFAULT_ENDPOINT) -> RunDir:
+                    endpoint: str = DEFAULT_ENDPOINT, edges: dict[str, list[int]] | None = None) -> RunDir:
     """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None)."""
     if run_dir is not None and (Path(run_dir) / RUN_FILE).exists():
         run = wire_session.load_run_dir(run_dir)
         log.info("router run dir %s (loaded)", run.path)
         return run
     robots = list(robots) if robots is not None else [1, 2, 3, 4]
-    run = wire_session.create_run_dir(fleet, robots, endpoint, path=run_dir)
+    run = wire_session.create_run_dir(fleet, robots, endpoint, path=run_dir, edges=edges)
     log.info("router run dir %s (created)", run.path)
     return run
 
 
 def router_main(run_dir: Path | None = None, print_config: bool = False, *, fleet: str = "paper",
                 robots: list[int] | None = None, endpoint: str = DEFAULT_ENDPOINT,
-                listen: str | None = None, duration_s: float | None = None) -> int:
+                listen: str | list[str] | None = None, duration_s: float | None = None,
+                edges: dict[str, list[int]] | None = None, edge: str | None = None,
+                connect: list[str] | None = None, uplink_interfaces: list[str] | None = None) -> int:
     """``phalanx router``: run the router of ``run_dir`` (created if missing) or print its config.
 
-    ``fleet``, ``robots`` and ``endpoint`` are used only when a new run directory is created.
-    ``listen`` overrides the listening endpoint (e.g. ``tcp/0.0.0.0:7447`` in a container).
+    ``fleet``, ``robots``, ``endpoint`` and ``edges`` are used only when a new run directory is
+    created. ``listen`` overrides the listening endpoint(s) (e.g. ``tcp/0.0.0.0:7447`` in a
+    container). ``edge``, ``connect``, ``uplink_interfaces``: run as that edge router.
     With ``print_config`` the json5 configuration goes to stdout and nothing runs. Returns the
     process exit status.
     """
-    run = prepare_run_dir(run_dir, fleet, robots, endpoint)
+    run = prepare_run_dir(run_dir, fleet, robots, endpoint, edges)
+    opts = dict(listen=listen, edge=edge, connect=connect, uplink_interfaces=uplink_interfaces)
     if print_config:
-        sys.stdout.write(wire_session.router_config_json5(run, listen=listen))
+        sys.stdout.write(wire_session.router_config_json5(run, **opts))
         return 0
-    run_router(run, duration_s=duration_s, listen=listen)
+    run_router(run, duration_s=duration_s, **opts)
     return 0
 
 

@@ -52,6 +52,22 @@ def world_meta(fleet: str) -> str:
     return f"{ROOT}/{check_fleet(fleet)}/world/meta"
 
 
+def alive(fleet: str, user: str, session: str = "*") -> str:
+    """``phalanx/<fleet>/alive/<user>/<session zid>``: the liveliness token of one session of
+    ``user`` (``"*"`` in either place for a liveliness subscription). Not a data key."""
+    if "/" in user or "/" in session:
+        raise ValueError(f"user {user!r} and session {session!r} must not contain '/'")
+    return f"{ROOT}/{check_fleet(fleet)}/alive/{user}/{session}"
+
+
+def parse_alive(key: str) -> tuple[str, str, str]:
+    """``(fleet, user, session zid)`` of an :func:`alive` key; ``ValueError`` for any other key."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or parts[0] != ROOT or parts[2] != "alive":
+        raise ValueError(f"not a Phalanx liveliness key: {key!r}")
+    return parts[1], parts[3], parts[4]
+
+
 def everything(fleet: str) -> str:
     return f"{ROOT}/{check_fleet(fleet)}/**"
 

@@ -55,11 +55,34 @@ FIXED_USERS = (WORLD, OPERATOR, RECORDER)
 CLIENT_LEASE_MS = 2000
 """Client transport lease [ms]: a hung client is declared gone after this long."""
 
+ACCEPT_TIMEOUT_MS = 2000
+"""Router: a connection must finish its Zenoh handshake (with its password) within this [ms]
+or it is closed. Zenoh's default is 10 s, so each idle connection an attacker opens holds a
+pending slot five times longer. A real login takes a few ms on loopback, a few round trips on a
+LAN (docs/DEPLOY.md)."""
+
+ACCEPT_PENDING = 4096
+"""Router: connections allowed in the handshake at once (Zenoh's default: 100). Beyond it
+new connections are closed unanswered, a legitimate login's included, so it is set far above
+what one attacking host holds without raising its file limit (1024 by default); the router
+raises its own file limit to fit (docs/DEPLOY.md)."""
+
+MAX_SESSIONS = 256
+"""Router: authenticated sessions alive at once (Zenoh's default: 1000). A fleet needs one per
+process plus operator verbs; only holders of a password can use these slots."""
+
+ROUTER_LEASE_MS = 4000
+"""Router-to-router transport lease [ms] (Zenoh's default: 10 s): an uplink cut for longer than
+this is closed and the edge router reconnects by itself once the link is back."""
+
 RUN_FILE = "run.json"
 DICTIONARY_FILE = Path("router") / "usrpwd.txt"
 CREDENTIALS_DIR = "credentials"
 
+EDGE_USER_PREFIX = "router-"
+
 _AGENT_USER = re.compile(r"^agent-([1-9][0-9]*)$")
+_EDGE_NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,31}$")
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/.+:[0-9]+$")
 
 
@@ -70,9 +93,47 @@ def agent_user(robot: int) -> str:
     return f"agent-{robot}"
 
 
-def users(robots: list[int]) -> list[str]:
-    """Every username of a fleet: the fixed roles, then one agent per robot id."""
-    return [*FIXED_USERS, *(agent_user(r) for r in robots)]
+def edge_user(edge: str) -> str:
+    """The username edge router ``edge`` authenticates with at the hub: ``router-<edge>``."""
+    if not isinstance(edge, str) or not _EDGE_NAME.match(edge):
+        raise InputError(f"edge router name {edge!r} must be 1-32 lowercase letters, digits, '-' or '_' "
+                         "(e.g. robots-a)")
+    return f"{EDGE_USER_PREFIX}{edge}"
+
+
+def users(robots: list[int], edges: dict[str, list[int]] | None = None) -> list[str]:
+    """Every username of a fleet: the fixed roles, one agent per robot id, one per edge router."""
+    return [*FIXED_USERS, *(agent_user(r) for r in robots), *(edge_user(e) for e in (edges or {}))]
+
+
+def check_edges(edges: dict[str, list[int]] | None, robots: list[int]) -> dict[str, list[int]]:
+    """Validate edge routers: name -> the robot ids whose agents run behind it (each robot at most once)."""
+    out: dict[str, list[int]] = {}
+    seen: dict[int, str] = {}
+    for name, ids in (edges or {}).items():
+        edge_user(name)
+        ids = _check_robots(list(ids))
+        for r in ids:
+            if r not in robots:
+                raise InputError(f"edge router {name!r}: robot {r} is not in the fleet (robots {robots})")
+            if r in seen:
+                raise InputError(f"robot {r} is behind two edge routers ({seen[r]!r} and {name!r}); give it one")
+            seen[r] = name
+        out[name] = ids
+    return out
+
+
+def parse_edge(text: str) -> tuple[str, list[int]]:
+    """``"robots-a=1,2,3"`` -> ``("robots-a", [1, 2, 3])`` (the ``--edge`` option of ``phalanx router``)."""
+    name, sep, ids = str(text).partition("=")
+    try:
+        robots = [int(x) for x in ids.split(",") if x.strip()]
+    except ValueError:
+        robots = []
+    if not sep or not robots:
+        raise InputError(f"edge {text!r} must read NAME=ID,ID,... (e.g. robots-a=1,2,3)")
+    edge_user(name)
+    return name, robots
 
 
 def check_endpoint(endpoint: str) -> str:
@@ -138,11 +199,13 @@ class RunDir:
     fleet: str
     robots: list[int]
     endpoint: str
+    edges: dict[str, list[int]] = field(default_factory=dict)
+    """Edge routers (one per host of agents; name -> robot ids behind it); empty on one host."""
 
     @property
     def users(self) -> list[str]:
-        """Every user of this run (fixed roles first, then agents)."""
-        return users(self.robots)
+        """Every user of this run (fixed roles first, then agents, then edge routers)."""
+        return users(self.robots, self.edges)
 
     @property
     def dictionary_file(self) -> Path:
@@ -172,8 +235,12 @@ def _write_private(path: Path, text: str) -> None:
 
 
 def create_run_dir(fleet: str, robots: list[int], endpoint: str = DEFAULT_ENDPOINT,
-                   base: Path | None = None, *, path: Path | None = None) -> RunDir:
+                   base: Path | None = None, *, path: Path | None = None,
+                   edges: dict[str, list[int]] | None = None) -> RunDir:
     """Create a run directory with a fresh random password for every user.
+
+    ``edges``: edge routers of a fleet spread over several hosts (name -> the robot ids whose
+    agents connect to it); each gets a ``router-<name>`` user to authenticate at the hub.
 
     ``base``: parent of a new uniquely named directory (default: the system temp dir).
     ``path``: create exactly this directory instead (it must not exist, or be empty).
@@ -183,6 +250,7 @@ def create_run_dir(fleet: str, robots: list[int], endpoint: str = DEFAULT_ENDPOI
     fleet = keys.check_fleet(fleet)
     robots = _check_robots(robots)
     endpoint = check_endpoint(endpoint)
+    edges = check_edges(edges, robots)
     if path is not None:
         root = Path(path)
         if root.exists() and any(root.iterdir()):
@@ -195,14 +263,16 @@ def create_run_dir(fleet: str, robots: list[int], endpoint: str = DEFAULT_ENDPOI
     os.chmod(root, 0o700)
     (root / DICTIONARY_FILE.parent).mkdir(mode=0o700)
     (root / CREDENTIALS_DIR).mkdir(mode=0o700)
-    run = RunDir(path=root.resolve(), fleet=fleet, robots=robots, endpoint=endpoint)
+    run = RunDir(path=root.resolve(), fleet=fleet, robots=robots, endpoint=endpoint, edges=edges)
     passwords = {u: secrets.token_urlsafe(24) for u in run.users}
     _write_private(run.dictionary_file, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
     for u, pw in passwords.items():
         text = json.dumps({"user": u, "password": pw, "fleet": fleet, "endpoint": endpoint}, indent=2)
         _write_private(run.credentials_file(u), text + "\n")
-    (run.path / RUN_FILE).write_text(
-        json.dumps({"fleet": fleet, "robots": robots, "endpoint": endpoint}, indent=2) + "\n")
+    meta: dict[str, Any] = {"fleet": fleet, "robots": robots, "endpoint": endpoint}
+    if edges:
+        meta["edges"] = edges
+    (run.path / RUN_FILE).write_text(json.dumps(meta, indent=2) + "\n")
     return run
 
 
@@ -211,9 +281,10 @@ def load_run_dir(path: str | Path) -> RunDir:
     root = Path(path)
     try:
         data = json.loads((root / RUN_FILE).read_text())
-        return RunDir(path=root.resolve(), fleet=keys.check_fleet(str(data["fleet"])),
-                      robots=_check_robots(list(data["robots"])),
-                      endpoint=check_endpoint(str(data["endpoint"])))
+        robots = _check_robots(list(data["robots"]))
+        return RunDir(path=root.resolve(), fleet=keys.check_fleet(str(data["fleet"])), robots=robots,
+                      endpoint=check_endpoint(str(data["endpoint"])),
+                      edges=check_edges(dict(data.get("edges", {})), robots))
     except FileNotFoundError:
         raise InputError(f"{root} is not a run directory (no {RUN_FILE}); create one with "
                          "`phalanx router --run-dir DIR` or `phalanx up`") from None
@@ -249,34 +320,57 @@ def _publish(prefix: str, key_exprs: list[str], matching: list[str]) -> list[dic
             _rule(f"{prefix}-matching", ["egress"], ["declare_subscriber"], matching)]
 
 
+def _alive(prefix: str, fleet: str, user: str) -> list[dict]:
+    """The rule that lets a user declare the liveliness token of its own sessions only."""
+    return [_rule(f"{prefix}-alive", ["ingress"], ["liveliness_token"], [keys.alive(fleet, user)])]
+
+
+def _watch_alive(prefix: str, fleet: str) -> list[dict]:
+    """Rules that let a user follow every session's liveliness token (who is logged in)."""
+    every = [keys.alive(fleet, "*", "*")]
+    return [_rule(f"{prefix}-watch-alive", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], every),
+            _rule(f"{prefix}-alive-tokens", ["egress"], ["liveliness_token", "reply"], every)]
+
+
 def user_rules(fleet: str, user: str) -> list[dict]:
     """The allow rules of one user (rule ids are prefixed with the user name)."""
     f = keys.check_fleet(fleet)
     if user == WORLD:
         world_out = [keys.scan(f, "*"), keys.truth(f), keys.world_meta(f)]
-        return _receive(user, [keys.cmd(f, "*")]) + _publish(user, world_out, world_out)
+        return _receive(user, [keys.cmd(f, "*")]) + _publish(user, world_out, world_out) + _alive(user, f, user)
     if user == OPERATOR:
         ops = [keys.op(f, "*")]
-        return _receive(user, ops) + _publish(user, ops, ops)
+        return _receive(user, ops) + _publish(user, ops, ops) + _alive(user, f, user)
     if user == RECORDER:
-        return _receive(user, [keys.everything(f)])
+        return _receive(user, [keys.everything(f)]) + _alive(user, f, user) + _watch_alive(user, f)
     m = _AGENT_USER.match(user)
     if m:
         k = int(m.group(1))
         return (_receive(user, [keys.scan(f, k), keys.op(f, k)])
                 + _publish(user, [keys.cmd(f, k), keys.telemetry(f, k)],
-                           [keys.cmd(f, "*"), keys.telemetry(f, "*")]))
+                           [keys.cmd(f, "*"), keys.telemetry(f, "*")])
+                + _alive(user, f, user))
     raise InputError(f"unknown user {user!r}; users are world, operator, recorder, agent-<id>")
 
 
-def acl_rules(fleet: str, robots: list[int]) -> dict:
+def _mirror(rule: dict, prefix: str) -> dict:
+    """The same flows seen from the other end of a link (ingress <-> egress)."""
+    swap = {"ingress": "egress", "egress": "ingress"}
+    return {**rule, "id": f"{prefix}-{rule['id']}", "flows": [swap[x] for x in rule["flows"]]}
+
+
+def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None = None) -> dict:
     """The router's ``access_control`` section for a fleet: default deny, one policy per user.
 
     - ``agent-K``: subscribe + be delivered ``scan/K`` and ``op/K``; put ``cmd/K`` and
       ``telemetry/K``. Nothing else: not another robot's keys, not ``scan/*``.
     - ``world``: subscribe ``cmd/*``; put ``scan/*``, ``truth``, ``world/meta``.
     - ``operator``: put and subscribe ``op/*`` (it may republish what it last sent).
-    - ``recorder``: subscribe everything under ``phalanx/<fleet>/**``; put nothing.
+    - ``recorder``: subscribe everything under ``phalanx/<fleet>/**``; put nothing; follow
+      every session's liveliness token (who is logged in, for status).
+    - every user: declare the liveliness token ``alive/<user>/<zid>`` of its own sessions.
+    - ``router-<edge>`` (``edges``): an edge router carries the flows of the agents behind it,
+      exactly the union of their rules and nothing more.
 
     Every publisher is also told about matching subscriptions at the kind level (egress
     ``declare_subscriber`` on ``cmd/*``, ``telemetry/*`` for agents), so declared publishers
@@ -284,14 +378,52 @@ def acl_rules(fleet: str, robots: list[int]) -> dict:
     :func:`record_key_exprs`.
     """
     robots = _check_robots(robots)
+    edges = check_edges(edges, robots)
     rules: list[dict] = []
     subjects: list[dict] = []
     policies: list[dict] = []
+    by_user: dict[str, list[str]] = {}
     for u in users(robots):
         r = user_rules(fleet, u)
         rules.extend(r)
+        by_user[u] = [x["id"] for x in r]
         subjects.append({"id": u, "usernames": [u]})
-        policies.append({"id": u, "rules": [x["id"] for x in r], "subjects": [u]})
+        policies.append({"id": u, "rules": by_user[u], "subjects": [u]})
+    for name, ids in edges.items():
+        u = edge_user(name)
+        subjects.append({"id": u, "usernames": [u]})
+        policies.append({"id": u, "rules": [x for r in ids for x in by_user[agent_user(r)]], "subjects": [u]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) -> dict:
+    """The ``access_control`` section of an edge router: the agents of ``robots`` connect to it.
+
+    Each local agent gets its own policy (as on the hub). The uplink to the hub is matched by
+    the network interface it leaves through (``uplink_interfaces``; the edge listens on
+    loopback only, so no local client arrives there) and may carry exactly the agents' flows,
+    mirrored: the hub delivers ``scan/K`` and ``op/K`` and declares its subscriptions; the edge
+    forwards ``cmd/K``, ``telemetry/K``, the agents' subscriptions and liveliness tokens.
+    """
+    robots = _check_robots(robots)
+    if not uplink_interfaces or not all(isinstance(i, str) and i for i in uplink_interfaces):
+        raise InputError(f"uplink interfaces {uplink_interfaces!r}: name the interface the edge "
+                         "router reaches the hub through (e.g. --uplink-interface eth0)")
+    rules: list[dict] = []
+    subjects: list[dict] = []
+    policies: list[dict] = []
+    uplink: list[str] = []
+    for r in robots:
+        u = agent_user(r)
+        own = user_rules(fleet, u)
+        mirrored = [_mirror(x, "uplink") for x in own]
+        rules.extend(own + mirrored)
+        uplink.extend(x["id"] for x in mirrored)
+        subjects.append({"id": u, "usernames": [u]})
+        policies.append({"id": u, "rules": [x["id"] for x in own], "subjects": [u]})
+    subjects.append({"id": "uplink", "interfaces": list(uplink_interfaces)})
+    policies.append({"id": "uplink", "rules": uplink, "subjects": ["uplink"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
@@ -313,23 +445,59 @@ def record_key_exprs(fleet: str) -> list[str]:
 _NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
 
 
-def router_config(run_dir: RunDir, *, listen: str | None = None,
-                  dictionary_file: str | Path | None = None) -> dict:
+def _endpoints(value: str | list[str] | None, default: list[str]) -> list[str]:
+    items = default if value is None else ([value] if isinstance(value, str) else list(value))
+    if not items:
+        raise InputError("a router needs at least one endpoint to listen on; pass --listen tcp/127.0.0.1:7447")
+    return [check_endpoint(e) for e in items]
+
+
+def router_config(run_dir: RunDir, *, listen: str | list[str] | None = None,
+                  dictionary_file: str | Path | None = None, edge: str | None = None,
+                  connect: list[str] | None = None, uplink_interfaces: list[str] | None = None) -> dict:
     """The router's configuration as a plain, JSON-serialisable dict.
 
-    Router mode, listening on ``listen`` (default ``run_dir.endpoint``; a container may pass
-    ``tcp/0.0.0.0:7447``), multicast scouting and gossip off, timestamping off (no process may
-    use Zenoh timestamps), usrpwd authentication against the run's dictionary, and the
-    fleet's access-control list. Only keys the Python router and ``zenohd`` share.
+    Router mode, listening on ``listen`` (one endpoint or a list; default ``run_dir.endpoint``;
+    a container may pass ``tcp/0.0.0.0:7447``), multicast scouting and gossip off, timestamping
+    off (no process may use Zenoh timestamps), usrpwd authentication against the run's
+    dictionary, the fleet's access-control list, and a handshake tuned against floods of idle
+    connections (:data:`ACCEPT_TIMEOUT_MS`, :data:`ACCEPT_PENDING`, :data:`MAX_SESSIONS`).
+    Only keys the Python router and ``zenohd`` share.
+
+    Several hosts: the *hub* (the world's host; ``edge`` None) also admits the run's edge
+    routers (``run_dir.edges``) with their own users. An *edge* router (``edge`` = its name)
+    serves the agents of its robots, ``connect``s to the hub (its endpoints) as
+    ``router-<edge>`` with the password of ``credentials/router-<edge>.json``, and lets the
+    uplink (matched by ``uplink_interfaces``) carry only those agents' flows.
     """
-    return {
+    unicast = {"accept_timeout": ACCEPT_TIMEOUT_MS, "accept_pending": ACCEPT_PENDING,
+               "max_sessions": MAX_SESSIONS, "max_links": 1}
+    usrpwd: dict[str, Any] = {"dictionary_file": str(dictionary_file or run_dir.dictionary_file)}
+    conf: dict[str, Any] = {
         "mode": "router",
-        "listen": {"endpoints": [check_endpoint(listen or run_dir.endpoint)]},
+        "listen": {"endpoints": _endpoints(listen, [run_dir.endpoint])},
         "scouting": copy.deepcopy(_NO_SCOUTING),
         "timestamping": {"enabled": {"router": False, "peer": False, "client": False}},
-        "transport": {"auth": {"usrpwd": {"dictionary_file": str(dictionary_file or run_dir.dictionary_file)}}},
-        "access_control": acl_rules(run_dir.fleet, run_dir.robots),
+        "transport": {"unicast": unicast, "link": {"tx": {"lease": ROUTER_LEASE_MS}},
+                      "auth": {"usrpwd": usrpwd}},
     }
+    if edge is None:
+        if connect or uplink_interfaces:
+            raise InputError("--connect and --uplink-interface are for an edge router; add --edge NAME "
+                             f"(this run's edges: {', '.join(run_dir.edges) or 'none'})")
+        conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges)
+        return conf
+    if edge not in run_dir.edges:
+        raise InputError(f"edge router {edge!r} is not part of this run (edges: {', '.join(run_dir.edges) or 'none'}); "
+                         "create the run directory with --edge NAME=IDS")
+    if not connect:
+        raise InputError(f"edge router {edge!r} needs the hub's endpoint: pass --connect tcp/<hub address>:7447")
+    creds = run_dir.credentials(edge_user(edge))
+    usrpwd.update(user=creds.user, password=creds.password)
+    conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": 0,
+                       "exit_on_failure": False}
+    conf["access_control"] = edge_acl_rules(run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []))
+    return conf
 
 
 def router_config_json5(run_dir: RunDir, **overrides: Any) -> str:
@@ -408,8 +576,30 @@ def open_client(credentials_file: str | Path, endpoint: str | None = None,
     """Open a client session from a credentials file path (and an optional endpoint override).
 
     The entry point every process shell uses: ``with open_client(args.credentials) as s:``.
+    The session declares its liveliness token ``alive/<user>/<zid>`` (:func:`declare_alive`),
+    so the router sees every live session of every user, a second one of an agent included.
     """
-    return zenoh.open(client_config_from_credentials(credentials_file, endpoint, connect_timeout_ms))
+    creds = load_credentials(credentials_file)
+    session = zenoh.open(_config(client_config_dict(creds, endpoint, connect_timeout_ms)))
+    declare_alive(session, creds.fleet, creds.user)
+    return session
+
+
+def declare_alive(session: zenoh.Session, fleet: str, user: str) -> zenoh.LivelinessToken:
+    """Declare ``session``'s liveliness token ``phalanx/<fleet>/alive/<user>/<zid>``.
+
+    The token lives as long as the session (Zenoh drops it when the session closes or its
+    lease lapses). The ACL lets a user declare tokens under its own name only, so a token
+    names the credentials the session logged in with.
+    """
+    token = session.liveliness().declare_token(keys.alive(fleet, user, str(session.info.zid())))
+    _TOKENS[:] = [(s, t) for s, t in _TOKENS if not s.is_closed()]
+    _TOKENS.append((session, token))
+    return token
+
+
+_TOKENS: list[tuple[zenoh.Session, zenoh.LivelinessToken]] = []
+"""Tokens of open sessions: a token that Python drops is undeclared at once (measured)."""
 
 
 def newest_only_subscriber(session: zenoh.Session, key: str) -> zenoh.Subscriber:

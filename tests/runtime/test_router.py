@@ -84,6 +84,7 @@ def test_acl_is_default_deny_with_one_policy_per_user():
         ("ingress", "put", keys.telemetry("paper", 3)),
         ("egress", "declare_subscriber", keys.cmd("paper", "*")),
         ("egress", "declare_subscriber", keys.telemetry("paper", "*")),
+        ("ingress", "liveliness_token", keys.alive("paper", "agent-3")),
     }
     recorder = [rules[r] for p in acl["policies"] if p["id"] == "recorder" for r in p["rules"]]
     assert not any("put" in r["messages"] and "ingress" in r["flows"] for r in recorder)

@@ -1,0 +1,288 @@
+"""Who is logged in to a router, and who failed to: what the router process can observe.
+
+Two observers run inside the router process (``phalanx router``) and log stable lines:
+
+- :class:`SessionCensus`: every client session declares the liveliness token
+  ``phalanx/<fleet>/alive/<user>/<zid>`` (:func:`phalanx.wire.session.open_client`), and the
+  ACL lets a user declare tokens under its own name only. The census subscribes to those tokens
+  (with history) and so knows every live session per user, behind edge routers too. A second
+  live session of an agent (or of the world) is a duplicate login::
+
+      router login user=agent-2 session=6f1c... sessions=1
+      router duplicate login user=agent-2 sessions=2 (6f1c..., a93e...): two processes hold agent-2's credentials
+      router logout user=agent-2 session=a93e... sessions=1
+
+  Other processes may use the class too (any session allowed to subscribe to the tokens).
+
+- :class:`FailedLoginWatch`: Zenoh 1.10 reports a failed handshake (wrong password, no
+  handshake before the accept timeout, a connection closed for the pending limit) only in its
+  own DEBUG/TRACE logs, which the Python binding does not forward. What the router *can* see is
+  the kernel's TCP table of its network namespace (``/proc/net/tcp``, ``tcp6``) and Zenoh's
+  link events: a connection to a listening port that never became a Zenoh link within the
+  accept timeout is a failed login. Logged at a limited rate::
+
+      router login failed from 127.0.0.1:40312 (no session 2.5 s after connecting)
+      router login failed from 127.0.0.1:40318 (closed without a session)
+      router logins failed: 151 in the last 10 s, from 127.0.0.1 (151); 150 handshakes pending
+
+  It cannot say *why* a login failed; run the router with ``RUST_LOG=zenoh_transport=debug``
+  (or ``zenohd``) to see Zenoh's reasons.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+from phalanx.wire import keys
+from phalanx.wire.session import OPERATOR, RECORDER
+
+log = logging.getLogger("phalanx.router")
+
+SHARED_USERS = (OPERATOR, RECORDER)
+"""Users that legitimately hold several sessions (operator verbs beside the keeper, the
+launcher's status monitor beside the recorder); every other user is one process."""
+
+
+class SessionCensus:
+    """Live sessions per user, from the liveliness tokens of a fleet.
+
+    ``SessionCensus(session, fleet)`` subscribes at once (history included);
+    :meth:`sessions` and :meth:`duplicates` read the current state; :meth:`close` undeclares.
+    Logs ``router login``, ``router logout`` and ``router duplicate login`` lines.
+    """
+
+    def __init__(self, session, fleet: str, *, logger: logging.Logger = log):
+        self.fleet = keys.check_fleet(fleet)
+        self._log = logger
+        self._lock = threading.Lock()
+        self._sessions: dict[str, set[str]] = {}
+        self._sub = session.liveliness().declare_subscriber(keys.alive(self.fleet, "*", "*"), self._on_sample,
+                                                            history=True)
+
+    def _on_sample(self, sample) -> None:
+        import zenoh
+
+        try:
+            _, user, zid = keys.parse_alive(str(sample.key_expr))
+        except ValueError:
+            return
+        with self._lock:
+            live = self._sessions.setdefault(user, set())
+            if sample.kind == zenoh.SampleKind.PUT:
+                if zid in live:
+                    return
+                live.add(zid)
+                event = "login"
+            else:
+                if zid not in live:
+                    return
+                live.discard(zid)
+                event = "logout"
+            count, others = len(live), sorted(live)
+        self._log.info("router %s user=%s session=%s sessions=%d", event, user, zid, count)
+        if event == "login" and count > 1 and user not in SHARED_USERS:
+            self._log.warning("router duplicate login user=%s sessions=%d (%s): two processes hold %s's credentials",
+                              user, count, ", ".join(others), user)
+
+    def sessions(self) -> dict[str, list[str]]:
+        """user -> the zids of its live sessions (users with none are left out)."""
+        with self._lock:
+            return {u: sorted(z) for u, z in sorted(self._sessions.items()) if z}
+
+    def duplicates(self) -> dict[str, list[str]]:
+        """Users other than :data:`SHARED_USERS` with more than one live session."""
+        return {u: z for u, z in self.sessions().items() if len(z) > 1 and u not in SHARED_USERS}
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+# --------------------------------------------------------------------------- failed logins
+
+_TCP_ESTABLISHED, _TCP_LISTEN = "01", "0A"
+_CLOSED_GRACE_S = 0.5
+"""A connection seen closing (TIME_WAIT, ...) without a session this long after it was first
+seen never logged in (a session's link event arrives within milliseconds of its handshake)."""
+
+
+def _hex_endpoint(text: str) -> tuple[str, int]:
+    host, port = text.split(":")
+    if len(host) == 8:
+        ip = ".".join(str(int(host[i:i + 2], 16)) for i in (6, 4, 2, 0))
+    else:  # IPv6 as four little-endian 32-bit words
+        words = [bytes.fromhex(host[i:i + 8])[::-1].hex() for i in range(0, 32, 8)]
+        full = "".join(words)
+        if full.startswith("00000000000000000000ffff"):
+            b = bytes.fromhex(full[24:])
+            ip = ".".join(str(x) for x in b)
+        else:
+            ip = ":".join(full[i:i + 4] for i in range(0, 32, 4))
+    return ip, int(port, 16)
+
+
+def tcp_connections(ports: set[int], proc_net: Path = Path("/proc/net")) -> dict[tuple[str, int], str]:
+    """Remote endpoint -> TCP state (hex, as the kernel writes it) of every connection whose
+    local port is one of ``ports`` (listening sockets left out), in this network namespace."""
+    out: dict[tuple[str, int], str] = {}
+    for name in ("tcp", "tcp6"):
+        try:
+            lines = (proc_net / name).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            parts = line.split()
+            if len(parts) < 4 or parts[3] == _TCP_LISTEN:
+                continue
+            local = _hex_endpoint(parts[1])
+            if local[1] in ports:
+                out[_hex_endpoint(parts[2])] = parts[3]
+    return out
+
+
+def _locator_endpoint(locator: str) -> tuple[str, int] | None:
+    """``tcp/127.0.0.1:4000`` or ``tcp/[::1]:4000`` -> ``("127.0.0.1", 4000)``."""
+    _, _, addr = str(locator).partition("/")
+    addr = addr.split("#", 1)[0]
+    host, sep, port = addr.rpartition(":")
+    if not sep or not port.isdigit():
+        return None
+    host = host.strip("[]")
+    if host.startswith("::ffff:"):
+        host = host[len("::ffff:"):]
+    return host, int(port)
+
+
+def _expand_v6(ip: str) -> str:
+    import ipaddress
+
+    try:
+        addr = ipaddress.ip_address(ip)
+    except ValueError:
+        return ip
+    return addr.exploded if addr.version == 6 else ip
+
+
+@dataclass
+class _Seen:
+    first: float
+    reported: bool = False
+
+
+class FailedLoginWatch:
+    """Failed logins at a router's listening ``ports``, seen from the TCP table and link events.
+
+    ``watch = FailedLoginWatch(session, ports, accept_timeout_s)`` starts a daemon thread that
+    polls every ``interval_s``; ``watch.failed`` counts failures, ``watch.pending()`` the
+    connections still in their handshake; :meth:`close` stops it. One line per new source
+    address at once, then at most one summary line per ``summary_every_s``.
+    """
+
+    def __init__(self, session, ports: set[int], accept_timeout_s: float, *, interval_s: float = 0.25,
+                 summary_every_s: float = 10.0, proc_net: Path = Path("/proc/net"),
+                 logger: logging.Logger = log):
+        self.ports = set(ports)
+        self.grace_s = accept_timeout_s + 0.5
+        self.interval_s = interval_s
+        self.summary_every_s = summary_every_s
+        self.proc_net = proc_net
+        self.failed = 0
+        self._log = logger
+        self._lock = threading.Lock()
+        self._links: dict[tuple[str, int], float] = {}
+        self._seen: dict[tuple[str, int], _Seen] = {}
+        self._sources_reported: set[str] = set()
+        self._window: Counter[str] = Counter()
+        self._window_start: float | None = None
+        self._last_poll: float | None = None
+        self._pending = 0
+        self._stop = threading.Event()
+        self._before = {(_expand_v6(ip), port) for ip, port in tcp_connections(self.ports, proc_net)}
+        """Connections that predate the router (TIME_WAIT of an earlier one): never judged."""
+        self._listener = session.info.declare_link_events_listener(self._on_link, history=True)
+        self._thread = threading.Thread(target=self._run, name="failed-logins", daemon=True)
+        self._thread.start()
+
+    def _on_link(self, event) -> None:
+        ep = _locator_endpoint(event.link.dst)
+        if ep is not None:
+            with self._lock:
+                self._links[(_expand_v6(ep[0]), ep[1])] = time.monotonic()
+
+    def pending(self) -> int:
+        """Connections at the TCP level that have no Zenoh session yet and are not yet judged failed."""
+        with self._lock:
+            return self._pending
+
+    def poll(self, now: float | None = None) -> None:
+        """One look at the TCP table (the thread calls this every ``interval_s``)."""
+        now = time.monotonic() if now is None else now
+        if self._window_start is None:
+            self._window_start = now
+        self._last_poll = now
+        conns = tcp_connections(self.ports, self.proc_net)
+        fresh: list[tuple[tuple[str, int], str]] = []
+        with self._lock:
+            for ep, t in list(self._links.items()):
+                if now - t > 180.0:  # longer than TIME_WAIT: the endpoint may be reused
+                    del self._links[ep]
+            pending = 0
+            for ep, state in conns.items():
+                key = (_expand_v6(ep[0]), ep[1])
+                if key in self._links or key in self._before:
+                    self._seen.pop(key, None)
+                    continue
+                seen = self._seen.setdefault(key, _Seen(first=now))
+                if seen.reported:
+                    continue
+                waited = now - seen.first
+                if state != _TCP_ESTABLISHED and waited >= _CLOSED_GRACE_S:
+                    seen.reported = True
+                    fresh.append((key, "closed without a session"))
+                elif waited >= self.grace_s:
+                    seen.reported = True
+                    fresh.append((key, f"no session {self.grace_s:.1f} s after connecting"))
+                elif state == _TCP_ESTABLISHED:
+                    pending += 1
+            live = {(_expand_v6(ip), port) for ip, port in conns}
+            self._before &= live
+            for key in [k for k in self._seen if k not in live]:
+                if not self._seen.pop(key).reported and key not in self._links:
+                    fresh.append((key, "closed without a session"))
+            self._pending = pending
+        for (ip, port), why in fresh:
+            self.failed += 1
+            self._window[ip] += 1
+            if ip not in self._sources_reported:
+                self._sources_reported.add(ip)
+                self._log.warning("router login failed from %s:%d (%s)", ip, port, why)
+        if now - self._window_start >= self.summary_every_s:
+            self._summarise(now)
+
+    def _summarise(self, now: float) -> None:
+        if self._window_start is None:
+            return
+        total = sum(self._window.values())
+        if total:
+            top = ", ".join(f"{ip} ({n})" for ip, n in self._window.most_common(3))
+            self._log.warning("router logins failed: %d in the last %.0f s, from %s; %d handshakes pending",
+                              total, now - self._window_start, top, self._pending)
+        self._window.clear()
+        self._window_start = now
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            try:
+                self.poll()
+            except Exception:  # noqa: BLE001 - an observer must never take the router down
+                log.exception("router failed-login watch error")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._listener.undeclare()
+        self._summarise(time.monotonic() if self._last_poll is None else self._last_poll)
