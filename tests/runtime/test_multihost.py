@@ -1,0 +1,222 @@
+"""The paper's square over three "hosts", each with its own router, and one link cut.
+
+Three network namespaces joined by veth pairs (made and removed by the test):
+
+    hub      10.77.1.1 ── 10.77.1.2   robots-a    edge router, agents 1, 2, 3
+    (hub router, world,
+     recorder, keeper)
+             10.77.2.1 ── 10.77.2.2   robots-b    edge router, agent 4
+
+Every process is a client of the router on its own host's loopback; the edge routers connect to
+the hub over their veth as ``router-robots-a`` / ``router-robots-b``, and both ends' ACLs let
+through only the flows of the agents behind that edge. Timeline (wall time after start):
+
+    0 s    all processes start; the square settles and the estimators converge
+    27 s   `phalanx operator translate 0.02 0` (on the hub)
+    30 s   robots-b's link goes down (``ip link set ... down``) for 5 s
+    35 s   the link is back; robot 4 rejoins
+    37 s   `phalanx operator stop`
+    57 s   stop
+
+The recording (written on the hub) must show what one host shows: the square settled and mu-hat
+converged; during the cut only robot 4 stops (the world's motor watchdog) while robots 1-3
+keep their loops closed and go on translating; after it robot 4 is back and the square holds.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phalanx.wire import session as wire_session
+from tests.runtime import netns
+
+pytestmark = pytest.mark.multiprocess
+
+REPO = Path(__file__).resolve().parents[2]
+SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
+EDGES = {"robots-a": [1, 2, 3], "robots-b": [4]}
+HUB_ADDR = {"robots-a": "10.77.1.1", "robots-b": "10.77.2.1"}
+EDGE_ADDR = {"robots-a": "10.77.1.2", "robots-b": "10.77.2.2"}
+ENDPOINT = "tcp/127.0.0.1:7447"  # every host's own loopback
+TRANSLATE_AT, CUT_AT, CUT_S, STOP_AT, END_AT = 27.0, 30.0, 5.0, 37.0, 57.0
+V = 0.02  # [m/s] slow: the square still drags robot 4's neighbours only a few cm during the cut
+START_TIMEOUT_S = 20.0
+
+
+@dataclass
+class Run:
+    recording: object
+    scenario: object
+    t_translate: float  # wall time.time() of each step
+    t_cut: float
+    t_up: float
+    logs: dict[str, str]
+
+
+def phalanx(*args: str) -> list[str]:
+    return [sys.executable, "-m", "phalanx", *args]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> Run:
+    reason = netns.unavailable()
+    if reason:
+        pytest.skip(f"several hosts need network namespaces: {reason}")
+    from phalanx.recording import read_recording
+    from phalanx.scenario import load_scenario
+
+    tmp = tmp_path_factory.mktemp("multihost")
+    scn = load_scenario(SCENARIO, [])
+    run_dir = wire_session.create_run_dir(scn.fleet, [r.id for r in scn.robots], ENDPOINT, path=tmp / "run",
+                                          edges=EDGES)
+    creds = lambda user: str(run_dir.credentials_file(user))  # noqa: E731
+    record = tmp / "run.mcap"
+    logs = tmp / "logs"
+    logs.mkdir()
+    procs = {}
+    with netns.Hosts("phx") as hosts:
+        hosts.add("hub")
+        for edge in EDGES:
+            hosts.add(edge)
+            hosts.link("hub", edge, HUB_ADDR[edge], EDGE_ADDR[edge])
+
+        def start(host: str, name: str, argv: list[str], ready: str | None = None):
+            procs[name] = p = hosts.spawn(host, argv, logs / f"{name}.log")
+            if ready and not p.wait_for_log(ready, START_TIMEOUT_S):
+                pytest.fail(f"{name} did not start:\n{p.log_text()}")
+            return p
+
+        listen = [x for e in EDGES for x in ("--listen", f"tcp/{HUB_ADDR[e]}:7447")]
+        start("hub", "router-hub", phalanx("router", "--run-dir", str(run_dir.path), "--listen", ENDPOINT, *listen),
+              "router listening on")
+        for edge in EDGES:
+            start(edge, f"router-{edge}", phalanx("router", "--run-dir", str(run_dir.path), "--edge", edge,
+                                                  "--connect", f"tcp/{HUB_ADDR[edge]}:7447",
+                                                  "--uplink-interface", hosts.iface(edge, "hub"), "--listen", ENDPOINT),
+                  "router listening on")
+        start("hub", "recorder", phalanx("record", "--out", str(record), "--credentials", creds("recorder"), "--no-scans"))
+        start("hub", "world", phalanx("world", str(SCENARIO), "--credentials", creds("world")))
+        start("hub", "operator", phalanx("operator", "--scenario", str(SCENARIO), "--credentials", creds("operator"),
+                                         "serve", "--no-play-scenario"))
+        for edge, robots in EDGES.items():
+            for r in robots:
+                start(edge, f"agent-{r}", phalanx("agent", str(SCENARIO), "--id", str(r),
+                                                  "--credentials", creds(f"agent-{r}")))
+        t0 = time.monotonic()
+        at = lambda t: time.sleep(max(0.0, t0 + t - time.monotonic()))  # noqa: E731
+        operator = phalanx("operator", "--scenario", str(SCENARIO), "--credentials", creds("operator"))
+        at(TRANSLATE_AT)
+        t_translate = time.time()
+        hosts.run("hub", [*operator, "translate", str(V), "0"])
+        at(CUT_AT)
+        t_cut = time.time()
+        hosts.set_link("robots-b", "hub", up=False)
+        at(CUT_AT + CUT_S)
+        t_up = time.time()
+        hosts.set_link("robots-b", "hub", up=True)
+        at(STOP_AT)
+        hosts.run("hub", [*operator, "stop"])
+        at(END_AT)
+        died = {n: p.popen.returncode for n, p in procs.items() if p.popen.poll() is not None}
+        for name in [n for n in procs if n.startswith("agent-")] + ["operator", "world", "recorder"]:
+            procs[name].stop()
+        # routers stop with the namespaces (Hosts.close)
+    texts = {n: p.log_text() for n, p in procs.items()}
+    assert not died, f"processes died during the run: {died}\n" + "\n".join(
+        f"== {n}\n{texts[n][-2000:]}" for n in died)
+    return Run(read_recording(record), scn, t_translate, t_cut, t_up, texts)
+
+
+def window(times_ns: np.ndarray, t_from: float, t_to: float) -> np.ndarray:
+    t = times_ns / 1e9
+    return np.flatnonzero((t >= t_from) & (t <= t_to))
+
+
+def edge_errors(rec, scn, idx) -> np.ndarray:
+    p = rec.truth.positions[idx]
+    e = scn.edge_index()
+    return np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2) - np.asarray(scn.distances_m)
+
+
+def test_routers_link_and_see_every_agent_behind_the_edges(run):
+    hub = run.logs["router-hub"]
+    for edge, robots in EDGES.items():
+        assert f"edge={edge} hub=tcp/{HUB_ADDR[edge]}:7447" in run.logs[f"router-{edge}"]
+        for r in robots:
+            assert f"router login user=agent-{r} " in hub, hub  # its token crossed the edge router
+            assert f"router login user=agent-{r} " in run.logs[f"router-{edge}"]
+    assert "duplicate login" not in hub
+
+
+def test_square_settles_and_mu_hat_converges_as_on_one_host(run):
+    rec, scn = run.recording, run.scenario
+    idx = window(rec.truth.log_time_ns, run.t_translate - 8.0, run.t_translate)
+    assert len(idx) > 100
+    err = np.abs(edge_errors(rec, scn, idx))
+    assert err.max() < 0.02, f"edge errors up to {err.max() * 1e3:.1f} mm while holding"
+    robots = {r.id: r for r in scn.robots}
+    checked = 0
+    for (a, b), (est_a, est_b) in zip(scn.edges, scn.estimates):
+        for me, other, est in ((a, b, est_a), (b, a, est_b)):
+            if not est:
+                continue
+            tel = rec.telemetry[me]
+            sel = window(tel.log_time_ns, run.t_translate - 3.0, run.t_translate)
+            mu_hat = np.nanmean(tel.muhat[sel, tel.column(other)])
+            d = scn.distances_m[scn.edges.index((a, b))]
+            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) \
+                - (robots[other].range_bias_m + robots[other].range_scale_error * d)
+            assert abs(mu_hat - mu_true) < 0.003, f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
+            checked += 1
+    assert checked == len(scn.edges)
+
+
+def test_a_cut_link_stops_only_the_robot_behind_it(run):
+    rec = run.recording
+    cut_from, cut_to = run.t_cut + 1.0, run.t_up  # the watchdog (0.6 s) has fired by cut_from
+    before = (run.t_cut - 10.0, run.t_cut)
+    for r in (1, 2, 3, 4):
+        tel = rec.telemetry[r]
+        n_before = len(window(tel.log_time_ns, *before)) / (before[1] - before[0])
+        n_cut = len(window(tel.log_time_ns, cut_from, cut_to)) / (cut_to - cut_from)
+        if r == 4:
+            assert n_cut == 0, f"robot 4's telemetry reached the hub during the cut ({n_cut:.1f}/s)"
+        else:
+            assert n_cut > 0.8 * n_before, f"robot {r}: {n_cut:.1f} telemetry/s during the cut, {n_before:.1f}/s before"
+        cmds = rec.commands[r]
+        c_before = len(window(cmds.log_time_ns, *before)) / (before[1] - before[0])
+        c_cut = len(window(cmds.log_time_ns, cut_from, cut_to)) / (cut_to - cut_from)
+        if r == 4:
+            assert c_cut == 0, f"commands of robot 4 reached the world during the cut ({c_cut:.1f}/s)"
+        else:
+            assert c_cut > 0.8 * c_before, f"robot {r}: {c_cut:.1f} commands/s during the cut, {c_before:.1f}/s before"
+    # the world got no command for robot 4 and its watchdog stopped it; the others went on
+    idx = window(rec.truth.log_time_ns, cut_from, cut_to)
+    assert len(idx) > 0
+    v = rec.truth.speeds[idx]
+    assert v[:, 3].max() == 0.0, f"robot 4 moved at up to {v[:, 3].max() * 1e3:.2f} mm/s with its link cut"
+    moving = window(rec.truth.log_time_ns, run.t_translate + 1.0, run.t_cut)
+    assert rec.truth.speeds[moving, 3].mean() > 0.5 * V  # it did move before the cut
+    for k in (0, 1, 2):
+        assert v[:, k].mean() > 0.25 * V, f"robot {k + 1} stopped too ({v[:, k].mean() * 1e3:.1f} mm/s)"
+
+
+def test_the_robot_rejoins_after_the_link_is_back(run):
+    rec, scn = run.recording, run.scenario
+    tel = rec.telemetry[4]
+    after = window(tel.log_time_ns, run.t_up, run.t_up + 60.0)
+    assert len(after) > 0, "robot 4 never came back"
+    back = tel.log_time_ns[after[0]] / 1e9 - run.t_up
+    print(f"robot 4 telemetry back {back:.2f} s after the link came up")
+    end = rec.truth.log_time_ns[-1] / 1e9
+    late = window(tel.log_time_ns, end - 8.0, end)
+    assert len(late) > 0.8 * 5 * 8, f"robot 4: {len(late)} telemetry samples in the last 8 s"
+    idx = window(rec.truth.log_time_ns, end - 5.0, end)
+    err = np.abs(edge_errors(rec, scn, idx))
+    assert err.max() < 0.02, f"edge errors up to {err.max() * 1e3:.1f} mm after the rejoin"
