@@ -5,7 +5,8 @@ For each router configuration (Zenoh's defaults for the handshake, then Phalanx'
 starts a router process on loopback, floods it with ``N`` idle connections that are topped up
 whenever the router closes one (tests/runtime/flood.py), and logs in as ``agent-1`` with the
 agents' own client configuration (``connect_timeout_ms=10000``) ``--logins`` times in a row.
-Prints, per case, how many logins succeeded and the median and worst time to an open session.
+Prints, per case, how many logins succeeded, the median and worst time to an open session, and
+the router's resident memory at the end of the logins.
 
     .venv/bin/python benchmarks/bench_router_flood.py [--floods 150,1000] [--logins 5] [--seconds 30]
 """
@@ -42,6 +43,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
 def case(label: str, unicast: dict | None, flood_n: int, logins: int, seconds: float, tmp: Path) -> None:
     port = free_port()
     run = wire_session.create_run_dir("bench", [1], f"tcp/127.0.0.1:{port}", path=tmp / f"{label}-{flood_n}")
@@ -69,7 +77,8 @@ def case(label: str, unicast: dict | None, flood_n: int, logins: int, seconds: f
             except zenoh.ZError:
                 failed += 1
         ok = f"median {statistics.median(times):6.2f} s  worst {max(times):6.2f} s" if times else "no login succeeded"
-        print(f"{label:18s} flood={flood_n:5d}  logins ok {len(times)}/{logins}  {ok}", flush=True)
+        print(f"{label:18s} flood={flood_n:5d}  logins ok {len(times)}/{logins}  {ok:34s} router RSS "
+              f"{rss_mb(router.pid):.0f} MB", flush=True)
     finally:
         if flood is not None:
             flood.kill()

@@ -5,9 +5,11 @@ A *run directory* holds everything a run's processes need to authenticate::
     <run dir>/              0700
       run.json              fleet, robots, endpoint (no secrets)
       router/usrpwd.txt     the router's ``user:password`` dictionary (0600)
+      router/usrpwd-<edge>.txt  an edge router's dictionary: its agents only (several hosts)
       credentials/<user>.json   one file per user (0600): user, password, fleet, endpoint
 
-Users (roles) are ``world``, ``operator``, ``recorder`` and ``agent-1`` .. ``agent-N``. Each
+Users (roles) are ``world``, ``operator``, ``recorder``, ``agent-1`` .. ``agent-N`` and, for a
+fleet over several hosts, ``router-<edge>`` per edge router (docs/DEPLOY.md). Each
 process is handed the path of its *own* credentials file only, so no process can authenticate
 as another. The router's access-control list (:func:`acl_rules`) is default-deny and allows
 each user exactly the flows its role needs; "no inter-agent traffic" is enforced by the router,
@@ -212,6 +214,12 @@ class RunDir:
         """The router's ``user:password`` dictionary file."""
         return self.path / DICTIONARY_FILE
 
+    def edge_dictionary_file(self, edge: str) -> Path:
+        """Edge router ``edge``'s dictionary: only the agents behind it (copy this one to its host)."""
+        if edge not in self.edges:
+            raise InputError(f"edge router {edge!r} is not part of this run (edges: {', '.join(self.edges) or 'none'})")
+        return self.path / DICTIONARY_FILE.parent / f"usrpwd-{edge}.txt"
+
     def credentials_file(self, user: str) -> Path:
         """Path of ``user``'s credentials file (give a process this path and nothing else)."""
         if user not in self.users:
@@ -266,6 +274,9 @@ def create_run_dir(fleet: str, robots: list[int], endpoint: str = DEFAULT_ENDPOI
     run = RunDir(path=root.resolve(), fleet=fleet, robots=robots, endpoint=endpoint, edges=edges)
     passwords = {u: secrets.token_urlsafe(24) for u in run.users}
     _write_private(run.dictionary_file, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
+    for edge, ids in edges.items():
+        local = [agent_user(r) for r in ids]
+        _write_private(run.edge_dictionary_file(edge), "".join(f"{u}:{passwords[u]}\n" for u in local))
     for u, pw in passwords.items():
         text = json.dumps({"user": u, "password": pw, "fleet": fleet, "endpoint": endpoint}, indent=2)
         _write_private(run.credentials_file(u), text + "\n")
@@ -493,8 +504,9 @@ def router_config(run_dir: RunDir, *, listen: str | list[str] | None = None,
     if not connect:
         raise InputError(f"edge router {edge!r} needs the hub's endpoint: pass --connect tcp/<hub address>:7447")
     creds = run_dir.credentials(edge_user(edge))
-    usrpwd.update(user=creds.user, password=creds.password)
-    conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": 0,
+    usrpwd.update(user=creds.user, password=creds.password,
+                  dictionary_file=str(dictionary_file or run_dir.edge_dictionary_file(edge)))
+    conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": -1,
                        "exit_on_failure": False}
     conf["access_control"] = edge_acl_rules(run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []))
     return conf

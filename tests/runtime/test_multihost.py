@@ -159,6 +159,7 @@ def test_square_settles_and_mu_hat_converges_as_on_one_host(run):
     idx = window(rec.truth.log_time_ns, run.t_translate - 8.0, run.t_translate)
     assert len(idx) > 100
     err = np.abs(edge_errors(rec, scn, idx))
+    print(f"worst edge error while holding: {err.max() * 1e3:.1f} mm")
     assert err.max() < 0.02, f"edge errors up to {err.max() * 1e3:.1f} mm while holding"
     robots = {r.id: r for r in scn.robots}
     checked = 0
@@ -172,6 +173,7 @@ def test_square_settles_and_mu_hat_converges_as_on_one_host(run):
             d = scn.distances_m[scn.edges.index((a, b))]
             mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) \
                 - (robots[other].range_bias_m + robots[other].range_scale_error * d)
+            print(f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.2f} mm, true {mu_true * 1e3:.2f} mm")
             assert abs(mu_hat - mu_true) < 0.003, f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
             checked += 1
     assert checked == len(scn.edges)
@@ -203,6 +205,7 @@ def test_a_cut_link_stops_only_the_robot_behind_it(run):
     assert v[:, 3].max() == 0.0, f"robot 4 moved at up to {v[:, 3].max() * 1e3:.2f} mm/s with its link cut"
     moving = window(rec.truth.log_time_ns, run.t_translate + 1.0, run.t_cut)
     assert rec.truth.speeds[moving, 3].mean() > 0.5 * V  # it did move before the cut
+    print("mean speeds during the cut [mm/s]:", np.round(v.mean(axis=0) * 1e3, 1))
     for k in (0, 1, 2):
         assert v[:, k].mean() > 0.25 * V, f"robot {k + 1} stopped too ({v[:, k].mean() * 1e3:.1f} mm/s)"
 
@@ -219,4 +222,5 @@ def test_the_robot_rejoins_after_the_link_is_back(run):
     assert len(late) > 0.8 * 5 * 8, f"robot 4: {len(late)} telemetry samples in the last 8 s"
     idx = window(rec.truth.log_time_ns, end - 5.0, end)
     err = np.abs(edge_errors(rec, scn, idx))
+    print(f"worst edge error in the last 5 s: {err.max() * 1e3:.1f} mm")
     assert err.max() < 0.02, f"edge errors up to {err.max() * 1e3:.1f} mm after the rejoin"
