@@ -121,6 +121,9 @@ def prepare_run_dir(run_dir: Path | None, fleet: str = "paper", robots: list[int
     """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None)."""
     if run_dir is not None and (Path(run_dir) / RUN_FILE).exists():
         run = wire_session.load_run_dir(run_dir)
+        if edges and edges != run.edges:
+            raise InputError(f"--edges applies to a new run directory only; {run.path} has edges "
+                             f"{run.edges or 'none'}: create a new one to change them")
         log.info("router run dir %s (loaded)", run.path)
         return run
     robots = list(robots) if robots is not None else [1, 2, 3, 4]

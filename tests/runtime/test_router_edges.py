@@ -154,3 +154,11 @@ def test_an_edge_router_started_before_its_hub_connects_when_the_hub_comes(tmp_p
         edge.stop()
         if hub is not None:
             hub.stop()
+
+
+def test_edges_of_an_existing_run_dir_cannot_be_changed_silently(multi):
+    from phalanx.runtime.router import prepare_run_dir
+
+    assert prepare_run_dir(multi.path, edges=dict(EDGES)).edges == EDGES
+    with pytest.raises(InputError, match="applies to a new run directory only"):
+        prepare_run_dir(multi.path, edges={"robots-a": [1, 2, 3, 4]})
