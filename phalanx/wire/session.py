@@ -126,7 +126,7 @@ def check_edges(edges: dict[str, list[int]] | None, robots: list[int]) -> dict[s
 
 
 def parse_edge(text: str) -> tuple[str, list[int]]:
-    """``"robots-a=1,2,3"`` -> ``("robots-a", [1, 2, 3])`` (the ``--edge`` option of ``phalanx router``)."""
+    """``"robots-a=1,2,3"`` -> ``("robots-a", [1, 2, 3])`` (the ``--edges`` option of ``phalanx router``)."""
     name, sep, ids = str(text).partition("=")
     try:
         robots = [int(x) for x in ids.split(",") if x.strip()]
