@@ -193,7 +193,8 @@ class FailedLoginWatch:
         self.failed = 0
         self._log = logger
         self._lock = threading.Lock()
-        self._links: dict[tuple[str, int], float] = {}
+        self._links: dict[tuple[str, int], float | None] = {}
+        """Remote endpoints of Zenoh links -> when the link closed (None: open)."""
         self._seen: dict[tuple[str, int], _Seen] = {}
         self._sources_reported: set[str] = set()
         self._window: Counter[str] = Counter()
@@ -208,10 +209,13 @@ class FailedLoginWatch:
         self._thread.start()
 
     def _on_link(self, event) -> None:
+        import zenoh
+
         ep = _locator_endpoint(event.link.dst)
         if ep is not None:
+            closed = time.monotonic() if event.kind == zenoh.SampleKind.DELETE else None
             with self._lock:
-                self._links[(_expand_v6(ep[0]), ep[1])] = time.monotonic()
+                self._links[(_expand_v6(ep[0]), ep[1])] = closed
 
     def pending(self) -> int:
         """Connections at the TCP level that have no Zenoh session yet and are not yet judged failed."""
@@ -227,8 +231,8 @@ class FailedLoginWatch:
         conns = tcp_connections(self.ports, self.proc_net)
         fresh: list[tuple[tuple[str, int], str]] = []
         with self._lock:
-            for ep, t in list(self._links.items()):
-                if now - t > 180.0:  # longer than TIME_WAIT: the endpoint may be reused
+            for ep, closed in list(self._links.items()):
+                if closed is not None and now - closed > 180.0:  # past TIME_WAIT: the endpoint may be reused
                     del self._links[ep]
             pending = 0
             for ep, state in conns.items():

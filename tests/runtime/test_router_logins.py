@@ -95,7 +95,8 @@ def test_failed_login_watch_tells_sessions_from_failed_and_stalled_logins(tmp_pa
                               _tcp_line(router, ("127.0.0.1", 40000), "06"),
                               _tcp_line(router, good, "01"), _tcp_line(router, bad, "06"), _tcp_line(router, idle, "01")])
         watch.poll(now=100.0)
-        info.callback(SimpleNamespace(link=SimpleNamespace(dst="tcp/127.0.0.1:40001")))  # good one logged in
+        info.callback(SimpleNamespace(kind=zenoh.SampleKind.PUT,  # the good one logged in
+                                      link=SimpleNamespace(dst="tcp/127.0.0.1:40001")))
         assert watch.pending() == 2 and watch.failed == 0
         watch.poll(now=100.6)
         assert watch.failed == 1  # the closed one, at once
@@ -107,6 +108,22 @@ def test_failed_login_watch_tells_sessions_from_failed_and_stalled_logins(tmp_pa
         with caplog.at_level("WARNING", logger="phalanx.router"):
             watch.poll(now=111.0)
         assert "router logins failed: 2 in the last 11 s, from 127.0.0.1 (2)" in caplog.text
+    finally:
+        watch.close()
+
+
+def test_a_session_hours_old_is_not_a_failed_login(tmp_path):
+    info = _Info()
+    router, client = ("127.0.0.1", 7447), ("127.0.0.1", 40001)
+    _write_tcp(tmp_path, [_tcp_line(router, ("0.0.0.0", 0), "0A")])
+    watch = logins.FailedLoginWatch(SimpleNamespace(info=info), {7447}, accept_timeout_s=2.0, interval_s=3600,
+                                    proc_net=tmp_path)
+    try:
+        _write_tcp(tmp_path, [_tcp_line(router, client, "01")])
+        info.callback(SimpleNamespace(kind=zenoh.SampleKind.PUT, link=SimpleNamespace(dst="tcp/127.0.0.1:40001")))
+        for hours in (0, 1, 5):
+            watch.poll(now=time.monotonic() + 3600 * hours)
+        assert watch.failed == 0 and watch.pending() == 0
     finally:
         watch.close()
 
