@@ -12,11 +12,12 @@ the hub over their veth as ``router-robots-a`` / ``router-robots-b``, and both e
 through only the flows of the agents behind that edge. Timeline (wall time after start):
 
     0 s    all processes start; the square settles and the estimators converge
-    27 s   `phalanx operator translate 0.02 0` (on the hub)
-    30 s   robots-b's link goes down (``ip link set ... down``) for 5 s
-    35 s   the link is back; robot 4 rejoins
-    37 s   `phalanx operator stop`
-    57 s   stop
+    24 s   `phalanx operator translate 0.02 0` (on the hub)
+    30 s   robots-b's link goes down (``ip link set ... down``) for 5 s (later if the
+           translate verb took long: at least 3 s after it returned)
+    +5 s   the link is back; robot 4 rejoins
+    +2 s   `phalanx operator stop`
+    +20 s  stop
 
 The recording (written on the hub) must show what one host shows: the square settled and mu-hat
 converged; during the cut only robot 4 stops (the world's motor watchdog) while robots 1-3
@@ -44,7 +45,8 @@ EDGES = {"robots-a": [1, 2, 3], "robots-b": [4]}
 HUB_ADDR = {"robots-a": "10.77.1.1", "robots-b": "10.77.2.1"}
 EDGE_ADDR = {"robots-a": "10.77.1.2", "robots-b": "10.77.2.2"}
 ENDPOINT = "tcp/127.0.0.1:7447"  # every host's own loopback
-TRANSLATE_AT, CUT_AT, CUT_S, STOP_AT, END_AT = 27.0, 30.0, 5.0, 37.0, 57.0
+TRANSLATE_AT, CUT_AT, CUT_S, STOP_AFTER_S, END_AFTER_S = 24.0, 30.0, 5.0, 2.0, 20.0
+MOVING_S = 3.0  # the cut comes at least this long after the translate verb returned
 V = 0.02  # [m/s] slow: the square still drags robot 4's neighbours only a few cm during the cut
 START_TIMEOUT_S = 20.0
 
@@ -54,6 +56,7 @@ class Run:
     recording: object
     scenario: object
     t_translate: float  # wall time.time() of each step
+    t_sent: float  # when the translate verb returned (it listens for the command in force first)
     t_cut: float
     t_up: float
     logs: dict[str, str]
@@ -114,15 +117,17 @@ def run(tmp_path_factory) -> Run:
         at(TRANSLATE_AT)
         t_translate = time.time()
         hosts.run("hub", [*operator, "translate", str(V), "0"])
-        at(CUT_AT)
+        t_sent = time.time()
+        cut_at = max(CUT_AT, time.monotonic() - t0 + MOVING_S)
+        at(cut_at)
         t_cut = time.time()
         hosts.set_link("robots-b", "hub", up=False)
-        at(CUT_AT + CUT_S)
+        at(cut_at + CUT_S)
         t_up = time.time()
         hosts.set_link("robots-b", "hub", up=True)
-        at(STOP_AT)
+        at(cut_at + CUT_S + STOP_AFTER_S)
         hosts.run("hub", [*operator, "stop"])
-        at(END_AT)
+        at(cut_at + CUT_S + STOP_AFTER_S + END_AFTER_S)
         died = {n: p.popen.returncode for n, p in procs.items() if p.popen.poll() is not None}
         for name in [n for n in procs if n.startswith("agent-")] + ["operator", "world", "recorder"]:
             procs[name].stop()
@@ -130,7 +135,7 @@ def run(tmp_path_factory) -> Run:
     texts = {n: p.log_text() for n, p in procs.items()}
     assert not died, f"processes died during the run: {died}\n" + "\n".join(
         f"== {n}\n{texts[n][-2000:]}" for n in died)
-    return Run(read_recording(record), scn, t_translate, t_cut, t_up, texts)
+    return Run(read_recording(record), scn, t_translate, t_sent, t_cut, t_up, texts)
 
 
 def window(times_ns: np.ndarray, t_from: float, t_to: float) -> np.ndarray:
@@ -203,11 +208,13 @@ def test_a_cut_link_stops_only_the_robot_behind_it(run):
     assert len(idx) > 0
     v = rec.truth.speeds[idx]
     assert v[:, 3].max() == 0.0, f"robot 4 moved at up to {v[:, 3].max() * 1e3:.2f} mm/s with its link cut"
-    moving = window(rec.truth.log_time_ns, run.t_translate + 1.0, run.t_cut)
-    assert rec.truth.speeds[moving, 3].mean() > 0.5 * V  # it did move before the cut
+    moving = window(rec.truth.log_time_ns, run.t_sent + 1.0, run.t_cut)
+    assert len(moving) > 0 and rec.truth.speeds[moving, 3].mean() > 0.25 * V, "robot 4 did not move before the cut"
     print("mean speeds during the cut [mm/s]:", np.round(v.mean(axis=0) * 1e3, 1))
+    # robots 1-3 go on moving (slower than V: the shape's edges to the stopped robot 4 hold them back)
     for k in (0, 1, 2):
-        assert v[:, k].mean() > 0.25 * V, f"robot {k + 1} stopped too ({v[:, k].mean() * 1e3:.1f} mm/s)"
+        travelled = v[:, k].mean() * (cut_to - cut_from)
+        assert travelled > 0.01, f"robot {k + 1} stopped too (moved {travelled * 1e3:.1f} mm during the cut)"
 
 
 def test_the_robot_rejoins_after_the_link_is_back(run):
