@@ -29,6 +29,7 @@ from mcap.stream_reader import StreamReader
 
 from phalanx.errors import InputError, WireError
 from phalanx.recording import codec
+from phalanx.recording.segments import segments
 from phalanx.scenario import Scenario, scenario_from_json
 from phalanx.wire import keys
 from phalanx.wire.messages import (
@@ -65,9 +66,6 @@ class RawRead:
     metadata: dict[str, dict[str, str]]
 
 
-# ---------------------------------------------------------------------- raw reading
-
-
 def _decode(schema: Schema | None, channel: Channel, data: bytes) -> object:
     if channel.message_encoding != codec.MESSAGE_ENCODING:
         raise WireError(f"channel {channel.topic!r} has message encoding {channel.message_encoding!r}, not json")
@@ -75,122 +73,172 @@ def _decode(schema: Schema | None, channel: Channel, data: bytes) -> object:
     return codec.decode_json(data, cls)
 
 
-def _linear(f, skip_topic, problems: list[str]) -> tuple[list[tuple[Schema | None, Channel, Message]], bool, dict]:
-    """Every message record from the start of the file, stopping quietly at a damaged tail.
+class _Segment:
+    """One MCAP file's message records, streamed: iterate it for ``(schema, channel, record)``.
 
-    Returns the messages, whether bytes after the last complete record were skipped, and the
-    metadata records.
+    Uses the summary and chunk index when the file has them (one chunk in memory at a time),
+    and otherwise reads the records linearly from the start, stopping quietly at a damaged or
+    truncated tail. After iterating, ``complete`` (the file has a summary), ``truncated`` (bytes
+    after the last complete record were skipped), ``metadata`` and ``problems`` tell how it went.
     """
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    metadata: dict[str, dict[str, str]] = {}
-    out = []
-    truncated = False
-    size = f.seek(0, 2)
-    f.seek(0)
-    good_end = 0
-    records = StreamReader(f, skip_magic=False).records
-    while True:
-        try:
-            record = next(records)
-        except StopIteration:
-            break
-        except Exception as exc:  # a crashed writer leaves a partial record: keep what came before
-            if good_end < size:
-                truncated = True
-                problems.append(f"skipped {size - good_end} bytes of a damaged or truncated record at the end "
-                                f"({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})")
-            break
-        good_end = f.tell()
-        if isinstance(record, Schema):
-            schemas[record.id] = record
-        elif isinstance(record, Channel):
-            channels[record.id] = record
-        elif isinstance(record, Message):
-            ch = channels.get(record.channel_id)
-            if ch is None:
-                problems.append(f"message on unknown channel {record.channel_id} skipped")
-                continue
-            if skip_topic(ch.topic):
-                continue
-            out.append((schemas.get(ch.schema_id), ch, record))
-        elif isinstance(record, Metadata):
-            metadata[record.name] = dict(record.metadata)
-    return out, truncated, metadata
 
+    def __init__(self, path: Path):
+        self.path = path
+        self.complete = False
+        self.truncated = False
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.problems: list[str] = []
 
-def _indexed(f, skip_topic) -> tuple[list[tuple[Schema | None, Channel, Message]], dict] | None:
-    """Messages via the summary and chunk index, or None if the file has no usable summary."""
-    f.seek(-8, 2)
-    if f.read(8) != MAGIC:
-        return None
-    f.seek(0)
-    try:
-        reader = SeekingReader(f)
-        summary = reader.get_summary()
-        if summary is None or not summary.chunk_indexes:
+    def __iter__(self) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        with open(self.path, "rb") as f:
+            if f.read(8) != MAGIC:
+                raise InputError(f"{self.path} is not an MCAP file (bad magic); give a recording written by phalanx")
+            summary = self._summary(f)
+            if summary is not None:
+                self.complete = True
+                yield from self._indexed(f, summary)
+            else:
+                yield from self._linear(f)
+
+    def _summary(self, f):
+        f.seek(-8, 2)
+        if f.read(8) != MAGIC:
             return None
-        topics = [c.topic for c in summary.channels.values() if not skip_topic(c.topic)]
-        out = list(reader.iter_messages(topics=topics, log_time_order=False))
-        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        return out, metadata
-    except Exception:  # no footer, or a summary a crash left half-written: read linearly instead
-        return None
+        f.seek(0)
+        try:
+            reader = SeekingReader(f)
+            summary = reader.get_summary()
+            if summary is None or not summary.chunk_indexes:
+                return None
+            self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            return reader, summary
+        except Exception:  # no footer, or a summary a crash left half-written: read linearly instead
+            return None
+
+    def _indexed(self, f, found):
+        reader, summary = found
+        try:
+            for schema, channel, record in reader.iter_messages(log_time_order=False):
+                yield schema, channel, record
+        except Exception as exc:  # a damaged chunk in a finished file: keep what came before
+            self.truncated = True
+            self.problems.append(f"a damaged chunk ended the read ({type(exc).__name__}: {exc})")
+
+    def _linear(self, f):
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        size = f.seek(0, 2)
+        f.seek(0)
+        good_end = 0
+        records = StreamReader(f, skip_magic=False).records
+        unknown = 0
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except Exception as exc:  # a crashed writer leaves a partial record: keep what came before
+                if good_end < size:
+                    self.truncated = True
+                    self.problems.append(f"skipped {size - good_end} bytes of a damaged or truncated record at the "
+                                         f"end ({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})")
+                break
+            good_end = f.tell()
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                ch = channels.get(record.channel_id)
+                if ch is None:
+                    unknown += 1
+                    if unknown <= 5:
+                        self.problems.append(f"message on unknown channel {record.channel_id} skipped")
+                    continue
+                yield schemas.get(ch.schema_id), ch, record
+            elif isinstance(record, Metadata):
+                self.metadata[record.name] = dict(record.metadata)
 
 
-def read_messages(path: str | Path, include_scans: bool = True) -> RawRead:
-    """Decode every message of a recording, sorted by log time (stable for equal times).
-
-    Uses the summary and index when the file has them, and otherwise reads the data records
-    linearly, tolerating a truncated tail. Messages that fail to decode are skipped and listed
-    in ``problems``.
-    """
+def _existing(path: str | Path) -> list[Path]:
     p = Path(path)
     if not p.exists():
         raise InputError(f"recording {p} does not exist; check the path")
+    return segments(p)
 
-    def skip_topic(topic: str) -> bool:
-        if include_scans:
-            return False
-        try:
-            return keys.parse(topic)[1] == "scan"
-        except ValueError:
-            return False
 
+def _is_scan(topic: str) -> bool:
+    try:
+        return keys.parse(topic)[1] == "scan"
+    except ValueError:
+        return False
+
+
+def stream_messages(path: str | Path, include_scans: bool = True) -> Iterator[RecordedMessage]:
+    """The decoded messages of a recording and its later segments, streamed in file order.
+
+    File order is the order they were written: log-time order up to the small reorderings of
+    receipt (the distributed recorder) or of a scan stamped at its sweep's end (the simulator).
+    Memory stays bounded by one chunk whatever the file's size. Messages that fail to decode
+    are skipped (see :func:`read_messages` for the list of problems).
+    """
+    for seg_path in _existing(path):
+        for schema, channel, record in _Segment(seg_path):
+            if not include_scans and _is_scan(channel.topic):
+                continue
+            try:
+                msg = _decode(schema, channel, record.data)
+            except WireError:
+                continue
+            yield RecordedMessage(channel.topic, int(record.log_time), msg)
+
+
+def read_messages(path: str | Path, include_scans: bool = True) -> RawRead:
+    """Decode every message of a recording (and its later segments), sorted by log time (stable).
+
+    Loads everything: for big files use :func:`stream_messages` or :func:`read_recording`.
+    Uses the summary and index when a file has them, and otherwise reads its data records
+    linearly, tolerating a truncated tail. Messages that fail to decode are skipped and listed
+    in ``problems``.
+    """
+    paths = _existing(path)
     problems: list[str] = []
-    with open(p, "rb") as f:
-        if f.read(8) != MAGIC:
-            raise InputError(f"{p} is not an MCAP file (bad magic); give a recording written by phalanx")
-        f.seek(0)
-        indexed = _indexed(f, skip_topic)
-        if indexed is not None:
-            raw, metadata = indexed
-            complete, truncated = True, False
-        else:
-            f.seek(0)
-            raw, truncated, metadata = _linear(f, skip_topic, problems)
-            complete = False
+    metadata: dict[str, dict[str, str]] = {}
     messages = []
+    complete, truncated = True, False
     bad = 0
-    for schema, channel, record in raw:
-        try:
-            msg = _decode(schema, channel, record.data)
-        except WireError as exc:
-            bad += 1
-            if bad <= 5:
-                problems.append(f"{channel.topic} at {record.log_time} ns: {exc}")
-            continue
-        messages.append(RecordedMessage(channel.topic, int(record.log_time), msg))
+    for seg_path in paths:
+        seg = _Segment(seg_path)
+        for schema, channel, record in seg:
+            if not include_scans and _is_scan(channel.topic):
+                continue
+            try:
+                msg = _decode(schema, channel, record.data)
+            except WireError as exc:
+                bad += 1
+                if bad <= 5:
+                    problems.append(f"{channel.topic} at {record.log_time} ns: {exc}")
+                continue
+            messages.append(RecordedMessage(channel.topic, int(record.log_time), msg))
+        complete, truncated = complete and seg.complete, truncated or seg.truncated
+        problems += _prefixed(seg, len(paths))
+        for name, values in seg.metadata.items():
+            metadata.setdefault(name, values)  # the first segment's wins
     if bad > 5:
         problems.append(f"{bad} messages in all could not be decoded and were skipped")
     messages.sort(key=lambda m: m.log_time_ns)
     for line in problems:
-        log.warning("%s: %s", p, line)
+        log.warning("%s: %s", path, line)
     return RawRead(messages=messages, complete=complete, truncated=truncated, problems=problems, metadata=metadata)
 
 
+def _prefixed(seg: _Segment, n_segments: int) -> list[str]:
+    return [f"{seg.path.name}: {p}" if n_segments > 1 else p for p in seg.problems]
+
+
 def iter_messages(path: str | Path, include_scans: bool = True) -> Iterator[RecordedMessage]:
-    """The decoded messages of a recording in log-time order (see :func:`read_messages`)."""
+    """The decoded messages of a recording in log-time order (see :func:`read_messages`; loads
+    the whole file first: :func:`stream_messages` streams)."""
     yield from read_messages(path, include_scans=include_scans).messages
 
 
@@ -327,8 +375,11 @@ class Recording:
     ``scenario`` is the resolved scenario of the latest ``WorldMeta`` (None if the file has
     none); ``truth`` ground truth; ``telemetry``, ``commands``, ``operator`` per robot id;
     ``scans`` per robot id as ``(t, message)`` pairs when read with ``include_scans=True``.
-    ``complete`` is False for a file without summary (its writer did not finish), ``truncated``
+    ``complete`` is False if a file has no summary (its writer did not finish), ``truncated``
     True if a damaged tail was skipped; ``problems`` lists what the reader skipped.
+    ``segments`` are the files read (``run.mcap``, ``run.001.mcap``, ...); ``decimated`` maps a
+    key that had more than ``max_per_key`` messages to the stride kept (every k-th message);
+    ``message_counts`` counts the messages read per key, kept or not.
     """
 
     path: Path
@@ -347,6 +398,8 @@ class Recording:
     complete: bool
     truncated: bool
     problems: list[str] = field(default_factory=list)
+    decimated: dict[str, int] = field(default_factory=dict)
+    segments: list[Path] = field(default_factory=list)
 
     @property
     def duration_s(self) -> float:
@@ -473,28 +526,116 @@ def _telemetry_series(robot: int, items: list[tuple[int, Telemetry]], to_t) -> T
     )
 
 
-def read_recording(path: str | Path, include_scans: bool = False) -> Recording:
-    """Read a Phalanx MCAP recording (finished or not) into a :class:`Recording`.
+MAX_PER_KEY = 100_000
+"""Messages :func:`read_recording` keeps per key (topic) by default: 83 min of 20 Hz truth, 5.5 h
+of one robot's 5 Hz telemetry. A key with more is decimated uniformly (see :class:`_Kept`)."""
 
-    ``include_scans`` also decodes the (big) ``Scan`` / ``RangeBearing`` messages into
-    ``Recording.scans``. Raises :class:`phalanx.errors.InputError` if the file is missing or not
-    an MCAP file.
+
+class _Kept:
+    """The messages kept of one key: every ``stride``-th one, ``stride`` doubling when full.
+
+    So memory stays below ``cap`` messages per key however long or flooded the recording, the
+    kept ones stay evenly spread over it, and a message that will not be kept is never decoded.
     """
-    raw = read_messages(path, include_scans=include_scans)
-    problems = list(raw.problems)
-    by_kind: dict[str, list] = defaultdict(list)
+
+    __slots__ = ("items", "stride", "seen")
+
+    def __init__(self):
+        self.items: list[tuple[int, object]] = []
+        self.stride = 1
+        self.seen = 0
+
+    def wants(self) -> bool:
+        """Count one more message of this key; True if it is to be decoded and kept."""
+        self.seen += 1
+        return (self.seen - 1) % self.stride == 0
+
+    def add(self, log_ns: int, msg: object, cap: int) -> None:
+        self.items.append((log_ns, msg))
+        if len(self.items) >= cap:
+            self.items = self.items[::2]
+            self.stride *= 2
+
+
+def read_recording(path: str | Path, include_scans: bool = False, max_per_key: int = MAX_PER_KEY) -> Recording:
+    """Read a Phalanx MCAP recording (finished or not, with its later segments) into a :class:`Recording`.
+
+    ``path`` is the first segment (``run.mcap``): ``run.001.mcap``, ``run.002.mcap``, ... next to
+    it are read after it as one recording (a path naming a later segment reads that file only).
+    The files are streamed: the arrays are built while reading, one chunk in memory at a time,
+    and each key keeps at most ``max_per_key`` messages: a key with more (a long run, or a flood
+    on that key) is decimated uniformly, every 2nd, 4th, ... message kept, listed in
+    :attr:`Recording.decimated`. ``message_counts`` counts every message read, kept or not
+    (scans only with ``include_scans``). ``include_scans`` also decodes the (big) ``Scan`` / ``RangeBearing``
+    messages into ``Recording.scans``. Raises :class:`phalanx.errors.InputError` if the file is
+    missing or not an MCAP file.
+    """
+    if max_per_key < 2:
+        raise InputError(f"max_per_key={max_per_key!r} must be at least 2 messages per key")
+    paths = _existing(path)
+    problems: list[str] = []
+    metadata: dict[str, dict[str, str]] = {}
+    kept: dict[str, _Kept] = {}
     counts: dict[str, int] = defaultdict(int)
-    fleet = raw.metadata.get("phalanx", {}).get("fleet", "")
-    for rm in raw.messages:
-        counts[rm.topic] += 1
+    complete, truncated = True, False
+    start_ns = end_ns = None
+    bad = 0
+    for seg_path in paths:
+        seg = _Segment(seg_path)
+        for schema, channel, record in seg:
+            topic = channel.topic
+            if not include_scans and _is_scan(topic):
+                continue
+            counts[topic] += 1
+            t_ns = int(record.log_time)
+            start_ns = t_ns if start_ns is None or t_ns < start_ns else start_ns
+            end_ns = t_ns if end_ns is None or t_ns > end_ns else end_ns
+            k = kept.get(topic)
+            if k is None:
+                k = kept[topic] = _Kept()
+            if not k.wants():
+                continue
+            try:
+                msg = _decode(schema, channel, record.data)
+            except WireError as exc:
+                bad += 1
+                if bad <= 5:
+                    problems.append(f"{topic} at {t_ns} ns: {exc}")
+                continue
+            k.add(t_ns, msg, max_per_key)
+        complete, truncated = complete and seg.complete, truncated or seg.truncated
+        problems += _prefixed(seg, len(paths))
+        for name, values in seg.metadata.items():
+            metadata.setdefault(name, values)
+    if bad > 5:
+        problems.append(f"{bad} messages in all could not be decoded and were skipped")
+    decimated = {topic: k.stride for topic, k in kept.items() if k.stride > 1}
+    for topic, stride in decimated.items():
+        problems.append(f"{topic}: {counts[topic]} messages, every {stride}th kept (max_per_key={max_per_key})")
+    for line in problems:
+        log.warning("%s: %s", path, line)
+
+    by_kind: dict[str, list] = defaultdict(list)
+    fleet = metadata.get("phalanx", {}).get("fleet", "")
+    for topic, k in kept.items():
         try:
-            f, kind, robot = keys.parse(rm.topic)
+            f, kind, robot = keys.parse(topic)
         except ValueError:
-            problems.append(f"topic {rm.topic!r} is outside the Phalanx key space; ignored")
+            problems.append(f"topic {topic!r} is outside the Phalanx key space; ignored")
             continue
         fleet = fleet or f
-        by_kind[kind].append((robot, rm.log_time_ns, rm.message))
+        k.items.sort(key=lambda item: item[0])  # stable: equal log times keep their file order
+        by_kind[kind].extend((robot, ns, m) for ns, m in k.items)
+    for kind in by_kind:
+        by_kind[kind].sort(key=lambda item: item[1])
+    return _assemble(Path(path), fleet, by_kind, dict(counts), start_ns or 0, end_ns or 0, complete, truncated,
+                     problems, decimated, paths)
 
+
+def _assemble(path: Path, fleet: str, by_kind: dict[str, list], counts: dict[str, int], start_ns: int, end_ns: int,
+              complete: bool, truncated: bool, problems: list[str], decimated: dict[str, int],
+              paths: list[Path]) -> Recording:
+    """The :class:`Recording` from the kept messages, grouped by key kind and sorted by log time."""
     metas = [m for _, _, m in by_kind["world/meta"] if isinstance(m, WorldMeta)]
     scenario = None
     if metas:
@@ -505,12 +646,11 @@ def read_recording(path: str | Path, include_scans: bool = False) -> Recording:
     truth_items = [(ns, m) for _, ns, m in by_kind["truth"] if isinstance(m, Truth)]
     truth = _truth_series(truth_items, scenario.n if scenario is not None else None, problems)
 
-    all_ns = [rm.log_time_ns for rm in raw.messages]
     if len(truth):
         offsets = np.sort(truth.log_time_ns - np.round(truth.t * 1e9).astype(np.int64))
         origin = int(offsets[(len(offsets) - 1) // 2])  # median in integer ns (float64 would round epoch times)
     else:
-        origin = min(all_ns) if all_ns else 0
+        origin = start_ns
 
     def to_t(log_ns):
         return (np.asarray(log_ns, dtype=np.int64) - origin) / 1e9
@@ -543,7 +683,7 @@ def read_recording(path: str | Path, include_scans: bool = False) -> Recording:
         )
     scans = {r: [(float(to_t(ns)), m) for ns, m in items] for r, items in sorted(per_robot["scan"].items())}
     return Recording(
-        path=Path(path),
+        path=path,
         fleet=fleet,
         scenario=scenario,
         time_origin_ns=origin,
@@ -553,10 +693,12 @@ def read_recording(path: str | Path, include_scans: bool = False) -> Recording:
         operator=operator,
         scans=scans,
         metas=metas,
-        message_counts=dict(counts),
-        start_ns=min(all_ns) if all_ns else 0,
-        end_ns=max(all_ns) if all_ns else 0,
-        complete=raw.complete,
-        truncated=raw.truncated,
+        message_counts=counts,
+        start_ns=start_ns,
+        end_ns=end_ns,
+        complete=complete,
+        truncated=truncated,
         problems=problems,
+        decimated=decimated,
+        segments=paths,
     )
