@@ -412,6 +412,19 @@ def open_client(credentials_file: str | Path, endpoint: str | None = None,
     return zenoh.open(client_config_from_credentials(credentials_file, endpoint, connect_timeout_ms))
 
 
+def publisher_priority(key: str) -> zenoh.Priority:
+    """The Zenoh priority to publish ``key`` with: ``truth`` and ``world/meta`` at ``DATA_HIGH``,
+    every per-robot key at the default ``DATA``.
+
+    The router keeps one transmit queue per priority and link, and drops ``DATA`` samples when a
+    link is congested. The recorder's link carries every key, so a flood on one per-robot key
+    (``op/2`` at ~800k puts/s) dropped most of the world's truth on its way to the recorder
+    (measured: 67 of 180 arrived); one step up, truth and world/meta arrived whole.
+    """
+    _, kind, _ = keys.parse(key)
+    return zenoh.Priority.DATA_HIGH if kind in ("truth", "world/meta") else zenoh.Priority.DATA
+
+
 def newest_only_subscriber(session: zenoh.Session, key: str) -> zenoh.Subscriber:
     """A subscriber that keeps only the newest sample: poll it with ``try_recv()`` each tick.
 

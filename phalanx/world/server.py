@@ -206,7 +206,7 @@ def serve(scenario, credentials, stop: threading.Event, endpoint: str | None = N
     import zenoh
 
     from phalanx.wire.codec import decoder_for_kind, encode
-    from phalanx.wire.session import open_client
+    from phalanx.wire.session import open_client, publisher_priority
     from phalanx.world.model import World
 
     world = World(scenario, np.random.default_rng(scenario.seed))
@@ -218,7 +218,8 @@ def serve(scenario, credentials, stop: threading.Event, endpoint: str | None = N
         def publish(key: str, payload: bytes) -> None:
             pub = publishers.get(key)
             if pub is None:
-                pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP, express=True)
+                pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP, express=True,
+                                                priority=publisher_priority(key))
                 publishers[key] = pub
             pub.put(payload)
 
