@@ -131,6 +131,24 @@ def report(
 
 
 @app.command()
+def recover(
+    source: Annotated[Path, typer.Argument(help="MCAP file whose writer crashed (killed recorder or sim): no summary, maybe a torn tail.")],
+    out: Annotated[Path, typer.Argument(help="New MCAP file to write: finished and indexed, opens in any MCAP reader.")],
+    force: Annotated[bool, typer.Option(help="Replace OUT if it exists.")] = False,
+) -> None:
+    """Copy every complete record of a crashed recording into a finished MCAP file."""
+    from phalanx.recording.recover import recover as recover_file
+
+    try:
+        result = recover_file(source, out, force=force)
+    except InputError as exc:
+        fail(str(exc))
+    for line in result.problems:
+        typer.echo(f"  {line}")
+    typer.echo(result.line())
+
+
+@app.command()
 def validate(
     scenario: ScenarioArg = None,
     set_: SetOpt = None,

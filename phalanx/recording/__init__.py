@@ -1,8 +1,11 @@
 """MCAP recordings (JSON messages with JSON Schema) and reading them back.
 
 ``McapRecorder(path, fleet)`` writes; ``read_recording(path) -> Recording`` reads (finished
-files and files whose writer crashed alike). See :mod:`phalanx.recording.writer` and
-:mod:`phalanx.recording.reader`.
+files and files whose writer crashed alike, a run's segments as one, streamed);
+``stream_messages(path)`` streams decoded messages; :func:`phalanx.recording.recover.recover`
+(``phalanx recover``) turns a crashed file into a finished one. See
+:mod:`phalanx.recording.writer`, :mod:`phalanx.recording.reader`,
+:mod:`phalanx.recording.segments` and :mod:`phalanx.recording.recover`.
 """
 
 from phalanx.recording.reader import (
@@ -15,6 +18,7 @@ from phalanx.recording.reader import (
     iter_messages,
     read_messages,
     read_recording,
+    stream_messages,
 )
 from phalanx.recording.writer import McapRecorder
 
@@ -29,4 +33,5 @@ __all__ = [
     "iter_messages",
     "read_messages",
     "read_recording",
+    "stream_messages",
 ]
