@@ -76,10 +76,11 @@ def _decode(schema: Schema | None, channel: Channel, data: bytes) -> object:
 class _Segment:
     """One MCAP file's message records, streamed: iterate it for ``(schema, channel, record)``.
 
-    Uses the summary and chunk index when the file has them (one chunk in memory at a time),
-    and otherwise reads the records linearly from the start, stopping quietly at a damaged or
-    truncated tail. After iterating, ``complete`` (the file has a summary), ``truncated`` (bytes
-    after the last complete record were skipped), ``metadata`` and ``problems`` tell how it went.
+    Reads the records linearly from the start, one chunk in memory at a time (the ``mcap``
+    package's indexed reader, in insert order, decodes every chunk before it yields the first
+    message), stopping quietly at a damaged or truncated tail. After iterating, ``complete``
+    (the file has a summary: its writer finished), ``truncated`` (bytes after the last complete
+    record were skipped), ``metadata`` and ``problems`` tell how it went.
     """
 
     def __init__(self, path: Path):
@@ -93,36 +94,21 @@ class _Segment:
         with open(self.path, "rb") as f:
             if f.read(8) != MAGIC:
                 raise InputError(f"{self.path} is not an MCAP file (bad magic); give a recording written by phalanx")
-            summary = self._summary(f)
-            if summary is not None:
-                self.complete = True
-                yield from self._indexed(f, summary)
-            else:
-                yield from self._linear(f)
+            self.complete = self._has_summary(f)
+            f.seek(0)
+            yield from self._linear(f)
 
-    def _summary(self, f):
+    @staticmethod
+    def _has_summary(f) -> bool:
         f.seek(-8, 2)
         if f.read(8) != MAGIC:
-            return None
+            return False
         f.seek(0)
         try:
-            reader = SeekingReader(f)
-            summary = reader.get_summary()
-            if summary is None or not summary.chunk_indexes:
-                return None
-            self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            return reader, summary
-        except Exception:  # no footer, or a summary a crash left half-written: read linearly instead
-            return None
-
-    def _indexed(self, f, found):
-        reader, summary = found
-        try:
-            for schema, channel, record in reader.iter_messages(log_time_order=False):
-                yield schema, channel, record
-        except Exception as exc:  # a damaged chunk in a finished file: keep what came before
-            self.truncated = True
-            self.problems.append(f"a damaged chunk ended the read ({type(exc).__name__}: {exc})")
+            summary = SeekingReader(f).get_summary()
+        except Exception:  # no footer, or a summary a crash left half-written
+            return False
+        return summary is not None and bool(summary.chunk_indexes)
 
     def _linear(self, f):
         schemas: dict[int, Schema] = {}

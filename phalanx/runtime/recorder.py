@@ -54,10 +54,10 @@ QUEUE_SIZE = 4096
 """Samples each key kind's ring holds between Zenoh and the writer thread (~13 min of one
 robot's 5 Hz telemetry; ~3 min of 20 Hz truth). When a ring is full, its oldest sample goes."""
 
-KEY_BUDGET_HZ = 200.0
-"""Messages per second [1/s] the recorder writes for any one key (about ten times what a fleet
-sends on its busiest key); one second's worth may come in a burst. The rest is counted as
-``over_budget`` and dropped unread."""
+KEY_BUDGET_HZ = 1000.0
+"""Messages per second [1/s] the recorder writes for any one key: fifty times the default truth
+rate, ten times any rate a scenario plausibly sets. One second's worth may come in a burst; the
+rest is counted as ``over_budget`` and dropped unread."""
 
 POLL_S = 0.005
 """How often the writer thread polls the rings when they are empty [s]."""
