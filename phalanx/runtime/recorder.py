@@ -195,17 +195,16 @@ class Recorder:
             if sample is None:
                 break
             taken += 1
-            self._handle(str(sample.key_expr), sample, self._time_ns())
+            self._handle(str(sample.key_expr), sample, self._time_ns(), time.monotonic())
         if taken >= MAX_POPS_PER_POLL:
             self.stats.overflow += 1
         return taken
 
-    def _handle(self, key: str, sample, t_ns: int) -> None:
+    def _handle(self, key: str, sample, t_ns: int, now: float) -> None:
         self.stats.received += 1
-        if not self._budget.admit(key, t_ns / 1e9):
+        if not self._budget.admit(key, now):
             self.stats.over_budget += 1
             self.stats.over_budget_keys[key] = self.stats.over_budget_keys.get(key, 0) + 1
-            now = time.monotonic()
             if now - self._last_budget_log >= codec.LOG_INTERVAL_S:
                 self._last_budget_log = now
                 log.warning("recorder key over budget key=%s over_budget=%d (more than %g messages/s)",
