@@ -1,7 +1,7 @@
 """The recorder process: every message of a fleet, decoded and validated, into MCAP segments.
 
 It connects as user ``recorder`` (read-only by the ACL) and subscribes each key kind of the
-fleet (:func:`phalanx.wire.session.record_key_exprs`) with its own bounded ring
+fleet (:func:`phalanx.wire.keys.record_key_exprs`) with its own bounded ring
 (``zenoh.handlers.RingChannel``): Zenoh fills the rings without running any Python, so a flood
 on one key costs the recorder nothing until it is read. A writer thread polls every ring (at
 most :data:`MAX_POPS_PER_POLL` samples per ring per poll, every :data:`POLL_S`), admits each
@@ -32,7 +32,6 @@ Log lines::
 from __future__ import annotations
 
 import logging
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -45,7 +44,7 @@ import zenoh
 from phalanx.errors import InputError
 from phalanx.recording.segments import next_segment
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
-from phalanx.wire import codec
+from phalanx.wire import codec, keys
 from phalanx.wire import session as wire_session
 
 log = logging.getLogger("phalanx.recorder")
@@ -178,7 +177,7 @@ class Recorder:
         if self.path != self.requested_path:
             log.info("recorder found %s; writing the next segment %s", self.requested_path, self.path.name)
         self._writer = self._make_writer()
-        for key in wire_session.record_key_exprs(self.fleet):
+        for key in keys.record_key_exprs(self.fleet):
             self._subscribers.append(self.session.declare_subscriber(key, zenoh.handlers.RingChannel(self._queue_size)))
         self._thread = threading.Thread(target=self._run, name="phalanx-recorder-writer", daemon=True)
         self._thread.start()
@@ -294,36 +293,3 @@ def run_recorder(credentials_file: str | Path, path: str | Path, *, endpoint: st
             return recorder.stats
     finally:
         restore_signals(previous)
-
-
-def recorder_main(credentials_file: Path, out: Path, *, endpoint: str | None = None,
-                  duration_s: float | None = None, include_scans: bool = True,
-                  connect_timeout_ms: int = 0) -> int:
-    """``phalanx record``: record a fleet to ``out`` until stopped; returns the exit status."""
-    try:
-        run_recorder(credentials_file, out, endpoint=endpoint, duration_s=duration_s,
-                     include_scans=include_scans, connect_timeout_ms=connect_timeout_ms)
-    except zenoh.ZError as exc:
-        raise InputError(f"recorder could not connect to its router: {exc}; start the router first "
-                         "or check the endpoint and credentials") from None
-    return 0
-
-
-if __name__ == "__main__":
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m phalanx.runtime.recorder", description=recorder_main.__doc__)
-    parser.add_argument("--credentials", type=Path, required=True, help="the recorder's credentials file")
-    parser.add_argument("--out", type=Path, required=True, help="MCAP file to write")
-    parser.add_argument("--endpoint", default=None, help="router endpoint (default: from the credentials file)")
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    parser.add_argument("--no-scans", action="store_true", help="do not record scans (the biggest messages)")
-    parser.add_argument("--connect-timeout-ms", type=int, default=0, help="keep trying to reach the router this long")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        sys.exit(recorder_main(args.credentials, args.out, endpoint=args.endpoint, duration_s=args.duration,
-                               include_scans=not args.no_scans, connect_timeout_ms=args.connect_timeout_ms))
-    except InputError as exc:
-        log.error("%s", exc)
-        sys.exit(2)

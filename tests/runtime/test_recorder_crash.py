@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 from phalanx.recording import read_recording
 from phalanx.wire import codec, keys
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
-from phalanx.wire.session import publisher_priority
+from phalanx.runtime.transport import publisher_priority
 from tests.runtime.conftest import REPO, SETTLE_S, Process, child_env, wait_until
 
 pytestmark = pytest.mark.multiprocess

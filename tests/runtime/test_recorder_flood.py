@@ -22,7 +22,7 @@ from phalanx.recording import read_recording
 from phalanx.runtime.recorder import KEY_BUDGET_HZ
 from phalanx.wire import codec, keys
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
-from phalanx.wire.session import publisher_priority
+from phalanx.runtime.transport import publisher_priority
 from tests.runtime.conftest import Process, SETTLE_S
 
 pytestmark = pytest.mark.multiprocess
@@ -46,7 +46,7 @@ def test_truth_and_meta_stay_whole_under_a_flood_on_one_key(kind, user, router, 
     try:
         assert recorder.wait_for_log("recorder writing", 20), recorder.log_text()
         world = open_client("world")
-        # as the world publishes them (phalanx.world.server)
+        # as the world publishes them (phalanx.runtime.transport)
         truth_pub = world.declare_publisher(keys.truth(fleet), priority=publisher_priority(keys.truth(fleet)))
         meta_pub = world.declare_publisher(keys.world_meta(fleet),
                                            priority=publisher_priority(keys.world_meta(fleet)))
