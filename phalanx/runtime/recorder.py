@@ -59,11 +59,12 @@ rate, ten times any rate a scenario plausibly sets. One second's worth may come 
 rest is counted as ``over_budget`` and dropped unread."""
 
 POLL_S = 0.005
-"""How often the writer thread polls the rings when they are empty [s]."""
+"""How often the writer thread polls the rings [s]."""
 
-MAX_POPS_PER_POLL = 512
-"""At most this many samples are taken from one ring per poll, so a flooded ring costs a bounded
-share of a core (~100k samples/s at most) and every other ring is visited every poll."""
+MAX_POPS_PER_POLL = 128
+"""At most this many samples are taken from one ring per poll (25 600 per second per key kind,
+a hundred times a 16-robot fleet's busiest kind), so a flooded ring costs a small, bounded share
+of a core and every other ring is visited every poll."""
 
 FLUSH_INTERVAL_S = 1.0
 PROGRESS_INTERVAL_S = 10.0
@@ -230,7 +231,8 @@ class Recorder:
         written_at_flush = 0
         while True:
             closing = self._closing.is_set()  # read before the last drain: nothing is left behind
-            taken = sum(self._take(sub) for sub in list(self._subscribers))
+            for sub in list(self._subscribers):
+                self._take(sub)
             now = time.monotonic()
             if self.stats.written != written_at_flush and now - last_flush >= self._flush_interval_s:
                 self._flush()
@@ -241,8 +243,7 @@ class Recorder:
                 log.info("recorder progress %s", self.stats.line())
             if closing:  # one last pass after the stop request (a flood must not keep it going)
                 return
-            if taken < MAX_POPS_PER_POLL:
-                time.sleep(POLL_S)
+            time.sleep(POLL_S)
 
     def _flush(self) -> None:
         try:

@@ -28,6 +28,7 @@ def serve(scenario: Scenario, credentials: Path, stop: threading.Event, endpoint
         log.info("world started fleet=%s robots=%d physics_hz=%g sensor=%s", scenario.fleet, scenario.n,
                  scenario.world.physics_rate_hz, scenario.sensor)
         stats = server.run(stop, duration_s)
-        log.info("world stopped steps=%d late_steps=%d max_lag_ms=%.1f scans=%d commands=%d dropped=%d",
-                 stats.steps, stats.late_steps, stats.max_lag_s * 1e3, stats.scans, stats.commands, server.dropped)
+        log.info("world stopped steps=%d late_steps=%d max_lag_ms=%.1f scans=%d commands=%d dropped=%d truths=%d",
+                 stats.steps, stats.late_steps, stats.max_lag_s * 1e3, stats.scans, stats.commands, server.dropped,
+                 stats.truths)
         return stats

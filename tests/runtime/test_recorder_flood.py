@@ -14,16 +14,17 @@ import re
 import signal
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from phalanx.recording import read_recording
 from phalanx.runtime.recorder import KEY_BUDGET_HZ
+from phalanx.runtime.transport import publisher_priority
 from phalanx.wire import codec, keys
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
-from phalanx.runtime.transport import publisher_priority
-from tests.runtime.conftest import Process, SETTLE_S
+from tests.runtime.conftest import SETTLE_S, Process, free_port
 
 pytestmark = pytest.mark.multiprocess
 
@@ -88,3 +89,53 @@ def test_truth_and_meta_stay_whole_under_a_flood_on_one_key(kind, user, router, 
     # the flooded key is held to its budget (plus one second's burst)
     assert 0 < flooded <= KEY_BUDGET_HZ * (FLOOD_S + 3.0)
     assert re.search(r"recorder stopped .*over_budget=[1-9]", rec_log), rec_log[-2000:]
+
+
+def test_a_running_fleet_records_truth_whole_while_op2_is_flooded(tmp_path):
+    """The finding as it was made: ``phalanx up``'s processes, the operator's credentials flooding
+    ``op/2`` for 10 s; the recording keeps 20 Hz truth without gaps, and the report is built."""
+    from phalanx.runtime.launcher import Fleet, write_report
+
+    scenario = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
+    fleet = Fleet(scenario, [], port=free_port(), run_dir=tmp_path / "run", include_scans=False, play_script=False)
+    flood_s = 10.0
+    try:
+        fleet.start()
+        time.sleep(5.0)
+        flooder = Process([sys.executable, "-m", "tests.runtime.flooder", str(fleet.creds("operator")),
+                           keys.op(fleet.scenario.fleet, 2), str(flood_s)], tmp_path / "flooder.log")
+        t_start = time.time_ns()
+        assert flooder.popen.wait(flood_s + 20) == 0, flooder.log_text()
+        t_end = time.time_ns()
+        flooder.stop()
+        time.sleep(2.0)
+        died = fleet.check()
+    finally:
+        fleet.stop()
+    rate = int(re.search(r"flooder sent=\d+ rate=(\d+)", flooder.log_text()).group(1))
+    assert not died, [c.name for c in died]
+    rec = read_recording(fleet.record)
+    # on the world's own clock (truth stamps), so a late world or a busy recorder shifts nothing
+    t0, t1 = rec.to_t(t_start) + 0.5, rec.to_t(t_end) - 0.5
+    during = (rec.truth.t >= t0) & (rec.truth.t <= t1)
+    hz = fleet.scenario.world.truth_rate_hz
+    expected = hz * (t1 - t0)
+    gaps = np.diff(rec.truth.t[during])
+    latency = (rec.truth.log_time_ns[during] - rec.time_origin_ns) / 1e9 - rec.truth.t[during]
+    print(f"fleet flood on op/2 at {rate} puts/s: {during.sum()} truth samples in {t1 - t0:.1f} s (expected "
+          f"{expected:.0f}), largest stamp gap {gaps.max():.3f} s, recording latency p50/max "
+          f"{np.median(latency):.3f}/{latency.max():.3f} s, op/2 recorded "
+          f"{rec.message_counts.get(keys.op(fleet.scenario.fleet, 2), 0)}")
+    world_log = (fleet.logs / "world.log").read_text()
+    published = int(re.search(r"world stopped .* truths=(\d+)", world_log).group(1))
+    print(f"the world published {published} truth samples, the recording has {len(rec.truth)}; "
+          + re.search(r"world stopped (.*)", world_log).group(1))
+    assert rate > 20_000
+    # every truth sample the world published is in the file (before: 13-25 %, gaps of 3.7 s),
+    # but for its first one or two, sent before it learnt of the recorder's subscription; a
+    # world that is itself late on a loaded machine skips samples (and logs late_steps)
+    assert len(rec.truth) >= published - 3 and rec.truth.t[0] < 0.5
+    assert during.sum() >= 0.7 * expected
+    assert gaps.max() < 1.0
+    assert write_report(fleet.record)
+    assert fleet.record.with_suffix(".report.json").exists()
