@@ -17,10 +17,16 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from rich.progress import Progress
 
+from phalanx import scenario_doc
+from phalanx.analysis.report import compute_report, format_report, report_to_json
 from phalanx.errors import InputError
+from phalanx.recording import read_recording
+from phalanx.recording.recover import recover as recover_file
 from phalanx.runtime.commands import register as register_runtime
-from phalanx.scenario import Scenario, default_scenario_path, load_scenario
+from phalanx.sim.lockstep import run_lockstep
+from phalanx.scenario import DEFAULT_EXAMPLE, Scenario, copy_examples, example_names, example_summary, load_scenario
 
 log = logging.getLogger("phalanx")
 
@@ -66,7 +72,8 @@ def _global_options(
 
 ScenarioArg = Annotated[
     Optional[Path],
-    typer.Argument(help="Scenario TOML file (default: the paper's calibrated static square, examples/paper_static_calibrated.toml)."),
+    typer.Argument(help="Scenario TOML file, or the name of a packaged example (`phalanx examples` lists them; "
+                   "default: paper_static_calibrated, the paper's calibrated static square)."),
 ]
 SetOpt = Annotated[
     Optional[list[str]],
@@ -81,9 +88,8 @@ def fail(message: str) -> None:
 
 
 def load(scenario: Path | None, overrides: list[str] | None, **extra: str) -> Scenario:
-    path = scenario if scenario is not None else default_scenario_path()
     sets = list(overrides or []) + [f"{k}={v}" for k, v in extra.items()]
-    return load_scenario(path, sets)
+    return load_scenario(scenario, sets)
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of the text summary.")]
@@ -103,8 +109,6 @@ def sim(
     json_: JsonOpt = False,
 ) -> None:
     """Run a scenario lock-stepped on simulated time in one process, record it, and report."""
-    from phalanx.sim.lockstep import run_lockstep  # the simulator's imports only for this verb
-
     extra = {}
     if seed is not None:
         extra["seed"] = str(seed)
@@ -125,8 +129,6 @@ def sim(
     log.info("sim scenario=%s fleet=%s robots=%d sensor=%s seed=%d duration=%gs", scn.source, scn.fleet, scn.n,
              scn.sensor, scn.seed, total)
     if progress and sys.stderr.isatty():
-        from rich.progress import Progress  # only on a terminal
-
         with Progress(transient=True) as bar:
             task = bar.add_task("simulating", total=total)
             result = run_lockstep(scn, total, out_path, include_scans=scans,
@@ -140,9 +142,6 @@ def sim(
 
 
 def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool, write_json: Path | None = None) -> None:
-    from phalanx.analysis.report import compute_report, format_report, report_to_json  # analysis: only here
-    from phalanx.recording import read_recording
-
     rec = read_recording(recording)
     rep = compute_report(rec)
     text = report_to_json(rep)
@@ -179,8 +178,6 @@ def recover(
     force: Annotated[bool, typer.Option(help="Replace OUT if it exists.")] = False,
 ) -> None:
     """Copy every complete record of a crashed recording into a finished MCAP file."""
-    from phalanx.recording.recover import recover as recover_file
-
     try:
         result = recover_file(source, out, force=force)
     except InputError as exc:
@@ -195,8 +192,17 @@ def validate(
     scenario: ScenarioArg = None,
     set_: SetOpt = None,
     json_: JsonOpt = False,
+    fields: Annotated[bool, typer.Option("--fields", help="Print every scenario field with its type, default, range and unit, and exit.")] = False,
+    check_doc: Annotated[Optional[Path], typer.Option(hidden=True, help="With --fields: exit 1 if this file's field tables differ from the schema.")] = None,
+    write_doc: Annotated[Optional[Path], typer.Option(hidden=True, help="With --fields: rewrite this file's field tables from the schema.")] = None,
 ) -> None:
-    """Check a scenario file and print what it resolves to (shape, estimator assignment, robots)."""
+    """Check a scenario file and print what it resolves to (shape, estimator assignment, robots).
+
+    Every field with its type, default, range and unit: `phalanx validate --fields`.
+    """
+    if fields:
+        _field_reference(check_doc, write_doc)
+        return
     try:
         scn = load(scenario, set_)
     except InputError as exc:
@@ -213,6 +219,34 @@ def validate(
         by = e["estimated_by"]
         who = "nobody" if not by else (" and ".join(f"robot {r}" for r in by))
         typer.echo(f"  edge {e['edge'][0]}-{e['edge'][1]}: d = {e['distance_m']:.3f} m, estimated by {who}")
+
+
+def _field_reference(check: Path | None, write: Path | None) -> None:
+    if check is None and write is None:
+        typer.echo(scenario_doc.render_all(), nl=False)
+        return
+    problem = scenario_doc.check_or_write(write or check, write is not None)
+    if problem:
+        typer.echo(problem, err=True)
+        raise typer.Exit(code=1)
+
+
+@app.command()
+def examples(
+    copy: Annotated[Optional[Path], typer.Option(help="Copy every example into this directory (created if missing) to edit.")] = None,
+) -> None:
+    """List the example scenarios shipped with Phalanx (run one by name: `phalanx sim paper_office_motion`)."""
+    if copy is not None:
+        try:
+            paths = copy_examples(copy)
+        except InputError as exc:
+            fail(str(exc))
+        for path in paths:
+            typer.echo(str(path))
+        return
+    for name in example_names():
+        mark = " (default)" if name == DEFAULT_EXAMPLE else ""
+        typer.echo(f"{name}{mark}: {example_summary(name)}")
 
 
 register_runtime(app)

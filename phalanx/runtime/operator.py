@@ -31,7 +31,7 @@ from phalanx.operator.keeper import CommandKeeper, OperatorLink, ScriptPlayer, d
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.transport import ZenohTransport
-from phalanx.scenario import Scenario, ScriptStep, default_scenario_path, load_scenario, parse_scenario_file
+from phalanx.scenario import Scenario, ScriptStep, load_scenario, parse_scenario_file
 from phalanx.wire.session import open_client
 
 log = logging.getLogger("phalanx.operator")
@@ -46,7 +46,7 @@ class _Ctx:
     listen_s: float
 
     def scenario(self) -> Scenario:
-        return load_scenario(self.scenario_path or default_scenario_path(), self.overrides)
+        return load_scenario(self.scenario_path, self.overrides)
 
 
 app = typer.Typer(help="Operator: command the formation's motion (per-robot sigmas and scale on op/K).",

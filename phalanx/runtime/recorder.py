@@ -42,6 +42,7 @@ from typing import Any
 import zenoh
 
 from phalanx.errors import InputError
+from phalanx.recording import McapRecorder
 from phalanx.recording.segments import next_segment
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
 from phalanx.wire import codec, keys
@@ -165,8 +166,6 @@ class Recorder:
     def _make_writer(self) -> Any:
         if self._writer_factory is not None:
             return self._writer_factory(self.path, self.fleet)
-        from phalanx.recording import McapRecorder
-
         return McapRecorder(self.path, self.fleet, include_scans=self._include_scans,
                             flush_interval_s=self._flush_interval_s)
 
