@@ -22,7 +22,7 @@ from phalanx.recording import read_recording
 from phalanx.wire import codec, keys
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
 from phalanx.runtime.transport import publisher_priority
-from tests.runtime.conftest import REPO, SETTLE_S, Process, child_env, wait_until
+from tests.runtime.helpers import REPO, SETTLE_S, Process, child_env, wait_until
 
 pytestmark = pytest.mark.multiprocess
 

@@ -24,7 +24,7 @@ from phalanx.runtime.recorder import KEY_BUDGET_HZ
 from phalanx.runtime.transport import publisher_priority
 from phalanx.wire import codec, keys
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
-from tests.runtime.conftest import SETTLE_S, Process, free_port
+from tests.runtime.helpers import SETTLE_S, Process, free_port
 
 pytestmark = pytest.mark.multiprocess
 
