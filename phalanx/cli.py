@@ -23,6 +23,7 @@ from phalanx import scenario_doc
 from phalanx.analysis.report import compute_report, format_report, report_to_json
 from phalanx.errors import InputError
 from phalanx.recording import read_recording
+from phalanx.recording.recover import recover as recover_file
 from phalanx.runtime.commands import register as register_runtime
 from phalanx.sim.lockstep import run_lockstep
 from phalanx.scenario import DEFAULT_EXAMPLE, Scenario, copy_examples, example_names, example_summary, load_scenario
@@ -168,6 +169,22 @@ def report(
         _report_and_figures(recording, figures, as_json=json_)
     except InputError as exc:
         fail(str(exc))
+
+
+@app.command()
+def recover(
+    source: Annotated[Path, typer.Argument(help="MCAP file whose writer crashed (killed recorder or sim): no summary, maybe a torn tail.")],
+    out: Annotated[Path, typer.Argument(help="New MCAP file to write: finished and indexed, opens in any MCAP reader.")],
+    force: Annotated[bool, typer.Option(help="Replace OUT if it exists.")] = False,
+) -> None:
+    """Copy every complete record of a crashed recording into a finished MCAP file."""
+    try:
+        result = recover_file(source, out, force=force)
+    except InputError as exc:
+        fail(str(exc))
+    for line in result.problems:
+        typer.echo(f"  {line}")
+    typer.echo(result.line())
 
 
 @app.command()
