@@ -3,12 +3,16 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 
-.PHONY: demo test test-fast bench clean
+.PHONY: demo test test-fast dev lint format types bench clean
 
 $(BIN)/phalanx: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[test]'
+	@touch $@
+
+$(BIN)/ruff: pyproject.toml $(BIN)/phalanx
+	$(BIN)/pip install -q -e '.[dev]'
 	@touch $@
 
 ## demo: set up and run the paper's 4-robot calibrated square; writes runs/paper_static_calibrated/
@@ -19,9 +23,25 @@ demo: $(BIN)/phalanx
 test: $(BIN)/phalanx
 	$(BIN)/pytest
 
-## test-fast: skip the tests that start real processes and a router
+## test-fast: skip the tests that start real processes, a router, a browser or containers
 test-fast: $(BIN)/phalanx
-	$(BIN)/pytest -m "not multiprocess"
+	$(BIN)/pytest -m "not (multiprocess or browser or docker)"
+
+## dev: the test tools plus ruff, mypy and pre-commit
+dev: $(BIN)/ruff
+
+## lint: ruff's lint and format checks; format: apply the formatter
+lint: dev
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: dev
+	$(BIN)/ruff check --fix .
+	$(BIN)/ruff format .
+
+## types: mypy (strict on core, wire, scenario, agents, clock, loop)
+types: dev
+	$(BIN)/mypy
 
 ## bench: print the performance figures
 bench: $(BIN)/phalanx
