@@ -17,15 +17,9 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.progress import Progress
 
-from phalanx import scenario_doc
-from phalanx.analysis.report import compute_report, format_report, report_to_json
 from phalanx.errors import InputError
-from phalanx.recording import read_recording
-from phalanx.recording.recover import recover as recover_file
 from phalanx.runtime.commands import register as register_runtime
-from phalanx.sim.lockstep import run_lockstep
 from phalanx.scenario import DEFAULT_EXAMPLE, Scenario, copy_examples, example_names, example_summary, load_scenario
 
 log = logging.getLogger("phalanx")
@@ -109,6 +103,8 @@ def sim(
     json_: JsonOpt = False,
 ) -> None:
     """Run a scenario lock-stepped on simulated time in one process, record it, and report."""
+    from phalanx.sim.lockstep import run_lockstep  # start-up: agent processes never load the simulator
+    from rich.progress import Progress  # start-up: only the simulator's progress bar
     extra = {}
     if seed is not None:
         extra["seed"] = str(seed)
@@ -142,6 +138,8 @@ def sim(
 
 
 def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool, write_json: Path | None = None) -> None:
+    from phalanx.analysis.report import compute_report, format_report, report_to_json  # start-up: only here
+    from phalanx.recording import read_recording  # start-up: only the verbs that read recordings
     rec = read_recording(recording)
     rep = compute_report(rec)
     text = report_to_json(rep)
@@ -178,6 +176,8 @@ def recover(
     force: Annotated[bool, typer.Option(help="Replace OUT if it exists.")] = False,
 ) -> None:
     """Copy every complete record of a crashed recording into a finished MCAP file."""
+    from phalanx.recording.recover import recover as recover_file  # start-up: only here
+
     try:
         result = recover_file(source, out, force=force)
     except InputError as exc:
@@ -222,6 +222,7 @@ def validate(
 
 
 def _field_reference(check: Path | None, write: Path | None) -> None:
+    from phalanx import scenario_doc  # start-up: only for the field reference
     if check is None and write is None:
         typer.echo(scenario_doc.render_all(), nl=False)
         return

@@ -20,13 +20,8 @@ import typer
 import zenoh
 
 from phalanx.errors import InputError
-from phalanx.runtime.agent import serve as serve_agent
-from phalanx.runtime.launcher import LaunchOptions, up
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.operator import app as operator_app
-from phalanx.runtime.recorder import run_recorder
-from phalanx.runtime.router import router_main, serve_router_config
-from phalanx.runtime.world import serve as serve_world
 from phalanx.scenario import Scenario, agent_config, load_scenario
 from phalanx.wire.session import parse_edge
 
@@ -109,6 +104,8 @@ def register(app: typer.Typer) -> None:
         config: Annotated[Optional[Path], typer.Option(help="Serve a router from this json5 file as it is (as `zenohd -c FILE` would).")] = None,
     ) -> None:
         """Run the Zenoh router of a run: loopback, scouting off, usrpwd, ACL generated from the fleet."""
+        from phalanx.runtime.router import router_main, serve_router_config  # start-up: each process loads only its own role's modules
+
 
         def go():
             if config is not None:
@@ -136,6 +133,8 @@ def register(app: typer.Typer) -> None:
         duration: DurationOpt = None,
     ) -> None:
         """Run the world model in real time: physics, each robot's LIDAR, scans on scan/K, truth."""
+        from phalanx.runtime.world import serve as serve_world  # start-up: each process loads only its own role's modules
+
 
         def go():
             scn = load(scenario, set_)
@@ -155,6 +154,8 @@ def register(app: typer.Typer) -> None:
         duration: DurationOpt = None,
     ) -> None:
         """Run robot K: its own clock, its own scan only, the control law at 5 Hz, cmd/K + telemetry/K."""
+        from phalanx.runtime.agent import serve as serve_agent  # start-up: each process loads only its own role's modules
+
 
         def go():
             config = agent_config(load(scenario, set_), robot)
@@ -173,6 +174,8 @@ def register(app: typer.Typer) -> None:
         duration: DurationOpt = None,
     ) -> None:
         """Record everything of the fleet to MCAP until SIGINT/SIGTERM."""
+        from phalanx.runtime.recorder import run_recorder  # start-up: each process loads only its own role's modules
+
 
         def go():
             run_recorder(credentials, out, endpoint=endpoint, duration_s=duration, include_scans=scans,
@@ -196,6 +199,8 @@ def register(app: typer.Typer) -> None:
         scans: Annotated[bool, typer.Option(help="Record every LIDAR scan (large files with many agents).")] = True,
     ) -> None:
         """Start the router, world, operator, recorder and N agents as separate processes; stop them cleanly."""
+        from phalanx.runtime.launcher import LaunchOptions, up  # start-up: each process loads only its own role's modules
+
 
         code = 0
 
