@@ -105,7 +105,8 @@ def run_lockstep(
     if writer is not None:
         sink = RecordingSink(writer, fleet, timebase)
         for key_expr in keys.record_key_exprs(fleet):
-            bus.subscribe(key_expr, sink.receive)
+            if include_scans or key_expr != keys.scan(fleet, "*"):  # unrecorded scans are not decoded
+                bus.subscribe(key_expr, sink.receive)
     world = World(scenario, np.random.default_rng(world_seed))
     server = WorldServer(world, bus, SimClock(timebase), physics_rate_hz=scenario.world.physics_rate_hz,
                          truth_rate_hz=scenario.world.truth_rate_hz)
