@@ -97,7 +97,7 @@ def _run_guarded(fn) -> None:
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``router``, ``world``, ``agent``, ``operator``, ``record`` and ``up`` to ``app``."""
+    """Add ``router``, ``world``, ``agent``, ``operator``, ``record``, ``view`` and ``up`` to ``app``."""
 
     @app.command("router")
     def router_cmd(
@@ -186,6 +186,45 @@ def register(app: typer.Typer) -> None:
 
             run_recorder(credentials, out, endpoint=endpoint, duration_s=duration, include_scans=scans,
                          connect_timeout_ms=10000)
+
+        _run_guarded(go)
+
+    @app.command("view")
+    def view_cmd(
+        recording: Annotated[Optional[Path], typer.Argument(help="Replay this MCAP recording instead of watching a live fleet.")] = None,
+        credentials: Annotated[Optional[Path], typer.Option("--credentials", envvar="PHALANX_CREDENTIALS",
+                               help="The view's credentials file, <run dir>/credentials/view.json (live only).")] = None,
+        operator_credentials: Annotated[Optional[Path], typer.Option(
+            help="The operator's credentials file: enables the joystick (without it the page is view only).")] = None,
+        host: Annotated[str, typer.Option(help="Address the page is served on; beyond loopback the URL carries a per-run token.")] = "127.0.0.1",
+        port: Annotated[int, typer.Option(help="HTTP port of the page (0 picks a free one).")] = 8765,
+        endpoint: EndpointOpt = None,
+        scans: Annotated[bool, typer.Option(help="Also subscribe every robot's LIDAR scan (drawn when ticked in the page).")] = True,
+        rate: Annotated[float, typer.Option(help="Frames pushed to the page per second.")] = 20.0,
+        duration: DurationOpt = None,
+    ) -> None:
+        """Serve the cockpit in a browser: the fleet live (with a joystick given operator credentials), or a recording."""
+        setup_logging()
+
+        def go():
+            stop, _ = _stop_event("view")
+            _timer(stop, duration)
+
+            def ready(url: str) -> None:
+                typer.echo(f"view: open {url}", err=False)
+
+            if recording is not None:
+                from phalanx.view.replay import run_replay
+
+                run_replay(recording, stop, host=host, port=port, rate_hz=rate, on_ready=ready)
+                return
+            if credentials is None:
+                raise InputError("--credentials is required for a live view: <run dir>/credentials/view.json "
+                                 "(or give a recording to replay: phalanx view RUN.mcap)")
+            from phalanx.runtime.view import run_view
+
+            run_view(credentials, stop, operator_credentials=operator_credentials, host=host, port=port,
+                     endpoint=endpoint, scans=scans, rate_hz=rate, on_ready=ready)
 
         _run_guarded(go)
 

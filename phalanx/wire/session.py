@@ -7,7 +7,7 @@ A *run directory* holds everything a run's processes need to authenticate::
       router/usrpwd.txt     the router's ``user:password`` dictionary (0600)
       credentials/<user>.json   one file per user (0600): user, password, fleet, endpoint
 
-Users (roles) are ``world``, ``operator``, ``recorder`` and ``agent-1`` .. ``agent-N``. Each
+Users (roles) are ``world``, ``operator``, ``recorder``, ``view`` and ``agent-1`` .. ``agent-N``. Each
 process is handed the path of its *own* credentials file only, so no process can authenticate
 as another. The router's access-control list (:func:`acl_rules`) is default-deny and allows
 each user exactly the flows its role needs; "no inter-agent traffic" is enforced by the router,
@@ -50,7 +50,8 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 WORLD = "world"
 OPERATOR = "operator"
 RECORDER = "recorder"
-FIXED_USERS = (WORLD, OPERATOR, RECORDER)
+VIEW = "view"
+FIXED_USERS = (WORLD, OPERATOR, RECORDER, VIEW)
 
 CLIENT_LEASE_MS = 2000
 """Client transport lease [ms]: a hung client is declared gone after this long."""
@@ -260,13 +261,15 @@ def user_rules(fleet: str, user: str) -> list[dict]:
         return _receive(user, ops) + _publish(user, ops, ops)
     if user == RECORDER:
         return _receive(user, [keys.everything(f)])
+    if user == VIEW:
+        return _receive(user, [keys.truth(f), keys.world_meta(f), keys.telemetry(f, "*"), keys.scan(f, "*")])
     m = _AGENT_USER.match(user)
     if m:
         k = int(m.group(1))
         return (_receive(user, [keys.scan(f, k), keys.op(f, k)])
                 + _publish(user, [keys.cmd(f, k), keys.telemetry(f, k)],
                            [keys.cmd(f, "*"), keys.telemetry(f, "*")]))
-    raise InputError(f"unknown user {user!r}; users are world, operator, recorder, agent-<id>")
+    raise InputError(f"unknown user {user!r}; users are world, operator, recorder, view, agent-<id>")
 
 
 def acl_rules(fleet: str, robots: list[int]) -> dict:
@@ -277,6 +280,8 @@ def acl_rules(fleet: str, robots: list[int]) -> dict:
     - ``world``: subscribe ``cmd/*``; put ``scan/*``, ``truth``, ``world/meta``.
     - ``operator``: put and subscribe ``op/*`` (it may republish what it last sent).
     - ``recorder``: subscribe everything under ``phalanx/<fleet>/**``; put nothing.
+    - ``view``: subscribe ``truth``, ``world/meta``, ``telemetry/*`` and ``scan/*``; put
+      nothing (its joystick publishes with the operator's credentials, when given them).
 
     Every publisher is also told about matching subscriptions at the kind level (egress
     ``declare_subscriber`` on ``cmd/*``, ``telemetry/*`` for agents), so declared publishers

@@ -1,0 +1,129 @@
+"""The page's joystick, turned into the same operator commands as ``phalanx operator`` (no I/O).
+
+The page sends the stick's deflection ``x, y`` in [-1, 1] (shape frame: x right, y up) and
+the rotation control's ``w`` in [-1, 1] (counter-clockwise positive) about 10 times a second
+while it is held, and zeros when it is released. :class:`Drive` scales them to the limits
+(``max_speed`` [m/s], ``max_omega`` [rad/s]), quantises them so that a steady hand does not
+publish a new command every message, and sends a changed motion through an
+:class:`phalanx.operator.cli.OperatorLink` (per-robot sigmas from
+:class:`phalanx.operator.commands.OperatorModel`, a fresh ``seq``, on ``op/K``; the keeper
+holds and republishes it).
+
+Dead-man: :meth:`Drive.tick` stops a moving formation when no stick message came for
+``deadman_s`` [s] (the page was closed, the tab hidden, the network lost); a page that goes
+away also calls :meth:`Drive.release`.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Callable
+
+from phalanx.errors import InputError
+from phalanx.operator.commands import ShapeMotion
+
+SPEED_STEP_M_S = 0.005
+OMEGA_STEP_RAD_S = math.radians(0.5)
+
+
+def _clamp(v: float, lim: float = 1.0) -> float:
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+        raise InputError(f"joystick value {v!r} must be a finite number in [-1, 1]")
+    return max(-lim, min(lim, float(v)))
+
+
+def _quantise(v: float, step: float) -> float:
+    return round(round(v / step) * step, 6)
+
+
+class Drive:
+    """Joystick state over ``link`` (anything with ``send(motion) -> seq`` and ``current()``)."""
+
+    def __init__(self, link, *, max_speed: float = 0.2, max_omega: float = math.radians(20.0),
+                 scale_step: float = 1.1, scale_over_s: float = 2.0, scale_limits: tuple[float, float] = (0.25, 4.0),
+                 deadman_s: float = 0.6, clock: Callable[[], float] = time.monotonic):
+        if not max_speed > 0 or not max_omega > 0:
+            raise InputError(f"joystick limits max_speed={max_speed!r} m/s, max_omega={max_omega!r} rad/s must be > 0")
+        self.link = link
+        self.max_speed = float(max_speed)
+        self.max_omega = float(max_omega)
+        self.scale_step = scale_step
+        self.scale_over_s = scale_over_s
+        self.scale_limits = scale_limits
+        self.deadman_s = deadman_s
+        self.clock = clock
+        self._lock = threading.Lock()
+        self._last_input = -math.inf
+        self.motion: ShapeMotion | None = None
+        self.sent_seq: int | None = None
+        self.sent_label = ""
+        self.sends = 0
+
+    def _base(self) -> ShapeMotion:
+        """The motion in force: this page's last one, with the scale the keeper has reached."""
+        heard = self.link.current() or ShapeMotion()
+        if self.motion is None:
+            return heard
+        return ShapeMotion(vx=self.motion.vx, vy=self.motion.vy, omega=self.motion.omega, scale=heard.scale,
+                           scale_target=heard.scale_target, scale_rate=heard.scale_rate, label=self.motion.label)
+
+    def _send(self, motion: ShapeMotion) -> None:
+        self.sent_seq = self.link.send(motion)
+        self.sent_label = motion.label
+        self.motion = motion
+        self.sends += 1
+
+    def stick(self, x: float, y: float, w: float = 0.0) -> dict:
+        """Apply the stick ``(x, y)`` and rotation ``w`` (each in [-1, 1]); sends if the motion changed."""
+        x, y, w = _clamp(x), _clamp(y), _clamp(w)
+        norm = math.hypot(x, y)
+        if norm > 1.0:
+            x, y = x / norm, y / norm
+        vx = _quantise(x * self.max_speed, SPEED_STEP_M_S)
+        vy = _quantise(y * self.max_speed, SPEED_STEP_M_S)
+        omega = _quantise(w * self.max_omega, OMEGA_STEP_RAD_S)
+        with self._lock:
+            self._last_input = self.clock()
+            base = self._base()
+            if (base.vx, base.vy, base.omega) != (vx, vy, omega):
+                if vx == vy == omega == 0.0:
+                    new = base.stopped()
+                else:
+                    new = ShapeMotion(vx=vx, vy=vy, omega=omega, scale=base.scale, scale_target=base.scale_target,
+                                      scale_rate=base.scale_rate,
+                                      label=f"drive {vx:g} {vy:g} m/s {math.degrees(omega):g} deg/s")
+                self._send(new)
+            return self.status()
+
+    def release(self) -> dict:
+        """The stick was let go: stop translating and rotating."""
+        return self.stick(0.0, 0.0, 0.0)
+
+    def scale(self, direction: int) -> dict:
+        """Scale the formation up (``+1``) or down (``-1``) by ``scale_step`` over ``scale_over_s``."""
+        if direction not in (1, -1):
+            raise InputError(f"scale direction {direction!r}: use 1 (bigger) or -1 (smaller)")
+        with self._lock:
+            base = self._base()
+            target = base.scale_target * (self.scale_step if direction > 0 else 1.0 / self.scale_step)
+            target = round(min(max(target, self.scale_limits[0]), self.scale_limits[1]), 6)
+            new = base.scaling(base.scale, target, self.scale_over_s)
+            self._send(new)
+            return self.status()
+
+    def tick(self) -> bool:
+        """Dead-man check; call a few times a second. True if it stopped the formation."""
+        with self._lock:
+            m = self.motion
+            moving = m is not None and (m.vx, m.vy, m.omega) != (0.0, 0.0, 0.0)
+            if moving and self.clock() - self._last_input > self.deadman_s:
+                self._send(m.stopped())
+                return True
+            return False
+
+    def status(self) -> dict:
+        """What the page shows: the last command this page sent (seq, label)."""
+        return {"sent_seq": self.sent_seq, "sent_label": self.sent_label,
+                "max_speed": self.max_speed, "max_omega_deg": round(math.degrees(self.max_omega), 3)}

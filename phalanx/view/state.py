@@ -1,0 +1,285 @@
+"""What the cockpit page shows, computed from decoded messages (no I/O, no Zenoh).
+
+:class:`ViewState` takes the messages a view receives (``WorldMeta``, ``Truth``, ``Telemetry``,
+scans, and the operator's command in force when it has one) and produces two JSON-ready dicts:
+
+- :meth:`ViewState.setup`: what changes only with the scenario (robot ids, edges, desired
+  distances, desired shape, obstacles, body sizes, the agents' tick rate);
+- :meth:`ViewState.frame`: the fleet now: each robot's pose [m, rad; world frame] and health,
+  each edge's true error and mu-hat, the desired shape fitted to the robots (the *ghost*), the
+  scans as world points, the command in force and a health verdict.
+
+``now`` arguments are the view's own clock [s]: wall time live, log time in a replay. Nothing
+here uses another process's stamp except to label the frame with the world time of its truth.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from phalanx.scenario import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
+from phalanx.wire.messages import RangeBearing, Scan, Telemetry, Truth, WorldMeta, unpack_f32
+
+SILENT_S = 2.0
+"""A robot whose telemetry is older than this [s; view clock] is reported silent."""
+
+ERROR_DEGRADED_M = 0.05
+"""An edge whose true error exceeds this [m] makes the verdict ``degraded``."""
+
+WINDOW = 50
+"""Telemetry messages per robot over which lost % and ticks-on-time % are computed."""
+
+SCAN_POINTS = 120
+"""At most this many points of each robot's scan are sent to the page."""
+
+
+def fit_shape(positions: np.ndarray, shape: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """The rigid fit (rotation, translation; no scaling) of ``shape`` (n, 2) onto ``positions`` (n, 2).
+
+    Returns ``(ghost (n, 2) [m; world], theta [rad], centroid (2,) [m; world])``: ``ghost = R(theta)
+    (shape - mean(shape)) + centroid`` minimises the squared distances to ``positions`` (2-D Kabsch).
+    """
+    p = np.asarray(positions, dtype=float)
+    q = np.asarray(shape, dtype=float)
+    cp, cq = p.mean(axis=0), q.mean(axis=0)
+    a, b = p - cp, q - cq
+    theta = math.atan2(float(np.sum(b[:, 0] * a[:, 1] - b[:, 1] * a[:, 0])), float(np.sum(b * a)))
+    c, s = math.cos(theta), math.sin(theta)
+    rot = np.array([[c, -s], [s, c]])
+    return b @ rot.T + cp, theta, cp
+
+
+@dataclass
+class _RobotHealth:
+    telemetry: Telemetry | None = None
+    received_at: float = -math.inf
+    seqs: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    periods: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    scan: object | None = None
+
+
+def _r(x: float, digits: int = 5) -> float:
+    return round(float(x), digits)
+
+
+class ViewState:
+    """The cockpit's state; every ``on_*`` method may be called from any thread."""
+
+    def __init__(self, scenario: Scenario | None = None):
+        self._lock = threading.Lock()
+        self.scenario: Scenario | None = None
+        self._setup: dict | None = None
+        self.setup_version = 0
+        self._truth: Truth | None = None
+        self._robots: dict[int, _RobotHealth] = {}
+        self.command: dict | None = None
+        self.replay: dict | None = None
+        self.messages = 0
+        self._meta_json: str | None = None
+        if scenario is not None:
+            self._set_scenario(scenario)
+
+    # ------------------------------------------------------------------ input
+
+    def on_meta(self, msg: WorldMeta, now: float) -> None:
+        """The world's resolved scenario; a changed one replaces the setup."""
+        with self._lock:
+            self.messages += 1
+            if msg.scenario_json == self._meta_json:
+                return
+        try:
+            scenario = scenario_from_json(msg.scenario_json)
+        except Exception:  # noqa: BLE001 - a bad meta must not stop the view
+            return
+        with self._lock:
+            self._meta_json = msg.scenario_json
+            self._set_scenario(scenario)
+
+    def _set_scenario(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self._robots = {r.id: _RobotHealth() for r in scenario.robots}
+        self._truth = None
+        self._setup = self._make_setup(scenario)
+        self.setup_version += 1
+
+    def on_truth(self, msg: Truth, now: float) -> None:
+        with self._lock:
+            self.messages += 1
+            self._truth = msg
+
+    def on_telemetry(self, msg: Telemetry, now: float) -> None:
+        with self._lock:
+            self.messages += 1
+            h = self._robots.get(msg.robot)
+            if h is None:
+                return
+            if h.seqs and msg.seq < h.seqs[-1]:  # the agent restarted: start its window again
+                h.seqs.clear()
+                h.periods.clear()
+            h.telemetry = msg
+            h.received_at = now
+            h.seqs.append(msg.seq)
+            h.periods.append(msg.tick_period)
+
+    def on_scan(self, msg: Scan | RangeBearing, now: float) -> None:
+        with self._lock:
+            self.messages += 1
+            h = self._robots.get(msg.robot)
+            if h is not None:
+                h.scan = msg
+
+    def set_command(self, command: dict | None) -> None:
+        """What the operator part knows: ``{"label", "seq", "sent_seq", "sent_label", ...}``."""
+        with self._lock:
+            self.command = command
+
+    def reset(self) -> None:
+        """Forget everything but the scenario (a replay seeks)."""
+        with self._lock:
+            self._truth = None
+            if self.scenario is not None:
+                self._robots = {r.id: _RobotHealth() for r in self.scenario.robots}
+
+    # ------------------------------------------------------------------ output
+
+    def setup(self) -> dict | None:
+        with self._lock:
+            return None if self._setup is None else dict(self._setup, version=self.setup_version)
+
+    @staticmethod
+    def _make_setup(s: Scenario) -> dict:
+        obstacles = []
+        for o in s.obstacles:
+            if isinstance(o, CircleObstacle):
+                obstacles.append({"type": "circle", "center": list(o.center_m), "radius": o.radius_m})
+            elif isinstance(o, RectangleObstacle):
+                obstacles.append({"type": "rectangle", "center": list(o.center_m), "size": list(o.size_m),
+                                  "angle": math.radians(o.angle_deg)})
+            elif isinstance(o, WallObstacle):
+                obstacles.append({"type": "wall", "start": list(o.start_m), "end": list(o.end_m)})
+        body = s.world.body
+        return {
+            "fleet": s.fleet,
+            "robots": [r.id for r in s.robots],
+            "edges": [list(e) for e in s.edges],
+            "distances": list(s.distances_m),
+            "estimates": [list(e) for e in s.estimates],
+            "shape": [list(p) for p in s.shape_m],
+            "shape_name": s.shape_name,
+            "obstacles": obstacles,
+            "body": {"sensor_radius": body.sensor_radius_m, "length": body.chassis_length_m,
+                     "width": body.chassis_width_m, "offset": body.chassis_offset_m},
+            "rate_hz": s.agent.rate_hz,
+            "sensor": s.sensor,
+        }
+
+    def frame(self, now: float) -> dict:
+        """The fleet now, as the page draws it (see the module docstring)."""
+        with self._lock:
+            s = self.scenario
+            out: dict = {"now": _r(now, 3), "messages": self.messages, "setup_version": self.setup_version,
+                         "command": self.command, "replay": self.replay}
+            if s is None:
+                out.update(t=None, robots=[], edges=[], health={"verdict": "waiting",
+                                                                "reasons": ["no world/meta heard yet"]})
+                return out
+            ids = [r.id for r in s.robots]
+            n = len(ids)
+            pos = heads = None
+            if self._truth is not None:
+                p = unpack_f32(self._truth.positions)
+                h = unpack_f32(self._truth.headings)
+                if len(p) == 2 * n and len(h) == n:
+                    pos, heads = p.reshape(n, 2), h
+            out["t"] = None if self._truth is None else _r(self._truth.stamp, 3)
+            nominal = 1.0 / s.agent.rate_hz
+            scales = []
+            robots = []
+            reasons = []
+            for i, rid in enumerate(ids):
+                hl = self._robots[rid]
+                tm = hl.telemetry
+                row: dict = {"id": rid}
+                if pos is not None:
+                    row.update(x=_r(pos[i, 0]), y=_r(pos[i, 1]), h=_r(heads[i], 4))
+                if tm is None:
+                    row.update(silent=True)
+                    reasons.append(f"robot {rid}: no telemetry yet")
+                else:
+                    age = now - hl.received_at
+                    span = hl.seqs[-1] - hl.seqs[0] + 1 if hl.seqs else 1
+                    lost = 1.0 - len(hl.seqs) / span if span > 0 else 0.0
+                    on_time = sum(1 for d in hl.periods if 0.5 * nominal <= d <= 1.5 * nominal) / max(len(hl.periods), 1)
+                    tracked = sum(1 for t in tm.tracked if t)
+                    row.update(age=_r(age, 2), silent=age > SILENT_S, tracked=tracked,
+                               neighbors=len(tm.neighbors), lost=_r(100 * max(lost, 0.0), 1),
+                               on_time=_r(100 * on_time, 1), scale=_r(tm.scale, 4), operator_seq=tm.operator_seq,
+                               vx=_r(tm.vx, 4), vy=_r(tm.vy, 4), dropped=tm.dropped)
+                    scales.append(tm.scale)
+                    if age > SILENT_S:
+                        reasons.append(f"robot {rid}: silent for {age:.1f} s")
+                    elif tracked < len(tm.neighbors):
+                        reasons.append(f"robot {rid}: tracks {tracked} of {len(tm.neighbors)} neighbours")
+                if pos is not None and hl.scan is not None:
+                    row["scan"] = self._scan_points(hl.scan, pos[i], heads[i])
+                robots.append(row)
+            out["robots"] = robots
+            scale = float(np.mean(scales)) if scales else 1.0
+            out["scale"] = _r(scale, 4)
+            edges = []
+            worst = (0.0, None)
+            for k, ((a, b), d) in enumerate(zip(s.edges, s.distances_m)):
+                e: dict = {"a": a, "b": b, "d": _r(d * scale)}
+                if pos is not None:
+                    err = float(np.linalg.norm(pos[a - 1] - pos[b - 1]) - d * scale)
+                    e["err"] = _r(err)
+                    if abs(err) > abs(worst[0]):
+                        worst = (err, (a, b))
+                e["muhat"] = [self._muhat(a, b), self._muhat(b, a)]
+                edges.append(e)
+            out["edges"] = edges
+            if pos is not None:
+                ghost, theta, c = fit_shape(pos, s.shape_positions() * scale)
+                out["ghost"] = [[_r(x), _r(y)] for x, y in ghost]
+                out["shape_theta"] = _r(theta, 5)
+                out["centroid"] = [_r(c[0]), _r(c[1])]
+            else:
+                reasons.insert(0, "no truth heard yet")
+            if worst[1] is not None and abs(worst[0]) > ERROR_DEGRADED_M:
+                reasons.append(f"edge {worst[1][0]}-{worst[1][1]}: off by {100 * worst[0]:+.1f} cm")
+            verdict = "ok" if not reasons else ("down" if all(r.get("silent", False) for r in robots) else "degraded")
+            out["health"] = {"verdict": verdict, "reasons": reasons[:6]}
+            return out
+
+    def _muhat(self, robot: int, other: int) -> float | None:
+        tm = self._robots[robot].telemetry
+        if tm is None or other not in tm.neighbors:
+            return None
+        j = tm.neighbors.index(other)
+        if j >= len(tm.estimates) or not tm.estimates[j]:
+            return None
+        mu = unpack_f32(tm.muhat)
+        return _r(mu[j], 6) if j < len(mu) else None
+
+    @staticmethod
+    def _scan_points(scan, p: np.ndarray, heading: float) -> list[list[float]]:
+        """The scan's returns as world points [m] (drawn from the robot's pose now)."""
+        if isinstance(scan, Scan):
+            r = unpack_f32(scan.ranges)
+            ang = scan.angle_min + scan.angle_increment * np.arange(len(r))
+        else:
+            r = unpack_f32(scan.ranges)
+            ang = unpack_f32(scan.bearings)
+        keep = r > 0
+        r, ang = r[keep], ang[keep]
+        if len(r) > SCAN_POINTS:
+            idx = np.linspace(0, len(r) - 1, SCAN_POINTS).astype(int)
+            r, ang = r[idx], ang[idx]
+        a = ang + heading
+        xs, ys = p[0] + r * np.cos(a), p[1] + r * np.sin(a)
+        return [[round(float(x), 3), round(float(y), 3)] for x, y in zip(xs, ys)]
