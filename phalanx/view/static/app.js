@@ -53,7 +53,7 @@ function record(f) {
   const h = state.history;
   const t = f.replay ? f.replay.t : f.t;
   if (h.length && t < h[h.length - 1].t) h.length = 0;   // a replay seeked back
-  h.push({ t, err: f.edges.map((e) => e.err), mu: f.edges.map((e) => e.muhat) });
+  h.push({ t, err: f.edges.map((e) => e.err), mu: f.edges.map((e) => e.muhat), c: f.centroid });
   while (h.length && h[0].t < t - HISTORY_S) h.shift();
 }
 
@@ -107,10 +107,17 @@ function drawMap() {
   for (const r of f.robots) { x0 = Math.min(x0, r.x); x1 = Math.max(x1, r.x); y0 = Math.min(y0, r.y); y1 = Math.max(y1, r.y); }
   const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
   const span = Math.max(x1 - x0, y1 - y0, 1.5) + 1.2;
+  // the camera holds still (so motion shows against the grid) until the robots near the edge
   const target = { cx, cy, span };
-  const v = state.view || target;
-  const k = 0.15;
-  state.view = { cx: v.cx + (target.cx - v.cx) * k, cy: v.cy + (target.cy - v.cy) * k, span: v.span + (target.span - v.span) * k };
+  let v = state.view || target;
+  const margin = 0.35 * v.span;
+  if (x0 < v.cx - margin || x1 > v.cx + margin || y0 < v.cy - margin || y1 > v.cy + margin ||
+      span > v.span * 1.05 || span < v.span * 0.6 || state.easing) {
+    const k = 0.12;
+    v = { cx: v.cx + (target.cx - v.cx) * k, cy: v.cy + (target.cy - v.cy) * k, span: v.span + (target.span - v.span) * k };
+    state.easing = Math.hypot(target.cx - v.cx, target.cy - v.cy) > 0.01 * v.span || Math.abs(target.span - v.span) > 0.01 * v.span;
+  }
+  state.view = v;
   const scale = Math.min(W, H) / state.view.span;
   const X = (x) => W / 2 + (x - state.view.cx) * scale;
   const Y = (y) => H / 2 - (y - state.view.cy) * scale;
@@ -121,7 +128,7 @@ function drawMap() {
   const gy0 = Math.floor((state.view.cy - H / scale / 2) / step) * step, gy1 = state.view.cy + H / scale / 2;
   for (let x = gx0; x <= gx1; x += step) { ctx.beginPath(); ctx.moveTo(X(x), 0); ctx.lineTo(X(x), H); ctx.stroke(); ctx.fillText(`${x.toFixed(1)}`, X(x) + 2, H - 4); }
   for (let y = gy0; y <= gy1; y += step) { ctx.beginPath(); ctx.moveTo(0, Y(y)); ctx.lineTo(W, Y(y)); ctx.stroke(); ctx.fillText(`${y.toFixed(1)}`, 4, Y(y) - 2); }
-  ctx.fillText("x [m]", W - 40, H - 16);
+  ctx.fillText("world frame [m]", W - 95, 16);
   // obstacles
   ctx.fillStyle = "#3a3f4a"; ctx.strokeStyle = "#5a6170"; ctx.lineWidth = 2;
   for (const o of s.obstacles) {
@@ -152,6 +159,11 @@ function drawMap() {
     arrow(ctx, ox, oy, ox + L * Math.cos(th), oy - L * Math.sin(th), "#f8514988", "x");
     arrow(ctx, ox, oy, ox - L * Math.sin(th), oy - L * Math.cos(th), "#3fb95088", "y");
   }
+  // the centroid's track over the plotted history
+  ctx.strokeStyle = "#58a6ff66"; ctx.lineWidth = 2; ctx.beginPath();
+  let pen = false;
+  for (const p of state.history) { if (!p.c) continue; if (pen) ctx.lineTo(X(p.c[0]), Y(p.c[1])); else { ctx.moveTo(X(p.c[0]), Y(p.c[1])); pen = true; } }
+  ctx.stroke();
   // edges coloured by their true error
   ctx.lineWidth = 4; ctx.font = "11px system-ui"; ctx.textAlign = "center";
   for (const e of f.edges) {

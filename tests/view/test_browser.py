@@ -1,0 +1,170 @@
+"""The cockpit in a real browser against real processes: a fleet from the launcher, `phalanx view`.
+
+A module-scoped fleet (router, recorder, world, keeper, four agents: the paper's square) and a
+`phalanx view` with the view's and the operator's credentials; headless Chromium opens the
+page. Truth is checked from a separate read-only session (the recorder's role). Each test saves
+a screenshot in its tmp dir.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phalanx.wire import keys
+from phalanx.wire import session as wire_session
+from phalanx.wire.codec import decoder_for_kind
+from phalanx.wire.messages import unpack_f32
+from tests.runtime.conftest import free_port
+from tests.view.conftest import start_view, stop_view
+
+pytestmark = [pytest.mark.multiprocess, pytest.mark.browser]
+
+REPO = Path(__file__).resolve().parents[2]
+SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
+PHALANX = [sys.executable, "-m", "phalanx"]
+
+
+class TruthLog:
+    """Truth samples by stamp, from a read-only session."""
+
+    def __init__(self, fleet: str):
+        self.decoder = decoder_for_kind("truth", fleet)
+        self.by_stamp: OrderedDict[float, np.ndarray] = OrderedDict()
+        self.lock = threading.Lock()
+
+    def __call__(self, sample) -> None:
+        msg = self.decoder.decode_sample(sample)
+        if msg is None:
+            return
+        with self.lock:
+            self.by_stamp[round(msg.stamp, 3)] = unpack_f32(msg.positions).reshape(-1, 2)
+            while len(self.by_stamp) > 2000:
+                self.by_stamp.popitem(last=False)
+
+    def latest(self) -> np.ndarray:
+        with self.lock:
+            return next(reversed(self.by_stamp.values()))
+
+    def at(self, stamp: float) -> np.ndarray | None:
+        with self.lock:
+            return self.by_stamp.get(round(stamp, 3))
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    from phalanx.runtime.launcher import Fleet
+
+    tmp = tmp_path_factory.mktemp("view")
+    fleet = Fleet(SCENARIO, [], port=free_port(), run_dir=tmp / "run", include_scans=False, play_script=False)
+    proc = None
+    try:
+        fleet.start()
+        with wire_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
+            truth = TruthLog(fleet.scenario.fleet)
+            session.declare_subscriber(keys.truth(fleet.scenario.fleet), truth)
+            proc, url = start_view([*PHALANX, "view", "--credentials", fleet.creds("view"),
+                                    "--operator-credentials", fleet.creds("operator"), "--port", str(free_port()),
+                                    "--no-scans"], tmp / "view.log")
+            deadline = time.monotonic() + 30
+            while not truth.by_stamp and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert truth.by_stamp, "no truth from the world within 30 s"
+            time.sleep(3.0)  # agents up and publishing telemetry; the keeper's stop in force
+            yield {"fleet": fleet, "url": url, "truth": truth, "tmp": tmp}
+    finally:
+        if proc is not None:
+            stop_view(proc)
+        fleet.stop()
+
+
+@pytest.fixture
+def page(browser, live):
+    ctx = browser.new_context(viewport={"width": 1400, "height": 820})
+    pg = ctx.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    yield pg
+    ctx.close()
+    assert not errors, f"the page raised: {errors}"
+
+
+def page_robots(pg) -> list[dict]:
+    return pg.evaluate("window.phalanx.frame ? window.phalanx.frame.robots : []")
+
+
+def test_page_shows_every_robot_within_5_s(live, page, tmp_path):
+    n = live["fleet"].scenario.n
+    t0 = time.monotonic()
+    page.goto(live["url"])
+    page.wait_for_function(
+        f"window.phalanx.frame && window.phalanx.frame.robots.filter(r => r.x != null && r.tracked != null).length === {n}",
+        timeout=5000)
+    elapsed = time.monotonic() - t0
+    page.wait_for_timeout(1500)
+    page.screenshot(path=str(tmp_path / "cockpit.png"))
+    rows = page.locator("#robots tbody tr").count()
+    assert rows == n
+    assert page.locator("#viewonly").is_hidden(), "with operator credentials the page must offer the joystick"
+    assert elapsed < 5.0
+    assert page.locator("#verdict").inner_text().strip().lower() in ("ok", "degraded")
+
+
+def test_page_positions_match_world_truth_within_1_cm(live, page):
+    page.goto(live["url"])
+    page.wait_for_function("window.phalanx.frame && window.phalanx.frame.t != null", timeout=5000)
+    compared = 0
+    worst = 0.0
+    deadline = time.monotonic() + 10
+    while compared < 10 and time.monotonic() < deadline:
+        f = page.evaluate("({t: window.phalanx.frame.t, robots: window.phalanx.frame.robots})")
+        truth = live["truth"].at(f["t"])
+        if truth is not None:
+            shown = np.array([[r["x"], r["y"]] for r in f["robots"]])
+            worst = max(worst, float(np.max(np.linalg.norm(shown - truth, axis=1))))
+            compared += 1
+        page.wait_for_timeout(150)
+    assert compared >= 5, f"only {compared} page frames matched a truth stamp heard by the test"
+    assert worst < 0.01, f"page positions differ from truth by up to {worst * 100:.2f} cm"
+
+
+def centroid(truth: TruthLog) -> np.ndarray:
+    return truth.latest().mean(axis=0)
+
+
+def test_joystick_drag_moves_the_centroid_that_way_and_release_stops_it(live, page, tmp_path):
+    truth = live["truth"]
+    page.goto(live["url"])
+    page.wait_for_function("window.phalanx.frame && window.phalanx.frame.command", timeout=5000)
+    p = truth.latest()
+    shape_x = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])  # robot 1 -> 2 is the square's +x side
+    box = page.locator("#stick").bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    c0 = centroid(truth)
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.move(cx + box["width"] / 2, cy, steps=8)  # full right: +x in the shape's frame
+    page.wait_for_timeout(5000)
+    page.screenshot(path=str(tmp_path / "joystick-held.png"))
+    c1 = centroid(truth)
+    sent = page.evaluate("window.phalanx.frame.command")
+    page.mouse.up()
+    page.wait_for_timeout(2500)
+    c2 = centroid(truth)
+    page.wait_for_timeout(2000)
+    c3 = centroid(truth)
+    page.screenshot(path=str(tmp_path / "joystick-released.png"))
+    moved = c1 - c0
+    assert sent["sent_label"].startswith("drive 0.2 0"), sent
+    assert float(moved @ shape_x) > 0.3, f"centroid moved {moved} m in 5 s, shape x is {shape_x}"
+    assert float(moved @ shape_x) / np.linalg.norm(moved) > 0.9, f"centroid moved {moved}, not along {shape_x}"
+    stopped = float(np.linalg.norm(c3 - c2))
+    assert stopped < 0.02, f"after release the centroid still moved {stopped * 100:.1f} cm in 2 s"
+    after = page.evaluate("window.phalanx.frame.command")
+    assert after["sent_label"] == "stop" and after["in_force"].startswith("stop")
