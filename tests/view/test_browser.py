@@ -86,7 +86,7 @@ def live(tmp_path_factory):
 
 @pytest.fixture
 def page(browser, live):
-    ctx = browser.new_context(viewport={"width": 1400, "height": 820})
+    ctx = browser.new_context(viewport={"width": 1400, "height": 820}, bypass_csp=True)
     pg = ctx.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
@@ -168,3 +168,53 @@ def test_joystick_drag_moves_the_centroid_that_way_and_release_stops_it(live, pa
     assert stopped < 0.02, f"after release the centroid still moved {stopped * 100:.1f} cm in 2 s"
     after = page.evaluate("window.phalanx.frame.command")
     assert after["sent_label"] == "stop" and after["in_force"].startswith("stop")
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    import subprocess
+
+    out = tmp_path_factory.mktemp("sim") / "run.mcap"
+    subprocess.run([*PHALANX, "sim", "--duration", "12", "--sensor", "ideal", "--out", str(out), "--no-figures",
+                    "--no-progress"], check=True, capture_output=True, timeout=120)
+    return out
+
+
+def test_replay_of_a_sim_recording_plays_to_its_end(browser, recording, tmp_path):
+    from phalanx.recording import read_recording
+
+    proc, url = start_view([*PHALANX, "view", str(recording), "--port", str(free_port())], tmp_path / "view.log")
+    ctx = browser.new_context(viewport={"width": 1400, "height": 820}, bypass_csp=True)
+    pg = ctx.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        pg.goto(url)
+        pg.wait_for_function("window.phalanx.frame && window.phalanx.frame.replay && window.phalanx.setup", timeout=5000)
+        assert pg.locator("#replaybar").is_visible() and pg.locator("#drive").is_hidden()
+        duration = pg.evaluate("window.phalanx.frame.replay.duration")
+        pg.select_option("#speed", "5")
+        pg.click("#play")
+        pg.wait_for_function("window.phalanx.frame.replay.playing && window.phalanx.frame.replay.t > 2", timeout=5000)
+        pg.wait_for_timeout(300)
+        pg.screenshot(path=str(tmp_path / "replay-playing.png"))
+        robots = pg.evaluate("window.phalanx.frame.robots")
+        assert len(robots) == 4 and all(r["x"] is not None for r in robots)
+        pg.select_option("#speed", "50")
+        pg.wait_for_function("window.phalanx.frame.replay.ended", timeout=15000)
+        pg.wait_for_timeout(300)
+        pg.screenshot(path=str(tmp_path / "replay-end.png"))
+        end = pg.evaluate("window.phalanx.frame.replay")
+        final = pg.evaluate("window.phalanx.frame.robots")
+        pg.locator("#seek").fill(str(duration / 2))
+        pg.locator("#seek").dispatch_event("change")
+        pg.wait_for_function(f"Math.abs(window.phalanx.frame.replay.t - {duration / 2}) < 0.5", timeout=5000)
+    finally:
+        ctx.close()
+        stop_view(proc)
+    assert not errors, errors
+    assert end["t"] == pytest.approx(duration) and not end["playing"]
+    rec = read_recording(recording)
+    last = rec.truth.positions[-1]
+    shown = np.array([[r["x"], r["y"]] for r in final])
+    assert np.max(np.linalg.norm(shown - last, axis=1)) < 0.01
