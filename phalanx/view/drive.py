@@ -76,8 +76,9 @@ class Drive:
         self.sends += 1
 
     def stick(self, x: float, y: float, w: float = 0.0) -> dict:
-        """Apply the stick ``(x, y)`` and rotation ``w`` (each in [-1, 1]); sends if the motion changed."""
-        x, y, w = _clamp(x), _clamp(y), _clamp(w)
+        """Apply the stick ``(x, y)`` (clamped to the unit disc) and rotation ``w`` (clamped to [-1, 1]);
+        sends if the quantised motion changed."""
+        x, y, w = _clamp(x, math.inf), _clamp(y, math.inf), _clamp(w)
         norm = math.hypot(x, y)
         if norm > 1.0:
             x, y = x / norm, y / norm
