@@ -187,6 +187,7 @@ class ScenarioFile(_Spec):
     fleet: str = "paper"
     seed: int = 1
     duration_s: float = 60.0
+    recording_epoch_s: float = 1767225600.0  # sim recordings' log time = this + world time [s; Unix, 2026-01-01 UTC]
     sensor: Literal["lidar", "ideal"] = "lidar"
     formation: FormationSpec = FormationSpec()
     gains: GainsSpec = GainsSpec()
@@ -242,6 +243,7 @@ class Scenario(_Spec):
     distances_m: list[float]
     estimates: list[tuple[bool, bool]]
     source: str = ""
+    recording_epoch_s: float = 1767225600.0
 
     @property
     def n(self) -> int:
@@ -592,6 +594,7 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
     rng = np.random.default_rng(scn.seed)
     for name in ("duration_s",):
         _positive(getattr(scn, name), name, source)
+    _positive(scn.recording_epoch_s, "recording_epoch_s", source, allow_zero=True)
     _positive(scn.gains.kappa, "gains.kappa", source)
     _positive(scn.gains.c, "gains.c", source)
     _positive(scn.agent.rate_hz, "agent.rate_hz", source)
@@ -733,6 +736,7 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
         distances_m=[float(d) for d in shape.distances],
         estimates=[(bool(a), bool(b)) for a, b in est],
         source=source,
+        recording_epoch_s=float(scn.recording_epoch_s),
     )
 
 

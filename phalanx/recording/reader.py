@@ -150,12 +150,11 @@ def read_messages(path: str | Path, include_scans: bool = True) -> RawRead:
         raise InputError(f"recording {p} does not exist; check the path")
 
     def skip_topic(topic: str) -> bool:
-        if include_scans:
-            return False
         try:
-            return keys.parse(topic)[1] == "scan"
+            kind = keys.parse(topic)[1]
         except ValueError:
-            return False
+            return True  # not a Phalanx key: a Foxglove channel (phalanx.recording.foxglove)
+        return kind == "scan" and not include_scans
 
     problems: list[str] = []
     with open(p, "rb") as f:

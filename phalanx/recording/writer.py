@@ -22,6 +22,7 @@ from mcap.writer import CompressionType, Writer
 
 from phalanx.errors import InputError, WireError
 from phalanx.recording import codec
+from phalanx.recording.foxglove import FoxgloveChannels
 from phalanx.wire import keys
 from phalanx.wire.messages import (
     KIND_TYPES,
@@ -45,7 +46,8 @@ class McapRecorder:
     ``flush_interval_s`` [s; wall time, from ``wall_clock``] and ``flush_every`` [messages] bound
     how much a crash loses: the chunk in progress is written out when either is reached.
     ``chunk_size`` [bytes] caps a chunk (uncompressed). ``include_scans=False`` drops ``Scan`` and
-    ``RangeBearing`` messages (the biggest). ``compression`` is ``"zstd"``, ``"lz4"`` or ``"none"``.
+    ``RangeBearing`` messages (the biggest). ``foxglove`` also writes Foxglove's channels
+    (:mod:`phalanx.recording.foxglove`). ``compression`` is ``"zstd"``, ``"lz4"`` or ``"none"``.
 
     Use as a context manager, or call :meth:`close`::
 
@@ -64,6 +66,7 @@ class McapRecorder:
         include_scans: bool = True,
         compression: str = "zstd",
         wall_clock: Callable[[], float] = time.monotonic,
+        foxglove: bool = False,
     ):
         self.fleet = keys.check_fleet(fleet)
         if not flush_interval_s > 0:
@@ -93,6 +96,7 @@ class McapRecorder:
         self._writer.add_metadata("phalanx", {"format": FORMAT, "fleet": self.fleet})
         self._schemas: dict[type, int] = {}
         self._channels: dict[tuple[str, type], int] = {}
+        self._foxglove = FoxgloveChannels(self._writer, self.fleet, include_scans) if foxglove else None
         self._pending = 0
         self._last_flush = self._clock()
         self.messages_written = 0
@@ -157,16 +161,16 @@ class McapRecorder:
         if log_time_ns < 0:
             raise WireError(f"log_time_ns={log_time_ns} is negative; MCAP times are unsigned nanoseconds")
         cid = self._channel(key, type(msg))
-        stamp = getattr(msg, "stamp", None)
-        publish_ns = int(round(stamp * 1e9)) if stamp is not None and 0 <= stamp < 1.8e10 else log_time_ns
         seq = getattr(msg, "seq", 0)
         self._writer.add_message(
             channel_id=cid,
             log_time=log_time_ns,
-            publish_time=publish_ns,
+            publish_time=log_time_ns,  # the sender's own stamp stays in the message; one time base in the file
             sequence=seq if 0 <= seq < 2**32 else 0,
             data=codec.encode_json(msg),
         )
+        if self._foxglove is not None:
+            self._foxglove.write(key, msg, log_time_ns)
         self.messages_written += 1
         self._pending += 1
         if (self.flush_every is not None and self._pending >= self.flush_every) or (

@@ -104,7 +104,7 @@ class Recorder:
         from phalanx.recording import McapRecorder
 
         return McapRecorder(self.path, self.fleet, include_scans=self._include_scans,
-                            flush_interval_s=self._flush_interval_s)
+                            flush_interval_s=self._flush_interval_s, foxglove=True)
 
     def start(self) -> None:
         """Open the file, start the writer thread, then subscribe."""

@@ -40,12 +40,13 @@ class SimResult:
 class _Sink:
     """Where messages go: a recording (which decides whether it keeps scans), or nowhere."""
 
-    def __init__(self, recorder):
+    def __init__(self, recorder, epoch_s: float = 0.0):
         self.recorder = recorder
+        self.epoch_ns = int(round(epoch_s * 1e9))
 
     def write(self, key: str, msg, t: float) -> None:
         if self.recorder is not None:
-            self.recorder.write(key, msg, int(round(t * 1e9)))
+            self.recorder.write(key, msg, self.epoch_ns + int(round(t * 1e9)))
 
 
 def run_lockstep(
@@ -81,8 +82,8 @@ def run_lockstep(
     if out is not None:
         from phalanx.recording import McapRecorder
 
-        recorder = McapRecorder(Path(out), fleet, include_scans=include_scans)
-    sink = _Sink(recorder)
+        recorder = McapRecorder(Path(out), fleet, include_scans=include_scans, foxglove=True)
+    sink = _Sink(recorder, scenario.recording_epoch_s)
     result = SimResult(duration_s=duration, ticks={rid: 0 for rid in ids}, recording=Path(out) if out else None)
 
     events: list[tuple[float, int, int]] = []

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from phalanx.core.shapes import fit_shape
 from phalanx.scenario import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
 from phalanx.wire.messages import RangeBearing, Scan, Telemetry, Truth, WorldMeta, unpack_f32
 
@@ -36,22 +37,6 @@ WINDOW = 50
 
 SCAN_POINTS = 120
 """At most this many points of each robot's scan are sent to the page."""
-
-
-def fit_shape(positions: np.ndarray, shape: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
-    """The rigid fit (rotation, translation; no scaling) of ``shape`` (n, 2) onto ``positions`` (n, 2).
-
-    Returns ``(ghost (n, 2) [m; world], theta [rad], centroid (2,) [m; world])``: ``ghost = R(theta)
-    (shape - mean(shape)) + centroid`` minimises the squared distances to ``positions`` (2-D Kabsch).
-    """
-    p = np.asarray(positions, dtype=float)
-    q = np.asarray(shape, dtype=float)
-    cp, cq = p.mean(axis=0), q.mean(axis=0)
-    a, b = p - cp, q - cq
-    theta = math.atan2(float(np.sum(b[:, 0] * a[:, 1] - b[:, 1] * a[:, 0])), float(np.sum(b * a)))
-    c, s = math.cos(theta), math.sin(theta)
-    rot = np.array([[c, -s], [s, c]])
-    return b @ rot.T + cp, theta, cp
 
 
 @dataclass
