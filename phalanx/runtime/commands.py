@@ -201,6 +201,8 @@ def register(app: typer.Typer) -> None:
         endpoint: EndpointOpt = None,
         scans: Annotated[bool, typer.Option(help="Also subscribe every robot's LIDAR scan (drawn when ticked in the page).")] = True,
         rate: Annotated[float, typer.Option(help="Frames pushed to the page per second.")] = 20.0,
+        foxglove: Annotated[bool, typer.Option(help="Also serve the Foxglove channels live (Foxglove app: open connection, ws://127.0.0.1:--foxglove-port).")] = False,
+        foxglove_port: Annotated[int, typer.Option(help="Port of the Foxglove WebSocket server with --foxglove (loopback).")] = 8766,
         duration: DurationOpt = None,
     ) -> None:
         """Serve the cockpit in a browser: the fleet live (with a joystick given operator credentials), or a recording."""
@@ -224,7 +226,8 @@ def register(app: typer.Typer) -> None:
             from phalanx.runtime.view import run_view
 
             run_view(credentials, stop, operator_credentials=operator_credentials, host=host, port=port,
-                     endpoint=endpoint, scans=scans, rate_hz=rate, on_ready=ready)
+                     endpoint=endpoint, scans=scans, rate_hz=rate, on_ready=ready,
+                     foxglove_port=foxglove_port if foxglove else None)
 
         _run_guarded(go)
 
@@ -244,6 +247,8 @@ def register(app: typer.Typer) -> None:
         status: Annotated[bool, typer.Option(help="Show the live status table.")] = True,
         report: Annotated[bool, typer.Option(help="Write and print the report at the end.")] = True,
         scans: Annotated[bool, typer.Option(help="Record every LIDAR scan (large files with many agents).")] = True,
+        view: Annotated[bool, typer.Option(help="Also serve the cockpit (phalanx view, with the joystick) on 127.0.0.1:--view-port.")] = False,
+        view_port: Annotated[int, typer.Option(help="HTTP port of the cockpit with --view.")] = 8765,
     ) -> None:
         """Start the router, world, operator, recorder and N agents as separate processes; stop them cleanly."""
         from phalanx.runtime.launcher import LaunchOptions, up
@@ -255,7 +260,7 @@ def register(app: typer.Typer) -> None:
             nonlocal code
             code = up(LaunchOptions(scenario=scenario, agents=agents, duration_s=duration, record=record,
                                     overrides=list(set_ or []), port=port, run_dir=run_dir, status=status,
-                                    report=report, include_scans=scans))
+                                    report=report, include_scans=scans, view_port=view_port if view else None))
 
         _run_guarded(go)
         if code:

@@ -64,6 +64,7 @@ class LaunchOptions:
     include_scans: bool = True
     extra_agent_args: list[str] = field(default_factory=list)
     stop_timeout_s: float = 5.0
+    view_port: int | None = None  # `phalanx up --view`: serve the cockpit on this loopback port
 
 
 def fleet_overrides(scenario_path: Path | None, overrides: list[str], agents: int | None) -> list[str]:
@@ -203,6 +204,11 @@ class Fleet:
         return ["phalanx", "operator", "--scenario", str(self.scenario_path), *self._sets(),
                 "--credentials", self.creds("operator")]
 
+    def view_argv(self, port: int) -> list[str]:
+        """``phalanx view`` of this run, with the operator's credentials (the joystick)."""
+        return [*COMMAND, "view", "--credentials", self.creds("view"), "--operator-credentials",
+                self.creds("operator"), "--port", str(port)]
+
     def agent_argv(self, robot: int) -> list[str]:
         from phalanx.wire.session import agent_user
 
@@ -292,7 +298,7 @@ class Fleet:
         """Stop everything: agents and operator, then world, recorder (it flushes), router last."""
         self.check()
         self.stopping = True
-        order = [[c for n, c in self.children.items() if n.startswith("agent-") or n == "operator"],
+        order = [[c for n, c in self.children.items() if n.startswith("agent-") or n in ("operator", "view")],
                  [c for n, c in self.children.items() if n == "world"],
                  [c for n, c in self.children.items() if n == "recorder"],
                  [c for n, c in self.children.items() if n == "router"]]
@@ -428,6 +434,9 @@ def up(opts: LaunchOptions) -> int:
     died = 0
     try:
         fleet.start()
+        if opts.view_port is not None:  # --view: the cockpit (phalanx/view), stopped with the agents
+            fleet.spawn("view", fleet.view_argv(opts.view_port))
+            log.info("up view at http://127.0.0.1:%d/", opts.view_port)
         t0 = time.monotonic()
         try:
             session, sub = _monitor(fleet, board)

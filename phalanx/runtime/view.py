@@ -80,8 +80,11 @@ class _OperatorWire:
 
 def run_view(credentials: Path, stop: threading.Event, *, operator_credentials: Path | None = None,
              host: str = "127.0.0.1", port: int = 8765, endpoint: str | None = None, scans: bool = True,
-             rate_hz: float = 20.0, on_ready=None, connect_timeout_ms: int = 10000) -> None:
-    """Serve the live cockpit until ``stop`` is set. ``on_ready(url)`` is called once serving."""
+             rate_hz: float = 20.0, on_ready=None, connect_timeout_ms: int = 10000,
+             foxglove_port: int | None = None) -> None:
+    """Serve the live cockpit until ``stop`` is set. ``on_ready(url)`` is called once serving.
+
+    ``foxglove_port``: also serve the Foxglove channels live on ``ws://127.0.0.1:<port>``."""
     creds = wire_session.load_credentials(credentials)
     if creds.user != wire_session.VIEW:
         log.warning("view running as user %s; the ACL gives the %s user what the view needs",
@@ -102,13 +105,21 @@ def run_view(credentials: Path, stop: threading.Event, *, operator_credentials: 
         live = LiveView(op_wire.make_link if op_wire else None)
         server = ViewServer(live, host, port, token=token, rate_hz=rate_hz)
         stack.callback(server.close)
+        sinks = [live.receive]
+        if foxglove_port is not None:
+            from phalanx.view.foxglove_live import FoxgloveLive
+
+            fox = FoxgloveLive(creds.fleet, "127.0.0.1", foxglove_port)
+            stack.callback(fox.close)
+            sinks.append(fox.receive)
         for kind, key in view_key_exprs(creds.fleet, scans):
             decoder = codec.decoder_for_kind(kind, creds.fleet)
 
             def on_sample(sample, decoder=decoder):
                 msg = decoder.decode_sample(sample)
                 if msg is not None:
-                    live.receive(msg)
+                    for sink in sinks:
+                        sink(msg)
 
             session.declare_subscriber(key, on_sample)  # undeclared when the session closes
         server.start()
