@@ -110,7 +110,7 @@ function drawMap() {
   // the camera holds still (so motion shows against the grid) until the robots near the edge
   const target = { cx, cy, span };
   let v = state.view || target;
-  const margin = 0.35 * v.span;
+  const margin = 0.3 * v.span;
   if (x0 < v.cx - margin || x1 > v.cx + margin || y0 < v.cy - margin || y1 > v.cy + margin ||
       span > v.span * 1.05 || span < v.span * 0.6 || state.easing) {
     const k = 0.12;
