@@ -22,9 +22,10 @@ import logging
 import threading
 from pathlib import Path
 
-import zenoh
-
+from phalanx.clock import WallClock
 from phalanx.errors import InputError
+from phalanx.operator.keeper import keeper_for
+from phalanx.runtime.transport import ZenohTransport
 from phalanx.view.live import LiveView
 from phalanx.view.server import LOOPBACK, ViewServer, make_token
 from phalanx.wire import codec, keys
@@ -42,40 +43,13 @@ def view_key_exprs(fleet: str, scans: bool) -> list[tuple[str, str]]:
     return out
 
 
-class _OperatorWire:
-    """The operator part: ``op/*`` into a keeper, declared publishers for ``op/K``."""
+def _operator_link(transport: ZenohTransport, clock: WallClock):
+    """``make_link(scenario)`` for the joystick: a listening keeper on ``op/*`` and its link."""
 
-    def __init__(self, session: zenoh.Session):
-        self.session = session
-        self._pubs: dict[str, zenoh.Publisher] = {}
-        self._subs: list = []
-        self._lock = threading.Lock()
+    def make_link(scenario):
+        return keeper_for(scenario, transport, clock, period_s=None).link
 
-    def make_link(self, scenario):
-        from phalanx.operator.cli import CommandKeeper, OperatorLink
-
-        robots = [r.id for r in scenario.robots]
-        keeper = CommandKeeper(scenario.fleet, robots, codec.decoder_for_kind("op", scenario.fleet), codec.encode,
-                               self.publish)
-        self._subs.append(self.session.declare_subscriber(
-            keys.op(scenario.fleet, "*"), lambda s: keeper.receive(str(s.key_expr), s.payload.to_bytes())))
-        return OperatorLink(scenario, keeper, self.publish, codec.encode)
-
-    def publish(self, key: str, payload: bytes) -> None:
-        with self._lock:
-            pub = self._pubs.get(key)
-            if pub is None:
-                pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-                self._pubs[key] = pub
-        pub.put(payload)
-
-    def close(self) -> None:
-        for s in self._subs:
-            with contextlib.suppress(zenoh.ZError):
-                s.undeclare()
-        for p in self._pubs.values():
-            with contextlib.suppress(zenoh.ZError):
-                p.undeclare()
+    return make_link
 
 
 def run_view(credentials: Path, stop: threading.Event, *, operator_credentials: Path | None = None,
@@ -97,12 +71,12 @@ def run_view(credentials: Path, stop: threading.Event, *, operator_credentials: 
     token = None if host in LOOPBACK else make_token()
     with contextlib.ExitStack() as stack:
         session = stack.enter_context(wire_session.open_client(credentials, endpoint, connect_timeout_ms))
-        op_wire = None
+        transport = stack.enter_context(ZenohTransport(session))
+        make_link = None
         if operator_credentials is not None:
             op_session = stack.enter_context(wire_session.open_client(operator_credentials, endpoint, connect_timeout_ms))
-            op_wire = _OperatorWire(op_session)
-            stack.callback(op_wire.close)
-        live = LiveView(op_wire.make_link if op_wire else None)
+            make_link = _operator_link(stack.enter_context(ZenohTransport(op_session)), WallClock())
+        live = LiveView(make_link)
         server = ViewServer(live, host, port, token=token, rate_hz=rate_hz)
         stack.callback(server.close)
         sinks = [live.receive]
@@ -115,16 +89,16 @@ def run_view(credentials: Path, stop: threading.Event, *, operator_credentials: 
         for kind, key in view_key_exprs(creds.fleet, scans):
             decoder = codec.decoder_for_kind(kind, creds.fleet)
 
-            def on_sample(sample, decoder=decoder):
-                msg = decoder.decode_sample(sample)
+            def on_sample(key: str, payload: bytes, decoder=decoder) -> None:
+                msg = decoder.decode(key, payload)
                 if msg is not None:
                     for sink in sinks:
                         sink(msg)
 
-            session.declare_subscriber(key, on_sample)  # undeclared when the session closes
+            transport.subscribe(key, on_sample)
         server.start()
         log.info("view connected fleet=%s user=%s operator=%s", creds.fleet, creds.user,
-                 "yes" if op_wire else "no (view only)")
+                 "yes" if make_link else "no (view only)")
         if on_ready is not None:
             on_ready(server.url)
         stop.wait()

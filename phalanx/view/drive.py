@@ -5,7 +5,7 @@ the rotation control's ``w`` in [-1, 1] (counter-clockwise positive) about 10 ti
 while it is held, and zeros when it is released. :class:`Drive` scales them to the limits
 (``max_speed`` [m/s], ``max_omega`` [rad/s]), quantises them so that a steady hand does not
 publish a new command every message, and sends a changed motion through an
-:class:`phalanx.operator.cli.OperatorLink` (per-robot sigmas from
+:class:`phalanx.operator.keeper.OperatorLink` (per-robot sigmas from
 :class:`phalanx.operator.commands.OperatorModel`, a fresh ``seq``, on ``op/K``; the keeper
 holds and republishes it).
 
