@@ -63,7 +63,7 @@ def live(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("view")
     fleet = Fleet(SCENARIO, [], port=free_port(), run_dir=tmp / "run", include_scans=False, play_script=False)
-    proc = None
+    proc = watcher = None
     try:
         fleet.start()
         with wire_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
@@ -72,15 +72,18 @@ def live(tmp_path_factory):
             proc, url = start_view([*PHALANX, "view", "--credentials", fleet.creds("view"),
                                     "--operator-credentials", fleet.creds("operator"), "--port", str(free_port()),
                                     "--no-scans"], tmp / "view.log")
+            watcher, watch_url = start_view([*PHALANX, "view", "--credentials", fleet.creds("view"),
+                                             "--port", str(free_port())], tmp / "view-only.log")
             deadline = time.monotonic() + 30
             while not truth.by_stamp and time.monotonic() < deadline:
                 time.sleep(0.2)
             assert truth.by_stamp, "no truth from the world within 30 s"
             time.sleep(3.0)  # agents up and publishing telemetry; the keeper's stop in force
-            yield {"fleet": fleet, "url": url, "truth": truth, "tmp": tmp}
+            yield {"fleet": fleet, "url": url, "watch_url": watch_url, "truth": truth, "tmp": tmp}
     finally:
-        if proc is not None:
-            stop_view(proc)
+        for p in (proc, watcher):
+            if p is not None:
+                stop_view(p)
         fleet.stop()
 
 
@@ -168,6 +171,43 @@ def test_joystick_drag_moves_the_centroid_that_way_and_release_stops_it(live, pa
     assert stopped < 0.02, f"after release the centroid still moved {stopped * 100:.1f} cm in 2 s"
     after = page.evaluate("window.phalanx.frame.command")
     assert after["sent_label"] == "stop" and after["in_force"].startswith("stop")
+
+
+def test_without_operator_credentials_the_page_is_view_only_and_says_so(live, page, tmp_path):
+    page.goto(live["watch_url"])
+    page.wait_for_function("window.phalanx.setup && window.phalanx.frame && window.phalanx.frame.t != null", timeout=5000)
+    page.wait_for_timeout(500)
+    page.screenshot(path=str(tmp_path / "view-only.png"))
+    assert page.locator("#viewonly").is_visible()
+    assert "view only" in page.locator("#viewonly").inner_text()
+    assert "disabled" in page.locator("#controls").get_attribute("class")
+    reply = page.evaluate("fetch('api/drive', {method: 'POST', headers: {'Content-Type': 'application/json'}, "
+                          "body: JSON.stringify({x: 1, y: 0})}).then(r => r.json())")
+    assert "view only" in reply["error"]
+
+
+def test_closing_the_page_while_driving_stops_the_formation(browser, live, tmp_path):
+    truth = live["truth"]
+    ctx = browser.new_context(viewport={"width": 1400, "height": 820}, bypass_csp=True)
+    pg = ctx.new_page()
+    pg.goto(live["url"])
+    pg.wait_for_function("window.phalanx.frame && window.phalanx.frame.command", timeout=5000)
+    box = pg.locator("#stick").bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    pg.mouse.move(cx, cy)
+    pg.mouse.down()
+    pg.mouse.move(cx, cy - box["height"] / 2, steps=8)  # full up: +y in the shape's frame
+    pg.wait_for_timeout(2500)
+    c0 = centroid(truth)
+    pg.wait_for_timeout(1000)
+    moving = float(np.linalg.norm(centroid(truth) - c0))
+    ctx.close()  # the tab goes away with the stick held
+    time.sleep(3.0)
+    c1 = centroid(truth)
+    time.sleep(2.0)
+    after = float(np.linalg.norm(centroid(truth) - c1))
+    assert moving > 0.1, f"the formation moved only {moving * 100:.1f} cm in 1 s while the stick was held"
+    assert after < 0.02, f"{after * 100:.1f} cm in 2 s after the page closed: the dead-man did not stop it"
 
 
 @pytest.fixture(scope="module")
