@@ -3,7 +3,6 @@
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,24 +10,22 @@ from typer.testing import CliRunner
 
 from phalanx.cli import app
 from phalanx.errors import ScenarioError
-from phalanx.scenario import ScenarioFile, agent_config, load_scenario, parse_scenario_file, resolve
-
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+from phalanx.scenario import ScenarioFile, agent_config, example_names, load_scenario, parse_scenario_file, resolve
 
 
 def resolve_text(text: str, overrides=()):
     return resolve(parse_scenario_file(text, "test.toml", list(overrides)), "test.toml")
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in EXAMPLES.glob("*.toml")))
+@pytest.mark.parametrize("name", example_names())
 def test_every_example_resolves(name):
-    scn = load_scenario(EXAMPLES / name)
+    scn = load_scenario(name)
     assert scn.n >= 3
     assert len(scn.estimates) == len(scn.edges)
 
 
 def test_paper_square_graph_and_assignment():
-    scn = load_scenario(EXAMPLES / "paper_static_calibrated.toml")
+    scn = load_scenario("paper_static_calibrated")
     assert scn.edges == [(1, 2), (2, 3), (2, 4), (1, 4), (3, 4)]
     np.testing.assert_allclose(scn.distances_m, [1, 1, math.sqrt(2), 1, 1])
     assert [r.range_bias_m for r in scn.robots] == [0.004, -0.002, 0.003, -0.003]
@@ -53,7 +50,7 @@ def test_overrides_reach_nested_fields_and_robots_by_id():
 
 
 def test_agent_config_holds_only_the_robots_own_knowledge():
-    scn = load_scenario(EXAMPLES / "paper_static_calibrated.toml")
+    scn = load_scenario("paper_static_calibrated")
     cfg = agent_config(scn, 4)
     assert cfg.neighbors == [2, 1, 3]
     assert cfg.estimates == [False, False, True]  # robot 4 controls 2-4 and 1-4, estimates 3-4
@@ -78,14 +75,28 @@ BAD = [
     ("[gains]\nc = nan", "gains.c", "not a finite number"),
     ('[formation]\nshape = "custom"\npositions_m = [[0,0],[1,0],[1,1],[0,1]]\nedges = [[1,2],[2,3],[3,4],[1,4]]', "formation", "not infinitesimally rigid"),
     ('[formation]\nshape = "custom"\npositions_m = [[0,0],[1,0],[0,1]]\nedges = [[1,2],[2,5],[1,3]]', "formation.edges[1]", "robot 5 is not in the fleet (robots 1-3)"),
-    ('[formation]\nshape = "custom"\nedges = [[1,2],[2,3],[1,3]]\ndistances_m = [1.0, -1.0, 1.0]', "formation.distances_m[1]", "positive distance"),
+    ('[formation]\nshape = "custom"\nedges = [[1,2],[2,3],[1,3]]\ndistances_m = [1.0, -1.0, 1.0]', "formation.distances_m[1]", "-1.0 must be greater than 0"),
     ("[[robots]]\nid = 9", "robots[0].id", "robot 9 is not in the fleet (robots 1-4)"),
     ('[estimators]\nmode = "explicit"\nassignment = [{edge=[1,2], by=[1]}, {edge=[2,3], by=[2]}, {edge=[2,4], by=[2]}, {edge=[1,4], by=[1]}, {edge=[3,4], by=[3]}]',
      "estimators", "robot 4 controls 3 edges"),
-    ('[estimators]\nmode = "sometimes"', "estimators.mode", "'sometimes' is not one of: auto, explicit, off"),
-    ('[world.lidar]\nbeams = "many"', "world.lidar.beams", "'many': Expected `int`"),
-    ("[world.lidar]\nbeams = 2", "world.lidar.beams", "too few"),
-    ("duration_s = -5", "duration_s", "greater than zero"),
+    ('[estimators]\nmode = "sometimes"', "estimators.mode", '"sometimes" is not one of: auto, explicit, off'),
+    ('[world.lidar]\nbeams = "many"', "world.lidar.beams", '"many" is a string, not an integer; write e.g. beams = 360'),
+    ("[world.lidar]\nbeams = 2", "world.lidar.beams", "2 must be at least 8 (default 360); the paper's LIDAR has 360"),
+    ("duration_s = -5", "duration_s", "-5 must be greater than 0 (default 60.0)"),
+    ("[[robots]]\nid = 2\nclock_skew = -0.7", "robots.2.clock_skew", "-0.7 must be greater than -0.5; -0.5 or less would stop"),
+    ("[[robots]]\nid = 0", "robots[0].id", "0 must be at least 1"),
+    ("[[robots]]\nrange_bias_m = 0.1", "robots[0].id", "missing; robots[0] needs id = 1"),
+    ("[[robots]]\nid = 3\nposition_m = [1.0]", "robots.3.position_m", "[1.0] has 1 entry, not 2; write e.g. position_m = [0.0, 0.0]"),
+    ("[[robots]]\nid = 3\nguess_error_m = inf", "robots.3.guess_error_m", "inf is not a finite number"),
+    ('[[obstacles]]\ntype = "blob"', "obstacles[0].type", '"blob" is not one of: circle, rectangle, wall'),
+    ('[[obstacles]]\ntype = "rectangle"\ncenter_m = [0, 0]\nsize_m = [1, 0]', "obstacles[0].size_m[1]", "0 must be greater than 0"),
+    ('[[obstacles]]\ntype = "wall"\nstart_m = [0, 0]', "obstacles[0].end_m", "missing; obstacles[0] needs end_m = [0.0, 0.0]"),
+    ('[[script]]\naction = "stop"\nat_s = 5\n[[script]]\naction = "stop"\nat_s = 2', "script[1].at_s", "list script steps in time order"),
+    ("world = 3", "world", "3 is an integer, not a table; write its fields under [world]"),
+    ("robots = 5", "robots", "5 is an integer, not an array of tables; write [[robots]] tables"),
+    ('fleet = "my fleet"', "fleet", '"my fleet" is not allowed here; use letters, digits, - and _ only'),
+    ("[world.lidar]\nmin_range_m = 7.0", "world.lidar.min_range_m", "7.0 is not below max_range_m (6.0)"),
+    ("[agent]\ncompensation_leak_s = 0", "agent.compensation_leak_s", "0 must be greater than 0 (default 5.0)"),
 ]
 
 
@@ -120,7 +131,7 @@ def test_console_script_exit_status_for_a_typo(tmp_path):
 def test_scenario_round_trips_through_json():
     from phalanx.scenario import scenario_from_json, scenario_to_json
 
-    scn = load_scenario(EXAMPLES / "paper_office_motion.toml")
+    scn = load_scenario("paper_office_motion")
     assert scenario_from_json(scenario_to_json(scn)) == scn
 
 
