@@ -216,7 +216,7 @@ class ScenarioFile(_Spec):
     seed: Annotated[int, Meta(ge=0, description="seeds every random default and all noise; same seed, same run")] = 1
     duration_s: Annotated[float, Meta(gt=0, description="how long `phalanx sim` / `phalanx up` run")] = 60.0
     recording_epoch_s: Annotated[float, Meta(ge=0, description=(
-        "Unix time [s] that world time 0 maps to in `phalanx sim` recordings' log time (default 2026-01-01 UTC; "
+        "Unix time that world time 0 maps to in `phalanx sim` recordings' log time (2026-01-01 UTC by default; "
         "fixed, so the same seed gives the same times)"))] = 1767225600.0
     sensor: Annotated[Literal["lidar", "ideal"], Meta(description=(
         "`lidar`: ray-cast scans and perception; `ideal`: each robot gets its neighbours' range and bearing "

@@ -23,7 +23,7 @@ ALLOWED: dict[str, set[str]] = {
     "world": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "agents": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "operator": {"core", "errors", "scenario", "wire", "clock", "loop"},
-    "recording": {"errors", "wire", "scenario"},  # the reader resolves world/meta's scenario JSON
+    "recording": {"errors", "wire", "scenario", "core"},  # the reader resolves world/meta's scenario JSON; the Foxglove scene fits the shape
     "analysis": {"core", "errors", "scenario", "wire", "recording"},
     "sim": {"core", "errors", "scenario", "wire", "clock", "loop", "world", "agents", "operator", "recording"},
     "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},

@@ -25,6 +25,7 @@ from phalanx.runtime.launcher import LaunchOptions, up
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.operator import app as operator_app
 from phalanx.runtime.recorder import run_recorder
+from phalanx.runtime.view import run_view
 from phalanx.runtime.router import router_main, serve_router_config
 from phalanx.runtime.world import serve as serve_world
 from phalanx.scenario import Scenario, agent_config, load_scenario
@@ -199,15 +200,11 @@ def register(app: typer.Typer) -> None:
                 typer.echo(f"view: open {url}", err=False)
 
             if recording is not None:
-                from phalanx.view.replay import run_replay
-
                 run_replay(recording, stop, host=host, port=port, rate_hz=rate, on_ready=ready)
                 return
             if credentials is None:
                 raise InputError("--credentials is required for a live view: <run dir>/credentials/view.json "
                                  "(or give a recording to replay: phalanx view RUN.mcap)")
-            from phalanx.runtime.view import run_view
-
             run_view(credentials, stop, operator_credentials=operator_credentials, host=host, port=port,
                      endpoint=endpoint, scans=scans, rate_hz=rate, on_ready=ready,
                      foxglove_port=foxglove_port if foxglove else None)

@@ -26,6 +26,7 @@ from phalanx.clock import WallClock
 from phalanx.errors import InputError
 from phalanx.operator.keeper import keeper_for
 from phalanx.runtime.transport import ZenohTransport
+from phalanx.view.foxglove_live import FoxgloveLive
 from phalanx.view.live import LiveView
 from phalanx.view.server import LOOPBACK, ViewServer, make_token
 from phalanx.wire import codec, keys
@@ -81,8 +82,6 @@ def run_view(credentials: Path, stop: threading.Event, *, operator_credentials: 
         stack.callback(server.close)
         sinks = [live.receive]
         if foxglove_port is not None:
-            from phalanx.view.foxglove_live import FoxgloveLive
-
             fox = FoxgloveLive(creds.fleet, "127.0.0.1", foxglove_port)
             stack.callback(fox.close)
             sinks.append(fox.receive)

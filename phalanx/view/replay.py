@@ -1,7 +1,7 @@
 """``phalanx view RUN.mcap``: a recording played into the same cockpit page.
 
 :class:`Replay` reads the file incrementally through the MCAP summary and chunk index
-(``SeekingReader.iter_messages(start_time=...)``): playing decodes only the chunks it reaches,
+(:class:`phalanx.recording.stream.RecordingStream`): playing decodes only the chunks it reaches,
 and a seek starts a new iterator a few seconds before the target (so the page has a world meta,
 truth and telemetry at once). A file without a summary (a crashed recording) is read whole
 once instead. Only Phalanx's own JSON channels are replayed; Foxglove channels are skipped.
@@ -17,13 +17,10 @@ import time
 from pathlib import Path
 from typing import Callable, Iterator
 
-from mcap.reader import make_reader
-
 from phalanx.errors import InputError
-from phalanx.recording import codec
+from phalanx.recording.stream import RecordingStream
 from phalanx.view.live import LiveView
 from phalanx.view.server import LOOPBACK, ViewServer, make_token
-from phalanx.wire import keys
 from phalanx.wire.messages import WorldMeta
 
 log = logging.getLogger("phalanx.view")
@@ -31,14 +28,6 @@ log = logging.getLogger("phalanx.view")
 SPEEDS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
 PREROLL_S = 2.0
 """A seek starts reading this long [s of log time] before its target."""
-
-
-def _phalanx_topic(topic: str) -> bool:
-    try:
-        keys.parse(topic)
-        return True
-    except ValueError:
-        return False
 
 
 class Replay:
@@ -50,30 +39,10 @@ class Replay:
 
     def __init__(self, path: str | Path, clock: Callable[[], float] = time.monotonic):
         self.path = Path(path)
-        if not self.path.exists():
-            raise InputError(f"recording {self.path} does not exist; check the path")
         self.clock = clock
-        self._file = open(self.path, "rb")
-        if self._file.read(8) != b"\x89MCAP0\r\n":
-            raise InputError(f"{self.path} is not an MCAP file; give a recording written by phalanx")
-        self._file.seek(0)
-        self._reader = make_reader(self._file)
-        try:
-            summary = self._reader.get_summary()
-        except Exception:  # noqa: BLE001 - a crashed recording has no usable summary
-            summary = None
-        self.indexed = bool(summary and summary.chunk_indexes and summary.statistics)
-        self._all: list | None = None
-        if self.indexed:
-            st = summary.statistics
-            self.start_ns, self.end_ns = int(st.message_start_time), int(st.message_end_time)
-        else:
-            from phalanx.recording import read_messages
-
-            self._all = [(m.log_time_ns, m.msg) for m in read_messages(self.path).messages]
-            if not self._all:
-                raise InputError(f"{self.path} holds no Phalanx messages to replay")
-            self.start_ns, self.end_ns = self._all[0][0], self._all[-1][0]
+        self.stream = RecordingStream(self.path)
+        self.indexed = self.stream.indexed
+        self.start_ns, self.end_ns = self.stream.start_ns, self.stream.end_ns
         self.duration = (self.end_ns - self.start_ns) / 1e9
         self.live = LiveView(None, clock=self._log_clock)
         self._lock = threading.Lock()
@@ -91,20 +60,7 @@ class Replay:
         return self.t
 
     def _messages(self, from_t: float) -> Iterator[tuple[int, object]]:
-        start = self.start_ns + int(max(from_t, 0.0) * 1e9)
-        if self._all is not None:
-            yield from ((t, m) for t, m in self._all if t >= start)
-            return
-        for schema, channel, message in self._reader.iter_messages(start_time=start, log_time_order=True):
-            if channel.message_encoding != codec.MESSAGE_ENCODING or not _phalanx_topic(channel.topic):
-                continue
-            cls = codec.type_for_schema(schema.name) if schema is not None else None
-            if cls is None:
-                continue
-            try:
-                yield message.log_time, codec.decode_json(message.data, cls)
-            except Exception:  # noqa: BLE001 - a bad message is skipped, the replay goes on
-                continue
+        return self.stream.messages(self.start_ns + int(max(from_t, 0.0) * 1e9))
 
     def _first_meta(self) -> WorldMeta | None:
         for _, msg in self._messages(0.0):
@@ -218,7 +174,7 @@ class Replay:
         pass
 
     def close(self) -> None:
-        self._file.close()
+        self.stream.close()
 
 
 def run_replay(path: Path, stop: threading.Event, *, host: str = "127.0.0.1", port: int = 8765,
