@@ -25,10 +25,11 @@ from phalanx.runtime.launcher import LaunchOptions, up
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.operator import app as operator_app
 from phalanx.runtime.recorder import run_recorder
-from phalanx.runtime.view import run_view
 from phalanx.runtime.router import router_main, serve_router_config
+from phalanx.runtime.view import run_view
 from phalanx.runtime.world import serve as serve_world
 from phalanx.scenario import Scenario, agent_config, load_scenario
+from phalanx.view.replay import run_replay
 
 ScenarioArg = Annotated[
     Optional[Path],
