@@ -100,4 +100,5 @@ def run_view(credentials: Path, stop: threading.Event, *, operator_credentials: 
                  "yes" if make_link else "no (view only)")
         if on_ready is not None:
             on_ready(server.url)
-        stop.wait()
+        while not stop.wait(0.1):
+            live.tick()  # the joystick's dead-man runs even when no page is connected

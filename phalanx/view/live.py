@@ -105,6 +105,12 @@ class LiveView:
             return drive.scale(body.get("dir"))
         return drive.release()
 
+    def tick(self) -> None:
+        """Dead-man check, whether or not a page is connected; call a few times a second."""
+        drive = self.drive
+        if drive is not None:
+            drive.tick()
+
     def client_gone(self) -> None:
         """A page closed its event stream: dead-man, stop a moving formation."""
         drive = self.drive

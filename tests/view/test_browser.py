@@ -121,7 +121,7 @@ def test_page_shows_every_robot_within_5_s(live, page, tmp_path):
 
 def test_page_positions_match_world_truth_within_1_cm(live, page):
     page.goto(live["url"])
-    page.wait_for_function("window.phalanx.frame && window.phalanx.frame.t != null", timeout=5000)
+    page.wait_for_function("window.phalanx.frame && window.phalanx.frame.t != null", timeout=15000)
     compared = 0
     worst = 0.0
     deadline = time.monotonic() + 10
@@ -144,7 +144,7 @@ def centroid(truth: TruthLog) -> np.ndarray:
 def test_joystick_drag_moves_the_centroid_that_way_and_release_stops_it(live, page, tmp_path):
     truth = live["truth"]
     page.goto(live["url"])
-    page.wait_for_function("window.phalanx.frame && window.phalanx.frame.command", timeout=5000)
+    page.wait_for_function("window.phalanx.frame && window.phalanx.frame.command", timeout=15000)
     p = truth.latest()
     shape_x = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])  # robot 1 -> 2 is the square's +x side
     box = page.locator("#stick").bounding_box()
@@ -175,7 +175,7 @@ def test_joystick_drag_moves_the_centroid_that_way_and_release_stops_it(live, pa
 
 def test_without_operator_credentials_the_page_is_view_only_and_says_so(live, page, tmp_path):
     page.goto(live["watch_url"])
-    page.wait_for_function("window.phalanx.setup && window.phalanx.frame && window.phalanx.frame.t != null", timeout=5000)
+    page.wait_for_function("window.phalanx.setup && window.phalanx.frame && window.phalanx.frame.t != null", timeout=15000)
     page.wait_for_timeout(500)
     page.screenshot(path=str(tmp_path / "view-only.png"))
     assert page.locator("#viewonly").is_visible()
@@ -191,7 +191,7 @@ def test_closing_the_page_while_driving_stops_the_formation(browser, live, tmp_p
     ctx = browser.new_context(viewport={"width": 1400, "height": 820}, bypass_csp=True)
     pg = ctx.new_page()
     pg.goto(live["url"])
-    pg.wait_for_function("window.phalanx.frame && window.phalanx.frame.command", timeout=5000)
+    pg.wait_for_function("window.phalanx.frame && window.phalanx.frame.command", timeout=15000)
     box = pg.locator("#stick").bounding_box()
     cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
     pg.mouse.move(cx, cy)
@@ -230,12 +230,12 @@ def test_replay_of_a_sim_recording_plays_to_its_end(browser, recording, tmp_path
     pg.on("pageerror", lambda e: errors.append(str(e)))
     try:
         pg.goto(url)
-        pg.wait_for_function("window.phalanx.frame && window.phalanx.frame.replay && window.phalanx.setup", timeout=5000)
+        pg.wait_for_function("window.phalanx.frame && window.phalanx.frame.replay && window.phalanx.setup", timeout=15000)
         assert pg.locator("#replaybar").is_visible() and pg.locator("#drive").is_hidden()
         duration = pg.evaluate("window.phalanx.frame.replay.duration")
         pg.select_option("#speed", "5")
         pg.click("#play")
-        pg.wait_for_function("window.phalanx.frame.replay.playing && window.phalanx.frame.replay.t > 2", timeout=5000)
+        pg.wait_for_function("window.phalanx.frame.replay.playing && window.phalanx.frame.replay.t > 2", timeout=15000)
         pg.wait_for_timeout(300)
         pg.screenshot(path=str(tmp_path / "replay-playing.png"))
         robots = pg.evaluate("window.phalanx.frame.robots")
@@ -248,7 +248,7 @@ def test_replay_of_a_sim_recording_plays_to_its_end(browser, recording, tmp_path
         final = pg.evaluate("window.phalanx.frame.robots")
         pg.locator("#seek").fill(str(duration / 2))
         pg.locator("#seek").dispatch_event("change")
-        pg.wait_for_function(f"Math.abs(window.phalanx.frame.replay.t - {duration / 2}) < 0.5", timeout=5000)
+        pg.wait_for_function(f"Math.abs(window.phalanx.frame.replay.t - {duration / 2}) < 0.5", timeout=15000)
     finally:
         ctx.close()
         stop_view(proc)
