@@ -8,7 +8,8 @@ a handler is logged (at a limited rate) and never reaches Zenoh. Puts carry ``so
 
 Congestion control per key kind: ``op`` blocks (an operator's command must not be dropped
 locally); everything else drops under congestion, and ``scan`` and ``cmd`` are sent express
-(no batching: they are on the control path).
+(no batching: they are on the control path). Priority per key kind: ``truth`` and
+``world/meta`` one step above the rest (:func:`publisher_priority`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,23 @@ log = logging.getLogger("phalanx.transport")
 
 _EXPRESS = ("scan", "cmd")
 _BLOCKING = ("op",)
+_HIGH_PRIORITY = ("truth", "world/meta")
+
+
+def publisher_priority(key: str) -> zenoh.Priority:
+    """The Zenoh priority to publish ``key`` with: ``truth`` and ``world/meta`` at ``DATA_HIGH``,
+    every per-robot key at the default ``DATA``.
+
+    The router keeps one transmit queue per priority and link, and drops ``DATA`` samples when a
+    link is congested. The recorder's link carries every key, so a flood on one per-robot key
+    (``op/2`` at ~800k puts/s) dropped most of the world's truth on its way to the recorder
+    (measured: 67 of 180 arrived); one step up, truth and world/meta arrived whole.
+    """
+    try:
+        kind = keys.parse(key)[1]
+    except ValueError:
+        kind = ""
+    return zenoh.Priority.DATA_HIGH if kind in _HIGH_PRIORITY else zenoh.Priority.DATA
 
 
 class ZenohTransport:
@@ -46,7 +64,8 @@ class ZenohTransport:
             except ValueError:
                 kind = ""
             congestion = zenoh.CongestionControl.BLOCK if kind in _BLOCKING else zenoh.CongestionControl.DROP
-            pub = self.session.declare_publisher(key, congestion_control=congestion, express=kind in _EXPRESS)
+            pub = self.session.declare_publisher(key, congestion_control=congestion, express=kind in _EXPRESS,
+                                                 priority=publisher_priority(key))
             self._publishers[key] = pub
         self._sn += 1
         pub.put(payload, source_info=zenoh.SourceInfo(pub.id, self._sn))

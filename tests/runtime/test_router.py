@@ -15,7 +15,7 @@ from phalanx.errors import InputError
 from phalanx.runtime import router as runtime_router
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
-from tests.runtime.conftest import REPO, child_env, free_port, spawn
+from tests.runtime.helpers import REPO, child_env, free_port, spawn
 
 
 def _mode(path) -> int:
@@ -84,6 +84,7 @@ def test_acl_is_default_deny_with_one_policy_per_user():
         ("ingress", "put", keys.telemetry("paper", 3)),
         ("egress", "declare_subscriber", keys.cmd("paper", "*")),
         ("egress", "declare_subscriber", keys.telemetry("paper", "*")),
+        ("ingress", "liveliness_token", keys.alive("paper", "agent-3")),
     }
     recorder = [rules[r] for p in acl["policies"] if p["id"] == "recorder" for r in p["rules"]]
     assert not any("put" in r["messages"] and "ingress" in r["flows"] for r in recorder)
@@ -169,7 +170,7 @@ def test_client_without_router_fails_at_once_or_waits_if_asked(run_dir):
 
 @pytest.mark.multiprocess
 def test_client_reconnects_after_router_restart(run_dir, start_router, open_client):
-    from tests.runtime.conftest import Collector
+    from tests.runtime.helpers import Collector
 
     f = run_dir.fleet
     first = start_router(run_dir)
