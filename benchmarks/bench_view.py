@@ -43,18 +43,50 @@ def main() -> None:
         while not stop.is_set():
             k += 1
             p = pos + rng.normal(scale=0.01, size=pos.shape)
-            live.receive(Truth(stamp=k / 20, positions=pack_f32(p.ravel()), headings=pack_f32(np.zeros(s.n)),
-                               velocities=pack_f32(np.zeros(2 * s.n))))
+            live.receive(
+                Truth(
+                    stamp=k / 20,
+                    positions=pack_f32(p.ravel()),
+                    headings=pack_f32(np.zeros(s.n)),
+                    velocities=pack_f32(np.zeros(2 * s.n)),
+                )
+            )
             if k % 4 == 0:
                 for r in s.robots:
                     z = pack_f32(np.zeros(len(r.neighbors)))
-                    live.receive(Telemetry(robot=r.id, seq=k, stamp=k / 20, tick_period=0.2, compute_time=0.001,
-                                           scan_seq=k, scan_age=0.01, neighbors=r.neighbors, ranges=z, bearings=z,
-                                           errors=z, muhat=z, estimates=[True] * len(r.neighbors),
-                                           tracked=[True] * len(r.neighbors), scale=1.0, vx=0.0, vy=0.0))
+                    live.receive(
+                        Telemetry(
+                            robot=r.id,
+                            seq=k,
+                            stamp=k / 20,
+                            tick_period=0.2,
+                            compute_time=0.001,
+                            scan_seq=k,
+                            scan_age=0.01,
+                            neighbors=r.neighbors,
+                            ranges=z,
+                            bearings=z,
+                            errors=z,
+                            muhat=z,
+                            estimates=[True] * len(r.neighbors),
+                            tracked=[True] * len(r.neighbors),
+                            scale=1.0,
+                            vx=0.0,
+                            vy=0.0,
+                        )
+                    )
                     if a.scans:
-                        live.receive(Scan(robot=r.id, seq=k, stamp=k / 20, angle_min=0.0, angle_increment=2 * np.pi / 360,
-                                          sweep_period=0.2, ranges=pack_f32(rng.uniform(0.2, 5.0, 360))))
+                        live.receive(
+                            Scan(
+                                robot=r.id,
+                                seq=k,
+                                stamp=k / 20,
+                                angle_min=0.0,
+                                angle_increment=2 * np.pi / 360,
+                                sweep_period=0.2,
+                                ranges=pack_f32(rng.uniform(0.2, 5.0, 360)),
+                            )
+                        )
             stop.wait(0.05)
 
     threading.Thread(target=feed, daemon=True).start()
@@ -69,6 +101,7 @@ def main() -> None:
     size = len(json.dumps(f))
     counts = [0] * a.clients
     with ViewServer(live, "127.0.0.1", 0, rate_hz=a.rate) as srv:
+
         def client(i):
             with urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/events", timeout=5) as r:
                 end = time.monotonic() + a.seconds
@@ -76,7 +109,7 @@ def main() -> None:
                 while time.monotonic() < end:
                     buf += r.read1(1 << 16)
                     counts[i] += buf.count(b"event: frame")
-                    buf = buf[buf.rfind(b"\n\n") + 2:] if b"\n\n" in buf else buf
+                    buf = buf[buf.rfind(b"\n\n") + 2 :] if b"\n\n" in buf else buf
 
         threads = [threading.Thread(target=client, args=(i,)) for i in range(a.clients)]
         for t in threads:
@@ -86,8 +119,10 @@ def main() -> None:
     stop.set()
     print(f"robots={s.n} edges={len(s.edges)} scans={a.scans}")
     print(f"frame(): {per_frame_ms:.2f} ms per frame, {size / 1024:.1f} KiB JSON")
-    print(f"pushed at {a.rate:g} Hz to {a.clients} clients for {a.seconds:g} s: "
-          + ", ".join(f"{c / a.seconds:.1f} frames/s" for c in counts))
+    print(
+        f"pushed at {a.rate:g} Hz to {a.clients} clients for {a.seconds:g} s: "
+        + ", ".join(f"{c / a.seconds:.1f} frames/s" for c in counts)
+    )
 
 
 if __name__ == "__main__":

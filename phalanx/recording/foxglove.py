@@ -21,7 +21,7 @@ time it needs them; :func:`convert` is the pure part (message in, Foxglove messa
 from __future__ import annotations
 
 import math
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 from foxglove import messages as fg
@@ -95,20 +95,41 @@ def convert(state: FoxgloveState, fleet: str, msg, log_time_ns: int) -> Iterator
             except Exception:  # noqa: BLE001 - a bad meta leaves the scene undrawn, the recording goes on
                 state.scenario = None
             s = state.scenario
-            text = (f"world: fleet={msg.fleet} sensor={msg.sensor}" +
-                    (f" robots={s.n} shape={s.shape_name} edges={len(s.edges)} seed={s.seed}" if s else " (scenario unreadable)"))
+            text = f"world: fleet={msg.fleet} sensor={msg.sensor}" + (
+                f" robots={s.n} shape={s.shape_name} edges={len(s.edges)} seed={s.seed}"
+                if s
+                else " (scenario unreadable)"
+            )
             yield topic(fleet, "log"), fg.Log(timestamp=ts, level=fg.LogLevel.Info, message=text, name="world")
     elif isinstance(msg, Truth):
         p = unpack_f32(msg.positions).reshape(-1, 2)
         h = unpack_f32(msg.headings)
-        ids = [r.id for r in state.scenario.robots] if state.scenario and state.scenario.n == len(p) else \
-            list(range(1, len(p) + 1))
-        yield topic(fleet, "tf"), fg.FrameTransforms(transforms=[
-            fg.FrameTransform(timestamp=ts, parent_frame_id=WORLD_FRAME, child_frame_id=robot_frame(rid),
-                              translation=fg.Vector3(x=float(x), y=float(y), z=0.0), rotation=_yaw(float(th)))
-            for rid, (x, y), th in zip(ids, p, h)])
-        yield topic(fleet, "poses"), fg.PosesInFrame(timestamp=ts, frame_id=WORLD_FRAME,
-                                                      poses=[_pose(x, y, 0.0, th) for (x, y), th in zip(p, h)])
+        ids = (
+            [r.id for r in state.scenario.robots]
+            if state.scenario and state.scenario.n == len(p)
+            else list(range(1, len(p) + 1))
+        )
+        yield (
+            topic(fleet, "tf"),
+            fg.FrameTransforms(
+                transforms=[
+                    fg.FrameTransform(
+                        timestamp=ts,
+                        parent_frame_id=WORLD_FRAME,
+                        child_frame_id=robot_frame(rid),
+                        translation=fg.Vector3(x=float(x), y=float(y), z=0.0),
+                        rotation=_yaw(float(th)),
+                    )
+                    for rid, (x, y), th in zip(ids, p, h)
+                ]
+            ),
+        )
+        yield (
+            topic(fleet, "poses"),
+            fg.PosesInFrame(
+                timestamp=ts, frame_id=WORLD_FRAME, poses=[_pose(x, y, 0.0, th) for (x, y), th in zip(p, h)]
+            ),
+        )
         due = state.last_scene_ns is None or log_time_ns - state.last_scene_ns >= 1e9 / SCENE_RATE_HZ
         if state.scenario is not None and state.scenario.n == len(p) and due:
             state.last_scene_ns = log_time_ns
@@ -121,22 +142,43 @@ def convert(state: FoxgloveState, fleet: str, msg, log_time_ns: int) -> Iterator
         if before is not None and before != tracked and len(before) == len(tracked):
             for nb, was, now in zip(msg.neighbors, before, tracked):
                 if was != now:
-                    yield topic(fleet, "log"), fg.Log(
-                        timestamp=ts, level=fg.LogLevel.Info if now else fg.LogLevel.Warning, name=f"agent-{msg.robot}",
-                        message=f"robot {msg.robot} {'tracks' if now else 'lost'} neighbour {nb}")
+                    yield (
+                        topic(fleet, "log"),
+                        fg.Log(
+                            timestamp=ts,
+                            level=fg.LogLevel.Info if now else fg.LogLevel.Warning,
+                            name=f"agent-{msg.robot}",
+                            message=f"robot {msg.robot} {'tracks' if now else 'lost'} neighbour {nb}",
+                        ),
+                    )
     elif isinstance(msg, OperatorCommand):
         if msg.seq != state.op_seq:
             state.op_seq = msg.seq
-            yield topic(fleet, "log"), fg.Log(timestamp=ts, level=fg.LogLevel.Info, name="operator",
-                                              message=f"operator: {msg.label or 'command'} seq={msg.seq} scale={msg.scale:g}"
-                                                      f" -> {msg.scale_target:g}")
+            yield (
+                topic(fleet, "log"),
+                fg.Log(
+                    timestamp=ts,
+                    level=fg.LogLevel.Info,
+                    name="operator",
+                    message=f"operator: {msg.label or 'command'} seq={msg.seq} scale={msg.scale:g}"
+                    f" -> {msg.scale_target:g}",
+                ),
+            )
     elif isinstance(msg, Scan):
         r = unpack_f32(msg.ranges)
         r = np.where(r > 0, r, np.inf)  # 0 = no return
-        yield topic(fleet, f"scan/{msg.robot}"), fg.LaserScan(
-            timestamp=ts, frame_id=robot_frame(msg.robot), pose=_pose(0.0, 0.0),
-            start_angle=float(msg.angle_min), end_angle=float(msg.angle_min + msg.angle_increment * (len(r) - 1)),
-            ranges=[float(v) for v in r], intensities=[])
+        yield (
+            topic(fleet, f"scan/{msg.robot}"),
+            fg.LaserScan(
+                timestamp=ts,
+                frame_id=robot_frame(msg.robot),
+                pose=_pose(0.0, 0.0),
+                start_angle=float(msg.angle_min),
+                end_angle=float(msg.angle_min + msg.angle_increment * (len(r) - 1)),
+                ranges=[float(v) for v in r],
+                intensities=[],
+            ),
+        )
 
 
 def scene(s: Scenario, p: np.ndarray, h: np.ndarray, scale: float, ts: fg.Timestamp) -> fg.SceneUpdate:
@@ -146,37 +188,89 @@ def scene(s: Scenario, p: np.ndarray, h: np.ndarray, scale: float, ts: fg.Timest
     cubes, cylinders, texts = [], [], []
     for rid, (x, y), th in zip(ids, p, h):
         cx, cy = x - body.chassis_offset_m * math.cos(th), y - body.chassis_offset_m * math.sin(th)
-        cubes.append(fg.CubePrimitive(pose=_pose(cx, cy, 0.1, th), color=fg.Color(r=0.2, g=0.25, b=0.33, a=0.9),
-                                      size=fg.Vector3(x=body.chassis_length_m, y=body.chassis_width_m, z=0.2)))
+        cubes.append(
+            fg.CubePrimitive(
+                pose=_pose(cx, cy, 0.1, th),
+                color=fg.Color(r=0.2, g=0.25, b=0.33, a=0.9),
+                size=fg.Vector3(x=body.chassis_length_m, y=body.chassis_width_m, z=0.2),
+            )
+        )
         d = 2 * body.sensor_radius_m
-        cylinders.append(fg.CylinderPrimitive(pose=_pose(x, y, 0.25), size=fg.Vector3(x=d, y=d, z=0.1),
-                                              bottom_scale=1.0, top_scale=1.0,
-                                              color=fg.Color(r=0.35, g=0.65, b=1.0, a=1.0)))
-        texts.append(fg.TextPrimitive(pose=_pose(x, y, 0.45), billboard=True, font_size=14.0, scale_invariant=True,
-                                      color=fg.Color(r=1.0, g=1.0, b=1.0, a=1.0), text=str(rid)))
+        cylinders.append(
+            fg.CylinderPrimitive(
+                pose=_pose(x, y, 0.25),
+                size=fg.Vector3(x=d, y=d, z=0.1),
+                bottom_scale=1.0,
+                top_scale=1.0,
+                color=fg.Color(r=0.35, g=0.65, b=1.0, a=1.0),
+            )
+        )
+        texts.append(
+            fg.TextPrimitive(
+                pose=_pose(x, y, 0.45),
+                billboard=True,
+                font_size=14.0,
+                scale_invariant=True,
+                color=fg.Color(r=1.0, g=1.0, b=1.0, a=1.0),
+                text=str(rid),
+            )
+        )
     lines = []
     for (a, b), dist in zip(s.edges, s.distances_m):
         err = float(np.linalg.norm(p[a - 1] - p[b - 1]) - dist * scale)
-        lines.append(fg.LinePrimitive(type=fg.LinePrimitiveLineType.LineList, pose=_pose(0.0, 0.0, 0.3), thickness=0.025,
-                                      scale_invariant=False, color=error_color(err),
-                                      points=[fg.Point3(x=float(p[a - 1][0]), y=float(p[a - 1][1]), z=0.0),
-                                              fg.Point3(x=float(p[b - 1][0]), y=float(p[b - 1][1]), z=0.0)]))
+        lines.append(
+            fg.LinePrimitive(
+                type=fg.LinePrimitiveLineType.LineList,
+                pose=_pose(0.0, 0.0, 0.3),
+                thickness=0.025,
+                scale_invariant=False,
+                color=error_color(err),
+                points=[
+                    fg.Point3(x=float(p[a - 1][0]), y=float(p[a - 1][1]), z=0.0),
+                    fg.Point3(x=float(p[b - 1][0]), y=float(p[b - 1][1]), z=0.0),
+                ],
+            )
+        )
     ghost = _fit(p, s.shape_positions() * scale)
     ghost_pts = []
     for a, b in s.edges:
-        ghost_pts += [fg.Point3(x=float(ghost[a - 1][0]), y=float(ghost[a - 1][1]), z=0.0),
-                      fg.Point3(x=float(ghost[b - 1][0]), y=float(ghost[b - 1][1]), z=0.0)]
+        ghost_pts += [
+            fg.Point3(x=float(ghost[a - 1][0]), y=float(ghost[a - 1][1]), z=0.0),
+            fg.Point3(x=float(ghost[b - 1][0]), y=float(ghost[b - 1][1]), z=0.0),
+        ]
     entities = [
-        fg.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id="robots", frame_locked=False, cubes=cubes,
-                       cylinders=cylinders, texts=texts),
+        fg.SceneEntity(
+            timestamp=ts,
+            frame_id=WORLD_FRAME,
+            id="robots",
+            frame_locked=False,
+            cubes=cubes,
+            cylinders=cylinders,
+            texts=texts,
+        ),
         fg.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id="edges", frame_locked=False, lines=lines),
-        fg.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id="desired_shape", frame_locked=False, lines=[
-            fg.LinePrimitive(type=fg.LinePrimitiveLineType.LineList, pose=_pose(0.0, 0.0, 0.29), thickness=2.0,
-                             scale_invariant=True, color=fg.Color(r=0.6, g=0.6, b=0.6, a=0.6), points=ghost_pts)]),
+        fg.SceneEntity(
+            timestamp=ts,
+            frame_id=WORLD_FRAME,
+            id="desired_shape",
+            frame_locked=False,
+            lines=[
+                fg.LinePrimitive(
+                    type=fg.LinePrimitiveLineType.LineList,
+                    pose=_pose(0.0, 0.0, 0.29),
+                    thickness=2.0,
+                    scale_invariant=True,
+                    color=fg.Color(r=0.6, g=0.6, b=0.6, a=0.6),
+                    points=ghost_pts,
+                )
+            ],
+        ),
     ]
     obstacles = _obstacles(s)
     if obstacles is not None:
-        entities.append(fg.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id="obstacles", frame_locked=False, **obstacles))
+        entities.append(
+            fg.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id="obstacles", frame_locked=False, **obstacles)
+        )
     return fg.SceneUpdate(entities=entities)
 
 
@@ -188,16 +282,37 @@ def _obstacles(s: Scenario) -> dict | None:
     for o in s.obstacles:
         if isinstance(o, CircleObstacle):
             d = 2 * o.radius_m
-            cylinders.append(fg.CylinderPrimitive(pose=_pose(*o.center_m, 0.25), size=fg.Vector3(x=d, y=d, z=0.5),
-                                                  bottom_scale=1.0, top_scale=1.0, color=grey))
+            cylinders.append(
+                fg.CylinderPrimitive(
+                    pose=_pose(*o.center_m, 0.25),
+                    size=fg.Vector3(x=d, y=d, z=0.5),
+                    bottom_scale=1.0,
+                    top_scale=1.0,
+                    color=grey,
+                )
+            )
         elif isinstance(o, RectangleObstacle):
-            cubes.append(fg.CubePrimitive(pose=_pose(*o.center_m, 0.25, math.radians(o.angle_deg)), color=grey,
-                                          size=fg.Vector3(x=o.size_m[0], y=o.size_m[1], z=0.5)))
+            cubes.append(
+                fg.CubePrimitive(
+                    pose=_pose(*o.center_m, 0.25, math.radians(o.angle_deg)),
+                    color=grey,
+                    size=fg.Vector3(x=o.size_m[0], y=o.size_m[1], z=0.5),
+                )
+            )
         elif isinstance(o, WallObstacle):
-            lines.append(fg.LinePrimitive(type=fg.LinePrimitiveLineType.LineList, pose=_pose(0.0, 0.0, 0.0), thickness=0.05,
-                                          scale_invariant=False, color=grey,
-                                          points=[fg.Point3(x=o.start_m[0], y=o.start_m[1], z=0.25),
-                                                  fg.Point3(x=o.end_m[0], y=o.end_m[1], z=0.25)]))
+            lines.append(
+                fg.LinePrimitive(
+                    type=fg.LinePrimitiveLineType.LineList,
+                    pose=_pose(0.0, 0.0, 0.0),
+                    thickness=0.05,
+                    scale_invariant=False,
+                    color=grey,
+                    points=[
+                        fg.Point3(x=o.start_m[0], y=o.start_m[1], z=0.25),
+                        fg.Point3(x=o.end_m[0], y=o.end_m[1], z=0.25),
+                    ],
+                )
+            )
     return {"cubes": cubes, "cylinders": cylinders, "lines": lines}
 
 
@@ -234,6 +349,11 @@ class FoxgloveChannels:
         if isinstance(msg, Scan) and not self.include_scans:
             return
         for name, message in convert(self.state, self.fleet, msg, log_time_ns):
-            self.writer.add_message(channel_id=self._channel(name, message), log_time=log_time_ns,
-                                    publish_time=log_time_ns, sequence=0, data=message.encode())
+            self.writer.add_message(
+                channel_id=self._channel(name, message),
+                log_time=log_time_ns,
+                publish_time=log_time_ns,
+                sequence=0,
+                data=message.encode(),
+            )
             self.written += 1

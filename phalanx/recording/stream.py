@@ -9,8 +9,8 @@ and served from memory. Foxglove channels and undecodable messages are skipped.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 from mcap.reader import make_reader
 
@@ -51,7 +51,7 @@ class RecordingStream:
             self.start_ns = int(summary.statistics.message_start_time)
             self.end_ns = int(summary.statistics.message_end_time)
         else:
-            self._all = [(m.log_time_ns, m.msg) for m in read_messages(self.path).messages]
+            self._all = [(m.log_time_ns, m.message) for m in read_messages(self.path).messages]
             if not self._all:
                 self._file.close()
                 raise InputError(f"{self.path} holds no Phalanx messages to replay")
@@ -62,7 +62,7 @@ class RecordingStream:
         if self._all is not None:
             yield from ((t, m) for t, m in self._all if t >= start_ns)
             return
-        for schema, channel, message in self._reader.iter_messages(start_time=start_ns, log_time_order=True):
+        for schema, channel, message in self._reader.iter_messages(starting_at=start_ns, log_time_order=True):
             if channel.message_encoding != codec.MESSAGE_ENCODING or not _phalanx_topic(channel.topic):
                 continue
             cls = codec.type_for_schema(schema.name) if schema is not None else None

@@ -37,8 +37,11 @@ log = logging.getLogger("phalanx.view")
 
 def view_key_exprs(fleet: str, scans: bool) -> list[tuple[str, str]]:
     """``(kind, key expression)`` the view subscribes: one per kind."""
-    out = [("world/meta", keys.world_meta(fleet)), ("truth", keys.truth(fleet)),
-           ("telemetry", keys.telemetry(fleet, "*"))]
+    out = [
+        ("world/meta", keys.world_meta(fleet)),
+        ("truth", keys.truth(fleet)),
+        ("telemetry", keys.telemetry(fleet, "*")),
+    ]
     if scans:
         out.append(("scan", keys.scan(fleet, "*")))
     return out
@@ -53,29 +56,44 @@ def _operator_link(transport: ZenohTransport, clock: WallClock):
     return make_link
 
 
-def run_view(credentials: Path, stop: threading.Event, *, operator_credentials: Path | None = None,
-             host: str = "127.0.0.1", port: int = 8765, endpoint: str | None = None, scans: bool = True,
-             rate_hz: float = 20.0, on_ready=None, connect_timeout_ms: int = 10000,
-             foxglove_port: int | None = None) -> None:
+def run_view(
+    credentials: Path,
+    stop: threading.Event,
+    *,
+    operator_credentials: Path | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    endpoint: str | None = None,
+    scans: bool = True,
+    rate_hz: float = 20.0,
+    on_ready=None,
+    connect_timeout_ms: int = 10000,
+    foxglove_port: int | None = None,
+) -> None:
     """Serve the live cockpit until ``stop`` is set. ``on_ready(url)`` is called once serving.
 
     ``foxglove_port``: also serve the Foxglove channels live on ``ws://127.0.0.1:<port>``."""
     creds = wire_session.load_credentials(credentials)
     if creds.user != wire_session.VIEW:
-        log.warning("view running as user %s; the ACL gives the %s user what the view needs",
-                    creds.user, wire_session.VIEW)
+        log.warning(
+            "view running as user %s; the ACL gives the %s user what the view needs", creds.user, wire_session.VIEW
+        )
     if operator_credentials is not None:
         op = wire_session.load_credentials(operator_credentials)
         if op.user != wire_session.OPERATOR:
-            raise InputError(f"--operator-credentials {operator_credentials} belongs to {op.user!r}; "
-                             "give the operator's file, <run dir>/credentials/operator.json")
+            raise InputError(
+                f"--operator-credentials {operator_credentials} belongs to {op.user!r}; "
+                "give the operator's file, <run dir>/credentials/operator.json"
+            )
     token = None if host in LOOPBACK else make_token()
     with contextlib.ExitStack() as stack:
         session = stack.enter_context(wire_session.open_client(credentials, endpoint, connect_timeout_ms))
         transport = stack.enter_context(ZenohTransport(session))
         make_link = None
         if operator_credentials is not None:
-            op_session = stack.enter_context(wire_session.open_client(operator_credentials, endpoint, connect_timeout_ms))
+            op_session = stack.enter_context(
+                wire_session.open_client(operator_credentials, endpoint, connect_timeout_ms)
+            )
             make_link = _operator_link(stack.enter_context(ZenohTransport(op_session)), WallClock())
         live = LiveView(make_link)
         server = ViewServer(live, host, port, token=token, rate_hz=rate_hz)
@@ -96,8 +114,12 @@ def run_view(credentials: Path, stop: threading.Event, *, operator_credentials: 
 
             transport.subscribe(key, on_sample)
         server.start()
-        log.info("view connected fleet=%s user=%s operator=%s", creds.fleet, creds.user,
-                 "yes" if make_link else "no (view only)")
+        log.info(
+            "view connected fleet=%s user=%s operator=%s",
+            creds.fleet,
+            creds.user,
+            "yes" if make_link else "no (view only)",
+        )
         if on_ready is not None:
             on_ready(server.url)
         while not stop.wait(0.1):

@@ -19,7 +19,8 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
+from typing import Any
 
 from phalanx.errors import InputError
 from phalanx.operator.commands import ShapeMotion
@@ -41,9 +42,18 @@ def _quantise(v: float, step: float) -> float:
 class Drive:
     """Joystick state over ``link`` (anything with ``send(motion) -> seq`` and ``current()``)."""
 
-    def __init__(self, link, *, max_speed: float = 0.2, max_omega: float = math.radians(20.0),
-                 scale_step: float = 1.1, scale_over_s: float = 2.0, scale_limits: tuple[float, float] = (0.25, 4.0),
-                 deadman_s: float = 0.6, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        link,
+        *,
+        max_speed: float = 0.2,
+        max_omega: float = math.radians(20.0),
+        scale_step: float = 1.1,
+        scale_over_s: float = 2.0,
+        scale_limits: tuple[float, float] = (0.25, 4.0),
+        deadman_s: float = 0.6,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         if not max_speed > 0 or not max_omega > 0:
             raise InputError(f"joystick limits max_speed={max_speed!r} m/s, max_omega={max_omega!r} rad/s must be > 0")
         self.link = link
@@ -66,8 +76,15 @@ class Drive:
         heard = self.link.current() or ShapeMotion()
         if self.motion is None:
             return heard
-        return ShapeMotion(vx=self.motion.vx, vy=self.motion.vy, omega=self.motion.omega, scale=heard.scale,
-                           scale_target=heard.scale_target, scale_rate=heard.scale_rate, label=self.motion.label)
+        return ShapeMotion(
+            vx=self.motion.vx,
+            vy=self.motion.vy,
+            omega=self.motion.omega,
+            scale=heard.scale,
+            scale_target=heard.scale_target,
+            scale_rate=heard.scale_rate,
+            label=self.motion.label,
+        )
 
     def _send(self, motion: ShapeMotion) -> None:
         self.sent_seq = self.link.send(motion)
@@ -75,7 +92,7 @@ class Drive:
         self.motion = motion
         self.sends += 1
 
-    def stick(self, x: float, y: float, w: float = 0.0) -> dict:
+    def stick(self, x: float, y: float, w: float = 0.0) -> dict[str, Any]:
         """Apply the stick ``(x, y)`` (clamped to the unit disc) and rotation ``w`` (clamped to [-1, 1]);
         sends if the quantised motion changed."""
         x, y, w = _clamp(x, math.inf), _clamp(y, math.inf), _clamp(w)
@@ -92,17 +109,23 @@ class Drive:
                 if vx == vy == omega == 0.0:
                     new = base.stopped()
                 else:
-                    new = ShapeMotion(vx=vx, vy=vy, omega=omega, scale=base.scale, scale_target=base.scale_target,
-                                      scale_rate=base.scale_rate,
-                                      label=f"drive {vx:g} {vy:g} m/s {math.degrees(omega):g} deg/s")
+                    new = ShapeMotion(
+                        vx=vx,
+                        vy=vy,
+                        omega=omega,
+                        scale=base.scale,
+                        scale_target=base.scale_target,
+                        scale_rate=base.scale_rate,
+                        label=f"drive {vx:g} {vy:g} m/s {math.degrees(omega):g} deg/s",
+                    )
                 self._send(new)
             return self.status()
 
-    def release(self) -> dict:
+    def release(self) -> dict[str, Any]:
         """The stick was let go: stop translating and rotating."""
         return self.stick(0.0, 0.0, 0.0)
 
-    def scale(self, direction: int) -> dict:
+    def scale(self, direction: int) -> dict[str, Any]:
         """Scale the formation up (``+1``) or down (``-1``) by ``scale_step`` over ``scale_over_s``."""
         if direction not in (1, -1):
             raise InputError(f"scale direction {direction!r}: use 1 (bigger) or -1 (smaller)")
@@ -124,7 +147,11 @@ class Drive:
                 return True
             return False
 
-    def status(self) -> dict:
+    def status(self) -> dict[str, Any]:
         """What the page shows: the last command this page sent (seq, label)."""
-        return {"sent_seq": self.sent_seq, "sent_label": self.sent_label,
-                "max_speed": self.max_speed, "max_omega_deg": round(math.degrees(self.max_omega), 3)}
+        return {
+            "sent_seq": self.sent_seq,
+            "sent_label": self.sent_label,
+            "max_speed": self.max_speed,
+            "max_omega_deg": round(math.degrees(self.max_omega), 3),
+        }

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import foxglove
 from foxglove import channels as fgc
@@ -22,23 +22,31 @@ from phalanx.recording.foxglove import FoxgloveState, convert
 
 log = logging.getLogger("phalanx.view")
 
-_CHANNELS = {fg.FrameTransforms: fgc.FrameTransformsChannel, fg.PosesInFrame: fgc.PosesInFrameChannel,
-             fg.SceneUpdate: fgc.SceneUpdateChannel, fg.LaserScan: fgc.LaserScanChannel, fg.Log: fgc.LogChannel}
+_CHANNELS = {
+    fg.FrameTransforms: fgc.FrameTransformsChannel,
+    fg.PosesInFrame: fgc.PosesInFrameChannel,
+    fg.SceneUpdate: fgc.SceneUpdateChannel,
+    fg.LaserScan: fgc.LaserScanChannel,
+    fg.Log: fgc.LogChannel,
+}
 
 
 class FoxgloveLive:
     """A Foxglove WebSocket server on ``host:port`` fed with decoded Phalanx messages."""
 
-    def __init__(self, fleet: str, host: str = "127.0.0.1", port: int = 8766,
-                 time_ns: Callable[[], int] = time.time_ns):
+    def __init__(
+        self, fleet: str, host: str = "127.0.0.1", port: int = 8766, time_ns: Callable[[], int] = time.time_ns
+    ):
         self.fleet = fleet
         self.time_ns = time_ns
         self.context = foxglove.Context()
         try:
             self.server = foxglove.start_server(name=f"phalanx {fleet}", host=host, port=port, context=self.context)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
-            raise InputError(f"cannot start the Foxglove WebSocket server on {host}:{port} ({exc}); "
-                             "pass --foxglove-port with a free one") from None
+            raise InputError(
+                f"cannot start the Foxglove WebSocket server on {host}:{port} ({exc}); "
+                "pass --foxglove-port with a free one"
+            ) from None
         self.port = self.server.port
         self.state = FoxgloveState()
         self._channels: dict[str, object] = {}

@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
+from typing import Any
 
 from phalanx.errors import InputError
 from phalanx.operator.commands import ShapeMotion
@@ -25,15 +26,22 @@ VIEW_ONLY = "view only: started without --operator-credentials, so this page can
 def describe_motion(m: ShapeMotion | None) -> str:
     if m is None:
         return "none heard"
-    return (f"{m.label}: vx {m.vx:+.3f} vy {m.vy:+.3f} m/s, omega {math.degrees(m.omega):+.1f} deg/s, "
-            f"scale {m.scale:.2f} -> {m.scale_target:.2f}")
+    return (
+        f"{m.label}: vx {m.vx:+.3f} vy {m.vy:+.3f} m/s, omega {math.degrees(m.omega):+.1f} deg/s, "
+        f"scale {m.scale:.2f} -> {m.scale_target:.2f}"
+    )
 
 
 class LiveView:
     """Source for :class:`phalanx.view.server.ViewServer` over a live fleet."""
 
-    def __init__(self, make_link: Callable | None = None, *, clock: Callable[[], float] = time.monotonic,
-                 drive_options: dict | None = None):
+    def __init__(
+        self,
+        make_link: Callable | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        drive_options: dict[str, Any] | None = None,
+    ):
         self.state = ViewState()
         self.clock = clock
         self._make_link = make_link
@@ -67,7 +75,7 @@ class LiveView:
 
     # ------------------------------------------------------------------ Source
 
-    def setup(self) -> dict | None:
+    def setup(self) -> dict[str, Any] | None:
         s = self.state.setup()
         if s is None:
             return None
@@ -78,7 +86,7 @@ class LiveView:
             s["limits"] = {"max_speed": self.drive.max_speed, "max_omega_deg": math.degrees(self.drive.max_omega)}
         return s
 
-    def frame(self) -> dict:
+    def frame(self) -> dict[str, Any]:
         drive = self._ensure_drive()
         if drive is not None:
             drive.tick()
@@ -87,7 +95,7 @@ class LiveView:
             self.state.set_command(cmd)
         return self.state.frame(self.clock())
 
-    def post(self, verb: str, body: dict) -> dict:
+    def post(self, verb: str, body: dict[str, Any]) -> dict[str, Any]:
         if verb not in ("drive", "scale", "stop"):
             raise InputError(f"unknown verb {verb!r}; the page posts drive, scale or stop")
         if not self.can_drive:
@@ -114,5 +122,9 @@ class LiveView:
     def client_gone(self) -> None:
         """A page closed its event stream: dead-man, stop a moving formation."""
         drive = self.drive
-        if drive is not None and drive.motion is not None and (drive.motion.vx, drive.motion.vy, drive.motion.omega) != (0.0, 0.0, 0.0):
+        if (
+            drive is not None
+            and drive.motion is not None
+            and (drive.motion.vx, drive.motion.vy, drive.motion.omega) != (0.0, 0.0, 0.0)
+        ):
             drive.release()

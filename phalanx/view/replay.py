@@ -14,8 +14,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any
 
 from phalanx.errors import InputError
 from phalanx.recording.stream import RecordingStream
@@ -68,11 +69,12 @@ class Replay:
                 return msg
         return None
 
-    def open(self) -> "Replay":
+    def open(self) -> Replay:
         meta = self._first_meta()
         if meta is None:
-            raise InputError(f"{self.path} has no world/meta message, so the fleet's shape is unknown; "
-                             "record with the world running")
+            raise InputError(
+                f"{self.path} has no world/meta message, so the fleet's shape is unknown; record with the world running"
+            )
         self.live.receive(meta, 0.0)
         with self._lock:
             self._deliver_until(0.0)
@@ -118,20 +120,25 @@ class Replay:
 
     # ------------------------------------------------------------------ Source
 
-    def setup(self) -> dict | None:
+    def setup(self) -> dict[str, Any] | None:
         s = self.live.setup()
         if s is not None:
             s.update(mode="replay", operator=False, operator_note="replay of a recording", file=self.path.name)
         return s
 
-    def frame(self) -> dict:
+    def frame(self) -> dict[str, Any]:
         with self._lock:
-            self.live.state.replay = {"t": round(self.t, 3), "duration": round(self.duration, 3),
-                                      "speed": self.speed, "playing": self.playing, "ended": self.ended,
-                                      "file": self.path.name}
+            self.live.state.replay = {
+                "t": round(self.t, 3),
+                "duration": round(self.duration, 3),
+                "speed": self.speed,
+                "playing": self.playing,
+                "ended": self.ended,
+                "file": self.path.name,
+            }
             return self.live.state.frame(self.t)
 
-    def post(self, verb: str, body: dict) -> dict:
+    def post(self, verb: str, body: dict[str, Any]) -> dict[str, Any]:
         if verb != "replay":
             raise InputError(f"{verb!r}: a replay cannot command a fleet; it takes replay actions only")
         action = body.get("action")
@@ -177,8 +184,16 @@ class Replay:
         self.stream.close()
 
 
-def run_replay(path: Path, stop: threading.Event, *, host: str = "127.0.0.1", port: int = 8765,
-               rate_hz: float = 20.0, on_ready=None, autoplay: bool = False) -> None:
+def run_replay(
+    path: Path,
+    stop: threading.Event,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    rate_hz: float = 20.0,
+    on_ready=None,
+    autoplay: bool = False,
+) -> None:
     """Serve a replay of ``path`` until ``stop`` is set."""
     replay = Replay(path).open()
     token = None if host in LOOPBACK else make_token()

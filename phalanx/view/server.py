@@ -24,10 +24,11 @@ import logging
 import secrets
 import threading
 import time
+from collections.abc import Callable
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 from urllib.parse import parse_qs, urlsplit
 
 from phalanx.errors import InputError
@@ -35,19 +36,24 @@ from phalanx.errors import InputError
 log = logging.getLogger("phalanx.view")
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
-STATIC_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
-                ".css": "text/css; charset=utf-8", ".png": "image/png", ".svg": "image/svg+xml"}
+STATIC_TYPES = {
+    ".html": "text/html; charset=utf-8",
+    ".js": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".png": "image/png",
+    ".svg": "image/svg+xml",
+}
 MAX_BODY = 4096
 
 
 class Source(Protocol):
     """What the server serves: the setup, frames, and the page's POSTs."""
 
-    def setup(self) -> dict | None: ...
+    def setup(self) -> dict[str, Any] | None: ...
 
-    def frame(self) -> dict: ...
+    def frame(self) -> dict[str, Any]: ...
 
-    def post(self, verb: str, body: dict) -> dict: ...
+    def post(self, verb: str, body: dict[str, Any]) -> dict[str, Any]: ...
 
     def client_gone(self) -> None: ...
 
@@ -67,13 +73,22 @@ class ViewServer:
     loopback (the CLI does this). ``rate_hz``: frames per second pushed to each page.
     """
 
-    def __init__(self, source: Source, host: str = "127.0.0.1", port: int = 8765, *, token: str | None = None,
-                 rate_hz: float = 20.0, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        source: Source,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        *,
+        token: str | None = None,
+        rate_hz: float = 20.0,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         if not 1.0 <= rate_hz <= 60.0:
             raise InputError(f"view rate {rate_hz!r} Hz: pick 1 to 60 frames per second (20 is smooth)")
         if host not in LOOPBACK and not token:
-            raise InputError(f"binding the view to {host!r} (beyond loopback) needs a token; "
-                             "the command line makes one per run")
+            raise InputError(
+                f"binding the view to {host!r} (beyond loopback) needs a token; the command line makes one per run"
+            )
         self.source = source
         self.token = token
         self.period = 1.0 / rate_hz
@@ -85,19 +100,22 @@ class ViewServer:
         try:
             self.httpd = ThreadingHTTPServer((host, port), handler)
         except OSError as exc:
-            raise InputError(f"cannot serve the view on {host}:{port} ({exc.strerror}); pass --port with a free one") from None
+            raise InputError(
+                f"cannot serve the view on {host}:{port} ({exc.strerror}); pass --port with a free one"
+            ) from None
         self.httpd.daemon_threads = True
         self.host, self.port = self.httpd.server_address[:2]
-        self._thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.2},
-                                        name="phalanx-view-http", daemon=True)
+        self._thread = threading.Thread(
+            target=self.httpd.serve_forever, kwargs={"poll_interval": 0.2}, name="phalanx-view-http", daemon=True
+        )
 
     @property
     def url(self) -> str:
-        host = self.host if ":" not in str(self.host) else f"[{self.host}]"
+        host = str(self.host) if ":" not in str(self.host) else f"[{self.host!s}]"
         q = f"?token={self.token}" if self.token else ""
         return f"http://{host}:{self.port}/{q}"
 
-    def start(self) -> "ViewServer":
+    def start(self) -> ViewServer:
         self._thread.start()
         log.info("view serving %s", self.url)
         return self
@@ -109,7 +127,7 @@ class ViewServer:
         self._thread.join(5.0)
         log.info("view stopped frames_sent=%d", self.frames_sent)
 
-    def __enter__(self) -> "ViewServer":
+    def __enter__(self) -> ViewServer:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -129,7 +147,7 @@ def _handler_for(server: ViewServer) -> type[BaseHTTPRequestHandler]:
         def log_message(self, fmt: str, *args: Any) -> None:  # quiet: one line per request is noise
             log.debug("view %s " + fmt, self.address_string(), *args)
 
-        def _authorised(self, query: dict) -> bool:
+        def _authorised(self, query: dict[str, Any]) -> bool:
             if server.token is None:
                 return True
             given = query.get("token", [""])[0]
@@ -138,7 +156,7 @@ def _handler_for(server: ViewServer) -> type[BaseHTTPRequestHandler]:
             self._send(HTTPStatus.FORBIDDEN, b"this view needs the token in the URL it printed\n", "text/plain")
             return False
 
-        def _send(self, status: int, body: bytes, ctype: str, extra: dict | None = None) -> None:
+        def _send(self, status: int, body: bytes, ctype: str, extra: dict[str, Any] | None = None) -> None:
             self.send_response(status)
             self.send_header("Content-Type", ctype)
             self.send_header("Content-Length", str(len(body)))
@@ -155,12 +173,16 @@ def _handler_for(server: ViewServer) -> type[BaseHTTPRequestHandler]:
             if not self._authorised(query):
                 return
             if url.path in ("/", "/index.html"):
-                self._send(HTTPStatus.OK, static_file("index.html") or b"", STATIC_TYPES[".html"],
-                           {"Content-Security-Policy": "default-src 'self'; img-src 'self' data:"})
+                self._send(
+                    HTTPStatus.OK,
+                    static_file("index.html") or b"",
+                    STATIC_TYPES[".html"],
+                    {"Content-Security-Policy": "default-src 'self'; img-src 'self' data:"},
+                )
             elif url.path.startswith("/static/"):
-                name = url.path[len("/static/"):]
+                name = url.path[len("/static/") :]
                 data = static_file(name)
-                ext = name[name.rfind("."):] if "." in name else ""
+                ext = name[name.rfind(".") :] if "." in name else ""
                 if data is None or ext not in STATIC_TYPES:
                     self._send(HTTPStatus.NOT_FOUND, b"no such file\n", "text/plain")
                 else:
@@ -207,8 +229,7 @@ def _handler_for(server: ViewServer) -> type[BaseHTTPRequestHandler]:
             if not self._authorised(parse_qs(url.query)):
                 return
             host = (self.headers.get("Host") or "").rsplit(":", 1)[0].strip("[]")
-            if self.headers.get_content_type() != "application/json" or (
-                    server.token is None and host not in LOOPBACK):
+            if self.headers.get_content_type() != "application/json" or (server.token is None and host not in LOOPBACK):
                 self._send(HTTPStatus.FORBIDDEN, b"POST JSON to this view from its own page\n", "text/plain")
                 return
             length = int(self.headers.get("Content-Length") or 0)
@@ -226,7 +247,7 @@ def _handler_for(server: ViewServer) -> type[BaseHTTPRequestHandler]:
                 self._send(HTTPStatus.NOT_FOUND, b"no such verb\n", "text/plain")
                 return
             try:
-                reply = server.source.post(url.path[len("/api/"):], body)
+                reply = server.source.post(url.path[len("/api/") :], body)
                 status = HTTPStatus.OK
             except InputError as exc:
                 reply, status = {"error": str(exc)}, HTTPStatus.BAD_REQUEST

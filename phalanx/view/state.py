@@ -19,6 +19,7 @@ import math
 import threading
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -58,12 +59,12 @@ class ViewState:
     def __init__(self, scenario: Scenario | None = None):
         self._lock = threading.Lock()
         self.scenario: Scenario | None = None
-        self._setup: dict | None = None
+        self._setup: dict[str, Any] | None = None
         self.setup_version = 0
         self._truth: Truth | None = None
         self._robots: dict[int, _RobotHealth] = {}
-        self.command: dict | None = None
-        self.replay: dict | None = None
+        self.command: dict[str, Any] | None = None
+        self.replay: dict[str, Any] | None = None
         self.messages = 0
         self._meta_json: str | None = None
         if scenario is not None:
@@ -118,7 +119,7 @@ class ViewState:
             if h is not None:
                 h.scan = msg
 
-    def set_command(self, command: dict | None) -> None:
+    def set_command(self, command: dict[str, Any] | None) -> None:
         """What the operator part knows: ``{"label", "seq", "sent_seq", "sent_label", ...}``."""
         with self._lock:
             self.command = command
@@ -132,19 +133,25 @@ class ViewState:
 
     # ------------------------------------------------------------------ output
 
-    def setup(self) -> dict | None:
+    def setup(self) -> dict[str, Any] | None:
         with self._lock:
             return None if self._setup is None else dict(self._setup, version=self.setup_version)
 
     @staticmethod
-    def _make_setup(s: Scenario) -> dict:
+    def _make_setup(s: Scenario) -> dict[str, Any]:
         obstacles = []
         for o in s.obstacles:
             if isinstance(o, CircleObstacle):
                 obstacles.append({"type": "circle", "center": list(o.center_m), "radius": o.radius_m})
             elif isinstance(o, RectangleObstacle):
-                obstacles.append({"type": "rectangle", "center": list(o.center_m), "size": list(o.size_m),
-                                  "angle": math.radians(o.angle_deg)})
+                obstacles.append(
+                    {
+                        "type": "rectangle",
+                        "center": list(o.center_m),
+                        "size": list(o.size_m),
+                        "angle": math.radians(o.angle_deg),
+                    }
+                )
             elif isinstance(o, WallObstacle):
                 obstacles.append({"type": "wall", "start": list(o.start_m), "end": list(o.end_m)})
         body = s.world.body
@@ -157,21 +164,31 @@ class ViewState:
             "shape": [list(p) for p in s.shape_m],
             "shape_name": s.shape_name,
             "obstacles": obstacles,
-            "body": {"sensor_radius": body.sensor_radius_m, "length": body.chassis_length_m,
-                     "width": body.chassis_width_m, "offset": body.chassis_offset_m},
+            "body": {
+                "sensor_radius": body.sensor_radius_m,
+                "length": body.chassis_length_m,
+                "width": body.chassis_width_m,
+                "offset": body.chassis_offset_m,
+            },
             "rate_hz": s.agent.rate_hz,
             "sensor": s.sensor,
         }
 
-    def frame(self, now: float) -> dict:
+    def frame(self, now: float) -> dict[str, Any]:
         """The fleet now, as the page draws it (see the module docstring)."""
         with self._lock:
             s = self.scenario
-            out: dict = {"now": _r(now, 3), "messages": self.messages, "setup_version": self.setup_version,
-                         "command": self.command, "replay": self.replay}
+            out: dict[str, Any] = {
+                "now": _r(now, 3),
+                "messages": self.messages,
+                "setup_version": self.setup_version,
+                "command": self.command,
+                "replay": self.replay,
+            }
             if s is None:
-                out.update(t=None, robots=[], edges=[], health={"verdict": "waiting",
-                                                                "reasons": ["no world/meta heard yet"]})
+                out.update(
+                    t=None, robots=[], edges=[], health={"verdict": "waiting", "reasons": ["no world/meta heard yet"]}
+                )
                 return out
             ids = [r.id for r in s.robots]
             n = len(ids)
@@ -189,7 +206,7 @@ class ViewState:
             for i, rid in enumerate(ids):
                 hl = self._robots[rid]
                 tm = hl.telemetry
-                row: dict = {"id": rid}
+                row: dict[str, Any] = {"id": rid}
                 if pos is not None:
                     row.update(x=_r(pos[i, 0]), y=_r(pos[i, 1]), h=_r(heads[i], 4))
                 if tm is None:
@@ -199,12 +216,23 @@ class ViewState:
                     age = now - hl.received_at
                     span = hl.seqs[-1] - hl.seqs[0] + 1 if hl.seqs else 1
                     lost = 1.0 - len(hl.seqs) / span if span > 0 else 0.0
-                    on_time = sum(1 for d in hl.periods if 0.5 * nominal <= d <= 1.5 * nominal) / max(len(hl.periods), 1)
+                    on_time = sum(1 for d in hl.periods if 0.5 * nominal <= d <= 1.5 * nominal) / max(
+                        len(hl.periods), 1
+                    )
                     tracked = sum(1 for t in tm.tracked if t)
-                    row.update(age=_r(age, 2), silent=age > SILENT_S, tracked=tracked,
-                               neighbors=len(tm.neighbors), lost=_r(100 * max(lost, 0.0), 1),
-                               on_time=_r(100 * on_time, 1), scale=_r(tm.scale, 4), operator_seq=tm.operator_seq,
-                               vx=_r(tm.vx, 4), vy=_r(tm.vy, 4), dropped=tm.dropped)
+                    row.update(
+                        age=_r(age, 2),
+                        silent=age > SILENT_S,
+                        tracked=tracked,
+                        neighbors=len(tm.neighbors),
+                        lost=_r(100 * max(lost, 0.0), 1),
+                        on_time=_r(100 * on_time, 1),
+                        scale=_r(tm.scale, 4),
+                        operator_seq=tm.operator_seq,
+                        vx=_r(tm.vx, 4),
+                        vy=_r(tm.vy, 4),
+                        dropped=tm.dropped,
+                    )
                     scales.append(tm.scale)
                     if age > SILENT_S:
                         reasons.append(f"robot {rid}: silent for {age:.1f} s")
@@ -218,8 +246,8 @@ class ViewState:
             out["scale"] = _r(scale, 4)
             edges = []
             worst = (0.0, None)
-            for k, ((a, b), d) in enumerate(zip(s.edges, s.distances_m)):
-                e: dict = {"a": a, "b": b, "d": _r(d * scale)}
+            for (a, b), d in zip(s.edges, s.distances_m):
+                e: dict[str, Any] = {"a": a, "b": b, "d": _r(d * scale)}
                 if pos is not None:
                     err = float(np.linalg.norm(pos[a - 1] - pos[b - 1]) - d * scale)
                     e["err"] = _r(err)

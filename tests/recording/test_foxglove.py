@@ -36,10 +36,28 @@ def parser(schema_name: str, data: bytes):
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     out = tmp_path_factory.mktemp("fox") / "run.mcap"
-    subprocess.run([sys.executable, "-m", "phalanx", "sim", "--duration", "3", "--scans", "--out", str(out),
-                    "--no-figures", "--no-progress", "--set", "script=[]",
-                    "--set", 'obstacles=[{type="circle", center_m=[3.0, 0.0], radius_m=0.3}]'],
-                   check=True, capture_output=True, timeout=300)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "sim",
+            "--duration",
+            "3",
+            "--scans",
+            "--out",
+            str(out),
+            "--no-figures",
+            "--no-progress",
+            "--set",
+            "script=[]",
+            "--set",
+            'obstacles=[{type="circle", center_m=[3.0, 0.0], radius_m=0.3}]',
+        ],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     return out
 
 
@@ -51,8 +69,14 @@ def read(path):
     return out
 
 
-EXPECTED = {"tf": "FrameTransforms", "poses": "PosesInFrame", "formation": "SceneUpdate", "log": "Log",
-            "scan/1": "LaserScan", "scan/4": "LaserScan"}
+EXPECTED = {
+    "tf": "FrameTransforms",
+    "poses": "PosesInFrame",
+    "formation": "SceneUpdate",
+    "log": "Log",
+    "scan/1": "LaserScan",
+    "scan/4": "LaserScan",
+}
 
 
 def test_foxglove_channels_match_the_published_schemas_and_parse(recording):
@@ -63,7 +87,11 @@ def test_foxglove_channels_match_the_published_schemas_and_parse(recording):
         published = getattr(fg, cls_name).get_schema()
         schema, channel, _ = by_topic[topic][0]
         assert channel.message_encoding == "protobuf"
-        assert (schema.name, schema.encoding, schema.data) == (published.name, published.encoding, bytes(published.data))
+        assert (schema.name, schema.encoding, schema.data) == (
+            published.name,
+            published.encoding,
+            bytes(published.data),
+        )
         cls = parser(schema.name, schema.data)
         for _, _, message in by_topic[topic]:
             parsed = cls.FromString(message.data)
@@ -85,7 +113,7 @@ def test_foxglove_content_matches_the_recorded_truth(recording):
         assert [t.child_frame_id for t in msg.transforms] == ["robot_1", "robot_2", "robot_3", "robot_4"]
         for i, t in enumerate(msg.transforms):
             assert t.parent_frame_id == "world"
-            assert (t.translation.x, t.translation.y) == pytest.approx(tr["positions"][2 * i:2 * i + 2], abs=1e-6)
+            assert (t.translation.x, t.translation.y) == pytest.approx(tr["positions"][2 * i : 2 * i + 2], abs=1e-6)
             assert 2 * math.atan2(t.rotation.z, t.rotation.w) == pytest.approx(tr["headings"][i], abs=1e-6)
             assert t.timestamp.seconds * 10**9 + t.timestamp.nanos == m.log_time
         checked += 1

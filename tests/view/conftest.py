@@ -12,8 +12,15 @@ import pytest
 
 from tests.runtime.conftest import make_run_dir, open_client, router, run_dir, start_router  # noqa: F401 - shared fixtures
 
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 
 
 def chromium_path() -> str | None:
@@ -31,8 +38,10 @@ def browser():
         pytest.skip("playwright is not installed: pip install -e '.[test]' (then .ci/install-browser)")
     exe = chromium_path()
     if exe is None:
-        pytest.skip("no Chromium on this machine and none could be installed: run .ci/install-browser "
-                    "(apt-get install chromium)")
+        pytest.skip(
+            "no Chromium on this machine and none could be installed: run .ci/install-browser "
+            "(apt-get install chromium)"
+        )
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
         try:
@@ -60,7 +69,9 @@ def start_view(argv: list[str], log_path: Path, timeout_s: float = 20.0) -> tupl
             break
         time.sleep(0.1)
     stop_view(proc)
-    raise AssertionError(f"phalanx view printed no URL within {timeout_s} s: {buf!r}; log: {log_path.read_text()[-2000:]}")
+    raise AssertionError(
+        f"phalanx view printed no URL within {timeout_s} s: {buf!r}; log: {log_path.read_text()[-2000:]}"
+    )
 
 
 def stop_view(proc: subprocess.Popen) -> None:

@@ -69,11 +69,24 @@ def live(tmp_path_factory):
         with wire_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
             truth = TruthLog(fleet.scenario.fleet)
             session.declare_subscriber(keys.truth(fleet.scenario.fleet), truth)
-            proc, url = start_view([*PHALANX, "view", "--credentials", fleet.creds("view"),
-                                    "--operator-credentials", fleet.creds("operator"), "--port", str(free_port()),
-                                    "--no-scans"], tmp / "view.log")
-            watcher, watch_url = start_view([*PHALANX, "view", "--credentials", fleet.creds("view"),
-                                             "--port", str(free_port())], tmp / "view-only.log")
+            proc, url = start_view(
+                [
+                    *PHALANX,
+                    "view",
+                    "--credentials",
+                    fleet.creds("view"),
+                    "--operator-credentials",
+                    fleet.creds("operator"),
+                    "--port",
+                    str(free_port()),
+                    "--no-scans",
+                ],
+                tmp / "view.log",
+            )
+            watcher, watch_url = start_view(
+                [*PHALANX, "view", "--credentials", fleet.creds("view"), "--port", str(free_port())],
+                tmp / "view-only.log",
+            )
             deadline = time.monotonic() + 30
             while not truth.by_stamp and time.monotonic() < deadline:
                 time.sleep(0.2)
@@ -108,7 +121,8 @@ def test_page_shows_every_robot_within_5_s(live, page, tmp_path):
     page.goto(live["url"])
     page.wait_for_function(
         f"window.phalanx.frame && window.phalanx.frame.robots.filter(r => r.x != null && r.tracked != null).length === {n}",
-        timeout=5000)
+        timeout=5000,
+    )
     elapsed = time.monotonic() - t0
     page.wait_for_timeout(1500)
     page.screenshot(path=str(tmp_path / "cockpit.png"))
@@ -175,14 +189,18 @@ def test_joystick_drag_moves_the_centroid_that_way_and_release_stops_it(live, pa
 
 def test_without_operator_credentials_the_page_is_view_only_and_says_so(live, page, tmp_path):
     page.goto(live["watch_url"])
-    page.wait_for_function("window.phalanx.setup && window.phalanx.frame && window.phalanx.frame.t != null", timeout=15000)
+    page.wait_for_function(
+        "window.phalanx.setup && window.phalanx.frame && window.phalanx.frame.t != null", timeout=15000
+    )
     page.wait_for_timeout(500)
     page.screenshot(path=str(tmp_path / "view-only.png"))
     assert page.locator("#viewonly").is_visible()
     assert "view only" in page.locator("#viewonly").inner_text()
     assert "disabled" in page.locator("#controls").get_attribute("class")
-    reply = page.evaluate("fetch('api/drive', {method: 'POST', headers: {'Content-Type': 'application/json'}, "
-                          "body: JSON.stringify({x: 1, y: 0})}).then(r => r.json())")
+    reply = page.evaluate(
+        "fetch('api/drive', {method: 'POST', headers: {'Content-Type': 'application/json'}, "
+        "body: JSON.stringify({x: 1, y: 0})}).then(r => r.json())"
+    )
     assert "view only" in reply["error"]
 
 
@@ -215,8 +233,12 @@ def recording(tmp_path_factory) -> Path:
     import subprocess
 
     out = tmp_path_factory.mktemp("sim") / "run.mcap"
-    subprocess.run([*PHALANX, "sim", "--duration", "12", "--sensor", "ideal", "--out", str(out), "--no-figures",
-                    "--no-progress"], check=True, capture_output=True, timeout=120)
+    subprocess.run(
+        [*PHALANX, "sim", "--duration", "12", "--sensor", "ideal", "--out", str(out), "--no-figures", "--no-progress"],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
     return out
 
 
@@ -230,7 +252,9 @@ def test_replay_of_a_sim_recording_plays_to_its_end(browser, recording, tmp_path
     pg.on("pageerror", lambda e: errors.append(str(e)))
     try:
         pg.goto(url)
-        pg.wait_for_function("window.phalanx.frame && window.phalanx.frame.replay && window.phalanx.setup", timeout=15000)
+        pg.wait_for_function(
+            "window.phalanx.frame && window.phalanx.frame.replay && window.phalanx.setup", timeout=15000
+        )
         assert pg.locator("#replaybar").is_visible() and pg.locator("#drive").is_hidden()
         duration = pg.evaluate("window.phalanx.frame.replay.duration")
         pg.select_option("#speed", "5")

@@ -25,14 +25,17 @@ def test_a_websocket_client_is_advertised_the_channels_and_receives_frame_transf
     pos = s.shape_positions()
 
     def truth(k: int) -> Truth:
-        return Truth(stamp=0.05 * k, positions=pack_f32((pos + [0.01 * k, 0.0]).ravel()),
-                     headings=pack_f32(np.zeros(s.n)), velocities=pack_f32(np.zeros(2 * s.n)))
+        return Truth(
+            stamp=0.05 * k,
+            positions=pack_f32((pos + [0.01 * k, 0.0]).ravel()),
+            headings=pack_f32(np.zeros(s.n)),
+            velocities=pack_f32(np.zeros(2 * s.n)),
+        )
 
     try:
         fox.receive(WorldMeta(fleet=s.fleet, stamp=0.0, sensor=s.sensor, scenario_json=scenario_to_json(s)))
         fox.receive(truth(0))
-        with ws_client.connect(f"ws://127.0.0.1:{fox.port}", subprotocols=["foxglove.sdk.v1"],
-                               open_timeout=5) as ws:
+        with ws_client.connect(f"ws://127.0.0.1:{fox.port}", subprotocols=["foxglove.sdk.v1"], open_timeout=5) as ws:
             channels: dict[str, dict] = {}
             deadline = time.monotonic() + 5
             while "/phalanx/paper/tf" not in channels and time.monotonic() < deadline:

@@ -31,18 +31,37 @@ def meta(s) -> WorldMeta:
 
 def truth(positions, stamp=1.0) -> Truth:
     p = np.asarray(positions, dtype=float)
-    return Truth(stamp=stamp, positions=pack_f32(p.ravel()), headings=pack_f32(np.zeros(len(p))),
-                 velocities=pack_f32(np.zeros(p.size)))
+    return Truth(
+        stamp=stamp,
+        positions=pack_f32(p.ravel()),
+        headings=pack_f32(np.zeros(len(p))),
+        velocities=pack_f32(np.zeros(p.size)),
+    )
 
 
 def telemetry(robot, seq, neighbors, tracked=None, period=0.2, muhat=None, estimates=None, scale=1.0) -> Telemetry:
     k = len(neighbors)
     z = pack_f32(np.zeros(k))
-    return Telemetry(robot=robot, seq=seq, stamp=seq * period, tick_period=period, compute_time=0.001, scan_seq=seq,
-                     scan_age=0.01, neighbors=list(neighbors), ranges=z, bearings=z, errors=z,
-                     muhat=pack_f32(muhat if muhat is not None else np.zeros(k)),
-                     estimates=list(estimates or [False] * k), tracked=list(tracked or [True] * k),
-                     scale=scale, vx=0.0, vy=0.0, operator_seq=7)
+    return Telemetry(
+        robot=robot,
+        seq=seq,
+        stamp=seq * period,
+        tick_period=period,
+        compute_time=0.001,
+        scan_seq=seq,
+        scan_age=0.01,
+        neighbors=list(neighbors),
+        ranges=z,
+        bearings=z,
+        errors=z,
+        muhat=pack_f32(muhat if muhat is not None else np.zeros(k)),
+        estimates=list(estimates or [False] * k),
+        tracked=list(tracked or [True] * k),
+        scale=scale,
+        vx=0.0,
+        vy=0.0,
+        operator_seq=7,
+    )
 
 
 def test_fit_shape_recovers_a_rotated_translated_copy():
@@ -86,7 +105,9 @@ def test_muhat_is_shown_only_where_a_robot_estimates(scenario):
     st = ViewState(scenario)
     r1 = scenario.robots[0]
     flags = [True] + [False] * (len(r1.neighbors) - 1)
-    st.on_telemetry(telemetry(1, 1, r1.neighbors, muhat=[0.004] + [0.0] * (len(r1.neighbors) - 1), estimates=flags), 0.0)
+    st.on_telemetry(
+        telemetry(1, 1, r1.neighbors, muhat=[0.004] + [0.0] * (len(r1.neighbors) - 1), estimates=flags), 0.0
+    )
     f = st.frame(0.0)
     other = r1.neighbors[0]
     edge = next(e for e in f["edges"] if {e["a"], e["b"]} == {1, other})
@@ -160,7 +181,9 @@ def test_server_serves_the_page_streams_frames_and_guards_posts(scenario):
     with ViewServer(live, "127.0.0.1", 0, rate_hz=20) as srv:
         base = f"http://127.0.0.1:{srv.port}"
         page = _get(base + "/").read().decode()
-        assert "static/app.js" in page and "http" not in page.split("<body>")[1].split("static/app.js")[0].replace("title", "")
+        assert "static/app.js" in page and "http" not in page.split("<body>")[1].split("static/app.js")[0].replace(
+            "title", ""
+        )
         assert b"EventSource" in _get(base + "/static/app.js").read()
         with _get(base + "/events") as ev:
             got, events = b"", []
@@ -175,7 +198,9 @@ def test_server_serves_the_page_streams_frames_and_guards_posts(scenario):
         with pytest.raises(urllib.error.HTTPError) as err:
             _get(req)
         assert err.value.code == 403
-        req = urllib.request.Request(base + "/api/drive", data=b'{"x": 1}', headers={"Content-Type": "application/json"})
+        req = urllib.request.Request(
+            base + "/api/drive", data=b'{"x": 1}', headers={"Content-Type": "application/json"}
+        )
         with pytest.raises(urllib.error.HTTPError) as err:
             _get(req)
         assert err.value.code == 400 and "view only" in err.value.read().decode()

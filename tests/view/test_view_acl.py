@@ -36,15 +36,15 @@ def test_view_cannot_read_commands_or_publish_anything(router, open_client):
     f = router.run_dir.fleet
     operator, agent1, view = open_client("operator"), open_client("agent-1"), open_client("view")
     at_view, at_agent1 = Collector(), Collector()
-    view.declare_subscriber(keys.op(f, "*"), at_view)    # denied
-    view.declare_subscriber(keys.cmd(f, "*"), at_view)   # denied
+    view.declare_subscriber(keys.op(f, "*"), at_view)  # denied
+    view.declare_subscriber(keys.cmd(f, "*"), at_view)  # denied
     agent1.declare_subscriber(keys.op(f, 1), at_agent1)
     time.sleep(SETTLE_S)
     _publish(operator, keys.op(f, 1), declared=True)
     _publish(agent1, keys.cmd(f, 1), declared=True)
-    assert at_agent1.wait_for(5, keys.op(f, 1))           # positive control
+    assert at_agent1.wait_for(5, keys.op(f, 1))  # positive control
     time.sleep(DENIAL_WAIT_S)
     assert at_view.keys() == []
-    _publish(view, keys.op(f, 1), n=3)                    # the view may not command a robot
+    _publish(view, keys.op(f, 1), n=3)  # the view may not command a robot
     time.sleep(DENIAL_WAIT_S)
-    assert at_agent1.count(keys.op(f, 1)) == 5           # the operator's five, none of the view's three
+    assert at_agent1.count(keys.op(f, 1)) == 5  # the operator's five, none of the view's three
