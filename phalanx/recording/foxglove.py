@@ -22,13 +22,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 from foxglove import messages as fg
+from mcap.writer import Writer
 
 from phalanx.core.shapes import fit_shape
 from phalanx.scenario import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
 from phalanx.wire.messages import OperatorCommand, Scan, Telemetry, Truth, WorldMeta, unpack_f32
+
+FoxgloveMessage = fg.FrameTransforms | fg.PosesInFrame | fg.SceneUpdate | fg.LaserScan | fg.Log
+"""The Foxglove messages a recording carries."""
 
 SCENE_RATE_HZ = 10.0
 """The formation scene is written at most this often [Hz of log time] (truth comes at 20 Hz)."""
@@ -84,7 +89,7 @@ class FoxgloveState:
         self.tracked: dict[int, tuple[bool, ...]] = {}
 
 
-def convert(state: FoxgloveState, fleet: str, msg, log_time_ns: int) -> Iterator[tuple[str, object]]:
+def convert(state: FoxgloveState, fleet: str, msg: object, log_time_ns: int) -> Iterator[tuple[str, FoxgloveMessage]]:
     """The Foxglove messages ``(topic, message)`` for one Phalanx message at ``log_time_ns``."""
     ts = _stamp(log_time_ns)
     if isinstance(msg, WorldMeta):
@@ -274,7 +279,7 @@ def scene(s: Scenario, p: np.ndarray, h: np.ndarray, scale: float, ts: fg.Timest
     return fg.SceneUpdate(entities=entities)
 
 
-def _obstacles(s: Scenario) -> dict | None:
+def _obstacles(s: Scenario) -> dict[str, Any] | None:
     if not s.obstacles:
         return None
     grey = fg.Color(r=0.45, g=0.47, b=0.52, a=1.0)
@@ -323,7 +328,7 @@ class FoxgloveChannels:
     ``include_scans`` False writes no LaserScan.
     """
 
-    def __init__(self, writer, fleet: str, include_scans: bool = True):
+    def __init__(self, writer: Writer, fleet: str, include_scans: bool = True):
         self.writer = writer
         self.fleet = fleet
         self.include_scans = include_scans
@@ -332,7 +337,7 @@ class FoxgloveChannels:
         self._channels: dict[str, int] = {}
         self.written = 0
 
-    def _channel(self, name: str, message) -> int:
+    def _channel(self, name: str, message: FoxgloveMessage) -> int:
         cid = self._channels.get(name)
         if cid is None:
             cls = type(message)
@@ -345,7 +350,7 @@ class FoxgloveChannels:
             self._channels[name] = cid
         return cid
 
-    def write(self, key: str, msg, log_time_ns: int) -> None:
+    def write(self, key: str, msg: object, log_time_ns: int) -> None:
         if isinstance(msg, Scan) and not self.include_scans:
             return
         for name, message in convert(self.state, self.fleet, msg, log_time_ns):

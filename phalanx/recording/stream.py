@@ -45,11 +45,12 @@ class RecordingStream:
             summary = self._reader.get_summary()
         except Exception:  # noqa: BLE001 - a crashed recording has no usable summary
             summary = None
-        self.indexed = bool(summary and summary.chunk_indexes and summary.statistics)
-        self._all: list | None = None
-        if self.indexed:
-            self.start_ns = int(summary.statistics.message_start_time)
-            self.end_ns = int(summary.statistics.message_end_time)
+        stats = summary.statistics if summary is not None and summary.chunk_indexes else None
+        self.indexed = stats is not None
+        self._all: list[tuple[int, object]] | None = None
+        if stats is not None:
+            self.start_ns = int(stats.message_start_time)
+            self.end_ns = int(stats.message_end_time)
         else:
             self._all = [(m.log_time_ns, m.message) for m in read_messages(self.path).messages]
             if not self._all:

@@ -20,12 +20,14 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
-from phalanx.operator.keeper import keeper_for
+from phalanx.operator.keeper import OperatorLink, keeper_for
 from phalanx.runtime.transport import ZenohTransport
+from phalanx.scenario import Scenario
 from phalanx.view.foxglove_live import FoxgloveLive
 from phalanx.view.live import LiveView
 from phalanx.view.server import LOOPBACK, ViewServer, make_token
@@ -47,10 +49,10 @@ def view_key_exprs(fleet: str, scans: bool) -> list[tuple[str, str]]:
     return out
 
 
-def _operator_link(transport: ZenohTransport, clock: WallClock):
+def _operator_link(transport: ZenohTransport, clock: WallClock) -> Callable[[Scenario], OperatorLink]:
     """``make_link(scenario)`` for the joystick: a listening keeper on ``op/*`` and its link."""
 
-    def make_link(scenario):
+    def make_link(scenario: Scenario) -> OperatorLink:
         return keeper_for(scenario, transport, clock, period_s=None).link
 
     return make_link
@@ -66,7 +68,7 @@ def run_view(
     endpoint: str | None = None,
     scans: bool = True,
     rate_hz: float = 20.0,
-    on_ready=None,
+    on_ready: Callable[[str], None] | None = None,
     connect_timeout_ms: int = 10000,
     foxglove_port: int | None = None,
 ) -> None:
@@ -98,7 +100,7 @@ def run_view(
         live = LiveView(make_link)
         server = ViewServer(live, host, port, token=token, rate_hz=rate_hz)
         stack.callback(server.close)
-        sinks = [live.receive]
+        sinks: list[Callable[[object], None]] = [live.receive]
         if foxglove_port is not None:
             fox = FoxgloveLive(creds.fleet, "127.0.0.1", foxglove_port)
             stack.callback(fox.close)
@@ -106,7 +108,7 @@ def run_view(
         for kind, key in view_key_exprs(creds.fleet, scans):
             decoder = codec.decoder_for_kind(kind, creds.fleet)
 
-            def on_sample(key: str, payload: bytes, decoder=decoder) -> None:
+            def on_sample(key: str, payload: bytes, decoder: codec.Decoder = decoder) -> None:
                 msg = decoder.decode(key, payload)
                 if msg is not None:
                     for sink in sinks:

@@ -20,7 +20,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 from phalanx.errors import InputError
 from phalanx.operator.commands import ShapeMotion
@@ -39,12 +39,20 @@ def _quantise(v: float, step: float) -> float:
     return round(round(v / step) * step, 6)
 
 
+class Link(Protocol):
+    """What the joystick drives: :class:`phalanx.operator.keeper.OperatorLink` (or a test's stand-in)."""
+
+    def send(self, motion: ShapeMotion) -> int: ...
+
+    def current(self) -> ShapeMotion | None: ...
+
+
 class Drive:
     """Joystick state over ``link`` (anything with ``send(motion) -> seq`` and ``current()``)."""
 
     def __init__(
         self,
-        link,
+        link: Link,
         *,
         max_speed: float = 0.2,
         max_omega: float = math.radians(20.0),
@@ -125,7 +133,7 @@ class Drive:
         """The stick was let go: stop translating and rotating."""
         return self.stick(0.0, 0.0, 0.0)
 
-    def scale(self, direction: int) -> dict[str, Any]:
+    def scale(self, direction: object) -> dict[str, Any]:
         """Scale the formation up (``+1``) or down (``-1``) by ``scale_step`` over ``scale_over_s``."""
         if direction not in (1, -1):
             raise InputError(f"scale direction {direction!r}: use 1 (bigger) or -1 (smaller)")
@@ -142,7 +150,7 @@ class Drive:
         with self._lock:
             m = self.motion
             moving = m is not None and (m.vx, m.vy, m.omega) != (0.0, 0.0, 0.0)
-            if moving and self.clock() - self._last_input > self.deadman_s:
+            if m is not None and moving and self.clock() - self._last_input > self.deadman_s:
                 self._send(m.stopped())
                 return True
             return False

@@ -12,6 +12,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 import foxglove
 from foxglove import channels as fgc
@@ -22,7 +23,7 @@ from phalanx.recording.foxglove import FoxgloveState, convert
 
 log = logging.getLogger("phalanx.view")
 
-_CHANNELS = {
+_CHANNELS: dict[type, Any] = {
     fg.FrameTransforms: fgc.FrameTransformsChannel,
     fg.PosesInFrame: fgc.PosesInFrameChannel,
     fg.SceneUpdate: fgc.SceneUpdateChannel,
@@ -49,12 +50,12 @@ class FoxgloveLive:
             ) from None
         self.port = self.server.port
         self.state = FoxgloveState()
-        self._channels: dict[str, object] = {}
+        self._channels: dict[str, Any] = {}
         self._lock = threading.Lock()
         self.sent = 0
         log.info("view foxglove websocket ws://%s:%d", host, self.port)
 
-    def receive(self, msg) -> None:
+    def receive(self, msg: object) -> None:
         now = self.time_ns()
         with self._lock:
             out = list(convert(self.state, self.fleet, msg, now))

@@ -16,7 +16,8 @@ from typing import Any
 
 from phalanx.errors import InputError
 from phalanx.operator.commands import ShapeMotion
-from phalanx.view.drive import Drive
+from phalanx.scenario import Scenario
+from phalanx.view.drive import Drive, Link
 from phalanx.view.state import ViewState
 from phalanx.wire.messages import RangeBearing, Scan, Telemetry, Truth, WorldMeta
 
@@ -37,7 +38,7 @@ class LiveView:
 
     def __init__(
         self,
-        make_link: Callable | None = None,
+        make_link: Callable[[Scenario], Link] | None = None,
         *,
         clock: Callable[[], float] = time.monotonic,
         drive_options: dict[str, Any] | None = None,
@@ -47,14 +48,14 @@ class LiveView:
         self._make_link = make_link
         self._drive_options = dict(drive_options or {})
         self._lock = threading.Lock()
-        self.link = None
+        self.link: Link | None = None
         self.drive: Drive | None = None
 
     @property
     def can_drive(self) -> bool:
         return self._make_link is not None
 
-    def receive(self, msg, now: float | None = None) -> None:
+    def receive(self, msg: object, now: float | None = None) -> None:
         """Feed one decoded message (any thread)."""
         t = self.clock() if now is None else now
         if isinstance(msg, Truth):
@@ -91,7 +92,7 @@ class LiveView:
         if drive is not None:
             drive.tick()
             cmd = dict(drive.status())
-            cmd["in_force"] = describe_motion(self.link.current())
+            cmd["in_force"] = describe_motion(drive.link.current())
             self.state.set_command(cmd)
         return self.state.frame(self.clock())
 

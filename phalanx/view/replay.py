@@ -53,7 +53,7 @@ class Replay:
         self.ended = False
         self._wall0 = clock()
         self._t0 = 0.0
-        self._pending = None
+        self._pending: tuple[int, object] | None = None
         self._iter = self._messages(0.0)
         self.delivered = 0
 
@@ -191,7 +191,7 @@ def run_replay(
     host: str = "127.0.0.1",
     port: int = 8765,
     rate_hz: float = 20.0,
-    on_ready=None,
+    on_ready: Callable[[str], None] | None = None,
     autoplay: bool = False,
 ) -> None:
     """Serve a replay of ``path`` until ``stop`` is set."""

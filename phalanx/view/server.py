@@ -130,7 +130,7 @@ class ViewServer:
     def __enter__(self) -> ViewServer:
         return self.start()
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 

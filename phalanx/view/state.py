@@ -44,9 +44,9 @@ SCAN_POINTS = 120
 class _RobotHealth:
     telemetry: Telemetry | None = None
     received_at: float = -math.inf
-    seqs: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
-    periods: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
-    scan: object | None = None
+    seqs: deque[int] = field(default_factory=lambda: deque(maxlen=WINDOW))
+    periods: deque[float] = field(default_factory=lambda: deque(maxlen=WINDOW))
+    scan: Scan | RangeBearing | None = None
 
 
 def _r(x: float, digits: int = 5) -> float:
@@ -207,7 +207,7 @@ class ViewState:
                 hl = self._robots[rid]
                 tm = hl.telemetry
                 row: dict[str, Any] = {"id": rid}
-                if pos is not None:
+                if pos is not None and heads is not None:
                     row.update(x=_r(pos[i, 0]), y=_r(pos[i, 1]), h=_r(heads[i], 4))
                 if tm is None:
                     row.update(silent=True)
@@ -238,14 +238,14 @@ class ViewState:
                         reasons.append(f"robot {rid}: silent for {age:.1f} s")
                     elif tracked < len(tm.neighbors):
                         reasons.append(f"robot {rid}: tracks {tracked} of {len(tm.neighbors)} neighbours")
-                if pos is not None and hl.scan is not None:
+                if pos is not None and heads is not None and hl.scan is not None:
                     row["scan"] = self._scan_points(hl.scan, pos[i], heads[i])
                 robots.append(row)
             out["robots"] = robots
             scale = float(np.mean(scales)) if scales else 1.0
             out["scale"] = _r(scale, 4)
             edges = []
-            worst = (0.0, None)
+            worst: tuple[float, tuple[int, int] | None] = (0.0, None)
             for (a, b), d in zip(s.edges, s.distances_m):
                 e: dict[str, Any] = {"a": a, "b": b, "d": _r(d * scale)}
                 if pos is not None:
@@ -280,7 +280,7 @@ class ViewState:
         return _r(mu[j], 6) if j < len(mu) else None
 
     @staticmethod
-    def _scan_points(scan, p: np.ndarray, heading: float) -> list[list[float]]:
+    def _scan_points(scan: Scan | RangeBearing, p: np.ndarray, heading: float) -> list[list[float]]:
         """The scan's returns as world points [m] (drawn from the robot's pose now)."""
         if isinstance(scan, Scan):
             r = unpack_f32(scan.ranges)

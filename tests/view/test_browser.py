@@ -21,7 +21,7 @@ from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from phalanx.wire.codec import decoder_for_kind
 from phalanx.wire.messages import unpack_f32
-from tests.runtime.conftest import free_port
+from tests.runtime.helpers import free_port
 from tests.view.conftest import start_view, stop_view
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.browser]

@@ -10,7 +10,7 @@ import pytest
 
 from phalanx.scenario import default_scenario_path, load_scenario, scenario_to_json
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
-from tests.runtime.conftest import free_port
+from tests.runtime.helpers import free_port
 
 ws_client = pytest.importorskip("websockets.sync.client")
 pytest.importorskip("google.protobuf")

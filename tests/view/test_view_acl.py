@@ -11,7 +11,7 @@ import pytest
 
 from phalanx.runtime.view import view_key_exprs
 from phalanx.wire import keys
-from tests.runtime.conftest import SETTLE_S, Collector
+from tests.runtime.helpers import SETTLE_S, Collector
 from tests.runtime.test_acl import DENIAL_WAIT_S, _publish
 
 pytestmark = pytest.mark.multiprocess
