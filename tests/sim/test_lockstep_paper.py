@@ -56,11 +56,11 @@ def test_calibrated_edge_errors_go_to_zero_at_both_ends(calibrated):
 
 def test_agents_ran_on_their_own_clocks(calibrated):
     """From the run itself: each robot's telemetry stamps (its own clock) against the log time
-    (the simulated world clock) give its offset, skew and jittery period."""
+    (the simulated world clock, after the recording epoch) give its offset, skew and jittery period."""
     rec, _ = calibrated
     offsets, slopes = {}, {}
     for robot, tel in rec.telemetry.items():
-        world = tel.log_time_ns / 1e9
+        world = tel.t  # the world clock (log time is on the scenario's recording epoch)
         slope, offset = np.polyfit(world, tel.stamp, 1)
         slopes[robot], offsets[robot] = slope, offset
         periods = np.diff(tel.stamp)
