@@ -270,8 +270,7 @@ def test_replay_of_a_sim_recording_plays_to_its_end(browser, recording, tmp_path
         pg.screenshot(path=str(tmp_path / "replay-end.png"))
         end = pg.evaluate("window.phalanx.frame.replay")
         final = pg.evaluate("window.phalanx.frame.robots")
-        pg.locator("#seek").fill(str(duration / 2))
-        pg.locator("#seek").dispatch_event("change")
+        pg.locator("#seek").fill(str(duration / 2))  # dispatches input and change, as a drag does
         pg.wait_for_function(f"Math.abs(window.phalanx.frame.replay.t - {duration / 2}) < 0.5", timeout=15000)
     finally:
         ctx.close()
