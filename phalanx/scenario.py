@@ -215,6 +215,9 @@ class ScenarioFile(_Spec):
                                extra={"hint": "use letters, digits, - and _ only"})] = "paper"
     seed: Annotated[int, Meta(ge=0, description="seeds every random default and all noise; same seed, same run")] = 1
     duration_s: Annotated[float, Meta(gt=0, description="how long `phalanx sim` / `phalanx up` run")] = 60.0
+    recording_epoch_s: Annotated[float, Meta(ge=0, description=(
+        "Unix time that world time 0 maps to in `phalanx sim` recordings' log time (2026-01-01 UTC by default; "
+        "fixed, so the same seed gives the same times)"))] = 1767225600.0
     sensor: Annotated[Literal["lidar", "ideal"], Meta(description=(
         "`lidar`: ray-cast scans and perception; `ideal`: each robot gets its neighbours' range and bearing "
         "(bias and noise applied)"))] = "lidar"
@@ -272,6 +275,7 @@ class Scenario(_Spec):
     distances_m: list[float]
     estimates: list[tuple[bool, bool]]
     source: str = ""
+    recording_epoch_s: float = 1767225600.0
 
     @property
     def n(self) -> int:
@@ -980,6 +984,7 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
         distances_m=[float(d) for d in shape.distances],
         estimates=[(bool(a), bool(b)) for a, b in est],
         source=source,
+        recording_epoch_s=float(scn.recording_epoch_s),
     )
 
 

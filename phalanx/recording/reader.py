@@ -153,11 +153,13 @@ def _existing(path: str | Path) -> list[Path]:
     return segments(p)
 
 
-def _is_scan(topic: str) -> bool:
+def _skipped(topic: str, include_scans: bool) -> bool:
+    """A topic the reader leaves out: a Foxglove channel (no Phalanx key), or a scan if not wanted."""
     try:
-        return keys.parse(topic)[1] == "scan"
+        kind = keys.parse(topic)[1]
     except ValueError:
-        return False
+        return True  # phalanx.recording.foxglove's channels
+    return kind == "scan" and not include_scans
 
 
 def stream_messages(path: str | Path, include_scans: bool = True) -> Iterator[RecordedMessage]:
@@ -170,7 +172,7 @@ def stream_messages(path: str | Path, include_scans: bool = True) -> Iterator[Re
     """
     for seg_path in _existing(path):
         for schema, channel, record in _Segment(seg_path):
-            if not include_scans and _is_scan(channel.topic):
+            if _skipped(channel.topic, include_scans):
                 continue
             try:
                 msg = _decode(schema, channel, record.data)
@@ -196,7 +198,7 @@ def read_messages(path: str | Path, include_scans: bool = True) -> RawRead:
     for seg_path in paths:
         seg = _Segment(seg_path)
         for schema, channel, record in seg:
-            if not include_scans and _is_scan(channel.topic):
+            if _skipped(channel.topic, include_scans):
                 continue
             try:
                 msg = _decode(schema, channel, record.data)
@@ -545,7 +547,7 @@ def read_recording(path: str | Path, include_scans: bool = False, max_per_key: i
         seg = _Segment(seg_path)
         for schema, channel, record in seg:
             topic = channel.topic
-            if not include_scans and _is_scan(topic):
+            if _skipped(topic, include_scans):
                 continue
             counts[topic] += 1
             t_ns = int(record.log_time)

@@ -86,7 +86,7 @@ def _run_guarded(fn) -> None:
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``router``, ``world``, ``agent``, ``operator``, ``record`` and ``up`` to ``app``."""
+    """Add ``router``, ``world``, ``agent``, ``operator``, ``record``, ``view`` and ``up`` to ``app``."""
 
     @app.command("router")
     def router_cmd(
@@ -183,6 +183,45 @@ def register(app: typer.Typer) -> None:
 
         _run_guarded(go)
 
+    @app.command("view")
+    def view_cmd(
+        recording: Annotated[Optional[Path], typer.Argument(help="Replay this MCAP recording instead of watching a live fleet.")] = None,
+        credentials: Annotated[Optional[Path], typer.Option("--credentials", envvar="PHALANX_CREDENTIALS",
+                               help="The view's credentials file, <run dir>/credentials/view.json (live only).")] = None,
+        operator_credentials: Annotated[Optional[Path], typer.Option(
+            help="The operator's credentials file: enables the joystick (without it the page is view only).")] = None,
+        host: Annotated[str, typer.Option(help="Address the page is served on; beyond loopback the URL carries a per-run token.")] = "127.0.0.1",
+        port: Annotated[int, typer.Option(help="HTTP port of the page (0 picks a free one).")] = 8765,
+        endpoint: EndpointOpt = None,
+        scans: Annotated[bool, typer.Option(help="Also subscribe every robot's LIDAR scan (drawn when ticked in the page).")] = True,
+        rate: Annotated[float, typer.Option(help="Frames pushed to the page per second.")] = 20.0,
+        foxglove: Annotated[bool, typer.Option(help="Also serve the Foxglove channels live (Foxglove app: open connection, ws://127.0.0.1:--foxglove-port).")] = False,
+        foxglove_port: Annotated[int, typer.Option(help="Port of the Foxglove WebSocket server with --foxglove (loopback).")] = 8766,
+        duration: DurationOpt = None,
+    ) -> None:
+        """Serve the cockpit in a browser: the fleet live (with a joystick given operator credentials), or a recording."""
+        from phalanx.runtime.view import run_view  # start-up: each process loads only its own role's modules
+        from phalanx.view.replay import run_replay  # start-up: only the view loads the cockpit
+
+        def go():
+            stop, _ = _stop_event("view")
+            _timer(stop, duration)
+
+            def ready(url: str) -> None:
+                typer.echo(f"view: open {url}", err=False)
+
+            if recording is not None:
+                run_replay(recording, stop, host=host, port=port, rate_hz=rate, on_ready=ready)
+                return
+            if credentials is None:
+                raise InputError("--credentials is required for a live view: <run dir>/credentials/view.json "
+                                 "(or give a recording to replay: phalanx view RUN.mcap)")
+            run_view(credentials, stop, operator_credentials=operator_credentials, host=host, port=port,
+                     endpoint=endpoint, scans=scans, rate_hz=rate, on_ready=ready,
+                     foxglove_port=foxglove_port if foxglove else None)
+
+        _run_guarded(go)
+
     app.add_typer(operator_app, name="operator")
 
     @app.command("up")
@@ -197,10 +236,11 @@ def register(app: typer.Typer) -> None:
         status: Annotated[bool, typer.Option(help="Show the live status table.")] = True,
         report: Annotated[bool, typer.Option(help="Write and print the report at the end.")] = True,
         scans: Annotated[bool, typer.Option(help="Record every LIDAR scan (large files with many agents).")] = True,
+        view: Annotated[bool, typer.Option(help="Also serve the cockpit (phalanx view, with the joystick) on 127.0.0.1:--view-port.")] = False,
+        view_port: Annotated[int, typer.Option(help="HTTP port of the cockpit with --view.")] = 8765,
     ) -> None:
         """Start the router, world, operator, recorder and N agents as separate processes; stop them cleanly."""
         from phalanx.runtime.launcher import LaunchOptions, up  # start-up: each process loads only its own role's modules
-
 
         code = 0
 
@@ -208,7 +248,7 @@ def register(app: typer.Typer) -> None:
             nonlocal code
             code = up(LaunchOptions(scenario=scenario, agents=agents, duration_s=duration, record=record,
                                     overrides=list(set_ or []), port=port, run_dir=run_dir, status=status,
-                                    report=report, include_scans=scans))
+                                    report=report, include_scans=scans, view_port=view_port if view else None))
 
         _run_guarded(go)
         if code:

@@ -167,7 +167,7 @@ class Recorder:
         if self._writer_factory is not None:
             return self._writer_factory(self.path, self.fleet)
         return McapRecorder(self.path, self.fleet, include_scans=self._include_scans,
-                            flush_interval_s=self._flush_interval_s)
+                            flush_interval_s=self._flush_interval_s, foxglove=True)
 
     def start(self) -> None:
         """Open the file (the next segment if it exists), subscribe, start the writer thread."""

@@ -50,18 +50,19 @@ class SimResult:
 class RecordingSink:
     """Everything on the bus, decoded as the recorder process decodes it, into ``writer``.
 
-    Log time is the simulated time of delivery [ns].
+    Log time is the simulated time of delivery [ns] after ``epoch_s`` [s; Unix time].
     """
 
-    def __init__(self, writer: McapRecorder, fleet: str, timebase: SimTimebase):
+    def __init__(self, writer: McapRecorder, fleet: str, timebase: SimTimebase, epoch_s: float = 0.0):
         self.writer = writer
         self.timebase = timebase
         self.decoder = any_decoder(fleet)
+        self.epoch_ns = int(round(epoch_s * 1e9))
 
     def receive(self, key: str, payload: bytes) -> None:
         msg = self.decoder.decode(key, payload)
         if msg is not None:
-            self.writer.write(key, msg, int(round(self.timebase.now() * 1e9)))
+            self.writer.write(key, msg, self.epoch_ns + int(round(self.timebase.now() * 1e9)))
 
 
 class Progress:
@@ -101,9 +102,9 @@ def run_lockstep(
     timebase = SimTimebase()
     bus = InMemoryBus()
     fleet = scenario.fleet
-    writer = McapRecorder(Path(out), fleet, include_scans=include_scans) if out is not None else None
+    writer = McapRecorder(Path(out), fleet, include_scans=include_scans, foxglove=True) if out is not None else None
     if writer is not None:
-        sink = RecordingSink(writer, fleet, timebase)
+        sink = RecordingSink(writer, fleet, timebase, scenario.recording_epoch_s)
         for key_expr in keys.record_key_exprs(fleet):
             if include_scans or key_expr != keys.scan(fleet, "*"):  # unrecorded scans are not decoded
                 bus.subscribe(key_expr, sink.receive)

@@ -8,7 +8,7 @@ A *run directory* holds everything a run's processes need to authenticate::
       router/usrpwd-<edge>.txt  an edge router's dictionary: its agents only (several hosts)
       credentials/<user>.json   one file per user (0600): user, password, fleet, endpoint
 
-Users (roles) are ``world``, ``operator``, ``recorder``, ``agent-1`` .. ``agent-N`` and, for a
+Users (roles) are ``world``, ``operator``, ``recorder``, ``view``, ``agent-1`` .. ``agent-N`` and, for a
 fleet over several hosts, ``router-<edge>`` per edge router (docs/DEPLOY.md). Each
 process is handed the path of its *own* credentials file only, so no process can authenticate
 as another. The router's access-control list (:func:`acl_rules`) is default-deny and allows
@@ -52,7 +52,8 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 WORLD = "world"
 OPERATOR = "operator"
 RECORDER = "recorder"
-FIXED_USERS = (WORLD, OPERATOR, RECORDER)
+VIEW = "view"
+FIXED_USERS = (WORLD, OPERATOR, RECORDER, VIEW)
 
 CLIENT_LEASE_MS = 2000
 """Client transport lease [ms]: a hung client is declared gone after this long."""
@@ -354,6 +355,9 @@ def user_rules(fleet: str, user: str) -> list[dict]:
         return _receive(user, ops) + _publish(user, ops, ops) + _alive(user, f, user)
     if user == RECORDER:
         return _receive(user, [keys.everything(f)]) + _alive(user, f, user) + _watch_alive(user, f)
+    if user == VIEW:
+        return (_receive(user, [keys.truth(f), keys.world_meta(f), keys.telemetry(f, "*"), keys.scan(f, "*")])
+                + _alive(user, f, user))
     m = _AGENT_USER.match(user)
     if m:
         k = int(m.group(1))
@@ -361,7 +365,7 @@ def user_rules(fleet: str, user: str) -> list[dict]:
                 + _publish(user, [keys.cmd(f, k), keys.telemetry(f, k)],
                            [keys.cmd(f, "*"), keys.telemetry(f, "*")])
                 + _alive(user, f, user))
-    raise InputError(f"unknown user {user!r}; users are world, operator, recorder, agent-<id>")
+    raise InputError(f"unknown user {user!r}; users are world, operator, recorder, view, agent-<id>")
 
 
 def _mirror(rule: dict, prefix: str) -> dict:
@@ -379,6 +383,8 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     - ``operator``: put and subscribe ``op/*`` (it may republish what it last sent).
     - ``recorder``: subscribe everything under ``phalanx/<fleet>/**``; put nothing; follow
       every session's liveliness token (who is logged in, for status).
+    - ``view``: subscribe ``truth``, ``world/meta``, ``telemetry/*`` and ``scan/*``; put
+      nothing (its joystick publishes with the operator's credentials, when given them).
     - every user: declare the liveliness token ``alive/<user>/<zid>`` of its own sessions.
     - ``router-<edge>`` (``edges``): an edge router carries the flows of the agents behind it,
       exactly the union of their rules and nothing more.
