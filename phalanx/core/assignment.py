@@ -24,6 +24,7 @@ placed before it.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from phalanx.core.graph import as_edges
 from phalanx.core.rigidity import is_infinitesimally_rigid
@@ -32,11 +33,11 @@ from phalanx.errors import AssignmentError
 MAX_CONTROLLED_EDGES = 2
 
 
-def _edge_name(edges, k: int) -> str:
+def _edge_name(edges: np.ndarray, k: int) -> str:
     return f"{edges[k][0] + 1}-{edges[k][1] + 1}"
 
 
-def controlled_edges(edges, estimates: np.ndarray, n: int) -> list[list[int]]:
+def controlled_edges(edges: npt.ArrayLike, estimates: np.ndarray, n: int) -> list[list[int]]:
     """For each robot, the edges it controls (is an end of and does not estimate)."""
     e = as_edges(edges, n)
     est = np.asarray(estimates, dtype=bool)
@@ -83,7 +84,7 @@ def _find_cycle(arrows: list[tuple[int, int, int]], n: int) -> list[int] | None:
     return None
 
 
-def validate_assignment(edges, positions: np.ndarray, estimates: np.ndarray) -> None:
+def validate_assignment(edges: npt.ArrayLike, positions: npt.ArrayLike, estimates: np.ndarray) -> None:
     """Raise ``AssignmentError`` naming the robot and the rule it breaks, if the assignment is invalid."""
     p = np.asarray(positions, dtype=float)
     n = len(p)
@@ -126,10 +127,11 @@ def validate_assignment(edges, positions: np.ndarray, estimates: np.ndarray) -> 
 def _anchor_quality(p: np.ndarray, v: int, a: int, b: int) -> float:
     ua = p[a] - p[v]
     ub = p[b] - p[v]
-    return abs(ua[0] * ub[1] - ua[1] * ub[0]) / (np.linalg.norm(ua) * np.linalg.norm(ub))
+    quality: float = abs(ua[0] * ub[1] - ua[1] * ub[0]) / (np.linalg.norm(ua) * np.linalg.norm(ub))
+    return quality
 
 
-def auto_assignment(edges, positions: np.ndarray) -> np.ndarray:
+def auto_assignment(edges: npt.ArrayLike, positions: npt.ArrayLike) -> np.ndarray:
     """A valid assignment (m, 2) by a leader / first-follower / followers order.
 
     Each robot after the first two controls two edges to robots placed before it (chosen as the
@@ -144,7 +146,7 @@ def auto_assignment(edges, positions: np.ndarray) -> np.ndarray:
     for k, (a, b) in enumerate(e):
         edge_of[(int(a), int(b))] = k
         edge_of[(int(b), int(a))] = k
-    adj = [set() for _ in range(n)]
+    adj: list[set[int]] = [set() for _ in range(n)]
     for a, b in e:
         adj[a].add(int(b))
         adj[b].add(int(a))

@@ -14,17 +14,20 @@ For robot ``i`` and its edge ``k = (i, j)``, everything in ``i``'s own body fram
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from phalanx.core.graph import as_edges
 
 
-def edge_errors(rho, d, scale: float, muhat, estimates) -> np.ndarray:
+def edge_errors(rho: npt.ArrayLike, d: npt.ArrayLike, scale: float, muhat: npt.ArrayLike, estimates: npt.ArrayLike) -> np.ndarray:
     """Per-edge errors ``e_k`` (k,) [m] as robot ``i`` sees them."""
     rho = np.asarray(rho, dtype=float)
     return rho - scale * np.asarray(d, dtype=float) - np.where(estimates, muhat, 0.0)
 
 
-def robot_velocity(zhat, rho, d, scale: float, muhat, estimates, sigma, kappa: float) -> np.ndarray:
+def robot_velocity(
+    zhat: npt.ArrayLike, rho: npt.ArrayLike, d: npt.ArrayLike, scale: float, muhat: npt.ArrayLike, estimates: npt.ArrayLike, sigma: npt.ArrayLike, kappa: float
+) -> np.ndarray:
     """Robot ``i``'s velocity command (2,) [m/s; i's body frame] from its k neighbour measurements.
 
     ``zhat`` (k, 2) unit vectors from each neighbour to ``i`` [i's frame], ``rho`` (k,) ranges [m],
@@ -34,17 +37,19 @@ def robot_velocity(zhat, rho, d, scale: float, muhat, estimates, sigma, kappa: f
     zhat = np.asarray(zhat, dtype=float).reshape(-1, 2)
     e = edge_errors(rho, d, scale, muhat, estimates)
     gain = -kappa * e + np.asarray(sigma, dtype=float)
-    return gain @ zhat
+    u: np.ndarray = gain @ zhat
+    return u
 
 
-def estimator_step(muhat, rho, d, scale: float, c: float, dt: float) -> np.ndarray:
+def estimator_step(muhat: npt.ArrayLike, rho: npt.ArrayLike, d: npt.ArrayLike, scale: float, c: float, dt: float) -> np.ndarray:
     """Advance ``muhat' = c (rho - s d - muhat)`` by ``dt`` [s] with ``rho`` held (exact, stable for any c dt)."""
     target = np.asarray(rho, dtype=float) - scale * np.asarray(d, dtype=float)
     muhat = np.asarray(muhat, dtype=float)
-    return target + (muhat - target) * np.exp(-c * dt)
+    stepped: np.ndarray = target + (muhat - target) * np.exp(-c * dt)
+    return stepped
 
 
-def potential(edges, positions: np.ndarray, d) -> float:
+def potential(edges: npt.ArrayLike, positions: npt.ArrayLike, d: npt.ArrayLike) -> float:
     """``V = 1/2 sum_k (||z_k|| - d_k)^2`` [m^2]."""
     p = np.asarray(positions, dtype=float)
     e = as_edges(edges, len(p))
@@ -53,15 +58,15 @@ def potential(edges, positions: np.ndarray, d) -> float:
 
 
 def stacked_velocity(
-    edges,
-    positions: np.ndarray,
-    d,
+    edges: npt.ArrayLike,
+    positions: npt.ArrayLike,
+    d: npt.ArrayLike,
     kappa: float = 1.0,
     scale: float = 1.0,
-    range_offsets=None,
-    muhat=None,
-    estimator=None,
-    sigma=None,
+    range_offsets: npt.ArrayLike | None = None,
+    muhat: npt.ArrayLike | None = None,
+    estimator: npt.ArrayLike | None = None,
+    sigma: npt.ArrayLike | None = None,
 ) -> np.ndarray:
     """Every robot's velocity (n, 2) [m/s; the frame of ``positions``] from exact relative positions.
 

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from phalanx.errors import ShapeError
 
 
-def as_edges(edges, n: int) -> np.ndarray:
+def as_edges(edges: npt.ArrayLike, n: int) -> np.ndarray:
     """Validate and return ``edges`` as an int array ``(m, 2)`` of robot indices ``0..n-1``."""
     arr = np.asarray(edges, dtype=np.int64)
     if arr.size == 0:
@@ -27,7 +28,7 @@ def as_edges(edges, n: int) -> np.ndarray:
     return arr
 
 
-def incidence_matrix(edges, n: int) -> np.ndarray:
+def incidence_matrix(edges: npt.ArrayLike, n: int) -> np.ndarray:
     """The paper's incidence matrix ``B`` (n, m): ``+1`` at the tail, ``-1`` at the head of each edge."""
     e = as_edges(edges, n)
     B = np.zeros((n, len(e)))
@@ -37,25 +38,27 @@ def incidence_matrix(edges, n: int) -> np.ndarray:
     return B
 
 
-def relative_positions(edges, positions: np.ndarray) -> np.ndarray:
+def relative_positions(edges: npt.ArrayLike, positions: npt.ArrayLike) -> np.ndarray:
     """Stacked ``z = (B^T kron I2) p`` as an array ``(m, 2)``: ``z_k = p_tail - p_head``."""
     p = np.asarray(positions, dtype=float)
     e = as_edges(edges, len(p))
-    return p[e[:, 0]] - p[e[:, 1]]
+    z: np.ndarray = p[e[:, 0]] - p[e[:, 1]]
+    return z
 
 
-def edge_lengths(edges, positions: np.ndarray) -> np.ndarray:
+def edge_lengths(edges: npt.ArrayLike, positions: npt.ArrayLike) -> np.ndarray:
     """Distances ``||z_k||`` (m,) [m]."""
-    return np.linalg.norm(relative_positions(edges, positions), axis=1)
+    lengths: np.ndarray = np.linalg.norm(relative_positions(edges, positions), axis=1)
+    return lengths
 
 
-def neighbors(edges, n: int) -> list[np.ndarray]:
+def neighbors(edges: npt.ArrayLike, n: int) -> list[np.ndarray]:
     """For each robot, the indices of the edges it belongs to, in edge order (a list of int arrays)."""
     e = as_edges(edges, n)
     return [np.flatnonzero((e[:, 0] == i) | (e[:, 1] == i)) for i in range(n)]
 
 
-def other_end(edges, k: int, i: int) -> int:
+def other_end(edges: np.ndarray | list[tuple[int, int]], k: int, i: int) -> int:
     """The robot at the other end of edge ``k`` from robot ``i``."""
     tail, head = int(edges[k][0]), int(edges[k][1])
     if i == tail:
@@ -65,7 +68,7 @@ def other_end(edges, k: int, i: int) -> int:
     raise ValueError(f"robot {i} is not on edge {k} ({tail}, {head})")
 
 
-def is_connected(edges, n: int) -> bool:
+def is_connected(edges: npt.ArrayLike, n: int) -> bool:
     """Whether the undirected graph is connected."""
     if n <= 1:
         return True

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import overload
 
 import numpy as np
+import numpy.typing as npt
 
 from phalanx.core.graph import as_edges, neighbors
 from phalanx.errors import ShapeError
@@ -26,7 +27,8 @@ def shape_velocities(positions: np.ndarray, vx: float, vy: float, omega: float, 
     p = np.asarray(positions, dtype=float)
     r = p - p.mean(axis=0)
     rot = np.column_stack([-r[:, 1], r[:, 0]])
-    return np.array([vx, vy]) + omega * rot + scale_rate * r
+    v: np.ndarray = np.array([vx, vy]) + omega * rot + scale_rate * r
+    return v
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,7 +43,8 @@ class MotionBasis:
 
     def sigmas(self, robot: int, vx: float = 0.0, vy: float = 0.0, omega: float = 0.0, scale_rate: float = 0.0) -> np.ndarray:
         """Robot ``robot``'s sigmas (deg,) [m/s] for a shape motion."""
-        return self.per_robot[robot] @ np.array([vx, vy, omega, scale_rate], dtype=float)
+        sigma: np.ndarray = self.per_robot[robot] @ np.array([vx, vy, omega, scale_rate], dtype=float)
+        return sigma
 
     def sigma_bases(self, robot: int, vx: float, vy: float, omega: float) -> SigmaBases:
         """What an operator command carries for robot ``robot`` (index): its three sigma bases.
@@ -68,7 +71,7 @@ class SigmaBases:
     scaling: np.ndarray
 
 
-def combined_sigma(translation, rotation, scaling, scale: float, scale_rate: float) -> np.ndarray:
+def combined_sigma(translation: npt.ArrayLike, rotation: npt.ArrayLike, scaling: npt.ArrayLike, scale: float, scale_rate: float) -> np.ndarray:
     """The motion parameters (deg,) [m/s] a robot applies at scale ``s`` and scale rate ``s'`` [1/s].
 
     ``sigma = translation + s rotation + s' scaling``: rotating a shape of scale ``s`` at
@@ -114,7 +117,9 @@ def scale_ramp(scale0: float, target: float, rate: float, elapsed: float) -> tup
 def scale_ramp(scale0: float, target: float, rate: float, elapsed: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
-def scale_ramp(scale0, target, rate, elapsed):
+def scale_ramp(
+    scale0: float, target: float, rate: float, elapsed: float | np.ndarray
+) -> tuple[float, float] | tuple[np.ndarray, np.ndarray]:
     """The scale ``s`` and its rate ``s'`` [1/s] ``elapsed`` [s] after a ramp was commanded.
 
     The ramp starts at ``scale0`` and moves toward ``target`` at ``|rate|`` per second (the sign
@@ -135,7 +140,7 @@ def scale_ramp(scale0, target, rate, elapsed):
     return s, s_dot
 
 
-def motion_basis(edges, positions: np.ndarray) -> MotionBasis:
+def motion_basis(edges: npt.ArrayLike, positions: npt.ArrayLike) -> MotionBasis:
     """Minimum-norm sigma bases at the desired shape ``positions`` (n, 2) [m; shape frame].
 
     Raises ``ShapeError`` if some robot's neighbour directions do not span the plane (it could

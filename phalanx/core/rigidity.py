@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from phalanx.core.graph import as_edges
 
 
-def rigidity_matrix(edges, positions: np.ndarray) -> np.ndarray:
+def rigidity_matrix(edges: npt.ArrayLike, positions: npt.ArrayLike) -> np.ndarray:
     """Rigidity matrix ``R`` (m, 2n): row ``k`` has ``z_k^T`` at the tail's columns, ``-z_k^T`` at the head's.
 
     ``R = d/dp (1/2 ||z_k||^2)``, so ``R p'`` are the rates of change of the squared half lengths.
@@ -31,7 +32,7 @@ def rigidity_rank_needed(n: int) -> int:
     return 2 * n - 3
 
 
-def is_infinitesimally_rigid(edges, positions: np.ndarray, tol: float = 1e-9) -> bool:
+def is_infinitesimally_rigid(edges: npt.ArrayLike, positions: npt.ArrayLike, tol: float = 1e-9) -> bool:
     """Whether the framework ``(G, p)`` is infinitesimally rigid in 2D (rank R = 2n - 3).
 
     ``tol`` is relative to the largest singular value.

@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from phalanx.core.rigidity import rigidity_matrix
 from phalanx.core.graph import as_edges, edge_lengths, is_connected
@@ -39,7 +40,8 @@ class Shape:
 
 def _centred(p: np.ndarray) -> np.ndarray:
     p = np.asarray(p, dtype=float)
-    return p - p.mean(axis=0)
+    centred: np.ndarray = p - p.mean(axis=0)
+    return centred
 
 
 def square(side: float = 1.0) -> Shape:
@@ -98,7 +100,7 @@ def lattice(n: int, spacing: float = 1.0) -> Shape:
     if n < 2:
         raise ShapeError(f"a lattice needs at least 2 robots, got {n}")
     width = max(2, math.ceil(math.sqrt(n)))
-    pts = []
+    pts: list[tuple[float, float]] = []
     row = 0
     while len(pts) < n:
         for c in range(width):
@@ -126,7 +128,7 @@ def named_shape(name: str, n: int | None = None, side: float = 1.0) -> Shape:
     raise ShapeError(f"unknown shape {name!r}; choose one of {', '.join(SHAPE_NAMES)} or give coordinates")
 
 
-def from_coordinates(positions, edges, name: str = "custom") -> Shape:
+def from_coordinates(positions: npt.ArrayLike, edges: npt.ArrayLike, name: str = "custom") -> Shape:
     """A shape from explicit coordinates (n, 2) [m] and an edge list of indices (m, 2)."""
     p = np.asarray(positions, dtype=float)
     if p.ndim != 2 or p.shape[1] != 2:
@@ -141,7 +143,7 @@ def from_coordinates(positions, edges, name: str = "custom") -> Shape:
     return Shape(name, _centred(p), e)
 
 
-def realize(edges, distances, n: int, rng: np.random.Generator, attempts: int = 20) -> np.ndarray:
+def realize(edges: npt.ArrayLike, distances: npt.ArrayLike, n: int, rng: np.random.Generator, attempts: int = 20) -> np.ndarray:
     """Coordinates (n, 2) [m] whose edge lengths equal ``distances``, found by Gauss-Newton from random starts.
 
     Raises ``ShapeError`` if no realisation matches the distances to within 1e-6 m.
@@ -152,7 +154,7 @@ def realize(edges, distances, n: int, rng: np.random.Generator, attempts: int = 
         raise ShapeError(f"need one distance per edge: {len(e)} edges, {d.shape[0] if d.ndim else 0} distances")
     if not is_connected(e, n):
         raise ShapeError("the graph is not connected")
-    best = None
+    best: tuple[float, np.ndarray] | None = None
     for _ in range(attempts):
         p = rng.normal(scale=float(d.mean()), size=(n, 2))
         for _ in range(200):
@@ -170,7 +172,7 @@ def realize(edges, distances, n: int, rng: np.random.Generator, attempts: int = 
             break
     if best is None or best[0] > 1e-6:
         raise ShapeError(
-            f"the distances cannot be realised in the plane (best mismatch {best[0]:.3g} m); "
+            f"the distances cannot be realised in the plane (best mismatch {best[0] if best else float('nan'):.3g} m); "
             "check them or give coordinates instead"
         )
     return _centred(best[1])
