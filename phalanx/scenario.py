@@ -46,7 +46,7 @@ class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=Tru
     pass
 
 
-class FormationSpec(_Spec):
+class FormationSpec(_Spec, frozen=True):
     """The desired shape: a named one, or a custom graph with coordinates or distances."""
 
     shape: Annotated[Literal["square", "triangle", "polygon", "lattice", "custom"], Meta(
@@ -61,26 +61,26 @@ class FormationSpec(_Spec):
         description="custom: one per edge; alone (without `positions_m`) the shape is realised from them")] | None = None
 
 
-class GainsSpec(_Spec):
+class GainsSpec(_Spec, frozen=True):
     kappa: Annotated[float, Meta(gt=0, description="distance-error gain", extra={"unit": "1/s"})] = 1.0
     c: Annotated[float, Meta(gt=0, description="estimator gain (the paper's c = 1)", extra={"unit": "1/s"})] = 1.0
 
 
-class EdgeEstimatorSpec(_Spec):
+class EdgeEstimatorSpec(_Spec, frozen=True):
     """``edge = [i, j]`` is estimated ``by = [i]`` (one end) or ``by = [i, j]`` (both ends)."""
 
     edge: Annotated[tuple[int, int], Meta(description="an edge of the formation, robot ids")]
     by: Annotated[list[int], Meta(description="the end(s) that estimate it: `[i]`, `[j]` or `[i, j]`")]
 
 
-class EstimatorSpec(_Spec):
+class EstimatorSpec(_Spec, frozen=True):
     mode: Annotated[Literal["auto", "explicit", "off"], Meta(
         description="`auto` picks a valid assignment, `explicit` uses `assignment`, `off` runs uncalibrated")] = "auto"
     assignment: Annotated[list[EdgeEstimatorSpec], Meta(
         description="explicit mode: `[{edge = [1, 2], by = [1]}, ...]`, one entry per edge")] = []
 
 
-class RandomizeSpec(_Spec):
+class RandomizeSpec(_Spec, frozen=True):
     """Spreads of the seeded random defaults for robot fields left out of ``[[robots]]``."""
 
     position_spread_m: Annotated[float, Meta(ge=0, description="initial position = desired shape position + uniform(+-spread)")] = 0.05
@@ -92,7 +92,7 @@ class RandomizeSpec(_Spec):
     guess_error_m: Annotated[float, Meta(ge=0, description="std of the error of each robot's a-priori guess of its neighbours")] = 0.1
 
 
-class RobotSpec(_Spec):
+class RobotSpec(_Spec, frozen=True):
     """One robot's ground truth and private parameters; any field left out is drawn from the seed."""
 
     id: Annotated[int, Meta(ge=1, description="robot id, 1..n")]
@@ -109,7 +109,7 @@ class RobotSpec(_Spec):
     guess_error_m: Annotated[float, Meta(ge=0, description="std of the error of its a-priori guess of its neighbours")] | None = None
 
 
-class AgentSpec(_Spec):
+class AgentSpec(_Spec, frozen=True):
     """What every robot's software is set to. ``friction_compensation_m_s`` is the robot's own
     belief of its base's breakaway speed (0 turns compensation off; see agents/actuation.py)."""
 
@@ -122,7 +122,7 @@ class AgentSpec(_Spec):
         "time constant with which the friction compensation fades while the robot is commanded to rest"))] = 5.0
 
 
-class LidarSpec(_Spec):
+class LidarSpec(_Spec, frozen=True):
     beams: Annotated[int, Meta(ge=8, description="beams per sweep (360: 1 degree)", extra={"hint": "the paper's LIDAR has 360"})] = 360
     sweep_period_s: Annotated[float, Meta(gt=0, description="one 360 degree sweep")] = 0.2
     max_range_m: Annotated[float, Meta(gt=0, description="no return (0.0) beyond")] = 6.0
@@ -133,7 +133,7 @@ class LidarSpec(_Spec):
         "chance that a beam crossing a neighbour's chassis hits it (the paper's spikes)"))] = 0.02
 
 
-class BodySpec(_Spec):
+class BodySpec(_Spec, frozen=True):
     """Robot geometry: the LIDAR housing (what neighbours range to) and the chassis below it."""
 
     sensor_radius_m: Annotated[float, Meta(gt=0, description="the LIDAR housing neighbours range to")] = 0.035
@@ -142,7 +142,7 @@ class BodySpec(_Spec):
     chassis_offset_m: Annotated[float, Meta(description="the chassis is centred this far behind the sensor")] = 0.15
 
 
-class WorldSpec(_Spec):
+class WorldSpec(_Spec, frozen=True):
     physics_rate_hz: Annotated[float, Meta(gt=0, description="fixed integration rate, zero-order hold on each robot's last command")] = 100.0
     max_speed_m_s: Annotated[float, Meta(gt=0, description="speed saturation")] = 1.0
     friction_deadzone_m_s: Annotated[float, Meta(ge=0, description=(
@@ -155,18 +155,18 @@ class WorldSpec(_Spec):
     body: BodySpec = BodySpec()
 
 
-class CircleObstacle(_Spec, tag="circle", tag_field="type"):
+class CircleObstacle(_Spec, tag="circle", tag_field="type", frozen=True):
     center_m: Annotated[Vec2, Meta(description="centre [world frame]")]
     radius_m: Annotated[float, Meta(gt=0, description="radius")]
 
 
-class RectangleObstacle(_Spec, tag="rectangle", tag_field="type"):
+class RectangleObstacle(_Spec, tag="rectangle", tag_field="type", frozen=True):
     center_m: Annotated[Vec2, Meta(description="centre [world frame]")]
     size_m: Annotated[tuple[Positive, Positive], Meta(description="length and width")]
     angle_deg: Annotated[float, Meta(description="rotation of the length axis from the world x axis")] = 0.0
 
 
-class WallObstacle(_Spec, tag="wall", tag_field="type"):
+class WallObstacle(_Spec, tag="wall", tag_field="type", frozen=True):
     start_m: Annotated[Vec2, Meta(description="one end [world frame]")]
     end_m: Annotated[Vec2, Meta(description="the other end [world frame]")]
 
@@ -176,7 +176,7 @@ Obstacle = Union[CircleObstacle, RectangleObstacle, WallObstacle]
 StepTime = Annotated[float, Meta(ge=0, description="when the step takes effect (steps in time order)")]
 
 
-class TranslateStep(_Spec, tag="translate", tag_field="action"):
+class TranslateStep(_Spec, tag="translate", tag_field="action", frozen=True):
     """From ``at_s`` on, translate the shape at (vx, vy) [m/s; shape frame]."""
 
     at_s: StepTime
@@ -184,14 +184,14 @@ class TranslateStep(_Spec, tag="translate", tag_field="action"):
     vy_m_s: Annotated[float, Meta(description="velocity along the shape frame's y axis")]
 
 
-class RotateStep(_Spec, tag="rotate", tag_field="action"):
+class RotateStep(_Spec, tag="rotate", tag_field="action", frozen=True):
     """From ``at_s`` on, rotate the shape about its centroid at ``omega_deg_s`` [deg/s]."""
 
     at_s: StepTime
     omega_deg_s: Annotated[float, Meta(description="turn rate about the centroid (counter-clockwise positive)")]
 
 
-class ScaleStep(_Spec, tag="scale", tag_field="action"):
+class ScaleStep(_Spec, tag="scale", tag_field="action", frozen=True):
     """From ``at_s``, ramp the scale factor to ``factor`` over ``over_s`` seconds."""
 
     at_s: StepTime
@@ -199,7 +199,7 @@ class ScaleStep(_Spec, tag="scale", tag_field="action"):
     over_s: Annotated[float, Meta(gt=0, description="length of the ramp")] = 5.0
 
 
-class StopStep(_Spec, tag="stop", tag_field="action"):
+class StopStep(_Spec, tag="stop", tag_field="action", frozen=True):
     """At ``at_s``, stop translating and rotating (the scale stays)."""
 
     at_s: StepTime
@@ -208,7 +208,7 @@ class StopStep(_Spec, tag="stop", tag_field="action"):
 ScriptStep = Union[TranslateStep, RotateStep, ScaleStep, StopStep]
 
 
-class ScenarioFile(_Spec):
+class ScenarioFile(_Spec, frozen=True):
     """A scenario file as written."""
 
     fleet: Annotated[str, Meta(pattern=r"^[A-Za-z0-9_-]+$", description="name used in every key (`phalanx/<fleet>/...`)",
@@ -229,7 +229,7 @@ class ScenarioFile(_Spec):
     script: list[ScriptStep] = []
 
 
-class RobotState(_Spec):
+class RobotState(_Spec, frozen=True):
     """A robot after resolution: every field concrete. ``guess_m`` is its rough a-priori guess of
     each neighbour's position (in ``neighbors`` order) [m; its own body frame]."""
 
@@ -247,7 +247,7 @@ class RobotState(_Spec):
     guess_m: list[Vec2]
 
 
-class Scenario(_Spec):
+class Scenario(_Spec, frozen=True):
     """A resolved scenario: the file's settings plus the concrete robots and derived formation.
 
     ``edges`` are robot-id pairs (tail, head), ``distances_m`` the desired distances at scale 1,
@@ -288,7 +288,7 @@ class Scenario(_Spec):
         return np.asarray(self.estimates, dtype=bool).reshape(-1, 2)
 
 
-class AgentConfig(_Spec):
+class AgentConfig(_Spec, frozen=True):
     """Everything robot ``robot`` may know: nothing of other robots' truth.
 
     Per-neighbour lists follow ``neighbors`` (robot ids): desired distance at scale 1 [m],

@@ -28,7 +28,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Union, get_args
+from typing import Any, Union, cast, get_args
 
 import msgspec
 import numpy as np
@@ -133,12 +133,12 @@ def _spec(t: type) -> _Spec:
 
 
 _SPECS = {t: _spec(t) for t in MESSAGE_TYPES}
-_PER_NEIGHBOR_ARRAYS = {
+_PER_NEIGHBOR_ARRAYS: dict[type[Message], tuple[str, ...]] = {
     RangeBearing: ("ranges", "bearings"),
     OperatorCommand: ("sigma_translation", "sigma_rotation", "sigma_scaling"),
     Telemetry: ("ranges", "bearings", "errors", "muhat"),
 }
-_PER_NEIGHBOR_LISTS = {Telemetry: ("estimates", "tracked")}
+_PER_NEIGHBOR_LISTS: dict[type[Message], tuple[str, ...]] = {Telemetry: ("estimates", "tracked")}
 
 
 class Decoder:
@@ -233,9 +233,9 @@ class Decoder:
         if t is WorldMeta and msg.fleet != self.fleet:
             raise _Invalid("wrong_fleet", f"fleet={msg.fleet!r}, expected {self.fleet!r}")
         self._check_values(msg, t)
-        return msg
+        return cast(Message, msg)  # msgspec decoded it against the Message union
 
-    def _check_values(self, msg: Any, t: type) -> None:
+    def _check_values(self, msg: Any, t: type[Message]) -> None:
         spec = _SPECS[t]
         for name in spec.floats:
             v = getattr(msg, name)

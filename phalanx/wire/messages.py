@@ -19,11 +19,12 @@ from typing import Union
 
 import msgspec
 import numpy as np
+import numpy.typing as npt
 
 F32 = np.dtype("<f4")
 
 
-def pack_f32(values) -> bytes:
+def pack_f32(values: npt.ArrayLike) -> bytes:
     """Raw little-endian float32 bytes of a float array."""
     return np.ascontiguousarray(values, dtype=F32).tobytes()
 
@@ -37,7 +38,7 @@ class _Message(msgspec.Struct, frozen=True, forbid_unknown_fields=True, tag_fiel
     pass
 
 
-class Scan(_Message, tag="scan"):
+class Scan(_Message, tag="scan", frozen=True):
     """One finished LIDAR sweep of robot ``robot``.
 
     Beam ``b`` points at ``angle_min + b * angle_increment`` [rad; sensor frame = robot body
@@ -54,7 +55,7 @@ class Scan(_Message, tag="scan"):
     ranges: bytes
 
 
-class RangeBearing(_Message, tag="range_bearing"):
+class RangeBearing(_Message, tag="range_bearing", frozen=True):
     """The ``ideal`` sensor: robot ``robot``'s neighbours, identified, with range and bearing.
 
     ``neighbors`` robot ids; ``ranges`` float32 [m] (bias, scale error and noise applied);
@@ -69,7 +70,7 @@ class RangeBearing(_Message, tag="range_bearing"):
     bearings: bytes
 
 
-class VelocityCommand(_Message, tag="cmd"):
+class VelocityCommand(_Message, tag="cmd", frozen=True):
     """Robot ``robot``'s velocity command (vx, vy) [m/s; robot body frame], stamped on its own clock."""
 
     robot: int
@@ -79,7 +80,7 @@ class VelocityCommand(_Message, tag="cmd"):
     vy: float
 
 
-class OperatorCommand(_Message, tag="op"):
+class OperatorCommand(_Message, tag="op", frozen=True):
     """The operator's command for one robot: motion parameters and scale.
 
     ``neighbors`` robot ids, in the order of the sigma arrays (float32, one per neighbour) [m/s]:
@@ -101,7 +102,7 @@ class OperatorCommand(_Message, tag="op"):
     label: str = ""
 
 
-class Telemetry(_Message, tag="telemetry"):
+class Telemetry(_Message, tag="telemetry", frozen=True):
     """What robot ``robot`` saw and did on one tick, stamped on its own clock.
 
     Per-neighbour float32 arrays follow ``neighbors`` (robot ids): ``ranges`` measured rho [m]
@@ -133,7 +134,7 @@ class Telemetry(_Message, tag="telemetry"):
     dropped: int = 0
 
 
-class Truth(_Message, tag="truth"):
+class Truth(_Message, tag="truth", frozen=True):
     """Ground truth for recording only: float32 ``positions`` (n*2) [m; world], ``headings`` (n,)
     [rad], ``velocities`` (n*2) [m/s; world], at ``stamp`` [s; world clock]."""
 
@@ -144,7 +145,7 @@ class Truth(_Message, tag="truth"):
     dropped: int = 0
 
 
-class WorldMeta(_Message, tag="world_meta"):
+class WorldMeta(_Message, tag="world_meta", frozen=True):
     """What the world knows and no agent may: the resolved scenario as JSON (biases included).
 
     ``scenario_json`` is :class:`phalanx.scenario.Scenario` encoded with msgspec JSON. Sent for

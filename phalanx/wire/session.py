@@ -37,6 +37,7 @@ import os
 import re
 import secrets
 import tempfile
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -145,7 +146,7 @@ def check_endpoint(endpoint: str) -> str:
     return endpoint
 
 
-def _check_robots(robots) -> list[int]:
+def _check_robots(robots: Iterable[object]) -> list[int]:
     out = []
     for r in robots:
         if isinstance(r, bool) or not isinstance(r, int) or r < 1:
@@ -306,18 +307,18 @@ def load_run_dir(path: str | Path) -> RunDir:
 # --- access control -------------------------------------------------------------------------
 
 
-def _rule(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict:
+def _rule(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
     return {"id": rule_id, "permission": "allow", "flows": flows, "messages": messages,
             "key_exprs": key_exprs}
 
 
-def _receive(prefix: str, key_exprs: list[str]) -> list[dict]:
+def _receive(prefix: str, key_exprs: list[str]) -> list[dict[str, Any]]:
     """Rules that let a user subscribe ``key_exprs`` and be delivered their samples."""
     return [_rule(f"{prefix}-subscribe", ["ingress"], ["declare_subscriber"], key_exprs),
             _rule(f"{prefix}-deliver", ["egress"], ["put"], key_exprs)]
 
 
-def _publish(prefix: str, key_exprs: list[str], matching: list[str]) -> list[dict]:
+def _publish(prefix: str, key_exprs: list[str], matching: list[str]) -> list[dict[str, Any]]:
     """Rules that let a user put on ``key_exprs``.
 
     ``matching`` are the key expressions whose subscriber declarations the router may pass on
@@ -331,19 +332,19 @@ def _publish(prefix: str, key_exprs: list[str], matching: list[str]) -> list[dic
             _rule(f"{prefix}-matching", ["egress"], ["declare_subscriber"], matching)]
 
 
-def _alive(prefix: str, fleet: str, user: str) -> list[dict]:
+def _alive(prefix: str, fleet: str, user: str) -> list[dict[str, Any]]:
     """The rule that lets a user declare the liveliness token of its own sessions only."""
     return [_rule(f"{prefix}-alive", ["ingress"], ["liveliness_token"], [keys.alive(fleet, user)])]
 
 
-def _watch_alive(prefix: str, fleet: str) -> list[dict]:
+def _watch_alive(prefix: str, fleet: str) -> list[dict[str, Any]]:
     """Rules that let a user follow every session's liveliness token (who is logged in)."""
     every = [keys.alive(fleet, "*", "*")]
     return [_rule(f"{prefix}-watch-alive", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], every),
             _rule(f"{prefix}-alive-tokens", ["egress"], ["liveliness_token", "reply"], every)]
 
 
-def user_rules(fleet: str, user: str) -> list[dict]:
+def user_rules(fleet: str, user: str) -> list[dict[str, Any]]:
     """The allow rules of one user (rule ids are prefixed with the user name)."""
     f = keys.check_fleet(fleet)
     if user == WORLD:
@@ -364,13 +365,13 @@ def user_rules(fleet: str, user: str) -> list[dict]:
     raise InputError(f"unknown user {user!r}; users are world, operator, recorder, agent-<id>")
 
 
-def _mirror(rule: dict, prefix: str) -> dict:
+def _mirror(rule: dict[str, Any], prefix: str) -> dict[str, Any]:
     """The same flows seen from the other end of a link (ingress <-> egress)."""
     swap = {"ingress": "egress", "egress": "ingress"}
     return {**rule, "id": f"{prefix}-{rule['id']}", "flows": [swap[x] for x in rule["flows"]]}
 
 
-def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None = None) -> dict:
+def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None = None) -> dict[str, Any]:
     """The router's ``access_control`` section for a fleet: default deny, one policy per user.
 
     - ``agent-K``: subscribe + be delivered ``scan/K`` and ``op/K``; put ``cmd/K`` and
@@ -390,9 +391,9 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     """
     robots = _check_robots(robots)
     edges = check_edges(edges, robots)
-    rules: list[dict] = []
-    subjects: list[dict] = []
-    policies: list[dict] = []
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
     by_user: dict[str, list[str]] = {}
     for u in users(robots):
         r = user_rules(fleet, u)
@@ -408,7 +409,7 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
             "policies": policies}
 
 
-def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) -> dict:
+def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) -> dict[str, Any]:
     """The ``access_control`` section of an edge router: the agents of ``robots`` connect to it.
 
     Each local agent gets its own policy (as on the hub). The uplink to the hub is matched by
@@ -421,9 +422,9 @@ def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) 
     if not uplink_interfaces or not all(isinstance(i, str) and i for i in uplink_interfaces):
         raise InputError(f"uplink interfaces {uplink_interfaces!r}: name the interface the edge "
                          "router reaches the hub through (e.g. --uplink-interface eth0)")
-    rules: list[dict] = []
-    subjects: list[dict] = []
-    policies: list[dict] = []
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
     uplink: list[str] = []
     for r in robots:
         u = agent_user(r)
@@ -453,7 +454,7 @@ def _endpoints(value: str | list[str] | None, default: list[str]) -> list[str]:
 
 def router_config(run_dir: RunDir, *, listen: str | list[str] | None = None,
                   dictionary_file: str | Path | None = None, edge: str | None = None,
-                  connect: list[str] | None = None, uplink_interfaces: list[str] | None = None) -> dict:
+                  connect: list[str] | None = None, uplink_interfaces: list[str] | None = None) -> dict[str, Any]:
     """The router's configuration as a plain, JSON-serialisable dict.
 
     Router mode, listening on ``listen`` (one endpoint or a list; default ``run_dir.endpoint``;
@@ -509,12 +510,12 @@ def router_config_json5(run_dir: RunDir, **overrides: Any) -> str:
     return json.dumps(router_config(run_dir, **overrides), indent=2) + "\n"
 
 
-def _config(data: dict) -> zenoh.Config:
+def _config(data: dict[str, Any]) -> zenoh.Config:
     return zenoh.Config.from_json5(json.dumps(data))
 
 
 def client_config_dict(credentials: Credentials, endpoint: str | None = None,
-                       connect_timeout_ms: int = 0) -> dict:
+                       connect_timeout_ms: int = 0) -> dict[str, Any]:
     """A client configuration as a dict (see :func:`client_config`)."""
     data: dict[str, Any] = {
         "mode": "client",
