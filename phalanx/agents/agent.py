@@ -113,7 +113,7 @@ class Agent:
         self._last_tick = now
         perception = self.perception
         perception.predict(self._velocity, period)
-        if not self._scan_used:
+        if not self._scan_used and self._scan is not None:  # on_scan sets both
             perception.update(self._scan, self._scan_received)
             self._scan_used = True
         obs = perception.observe(now)

@@ -76,7 +76,7 @@ class TickSchedule:
     def next(self) -> float:
         """The next tick time [s; local clock]; strictly later than the previous one."""
         t = self.nominal(self._k)
-        if self.jitter_s > 0:
+        if self.jitter_s > 0 and self._rng is not None:  # __init__ requires rng when jittery
             j = self._rng.normal(0.0, self.jitter_s)
             t += min(max(j, -self._clip), self._clip)
         self._k += 1

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -90,11 +91,11 @@ class PerceptionParams:
     fit_iterations: int = 2
 
     @classmethod
-    def from_config(cls, config: AgentConfig, **overrides) -> PerceptionParams:
+    def from_config(cls, config: AgentConfig, **overrides: Any) -> PerceptionParams:
         """Defaults with the robot's housing radius and maximum range."""
         return cls(sensor_radius_m=config.sensor_radius_m, max_range_m=config.max_range_m, **overrides)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not self.sensor_radius_m > 0:
             raise ValueError(f"sensor_radius_m {self.sensor_radius_m!r} must be a positive radius in metres")
         if not 0 <= self.min_range_m < self.max_range_m:
@@ -320,7 +321,10 @@ def detect_circles(
     return Circles(np.column_stack((ccx, ccy)), rho, lens.astype(np.int64), rms)
 
 
-def _consensus(bx, by, br, ux, uy, g, first, lens, tol, R, cx, cy, w, redo):
+def _consensus(
+    bx: np.ndarray, by: np.ndarray, br: np.ndarray, ux: np.ndarray, uy: np.ndarray, g: np.ndarray, first: np.ndarray, lens: np.ndarray, tol: np.ndarray, R: float,
+    cx: np.ndarray, cy: np.ndarray, w: np.ndarray, redo: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Robust start for the clusters ``redo`` (m,): the circle through two of a cluster's beams
     that most of its beams agree with.
 
@@ -383,7 +387,9 @@ def _consensus(bx, by, br, ux, uy, g, first, lens, tol, R, cx, cy, w, redo):
     return cx, cy, w
 
 
-def _gauss_newton(cx, cy, bx, by, g, g5, w, m, R):
+def _gauss_newton(
+    cx: np.ndarray, cy: np.ndarray, bx: np.ndarray, by: np.ndarray, g: np.ndarray, g5: np.ndarray, w: np.ndarray | None, m: int, R: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One Gauss-Newton step of ``min sum w (|p - c| - R)^2`` for each cluster's centre ``c``.
 
     ``g5`` stacks ``g`` five times (offset by m) so one bincount sums the normal equations.
@@ -402,7 +408,8 @@ def _gauss_newton(cx, cy, bx, by, g, g5, w, m, R):
     np.multiply(wuy, uy, out=terms[2])
     np.multiply(wux, f, out=terms[3])
     np.multiply(wuy, f, out=terms[4])
-    sxx, sxy, syy, rx, ry = np.bincount(g5, terms.ravel(), 5 * m).reshape(5, m)
+    sums: np.ndarray = np.bincount(g5, terms.ravel(), 5 * m)  # float64 sums (weighted bincount)
+    sxx, sxy, syy, rx, ry = sums.reshape(5, m)
     lam = 1e-6 * (sxx + syy) + 1e-12  # keeps a one-beam cluster on its beam
     sxx += lam
     syy += lam

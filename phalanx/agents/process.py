@@ -20,7 +20,7 @@ from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
 from phalanx.agents.inputs import operator_input, scan_input
 from phalanx.clock import Clock
-from phalanx.loop import run_loops
+from phalanx.loop import Loop, run_loops
 from phalanx.wire import keys
 from phalanx.wire.codec import DropStats, decoder_for_kind, encode
 from phalanx.wire.messages import OperatorCommand, RangeBearing, Scan
@@ -139,5 +139,5 @@ class AgentProcess:
         run_loops([self], timebase, stop=stop, until=until, on_error=self._log_error)
         return self.stats
 
-    def _log_error(self, loop, exc: Exception) -> None:
+    def _log_error(self, loop: Loop, exc: Exception) -> None:
         log.error("agent %d tick failed: %s", self.robot, exc, exc_info=exc)
