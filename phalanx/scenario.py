@@ -24,8 +24,10 @@ import re
 import shutil
 import tomllib
 import typing
+from collections.abc import Sequence
 from functools import cache
 from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -365,7 +367,7 @@ DEFAULT_EXAMPLE = "paper_static_calibrated"
 """The example every command runs when it is given no scenario: the paper's calibrated square."""
 
 
-def _examples_dir():
+def _examples_dir() -> Traversable:
     return resources.files("phalanx") / "examples"
 
 
@@ -434,7 +436,7 @@ def copy_examples(dest: str | Path) -> list[Path]:
 # ---------------------------------------------------------------- loading and overrides
 
 
-def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> Scenario:
+def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Scenario:
     """Read, override, validate and resolve a scenario: a file, or a packaged example by name
     (see :func:`find_scenario`; ``None`` is the default example)."""
     p = find_scenario(path)
@@ -445,7 +447,7 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> 
     return resolve(parse_scenario_file(text, str(p), overrides), source=str(p))
 
 
-def _apply_override(data: dict, assignment: str, source: str) -> None:
+def _apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
     if "=" not in assignment:
         raise ScenarioError("--set", f"{assignment!r} is not key=value; write e.g. --set gains.c=1.0", source)
     key, raw = assignment.split("=", 1)
@@ -486,14 +488,14 @@ def _apply_override(data: dict, assignment: str, source: str) -> None:
 # entry is named by its id, ``robots.2.range_bias_m`` (the address ``--set`` takes), unless its id
 # is itself the problem: ``robots[0].id``.
 
-def _dotted(path: tuple) -> str:
+def _dotted(path: tuple[Any, ...]) -> str:
     out = ""
     for part in path:
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
     return out or "(top level)"
 
 
-def _item_path(path: tuple, k: int, item: Any) -> tuple:
+def _item_path(path: tuple[Any, ...], k: int, item: Any) -> tuple[Any, ...]:
     if path == ("robots",) and isinstance(item, dict):
         rid = item.get("id")
         if isinstance(rid, int) and not isinstance(rid, bool) and rid >= 1:
@@ -501,7 +503,7 @@ def _item_path(path: tuple, k: int, item: Any) -> tuple:
     return (*path, k)
 
 
-def _check_finite(obj: Any, path: tuple, source: str) -> None:
+def _check_finite(obj: Any, path: tuple[Any, ...], source: str) -> None:
     """NaN and infinity are refused everywhere (TOML allows them; no field means them)."""
     if isinstance(obj, float):
         if not math.isfinite(obj):
@@ -514,7 +516,7 @@ def _check_finite(obj: Any, path: tuple, source: str) -> None:
             _check_finite(v, _item_path(path, i, v), source)
 
 
-def parse_scenario_file(text: str, source: str = "<scenario>", overrides: list[str] = ()) -> ScenarioFile:
+def parse_scenario_file(text: str, source: str = "<scenario>", overrides: Sequence[str] = ()) -> ScenarioFile:
     """Decode TOML text (plus overrides) into a :class:`ScenarioFile`, or raise ``ScenarioError``."""
     try:
         data = tomllib.loads(text)
@@ -525,7 +527,7 @@ def parse_scenario_file(text: str, source: str = "<scenario>", overrides: list[s
     return decode_scenario_data(data, source)
 
 
-def decode_scenario_data(data: dict, source: str = "<scenario>") -> ScenarioFile:
+def decode_scenario_data(data: dict[str, Any], source: str = "<scenario>") -> ScenarioFile:
     """Check plain data (a TOML document's tables) against the schema and decode it.
 
     msgspec decodes; when it refuses, :func:`_locate` walks the schema (``msgspec.inspect``) over
@@ -543,12 +545,12 @@ def decode_scenario_data(data: dict, source: str = "<scenario>") -> ScenarioFile
 
 @cache
 def _schema() -> mi.StructType:
-    return mi.type_info(ScenarioFile)
+    return typing.cast(mi.StructType, mi.type_info(ScenarioFile))  # a Struct type inspects as StructType
 
 
 # ---- the schema walk (runs only on data msgspec refused)
 
-_KIND = [(bool, "a boolean"), (int, "an integer"), (float, "a number"), (str, "a string"), ((list, tuple), "an array"),
+_KIND: list[tuple[type | tuple[type, ...], str]] = [(bool, "a boolean"), (int, "an integer"), (float, "a number"), (str, "a string"), ((list, tuple), "an array"),
          (dict, "a table")]
 
 
@@ -608,7 +610,7 @@ def type_text(t: Any) -> str:
     if isinstance(t, mi.UnionType):
         members = [m for m in t.types if not isinstance(m, mi.NoneType)]
         if members and all(isinstance(m, mi.StructType) and m.tag_field for m in members):
-            return "table (" + " | ".join(str(m.tag) for m in members) + ")"
+            return "table (" + " | ".join(str(m.tag) for m in members if isinstance(m, mi.StructType)) + ")"
         return " or ".join(type_text(m) for m in members)
     return "value"
 
@@ -622,7 +624,7 @@ def _example(t: Any) -> str:
     if isinstance(t, (mi.FloatType, mi.IntType)):
         lo = t.ge if t.ge is not None else t.gt
         hi = t.le if t.le is not None else t.lt
-        v = 0 if lo is None and hi is None and isinstance(t, mi.FloatType) else 1
+        v: float = 0 if lo is None and hi is None and isinstance(t, mi.FloatType) else 1
         if t.ge is not None and v < t.ge:
             v = t.ge
         if t.gt is not None and v <= t.gt:
@@ -646,7 +648,7 @@ def _example(t: Any) -> str:
     return "..."
 
 
-def declared_choices(cls: type, name: str) -> tuple | None:
+def declared_choices(cls: type, name: str) -> tuple[Any, ...] | None:
     """A Literal field's values in the order its Struct declares them (``msgspec.inspect`` sorts them)."""
     stack = [typing.get_type_hints(cls, include_extras=True)[name]]
     while stack:
@@ -657,7 +659,7 @@ def declared_choices(cls: type, name: str) -> tuple | None:
     return None
 
 
-def _locate(value: Any, t: Any, path: tuple, field: mi.Field | None, source: str, owner: type | None = None) -> None:
+def _locate(value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, source: str, owner: type | None = None) -> None:
     """Raise ``ScenarioError`` for the first place in ``value`` that type ``t`` refuses; else return."""
     hint = ""
     if isinstance(t, mi.Metadata):
@@ -666,8 +668,8 @@ def _locate(value: Any, t: Any, path: tuple, field: mi.Field | None, source: str
     where = _dotted(path)
     name = field.encode_name if field is not None else where
     has_default = field is not None and field.default is not msgspec.NODEFAULT and field.default is not None
-    default = f" (default {_toml(field.default)})" if has_default else ""
-    example = _toml(field.default) if has_default else _example(t)
+    default = f" (default {_toml(field.default)})" if has_default and field is not None else ""
+    example = _toml(field.default) if has_default and field is not None else _example(t)
 
     def wrong_type(expected: str) -> ScenarioError:
         fix = f"write e.g. {name} = {example}" if field is not None else f"give e.g. {example}"
@@ -706,8 +708,8 @@ def _locate(value: Any, t: Any, path: tuple, field: mi.Field | None, source: str
         return
     if isinstance(t, mi.LiteralType):
         if value not in t.values or isinstance(value, bool) != any(isinstance(v, bool) for v in t.values):
-            choices = (declared_choices(owner, field.name) if owner is not None and field is not None else None) or t.values
-            raise ScenarioError(where, f"{_toml(value)} is not one of: {', '.join(str(v) for v in choices)}", source)
+            allowed = (declared_choices(owner, field.name) if owner is not None and field is not None else None) or t.values
+            raise ScenarioError(where, f"{_toml(value)} is not one of: {', '.join(str(v) for v in allowed)}", source)
         return
     if isinstance(t, mi.BoolType):
         if not isinstance(value, bool):
@@ -758,7 +760,7 @@ def _with_hint(t: Any, hint: str) -> Any:
     return mi.Metadata(t, None, {"hint": hint}) if hint and not isinstance(t, mi.Metadata) else t
 
 
-def _locate_struct(value: Any, t: mi.StructType, path: tuple, source: str) -> None:
+def _locate_struct(value: Any, t: mi.StructType, path: tuple[Any, ...], source: str) -> None:
     if not isinstance(value, dict):
         raise ScenarioError(_dotted(path), f"{_toml(value)} is {_kind(value)}, not a table; "
                             f"write its fields under [{_dotted(path)}]", source)
@@ -919,7 +921,7 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
             sweep_phase=rng.uniform(0, w.lidar.sweep_period_s),
             guess_noise=rng.normal(size=(n, 2)),
         ))
-    nbrs = [[] for _ in range(n)]
+    nbrs: list[list[int]] = [[] for _ in range(n)]
     for a, b in shape.edges:
         nbrs[a].append(int(b))
         nbrs[b].append(int(a))
