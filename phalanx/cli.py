@@ -14,7 +14,7 @@ import logging
 import sys
 from importlib.metadata import version as package_version
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
@@ -207,7 +207,7 @@ def validate(
         scn = load(scenario, set_)
     except InputError as exc:
         fail(str(exc))
-    edges = []
+    edges: list[dict[str, Any]] = []
     for (a, b), d, (ta, tb) in zip(scn.edges, scn.distances_m, scn.estimates):
         edges.append({"edge": [a, b], "distance_m": d, "estimated_by": [r for r, flag in ((a, ta), (b, tb)) if flag]})
     if json_:
@@ -223,10 +223,11 @@ def validate(
 
 def _field_reference(check: Path | None, write: Path | None) -> None:
     from phalanx import scenario_doc  # start-up: only for the field reference
-    if check is None and write is None:
+    target = write if write is not None else check
+    if target is None:
         typer.echo(scenario_doc.render_all(), nl=False)
         return
-    problem = scenario_doc.check_or_write(write or check, write is not None)
+    problem = scenario_doc.check_or_write(target, write is not None)
     if problem:
         typer.echo(problem, err=True)
         raise typer.Exit(code=1)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import msgspec
 import msgspec.inspect as mi
@@ -38,7 +38,7 @@ class Section:
 def sections(root: mi.StructType | None = None) -> list[Section]:
     """Every table of a scenario file, in file order: the top level, ``[formation]``,
     ``[[robots]]``, ``world.lidar``, and one per tagged kind (``obstacles.circle``)."""
-    root = root if root is not None else mi.type_info(ScenarioFile)
+    root = root if root is not None else cast(mi.StructType, mi.type_info(ScenarioFile))
     out = [Section("top level", "", root)]
 
     def visit(prefix: str, st: mi.StructType) -> None:

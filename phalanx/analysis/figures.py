@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
@@ -34,7 +36,7 @@ DPI = 120
 SIZE = (7.0, 4.0)
 
 
-def _figure(size=SIZE) -> tuple[Figure, object]:
+def _figure(size: tuple[float, float] = SIZE) -> tuple[Figure, Axes]:
     fig = Figure(figsize=size, dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
     return fig, fig.add_subplot()
@@ -55,7 +57,7 @@ def _edge_label(edge) -> str:
 
 
 def _errors_figure(recording: Recording, side: str, path: Path) -> Path:
-    scenario = recording.scenario
+    scenario = rpt._require(recording)
     fig, ax = _figure()
     colors = _colors(len(scenario.edges))
     for k, (i, j) in enumerate(scenario.edges):
@@ -88,7 +90,7 @@ def _speeds_figure(recording: Recording, path: Path) -> Path:
 
 
 def _muhat_figure(recording: Recording, path: Path) -> Path:
-    scenario = recording.scenario
+    scenario = rpt._require(recording)
     fig, ax = _figure()
     mu_true = rpt.true_discrepancy(recording)
     roles = rpt.edge_roles(scenario)
@@ -114,7 +116,7 @@ def _muhat_figure(recording: Recording, path: Path) -> Path:
 
 
 def _shape_error_figure(recording: Recording, report: rpt.Report, path: Path) -> Path:
-    scenario = recording.scenario
+    scenario = rpt._require(recording)
     fig, ax = _figure()
     err = rpt.shape_errors(recording)
     for k, (edge, c) in enumerate(zip(scenario.edges, _colors(len(scenario.edges)))):
@@ -147,7 +149,7 @@ def _draw_obstacles(ax, scenario) -> None:
 
 
 def _trajectories_figure(recording: Recording, path: Path) -> Path:
-    scenario = recording.scenario
+    scenario = rpt._require(recording)
     truth = recording.truth
     fig, ax = _figure((6.5, 6.0))
     _draw_obstacles(ax, scenario)
@@ -155,7 +157,8 @@ def _trajectories_figure(recording: Recording, path: Path) -> Path:
     colors = _colors(recording.n)
     for idx, r in enumerate(recording.robots):
         ax.plot(truth.positions[:, idx, 0], truth.positions[:, idx, 1], lw=0.9, color=colors[idx], label=f"robot {r}")
-    for row, style, label in ((0, dict(ls="--", color="0.4"), "start"), (-1, dict(ls="-", color="k"), "end")):
+    outlines: tuple[tuple[int, dict[str, Any], str], ...] = ((0, dict(ls="--", color="0.4"), "start"), (-1, dict(ls="-", color="k"), "end"))
+    for row, style, label in outlines:
         p = truth.positions[row]
         for a, b in e:
             ax.plot(p[[a, b], 0], p[[a, b], 1], lw=1.2, **style)

@@ -219,7 +219,7 @@ def shape_errors(recording: Recording) -> np.ndarray:
 
 def edge_roles(scenario: Scenario) -> list[tuple[int | None, list[int], int, int]]:
     """Per edge: ``(estimator, estimated_by, first, second)`` with ``mu_k = reading(first) - reading(second)``."""
-    roles = []
+    roles: list[tuple[int | None, list[int], int, int]] = []
     for (i, j), (a, b) in zip(scenario.edges, scenario.estimates):
         by = ([i] if a else []) + ([j] if b else [])
         if a:

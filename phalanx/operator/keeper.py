@@ -130,7 +130,7 @@ class CommandKeeper:
                      self.period_s)
         else:
             self.republish(now)
-        self._next = now + self.period_s
+        self._next = now + self.period_s if self.period_s is not None else math.inf
 
 
 class OperatorLink:

@@ -94,7 +94,7 @@ class Teleop:
             out = self.key(name)
             if out == QUIT:
                 break
-            if out is not None:
+            if isinstance(out, ShapeMotion):  # key() returns a motion, QUIT or None
                 send(out)
                 sent += 1
         return sent

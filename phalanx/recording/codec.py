@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 from functools import lru_cache
+from typing import cast
 
 import msgspec
 import numpy as np
@@ -29,14 +30,14 @@ SCHEMA_PREFIX = "phalanx."
 @lru_cache(maxsize=None)
 def float32_fields(cls: type) -> tuple[str, ...]:
     """Names of the float32 array fields of message type ``cls`` (its ``bytes`` fields)."""
-    info = msgspec.inspect.type_info(cls)
+    info = cast(msgspec.inspect.StructType, msgspec.inspect.type_info(cls))
     return tuple(f.encode_name for f in info.fields if isinstance(f.type, msgspec.inspect.BytesType))
 
 
 @lru_cache(maxsize=None)
 def message_tag(cls: type) -> str:
     """The ``type`` tag of message type ``cls`` (``"telemetry"``)."""
-    return msgspec.inspect.type_info(cls).tag
+    return str(cast(msgspec.inspect.StructType, msgspec.inspect.type_info(cls)).tag)
 
 
 _BY_TAG = {message_tag(c): c for c in MESSAGE_TYPES}
@@ -118,7 +119,7 @@ def decode_json(data: bytes, cls: type | None = None) -> Message:
     if not isinstance(obj, dict):
         raise WireError("recorded message is not a JSON object")
     if cls is None:
-        cls = _BY_TAG.get(obj.get("type"))
+        cls = _BY_TAG.get(obj.get("type", ""))
         if cls is None:
             raise WireError(f"recorded message has unknown type tag {obj.get('type')!r}")
     for name in float32_fields(cls):

@@ -70,7 +70,7 @@ def recover(source: str | Path, out: str | Path, *, force: bool = False) -> Reco
                 if cid is None:
                     sid = 0
                     if schema is not None:
-                        sid = schema_ids.get(schema.id)
+                        sid = schema_ids.get(schema.id)  # type: ignore[assignment]  # None is replaced below
                         if sid is None:
                             sid = schema_ids[schema.id] = writer.register_schema(
                                 name=schema.name, encoding=schema.encoding, data=schema.data)

@@ -82,7 +82,7 @@ class McapRecorder:
         self._clock = wall_clock
         if isinstance(path, (str, Path)):
             self.path: Path | None = Path(path)
-            self._stream = open(self.path, "wb")
+            self._stream: IO[bytes] = open(self.path, "wb")
             self._owns_stream = True
         else:
             self.path = None
@@ -125,7 +125,7 @@ class McapRecorder:
             allowed = " or ".join(t.__name__ for t in KIND_TYPES[kind])
             raise WireError(f"a {cls.__name__} on {key!r}: {kind} keys carry {allowed}")
         if robot is not None and getattr(msg, "robot", robot) != robot:
-            raise WireError(f"{cls.__name__} of robot {msg.robot} on {key!r}: the id does not match the key")
+            raise WireError(f"{cls.__name__} of robot {getattr(msg, 'robot', robot)} on {key!r}: the id does not match the key")
         return kind
 
     def _channel(self, key: str, cls: type) -> int:

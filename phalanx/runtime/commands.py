@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, NoReturn, Optional
 
 import typer
 import zenoh
@@ -49,7 +49,7 @@ DurationOpt = Annotated[
     typer.Option("--duration", help="Stop after this many seconds of wall time (default: run until SIGINT/SIGTERM)."),
 ]
 
-def fail(message: str, code: int = 2) -> None:
+def fail(message: str, code: int = 2) -> NoReturn:
     """Print an error and exit with ``code`` (2: bad input), no traceback."""
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
     raise typer.Exit(code=code)

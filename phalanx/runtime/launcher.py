@@ -246,7 +246,7 @@ class Fleet:
 
     def check(self) -> list[Child]:
         """Children that exited on their own since the last check (logged once as died)."""
-        newly = []
+        newly: list[Child] = []
         if self.stopping:
             return newly
         for c in self.children.values():
@@ -274,7 +274,7 @@ class Fleet:
                                ("SIGKILL", signal.SIGKILL, 2.0)):
             for c in live:
                 try:
-                    c.proc.send_signal(sig)
+                    c.proc.send_signal(sig)  # type: ignore[union-attr]  # alive() means proc is set
                     c.stop_how = how
                     c.stopped = True
                 except ProcessLookupError:
@@ -282,7 +282,7 @@ class Fleet:
             deadline = time.monotonic() + wait
             for c in live:
                 try:
-                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))  # type: ignore[union-attr]  # as above
                 except subprocess.TimeoutExpired:
                     pass
             live = [c for c in live if c.alive()]
@@ -485,7 +485,7 @@ def compose_services(scenario) -> list[str]:
     return ["router", "recorder", "world", "operator", *(f"agent-{r.id}" for r in scenario.robots)]
 
 
-def compose_yaml(scenario_arg: str, scenario, overrides: list[str] = (), image: str = "phalanx:latest") -> str:
+def compose_yaml(scenario_arg: str, scenario, overrides: list[str] | tuple[str, ...] = (), image: str = "phalanx:latest") -> str:
     """``docker/compose.yaml`` for a fleet: router, recorder, world, operator and one service
     per agent, each container one process, each mounting only its own credentials file.
 

@@ -29,6 +29,7 @@ import resource
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -145,7 +146,7 @@ def router_main(run_dir: Path | None = None, print_config: bool = False, *, flee
     process exit status.
     """
     run = prepare_run_dir(run_dir, fleet, robots, endpoint, edges)
-    opts = dict(listen=listen, edge=edge, connect=connect, uplink_interfaces=uplink_interfaces)
+    opts: dict[str, Any] = dict(listen=listen, edge=edge, connect=connect, uplink_interfaces=uplink_interfaces)
     if print_config:
         sys.stdout.write(wire_session.router_config_json5(run, **opts))
         return 0
