@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable, Protocol
+from typing import Protocol
+from collections.abc import Callable
 
 
 class Timebase(Protocol):

@@ -465,7 +465,7 @@ def _apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
             try:
                 rid = int(part)
             except ValueError:
-                raise ScenarioError(key, f"robot {part!r} is not a robot id; write e.g. robots.2.range_bias_m=0.004", source)
+                raise ScenarioError(key, f"robot {part!r} is not a robot id; write e.g. robots.2.range_bias_m=0.004", source) from None
             robots = data.setdefault("robots", [])
             match = [r for r in robots if isinstance(r, dict) and r.get("id") == rid]
             if match:

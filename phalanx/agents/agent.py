@@ -19,7 +19,7 @@ scan if it has not been used yet, run the control law and the estimators, report
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

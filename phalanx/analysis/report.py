@@ -315,7 +315,7 @@ def _operator_following(recording: Recording, scenario: Scenario, transient_s: f
     vc = truth.velocities.mean(axis=1)
     t_end = float(truth.t[-1])
     out = []
-    for idx, (t0, seq, s0, _target, _r, label) in enumerate(events):
+    for idx, (t0, seq, _s0, _target, _r, label) in enumerate(events):
         t1 = events[idx + 1][0] if idx + 1 < len(events) else t_end
         s_at, _ = _scale_and_rate(events, np.array([t0]))
         motion = _commanded_motion(recording, scenario, seq)

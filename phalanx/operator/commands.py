@@ -40,16 +40,16 @@ class ShapeMotion:
         """The scale ``dt`` seconds after this motion was commanded (:func:`scale_ramp`)."""
         return scale_ramp(self.scale, self.scale_target, self.scale_rate, dt)[0]
 
-    def translated(self, vx: float, vy: float) -> "ShapeMotion":
+    def translated(self, vx: float, vy: float) -> ShapeMotion:
         return replace(self, vx=vx, vy=vy, label=f"translate {vx:g} {vy:g}")
 
-    def rotated(self, omega: float) -> "ShapeMotion":
+    def rotated(self, omega: float) -> ShapeMotion:
         return replace(self, omega=omega, label=f"rotate {math.degrees(omega):g} deg/s")
 
-    def stopped(self) -> "ShapeMotion":
+    def stopped(self) -> ShapeMotion:
         return replace(self, vx=0.0, vy=0.0, omega=0.0, label="stop")
 
-    def scaling(self, now_scale: float, factor: float, over_s: float) -> "ShapeMotion":
+    def scaling(self, now_scale: float, factor: float, over_s: float) -> ShapeMotion:
         if factor <= 0:
             raise InputError(f"scale factor {factor!r} must be greater than zero")
         if over_s <= 0:

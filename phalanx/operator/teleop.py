@@ -18,7 +18,7 @@ import os
 import select
 import sys
 from dataclasses import dataclass
-from typing import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 
 from phalanx.operator.commands import ShapeMotion
 

@@ -13,7 +13,7 @@ of a Phalanx message is a raw little-endian float32 array (see :mod:`phalanx.wir
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from functools import cache
 from typing import cast
 
 import msgspec
@@ -27,14 +27,14 @@ SCHEMA_ENCODING = "jsonschema"
 SCHEMA_PREFIX = "phalanx."
 
 
-@lru_cache(maxsize=None)
+@cache
 def float32_fields(cls: type) -> tuple[str, ...]:
     """Names of the float32 array fields of message type ``cls`` (its ``bytes`` fields)."""
     info = cast(msgspec.inspect.StructType, msgspec.inspect.type_info(cls))
     return tuple(f.encode_name for f in info.fields if isinstance(f.type, msgspec.inspect.BytesType))
 
 
-@lru_cache(maxsize=None)
+@cache
 def message_tag(cls: type) -> str:
     """The ``type`` tag of message type ``cls`` (``"telemetry"``)."""
     return str(cast(msgspec.inspect.StructType, msgspec.inspect.type_info(cls)).tag)
@@ -54,7 +54,7 @@ def type_for_schema(name: str) -> type | None:
     return _BY_SCHEMA.get(name)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _schema_text(cls: type) -> bytes:
     full = msgspec.json.schema(cls)
     defs = dict(full.get("$defs", {}))
@@ -90,7 +90,7 @@ def json_schema_bytes(cls: type) -> bytes:
 def _f32_list(data: bytes) -> list[float]:
     # Nine significant digits always read back to the same float32 (and are 3x faster to make
     # than numpy's shortest repr); float() keeps the JSON numbers short.
-    return [float("%.9g" % x) for x in np.frombuffer(data, dtype=F32).tolist()]
+    return [float(f"{x:.9g}") for x in np.frombuffer(data, dtype=F32).tolist()]
 
 
 def encode_json(msg: Message) -> bytes:

@@ -20,7 +20,8 @@ import logging
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, NamedTuple
+from typing import NamedTuple
+from collections.abc import Iterator
 
 import numpy as np
 from mcap.reader import SeekingReader
@@ -106,7 +107,7 @@ class _Segment:
         f.seek(0)
         try:
             summary = SeekingReader(f).get_summary()
-        except Exception:  # no footer, or a summary a crash left half-written
+        except Exception:  # noqa: BLE001 - no footer, or a summary a crash left half-written
             return False
         return summary is not None and bool(summary.chunk_indexes)
 
@@ -123,7 +124,7 @@ class _Segment:
                 record = next(records)
             except StopIteration:
                 break
-            except Exception as exc:  # a crashed writer leaves a partial record: keep what came before
+            except Exception as exc:  # noqa: BLE001 - a crashed writer leaves a partial record: keep what came before
                 if good_end < size:
                     self.truncated = True
                     self.problems.append(f"skipped {size - good_end} bytes of a damaged or truncated record at the "
@@ -602,7 +603,7 @@ def _assemble(path: Path, fleet: str, by_kind: dict[str, list], counts: dict[str
     if metas:
         try:
             scenario = scenario_from_json(metas[-1].scenario_json)
-        except Exception as exc:  # a scenario from another version of Phalanx: keep the data
+        except Exception as exc:  # noqa: BLE001 - a scenario from another version of Phalanx: keep the data
             problems.append(f"the latest world/meta scenario could not be decoded ({exc}); scenario is None")
     truth_items = [(ns, m) for _, ns, m in by_kind["truth"] if isinstance(m, Truth)]
     truth = _truth_series(truth_items, scenario.n if scenario is not None else None, problems)

@@ -16,7 +16,8 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
-from typing import IO, Callable
+from typing import IO
+from collections.abc import Callable
 
 from mcap.writer import CompressionType, Writer
 

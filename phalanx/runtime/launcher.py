@@ -231,7 +231,7 @@ class Fleet:
         log.info("up started name=%s pid=%d", name, child.pid)
         return child
 
-    def start(self, router_timeout_s: float = 15.0) -> "Fleet":
+    def start(self, router_timeout_s: float = 15.0) -> Fleet:
         log.info("up run dir %s fleet=%s robots=%d port=%d", self.run.path, self.scenario.fleet, len(self.robots), self.port)
         router = self.spawn("router", self.router_argv())
         wait_for_port("127.0.0.1", self.port, router_timeout_s, router.proc)
@@ -312,7 +312,7 @@ class Fleet:
     def stop_lines(self) -> str:
         return "\n".join(f"{c.name} pid={c.pid} rc={c.returncode} how={c.stop_how}" for c in self.children.values())
 
-    def __enter__(self) -> "Fleet":
+    def __enter__(self) -> Fleet:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -424,7 +424,7 @@ def up(opts: LaunchOptions) -> int:
         t0 = time.monotonic()
         try:
             session, sub = _monitor(fleet, board)
-        except Exception as exc:  # the run goes on without the table
+        except Exception as exc:  # noqa: BLE001 - the run goes on without the table
             log.warning("up status unavailable: %s", exc)
         live = None
         if opts.status and sys.stderr.isatty():
@@ -466,7 +466,7 @@ def up(opts: LaunchOptions) -> int:
         try:
             print(write_report(fleet.record))
             print(f"recording {fleet.record}  report {fleet.record.with_suffix('.report.json')}")
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - the run is over; a failed report must not hide its exit code
             log.warning("up report failed: %s", exc)
     code = 1 if died or unclean else 0
     log.info("up done exit=%d died=%d unclean=%d run_dir=%s", code, died, len(unclean), fleet.run.path)

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import threading
 from collections import deque
-from typing import Callable, Protocol
+from typing import Protocol
+from collections.abc import Callable
 
 Handler = Callable[[str, bytes], None]
 """``handler(key, payload)``: one sample, its full key expression and raw bytes."""

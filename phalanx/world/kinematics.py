@@ -70,7 +70,7 @@ class Motion:
     stop: np.ndarray
 
     @staticmethod
-    def at_rest(positions) -> "Motion":
+    def at_rest(positions) -> Motion:
         """Robots standing still at ``positions`` (n, 2) [m; world frame] from time 0."""
         p = np.array(positions, dtype=float).reshape(-1, 2)
         n = len(p)

@@ -95,7 +95,7 @@ class WorldServer:
         """A sample on ``cmd/*``: keep the newest valid command per robot; drop anything else."""
         try:
             msg = self.decoder.decode(key, payload)
-        except Exception:  # the decoder must not raise; a process must not die of a payload
+        except Exception:  # noqa: BLE001 - the decoder must not raise; a process must not die of a payload
             msg = None
             with self._lock:
                 self._extra_dropped += 1
@@ -168,7 +168,7 @@ class WorldServer:
     def _put(self, key: str, msg) -> None:
         try:
             self.transport.publish(key, encode(msg))
-        except Exception as exc:  # a transport hiccup must not stop the physics
+        except Exception as exc:  # noqa: BLE001 - a transport hiccup must not stop the physics
             log.warning("world publish failed key=%s error=%s", key, exc)
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> WorldStats:
