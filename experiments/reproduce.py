@@ -70,7 +70,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         for label, name, overrides in EXPERIMENTS:
             rows = [one(name, overrides, s, args.sensor, Path(d)) for s in range(1, args.seeds + 1)]
-            col = lambda k: [r[k] for r in rows]  # noqa: E731
+            col = lambda k, rows=rows: [r[k] for r in rows]  # noqa: E731
             print(f"{label:40s} {fmt(col('settle')):>13s} {fmt(col('drift'), 100):>12s} {fmt(col('wander'), 100):>13s} "
                   f"{fmt(col('total'), 100):>12s} {fmt(col('shape'), 1000):>12s} {fmt(col('mu'), 1000):>16s}")
     print("* centroid displacement from settling to the end; ** largest centroid displacement after t = 30 s")

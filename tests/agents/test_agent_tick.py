@@ -7,7 +7,7 @@ import pytest
 
 from phalanx.agents.agent import Agent
 from phalanx.agents.inputs import operator_input
-from phalanx.wire.messages import OperatorCommand, Scan, pack_f32, unpack_f32
+from phalanx.wire.messages import OperatorCommand, pack_f32, unpack_f32
 from tests.agents import synthetic as S
 
 TRUTH = np.array([(1.02, 0.03), (0.98, 1.01), (-0.02, 0.99)])  # robots 2, 3, 4 [m; robot 1's frame]

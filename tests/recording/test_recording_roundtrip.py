@@ -92,7 +92,7 @@ def test_plain_mcap_reader_sees_json_channels_with_jsonschema(recorded):
             assert schema.encoding == "jsonschema"
             json.loads(schema.data)
         count = 0
-        for schema, channel, message in reader.iter_messages():
+        for schema, _channel, message in reader.iter_messages():
             obj = json.loads(message.data)
             props = json.loads(schema.data)["properties"]
             assert set(obj) <= set(props)

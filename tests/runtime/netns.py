@@ -60,7 +60,7 @@ class Hosts:
         self.ifaces: dict[tuple[str, str], str] = {}
         self.processes: list[Process] = []
 
-    def __enter__(self) -> "Hosts":
+    def __enter__(self) -> Hosts:
         return self
 
     def __exit__(self, *exc) -> None:

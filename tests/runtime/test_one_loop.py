@@ -53,7 +53,7 @@ def feed(samples, transport: Counting, send, after_each) -> None:
     for payload in samples:
         before = transport.delivered
         send(payload)
-        assert wait_until(lambda: transport.delivered > before, 5.0), "a sample never arrived"
+        assert wait_until(lambda before=before: transport.delivered > before, 5.0), "a sample never arrived"
         after_each()
 
 
