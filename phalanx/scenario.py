@@ -24,8 +24,10 @@ import re
 import shutil
 import tomllib
 import typing
+from collections.abc import Sequence
 from functools import cache
 from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -46,7 +48,7 @@ class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=Tru
     pass
 
 
-class FormationSpec(_Spec):
+class FormationSpec(_Spec, frozen=True):
     """The desired shape: a named one, or a custom graph with coordinates or distances."""
 
     shape: Annotated[Literal["square", "triangle", "polygon", "lattice", "custom"], Meta(
@@ -61,26 +63,26 @@ class FormationSpec(_Spec):
         description="custom: one per edge; alone (without `positions_m`) the shape is realised from them")] | None = None
 
 
-class GainsSpec(_Spec):
+class GainsSpec(_Spec, frozen=True):
     kappa: Annotated[float, Meta(gt=0, description="distance-error gain", extra={"unit": "1/s"})] = 1.0
     c: Annotated[float, Meta(gt=0, description="estimator gain (the paper's c = 1)", extra={"unit": "1/s"})] = 1.0
 
 
-class EdgeEstimatorSpec(_Spec):
+class EdgeEstimatorSpec(_Spec, frozen=True):
     """``edge = [i, j]`` is estimated ``by = [i]`` (one end) or ``by = [i, j]`` (both ends)."""
 
     edge: Annotated[tuple[int, int], Meta(description="an edge of the formation, robot ids")]
     by: Annotated[list[int], Meta(description="the end(s) that estimate it: `[i]`, `[j]` or `[i, j]`")]
 
 
-class EstimatorSpec(_Spec):
+class EstimatorSpec(_Spec, frozen=True):
     mode: Annotated[Literal["auto", "explicit", "off"], Meta(
         description="`auto` picks a valid assignment, `explicit` uses `assignment`, `off` runs uncalibrated")] = "auto"
     assignment: Annotated[list[EdgeEstimatorSpec], Meta(
         description="explicit mode: `[{edge = [1, 2], by = [1]}, ...]`, one entry per edge")] = []
 
 
-class RandomizeSpec(_Spec):
+class RandomizeSpec(_Spec, frozen=True):
     """Spreads of the seeded random defaults for robot fields left out of ``[[robots]]``."""
 
     position_spread_m: Annotated[float, Meta(ge=0, description="initial position = desired shape position + uniform(+-spread)")] = 0.05
@@ -92,7 +94,7 @@ class RandomizeSpec(_Spec):
     guess_error_m: Annotated[float, Meta(ge=0, description="std of the error of each robot's a-priori guess of its neighbours")] = 0.1
 
 
-class RobotSpec(_Spec):
+class RobotSpec(_Spec, frozen=True):
     """One robot's ground truth and private parameters; any field left out is drawn from the seed."""
 
     id: Annotated[int, Meta(ge=1, description="robot id, 1..n")]
@@ -109,7 +111,7 @@ class RobotSpec(_Spec):
     guess_error_m: Annotated[float, Meta(ge=0, description="std of the error of its a-priori guess of its neighbours")] | None = None
 
 
-class AgentSpec(_Spec):
+class AgentSpec(_Spec, frozen=True):
     """What every robot's software is set to. ``friction_compensation_m_s`` is the robot's own
     belief of its base's breakaway speed (0 turns compensation off; see agents/actuation.py)."""
 
@@ -122,7 +124,7 @@ class AgentSpec(_Spec):
         "time constant with which the friction compensation fades while the robot is commanded to rest"))] = 5.0
 
 
-class LidarSpec(_Spec):
+class LidarSpec(_Spec, frozen=True):
     beams: Annotated[int, Meta(ge=8, description="beams per sweep (360: 1 degree)", extra={"hint": "the paper's LIDAR has 360"})] = 360
     sweep_period_s: Annotated[float, Meta(gt=0, description="one 360 degree sweep")] = 0.2
     max_range_m: Annotated[float, Meta(gt=0, description="no return (0.0) beyond")] = 6.0
@@ -133,7 +135,7 @@ class LidarSpec(_Spec):
         "chance that a beam crossing a neighbour's chassis hits it (the paper's spikes)"))] = 0.02
 
 
-class BodySpec(_Spec):
+class BodySpec(_Spec, frozen=True):
     """Robot geometry: the LIDAR housing (what neighbours range to) and the chassis below it."""
 
     sensor_radius_m: Annotated[float, Meta(gt=0, description="the LIDAR housing neighbours range to")] = 0.035
@@ -142,7 +144,7 @@ class BodySpec(_Spec):
     chassis_offset_m: Annotated[float, Meta(description="the chassis is centred this far behind the sensor")] = 0.15
 
 
-class WorldSpec(_Spec):
+class WorldSpec(_Spec, frozen=True):
     physics_rate_hz: Annotated[float, Meta(gt=0, description="fixed integration rate, zero-order hold on each robot's last command")] = 100.0
     max_speed_m_s: Annotated[float, Meta(gt=0, description="speed saturation")] = 1.0
     friction_deadzone_m_s: Annotated[float, Meta(ge=0, description=(
@@ -155,18 +157,18 @@ class WorldSpec(_Spec):
     body: BodySpec = BodySpec()
 
 
-class CircleObstacle(_Spec, tag="circle", tag_field="type"):
+class CircleObstacle(_Spec, tag="circle", tag_field="type", frozen=True):
     center_m: Annotated[Vec2, Meta(description="centre [world frame]")]
     radius_m: Annotated[float, Meta(gt=0, description="radius")]
 
 
-class RectangleObstacle(_Spec, tag="rectangle", tag_field="type"):
+class RectangleObstacle(_Spec, tag="rectangle", tag_field="type", frozen=True):
     center_m: Annotated[Vec2, Meta(description="centre [world frame]")]
     size_m: Annotated[tuple[Positive, Positive], Meta(description="length and width")]
     angle_deg: Annotated[float, Meta(description="rotation of the length axis from the world x axis")] = 0.0
 
 
-class WallObstacle(_Spec, tag="wall", tag_field="type"):
+class WallObstacle(_Spec, tag="wall", tag_field="type", frozen=True):
     start_m: Annotated[Vec2, Meta(description="one end [world frame]")]
     end_m: Annotated[Vec2, Meta(description="the other end [world frame]")]
 
@@ -176,7 +178,7 @@ Obstacle = Union[CircleObstacle, RectangleObstacle, WallObstacle]
 StepTime = Annotated[float, Meta(ge=0, description="when the step takes effect (steps in time order)")]
 
 
-class TranslateStep(_Spec, tag="translate", tag_field="action"):
+class TranslateStep(_Spec, tag="translate", tag_field="action", frozen=True):
     """From ``at_s`` on, translate the shape at (vx, vy) [m/s; shape frame]."""
 
     at_s: StepTime
@@ -184,14 +186,14 @@ class TranslateStep(_Spec, tag="translate", tag_field="action"):
     vy_m_s: Annotated[float, Meta(description="velocity along the shape frame's y axis")]
 
 
-class RotateStep(_Spec, tag="rotate", tag_field="action"):
+class RotateStep(_Spec, tag="rotate", tag_field="action", frozen=True):
     """From ``at_s`` on, rotate the shape about its centroid at ``omega_deg_s`` [deg/s]."""
 
     at_s: StepTime
     omega_deg_s: Annotated[float, Meta(description="turn rate about the centroid (counter-clockwise positive)")]
 
 
-class ScaleStep(_Spec, tag="scale", tag_field="action"):
+class ScaleStep(_Spec, tag="scale", tag_field="action", frozen=True):
     """From ``at_s``, ramp the scale factor to ``factor`` over ``over_s`` seconds."""
 
     at_s: StepTime
@@ -199,7 +201,7 @@ class ScaleStep(_Spec, tag="scale", tag_field="action"):
     over_s: Annotated[float, Meta(gt=0, description="length of the ramp")] = 5.0
 
 
-class StopStep(_Spec, tag="stop", tag_field="action"):
+class StopStep(_Spec, tag="stop", tag_field="action", frozen=True):
     """At ``at_s``, stop translating and rotating (the scale stays)."""
 
     at_s: StepTime
@@ -208,7 +210,7 @@ class StopStep(_Spec, tag="stop", tag_field="action"):
 ScriptStep = Union[TranslateStep, RotateStep, ScaleStep, StopStep]
 
 
-class ScenarioFile(_Spec):
+class ScenarioFile(_Spec, frozen=True):
     """A scenario file as written."""
 
     fleet: Annotated[str, Meta(pattern=r"^[A-Za-z0-9_-]+$", description="name used in every key (`phalanx/<fleet>/...`)",
@@ -232,7 +234,7 @@ class ScenarioFile(_Spec):
     script: list[ScriptStep] = []
 
 
-class RobotState(_Spec):
+class RobotState(_Spec, frozen=True):
     """A robot after resolution: every field concrete. ``guess_m`` is its rough a-priori guess of
     each neighbour's position (in ``neighbors`` order) [m; its own body frame]."""
 
@@ -250,7 +252,7 @@ class RobotState(_Spec):
     guess_m: list[Vec2]
 
 
-class Scenario(_Spec):
+class Scenario(_Spec, frozen=True):
     """A resolved scenario: the file's settings plus the concrete robots and derived formation.
 
     ``edges`` are robot-id pairs (tail, head), ``distances_m`` the desired distances at scale 1,
@@ -292,7 +294,7 @@ class Scenario(_Spec):
         return np.asarray(self.estimates, dtype=bool).reshape(-1, 2)
 
 
-class AgentConfig(_Spec):
+class AgentConfig(_Spec, frozen=True):
     """Everything robot ``robot`` may know: nothing of other robots' truth.
 
     Per-neighbour lists follow ``neighbors`` (robot ids): desired distance at scale 1 [m],
@@ -369,7 +371,7 @@ DEFAULT_EXAMPLE = "paper_static_calibrated"
 """The example every command runs when it is given no scenario: the paper's calibrated square."""
 
 
-def _examples_dir():
+def _examples_dir() -> Traversable:
     return resources.files("phalanx") / "examples"
 
 
@@ -438,7 +440,7 @@ def copy_examples(dest: str | Path) -> list[Path]:
 # ---------------------------------------------------------------- loading and overrides
 
 
-def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> Scenario:
+def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Scenario:
     """Read, override, validate and resolve a scenario: a file, or a packaged example by name
     (see :func:`find_scenario`; ``None`` is the default example)."""
     p = find_scenario(path)
@@ -449,7 +451,7 @@ def load_scenario(path: str | Path | None = None, overrides: list[str] = ()) -> 
     return resolve(parse_scenario_file(text, str(p), overrides), source=str(p))
 
 
-def _apply_override(data: dict, assignment: str, source: str) -> None:
+def _apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
     if "=" not in assignment:
         raise ScenarioError("--set", f"{assignment!r} is not key=value; write e.g. --set gains.c=1.0", source)
     key, raw = assignment.split("=", 1)
@@ -467,7 +469,7 @@ def _apply_override(data: dict, assignment: str, source: str) -> None:
             try:
                 rid = int(part)
             except ValueError:
-                raise ScenarioError(key, f"robot {part!r} is not a robot id; write e.g. robots.2.range_bias_m=0.004", source)
+                raise ScenarioError(key, f"robot {part!r} is not a robot id; write e.g. robots.2.range_bias_m=0.004", source) from None
             robots = data.setdefault("robots", [])
             match = [r for r in robots if isinstance(r, dict) and r.get("id") == rid]
             if match:
@@ -490,14 +492,14 @@ def _apply_override(data: dict, assignment: str, source: str) -> None:
 # entry is named by its id, ``robots.2.range_bias_m`` (the address ``--set`` takes), unless its id
 # is itself the problem: ``robots[0].id``.
 
-def _dotted(path: tuple) -> str:
+def _dotted(path: tuple[Any, ...]) -> str:
     out = ""
     for part in path:
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
     return out or "(top level)"
 
 
-def _item_path(path: tuple, k: int, item: Any) -> tuple:
+def _item_path(path: tuple[Any, ...], k: int, item: Any) -> tuple[Any, ...]:
     if path == ("robots",) and isinstance(item, dict):
         rid = item.get("id")
         if isinstance(rid, int) and not isinstance(rid, bool) and rid >= 1:
@@ -505,7 +507,7 @@ def _item_path(path: tuple, k: int, item: Any) -> tuple:
     return (*path, k)
 
 
-def _check_finite(obj: Any, path: tuple, source: str) -> None:
+def _check_finite(obj: Any, path: tuple[Any, ...], source: str) -> None:
     """NaN and infinity are refused everywhere (TOML allows them; no field means them)."""
     if isinstance(obj, float):
         if not math.isfinite(obj):
@@ -518,7 +520,7 @@ def _check_finite(obj: Any, path: tuple, source: str) -> None:
             _check_finite(v, _item_path(path, i, v), source)
 
 
-def parse_scenario_file(text: str, source: str = "<scenario>", overrides: list[str] = ()) -> ScenarioFile:
+def parse_scenario_file(text: str, source: str = "<scenario>", overrides: Sequence[str] = ()) -> ScenarioFile:
     """Decode TOML text (plus overrides) into a :class:`ScenarioFile`, or raise ``ScenarioError``."""
     try:
         data = tomllib.loads(text)
@@ -529,7 +531,7 @@ def parse_scenario_file(text: str, source: str = "<scenario>", overrides: list[s
     return decode_scenario_data(data, source)
 
 
-def decode_scenario_data(data: dict, source: str = "<scenario>") -> ScenarioFile:
+def decode_scenario_data(data: dict[str, Any], source: str = "<scenario>") -> ScenarioFile:
     """Check plain data (a TOML document's tables) against the schema and decode it.
 
     msgspec decodes; when it refuses, :func:`_locate` walks the schema (``msgspec.inspect``) over
@@ -547,12 +549,12 @@ def decode_scenario_data(data: dict, source: str = "<scenario>") -> ScenarioFile
 
 @cache
 def _schema() -> mi.StructType:
-    return mi.type_info(ScenarioFile)
+    return typing.cast(mi.StructType, mi.type_info(ScenarioFile))  # a Struct type inspects as StructType
 
 
 # ---- the schema walk (runs only on data msgspec refused)
 
-_KIND = [(bool, "a boolean"), (int, "an integer"), (float, "a number"), (str, "a string"), ((list, tuple), "an array"),
+_KIND: list[tuple[type | tuple[type, ...], str]] = [(bool, "a boolean"), (int, "an integer"), (float, "a number"), (str, "a string"), ((list, tuple), "an array"),
          (dict, "a table")]
 
 
@@ -612,7 +614,7 @@ def type_text(t: Any) -> str:
     if isinstance(t, mi.UnionType):
         members = [m for m in t.types if not isinstance(m, mi.NoneType)]
         if members and all(isinstance(m, mi.StructType) and m.tag_field for m in members):
-            return "table (" + " | ".join(str(m.tag) for m in members) + ")"
+            return "table (" + " | ".join(str(m.tag) for m in members if isinstance(m, mi.StructType)) + ")"
         return " or ".join(type_text(m) for m in members)
     return "value"
 
@@ -626,7 +628,7 @@ def _example(t: Any) -> str:
     if isinstance(t, (mi.FloatType, mi.IntType)):
         lo = t.ge if t.ge is not None else t.gt
         hi = t.le if t.le is not None else t.lt
-        v = 0 if lo is None and hi is None and isinstance(t, mi.FloatType) else 1
+        v: float = 0 if lo is None and hi is None and isinstance(t, mi.FloatType) else 1
         if t.ge is not None and v < t.ge:
             v = t.ge
         if t.gt is not None and v <= t.gt:
@@ -650,7 +652,7 @@ def _example(t: Any) -> str:
     return "..."
 
 
-def declared_choices(cls: type, name: str) -> tuple | None:
+def declared_choices(cls: type, name: str) -> tuple[Any, ...] | None:
     """A Literal field's values in the order its Struct declares them (``msgspec.inspect`` sorts them)."""
     stack = [typing.get_type_hints(cls, include_extras=True)[name]]
     while stack:
@@ -661,7 +663,7 @@ def declared_choices(cls: type, name: str) -> tuple | None:
     return None
 
 
-def _locate(value: Any, t: Any, path: tuple, field: mi.Field | None, source: str, owner: type | None = None) -> None:
+def _locate(value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, source: str, owner: type | None = None) -> None:
     """Raise ``ScenarioError`` for the first place in ``value`` that type ``t`` refuses; else return."""
     hint = ""
     if isinstance(t, mi.Metadata):
@@ -670,8 +672,8 @@ def _locate(value: Any, t: Any, path: tuple, field: mi.Field | None, source: str
     where = _dotted(path)
     name = field.encode_name if field is not None else where
     has_default = field is not None and field.default is not msgspec.NODEFAULT and field.default is not None
-    default = f" (default {_toml(field.default)})" if has_default else ""
-    example = _toml(field.default) if has_default else _example(t)
+    default = f" (default {_toml(field.default)})" if has_default and field is not None else ""
+    example = _toml(field.default) if has_default and field is not None else _example(t)
 
     def wrong_type(expected: str) -> ScenarioError:
         fix = f"write e.g. {name} = {example}" if field is not None else f"give e.g. {example}"
@@ -710,8 +712,8 @@ def _locate(value: Any, t: Any, path: tuple, field: mi.Field | None, source: str
         return
     if isinstance(t, mi.LiteralType):
         if value not in t.values or isinstance(value, bool) != any(isinstance(v, bool) for v in t.values):
-            choices = (declared_choices(owner, field.name) if owner is not None and field is not None else None) or t.values
-            raise ScenarioError(where, f"{_toml(value)} is not one of: {', '.join(str(v) for v in choices)}", source)
+            allowed = (declared_choices(owner, field.name) if owner is not None and field is not None else None) or t.values
+            raise ScenarioError(where, f"{_toml(value)} is not one of: {', '.join(str(v) for v in allowed)}", source)
         return
     if isinstance(t, mi.BoolType):
         if not isinstance(value, bool):
@@ -762,7 +764,7 @@ def _with_hint(t: Any, hint: str) -> Any:
     return mi.Metadata(t, None, {"hint": hint}) if hint and not isinstance(t, mi.Metadata) else t
 
 
-def _locate_struct(value: Any, t: mi.StructType, path: tuple, source: str) -> None:
+def _locate_struct(value: Any, t: mi.StructType, path: tuple[Any, ...], source: str) -> None:
     if not isinstance(value, dict):
         raise ScenarioError(_dotted(path), f"{_toml(value)} is {_kind(value)}, not a table; "
                             f"write its fields under [{_dotted(path)}]", source)
@@ -923,7 +925,7 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
             sweep_phase=rng.uniform(0, w.lidar.sweep_period_s),
             guess_noise=rng.normal(size=(n, 2)),
         ))
-    nbrs = [[] for _ in range(n)]
+    nbrs: list[list[int]] = [[] for _ in range(n)]
     for a, b in shape.edges:
         nbrs[a].append(int(b))
         nbrs[b].append(int(a))

@@ -19,7 +19,7 @@ scan if it has not been used yet, run the control law and the estimators, report
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -113,7 +113,7 @@ class Agent:
         self._last_tick = now
         perception = self.perception
         perception.predict(self._velocity, period)
-        if not self._scan_used:
+        if not self._scan_used and self._scan is not None:  # on_scan sets both
             perception.update(self._scan, self._scan_received)
             self._scan_used = True
         obs = perception.observe(now)

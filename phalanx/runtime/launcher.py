@@ -237,7 +237,7 @@ class Fleet:
         log.info("up started name=%s pid=%d", name, child.pid)
         return child
 
-    def start(self, router_timeout_s: float = 15.0) -> "Fleet":
+    def start(self, router_timeout_s: float = 15.0) -> Fleet:
         log.info("up run dir %s fleet=%s robots=%d port=%d", self.run.path, self.scenario.fleet, len(self.robots), self.port)
         router = self.spawn("router", self.router_argv())
         wait_for_port("127.0.0.1", self.port, router_timeout_s, router.proc)
@@ -252,7 +252,7 @@ class Fleet:
 
     def check(self) -> list[Child]:
         """Children that exited on their own since the last check (logged once as died)."""
-        newly = []
+        newly: list[Child] = []
         if self.stopping:
             return newly
         for c in self.children.values():
@@ -280,7 +280,7 @@ class Fleet:
                                ("SIGKILL", signal.SIGKILL, 2.0)):
             for c in live:
                 try:
-                    c.proc.send_signal(sig)
+                    c.proc.send_signal(sig)  # type: ignore[union-attr]  # alive() means proc is set
                     c.stop_how = how
                     c.stopped = True
                 except ProcessLookupError:
@@ -288,7 +288,7 @@ class Fleet:
             deadline = time.monotonic() + wait
             for c in live:
                 try:
-                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))  # type: ignore[union-attr]  # as above
                 except subprocess.TimeoutExpired:
                     pass
             live = [c for c in live if c.alive()]
@@ -318,7 +318,7 @@ class Fleet:
     def stop_lines(self) -> str:
         return "\n".join(f"{c.name} pid={c.pid} rc={c.returncode} how={c.stop_how}" for c in self.children.values())
 
-    def __enter__(self) -> "Fleet":
+    def __enter__(self) -> Fleet:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -433,7 +433,7 @@ def up(opts: LaunchOptions) -> int:
         t0 = time.monotonic()
         try:
             session, sub = _monitor(fleet, board)
-        except Exception as exc:  # the run goes on without the table
+        except Exception as exc:  # noqa: BLE001 - the run goes on without the table
             log.warning("up status unavailable: %s", exc)
         live = None
         if opts.status and sys.stderr.isatty():
@@ -475,7 +475,7 @@ def up(opts: LaunchOptions) -> int:
         try:
             print(write_report(fleet.record))
             print(f"recording {fleet.record}  report {fleet.record.with_suffix('.report.json')}")
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - the run is over; a failed report must not hide its exit code
             log.warning("up report failed: %s", exc)
     code = 1 if died or unclean else 0
     log.info("up done exit=%d died=%d unclean=%d run_dir=%s", code, died, len(unclean), fleet.run.path)
@@ -494,7 +494,7 @@ def compose_services(scenario) -> list[str]:
     return ["router", "recorder", "world", "operator", *(f"agent-{r.id}" for r in scenario.robots)]
 
 
-def compose_yaml(scenario_arg: str, scenario, overrides: list[str] = (), image: str = "phalanx:latest") -> str:
+def compose_yaml(scenario_arg: str, scenario, overrides: list[str] | tuple[str, ...] = (), image: str = "phalanx:latest") -> str:
     """``docker/compose.yaml`` for a fleet: router, recorder, world, operator and one service
     per agent, each container one process, each mounting only its own credentials file.
 
