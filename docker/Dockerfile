@@ -1,16 +1,26 @@
-# One image for every Phalanx process; each container runs exactly one of them:
-#   docker run phalanx router ... | world ... | agent ... | operator ... | record ...
-# Build from the repository root:  docker build -f docker/Dockerfile -t phalanx:latest .
-FROM python:3.11-slim
+# One image for every Phalanx process; each container runs exactly one `phalanx <role> ...`:
+#   docker run phalanx:latest router ... | world ... | agent ... | operator ... | record ...
+# Build from the repository root (any Python 3.11+ base with python3 -m venv):
+#   docker build -f docker/Dockerfile -t phalanx:latest .
+#   docker build --network host --build-arg BASE=phalanx-base:bookworm -f docker/Dockerfile -t phalanx:latest .
+# (the second where no image registry is reachable: docker/build-base.sh makes that base.)
+ARG BASE=python:3.11-slim
+FROM ${BASE}
 
-ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+ENV PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PATH=/opt/venv/bin:$PATH
+COPY pyproject.toml README.md LICENSE /tmp/src/
+COPY phalanx /tmp/src/phalanx
+COPY examples /opt/phalanx/examples
+RUN if [ -f /etc/ssl/certs/ca-certificates.crt ]; then export PIP_CERT=/etc/ssl/certs/ca-certificates.crt; fi \
+    && python3 -m venv /opt/venv \
+    && pip install --no-compile /tmp/src \
+    && rm -rf /tmp/src \
+    && useradd --create-home --uid 1000 --user-group phalanx \
+    && mkdir -p /run/phalanx \
+    && chown phalanx:phalanx /run/phalanx
 WORKDIR /opt/phalanx
-COPY pyproject.toml README.md ./
-COPY phalanx ./phalanx
-COPY examples ./examples
-RUN pip install . && useradd --create-home --uid 1000 phalanx
 USER phalanx
 
-# The runtime verbs; the main CLI works too (`phalanx sim`, `phalanx report`).
-ENTRYPOINT ["python", "-m", "phalanx.runtime.commands"]
+ENTRYPOINT ["phalanx"]
 CMD ["--help"]

@@ -134,8 +134,15 @@ def report(
 def validate(
     scenario: ScenarioArg = None,
     set_: SetOpt = None,
+    plan: Annotated[bool, typer.Option("--plan", help="Print the fleet plan instead: every process of a run, its user, command line, credentials, config, dependencies, restart policy and health check.")] = False,
+    target: Annotated[str, typer.Option(help="With --plan: local (what `phalanx up` starts) or compose (what `phalanx compose` renders).")] = "local",
+    agents: Annotated[Optional[int], typer.Option(help="With --plan: number of agents (more than 4: a rigid lattice).")] = None,
+    json_: Annotated[bool, typer.Option("--json", help="With --plan: print the plan as one JSON object.")] = False,
 ) -> None:
     """Check a scenario file and print what it resolves to (shape, estimator assignment, robots)."""
+    if plan:
+        _print_plan(scenario, list(set_ or []), target, agents, json_)
+        return
     try:
         scn = load(scenario, set_)
     except InputError as exc:
@@ -145,6 +152,29 @@ def validate(
         by = [r for r, flag in ((a, ta), (b, tb)) if flag]
         who = "nobody" if not by else (" and ".join(f"robot {r}" for r in by))
         typer.echo(f"  edge {a}-{b}: d = {d:.3f} m, estimated by {who}")
+
+
+def _print_plan(scenario: Path | None, overrides: list[str], target: str, agents: int | None, as_json: bool) -> None:
+    from phalanx.runtime import plan as fleet_plan
+
+    try:
+        if target == "compose":
+            from phalanx.runtime.compose import compose_plan
+
+            p = compose_plan(scenario, overrides, agents)[0]
+        elif target == "local":
+            from phalanx.runtime.launcher import fleet_overrides
+            from phalanx.scenario import default_scenario_path, load_scenario
+
+            path = Path(scenario) if scenario is not None else default_scenario_path()
+            sets = fleet_overrides(path, overrides, agents)
+            p = fleet_plan.build_plan(load_scenario(path, sets), str(path.resolve()), sets, target="local",
+                                      run_dir="<run dir>")
+        else:
+            fail(f"--target {target!r}: choose local or compose")
+    except InputError as exc:
+        fail(str(exc))
+    typer.echo(fleet_plan.plan_to_json(p) if as_json else fleet_plan.plan_text(p))
 
 
 def _register_runtime() -> None:

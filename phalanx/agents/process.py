@@ -7,9 +7,10 @@ backlog of stale ones), every operator command that arrived, runs
 :meth:`phalanx.agents.agent.Agent.tick` and publishes ``cmd/K`` and ``telemetry/K``. A sample
 that fails to decode is dropped and counted in the agent's telemetry.
 
-:func:`serve` is the process shell (``phalanx agent SCENARIO --id K``): it builds the agent from
-:func:`phalanx.scenario.agent_config` only (nothing of the other robots), subscribes ``scan/K``
-and ``op/K`` and nothing else, and stamps its samples with its session's id
+:func:`serve` is the process shell (``phalanx agent --config FILE``): it builds the agent from
+its own :class:`phalanx.scenario.AgentConfig` only (the launcher writes it; the process never
+reads the scenario, so it cannot know the other robots), subscribes ``scan/K`` and ``op/K`` and
+nothing else, and stamps its samples with its session's id
 (``source_info``) so an audit can tell who sent what.
 """
 
@@ -193,16 +194,15 @@ class ZenohAgentTransport:
         self._op.undeclare()
 
 
-def serve(scenario, robot: int, credentials, stop: threading.Event, endpoint: str | None = None) -> AgentStats:
-    """``phalanx agent``: robot ``robot``'s process, until ``stop`` is set."""
+def serve(config, credentials, stop: threading.Event, endpoint: str | None = None) -> AgentStats:
+    """``phalanx agent``: the process of robot ``config.robot`` (an
+    :class:`phalanx.scenario.AgentConfig`), until ``stop`` is set."""
     from phalanx.agents.agent import Agent
     from phalanx.agents.clock import TickSchedule, WallClock
-    from phalanx.scenario import agent_config
     from phalanx.wire.codec import DropStats, decoder_for_kind, encode
     from phalanx.wire.session import open_client
 
-    config = agent_config(scenario, robot)
-    del scenario  # from here on the process knows only what robot K may know
+    robot = config.robot
     agent = Agent(config)
     clock = WallClock(config.clock_offset_s, config.clock_skew)
     rng = np.random.default_rng(config.seed + 7919)

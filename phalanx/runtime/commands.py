@@ -150,23 +150,24 @@ def register(app: typer.Typer) -> None:
 
     @app.command("agent")
     def agent_cmd(
-        robot: Annotated[int, typer.Option("--id", help="This robot's id (1..n).")],
+        config: Annotated[Path, typer.Option("--config", help="This robot's own configuration, "
+                          "<run dir>/agents/agent-K.json (written by `phalanx up` or `phalanx compose --setup`); "
+                          "the agent reads nothing else of the fleet.")],
         credentials: CredentialsOpt,
-        scenario: ScenarioArg = None,
-        set_: SetOpt = None,
         endpoint: EndpointOpt = None,
         duration: DurationOpt = None,
     ) -> None:
         """Run robot K: its own clock, its own scan only, the control law at 5 Hz, cmd/K + telemetry/K."""
         from phalanx.agents.process import serve
+        from phalanx.runtime.plan import read_agent_config
 
         setup_logging()
 
         def go():
-            scn = load(scenario, set_)
-            stop, _ = _stop_event(f"agent {robot}")
+            cfg = read_agent_config(config)
+            stop, _ = _stop_event(f"agent {cfg.robot}")
             _timer(stop, duration)
-            serve(scn, robot, credentials, stop, endpoint)
+            serve(cfg, credentials, stop, endpoint)
 
         _run_guarded(go)
 
@@ -186,6 +187,51 @@ def register(app: typer.Typer) -> None:
 
             run_recorder(credentials, out, endpoint=endpoint, duration_s=duration, include_scans=scans,
                          connect_timeout_ms=10000)
+
+        _run_guarded(go)
+
+    @app.command("health")
+    def health_cmd(
+        listening: Annotated[Optional[int], typer.Option(help="Healthy if a TCP socket here listens on this port (the router).")] = None,
+        connected: Annotated[Optional[int], typer.Option(help="Healthy if a TCP connection to this remote port is established (a client and its router).")] = None,
+    ) -> None:
+        """Health probe of a plan's process (compose healthchecks): exit 0 if healthy, 1 if not."""
+        from phalanx.runtime import health
+
+        if (listening is None) == (connected is None):
+            fail("give exactly one of --listening PORT or --connected PORT")
+        ok = health.listening(listening) if listening is not None else health.connected(connected)
+        raise typer.Exit(0 if ok else 1)
+
+    @app.command("compose")
+    def compose_cmd(
+        scenario: ScenarioArg = None,
+        agents: Annotated[Optional[int], typer.Option(help="Number of agents; more than 4 uses a rigid lattice of that many robots.")] = None,
+        set_: SetOpt = None,
+        publish: Annotated[Optional[str], typer.Option(help="Publish the router's port on the host as [HOST:]PORT (default: not published; HOST defaults to 127.0.0.1).")] = None,
+        setup: Annotated[Optional[Path], typer.Option(help="Instead of printing the compose file, make the directory next to it ready: "
+                         "DIR/run (credentials, ACL, one agent config per robot) and DIR/out (the recording), owned by --owner.")] = None,
+        owner: Annotated[str, typer.Option(help="UID:GID that owns what --setup writes (the image's user).")] = "1000:1000",
+        shell: Annotated[bool, typer.Option("--shell", help="Render the local plan for docker/run-fleet.sh instead "
+                         "(with --setup DIR: a run directory DIR/run on 127.0.0.1:--port, the lines on stdout).")] = False,
+        port: Annotated[int, typer.Option(help="With --shell: the router's port on 127.0.0.1.")] = 7447,
+    ) -> None:
+        """Print a Compose file for the fleet (one container per process), or --setup its run directory."""
+        from phalanx.runtime.compose import compose_for, setup_compose_dir, shell_for
+
+        def go():
+            sets = list(set_ or [])
+            if shell:
+                if setup is None:
+                    raise InputError("--shell needs --setup DIR (the run directory the lines refer to)")
+                setup_compose_dir(scenario, sets, agents, setup, target="local", port=port)
+                sys.stdout.write(shell_for(scenario, sets, agents, setup, port))
+            elif setup is not None:
+                setup_logging()
+                done = setup_compose_dir(scenario, sets, agents, setup, owner)
+                typer.echo(f"setup: {done} ready")
+            else:
+                sys.stdout.write(compose_for(scenario, sets, agents, publish=publish))
 
         _run_guarded(go)
 

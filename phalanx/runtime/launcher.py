@@ -1,10 +1,13 @@
 """``phalanx up``: a whole run as separate OS processes, one command.
 
-:class:`Fleet` starts, in this order, the router, the recorder, the world, the operator's
-keeper (``phalanx operator serve``, playing the scenario's script) and N agents, each with
-:mod:`subprocess` (this process never forks after a Zenoh session is open: its own monitoring
-session opens only once every child is running). Each child gets the path of its own
-credentials file in the run directory and writes its log to ``<run dir>/logs/<name>.log``.
+:class:`Fleet` runs the ``local`` :class:`phalanx.runtime.plan.FleetPlan` of the run: in
+the plan's order, the router (waited for until it listens), the recorder, the world, the
+operator's keeper (``phalanx operator serve``, playing the scenario's script) and N agents,
+each ``phalanx <role> ...`` started with :mod:`subprocess` (this process never forks after a
+Zenoh session is open: its own monitoring session opens only once every child is running).
+Each child gets the path of its own credentials file in the run directory and writes its log
+to ``<run dir>/logs/<name>.log``; agent K gets its own ``<run dir>/agents/agent-K.json``
+(:class:`phalanx.scenario.AgentConfig`, 0600) and never the scenario.
 
 :func:`up` adds the live status table (per agent: ticks, rate, largest edge error, mu-hats;
 per process: alive), a clean stop on SIGINT/SIGTERM or at the end of the duration (SIGINT,
@@ -40,12 +43,13 @@ from pathlib import Path
 import numpy as np
 
 from phalanx.errors import InputError
+from phalanx.runtime.plan import build_plan, write_agent_configs
 from phalanx.wire import keys
 
 log = logging.getLogger("phalanx.up")
 
-COMMAND = [sys.executable, "-m", "phalanx.runtime.commands"]
-"""How a child process is started: the runtime verbs, independent of the main CLI module."""
+COMMAND = [sys.executable, "-m", "phalanx"]
+"""How a child process is started: the ``phalanx`` command of this interpreter."""
 
 
 @dataclass
@@ -166,6 +170,11 @@ class Fleet:
         self.extra_agent_args = list(extra_agent_args or [])
         self.stop_timeout_s = stop_timeout_s
         self.router_config = router_config
+        self.agent_configs = write_agent_configs(self.scenario, self.run.path, self.agent_ids)
+        self.plan = build_plan(self.scenario, str(self.scenario_path), self.overrides, target="local",
+                               run_dir=self.run.path, port=self.port, record=self.record,
+                               include_scans=include_scans, play_script=play_script, agents=self.agent_ids,
+                               extra_agent_args=self.extra_agent_args)
         self.children: dict[str, Child] = {}
         self.died: list[Child] = []
         self.stopping = False
@@ -181,33 +190,18 @@ class Fleet:
     def creds(self, user: str) -> str:
         return str(self.run.credentials_file(user))
 
-    def router_argv(self) -> list[str]:
-        if self.router_config is not None:
+    def argv(self, name: str) -> list[str]:
+        """The command line that starts process ``name``: the plan's ``phalanx <role> ...`` with
+        this interpreter (``python -m phalanx``), so the children run the code this process runs."""
+        if name == "router" and self.router_config is not None:
             return [sys.executable, "-m", "phalanx.runtime.launcher", "--router-config", str(self.router_config)]
-        return [*COMMAND, "router", "--run-dir", str(self.run.path)]
-
-    def recorder_argv(self) -> list[str]:
-        return [*COMMAND, "record", "--out", str(self.record), "--credentials", self.creds("recorder"),
-                "--scans" if self.include_scans else "--no-scans"]
-
-    def world_argv(self) -> list[str]:
-        return [*COMMAND, "world", str(self.scenario_path), *self._sets(), "--credentials", self.creds("world")]
-
-    def operator_argv(self) -> list[str]:
-        return [*COMMAND, *self.operator_cli_prefix()[1:], "serve",
-                "--play-scenario" if self.play_script else "--no-play-scenario"]
+        return [*COMMAND, *self.plan.process(name).argv[1:]]
 
     def operator_cli_prefix(self) -> list[str]:
         """``phalanx operator`` with this run's scenario, overrides and operator credentials
         (the keeper runs its ``serve`` verb; a user at another terminal its other verbs)."""
         return ["phalanx", "operator", "--scenario", str(self.scenario_path), *self._sets(),
                 "--credentials", self.creds("operator")]
-
-    def agent_argv(self, robot: int) -> list[str]:
-        from phalanx.wire.session import agent_user
-
-        return [*COMMAND, "agent", str(self.scenario_path), *self._sets(), "--id", str(robot),
-                "--credentials", self.creds(agent_user(robot)), *self.extra_agent_args]
 
     # ------------------------------------------------------------ lifecycle
 
@@ -229,13 +223,13 @@ class Fleet:
 
     def start(self, router_timeout_s: float = 15.0) -> "Fleet":
         log.info("up run dir %s fleet=%s robots=%d port=%d", self.run.path, self.scenario.fleet, len(self.robots), self.port)
-        router = self.spawn("router", self.router_argv())
-        wait_for_port("127.0.0.1", self.port, router_timeout_s, router.proc)
-        self.spawn("recorder", self.recorder_argv())
-        self.spawn("world", self.world_argv())
-        self.spawn("operator", self.operator_argv())
-        for r in self.agent_ids:
-            self.spawn(f"agent-{r}", self.agent_argv(r))
+        needed = {d for p in self.plan.processes for d in p.depends_on}
+        for p in self.plan.processes:
+            child = self.spawn(p.name, self.argv(p.name))
+            if p.name in needed:
+                if p.role != "router":
+                    raise InputError(f"plan: {p.name} is a dependency, but up waits only for the router")
+                wait_for_port("127.0.0.1", self.port, router_timeout_s, child.proc)
         log.info("up operator commands: %s translate 0.1 0 (or rotate, scale, stop, status, drive)",
                  shlex.join(self.operator_cli_prefix()))
         return self
@@ -483,58 +477,7 @@ def up(opts: LaunchOptions) -> int:
     return code
 
 
-# ---------------------------------------------------------------- docker compose
-
-
-COMPOSE_RUN_DIR = "./run"
-"""Where ``docker/compose.yaml`` expects the run directory (relative to ``docker/``)."""
-
-
-def compose_services(scenario) -> list[str]:
-    """Service names of a fleet's compose file: one container per process."""
-    return ["router", "recorder", "world", "operator", *(f"agent-{r.id}" for r in scenario.robots)]
-
-
-def compose_yaml(scenario_arg: str, scenario, overrides: list[str] = (), image: str = "phalanx:latest") -> str:
-    """``docker/compose.yaml`` for a fleet: router, recorder, world, operator and one service
-    per agent, each container one process, each mounting only its own credentials file.
-
-    ``scenario_arg`` is the scenario path as seen inside the image. The run directory is made
-    beforehand on the host (``docker/run-fleet.sh --setup``) in :data:`COMPOSE_RUN_DIR`.
-    """
-    sets = "".join(f", --set, '{s}'" for s in overrides)
-    out = [f"# Generated by `python -m phalanx.runtime.launcher --compose` for {Path(scenario_arg).name}"
-           + (f" with {list(overrides)}" if overrides else "") + "; do not edit.",
-           "# Make the run directory first: docker/run-fleet.sh --setup (credentials, ACL).",
-           "name: phalanx",
-           "x-phalanx: &phalanx",
-           f"  image: {image}",
-           "  build: {context: .., dockerfile: docker/Dockerfile}",
-           "  init: true",
-           "  stop_signal: SIGINT",
-           "  stop_grace_period: 10s",
-           "  environment: {PHALANX_CREDENTIALS: /run/phalanx/credentials.json}",
-           "services:",
-           "  router:",
-           "    <<: *phalanx",
-           "    command: [router, --run-dir, /run/phalanx/run, --listen, tcp/0.0.0.0:7447]",
-           f"    volumes: ['{COMPOSE_RUN_DIR}:/run/phalanx/run']"]
-
-    def client(name: str, user: str, command: str, extra_volumes: str = "") -> None:
-        out.extend([
-            f"  {name}:",
-            "    <<: *phalanx",
-            f"    command: [{command if 'tcp/router' in command else command + ', --endpoint, tcp/router:7447'}]",
-            f"    volumes: ['{COMPOSE_RUN_DIR}/credentials/{user}.json:/run/phalanx/credentials.json:ro'{extra_volumes}]",
-            "    depends_on: [router]",
-        ])
-
-    client("recorder", "recorder", "record, --out, /run/phalanx/out/run.mcap", ", './out:/run/phalanx/out'")
-    client("world", "world", f"world, {scenario_arg}{sets}")
-    client("operator", "operator", f"operator, --scenario, {scenario_arg}{sets}, --endpoint, tcp/router:7447, serve, --play-scenario")
-    for r in scenario.robots:
-        client(f"agent-{r.id}", f"agent-{r.id}", f"agent, {scenario_arg}{sets}, --id, '{r.id}'")
-    return "\n".join(out) + "\n"
+# ---------------------------------------------------------------- a router from a config file
 
 
 def serve_router_config(path: Path) -> None:
@@ -558,16 +501,9 @@ if __name__ == "__main__":
 
     parser = argparse.ArgumentParser(prog="python -m phalanx.runtime.launcher")
     parser.add_argument("--router-config", type=Path, help="serve a router from this json5 configuration")
-    parser.add_argument("--compose", metavar="SCENARIO", help="print docker/compose.yaml for this scenario "
-                        "(path inside the image, e.g. examples/paper_static_calibrated.toml)")
-    parser.add_argument("--set", action="append", default=[], help="scenario override for --compose")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if args.compose:
-        from phalanx.scenario import load_scenario
-
-        sys.stdout.write(compose_yaml(args.compose, load_scenario(args.compose, args.set), args.set))
-    elif args.router_config:
+    if args.router_config:
         serve_router_config(args.router_config)
     else:
-        parser.error("give --router-config or --compose")
+        parser.error("give --router-config")
