@@ -14,7 +14,7 @@ COPY phalanx /tmp/src/phalanx
 COPY examples /opt/phalanx/examples
 RUN if [ -f /etc/ssl/certs/ca-certificates.crt ]; then export PIP_CERT=/etc/ssl/certs/ca-certificates.crt; fi \
     && python3 -m venv /opt/venv \
-    && pip install --no-compile /tmp/src \
+    && pip install /tmp/src \
     && rm -rf /tmp/src \
     && useradd --create-home --uid 1000 --user-group phalanx \
     && mkdir -p /run/phalanx \

@@ -51,7 +51,7 @@
           "7447"
         ],
         "interval": "10s",
-        "timeout": "5s",
+        "timeout": "10s",
         "retries": 3,
         "start_period": "15s"
       },
@@ -90,7 +90,7 @@
           "7447"
         ],
         "interval": "10s",
-        "timeout": "5s",
+        "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
       },
@@ -126,7 +126,7 @@
           "7447"
         ],
         "interval": "10s",
-        "timeout": "5s",
+        "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
       },
@@ -165,7 +165,7 @@
           "7447"
         ],
         "interval": "10s",
-        "timeout": "5s",
+        "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
       },
@@ -203,7 +203,7 @@
           "7447"
         ],
         "interval": "10s",
-        "timeout": "5s",
+        "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
       },
@@ -241,7 +241,7 @@
           "7447"
         ],
         "interval": "10s",
-        "timeout": "5s",
+        "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
       },
@@ -279,7 +279,7 @@
           "7447"
         ],
         "interval": "10s",
-        "timeout": "5s",
+        "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
       },
@@ -317,7 +317,7 @@
           "7447"
         ],
         "interval": "10s",
-        "timeout": "5s",
+        "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
       },

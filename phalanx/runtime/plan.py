@@ -69,7 +69,7 @@ class Healthcheck(_Spec):
 
     argv: list[str]
     interval_s: float = 10.0
-    timeout_s: float = 5.0
+    timeout_s: float = 10.0
     retries: int = 3
     start_period_s: float = 30.0
 

@@ -1,0 +1,221 @@
+"""The fleet in containers, end to end: the committed docker/compose.yaml run by each Compose
+that is installed (``docker compose`` v2, Debian's ``docker-compose`` 1.29).
+
+The image is built from this tree (``docker build --network host``) on ``python:3.11-slim``
+when that can be had, else on a base made from Debian packages (docker/build-base.sh, cached
+by its tag, so the second run is fast). Then, per Compose: ``run --rm setup``, ``up -d``, about
+a minute of the paper square, ``stop`` (SIGINT, every process exits 0), ``down``. Checked:
+every container healthy; each agent container's only TCP connection is to the router's
+container; the recording written to the host shows the square settled and every mu-hat near
+its true value; nothing of the project (containers, networks) is left.
+
+A Docker daemon is started for the session when none runs and ``dockerd`` can be run (root),
+and stopped afterwards; without one the tests skip and say why.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.docker, pytest.mark.multiprocess, pytest.mark.timeout(900)]
+
+REPO = Path(__file__).resolve().parents[2]
+IMAGE = "phalanx:latest"
+DEFAULT_BASE = "python:3.11-slim"
+DEBIAN_BASE = "phalanx-base:bookworm"
+RUN_S = 60.0
+"""How long the fleet runs once every container is up [s]."""
+HEALTHY_TIMEOUT_S = 90.0
+
+
+def sh(argv: list[str], timeout: float, cwd: Path | None = None, check: bool = True) -> subprocess.CompletedProcess:
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=cwd,
+                          stdin=subprocess.DEVNULL)
+    if check and done.returncode != 0:
+        raise AssertionError(f"{' '.join(argv)} exited {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+    return done
+
+
+def daemon_answers() -> bool:
+    if shutil.which("docker") is None:
+        return False
+    try:
+        return sh(["docker", "info"], 15, check=False).returncode == 0
+    except subprocess.TimeoutExpired:
+        return False
+
+
+@pytest.fixture(scope="session")
+def docker_daemon(tmp_path_factory):
+    """A Docker daemon that answers: the running one, or one started here (and stopped after)."""
+    if daemon_answers():
+        yield
+        return
+    if shutil.which("dockerd") is None or os.geteuid() != 0 or shutil.which("docker") is None:
+        pytest.skip("no Docker daemon runs and none can be started here (needs root and Debian's docker.io: "
+                    "bash .ci/install-docker)")
+    log_path = tmp_path_factory.mktemp("dockerd") / "dockerd.log"
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(["dockerd"], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not daemon_answers():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            proc.wait(10)
+            pytest.skip(f"dockerd could not start here: {log_path.read_text()[-600:]}")
+        time.sleep(0.5)
+    try:
+        yield
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+
+
+def compose_tools() -> list[tuple[str, list[str]]]:
+    out = []
+    if shutil.which("docker") and subprocess.run(["docker", "compose", "version"], capture_output=True,
+                                                 timeout=20).returncode == 0:
+        out.append(("v2", ["docker", "compose"]))
+    if shutil.which("docker-compose"):
+        out.append(("v1", ["docker-compose"]))
+    return out
+
+
+@pytest.fixture(scope="session")
+def image(docker_daemon) -> dict:
+    """Build the image from this tree; returns the seconds each step took and the image's size."""
+    times = {}
+    t = time.monotonic()
+    base = DEFAULT_BASE
+    if sh(["docker", "image", "inspect", base], 30, check=False).returncode != 0:
+        try:
+            pulled = sh(["docker", "pull", base], 60, check=False).returncode == 0
+        except subprocess.TimeoutExpired:
+            pulled = False
+        if not pulled:
+            base = DEBIAN_BASE
+            sh(["sh", str(REPO / "docker" / "build-base.sh"), base], 600)
+    times["base_s"] = time.monotonic() - t
+    t = time.monotonic()
+    sh(["docker", "build", "--network", "host", "--build-arg", f"BASE={base}", "-f", "docker/Dockerfile",
+        "-t", IMAGE, "."], 900, cwd=REPO)
+    times["build_s"] = time.monotonic() - t
+    size = int(sh(["docker", "image", "inspect", "-f", "{{.Size}}", IMAGE], 30).stdout.strip())
+    print(f"\nimage {IMAGE} on {base}: {size / 1e6:.0f} MB; base {times['base_s']:.1f} s, build {times['build_s']:.1f} s")
+    return {"base": base, "size": size, **times}
+
+
+def project_containers(project: str, all_: bool = True) -> list[str]:
+    argv = ["docker", "ps", "-q", "--filter", f"label=com.docker.compose.project={project}"]
+    return sh(argv + (["-a"] if all_ else []), 30).stdout.split()
+
+
+def project_networks(project: str) -> list[str]:
+    return sh(["docker", "network", "ls", "-q", "--filter", f"label=com.docker.compose.project={project}"],
+              30).stdout.split()
+
+
+def inspect(ids: list[str]) -> list[dict]:
+    return json.loads(sh(["docker", "inspect", *ids], 30).stdout) if ids else []
+
+
+def service(c: dict) -> str:
+    return c["Config"]["Labels"]["com.docker.compose.service"]
+
+
+def ip_of(c: dict) -> set[str]:
+    return {n["IPAddress"] for n in c["NetworkSettings"]["Networks"].values()}
+
+
+def established(container: str) -> list[tuple[str, int]]:
+    """Remote (address, port) of every established TCP connection in a container's namespace."""
+    out = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        text = sh(["docker", "exec", container, "cat", table], 30).stdout
+        for line in text.splitlines()[1:]:
+            f = line.split()
+            if len(f) < 4 or f[3] != "01":
+                continue
+            addr, port = f[2].split(":")
+            raw = bytes.fromhex(addr)
+            if len(raw) == 4:
+                host = socket.inet_ntop(socket.AF_INET, raw[::-1])
+            else:  # four little-endian 32-bit words
+                host = socket.inet_ntop(socket.AF_INET6, b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
+                host = host.removeprefix("::ffff:")
+            out.append((host, int(port, 16)))
+    return out
+
+
+@pytest.mark.parametrize("tool", [t for _, t in compose_tools()] or [None],
+                         ids=[n for n, _ in compose_tools()] or ["none"])
+def test_compose_fleet_runs_settles_and_leaves_nothing(tool, image, tmp_path):
+    from phalanx.analysis.report import compute_report
+    from phalanx.recording import read_recording
+
+    if tool is None:
+        pytest.skip("neither `docker compose` nor `docker-compose` is installed (bash .ci/install-docker)")
+    project = f"phalanx-e2e-{os.getpid()}-{len(tool)}"
+    shutil.copy(REPO / "docker" / "compose.yaml", tmp_path / "compose.yaml")
+    compose = [*tool, "-p", project, "-f", str(tmp_path / "compose.yaml")]
+    t0 = time.monotonic()
+    states: list[dict] = []
+    try:
+        sh([*compose, "run", "--rm", "setup"], 180, cwd=tmp_path)
+        for p in [tmp_path / "run", *(tmp_path / "run").rglob("*")]:
+            assert p.stat().st_uid == 1000, f"{p} is not the image user's"
+            assert p.name == "run.json" or p.stat().st_mode & 0o077 == 0, f"{p} is readable by others"
+        sh([*compose, "up", "-d"], 180, cwd=tmp_path)
+        t_up = time.monotonic()
+        deadline = t_up + HEALTHY_TIMEOUT_S
+        while True:
+            running = inspect(project_containers(project, all_=False))
+            health = {service(c): c["State"].get("Health", {}).get("Status") for c in running}
+            if len(health) == 8 and set(health.values()) == {"healthy"}:
+                break
+            assert time.monotonic() < deadline, f"not every container became healthy: {health}"
+            time.sleep(2.0)
+        t_healthy = time.monotonic() - t_up
+        by_service = {service(c): c for c in running}
+        assert sorted(by_service) == sorted(["router", "recorder", "world", "operator",
+                                             "agent-1", "agent-2", "agent-3", "agent-4"])
+        router_ips = ip_of(by_service["router"])
+        for k in range(1, 5):
+            conns = established(by_service[f"agent-{k}"]["Id"])
+            assert conns and all(host in router_ips and port == 7447 for host, port in conns), \
+                f"agent-{k} has connections {conns}; only the router's {router_ips} port 7447 allowed"
+            mounts = sorted(m["Destination"] for m in by_service[f"agent-{k}"]["Mounts"])
+            assert mounts == ["/run/phalanx/agent.json", "/run/phalanx/credentials.json"], mounts
+        time.sleep(max(0.0, t_up + RUN_S - time.monotonic()))
+        sh([*compose, "stop", "-t", "15"], 180, cwd=tmp_path)
+        states = inspect(project_containers(project))
+    finally:
+        sh([*compose, "down", "-t", "5"], 180, cwd=tmp_path, check=False)
+    elapsed = time.monotonic() - t0
+    assert project_containers(project) == [] and project_networks(project) == [], "down left something behind"
+    codes = {service(c): c["State"]["ExitCode"] for c in states}
+    assert codes == dict.fromkeys(codes, 0) and len(codes) == 8, f"unclean stops: {codes}"
+    rep = compute_report(read_recording(tmp_path / "out" / "run.mcap"))
+    print(f"\ncompose {' '.join(tool)}: healthy after {t_healthy:.1f} s, whole test {elapsed:.1f} s, "
+          f"recording {rep.duration_s:.1f} s, settling {rep.settling_time_s}, "
+          f"max |mu_hat - mu_true| {max(abs(e.mu_hat_m - e.mu_true_m) for e in rep.edges) * 1e3:.2f} mm")
+    assert rep.duration_s > RUN_S - 15
+    assert rep.settling_time_s is not None, "the square never settled"
+    assert rep.final_shape_error_m < 0.02
+    for e in rep.edges:
+        assert e.mu_hat_m is not None and abs(e.mu_hat_m - e.mu_true_m) < 0.003, \
+            f"edge {e.edge}: mu_hat {e.mu_hat_m} vs true {e.mu_true_m}"
