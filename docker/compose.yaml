@@ -40,7 +40,8 @@
         "tcp/0.0.0.0:7447"
       ],
       "volumes": [
-        "./run:/run/phalanx/run:ro"
+        "./run/run.json:/run/phalanx/run/run.json:ro",
+        "./run/router:/run/phalanx/run/router:ro"
       ],
       "healthcheck": {
         "test": [

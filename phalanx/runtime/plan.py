@@ -192,7 +192,8 @@ def build_plan(scenario, scenario_path: str, overrides: list[str] = (), *, targe
     procs = [
         Process(name="router", role="router", user=None, argv=router_argv, credentials=None,
                 healthcheck=Healthcheck(argv=router_health, start_period_s=15.0),
-                mounts=[] if local else [Mount(source=rd, target=CONTAINER_RUN_DIR)],
+                mounts=[] if local else [Mount(source=f"{rd}/run.json", target=f"{CONTAINER_RUN_DIR}/run.json"),
+                                         Mount(source=f"{rd}/router", target=f"{CONTAINER_RUN_DIR}/router")],
                 ports=[] if local or publish is None else [_port(publish)]),
         Process(name="recorder", role="recorder", user="recorder",
                 argv=[PROGRAM, "record", "--out", rec, "--credentials", creds["recorder"], *endpoint,

@@ -63,6 +63,9 @@ def test_compose_services_are_the_plan_one_process_each_with_only_its_own_files(
         assert s["command"][:3] == ["agent", "--config", "/run/phalanx/agent.json"]
         assert not any(a.endswith(".toml") for a in s["command"]), "an agent never gets the scenario"
     assert svc["recorder"]["volumes"][1] == "./out:/run/phalanx/out"
+    assert svc["router"]["volumes"] == ["./run/run.json:/run/phalanx/run/run.json:ro",
+                                        "./run/router:/run/phalanx/run/router:ro"], \
+        "the router sees the run's description and its dictionary, not the clients' files"
     assert svc["setup"]["profiles"] == ["setup"] and svc["setup"]["user"] == "0:0"
     assert svc["setup"]["command"][:2] == ["compose", "/opt/phalanx/examples/paper_static_calibrated.toml"]
 
