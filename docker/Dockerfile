@@ -9,12 +9,16 @@ FROM ${BASE}
 
 ENV PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PATH=/opt/venv/bin:$PATH
+# the dependencies first (a layer that changes only with pyproject.toml), then Phalanx itself
+COPY pyproject.toml /tmp/deps/
+RUN if [ -f /etc/ssl/certs/ca-certificates.crt ]; then export PIP_CERT=/etc/ssl/certs/ca-certificates.crt; fi \
+    && python3 -m venv /opt/venv \
+    && mkdir /tmp/deps/phalanx && touch /tmp/deps/phalanx/__init__.py /tmp/deps/README.md /tmp/deps/LICENSE \
+    && pip install /tmp/deps && pip uninstall --yes phalanx && rm -rf /tmp/deps
 COPY pyproject.toml README.md LICENSE /tmp/src/
 COPY phalanx /tmp/src/phalanx
 COPY examples /opt/phalanx/examples
-RUN if [ -f /etc/ssl/certs/ca-certificates.crt ]; then export PIP_CERT=/etc/ssl/certs/ca-certificates.crt; fi \
-    && python3 -m venv /opt/venv \
-    && pip install /tmp/src \
+RUN pip install --no-deps /tmp/src \
     && rm -rf /tmp/src \
     && useradd --create-home --uid 1000 --user-group phalanx \
     && mkdir -p /run/phalanx \

@@ -119,6 +119,15 @@ def image(docker_daemon) -> dict:
     return {"base": base, "size": size, **times}
 
 
+def test_image_runs_phalanx_as_a_non_root_user_with_the_examples_inside(image):
+    assert sh(["docker", "run", "--rm", "--entrypoint", "id", IMAGE, "-u"], 60).stdout.strip() == "1000"
+    done = sh(["docker", "run", "--rm", "--network", "none", IMAGE, "validate",
+               "/opt/phalanx/examples/paper_static_calibrated.toml"], 120)
+    assert ": ok: fleet=paper shape=square robots=4" in done.stdout
+    entry = json.loads(sh(["docker", "image", "inspect", "-f", "{{json .Config.Entrypoint}}", IMAGE], 30).stdout)
+    assert entry == ["phalanx"]
+
+
 def project_containers(project: str, all_: bool = True) -> list[str]:
     argv = ["docker", "ps", "-q", "--filter", f"label=com.docker.compose.project={project}"]
     return sh(argv + (["-a"] if all_ else []), 30).stdout.split()
