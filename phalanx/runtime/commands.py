@@ -215,6 +215,8 @@ def register(app: typer.Typer) -> None:
         shell: Annotated[bool, typer.Option("--shell", help="Render the local plan for docker/run-fleet.sh instead "
                          "(with --setup DIR: a run directory DIR/run on 127.0.0.1:--port, the lines on stdout).")] = False,
         port: Annotated[int, typer.Option(help="With --shell: the router's port on 127.0.0.1.")] = 7447,
+        multihost: Annotated[bool, typer.Option("--multihost", help="Two hosts in containers: world, recorder, operator and the hub router on "
+                             "network hub; the agents on network robots with their own edge router, linked to the hub.")] = False,
     ) -> None:
         """Print a Compose file for the fleet (one container per process), or --setup its run directory."""
         from phalanx.runtime.compose import compose_for, setup_compose_dir, shell_for
@@ -228,10 +230,10 @@ def register(app: typer.Typer) -> None:
                 sys.stdout.write(shell_for(scenario, sets, agents, setup, port))
             elif setup is not None:
                 setup_logging()
-                done = setup_compose_dir(scenario, sets, agents, setup, owner)
+                done = setup_compose_dir(scenario, sets, agents, setup, owner, multihost=multihost)
                 typer.echo(f"setup: {done} ready")
             else:
-                sys.stdout.write(compose_for(scenario, sets, agents, publish=publish))
+                sys.stdout.write(compose_for(scenario, sets, agents, publish=publish, multihost=multihost))
 
         _run_guarded(go)
 

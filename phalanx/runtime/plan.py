@@ -56,6 +56,10 @@ IMAGE = "phalanx:latest"
 IMAGE_UID = 1000
 """The image's non-root user (``phalanx``, uid and gid 1000) that every container runs as."""
 
+HUB_NETWORK = "hub"
+ROBOTS_NETWORK = "robots"
+"""The two networks of ``phalanx compose --multihost`` (``robots`` is internal: no way out but the edge router)."""
+
 AGENTS_DIR = "agents"
 """``<run dir>/agents/agent-K.json``: robot K's :class:`~phalanx.scenario.AgentConfig`, 0600."""
 
@@ -144,7 +148,7 @@ def build_plan(scenario, scenario_path: str, overrides: list[str] = (), *, targe
                run_dir: str | Path = "./run", port: int = ROUTER_PORT, record: str | Path | None = None,
                include_scans: bool = True, play_script: bool = True, agents: list[int] | None = None,
                extra_agent_args: list[str] = (), publish: str | None = None,
-               scenario_mount: str | None = None, out_dir: str = "./out") -> FleetPlan:
+               scenario_mount: str | None = None, out_dir: str = "./out", edge: str | None = None) -> FleetPlan:
     """The plan of a run of ``scenario`` (resolved from ``scenario_path`` with ``overrides``).
 
     ``local``: ``run_dir`` is the run directory on this host, the router listens on
@@ -153,6 +157,12 @@ def build_plan(scenario, scenario_path: str, overrides: list[str] = (), *, targe
     scenario as the world and operator containers see it (an example inside the image), or
     ``scenario_mount`` is a host file mounted there; ``publish`` (``[HOST:]PORT``) publishes the
     router's port on the host. ``agents`` restricts the agents started (default: every robot).
+
+    ``edge`` (compose only): two hosts in containers. The hub router, world, recorder and
+    operator are on network ``hub``; the agents are on network ``robots`` (internal) with an edge
+    router ``router-<edge>``, which is on both and links to the hub as user ``router-<edge>``
+    (``phalanx router --edge``); its uplink is its first interface, ``eth0`` (``hub`` has the
+    higher priority).
     """
     overrides = list(overrides)
     robots = [r.id for r in scenario.robots]
@@ -189,8 +199,11 @@ def build_plan(scenario, scenario_path: str, overrides: list[str] = (), *, targe
 
     scen_mounts = [] if local or not scenario_mount else [Mount(source=scenario_mount, target=CONTAINER_SCENARIO)]
     deps = ["router"]
+    if edge is not None and local:
+        raise InputError("edge routers are rendered for compose only (--multihost); on hosts see docs/DEPLOY.md")
+    hub_net = [] if edge is None else [HUB_NETWORK]
     procs = [
-        Process(name="router", role="router", user=None, argv=router_argv, credentials=None,
+        Process(name="router", role="router", user=None, argv=router_argv, credentials=None, networks=hub_net,
                 healthcheck=Healthcheck(argv=router_health, start_period_s=15.0),
                 mounts=[] if local else [Mount(source=f"{rd}/run.json", target=f"{CONTAINER_RUN_DIR}/run.json"),
                                          Mount(source=f"{rd}/router", target=f"{CONTAINER_RUN_DIR}/router")],
@@ -199,25 +212,43 @@ def build_plan(scenario, scenario_path: str, overrides: list[str] = (), *, targe
                 argv=[PROGRAM, "record", "--out", rec, "--credentials", creds["recorder"], *endpoint,
                       "--scans" if include_scans else "--no-scans"],
                 credentials=creds["recorder"], depends_on=deps, healthcheck=Healthcheck(argv=client_health),
+                networks=hub_net,
                 mounts=own("recorder", *([] if local else [Mount(source=out_dir, target=CONTAINER_OUT_DIR,
                                                                  read_only=False)]))),
         Process(name="world", role="world", user="world",
                 argv=[PROGRAM, "world", scen, *sets, "--credentials", creds["world"], *endpoint],
                 credentials=creds["world"], depends_on=deps, healthcheck=Healthcheck(argv=client_health),
+                networks=hub_net,
                 mounts=own("world", *scen_mounts)),
         Process(name="operator", role="operator", user="operator",
                 argv=[PROGRAM, "operator", "--scenario", scen, *sets, "--credentials", creds["operator"],
                       *endpoint, "serve", "--play-scenario" if play_script else "--no-play-scenario"],
                 credentials=creds["operator"], depends_on=deps, healthcheck=Healthcheck(argv=client_health),
+                networks=hub_net,
                 mounts=own("operator", *scen_mounts)),
     ]
+    agent_deps, agent_nets = deps, []
+    if edge is not None:
+        name = f"router-{edge}"
+        own_creds = f"{CONTAINER_RUN_DIR}/credentials/{name}.json"
+        procs.insert(1, Process(
+            name=name, role="router", user=name,
+            argv=[PROGRAM, "router", "--run-dir", CONTAINER_RUN_DIR, "--edge", edge,
+                  "--connect", f"tcp/router:{ROUTER_PORT}", "--uplink-interface", "eth0",
+                  "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}"],
+            credentials=own_creds, depends_on=deps, healthcheck=Healthcheck(argv=router_health, start_period_s=15.0),
+            mounts=[*procs[0].mounts, Mount(source=f"{rd}/credentials/{name}.json", target=own_creds)],
+            networks=[HUB_NETWORK, ROBOTS_NETWORK]))
+        endpoint = ["--endpoint", f"tcp/{name}:{ROUTER_PORT}"]
+        agent_deps, agent_nets = [name], [ROBOTS_NETWORK]
     for r in agent_ids:
         u = agent_user(r)
         procs.append(Process(
             name=u, role="agent", user=u,
             argv=[PROGRAM, "agent", "--config", config[r], "--credentials", creds[u], *endpoint,
                   *extra_agent_args],
-            credentials=creds[u], config=config[r], depends_on=deps, healthcheck=Healthcheck(argv=client_health),
+            credentials=creds[u], config=config[r], depends_on=agent_deps, networks=agent_nets,
+            healthcheck=Healthcheck(argv=client_health),
             mounts=own(u, *([] if local else [Mount(source=f"{rd}/{AGENTS_DIR}/agent-{r}.json",
                                                     target=CONTAINER_AGENT_CONFIG)]))))
     return FleetPlan(target=target, fleet=scenario.fleet, robots=robots, scenario=scen, overrides=overrides,
@@ -357,8 +388,10 @@ def compose_document(plan: FleetPlan, *, build_context: str = "..", dockerfile: 
             svc["volumes"] = [f"{m.source}:{m.target}{':ro' if m.read_only else ''}" for m in p.mounts]
         if p.depends_on:
             svc["depends_on"] = {d: {"condition": "service_healthy"} for d in p.depends_on}
-        if p.networks:
+        if len(p.networks) == 1:
             svc["networks"] = list(p.networks)
+        elif p.networks:  # the first is eth0: the highest priority is attached first
+            svc["networks"] = {n: {"priority": 100 * (len(p.networks) - i)} for i, n in enumerate(p.networks)}
         if p.ports:
             svc["ports"] = list(p.ports)
         if p.healthcheck is not None:
@@ -373,7 +406,7 @@ def compose_document(plan: FleetPlan, *, build_context: str = "..", dockerfile: 
     doc: dict = {"services": services}
     nets = sorted({n for p in plan.processes for n in p.networks})
     if nets:
-        doc["networks"] = {n: {} for n in nets}
+        doc["networks"] = {n: ({"internal": True} if n == ROBOTS_NETWORK else {}) for n in nets}
     return doc
 
 

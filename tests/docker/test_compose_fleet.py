@@ -21,6 +21,7 @@ import shutil
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -170,19 +171,16 @@ def established(container: str) -> list[tuple[str, int]]:
     return out
 
 
-@pytest.mark.parametrize("tool", [t for _, t in compose_tools()] or [None],
-                         ids=[n for n, _ in compose_tools()] or ["none"])
-def test_compose_fleet_runs_settles_and_leaves_nothing(tool, image, tmp_path):
-    from phalanx.analysis.report import compute_report
-    from phalanx.recording import read_recording
+TOOLS = compose_tools()
 
-    if tool is None:
-        pytest.skip("neither `docker compose` nor `docker-compose` is installed (bash .ci/install-docker)")
-    project = f"phalanx-e2e-{os.getpid()}-{len(tool)}"
-    shutil.copy(REPO / "docker" / "compose.yaml", tmp_path / "compose.yaml")
-    compose = [*tool, "-p", project, "-f", str(tmp_path / "compose.yaml")]
+
+def fleet_run(tool, compose_file: Path, tmp_path: Path, services: list[str]) -> dict:
+    """setup, up -d, wait until every service is healthy, hand the containers to ``check``
+    (returned as ``by_service``), run :data:`RUN_S`, stop, down; returns what was seen."""
+    project = f"phalanx-e2e-{os.getpid()}-{len(tool)}-{compose_file.stem}"
+    compose = [*tool, "-p", project, "-f", str(compose_file)]
     t0 = time.monotonic()
-    states: list[dict] = []
+    seen: dict = {}
     try:
         sh([*compose, "run", "--rm", "setup"], 180, cwd=tmp_path)
         for p in [tmp_path / "run", *(tmp_path / "run").rglob("*")]:
@@ -194,32 +192,34 @@ def test_compose_fleet_runs_settles_and_leaves_nothing(tool, image, tmp_path):
         while True:
             running = inspect(project_containers(project, all_=False))
             health = {service(c): c["State"].get("Health", {}).get("Status") for c in running}
-            if len(health) == 8 and set(health.values()) == {"healthy"}:
+            if len(health) == len(services) and set(health.values()) == {"healthy"}:
                 break
             assert time.monotonic() < deadline, f"not every container became healthy: {health}"
             time.sleep(2.0)
-        t_healthy = time.monotonic() - t_up
-        by_service = {service(c): c for c in running}
-        assert sorted(by_service) == sorted(["router", "recorder", "world", "operator",
-                                             "agent-1", "agent-2", "agent-3", "agent-4"])
-        router_ips = ip_of(by_service["router"])
-        for k in range(1, 5):
-            conns = established(by_service[f"agent-{k}"]["Id"])
-            assert conns and all(host in router_ips and port == 7447 for host, port in conns), \
-                f"agent-{k} has connections {conns}; only the router's {router_ips} port 7447 allowed"
-            mounts = sorted(m["Destination"] for m in by_service[f"agent-{k}"]["Mounts"])
-            assert mounts == ["/run/phalanx/agent.json", "/run/phalanx/credentials.json"], mounts
+        seen["healthy_s"] = time.monotonic() - t_up
+        seen["by_service"] = by_service = {service(c): c for c in running}
+        assert sorted(by_service) == sorted(services)
+        seen["connections"] = {name: established(c["Id"]) for name, c in by_service.items()}
+        seen["eth0"] = {name: sh(["docker", "exec", c["Id"], "cat", "/sys/class/net/eth0/address"], 30).stdout.strip()
+                        for name, c in by_service.items()}
         time.sleep(max(0.0, t_up + RUN_S - time.monotonic()))
         sh([*compose, "stop", "-t", "15"], 180, cwd=tmp_path)
-        states = inspect(project_containers(project))
+        seen["states"] = inspect(project_containers(project))
     finally:
         sh([*compose, "down", "-t", "5"], 180, cwd=tmp_path, check=False)
-    elapsed = time.monotonic() - t0
+    seen["elapsed_s"] = time.monotonic() - t0
     assert project_containers(project) == [] and project_networks(project) == [], "down left something behind"
-    codes = {service(c): c["State"]["ExitCode"] for c in states}
-    assert codes == dict.fromkeys(codes, 0) and len(codes) == 8, f"unclean stops: {codes}"
-    rep = compute_report(read_recording(tmp_path / "out" / "run.mcap"))
-    print(f"\ncompose {' '.join(tool)}: healthy after {t_healthy:.1f} s, whole test {elapsed:.1f} s, "
+    codes = {service(c): c["State"]["ExitCode"] for c in seen["states"]}
+    assert codes == dict.fromkeys(services, 0), f"unclean stops: {codes}"
+    return seen
+
+
+def check_recording(path: Path, label: str, seen: dict) -> None:
+    from phalanx.analysis.report import compute_report
+    from phalanx.recording import read_recording
+
+    rep = compute_report(read_recording(path))
+    print(f"\n{label}: healthy after {seen['healthy_s']:.1f} s, whole test {seen['elapsed_s']:.1f} s, "
           f"recording {rep.duration_s:.1f} s, settling {rep.settling_time_s}, "
           f"max |mu_hat - mu_true| {max(abs(e.mu_hat_m - e.mu_true_m) for e in rep.edges) * 1e3:.2f} mm")
     assert rep.duration_s > RUN_S - 15
@@ -228,3 +228,58 @@ def test_compose_fleet_runs_settles_and_leaves_nothing(tool, image, tmp_path):
     for e in rep.edges:
         assert e.mu_hat_m is not None and abs(e.mu_hat_m - e.mu_true_m) < 0.003, \
             f"edge {e.edge}: mu_hat {e.mu_hat_m} vs true {e.mu_true_m}"
+
+
+def networks_of(c: dict) -> dict[str, dict]:
+    """Compose network name (without the project prefix) -> the container's endpoint on it."""
+    return {n.split("_", 1)[-1] if "_" in n else n: v for n, v in c["NetworkSettings"]["Networks"].items()}
+
+
+AGENTS = ["agent-1", "agent-2", "agent-3", "agent-4"]
+ONE_HOST = ["router", "recorder", "world", "operator", *AGENTS]
+
+
+@pytest.mark.parametrize("tool", [t for _, t in TOOLS] or [None], ids=[n for n, _ in TOOLS] or ["none"])
+def test_compose_fleet_runs_settles_and_leaves_nothing(tool, image, tmp_path):
+    if tool is None:
+        pytest.skip("neither `docker compose` nor `docker-compose` is installed (bash .ci/install-docker)")
+    shutil.copy(REPO / "docker" / "compose.yaml", tmp_path / "compose.yaml")
+    seen = fleet_run(tool, tmp_path / "compose.yaml", tmp_path, ONE_HOST)
+    by_service = seen["by_service"]
+    router_ips = ip_of(by_service["router"])
+    for a in AGENTS:
+        conns = seen["connections"][a]
+        assert conns and all(host in router_ips and port == 7447 for host, port in conns), \
+            f"{a} has connections {conns}; only the router's {router_ips} port 7447 allowed"
+        mounts = sorted(m["Destination"] for m in by_service[a]["Mounts"])
+        assert mounts == ["/run/phalanx/agent.json", "/run/phalanx/credentials.json"], mounts
+    check_recording(tmp_path / "out" / "run.mcap", f"compose {' '.join(tool)}", seen)
+
+
+@pytest.mark.parametrize("tool", [t for _, t in TOOLS][-1:] or [None], ids=[n for n, _ in TOOLS][-1:] or ["none"])
+def test_compose_fleet_across_two_networks_with_linked_routers(tool, image, tmp_path):
+    """World and agents on two networks, a router on each, the routers linked (--multihost)."""
+    if tool is None:
+        pytest.skip("neither `docker compose` nor `docker-compose` is installed (bash .ci/install-docker)")
+    if "--edge" not in sh(["docker", "run", "--rm", "--network", "none", IMAGE, "router", "--help"], 120).stdout:
+        pytest.skip("this Phalanx's router has no --edge (linked routers)")
+    done = subprocess.run([sys.executable, "-m", "phalanx", "compose", "--multihost"], capture_output=True,
+                          text=True, timeout=60, check=True)
+    (tmp_path / "compose.yaml").write_text(done.stdout)
+    seen = fleet_run(tool, tmp_path / "compose.yaml", tmp_path, ["router-robots", *ONE_HOST])
+    by_service = seen["by_service"]
+    nets = {name: networks_of(c) for name, c in by_service.items()}
+    for name in ("router", "world", "recorder", "operator"):
+        assert list(nets[name]) == ["hub"], (name, list(nets[name]))
+    for a in AGENTS:
+        assert list(nets[a]) == ["robots"], (a, list(nets[a]))
+    assert sorted(nets["router-robots"]) == ["hub", "robots"]
+    assert seen["eth0"]["router-robots"] == nets["router-robots"]["hub"]["MacAddress"], \
+        "the edge router's eth0 (its --uplink-interface) must be its link to the hub"
+    edge_ip = nets["router-robots"]["robots"]["IPAddress"]
+    hub_ip = nets["router"]["hub"]["IPAddress"]
+    for a in AGENTS:
+        conns = seen["connections"][a]
+        assert conns and all(c == (edge_ip, 7447) for c in conns), f"{a}: {conns}, only {edge_ip}:7447 allowed"
+    assert (hub_ip, 7447) in seen["connections"]["router-robots"], "the edge router is not linked to the hub"
+    check_recording(tmp_path / "out" / "run.mcap", f"two networks, {' '.join(tool)}", seen)

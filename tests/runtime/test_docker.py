@@ -218,3 +218,26 @@ def test_run_fleet_script_starts_the_plan_by_hand(tmp_path):
         log = (tmp_path / "logs" / f"agent-{k}.log").read_text()
         assert f"agent {k} started" in log and f"agent {k} stopped" in log, log[-1500:]
     assert "recorder stopped" in (tmp_path / "logs" / "recorder.log").read_text()
+
+
+def test_compose_multihost_puts_world_and_agents_on_two_networks_with_linked_routers():
+    res = CliRunner().invoke(app, ["compose", "--multihost"])
+    assert res.exit_code == 0, res.output
+    doc = body(res.stdout)
+    svc = doc["services"]
+    assert doc["networks"] == {"hub": {}, "robots": {"internal": True}}
+    assert list(svc) == ["setup", "router", "router-robots", "recorder", "world", "operator",
+                         "agent-1", "agent-2", "agent-3", "agent-4"]
+    for name in ("router", "recorder", "world", "operator"):
+        assert svc[name]["networks"] == ["hub"]
+    edge = svc["router-robots"]
+    assert edge["networks"] == {"hub": {"priority": 200}, "robots": {"priority": 100}}  # hub first: eth0
+    c = edge["command"]
+    assert c[c.index("--edge") + 1] == "robots" and c[c.index("--connect") + 1] == "tcp/router:7447"
+    assert c[c.index("--uplink-interface") + 1] == "eth0"
+    assert "./run/credentials/router-robots.json:/run/phalanx/run/credentials/router-robots.json:ro" in edge["volumes"]
+    for k in range(1, 5):
+        a = svc[f"agent-{k}"]
+        assert a["networks"] == ["robots"] and a["depends_on"] == {"router-robots": {"condition": "service_healthy"}}
+        assert a["command"][a["command"].index("--endpoint") + 1] == "tcp/router-robots:7447"
+    assert "--multihost" in svc["setup"]["command"]
