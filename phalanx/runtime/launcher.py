@@ -49,7 +49,7 @@ from phalanx.wire import keys
 log = logging.getLogger("phalanx.up")
 
 COMMAND = [sys.executable, "-m", "phalanx"]
-"""How a child process is started: the ``phalanx`` command of this interpreter."""
+"""How a child process is started: the one ``phalanx`` command line of this interpreter."""
 
 
 @dataclass
@@ -194,7 +194,7 @@ class Fleet:
         """The command line that starts process ``name``: the plan's ``phalanx <role> ...`` with
         this interpreter (``python -m phalanx``), so the children run the code this process runs."""
         if name == "router" and self.router_config is not None:
-            return [sys.executable, "-m", "phalanx.runtime.launcher", "--router-config", str(self.router_config)]
+            return [*COMMAND, "router", "--config", str(self.router_config)]
         return [*COMMAND, *self.plan.process(name).argv[1:]]
 
     def operator_cli_prefix(self) -> list[str]:
@@ -475,35 +475,3 @@ def up(opts: LaunchOptions) -> int:
     code = 1 if died or unclean else 0
     log.info("up done exit=%d died=%d unclean=%d run_dir=%s", code, died, len(unclean), fleet.run.path)
     return code
-
-
-# ---------------------------------------------------------------- a router from a config file
-
-
-def serve_router_config(path: Path) -> None:
-    """Run a router from a json5 configuration file until SIGINT/SIGTERM (a stand-in for
-    ``zenohd -c FILE``; tests use it for a router with an extra, privileged user)."""
-    import zenoh
-
-    from phalanx.runtime.lifecycle import install_stop_signals
-
-    stop = threading.Event()
-    install_stop_signals(stop, "router")
-    with zenoh.open(zenoh.Config.from_file(str(path))):
-        log.info("router listening on config %s", path)
-        while not stop.wait(0.2):
-            pass
-    log.info("router stopped")
-
-
-if __name__ == "__main__":
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m phalanx.runtime.launcher")
-    parser.add_argument("--router-config", type=Path, help="serve a router from this json5 configuration")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if args.router_config:
-        serve_router_config(args.router_config)
-    else:
-        parser.error("give --router-config")
