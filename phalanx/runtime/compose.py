@@ -18,6 +18,9 @@ from pathlib import Path
 
 from phalanx.errors import InputError
 from phalanx.runtime import plan as fleet_plan
+from phalanx.runtime.launcher import fleet_overrides
+from phalanx.scenario import default_scenario_path, load_scenario
+from phalanx.wire.session import RUN_FILE, create_run_dir
 
 log = logging.getLogger("phalanx.compose")
 
@@ -28,9 +31,6 @@ EDGE = "robots"
 
 
 def _resolve(scenario: Path | None, overrides: list[str], agents: int | None):
-    from phalanx.runtime.launcher import fleet_overrides
-    from phalanx.scenario import default_scenario_path, load_scenario
-
     path = Path(scenario) if scenario is not None else default_scenario_path()
     sets = fleet_overrides(path, overrides, agents)
     return path, sets, load_scenario(path, sets)
@@ -40,8 +40,6 @@ def _in_image(path: Path) -> tuple[str, str | None]:
     """(scenario path inside the containers, host file to mount there or None).
 
     A scenario of the repository's examples is the image's copy; any other file is mounted."""
-    from phalanx.scenario import default_scenario_path
-
     examples = default_scenario_path().resolve().parent
     p = path.resolve()
     if p.parent == examples:
@@ -109,8 +107,6 @@ def setup_compose_dir(scenario: Path | None, overrides: list[str], agents: int |
     containers could not read their credentials: run the setup service instead). ``local``
     (the shell launcher): clients connect to ``tcp/127.0.0.1:port``, files stay this user's.
     """
-    from phalanx.wire.session import RUN_FILE, create_run_dir
-
     uid, gid = _owner(owner)
     me = os.getuid()
     local = target == "local"

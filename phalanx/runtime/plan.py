@@ -35,6 +35,8 @@ from typing import Literal
 import msgspec
 
 from phalanx.errors import InputError
+from phalanx.scenario import AgentConfig, Scenario, agent_config
+from phalanx.wire.session import FIXED_USERS, agent_user
 
 Role = Literal["router", "recorder", "world", "operator", "agent"]
 Restart = Literal["no", "on-failure", "always", "unless-stopped"]
@@ -133,10 +135,6 @@ class FleetPlan(_Spec):
         return [p.name for p in self.processes]
 
 
-def agent_user(robot: int) -> str:
-    return f"agent-{robot}"
-
-
 def _sets(overrides: list[str]) -> list[str]:
     out: list[str] = []
     for s in overrides:
@@ -144,7 +142,7 @@ def _sets(overrides: list[str]) -> list[str]:
     return out
 
 
-def build_plan(scenario, scenario_path: str, overrides: list[str] = (), *, target: Target = "local",
+def build_plan(scenario: Scenario, scenario_path: str, overrides: list[str] = (), *, target: Target = "local",
                run_dir: str | Path = "./run", port: int = ROUTER_PORT, record: str | Path | None = None,
                include_scans: bool = True, play_script: bool = True, agents: list[int] | None = None,
                extra_agent_args: list[str] = (), publish: str | None = None,
@@ -256,7 +254,7 @@ def build_plan(scenario, scenario_path: str, overrides: list[str] = (), *, targe
 
 
 def _users(agent_ids: list[int]) -> list[str]:
-    return ["world", "operator", "recorder", *(agent_user(r) for r in agent_ids)]
+    return [*FIXED_USERS, *(agent_user(r) for r in agent_ids)]
 
 
 def _port(publish: str) -> str:
@@ -278,11 +276,9 @@ def write_private(path: Path, data: bytes) -> None:
     os.chmod(path, 0o600)
 
 
-def write_agent_configs(scenario, run_dir: Path, robots: list[int] | None = None) -> dict[int, Path]:
+def write_agent_configs(scenario: Scenario, run_dir: Path, robots: list[int] | None = None) -> dict[int, Path]:
     """Write robot K's :class:`~phalanx.scenario.AgentConfig` to ``<run dir>/agents/agent-K.json``
     (msgspec JSON, mode 0600, directory 0700) for every robot; returns the paths."""
-    from phalanx.scenario import agent_config
-
     d = Path(run_dir) / AGENTS_DIR
     d.mkdir(mode=0o700, exist_ok=True)
     os.chmod(d, 0o700)
@@ -294,10 +290,8 @@ def write_agent_configs(scenario, run_dir: Path, robots: list[int] | None = None
     return out
 
 
-def read_agent_config(path: str | Path):
+def read_agent_config(path: str | Path) -> AgentConfig:
     """The :class:`~phalanx.scenario.AgentConfig` in ``path`` (written by :func:`write_agent_configs`)."""
-    from phalanx.scenario import AgentConfig
-
     p = Path(path)
     try:
         data = p.read_bytes()
