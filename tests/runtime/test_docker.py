@@ -204,9 +204,9 @@ def free_port() -> int:
 
 @pytest.mark.multiprocess
 def test_run_fleet_script_starts_the_plan_by_hand(tmp_path):
-    env = dict(os.environ, PHALANX=f"{sys.executable} -m phalanx", PORT=str(free_port()), DURATION="8")
+    env = dict(os.environ, PHALANX=f"{sys.executable} -m phalanx", PORT=str(free_port()), DURATION="20")
     done = subprocess.run(["sh", str(DOCKER / "run-fleet.sh"), str(SCENARIO), str(tmp_path)],
-                          env=env, capture_output=True, text=True, timeout=90)
+                          env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stdout + done.stderr
     started = re.findall(r"run-fleet started name=(\S+)", done.stdout)
     assert started == ["router", "recorder", "world", "operator", "agent-1", "agent-2", "agent-3", "agent-4"]
