@@ -35,6 +35,8 @@ DEFAULT_BASE = "python:3.11-slim"
 DEBIAN_BASE = "phalanx-base:bookworm"
 RUN_S = 60.0
 """How long the fleet runs once every container is up [s]."""
+MULTIHOST_RUN_S = 45.0
+"""The same for the two-network fleet (it settles in the first seconds; this keeps CI short)."""
 HEALTHY_TIMEOUT_S = 90.0
 
 
@@ -174,9 +176,9 @@ def established(container: str) -> list[tuple[str, int]]:
 TOOLS = compose_tools()
 
 
-def fleet_run(tool, compose_file: Path, tmp_path: Path, services: list[str]) -> dict:
-    """setup, up -d, wait until every service is healthy, hand the containers to ``check``
-    (returned as ``by_service``), run :data:`RUN_S`, stop, down; returns what was seen."""
+def fleet_run(tool, compose_file: Path, tmp_path: Path, services: list[str], run_s: float = RUN_S) -> dict:
+    """setup, up -d, wait until every service is healthy, look at the containers (their
+    connections, their eth0), run ``run_s`` [s] from ``up``, stop, down; returns what was seen."""
     project = f"phalanx-e2e-{os.getpid()}-{len(tool)}-{compose_file.stem}"
     compose = [*tool, "-p", project, "-f", str(compose_file)]
     t0 = time.monotonic()
@@ -202,7 +204,7 @@ def fleet_run(tool, compose_file: Path, tmp_path: Path, services: list[str]) -> 
         seen["connections"] = {name: established(c["Id"]) for name, c in by_service.items()}
         seen["eth0"] = {name: sh(["docker", "exec", c["Id"], "cat", "/sys/class/net/eth0/address"], 30).stdout.strip()
                         for name, c in by_service.items()}
-        time.sleep(max(0.0, t_up + RUN_S - time.monotonic()))
+        time.sleep(max(0.0, t_up + run_s - time.monotonic()))
         sh([*compose, "stop", "-t", "15"], 180, cwd=tmp_path)
         seen["states"] = inspect(project_containers(project))
     finally:
@@ -214,7 +216,7 @@ def fleet_run(tool, compose_file: Path, tmp_path: Path, services: list[str]) -> 
     return seen
 
 
-def check_recording(path: Path, label: str, seen: dict) -> None:
+def check_recording(path: Path, label: str, seen: dict, run_s: float = RUN_S) -> None:
     from phalanx.analysis.report import compute_report
     from phalanx.recording import read_recording
 
@@ -222,7 +224,7 @@ def check_recording(path: Path, label: str, seen: dict) -> None:
     print(f"\n{label}: healthy after {seen['healthy_s']:.1f} s, whole test {seen['elapsed_s']:.1f} s, "
           f"recording {rep.duration_s:.1f} s, settling {rep.settling_time_s}, "
           f"max |mu_hat - mu_true| {max(abs(e.mu_hat_m - e.mu_true_m) for e in rep.edges) * 1e3:.2f} mm")
-    assert rep.duration_s > RUN_S - 15
+    assert rep.duration_s > run_s - 15
     assert rep.settling_time_s is not None, "the square never settled"
     assert rep.final_shape_error_m < 0.02
     for e in rep.edges:
@@ -266,7 +268,7 @@ def test_compose_fleet_across_two_networks_with_linked_routers(tool, image, tmp_
     done = subprocess.run([sys.executable, "-m", "phalanx", "compose", "--multihost"], capture_output=True,
                           text=True, timeout=60, check=True)
     (tmp_path / "compose.yaml").write_text(done.stdout)
-    seen = fleet_run(tool, tmp_path / "compose.yaml", tmp_path, ["router-robots", *ONE_HOST])
+    seen = fleet_run(tool, tmp_path / "compose.yaml", tmp_path, ["router-robots", *ONE_HOST], MULTIHOST_RUN_S)
     by_service = seen["by_service"]
     nets = {name: networks_of(c) for name, c in by_service.items()}
     for name in ("router", "world", "recorder", "operator"):
@@ -282,4 +284,4 @@ def test_compose_fleet_across_two_networks_with_linked_routers(tool, image, tmp_
         conns = seen["connections"][a]
         assert conns and all(c == (edge_ip, 7447) for c in conns), f"{a}: {conns}, only {edge_ip}:7447 allowed"
     assert (hub_ip, 7447) in seen["connections"]["router-robots"], "the edge router is not linked to the hub"
-    check_recording(tmp_path / "out" / "run.mcap", f"two networks, {' '.join(tool)}", seen)
+    check_recording(tmp_path / "out" / "run.mcap", f"two networks, {' '.join(tool)}", seen, MULTIHOST_RUN_S)
