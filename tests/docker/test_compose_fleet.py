@@ -7,7 +7,9 @@ by its tag, so the second run is fast). Then, per Compose: ``run --rm setup``, `
 a minute of the paper square, ``stop`` (SIGINT, every process exits 0), ``down``. Checked:
 every container healthy; each agent container's only TCP connection is to the router's
 container; the recording written to the host shows the square settled and every mu-hat near
-its true value; nothing of the project (containers, networks) is left.
+its true value; nothing of the project (containers, networks) is left. The second fleet is
+``phalanx compose --multihost``: world and agents on two networks, a router on each, the
+routers linked; the same checks, and each agent's only connection is to its edge router.
 
 A Docker daemon is started for the session when none runs and ``dockerd`` can be run (root),
 and stopped afterwards; without one the tests skip and say why.
