@@ -1,4 +1,5 @@
-# One image for every Phalanx process; each container runs exactly one `phalanx <role> ...`:
+# One image for every Phalanx process; each container runs exactly one `phalanx <role> ...`
+# (the examples are inside the package: `phalanx examples`, `phalanx sim paper_office_motion`):
 #   docker run phalanx:latest router ... | world ... | agent ... | operator ... | record ...
 # Build from the repository root (any Python 3.11+ base with python3 -m venv):
 #   docker build -f docker/Dockerfile -t phalanx:latest .
@@ -17,13 +18,12 @@ RUN if [ -f /etc/ssl/certs/ca-certificates.crt ]; then export PIP_CERT=/etc/ssl/
     && pip install /tmp/deps && pip uninstall --yes phalanx && rm -rf /tmp/deps
 COPY pyproject.toml README.md LICENSE /tmp/src/
 COPY phalanx /tmp/src/phalanx
-COPY examples /opt/phalanx/examples
 RUN pip install --no-deps /tmp/src \
     && rm -rf /tmp/src \
     && useradd --create-home --uid 1000 --user-group phalanx \
     && mkdir -p /run/phalanx \
     && chown phalanx:phalanx /run/phalanx
-WORKDIR /opt/phalanx
+WORKDIR /home/phalanx
 USER phalanx
 
 ENTRYPOINT ["phalanx"]

@@ -19,7 +19,7 @@ from pathlib import Path
 from phalanx.errors import InputError
 from phalanx.runtime import plan as fleet_plan
 from phalanx.runtime.launcher import fleet_overrides
-from phalanx.scenario import default_scenario_path, load_scenario
+from phalanx.scenario import example_names, example_path, find_scenario, load_scenario
 from phalanx.wire.session import RUN_FILE, create_run_dir
 
 log = logging.getLogger("phalanx.compose")
@@ -31,19 +31,20 @@ EDGE = "robots"
 
 
 def _resolve(scenario: Path | None, overrides: list[str], agents: int | None):
-    path = Path(scenario) if scenario is not None else default_scenario_path()
+    path = find_scenario(scenario)
     sets = fleet_overrides(path, overrides, agents)
     return path, sets, load_scenario(path, sets)
 
 
 def _in_image(path: Path) -> tuple[str, str | None]:
-    """(scenario path inside the containers, host file to mount there or None).
+    """(scenario argument inside the containers, host file to mount there or None).
 
-    A scenario of the repository's examples is the image's copy; any other file is mounted."""
-    examples = default_scenario_path().resolve().parent
+    A packaged example (the file itself or an identical copy of the same name) is run by its
+    name from the image's package; any other file is mounted."""
     p = path.resolve()
-    if p.parent == examples:
-        return f"{fleet_plan.IMAGE_EXAMPLES}/{p.name}", None
+    stem = p.name.removesuffix(".toml")
+    if stem in example_names() and p.read_bytes() == example_path(stem).read_bytes():
+        return stem, None
     return fleet_plan.CONTAINER_SCENARIO, str(p)
 
 
@@ -66,7 +67,7 @@ def compose_for(scenario: Path | None = None, overrides: list[str] = (), agents:
     """The Compose file (text) of a fleet: ``setup``, router, recorder, world, operator, N agents
     (``multihost``: and the agents' edge router, on a network of their own)."""
     plan, path, mount, setup_argv = compose_plan(scenario, overrides, agents, publish=publish, multihost=multihost)
-    cmd = ["phalanx compose", path.name if mount is None else str(path)]
+    cmd = ["phalanx compose", plan.scenario if mount is None else str(path)]
     cmd += [f"--agents {agents}"] if agents is not None else []
     cmd += [f"--set '{s}'" for s in overrides]
     cmd += [f"--publish {publish}"] if publish else []

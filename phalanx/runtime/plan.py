@@ -52,8 +52,6 @@ CONTAINER_AGENT_CONFIG = f"{CONTAINER_DIR}/agent.json"
 CONTAINER_RUN_DIR = f"{CONTAINER_DIR}/run"
 CONTAINER_OUT_DIR = f"{CONTAINER_DIR}/out"
 CONTAINER_SCENARIO = f"{CONTAINER_DIR}/scenario.toml"
-IMAGE_EXAMPLES = "/opt/phalanx/examples"
-"""Where the image keeps the repository's examples (docker/Dockerfile copies them there)."""
 IMAGE = "phalanx:latest"
 IMAGE_UID = 1000
 """The image's non-root user (``phalanx``, uid and gid 1000) that every container runs as."""

@@ -126,9 +126,10 @@ def image(docker_daemon) -> dict:
 
 def test_image_runs_phalanx_as_a_non_root_user_with_the_examples_inside(image):
     assert sh(["docker", "run", "--rm", "--entrypoint", "id", IMAGE, "-u"], 60).stdout.strip() == "1000"
-    done = sh(["docker", "run", "--rm", "--network", "none", IMAGE, "validate",
-               "/opt/phalanx/examples/paper_static_calibrated.toml"], 120)
-    assert ": ok: fleet=paper shape=square robots=4" in done.stdout
+    done = sh(["docker", "run", "--rm", "--network", "none", IMAGE, "validate", "paper_office_motion"], 120)
+    assert ": ok: fleet=" in done.stdout
+    names = sh(["docker", "run", "--rm", "--network", "none", IMAGE, "examples"], 120).stdout
+    assert "paper_static_calibrated (default)" in names
     entry = json.loads(sh(["docker", "image", "inspect", "-f", "{{json .Config.Entrypoint}}", IMAGE], 30).stdout)
     assert entry == ["phalanx"]
 

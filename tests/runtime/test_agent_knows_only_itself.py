@@ -15,7 +15,7 @@ import pytest
 from phalanx.runtime.plan import write_agent_configs
 from phalanx.scenario import load_scenario
 from phalanx.wire import session as wire_session
-from tests.runtime.conftest import REPO, free_port
+from tests.runtime.helpers import REPO, free_port
 
 pytestmark = pytest.mark.multiprocess
 

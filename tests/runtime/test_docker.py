@@ -67,7 +67,8 @@ def test_compose_services_are_the_plan_one_process_each_with_only_its_own_files(
                                         "./run/router:/run/phalanx/run/router:ro"], \
         "the router sees the run's description and its dictionary, not the clients' files"
     assert svc["setup"]["profiles"] == ["setup"] and svc["setup"]["user"] == "0:0"
-    assert svc["setup"]["command"][:2] == ["compose", "/opt/phalanx/examples/paper_static_calibrated.toml"]
+    assert svc["setup"]["command"][:2] == ["compose", "paper_static_calibrated"]
+    assert svc["world"]["command"][:2] == ["world", "paper_static_calibrated"]  # the image's packaged example
 
 
 def test_compose_for_nine_agents_and_a_published_port():
@@ -187,7 +188,6 @@ def test_dockerfile_has_a_base_argument_a_non_root_user_and_enters_phalanx():
     assert re.search(r"^FROM \$\{BASE\}$", text, flags=re.M)
     assert 'ENTRYPOINT ["phalanx"]' in text
     assert re.search(r"^USER phalanx$", text, flags=re.M) and "--uid 1000" in text
-    assert "COPY examples /opt/phalanx/examples" in text
 
 
 def test_shell_scripts_are_valid_shell():
