@@ -46,10 +46,11 @@
       "healthcheck": {
         "test": [
           "CMD",
-          "phalanx",
-          "health",
-          "--listening",
-          "7447"
+          "grep",
+          "-qE",
+          "^ *[0-9]+: [0-9A-F]+:1D17 [0-9A-F]+:[0-9A-F]{4} 0A ",
+          "/proc/net/tcp",
+          "/proc/net/tcp6"
         ],
         "interval": "10s",
         "timeout": "10s",
@@ -85,10 +86,11 @@
       "healthcheck": {
         "test": [
           "CMD",
-          "phalanx",
-          "health",
-          "--connected",
-          "7447"
+          "grep",
+          "-qE",
+          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
+          "/proc/net/tcp",
+          "/proc/net/tcp6"
         ],
         "interval": "10s",
         "timeout": "10s",
@@ -121,10 +123,11 @@
       "healthcheck": {
         "test": [
           "CMD",
-          "phalanx",
-          "health",
-          "--connected",
-          "7447"
+          "grep",
+          "-qE",
+          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
+          "/proc/net/tcp",
+          "/proc/net/tcp6"
         ],
         "interval": "10s",
         "timeout": "10s",
@@ -160,10 +163,11 @@
       "healthcheck": {
         "test": [
           "CMD",
-          "phalanx",
-          "health",
-          "--connected",
-          "7447"
+          "grep",
+          "-qE",
+          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
+          "/proc/net/tcp",
+          "/proc/net/tcp6"
         ],
         "interval": "10s",
         "timeout": "10s",
@@ -198,10 +202,11 @@
       "healthcheck": {
         "test": [
           "CMD",
-          "phalanx",
-          "health",
-          "--connected",
-          "7447"
+          "grep",
+          "-qE",
+          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
+          "/proc/net/tcp",
+          "/proc/net/tcp6"
         ],
         "interval": "10s",
         "timeout": "10s",
@@ -236,10 +241,11 @@
       "healthcheck": {
         "test": [
           "CMD",
-          "phalanx",
-          "health",
-          "--connected",
-          "7447"
+          "grep",
+          "-qE",
+          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
+          "/proc/net/tcp",
+          "/proc/net/tcp6"
         ],
         "interval": "10s",
         "timeout": "10s",
@@ -274,10 +280,11 @@
       "healthcheck": {
         "test": [
           "CMD",
-          "phalanx",
-          "health",
-          "--connected",
-          "7447"
+          "grep",
+          "-qE",
+          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
+          "/proc/net/tcp",
+          "/proc/net/tcp6"
         ],
         "interval": "10s",
         "timeout": "10s",
@@ -312,10 +319,11 @@
       "healthcheck": {
         "test": [
           "CMD",
-          "phalanx",
-          "health",
-          "--connected",
-          "7447"
+          "grep",
+          "-qE",
+          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
+          "/proc/net/tcp",
+          "/proc/net/tcp6"
         ],
         "interval": "10s",
         "timeout": "10s",

@@ -22,7 +22,7 @@ fi
 RUN=${2:-$(mktemp -d /tmp/phalanx-fleet-XXXXXX)}
 mkdir -p "$RUN/logs"
 # the run directory $RUN/run (credentials, one agent config per robot) and the plan's lines:
-# `start NAME phalanx ROLE ...` per process, `ready NAME phalanx health ...` where others wait
+# `start NAME phalanx ROLE ...` per process, `ready NAME grep ...` (its health probe) where others wait
 $PX compose ${1:+"$1"} --shell --port "$PORT" --setup "$RUN" > "$RUN/plan.sh"
 PIDS=""
 
@@ -33,10 +33,10 @@ start() {  # start NAME phalanx ARGS...: one process, its log in $RUN/logs/NAME.
     echo "run-fleet started name=$name pid=$!"
 }
 
-ready() {  # ready NAME phalanx health ARGS...: wait (bounded) until NAME's health check passes
-    name=$1; shift 2
+ready() {  # ready NAME PROBE...: wait (bounded) until NAME's health probe passes
+    name=$1; shift
     i=0
-    until $PX "$@" 2> /dev/null; do
+    until "$@" 2> /dev/null; do
         i=$((i + 1)); [ $i -gt 50 ] && { echo "run-fleet: $name did not become ready"; stop_all; exit 1; }
         sleep 0.2
     done

@@ -21,7 +21,6 @@ import typer
 import zenoh
 
 from phalanx.errors import InputError
-from phalanx.runtime import health
 from phalanx.runtime.agent import serve as serve_agent
 from phalanx.runtime.compose import compose_for, setup_compose_dir, shell_for
 from phalanx.runtime.launcher import LaunchOptions, up
@@ -176,17 +175,6 @@ def register(app: typer.Typer) -> None:
                          connect_timeout_ms=10000)
 
         _run_guarded(go)
-
-    @app.command("health")
-    def health_cmd(
-        listening: Annotated[Optional[int], typer.Option(help="Healthy if a TCP socket here listens on this port (the router).")] = None,
-        connected: Annotated[Optional[int], typer.Option(help="Healthy if a TCP connection to this remote port is established (a client and its router).")] = None,
-    ) -> None:
-        """Health probe of a plan's process (compose healthchecks): exit 0 if healthy, 1 if not."""
-        if (listening is None) == (connected is None):
-            fail("give exactly one of --listening PORT or --connected PORT")
-        ok = health.listening(listening) if listening is not None else health.connected(connected)
-        raise typer.Exit(0 if ok else 1)
 
     @app.command("compose")
     def compose_cmd(

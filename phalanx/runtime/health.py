@@ -1,41 +1,32 @@
-"""Health probes of the plan's processes, from the kernel's socket tables (no Zenoh session).
+"""Health probes of the plan's processes: one ``grep`` over the kernel's socket tables.
 
-``phalanx health --listening 7447`` (the router): a TCP socket of this network namespace
-listens on port 7447. ``phalanx health --connected 7447`` (every client): a TCP connection of
-this namespace to a remote port 7447 is established, i.e. the process is connected to its
-router. In a container the namespace is the container's, so the probe speaks for its one
-process; on a host it speaks for the host.
+A probe runs every few seconds in every container, so it starts no Python: it is ``grep`` (in
+every Debian and Python base image) over ``/proc/net/tcp`` and ``/proc/net/tcp6``.
+:func:`listening_probe` (the router): a TCP socket of this network namespace listens on the
+port. :func:`connected_probe` (every client): a TCP connection of this namespace to a remote
+port is established, i.e. the process is connected to its router. In a container the
+namespace is the container's, so the probe speaks for its one process; on a host (the shell
+launcher waits for the router with it) it speaks for the host.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
-TCP_TABLES = (Path("/proc/net/tcp"), Path("/proc/net/tcp6"))
+TCP_TABLES = ("/proc/net/tcp", "/proc/net/tcp6")
 LISTEN = "0A"
 ESTABLISHED = "01"
 
 
-def tcp_sockets(tables=TCP_TABLES) -> list[tuple[str, int, str, int, str]]:
-    """``(local address hex, local port, remote address hex, remote port, state hex)`` per socket."""
-    out = []
-    for table in tables:
-        try:
-            lines = Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            f = line.split()
-            if len(f) < 4:
-                continue
-            (la, lp), (ra, rp) = f[1].split(":"), f[2].split(":")
-            out.append((la, int(lp, 16), ra, int(rp, 16), f[3]))
-    return out
+def _port(port: int) -> str:
+    if not isinstance(port, int) or not 0 < port < 65536:
+        raise ValueError(f"port {port!r} must be an integer in 1..65535")
+    return f"{port:04X}"
 
 
-def listening(port: int, tables=TCP_TABLES) -> bool:
-    return any(lp == port and st == LISTEN for _, lp, _, _, st in tcp_sockets(tables))
+def listening_probe(port: int, tables=TCP_TABLES) -> list[str]:
+    """argv that exits 0 iff a TCP socket listens on ``port`` (``sl: local rem st``)."""
+    return ["grep", "-qE", rf"^ *[0-9]+: [0-9A-F]+:{_port(port)} [0-9A-F]+:[0-9A-F]{{4}} {LISTEN} ", *tables]
 
 
-def connected(port: int, tables=TCP_TABLES) -> bool:
-    return any(rp == port and st == ESTABLISHED for _, _, _, rp, st in tcp_sockets(tables))
+def connected_probe(port: int, tables=TCP_TABLES) -> list[str]:
+    """argv that exits 0 iff a TCP connection to remote ``port`` is established."""
+    return ["grep", "-qE", rf"^ *[0-9]+: [0-9A-F]+:[0-9A-F]{{4}} [0-9A-F]+:{_port(port)} {ESTABLISHED} ", *tables]

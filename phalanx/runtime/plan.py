@@ -35,6 +35,7 @@ from typing import Literal
 import msgspec
 
 from phalanx.errors import InputError
+from phalanx.runtime import health
 from phalanx.scenario import AgentConfig, Scenario, agent_config
 from phalanx.wire.session import FIXED_USERS, agent_user
 
@@ -69,7 +70,7 @@ class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=Tru
 
 
 class Healthcheck(_Spec):
-    """A command that exits 0 when the process is healthy (``phalanx health ...``)."""
+    """A command that exits 0 when the process is healthy (:mod:`phalanx.runtime.health`)."""
 
     argv: list[str]
     interval_s: float = 10.0
@@ -176,7 +177,7 @@ def build_plan(scenario: Scenario, scenario_path: str, overrides: list[str] = ()
         rec = str(record) if record is not None else f"{rd}/run.mcap"
         endpoint: list[str] = []
         router_argv = [PROGRAM, "router", "--run-dir", rd]
-        router_health = [PROGRAM, "health", "--listening", str(port)]
+        router_health = health.listening_probe(port)
     else:
         scen = CONTAINER_SCENARIO if scenario_mount else str(scenario_path)
         creds = {u: CONTAINER_CREDENTIALS for u in _users(agent_ids)}
@@ -184,9 +185,9 @@ def build_plan(scenario: Scenario, scenario_path: str, overrides: list[str] = ()
         rec = str(record) if record is not None else f"{CONTAINER_OUT_DIR}/run.mcap"
         endpoint = ["--endpoint", f"tcp/router:{ROUTER_PORT}"]
         router_argv = [PROGRAM, "router", "--run-dir", CONTAINER_RUN_DIR, "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}"]
-        router_health = [PROGRAM, "health", "--listening", str(ROUTER_PORT)]
+        router_health = health.listening_probe(ROUTER_PORT)
         port = ROUTER_PORT
-    client_health = [PROGRAM, "health", "--connected", str(port)]
+    client_health = health.connected_probe(port)
 
     def own(user: str, *extra: Mount) -> list[Mount]:
         if local:

@@ -49,7 +49,7 @@ def test_compose_services_are_the_plan_one_process_each_with_only_its_own_files(
         assert p.argv[0] == "phalanx" and s["command"] == p.argv[1:]
         assert s["command"][0] == {"recorder": "record"}.get(p.role, p.role)
         assert s["init"] is True and s["stop_signal"] == "SIGINT" and s["restart"] == "no"
-        assert s["healthcheck"]["test"][:3] == ["CMD", "phalanx", "health"]
+        assert s["healthcheck"]["test"][:3] == ["CMD", "grep", "-qE"]  # no Python started per probe
         assert "ports" not in s, "the router's port is published only when asked (--publish)"
         if p.name != "router":
             assert s["depends_on"] == {"router": {"condition": "service_healthy"}}
@@ -162,21 +162,27 @@ def test_compose_setup_writes_private_files_for_the_image_user(tmp_path):
         assert (tmp_path / "out").stat().st_uid == 1000
 
 
-def test_health_probe_reads_the_socket_tables(tmp_path):
+def test_health_probes_are_grep_over_the_socket_tables(tmp_path):
     from phalanx.runtime import health
+
+    def ok(argv):
+        return subprocess.run(argv, capture_output=True, timeout=10).returncode == 0
 
     with socket.socket() as srv:
         srv.bind(("127.0.0.1", 0))
         srv.listen()
         port = srv.getsockname()[1]
-        assert health.listening(port) and not health.connected(port)
+        assert ok(health.listening_probe(port))
         with socket.create_connection(("127.0.0.1", port)):
-            assert health.connected(port)
+            assert ok(health.connected_probe(port))
     table = tmp_path / "tcp"
-    table.write_text("  sl  local_address rem_address   st\n   0: 0100007F:1D17 00000000:0000 0A\n"
-                     "   1: 0200000A:9C40 0300000A:1D17 01\n")
-    assert health.listening(7447, [table]) and health.connected(7447, [table])
-    assert not health.listening(7448, [table])
+    table.write_text("  sl  local_address rem_address   st tx_queue\n"
+                     "   0: 0100007F:1D17 00000000:0000 0A 00000000:00000000\n"
+                     "   1: 0200000A:9C40 0300000A:1D17 01 00000000:00000000\n"
+                     "   2: 0200000A:1D18 0300000A:9C41 01 00000000:00000000\n")
+    assert ok(health.listening_probe(7447, [str(table)])) and ok(health.connected_probe(7447, [str(table)]))
+    assert not ok(health.listening_probe(7448, [str(table)]))  # 1D18 is a local port, established
+    assert not ok(health.connected_probe(7448, [str(table)]))
 
 
 def test_dockerfile_has_a_base_argument_a_non_root_user_and_enters_phalanx():
