@@ -11,6 +11,8 @@ launcher waits for the router with it) it speaks for the host.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 TCP_TABLES = ("/proc/net/tcp", "/proc/net/tcp6")
 LISTEN = "0A"
 ESTABLISHED = "01"
@@ -22,11 +24,11 @@ def _port(port: int) -> str:
     return f"{port:04X}"
 
 
-def listening_probe(port: int, tables=TCP_TABLES) -> list[str]:
+def listening_probe(port: int, tables: Sequence[str] = TCP_TABLES) -> list[str]:
     """argv that exits 0 iff a TCP socket listens on ``port`` (``sl: local rem st``)."""
     return ["grep", "-qE", rf"^ *[0-9]+: [0-9A-F]+:{_port(port)} [0-9A-F]+:[0-9A-F]{{4}} {LISTEN} ", *tables]
 
 
-def connected_probe(port: int, tables=TCP_TABLES) -> list[str]:
+def connected_probe(port: int, tables: Sequence[str] = TCP_TABLES) -> list[str]:
     """argv that exits 0 iff a TCP connection to remote ``port`` is established."""
     return ["grep", "-qE", rf"^ *[0-9]+: [0-9A-F]+:[0-9A-F]{{4}} [0-9A-F]+:{_port(port)} {ESTABLISHED} ", *tables]

@@ -29,8 +29,9 @@ from __future__ import annotations
 import json
 import os
 import shlex
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import msgspec
 
@@ -126,8 +127,9 @@ class FleetPlan(_Spec):
         for p in self.processes:
             if p.name == name:
                 return p
-        raise InputError(f"process {name!r} is not in the plan; processes are "
-                         + ", ".join(p.name for p in self.processes))
+        raise InputError(
+            f"process {name!r} is not in the plan; processes are " + ", ".join(p.name for p in self.processes)
+        )
 
     @property
     def names(self) -> list[str]:
@@ -141,11 +143,24 @@ def _sets(overrides: list[str]) -> list[str]:
     return out
 
 
-def build_plan(scenario: Scenario, scenario_path: str, overrides: list[str] = (), *, target: Target = "local",
-               run_dir: str | Path = "./run", port: int = ROUTER_PORT, record: str | Path | None = None,
-               include_scans: bool = True, play_script: bool = True, agents: list[int] | None = None,
-               extra_agent_args: list[str] = (), publish: str | None = None,
-               scenario_mount: str | None = None, out_dir: str = "./out", edge: str | None = None) -> FleetPlan:
+def build_plan(
+    scenario: Scenario,
+    scenario_path: str,
+    overrides: Sequence[str] = (),
+    *,
+    target: Target = "local",
+    run_dir: str | Path = "./run",
+    port: int = ROUTER_PORT,
+    record: str | Path | None = None,
+    include_scans: bool = True,
+    play_script: bool = True,
+    agents: list[int] | None = None,
+    extra_agent_args: Sequence[str] = (),
+    publish: str | None = None,
+    scenario_mount: str | None = None,
+    out_dir: str = "./out",
+    edge: str | None = None,
+) -> FleetPlan:
     """The plan of a run of ``scenario`` (resolved from ``scenario_path`` with ``overrides``).
 
     ``local``: ``run_dir`` is the run directory on this host, the router listens on
@@ -200,56 +215,144 @@ def build_plan(scenario: Scenario, scenario_path: str, overrides: list[str] = ()
         raise InputError("edge routers are rendered for compose only (--multihost); on hosts see docs/DEPLOY.md")
     hub_net = [] if edge is None else [HUB_NETWORK]
     procs = [
-        Process(name="router", role="router", user=None, argv=router_argv, credentials=None, networks=hub_net,
-                healthcheck=Healthcheck(argv=router_health, start_period_s=15.0),
-                mounts=[] if local else [Mount(source=f"{rd}/run.json", target=f"{CONTAINER_RUN_DIR}/run.json"),
-                                         Mount(source=f"{rd}/router", target=f"{CONTAINER_RUN_DIR}/router")],
-                ports=[] if local or publish is None else [_port(publish)]),
-        Process(name="recorder", role="recorder", user="recorder",
-                argv=[PROGRAM, "record", "--out", rec, "--credentials", creds["recorder"], *endpoint,
-                      "--scans" if include_scans else "--no-scans"],
-                credentials=creds["recorder"], depends_on=deps, healthcheck=Healthcheck(argv=client_health),
-                networks=hub_net,
-                mounts=own("recorder", *([] if local else [Mount(source=out_dir, target=CONTAINER_OUT_DIR,
-                                                                 read_only=False)]))),
-        Process(name="world", role="world", user="world",
-                argv=[PROGRAM, "world", scen, *sets, "--credentials", creds["world"], *endpoint],
-                credentials=creds["world"], depends_on=deps, healthcheck=Healthcheck(argv=client_health),
-                networks=hub_net,
-                mounts=own("world", *scen_mounts)),
-        Process(name="operator", role="operator", user="operator",
-                argv=[PROGRAM, "operator", "--scenario", scen, *sets, "--credentials", creds["operator"],
-                      *endpoint, "serve", "--play-scenario" if play_script else "--no-play-scenario"],
-                credentials=creds["operator"], depends_on=deps, healthcheck=Healthcheck(argv=client_health),
-                networks=hub_net,
-                mounts=own("operator", *scen_mounts)),
+        Process(
+            name="router",
+            role="router",
+            user=None,
+            argv=router_argv,
+            credentials=None,
+            networks=hub_net,
+            healthcheck=Healthcheck(argv=router_health, start_period_s=15.0),
+            mounts=[]
+            if local
+            else [
+                Mount(source=f"{rd}/run.json", target=f"{CONTAINER_RUN_DIR}/run.json"),
+                Mount(source=f"{rd}/router", target=f"{CONTAINER_RUN_DIR}/router"),
+            ],
+            ports=[] if local or publish is None else [_port(publish)],
+        ),
+        Process(
+            name="recorder",
+            role="recorder",
+            user="recorder",
+            argv=[
+                PROGRAM,
+                "record",
+                "--out",
+                rec,
+                "--credentials",
+                creds["recorder"],
+                *endpoint,
+                "--scans" if include_scans else "--no-scans",
+            ],
+            credentials=creds["recorder"],
+            depends_on=deps,
+            healthcheck=Healthcheck(argv=client_health),
+            networks=hub_net,
+            mounts=own(
+                "recorder", *([] if local else [Mount(source=out_dir, target=CONTAINER_OUT_DIR, read_only=False)])
+            ),
+        ),
+        Process(
+            name="world",
+            role="world",
+            user="world",
+            argv=[PROGRAM, "world", scen, *sets, "--credentials", creds["world"], *endpoint],
+            credentials=creds["world"],
+            depends_on=deps,
+            healthcheck=Healthcheck(argv=client_health),
+            networks=hub_net,
+            mounts=own("world", *scen_mounts),
+        ),
+        Process(
+            name="operator",
+            role="operator",
+            user="operator",
+            argv=[
+                PROGRAM,
+                "operator",
+                "--scenario",
+                scen,
+                *sets,
+                "--credentials",
+                creds["operator"],
+                *endpoint,
+                "serve",
+                "--play-scenario" if play_script else "--no-play-scenario",
+            ],
+            credentials=creds["operator"],
+            depends_on=deps,
+            healthcheck=Healthcheck(argv=client_health),
+            networks=hub_net,
+            mounts=own("operator", *scen_mounts),
+        ),
     ]
     agent_deps, agent_nets = deps, []
     if edge is not None:
         name = f"router-{edge}"
         own_creds = f"{CONTAINER_RUN_DIR}/credentials/{name}.json"
-        procs.insert(1, Process(
-            name=name, role="router", user=name,
-            argv=[PROGRAM, "router", "--run-dir", CONTAINER_RUN_DIR, "--edge", edge,
-                  "--connect", f"tcp/router:{ROUTER_PORT}", "--uplink-interface", "eth0",
-                  "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}"],
-            credentials=own_creds, depends_on=deps, healthcheck=Healthcheck(argv=router_health, start_period_s=15.0),
-            mounts=[*procs[0].mounts, Mount(source=f"{rd}/credentials/{name}.json", target=own_creds)],
-            networks=[HUB_NETWORK, ROBOTS_NETWORK]))
+        procs.insert(
+            1,
+            Process(
+                name=name,
+                role="router",
+                user=name,
+                argv=[
+                    PROGRAM,
+                    "router",
+                    "--run-dir",
+                    CONTAINER_RUN_DIR,
+                    "--edge",
+                    edge,
+                    "--connect",
+                    f"tcp/router:{ROUTER_PORT}",
+                    "--uplink-interface",
+                    "eth0",
+                    "--listen",
+                    f"tcp/0.0.0.0:{ROUTER_PORT}",
+                ],
+                credentials=own_creds,
+                depends_on=deps,
+                healthcheck=Healthcheck(argv=router_health, start_period_s=15.0),
+                mounts=[*procs[0].mounts, Mount(source=f"{rd}/credentials/{name}.json", target=own_creds)],
+                networks=[HUB_NETWORK, ROBOTS_NETWORK],
+            ),
+        )
         endpoint = ["--endpoint", f"tcp/{name}:{ROUTER_PORT}"]
         agent_deps, agent_nets = [name], [ROBOTS_NETWORK]
     for r in agent_ids:
         u = agent_user(r)
-        procs.append(Process(
-            name=u, role="agent", user=u,
-            argv=[PROGRAM, "agent", "--config", config[r], "--credentials", creds[u], *endpoint,
-                  *extra_agent_args],
-            credentials=creds[u], config=config[r], depends_on=agent_deps, networks=agent_nets,
-            healthcheck=Healthcheck(argv=client_health),
-            mounts=own(u, *([] if local else [Mount(source=f"{rd}/{AGENTS_DIR}/agent-{r}.json",
-                                                    target=CONTAINER_AGENT_CONFIG)]))))
-    return FleetPlan(target=target, fleet=scenario.fleet, robots=robots, scenario=scen, overrides=overrides,
-                     run_dir=rd, record=rec, processes=procs)
+        procs.append(
+            Process(
+                name=u,
+                role="agent",
+                user=u,
+                argv=[PROGRAM, "agent", "--config", config[r], "--credentials", creds[u], *endpoint, *extra_agent_args],
+                credentials=creds[u],
+                config=config[r],
+                depends_on=agent_deps,
+                networks=agent_nets,
+                healthcheck=Healthcheck(argv=client_health),
+                mounts=own(
+                    u,
+                    *(
+                        []
+                        if local
+                        else [Mount(source=f"{rd}/{AGENTS_DIR}/agent-{r}.json", target=CONTAINER_AGENT_CONFIG)]
+                    ),
+                ),
+            )
+        )
+    return FleetPlan(
+        target=target,
+        fleet=scenario.fleet,
+        robots=robots,
+        scenario=scen,
+        overrides=overrides,
+        run_dir=rd,
+        record=rec,
+        processes=procs,
+    )
 
 
 def _users(agent_ids: list[int]) -> list[str]:
@@ -282,7 +385,7 @@ def write_agent_configs(scenario: Scenario, run_dir: Path, robots: list[int] | N
     d.mkdir(mode=0o700, exist_ok=True)
     os.chmod(d, 0o700)
     out = {}
-    for r in (robots if robots is not None else [x.id for x in scenario.robots]):
+    for r in robots if robots is not None else [x.id for x in scenario.robots]:
         p = d / f"agent-{r}.json"
         write_private(p, msgspec.json.format(msgspec.json.encode(agent_config(scenario, r)), indent=2) + b"\n")
         out[r] = p
@@ -295,15 +398,19 @@ def read_agent_config(path: str | Path) -> AgentConfig:
     try:
         data = p.read_bytes()
     except FileNotFoundError:
-        raise InputError(f"--config {p}: no such file; pass <run dir>/{AGENTS_DIR}/agent-K.json as written "
-                         "by `phalanx up` or `phalanx compose --setup`") from None
+        raise InputError(
+            f"--config {p}: no such file; pass <run dir>/{AGENTS_DIR}/agent-K.json as written "
+            "by `phalanx up` or `phalanx compose --setup`"
+        ) from None
     except OSError as exc:
         raise InputError(f"--config {p}: cannot read it ({exc.strerror}); it must be readable by this user") from None
     try:
         return msgspec.json.decode(data, type=AgentConfig)
     except msgspec.DecodeError as exc:
-        raise InputError(f"--config {p} is not an agent configuration ({exc}); write it again with "
-                         "`phalanx compose --setup` or `phalanx up`") from None
+        raise InputError(
+            f"--config {p} is not an agent configuration ({exc}); write it again with "
+            "`phalanx compose --setup` or `phalanx up`"
+        ) from None
 
 
 # ---------------------------------------------------------------- renderings
@@ -315,11 +422,14 @@ def plan_to_json(plan: FleetPlan) -> str:
 
 def plan_text(plan: FleetPlan) -> str:
     """The plan as a human reads it: one block per process."""
-    lines = [f"plan target={plan.target} fleet={plan.fleet} robots={len(plan.robots)} run_dir={plan.run_dir} "
-             f"record={plan.record}"]
+    lines = [
+        f"plan target={plan.target} fleet={plan.fleet} robots={len(plan.robots)} run_dir={plan.run_dir} "
+        f"record={plan.record}"
+    ]
     for p in plan.processes:
-        lines.append(f"  {p.name}: role={p.role} user={p.user or '-'} restart={p.restart} "
-                     f"after={','.join(p.depends_on) or '-'}")
+        lines.append(
+            f"  {p.name}: role={p.role} user={p.user or '-'} restart={p.restart} after={','.join(p.depends_on) or '-'}"
+        )
         lines.append(f"    argv: {shlex.join(p.argv)}")
         if p.credentials:
             lines.append(f"    credentials: {p.credentials}")
@@ -341,7 +451,7 @@ def shell_lines(plan: FleetPlan) -> str:
     out = []
     for p in plan.processes:
         out.append(shlex.join(["start", p.name, *p.argv]))
-        if p.name in needed:
+        if p.name in needed and p.healthcheck is not None:
             out.append(shlex.join(["ready", p.name, *p.healthcheck.argv]))
     return "\n".join(out) + "\n"
 
@@ -350,9 +460,15 @@ def _duration(s: float) -> str:
     return f"{s:g}s"
 
 
-def compose_document(plan: FleetPlan, *, build_context: str = "..", dockerfile: str = "docker/Dockerfile",
-                     setup_argv: list[str] | None = None, setup_volumes: list[str] = (),
-                     stop_grace_s: float = 10.0) -> dict:
+def compose_document(
+    plan: FleetPlan,
+    *,
+    build_context: str = "..",
+    dockerfile: str = "docker/Dockerfile",
+    setup_argv: list[str] | None = None,
+    setup_volumes: Sequence[str] = (),
+    stop_grace_s: float = 10.0,
+) -> dict[str, Any]:
     """The Compose file of a ``compose`` plan, as a dict: one service per process.
 
     Valid for ``docker compose`` (v2) and ``docker-compose`` 1.29: no top-level ``name`` or
@@ -364,7 +480,7 @@ def compose_document(plan: FleetPlan, *, build_context: str = "..", dockerfile: 
     """
     if plan.target != "compose":
         raise InputError("compose_document needs a plan built with target='compose'")
-    services: dict[str, dict] = {}
+    services: dict[str, dict[str, Any]] = {}
     if setup_argv is not None:
         services["setup"] = {
             "image": plan.image,
@@ -376,7 +492,7 @@ def compose_document(plan: FleetPlan, *, build_context: str = "..", dockerfile: 
             "volumes": [".:/setup", *setup_volumes],
         }
     for p in plan.processes:
-        svc: dict = {"image": plan.image, "init": True, "command": p.argv[1:]}
+        svc: dict[str, Any] = {"image": plan.image, "init": True, "command": p.argv[1:]}
         if p.mounts:
             svc["volumes"] = [f"{m.source}:{m.target}{':ro' if m.read_only else ''}" for m in p.mounts]
         if p.depends_on:
@@ -389,21 +505,25 @@ def compose_document(plan: FleetPlan, *, build_context: str = "..", dockerfile: 
             svc["ports"] = list(p.ports)
         if p.healthcheck is not None:
             h = p.healthcheck
-            svc["healthcheck"] = {"test": ["CMD", *h.argv], "interval": _duration(h.interval_s),
-                                  "timeout": _duration(h.timeout_s), "retries": h.retries,
-                                  "start_period": _duration(h.start_period_s)}
+            svc["healthcheck"] = {
+                "test": ["CMD", *h.argv],
+                "interval": _duration(h.interval_s),
+                "timeout": _duration(h.timeout_s),
+                "retries": h.retries,
+                "start_period": _duration(h.start_period_s),
+            }
         svc["restart"] = p.restart
         svc["stop_signal"] = "SIGINT"
         svc["stop_grace_period"] = _duration(stop_grace_s)
         services[p.name] = svc
-    doc: dict = {"services": services}
+    doc: dict[str, Any] = {"services": services}
     nets = sorted({n for p in plan.processes for n in p.networks})
     if nets:
         doc["networks"] = {n: ({"internal": True} if n == ROBOTS_NETWORK else {}) for n in nets}
     return doc
 
 
-def compose_text(plan: FleetPlan, header: list[str], **kwargs) -> str:
+def compose_text(plan: FleetPlan, header: list[str], **kwargs: Any) -> str:
     """:func:`compose_document` serialized as JSON (valid YAML) under ``#`` comment lines."""
     body = json.dumps(compose_document(plan, **kwargs), indent=2)
     return "".join(f"# {line}\n" for line in header) + body + "\n"

@@ -43,10 +43,11 @@ HEALTHY_TIMEOUT_S = 90.0
 
 
 def sh(argv: list[str], timeout: float, cwd: Path | None = None, check: bool = True) -> subprocess.CompletedProcess:
-    done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=cwd,
-                          stdin=subprocess.DEVNULL)
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=cwd, stdin=subprocess.DEVNULL)
     if check and done.returncode != 0:
-        raise AssertionError(f"{' '.join(argv)} exited {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+        raise AssertionError(
+            f"{' '.join(argv)} exited {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+        )
     return done
 
 
@@ -66,12 +67,15 @@ def docker_daemon(tmp_path_factory):
         yield
         return
     if shutil.which("dockerd") is None or os.geteuid() != 0 or shutil.which("docker") is None:
-        pytest.skip("no Docker daemon runs and none can be started here (needs root and Debian's docker.io: "
-                    "bash .ci/install-docker)")
+        pytest.skip(
+            "no Docker daemon runs and none can be started here (needs root and Debian's docker.io: "
+            "bash .ci/install-docker)"
+        )
     log_path = tmp_path_factory.mktemp("dockerd") / "dockerd.log"
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen(["dockerd"], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            ["dockerd"], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+        )
     deadline = time.monotonic() + 60
     while not daemon_answers():
         if proc.poll() is not None or time.monotonic() > deadline:
@@ -92,8 +96,10 @@ def docker_daemon(tmp_path_factory):
 
 def compose_tools() -> list[tuple[str, list[str]]]:
     out = []
-    if shutil.which("docker") and subprocess.run(["docker", "compose", "version"], capture_output=True,
-                                                 timeout=20).returncode == 0:
+    if (
+        shutil.which("docker")
+        and subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=20).returncode == 0
+    ):
         out.append(("v2", ["docker", "compose"]))
     if shutil.which("docker-compose"):
         out.append(("v1", ["docker-compose"]))
@@ -116,11 +122,28 @@ def image(docker_daemon) -> dict:
             sh(["sh", str(REPO / "docker" / "build-base.sh"), base], 600)
     times["base_s"] = time.monotonic() - t
     t = time.monotonic()
-    sh(["docker", "build", "--network", "host", "--build-arg", f"BASE={base}", "-f", "docker/Dockerfile",
-        "-t", IMAGE, "."], 900, cwd=REPO)
+    sh(
+        [
+            "docker",
+            "build",
+            "--network",
+            "host",
+            "--build-arg",
+            f"BASE={base}",
+            "-f",
+            "docker/Dockerfile",
+            "-t",
+            IMAGE,
+            ".",
+        ],
+        900,
+        cwd=REPO,
+    )
     times["build_s"] = time.monotonic() - t
     size = int(sh(["docker", "image", "inspect", "-f", "{{.Size}}", IMAGE], 30).stdout.strip())
-    print(f"\nimage {IMAGE} on {base}: {size / 1e6:.0f} MB; base {times['base_s']:.1f} s, build {times['build_s']:.1f} s")
+    print(
+        f"\nimage {IMAGE} on {base}: {size / 1e6:.0f} MB; base {times['base_s']:.1f} s, build {times['build_s']:.1f} s"
+    )
     return {"base": base, "size": size, **times}
 
 
@@ -140,8 +163,9 @@ def project_containers(project: str, all_: bool = True) -> list[str]:
 
 
 def project_networks(project: str) -> list[str]:
-    return sh(["docker", "network", "ls", "-q", "--filter", f"label=com.docker.compose.project={project}"],
-              30).stdout.split()
+    return sh(
+        ["docker", "network", "ls", "-q", "--filter", f"label=com.docker.compose.project={project}"], 30
+    ).stdout.split()
 
 
 def inspect(ids: list[str]) -> list[dict]:
@@ -170,7 +194,7 @@ def established(container: str) -> list[tuple[str, int]]:
             if len(raw) == 4:
                 host = socket.inet_ntop(socket.AF_INET, raw[::-1])
             else:  # four little-endian 32-bit words
-                host = socket.inet_ntop(socket.AF_INET6, b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
+                host = socket.inet_ntop(socket.AF_INET6, b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4)))
                 host = host.removeprefix("::ffff:")
             out.append((host, int(port, 16)))
     return out
@@ -205,8 +229,10 @@ def fleet_run(tool, compose_file: Path, tmp_path: Path, services: list[str], run
         seen["by_service"] = by_service = {service(c): c for c in running}
         assert sorted(by_service) == sorted(services)
         seen["connections"] = {name: established(c["Id"]) for name, c in by_service.items()}
-        seen["eth0"] = {name: sh(["docker", "exec", c["Id"], "cat", "/sys/class/net/eth0/address"], 30).stdout.strip()
-                        for name, c in by_service.items()}
+        seen["eth0"] = {
+            name: sh(["docker", "exec", c["Id"], "cat", "/sys/class/net/eth0/address"], 30).stdout.strip()
+            for name, c in by_service.items()
+        }
         time.sleep(max(0.0, t_up + run_s - time.monotonic()))
         sh([*compose, "stop", "-t", "15"], 180, cwd=tmp_path)
         seen["states"] = inspect(project_containers(project))
@@ -224,15 +250,18 @@ def check_recording(path: Path, label: str, seen: dict, run_s: float = RUN_S) ->
     from phalanx.recording import read_recording
 
     rep = compute_report(read_recording(path))
-    print(f"\n{label}: healthy after {seen['healthy_s']:.1f} s, whole test {seen['elapsed_s']:.1f} s, "
-          f"recording {rep.duration_s:.1f} s, settling {rep.settling_time_s}, "
-          f"max |mu_hat - mu_true| {max(abs(e.mu_hat_m - e.mu_true_m) for e in rep.edges) * 1e3:.2f} mm")
+    print(
+        f"\n{label}: healthy after {seen['healthy_s']:.1f} s, whole test {seen['elapsed_s']:.1f} s, "
+        f"recording {rep.duration_s:.1f} s, settling {rep.settling_time_s}, "
+        f"max |mu_hat - mu_true| {max(abs(e.mu_hat_m - e.mu_true_m) for e in rep.edges) * 1e3:.2f} mm"
+    )
     assert rep.duration_s > run_s - 15
     assert rep.settling_time_s is not None, "the square never settled"
     assert rep.final_shape_error_m < 0.02
     for e in rep.edges:
-        assert e.mu_hat_m is not None and abs(e.mu_hat_m - e.mu_true_m) < 0.003, \
+        assert e.mu_hat_m is not None and abs(e.mu_hat_m - e.mu_true_m) < 0.003, (
             f"edge {e.edge}: mu_hat {e.mu_hat_m} vs true {e.mu_true_m}"
+        )
 
 
 def networks_of(c: dict) -> dict[str, dict]:
@@ -254,8 +283,9 @@ def test_compose_fleet_runs_settles_and_leaves_nothing(tool, image, tmp_path):
     router_ips = ip_of(by_service["router"])
     for a in AGENTS:
         conns = seen["connections"][a]
-        assert conns and all(host in router_ips and port == 7447 for host, port in conns), \
+        assert conns and all(host in router_ips and port == 7447 for host, port in conns), (
             f"{a} has connections {conns}; only the router's {router_ips} port 7447 allowed"
+        )
         mounts = sorted(m["Destination"] for m in by_service[a]["Mounts"])
         assert mounts == ["/run/phalanx/agent.json", "/run/phalanx/credentials.json"], mounts
     check_recording(tmp_path / "out" / "run.mcap", f"compose {' '.join(tool)}", seen)
@@ -268,8 +298,13 @@ def test_compose_fleet_across_two_networks_with_linked_routers(tool, image, tmp_
         pytest.skip("neither `docker compose` nor `docker-compose` is installed (bash .ci/install-docker)")
     if "--edge" not in sh(["docker", "run", "--rm", "--network", "none", IMAGE, "router", "--help"], 120).stdout:
         pytest.skip("this Phalanx's router has no --edge (linked routers)")
-    done = subprocess.run([sys.executable, "-m", "phalanx", "compose", "--multihost"], capture_output=True,
-                          text=True, timeout=60, check=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "phalanx", "compose", "--multihost"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
     (tmp_path / "compose.yaml").write_text(done.stdout)
     seen = fleet_run(tool, tmp_path / "compose.yaml", tmp_path, ["router-robots", *ONE_HOST], MULTIHOST_RUN_S)
     by_service = seen["by_service"]
@@ -279,8 +314,9 @@ def test_compose_fleet_across_two_networks_with_linked_routers(tool, image, tmp_
     for a in AGENTS:
         assert list(nets[a]) == ["robots"], (a, list(nets[a]))
     assert sorted(nets["router-robots"]) == ["hub", "robots"]
-    assert seen["eth0"]["router-robots"] == nets["router-robots"]["hub"]["MacAddress"], \
+    assert seen["eth0"]["router-robots"] == nets["router-robots"]["hub"]["MacAddress"], (
         "the edge router's eth0 (its --uplink-interface) must be its link to the hub"
+    )
     edge_ip = nets["router-robots"]["robots"]["IPAddress"]
     hub_ip = nets["router"]["hub"]["IPAddress"]
     for a in AGENTS:

@@ -8,7 +8,6 @@ import os
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -19,14 +18,14 @@ from tests.runtime.helpers import REPO, free_port
 
 pytestmark = pytest.mark.multiprocess
 
-AUDIT_HOOK = '''
+AUDIT_HOOK = """
 import os, sys
 _log = open(os.environ["PHALANX_TEST_OPEN_AUDIT"], "a", buffering=1)
 def _hook(event, args):
     if event == "open" and args and isinstance(args[0], (str, bytes, os.PathLike)):
         _log.write(os.fsdecode(args[0]) + "\\n")
 sys.addaudithook(_hook)
-'''
+"""
 
 
 def test_agent_runs_from_its_config_alone_and_opens_nothing_of_the_fleet(tmp_path, start_router):
@@ -34,8 +33,9 @@ def test_agent_runs_from_its_config_alone_and_opens_nothing_of_the_fleet(tmp_pat
     scenario.parent.mkdir()
     shutil.copy(REPO / "examples" / "paper_static_calibrated.toml", scenario)
     scn = load_scenario(scenario)
-    run = wire_session.create_run_dir(scn.fleet, [r.id for r in scn.robots], f"tcp/127.0.0.1:{free_port()}",
-                                      path=tmp_path / "run")
+    run = wire_session.create_run_dir(
+        scn.fleet, [r.id for r in scn.robots], f"tcp/127.0.0.1:{free_port()}", path=tmp_path / "run"
+    )
     configs = write_agent_configs(scn, run.path)
     shutil.rmtree(scenario.parent)  # the scenario is gone before the agent starts
     start_router(run)
@@ -43,12 +43,32 @@ def test_agent_runs_from_its_config_alone_and_opens_nothing_of_the_fleet(tmp_pat
     hook.mkdir()
     (hook / "sitecustomize.py").write_text(AUDIT_HOOK)
     audit = tmp_path / "opened.txt"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(hook), str(REPO)]), PYTHONUNBUFFERED="1",
-               PHALANX_TEST_OPEN_AUDIT=str(audit))
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join([str(hook), str(REPO)]),
+        PYTHONUNBUFFERED="1",
+        PHALANX_TEST_OPEN_AUDIT=str(audit),
+    )
     cred = run.credentials_file("agent-2")
-    done = subprocess.run([sys.executable, "-m", "phalanx", "agent", "--config", str(configs[2]),
-                           "--credentials", str(cred), "--duration", "3"],
-                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "agent",
+            "--config",
+            str(configs[2]),
+            "--credentials",
+            str(cred),
+            "--duration",
+            "3",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     assert "agent 2 started fleet=paper" in done.stderr and "agent 2 stopped ticks=" in done.stderr
     opened = {os.path.abspath(p) for p in audit.read_text().splitlines()}

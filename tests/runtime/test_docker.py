@@ -31,8 +31,9 @@ def body(text: str) -> dict:
 
 
 def test_committed_compose_file_is_the_rendering_of_the_paper_square():
-    assert (DOCKER / "compose.yaml").read_text() == compose_for(SCENARIO), \
+    assert (DOCKER / "compose.yaml").read_text() == compose_for(SCENARIO), (
         "docker/compose.yaml is stale: phalanx compose > docker/compose.yaml"
+    )
     res = CliRunner().invoke(app, ["compose"])
     assert res.exit_code == 0 and res.stdout == (DOCKER / "compose.yaml").read_text()
 
@@ -57,15 +58,17 @@ def test_compose_services_are_the_plan_one_process_each_with_only_its_own_files(
             assert s["volumes"][0] == f"./run/credentials/{p.user}.json:/run/phalanx/credentials.json:ro"
     for k in range(1, 5):
         s = svc[f"agent-{k}"]
-        assert s["volumes"] == [f"./run/credentials/agent-{k}.json:/run/phalanx/credentials.json:ro",
-                                f"./run/agents/agent-{k}.json:/run/phalanx/agent.json:ro"], \
-            f"agent {k} must see only its own credentials and its own config"
+        assert s["volumes"] == [
+            f"./run/credentials/agent-{k}.json:/run/phalanx/credentials.json:ro",
+            f"./run/agents/agent-{k}.json:/run/phalanx/agent.json:ro",
+        ], f"agent {k} must see only its own credentials and its own config"
         assert s["command"][:3] == ["agent", "--config", "/run/phalanx/agent.json"]
         assert not any(a.endswith(".toml") for a in s["command"]), "an agent never gets the scenario"
     assert svc["recorder"]["volumes"][1] == "./out:/run/phalanx/out"
-    assert svc["router"]["volumes"] == ["./run/run.json:/run/phalanx/run/run.json:ro",
-                                        "./run/router:/run/phalanx/run/router:ro"], \
-        "the router sees the run's description and its dictionary, not the clients' files"
+    assert svc["router"]["volumes"] == [
+        "./run/run.json:/run/phalanx/run/run.json:ro",
+        "./run/router:/run/phalanx/run/router:ro",
+    ], "the router sees the run's description and its dictionary, not the clients' files"
     assert svc["setup"]["profiles"] == ["setup"] and svc["setup"]["user"] == "0:0"
     assert svc["setup"]["command"][:2] == ["compose", "paper_static_calibrated"]
     assert svc["world"]["command"][:2] == ["world", "paper_static_calibrated"]  # the image's packaged example
@@ -103,8 +106,14 @@ def test_local_plan_is_what_up_spawns(tmp_path):
         if p.user:
             assert p.credentials == str(fleet.run.credentials_file(p.user))
     a2 = fleet.plan.process("agent-2")
-    assert a2.argv == ["phalanx", "agent", "--config", str(fleet.run.path / "agents" / "agent-2.json"),
-                       "--credentials", str(fleet.run.path / "credentials" / "agent-2.json")]
+    assert a2.argv == [
+        "phalanx",
+        "agent",
+        "--config",
+        str(fleet.run.path / "agents" / "agent-2.json"),
+        "--credentials",
+        str(fleet.run.path / "credentials" / "agent-2.json"),
+    ]
     assert not any(str(SCENARIO) in a for p in fleet.plan.processes if p.role == "agent" for a in p.argv)
 
 
@@ -138,7 +147,9 @@ def test_validate_plan_prints_the_plan_as_text_and_json():
     assert res.exit_code == 0, res.output
     assert "agent-3: role=agent user=agent-3 restart=no after=router" in res.stdout
     assert "argv: phalanx agent --config '<run dir>/agents/agent-3.json'" in res.stdout
-    res = CliRunner().invoke(app, ["validate", str(SCENARIO), "--plan", "--json", "--target", "compose", "--agents", "6"])
+    res = CliRunner().invoke(
+        app, ["validate", str(SCENARIO), "--plan", "--json", "--target", "compose", "--agents", "6"]
+    )
     assert res.exit_code == 0, res.output
     plan = json.loads(res.stdout)
     assert [p["name"] for p in plan["processes"]][-1] == "agent-6"
@@ -176,10 +187,12 @@ def test_health_probes_are_grep_over_the_socket_tables(tmp_path):
         with socket.create_connection(("127.0.0.1", port)):
             assert ok(health.connected_probe(port))
     table = tmp_path / "tcp"
-    table.write_text("  sl  local_address rem_address   st tx_queue\n"
-                     "   0: 0100007F:1D17 00000000:0000 0A 00000000:00000000\n"
-                     "   1: 0200000A:9C40 0300000A:1D17 01 00000000:00000000\n"
-                     "   2: 0200000A:1D18 0300000A:9C41 01 00000000:00000000\n")
+    table.write_text(
+        "  sl  local_address rem_address   st tx_queue\n"
+        "   0: 0100007F:1D17 00000000:0000 0A 00000000:00000000\n"
+        "   1: 0200000A:9C40 0300000A:1D17 01 00000000:00000000\n"
+        "   2: 0200000A:1D18 0300000A:9C41 01 00000000:00000000\n"
+    )
     assert ok(health.listening_probe(7447, [str(table)])) and ok(health.connected_probe(7447, [str(table)]))
     assert not ok(health.listening_probe(7448, [str(table)]))  # 1D18 is a local port, established
     assert not ok(health.connected_probe(7448, [str(table)]))
@@ -211,15 +224,22 @@ def free_port() -> int:
 @pytest.mark.multiprocess
 def test_run_fleet_script_starts_the_plan_by_hand(tmp_path):
     env = dict(os.environ, PHALANX=f"{sys.executable} -m phalanx", PORT=str(free_port()), DURATION="20")
-    done = subprocess.run(["sh", str(DOCKER / "run-fleet.sh"), str(SCENARIO), str(tmp_path)],
-                          env=env, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        ["sh", str(DOCKER / "run-fleet.sh"), str(SCENARIO), str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     started = re.findall(r"run-fleet started name=(\S+)", done.stdout)
     assert started == ["router", "recorder", "world", "operator", "agent-1", "agent-2", "agent-3", "agent-4"]
     lines = (tmp_path / "plan.sh").read_text().splitlines()
     assert lines[0].startswith("start router phalanx router --run-dir ")
-    assert lines[-1] == (f"start agent-4 phalanx agent --config {tmp_path}/run/agents/agent-4.json "
-                         f"--credentials {tmp_path}/run/credentials/agent-4.json")
+    assert lines[-1] == (
+        f"start agent-4 phalanx agent --config {tmp_path}/run/agents/agent-4.json "
+        f"--credentials {tmp_path}/run/credentials/agent-4.json"
+    )
     for k in range(1, 5):
         log = (tmp_path / "logs" / f"agent-{k}.log").read_text()
         assert f"agent {k} started" in log and f"agent {k} stopped" in log, log[-1500:]
@@ -232,8 +252,18 @@ def test_compose_multihost_puts_world_and_agents_on_two_networks_with_linked_rou
     doc = body(res.stdout)
     svc = doc["services"]
     assert doc["networks"] == {"hub": {}, "robots": {"internal": True}}
-    assert list(svc) == ["setup", "router", "router-robots", "recorder", "world", "operator",
-                         "agent-1", "agent-2", "agent-3", "agent-4"]
+    assert list(svc) == [
+        "setup",
+        "router",
+        "router-robots",
+        "recorder",
+        "world",
+        "operator",
+        "agent-1",
+        "agent-2",
+        "agent-3",
+        "agent-4",
+    ]
     for name in ("router", "recorder", "world", "operator"):
         assert svc[name]["networks"] == ["hub"]
     edge = svc["router-robots"]
