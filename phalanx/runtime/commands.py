@@ -21,15 +21,8 @@ import typer
 import zenoh
 
 from phalanx.errors import InputError
-from phalanx.runtime.agent import serve as serve_agent
-from phalanx.runtime.compose import compose_for, setup_compose_dir, shell_for
-from phalanx.runtime.launcher import LaunchOptions, up
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.operator import app as operator_app
-from phalanx.runtime.plan import read_agent_config
-from phalanx.runtime.recorder import run_recorder
-from phalanx.runtime.router import router_main, serve_router_config
-from phalanx.runtime.world import serve as serve_world
 from phalanx.scenario import Scenario, load_scenario
 from phalanx.wire.session import parse_edge
 
@@ -112,6 +105,8 @@ def register(app: typer.Typer) -> None:
         config: Annotated[Optional[Path], typer.Option(help="Serve a router from this json5 file as it is (as `zenohd -c FILE` would).")] = None,
     ) -> None:
         """Run the Zenoh router of a run: loopback, scouting off, usrpwd, ACL generated from the fleet."""
+        from phalanx.runtime.router import router_main, serve_router_config  # start-up: each process loads only its own role's modules
+
 
         def go():
             if config is not None:
@@ -139,6 +134,8 @@ def register(app: typer.Typer) -> None:
         duration: DurationOpt = None,
     ) -> None:
         """Run the world model in real time: physics, each robot's LIDAR, scans on scan/K, truth."""
+        from phalanx.runtime.world import serve as serve_world  # start-up: each process loads only its own role's modules
+
 
         def go():
             scn = load(scenario, set_)
@@ -158,6 +155,9 @@ def register(app: typer.Typer) -> None:
         duration: DurationOpt = None,
     ) -> None:
         """Run robot K: its own clock, its own scan only, the control law at 5 Hz, cmd/K + telemetry/K."""
+        from phalanx.runtime.agent import serve as serve_agent  # start-up: each process loads only its own role's modules
+        from phalanx.runtime.plan import read_agent_config  # start-up: each process loads only its own role's modules
+
 
         def go():
             cfg = read_agent_config(config)
@@ -176,6 +176,8 @@ def register(app: typer.Typer) -> None:
         duration: DurationOpt = None,
     ) -> None:
         """Record everything of the fleet to MCAP until SIGINT/SIGTERM."""
+        from phalanx.runtime.recorder import run_recorder  # start-up: each process loads only its own role's modules
+
 
         def go():
             run_recorder(credentials, out, endpoint=endpoint, duration_s=duration, include_scans=scans,
@@ -199,6 +201,8 @@ def register(app: typer.Typer) -> None:
                              "network hub; the agents on network robots with their own edge router, linked to the hub.")] = False,
     ) -> None:
         """Print a Compose file for the fleet (one container per process), or --setup its run directory."""
+        from phalanx.runtime.compose import compose_for, setup_compose_dir, shell_for  # start-up: only for compose
+
         def go():
             sets = list(set_ or [])
             if shell:
@@ -230,6 +234,8 @@ def register(app: typer.Typer) -> None:
         scans: Annotated[bool, typer.Option(help="Record every LIDAR scan (large files with many agents).")] = True,
     ) -> None:
         """Start the router, world, operator, recorder and N agents as separate processes; stop them cleanly."""
+        from phalanx.runtime.launcher import LaunchOptions, up  # start-up: each process loads only its own role's modules
+
 
         code = 0
 
