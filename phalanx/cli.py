@@ -20,7 +20,7 @@ import typer
 
 from phalanx.errors import InputError
 from phalanx.runtime.commands import register as register_runtime
-from phalanx.scenario import DEFAULT_EXAMPLE, Scenario, copy_examples, example_names, example_summary, load_scenario
+from phalanx.scenario import DEFAULT_EXAMPLE, Scenario, copy_examples, example_names, example_summary, find_scenario, load_scenario
 
 log = logging.getLogger("phalanx")
 
@@ -192,6 +192,9 @@ def validate(
     scenario: ScenarioArg = None,
     set_: SetOpt = None,
     json_: JsonOpt = False,
+    plan: Annotated[bool, typer.Option("--plan", help="Print the fleet plan instead: every process of a run, its user, command line, credentials, config, dependencies, restart policy and health check (--json: as one object).")] = False,
+    target: Annotated[str, typer.Option(help="With --plan: local (what `phalanx up` starts) or compose (what `phalanx compose` renders).")] = "local",
+    agents: Annotated[Optional[int], typer.Option(help="With --plan: number of agents (more than 4: a rigid lattice).")] = None,
     fields: Annotated[bool, typer.Option("--fields", help="Print every scenario field with its type, default, range and unit, and exit.")] = False,
     check_doc: Annotated[Optional[Path], typer.Option(hidden=True, help="With --fields: exit 1 if this file's field tables differ from the schema.")] = None,
     write_doc: Annotated[Optional[Path], typer.Option(hidden=True, help="With --fields: rewrite this file's field tables from the schema.")] = None,
@@ -202,6 +205,9 @@ def validate(
     """
     if fields:
         _field_reference(check_doc, write_doc)
+        return
+    if plan:
+        _print_plan(scenario, list(set_ or []), target, agents, json_)
         return
     try:
         scn = load(scenario, set_)
@@ -219,6 +225,26 @@ def validate(
         by = e["estimated_by"]
         who = "nobody" if not by else (" and ".join(f"robot {r}" for r in by))
         typer.echo(f"  edge {e['edge'][0]}-{e['edge'][1]}: d = {e['distance_m']:.3f} m, estimated by {who}")
+
+
+def _print_plan(scenario: Path | None, overrides: list[str], target: str, agents: int | None, as_json: bool) -> None:
+    from phalanx.runtime import plan as fleet_plan  # start-up: only for validate --plan
+    from phalanx.runtime.compose import compose_plan  # start-up: only for validate --plan
+    from phalanx.runtime.launcher import fleet_overrides  # start-up: only for validate --plan
+
+    try:
+        if target == "compose":
+            p = compose_plan(scenario, overrides, agents)[0]
+        elif target == "local":
+            path = find_scenario(scenario)
+            sets = fleet_overrides(path, overrides, agents)
+            p = fleet_plan.build_plan(load_scenario(path, sets), str(path.resolve()), sets, target="local",
+                                      run_dir="<run dir>")
+        else:
+            fail(f"--target {target!r}: choose local or compose")
+    except InputError as exc:
+        fail(str(exc))
+    typer.echo(fleet_plan.plan_to_json(p) if as_json else fleet_plan.plan_text(p))
 
 
 def _field_reference(check: Path | None, write: Path | None) -> None:

@@ -1,7 +1,8 @@
-"""``phalanx agent``: one robot's loop hosted over Zenoh on its own wall clock.
+"""``phalanx agent --config FILE``: one robot's loop hosted over Zenoh on its own wall clock.
 
-The process builds the agent from its :class:`phalanx.scenario.AgentConfig` only (nothing of the
-other robots), subscribes ``scan/K`` and ``op/K`` and nothing else, and stamps its samples with
+The process builds the agent from its :class:`phalanx.scenario.AgentConfig` only, read from its
+own file (:func:`phalanx.runtime.plan.read_agent_config`; it never opens the scenario, so it
+cannot know the other robots), subscribes ``scan/K`` and ``op/K`` and nothing else, and stamps its samples with
 its session's id (``source_info``) so an audit can tell who sent what.
 """
 

@@ -12,6 +12,7 @@ into the run directory.
 
 from __future__ import annotations
 
+import sys
 import threading
 from pathlib import Path
 from typing import Annotated, NoReturn, Optional
@@ -22,7 +23,7 @@ import zenoh
 from phalanx.errors import InputError
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.operator import app as operator_app
-from phalanx.scenario import Scenario, agent_config, load_scenario
+from phalanx.scenario import Scenario, load_scenario
 from phalanx.wire.session import parse_edge
 
 ScenarioArg = Annotated[
@@ -146,22 +147,23 @@ def register(app: typer.Typer) -> None:
 
     @app.command("agent")
     def agent_cmd(
-        robot: Annotated[int, typer.Option("--id", help="This robot's id (1..n).")],
+        config: Annotated[Path, typer.Option("--config", help="This robot's own configuration, "
+                          "<run dir>/agents/agent-K.json (written by `phalanx up` or `phalanx compose --setup`); "
+                          "the agent reads nothing else of the fleet.")],
         credentials: CredentialsOpt,
-        scenario: ScenarioArg = None,
-        set_: SetOpt = None,
         endpoint: EndpointOpt = None,
         duration: DurationOpt = None,
     ) -> None:
         """Run robot K: its own clock, its own scan only, the control law at 5 Hz, cmd/K + telemetry/K."""
         from phalanx.runtime.agent import serve as serve_agent  # start-up: each process loads only its own role's modules
+        from phalanx.runtime.plan import read_agent_config  # start-up: each process loads only its own role's modules
 
 
         def go():
-            config = agent_config(load(scenario, set_), robot)
-            stop, _ = _stop_event(f"agent {robot}")
+            cfg = read_agent_config(config)
+            stop, _ = _stop_event(f"agent {cfg.robot}")
             _timer(stop, duration)
-            serve_agent(config, credentials, stop, endpoint)
+            serve_agent(cfg, credentials, stop, endpoint)
 
         _run_guarded(go)
 
@@ -219,6 +221,39 @@ def register(app: typer.Typer) -> None:
             run_view(credentials, stop, operator_credentials=operator_credentials, host=host, port=port,
                      endpoint=endpoint, scans=scans, rate_hz=rate, on_ready=ready,
                      foxglove_port=foxglove_port if foxglove else None)
+
+        _run_guarded(go)
+
+    @app.command("compose")
+    def compose_cmd(
+        scenario: ScenarioArg = None,
+        agents: Annotated[Optional[int], typer.Option(help="Number of agents; more than 4 uses a rigid lattice of that many robots.")] = None,
+        set_: SetOpt = None,
+        publish: Annotated[Optional[str], typer.Option(help="Publish the router's port on the host as [HOST:]PORT (default: not published; HOST defaults to 127.0.0.1).")] = None,
+        setup: Annotated[Optional[Path], typer.Option(help="Instead of printing the compose file, make the directory next to it ready: "
+                         "DIR/run (credentials, ACL, one agent config per robot) and DIR/out (the recording), owned by --owner.")] = None,
+        owner: Annotated[str, typer.Option(help="UID:GID that owns what --setup writes (the image's user).")] = "1000:1000",
+        shell: Annotated[bool, typer.Option("--shell", help="Render the local plan for docker/run-fleet.sh instead "
+                         "(with --setup DIR: a run directory DIR/run on 127.0.0.1:--port, the lines on stdout).")] = False,
+        port: Annotated[int, typer.Option(help="With --shell: the router's port on 127.0.0.1.")] = 7447,
+        multihost: Annotated[bool, typer.Option("--multihost", help="Two hosts in containers: world, recorder, operator and the hub router on "
+                             "network hub; the agents on network robots with their own edge router, linked to the hub.")] = False,
+    ) -> None:
+        """Print a Compose file for the fleet (one container per process), or --setup its run directory."""
+        from phalanx.runtime.compose import compose_for, setup_compose_dir, shell_for  # start-up: only for compose
+
+        def go():
+            sets = list(set_ or [])
+            if shell:
+                if setup is None:
+                    raise InputError("--shell needs --setup DIR (the run directory the lines refer to)")
+                setup_compose_dir(scenario, sets, agents, setup, target="local", port=port)
+                sys.stdout.write(shell_for(scenario, sets, agents, setup, port))
+            elif setup is not None:
+                done = setup_compose_dir(scenario, sets, agents, setup, owner, multihost=multihost)
+                typer.echo(f"setup: {done} ready")
+            else:
+                sys.stdout.write(compose_for(scenario, sets, agents, publish=publish, multihost=multihost))
 
         _run_guarded(go)
 
