@@ -120,6 +120,27 @@ class AgentSpec(_Spec):
         "the robot's belief of its base's breakaway speed, added to small commands; 0 turns compensation off"))] = 0.015
     compensation_leak_s: Annotated[float, Meta(gt=0, description=(
         "time constant with which the friction compensation fades while the robot is commanded to rest"))] = 5.0
+    operator_lease_s: Annotated[float, Meta(gt=0, le=60, description=(
+        "dead-man: an operator command not heard again (the keeper republishes it) for this long lapses; "
+        "the robot drops sigma to zero and holds the shape"))] = 2.0
+
+
+class LimitsSpec(_Spec):
+    """How fast the operator may move the shape: what the LIDAR and perception can follow.
+
+    Measured in the LIDAR sim (tests/sim/test_limits_sim.py): the paper's square holds its shape
+    within 3 cm at these limits, all at once. ``phalanx validate`` refuses script steps beyond
+    them, the operator's verbs and teleop refuse (or with ``--clamp`` cut down) commands beyond
+    them, and every robot clamps whatever arrives to them.
+    """
+
+    max_speed_m_s: Annotated[float, Meta(gt=0, le=10, description="centroid translation speed")] = 0.2
+    max_rotation_deg_s: Annotated[float, Meta(gt=0, le=360, description="turn rate about the centroid")] = 15.0
+    max_scale_rate: Annotated[float, Meta(gt=0, le=10, description="how fast the scale factor may change",
+                                          extra={"unit": "1/s"})] = 0.1
+    min_scale: Annotated[float, Meta(gt=0, description="smallest scale factor")] = 0.5
+    max_scale: Annotated[float, Meta(gt=0, description="largest scale factor",
+                                     extra={"hint": "the longest edge times max_scale must stay within the LIDAR's range"})] = 2.0
 
 
 class LidarSpec(_Spec):
@@ -223,6 +244,7 @@ class ScenarioFile(_Spec):
     estimators: EstimatorSpec = EstimatorSpec()
     randomize: RandomizeSpec = RandomizeSpec()
     agent: AgentSpec = AgentSpec()
+    limits: LimitsSpec = LimitsSpec()
     world: WorldSpec = WorldSpec()
     robots: list[RobotSpec] = []
     obstacles: list[Obstacle] = []
@@ -272,6 +294,7 @@ class Scenario(_Spec):
     distances_m: list[float]
     estimates: list[tuple[bool, bool]]
     source: str = ""
+    limits: LimitsSpec = LimitsSpec()
 
     @property
     def n(self) -> int:
@@ -318,6 +341,26 @@ class AgentConfig(_Spec):
     seed: int
     friction_compensation_m_s: float = 0.0
     compensation_leak_s: float = 5.0
+    operator_lease_s: float = 2.0
+    limits: LimitsSpec = LimitsSpec()
+    max_sigma_m_s: float | None = None
+
+
+def max_sigma_norm(scenario: "Scenario", robot: int) -> float:
+    """The largest ``|sigma|`` [m/s] robot ``robot`` can be given within ``scenario.limits``.
+
+    ``sigma = B_t (vx, vy) + s omega b_r + s' b_s`` (:mod:`phalanx.core.motion`), so
+    ``|sigma| <= |B_t| v_max + s_max |b_r| omega_max + s'_max |b_s|``, plus 2 % for the float32
+    rounding on the wire. What a robot clamps its sigma to.
+    """
+    from phalanx.core.motion import motion_basis
+
+    lim = scenario.limits
+    b = motion_basis(scenario.edge_index(), scenario.shape_positions()).per_robot[robot - 1]
+    bound = (np.linalg.norm(b[:, :2], 2) * lim.max_speed_m_s
+             + lim.max_scale * np.linalg.norm(b[:, 2]) * math.radians(lim.max_rotation_deg_s)
+             + lim.max_scale_rate * np.linalg.norm(b[:, 3]))
+    return float(bound * 1.02 + 1e-6)
 
 
 def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
@@ -352,6 +395,9 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
         gate_m=scenario.agent.gate_m,
         friction_compensation_m_s=scenario.agent.friction_compensation_m_s,
         compensation_leak_s=scenario.agent.compensation_leak_s,
+        operator_lease_s=scenario.agent.operator_lease_s,
+        limits=scenario.limits,
+        max_sigma_m_s=max_sigma_norm(scenario, robot),
         sensor=scenario.sensor,
         sensor_radius_m=scenario.world.body.sensor_radius_m,
         max_range_m=scenario.world.lidar.max_range_m,
@@ -857,6 +903,40 @@ def _assignment(scn: ScenarioFile, shape: core_shapes.Shape, source: str) -> np.
         raise ScenarioError("estimators", str(exc), source) from None
 
 
+def _check_script_limits(scn: ScenarioFile, source: str) -> None:
+    """Every script step within ``[limits]`` (the scale followed through the ramps)."""
+    from phalanx.core.motion import scale_ramp
+
+    lim = scn.limits
+    if lim.min_scale > 1.0 or lim.max_scale < 1.0:
+        raise ScenarioError("limits", f"scale range [{lim.min_scale!r}, {lim.max_scale!r}] must contain 1 "
+                            "(the shape as given, where every run starts)", source)
+    scale, target, rate, since = 1.0, 1.0, 0.0, 0.0
+    for k, step in enumerate(scn.script):
+        at = f"script[{k}]"
+        if isinstance(step, TranslateStep):
+            speed = math.hypot(step.vx_m_s, step.vy_m_s)
+            if speed > lim.max_speed_m_s:
+                raise ScenarioError(f"{at}.vx_m_s", f"translation speed {speed:g} m/s is beyond limits.max_speed_m_s = "
+                                    f"{lim.max_speed_m_s:g}; slow the step down or raise the limit", source)
+        elif isinstance(step, RotateStep):
+            if abs(step.omega_deg_s) > lim.max_rotation_deg_s:
+                raise ScenarioError(f"{at}.omega_deg_s", f"{step.omega_deg_s:g} deg/s is beyond limits.max_rotation_deg_s "
+                                    f"= {lim.max_rotation_deg_s:g}; turn slower or raise the limit", source)
+        elif isinstance(step, ScaleStep):
+            if not lim.min_scale <= step.factor <= lim.max_scale:
+                raise ScenarioError(f"{at}.factor", f"{step.factor:g} is outside the limits' scale range "
+                                    f"[{lim.min_scale:g}, {lim.max_scale:g}]; pick a factor inside it", source)
+            scale = scale_ramp(scale, target, rate, step.at_s - since)[0]
+            new_rate = abs(step.factor - scale) / step.over_s
+            if new_rate > lim.max_scale_rate * (1 + 1e-9):
+                need = abs(step.factor - scale) / lim.max_scale_rate
+                raise ScenarioError(f"{at}.over_s", f"scaling from {scale:g} to {step.factor:g} over {step.over_s:g} s "
+                                    f"is {new_rate:g}/s, beyond limits.max_scale_rate = {lim.max_scale_rate:g}; "
+                                    f"set over_s to at least {need:.3g}", source)
+            target, rate, since = step.factor, new_rate, step.at_s
+
+
 def _rot(theta: float) -> np.ndarray:
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, -s], [s, c]])
@@ -882,6 +962,7 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
             raise ScenarioError(f"script[{k}].at_s", f"{scn.script[k].at_s} comes before the step above it "
                                 f"({scn.script[k - 1].at_s}); list script steps in time order", source)
 
+    _check_script_limits(scn, source)
     shape = _build_shape(scn.formation, rng, source)
     try:
         core_shapes.check_rigid(shape)
@@ -954,6 +1035,11 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
             neighbors=[j + 1 for j in nbrs[i]],
             guess_m=guess,
         ))
+    lim = scn.limits
+    longest = float(np.max(shape.distances)) * lim.max_scale
+    if longest >= w.lidar.max_range_m:
+        raise ScenarioError("limits.max_scale", f"{lim.max_scale!r} stretches the longest edge to {longest:.2f} m, "
+                            f"beyond the LIDAR's range ({w.lidar.max_range_m!r} m); lower it", source)
     pos = np.array(positions)
     for i in range(n):
         for j in range(i + 1, n):
@@ -972,6 +1058,7 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
         agent=scn.agent,
         world=scn.world,
         obstacles=list(scn.obstacles),
+        limits=scn.limits,
         script=list(scn.script),
         robots=robots,
         shape_name=shape.name,

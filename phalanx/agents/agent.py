@@ -67,6 +67,7 @@ class Agent:
         self._seq = 0
         self.received: dict[str, int] = {}
         self.dropped = 0
+        self.operator_refused: dict[str, int] = {}
 
     # ------------------------------------------------------------------ inputs
 
@@ -84,11 +85,20 @@ class Agent:
         self._scan_received = float(now)
         self._scan_used = False
 
-    def on_operator(self, msg: OperatorInput, now: float) -> None:
+    def on_operator(self, msg: OperatorInput, now: float) -> OperatorOutcome:
         """Accept an operator command at ``now`` [s; own clock] unless stale; a command that does
-        not fit this robot (its id, neighbour ids, array lengths) counts as dropped."""
-        if self.controller.accept_operator(msg, now) is OperatorOutcome.MISMATCH:
+        not fit this robot (its id, neighbour ids, array lengths) counts as dropped, and as
+        refused for ``mismatch`` in telemetry."""
+        outcome = self.controller.accept_operator(msg, now)
+        if outcome is OperatorOutcome.MISMATCH:
             self.dropped += 1
+            self.note_operator_refused("mismatch")
+        return outcome
+
+    def note_operator_refused(self, reason: str) -> None:
+        """Count one operator sample not taken, for ``reason`` (``mismatch``, or the decoder's:
+        ``non_finite``, ``schema``, ...), reported in ``Telemetry.operator_refused``."""
+        self.operator_refused[reason] = self.operator_refused.get(reason, 0) + 1
 
     def note_received(self, key_suffix: str) -> None:
         """Count one message received on ``key_suffix`` (e.g. ``"scan/3"``) for telemetry."""
@@ -156,5 +166,8 @@ class Agent:
             operator_seq=self.controller.operator_seq,
             received=dict(self.received),
             dropped=self.dropped,
+            operator_state=self.controller.operator_state(now),
+            operator_refused=dict(self.operator_refused),
+            operator_clamped=self.controller.clamped,
         )
         return cmd, telemetry

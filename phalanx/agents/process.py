@@ -91,12 +91,16 @@ class AgentProcess:
     def take_input(self, now: float) -> None:
         """Hand the agent every operator command that arrived and the newest scan."""
         for key, payload in self._operator.drain():
+            before = dict(self.drops.counts)
             msg = self._op_decoder.decode(key, payload)
             if isinstance(msg, OperatorCommand):
                 self.agent.note_received(self._op_suffix)
                 self.agent.on_operator(operator_input(msg), now)
                 self.stats.operator += 1
             else:
+                for reason, count in self.drops.counts.items():
+                    if count > before.get(reason, 0):
+                        self.agent.note_operator_refused(reason)
                 self._dropped()
         sample = self._scans.take()
         if sample is not None:

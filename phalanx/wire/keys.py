@@ -1,7 +1,7 @@
 """Every Zenoh key expression Phalanx uses is built here, and nowhere else.
 
 ``phalanx/<fleet>/scan/<id>``, ``cmd/<id>``, ``op/<id>``, ``telemetry/<id>``, ``truth``,
-``world/meta``. Recordings use the same strings as MCAP topics.
+``world/meta``, ``world/shape``. Recordings use the same strings as MCAP topics.
 """
 
 from __future__ import annotations
@@ -52,6 +52,11 @@ def world_meta(fleet: str) -> str:
     return f"{ROOT}/{check_fleet(fleet)}/world/meta"
 
 
+def world_shape(fleet: str) -> str:
+    """The fleet's desired shape and limits without truth (:class:`FleetShape`): the operator's."""
+    return f"{ROOT}/{check_fleet(fleet)}/world/shape"
+
+
 def everything(fleet: str) -> str:
     return f"{ROOT}/{check_fleet(fleet)}/**"
 
@@ -65,11 +70,11 @@ def record_key_exprs(fleet: str) -> list[str]:
     sample (measured).
     """
     f = check_fleet(fleet)
-    return [*(robot_key(f, kind, "*") for kind in PER_ROBOT), truth(f), world_meta(f)]
+    return [*(robot_key(f, kind, "*") for kind in PER_ROBOT), truth(f), world_meta(f), world_shape(f)]
 
 
 def parse(key: str) -> tuple[str, str, int | None]:
-    """``(fleet, kind, robot)`` of a key; kind is one of PER_ROBOT, ``truth`` or ``world/meta``.
+    """``(fleet, kind, robot)`` of a key; kind is one of PER_ROBOT, ``truth``, ``world/meta`` or ``world/shape``.
 
     Raises ``ValueError`` for a key outside the key space.
     """
@@ -84,6 +89,8 @@ def parse(key: str) -> tuple[str, str, int | None]:
         return fleet, "truth", None
     if rest == ["world", "meta"]:
         return fleet, "world/meta", None
+    if rest == ["world", "shape"]:
+        return fleet, "world/shape", None
     raise ValueError(f"not a Phalanx key: {key!r}")
 
 

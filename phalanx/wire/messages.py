@@ -15,12 +15,38 @@ Rules (see docs/WIRE.md for schema evolution):
 
 from __future__ import annotations
 
-from typing import Union
+from typing import Annotated, Union
 
 import msgspec
 import numpy as np
 
 F32 = np.dtype("<f4")
+
+SEQ_BITS = 53
+"""Operator sequence numbers are serial numbers modulo ``2**SEQ_BITS`` (exact in a double, in
+JSON and in an int64 column); new ones are seeded from the operator's millisecond clock."""
+SEQ_MODULUS = 1 << SEQ_BITS
+Seq = Annotated[int, msgspec.Meta(ge=0, lt=SEQ_MODULUS)]
+
+
+def seq_newer(a: int, b: int | None) -> bool:
+    """Whether serial number ``a`` is newer than ``b`` (RFC 1982 arithmetic modulo
+    :data:`SEQ_MODULUS`): ``0 < (a - b) mod 2**53 < 2**52``. Nothing (``None``, or ``b < 0``)
+    is older than anything, so a fleet never locks at the top of the range."""
+    if b is None or b < 0:
+        return True
+    d = (int(a) - int(b)) % SEQ_MODULUS
+    return 0 < d < SEQ_MODULUS // 2
+
+
+def seq_after(*seqs: int) -> int:
+    """The serial number newer than all of ``seqs`` by the least: a new operator command's
+    ``seq`` is ``seq_after(clock_ms, newest heard)`` (wraps to 0 after ``2**53 - 1``)."""
+    newest = None
+    for s in seqs:
+        if newest is None or seq_newer(s, newest):
+            newest = s
+    return 0 if newest is None else (int(newest) + 1) % SEQ_MODULUS
 
 
 def pack_f32(values) -> bytes:
@@ -86,11 +112,13 @@ class OperatorCommand(_Message, tag="op"):
     the robot uses ``sigma = sigma_translation + s * sigma_rotation + s' * sigma_scaling`` where
     ``s`` is its current scale and ``s'`` its scale rate. ``scale`` is the operator's current
     scale; the robot ramps it on its own clock at ``scale_rate`` [1/s] until ``scale_target``.
-    ``seq`` grows with every new command (republished unchanged, it means "still in force").
+    ``seq`` grows with every new command, as a serial number modulo ``2**53`` (:func:`seq_newer`);
+    republished unchanged, it means "still in force" and renews the robot's lease on it
+    (the dead-man: a robot that hears nothing for its lease drops sigma to zero).
     """
 
     robot: int
-    seq: int
+    seq: Seq
     neighbors: list[int]
     sigma_translation: bytes
     sigma_rotation: bytes
@@ -109,6 +137,13 @@ class Telemetry(_Message, tag="telemetry"):
     [m], ``muhat`` bias estimates [m] (0 where it does not estimate). ``estimates`` and
     ``tracked`` are per-neighbour flags. ``received`` counts messages by key suffix
     (``scan/3``, ``op/3``), ``dropped`` the malformed ones dropped so far.
+
+    The operator command: ``operator_seq`` is the seq in force (-1 before any); ``operator_state``
+    ``none`` (nothing accepted yet), ``active`` (held under a live lease) or ``lapsed`` (its lease
+    ran out: sigma is zero, the shape is held); ``operator_refused`` counts operator samples not
+    taken, by reason (``mismatch``: built for another fleet or robot; a decoder reason such as
+    ``non_finite`` or ``schema``: malformed); ``operator_clamped`` counts accepted commands cut
+    down to the robot's limits.
     """
 
     robot: int
@@ -128,9 +163,12 @@ class Telemetry(_Message, tag="telemetry"):
     scale: float
     vx: float
     vy: float
-    operator_seq: int = -1
+    operator_seq: Annotated[int, msgspec.Meta(ge=-1, lt=SEQ_MODULUS)] = -1
     received: dict[str, int] = {}
     dropped: int = 0
+    operator_state: str = "none"
+    operator_refused: dict[str, int] = {}
+    operator_clamped: int = 0
 
 
 class Truth(_Message, tag="truth"):
@@ -157,9 +195,31 @@ class WorldMeta(_Message, tag="world_meta"):
     scenario_json: str
 
 
+class FleetShape(_Message, tag="fleet_shape"):
+    """What the operator may know of the running fleet: the desired shape, no truth.
+
+    Published by the world (the only publisher of ``world/*``) on ``world/shape``, built from the
+    resolved scenario's shape fields only (never poses, headings, biases or clocks), so the
+    operator's credentials need only this key (it may not subscribe ``world/meta``).
+    ``robots`` ids; ``edges`` (tail, head) ids; ``shape`` float32 (n*2) [m; shape frame];
+    ``distances`` float32 (m,) [m] at scale 1; ``limits`` the scenario's ``[limits]`` (field name
+    -> value, units in the names).
+    """
+
+    fleet: str
+    stamp: float
+    sensor: str
+    robots: list[int]
+    edges: list[tuple[int, int]]
+    shape: bytes
+    distances: bytes
+    limits: dict[str, float] = {}
+    source: str = ""
+
+
 ScanMessage = Union[Scan, RangeBearing]
-Message = Union[Scan, RangeBearing, VelocityCommand, OperatorCommand, Telemetry, Truth, WorldMeta]
-MESSAGE_TYPES = (Scan, RangeBearing, VelocityCommand, OperatorCommand, Telemetry, Truth, WorldMeta)
+Message = Union[Scan, RangeBearing, VelocityCommand, OperatorCommand, Telemetry, Truth, WorldMeta, FleetShape]
+MESSAGE_TYPES = (Scan, RangeBearing, VelocityCommand, OperatorCommand, Telemetry, Truth, WorldMeta, FleetShape)
 
 KIND_TYPES: dict[str, tuple[type, ...]] = {
     "scan": (Scan, RangeBearing),
@@ -168,5 +228,6 @@ KIND_TYPES: dict[str, tuple[type, ...]] = {
     "telemetry": (Telemetry,),
     "truth": (Truth,),
     "world/meta": (WorldMeta,),
+    "world/shape": (FleetShape,),
 }
 """Which message types may travel on each key kind (``phalanx.wire.keys``; docs/WIRE.md)."""

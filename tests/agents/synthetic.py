@@ -96,6 +96,7 @@ def config(
     sensor: str = "lidar",
     lost_timeout_s: float = 2.0,
     gate_m: float = 0.3,
+    **extra,
 ) -> AgentConfig:
     k = len(neighbors)
     g = [tuple(map(float, x)) for x in guess]
@@ -105,4 +106,5 @@ def config(
         distances_m=d, estimates=list(estimates) if estimates is not None else [False] * k, guess_m=g,
         kappa=kappa, c=c, rate_hz=5.0, clock_offset_s=0.0, clock_skew=0.0, clock_jitter_s=0.0, tick_phase_s=0.0,
         lost_timeout_s=lost_timeout_s, gate_m=gate_m, sensor=sensor, sensor_radius_m=RADIUS, max_range_m=6.0, seed=7,
+        **extra,
     )

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from phalanx.scenario import LimitsSpec
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import operator_input
 from phalanx.agents.perception import Observation
@@ -102,7 +103,8 @@ def test_no_operator_command_means_no_motion_parameters_and_unit_scale():
 
 
 def test_the_scale_ramps_on_the_robots_own_clock():
-    ctl = Controller(S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0))))
+    ctl = Controller(S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), operator_lease_s=60.0,
+                              limits=LimitsSpec(max_scale_rate=1.0)))
     t0 = 36000.0  # this robot's clock is far from anyone else's; only differences matter
     cmd = command(3, translation=(0.01, 0.02), rotation=(0.1, 0.2), scaling=(1.0, -1.0), scale=1.0, scale_target=1.5,
                   scale_rate=0.1)
@@ -120,7 +122,7 @@ def test_the_scale_ramps_on_the_robots_own_clock():
     assert ctl.scale_at(t0 + 14.0) == (0.5, 0.0)
     # a command republished with its seq does not restart the ramp
     ctl.accept_operator(command(5, scale=1.0, scale_target=2.0, scale_rate=0.5), t0 + 20.0)
-    assert ctl.accept_operator(command(5, scale=1.0, scale_target=2.0, scale_rate=0.5), t0 + 21.0) is OperatorOutcome.STALE
+    assert ctl.accept_operator(command(5, scale=1.0, scale_target=2.0, scale_rate=0.5), t0 + 21.0) is OperatorOutcome.RENEWED
     assert ctl.scale_at(t0 + 21.0) == (1.5, 0.5)
 
 
@@ -151,7 +153,7 @@ def test_stale_commands_are_ignored():
     ctl = Controller(S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0))))
     assert ctl.accept_operator(command(7, translation=(0.1, 0.2)), 0.0) is OperatorOutcome.ACCEPTED
     assert ctl.accept_operator(command(6, translation=(0.5, 0.5)), 0.1) is OperatorOutcome.STALE
-    assert ctl.accept_operator(command(7, translation=(0.5, 0.5)), 0.2) is OperatorOutcome.STALE
+    assert ctl.accept_operator(command(7, translation=(0.5, 0.5)), 0.2) is OperatorOutcome.RENEWED  # same seq: still in force, content ignored
     np.testing.assert_allclose(ctl.sigma_at(1.0, 0.0), [0.1, 0.2], rtol=1e-6)
     assert ctl.accept_operator(command(8, translation=(0.5, 0.5)), 0.3) is OperatorOutcome.ACCEPTED
     np.testing.assert_allclose(ctl.sigma_at(1.0, 0.0), [0.5, 0.5], rtol=1e-6)

@@ -16,6 +16,7 @@ from phalanx.scenario import ScenarioFile, resolve
 from phalanx.wire import keys
 from phalanx.wire.messages import (
     MESSAGE_TYPES,
+    FleetShape,
     OperatorCommand,
     RangeBearing,
     Scan,
@@ -35,6 +36,7 @@ FLOAT32_FIELDS = {
     Telemetry: {"ranges", "bearings", "errors", "muhat"},
     Truth: {"positions", "headings", "velocities"},
     WorldMeta: set(),
+    FleetShape: {"shape", "distances"},
 }
 
 
