@@ -1,9 +1,11 @@
 """From a body-frame shape motion to each robot's own operator command (no I/O).
 
-The operator knows only the desired shape and graph (no robot's truth). For a
-:class:`ShapeMotion` it computes every robot's minimum-norm motion parameters at the desired
-shape (:func:`phalanx.core.motion.motion_basis`) and wraps them in one
-:class:`~phalanx.wire.messages.OperatorCommand` per robot.
+The operator knows only the desired shape, the graph and the limits (no robot's truth): from a
+scenario file, or learned from the running fleet's :class:`~phalanx.wire.messages.FleetShape`
+(:meth:`OperatorModel.from_fleet_shape`). For a :class:`ShapeMotion` it computes every robot's
+minimum-norm motion parameters at the desired shape (:func:`phalanx.core.motion.motion_basis`)
+and wraps them in one :class:`~phalanx.wire.messages.OperatorCommand` per robot.
+:func:`within_limits` refuses (or clamps) a motion beyond the limits before anything is sent.
 """
 
 from __future__ import annotations
@@ -14,9 +16,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from phalanx.core.motion import motion_basis, motion_from_sigmas, scale_ramp
+import msgspec
+
 from phalanx.errors import InputError
-from phalanx.scenario import RotateStep, ScaleStep, Scenario, ScriptStep, StopStep, TranslateStep
-from phalanx.wire.messages import OperatorCommand, pack_f32, unpack_f32
+from phalanx.scenario import LimitsSpec, RotateStep, ScaleStep, Scenario, ScriptStep, StopStep, TranslateStep
+from phalanx.wire.messages import FleetShape, OperatorCommand, pack_f32, unpack_f32
 
 
 @dataclass(frozen=True)
@@ -59,16 +63,67 @@ class ShapeMotion:
 
 
 class OperatorModel:
-    """Computes every robot's :class:`OperatorCommand` for a shape motion."""
+    """Computes every robot's :class:`OperatorCommand` for a shape motion.
+
+    Built from a resolved scenario (its shape, graph and limits only) or, with
+    :meth:`from_fleet_shape`, from what the running fleet publishes.
+    """
 
     def __init__(self, scenario: Scenario):
-        self.fleet = scenario.fleet
-        edges = scenario.edge_index()
-        self.robot_ids = [r.id for r in scenario.robots]
-        self._basis = motion_basis(edges, scenario.shape_positions())
+        self._setup(scenario.fleet, [r.id for r in scenario.robots], scenario.edges, scenario.shape_positions(),
+                    scenario.limits, scenario.source)
+
+    @classmethod
+    def from_fleet_shape(cls, msg: FleetShape) -> "OperatorModel":
+        """The model of the fleet that published ``msg`` (ids 1..n, its edges, shape and limits).
+
+        Raises ``InputError`` if the message does not describe a fleet the operator can drive."""
+        model = cls.__new__(cls)
+        n = len(msg.robots)
+        if msg.robots != list(range(1, n + 1)):
+            raise InputError(f"the fleet's shape names robots {msg.robots}; expected ids 1..{n}")
+        shape = unpack_f32(msg.shape)
+        if shape.size != 2 * n or unpack_f32(msg.distances).size != len(msg.edges):
+            raise InputError(f"the fleet's shape has {shape.size} coordinates for {n} robots; the world is broken")
+        try:
+            limits = msgspec.convert(msg.limits, LimitsSpec)
+        except msgspec.ValidationError as exc:
+            raise InputError(f"the fleet's limits do not decode ({exc}); is the world a different Phalanx version?") from None
+        model._setup(msg.fleet, list(msg.robots), msg.edges, shape.reshape(n, 2), limits, msg.source)
+        return model
+
+    def _setup(self, fleet: str, robot_ids: list[int], edges_ids, positions: np.ndarray, limits: LimitsSpec,
+               source: str) -> None:
+        self.fleet = fleet
+        self.robot_ids = list(robot_ids)
+        self.edges = [(int(a), int(b)) for a, b in edges_ids]
+        self.positions = np.asarray(positions, dtype=float)
+        self.limits = limits
+        self.source = source
+        edges = np.asarray(self.edges, dtype=np.int64).reshape(-1, 2) - 1
+        try:
+            self._basis = motion_basis(edges, self.positions)
+        except Exception as exc:
+            raise InputError(f"the fleet's shape cannot be driven: {exc}") from None
         self._neighbors = []
         for i, ks in enumerate(self._basis.edge_index):
             self._neighbors.append([int(edges[k][1] if edges[k][0] == i else edges[k][0]) + 1 for k in ks])
+
+    def mismatch(self, other: "OperatorModel") -> str | None:
+        """Why ``other`` (e.g. the running fleet) is not this fleet, or None if it is the same
+        (fleet name, robot ids, edges, shape within 1 mm, limits)."""
+        if other.fleet != self.fleet:
+            return f"fleet {self.fleet!r}, but the running fleet is {other.fleet!r}"
+        if other.robot_ids != self.robot_ids:
+            return f"{len(self.robot_ids)} robots, but the running fleet has {len(other.robot_ids)}"
+        if sorted(map(sorted, other.edges)) != sorted(map(sorted, self.edges)):
+            return f"edges {self.edges}, but the running fleet has {other.edges}"
+        gap = float(np.max(np.abs(other.positions - self.positions)))
+        if gap > 1e-3:
+            return f"a shape {gap * 1000:.0f} mm away from the running fleet's"
+        if other.limits != self.limits:
+            return f"limits {self.limits}, but the running fleet has {other.limits}"
+        return None
 
     def neighbors(self, robot: int) -> list[int]:
         """Robot ``robot``'s neighbour ids, in the order its sigma arrays use."""
@@ -109,6 +164,58 @@ class OperatorModel:
         return ShapeMotion(vx=_clean(vx), vy=_clean(vy), omega=_clean(omega), scale=newest.scale,
                            scale_target=newest.scale_target, scale_rate=newest.scale_rate,
                            label=newest.label or "stop")
+
+
+class LimitError(InputError):
+    """A command beyond the fleet's ``[limits]`` (the message names the limit and the fix)."""
+
+
+def within_limits(motion: ShapeMotion, limits: LimitsSpec, *, clamp: bool = False) -> ShapeMotion:
+    """``motion`` if it is finite and within ``limits``; else a :class:`LimitError` naming the
+    limit, or with ``clamp`` the nearest motion within them (speed and turn rate cut down, the
+    scale target kept in range, a ramp too fast for ``max_scale_rate`` made longer).
+
+    Non-finite values are always refused (an :class:`InputError`), never clamped.
+    """
+    for name in ("vx", "vy", "omega", "scale", "scale_target", "scale_rate"):
+        value = getattr(motion, name)
+        if not math.isfinite(value):
+            raise InputError(f"{name} = {value!r} is not a finite number; give a number")
+    m = motion
+    speed = math.hypot(m.vx, m.vy)
+    if speed > limits.max_speed_m_s * (1 + 1e-9):
+        if not clamp:
+            raise LimitError(f"translation speed {speed:g} m/s is beyond limits.max_speed_m_s = "
+                             f"{limits.max_speed_m_s:g} m/s; go slower or pass --clamp")
+        k = limits.max_speed_m_s / speed
+        m = replace(m, vx=m.vx * k, vy=m.vy * k, label=f"translate {m.vx * k:g} {m.vy * k:g} (clamped)")
+    max_omega = math.radians(limits.max_rotation_deg_s)
+    if abs(m.omega) > max_omega * (1 + 1e-9):
+        if not clamp:
+            raise LimitError(f"rotation {math.degrees(m.omega):g} deg/s is beyond limits.max_rotation_deg_s = "
+                             f"{limits.max_rotation_deg_s:g} deg/s; turn slower or pass --clamp")
+        omega = math.copysign(max_omega, m.omega)
+        m = replace(m, omega=omega, label=f"rotate {math.degrees(omega):g} deg/s (clamped)")
+    lo, hi = limits.min_scale, limits.max_scale
+    if not lo <= m.scale_target <= hi:
+        if not clamp:
+            raise LimitError(f"scale {m.scale_target:g} is outside the limits' scale range [{lo:g}, {hi:g}]; "
+                             "pick a factor inside it or pass --clamp")
+        m = replace(m, scale_target=min(max(m.scale_target, lo), hi), label=f"{m.label} (clamped)")
+    if not lo <= m.scale <= hi:
+        m = replace(m, scale=min(max(m.scale, lo), hi))
+    gap = m.scale_target - m.scale
+    jump = m.scale_rate == 0.0 and abs(gap) > 1e-9
+    if jump or abs(m.scale_rate) > limits.max_scale_rate * (1 + 1e-9):
+        need = abs(gap) / limits.max_scale_rate
+        if not clamp:
+            what = "at once" if jump else f"at {abs(m.scale_rate):g}/s"
+            raise LimitError(f"scaling from {m.scale:g} to {m.scale_target:g} {what} is beyond "
+                             f"limits.max_scale_rate = {limits.max_scale_rate:g}/s; use --over {need:.3g} or more, "
+                             "or pass --clamp")
+        m = replace(m, scale_rate=math.copysign(limits.max_scale_rate, gap),
+                    label=f"scale {m.scale_target:g} over {need:.3g} s (clamped)")
+    return m
 
 
 def _clean(x: float, eps: float = 1e-6) -> float:

@@ -35,15 +35,16 @@ from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion
 from phalanx.scenario import Scenario, ScriptStep
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
-from phalanx.wire.messages import OperatorCommand
+from phalanx.wire.messages import SEQ_MODULUS, OperatorCommand, seq_after, seq_newer
 from phalanx.wire.transport import Transport
 
 log = logging.getLogger("phalanx.operator")
 
 
 def clock_ms() -> int:
-    """The operator's own wall clock [ms since the epoch]: sequence numbers of new commands."""
-    return time.time_ns() // 1_000_000
+    """The operator's own wall clock [ms since the epoch, modulo ``2**53``]: seeds the sequence
+    numbers of new commands."""
+    return (time.time_ns() // 1_000_000) % SEQ_MODULUS
 
 
 @dataclass
@@ -90,7 +91,7 @@ class CommandKeeper:
         now = self.clock.now()
         with self._lock:
             held = self._held.get(msg.robot)
-            if held is None or msg.seq > held.cmd.seq:
+            if held is None or seq_newer(msg.seq, held.cmd.seq):
                 self._held[msg.robot] = _Held(msg, now)
 
     def in_force(self) -> dict[int, OperatorCommand]:
@@ -137,7 +138,10 @@ class OperatorLink:
     """The operator's side of the wire: learn the command in force, publish new ones.
 
     ``keeper`` collects what is heard on ``op/*``; ``seq_clock()`` [ms] seeds new sequence
-    numbers (the wall clock, so commands from successive processes grow).
+    numbers (the wall clock, so commands from successive processes grow). A new seq is the
+    clock if that is newer (:func:`~phalanx.wire.messages.seq_newer`) than every seq heard or
+    sent, else the one after the newest: a seq planted far ahead (even ``2**53 - 1``) is followed
+    by its successor, modulo ``2**53``, and never locks the fleet.
     """
 
     def __init__(self, model: OperatorModel, keeper: CommandKeeper, transport: Transport, *,
@@ -146,7 +150,7 @@ class OperatorLink:
         self.keeper = keeper
         self.transport = transport
         self.seq_clock = seq_clock
-        self.last_seq = 0
+        self.last_seq: int | None = None
 
     def wait_for_state(self, timeout_s: float, sleep: Callable[[float], None] = time.sleep) -> ShapeMotion | None:
         """Listen up to ``timeout_s`` [s; wall] until every robot's command in force has been heard."""
@@ -162,8 +166,11 @@ class OperatorLink:
 
     def send(self, motion: ShapeMotion) -> int:
         """Publish ``motion`` to every robot with a fresh sequence number; returns it."""
-        heard = max((c.seq for c in self.keeper.in_force().values()), default=0)
-        seq = max(self.seq_clock(), heard + 1, self.last_seq + 1)
+        seen = [c.seq for c in self.keeper.in_force().values()]
+        if self.last_seq is not None:
+            seen.append(self.last_seq)
+        clock = int(self.seq_clock()) % SEQ_MODULUS
+        seq = clock if all(seq_newer(clock, s) for s in seen) else seq_after(*seen)
         self.last_seq = seq
         for cmd in self.model.commands(motion, seq):
             payload = encode(cmd)

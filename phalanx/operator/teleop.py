@@ -3,8 +3,10 @@
 Keys: arrows or w/a/s/d change the translation velocity [m/s; shape frame] (up/w +y,
 down/s -y, right/d +x, left/a -x) by ``translate_step`` per press; q/e rotate counter-clockwise
 / clockwise by ``rotate_step_deg`` per press; +/- scale the formation up / down by
-``scale_step`` over ``scale_over_s``; space stops translating and rotating; x (or Ctrl-C,
-Ctrl-D) quits.
+``scale_step`` over ``scale_over_s`` (longer if the scale rate limit needs it, and never out of
+``[min_scale, max_scale]``); space stops translating and rotating; x (or Ctrl-C, Ctrl-D, or the
+end of input) quits, and quitting stops the formation: a joystick let go leaves nothing moving.
+Speeds and turn rates stop at the fleet's limits (``max_speed``, ``max_rotate_deg``).
 
 :class:`Teleop` maps keys to shape motions and does no I/O; :func:`parse_keys` turns a byte
 stream (escape sequences included) into key names; :func:`run_terminal` reads the terminal in
@@ -58,6 +60,9 @@ class Teleop:
     max_rotate_deg: float = 20.0
     scale_step: float = 1.1
     scale_over_s: float = 2.0
+    min_scale: float = 0.5
+    max_scale: float = 2.0
+    max_scale_rate: float = 0.1
 
     def key(self, name: str) -> ShapeMotion | str | None:
         """The new motion for key ``name``, :data:`QUIT`, or None (key ignored, nothing to send)."""
@@ -75,7 +80,9 @@ class Teleop:
             new = m.rotated(_clamp(m.omega + sign * math.radians(self.rotate_step_deg), lim))
         elif name in ("+", "-"):
             factor = m.scale_target * (self.scale_step if name == "+" else 1.0 / self.scale_step)
-            new = m.scaling(m.scale, round(factor, 6), self.scale_over_s)
+            factor = min(max(round(factor, 6), self.min_scale), self.max_scale)
+            over = max(self.scale_over_s, abs(factor - m.scale) / self.max_scale_rate)
+            new = m.scaling(m.scale, factor, over)
         elif name == "space":
             new = m.stopped()
         elif name == "x":
@@ -85,15 +92,27 @@ class Teleop:
         self.motion = new
         return new
 
+    @property
+    def moving(self) -> bool:
+        m = self.motion
+        return (m.vx, m.vy, m.omega) != (0.0, 0.0, 0.0)
+
     def feed(self, names: Iterable[str], send: Callable[[ShapeMotion], object]) -> int:
-        """Apply keys in order, calling ``send`` for every change; stops at quit. Returns sends."""
+        """Apply keys in order, calling ``send`` for every change; stops at quit (or the end of
+        ``names``), sending a stop first if the formation is moving. Returns sends."""
         sent = 0
-        for name in names:
-            out = self.key(name)
-            if out == QUIT:
-                break
-            if out is not None:
-                send(out)
+        try:
+            for name in names:
+                out = self.key(name)
+                if out == QUIT:
+                    break
+                if out is not None:
+                    send(out)
+                    sent += 1
+        finally:
+            if self.moving:
+                self.motion = self.motion.stopped()
+                send(self.motion)
                 sent += 1
         return sent
 

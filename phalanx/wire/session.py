@@ -253,11 +253,11 @@ def user_rules(fleet: str, user: str) -> list[dict]:
     """The allow rules of one user (rule ids are prefixed with the user name)."""
     f = keys.check_fleet(fleet)
     if user == WORLD:
-        world_out = [keys.scan(f, "*"), keys.truth(f), keys.world_meta(f)]
+        world_out = [keys.scan(f, "*"), keys.truth(f), keys.world_meta(f), keys.world_shape(f)]
         return _receive(user, [keys.cmd(f, "*")]) + _publish(user, world_out, world_out)
     if user == OPERATOR:
         ops = [keys.op(f, "*")]
-        return _receive(user, ops) + _publish(user, ops, ops)
+        return _receive(user, ops + [keys.telemetry(f, "*"), keys.world_shape(f)]) + _publish(user, ops, ops)
     if user == RECORDER:
         return _receive(user, [keys.everything(f)])
     m = _AGENT_USER.match(user)
@@ -274,8 +274,11 @@ def acl_rules(fleet: str, robots: list[int]) -> dict:
 
     - ``agent-K``: subscribe + be delivered ``scan/K`` and ``op/K``; put ``cmd/K`` and
       ``telemetry/K``. Nothing else: not another robot's keys, not ``scan/*``.
-    - ``world``: subscribe ``cmd/*``; put ``scan/*``, ``truth``, ``world/meta``.
-    - ``operator``: put and subscribe ``op/*`` (it may republish what it last sent).
+    - ``world``: subscribe ``cmd/*``; put ``scan/*``, ``truth``, ``world/meta``, ``world/shape``.
+    - ``operator``: put and subscribe ``op/*`` (it may republish what it last sent); subscribe
+      ``telemetry/*`` (to confirm that every robot took a command) and ``world/shape`` (the
+      fleet's desired shape and limits). Not ``world/meta`` or ``truth``: the operator never
+      receives ground truth (biases, poses).
     - ``recorder``: subscribe everything under ``phalanx/<fleet>/**``; put nothing.
 
     Every publisher is also told about matching subscriptions at the kind level (egress

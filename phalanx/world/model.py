@@ -35,7 +35,8 @@ import math
 import numpy as np
 
 from phalanx.scenario import Scenario, scenario_to_json
-from phalanx.wire.messages import RangeBearing, Scan, ScanMessage, Truth, VelocityCommand, WorldMeta, pack_f32
+from phalanx.wire.messages import (FleetShape, RangeBearing, Scan, ScanMessage, Truth, VelocityCommand, WorldMeta,
+                                   pack_f32)
 from phalanx.world import kinematics as kin
 from phalanx.world import lidar as lid
 
@@ -166,6 +167,10 @@ class World:
             self._scenario_json = scenario_to_json(self._scenario)
         return WorldMeta(fleet=self._scenario.fleet, stamp=self._time, sensor=self._scenario.sensor,
                          scenario_json=self._scenario_json)
+
+    def fleet_shape(self) -> FleetShape:
+        """The desired shape, graph and limits, for the operator (:func:`fleet_shape`)."""
+        return fleet_shape(self._scenario, self._time)
 
     # ---------------------------------------------------------------- inputs and time
 
@@ -308,3 +313,14 @@ class World:
                                      self._bias[i], self._lidar, range_normals, bearing_normals, BEARING_NOISE_RAD)
         return RangeBearing(robot=i + 1, seq=self._next_seq(i), stamp=stamp, neighbors=list(self._neighbors[i]),
                             ranges=pack_f32(ranges), bearings=pack_f32(bearings))
+
+
+def fleet_shape(scenario: Scenario, stamp: float = 0.0) -> FleetShape:
+    """What the operator may know of ``scenario``: robot ids, edges, the desired shape [m; shape
+    frame], distances [m] and the limits; built field by field from those parts only (no pose,
+    heading, bias, clock or guess of any robot)."""
+    limits = {f: float(getattr(scenario.limits, f)) for f in scenario.limits.__struct_fields__}
+    return FleetShape(fleet=scenario.fleet, stamp=float(stamp), sensor=scenario.sensor,
+                      robots=[r.id for r in scenario.robots], edges=[(int(a), int(b)) for a, b in scenario.edges],
+                      shape=pack_f32(scenario.shape_positions().reshape(-1)), distances=pack_f32(scenario.distances_m),
+                      limits=limits, source=scenario.source)

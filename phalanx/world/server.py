@@ -50,7 +50,8 @@ class WorldServer:
     """Runs ``world`` on ``clock`` and publishes what it produces on ``transport``.
 
     Each finished scan goes out on ``scan/<robot>`` only; ``truth`` at ``truth_rate_hz`` and
-    ``world/meta`` every ``meta_period_s`` [s] are for the recorder. A wake-up later than one
+    ``world/meta`` every ``meta_period_s`` [s] are for the recorder; ``world/shape`` (the desired
+    shape and limits, no truth) every ``shape_period_s`` [s] is for the operator. A wake-up later than one
     physics period [s] after its time counts as a late step (a stalled machine).
     """
 
@@ -66,6 +67,7 @@ class WorldServer:
         physics_rate_hz: float,
         truth_rate_hz: float,
         meta_period_s: float = 5.0,
+        shape_period_s: float = 1.0,
     ):
         self.world = world
         self.fleet = world.fleet
@@ -76,15 +78,18 @@ class WorldServer:
         self.dt = 1.0 / physics_rate_hz
         self.truth_period = 1.0 / truth_rate_hz
         self.meta_period = meta_period_s
+        self.shape_period = shape_period_s
         self.stats = WorldStats()
         self._lock = threading.Lock()
         self._pending: dict[int, VelocityCommand] = {}
         self._scan_keys = {r: keys.scan(self.fleet, r) for r in self.robots}
         self._truth_key = keys.truth(self.fleet)
         self._meta_key = keys.world_meta(self.fleet)
+        self._shape_key = keys.world_shape(self.fleet)
         self._origin = clock.now() - world.time  # clock reading at world time 0
         self._next_truth = world.time
         self._next_meta = world.time
+        self._next_shape = world.time
         self._scheduled = clock.now()
         self._extra_dropped = 0
         transport.subscribe(keys.cmd(self.fleet, "*"), self.receive)
@@ -122,7 +127,8 @@ class WorldServer:
         if pending:
             t = self.clock.now()
         else:
-            t = self._origin + min(self.world.next_scan_time(), self._next_truth, self._next_meta)
+            t = self._origin + min(self.world.next_scan_time(), self._next_truth, self._next_meta,
+                                   self._next_shape)
         self._scheduled = t
         return t
 
@@ -162,6 +168,9 @@ class WorldServer:
         if t + 1e-9 >= self._next_meta:
             self._put(self._meta_key, self.world.meta())
             self._next_meta = t + self.meta_period
+        if t + 1e-9 >= self._next_shape:
+            self._put(self._shape_key, self.world.fleet_shape())
+            self._next_shape = t + self.shape_period
         self.stats.steps += 1
         return len(scans)
 

@@ -68,7 +68,7 @@ def test_a_keeper_that_hears_nothing_puts_a_stop_in_force_then_republishes_every
     keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=0.5, listen_s=1.0, seq_clock=lambda: 0)
     run_loops([keeper], timebase, until=3.0)
     first = tap.sent[:4]
-    assert {o.label for o in first} == {"stop"} and {o.seq for o in first} == {1}
+    assert {o.label for o in first} == {"stop"} and {o.seq for o in first} == {0}
     assert len(tap.sent) == 4 * (1 + 4)  # the stop at 1.0 s, then republished at 1.5, 2, 2.5 and 3 s
     assert keeper.current().label == "stop"
 

@@ -145,3 +145,48 @@ def test_wrong_password_is_refused_at_once(router):
         zenoh.open(zenoh.Config.from_json5(json.dumps(wire_session.client_config_dict(other))))
     with wire_session.open_client(creds.path):
         pass  # the right one works
+
+
+def test_operator_hears_telemetry_and_the_fleet_shape_but_never_truth(router, open_client):
+    """The operator confirms commands from telemetry and learns the fleet from world/shape; it
+    may not subscribe world/meta (the resolved scenario, biases included) or truth. The recorder,
+    subscribed to the same keys, is the positive control: everything was sent."""
+    f = router.run_dir.fleet
+    world, agent2, operator = open_client("world"), open_client("agent-2"), open_client("operator")
+    recorder = open_client("recorder")
+    at_operator, at_recorder = Collector(), Collector()
+    for key in (keys.telemetry(f, "*"), keys.world_shape(f), keys.world_meta(f), keys.truth(f)):
+        operator.declare_subscriber(key, at_operator)  # the last two are denied
+    for key in keys.record_key_exprs(f):
+        recorder.declare_subscriber(key, at_recorder)
+    time.sleep(SETTLE_S)
+    for key in (keys.world_shape(f), keys.world_meta(f), keys.truth(f)):
+        _publish(world, key, n=2, declared=True)
+    _publish(agent2, keys.telemetry(f, 2), n=2, declared=True)
+    _publish(operator, keys.world_shape(f), n=2)          # the operator may not forge the fleet's shape
+
+    assert at_operator.wait_for(2, keys.telemetry(f, 2)) and at_operator.wait_for(2, keys.world_shape(f))
+    for key in (keys.world_meta(f), keys.truth(f), keys.world_shape(f)):
+        assert at_recorder.wait_for(2, key), (key, at_recorder.keys())
+    time.sleep(DENIAL_WAIT_S)
+    assert at_operator.count(keys.world_meta(f)) == 0 and at_operator.count(keys.truth(f)) == 0
+    assert at_recorder.count(keys.world_shape(f)) == 2   # only the world's two, not the operator's
+    assert all(p.startswith(keys.world_shape(f).encode()) for k, p in at_operator.samples
+               if k == keys.world_shape(f))
+
+
+def test_an_agent_may_not_hear_other_robots_telemetry_or_the_fleet_shape(router, open_client):
+    f = router.run_dir.fleet
+    world, agent1, agent2 = open_client("world"), open_client("agent-1"), open_client("agent-2")
+    operator = open_client("operator")
+    at_agent1, at_operator = Collector(), Collector()
+    for key in (keys.telemetry(f, "*"), keys.telemetry(f, 2), keys.world_shape(f)):
+        agent1.declare_subscriber(key, at_agent1)          # all denied
+    operator.declare_subscriber(keys.telemetry(f, "*"), at_operator)
+    operator.declare_subscriber(keys.world_shape(f), at_operator)
+    time.sleep(SETTLE_S)
+    _publish(agent2, keys.telemetry(f, 2), n=2, declared=True)
+    _publish(world, keys.world_shape(f), n=2, declared=True)
+    assert at_operator.wait_for(2, keys.telemetry(f, 2)) and at_operator.wait_for(2, keys.world_shape(f))
+    time.sleep(DENIAL_WAIT_S)
+    assert at_agent1.keys() == []
