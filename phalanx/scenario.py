@@ -129,18 +129,21 @@ class LimitsSpec(_Spec):
     """How fast the operator may move the shape: what the LIDAR and perception can follow.
 
     Measured in the LIDAR sim (tests/sim/test_limits_sim.py): the paper's square holds its shape
-    within 3 cm at these limits, all at once. ``phalanx validate`` refuses script steps beyond
+    within 3 cm under each of these maxima (translating and turning at once, then scaling over the
+    whole range), 3 s after each change; a stop from full speed and turn peaks near 3.6 cm for
+    under 3 s. The scale ramps on every robot's own (skewed) clock, so the scale rate is the
+    tightest of them. ``phalanx validate`` refuses script steps beyond
     them, the operator's verbs and teleop refuse (or with ``--clamp`` cut down) commands beyond
     them, and every robot clamps whatever arrives to them.
     """
 
-    max_speed_m_s: Annotated[float, Meta(gt=0, le=10, description="centroid translation speed")] = 0.2
-    max_rotation_deg_s: Annotated[float, Meta(gt=0, le=360, description="turn rate about the centroid")] = 15.0
+    max_speed_m_s: Annotated[float, Meta(gt=0, le=10, description="centroid translation speed")] = 0.15
+    max_rotation_deg_s: Annotated[float, Meta(gt=0, le=360, description="turn rate about the centroid")] = 10.0
     max_scale_rate: Annotated[float, Meta(gt=0, le=10, description="how fast the scale factor may change",
-                                          extra={"unit": "1/s"})] = 0.1
-    min_scale: Annotated[float, Meta(gt=0, description="smallest scale factor")] = 0.5
+                                          extra={"unit": "1/s"})] = 0.025
+    min_scale: Annotated[float, Meta(gt=0, description="smallest scale factor")] = 0.75
     max_scale: Annotated[float, Meta(gt=0, description="largest scale factor",
-                                     extra={"hint": "the longest edge times max_scale must stay within the LIDAR's range"})] = 2.0
+                                     extra={"hint": "the longest edge times max_scale must stay within the LIDAR's range"})] = 1.5
 
 
 class LidarSpec(_Spec):
@@ -344,6 +347,7 @@ class AgentConfig(_Spec):
     operator_lease_s: float = 2.0
     limits: LimitsSpec = LimitsSpec()
     max_sigma_m_s: float | None = None
+    max_motion_m_s: float | None = None
 
 
 def max_sigma_norm(scenario: "Scenario", robot: int) -> float:
@@ -361,6 +365,17 @@ def max_sigma_norm(scenario: "Scenario", robot: int) -> float:
              + lim.max_scale * np.linalg.norm(b[:, 2]) * math.radians(lim.max_rotation_deg_s)
              + lim.max_scale_rate * np.linalg.norm(b[:, 3]))
     return float(bound * 1.02 + 1e-6)
+
+
+def max_motion_speed(scenario: "Scenario", robot: int) -> float:
+    """The fastest robot ``robot`` moves at the desired shape under ``scenario.limits`` [m/s]:
+    ``v_max + (s_max omega_max + s'_max) |r_i|`` with ``r_i`` its offset from the centroid at
+    scale 1, plus 5 %. What a robot clamps the operator's part of its command (``sum sigma zhat``) to."""
+    lim = scenario.limits
+    p = scenario.shape_positions()
+    r = float(np.linalg.norm(p[robot - 1] - p.mean(axis=0)))
+    v = lim.max_speed_m_s + (lim.max_scale * math.radians(lim.max_rotation_deg_s) + lim.max_scale_rate) * r
+    return float(v * 1.05 + 1e-6)
 
 
 def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
@@ -398,6 +413,7 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
         operator_lease_s=scenario.agent.operator_lease_s,
         limits=scenario.limits,
         max_sigma_m_s=max_sigma_norm(scenario, robot),
+        max_motion_m_s=max_motion_speed(scenario, robot),
         sensor=scenario.sensor,
         sensor_radius_m=scenario.world.body.sensor_radius_m,
         max_range_m=scenario.world.lidar.max_range_m,

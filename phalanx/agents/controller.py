@@ -17,7 +17,8 @@ is that signed rate while ramping, else 0. Before any command: ``s = 1``, ``sigm
 Limits and the dead-man (:meth:`Controller.accept_operator`, :meth:`Controller.scale_at`,
 :meth:`Controller.sigma_at`): whatever arrives is clamped to the robot's ``config.limits``
 (scale into ``[min_scale, max_scale]``, ``|s'| <= max_scale_rate``, ``|sigma| <=
-config.max_sigma_m_s``), so no finite value, however absurd, reaches the control law beyond
+config.max_sigma_m_s``, and the operator's part of the command ``|sum_j zhat_j sigma_j| <=
+config.max_motion_m_s``), so no finite value, however absurd, reaches the control law beyond
 what the limits permit. A command is held for ``config.operator_lease_s`` [s; own clock]
 after it was last heard (the keeper republishes it, renewing the lease); when the lease lapses
 sigma drops to zero and the scale stays where it is: the shape holds still. Hearing the same
@@ -86,6 +87,7 @@ class Controller:
         self.lease_s = float(config.operator_lease_s)
         self.limits = config.limits
         self.max_sigma = math.inf if config.max_sigma_m_s is None else float(config.max_sigma_m_s)
+        self.max_motion = math.inf if config.max_motion_m_s is None else float(config.max_motion_m_s)
         self.clamped = 0
         self._neighbor_set = set(self.neighbors)
         self._s0 = 1.0
@@ -198,6 +200,9 @@ class Controller:
         active = obs.tracked & (rho > 0)
         if active.any():
             zhat = -obs.position[active] / rho[active, None]
+            feedforward = float(np.linalg.norm(sigma[active] @ zhat))
+            if feedforward > self.max_motion:
+                sigma = sigma * (self.max_motion / feedforward)
             u = robot_velocity(zhat, rho[active], self.d[active], s, self.muhat[active], self.estimates[active],
                                sigma[active], self.kappa)
         else:

@@ -25,6 +25,12 @@ Pipeline, vectorised over beams and clusters (one scan costs about a hundred num
    (a one-scan glitch is never used). A neighbour not seen coasts on its prediction for up to
    ``lost_timeout_s`` and is then flagged not tracked (it is re-acquired when a circle appears
    inside its gate again).
+6. **Re-acquire.** (:meth:`Perception._reacquire`, only while a neighbour is lost) a lost track
+   (one that was tracked before) stops coasting on the neighbour's estimated velocity, and is searched for in a gate that grows
+   with the time it has been lost (``REACQUIRE_GROWTH_M_S``, up to ``REACQUIRE_GATE_M``) around
+   two anchors: its last measured position and the robot's a-priori guess. The nearest circle not
+   already taken by a tracked neighbour becomes its predicted position, and the next scan confirms
+   it through the ordinary association (so one stray return is never used for control).
 
 The range reported for a matched neighbour is the fitted centre distance, unfiltered: the
 controller and the bias estimator must see what the sensor says.
@@ -44,6 +50,10 @@ from phalanx.scenario import AgentConfig
 from phalanx.agents.inputs import LidarSweep, RangeBearingReading, ScanInput
 
 _EMPTY2 = np.zeros((0, 2))
+REACQUIRE_GATE_M = 1.0
+"""Largest search radius around a lost neighbour's last position or a-priori guess [m]."""
+REACQUIRE_GROWTH_M_S = 0.1
+"""How fast that search radius grows, from ``gate_m``, while the neighbour stays lost [m/s]."""
 _FAR = 1e6  # stands for "no return" when comparing a beam with its neighbours [m]
 
 
@@ -468,6 +478,8 @@ class Perception:
         if len(guess) != k:
             raise ValueError(f"robot {config.robot}: {len(guess)} guesses for {k} neighbours; give one per neighbour")
         self.track = guess.copy()
+        self.guess = guess.copy()
+        self._ever_seen = np.zeros(k, dtype=bool)
         self.last_seen = np.full(k, -np.inf)
         self._index = {j: n for n, j in enumerate(self.neighbors)}
         self._meas_pos = np.zeros((k, 2))
@@ -515,6 +527,7 @@ class Perception:
         if not hit.any():
             self._measured = hit
             self._has_suspect = np.zeros_like(hit)
+            self._reacquire(ranges, geo, received_at, hit, circles.centers[:0])
             return
         centers = circles.centers[np.maximum(match, 0)]
         # validation: a neighbour tracked a moment ago cannot jump; a measurement far from its
@@ -535,6 +548,46 @@ class Perception:
             self._meas_pos[use] = centers[use]
             self._meas_rho[use] = circles.rho[match[use]]
             self.last_seen[use] = received_at
+            self._ever_seen |= use
+        self._reacquire(ranges, geo, received_at, hit, circles.centers[match[hit]])
+
+    def _reacquire(self, ranges: np.ndarray, geo: ScanGeometry, received_at: float, hit: np.ndarray,
+                   taken: np.ndarray) -> None:
+        """Search for every lost neighbour (not seen for ``lost_timeout_s``) around its last
+        measured position and its a-priori guess; a circle found becomes its predicted position.
+
+        ``hit`` the neighbours matched in this scan, ``taken`` (m, 2) [m; body frame] the circles
+        they took. Kept apart from the ordinary tracking above: it runs only while a track is lost.
+        """
+        lost_for = received_at - self.last_seen - self.lost_timeout_s
+        lost = (lost_for > 0) & ~hit & self._ever_seen  # lost after being tracked (start-up is unchanged)
+        if not lost.any():
+            return
+        self._neighbor_velocity[lost] = 0.0  # a lost track no longer drifts on an old velocity estimate
+        last = self._meas_pos
+        anchors = np.concatenate([last[lost], self.guess[lost]])
+        gate = np.minimum(self.gate_m + REACQUIRE_GROWTH_M_S * lost_for[lost], REACQUIRE_GATE_M)
+        circles = detect_circles(ranges, geo, self.params, near=anchors, near_radius_m=float(gate.max()))
+        centers = circles.centers
+        if len(taken) and len(centers):
+            free = np.min(np.hypot(*(centers[:, None, :] - taken[None, :, :]).transpose(2, 0, 1)), axis=1) > self.gate_m
+            centers = centers[free]
+        if not len(centers):
+            return
+        idx = np.flatnonzero(lost)
+        # distance of each circle from the nearer of each lost neighbour's two anchors
+        d_last = np.hypot(*(centers[None, :, :] - last[idx][:, None, :]).transpose(2, 0, 1))
+        d_guess = np.hypot(*(centers[None, :, :] - self.guess[idx][:, None, :]).transpose(2, 0, 1))
+        cost = np.minimum(d_last, d_guess)
+        cost[cost > gate[:, None]] = np.inf
+        for _ in range(min(len(idx), len(centers))):
+            pair = int(np.argmin(cost))
+            a, c = divmod(pair, len(centers))
+            if cost[a, c] == np.inf:
+                break
+            self.track[idx[a]] = centers[c]
+            cost[a, :] = np.inf
+            cost[:, c] = np.inf
 
     def _learn_velocity(self, use: np.ndarray, centers: np.ndarray, received_at: float) -> None:
         """Update ``v_j`` of the neighbours measured now from their last measured position."""

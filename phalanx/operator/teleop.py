@@ -55,14 +55,14 @@ class Teleop:
 
     motion: ShapeMotion = ShapeMotion()
     translate_step: float = 0.02
-    max_speed: float = 0.3
+    max_speed: float = 0.15
     rotate_step_deg: float = 2.0
-    max_rotate_deg: float = 20.0
+    max_rotate_deg: float = 10.0
     scale_step: float = 1.1
     scale_over_s: float = 2.0
-    min_scale: float = 0.5
-    max_scale: float = 2.0
-    max_scale_rate: float = 0.1
+    min_scale: float = 0.75
+    max_scale: float = 1.5
+    max_scale_rate: float = 0.025
 
     def key(self, name: str) -> ShapeMotion | str | None:
         """The new motion for key ``name``, :data:`QUIT`, or None (key ignored, nothing to send)."""

@@ -144,7 +144,7 @@ def test_operator_commands_are_taken_by_seq_and_mismatches_counted():
 
 
 def test_the_scale_in_telemetry_ramps_on_the_agents_clock():
-    a = agent(limits=LimitsSpec(max_scale_rate=1.0), operator_lease_s=5.0)
+    a = agent(limits=LimitsSpec(max_scale_rate=1.0, max_scale=2.0), operator_lease_s=5.0)
     a.on_scan(lidar(), 500.0)
     a.on_operator(op(1, scale=1.0, scale_target=2.0, scale_rate=0.5), 500.0)
     assert a.tick(500.0)[1].scale == pytest.approx(1.0)

@@ -104,7 +104,7 @@ def test_no_operator_command_means_no_motion_parameters_and_unit_scale():
 
 def test_the_scale_ramps_on_the_robots_own_clock():
     ctl = Controller(S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), operator_lease_s=60.0,
-                              limits=LimitsSpec(max_scale_rate=1.0)))
+                              limits=LimitsSpec(max_scale_rate=1.0, min_scale=0.5, max_scale=2.0)))
     t0 = 36000.0  # this robot's clock is far from anyone else's; only differences matter
     cmd = command(3, translation=(0.01, 0.02), rotation=(0.1, 0.2), scaling=(1.0, -1.0), scale=1.0, scale_target=1.5,
                   scale_rate=0.1)
