@@ -189,6 +189,22 @@ class World:
                              "drop the message at decoding")
         self._pending[cmd.robot - 1] = (float(cmd.vx), float(cmd.vy), self._time)
 
+    def teleport(self, robot: int, position) -> None:
+        """Put robot ``robot`` (id) at ``position`` (2,) [m; world frame], at rest, from the last
+        physics tick on (a fault for tests: a robot kicked away from its neighbours)."""
+        if not 1 <= robot <= self._n:
+            raise ValueError(f"robot {robot} is not in the fleet (robots 1-{self._n})")
+        p = np.asarray(position, dtype=float).reshape(2)
+        if not np.isfinite(p).all():
+            raise ValueError(f"position {position!r} is not finite")
+        t = self._tick / self._rate
+        i = robot - 1
+        m = kin.relatch(self._motion, [i], t, [(0.0, 0.0)], [math.inf])
+        m.anchor[i] = p
+        self._motion = m
+        self._pending.pop(i, None)
+        self._record(t)
+
     def next_scan_time(self) -> float:
         """World time [s] at which the next scan (of any robot) completes, after ``time``."""
         return self._next_stamp

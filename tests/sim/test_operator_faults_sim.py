@@ -138,3 +138,20 @@ def test_absurd_finite_commands_are_clamped_by_every_robot_and_stop_brings_the_s
     assert fleet.shape_error() < 0.02
     for a in fleet.agents:
         assert np.isfinite(a.agent.controller.muhat).all()
+
+
+def test_stop_brings_the_formation_back_after_a_robot_is_teleported():
+    """Robot 3 kicked 54 cm away (beyond every gate): its neighbours lose it, and perception
+    re-acquires it around its last position; the shape is back within 2 cm."""
+    f = SimFleet(load_scenario("paper_static_calibrated"))
+    f.run_until(10.0)
+    f.world.teleport(3, f.world.positions[2] + np.array([0.45, -0.3]))  # far outside every gate
+    f.run_until(13.0)
+    assert any(not all(tel.tracked) for tel in f.telemetry.values())  # lost
+    f.run_until(15.0)
+    f.send(ShapeMotion())
+    t_stop = f.t
+    samples = f.run_sampling(t_stop + 30.0, 0.5)
+    print(f"teleport: final {samples[-1][1] * 1000:.1f} mm")
+    assert samples[-1][1] < 0.02
+    assert all(all(tel.tracked) for tel in f.telemetry.values())
