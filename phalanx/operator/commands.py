@@ -170,10 +170,13 @@ class LimitError(InputError):
     """A command beyond the fleet's ``[limits]`` (the message names the limit and the fix)."""
 
 
-def within_limits(motion: ShapeMotion, limits: LimitsSpec, *, clamp: bool = False) -> ShapeMotion:
+def within_limits(motion: ShapeMotion, limits: LimitsSpec, *, clamp: bool = False,
+                  from_scale: float | None = None) -> ShapeMotion:
     """``motion`` if it is finite and within ``limits``; else a :class:`LimitError` naming the
     limit, or with ``clamp`` the nearest motion within them (speed and turn rate cut down, the
     scale target kept in range, a ramp too fast for ``max_scale_rate`` made longer).
+    ``from_scale``: the scale in force before ``motion``; a motion whose scale differs from it
+    jumps at once (``scale F --over 0``), which the scale rate limit refuses.
 
     Non-finite values are always refused (an :class:`InputError`), never clamped.
     """
@@ -202,6 +205,12 @@ def within_limits(motion: ShapeMotion, limits: LimitsSpec, *, clamp: bool = Fals
             raise LimitError(f"scale {m.scale_target:g} is outside the limits' scale range [{lo:g}, {hi:g}]; "
                              "pick a factor inside it or pass --clamp")
         m = replace(m, scale_target=min(max(m.scale_target, lo), hi), label=f"{m.label} (clamped)")
+    if from_scale is not None and math.isfinite(from_scale) and abs(m.scale - from_scale) > 1e-9:
+        if not clamp:
+            raise LimitError(f"scaling from {from_scale:g} to {m.scale:g} at once is beyond limits.max_scale_rate = "
+                             f"{limits.max_scale_rate:g}/s; use --over {abs(m.scale - from_scale) / limits.max_scale_rate:.3g} "
+                             "or more, or pass --clamp")
+        m = replace(m, scale=from_scale, scale_rate=math.copysign(limits.max_scale_rate, m.scale_target - from_scale))
     if not lo <= m.scale <= hi:
         m = replace(m, scale=min(max(m.scale, lo), hi))
     gap = m.scale_target - m.scale

@@ -155,13 +155,13 @@ def _with_fleet(ctx: typer.Context, body: Callable[[Session], None], *, period_s
 
 
 def send_confirmed(s: Session, motion: ShapeMotion, *, wait_s: float, no_wait: bool, clamp: bool,
-                   echo: Callable[[str], None] = typer.echo) -> bool:
+                   from_scale: float | None = None, echo: Callable[[str], None] = typer.echo) -> bool:
     """Check ``motion`` against the fleet's limits, send it, and wait for every robot to confirm.
 
     Raises ``InputError`` (a limit, or a non-finite value) before anything is sent. Returns
     whether every robot confirmed (always True with ``no_wait``).
     """
-    motion = within_limits(motion, s.model.limits, clamp=clamp)
+    motion = within_limits(motion, s.model.limits, clamp=clamp, from_scale=from_scale)
     baseline, clamped = s.watch.baseline(), s.watch.clamped_counts()
     seq = s.keeper.link.send(motion)
     echo(f"sent seq={seq}: {describe(motion)}")
@@ -183,7 +183,7 @@ def _change(ctx: typer.Context, change: Callable[[ShapeMotion], ShapeMotion], wa
         if current is None:
             log.info("operator heard no command in force; starting from stop at scale 1")
             current = ShapeMotion()
-        ok = send_confirmed(s, change(current), wait_s=wait_s, no_wait=no_wait, clamp=clamp)
+        ok = send_confirmed(s, change(current), wait_s=wait_s, no_wait=no_wait, clamp=clamp, from_scale=current.scale)
 
     _with_fleet(ctx, body)
     if not ok:
@@ -359,9 +359,12 @@ def drive(ctx: typer.Context, clamp: Annotated[bool, typer.Option(
         teleop = Teleop(current, max_speed=lim.max_speed_m_s, max_rotate_deg=lim.max_rotation_deg_s,
                         min_scale=lim.min_scale, max_scale=lim.max_scale, max_scale_rate=lim.max_scale_rate)
 
+        teleop_scale = [current.scale]
+
         def send(m: ShapeMotion) -> None:
             try:
-                s.keeper.link.send(within_limits(m, lim, clamp=clamp))
+                s.keeper.link.send(within_limits(m, lim, clamp=clamp, from_scale=teleop_scale[0]))
+                teleop_scale[0] = m.scale
             except InputError as exc:
                 log.warning("drive: key ignored: %s", exc)
 
