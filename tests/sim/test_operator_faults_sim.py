@@ -155,3 +155,25 @@ def test_stop_brings_the_formation_back_after_a_robot_is_teleported():
     print(f"teleport: final {samples[-1][1] * 1000:.1f} mm")
     assert samples[-1][1] < 0.02
     assert all(all(tel.tracked) for tel in f.telemetry.values())
+
+
+def test_stop_brings_the_formation_back_after_a_translation_beyond_the_limits():
+    """Limits overridden: 0.4 m/s for 3 s and an abrupt stop break the square (tracks lost, tens
+    of centimetres); perception re-acquires and the shape is back within 2 cm within 30 s.
+    (Measured: from 1 m/s, or 0.3 m/s while turning 30 deg/s, some robots re-acquire the wrong
+    neighbour and the square settles 0.4-0.9 m off: not recovered.)"""
+    f = SimFleet(load_scenario("paper_static_calibrated", ["limits.max_speed_m_s=1"]))
+    f.run_until(10.0)
+    f.send(ShapeMotion().translated(0.4, 0.0))
+    f.run_until(13.0)
+    f.send(ShapeMotion())
+    t_stop = f.t
+    lost, worst = False, 0.0
+    while f.t < t_stop + 30.0:
+        f.run_until(f.t + 0.2)
+        lost |= any(not all(tel.tracked) for tel in f.telemetry.values())
+        worst = max(worst, f.shape_error())
+    print(f"after stop: worst {worst * 1000:.0f} mm, final {f.shape_error() * 1000:.1f} mm")
+    assert lost and worst > 0.05
+    assert f.shape_error() < 0.02
+    assert all(all(tel.tracked) for tel in f.telemetry.values())

@@ -1,0 +1,64 @@
+"""Recovery in ``phalanx up``: limits overridden, a translation the LIDAR cannot follow (0.4 m/s
+for 3 s, then an abrupt stop) breaks the square's tracks; ``phalanx operator stop`` and perception re-acquires its neighbours from
+their last estimates and the a-priori guess: the shape is back within 2 cm within 30 s.
+
+Judged from the recording (ground truth), one bounded run.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from phalanx.analysis.report import shape_errors
+from phalanx.recording import read_recording
+from tests.runtime.conftest import Process, free_port
+
+pytestmark = pytest.mark.multiprocess
+
+START_BOUND_S = 60.0
+RECOVER_S = 30.0
+
+
+def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
+    run_dir, record = tmp_path / "run", tmp_path / "run.mcap"
+    up = Process([sys.executable, "-m", "phalanx", "up", "--duration", "300", "--set", "limits.max_speed_m_s=1",
+                  "--port", str(free_port()), "--run-dir", str(run_dir), "--record", str(record), "--no-scans"],
+                 tmp_path / "up.log")
+    env = dict(os.environ, PHALANX_CREDENTIALS=str(run_dir / "credentials" / "operator.json"))
+
+    def operator(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "phalanx", "operator", *args], capture_output=True, text=True,
+                              timeout=40, env=env, cwd=tmp_path)
+
+    try:
+        assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
+        time.sleep(8.0)  # settled
+        fast = operator("translate", "0.4", "0", "--no-wait")
+        assert fast.returncode == 0, fast.stderr
+        time.sleep(3.0)
+        stop = operator("stop")
+        assert stop.returncode == 0, stop.stdout + stop.stderr
+        t_stop = time.time()
+        time.sleep(RECOVER_S)
+        up.popen.send_signal(2)
+        up.popen.wait(90)
+    finally:
+        up.stop()
+    rec = read_recording(record)
+    e = np.abs(shape_errors(rec)).max(axis=1)
+    t = rec.truth.t
+    t_end = t[-1]
+    # the stop came RECOVER_S (+ the shutdown) before the end of the recording
+    window = t > t_end - RECOVER_S - (time.time() - t_stop - RECOVER_S) - 0.5
+    lost = any((~tel.tracked).any() for tel in rec.telemetry.values())
+    print(f"max shape error after the fast translation {e.max() * 1000:.0f} mm; final {e[-20:].max() * 1000:.1f} mm; "
+          f"tracks lost: {lost}")
+    assert e[window].max() > 0.05  # broken while the robots stopped
+    assert lost
+    assert e[-20:].max() < 0.02  # the last second: back within 2 cm
