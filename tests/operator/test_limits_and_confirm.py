@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import operator_input
+from phalanx.agents.perception import Observation
 from phalanx.cli import app
 from phalanx.errors import InputError, ScenarioError
 from phalanx.operator.commands import LimitError, OperatorModel, ShapeMotion, within_limits
@@ -177,8 +178,14 @@ def test_a_lapsed_lease_zeroes_sigma_and_freezes_the_scale_and_a_renewal_takes_i
     assert ctl.accept_operator(cmd, 51.5) is OperatorOutcome.RENEWED  # the keeper's republish
     assert ctl.operator_state(53.5) == "active" and ctl.operator_state(53.6) == "lapsed"
     assert ctl.scale_at(60.0) == (pytest.approx(1.0 + 0.025 * 3.5), 0.0)  # frozen where the lease ran out
-    obs = S.observation(((1.0, 0.0), (0.0, 1.0))) if hasattr(S, "observation") else None
-    if obs is not None:
-        np.testing.assert_array_equal(ctl.step(obs, 60.0, 0.2).sigma, [0.0, 0.0])
+    pos = np.array([(1.0, 0.0), (0.0, 1.0)])
+    obs = Observation(pos, np.hypot(*pos.T), np.arctan2(pos[:, 1], pos[:, 0]), np.ones(2, bool), np.ones(2, bool))
+    assert np.abs(ctl.step(obs, 52.0, 0.2).sigma).max() > 0.05  # held: moving
+    lapsed = ctl.step(obs, 60.0, 0.2)
+    np.testing.assert_array_equal(lapsed.sigma, [0.0, 0.0])
+    # shape keeping only, at the frozen scale: u = sum zhat_j (-kappa (rho_j - s d_j))
+    s_frozen = 1.0 + 0.025 * 3.5
+    expected = ((-(1.0 - s_frozen)) * (-pos)).sum(axis=0)
+    np.testing.assert_allclose(lapsed.velocity, expected, atol=1e-12)
     assert ctl.accept_operator(cmd, 61.0) is OperatorOutcome.ACCEPTED  # heard again: taken up
     assert ctl.operator_state(61.0) == "active"

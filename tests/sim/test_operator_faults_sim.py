@@ -158,7 +158,7 @@ def test_stop_brings_the_formation_back_after_a_robot_is_teleported():
 
 
 def test_stop_brings_the_formation_back_after_a_translation_beyond_the_limits():
-    """Limits overridden: 0.4 m/s for 3 s and an abrupt stop break the square (tracks lost, tens
+    """Limits overridden: 0.4 m/s for 3 s and an abrupt stop break the square (tracks lost, several
     of centimetres); perception re-acquires and the shape is back within 2 cm within 30 s.
     (Measured: from 1 m/s, or 0.3 m/s while turning 30 deg/s, some robots re-acquire the wrong
     neighbour and the square settles 0.4-0.9 m off: not recovered.)"""
