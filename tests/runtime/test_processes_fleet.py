@@ -5,10 +5,10 @@ four agents, each its own process, driven like an operator would:
 
     0 s   start; the keeper puts "stop" in force
     ~8 s  every agent's sockets are read from /proc
-    25 s  `phalanx operator translate 0.1 0`
-    33 s  `phalanx operator rotate 10`     (the translation stays: the centroid circles)
-    41 s  `phalanx operator stop`, then `phalanx operator status`
-    43 s  agent 4 is stopped and started again (a restart must get the command in force)
+    25 s  `phalanx operator translate 0.1 0` (each verb returns once every robot confirmed)
+    35 s  `phalanx operator rotate 10`     (the translation stays: the centroid circles)
+    45 s  `phalanx operator stop`, then `phalanx operator status`
+    47 s  agent 4 is stopped and started again (a restart must get the command in force); 8 s more
 
 A test process session (the recorder's role: it may only listen) audits every sample with the
 session id its publisher stamped in ``source_info``. The tests then judge the recording, the
@@ -40,7 +40,7 @@ pytestmark = pytest.mark.multiprocess
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
 OVERRIDES: list[str] = []
-TRANSLATE_AT, ROTATE_AT, STOP_AT, RESTART_AT, END_AT = 25.0, 33.0, 41.0, 43.0, 48.0
+TRANSLATE_AT, ROTATE_AT, STOP_AT, RESTART_AT, END_AT = 25.0, 35.0, 45.0, 47.0, 55.0
 V, OMEGA_DEG = 0.1, 10.0
 
 
@@ -177,21 +177,25 @@ def run(tmp_path_factory) -> RunResult:
             sleep_until(t0, 8.0)
             for r in fleet.robots:
                 sockets[r] = sockets_of(fleet.children[f"agent-{r}"].pid)
+            # each verb returns once every robot has confirmed the command: time it from there
             sleep_until(t0, TRANSLATE_AT)
-            times["translate"] = time.time()
+            times["translate_start"] = time.time()  # the end of the static part
             outputs["translate"] = operator_cli(fleet, "translate", str(V), "0")
+            times["translate"] = time.time()
             sleep_until(t0, ROTATE_AT)
-            times["rotate"] = time.time()
+            times["rotate_start"] = time.time()
             outputs["rotate"] = operator_cli(fleet, "rotate", str(OMEGA_DEG))
+            times["rotate"] = time.time()
             sleep_until(t0, STOP_AT)
-            times["stop"] = time.time()
+            times["stop_start"] = time.time()
             outputs["stop"] = operator_cli(fleet, "stop")
+            times["stop"] = time.time()
             outputs["status"] = operator_cli(fleet, "status")
             sleep_until(t0, RESTART_AT)
             restart["at"] = time.monotonic()
             child = fleet.restart("agent-4")
             restart["pid"] = child.pid
-            sleep_until(t0, END_AT)
+            time.sleep(END_AT - RESTART_AT)
             for s in subs:
                 s.undeclare()
         fleet.check()
@@ -236,7 +240,7 @@ def test_every_process_stayed_up_and_stopped_cleanly(run):
 
 def test_square_settles_and_holds(run):
     rec, scn = run.recording, run.fleet.scenario
-    t_end_static = run.times["translate"]
+    t_end_static = run.times["translate_start"]
     idx = window(rec, t_end_static - 8.0, t_end_static)
     assert len(idx) > 100
     err = np.abs(edge_errors(rec, scn, idx))
@@ -248,7 +252,7 @@ def test_square_settles_and_holds(run):
 
 def test_mu_hats_converge_to_the_true_discrepancies(run):
     rec, scn = run.recording, run.fleet.scenario
-    t_end = run.times["translate"]
+    t_end = run.times["translate_start"]
     robots = {r.id: r for r in scn.robots}
     checked = 0
     for (a, b), (est_a, est_b) in zip(scn.edges, scn.estimates):
@@ -291,7 +295,7 @@ def test_operator_translate_then_rotate_moves_the_formation_as_commanded(run):
     shape = scn.shape_positions()
     shape = shape - shape.mean(axis=0)
     # translation: centroid velocity = Q (V, 0), Q the fitted frame of the formation
-    idx = window(rec, run.times["translate"] + 3.0, run.times["rotate"])
+    idx = window(rec, run.times["translate"] + 3.0, run.times["rotate_start"])
     t = rec.truth.log_time_ns[idx] / 1e9
     c = rec.truth.centroids[idx]
     vel = np.array([np.polyfit(t, c[:, k], 1)[0] for k in range(2)])
@@ -299,7 +303,7 @@ def test_operator_translate_then_rotate_moves_the_formation_as_commanded(run):
     expected = q @ np.array([V, 0.0])
     assert np.linalg.norm(vel - expected) < 0.02, f"centroid velocity {vel}, commanded {expected}"
     # rotation (translation kept): formation turns at OMEGA (sign flips for a mirrored formation)
-    idx = window(rec, run.times["rotate"] + 3.0, run.times["stop"])
+    idx = window(rec, run.times["rotate"] + 3.0, run.times["stop_start"])
     t = rec.truth.log_time_ns[idx] / 1e9
     thetas = []
     for k in idx:
