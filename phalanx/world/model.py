@@ -35,7 +35,8 @@ import math
 import numpy as np
 
 from phalanx.scenario import Scenario, scenario_to_json
-from phalanx.wire.messages import RangeBearing, Scan, ScanMessage, Truth, VelocityCommand, WorldMeta, pack_f32
+from phalanx.wire.messages import (FleetShape, RangeBearing, Scan, ScanMessage, Truth, VelocityCommand, WorldMeta,
+                                   pack_f32)
 from phalanx.world import kinematics as kin
 from phalanx.world import lidar as lid
 
@@ -167,6 +168,10 @@ class World:
         return WorldMeta(fleet=self._scenario.fleet, stamp=self._time, sensor=self._scenario.sensor,
                          scenario_json=self._scenario_json)
 
+    def fleet_shape(self) -> FleetShape:
+        """The desired shape, graph and limits, for the operator (:func:`fleet_shape`)."""
+        return fleet_shape(self._scenario, self._time)
+
     # ---------------------------------------------------------------- inputs and time
 
     def apply_command(self, cmd: VelocityCommand) -> None:
@@ -183,6 +188,22 @@ class World:
             raise ValueError(f"command for robot {cmd.robot}: velocity ({cmd.vx}, {cmd.vy}) is not finite; "
                              "drop the message at decoding")
         self._pending[cmd.robot - 1] = (float(cmd.vx), float(cmd.vy), self._time)
+
+    def teleport(self, robot: int, position) -> None:
+        """Put robot ``robot`` (id) at ``position`` (2,) [m; world frame], at rest, from the last
+        physics tick on (a fault for tests: a robot kicked away from its neighbours)."""
+        if not 1 <= robot <= self._n:
+            raise ValueError(f"robot {robot} is not in the fleet (robots 1-{self._n})")
+        p = np.asarray(position, dtype=float).reshape(2)
+        if not np.isfinite(p).all():
+            raise ValueError(f"position {position!r} is not finite")
+        t = self._tick / self._rate
+        i = robot - 1
+        m = kin.relatch(self._motion, [i], t, [(0.0, 0.0)], [math.inf])
+        m.anchor[i] = p
+        self._motion = m
+        self._pending.pop(i, None)
+        self._record(t)
 
     def next_scan_time(self) -> float:
         """World time [s] at which the next scan (of any robot) completes, after ``time``."""
@@ -308,3 +329,14 @@ class World:
                                      self._bias[i], self._lidar, range_normals, bearing_normals, BEARING_NOISE_RAD)
         return RangeBearing(robot=i + 1, seq=self._next_seq(i), stamp=stamp, neighbors=list(self._neighbors[i]),
                             ranges=pack_f32(ranges), bearings=pack_f32(bearings))
+
+
+def fleet_shape(scenario: Scenario, stamp: float = 0.0) -> FleetShape:
+    """What the operator may know of ``scenario``: robot ids, edges, the desired shape [m; shape
+    frame], distances [m] and the limits; built field by field from those parts only (no pose,
+    heading, bias, clock or guess of any robot)."""
+    limits = {f: float(getattr(scenario.limits, f)) for f in scenario.limits.__struct_fields__}
+    return FleetShape(fleet=scenario.fleet, stamp=float(stamp), sensor=scenario.sensor,
+                      robots=[r.id for r in scenario.robots], edges=[(int(a), int(b)) for a, b in scenario.edges],
+                      shape=pack_f32(scenario.shape_positions().reshape(-1)), distances=pack_f32(scenario.distances_m),
+                      limits=limits, source=scenario.source)
