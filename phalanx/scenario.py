@@ -16,7 +16,7 @@ import math
 import re
 import tomllib
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 import msgspec
 import numpy as np
@@ -89,14 +89,26 @@ class RobotSpec(_Spec):
 
 
 class AgentSpec(_Spec):
-    """What every robot's software is set to. ``friction_compensation_m_s`` is the robot's own
-    belief of its base's breakaway speed (0 turns compensation off; see agents/actuation.py)."""
+    """What every robot's software is set to.
+
+    ``profile`` picks the defaults of the fields below it: ``"phalanx"`` (robust perception,
+    friction compensation at the platform's breakaway speed) or ``"paper"`` (the paper's robots
+    as built: ranges taken as the scanner gives them, spikes included, and plain velocity
+    commands). A field given explicitly wins over its profile's default.
+    """
 
     rate_hz: float = 5.0
     lost_timeout_s: float = 2.0
     gate_m: float = 0.3
-    friction_compensation_m_s: float = 0.015
-    compensation_leak_s: float = 5.0
+    profile: Annotated[Literal["phalanx", "paper"], msgspec.Meta(
+        description="robot software profile: phalanx (robust perception, friction compensation) or paper "
+                    "(the paper's robots: raw ranges with spikes, no compensation)")] = "phalanx"
+    perception: Annotated[Literal["robust", "paper"] | None, msgspec.Meta(
+        description="how ranges are taken from a scan: robust (despike, circle fit, glitch check) or paper "
+                    "(nearest return in the neighbour's gate plus the housing radius); default from profile")] = None
+    friction_compensation_m_s: Annotated[Annotated[float, msgspec.Meta(ge=0)] | None, msgspec.Meta(
+        description="[m/s] breakaway speed the robot's sigma-delta friction compensator pulses at (0: off); default "
+                    "from profile: the platform's own breakaway speed (world.friction_deadzone_m_s) or 0 for paper")] = None
 
 
 class LidarSpec(_Spec):
@@ -287,7 +299,23 @@ class AgentConfig(_Spec):
     max_range_m: float
     seed: int
     friction_compensation_m_s: float = 0.0
-    compensation_leak_s: float = 5.0
+    perception: Literal["robust", "paper"] = "robust"
+
+
+def agent_software(scenario: Scenario) -> tuple[str, float]:
+    """``(perception mode, friction compensation breakaway speed [m/s])`` of the scenario's robots.
+
+    Explicit ``agent`` fields win; otherwise the profile decides: ``"phalanx"`` compensates at
+    the platform's own breakaway speed (``world.friction_deadzone_m_s``: a robot knows its base,
+    and a base without friction gets no compensation), ``"paper"`` sends plain commands.
+    """
+    a = scenario.agent
+    perception = a.perception or ("paper" if a.profile == "paper" else "robust")
+    if a.friction_compensation_m_s is not None:
+        breakaway = a.friction_compensation_m_s
+    else:
+        breakaway = 0.0 if a.profile == "paper" else scenario.world.friction_deadzone_m_s
+    return perception, float(breakaway)
 
 
 def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
@@ -320,8 +348,8 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
         tick_phase_s=r.tick_phase_s,
         lost_timeout_s=scenario.agent.lost_timeout_s,
         gate_m=scenario.agent.gate_m,
-        friction_compensation_m_s=scenario.agent.friction_compensation_m_s,
-        compensation_leak_s=scenario.agent.compensation_leak_s,
+        friction_compensation_m_s=agent_software(scenario)[1],
+        perception=agent_software(scenario)[0],
         sensor=scenario.sensor,
         sensor_radius_m=scenario.world.body.sensor_radius_m,
         max_range_m=scenario.world.lidar.max_range_m,
@@ -597,8 +625,6 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
     _positive(scn.agent.rate_hz, "agent.rate_hz", source)
     _positive(scn.agent.lost_timeout_s, "agent.lost_timeout_s", source)
     _positive(scn.agent.gate_m, "agent.gate_m", source)
-    _positive(scn.agent.friction_compensation_m_s, "agent.friction_compensation_m_s", source, allow_zero=True)
-    _positive(scn.agent.compensation_leak_s, "agent.compensation_leak_s", source)
     w = scn.world
     for name in ("physics_rate_hz", "max_speed_m_s", "command_timeout_s", "truth_rate_hz"):
         _positive(getattr(w, name), f"world.{name}", source)

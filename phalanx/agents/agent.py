@@ -47,11 +47,7 @@ class Agent:
         self.config = config
         self.perception = Perception(config, perception_params)
         self.controller = Controller(config)
-        self.actuation = FrictionCompensator(
-            config.friction_compensation_m_s,
-            1.0 / config.rate_hz,
-            config.compensation_leak_s,
-        )
+        self.actuation = FrictionCompensator(config.friction_compensation_m_s, 1.0 / config.rate_hz)
         self._timer = timer
         self._k = len(config.neighbors)
         self._neighbors = list(config.neighbors)

@@ -29,6 +29,15 @@ Pipeline, vectorised over beams and clusters (one scan costs about a hundred num
 The range reported for a matched neighbour is the fitted centre distance, unfiltered: the
 controller and the bias estimator must see what the sensor says.
 
+**Paper mode** (``config.perception == "paper"``, the paper's robots as built): none of the
+above. Each neighbour is read off the beams that point at its housing (within the housing's
+angular half-width plus one beam of the predicted bearing, and within ``gate_m`` of the
+predicted centre): the nearest return there, plus the housing radius, along that beam, is the
+neighbour's centre. A chassis return in that window is taken as it is (the paper's spikes); a
+beam off the housing's centre line reads up to ``R (1 - cos)`` of half a beam long (about 1 mm
+at 1 m), and the nearest of a few noisy returns reads a little short. If no beam of the window returns near
+the prediction, the nearest return within ``gate_m`` of it is used (re-acquisition).
+
 Frames: every position is [m; the robot's body frame = sensor frame], bearings [rad; body frame],
 counter-clockwise from the body x axis.
 """
@@ -479,6 +488,7 @@ class Perception:
         self._ego_since = np.zeros((k, 2))  # own displacement since j was last measured [m]
         self._geometry: ScanGeometry | None = None
         self.last_circles: Circles = _NO_CIRCLES
+        self.mode = config.perception
 
     def predict(self, velocity: np.ndarray, dt: float) -> None:
         """Coast every track by its relative motion: ``track += (v_j - velocity) * dt``.
@@ -500,8 +510,42 @@ class Perception:
         """Consume a new scan received at ``received_at`` [s; own clock]."""
         if isinstance(msg, RangeBearing):
             self._update_ideal(msg, received_at)
+        elif self.mode == "paper":
+            self._update_paper(msg, received_at)
         else:
             self._update_lidar(msg, received_at)
+
+    def _update_paper(self, msg: Scan, received_at: float) -> None:
+        """The paper's reading: nearest return on the neighbour's housing, spikes included."""
+        ranges = np.frombuffer(msg.ranges, dtype=F32).astype(float)
+        geo = self._geometry
+        if geo is None or geo.key != (msg.angle_min, msg.angle_increment, len(ranges)):
+            geo = self._geometry = ScanGeometry(msg.angle_min, msg.angle_increment, len(ranges))
+        R = self.params.sensor_radius_m
+        valid = (ranges >= self.params.min_range_m) & (ranges <= self.params.max_range_m)
+        r = np.where(valid, ranges, np.inf)
+        px, py = r * geo.cos, r * geo.sin  # return points (beams,) [m; body frame]
+        beam_angle = msg.angle_min + geo.increment * np.arange(geo.beams)
+        measured = np.zeros(len(self.neighbors), dtype=bool)
+        for n, (tx, ty) in enumerate(self.track):
+            near = np.hypot(px - tx, py - ty) <= self.gate_m
+            if not near.any():
+                continue
+            rho = math.hypot(tx, ty)
+            half = math.asin(min(1.0, R / max(rho, R))) + geo.increment
+            off = np.abs((beam_angle - math.atan2(ty, tx) + math.pi) % (2 * math.pi) - math.pi)
+            window = near & (off <= half)
+            pick = window if window.any() else near
+            b = int(np.flatnonzero(pick)[np.argmin(r[pick])])
+            dist = r[b] + R
+            pos = (dist * geo.cos[b], dist * geo.sin[b])
+            self.track[n] = pos
+            self._meas_pos[n] = pos
+            self._meas_rho[n] = dist
+            self.last_seen[n] = received_at
+            measured[n] = True
+        self._measured = measured
+        self._has_suspect = np.zeros_like(measured)
 
     def _update_lidar(self, msg: Scan, received_at: float) -> None:
         ranges = np.frombuffer(msg.ranges, dtype=F32)

@@ -1,4 +1,4 @@
-"""Friction compensation: slow commands are executed on average, noise is not."""
+"""Friction compensation: what the law commands is what a dead-zone base executes, on average."""
 
 import numpy as np
 import pytest
@@ -6,61 +6,71 @@ import pytest
 from phalanx.agents.actuation import FrictionCompensator
 from phalanx.world.kinematics import actuate
 
+B, T = 0.015, 0.2  # the paper's breakaway speed [m/s] and tick period [s]
 
-def drive(comp, commands, dt=0.2, deadzone=0.015):
-    """Integrate what the world's base (hard dead-zone) makes of the compensated commands [m]."""
-    x = np.zeros(2)
-    for u in commands:
-        out = comp.command(np.asarray(u, dtype=float), dt)
-        x = x + actuate(out[None, :], 1.0, deadzone)[0] * dt
-    return x
+
+def drive(comp, commands, periods=None, deadzone=B):
+    """Executed and commanded displacement [m] through the world's hard dead-zone, and the
+    largest gap between them on the way; command k is held for ``periods[k]`` [s]."""
+    commands = np.asarray(commands, dtype=float)
+    periods = np.full(len(commands), T) if periods is None else np.asarray(periods)
+    x, want, gap, last = np.zeros(2), np.zeros(2), 0.0, 0.0
+    for u, dt in zip(commands, periods):
+        out = comp.command(u, last)
+        x += actuate(out[None, :], 1.0, deadzone)[0] * dt
+        want += u * dt
+        gap = max(gap, float(np.linalg.norm(want - x)))
+        last = dt
+    return x, want, gap
 
 
 def test_fast_commands_pass_through_unchanged():
-    comp = FrictionCompensator(0.015, 0.2)
-    np.testing.assert_array_equal(comp.command(np.array([0.1, -0.05]), 0.2), [0.1, -0.05])
+    comp = FrictionCompensator(B, T)
+    for _ in range(3):
+        np.testing.assert_array_equal(comp.command(np.array([0.1, -0.05]), T), [0.1, -0.05])
 
 
 def test_disabled_compensator_is_the_identity():
-    comp = FrictionCompensator(0.0, 0.2)
-    np.testing.assert_array_equal(comp.command(np.array([0.001, 0.0]), 0.2), [0.001, 0.0])
+    comp = FrictionCompensator(0.0, T)
+    np.testing.assert_array_equal(comp.command(np.array([0.001, 0.0]), T), [0.001, 0.0])
 
 
-def test_a_slow_steady_command_is_tracked_on_average():
-    comp = FrictionCompensator(0.015, 0.2, leak_s=5.0)
-    u = np.array([0.005, 0.002])  # well under the breakaway speed
-    x = drive(comp, [u] * 500)  # 100 s
-    # a plain base would not move at all; the compensated one makes most of the distance
-    assert np.linalg.norm(x) > 0.7 * np.linalg.norm(u) * 100
-    assert np.dot(x, u) / (np.linalg.norm(x) * np.linalg.norm(u)) > 0.999
+@pytest.mark.parametrize("speed_mm_s", [0.5, 1.0, 2.0, 2.8, 5.0, 8.0, 14.0])
+def test_steady_slow_commands_are_executed_in_full_on_average(speed_mm_s):
+    rng = np.random.default_rng(1)
+    u = np.array([0.6, -0.8]) * speed_mm_s / 1000
+    periods = T * (1 + rng.uniform(-0.05, 0.05, 1500))  # 300 s on a jittered clock
+    x, want, gap = drive(FrictionCompensator(B, T), [u] * 1500, periods)
+    assert np.dot(x, want) / np.dot(want, want) >= 0.99
+    assert np.linalg.norm(x - want) <= 0.6 * B * T  # the residual stays bounded, not a share
+    assert gap <= 0.6 * B * T
 
 
 def test_every_pulse_is_at_least_the_breakaway_speed():
-    comp = FrictionCompensator(0.015, 0.2)
-    outs = [comp.command(np.array([0.004, 0.0]), 0.2) for _ in range(100)]
+    comp = FrictionCompensator(B, T)
+    outs = [comp.command(np.array([0.004, 0.001]), T) for _ in range(100)]
     speeds = np.array([np.linalg.norm(o) for o in outs])
-    assert np.all((speeds == 0) | (speeds >= 0.015 - 1e-12))
-    assert np.any(speeds > 0)
+    assert np.all((speeds == 0) | (speeds >= B))
+    assert 20 <= np.count_nonzero(speeds) <= 35  # 4.1 mm/s of 15 mm/s pulses: about 27 %
 
 
-def test_zero_mean_noise_mostly_leaks_away():
+def test_zero_mean_noise_gives_zero_mean_motion():
     rng = np.random.default_rng(0)
-    comp = FrictionCompensator(0.015, 0.2, leak_s=5.0)
-    noise = rng.normal(scale=0.0015, size=(3000, 2))  # 1.5 mm/s per axis, 10 minutes
-    pulses = sum(np.linalg.norm(comp.command(n, 0.2)) > 0 for n in noise)
-    assert pulses < 0.01 * len(noise)
-    x = drive(FrictionCompensator(0.015, 0.2, leak_s=5.0), noise)
-    assert np.linalg.norm(x) < 0.01
+    moved = []
+    for _ in range(40):
+        noise = rng.normal(scale=0.0015, size=(1500, 2))
+        x, want, gap = drive(FrictionCompensator(B, T), noise)
+        # the compensator is odd: the mirrored noise moves the base exactly the other way
+        xm, _, _ = drive(FrictionCompensator(B, T), -noise)
+        np.testing.assert_allclose(xm, -x, atol=1e-12)
+        assert gap <= 0.6 * B * T  # executed = commanded, as on a base without friction
+        moved.append(x)
+    moved = np.array(moved)
+    assert np.linalg.norm(moved.mean(axis=0)) < 3 * moved.std() / np.sqrt(len(moved))
 
 
-def test_below_the_leak_floor_nothing_moves():
-    comp = FrictionCompensator(0.015, 0.2, leak_s=5.0)
-    floor = 0.015 * 0.2 / 5.0
-    x = drive(comp, [np.array([0.9 * floor, 0.0])] * 1000)
-    assert np.linalg.norm(x) == 0.0
-
-
-@pytest.mark.parametrize("bad", [dict(breakaway_m_s=-1.0, period_s=0.2), dict(breakaway_m_s=0.01, period_s=0.0)])
+@pytest.mark.parametrize("bad", [dict(breakaway_m_s=-1.0, period_s=0.2), dict(breakaway_m_s=0.01, period_s=0.0),
+                                 dict(breakaway_m_s=float("nan"), period_s=0.2)])
 def test_bad_parameters_are_refused(bad):
     with pytest.raises(ValueError):
         FrictionCompensator(**bad)

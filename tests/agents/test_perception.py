@@ -2,6 +2,7 @@
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -293,3 +294,34 @@ def test_neighbours_moving_with_the_robot_stay_measured_scan_after_scan():
             np.testing.assert_allclose(obs.position, truth, atol=3e-3)
     assert all(measured[5:]), measured  # once the neighbours' velocity is learnt
     np.testing.assert_allclose(p._neighbor_velocity, np.tile(velocity, (3, 1)), atol=0.01)
+
+
+def paper_perception(neighbors, guesses):
+    cfg = msgspec.structs.replace(S.config(neighbors=neighbors, guess=guesses), perception="paper")
+    return Perception(cfg, PARAMS)
+
+
+def test_paper_mode_reads_the_nearest_return_on_the_housing_plus_its_radius():
+    ranges = S.cast(housings(NEIGHBOURS), WALLS + TABLE)
+    p = paper_perception([2, 3, 4], NEIGHBOURS + 0.02)
+    p.update(S.scan(ranges), 0.0)
+    obs = p.observe(0.0)
+    assert obs.measured.all()
+    # the nearest beam on a housing is within half a beam of its centre line, and a beam off
+    # that line meets the circle farther away: long by at most ~1.1 mm at 1 m, never short
+    long_by = obs.rho - true_rho(NEIGHBOURS)
+    assert np.all(long_by >= -1e-6) and np.all(long_by <= 1.5e-3)
+
+
+def test_paper_mode_takes_a_chassis_spike_as_it_is():
+    ranges = S.cast(housings(NEIGHBOURS), WALLS + TABLE)
+    on2 = beams_on(NEIGHBOURS[0], ranges)
+    spiked = ranges.copy()
+    spiked[on2[1]] -= 0.05  # a beam on the housing hit the chassis in front of it
+    p = paper_perception([2, 3, 4], NEIGHBOURS)
+    p.update(S.scan(spiked), 0.0)
+    rho = p.observe(0.0).rho
+    np.testing.assert_allclose(rho[0], spiked[on2[1]] + S.RADIUS, atol=1e-6)
+    robust = perception_for([2, 3, 4], NEIGHBOURS)
+    robust.update(S.scan(spiked), 0.0)
+    assert abs(robust.observe(0.0).rho[0] - true_rho(NEIGHBOURS)[0]) < 2e-3

@@ -1,0 +1,116 @@
+"""Friction compensation alone: the share of a steady slow command a dead-zone base executes.
+
+Drives a base with the world's hard dead-zone (``phalanx.world.kinematics.actuate``: no motion
+below the breakaway speed, 1.5 cm/s as on the paper's platform) through a compensator for
+``--duration`` seconds of 5 Hz ticks (each tick's length jittered by ``--jitter``, as a
+robot's own clock is), and prints the executed fraction ``executed displacement / commanded
+displacement`` for steady commands from 0.25 to 14 mm/s, for
+
+- ``leaky`` the compensator Phalanx shipped before (integrate slow commands with a 5 s leak,
+  pay one breakaway-speed tick when the owed displacement is worth one), kept here as the
+  reference it is measured against, and
+- ``sigma-delta`` ``phalanx.agents.actuation.FrictionCompensator``.
+
+Then zero-mean noise: the executed displacement of 1.5 mm/s-per-axis white noise over the
+same duration, mean and RMS over ``--trials`` draws (a bias shows as a mean far from zero
+relative to RMS / sqrt(trials)), and the largest owed displacement seen.
+
+    .venv/bin/python benchmarks/bench_friction.py [--duration 300] [--jitter 0.05] [--trials 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from phalanx.agents.actuation import FrictionCompensator
+from phalanx.world.kinematics import actuate
+
+BREAKAWAY = 0.015  # [m/s]
+PERIOD = 0.2  # [s]
+SPEEDS_MM_S = (0.25, 0.5, 1.0, 2.0, 2.8, 5.0, 8.0, 12.0, 14.0)
+
+
+class LeakyCompensator:
+    """The previous design: leaky integrate-and-pay at the breakaway speed (leak 5 s)."""
+
+    def __init__(self, breakaway_m_s: float, period_s: float, leak_s: float = 5.0):
+        self.b, self.T, self.leak = breakaway_m_s, period_s, leak_s
+        self.owed = np.zeros(2)
+
+    def command(self, u: np.ndarray, dt: float) -> np.ndarray:
+        if math.hypot(*u) >= self.b:
+            self.owed[:] = 0.0
+            return u
+        self.owed = self.owed * math.exp(-dt / self.leak) + u * dt
+        if math.hypot(*self.owed) < self.b * self.T:
+            return np.zeros(2)
+        pulse = self.owed / self.T
+        self.owed = np.zeros(2)
+        return pulse
+
+
+def drive(comp, commands: np.ndarray, periods: np.ndarray) -> tuple[np.ndarray, float]:
+    """Executed displacement (2,) [m] and the largest |commanded - executed| on the way [m].
+
+    Command k is computed with the time since command k-1 (``periods[k-1]``) and held for
+    ``periods[k]``, as on a robot whose loop ticks on its own jittered clock."""
+    x = np.zeros(2)
+    want = np.zeros(2)
+    worst = 0.0
+    last = 0.0
+    for u, dt in zip(commands, periods):
+        out = comp.command(u, last)
+        x += actuate(out[None, :], 1.0, BREAKAWAY)[0] * dt
+        want += u * dt
+        worst = max(worst, float(np.linalg.norm(want - x)))
+        last = dt
+    return x, worst
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=300.0, help="seconds of ticks per run [s]")
+    ap.add_argument("--jitter", type=float, default=0.05, help="relative spread of each tick's length")
+    ap.add_argument("--trials", type=int, default=200, help="noise draws")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    rng = np.random.default_rng(args.seed)
+    ticks = int(args.duration / PERIOD)
+    makers = {"leaky": lambda: LeakyCompensator(BREAKAWAY, PERIOD),
+              "sigma-delta": lambda: FrictionCompensator(BREAKAWAY, PERIOD)}
+    print(f"breakaway {BREAKAWAY * 1000:g} mm/s, {1 / PERIOD:g} Hz, {args.duration:g} s per run, "
+          f"tick length jitter +-{args.jitter * 100:g} %")
+    print("executed fraction of a steady command (direction (0.8, 0.6)):")
+    print(f"{'command [mm/s]':>15s}" + "".join(f"{n:>13s}" for n in makers))
+    direction = np.array([0.8, 0.6])
+    for s in SPEEDS_MM_S:
+        periods = PERIOD * (1.0 + rng.uniform(-args.jitter, args.jitter, ticks))
+        u = np.tile(direction * s / 1000, (ticks, 1))
+        want = float(direction @ (u * periods[:, None]).sum(axis=0))
+        row = []
+        for make in makers.values():
+            x, _ = drive(make(), u, periods)
+            row.append(float(direction @ x) / want)
+        print(f"{s:15.2f}" + "".join(f"{v:13.4f}" for v in row))
+    print(f"zero-mean noise (1.5 mm/s per axis, white), {args.trials} draws of {args.duration:g} s:")
+    print(f"{'':15s}{'mean x [mm]':>13s}{'mean y [mm]':>13s}{'RMS [mm]':>10s}{'max owed [mm]':>15s}")
+    for name, make in makers.items():
+        xs, worst = [], 0.0
+        for trial in range(args.trials):
+            r = np.random.default_rng([args.seed, trial])
+            periods = PERIOD * (1.0 + r.uniform(-args.jitter, args.jitter, ticks))
+            x, w = drive(make(), r.normal(scale=0.0015, size=(ticks, 2)), periods)
+            xs.append(x)
+            worst = max(worst, w)
+        xs = np.array(xs) * 1000
+        print(f"{name:>15s}{xs[:, 0].mean():13.2f}{xs[:, 1].mean():13.2f}"
+              f"{math.sqrt((xs ** 2).sum(axis=1).mean()):10.2f}{worst * 1000:15.2f}")
+    print("(max owed: largest |commanded - executed| displacement over any run; the sigma-delta bound is "
+          f"b T / 2 = {BREAKAWAY * PERIOD / 2 * 1000:g} mm plus jitter)")
+
+
+if __name__ == "__main__":
+    main()
