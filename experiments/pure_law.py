@@ -32,3 +32,20 @@ def biased_edges(edges: np.ndarray, est: np.ndarray, bias: np.ndarray) -> Biased
                        estimator=np.where(est[:, 0], edges[:, 0], edges[:, 1]),
                        reading_offset=np.where(est[:, 0], offsets[:, 0], offsets[:, 1]),
                        other_offset=np.where(est[:, 0], offsets[:, 1], offsets[:, 0]))
+
+
+def drift_velocity(shape, bias: np.ndarray, kappa: float = 1.0, dt: float = 0.05, duration_s: float = 300.0) -> np.ndarray:
+    """Steady velocity (2,) [m/s; shape frame] of the pure law without estimators.
+
+    Every robot controls every edge it has, reading its true distance plus its own ``bias``
+    (n,) [m] (exact geometry, no noise, no friction); integrated from the desired shape for
+    ``duration_s`` [s], after which every robot moves at the same velocity, returned here.
+    """
+    from phalanx.core import control
+
+    e = shape.edges
+    offsets = biased_edges(e, np.zeros((len(e), 2), dtype=bool), np.asarray(bias, dtype=float)).offsets
+    p = shape.positions.copy()
+    for _ in range(int(duration_s / dt)):
+        p = p + dt * control.stacked_velocity(e, p, shape.distances, kappa=kappa, range_offsets=offsets)
+    return control.stacked_velocity(e, p, shape.distances, kappa=kappa, range_offsets=offsets).mean(axis=0)

@@ -30,13 +30,15 @@ The range reported for a matched neighbour is the fitted centre distance, unfilt
 controller and the bias estimator must see what the sensor says.
 
 **Paper mode** (``config.perception == "paper"``, the paper's robots as built): none of the
-above. Each neighbour is read off the beams that point at its housing (within the housing's
-angular half-width plus one beam of the predicted bearing, and within ``gate_m`` of the
-predicted centre): the nearest return there, plus the housing radius, along that beam, is the
-neighbour's centre. A chassis return in that window is taken as it is (the paper's spikes); a
-beam off the housing's centre line reads up to ``R (1 - cos)`` of half a beam long (about 1 mm
-at 1 m), and the nearest of a few noisy returns reads a little short. If no beam of the window returns near
-the prediction, the nearest return within ``gate_m`` of it is used (re-acquisition).
+above. Each neighbour is read off the beams aimed at its housing (within the housing's angular
+half-width of its predicted bearing) whose returns lie on the housing or in front of it (within
+a housing's diameter plus ``validate_m`` of the predicted centre); the nearest of those returns,
+plus the housing radius, along its beam, is the neighbour's centre, used as it is. A beam that
+hit the neighbour's chassis in front of the housing reads short (the paper's spikes); the
+nearest of a few noisy returns reads a little short too, and the bearing is a beam's (1 degree
+steps on the paper's scanner). If no aimed beam returns there, the nearest return within
+``gate_m`` of the prediction is taken (re-acquisition). No despiking, no circle fit, no glitch
+check.
 
 Frames: every position is [m; the robot's body frame = sensor frame], bearings [rad; body frame],
 counter-clockwise from the body x axis.
@@ -516,7 +518,7 @@ class Perception:
             self._update_lidar(msg, received_at)
 
     def _update_paper(self, msg: Scan, received_at: float) -> None:
-        """The paper's reading: nearest return on the neighbour's housing, spikes included."""
+        """The paper's reading: the nearest return aimed at each neighbour's housing plus its radius, spikes included."""
         ranges = np.frombuffer(msg.ranges, dtype=F32).astype(float)
         geo = self._geometry
         if geo is None or geo.key != (msg.angle_min, msg.angle_increment, len(ranges)):
@@ -524,19 +526,20 @@ class Perception:
         R = self.params.sensor_radius_m
         valid = (ranges >= self.params.min_range_m) & (ranges <= self.params.max_range_m)
         r = np.where(valid, ranges, np.inf)
-        px, py = r * geo.cos, r * geo.sin  # return points (beams,) [m; body frame]
+        px, py = np.where(valid, ranges * geo.cos, np.inf), np.where(valid, ranges * geo.sin, np.inf)  # [m; body frame]
         beam_angle = msg.angle_min + geo.increment * np.arange(geo.beams)
         measured = np.zeros(len(self.neighbors), dtype=bool)
         for n, (tx, ty) in enumerate(self.track):
             near = np.hypot(px - tx, py - ty) <= self.gate_m
             if not near.any():
                 continue
-            rho = math.hypot(tx, ty)
-            half = math.asin(min(1.0, R / max(rho, R))) + geo.increment
+            # the beams aimed at the housing, returning on it or in front of it: their nearest
+            # return, whatever it came from
+            half = math.asin(min(1.0, R / max(math.hypot(tx, ty), R)))
             off = np.abs((beam_angle - math.atan2(ty, tx) + math.pi) % (2 * math.pi) - math.pi)
-            window = near & (off <= half)
-            pick = window if window.any() else near
-            b = int(np.flatnonzero(pick)[np.argmin(r[pick])])
+            aimed = near & (off <= half) & (np.hypot(px - tx, py - ty) <= 2.0 * R + self.params.validate_m)
+            cand = np.flatnonzero(aimed if aimed.any() else near)
+            b = int(cand[np.argmin(r[cand])])
             dist = r[b] + R
             pos = (dist * geo.cos[b], dist * geo.sin[b])
             self.track[n] = pos

@@ -1,9 +1,14 @@
 """Friction compensation: what the law commands is what a dead-zone base executes, on average."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from phalanx.agents.actuation import FrictionCompensator
+from phalanx.agents.agent import Agent
+from phalanx.errors import ScenarioError
+from phalanx.scenario import agent_config, load_scenario
 from phalanx.world.kinematics import actuate
 
 B, T = 0.015, 0.2  # the paper's breakaway speed [m/s] and tick period [s]
@@ -74,3 +79,27 @@ def test_zero_mean_noise_gives_zero_mean_motion():
 def test_bad_parameters_are_refused(bad):
     with pytest.raises(ValueError):
         FrictionCompensator(**bad)
+
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "paper_static_uncalibrated.toml"
+
+
+@pytest.mark.parametrize("overrides, perception, breakaway", [
+    ([], "robust", 0.015),  # the platform's own breakaway speed
+    (["world.friction_deadzone_m_s=0"], "robust", 0.0),  # a base without friction: nothing to do
+    (["agent.profile='paper'"], "paper", 0.0),
+    (["agent.profile='paper'", "agent.friction_compensation_m_s=0.01"], "paper", 0.01),
+    (["agent.perception='paper'"], "paper", 0.015),
+])
+def test_the_profile_sets_what_each_robot_is_told(overrides, perception, breakaway):
+    scn = load_scenario(EXAMPLE, overrides)
+    for r in scn.robots:
+        cfg = agent_config(scn, r.id)
+        assert (cfg.perception, cfg.friction_compensation_m_s) == (perception, breakaway)
+        agent = Agent(cfg)
+        assert agent.perception.mode == perception and agent.actuation.breakaway_m_s == breakaway
+
+
+def test_a_negative_breakaway_speed_is_refused_naming_the_field():
+    with pytest.raises(ScenarioError, match="agent.friction_compensation_m_s"):
+        load_scenario(EXAMPLE, ["agent.friction_compensation_m_s=-0.01"])

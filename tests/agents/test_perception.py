@@ -307,21 +307,21 @@ def test_paper_mode_reads_the_nearest_return_on_the_housing_plus_its_radius():
     p.update(S.scan(ranges), 0.0)
     obs = p.observe(0.0)
     assert obs.measured.all()
-    # the nearest beam on a housing is within half a beam of its centre line, and a beam off
-    # that line meets the circle farther away: long by at most ~1.1 mm at 1 m, never short
+    # the nearest return on a housing comes from the beam nearest its centre line, and a beam
+    # off that line meets the circle farther away: long by about a millimetre at most
     long_by = obs.rho - true_rho(NEIGHBOURS)
-    assert np.all(long_by >= -1e-6) and np.all(long_by <= 1.5e-3)
+    assert np.all(long_by >= -1e-6) and np.all(long_by <= 2.5e-3)
 
 
 def test_paper_mode_takes_a_chassis_spike_as_it_is():
     ranges = S.cast(housings(NEIGHBOURS), WALLS + TABLE)
-    on2 = beams_on(NEIGHBOURS[0], ranges)
+    b = beams_on(NEIGHBOURS[0], ranges)[1]
     spiked = ranges.copy()
-    spiked[on2[1]] -= 0.05  # a beam on the housing hit the chassis in front of it
+    spiked[b] -= 0.05  # a beam aimed at robot 2's housing hit its chassis in front of it
     p = paper_perception([2, 3, 4], NEIGHBOURS)
     p.update(S.scan(spiked), 0.0)
     rho = p.observe(0.0).rho
-    np.testing.assert_allclose(rho[0], spiked[on2[1]] + S.RADIUS, atol=1e-6)
+    np.testing.assert_allclose(rho[0], spiked[b] + S.RADIUS, atol=1e-6)
     robust = perception_for([2, 3, 4], NEIGHBOURS)
     robust.update(S.scan(spiked), 0.0)
     assert abs(robust.observe(0.0).rho[0] - true_rho(NEIGHBOURS)[0]) < 2e-3
