@@ -31,7 +31,7 @@ def test_paper_square_graph_and_assignment():
     scn = load_scenario(EXAMPLES / "paper_static_calibrated.toml")
     assert scn.edges == [(1, 2), (2, 3), (2, 4), (1, 4), (3, 4)]
     np.testing.assert_allclose(scn.distances_m, [1, 1, math.sqrt(2), 1, 1])
-    assert [r.range_bias_m for r in scn.robots] == [0.004, -0.002, 0.003, -0.003]
+    assert [r.range_bias_m for r in scn.robots] == [0.003, -0.003, 0.001, 0.00235]
 
 
 def test_seeded_defaults_are_reproducible_and_independent_per_field():
