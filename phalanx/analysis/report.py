@@ -15,9 +15,23 @@ the desired distance at scale 1 and ``s(t)`` the scale the operator commanded at
 
 True discrepancy ``mu_k``: the difference of the two ends' range readings at the true distance
 ``D``, with ``reading_r = D (1 + range_scale_error_r) + range_bias_m_r``: the estimating robot's
-reading minus the other's; for an edge nobody estimates, tail minus head; for an edge estimated
-at both ends (redundant edges), the tail counts as ``estimator`` and ``mu_hat_other_m`` holds the
-head's estimate (which, as the head sees it, tends to minus the same discrepancy).
+reading minus the other's; for an edge nobody estimates, and for an edge estimated at both ends
+(redundant edges), tail minus head.
+
+An end that estimates an edge settles at ``muhat = rho - s d`` (its own reading minus the
+desired distance). With one estimator, the other end holds its reading at ``s d``, so the
+estimate tends to ``mu_k``. With two, each end's estimate is its own reading's offset from
+``s d`` (neither tends to ``mu_k`` or ``-mu_k`` alone: it depends on where the rest of the
+formation holds the edge), and their difference, tail's minus head's, is the two readings'
+difference, ``mu_k``. The report gives both ends' estimates (``mu_hat_tail_m``,
+``mu_hat_head_m``) and, as ``mu_hat_m``, what is to be compared with ``mu_true_m``: the
+estimator's estimate, or for a both-ends edge the difference of the two.
+
+Centroid drift: the motion of the centroid that nobody commanded. The operator's command at
+each time (the centroid velocity its sigmas produce at the desired shape, in the shape's frame;
+rotation and scaling about the centroid do not move it) is carried into the world by the shape
+frame fitted to the truth at that time and integrated along the truth samples
+(:func:`commanded_centroid_motion`); the drift is the true displacement minus that.
 """
 
 from __future__ import annotations
@@ -42,6 +56,9 @@ class EdgeReport(msgspec.Struct, kw_only=True):
     """One edge at the end of the run; see the module docstring for the sign conventions.
 
     Distances [m] at the last truth sample; means [m] over the window (None where no sample).
+    ``mu_hat_m`` estimates ``mu_true_m`` (for an edge estimated at both ends: tail's estimate
+    minus head's), ``mu_error_m = mu_hat_m - mu_true_m``; ``mu_hat_tail_m`` / ``mu_hat_head_m``
+    each end's own estimate where that end estimates the edge (None elsewhere).
     """
 
     edge: tuple[int, int]
@@ -52,7 +69,9 @@ class EdgeReport(msgspec.Struct, kw_only=True):
     shape_error_m: float
     mu_true_m: float
     mu_hat_m: float | None
-    mu_hat_other_m: float | None
+    mu_error_m: float | None
+    mu_hat_tail_m: float | None
+    mu_hat_head_m: float | None
     error_tail_m: float | None
     error_head_m: float | None
 
@@ -89,6 +108,9 @@ class OperatorSegment(msgspec.Struct, kw_only=True):
     speed, ``velocity_error_m_s`` mean |true centroid velocity - commanded velocity rotated into
     the world by the shape's fitted frame|, ``omega_rad_s`` rotation rate of the fitted frame
     (in the shape frame's sense). None where the segment is too short to measure.
+    ``settling_time_s`` [s from the segment's start]: first time after which every true distance
+    stays within the tolerance of the commanded shape at the commanded scale to the segment's
+    end (None if it never does).
     """
 
     seq: int
@@ -96,6 +118,7 @@ class OperatorSegment(msgspec.Struct, kw_only=True):
     start_s: float
     end_s: float
     scale: float
+    settling_time_s: float | None
     commanded_velocity_m_s: tuple[float, float] | None
     commanded_speed_m_s: float | None
     commanded_omega_rad_s: float | None
@@ -108,10 +131,15 @@ class Report(msgspec.Struct, kw_only=True):
     """Metrics of one run. Times [s] are from the first truth sample; lengths [m]; speeds [m/s].
 
     ``settling_time_s``: first time after which every true inter-robot distance stays within
-    ``tolerance_m`` of desired to the end (None if never). ``centroid_drift_m``: centroid
-    displacement from settling to the end (None if never settled). ``final_shape_error_m``: max
-    over edges of the shape error at the end; ``rms_shape_error_m``: RMS over edges and samples
-    in the window. ``final_speed_max_m_s``: max over robots of the speed averaged over the window.
+    ``tolerance_m`` of the commanded shape at the commanded scale (desired distance times the
+    scale the operator commanded at that time) to the end (None if never). From settling to the
+    end (None if never settled): ``centroid_displacement_m`` the centroid's true displacement,
+    ``commanded_displacement_m`` what the operator's commands moved it by (module docstring), and
+    ``centroid_drift_m`` the length of their difference, the motion nobody commanded (for a run
+    without operator motion, the displacement). ``driven``: some operator command asked for
+    motion. ``final_shape_error_m``: max over edges of the shape error at the end;
+    ``rms_shape_error_m``: RMS over edges and samples in the window. ``final_speed_max_m_s``:
+    max over robots of the speed averaged over the window.
     """
 
     fleet: str
@@ -125,6 +153,9 @@ class Report(msgspec.Struct, kw_only=True):
     window_s: float
     settling_time_s: float | None
     centroid_drift_m: float | None
+    centroid_displacement_m: float | None
+    commanded_displacement_m: float | None
+    driven: bool
     final_shape_error_m: float
     rms_shape_error_m: float
     final_speed_max_m_s: float
@@ -306,7 +337,41 @@ def _commanded_motion(recording: Recording, scenario: Scenario, seq: int):
     return np.array([vx, vy]), omega
 
 
-def _operator_following(recording: Recording, scenario: Scenario, transient_s: float) -> list[OperatorSegment]:
+def commanded_centroid_motion(recording: Recording) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the operator commanded, at the truth samples: ``(velocity, omega, displacement)``.
+
+    ``velocity`` (T, 2) [m/s; world frame] the commanded centroid velocity (shape frame, see
+    :func:`_commanded_motion`) carried into the world by the fitted shape frame at each sample;
+    ``omega`` (T,) [rad/s] the commanded rotation rate; ``displacement`` (T, 2) [m; world frame]
+    that motion integrated from the first sample: each command from the time it was first
+    recorded to the next one's, through the mean fitted frame of each sample interval. Zero
+    before the first command and during a command whose sigmas could not be read back.
+    """
+    scenario = _require(recording)
+    t = recording.truth.t
+    velocity = np.zeros((len(t), 2))
+    omega = np.zeros(len(t))
+    steps = np.zeros((max(len(t) - 1, 0), 2))
+    events = scale_events(recording)
+    if events:
+        Q, _ = fitted_frames(recording)
+        Q_mid = 0.5 * (Q[1:] + Q[:-1])
+        for idx, (t0, seq, *_rest) in enumerate(events):
+            t1 = events[idx + 1][0] if idx + 1 < len(events) else np.inf
+            motion = _commanded_motion(recording, scenario, seq)
+            if motion is None:
+                continue
+            sel = (t >= t0) & (t < t1)
+            velocity[sel] = np.einsum("tij,j->ti", Q[sel], motion[0])
+            omega[sel] = motion[1]
+            overlap = np.clip(np.minimum(t[1:], t1) - np.maximum(t[:-1], t0), 0.0, None)
+            steps += overlap[:, None] * np.einsum("tij,j->ti", Q_mid, motion[0])
+    displacement = np.vstack([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
+    return velocity, omega, displacement
+
+
+def _operator_following(recording: Recording, scenario: Scenario, transient_s: float,
+                        ok: np.ndarray) -> list[OperatorSegment]:
     events = scale_events(recording)
     if not events:
         return []
@@ -320,6 +385,9 @@ def _operator_following(recording: Recording, scenario: Scenario, transient_s: f
         s_at, _ = _scale_and_rate(events, np.array([t0]))
         motion = _commanded_motion(recording, scenario, seq)
         sel = (truth.t >= t0 + transient_s) & (truth.t <= t1)
+        span = np.flatnonzero((truth.t >= t0) & (truth.t <= t1))
+        i_seg = settling_index(ok[span]) if len(span) else None
+        settle = None if i_seg is None else float(truth.t[span[i_seg]] - t0)
         v_cmd = omega_cmd = speed = err = omega = None
         if motion is not None:
             v_cmd, omega_cmd = motion
@@ -330,6 +398,7 @@ def _operator_following(recording: Recording, scenario: Scenario, transient_s: f
                 omega = float(np.polyfit(truth.t[sel], angle[sel], 1)[0])
         out.append(OperatorSegment(
             seq=int(seq), label=label, start_s=float(t0 - truth.t[0]), end_s=float(t1 - truth.t[0]), scale=float(s_at[0]),
+            settling_time_s=settle,
             commanded_velocity_m_s=None if v_cmd is None else (float(v_cmd[0]), float(v_cmd[1])),
             commanded_speed_m_s=None if v_cmd is None else float(np.linalg.norm(v_cmd)),
             commanded_omega_rad_s=_num(omega_cmd), centroid_speed_m_s=_num(speed),
@@ -378,26 +447,38 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
     i_settle = settling_index(ok)
     centroids = truth.centroids
     settling_time = None if i_settle is None else float(t[i_settle] - t0)
-    drift = None if i_settle is None else float(np.linalg.norm(centroids[-1] - centroids[i_settle]))
+    _v, omega_cmd, commanded = commanded_centroid_motion(recording)
+    driven = bool(np.any(np.linalg.norm(_v, axis=1) > 0) or np.any(omega_cmd != 0))
+    drift = displacement = moved_by_command = None
+    if i_settle is not None:
+        raw = centroids[-1] - centroids[i_settle]
+        cmd = commanded[-1] - commanded[i_settle]
+        displacement = float(np.linalg.norm(raw))
+        moved_by_command = float(np.linalg.norm(cmd))
+        drift = float(np.linalg.norm(raw - cmd))
 
     mean_speed = truth.speeds[window].mean(axis=0)  # (n,)
     mu_true = true_discrepancy(recording)[-1]
 
     edges = []
     for k, ((i, j), (estimator, by, first, second)) in enumerate(zip(scenario.edges, edge_roles(scenario))):
-        mu_hat = mu_hat_other = None
-        if estimator is not None:
-            tt, mh = telemetry_column(recording, first, second, "muhat")
-            mu_hat = _mean(mh[tt >= t_end - window_s])
-            if len(by) == 2:
-                tt, mh = telemetry_column(recording, second, first, "muhat")
-                mu_hat_other = _mean(mh[tt >= t_end - window_s])
+        ends = {}
+        for me, other in ((i, j), (j, i)):
+            if me in by:
+                tt, mh = telemetry_column(recording, me, other, "muhat")
+                ends[me] = _mean(mh[tt >= t_end - window_s])
+        if len(by) == 2:
+            mu_hat = None if ends[i] is None or ends[j] is None else ends[i] - ends[j]
+        else:
+            mu_hat = ends.get(estimator)
         tt, e_tail = telemetry_column(recording, i, j, "errors")
         th, e_head = telemetry_column(recording, j, i, "errors")
         edges.append(EdgeReport(
             edge=(i, j), estimator=estimator, estimated_by=by,
             desired_distance_m=float(desired[-1, k]), true_distance_m=float(D[-1, k]), shape_error_m=float(err[-1, k]),
-            mu_true_m=float(mu_true[k]), mu_hat_m=mu_hat, mu_hat_other_m=mu_hat_other,
+            mu_true_m=float(mu_true[k]), mu_hat_m=mu_hat,
+            mu_error_m=None if mu_hat is None else float(mu_hat - mu_true[k]),
+            mu_hat_tail_m=ends.get(i), mu_hat_head_m=ends.get(j),
             error_tail_m=_mean(e_tail[tt >= t_end - window_s]), error_head_m=_mean(e_head[th >= t_end - window_s]),
         ))
 
@@ -436,6 +517,9 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
         window_s=window_s,
         settling_time_s=settling_time,
         centroid_drift_m=drift,
+        centroid_displacement_m=displacement,
+        commanded_displacement_m=moved_by_command,
+        driven=driven,
         final_shape_error_m=float(np.max(np.abs(err[-1]))),
         rms_shape_error_m=float(np.sqrt(np.mean(err[window] ** 2))),
         final_speed_max_m_s=float(np.max(mean_speed)),
@@ -444,7 +528,7 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
         truth_dropped=int(truth.dropped[-1]),
         edges=edges,
         per_robot=per_robot,
-        operator_following=_operator_following(recording, scenario, transient_s),
+        operator_following=_operator_following(recording, scenario, transient_s, ok),
     )
 
 
@@ -465,7 +549,13 @@ def _mm(x: float | None) -> str:
 def format_report(report: Report) -> str:
     """A short human summary of a report (lengths in mm where they are small)."""
     settle = "never" if report.settling_time_s is None else f"{report.settling_time_s:.2f} s"
-    drift = "n/a (never settled)" if report.centroid_drift_m is None else f"{report.centroid_drift_m:.3f} m"
+    if report.centroid_drift_m is None:
+        drift = "n/a (never settled)"
+    elif report.driven:
+        drift = (f"{report.centroid_drift_m:.3f} m net of the commanded motion (moved {report.centroid_displacement_m:.3f} m, "
+                 f"commanded {report.commanded_displacement_m:.3f} m)")
+    else:
+        drift = f"{report.centroid_drift_m:.3f} m"
     status = "complete" if report.complete else ("crashed writer, truncated tail skipped" if report.truncated
                                                  else "crashed writer (no summary)")
     lines = [
@@ -477,12 +567,12 @@ def format_report(report: Report) -> str:
         f"RMS over the last {report.window_s:.0f} s {report.rms_shape_error_m * 1000:.1f} mm (scale {report.final_scale:g})",
         f"final speed (max over robots, mean over the last {report.window_s:.0f} s): {report.final_speed_max_m_s * 100:.2f} cm/s",
         "",
-        "edge     estimator  mu_true  mu_hat  err_tail err_head  [mm]",
+        "edge     estimator  mu_true  mu_hat  mu_err  hat_tail hat_head  err_tail err_head  [mm]",
     ]
     for e in report.edges:
         who = "-" if e.estimator is None else ("both" if len(e.estimated_by) == 2 else str(e.estimator))
-        lines.append(f"{e.edge[0]}-{e.edge[1]:<6} {who:>9}  {_mm(e.mu_true_m)}  {_mm(e.mu_hat_m)}  "
-                     f"{_mm(e.error_tail_m)}   {_mm(e.error_head_m)}")
+        lines.append(f"{e.edge[0]}-{e.edge[1]:<6} {who:>9}  {_mm(e.mu_true_m)}  {_mm(e.mu_hat_m)}  {_mm(e.mu_error_m)}  "
+                     f"{_mm(e.mu_hat_tail_m)}   {_mm(e.mu_hat_head_m)}  {_mm(e.error_tail_m)}   {_mm(e.error_head_m)}")
     lines += ["", "robot  ticks  rate[Hz]  lost[%]  dropped  compute[ms]"]
     for r in report.per_robot:
         rate = "  n/a" if r.tick_rate_hz is None else f"{r.tick_rate_hz:5.2f}"
@@ -490,11 +580,12 @@ def format_report(report: Report) -> str:
         comp = "  n/a" if r.compute_time_mean_s is None else f"{r.compute_time_mean_s * 1000:5.2f}"
         lines.append(f"{r.robot:>5}  {r.ticks:>5}  {rate:>8}  {lost:>7}  {r.dropped:>7}  {comp:>11}")
     if report.operator_following:
-        lines += ["", "operator command  from[s]  cmd speed[m/s]  centroid[m/s]  vel error[m/s]  omega cmd/meas[rad/s]"]
+        lines += ["", "operator command  from[s]  cmd speed[m/s]  centroid[m/s]  vel error[m/s]  omega cmd/meas[rad/s]"
+                      "  settled[s]"]
         for s in report.operator_following:
             def f(x, w=6, p=3):
                 return f"{'n/a':>{w}}" if x is None else f"{x:{w}.{p}f}"
             lines.append(f"{s.seq:>4} {s.label[:11]:<11} {s.start_s:7.1f}  {f(s.commanded_speed_m_s, 14)}  "
                          f"{f(s.centroid_speed_m_s, 13)}  {f(s.velocity_error_m_s, 14)}  "
-                         f"{f(s.commanded_omega_rad_s)}/{f(s.omega_rad_s)}")
+                         f"{f(s.commanded_omega_rad_s)}/{f(s.omega_rad_s)}  {f(s.settling_time_s, 10, 1)}")
     return "\n".join(lines)

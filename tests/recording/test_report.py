@@ -48,7 +48,9 @@ def test_settling_time_and_drift(settled):
     assert rep.robots == 4 and rep.fleet == "paper" and rep.shape == rep.shape
     assert rep.duration_s == pytest.approx(13.0, abs=1e-3)
     assert rep.settling_time_s == pytest.approx(3.0)
-    assert rep.centroid_drift_m == pytest.approx(0.5, abs=1e-5)
+    assert rep.centroid_drift_m == pytest.approx(0.5, abs=1e-5)  # nothing commanded: all of it is drift
+    assert rep.centroid_displacement_m == pytest.approx(0.5, abs=1e-5)
+    assert rep.commanded_displacement_m == 0.0 and not rep.driven
     assert rep.final_shape_error_m < 1e-5
     assert rep.rms_shape_error_m < 1e-5
     assert rep.final_speed_max_m_s == pytest.approx(0.05, rel=1e-5)
@@ -65,7 +67,9 @@ def test_edges_mu_true_mu_hat_and_errors_by_end(settled):
         assert e.estimated_by == [ESTIMATOR[(i, j)]]
         assert e.mu_true_m == pytest.approx(MU_TRUE[(i, j)], abs=1e-9)
         assert e.mu_hat_m == pytest.approx(MU_TRUE[(i, j)], abs=1e-6)
-        assert e.mu_hat_other_m is None
+        assert e.mu_error_m == pytest.approx(0.0, abs=1e-6)
+        tail, head = (e.mu_hat_tail_m, e.mu_hat_head_m) if e.estimator == i else (e.mu_hat_head_m, e.mu_hat_tail_m)
+        assert tail == pytest.approx(MU_TRUE[(i, j)], abs=1e-6) and head is None
         assert e.error_tail_m == pytest.approx(synthetic.tel_error(i, j), rel=1e-5)
         assert e.error_head_m == pytest.approx(synthetic.tel_error(j, i), rel=1e-5)
         assert e.true_distance_m == pytest.approx(e.desired_distance_m, abs=1e-5)
@@ -166,6 +170,22 @@ def test_operator_following_compares_centroid_velocity_with_the_command(tmp_path
     assert second.velocity_error_m_s < 1e-5
     assert abs(second.omega_rad_s) < 1e-6 and abs(second.commanded_omega_rad_s) < 1e-6
     assert "translate" in format_report(rep)
+    # the centroid moved 0.5 m, all of it commanded: no drift
+    assert rep.driven
+    assert rep.centroid_displacement_m == pytest.approx(0.5, abs=1e-5)
+    assert rep.commanded_displacement_m == pytest.approx(0.5, rel=1e-4)
+    assert rep.centroid_drift_m < 1e-4
+    assert second.settling_time_s <= 0.05 + 1e-6  # settled at its first truth sample
+
+
+def test_drift_is_what_the_command_did_not_ask_for(tmp_path):
+    """Commanded 0.05 m/s along world y while the centroid goes along x: all of both is drift."""
+    scn = synthetic.scenario()
+    rec, _ = _read(tmp_path, scn=scn, op_messages=_translate_ops(scn, (0.0, 0.05)))
+    rep = compute_report(rec)
+    assert rep.centroid_displacement_m == pytest.approx(0.5, abs=1e-5)
+    assert rep.commanded_displacement_m == pytest.approx(0.5, rel=1e-4)
+    assert rep.centroid_drift_m == pytest.approx(0.5 * math.sqrt(2), rel=1e-4)
 
 
 @pytest.mark.parametrize("reflect", [False, True])

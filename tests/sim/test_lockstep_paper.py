@@ -64,7 +64,58 @@ def test_uncalibrated_square_wanders(tmp_path):
     _, rep = run(tmp_path, "paper_static_uncalibrated.toml")
     assert rep["duration_s"] == pytest.approx(300, abs=0.5)
     assert rep["settling_time_s"] is not None and rep["settling_time_s"] < 10.0
-    assert rep["centroid_drift_m"] > 0.10  # tens of centimetres in five minutes
+    # the biases make the pure law drift at 3.3 mm/s, and the compensator executes it: a metre
+    assert 0.8 < rep["centroid_drift_m"] < 1.2
+
+
+def _pure_law_drift_speed(scn) -> float:
+    """The steady drift speed [m/s] of the law on exact geometry, every robot controlling every
+    edge with its own biased reading, no noise, no friction: integrated here from the shape."""
+    from phalanx.core import control
+
+    e = scn.edge_index()
+    bias = np.array([r.range_bias_m for r in scn.robots])
+    offsets = np.column_stack([bias[e[:, 0]], bias[e[:, 1]]])
+    p = scn.shape_positions().copy()
+    d = np.asarray(scn.distances_m)
+    for _ in range(4000):
+        p = p + 0.05 * control.stacked_velocity(e, p, d, range_offsets=offsets)
+    return float(np.linalg.norm(control.stacked_velocity(e, p, d, range_offsets=offsets).mean(axis=0)))
+
+
+def test_compensated_uncalibrated_square_drifts_at_the_pure_law_rate(tmp_path):
+    """Friction compensation executes the law: through the paper's 1.5 cm/s dead-zone, with an
+    ideal noise-free sensor, the square drifts within 2 % of the pure law's speed."""
+    rec, _ = run(tmp_path, "paper_static_uncalibrated.toml",
+                 ["sensor='ideal'", "world.lidar.noise_fraction=0", "world.lidar.noise_floor_m=0"])
+    t, c = rec.truth.t, rec.truth.centroids
+    i = np.searchsorted(t, 100.0)
+    speed = np.linalg.norm(c[-1] - c[i]) / (t[-1] - t[i])
+    reference = _pure_law_drift_speed(rec.scenario)
+    assert reference == pytest.approx(0.0033, abs=0.0001)  # the paper's metre in five minutes
+    assert speed == pytest.approx(reference, rel=0.02)
+
+
+def test_edges_estimated_at_both_ends_report_both_estimates_and_their_difference(tmp_path):
+    text = "\n".join(['fleet = "lat"', "seed = 3", "duration_s = 60.0", 'sensor = "ideal"',
+                      "[formation]", 'shape = "lattice"', "robots = 9",
+                      "[world]", "friction_deadzone_m_s = 0.0", "[world.lidar]", "noise_fraction = 0.0", "noise_floor_m = 0.0"])
+    path = tmp_path / "lattice.toml"
+    path.write_text(text)
+    scn = load_scenario(path)
+    run_lockstep(scn, None, tmp_path / "lat.mcap")
+    rep = compute_report(read_recording(tmp_path / "lat.mcap"))
+    both = [e for e in rep.edges if len(e.estimated_by) == 2]
+    assert both, "a 9-robot lattice has redundant edges"
+    for e in both:
+        assert e.mu_hat_tail_m is not None and e.mu_hat_head_m is not None
+        assert e.mu_hat_m == pytest.approx(e.mu_hat_tail_m - e.mu_hat_head_m)
+        assert abs(e.mu_error_m) < 1e-4, e
+    # neither end's own estimate is the discrepancy (nor minus it): only their difference is
+    assert any(abs(e.mu_hat_tail_m - e.mu_true_m) > 1e-3 and abs(e.mu_hat_head_m + e.mu_true_m) > 1e-3 for e in both)
+    for e in rep.edges:
+        if len(e.estimated_by) == 1:
+            assert abs(e.mu_error_m) < 1e-3, e  # the lattice's slowest modes are still settling at 60 s
 
 
 def test_office_drive_follows_the_script_without_losing_a_neighbour(tmp_path):
@@ -78,6 +129,9 @@ def test_office_drive_follows_the_script_without_losing_a_neighbour(tmp_path):
     end = centroid[-1]
     assert np.linalg.norm(end - start) < 0.5
     assert rep["final_shape_error_m"] < 0.03
+    # metres travelled on command; what nobody commanded is a small part of it
+    assert rep["driven"] and rep["commanded_displacement_m"] > 1.0
+    assert rep["centroid_drift_m"] < 0.25 * rep["centroid_displacement_m"] + 0.1
     for robot, tel in rec.telemetry.items():
         after_start = tel.log_t > 5.0
         assert tel.tracked[after_start].all(), f"robot {robot} lost a neighbour"
