@@ -1,79 +1,175 @@
-"""The paper's experiments over several seeds: what Phalanx measures, as a table.
+"""The paper's experiments over several seeds: what Phalanx measures, as tables.
 
-    python experiments/reproduce.py [--seeds 5] [--sensor lidar|ideal]
+    python experiments/reproduce.py [--part paper|friction|motion|all] [--seeds 5]
 
-Each row runs one shipped example lock-stepped (seeds 1..N, everything else as shipped, plus
-the named overrides) and reports the median and the worst value over the seeds.
+Every row runs a shipped example (or a lattice) lock-stepped for seeds 1..N, everything else
+as shipped plus the row's overrides, and gives the median and the worst value over the seeds.
+
+- ``paper``: the paper's static square with both robot profiles side by side: ``paper`` (the
+  paper's robots as built: ranges as the scanner gives them, spikes included, plain velocity
+  commands through the 1.5 cm/s floor friction) and ``phalanx`` (robust perception, sigma-delta
+  friction compensation), uncalibrated and calibrated, 300 s each; then the other shipped runs.
+- ``friction``: the compensator against the pure law (experiments/pure_law.py): drift speed with
+  an ideal noise-free sensor through the paper's dead-zone, and the calibrated estimates on the
+  square and on lattices of 9 and 16, with the ideal sensor and with the LIDAR.
+- ``motion``: calibration while the formation moves (ideal noise-free sensor, no friction, so
+  that only the law is measured): the estimates' error after calibrating during a steady
+  translation or rotation.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from phalanx.analysis.report import compute_report, report_to_json
+from phalanx.analysis.report import compute_report, shape_errors
+from phalanx.core import shapes
 from phalanx.recording import read_recording
 from phalanx.scenario import load_scenario
 from phalanx.sim.lockstep import run_lockstep
+from pure_law import drift_velocity
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+UNCAL = "paper_static_uncalibrated.toml"
+CAL = "paper_static_calibrated.toml"
+PAPER = ["agent.profile='paper'"]
+LONG = ["duration_s=300"]
+NO_BIAS = [f"robots.{i}.range_bias_m=0" for i in range(1, 5)]
+IDEAL = ["sensor='ideal'", "world.lidar.noise_fraction=0", "world.lidar.noise_floor_m=0"]
 
-EXPERIMENTS = [
-    ("calibrated, start within 2 cm", "paper_static_calibrated.toml", []),
-    ("calibrated, start within 10 cm", "paper_static_calibrated.toml", ["randomize.position_spread_m=0.1"]),
-    ("calibrated, no friction compensation", "paper_static_calibrated.toml", ["agent.friction_compensation_m_s=0"]),
-    ("uncalibrated (300 s)", "paper_static_uncalibrated.toml", []),
-    ("uncalibrated, no friction compensation", "paper_static_uncalibrated.toml", ["agent.friction_compensation_m_s=0"]),
-    ("office drive (calibrated)", "paper_office_motion.toml", []),
+PAPER_ROWS = [
+    ("paper profile, uncalibrated", UNCAL, PAPER),
+    ("paper profile, uncalibrated, zero biases", UNCAL, PAPER + NO_BIAS),
+    ("paper profile, calibrated", CAL, PAPER + LONG),
+    ("phalanx profile, uncalibrated", UNCAL, []),
+    ("phalanx profile, calibrated", CAL, LONG),
+    ("phalanx, calibrated, start within 10 cm", CAL, ["randomize.position_spread_m=0.1"]),
+    ("phalanx, office drive (calibrated)", "paper_office_motion.toml", []),
 ]
 
 
-def one(name: str, overrides: list[str], seed: int, sensor: str, tmp: Path) -> dict:
-    scn = load_scenario(EXAMPLES / name, overrides + [f"seed={seed}", f"sensor={sensor}"])
-    out = tmp / f"{Path(name).stem}-{seed}.mcap"
+def lattice(tmp: Path, robots: int, sensor: str, duration_s: float) -> Path:
+    """A lattice scenario file of ``robots`` robots (1 m spacing, starts within 2 cm)."""
+    path = tmp / f"lattice{robots}-{sensor}.toml"
+    path.write_text("\n".join([
+        'fleet = "lattice"', f"duration_s = {duration_s}", f'sensor = "{sensor}"',
+        "[formation]", 'shape = "lattice"', f"robots = {robots}",
+        "[randomize]", "position_spread_m = 0.02"]))
+    return path
+
+
+def run(path: Path, overrides: list[str], seed: int, tmp: Path) -> dict:
+    """One lock-step run and what the tables need from its report and truth."""
+    scn = load_scenario(path, overrides + [f"seed={seed}"])
+    out = tmp / f"{path.stem}-{seed}.mcap"
     run_lockstep(scn, None, out)
     rec = read_recording(out)
-    rep = json.loads(report_to_json(compute_report(rec)))
-    centroid = rec.truth_positions.mean(axis=1)
-    late = centroid[np.searchsorted(rec.truth_t, 30.0):]
-    mu_err = [abs(e["mu_hat_m"] - e["mu_true_m"]) for e in rep["edges"] if e["mu_hat_m"] is not None]
+    rep = compute_report(rec)
+    out.unlink()
+    t, c = rec.truth.t, rec.truth.centroids
+    late = c[np.searchsorted(t, 30.0):]
+    shape_err = np.abs(shape_errors(rec))
+    mu_err = [abs(e.mu_error_m) for e in rep.edges if e.mu_error_m is not None]
+    mu_std = [e.mu_hat_std_m for e in rep.edges if e.mu_hat_std_m is not None]
+    i100 = np.searchsorted(t, 100.0)
     return dict(
-        settle=rep["settling_time_s"],
-        drift=rep["centroid_drift_m"],
+        settle=rep.settling_time_s,
+        drift=rep.centroid_drift_m,
         wander=float(np.linalg.norm(late - late[0], axis=1).max()),
-        total=float(np.linalg.norm(centroid[-1] - centroid[0])),
-        shape=rep["final_shape_error_m"],
+        total=float(np.linalg.norm(c[-1] - c[0])),
+        speed=float(np.linalg.norm(c[-1] - c[i100]) / (t[-1] - t[i100])) if i100 < len(t) - 1 else None,
+        shape=float(np.median(shape_err[t >= 30.0].max(axis=1))) if (t >= 30.0).any() else rep.final_shape_error_m,
         mu=max(mu_err) if mu_err else None,
+        jitter=max(mu_std) if mu_std else None,
+        scenario=scn,
     )
 
 
-def fmt(values, scale=1.0, unit=""):
+def fmt(values, scale=1.0):
     vals = [v for v in values if v is not None]
     if not vals:
         return "n/a"
     never = len(values) - len(vals)
-    text = f"{np.median(vals) * scale:.3g} ({max(vals) * scale:.3g}){unit}"
+    text = f"{np.median(vals) * scale:.3g} ({max(vals) * scale:.3g})"
     return text + (f" [{never} never]" if never else "")
+
+
+def paper_part(seeds: range, tmp: Path) -> None:
+    print(f"The paper's square, both robot profiles: median (worst) over seeds {seeds.start}..{seeds.stop - 1}, LIDAR, "
+          "1.5 cm/s floor friction, 0.2 % range noise")
+    print(f"{'experiment':42s} {'settle [s]':>12s} {'drift* [cm]':>13s} {'wander** [cm]':>14s} {'total [cm]':>13s} "
+          f"{'shape*** [mm]':>14s} {'|muhat-mu| [mm]':>16s}")
+    for label, name, overrides in PAPER_ROWS:
+        rows = [run(EXAMPLES / name, overrides, s, tmp) for s in seeds]
+        col = lambda k: [r[k] for r in rows]  # noqa: E731
+        print(f"{label:42s} {fmt(col('settle')):>12s} {fmt(col('drift'), 100):>13s} {fmt(col('wander'), 100):>14s} "
+              f"{fmt(col('total'), 100):>13s} {fmt(col('shape'), 1000):>14s} {fmt(col('mu'), 1000):>16s}")
+    print("* centroid motion from settling to the end, net of the commanded motion; ** largest centroid displacement "
+          "after t = 30 s;\n*** median over time (t > 30 s) of the largest true distance error; static runs last "
+          "300 s, the 10 cm start and the office drive 120 s")
+
+
+def friction_part(seeds: range, tmp: Path) -> None:
+    square = shapes.square()
+    scn = load_scenario(EXAMPLES / UNCAL)
+    bias = np.array([r.range_bias_m for r in scn.robots])
+    pure = float(np.linalg.norm(drift_velocity(square, bias)))
+    print("Friction compensation against the pure law (1.5 cm/s dead-zone unless said)")
+    print(f"pure law (exact geometry, no friction), the uncalibrated example's biases: drift {pure * 1000:.3f} mm/s")
+    for label, extra in (("ideal noise-free sensor, dead-zone, compensated", []),
+                         ("ideal noise-free sensor, no dead-zone", ["world.friction_deadzone_m_s=0"])):
+        speeds = [run(EXAMPLES / UNCAL, IDEAL + extra, s, tmp)["speed"] for s in seeds]
+        ratio = np.array(speeds) / pure
+        print(f"  {label:50s} drift / pure law: median {np.median(ratio):.4f}, range {ratio.min():.4f}-{ratio.max():.4f}")
+    print(f"calibrated |muhat - mu| (estimates averaged over the last 30 s; their jitter: largest std over the same "
+          f"30 s), max over edges, median (worst) over seeds")
+    print(f"{'run':58s} {'|muhat-mu| [mm]':>16s} {'jitter [mm]':>14s} {'shape*** [mm]':>14s}")
+    cases = [
+        ("square, ideal noise-free, 300 s", EXAMPLES / CAL, IDEAL + LONG, seeds),
+        ("square, ideal noise-free, no dead-zone, 300 s", EXAMPLES / CAL, IDEAL + LONG + ["world.friction_deadzone_m_s=0"], seeds),
+        ("lattice 9, ideal noise-free, 300 s", lattice(tmp, 9, "ideal", 300.0), IDEAL[1:], seeds),
+        ("lattice 16, ideal noise-free, 300 s", lattice(tmp, 16, "ideal", 300.0), IDEAL[1:], range(1, 4)),
+        ("square, LIDAR, 120 s", EXAMPLES / CAL, [], seeds),
+        ("lattice 16, LIDAR, 120 s", lattice(tmp, 16, "lidar", 120.0), [], range(1, 4)),
+    ]
+    for label, path, overrides, ss in cases:
+        rows = [run(path, overrides, s, tmp) for s in ss]
+        label = f"{label} (seeds {ss.start}..{ss.stop - 1})"
+        print(f"{label:58s} {fmt([r['mu'] for r in rows], 1000):>16s} {fmt([r['jitter'] for r in rows], 1000):>14s} "
+              f"{fmt([r['shape'] for r in rows], 1000):>14s}")
+
+
+def motion_part(seeds: range, tmp: Path) -> None:
+    print("Calibration while moving: the calibrated square (ideal noise-free sensor, no dead-zone), commanded from "
+          "t = 0 for 120 s;")
+    print("|muhat - mu| max over edges (estimates averaged over the last 30 s), median (worst) over seeds")
+    base = IDEAL + ["world.friction_deadzone_m_s=0", "duration_s=120"]
+    for label, script in (("standing still", []),
+                          ("translating at 5 cm/s", ["script=[{action='translate', at_s=0.0, vx_m_s=0.05, vy_m_s=0.0}]"]),
+                          ("translating at 15 cm/s (office)", ["script=[{action='translate', at_s=0.0, vx_m_s=0.15, vy_m_s=0.0}]"]),
+                          ("rotating at 3 deg/s", ["script=[{action='rotate', at_s=0.0, omega_deg_s=3.0}]"]),
+                          ("rotating at 5 deg/s", ["script=[{action='rotate', at_s=0.0, omega_deg_s=5.0}]"]),
+                          ("rotating at 9 deg/s (office)", ["script=[{action='rotate', at_s=0.0, omega_deg_s=9.0}]"])):
+        rows = [run(EXAMPLES / CAL, base + script, s, tmp) for s in seeds]
+        print(f"  {label:32s} {fmt([r['mu'] for r in rows], 1000):>16s} mm")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
+    ap.add_argument("--part", default="all", choices=["paper", "friction", "motion", "all"])
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--sensor", default="lidar", choices=["lidar", "ideal"])
     args = ap.parse_args()
-    print(f"median (worst) over seeds 1..{args.seeds}, sensor {args.sensor}")
-    print(f"{'experiment':40s} {'settle [s]':>13s} {'drift* [cm]':>12s} {'wander** [cm]':>13s} {'total [cm]':>12s} {'shape [mm]':>12s} {'|muhat-mu| [mm]':>16s}")
+    seeds = range(1, args.seeds + 1)
     with tempfile.TemporaryDirectory() as d:
-        for label, name, overrides in EXPERIMENTS:
-            rows = [one(name, overrides, s, args.sensor, Path(d)) for s in range(1, args.seeds + 1)]
-            col = lambda k: [r[k] for r in rows]  # noqa: E731
-            print(f"{label:40s} {fmt(col('settle')):>13s} {fmt(col('drift'), 100):>12s} {fmt(col('wander'), 100):>13s} "
-                  f"{fmt(col('total'), 100):>12s} {fmt(col('shape'), 1000):>12s} {fmt(col('mu'), 1000):>16s}")
-    print("* centroid displacement from settling to the end; ** largest centroid displacement after t = 30 s")
+        tmp = Path(d)
+        for part, fn in (("paper", paper_part), ("friction", friction_part), ("motion", motion_part)):
+            if args.part in (part, "all"):
+                fn(seeds, tmp)
+                print()
 
 
 if __name__ == "__main__":

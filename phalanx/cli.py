@@ -92,7 +92,8 @@ def sim(
     _report_and_figures(out_path, out_path.parent / "figures" if figures else None, as_json=False, write_json=out_path.with_suffix(".report.json"))
 
 
-def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool, write_json: Path | None = None) -> None:
+def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool, write_json: Path | None = None,
+                        fig_format: str = "png", dpi: float = 150.0) -> None:
     from phalanx.analysis.report import compute_report, format_report, report_to_json
     from phalanx.recording import read_recording
 
@@ -110,7 +111,7 @@ def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool
     if figures_dir is not None:
         from phalanx.analysis.figures import write_figures
 
-        paths = write_figures(rec, figures_dir)
+        paths = write_figures(rec, figures_dir, rep, fmt=fig_format, dpi=dpi)
         if not as_json:
             typer.echo(f"figures written to {figures_dir}: {', '.join(p.name for p in paths)}")
 
@@ -119,13 +120,19 @@ def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool
 def report(
     recording: Annotated[Path, typer.Argument(help="MCAP recording from `phalanx sim`, `phalanx record` or `phalanx up`.")],
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the summary.")] = False,
-    figures: Annotated[Optional[Path], typer.Option(help="Directory to write the figures (PNG) into.")] = None,
+    figures: Annotated[Optional[Path], typer.Option(help="Directory to write the figures into.")] = None,
+    format_: Annotated[str, typer.Option("--format", help="Figure file format: png, pdf or svg (vector, for papers).")] = "png",
+    dpi: Annotated[float, typer.Option(help="Figure resolution [dots per inch] of PNG files; 300 for print.")] = 150.0,
 ) -> None:
     """Summarise a recording: settling, drift, shape error, mu-hat against the true discrepancies."""
     if not recording.exists():
         fail(f"{recording}: no such recording; run `phalanx sim` first")
+    if format_ not in ("png", "pdf", "svg"):
+        fail(f"--format {format_!r}: choose png, pdf or svg")
+    if not dpi > 0:
+        fail(f"--dpi {dpi!r} must be a positive number of dots per inch (e.g. 150, or 300 for print)")
     try:
-        _report_and_figures(recording, figures, as_json=json_)
+        _report_and_figures(recording, figures, as_json=json_, fig_format=format_, dpi=dpi)
     except InputError as exc:
         fail(str(exc))
 

@@ -4,15 +4,24 @@ Every curve comes from the :class:`phalanx.recording.Recording` arrays or from t
 functions of :mod:`phalanx.analysis.report`. Figures are drawn with matplotlib's object API on
 the Agg canvas (no pyplot, no global backend change), so it runs headless and in threads.
 
-``write_figures(recording, out_dir)`` writes:
+:func:`make_figures` returns the figures by name; :func:`write_figures` saves them as PNG, PDF
+or SVG at a chosen resolution:
 
-- ``errors_tail.png`` / ``errors_head.png``: each edge's error e_k as measured by its positive
-  (tail) end and by its negative (head) end, against time;
-- ``speeds.png``: every robot's true speed;
-- ``muhat.png``: each estimated edge's mu-hat with its true discrepancy (dashed);
-- ``shape_error.png``: true distance minus desired distance per edge, with the settling band;
-- ``trajectories.png``: true paths, the shape at the start and at the end, obstacles;
-- ``centroid_drift.png``: centroid displacement from where the formation settled (or started).
+- ``errors_tail`` / ``errors_head``: each edge's error e_k as measured by its positive (tail)
+  end and by its negative (head) end, against time;
+- ``speeds``: every robot's true speed, with the commanded centroid speed;
+- ``muhat``: each estimated edge's estimate with its true discrepancy (dashed), and below the
+  estimate minus the truth (for an edge estimated at both ends: tail's minus head's);
+- ``shape_error``: true distance minus desired distance per edge with the settling band, over
+  the whole run and from settling on (linear mm axes);
+- ``trajectories``: true paths, the shape at the start and at the end, the centroid's path and
+  the path the commands alone would have given it, obstacles;
+- ``centroid_drift``: the centroid's displacement since settling, what the commands moved it
+  by, and their difference (the drift);
+- ``motion``: commanded and measured centroid velocity and rotation rate against time.
+
+Colours: one per robot or per edge from a perceptual colormap (viridis). Up to
+:data:`LEGEND_MAX` series get a legend; more get a colourbar naming them instead.
 """
 
 from __future__ import annotations
@@ -21,116 +30,200 @@ import math
 from pathlib import Path
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import BoundaryNorm, ListedColormap
+from matplotlib.cm import ScalarMappable
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from phalanx.analysis import report as rpt
+from phalanx.errors import InputError
 from phalanx.recording.reader import Recording
 from phalanx.scenario import CircleObstacle, RectangleObstacle, WallObstacle
 
-DPI = 120
-SIZE = (7.0, 4.0)
+DPI = 150
+FORMATS = ("png", "pdf", "svg")
+SIZE = (7.5, 4.2)
+LEGEND_MAX = 8
+SERIES = "series"  # gid of the per-robot / per-edge lines that a colourbar names when there are many
+NAMES = ("errors_tail", "errors_head", "speeds", "muhat", "shape_error", "trajectories", "centroid_drift", "motion")
 
 
-def _figure(size=SIZE) -> tuple[Figure, object]:
-    fig = Figure(figsize=size, dpi=DPI, layout="constrained")
+def _figure(size=SIZE, rows: int = 1, sharex: bool = True) -> tuple[Figure, list]:
+    fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
-    return fig, fig.add_subplot()
-
-
-def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
-    return path
+    axes = fig.subplots(rows, 1, sharex=sharex, squeeze=False)[:, 0]
+    return fig, list(axes)
 
 
 def _colors(count: int) -> list:
-    from matplotlib import colormaps
+    """``count`` colours spread over viridis (its yellow end left out: too light on white)."""
+    cmap = colormaps["viridis"]
+    if count <= 1:
+        return [cmap(0.0)]
+    return [cmap(0.88 * k / (count - 1)) for k in range(count)]
 
-    cmap = colormaps["tab10"]
-    return [cmap(k % 10) for k in range(count)]
+
+def _key(fig: Figure, axes, labels: list[str], title: str) -> None:
+    """A colourbar naming ``labels`` (one colour each, as :func:`_colors`) beside ``axes``."""
+    n = len(labels)
+    cmap = ListedColormap(_colors(n))
+    sm = ScalarMappable(norm=BoundaryNorm(np.arange(n + 1) - 0.5, n), cmap=cmap)
+    bar = fig.colorbar(sm, ax=axes, pad=0.01, fraction=0.04, aspect=30)
+    step = max(1, math.ceil(n / 16))
+    ticks = list(range(0, n, step))
+    bar.set_ticks(ticks)
+    bar.set_ticklabels([labels[k] for k in ticks], fontsize="x-small")
+    bar.set_label(title)
+
+
+def _legend_or_key(fig: Figure, ax, axes, labels: list[str], title: str, extra_handles: bool = False) -> None:
+    """A legend for a few series, a colourbar for many (plus a legend of the other artists)."""
+    if len(labels) <= LEGEND_MAX:
+        ax.legend(fontsize="small", ncol=2 if len(labels) > 4 else 1)
+        return
+    _key(fig, axes, labels, title)
+    if extra_handles:
+        handles = [h for h in ax.get_legend_handles_labels()[0] if h.get_gid() != SERIES]
+        if handles:
+            ax.legend(handles=handles, fontsize="small")
 
 
 def _edge_label(edge) -> str:
-    return f"edge {edge[0]}-{edge[1]}"
+    return f"{edge[0]}-{edge[1]}"
 
 
-def _errors_figure(recording: Recording, side: str, path: Path) -> Path:
+def _settle_line(ax, recording: Recording, report: rpt.Report) -> None:
+    if report.settling_time_s is not None:
+        ax.axvline(recording.truth.t[0] + report.settling_time_s, color="k", ls=":", lw=1.0, label="settled")
+
+
+def _errors_figure(recording: Recording, side: str) -> Figure:
     scenario = recording.scenario
-    fig, ax = _figure()
+    fig, (ax,) = _figure()
     colors = _colors(len(scenario.edges))
+    labels = []
     for k, (i, j) in enumerate(scenario.edges):
         me, other = (i, j) if side == "tail" else (j, i)
         t, e = rpt.telemetry_column(recording, me, other, "errors")
+        labels.append(f"{_edge_label((i, j))} (robot {me})")
         if len(t):
-            ax.plot(t, e * 1000, lw=1.0, color=colors[k], label=f"{_edge_label((i, j))} (robot {me})")
+            ax.plot(t, e * 1000, lw=0.9, color=colors[k], label=labels[-1], gid=SERIES)
     ax.axhline(0.0, color="0.5", lw=0.6)
-    which = "positive (tail)" if side == "tail" else "negative (head)"
-    ax.set_title(f"Distance errors measured from the {which} side of each edge")
+    which = "tail (positive)" if side == "tail" else "head (negative)"
+    ax.set_title(f"Distance error $e_k$ as the {which} end of each edge measures it")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("error $e_k$ [mm]")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", ncol=2)
-    return _save(fig, path)
+    _legend_or_key(fig, ax, [ax], [_edge_label(e) for e in scenario.edges], "edge")
+    return fig
 
 
-def _speeds_figure(recording: Recording, path: Path) -> Path:
-    fig, ax = _figure()
+def _speeds_figure(recording: Recording) -> Figure:
+    fig, (ax,) = _figure()
     truth = recording.truth
     speeds = truth.speeds
-    for idx, (r, c) in enumerate(zip(recording.robots, _colors(recording.n))):
-        ax.plot(truth.t, speeds[:, idx] * 100, lw=1.0, color=c, label=f"robot {r}")
-    ax.set_title("Speed of the robots (ground truth)")
+    colors = _colors(recording.n)
+    for idx, r in enumerate(recording.robots):
+        ax.plot(truth.t, speeds[:, idx] * 100, lw=0.9, color=colors[idx], label=f"robot {r}", gid=SERIES)
+    v_cmd, _omega, _disp = rpt.commanded_centroid_motion(recording)
+    ax.plot(truth.t, np.linalg.norm(v_cmd, axis=1) * 100, color="k", ls="--", lw=1.2, label="commanded centroid speed")
+    friction = recording.scenario.world.friction_deadzone_m_s
+    if friction > 0:
+        ax.axhline(friction * 100, color="C3", ls=":", lw=1.0, label=f"floor friction ({friction * 100:g} cm/s)")
+    ax.set_title("Speed of the robots (ground truth) and the commanded centroid speed")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("speed [cm/s]")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
-    return _save(fig, path)
+    _legend_or_key(fig, ax, [ax], [str(r) for r in recording.robots], "robot", extra_handles=True)
+    return fig
 
 
-def _muhat_figure(recording: Recording, path: Path) -> Path:
+def _estimate_series(recording: Recording, edge, by: list[int], estimator):
+    """``(t, estimate of mu)`` for one edge: the estimator's, or tail's minus head's (on tail's ticks)."""
+    i, j = edge
+    if len(by) == 2:
+        t, tail = rpt.telemetry_column(recording, i, j, "muhat")
+        th, head = rpt.telemetry_column(recording, j, i, "muhat")
+        if len(t) == 0 or len(th) < 2:
+            return np.zeros(0), np.zeros(0)
+        ok = np.isfinite(head)
+        return t, tail - np.interp(t, th[ok], head[ok]) if ok.sum() >= 2 else np.full(len(t), np.nan)
+    other = j if estimator == i else i
+    return rpt.telemetry_column(recording, estimator, other, "muhat")
+
+
+def _muhat_figure(recording: Recording, report: rpt.Report) -> Figure:
     scenario = recording.scenario
-    fig, ax = _figure()
+    fig, (ax, ax_err) = _figure((7.5, 6.0), rows=2)
     mu_true = rpt.true_discrepancy(recording)
     roles = rpt.edge_roles(scenario)
     colors = _colors(len(scenario.edges))
-    drawn = False
-    for k, (edge, (estimator, _by, first, second)) in enumerate(zip(scenario.edges, roles)):
+    labels, drawn = [], 0
+    for k, (edge, (estimator, by, _first, _second)) in enumerate(zip(scenario.edges, roles)):
         if estimator is None:
             continue
-        t, mh = rpt.telemetry_column(recording, first, second, "muhat")
+        t, mh = _estimate_series(recording, edge, by, estimator)
+        who = "both ends" if len(by) == 2 else f"robot {estimator}"
+        labels.append(_edge_label(edge))
         if len(t):
-            ax.plot(t, mh * 1000, lw=1.2, color=colors[k], label=f"{_edge_label(edge)}: $\\hat\\mu$ by robot {estimator}")
-        ax.plot(recording.truth.t, mu_true[:, k] * 1000, ls="--", lw=1.0, color=colors[k])
-        drawn = True
-    ax.set_title("Bias estimates $\\hat\\mu_k$ and the true discrepancy (dashed)")
-    ax.set_xlabel("time [s]")
+            ax.plot(t, mh * 1000, lw=1.0, color=colors[k], label=f"{_edge_label(edge)} by {who}", gid=SERIES)
+            ax_err.plot(t, (mh - np.interp(t, recording.truth.t, mu_true[:, k])) * 1000, lw=0.8, color=colors[k])
+        ax.plot(recording.truth.t, mu_true[:, k] * 1000, ls="--", lw=0.9, color=colors[k], label="_truth")
+        drawn += 1
+    ax.set_title("Bias estimates $\\hat\\mu_k$ and the true discrepancies $\\mu_k$ (dashed)")
     ax.set_ylabel("$\\hat\\mu_k$, $\\mu_k$ [mm]")
-    ax.grid(True, alpha=0.3)
+    ax_err.axhline(0.0, color="0.5", lw=0.6)
+    ax_err.set_title(f"Estimate minus truth (both-ends edges: tail's minus head's); report: mean of the last "
+                     f"{report.estimate_window_s:g} s", fontsize="small")
+    ax_err.set_ylabel("$\\hat\\mu_k - \\mu_k$ [mm]")
+    ax_err.set_xlabel("time [s]")
+    for a in (ax, ax_err):
+        a.grid(True, alpha=0.3)
     if drawn:
-        ax.legend(fontsize="small", ncol=2)
+        _legend_or_key(fig, ax, [ax, ax_err], labels, "edge")
+        t = recording.truth.t
+        late = t >= t[0] + 0.5 * (t[-1] - t[0])
+        lines = [ln.get_ydata() for ln in ax_err.get_lines()[1:]]
+        vals = np.concatenate([np.asarray(y)[np.isfinite(y)] for y in lines]) if lines else np.zeros(0)
+        if len(vals) and late.any():
+            lim = max(1.0, float(np.percentile(np.abs(vals), 99)) * 1.2)
+            ax_err.set_ylim(-lim, lim)
     else:
         ax.text(0.5, 0.5, "no edge is estimated in this run", ha="center", va="center", transform=ax.transAxes)
-    return _save(fig, path)
+    return fig
 
 
-def _shape_error_figure(recording: Recording, report: rpt.Report, path: Path) -> Path:
+def _shape_error_figure(recording: Recording, report: rpt.Report) -> Figure:
     scenario = recording.scenario
-    fig, ax = _figure()
-    err = rpt.shape_errors(recording)
-    for k, (edge, c) in enumerate(zip(scenario.edges, _colors(len(scenario.edges)))):
-        ax.plot(recording.truth.t, err[:, k] * 1000, lw=1.0, color=c, label=_edge_label(edge))
+    fig, axes = _figure((7.5, 6.0), rows=2, sharex=False)
+    err = rpt.shape_errors(recording) * 1000
+    t = recording.truth.t
     tol = report.tolerance_m * 1000
-    ax.axhspan(-tol, tol, color="0.85", zorder=0, label=f"$\\pm${tol:.0f} mm")
+    colors = _colors(len(scenario.edges))
     if report.settling_time_s is not None:
-        ax.axvline(recording.truth.t[0] + report.settling_time_s, color="k", ls=":", lw=1.0, label="settled")
-    ax.set_title("True distance minus desired distance")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("shape error [mm]")
-    ax.set_yscale("symlog", linthresh=max(tol, 1e-3))
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", ncol=2)
-    return _save(fig, path)
+        start = t[0] + report.settling_time_s
+    else:
+        start = t[0] + 0.5 * (t[-1] - t[0])
+    late = t >= start
+    for ax, sel, title in ((axes[0], slice(None), "whole run"),
+                           (axes[1], late, "from settling on" if report.settling_time_s is not None
+                            else "second half (never settled)")):
+        for k, edge in enumerate(scenario.edges):
+            ax.plot(t[sel], err[sel, k], lw=0.9, color=colors[k], label=_edge_label(edge), gid=SERIES)
+        ax.axhspan(-tol, tol, color="0.88", zorder=0, label=f"settling band $\\pm${tol:g} mm")
+        ax.axhline(0.0, color="0.5", lw=0.6)
+        ax.set_title(f"True distance minus commanded distance: {title}", fontsize="medium")
+        ax.set_ylabel("shape error [mm]")
+        ax.grid(True, alpha=0.3)
+    _settle_line(axes[0], recording, report)
+    axes[1].set_xlabel("time [s]")
+    if late.any():
+        peak = float(np.max(np.abs(err[late])))
+        axes[1].set_ylim(-1.25 * max(peak, tol), 1.25 * max(peak, tol))
+    _legend_or_key(fig, axes[0], axes, [_edge_label(e) for e in scenario.edges], "edge", extra_handles=True)
+    return fig
 
 
 def _draw_obstacles(ax, scenario) -> None:
@@ -147,68 +240,142 @@ def _draw_obstacles(ax, scenario) -> None:
             ax.plot([ob.start_m[0], ob.end_m[0]], [ob.start_m[1], ob.end_m[1]], color="0.3", lw=3)
 
 
-def _trajectories_figure(recording: Recording, path: Path) -> Path:
+def _trajectories_figure(recording: Recording) -> Figure:
     scenario = recording.scenario
     truth = recording.truth
-    fig, ax = _figure((6.5, 6.0))
+    fig, (ax,) = _figure((7.0, 7.0))
     _draw_obstacles(ax, scenario)
     e = scenario.edge_index()
     colors = _colors(recording.n)
-    for idx, r in enumerate(recording.robots):
-        ax.plot(truth.positions[:, idx, 0], truth.positions[:, idx, 1], lw=0.9, color=colors[idx], label=f"robot {r}")
-    for row, style, label in ((0, dict(ls="--", color="0.4"), "start"), (-1, dict(ls="-", color="k"), "end")):
+    for idx in range(recording.n):
+        ax.plot(truth.positions[:, idx, 0], truth.positions[:, idx, 1], lw=0.8, color=colors[idx])
+    for row, style, label in ((0, dict(ls="--", color="0.45"), "start"), (-1, dict(ls="-", color="k"), "end")):
         p = truth.positions[row]
         for a, b in e:
-            ax.plot(p[[a, b], 0], p[[a, b], 1], lw=1.2, **style)
-        ax.plot([], [], lw=1.2, label=f"shape at {label} (t = {truth.t[row]:.1f} s)", **style)
-        ax.scatter(p[:, 0], p[:, 1], s=25, c=colors[: recording.n], zorder=3, edgecolors=style["color"])
+            ax.plot(p[[a, b], 0], p[[a, b], 1], lw=1.0, **style)
+        ax.plot([], [], lw=1.0, label=f"shape at the {label} (t = {truth.t[row]:.1f} s)", **style)
+        ax.scatter(p[:, 0], p[:, 1], s=22, c=colors, zorder=3, edgecolors=style["color"], linewidths=0.8)
+    c = truth.centroids
+    ax.plot(c[:, 0], c[:, 1], color="C3", lw=1.3, label="centroid")
+    _v, _w, disp = rpt.commanded_centroid_motion(recording)
+    if np.any(disp != 0):
+        ax.plot(c[0, 0] + disp[:, 0], c[0, 1] + disp[:, 1], color="C1", ls="--", lw=1.3,
+                label="centroid as commanded (from the start)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title("Trajectories (ground truth, world frame)")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
-    return _save(fig, path)
+    if recording.n <= LEGEND_MAX:
+        for idx, r in enumerate(recording.robots):
+            ax.plot([], [], color=colors[idx], lw=1.5, label=f"robot {r}")
+    else:
+        _key(fig, [ax], [str(r) for r in recording.robots], "robot")
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=3, fontsize="small")
+    return fig
 
 
-def _drift_figure(recording: Recording, report: rpt.Report, path: Path) -> Path:
+def _drift_figure(recording: Recording, report: rpt.Report) -> Figure:
     truth = recording.truth
     c = truth.centroids
-    fig, ax = _figure()
+    fig, (ax,) = _figure()
     if report.settling_time_s is not None:
         i0 = int(np.searchsorted(truth.t, truth.t[0] + report.settling_time_s - 1e-9))
-        ref = "where the formation settled"
+        ref = "since the formation settled"
         ax.axvline(truth.t[i0], color="k", ls=":", lw=1.0, label=f"settled (t = {truth.t[i0]:.1f} s)")
     else:
         i0 = 0
-        ref = "the start (never settled)"
-    d = np.linalg.norm(c - c[i0], axis=1)
-    d[: i0] = np.nan
-    ax.plot(truth.t, d * 100, color="C0", lw=1.2, label="centroid displacement")
-    ax.set_title(f"Centroid drift from {ref}")
+        ref = "since the start (never settled)"
+    _v, _w, disp = rpt.commanded_centroid_motion(recording)
+    raw = c - c[i0]
+    cmd = disp - disp[i0]
+    for series, style, label in ((raw, dict(color="C0", lw=1.2), "centroid displacement (measured)"),
+                                 (cmd, dict(color="C1", lw=1.2, ls="--"), "displacement commanded"),
+                                 (raw - cmd, dict(color="C3", lw=1.4), "drift (measured minus commanded)")):
+        d = np.linalg.norm(series, axis=1) * 100
+        d[:i0] = np.nan
+        ax.plot(truth.t, d, label=label, **style)
+    ax.set_title(f"Centroid motion {ref}")
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("displacement [cm]")
+    ax.set_ylabel("distance [cm]")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize="small")
-    return _save(fig, path)
+    return fig
 
 
-def write_figures(recording: Recording, out_dir: str | Path, report: rpt.Report | None = None) -> list[Path]:
-    """Draw the run's figures as PNG files in ``out_dir`` (created if needed); returns their paths.
+def _motion_figure(recording: Recording, report: rpt.Report) -> Figure:
+    truth = recording.truth
+    t = truth.t
+    fig, (ax_v, ax_w) = _figure((7.5, 6.0), rows=2)
+    v_cmd, omega_cmd, _disp = rpt.commanded_centroid_motion(recording)
+    vc = truth.velocities.mean(axis=1)
+    _Q, angle = rpt.fitted_frames(recording)
+    for k, (name, color) in enumerate((("x", "C0"), ("y", "C2"))):
+        ax_v.plot(t, vc[:, k] * 100, color=color, lw=0.9, label=f"measured $v_{name}$")
+        ax_v.plot(t, v_cmd[:, k] * 100, color=color, lw=1.3, ls="--", label=f"commanded $v_{name}$")
+    omega = np.gradient(angle, t) if len(t) > 2 else np.zeros_like(t)
+    width = max(1, int(round(1.0 / max(np.median(np.diff(t)), 1e-9)))) if len(t) > 2 else 1
+    if width > 1 and len(omega) > width:
+        omega = np.convolve(omega, np.ones(width) / width, mode="same")
+    ax_w.plot(t, np.degrees(omega), color="C0", lw=0.9, label="measured (fitted frame, 1 s mean)")
+    ax_w.plot(t, np.degrees(omega_cmd), color="C1", lw=1.3, ls="--", label="commanded")
+    starts = [t[0] + seg.start_s for seg in report.operator_following]
+    for x in starts:
+        for a in (ax_v, ax_w):
+            a.axvline(x, color="0.6", lw=0.6)
+    if starts:  # the operator's commands, named along the top
+        top = ax_v.secondary_xaxis("top")
+        top.set_xticks(starts, [seg.label for seg in report.operator_following], rotation=35, ha="left",
+                       fontsize="x-small", color="0.3")
+        top.tick_params(length=0, pad=1)
+    ax_v.set_title("Centroid velocity (world frame): measured and commanded")
+    ax_v.set_ylabel("velocity [cm/s]")
+    ax_w.set_title("Rotation rate of the shape (its own sense)")
+    ax_w.set_ylabel("rate [deg/s]")
+    ax_w.set_xlabel("time [s]")
+    for a in (ax_v, ax_w):
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize="small", ncol=2)
+    return fig
 
-    ``report`` is computed from ``recording`` when not given. Raises
-    :class:`phalanx.errors.InputError` if the recording has no scenario or no truth.
-    """
+
+def make_figures(recording: Recording, report: rpt.Report | None = None) -> dict[str, Figure]:
+    """Every figure of the run by name (:data:`NAMES` order). Raises
+    :class:`phalanx.errors.InputError` if the recording has no scenario or no truth."""
     if report is None:
         report = rpt.compute_report(recording)
+    return {
+        "errors_tail": _errors_figure(recording, "tail"),
+        "errors_head": _errors_figure(recording, "head"),
+        "speeds": _speeds_figure(recording),
+        "muhat": _muhat_figure(recording, report),
+        "shape_error": _shape_error_figure(recording, report),
+        "trajectories": _trajectories_figure(recording),
+        "centroid_drift": _drift_figure(recording, report),
+        "motion": _motion_figure(recording, report),
+    }
+
+
+def write_figures(recording: Recording, out_dir: str | Path, report: rpt.Report | None = None, *,
+                  fmt: str = "png", dpi: float = DPI) -> list[Path]:
+    """Draw the run's figures into ``out_dir`` (created if needed) as ``fmt`` (png, pdf or svg)
+    files at ``dpi`` dots per inch (for PNG; vector formats only use it for embedded images);
+    returns their paths.
+
+    ``report`` is computed from ``recording`` when not given. Raises
+    :class:`phalanx.errors.InputError` for an unknown format, a resolution that is not
+    positive, or a recording without scenario or truth.
+    """
+    if fmt not in FORMATS:
+        raise InputError(f"figure format {fmt!r} is not one of {', '.join(FORMATS)}; pick one")
+    if not (isinstance(dpi, (int, float)) and math.isfinite(dpi) and dpi > 0):
+        raise InputError(f"figure resolution {dpi!r} dpi must be a positive number; {DPI} is the default")
+    figures = make_figures(recording, report)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    return [
-        _errors_figure(recording, "tail", out / "errors_tail.png"),
-        _errors_figure(recording, "head", out / "errors_head.png"),
-        _speeds_figure(recording, out / "speeds.png"),
-        _muhat_figure(recording, out / "muhat.png"),
-        _shape_error_figure(recording, report, out / "shape_error.png"),
-        _trajectories_figure(recording, out / "trajectories.png"),
-        _drift_figure(recording, report, out / "centroid_drift.png"),
-    ]
+    paths = []
+    for name, fig in figures.items():
+        path = out / f"{name}.{fmt}"
+        fig.savefig(path, dpi=dpi, format=fmt)
+        paths.append(path)
+    return paths

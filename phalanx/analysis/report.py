@@ -49,14 +49,18 @@ from phalanx.wire.messages import unpack_f32
 
 TOLERANCE_M = 0.02
 WINDOW_S = 5.0
+ESTIMATE_WINDOW_S = 30.0
 TRANSIENT_S = 2.0
 
 
 class EdgeReport(msgspec.Struct, kw_only=True):
     """One edge at the end of the run; see the module docstring for the sign conventions.
 
-    Distances [m] at the last truth sample; means [m] over the window (None where no sample).
-    ``mu_hat_m`` estimates ``mu_true_m`` (for an edge estimated at both ends: tail's estimate
+    Distances [m] at the last truth sample; errors are means [m] over the window, estimates means
+    over the (longer) estimate window (None where no sample): an estimator passes sensor noise
+    and the friction compensator's pulses through, so a robot's estimate jitters about its mean
+    by ``mu_hat_std_m`` (the standard deviation over the estimate window; for a both-ends edge,
+    of the two ends together). ``mu_hat_m`` estimates ``mu_true_m`` (for an edge estimated at both ends: tail's estimate
     minus head's), ``mu_error_m = mu_hat_m - mu_true_m``; ``mu_hat_tail_m`` / ``mu_hat_head_m``
     each end's own estimate where that end estimates the edge (None elsewhere).
     """
@@ -72,6 +76,7 @@ class EdgeReport(msgspec.Struct, kw_only=True):
     mu_error_m: float | None
     mu_hat_tail_m: float | None
     mu_hat_head_m: float | None
+    mu_hat_std_m: float | None
     error_tail_m: float | None
     error_head_m: float | None
 
@@ -151,6 +156,7 @@ class Report(msgspec.Struct, kw_only=True):
     truncated: bool
     tolerance_m: float
     window_s: float
+    estimate_window_s: float
     settling_time_s: float | None
     centroid_drift_m: float | None
     centroid_displacement_m: float | None
@@ -420,11 +426,13 @@ def settling_index(ok: np.ndarray) -> int | None:
 
 
 def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, window_s: float = WINDOW_S,
-                   transient_s: float = TRANSIENT_S) -> Report:
+                   transient_s: float = TRANSIENT_S, estimate_window_s: float = ESTIMATE_WINDOW_S) -> Report:
     """Metrics of a recorded run (see :class:`Report`).
 
     ``tolerance_m`` [m] the settling band on every true distance, ``window_s`` [s] the final
-    averaging window, ``transient_s`` [s] what is skipped at the start of each operator command
+    averaging window, ``estimate_window_s`` [s] the final averaging window of the bias
+    estimates (at most the second half of the run, at least ``window_s``; the report gives the
+    one used), ``transient_s`` [s] what is skipped at the start of each operator command
     before measuring how the shape follows it. Raises :class:`phalanx.errors.InputError` if the
     recording has no scenario (world/meta) or no truth.
     """
@@ -432,6 +440,8 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
         raise InputError(f"tolerance_m={tolerance_m!r} must be > 0 m; the default is {TOLERANCE_M}")
     if not window_s > 0:
         raise InputError(f"window_s={window_s!r} must be > 0 s; the default is {WINDOW_S}")
+    if not estimate_window_s > 0:
+        raise InputError(f"estimate_window_s={estimate_window_s!r} must be > 0 s; the default is {ESTIMATE_WINDOW_S}")
     if transient_s < 0:
         raise InputError(f"transient_s={transient_s!r} must be >= 0 s; the default is {TRANSIENT_S}")
     scenario = _require(recording)
@@ -439,6 +449,7 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
     t = truth.t
     t0, t_end = float(t[0]), float(t[-1])
     window = t >= t_end - window_s
+    estimate_window_s = min(estimate_window_s, max(window_s, 0.5 * (t_end - t0)))
 
     D = edge_distances(recording)
     desired = desired_distances(recording)
@@ -462,11 +473,15 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
 
     edges = []
     for k, ((i, j), (estimator, by, first, second)) in enumerate(zip(scenario.edges, edge_roles(scenario))):
-        ends = {}
+        ends, spread = {}, []
         for me, other in ((i, j), (j, i)):
             if me in by:
                 tt, mh = telemetry_column(recording, me, other, "muhat")
-                ends[me] = _mean(mh[tt >= t_end - window_s])
+                late = mh[tt >= t_end - estimate_window_s]
+                ends[me] = _mean(late)
+                late = late[np.isfinite(late)]
+                spread.append(float(np.var(late)) if len(late) else math.nan)
+        mu_std = _num(math.sqrt(sum(spread))) if spread else None
         if len(by) == 2:
             mu_hat = None if ends[i] is None or ends[j] is None else ends[i] - ends[j]
         else:
@@ -478,7 +493,7 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
             desired_distance_m=float(desired[-1, k]), true_distance_m=float(D[-1, k]), shape_error_m=float(err[-1, k]),
             mu_true_m=float(mu_true[k]), mu_hat_m=mu_hat,
             mu_error_m=None if mu_hat is None else float(mu_hat - mu_true[k]),
-            mu_hat_tail_m=ends.get(i), mu_hat_head_m=ends.get(j),
+            mu_hat_tail_m=ends.get(i), mu_hat_head_m=ends.get(j), mu_hat_std_m=mu_std,
             error_tail_m=_mean(e_tail[tt >= t_end - window_s]), error_head_m=_mean(e_head[th >= t_end - window_s]),
         ))
 
@@ -515,6 +530,7 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
         truncated=recording.truncated,
         tolerance_m=tolerance_m,
         window_s=window_s,
+        estimate_window_s=estimate_window_s,
         settling_time_s=settling_time,
         centroid_drift_m=drift,
         centroid_displacement_m=displacement,
@@ -580,12 +596,13 @@ def format_report(report: Report) -> str:
         comp = "  n/a" if r.compute_time_mean_s is None else f"{r.compute_time_mean_s * 1000:5.2f}"
         lines.append(f"{r.robot:>5}  {r.ticks:>5}  {rate:>8}  {lost:>7}  {r.dropped:>7}  {comp:>11}")
     if report.operator_following:
-        lines += ["", "operator command  from[s]  cmd speed[m/s]  centroid[m/s]  vel error[m/s]  omega cmd/meas[rad/s]"
-                      "  settled[s]"]
+        width = max(11, *(len(s.label) for s in report.operator_following))
+        lines += ["", f"{'operator command':<{width + 5}}  from[s]  cmd speed[m/s]  centroid[m/s]  vel error[m/s]  "
+                      "omega cmd/meas[rad/s]  settled[s]"]
         for s in report.operator_following:
             def f(x, w=6, p=3):
                 return f"{'n/a':>{w}}" if x is None else f"{x:{w}.{p}f}"
-            lines.append(f"{s.seq:>4} {s.label[:11]:<11} {s.start_s:7.1f}  {f(s.commanded_speed_m_s, 14)}  "
+            lines.append(f"{s.seq:>4} {s.label:<{width}} {s.start_s:7.1f}  {f(s.commanded_speed_m_s, 14)}  "
                          f"{f(s.centroid_speed_m_s, 13)}  {f(s.velocity_error_m_s, 14)}  "
                          f"{f(s.commanded_omega_rad_s)}/{f(s.omega_rad_s)}  {f(s.settling_time_s, 10, 1)}")
     return "\n".join(lines)
