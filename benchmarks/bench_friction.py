@@ -13,7 +13,8 @@ displacement`` for steady commands from 0.25 to 14 mm/s, for
 
 Then zero-mean noise: the executed displacement of 1.5 mm/s-per-axis white noise over the
 same duration, mean and RMS over ``--trials`` draws (a bias shows as a mean far from zero
-relative to RMS / sqrt(trials)), and the largest owed displacement seen.
+relative to RMS / sqrt(trials)), beside what a base without friction makes of the same noise
+(the commanded displacement), and the largest owed displacement seen.
 
     .venv/bin/python benchmarks/bench_friction.py [--duration 300] [--jitter 0.05] [--trials 200]
 """
@@ -97,6 +98,14 @@ def main() -> None:
         print(f"{s:15.2f}" + "".join(f"{v:13.4f}" for v in row))
     print(f"zero-mean noise (1.5 mm/s per axis, white), {args.trials} draws of {args.duration:g} s:")
     print(f"{'':15s}{'mean x [mm]':>13s}{'mean y [mm]':>13s}{'RMS [mm]':>10s}{'max owed [mm]':>15s}")
+    wants = []
+    for trial in range(args.trials):
+        r = np.random.default_rng([args.seed, trial])
+        periods = PERIOD * (1.0 + r.uniform(-args.jitter, args.jitter, ticks))
+        wants.append((r.normal(scale=0.0015, size=(ticks, 2)) * periods[:, None]).sum(axis=0))
+    wants = np.array(wants) * 1000
+    print(f"{'no friction':>15s}{wants[:, 0].mean():13.2f}{wants[:, 1].mean():13.2f}"
+          f"{math.sqrt((wants ** 2).sum(axis=1).mean()):10.2f}{'-':>15s}")
     for name, make in makers.items():
         xs, worst = [], 0.0
         for trial in range(args.trials):

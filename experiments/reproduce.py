@@ -1,10 +1,12 @@
 """The paper's experiments over several seeds: what Phalanx measures, as tables.
 
-    python experiments/reproduce.py [--part paper|friction|motion|all] [--seeds 5]
+    python experiments/reproduce.py [--part biases|paper|friction|motion|all] [--seeds 5]
 
 Every row runs a shipped example (or a lattice) lock-stepped for seeds 1..N, everything else
 as shipped plus the row's overrides, and gives the median and the worst value over the seeds.
 
+- ``biases``: how the uncalibrated example's biases were chosen (the pure law's drift is linear
+  in them).
 - ``paper``: the paper's static square with both robot profiles side by side: ``paper`` (the
   paper's robots as built: ranges as the scanner gives them, spikes included, plain velocity
   commands through the 1.5 cm/s floor friction) and ``phalanx`` (robust perception, sigma-delta
@@ -98,6 +100,24 @@ def fmt(values, scale=1.0):
     return text + (f" [{never} never]" if never else "")
 
 
+def biases_part(seeds: range, tmp: Path) -> None:
+    """How the uncalibrated example's biases were chosen: the pure law's drift is linear in them."""
+    square = shapes.square()
+    scn = load_scenario(EXAMPLES / UNCAL)
+    bias = np.array([r.range_bias_m for r in scn.robots])
+    unit = 1e-3
+    M = np.column_stack([drift_velocity(square, unit * np.eye(4)[i]) / unit for i in range(4)])
+    print("Pure law on the paper's square (kappa = 1, no estimators, exact geometry): steady drift velocity")
+    print("[m/s; shape frame] per metre of bias of each robot (columns robots 1-4):")
+    for row, name in zip(M, ("vx", "vy")):
+        print(f"  {name}: " + "  ".join(f"{v:+.4f}" for v in row))
+    mu_12 = bias[0] - bias[1]
+    v = drift_velocity(square, bias)
+    print(f"the example's biases {', '.join(f'{b * 1000:g}' for b in bias)} mm: mu_1 = b1 - b2 = {mu_12 * 1000:g} mm, "
+          f"drift {np.linalg.norm(v) * 1000:.3f} mm/s (linear map: {np.linalg.norm(M @ bias) * 1000:.3f} mm/s), "
+          f"{np.linalg.norm(v) * 300:.3f} m in 300 s")
+
+
 def paper_part(seeds: range, tmp: Path) -> None:
     print(f"The paper's square, both robot profiles: median (worst) over seeds {seeds.start}..{seeds.stop - 1}, LIDAR, "
           "1.5 cm/s floor friction, 0.2 % range noise")
@@ -160,13 +180,14 @@ def motion_part(seeds: range, tmp: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--part", default="all", choices=["paper", "friction", "motion", "all"])
+    ap.add_argument("--part", default="all", choices=["biases", "paper", "friction", "motion", "all"])
     ap.add_argument("--seeds", type=int, default=5)
     args = ap.parse_args()
     seeds = range(1, args.seeds + 1)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        for part, fn in (("paper", paper_part), ("friction", friction_part), ("motion", motion_part)):
+        for part, fn in (("biases", biases_part), ("paper", paper_part), ("friction", friction_part),
+                         ("motion", motion_part)):
             if args.part in (part, "all"):
                 fn(seeds, tmp)
                 print()
