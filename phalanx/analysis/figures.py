@@ -192,6 +192,9 @@ def _muhat_figure(recording: Recording, report: rpt.Report) -> Figure:
             ax_err.set_ylim(-lim, lim)
     else:
         ax.text(0.5, 0.5, "no edge is estimated in this run", ha="center", va="center", transform=ax.transAxes)
+        ax.set_xlim(recording.truth.t[0], recording.truth.t[-1])
+        ax_err.set_visible(False)
+        ax.set_xlabel("time [s]")
     return fig
 
 
