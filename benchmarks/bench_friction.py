@@ -1,7 +1,8 @@
 """Friction compensation alone: the share of a steady slow command a dead-zone base executes.
 
-Drives a base with the world's hard dead-zone (``phalanx.world.kinematics.actuate``: no motion
-below the breakaway speed, 1.5 cm/s as on the paper's platform) through a compensator for
+Drives a base with the world's hard dead-zone (``phalanx.world.kinematics.command_velocity``,
+the world's own command path: no motion below the breakaway speed, 1.5 cm/s as on the paper's
+platform) through a compensator for
 ``--duration`` seconds of 5 Hz ticks (each tick's length jittered by ``--jitter``, as a
 robot's own clock is), and prints the executed fraction ``executed displacement / commanded
 displacement`` for steady commands from 0.25 to 14 mm/s, for
@@ -27,7 +28,7 @@ import math
 import numpy as np
 
 from phalanx.agents.actuation import FrictionCompensator
-from phalanx.world.kinematics import actuate
+from phalanx.world.kinematics import command_velocity
 
 BREAKAWAY = 0.015  # [m/s]
 PERIOD = 0.2  # [s]
@@ -64,7 +65,7 @@ def drive(comp, commands: np.ndarray, periods: np.ndarray) -> tuple[np.ndarray, 
     last = 0.0
     for u, dt in zip(commands, periods):
         out = comp.command(u, last)
-        x += actuate(out[None, :], 1.0, BREAKAWAY)[0] * dt
+        x += np.array(command_velocity(float(out[0]), float(out[1]), 0.0, 1.0, BREAKAWAY)) * dt
         want += u * dt
         worst = max(worst, float(np.linalg.norm(want - x)))
         last = dt

@@ -1,19 +1,36 @@
-"""The ``phalanx`` command line: thin shells over the library.
+"""The ``phalanx`` command line: the one entry point of every process, thin shells over the library.
 
-Library code raises :class:`phalanx.errors.InputError` (scenario files, values) with a message
-that names the field and the fix; only this module turns it into exit status 2.
+``phalanx <verb>`` (or ``python -m phalanx <verb>``) runs the science (``sim``, ``report``,
+``validate``) and every process of a distributed run (``router``, ``world``, ``agent``,
+``record``, ``operator``, ``up``). Library code raises :class:`phalanx.errors.InputError` with
+a message that names the field and the fix; only the command line turns it into exit status 2.
+Results go to stdout; log lines go to stderr, set up once here (``-q``, ``-v``, ``--log-level``).
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import sys
+from importlib.metadata import version as package_version
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from rich.progress import Progress
 
+from phalanx import scenario_doc
+from phalanx.analysis.report import compute_report, format_report, report_to_json
 from phalanx.errors import InputError
+from phalanx.recording import read_recording
+from phalanx.runtime.commands import register as register_runtime
+from phalanx.sim.lockstep import run_lockstep
+from phalanx.scenario import DEFAULT_EXAMPLE, Scenario, copy_examples, example_names, example_summary, load_scenario
+
+log = logging.getLogger("phalanx")
+
+LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
+LOG_LEVELS = ("debug", "info", "warning", "error")
 
 app = typer.Typer(
     name="phalanx",
@@ -21,11 +38,41 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
 )
+
+
+def setup_logging(level: str = "info") -> None:
+    """Stable one-line log records on stderr, once per process; Zenoh's own at WARNING."""
+    logging.basicConfig(level=level.upper(), format=LOG_FORMAT, stream=sys.stderr, force=True)
+    logging.getLogger("zenoh").setLevel(logging.WARNING)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"phalanx {package_version('phalanx')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _global_options(
+    quiet: Annotated[bool, typer.Option("-q", "--quiet", help="Log warnings and errors only.")] = False,
+    verbose: Annotated[bool, typer.Option("-v", "--verbose", help="Log debug lines too.")] = False,
+    log_level: Annotated[Optional[str], typer.Option("--log-level", help=f"Log level: {', '.join(LOG_LEVELS)} (default info; overrides -q and -v).")] = None,
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")] = False,
+) -> None:
+    level = "warning" if quiet else "debug" if verbose else "info"
+    if log_level is not None:
+        if log_level.lower() not in LOG_LEVELS:
+            fail(f"--log-level {log_level!r}: choose one of {', '.join(LOG_LEVELS)}")
+        level = log_level.lower()
+    setup_logging(level)
+
 
 ScenarioArg = Annotated[
     Optional[Path],
-    typer.Argument(help="Scenario TOML file (default: the paper's calibrated static square, examples/paper_static_calibrated.toml)."),
+    typer.Argument(help="Scenario TOML file, or the name of a packaged example (`phalanx examples` lists them; "
+                   "default: paper_static_calibrated, the paper's calibrated static square)."),
 ]
 SetOpt = Annotated[
     Optional[list[str]],
@@ -39,12 +86,12 @@ def fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
-def load(scenario: Path | None, overrides: list[str] | None, **extra: str):
-    from phalanx.scenario import default_scenario_path, load_scenario
-
-    path = scenario if scenario is not None else default_scenario_path()
+def load(scenario: Path | None, overrides: list[str] | None, **extra: str) -> Scenario:
     sets = list(overrides or []) + [f"{k}={v}" for k, v in extra.items()]
-    return load_scenario(path, sets)
+    return load_scenario(scenario, sets)
+
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of the text summary.")]
 
 
 @app.command()
@@ -57,7 +104,8 @@ def sim(
     figures: Annotated[bool, typer.Option(help="Also write the report's figures next to the recording.")] = True,
     scans: Annotated[bool, typer.Option(help="Record every LIDAR scan too (large files).")] = False,
     set_: SetOpt = None,
-    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar (on a terminal).")] = True,
+    json_: JsonOpt = False,
 ) -> None:
     """Run a scenario lock-stepped on simulated time in one process, record it, and report."""
     extra = {}
@@ -77,49 +125,41 @@ def sim(
     total = float(duration if duration is not None else scn.duration_s)
     if total <= 0:
         fail(f"--duration {total!r} must be greater than zero")
-    from phalanx.sim.lockstep import run_lockstep
-
-    typer.echo(f"sim scenario={scn.source} fleet={scn.fleet} robots={scn.n} sensor={scn.sensor} seed={scn.seed} duration={total:g}s")
+    log.info("sim scenario=%s fleet=%s robots=%d sensor=%s seed=%d duration=%gs", scn.source, scn.fleet, scn.n,
+             scn.sensor, scn.seed, total)
     if progress and sys.stderr.isatty():
-        from rich.progress import Progress
-
         with Progress(transient=True) as bar:
             task = bar.add_task("simulating", total=total)
-            result = run_lockstep(scn, total, out_path, include_scans=scans, progress=lambda t, d: bar.update(task, completed=t))
+            result = run_lockstep(scn, total, out_path, include_scans=scans,
+                                  progress=lambda t, d: bar.update(task, completed=t))
     else:
         result = run_lockstep(scn, total, out_path, include_scans=scans)
-    typer.echo(f"recorded {out_path} ({sum(result.ticks.values())} agent ticks, {result.scans} scans)")
-    _report_and_figures(out_path, out_path.parent / "figures" if figures else None, as_json=False, write_json=out_path.with_suffix(".report.json"))
+    log.info("sim recorded %s ticks=%d scans=%d dropped=%d", out_path, sum(result.ticks.values()), result.scans,
+             result.dropped)
+    _report_and_figures(out_path, out_path.parent / "figures" if figures else None, as_json=json_,
+                        write_json=out_path.with_suffix(".report.json"))
 
 
 def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool, write_json: Path | None = None,
                         fig_format: str = "png", dpi: float = 150.0) -> None:
-    from phalanx.analysis.report import compute_report, format_report, report_to_json
-    from phalanx.recording import read_recording
-
     rec = read_recording(recording)
     rep = compute_report(rec)
     text = report_to_json(rep)
     if write_json is not None:
         write_json.write_text(text + "\n")
-    if as_json:
-        typer.echo(text)
-    else:
-        typer.echo(format_report(rep))
-        if write_json is not None:
-            typer.echo(f"report written to {write_json}")
+        log.info("report written to %s", write_json)
+    typer.echo(text if as_json else format_report(rep))
     if figures_dir is not None:
-        from phalanx.analysis.figures import write_figures
+        from phalanx.analysis.figures import write_figures  # matplotlib: seconds of start-up, only here
 
         paths = write_figures(rec, figures_dir, rep, fmt=fig_format, dpi=dpi)
-        if not as_json:
-            typer.echo(f"figures written to {figures_dir}: {', '.join(p.name for p in paths)}")
+        log.info("figures written to %s: %s", figures_dir, ", ".join(p.name for p in paths))
 
 
 @app.command()
 def report(
     recording: Annotated[Path, typer.Argument(help="MCAP recording from `phalanx sim`, `phalanx record` or `phalanx up`.")],
-    json_: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the summary.")] = False,
+    json_: JsonOpt = False,
     figures: Annotated[Optional[Path], typer.Option(help="Directory to write the figures into.")] = None,
     format_: Annotated[str, typer.Option("--format", help="Figure file format: png, pdf or svg (vector, for papers).")] = "png",
     dpi: Annotated[float, typer.Option(help="Figure resolution [dots per inch] of PNG files; 300 for print.")] = 150.0,
@@ -141,31 +181,68 @@ def report(
 def validate(
     scenario: ScenarioArg = None,
     set_: SetOpt = None,
+    json_: JsonOpt = False,
+    fields: Annotated[bool, typer.Option("--fields", help="Print every scenario field with its type, default, range and unit, and exit.")] = False,
+    check_doc: Annotated[Optional[Path], typer.Option(hidden=True, help="With --fields: exit 1 if this file's field tables differ from the schema.")] = None,
+    write_doc: Annotated[Optional[Path], typer.Option(hidden=True, help="With --fields: rewrite this file's field tables from the schema.")] = None,
 ) -> None:
-    """Check a scenario file and print what it resolves to (shape, estimator assignment, robots)."""
+    """Check a scenario file and print what it resolves to (shape, estimator assignment, robots).
+
+    Every field with its type, default, range and unit: `phalanx validate --fields`.
+    """
+    if fields:
+        _field_reference(check_doc, write_doc)
+        return
     try:
         scn = load(scenario, set_)
     except InputError as exc:
         fail(str(exc))
-    typer.echo(f"{scn.source}: ok: fleet={scn.fleet} shape={scn.shape_name} robots={scn.n} edges={len(scn.edges)} sensor={scn.sensor}")
+    edges = []
     for (a, b), d, (ta, tb) in zip(scn.edges, scn.distances_m, scn.estimates):
-        by = [r for r, flag in ((a, ta), (b, tb)) if flag]
+        edges.append({"edge": [a, b], "distance_m": d, "estimated_by": [r for r, flag in ((a, ta), (b, tb)) if flag]})
+    if json_:
+        typer.echo(json.dumps({"source": scn.source, "ok": True, "fleet": scn.fleet, "shape": scn.shape_name,
+                               "robots": scn.n, "sensor": scn.sensor, "edges": edges}))
+        return
+    typer.echo(f"{scn.source}: ok: fleet={scn.fleet} shape={scn.shape_name} robots={scn.n} edges={len(scn.edges)} sensor={scn.sensor}")
+    for e in edges:
+        by = e["estimated_by"]
         who = "nobody" if not by else (" and ".join(f"robot {r}" for r in by))
-        typer.echo(f"  edge {a}-{b}: d = {d:.3f} m, estimated by {who}")
+        typer.echo(f"  edge {e['edge'][0]}-{e['edge'][1]}: d = {e['distance_m']:.3f} m, estimated by {who}")
 
 
-def _register_runtime() -> None:
-    from phalanx.runtime.commands import register
+def _field_reference(check: Path | None, write: Path | None) -> None:
+    if check is None and write is None:
+        typer.echo(scenario_doc.render_all(), nl=False)
+        return
+    problem = scenario_doc.check_or_write(write or check, write is not None)
+    if problem:
+        typer.echo(problem, err=True)
+        raise typer.Exit(code=1)
 
-    register(app)
+
+@app.command()
+def examples(
+    copy: Annotated[Optional[Path], typer.Option(help="Copy every example into this directory (created if missing) to edit.")] = None,
+) -> None:
+    """List the example scenarios shipped with Phalanx (run one by name: `phalanx sim paper_office_motion`)."""
+    if copy is not None:
+        try:
+            paths = copy_examples(copy)
+        except InputError as exc:
+            fail(str(exc))
+        for path in paths:
+            typer.echo(str(path))
+        return
+    for name in example_names():
+        mark = " (default)" if name == DEFAULT_EXAMPLE else ""
+        typer.echo(f"{name}{mark}: {example_summary(name)}")
 
 
-_register_runtime()
+register_runtime(app)
 
 
 def main() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    logging.getLogger("zenoh").setLevel(logging.WARNING)
     try:
         app()
     except InputError as exc:

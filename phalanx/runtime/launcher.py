@@ -38,14 +38,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
 
 from phalanx.errors import InputError
+from phalanx.analysis.report import compute_report, format_report, report_to_json
+from phalanx.recording import read_recording
+from phalanx.scenario import find_scenario, load_scenario
+from phalanx.wire.codec import decoder_for_kind
+from phalanx.wire.messages import Telemetry, unpack_f32
+from phalanx.wire.session import agent_user
+from phalanx.wire.session import create_run_dir
+from phalanx.wire.session import open_client
 from phalanx.wire import keys
 
 log = logging.getLogger("phalanx.up")
 
-COMMAND = [sys.executable, "-m", "phalanx.runtime.commands"]
-"""How a child process is started: the runtime verbs, independent of the main CLI module."""
+COMMAND = [sys.executable, "-m", "phalanx"]
+"""How a child process is started: the one ``phalanx`` command line of this interpreter."""
 
 
 @dataclass
@@ -69,14 +80,12 @@ class LaunchOptions:
 def fleet_overrides(scenario_path: Path | None, overrides: list[str], agents: int | None) -> list[str]:
     """Scenario overrides for ``--agents N``: the scenario's own shape when it has N robots,
     otherwise the rigid lattice of N robots (the triangle for 3)."""
-    from phalanx.scenario import default_scenario_path, load_scenario
-
     out = list(overrides)
     if agents is None:
         return out
     if agents < 3:
         raise InputError(f"--agents {agents}: a rigid formation in the plane needs at least 3 robots")
-    scn = load_scenario(scenario_path or default_scenario_path(), out)
+    scn = load_scenario(scenario_path, out)
     if scn.n == agents:
         return out
     if agents == 3:
@@ -145,10 +154,7 @@ class Fleet:
                  play_script: bool = True, agents: list[int] | None = None,
                  extra_agent_args: list[str] | None = None, stop_timeout_s: float = 5.0,
                  router_config: Path | None = None):
-        from phalanx.scenario import default_scenario_path, load_scenario
-        from phalanx.wire.session import create_run_dir
-
-        self.scenario_path = Path(scenario_path or default_scenario_path()).resolve()
+        self.scenario_path = find_scenario(scenario_path).resolve()
         self.overrides = list(overrides)
         self.scenario = load_scenario(self.scenario_path, self.overrides)
         self.robots = [r.id for r in self.scenario.robots]
@@ -183,7 +189,7 @@ class Fleet:
 
     def router_argv(self) -> list[str]:
         if self.router_config is not None:
-            return [sys.executable, "-m", "phalanx.runtime.launcher", "--router-config", str(self.router_config)]
+            return [*COMMAND, "router", "--config", str(self.router_config)]
         return [*COMMAND, "router", "--run-dir", str(self.run.path)]
 
     def recorder_argv(self) -> list[str]:
@@ -204,8 +210,6 @@ class Fleet:
                 "--credentials", self.creds("operator")]
 
     def agent_argv(self, robot: int) -> list[str]:
-        from phalanx.wire.session import agent_user
-
         return [*COMMAND, "agent", str(self.scenario_path), *self._sets(), "--id", str(robot),
                 "--credentials", self.creds(agent_user(robot)), *self.extra_agent_args]
 
@@ -332,15 +336,11 @@ class StatusBoard:
     """Per-agent numbers from telemetry samples (fed from a subscriber thread)."""
 
     def __init__(self, fleet: str, robots: list[int]):
-        from phalanx.wire.codec import decoder_for_kind
-
         self.rows = {r: AgentRow() for r in robots}
         self.decoder = decoder_for_kind("telemetry", fleet)
         self._lock = threading.Lock()
 
     def receive(self, key: str, payload: bytes, now: float | None = None) -> None:
-        from phalanx.wire.messages import Telemetry, unpack_f32
-
         msg = self.decoder.decode(key, payload)
         if not isinstance(msg, Telemetry) or msg.robot not in self.rows:
             return
@@ -369,8 +369,6 @@ class StatusBoard:
         return ticks, (max(errs) if errs else math.nan)
 
     def table(self, fleet: Fleet, elapsed: float, duration: float):
-        from rich.table import Table
-
         t = Table(title=f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  run dir {fleet.run.path}")
         for col in ("process", "pid", "alive", "ticks", "rate [Hz]", "max |e| [mm]", "mu-hat [mm]", "dropped"):
             t.add_column(col)
@@ -389,8 +387,6 @@ class StatusBoard:
 
 def _monitor(fleet: Fleet, board: StatusBoard):
     """Open the launcher's own session (as the recorder role: it may only listen)."""
-    from phalanx.wire.session import open_client
-
     session = open_client(fleet.creds("recorder"), connect_timeout_ms=5000)
     sub = session.declare_subscriber(keys.telemetry(fleet.scenario.fleet, "*"),
                                      lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
@@ -399,9 +395,6 @@ def _monitor(fleet: Fleet, board: StatusBoard):
 
 def write_report(recording: Path) -> str:
     """Compute the report of a recording, write ``<recording>.report.json``, return its text."""
-    from phalanx.analysis.report import compute_report, format_report, report_to_json
-    from phalanx.recording import read_recording
-
     rep = compute_report(read_recording(recording))
     recording.with_suffix(".report.json").write_text(report_to_json(rep) + "\n")
     return format_report(rep)
@@ -435,9 +428,6 @@ def up(opts: LaunchOptions) -> int:
             log.warning("up status unavailable: %s", exc)
         live = None
         if opts.status and sys.stderr.isatty():
-            from rich.console import Console
-            from rich.live import Live
-
             live = Live(board.table(fleet, 0.0, duration), console=Console(stderr=True), refresh_per_second=2)
             live.start()
         next_line = 5.0
@@ -503,7 +493,7 @@ def compose_yaml(scenario_arg: str, scenario, overrides: list[str] = (), image: 
     beforehand on the host (``docker/run-fleet.sh --setup``) in :data:`COMPOSE_RUN_DIR`.
     """
     sets = "".join(f", --set, '{s}'" for s in overrides)
-    out = [f"# Generated by `python -m phalanx.runtime.launcher --compose` for {Path(scenario_arg).name}"
+    out = [f"# Generated by phalanx.runtime.launcher.compose_yaml for {Path(scenario_arg).name}"
            + (f" with {list(overrides)}" if overrides else "") + "; do not edit.",
            "# Make the run directory first: docker/run-fleet.sh --setup (credentials, ACL).",
            "name: phalanx",
@@ -535,39 +525,3 @@ def compose_yaml(scenario_arg: str, scenario, overrides: list[str] = (), image: 
     for r in scenario.robots:
         client(f"agent-{r.id}", f"agent-{r.id}", f"agent, {scenario_arg}{sets}, --id, '{r.id}'")
     return "\n".join(out) + "\n"
-
-
-def serve_router_config(path: Path) -> None:
-    """Run a router from a json5 configuration file until SIGINT/SIGTERM (a stand-in for
-    ``zenohd -c FILE``; tests use it for a router with an extra, privileged user)."""
-    import zenoh
-
-    from phalanx.runtime.lifecycle import install_stop_signals
-
-    stop = threading.Event()
-    install_stop_signals(stop, "router")
-    with zenoh.open(zenoh.Config.from_file(str(path))):
-        log.info("router listening on config %s", path)
-        while not stop.wait(0.2):
-            pass
-    log.info("router stopped")
-
-
-if __name__ == "__main__":
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m phalanx.runtime.launcher")
-    parser.add_argument("--router-config", type=Path, help="serve a router from this json5 configuration")
-    parser.add_argument("--compose", metavar="SCENARIO", help="print docker/compose.yaml for this scenario "
-                        "(path inside the image, e.g. examples/paper_static_calibrated.toml)")
-    parser.add_argument("--set", action="append", default=[], help="scenario override for --compose")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if args.compose:
-        from phalanx.scenario import load_scenario
-
-        sys.stdout.write(compose_yaml(args.compose, load_scenario(args.compose, args.set), args.set))
-    elif args.router_config:
-        serve_router_config(args.router_config)
-    else:
-        parser.error("give --router-config or --compose")

@@ -9,7 +9,7 @@ from phalanx.agents.actuation import FrictionCompensator
 from phalanx.agents.agent import Agent
 from phalanx.errors import ScenarioError
 from phalanx.scenario import agent_config, load_scenario
-from phalanx.world.kinematics import actuate
+from tests.world.kinematics_reference import actuate
 
 B, T = 0.015, 0.2  # the paper's breakaway speed [m/s] and tick period [s]
 

@@ -33,7 +33,7 @@ import pytest
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from phalanx.wire.codec import any_decoder
-from tests.runtime.conftest import free_port
+from tests.runtime.helpers import free_port
 
 pytestmark = pytest.mark.multiprocess
 
@@ -173,7 +173,7 @@ def run(tmp_path_factory) -> RunResult:
         fleet.start()
         t0 = time.monotonic()
         with wire_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
-            subs = [session.declare_subscriber(k, audit) for k in wire_session.record_key_exprs(fleet.scenario.fleet)]
+            subs = [session.declare_subscriber(k, audit) for k in keys.record_key_exprs(fleet.scenario.fleet)]
             sleep_until(t0, 8.0)
             for r in fleet.robots:
                 sockets[r] = sockets_of(fleet.children[f"agent-{r}"].pid)
