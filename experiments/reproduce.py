@@ -54,13 +54,19 @@ PAPER_ROWS = [
 ]
 
 
-def lattice(tmp: Path, robots: int, sensor: str, duration_s: float) -> Path:
-    """A lattice scenario file of ``robots`` robots (1 m spacing, starts within 2 cm)."""
-    path = tmp / f"lattice{robots}-{sensor}.toml"
+def lattice(tmp: Path, robots: int, sensor: str, duration_s: float, guess_error_m: float = 0.05) -> Path:
+    """A lattice scenario file of ``robots`` robots (1 m spacing, starts within 2 cm).
+
+    ``guess_error_m`` [m] the spread of each robot's a-priori guess of its neighbours: with the
+    default 0.1 per coordinate a guess is farther than the 0.3 m association gate for about 1 %
+    of (robot, neighbour) pairs, so a 16-robot lattice (76 of them) often has a robot that never
+    finds one neighbour; 0.05 keeps every guess inside the gate.
+    """
+    path = tmp / f"lattice{robots}-{sensor}-{guess_error_m:g}.toml"
     path.write_text("\n".join([
         'fleet = "lattice"', f"duration_s = {duration_s}", f'sensor = "{sensor}"',
         "[formation]", 'shape = "lattice"', f"robots = {robots}",
-        "[randomize]", "position_spread_m = 0.02"]))
+        "[randomize]", "position_spread_m = 0.02", f"guess_error_m = {guess_error_m}"]))
     return path
 
 
@@ -155,6 +161,7 @@ def friction_part(seeds: range, tmp: Path) -> None:
         ("lattice 16, ideal noise-free, 300 s", lattice(tmp, 16, "ideal", 300.0), IDEAL[1:], range(1, 4)),
         ("square, LIDAR, 120 s", EXAMPLES / CAL, [], seeds),
         ("lattice 16, LIDAR, 120 s", lattice(tmp, 16, "lidar", 120.0), [], range(1, 4)),
+        ("lattice 16, LIDAR, 120 s, guesses of 0.1 m", lattice(tmp, 16, "lidar", 120.0, 0.1), [], range(1, 4)),
     ]
     for label, path, overrides, ss in cases:
         rows = [run(path, overrides, s, tmp) for s in ss]
