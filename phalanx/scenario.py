@@ -113,16 +113,26 @@ class RobotSpec(_Spec, frozen=True):
 
 
 class AgentSpec(_Spec, frozen=True):
-    """What every robot's software is set to. ``friction_compensation_m_s`` is the robot's own
-    belief of its base's breakaway speed (0 turns compensation off; see agents/actuation.py)."""
+    """What every robot's software is set to.
+
+    ``profile`` picks the defaults of the fields below it: ``"phalanx"`` (robust perception,
+    friction compensation at the platform's breakaway speed) or ``"paper"`` (the paper's robots
+    as built: ranges taken as the scanner gives them, spikes included, and plain velocity
+    commands). A field given explicitly wins over its profile's default.
+    """
 
     rate_hz: Annotated[float, Meta(gt=0, description="control rate (the paper's 5 Hz)")] = 5.0
     lost_timeout_s: Annotated[float, Meta(gt=0, description="how long a lost neighbour is coasted on prediction")] = 2.0
     gate_m: Annotated[float, Meta(gt=0, description="association gate of perception")] = 0.3
+    profile: Annotated[Literal["phalanx", "paper"], Meta(description=(
+        "robot software: phalanx (robust perception, friction compensation) or paper (the paper's robots as "
+        "built); sets the defaults of the two fields below"))] = "phalanx"
+    perception: Annotated[Literal["robust", "paper"], Meta(description=(
+        "ranges from a scan: robust (despike, circle fit, glitch check) or paper (nearest return on the "
+        "housing, spikes included); default from profile"))] | None = None
     friction_compensation_m_s: Annotated[float, Meta(ge=0, description=(
-        "the robot's belief of its base's breakaway speed, added to small commands; 0 turns compensation off"))] = 0.015
-    compensation_leak_s: Annotated[float, Meta(gt=0, description=(
-        "time constant with which the friction compensation fades while the robot is commanded to rest"))] = 5.0
+        "breakaway speed the sigma-delta friction compensator pulses at, 0 for none; default: "
+        "world.friction_deadzone_m_s (phalanx), 0 (paper)"))] | None = None
     operator_lease_s: Annotated[float, Meta(gt=0, le=60, description=(
         "dead-man: an operator command not heard again (the keeper republishes it) for this long lapses; "
         "the robot drops sigma to zero and holds the shape"))] = 2.0
@@ -350,11 +360,12 @@ class AgentConfig(_Spec, frozen=True):
     max_range_m: float
     seed: int
     friction_compensation_m_s: float = 0.0
-    compensation_leak_s: float = 5.0
     operator_lease_s: float = 2.0
     limits: LimitsSpec = LimitsSpec()
     max_sigma_m_s: float | None = None
     max_motion_m_s: float | None = None
+    perception: Literal["robust", "paper"] = "robust"
+
 
 
 def max_sigma_norm(scenario: "Scenario", robot: int) -> float:
@@ -383,12 +394,30 @@ def max_motion_speed(scenario: "Scenario", robot: int) -> float:
     return float(v * 1.05 + 1e-6)
 
 
+
+def agent_software(scenario: Scenario) -> tuple[Literal["robust", "paper"], float]:
+    """``(perception mode, friction compensation breakaway speed [m/s])`` of the scenario's robots.
+
+    Explicit ``agent`` fields win; otherwise the profile decides: ``"phalanx"`` compensates at
+    the platform's own breakaway speed (``world.friction_deadzone_m_s``: a robot knows its base,
+    and a base without friction gets no compensation), ``"paper"`` sends plain commands.
+    """
+    a = scenario.agent
+    perception: Literal["robust", "paper"] = a.perception or ("paper" if a.profile == "paper" else "robust")
+    if a.friction_compensation_m_s is not None:
+        breakaway = a.friction_compensation_m_s
+    else:
+        breakaway = 0.0 if a.profile == "paper" else scenario.world.friction_deadzone_m_s
+    return perception, float(breakaway)
+
+
 def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
     """The private configuration of robot ``robot`` (id), derived from a resolved scenario."""
     ids = [r.id for r in scenario.robots]
     if robot not in ids:
         raise ScenarioError("--id", f"robot {robot} is not in the fleet (robots 1-{len(ids)}); pick one of them")
     r = scenario.robots[robot - 1]
+    perception, breakaway = agent_software(scenario)
     dist, est, edges = [], [], []
     for j in r.neighbors:
         for k, (a, b) in enumerate(scenario.edges):
@@ -413,8 +442,8 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
         tick_phase_s=r.tick_phase_s,
         lost_timeout_s=scenario.agent.lost_timeout_s,
         gate_m=scenario.agent.gate_m,
-        friction_compensation_m_s=scenario.agent.friction_compensation_m_s,
-        compensation_leak_s=scenario.agent.compensation_leak_s,
+        friction_compensation_m_s=breakaway,
+        perception=perception,
         operator_lease_s=scenario.agent.operator_lease_s,
         limits=scenario.limits,
         max_sigma_m_s=max_sigma_norm(scenario, robot),

@@ -28,7 +28,7 @@ def test_paper_square_graph_and_assignment():
     scn = load_scenario("paper_static_calibrated")
     assert scn.edges == [(1, 2), (2, 3), (2, 4), (1, 4), (3, 4)]
     np.testing.assert_allclose(scn.distances_m, [1, 1, math.sqrt(2), 1, 1])
-    assert [r.range_bias_m for r in scn.robots] == [0.004, -0.002, 0.003, -0.003]
+    assert [r.range_bias_m for r in scn.robots] == [0.003, -0.003, 0.001, 0.00235]
 
 
 def test_seeded_defaults_are_reproducible_and_independent_per_field():
@@ -96,7 +96,8 @@ BAD = [
     ("robots = 5", "robots", "5 is an integer, not an array of tables; write [[robots]] tables"),
     ('fleet = "my fleet"', "fleet", '"my fleet" is not allowed here; use letters, digits, - and _ only'),
     ("[world.lidar]\nmin_range_m = 7.0", "world.lidar.min_range_m", "7.0 is not below max_range_m (6.0)"),
-    ("[agent]\ncompensation_leak_s = 0", "agent.compensation_leak_s", "0 must be greater than 0 (default 5.0)"),
+    ("[agent]\nfriction_compensation_m_s = -0.01", "agent.friction_compensation_m_s", "-0.01 must be at least 0"),
+    ('[agent]\nprofile = "fast"', "agent.profile", "phalanx"),
 ]
 
 

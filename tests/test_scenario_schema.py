@@ -148,7 +148,7 @@ def test_the_doc_tables_are_the_schema():
     assert scenario_doc.missing_sections(text) == []
     assert scenario_doc.check_or_write(DOC, write=False) is None, (
         "docs/SCENARIOS.md differs from the schema; run phalanx validate --fields --write-doc docs/SCENARIOS.md")
-    for name in ("friction_compensation_m_s", "compensation_leak_s"):
+    for name in ("friction_compensation_m_s", "profile", "perception"):
         assert f"| `{name}` |" in text
 
 

@@ -35,6 +35,17 @@ Pipeline, vectorised over beams and clusters (one scan costs about a hundred num
 The range reported for a matched neighbour is the fitted centre distance, unfiltered: the
 controller and the bias estimator must see what the sensor says.
 
+**Paper mode** (``config.perception == "paper"``, the paper's robots as built): none of the
+above. Each neighbour is read off the beams aimed at its housing (within the housing's angular
+half-width of its predicted bearing) whose returns lie on the housing or in front of it (within
+a housing's diameter plus ``validate_m`` of the predicted centre); the nearest of those returns,
+plus the housing radius, along its beam, is the neighbour's centre, used as it is. A beam that
+hit the neighbour's chassis in front of the housing reads short (the paper's spikes); the
+nearest of a few noisy returns reads a little short too, and the bearing is a beam's (1 degree
+steps on the paper's scanner). If no aimed beam returns there, the nearest return within
+``gate_m`` of the prediction is taken (re-acquisition). No despiking, no circle fit, no glitch
+check.
+
 Frames: every position is [m; the robot's body frame = sensor frame], bearings [rad; body frame],
 counter-clockwise from the body x axis.
 """
@@ -498,6 +509,7 @@ class Perception:
         self._ego_since = np.zeros((k, 2))  # own displacement since j was last measured [m]
         self._geometry: ScanGeometry | None = None
         self.last_circles: Circles = _NO_CIRCLES
+        self.mode = config.perception
 
     def predict(self, velocity: np.ndarray, dt: float) -> None:
         """Coast every track by its relative motion: ``track += (v_j - velocity) * dt``.
@@ -519,8 +531,43 @@ class Perception:
         """Consume a new scan received at ``received_at`` [s; own clock]."""
         if isinstance(msg, RangeBearingReading):
             self._update_ideal(msg, received_at)
+        elif self.mode == "paper":
+            self._update_paper(msg, received_at)
         else:
             self._update_lidar(msg, received_at)
+
+    def _update_paper(self, msg: LidarSweep, received_at: float) -> None:
+        """The paper's reading: the nearest return aimed at each neighbour's housing plus its radius, spikes included."""
+        ranges = np.asarray(msg.ranges, dtype=float)
+        geo = self._geometry
+        if geo is None or geo.key != (msg.angle_min, msg.angle_increment, len(ranges)):
+            geo = self._geometry = ScanGeometry(msg.angle_min, msg.angle_increment, len(ranges))
+        R = self.params.sensor_radius_m
+        valid = (ranges >= self.params.min_range_m) & (ranges <= self.params.max_range_m)
+        r = np.where(valid, ranges, np.inf)
+        px, py = np.where(valid, ranges * geo.cos, np.inf), np.where(valid, ranges * geo.sin, np.inf)  # [m; body frame]
+        beam_angle = msg.angle_min + geo.increment * np.arange(geo.beams)
+        measured = np.zeros(len(self.neighbors), dtype=bool)
+        for n, (tx, ty) in enumerate(self.track):
+            near = np.hypot(px - tx, py - ty) <= self.gate_m
+            if not near.any():
+                continue
+            # the beams aimed at the housing, returning on it or in front of it: their nearest
+            # return, whatever it came from
+            half = math.asin(min(1.0, R / max(math.hypot(tx, ty), R)))
+            off = np.abs((beam_angle - math.atan2(ty, tx) + math.pi) % (2 * math.pi) - math.pi)
+            aimed = near & (off <= half) & (np.hypot(px - tx, py - ty) <= 2.0 * R + self.params.validate_m)
+            cand = np.flatnonzero(aimed if aimed.any() else near)
+            b = int(cand[np.argmin(r[cand])])
+            dist = r[b] + R
+            pos = (dist * geo.cos[b], dist * geo.sin[b])
+            self.track[n] = pos
+            self._meas_pos[n] = pos
+            self._meas_rho[n] = dist
+            self.last_seen[n] = received_at
+            measured[n] = True
+        self._measured = measured
+        self._has_suspect = np.zeros_like(measured)
 
     def _update_lidar(self, msg: LidarSweep, received_at: float) -> None:
         ranges = msg.ranges
