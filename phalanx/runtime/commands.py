@@ -127,6 +127,8 @@ def register(app: typer.Typer) -> None:
         set_: SetOpt = None,
         endpoint: EndpointOpt = None,
         duration: DurationOpt = None,
+        snapshot: Annotated[Optional[Path], typer.Option(help="Write the world's state (time, positions) to this file every second.")] = None,
+        resume: Annotated[Optional[Path], typer.Option(help="Resume from a snapshot file (--snapshot) instead of the scenario's start.")] = None,
     ) -> None:
         """Run the world model in real time: physics, each robot's LIDAR, scans on scan/K, truth."""
 
@@ -134,7 +136,7 @@ def register(app: typer.Typer) -> None:
             scn = load(scenario, set_)
             stop, _ = _stop_event("world")
             _timer(stop, duration)
-            serve_world(scn, credentials, stop, endpoint)
+            serve_world(scn, credentials, stop, endpoint, snapshot=snapshot, resume=resume)
 
         _run_guarded(go)
 
@@ -187,6 +189,8 @@ def register(app: typer.Typer) -> None:
         status: Annotated[bool, typer.Option(help="Show the live status table.")] = True,
         report: Annotated[bool, typer.Option(help="Write and print the report at the end.")] = True,
         scans: Annotated[bool, typer.Option(help="Record every LIDAR scan (large files with many agents).")] = True,
+        force: Annotated[bool, typer.Option(help="Reuse --run-dir if it holds an old run (its content is deleted).")] = False,
+        restart: Annotated[bool, typer.Option(help="Restart a process that dies (with backoff).")] = True,
     ) -> None:
         """Start the router, world, operator, recorder and N agents as separate processes; stop them cleanly."""
 
@@ -196,7 +200,7 @@ def register(app: typer.Typer) -> None:
             nonlocal code
             code = up(LaunchOptions(scenario=scenario, agents=agents, duration_s=duration, record=record,
                                     overrides=list(set_ or []), port=port, run_dir=run_dir, status=status,
-                                    report=report, include_scans=scans))
+                                    report=report, include_scans=scans, force=force, restart=restart))
 
         _run_guarded(go)
         if code:

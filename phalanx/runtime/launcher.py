@@ -6,10 +6,11 @@ keeper (``phalanx operator serve``, playing the scenario's script) and N agents,
 session opens only once every child is running). Each child gets the path of its own
 credentials file in the run directory and writes its log to ``<run dir>/logs/<name>.log``.
 
-:func:`up` adds the live status table (per agent: ticks, rate, largest edge error, mu-hats;
-per process: alive), a clean stop on SIGINT/SIGTERM or at the end of the duration (SIGINT,
-then SIGTERM, then SIGKILL, each bounded), the report from the recording, and the exit status:
-0 only if every process stayed up until the stop and exited cleanly.
+:func:`up` adds supervision (a dead child is restarted with backoff, children die with the
+launcher: :mod:`phalanx.runtime.supervisor`), the live status table and its health verdict
+(:mod:`phalanx.runtime.status`), a clean stop on SIGINT/SIGTERM or at the end of the duration
+(SIGINT, then SIGTERM, then SIGKILL, each bounded), the report from the recording, and the exit
+status: 0 only if the verdict is healthy and every process exited cleanly at the stop.
 
 Log lines (stable, greppable)::
 
@@ -18,8 +19,10 @@ Log lines (stable, greppable)::
     up operator commands: phalanx operator --scenario ... --credentials ... translate 0.1 0 (...)
     up status t=10.0 alive=8/8 ticks=200 worst_edge_error_mm=3.1
     up died name=agent-2 rc=-9
+    up restarted name=agent-2 pid=12399 restarts=1
     up stopped name=world rc=0 how=SIGINT
-    up done exit=0 died=0 unclean=0
+    up verdict healthy
+    up done exit=0 died=1 unclean=0 restarts=1 (agent-2:1) healthy=yes
 """
 
 from __future__ import annotations
@@ -37,9 +40,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from phalanx.errors import InputError
+from phalanx.runtime.supervisor import PARENT_ENV
 from phalanx.wire import keys
 
 log = logging.getLogger("phalanx.up")
@@ -64,6 +66,8 @@ class LaunchOptions:
     include_scans: bool = True
     extra_agent_args: list[str] = field(default_factory=list)
     stop_timeout_s: float = 5.0
+    force: bool = False
+    restart: bool = True
 
 
 def fleet_overrides(scenario_path: Path | None, overrides: list[str], agents: int | None) -> list[str]:
@@ -79,9 +83,9 @@ def fleet_overrides(scenario_path: Path | None, overrides: list[str], agents: in
     scn = load_scenario(scenario_path or default_scenario_path(), out)
     if scn.n == agents:
         return out
-    if agents == 3:
-        return out + ['formation.shape="triangle"', "formation.robots=3"]
-    return out + ['formation.shape="lattice"', f"formation.robots={agents}"]
+    from phalanx.runtime.supervisor import fleet_size_overrides
+
+    return fleet_size_overrides(scenario_path or default_scenario_path(), out, agents)
 
 
 @dataclass
@@ -125,7 +129,10 @@ def wait_for_port(host: str, port: int, timeout_s: float, proc: subprocess.Popen
 
 
 def port_free(port: int, host: str = "127.0.0.1") -> bool:
+    """Whether a listener could bind ``host:port`` now (SO_REUSEADDR, as the router binds: a
+    port whose last connections are in TIME_WAIT is free)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
         except OSError:
@@ -144,7 +151,8 @@ class Fleet:
                  run_dir: Path | None = None, record: Path | None = None, include_scans: bool = True,
                  play_script: bool = True, agents: list[int] | None = None,
                  extra_agent_args: list[str] | None = None, stop_timeout_s: float = 5.0,
-                 router_config: Path | None = None):
+                 router_config: Path | None = None, force: bool = False):
+        from phalanx.runtime.supervisor import prepare_run_dir
         from phalanx.scenario import find_scenario, load_scenario
         from phalanx.wire.session import create_run_dir
 
@@ -157,7 +165,7 @@ class Fleet:
         if not port_free(self.port):
             raise InputError(f"port {self.port} on 127.0.0.1 is in use; pass --port with a free one")
         self.run = create_run_dir(self.scenario.fleet, self.robots, f"tcp/127.0.0.1:{self.port}",
-                                  path=run_dir)
+                                  path=prepare_run_dir(run_dir, force))
         self.logs = self.run.path / "logs"
         self.logs.mkdir(mode=0o700, exist_ok=True)
         self.record = Path(record) if record is not None else self.run.path / "run.mcap"
@@ -166,6 +174,8 @@ class Fleet:
         self.extra_agent_args = list(extra_agent_args or [])
         self.stop_timeout_s = stop_timeout_s
         self.router_config = router_config
+        self.snapshot_path = self.run.path / "world.snapshot.json"
+        self.keeper_state_path = self.run.path / "operator.state.json"
         self.children: dict[str, Child] = {}
         self.died: list[Child] = []
         self.stopping = False
@@ -191,11 +201,12 @@ class Fleet:
                 "--scans" if self.include_scans else "--no-scans"]
 
     def world_argv(self) -> list[str]:
-        return [*COMMAND, "world", str(self.scenario_path), *self._sets(), "--credentials", self.creds("world")]
+        return [*COMMAND, "world", str(self.scenario_path), *self._sets(), "--credentials", self.creds("world"),
+                "--snapshot", str(self.snapshot_path)]
 
     def operator_argv(self) -> list[str]:
         return [*COMMAND, *self.operator_cli_prefix()[1:], "serve",
-                "--play-scenario" if self.play_script else "--no-play-scenario"]
+                "--play-scenario" if self.play_script else "--no-play-scenario", "--state", str(self.keeper_state_path)]
 
     def operator_cli_prefix(self) -> list[str]:
         """``phalanx operator`` with this run's scenario, overrides and operator credentials
@@ -216,7 +227,7 @@ class Fleet:
         child = Child(name, argv, self.logs / f"{name}.log")
         fh = open(child.log_path, "ab")
         try:
-            env = dict(os.environ, PYTHONUNBUFFERED="1")
+            env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_ENV: str(os.getpid())})
             env.pop("PHALANX_CREDENTIALS", None)
             child.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
                                           env=env, start_new_session=True)
@@ -318,83 +329,16 @@ class Fleet:
 # ---------------------------------------------------------------- live status
 
 
-@dataclass
-class AgentRow:
-    ticks: int = 0
-    last_seq: int = -1
-    times: list[float] = field(default_factory=list)
-    worst_error: float = math.nan
-    muhat: dict[int, float] = field(default_factory=dict)
-    dropped: int = 0
-
-
-class StatusBoard:
-    """Per-agent numbers from telemetry samples (fed from a subscriber thread)."""
-
-    def __init__(self, fleet: str, robots: list[int]):
-        from phalanx.wire.codec import decoder_for_kind
-
-        self.rows = {r: AgentRow() for r in robots}
-        self.decoder = decoder_for_kind("telemetry", fleet)
-        self._lock = threading.Lock()
-
-    def receive(self, key: str, payload: bytes, now: float | None = None) -> None:
-        from phalanx.wire.messages import Telemetry, unpack_f32
-
-        msg = self.decoder.decode(key, payload)
-        if not isinstance(msg, Telemetry) or msg.robot not in self.rows:
-            return
-        t = time.monotonic() if now is None else now
-        errors = unpack_f32(msg.errors)
-        mu = unpack_f32(msg.muhat)
-        with self._lock:
-            row = self.rows[msg.robot]
-            row.ticks += 1
-            row.last_seq = msg.seq
-            row.times.append(t)
-            del row.times[:-30]
-            row.worst_error = float(np.max(np.abs(errors))) if len(errors) else math.nan
-            row.muhat = {int(j): float(m) for j, m, e in zip(msg.neighbors, mu, msg.estimates) if e}
-            row.dropped = msg.dropped
-
-    def rate(self, row: AgentRow) -> float:
-        if len(row.times) < 2:
-            return 0.0
-        return (len(row.times) - 1) / max(row.times[-1] - row.times[0], 1e-9)
-
-    def summary(self) -> tuple[int, float]:
-        with self._lock:
-            ticks = sum(r.ticks for r in self.rows.values())
-            errs = [r.worst_error for r in self.rows.values() if not math.isnan(r.worst_error)]
-        return ticks, (max(errs) if errs else math.nan)
-
-    def table(self, fleet: Fleet, elapsed: float, duration: float):
-        from rich.table import Table
-
-        t = Table(title=f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  run dir {fleet.run.path}")
-        for col in ("process", "pid", "alive", "ticks", "rate [Hz]", "max |e| [mm]", "mu-hat [mm]", "dropped"):
-            t.add_column(col)
-        with self._lock:
-            for name, c in fleet.children.items():
-                alive = "yes" if c.alive() else f"no (rc={c.returncode})"
-                if name.startswith("agent-"):
-                    row = self.rows.get(int(name.split("-")[1]), AgentRow())
-                    mu = " ".join(f"{j}:{m * 1e3:+.1f}" for j, m in sorted(row.muhat.items()))
-                    err = "-" if math.isnan(row.worst_error) else f"{row.worst_error * 1e3:.1f}"
-                    t.add_row(name, str(c.pid), alive, str(row.ticks), f"{self.rate(row):.1f}", err, mu, str(row.dropped))
-                else:
-                    t.add_row(name, str(c.pid), alive, "", "", "", "", "")
-        return t
-
-
-def _monitor(fleet: Fleet, board: StatusBoard):
-    """Open the launcher's own session (as the recorder role: it may only listen)."""
+def _monitor(fleet: Fleet, board):
+    """Open the launcher's own session (as the recorder role: it may only listen): telemetry,
+    truth and the operator's commands, for the status and the verdict."""
     from phalanx.wire.session import open_client
 
     session = open_client(fleet.creds("recorder"), connect_timeout_ms=5000)
-    sub = session.declare_subscriber(keys.telemetry(fleet.scenario.fleet, "*"),
-                                     lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
-    return session, sub
+    f = fleet.scenario.fleet
+    subs = [session.declare_subscriber(k, lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
+            for k in (keys.telemetry(f, "*"), keys.truth(f), keys.op(f, "*"))]
+    return session, subs
 
 
 def write_report(recording: Path) -> str:
@@ -408,11 +352,19 @@ def write_report(recording: Path) -> str:
 
 
 def up(opts: LaunchOptions) -> int:
-    """Run a fleet until ``opts.duration_s`` or SIGINT/SIGTERM; returns the exit status."""
+    """Run a fleet until ``opts.duration_s`` or SIGINT/SIGTERM; returns the exit status.
+
+    Dead children are restarted (:mod:`phalanx.runtime.supervisor`, unless ``opts.restart`` is
+    false); the run ends with a health verdict (:mod:`phalanx.runtime.status`): 0 only if it is
+    healthy and every process still running at the stop exited cleanly.
+    """
+    from phalanx.runtime.status import FleetStatus, verdict
+    from phalanx.runtime.supervisor import Supervisor
+
     overrides = fleet_overrides(opts.scenario, opts.overrides, opts.agents)
     fleet = Fleet(opts.scenario, overrides, port=opts.port, run_dir=opts.run_dir, record=opts.record,
                   include_scans=opts.include_scans, extra_agent_args=opts.extra_agent_args,
-                  stop_timeout_s=opts.stop_timeout_s)
+                  stop_timeout_s=opts.stop_timeout_s, force=opts.force)
     duration = float(opts.duration_s if opts.duration_s is not None else fleet.scenario.duration_s)
     if duration <= 0:
         raise InputError(f"--duration {duration!r} must be greater than zero seconds")
@@ -423,14 +375,25 @@ def up(opts: LaunchOptions) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    session = sub = None
-    board = StatusBoard(fleet.scenario.fleet, fleet.robots)
-    died = 0
+    session = None
+    subs: list = []
+    board = FleetStatus(fleet.scenario)
+    supervisor = Supervisor(fleet, enabled=opts.restart)
+    dead_at_stop: list[str] = []
+    final: dict | None = None
+
+    def recorded_bytes() -> int:
+        segs = [fleet.record, *fleet.record.parent.glob(f"{fleet.record.stem}.*{fleet.record.suffix}")]
+        return sum(p.stat().st_size for p in segs if p.exists() and not p.name.endswith(".report.json"))
+
+    def processes() -> dict:
+        return {n: (c.pid, c.alive(), f"rc={c.returncode}") for n, c in fleet.children.items()}
+
     try:
         fleet.start()
         t0 = time.monotonic()
         try:
-            session, sub = _monitor(fleet, board)
+            session, subs = _monitor(fleet, board)
         except Exception as exc:  # the run goes on without the table
             log.warning("up status unavailable: %s", exc)
         live = None
@@ -438,7 +401,7 @@ def up(opts: LaunchOptions) -> int:
             from rich.console import Console
             from rich.live import Live
 
-            live = Live(board.table(fleet, 0.0, duration), console=Console(stderr=True), refresh_per_second=2)
+            live = Live(board.table("phalanx up", processes()), console=Console(stderr=True), refresh_per_second=2)
             live.start()
         next_line = 5.0
         try:
@@ -446,40 +409,59 @@ def up(opts: LaunchOptions) -> int:
                 elapsed = time.monotonic() - t0
                 if elapsed >= duration:
                     break
-                died += len(fleet.check())
-                if not fleet.children["router"].alive():
-                    log.warning("up router gone; stopping the run")
-                    break
+                supervisor.poll()  # the main thread: see the supervisor on parent death
                 if live is not None:
-                    live.update(board.table(fleet, elapsed, duration))
+                    title = (f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  "
+                             f"run dir {fleet.run.path}")
+                    live.update(board.table(title, processes(), board.fleet_line(recorded_bytes(), supervisor.summary())))
                 elif opts.status and elapsed >= next_line:
-                    ticks, worst = board.summary()
+                    snap = board.snapshot()
                     alive = sum(c.alive() for c in fleet.children.values())
-                    log.info("up status t=%.1f alive=%d/%d ticks=%d worst_edge_error_mm=%.1f", elapsed, alive,
-                             len(fleet.children), ticks, worst * 1e3)
+                    worst = max((r["worst_error_mm"] for r in snap["robots"].values()), default=math.nan)
+                    tracked = sum(r["tracked"] for r in snap["robots"].values())
+                    expected = sum(r["expected"] for r in snap["robots"].values())
+                    stale = sum(r["stale"] for r in snap["robots"].values())
+                    log.info("up status t=%.1f alive=%d/%d ticks=%d worst_edge_error_mm=%.1f tracked=%d/%d stale=%d "
+                             "true_shape_error_mm=%.1f world_lag_ms=%.0f recorded_bytes=%d %s", elapsed, alive,
+                             len(fleet.children), sum(r["ticks"] for r in snap["robots"].values()), worst,
+                             tracked, expected, stale, snap["true_error_mm"], snap["world_lag_ms"],
+                             recorded_bytes(), supervisor.summary())
                     next_line += 5.0
-                stop.wait(0.5)
+                stop.wait(0.25)
         finally:
             if live is not None:
                 live.stop()
     finally:
-        if sub is not None:
+        supervisor.poll()
+        final = board.snapshot()
+        dead_at_stop = sorted({c.name for c in fleet.children.values() if not c.alive()}
+                              | set(supervisor.gave_up()) | set(supervisor.pending()))
+        for sub in subs:
             sub.undeclare()
         if session is not None:
             session.close()
-        died += len(fleet.check())
         fleet.stop()
         for s, h in previous.items():
             signal.signal(s, h)
+    died = len(fleet.died)
     unclean = [c for c in fleet.unclean() if not c.died]
-    if opts.report and fleet.record.exists():
-        try:
-            print(write_report(fleet.record))
-            print(f"recording {fleet.record}  report {fleet.record.with_suffix('.report.json')}")
-        except Exception as exc:
-            log.warning("up report failed: %s", exc)
-    code = 1 if died or unclean else 0
-    log.info("up done exit=%d died=%d unclean=%d run_dir=%s", code, died, len(unclean), fleet.run.path)
+    report_error = None
+    if opts.report:
+        if fleet.record.exists():
+            try:
+                print(write_report(fleet.record))
+                print(f"recording {fleet.record}  report {fleet.record.with_suffix('.report.json')}")
+            except Exception as exc:
+                report_error = f"{type(exc).__name__}: {exc}"
+                log.warning("up report failed: %s", report_error)
+        else:
+            report_error = f"no recording at {fleet.record}"
+    v = verdict(final, dead=dead_at_stop, report_error=report_error)
+    print(v.line().removeprefix("up "))
+    log.info(v.line())
+    code = 0 if v.healthy and not unclean else 1
+    log.info("up done exit=%d died=%d unclean=%d %s healthy=%s run_dir=%s", code, died, len(unclean),
+             supervisor.summary(), "yes" if v.healthy else "no", fleet.run.path)
     return code
 
 

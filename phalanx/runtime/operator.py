@@ -14,16 +14,20 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Callable, Optional
 
+import msgspec
 import typer
 import zenoh
 
 from phalanx.clock import WallClock
+from phalanx.core.motion import scale_ramp
+from phalanx.wire.messages import OperatorCommand
 from phalanx.errors import InputError
 from phalanx.loop import run_loops
 from phalanx.operator.commands import ShapeMotion
@@ -217,6 +221,7 @@ def serve(
     period: Annotated[float, typer.Option(help="Republish the command in force every this many seconds.")] = 0.5,
     play_scenario: Annotated[bool, typer.Option("--play-scenario/--no-play-scenario", help="Also play the scenario's [[script]] from start.")] = False,
     duration: Annotated[Optional[float], typer.Option(help="Stop after this many seconds (default: until SIGINT/SIGTERM).")] = None,
+    state: Annotated[Optional[Path], typer.Option(help="Keep the commands in force (and the script's progress) in this file; a restarted keeper restores them from it.")] = None,
 ) -> None:
     """Keep the command in force and republish it to every robot (late joiners get it within a second)."""
     if period <= 0 or period > 1.0:
@@ -226,14 +231,108 @@ def serve(
 
     def body(scn: Scenario, keeper: CommandKeeper, clock: WallClock) -> None:
         loops: list = [keeper]
+        saved = KeeperState(state, keeper, clock) if state is not None else None
+        restored = saved.restore() if saved is not None else None
         if play_scenario and scn.script:
-            loops.append(ScriptPlayer(keeper.link, scn.script, clock, start_after_s=ctx.obj.listen_s))
+            player = ScriptPlayer(keeper.link, scn.script, clock, start_after_s=ctx.obj.listen_s)
+            if saved is not None:
+                saved.resume_script(player, restored)
+            loops.append(player)
+        if saved is not None:
+            loops.append(saved)
         until = None if duration is None else clock.timebase.now() + duration
         run_loops(loops, clock.timebase, stop=stop_event, until=until,
                   on_error=lambda loop, exc: log.error("operator %s failed: %s", type(loop).__name__, exc))
         log.info("operator keeper stopped republished=%d dropped=%d", keeper.republished, keeper.dropped)
 
     _with_keeper(ctx, body, period_s=period)
+
+
+class KeeperState:
+    """A loop that saves the keeper's commands in force (and when the script started) to a file,
+    atomically, every ``period_s`` [s]; :meth:`restore` loads them into a new keeper.
+
+    After a keeper's crash nobody republishes ``op/*``: a new keeper that only listened would
+    hear nothing and put a stop in force. With its state file it restores the commands in force
+    instead (the same ``seq``: agents that hold them ignore the republication), and a script
+    player resumes at the change it had reached.
+    """
+
+    priority = 2
+    reactive = False
+
+    def __init__(self, path: Path, keeper: CommandKeeper, clock: WallClock, period_s: float = 0.5):
+        self.path = Path(path)
+        self.keeper = keeper
+        self.clock = clock
+        self.period_s = period_s
+        self.script_t0_epoch: float | None = None
+        self._next = clock.now()
+        self._last = ""
+
+    def restore(self) -> dict | None:
+        """Load the file into the keeper (if there is one); returns its content."""
+        from phalanx.wire.codec import encode
+        from phalanx.wire import keys as wire_keys
+
+        try:
+            data = json.loads(self.path.read_text())
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError) as exc:
+            log.warning("operator state unreadable path=%s error=%s; starting afresh", self.path, exc)
+            return None
+        n = 0
+        for c in data.get("commands", []):
+            try:
+                cmd = msgspec.convert(c, OperatorCommand)
+            except msgspec.ValidationError:
+                continue
+            self.keeper.receive(wire_keys.op(self.keeper.fleet, cmd.robot), encode(cmd))
+            n += 1
+        log.info("operator restored commands=%d from=%s", n, self.path)
+        return data
+
+    def resume_script(self, player: ScriptPlayer, restored: dict | None) -> None:
+        """Resume ``player`` where the saved script was: same origin, changes already sent skipped."""
+        t0 = None if restored is None else restored.get("script_t0_epoch")
+        if t0 is None:
+            self.script_t0_epoch = time.time() + (player._t0 - self.clock.now())
+            return
+        self.script_t0_epoch = float(t0)
+        player._t0 = self.clock.now() - (time.time() - float(t0))
+        elapsed = self.clock.now() - player._t0
+        player.sent = sum(1 for t in player._times if t <= elapsed)
+        log.info("operator script resumed at_s=%.1f changes_done=%d", elapsed, player.sent)
+
+    def save(self) -> None:
+        now = self.clock.now()
+        with self.keeper._lock:
+            held = list(self.keeper._held.values())
+        cmds = []
+        for h in held:
+            cmd = h.cmd
+            if cmd.scale_rate != 0.0:
+                scale, _ = scale_ramp(cmd.scale, cmd.scale_target, cmd.scale_rate, now - h.since)
+                cmd = msgspec.structs.replace(cmd, scale=scale)
+            cmds.append(msgspec.to_builtins(cmd))
+        text = json.dumps({"commands": cmds, "script_t0_epoch": self.script_t0_epoch}, default=str)
+        if text == self._last:
+            return
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        try:
+            tmp.write_text(text)
+            os.replace(tmp, self.path)
+            self._last = text
+        except OSError as exc:
+            log.warning("operator state not saved path=%s error=%s", self.path, exc)
+
+    def next_wake(self) -> float:
+        return self._next
+
+    def wake(self) -> None:
+        self.save()
+        self._next = self.clock.now() + self.period_s
 
 
 @app.command()

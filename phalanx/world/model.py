@@ -167,6 +167,40 @@ class World:
         return WorldMeta(fleet=self._scenario.fleet, stamp=self._time, sensor=self._scenario.sensor,
                          scenario_json=self._scenario_json)
 
+    def snapshot(self) -> dict:
+        """The state a restarted world resumes from: world time [s], positions (n, 2) [m; world],
+        scan sequence numbers. JSON-ready; see :meth:`restore`."""
+        return {"fleet": self._scenario.fleet, "time": self._time,
+                "positions": [[float(x), float(y)] for x, y in self.positions], "seq": list(self._seq)}
+
+    def restore(self, snap: dict) -> None:
+        """Resume from :meth:`snapshot`: robots at rest at its positions at its world time.
+
+        Commands in flight are not restored (the motor watchdog would have stopped them);
+        sweeps continue on their own schedule from the first one that starts at or after the
+        restored time, scan sequence numbers from where they were.
+        """
+        if snap.get("fleet") != self._scenario.fleet:
+            raise ValueError(f"snapshot of fleet {snap.get('fleet')!r}, not {self._scenario.fleet!r}")
+        pos = np.asarray(snap["positions"], dtype=float).reshape(-1, 2)
+        t = float(snap["time"])
+        if pos.shape != (self._n, 2) or not np.all(np.isfinite(pos)) or not (math.isfinite(t) and t >= 0):
+            raise ValueError(f"snapshot with {len(pos)} positions at time {t!r}: needs {self._n} finite "
+                             "positions and a finite time >= 0")
+        self._time = t
+        self._tick = kin.tick_at_or_before(t, self._rate)
+        self._pending.clear()
+        m = kin.Motion.at_rest(pos)
+        self._motion = kin.Motion(np.full(self._n, t), m.anchor, m.velocity, m.stop)
+        self._hist[:] = 0.0
+        self._hist_start[:] = np.inf
+        self._nhist = 0
+        self._record(t)
+        self._sweep = [max(0, math.ceil((t - self._phase[i]) / self._period - 1e-9)) for i in range(self._n)]
+        self._seq = [int(q) for q in snap.get("seq", self._seq)][: self._n]
+        self._stamps = [self._sweep_stamp(i) for i in range(self._n)]
+        self._next_stamp = min(self._stamps)
+
     # ---------------------------------------------------------------- inputs and time
 
     def apply_command(self, cmd: VelocityCommand) -> None:

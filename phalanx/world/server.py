@@ -9,14 +9,19 @@ loop never waits for an agent, so a slow, missing or misbehaving agent cannot sl
 down (its robot just stops when the motor watchdog fires).
 
 The world wakes when a scan completes, when truth or world/meta is due, and as soon as a
-command is pending; physics between wake-ups is integrated exactly by the model.
+command is pending; physics between wake-ups is integrated exactly by the model. With a
+``snapshot_path`` it writes the world's state there every ``snapshot_period_s`` [s; world time]
+so that a restarted world resumes where this one was.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import threading
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -66,6 +71,8 @@ class WorldServer:
         physics_rate_hz: float,
         truth_rate_hz: float,
         meta_period_s: float = 5.0,
+        snapshot_path: Path | None = None,
+        snapshot_period_s: float = 1.0,
     ):
         self.world = world
         self.fleet = world.fleet
@@ -87,6 +94,9 @@ class WorldServer:
         self._next_meta = world.time
         self._scheduled = clock.now()
         self._extra_dropped = 0
+        self.snapshot_path = None if snapshot_path is None else Path(snapshot_path)
+        self.snapshot_period = snapshot_period_s
+        self._next_snapshot = world.time
         transport.subscribe(keys.cmd(self.fleet, "*"), self.receive)
 
     # ------------------------------------------------------------ input (any thread)
@@ -162,8 +172,21 @@ class WorldServer:
         if t + 1e-9 >= self._next_meta:
             self._put(self._meta_key, self.world.meta())
             self._next_meta = t + self.meta_period
+        if self.snapshot_path is not None and t + 1e-9 >= self._next_snapshot:
+            self.write_snapshot()
+            self._next_snapshot = t + self.snapshot_period
         self.stats.steps += 1
         return len(scans)
+
+    def write_snapshot(self) -> None:
+        """Write the world's state (:meth:`World.snapshot`) to ``snapshot_path``, atomically
+        (a restarted world resumes from it: ``phalanx world --resume FILE``)."""
+        tmp = self.snapshot_path.with_name(self.snapshot_path.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps(self.world.snapshot()))
+            os.replace(tmp, self.snapshot_path)
+        except OSError as exc:  # a full disk must not stop the physics
+            log.warning("world snapshot failed path=%s error=%s", self.snapshot_path, exc)
 
     def _put(self, key: str, msg) -> None:
         try:

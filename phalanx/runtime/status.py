@@ -1,0 +1,265 @@
+"""The live status of a run, and its health verdict: numbers that cannot say "fine" when it is not.
+
+:class:`FleetStatus` is fed the decoded samples the launcher's monitor hears (as the
+``recorder`` user it may subscribe everything of the fleet): ``telemetry/K``, ``truth`` and
+``op/K``. It keeps, per robot (:class:`RobotStatus`):
+
+- tracked / expected neighbours, and the share of ticks with a neighbour lost [%];
+- the worst edge error [mm] over the *tracked* neighbours only (an untracked neighbour's
+  error is reported as 0 on the wire: it is not an error of 0, it is no measurement) and the
+  mu-hats [mm]; a non-finite value is shown and counted as such, never skipped (a skipped
+  sample froze the old table at its last finite value);
+- the operator command in force (seq and label as heard on ``op/K``), ticks on time (a tick
+  period within half a nominal period of ``1 / rate``), and when the robot was last heard: a
+  row not heard for :data:`STALE_S` is shown stale.
+
+And for the fleet: the *true* shape error (largest ``| |p_i - p_j| - s d_ij |`` over the edges,
+from ``truth``, scale ``s`` from the commands in force), world lag (the largest excess of wall
+time over world time between two truth samples [ms]) and late truth samples (gaps of more
+than two truth periods), the recorder's bytes written, restarts.
+
+:func:`verdict` turns the final status into a :class:`Verdict`: healthy, or unhealthy with
+reasons (tracks lost, shape beyond its band, a process dead, the report failed, non-finite
+telemetry). ``phalanx up`` prints it last and exits 1 when it is unhealthy.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+STALE_S = 1.5
+"""A robot not heard for this long [s] is stale (about 7 ticks at 5 Hz)."""
+
+SHAPE_BAND_M = 0.02
+"""The shape error [m] beyond which the formation is unhealthy (the report's settling band)."""
+
+
+@dataclass
+class RobotStatus:
+    robot: int
+    expected: int
+    ticks: int = 0
+    tracked: int = 0
+    lost_ticks: int = 0
+    on_time: int = 0
+    worst_error_m: float = math.nan  # over tracked neighbours; nan: none tracked or never heard
+    nonfinite: int = 0  # ticks with a non-finite error or mu-hat
+    muhat_m: dict[int, float] = field(default_factory=dict)
+    operator_seq: int = -1
+    scale: float = 1.0
+    last_heard: float | None = None  # [s; monotonic]
+
+    @property
+    def lost_pct(self) -> float:
+        return 100.0 * self.lost_ticks / self.ticks if self.ticks else 0.0
+
+    def stale(self, now: float) -> bool:
+        return self.last_heard is None or now - self.last_heard > STALE_S
+
+
+class FleetStatus:
+    """The run's status from decoded samples (thread-safe: fed from a subscriber thread)."""
+
+    def __init__(self, scenario, *, clock=time.monotonic):
+        self.scenario = scenario
+        self.fleet = scenario.fleet
+        self.clock = clock
+        self.rate_hz = float(scenario.agent.rate_hz)
+        self.truth_period = 1.0 / float(scenario.world.truth_rate_hz)
+        self.edges = np.asarray(scenario.edges, dtype=np.int64).reshape(-1, 2) - 1
+        self.distances = np.asarray(scenario.distances_m, dtype=float)
+        self.robots = {r.id: RobotStatus(r.id, len(r.neighbors)) for r in scenario.robots}
+        self.labels: dict[tuple[int, int], str] = {}  # (robot, seq) -> label, from op/K
+        self.true_error_m = math.nan
+        self.truth_stamp = math.nan
+        self.truth_heard: float | None = None
+        self.truths = 0
+        self.world_lag_s = 0.0
+        self.late_truths = 0
+        self._lock = threading.Lock()
+        self._decoders: dict = {}
+
+    # ------------------------------------------------------------ input
+
+    def receive(self, key: str, payload: bytes) -> None:
+        """A raw sample on the fleet's key space: decode and take it (unknown kinds are ignored)."""
+        from phalanx.wire.codec import decoder_for_kind
+        from phalanx.wire.messages import OperatorCommand, Telemetry, Truth
+
+        kind = key.split("/")[2] if key.count("/") >= 2 else ""
+        if kind not in ("telemetry", "truth", "op"):
+            return
+        dec = self._decoders.get(kind)
+        if dec is None:
+            dec = self._decoders[kind] = decoder_for_kind(kind, self.fleet)
+        msg = dec.decode(key, payload)
+        if isinstance(msg, Telemetry):
+            self.telemetry(msg)
+        elif isinstance(msg, Truth):
+            self.truth(msg)
+        elif isinstance(msg, OperatorCommand):
+            with self._lock:
+                self.labels[(msg.robot, msg.seq)] = msg.label
+
+    def telemetry(self, msg, now: float | None = None) -> None:
+        from phalanx.wire.messages import unpack_f32
+
+        row = self.robots.get(msg.robot)
+        if row is None:
+            return
+        now = self.clock() if now is None else now
+        errors = np.asarray(unpack_f32(msg.errors), dtype=float)
+        mu = np.asarray(unpack_f32(msg.muhat), dtype=float)
+        tracked = np.asarray(msg.tracked, dtype=bool)[: len(errors)]
+        est = np.asarray(msg.estimates, dtype=bool)[: len(mu)]
+        finite = bool(np.all(np.isfinite(errors)) and np.all(np.isfinite(mu)))
+        on_time = abs(float(msg.tick_period) - 1.0 / self.rate_hz) <= 0.5 / self.rate_hz
+        with self._lock:
+            row.ticks += 1
+            row.last_heard = now
+            row.tracked = int(np.count_nonzero(tracked))
+            if row.tracked < row.expected:
+                row.lost_ticks += 1
+            row.on_time += bool(on_time)
+            if not finite:
+                row.nonfinite += 1
+            e = errors[tracked] if len(tracked) == len(errors) else errors[:0]
+            if not finite:
+                row.worst_error_m = math.inf
+            else:
+                row.worst_error_m = float(np.max(np.abs(e))) if len(e) else math.nan
+            row.muhat_m = {int(j): float(m) for j, m, k in zip(msg.neighbors, mu, est) if k}
+            row.operator_seq = int(getattr(msg, "operator_seq", -1))
+            row.scale = float(msg.scale)
+
+    def truth(self, msg, now: float | None = None) -> None:
+        from phalanx.wire.messages import unpack_f32
+
+        now = self.clock() if now is None else now
+        p = np.asarray(unpack_f32(msg.positions), dtype=float).reshape(-1, 2)
+        with self._lock:
+            if self.truth_heard is not None and math.isfinite(self.truth_stamp):
+                wall = now - self.truth_heard
+                world = float(msg.stamp) - self.truth_stamp
+                if wall > 2.0 * self.truth_period:
+                    self.late_truths += 1
+                self.world_lag_s = max(self.world_lag_s, wall - world)
+            self.truth_heard = now
+            self.truth_stamp = float(msg.stamp)
+            self.truths += 1
+            if len(self.edges) and len(p) > int(self.edges.max()):
+                scale = self._scale()
+                d = np.linalg.norm(p[self.edges[:, 0]] - p[self.edges[:, 1]], axis=1)
+                err = np.abs(d - scale * self.distances)
+                self.true_error_m = float(np.max(err)) if np.all(np.isfinite(err)) else math.inf
+
+    def _scale(self) -> float:
+        scales = [r.scale for r in self.robots.values() if r.ticks and math.isfinite(r.scale)]
+        return float(np.median(scales)) if scales else 1.0
+
+    # ------------------------------------------------------------ output
+
+    def snapshot(self) -> dict:
+        """Everything as plain data (for the verdict, tests and ``--json``)."""
+        now = self.clock()
+        with self._lock:
+            robots = {}
+            for r, s in self.robots.items():
+                robots[r] = {
+                    "tracked": s.tracked, "expected": s.expected, "lost_pct": s.lost_pct, "ticks": s.ticks,
+                    "on_time": s.on_time, "worst_error_mm": s.worst_error_m * 1e3, "nonfinite": s.nonfinite,
+                    "muhat_mm": {j: m * 1e3 for j, m in s.muhat_m.items()}, "operator_seq": s.operator_seq,
+                    "label": self.labels.get((r, s.operator_seq), ""), "stale": s.stale(now),
+                    "last_heard_s": None if s.last_heard is None else now - s.last_heard,
+                }
+            return {"robots": robots, "true_error_mm": self.true_error_m * 1e3, "truths": self.truths,
+                    "world_lag_ms": self.world_lag_s * 1e3, "late_truths": self.late_truths,
+                    "truth_age_s": None if self.truth_heard is None else now - self.truth_heard}
+
+    def table(self, title: str, processes: dict[str, tuple[int | None, bool, str]], fleet_line: str = ""):
+        """A rich table: one row per robot, then the other processes; ``processes``: name -> (pid, alive, note)."""
+        from rich.table import Table
+
+        snap = self.snapshot()
+        t = Table(title=title, caption=fleet_line or None)
+        for col in ("process", "pid", "alive", "tracked", "lost [%]", "max |e| [mm]", "mu-hat [mm]",
+                    "command", "on time", "last heard [s]"):
+            t.add_column(col)
+        for name, (pid, alive, note) in processes.items():
+            alive_txt = "yes" if alive else f"[red]no[/red] {note}".strip()
+            if not name.startswith("agent-"):
+                t.add_row(name, str(pid), alive_txt, "", "", "", "", "", "", "")
+                continue
+            r = snap["robots"].get(int(name.split("-")[1]))
+            if r is None:
+                continue
+            stale = r["stale"]
+            err = r["worst_error_mm"]
+            err_txt = ("[red]lost[/red]" if r["tracked"] == 0 and r["ticks"] else "-") if math.isnan(err) else \
+                ("[red]non-finite[/red]" if math.isinf(err) else f"{err:.1f}")
+            tracked = f"{r['tracked']}/{r['expected']}"
+            if r["tracked"] < r["expected"] and r["ticks"]:
+                tracked = f"[red]{tracked}[/red]"
+            mu = " ".join(f"{j}:{m:+.1f}" if math.isfinite(m) else f"{j}:[red]{m}[/red]"
+                          for j, m in sorted(r["muhat_mm"].items()))
+            cmd = "-" if r["operator_seq"] < 0 else f"{r['operator_seq'] % 100000} {r['label']}".strip()
+            heard = "never" if r["last_heard_s"] is None else f"{r['last_heard_s']:.1f}"
+            if stale:
+                heard = f"[red]{heard} STALE[/red]"
+            on_time = f"{100.0 * r['on_time'] / r['ticks']:.0f} %" if r["ticks"] else "-"
+            t.add_row(name, str(pid), alive_txt, tracked, f"{r['lost_pct']:.0f}", err_txt, mu, cmd, on_time, heard)
+        return t
+
+    def fleet_line(self, recorder_bytes: int | None = None, restarts: str = "") -> str:
+        s = self.snapshot()
+        err = s["true_error_mm"]
+        err_txt = "n/a" if math.isnan(err) else f"{err:.1f} mm"
+        age = s["truth_age_s"]
+        parts = [f"true shape error {err_txt}", f"world lag {s['world_lag_ms']:.0f} ms",
+                 f"late truth {s['late_truths']}", "truth " + ("never" if age is None else f"{age:.1f} s ago")]
+        if recorder_bytes is not None:
+            parts.append(f"recorded {recorder_bytes / 1e6:.1f} MB")
+        if restarts:
+            parts.append(restarts)
+        return "  ".join(parts)
+
+
+@dataclass
+class Verdict:
+    healthy: bool
+    reasons: list[str]
+
+    def line(self) -> str:
+        return "up verdict healthy" if self.healthy else "up verdict UNHEALTHY: " + "; ".join(self.reasons)
+
+
+def verdict(snap: dict, *, dead: list[str] = (), report_error: str | None = None,
+            band_m: float = SHAPE_BAND_M) -> Verdict:
+    """Healthy only if every robot tracks all its neighbours, was heard lately and sent finite
+    numbers, the true shape error is within ``band_m`` [m], no process is dead and the report
+    was written."""
+    reasons = []
+    lost = [r for r, s in snap["robots"].items() if s["tracked"] < s["expected"]]
+    if lost:
+        reasons.append("tracks lost by robot " + ",".join(map(str, sorted(lost))))
+    stale = [r for r, s in snap["robots"].items() if s["stale"]]
+    if stale:
+        reasons.append("no telemetry lately from robot " + ",".join(map(str, sorted(stale))))
+    bad = [r for r, s in snap["robots"].items() if s["nonfinite"]]
+    if bad:
+        reasons.append("non-finite telemetry from robot " + ",".join(map(str, sorted(bad))))
+    err = snap["true_error_mm"]
+    if math.isnan(err):
+        reasons.append("no ground truth heard")
+    elif not err <= band_m * 1e3:
+        reasons.append(f"true shape error {err:.1f} mm beyond the {band_m * 1e3:.0f} mm band")
+    if dead:
+        reasons.append("process dead: " + ",".join(dead))
+    if report_error:
+        reasons.append(f"report failed: {report_error}")
+    return Verdict(not reasons, reasons)
