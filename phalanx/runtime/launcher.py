@@ -359,7 +359,7 @@ def up(opts: LaunchOptions) -> int:
     healthy and every process still running at the stop exited cleanly.
     """
     from phalanx.runtime.status import FleetStatus, verdict
-    from phalanx.runtime.supervisor import Supervisor
+    from phalanx.runtime.supervisor import ReconnectWatch, Supervisor
 
     overrides = fleet_overrides(opts.scenario, opts.overrides, opts.agents)
     fleet = Fleet(opts.scenario, overrides, port=opts.port, run_dir=opts.run_dir, record=opts.record,
@@ -379,6 +379,7 @@ def up(opts: LaunchOptions) -> int:
     subs: list = []
     board = FleetStatus(fleet.scenario)
     supervisor = Supervisor(fleet, enabled=opts.restart)
+    reconnect = ReconnectWatch("127.0.0.1", fleet.port)
     dead_at_stop: list[str] = []
     final: dict | None = None
 
@@ -409,7 +410,9 @@ def up(opts: LaunchOptions) -> int:
                 elapsed = time.monotonic() - t0
                 if elapsed >= duration:
                     break
-                supervisor.poll()  # the main thread: see the supervisor on parent death
+                if "router" in supervisor.poll():  # the main thread: see the supervisor on parent death
+                    reconnect.started()
+                reconnect.poll(board)
                 if live is not None:
                     title = (f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  "
                              f"run dir {fleet.run.path}")

@@ -7,8 +7,8 @@
 - tracked / expected neighbours, and the share of ticks with a neighbour lost [%];
 - the worst edge error [mm] over the *tracked* neighbours only (an untracked neighbour's
   error is reported as 0 on the wire: it is not an error of 0, it is no measurement) and the
-  mu-hats [mm]; a non-finite value is shown and counted as such, never skipped (a skipped
-  sample froze the old table at its last finite value);
+  mu-hats [mm]; a non-finite value (the codec drops such a sample) is shown and counted as
+  such, never skipped (a skipped sample froze the old table at its last finite value);
 - the operator command in force (seq and label as heard on ``op/K``), ticks on time (a tick
   period within half a nominal period of ``1 / rate``), and when the robot was last heard: a
   row not heard for :data:`STALE_S` is shown stale.
@@ -98,13 +98,29 @@ class FleetStatus:
         if dec is None:
             dec = self._decoders[kind] = decoder_for_kind(kind, self.fleet)
         msg = dec.decode(key, payload)
-        if isinstance(msg, Telemetry):
+        if msg is None and kind == "telemetry":
+            self.invalid_telemetry(key)
+        elif isinstance(msg, Telemetry):
             self.telemetry(msg)
         elif isinstance(msg, Truth):
             self.truth(msg)
         elif isinstance(msg, OperatorCommand):
             with self._lock:
                 self.labels[(msg.robot, msg.seq)] = msg.label
+
+    def invalid_telemetry(self, key: str, now: float | None = None) -> None:
+        """A telemetry sample the codec dropped (non-finite or malformed): the robot was heard,
+        and what it sent is not a number to show (the old table kept its last finite value)."""
+        try:
+            row = self.robots.get(int(key.rsplit("/", 1)[1]))
+        except ValueError:
+            return
+        if row is None:
+            return
+        with self._lock:
+            row.last_heard = self.clock() if now is None else now
+            row.nonfinite += 1
+            row.worst_error_m = math.inf
 
     def telemetry(self, msg, now: float | None = None) -> None:
         from phalanx.wire.messages import unpack_f32
@@ -183,13 +199,14 @@ class FleetStatus:
 
     def table(self, title: str, processes: dict[str, tuple[int | None, bool, str]], fleet_line: str = ""):
         """A rich table: one row per robot, then the other processes; ``processes``: name -> (pid, alive, note)."""
+        from rich.markup import escape
         from rich.table import Table
 
         snap = self.snapshot()
         t = Table(title=title, caption=fleet_line or None)
         for col in ("process", "pid", "alive", "tracked", "lost [%]", "max |e| [mm]", "mu-hat [mm]",
                     "command", "on time", "last heard [s]"):
-            t.add_column(col)
+            t.add_column(escape(col))  # "[mm]" is rich markup otherwise, and the units vanish
         for name, (pid, alive, note) in processes.items():
             alive_txt = "yes" if alive else f"[red]no[/red] {note}".strip()
             if not name.startswith("agent-"):

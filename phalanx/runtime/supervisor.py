@@ -188,15 +188,16 @@ class Supervisor:
         if not pol.restart:
             rec.gave_up = True
             return
-        ran = now - child.started_at
-        rec.quick_deaths = 0 if ran >= pol.healthy_after_s else rec.quick_deaths + 1
+        quick = now - child.started_at < pol.healthy_after_s
+        k = rec.quick_deaths if quick else 0  # quick deaths in a row before this one
+        rec.quick_deaths = k + 1 if quick else 0
         rec.deaths = [t for t in rec.deaths if now - t < pol.window_s] + [now]
         if len(rec.deaths) > pol.max_restarts:
             rec.gave_up = True
             log.error("up gave up name=%s restarts=%d deaths_in_window=%d window_s=%g", child.name, rec.restarts,
                       len(rec.deaths), pol.window_s)
             return
-        backoff = pol.backoff(rec.quick_deaths)
+        backoff = pol.backoff(k)
         rec.due = now + backoff
         log.info("up restart scheduled name=%s in_s=%.1f", child.name, backoff)
 
@@ -315,3 +316,48 @@ def fleet_size_overrides(scenario_path: Path, overrides: list[str], agents: int)
             last = exc
     raise InputError(f"--agents {agents}: no rigid formation of {agents} robots from this scenario ({last}); "
                      "give a scenario with that many robots")
+
+
+class ReconnectWatch:
+    """After a router restart: how long until every client is heard again.
+
+    ``started()`` when the new router is spawned; ``poll(status)`` (a
+    :class:`phalanx.runtime.status.FleetStatus`) from the launcher's loop notes when the port
+    accepts again, then when every robot's telemetry and the world's truth have been heard since
+    (the world, the agents and the launcher's own session all reconnected by themselves), and logs::
+
+        up reconnected after router restart clients=5 in_s=0.84 since_restart_s=1.90
+    """
+
+    def __init__(self, host: str, port: int, clock: Callable[[], float] = time.monotonic):
+        self.host, self.port, self.clock = host, port, clock
+        self.spawned: float | None = None
+        self.listening: float | None = None
+        self.results: list[tuple[float, float]] = []  # (since listening, since spawn) [s]
+
+    def started(self) -> None:
+        self.spawned, self.listening = self.clock(), None
+
+    def poll(self, status) -> float | None:
+        """Returns the reconnection time [s since the port accepts] once, when every client is back."""
+        import socket
+
+        if self.spawned is None:
+            return None
+        now = self.clock()
+        if self.listening is None:
+            try:
+                with socket.create_connection((self.host, self.port), timeout=0.05):
+                    self.listening = now
+            except OSError:
+                return None
+        heard = [r.last_heard for r in status.robots.values()] + [status.truth_heard]
+        if all(h is not None and h > self.listening for h in heard):
+            back = max(heard)
+            result = (back - self.listening, back - self.spawned)
+            self.results.append(result)
+            log.info("up reconnected after router restart clients=%d in_s=%.2f since_restart_s=%.2f",
+                     len(heard), result[0], result[1])
+            self.spawned = None
+            return result[0]
+        return None
