@@ -5,9 +5,9 @@ Two real runs of the paper's square on loopback, each bounded in time:
 - to the end of ``--duration``, asked for the command in force with the operator command
   line it prints: exit 0, every child stopped by SIGINT with status 0, the recording
   finished and its report written;
-- an agent killed mid-run, then Ctrl-C (SIGINT) to ``phalanx up``: the death is seen and
-  logged, everything else still stops cleanly, the report is still written, and the exit
-  status is 1.
+- an agent killed mid-run with ``--no-restart``, then Ctrl-C (SIGINT) to ``phalanx up``: the
+  death is seen and logged, everything else still stops cleanly, the report is still written,
+  and the exit status is 1 (the verdict: a process dead).
 """
 
 from __future__ import annotations
@@ -101,7 +101,7 @@ def test_up_runs_to_its_duration_stops_every_process_cleanly_and_reports(tmp_pat
 
 
 def test_up_reports_a_dead_agent_stops_the_rest_on_ctrl_c_and_exits_1(tmp_path):
-    up, record = start_up(tmp_path, "--duration", "120")
+    up, record = start_up(tmp_path, "--duration", "120", "--no-restart")
     try:
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
         # the victim ticking for a few seconds (on a loaded machine a process is alive long before it ticks)
@@ -119,6 +119,7 @@ def test_up_reports_a_dead_agent_stops_the_rest_on_ctrl_c_and_exits_1(tmp_path):
     assert rc == 1, log[-3000:]
     assert "up stopping (signal SIGINT)" in log
     assert "up done exit=1 died=1 unclean=0" in log
+    assert "up verdict UNHEALTHY" in log and "process dead: agent-2" in log
     stops = stop_lines(log)
     assert "agent-2" not in stops  # it died; it was not stopped
     assert sorted(stops) == sorted(c for c in CHILDREN if c != "agent-2")

@@ -1,0 +1,238 @@
+"""``phalanx up`` survives every single-process fault: kill -9 of an agent, the world, the
+router, the keeper, the recorder, and of the launcher itself; and it tells the truth at the end.
+
+Each test is one real run on loopback, bounded in time; the fleet afterwards is checked from
+the recording (truth) and from the launcher's own lines:
+
+- agent: restarted, tracking all its neighbours with edge errors within 20 mm within 20 s;
+- world: restarted from its last snapshot (world time and positions continue, not the
+  scenario's start);
+- router: every client (the agents, the world, the launcher's monitor) heard again within
+  3 s of the new router listening;
+- keeper: the command in force (seq and label) is the same after its restart;
+- recorder: the restart writes the next segment, which holds truth and every robot;
+- launcher SIGKILL: every child stops within 10 s;
+- an unhealthy end (a robot far from its place: tracks lost, shape off) exits 1 with the reasons.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phalanx.recording import read_recording
+from phalanx.scenario import load_scenario
+from phalanx.wire.session import create_run_dir
+from tests.runtime.conftest import REPO, Process, free_port, wait_until
+from tests.runtime.test_up import START_BOUND_S, STOP_BOUND_S, SCENARIO, operator_command, wait_for_exit
+
+pytestmark = pytest.mark.multiprocess
+
+RECONVERGE_S = 20.0
+RECONNECT_S = 3.0
+BAND_M = 0.02
+
+
+def start_up(tmp_path: Path, *args: str) -> tuple[Process, Path]:
+    record = tmp_path / "run" / "run.mcap"
+    argv = [sys.executable, "-m", "phalanx", "up", str(SCENARIO), "--port", str(free_port()),
+            "--run-dir", str(tmp_path / "run"), "--no-scans", *args]
+    return Process(argv, tmp_path / "up.log"), record
+
+
+def pids(log: str) -> dict[str, int]:
+    """The current pid of every child (the last ``started`` or ``restarted`` line wins)."""
+    return {m[1]: int(m[2]) for m in re.finditer(r"up (?:re)?started name=(\S+) pid=(\d+)", log)}
+
+
+def log_time(line: str) -> float:
+    return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+
+
+def kill9(up: Process, name: str) -> int:
+    """SIGKILL child ``name``; returns the wall time [ns] of the kill."""
+    pid = pids(up.log_text())[name]
+    t = time.time_ns()
+    os.kill(pid, signal.SIGKILL)
+    return t
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def shape_error(scn, positions: np.ndarray) -> np.ndarray:
+    """Largest | |p_i - p_j| - d_ij | over the edges (T,) [m], written out independently."""
+    worst = np.zeros(len(positions))
+    for (i, j), d in zip(scn.edges, scn.distances_m):
+        dist = np.hypot(*(positions[:, i - 1] - positions[:, j - 1]).T)
+        worst = np.maximum(worst, np.abs(dist - d))
+    return worst
+
+
+def wait_ticking(up: Process, tmp_path: Path) -> None:
+    assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
+    for a in (1, 2, 3, 4):
+        agent_log = tmp_path / "run" / "logs" / f"agent-{a}.log"
+        assert wait_until(lambda: agent_log.exists() and f"agent {a} started" in agent_log.read_text(), START_BOUND_S)
+    assert up.wait_for_log("tracked=10/10 stale=0", START_BOUND_S), up.log_text()[-3000:]
+
+
+def test_a_killed_agent_and_a_killed_world_are_restarted_and_the_fleet_resumes(tmp_path):
+    up, record = start_up(tmp_path, "--duration", "75")
+    try:
+        wait_ticking(up, tmp_path)
+        time.sleep(3.0)
+        t_agent = kill9(up, "agent-2")
+        assert up.wait_for_log("up restarted name=agent-2", 10.0), up.log_text()[-3000:]
+        assert (tmp_path / "run" / "world.snapshot.json").exists()
+        time.sleep(6.0)
+        t_world = kill9(up, "world")
+        assert up.wait_for_log("up restarted name=world", 10.0), up.log_text()[-3000:]
+        assert "resume=" in up.log_text().split("up restarted name=world")[1].split("\n")[0]
+        rc, log = wait_for_exit(up, 75 + STOP_BOUND_S, "end by itself")
+    finally:
+        up.stop()
+    assert "restarts=2 (agent-2:1 world:1)" in log
+    assert "up verdict healthy" in log, log[-3000:]
+    assert rc == 0, log[-3000:]
+    world_log = (tmp_path / "run" / "logs" / "world.log").read_text()
+    assert "world resumed from=" in world_log
+
+    rec = read_recording(record)
+    scn = load_scenario(SCENARIO)
+    truth = rec.truth
+    # the world resumed from its snapshot: world time and positions go on across the gap
+    before = np.flatnonzero(truth.log_time_ns < t_world)[-1]
+    after = np.flatnonzero(truth.log_time_ns > t_world)[0]
+    assert truth.t[after] > 10.0  # not the scenario's start
+    assert truth.t[before] - 1.2 <= truth.t[after] <= truth.t[before] + 0.1
+    jump = np.linalg.norm(truth.positions[after] - truth.positions[before], axis=1)
+    assert np.all(jump < 0.02), jump
+    assert truth.t[after] > truth.t[before] - 1.2 and np.all(np.diff(truth.t[after:]) > 0)
+
+    # the agent re-converged: robot 2 tracks every neighbour with |e| < 20 mm within 20 s of its kill
+    tel = rec.telemetry[2]
+    restarted = tel.log_time_ns > t_agent
+    ok = restarted & np.all(tel.tracked, axis=1) & np.all(np.abs(np.nan_to_num(tel.errors, nan=1.0)) < BAND_M, axis=1)
+    assert ok.any(), "robot 2 never re-converged"
+    first_ok = tel.log_time_ns[np.flatnonzero(ok)[0]]
+    assert (first_ok - t_agent) / 1e9 < RECONVERGE_S
+    # the true shape, from the recorded truth, within the band at the end
+    err = shape_error(scn, truth.positions)
+    assert err[-20:].max() < BAND_M, err[-20:].max()
+    report = json.loads(record.with_suffix(".report.json").read_text())
+    assert report["final_shape_error_m"] < BAND_M
+
+
+def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_the_command_stays(tmp_path):
+    up, record = start_up(tmp_path, "--duration", "80")
+    try:
+        wait_ticking(up, tmp_path)
+        # a command in force that is not the initial stop
+        sent = subprocess.run(operator_command(up.log_text(), "rotate", "0.5"), capture_output=True, text=True,
+                              timeout=30, cwd=tmp_path)
+        assert sent.returncode == 0, sent.stderr
+        seq = int(re.search(r"sent seq=(\d+)", sent.stdout)[1])
+        time.sleep(2.0)
+
+        kill9(up, "router")
+        assert up.wait_for_log("up restarted name=router", 10.0), up.log_text()[-3000:]
+        assert up.wait_for_log("up reconnected after router restart", 30.0), up.log_text()[-3000:]
+        m = re.search(r"up reconnected after router restart clients=(\d+) in_s=([\d.]+)", up.log_text())
+        assert int(m[1]) == 5  # 4 agents and the world, heard by the launcher's own (reconnected) session
+        assert float(m[2]) <= RECONNECT_S, m[0]
+
+        time.sleep(2.0)
+        kill9(up, "operator")
+        assert up.wait_for_log("up restarted name=operator", 10.0), up.log_text()[-3000:]
+        op_log = tmp_path / "run" / "logs" / "operator.log"
+        assert wait_until(lambda: "operator restored commands=4" in op_log.read_text(), 20.0), op_log.read_text()
+        status = subprocess.run(operator_command(up.log_text(), "status", "--json"), capture_output=True,
+                                text=True, timeout=30, cwd=tmp_path)
+        assert status.returncode == 0, status.stderr
+        held = json.loads(status.stdout)["robots"]
+        assert {int(r) for r in held} == {1, 2, 3, 4}
+        assert all(c["seq"] == seq and c["label"] == "rotate" for c in held.values()), held
+        t_restored = time.time_ns()
+
+        time.sleep(2.0)
+        t_rec = kill9(up, "recorder")
+        assert up.wait_for_log("up restarted name=recorder", 10.0), up.log_text()[-3000:]
+        rc, log = wait_for_exit(up, 80 + STOP_BOUND_S, "end by itself")
+    finally:
+        up.stop()
+    assert "restarts=3 (operator:1 recorder:1 router:1)" in log, log[-2000:]
+    # the exit status is the verdict's (the first segment was cut by kill -9)
+    assert (rc == 0) == ("up verdict healthy" in log), log[-2000:]
+    segment = record.with_name("run.1.mcap")
+    rec = read_recording(segment)
+    assert len(rec.truth.t) > 100
+    assert sorted(rec.telemetry) == [1, 2, 3, 4]
+    for r, tel in rec.telemetry.items():
+        after = tel.log_time_ns > max(t_restored, t_rec)
+        assert after.sum() > 20
+        assert np.all(tel.operator_seq[after] == seq), (r, set(tel.operator_seq[after]))
+
+
+def test_children_die_with_the_launcher_on_sigkill(tmp_path):
+    up, _ = start_up(tmp_path, "--duration", "120")
+    try:
+        assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
+        children = pids(up.log_text())
+        assert len(children) == 8
+        up.popen.kill()
+        up.popen.wait(5)
+        gone = wait_until(lambda: not any(alive(p) for p in children.values()), 10.0, 0.1)
+        assert gone, {n: p for n, p in children.items() if alive(p)}
+    finally:
+        for p in pids(up.log_text()).values():
+            if alive(p):
+                os.kill(p, signal.SIGKILL)
+        up.stop()
+
+
+def test_an_unhealthy_end_exits_1_with_its_reasons(tmp_path):
+    """Robot 2 starts 0.8 m from its place: its neighbours are never found where expected,
+    the tracks are lost and the shape is far off. The old `up` exited 0 here."""
+    up, _ = start_up(tmp_path, "--duration", "15", "--set", "robots.2.position_m=[1.3, -0.5]")
+    try:
+        rc, log = wait_for_exit(up, START_BOUND_S + 15 + STOP_BOUND_S, "end by itself")
+    finally:
+        up.stop()
+    assert rc == 1, log[-3000:]
+    verdict = re.search(r"up verdict UNHEALTHY: (.*)", log)
+    assert verdict, log[-3000:]
+    assert "tracks lost" in verdict[1] or "beyond the 20 mm band" in verdict[1]
+    assert "healthy=no" in log
+
+
+def test_agents_3_into_a_reused_run_dir_with_force(tmp_path):
+    run = tmp_path / "run"
+    create_run_dir("paper", [1, 2, 3, 4], "tcp/127.0.0.1:7447", path=run)
+    refused = subprocess.run([sys.executable, "-m", "phalanx", "up", "--agents", "3", "--run-dir", str(run),
+                              "--port", str(free_port())], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert refused.returncode == 2 and "pass --force to reuse it" in refused.stderr, refused.stderr
+    up, record = start_up(tmp_path, "--agents", "3", "--force", "--duration", "20")
+    try:
+        assert up.wait_for_log("alive=7/7", START_BOUND_S), up.log_text()[-3000:]
+        rc, log = wait_for_exit(up, 20 + START_BOUND_S + STOP_BOUND_S, "end by itself")
+    finally:
+        up.stop()
+    assert "fleet=paper robots=3" in log
+    assert (rc == 0) == ("up verdict healthy" in log)
+    assert sorted(read_recording(record).telemetry) == [1, 2, 3]
