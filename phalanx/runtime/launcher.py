@@ -465,6 +465,11 @@ def up(opts: LaunchOptions) -> int:
     code = 0 if v.healthy and not unclean else 1
     log.info("up done exit=%d died=%d unclean=%d %s healthy=%s run_dir=%s", code, died, len(unclean),
              supervisor.summary(), "yes" if v.healthy else "no", fleet.run.path)
+    from phalanx.runtime.status import write_summary
+
+    write_summary(fleet.run.path / "up.json", exit_code=code, verdict=v, status=final, died=died,
+                  unclean=[c.name for c in unclean], restarts=supervisor.restarts_by_name(),
+                  reconnect_s=[r[0] for r in reconnect.results])
     return code
 
 

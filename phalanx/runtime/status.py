@@ -25,6 +25,7 @@ telemetry). ``phalanx up`` prints it last and exits 1 when it is unhealthy.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -280,3 +281,28 @@ def verdict(snap: dict, *, dead: list[str] = (), report_error: str | None = None
     if report_error:
         reasons.append(f"report failed: {report_error}")
     return Verdict(not reasons, reasons)
+
+
+def write_summary(path, *, exit_code: int, verdict: Verdict, status: dict | None, died: int, unclean: list[str],
+                  restarts: dict[str, int], reconnect_s: list[float]) -> None:
+    """``<run dir>/up.json``: how the run ended (exit status, verdict and reasons, restarts per
+    child, router reconnection times [s], the final status). Non-finite numbers become null."""
+    import json
+    from pathlib import Path
+
+    def clean(x):
+        if isinstance(x, float):
+            return x if math.isfinite(x) else None
+        if isinstance(x, dict):
+            return {str(k): clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    data = {"exit": exit_code, "healthy": verdict.healthy, "reasons": verdict.reasons, "died": died,
+            "unclean": unclean, "restarts": restarts, "restarts_total": sum(restarts.values()),
+            "router_reconnect_s": reconnect_s, "status": status}
+    try:
+        Path(path).write_text(json.dumps(clean(data), indent=2) + "\n")
+    except OSError as exc:
+        logging.getLogger("phalanx.up").warning("up summary not written path=%s error=%s", path, exc)

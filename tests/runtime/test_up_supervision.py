@@ -177,6 +177,9 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
     finally:
         up.stop()
     assert "restarts=3 (operator:1 recorder:1 router:1)" in log, log[-2000:]
+    summary = json.loads((tmp_path / "run" / "up.json").read_text())
+    assert summary["restarts"] == {"operator": 1, "recorder": 1, "router": 1}
+    assert len(summary["router_reconnect_s"]) == 1 and summary["router_reconnect_s"][0] <= RECONNECT_S
     # the exit status is the verdict's (the first segment was cut by kill -9)
     assert (rc == 0) == ("up verdict healthy" in log), log[-2000:]
     segment = record.with_name("run.1.mcap")
@@ -219,6 +222,9 @@ def test_an_unhealthy_end_exits_1_with_its_reasons(tmp_path):
     assert verdict, log[-3000:]
     assert "tracks lost" in verdict[1] or "beyond the 20 mm band" in verdict[1]
     assert "healthy=no" in log
+    summary = json.loads((tmp_path / "run" / "up.json").read_text())
+    assert summary["exit"] == 1 and summary["healthy"] is False and summary["reasons"]
+    assert summary["status"]["true_error_mm"] > 20.0
 
 
 def test_agents_3_into_a_reused_run_dir_with_force(tmp_path):
