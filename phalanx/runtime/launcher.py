@@ -413,6 +413,9 @@ def up(opts: LaunchOptions) -> int:
                 if "router" in supervisor.poll():  # the main thread: see the supervisor on parent death
                     reconnect.started()
                 reconnect.poll(board)
+                if "router" in supervisor.gave_up():
+                    log.warning("up router gone for good; stopping the run")
+                    break
                 if live is not None:
                     title = (f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  "
                              f"run dir {fleet.run.path}")

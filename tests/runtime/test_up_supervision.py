@@ -192,12 +192,15 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
         assert np.all(tel.operator_seq[after] == seq), (r, set(tel.operator_seq[after]))
 
 
-def test_children_die_with_the_launcher_on_sigkill(tmp_path):
+def test_children_die_with_the_launcher_on_sigkill_restarted_ones_too(tmp_path):
     up, _ = start_up(tmp_path, "--duration", "120")
     try:
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
+        kill9(up, "agent-3")  # the old finding: a restarted agent outlived `up`
+        assert up.wait_for_log("up restarted name=agent-3", 10.0), up.log_text()[-3000:]
         children = pids(up.log_text())
         assert len(children) == 8
+        assert wait_until(lambda: alive(children["agent-3"]), 5.0)
         up.popen.kill()
         up.popen.wait(5)
         gone = wait_until(lambda: not any(alive(p) for p in children.values()), 10.0, 0.1)
@@ -242,3 +245,20 @@ def test_agents_3_into_a_reused_run_dir_with_force(tmp_path):
     assert "fleet=paper robots=3" in log
     assert (rc == 0) == ("up verdict healthy" in log)
     assert sorted(read_recording(record).telemetry) == [1, 2, 3]
+
+
+def test_three_runs_in_a_row_on_one_port(tmp_path):
+    """The third of three back-to-back runs on one port used to say the port was in use (the
+    check tripped on the previous run's TIME_WAIT connections)."""
+    port = str(free_port())
+    for k in range(3):
+        argv = [sys.executable, "-m", "phalanx", "up", str(SCENARIO), "--port", port, "--run-dir",
+                str(tmp_path / f"run{k}"), "--no-scans", "--no-report", "--duration", "6"]
+        up = Process(argv, tmp_path / f"up{k}.log")
+        try:
+            rc, log = wait_for_exit(up, START_BOUND_S + 6 + STOP_BOUND_S, "end by itself")
+        finally:
+            up.stop()
+        assert "is in use" not in log, log[-2000:]
+        assert "up started name=agent-4" in log, log[-2000:]
+        assert re.search(r"up done exit=\d", log), log[-2000:]
