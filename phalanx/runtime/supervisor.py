@@ -20,7 +20,7 @@ in the agents):
   its start;
 - the router comes back on the same port; every client reconnects by itself;
 - the recorder appends nothing to a crashed file: it writes the next segment
-  (``<stem>.<k>.mcap``) so the first one stays as the crash left it.
+  (``<stem>.001.mcap``, ...) so the first one stays as the crash left it.
 
 **Parent death.** A child must not outlive the launcher, even when the launcher is killed
 with SIGKILL. The launcher puts its pid in the child's environment (:data:`PARENT_ENV`); the
@@ -219,14 +219,19 @@ class Supervisor:
 
 
 def next_segment(path: Path) -> Path:
-    """The next free segment of a recording: ``run.mcap`` -> ``run.1.mcap``, ``run.2.mcap``, ..."""
+    """The next free segment of a recording: ``run.mcap`` (if new), ``run.001.mcap``, ``run.002.mcap``, ...
+
+    The naming of :mod:`phalanx.recording.segments`; used only where the recorder does not pick
+    its segment itself.
+    """
     path = Path(path)
-    k = 1
-    while True:
-        seg = path.with_name(f"{path.stem}.{k}{path.suffix}")
+    if not path.exists():
+        return path
+    for k in range(1, 1000):
+        seg = path.with_name(f"{path.stem}.{k:03d}{path.suffix}")
         if not seg.exists():
             return seg
-        k += 1
+    return path.with_name(f"{path.stem}.{1000}{path.suffix}")
 
 
 def restart_argv(fleet, name: str) -> list[str]:
@@ -238,6 +243,12 @@ def restart_argv(fleet, name: str) -> list[str]:
         if snap is not None and Path(snap).exists() and "--resume" not in argv:
             argv += ["--resume", str(snap)]
     elif name == "recorder":
+        try:  # a recorder that writes the next free segment of --out by itself
+            import phalanx.recording.segments  # noqa: F401
+        except ImportError:
+            pass
+        else:
+            return argv
         if "--out" in argv:
             i = argv.index("--out") + 1
             argv[i] = str(next_segment(Path(fleet.record)))

@@ -55,6 +55,11 @@ FIXED_USERS = (WORLD, OPERATOR, RECORDER)
 CLIENT_LEASE_MS = 2000
 """Client transport lease [ms]: a hung client is declared gone after this long."""
 
+CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 500, "period_increase_factor": 1.5}
+"""How often a client tries its router again after losing it [ms]: at most every 0.5 s, so a
+restarted router has every client back within a second of listening (Zenoh's default backs
+off to 4 s)."""
+
 RUN_FILE = "run.json"
 DICTIONARY_FILE = Path("router") / "usrpwd.txt"
 CREDENTIALS_DIR = "credentials"
@@ -338,7 +343,7 @@ def client_config_dict(credentials: Credentials, endpoint: str | None = None,
     """A client configuration as a dict (see :func:`client_config`)."""
     data: dict[str, Any] = {
         "mode": "client",
-        "connect": {"endpoints": [check_endpoint(endpoint or credentials.endpoint)]},
+        "connect": {"endpoints": [check_endpoint(endpoint or credentials.endpoint)], "retry": dict(CLIENT_RETRY)},
         "scouting": copy.deepcopy(_NO_SCOUTING),
         "transport": {
             "auth": {"usrpwd": {"user": credentials.user, "password": credentials.password}},

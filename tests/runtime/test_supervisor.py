@@ -115,9 +115,12 @@ def test_restart_argv_resumes_the_world_from_its_snapshot_and_the_recorder_into_
     snap.write_text("{}")
     assert restart_argv(fleet, "world")[-2:] == ["--resume", str(snap)]
     (tmp_path / "run.mcap").write_bytes(b"x")
-    assert restart_argv(fleet, "recorder") == ["record", "--out", str(tmp_path / "run.1.mcap")]
-    (tmp_path / "run.1.mcap").write_bytes(b"x")
-    assert next_segment(tmp_path / "run.mcap") == tmp_path / "run.2.mcap"
+    argv = restart_argv(fleet, "recorder")
+    # the recorder picks its next segment itself where it can, else the restart names it
+    assert argv[-1] in (str(tmp_path / "run.mcap"), str(tmp_path / "run.001.mcap"))
+    assert next_segment(tmp_path / "run.mcap") == tmp_path / "run.001.mcap"
+    (tmp_path / "run.001.mcap").write_bytes(b"x")
+    assert next_segment(tmp_path / "run.mcap") == tmp_path / "run.002.mcap"
 
 
 def test_a_child_gets_sigterm_when_its_launcher_is_killed_with_sigkill(tmp_path):

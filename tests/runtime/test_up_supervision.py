@@ -10,7 +10,7 @@ the recording (truth) and from the launcher's own lines:
 - router: every client (the agents, the world, the launcher's monitor) heard again within
   3 s of the new router listening;
 - keeper: the command in force (seq and label) is the same after its restart;
-- recorder: the restart writes the next segment, which holds truth and every robot;
+- recorder: the restart writes the next segment (``run.001.mcap``), which holds truth and every robot;
 - launcher SIGKILL: every child stops within 10 s;
 - an unhealthy end (a robot far from its place: tracks lost, shape off) exits 1 with the reasons.
 """
@@ -182,7 +182,7 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
     assert len(summary["router_reconnect_s"]) == 1 and summary["router_reconnect_s"][0] <= RECONNECT_S
     # the exit status is the verdict's (the first segment was cut by kill -9)
     assert (rc == 0) == ("up verdict healthy" in log), log[-2000:]
-    segment = record.with_name("run.1.mcap")
+    segment = record.with_name("run.001.mcap")
     rec = read_recording(segment)
     assert len(rec.truth.t) > 100
     assert sorted(rec.telemetry) == [1, 2, 3, 4]
