@@ -224,3 +224,19 @@ def test_agents_n_gives_a_rigid_fleet_of_n_robots_from_the_default_scenario(n):
 def test_agents_below_three_is_refused():
     with pytest.raises(InputError, match="at least 3"):
         fleet_overrides(None, [], 2)
+
+
+@pytest.mark.parametrize("content, expect", [
+    (None, "cannot read a world snapshot"),
+    ('{"fleet": "paper", "time": 1.0, "positions": [[0, 0]]}', "needs 4 finite positions"),
+    ('{"fleet": "other", "time": 1.0, "positions": [[0, 0], [1, 0], [1, 1], [0, 1]]}', "snapshot of fleet 'other'"),
+])
+def test_world_resume_from_a_bad_snapshot_is_one_line_and_exit_2(tmp_path, content, expect):
+    snap = tmp_path / "snap.json"
+    if content is not None:
+        snap.write_text(content)
+    out = subprocess.run([sys.executable, "-m", "phalanx", "world", "--credentials", str(tmp_path / "none.json"),
+                          "--resume", str(snap)], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert out.returncode == 2, out.stderr
+    assert expect in out.stderr and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
