@@ -438,7 +438,7 @@ def up(opts: LaunchOptions) -> int:
             if live is not None:
                 live.stop()
     finally:
-        supervisor.poll()
+        supervisor.poll(start=False)
         final = board.snapshot()
         dead_at_stop = sorted({c.name for c in fleet.children.values() if not c.alive()}
                               | set(supervisor.gave_up()) | set(supervisor.pending()))

@@ -168,12 +168,15 @@ class Supervisor:
     def pending(self) -> list[str]:
         return [n for n, r in self.records.items() if r.due is not None]
 
-    def poll(self) -> list[str]:
-        """Look for deaths, schedule their restarts, start those that are due; returns the names started."""
+    def poll(self, start: bool = True) -> list[str]:
+        """Look for deaths, schedule their restarts, start those that are due (unless ``start``
+        is false: the run is ending); returns the names started."""
         now = self.clock()
         for child in self.fleet.check():
             self._died(child, now)
         started = []
+        if not start:
+            return started
         for name, rec in self.records.items():
             if rec.due is not None and now >= rec.due and not self.fleet.stopping:
                 rec.due = None
