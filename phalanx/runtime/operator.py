@@ -27,7 +27,6 @@ import zenoh
 
 from phalanx.clock import WallClock
 from phalanx.core.motion import scale_ramp
-from phalanx.wire.messages import OperatorCommand
 from phalanx.errors import InputError
 from phalanx.loop import run_loops
 from phalanx.operator.commands import ShapeMotion
@@ -36,6 +35,9 @@ from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario import Scenario, ScriptStep, load_scenario, parse_scenario_file
+from phalanx.wire import keys as wire_keys
+from phalanx.wire.codec import encode
+from phalanx.wire.messages import OperatorCommand
 from phalanx.wire.session import open_client
 
 log = logging.getLogger("phalanx.operator")
@@ -272,9 +274,6 @@ class KeeperState:
 
     def restore(self) -> dict | None:
         """Load the file into the keeper (if there is one); returns its content."""
-        from phalanx.wire.codec import encode
-        from phalanx.wire import keys as wire_keys
-
         try:
             data = json.loads(self.path.read_text())
         except FileNotFoundError:

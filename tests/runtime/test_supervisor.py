@@ -16,8 +16,14 @@ import pytest
 
 from phalanx.errors import InputError
 from phalanx.runtime.launcher import fleet_overrides, port_free
-from phalanx.runtime.supervisor import (PARENT_ENV, RestartPolicy, Supervisor, next_segment, prepare_run_dir,
-                                        restart_argv)
+from phalanx.runtime.supervisor import (
+    PARENT_ENV,
+    RestartPolicy,
+    Supervisor,
+    next_segment,
+    prepare_run_dir,
+    restart_argv,
+)
 from phalanx.scenario import load_scenario
 from phalanx.wire.session import create_run_dir
 from tests.runtime.conftest import REPO, child_env, free_port, wait_until

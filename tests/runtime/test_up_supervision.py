@@ -34,7 +34,7 @@ from phalanx.recording import read_recording
 from phalanx.scenario import load_scenario
 from phalanx.wire.session import create_run_dir
 from tests.runtime.conftest import REPO, Process, free_port, wait_until
-from tests.runtime.test_up import START_BOUND_S, STOP_BOUND_S, SCENARIO, operator_command, wait_for_exit
+from tests.runtime.test_up import SCENARIO, START_BOUND_S, STOP_BOUND_S, operator_command, wait_for_exit
 
 pytestmark = pytest.mark.multiprocess
 
@@ -86,9 +86,12 @@ def shape_error(scn, positions: np.ndarray) -> np.ndarray:
 
 def wait_ticking(up: Process, tmp_path: Path) -> None:
     assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
-    for a in (1, 2, 3, 4):
+    def started(a: int) -> bool:
         agent_log = tmp_path / "run" / "logs" / f"agent-{a}.log"
-        assert wait_until(lambda: agent_log.exists() and f"agent {a} started" in agent_log.read_text(), START_BOUND_S)
+        return agent_log.exists() and f"agent {a} started" in agent_log.read_text()
+
+    for a in (1, 2, 3, 4):
+        assert wait_until(lambda a=a: started(a), START_BOUND_S)
     assert up.wait_for_log("tracked=10/10 stale=0", START_BOUND_S), up.log_text()[-3000:]
 
 
