@@ -29,7 +29,7 @@ ALLOWED: dict[str, set[str]] = {
     "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},
     "runtime": {"*"},
     "cli": {"*"},
-    "__main__": {"cli"},
+    "__main__": {"cli", "runtime"},  # runtime.supervisor: a child adopts parent death first
     "__init__": set(),
 }
 # third-party modules only some layers may touch

@@ -132,6 +132,8 @@ def register(app: typer.Typer) -> None:
         set_: SetOpt = None,
         endpoint: EndpointOpt = None,
         duration: DurationOpt = None,
+        snapshot: Annotated[Optional[Path], typer.Option(help="Write the world's state (time, positions) to this file every second.")] = None,
+        resume: Annotated[Optional[Path], typer.Option(help="Resume from a snapshot file (--snapshot) instead of the scenario's start.")] = None,
     ) -> None:
         """Run the world model in real time: physics, each robot's LIDAR, scans on scan/K, truth."""
         from phalanx.runtime.world import serve as serve_world  # start-up: each process loads only its own role's modules
@@ -141,7 +143,7 @@ def register(app: typer.Typer) -> None:
             scn = load(scenario, set_)
             stop, _ = _stop_event("world")
             _timer(stop, duration)
-            serve_world(scn, credentials, stop, endpoint)
+            serve_world(scn, credentials, stop, endpoint, snapshot=snapshot, resume=resume)
 
         _run_guarded(go)
 
@@ -273,6 +275,8 @@ def register(app: typer.Typer) -> None:
         scans: Annotated[bool, typer.Option(help="Record every LIDAR scan (large files with many agents).")] = True,
         view: Annotated[bool, typer.Option(help="Also serve the cockpit (phalanx view, with the joystick) on 127.0.0.1:--view-port.")] = False,
         view_port: Annotated[int, typer.Option(help="HTTP port of the cockpit with --view.")] = 8765,
+        force: Annotated[bool, typer.Option(help="Reuse --run-dir if it holds an old run (its content is deleted).")] = False,
+        restart: Annotated[bool, typer.Option(help="Restart a process that dies (with backoff).")] = True,
     ) -> None:
         """Start the router, world, operator, recorder and N agents as separate processes; stop them cleanly."""
         from phalanx.runtime.launcher import LaunchOptions, up  # start-up: each process loads only its own role's modules
@@ -283,7 +287,8 @@ def register(app: typer.Typer) -> None:
             nonlocal code
             code = up(LaunchOptions(scenario=scenario, agents=agents, duration_s=duration, record=record,
                                     overrides=list(set_ or []), port=port, run_dir=run_dir, status=status,
-                                    report=report, include_scans=scans, view_port=view_port if view else None))
+                                    report=report, include_scans=scans, view_port=view_port if view else None,
+                                    force=force, restart=restart))
 
         _run_guarded(go)
         if code:

@@ -79,6 +79,11 @@ ROUTER_LEASE_MS = 4000
 """Router-to-router transport lease [ms] (Zenoh's default: 10 s): an uplink cut for longer than
 this is closed and the edge router reconnects by itself once the link is back."""
 
+CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 500, "period_increase_factor": 1.5}
+"""How often a client tries its router again after losing it [ms]: at most every 0.5 s, so a
+restarted router has every client back within a second of listening (Zenoh's default backs
+off to 4 s)."""
+
 RUN_FILE = "run.json"
 DICTIONARY_FILE = Path("router") / "usrpwd.txt"
 CREDENTIALS_DIR = "credentials"
@@ -529,7 +534,7 @@ def client_config_dict(credentials: Credentials, endpoint: str | None = None,
     """A client configuration as a dict (see :func:`client_config`)."""
     data: dict[str, Any] = {
         "mode": "client",
-        "connect": {"endpoints": [check_endpoint(endpoint or credentials.endpoint)]},
+        "connect": {"endpoints": [check_endpoint(endpoint or credentials.endpoint)], "retry": dict(CLIENT_RETRY)},
         "scouting": copy.deepcopy(_NO_SCOUTING),
         "transport": {
             "auth": {"usrpwd": {"user": credentials.user, "password": credentials.password}},
