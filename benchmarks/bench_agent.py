@@ -61,11 +61,26 @@ def cast(centers, segments, circles=()) -> np.ndarray:
 
 def config() -> AgentConfig:
     return AgentConfig(
-        fleet="bench", robot=1, neighbors=[2, 3, 4], edges=[(1, 2), (1, 3), (1, 4)],
-        distances_m=[1.0, math.sqrt(2.0), 1.0], estimates=[True, False, True],
-        guess_m=[(1.05, 0.08), (0.93, 1.06), (-0.07, 0.95)], kappa=1.0, c=1.0, rate_hz=5.0,
-        clock_offset_s=36000.0, clock_skew=0.01, clock_jitter_s=0.0, tick_phase_s=0.0, lost_timeout_s=2.0,
-        gate_m=0.3, sensor="lidar", sensor_radius_m=RADIUS, max_range_m=6.0, seed=1,
+        fleet="bench",
+        robot=1,
+        neighbors=[2, 3, 4],
+        edges=[(1, 2), (1, 3), (1, 4)],
+        distances_m=[1.0, math.sqrt(2.0), 1.0],
+        estimates=[True, False, True],
+        guess_m=[(1.05, 0.08), (0.93, 1.06), (-0.07, 0.95)],
+        kappa=1.0,
+        c=1.0,
+        rate_hz=5.0,
+        clock_offset_s=36000.0,
+        clock_skew=0.01,
+        clock_jitter_s=0.0,
+        tick_phase_s=0.0,
+        lost_timeout_s=2.0,
+        gate_m=0.3,
+        sensor="lidar",
+        sensor_radius_m=RADIUS,
+        max_range_m=6.0,
+        seed=1,
     )
 
 
@@ -77,12 +92,27 @@ def main(ticks: int = 5000, seed: int = 1) -> None:
         r = clean * (1.0 + 0.002 * rng.standard_normal(BEAMS))
         spikes = rng.random(BEAMS) < 0.02
         r = np.where(spikes & (r > 0.3), r - 0.15, r)
-        scans.append(Scan(robot=1, seq=k, stamp=0.2 * k, angle_min=ANGLE_MIN, angle_increment=INCREMENT,
-                          sweep_period=0.2, ranges=pack_f32(r)))
+        scans.append(
+            Scan(
+                robot=1,
+                seq=k,
+                stamp=0.2 * k,
+                angle_min=ANGLE_MIN,
+                angle_increment=INCREMENT,
+                sweep_period=0.2,
+                ranges=pack_f32(r),
+            )
+        )
     agent = Agent(config())
     zero = pack_f32([0.0, 0.0, 0.0])
-    agent.on_operator(operator_input(OperatorCommand(robot=1, seq=1, neighbors=[2, 3, 4], sigma_translation=zero,
-                                                     sigma_rotation=zero, sigma_scaling=zero)), 36000.0)
+    agent.on_operator(
+        operator_input(
+            OperatorCommand(
+                robot=1, seq=1, neighbors=[2, 3, 4], sigma_translation=zero, sigma_rotation=zero, sigma_scaling=zero
+            )
+        ),
+        36000.0,
+    )
     tick_times = np.empty(ticks)
     now = 36000.0
     for k in range(ticks):
@@ -106,7 +136,9 @@ def main(ticks: int = 5000, seed: int = 1) -> None:
 
     def line(name, x):
         us = x * 1e6
-        return f"{name:<28s} median {np.median(us):7.1f} us   p99 {np.percentile(us, 99):7.1f} us   max {us.max():8.1f} us"
+        return (
+            f"{name:<28s} median {np.median(us):7.1f} us   p99 {np.percentile(us, 99):7.1f} us   max {us.max():8.1f} us"
+        )
 
     print(f"agent: 3 neighbours, {BEAMS}-beam scans, {ticks} ticks (numpy {np.__version__})")
     print(line("on_scan + tick", tick_times[10:]))

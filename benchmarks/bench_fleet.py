@@ -114,8 +114,15 @@ def wait_ready(fleet: Fleet, timeout_s: float) -> float:
 
 def bench(n: int, duration: float, workdir: Path) -> dict:
     overrides = fleet_overrides(None, [], n)
-    fleet = Fleet(None, overrides, port=free_port(), run_dir=workdir / f"n{n}-{time.strftime('%H%M%S')}", include_scans=True,
-                  play_script=False, stop_timeout_s=10.0)
+    fleet = Fleet(
+        None,
+        overrides,
+        port=free_port(),
+        run_dir=workdir / f"n{n}-{time.strftime('%H%M%S')}",
+        include_scans=True,
+        play_script=False,
+        stop_timeout_s=10.0,
+    )
     try:
         fleet.start()
         ready_s = wait_ready(fleet, timeout_s=240.0)
@@ -167,15 +174,20 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object per N")
     args = parser.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
-    print(f"{'N':>4} {'on time':>8} {'scan->cmd p50/p99 [ms]':>23} {'rtt p50/p99 [ms]':>17} "
-          f"{'agent CPU [%]':>13} {'agent RSS [MB]':>14} {'world CPU [%]':>13} {'startup [s]':>11} died")
+    print(
+        f"{'N':>4} {'on time':>8} {'scan->cmd p50/p99 [ms]':>23} {'rtt p50/p99 [ms]':>17} "
+        f"{'agent CPU [%]':>13} {'agent RSS [MB]':>14} {'world CPU [%]':>13} {'startup [s]':>11} died"
+    )
     for n in args.agents:
         r = bench(n, args.duration, args.workdir)
         if args.json:
             print(json.dumps(r))
-        print(f"{n:>4} {r['on_time'] * 100:7.1f}% {r['latency_p50_ms']:11.1f} / {r['latency_p99_ms']:<9.1f}"
-              f"{r['rtt_p50_ms']:8.2f} / {r['rtt_p99_ms']:<7.2f} {r['agent_cpu_pct']:13.1f} {r['agent_rss_mb']:14.1f} "
-              f"{r['world_cpu_pct']:13.1f} {r['startup_s']:11.1f} {len(r['died'])}", flush=True)
+        print(
+            f"{n:>4} {r['on_time'] * 100:7.1f}% {r['latency_p50_ms']:11.1f} / {r['latency_p99_ms']:<9.1f}"
+            f"{r['rtt_p50_ms']:8.2f} / {r['rtt_p99_ms']:<7.2f} {r['agent_cpu_pct']:13.1f} {r['agent_rss_mb']:14.1f} "
+            f"{r['world_cpu_pct']:13.1f} {r['startup_s']:11.1f} {len(r['died'])}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -81,10 +81,14 @@ def main() -> None:
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     ticks = int(args.duration / PERIOD)
-    makers = {"leaky": lambda: LeakyCompensator(BREAKAWAY, PERIOD),
-              "sigma-delta": lambda: FrictionCompensator(BREAKAWAY, PERIOD)}
-    print(f"breakaway {BREAKAWAY * 1000:g} mm/s, {1 / PERIOD:g} Hz, {args.duration:g} s per run, "
-          f"tick length jitter +-{args.jitter * 100:g} %")
+    makers = {
+        "leaky": lambda: LeakyCompensator(BREAKAWAY, PERIOD),
+        "sigma-delta": lambda: FrictionCompensator(BREAKAWAY, PERIOD),
+    }
+    print(
+        f"breakaway {BREAKAWAY * 1000:g} mm/s, {1 / PERIOD:g} Hz, {args.duration:g} s per run, "
+        f"tick length jitter +-{args.jitter * 100:g} %"
+    )
     print("executed fraction of a steady command (direction (0.8, 0.6)):")
     print(f"{'command [mm/s]':>15s}" + "".join(f"{n:>13s}" for n in makers))
     direction = np.array([0.8, 0.6])
@@ -105,8 +109,10 @@ def main() -> None:
         periods = PERIOD * (1.0 + r.uniform(-args.jitter, args.jitter, ticks))
         wants.append((r.normal(scale=0.0015, size=(ticks, 2)) * periods[:, None]).sum(axis=0))
     wants = np.array(wants) * 1000
-    print(f"{'no friction':>15s}{wants[:, 0].mean():13.2f}{wants[:, 1].mean():13.2f}"
-          f"{math.sqrt((wants ** 2).sum(axis=1).mean()):10.2f}{'-':>15s}")
+    print(
+        f"{'no friction':>15s}{wants[:, 0].mean():13.2f}{wants[:, 1].mean():13.2f}"
+        f"{math.sqrt((wants**2).sum(axis=1).mean()):10.2f}{'-':>15s}"
+    )
     for name, make in makers.items():
         xs, worst = [], 0.0
         for trial in range(args.trials):
@@ -116,10 +122,14 @@ def main() -> None:
             xs.append(x)
             worst = max(worst, w)
         xs = np.array(xs) * 1000
-        print(f"{name:>15s}{xs[:, 0].mean():13.2f}{xs[:, 1].mean():13.2f}"
-              f"{math.sqrt((xs ** 2).sum(axis=1).mean()):10.2f}{worst * 1000:15.2f}")
-    print("(max owed: largest |commanded - executed| displacement over any run; the sigma-delta bound is "
-          f"b T / 2 = {BREAKAWAY * PERIOD / 2 * 1000:g} mm plus jitter)")
+        print(
+            f"{name:>15s}{xs[:, 0].mean():13.2f}{xs[:, 1].mean():13.2f}"
+            f"{math.sqrt((xs**2).sum(axis=1).mean()):10.2f}{worst * 1000:15.2f}"
+        )
+    print(
+        "(max owed: largest |commanded - executed| displacement over any run; the sigma-delta bound is "
+        f"b T / 2 = {BREAKAWAY * PERIOD / 2 * 1000:g} mm plus jitter)"
+    )
 
 
 if __name__ == "__main__":

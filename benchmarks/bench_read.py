@@ -48,23 +48,55 @@ def write(path: Path, flood: int, seconds: float) -> int:
     z = pack_f32(np.zeros(2 * n))
     events = []
     for k in range(int(seconds * 20)):
-        events.append((k / 20, keys.truth(fleet), Truth(stamp=k / 20, positions=z, headings=pack_f32(np.zeros(n)),
-                                                        velocities=z)))
+        events.append(
+            (k / 20, keys.truth(fleet), Truth(stamp=k / 20, positions=z, headings=pack_f32(np.zeros(n)), velocities=z))
+        )
     for k in range(int(seconds * 5)):
         for r in scn.robots:
             z2 = pack_f32(np.zeros(2))
-            events.append((k / 5, keys.telemetry(fleet, r.id), Telemetry(
-                robot=r.id, seq=k, stamp=k / 5, tick_period=0.2, compute_time=0.001, scan_seq=k, scan_age=0.01,
-                neighbors=[1, 2], ranges=z2, bearings=z2, errors=z2, muhat=z2, estimates=[True, False],
-                tracked=[True, True], scale=1.0, vx=0.0, vy=0.0)))
+            events.append(
+                (
+                    k / 5,
+                    keys.telemetry(fleet, r.id),
+                    Telemetry(
+                        robot=r.id,
+                        seq=k,
+                        stamp=k / 5,
+                        tick_period=0.2,
+                        compute_time=0.001,
+                        scan_seq=k,
+                        scan_age=0.01,
+                        neighbors=[1, 2],
+                        ranges=z2,
+                        bearings=z2,
+                        errors=z2,
+                        muhat=z2,
+                        estimates=[True, False],
+                        tracked=[True, True],
+                        scale=1.0,
+                        vx=0.0,
+                        vy=0.0,
+                    ),
+                )
+            )
     z3 = pack_f32(np.zeros(3))
     for i in range(flood):
-        events.append((seconds * i / flood, keys.op(fleet, 2), OperatorCommand(
-            robot=2, seq=i + 1, neighbors=[1, 3, 4], sigma_translation=z3, sigma_rotation=z3, sigma_scaling=z3)))
+        events.append(
+            (
+                seconds * i / flood,
+                keys.op(fleet, 2),
+                OperatorCommand(
+                    robot=2, seq=i + 1, neighbors=[1, 3, 4], sigma_translation=z3, sigma_rotation=z3, sigma_scaling=z3
+                ),
+            )
+        )
     events.sort(key=lambda e: e[0])
     with McapRecorder(path, fleet) as rec:
-        rec.write(keys.world_meta(fleet), WorldMeta(fleet=fleet, stamp=0.0, sensor=scn.sensor,
-                                                    scenario_json=scenario_to_json(scn)), 0)
+        rec.write(
+            keys.world_meta(fleet),
+            WorldMeta(fleet=fleet, stamp=0.0, sensor=scn.sensor, scenario_json=scenario_to_json(scn)),
+            0,
+        )
         for t, key, msg in events:
             rec.write(key, msg, int(t * 1e9))
     return len(events) + 1
@@ -77,11 +109,14 @@ def main(flood: int = 500_000, seconds: float = 600.0) -> None:
     # in a child too: the peak RSS a child reports starts from its parent's at the fork
     subprocess.run([sys.executable, __file__, "write", str(path), str(flood), str(seconds)], check=True)
     total = int((tmp / "count").read_text())
-    print(f"wrote {total} messages ({flood} on op/2): {path.stat().st_size / 1e6:.1f} MB "
-          f"in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"wrote {total} messages ({flood} on op/2): {path.stat().st_size / 1e6:.1f} MB "
+        f"in {time.perf_counter() - t0:.1f} s"
+    )
     for how in ("whole", "streamed"):
-        out = subprocess.run([sys.executable, "-c", _MEASURE, str(path), how], capture_output=True, text=True,
-                             check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", _MEASURE, str(path), how], capture_output=True, text=True, check=True
+        )
         r = json.loads(out.stdout.strip().splitlines()[-1])
         name = "read_messages (whole)" if how == "whole" else "read_recording (streamed)"
         print(f"{name:28s} kept {r['kept']:>8d} messages  peak RSS {r['rss_mb']:7.1f} MB  {r['s']:6.1f} s")

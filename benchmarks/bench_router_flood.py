@@ -28,13 +28,15 @@ import zenoh
 from phalanx.wire import session as wire_session
 
 REPO = Path(__file__).resolve().parents[1]
-ROUTER = ("import json, sys, time, resource, zenoh\n"
-          "soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)\n"
-          "resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))\n"
-          "s = zenoh.open(zenoh.Config.from_json5(open(sys.argv[1]).read()))\n"
-          "print('ready', flush=True)\n"
-          "time.sleep(float(sys.argv[2]))\n"
-          "s.close()\n")
+ROUTER = (
+    "import json, sys, time, resource, zenoh\n"
+    "soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)\n"
+    "resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))\n"
+    "s = zenoh.open(zenoh.Config.from_json5(open(sys.argv[1]).read()))\n"
+    "print('ready', flush=True)\n"
+    "time.sleep(float(sys.argv[2]))\n"
+    "s.close()\n"
+)
 
 
 def free_port() -> int:
@@ -58,13 +60,18 @@ def case(label: str, unicast: dict | None, flood_n: int, logins: int, seconds: f
         del conf["transport"]["unicast"]
     path = run.path / "router.json5"
     path.write_text(json.dumps(conf))
-    router = subprocess.Popen([sys.executable, "-c", ROUTER, str(path), str(seconds + 30)],
-                              stdout=subprocess.PIPE, text=True, cwd=REPO)
+    router = subprocess.Popen(
+        [sys.executable, "-c", ROUTER, str(path), str(seconds + 30)], stdout=subprocess.PIPE, text=True, cwd=REPO
+    )
     flood = None
     try:
         assert router.stdout.readline().strip() == "ready"
-        flood = subprocess.Popen([sys.executable, "-m", "tests.runtime.flood", "127.0.0.1", str(port), str(flood_n),
-                                  str(seconds)], stdout=subprocess.PIPE, text=True, cwd=REPO)
+        flood = subprocess.Popen(
+            [sys.executable, "-m", "tests.runtime.flood", "127.0.0.1", str(port), str(flood_n), str(seconds)],
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=REPO,
+        )
         assert flood.stdout.readline().startswith("flood ready")
         time.sleep(1.0)
         times, failed = [], 0
@@ -77,8 +84,11 @@ def case(label: str, unicast: dict | None, flood_n: int, logins: int, seconds: f
             except zenoh.ZError:
                 failed += 1
         ok = f"median {statistics.median(times):6.2f} s  worst {max(times):6.2f} s" if times else "no login succeeded"
-        print(f"{label:18s} flood={flood_n:5d}  logins ok {len(times)}/{logins}  {ok:34s} router RSS "
-              f"{rss_mb(router.pid):.0f} MB", flush=True)
+        print(
+            f"{label:18s} flood={flood_n:5d}  logins ok {len(times)}/{logins}  {ok:34s} router RSS "
+            f"{rss_mb(router.pid):.0f} MB",
+            flush=True,
+        )
     finally:
         if flood is not None:
             flood.kill()
@@ -94,8 +104,12 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=40.0, help="how long each flood lasts at most [s]")
     args = ap.parse_args()
     floods = [int(x) for x in args.floods.split(",")]
-    phalanx = {"accept_timeout": wire_session.ACCEPT_TIMEOUT_MS, "accept_pending": wire_session.ACCEPT_PENDING,
-               "max_sessions": wire_session.MAX_SESSIONS, "max_links": 1}
+    phalanx = {
+        "accept_timeout": wire_session.ACCEPT_TIMEOUT_MS,
+        "accept_pending": wire_session.ACCEPT_PENDING,
+        "max_sessions": wire_session.MAX_SESSIONS,
+        "max_links": 1,
+    }
     with tempfile.TemporaryDirectory() as tmp:
         for n in floods:
             case("zenoh defaults", None, n, args.logins, args.seconds, Path(tmp))

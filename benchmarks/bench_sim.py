@@ -73,19 +73,35 @@ def main() -> None:
         start = best_process([sys.executable, "-m", "phalanx", "--version"], args.repeat, tmp)
         print(f"  start-up (phalanx --version): {start[0]:6.2f} / {start[1]:6.2f}")
         for sensor in ("lidar", "ideal"):
-            argv = [sys.executable, "-m", "phalanx", "sim", str(EXAMPLE), "--duration", str(d), "--no-figures",
-                    "--sensor", sensor, "--out", str(Path(tmp) / "e2e.mcap")]
+            argv = [
+                sys.executable,
+                "-m",
+                "phalanx",
+                "sim",
+                str(EXAMPLE),
+                "--duration",
+                str(d),
+                "--no-figures",
+                "--sensor",
+                sensor,
+                "--out",
+                str(Path(tmp) / "e2e.mcap"),
+            ]
             e2e = best_process(argv, args.repeat, tmp)
             scn = load_scenario(EXAMPLE, [f'sensor="{sensor}"'])
             loops = best_call(lambda scn=scn: run_lockstep(scn, d), args.repeat)
             out = Path(tmp) / f"{sensor}.mcap"
             recorded = best_call(lambda scn=scn, out=out: run_lockstep(scn, d, out), args.repeat)
             report = best_call(lambda out=out: compute_report(read_recording(out)), args.repeat)
-            print(f"  {sensor:5s}: end to end {e2e[0]:6.2f} / {e2e[1]:6.2f}  (real-time factor {d / e2e[0]:6.1f}; "
-                  f"{d / e2e[1]:6.1f} per cpu s)")
-            print(f"         loops alone {loops[0]:6.2f} / {loops[1]:6.2f} (factor {d / loops[0]:6.1f}), "
-                  f"recording +{recorded[0] - loops[0]:5.2f} / +{recorded[1] - loops[1]:5.2f}, "
-                  f"report {report[0]:5.2f} / {report[1]:5.2f}")
+            print(
+                f"  {sensor:5s}: end to end {e2e[0]:6.2f} / {e2e[1]:6.2f}  (real-time factor {d / e2e[0]:6.1f}; "
+                f"{d / e2e[1]:6.1f} per cpu s)"
+            )
+            print(
+                f"         loops alone {loops[0]:6.2f} / {loops[1]:6.2f} (factor {d / loops[0]:6.1f}), "
+                f"recording +{recorded[0] - loops[0]:5.2f} / +{recorded[1] - loops[1]:5.2f}, "
+                f"report {report[0]:5.2f} / {report[1]:5.2f}"
+            )
 
 
 if __name__ == "__main__":

@@ -52,8 +52,11 @@ def run(sensor: str, duration_s: float) -> tuple[float, int, int]:
             i = next_cmd.index(t_cmd)
             angle = 0.3 * until + i
             seq[i] += 1
-            world.apply_command(VelocityCommand(robot=i + 1, seq=seq[i], stamp=until,
-                                                vx=SPEED_M_S * math.cos(angle), vy=SPEED_M_S * math.sin(angle)))
+            world.apply_command(
+                VelocityCommand(
+                    robot=i + 1, seq=seq[i], stamp=until, vx=SPEED_M_S * math.cos(angle), vy=SPEED_M_S * math.sin(angle)
+                )
+            )
             next_cmd[i] += COMMAND_PERIOD_S
     return time.perf_counter() - start, scans, calls
 
@@ -71,9 +74,11 @@ def main(duration_s: float, repeat: int, profile: bool) -> None:
             prof.disable()
             pstats.Stats(prof).sort_stats("tottime").print_stats(15)
         best = min(walls)
-        print(f"{sensor:6s} {duration_s:.0f} s simulated in {best:.3f} s wall, best of {repeat} "
-              f"(median {sorted(walls)[len(walls) // 2]:.3f} s; real-time factor {duration_s / best:.0f}x; "
-              f"{scans} scans, {calls} advance calls, {1e6 * best / calls:.1f} us per call)")
+        print(
+            f"{sensor:6s} {duration_s:.0f} s simulated in {best:.3f} s wall, best of {repeat} "
+            f"(median {sorted(walls)[len(walls) // 2]:.3f} s; real-time factor {duration_s / best:.0f}x; "
+            f"{scans} scans, {calls} advance calls, {1e6 * best / calls:.1f} us per call)"
+        )
 
 
 if __name__ == "__main__":

@@ -85,15 +85,24 @@ def main(count: int, sizes: list[int], warmup: int) -> None:
     base = Path(tempfile.mkdtemp(prefix="phalanx-bench-"))
     run = wire_session.create_run_dir(FLEET, [1, 2, 3, 4], f"tcp/127.0.0.1:{_free_port()}", path=base / "run")
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    router = subprocess.Popen([sys.executable, "-m", "phalanx", "router", "--run-dir", str(run.path)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    router = subprocess.Popen(
+        [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run.path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     procs = [router]
     try:
         for line in router.stderr:
             if "router listening on" in line:
                 break
-        server = subprocess.Popen([sys.executable, __file__, "--pong", str(run.credentials_file("world"))],
-                                  stdout=subprocess.PIPE, text=True, env=env)
+        server = subprocess.Popen(
+            [sys.executable, __file__, "--pong", str(run.credentials_file("world"))],
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         procs.append(server)
         if server.stdout.readline().strip() != "pong ready":
             raise RuntimeError("pong process did not start")
@@ -108,8 +117,10 @@ def main(count: int, sizes: list[int], warmup: int) -> None:
     print(f"zenoh round trip agent-1 -> router -> world -> router -> agent-1 (ACL on), {count} round trips")
     for size, t in results.items():
         ms = t * 1e3
-        print(f"  payload {size:5d} B: median {np.median(ms):.3f} ms  p99 {np.percentile(ms, 99):.3f} ms  "
-              f"min {ms.min():.3f} ms  lost {count - len(t)}")
+        print(
+            f"  payload {size:5d} B: median {np.median(ms):.3f} ms  p99 {np.percentile(ms, 99):.3f} ms  "
+            f"min {ms.min():.3f} ms  lost {count - len(t)}"
+        )
 
 
 if __name__ == "__main__":

@@ -11,9 +11,9 @@ biases. Prints the final shape error and the estimate errors of each.
 from __future__ import annotations
 
 import numpy as np
+from pure_law import biased_edges
 
 from phalanx.core import assignment, control, graph, shapes
-from pure_law import biased_edges
 
 
 def settle(shape, est, bias, steps=2000, dt=0.1):
@@ -30,7 +30,12 @@ def settle(shape, est, bias, steps=2000, dt=0.1):
     # reads it, so the best reachable true length is d_k - b_controller; measure beyond that
     controller_offset = np.where(est.all(axis=1), 0.0, b.other_offset)
     shape_error = np.max(np.abs(graph.edge_lengths(e, p) - (shape.distances - controller_offset)))
-    speed = np.max(np.linalg.norm(control.stacked_velocity(e, p, shape.distances, range_offsets=offsets, muhat=mu, estimator=estimator), axis=1))
+    speed = np.max(
+        np.linalg.norm(
+            control.stacked_velocity(e, p, shape.distances, range_offsets=offsets, muhat=mu, estimator=estimator),
+            axis=1,
+        )
+    )
     mu_error = np.max(np.abs(mu - b.mu_true))
     return shape_error, mu_error, speed
 
@@ -49,8 +54,9 @@ def main() -> None:
     print(f"{'assignment':32s} {'shape error* [mm]':>22s} {'|muhat - mu| [mm]':>22s} {'max speed [mm/s]':>18s}")
     for name, vals in rows.items():
         v = np.array(vals) * 1000
-        print(f"{name:32s} {np.median(v[:, 0]):8.2f} (max {v[:, 0].max():6.2f}) {np.median(v[:, 1]):8.2f} (max {v[:, 1].max():6.2f}) {np.max(v[:, 2]):12.4f}")
-
+        print(
+            f"{name:32s} {np.median(v[:, 0]):8.2f} (max {v[:, 0].max():6.2f}) {np.median(v[:, 1]):8.2f} (max {v[:, 1].max():6.2f}) {np.max(v[:, 2]):12.4f}"
+        )
 
     print("* beyond what the controlling robots' own biases define (|D_k - (d_k - b_controller)|)")
 

@@ -17,9 +17,9 @@ for the paper's estimator and for variants that are not Phalanx's:
 from __future__ import annotations
 
 import numpy as np
+from pure_law import biased_edges
 
 from phalanx.core import assignment, control, graph, shapes
-from pure_law import biased_edges
 
 DT = 0.05
 DURATION_S = 120.0
@@ -55,15 +55,19 @@ def run(shape, est, spread: float, seed: int, c: float, start_s: float, band: fl
 def main() -> None:
     s = shapes.square()
     est = assignment.auto_assignment(s.edges, s.positions)
-    print(f"paper square, pure law, kappa = 1, biases uniform(+-3 mm), {DURATION_S:g} s, "
-          f"median (worst) over seeds {SEEDS.start}..{SEEDS.stop - 1}")
+    print(
+        f"paper square, pure law, kappa = 1, biases uniform(+-3 mm), {DURATION_S:g} s, "
+        f"median (worst) over seeds {SEEDS.start}..{SEEDS.stop - 1}"
+    )
     print(f"{'estimators':16s} {'start within':>12s} {'centroid moved [cm]':>20s} {'|muhat - mu| [mm]':>18s}")
     for spread in (0.0, 0.02, 0.10):
         for name, (c, start_s, band) in VARIANTS.items():
             r = np.array([run(s, est, spread, seed, c, start_s, band) for seed in SEEDS])
             moved, mu_err = r[:, 0] * 100, r[:, 1] * 1000
-            print(f"{name:16s} {spread * 100:9.0f} cm {np.median(moved):11.2f} ({moved.max():5.2f})"
-                  f" {np.median(mu_err):9.2f} ({mu_err.max():5.2f})")
+            print(
+                f"{name:16s} {spread * 100:9.0f} cm {np.median(moved):11.2f} ({moved.max():5.2f})"
+                f" {np.median(mu_err):9.2f} ({mu_err.max():5.2f})"
+            )
 
 
 if __name__ == "__main__":

@@ -28,13 +28,17 @@ class BiasedEdges:
 def biased_edges(edges: np.ndarray, est: np.ndarray, bias: np.ndarray) -> BiasedEdges:
     """``edges`` (m, 2), ``est`` (m, 2) tail/head estimates flags, ``bias`` (n,) per robot [m]."""
     offsets = np.column_stack([bias[edges[:, 0]], bias[edges[:, 1]]])
-    return BiasedEdges(offsets=offsets,
-                       estimator=np.where(est[:, 0], edges[:, 0], edges[:, 1]),
-                       reading_offset=np.where(est[:, 0], offsets[:, 0], offsets[:, 1]),
-                       other_offset=np.where(est[:, 0], offsets[:, 1], offsets[:, 0]))
+    return BiasedEdges(
+        offsets=offsets,
+        estimator=np.where(est[:, 0], edges[:, 0], edges[:, 1]),
+        reading_offset=np.where(est[:, 0], offsets[:, 0], offsets[:, 1]),
+        other_offset=np.where(est[:, 0], offsets[:, 1], offsets[:, 0]),
+    )
 
 
-def drift_velocity(shape, bias: np.ndarray, kappa: float = 1.0, dt: float = 0.05, duration_s: float = 300.0) -> np.ndarray:
+def drift_velocity(
+    shape, bias: np.ndarray, kappa: float = 1.0, dt: float = 0.05, duration_s: float = 300.0
+) -> np.ndarray:
     """Steady velocity (2,) [m/s; shape frame] of the pure law without estimators.
 
     Every robot controls every edge it has, reading its true distance plus its own ``bias``

@@ -22,18 +22,17 @@ as shipped plus the row's overrides, and gives the median and the worst value ov
 from __future__ import annotations
 
 import argparse
-import math
 import tempfile
 from pathlib import Path
 
 import numpy as np
+from pure_law import drift_velocity
 
 from phalanx.analysis.report import compute_report, shape_errors
 from phalanx.core import shapes
 from phalanx.recording import read_recording
 from phalanx.scenario import load_scenario
 from phalanx.sim.lockstep import run_lockstep
-from pure_law import drift_velocity
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 UNCAL = "paper_static_uncalibrated.toml"
@@ -63,10 +62,21 @@ def lattice(tmp: Path, robots: int, sensor: str, duration_s: float, guess_error_
     finds one neighbour; 0.05 keeps every guess inside the gate.
     """
     path = tmp / f"lattice{robots}-{sensor}-{guess_error_m:g}.toml"
-    path.write_text("\n".join([
-        'fleet = "lattice"', f"duration_s = {duration_s}", f'sensor = "{sensor}"',
-        "[formation]", 'shape = "lattice"', f"robots = {robots}",
-        "[randomize]", "position_spread_m = 0.02", f"guess_error_m = {guess_error_m}"]))
+    path.write_text(
+        "\n".join(
+            [
+                'fleet = "lattice"',
+                f"duration_s = {duration_s}",
+                f'sensor = "{sensor}"',
+                "[formation]",
+                'shape = "lattice"',
+                f"robots = {robots}",
+                "[randomize]",
+                "position_spread_m = 0.02",
+                f"guess_error_m = {guess_error_m}",
+            ]
+        )
+    )
     return path
 
 
@@ -79,7 +89,7 @@ def run(path: Path, overrides: list[str], seed: int, tmp: Path) -> dict:
     rep = compute_report(rec)
     out.unlink()
     t, c = rec.truth.t, rec.truth.centroids
-    late = c[np.searchsorted(t, 30.0):]
+    late = c[np.searchsorted(t, 30.0) :]
     shape_err = np.abs(shape_errors(rec))
     mu_err = [abs(e.mu_error_m) for e in rep.edges if e.mu_error_m is not None]
     mu_std = [e.mu_hat_std_m for e in rep.edges if e.mu_hat_std_m is not None]
@@ -119,24 +129,34 @@ def biases_part(seeds: range, tmp: Path) -> None:
         print(f"  {name}: " + "  ".join(f"{v:+.4f}" for v in row))
     mu_12 = bias[0] - bias[1]
     v = drift_velocity(square, bias)
-    print(f"the example's biases {', '.join(f'{b * 1000:g}' for b in bias)} mm: mu_1 = b1 - b2 = {mu_12 * 1000:g} mm, "
-          f"drift {np.linalg.norm(v) * 1000:.3f} mm/s (linear map: {np.linalg.norm(M @ bias) * 1000:.3f} mm/s), "
-          f"{np.linalg.norm(v) * 300:.3f} m in 300 s")
+    print(
+        f"the example's biases {', '.join(f'{b * 1000:g}' for b in bias)} mm: mu_1 = b1 - b2 = {mu_12 * 1000:g} mm, "
+        f"drift {np.linalg.norm(v) * 1000:.3f} mm/s (linear map: {np.linalg.norm(M @ bias) * 1000:.3f} mm/s), "
+        f"{np.linalg.norm(v) * 300:.3f} m in 300 s"
+    )
 
 
 def paper_part(seeds: range, tmp: Path) -> None:
-    print(f"The paper's square, both robot profiles: median (worst) over seeds {seeds.start}..{seeds.stop - 1}, LIDAR, "
-          "1.5 cm/s floor friction, 0.2 % range noise")
-    print(f"{'experiment':42s} {'settle [s]':>12s} {'drift* [cm]':>13s} {'wander** [cm]':>14s} {'total [cm]':>13s} "
-          f"{'shape*** [mm]':>14s} {'|muhat-mu| [mm]':>16s}")
+    print(
+        f"The paper's square, both robot profiles: median (worst) over seeds {seeds.start}..{seeds.stop - 1}, LIDAR, "
+        "1.5 cm/s floor friction, 0.2 % range noise"
+    )
+    print(
+        f"{'experiment':42s} {'settle [s]':>12s} {'drift* [cm]':>13s} {'wander** [cm]':>14s} {'total [cm]':>13s} "
+        f"{'shape*** [mm]':>14s} {'|muhat-mu| [mm]':>16s}"
+    )
     for label, name, overrides in PAPER_ROWS:
         rows = [run(EXAMPLES / name, overrides, s, tmp) for s in seeds]
-        col = lambda k: [r[k] for r in rows]  # noqa: E731
-        print(f"{label:42s} {fmt(col('settle')):>12s} {fmt(col('drift'), 100):>13s} {fmt(col('wander'), 100):>14s} "
-              f"{fmt(col('total'), 100):>13s} {fmt(col('shape'), 1000):>14s} {fmt(col('mu'), 1000):>16s}")
-    print("* centroid motion from settling to the end, net of the commanded motion; ** largest centroid displacement "
-          "after t = 30 s;\n*** median over time (t > 30 s) of the largest true distance error; static runs last "
-          "300 s, the 10 cm start and the office drive 120 s")
+        col = lambda k, rows=rows: [r[k] for r in rows]  # noqa: E731
+        print(
+            f"{label:42s} {fmt(col('settle')):>12s} {fmt(col('drift'), 100):>13s} {fmt(col('wander'), 100):>14s} "
+            f"{fmt(col('total'), 100):>13s} {fmt(col('shape'), 1000):>14s} {fmt(col('mu'), 1000):>16s}"
+        )
+    print(
+        "* centroid motion from settling to the end, net of the commanded motion; ** largest centroid displacement "
+        "after t = 30 s;\n*** median over time (t > 30 s) of the largest true distance error; static runs last "
+        "300 s, the 10 cm start and the office drive 120 s"
+    )
 
 
 def friction_part(seeds: range, tmp: Path) -> None:
@@ -146,17 +166,28 @@ def friction_part(seeds: range, tmp: Path) -> None:
     pure = float(np.linalg.norm(drift_velocity(square, bias)))
     print("Friction compensation against the pure law (1.5 cm/s dead-zone unless said)")
     print(f"pure law (exact geometry, no friction), the uncalibrated example's biases: drift {pure * 1000:.3f} mm/s")
-    for label, extra in (("ideal noise-free sensor, dead-zone, compensated", []),
-                         ("ideal noise-free sensor, no dead-zone", ["world.friction_deadzone_m_s=0"])):
+    for label, extra in (
+        ("ideal noise-free sensor, dead-zone, compensated", []),
+        ("ideal noise-free sensor, no dead-zone", ["world.friction_deadzone_m_s=0"]),
+    ):
         speeds = [run(EXAMPLES / UNCAL, IDEAL + extra, s, tmp)["speed"] for s in seeds]
         ratio = np.array(speeds) / pure
-        print(f"  {label:50s} drift / pure law: median {np.median(ratio):.4f}, range {ratio.min():.4f}-{ratio.max():.4f}")
-    print(f"calibrated |muhat - mu| (estimates averaged over the last 30 s; their jitter: largest std over the same "
-          f"30 s), max over edges, median (worst) over seeds")
+        print(
+            f"  {label:50s} drift / pure law: median {np.median(ratio):.4f}, range {ratio.min():.4f}-{ratio.max():.4f}"
+        )
+    print(
+        "calibrated |muhat - mu| (estimates averaged over the last 30 s; their jitter: largest std over the same "
+        "30 s), max over edges, median (worst) over seeds"
+    )
     print(f"{'run':58s} {'|muhat-mu| [mm]':>16s} {'jitter [mm]':>14s} {'shape*** [mm]':>14s}")
     cases = [
         ("square, ideal noise-free, 300 s", EXAMPLES / CAL, IDEAL + LONG, seeds),
-        ("square, ideal noise-free, no dead-zone, 300 s", EXAMPLES / CAL, IDEAL + LONG + ["world.friction_deadzone_m_s=0"], seeds),
+        (
+            "square, ideal noise-free, no dead-zone, 300 s",
+            EXAMPLES / CAL,
+            IDEAL + LONG + ["world.friction_deadzone_m_s=0"],
+            seeds,
+        ),
         ("lattice 9, ideal noise-free, 300 s", lattice(tmp, 9, "ideal", 300.0), IDEAL[1:], seeds),
         ("lattice 16, ideal noise-free, 300 s", lattice(tmp, 16, "ideal", 300.0), IDEAL[1:], range(1, 4)),
         ("square, LIDAR, 120 s", EXAMPLES / CAL, [], seeds),
@@ -166,21 +197,27 @@ def friction_part(seeds: range, tmp: Path) -> None:
     for label, path, overrides, ss in cases:
         rows = [run(path, overrides, s, tmp) for s in ss]
         label = f"{label} (seeds {ss.start}..{ss.stop - 1})"
-        print(f"{label:58s} {fmt([r['mu'] for r in rows], 1000):>16s} {fmt([r['jitter'] for r in rows], 1000):>14s} "
-              f"{fmt([r['shape'] for r in rows], 1000):>14s}")
+        print(
+            f"{label:58s} {fmt([r['mu'] for r in rows], 1000):>16s} {fmt([r['jitter'] for r in rows], 1000):>14s} "
+            f"{fmt([r['shape'] for r in rows], 1000):>14s}"
+        )
 
 
 def motion_part(seeds: range, tmp: Path) -> None:
-    print("Calibration while moving: the calibrated square (ideal noise-free sensor, no dead-zone), commanded from "
-          "t = 0 for 120 s;")
+    print(
+        "Calibration while moving: the calibrated square (ideal noise-free sensor, no dead-zone), commanded from "
+        "t = 0 for 120 s;"
+    )
     print("|muhat - mu| max over edges (estimates averaged over the last 30 s), median (worst) over seeds")
     base = IDEAL + ["world.friction_deadzone_m_s=0", "duration_s=120"]
-    for label, script in (("standing still", []),
-                          ("translating at 5 cm/s", ["script=[{action='translate', at_s=0.0, vx_m_s=0.05, vy_m_s=0.0}]"]),
-                          ("translating at 15 cm/s (office)", ["script=[{action='translate', at_s=0.0, vx_m_s=0.15, vy_m_s=0.0}]"]),
-                          ("rotating at 3 deg/s", ["script=[{action='rotate', at_s=0.0, omega_deg_s=3.0}]"]),
-                          ("rotating at 5 deg/s", ["script=[{action='rotate', at_s=0.0, omega_deg_s=5.0}]"]),
-                          ("rotating at 9 deg/s (office)", ["script=[{action='rotate', at_s=0.0, omega_deg_s=9.0}]"])):
+    for label, script in (
+        ("standing still", []),
+        ("translating at 5 cm/s", ["script=[{action='translate', at_s=0.0, vx_m_s=0.05, vy_m_s=0.0}]"]),
+        ("translating at 15 cm/s (office)", ["script=[{action='translate', at_s=0.0, vx_m_s=0.15, vy_m_s=0.0}]"]),
+        ("rotating at 3 deg/s", ["script=[{action='rotate', at_s=0.0, omega_deg_s=3.0}]"]),
+        ("rotating at 5 deg/s", ["script=[{action='rotate', at_s=0.0, omega_deg_s=5.0}]"]),
+        ("rotating at 9 deg/s (office)", ["script=[{action='rotate', at_s=0.0, omega_deg_s=9.0}]"]),
+    ):
         rows = [run(EXAMPLES / CAL, base + script, s, tmp) for s in seeds]
         print(f"  {label:32s} {fmt([r['mu'] for r in rows], 1000):>16s} mm")
 
@@ -193,8 +230,12 @@ def main() -> None:
     seeds = range(1, args.seeds + 1)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        for part, fn in (("biases", biases_part), ("paper", paper_part), ("friction", friction_part),
-                         ("motion", motion_part)):
+        for part, fn in (
+            ("biases", biases_part),
+            ("paper", paper_part),
+            ("friction", friction_part),
+            ("motion", motion_part),
+        ):
             if args.part in (part, "all"):
                 fn(seeds, tmp)
                 print()

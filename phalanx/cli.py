@@ -20,7 +20,15 @@ import typer
 
 from phalanx.errors import InputError
 from phalanx.runtime.commands import register as register_runtime
-from phalanx.scenario import DEFAULT_EXAMPLE, Scenario, copy_examples, example_names, example_summary, find_scenario, load_scenario
+from phalanx.scenario import (
+    DEFAULT_EXAMPLE,
+    Scenario,
+    copy_examples,
+    example_names,
+    example_summary,
+    find_scenario,
+    load_scenario,
+)
 
 log = logging.getLogger("phalanx")
 
@@ -53,8 +61,13 @@ def _version(value: bool) -> None:
 def _global_options(
     quiet: Annotated[bool, typer.Option("-q", "--quiet", help="Log warnings and errors only.")] = False,
     verbose: Annotated[bool, typer.Option("-v", "--verbose", help="Log debug lines too.")] = False,
-    log_level: Annotated[Optional[str], typer.Option("--log-level", help=f"Log level: {', '.join(LOG_LEVELS)} (default info; overrides -q and -v).")] = None,
-    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")] = False,
+    log_level: Annotated[
+        Optional[str],
+        typer.Option("--log-level", help=f"Log level: {', '.join(LOG_LEVELS)} (default info; overrides -q and -v)."),
+    ] = None,
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
 ) -> None:
     level = "warning" if quiet else "debug" if verbose else "info"
     if log_level is not None:
@@ -66,12 +79,16 @@ def _global_options(
 
 ScenarioArg = Annotated[
     Optional[Path],
-    typer.Argument(help="Scenario TOML file, or the name of a packaged example (`phalanx examples` lists them; "
-                   "default: paper_static_calibrated, the paper's calibrated static square)."),
+    typer.Argument(
+        help="Scenario TOML file, or the name of a packaged example (`phalanx examples` lists them; "
+        "default: paper_static_calibrated, the paper's calibrated static square)."
+    ),
 ]
 SetOpt = Annotated[
     Optional[list[str]],
-    typer.Option("--set", help="Override any scenario field: --set gains.c=0.5 --set robots.2.range_bias_m=0.004 (repeatable)."),
+    typer.Option(
+        "--set", help="Override any scenario field: --set gains.c=0.5 --set robots.2.range_bias_m=0.004 (repeatable)."
+    ),
 ]
 
 
@@ -92,10 +109,22 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on 
 @app.command()
 def sim(
     scenario: ScenarioArg = None,
-    duration: Annotated[Optional[float], typer.Option(help="Simulated seconds to run (default: the scenario's duration_s).")] = None,
-    seed: Annotated[Optional[int], typer.Option(help="Random seed; the same seed gives the same recording (default: the scenario's).")] = None,
-    out: Annotated[Optional[Path], typer.Option(help="MCAP recording to write (default: runs/<scenario>/run.mcap).")] = None,
-    sensor: Annotated[Optional[str], typer.Option(help="lidar (ray-cast scans, perception) or ideal (neighbours' range and bearing handed over, fast).")] = None,
+    duration: Annotated[
+        Optional[float], typer.Option(help="Simulated seconds to run (default: the scenario's duration_s).")
+    ] = None,
+    seed: Annotated[
+        Optional[int],
+        typer.Option(help="Random seed; the same seed gives the same recording (default: the scenario's)."),
+    ] = None,
+    out: Annotated[
+        Optional[Path], typer.Option(help="MCAP recording to write (default: runs/<scenario>/run.mcap).")
+    ] = None,
+    sensor: Annotated[
+        Optional[str],
+        typer.Option(
+            help="lidar (ray-cast scans, perception) or ideal (neighbours' range and bearing handed over, fast)."
+        ),
+    ] = None,
     figures: Annotated[bool, typer.Option(help="Also write the report's figures next to the recording.")] = True,
     scans: Annotated[bool, typer.Option(help="Record every LIDAR scan too (large files).")] = False,
     set_: SetOpt = None,
@@ -103,8 +132,10 @@ def sim(
     json_: JsonOpt = False,
 ) -> None:
     """Run a scenario lock-stepped on simulated time in one process, record it, and report."""
-    from phalanx.sim.lockstep import run_lockstep  # start-up: agent processes never load the simulator
     from rich.progress import Progress  # start-up: only the simulator's progress bar
+
+    from phalanx.sim.lockstep import run_lockstep  # start-up: agent processes never load the simulator
+
     extra = {}
     if seed is not None:
         extra["seed"] = str(seed)
@@ -122,23 +153,46 @@ def sim(
     total = float(duration if duration is not None else scn.duration_s)
     if total <= 0:
         fail(f"--duration {total!r} must be greater than zero")
-    log.info("sim scenario=%s fleet=%s robots=%d sensor=%s seed=%d duration=%gs", scn.source, scn.fleet, scn.n,
-             scn.sensor, scn.seed, total)
+    log.info(
+        "sim scenario=%s fleet=%s robots=%d sensor=%s seed=%d duration=%gs",
+        scn.source,
+        scn.fleet,
+        scn.n,
+        scn.sensor,
+        scn.seed,
+        total,
+    )
     if progress and sys.stderr.isatty():
         with Progress(transient=True) as bar:
             task = bar.add_task("simulating", total=total)
-            result = run_lockstep(scn, total, out_path, include_scans=scans,
-                                  progress=lambda t, d: bar.update(task, completed=t))
+            result = run_lockstep(
+                scn, total, out_path, include_scans=scans, progress=lambda t, d: bar.update(task, completed=t)
+            )
     else:
         result = run_lockstep(scn, total, out_path, include_scans=scans)
-    log.info("sim recorded %s ticks=%d scans=%d dropped=%d", out_path, sum(result.ticks.values()), result.scans,
-             result.dropped)
-    _report_and_figures(out_path, out_path.parent / "figures" if figures else None, as_json=json_,
-                        write_json=out_path.with_suffix(".report.json"))
+    log.info(
+        "sim recorded %s ticks=%d scans=%d dropped=%d",
+        out_path,
+        sum(result.ticks.values()),
+        result.scans,
+        result.dropped,
+    )
+    _report_and_figures(
+        out_path,
+        out_path.parent / "figures" if figures else None,
+        as_json=json_,
+        write_json=out_path.with_suffix(".report.json"),
+    )
 
 
-def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool, write_json: Path | None = None,
-                        fig_format: str = "png", dpi: float = 150.0) -> None:
+def _report_and_figures(
+    recording: Path,
+    figures_dir: Path | None,
+    as_json: bool,
+    write_json: Path | None = None,
+    fig_format: str = "png",
+    dpi: float = 150.0,
+) -> None:
     from phalanx.analysis.report import compute_report, format_report, report_to_json  # start-up: only here
     from phalanx.recording import read_recording  # start-up: only the verbs that read recordings
 
@@ -158,10 +212,14 @@ def _report_and_figures(recording: Path, figures_dir: Path | None, as_json: bool
 
 @app.command()
 def report(
-    recording: Annotated[Path, typer.Argument(help="MCAP recording from `phalanx sim`, `phalanx record` or `phalanx up`.")],
+    recording: Annotated[
+        Path, typer.Argument(help="MCAP recording from `phalanx sim`, `phalanx record` or `phalanx up`.")
+    ],
     json_: JsonOpt = False,
     figures: Annotated[Optional[Path], typer.Option(help="Directory to write the figures into.")] = None,
-    format_: Annotated[str, typer.Option("--format", help="Figure file format: png, pdf or svg (vector, for papers).")] = "png",
+    format_: Annotated[
+        str, typer.Option("--format", help="Figure file format: png, pdf or svg (vector, for papers).")
+    ] = "png",
     dpi: Annotated[float, typer.Option(help="Figure resolution [dots per inch] of PNG files; 300 for print.")] = 150.0,
 ) -> None:
     """Summarise a recording: settling, drift, shape error, mu-hat against the true discrepancies."""
@@ -179,8 +237,13 @@ def report(
 
 @app.command()
 def recover(
-    source: Annotated[Path, typer.Argument(help="MCAP file whose writer crashed (killed recorder or sim): no summary, maybe a torn tail.")],
-    out: Annotated[Path, typer.Argument(help="New MCAP file to write: finished and indexed, opens in any MCAP reader.")],
+    source: Annotated[
+        Path,
+        typer.Argument(help="MCAP file whose writer crashed (killed recorder or sim): no summary, maybe a torn tail."),
+    ],
+    out: Annotated[
+        Path, typer.Argument(help="New MCAP file to write: finished and indexed, opens in any MCAP reader.")
+    ],
     force: Annotated[bool, typer.Option(help="Replace OUT if it exists.")] = False,
 ) -> None:
     """Copy every complete record of a crashed recording into a finished MCAP file."""
@@ -200,12 +263,32 @@ def validate(
     scenario: ScenarioArg = None,
     set_: SetOpt = None,
     json_: JsonOpt = False,
-    plan: Annotated[bool, typer.Option("--plan", help="Print the fleet plan instead: every process of a run, its user, command line, credentials, config, dependencies, restart policy and health check (--json: as one object).")] = False,
-    target: Annotated[str, typer.Option(help="With --plan: local (what `phalanx up` starts) or compose (what `phalanx compose` renders).")] = "local",
-    agents: Annotated[Optional[int], typer.Option(help="With --plan: number of agents (more than 4: a rigid lattice).")] = None,
-    fields: Annotated[bool, typer.Option("--fields", help="Print every scenario field with its type, default, range and unit, and exit.")] = False,
-    check_doc: Annotated[Optional[Path], typer.Option(hidden=True, help="With --fields: exit 1 if this file's field tables differ from the schema.")] = None,
-    write_doc: Annotated[Optional[Path], typer.Option(hidden=True, help="With --fields: rewrite this file's field tables from the schema.")] = None,
+    plan: Annotated[
+        bool,
+        typer.Option(
+            "--plan",
+            help="Print the fleet plan instead: every process of a run, its user, command line, credentials, config, dependencies, restart policy and health check (--json: as one object).",
+        ),
+    ] = False,
+    target: Annotated[
+        str,
+        typer.Option(help="With --plan: local (what `phalanx up` starts) or compose (what `phalanx compose` renders)."),
+    ] = "local",
+    agents: Annotated[
+        Optional[int], typer.Option(help="With --plan: number of agents (more than 4: a rigid lattice).")
+    ] = None,
+    fields: Annotated[
+        bool,
+        typer.Option("--fields", help="Print every scenario field with its type, default, range and unit, and exit."),
+    ] = False,
+    check_doc: Annotated[
+        Optional[Path],
+        typer.Option(hidden=True, help="With --fields: exit 1 if this file's field tables differ from the schema."),
+    ] = None,
+    write_doc: Annotated[
+        Optional[Path],
+        typer.Option(hidden=True, help="With --fields: rewrite this file's field tables from the schema."),
+    ] = None,
 ) -> None:
     """Check a scenario file and print what it resolves to (shape, estimator assignment, robots).
 
@@ -225,10 +308,23 @@ def validate(
     for (a, b), d, (ta, tb) in zip(scn.edges, scn.distances_m, scn.estimates):
         edges.append({"edge": [a, b], "distance_m": d, "estimated_by": [r for r, flag in ((a, ta), (b, tb)) if flag]})
     if json_:
-        typer.echo(json.dumps({"source": scn.source, "ok": True, "fleet": scn.fleet, "shape": scn.shape_name,
-                               "robots": scn.n, "sensor": scn.sensor, "edges": edges}))
+        typer.echo(
+            json.dumps(
+                {
+                    "source": scn.source,
+                    "ok": True,
+                    "fleet": scn.fleet,
+                    "shape": scn.shape_name,
+                    "robots": scn.n,
+                    "sensor": scn.sensor,
+                    "edges": edges,
+                }
+            )
+        )
         return
-    typer.echo(f"{scn.source}: ok: fleet={scn.fleet} shape={scn.shape_name} robots={scn.n} edges={len(scn.edges)} sensor={scn.sensor}")
+    typer.echo(
+        f"{scn.source}: ok: fleet={scn.fleet} shape={scn.shape_name} robots={scn.n} edges={len(scn.edges)} sensor={scn.sensor}"
+    )
     for e in edges:
         by = e["estimated_by"]
         who = "nobody" if not by else (" and ".join(f"robot {r}" for r in by))
@@ -246,8 +342,9 @@ def _print_plan(scenario: Path | None, overrides: list[str], target: str, agents
         elif target == "local":
             path = find_scenario(scenario)
             sets = fleet_overrides(path, overrides, agents)
-            p = fleet_plan.build_plan(load_scenario(path, sets), str(path.resolve()), sets, target="local",
-                                      run_dir="<run dir>")
+            p = fleet_plan.build_plan(
+                load_scenario(path, sets), str(path.resolve()), sets, target="local", run_dir="<run dir>"
+            )
         else:
             fail(f"--target {target!r}: choose local or compose")
     except InputError as exc:
@@ -257,6 +354,7 @@ def _print_plan(scenario: Path | None, overrides: list[str], target: str, agents
 
 def _field_reference(check: Path | None, write: Path | None) -> None:
     from phalanx import scenario_doc  # start-up: only for the field reference
+
     target = write if write is not None else check
     if target is None:
         typer.echo(scenario_doc.render_all(), nl=False)
@@ -269,7 +367,9 @@ def _field_reference(check: Path | None, write: Path | None) -> None:
 
 @app.command()
 def examples(
-    copy: Annotated[Optional[Path], typer.Option(help="Copy every example into this directory (created if missing) to edit.")] = None,
+    copy: Annotated[
+        Optional[Path], typer.Option(help="Copy every example into this directory (created if missing) to edit.")
+    ] = None,
 ) -> None:
     """List the example scenarios shipped with Phalanx (run one by name: `phalanx sim paper_office_motion`)."""
     if copy is not None:

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Protocol
 from collections.abc import Callable
+from typing import Protocol
 
 
 class Timebase(Protocol):
@@ -34,8 +34,7 @@ class MonotonicTimebase:
     """Wall time: seconds of ``monotonic()`` since construction (``time.monotonic`` and
     ``time.sleep`` by default; inject both to drive it in tests)."""
 
-    def __init__(self, *, monotonic: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep):
+    def __init__(self, *, monotonic: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
         self._monotonic = monotonic
         self._sleep = sleep
         self._start = monotonic()
@@ -135,8 +134,14 @@ class Clock:
 class WallClock(Clock):
     """A real process's own clock on its own monotonic timebase (started at construction)."""
 
-    def __init__(self, offset_s: float = 0.0, skew: float = 0.0, *,
-                 monotonic: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+    def __init__(
+        self,
+        offset_s: float = 0.0,
+        skew: float = 0.0,
+        *,
+        monotonic: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
         super().__init__(MonotonicTimebase(monotonic=monotonic, sleep=sleep), offset_s, skew)
 
 

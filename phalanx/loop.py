@@ -22,8 +22,8 @@ from __future__ import annotations
 import heapq
 import math
 import threading
-from typing import Protocol
 from collections.abc import Callable, Sequence
+from typing import Protocol
 
 from phalanx.clock import Clock, Timebase
 

@@ -52,16 +52,37 @@ class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=Tru
 class FormationSpec(_Spec, frozen=True):
     """The desired shape: a named one, or a custom graph with coordinates or distances."""
 
-    shape: Annotated[Literal["square", "triangle", "polygon", "lattice", "custom"], Meta(
-        description="`square` (the paper's 4 robots, edges 1-2, 2-3, 2-4, 1-4, 3-4), `triangle`, `polygon` "
-        "(zig-zag triangulated regular n-gon), `lattice` (triangular lattice, all neighbour pairs), `custom`")] = "square"
-    robots: Annotated[int, Meta(ge=2, description="number of robots for `polygon` and `lattice` (default: the shape's own)")] | None = None
+    shape: Annotated[
+        Literal["square", "triangle", "polygon", "lattice", "custom"],
+        Meta(
+            description="`square` (the paper's 4 robots, edges 1-2, 2-3, 2-4, 1-4, 3-4), `triangle`, `polygon` "
+            "(zig-zag triangulated regular n-gon), `lattice` (triangular lattice, all neighbour pairs), `custom`"
+        ),
+    ] = "square"
+    robots: (
+        Annotated[
+            int, Meta(ge=2, description="number of robots for `polygon` and `lattice` (default: the shape's own)")
+        ]
+        | None
+    ) = None
     side_m: Annotated[float, Meta(gt=0, description="side (lattice spacing) of the named shapes")] = 1.0
-    positions_m: Annotated[list[Vec2], Meta(description="custom: coordinates of robots 1..n [shape frame]")] | None = None
-    edges: Annotated[list[tuple[int, int]], Meta(
-        description="custom: `[[i, j], ...]` robot ids, tail first (the sign convention of the errors)")] | None = None
-    distances_m: Annotated[list[Positive], Meta(
-        description="custom: one per edge; alone (without `positions_m`) the shape is realised from them")] | None = None
+    positions_m: Annotated[list[Vec2], Meta(description="custom: coordinates of robots 1..n [shape frame]")] | None = (
+        None
+    )
+    edges: (
+        Annotated[
+            list[tuple[int, int]],
+            Meta(description="custom: `[[i, j], ...]` robot ids, tail first (the sign convention of the errors)"),
+        ]
+        | None
+    ) = None
+    distances_m: (
+        Annotated[
+            list[Positive],
+            Meta(description="custom: one per edge; alone (without `positions_m`) the shape is realised from them"),
+        ]
+        | None
+    ) = None
 
 
 class GainsSpec(_Spec, frozen=True):
@@ -77,22 +98,30 @@ class EdgeEstimatorSpec(_Spec, frozen=True):
 
 
 class EstimatorSpec(_Spec, frozen=True):
-    mode: Annotated[Literal["auto", "explicit", "off"], Meta(
-        description="`auto` picks a valid assignment, `explicit` uses `assignment`, `off` runs uncalibrated")] = "auto"
-    assignment: Annotated[list[EdgeEstimatorSpec], Meta(
-        description="explicit mode: `[{edge = [1, 2], by = [1]}, ...]`, one entry per edge")] = []
+    mode: Annotated[
+        Literal["auto", "explicit", "off"],
+        Meta(description="`auto` picks a valid assignment, `explicit` uses `assignment`, `off` runs uncalibrated"),
+    ] = "auto"
+    assignment: Annotated[
+        list[EdgeEstimatorSpec],
+        Meta(description="explicit mode: `[{edge = [1, 2], by = [1]}, ...]`, one entry per edge"),
+    ] = []
 
 
 class RandomizeSpec(_Spec, frozen=True):
     """Spreads of the seeded random defaults for robot fields left out of ``[[robots]]``."""
 
-    position_spread_m: Annotated[float, Meta(ge=0, description="initial position = desired shape position + uniform(+-spread)")] = 0.05
+    position_spread_m: Annotated[
+        float, Meta(ge=0, description="initial position = desired shape position + uniform(+-spread)")
+    ] = 0.05
     range_bias_m: Annotated[float, Meta(ge=0, description="range bias drawn uniform(+-this)")] = 0.005
     range_scale_error: Annotated[float, Meta(ge=0, description="range scale error drawn uniform(+-this)")] = 0.002
     clock_offset_s: Annotated[float, Meta(ge=0, description="clock offset drawn uniform(0, this) (10 h)")] = 36000.0
     clock_skew: Annotated[float, Meta(ge=0, lt=0.5, description="clock skew drawn uniform(+-this) (3 %)")] = 0.03
     clock_jitter_s: Annotated[float, Meta(ge=0, description="per-tick jitter std, drawn uniform(0.5, 1) x this")] = 0.01
-    guess_error_m: Annotated[float, Meta(ge=0, description="std of the error of each robot's a-priori guess of its neighbours")] = 0.1
+    guess_error_m: Annotated[
+        float, Meta(ge=0, description="std of the error of each robot's a-priori guess of its neighbours")
+    ] = 0.1
 
 
 class RobotSpec(_Spec, frozen=True):
@@ -100,16 +129,31 @@ class RobotSpec(_Spec, frozen=True):
 
     id: Annotated[int, Meta(ge=1, description="robot id, 1..n")]
     position_m: Annotated[Vec2, Meta(description="initial position [world frame]")] | None = None
-    heading_deg: Annotated[float, Meta(description="the body frame's fixed heading, unknown to the robot")] | None = None
+    heading_deg: Annotated[float, Meta(description="the body frame's fixed heading, unknown to the robot")] | None = (
+        None
+    )
     range_bias_m: Annotated[float, Meta(description="additive bias of every range it measures")] | None = None
-    range_scale_error: Annotated[float, Meta(description="relative scale error of every range it measures")] | None = None
+    range_scale_error: Annotated[float, Meta(description="relative scale error of every range it measures")] | None = (
+        None
+    )
     clock_offset_s: Annotated[float, Meta(description="its clock's offset from world time")] | None = None
-    clock_skew: Annotated[float, Meta(gt=-0.5, description="its clock's rate error (0.01 = 1 % fast)",
-                                      extra={"hint": "-0.5 or less would stop the clock; use a few percent"})] | None = None
+    clock_skew: (
+        Annotated[
+            float,
+            Meta(
+                gt=-0.5,
+                description="its clock's rate error (0.01 = 1 % fast)",
+                extra={"hint": "-0.5 or less would stop the clock; use a few percent"},
+            ),
+        ]
+        | None
+    ) = None
     clock_jitter_s: Annotated[float, Meta(ge=0, description="std of its tick jitter")] | None = None
     tick_phase_s: Annotated[float, Meta(ge=0, description="its first control tick after start")] | None = None
     sweep_phase_s: Annotated[float, Meta(ge=0, description="its LIDAR's first sweep start after start")] | None = None
-    guess_error_m: Annotated[float, Meta(ge=0, description="std of the error of its a-priori guess of its neighbours")] | None = None
+    guess_error_m: (
+        Annotated[float, Meta(ge=0, description="std of the error of its a-priori guess of its neighbours")] | None
+    ) = None
 
 
 class AgentSpec(_Spec, frozen=True):
@@ -124,18 +168,51 @@ class AgentSpec(_Spec, frozen=True):
     rate_hz: Annotated[float, Meta(gt=0, description="control rate (the paper's 5 Hz)")] = 5.0
     lost_timeout_s: Annotated[float, Meta(gt=0, description="how long a lost neighbour is coasted on prediction")] = 2.0
     gate_m: Annotated[float, Meta(gt=0, description="association gate of perception")] = 0.3
-    profile: Annotated[Literal["phalanx", "paper"], Meta(description=(
-        "robot software: phalanx (robust perception, friction compensation) or paper (the paper's robots as "
-        "built); sets the defaults of the two fields below"))] = "phalanx"
-    perception: Annotated[Literal["robust", "paper"], Meta(description=(
-        "ranges from a scan: robust (despike, circle fit, glitch check) or paper (nearest return on the "
-        "housing, spikes included); default from profile"))] | None = None
-    friction_compensation_m_s: Annotated[float, Meta(ge=0, description=(
-        "breakaway speed the sigma-delta friction compensator pulses at, 0 for none; default: "
-        "world.friction_deadzone_m_s (phalanx), 0 (paper)"))] | None = None
-    operator_lease_s: Annotated[float, Meta(gt=0, le=60, description=(
-        "dead-man: an operator command not heard again (the keeper republishes it) for this long lapses; "
-        "the robot drops sigma to zero and holds the shape"))] = 2.0
+    profile: Annotated[
+        Literal["phalanx", "paper"],
+        Meta(
+            description=(
+                "robot software: phalanx (robust perception, friction compensation) or paper (the paper's robots as "
+                "built); sets the defaults of the two fields below"
+            )
+        ),
+    ] = "phalanx"
+    perception: (
+        Annotated[
+            Literal["robust", "paper"],
+            Meta(
+                description=(
+                    "ranges from a scan: robust (despike, circle fit, glitch check) or paper (nearest return on the "
+                    "housing, spikes included); default from profile"
+                )
+            ),
+        ]
+        | None
+    ) = None
+    friction_compensation_m_s: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description=(
+                    "breakaway speed the sigma-delta friction compensator pulses at, 0 for none; default: "
+                    "world.friction_deadzone_m_s (phalanx), 0 (paper)"
+                ),
+            ),
+        ]
+        | None
+    ) = None
+    operator_lease_s: Annotated[
+        float,
+        Meta(
+            gt=0,
+            le=60,
+            description=(
+                "dead-man: an operator command not heard again (the keeper republishes it) for this long lapses; "
+                "the robot drops sigma to zero and holds the shape"
+            ),
+        ),
+    ] = 2.0
 
 
 class LimitsSpec(_Spec, frozen=True):
@@ -152,22 +229,37 @@ class LimitsSpec(_Spec, frozen=True):
 
     max_speed_m_s: Annotated[float, Meta(gt=0, le=10, description="centroid translation speed")] = 0.15
     max_rotation_deg_s: Annotated[float, Meta(gt=0, le=360, description="turn rate about the centroid")] = 10.0
-    max_scale_rate: Annotated[float, Meta(gt=0, le=10, description="how fast the scale factor may change",
-                                          extra={"unit": "1/s"})] = 0.025
+    max_scale_rate: Annotated[
+        float, Meta(gt=0, le=10, description="how fast the scale factor may change", extra={"unit": "1/s"})
+    ] = 0.025
     min_scale: Annotated[float, Meta(gt=0, description="smallest scale factor")] = 0.75
-    max_scale: Annotated[float, Meta(gt=0, description="largest scale factor",
-                                     extra={"hint": "the longest edge times max_scale must stay within the LIDAR's range"})] = 1.5
+    max_scale: Annotated[
+        float,
+        Meta(
+            gt=0,
+            description="largest scale factor",
+            extra={"hint": "the longest edge times max_scale must stay within the LIDAR's range"},
+        ),
+    ] = 1.5
 
 
 class LidarSpec(_Spec, frozen=True):
-    beams: Annotated[int, Meta(ge=8, description="beams per sweep (360: 1 degree)", extra={"hint": "the paper's LIDAR has 360"})] = 360
+    beams: Annotated[
+        int, Meta(ge=8, description="beams per sweep (360: 1 degree)", extra={"hint": "the paper's LIDAR has 360"})
+    ] = 360
     sweep_period_s: Annotated[float, Meta(gt=0, description="one 360 degree sweep")] = 0.2
     max_range_m: Annotated[float, Meta(gt=0, description="no return (0.0) beyond")] = 6.0
     min_range_m: Annotated[float, Meta(ge=0, description="no return (0.0) below")] = 0.15
-    noise_fraction: Annotated[float, Meta(ge=0, description="range noise std = sqrt((fraction x range)^2 + floor^2)")] = 0.002
+    noise_fraction: Annotated[
+        float, Meta(ge=0, description="range noise std = sqrt((fraction x range)^2 + floor^2)")
+    ] = 0.002
     noise_floor_m: Annotated[float, Meta(ge=0, description="the floor of the range noise std")] = 0.0005
-    outlier_probability: Annotated[float, Meta(ge=0, le=1, description=(
-        "chance that a beam crossing a neighbour's chassis hits it (the paper's spikes)"))] = 0.02
+    outlier_probability: Annotated[
+        float,
+        Meta(
+            ge=0, le=1, description=("chance that a beam crossing a neighbour's chassis hits it (the paper's spikes)")
+        ),
+    ] = 0.02
 
 
 class BodySpec(_Spec, frozen=True):
@@ -180,14 +272,24 @@ class BodySpec(_Spec, frozen=True):
 
 
 class WorldSpec(_Spec, frozen=True):
-    physics_rate_hz: Annotated[float, Meta(gt=0, description="fixed integration rate, zero-order hold on each robot's last command")] = 100.0
+    physics_rate_hz: Annotated[
+        float, Meta(gt=0, description="fixed integration rate, zero-order hold on each robot's last command")
+    ] = 100.0
     max_speed_m_s: Annotated[float, Meta(gt=0, description="speed saturation")] = 1.0
-    friction_deadzone_m_s: Annotated[float, Meta(ge=0, description=(
-        "commanded speeds below this do not move the robot (the paper's floor friction)"))] = 0.015
-    command_timeout_s: Annotated[float, Meta(gt=0, description="motor watchdog: a robot with no fresh command stops")] = 0.6
+    friction_deadzone_m_s: Annotated[
+        float,
+        Meta(ge=0, description=("commanded speeds below this do not move the robot (the paper's floor friction)")),
+    ] = 0.015
+    command_timeout_s: Annotated[
+        float, Meta(gt=0, description="motor watchdog: a robot with no fresh command stops")
+    ] = 0.6
     truth_rate_hz: Annotated[float, Meta(gt=0, description="ground-truth samples for recording")] = 20.0
-    formation_offset_m: Annotated[Vec2, Meta(description="where the desired shape is placed for the default initial positions")] = (0.0, 0.0)
-    formation_rotation_deg: Annotated[float, Meta(description="how the desired shape is turned for the default initial positions")] = 0.0
+    formation_offset_m: Annotated[
+        Vec2, Meta(description="where the desired shape is placed for the default initial positions")
+    ] = (0.0, 0.0)
+    formation_rotation_deg: Annotated[
+        float, Meta(description="how the desired shape is turned for the default initial positions")
+    ] = 0.0
     lidar: LidarSpec = LidarSpec()
     body: BodySpec = BodySpec()
 
@@ -248,16 +350,35 @@ ScriptStep = Union[TranslateStep, RotateStep, ScaleStep, StopStep]
 class ScenarioFile(_Spec, frozen=True):
     """A scenario file as written."""
 
-    fleet: Annotated[str, Meta(pattern=r"^[A-Za-z0-9_-]+$", description="name used in every key (`phalanx/<fleet>/...`)",
-                               extra={"hint": "use letters, digits, - and _ only"})] = "paper"
+    fleet: Annotated[
+        str,
+        Meta(
+            pattern=r"^[A-Za-z0-9_-]+$",
+            description="name used in every key (`phalanx/<fleet>/...`)",
+            extra={"hint": "use letters, digits, - and _ only"},
+        ),
+    ] = "paper"
     seed: Annotated[int, Meta(ge=0, description="seeds every random default and all noise; same seed, same run")] = 1
     duration_s: Annotated[float, Meta(gt=0, description="how long `phalanx sim` / `phalanx up` run")] = 60.0
-    recording_epoch_s: Annotated[float, Meta(ge=0, description=(
-        "Unix time that world time 0 maps to in `phalanx sim` recordings' log time (2026-01-01 UTC by default; "
-        "fixed, so the same seed gives the same times)"))] = 1767225600.0
-    sensor: Annotated[Literal["lidar", "ideal"], Meta(description=(
-        "`lidar`: ray-cast scans and perception; `ideal`: each robot gets its neighbours' range and bearing "
-        "(bias and noise applied)"))] = "lidar"
+    recording_epoch_s: Annotated[
+        float,
+        Meta(
+            ge=0,
+            description=(
+                "Unix time that world time 0 maps to in `phalanx sim` recordings' log time (2026-01-01 UTC by default; "
+                "fixed, so the same seed gives the same times)"
+            ),
+        ),
+    ] = 1767225600.0
+    sensor: Annotated[
+        Literal["lidar", "ideal"],
+        Meta(
+            description=(
+                "`lidar`: ray-cast scans and perception; `ideal`: each robot gets its neighbours' range and bearing "
+                "(bias and noise applied)"
+            )
+        ),
+    ] = "lidar"
     formation: FormationSpec = FormationSpec()
     gains: GainsSpec = GainsSpec()
     estimators: EstimatorSpec = EstimatorSpec()
@@ -367,8 +488,7 @@ class AgentConfig(_Spec, frozen=True):
     perception: Literal["robust", "paper"] = "robust"
 
 
-
-def max_sigma_norm(scenario: "Scenario", robot: int) -> float:
+def max_sigma_norm(scenario: Scenario, robot: int) -> float:
     """The largest ``|sigma|`` [m/s] robot ``robot`` can be given within ``scenario.limits``.
 
     ``sigma = B_t (vx, vy) + s omega b_r + s' b_s`` (:mod:`phalanx.core.motion`), so
@@ -377,13 +497,15 @@ def max_sigma_norm(scenario: "Scenario", robot: int) -> float:
     """
     lim = scenario.limits
     b = motion_basis(scenario.edge_index(), scenario.shape_positions()).per_robot[robot - 1]
-    bound = (np.linalg.norm(b[:, :2], 2) * lim.max_speed_m_s
-             + lim.max_scale * np.linalg.norm(b[:, 2]) * math.radians(lim.max_rotation_deg_s)
-             + lim.max_scale_rate * np.linalg.norm(b[:, 3]))
+    bound = (
+        np.linalg.norm(b[:, :2], 2) * lim.max_speed_m_s
+        + lim.max_scale * np.linalg.norm(b[:, 2]) * math.radians(lim.max_rotation_deg_s)
+        + lim.max_scale_rate * np.linalg.norm(b[:, 3])
+    )
     return float(bound * 1.02 + 1e-6)
 
 
-def max_motion_speed(scenario: "Scenario", robot: int) -> float:
+def max_motion_speed(scenario: Scenario, robot: int) -> float:
     """The fastest robot ``robot`` moves at the desired shape under ``scenario.limits`` [m/s]:
     ``v_max + (s_max omega_max + s'_max) |r_i|`` with ``r_i`` its offset from the centroid at
     scale 1, plus 5 %. What a robot clamps the operator's part of its command (``sum sigma zhat``) to."""
@@ -392,7 +514,6 @@ def max_motion_speed(scenario: "Scenario", robot: int) -> float:
     r = float(np.linalg.norm(p[robot - 1] - p.mean(axis=0)))
     v = lim.max_speed_m_s + (lim.max_scale * math.radians(lim.max_rotation_deg_s) + lim.max_scale_rate) * r
     return float(v * 1.05 + 1e-6)
-
 
 
 def agent_software(scenario: Scenario) -> tuple[Literal["robust", "paper"], float]:
@@ -475,7 +596,9 @@ def example_path(name: str) -> Path:
     stem = name.removesuffix(".toml")
     path = _examples_dir() / f"{stem}.toml"
     if not path.is_file():
-        raise ScenarioError("(scenario)", f"{name!r} is not a packaged example; choose one of: {', '.join(example_names())}")
+        raise ScenarioError(
+            "(scenario)", f"{name!r} is not a packaged example; choose one of: {', '.join(example_names())}"
+        )
     return Path(str(path))
 
 
@@ -490,16 +613,26 @@ def find_scenario(ref: str | Path | None = None) -> Path:
     if path.is_file():
         return path
     if path.is_dir():
-        raise ScenarioError("(file)", "is a directory; name a scenario TOML file or a packaged example "
-                            "(`phalanx examples` lists them)", str(path))
+        raise ScenarioError(
+            "(file)",
+            "is a directory; name a scenario TOML file or a packaged example (`phalanx examples` lists them)",
+            str(path),
+        )
     names = example_names()
     stem = path.name.removesuffix(".toml")
     if stem in names:
         if len(path.parts) == 1:
             return example_path(stem)
-        raise ScenarioError("(file)", f"cannot read: no such file; to run the packaged example of that name, give just {stem!r}", str(path))
-    raise ScenarioError("(file)", f"cannot read: no such file, and no packaged example has that name; give a file or "
-                        f"one of: {', '.join(names)}", str(path))
+        raise ScenarioError(
+            "(file)",
+            f"cannot read: no such file; to run the packaged example of that name, give just {stem!r}",
+            str(path),
+        )
+    raise ScenarioError(
+        "(file)",
+        f"cannot read: no such file, and no packaged example has that name; give a file or one of: {', '.join(names)}",
+        str(path),
+    )
 
 
 def default_scenario_path() -> Path:
@@ -559,7 +692,9 @@ def _apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
             try:
                 rid = int(part)
             except ValueError:
-                raise ScenarioError(key, f"robot {part!r} is not a robot id; write e.g. robots.2.range_bias_m=0.004", source) from None
+                raise ScenarioError(
+                    key, f"robot {part!r} is not a robot id; write e.g. robots.2.range_bias_m=0.004", source
+                ) from None
             robots = data.setdefault("robots", [])
             match = [r for r in robots if isinstance(r, dict) and r.get("id") == rid]
             if match:
@@ -581,6 +716,7 @@ def _apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
 # A path into a scenario is a tuple of field names (str) and list indices (int); a [[robots]]
 # entry is named by its id, ``robots.2.range_bias_m`` (the address ``--set`` takes), unless its id
 # is itself the problem: ``robots[0].id``.
+
 
 def _dotted(path: tuple[Any, ...]) -> str:
     out = ""
@@ -633,8 +769,9 @@ def decode_scenario_data(data: dict[str, Any], source: str = "<scenario>") -> Sc
         return msgspec.convert(data, ScenarioFile)
     except msgspec.ValidationError as exc:
         _locate(data, _schema(), (), None, source)
-        raise ScenarioError("(file)", f"does not fit the scenario schema (msgspec: {exc}); see phalanx validate --help",
-                            source) from None
+        raise ScenarioError(
+            "(file)", f"does not fit the scenario schema (msgspec: {exc}); see phalanx validate --help", source
+        ) from None
 
 
 @cache
@@ -644,8 +781,14 @@ def _schema() -> mi.StructType:
 
 # ---- the schema walk (runs only on data msgspec refused)
 
-_KIND: list[tuple[type | tuple[type, ...], str]] = [(bool, "a boolean"), (int, "an integer"), (float, "a number"), (str, "a string"), ((list, tuple), "an array"),
-         (dict, "a table")]
+_KIND: list[tuple[type | tuple[type, ...], str]] = [
+    (bool, "a boolean"),
+    (int, "an integer"),
+    (float, "a number"),
+    (str, "a string"),
+    ((list, tuple), "an array"),
+    (dict, "a table"),
+]
 
 
 def _kind(value: Any) -> str:
@@ -753,7 +896,9 @@ def declared_choices(cls: type, name: str) -> tuple[Any, ...] | None:
     return None
 
 
-def _locate(value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, source: str, owner: type | None = None) -> None:
+def _locate(
+    value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, source: str, owner: type | None = None
+) -> None:
     """Raise ``ScenarioError`` for the first place in ``value`` that type ``t`` refuses; else return."""
     hint = ""
     if isinstance(t, mi.Metadata):
@@ -792,9 +937,13 @@ def _locate(value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, s
             tags = {m.tag: m for m in tagged}
             choices = ", ".join(str(k) for k in tags)
             if tag_field not in value:
-                raise ScenarioError(_dotted((*path, tag_field)), f"missing; set {tag_field} to one of: {choices}", source)
+                raise ScenarioError(
+                    _dotted((*path, tag_field)), f"missing; set {tag_field} to one of: {choices}", source
+                )
             if value[tag_field] not in tags:
-                raise ScenarioError(_dotted((*path, tag_field)), f"{_toml(value[tag_field])} is not one of: {choices}", source)
+                raise ScenarioError(
+                    _dotted((*path, tag_field)), f"{_toml(value[tag_field])} is not one of: {choices}", source
+                )
             _locate_struct(value, tags[value[tag_field]], path, source)
             return
         if len(members) == 1:
@@ -802,7 +951,9 @@ def _locate(value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, s
         return
     if isinstance(t, mi.LiteralType):
         if value not in t.values or isinstance(value, bool) != any(isinstance(v, bool) for v in t.values):
-            allowed = (declared_choices(owner, field.name) if owner is not None and field is not None else None) or t.values
+            allowed = (
+                declared_choices(owner, field.name) if owner is not None and field is not None else None
+            ) or t.values
             raise ScenarioError(where, f"{_toml(value)} is not one of: {', '.join(str(v) for v in allowed)}", source)
         return
     if isinstance(t, mi.BoolType):
@@ -817,7 +968,9 @@ def _locate(value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, s
         low = (t.ge is not None and value < t.ge) or (t.gt is not None and value <= t.gt)
         high = (t.le is not None and value > t.le) or (t.lt is not None and value >= t.lt)
         if low or high:
-            raise ScenarioError(where, f"{_toml(value)} must be {bounds_text(t)}{default}" + (f"; {hint}" if hint else ""), source)
+            raise ScenarioError(
+                where, f"{_toml(value)} must be {bounds_text(t)}{default}" + (f"; {hint}" if hint else ""), source
+            )
         if t.multiple_of is not None and value % t.multiple_of:
             raise ScenarioError(where, f"{_toml(value)} must be a multiple of {_num(t.multiple_of)}{default}", source)
         return
@@ -827,15 +980,21 @@ def _locate(value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, s
         short = t.min_length is not None and len(value) < t.min_length
         long = t.max_length is not None and len(value) > t.max_length
         if short or long or (t.pattern is not None and re.search(t.pattern, value) is None):
-            rule = hint or (f"it must match {t.pattern}" if t.pattern else f"give {t.min_length or 0} to {t.max_length} characters")
+            rule = hint or (
+                f"it must match {t.pattern}" if t.pattern else f"give {t.min_length or 0} to {t.max_length} characters"
+            )
             raise ScenarioError(where, f"{_toml(value)} is not allowed here; {rule}{default}", source)
         return
     if isinstance(t, mi.TupleType):
         if not isinstance(value, (list, tuple)):
             raise wrong_type(type_text(t))
         if len(value) != len(t.item_types):
-            raise ScenarioError(where, f"{_toml(value)} has {len(value)} entr{'y' if len(value) == 1 else 'ies'}, not {len(t.item_types)}; "
-                                f"write e.g. {name} = {example}", source)
+            raise ScenarioError(
+                where,
+                f"{_toml(value)} has {len(value)} entr{'y' if len(value) == 1 else 'ies'}, not {len(t.item_types)}; "
+                f"write e.g. {name} = {example}",
+                source,
+            )
         for k, (item, item_type) in enumerate(zip(value, t.item_types)):
             _locate(item, item_type, (*path, k), None, source)
         return
@@ -844,7 +1003,9 @@ def _locate(value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, s
             raise wrong_type(f"an {type_text(t)}")
         n = len(value)
         if (t.min_length is not None and n < t.min_length) or (t.max_length is not None and n > t.max_length):
-            raise ScenarioError(where, f"has {n} entries; give {t.min_length or 0} to {t.max_length or 'any number of'}", source)
+            raise ScenarioError(
+                where, f"has {n} entries; give {t.min_length or 0} to {t.max_length or 'any number of'}", source
+            )
         for k, item in enumerate(value):
             _locate(item, t.item_type, _item_path(path, k, item), None, source)
         return
@@ -856,8 +1017,11 @@ def _with_hint(t: Any, hint: str) -> Any:
 
 def _locate_struct(value: Any, t: mi.StructType, path: tuple[Any, ...], source: str) -> None:
     if not isinstance(value, dict):
-        raise ScenarioError(_dotted(path), f"{_toml(value)} is {_kind(value)}, not a table; "
-                            f"write its fields under [{_dotted(path)}]", source)
+        raise ScenarioError(
+            _dotted(path),
+            f"{_toml(value)} is {_kind(value)}, not a table; write its fields under [{_dotted(path)}]",
+            source,
+        )
     fields = {f.encode_name: f for f in t.fields}
     for key in value:
         if key != t.tag_field and key not in fields:
@@ -867,8 +1031,11 @@ def _locate_struct(value: Any, t: mi.StructType, path: tuple[Any, ...], source: 
         if name not in value:
             if f.required:
                 item = _dotted(path) if path else "the file"
-                raise ScenarioError(_dotted((*path, name)), f"missing; {item} needs {name} = {_example(f.type)} "
-                                    f"({type_text(f.type)})", source)
+                raise ScenarioError(
+                    _dotted((*path, name)),
+                    f"missing; {item} needs {name} = {_example(f.type)} ({type_text(f.type)})",
+                    source,
+                )
             continue
         _locate(value[name], f.type, (*path, name), f, source, t.cls)
 
@@ -881,11 +1048,18 @@ def _build_shape(f: FormationSpec, rng: np.random.Generator, source: str) -> cor
         if f.shape != "custom":
             if f.positions_m is not None or f.edges is not None or f.distances_m is not None:
                 raise ScenarioError(
-                    "formation.shape", f"{f.shape!r} is a named shape but positions_m/edges/distances_m are given; "
-                    "set shape = \"custom\" to use them", source)
+                    "formation.shape",
+                    f"{f.shape!r} is a named shape but positions_m/edges/distances_m are given; "
+                    'set shape = "custom" to use them',
+                    source,
+                )
             if f.shape in ("square", "triangle") and f.robots not in (None, 4 if f.shape == "square" else 3):
-                raise ScenarioError("formation.robots", f"{f.robots} robots do not fit shape {f.shape!r}; "
-                                    "use shape = \"polygon\" or \"lattice\" for other sizes", source)
+                raise ScenarioError(
+                    "formation.robots",
+                    f"{f.robots} robots do not fit shape {f.shape!r}; "
+                    'use shape = "polygon" or "lattice" for other sizes',
+                    source,
+                )
             return core_shapes.named_shape(f.shape, f.robots, f.side_m)
         if f.edges is None:
             raise ScenarioError("formation.edges", "a custom shape needs edges = [[i, j], ...] (robot ids)", source)
@@ -894,21 +1068,32 @@ def _build_shape(f: FormationSpec, rng: np.random.Generator, source: str) -> cor
         else:
             n = max(max(e) for e in f.edges) if f.edges else 0
         if f.robots is not None and f.robots != n:
-            raise ScenarioError("formation.robots", f"{f.robots} does not match the {n} robots of the custom shape", source)
+            raise ScenarioError(
+                "formation.robots", f"{f.robots} does not match the {n} robots of the custom shape", source
+            )
         for k, (a, b) in enumerate(f.edges):
             for r in (a, b):
                 if not 1 <= r <= n:
-                    raise ScenarioError(f"formation.edges[{k}]", f"edge ({a}, {b}): robot {r} is not in the fleet "
-                                        f"(robots 1-{n}); add it to positions_m or fix the edge", source)
+                    raise ScenarioError(
+                        f"formation.edges[{k}]",
+                        f"edge ({a}, {b}): robot {r} is not in the fleet "
+                        f"(robots 1-{n}); add it to positions_m or fix the edge",
+                        source,
+                    )
         edges = np.asarray(f.edges, dtype=np.int64) - 1
         if f.distances_m is not None:
             if len(f.distances_m) != len(f.edges):
-                raise ScenarioError("formation.distances_m", f"{len(f.distances_m)} distances for {len(f.edges)} edges; "
-                                    "give one per edge", source)
+                raise ScenarioError(
+                    "formation.distances_m",
+                    f"{len(f.distances_m)} distances for {len(f.edges)} edges; give one per edge",
+                    source,
+                )
         if f.positions_m is not None:
             shape = core_shapes.from_coordinates(f.positions_m, edges)
             if f.distances_m is not None and not np.allclose(shape.distances, f.distances_m, atol=1e-6):
-                raise ScenarioError("formation.distances_m", "the distances do not match positions_m; give one or the other", source)
+                raise ScenarioError(
+                    "formation.distances_m", "the distances do not match positions_m; give one or the other", source
+                )
             return shape
         if f.distances_m is None:
             raise ScenarioError("formation.positions_m", "a custom shape needs positions_m or distances_m", source)
@@ -926,7 +1111,9 @@ def _assignment(scn: ScenarioFile, shape: core_shapes.Shape, source: str) -> np.
     try:
         if mode == "auto":
             if scn.estimators.assignment:
-                raise ScenarioError("estimators.assignment", "is given but mode is \"auto\"; set mode = \"explicit\" to use it", source)
+                raise ScenarioError(
+                    "estimators.assignment", 'is given but mode is "auto"; set mode = "explicit" to use it', source
+                )
             return core_assignment.auto_assignment(shape.edges, shape.positions)
         est = np.zeros((m, 2), dtype=bool)
         seen = set()
@@ -934,19 +1121,28 @@ def _assignment(scn: ScenarioFile, shape: core_shapes.Shape, source: str) -> np.
         for idx, item in enumerate(scn.estimators.assignment):
             k = keys.get(frozenset(item.edge))
             if k is None:
-                raise ScenarioError(f"estimators.assignment[{idx}].edge", f"{list(item.edge)} is not an edge of the formation", source)
+                raise ScenarioError(
+                    f"estimators.assignment[{idx}].edge", f"{list(item.edge)} is not an edge of the formation", source
+                )
             if k in seen:
-                raise ScenarioError(f"estimators.assignment[{idx}].edge", f"{list(item.edge)} is assigned twice", source)
+                raise ScenarioError(
+                    f"estimators.assignment[{idx}].edge", f"{list(item.edge)} is assigned twice", source
+                )
             seen.add(k)
             for r in item.by:
                 if r not in item.edge:
-                    raise ScenarioError(f"estimators.assignment[{idx}].by", f"robot {r} is not an end of edge "
-                                        f"{list(item.edge)}; use one or both of its ends", source)
+                    raise ScenarioError(
+                        f"estimators.assignment[{idx}].by",
+                        f"robot {r} is not an end of edge {list(item.edge)}; use one or both of its ends",
+                        source,
+                    )
                 est[k, 0 if shape.edges[k][0] + 1 == r else 1] = True
         missing = [k for k in range(m) if k not in seen]
         if missing:
             a, b = shape.edges[missing[0]] + 1
-            raise ScenarioError("estimators.assignment", f"edge [{a}, {b}] has no entry; explicit mode needs every edge", source)
+            raise ScenarioError(
+                "estimators.assignment", f"edge [{a}, {b}] has no entry; explicit mode needs every edge", source
+            )
         core_assignment.validate_assignment(shape.edges, shape.positions, est)
         return est
     except AssignmentError as exc:
@@ -957,31 +1153,51 @@ def _check_script_limits(scn: ScenarioFile, source: str) -> None:
     """Every script step within ``[limits]`` (the scale followed through the ramps)."""
     lim = scn.limits
     if lim.min_scale > 1.0 or lim.max_scale < 1.0:
-        raise ScenarioError("limits", f"scale range [{lim.min_scale!r}, {lim.max_scale!r}] must contain 1 "
-                            "(the shape as given, where every run starts)", source)
+        raise ScenarioError(
+            "limits",
+            f"scale range [{lim.min_scale!r}, {lim.max_scale!r}] must contain 1 "
+            "(the shape as given, where every run starts)",
+            source,
+        )
     scale, target, rate, since = 1.0, 1.0, 0.0, 0.0
     for k, step in enumerate(scn.script):
         at = f"script[{k}]"
         if isinstance(step, TranslateStep):
             speed = math.hypot(step.vx_m_s, step.vy_m_s)
             if speed > lim.max_speed_m_s:
-                raise ScenarioError(f"{at}.vx_m_s", f"translation speed {speed:g} m/s is beyond limits.max_speed_m_s = "
-                                    f"{lim.max_speed_m_s:g}; slow the step down or raise the limit", source)
+                raise ScenarioError(
+                    f"{at}.vx_m_s",
+                    f"translation speed {speed:g} m/s is beyond limits.max_speed_m_s = "
+                    f"{lim.max_speed_m_s:g}; slow the step down or raise the limit",
+                    source,
+                )
         elif isinstance(step, RotateStep):
             if abs(step.omega_deg_s) > lim.max_rotation_deg_s:
-                raise ScenarioError(f"{at}.omega_deg_s", f"{step.omega_deg_s:g} deg/s is beyond limits.max_rotation_deg_s "
-                                    f"= {lim.max_rotation_deg_s:g}; turn slower or raise the limit", source)
+                raise ScenarioError(
+                    f"{at}.omega_deg_s",
+                    f"{step.omega_deg_s:g} deg/s is beyond limits.max_rotation_deg_s "
+                    f"= {lim.max_rotation_deg_s:g}; turn slower or raise the limit",
+                    source,
+                )
         elif isinstance(step, ScaleStep):
             if not lim.min_scale <= step.factor <= lim.max_scale:
-                raise ScenarioError(f"{at}.factor", f"{step.factor:g} is outside the limits' scale range "
-                                    f"[{lim.min_scale:g}, {lim.max_scale:g}]; pick a factor inside it", source)
+                raise ScenarioError(
+                    f"{at}.factor",
+                    f"{step.factor:g} is outside the limits' scale range "
+                    f"[{lim.min_scale:g}, {lim.max_scale:g}]; pick a factor inside it",
+                    source,
+                )
             scale = scale_ramp(scale, target, rate, step.at_s - since)[0]
             new_rate = abs(step.factor - scale) / step.over_s
             if new_rate > lim.max_scale_rate * (1 + 1e-9):
                 need = abs(step.factor - scale) / lim.max_scale_rate
-                raise ScenarioError(f"{at}.over_s", f"scaling from {scale:g} to {step.factor:g} over {step.over_s:g} s "
-                                    f"is {new_rate:g}/s, beyond limits.max_scale_rate = {lim.max_scale_rate:g}; "
-                                    f"set over_s to at least {need:.3g}", source)
+                raise ScenarioError(
+                    f"{at}.over_s",
+                    f"scaling from {scale:g} to {step.factor:g} over {step.over_s:g} s "
+                    f"is {new_rate:g}/s, beyond limits.max_scale_rate = {lim.max_scale_rate:g}; "
+                    f"set over_s to at least {need:.3g}",
+                    source,
+                )
             target, rate, since = step.factor, new_rate, step.at_s
 
 
@@ -1003,12 +1219,20 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
     rng = np.random.default_rng(scn.seed)
     w = scn.world
     if w.lidar.min_range_m >= w.lidar.max_range_m:
-        raise ScenarioError("world.lidar.min_range_m", f"{w.lidar.min_range_m!r} is not below max_range_m "
-                            f"({w.lidar.max_range_m!r}); make the LIDAR's range window non-empty", source)
+        raise ScenarioError(
+            "world.lidar.min_range_m",
+            f"{w.lidar.min_range_m!r} is not below max_range_m "
+            f"({w.lidar.max_range_m!r}); make the LIDAR's range window non-empty",
+            source,
+        )
     for k in range(1, len(scn.script)):
         if scn.script[k].at_s < scn.script[k - 1].at_s:
-            raise ScenarioError(f"script[{k}].at_s", f"{scn.script[k].at_s} comes before the step above it "
-                                f"({scn.script[k - 1].at_s}); list script steps in time order", source)
+            raise ScenarioError(
+                f"script[{k}].at_s",
+                f"{scn.script[k].at_s} comes before the step above it "
+                f"({scn.script[k - 1].at_s}); list script steps in time order",
+                source,
+            )
 
     _check_script_limits(scn, source)
     shape = _build_shape(scn.formation, rng, source)
@@ -1022,8 +1246,11 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
     specs: dict[int, RobotSpec] = {}
     for idx, r in enumerate(scn.robots):
         if not 1 <= r.id <= n:
-            raise ScenarioError(f"robots[{idx}].id", f"robot {r.id} is not in the fleet (robots 1-{n}); "
-                                "remove it or enlarge the formation", source)
+            raise ScenarioError(
+                f"robots[{idx}].id",
+                f"robot {r.id} is not in the fleet (robots 1-{n}); remove it or enlarge the formation",
+                source,
+            )
         if r.id in specs:
             raise ScenarioError(f"robots[{idx}].id", f"robot {r.id} is listed twice; merge the entries", source)
         specs[r.id] = r
@@ -1036,18 +1263,20 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
     # setting one robot's field does not change the others' draws.
     draws = []
     for i in range(n):
-        draws.append(dict(
-            position=placed[i] + rng.uniform(-rnd.position_spread_m, rnd.position_spread_m, size=2),
-            heading=rng.uniform(-math.pi, math.pi),
-            bias=rng.uniform(-rnd.range_bias_m, rnd.range_bias_m),
-            scale=rng.uniform(-rnd.range_scale_error, rnd.range_scale_error),
-            offset=rng.uniform(0, rnd.clock_offset_s),
-            skew=rng.uniform(-rnd.clock_skew, rnd.clock_skew),
-            jitter=rnd.clock_jitter_s * rng.uniform(0.5, 1.0),
-            tick_phase=rng.uniform(0, period),
-            sweep_phase=rng.uniform(0, w.lidar.sweep_period_s),
-            guess_noise=rng.normal(size=(n, 2)),
-        ))
+        draws.append(
+            dict(
+                position=placed[i] + rng.uniform(-rnd.position_spread_m, rnd.position_spread_m, size=2),
+                heading=rng.uniform(-math.pi, math.pi),
+                bias=rng.uniform(-rnd.range_bias_m, rnd.range_bias_m),
+                scale=rng.uniform(-rnd.range_scale_error, rnd.range_scale_error),
+                offset=rng.uniform(0, rnd.clock_offset_s),
+                skew=rng.uniform(-rnd.clock_skew, rnd.clock_skew),
+                jitter=rnd.clock_jitter_s * rng.uniform(0.5, 1.0),
+                tick_phase=rng.uniform(0, period),
+                sweep_phase=rng.uniform(0, w.lidar.sweep_period_s),
+                guess_noise=rng.normal(size=(n, 2)),
+            )
+        )
     nbrs: list[list[int]] = [[] for _ in range(n)]
     for a, b in shape.edges:
         nbrs[a].append(int(b))
@@ -1069,32 +1298,41 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
         for j in nbrs[i]:
             rel = world_to_body @ (positions[j] - positions[i]) + guess_err * d["guess_noise"][j]
             guess.append((float(rel[0]), float(rel[1])))
-        robots.append(RobotState(
-            id=i + 1,
-            position_m=(float(positions[i][0]), float(positions[i][1])),
-            heading_rad=float(headings[i]),
-            range_bias_m=float(s.range_bias_m if s.range_bias_m is not None else d["bias"]),
-            range_scale_error=float(s.range_scale_error if s.range_scale_error is not None else d["scale"]),
-            clock_offset_s=float(s.clock_offset_s if s.clock_offset_s is not None else d["offset"]),
-            clock_skew=float(s.clock_skew if s.clock_skew is not None else d["skew"]),
-            clock_jitter_s=float(s.clock_jitter_s if s.clock_jitter_s is not None else d["jitter"]),
-            tick_phase_s=float(s.tick_phase_s if s.tick_phase_s is not None else d["tick_phase"]),
-            sweep_phase_s=float(s.sweep_phase_s if s.sweep_phase_s is not None else d["sweep_phase"]),
-            neighbors=[j + 1 for j in nbrs[i]],
-            guess_m=guess,
-        ))
+        robots.append(
+            RobotState(
+                id=i + 1,
+                position_m=(float(positions[i][0]), float(positions[i][1])),
+                heading_rad=float(headings[i]),
+                range_bias_m=float(s.range_bias_m if s.range_bias_m is not None else d["bias"]),
+                range_scale_error=float(s.range_scale_error if s.range_scale_error is not None else d["scale"]),
+                clock_offset_s=float(s.clock_offset_s if s.clock_offset_s is not None else d["offset"]),
+                clock_skew=float(s.clock_skew if s.clock_skew is not None else d["skew"]),
+                clock_jitter_s=float(s.clock_jitter_s if s.clock_jitter_s is not None else d["jitter"]),
+                tick_phase_s=float(s.tick_phase_s if s.tick_phase_s is not None else d["tick_phase"]),
+                sweep_phase_s=float(s.sweep_phase_s if s.sweep_phase_s is not None else d["sweep_phase"]),
+                neighbors=[j + 1 for j in nbrs[i]],
+                guess_m=guess,
+            )
+        )
     lim = scn.limits
     longest = float(np.max(shape.distances)) * lim.max_scale
     if longest >= w.lidar.max_range_m:
-        raise ScenarioError("limits.max_scale", f"{lim.max_scale!r} stretches the longest edge to {longest:.2f} m, "
-                            f"beyond the LIDAR's range ({w.lidar.max_range_m!r} m); lower it", source)
+        raise ScenarioError(
+            "limits.max_scale",
+            f"{lim.max_scale!r} stretches the longest edge to {longest:.2f} m, "
+            f"beyond the LIDAR's range ({w.lidar.max_range_m!r} m); lower it",
+            source,
+        )
     pos = np.array(positions)
     for i in range(n):
         for j in range(i + 1, n):
             gap = float(np.linalg.norm(pos[i] - pos[j]))
             if gap < 2 * w.body.sensor_radius_m:
-                raise ScenarioError(f"robots.{i + 1}.position_m", f"robots {i + 1} and {j + 1} start {gap:.3f} m apart, "
-                                    "inside each other; move them apart", source)
+                raise ScenarioError(
+                    f"robots.{i + 1}.position_m",
+                    f"robots {i + 1} and {j + 1} start {gap:.3f} m apart, inside each other; move them apart",
+                    source,
+                )
     return Scenario(
         fleet=scn.fleet,
         seed=scn.seed,

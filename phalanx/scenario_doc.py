@@ -21,7 +21,15 @@ import msgspec.inspect as mi
 
 from phalanx.scenario import ScenarioFile, bounds_text, declared_choices, type_text
 
-_UNITS = [("_m_s", "m/s"), ("_deg_s", "deg/s"), ("_hz", "Hz"), ("_deg", "deg"), ("_rad", "rad"), ("_m", "m"), ("_s", "s")]
+_UNITS = [
+    ("_m_s", "m/s"),
+    ("_deg_s", "deg/s"),
+    ("_hz", "Hz"),
+    ("_deg", "deg"),
+    ("_rad", "rad"),
+    ("_m", "m"),
+    ("_s", "s"),
+]
 _BLOCK = re.compile(r"(<!-- fields: (?P<name>[\w.\[\]=\" ]+?) -->\n)(?P<body>.*?)(<!-- end fields -->)", re.S)
 
 
@@ -160,8 +168,14 @@ def render_section(section: Section) -> str:
         description = schema.get("description", "")
         if _nested(f.type):
             description = description or f"see `{prefix}{f.encode_name}` below"
-        cells = [f"`{f.encode_name}`", _type_cell(f.type, st.cls, f.name), _default(f), _range(inner), _unit(f.encode_name, extra),
-                 _cell(description)]
+        cells = [
+            f"`{f.encode_name}`",
+            _type_cell(f.type, st.cls, f.name),
+            _default(f),
+            _range(inner),
+            _unit(f.encode_name, extra),
+            _cell(description),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

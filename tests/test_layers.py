@@ -23,7 +23,12 @@ ALLOWED: dict[str, set[str]] = {
     "world": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "agents": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "operator": {"core", "errors", "scenario", "wire", "clock", "loop"},
-    "recording": {"errors", "wire", "scenario", "core"},  # the reader resolves world/meta's scenario JSON; the Foxglove scene fits the shape
+    "recording": {
+        "errors",
+        "wire",
+        "scenario",
+        "core",
+    },  # the reader resolves world/meta's scenario JSON; the Foxglove scene fits the shape
     "analysis": {"core", "errors", "scenario", "wire", "recording"},
     "sim": {"core", "errors", "scenario", "wire", "clock", "loop", "world", "agents", "operator", "recording"},
     "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},
@@ -68,15 +73,18 @@ MODULES = sorted(PACKAGE.rglob("*.py"))
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(PACKAGE)))
 def test_every_import_goes_down_the_layer_table(path):
     layer = layer_of(path)
-    assert layer in ALLOWED, f"{path.relative_to(PACKAGE)}: layer {layer!r} is not in the table; add it here and in docs/ARCHITECTURE.md"
+    assert layer in ALLOWED, (
+        f"{path.relative_to(PACKAGE)}: layer {layer!r} is not in the table; add it here and in docs/ARCHITECTURE.md"
+    )
     allowed = ALLOWED[layer]
     rel = str(path.relative_to(PACKAGE))
     for line, module, _ in imports(path):
         root, *rest = module.split(".")
         if root == "phalanx" and rest:
             target = rest[0]
-            assert "*" in allowed or target == layer or target in allowed, \
+            assert "*" in allowed or target == layer or target in allowed, (
                 f"{rel}:{line} imports {module}: {layer} may import only {sorted(allowed)}"
+            )
         if root in RESTRICTED:
             places = RESTRICTED[root]
             assert rel in places or layer in places, f"{rel}:{line} imports {root}, allowed only in {sorted(places)}"
@@ -90,9 +98,10 @@ def test_a_function_local_import_says_why(path):
     for line, module, at_top in imports(path):
         if not at_top:
             text = lines[line - 1]
-            block = lines[line - 1:line + 1]
-            assert "#" in text or any("#" in b for b in block), \
+            block = lines[line - 1 : line + 1]
+            assert "#" in text or any("#" in b for b in block), (
                 f"{path.relative_to(PACKAGE)}:{line} imports {module} inside a function without saying why"
+            )
 
 
 def test_domain_code_never_parses_wire_bytes():
@@ -100,4 +109,6 @@ def test_domain_code_never_parses_wire_bytes():
         for path in (PACKAGE / layer).glob("*.py"):
             if path.name == "inputs.py":  # the one place an agent's messages become arrays
                 continue
-            assert "frombuffer" not in path.read_text(), f"{path.relative_to(PACKAGE)} parses bytes; decode in the transport layer"
+            assert "frombuffer" not in path.read_text(), (
+                f"{path.relative_to(PACKAGE)} parses bytes; decode in the transport layer"
+            )

@@ -31,8 +31,11 @@ def test_the_examples_ship_in_the_package_and_exist_once():
         assert (REPO / "examples").resolve() == PACKAGED
     names = {f"{n}.toml" for n in example_names()}
     skip = {".git", ".venv", "runs", "build", "node_modules"}
-    copies = [p for p in REPO.rglob("*.toml") if p.name in names and not skip & set(p.relative_to(REPO).parts)
-              and p.resolve().parent != PACKAGED]
+    copies = [
+        p
+        for p in REPO.rglob("*.toml")
+        if p.name in names and not skip & set(p.relative_to(REPO).parts) and p.resolve().parent != PACKAGED
+    ]
     assert copies == []
 
 
@@ -51,10 +54,16 @@ def test_a_file_in_the_working_directory_wins_over_an_example_of_the_same_name(t
     assert load_scenario("paper_office_motion").fleet == "mine"
 
 
-@pytest.mark.parametrize("ref, words", [
-    ("nope", "no packaged example has that name; give a file or one of: paper_office_motion"),
-    ("examples/paper_office_motion.toml", "to run the packaged example of that name, give just 'paper_office_motion'"),
-])
+@pytest.mark.parametrize(
+    "ref, words",
+    [
+        ("nope", "no packaged example has that name; give a file or one of: paper_office_motion"),
+        (
+            "examples/paper_office_motion.toml",
+            "to run the packaged example of that name, give just 'paper_office_motion'",
+        ),
+    ],
+)
 def test_a_missing_scenario_names_the_examples_not_a_repository_path(tmp_path, monkeypatch, ref, words):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ScenarioError) as err:
@@ -70,7 +79,8 @@ def test_phalanx_examples_lists_and_copies(tmp_path):
     listing = runner.invoke(app, ["examples"])
     assert listing.exit_code == 0
     assert [line.split(":")[0] for line in listing.output.splitlines()] == [
-        n + (" (default)" if n == DEFAULT_EXAMPLE else "") for n in example_names()]
+        n + (" (default)" if n == DEFAULT_EXAMPLE else "") for n in example_names()
+    ]
     copied = runner.invoke(app, ["examples", "--copy", str(tmp_path / "mine")])
     assert copied.exit_code == 0
     for name in example_names():
@@ -95,8 +105,12 @@ def test_the_wheel_runs_from_an_empty_directory(tmp_path):
         shutil.copy(REPO / name, src / name)
     shutil.copytree(REPO / "phalanx", src / "phalanx", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     wheels = tmp_path / "wheels"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(src)],
-                   check=True, timeout=300, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(src)],
+        check=True,
+        timeout=300,
+        capture_output=True,
+    )
     (wheel,) = wheels.glob("phalanx-*.whl")
     members = set(zipfile.ZipFile(wheel).namelist())
     assert {f"phalanx/examples/{n}.toml" for n in example_names()} <= members
@@ -106,10 +120,19 @@ def test_the_wheel_runs_from_an_empty_directory(tmp_path):
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
     py = venv / "bin" / "python"
-    subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "-q", str(wheel)],
-                   check=True, timeout=300, capture_output=True)
-    purelib = subprocess.run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                             check=True, capture_output=True, text=True, timeout=60).stdout.strip()
+    subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "-q", str(wheel)],
+        check=True,
+        timeout=300,
+        capture_output=True,
+    )
+    purelib = subprocess.run(
+        [py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    ).stdout.strip()
     (Path(purelib) / "_phalanx_test_deps.pth").write_text("\n".join(_dependency_paths()) + "\n")
 
     empty = tmp_path / "empty"
@@ -118,11 +141,19 @@ def test_the_wheel_runs_from_an_empty_directory(tmp_path):
     env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
 
     def run(*args: str) -> subprocess.CompletedProcess:
-        return subprocess.run([str(venv / "bin" / "phalanx"), *args], cwd=empty, env=env, capture_output=True,
-                              text=True, timeout=300)
+        return subprocess.run(
+            [str(venv / "bin" / "phalanx"), *args], cwd=empty, env=env, capture_output=True, text=True, timeout=300
+        )
 
-    where = subprocess.run([py, "-c", "import phalanx; print(phalanx.__file__)"], cwd=empty, env=env,
-                           capture_output=True, text=True, timeout=60, check=True).stdout.strip()
+    where = subprocess.run(
+        [py, "-c", "import phalanx; print(phalanx.__file__)"],
+        cwd=empty,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout.strip()
     assert Path(where).is_relative_to(venv), where  # the wheel's copy, not the source tree
 
     sim = run("sim", "--duration", "5", "--no-figures")

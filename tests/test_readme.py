@@ -29,8 +29,9 @@ def printed_summary() -> list[str]:
 
 def test_the_readme_demo_prints_the_summary_the_readme_shows(tmp_path):
     (tmp_path / "examples").symlink_to(REPO / "examples")  # the command's relative path, from a scratch dir
-    done = subprocess.run([sys.executable, "-m", "phalanx", *demo_argv()], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=240)
+    done = subprocess.run(
+        [sys.executable, "-m", "phalanx", *demo_argv()], cwd=tmp_path, capture_output=True, text=True, timeout=240
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     expected = printed_summary()
     assert done.stdout.splitlines()[: len(expected)] == expected, done.stdout

@@ -73,25 +73,64 @@ def test_custom_shape_from_distances_only():
 BAD = [
     ("[gains]\nkapa = 1.0", "gains.kapa", "valid fields here are: kappa, c"),
     ("[gains]\nc = nan", "gains.c", "not a finite number"),
-    ('[formation]\nshape = "custom"\npositions_m = [[0,0],[1,0],[1,1],[0,1]]\nedges = [[1,2],[2,3],[3,4],[1,4]]', "formation", "not infinitesimally rigid"),
-    ('[formation]\nshape = "custom"\npositions_m = [[0,0],[1,0],[0,1]]\nedges = [[1,2],[2,5],[1,3]]', "formation.edges[1]", "robot 5 is not in the fleet (robots 1-3)"),
-    ('[formation]\nshape = "custom"\nedges = [[1,2],[2,3],[1,3]]\ndistances_m = [1.0, -1.0, 1.0]', "formation.distances_m[1]", "-1.0 must be greater than 0"),
+    (
+        '[formation]\nshape = "custom"\npositions_m = [[0,0],[1,0],[1,1],[0,1]]\nedges = [[1,2],[2,3],[3,4],[1,4]]',
+        "formation",
+        "not infinitesimally rigid",
+    ),
+    (
+        '[formation]\nshape = "custom"\npositions_m = [[0,0],[1,0],[0,1]]\nedges = [[1,2],[2,5],[1,3]]',
+        "formation.edges[1]",
+        "robot 5 is not in the fleet (robots 1-3)",
+    ),
+    (
+        '[formation]\nshape = "custom"\nedges = [[1,2],[2,3],[1,3]]\ndistances_m = [1.0, -1.0, 1.0]',
+        "formation.distances_m[1]",
+        "-1.0 must be greater than 0",
+    ),
     ("[[robots]]\nid = 9", "robots[0].id", "robot 9 is not in the fleet (robots 1-4)"),
-    ('[estimators]\nmode = "explicit"\nassignment = [{edge=[1,2], by=[1]}, {edge=[2,3], by=[2]}, {edge=[2,4], by=[2]}, {edge=[1,4], by=[1]}, {edge=[3,4], by=[3]}]',
-     "estimators", "robot 4 controls 3 edges"),
+    (
+        '[estimators]\nmode = "explicit"\nassignment = [{edge=[1,2], by=[1]}, {edge=[2,3], by=[2]}, {edge=[2,4], by=[2]}, {edge=[1,4], by=[1]}, {edge=[3,4], by=[3]}]',
+        "estimators",
+        "robot 4 controls 3 edges",
+    ),
     ('[estimators]\nmode = "sometimes"', "estimators.mode", '"sometimes" is not one of: auto, explicit, off'),
-    ('[world.lidar]\nbeams = "many"', "world.lidar.beams", '"many" is a string, not an integer; write e.g. beams = 360'),
+    (
+        '[world.lidar]\nbeams = "many"',
+        "world.lidar.beams",
+        '"many" is a string, not an integer; write e.g. beams = 360',
+    ),
     ("[world.lidar]\nbeams = 2", "world.lidar.beams", "2 must be at least 8 (default 360); the paper's LIDAR has 360"),
     ("duration_s = -5", "duration_s", "-5 must be greater than 0 (default 60.0)"),
-    ("[[robots]]\nid = 2\nclock_skew = -0.7", "robots.2.clock_skew", "-0.7 must be greater than -0.5; -0.5 or less would stop"),
+    (
+        "[[robots]]\nid = 2\nclock_skew = -0.7",
+        "robots.2.clock_skew",
+        "-0.7 must be greater than -0.5; -0.5 or less would stop",
+    ),
     ("[[robots]]\nid = 0", "robots[0].id", "0 must be at least 1"),
     ("[[robots]]\nrange_bias_m = 0.1", "robots[0].id", "missing; robots[0] needs id = 1"),
-    ("[[robots]]\nid = 3\nposition_m = [1.0]", "robots.3.position_m", "[1.0] has 1 entry, not 2; write e.g. position_m = [0.0, 0.0]"),
+    (
+        "[[robots]]\nid = 3\nposition_m = [1.0]",
+        "robots.3.position_m",
+        "[1.0] has 1 entry, not 2; write e.g. position_m = [0.0, 0.0]",
+    ),
     ("[[robots]]\nid = 3\nguess_error_m = inf", "robots.3.guess_error_m", "inf is not a finite number"),
     ('[[obstacles]]\ntype = "blob"', "obstacles[0].type", '"blob" is not one of: circle, rectangle, wall'),
-    ('[[obstacles]]\ntype = "rectangle"\ncenter_m = [0, 0]\nsize_m = [1, 0]', "obstacles[0].size_m[1]", "0 must be greater than 0"),
-    ('[[obstacles]]\ntype = "wall"\nstart_m = [0, 0]', "obstacles[0].end_m", "missing; obstacles[0] needs end_m = [0.0, 0.0]"),
-    ('[[script]]\naction = "stop"\nat_s = 5\n[[script]]\naction = "stop"\nat_s = 2', "script[1].at_s", "list script steps in time order"),
+    (
+        '[[obstacles]]\ntype = "rectangle"\ncenter_m = [0, 0]\nsize_m = [1, 0]',
+        "obstacles[0].size_m[1]",
+        "0 must be greater than 0",
+    ),
+    (
+        '[[obstacles]]\ntype = "wall"\nstart_m = [0, 0]',
+        "obstacles[0].end_m",
+        "missing; obstacles[0] needs end_m = [0.0, 0.0]",
+    ),
+    (
+        '[[script]]\naction = "stop"\nat_s = 5\n[[script]]\naction = "stop"\nat_s = 2',
+        "script[1].at_s",
+        "list script steps in time order",
+    ),
     ("world = 3", "world", "3 is an integer, not a table; write its fields under [world]"),
     ("robots = 5", "robots", "5 is an integer, not an array of tables; write [[robots]] tables"),
     ('fleet = "my fleet"', "fleet", '"my fleet" is not allowed here; use letters, digits, - and _ only'),
@@ -123,7 +162,9 @@ def test_cli_exits_2_with_one_message_and_no_traceback(tmp_path, text, field, fi
 def test_console_script_exit_status_for_a_typo(tmp_path):
     bad = tmp_path / "typo.toml"
     bad.write_text("[world]\nmax_sped_m_s = 2\n")
-    proc = subprocess.run([sys.executable, "-m", "phalanx", "sim", str(bad)], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "phalanx", "sim", str(bad)], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2
     assert "world.max_sped_m_s" in proc.stderr and "max_speed_m_s" in proc.stderr
     assert "Traceback" not in proc.stderr

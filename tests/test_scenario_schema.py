@@ -100,6 +100,7 @@ def test_every_declared_range_is_refused_at_its_path(section, name, bad):
 
 def _toml(data: dict) -> str:
     """Plain data as TOML text via inline tables (enough for these cases)."""
+
     def value(v):
         if isinstance(v, dict):
             return "{" + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + "}"
@@ -112,15 +113,22 @@ def _toml(data: dict) -> str:
     return "\n".join(f"{k} = {value(v)}" for k, v in data.items())
 
 
-@pytest.mark.parametrize("text, field, words", [
-    ('seed = "x"', "seed", '"x" is a string, not an integer; write e.g. seed = 1'),
-    ("[gains]\nc = true", "gains.c", "true is a boolean, not a number; write e.g. c = 1.0"),
-    ("[world.lidar]\nbeams = 360.0", "world.lidar.beams", "360.0 is a number, not an integer"),
-    ('sensor = "sonar"', "sensor", '"sonar" is not one of: lidar, ideal'),
-    ('[formation]\nshape = "custom"\nedges = [[1, "a"]]', "formation.edges[0][1]", '"a" is a string, not an integer'),
-    ('[[script]]\nat_s = 1', "script[0].action", "missing; set action to one of: translate, rotate, scale, stop"),
-    ('[world]\nformation_offset_m = "x"', "world.formation_offset_m", '"x" is a string, not [x, y]'),
-])
+@pytest.mark.parametrize(
+    "text, field, words",
+    [
+        ('seed = "x"', "seed", '"x" is a string, not an integer; write e.g. seed = 1'),
+        ("[gains]\nc = true", "gains.c", "true is a boolean, not a number; write e.g. c = 1.0"),
+        ("[world.lidar]\nbeams = 360.0", "world.lidar.beams", "360.0 is a number, not an integer"),
+        ('sensor = "sonar"', "sensor", '"sonar" is not one of: lidar, ideal'),
+        (
+            '[formation]\nshape = "custom"\nedges = [[1, "a"]]',
+            "formation.edges[0][1]",
+            '"a" is a string, not an integer',
+        ),
+        ("[[script]]\nat_s = 1", "script[0].action", "missing; set action to one of: translate, rotate, scale, stop"),
+        ('[world]\nformation_offset_m = "x"', "world.formation_offset_m", '"x" is a string, not [x, y]'),
+    ],
+)
 def test_type_errors_name_the_field_and_what_it_takes(text, field, words):
     with pytest.raises(ScenarioError) as err:
         parse_scenario_file(text, "t.toml")
@@ -138,8 +146,12 @@ def test_structs_built_in_code_obey_the_same_ranges():
 
 
 def test_boundary_values_are_accepted():
-    scn = resolve(parse_scenario_file("[agent]\nfriction_compensation_m_s = 0\n[world.lidar]\noutlier_probability = 1\n"
-                                      "min_range_m = 0\nbeams = 8\n[[robots]]\nid = 1\nclock_jitter_s = 0"))
+    scn = resolve(
+        parse_scenario_file(
+            "[agent]\nfriction_compensation_m_s = 0\n[world.lidar]\noutlier_probability = 1\n"
+            "min_range_m = 0\nbeams = 8\n[[robots]]\nid = 1\nclock_jitter_s = 0"
+        )
+    )
     assert scn.agent.friction_compensation_m_s == 0 and scn.world.lidar.beams == 8
 
 
@@ -147,7 +159,8 @@ def test_the_doc_tables_are_the_schema():
     text = DOC.read_text()
     assert scenario_doc.missing_sections(text) == []
     assert scenario_doc.check_or_write(DOC, write=False) is None, (
-        "docs/SCENARIOS.md differs from the schema; run phalanx validate --fields --write-doc docs/SCENARIOS.md")
+        "docs/SCENARIOS.md differs from the schema; run phalanx validate --fields --write-doc docs/SCENARIOS.md"
+    )
     for name in ("friction_compensation_m_s", "profile", "perception"):
         assert f"| `{name}` |" in text
 

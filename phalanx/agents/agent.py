@@ -25,9 +25,9 @@ import numpy as np
 
 from phalanx.agents.actuation import FrictionCompensator
 from phalanx.agents.controller import Controller, OperatorOutcome
+from phalanx.agents.inputs import OperatorInput, ScanInput
 from phalanx.agents.perception import Perception, PerceptionParams
 from phalanx.scenario import AgentConfig
-from phalanx.agents.inputs import OperatorInput, ScanInput
 from phalanx.wire.messages import F32, Telemetry, VelocityCommand, pack_f32
 
 

@@ -33,11 +33,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from phalanx.agents.inputs import OperatorInput
 from phalanx.agents.perception import Observation
 from phalanx.core.control import edge_errors, estimator_step, robot_velocity
 from phalanx.core.motion import combined_sigma, scale_ramp
 from phalanx.scenario import AgentConfig
-from phalanx.agents.inputs import OperatorInput
 from phalanx.wire.messages import seq_newer
 
 
@@ -75,8 +75,10 @@ class Controller:
         k = len(self.neighbors)
         for name in ("distances_m", "estimates"):
             if len(getattr(config, name)) != k:
-                raise ValueError(f"robot {config.robot}: {name} has {len(getattr(config, name))} entries "
-                                 f"for {k} neighbours; give one per neighbour")
+                raise ValueError(
+                    f"robot {config.robot}: {name} has {len(getattr(config, name))} entries "
+                    f"for {k} neighbours; give one per neighbour"
+                )
         self.d = np.asarray(config.distances_m, dtype=float)
         self.estimates = np.asarray(config.estimates, dtype=bool)
         self.kappa = float(config.kappa)
@@ -140,8 +142,11 @@ class Controller:
         target = _clip(float(msg.scale_target), lim.min_scale, lim.max_scale)
         rate = min(abs(float(msg.scale_rate)), lim.max_scale_rate)
         basis = basis[:, order]
-        worst = max(np.linalg.norm(combined_sigma(basis[0], basis[1], basis[2], s, r))
-                    for s in (lim.min_scale, lim.max_scale) for r in (-rate, rate))
+        worst = max(
+            np.linalg.norm(combined_sigma(basis[0], basis[1], basis[2], s, r))
+            for s in (lim.min_scale, lim.max_scale)
+            for r in (-rate, rate)
+        )
         if (s0, target, rate) != (msg.scale, msg.scale_target, abs(msg.scale_rate)) or worst > self.max_sigma:
             self.clamped += 1
         self.sigma_basis = basis
@@ -205,8 +210,16 @@ class Controller:
             feedforward = float(np.linalg.norm(sigma[active] @ zhat))
             if feedforward > self.max_motion:
                 sigma = sigma * (self.max_motion / feedforward)
-            u = robot_velocity(zhat, rho[active], self.d[active], s, self.muhat[active], self.estimates[active],
-                               sigma[active], self.kappa)
+            u = robot_velocity(
+                zhat,
+                rho[active],
+                self.d[active],
+                s,
+                self.muhat[active],
+                self.estimates[active],
+                sigma[active],
+                self.kappa,
+            )
         else:
             u = np.zeros(2)
         errors = edge_errors(rho, self.d, s, self.muhat, self.estimates)

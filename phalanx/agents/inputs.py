@@ -73,8 +73,14 @@ def scan_input(msg: Scan | RangeBearing) -> ScanInput:
 def operator_input(msg: OperatorCommand) -> OperatorInput:
     """The agent's view of a decoded operator command."""
     return OperatorInput(
-        robot=msg.robot, seq=msg.seq, neighbors=tuple(msg.neighbors),
-        translation=_f32(msg.sigma_translation).astype(float), rotation=_f32(msg.sigma_rotation).astype(float),
-        scaling=_f32(msg.sigma_scaling).astype(float), scale=msg.scale, scale_target=msg.scale_target,
-        scale_rate=msg.scale_rate, label=msg.label,
+        robot=msg.robot,
+        seq=msg.seq,
+        neighbors=tuple(msg.neighbors),
+        translation=_f32(msg.sigma_translation).astype(float),
+        rotation=_f32(msg.sigma_rotation).astype(float),
+        scaling=_f32(msg.sigma_scaling).astype(float),
+        scale=msg.scale,
+        scale_target=msg.scale_target,
+        scale_rate=msg.scale_rate,
+        label=msg.label,
     )

@@ -58,8 +58,8 @@ from typing import Any
 
 import numpy as np
 
-from phalanx.scenario import AgentConfig
 from phalanx.agents.inputs import LidarSweep, RangeBearingReading, ScanInput
+from phalanx.scenario import AgentConfig
 
 _EMPTY2 = np.zeros((0, 2))
 REACQUIRE_GATE_M = 1.0
@@ -151,7 +151,8 @@ class ScanGeometry:
         if not (math.isfinite(angle_min) and math.isfinite(angle_increment) and angle_increment > 0 and beams > 0):
             raise ValueError(
                 f"scan layout angle_min={angle_min!r}, angle_increment={angle_increment!r}, beams={beams}: "
-                "need finite angles, a positive increment and at least one beam")
+                "need finite angles, a positive increment and at least one beam"
+            )
         self.key = (angle_min, angle_increment, beams)
         a = angle_min + angle_increment * np.arange(beams)
         self.cos = np.cos(a)
@@ -247,7 +248,7 @@ def detect_circles(
     i0, i1 = idx[starts], idx[ends]
     r0, r1 = rk[starts], rk[ends]
     x0, y0, x1, y1 = r0 * cos[i0], r0 * sin[i0], r1 * cos[i1], r1 * sin[i1]
-    cand = (counts <= np.ceil(expected) + params.extra_beams)
+    cand = counts <= np.ceil(expected) + params.extra_beams
     cand &= counts >= np.maximum(1.0, np.floor(expected) - 1.0)
     if near is not None:
         near = np.asarray(near, dtype=float).reshape(-1, 2)
@@ -343,8 +344,20 @@ def detect_circles(
 
 
 def _consensus(
-    bx: np.ndarray, by: np.ndarray, br: np.ndarray, ux: np.ndarray, uy: np.ndarray, g: np.ndarray, first: np.ndarray, lens: np.ndarray, tol: np.ndarray, R: float,
-    cx: np.ndarray, cy: np.ndarray, w: np.ndarray, redo: np.ndarray,
+    bx: np.ndarray,
+    by: np.ndarray,
+    br: np.ndarray,
+    ux: np.ndarray,
+    uy: np.ndarray,
+    g: np.ndarray,
+    first: np.ndarray,
+    lens: np.ndarray,
+    tol: np.ndarray,
+    R: float,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    w: np.ndarray,
+    redo: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Robust start for the clusters ``redo`` (m,): the circle through two of a cluster's beams
     that most of its beams agree with.
@@ -409,7 +422,15 @@ def _consensus(
 
 
 def _gauss_newton(
-    cx: np.ndarray, cy: np.ndarray, bx: np.ndarray, by: np.ndarray, g: np.ndarray, g5: np.ndarray, w: np.ndarray | None, m: int, R: float
+    cx: np.ndarray,
+    cy: np.ndarray,
+    bx: np.ndarray,
+    by: np.ndarray,
+    g: np.ndarray,
+    g5: np.ndarray,
+    w: np.ndarray | None,
+    m: int,
+    R: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One Gauss-Newton step of ``min sum w (|p - c| - R)^2`` for each cluster's centre ``c``.
 
@@ -605,8 +626,9 @@ class Perception:
             self._ever_seen |= use
         self._reacquire(ranges, geo, received_at, hit, circles.centers[match[hit]])
 
-    def _reacquire(self, ranges: np.ndarray, geo: ScanGeometry, received_at: float, hit: np.ndarray,
-                   taken: np.ndarray) -> None:
+    def _reacquire(
+        self, ranges: np.ndarray, geo: ScanGeometry, received_at: float, hit: np.ndarray, taken: np.ndarray
+    ) -> None:
         """Search for every lost neighbour (not seen for ``lost_timeout_s``) around its last
         measured position and its a-priori guess; a circle found becomes its predicted position.
 

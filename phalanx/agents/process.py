@@ -58,8 +58,15 @@ class AgentProcess:
     priority = 2
     reactive = False
 
-    def __init__(self, agent: Agent, transport: Transport, clock: Clock, schedule: TickSchedule, *,
-                 late_tolerance_s: float = 0.02):
+    def __init__(
+        self,
+        agent: Agent,
+        transport: Transport,
+        clock: Clock,
+        schedule: TickSchedule,
+        *,
+        late_tolerance_s: float = 0.02,
+    ):
         config = agent.config
         self.agent = agent
         self.robot = config.robot

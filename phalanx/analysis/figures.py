@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.cm import ScalarMappable
+from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
@@ -175,8 +175,11 @@ def _muhat_figure(recording: Recording, report: rpt.Report) -> Figure:
     ax.set_title("Bias estimates $\\hat\\mu_k$ and the true discrepancies $\\mu_k$ (dashed)")
     ax.set_ylabel("$\\hat\\mu_k$, $\\mu_k$ [mm]")
     ax_err.axhline(0.0, color="0.5", lw=0.6)
-    ax_err.set_title(f"Estimate minus truth (both-ends edges: tail's minus head's); report: mean of the last "
-                     f"{report.estimate_window_s:g} s", fontsize="small")
+    ax_err.set_title(
+        f"Estimate minus truth (both-ends edges: tail's minus head's); report: mean of the last "
+        f"{report.estimate_window_s:g} s",
+        fontsize="small",
+    )
     ax_err.set_ylabel("$\\hat\\mu_k - \\mu_k$ [mm]")
     ax_err.set_xlabel("time [s]")
     for a in (ax, ax_err):
@@ -210,9 +213,10 @@ def _shape_error_figure(recording: Recording, report: rpt.Report) -> Figure:
     else:
         start = t[0] + 0.5 * (t[-1] - t[0])
     late = t >= start
-    for ax, sel, title in ((axes[0], slice(None), "whole run"),
-                           (axes[1], late, "from settling on" if report.settling_time_s is not None
-                            else "second half (never settled)")):
+    for ax, sel, title in (
+        (axes[0], slice(None), "whole run"),
+        (axes[1], late, "from settling on" if report.settling_time_s is not None else "second half (never settled)"),
+    ):
         for k, edge in enumerate(scenario.edges):
             ax.plot(t[sel], err[sel, k], lw=0.9, color=colors[k], label=_edge_label(edge), gid=SERIES)
         ax.axhspan(-tol, tol, color="0.88", zorder=0, label=f"settling band $\\pm${tol:g} mm")
@@ -262,8 +266,14 @@ def _trajectories_figure(recording: Recording) -> Figure:
     ax.plot(c[:, 0], c[:, 1], color="C3", lw=1.3, label="centroid")
     _v, _w, disp = rpt.commanded_centroid_motion(recording)
     if np.any(disp != 0):
-        ax.plot(c[0, 0] + disp[:, 0], c[0, 1] + disp[:, 1], color="C1", ls="--", lw=1.3,
-                label="centroid as commanded (from the start)")
+        ax.plot(
+            c[0, 0] + disp[:, 0],
+            c[0, 1] + disp[:, 1],
+            color="C1",
+            ls="--",
+            lw=1.3,
+            label="centroid as commanded (from the start)",
+        )
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title("Trajectories (ground truth, world frame)")
     ax.set_xlabel("x [m]")
@@ -292,9 +302,11 @@ def _drift_figure(recording: Recording, report: rpt.Report) -> Figure:
     _v, _w, disp = rpt.commanded_centroid_motion(recording)
     raw = c - c[i0]
     cmd = disp - disp[i0]
-    for series, style, label in ((raw, dict(color="C0", lw=1.2), "centroid displacement (measured)"),
-                                 (cmd, dict(color="C1", lw=1.2, ls="--"), "displacement commanded"),
-                                 (raw - cmd, dict(color="C3", lw=1.4), "drift (measured minus commanded)")):
+    for series, style, label in (
+        (raw, dict(color="C0", lw=1.2), "centroid displacement (measured)"),
+        (cmd, dict(color="C1", lw=1.2, ls="--"), "displacement commanded"),
+        (raw - cmd, dict(color="C3", lw=1.4), "drift (measured minus commanded)"),
+    ):
         d = np.linalg.norm(series, axis=1) * 100
         d[:i0] = np.nan
         ax.plot(truth.t, d, label=label, **style)
@@ -328,8 +340,14 @@ def _motion_figure(recording: Recording, report: rpt.Report) -> Figure:
             a.axvline(x, color="0.6", lw=0.6)
     if starts:  # the operator's commands, named along the top
         top = ax_v.secondary_xaxis("top")
-        top.set_xticks(starts, [seg.label for seg in report.operator_following], rotation=35, ha="left",
-                       fontsize="x-small", color="0.3")
+        top.set_xticks(
+            starts,
+            [seg.label for seg in report.operator_following],
+            rotation=35,
+            ha="left",
+            fontsize="x-small",
+            color="0.3",
+        )
         top.tick_params(length=0, pad=1)
     ax_v.set_title("Centroid velocity (world frame): measured and commanded")
     ax_v.set_ylabel("velocity [cm/s]")
@@ -359,8 +377,9 @@ def make_figures(recording: Recording, report: rpt.Report | None = None) -> dict
     }
 
 
-def write_figures(recording: Recording, out_dir: str | Path, report: rpt.Report | None = None, *,
-                  fmt: str = "png", dpi: float = DPI) -> list[Path]:
+def write_figures(
+    recording: Recording, out_dir: str | Path, report: rpt.Report | None = None, *, fmt: str = "png", dpi: float = DPI
+) -> list[Path]:
     """Draw the run's figures into ``out_dir`` (created if needed) as ``fmt`` (png, pdf or svg)
     files at ``dpi`` dots per inch (for PNG; vector formats only use it for embedded images);
     returns their paths.

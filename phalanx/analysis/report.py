@@ -191,8 +191,10 @@ def _mean(values) -> float | None:
 
 def _require(recording: Recording) -> Scenario:
     if recording.scenario is None:
-        raise InputError(f"{recording.path}: the recording has no world/meta message, so its scenario is unknown; "
-                         "record the world's world/meta key")
+        raise InputError(
+            f"{recording.path}: the recording has no world/meta message, so its scenario is unknown; "
+            "record the world's world/meta key"
+        )
     if len(recording.truth) == 0:
         raise InputError(f"{recording.path}: the recording has no truth samples; record the world's truth key")
     n = recording.truth.positions.shape[1]
@@ -212,8 +214,14 @@ def scale_events(recording: Recording) -> list[tuple[float, int, float, float, f
             seq = int(series.seq[k])
             t = float(series.t[k])
             if seq not in first or t < first[seq][0]:
-                first[seq] = (t, seq, float(series.scale[k]), float(series.scale_target[k]),
-                              float(series.scale_rate[k]), series.labels[k])
+                first[seq] = (
+                    t,
+                    seq,
+                    float(series.scale[k]),
+                    float(series.scale_target[k]),
+                    float(series.scale_rate[k]),
+                    series.labels[k],
+                )
     return sorted(first.values())
 
 
@@ -376,8 +384,9 @@ def commanded_centroid_motion(recording: Recording) -> tuple[np.ndarray, np.ndar
     return velocity, omega, displacement
 
 
-def _operator_following(recording: Recording, scenario: Scenario, transient_s: float,
-                        ok: np.ndarray) -> list[OperatorSegment]:
+def _operator_following(
+    recording: Recording, scenario: Scenario, transient_s: float, ok: np.ndarray
+) -> list[OperatorSegment]:
     events = scale_events(recording)
     if not events:
         return []
@@ -402,14 +411,22 @@ def _operator_following(recording: Recording, scenario: Scenario, transient_s: f
                 speed = float(np.linalg.norm(vc[sel], axis=1).mean())
                 err = float(np.linalg.norm(vc[sel] - world_cmd, axis=1).mean())
                 omega = float(np.polyfit(truth.t[sel], angle[sel], 1)[0])
-        out.append(OperatorSegment(
-            seq=int(seq), label=label, start_s=float(t0 - truth.t[0]), end_s=float(t1 - truth.t[0]), scale=float(s_at[0]),
-            settling_time_s=settle,
-            commanded_velocity_m_s=None if v_cmd is None else (float(v_cmd[0]), float(v_cmd[1])),
-            commanded_speed_m_s=None if v_cmd is None else float(np.linalg.norm(v_cmd)),
-            commanded_omega_rad_s=_num(omega_cmd), centroid_speed_m_s=_num(speed),
-            velocity_error_m_s=_num(err), omega_rad_s=_num(omega),
-        ))
+        out.append(
+            OperatorSegment(
+                seq=int(seq),
+                label=label,
+                start_s=float(t0 - truth.t[0]),
+                end_s=float(t1 - truth.t[0]),
+                scale=float(s_at[0]),
+                settling_time_s=settle,
+                commanded_velocity_m_s=None if v_cmd is None else (float(v_cmd[0]), float(v_cmd[1])),
+                commanded_speed_m_s=None if v_cmd is None else float(np.linalg.norm(v_cmd)),
+                commanded_omega_rad_s=_num(omega_cmd),
+                centroid_speed_m_s=_num(speed),
+                velocity_error_m_s=_num(err),
+                omega_rad_s=_num(omega),
+            )
+        )
     return out
 
 
@@ -425,8 +442,14 @@ def settling_index(ok: np.ndarray) -> int | None:
 # ---------------------------------------------------------------------- the report
 
 
-def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, window_s: float = WINDOW_S,
-                   transient_s: float = TRANSIENT_S, estimate_window_s: float = ESTIMATE_WINDOW_S) -> Report:
+def compute_report(
+    recording: Recording,
+    *,
+    tolerance_m: float = TOLERANCE_M,
+    window_s: float = WINDOW_S,
+    transient_s: float = TRANSIENT_S,
+    estimate_window_s: float = ESTIMATE_WINDOW_S,
+) -> Report:
     """Metrics of a recorded run (see :class:`Report`).
 
     ``tolerance_m`` [m] the settling band on every true distance, ``window_s`` [s] the final
@@ -472,7 +495,7 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
     mu_true = true_discrepancy(recording)[-1]
 
     edges = []
-    for k, ((i, j), (estimator, by, first, second)) in enumerate(zip(scenario.edges, edge_roles(scenario))):
+    for k, ((i, j), (estimator, by, _first, _second)) in enumerate(zip(scenario.edges, edge_roles(scenario))):
         ends, spread = {}, []
         for me, other in ((i, j), (j, i)):
             if me in by:
@@ -489,14 +512,24 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
             mu_hat = None if estimator is None else ends.get(estimator)
         tt, e_tail = telemetry_column(recording, i, j, "errors")
         th, e_head = telemetry_column(recording, j, i, "errors")
-        edges.append(EdgeReport(
-            edge=(i, j), estimator=estimator, estimated_by=by,
-            desired_distance_m=float(desired[-1, k]), true_distance_m=float(D[-1, k]), shape_error_m=float(err[-1, k]),
-            mu_true_m=float(mu_true[k]), mu_hat_m=mu_hat,
-            mu_error_m=None if mu_hat is None else float(mu_hat - mu_true[k]),
-            mu_hat_tail_m=ends.get(i), mu_hat_head_m=ends.get(j), mu_hat_std_m=mu_std,
-            error_tail_m=_mean(e_tail[tt >= t_end - window_s]), error_head_m=_mean(e_head[th >= t_end - window_s]),
-        ))
+        edges.append(
+            EdgeReport(
+                edge=(i, j),
+                estimator=estimator,
+                estimated_by=by,
+                desired_distance_m=float(desired[-1, k]),
+                true_distance_m=float(D[-1, k]),
+                shape_error_m=float(err[-1, k]),
+                mu_true_m=float(mu_true[k]),
+                mu_hat_m=mu_hat,
+                mu_error_m=None if mu_hat is None else float(mu_hat - mu_true[k]),
+                mu_hat_tail_m=ends.get(i),
+                mu_hat_head_m=ends.get(j),
+                mu_hat_std_m=mu_std,
+                error_tail_m=_mean(e_tail[tt >= t_end - window_s]),
+                error_head_m=_mean(e_head[th >= t_end - window_s]),
+            )
+        )
 
     per_robot = []
     for idx, r in enumerate(recording.robots):
@@ -508,18 +541,37 @@ def compute_report(recording: Recording, *, tolerance_m: float = TOLERANCE_M, wi
             tracked = tel.tracked
             lost = None if tracked.size == 0 else float(1.0 - tracked.sum() / tracked.size)
             by_nbr = {str(j): float(1.0 - tracked[:, c].sum() / len(tel)) for c, j in enumerate(tel.neighbors)}
-            per_robot.append(RobotReport(
-                robot=r, ticks=len(tel), commands=len(cmds) if cmds is not None else 0, tick_rate_hz=_num(rate),
-                tick_period_mean_s=_mean(tel.tick_period), compute_time_mean_s=_mean(tel.compute_time),
-                compute_time_max_s=_num(np.max(tel.compute_time)), dropped=int(tel.dropped[-1]), lost_fraction=lost,
-                lost_fraction_by_neighbor=by_nbr, final_speed_m_s=_num(mean_speed[idx]),
-            ))
+            per_robot.append(
+                RobotReport(
+                    robot=r,
+                    ticks=len(tel),
+                    commands=len(cmds) if cmds is not None else 0,
+                    tick_rate_hz=_num(rate),
+                    tick_period_mean_s=_mean(tel.tick_period),
+                    compute_time_mean_s=_mean(tel.compute_time),
+                    compute_time_max_s=_num(np.max(tel.compute_time)),
+                    dropped=int(tel.dropped[-1]),
+                    lost_fraction=lost,
+                    lost_fraction_by_neighbor=by_nbr,
+                    final_speed_m_s=_num(mean_speed[idx]),
+                )
+            )
         else:
-            per_robot.append(RobotReport(
-                robot=r, ticks=0, commands=len(cmds) if cmds is not None else 0, tick_rate_hz=None,
-                tick_period_mean_s=None, compute_time_mean_s=None, compute_time_max_s=None, dropped=0,
-                lost_fraction=None, lost_fraction_by_neighbor={}, final_speed_m_s=_num(mean_speed[idx]),
-            ))
+            per_robot.append(
+                RobotReport(
+                    robot=r,
+                    ticks=0,
+                    commands=len(cmds) if cmds is not None else 0,
+                    tick_rate_hz=None,
+                    tick_period_mean_s=None,
+                    compute_time_mean_s=None,
+                    compute_time_max_s=None,
+                    dropped=0,
+                    lost_fraction=None,
+                    lost_fraction_by_neighbor={},
+                    final_speed_m_s=_num(mean_speed[idx]),
+                )
+            )
 
     return Report(
         fleet=scenario.fleet,
@@ -569,12 +621,17 @@ def format_report(report: Report) -> str:
     if report.centroid_drift_m is None:
         drift = "n/a (never settled)"
     elif report.driven:
-        drift = (f"{report.centroid_drift_m:.3f} m net of the commanded motion (moved {report.centroid_displacement_m:.3f} m, "
-                 f"commanded {report.commanded_displacement_m:.3f} m)")
+        drift = (
+            f"{report.centroid_drift_m:.3f} m net of the commanded motion (moved {report.centroid_displacement_m:.3f} m, "
+            f"commanded {report.commanded_displacement_m:.3f} m)"
+        )
     else:
         drift = f"{report.centroid_drift_m:.3f} m"
-    status = "complete" if report.complete else ("crashed writer, truncated tail skipped" if report.truncated
-                                                 else "crashed writer (no summary)")
+    status = (
+        "complete"
+        if report.complete
+        else ("crashed writer, truncated tail skipped" if report.truncated else "crashed writer (no summary)")
+    )
     lines = [
         f"fleet {report.fleet}: {report.robots} robots, shape {report.shape}, sensor {report.sensor}, "
         f"{report.duration_s:.1f} s recorded ({status})",
@@ -588,8 +645,10 @@ def format_report(report: Report) -> str:
     ]
     for e in report.edges:
         who = "-" if e.estimator is None else ("both" if len(e.estimated_by) == 2 else str(e.estimator))
-        lines.append(f"{e.edge[0]}-{e.edge[1]:<6} {who:>9}  {_mm(e.mu_true_m)}  {_mm(e.mu_hat_m)}  {_mm(e.mu_error_m)}  "
-                     f"{_mm(e.mu_hat_tail_m)}   {_mm(e.mu_hat_head_m)}  {_mm(e.error_tail_m)}   {_mm(e.error_head_m)}")
+        lines.append(
+            f"{e.edge[0]}-{e.edge[1]:<6} {who:>9}  {_mm(e.mu_true_m)}  {_mm(e.mu_hat_m)}  {_mm(e.mu_error_m)}  "
+            f"{_mm(e.mu_hat_tail_m)}   {_mm(e.mu_hat_head_m)}  {_mm(e.error_tail_m)}   {_mm(e.error_head_m)}"
+        )
     lines += ["", "robot  ticks  rate[Hz]  lost[%]  dropped  compute[ms]"]
     for r in report.per_robot:
         rate = "  n/a" if r.tick_rate_hz is None else f"{r.tick_rate_hz:5.2f}"
@@ -598,12 +657,19 @@ def format_report(report: Report) -> str:
         lines.append(f"{r.robot:>5}  {r.ticks:>5}  {rate:>8}  {lost:>7}  {r.dropped:>7}  {comp:>11}")
     if report.operator_following:
         width = max(11, *(len(s.label) for s in report.operator_following))
-        lines += ["", f"{'operator command':<{width + 5}}  from[s]  cmd speed[m/s]  centroid[m/s]  vel error[m/s]  "
-                      "omega cmd/meas[rad/s]  settled[s]"]
+        lines += [
+            "",
+            f"{'operator command':<{width + 5}}  from[s]  cmd speed[m/s]  centroid[m/s]  vel error[m/s]  "
+            "omega cmd/meas[rad/s]  settled[s]",
+        ]
         for s in report.operator_following:
+
             def f(x, w=6, p=3):
                 return f"{'n/a':>{w}}" if x is None else f"{x:{w}.{p}f}"
-            lines.append(f"{s.seq:>4} {s.label:<{width}} {s.start_s:7.1f}  {f(s.commanded_speed_m_s, 14)}  "
-                         f"{f(s.centroid_speed_m_s, 13)}  {f(s.velocity_error_m_s, 14)}  "
-                         f"{f(s.commanded_omega_rad_s)}/{f(s.omega_rad_s)}  {f(s.settling_time_s, 10, 1)}")
+
+            lines.append(
+                f"{s.seq:>4} {s.label:<{width}} {s.start_s:7.1f}  {f(s.commanded_speed_m_s, 14)}  "
+                f"{f(s.centroid_speed_m_s, 13)}  {f(s.velocity_error_m_s, 14)}  "
+                f"{f(s.commanded_omega_rad_s)}/{f(s.omega_rad_s)}  {f(s.settling_time_s, 10, 1)}"
+            )
     return "\n".join(lines)

@@ -185,7 +185,7 @@ def auto_assignment(edges: npt.ArrayLike, positions: npt.ArrayLike) -> np.ndarra
     raise AssignmentError(
         "this graph admits no valid estimator assignment (no leader / first-follower / followers "
         "order in which every robot controls at most two edges to robots before it); add edges "
-        "or set estimators.mode = \"off\""
+        'or set estimators.mode = "off"'
     )
 
 

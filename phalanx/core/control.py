@@ -19,14 +19,23 @@ import numpy.typing as npt
 from phalanx.core.graph import as_edges
 
 
-def edge_errors(rho: npt.ArrayLike, d: npt.ArrayLike, scale: float, muhat: npt.ArrayLike, estimates: npt.ArrayLike) -> np.ndarray:
+def edge_errors(
+    rho: npt.ArrayLike, d: npt.ArrayLike, scale: float, muhat: npt.ArrayLike, estimates: npt.ArrayLike
+) -> np.ndarray:
     """Per-edge errors ``e_k`` (k,) [m] as robot ``i`` sees them."""
     rho = np.asarray(rho, dtype=float)
     return rho - scale * np.asarray(d, dtype=float) - np.where(estimates, muhat, 0.0)
 
 
 def robot_velocity(
-    zhat: npt.ArrayLike, rho: npt.ArrayLike, d: npt.ArrayLike, scale: float, muhat: npt.ArrayLike, estimates: npt.ArrayLike, sigma: npt.ArrayLike, kappa: float
+    zhat: npt.ArrayLike,
+    rho: npt.ArrayLike,
+    d: npt.ArrayLike,
+    scale: float,
+    muhat: npt.ArrayLike,
+    estimates: npt.ArrayLike,
+    sigma: npt.ArrayLike,
+    kappa: float,
 ) -> np.ndarray:
     """Robot ``i``'s velocity command (2,) [m/s; i's body frame] from its k neighbour measurements.
 
@@ -41,7 +50,9 @@ def robot_velocity(
     return u
 
 
-def estimator_step(muhat: npt.ArrayLike, rho: npt.ArrayLike, d: npt.ArrayLike, scale: float, c: float, dt: float) -> np.ndarray:
+def estimator_step(
+    muhat: npt.ArrayLike, rho: npt.ArrayLike, d: npt.ArrayLike, scale: float, c: float, dt: float
+) -> np.ndarray:
     """Advance ``muhat' = c (rho - s d - muhat)`` by ``dt`` [s] with ``rho`` held (exact, stable for any c dt)."""
     target = np.asarray(rho, dtype=float) - scale * np.asarray(d, dtype=float)
     muhat = np.asarray(muhat, dtype=float)

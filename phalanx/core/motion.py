@@ -41,7 +41,9 @@ class MotionBasis:
     edge_index: list[np.ndarray]
     per_robot: list[np.ndarray]
 
-    def sigmas(self, robot: int, vx: float = 0.0, vy: float = 0.0, omega: float = 0.0, scale_rate: float = 0.0) -> np.ndarray:
+    def sigmas(
+        self, robot: int, vx: float = 0.0, vy: float = 0.0, omega: float = 0.0, scale_rate: float = 0.0
+    ) -> np.ndarray:
         """Robot ``robot``'s sigmas (deg,) [m/s] for a shape motion."""
         sigma: np.ndarray = self.per_robot[robot] @ np.array([vx, vy, omega, scale_rate], dtype=float)
         return sigma
@@ -71,17 +73,24 @@ class SigmaBases:
     scaling: np.ndarray
 
 
-def combined_sigma(translation: npt.ArrayLike, rotation: npt.ArrayLike, scaling: npt.ArrayLike, scale: float, scale_rate: float) -> np.ndarray:
+def combined_sigma(
+    translation: npt.ArrayLike, rotation: npt.ArrayLike, scaling: npt.ArrayLike, scale: float, scale_rate: float
+) -> np.ndarray:
     """The motion parameters (deg,) [m/s] a robot applies at scale ``s`` and scale rate ``s'`` [1/s].
 
     ``sigma = translation + s rotation + s' scaling``: rotating a shape of scale ``s`` at
     ``omega`` moves every robot ``s`` times as fast as at scale 1; translation does not scale.
     """
-    return (np.asarray(translation, dtype=float) + scale * np.asarray(rotation, dtype=float)
-            + scale_rate * np.asarray(scaling, dtype=float))
+    return (
+        np.asarray(translation, dtype=float)
+        + scale * np.asarray(rotation, dtype=float)
+        + scale_rate * np.asarray(scaling, dtype=float)
+    )
 
 
-def motion_from_sigmas(basis: MotionBasis, heard: dict[int, tuple[np.ndarray, np.ndarray]]) -> tuple[float, float, float] | None:
+def motion_from_sigmas(
+    basis: MotionBasis, heard: dict[int, tuple[np.ndarray, np.ndarray]]
+) -> tuple[float, float, float] | None:
     """The shape motion ``(vx, vy, omega)`` [m/s; shape frame], [rad/s] that produced the sigmas heard.
 
     ``heard`` maps robot index to its ``(translation, rotation)`` sigma bases. Sigmas are linear

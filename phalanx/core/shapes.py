@@ -12,9 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from phalanx.core.rigidity import rigidity_matrix
 from phalanx.core.graph import as_edges, edge_lengths, is_connected
-from phalanx.core.rigidity import is_infinitesimally_rigid
+from phalanx.core.rigidity import is_infinitesimally_rigid, rigidity_matrix
 from phalanx.errors import ShapeError
 
 SHAPE_NAMES = ("square", "triangle", "polygon", "lattice")
@@ -143,7 +142,9 @@ def from_coordinates(positions: npt.ArrayLike, edges: npt.ArrayLike, name: str =
     return Shape(name, _centred(p), e)
 
 
-def realize(edges: npt.ArrayLike, distances: npt.ArrayLike, n: int, rng: np.random.Generator, attempts: int = 20) -> np.ndarray:
+def realize(
+    edges: npt.ArrayLike, distances: npt.ArrayLike, n: int, rng: np.random.Generator, attempts: int = 20
+) -> np.ndarray:
     """Coordinates (n, 2) [m] whose edge lengths equal ``distances``, found by Gauss-Newton from random starts.
 
     Raises ``ShapeError`` if no realisation matches the distances to within 1e-6 m.

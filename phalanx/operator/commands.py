@@ -13,12 +13,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import msgspec
 import numpy as np
 
 from phalanx.core.motion import motion_basis, motion_from_sigmas, scale_ramp
-import msgspec
-
-from phalanx.errors import InputError
+from phalanx.errors import InputError, ShapeError
 from phalanx.scenario import LimitsSpec, RotateStep, ScaleStep, Scenario, ScriptStep, StopStep, TranslateStep
 from phalanx.wire.messages import FleetShape, OperatorCommand, pack_f32, unpack_f32
 
@@ -59,7 +58,9 @@ class ShapeMotion:
         if over_s <= 0:
             return replace(self, scale=factor, scale_target=factor, scale_rate=0.0, label=f"scale {factor:g}")
         rate = (factor - now_scale) / over_s
-        return replace(self, scale=now_scale, scale_target=factor, scale_rate=rate, label=f"scale {factor:g} over {over_s:g} s")
+        return replace(
+            self, scale=now_scale, scale_target=factor, scale_rate=rate, label=f"scale {factor:g} over {over_s:g} s"
+        )
 
 
 class OperatorModel:
@@ -70,11 +71,17 @@ class OperatorModel:
     """
 
     def __init__(self, scenario: Scenario):
-        self._setup(scenario.fleet, [r.id for r in scenario.robots], scenario.edges, scenario.shape_positions(),
-                    scenario.limits, scenario.source)
+        self._setup(
+            scenario.fleet,
+            [r.id for r in scenario.robots],
+            scenario.edges,
+            scenario.shape_positions(),
+            scenario.limits,
+            scenario.source,
+        )
 
     @classmethod
-    def from_fleet_shape(cls, msg: FleetShape) -> "OperatorModel":
+    def from_fleet_shape(cls, msg: FleetShape) -> OperatorModel:
         """The model of the fleet that published ``msg`` (ids 1..n, its edges, shape and limits).
 
         Raises ``InputError`` if the message does not describe a fleet the operator can drive."""
@@ -88,12 +95,15 @@ class OperatorModel:
         try:
             limits = msgspec.convert(msg.limits, LimitsSpec)
         except msgspec.ValidationError as exc:
-            raise InputError(f"the fleet's limits do not decode ({exc}); is the world a different Phalanx version?") from None
+            raise InputError(
+                f"the fleet's limits do not decode ({exc}); is the world a different Phalanx version?"
+            ) from None
         model._setup(msg.fleet, list(msg.robots), msg.edges, shape.reshape(n, 2), limits, msg.source)
         return model
 
-    def _setup(self, fleet: str, robot_ids: list[int], edges_ids, positions: np.ndarray, limits: LimitsSpec,
-               source: str) -> None:
+    def _setup(
+        self, fleet: str, robot_ids: list[int], edges_ids, positions: np.ndarray, limits: LimitsSpec, source: str
+    ) -> None:
         self.fleet = fleet
         self.robot_ids = list(robot_ids)
         self.edges = [(int(a), int(b)) for a, b in edges_ids]
@@ -103,13 +113,13 @@ class OperatorModel:
         edges = np.asarray(self.edges, dtype=np.int64).reshape(-1, 2) - 1
         try:
             self._basis = motion_basis(edges, self.positions)
-        except Exception as exc:
+        except (ShapeError, ValueError, np.linalg.LinAlgError) as exc:
             raise InputError(f"the fleet's shape cannot be driven: {exc}") from None
         self._neighbors = []
         for i, ks in enumerate(self._basis.edge_index):
             self._neighbors.append([int(edges[k][1] if edges[k][0] == i else edges[k][0]) + 1 for k in ks])
 
-    def mismatch(self, other: "OperatorModel") -> str | None:
+    def mismatch(self, other: OperatorModel) -> str | None:
         """Why ``other`` (e.g. the running fleet) is not this fleet, or None if it is the same
         (fleet name, robot ids, edges, shape within 1 mm, limits)."""
         if other.fleet != self.fleet:
@@ -154,24 +164,32 @@ class OperatorModel:
         Translation and rotation come back from the sigmas (:func:`motion_from_sigmas`); the
         scale fields and the label are those of the newest command.
         """
-        heard = {robot - 1: (unpack_f32(c.sigma_translation), unpack_f32(c.sigma_rotation))
-                 for robot, c in commands.items()}
+        heard = {
+            robot - 1: (unpack_f32(c.sigma_translation), unpack_f32(c.sigma_rotation)) for robot, c in commands.items()
+        }
         found = motion_from_sigmas(self._basis, heard)
         if found is None:
             return None
         vx, vy, omega = found
         newest = max(commands.values(), key=lambda c: c.seq)
-        return ShapeMotion(vx=_clean(vx), vy=_clean(vy), omega=_clean(omega), scale=newest.scale,
-                           scale_target=newest.scale_target, scale_rate=newest.scale_rate,
-                           label=newest.label or "stop")
+        return ShapeMotion(
+            vx=_clean(vx),
+            vy=_clean(vy),
+            omega=_clean(omega),
+            scale=newest.scale,
+            scale_target=newest.scale_target,
+            scale_rate=newest.scale_rate,
+            label=newest.label or "stop",
+        )
 
 
 class LimitError(InputError):
     """A command beyond the fleet's ``[limits]`` (the message names the limit and the fix)."""
 
 
-def within_limits(motion: ShapeMotion, limits: LimitsSpec, *, clamp: bool = False,
-                  from_scale: float | None = None) -> ShapeMotion:
+def within_limits(
+    motion: ShapeMotion, limits: LimitsSpec, *, clamp: bool = False, from_scale: float | None = None
+) -> ShapeMotion:
     """``motion`` if it is finite and within ``limits``; else a :class:`LimitError` naming the
     limit, or with ``clamp`` the nearest motion within them (speed and turn rate cut down, the
     scale target kept in range, a ramp too fast for ``max_scale_rate`` made longer).
@@ -188,28 +206,36 @@ def within_limits(motion: ShapeMotion, limits: LimitsSpec, *, clamp: bool = Fals
     speed = math.hypot(m.vx, m.vy)
     if speed > limits.max_speed_m_s * (1 + 1e-9):
         if not clamp:
-            raise LimitError(f"translation speed {speed:g} m/s is beyond limits.max_speed_m_s = "
-                             f"{limits.max_speed_m_s:g} m/s; go slower or pass --clamp")
+            raise LimitError(
+                f"translation speed {speed:g} m/s is beyond limits.max_speed_m_s = "
+                f"{limits.max_speed_m_s:g} m/s; go slower or pass --clamp"
+            )
         k = limits.max_speed_m_s / speed
         m = replace(m, vx=m.vx * k, vy=m.vy * k, label=f"translate {m.vx * k:g} {m.vy * k:g} (clamped)")
     max_omega = math.radians(limits.max_rotation_deg_s)
     if abs(m.omega) > max_omega * (1 + 1e-9):
         if not clamp:
-            raise LimitError(f"rotation {math.degrees(m.omega):g} deg/s is beyond limits.max_rotation_deg_s = "
-                             f"{limits.max_rotation_deg_s:g} deg/s; turn slower or pass --clamp")
+            raise LimitError(
+                f"rotation {math.degrees(m.omega):g} deg/s is beyond limits.max_rotation_deg_s = "
+                f"{limits.max_rotation_deg_s:g} deg/s; turn slower or pass --clamp"
+            )
         omega = math.copysign(max_omega, m.omega)
         m = replace(m, omega=omega, label=f"rotate {math.degrees(omega):g} deg/s (clamped)")
     lo, hi = limits.min_scale, limits.max_scale
     if not lo <= m.scale_target <= hi:
         if not clamp:
-            raise LimitError(f"scale {m.scale_target:g} is outside the limits' scale range [{lo:g}, {hi:g}]; "
-                             "pick a factor inside it or pass --clamp")
+            raise LimitError(
+                f"scale {m.scale_target:g} is outside the limits' scale range [{lo:g}, {hi:g}]; "
+                "pick a factor inside it or pass --clamp"
+            )
         m = replace(m, scale_target=min(max(m.scale_target, lo), hi), label=f"{m.label} (clamped)")
     if from_scale is not None and math.isfinite(from_scale) and abs(m.scale - from_scale) > 1e-9:
         if not clamp:
-            raise LimitError(f"scaling from {from_scale:g} to {m.scale:g} at once is beyond limits.max_scale_rate = "
-                             f"{limits.max_scale_rate:g}/s; use --over {abs(m.scale - from_scale) / limits.max_scale_rate:.3g} "
-                             "or more, or pass --clamp")
+            raise LimitError(
+                f"scaling from {from_scale:g} to {m.scale:g} at once is beyond limits.max_scale_rate = "
+                f"{limits.max_scale_rate:g}/s; use --over {abs(m.scale - from_scale) / limits.max_scale_rate:.3g} "
+                "or more, or pass --clamp"
+            )
         m = replace(m, scale=from_scale, scale_rate=math.copysign(limits.max_scale_rate, m.scale_target - from_scale))
     if not lo <= m.scale <= hi:
         m = replace(m, scale=min(max(m.scale, lo), hi))
@@ -219,11 +245,16 @@ def within_limits(motion: ShapeMotion, limits: LimitsSpec, *, clamp: bool = Fals
         need = abs(gap) / limits.max_scale_rate
         if not clamp:
             what = "at once" if jump else f"at {abs(m.scale_rate):g}/s"
-            raise LimitError(f"scaling from {m.scale:g} to {m.scale_target:g} {what} is beyond "
-                             f"limits.max_scale_rate = {limits.max_scale_rate:g}/s; use --over {need:.3g} or more, "
-                             "or pass --clamp")
-        m = replace(m, scale_rate=math.copysign(limits.max_scale_rate, gap),
-                    label=f"scale {m.scale_target:g} over {need:.3g} s (clamped)")
+            raise LimitError(
+                f"scaling from {m.scale:g} to {m.scale_target:g} {what} is beyond "
+                f"limits.max_scale_rate = {limits.max_scale_rate:g}/s; use --over {need:.3g} or more, "
+                "or pass --clamp"
+            )
+        m = replace(
+            m,
+            scale_rate=math.copysign(limits.max_scale_rate, gap),
+            label=f"scale {m.scale_target:g} over {need:.3g} s (clamped)",
+        )
     return m
 
 

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind
@@ -56,8 +56,10 @@ class Confirmation:
         if self.ok:
             out.append(f"confirmed seq={self.seq} by all {len(self.confirmed)} robots")
         else:
-            out.append(f"not confirmed seq={self.seq}: {len(self.missing)} of "
-                       f"{len(self.missing) + len(self.confirmed)} robots did not take it")
+            out.append(
+                f"not confirmed seq={self.seq}: {len(self.missing)} of "
+                f"{len(self.missing) + len(self.confirmed)} robots did not take it"
+            )
             out += [f"  robot {r}: {why}" for r, why in sorted(self.missing.items())]
         if self.clamped:
             out.append(f"  clamped to their limits by robots {', '.join(map(str, self.clamped))}")
@@ -119,8 +121,17 @@ class FleetWatch:
         """Every robot's refusal counts now (what :meth:`confirm` compares against)."""
         return {r: dict(h.telemetry.operator_refused) for r, h in self.heard().items()}
 
-    def confirm(self, seq: int, robots: list[int], baseline: dict[int, dict[str, int]], clamped_before: dict[int, int],
-                timeout_s: float, *, stale_s: float = 1.5, sleep: Callable[[float], None] = time.sleep) -> Confirmation:
+    def confirm(
+        self,
+        seq: int,
+        robots: list[int],
+        baseline: dict[int, dict[str, int]],
+        clamped_before: dict[int, int],
+        timeout_s: float,
+        *,
+        stale_s: float = 1.5,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> Confirmation:
         """Wait up to ``timeout_s`` [s] until every robot of ``robots`` reports ``seq`` in force."""
         deadline = self.now() + timeout_s
         while True:
@@ -149,8 +160,10 @@ class FleetWatch:
             if grew:
                 missing[r] = _reason_text(grew)
             else:
-                missing[r] = (f"did not receive it (seq {h.telemetry.operator_seq} in force): op/{r} not delivered; "
-                              "are these the operator's credentials?")
+                missing[r] = (
+                    f"did not receive it (seq {h.telemetry.operator_seq} in force): op/{r} not delivered; "
+                    "are these the operator's credentials?"
+                )
         return Confirmation(seq, done, missing, clamped)
 
     def clamped_counts(self) -> dict[int, int]:

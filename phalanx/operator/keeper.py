@@ -24,8 +24,8 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import msgspec
 
@@ -64,9 +64,16 @@ class CommandKeeper:
     priority = 1
     reactive = False
 
-    def __init__(self, model: OperatorModel, transport: Transport, clock: Clock, *,
-                 period_s: float | None = 0.5, listen_s: float = 0.0,
-                 seq_clock: Callable[[], int] = clock_ms):
+    def __init__(
+        self,
+        model: OperatorModel,
+        transport: Transport,
+        clock: Clock,
+        *,
+        period_s: float | None = 0.5,
+        listen_s: float = 0.0,
+        seq_clock: Callable[[], int] = clock_ms,
+    ):
         self.model = model
         self.fleet = model.fleet
         self.robots = list(model.robot_ids)
@@ -127,8 +134,9 @@ class CommandKeeper:
             self._started = True
             if not self.in_force():
                 self.link.send(ShapeMotion())
-            log.info("operator keeper started fleet=%s robots=%d period_s=%g", self.fleet, len(self.robots),
-                     self.period_s)
+            log.info(
+                "operator keeper started fleet=%s robots=%d period_s=%g", self.fleet, len(self.robots), self.period_s
+            )
         else:
             self.republish(now)
         self._next = now + self.period_s if self.period_s is not None else math.inf
@@ -144,8 +152,14 @@ class OperatorLink:
     by its successor, modulo ``2**53``, and never locks the fleet.
     """
 
-    def __init__(self, model: OperatorModel, keeper: CommandKeeper, transport: Transport, *,
-                 seq_clock: Callable[[], int] = clock_ms):
+    def __init__(
+        self,
+        model: OperatorModel,
+        keeper: CommandKeeper,
+        transport: Transport,
+        *,
+        seq_clock: Callable[[], int] = clock_ms,
+    ):
         self.model = model
         self.keeper = keeper
         self.transport = transport
@@ -221,9 +235,11 @@ class ScriptPlayer:
 def describe(motion: ShapeMotion | None) -> str:
     if motion is None:
         return "no command in force (is `phalanx operator serve` running?)"
-    return (f"vx={motion.vx:g} m/s vy={motion.vy:g} m/s omega={math.degrees(motion.omega):g} deg/s "
-            f"scale={motion.scale:g} target={motion.scale_target:g} rate={motion.scale_rate:g} 1/s "
-            f"label={motion.label!r}")
+    return (
+        f"vx={motion.vx:g} m/s vy={motion.vy:g} m/s omega={math.degrees(motion.omega):g} deg/s "
+        f"scale={motion.scale:g} target={motion.scale_target:g} rate={motion.scale_rate:g} 1/s "
+        f"label={motion.label!r}"
+    )
 
 
 def keeper_for(scenario: Scenario, transport: Transport, clock: Clock, **kwargs) -> CommandKeeper:

@@ -19,17 +19,35 @@ import math
 import os
 import select
 import sys
-from dataclasses import dataclass
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 
 from phalanx.operator.commands import ShapeMotion
 
 QUIT = "quit"
 
-_ESCAPES = {b"\x1b[A": "up", b"\x1b[B": "down", b"\x1b[C": "right", b"\x1b[D": "left",
-            b"\x1bOA": "up", b"\x1bOB": "down", b"\x1bOC": "right", b"\x1bOD": "left"}
-_ALIASES = {"w": "up", "s": "down", "d": "right", "a": "left", " ": "space", "=": "+", "_": "-",
-            "\x03": "x", "\x04": "x", "X": "x"}
+_ESCAPES = {
+    b"\x1b[A": "up",
+    b"\x1b[B": "down",
+    b"\x1b[C": "right",
+    b"\x1b[D": "left",
+    b"\x1bOA": "up",
+    b"\x1bOB": "down",
+    b"\x1bOC": "right",
+    b"\x1bOD": "left",
+}
+_ALIASES = {
+    "w": "up",
+    "s": "down",
+    "d": "right",
+    "a": "left",
+    " ": "space",
+    "=": "+",
+    "_": "-",
+    "\x03": "x",
+    "\x04": "x",
+    "X": "x",
+}
 
 
 def parse_keys(data: Iterable[bytes]) -> Iterator[str]:
@@ -120,8 +138,10 @@ class Teleop:
 
     def line(self) -> str:
         m = self.motion
-        return (f"vx {m.vx:+.2f} vy {m.vy:+.2f} m/s  omega {math.degrees(m.omega):+.1f} deg/s  "
-                f"scale {m.scale:.2f} -> {m.scale_target:.2f}")
+        return (
+            f"vx {m.vx:+.2f} vy {m.vy:+.2f} m/s  omega {math.degrees(m.omega):+.1f} deg/s  "
+            f"scale {m.scale:.2f} -> {m.scale_target:.2f}"
+        )
 
 
 def _clamp(x: float, lim: float) -> float:

@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import logging
 from collections import defaultdict
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
-from collections.abc import Iterator
 
 import numpy as np
 from mcap.reader import SeekingReader
@@ -127,8 +127,10 @@ class _Segment:
             except Exception as exc:  # noqa: BLE001 - a crashed writer leaves a partial record: keep what came before
                 if good_end < size:
                     self.truncated = True
-                    self.problems.append(f"skipped {size - good_end} bytes of a damaged or truncated record at the "
-                                         f"end ({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})")
+                    self.problems.append(
+                        f"skipped {size - good_end} bytes of a damaged or truncated record at the "
+                        f"end ({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})"
+                    )
                 break
             good_end = f.tell()
             if isinstance(record, Schema):
@@ -309,8 +311,9 @@ class TelemetrySeries:
         try:
             return self.neighbors.index(neighbor)
         except ValueError:
-            raise InputError(f"robot {self.robot} never reported neighbour {neighbor}; "
-                             f"its neighbours are {self.neighbors}") from None
+            raise InputError(
+                f"robot {self.robot} never reported neighbour {neighbor}; its neighbours are {self.neighbors}"
+            ) from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -427,8 +430,14 @@ def _truth_series(items: list[tuple[int, Truth]], n_hint: int | None, problems: 
     n = n or 0
     if not rows:
         empty = np.zeros((0,))
-        return TruthSeries(empty, np.zeros((0,), np.int64), np.zeros((0, n, 2)), np.zeros((0, n)),
-                           np.zeros((0, n, 2)), np.zeros((0,), np.int64))
+        return TruthSeries(
+            empty,
+            np.zeros((0,), np.int64),
+            np.zeros((0, n, 2)),
+            np.zeros((0, n)),
+            np.zeros((0, n, 2)),
+            np.zeros((0,), np.int64),
+        )
     return TruthSeries(
         t=_f([m.stamp for _, m, _ in rows]),
         log_time_ns=np.array([ns for ns, _, _ in rows], dtype=np.int64),
@@ -592,13 +601,34 @@ def read_recording(path: str | Path, include_scans: bool = False, max_per_key: i
         by_kind[kind].extend((robot, ns, m) for ns, m in k.items)
     for kind in by_kind:
         by_kind[kind].sort(key=lambda item: item[1])
-    return _assemble(Path(path), fleet, by_kind, dict(counts), start_ns or 0, end_ns or 0, complete, truncated,
-                     problems, decimated, paths)
+    return _assemble(
+        Path(path),
+        fleet,
+        by_kind,
+        dict(counts),
+        start_ns or 0,
+        end_ns or 0,
+        complete,
+        truncated,
+        problems,
+        decimated,
+        paths,
+    )
 
 
-def _assemble(path: Path, fleet: str, by_kind: dict[str, list], counts: dict[str, int], start_ns: int, end_ns: int,
-              complete: bool, truncated: bool, problems: list[str], decimated: dict[str, int],
-              paths: list[Path]) -> Recording:
+def _assemble(
+    path: Path,
+    fleet: str,
+    by_kind: dict[str, list],
+    counts: dict[str, int],
+    start_ns: int,
+    end_ns: int,
+    complete: bool,
+    truncated: bool,
+    problems: list[str],
+    decimated: dict[str, int],
+    paths: list[Path],
+) -> Recording:
     """The :class:`Recording` from the kept messages, grouped by key kind and sorted by log time."""
     metas = [m for _, _, m in by_kind["world/meta"] if isinstance(m, WorldMeta)]
     scenario = None
@@ -629,21 +659,28 @@ def _assemble(path: Path, fleet: str, by_kind: dict[str, list], counts: dict[str
     for r, items in sorted(per_robot["cmd"].items()):
         ns = np.array([n for n, _ in items], dtype=np.int64)
         commands[r] = CommandSeries(
-            robot=r, t=to_t(ns), log_time_ns=ns,
+            robot=r,
+            t=to_t(ns),
+            log_time_ns=ns,
             stamp=_f([m.stamp for _, m in items]),
             seq=np.array([m.seq for _, m in items], dtype=np.int64),
-            vx=_f([m.vx for _, m in items]), vy=_f([m.vy for _, m in items]),
+            vx=_f([m.vx for _, m in items]),
+            vy=_f([m.vy for _, m in items]),
         )
     operator = {}
     for r, items in sorted(per_robot["op"].items()):
         ns = np.array([n for n, _ in items], dtype=np.int64)
         msgs = [m for _, m in items]
         operator[r] = OperatorSeries(
-            robot=r, t=to_t(ns), log_time_ns=ns,
+            robot=r,
+            t=to_t(ns),
+            log_time_ns=ns,
             seq=np.array([m.seq for m in msgs], dtype=np.int64),
-            scale=_f([m.scale for m in msgs]), scale_target=_f([m.scale_target for m in msgs]),
+            scale=_f([m.scale for m in msgs]),
+            scale_target=_f([m.scale_target for m in msgs]),
             scale_rate=_f([m.scale_rate for m in msgs]),
-            labels=[m.label for m in msgs], messages=msgs,
+            labels=[m.label for m in msgs],
+            messages=msgs,
         )
     scans = {r: [(float(to_t(ns)), m) for ns, m in items] for r, items in sorted(per_robot["scan"].items())}
     return Recording(

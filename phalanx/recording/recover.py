@@ -38,8 +38,9 @@ class Recovered:
     def line(self) -> str:
         """One line for the command line."""
         state = "finished file" if self.complete else ("crashed, torn tail skipped" if self.truncated else "crashed")
-        return (f"recovered {self.out} from {self.source} ({state}): {self.messages} messages on "
-                f"{self.channels} channels")
+        return (
+            f"recovered {self.out} from {self.source} ({state}): {self.messages} messages on {self.channels} channels"
+        )
 
 
 def recover(source: str | Path, out: str | Path, *, force: bool = False) -> Recovered:
@@ -73,12 +74,21 @@ def recover(source: str | Path, out: str | Path, *, force: bool = False) -> Reco
                         sid = schema_ids.get(schema.id)  # type: ignore[assignment]  # None is replaced below
                         if sid is None:
                             sid = schema_ids[schema.id] = writer.register_schema(
-                                name=schema.name, encoding=schema.encoding, data=schema.data)
+                                name=schema.name, encoding=schema.encoding, data=schema.data
+                            )
                     cid = channel_ids[channel.id] = writer.register_channel(
-                        topic=channel.topic, message_encoding=channel.message_encoding, schema_id=sid,
-                        metadata=dict(channel.metadata))
-                writer.add_message(channel_id=cid, log_time=record.log_time, publish_time=record.publish_time,
-                                   sequence=record.sequence, data=record.data)
+                        topic=channel.topic,
+                        message_encoding=channel.message_encoding,
+                        schema_id=sid,
+                        metadata=dict(channel.metadata),
+                    )
+                writer.add_message(
+                    channel_id=cid,
+                    log_time=record.log_time,
+                    publish_time=record.publish_time,
+                    sequence=record.sequence,
+                    data=record.data,
+                )
                 messages += 1
             for name, values in segment.metadata.items():
                 writer.add_metadata(name, values)
@@ -86,5 +96,13 @@ def recover(source: str | Path, out: str | Path, *, force: bool = False) -> Reco
         tmp.replace(dst)
     finally:
         tmp.unlink(missing_ok=True)
-    return Recovered(source=src, out=dst, messages=messages, channels=len(channel_ids), schemas=len(schema_ids),
-                     complete=segment.complete, truncated=segment.truncated, problems=list(segment.problems))
+    return Recovered(
+        source=src,
+        out=dst,
+        messages=messages,
+        channels=len(channel_ids),
+        schemas=len(schema_ids),
+        complete=segment.complete,
+        truncated=segment.truncated,
+        problems=list(segment.problems),
+    )

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO
-from collections.abc import Callable
 
 from mcap.writer import CompressionType, Writer
 
@@ -130,7 +130,9 @@ class McapRecorder:
             allowed = " or ".join(t.__name__ for t in KIND_TYPES[kind])
             raise WireError(f"a {cls.__name__} on {key!r}: {kind} keys carry {allowed}")
         if robot is not None and getattr(msg, "robot", robot) != robot:
-            raise WireError(f"{cls.__name__} of robot {getattr(msg, 'robot', robot)} on {key!r}: the id does not match the key")
+            raise WireError(
+                f"{cls.__name__} of robot {getattr(msg, 'robot', robot)} on {key!r}: the id does not match the key"
+            )
         return kind
 
     def _channel(self, key: str, cls: type) -> int:
@@ -200,5 +202,9 @@ class McapRecorder:
         finally:
             if self._owns_stream:
                 self._stream.close()
-        log.info("recording closed: %d messages, %d skipped%s", self.messages_written, self.messages_skipped,
-                 f", {self.path}" if self.path else "")
+        log.info(
+            "recording closed: %d messages, %d skipped%s",
+            self.messages_written,
+            self.messages_skipped,
+            f", {self.path}" if self.path else "",
+        )

@@ -25,8 +25,13 @@ from phalanx.wire.session import open_client
 log = logging.getLogger("phalanx.agent")
 
 
-def serve(config: AgentConfig, credentials: Path, stop: threading.Event, endpoint: str | None = None,
-          duration_s: float | None = None) -> AgentStats:
+def serve(
+    config: AgentConfig,
+    credentials: Path,
+    stop: threading.Event,
+    endpoint: str | None = None,
+    duration_s: float | None = None,
+) -> AgentStats:
     """Run robot ``config.robot`` until ``stop`` is set (or ``duration_s`` [s] have passed)."""
     robot = config.robot
     clock = WallClock(config.clock_offset_s, config.clock_skew)
@@ -34,11 +39,25 @@ def serve(config: AgentConfig, credentials: Path, stop: threading.Event, endpoin
     schedule = TickSchedule(config.rate_hz, config.clock_jitter_s, config.tick_phase_s, rng, start_s=clock.now())
     with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
         proc = AgentProcess(Agent(config), transport, clock, schedule)
-        log.info("agent %d started fleet=%s zid=%s neighbors=%s clock_offset_s=%.3f clock_skew=%.4f rate_hz=%g",
-                 robot, config.fleet, session.zid(), config.neighbors, config.clock_offset_s,
-                 config.clock_skew, config.rate_hz)
+        log.info(
+            "agent %d started fleet=%s zid=%s neighbors=%s clock_offset_s=%.3f clock_skew=%.4f rate_hz=%g",
+            robot,
+            config.fleet,
+            session.zid(),
+            config.neighbors,
+            config.clock_offset_s,
+            config.clock_skew,
+            config.rate_hz,
+        )
         stats = proc.run(stop, duration_s)
-        log.info("agent %d stopped ticks=%d late_ticks=%d max_late_ms=%.1f scans=%d operator=%d dropped=%d",
-                 robot, stats.ticks, stats.late_ticks, stats.max_late_s * 1e3, stats.scans, stats.operator,
-                 stats.dropped)
+        log.info(
+            "agent %d stopped ticks=%d late_ticks=%d max_late_ms=%.1f scans=%d operator=%d dropped=%d",
+            robot,
+            stats.ticks,
+            stats.late_ticks,
+            stats.max_late_s * 1e3,
+            stats.scans,
+            stats.operator,
+            stats.dropped,
+        )
         return stats

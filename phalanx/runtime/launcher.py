@@ -53,8 +53,8 @@ from phalanx.runtime.plan import build_plan, write_agent_configs
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
 from phalanx.scenario import find_scenario, load_scenario
-from phalanx.wire.session import create_run_dir, open_client
 from phalanx.wire import keys
+from phalanx.wire.session import create_run_dir, open_client
 
 log = logging.getLogger("phalanx.up")
 
@@ -127,8 +127,10 @@ def wait_for_port(host: str, port: int, timeout_s: float, proc: subprocess.Popen
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc is not None and proc.poll() is not None:
-            raise InputError(f"the router exited with status {proc.returncode} before listening on {host}:{port}; "
-                             "see its log in the run directory")
+            raise InputError(
+                f"the router exited with status {proc.returncode} before listening on {host}:{port}; "
+                "see its log in the run directory"
+            )
         try:
             with socket.create_connection((host, port), timeout=0.2):
                 return
@@ -156,11 +158,22 @@ class Fleet:
     child resolves the same file with the same ``overrides`` itself.
     """
 
-    def __init__(self, scenario_path: Path | None, overrides: list[str], *, port: int = 7447,
-                 run_dir: Path | None = None, record: Path | None = None, include_scans: bool = True,
-                 play_script: bool = True, agents: list[int] | None = None,
-                 extra_agent_args: list[str] | None = None, stop_timeout_s: float = 5.0,
-                 router_config: Path | None = None, force: bool = False):
+    def __init__(
+        self,
+        scenario_path: Path | None,
+        overrides: list[str],
+        *,
+        port: int = 7447,
+        run_dir: Path | None = None,
+        record: Path | None = None,
+        include_scans: bool = True,
+        play_script: bool = True,
+        agents: list[int] | None = None,
+        extra_agent_args: list[str] | None = None,
+        stop_timeout_s: float = 5.0,
+        router_config: Path | None = None,
+        force: bool = False,
+    ):
         self.scenario_path = find_scenario(scenario_path).resolve()
         self.overrides = list(overrides)
         self.scenario = load_scenario(self.scenario_path, self.overrides)
@@ -169,8 +182,9 @@ class Fleet:
         self.port = int(port)
         if not port_free(self.port):
             raise InputError(f"port {self.port} on 127.0.0.1 is in use; pass --port with a free one")
-        self.run = create_run_dir(self.scenario.fleet, self.robots, f"tcp/127.0.0.1:{self.port}",
-                                  path=prepare_run_dir(run_dir, force))
+        self.run = create_run_dir(
+            self.scenario.fleet, self.robots, f"tcp/127.0.0.1:{self.port}", path=prepare_run_dir(run_dir, force)
+        )
         self.logs = self.run.path / "logs"
         self.logs.mkdir(mode=0o700, exist_ok=True)
         self.record = Path(record) if record is not None else self.run.path / "run.mcap"
@@ -182,10 +196,19 @@ class Fleet:
         self.snapshot_path = self.run.path / "world.snapshot.json"
         self.keeper_state_path = self.run.path / "operator.state.json"
         self.agent_configs = write_agent_configs(self.scenario, self.run.path, self.agent_ids)
-        self.plan = build_plan(self.scenario, str(self.scenario_path), self.overrides, target="local",
-                               run_dir=self.run.path, port=self.port, record=self.record,
-                               include_scans=include_scans, play_script=play_script, agents=self.agent_ids,
-                               extra_agent_args=self.extra_agent_args)
+        self.plan = build_plan(
+            self.scenario,
+            str(self.scenario_path),
+            self.overrides,
+            target="local",
+            run_dir=self.run.path,
+            port=self.port,
+            record=self.record,
+            include_scans=include_scans,
+            play_script=play_script,
+            agents=self.agent_ids,
+            extra_agent_args=self.extra_agent_args,
+        )
         self.children: dict[str, Child] = {}
         self.died: list[Child] = []
         self.stopping = False
@@ -211,13 +234,28 @@ class Fleet:
     def operator_cli_prefix(self) -> list[str]:
         """``phalanx operator`` with this run's scenario, overrides and operator credentials
         (the keeper runs its ``serve`` verb; a user at another terminal its other verbs)."""
-        return ["phalanx", "operator", "--scenario", str(self.scenario_path), *self._sets(),
-                "--credentials", self.creds("operator")]
+        return [
+            "phalanx",
+            "operator",
+            "--scenario",
+            str(self.scenario_path),
+            *self._sets(),
+            "--credentials",
+            self.creds("operator"),
+        ]
 
     def view_argv(self, port: int) -> list[str]:
         """``phalanx view`` of this run, with the operator's credentials (the joystick)."""
-        return [*COMMAND, "view", "--credentials", self.creds("view"), "--operator-credentials",
-                self.creds("operator"), "--port", str(port)]
+        return [
+            *COMMAND,
+            "view",
+            "--credentials",
+            self.creds("view"),
+            "--operator-credentials",
+            self.creds("operator"),
+            "--port",
+            str(port),
+        ]
 
     # ------------------------------------------------------------ lifecycle
 
@@ -228,8 +266,9 @@ class Fleet:
         try:
             env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_ENV: str(os.getpid())})
             env.pop("PHALANX_CREDENTIALS", None)
-            child.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
-                                          env=env, start_new_session=True)
+            child.proc = subprocess.Popen(
+                argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True
+            )
         finally:
             fh.close()
         child.started_at = time.monotonic()
@@ -238,7 +277,9 @@ class Fleet:
         return child
 
     def start(self, router_timeout_s: float = 15.0) -> Fleet:
-        log.info("up run dir %s fleet=%s robots=%d port=%d", self.run.path, self.scenario.fleet, len(self.robots), self.port)
+        log.info(
+            "up run dir %s fleet=%s robots=%d port=%d", self.run.path, self.scenario.fleet, len(self.robots), self.port
+        )
         needed = {d for p in self.plan.processes for d in p.depends_on}
         for p in self.plan.processes:
             child = self.spawn(p.name, self.argv(p.name))
@@ -246,8 +287,10 @@ class Fleet:
                 if p.role != "router":
                     raise InputError(f"plan: {p.name} is a dependency, but up waits only for the router")
                 wait_for_port("127.0.0.1", self.port, router_timeout_s, child.proc)
-        log.info("up operator commands: %s translate 0.1 0 (or rotate, scale, stop, status, drive)",
-                 shlex.join(self.operator_cli_prefix()))
+        log.info(
+            "up operator commands: %s translate 0.1 0 (or rotate, scale, stop, status, drive)",
+            shlex.join(self.operator_cli_prefix()),
+        )
         return self
 
     def check(self) -> list[Child]:
@@ -276,8 +319,11 @@ class Fleet:
         """SIGINT every child of ``group``, then SIGTERM, then SIGKILL, each bounded."""
         timeout_s = self.stop_timeout_s if timeout_s is None else timeout_s
         live = [c for c in group if c.alive()]
-        for how, sig, wait in (("SIGINT", signal.SIGINT, timeout_s), ("SIGTERM", signal.SIGTERM, 2.0),
-                               ("SIGKILL", signal.SIGKILL, 2.0)):
+        for how, sig, wait in (
+            ("SIGINT", signal.SIGINT, timeout_s),
+            ("SIGTERM", signal.SIGTERM, 2.0),
+            ("SIGKILL", signal.SIGKILL, 2.0),
+        ):
             for c in live:
                 try:
                     c.proc.send_signal(sig)  # type: ignore[union-attr]  # alive() means proc is set
@@ -302,18 +348,23 @@ class Fleet:
         """Stop everything: agents and operator, then world, recorder (it flushes), router last."""
         self.check()
         self.stopping = True
-        order = [[c for n, c in self.children.items() if n.startswith("agent-") or n in ("operator", "view")],
-                 [c for n, c in self.children.items() if n == "world"],
-                 [c for n, c in self.children.items() if n == "recorder"],
-                 [c for n, c in self.children.items() if n == "router"]]
+        order = [
+            [c for n, c in self.children.items() if n.startswith("agent-") or n in ("operator", "view")],
+            [c for n, c in self.children.items() if n == "world"],
+            [c for n, c in self.children.items() if n == "recorder"],
+            [c for n, c in self.children.items() if n == "router"],
+        ]
         for group in order:
             if group:
                 self.stop_group(group)
 
     def unclean(self) -> list[Child]:
         """Children that did not exit with status 0 on SIGINT (or that died)."""
-        return [c for c in self.children.values()
-                if c.died or c.stop_how in ("SIGTERM", "SIGKILL") or (c.returncode not in (0, None))]
+        return [
+            c
+            for c in self.children.values()
+            if c.died or c.stop_how in ("SIGTERM", "SIGKILL") or (c.returncode not in (0, None))
+        ]
 
     def stop_lines(self) -> str:
         return "\n".join(f"{c.name} pid={c.pid} rc={c.returncode} how={c.stop_how}" for c in self.children.values())
@@ -333,8 +384,10 @@ def _monitor(fleet: Fleet, board):
     truth and the operator's commands, for the status and the verdict."""
     session = open_client(fleet.creds("recorder"), connect_timeout_ms=5000)
     f = fleet.scenario.fleet
-    subs = [session.declare_subscriber(k, lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
-            for k in (keys.telemetry(f, "*"), keys.truth(f), keys.op(f, "*"))]
+    subs = [
+        session.declare_subscriber(k, lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
+        for k in (keys.telemetry(f, "*"), keys.truth(f), keys.op(f, "*"))
+    ]
     return session, subs
 
 
@@ -353,9 +406,17 @@ def up(opts: LaunchOptions) -> int:
     healthy and every process still running at the stop exited cleanly.
     """
     overrides = fleet_overrides(opts.scenario, opts.overrides, opts.agents)
-    fleet = Fleet(opts.scenario, overrides, port=opts.port, run_dir=opts.run_dir, record=opts.record,
-                  include_scans=opts.include_scans, extra_agent_args=opts.extra_agent_args,
-                  stop_timeout_s=opts.stop_timeout_s, force=opts.force)
+    fleet = Fleet(
+        opts.scenario,
+        overrides,
+        port=opts.port,
+        run_dir=opts.run_dir,
+        record=opts.record,
+        include_scans=opts.include_scans,
+        extra_agent_args=opts.extra_agent_args,
+        stop_timeout_s=opts.stop_timeout_s,
+        force=opts.force,
+    )
     duration = float(opts.duration_s if opts.duration_s is not None else fleet.scenario.duration_s)
     if duration <= 0:
         raise InputError(f"--duration {duration!r} must be greater than zero seconds")
@@ -408,9 +469,13 @@ def up(opts: LaunchOptions) -> int:
                     log.warning("up router gone for good; stopping the run")
                     break
                 if live is not None:
-                    title = (f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  "
-                             f"run dir {fleet.run.path}")
-                    live.update(board.table(title, processes(), board.fleet_line(recorded_bytes(), supervisor.summary())))
+                    title = (
+                        f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  "
+                        f"run dir {fleet.run.path}"
+                    )
+                    live.update(
+                        board.table(title, processes(), board.fleet_line(recorded_bytes(), supervisor.summary()))
+                    )
                 elif opts.status and elapsed >= next_line:
                     snap = board.snapshot()
                     alive = sum(c.alive() for c in fleet.children.values())
@@ -418,11 +483,22 @@ def up(opts: LaunchOptions) -> int:
                     tracked = sum(r["tracked"] for r in snap["robots"].values())
                     expected = sum(r["expected"] for r in snap["robots"].values())
                     stale = sum(r["stale"] for r in snap["robots"].values())
-                    log.info("up status t=%.1f alive=%d/%d ticks=%d worst_edge_error_mm=%.1f tracked=%d/%d stale=%d "
-                             "true_shape_error_mm=%.1f world_lag_ms=%.0f recorded_bytes=%d %s", elapsed, alive,
-                             len(fleet.children), sum(r["ticks"] for r in snap["robots"].values()), worst,
-                             tracked, expected, stale, snap["true_error_mm"], snap["world_lag_ms"],
-                             recorded_bytes(), supervisor.summary())
+                    log.info(
+                        "up status t=%.1f alive=%d/%d ticks=%d worst_edge_error_mm=%.1f tracked=%d/%d stale=%d "
+                        "true_shape_error_mm=%.1f world_lag_ms=%.0f recorded_bytes=%d %s",
+                        elapsed,
+                        alive,
+                        len(fleet.children),
+                        sum(r["ticks"] for r in snap["robots"].values()),
+                        worst,
+                        tracked,
+                        expected,
+                        stale,
+                        snap["true_error_mm"],
+                        snap["world_lag_ms"],
+                        recorded_bytes(),
+                        supervisor.summary(),
+                    )
                     next_line += 5.0
                 stop.wait(0.25)
         finally:
@@ -431,8 +507,11 @@ def up(opts: LaunchOptions) -> int:
     finally:
         supervisor.poll(start=False)
         final = board.snapshot()
-        dead_at_stop = sorted({c.name for c in fleet.children.values() if not c.alive()}
-                              | set(supervisor.gave_up()) | set(supervisor.pending()))
+        dead_at_stop = sorted(
+            {c.name for c in fleet.children.values() if not c.alive()}
+            | set(supervisor.gave_up())
+            | set(supervisor.pending())
+        )
         for sub in subs:
             sub.undeclare()
         if session is not None:
@@ -457,9 +536,23 @@ def up(opts: LaunchOptions) -> int:
     print(v.line().removeprefix("up "))
     log.info(v.line())
     code = 0 if v.healthy and not unclean else 1
-    log.info("up done exit=%d died=%d unclean=%d %s healthy=%s run_dir=%s", code, died, len(unclean),
-             supervisor.summary(), "yes" if v.healthy else "no", fleet.run.path)
-    write_summary(fleet.run.path / "up.json", exit_code=code, verdict=v, status=final, died=died,
-                  unclean=[c.name for c in unclean], restarts=supervisor.restarts_by_name(),
-                  reconnect_s=[r[0] for r in reconnect.results])
+    log.info(
+        "up done exit=%d died=%d unclean=%d %s healthy=%s run_dir=%s",
+        code,
+        died,
+        len(unclean),
+        supervisor.summary(),
+        "yes" if v.healthy else "no",
+        fleet.run.path,
+    )
+    write_summary(
+        fleet.run.path / "up.json",
+        exit_code=code,
+        verdict=v,
+        status=final,
+        died=died,
+        unclean=[c.name for c in unclean],
+        restarts=supervisor.restarts_by_name(),
+        reconnect_s=[r[0] for r in reconnect.results],
+    )
     return code

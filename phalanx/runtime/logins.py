@@ -64,8 +64,9 @@ class SessionCensus:
         self._log = logger
         self._lock = threading.Lock()
         self._sessions: dict[str, set[str]] = {}
-        self._sub = session.liveliness().declare_subscriber(keys.alive(self.fleet, "*", "*"), self._on_sample,
-                                                            history=True)
+        self._sub = session.liveliness().declare_subscriber(
+            keys.alive(self.fleet, "*", "*"), self._on_sample, history=True
+        )
 
     def _on_sample(self, sample) -> None:
         try:
@@ -87,8 +88,13 @@ class SessionCensus:
             count, others = len(live), sorted(live)
         self._log.info("router %s user=%s session=%s sessions=%d", event, user, zid, count)
         if event == "login" and count > 1 and user not in SHARED_USERS:
-            self._log.warning("router duplicate login user=%s sessions=%d (%s): two processes hold %s's credentials",
-                              user, count, ", ".join(others), user)
+            self._log.warning(
+                "router duplicate login user=%s sessions=%d (%s): two processes hold %s's credentials",
+                user,
+                count,
+                ", ".join(others),
+                user,
+            )
 
     def sessions(self) -> dict[str, list[str]]:
         """user -> the zids of its live sessions (users with none are left out)."""
@@ -114,15 +120,15 @@ seen never logged in (a session's link event arrives within milliseconds of its 
 def _hex_endpoint(text: str) -> tuple[str, int]:
     host, port = text.split(":")
     if len(host) == 8:
-        ip = ".".join(str(int(host[i:i + 2], 16)) for i in (6, 4, 2, 0))
+        ip = ".".join(str(int(host[i : i + 2], 16)) for i in (6, 4, 2, 0))
     else:  # IPv6 as four little-endian 32-bit words
-        words = [bytes.fromhex(host[i:i + 8])[::-1].hex() for i in range(0, 32, 8)]
+        words = [bytes.fromhex(host[i : i + 8])[::-1].hex() for i in range(0, 32, 8)]
         full = "".join(words)
         if full.startswith("00000000000000000000ffff"):
             b = bytes.fromhex(full[24:])
             ip = ".".join(str(x) for x in b)
         else:
-            ip = ":".join(full[i:i + 4] for i in range(0, 32, 4))
+            ip = ":".join(full[i : i + 4] for i in range(0, 32, 4))
     return ip, int(port, 16)
 
 
@@ -154,7 +160,7 @@ def _locator_endpoint(locator: str) -> tuple[str, int] | None:
         return None
     host = host.strip("[]")
     if host.startswith("::ffff:"):
-        host = host[len("::ffff:"):]
+        host = host[len("::ffff:") :]
     return host, int(port)
 
 
@@ -181,9 +187,17 @@ class FailedLoginWatch:
     address at once, then at most one summary line per ``summary_every_s``.
     """
 
-    def __init__(self, session, ports: set[int], accept_timeout_s: float, *, interval_s: float = 0.25,
-                 summary_every_s: float = 10.0, proc_net: Path = Path("/proc/net"),
-                 logger: logging.Logger = log):
+    def __init__(
+        self,
+        session,
+        ports: set[int],
+        accept_timeout_s: float,
+        *,
+        interval_s: float = 0.25,
+        summary_every_s: float = 10.0,
+        proc_net: Path = Path("/proc/net"),
+        logger: logging.Logger = log,
+    ):
         self.ports = set(ports)
         self.grace_s = accept_timeout_s + 0.5
         self.interval_s = interval_s
@@ -270,8 +284,13 @@ class FailedLoginWatch:
         total = sum(self._window.values())
         if total:
             top = ", ".join(f"{ip} ({n})" for ip, n in self._window.most_common(3))
-            self._log.warning("router logins failed: %d in the last %.0f s, from %s; %d handshakes pending",
-                              total, now - self._window_start, top, self._pending)
+            self._log.warning(
+                "router logins failed: %d in the last %.0f s, from %s; %d handshakes pending",
+                total,
+                now - self._window_start,
+                top,
+                self._pending,
+            )
         self._window.clear()
         self._window_start = now
 

@@ -21,10 +21,10 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, NoReturn, Optional
-from collections.abc import Callable
 
 import msgspec
 import typer
@@ -40,7 +40,7 @@ from phalanx.operator.keeper import CommandKeeper, OperatorLink, ScriptPlayer, d
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.transport import ZenohTransport
-from phalanx.scenario import Scenario, ScriptStep, load_scenario, parse_scenario_file
+from phalanx.scenario import ScriptStep, load_scenario, parse_scenario_file
 from phalanx.wire import keys as wire_keys
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand
@@ -70,20 +70,39 @@ class _Ctx:
         return OperatorModel(load_scenario(self.scenario_path, self.overrides))
 
 
-app = typer.Typer(help="Operator: command the formation's motion (per-robot sigmas and scale on op/K).",
-                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
-                  context_settings={"help_option_names": ["-h", "--help"]})
+app = typer.Typer(
+    help="Operator: command the formation's motion (per-robot sigmas and scale on op/K).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
 
 
 @app.callback()
 def _options(
     ctx: typer.Context,
-    scenario: Annotated[Optional[Path], typer.Option(help=(
-        "Scenario of the running fleet; optional: the verbs learn the fleet from world/shape, and refuse "
-        "a scenario that does not match it."))] = None,
-    set_: Annotated[Optional[list[str]], typer.Option("--set", help="Scenario overrides, the same as the fleet's (repeatable).")] = None,
-    credentials: Annotated[Optional[Path], typer.Option(envvar="PHALANX_CREDENTIALS", help="The operator's credentials file, <run dir>/credentials/operator.json.")] = None,
-    endpoint: Annotated[Optional[str], typer.Option(help="Router endpoint instead of the one in the credentials file.")] = None,
+    scenario: Annotated[
+        Optional[Path],
+        typer.Option(
+            help=(
+                "Scenario of the running fleet; optional: the verbs learn the fleet from world/shape, and refuse "
+                "a scenario that does not match it."
+            )
+        ),
+    ] = None,
+    set_: Annotated[
+        Optional[list[str]], typer.Option("--set", help="Scenario overrides, the same as the fleet's (repeatable).")
+    ] = None,
+    credentials: Annotated[
+        Optional[Path],
+        typer.Option(
+            envvar="PHALANX_CREDENTIALS", help="The operator's credentials file, <run dir>/credentials/operator.json."
+        ),
+    ] = None,
+    endpoint: Annotated[
+        Optional[str], typer.Option(help="Router endpoint instead of the one in the credentials file.")
+    ] = None,
     listen: Annotated[float, typer.Option(help="Seconds to listen for the command in force before changing it.")] = 1.2,
 ) -> None:
     ctx.obj = _Ctx(scenario, list(set_ or []), credentials, endpoint, listen)
@@ -97,7 +116,9 @@ def fail(message: str, code: int = 2) -> NoReturn:
 
 WaitOpt = Annotated[float, typer.Option("--wait", help="Seconds to wait for every robot to confirm the command.")]
 NoWaitOpt = Annotated[bool, typer.Option("--no-wait", help="Send and exit 0 without waiting for confirmations.")]
-ClampOpt = Annotated[bool, typer.Option("--clamp", help="Cut a value beyond the fleet's [limits] down to them instead of refusing it.")]
+ClampOpt = Annotated[
+    bool, typer.Option("--clamp", help="Cut a value beyond the fleet's [limits] down to them instead of refusing it.")
+]
 
 
 @dataclass
@@ -117,8 +138,9 @@ def _finite(**values: float) -> None:
             fail(f"{name.upper()} = {value!r} is not a finite number; give a number")
 
 
-def _with_fleet(ctx: typer.Context, body: Callable[[Session], None], *, period_s: float | None = None,
-                from_fleet: bool = True) -> None:
+def _with_fleet(
+    ctx: typer.Context, body: Callable[[Session], None], *, period_s: float | None = None, from_fleet: bool = True
+) -> None:
     """Open the operator's session, learn the fleet, and run ``body`` with a keeper that hears
     ``op/*`` (and republishes every ``period_s`` when hosted as a loop).
 
@@ -131,8 +153,10 @@ def _with_fleet(ctx: typer.Context, body: Callable[[Session], None], *, period_s
     try:
         creds = load_credentials(c.credentials)
         if creds.user != OPERATOR:
-            fail(f"{c.credentials} holds the credentials of {creds.user!r}, which may not command the fleet; "
-                 "use <run dir>/credentials/operator.json")
+            fail(
+                f"{c.credentials} holds the credentials of {creds.user!r}, which may not command the fleet; "
+                "use <run dir>/credentials/operator.json"
+            )
         named = c.model() if (c.explicit or not from_fleet) else None
         with open_client(c.credentials, c.endpoint, connect_timeout_ms=5000) as session:
             with ZenohTransport(session) as transport:
@@ -142,13 +166,18 @@ def _with_fleet(ctx: typer.Context, body: Callable[[Session], None], *, period_s
                 if from_fleet:
                     shape = watch.wait_for_shape(max(c.listen_s, SHAPE_WAIT_S))
                     if shape is None and named is None:
-                        fail(f"heard no fleet shape on world/shape within {max(c.listen_s, SHAPE_WAIT_S):g} s: is the "
-                             f"fleet {creds.fleet!r} running (phalanx up)? Or name it with --scenario", 1)
+                        fail(
+                            f"heard no fleet shape on world/shape within {max(c.listen_s, SHAPE_WAIT_S):g} s: is the "
+                            f"fleet {creds.fleet!r} running (phalanx up)? Or name it with --scenario",
+                            1,
+                        )
                     if shape is not None:
                         running = OperatorModel.from_fleet_shape(shape)
                         if named is not None and (why := named.mismatch(running)) is not None:
-                            fail(f"--scenario {c.scenario_path or '(default)'} does not match the running fleet: it has "
-                                 f"{why}; drop --scenario to use the running fleet's own")
+                            fail(
+                                f"--scenario {c.scenario_path or '(default)'} does not match the running fleet: it has "
+                                f"{why}; drop --scenario to use the running fleet's own"
+                            )
                         model = running
                 if model is None:
                     fail("no fleet to command: name it with --scenario, or start it (phalanx up)", 1)
@@ -163,8 +192,16 @@ def _with_fleet(ctx: typer.Context, body: Callable[[Session], None], *, period_s
         fail(f"cannot open the operator's session ({exc}); is the router running?", 1)
 
 
-def send_confirmed(s: Session, motion: ShapeMotion, *, wait_s: float, no_wait: bool, clamp: bool,
-                   from_scale: float | None = None, echo: Callable[[str], None] = typer.echo) -> bool:
+def send_confirmed(
+    s: Session,
+    motion: ShapeMotion,
+    *,
+    wait_s: float,
+    no_wait: bool,
+    clamp: bool,
+    from_scale: float | None = None,
+    echo: Callable[[str], None] = typer.echo,
+) -> bool:
     """Check ``motion`` against the fleet's limits, send it, and wait for every robot to confirm.
 
     Raises ``InputError`` (a limit, or a non-finite value) before anything is sent. Returns
@@ -182,8 +219,9 @@ def send_confirmed(s: Session, motion: ShapeMotion, *, wait_s: float, no_wait: b
     return outcome.ok
 
 
-def _change(ctx: typer.Context, change: Callable[[ShapeMotion], ShapeMotion], wait_s: float, no_wait: bool,
-            clamp: bool) -> None:
+def _change(
+    ctx: typer.Context, change: Callable[[ShapeMotion], ShapeMotion], wait_s: float, no_wait: bool, clamp: bool
+) -> None:
     ok = True
 
     def body(s: Session) -> None:
@@ -204,7 +242,9 @@ def translate(
     ctx: typer.Context,
     vx: Annotated[float, typer.Argument(help="Centroid velocity x [m/s; shape frame].")],
     vy: Annotated[float, typer.Argument(help="Centroid velocity y [m/s; shape frame].")],
-    wait: WaitOpt = 3.0, no_wait: NoWaitOpt = False, clamp: ClampOpt = False,
+    wait: WaitOpt = 3.0,
+    no_wait: NoWaitOpt = False,
+    clamp: ClampOpt = False,
 ) -> None:
     """Translate the formation at (VX, VY) in m/s, shape frame; rotation and scale stay."""
     _finite(vx=vx, vy=vy)
@@ -214,8 +254,12 @@ def translate(
 @app.command()
 def rotate(
     ctx: typer.Context,
-    omega: Annotated[float, typer.Argument(help="Angular velocity about the centroid [deg/s], counter-clockwise positive.")],
-    wait: WaitOpt = 3.0, no_wait: NoWaitOpt = False, clamp: ClampOpt = False,
+    omega: Annotated[
+        float, typer.Argument(help="Angular velocity about the centroid [deg/s], counter-clockwise positive.")
+    ],
+    wait: WaitOpt = 3.0,
+    no_wait: NoWaitOpt = False,
+    clamp: ClampOpt = False,
 ) -> None:
     """Rotate the formation about its centroid at OMEGA deg/s; translation and scale stay."""
     _finite(omega=omega)
@@ -226,8 +270,15 @@ def rotate(
 def scale(
     ctx: typer.Context,
     factor: Annotated[float, typer.Argument(help="Target scale factor (1 = the desired shape's size).")],
-    over: Annotated[float, typer.Option(help="Ramp to FACTOR over this many seconds (0 = at once, which the limits refuse unless already there).")] = 5.0,
-    wait: WaitOpt = 3.0, no_wait: NoWaitOpt = False, clamp: ClampOpt = False,
+    over: Annotated[
+        float,
+        typer.Option(
+            help="Ramp to FACTOR over this many seconds (0 = at once, which the limits refuse unless already there)."
+        ),
+    ] = 5.0,
+    wait: WaitOpt = 3.0,
+    no_wait: NoWaitOpt = False,
+    clamp: ClampOpt = False,
 ) -> None:
     """Scale the formation to FACTOR over --over seconds; motion stays."""
     _finite(factor=factor, over=over)
@@ -248,6 +299,7 @@ def status(
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of lines.")] = False,
 ) -> None:
     """Print the command in force, as the keeper republishes it, and what every robot reports."""
+
     def body(s: Session) -> None:
         motion = s.keeper.link.wait_for_state(max(ctx.obj.listen_s, 1.2))
         held = s.keeper.in_force()
@@ -256,31 +308,52 @@ def status(
 
         def robot_row(r: int) -> dict:
             cmd, h = held.get(r), heard.get(r)
-            row: dict[str, object] = {"sent_seq": None if cmd is None else cmd.seq, "label": None if cmd is None else cmd.label,
-                   "scale": None if cmd is None else cmd.scale}
+            row: dict[str, object] = {
+                "sent_seq": None if cmd is None else cmd.seq,
+                "label": None if cmd is None else cmd.label,
+                "scale": None if cmd is None else cmd.scale,
+            }
             if h is None:
                 row.update(robot_seq=None, state="not running", last_heard_s=None)
             else:
                 t = h.telemetry
-                row.update(robot_seq=t.operator_seq, state=t.operator_state, last_heard_s=round(now - h.at, 2),
-                           refused=dict(t.operator_refused), clamped=t.operator_clamped)
+                row.update(
+                    robot_seq=t.operator_seq,
+                    state=t.operator_state,
+                    last_heard_s=round(now - h.at, 2),
+                    refused=dict(t.operator_refused),
+                    clamped=t.operator_clamped,
+                )
             row["confirmed"] = cmd is not None and h is not None and h.telemetry.operator_seq == cmd.seq
             return row
 
         rows = {r: robot_row(r) for r in s.model.robot_ids}
         if json_:
-            typer.echo(json.dumps({
-                "robots": {str(r): row for r, row in rows.items()},
-                "in_force": None if motion is None else {
-                    "vx_m_s": motion.vx, "vy_m_s": motion.vy, "omega_deg_s": math.degrees(motion.omega),
-                    "scale": motion.scale, "scale_target": motion.scale_target, "scale_rate": motion.scale_rate,
-                    "label": motion.label},
-            }))
+            typer.echo(
+                json.dumps(
+                    {
+                        "robots": {str(r): row for r, row in rows.items()},
+                        "in_force": None
+                        if motion is None
+                        else {
+                            "vx_m_s": motion.vx,
+                            "vy_m_s": motion.vy,
+                            "omega_deg_s": math.degrees(motion.omega),
+                            "scale": motion.scale,
+                            "scale_target": motion.scale_target,
+                            "scale_rate": motion.scale_rate,
+                            "label": motion.label,
+                        },
+                    }
+                )
+            )
             return
         for r, row in rows.items():
             mark = "confirmed" if row["confirmed"] else "NOT confirmed"
-            typer.echo(f"robot {r}: sent seq={row['sent_seq']} label={row['label']!r} robot seq={row['robot_seq']} "
-                       f"state={row['state']} {mark}")
+            typer.echo(
+                f"robot {r}: sent seq={row['sent_seq']} label={row['label']!r} robot seq={row['robot_seq']} "
+                f"state={row['state']} {mark}"
+            )
         typer.echo(f"in force: {describe(motion)}")
 
     _with_fleet(ctx, body)
@@ -294,13 +367,20 @@ def load_script(path: Path) -> list[ScriptStep]:
         raise InputError(f"cannot read script {path}: {exc.strerror}; check the path") from None
     steps = parse_scenario_file(text, str(path)).script
     if not steps:
-        raise InputError(f"{path} has no [[script]] steps; add e.g. [[script]] action = \"translate\" at_s = 0 "
-                         "vx_m_s = 0.1 vy_m_s = 0")
+        raise InputError(
+            f'{path} has no [[script]] steps; add e.g. [[script]] action = "translate" at_s = 0 vx_m_s = 0.1 vy_m_s = 0'
+        )
     return steps
 
 
-def play_script(link: OperatorLink, steps: list[ScriptStep], stop_event: threading.Event, clock: WallClock,
-                *, start_after_s: float = 0.0) -> int:
+def play_script(
+    link: OperatorLink,
+    steps: list[ScriptStep],
+    stop_event: threading.Event,
+    clock: WallClock,
+    *,
+    start_after_s: float = 0.0,
+) -> int:
     """Publish each change of a timed script at its time [s since start]; returns changes sent."""
     player = ScriptPlayer(link, steps, clock, start_after_s=start_after_s)
     run_loops([player], clock.timebase, stop=stop_event)
@@ -335,9 +415,18 @@ def play(
 def serve(
     ctx: typer.Context,
     period: Annotated[float, typer.Option(help="Republish the command in force every this many seconds.")] = 0.5,
-    play_scenario: Annotated[bool, typer.Option("--play-scenario/--no-play-scenario", help="Also play the scenario's [[script]] from start.")] = False,
-    duration: Annotated[Optional[float], typer.Option(help="Stop after this many seconds (default: until SIGINT/SIGTERM).")] = None,
-    state: Annotated[Optional[Path], typer.Option(help="Keep the commands in force (and the script's progress) in this file; a restarted keeper restores them from it.")] = None,
+    play_scenario: Annotated[
+        bool, typer.Option("--play-scenario/--no-play-scenario", help="Also play the scenario's [[script]] from start.")
+    ] = False,
+    duration: Annotated[
+        Optional[float], typer.Option(help="Stop after this many seconds (default: until SIGINT/SIGTERM).")
+    ] = None,
+    state: Annotated[
+        Optional[Path],
+        typer.Option(
+            help="Keep the commands in force (and the script's progress) in this file; a restarted keeper restores them from it."
+        ),
+    ] = None,
 ) -> None:
     """Keep the command in force and republish it to every robot (late joiners get it within a
     second; the republish renews every robot's lease on it)."""
@@ -360,8 +449,13 @@ def serve(
         if saved is not None:
             loops.append(saved)
         until = None if duration is None else clock.timebase.now() + duration
-        run_loops(loops, clock.timebase, stop=stop_event, until=until,
-                  on_error=lambda loop, exc: log.error("operator %s failed: %s", type(loop).__name__, exc))
+        run_loops(
+            loops,
+            clock.timebase,
+            stop=stop_event,
+            until=until,
+            on_error=lambda loop, exc: log.error("operator %s failed: %s", type(loop).__name__, exc),
+        )
         log.info("operator keeper stopped republished=%d dropped=%d", s.keeper.republished, s.keeper.dropped)
 
     _with_fleet(ctx, body, period_s=period, from_fleet=False)
@@ -452,14 +546,28 @@ class KeeperState:
 
 
 @app.command()
-def drive(ctx: typer.Context, clamp: Annotated[bool, typer.Option(
-        "--clamp/--no-clamp", help="Cut keys that would go beyond the limits down to them (default) or ignore them.")] = True) -> None:
+def drive(
+    ctx: typer.Context,
+    clamp: Annotated[
+        bool,
+        typer.Option(
+            "--clamp/--no-clamp", help="Cut keys that would go beyond the limits down to them (default) or ignore them."
+        ),
+    ] = True,
+) -> None:
     """Keyboard teleop: arrows/wasd translate, q/e rotate, +/- scale, space stop, x quit (quitting stops the formation)."""
+
     def body(s: Session) -> None:
         current = s.keeper.link.wait_for_state(ctx.obj.listen_s) or ShapeMotion()
         lim = s.model.limits
-        teleop = Teleop(current, max_speed=lim.max_speed_m_s, max_rotate_deg=lim.max_rotation_deg_s,
-                        min_scale=lim.min_scale, max_scale=lim.max_scale, max_scale_rate=lim.max_scale_rate)
+        teleop = Teleop(
+            current,
+            max_speed=lim.max_speed_m_s,
+            max_rotate_deg=lim.max_rotation_deg_s,
+            min_scale=lim.min_scale,
+            max_scale=lim.max_scale,
+            max_scale_rate=lim.max_scale_rate,
+        )
 
         teleop_scale = [current.scale]
 

@@ -89,8 +89,10 @@ class RecorderStats:
 
     def line(self) -> str:
         """``received=.. written=.. dropped=.. overflow=.. over_budget=..`` for log lines."""
-        return (f"received={self.received} written={self.written} dropped={sum(self.dropped.values())} "
-                f"overflow={self.overflow} over_budget={self.over_budget}")
+        return (
+            f"received={self.received} written={self.written} dropped={sum(self.dropped.values())} "
+            f"overflow={self.overflow} over_budget={self.over_budget}"
+        )
 
 
 class KeyBudget:
@@ -102,7 +104,9 @@ class KeyBudget:
 
     def __init__(self, rate_hz: float = KEY_BUDGET_HZ, burst: float | None = None):
         if not rate_hz > 0:
-            raise InputError(f"key budget {rate_hz!r} must be > 0 messages per second; {KEY_BUDGET_HZ:g} is the default")
+            raise InputError(
+                f"key budget {rate_hz!r} must be > 0 messages per second; {KEY_BUDGET_HZ:g} is the default"
+            )
         self.rate_hz = float(rate_hz)
         self.burst = float(burst if burst is not None else rate_hz)
         self._buckets: dict[str, list[float]] = {}
@@ -132,10 +136,19 @@ class Recorder:
     manager, or call :meth:`start` and :meth:`stop`.
     """
 
-    def __init__(self, session: zenoh.Session, fleet: str, path: str | Path, *,
-                 writer_factory: Callable[[Path, str], Any] | None = None, queue_size: int = QUEUE_SIZE,
-                 include_scans: bool = True, time_ns: Callable[[], int] = time.time_ns,
-                 flush_interval_s: float = FLUSH_INTERVAL_S, key_budget_hz: float = KEY_BUDGET_HZ):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: str,
+        path: str | Path,
+        *,
+        writer_factory: Callable[[Path, str], Any] | None = None,
+        queue_size: int = QUEUE_SIZE,
+        include_scans: bool = True,
+        time_ns: Callable[[], int] = time.time_ns,
+        flush_interval_s: float = FLUSH_INTERVAL_S,
+        key_budget_hz: float = KEY_BUDGET_HZ,
+    ):
         if queue_size < 1:
             raise InputError(f"recorder queue size {queue_size} must be >= 1")
         self.session = session
@@ -166,8 +179,13 @@ class Recorder:
     def _make_writer(self) -> Any:
         if self._writer_factory is not None:
             return self._writer_factory(self.path, self.fleet)
-        return McapRecorder(self.path, self.fleet, include_scans=self._include_scans,
-                            flush_interval_s=self._flush_interval_s, foxglove=True)
+        return McapRecorder(
+            self.path,
+            self.fleet,
+            include_scans=self._include_scans,
+            flush_interval_s=self._flush_interval_s,
+            foxglove=True,
+        )
 
     def start(self) -> None:
         """Open the file (the next segment if it exists), subscribe, start the writer thread."""
@@ -206,8 +224,12 @@ class Recorder:
             self.stats.over_budget_keys[key] = self.stats.over_budget_keys.get(key, 0) + 1
             if now - self._last_budget_log >= codec.LOG_INTERVAL_S:
                 self._last_budget_log = now
-                log.warning("recorder key over budget key=%s over_budget=%d (more than %g messages/s)",
-                            key, self.stats.over_budget_keys[key], self._budget.rate_hz)
+                log.warning(
+                    "recorder key over budget key=%s over_budget=%d (more than %g messages/s)",
+                    key,
+                    self.stats.over_budget_keys[key],
+                    self._budget.rate_hz,
+                )
             return
         try:
             payload = sample.payload.to_bytes()
@@ -272,9 +294,16 @@ class Recorder:
         return self.stats
 
 
-def run_recorder(credentials_file: str | Path, path: str | Path, *, endpoint: str | None = None,
-                 stop: threading.Event | None = None, duration_s: float | None = None,
-                 include_scans: bool = True, connect_timeout_ms: int = 0) -> RecorderStats:
+def run_recorder(
+    credentials_file: str | Path,
+    path: str | Path,
+    *,
+    endpoint: str | None = None,
+    stop: threading.Event | None = None,
+    duration_s: float | None = None,
+    include_scans: bool = True,
+    connect_timeout_ms: int = 0,
+) -> RecorderStats:
     """Record until ``stop`` is set, ``duration_s`` [s] has passed, or SIGINT/SIGTERM.
 
     ``credentials_file``: the recorder's credentials (its fleet and router endpoint are read
@@ -282,8 +311,9 @@ def run_recorder(credentials_file: str | Path, path: str | Path, *, endpoint: st
     """
     creds = wire_session.load_credentials(credentials_file)
     if creds.user != wire_session.RECORDER:
-        log.warning("recorder running as user %s; the ACL lets only %s read the whole fleet",
-                    creds.user, wire_session.RECORDER)
+        log.warning(
+            "recorder running as user %s; the ACL lets only %s read the whole fleet", creds.user, wire_session.RECORDER
+        )
     stop = stop or threading.Event()
     previous = install_stop_signals(stop, "recorder")
     try:

@@ -34,8 +34,8 @@ from typing import Any
 import zenoh
 
 from phalanx.errors import InputError
-from phalanx.runtime.logins import FailedLoginWatch, SessionCensus
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
+from phalanx.runtime.logins import FailedLoginWatch, SessionCensus
 from phalanx.wire import session as wire_session
 from phalanx.wire.session import DEFAULT_ENDPOINT, RUN_FILE, RunDir
 
@@ -70,9 +70,16 @@ def _ports(endpoints: list[str]) -> set[int]:
     return out
 
 
-def run_router(run_dir: RunDir, stop: threading.Event | None = None, duration_s: float | None = None,
-               *, listen: str | list[str] | None = None, edge: str | None = None,
-               connect: list[str] | None = None, uplink_interfaces: list[str] | None = None) -> None:
+def run_router(
+    run_dir: RunDir,
+    stop: threading.Event | None = None,
+    duration_s: float | None = None,
+    *,
+    listen: str | list[str] | None = None,
+    edge: str | None = None,
+    connect: list[str] | None = None,
+    uplink_interfaces: list[str] | None = None,
+) -> None:
     """Run the router until ``stop`` is set, ``duration_s`` [s] has passed, or SIGINT/SIGTERM.
 
     Opens a router-mode session with :func:`phalanx.wire.session.router_config` (``edge``,
@@ -82,8 +89,9 @@ def run_router(run_dir: RunDir, stop: threading.Event | None = None, duration_s:
     Raises :class:`RouterError` if the session cannot be opened (e.g. the port is in use).
     """
     stop = stop or threading.Event()
-    data = wire_session.router_config(run_dir, listen=listen, edge=edge, connect=connect,
-                                      uplink_interfaces=uplink_interfaces)
+    data = wire_session.router_config(
+        run_dir, listen=listen, edge=edge, connect=connect, uplink_interfaces=uplink_interfaces
+    )
     endpoints = data["listen"]["endpoints"]
     endpoint = " ".join(endpoints)
     conf = zenoh.Config.from_json5(json.dumps(data))
@@ -96,8 +104,10 @@ def run_router(run_dir: RunDir, stop: threading.Event | None = None, duration_s:
         try:
             session = zenoh.open(conf)
         except zenoh.ZError as exc:
-            raise RouterError(f"router could not listen on {endpoint}: {exc}; is another router "
-                              "running there? pick another port with the run directory's endpoint") from None
+            raise RouterError(
+                f"router could not listen on {endpoint}: {exc}; is another router "
+                "running there? pick another port with the run directory's endpoint"
+            ) from None
         with session:
             census = SessionCensus(session, run_dir.fleet)
             watch = FailedLoginWatch(session, _ports(endpoints), wire_session.ACCEPT_TIMEOUT_MS / 1000.0)
@@ -105,8 +115,14 @@ def run_router(run_dir: RunDir, stop: threading.Event | None = None, duration_s:
                 if edge is None:
                     log.info("router listening on %s fleet=%s robots=%d", endpoint, run_dir.fleet, len(run_dir.robots))
                 else:
-                    log.info("router listening on %s fleet=%s robots=%d edge=%s hub=%s", endpoint, run_dir.fleet,
-                             len(run_dir.edges[edge]), edge, ",".join(connect or []))
+                    log.info(
+                        "router listening on %s fleet=%s robots=%d edge=%s hub=%s",
+                        endpoint,
+                        run_dir.fleet,
+                        len(run_dir.edges[edge]),
+                        edge,
+                        ",".join(connect or []),
+                    )
                 wait_for_stop(stop, duration_s)
             finally:
                 watch.close()
@@ -116,14 +132,21 @@ def run_router(run_dir: RunDir, stop: threading.Event | None = None, duration_s:
         restore_signals(previous)
 
 
-def prepare_run_dir(run_dir: Path | None, fleet: str = "paper", robots: list[int] | None = None,
-                    endpoint: str = DEFAULT_ENDPOINT, edges: dict[str, list[int]] | None = None) -> RunDir:
+def prepare_run_dir(
+    run_dir: Path | None,
+    fleet: str = "paper",
+    robots: list[int] | None = None,
+    endpoint: str = DEFAULT_ENDPOINT,
+    edges: dict[str, list[int]] | None = None,
+) -> RunDir:
     """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None)."""
     if run_dir is not None and (Path(run_dir) / RUN_FILE).exists():
         run = wire_session.load_run_dir(run_dir)
         if edges and edges != run.edges:
-            raise InputError(f"--edges applies to a new run directory only; {run.path} has edges "
-                             f"{run.edges or 'none'}: create a new one to change them")
+            raise InputError(
+                f"--edges applies to a new run directory only; {run.path} has edges "
+                f"{run.edges or 'none'}: create a new one to change them"
+            )
         log.info("router run dir %s (loaded)", run.path)
         return run
     robots = list(robots) if robots is not None else [1, 2, 3, 4]
@@ -132,11 +155,20 @@ def prepare_run_dir(run_dir: Path | None, fleet: str = "paper", robots: list[int
     return run
 
 
-def router_main(run_dir: Path | None = None, print_config: bool = False, *, fleet: str = "paper",
-                robots: list[int] | None = None, endpoint: str = DEFAULT_ENDPOINT,
-                listen: str | list[str] | None = None, duration_s: float | None = None,
-                edges: dict[str, list[int]] | None = None, edge: str | None = None,
-                connect: list[str] | None = None, uplink_interfaces: list[str] | None = None) -> int:
+def router_main(
+    run_dir: Path | None = None,
+    print_config: bool = False,
+    *,
+    fleet: str = "paper",
+    robots: list[int] | None = None,
+    endpoint: str = DEFAULT_ENDPOINT,
+    listen: str | list[str] | None = None,
+    duration_s: float | None = None,
+    edges: dict[str, list[int]] | None = None,
+    edge: str | None = None,
+    connect: list[str] | None = None,
+    uplink_interfaces: list[str] | None = None,
+) -> int:
     """``phalanx router``: run the router of ``run_dir`` (created if missing) or print its config.
 
     ``fleet``, ``robots``, ``endpoint`` and ``edges`` are used only when a new run directory is

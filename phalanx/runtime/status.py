@@ -188,22 +188,44 @@ class FleetStatus:
             robots = {}
             for r, s in self.robots.items():
                 robots[r] = {
-                    "tracked": s.tracked, "expected": s.expected, "lost_pct": s.lost_pct, "ticks": s.ticks,
-                    "on_time": s.on_time, "worst_error_mm": s.worst_error_m * 1e3, "nonfinite": s.nonfinite,
-                    "muhat_mm": {j: m * 1e3 for j, m in s.muhat_m.items()}, "operator_seq": s.operator_seq,
-                    "label": self.labels.get((r, s.operator_seq), ""), "stale": s.stale(now),
+                    "tracked": s.tracked,
+                    "expected": s.expected,
+                    "lost_pct": s.lost_pct,
+                    "ticks": s.ticks,
+                    "on_time": s.on_time,
+                    "worst_error_mm": s.worst_error_m * 1e3,
+                    "nonfinite": s.nonfinite,
+                    "muhat_mm": {j: m * 1e3 for j, m in s.muhat_m.items()},
+                    "operator_seq": s.operator_seq,
+                    "label": self.labels.get((r, s.operator_seq), ""),
+                    "stale": s.stale(now),
                     "last_heard_s": None if s.last_heard is None else now - s.last_heard,
                 }
-            return {"robots": robots, "true_error_mm": self.true_error_m * 1e3, "truths": self.truths,
-                    "world_lag_ms": self.world_lag_s * 1e3, "late_truths": self.late_truths,
-                    "truth_age_s": None if self.truth_heard is None else now - self.truth_heard}
+            return {
+                "robots": robots,
+                "true_error_mm": self.true_error_m * 1e3,
+                "truths": self.truths,
+                "world_lag_ms": self.world_lag_s * 1e3,
+                "late_truths": self.late_truths,
+                "truth_age_s": None if self.truth_heard is None else now - self.truth_heard,
+            }
 
     def table(self, title: str, processes: dict[str, tuple[int | None, bool, str]], fleet_line: str = ""):
         """A rich table: one row per robot, then the other processes; ``processes``: name -> (pid, alive, note)."""
         snap = self.snapshot()
         t = Table(title=title, caption=fleet_line or None)
-        for col in ("process", "pid", "alive", "tracked", "lost [%]", "max |e| [mm]", "mu-hat [mm]",
-                    "command", "on time", "last heard [s]"):
+        for col in (
+            "process",
+            "pid",
+            "alive",
+            "tracked",
+            "lost [%]",
+            "max |e| [mm]",
+            "mu-hat [mm]",
+            "command",
+            "on time",
+            "last heard [s]",
+        ):
             t.add_column(escape(col))  # "[mm]" is rich markup otherwise, and the units vanish
         for name, (pid, alive, note) in processes.items():
             alive_txt = "yes" if alive else f"[red]no[/red] {note}".strip()
@@ -215,13 +237,17 @@ class FleetStatus:
                 continue
             stale = r["stale"]
             err = r["worst_error_mm"]
-            err_txt = ("[red]lost[/red]" if r["tracked"] == 0 and r["ticks"] else "-") if math.isnan(err) else \
-                ("[red]non-finite[/red]" if math.isinf(err) else f"{err:.1f}")
+            err_txt = (
+                ("[red]lost[/red]" if r["tracked"] == 0 and r["ticks"] else "-")
+                if math.isnan(err)
+                else ("[red]non-finite[/red]" if math.isinf(err) else f"{err:.1f}")
+            )
             tracked = f"{r['tracked']}/{r['expected']}"
             if r["tracked"] < r["expected"] and r["ticks"]:
                 tracked = f"[red]{tracked}[/red]"
-            mu = " ".join(f"{j}:{m:+.1f}" if math.isfinite(m) else f"{j}:[red]{m}[/red]"
-                          for j, m in sorted(r["muhat_mm"].items()))
+            mu = " ".join(
+                f"{j}:{m:+.1f}" if math.isfinite(m) else f"{j}:[red]{m}[/red]" for j, m in sorted(r["muhat_mm"].items())
+            )
             cmd = "-" if r["operator_seq"] < 0 else f"{r['operator_seq'] % 100000} {r['label']}".strip()
             heard = "never" if r["last_heard_s"] is None else f"{r['last_heard_s']:.1f}"
             if stale:
@@ -235,8 +261,12 @@ class FleetStatus:
         err = s["true_error_mm"]
         err_txt = "n/a" if math.isnan(err) else f"{err:.1f} mm"
         age = s["truth_age_s"]
-        parts = [f"true shape error {err_txt}", f"world lag {s['world_lag_ms']:.0f} ms",
-                 f"late truth {s['late_truths']}", "truth " + ("never" if age is None else f"{age:.1f} s ago")]
+        parts = [
+            f"true shape error {err_txt}",
+            f"world lag {s['world_lag_ms']:.0f} ms",
+            f"late truth {s['late_truths']}",
+            "truth " + ("never" if age is None else f"{age:.1f} s ago"),
+        ]
         if recorder_bytes is not None:
             parts.append(f"recorded {recorder_bytes / 1e6:.1f} MB")
         if restarts:
@@ -253,8 +283,9 @@ class Verdict:
         return "up verdict healthy" if self.healthy else "up verdict UNHEALTHY: " + "; ".join(self.reasons)
 
 
-def verdict(snap: dict, *, dead: list[str] | tuple[str, ...] = (), report_error: str | None = None,
-            band_m: float = SHAPE_BAND_M) -> Verdict:
+def verdict(
+    snap: dict, *, dead: list[str] | tuple[str, ...] = (), report_error: str | None = None, band_m: float = SHAPE_BAND_M
+) -> Verdict:
     """Healthy only if every robot tracks all its neighbours, was heard lately and sent finite
     numbers, the true shape error is within ``band_m`` [m], no process is dead and the report
     was written."""
@@ -280,10 +311,20 @@ def verdict(snap: dict, *, dead: list[str] | tuple[str, ...] = (), report_error:
     return Verdict(not reasons, reasons)
 
 
-def write_summary(path, *, exit_code: int, verdict: Verdict, status: dict | None, died: int, unclean: list[str],
-                  restarts: dict[str, int], reconnect_s: list[float]) -> None:
+def write_summary(
+    path,
+    *,
+    exit_code: int,
+    verdict: Verdict,
+    status: dict | None,
+    died: int,
+    unclean: list[str],
+    restarts: dict[str, int],
+    reconnect_s: list[float],
+) -> None:
     """``<run dir>/up.json``: how the run ended (exit status, verdict and reasons, restarts per
     child, router reconnection times [s], the final status). Non-finite numbers become null."""
+
     def clean(x):
         if isinstance(x, float):
             return x if math.isfinite(x) else None
@@ -293,9 +334,17 @@ def write_summary(path, *, exit_code: int, verdict: Verdict, status: dict | None
             return [clean(v) for v in x]
         return x
 
-    data = {"exit": exit_code, "healthy": verdict.healthy, "reasons": verdict.reasons, "died": died,
-            "unclean": unclean, "restarts": restarts, "restarts_total": sum(restarts.values()),
-            "router_reconnect_s": reconnect_s, "status": status}
+    data = {
+        "exit": exit_code,
+        "healthy": verdict.healthy,
+        "reasons": verdict.reasons,
+        "died": died,
+        "unclean": unclean,
+        "restarts": restarts,
+        "restarts_total": sum(restarts.values()),
+        "router_reconnect_s": reconnect_s,
+        "status": status,
+    }
     try:
         Path(path).write_text(json.dumps(clean(data), indent=2) + "\n")
     except OSError as exc:

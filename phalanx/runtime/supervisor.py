@@ -139,8 +139,14 @@ class Supervisor:
     resume-aware one by default).
     """
 
-    def __init__(self, fleet, policies: dict[str, RestartPolicy] | None = None, *,
-                 enabled: bool = True, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        fleet,
+        policies: dict[str, RestartPolicy] | None = None,
+        *,
+        enabled: bool = True,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.fleet = fleet
         self.policies = dict(DEFAULT_POLICIES if policies is None else policies)
         self.enabled = enabled
@@ -198,8 +204,13 @@ class Supervisor:
         rec.deaths = [t for t in rec.deaths if now - t < pol.window_s] + [now]
         if len(rec.deaths) > pol.max_restarts:
             rec.gave_up = True
-            log.error("up gave up name=%s restarts=%d deaths_in_window=%d window_s=%g", child.name, rec.restarts,
-                      len(rec.deaths), pol.window_s)
+            log.error(
+                "up gave up name=%s restarts=%d deaths_in_window=%d window_s=%g",
+                child.name,
+                rec.restarts,
+                len(rec.deaths),
+                pol.window_s,
+            )
             return
         backoff = pol.backoff(k)
         rec.due = now + backoff
@@ -240,8 +251,12 @@ def prepare_run_dir(path: Path | None, force: bool) -> Path | None:
     run directory (one with ``run.json``) emptied first. Anything else is a clear error."""
     import shutil  # start-up: this module loads first in every process, before parent death is adopted
 
-    from phalanx.errors import InputError  # start-up: this module loads first in every process, before parent death is adopted
-    from phalanx.wire.session import RUN_FILE  # start-up: this module loads first in every process, before parent death is adopted
+    from phalanx.errors import (
+        InputError,  # start-up: this module loads first in every process, before parent death is adopted
+    )
+    from phalanx.wire.session import (
+        RUN_FILE,  # start-up: this module loads first in every process, before parent death is adopted
+    )
 
     if path is None:
         return None
@@ -249,11 +264,15 @@ def prepare_run_dir(path: Path | None, force: bool) -> Path | None:
     if not root.exists() or not any(root.iterdir()):
         return root
     if not force:
-        raise InputError(f"--run-dir {root} exists and is not empty; pass --force to reuse it (its old run "
-                         "is deleted), or pick a new path")
+        raise InputError(
+            f"--run-dir {root} exists and is not empty; pass --force to reuse it (its old run "
+            "is deleted), or pick a new path"
+        )
     if not (root / RUN_FILE).exists():
-        raise InputError(f"--run-dir {root} is not a Phalanx run directory (no {RUN_FILE}); --force only "
-                         "reuses run directories, pick a new path")
+        raise InputError(
+            f"--run-dir {root} is not a Phalanx run directory (no {RUN_FILE}); --force only "
+            "reuses run directories, pick a new path"
+        )
     for child in root.iterdir():
         if child.is_dir() and not child.is_symlink():
             shutil.rmtree(child)
@@ -283,8 +302,13 @@ def fleet_size_overrides(scenario_path: Path, overrides: list[str], agents: int)
     dropped (the paper's square sets a bias for robot 4)."""
     import tomllib  # start-up: this module loads first in every process, before parent death is adopted
 
-    from phalanx.errors import InputError  # start-up: this module loads first in every process, before parent death is adopted
-    from phalanx.scenario import find_scenario, load_scenario  # start-up: this module loads first in every process, before parent death is adopted
+    from phalanx.errors import (
+        InputError,  # start-up: this module loads first in every process, before parent death is adopted
+    )
+    from phalanx.scenario import (  # start-up: this module loads first in every process, before parent death is adopted
+        find_scenario,
+        load_scenario,
+    )
 
     path = find_scenario(scenario_path)
     try:
@@ -294,9 +318,11 @@ def fleet_size_overrides(scenario_path: Path, overrides: list[str], agents: int)
     entries = [r for r in raw.get("robots", []) if isinstance(r, dict)]
     keep = [r for r in entries if isinstance(r.get("id"), int) and r["id"] <= agents]
     trim = [f"robots={_toml_value(keep)}"] if len(keep) != len(entries) else []
-    shapes = [["formation.shape=\"triangle\"", "formation.robots=3"]] if agents == 3 else []
-    shapes += [["formation.shape=\"lattice\"", f"formation.robots={agents}"],
-               ["formation.shape=\"polygon\"", f"formation.robots={agents}"]]
+    shapes = [['formation.shape="triangle"', "formation.robots=3"]] if agents == 3 else []
+    shapes += [
+        ['formation.shape="lattice"', f"formation.robots={agents}"],
+        ['formation.shape="polygon"', f"formation.robots={agents}"],
+    ]
     last: Exception | None = None
     for shape in shapes:
         candidate = list(overrides) + trim + shape
@@ -305,8 +331,10 @@ def fleet_size_overrides(scenario_path: Path, overrides: list[str], agents: int)
                 return candidate
         except (InputError, ValueError) as exc:
             last = exc
-    raise InputError(f"--agents {agents}: no rigid formation of {agents} robots from this scenario ({last}); "
-                     "give a scenario with that many robots")
+    raise InputError(
+        f"--agents {agents}: no rigid formation of {agents} robots from this scenario ({last}); "
+        "give a scenario with that many robots"
+    )
 
 
 class ReconnectWatch:
@@ -345,8 +373,12 @@ class ReconnectWatch:
             back = max(heard)
             result = (back - self.listening, back - self.spawned)
             self.results.append(result)
-            log.info("up reconnected after router restart clients=%d in_s=%.2f since_restart_s=%.2f",
-                     len(heard), result[0], result[1])
+            log.info(
+                "up reconnected after router restart clients=%d in_s=%.2f since_restart_s=%.2f",
+                len(heard),
+                result[0],
+                result[1],
+            )
             self.spawned = None
             return result[0]
         return None

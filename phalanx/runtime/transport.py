@@ -64,8 +64,9 @@ class ZenohTransport:
             except ValueError:
                 kind = ""
             congestion = zenoh.CongestionControl.BLOCK if kind in _BLOCKING else zenoh.CongestionControl.DROP
-            pub = self.session.declare_publisher(key, congestion_control=congestion, express=kind in _EXPRESS,
-                                                 priority=publisher_priority(key))
+            pub = self.session.declare_publisher(
+                key, congestion_control=congestion, express=kind in _EXPRESS, priority=publisher_priority(key)
+            )
             self._publishers[key] = pub
         self._sn += 1
         pub.put(payload, source_info=zenoh.SourceInfo(pub.id, self._sn))
@@ -79,8 +80,9 @@ class ZenohTransport:
                 now = time.monotonic()
                 if now - self._last_error_log >= 5.0:
                     self._last_error_log = now
-                    log.warning("sample handler failed key=%s error=%s errors=%d", sample.key_expr, exc,
-                                self.handler_errors)
+                    log.warning(
+                        "sample handler failed key=%s error=%s errors=%d", sample.key_expr, exc, self.handler_errors
+                    )
 
         self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
 

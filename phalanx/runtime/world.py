@@ -20,8 +20,15 @@ from phalanx.world.server import WorldServer, WorldStats
 log = logging.getLogger("phalanx.world")
 
 
-def serve(scenario: Scenario, credentials: Path, stop: threading.Event, endpoint: str | None = None,
-          duration_s: float | None = None, snapshot: Path | None = None, resume: Path | None = None) -> WorldStats:
+def serve(
+    scenario: Scenario,
+    credentials: Path,
+    stop: threading.Event,
+    endpoint: str | None = None,
+    duration_s: float | None = None,
+    snapshot: Path | None = None,
+    resume: Path | None = None,
+) -> WorldStats:
     """Open the world's session from its credentials file and run until ``stop`` is set.
 
     ``snapshot``: write the world's state there every second; ``resume``: start from such a file
@@ -39,14 +46,32 @@ def serve(scenario: Scenario, credentials: Path, stop: threading.Event, endpoint
             raise InputError(f"--resume {resume}: {exc}; pass a snapshot this fleet's world wrote") from None
         log.info("world resumed from=%s time_s=%.3f", resume, world.time)
     with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
-        server = WorldServer(world, transport, WallClock(), physics_rate_hz=scenario.world.physics_rate_hz,
-                             truth_rate_hz=scenario.world.truth_rate_hz, snapshot_path=snapshot)
-        log.info("world started fleet=%s robots=%d physics_hz=%g sensor=%s", scenario.fleet, scenario.n,
-                 scenario.world.physics_rate_hz, scenario.sensor)
+        server = WorldServer(
+            world,
+            transport,
+            WallClock(),
+            physics_rate_hz=scenario.world.physics_rate_hz,
+            truth_rate_hz=scenario.world.truth_rate_hz,
+            snapshot_path=snapshot,
+        )
+        log.info(
+            "world started fleet=%s robots=%d physics_hz=%g sensor=%s",
+            scenario.fleet,
+            scenario.n,
+            scenario.world.physics_rate_hz,
+            scenario.sensor,
+        )
         stats = server.run(stop, duration_s)
-        log.info("world stopped steps=%d late_steps=%d max_lag_ms=%.1f scans=%d commands=%d dropped=%d truths=%d",
-                 stats.steps, stats.late_steps, stats.max_lag_s * 1e3, stats.scans, stats.commands, server.dropped,
-                 stats.truths)
+        log.info(
+            "world stopped steps=%d late_steps=%d max_lag_ms=%.1f scans=%d commands=%d dropped=%d truths=%d",
+            stats.steps,
+            stats.late_steps,
+            stats.max_lag_s * 1e3,
+            stats.scans,
+            stats.commands,
+            server.dropped,
+            stats.truths,
+        )
         return stats
 
 
@@ -55,8 +80,9 @@ def load_snapshot(path: Path) -> dict:
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, ValueError) as exc:
-        raise InputError(f"--resume {path}: cannot read a world snapshot ({exc}); pass the file "
-                         "`phalanx world --snapshot` wrote") from None
+        raise InputError(
+            f"--resume {path}: cannot read a world snapshot ({exc}); pass the file `phalanx world --snapshot` wrote"
+        ) from None
     if not isinstance(data, dict):
         raise InputError(f"--resume {path}: not a world snapshot (a JSON object with time and positions)")
     return data

@@ -12,9 +12,9 @@ phase), so the run is as asynchronous as the real one, and deterministic for a s
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Callable
 
 import numpy as np
 
@@ -109,10 +109,16 @@ def run_lockstep(
             if include_scans or key_expr != keys.scan(fleet, "*"):  # unrecorded scans are not decoded
                 bus.subscribe(key_expr, sink.receive)
     world = World(scenario, np.random.default_rng(world_seed))
-    server = WorldServer(world, bus, SimClock(timebase), physics_rate_hz=scenario.world.physics_rate_hz,
-                         truth_rate_hz=scenario.world.truth_rate_hz)
-    keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=KEEPER_PERIOD_S,
-                        seq_clock=lambda: int(timebase.now() * 1000))
+    server = WorldServer(
+        world,
+        bus,
+        SimClock(timebase),
+        physics_rate_hz=scenario.world.physics_rate_hz,
+        truth_rate_hz=scenario.world.truth_rate_hz,
+    )
+    keeper = keeper_for(
+        scenario, bus, SimClock(timebase), period_s=KEEPER_PERIOD_S, seq_clock=lambda: int(timebase.now() * 1000)
+    )
     loops: list = [server, keeper, ScriptPlayer(keeper.link, scenario.script, SimClock(timebase))]
     agents: list[AgentProcess] = []
     for robot, seed in zip((r.id for r in scenario.robots), agents_seed.spawn(scenario.n)):

@@ -35,8 +35,8 @@ import numpy as np
 
 from phalanx.wire import keys
 from phalanx.wire.messages import (
-    KIND_TYPES,
     F32,
+    KIND_TYPES,
     MESSAGE_TYPES,
     Message,
     OperatorCommand,
@@ -56,8 +56,19 @@ LOG_INTERVAL_S = 5.0
 """At most one drop log line per reason per this many seconds."""
 
 
-REASONS = ("oversize", "bad_key", "wrong_fleet", "undecodable", "schema", "wrong_kind",
-           "robot_mismatch", "non_finite", "bad_array", "bad_neighbors", "invalid")
+REASONS = (
+    "oversize",
+    "bad_key",
+    "wrong_fleet",
+    "undecodable",
+    "schema",
+    "wrong_kind",
+    "robot_mismatch",
+    "non_finite",
+    "bad_array",
+    "bad_neighbors",
+    "invalid",
+)
 
 _ENCODER = msgspec.msgpack.Encoder()
 
@@ -106,8 +117,13 @@ class _RateLimitedLog:
         if last is not None and now - last < self._interval_s:
             self._suppressed[reason] = self._suppressed.get(reason, 0) + 1
             return
-        self._logger.warning("dropped message reason=%s key=%s detail=%s suppressed=%d",
-                             reason, key, detail[:200], self._suppressed.get(reason, 0))
+        self._logger.warning(
+            "dropped message reason=%s key=%s detail=%s suppressed=%d",
+            reason,
+            key,
+            detail[:200],
+            self._suppressed.get(reason, 0),
+        )
         self._last[reason] = now
         self._suppressed[reason] = 0
 
@@ -128,8 +144,9 @@ class _Spec:
 
 def _spec(t: type) -> _Spec:
     fields = msgspec.structs.fields(t)
-    return _Spec(floats=tuple(f.name for f in fields if f.type is float),
-                 arrays=tuple(f.name for f in fields if f.type is bytes))
+    return _Spec(
+        floats=tuple(f.name for f in fields if f.type is float), arrays=tuple(f.name for f in fields if f.type is bytes)
+    )
 
 
 _SPECS = {t: _spec(t) for t in MESSAGE_TYPES}
@@ -151,10 +168,19 @@ class Decoder:
     ``clock`` [s] only paces the drop log.
     """
 
-    def __init__(self, expected: Any, fleet: str, *, max_bytes: int = MAX_PAYLOAD_BYTES,
-                 robots: int | None = None, beams: int | None = None, stats: DropStats | None = None,
-                 log_interval_s: float = LOG_INTERVAL_S, clock: Callable[[], float] = time.monotonic,
-                 logger: logging.Logger | None = None):
+    def __init__(
+        self,
+        expected: Any,
+        fleet: str,
+        *,
+        max_bytes: int = MAX_PAYLOAD_BYTES,
+        robots: int | None = None,
+        beams: int | None = None,
+        stats: DropStats | None = None,
+        log_interval_s: float = LOG_INTERVAL_S,
+        clock: Callable[[], float] = time.monotonic,
+        logger: logging.Logger | None = None,
+    ):
         if max_bytes < 1:
             raise ValueError(f"max_bytes {max_bytes} must be >= 1")
         self.types = _member_types(expected)
@@ -265,10 +291,15 @@ class Decoder:
                     raise _Invalid("bad_array", f"{name}: {counts[name]} values for {len(neighbors)} neighbours")
             for name in _PER_NEIGHBOR_LISTS.get(t, ()):
                 if len(getattr(msg, name)) != len(neighbors):
-                    raise _Invalid("bad_array", f"{name}: {len(getattr(msg, name))} flags for {len(neighbors)} neighbours")
+                    raise _Invalid(
+                        "bad_array", f"{name}: {len(getattr(msg, name))} flags for {len(neighbors)} neighbours"
+                    )
         if t is Scan and (counts["ranges"] == 0 or msg.angle_increment <= 0 or msg.sweep_period < 0):
-            raise _Invalid("bad_array", f"ranges: {counts['ranges']} beams, angle_increment={msg.angle_increment}, "
-                           f"sweep_period={msg.sweep_period}")
+            raise _Invalid(
+                "bad_array",
+                f"ranges: {counts['ranges']} beams, angle_increment={msg.angle_increment}, "
+                f"sweep_period={msg.sweep_period}",
+            )
         if t is Scan and self.beams is not None and counts["ranges"] != self.beams:
             raise _Invalid("bad_array", f"ranges: {counts['ranges']} beams, expected {self.beams}")
         if t is Truth:

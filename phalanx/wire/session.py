@@ -105,8 +105,9 @@ def agent_user(robot: int) -> str:
 def edge_user(edge: str) -> str:
     """The username edge router ``edge`` authenticates with at the hub: ``router-<edge>``."""
     if not isinstance(edge, str) or not _EDGE_NAME.match(edge):
-        raise InputError(f"edge router name {edge!r} must be 1-32 lowercase letters, digits, '-' or '_' "
-                         "(e.g. robots-a)")
+        raise InputError(
+            f"edge router name {edge!r} must be 1-32 lowercase letters, digits, '-' or '_' (e.g. robots-a)"
+        )
     return f"{EDGE_USER_PREFIX}{edge}"
 
 
@@ -189,11 +190,14 @@ def load_credentials(path: str | Path) -> Credentials:
             path=p,
         )
     except FileNotFoundError:
-        raise InputError(f"credentials file {p} does not exist; pass the path the launcher printed "
-                         "(<run dir>/credentials/<user>.json)") from None
+        raise InputError(
+            f"credentials file {p} does not exist; pass the path the launcher printed "
+            "(<run dir>/credentials/<user>.json)"
+        ) from None
     except (ValueError, KeyError, TypeError) as exc:
-        raise InputError(f"credentials file {p} is not a Phalanx credentials file ({exc}); "
-                         "create the run directory again") from None
+        raise InputError(
+            f"credentials file {p} is not a Phalanx credentials file ({exc}); create the run directory again"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -249,9 +253,15 @@ def _write_private(path: Path, text: str) -> None:
     os.chmod(path, 0o600)
 
 
-def create_run_dir(fleet: str, robots: list[int], endpoint: str = DEFAULT_ENDPOINT,
-                   base: Path | None = None, *, path: Path | None = None,
-                   edges: dict[str, list[int]] | None = None) -> RunDir:
+def create_run_dir(
+    fleet: str,
+    robots: list[int],
+    endpoint: str = DEFAULT_ENDPOINT,
+    base: Path | None = None,
+    *,
+    path: Path | None = None,
+    edges: dict[str, list[int]] | None = None,
+) -> RunDir:
     """Create a run directory with a fresh random password for every user.
 
     ``edges``: edge routers of a fleet spread over several hosts (name -> the robot ids whose
@@ -300,12 +310,18 @@ def load_run_dir(path: str | Path) -> RunDir:
     try:
         data = json.loads((root / RUN_FILE).read_text())
         robots = _check_robots(list(data["robots"]))
-        return RunDir(path=root.resolve(), fleet=keys.check_fleet(str(data["fleet"])), robots=robots,
-                      endpoint=check_endpoint(str(data["endpoint"])),
-                      edges=check_edges(dict(data.get("edges", {})), robots))
+        return RunDir(
+            path=root.resolve(),
+            fleet=keys.check_fleet(str(data["fleet"])),
+            robots=robots,
+            endpoint=check_endpoint(str(data["endpoint"])),
+            edges=check_edges(dict(data.get("edges", {})), robots),
+        )
     except FileNotFoundError:
-        raise InputError(f"{root} is not a run directory (no {RUN_FILE}); create one with "
-                         "`phalanx router --run-dir DIR` or `phalanx up`") from None
+        raise InputError(
+            f"{root} is not a run directory (no {RUN_FILE}); create one with "
+            "`phalanx router --run-dir DIR` or `phalanx up`"
+        ) from None
     except (ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{root / RUN_FILE} is damaged ({exc}); create the run directory again") from None
 
@@ -314,14 +330,15 @@ def load_run_dir(path: str | Path) -> RunDir:
 
 
 def _rule(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
-    return {"id": rule_id, "permission": "allow", "flows": flows, "messages": messages,
-            "key_exprs": key_exprs}
+    return {"id": rule_id, "permission": "allow", "flows": flows, "messages": messages, "key_exprs": key_exprs}
 
 
 def _receive(prefix: str, key_exprs: list[str]) -> list[dict[str, Any]]:
     """Rules that let a user subscribe ``key_exprs`` and be delivered their samples."""
-    return [_rule(f"{prefix}-subscribe", ["ingress"], ["declare_subscriber"], key_exprs),
-            _rule(f"{prefix}-deliver", ["egress"], ["put"], key_exprs)]
+    return [
+        _rule(f"{prefix}-subscribe", ["ingress"], ["declare_subscriber"], key_exprs),
+        _rule(f"{prefix}-deliver", ["egress"], ["put"], key_exprs),
+    ]
 
 
 def _publish(prefix: str, key_exprs: list[str], matching: list[str]) -> list[dict[str, Any]]:
@@ -334,8 +351,10 @@ def _publish(prefix: str, key_exprs: list[str], matching: list[str]) -> list[dic
     world's ``cmd/*`` declaration, so ``matching`` is the kind-level wildcard (``cmd/*``): a
     publisher learns *that* the world or the recorder subscribes, never any data.
     """
-    return [_rule(f"{prefix}-publish", ["ingress"], ["put"], key_exprs),
-            _rule(f"{prefix}-matching", ["egress"], ["declare_subscriber"], matching)]
+    return [
+        _rule(f"{prefix}-publish", ["ingress"], ["put"], key_exprs),
+        _rule(f"{prefix}-matching", ["egress"], ["declare_subscriber"], matching),
+    ]
 
 
 def _alive(prefix: str, fleet: str, user: str) -> list[dict[str, Any]]:
@@ -346,8 +365,10 @@ def _alive(prefix: str, fleet: str, user: str) -> list[dict[str, Any]]:
 def _watch_alive(prefix: str, fleet: str) -> list[dict[str, Any]]:
     """Rules that let a user follow every session's liveliness token (who is logged in)."""
     every = [keys.alive(fleet, "*", "*")]
-    return [_rule(f"{prefix}-watch-alive", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], every),
-            _rule(f"{prefix}-alive-tokens", ["egress"], ["liveliness_token", "reply"], every)]
+    return [
+        _rule(f"{prefix}-watch-alive", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], every),
+        _rule(f"{prefix}-alive-tokens", ["egress"], ["liveliness_token", "reply"], every),
+    ]
 
 
 def user_rules(fleet: str, user: str) -> list[dict[str, Any]]:
@@ -358,20 +379,25 @@ def user_rules(fleet: str, user: str) -> list[dict[str, Any]]:
         return _receive(user, [keys.cmd(f, "*")]) + _publish(user, world_out, world_out) + _alive(user, f, user)
     if user == OPERATOR:
         ops = [keys.op(f, "*")]
-        return (_receive(user, ops + [keys.telemetry(f, "*"), keys.world_shape(f)]) + _publish(user, ops, ops)
-                + _alive(user, f, user))
+        return (
+            _receive(user, ops + [keys.telemetry(f, "*"), keys.world_shape(f)])
+            + _publish(user, ops, ops)
+            + _alive(user, f, user)
+        )
     if user == RECORDER:
         return _receive(user, [keys.everything(f)]) + _alive(user, f, user) + _watch_alive(user, f)
     if user == VIEW:
-        return (_receive(user, [keys.truth(f), keys.world_meta(f), keys.telemetry(f, "*"), keys.scan(f, "*")])
-                + _alive(user, f, user))
+        return _receive(user, [keys.truth(f), keys.world_meta(f), keys.telemetry(f, "*"), keys.scan(f, "*")]) + _alive(
+            user, f, user
+        )
     m = _AGENT_USER.match(user)
     if m:
         k = int(m.group(1))
-        return (_receive(user, [keys.scan(f, k), keys.op(f, k)])
-                + _publish(user, [keys.cmd(f, k), keys.telemetry(f, k)],
-                           [keys.cmd(f, "*"), keys.telemetry(f, "*")])
-                + _alive(user, f, user))
+        return (
+            _receive(user, [keys.scan(f, k), keys.op(f, k)])
+            + _publish(user, [keys.cmd(f, k), keys.telemetry(f, k)], [keys.cmd(f, "*"), keys.telemetry(f, "*")])
+            + _alive(user, f, user)
+        )
     raise InputError(f"unknown user {user!r}; users are world, operator, recorder, view, agent-<id>")
 
 
@@ -420,8 +446,7 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
         u = edge_user(name)
         subjects.append({"id": u, "usernames": [u]})
         policies.append({"id": u, "rules": [x for r in ids for x in by_user[agent_user(r)]], "subjects": [u]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-            "policies": policies}
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
 def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) -> dict[str, Any]:
@@ -435,8 +460,10 @@ def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) 
     """
     robots = _check_robots(robots)
     if not uplink_interfaces or not all(isinstance(i, str) and i for i in uplink_interfaces):
-        raise InputError(f"uplink interfaces {uplink_interfaces!r}: name the interface the edge "
-                         "router reaches the hub through (e.g. --uplink-interface eth0)")
+        raise InputError(
+            f"uplink interfaces {uplink_interfaces!r}: name the interface the edge "
+            "router reaches the hub through (e.g. --uplink-interface eth0)"
+        )
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -451,8 +478,7 @@ def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) 
         policies.append({"id": u, "rules": [x["id"] for x in own], "subjects": [u]})
     subjects.append({"id": "uplink", "interfaces": list(uplink_interfaces)})
     policies.append({"id": "uplink", "rules": uplink, "subjects": ["uplink"]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-            "policies": policies}
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
 # --- configs --------------------------------------------------------------------------------
@@ -467,9 +493,15 @@ def _endpoints(value: str | list[str] | None, default: list[str]) -> list[str]:
     return [check_endpoint(e) for e in items]
 
 
-def router_config(run_dir: RunDir, *, listen: str | list[str] | None = None,
-                  dictionary_file: str | Path | None = None, edge: str | None = None,
-                  connect: list[str] | None = None, uplink_interfaces: list[str] | None = None) -> dict[str, Any]:
+def router_config(
+    run_dir: RunDir,
+    *,
+    listen: str | list[str] | None = None,
+    dictionary_file: str | Path | None = None,
+    edge: str | None = None,
+    connect: list[str] | None = None,
+    uplink_interfaces: list[str] | None = None,
+) -> dict[str, Any]:
     """The router's configuration as a plain, JSON-serialisable dict.
 
     Router mode, listening on ``listen`` (one endpoint or a list; default ``run_dir.endpoint``;
@@ -485,33 +517,42 @@ def router_config(run_dir: RunDir, *, listen: str | list[str] | None = None,
     ``router-<edge>`` with the password of ``credentials/router-<edge>.json``, and lets the
     uplink (matched by ``uplink_interfaces``) carry only those agents' flows.
     """
-    unicast = {"accept_timeout": ACCEPT_TIMEOUT_MS, "accept_pending": ACCEPT_PENDING,
-               "max_sessions": MAX_SESSIONS, "max_links": 1}
+    unicast = {
+        "accept_timeout": ACCEPT_TIMEOUT_MS,
+        "accept_pending": ACCEPT_PENDING,
+        "max_sessions": MAX_SESSIONS,
+        "max_links": 1,
+    }
     usrpwd: dict[str, Any] = {"dictionary_file": str(dictionary_file or run_dir.dictionary_file)}
     conf: dict[str, Any] = {
         "mode": "router",
         "listen": {"endpoints": _endpoints(listen, [run_dir.endpoint])},
         "scouting": copy.deepcopy(_NO_SCOUTING),
         "timestamping": {"enabled": {"router": False, "peer": False, "client": False}},
-        "transport": {"unicast": unicast, "link": {"tx": {"lease": ROUTER_LEASE_MS}},
-                      "auth": {"usrpwd": usrpwd}},
+        "transport": {"unicast": unicast, "link": {"tx": {"lease": ROUTER_LEASE_MS}}, "auth": {"usrpwd": usrpwd}},
     }
     if edge is None:
         if connect or uplink_interfaces:
-            raise InputError("--connect and --uplink-interface are for an edge router; add --edge NAME "
-                             f"(this run's edges: {', '.join(run_dir.edges) or 'none'})")
+            raise InputError(
+                "--connect and --uplink-interface are for an edge router; add --edge NAME "
+                f"(this run's edges: {', '.join(run_dir.edges) or 'none'})"
+            )
         conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges)
         return conf
     if edge not in run_dir.edges:
-        raise InputError(f"edge router {edge!r} is not part of this run (edges: {', '.join(run_dir.edges) or 'none'}); "
-                         "create the run directory with --edge NAME=IDS")
+        raise InputError(
+            f"edge router {edge!r} is not part of this run (edges: {', '.join(run_dir.edges) or 'none'}); "
+            "create the run directory with --edge NAME=IDS"
+        )
     if not connect:
         raise InputError(f"edge router {edge!r} needs the hub's endpoint: pass --connect tcp/<hub address>:7447")
     creds = run_dir.credentials(edge_user(edge))
-    usrpwd.update(user=creds.user, password=creds.password,
-                  dictionary_file=str(dictionary_file or run_dir.edge_dictionary_file(edge)))
-    conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": -1,
-                       "exit_on_failure": False}
+    usrpwd.update(
+        user=creds.user,
+        password=creds.password,
+        dictionary_file=str(dictionary_file or run_dir.edge_dictionary_file(edge)),
+    )
+    conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": -1, "exit_on_failure": False}
     conf["access_control"] = edge_acl_rules(run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []))
     return conf
 
@@ -529,8 +570,9 @@ def _config(data: dict[str, Any]) -> zenoh.Config:
     return zenoh.Config.from_json5(json.dumps(data))
 
 
-def client_config_dict(credentials: Credentials, endpoint: str | None = None,
-                       connect_timeout_ms: int = 0) -> dict[str, Any]:
+def client_config_dict(
+    credentials: Credentials, endpoint: str | None = None, connect_timeout_ms: int = 0
+) -> dict[str, Any]:
     """A client configuration as a dict (see :func:`client_config`)."""
     data: dict[str, Any] = {
         "mode": "client",
@@ -548,8 +590,14 @@ def client_config_dict(credentials: Credentials, endpoint: str | None = None,
     return data
 
 
-def client_config(run_dir: RunDir, user: str, credentials_file: str | Path | None = None, *,
-                  endpoint: str | None = None, connect_timeout_ms: int = 0) -> zenoh.Config:
+def client_config(
+    run_dir: RunDir,
+    user: str,
+    credentials_file: str | Path | None = None,
+    *,
+    endpoint: str | None = None,
+    connect_timeout_ms: int = 0,
+) -> zenoh.Config:
     """A client configuration for ``user``: connect to the run's router, scouting off,
     usrpwd credentials, lease :data:`CLIENT_LEASE_MS`.
 
@@ -563,8 +611,9 @@ def client_config(run_dir: RunDir, user: str, credentials_file: str | Path | Non
     return _config(client_config_dict(creds, endpoint or run_dir.endpoint, connect_timeout_ms))
 
 
-def client_config_from_credentials(credentials_file: str | Path, endpoint: str | None = None,
-                                   connect_timeout_ms: int = 0) -> zenoh.Config:
+def client_config_from_credentials(
+    credentials_file: str | Path, endpoint: str | None = None, connect_timeout_ms: int = 0
+) -> zenoh.Config:
     """A client configuration from a credentials file alone (what a process shell is given).
 
     ``endpoint`` overrides the router endpoint written in the file (e.g. inside a container).
@@ -572,7 +621,9 @@ def client_config_from_credentials(credentials_file: str | Path, endpoint: str |
     return _config(client_config_dict(load_credentials(credentials_file), endpoint, connect_timeout_ms))
 
 
-def open_session(run_dir_or_config: RunDir | zenoh.Config | str | Path, user: str | None = None, **kwargs: Any) -> zenoh.Session:
+def open_session(
+    run_dir_or_config: RunDir | zenoh.Config | str | Path, user: str | None = None, **kwargs: Any
+) -> zenoh.Session:
     """Open a Zenoh session; use it as ``with open_session(run_dir, "world") as session:``.
 
     Accepts a :class:`RunDir` (or its path) plus ``user`` (keyword arguments go to
@@ -587,8 +638,9 @@ def open_session(run_dir_or_config: RunDir | zenoh.Config | str | Path, user: st
     return zenoh.open(client_config(run, user, **kwargs))
 
 
-def open_client(credentials_file: str | Path, endpoint: str | None = None,
-                connect_timeout_ms: int = 0) -> zenoh.Session:
+def open_client(
+    credentials_file: str | Path, endpoint: str | None = None, connect_timeout_ms: int = 0
+) -> zenoh.Session:
     """Open a client session from a credentials file path (and an optional endpoint override).
 
     The entry point every process shell uses: ``with open_client(args.credentials) as s:``.
@@ -616,4 +668,3 @@ def declare_alive(session: zenoh.Session, fleet: str, user: str) -> zenoh.Liveli
 
 _TOKENS: list[tuple[zenoh.Session, zenoh.LivelinessToken]] = []
 """Tokens of open sessions: a token that Python drops is undeclared at once (measured)."""
-

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import threading
 from collections import deque
-from typing import Protocol
 from collections.abc import Callable
+from typing import Protocol
 
 Handler = Callable[[str, bytes], None]
 """``handler(key, payload)``: one sample, its full key expression and raw bytes."""

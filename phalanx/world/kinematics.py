@@ -94,8 +94,15 @@ def positions_at(motion: Motion, t) -> np.ndarray:
         return motion.anchor + motion.velocity * moved[:, None]
     tt = np.asarray(t, dtype=float)
     tk = tt.reshape(-1, 1)
-    x, y = track(motion.anchor[:, 0], motion.anchor[:, 1], motion.velocity[:, 0], motion.velocity[:, 1],
-                 motion.start, motion.stop, tk)
+    x, y = track(
+        motion.anchor[:, 0],
+        motion.anchor[:, 1],
+        motion.velocity[:, 0],
+        motion.velocity[:, 1],
+        motion.start,
+        motion.stop,
+        tk,
+    )
     return np.stack([x, y], axis=-1)
 
 
@@ -120,8 +127,9 @@ def relatch(motion: Motion, robots, t_latch: float, velocity, stop) -> Motion:
     halt = motion.stop.copy()
     for i, (vx, vy), s in zip(robots, velocity, stop):
         if t_latch < start[i]:
-            raise ValueError(f"robot index {i}: latch time {t_latch} is before its last latch {start[i]}; "
-                             "latches go forward in time")
+            raise ValueError(
+                f"robot index {i}: latch time {t_latch} is before its last latch {start[i]}; latches go forward in time"
+            )
         moved = min(t_latch, halt[i]) - start[i]
         anchor[i, 0] = anchor[i, 0] + vel[i, 0] * moved
         anchor[i, 1] = anchor[i, 1] + vel[i, 1] * moved
@@ -129,4 +137,3 @@ def relatch(motion: Motion, robots, t_latch: float, velocity, stop) -> Motion:
         vel[i, 0], vel[i, 1] = vx, vy
         halt[i] = s
     return Motion(start, anchor, vel, halt)
-

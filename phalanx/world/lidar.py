@@ -60,8 +60,9 @@ def obstacles_from_spec(obstacles: list[Obstacle]) -> Obstacles:
             rects.append((*ob.center_m, ob.size_m[0] / 2, ob.size_m[1] / 2, math.cos(a), math.sin(a)))
         elif isinstance(ob, WallObstacle):
             if ob.start_m == ob.end_m:
-                raise ValueError(f"obstacles[{k}]: wall from {ob.start_m} to {ob.end_m} has no length; "
-                                 "give two different end points")
+                raise ValueError(
+                    f"obstacles[{k}]: wall from {ob.start_m} to {ob.end_m} has no length; give two different end points"
+                )
             walls.append((*ob.start_m, *ob.end_m))
         else:
             raise TypeError(f"obstacles[{k}]: {type(ob).__name__} is not an obstacle type the LIDAR knows")
@@ -137,8 +138,9 @@ def obstacle_ranges(ox, oy, dx, dy, obstacles: Obstacles) -> np.ndarray:
         best = np.minimum(best, ray_circles(ox, oy, dx, dy, c[:, 0], c[:, 1], c[:, 2]).min(axis=1))
     q = obstacles.rectangles
     if len(q):
-        best = np.minimum(best, ray_rectangles(ox, oy, dx, dy, q[:, 0], q[:, 1], q[:, 4], q[:, 5],
-                                               q[:, 2], q[:, 3]).min(axis=1))
+        best = np.minimum(
+            best, ray_rectangles(ox, oy, dx, dy, q[:, 0], q[:, 1], q[:, 4], q[:, 5], q[:, 2], q[:, 3]).min(axis=1)
+        )
     w = obstacles.walls
     if len(w):
         best = np.minimum(best, ray_segments(ox, oy, dx, dy, w[:, 0], w[:, 1], w[:, 2], w[:, 3]).min(axis=1))
@@ -190,12 +192,23 @@ def sweep_geometry(heading: float, beams: int, target_headings, body: BodySpec) 
     ey = np.where(np.abs(ey) < _TINY, _TINY, ey)
     full = ex.shape
     dxm, dym, ux, uy = (np.broadcast_to(a, full).copy() for a in (dx, dy, ux, uy))
-    return SweepGeometry(dx, dy, dxm, dym, ux, uy, -1.0 / ex, -1.0 / ey,
-                         0.5 * body.chassis_length_m / np.abs(ex), 0.5 * body.chassis_width_m / np.abs(ey))
+    return SweepGeometry(
+        dx,
+        dy,
+        dxm,
+        dym,
+        ux,
+        uy,
+        -1.0 / ex,
+        -1.0 / ey,
+        0.5 * body.chassis_length_m / np.abs(ex),
+        0.5 * body.chassis_width_m / np.abs(ey),
+    )
 
 
-def cast_sweep(ox, oy, px, py, geometry: SweepGeometry, body: BodySpec, obstacles: Obstacles,
-               chassis_hit=None) -> np.ndarray:
+def cast_sweep(
+    ox, oy, px, py, geometry: SweepGeometry, body: BodySpec, obstacles: Obstacles, chassis_hit=None
+) -> np.ndarray:
     """True ranges (b,) [m] of one sweep's b beams; inf where nothing is hit.
 
     ``ox, oy`` (b,) the sensor's position at each beam's time and ``px, py`` (m, b) the other
@@ -244,14 +257,25 @@ def measure(true_ranges, scale_error, bias, lidar: LidarSpec, normals) -> np.nda
     true = np.asarray(true_ranges, dtype=float)
     finite = np.isfinite(true)
     r = np.where(finite, true, 0.0)
-    sigma = np.sqrt((lidar.noise_fraction * r) ** 2 + lidar.noise_floor_m ** 2)
+    sigma = np.sqrt((lidar.noise_fraction * r) ** 2 + lidar.noise_floor_m**2)
     out = r * (1.0 + scale_error) + bias + sigma * normals
     ok = finite & (out >= lidar.min_range_m) & (out <= lidar.max_range_m)
     return np.where(ok, out, 0.0)
 
 
-def ideal(ox: float, oy: float, heading: float, tx, ty, scale_error: float, bias: float, lidar: LidarSpec,
-          range_normals, bearing_normals, bearing_sigma_rad: float) -> tuple[np.ndarray, np.ndarray]:
+def ideal(
+    ox: float,
+    oy: float,
+    heading: float,
+    tx,
+    ty,
+    scale_error: float,
+    bias: float,
+    lidar: LidarSpec,
+    range_normals,
+    bearing_normals,
+    bearing_sigma_rad: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """The ideal sensor: ranges (k,) [m] and bearings (k,) [rad; body frame, in (-pi, pi]] of k targets.
 
     ``ox, oy`` the sensor and ``tx, ty`` (k,) the targets [m; world frame], ``heading`` the
@@ -262,7 +286,7 @@ def ideal(ox: float, oy: float, heading: float, tx, ty, scale_error: float, bias
     rx = np.asarray(tx, dtype=float) - ox
     ry = np.asarray(ty, dtype=float) - oy
     true = np.hypot(rx, ry)
-    sigma = np.sqrt((lidar.noise_fraction * true) ** 2 + lidar.noise_floor_m ** 2)
+    sigma = np.sqrt((lidar.noise_fraction * true) ** 2 + lidar.noise_floor_m**2)
     ranges = true * (1.0 + scale_error) + bias + sigma * range_normals
     raw = np.arctan2(ry, rx) - heading + bearing_sigma_rad * bearing_normals
     bearings = np.pi - np.mod(np.pi - raw, 2.0 * np.pi)

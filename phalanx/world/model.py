@@ -35,14 +35,21 @@ import math
 import numpy as np
 
 from phalanx.scenario import Scenario, scenario_to_json
-from phalanx.wire.messages import (FleetShape, RangeBearing, Scan, ScanMessage, Truth, VelocityCommand, WorldMeta,
-                                   pack_f32)
+from phalanx.wire.messages import (
+    FleetShape,
+    RangeBearing,
+    Scan,
+    ScanMessage,
+    Truth,
+    VelocityCommand,
+    WorldMeta,
+    pack_f32,
+)
 from phalanx.world import kinematics as kin
 from phalanx.world import lidar as lid
 
 BEARING_NOISE_RAD = math.radians(0.2)
 """Standard deviation of the ideal sensor's bearing noise [rad]."""
-
 
 
 class World:
@@ -55,11 +62,15 @@ class World:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario is a {type(scenario).__name__}; pass a resolved phalanx.scenario.Scenario")
         if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng is a {type(rng).__name__}; pass a numpy.random.Generator, "
-                            "e.g. numpy.random.default_rng(scenario.seed)")
+            raise TypeError(
+                f"rng is a {type(rng).__name__}; pass a numpy.random.Generator, "
+                "e.g. numpy.random.default_rng(scenario.seed)"
+            )
         ids = [r.id for r in scenario.robots]
         if ids != list(range(1, len(ids) + 1)):
-            raise ValueError(f"robot ids {ids} are not 1..n in order; resolve the scenario with phalanx.scenario.resolve")
+            raise ValueError(
+                f"robot ids {ids} are not 1..n in order; resolve the scenario with phalanx.scenario.resolve"
+            )
         self._scenario = scenario
         self._rng = rng
         w = scenario.world
@@ -101,8 +112,9 @@ class World:
         self._stamps = [self._sweep_stamp(i) for i in range(n)]
         self._next_stamp = min(self._stamps)
         self._others = [np.array([j for j in range(n) if j != i], dtype=np.int64) for i in range(n)]
-        self._geometry = [lid.sweep_geometry(self._headings[i], beams, self._headings[self._others[i]], self._body)
-                          for i in range(n)]
+        self._geometry = [
+            lid.sweep_geometry(self._headings[i], beams, self._headings[self._others[i]], self._body) for i in range(n)
+        ]
 
         # Pose history: the motion in force from each of the latest latches on. Latches fall on
         # distinct ticks, so ``keep`` of them cover more than a sweep; the buffer holds twice that
@@ -158,15 +170,23 @@ class World:
 
     def truth(self) -> Truth:
         """Ground truth at ``time``, for recording."""
-        return Truth(stamp=self._time, positions=pack_f32(self.positions), headings=pack_f32(self._headings),
-                     velocities=pack_f32(self.velocities))
+        return Truth(
+            stamp=self._time,
+            positions=pack_f32(self.positions),
+            headings=pack_f32(self._headings),
+            velocities=pack_f32(self.velocities),
+        )
 
     def meta(self) -> WorldMeta:
         """The resolved scenario (biases included), for recording."""
         if self._scenario_json is None:
             self._scenario_json = scenario_to_json(self._scenario)
-        return WorldMeta(fleet=self._scenario.fleet, stamp=self._time, sensor=self._scenario.sensor,
-                         scenario_json=self._scenario_json)
+        return WorldMeta(
+            fleet=self._scenario.fleet,
+            stamp=self._time,
+            sensor=self._scenario.sensor,
+            scenario_json=self._scenario_json,
+        )
 
     def fleet_shape(self) -> FleetShape:
         """The desired shape, graph and limits, for the operator (:func:`fleet_shape`)."""
@@ -175,8 +195,12 @@ class World:
     def snapshot(self) -> dict:
         """The state a restarted world resumes from: world time [s], positions (n, 2) [m; world],
         scan sequence numbers. JSON-ready; see :meth:`restore`."""
-        return {"fleet": self._scenario.fleet, "time": self._time,
-                "positions": [[float(x), float(y)] for x, y in self.positions], "seq": list(self._seq)}
+        return {
+            "fleet": self._scenario.fleet,
+            "time": self._time,
+            "positions": [[float(x), float(y)] for x, y in self.positions],
+            "seq": list(self._seq),
+        }
 
     def restore(self, snap: dict) -> None:
         """Resume from :meth:`snapshot`: robots at rest at its positions at its world time.
@@ -190,8 +214,10 @@ class World:
         pos = np.asarray(snap["positions"], dtype=float).reshape(-1, 2)
         t = float(snap["time"])
         if pos.shape != (self._n, 2) or not np.all(np.isfinite(pos)) or not (math.isfinite(t) and t >= 0):
-            raise ValueError(f"snapshot with {len(pos)} positions at time {t!r}: needs {self._n} finite "
-                             "positions and a finite time >= 0")
+            raise ValueError(
+                f"snapshot with {len(pos)} positions at time {t!r}: needs {self._n} finite "
+                "positions and a finite time >= 0"
+            )
         self._time = t
         self._tick = kin.tick_at_or_before(t, self._rate)
         self._pending.clear()
@@ -219,8 +245,10 @@ class World:
         if not 1 <= cmd.robot <= self._n:
             raise ValueError(f"command for robot {cmd.robot}: not in the fleet (robots 1-{self._n})")
         if not (math.isfinite(cmd.vx) and math.isfinite(cmd.vy)):
-            raise ValueError(f"command for robot {cmd.robot}: velocity ({cmd.vx}, {cmd.vy}) is not finite; "
-                             "drop the message at decoding")
+            raise ValueError(
+                f"command for robot {cmd.robot}: velocity ({cmd.vx}, {cmd.vy}) is not finite; "
+                "drop the message at decoding"
+            )
         self._pending[cmd.robot - 1] = (float(cmd.vx), float(cmd.vy), self._time)
 
     def teleport(self, robot: int, position) -> None:
@@ -347,11 +375,19 @@ class World:
         others = self._others[i]
         normals = self._rng.standard_normal(beams)
         chassis_hit = self._rng.random((len(others), beams)) < p_out if p_out > 0.0 else None
-        true = lid.cast_sweep(px[i], py[i], px[others], py[others], self._geometry[i], self._body,
-                              self._obstacles, chassis_hit)
+        true = lid.cast_sweep(
+            px[i], py[i], px[others], py[others], self._geometry[i], self._body, self._obstacles, chassis_hit
+        )
         ranges = lid.measure(true, self._scale[i], self._bias[i], self._lidar, normals)
-        return Scan(robot=i + 1, seq=self._next_seq(i), stamp=stamp, angle_min=0.0,
-                    angle_increment=self._increment, sweep_period=self._period, ranges=pack_f32(ranges))
+        return Scan(
+            robot=i + 1,
+            seq=self._next_seq(i),
+            stamp=stamp,
+            angle_min=0.0,
+            angle_increment=self._increment,
+            sweep_period=self._period,
+            ranges=pack_f32(ranges),
+        )
 
     def _range_bearing(self, stamp: float, i: int, sweep: int) -> RangeBearing:
         px, py = self._pose_at(stamp)
@@ -359,10 +395,27 @@ class World:
         k = len(nb)
         range_normals = self._rng.standard_normal(k)
         bearing_normals = self._rng.standard_normal(k)
-        ranges, bearings = lid.ideal(px[i], py[i], self._headings[i], px[nb], py[nb], self._scale[i],
-                                     self._bias[i], self._lidar, range_normals, bearing_normals, BEARING_NOISE_RAD)
-        return RangeBearing(robot=i + 1, seq=self._next_seq(i), stamp=stamp, neighbors=list(self._neighbors[i]),
-                            ranges=pack_f32(ranges), bearings=pack_f32(bearings))
+        ranges, bearings = lid.ideal(
+            px[i],
+            py[i],
+            self._headings[i],
+            px[nb],
+            py[nb],
+            self._scale[i],
+            self._bias[i],
+            self._lidar,
+            range_normals,
+            bearing_normals,
+            BEARING_NOISE_RAD,
+        )
+        return RangeBearing(
+            robot=i + 1,
+            seq=self._next_seq(i),
+            stamp=stamp,
+            neighbors=list(self._neighbors[i]),
+            ranges=pack_f32(ranges),
+            bearings=pack_f32(bearings),
+        )
 
 
 def fleet_shape(scenario: Scenario, stamp: float = 0.0) -> FleetShape:
@@ -370,7 +423,14 @@ def fleet_shape(scenario: Scenario, stamp: float = 0.0) -> FleetShape:
     frame], distances [m] and the limits; built field by field from those parts only (no pose,
     heading, bias, clock or guess of any robot)."""
     limits = {f: float(getattr(scenario.limits, f)) for f in scenario.limits.__struct_fields__}
-    return FleetShape(fleet=scenario.fleet, stamp=float(stamp), sensor=scenario.sensor,
-                      robots=[r.id for r in scenario.robots], edges=[(int(a), int(b)) for a, b in scenario.edges],
-                      shape=pack_f32(scenario.shape_positions().reshape(-1)), distances=pack_f32(scenario.distances_m),
-                      limits=limits, source=scenario.source)
+    return FleetShape(
+        fleet=scenario.fleet,
+        stamp=float(stamp),
+        sensor=scenario.sensor,
+        robots=[r.id for r in scenario.robots],
+        edges=[(int(a), int(b)) for a, b in scenario.edges],
+        shape=pack_f32(scenario.shape_positions().reshape(-1)),
+        distances=pack_f32(scenario.distances_m),
+        limits=limits,
+        source=scenario.source,
+    )

@@ -137,8 +137,7 @@ class WorldServer:
         if pending:
             t = self.clock.now()
         else:
-            t = self._origin + min(self.world.next_scan_time(), self._next_truth, self._next_meta,
-                                   self._next_shape)
+            t = self._origin + min(self.world.next_scan_time(), self._next_truth, self._next_meta, self._next_shape)
         self._scheduled = t
         return t
 

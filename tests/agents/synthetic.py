@@ -67,10 +67,18 @@ def cast(
     return np.where(best <= max_range, best, 0.0)
 
 
-def scan_message(ranges, robot: int = 1, seq: int = 0, stamp: float = 0.0, angle_min: float = ANGLE_MIN,
-                 increment: float = INCREMENT) -> Scan:
-    return Scan(robot=robot, seq=seq, stamp=stamp, angle_min=angle_min, angle_increment=increment,
-                sweep_period=0.2, ranges=pack_f32(ranges))
+def scan_message(
+    ranges, robot: int = 1, seq: int = 0, stamp: float = 0.0, angle_min: float = ANGLE_MIN, increment: float = INCREMENT
+) -> Scan:
+    return Scan(
+        robot=robot,
+        seq=seq,
+        stamp=stamp,
+        angle_min=angle_min,
+        angle_increment=increment,
+        sweep_period=0.2,
+        ranges=pack_f32(ranges),
+    )
 
 
 def scan(ranges, **kw) -> LidarSweep:
@@ -80,9 +88,16 @@ def scan(ranges, **kw) -> LidarSweep:
 
 def range_bearing(robot: int, neighbors, positions, seq: int = 0) -> RangeBearingReading:
     p = np.asarray(positions, dtype=float).reshape(-1, 2)
-    return scan_input(RangeBearing(robot=robot, seq=seq, stamp=0.0, neighbors=list(neighbors),
-                                   ranges=pack_f32(np.hypot(p[:, 0], p[:, 1])),
-                                   bearings=pack_f32(np.arctan2(p[:, 1], p[:, 0]))))
+    return scan_input(
+        RangeBearing(
+            robot=robot,
+            seq=seq,
+            stamp=0.0,
+            neighbors=list(neighbors),
+            ranges=pack_f32(np.hypot(p[:, 0], p[:, 1])),
+            bearings=pack_f32(np.arctan2(p[:, 1], p[:, 0])),
+        )
+    )
 
 
 def config(
@@ -102,9 +117,25 @@ def config(
     g = [tuple(map(float, x)) for x in guess]
     d = [math.hypot(*x) for x in g] if distances is None else list(distances)
     return AgentConfig(
-        fleet="test", robot=robot, neighbors=list(neighbors), edges=[(robot, j) for j in neighbors],
-        distances_m=d, estimates=list(estimates) if estimates is not None else [False] * k, guess_m=g,
-        kappa=kappa, c=c, rate_hz=5.0, clock_offset_s=0.0, clock_skew=0.0, clock_jitter_s=0.0, tick_phase_s=0.0,
-        lost_timeout_s=lost_timeout_s, gate_m=gate_m, sensor=sensor, sensor_radius_m=RADIUS, max_range_m=6.0, seed=7,
+        fleet="test",
+        robot=robot,
+        neighbors=list(neighbors),
+        edges=[(robot, j) for j in neighbors],
+        distances_m=d,
+        estimates=list(estimates) if estimates is not None else [False] * k,
+        guess_m=g,
+        kappa=kappa,
+        c=c,
+        rate_hz=5.0,
+        clock_offset_s=0.0,
+        clock_skew=0.0,
+        clock_jitter_s=0.0,
+        tick_phase_s=0.0,
+        lost_timeout_s=lost_timeout_s,
+        gate_m=gate_m,
+        sensor=sensor,
+        sensor_radius_m=RADIUS,
+        max_range_m=6.0,
+        seed=7,
         **extra,
     )

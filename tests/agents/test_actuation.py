@@ -74,8 +74,14 @@ def test_zero_mean_noise_gives_zero_mean_motion():
     assert np.linalg.norm(moved.mean(axis=0)) < 3 * moved.std() / np.sqrt(len(moved))
 
 
-@pytest.mark.parametrize("bad", [dict(breakaway_m_s=-1.0, period_s=0.2), dict(breakaway_m_s=0.01, period_s=0.0),
-                                 dict(breakaway_m_s=float("nan"), period_s=0.2)])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(breakaway_m_s=-1.0, period_s=0.2),
+        dict(breakaway_m_s=0.01, period_s=0.0),
+        dict(breakaway_m_s=float("nan"), period_s=0.2),
+    ],
+)
 def test_bad_parameters_are_refused(bad):
     with pytest.raises(ValueError):
         FrictionCompensator(**bad)
@@ -84,13 +90,16 @@ def test_bad_parameters_are_refused(bad):
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "paper_static_uncalibrated.toml"
 
 
-@pytest.mark.parametrize("overrides, perception, breakaway", [
-    ([], "robust", 0.015),  # the platform's own breakaway speed
-    (["world.friction_deadzone_m_s=0"], "robust", 0.0),  # a base without friction: nothing to do
-    (["agent.profile='paper'"], "paper", 0.0),
-    (["agent.profile='paper'", "agent.friction_compensation_m_s=0.01"], "paper", 0.01),
-    (["agent.perception='paper'"], "paper", 0.015),
-])
+@pytest.mark.parametrize(
+    "overrides, perception, breakaway",
+    [
+        ([], "robust", 0.015),  # the platform's own breakaway speed
+        (["world.friction_deadzone_m_s=0"], "robust", 0.0),  # a base without friction: nothing to do
+        (["agent.profile='paper'"], "paper", 0.0),
+        (["agent.profile='paper'", "agent.friction_compensation_m_s=0.01"], "paper", 0.01),
+        (["agent.perception='paper'"], "paper", 0.015),
+    ],
+)
 def test_the_profile_sets_what_each_robot_is_told(overrides, perception, breakaway):
     scn = load_scenario(EXAMPLE, overrides)
     for r in scn.robots:

@@ -44,10 +44,26 @@ def config(robot, rng):
     est = [ESTIMATOR[tuple(sorted((robot, j)))] == robot for j in nbrs]
     offset, skew, jitter = CLOCK[robot]
     return AgentConfig(
-        fleet="loop", robot=robot, neighbors=nbrs, edges=[tuple(sorted((robot, j))) for j in nbrs],
-        distances_m=[SIDE] * len(nbrs), estimates=est, guess_m=guess, kappa=1.0, c=1.0, rate_hz=5.0,
-        clock_offset_s=offset, clock_skew=skew, clock_jitter_s=jitter, tick_phase_s=0.05 * robot,
-        lost_timeout_s=2.0, gate_m=0.3, sensor="lidar", sensor_radius_m=S.RADIUS, max_range_m=6.0, seed=robot,
+        fleet="loop",
+        robot=robot,
+        neighbors=nbrs,
+        edges=[tuple(sorted((robot, j))) for j in nbrs],
+        distances_m=[SIDE] * len(nbrs),
+        estimates=est,
+        guess_m=guess,
+        kappa=1.0,
+        c=1.0,
+        rate_hz=5.0,
+        clock_offset_s=offset,
+        clock_skew=skew,
+        clock_jitter_s=jitter,
+        tick_phase_s=0.05 * robot,
+        lost_timeout_s=2.0,
+        gate_m=0.3,
+        sensor="lidar",
+        sensor_radius_m=S.RADIUS,
+        max_range_m=6.0,
+        seed=robot,
     )
 
 

@@ -39,8 +39,18 @@ class RecordingAgent(Agent):
 
 
 def scan_payload(seq, **kw):
-    return encode(Scan(robot=1, seq=seq, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2,
-                       ranges=pack_f32(np.ones(360)), **kw))
+    return encode(
+        Scan(
+            robot=1,
+            seq=seq,
+            stamp=0.0,
+            angle_min=0.0,
+            angle_increment=0.1,
+            sweep_period=0.2,
+            ranges=pack_f32(np.ones(360)),
+            **kw,
+        )
+    )
 
 
 def test_agent_process_ticks_on_its_own_clock_takes_the_newest_scan_and_counts_drops():
@@ -60,7 +70,9 @@ def test_agent_process_ticks_on_its_own_clock_takes_the_newest_scan_and_counts_d
     bus.publish(keys.scan(fleet, 1), scan_payload(7))  # newer: the only one the tick takes
     arrived = clock.now()
     zero = pack_f32([0.0, 0.0])
-    op = OperatorCommand(robot=1, seq=5, neighbors=[2, 3], sigma_translation=zero, sigma_rotation=zero, sigma_scaling=zero)
+    op = OperatorCommand(
+        robot=1, seq=5, neighbors=[2, 3], sigma_translation=zero, sigma_rotation=zero, sigma_scaling=zero
+    )
     bus.publish(keys.op(fleet, 1), encode(op))
     bus.publish(keys.op(fleet, 1), b"\xc1junk")
     bus.publish(keys.scan(fleet, 2), scan_payload(8))  # another robot's key: never subscribed
@@ -81,16 +93,31 @@ def test_the_agent_loop_drops_what_its_decoder_refuses_and_reports_it_in_telemet
     timebase = SimTimebase()
     bus = InMemoryBus()
     tel = []
-    bus.subscribe(keys.telemetry(cfg.fleet, 1), lambda k, p: tel.append(decoder_for_kind("telemetry", cfg.fleet).decode(k, p)))
+    bus.subscribe(
+        keys.telemetry(cfg.fleet, 1), lambda k, p: tel.append(decoder_for_kind("telemetry", cfg.fleet).decode(k, p))
+    )
     proc = AgentProcess(Agent(cfg), bus, SimClock(timebase), TickSchedule(5.0, 0.0, 0.0, start_s=0.0))
     key = keys.scan(cfg.fleet, 1)
     bad = [
-        encode(Scan(robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.0, sweep_period=0.2, ranges=pack_f32([1.0]))),
+        encode(
+            Scan(
+                robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.0, sweep_period=0.2, ranges=pack_f32([1.0])
+            )
+        ),
         encode(Scan(robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2, ranges=b"abc")),
         encode(Scan(robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2, ranges=b"")),
         encode(VelocityCommand(robot=1, seq=0, stamp=0.0, vx=0.0, vy=0.0)),  # a valid message of the wrong kind
-        encode(Scan(robot=2, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2,
-                    ranges=pack_f32(np.ones(360)))),  # another robot's scan on robot 1's key
+        encode(
+            Scan(
+                robot=2,
+                seq=0,
+                stamp=0.0,
+                angle_min=0.0,
+                angle_increment=0.1,
+                sweep_period=0.2,
+                ranges=pack_f32(np.ones(360)),
+            )
+        ),  # another robot's scan on robot 1's key
     ]
     for payload in bad:
         bus.publish(key, payload)

@@ -37,9 +37,17 @@ def agent(**kw):
 
 def op(seq, translation=(0.0, 0.0, 0.0), neighbors=(2, 3, 4), robot=1, **kw):
     zero = pack_f32([0.0] * len(neighbors))
-    return operator_input(OperatorCommand(robot=robot, seq=seq, neighbors=list(neighbors),
-                                          sigma_translation=pack_f32(translation), sigma_rotation=zero,
-                                          sigma_scaling=zero, **kw))
+    return operator_input(
+        OperatorCommand(
+            robot=robot,
+            seq=seq,
+            neighbors=list(neighbors),
+            sigma_translation=pack_f32(translation),
+            sigma_rotation=zero,
+            sigma_scaling=zero,
+            **kw,
+        )
+    )
 
 
 def test_a_tick_before_any_scan_commands_zero():

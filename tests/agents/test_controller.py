@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from phalanx.scenario import LimitsSpec
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import operator_input
 from phalanx.agents.perception import Observation
+from phalanx.scenario import LimitsSpec
 from phalanx.wire.messages import OperatorCommand, pack_f32
 from tests.agents import synthetic as S
 
@@ -25,15 +25,24 @@ def observation(positions, measured=None, tracked=None, rho=None):
 def command(seq, neighbors=(2, 3), translation=None, rotation=None, scaling=None, robot=1, **kw):
     zero = [0.0] * len(neighbors)
     translation, rotation, scaling = (zero if x is None else x for x in (translation, rotation, scaling))
-    return operator_input(OperatorCommand(robot=robot, seq=seq, neighbors=list(neighbors),
-                                          sigma_translation=pack_f32(translation), sigma_rotation=pack_f32(rotation),
-                                          sigma_scaling=pack_f32(scaling), **kw))
+    return operator_input(
+        OperatorCommand(
+            robot=robot,
+            seq=seq,
+            neighbors=list(neighbors),
+            sigma_translation=pack_f32(translation),
+            sigma_rotation=pack_f32(rotation),
+            sigma_scaling=pack_f32(scaling),
+            **kw,
+        )
+    )
 
 
 def test_the_command_is_the_papers_law_by_hand():
     # robot 1 sees robot 2 at (1, 0) and robot 3 at (0, 2) in its own frame, estimates edge (1, 2)
-    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 2.0)), distances=(0.9, 2.5), estimates=(True, False),
-                   kappa=1.5)
+    cfg = S.config(
+        neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 2.0)), distances=(0.9, 2.5), estimates=(True, False), kappa=1.5
+    )
     ctl = Controller(cfg)
     ctl.muhat[:] = [0.04, 0.07]  # the 0.07 must not count: robot 1 does not estimate edge (1, 3)
     ctl.accept_operator(command(1, translation=(0.2, -0.1)), now=0.0)
@@ -48,7 +57,9 @@ def test_the_command_is_the_papers_law_by_hand():
 def test_the_scale_enters_the_error_and_the_sigma():
     cfg = S.config(neighbors=(2,), guess=((3.0, 4.0),), distances=(4.0,), kappa=2.0)
     ctl = Controller(cfg)
-    ctl.accept_operator(command(1, neighbors=(2,), translation=(0.1,), rotation=(0.2,), scale=1.25, scale_target=1.25), 0.0)
+    ctl.accept_operator(
+        command(1, neighbors=(2,), translation=(0.1,), rotation=(0.2,), scale=1.25, scale_target=1.25), 0.0
+    )
     out = ctl.step(observation([(3.0, 4.0)]), now=0.0, dt=0.0)
     # e = 5 - 1.25 * 4 = 0; sigma = 0.1 + 1.25 * 0.2 = 0.35; zhat = -(3, 4) / 5
     np.testing.assert_allclose(out.velocity, [-0.21, -0.28], atol=1e-7)
@@ -103,11 +114,24 @@ def test_no_operator_command_means_no_motion_parameters_and_unit_scale():
 
 
 def test_the_scale_ramps_on_the_robots_own_clock():
-    ctl = Controller(S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), operator_lease_s=60.0,
-                              limits=LimitsSpec(max_scale_rate=1.0, min_scale=0.5, max_scale=2.0)))
+    ctl = Controller(
+        S.config(
+            neighbors=(2, 3),
+            guess=((1.0, 0.0), (0.0, 1.0)),
+            operator_lease_s=60.0,
+            limits=LimitsSpec(max_scale_rate=1.0, min_scale=0.5, max_scale=2.0),
+        )
+    )
     t0 = 36000.0  # this robot's clock is far from anyone else's; only differences matter
-    cmd = command(3, translation=(0.01, 0.02), rotation=(0.1, 0.2), scaling=(1.0, -1.0), scale=1.0, scale_target=1.5,
-                  scale_rate=0.1)
+    cmd = command(
+        3,
+        translation=(0.01, 0.02),
+        rotation=(0.1, 0.2),
+        scaling=(1.0, -1.0),
+        scale=1.0,
+        scale_target=1.5,
+        scale_rate=0.1,
+    )
     assert ctl.accept_operator(cmd, t0) is OperatorOutcome.ACCEPTED
     s, rate = ctl.scale_at(t0 + 2.0)
     assert s == pytest.approx(1.2) and rate == pytest.approx(0.1)
@@ -122,7 +146,10 @@ def test_the_scale_ramps_on_the_robots_own_clock():
     assert ctl.scale_at(t0 + 14.0) == (0.5, 0.0)
     # a command republished with its seq does not restart the ramp
     ctl.accept_operator(command(5, scale=1.0, scale_target=2.0, scale_rate=0.5), t0 + 20.0)
-    assert ctl.accept_operator(command(5, scale=1.0, scale_target=2.0, scale_rate=0.5), t0 + 21.0) is OperatorOutcome.RENEWED
+    assert (
+        ctl.accept_operator(command(5, scale=1.0, scale_target=2.0, scale_rate=0.5), t0 + 21.0)
+        is OperatorOutcome.RENEWED
+    )
     assert ctl.scale_at(t0 + 21.0) == (1.5, 0.5)
 
 
@@ -133,14 +160,17 @@ def test_operator_arrays_are_reordered_by_neighbour_id():
     np.testing.assert_allclose(ctl.sigma_at(1.0, 0.0), [0.2, 0.3, 0.4], rtol=1e-6)
 
 
-@pytest.mark.parametrize("bad", [
-    dict(neighbors=(2, 5)),  # a robot that is not its neighbour
-    dict(neighbors=(2,), translation=(0.1,), rotation=(0.1,), scaling=(0.1,)),  # one short
-    dict(translation=(0.1, 0.2, 0.3)),  # arrays longer than the ids
-    dict(robot=2),  # somebody else's command
-    dict(scale=0.0),
-    dict(translation=(float("nan"), 0.0)),
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(neighbors=(2, 5)),  # a robot that is not its neighbour
+        dict(neighbors=(2,), translation=(0.1,), rotation=(0.1,), scaling=(0.1,)),  # one short
+        dict(translation=(0.1, 0.2, 0.3)),  # arrays longer than the ids
+        dict(robot=2),  # somebody else's command
+        dict(scale=0.0),
+        dict(translation=(float("nan"), 0.0)),
+    ],
+)
 def test_a_command_that_does_not_fit_is_a_mismatch_and_changes_nothing(bad):
     ctl = Controller(S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0))))
     ctl.accept_operator(command(1, translation=(0.1, 0.2)), 0.0)
@@ -153,7 +183,9 @@ def test_stale_commands_are_ignored():
     ctl = Controller(S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0))))
     assert ctl.accept_operator(command(7, translation=(0.1, 0.2)), 0.0) is OperatorOutcome.ACCEPTED
     assert ctl.accept_operator(command(6, translation=(0.5, 0.5)), 0.1) is OperatorOutcome.STALE
-    assert ctl.accept_operator(command(7, translation=(0.5, 0.5)), 0.2) is OperatorOutcome.RENEWED  # same seq: still in force, content ignored
+    assert (
+        ctl.accept_operator(command(7, translation=(0.5, 0.5)), 0.2) is OperatorOutcome.RENEWED
+    )  # same seq: still in force, content ignored
     np.testing.assert_allclose(ctl.sigma_at(1.0, 0.0), [0.1, 0.2], rtol=1e-6)
     assert ctl.accept_operator(command(8, translation=(0.5, 0.5)), 0.3) is OperatorOutcome.ACCEPTED
     np.testing.assert_allclose(ctl.sigma_at(1.0, 0.0), [0.5, 0.5], rtol=1e-6)

@@ -19,14 +19,24 @@ from phalanx.wire.messages import VelocityCommand
 from tests.recording import synthetic
 
 PNG = b"\x89PNG\r\n\x1a\n"
-NAMES = ["errors_tail.png", "errors_head.png", "speeds.png", "muhat.png", "shape_error.png",
-         "trajectories.png", "centroid_drift.png", "motion.png"]
+NAMES = [
+    "errors_tail.png",
+    "errors_head.png",
+    "speeds.png",
+    "muhat.png",
+    "shape_error.png",
+    "trajectories.png",
+    "centroid_drift.png",
+    "motion.png",
+]
 
 
 def _recording(tmp_path, **kw):
-    obstacles = [CircleObstacle(center_m=(4.0, 1.0), radius_m=0.3),
-                 RectangleObstacle(center_m=(2.0, 3.0), size_m=(1.0, 0.4), angle_deg=20.0),
-                 WallObstacle(start_m=(0.0, -1.0), end_m=(5.0, -1.0))]
+    obstacles = [
+        CircleObstacle(center_m=(4.0, 1.0), radius_m=0.3),
+        RectangleObstacle(center_m=(2.0, 3.0), size_m=(1.0, 0.4), angle_deg=20.0),
+        WallObstacle(start_m=(0.0, -1.0), end_m=(5.0, -1.0)),
+    ]
     scn = msgspec.structs.replace(synthetic.scenario(), obstacles=obstacles)
     run = synthetic.build(scn, scans=False, T=8.0, **kw)
     path = tmp_path / "fig.mcap"
@@ -90,8 +100,11 @@ def _band(ax):
     """The (ymin, ymax) [data] of the horizontal band drawn across ``ax``, or None."""
     for patch in ax.patches:
         if isinstance(patch, (Polygon, Rectangle)) and "band" in str(patch.get_label()):
-            y = patch.get_path().transformed(patch.get_patch_transform()).vertices[:, 1] if isinstance(patch, Rectangle) \
+            y = (
+                patch.get_path().transformed(patch.get_patch_transform()).vertices[:, 1]
+                if isinstance(patch, Rectangle)
                 else patch.get_xy()[:, 1]
+            )
             return float(np.min(y)), float(np.max(y))
     return None
 
@@ -112,12 +125,18 @@ def test_what_the_square_figures_show(tmp_path):
     lo, hi = shape_late.get_ylim()
     assert lo <= -20 and hi >= 20  # the band is inside the zoomed view, not off it
     # every colour distinct, drawn from a perceptual map
-    colors = {tuple(np.round(ln.get_color(), 4)) if not isinstance(ln.get_color(), str) else ln.get_color()
-              for ln in _series(errors)}
+    colors = {
+        tuple(np.round(ln.get_color(), 4)) if not isinstance(ln.get_color(), str) else ln.get_color()
+        for ln in _series(errors)
+    }
     assert len(colors) == m
     drift = figs["centroid_drift"].axes[0]
     labels = [t.get_text() for t in drift.get_legend().get_texts()]
-    assert any("measured" in t for t in labels) and any("commanded" in t for t in labels) and any("drift" in t for t in labels)
+    assert (
+        any("measured" in t for t in labels)
+        and any("commanded" in t for t in labels)
+        and any("drift" in t for t in labels)
+    )
     speeds = figs["speeds"].axes[0]
     assert any(ln.get_label() == "commanded centroid speed" for ln in speeds.get_lines())
     mu, mu_err = figs["muhat"].axes[:2]
@@ -145,9 +164,23 @@ def lattice16(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("lat16")
     path = tmp / "lattice.toml"
-    path.write_text("\n".join(['fleet = "lat"', "duration_s = 12.0", 'sensor = "ideal"', "[formation]",
-                               'shape = "lattice"', "robots = 16",
-                               "[[script]]", 'action = "translate"', "at_s = 6.0", "vx_m_s = 0.1", "vy_m_s = 0.0"]))
+    path.write_text(
+        "\n".join(
+            [
+                'fleet = "lat"',
+                "duration_s = 12.0",
+                'sensor = "ideal"',
+                "[formation]",
+                'shape = "lattice"',
+                "robots = 16",
+                "[[script]]",
+                'action = "translate"',
+                "at_s = 6.0",
+                "vx_m_s = 0.1",
+                "vy_m_s = 0.0",
+            ]
+        )
+    )
     run_lockstep(load_scenario(path), None, tmp / "run.mcap")
     return read_recording(tmp / "run.mcap")
 

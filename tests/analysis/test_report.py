@@ -111,8 +111,19 @@ def test_never_settled_gives_null_settling_and_drift(tmp_path):
 
 def _scale_ops():
     def op(robot, seq, scale, target, rate, label):
-        return OperatorCommand(robot=robot, seq=seq, neighbors=[], sigma_translation=b"", sigma_rotation=b"",
-                               sigma_scaling=b"", scale=scale, scale_target=target, scale_rate=rate, label=label)
+        return OperatorCommand(
+            robot=robot,
+            seq=seq,
+            neighbors=[],
+            sigma_translation=b"",
+            sigma_rotation=b"",
+            sigma_scaling=b"",
+            scale=scale,
+            scale_target=target,
+            scale_rate=rate,
+            label=label,
+        )
+
     out = []
     for r in range(1, 5):
         out.append((0.0, op(r, 1, 1.0, 1.0, 0.0, "hold")))
@@ -127,7 +138,9 @@ def _ramp(t):
 
 def test_desired_distance_follows_the_commanded_scale(tmp_path):
     rec, _ = _read(tmp_path, op_messages=_scale_ops(), scale_fn=_ramp)
-    np.testing.assert_allclose(commanded_scale(rec, [0.0, 1.9, 3.0, 6.0, 7.5, 12.0]), [1.0, 1.0, 1.1, 1.4, 1.5, 1.5], atol=1e-6)
+    np.testing.assert_allclose(
+        commanded_scale(rec, [0.0, 1.9, 3.0, 6.0, 7.5, 12.0]), [1.0, 1.0, 1.1, 1.4, 1.5, 1.5], atol=1e-6
+    )
     rep = compute_report(rec)
     assert rep.final_scale == pytest.approx(1.5)
     assert rep.settling_time_s == pytest.approx(0.0)
@@ -151,9 +164,20 @@ def _translate_ops(scn, v_world, omega=0.0):
             sig = basis.sigmas(i, vx=v[0], vy=v[1])
             zero = pack_f32(np.zeros(len(sig)))
             rot = pack_f32(basis.sigmas(i, omega=w))
-            out.append((t, OperatorCommand(robot=i + 1, seq=seq, neighbors=[int(o) + 1 for o in others],
-                                           sigma_translation=pack_f32(sig), sigma_rotation=rot, sigma_scaling=zero,
-                                           label="stop" if seq == 1 else "translate")))
+            out.append(
+                (
+                    t,
+                    OperatorCommand(
+                        robot=i + 1,
+                        seq=seq,
+                        neighbors=[int(o) + 1 for o in others],
+                        sigma_translation=pack_f32(sig),
+                        sigma_rotation=rot,
+                        sigma_scaling=zero,
+                        label="stop" if seq == 1 else "translate",
+                    ),
+                )
+            )
     return out
 
 
@@ -192,8 +216,14 @@ def test_drift_is_what_the_command_did_not_ask_for(tmp_path):
 def test_operator_following_measures_rotation_in_the_shape_frame(tmp_path, reflect):
     """A spinning formation (mirrored or not) turns at the commanded rate in its own frame."""
     scn = synthetic.scenario()
-    rec, _ = _read(tmp_path, scn=scn, drift_m=0.0, spin=0.1, reflect=reflect,
-                   op_messages=_translate_ops(scn, (0.0, 0.0), omega=0.1))
+    rec, _ = _read(
+        tmp_path,
+        scn=scn,
+        drift_m=0.0,
+        spin=0.1,
+        reflect=reflect,
+        op_messages=_translate_ops(scn, (0.0, 0.0), omega=0.1),
+    )
     rep = compute_report(rec)
     seg = rep.operator_following[1]
     assert seg.commanded_omega_rad_s == pytest.approx(0.1, rel=1e-5)
@@ -205,11 +235,25 @@ def test_json_round_trip_and_summary(settled):
     _, rep = settled
     text = report_to_json(rep)
     data = json.loads(text)
-    for key in ("duration_s", "robots", "settling_time_s", "centroid_drift_m", "final_shape_error_m",
-                "final_speed_max_m_s", "edges"):
+    for key in (
+        "duration_s",
+        "robots",
+        "settling_time_s",
+        "centroid_drift_m",
+        "final_shape_error_m",
+        "final_speed_max_m_s",
+        "edges",
+    ):
         assert key in data
-    assert set(data["edges"][0]) >= {"edge", "estimator", "estimated_by", "mu_true_m", "mu_hat_m",
-                                     "error_tail_m", "error_head_m"}
+    assert set(data["edges"][0]) >= {
+        "edge",
+        "estimator",
+        "estimated_by",
+        "mu_true_m",
+        "mu_hat_m",
+        "error_tail_m",
+        "error_head_m",
+    }
     assert report_from_json(text) == rep
     summary = format_report(rep)
     assert "settling" in summary and "3.00 s" in summary and "1-2" in summary

@@ -13,12 +13,14 @@ from phalanx.errors import AssignmentError, ShapeError
 def test_incidence_matrix_of_the_paper_square():
     s = shapes.square()
     B = graph.incidence_matrix(s.edges, s.n)
-    paper = np.array([
-        [1, 0, 0, 1, 0],
-        [-1, 1, 1, 0, 0],
-        [0, -1, 0, 0, 1],
-        [0, 0, -1, -1, -1],
-    ])
+    paper = np.array(
+        [
+            [1, 0, 0, 1, 0],
+            [-1, 1, 1, 0, 0],
+            [0, -1, 0, 0, 1],
+            [0, 0, -1, -1, -1],
+        ]
+    )
     np.testing.assert_array_equal(B, paper)
 
 
@@ -62,7 +64,9 @@ def test_robot_velocity_matches_the_stacked_law_in_each_robot_frame():
         rel_body = (p[others] - p[i]) @ R  # neighbour positions in i's frame (R^T x)
         rho = np.linalg.norm(rel_body, axis=1)
         zhat = -rel_body / rho[:, None]
-        u_body = control.robot_velocity(zhat, rho, d[ks], 1.0, np.zeros(len(ks)), np.zeros(len(ks), bool), np.zeros(len(ks)), 1.7)
+        u_body = control.robot_velocity(
+            zhat, rho, d[ks], 1.0, np.zeros(len(ks)), np.zeros(len(ks), bool), np.zeros(len(ks)), 1.7
+        )
         np.testing.assert_allclose(R @ u_body, u_world[i], atol=1e-12)
 
 
@@ -152,10 +156,12 @@ def test_rigidity_check_agrees_with_a_rank_computation(seed):
     edges = np.column_stack([iu[keep], ju[keep]])
     if len(edges) == 0:
         return
+
     # independent: rank of the Jacobian of squared lengths by finite differences
     def lengths2(x):
         q = x.reshape(n, 2)
         return np.sum((q[edges[:, 0]] - q[edges[:, 1]]) ** 2, axis=1)
+
     J = np.zeros((len(edges), 2 * n))
     h = 1e-6
     for c in range(2 * n):
@@ -167,7 +173,15 @@ def test_rigidity_check_agrees_with_a_rank_computation(seed):
 
 
 def test_named_shapes_are_infinitesimally_rigid():
-    for s in [shapes.square(), shapes.triangle(), shapes.polygon(5), shapes.polygon(12), shapes.lattice(2), shapes.lattice(16), shapes.lattice(64)]:
+    for s in [
+        shapes.square(),
+        shapes.triangle(),
+        shapes.polygon(5),
+        shapes.polygon(12),
+        shapes.lattice(2),
+        shapes.lattice(16),
+        shapes.lattice(64),
+    ]:
         assert rigidity.is_infinitesimally_rigid(s.edges, s.positions), s.name
         np.testing.assert_allclose(s.positions.mean(axis=0), 0, atol=1e-12)
 
@@ -192,8 +206,12 @@ def test_validator_rejects_robot_4_controlling_all_three_of_its_edges():
     s = shapes.square()
     # edges 1-2, 2-3, 2-4, 1-4, 3-4; robot 4 (the head of the last three) estimates none of them
     est = np.array([[True, False], [True, False], [True, False], [True, False], [True, False]])
-    assert assignment._find_cycle(  # the estimator graph itself is acyclic: the paper's rule passes
-        [(int(a), int(b), k) for k, (a, b) in enumerate(s.edges)], 4) is None
+    assert (
+        assignment._find_cycle(  # the estimator graph itself is acyclic: the paper's rule passes
+            [(int(a), int(b), k) for k, (a, b) in enumerate(s.edges)], 4
+        )
+        is None
+    )
     with pytest.raises(AssignmentError, match=r"robot 4 controls 3 edges \(2-4, 1-4, 3-4\)"):
         assignment.validate_assignment(s.edges, s.positions, est)
 

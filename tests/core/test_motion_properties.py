@@ -46,8 +46,11 @@ def rigid_field(p: np.ndarray, vx: float, vy: float, omega: float, scale_rate: f
 
 
 motions = st.tuples(
-    st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-0.5, 0.5),  # vx, vy [m/s], omega [rad/s]
-    st.floats(0.3, 3.0), st.floats(-0.2, 0.2),  # scale, scale rate [1/s]
+    st.floats(-0.5, 0.5),
+    st.floats(-0.5, 0.5),
+    st.floats(-0.5, 0.5),  # vx, vy [m/s], omega [rad/s]
+    st.floats(0.3, 3.0),
+    st.floats(-0.2, 0.2),  # scale, scale rate [1/s]
 )
 
 
@@ -68,8 +71,9 @@ def test_sigmas_move_every_robot_with_the_rigid_body_motion(n, seed, motion):
 
 
 @settings(max_examples=120, deadline=None)
-@given(n=st.integers(3, 9), seed=st.integers(0, 2**31 - 1), motion=motions, wire=st.booleans(),
-       subset=st.integers(1, 9))
+@given(
+    n=st.integers(3, 9), seed=st.integers(0, 2**31 - 1), motion=motions, wire=st.booleans(), subset=st.integers(1, 9)
+)
 def test_inverse_recovers_the_commanded_motion(n, seed, motion, wire, subset):
     vx, vy, omega, _, _ = motion
     p, edges = random_rigid_shape(n, seed)

@@ -34,14 +34,17 @@ from tests.agents import synthetic as S
 LIM = LimitsSpec()
 
 
-@pytest.mark.parametrize("motion, limit", [
-    (ShapeMotion().translated(50.0, 0.0), "limits.max_speed_m_s"),
-    (ShapeMotion().translated(0.12, 0.12), "limits.max_speed_m_s"),  # 0.17 m/s together
-    (ShapeMotion().rotated(math.radians(1e40)), "limits.max_rotation_deg_s"),
-    (ShapeMotion().scaling(1.0, 1e300, 0.0), "scale range"),
-    (ShapeMotion().scaling(1.0, 1.4, 2.0), "limits.max_scale_rate"),
-    (ShapeMotion().scaling(1.0, 1.2, 0.0), "at once"),
-])
+@pytest.mark.parametrize(
+    "motion, limit",
+    [
+        (ShapeMotion().translated(50.0, 0.0), "limits.max_speed_m_s"),
+        (ShapeMotion().translated(0.12, 0.12), "limits.max_speed_m_s"),  # 0.17 m/s together
+        (ShapeMotion().rotated(math.radians(1e40)), "limits.max_rotation_deg_s"),
+        (ShapeMotion().scaling(1.0, 1e300, 0.0), "scale range"),
+        (ShapeMotion().scaling(1.0, 1.4, 2.0), "limits.max_scale_rate"),
+        (ShapeMotion().scaling(1.0, 1.2, 0.0), "at once"),
+    ],
+)
 def test_values_beyond_the_limits_are_refused_naming_the_limit(motion, limit):
     with pytest.raises(LimitError, match=limit.replace(".", r"\.")) as exc:
         within_limits(motion, LIM, from_scale=1.0)
@@ -60,17 +63,21 @@ def test_clamp_cuts_every_value_down_to_the_limits():
 @pytest.mark.parametrize("field", ["vx", "vy", "omega", "scale_target"])
 def test_non_finite_values_are_refused_even_with_clamp(field):
     from dataclasses import replace
+
     for value in (math.nan, math.inf):
         with pytest.raises(InputError, match="not a finite number"):
             within_limits(replace(ShapeMotion(), **{field: value}), LIM, clamp=True)
 
 
-@pytest.mark.parametrize("step, field", [
-    ('action = "translate"\nat_s = 1\nvx_m_s = 0.5\nvy_m_s = 0', "script[0].vx_m_s"),
-    ('action = "rotate"\nat_s = 1\nomega_deg_s = 45', "script[0].omega_deg_s"),
-    ('action = "scale"\nat_s = 1\nfactor = 3.0', "script[0].factor"),
-    ('action = "scale"\nat_s = 1\nfactor = 1.5\nover_s = 2', "script[0].over_s"),
-])
+@pytest.mark.parametrize(
+    "step, field",
+    [
+        ('action = "translate"\nat_s = 1\nvx_m_s = 0.5\nvy_m_s = 0', "script[0].vx_m_s"),
+        ('action = "rotate"\nat_s = 1\nomega_deg_s = 45', "script[0].omega_deg_s"),
+        ('action = "scale"\nat_s = 1\nfactor = 3.0', "script[0].factor"),
+        ('action = "scale"\nat_s = 1\nfactor = 1.5\nover_s = 2', "script[0].over_s"),
+    ],
+)
 def test_validate_refuses_script_steps_beyond_the_limits(tmp_path, step, field):
     path = tmp_path / "s.toml"
     path.write_text(f"[[script]]\n{step}\n")
@@ -79,8 +86,10 @@ def test_validate_refuses_script_steps_beyond_the_limits(tmp_path, step, field):
     res = CliRunner().invoke(app, ["validate", str(path)])
     assert res.exit_code == 2 and "Traceback" not in res.output and field in res.output, res.output
     # raising the limit in the scenario makes the same step valid
-    path.write_text(f"[limits]\nmax_speed_m_s = 1.0\nmax_rotation_deg_s = 90\nmax_scale = 3.0\nmax_scale_rate = 1.0\n"
-                    f"[[script]]\n{step}\n")
+    path.write_text(
+        f"[limits]\nmax_speed_m_s = 1.0\nmax_rotation_deg_s = 90\nmax_scale = 3.0\nmax_scale_rate = 1.0\n"
+        f"[[script]]\n{step}\n"
+    )
     load_scenario(path)
 
 
@@ -101,16 +110,31 @@ def test_serial_numbers_wrap_and_never_lock():
 
 def test_a_seq_beyond_53_bits_is_dropped_at_decoding_not_overflowed():
     dec = decoder_for_kind("op", "paper")
-    cmd = OperatorCommand(robot=1, seq=2**64 - 1, neighbors=[2], sigma_translation=pack_f32([0.0]),
-                          sigma_rotation=pack_f32([0.0]), sigma_scaling=pack_f32([0.0]))
+    cmd = OperatorCommand(
+        robot=1,
+        seq=2**64 - 1,
+        neighbors=[2],
+        sigma_translation=pack_f32([0.0]),
+        sigma_rotation=pack_f32([0.0]),
+        sigma_scaling=pack_f32([0.0]),
+    )
     assert dec.decode(keys.op("paper", 1), encode(cmd)) is None and dec.stats.counts == {"schema": 1}
 
 
 def test_the_fleet_shape_carries_the_shape_and_limits_and_no_truth():
     scn = load_scenario("paper_static_calibrated", ['formation.shape="lattice"', "formation.robots=5"])
     msg = fleet_shape(scn, 3.0)
-    assert set(msgspec.structs.asdict(msg)) == {"fleet", "stamp", "sensor", "robots", "edges", "shape", "distances",
-                                                "limits", "source"}
+    assert set(msgspec.structs.asdict(msg)) == {
+        "fleet",
+        "stamp",
+        "sensor",
+        "robots",
+        "edges",
+        "shape",
+        "distances",
+        "limits",
+        "source",
+    }
     text = msgspec.json.encode(msg).decode()
     for r in scn.robots:
         for secret in (r.range_bias_m, r.clock_offset_s, r.heading_rad, r.position_m[0]):
@@ -119,9 +143,13 @@ def test_the_fleet_shape_carries_the_shape_and_limits_and_no_truth():
     assert model.mismatch(OperatorModel(scn)) is None
     assert model.robot_ids == [1, 2, 3, 4, 5]
     for r in model.robot_ids:  # the same commands as from the scenario, to float32
-        a, b = model.command(r, ShapeMotion().translated(0.1, 0.05), 7), OperatorModel(scn).command(r, ShapeMotion().translated(0.1, 0.05), 7)
-        np.testing.assert_allclose(np.frombuffer(a.sigma_translation, "<f4"), np.frombuffer(b.sigma_translation, "<f4"),
-                                   atol=1e-6)
+        a, b = (
+            model.command(r, ShapeMotion().translated(0.1, 0.05), 7),
+            OperatorModel(scn).command(r, ShapeMotion().translated(0.1, 0.05), 7),
+        )
+        np.testing.assert_allclose(
+            np.frombuffer(a.sigma_translation, "<f4"), np.frombuffer(b.sigma_translation, "<f4"), atol=1e-6
+        )
     square = OperatorModel(load_scenario("paper_static_calibrated"))
     assert "4 robots, but the running fleet has 5" in square.mismatch(model)
 
@@ -142,9 +170,29 @@ def test_teleop_quit_stops_the_formation_and_keys_stop_at_the_limits():
 
 def _telemetry(robot: int, seq: int, refused=None) -> bytes:
     z = pack_f32([0.0])
-    return encode(Telemetry(robot=robot, seq=1, stamp=0.0, tick_period=0.2, compute_time=0.0, scan_seq=0, scan_age=0.0,
-                            neighbors=[9], ranges=z, bearings=z, errors=z, muhat=z, estimates=[False], tracked=[True],
-                            scale=1.0, vx=0.0, vy=0.0, operator_seq=seq, operator_refused=refused or {}))
+    return encode(
+        Telemetry(
+            robot=robot,
+            seq=1,
+            stamp=0.0,
+            tick_period=0.2,
+            compute_time=0.0,
+            scan_seq=0,
+            scan_age=0.0,
+            neighbors=[9],
+            ranges=z,
+            bearings=z,
+            errors=z,
+            muhat=z,
+            estimates=[False],
+            tracked=[True],
+            scale=1.0,
+            vx=0.0,
+            vy=0.0,
+            operator_seq=seq,
+            operator_refused=refused or {},
+        )
+    )
 
 
 def test_confirmation_names_each_robot_that_did_not_take_the_command_and_why():
@@ -171,9 +219,19 @@ def test_a_lapsed_lease_zeroes_sigma_and_freezes_the_scale_and_a_renewal_takes_i
     cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), operator_lease_s=2.0)
     ctl = Controller(cfg)
     z = pack_f32([0.0, 0.0])
-    cmd = operator_input(OperatorCommand(robot=1, seq=9, neighbors=[2, 3], sigma_translation=pack_f32([0.1, 0.2]),
-                                         sigma_rotation=z, sigma_scaling=pack_f32([1.0, 1.0]), scale=1.0,
-                                         scale_target=1.5, scale_rate=0.025))
+    cmd = operator_input(
+        OperatorCommand(
+            robot=1,
+            seq=9,
+            neighbors=[2, 3],
+            sigma_translation=pack_f32([0.1, 0.2]),
+            sigma_rotation=z,
+            sigma_scaling=pack_f32([1.0, 1.0]),
+            scale=1.0,
+            scale_target=1.5,
+            scale_rate=0.025,
+        )
+    )
     assert ctl.accept_operator(cmd, 50.0) is OperatorOutcome.ACCEPTED
     assert ctl.accept_operator(cmd, 51.5) is OperatorOutcome.RENEWED  # the keeper's republish
     assert ctl.operator_state(53.5) == "active" and ctl.operator_state(53.6) == "lapsed"

@@ -33,7 +33,9 @@ THETA = 0.3
 
 
 def scenario(biases=BIASES, scale_errors=(0.0, 0.0, 0.0, 0.0)) -> Scenario:
-    robots = [RobotSpec(id=i + 1, range_bias_m=b, range_scale_error=s) for i, (b, s) in enumerate(zip(biases, scale_errors))]
+    robots = [
+        RobotSpec(id=i + 1, range_bias_m=b, range_scale_error=s) for i, (b, s) in enumerate(zip(biases, scale_errors))
+    ]
     return resolve(ScenarioFile(robots=robots))
 
 
@@ -54,8 +56,16 @@ class Run:
             rec.write(key, msg, ns)
 
 
-def world_positions(scn: Scenario, t: float, settle_at: float, T: float, drift_m: float, scale_fn=None,
-                    spin: float = 0.0, reflect: bool = False) -> np.ndarray:
+def world_positions(
+    scn: Scenario,
+    t: float,
+    settle_at: float,
+    T: float,
+    drift_m: float,
+    scale_fn=None,
+    spin: float = 0.0,
+    reflect: bool = False,
+) -> np.ndarray:
     shape = scn.shape_positions()
     if reflect:
         shape = shape * np.array([1.0, -1.0])
@@ -104,8 +114,13 @@ def build(
         v = np.zeros((n, 2))
         if t >= settle_at:
             v[:, 0] = v_drift
-        msg = Truth(stamp=float(t), positions=pack_f32(p.ravel()), headings=pack_f32(np.linspace(0, 1, n)),
-                    velocities=pack_f32(v.ravel()), dropped=k // 100)
+        msg = Truth(
+            stamp=float(t),
+            positions=pack_f32(p.ravel()),
+            headings=pack_f32(np.linspace(0, 1, n)),
+            velocities=pack_f32(v.ravel()),
+            dropped=k // 100,
+        )
         msgs.append((epoch_ns + int(round(t * 1e9)) + truth_latency_ns, keys.truth(FLEET), msg))
     for t in (0.0, 5.0, 10.0):
         meta = WorldMeta(fleet=FLEET, stamp=t, sensor=scn.sensor, scenario_json=scenario_to_json(scn))
@@ -132,18 +147,41 @@ def build(
                 muhat.append(mu if est[j] and t >= settle_at else 0.0)
                 tracked.append(not (i == lose[0] and j == lose[1] and k < lose[2]))
             tel = Telemetry(
-                robot=i, seq=k, stamp=stamp, tick_period=0.2, compute_time=0.001 * i, scan_seq=k, scan_age=0.01,
-                neighbors=list(r.neighbors), ranges=pack_f32(ranges), bearings=pack_f32(np.zeros(len(ranges))),
-                errors=pack_f32(errors), muhat=pack_f32(muhat), estimates=[est[j] for j in r.neighbors],
-                tracked=tracked, scale=1.0, vx=0.01 * i, vy=-0.01 * i,
-                received={f"scan/{i}": k + 1, f"op/{i}": k // 5}, dropped=i if k > 20 else 0,
+                robot=i,
+                seq=k,
+                stamp=stamp,
+                tick_period=0.2,
+                compute_time=0.001 * i,
+                scan_seq=k,
+                scan_age=0.01,
+                neighbors=list(r.neighbors),
+                ranges=pack_f32(ranges),
+                bearings=pack_f32(np.zeros(len(ranges))),
+                errors=pack_f32(errors),
+                muhat=pack_f32(muhat),
+                estimates=[est[j] for j in r.neighbors],
+                tracked=tracked,
+                scale=1.0,
+                vx=0.01 * i,
+                vy=-0.01 * i,
+                received={f"scan/{i}": k + 1, f"op/{i}": k // 5},
+                dropped=i if k > 20 else 0,
             )
             ns = epoch_ns + int(round(t * 1e9)) + 1000 * i
             msgs.append((ns, keys.telemetry(FLEET, i), tel))
-            msgs.append((ns + 1, keys.cmd(FLEET, i), VelocityCommand(robot=i, seq=k, stamp=stamp, vx=0.01 * i, vy=-0.01 * i)))
+            msgs.append(
+                (ns + 1, keys.cmd(FLEET, i), VelocityCommand(robot=i, seq=k, stamp=stamp, vx=0.01 * i, vy=-0.01 * i))
+            )
             if scans and k % 10 == 0:
-                scan = Scan(robot=i, seq=k, stamp=float(t), angle_min=0.0, angle_increment=2 * math.pi / 8,
-                            sweep_period=0.2, ranges=pack_f32(np.linspace(0.5, 1.2, 8)))
+                scan = Scan(
+                    robot=i,
+                    seq=k,
+                    stamp=float(t),
+                    angle_min=0.0,
+                    angle_increment=2 * math.pi / 8,
+                    sweep_period=0.2,
+                    ranges=pack_f32(np.linspace(0.5, 1.2, 8)),
+                )
                 msgs.append((ns + 2, keys.scan(FLEET, i), scan))
     for t, op in op_messages:
         msgs.append((epoch_ns + int(round(t * 1e9)) + 5, keys.op(FLEET, op.robot), op))

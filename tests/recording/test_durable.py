@@ -120,7 +120,7 @@ def test_report_reads_a_runs_segments_as_one(tmp_path):
     n = len(msgs)
     one = tmp_path / "one" / "run.mcap"
     one.parent.mkdir()
-    parts = [msgs[: int(0.4 * n)], msgs[int(0.4 * n): int(0.7 * n)], msgs[int(0.7 * n):]]
+    parts = [msgs[: int(0.4 * n)], msgs[int(0.4 * n) : int(0.7 * n)], msgs[int(0.7 * n) :]]
 
     d = tmp_path / "segs"
     d.mkdir()
@@ -154,7 +154,7 @@ def test_report_reads_a_runs_segments_as_one(tmp_path):
 
     res = CliRunner().invoke(app, ["report", str(first), "--json"])
     assert res.exit_code == 0, res.output
-    assert json.loads(res.output[res.output.index("{"):])["duration_s"] == pytest.approx(ra["duration_s"])
+    assert json.loads(res.output[res.output.index("{") :])["duration_s"] == pytest.approx(ra["duration_s"])
 
 
 def test_read_recording_caps_each_key_and_decimates_uniformly(tmp_path):
@@ -163,9 +163,16 @@ def test_read_recording_caps_each_key_and_decimates_uniformly(tmp_path):
     path = tmp_path / "flood.mcap"
     z = pack_f32(np.zeros(3))
     t0, t1 = run.messages[0][0], run.messages[-1][0]
-    flood = [(int(t0 + (t1 - t0) * i / 20_000), keys.op("paper", 2),
-              OperatorCommand(robot=2, seq=i + 1, neighbors=[1, 3, 4], sigma_translation=z, sigma_rotation=z,
-                              sigma_scaling=z)) for i in range(20_000)]
+    flood = [
+        (
+            int(t0 + (t1 - t0) * i / 20_000),
+            keys.op("paper", 2),
+            OperatorCommand(
+                robot=2, seq=i + 1, neighbors=[1, 3, 4], sigma_translation=z, sigma_rotation=z, sigma_scaling=z
+            ),
+        )
+        for i in range(20_000)
+    ]
     with McapRecorder(path, "paper") as rec:
         for ns, key, msg in sorted([*run.messages, *flood], key=lambda m: m[0]):
             rec.write(key, msg, ns)

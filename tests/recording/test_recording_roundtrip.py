@@ -10,8 +10,7 @@ import pytest
 from mcap.reader import make_reader
 
 from phalanx.errors import InputError, WireError
-from phalanx.recording import McapRecorder, read_recording
-from phalanx.recording import codec
+from phalanx.recording import McapRecorder, codec, read_recording
 from phalanx.scenario import ScenarioFile, resolve
 from phalanx.wire import keys
 from phalanx.wire.messages import (
@@ -58,7 +57,9 @@ def test_schemas_describe_float32_fields_as_number_arrays():
 
 def test_json_codec_round_trips_every_float32_exactly():
     values = np.random.default_rng(3).normal(size=50).astype(np.float32)
-    msg = Scan(robot=2, seq=7, stamp=1.25, angle_min=-3.1, angle_increment=0.01, sweep_period=0.2, ranges=values.tobytes())
+    msg = Scan(
+        robot=2, seq=7, stamp=1.25, angle_min=-3.1, angle_increment=0.01, sweep_period=0.2, ranges=values.tobytes()
+    )
     data = codec.encode_json(msg)
     obj = json.loads(data)
     assert obj["type"] == "scan"
@@ -68,8 +69,10 @@ def test_json_codec_round_trips_every_float32_exactly():
 
 def test_bad_json_message_is_a_wire_error():
     with pytest.raises(WireError, match="ranges"):
-        codec.decode_json(b'{"type":"scan","robot":1,"seq":1,"stamp":0,"angle_min":0,"angle_increment":1,'
-                          b'"sweep_period":0.2,"ranges":"AAAA"}')
+        codec.decode_json(
+            b'{"type":"scan","robot":1,"seq":1,"stamp":0,"angle_min":0,"angle_increment":1,'
+            b'"sweep_period":0.2,"ranges":"AAAA"}'
+        )
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +90,11 @@ def test_plain_mcap_reader_sees_json_channels_with_jsonschema(recorded):
         summary = reader.get_summary()
         assert summary is not None and summary.chunk_indexes
         topics = {c.topic for c in summary.channels.values()}
-        assert keys.telemetry("paper", 3) in topics and keys.truth("paper") in topics and keys.world_meta("paper") in topics
+        assert (
+            keys.telemetry("paper", 3) in topics
+            and keys.truth("paper") in topics
+            and keys.world_meta("paper") in topics
+        )
         for channel in summary.channels.values():
             assert channel.message_encoding == "json"
             schema = summary.schemas[channel.schema_id]
@@ -166,8 +173,11 @@ def test_latest_world_meta_gives_the_scenario(tmp_path):
     path = tmp_path / "meta.mcap"
     with McapRecorder(path, "paper") as rec:
         for ns, scn in ((0, a), (10, b)):
-            rec.write(keys.world_meta("paper"), WorldMeta(fleet="paper", stamp=0.0, sensor="lidar",
-                                                          scenario_json=msgspec.json.encode(scn).decode()), ns)
+            rec.write(
+                keys.world_meta("paper"),
+                WorldMeta(fleet="paper", stamp=0.0, sensor="lidar", scenario_json=msgspec.json.encode(scn).decode()),
+                ns,
+            )
     assert read_recording(path).scenario == b
 
 
@@ -197,9 +207,18 @@ def test_reader_rejects_files_that_are_not_mcap(tmp_path):
 
 
 def test_operator_commands_are_read_per_robot(tmp_path):
-    op = OperatorCommand(robot=1, seq=3, neighbors=[2, 4], sigma_translation=pack_f32([0.1, 0.2]),
-                         sigma_rotation=pack_f32([0.0, 0.0]), sigma_scaling=pack_f32([0.0, 0.0]),
-                         scale=1.0, scale_target=1.5, scale_rate=0.1, label="grow")
+    op = OperatorCommand(
+        robot=1,
+        seq=3,
+        neighbors=[2, 4],
+        sigma_translation=pack_f32([0.1, 0.2]),
+        sigma_rotation=pack_f32([0.0, 0.0]),
+        sigma_scaling=pack_f32([0.0, 0.0]),
+        scale=1.0,
+        scale_target=1.5,
+        scale_rate=0.1,
+        label="grow",
+    )
     run = synthetic.build(scans=False, op_messages=[(2.0, op), (3.0, op)])
     path = tmp_path / "op.mcap"
     synthetic.record(path, run)

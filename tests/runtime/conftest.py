@@ -26,6 +26,7 @@ from phalanx.wire import session as wire_session
 from phalanx.wire.session import RunDir
 from tests.runtime.helpers import ROUTER_START_TIMEOUT_S, RouterProcess, free_port, spawn
 
+
 @pytest.fixture
 def make_run_dir(tmp_path: Path) -> Callable[..., RunDir]:
     """Factory: ``make_run_dir(fleet="test", robots=(1, 2, 3))`` -> a fresh run dir on a free port."""
@@ -34,8 +35,9 @@ def make_run_dir(tmp_path: Path) -> Callable[..., RunDir]:
     def _make(fleet: str = "test", robots=(1, 2, 3)) -> RunDir:
         nonlocal count
         count += 1
-        return wire_session.create_run_dir(fleet, list(robots), f"tcp/127.0.0.1:{free_port()}",
-                                           path=tmp_path / f"run{count}")
+        return wire_session.create_run_dir(
+            fleet, list(robots), f"tcp/127.0.0.1:{free_port()}", path=tmp_path / f"run{count}"
+        )
 
     return _make
 

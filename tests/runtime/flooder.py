@@ -24,16 +24,40 @@ def message_for(key: str, seq: int):
     _, kind, robot = keys.parse(key)
     z = pack_f32(np.zeros(2))
     if kind == "op":
-        return OperatorCommand(robot=robot, seq=seq, neighbors=[1, 3], sigma_translation=z, sigma_rotation=z,
-                               sigma_scaling=z)
+        return OperatorCommand(
+            robot=robot, seq=seq, neighbors=[1, 3], sigma_translation=z, sigma_rotation=z, sigma_scaling=z
+        )
     if kind == "scan":
-        return Scan(robot=robot, seq=seq, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2,
-                    ranges=pack_f32(np.full(8, 1.25)))
+        return Scan(
+            robot=robot,
+            seq=seq,
+            stamp=0.0,
+            angle_min=0.0,
+            angle_increment=0.1,
+            sweep_period=0.2,
+            ranges=pack_f32(np.full(8, 1.25)),
+        )
     if kind == "cmd":
         return VelocityCommand(robot=robot, seq=seq, stamp=1.0, vx=0.0, vy=0.0)
-    return Telemetry(robot=robot, seq=seq, stamp=1.0, tick_period=0.2, compute_time=0.0, scan_seq=0, scan_age=0.0,
-                     neighbors=[1, 3], ranges=z, bearings=z, errors=z, muhat=z, estimates=[True, False],
-                     tracked=[True, True], scale=1.0, vx=0.0, vy=0.0)
+    return Telemetry(
+        robot=robot,
+        seq=seq,
+        stamp=1.0,
+        tick_period=0.2,
+        compute_time=0.0,
+        scan_seq=0,
+        scan_age=0.0,
+        neighbors=[1, 3],
+        ranges=z,
+        bearings=z,
+        errors=z,
+        muhat=z,
+        estimates=[True, False],
+        tracked=[True, True],
+        scale=1.0,
+        vx=0.0,
+        vy=0.0,
+    )
 
 
 def main(credentials: str, key: str, seconds: float) -> None:

@@ -79,8 +79,9 @@ class Process:
         self.args = args
         self.log_path = log_path
         self._log = open(log_path, "wb")
-        self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO,
-                                      env=env or child_env(), start_new_session=True)
+        self.popen = subprocess.Popen(
+            args, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO, env=env or child_env(), start_new_session=True
+        )
 
     @property
     def pid(self) -> int:
@@ -92,8 +93,10 @@ class Process:
 
     def wait_for_log(self, text: str, timeout_s: float) -> bool:
         """Wait (bounded) until ``text`` appears in the log, or the process exits."""
-        return wait_until(lambda: text in self.log_text() or self.popen.poll() is not None, timeout_s) \
+        return (
+            wait_until(lambda: text in self.log_text() or self.popen.poll() is not None, timeout_s)
             and text in self.log_text()
+        )
 
     def stop(self, sig: int = signal.SIGINT, timeout_s: float = STOP_TIMEOUT_S) -> int:
         """Send ``sig``, wait up to ``timeout_s``, then SIGKILL; returns the exit status."""

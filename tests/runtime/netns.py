@@ -81,8 +81,20 @@ class Hosts:
         """A veth pair between hosts ``a`` and ``b`` with the given addresses, both ends up."""
         n = len(self.ifaces) // 2
         ia, ib = f"vx{self.tag}{n}a", f"vx{self.tag}{n}b"
-        ip("link", "add", ia, "netns", self.namespaces[a], "type", "veth", "peer", "name", ib,
-           "netns", self.namespaces[b])
+        ip(
+            "link",
+            "add",
+            ia,
+            "netns",
+            self.namespaces[a],
+            "type",
+            "veth",
+            "peer",
+            "name",
+            ib,
+            "netns",
+            self.namespaces[b],
+        )
         for host, iface, addr in ((a, ia, addr_a), (b, ib, addr_b)):
             ip("addr", "add", f"{addr}/{prefix_len}", "dev", iface, ns=self.namespaces[host])
             ip("link", "set", iface, "up", ns=self.namespaces[host])
@@ -100,8 +112,13 @@ class Hosts:
 
     def run(self, host: str, argv: list[str], timeout_s: float = 30.0) -> str:
         """Run ``argv`` inside ``host``'s namespace to completion; its stdout (raises on failure)."""
-        done = subprocess.run(["ip", "netns", "exec", self.namespaces[host], *argv], capture_output=True, text=True,
-                              timeout=timeout_s, env=child_env())
+        done = subprocess.run(
+            ["ip", "netns", "exec", self.namespaces[host], *argv],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            env=child_env(),
+        )
         if done.returncode != 0:
             raise RuntimeError(f"{' '.join(argv)} in {host} exited {done.returncode}: {done.stderr.strip()}")
         return done.stdout

@@ -78,10 +78,10 @@ def test_agent_cannot_move_another_robot(router, open_client):
     for key in keys.record_key_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     time.sleep(SETTLE_S)
-    _publish(agent2, keys.cmd(f, 1))                      # forged: agent 2 on robot 1's key
+    _publish(agent2, keys.cmd(f, 1))  # forged: agent 2 on robot 1's key
     _publish(agent2, keys.cmd(f, 1), declared=True)
-    _publish(agent2, keys.scan(f, 1))                     # agents cannot publish scans either
-    _publish(agent1, keys.cmd(f, 1))                      # positive control
+    _publish(agent2, keys.scan(f, 1))  # agents cannot publish scans either
+    _publish(agent1, keys.cmd(f, 1))  # positive control
 
     assert at_world.wait_for(N, keys.cmd(f, 1))
     time.sleep(DENIAL_WAIT_S)
@@ -123,7 +123,7 @@ def test_recorder_sees_the_whole_fleet_and_publishes_nothing(router, open_client
         _publish(world, key, n=2, declared=True)
     _publish(operator, keys.op(f, 3), n=2, declared=True)
     _publish(agent1, keys.telemetry(f, 1), n=2, declared=True)
-    _publish(recorder, keys.op(f, 1), n=2)                # the recorder may not publish
+    _publish(recorder, keys.op(f, 1), n=2)  # the recorder may not publish
 
     for key in [*sent, keys.op(f, 3), keys.telemetry(f, 1)]:
         assert at_recorder.wait_for(2, key), (key, at_recorder.keys())
@@ -163,16 +163,15 @@ def test_operator_hears_telemetry_and_the_fleet_shape_but_never_truth(router, op
     for key in (keys.world_shape(f), keys.world_meta(f), keys.truth(f)):
         _publish(world, key, n=2, declared=True)
     _publish(agent2, keys.telemetry(f, 2), n=2, declared=True)
-    _publish(operator, keys.world_shape(f), n=2)          # the operator may not forge the fleet's shape
+    _publish(operator, keys.world_shape(f), n=2)  # the operator may not forge the fleet's shape
 
     assert at_operator.wait_for(2, keys.telemetry(f, 2)) and at_operator.wait_for(2, keys.world_shape(f))
     for key in (keys.world_meta(f), keys.truth(f), keys.world_shape(f)):
         assert at_recorder.wait_for(2, key), (key, at_recorder.keys())
     time.sleep(DENIAL_WAIT_S)
     assert at_operator.count(keys.world_meta(f)) == 0 and at_operator.count(keys.truth(f)) == 0
-    assert at_recorder.count(keys.world_shape(f)) == 2   # only the world's two, not the operator's
-    assert all(p.startswith(keys.world_shape(f).encode()) for k, p in at_operator.samples
-               if k == keys.world_shape(f))
+    assert at_recorder.count(keys.world_shape(f)) == 2  # only the world's two, not the operator's
+    assert all(p.startswith(keys.world_shape(f).encode()) for k, p in at_operator.samples if k == keys.world_shape(f))
 
 
 def test_an_agent_may_not_hear_other_robots_telemetry_or_the_fleet_shape(router, open_client):
@@ -181,7 +180,7 @@ def test_an_agent_may_not_hear_other_robots_telemetry_or_the_fleet_shape(router,
     operator = open_client("operator")
     at_agent1, at_operator = Collector(), Collector()
     for key in (keys.telemetry(f, "*"), keys.telemetry(f, 2), keys.world_shape(f)):
-        agent1.declare_subscriber(key, at_agent1)          # all denied
+        agent1.declare_subscriber(key, at_agent1)  # all denied
     operator.declare_subscriber(keys.telemetry(f, "*"), at_operator)
     operator.declare_subscriber(keys.world_shape(f), at_operator)
     time.sleep(SETTLE_S)

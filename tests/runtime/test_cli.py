@@ -25,7 +25,9 @@ def test_fleet_overrides_pick_the_lattice_beyond_four():
 
 def test_runtime_commands_turn_input_errors_into_status_2(tmp_path):
     runner = CliRunner()
-    res = runner.invoke(app, ["agent", "--config", str(tmp_path / "nope.json"), "--credentials", str(tmp_path / "c.json")])
+    res = runner.invoke(
+        app, ["agent", "--config", str(tmp_path / "nope.json"), "--credentials", str(tmp_path / "c.json")]
+    )
     assert res.exit_code == 2 and "no such file" in res.output and "Traceback" not in res.output
     res = runner.invoke(app, ["up", "--agents", "2", "--duration", "1"])
     assert res.exit_code == 2 and "at least 3 robots" in res.output

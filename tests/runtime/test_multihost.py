@@ -76,8 +76,9 @@ def run(tmp_path_factory) -> Run:
 
     tmp = tmp_path_factory.mktemp("multihost")
     scn = load_scenario(SCENARIO, [])
-    run_dir = wire_session.create_run_dir(scn.fleet, [r.id for r in scn.robots], ENDPOINT, path=tmp / "run",
-                                          edges=EDGES)
+    run_dir = wire_session.create_run_dir(
+        scn.fleet, [r.id for r in scn.robots], ENDPOINT, path=tmp / "run", edges=EDGES
+    )
     creds = lambda user: str(run_dir.credentials_file(user))  # noqa: E731
     record = tmp / "run.mcap"
     logs = tmp / "logs"
@@ -96,21 +97,55 @@ def run(tmp_path_factory) -> Run:
             return p
 
         listen = [x for e in EDGES for x in ("--listen", f"tcp/{HUB_ADDR[e]}:7447")]
-        start("hub", "router-hub", phalanx("router", "--run-dir", str(run_dir.path), "--listen", ENDPOINT, *listen),
-              "router listening on")
+        start(
+            "hub",
+            "router-hub",
+            phalanx("router", "--run-dir", str(run_dir.path), "--listen", ENDPOINT, *listen),
+            "router listening on",
+        )
         for edge in EDGES:
-            start(edge, f"router-{edge}", phalanx("router", "--run-dir", str(run_dir.path), "--edge", edge,
-                                                  "--connect", f"tcp/{HUB_ADDR[edge]}:7447",
-                                                  "--uplink-interface", hosts.iface(edge, "hub"), "--listen", ENDPOINT),
-                  "router listening on")
-        start("hub", "recorder", phalanx("record", "--out", str(record), "--credentials", creds("recorder"), "--no-scans"))
+            start(
+                edge,
+                f"router-{edge}",
+                phalanx(
+                    "router",
+                    "--run-dir",
+                    str(run_dir.path),
+                    "--edge",
+                    edge,
+                    "--connect",
+                    f"tcp/{HUB_ADDR[edge]}:7447",
+                    "--uplink-interface",
+                    hosts.iface(edge, "hub"),
+                    "--listen",
+                    ENDPOINT,
+                ),
+                "router listening on",
+            )
+        start(
+            "hub", "recorder", phalanx("record", "--out", str(record), "--credentials", creds("recorder"), "--no-scans")
+        )
         start("hub", "world", phalanx("world", str(SCENARIO), "--credentials", creds("world")))
-        start("hub", "operator", phalanx("operator", "--scenario", str(SCENARIO), "--credentials", creds("operator"),
-                                         "serve", "--no-play-scenario"))
+        start(
+            "hub",
+            "operator",
+            phalanx(
+                "operator",
+                "--scenario",
+                str(SCENARIO),
+                "--credentials",
+                creds("operator"),
+                "serve",
+                "--no-play-scenario",
+            ),
+        )
         for edge, robots in EDGES.items():
             for r in robots:
-                start(edge, f"agent-{r}", phalanx("agent", str(SCENARIO), "--id", str(r),
-                                                  "--credentials", creds(f"agent-{r}")))
+                start(
+                    edge,
+                    f"agent-{r}",
+                    phalanx("agent", str(SCENARIO), "--id", str(r), "--credentials", creds(f"agent-{r}")),
+                )
         t0 = time.monotonic()
         at = lambda t: time.sleep(max(0.0, t0 + t - time.monotonic()))  # noqa: E731
         operator = phalanx("operator", "--scenario", str(SCENARIO), "--credentials", creds("operator"))
@@ -133,8 +168,7 @@ def run(tmp_path_factory) -> Run:
             procs[name].stop()
         # routers stop with the namespaces (Hosts.close)
     texts = {n: p.log_text() for n, p in procs.items()}
-    assert not died, f"processes died during the run: {died}\n" + "\n".join(
-        f"== {n}\n{texts[n][-2000:]}" for n in died)
+    assert not died, f"processes died during the run: {died}\n" + "\n".join(f"== {n}\n{texts[n][-2000:]}" for n in died)
     return Run(read_recording(record), scn, t_translate, t_sent, t_cut, t_up, texts)
 
 
@@ -176,10 +210,13 @@ def test_square_settles_and_mu_hat_converges_as_on_one_host(run):
             sel = window(tel.log_time_ns, run.t_translate - 3.0, run.t_translate)
             mu_hat = np.nanmean(tel.muhat[sel, tel.column(other)])
             d = scn.distances_m[scn.edges.index((a, b))]
-            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) \
-                - (robots[other].range_bias_m + robots[other].range_scale_error * d)
+            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
+                robots[other].range_bias_m + robots[other].range_scale_error * d
+            )
             print(f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.2f} mm, true {mu_true * 1e3:.2f} mm")
-            assert abs(mu_hat - mu_true) < 0.003, f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
+            assert abs(mu_hat - mu_true) < 0.003, (
+                f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
+            )
             checked += 1
     assert checked == len(scn.edges)
 

@@ -25,7 +25,7 @@ pytestmark = pytest.mark.multiprocess
 ENDPOINT = "tcp/127.0.0.1:7447"
 FLEET = "acl"
 
-CLIENT = r'''
+CLIENT = r"""
 import json, sys, time
 import zenoh
 from phalanx.wire import keys, session as ws
@@ -51,16 +51,16 @@ with session:
             p.put(role.encode())
         time.sleep(0.05)
 print("GOT " + json.dumps(sorted(got)), flush=True)
-'''
+"""
 
-ROGUE_ROUTER = r'''
+ROGUE_ROUTER = r"""
 import json, sys, time, zenoh
 conf = json.loads(open(sys.argv[1]).read())
 s = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
 print("rogue router up", flush=True)
 time.sleep(float(sys.argv[2]))
 s.close()
-'''
+"""
 
 
 def _got(proc) -> list[str]:
@@ -75,35 +75,60 @@ def test_linked_routers_pass_only_each_hosts_flows(tmp_path: Path):
     reason = netns.unavailable()
     if reason:
         pytest.skip(f"several hosts need network namespaces: {reason}")
-    run = wire_session.create_run_dir(FLEET, [1, 2, 3], ENDPOINT, path=tmp_path / "run",
-                                      edges={"robots-a": [1, 2], "robots-b": [3]})
+    run = wire_session.create_run_dir(
+        FLEET, [1, 2, 3], ENDPOINT, path=tmp_path / "run", edges={"robots-a": [1, 2], "robots-b": [3]}
+    )
     phalanx = [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run.path)]
     with netns.Hosts("phxacl") as hosts:
         for h in ("hub", "a", "b"):
             hosts.add(h)
         hosts.link("hub", "a", "10.77.1.1", "10.77.1.2")
         hosts.link("hub", "b", "10.77.2.1", "10.77.2.2")
-        hub = hosts.spawn("hub", [*phalanx, "--listen", ENDPOINT, "--listen", "tcp/10.77.1.1:7447",
-                                  "--listen", "tcp/10.77.2.1:7447"], tmp_path / "hub.log")
+        hub = hosts.spawn(
+            "hub",
+            [*phalanx, "--listen", ENDPOINT, "--listen", "tcp/10.77.1.1:7447", "--listen", "tcp/10.77.2.1:7447"],
+            tmp_path / "hub.log",
+        )
         assert hub.wait_for_log("router listening on", 20), hub.log_text()
-        edge = hosts.spawn("a", [*phalanx, "--edge", "robots-a", "--connect", "tcp/10.77.1.1:7447",
-                                 "--uplink-interface", hosts.iface("a", "hub")], tmp_path / "edge.log")
+        edge = hosts.spawn(
+            "a",
+            [
+                *phalanx,
+                "--edge",
+                "robots-a",
+                "--connect",
+                "tcp/10.77.1.1:7447",
+                "--uplink-interface",
+                hosts.iface("a", "hub"),
+            ],
+            tmp_path / "edge.log",
+        )
         assert edge.wait_for_log("router listening on", 20), edge.log_text()
         # the rogue: robots-b's password, everything else allowed on its side
-        rogue_conf = wire_session.router_config(run, edge="robots-b", connect=["tcp/10.77.2.1:7447"],
-                                                uplink_interfaces=[hosts.iface("b", "hub")])
+        rogue_conf = wire_session.router_config(
+            run, edge="robots-b", connect=["tcp/10.77.2.1:7447"], uplink_interfaces=[hosts.iface("b", "hub")]
+        )
         del rogue_conf["access_control"]
         (tmp_path / "rogue-users.txt").write_text("rogue:rogue-password\n")
         rogue_conf["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(tmp_path / "rogue-users.txt")
         (tmp_path / "rogue.json5").write_text(json.dumps(rogue_conf))
-        rogue = hosts.spawn("b", [sys.executable, "-c", ROGUE_ROUTER, str(tmp_path / "rogue.json5"), "40"],
-                            tmp_path / "rogue-router.log")
+        rogue = hosts.spawn(
+            "b",
+            [sys.executable, "-c", ROGUE_ROUTER, str(tmp_path / "rogue.json5"), "40"],
+            tmp_path / "rogue-router.log",
+        )
         assert rogue.wait_for_log("rogue router up", 20), rogue.log_text()
         seconds = "6"
-        world = hosts.spawn("hub", [sys.executable, "-c", CLIENT, "world", str(run.credentials_file("world")), seconds],
-                            tmp_path / "world.log")
-        agent1 = hosts.spawn("a", [sys.executable, "-c", CLIENT, "agent-1", str(run.credentials_file("agent-1")),
-                                   seconds], tmp_path / "agent1.log")
+        world = hosts.spawn(
+            "hub",
+            [sys.executable, "-c", CLIENT, "world", str(run.credentials_file("world")), seconds],
+            tmp_path / "world.log",
+        )
+        agent1 = hosts.spawn(
+            "a",
+            [sys.executable, "-c", CLIENT, "agent-1", str(run.credentials_file("agent-1")), seconds],
+            tmp_path / "agent1.log",
+        )
         intruder = hosts.spawn("b", [sys.executable, "-c", CLIENT, "rogue", ENDPOINT, seconds], tmp_path / "rogue.log")
         got_world, got_agent1, got_rogue = _got(world), _got(agent1), _got(intruder)
     assert got_agent1 == ["scan/1=world"]  # not scan/2: the edge router's own ACL

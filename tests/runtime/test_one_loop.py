@@ -75,21 +75,28 @@ def agent_drops(proc: AgentProcess) -> dict:
     return {"decoder": dict(proc.drops.counts), "total": proc.stats.dropped, "telemetry": proc.agent.dropped}
 
 
-def test_the_world_server_drops_the_same_samples_for_the_same_reasons_in_both_modes(scenario, make_run_dir,
-                                                                                     start_router, open_client):
+def test_the_world_server_drops_the_same_samples_for_the_same_reasons_in_both_modes(
+    scenario, make_run_dir, start_router, open_client
+):
     samples = samples_for(scenario, "cmd")
     key = keys.cmd(scenario.fleet, 1)
 
     bus = Counting(InMemoryBus())
-    sim = WorldServer(World(scenario, np.random.default_rng(1)), bus, SimClock(SimTimebase()),
-                      physics_rate_hz=100.0, truth_rate_hz=20.0)
+    sim = WorldServer(
+        World(scenario, np.random.default_rng(1)),
+        bus,
+        SimClock(SimTimebase()),
+        physics_rate_hz=100.0,
+        truth_rate_hz=20.0,
+    )
     feed(samples, bus, lambda p: bus.publish(key, p), lambda: sim.step(sim.world.time))
 
     run = make_run_dir(fleet=scenario.fleet, robots=(1, 2, 3, 4))
     start_router(run)
     zenoh_in = Counting(ZenohTransport(open_client("world", run)))
-    real = WorldServer(World(scenario, np.random.default_rng(1)), zenoh_in, WallClock(),
-                       physics_rate_hz=100.0, truth_rate_hz=20.0)
+    real = WorldServer(
+        World(scenario, np.random.default_rng(1)), zenoh_in, WallClock(), physics_rate_hz=100.0, truth_rate_hz=20.0
+    )
     sender = ZenohTransport(open_client("agent-1", run))
     wait_until(lambda: False, 0.5)  # let the subscription reach the router
     feed(samples, zenoh_in, lambda p: sender.publish(key, p), lambda: real.step(real.world.time))
@@ -98,8 +105,9 @@ def test_the_world_server_drops_the_same_samples_for_the_same_reasons_in_both_mo
     assert world_drops(sim)["total"] >= 8
 
 
-def test_the_agent_drops_the_same_samples_for_the_same_reasons_in_both_modes(scenario, make_run_dir,
-                                                                             start_router, open_client):
+def test_the_agent_drops_the_same_samples_for_the_same_reasons_in_both_modes(
+    scenario, make_run_dir, start_router, open_client
+):
     config = agent_config(scenario, 1)
     scan_key, op_key = keys.scan(scenario.fleet, 1), keys.op(scenario.fleet, 1)
     scans, ops = samples_for(scenario, "scan"), samples_for(scenario, "op")

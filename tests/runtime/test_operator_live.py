@@ -33,7 +33,7 @@ from phalanx.recording import read_recording
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from phalanx.wire.codec import decoder_for_kind, encode
-from phalanx.wire.messages import OperatorCommand, pack_f32
+from phalanx.wire.messages import OperatorCommand
 from tests.runtime.helpers import REPO, Process, free_port, wait_until
 
 pytestmark = pytest.mark.multiprocess
@@ -46,11 +46,18 @@ SLACK_S = 0.6
 """Delivery and scheduling on a loaded 2-core machine, on top of lease + tick."""
 
 
-def operator(run_dir: Path, *args: str, creds: str = "operator", stdin: bytes | None = None,
-             timeout: float = 40.0) -> subprocess.CompletedProcess:
+def operator(
+    run_dir: Path, *args: str, creds: str = "operator", stdin: bytes | None = None, timeout: float = 40.0
+) -> subprocess.CompletedProcess:
     env = dict(os.environ, PHALANX_CREDENTIALS=str(run_dir / "credentials" / f"{creds}.json"))
-    return subprocess.run([sys.executable, "-m", "phalanx", "operator", *args], capture_output=True,
-                          input=stdin, timeout=timeout, cwd=run_dir, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "phalanx", "operator", *args],
+        capture_output=True,
+        input=stdin,
+        timeout=timeout,
+        cwd=run_dir,
+        env=env,
+    )
 
 
 def out(res: subprocess.CompletedProcess) -> str:
@@ -62,21 +69,44 @@ def live(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("live")
     run_dir = tmp / "run"
     record = tmp / "run.mcap"
-    up = Process([sys.executable, "-m", "phalanx", "up", "--agents", str(AGENTS), "--duration", "240",
-                  "--port", str(free_port()), "--run-dir", str(run_dir), "--record", str(record), "--no-scans"],
-                 tmp / "up.log")
+    up = Process(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "up",
+            "--agents",
+            str(AGENTS),
+            "--duration",
+            "240",
+            "--port",
+            str(free_port()),
+            "--run-dir",
+            str(run_dir),
+            "--record",
+            str(record),
+            "--no-scans",
+        ],
+        tmp / "up.log",
+    )
     results: dict[str, object] = {}
     try:
         assert up.wait_for_log(f"alive={AGENTS + 4}/{AGENTS + 4}", START_BOUND_S), up.log_text()[-3000:]
         # let every agent tick and the world publish its shape
         time.sleep(4.0)
         results["translate"] = operator(run_dir, "translate", "0.1", "0")
-        results["wrong_scenario"] = operator(run_dir, "--scenario", str(REPO / "examples" / "paper_static_calibrated.toml"),
-                                             "translate", "0.1", "0")
+        results["wrong_scenario"] = operator(
+            run_dir, "--scenario", str(REPO / "examples" / "paper_static_calibrated.toml"), "translate", "0.1", "0"
+        )
         results["agent_creds"] = operator(run_dir, "translate", "0.1", "0", creds="agent-1")
-        for name, args in {"nan": ("translate", "nan", "0"), "inf": ("translate", "inf", "0"),
-                           "scale_nan": ("scale", "nan"), "fast": ("translate", "50", "0"),
-                           "spin": ("rotate", "1e40"), "huge": ("scale", "1e300", "--over", "0")}.items():
+        for name, args in {
+            "nan": ("translate", "nan", "0"),
+            "inf": ("translate", "inf", "0"),
+            "scale_nan": ("scale", "nan"),
+            "fast": ("translate", "50", "0"),
+            "spin": ("rotate", "1e40"),
+            "huge": ("scale", "1e300", "--over", "0"),
+        }.items():
             results[name] = operator(run_dir, *args)
         results["clamped"] = operator(run_dir, "translate", "2", "0", "--clamp")
         results["forged"] = forge_max_seq(run_dir)
@@ -101,8 +131,15 @@ def forge_max_seq(run_dir: Path) -> str:
     with wire_session.open_client(run_dir / "credentials" / "operator.json") as s:
         creds = wire_session.load_credentials(run_dir / "credentials" / "operator.json")
         for robot in range(1, AGENTS + 1):
-            cmd = OperatorCommand(robot=robot, seq=2**64 - 1, neighbors=[], sigma_translation=b"", sigma_rotation=b"",
-                                  sigma_scaling=b"", label="forged")
+            cmd = OperatorCommand(
+                robot=robot,
+                seq=2**64 - 1,
+                neighbors=[],
+                sigma_translation=b"",
+                sigma_rotation=b"",
+                sigma_scaling=b"",
+                label="forged",
+            )
             s.put(keys.op(creds.fleet, robot), encode(cmd))
         time.sleep(0.5)
     return "sent"
@@ -118,7 +155,7 @@ def kill_keeper_and_watch(run_dir: Path, up: Process) -> dict:
     def on_sample(sample) -> None:
         msg = decoder.decode(str(sample.key_expr), sample.payload.to_bytes())
         if msg is not None:
-            rows.append((time.monotonic(), msg.robot, msg.operator_state, (msg.vx ** 2 + msg.vy ** 2) ** 0.5))
+            rows.append((time.monotonic(), msg.robot, msg.operator_state, (msg.vx**2 + msg.vy**2) ** 0.5))
 
     pid = int(re.findall(r"up started name=operator pid=(\d+)", up.log_text())[-1])
     with wire_session.open_client(run_dir / "credentials" / "operator.json") as s:
@@ -134,8 +171,12 @@ def kill_keeper_and_watch(run_dir: Path, up: Process) -> dict:
             lapsed_at[robot] = t - t_kill
     all_lapsed = max(lapsed_at.values()) if len(lapsed_at) == AGENTS else None
     after = [v for t, _, _, v in rows if all_lapsed is not None and t - t_kill > all_lapsed + TICK_S]
-    return {"moving_before": moving_before, "lapsed_at": lapsed_at, "all_lapsed_s": all_lapsed,
-            "max_speed_after": max(after) if after else None}
+    return {
+        "moving_before": moving_before,
+        "lapsed_at": lapsed_at,
+        "all_lapsed_s": all_lapsed,
+        "max_speed_after": max(after) if after else None,
+    }
 
 
 def test_the_readme_form_learns_the_running_fleet_and_every_robot_confirms(live):
@@ -155,9 +196,17 @@ def test_an_agents_credentials_cannot_command(live):
     assert res.returncode == 2 and "'agent-1', which may not command" in out(res), out(res)
 
 
-@pytest.mark.parametrize("name, words", [("nan", "not a finite number"), ("inf", "not a finite number"),
-                                         ("scale_nan", "not a finite number"), ("fast", "limits.max_speed_m_s"),
-                                         ("spin", "limits.max_rotation_deg_s"), ("huge", "scale range")])
+@pytest.mark.parametrize(
+    "name, words",
+    [
+        ("nan", "not a finite number"),
+        ("inf", "not a finite number"),
+        ("scale_nan", "not a finite number"),
+        ("fast", "limits.max_speed_m_s"),
+        ("spin", "limits.max_rotation_deg_s"),
+        ("huge", "scale range"),
+    ],
+)
 def test_bad_and_absurd_values_are_refused_in_one_line(live, name, words):
     res = live[name]
     assert res.returncode == 2, out(res)

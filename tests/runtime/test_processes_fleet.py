@@ -65,7 +65,7 @@ def socket_inodes(pid: int) -> set[int]:
 def _hex_addr(text: str) -> tuple[str, int]:
     host, port = text.split(":")
     if len(host) == 8:
-        ip = ".".join(str(int(host[i:i + 2], 16)) for i in (6, 4, 2, 0))
+        ip = ".".join(str(int(host[i : i + 2], 16)) for i in (6, 4, 2, 0))
     else:
         ip = host
     return ip, int(port, 16)
@@ -162,8 +162,7 @@ def run(tmp_path_factory) -> RunResult:
     from phalanx.runtime.launcher import Fleet
 
     tmp = tmp_path_factory.mktemp("fleet")
-    fleet = Fleet(SCENARIO, OVERRIDES, port=free_port(), run_dir=tmp / "run", include_scans=True,
-                  play_script=False)
+    fleet = Fleet(SCENARIO, OVERRIDES, port=free_port(), run_dir=tmp / "run", include_scans=True, play_script=False)
     audit = Audit()
     times: dict[str, float] = {}
     outputs: dict[str, str] = {}
@@ -264,9 +263,12 @@ def test_mu_hats_converge_to_the_true_discrepancies(run):
             mu_hat = np.nanmean(tel.muhat[sel, tel.column(other)])
             # what robot `me` reads on this edge beyond the true distance: its bias (+ scale error)
             d = scn.distances_m[scn.edges.index((a, b))]
-            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) \
-                - (robots[other].range_bias_m + robots[other].range_scale_error * d)
-            assert abs(mu_hat - mu_true) < 0.003, f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
+            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
+                robots[other].range_bias_m + robots[other].range_scale_error * d
+            )
+            assert abs(mu_hat - mu_true) < 0.003, (
+                f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
+            )
             checked += 1
     assert checked == len(scn.edges)
 
@@ -337,8 +339,12 @@ def test_a_restarted_agent_gets_the_command_in_force_within_a_second(run):
     new_zid = run.zids[4][-1]
     rows = [(t, decoder.decode(k, p)) for t, k, z, p in run.audit.of(key) if z == new_zid]
     assert rows, "no telemetry from the restarted agent"
-    stop_seq = max(c.seq for _, k, _, p in run.audit.samples if k == keys.op(fleet.scenario.fleet, 4)
-                   for c in [decoder.decode(k, p)])
+    stop_seq = max(
+        c.seq
+        for _, k, _, p in run.audit.samples
+        if k == keys.op(fleet.scenario.fleet, 4)
+        for c in [decoder.decode(k, p)]
+    )
     first = rows[0][0]
     got = [t for t, tel in rows if tel.operator_seq == stop_seq]
     assert got, "the restarted agent never got the command in force"

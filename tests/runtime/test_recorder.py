@@ -33,20 +33,66 @@ def fleet_traffic(fleet: str, rounds: int = 3) -> list[tuple[str, str, object]]:
     out = []
     for i in range(rounds):
         out += [
-            ("world", keys.scan(fleet, 1), Scan(robot=1, seq=i, stamp=0.2 * i, angle_min=0.0, angle_increment=0.1,
-                                                 sweep_period=0.2, ranges=pack_f32(np.full(8, 1.25)))),
-            ("world", keys.scan(fleet, 2), RangeBearing(robot=2, seq=i, stamp=0.2 * i, neighbors=[1, 3],
-                                                         ranges=z2, bearings=z2)),
-            ("world", keys.truth(fleet), Truth(stamp=0.2 * i, positions=pack_f32(np.zeros(6)),
-                                               headings=pack_f32(np.zeros(3)), velocities=pack_f32(np.zeros(6)))),
+            (
+                "world",
+                keys.scan(fleet, 1),
+                Scan(
+                    robot=1,
+                    seq=i,
+                    stamp=0.2 * i,
+                    angle_min=0.0,
+                    angle_increment=0.1,
+                    sweep_period=0.2,
+                    ranges=pack_f32(np.full(8, 1.25)),
+                ),
+            ),
+            (
+                "world",
+                keys.scan(fleet, 2),
+                RangeBearing(robot=2, seq=i, stamp=0.2 * i, neighbors=[1, 3], ranges=z2, bearings=z2),
+            ),
+            (
+                "world",
+                keys.truth(fleet),
+                Truth(
+                    stamp=0.2 * i,
+                    positions=pack_f32(np.zeros(6)),
+                    headings=pack_f32(np.zeros(3)),
+                    velocities=pack_f32(np.zeros(6)),
+                ),
+            ),
             ("world", keys.world_meta(fleet), WorldMeta(fleet=fleet, stamp=0.0, sensor="lidar", scenario_json="{}")),
-            ("operator", keys.op(fleet, 1), OperatorCommand(robot=1, seq=i, neighbors=[2, 3], sigma_translation=z2,
-                                                            sigma_rotation=z2, sigma_scaling=z2)),
+            (
+                "operator",
+                keys.op(fleet, 1),
+                OperatorCommand(
+                    robot=1, seq=i, neighbors=[2, 3], sigma_translation=z2, sigma_rotation=z2, sigma_scaling=z2
+                ),
+            ),
             ("agent-1", keys.cmd(fleet, 1), VelocityCommand(robot=1, seq=i, stamp=100.0 + i, vx=0.1, vy=0.0)),
-            ("agent-2", keys.telemetry(fleet, 2), Telemetry(
-                robot=2, seq=i, stamp=7.0 + i, tick_period=0.2, compute_time=0.001, scan_seq=i, scan_age=0.01,
-                neighbors=[1, 3], ranges=z2, bearings=z2, errors=z2, muhat=z2, estimates=[True, False],
-                tracked=[True, True], scale=1.0, vx=0.0, vy=0.0)),
+            (
+                "agent-2",
+                keys.telemetry(fleet, 2),
+                Telemetry(
+                    robot=2,
+                    seq=i,
+                    stamp=7.0 + i,
+                    tick_period=0.2,
+                    compute_time=0.001,
+                    scan_seq=i,
+                    scan_age=0.01,
+                    neighbors=[1, 3],
+                    ranges=z2,
+                    bearings=z2,
+                    errors=z2,
+                    muhat=z2,
+                    estimates=[True, False],
+                    tracked=[True, True],
+                    scale=1.0,
+                    vx=0.0,
+                    vy=0.0,
+                ),
+            ),
         ]
     return out
 
@@ -74,8 +120,14 @@ def _expected(traffic) -> list[tuple[str, object]]:
 def test_recorder_process_finishes_its_file_on_sigterm(router, open_client, tmp_path):
     run, fleet = router.run_dir, router.run_dir.fleet
     out = tmp_path / "run.mcap"
-    proc = spawn("record", "--credentials", str(run.credentials_file("recorder")),
-                 "--out", str(out), log_path=tmp_path / "recorder.log")
+    proc = spawn(
+        "record",
+        "--credentials",
+        str(run.credentials_file("recorder")),
+        "--out",
+        str(out),
+        log_path=tmp_path / "recorder.log",
+    )
     try:
         assert proc.wait_for_log("recorder writing", 15), proc.log_text()
         traffic = fleet_traffic(fleet)
@@ -98,8 +150,9 @@ def test_recorder_in_process_with_stop_event(router, open_client, tmp_path):
     out = tmp_path / "inproc.mcap"
     stop = threading.Event()
     result = {}
-    thread = threading.Thread(target=lambda: result.update(stats=run_recorder(
-        run.credentials_file("recorder"), out, stop=stop)))
+    thread = threading.Thread(
+        target=lambda: result.update(stats=run_recorder(run.credentials_file("recorder"), out, stop=stop))
+    )
     thread.start()
     try:
         time.sleep(0.8)  # connect + subscribe
@@ -117,8 +170,14 @@ def test_recorder_in_process_with_stop_event(router, open_client, tmp_path):
 def test_recorder_crash_loses_at_most_about_a_second(router, open_client, tmp_path):
     run, fleet = router.run_dir, router.run_dir.fleet
     out = tmp_path / "crash.mcap"
-    proc = spawn("record", "--credentials", str(run.credentials_file("recorder")),
-                 "--out", str(out), log_path=tmp_path / "recorder.log")
+    proc = spawn(
+        "record",
+        "--credentials",
+        str(run.credentials_file("recorder")),
+        "--out",
+        str(out),
+        log_path=tmp_path / "recorder.log",
+    )
     try:
         assert proc.wait_for_log("recorder writing", 15), proc.log_text()
         traffic = fleet_traffic(fleet, rounds=2)
@@ -159,13 +218,19 @@ def test_a_stalled_writer_never_stalls_zenoh(router, open_client, tmp_path):
     agent, world = open_client("agent-1"), open_client("world")
     got = []
     agent.declare_subscriber(keys.scan(fleet, 1), lambda s: got.append(1))
-    rec = Recorder(recorder_session, fleet, tmp_path / "x.mcap", queue_size=10,
-                   writer_factory=lambda p, f: writers.append(SlowWriter(p, f)) or writers[-1])
+    rec = Recorder(
+        recorder_session,
+        fleet,
+        tmp_path / "x.mcap",
+        queue_size=10,
+        writer_factory=lambda p, f: writers.append(SlowWriter(p, f)) or writers[-1],
+    )
     rec.start()
     try:
         time.sleep(SETTLE_S)
-        msg = Scan(robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2,
-                   ranges=pack_f32([1.0]))
+        msg = Scan(
+            robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2, ranges=pack_f32([1.0])
+        )
         pub = world.declare_publisher(keys.scan(fleet, 1))
         for _ in range(200):
             pub.put(codec.encode(msg))

@@ -11,7 +11,7 @@ from phalanx.runtime.recorder import KeyBudget
 def test_a_key_gets_its_burst_then_its_rate():
     b = KeyBudget(rate_hz=100.0)
     assert sum(b.admit("op/2", 0.0) for _ in range(1000)) == 100  # one second of burst
-    assert sum(b.admit("op/2", 0.5) for _ in range(1000)) == 50   # then 100/s
+    assert sum(b.admit("op/2", 0.5) for _ in range(1000)) == 50  # then 100/s
     assert sum(b.admit("op/2", 10.0) for _ in range(1000)) == 100  # the burst never exceeds one second
 
 

@@ -19,9 +19,9 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from phalanx.recording import read_recording
+from phalanx.runtime.transport import publisher_priority
 from phalanx.wire import codec, keys
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
-from phalanx.runtime.transport import publisher_priority
 from tests.runtime.helpers import REPO, SETTLE_S, Process, child_env, wait_until
 
 pytestmark = pytest.mark.multiprocess
@@ -43,8 +43,9 @@ def official_read(path: Path) -> tuple[int, int]:
 
 
 def recover(src: Path, dst: Path) -> str:
-    res = subprocess.run(phalanx("recover", str(src), str(dst)), cwd=REPO, env=child_env(), capture_output=True,
-                         text=True, timeout=120)
+    res = subprocess.run(
+        phalanx("recover", str(src), str(dst)), cwd=REPO, env=child_env(), capture_output=True, text=True, timeout=120
+    )
     assert res.returncode == 0, res.stdout + res.stderr
     return res.stdout
 
@@ -55,19 +56,22 @@ class World:
     def __init__(self, session, fleet: str):
         self.fleet = fleet
         self.truth = session.declare_publisher(keys.truth(fleet), priority=publisher_priority(keys.truth(fleet)))
-        self.meta = session.declare_publisher(keys.world_meta(fleet),
-                                              priority=publisher_priority(keys.world_meta(fleet)))
+        self.meta = session.declare_publisher(
+            keys.world_meta(fleet), priority=publisher_priority(keys.world_meta(fleet))
+        )
         self.k = 0
 
     def publish_for(self, seconds: float) -> None:
         z = pack_f32(np.zeros(6))
         start = time.monotonic()
         n = 0
-        self.meta.put(codec.encode(WorldMeta(fleet=self.fleet, stamp=self.k / TRUTH_HZ, sensor="lidar",
-                                             scenario_json="{}")))
+        self.meta.put(
+            codec.encode(WorldMeta(fleet=self.fleet, stamp=self.k / TRUTH_HZ, sensor="lidar", scenario_json="{}"))
+        )
         while time.monotonic() - start < seconds:
-            self.truth.put(codec.encode(Truth(stamp=self.k / TRUTH_HZ, positions=z, headings=pack_f32(np.zeros(3)),
-                                              velocities=z)))
+            self.truth.put(
+                codec.encode(Truth(stamp=self.k / TRUTH_HZ, positions=z, headings=pack_f32(np.zeros(3)), velocities=z))
+            )
             self.k += 1
             n += 1
             time.sleep(max(0.0, start + n / TRUTH_HZ - time.monotonic()))
@@ -93,8 +97,10 @@ def test_recorder_kill9_loses_about_a_second_recover_and_next_segment(router, op
     crashed = read_recording(out)
     assert not crashed.complete
     lost = sent_first - len(crashed.truth)
-    print(f"recorder kill -9: {len(crashed.truth)} of {sent_first} truth samples on disk, {lost} lost "
-          f"({lost / TRUTH_HZ:.2f} s)")
+    print(
+        f"recorder kill -9: {len(crashed.truth)} of {sent_first} truth samples on disk, {lost} lost "
+        f"({lost / TRUTH_HZ:.2f} s)"
+    )
     assert 0 <= lost <= 1.5 * TRUTH_HZ, f"lost {lost} samples ({lost / TRUTH_HZ:.2f} s)"
 
     fixed = tmp_path / "fixed.mcap"
@@ -123,8 +129,19 @@ def test_recorder_kill9_loses_about_a_second_recover_and_next_segment(router, op
 
 def test_sim_kill9_loses_about_a_second_and_recovers(tmp_path):
     out = tmp_path / "sim.mcap"
-    proc = Process(phalanx("sim", str(REPO / "examples" / "paper_static_calibrated.toml"), "--duration", "100000",
-                           "--out", str(out), "--no-progress", "--no-figures"), tmp_path / "sim.log")
+    proc = Process(
+        phalanx(
+            "sim",
+            str(REPO / "examples" / "paper_static_calibrated.toml"),
+            "--duration",
+            "100000",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--no-figures",
+        ),
+        tmp_path / "sim.log",
+    )
     changes: list[float] = []
     try:
         last = -1

@@ -49,22 +49,25 @@ def test_truth_and_meta_stay_whole_under_a_flood_on_one_key(kind, user, router, 
         world = open_client("world")
         # as the world publishes them (phalanx.runtime.transport)
         truth_pub = world.declare_publisher(keys.truth(fleet), priority=publisher_priority(keys.truth(fleet)))
-        meta_pub = world.declare_publisher(keys.world_meta(fleet),
-                                           priority=publisher_priority(keys.world_meta(fleet)))
+        meta_pub = world.declare_publisher(keys.world_meta(fleet), priority=publisher_priority(keys.world_meta(fleet)))
         time.sleep(SETTLE_S)
         flood_key = keys.robot_key(fleet, kind, 2)
-        flooder = Process([sys.executable, "-m", "tests.runtime.flooder", str(run.credentials_file(user)),
-                           flood_key, str(FLOOD_S)], tmp_path / "flooder.log")
+        flooder = Process(
+            [sys.executable, "-m", "tests.runtime.flooder", str(run.credentials_file(user)), flood_key, str(FLOOD_S)],
+            tmp_path / "flooder.log",
+        )
         z = pack_f32(np.zeros(6))
         start = time.monotonic()
         k = 0
         while time.monotonic() - start < FLOOD_S + 1.0:
-            truth_pub.put(codec.encode(Truth(stamp=k / TRUTH_HZ, positions=z, headings=pack_f32(np.zeros(3)),
-                                             velocities=z)))
+            truth_pub.put(
+                codec.encode(Truth(stamp=k / TRUTH_HZ, positions=z, headings=pack_f32(np.zeros(3)), velocities=z))
+            )
             sent_truth += 1
             if k % int(TRUTH_HZ / META_HZ) == 0:
-                meta_pub.put(codec.encode(WorldMeta(fleet=fleet, stamp=k / TRUTH_HZ, sensor="lidar",
-                                                    scenario_json="{}")))
+                meta_pub.put(
+                    codec.encode(WorldMeta(fleet=fleet, stamp=k / TRUTH_HZ, sensor="lidar", scenario_json="{}"))
+                )
                 sent_meta += 1
             k += 1
             time.sleep(max(0.0, start + k / TRUTH_HZ - time.monotonic()))
@@ -102,8 +105,17 @@ def test_a_running_fleet_records_truth_whole_while_op2_is_flooded(tmp_path):
     try:
         fleet.start()
         time.sleep(5.0)
-        flooder = Process([sys.executable, "-m", "tests.runtime.flooder", str(fleet.creds("operator")),
-                           keys.op(fleet.scenario.fleet, 2), str(flood_s)], tmp_path / "flooder.log")
+        flooder = Process(
+            [
+                sys.executable,
+                "-m",
+                "tests.runtime.flooder",
+                str(fleet.creds("operator")),
+                keys.op(fleet.scenario.fleet, 2),
+                str(flood_s),
+            ],
+            tmp_path / "flooder.log",
+        )
         t_start = time.time_ns()
         assert flooder.popen.wait(flood_s + 20) == 0, flooder.log_text()
         t_end = time.time_ns()
@@ -122,14 +134,18 @@ def test_a_running_fleet_records_truth_whole_while_op2_is_flooded(tmp_path):
     expected = hz * (t1 - t0)
     gaps = np.diff(rec.truth.t[during])
     latency = (rec.truth.log_time_ns[during] - rec.time_origin_ns) / 1e9 - rec.truth.t[during]
-    print(f"fleet flood on op/2 at {rate} puts/s: {during.sum()} truth samples in {t1 - t0:.1f} s (expected "
-          f"{expected:.0f}), largest stamp gap {gaps.max():.3f} s, recording latency p50/max "
-          f"{np.median(latency):.3f}/{latency.max():.3f} s, op/2 recorded "
-          f"{rec.message_counts.get(keys.op(fleet.scenario.fleet, 2), 0)}")
+    print(
+        f"fleet flood on op/2 at {rate} puts/s: {during.sum()} truth samples in {t1 - t0:.1f} s (expected "
+        f"{expected:.0f}), largest stamp gap {gaps.max():.3f} s, recording latency p50/max "
+        f"{np.median(latency):.3f}/{latency.max():.3f} s, op/2 recorded "
+        f"{rec.message_counts.get(keys.op(fleet.scenario.fleet, 2), 0)}"
+    )
     world_log = (fleet.logs / "world.log").read_text()
     published = int(re.search(r"world stopped .* truths=(\d+)", world_log).group(1))
-    print(f"the world published {published} truth samples, the recording has {len(rec.truth)}; "
-          + re.search(r"world stopped (.*)", world_log).group(1))
+    print(
+        f"the world published {published} truth samples, the recording has {len(rec.truth)}; "
+        + re.search(r"world stopped (.*)", world_log).group(1)
+    )
     assert rate > 20_000
     # every truth sample the world published is in the file (before: 13-25 %, gaps of 3.7 s),
     # but for its first one or two, sent before it learnt of the recorder's subscription; a

@@ -27,14 +27,37 @@ RECOVER_S = 30.0
 
 def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
     run_dir, record = tmp_path / "run", tmp_path / "run.mcap"
-    up = Process([sys.executable, "-m", "phalanx", "up", "--duration", "300", "--set", "limits.max_speed_m_s=1",
-                  "--port", str(free_port()), "--run-dir", str(run_dir), "--record", str(record), "--no-scans"],
-                 tmp_path / "up.log")
+    up = Process(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "up",
+            "--duration",
+            "300",
+            "--set",
+            "limits.max_speed_m_s=1",
+            "--port",
+            str(free_port()),
+            "--run-dir",
+            str(run_dir),
+            "--record",
+            str(record),
+            "--no-scans",
+        ],
+        tmp_path / "up.log",
+    )
     env = dict(os.environ, PHALANX_CREDENTIALS=str(run_dir / "credentials" / "operator.json"))
 
     def operator(*args: str) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "phalanx", "operator", *args], capture_output=True, text=True,
-                              timeout=40, env=env, cwd=tmp_path)
+        return subprocess.run(
+            [sys.executable, "-m", "phalanx", "operator", *args],
+            capture_output=True,
+            text=True,
+            timeout=40,
+            env=env,
+            cwd=tmp_path,
+        )
 
     try:
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
@@ -57,8 +80,10 @@ def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
     # the stop came RECOVER_S (+ the shutdown) before the end of the recording
     window = t > t_end - RECOVER_S - (time.time() - t_stop - RECOVER_S) - 0.5
     lost = any((~tel.tracked).any() for tel in rec.telemetry.values())
-    print(f"max shape error after the fast translation {e.max() * 1000:.0f} mm; final {e[-20:].max() * 1000:.1f} mm; "
-          f"tracks lost: {lost}")
+    print(
+        f"max shape error after the fast translation {e.max() * 1000:.0f} mm; final {e[-20:].max() * 1000:.1f} mm; "
+        f"tracks lost: {lost}"
+    )
     assert e[window].max() > 0.05  # broken while the robots stopped
     assert lost
     assert e[-20:].max() < 0.02  # the last second: back within 2 cm

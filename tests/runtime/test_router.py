@@ -36,7 +36,11 @@ def test_run_dir_has_private_per_user_credentials(run_dir):
         assert _mode(path) == 0o600
         creds = wire_session.load_credentials(path)
         assert (creds.user, creds.password, creds.fleet, creds.endpoint) == (
-            user, table[user], run_dir.fleet, run_dir.endpoint)
+            user,
+            table[user],
+            run_dir.fleet,
+            run_dir.endpoint,
+        )
         assert len(creds.password) >= 24 and ":" not in creds.password
         assert creds.password not in repr(creds)
     # run.json carries no secret
@@ -69,8 +73,11 @@ def test_acl_is_default_deny_with_one_policy_per_user():
     rules = {r["id"]: r for r in acl["rules"]}
     assert len(rules) == len(acl["rules"])
     assert all(r["permission"] == "allow" for r in rules.values())
-    assert {p["id"] for p in acl["policies"]} == {s["id"] for s in acl["subjects"]} == set(
-        wire_session.users([1, 2, 3, 4]))
+    assert (
+        {p["id"] for p in acl["policies"]}
+        == {s["id"] for s in acl["subjects"]}
+        == set(wire_session.users([1, 2, 3, 4]))
+    )
     for policy in acl["policies"]:
         assert set(policy["rules"]) <= set(rules)
     agent = [rules[r] for p in acl["policies"] if p["id"] == "agent-3" for r in p["rules"]]
@@ -98,7 +105,7 @@ def test_router_config_is_json_without_multicast_and_loads_into_zenoh(run_dir):
     assert conf["listen"]["endpoints"] == [run_dir.endpoint]
     assert conf["scouting"]["multicast"]["enabled"] is False
     assert conf["scouting"]["gossip"]["enabled"] is False
-    assert "224.0.0" not in text and "multicast\": {\"enabled\": true" not in text.replace(" ", "")
+    assert "224.0.0" not in text and 'multicast": {"enabled": true' not in text.replace(" ", "")
     assert conf["transport"]["auth"]["usrpwd"]["dictionary_file"] == str(run_dir.dictionary_file)
     z = zenoh.Config.from_json5(text)
     assert json.loads(z.get_json("mode")) == "router"
@@ -119,8 +126,14 @@ def test_client_config_is_a_loopback_client_without_scouting(run_dir):
 
 
 def test_print_config_output_reloads_into_zenoh(run_dir):
-    out = subprocess.run([sys.executable, "-m", "phalanx", "router", "--run-dir", str(run_dir.path),
-                          "--print-config"], capture_output=True, text=True, timeout=30, cwd=REPO, env=child_env())
+    out = subprocess.run(
+        [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run_dir.path), "--print-config"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        cwd=REPO,
+        env=child_env(),
+    )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout) == wire_session.router_config(run_dir)
     zenoh.Config.from_json5(out.stdout)
@@ -162,8 +175,9 @@ def test_client_without_router_fails_at_once_or_waits_if_asked(run_dir):
     conf = wire_session.client_config(run_dir, "world", endpoint=f"tcp/127.0.0.1:{free_port()}")
     with pytest.raises(zenoh.ZError):
         zenoh.open(conf)
-    waiting = wire_session.client_config(run_dir, "world", endpoint=f"tcp/127.0.0.1:{free_port()}",
-                                         connect_timeout_ms=300)
+    waiting = wire_session.client_config(
+        run_dir, "world", endpoint=f"tcp/127.0.0.1:{free_port()}", connect_timeout_ms=300
+    )
     with pytest.raises(zenoh.ZError):
         zenoh.open(waiting)
 

@@ -30,8 +30,13 @@ def multi(tmp_path):
 def _flows(acl: dict, policy_id: str) -> set[tuple[str, str, str]]:
     rules = {r["id"]: r for r in acl["rules"]}
     policy = next(p for p in acl["policies"] if p["id"] == policy_id)
-    return {(f, m, k) for r in policy["rules"] for f in rules[r]["flows"] for m in rules[r]["messages"]
-            for k in rules[r]["key_exprs"]}
+    return {
+        (f, m, k)
+        for r in policy["rules"]
+        for f in rules[r]["flows"]
+        for m in rules[r]["messages"]
+        for k in rules[r]["key_exprs"]
+    }
 
 
 def test_run_dir_has_an_edge_user_and_a_dictionary_of_only_its_agents(multi):
@@ -72,8 +77,9 @@ def test_hub_gives_an_edge_router_exactly_its_agents_flows(multi):
 
 
 def test_edge_router_acl_has_its_agents_and_a_mirrored_uplink(multi):
-    conf = wire_session.router_config(multi, edge="robots-a", connect=["tcp/10.77.1.1:7447"],
-                                      uplink_interfaces=["eth1"], listen="tcp/127.0.0.1:7447")
+    conf = wire_session.router_config(
+        multi, edge="robots-a", connect=["tcp/10.77.1.1:7447"], uplink_interfaces=["eth1"], listen="tcp/127.0.0.1:7447"
+    )
     assert conf["connect"]["endpoints"] == ["tcp/10.77.1.1:7447"]
     usrpwd = conf["transport"]["auth"]["usrpwd"]
     assert usrpwd["user"] == "router-robots-a"
@@ -105,20 +111,43 @@ def test_edge_options_are_checked(multi, run_dir):
 
 
 def _phalanx(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "phalanx", *args], capture_output=True, text=True, timeout=60,
-                          cwd=REPO, env=child_env())
+    return subprocess.run(
+        [sys.executable, "-m", "phalanx", *args], capture_output=True, text=True, timeout=60, cwd=REPO, env=child_env()
+    )
 
 
 def test_cli_creates_a_multi_host_run_dir_and_prints_each_routers_config(tmp_path):
     run = tmp_path / "run"
-    hub = _phalanx("router", "--run-dir", str(run), "--edges", "robots-a=1,2,3", "--edges", "robots-b=4",
-                   "--listen", "tcp/127.0.0.1:7447", "--listen", "tcp/10.77.1.1:7447", "--print-config")
+    hub = _phalanx(
+        "router",
+        "--run-dir",
+        str(run),
+        "--edges",
+        "robots-a=1,2,3",
+        "--edges",
+        "robots-b=4",
+        "--listen",
+        "tcp/127.0.0.1:7447",
+        "--listen",
+        "tcp/10.77.1.1:7447",
+        "--print-config",
+    )
     assert hub.returncode == 0, hub.stderr
     conf = json.loads(hub.stdout)
     assert conf["listen"]["endpoints"] == ["tcp/127.0.0.1:7447", "tcp/10.77.1.1:7447"]
     assert wire_session.load_run_dir(run).edges == EDGES
-    edge = _phalanx("router", "--run-dir", str(run), "--edge", "robots-b", "--connect", "tcp/10.77.2.1:7447",
-                    "--uplink-interface", "eth0", "--print-config")
+    edge = _phalanx(
+        "router",
+        "--run-dir",
+        str(run),
+        "--edge",
+        "robots-b",
+        "--connect",
+        "tcp/10.77.2.1:7447",
+        "--uplink-interface",
+        "eth0",
+        "--print-config",
+    )
     assert edge.returncode == 0, edge.stderr
     assert json.loads(edge.stdout)["connect"]["endpoints"] == ["tcp/10.77.2.1:7447"]
     bad = _phalanx("router", "--run-dir", str(run), "--edge", "robots-b", "--print-config")
@@ -133,8 +162,10 @@ def test_an_edge_router_started_before_its_hub_connects_when_the_hub_comes(tmp_p
     hub_port, edge_port = free_port(), free_port()
     run = wire_session.create_run_dir("t", [1], f"tcp/127.0.0.1:{edge_port}", path=tmp_path / "run", edges={"e": [1]})
     router = [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run.path)]
-    edge = Process([*router, "--edge", "e", "--connect", f"tcp/127.0.0.1:{hub_port}", "--uplink-interface", "lo"],
-                   tmp_path / "edge.log")
+    edge = Process(
+        [*router, "--edge", "e", "--connect", f"tcp/127.0.0.1:{hub_port}", "--uplink-interface", "lo"],
+        tmp_path / "edge.log",
+    )
     hub = None
     try:
         assert edge.wait_for_log("router listening on", 20), edge.log_text()
@@ -142,8 +173,10 @@ def test_an_edge_router_started_before_its_hub_connects_when_the_hub_comes(tmp_p
         hub = Process([*router, "--listen", f"tcp/127.0.0.1:{hub_port}"], tmp_path / "hub.log")
         assert hub.wait_for_log("router listening on", 20), hub.log_text()
         got = Collector()
-        with wire_session.open_client(run.credentials_file("agent-1")) as agent, \
-                wire_session.open_client(run.credentials_file("world"), f"tcp/127.0.0.1:{hub_port}") as world:
+        with (
+            wire_session.open_client(run.credentials_file("agent-1")) as agent,
+            wire_session.open_client(run.credentials_file("world"), f"tcp/127.0.0.1:{hub_port}") as world,
+        ):
             agent.declare_subscriber(keys.scan("t", 1), got)
             for _ in range(100):  # bounded: ~10 s
                 world.put(keys.scan("t", 1), b"x")

@@ -53,8 +53,11 @@ def test_every_user_may_declare_only_its_own_liveliness_token():
     acl = wire_session.acl_rules("paper", [1, 2])
     rules = {r["id"]: r for r in acl["rules"]}
     for policy in acl["policies"]:
-        tokens = [rules[r] for r in policy["rules"]
-                  if "liveliness_token" in rules[r]["messages"] and "ingress" in rules[r]["flows"]]
+        tokens = [
+            rules[r]
+            for r in policy["rules"]
+            if "liveliness_token" in rules[r]["messages"] and "ingress" in rules[r]["flows"]
+        ]
         assert [(t["flows"], t["key_exprs"]) for t in tokens] == [(["ingress"], [keys.alive("paper", policy["id"])])]
 
 
@@ -74,6 +77,7 @@ def _tcp_line(local: tuple[str, int], remote: tuple[str, int], state: str) -> st
     def hexep(ep):
         a = bytes(int(x) for x in ep[0].split("."))[::-1].hex().upper()
         return f"{a}:{ep[1]:04X}"
+
     return f"   0: {hexep(local)} {hexep(remote)} {state} 00000000:00000000 00:00000000 00000000 0 0 123 1"
 
 
@@ -85,18 +89,36 @@ def _write_tcp(proc_net: Path, rows: list[str]) -> None:
 def test_failed_login_watch_tells_sessions_from_failed_and_stalled_logins(tmp_path, caplog):
     info = _Info()
     router = ("127.0.0.1", 7447)
-    _write_tcp(tmp_path, [_tcp_line(router, ("0.0.0.0", 0), "0A"),
-                          _tcp_line(router, ("127.0.0.1", 40000), "06")])  # TIME_WAIT from before the router
-    watch = logins.FailedLoginWatch(SimpleNamespace(info=info), {7447}, accept_timeout_s=2.0, interval_s=3600,
-                                    summary_every_s=10.0, proc_net=tmp_path)
+    _write_tcp(
+        tmp_path, [_tcp_line(router, ("0.0.0.0", 0), "0A"), _tcp_line(router, ("127.0.0.1", 40000), "06")]
+    )  # TIME_WAIT from before the router
+    watch = logins.FailedLoginWatch(
+        SimpleNamespace(info=info),
+        {7447},
+        accept_timeout_s=2.0,
+        interval_s=3600,
+        summary_every_s=10.0,
+        proc_net=tmp_path,
+    )
     try:
         good, bad, idle = ("127.0.0.1", 40001), ("127.0.0.1", 40002), ("127.0.0.1", 40003)
-        _write_tcp(tmp_path, [_tcp_line(router, ("0.0.0.0", 0), "0A"),
-                              _tcp_line(router, ("127.0.0.1", 40000), "06"),
-                              _tcp_line(router, good, "01"), _tcp_line(router, bad, "06"), _tcp_line(router, idle, "01")])
+        _write_tcp(
+            tmp_path,
+            [
+                _tcp_line(router, ("0.0.0.0", 0), "0A"),
+                _tcp_line(router, ("127.0.0.1", 40000), "06"),
+                _tcp_line(router, good, "01"),
+                _tcp_line(router, bad, "06"),
+                _tcp_line(router, idle, "01"),
+            ],
+        )
         watch.poll(now=100.0)
-        info.callback(SimpleNamespace(kind=zenoh.SampleKind.PUT,  # the good one logged in
-                                      link=SimpleNamespace(dst="tcp/127.0.0.1:40001")))
+        info.callback(
+            SimpleNamespace(
+                kind=zenoh.SampleKind.PUT,  # the good one logged in
+                link=SimpleNamespace(dst="tcp/127.0.0.1:40001"),
+            )
+        )
         assert watch.pending() == 2 and watch.failed == 0
         watch.poll(now=100.6)
         assert watch.failed == 1  # the closed one, at once
@@ -116,8 +138,9 @@ def test_a_session_hours_old_is_not_a_failed_login(tmp_path):
     info = _Info()
     router, client = ("127.0.0.1", 7447), ("127.0.0.1", 40001)
     _write_tcp(tmp_path, [_tcp_line(router, ("0.0.0.0", 0), "0A")])
-    watch = logins.FailedLoginWatch(SimpleNamespace(info=info), {7447}, accept_timeout_s=2.0, interval_s=3600,
-                                    proc_net=tmp_path)
+    watch = logins.FailedLoginWatch(
+        SimpleNamespace(info=info), {7447}, accept_timeout_s=2.0, interval_s=3600, proc_net=tmp_path
+    )
     try:
         _write_tcp(tmp_path, [_tcp_line(router, client, "01")])
         info.callback(SimpleNamespace(kind=zenoh.SampleKind.PUT, link=SimpleNamespace(dst="tcp/127.0.0.1:40001")))
@@ -148,8 +171,9 @@ def _login_seconds(run, user: str, timeout_ms: int) -> float:
 def test_logins_go_through_a_topped_up_flood_of_idle_connections(run_dir, tmp_path):
     router = start_router(run_dir, tmp_path / "router.log")
     host, port = run_dir.endpoint.split("/")[1].rsplit(":", 1)
-    flood = Process([sys.executable, "-m", "tests.runtime.flood", host, port, str(FLOOD), str(FLOOD_S)],
-                    tmp_path / "flood.log")
+    flood = Process(
+        [sys.executable, "-m", "tests.runtime.flood", host, port, str(FLOOD), str(FLOOD_S)], tmp_path / "flood.log"
+    )
     try:
         assert flood.wait_for_log("flood ready", 20.0), flood.log_text()
         time.sleep(2 * wire_session.ACCEPT_TIMEOUT_MS / 1000)  # the router has closed and the flood replaced some
@@ -188,8 +212,10 @@ def test_wrong_password_is_logged_as_a_failed_login(run_dir, tmp_path):
 def test_a_second_session_of_a_live_agent_is_visible(run_dir, tmp_path):
     router = start_router(run_dir, tmp_path / "router.log")
     try:
-        with wire_session.open_client(run_dir.credentials_file("recorder")) as watcher_session, \
-                wire_session.open_client(run_dir.credentials_file("agent-1")) as first:
+        with (
+            wire_session.open_client(run_dir.credentials_file("recorder")) as watcher_session,
+            wire_session.open_client(run_dir.credentials_file("agent-1")) as first,
+        ):
             zid1 = str(first.info.zid())
             assert router.wait_for_log(f"router login user=agent-1 session={zid1} sessions=1", 5.0), router.log_text()
             # the same census runs in any session allowed to follow the tokens (the recorder's role)
@@ -197,8 +223,9 @@ def test_a_second_session_of_a_live_agent_is_visible(run_dir, tmp_path):
             with wire_session.open_client(run_dir.credentials_file("agent-1")) as second:
                 zid2 = str(second.info.zid())
                 assert router.wait_for_log("router duplicate login user=agent-1 sessions=2", 5.0), router.log_text()
-                assert wait_until(lambda: census.duplicates() == {"agent-1": sorted([zid1, zid2])}, 5.0), \
+                assert wait_until(lambda: census.duplicates() == {"agent-1": sorted([zid1, zid2])}, 5.0), (
                     census.sessions()
+                )
                 assert census.sessions()["recorder"] == [str(watcher_session.info.zid())]
             assert router.wait_for_log(f"router logout user=agent-1 session={zid2} sessions=1", 5.0)
             census.close()

@@ -39,25 +39,47 @@ class Clock:
 
 def telemetry(robot, neighbors, errors, tracked, muhat=None, seq=1, operator_seq=-1, period=0.2):
     n = len(neighbors)
-    return Telemetry(robot=robot, seq=seq, stamp=seq * 0.2, tick_period=period, compute_time=0.001, scan_seq=seq,
-                     scan_age=0.01, neighbors=list(neighbors), ranges=pack_f32(np.ones(n)),
-                     bearings=pack_f32(np.zeros(n)), errors=pack_f32(errors),
-                     muhat=pack_f32(np.zeros(n) if muhat is None else muhat), estimates=[True] * n,
-                     tracked=list(tracked), scale=1.0, vx=0.0, vy=0.0, operator_seq=operator_seq)
+    return Telemetry(
+        robot=robot,
+        seq=seq,
+        stamp=seq * 0.2,
+        tick_period=period,
+        compute_time=0.001,
+        scan_seq=seq,
+        scan_age=0.01,
+        neighbors=list(neighbors),
+        ranges=pack_f32(np.ones(n)),
+        bearings=pack_f32(np.zeros(n)),
+        errors=pack_f32(errors),
+        muhat=pack_f32(np.zeros(n) if muhat is None else muhat),
+        estimates=[True] * n,
+        tracked=list(tracked),
+        scale=1.0,
+        vx=0.0,
+        vy=0.0,
+        operator_seq=operator_seq,
+    )
 
 
 def feed_robot(status, scn, robot, errors=None, tracked=True, **kw):
     nb = scn.robots[robot - 1].neighbors
     errors = np.zeros(len(nb)) if errors is None else errors
-    status.receive(keys.telemetry(scn.fleet, robot),
-                   encode(telemetry(robot, nb, errors, [tracked] * len(nb), **kw)))
+    status.receive(keys.telemetry(scn.fleet, robot), encode(telemetry(robot, nb, errors, [tracked] * len(nb), **kw)))
 
 
 def feed_truth(status, scn, positions, stamp=1.0):
     p = np.asarray(positions, dtype=float)
-    status.receive(keys.truth(scn.fleet), encode(Truth(stamp=stamp, positions=pack_f32(p),
-                                                       headings=pack_f32(np.zeros(len(p))),
-                                                       velocities=pack_f32(np.zeros_like(p)))))
+    status.receive(
+        keys.truth(scn.fleet),
+        encode(
+            Truth(
+                stamp=stamp,
+                positions=pack_f32(p),
+                headings=pack_f32(np.zeros(len(p))),
+                velocities=pack_f32(np.zeros_like(p)),
+            )
+        ),
+    )
 
 
 def shape(scn, side_stretch=0.0):
@@ -136,9 +158,20 @@ def test_non_finite_telemetry_shows_and_fails_instead_of_freezing_at_the_last_va
 def test_a_healthy_fleet_is_healthy_and_rows_go_stale_visibly(scenario):
     clock = Clock()
     st = FleetStatus(scenario, clock=clock)
-    st.receive(keys.op(scenario.fleet, 1), encode(OperatorCommand(
-        robot=1, seq=77, neighbors=[2, 4], sigma_translation=pack_f32([0, 0]), sigma_rotation=pack_f32([0, 0]),
-        sigma_scaling=pack_f32([0, 0]), label="stop")))
+    st.receive(
+        keys.op(scenario.fleet, 1),
+        encode(
+            OperatorCommand(
+                robot=1,
+                seq=77,
+                neighbors=[2, 4],
+                sigma_translation=pack_f32([0, 0]),
+                sigma_rotation=pack_f32([0, 0]),
+                sigma_scaling=pack_f32([0, 0]),
+                label="stop",
+            )
+        ),
+    )
     for r in scenario.robots:
         feed_robot(st, scenario, r.id, errors=np.full(len(r.neighbors), 0.003), operator_seq=77)
     feed_truth(st, scenario, shape(scenario, 0.004))

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from phalanx.errors import InputError
-from phalanx.runtime.launcher import fleet_overrides, port_free
 from phalanx.recording.segments import next_segment
+from phalanx.runtime.launcher import fleet_overrides, port_free
 from phalanx.runtime.supervisor import (
     PARENT_ENV,
     RestartPolicy,
@@ -70,8 +70,9 @@ def test_backoff_grows_on_quick_deaths_resets_after_a_healthy_run_and_gives_up_p
     now = [0.0]
     fleet = FakeFleet(now)
     fleet.spawn("agent-1", ["agent"])
-    pol = RestartPolicy(initial_backoff_s=0.5, factor=2.0, max_backoff_s=3.0, healthy_after_s=10.0,
-                        max_restarts=4, window_s=60.0)
+    pol = RestartPolicy(
+        initial_backoff_s=0.5, factor=2.0, max_backoff_s=3.0, healthy_after_s=10.0, max_restarts=4, window_s=60.0
+    )
     sup = Supervisor(fleet, {"agent": pol}, clock=lambda: now[0])
     waits = []
     for _ in range(4):
@@ -233,17 +234,25 @@ def test_agents_below_three_is_refused():
         fleet_overrides(None, [], 2)
 
 
-@pytest.mark.parametrize("content, expect", [
-    (None, "cannot read a world snapshot"),
-    ('{"fleet": "paper", "time": 1.0, "positions": [[0, 0]]}', "needs 4 finite positions"),
-    ('{"fleet": "other", "time": 1.0, "positions": [[0, 0], [1, 0], [1, 1], [0, 1]]}', "snapshot of fleet 'other'"),
-])
+@pytest.mark.parametrize(
+    "content, expect",
+    [
+        (None, "cannot read a world snapshot"),
+        ('{"fleet": "paper", "time": 1.0, "positions": [[0, 0]]}', "needs 4 finite positions"),
+        ('{"fleet": "other", "time": 1.0, "positions": [[0, 0], [1, 0], [1, 1], [0, 1]]}', "snapshot of fleet 'other'"),
+    ],
+)
 def test_world_resume_from_a_bad_snapshot_is_one_line_and_exit_2(tmp_path, content, expect):
     snap = tmp_path / "snap.json"
     if content is not None:
         snap.write_text(content)
-    out = subprocess.run([sys.executable, "-m", "phalanx", "world", "--credentials", str(tmp_path / "none.json"),
-                          "--resume", str(snap)], capture_output=True, text=True, timeout=60, cwd=REPO)
+    out = subprocess.run(
+        [sys.executable, "-m", "phalanx", "world", "--credentials", str(tmp_path / "none.json"), "--resume", str(snap)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+    )
     assert out.returncode == 2, out.stderr
     assert expect in out.stderr and "Traceback" not in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1

@@ -39,15 +39,29 @@ CHILDREN = ("router", "recorder", "world", "operator", "agent-1", "agent-2", "ag
 
 def start_up(tmp_path: Path, *args: str) -> tuple[Process, Path]:
     record = tmp_path / "run.mcap"
-    argv = [sys.executable, "-m", "phalanx", "up", str(SCENARIO), "--port", str(free_port()),
-            "--run-dir", str(tmp_path / "run"), "--record", str(record), "--no-scans", *args]
+    argv = [
+        sys.executable,
+        "-m",
+        "phalanx",
+        "up",
+        str(SCENARIO),
+        "--port",
+        str(free_port()),
+        "--run-dir",
+        str(tmp_path / "run"),
+        "--record",
+        str(record),
+        "--no-scans",
+        *args,
+    ]
     return Process(argv, tmp_path / "up.log"), record
 
 
 def wait_for_exit(up: Process, timeout_s: float, what: str) -> tuple[int, str]:
     """Wait (bounded) for ``phalanx up`` to exit; returns its status and its whole log."""
-    assert wait_until(lambda: up.popen.poll() is not None, timeout_s, 0.2), \
+    assert wait_until(lambda: up.popen.poll() is not None, timeout_s, 0.2), (
         f"phalanx up did not {what}:\n{up.log_text()[-3000:]}"
+    )
     return up.stop(), up.log_text()
 
 
@@ -82,8 +96,9 @@ def test_up_runs_to_its_duration_stops_every_process_cleanly_and_reports(tmp_pat
     up, record = start_up(tmp_path, "--duration", "20")
     try:
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
-        status = subprocess.run(operator_command(up.log_text(), "status"), capture_output=True, text=True,
-                                timeout=20, cwd=tmp_path)
+        status = subprocess.run(
+            operator_command(up.log_text(), "status"), capture_output=True, text=True, timeout=20, cwd=tmp_path
+        )
         assert status.returncode == 0, status.stderr
         assert "label='stop'" in status.stdout, status.stdout  # the keeper's command in force
         rc, log = wait_for_exit(up, START_BOUND_S + 20 + STOP_BOUND_S, "end by itself")

@@ -45,8 +45,19 @@ BAND_M = 0.02
 
 def start_up(tmp_path: Path, *args: str) -> tuple[Process, Path]:
     record = tmp_path / "run" / "run.mcap"
-    argv = [sys.executable, "-m", "phalanx", "up", str(SCENARIO), "--port", str(free_port()),
-            "--run-dir", str(tmp_path / "run"), "--no-scans", *args]
+    argv = [
+        sys.executable,
+        "-m",
+        "phalanx",
+        "up",
+        str(SCENARIO),
+        "--port",
+        str(free_port()),
+        "--run-dir",
+        str(tmp_path / "run"),
+        "--no-scans",
+        *args,
+    ]
     return Process(argv, tmp_path / "up.log"), record
 
 
@@ -86,6 +97,7 @@ def shape_error(scn, positions: np.ndarray) -> np.ndarray:
 
 def wait_ticking(up: Process, tmp_path: Path) -> None:
     assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
+
     def started(a: int) -> bool:
         agent_log = tmp_path / "run" / "logs" / f"agent-{a}.log"
         return agent_log.exists() and f"agent {a} started" in agent_log.read_text()
@@ -147,8 +159,9 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
     try:
         wait_ticking(up, tmp_path)
         # a command in force that is not the initial stop
-        sent = subprocess.run(operator_command(up.log_text(), "rotate", "0.5"), capture_output=True, text=True,
-                              timeout=30, cwd=tmp_path)
+        sent = subprocess.run(
+            operator_command(up.log_text(), "rotate", "0.5"), capture_output=True, text=True, timeout=30, cwd=tmp_path
+        )
         assert sent.returncode == 0, sent.stderr
         seq = int(re.search(r"sent seq=(\d+)", sent.stdout)[1])
         time.sleep(2.0)
@@ -165,8 +178,13 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
         assert up.wait_for_log("up restarted name=operator", 10.0), up.log_text()[-3000:]
         op_log = tmp_path / "run" / "logs" / "operator.log"
         assert wait_until(lambda: "operator restored commands=4" in op_log.read_text(), 20.0), op_log.read_text()
-        status = subprocess.run(operator_command(up.log_text(), "status", "--json"), capture_output=True,
-                                text=True, timeout=30, cwd=tmp_path)
+        status = subprocess.run(
+            operator_command(up.log_text(), "status", "--json"),
+            capture_output=True,
+            text=True,
+            timeout=30,
+            cwd=tmp_path,
+        )
         assert status.returncode == 0, status.stderr
         held = json.loads(status.stdout)["robots"]
         assert {int(r) for r in held} == {1, 2, 3, 4}
@@ -236,8 +254,13 @@ def test_an_unhealthy_end_exits_1_with_its_reasons(tmp_path):
 def test_agents_3_into_a_reused_run_dir_with_force(tmp_path):
     run = tmp_path / "run"
     create_run_dir("paper", [1, 2, 3, 4], "tcp/127.0.0.1:7447", path=run)
-    refused = subprocess.run([sys.executable, "-m", "phalanx", "up", "--agents", "3", "--run-dir", str(run),
-                              "--port", str(free_port())], capture_output=True, text=True, timeout=60, cwd=REPO)
+    refused = subprocess.run(
+        [sys.executable, "-m", "phalanx", "up", "--agents", "3", "--run-dir", str(run), "--port", str(free_port())],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+    )
     assert refused.returncode == 2 and "pass --force to reuse it" in refused.stderr, refused.stderr
     up, record = start_up(tmp_path, "--agents", "3", "--force", "--duration", "20")
     try:
@@ -255,8 +278,21 @@ def test_three_runs_in_a_row_on_one_port(tmp_path):
     check tripped on the previous run's TIME_WAIT connections)."""
     port = str(free_port())
     for k in range(3):
-        argv = [sys.executable, "-m", "phalanx", "up", str(SCENARIO), "--port", port, "--run-dir",
-                str(tmp_path / f"run{k}"), "--no-scans", "--no-report", "--duration", "6"]
+        argv = [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "up",
+            str(SCENARIO),
+            "--port",
+            port,
+            "--run-dir",
+            str(tmp_path / f"run{k}"),
+            "--no-scans",
+            "--no-report",
+            "--duration",
+            "6",
+        ]
         up = Process(argv, tmp_path / f"up{k}.log")
         try:
             rc, log = wait_for_exit(up, START_BOUND_S + 6 + STOP_BOUND_S, "end by itself")

@@ -42,8 +42,15 @@ def privileged_router(fleet, path: Path) -> tuple[Path, dict]:
     dictionary.chmod(0o600)
     cfg = wire_session.router_config(run, dictionary_file=dictionary)
     acl = cfg["access_control"]
-    acl["rules"].append({"id": "flooder-put", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-                         "key_exprs": [keys.everything(run.fleet)]})
+    acl["rules"].append(
+        {
+            "id": "flooder-put",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": ["put"],
+            "key_exprs": [keys.everything(run.fleet)],
+        }
+    )
     acl["subjects"].append({"id": "flooder", "usernames": ["flooder"]})
     acl["policies"].append({"id": "flooder", "rules": ["flooder-put"], "subjects": ["flooder"]})
     conf = path / "router-flood.json5"
@@ -57,29 +64,66 @@ def bad_payloads(fleet: str, kind: str, robot: int | None, rng: np.random.Genera
     other = 2 if robot == 1 else 1
     r = robot or 1
     nan = float("nan")
-    out = [b"", b"\xc1", rng.bytes(int(rng.integers(1, 300))), msgspec.msgpack.encode({"type": "scan"}),
-           msgspec.msgpack.encode({"type": "nope", "robot": r}), msgspec.msgpack.encode([1, 2, 3]),
-           b"\x00" * (2 << 20)]
-    scan = Scan(robot=r, seq=1, stamp=1.0, angle_min=0.0, angle_increment=0.0174, sweep_period=0.2,
-                ranges=pack_f32(np.ones(360)))
+    out = [
+        b"",
+        b"\xc1",
+        rng.bytes(int(rng.integers(1, 300))),
+        msgspec.msgpack.encode({"type": "scan"}),
+        msgspec.msgpack.encode({"type": "nope", "robot": r}),
+        msgspec.msgpack.encode([1, 2, 3]),
+        b"\x00" * (2 << 20),
+    ]
+    scan = Scan(
+        robot=r,
+        seq=1,
+        stamp=1.0,
+        angle_min=0.0,
+        angle_increment=0.0174,
+        sweep_period=0.2,
+        ranges=pack_f32(np.ones(360)),
+    )
     cmd = VelocityCommand(robot=r, seq=1, stamp=1.0, vx=0.0, vy=0.0)
-    op = OperatorCommand(robot=r, seq=2**40, neighbors=[other], sigma_translation=pack_f32([0.5]),
-                         sigma_rotation=pack_f32([0.0]), sigma_scaling=pack_f32([0.0]))
+    op = OperatorCommand(
+        robot=r,
+        seq=2**40,
+        neighbors=[other],
+        sigma_translation=pack_f32([0.5]),
+        sigma_rotation=pack_f32([0.0]),
+        sigma_scaling=pack_f32([0.0]),
+    )
     out += [
-        encode(msgspec.structs.replace(scan, robot=other)),              # mislabelled
-        encode(msgspec.structs.replace(scan, stamp=nan)),                # NaN
-        encode(msgspec.structs.replace(scan, ranges=b"\x00" * 7)),       # not float32
+        encode(msgspec.structs.replace(scan, robot=other)),  # mislabelled
+        encode(msgspec.structs.replace(scan, stamp=nan)),  # NaN
+        encode(msgspec.structs.replace(scan, ranges=b"\x00" * 7)),  # not float32
         encode(msgspec.structs.replace(scan, ranges=pack_f32([nan] * 360))),
         encode(msgspec.structs.replace(cmd, vx=nan)),
         encode(msgspec.structs.replace(cmd, vy=float("inf"))),
         encode(msgspec.structs.replace(cmd, robot=other)),
         encode(msgspec.structs.replace(op, robot=other)),
         encode(msgspec.structs.replace(op, sigma_rotation=pack_f32([0.0, 1.0, 2.0]))),  # wrong length
-        encode(op),                                                       # neighbours this robot does not have
+        encode(op),  # neighbours this robot does not have
         encode(Truth(stamp=1.0, positions=b"\x01", headings=b"", velocities=b"")),
-        encode(Telemetry(robot=r, seq=1, stamp=nan, tick_period=0.2, compute_time=0.0, scan_seq=0, scan_age=0.0,
-                         neighbors=[other], ranges=b"", bearings=b"", errors=b"", muhat=b"", estimates=[],
-                         tracked=[], scale=1.0, vx=0.0, vy=0.0)),
+        encode(
+            Telemetry(
+                robot=r,
+                seq=1,
+                stamp=nan,
+                tick_period=0.2,
+                compute_time=0.0,
+                scan_seq=0,
+                scan_age=0.0,
+                neighbors=[other],
+                ranges=b"",
+                bearings=b"",
+                errors=b"",
+                muhat=b"",
+                estimates=[],
+                tracked=[],
+                scale=1.0,
+                vx=0.0,
+                vy=0.0,
+            )
+        ),
     ]
     return out
 

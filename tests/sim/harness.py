@@ -35,11 +35,20 @@ class SimFleet:
         self.timebase = SimTimebase()
         self.bus = InMemoryBus()
         self.world = World(scenario, np.random.default_rng(world_seed))
-        self.server = WorldServer(self.world, self.bus, SimClock(self.timebase),
-                                  physics_rate_hz=scenario.world.physics_rate_hz,
-                                  truth_rate_hz=scenario.world.truth_rate_hz)
-        self.keeper = keeper_for(scenario, self.bus, SimClock(self.timebase), period_s=KEEPER_PERIOD_S,
-                                 seq_clock=lambda: int(self.timebase.now() * 1000))
+        self.server = WorldServer(
+            self.world,
+            self.bus,
+            SimClock(self.timebase),
+            physics_rate_hz=scenario.world.physics_rate_hz,
+            truth_rate_hz=scenario.world.truth_rate_hz,
+        )
+        self.keeper = keeper_for(
+            scenario,
+            self.bus,
+            SimClock(self.timebase),
+            period_s=KEEPER_PERIOD_S,
+            seq_clock=lambda: int(self.timebase.now() * 1000),
+        )
         self.keeper_alive = True
         self.agents: list[AgentProcess] = []
         for robot, seed in zip((r.id for r in scenario.robots), agents_seed.spawn(scenario.n)):

@@ -36,7 +36,7 @@ def test_calibrated_square_settles_fast_and_stays_put(calibrated):
     # transient acts as a passing bias; docs/REPRODUCTION.md); after that it stays put.
     assert rep["centroid_drift_m"] < 0.03
     centroid = rec.truth.positions.mean(axis=1)
-    after_transient = centroid[np.searchsorted(rec.truth.t, 30.0):]
+    after_transient = centroid[np.searchsorted(rec.truth.t, 30.0) :]
     assert np.linalg.norm(after_transient - after_transient[0], axis=1).max() < 0.01
 
 
@@ -100,8 +100,11 @@ def _pure_law_drift_speed(scn) -> float:
 def test_compensated_uncalibrated_square_drifts_at_the_pure_law_rate(tmp_path):
     """Friction compensation executes the law: through the paper's 1.5 cm/s dead-zone, with an
     ideal noise-free sensor, the square drifts within 2 % of the pure law's speed."""
-    rec, _ = run(tmp_path, "paper_static_uncalibrated.toml",
-                 ["sensor='ideal'", "world.lidar.noise_fraction=0", "world.lidar.noise_floor_m=0"])
+    rec, _ = run(
+        tmp_path,
+        "paper_static_uncalibrated.toml",
+        ["sensor='ideal'", "world.lidar.noise_fraction=0", "world.lidar.noise_floor_m=0"],
+    )
     t, c = rec.truth.t, rec.truth.centroids
     i = np.searchsorted(t, 100.0)
     speed = np.linalg.norm(c[-1] - c[i]) / (t[-1] - t[i])
@@ -111,9 +114,22 @@ def test_compensated_uncalibrated_square_drifts_at_the_pure_law_rate(tmp_path):
 
 
 def test_edges_estimated_at_both_ends_report_both_estimates_and_their_difference(tmp_path):
-    text = "\n".join(['fleet = "lat"', "seed = 3", "duration_s = 60.0", 'sensor = "ideal"',
-                      "[formation]", 'shape = "lattice"', "robots = 9",
-                      "[world]", "friction_deadzone_m_s = 0.0", "[world.lidar]", "noise_fraction = 0.0", "noise_floor_m = 0.0"])
+    text = "\n".join(
+        [
+            'fleet = "lat"',
+            "seed = 3",
+            "duration_s = 60.0",
+            'sensor = "ideal"',
+            "[formation]",
+            'shape = "lattice"',
+            "robots = 9",
+            "[world]",
+            "friction_deadzone_m_s = 0.0",
+            "[world.lidar]",
+            "noise_fraction = 0.0",
+            "noise_floor_m = 0.0",
+        ]
+    )
     path = tmp_path / "lattice.toml"
     path.write_text(text)
     scn = load_scenario(path)

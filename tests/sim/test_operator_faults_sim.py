@@ -89,8 +89,12 @@ def test_the_maximum_permitted_commands_hold_the_shape_within_3_cm(fleet):
     up = (lim.max_scale - 1.0) / lim.max_scale_rate
     segment("scale up", ShapeMotion().scaling(1.0, lim.max_scale, up), up + 5.0, ramp(1.0, lim.max_scale))
     down = (lim.max_scale - lim.min_scale) / lim.max_scale_rate
-    segment("scale down", ShapeMotion(scale=lim.max_scale, scale_target=lim.max_scale).scaling(
-        lim.max_scale, lim.min_scale, down), down + 5.0, ramp(lim.max_scale, lim.min_scale))
+    segment(
+        "scale down",
+        ShapeMotion(scale=lim.max_scale, scale_target=lim.max_scale).scaling(lim.max_scale, lim.min_scale, down),
+        down + 5.0,
+        ramp(lim.max_scale, lim.min_scale),
+    )
     print({k: f"{v * 1000:.1f} mm" for k, v in worst.items()})
     assert max(worst.values()) < 0.03, worst
     assert all(all(tel.tracked) for tel in fleet.telemetry.values())
@@ -99,9 +103,20 @@ def test_the_maximum_permitted_commands_hold_the_shape_within_3_cm(fleet):
 def _forged(fleet, robot: int, seq: int, sigma: float, scale: float) -> bytes:
     nbrs = fleet.keeper.model.neighbors(robot)
     k = len(nbrs)
-    return encode(OperatorCommand(robot=robot, seq=seq, neighbors=nbrs, sigma_translation=pack_f32([sigma] * k),
-                                  sigma_rotation=pack_f32([sigma] * k), sigma_scaling=pack_f32([sigma] * k),
-                                  scale=scale, scale_target=scale, scale_rate=1e300, label="forged"))
+    return encode(
+        OperatorCommand(
+            robot=robot,
+            seq=seq,
+            neighbors=nbrs,
+            sigma_translation=pack_f32([sigma] * k),
+            sigma_rotation=pack_f32([sigma] * k),
+            sigma_scaling=pack_f32([sigma] * k),
+            scale=scale,
+            scale_target=scale,
+            scale_rate=1e300,
+            label="forged",
+        )
+    )
 
 
 def test_absurd_finite_commands_are_clamped_by_every_robot_and_stop_brings_the_shape_back(fleet):
@@ -122,8 +137,9 @@ def test_absurd_finite_commands_are_clamped_by_every_robot_and_stop_brings_the_s
     samples = fleet.run_sampling(fleet.t + 1.5, 0.1)
     # every robot took it, cut down: no robot faster than the fastest the limits permit
     bound = max(a.agent.config.max_motion_m_s for a in fleet.agents)
-    assert all(tel.operator_seq == planted and tel.operator_clamped >= 1 for tel in fleet.telemetry.values()), \
-        [(t.operator_seq, t.operator_clamped, t.operator_refused) for t in fleet.telemetry.values()]
+    assert all(tel.operator_seq == planted and tel.operator_clamped >= 1 for tel in fleet.telemetry.values()), [
+        (t.operator_seq, t.operator_clamped, t.operator_refused) for t in fleet.telemetry.values()
+    ]
     # |u| <= |sum sigma zhat| (clamped) + kappa |sum e zhat| <= bound + kappa sqrt(3) max|e| (3 neighbours at most)
     worst_e = max(e for _, e, _ in samples)
     assert max(s for _, _, s in samples) <= bound + math.sqrt(3) * fleet.scenario.gains.kappa * worst_e + 0.03

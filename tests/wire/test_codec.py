@@ -27,14 +27,27 @@ FLEET = "paper"
 
 def scan(robot=2, beams=360, ranges=None, **kw):
     r = pack_f32(np.full(beams, 1.5) if ranges is None else ranges) if not isinstance(ranges, bytes) else ranges
-    fields = dict(robot=robot, seq=1, stamp=12.5, angle_min=-math.pi, angle_increment=2 * math.pi / beams,
-                  sweep_period=0.2, ranges=r)
+    fields = dict(
+        robot=robot,
+        seq=1,
+        stamp=12.5,
+        angle_min=-math.pi,
+        angle_increment=2 * math.pi / beams,
+        sweep_period=0.2,
+        ranges=r,
+    )
     return Scan(**{**fields, **kw})
 
 
 def range_bearing(robot=2, neighbors=(1, 3), **kw):
-    fields = dict(robot=robot, seq=1, stamp=1.0, neighbors=list(neighbors),
-                  ranges=pack_f32(np.ones(len(neighbors))), bearings=pack_f32(np.zeros(len(neighbors))))
+    fields = dict(
+        robot=robot,
+        seq=1,
+        stamp=1.0,
+        neighbors=list(neighbors),
+        ranges=pack_f32(np.ones(len(neighbors))),
+        bearings=pack_f32(np.zeros(len(neighbors))),
+    )
     return RangeBearing(**{**fields, **kw})
 
 
@@ -44,23 +57,53 @@ def command(robot=2, **kw):
 
 def operator(robot=2, neighbors=(1, 3, 4), **kw):
     z = pack_f32(np.zeros(len(neighbors)))
-    fields = dict(robot=robot, seq=3, neighbors=list(neighbors), sigma_translation=z, sigma_rotation=z,
-                  sigma_scaling=z, scale=1.0, label="hold")
+    fields = dict(
+        robot=robot,
+        seq=3,
+        neighbors=list(neighbors),
+        sigma_translation=z,
+        sigma_rotation=z,
+        sigma_scaling=z,
+        scale=1.0,
+        label="hold",
+    )
     return OperatorCommand(**{**fields, **kw})
 
 
 def telemetry(robot=2, neighbors=(1, 3), **kw):
     k = len(neighbors)
     a = pack_f32(np.zeros(k))
-    fields = dict(robot=robot, seq=10, stamp=5.0, tick_period=0.2, compute_time=0.001, scan_seq=9, scan_age=0.02,
-                  neighbors=list(neighbors), ranges=a, bearings=a, errors=a, muhat=a, estimates=[True] * k,
-                  tracked=[True] * k, scale=1.0, vx=0.0, vy=0.0, received={"scan/2": 9}, dropped=0)
+    fields = dict(
+        robot=robot,
+        seq=10,
+        stamp=5.0,
+        tick_period=0.2,
+        compute_time=0.001,
+        scan_seq=9,
+        scan_age=0.02,
+        neighbors=list(neighbors),
+        ranges=a,
+        bearings=a,
+        errors=a,
+        muhat=a,
+        estimates=[True] * k,
+        tracked=[True] * k,
+        scale=1.0,
+        vx=0.0,
+        vy=0.0,
+        received={"scan/2": 9},
+        dropped=0,
+    )
     return Telemetry(**{**fields, **kw})
 
 
 def truth(n=4, **kw):
-    fields = dict(stamp=3.0, positions=pack_f32(np.zeros(2 * n)), headings=pack_f32(np.zeros(n)),
-                  velocities=pack_f32(np.zeros(2 * n)))
+    fields = dict(
+        stamp=3.0,
+        positions=pack_f32(np.zeros(2 * n)),
+        headings=pack_f32(np.zeros(n)),
+        velocities=pack_f32(np.zeros(2 * n)),
+    )
     return Truth(**{**fields, **kw})
 
 
@@ -120,24 +163,64 @@ BAD = [
     ("nan_scalar", keys.cmd(FLEET, 2), "cmd", codec.encode(command(vx=float("nan"))), "non_finite"),
     ("inf_scalar", keys.cmd(FLEET, 2), "cmd", codec.encode(command(stamp=float("inf"))), "non_finite"),
     ("nan_default_field", keys.op(FLEET, 2), "op", codec.encode(operator(scale_rate=float("-inf"))), "non_finite"),
-    ("nan_in_f32_array", keys.scan(FLEET, 2), "scan",
-     codec.encode(scan(ranges=np.r_[np.ones(359), np.nan])), "non_finite"),
-    ("inf_in_truth", keys.truth(FLEET), "truth",
-     codec.encode(truth(positions=pack_f32([0, 0, np.inf, 0, 0, 0, 0, 0]))), "non_finite"),
+    (
+        "nan_in_f32_array",
+        keys.scan(FLEET, 2),
+        "scan",
+        codec.encode(scan(ranges=np.r_[np.ones(359), np.nan])),
+        "non_finite",
+    ),
+    (
+        "inf_in_truth",
+        keys.truth(FLEET),
+        "truth",
+        codec.encode(truth(positions=pack_f32([0, 0, np.inf, 0, 0, 0, 0, 0]))),
+        "non_finite",
+    ),
     ("f32_not_multiple_of_4", keys.scan(FLEET, 2), "scan", codec.encode(scan(ranges=b"\x00" * 6)), "bad_array"),
-    ("telemetry_array_length", keys.telemetry(FLEET, 2), "telemetry",
-     codec.encode(telemetry(muhat=pack_f32([0.0]))), "bad_array"),
-    ("telemetry_flags_length", keys.telemetry(FLEET, 2), "telemetry",
-     codec.encode(telemetry(tracked=[True])), "bad_array"),
-    ("operator_sigma_length", keys.op(FLEET, 2), "op",
-     codec.encode(operator(sigma_rotation=pack_f32([0.0, 1.0]))), "bad_array"),
-    ("range_bearing_length", keys.scan(FLEET, 2), "scan",
-     codec.encode(range_bearing(bearings=pack_f32([0.0]))), "bad_array"),
-    ("truth_positions_length", keys.truth(FLEET), "truth",
-     codec.encode(truth(positions=pack_f32(np.zeros(7)))), "bad_array"),
+    (
+        "telemetry_array_length",
+        keys.telemetry(FLEET, 2),
+        "telemetry",
+        codec.encode(telemetry(muhat=pack_f32([0.0]))),
+        "bad_array",
+    ),
+    (
+        "telemetry_flags_length",
+        keys.telemetry(FLEET, 2),
+        "telemetry",
+        codec.encode(telemetry(tracked=[True])),
+        "bad_array",
+    ),
+    (
+        "operator_sigma_length",
+        keys.op(FLEET, 2),
+        "op",
+        codec.encode(operator(sigma_rotation=pack_f32([0.0, 1.0]))),
+        "bad_array",
+    ),
+    (
+        "range_bearing_length",
+        keys.scan(FLEET, 2),
+        "scan",
+        codec.encode(range_bearing(bearings=pack_f32([0.0]))),
+        "bad_array",
+    ),
+    (
+        "truth_positions_length",
+        keys.truth(FLEET),
+        "truth",
+        codec.encode(truth(positions=pack_f32(np.zeros(7)))),
+        "bad_array",
+    ),
     ("neighbor_is_self", keys.op(FLEET, 2), "op", codec.encode(operator(neighbors=(1, 2, 3))), "bad_neighbors"),
-    ("neighbor_twice", keys.telemetry(FLEET, 2), "telemetry",
-     codec.encode(telemetry(neighbors=(1, 1))), "bad_neighbors"),
+    (
+        "neighbor_twice",
+        keys.telemetry(FLEET, 2),
+        "telemetry",
+        codec.encode(telemetry(neighbors=(1, 1))),
+        "bad_neighbors",
+    ),
     ("id_not_matching_key", keys.cmd(FLEET, 3), "cmd", codec.encode(command(robot=2)), "robot_mismatch"),
     ("scan_for_other_robot", keys.scan(FLEET, 1), "scan", codec.encode(scan(robot=2)), "robot_mismatch"),
     ("other_fleet_key", keys.cmd("other", 2), "cmd", codec.encode(command()), "wrong_fleet"),

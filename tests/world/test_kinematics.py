@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from phalanx.scenario import ScenarioFile, RobotSpec, WorldSpec, resolve
+from phalanx.scenario import RobotSpec, ScenarioFile, WorldSpec, resolve
 from phalanx.wire.messages import VelocityCommand
 from phalanx.world import kinematics as kin
-from tests.world import kinematics_reference as ref
 from phalanx.world.model import World
+from tests.world import kinematics_reference as ref
 
 RATE = 100.0
 START = [(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0)]
@@ -59,7 +59,7 @@ def test_speed_saturation_keeps_direction():
 
 def test_friction_deadzone():
     world = make_world(friction_deadzone_m_s=0.015)
-    world.apply_command(cmd(1, 0.01, 0.01))    # 1.41 cm/s: below the dead-zone
+    world.apply_command(cmd(1, 0.01, 0.01))  # 1.41 cm/s: below the dead-zone
     world.apply_command(cmd(2, 0.012, 0.012))  # 1.70 cm/s: above it
     world.advance(0.5)
     np.testing.assert_array_equal(world.positions[0], START[0])
@@ -105,8 +105,9 @@ def test_matches_tick_by_tick_integration():
     headings = (10.0, -45.0, 170.0, 90.0)
     timeout = 0.35
     world = make_world(headings, command_timeout_s=timeout, max_speed_m_s=0.8, friction_deadzone_m_s=0.02)
-    events = sorted((float(t), int(r), *rng.uniform(-1, 1, 2)) for t, r in
-                    zip(rng.uniform(0, 3, 60), rng.integers(1, 5, 60)))
+    events = sorted(
+        (float(t), int(r), *rng.uniform(-1, 1, 2)) for t, r in zip(rng.uniform(0, 3, 60), rng.integers(1, 5, 60))
+    )
     for t, r, vx, vy in events:
         world.advance(t)
         world.apply_command(cmd(r, vx, vy))

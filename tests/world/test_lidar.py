@@ -7,8 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from phalanx.scenario import (BodySpec, CircleObstacle, LidarSpec, RectangleObstacle, RobotSpec, ScenarioFile,
-                              WallObstacle, WorldSpec, resolve)
+from phalanx.scenario import (
+    BodySpec,
+    CircleObstacle,
+    LidarSpec,
+    RectangleObstacle,
+    RobotSpec,
+    ScenarioFile,
+    WallObstacle,
+    WorldSpec,
+    resolve,
+)
 from phalanx.wire.messages import Scan, VelocityCommand, unpack_f32
 from phalanx.world import lidar as lid
 from phalanx.world.model import World
@@ -18,16 +27,24 @@ RADIUS = BodySpec().sensor_radius_m
 CLEAN = dict(noise_fraction=0.0, noise_floor_m=0.0, outlier_probability=0.0)
 
 
-def make_world(positions, headings_deg, *, lidar=None, obstacles=(), seed=0, phases=None, robot_fields=None,
-               world_fields=None) -> World:
-    positions = list(positions) + FAR[len(positions) - 1:]
+def make_world(
+    positions, headings_deg, *, lidar=None, obstacles=(), seed=0, phases=None, robot_fields=None, world_fields=None
+) -> World:
+    positions = list(positions) + FAR[len(positions) - 1 :]
     headings_deg = list(headings_deg) + [0.0] * (4 - len(headings_deg))
     robots = []
     for i in range(4):
         extra = dict(range_bias_m=0.0, range_scale_error=0.0)
         extra.update((robot_fields or {}).get(i + 1, {}))
-        robots.append(RobotSpec(id=i + 1, position_m=positions[i], heading_deg=headings_deg[i],
-                                sweep_phase_s=(phases or [0.0] * 4)[i], **extra))
+        robots.append(
+            RobotSpec(
+                id=i + 1,
+                position_m=positions[i],
+                heading_deg=headings_deg[i],
+                sweep_phase_s=(phases or [0.0] * 4)[i],
+                **extra,
+            )
+        )
     world = WorldSpec(lidar=LidarSpec(**(lidar if lidar is not None else CLEAN)), **(world_fields or {}))
     scenario = resolve(ScenarioFile(world=world, robots=robots, obstacles=list(obstacles), seed=seed))
     return World(scenario, np.random.default_rng(seed))
@@ -110,8 +127,10 @@ def test_wall_occludes_the_neighbour():
 
 
 def test_circle_and_rectangle_obstacles():
-    obstacles = [CircleObstacle(center_m=(0.0, 2.0), radius_m=0.5),
-                 RectangleObstacle(center_m=(-2.0, 0.0), size_m=(1.0, 0.4), angle_deg=90.0)]
+    obstacles = [
+        CircleObstacle(center_m=(0.0, 2.0), radius_m=0.5),
+        RectangleObstacle(center_m=(-2.0, 0.0), size_m=(1.0, 0.4), angle_deg=90.0),
+    ]
     world = make_world([(0, 0)], [0], obstacles=obstacles)
     ranges = unpack_f32(first_scan(world).ranges)
     assert ranges[90] == pytest.approx(1.5, abs=1e-6)
@@ -140,8 +159,9 @@ def test_chassis_spikes_at_the_outlier_probability():
     world = make_world([(0, 0), tuple(c2)], [0, 90.0], lidar=dict(CLEAN, outlier_probability=p))
     chassis_centre = c2 - body.chassis_offset_m * np.array([math.cos(h2), math.sin(h2)])
     angles = np.arange(360) * 2 * math.pi / 360
-    entry = np.array([sample_entry((0, 0), a, chassis_centre, h2, body.chassis_length_m, body.chassis_width_m)
-                      for a in angles])
+    entry = np.array(
+        [sample_entry((0, 0), a, chassis_centre, h2, body.chassis_length_m, body.chassis_width_m) for a in angles]
+    )
     housing = np.array([circle_entry((0, 0), a, c2, body.sensor_radius_m) for a in angles])
     crosses = ~np.isnan(entry) & ~(housing < entry)
     assert crosses.sum() > 15
@@ -178,7 +198,10 @@ def test_bias_and_scale_error():
 
 def test_noise_and_range_limits():
     lidar = dict(noise_fraction=0.002, noise_floor_m=0.0005, outlier_probability=0.0, max_range_m=3.0)
-    obstacles = [WallObstacle(start_m=(2.0, -0.5), end_m=(2.0, 0.5)), WallObstacle(start_m=(-4.0, -1.0), end_m=(-4.0, 1.0))]
+    obstacles = [
+        WallObstacle(start_m=(2.0, -0.5), end_m=(2.0, 0.5)),
+        WallObstacle(start_m=(-4.0, -1.0), end_m=(-4.0, 1.0)),
+    ]
     world = make_world([(0, 0)], [0], lidar=lidar, obstacles=obstacles)
     ranges = np.array([unpack_f32(s.ranges)[0] for s in world.advance(40.0) if s.robot == 1])
     assert len(ranges) == 200
@@ -228,8 +251,16 @@ def test_cast_sweep_pure_function():
     true = lid.cast_sweep(ox, ox, np.full((1, 8), 2.0), np.zeros((1, 8)), geom, body, lid.obstacles_from_spec([]))
     assert true[0] == pytest.approx(2.0 - body.sensor_radius_m)
     assert np.all(np.isinf(true[1:]))
-    spikes = lid.cast_sweep(ox, ox, np.full((1, 8), 2.0), np.zeros((1, 8)), geom, body,
-                            lid.obstacles_from_spec([]), chassis_hit=np.ones((1, 8), bool))
+    spikes = lid.cast_sweep(
+        ox,
+        ox,
+        np.full((1, 8), 2.0),
+        np.zeros((1, 8)),
+        geom,
+        body,
+        lid.obstacles_from_spec([]),
+        chassis_hit=np.ones((1, 8), bool),
+    )
     assert spikes[0] == pytest.approx(2.0 - body.chassis_offset_m - body.chassis_length_m / 2)
     measured = lid.measure(np.array([1.0, np.inf, 0.1, 7.0]), 0.0, 0.0, LidarSpec(), np.zeros(4))
     np.testing.assert_array_equal(measured, [1.0, 0.0, 0.0, 0.0])

@@ -21,9 +21,19 @@ def paper(sensor: str = "lidar", **lidar) -> Scenario:
 def command_plan(seed: int, n: int, until: float) -> list[tuple[float, VelocityCommand]]:
     rng = np.random.default_rng(seed)
     times = np.sort(rng.uniform(0, until, 40))
-    return [(float(t), VelocityCommand(robot=int(rng.integers(1, n + 1)), seq=k, stamp=0.0,
-                                       vx=float(rng.uniform(-0.3, 0.3)), vy=float(rng.uniform(-0.3, 0.3))))
-            for k, t in enumerate(times)]
+    return [
+        (
+            float(t),
+            VelocityCommand(
+                robot=int(rng.integers(1, n + 1)),
+                seq=k,
+                stamp=0.0,
+                vx=float(rng.uniform(-0.3, 0.3)),
+                vy=float(rng.uniform(-0.3, 0.3)),
+            ),
+        )
+        for k, t in enumerate(times)
+    ]
 
 
 def run(scenario, seed: int, plan, steps) -> tuple[list, World]:

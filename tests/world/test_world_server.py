@@ -41,8 +41,9 @@ def make_server(scenario, clock):
     bus = InMemoryBus()
     tap = Tap(bus, scenario.fleet)
     world = World(scenario, np.random.default_rng(1))
-    server = WorldServer(world, bus, clock, physics_rate_hz=scenario.world.physics_rate_hz,
-                         truth_rate_hz=scenario.world.truth_rate_hz)
+    server = WorldServer(
+        world, bus, clock, physics_rate_hz=scenario.world.physics_rate_hz, truth_rate_hz=scenario.world.truth_rate_hz
+    )
     return server, bus, tap
 
 
@@ -75,7 +76,9 @@ def test_world_server_applies_the_newest_command_from_the_bus_and_drops_bad_ones
     moved = np.linalg.norm(server.world.positions - p0, axis=1)
     assert moved[0] == pytest.approx(0.15, abs=0.02) and moved[1:].max() == 0.0
     assert server.dropped == 3 and server.stats.commands == 1
-    truth = decoder_for_kind("truth", scenario.fleet).decode(keys.truth(scenario.fleet), tap.on(keys.truth(scenario.fleet))[-1])
+    truth = decoder_for_kind("truth", scenario.fleet).decode(
+        keys.truth(scenario.fleet), tap.on(keys.truth(scenario.fleet))[-1]
+    )
     assert isinstance(truth, Truth) and truth.dropped == 3
 
 
@@ -103,6 +106,8 @@ def test_world_server_keeps_its_rate_without_any_agent_and_catches_up_after_a_st
     server.run(threading.Event(), duration_s=3.0)
     assert server.world.time == pytest.approx(3.0, abs=0.06)
     assert server.stats.late_steps >= 1 and server.stats.max_lag_s >= 0.4
-    stamps = [decoder_for_kind("truth", scenario.fleet).decode(keys.truth(scenario.fleet), p).stamp
-              for p in tap.on(keys.truth(scenario.fleet))]
+    stamps = [
+        decoder_for_kind("truth", scenario.fleet).decode(keys.truth(scenario.fleet), p).stamp
+        for p in tap.on(keys.truth(scenario.fleet))
+    ]
     assert np.all(np.diff(stamps) > 0)  # after the stall truth resumes on its grid, no burst of repeats

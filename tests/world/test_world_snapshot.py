@@ -71,9 +71,14 @@ def test_world_server_writes_a_snapshot_every_second_that_a_new_server_resumes_f
     path = tmp_path / "world.snapshot.json"
     bus = InMemoryBus()
     clock = SimClock(SimTimebase())
-    server = WorldServer(World(scenario, np.random.default_rng(1)), bus, clock,
-                         physics_rate_hz=scenario.world.physics_rate_hz,
-                         truth_rate_hz=scenario.world.truth_rate_hz, snapshot_path=path)
+    server = WorldServer(
+        World(scenario, np.random.default_rng(1)),
+        bus,
+        clock,
+        physics_rate_hz=scenario.world.physics_rate_hz,
+        truth_rate_hz=scenario.world.truth_rate_hz,
+        snapshot_path=path,
+    )
     server.run(threading.Event(), duration_s=2.5)
     snap = json.loads(path.read_text())
     assert 1.9 <= snap["time"] <= 2.5
@@ -83,8 +88,13 @@ def test_world_server_writes_a_snapshot_every_second_that_a_new_server_resumes_f
     truths = []
     bus2 = InMemoryBus()
     bus2.subscribe(keys.truth(scenario.fleet), lambda k, p: truths.append(p))
-    server2 = WorldServer(w2, bus2, SimClock(SimTimebase()), physics_rate_hz=scenario.world.physics_rate_hz,
-                          truth_rate_hz=scenario.world.truth_rate_hz)
+    server2 = WorldServer(
+        w2,
+        bus2,
+        SimClock(SimTimebase()),
+        physics_rate_hz=scenario.world.physics_rate_hz,
+        truth_rate_hz=scenario.world.truth_rate_hz,
+    )
     server2.run(threading.Event(), duration_s=0.5)
     dec = decoder_for_kind("truth", scenario.fleet)
     first = dec.decode(keys.truth(scenario.fleet), truths[0])
