@@ -49,6 +49,7 @@ from rich.live import Live
 from phalanx.analysis.report import compute_report, format_report, report_to_json
 from phalanx.errors import InputError
 from phalanx.recording import read_recording
+from phalanx.runtime.logins import SessionCensus
 from phalanx.runtime.plan import build_plan, write_agent_configs
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
@@ -381,14 +382,15 @@ class Fleet:
 
 def _monitor(fleet: Fleet, board):
     """Open the launcher's own session (as the recorder role: it may only listen): telemetry,
-    truth and the operator's commands, for the status and the verdict."""
+    truth and the operator's commands, for the status and the verdict, and every session's
+    liveliness token (a second session holding one user's credentials)."""
     session = open_client(fleet.creds("recorder"), connect_timeout_ms=5000)
     f = fleet.scenario.fleet
     subs = [
         session.declare_subscriber(k, lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
         for k in (keys.telemetry(f, "*"), keys.truth(f), keys.op(f, "*"))
     ]
-    return session, subs
+    return session, subs, SessionCensus(session, f)
 
 
 def write_report(recording: Path) -> str:
@@ -429,6 +431,8 @@ def up(opts: LaunchOptions) -> int:
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     session = None
     subs: list = []
+    census: SessionCensus | None = None
+    duplicates: dict[str, int] = {}  # user -> most sessions seen at once, over the run
     board = FleetStatus(fleet.scenario)
     supervisor = Supervisor(fleet, enabled=opts.restart)
     reconnect = ReconnectWatch("127.0.0.1", fleet.port)
@@ -449,7 +453,7 @@ def up(opts: LaunchOptions) -> int:
             log.info("up view at http://127.0.0.1:%d/", opts.view_port)
         t0 = time.monotonic()
         try:
-            session, subs = _monitor(fleet, board)
+            session, subs, census = _monitor(fleet, board)
         except Exception as exc:  # noqa: BLE001 - the run goes on without the table
             log.warning("up status unavailable: %s", exc)
         live = None
@@ -468,13 +472,20 @@ def up(opts: LaunchOptions) -> int:
                 if "router" in supervisor.gave_up():
                     log.warning("up router gone for good; stopping the run")
                     break
+                if census is not None:
+                    for user, zids in census.duplicates().items():
+                        if user not in duplicates:
+                            log.warning("up duplicate login user=%s sessions=%d", user, len(zids))
+                        duplicates[user] = max(duplicates.get(user, 0), len(zids))
                 if live is not None:
                     title = (
                         f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  "
                         f"run dir {fleet.run.path}"
                     )
                     live.update(
-                        board.table(title, processes(), board.fleet_line(recorded_bytes(), supervisor.summary()))
+                        board.table(
+                            title, processes(), board.fleet_line(recorded_bytes(), supervisor.summary(), duplicates)
+                        )
                     )
                 elif opts.status and elapsed >= next_line:
                     snap = board.snapshot()
@@ -485,7 +496,7 @@ def up(opts: LaunchOptions) -> int:
                     stale = sum(r["stale"] for r in snap["robots"].values())
                     log.info(
                         "up status t=%.1f alive=%d/%d ticks=%d worst_edge_error_mm=%.1f tracked=%d/%d stale=%d "
-                        "true_shape_error_mm=%.1f world_lag_ms=%.0f recorded_bytes=%d %s",
+                        "true_shape_error_mm=%.1f world_lag_ms=%.0f recorded_bytes=%d %s duplicate_logins=%s",
                         elapsed,
                         alive,
                         len(fleet.children),
@@ -498,6 +509,7 @@ def up(opts: LaunchOptions) -> int:
                         snap["world_lag_ms"],
                         recorded_bytes(),
                         supervisor.summary(),
+                        ",".join(f"{u}:{n}" for u, n in sorted(duplicates.items())) or "none",
                     )
                     next_line += 5.0
                 stop.wait(0.25)
@@ -514,6 +526,8 @@ def up(opts: LaunchOptions) -> int:
         )
         for sub in subs:
             sub.undeclare()
+        if census is not None:
+            census.close()
         if session is not None:
             session.close()
         fleet.stop()
@@ -532,7 +546,7 @@ def up(opts: LaunchOptions) -> int:
                 log.warning("up report failed: %s", report_error)
         else:
             report_error = f"no recording at {fleet.record}"
-    v = verdict(final, dead=dead_at_stop, report_error=report_error)
+    v = verdict(final, dead=dead_at_stop, report_error=report_error, duplicate_logins=sorted(duplicates))
     print(v.line().removeprefix("up "))
     log.info(v.line())
     code = 0 if v.healthy and not unclean else 1

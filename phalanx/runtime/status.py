@@ -256,7 +256,9 @@ class FleetStatus:
             t.add_row(name, str(pid), alive_txt, tracked, f"{r['lost_pct']:.0f}", err_txt, mu, cmd, on_time, heard)
         return t
 
-    def fleet_line(self, recorder_bytes: int | None = None, restarts: str = "") -> str:
+    def fleet_line(
+        self, recorder_bytes: int | None = None, restarts: str = "", duplicate_logins: dict[str, int] | None = None
+    ) -> str:
         s = self.snapshot()
         err = s["true_error_mm"]
         err_txt = "n/a" if math.isnan(err) else f"{err:.1f} mm"
@@ -271,6 +273,10 @@ class FleetStatus:
             parts.append(f"recorded {recorder_bytes / 1e6:.1f} MB")
         if restarts:
             parts.append(restarts)
+        if duplicate_logins:
+            parts.append(
+                "DUPLICATE LOGIN " + ", ".join(f"{u} ({n} sessions)" for u, n in sorted(duplicate_logins.items()))
+            )
         return "  ".join(parts)
 
 
@@ -284,11 +290,17 @@ class Verdict:
 
 
 def verdict(
-    snap: dict, *, dead: list[str] | tuple[str, ...] = (), report_error: str | None = None, band_m: float = SHAPE_BAND_M
+    snap: dict,
+    *,
+    dead: list[str] | tuple[str, ...] = (),
+    report_error: str | None = None,
+    band_m: float = SHAPE_BAND_M,
+    duplicate_logins: list[str] | tuple[str, ...] = (),
 ) -> Verdict:
     """Healthy only if every robot tracks all its neighbours, was heard lately and sent finite
-    numbers, the true shape error is within ``band_m`` [m], no process is dead and the report
-    was written."""
+    numbers, the true shape error is within ``band_m`` [m], no process is dead, no user's
+    credentials were held by two sessions at once (``duplicate_logins``) and the report was
+    written."""
     reasons = []
     lost = [r for r, s in snap["robots"].items() if s["tracked"] < s["expected"]]
     if lost:
@@ -306,6 +318,8 @@ def verdict(
         reasons.append(f"true shape error {err:.1f} mm beyond the {band_m * 1e3:.0f} mm band")
     if dead:
         reasons.append("process dead: " + ",".join(dead))
+    if duplicate_logins:
+        reasons.append("two sessions logged in as " + ",".join(sorted(duplicate_logins)))
     if report_error:
         reasons.append(f"report failed: {report_error}")
     return Verdict(not reasons, reasons)

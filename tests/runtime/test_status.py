@@ -182,6 +182,9 @@ def test_a_healthy_fleet_is_healthy_and_rows_go_stale_visibly(scenario):
     assert v.healthy, v.reasons
     assert verdict(snap, dead=["world"]).reasons == ["process dead: world"]
     assert not verdict(snap, report_error="boom").healthy
+    assert verdict(snap, duplicate_logins=["agent-2"]).reasons == ["two sessions logged in as agent-2"]
+    assert "DUPLICATE LOGIN agent-2 (2 sessions)" in st.fleet_line(duplicate_logins={"agent-2": 2})
+    assert "DUPLICATE" not in st.fleet_line(duplicate_logins={})
     clock.t += STALE_S + 0.1
     text = render(st.table("t", {"agent-1": (1, True, "")}))
     assert "STALE" in text
