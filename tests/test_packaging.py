@@ -158,7 +158,9 @@ def test_the_wheel_runs_from_an_empty_directory(tmp_path):
 
     sim = run("sim", "--duration", "5", "--no-figures")
     assert sim.returncode == 0, sim.stderr
-    assert f"sim scenario={Path(purelib) / 'phalanx' / 'examples' / 'paper_static_calibrated.toml'}" in sim.stdout
+    assert (
+        f"sim scenario={Path(purelib) / 'phalanx' / 'examples' / 'paper_static_calibrated.toml'}" in sim.stderr
+    )  # a log line
     assert (empty / "runs" / "paper_static_calibrated" / "run.mcap").stat().st_size > 0
 
     validate = run("validate")

@@ -151,7 +151,9 @@ def run(tmp_path_factory) -> Run:
         operator = phalanx("operator", "--scenario", str(SCENARIO), "--credentials", creds("operator"))
         at(TRANSLATE_AT)
         t_translate = time.time()
-        hosts.run("hub", [*operator, "translate", str(V), "0"])
+        # --no-wait: confirmation from agents behind an edge router is not part of this test
+        # (the formation's motion is checked on the ground truth below)
+        hosts.run("hub", [*operator, "translate", str(V), "0", "--no-wait"])
         t_sent = time.time()
         cut_at = max(CUT_AT, time.monotonic() - t0 + MOVING_S)
         at(cut_at)

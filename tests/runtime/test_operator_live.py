@@ -75,6 +75,7 @@ def live(tmp_path_factory):
             "-m",
             "phalanx",
             "up",
+            "--no-restart",  # the keeper killed here must stay dead: the lease, not a restart, stops the fleet
             "--agents",
             str(AGENTS),
             "--duration",

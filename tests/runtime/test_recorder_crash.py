@@ -33,13 +33,15 @@ def phalanx(*args: str) -> list[str]:
     return [sys.executable, "-m", "phalanx", *args]
 
 
-def official_read(path: Path) -> tuple[int, int]:
-    """(messages iterated, messages in the summary's statistics) through ``make_reader``."""
+def official_read(path: Path, topics_under: str = "phalanx/") -> tuple[int, int]:
+    """(Phalanx messages iterated, Phalanx messages in the summary's statistics) through
+    ``make_reader``; the recording's Foxglove channels (``/phalanx/...``) are not counted."""
     with open(path, "rb") as f:
         reader = make_reader(f)
-        n = sum(1 for _ in reader.iter_messages())
+        n = sum(1 for _, channel, _ in reader.iter_messages() if channel.topic.startswith(topics_under))
         summary = reader.get_summary()
-    return n, summary.statistics.message_count
+    ids = {cid for cid, ch in summary.channels.items() if ch.topic.startswith(topics_under)}
+    return n, sum(k for cid, k in summary.statistics.channel_message_counts.items() if cid in ids)
 
 
 def recover(src: Path, dst: Path) -> str:

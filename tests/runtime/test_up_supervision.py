@@ -188,7 +188,7 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
         assert status.returncode == 0, status.stderr
         held = json.loads(status.stdout)["robots"]
         assert {int(r) for r in held} == {1, 2, 3, 4}
-        assert all(c["seq"] == seq and c["label"].startswith("rotate") for c in held.values()), held
+        assert all(c["sent_seq"] == seq and c["label"].startswith("rotate") for c in held.values()), held
         t_restored = time.time_ns()
 
         time.sleep(2.0)
