@@ -72,6 +72,7 @@ def run(tmp_path_factory) -> Run:
     if reason:
         pytest.skip(f"several hosts need network namespaces: {reason}")
     from phalanx.recording import read_recording
+    from phalanx.runtime.plan import write_agent_configs
     from phalanx.scenario import load_scenario
 
     tmp = tmp_path_factory.mktemp("multihost")
@@ -80,6 +81,7 @@ def run(tmp_path_factory) -> Run:
         scn.fleet, [r.id for r in scn.robots], ENDPOINT, path=tmp / "run", edges=EDGES
     )
     creds = lambda user: str(run_dir.credentials_file(user))  # noqa: E731
+    configs = write_agent_configs(scn, run_dir.path)  # each agent knows only itself
     record = tmp / "run.mcap"
     logs = tmp / "logs"
     logs.mkdir()
@@ -144,16 +146,14 @@ def run(tmp_path_factory) -> Run:
                 start(
                     edge,
                     f"agent-{r}",
-                    phalanx("agent", str(SCENARIO), "--id", str(r), "--credentials", creds(f"agent-{r}")),
+                    phalanx("agent", "--config", str(configs[r]), "--credentials", creds(f"agent-{r}")),
                 )
         t0 = time.monotonic()
         at = lambda t: time.sleep(max(0.0, t0 + t - time.monotonic()))  # noqa: E731
         operator = phalanx("operator", "--scenario", str(SCENARIO), "--credentials", creds("operator"))
         at(TRANSLATE_AT)
         t_translate = time.time()
-        # --no-wait: confirmation from agents behind an edge router is not part of this test
-        # (the formation's motion is checked on the ground truth below)
-        hosts.run("hub", [*operator, "translate", str(V), "0", "--no-wait"])
+        hosts.run("hub", [*operator, "translate", str(V), "0"])  # waits for every robot to confirm
         t_sent = time.time()
         cut_at = max(CUT_AT, time.monotonic() - t0 + MOVING_S)
         at(cut_at)
