@@ -798,13 +798,14 @@ def _kind(value: Any) -> str:
     return f"a {type(value).__name__}"
 
 
-def _toml(value: Any) -> str:
+def toml_literal(value: Any) -> str:
+    """``value`` as it is written in a scenario file (messages and the generated field reference)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
         return f'"{value}"'
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
+        return "[" + ", ".join(toml_literal(v) for v in value) + "]"
     return repr(value)
 
 
@@ -832,7 +833,7 @@ def type_text(t: Any) -> str:
     if isinstance(t, mi.BoolType):
         return "boolean"
     if isinstance(t, mi.LiteralType):
-        return " | ".join(_toml(v) for v in t.values)
+        return " | ".join(toml_literal(v) for v in t.values)
     if isinstance(t, mi.TupleType):
         if len(t.item_types) == 2 and all(isinstance(_bare(i), mi.FloatType) for i in t.item_types):
             return "[x, y]"
@@ -874,7 +875,7 @@ def _example(t: Any) -> str:
     if isinstance(t, mi.BoolType):
         return "true"
     if isinstance(t, mi.LiteralType):
-        return _toml(t.values[0])
+        return toml_literal(t.values[0])
     if isinstance(t, mi.TupleType):
         return "[" + ", ".join(_example(i) for i in t.item_types) + "]"
     if isinstance(t, (mi.ListType, mi.VarTupleType)):
@@ -907,14 +908,14 @@ def _locate(
     where = _dotted(path)
     name = field.encode_name if field is not None else where
     has_default = field is not None and field.default is not msgspec.NODEFAULT and field.default is not None
-    default = f" (default {_toml(field.default)})" if has_default and field is not None else ""
-    example = _toml(field.default) if has_default and field is not None else _example(t)
+    default = f" (default {toml_literal(field.default)})" if has_default and field is not None else ""
+    example = toml_literal(field.default) if has_default and field is not None else _example(t)
 
     def wrong_type(expected: str) -> ScenarioError:
         fix = f"write e.g. {name} = {example}" if field is not None else f"give e.g. {example}"
         if expected == "an array of tables":
             fix = f"write [[{name}]] tables"
-        return ScenarioError(where, f"{_toml(value)} is {_kind(value)}, not {expected}; {fix}", source)
+        return ScenarioError(where, f"{toml_literal(value)} is {_kind(value)}, not {expected}; {fix}", source)
 
     if isinstance(t, mi.AnyType):
         return
@@ -942,7 +943,7 @@ def _locate(
                 )
             if value[tag_field] not in tags:
                 raise ScenarioError(
-                    _dotted((*path, tag_field)), f"{_toml(value[tag_field])} is not one of: {choices}", source
+                    _dotted((*path, tag_field)), f"{toml_literal(value[tag_field])} is not one of: {choices}", source
                 )
             _locate_struct(value, tags[value[tag_field]], path, source)
             return
@@ -954,7 +955,9 @@ def _locate(
             allowed = (
                 declared_choices(owner, field.name) if owner is not None and field is not None else None
             ) or t.values
-            raise ScenarioError(where, f"{_toml(value)} is not one of: {', '.join(str(v) for v in allowed)}", source)
+            raise ScenarioError(
+                where, f"{toml_literal(value)} is not one of: {', '.join(str(v) for v in allowed)}", source
+            )
         return
     if isinstance(t, mi.BoolType):
         if not isinstance(value, bool):
@@ -969,10 +972,14 @@ def _locate(
         high = (t.le is not None and value > t.le) or (t.lt is not None and value >= t.lt)
         if low or high:
             raise ScenarioError(
-                where, f"{_toml(value)} must be {bounds_text(t)}{default}" + (f"; {hint}" if hint else ""), source
+                where,
+                f"{toml_literal(value)} must be {bounds_text(t)}{default}" + (f"; {hint}" if hint else ""),
+                source,
             )
         if t.multiple_of is not None and value % t.multiple_of:
-            raise ScenarioError(where, f"{_toml(value)} must be a multiple of {_num(t.multiple_of)}{default}", source)
+            raise ScenarioError(
+                where, f"{toml_literal(value)} must be a multiple of {_num(t.multiple_of)}{default}", source
+            )
         return
     if isinstance(t, mi.StrType):
         if not isinstance(value, str):
@@ -983,7 +990,7 @@ def _locate(
             rule = hint or (
                 f"it must match {t.pattern}" if t.pattern else f"give {t.min_length or 0} to {t.max_length} characters"
             )
-            raise ScenarioError(where, f"{_toml(value)} is not allowed here; {rule}{default}", source)
+            raise ScenarioError(where, f"{toml_literal(value)} is not allowed here; {rule}{default}", source)
         return
     if isinstance(t, mi.TupleType):
         if not isinstance(value, (list, tuple)):
@@ -991,7 +998,7 @@ def _locate(
         if len(value) != len(t.item_types):
             raise ScenarioError(
                 where,
-                f"{_toml(value)} has {len(value)} entr{'y' if len(value) == 1 else 'ies'}, not {len(t.item_types)}; "
+                f"{toml_literal(value)} has {len(value)} entr{'y' if len(value) == 1 else 'ies'}, not {len(t.item_types)}; "
                 f"write e.g. {name} = {example}",
                 source,
             )
@@ -1019,7 +1026,7 @@ def _locate_struct(value: Any, t: mi.StructType, path: tuple[Any, ...], source: 
     if not isinstance(value, dict):
         raise ScenarioError(
             _dotted(path),
-            f"{_toml(value)} is {_kind(value)}, not a table; write its fields under [{_dotted(path)}]",
+            f"{toml_literal(value)} is {_kind(value)}, not a table; write its fields under [{_dotted(path)}]",
             source,
         )
     fields = {f.encode_name: f for f in t.fields}

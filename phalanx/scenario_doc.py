@@ -19,7 +19,7 @@ from typing import Any, cast
 import msgspec
 import msgspec.inspect as mi
 
-from phalanx.scenario import ScenarioFile, bounds_text, declared_choices, type_text
+from phalanx.scenario import ScenarioFile, bounds_text, declared_choices, toml_literal, type_text
 
 _UNITS = [
     ("_m_s", "m/s"),
@@ -119,24 +119,12 @@ def _default(f: mi.Field) -> str:
         return "required"
     if f.default_factory is not msgspec.NODEFAULT:
         value = f.default_factory()
-        return "" if value in ([], {}) else f"`{_toml(value)}`"
+        return "" if value in ([], {}) else f"`{toml_literal(value)}`"
     if f.default is None:
         return ""
     if isinstance(f.default, msgspec.Struct):
         return ""
-    return f"`{_toml(f.default)}`"
-
-
-def _toml(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return f'"{value}"'
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)
+    return f"`{toml_literal(f.default)}`"
 
 
 def _cell(text: str) -> str:
@@ -146,7 +134,7 @@ def _cell(text: str) -> str:
 def _type_cell(t: Any, cls: type, name: str) -> str:
     inner, _, _ = _meta(t)
     if isinstance(inner, mi.LiteralType):
-        return ", ".join(_toml(v) for v in declared_choices(cls, name) or inner.values)
+        return ", ".join(toml_literal(v) for v in declared_choices(cls, name) or inner.values)
     nested = _nested(t)
     if nested:
         kinds = [k for k, _ in nested if k]
@@ -161,7 +149,7 @@ def render_section(section: Section) -> str:
     st = section.struct
     lines = ["| field | type | default | range | unit | meaning |", "|---|---|---|---|---|---|"]
     if st.tag_field is not None:
-        lines.append(f"| `{st.tag_field}` | {_toml(st.tag)} | required |  |  | selects this kind |")
+        lines.append(f"| `{st.tag_field}` | {toml_literal(st.tag)} | required |  |  | selects this kind |")
     prefix = f"{section.path}." if section.path else ""
     for f in st.fields:
         inner, schema, extra = _meta(f.type)
