@@ -234,9 +234,10 @@ def test_children_die_with_the_launcher_on_sigkill_restarted_ones_too(tmp_path):
 
 
 def test_an_unhealthy_end_exits_1_with_its_reasons(tmp_path):
-    """Robot 2 starts 0.8 m from its place: its neighbours are never found where expected,
-    the tracks are lost and the shape is far off. The old `up` exited 0 here."""
-    up, _ = start_up(tmp_path, "--duration", "15", "--set", "robots.2.position_m=[1.3, -0.5]")
+    """Robot 2 starts 3 m from its place, beyond any re-acquisition gate (at most 1 m): its
+    neighbours are never found where expected, the tracks stay lost and the shape is far off.
+    The old `up` exited 0 here."""
+    up, _ = start_up(tmp_path, "--duration", "15", "--set", "robots.2.position_m=[3.5, -2.0]")
     try:
         rc, log = wait_for_exit(up, START_BOUND_S + 15 + STOP_BOUND_S, "end by itself")
     finally:
