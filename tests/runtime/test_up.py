@@ -37,8 +37,10 @@ STOP_BOUND_S = 45.0
 CHILDREN = ("router", "recorder", "world", "operator", "agent-1", "agent-2", "agent-3", "agent-4")
 
 
-def start_up(tmp_path: Path, *args: str) -> tuple[Process, Path]:
-    record = tmp_path / "run.mcap"
+def start_up(tmp_path: Path, *args: str, record: Path | None = None) -> tuple[Process, Path]:
+    """``phalanx up`` of the paper's square in ``tmp_path/run`` on a free port, not yet waited for;
+    the recording goes to ``record`` (default ``tmp_path/run.mcap``)."""
+    record = tmp_path / "run.mcap" if record is None else record
     argv = [
         sys.executable,
         "-m",

@@ -35,6 +35,7 @@ from phalanx.scenario import load_scenario
 from phalanx.wire.session import create_run_dir
 from tests.runtime.helpers import REPO, Process, free_port, wait_until
 from tests.runtime.test_up import SCENARIO, START_BOUND_S, STOP_BOUND_S, operator_command, wait_for_exit
+from tests.runtime.test_up import start_up as start_up_in
 
 pytestmark = pytest.mark.multiprocess
 
@@ -44,21 +45,9 @@ BAND_M = 0.02
 
 
 def start_up(tmp_path: Path, *args: str) -> tuple[Process, Path]:
-    record = tmp_path / "run" / "run.mcap"
-    argv = [
-        sys.executable,
-        "-m",
-        "phalanx",
-        "up",
-        str(SCENARIO),
-        "--port",
-        str(free_port()),
-        "--run-dir",
-        str(tmp_path / "run"),
-        "--no-scans",
-        *args,
-    ]
-    return Process(argv, tmp_path / "up.log"), record
+    """``phalanx up`` as test_up starts it, recording inside the run directory (where a restarted
+    recorder writes its next segment)."""
+    return start_up_in(tmp_path, *args, record=tmp_path / "run" / "run.mcap")
 
 
 def pids(log: str) -> dict[str, int]:
