@@ -149,6 +149,30 @@ class _Segment:
                 self.metadata[record.name] = dict(record.metadata)
 
 
+class _Decodes:
+    """Decodes recorded messages; one that fails is skipped, counted, and the first
+    :attr:`NOTED` of them are noted in ``problems`` (:meth:`summarise` adds the count)."""
+
+    NOTED = 5
+
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+        self.bad = 0
+
+    def __call__(self, schema: Schema | None, channel: Channel, record: Message) -> object | None:
+        try:
+            return _decode(schema, channel, record.data)
+        except WireError as exc:
+            self.bad += 1
+            if self.bad <= self.NOTED:
+                self.problems.append(f"{channel.topic} at {record.log_time} ns: {exc}")
+            return None
+
+    def summarise(self) -> None:
+        if self.bad > self.NOTED:
+            self.problems.append(f"{self.bad} messages in all could not be decoded and were skipped")
+
+
 def _existing(path: str | Path) -> list[Path]:
     p = Path(path)
     if not p.exists():
@@ -197,26 +221,20 @@ def read_messages(path: str | Path, include_scans: bool = True) -> RawRead:
     metadata: dict[str, dict[str, str]] = {}
     messages = []
     complete, truncated = True, False
-    bad = 0
+    decode = _Decodes(problems)
     for seg_path in paths:
         seg = _Segment(seg_path)
         for schema, channel, record in seg:
             if _skipped(channel.topic, include_scans):
                 continue
-            try:
-                msg = _decode(schema, channel, record.data)
-            except WireError as exc:
-                bad += 1
-                if bad <= 5:
-                    problems.append(f"{channel.topic} at {record.log_time} ns: {exc}")
-                continue
-            messages.append(RecordedMessage(channel.topic, int(record.log_time), msg))
+            msg = decode(schema, channel, record)
+            if msg is not None:
+                messages.append(RecordedMessage(channel.topic, int(record.log_time), msg))
         complete, truncated = complete and seg.complete, truncated or seg.truncated
         problems += _prefixed(seg, len(paths))
         for name, values in seg.metadata.items():
             metadata.setdefault(name, values)  # the first segment's wins
-    if bad > 5:
-        problems.append(f"{bad} messages in all could not be decoded and were skipped")
+    decode.summarise()
     messages.sort(key=lambda m: m.log_time_ns)
     for line in problems:
         log.warning("%s: %s", path, line)
@@ -552,7 +570,7 @@ def read_recording(path: str | Path, include_scans: bool = False, max_per_key: i
     counts: dict[str, int] = defaultdict(int)
     complete, truncated = True, False
     start_ns = end_ns = None
-    bad = 0
+    decode = _Decodes(problems)
     for seg_path in paths:
         seg = _Segment(seg_path)
         for schema, channel, record in seg:
@@ -568,20 +586,14 @@ def read_recording(path: str | Path, include_scans: bool = False, max_per_key: i
                 k = kept[topic] = _Kept()
             if not k.wants():
                 continue
-            try:
-                msg = _decode(schema, channel, record.data)
-            except WireError as exc:
-                bad += 1
-                if bad <= 5:
-                    problems.append(f"{topic} at {t_ns} ns: {exc}")
-                continue
-            k.add(t_ns, msg, max_per_key)
+            msg = decode(schema, channel, record)
+            if msg is not None:
+                k.add(t_ns, msg, max_per_key)
         complete, truncated = complete and seg.complete, truncated or seg.truncated
         problems += _prefixed(seg, len(paths))
         for name, values in seg.metadata.items():
             metadata.setdefault(name, values)
-    if bad > 5:
-        problems.append(f"{bad} messages in all could not be decoded and were skipped")
+    decode.summarise()
     decimated = {topic: k.stride for topic, k in kept.items() if k.stride > 1}
     for topic, stride in decimated.items():
         problems.append(f"{topic}: {counts[topic]} messages, every {stride}th kept (max_per_key={max_per_key})")
