@@ -14,7 +14,7 @@ import logging
 import sys
 from importlib.metadata import version as package_version
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 
@@ -29,6 +29,9 @@ from phalanx.scenario import (
     find_scenario,
     load_scenario,
 )
+
+if TYPE_CHECKING:
+    from phalanx.recording import Recording
 
 log = logging.getLogger("phalanx")
 
@@ -182,6 +185,7 @@ def sim(
         out_path.parent / "figures" if figures else None,
         as_json=json_,
         write_json=out_path.with_suffix(".report.json"),
+        recorded=result.recorded,
     )
 
 
@@ -192,11 +196,13 @@ def _report_and_figures(
     write_json: Path | None = None,
     fig_format: str = "png",
     dpi: float = 150.0,
+    recorded: Recording | None = None,
 ) -> None:
+    """Report on ``recording``; ``recorded`` is what it holds, when the caller has it in memory already."""
     from phalanx.analysis.report import compute_report, format_report, report_to_json  # start-up: only here
     from phalanx.recording import read_recording  # start-up: only the verbs that read recordings
 
-    rec = read_recording(recording)
+    rec = recorded if recorded is not None else read_recording(recording)
     rep = compute_report(rec)
     text = report_to_json(rep)
     if write_json is not None:

@@ -548,6 +548,99 @@ class _Kept:
             self.stride *= 2
 
 
+class RecordingBuilder:
+    """A :class:`Recording` built from messages as they come, in the order they were recorded.
+
+    :func:`read_recording` feeds it what it decodes from a file; the simulator feeds it what it
+    records, so it reports on a run without reading the file back (same messages, same
+    :class:`Recording`). Each key keeps at most ``max_per_key`` messages (see :class:`_Kept`);
+    scans only with ``include_scans``; Foxglove channels (no Phalanx key) never.
+    """
+
+    def __init__(self, include_scans: bool = False, max_per_key: int = MAX_PER_KEY):
+        if max_per_key < 2:
+            raise InputError(f"max_per_key={max_per_key!r} must be at least 2 messages per key")
+        self.include_scans = include_scans
+        self.max_per_key = max_per_key
+        self._kept: dict[str, _Kept] = {}
+        self._counts: dict[str, int] = defaultdict(int)
+        self._skip: dict[str, bool] = {}
+        self.start_ns: int | None = None
+        self.end_ns: int | None = None
+
+    def wants(self, topic: str, log_time_ns: int) -> bool:
+        """Count one message of ``topic`` at ``log_time_ns`` [ns]; True if it is to be decoded and kept."""
+        skip = self._skip.get(topic)
+        if skip is None:
+            skip = self._skip[topic] = _skipped(topic, self.include_scans)
+        if skip:
+            return False
+        self._counts[topic] += 1
+        if self.start_ns is None or log_time_ns < self.start_ns:
+            self.start_ns = log_time_ns
+        if self.end_ns is None or log_time_ns > self.end_ns:
+            self.end_ns = log_time_ns
+        k = self._kept.get(topic)
+        if k is None:
+            k = self._kept[topic] = _Kept()
+        return k.wants()
+
+    def keep(self, topic: str, log_time_ns: int, msg: object) -> None:
+        """Keep ``msg``, a message :meth:`wants` just counted."""
+        self._kept[topic].add(log_time_ns, msg, self.max_per_key)
+
+    def add(self, topic: str, log_time_ns: int, msg: object) -> None:
+        """Count and, unless decimated, keep one decoded message."""
+        if self.wants(topic, log_time_ns):
+            self.keep(topic, log_time_ns, msg)
+
+    def build(
+        self,
+        path: str | Path,
+        fleet: str = "",
+        complete: bool = True,
+        truncated: bool = False,
+        problems: list[str] | None = None,
+        segments: list[Path] | None = None,
+    ) -> Recording:
+        """The :class:`Recording` of everything added so far, ``path`` the file it was recorded to.
+
+        ``fleet`` defaults to the fleet of the first Phalanx key; ``problems`` are what reading
+        skipped (decimated keys are added to them).
+        """
+        problems = list(problems or [])
+        decimated = {topic: k.stride for topic, k in self._kept.items() if k.stride > 1}
+        for topic, stride in decimated.items():
+            problems.append(
+                f"{topic}: {self._counts[topic]} messages, every {stride}th kept (max_per_key={self.max_per_key})"
+            )
+        by_kind: dict[str, list] = defaultdict(list)
+        for topic, k in self._kept.items():
+            try:
+                f, kind, robot = keys.parse(topic)
+            except ValueError:
+                problems.append(f"topic {topic!r} is outside the Phalanx key space; ignored")
+                continue
+            fleet = fleet or f
+            items = sorted(k.items, key=lambda item: item[0])  # stable: equal log times keep their order
+            by_kind[kind].extend((robot, ns, m) for ns, m in items)
+        for kind in by_kind:
+            by_kind[kind].sort(key=lambda item: item[1])
+        return _assemble(
+            Path(path),
+            fleet,
+            by_kind,
+            dict(self._counts),
+            self.start_ns or 0,
+            self.end_ns or 0,
+            complete,
+            truncated,
+            problems,
+            decimated,
+            list(segments) if segments is not None else [Path(path)],
+        )
+
+
 def read_recording(path: str | Path, include_scans: bool = False, max_per_key: int = MAX_PER_KEY) -> Recording:
     """Read a Phalanx MCAP recording (finished or not, with its later segments) into a :class:`Recording`.
 
@@ -561,71 +654,38 @@ def read_recording(path: str | Path, include_scans: bool = False, max_per_key: i
     messages into ``Recording.scans``. Raises :class:`phalanx.errors.InputError` if the file is
     missing or not an MCAP file.
     """
-    if max_per_key < 2:
-        raise InputError(f"max_per_key={max_per_key!r} must be at least 2 messages per key")
+    builder = RecordingBuilder(include_scans, max_per_key)
     paths = _existing(path)
     problems: list[str] = []
     metadata: dict[str, dict[str, str]] = {}
-    kept: dict[str, _Kept] = {}
-    counts: dict[str, int] = defaultdict(int)
     complete, truncated = True, False
-    start_ns = end_ns = None
     decode = _Decodes(problems)
     for seg_path in paths:
         seg = _Segment(seg_path)
         for schema, channel, record in seg:
             topic = channel.topic
-            if _skipped(topic, include_scans):
-                continue
-            counts[topic] += 1
             t_ns = int(record.log_time)
-            start_ns = t_ns if start_ns is None or t_ns < start_ns else start_ns
-            end_ns = t_ns if end_ns is None or t_ns > end_ns else end_ns
-            k = kept.get(topic)
-            if k is None:
-                k = kept[topic] = _Kept()
-            if not k.wants():
+            if not builder.wants(topic, t_ns):
                 continue
             msg = decode(schema, channel, record)
             if msg is not None:
-                k.add(t_ns, msg, max_per_key)
+                builder.keep(topic, t_ns, msg)
         complete, truncated = complete and seg.complete, truncated or seg.truncated
         problems += _prefixed(seg, len(paths))
         for name, values in seg.metadata.items():
             metadata.setdefault(name, values)
     decode.summarise()
-    decimated = {topic: k.stride for topic, k in kept.items() if k.stride > 1}
-    for topic, stride in decimated.items():
-        problems.append(f"{topic}: {counts[topic]} messages, every {stride}th kept (max_per_key={max_per_key})")
-    for line in problems:
-        log.warning("%s: %s", path, line)
-
-    by_kind: dict[str, list] = defaultdict(list)
-    fleet = metadata.get("phalanx", {}).get("fleet", "")
-    for topic, k in kept.items():
-        try:
-            f, kind, robot = keys.parse(topic)
-        except ValueError:
-            problems.append(f"topic {topic!r} is outside the Phalanx key space; ignored")
-            continue
-        fleet = fleet or f
-        k.items.sort(key=lambda item: item[0])  # stable: equal log times keep their file order
-        by_kind[kind].extend((robot, ns, m) for ns, m in k.items)
-    for kind in by_kind:
-        by_kind[kind].sort(key=lambda item: item[1])
-    return _assemble(
-        Path(path),
-        fleet,
-        by_kind,
-        dict(counts),
-        start_ns or 0,
-        end_ns or 0,
+    rec = builder.build(
+        path,
+        metadata.get("phalanx", {}).get("fleet", ""),
         complete,
         truncated,
         problems,
-        decimated,
         paths,
     )
+    for line in rec.problems:
+        log.warning("%s: %s", path, line)
+    return rec
 
 
 def _assemble(

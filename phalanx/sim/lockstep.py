@@ -24,7 +24,7 @@ from phalanx.agents.process import AgentProcess
 from phalanx.clock import SimClock, SimTimebase
 from phalanx.loop import run_loops
 from phalanx.operator.keeper import ScriptPlayer, keeper_for
-from phalanx.recording import McapRecorder
+from phalanx.recording import McapRecorder, Recording, RecordingBuilder
 from phalanx.scenario import Scenario, agent_config
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
@@ -38,31 +38,44 @@ KEEPER_PERIOD_S = 0.5
 
 @dataclass
 class SimResult:
-    """What a lock-step run did: simulated duration [s], counts, and the recording path."""
+    """What a lock-step run did: simulated duration [s], counts, the recording path, and the
+    :class:`~phalanx.recording.Recording` of what was recorded (as reading the file back gives it)."""
 
     duration_s: float
     ticks: dict[int, int] = field(default_factory=dict)
     scans: int = 0
     dropped: int = 0
     recording: Path | None = None
+    recorded: Recording | None = None
 
 
 class RecordingSink:
-    """Everything on the bus, decoded as the recorder process decodes it, into ``writer``.
+    """Everything on the bus, decoded as the recorder process decodes it, into ``writer``, and
+    what it records into ``builder`` too (the report's :class:`~phalanx.recording.Recording`).
 
     Log time is the simulated time of delivery [ns] after ``epoch_s`` [s; Unix time].
     """
 
-    def __init__(self, writer: McapRecorder, fleet: str, timebase: SimTimebase, epoch_s: float = 0.0):
+    def __init__(
+        self,
+        writer: McapRecorder,
+        fleet: str,
+        timebase: SimTimebase,
+        epoch_s: float = 0.0,
+        builder: RecordingBuilder | None = None,
+    ):
         self.writer = writer
         self.timebase = timebase
         self.decoder = any_decoder(fleet)
         self.epoch_ns = int(round(epoch_s * 1e9))
+        self.builder = builder
 
     def receive(self, key: str, payload: bytes) -> None:
         msg = self.decoder.decode(key, payload)
         if msg is not None:
-            self.writer.write(key, msg, self.epoch_ns + int(round(self.timebase.now() * 1e9)))
+            t_ns = self.epoch_ns + int(round(self.timebase.now() * 1e9))
+            if self.writer.write(key, msg, t_ns) and self.builder is not None:
+                self.builder.add(key, t_ns, msg)
 
 
 class Progress:
@@ -94,8 +107,9 @@ def run_lockstep(
 ) -> SimResult:
     """Run ``scenario`` for ``duration_s`` simulated seconds (default: the scenario's).
 
-    Writes an MCAP recording to ``out`` if given. ``progress(t, duration)`` is called about
-    every simulated second.
+    Writes an MCAP recording to ``out`` if given, and returns what it recorded as
+    :attr:`SimResult.recorded` (the :class:`~phalanx.recording.Recording` reading the file back
+    gives, without reading it). ``progress(t, duration)`` is called about every simulated second.
     """
     duration = float(scenario.duration_s if duration_s is None else duration_s)
     world_seed, agents_seed = np.random.SeedSequence(scenario.seed).spawn(2)
@@ -103,8 +117,9 @@ def run_lockstep(
     bus = InMemoryBus()
     fleet = scenario.fleet
     writer = McapRecorder(Path(out), fleet, include_scans=include_scans, foxglove=True) if out is not None else None
+    builder = RecordingBuilder(include_scans) if out is not None else None
     if writer is not None:
-        sink = RecordingSink(writer, fleet, timebase, scenario.recording_epoch_s)
+        sink = RecordingSink(writer, fleet, timebase, scenario.recording_epoch_s, builder)
         for key_expr in keys.record_key_exprs(fleet):
             if include_scans or key_expr != keys.scan(fleet, "*"):  # unrecorded scans are not decoded
                 bus.subscribe(key_expr, sink.receive)
@@ -145,4 +160,5 @@ def run_lockstep(
         scans=server.stats.scans,
         dropped=server.dropped + sum(a.stats.dropped for a in agents),
         recording=Path(out) if out is not None else None,
+        recorded=builder.build(Path(out), fleet) if builder is not None and out is not None else None,
     )

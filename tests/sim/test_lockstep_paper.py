@@ -179,3 +179,19 @@ def test_same_seed_same_recording(tmp_path):
     np.testing.assert_array_equal(ra.truth.positions, rb.truth.positions)
     for robot in ra.telemetry:
         np.testing.assert_array_equal(ra.telemetry[robot].muhat, rb.telemetry[robot].muhat)
+
+
+@pytest.mark.parametrize("sensor", ["ideal", "lidar"])
+def test_the_run_reports_on_what_its_file_holds(tmp_path, sensor):
+    """``phalanx sim`` reports from the messages it recorded, without reading the file back:
+    that must be exactly the report ``phalanx report`` computes from the file."""
+    scn = load_scenario(EXAMPLES / "paper_office_motion.toml", [f"sensor={sensor}"])
+    out = tmp_path / "run.mcap"
+    result = run_lockstep(scn, 30.0, out)
+    from_file = read_recording(out)
+    assert result.recorded is not None
+    assert result.recorded.message_counts == from_file.message_counts
+    assert (result.recorded.start_ns, result.recorded.end_ns) == (from_file.start_ns, from_file.end_ns)
+    assert result.recorded.complete and from_file.complete
+    np.testing.assert_array_equal(result.recorded.truth.positions, from_file.truth.positions)
+    assert report_to_json(compute_report(result.recorded)) == report_to_json(compute_report(from_file))
