@@ -77,16 +77,41 @@ def _fit(positions: np.ndarray, shape: np.ndarray) -> np.ndarray:
     return fit_shape(positions, shape)[0]
 
 
+class _SceneParts:
+    """What a scenario's scene draws the same every time: colours, sizes, edges, the shape, obstacles."""
+
+    def __init__(self, s: Scenario):
+        body = s.world.body
+        self.ids = [r.id for r in s.robots]
+        self.id_text = [str(i) for i in self.ids]
+        self.offset = body.chassis_offset_m
+        self.chassis_color = fg.Color(r=0.2, g=0.25, b=0.33, a=0.9)
+        self.chassis_size = fg.Vector3(x=body.chassis_length_m, y=body.chassis_width_m, z=0.2)
+        d = 2 * body.sensor_radius_m
+        self.housing_size = fg.Vector3(x=d, y=d, z=0.1)
+        self.housing_color = fg.Color(r=0.35, g=0.65, b=1.0, a=1.0)
+        self.white = fg.Color(r=1.0, g=1.0, b=1.0, a=1.0)
+        self.ghost_color = fg.Color(r=0.6, g=0.6, b=0.6, a=0.6)
+        self.level = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        self.edge_pose = _pose(0.0, 0.0, 0.3)
+        self.ghost_pose = _pose(0.0, 0.0, 0.29)
+        self.edges = [(a - 1, b - 1, float(dist)) for (a, b), dist in zip(s.edges, s.distances_m)]
+        self.shape = s.shape_positions()
+        self.obstacles = _obstacles(s)
+
+
 class FoxgloveState:
     """What the conversions remember between messages: the scenario, last scene time, log dedup."""
 
     def __init__(self) -> None:
         self.scenario: Scenario | None = None
+        self.parts: _SceneParts | None = None
         self.meta_json: str | None = None
         self.last_scene_ns: int | None = None
         self.scale = 1.0
         self.op_seq: int | None = None
         self.tracked: dict[int, tuple[bool, ...]] = {}
+        self.frames: dict[int, str] = {}
 
 
 def convert(state: FoxgloveState, fleet: str, msg: object, log_time_ns: int) -> Iterator[tuple[str, FoxgloveMessage]]:
@@ -97,8 +122,9 @@ def convert(state: FoxgloveState, fleet: str, msg: object, log_time_ns: int) -> 
             state.meta_json = msg.scenario_json
             try:
                 state.scenario = scenario_from_json(msg.scenario_json)
+                state.parts = _SceneParts(state.scenario)
             except Exception:  # noqa: BLE001 - a bad meta leaves the scene undrawn, the recording goes on
-                state.scenario = None
+                state.scenario = state.parts = None
             s = state.scenario
             text = f"world: fleet={msg.fleet} sensor={msg.sensor}" + (
                 f" robots={s.n} shape={s.shape_name} edges={len(s.edges)} seed={s.seed}"
@@ -108,37 +134,36 @@ def convert(state: FoxgloveState, fleet: str, msg: object, log_time_ns: int) -> 
             yield topic(fleet, "log"), fg.Log(timestamp=ts, level=fg.LogLevel.Info, message=text, name="world")
     elif isinstance(msg, Truth):
         p = unpack_f32(msg.positions).reshape(-1, 2)
-        h = unpack_f32(msg.headings)
-        ids = (
-            [r.id for r in state.scenario.robots]
-            if state.scenario and state.scenario.n == len(p)
-            else list(range(1, len(p) + 1))
-        )
+        xs, ys = p[:, 0].tolist(), p[:, 1].tolist()
+        hs = unpack_f32(msg.headings).tolist()
+        parts = state.parts
+        ids = parts.ids if parts is not None and len(parts.ids) == len(p) else list(range(1, len(p) + 1))
+        frames = [state.frames.get(rid) or state.frames.setdefault(rid, robot_frame(rid)) for rid in ids]
+        origins = [fg.Vector3(x=x, y=y, z=0.0) for x, y in zip(xs, ys)]
+        turns = [_yaw(th) for th in hs]
         yield (
             topic(fleet, "tf"),
             fg.FrameTransforms(
                 transforms=[
                     fg.FrameTransform(
-                        timestamp=ts,
-                        parent_frame_id=WORLD_FRAME,
-                        child_frame_id=robot_frame(rid),
-                        translation=fg.Vector3(x=float(x), y=float(y), z=0.0),
-                        rotation=_yaw(float(th)),
+                        timestamp=ts, parent_frame_id=WORLD_FRAME, child_frame_id=f, translation=o, rotation=q
                     )
-                    for rid, (x, y), th in zip(ids, p, h)
+                    for f, o, q in zip(frames, origins, turns)
                 ]
             ),
         )
         yield (
             topic(fleet, "poses"),
             fg.PosesInFrame(
-                timestamp=ts, frame_id=WORLD_FRAME, poses=[_pose(x, y, 0.0, th) for (x, y), th in zip(p, h)]
+                timestamp=ts,
+                frame_id=WORLD_FRAME,
+                poses=[fg.Pose(position=o, orientation=q) for o, q in zip(origins, turns)],
             ),
         )
         due = state.last_scene_ns is None or log_time_ns - state.last_scene_ns >= 1e9 / SCENE_RATE_HZ
-        if state.scenario is not None and state.scenario.n == len(p) and due:
+        if parts is not None and len(parts.ids) == len(p) and due:
             state.last_scene_ns = log_time_ns
-            yield topic(fleet, "formation"), scene(state.scenario, p, h, state.scale, ts)
+            yield topic(fleet, "formation"), _scene(parts, p, xs, ys, hs, turns, state.scale, ts)
     elif isinstance(msg, Telemetry):
         state.scale = float(msg.scale)
         tracked = tuple(bool(t) for t in msg.tracked)
@@ -186,63 +211,67 @@ def convert(state: FoxgloveState, fleet: str, msg: object, log_time_ns: int) -> 
         )
 
 
-def scene(s: Scenario, p: np.ndarray, h: np.ndarray, scale: float, ts: fg.Timestamp) -> fg.SceneUpdate:
-    """The formation now: robots, edges coloured by true error, the fitted desired shape, obstacles."""
-    body = s.world.body
-    ids = [r.id for r in s.robots]
-    cubes, cylinders, texts = [], [], []
-    for rid, (x, y), th in zip(ids, p, h):
-        cx, cy = x - body.chassis_offset_m * math.cos(th), y - body.chassis_offset_m * math.sin(th)
-        cubes.append(
-            fg.CubePrimitive(
-                pose=_pose(cx, cy, 0.1, th),
-                color=fg.Color(r=0.2, g=0.25, b=0.33, a=0.9),
-                size=fg.Vector3(x=body.chassis_length_m, y=body.chassis_width_m, z=0.2),
-            )
+def _scene(
+    parts: _SceneParts,
+    p: np.ndarray,
+    xs: list[float],
+    ys: list[float],
+    hs: list[float],
+    turns: list[fg.Quaternion],
+    scale: float,
+    ts: fg.Timestamp,
+) -> fg.SceneUpdate:
+    """The formation now: robots, edges coloured by true error, the fitted desired shape, obstacles.
+
+    ``p`` (n, 2) positions [m; world frame], also as ``xs``, ``ys`` lists; ``hs`` headings [rad]
+    and ``turns`` their quaternions; ``scale`` the commanded scale.
+    """
+    off = parts.offset
+    cubes = [
+        fg.CubePrimitive(
+            pose=fg.Pose(position=fg.Vector3(x=x - off * math.cos(th), y=y - off * math.sin(th), z=0.1), orientation=q),
+            color=parts.chassis_color,
+            size=parts.chassis_size,
         )
-        d = 2 * body.sensor_radius_m
-        cylinders.append(
-            fg.CylinderPrimitive(
-                pose=_pose(x, y, 0.25),
-                size=fg.Vector3(x=d, y=d, z=0.1),
-                bottom_scale=1.0,
-                top_scale=1.0,
-                color=fg.Color(r=0.35, g=0.65, b=1.0, a=1.0),
-            )
+        for x, y, th, q in zip(xs, ys, hs, turns)
+    ]
+    cylinders = [
+        fg.CylinderPrimitive(
+            pose=fg.Pose(position=fg.Vector3(x=x, y=y, z=0.25), orientation=parts.level),
+            size=parts.housing_size,
+            bottom_scale=1.0,
+            top_scale=1.0,
+            color=parts.housing_color,
         )
-        texts.append(
-            fg.TextPrimitive(
-                pose=_pose(x, y, 0.45),
-                billboard=True,
-                font_size=14.0,
-                scale_invariant=True,
-                color=fg.Color(r=1.0, g=1.0, b=1.0, a=1.0),
-                text=str(rid),
-            )
+        for x, y in zip(xs, ys)
+    ]
+    texts = [
+        fg.TextPrimitive(
+            pose=fg.Pose(position=fg.Vector3(x=x, y=y, z=0.45), orientation=parts.level),
+            billboard=True,
+            font_size=14.0,
+            scale_invariant=True,
+            color=parts.white,
+            text=label,
         )
-    lines = []
-    for (a, b), dist in zip(s.edges, s.distances_m):
-        err = float(np.linalg.norm(p[a - 1] - p[b - 1]) - dist * scale)
-        lines.append(
-            fg.LinePrimitive(
-                type=fg.LinePrimitiveLineType.LineList,
-                pose=_pose(0.0, 0.0, 0.3),
-                thickness=0.025,
-                scale_invariant=False,
-                color=error_color(err),
-                points=[
-                    fg.Point3(x=float(p[a - 1][0]), y=float(p[a - 1][1]), z=0.0),
-                    fg.Point3(x=float(p[b - 1][0]), y=float(p[b - 1][1]), z=0.0),
-                ],
-            )
+        for x, y, label in zip(xs, ys, parts.id_text)
+    ]
+    lines = [
+        fg.LinePrimitive(
+            type=fg.LinePrimitiveLineType.LineList,
+            pose=parts.edge_pose,
+            thickness=0.025,
+            scale_invariant=False,
+            color=error_color(math.hypot(xs[a] - xs[b], ys[a] - ys[b]) - dist * scale),
+            points=[fg.Point3(x=xs[a], y=ys[a], z=0.0), fg.Point3(x=xs[b], y=ys[b], z=0.0)],
         )
-    ghost = _fit(p, s.shape_positions() * scale)
+        for a, b, dist in parts.edges
+    ]
+    ghost = _fit(p, parts.shape * scale)
+    gx, gy = ghost[:, 0].tolist(), ghost[:, 1].tolist()
     ghost_pts = []
-    for a, b in s.edges:
-        ghost_pts += [
-            fg.Point3(x=float(ghost[a - 1][0]), y=float(ghost[a - 1][1]), z=0.0),
-            fg.Point3(x=float(ghost[b - 1][0]), y=float(ghost[b - 1][1]), z=0.0),
-        ]
+    for a, b, _ in parts.edges:
+        ghost_pts += [fg.Point3(x=gx[a], y=gy[a], z=0.0), fg.Point3(x=gx[b], y=gy[b], z=0.0)]
     entities = [
         fg.SceneEntity(
             timestamp=ts,
@@ -262,19 +291,18 @@ def scene(s: Scenario, p: np.ndarray, h: np.ndarray, scale: float, ts: fg.Timest
             lines=[
                 fg.LinePrimitive(
                     type=fg.LinePrimitiveLineType.LineList,
-                    pose=_pose(0.0, 0.0, 0.29),
+                    pose=parts.ghost_pose,
                     thickness=2.0,
                     scale_invariant=True,
-                    color=fg.Color(r=0.6, g=0.6, b=0.6, a=0.6),
+                    color=parts.ghost_color,
                     points=ghost_pts,
                 )
             ],
         ),
     ]
-    obstacles = _obstacles(s)
-    if obstacles is not None:
+    if parts.obstacles is not None:
         entities.append(
-            fg.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id="obstacles", frame_locked=False, **obstacles)
+            fg.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id="obstacles", frame_locked=False, **parts.obstacles)
         )
     return fg.SceneUpdate(entities=entities)
 
