@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 from importlib.metadata import version as package_version
 from pathlib import Path
@@ -165,14 +166,20 @@ def sim(
         scn.seed,
         total,
     )
+    beside = (os.cpu_count() or 1) > 1  # the recording in its own process, beside the loops
     if progress and sys.stderr.isatty():
         with Progress(transient=True) as bar:
             task = bar.add_task("simulating", total=total)
             result = run_lockstep(
-                scn, total, out_path, include_scans=scans, progress=lambda t, d: bar.update(task, completed=t)
+                scn,
+                total,
+                out_path,
+                include_scans=scans,
+                progress=lambda t, d: bar.update(task, completed=t),
+                recorder_process=beside,
             )
     else:
-        result = run_lockstep(scn, total, out_path, include_scans=scans)
+        result = run_lockstep(scn, total, out_path, include_scans=scans, recorder_process=beside)
     log.info(
         "sim recorded %s ticks=%d scans=%d dropped=%d",
         out_path,

@@ -24,11 +24,12 @@ from phalanx.agents.process import AgentProcess
 from phalanx.clock import SimClock, SimTimebase
 from phalanx.loop import run_loops
 from phalanx.operator.keeper import ScriptPlayer, keeper_for
-from phalanx.recording import McapRecorder, Recording, RecordingBuilder
+from phalanx.recording import Recording
 from phalanx.scenario import Scenario, agent_config
 from phalanx.sim.bus import InMemoryBus
+from phalanx.sim.recorder import InlineRecorder, ProcessRecorder
 from phalanx.wire import keys
-from phalanx.wire.codec import any_decoder, encode
+from phalanx.wire.codec import encode
 from phalanx.world.model import World
 from phalanx.world.server import WorldServer
 
@@ -50,32 +51,16 @@ class SimResult:
 
 
 class RecordingSink:
-    """Everything on the bus, decoded as the recorder process decodes it, into ``writer``, and
-    what it records into ``builder`` too (the report's :class:`~phalanx.recording.Recording`).
+    """Everything on the bus, stamped with the simulated time of delivery [ns] after
+    ``epoch_s`` [s; Unix time], into ``recorder`` (:mod:`phalanx.sim.recorder`)."""
 
-    Log time is the simulated time of delivery [ns] after ``epoch_s`` [s; Unix time].
-    """
-
-    def __init__(
-        self,
-        writer: McapRecorder,
-        fleet: str,
-        timebase: SimTimebase,
-        epoch_s: float = 0.0,
-        builder: RecordingBuilder | None = None,
-    ):
-        self.writer = writer
+    def __init__(self, recorder: InlineRecorder | ProcessRecorder, timebase: SimTimebase, epoch_s: float = 0.0):
+        self.recorder = recorder
         self.timebase = timebase
-        self.decoder = any_decoder(fleet)
         self.epoch_ns = int(round(epoch_s * 1e9))
-        self.builder = builder
 
     def receive(self, key: str, payload: bytes) -> None:
-        msg = self.decoder.decode(key, payload)
-        if msg is not None:
-            t_ns = self.epoch_ns + int(round(self.timebase.now() * 1e9))
-            if self.writer.write(key, msg, t_ns) and self.builder is not None:
-                self.builder.add(key, t_ns, msg)
+        self.recorder.record(key, payload, self.epoch_ns + int(round(self.timebase.now() * 1e9)))
 
 
 class Progress:
@@ -104,61 +89,68 @@ def run_lockstep(
     out: Path | str | None = None,
     include_scans: bool = False,
     progress: Callable[[float, float], None] | None = None,
+    recorder_process: bool = False,
 ) -> SimResult:
     """Run ``scenario`` for ``duration_s`` simulated seconds (default: the scenario's).
 
     Writes an MCAP recording to ``out`` if given, and returns what it recorded as
     :attr:`SimResult.recorded` (the :class:`~phalanx.recording.Recording` reading the file back
-    gives, without reading it). ``progress(t, duration)`` is called about every simulated second.
+    gives, without reading it). ``recorder_process`` writes it from a process of its own, beside
+    the loops (:class:`~phalanx.sim.recorder.ProcessRecorder`; the same file). ``progress(t,
+    duration)`` is called about every simulated second.
     """
     duration = float(scenario.duration_s if duration_s is None else duration_s)
     world_seed, agents_seed = np.random.SeedSequence(scenario.seed).spawn(2)
     timebase = SimTimebase()
     bus = InMemoryBus()
     fleet = scenario.fleet
-    writer = McapRecorder(Path(out), fleet, include_scans=include_scans, foxglove=True) if out is not None else None
-    builder = RecordingBuilder(include_scans) if out is not None else None
-    if writer is not None:
-        sink = RecordingSink(writer, fleet, timebase, scenario.recording_epoch_s, builder)
+    recorder: InlineRecorder | ProcessRecorder | None = None
+    if out is not None:
+        recorder = (ProcessRecorder if recorder_process else InlineRecorder)(Path(out), fleet, include_scans)
+        sink = RecordingSink(recorder, timebase, scenario.recording_epoch_s)
         for key_expr in keys.record_key_exprs(fleet):
             if include_scans or key_expr != keys.scan(fleet, "*"):  # unrecorded scans are not decoded
                 bus.subscribe(key_expr, sink.receive)
-    world = World(scenario, np.random.default_rng(world_seed))
-    server = WorldServer(
-        world,
-        bus,
-        SimClock(timebase),
-        physics_rate_hz=scenario.world.physics_rate_hz,
-        truth_rate_hz=scenario.world.truth_rate_hz,
-    )
-    keeper = keeper_for(
-        scenario, bus, SimClock(timebase), period_s=KEEPER_PERIOD_S, seq_clock=lambda: int(timebase.now() * 1000)
-    )
-    loops: list = [server, keeper, ScriptPlayer(keeper.link, scenario.script, SimClock(timebase))]
-    agents: list[AgentProcess] = []
-    for robot, seed in zip((r.id for r in scenario.robots), agents_seed.spawn(scenario.n)):
-        config = agent_config(scenario, robot)
-        clock = SimClock(timebase, config.clock_offset_s, config.clock_skew)
-        schedule = TickSchedule.for_agent(config, start_s=clock.now(), rng=np.random.default_rng(seed))
-        agents.append(AgentProcess(Agent(config), bus, clock, schedule))
-    loops += agents
-    if progress is not None:
-        loops.append(Progress(SimClock(timebase), duration, progress))
-    try:
+    recorded = None
+    try:  # the recording process is ended whatever happens from here on
+        world = World(scenario, np.random.default_rng(world_seed))
+        server = WorldServer(
+            world,
+            bus,
+            SimClock(timebase),
+            physics_rate_hz=scenario.world.physics_rate_hz,
+            truth_rate_hz=scenario.world.truth_rate_hz,
+        )
+        keeper = keeper_for(
+            scenario, bus, SimClock(timebase), period_s=KEEPER_PERIOD_S, seq_clock=lambda: int(timebase.now() * 1000)
+        )
+        loops: list = [server, keeper, ScriptPlayer(keeper.link, scenario.script, SimClock(timebase))]
+        agents: list[AgentProcess] = []
+        for robot, seed in zip((r.id for r in scenario.robots), agents_seed.spawn(scenario.n)):
+            config = agent_config(scenario, robot)
+            clock = SimClock(timebase, config.clock_offset_s, config.clock_skew)
+            schedule = TickSchedule.for_agent(config, start_s=clock.now(), rng=np.random.default_rng(seed))
+            agents.append(AgentProcess(Agent(config), bus, clock, schedule))
+        loops += agents
+        if progress is not None:
+            loops.append(Progress(SimClock(timebase), duration, progress))
         run_loops(loops, timebase, until=duration)
         world.advance(duration)
         bus.publish(keys.truth(fleet), encode(world.truth()))
         bus.publish(keys.world_meta(fleet), encode(world.meta()))
         if progress is not None:
             progress(duration, duration)
-    finally:
-        if writer is not None:
-            writer.close()
+    except BaseException:
+        if recorder is not None:
+            recorder.abort()  # the file is finished with what was recorded
+        raise
+    if recorder is not None:
+        recorded = recorder.finish()
     return SimResult(
         duration_s=duration,
         ticks={a.robot: a.stats.ticks for a in agents},
         scans=server.stats.scans,
         dropped=server.dropped + sum(a.stats.dropped for a in agents),
         recording=Path(out) if out is not None else None,
-        recorded=builder.build(Path(out), fleet) if builder is not None and out is not None else None,
+        recorded=recorded,
     )

@@ -1,0 +1,203 @@
+"""The simulator's recording: written in its own process, or inline.
+
+Under ``phalanx up`` the recorder is a process of its own; ``phalanx sim`` can do the same, so
+that on a machine with more than one core the fleet's loops and the recording (decoding,
+JSON, the Foxglove channels, compression) run side by side. Either way the same
+:class:`RecordWriter` decodes each sample as the recorder process does, writes it and keeps
+it for the report (:class:`~phalanx.recording.RecordingBuilder`), so both give the same file
+and the same :class:`~phalanx.recording.Recording`.
+
+:class:`ProcessRecorder` sends the samples ``(key, payload, log_time_ns)`` in batches down a
+pipe to ``python -c`` running :func:`child_main` (from a thread, so the loops never wait for
+the pipe), and receives the :class:`~phalanx.recording.Recording` back when it finishes. The
+child ignores SIGINT (Ctrl-C reaches the whole process group; the simulator decides) and
+finishes the file when the pipe ends, also when the simulator dies: what reached it is kept,
+in a finished, indexed file.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import pickle
+import queue
+import signal
+import struct
+import subprocess
+import sys
+import threading
+from pathlib import Path
+from typing import IO
+
+import phalanx
+from phalanx.errors import InputError
+from phalanx.recording import McapRecorder, Recording, RecordingBuilder
+from phalanx.wire.codec import any_decoder
+
+log = logging.getLogger(__name__)
+
+BATCH = 512
+"""Samples sent to the recording process at once."""
+
+FINISH_TIMEOUT_S = 120.0
+"""How long the simulator waits for the recording process to finish its file at the end [s]."""
+
+_FRAME = struct.Struct("<Q")
+_Sample = tuple[str, bytes, int]
+
+
+class RecordWriter:
+    """Decodes samples as the recorder process does, records them to ``out`` with Foxglove's
+    channels, and keeps them for the report."""
+
+    def __init__(self, out: Path, fleet: str, include_scans: bool):
+        self.out = Path(out)
+        self.fleet = fleet
+        self.writer = McapRecorder(self.out, fleet, include_scans=include_scans, foxglove=True)
+        self.decoder = any_decoder(fleet)
+        self.builder = RecordingBuilder(include_scans)
+
+    def record(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        msg = self.decoder.decode(key, payload)
+        if msg is not None and self.writer.write(key, msg, log_time_ns):
+            self.builder.add(key, log_time_ns, msg)
+
+    def finish(self) -> Recording:
+        """Finish the file; the :class:`~phalanx.recording.Recording` of what was recorded."""
+        self.writer.close()
+        return self.builder.build(self.out, self.fleet)
+
+
+class InlineRecorder:
+    """:class:`RecordWriter` in the simulator's own process."""
+
+    def __init__(self, out: Path, fleet: str, include_scans: bool):
+        self._writer = RecordWriter(out, fleet, include_scans)
+        self.record = self._writer.record
+
+    def finish(self) -> Recording:
+        return self._writer.finish()
+
+    def abort(self) -> None:
+        self._writer.writer.close()
+
+
+def _write_frame(stream: IO[bytes], obj: object) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(_FRAME.pack(len(data)))
+    stream.write(data)
+
+
+def _read_frame(stream: IO[bytes]) -> object | None:
+    """The next frame's object, or None at the end of the stream (also a torn last frame)."""
+    head = stream.read(_FRAME.size)
+    if len(head) < _FRAME.size:
+        return None
+    (size,) = _FRAME.unpack(head)
+    data = stream.read(size)
+    if len(data) < size:
+        return None
+    return pickle.loads(data)
+
+
+class ProcessRecorder:
+    """:class:`RecordWriter` in a process of its own; ``record`` only queues the sample.
+
+    ``log_level`` and ``log_format`` set up the child's logging (on the same stderr).
+    """
+
+    def __init__(
+        self,
+        out: Path,
+        fleet: str,
+        include_scans: bool,
+        log_level: int | None = None,
+        log_format: str = "%(asctime)s %(name)s %(levelname)s %(message)s",
+    ):
+        level = logging.getLogger().getEffectiveLevel() if log_level is None else log_level
+        env = dict(os.environ)
+        root = str(Path(phalanx.__file__).resolve().parents[1])  # the same phalanx as this process
+        env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+        argv = [sys.executable, "-c", "from phalanx.sim.recorder import child_main; child_main()"]
+        self._proc = subprocess.Popen(
+            [*argv, str(out), fleet, "1" if include_scans else "0", str(level), log_format],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+        )
+        self._batch: list[_Sample] = []
+        self._outbox: queue.SimpleQueue[list[_Sample] | None] = queue.SimpleQueue()
+        self._send_error: BaseException | None = None
+        self._sender = threading.Thread(target=self._send, name="recording-sender", daemon=True)
+        self._sender.start()
+
+    def record(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        self._batch.append((key, payload, log_time_ns))
+        if len(self._batch) >= BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._send_error is not None:
+            raise InputError(f"the recording process stopped taking samples ({self._send_error}); see its log above")
+        self._outbox.put(self._batch)
+        self._batch = []
+
+    def _send(self) -> None:
+        stdin = self._proc.stdin
+        assert stdin is not None
+        try:
+            while (batch := self._outbox.get()) is not None:
+                _write_frame(stdin, batch)
+            stdin.close()
+        except (BrokenPipeError, OSError) as exc:
+            self._send_error = exc
+
+    def _end_input(self) -> None:
+        self._outbox.put(None)
+        self._sender.join(FINISH_TIMEOUT_S)
+        if not self._sender.is_alive():
+            self._proc.stdin = None  # the sender closed it; communicate() must not flush it again
+
+    def finish(self) -> Recording:
+        """Send what is left, let the child finish the file, and return its :class:`Recording`."""
+        self._flush()
+        self._end_input()
+        try:
+            out, _ = self._proc.communicate(timeout=FINISH_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+            raise InputError(
+                f"the recording process did not finish its file within {FINISH_TIMEOUT_S:g} s; it was killed"
+            ) from None
+        result = pickle.loads(out) if self._proc.returncode == 0 and out else None
+        if not isinstance(result, Recording):
+            raise InputError(f"the recording process failed (exit status {self._proc.returncode}); see its log above")
+        return result
+
+    def abort(self) -> None:
+        """End the child after an error: it finishes the file with what it has."""
+        self._end_input()
+        try:
+            self._proc.communicate(timeout=FINISH_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+
+
+def child_main() -> None:
+    """The recording process: ``out fleet include_scans log_level log_format`` on the command line,
+    framed batches of samples on stdin until it ends, the pickled Recording on stdout at the end."""
+    out, fleet, scans, level, fmt = sys.argv[1:6]
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    logging.basicConfig(level=int(level), format=fmt, stream=sys.stderr)
+    writer = RecordWriter(Path(out), fleet, scans == "1")
+    stdin = sys.stdin.buffer
+    try:
+        while (batch := _read_frame(stdin)) is not None:
+            for key, payload, t_ns in batch:  # type: ignore[attr-defined]
+                writer.record(key, payload, t_ns)
+    finally:
+        recording = writer.finish()
+    sys.stdout.buffer.write(pickle.dumps(recording, protocol=pickle.HIGHEST_PROTOCOL))
+    sys.stdout.buffer.flush()
