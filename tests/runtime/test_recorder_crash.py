@@ -7,6 +7,7 @@ recover`` turns the crashed file into one the official ``mcap`` reader opens wit
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -130,6 +131,9 @@ def test_recorder_kill9_loses_about_a_second_recover_and_next_segment(router, op
 
 
 def test_sim_kill9_loses_about_a_second_and_recovers(tmp_path):
+    """``kill -9`` of the simulator *and* its recording process (its process group: a lost
+    machine, the OOM killer). Killing the simulator alone leaves a finished file
+    (tests/sim/test_recorder_process.py)."""
     out = tmp_path / "sim.mcap"
     proc = Process(
         phalanx(
@@ -158,6 +162,7 @@ def test_sim_kill9_loses_about_a_second_and_recovers(tmp_path):
 
         assert wait_until(grew, 60.0, interval_s=0.05), proc.log_text()
     finally:
+        os.killpg(proc.popen.pid, signal.SIGKILL)  # its own session: the simulator and its recording process
         proc.stop(signal.SIGKILL)
     gaps = np.diff(changes[1:])  # after the file was created
     print(f"sim file grew every {np.round(gaps, 2).tolist()} s")
