@@ -6,9 +6,15 @@ For the LIDAR and the ideal sensor, best of N:
 
 - end to end: ``phalanx sim examples/paper_static_calibrated.toml --duration D --no-figures``
   as a user runs it (a new process: start-up, the loops, the recording, the report);
+  (on a machine with more than one core its recording is written by a process of its own,
+  beside the loops: ``phalanx.sim.recorder``);
 - start-up: ``phalanx --version`` (interpreter, imports, the command line);
-- the loops alone (in this process, no recording), the recording's cost (the same run writing
-  its MCAP file, minus the loops alone) and the report (reading the file and computing it).
+- the loops alone (in this process, no recording);
+- the recording inline (the same run writing its MCAP file in this process, minus the loops
+  alone), and beside the loops: what it adds to the loops' process (queueing and pickling the
+  samples) and what the recording process spends (its start-up, decoding, JSON, Foxglove, zstd);
+- the report: computed from what the run recorded (as ``phalanx sim`` does), and reading the
+  file back first (as ``phalanx report`` does).
 
 Wall seconds and CPU seconds (user + system: less sensitive to a busy machine) are printed;
 the real-time factor is simulated seconds per wall second. Targets (issue: one loop): end to
@@ -91,17 +97,34 @@ def main() -> None:
             scn = load_scenario(EXAMPLE, [f'sensor="{sensor}"'])
             loops = best_call(lambda scn=scn: run_lockstep(scn, d), args.repeat)
             out = Path(tmp) / f"{sensor}.mcap"
-            recorded = best_call(lambda scn=scn, out=out: run_lockstep(scn, d, out), args.repeat)
-            report = best_call(lambda out=out: compute_report(read_recording(out)), args.repeat)
+            inline = best_call(lambda scn=scn, out=out: run_lockstep(scn, d, out), args.repeat)
+            beside, child = best_beside(scn, d, out, args.repeat)
+            recorded = run_lockstep(scn, d, out).recorded
+            report = best_call(lambda rec=recorded: compute_report(rec), args.repeat)
+            reread = best_call(lambda out=out: compute_report(read_recording(out)), args.repeat)
             print(
                 f"  {sensor:5s}: end to end {e2e[0]:6.2f} / {e2e[1]:6.2f}  (real-time factor {d / e2e[0]:6.1f}; "
                 f"{d / e2e[1]:6.1f} per cpu s)"
             )
+            print(f"         loops alone {loops[0]:6.2f} / {loops[1]:6.2f} (factor {d / loops[0]:6.1f})")
             print(
-                f"         loops alone {loops[0]:6.2f} / {loops[1]:6.2f} (factor {d / loops[0]:6.1f}), "
-                f"recording +{recorded[0] - loops[0]:5.2f} / +{recorded[1] - loops[1]:5.2f}, "
-                f"report {report[0]:5.2f} / {report[1]:5.2f}"
+                f"         recording inline +{inline[0] - loops[0]:5.2f} / +{inline[1] - loops[1]:5.2f}; "
+                f"beside: loops +{beside[0] - loops[0]:5.2f} / +{beside[1] - loops[1]:5.2f}, "
+                f"its process {child:5.2f} cpu s"
             )
+            print(f"         report {report[0]:5.2f} / {report[1]:5.2f}, reading the file first {reread[0]:5.2f}")
+
+
+def best_beside(scn, d: float, out: Path, repeat: int) -> tuple[tuple[float, float], float]:
+    """Best wall and CPU seconds of the loops' process with the recording process beside it,
+    and the least CPU seconds that process spent."""
+    wall, cpu, child = float("inf"), float("inf"), float("inf")
+    for _ in range(repeat):
+        k0, c0, t0 = _cpu_children(), _cpu_self(), time.perf_counter()
+        run_lockstep(scn, d, out, recorder_process=True)
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, _cpu_self() - c0)
+        child = min(child, _cpu_children() - k0)
+    return (wall, cpu), child
 
 
 if __name__ == "__main__":
