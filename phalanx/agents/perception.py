@@ -26,9 +26,11 @@ Pipeline, vectorised over beams and clusters (one scan costs about a hundred num
    ``lost_timeout_s`` and is then flagged not tracked (it is re-acquired when a circle appears
    inside its gate again).
 6. **Re-acquire.** (:meth:`Perception._reacquire`, only while a neighbour is lost) a lost track
-   (one that was tracked before) stops coasting on the neighbour's estimated velocity, and is searched for in a gate that grows
+   stops coasting on the neighbour's estimated velocity, and is searched for in a gate that grows
    with the time it has been lost (``REACQUIRE_GROWTH_M_S``, up to ``REACQUIRE_GATE_M``) around
-   two anchors: its last measured position and the robot's a-priori guess. The nearest circle not
+   two anchors: its last measured position and the robot's a-priori guess. A neighbour never
+   seen (its guess farther than ``gate_m`` from where it stands) is lost from the first scan on,
+   and searched for around its guess alone. The nearest circle not
    already taken by a tracked neighbour becomes its predicted position, and the next scan confirms
    it through the ordinary association (so one stray return is never used for control).
 
@@ -520,6 +522,7 @@ class Perception:
         self.guess = guess.copy()
         self._ever_seen = np.zeros(k, dtype=bool)
         self.last_seen = np.full(k, -np.inf)
+        self._first_scan_at: float | None = None
         self._index = {j: n for n, j in enumerate(self.neighbors)}
         self._meas_pos = np.zeros((k, 2))
         self._meas_rho = np.zeros(k)
@@ -591,6 +594,8 @@ class Perception:
         self._has_suspect = np.zeros_like(measured)
 
     def _update_lidar(self, msg: LidarSweep, received_at: float) -> None:
+        if self._first_scan_at is None:
+            self._first_scan_at = received_at
         ranges = msg.ranges
         geo = self._geometry
         if geo is None or geo.key != (msg.angle_min, msg.angle_increment, len(ranges)):
@@ -635,12 +640,14 @@ class Perception:
         ``hit`` the neighbours matched in this scan, ``taken`` (m, 2) [m; body frame] the circles
         they took. Kept apart from the ordinary tracking above: it runs only while a track is lost.
         """
-        lost_for = received_at - self.last_seen - self.lost_timeout_s
-        lost = (lost_for > 0) & ~hit & self._ever_seen  # lost after being tracked (start-up is unchanged)
+        # a neighbour never seen (its guess outside the gate) counts as lost since the first scan
+        first = received_at if self._first_scan_at is None else self._first_scan_at
+        lost_for = received_at - np.where(self._ever_seen, self.last_seen, first) - self.lost_timeout_s
+        lost = (lost_for > 0) & ~hit
         if not lost.any():
             return
         self._neighbor_velocity[lost] = 0.0  # a lost track no longer drifts on an old velocity estimate
-        last = self._meas_pos
+        last = np.where(self._ever_seen[:, None], self._meas_pos, self.guess)  # never measured: the guess only
         anchors = np.concatenate([last[lost], self.guess[lost]])
         gate = np.minimum(self.gate_m + REACQUIRE_GROWTH_M_S * lost_for[lost], REACQUIRE_GATE_M)
         circles = detect_circles(ranges, geo, self.params, near=anchors, near_radius_m=float(gate.max()))

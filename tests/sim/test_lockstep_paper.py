@@ -195,3 +195,35 @@ def test_the_run_reports_on_what_its_file_holds(tmp_path, sensor):
     assert result.recorded.complete and from_file.complete
     np.testing.assert_array_equal(result.recorded.truth.positions, from_file.truth.positions)
     assert report_to_json(compute_report(result.recorded)) == report_to_json(compute_report(from_file))
+
+
+def test_a_neighbour_whose_guess_is_outside_the_gate_is_found(tmp_path):
+    """A 16-robot lattice whose a-priori guesses spread 0.1 m: with seed 1, robot 7's guess of
+    neighbour 6 and robot 15's of 16 lie beyond the 0.3 m gate. The search for a neighbour never
+    seen widens from the first scan on, so every robot ends up tracking every neighbour."""
+    path = tmp_path / "lattice.toml"
+    path.write_text(
+        'fleet = "lattice"\nsensor = "lidar"\n[formation]\nshape = "lattice"\nrobots = 16\n'
+        "[randomize]\nposition_spread_m = 0.02\nguess_error_m = 0.1\n"
+    )
+    scn = load_scenario(path, ["seed=1"])
+    robots = {r.id: r for r in scn.robots}
+
+    def true_relative(r, j):  # where j stands in r's body frame
+        c, s = np.cos(r.heading_rad), np.sin(r.heading_rad)
+        dx, dy = np.subtract(robots[j].position_m, r.position_m)
+        return c * dx + s * dy, -s * dx + c * dy
+
+    far = {
+        (r.id, j)
+        for r in scn.robots
+        for j, guess in zip(r.neighbors, r.guess_m)
+        if np.hypot(*np.subtract(guess, true_relative(r, j))) > scn.agent.gate_m
+    }
+    assert far, "the scenario no longer puts a guess outside the gate; pick a seed that does"
+    out = tmp_path / "run.mcap"
+    run_lockstep(scn, 20.0, out)
+    rep = json.loads(report_to_json(compute_report(read_recording(out))))
+    for robot in rep["per_robot"]:
+        for neighbour, lost in robot["lost_fraction_by_neighbor"].items():
+            assert lost < 0.5, f"robot {robot['robot']} lost neighbour {neighbour} on {lost:.0%} of ticks"
