@@ -173,7 +173,7 @@ class AgentSpec(_Spec, frozen=True):
         Meta(
             description=(
                 "robot software: phalanx (robust perception, friction compensation) or paper (the paper's robots as "
-                "built); sets the defaults of the two fields below"
+                "built); sets the defaults of perception and friction_compensation_m_s"
             )
         ),
     ] = "phalanx"
@@ -202,6 +202,17 @@ class AgentSpec(_Spec, frozen=True):
         ]
         | None
     ) = None
+    friction_pulse_min_s: Annotated[
+        float,
+        Meta(
+            ge=0,
+            description=(
+                "shortest friction-compensation pulse: a slower command is sent as a pulse at the breakaway speed "
+                "lasting the part of the tick that makes its displacement, then a stop; at least the control "
+                "period: whole-tick pulses only"
+            ),
+        ),
+    ] = 0.02
     operator_lease_s: Annotated[
         float,
         Meta(
@@ -481,6 +492,7 @@ class AgentConfig(_Spec, frozen=True):
     max_range_m: float
     seed: int
     friction_compensation_m_s: float = 0.0
+    friction_pulse_min_s: float = 0.02
     operator_lease_s: float = 2.0
     limits: LimitsSpec = LimitsSpec()
     max_sigma_m_s: float | None = None
@@ -564,6 +576,7 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
         lost_timeout_s=scenario.agent.lost_timeout_s,
         gate_m=scenario.agent.gate_m,
         friction_compensation_m_s=breakaway,
+        friction_pulse_min_s=scenario.agent.friction_pulse_min_s,
         perception=perception,
         operator_lease_s=scenario.agent.operator_lease_s,
         limits=scenario.limits,

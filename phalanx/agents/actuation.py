@@ -6,21 +6,29 @@ command is small but not zero: with ``kappa = 1`` the formation freezes with up 
 edge error, and every bias estimate absorbs that error instead of the true discrepancy.
 
 :class:`FrictionCompensator` is the robot's motor-side fix, below the (unchanged) control law:
-first-order sigma-delta (error-feedback) pulse modulation around the breakaway speed ``b``.
-It keeps the displacement the law has commanded and the base has not made, ``e`` [m; body
-frame]. Each tick it wants ``v = u + e / T`` (the law's command plus what is owed, paid over
-the nominal period ``T``) and sends
+pulse-width modulation at the breakaway speed ``b`` with first-order sigma-delta (error
+feedback) on what is left. It keeps the displacement the law has commanded and the base has
+not made, ``e`` [m; body frame]. Each tick it wants ``v = u + e / T`` (the law's command plus
+what is owed, paid over the nominal period ``T``) and sends
 
-- ``v`` itself when ``|v| >= b`` (the base tracks it; nothing is owed afterwards),
-- a pulse at the breakaway speed along ``v`` when ``b / 2 <= |v| < b``,
-- nothing when ``|v| < b / 2``,
+- ``v`` itself, held until the next tick, when ``|v| >= b`` (the base tracks it),
+- otherwise a pulse at the breakaway speed along ``v`` lasting ``tau = |v| T / b``, the time
+  that makes the displacement owed over the tick, followed by a stop (:class:`Drive`: the
+  robot's loop sends the stop when the pulse ends, on the robot's own clock),
+- with pulses never shorter than ``min_pulse_s``: a shorter one is sent at that length when
+  ``tau >= min_pulse_s / 2`` and not at all otherwise (the sigma-delta step).
 
-and books the difference between what the law asked for and what it sent over the interval
-that actually followed. The owed displacement therefore stays within ``b T / 2`` (plus what
-clock jitter adds): the base executes exactly what the law commands, up to that bounded
-residual, at every speed. There is no leak and no dead band, so nothing is lost: a steady
-command of 0.5 mm/s is executed in full on average, and the map is odd (``-u`` gives the
-mirror pulses), so zero-mean noise gives zero-mean motion. With ``b = 0`` (a base without
+It books the difference between what the law asked for and what it sent over the interval
+that actually followed (a tick that comes before the pulse ends cuts it short, and the
+booking knows). The owed displacement therefore stays within ``b min_pulse_s / 2`` (plus what
+clock jitter adds): the base executes what the law commands, up to that bounded residual, at
+every speed. A base that latches commands on a grid of physics ticks lengthens or shortens
+each pulse by up to one of its ticks; the agent does not know that grid, and its ticks fall at
+every phase of it, so that rounding is zero-mean noise of at most ``b`` times one physics tick
+per pulse (0.15 mm at 1.5 cm/s and 100 Hz), not a bias. There is no leak and no dead band, so
+nothing is lost, and the map is odd (``-u`` gives the mirror pulses), so zero-mean noise gives
+zero-mean motion. With ``min_pulse_s >= T`` every pulse lasts a whole tick (the modulator
+Phalanx shipped before, 3 mm per pulse at 1.5 cm/s and 5 Hz). With ``b = 0`` (a base without
 friction, the default when the platform declares none) it is the identity.
 
 Everything here is in the robot's own body frame and on its own clock; ``b`` is the robot's
@@ -30,6 +38,7 @@ own platform parameter (its configured breakaway speed), never the world's truth
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -38,45 +47,70 @@ import numpy as np
 _PULSE_MARGIN = 1.0 + 1e-4
 
 
-class FrictionCompensator:
-    """Sigma-delta pulse modulation at the breakaway speed ``breakaway_m_s`` [m/s] (0 disables it).
+@dataclass(frozen=True, eq=False)
+class Drive:
+    """What to send the base: ``velocity`` (2,) [m/s; body frame], held for ``duration_s`` [s;
+    own clock] and then a stop, or until the next command when ``duration_s`` is ``inf``."""
 
-    ``period_s`` the nominal tick period [s] over which an owed displacement is paid.
+    velocity: np.ndarray
+    duration_s: float = math.inf
+
+    def displacement(self, dt: float) -> np.ndarray:
+        """The displacement (2,) [m; body frame] it commands over the ``dt`` [s] that follow."""
+        return self.velocity * min(max(float(dt), 0.0), self.duration_s)
+
+
+class FrictionCompensator:
+    """Pulse-width and sigma-delta modulation at the breakaway speed ``breakaway_m_s`` [m/s]
+    (0 disables it).
+
+    ``period_s`` the nominal tick period [s] over which an owed displacement is paid;
+    ``min_pulse_s`` [s] the shortest pulse sent (``>= period_s``: whole-tick pulses only).
     :meth:`command` takes the law's velocity and the time since the previous call.
     """
 
-    def __init__(self, breakaway_m_s: float, period_s: float):
+    def __init__(self, breakaway_m_s: float, period_s: float, min_pulse_s: float = 0.0):
         if not (math.isfinite(breakaway_m_s) and breakaway_m_s >= 0):
             raise ValueError(f"breakaway speed {breakaway_m_s!r} must be zero or more m/s")
         if not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period_s {period_s!r} must be a positive number of seconds")
+        if not (math.isfinite(min_pulse_s) and min_pulse_s >= 0):
+            raise ValueError(f"min_pulse_s {min_pulse_s!r} must be zero or more seconds")
         self.breakaway_m_s = float(breakaway_m_s)
         self.period_s = float(period_s)
+        self.min_pulse_s = float(min_pulse_s)
         self._owed = np.zeros(2)
         self._asked = np.zeros(2)
-        self._sent = np.zeros(2)
+        self._sent = Drive(np.zeros(2))
 
     @property
     def owed(self) -> np.ndarray:
         """Displacement commanded and not yet executed, as of the last call (2,) [m; body frame]."""
         return self._owed.copy()
 
-    def command(self, velocity: np.ndarray, dt: float) -> np.ndarray:
-        """The velocity to send (2,) [m/s; body frame] for the law's ``velocity``; ``dt`` [s] is
-        the time since the previous call (over which the previous command was held)."""
+    def command(self, velocity: np.ndarray, dt: float) -> Drive:
+        """What to send for the law's ``velocity`` (2,) [m/s; body frame]; ``dt`` [s] is the time
+        since the previous call (over which the previous drive was in force)."""
         u = np.asarray(velocity, dtype=float)
         b = self.breakaway_m_s
         if b == 0.0:
-            return u
-        self._owed += (self._asked - self._sent) * max(float(dt), 0.0)
-        v = u + self._owed / self.period_s
+            return Drive(u.copy())
+        dt = max(float(dt), 0.0)
+        self._owed += self._asked * dt - self._sent.displacement(dt)
+        T = self.period_s
+        v = u + self._owed / T
         speed = math.hypot(v[0], v[1])
         if speed >= b:
-            y = v
-        elif speed >= 0.5 * b:
-            y = v * (b * _PULSE_MARGIN / speed)
+            drive = Drive(v)
         else:
-            y = np.zeros(2)
+            pulse = b * _PULSE_MARGIN
+            tau = speed * T / pulse
+            m = self.min_pulse_s
+            if tau < 0.5 * m or speed == 0.0:
+                drive = Drive(np.zeros(2))
+            else:
+                tau = max(tau, m)
+                drive = Drive(v * (pulse / speed), math.inf if tau >= T else tau)
         self._asked = u.copy()
-        self._sent = y.copy()
-        return y.copy()
+        self._sent = drive
+        return Drive(drive.velocity.copy(), drive.duration_s)

@@ -18,6 +18,7 @@ scan if it has not been used yet, run the control law and the estimators, report
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -49,7 +50,9 @@ class Agent:
         self.config = config
         self.perception = Perception(config, perception_params)
         self.controller = Controller(config)
-        self.actuation = FrictionCompensator(config.friction_compensation_m_s, 1.0 / config.rate_hz)
+        self.actuation = FrictionCompensator(
+            config.friction_compensation_m_s, 1.0 / config.rate_hz, config.friction_pulse_min_s
+        )
         self._timer = timer
         self._k = len(config.neighbors)
         self._neighbors = list(config.neighbors)
@@ -60,6 +63,8 @@ class Agent:
         self._scan_used = True
         self._last_tick: float | None = None
         self._velocity = np.zeros(2)
+        self._hold_s = math.inf
+        self._pulse_end: float | None = None
         self._seq = 0
         self.received: dict[str, int] = {}
         self.dropped = 0
@@ -111,6 +116,19 @@ class Agent:
         """The last commanded velocity (2,) [m/s; body frame]."""
         return self._velocity.copy()
 
+    @property
+    def pulse_end(self) -> float | None:
+        """When the pulse sent at the last tick ends [s; own clock]: the loop sends
+        :meth:`end_pulse` then, unless a tick comes first. ``None`` if the command is held."""
+        return self._pulse_end
+
+    def end_pulse(self, now: float) -> VelocityCommand:
+        """The stop that ends a friction-compensation pulse, at ``now`` [s; own clock]."""
+        self._pulse_end = None
+        seq = self._seq
+        self._seq += 1
+        return VelocityCommand(robot=self.config.robot, seq=seq, stamp=float(now), vx=0.0, vy=0.0)
+
     def tick(self, now: float) -> tuple[VelocityCommand, Telemetry]:
         """One control step at ``now`` [s; own clock]: the command and what led to it."""
         t0 = self._timer()
@@ -118,17 +136,22 @@ class Agent:
         period = 0.0 if self._last_tick is None else max(0.0, now - self._last_tick)
         self._last_tick = now
         perception = self.perception
-        perception.predict(self._velocity, period)
+        # the tracks coast by what was commanded over the interval (a pulse: part of it)
+        held = 1.0 if period <= 0.0 else min(self._hold_s, period) / period
+        perception.predict(self._velocity * held, period)
         if not self._scan_used and self._scan is not None:  # on_scan sets both
             perception.update(self._scan, self._scan_received)
             self._scan_used = True
         obs = perception.observe(now)
         out = self.controller.step(obs, now, period)
         if self._scan is None:
-            u = np.zeros(2)
+            u, hold = np.zeros(2), math.inf
         else:
-            u = self.actuation.command(out.velocity, period)
+            drive = self.actuation.command(out.velocity, period)
+            u, hold = drive.velocity, drive.duration_s
         self._velocity = u
+        self._hold_s = hold
+        self._pulse_end = None if math.isinf(hold) else now + hold
         vx, vy = float(u[0]), float(u[1])
         seq = self._seq
         self._seq += 1

@@ -136,9 +136,14 @@ class AgentProcess:
     # ------------------------------------------------------------ the loop
 
     def next_wake(self) -> float:
-        return self._next
+        end = self.agent.pulse_end
+        return self._next if end is None else min(self._next, end)
 
     def wake(self) -> None:
+        end = self.agent.pulse_end
+        if end is not None and end < self._next:  # a friction-compensation pulse ends before the tick
+            self.transport.publish(self._cmd_key, encode(self.agent.end_pulse(self.clock.now())))
+            return
         scheduled = self._next
         self._next = self.schedule.next()
         self.tick_once(scheduled)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from phalanx.agents.actuation import Drive
 from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
 from phalanx.agents.inputs import LidarSweep, OperatorInput
@@ -124,3 +125,49 @@ def test_the_agent_loop_drops_what_its_decoder_refuses_and_reports_it_in_telemet
         proc.wake()  # one tick per sample: the newest-only inbox keeps just the last
     assert proc.stats.dropped == len(bad) and proc.stats.scans == 0
     assert isinstance(tel[-1], Telemetry) and tel[-1].dropped == len(bad) and tel[-1].scan_seq == -1
+
+
+class PulsingCompensator:
+    """Stands in for the friction compensator: a 15 mm/s pulse of 50 ms every tick."""
+
+    breakaway_m_s = 0.015
+
+    def command(self, velocity, dt):
+        return Drive(np.array([0.015, 0.0]), 0.05)
+
+
+def test_a_pulse_ends_with_a_stop_at_its_time_on_the_agents_own_clock():
+    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
+    timebase = SimTimebase()
+    clock = SimClock(timebase, offset_s=36000.0, skew=0.03)
+    bus = InMemoryBus()
+    cmds = []
+    decoder = decoder_for_kind("cmd", cfg.fleet)
+    bus.subscribe(keys.cmd(cfg.fleet, 1), lambda k, p: cmds.append((timebase.now(), decoder.decode(k, p))))
+    agent = RecordingAgent(cfg)
+    agent.actuation = PulsingCompensator()  # type: ignore[assignment]
+    proc = AgentProcess(agent, bus, clock, TickSchedule(5.0, 0.0, 0.17, start_s=clock.now()))
+    timebase.t = 0.1
+    bus.publish(keys.scan(cfg.fleet, 1), scan_payload(6))
+    run_loops([proc], timebase, until=timebase.now() + 1.9)
+    assert len(agent.ticks) == 10 and proc.stats.ticks == 10
+    assert len(cmds) == 20  # each tick's pulse and the stop that ends it
+    starts, stops = cmds[0::2], cmds[1::2]
+    assert all((c.vx, c.vy) == (pytest.approx(0.015), 0.0) for _, c in starts)
+    assert all((c.vx, c.vy) == (0.0, 0.0) for _, c in stops)
+    # 50 ms after each tick on the agent's clock (3 % fast: 48.5 ms of simulated time)
+    assert [c.stamp - s.stamp for (_, s), (_, c) in zip(starts, stops)] == pytest.approx([0.05] * 10)
+    assert [b - a for (a, _), (b, _) in zip(starts, stops)] == pytest.approx([0.05 / 1.03] * 10)
+    assert [c.seq for _, c in cmds] == list(range(20))
+    assert agent.pulse_end is None
+
+
+def test_a_tick_that_comes_before_the_pulse_ends_replaces_the_stop():
+    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
+    agent = Agent(cfg)
+    agent.actuation = PulsingCompensator()  # type: ignore[assignment]
+    agent.on_scan(S.scan(np.ones(360)), 0.0)
+    agent.tick(1.0)
+    assert agent.pulse_end == pytest.approx(1.05)
+    agent.tick(1.03)  # a late pulse end is never sent: the new tick's own pulse ends at 1.08
+    assert agent.pulse_end == pytest.approx(1.08)
