@@ -9,8 +9,9 @@ as shipped plus the row's overrides, and gives the median and the worst value ov
   in them).
 - ``paper``: the paper's static square with both robot profiles side by side: ``paper`` (the
   paper's robots as built: ranges as the scanner gives them, spikes included, plain velocity
-  commands through the 1.5 cm/s floor friction) and ``phalanx`` (robust perception, sigma-delta
-  friction compensation), uncalibrated and calibrated, 300 s each; then the other shipped runs.
+  commands through the 1.5 cm/s floor friction) and ``phalanx`` (robust perception, pulse-width
+  friction compensation), uncalibrated and calibrated, 300 s each, the paper profile also on a
+  floor with stiction (kinetic threshold 0.5 cm/s); then the other shipped runs.
 - ``friction``: the compensator against the pure law (experiments/pure_law.py): drift speed with
   an ideal noise-free sensor through the paper's dead-zone, and the calibrated estimates on the
   square and on lattices of 9 and 16, with the ideal sensor and with the LIDAR.
@@ -40,12 +41,15 @@ CAL = "paper_static_calibrated.toml"
 PAPER = ["agent.profile='paper'"]
 LONG = ["duration_s=300"]
 NO_BIAS = [f"robots.{i}.range_bias_m=0" for i in range(1, 5)]
+STICTION = ["world.friction_kinetic_m_s=0.005"]  # a moving robot keeps moving down to 0.5 cm/s
 IDEAL = ["sensor='ideal'", "world.lidar.noise_fraction=0", "world.lidar.noise_floor_m=0"]
 
 PAPER_ROWS = [
     ("paper profile, uncalibrated", UNCAL, PAPER),
     ("paper profile, uncalibrated, zero biases", UNCAL, PAPER + NO_BIAS),
     ("paper profile, calibrated", CAL, PAPER + LONG),
+    ("paper profile, uncalibrated, stiction", UNCAL, PAPER + STICTION),
+    ("paper profile, calibrated, stiction", CAL, PAPER + LONG + STICTION),
     ("phalanx profile, uncalibrated", UNCAL, []),
     ("phalanx profile, calibrated", CAL, LONG),
     ("phalanx, calibrated, start within 10 cm", CAL, ["randomize.position_spread_m=0.1"]),
@@ -189,10 +193,10 @@ def friction_part(seeds: range, tmp: Path) -> None:
             seeds,
         ),
         ("lattice 9, ideal noise-free, 300 s", lattice(tmp, 9, "ideal", 300.0), IDEAL[1:], seeds),
-        ("lattice 16, ideal noise-free, 300 s", lattice(tmp, 16, "ideal", 300.0), IDEAL[1:], range(1, 4)),
+        ("lattice 16, ideal noise-free, 300 s", lattice(tmp, 16, "ideal", 300.0), IDEAL[1:], seeds),
         ("square, LIDAR, 120 s", EXAMPLES / CAL, [], seeds),
-        ("lattice 16, LIDAR, 120 s", lattice(tmp, 16, "lidar", 120.0), [], range(1, 4)),
-        ("lattice 16, LIDAR, 120 s, guesses of 0.1 m", lattice(tmp, 16, "lidar", 120.0, 0.1), [], range(1, 4)),
+        ("lattice 16, LIDAR, 120 s", lattice(tmp, 16, "lidar", 120.0), [], seeds),
+        ("lattice 16, LIDAR, 120 s, guesses of 0.1 m", lattice(tmp, 16, "lidar", 120.0, 0.1), [], seeds),
     ]
     for label, path, overrides, ss in cases:
         rows = [run(path, overrides, s, tmp) for s in ss]

@@ -291,6 +291,20 @@ class WorldSpec(_Spec, frozen=True):
         float,
         Meta(ge=0, description=("commanded speeds below this do not move the robot (the paper's floor friction)")),
     ] = 0.015
+    friction_kinetic_m_s: (
+        Annotated[
+            float,
+            Meta(
+                ge=0,
+                description=(
+                    "stiction: a moving robot keeps moving while its command is at least this (kinetic friction), "
+                    "a robot at rest needs friction_deadzone_m_s; at most friction_deadzone_m_s; default: "
+                    "friction_deadzone_m_s (a hard dead-zone, no stiction)"
+                ),
+            ),
+        ]
+        | None
+    ) = None
     command_timeout_s: Annotated[
         float, Meta(gt=0, description="motor watchdog: a robot with no fresh command stops")
     ] = 0.6

@@ -80,6 +80,9 @@ class World:
         self._timeout = float(w.command_timeout_s)
         self._max_speed = float(w.max_speed_m_s)
         self._deadzone = float(w.friction_deadzone_m_s)
+        # stiction: the threshold for a robot already moving (the hard dead-zone when not given)
+        kinetic = w.friction_kinetic_m_s
+        self._kinetic = self._deadzone if kinetic is None else min(float(kinetic), self._deadzone)
         self._ideal = scenario.sensor == "ideal"
         n = len(ids)
         self._n = n
@@ -297,9 +300,12 @@ class World:
         """Latch the pending commands at ``tick`` and record the new motion in the pose history."""
         t_latch = tick / self._rate
         idx, vel, stop = [], [], []
+        m = self._motion
         for i, (vx, vy, t_applied) in self._pending.items():
             idx.append(i)
-            vel.append(kin.command_velocity(vx, vy, self._headings_list[i], self._max_speed, self._deadzone))
+            moving = t_latch < m.stop[i] and (m.velocity[i, 0] != 0.0 or m.velocity[i, 1] != 0.0)
+            threshold = self._kinetic if moving else self._deadzone
+            vel.append(kin.command_velocity(vx, vy, self._headings_list[i], self._max_speed, threshold))
             stop.append(max(kin.watchdog_tick(t_applied, self._timeout, self._rate), tick) / self._rate)
         self._pending.clear()
         self._motion = kin.relatch(self._motion, idx, t_latch, vel, stop)

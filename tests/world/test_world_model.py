@@ -169,3 +169,25 @@ def test_a_long_jump_keeps_every_sweep():
     scans = world.advance(10.0)
     per_robot = {r: [s.seq for s in scans if s.robot == r] for r in world.robot_ids}
     assert all(seqs == list(range(1, len(seqs) + 1)) and len(seqs) in (49, 50) for seqs in per_robot.values())
+
+
+@pytest.mark.parametrize("kinetic, moves_on", [(None, False), (0.005, True)])
+def test_stiction_a_moving_robot_keeps_moving_down_to_the_kinetic_threshold(kinetic, moves_on):
+    scn = resolve(ScenarioFile(sensor="ideal", world=WorldSpec(friction_kinetic_m_s=kinetic)))
+    rate = scn.world.physics_rate_hz
+    world = World(scn, np.random.default_rng(0))
+
+    def hold(vx: float, seconds: float) -> float:
+        """Command robot 1 at vx [m/s; body] for ``seconds`` and return how far it went [m]."""
+        world.apply_command(VelocityCommand(robot=1, seq=0, stamp=0.0, vx=vx, vy=0.0))
+        start = world.positions[0].copy()
+        world.advance(world.time + seconds)
+        return float(np.linalg.norm(world.positions[0] - start))
+
+    assert hold(0.01, 0.5) == 0.0  # at rest: 1 cm/s is below the 1.5 cm/s breakaway
+    hold(0.02, 0.5)  # broken away
+    moved = hold(0.01, 0.5)  # 1 cm/s once moving: on with stiction, stopped on a hard dead-zone
+    expect = 0.01 * 0.5 if moves_on else 0.01 * 1 / rate  # (the 2 cm/s command runs to the next tick)
+    assert moved == pytest.approx(expect + (0.02 - 0.01) / rate * moves_on, abs=0.02 / rate)
+    assert hold(0.004, 0.5) <= 0.01 / rate + 1e-12  # below the kinetic threshold: it stops
+    assert hold(0.01, 0.5) == 0.0  # and at rest again needs the breakaway speed
