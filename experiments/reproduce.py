@@ -1,6 +1,6 @@
 """The paper's experiments over several seeds: what Phalanx measures, as tables.
 
-    python experiments/reproduce.py [--part biases|paper|friction|motion|all] [--seeds 5]
+    python experiments/reproduce.py [--part biases|paper|friction|phase|motion|all] [--seeds 5]
 
 Every row runs a shipped example (or a lattice) lock-stepped for seeds 1..N, everything else
 as shipped plus the row's overrides, and gives the median and the worst value over the seeds.
@@ -15,6 +15,9 @@ as shipped plus the row's overrides, and gives the median and the worst value ov
 - ``friction``: the compensator against the pure law (experiments/pure_law.py): drift speed with
   an ideal noise-free sensor through the paper's dead-zone, and the calibrated estimates on the
   square and on lattices of 9 and 16, with the ideal sensor and with the LIDAR.
+- ``phase``: the uncalibrated square's drift per seed, with the clock skews as drawn and moved
+  away from zero (a robot ticking at the world's own rate samples its neighbours' pulses at a
+  fixed phase).
 - ``motion``: calibration while the formation moves (ideal noise-free sensor, no friction, so
   that only the law is measured): the estimates' error after calibrating during a steady
   translation or rotation.
@@ -23,6 +26,7 @@ as shipped plus the row's overrides, and gives the median and the worst value ov
 from __future__ import annotations
 
 import argparse
+import math
 import tempfile
 from pathlib import Path
 
@@ -207,6 +211,26 @@ def friction_part(seeds: range, tmp: Path) -> None:
         )
 
 
+def phase_part(seeds: range, tmp: Path) -> None:
+    """The uncalibrated square's drift per seed (ideal noise-free sensor, dead-zone, compensated),
+    as drawn and with every robot's clock skew moved at least 1 % away from zero."""
+    square = shapes.square()
+    scn = load_scenario(EXAMPLES / UNCAL)
+    pure = float(np.linalg.norm(drift_velocity(square, np.array([r.range_bias_m for r in scn.robots]))))
+    print("Drift / pure law per seed, ideal noise-free sensor through the dead-zone, compensated; clock skews of")
+    print("robots 1-4 as drawn [%], then each skew under 1 % in size moved to +-1 % (its sign kept):")
+    for s in seeds:
+        drawn = load_scenario(EXAMPLES / UNCAL, IDEAL + [f"seed={s}"])
+        skews = [r.clock_skew for r in drawn.robots]
+        moved = [math.copysign(max(abs(k), 0.01), k) for k in skews]
+        a = run(EXAMPLES / UNCAL, IDEAL, s, tmp)["speed"] / pure
+        b = run(EXAMPLES / UNCAL, IDEAL + [f"robots.{i}.clock_skew={k}" for i, k in enumerate(moved, 1)], s, tmp)
+        print(
+            f"  seed {s}: skews {' '.join(f'{k * 100:+.2f}' for k in skews)}: {a:.4f};  "
+            f"skews {' '.join(f'{k * 100:+.2f}' for k in moved)}: {b['speed'] / pure:.4f}"
+        )
+
+
 def motion_part(seeds: range, tmp: Path) -> None:
     print(
         "Calibration while moving: the calibrated square (ideal noise-free sensor, no dead-zone), commanded from "
@@ -228,7 +252,7 @@ def motion_part(seeds: range, tmp: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--part", default="all", choices=["biases", "paper", "friction", "motion", "all"])
+    ap.add_argument("--part", default="all", choices=["biases", "paper", "friction", "phase", "motion", "all"])
     ap.add_argument("--seeds", type=int, default=5)
     args = ap.parse_args()
     seeds = range(1, args.seeds + 1)
@@ -238,6 +262,7 @@ def main() -> None:
             ("biases", biases_part),
             ("paper", paper_part),
             ("friction", friction_part),
+            ("phase", phase_part),
             ("motion", motion_part),
         ):
             if args.part in (part, "all"):
