@@ -1,6 +1,6 @@
 """The paper's experiments over several seeds: what Phalanx measures, as tables.
 
-    python experiments/reproduce.py [--part biases|paper|friction|motion|all] [--seeds 5]
+    python experiments/reproduce.py [--part biases|paper|friction|phase|motion|all] [--seeds 5]
 
 Every row runs a shipped example (or a lattice) lock-stepped for seeds 1..N, everything else
 as shipped plus the row's overrides, and gives the median and the worst value over the seeds.
@@ -9,11 +9,15 @@ as shipped plus the row's overrides, and gives the median and the worst value ov
   in them).
 - ``paper``: the paper's static square with both robot profiles side by side: ``paper`` (the
   paper's robots as built: ranges as the scanner gives them, spikes included, plain velocity
-  commands through the 1.5 cm/s floor friction) and ``phalanx`` (robust perception, sigma-delta
-  friction compensation), uncalibrated and calibrated, 300 s each; then the other shipped runs.
+  commands through the 1.5 cm/s floor friction) and ``phalanx`` (robust perception, pulse-width
+  friction compensation), uncalibrated and calibrated, 300 s each, the paper profile also on a
+  floor with stiction (kinetic threshold 0.5 cm/s); then the other shipped runs.
 - ``friction``: the compensator against the pure law (experiments/pure_law.py): drift speed with
   an ideal noise-free sensor through the paper's dead-zone, and the calibrated estimates on the
   square and on lattices of 9 and 16, with the ideal sensor and with the LIDAR.
+- ``phase``: the uncalibrated square's drift per seed, with the clock skews as drawn and moved
+  away from zero (a robot ticking at the world's own rate samples its neighbours' pulses at a
+  fixed phase).
 - ``motion``: calibration while the formation moves (ideal noise-free sensor, no friction, so
   that only the law is measured): the estimates' error after calibrating during a steady
   translation or rotation.
@@ -22,6 +26,7 @@ as shipped plus the row's overrides, and gives the median and the worst value ov
 from __future__ import annotations
 
 import argparse
+import math
 import tempfile
 from pathlib import Path
 
@@ -40,12 +45,15 @@ CAL = "paper_static_calibrated.toml"
 PAPER = ["agent.profile='paper'"]
 LONG = ["duration_s=300"]
 NO_BIAS = [f"robots.{i}.range_bias_m=0" for i in range(1, 5)]
+STICTION = ["world.friction_kinetic_m_s=0.005"]  # a moving robot keeps moving down to 0.5 cm/s
 IDEAL = ["sensor='ideal'", "world.lidar.noise_fraction=0", "world.lidar.noise_floor_m=0"]
 
 PAPER_ROWS = [
     ("paper profile, uncalibrated", UNCAL, PAPER),
     ("paper profile, uncalibrated, zero biases", UNCAL, PAPER + NO_BIAS),
     ("paper profile, calibrated", CAL, PAPER + LONG),
+    ("paper profile, uncalibrated, stiction", UNCAL, PAPER + STICTION),
+    ("paper profile, calibrated, stiction", CAL, PAPER + LONG + STICTION),
     ("phalanx profile, uncalibrated", UNCAL, []),
     ("phalanx profile, calibrated", CAL, LONG),
     ("phalanx, calibrated, start within 10 cm", CAL, ["randomize.position_spread_m=0.1"]),
@@ -189,10 +197,10 @@ def friction_part(seeds: range, tmp: Path) -> None:
             seeds,
         ),
         ("lattice 9, ideal noise-free, 300 s", lattice(tmp, 9, "ideal", 300.0), IDEAL[1:], seeds),
-        ("lattice 16, ideal noise-free, 300 s", lattice(tmp, 16, "ideal", 300.0), IDEAL[1:], range(1, 4)),
+        ("lattice 16, ideal noise-free, 300 s", lattice(tmp, 16, "ideal", 300.0), IDEAL[1:], seeds),
         ("square, LIDAR, 120 s", EXAMPLES / CAL, [], seeds),
-        ("lattice 16, LIDAR, 120 s", lattice(tmp, 16, "lidar", 120.0), [], range(1, 4)),
-        ("lattice 16, LIDAR, 120 s, guesses of 0.1 m", lattice(tmp, 16, "lidar", 120.0, 0.1), [], range(1, 4)),
+        ("lattice 16, LIDAR, 120 s", lattice(tmp, 16, "lidar", 120.0), [], seeds),
+        ("lattice 16, LIDAR, 120 s, guesses of 0.1 m", lattice(tmp, 16, "lidar", 120.0, 0.1), [], seeds),
     ]
     for label, path, overrides, ss in cases:
         rows = [run(path, overrides, s, tmp) for s in ss]
@@ -200,6 +208,26 @@ def friction_part(seeds: range, tmp: Path) -> None:
         print(
             f"{label:58s} {fmt([r['mu'] for r in rows], 1000):>16s} {fmt([r['jitter'] for r in rows], 1000):>14s} "
             f"{fmt([r['shape'] for r in rows], 1000):>14s}"
+        )
+
+
+def phase_part(seeds: range, tmp: Path) -> None:
+    """The uncalibrated square's drift per seed (ideal noise-free sensor, dead-zone, compensated),
+    as drawn and with every robot's clock skew moved at least 1 % away from zero."""
+    square = shapes.square()
+    scn = load_scenario(EXAMPLES / UNCAL)
+    pure = float(np.linalg.norm(drift_velocity(square, np.array([r.range_bias_m for r in scn.robots]))))
+    print("Drift / pure law per seed, ideal noise-free sensor through the dead-zone, compensated; clock skews of")
+    print("robots 1-4 as drawn [%], then each skew under 1 % in size moved to +-1 % (its sign kept):")
+    for s in seeds:
+        drawn = load_scenario(EXAMPLES / UNCAL, IDEAL + [f"seed={s}"])
+        skews = [r.clock_skew for r in drawn.robots]
+        moved = [math.copysign(max(abs(k), 0.01), k) for k in skews]
+        a = run(EXAMPLES / UNCAL, IDEAL, s, tmp)["speed"] / pure
+        b = run(EXAMPLES / UNCAL, IDEAL + [f"robots.{i}.clock_skew={k}" for i, k in enumerate(moved, 1)], s, tmp)
+        print(
+            f"  seed {s}: skews {' '.join(f'{k * 100:+.2f}' for k in skews)}: {a:.4f};  "
+            f"skews {' '.join(f'{k * 100:+.2f}' for k in moved)}: {b['speed'] / pure:.4f}"
         )
 
 
@@ -224,7 +252,7 @@ def motion_part(seeds: range, tmp: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--part", default="all", choices=["biases", "paper", "friction", "motion", "all"])
+    ap.add_argument("--part", default="all", choices=["biases", "paper", "friction", "phase", "motion", "all"])
     ap.add_argument("--seeds", type=int, default=5)
     args = ap.parse_args()
     seeds = range(1, args.seeds + 1)
@@ -234,6 +262,7 @@ def main() -> None:
             ("biases", biases_part),
             ("paper", paper_part),
             ("friction", friction_part),
+            ("phase", phase_part),
             ("motion", motion_part),
         ):
             if args.part in (part, "all"):
