@@ -66,8 +66,8 @@ def lattice(tmp: Path, robots: int, sensor: str, duration_s: float, guess_error_
 
     ``guess_error_m`` [m] the spread of each robot's a-priori guess of its neighbours: with the
     default 0.1 per coordinate a guess is farther than the 0.3 m association gate for about 1 %
-    of (robot, neighbour) pairs, so a 16-robot lattice (76 of them) often has a robot that never
-    finds one neighbour; 0.05 keeps every guess inside the gate.
+    of (robot, neighbour) pairs, which perception then finds in its widening re-acquisition gate
+    (a 16-robot lattice has 76 pairs); 0.05 keeps every guess inside the gate.
     """
     path = tmp / f"lattice{robots}-{sensor}-{guess_error_m:g}.toml"
     path.write_text(
