@@ -3,6 +3,7 @@ them are in conftest.py).
 
 - :func:`free_port`, :func:`wait_until`, :func:`child_env`;
 - :class:`Process` and :func:`spawn` (start any ``phalanx <verb>`` with its log in a file);
+- :func:`wait_for_recording` (poll a recording while it is written, bounded);
 - :class:`Collector` (a callback that records samples, with bounded waits);
 - :class:`RouterProcess`.
 
@@ -22,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from phalanx.recording import read_recording
 from phalanx.wire.session import RunDir
 
 REPO = Path(__file__).resolve().parents[2]
@@ -47,6 +49,19 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, interval_s: floa
         if time.monotonic() >= deadline:
             return False
         time.sleep(interval_s)
+
+
+def wait_for_recording(path: Path, ok: Callable[..., bool], timeout_s: float, interval_s: float = 1.0) -> bool:
+    """Poll the recording being written at ``path`` (the recorder flushes it about once a second;
+    a file without a whole chunk yet counts as not ready) until ``ok(recording)`` or ``timeout_s``."""
+
+    def ready() -> bool:
+        try:
+            return bool(ok(read_recording(path)))
+        except Exception:  # noqa: BLE001 - a file being written may not parse yet: poll again
+            return False
+
+    return wait_until(ready, timeout_s, interval_s)
 
 
 @dataclass

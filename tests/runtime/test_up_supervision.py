@@ -1,8 +1,10 @@
 """``phalanx up`` survives every single-process fault: kill -9 of an agent, the world, the
 router, the keeper, the recorder, and of the launcher itself; and it tells the truth at the end.
 
-Each test is one real run on loopback, bounded in time; the fleet afterwards is checked from
-the recording (truth) and from the launcher's own lines:
+Each test is one real run on loopback, bounded in time (``--duration`` is only the upper
+bound: once the fleet shows it is back after the last fault, the test stops the run with Ctrl-C,
+SIGINT, which ends it as the duration would); the fleet afterwards is checked from the
+recording (truth) and from the launcher's own lines:
 
 - agent: restarted, tracking all its neighbours with edge errors within 20 mm within 20 s;
 - world: restarted from its last snapshot (world time and positions continue, not the
@@ -33,7 +35,7 @@ import pytest
 from phalanx.recording import read_recording
 from phalanx.scenario import load_scenario
 from phalanx.wire.session import create_run_dir
-from tests.runtime.helpers import REPO, Process, free_port, wait_until
+from tests.runtime.helpers import REPO, Process, free_port, wait_for_recording, wait_until
 from tests.runtime.test_up import SCENARIO, START_BOUND_S, STOP_BOUND_S, operator_command, wait_for_exit
 from tests.runtime.test_up import start_up as start_up_in
 
@@ -84,6 +86,35 @@ def shape_error(scn, positions: np.ndarray) -> np.ndarray:
     return worst
 
 
+STATUS = re.compile(
+    r"up status t=\S+ alive=(\d+)/(\d+) ticks=\d+ worst_edge_error_mm=(\S+) tracked=(\d+)/(\d+) stale=(\d+) "
+    r"true_shape_error_mm=(\S+)"
+)
+
+
+def fleet_back(log: str, after: str, lines: int = 2) -> bool:
+    """At least ``lines`` status lines after the line with ``after``, the last ``lines`` of them
+    with every process alive, every track held, nothing stale and both the reported and the
+    true shape errors within the band."""
+    if after not in log:
+        return False
+    found = STATUS.findall(log.split(after, 1)[1])
+    if len(found) < lines:
+        return False
+    for alive_n, total, worst, tracked, expected, stale, true_err in found[-lines:]:
+        if alive_n != total or tracked != expected or stale != "0":
+            return False
+        if not (float(worst) < BAND_M * 1e3 and float(true_err) < BAND_M * 1e3):  # "nan" is not back
+            return False
+    return True
+
+
+def stop_with_ctrl_c(up: Process) -> tuple[int, str]:
+    """SIGINT to ``phalanx up``, as Ctrl-C; waits (bounded) for its exit, returns status and log."""
+    up.popen.send_signal(signal.SIGINT)
+    return wait_for_exit(up, STOP_BOUND_S, "stop on SIGINT")
+
+
 def wait_ticking(up: Process, tmp_path: Path) -> None:
     assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
 
@@ -97,7 +128,7 @@ def wait_ticking(up: Process, tmp_path: Path) -> None:
 
 
 def test_a_killed_agent_and_a_killed_world_are_restarted_and_the_fleet_resumes(tmp_path):
-    up, record = start_up(tmp_path, "--duration", "75")
+    up, record = start_up(tmp_path, "--duration", "120")  # the upper bound; ended by Ctrl-C once back
     try:
         wait_ticking(up, tmp_path)
         time.sleep(3.0)
@@ -108,9 +139,13 @@ def test_a_killed_agent_and_a_killed_world_are_restarted_and_the_fleet_resumes(t
         t_world = kill9(up, "world")
         assert up.wait_for_log("up restarted name=world", 10.0), up.log_text()[-3000:]
         assert "resume=" in up.log_text().split("up restarted name=world")[1].split("\n")[0]
-        rc, log = wait_for_exit(up, 75 + STOP_BOUND_S, "end by itself")
+        # the fleet back (two status lines, 5 s apart, in the band) well within the duration, then Ctrl-C
+        back = wait_until(lambda: fleet_back(up.log_text(), "up restarted name=world"), 45.0, 0.25)
+        assert back, up.log_text()[-3000:]
+        rc, log = stop_with_ctrl_c(up)
     finally:
         up.stop()
+    assert "up stopping (signal SIGINT)" in log, log[-3000:]
     assert "restarts=2 (agent-2:1 world:1)" in log
     assert "up verdict healthy" in log, log[-3000:]
     assert rc == 0, log[-3000:]
@@ -144,7 +179,7 @@ def test_a_killed_agent_and_a_killed_world_are_restarted_and_the_fleet_resumes(t
 
 
 def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_the_command_stays(tmp_path):
-    up, record = start_up(tmp_path, "--duration", "80")
+    up, record = start_up(tmp_path, "--duration", "120")  # the upper bound; ended by Ctrl-C once back
     try:
         wait_ticking(up, tmp_path)
         # a command in force that is not the initial stop
@@ -183,16 +218,20 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
         time.sleep(2.0)
         t_rec = kill9(up, "recorder")
         assert up.wait_for_log("up restarted name=recorder", 10.0), up.log_text()[-3000:]
-        rc, log = wait_for_exit(up, 80 + STOP_BOUND_S, "end by itself")
+        # the new segment (flushed about once a second) holding what is checked below, then Ctrl-C
+        segment = record.with_name("run.001.mcap")
+        held = wait_for_recording(segment, lambda rec: segment_holds(rec, max(t_restored, t_rec), seq), 45.0)
+        assert held, up.log_text()[-3000:]
+        rc, log = stop_with_ctrl_c(up)
     finally:
         up.stop()
+    assert "up stopping (signal SIGINT)" in log, log[-3000:]
     assert "restarts=3 (operator:1 recorder:1 router:1)" in log, log[-2000:]
     summary = json.loads((tmp_path / "run" / "up.json").read_text())
     assert summary["restarts"] == {"operator": 1, "recorder": 1, "router": 1}
     assert len(summary["router_reconnect_s"]) == 1 and summary["router_reconnect_s"][0] <= RECONNECT_S
     # the exit status is the verdict's (the first segment was cut by kill -9)
     assert (rc == 0) == ("up verdict healthy" in log), log[-2000:]
-    segment = record.with_name("run.001.mcap")
     rec = read_recording(segment)
     assert len(rec.truth.t) > 100
     assert sorted(rec.telemetry) == [1, 2, 3, 4]
@@ -200,6 +239,18 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
         after = tel.log_time_ns > max(t_restored, t_rec)
         assert after.sum() > 20
         assert np.all(tel.operator_seq[after] == seq), (r, set(tel.operator_seq[after]))
+
+
+def segment_holds(rec, since_ns: int, seq: int) -> bool:
+    """More than 100 truth samples, and more than 20 telemetry samples of every robot after
+    ``since_ns`` each with operator command ``seq`` (what the test above asserts at the end)."""
+    if len(rec.truth.t) <= 100 or sorted(rec.telemetry) != [1, 2, 3, 4]:
+        return False
+    for tel in rec.telemetry.values():
+        after = tel.log_time_ns > since_ns
+        if after.sum() <= 20 or not np.all(tel.operator_seq[after] == seq):
+            return False
+    return True
 
 
 def test_children_die_with_the_launcher_on_sigkill_restarted_ones_too(tmp_path):
@@ -252,12 +303,16 @@ def test_agents_3_into_a_reused_run_dir_with_force(tmp_path):
         cwd=REPO,
     )
     assert refused.returncode == 2 and "pass --force to reuse it" in refused.stderr, refused.stderr
-    up, record = start_up(tmp_path, "--agents", "3", "--force", "--duration", "20")
+    up, record = start_up(tmp_path, "--agents", "3", "--force", "--duration", "60")  # ended by Ctrl-C
     try:
         assert up.wait_for_log("alive=7/7", START_BOUND_S), up.log_text()[-3000:]
-        rc, log = wait_for_exit(up, 20 + START_BOUND_S + STOP_BOUND_S, "end by itself")
+        # the three robots recorded (what is checked below), then Ctrl-C
+        recorded = wait_for_recording(record, lambda rec: sorted(rec.telemetry) == [1, 2, 3], START_BOUND_S)
+        assert recorded, up.log_text()[-3000:]
+        rc, log = stop_with_ctrl_c(up)
     finally:
         up.stop()
+    assert "up stopping (signal SIGINT)" in log, log[-3000:]
     assert "fleet=paper robots=3" in log
     assert (rc == 0) == ("up verdict healthy" in log)
     assert sorted(read_recording(record).telemetry) == [1, 2, 3]
