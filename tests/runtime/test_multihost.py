@@ -9,15 +9,18 @@ Three network namespaces joined by veth pairs (made and removed by the test):
 
 Every process is a client of the router on its own host's loopback; the edge routers connect to
 the hub over their veth as ``router-robots-a`` / ``router-robots-b``, and both ends' ACLs let
-through only the flows of the agents behind that edge. Timeline (wall time after start):
+through only the flows of the agents behind that edge. Timeline (wall time after start; the
+recording on the hub is read while it is written to see when a step's condition holds):
 
     0 s    all processes start; the square settles and the estimators converge
-    24 s   `phalanx operator translate 0.02 0` (on the hub)
-    30 s   robots-b's link goes down (``ip link set ... down``) for 5 s (later if the
+    T      `phalanx operator translate 0.02 0` (on the hub) once the recording shows the square
+           held and every mu-hat converged over the last seconds (what the tests check), at
+           most 24 s
+    T+6 s  robots-b's link goes down (``ip link set ... down``) for 5 s (later if the
            translate verb took long: at least 3 s after it returned)
     +5 s   the link is back; robot 4 rejoins
     +2 s   `phalanx operator stop`
-    +20 s  stop
+    +20 s  at most: stop once the recording shows robot 4 back and the square holding
 
 The recording (written on the hub) must show what one host shows: the square settled and mu-hat
 converged; during the cut only robot 4 stops (the world's motor watchdog) while robots 1-3
@@ -36,6 +39,7 @@ import pytest
 
 from phalanx.wire import session as wire_session
 from tests.runtime import netns
+from tests.runtime.helpers import wait_for_recording
 
 pytestmark = pytest.mark.multiprocess
 
@@ -151,11 +155,12 @@ def run(tmp_path_factory) -> Run:
         t0 = time.monotonic()
         at = lambda t: time.sleep(max(0.0, t0 + t - time.monotonic()))  # noqa: E731
         operator = phalanx("operator", "--scenario", str(SCENARIO), "--credentials", creds("operator"))
-        at(TRANSLATE_AT)
+        wait_for_recording(record, lambda rec: not holding_problems(rec, scn, time.time()), TRANSLATE_AT)
+        translate_at = time.monotonic() - t0
         t_translate = time.time()
         hosts.run("hub", [*operator, "translate", str(V), "0"])  # waits for every robot to confirm
         t_sent = time.time()
-        cut_at = max(CUT_AT, time.monotonic() - t0 + MOVING_S)
+        cut_at = max(translate_at + CUT_AT - TRANSLATE_AT, time.monotonic() - t0 + MOVING_S)
         at(cut_at)
         t_cut = time.time()
         hosts.set_link("robots-b", "hub", up=False)
@@ -164,7 +169,8 @@ def run(tmp_path_factory) -> Run:
         hosts.set_link("robots-b", "hub", up=True)
         at(cut_at + CUT_S + STOP_AFTER_S)
         hosts.run("hub", [*operator, "stop"])
-        at(cut_at + CUT_S + STOP_AFTER_S + END_AFTER_S)
+        end_at = cut_at + CUT_S + STOP_AFTER_S + END_AFTER_S
+        wait_for_recording(record, lambda rec: not rejoin_problems(rec, scn), max(0.0, t0 + end_at - time.monotonic()))
         died = {n: p.popen.returncode for n, p in procs.items() if p.popen.poll() is not None}
         for name in [n for n in procs if n.startswith("agent-")] + ["operator", "world", "recorder"]:
             procs[name].stop()
@@ -183,6 +189,51 @@ def edge_errors(rec, scn, idx) -> np.ndarray:
     p = rec.truth.positions[idx]
     e = scn.edge_index()
     return np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2) - np.asarray(scn.distances_m)
+
+
+def holding_problems(rec, scn, t: float) -> list[str]:
+    """Why the square is not yet seen holding with every mu-hat converged just before wall time
+    ``t`` (the first two checks of the tests below, on the 8 s and 3 s before ``t``)."""
+    problems = []
+    idx = window(rec.truth.log_time_ns, t - 8.0, t)
+    if len(idx) <= 100:
+        return [f"{len(idx)} truth samples in the last 8 s"]
+    err = np.abs(edge_errors(rec, scn, idx))
+    if not err.max() < 0.02:
+        problems.append(f"edge errors up to {err.max() * 1e3:.1f} mm while holding")
+    robots = {r.id: r for r in scn.robots}
+    for (a, b), (est_a, est_b) in zip(scn.edges, scn.estimates):
+        for me, other, est in ((a, b, est_a), (b, a, est_b)):
+            if not est:
+                continue
+            tel = rec.telemetry[me]
+            sel = window(tel.log_time_ns, t - 3.0, t)
+            mu_hat = np.nanmean(tel.muhat[sel, tel.column(other)])
+            d = scn.distances_m[scn.edges.index((a, b))]
+            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
+                robots[other].range_bias_m + robots[other].range_scale_error * d
+            )
+            if not abs(mu_hat - mu_true) < 0.003:
+                problems.append(
+                    f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
+                )
+    return problems
+
+
+def rejoin_problems(rec, scn) -> list[str]:
+    """Why robot 4 is not yet seen back with the square holding at the end of the recording
+    (the last test below: robot 4's telemetry over the last 8 s, the edge errors over the last 5 s)."""
+    problems = []
+    tel = rec.telemetry[4]
+    end = rec.truth.log_time_ns[-1] / 1e9
+    late = window(tel.log_time_ns, end - 8.0, end)
+    if not len(late) > 0.8 * 5 * 8:
+        problems.append(f"robot 4: {len(late)} telemetry samples in the last 8 s")
+    idx = window(rec.truth.log_time_ns, end - 5.0, end)
+    err = np.abs(edge_errors(rec, scn, idx))
+    if not err.max() < 0.02:
+        problems.append(f"edge errors up to {err.max() * 1e3:.1f} mm after the rejoin")
+    return problems
 
 
 def test_routers_link_and_see_every_agent_behind_the_edges(run):
