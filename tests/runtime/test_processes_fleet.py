@@ -1,14 +1,16 @@
 """The paper's square as separate OS processes on loopback: one fleet run, many proofs.
 
-One module-scoped run (about 50 s of wall time) of router, recorder, world, operator keeper and
+One module-scoped run (at most about 55 s of wall time) of router, recorder, world, operator keeper and
 four agents, each its own process, driven like an operator would:
 
-    0 s   start; the keeper puts "stop" in force
-    ~8 s  every agent's sockets are read from /proc
-    25 s  `phalanx operator translate 0.1 0` (each verb returns once every robot confirmed)
-    35 s  `phalanx operator rotate 10`     (the translation stays: the centroid circles)
-    45 s  `phalanx operator stop`, then `phalanx operator status`
-    47 s  agent 4 is stopped and started again (a restart must get the command in force); 8 s more
+    0 s    start; the keeper puts "stop" in force
+    ~8 s   every agent's sockets are read from /proc
+    T      `phalanx operator translate 0.1 0` (each verb returns once every robot confirmed), as
+           soon as the recording (read while it is written) shows the square held and every
+           mu-hat converged over the seconds before (what the tests check), at most 25 s
+    T+10 s `phalanx operator rotate 10`     (the translation stays: the centroid circles)
+    T+20 s `phalanx operator stop`, then `phalanx operator status`
+    T+22 s agent 4 is stopped and started again (a restart must get the command in force); 8 s more
 
 A test process session (the recorder's role: it may only listen) audits every sample with the
 session id its publisher stamped in ``source_info``. The tests then judge the recording, the
@@ -33,7 +35,7 @@ import pytest
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from phalanx.wire.codec import any_decoder
-from tests.runtime.helpers import free_port
+from tests.runtime.helpers import free_port, wait_for_recording
 
 pytestmark = pytest.mark.multiprocess
 
@@ -177,7 +179,9 @@ def run(tmp_path_factory) -> RunResult:
             for r in fleet.robots:
                 sockets[r] = sockets_of(fleet.children[f"agent-{r}"].pid)
             # each verb returns once every robot has confirmed the command: time it from there
-            sleep_until(t0, TRANSLATE_AT)
+            scn = fleet.scenario
+            wait_for_recording(fleet.record, lambda rec: not holding_problems(rec, scn, time.time()), TRANSLATE_AT)
+            t0 = time.monotonic() - TRANSLATE_AT  # the schedule from here on runs from the translate
             times["translate_start"] = time.time()  # the end of the static part
             outputs["translate"] = operator_cli(fleet, "translate", str(V), "0")
             times["translate"] = time.time()
@@ -226,6 +230,36 @@ def fit_frame(positions: np.ndarray, shape: np.ndarray) -> np.ndarray:
     pc = positions - positions.mean(axis=0)
     u, _, vt = np.linalg.svd(shape.T @ pc)
     return (u @ vt).T
+
+
+def holding_problems(rec, scenario, t: float) -> list[str]:
+    """Why the square is not yet seen holding, with every mu-hat converged, just before wall time
+    ``t``: the checks of the first two recording tests below (8 s and 3 s before ``t``)."""
+    idx = window(rec, t - 8.0, t)
+    if len(idx) <= 100:
+        return [f"{len(idx)} truth samples in the last 8 s"]
+    problems = []
+    err = np.abs(edge_errors(rec, scenario, idx))
+    if not err.max() < 0.02:
+        problems.append(f"edge errors up to {err.max() * 1e3:.1f} mm")
+    c = rec.truth.centroids[idx]
+    if not (np.linalg.norm(c[-1] - c[0]) < 0.01 and rec.truth.speeds[idx].mean() < 0.01):
+        problems.append("the square moves")
+    robots = {r.id: r for r in scenario.robots}
+    for (a, b), (est_a, est_b) in zip(scenario.edges, scenario.estimates):
+        for me, other, est in ((a, b, est_a), (b, a, est_b)):
+            if not est:
+                continue
+            tel = rec.telemetry[me]
+            sel = (tel.log_time_ns / 1e9 > t - 3.0) & (tel.log_time_ns / 1e9 < t)
+            mu_hat = np.nanmean(tel.muhat[sel, tel.column(other)])
+            d = scenario.distances_m[scenario.edges.index((a, b))]
+            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
+                robots[other].range_bias_m + robots[other].range_scale_error * d
+            )
+            if not abs(mu_hat - mu_true) < 0.003:
+                problems.append(f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm")
+    return problems
 
 
 # ---------------------------------------------------------------- the tests
