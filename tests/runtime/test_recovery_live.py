@@ -2,7 +2,9 @@
 for 3 s, then an abrupt stop) breaks the square's tracks; ``phalanx operator stop`` and perception re-acquires its neighbours from
 their last estimates and the a-priori guess: the shape is back within 2 cm within 30 s.
 
-Judged from the recording (ground truth), one bounded run.
+Judged from the recording (ground truth), one bounded run: it is stopped once the recording
+(read while it is written) shows the shape back for the last three seconds, at most 30 s after
+the stop.
 """
 
 from __future__ import annotations
@@ -17,12 +19,21 @@ import pytest
 
 from phalanx.analysis.report import shape_errors
 from phalanx.recording import read_recording
-from tests.runtime.helpers import Process, free_port
+from tests.runtime.helpers import Process, free_port, wait_for_recording
 
 pytestmark = pytest.mark.multiprocess
 
 START_BOUND_S = 60.0
 RECOVER_S = 30.0
+BACK_SAMPLES = 60
+"""Truth samples (20 Hz: the last three seconds) within the band that end the run early."""
+
+
+def back_since(rec, t_stop: float) -> bool:
+    """The last BACK_SAMPLES truth samples all after wall time ``t_stop`` and within 2 cm."""
+    if len(rec.truth.t) < BACK_SAMPLES or rec.truth.log_time_ns[-BACK_SAMPLES] / 1e9 <= t_stop:
+        return False
+    return bool(np.abs(shape_errors(rec)[-BACK_SAMPLES:]).max() < 0.02)
 
 
 def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
@@ -68,7 +79,7 @@ def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
         stop = operator("stop")
         assert stop.returncode == 0, stop.stdout + stop.stderr
         t_stop = time.time()
-        time.sleep(RECOVER_S)
+        wait_for_recording(record, lambda rec: back_since(rec, t_stop), RECOVER_S)
         up.popen.send_signal(2)
         up.popen.wait(90)
     finally:
@@ -77,8 +88,8 @@ def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
     e = np.abs(shape_errors(rec)).max(axis=1)
     t = rec.truth.t
     t_end = t[-1]
-    # the stop came RECOVER_S (+ the shutdown) before the end of the recording
-    window = t > t_end - RECOVER_S - (time.time() - t_stop - RECOVER_S) - 0.5
+    # the stop came (at most RECOVER_S, + the shutdown) before the end of the recording
+    window = t > t_end - (time.time() - t_stop) - 0.5
     lost = any((~tel.tracked).any() for tel in rec.telemetry.values())
     print(
         f"max shape error after the fast translation {e.max() * 1000:.0f} mm; final {e[-20:].max() * 1000:.1f} mm; "
