@@ -7,7 +7,8 @@ One run, bounded in time; the steps, in order:
   fleet, confirmed by all 5 robots, exit 0;
 - a 4-robot ``--scenario``: refused (exit 2); an agent's credentials: refused (exit 2);
 - ``nan``, ``inf``, ``50 m/s``, ``1e40 deg/s``, ``scale 1e300 --over 0``: refused (exit 2) naming
-  the value or the limit, nothing sent; ``translate 2 0 --clamp``: taken, cut down, exit 0;
+  the value or the limit, nothing sent (these refusals run side by side, a few at a time);
+  ``translate 2 0 --clamp``: taken, cut down, exit 0;
 - an op message with ``seq = 2**64 - 1`` forged with the operator's credentials: dropped by every
   agent (counted in telemetry), and the next verb works (no OverflowError);
 - teleop: ``drive`` fed keys, then ``x``: the formation is stopped;
@@ -25,6 +26,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -44,6 +46,8 @@ LEASE_S = 2.0
 TICK_S = 0.2
 SLACK_S = 0.6
 """Delivery and scheduling on a loaded 2-core machine, on top of lease + tick."""
+REFUSALS_AT_ONCE = 3
+"""Operator commands that must be refused, run side by side (each is its own process)."""
 
 
 def operator(
@@ -96,19 +100,27 @@ def live(tmp_path_factory):
         # let every agent tick and the world publish its shape
         time.sleep(4.0)
         results["translate"] = operator(run_dir, "translate", "0.1", "0")
-        results["wrong_scenario"] = operator(
-            run_dir, "--scenario", str(REPO / "examples" / "paper_static_calibrated.toml"), "translate", "0.1", "0"
-        )
-        results["agent_creds"] = operator(run_dir, "translate", "0.1", "0", creds="agent-1")
-        for name, args in {
+        # the refusals (each must send nothing, so none depends on another): a few at a time
+        refusals = {
+            "wrong_scenario": (
+                "--scenario",
+                str(REPO / "examples" / "paper_static_calibrated.toml"),
+                "translate",
+                "0.1",
+                "0",
+            ),
             "nan": ("translate", "nan", "0"),
             "inf": ("translate", "inf", "0"),
             "scale_nan": ("scale", "nan"),
             "fast": ("translate", "50", "0"),
             "spin": ("rotate", "1e40"),
             "huge": ("scale", "1e300", "--over", "0"),
-        }.items():
-            results[name] = operator(run_dir, *args)
+        }
+        with ThreadPoolExecutor(max_workers=REFUSALS_AT_ONCE) as pool:
+            agent_creds = pool.submit(operator, run_dir, "translate", "0.1", "0", creds="agent-1")
+            refused = {name: pool.submit(operator, run_dir, *args) for name, args in refusals.items()}
+            results["agent_creds"] = agent_creds.result()
+            results.update({name: f.result() for name, f in refused.items()})
         results["clamped"] = operator(run_dir, "translate", "2", "0", "--clamp")
         results["forged"] = forge_max_seq(run_dir)
         results["after_forged"] = operator(run_dir, "stop")
