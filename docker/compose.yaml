@@ -52,7 +52,7 @@
           "/proc/net/tcp",
           "/proc/net/tcp6"
         ],
-        "interval": "10s",
+        "interval": "2s",
         "timeout": "10s",
         "retries": 3,
         "start_period": "15s"
@@ -92,7 +92,7 @@
           "/proc/net/tcp",
           "/proc/net/tcp6"
         ],
-        "interval": "10s",
+        "interval": "2s",
         "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
@@ -129,7 +129,7 @@
           "/proc/net/tcp",
           "/proc/net/tcp6"
         ],
-        "interval": "10s",
+        "interval": "2s",
         "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
@@ -169,7 +169,7 @@
           "/proc/net/tcp",
           "/proc/net/tcp6"
         ],
-        "interval": "10s",
+        "interval": "2s",
         "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
@@ -208,7 +208,7 @@
           "/proc/net/tcp",
           "/proc/net/tcp6"
         ],
-        "interval": "10s",
+        "interval": "2s",
         "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
@@ -247,7 +247,7 @@
           "/proc/net/tcp",
           "/proc/net/tcp6"
         ],
-        "interval": "10s",
+        "interval": "2s",
         "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
@@ -286,7 +286,7 @@
           "/proc/net/tcp",
           "/proc/net/tcp6"
         ],
-        "interval": "10s",
+        "interval": "2s",
         "timeout": "10s",
         "retries": 3,
         "start_period": "30s"
@@ -325,7 +325,7 @@
           "/proc/net/tcp",
           "/proc/net/tcp6"
         ],
-        "interval": "10s",
+        "interval": "2s",
         "timeout": "10s",
         "retries": 3,
         "start_period": "30s"

@@ -71,10 +71,14 @@ class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=Tru
 
 
 class Healthcheck(_Spec, frozen=True):
-    """A command that exits 0 when the process is healthy (:mod:`phalanx.runtime.health`)."""
+    """A command that exits 0 when the process is healthy (:mod:`phalanx.runtime.health`).
+
+    Probed every ``interval_s``, the first time that long after the start: a process that waits
+    for another's health (compose ``service_healthy``) starts within about that of it being
+    ready. A probe is one ``grep`` over the socket tables, cheap enough to run every 2 s."""
 
     argv: list[str]
-    interval_s: float = 10.0
+    interval_s: float = 2.0
     timeout_s: float = 10.0
     retries: int = 3
     start_period_s: float = 30.0
