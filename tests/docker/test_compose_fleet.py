@@ -3,8 +3,9 @@ that is installed (``docker compose`` v2, Debian's ``docker-compose`` 1.29).
 
 The image is built from this tree (``docker build --network host``) on ``python:3.11-slim``
 when that can be had, else on a base made from Debian packages (docker/build-base.sh, cached
-by its tag, so the second run is fast). Then, per Compose: ``run --rm setup``, ``up -d``, about
-a minute of the paper square, ``stop`` (SIGINT, every process exits 0), ``down``. Checked:
+by its tag, so the second run is fast). Then, per Compose: ``run --rm setup``, ``up -d``, the
+paper square until the recording (read while it is written) shows what is checked below on two
+reads in a row, at most a minute, ``stop`` (SIGINT, every process exits 0), ``down``. Checked:
 every container healthy; each agent container's only TCP connection is to the router's
 container; the recording written to the host shows the square settled and every mu-hat near
 its true value; nothing of the project (containers, networks) is left. The second fleet is
@@ -29,6 +30,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.runtime.helpers import wait_until
+
 pytestmark = [pytest.mark.docker, pytest.mark.multiprocess, pytest.mark.timeout(900)]
 
 REPO = Path(__file__).resolve().parents[2]
@@ -36,9 +39,12 @@ IMAGE = "phalanx:latest"
 DEFAULT_BASE = "python:3.11-slim"
 DEBIAN_BASE = "phalanx-base:bookworm"
 RUN_S = 60.0
-"""How long the fleet runs once every container is up [s]."""
+"""How long the fleet runs at most once every container is up [s]: it is stopped as soon as its
+recording shows the square settled and every mu-hat converged."""
 MULTIHOST_RUN_S = 45.0
 """The same for the two-network fleet (it settles in the first seconds; this keeps CI short)."""
+RECORDING_POLL_S = 2.0
+"""How often the recording is read while the fleet runs [s] (the recorder flushes about once a second)."""
 HEALTHY_TIMEOUT_S = 90.0
 
 
@@ -205,7 +211,8 @@ TOOLS = compose_tools()
 
 def fleet_run(tool, compose_file: Path, tmp_path: Path, services: list[str], run_s: float = RUN_S) -> dict:
     """setup, up -d, wait until every service is healthy, look at the containers (their
-    connections, their eth0), run ``run_s`` [s] from ``up``, stop, down; returns what was seen."""
+    connections, their eth0), run until the recording passes :func:`shortfalls` (at most
+    ``run_s`` [s] from ``up``), stop, down; returns what was seen."""
     project = f"phalanx-e2e-{os.getpid()}-{len(tool)}-{compose_file.stem}"
     compose = [*tool, "-p", project, "-f", str(compose_file)]
     t0 = time.monotonic()
@@ -233,7 +240,21 @@ def fleet_run(tool, compose_file: Path, tmp_path: Path, services: list[str], run
             name: sh(["docker", "exec", c["Id"], "cat", "/sys/class/net/eth0/address"], 30).stdout.strip()
             for name, c in by_service.items()
         }
-        time.sleep(max(0.0, t_up + run_s - time.monotonic()))
+        recording = tmp_path / "out" / "run.mcap"
+        passes = 0
+
+        def converged() -> bool:
+            """The recording passes on two reads in a row (RECORDING_POLL_S apart)."""
+            nonlocal passes
+            try:
+                ok = not shortfalls(report_of(recording), time.monotonic() - t_up)
+            except Exception:  # noqa: BLE001 - a recording being written may not parse yet: poll again
+                ok = False
+            passes = passes + 1 if ok else 0
+            return passes >= 2
+
+        wait_until(converged, max(0.0, t_up + run_s - time.monotonic()), RECORDING_POLL_S)
+        seen["ran_s"] = time.monotonic() - t_up
         sh([*compose, "stop", "-t", "15"], 180, cwd=tmp_path)
         seen["states"] = inspect(project_containers(project))
     finally:
@@ -245,23 +266,38 @@ def fleet_run(tool, compose_file: Path, tmp_path: Path, services: list[str], run
     return seen
 
 
-def check_recording(path: Path, label: str, seen: dict, run_s: float = RUN_S) -> None:
+def report_of(path: Path):
     from phalanx.analysis.report import compute_report
     from phalanx.recording import read_recording
 
-    rep = compute_report(read_recording(path))
+    return compute_report(read_recording(path))
+
+
+def shortfalls(rep, ran_s: float) -> list[str]:
+    """What the report of a run of ``ran_s`` [s] since ``up`` lacks: a recording of the run (all
+    but the containers' start), the square settled and within 20 mm, every mu-hat within 3 mm."""
+    out = []
+    if not rep.duration_s > ran_s - 15:
+        out.append(f"recording of {rep.duration_s:.1f} s for a run of {ran_s:.1f} s")
+    if rep.settling_time_s is None:
+        out.append("the square never settled")
+    if not rep.final_shape_error_m < 0.02:
+        out.append(f"final shape error {rep.final_shape_error_m * 1e3:.1f} mm")
+    for e in rep.edges:
+        if e.mu_hat_m is None or not abs(e.mu_hat_m - e.mu_true_m) < 0.003:
+            out.append(f"edge {e.edge}: mu_hat {e.mu_hat_m} vs true {e.mu_true_m}")
+    return out
+
+
+def check_recording(path: Path, label: str, seen: dict) -> None:
+    rep = report_of(path)
     print(
-        f"\n{label}: healthy after {seen['healthy_s']:.1f} s, whole test {seen['elapsed_s']:.1f} s, "
-        f"recording {rep.duration_s:.1f} s, settling {rep.settling_time_s}, "
+        f"\n{label}: healthy after {seen['healthy_s']:.1f} s, ran {seen['ran_s']:.1f} s, "
+        f"whole test {seen['elapsed_s']:.1f} s, recording {rep.duration_s:.1f} s, settling {rep.settling_time_s}, "
         f"max |mu_hat - mu_true| {max(abs(e.mu_hat_m - e.mu_true_m) for e in rep.edges) * 1e3:.2f} mm"
     )
-    assert rep.duration_s > run_s - 15
-    assert rep.settling_time_s is not None, "the square never settled"
-    assert rep.final_shape_error_m < 0.02
-    for e in rep.edges:
-        assert e.mu_hat_m is not None and abs(e.mu_hat_m - e.mu_true_m) < 0.003, (
-            f"edge {e.edge}: mu_hat {e.mu_hat_m} vs true {e.mu_true_m}"
-        )
+    missing = shortfalls(rep, seen["ran_s"])
+    assert not missing, missing
 
 
 def networks_of(c: dict) -> dict[str, dict]:
@@ -323,4 +359,4 @@ def test_compose_fleet_across_two_networks_with_linked_routers(tool, image, tmp_
         conns = seen["connections"][a]
         assert conns and all(c == (edge_ip, 7447) for c in conns), f"{a}: {conns}, only {edge_ip}:7447 allowed"
     assert (hub_ip, 7447) in seen["connections"]["router-robots"], "the edge router is not linked to the hub"
-    check_recording(tmp_path / "out" / "run.mcap", f"two networks, {' '.join(tool)}", seen, MULTIHOST_RUN_S)
+    check_recording(tmp_path / "out" / "run.mcap", f"two networks, {' '.join(tool)}", seen)
