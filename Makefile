@@ -11,9 +11,12 @@ $(BIN)/phalanx: pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	@touch $@
 
-$(BIN)/ruff: pyproject.toml $(BIN)/phalanx
+# dev on a fresh clone: one install of the dev extra (it holds the test extra), not the test
+# extra first and then the same editable package built again for the dev tools
+$(BIN)/ruff: pyproject.toml
+	test -x $(BIN)/pip || { $(PYTHON) -m venv $(VENV) && $(BIN)/pip install -q --upgrade pip; }
 	$(BIN)/pip install -q -e '.[dev]'
-	@touch $@
+	@touch $(BIN)/phalanx $@
 
 ## demo: set up and run the paper's 4-robot calibrated square; writes runs/paper_static_calibrated/
 demo: $(BIN)/phalanx
