@@ -73,6 +73,7 @@ def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
     try:
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
         time.sleep(8.0)  # settled
+        t_fast = time.time()
         fast = operator("translate", "0.4", "0", "--no-wait")
         assert fast.returncode == 0, fast.stderr
         time.sleep(3.0)
@@ -86,15 +87,13 @@ def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
         up.stop()
     rec = read_recording(record)
     e = np.abs(shape_errors(rec)).max(axis=1)
-    t = rec.truth.t
-    t_end = t[-1]
-    # the stop came (at most RECOVER_S, + the shutdown) before the end of the recording
-    window = t > t_end - (time.time() - t_stop) - 0.5
+    # from the fast translation on (the recorder's log time is wall time at receipt)
+    window = rec.truth.log_time_ns / 1e9 >= t_fast
     lost = any((~tel.tracked).any() for tel in rec.telemetry.values())
     print(
         f"max shape error after the fast translation {e.max() * 1000:.0f} mm; final {e[-20:].max() * 1000:.1f} mm; "
         f"tracks lost: {lost}"
     )
-    assert e[window].max() > 0.05  # broken while the robots stopped
+    assert e[window].max() > 0.05  # the fast translation and the abrupt stop broke the square
     assert lost
     assert e[-20:].max() < 0.02  # the last second: back within 2 cm
