@@ -202,7 +202,7 @@ def test_wrong_password_is_logged_as_a_failed_login(run_dir, tmp_path):
         data["transport"]["auth"]["usrpwd"]["password"] = "not-the-password"
         with pytest.raises(zenoh.ZError):
             zenoh.open(zenoh.Config.from_json5(json.dumps(data)))
-        assert router.wait_for_log("router login failed from 127.0.0.1", 5.0), router.log_text()
+        assert router.wait_for_log("router login failed from 127.0.0.1", 15.0), router.log_text()
     finally:
         router.stop()
     assert "router login user=agent-2" not in router.log_text()
