@@ -12,7 +12,8 @@ displacement`` for steady commands from 0.25 to 14 mm/s, for
 - ``whole-tick`` ``phalanx.agents.actuation.FrictionCompensator`` with whole-tick pulses
   (``min_pulse_s`` = the period: sigma-delta pulses of 3 mm), the second one, and
 - ``pwm`` the same with its default shortest pulse of 20 ms: a slow command is a pulse at the
-  breakaway speed as long as the tick's displacement needs, then a stop.
+  breakaway speed as long as the tick's displacement needs, then a stop, starting at a seeded
+  random delay within the tick (as the agent sends it).
 
 Then zero-mean noise: the executed displacement of 1.5 mm/s-per-axis white noise over the
 same duration, mean and RMS over ``--trials`` draws (a bias shows as a mean far from zero
@@ -72,10 +73,13 @@ def drive(comp, commands: np.ndarray, periods: np.ndarray, phase_s: float = 0.00
     t, last = phase_s, 0.0
     for u, dt in zip(commands, periods):
         out = comp.command(u, last)
-        velocity, duration = (out.velocity, out.duration_s) if isinstance(out, Drive) else (out, math.inf)
-        events.append((t, (float(velocity[0]), float(velocity[1]))))
-        if duration < dt:
-            events.append((t + duration, (0.0, 0.0)))
+        d = out if isinstance(out, Drive) else Drive(out)
+        if d.delay_s > 0.0:  # a stop at the tick, the pulse at its start
+            events.append((t, (0.0, 0.0)))
+        if d.delay_s < dt:
+            events.append((t + d.delay_s, (float(d.velocity[0]), float(d.velocity[1]))))
+        if d.delay_s + d.duration_s < dt:
+            events.append((t + d.delay_s + d.duration_s, (0.0, 0.0)))
         want = want + u * dt
         t += dt
         wants.append((t, want))
@@ -107,7 +111,7 @@ def main() -> None:
     makers = {
         "leaky": lambda: LeakyCompensator(BREAKAWAY, PERIOD),
         "whole-tick": lambda: FrictionCompensator(BREAKAWAY, PERIOD, min_pulse_s=PERIOD),
-        "pwm": lambda: FrictionCompensator(BREAKAWAY, PERIOD, MIN_PULSE),
+        "pwm": lambda: FrictionCompensator(BREAKAWAY, PERIOD, MIN_PULSE, np.random.default_rng(args.seed + 1)),
     }
     print(
         f"breakaway {BREAKAWAY * 1000:g} mm/s, {1 / PERIOD:g} Hz, {args.duration:g} s per run, "

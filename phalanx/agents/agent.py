@@ -24,12 +24,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from phalanx.agents.actuation import FrictionCompensator
+from phalanx.agents.actuation import Drive, FrictionCompensator
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import OperatorInput, ScanInput
 from phalanx.agents.perception import Perception, PerceptionParams
 from phalanx.scenario import AgentConfig
 from phalanx.wire.messages import F32, Telemetry, VelocityCommand, pack_f32
+
+_DITHER_STREAM = 0x7075_6C73  # seeds the pulse dither apart from the agent's other streams
 
 
 class Agent:
@@ -37,7 +39,9 @@ class Agent:
 
     ``timer`` is only used to measure the CPU time of a tick for telemetry (``compute_time``)
     [s] (default ``time.thread_time``: this thread's CPU time, blind to preemption); inject a
-    fake one for deterministic telemetry.
+    fake one for deterministic telemetry. ``rng`` dithers where each friction-compensation pulse
+    starts within its tick (default: seeded from ``config.seed``, so a seed gives the same run
+    whichever loop hosts the agent).
     """
 
     def __init__(
@@ -46,12 +50,15 @@ class Agent:
         *,
         timer: Callable[[], float] = time.thread_time,
         perception_params: PerceptionParams | None = None,
+        rng: np.random.Generator | None = None,
     ):
         self.config = config
         self.perception = Perception(config, perception_params)
         self.controller = Controller(config)
+        if rng is None:
+            rng = np.random.default_rng([config.seed, _DITHER_STREAM])
         self.actuation = FrictionCompensator(
-            config.friction_compensation_m_s, 1.0 / config.rate_hz, config.friction_pulse_min_s
+            config.friction_compensation_m_s, 1.0 / config.rate_hz, config.friction_pulse_min_s, rng
         )
         self._timer = timer
         self._k = len(config.neighbors)
@@ -62,9 +69,9 @@ class Agent:
         self._scan_received = 0.0
         self._scan_used = True
         self._last_tick: float | None = None
-        self._velocity = np.zeros(2)
-        self._hold_s = math.inf
-        self._pulse_end: float | None = None
+        self._drive = Drive(np.zeros(2))
+        # the commands still to send after the tick's: (when [s; own clock], (vx, vy) [m/s])
+        self._pending: list[tuple[float, tuple[float, float]]] = []
         self._seq = 0
         self.received: dict[str, int] = {}
         self.dropped = 0
@@ -113,21 +120,36 @@ class Agent:
 
     @property
     def velocity(self) -> np.ndarray:
-        """The last commanded velocity (2,) [m/s; body frame]."""
-        return self._velocity.copy()
+        """The velocity (2,) [m/s; body frame] the last tick decided (a pulse's, even while it
+        waits for its start)."""
+        return self._drive.velocity.copy()
+
+    @property
+    def pulse_start(self) -> float | None:
+        """When the delayed pulse decided at the last tick starts [s; own clock], ``None`` if
+        there is none still to start."""
+        if len(self._pending) == 2:
+            return self._pending[0][0]
+        return None
 
     @property
     def pulse_end(self) -> float | None:
-        """When the pulse sent at the last tick ends [s; own clock]: the loop sends
-        :meth:`end_pulse` then, unless a tick comes first. ``None`` if the command is held."""
-        return self._pulse_end
+        """When the pulse decided at the last tick ends [s; own clock]; ``None`` if the command
+        is held or the stop has been sent."""
+        return self._pending[-1][0] if self._pending else None
 
-    def end_pulse(self, now: float) -> VelocityCommand:
-        """The stop that ends a friction-compensation pulse, at ``now`` [s; own clock]."""
-        self._pulse_end = None
+    @property
+    def next_command_at(self) -> float | None:
+        """When the loop is to send :meth:`next_command` [s; own clock] (a delayed pulse's start,
+        then its stop), unless a tick comes first; ``None`` if there is nothing to send."""
+        return self._pending[0][0] if self._pending else None
+
+    def next_command(self, now: float) -> VelocityCommand:
+        """The pulse's start or its stop, at ``now`` [s; own clock]."""
+        _, (vx, vy) = self._pending.pop(0)
         seq = self._seq
         self._seq += 1
-        return VelocityCommand(robot=self.config.robot, seq=seq, stamp=float(now), vx=0.0, vy=0.0)
+        return VelocityCommand(robot=self.config.robot, seq=seq, stamp=float(now), vx=vx, vy=vy)
 
     def tick(self, now: float) -> tuple[VelocityCommand, Telemetry]:
         """One control step at ``now`` [s; own clock]: the command and what led to it."""
@@ -136,23 +158,28 @@ class Agent:
         period = 0.0 if self._last_tick is None else max(0.0, now - self._last_tick)
         self._last_tick = now
         perception = self.perception
-        # the tracks coast by what was commanded over the interval (a pulse: part of it)
-        held = 1.0 if period <= 0.0 else min(self._hold_s, period) / period
-        perception.predict(self._velocity * held, period)
+        # the tracks coast by what was commanded over the interval (a pulse: the part of it sent)
+        perception.predict(self._drive.mean_velocity(period), period)
         if not self._scan_used and self._scan is not None:  # on_scan sets both
             perception.update(self._scan, self._scan_received)
             self._scan_used = True
         obs = perception.observe(now)
         out = self.controller.step(obs, now, period)
         if self._scan is None:
-            u, hold = np.zeros(2), math.inf
+            drive = Drive(np.zeros(2))
         else:
             drive = self.actuation.command(out.velocity, period)
-            u, hold = drive.velocity, drive.duration_s
-        self._velocity = u
-        self._hold_s = hold
-        self._pulse_end = None if math.isinf(hold) else now + hold
-        vx, vy = float(u[0]), float(u[1])
+        self._drive = drive
+        u = drive.velocity
+        pulse = (float(u[0]), float(u[1]))
+        self._pending = []
+        if drive.delay_s > 0.0:  # a stop now, the pulse at its start
+            vx, vy = 0.0, 0.0
+            self._pending.append((now + drive.delay_s, pulse))
+        else:
+            vx, vy = pulse
+        if not math.isinf(drive.duration_s):
+            self._pending.append((now + drive.delay_s + drive.duration_s, (0.0, 0.0)))
         seq = self._seq
         self._seq += 1
         measured = obs.measured

@@ -136,13 +136,13 @@ class AgentProcess:
     # ------------------------------------------------------------ the loop
 
     def next_wake(self) -> float:
-        end = self.agent.pulse_end
-        return self._next if end is None else min(self._next, end)
+        at = self.agent.next_command_at
+        return self._next if at is None else min(self._next, at)
 
     def wake(self) -> None:
-        end = self.agent.pulse_end
-        if end is not None and end < self._next:  # a friction-compensation pulse ends before the tick
-            self.transport.publish(self._cmd_key, encode(self.agent.end_pulse(self.clock.now())))
+        at = self.agent.next_command_at
+        if at is not None and at < self._next:  # a friction-compensation pulse starts or ends first
+            self.transport.publish(self._cmd_key, encode(self.agent.next_command(self.clock.now())))
             return
         scheduled = self._next
         self._next = self.schedule.next()

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phalanx.agents.actuation import FrictionCompensator
+from phalanx.agents.actuation import Drive, FrictionCompensator
 from phalanx.agents.agent import Agent
 from phalanx.errors import ScenarioError
 from phalanx.scenario import ScenarioFile, agent_config, load_scenario, resolve
@@ -25,16 +25,19 @@ def drive(comp, commands, periods=None, deadzone=B, rate=RATE, phase=0.00123):
     physics ticks at ``rate`` [Hz] (the world's rule: at the first tick strictly after the
     command; a later command before that tick replaces it) with the hard dead-zone, and the
     largest gap between them at the agent's ticks. Command k is computed at agent time ``t_k``
-    (the first at ``phase`` [s]) and held for ``periods[k]`` [s], or until its stop when it is a
-    pulse."""
+    (the first at ``phase`` [s]) and held for ``periods[k]`` [s], or, a pulse, sent from its
+    delay (a stop before) until its stop."""
     commands = np.asarray(commands, dtype=float)
     periods = np.full(len(commands), T) if periods is None else np.asarray(periods)
     events, want, wants, t, last = [], np.zeros(2), [], phase, 0.0
     for u, dt in zip(commands, periods):
         d = comp.command(u, last)
-        events.append((t, d.velocity))
-        if d.duration_s < dt:
-            events.append((t + d.duration_s, np.zeros(2)))
+        if d.delay_s > 0.0:
+            events.append((t, np.zeros(2)))
+        if d.delay_s < dt:
+            events.append((t + d.delay_s, d.velocity))
+        if d.delay_s + d.duration_s < dt:
+            events.append((t + d.delay_s + d.duration_s, np.zeros(2)))
         want = want + u * dt
         t += dt
         wants.append((t, want))
@@ -79,12 +82,17 @@ def grid_walk_bound(n_pulses: int) -> float:
     return B * M / 2 + 4 * math.sqrt(n_pulses) * B / (RATE * math.sqrt(6)) + B / RATE
 
 
+def dither(on: bool) -> np.random.Generator | None:
+    return np.random.default_rng(7) if on else None
+
+
+@pytest.mark.parametrize("dithered", [False, True])
 @pytest.mark.parametrize("speed_mm_s", [0.5, 1.0, 2.0, 2.8, 5.0, 8.0, 14.0])
-def test_steady_slow_commands_are_executed_in_full_on_average(speed_mm_s):
+def test_steady_slow_commands_are_executed_in_full_on_average(speed_mm_s, dithered):
     rng = np.random.default_rng(1)
     u = np.array([0.6, -0.8]) * speed_mm_s / 1000
     periods = T * (1 + rng.uniform(-0.05, 0.05, 1500))  # 300 s on a jittered clock
-    comp = FrictionCompensator(B, T, M)
+    comp = FrictionCompensator(B, T, M, dither(dithered))
     x, want, gap = drive(comp, [u] * 1500, periods)
     assert np.dot(x, want) / np.dot(want, want) >= 0.99
     assert np.linalg.norm(comp.owed) <= B * M / 2 + 1e-12  # the books: bounded, not a share
@@ -132,6 +140,55 @@ def test_a_tick_before_the_pulse_ends_cuts_it_short_and_the_booking_knows():
     np.testing.assert_allclose(comp.owed, u * 0.05 - sent, atol=1e-15)
 
 
+def test_a_drive_commands_its_velocity_from_its_delay_for_its_duration():
+    d = Drive(np.array([0.015, 0.0]), 0.05, 0.1)
+    for dt, moved in [(0.05, 0.0), (0.1, 0.0), (0.12, 0.02), (0.15, 0.05), (0.2, 0.05), (-1.0, 0.0)]:
+        np.testing.assert_allclose(d.displacement(dt), [0.015 * moved, 0.0], atol=1e-15)
+    np.testing.assert_allclose(d.mean_velocity(0.2), [0.015 * 0.05 / 0.2, 0.0])
+    held = Drive(np.array([0.1, 0.2]))
+    np.testing.assert_array_equal(held.mean_velocity(0.2), [0.1, 0.2])
+    np.testing.assert_allclose(held.displacement(0.2), [0.02, 0.04])
+
+
+def test_a_dithered_pulse_starts_at_a_random_delay_and_ends_within_the_tick():
+    comp = FrictionCompensator(B, T, M, np.random.default_rng(3))
+    drives = [comp.command(np.array([0.004, 0.001]), T) for _ in range(400)]
+    delays = np.array([d.delay_s for d in drives])
+    durations = np.array([d.duration_s for d in drives])
+    assert np.all(delays >= 0.0) and np.all(delays + durations <= T + 1e-12)
+    spread = T - durations.mean()  # uniform over [0, T - tau]: mean half of it, every part of it
+    assert delays.mean() == pytest.approx(spread / 2, rel=0.1)
+    assert delays.min() < 0.1 * spread and delays.max() > 0.9 * spread
+    np.testing.assert_allclose(np.linalg.norm(comp.owed), 0.0, atol=1e-15)  # the books as before
+    # whole-tick drives are never delayed
+    assert comp.command(np.array([0.03, 0.0]), T).delay_s == 0.0
+    whole = FrictionCompensator(B, T, T, np.random.default_rng(3))
+    assert all(whole.command(np.array([0.004, 0.0]), T).delay_s == 0.0 for _ in range(20))
+
+
+def test_the_dither_is_the_same_for_the_same_seed():
+    def delays(seed):
+        comp = FrictionCompensator(B, T, M, np.random.default_rng(seed))
+        return [comp.command(np.array([0.004, 0.001]), T).delay_s for _ in range(50)]
+
+    assert delays(5) == delays(5) and delays(5) != delays(6)
+
+
+def test_a_tick_before_a_delayed_pulse_starts_or_ends_books_what_was_sent():
+    u = np.array([0.006, 0.0])
+    comp = FrictionCompensator(B, T, M, np.random.default_rng(0))
+    first = comp.command(u, T)
+    assert 0.0 < first.delay_s < T - first.duration_s
+    early = first.delay_s / 2
+    comp.command(u, early)  # the next tick before the pulse started: nothing was sent
+    np.testing.assert_allclose(comp.owed, u * early, atol=1e-15)
+    comp = FrictionCompensator(B, T, M, np.random.default_rng(0))
+    first = comp.command(u, T)
+    inside = first.delay_s + first.duration_s / 3
+    comp.command(u, inside)  # inside the pulse: a third of it was sent
+    np.testing.assert_allclose(comp.owed, u * inside - first.velocity * first.duration_s / 3, atol=1e-15)
+
+
 def test_a_pulse_through_the_world_moves_the_robot_by_its_length_to_a_physics_tick():
     """The displacement of one PWM pulse through the world's own latching and dead-zone."""
     scn = resolve(ScenarioFile(sensor="ideal"))
@@ -164,14 +221,15 @@ def test_a_pulse_through_the_world_moves_the_robot_by_its_length_to_a_physics_ti
     assert abs(errors.mean()) < 0.3 * B / rate  # and about zero on average over the tick's phase
 
 
-def test_zero_mean_noise_gives_zero_mean_motion():
+@pytest.mark.parametrize("dithered", [False, True])
+def test_zero_mean_noise_gives_zero_mean_motion(dithered):
     rng = np.random.default_rng(0)
     moved = []
     for _ in range(40):
         noise = rng.normal(scale=0.0015, size=(1500, 2))
-        x, want, gap = drive(FrictionCompensator(B, T, M), noise)
+        x, want, gap = drive(FrictionCompensator(B, T, M, dither(dithered)), noise)
         # the compensator is odd: the mirrored noise moves the base exactly the other way
-        xm, _, _ = drive(FrictionCompensator(B, T, M), -noise)
+        xm, _, _ = drive(FrictionCompensator(B, T, M, dither(dithered)), -noise)
         np.testing.assert_allclose(xm, -x, atol=1e-12)
         assert gap <= grid_walk_bound(1500)  # executed = commanded, as on a base without friction
         moved.append(x)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -171,3 +172,70 @@ def test_a_tick_that_comes_before_the_pulse_ends_replaces_the_stop():
     assert agent.pulse_end == pytest.approx(1.05)
     agent.tick(1.03)  # a late pulse end is never sent: the new tick's own pulse ends at 1.08
     assert agent.pulse_end == pytest.approx(1.08)
+
+
+class DelayedPulsingCompensator:
+    """A 15 mm/s pulse of 50 ms starting 70 ms after every tick."""
+
+    breakaway_m_s = 0.015
+
+    def command(self, velocity, dt):
+        return Drive(np.array([0.015, 0.0]), 0.05, 0.07)
+
+
+def test_a_delayed_pulse_is_a_stop_then_the_pulse_then_a_stop_on_the_agents_own_clock():
+    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
+    timebase = SimTimebase()
+    clock = SimClock(timebase, offset_s=36000.0, skew=0.03)
+    bus = InMemoryBus()
+    cmds = []
+    decoder = decoder_for_kind("cmd", cfg.fleet)
+    bus.subscribe(keys.cmd(cfg.fleet, 1), lambda k, p: cmds.append((timebase.now(), decoder.decode(k, p))))
+    agent = RecordingAgent(cfg)
+    agent.actuation = DelayedPulsingCompensator()  # type: ignore[assignment]
+    proc = AgentProcess(agent, bus, clock, TickSchedule(5.0, 0.0, 0.17, start_s=clock.now()))
+    timebase.t = 0.1
+    bus.publish(keys.scan(cfg.fleet, 1), scan_payload(6))
+    run_loops([proc], timebase, until=timebase.now() + 1.95)  # past the tenth stop
+    assert len(agent.ticks) == 10 and proc.stats.ticks == 10
+    assert len(cmds) == 30  # each tick's stop, its pulse and the stop that ends it
+    at_tick, starts, stops = cmds[0::3], cmds[1::3], cmds[2::3]
+    assert all((c.vx, c.vy) == (0.0, 0.0) for _, c in at_tick + stops)
+    assert all((c.vx, c.vy) == (pytest.approx(0.015), 0.0) for _, c in starts)
+    assert [c.stamp for _, c in at_tick] == pytest.approx(agent.ticks)
+    # 70 ms and 120 ms after each tick on the agent's clock (3 % fast: less simulated time)
+    assert [s.stamp - t.stamp for (_, t), (_, s) in zip(at_tick, starts)] == pytest.approx([0.07] * 10)
+    assert [c.stamp - t.stamp for (_, t), (_, c) in zip(at_tick, stops)] == pytest.approx([0.12] * 10)
+    assert [b - a for (a, _), (b, _) in zip(at_tick, starts)] == pytest.approx([0.07 / 1.03] * 10)
+    assert [b - a for (a, _), (b, _) in zip(starts, stops)] == pytest.approx([0.05 / 1.03] * 10)
+    assert [c.seq for _, c in cmds] == list(range(30))
+    assert agent.next_command_at is None
+
+
+def test_a_tick_before_a_delayed_pulse_starts_replaces_it_and_coasts_by_nothing():
+    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
+    agent = Agent(cfg)
+    agent.actuation = DelayedPulsingCompensator()  # type: ignore[assignment]
+    agent.on_scan(S.scan(np.ones(360)), 0.0)
+    cmd, _ = agent.tick(1.0)
+    assert (cmd.vx, cmd.vy) == (0.0, 0.0)
+    assert agent.pulse_start == pytest.approx(1.07) and agent.pulse_end == pytest.approx(1.12)
+    coasted = []
+    agent.perception.predict = lambda v, dt: coasted.append((np.asarray(v).copy(), dt))  # type: ignore[method-assign]
+    agent.tick(1.05)  # before the pulse started: the tracks coast by nothing
+    np.testing.assert_allclose(coasted[-1][0] * coasted[-1][1], [0.0, 0.0], atol=1e-15)
+    assert agent.pulse_start == pytest.approx(1.12) and agent.pulse_end == pytest.approx(1.17)
+    agent.tick(1.14)  # 20 ms into the pulse: 0.3 mm
+    np.testing.assert_allclose(coasted[-1][0] * coasted[-1][1], [0.015 * 0.02, 0.0], atol=1e-15)
+
+
+def test_the_agent_dithers_its_pulses_the_same_way_for_the_same_seed():
+    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
+
+    def delays(config):
+        agent = Agent(config)
+        return [agent.actuation.command(np.array([0.004, 0.0]), 0.2).delay_s for _ in range(20)]
+
+    cfg = msgspec.structs.replace(cfg, friction_compensation_m_s=0.015)
+    assert delays(cfg) == delays(cfg)
+    assert delays(cfg) != delays(msgspec.structs.replace(cfg, seed=cfg.seed + 1))
