@@ -63,7 +63,7 @@ def drive(comp, commands: np.ndarray, periods: np.ndarray, phase_s: float = 0.00
     """Executed displacement (2,) [m] and the largest |commanded - executed| at the agent's ticks [m].
 
     Command k is computed with the time since command k-1 (``periods[k-1]``) and held for
-    ``periods[k]`` (or, for a pulse, until its stop), as on a robot whose loop ticks on its own
+    ``periods[k]`` (or, a pulse, from its delay until its stop), as on a robot whose loop ticks on its own
     jittered clock; the base latches each command at the first physics tick strictly after it
     (``PHYSICS_HZ``, the world's rule; a later command before that tick replaces it) and applies
     the world's dead-zone (``command_velocity``)."""
