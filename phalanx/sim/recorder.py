@@ -8,8 +8,8 @@ it for the report (:class:`~phalanx.recording.RecordingBuilder`), so both give t
 and the same :class:`~phalanx.recording.Recording`.
 
 :class:`ProcessRecorder` sends the samples ``(key, payload, log_time_ns)`` in batches down a
-pipe to ``python -c`` running :func:`child_main` (from a thread, so the loops never wait for
-the pipe), and receives the :class:`~phalanx.recording.Recording` back when it finishes. The
+pipe (its buffer widened, so the loops rarely wait for it) to ``python -c`` running
+:func:`child_main`, and receives the :class:`~phalanx.recording.Recording` back when it finishes. The
 child ignores SIGINT (Ctrl-C reaches the whole process group; the simulator decides) and
 finishes the file when the pipe ends, also when the simulator dies: what reached it is kept,
 in a finished, indexed file.
@@ -20,12 +20,10 @@ from __future__ import annotations
 import logging
 import os
 import pickle
-import queue
 import signal
 import struct
 import subprocess
 import sys
-import threading
 from pathlib import Path
 from typing import IO
 
@@ -38,6 +36,9 @@ log = logging.getLogger(__name__)
 
 BATCH = 512
 """Samples sent to the recording process at once."""
+
+PIPE_BYTES = 1 << 20
+"""The pipe buffer asked for [bytes] (Linux allows up to /proc/sys/fs/pipe-max-size, 1 MiB by default)."""
 
 FINISH_TIMEOUT_S = 120.0
 """How long the simulator waits for the recording process to finish its file at the end [s]."""
@@ -82,6 +83,16 @@ class InlineRecorder:
         self._writer.writer.close()
 
 
+def _widen(pipe: IO[bytes]) -> None:
+    """Widen the pipe's buffer to :data:`PIPE_BYTES` where the system allows it (Linux)."""
+    try:
+        import fcntl  # POSIX only: where it is missing, the pipe keeps its default size
+
+        fcntl.fcntl(pipe.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), PIPE_BYTES)
+    except (ImportError, OSError):
+        pass
+
+
 def _write_frame(stream: IO[bytes], obj: object) -> None:
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
     stream.write(_FRAME.pack(len(data)))
@@ -101,9 +112,11 @@ def _read_frame(stream: IO[bytes]) -> object | None:
 
 
 class ProcessRecorder:
-    """:class:`RecordWriter` in a process of its own; ``record`` only queues the sample.
+    """:class:`RecordWriter` in a process of its own; ``record`` only batches the sample.
 
-    ``log_level`` and ``log_format`` set up the child's logging (on the same stderr).
+    A full batch is written down the pipe from the loops' own thread (no thread to hand the GIL
+    to); the pipe's buffer is widened (:data:`PIPE_BYTES`) so the loops do not wait while the
+    child starts. ``log_level`` and ``log_format`` set up the child's logging (same stderr).
     """
 
     def __init__(
@@ -125,11 +138,11 @@ class ProcessRecorder:
             stdout=subprocess.PIPE,
             env=env,
         )
+        assert self._proc.stdin is not None
+        self._pipe: IO[bytes] = self._proc.stdin
+        _widen(self._pipe)
         self._batch: list[_Sample] = []
-        self._outbox: queue.SimpleQueue[list[_Sample] | None] = queue.SimpleQueue()
-        self._send_error: BaseException | None = None
-        self._sender = threading.Thread(target=self._send, name="recording-sender", daemon=True)
-        self._sender.start()
+        self._send_error: OSError | None = None
 
     def record(self, key: str, payload: bytes, log_time_ns: int) -> None:
         self._batch.append((key, payload, log_time_ns))
@@ -139,28 +152,23 @@ class ProcessRecorder:
     def _flush(self) -> None:
         if self._send_error is not None:
             raise InputError(f"the recording process stopped taking samples ({self._send_error}); see its log above")
-        self._outbox.put(self._batch)
-        self._batch = []
-
-    def _send(self) -> None:
-        stdin = self._proc.stdin
-        assert stdin is not None
+        batch, self._batch = self._batch, []
         try:
-            while (batch := self._outbox.get()) is not None:
-                _write_frame(stdin, batch)
-            stdin.close()
-        except (BrokenPipeError, OSError) as exc:
+            _write_frame(self._pipe, batch)
+        except OSError as exc:  # BrokenPipeError: the child is gone
             self._send_error = exc
 
     def _end_input(self) -> None:
-        self._outbox.put(None)
-        self._sender.join(FINISH_TIMEOUT_S)
-        if not self._sender.is_alive():
-            self._proc.stdin = None  # the sender closed it; communicate() must not flush it again
+        try:
+            self._pipe.close()
+        except OSError:
+            pass
+        self._proc.stdin = None  # closed here: communicate() must not flush it again
 
     def finish(self) -> Recording:
         """Send what is left, let the child finish the file, and return its :class:`Recording`."""
-        self._flush()
+        if self._batch:
+            self._flush()
         self._end_input()
         try:
             out, _ = self._proc.communicate(timeout=FINISH_TIMEOUT_S)
