@@ -112,8 +112,8 @@ def wait_ready(fleet: Fleet, timeout_s: float) -> float:
     return time.monotonic() - t0
 
 
-def bench(n: int, duration: float, workdir: Path) -> dict:
-    overrides = fleet_overrides(None, [], n)
+def bench(n: int, duration: float, workdir: Path, sets: list[str] | None = None) -> dict:
+    overrides = fleet_overrides(None, list(sets or []), n)
     fleet = Fleet(
         None,
         overrides,
@@ -172,6 +172,13 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="measured seconds per fleet")
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/phalanx-bench"))
     parser.add_argument("--json", action="store_true", help="print one JSON object per N")
+    parser.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        help="scenario override for every fleet, e.g. --set agent.friction_compensation_m_s=0 (repeatable)",
+    )
     args = parser.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     print(
@@ -179,7 +186,7 @@ def main() -> None:
         f"{'agent CPU [%]':>13} {'agent RSS [MB]':>14} {'world CPU [%]':>13} {'startup [s]':>11} died"
     )
     for n in args.agents:
-        r = bench(n, args.duration, args.workdir)
+        r = bench(n, args.duration, args.workdir, args.sets)
         if args.json:
             print(json.dumps(r))
         print(
