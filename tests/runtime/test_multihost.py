@@ -50,6 +50,8 @@ HUB_ADDR = {"robots-a": "10.77.1.1", "robots-b": "10.77.2.1"}
 EDGE_ADDR = {"robots-a": "10.77.1.2", "robots-b": "10.77.2.2"}
 ENDPOINT = "tcp/127.0.0.1:7447"  # every host's own loopback
 TRANSLATE_AT, CUT_AT, CUT_S, STOP_AFTER_S, END_AFTER_S = 24.0, 30.0, 5.0, 2.0, 20.0
+WAIT_MARGIN = 0.7
+"""The wait for the square to hold asks for this fraction of each bound the tests then check."""
 MOVING_S = 3.0  # the cut comes at least this long after the translate verb returned
 V = 0.02  # [m/s] slow: the square still drags robot 4's neighbours only a few cm during the cut
 START_TIMEOUT_S = 20.0
@@ -155,7 +157,7 @@ def run(tmp_path_factory) -> Run:
         t0 = time.monotonic()
         at = lambda t: time.sleep(max(0.0, t0 + t - time.monotonic()))  # noqa: E731
         operator = phalanx("operator", "--scenario", str(SCENARIO), "--credentials", creds("operator"))
-        wait_for_recording(record, lambda rec: not holding_problems(rec, scn, time.time()), TRANSLATE_AT)
+        wait_for_recording(record, lambda rec: not holding_problems(rec, scn, time.time(), WAIT_MARGIN), TRANSLATE_AT)
         translate_at = time.monotonic() - t0
         t_translate = time.time()
         hosts.run("hub", [*operator, "translate", str(V), "0"])  # waits for every robot to confirm
@@ -191,15 +193,16 @@ def edge_errors(rec, scn, idx) -> np.ndarray:
     return np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2) - np.asarray(scn.distances_m)
 
 
-def holding_problems(rec, scn, t: float) -> list[str]:
+def holding_problems(rec, scn, t: float, margin: float = 1.0) -> list[str]:
     """Why the square is not yet seen holding with every mu-hat converged just before wall time
-    ``t`` (the first two checks of the tests below, on the 8 s and 3 s before ``t``)."""
+    ``t`` (the first two checks of the tests below, on the 8 s and 3 s before ``t``), each bound
+    times ``margin`` (the wait asks for a margin: the recording it reads lags by up to a second)."""
     problems = []
     idx = window(rec.truth.log_time_ns, t - 8.0, t)
     if len(idx) <= 100:
         return [f"{len(idx)} truth samples in the last 8 s"]
     err = np.abs(edge_errors(rec, scn, idx))
-    if not err.max() < 0.02:
+    if not err.max() < 0.02 * margin:
         problems.append(f"edge errors up to {err.max() * 1e3:.1f} mm while holding")
     robots = {r.id: r for r in scn.robots}
     for (a, b), (est_a, est_b) in zip(scn.edges, scn.estimates):
@@ -213,7 +216,7 @@ def holding_problems(rec, scn, t: float) -> list[str]:
             mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
                 robots[other].range_bias_m + robots[other].range_scale_error * d
             )
-            if not abs(mu_hat - mu_true) < 0.003:
+            if not abs(mu_hat - mu_true) < 0.003 * margin:
                 problems.append(
                     f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
                 )
@@ -287,12 +290,11 @@ def test_a_cut_link_stops_only_the_robot_behind_it(run):
         else:
             assert n_cut > 0.8 * n_before, f"robot {r}: {n_cut:.1f} telemetry/s during the cut, {n_before:.1f}/s before"
         cmds = rec.commands[r]
-        c_before = len(window(cmds.log_time_ns, *before)) / (before[1] - before[0])
         c_cut = len(window(cmds.log_time_ns, cut_from, cut_to)) / (cut_to - cut_from)
         if r == 4:
             assert c_cut == 0, f"commands of robot 4 reached the world during the cut ({c_cut:.1f}/s)"
-        else:
-            assert c_cut > 0.8 * c_before, f"robot {r}: {c_cut:.1f} commands/s during the cut, {c_before:.1f}/s before"
+        else:  # every tick sends a command (a friction-compensation pulse adds its start and stop)
+            assert c_cut > 0.8 * n_cut, f"robot {r}: {c_cut:.1f} commands/s during the cut for {n_cut:.1f} ticks/s"
     # the world got no command for robot 4 and its watchdog stopped it; the others went on
     idx = window(rec.truth.log_time_ns, cut_from, cut_to)
     assert len(idx) > 0

@@ -43,6 +43,8 @@ REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
 OVERRIDES: list[str] = []
 TRANSLATE_AT, ROTATE_AT, STOP_AT, RESTART_AT, END_AT = 25.0, 35.0, 45.0, 47.0, 55.0
+WAIT_MARGIN = 0.7
+"""The wait for the square to hold asks for this fraction of each bound the tests then check."""
 V, OMEGA_DEG = 0.1, 10.0
 
 
@@ -180,7 +182,9 @@ def run(tmp_path_factory) -> RunResult:
                 sockets[r] = sockets_of(fleet.children[f"agent-{r}"].pid)
             # each verb returns once every robot has confirmed the command: time it from there
             scn = fleet.scenario
-            wait_for_recording(fleet.record, lambda rec: not holding_problems(rec, scn, time.time()), TRANSLATE_AT)
+            wait_for_recording(
+                fleet.record, lambda rec: not holding_problems(rec, scn, time.time(), WAIT_MARGIN), TRANSLATE_AT
+            )
             t0 = time.monotonic() - TRANSLATE_AT  # the schedule from here on runs from the translate
             times["translate_start"] = time.time()  # the end of the static part
             outputs["translate"] = operator_cli(fleet, "translate", str(V), "0")
@@ -232,18 +236,20 @@ def fit_frame(positions: np.ndarray, shape: np.ndarray) -> np.ndarray:
     return (u @ vt).T
 
 
-def holding_problems(rec, scenario, t: float) -> list[str]:
+def holding_problems(rec, scenario, t: float, margin: float = 1.0) -> list[str]:
     """Why the square is not yet seen holding, with every mu-hat converged, just before wall time
-    ``t``: the checks of the first two recording tests below (8 s and 3 s before ``t``)."""
+    ``t``: the checks of the first two recording tests below (8 s and 3 s before ``t``), each
+    bound times ``margin`` (the wait asks for a margin: the recording it reads lags the fleet by
+    up to a second, which the tests then judge)."""
     idx = window(rec, t - 8.0, t)
     if len(idx) <= 100:
         return [f"{len(idx)} truth samples in the last 8 s"]
     problems = []
     err = np.abs(edge_errors(rec, scenario, idx))
-    if not err.max() < 0.02:
+    if not err.max() < 0.02 * margin:
         problems.append(f"edge errors up to {err.max() * 1e3:.1f} mm")
     c = rec.truth.centroids[idx]
-    if not (np.linalg.norm(c[-1] - c[0]) < 0.01 and rec.truth.speeds[idx].mean() < 0.01):
+    if not (np.linalg.norm(c[-1] - c[0]) < 0.01 * margin and rec.truth.speeds[idx].mean() < 0.01 * margin):
         problems.append("the square moves")
     robots = {r.id: r for r in scenario.robots}
     for (a, b), (est_a, est_b) in zip(scenario.edges, scenario.estimates):
@@ -257,7 +263,7 @@ def holding_problems(rec, scenario, t: float) -> list[str]:
             mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
                 robots[other].range_bias_m + robots[other].range_scale_error * d
             )
-            if not abs(mu_hat - mu_true) < 0.003:
+            if not abs(mu_hat - mu_true) < 0.003 * margin:
                 problems.append(f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm")
     return problems
 
