@@ -128,17 +128,30 @@ def test_the_agent_loop_drops_what_its_decoder_refuses_and_reports_it_in_telemet
     assert isinstance(tel[-1], Telemetry) and tel[-1].dropped == len(bad) and tel[-1].scan_seq == -1
 
 
-class PulsingCompensator:
-    """Stands in for the friction compensator: a 15 mm/s pulse of 50 ms every tick."""
+class FixedDrive:
+    """Stands in for the friction compensator: the same ``drive`` every tick."""
 
     breakaway_m_s = 0.015
 
+    def __init__(self, drive: Drive):
+        self.drive = drive
+
     def command(self, velocity, dt):
-        return Drive(np.array([0.015, 0.0]), 0.05)
+        return self.drive
 
 
-def test_a_pulse_ends_with_a_stop_at_its_time_on_the_agents_own_clock():
-    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
+PULSE = Drive(np.array([0.015, 0.0]), 0.05)
+"""A 15 mm/s pulse of 50 ms from each tick."""
+DELAYED_PULSE = Drive(np.array([0.015, 0.0]), 0.05, 0.07)
+"""The same pulse, starting 70 ms after each tick."""
+PULSE_CONFIG = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
+
+
+def run_pulses(drive: Drive, seconds: float):
+    """An agent process that sends ``drive`` every tick, on its own clock 3 % fast and 10 h
+    ahead, for ``seconds`` of simulated time: the agent, the process, and every command it
+    published with the simulated time it was published at."""
+    cfg = PULSE_CONFIG
     timebase = SimTimebase()
     clock = SimClock(timebase, offset_s=36000.0, skew=0.03)
     bus = InMemoryBus()
@@ -146,11 +159,24 @@ def test_a_pulse_ends_with_a_stop_at_its_time_on_the_agents_own_clock():
     decoder = decoder_for_kind("cmd", cfg.fleet)
     bus.subscribe(keys.cmd(cfg.fleet, 1), lambda k, p: cmds.append((timebase.now(), decoder.decode(k, p))))
     agent = RecordingAgent(cfg)
-    agent.actuation = PulsingCompensator()  # type: ignore[assignment]
+    agent.actuation = FixedDrive(drive)  # type: ignore[assignment]
     proc = AgentProcess(agent, bus, clock, TickSchedule(5.0, 0.0, 0.17, start_s=clock.now()))
     timebase.t = 0.1
     bus.publish(keys.scan(cfg.fleet, 1), scan_payload(6))
-    run_loops([proc], timebase, until=timebase.now() + 1.9)
+    run_loops([proc], timebase, until=timebase.now() + seconds)
+    return agent, proc, cmds
+
+
+def pulsing_agent(drive: Drive) -> Agent:
+    """An agent (no process) whose compensator sends ``drive`` every tick, with a scan to use."""
+    agent = Agent(PULSE_CONFIG)
+    agent.actuation = FixedDrive(drive)  # type: ignore[assignment]
+    agent.on_scan(S.scan(np.ones(360)), 0.0)
+    return agent
+
+
+def test_a_pulse_ends_with_a_stop_at_its_time_on_the_agents_own_clock():
+    agent, proc, cmds = run_pulses(PULSE, 1.9)
     assert len(agent.ticks) == 10 and proc.stats.ticks == 10
     assert len(cmds) == 20  # each tick's pulse and the stop that ends it
     starts, stops = cmds[0::2], cmds[1::2]
@@ -164,39 +190,15 @@ def test_a_pulse_ends_with_a_stop_at_its_time_on_the_agents_own_clock():
 
 
 def test_a_tick_that_comes_before_the_pulse_ends_replaces_the_stop():
-    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
-    agent = Agent(cfg)
-    agent.actuation = PulsingCompensator()  # type: ignore[assignment]
-    agent.on_scan(S.scan(np.ones(360)), 0.0)
+    agent = pulsing_agent(PULSE)
     agent.tick(1.0)
     assert agent.pulse_end == pytest.approx(1.05)
     agent.tick(1.03)  # a late pulse end is never sent: the new tick's own pulse ends at 1.08
     assert agent.pulse_end == pytest.approx(1.08)
 
 
-class DelayedPulsingCompensator:
-    """A 15 mm/s pulse of 50 ms starting 70 ms after every tick."""
-
-    breakaway_m_s = 0.015
-
-    def command(self, velocity, dt):
-        return Drive(np.array([0.015, 0.0]), 0.05, 0.07)
-
-
 def test_a_delayed_pulse_is_a_stop_then_the_pulse_then_a_stop_on_the_agents_own_clock():
-    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
-    timebase = SimTimebase()
-    clock = SimClock(timebase, offset_s=36000.0, skew=0.03)
-    bus = InMemoryBus()
-    cmds = []
-    decoder = decoder_for_kind("cmd", cfg.fleet)
-    bus.subscribe(keys.cmd(cfg.fleet, 1), lambda k, p: cmds.append((timebase.now(), decoder.decode(k, p))))
-    agent = RecordingAgent(cfg)
-    agent.actuation = DelayedPulsingCompensator()  # type: ignore[assignment]
-    proc = AgentProcess(agent, bus, clock, TickSchedule(5.0, 0.0, 0.17, start_s=clock.now()))
-    timebase.t = 0.1
-    bus.publish(keys.scan(cfg.fleet, 1), scan_payload(6))
-    run_loops([proc], timebase, until=timebase.now() + 1.95)  # past the tenth stop
+    agent, proc, cmds = run_pulses(DELAYED_PULSE, 1.95)  # past the tenth stop
     assert len(agent.ticks) == 10 and proc.stats.ticks == 10
     assert len(cmds) == 30  # each tick's stop, its pulse and the stop that ends it
     at_tick, starts, stops = cmds[0::3], cmds[1::3], cmds[2::3]
@@ -213,10 +215,7 @@ def test_a_delayed_pulse_is_a_stop_then_the_pulse_then_a_stop_on_the_agents_own_
 
 
 def test_a_tick_before_a_delayed_pulse_starts_replaces_it_and_coasts_by_nothing():
-    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
-    agent = Agent(cfg)
-    agent.actuation = DelayedPulsingCompensator()  # type: ignore[assignment]
-    agent.on_scan(S.scan(np.ones(360)), 0.0)
+    agent = pulsing_agent(DELAYED_PULSE)
     cmd, _ = agent.tick(1.0)
     assert (cmd.vx, cmd.vy) == (0.0, 0.0)
     assert agent.pulse_start == pytest.approx(1.07) and agent.pulse_end == pytest.approx(1.12)
