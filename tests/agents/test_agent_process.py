@@ -229,12 +229,10 @@ def test_a_tick_before_a_delayed_pulse_starts_replaces_it_and_coasts_by_nothing(
 
 
 def test_the_agent_dithers_its_pulses_the_same_way_for_the_same_seed():
-    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), estimates=(True, False))
-
     def delays(config):
         agent = Agent(config)
         return [agent.actuation.command(np.array([0.004, 0.0]), 0.2).delay_s for _ in range(20)]
 
-    cfg = msgspec.structs.replace(cfg, friction_compensation_m_s=0.015)
+    cfg = msgspec.structs.replace(PULSE_CONFIG, friction_compensation_m_s=0.015)
     assert delays(cfg) == delays(cfg)
     assert delays(cfg) != delays(msgspec.structs.replace(cfg, seed=cfg.seed + 1))
