@@ -23,6 +23,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from phalanx.recording import read_recording
 from phalanx.wire.session import RunDir
 
@@ -155,3 +157,31 @@ class RouterProcess:
 
     def stop(self, sig: int = signal.SIGINT) -> int:
         return self.process.stop(sig)
+
+
+def edge_errors(rec, scenario, idx) -> np.ndarray:
+    """True distance errors (k, edges) [m] of the truth samples ``idx`` against the desired distances."""
+    p = rec.truth.positions[idx]
+    e = scenario.edge_index()
+    return np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2) - np.asarray(scenario.distances_m)
+
+
+def estimates_against_truth(rec, scenario, t_from: float, t_to: float) -> list[tuple[int, int, float, float]]:
+    """``(me, other, mu_hat, mu_true)`` [m] for every edge end that estimates: robot ``me``'s
+    estimate of edge me-other averaged over the log (wall) times in (``t_from``, ``t_to``) [s],
+    and what ``me`` truly reads on it beyond the true distance minus what ``other`` reads (each
+    one's bias plus its scale error times the distance)."""
+    robots = {r.id: r for r in scenario.robots}
+    out = []
+    for (a, b), (est_a, est_b), d in zip(scenario.edges, scenario.estimates, scenario.distances_m):
+        for me, other, est in ((a, b, est_a), (b, a, est_b)):
+            if not est:
+                continue
+            tel = rec.telemetry[me]
+            t = tel.log_time_ns / 1e9
+            mu_hat = float(np.nanmean(tel.muhat[(t > t_from) & (t < t_to), tel.column(other)]))
+            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
+                robots[other].range_bias_m + robots[other].range_scale_error * d
+            )
+            out.append((me, other, mu_hat, mu_true))
+    return out

@@ -39,7 +39,7 @@ import pytest
 
 from phalanx.wire import session as wire_session
 from tests.runtime import netns
-from tests.runtime.helpers import wait_for_recording
+from tests.runtime.helpers import edge_errors, estimates_against_truth, wait_for_recording
 
 pytestmark = pytest.mark.multiprocess
 
@@ -187,12 +187,6 @@ def window(times_ns: np.ndarray, t_from: float, t_to: float) -> np.ndarray:
     return np.flatnonzero((t >= t_from) & (t <= t_to))
 
 
-def edge_errors(rec, scn, idx) -> np.ndarray:
-    p = rec.truth.positions[idx]
-    e = scn.edge_index()
-    return np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2) - np.asarray(scn.distances_m)
-
-
 def holding_problems(rec, scn, t: float, margin: float = 1.0) -> list[str]:
     """Why the square is not yet seen holding with every mu-hat converged just before wall time
     ``t`` (the first two checks of the tests below, on the 8 s and 3 s before ``t``), each bound
@@ -204,22 +198,9 @@ def holding_problems(rec, scn, t: float, margin: float = 1.0) -> list[str]:
     err = np.abs(edge_errors(rec, scn, idx))
     if not err.max() < 0.02 * margin:
         problems.append(f"edge errors up to {err.max() * 1e3:.1f} mm while holding")
-    robots = {r.id: r for r in scn.robots}
-    for (a, b), (est_a, est_b) in zip(scn.edges, scn.estimates):
-        for me, other, est in ((a, b, est_a), (b, a, est_b)):
-            if not est:
-                continue
-            tel = rec.telemetry[me]
-            sel = window(tel.log_time_ns, t - 3.0, t)
-            mu_hat = np.nanmean(tel.muhat[sel, tel.column(other)])
-            d = scn.distances_m[scn.edges.index((a, b))]
-            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
-                robots[other].range_bias_m + robots[other].range_scale_error * d
-            )
-            if not abs(mu_hat - mu_true) < 0.003 * margin:
-                problems.append(
-                    f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
-                )
+    for me, other, mu_hat, mu_true in estimates_against_truth(rec, scn, t - 3.0, t):
+        if not abs(mu_hat - mu_true) < 0.003 * margin:
+            problems.append(f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm")
     return problems
 
 
@@ -256,25 +237,13 @@ def test_square_settles_and_mu_hat_converges_as_on_one_host(run):
     err = np.abs(edge_errors(rec, scn, idx))
     print(f"worst edge error while holding: {err.max() * 1e3:.1f} mm")
     assert err.max() < 0.02, f"edge errors up to {err.max() * 1e3:.1f} mm while holding"
-    robots = {r.id: r for r in scn.robots}
-    checked = 0
-    for (a, b), (est_a, est_b) in zip(scn.edges, scn.estimates):
-        for me, other, est in ((a, b, est_a), (b, a, est_b)):
-            if not est:
-                continue
-            tel = rec.telemetry[me]
-            sel = window(tel.log_time_ns, run.t_translate - 3.0, run.t_translate)
-            mu_hat = np.nanmean(tel.muhat[sel, tel.column(other)])
-            d = scn.distances_m[scn.edges.index((a, b))]
-            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
-                robots[other].range_bias_m + robots[other].range_scale_error * d
-            )
-            print(f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.2f} mm, true {mu_true * 1e3:.2f} mm")
-            assert abs(mu_hat - mu_true) < 0.003, (
-                f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
-            )
-            checked += 1
-    assert checked == len(scn.edges)
+    estimates = estimates_against_truth(rec, scn, run.t_translate - 3.0, run.t_translate)
+    for me, other, mu_hat, mu_true in estimates:
+        print(f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.2f} mm, true {mu_true * 1e3:.2f} mm")
+        assert abs(mu_hat - mu_true) < 0.003, (
+            f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
+        )
+    assert len(estimates) == len(scn.edges)
 
 
 def test_a_cut_link_stops_only_the_robot_behind_it(run):

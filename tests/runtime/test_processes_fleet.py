@@ -35,7 +35,7 @@ import pytest
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from phalanx.wire.codec import any_decoder
-from tests.runtime.helpers import free_port, wait_for_recording
+from tests.runtime.helpers import edge_errors, estimates_against_truth, free_port, wait_for_recording
 
 pytestmark = pytest.mark.multiprocess
 
@@ -222,13 +222,6 @@ def window(rec, t_from: float, t_to: float) -> np.ndarray:
     return np.flatnonzero((t >= t_from) & (t <= t_to))
 
 
-def edge_errors(rec, scenario, idx) -> np.ndarray:
-    p = rec.truth.positions[idx]
-    e = scenario.edge_index()
-    d = np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2)
-    return d - np.asarray(scenario.distances_m)
-
-
 def fit_frame(positions: np.ndarray, shape: np.ndarray) -> np.ndarray:
     """The orthogonal map Q (rotation or reflection) with positions - centroid ~ Q shape."""
     pc = positions - positions.mean(axis=0)
@@ -251,20 +244,9 @@ def holding_problems(rec, scenario, t: float, margin: float = 1.0) -> list[str]:
     c = rec.truth.centroids[idx]
     if not (np.linalg.norm(c[-1] - c[0]) < 0.01 * margin and rec.truth.speeds[idx].mean() < 0.01 * margin):
         problems.append("the square moves")
-    robots = {r.id: r for r in scenario.robots}
-    for (a, b), (est_a, est_b) in zip(scenario.edges, scenario.estimates):
-        for me, other, est in ((a, b, est_a), (b, a, est_b)):
-            if not est:
-                continue
-            tel = rec.telemetry[me]
-            sel = (tel.log_time_ns / 1e9 > t - 3.0) & (tel.log_time_ns / 1e9 < t)
-            mu_hat = np.nanmean(tel.muhat[sel, tel.column(other)])
-            d = scenario.distances_m[scenario.edges.index((a, b))]
-            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
-                robots[other].range_bias_m + robots[other].range_scale_error * d
-            )
-            if not abs(mu_hat - mu_true) < 0.003 * margin:
-                problems.append(f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm")
+    for me, other, mu_hat, mu_true in estimates_against_truth(rec, scenario, t - 3.0, t):
+        if not abs(mu_hat - mu_true) < 0.003 * margin:
+            problems.append(f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm")
     return problems
 
 
@@ -292,25 +274,12 @@ def test_square_settles_and_holds(run):
 def test_mu_hats_converge_to_the_true_discrepancies(run):
     rec, scn = run.recording, run.fleet.scenario
     t_end = run.times["translate_start"]
-    robots = {r.id: r for r in scn.robots}
-    checked = 0
-    for (a, b), (est_a, est_b) in zip(scn.edges, scn.estimates):
-        for me, other, est in ((a, b, est_a), (b, a, est_b)):
-            if not est:
-                continue
-            tel = rec.telemetry[me]
-            sel = (tel.log_time_ns / 1e9 > t_end - 3.0) & (tel.log_time_ns / 1e9 < t_end)
-            mu_hat = np.nanmean(tel.muhat[sel, tel.column(other)])
-            # what robot `me` reads on this edge beyond the true distance: its bias (+ scale error)
-            d = scn.distances_m[scn.edges.index((a, b))]
-            mu_true = (robots[me].range_bias_m + robots[me].range_scale_error * d) - (
-                robots[other].range_bias_m + robots[other].range_scale_error * d
-            )
-            assert abs(mu_hat - mu_true) < 0.003, (
-                f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
-            )
-            checked += 1
-    assert checked == len(scn.edges)
+    estimates = estimates_against_truth(rec, scn, t_end - 3.0, t_end)
+    for me, other, mu_hat, mu_true in estimates:
+        assert abs(mu_hat - mu_true) < 0.003, (
+            f"robot {me} edge {me}-{other}: mu_hat {mu_hat * 1e3:.1f} mm, true {mu_true * 1e3:.1f} mm"
+        )
+    assert len(estimates) == len(scn.edges)
 
 
 def test_agent_clocks_disagree_by_hours_and_run_at_their_own_rates(run):
