@@ -1,6 +1,6 @@
 """The paper's experiments over several seeds: what Phalanx measures, as tables.
 
-    python experiments/reproduce.py [--part biases|paper|friction|phase|motion|all] [--seeds 5]
+    python experiments/reproduce.py [--part biases|paper|regime|friction|phase|motion|all] [--seeds 5]
 
 Every row runs a shipped example (or a lattice) lock-stepped for seeds 1..N, everything else
 as shipped plus the row's overrides, and gives the median and the worst value over the seeds.
@@ -12,6 +12,9 @@ as shipped plus the row's overrides, and gives the median and the worst value ov
   commands through the 1.5 cm/s floor friction) and ``phalanx`` (robust perception, pulse-width
   friction compensation), uncalibrated and calibrated, 300 s each, the paper profile also on a
   floor with stiction (kinetic threshold 0.5 cm/s); then the other shipped runs.
+- ``regime``: the paper profile in the regime the paper describes (a steady control signal
+  nearer the friction threshold than zero): the example's biases, then robot 4's raised with
+  mu_1 kept at 6 mm; uncalibrated and calibrated.
 - ``friction``: the compensator against the pure law (experiments/pure_law.py): drift speed with
   an ideal noise-free sensor through the paper's dead-zone, and the calibrated estimates on the
   square and on lattices of 9 and 16, with the ideal sensor and with the LIDAR.
@@ -211,6 +214,40 @@ def friction_part(seeds: range, tmp: Path) -> None:
         )
 
 
+REGIME_B4_M = 0.0135
+"""Robot 4's bias in the regime part [m]: with mu_1 = 6 mm kept, the steady command nears the threshold."""
+
+
+def regime_part(seeds: range, tmp: Path) -> None:
+    """The paper-literal robots in the regime the paper describes: a steady control signal nearer
+    the 1.5 cm/s threshold than zero (in the pure law every robot's steady command is the drift
+    velocity), reached by raising robot 4's bias with mu_1 = b1 - b2 = 6 mm kept."""
+    square = shapes.square()
+    scn = load_scenario(EXAMPLES / UNCAL)
+    threshold = scn.world.friction_deadzone_m_s
+    example = np.array([r.range_bias_m for r in scn.robots])
+    raised = example.copy()
+    raised[3] = REGIME_B4_M
+    print(
+        "The paper's regime: steady command (the pure law's drift speed) against the 1.5 cm/s threshold; "
+        "paper profile, LIDAR, 300 s, median (worst) over seeds"
+    )
+    for label, bias in (("the example's biases", example), ("robot 4's bias raised", raised)):
+        pure = float(np.linalg.norm(drift_velocity(square, bias)))
+        sets = [f"robots.{i + 1}.range_bias_m={b}" for i, b in enumerate(bias)]
+        mm = ", ".join(f"{b * 1000:g}" for b in bias)
+        print(
+            f"{label} ({mm} mm; mu_1 = {(bias[0] - bias[1]) * 1000:g} mm): steady command {pure * 1000:.2f} mm/s "
+            f"= {pure / threshold:.2f} of the threshold; pure law {pure * 300:.2f} m in 300 s"
+        )
+        for run_label, extra in (("uncalibrated", []), ("calibrated (estimators on)", ["estimators.mode='auto'"])):
+            rows = [run(EXAMPLES / UNCAL, PAPER + sets + extra, s_, tmp) for s_ in seeds]
+            print(
+                f"  {run_label:28s} total {fmt([r['total'] for r in rows], 100)} cm, "
+                f"wander** {fmt([r['wander'] for r in rows], 100)} cm, |muhat-mu| {fmt([r['mu'] for r in rows], 1000)} mm"
+            )
+
+
 def phase_part(seeds: range, tmp: Path) -> None:
     """The uncalibrated square's drift per seed (ideal noise-free sensor, dead-zone, compensated),
     as drawn and with every robot's clock skew moved at least 1 % away from zero."""
@@ -252,7 +289,9 @@ def motion_part(seeds: range, tmp: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--part", default="all", choices=["biases", "paper", "friction", "phase", "motion", "all"])
+    ap.add_argument(
+        "--part", default="all", choices=["biases", "paper", "regime", "friction", "phase", "motion", "all"]
+    )
     ap.add_argument("--seeds", type=int, default=5)
     args = ap.parse_args()
     seeds = range(1, args.seeds + 1)
@@ -261,6 +300,7 @@ def main() -> None:
         for part, fn in (
             ("biases", biases_part),
             ("paper", paper_part),
+            ("regime", regime_part),
             ("friction", friction_part),
             ("phase", phase_part),
             ("motion", motion_part),
