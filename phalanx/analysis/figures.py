@@ -120,19 +120,37 @@ def _errors_figure(recording: Recording, side: str) -> Figure:
     return fig
 
 
+SPEED_WINDOW_S = 1.0
+"""The speeds figure averages each robot's velocity over this window [s]: through the floor's
+friction a slow robot moves in pulses at the breakaway speed, and its mean motion is what counts."""
+
+
+def _mean_speeds(t: np.ndarray, velocities: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Times (m,) and speeds (m, n) [m/s] of the velocities (T, n, 2) averaged over ``window_s``
+    (a centred running mean over whole samples; the raw speeds when there are too few)."""
+    if len(t) < 3:
+        return t, np.linalg.norm(velocities, axis=2)
+    k = int(round(window_s / float(np.median(np.diff(t)))))
+    if k < 2 or k > len(t):
+        return t, np.linalg.norm(velocities, axis=2)
+    c = np.cumsum(np.concatenate([np.zeros((1,) + velocities.shape[1:]), velocities]), axis=0)
+    mean = (c[k:] - c[:-k]) / k
+    return t[(k - 1) // 2 : (k - 1) // 2 + len(mean)], np.linalg.norm(mean, axis=2)
+
+
 def _speeds_figure(recording: Recording) -> Figure:
     fig, (ax,) = _figure()
     truth = recording.truth
-    speeds = truth.speeds
+    t_mean, speeds = _mean_speeds(truth.t, truth.velocities, SPEED_WINDOW_S)
     colors = _colors(recording.n)
     for idx, r in enumerate(recording.robots):
-        ax.plot(truth.t, speeds[:, idx] * 100, lw=0.9, color=colors[idx], label=f"robot {r}", gid=SERIES)
+        ax.plot(t_mean, speeds[:, idx] * 100, lw=0.9, color=colors[idx], label=f"robot {r}", gid=SERIES)
     v_cmd, _omega, _disp = rpt.commanded_centroid_motion(recording)
     ax.plot(truth.t, np.linalg.norm(v_cmd, axis=1) * 100, color="k", ls="--", lw=1.2, label="commanded centroid speed")
     friction = rpt._require(recording).world.friction_deadzone_m_s
     if friction > 0:
         ax.axhline(friction * 100, color="C3", ls=":", lw=1.0, label=f"floor friction ({friction * 100:g} cm/s)")
-    ax.set_title("Speed of the robots (ground truth) and the commanded centroid speed")
+    ax.set_title(f"Robot speeds (ground truth, {SPEED_WINDOW_S:g} s mean) and the commanded centroid speed")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("speed [cm/s]")
     ax.grid(True, alpha=0.3)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from matplotlib.patches import Polygon, Rectangle
 
-from phalanx.analysis.figures import LEGEND_MAX, make_figures, write_figures
+from phalanx.analysis.figures import LEGEND_MAX, _mean_speeds, make_figures, write_figures
 from phalanx.analysis.report import compute_report
 from phalanx.errors import InputError
 from phalanx.recording import McapRecorder, read_recording
@@ -209,3 +209,18 @@ def test_sixteen_robots_get_a_colourbar_not_a_legend_of_thirty_one(lattice16):
     for fig in figs.values():
         fig.canvas.draw()
         assert _inside(fig)
+
+
+def test_the_speeds_figure_shows_the_mean_motion_of_pulses_through_the_friction():
+    """A robot sent in pulses (1.5 cm/s for one 20 Hz sample in five) moves at 0.3 cm/s on
+    average: that is what the speeds figure draws, the 1 s running mean of the velocity, not the
+    pulses; a steady velocity is drawn as it is."""
+    t = np.arange(200) / 20.0
+    v = np.zeros((200, 2, 2))
+    v[::5, 0, 0] = 0.015  # robot 1: pulses along x
+    v[:, 1] = (0.003, -0.004)  # robot 2: steady 5 mm/s
+    tm, s = _mean_speeds(t, v, 1.0)
+    assert len(tm) == len(s) == 200 - 20 + 1
+    np.testing.assert_allclose(s[:, 0], 0.015 * 4 / 20)  # 4 pulses in every 20 samples
+    np.testing.assert_allclose(s[:, 1], 0.005)
+    assert tm[0] == pytest.approx(t[9]) and tm[-1] == pytest.approx(t[-11])
