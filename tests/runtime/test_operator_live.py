@@ -64,6 +64,23 @@ def operator(
     )
 
 
+def status_once_confirmed(run_dir: Path, timeout_s: float = 10.0) -> subprocess.CompletedProcess:
+    """``operator status --json`` once every robot shows the command in force as confirmed, or
+    the last one taken within ``timeout_s`` (on a loaded machine a robot's telemetry can come
+    after the first status has listened)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        res = operator(run_dir, "status", "--json")
+        try:
+            rows = json.loads(res.stdout)["robots"].values()
+            if all(row["confirmed"] for row in rows) or time.monotonic() > deadline:
+                return res
+        except (ValueError, KeyError):
+            if time.monotonic() > deadline:
+                return res
+        time.sleep(0.5)
+
+
 def out(res: subprocess.CompletedProcess) -> str:
     return res.stdout.decode(errors="replace") + res.stderr.decode(errors="replace")
 
@@ -126,7 +143,7 @@ def live(tmp_path_factory):
         results["after_forged"] = operator(run_dir, "stop")
         results["status"] = operator(run_dir, "status", "--json")
         results["drive"] = operator(run_dir, "drive", stdin=b"ddd" + b"x")
-        results["after_drive"] = operator(run_dir, "status", "--json")
+        results["after_drive"] = status_once_confirmed(run_dir)
         results["before_kill"] = operator(run_dir, "translate", "0.1", "0")
         time.sleep(2.0)
         results["deadman"] = kill_keeper_and_watch(run_dir, up)
