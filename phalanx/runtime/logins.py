@@ -26,7 +26,9 @@ Two observers run inside the router process (``phalanx router``) and log stable 
       router logins failed: 151 in the last 10 s, from 127.0.0.1 (151); 150 handshakes pending
 
   It cannot say *why* a login failed; run the router with ``RUST_LOG=zenoh_transport=debug``
-  (or ``zenohd``) to see Zenoh's reasons.
+  (or ``zenohd``) to see Zenoh's reasons. It polls the table (every 0.25 s), so a rejected
+  handshake whose connection opens and closes between two polls can go unseen; a client that
+  keeps retrying, or holds a connection open, is seen.
 """
 
 from __future__ import annotations

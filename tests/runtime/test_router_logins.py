@@ -200,9 +200,14 @@ def test_wrong_password_is_logged_as_a_failed_login(run_dir, tmp_path):
     try:
         data = wire_session.client_config_dict(run_dir.credentials("agent-2"))
         data["transport"]["auth"]["usrpwd"]["password"] = "not-the-password"
-        with pytest.raises(zenoh.ZError):
-            zenoh.open(zenoh.Config.from_json5(json.dumps(data)))
-        assert router.wait_for_log("router login failed from 127.0.0.1", 15.0), router.log_text()
+        # the watch polls the TCP table (every 0.25 s): a rejected handshake whose connection
+        # opens and closes between two polls leaves nothing to see, so try up to three times
+        for _ in range(3):
+            with pytest.raises(zenoh.ZError):
+                zenoh.open(zenoh.Config.from_json5(json.dumps(data)))
+            if router.wait_for_log("router login failed from 127.0.0.1", 5.0):
+                break
+        assert "router login failed from 127.0.0.1" in router.log_text(), router.log_text()
     finally:
         router.stop()
     assert "router login user=agent-2" not in router.log_text()

@@ -44,6 +44,8 @@ pytestmark = pytest.mark.multiprocess
 RECONVERGE_S = 20.0
 RECONNECT_S = 3.0
 BAND_M = 0.02
+STRAGGLER_NS = 200_000_000
+"""A sample received this soon after a kill [ns] may still be the killed process's."""
 
 
 def start_up(tmp_path: Path, *args: str) -> tuple[Process, Path]:
@@ -157,7 +159,9 @@ def test_a_killed_agent_and_a_killed_world_are_restarted_and_the_fleet_resumes(t
     truth = rec.truth
     # the world resumed from its snapshot: world time and positions go on across the gap
     before = np.flatnonzero(truth.log_time_ns < t_world)[-1]
-    after = np.flatnonzero(truth.log_time_ns > t_world)[0]
+    # the restarted world's first sample (one the killed world sent just before its kill can
+    # still arrive just after it; a restart takes longer than this margin)
+    after = np.flatnonzero(truth.log_time_ns > t_world + STRAGGLER_NS)[0]
     assert truth.t[after] > 10.0  # not the scenario's start
     assert truth.t[before] - 1.2 <= truth.t[after] <= truth.t[before] + 0.1
     jump = np.linalg.norm(truth.positions[after] - truth.positions[before], axis=1)
