@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 
+from phalanx import LOG_FORMAT
 from phalanx.errors import InputError
 from phalanx.runtime.commands import register as register_runtime
 from phalanx.scenario import (
@@ -36,7 +37,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("phalanx")
 
-LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
 LOG_LEVELS = ("debug", "info", "warning", "error")
 
 app = typer.Typer(
