@@ -63,9 +63,13 @@ class RecordWriter:
         if msg is not None and self.writer.write(key, msg, log_time_ns):
             self.builder.add(key, log_time_ns, msg)
 
+    def close(self) -> None:
+        """Finish the file (summary and index) with what was recorded so far."""
+        self.writer.close()
+
     def finish(self) -> Recording:
         """Finish the file; the :class:`~phalanx.recording.Recording` of what was recorded."""
-        self.writer.close()
+        self.close()
         return self.builder.build(self.out, self.fleet)
 
 
@@ -80,7 +84,7 @@ class InlineRecorder:
         return self._writer.finish()
 
     def abort(self) -> None:
-        self._writer.writer.close()
+        self._writer.close()
 
 
 def _widen(pipe: IO[bytes]) -> None:
@@ -125,7 +129,7 @@ class ProcessRecorder:
         fleet: str,
         include_scans: bool,
         log_level: int | None = None,
-        log_format: str = "%(asctime)s %(name)s %(levelname)s %(message)s",
+        log_format: str = phalanx.LOG_FORMAT,
     ):
         level = logging.getLogger().getEffectiveLevel() if log_level is None else log_level
         env = dict(os.environ)
