@@ -159,13 +159,6 @@ class RouterProcess:
         return self.process.stop(sig)
 
 
-def edge_errors(rec, scenario, idx) -> np.ndarray:
-    """True distance errors (k, edges) [m] of the truth samples ``idx`` against the desired distances."""
-    p = rec.truth.positions[idx]
-    e = scenario.edge_index()
-    return np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2) - np.asarray(scenario.distances_m)
-
-
 def estimates_against_truth(rec, scenario, t_from: float, t_to: float) -> list[tuple[int, int, float, float]]:
     """``(me, other, mu_hat, mu_true)`` [m] for every edge end that estimates: robot ``me``'s
     estimate of edge me-other averaged over the log (wall) times in (``t_from``, ``t_to``) [s],

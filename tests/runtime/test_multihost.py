@@ -37,9 +37,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from phalanx.analysis.report import shape_errors
 from phalanx.wire import session as wire_session
 from tests.runtime import netns
-from tests.runtime.helpers import edge_errors, estimates_against_truth, wait_for_recording
+from tests.runtime.helpers import estimates_against_truth, wait_for_recording
 
 pytestmark = pytest.mark.multiprocess
 
@@ -195,7 +196,7 @@ def holding_problems(rec, scn, t: float, margin: float = 1.0) -> list[str]:
     idx = window(rec.truth.log_time_ns, t - 8.0, t)
     if len(idx) <= 100:
         return [f"{len(idx)} truth samples in the last 8 s"]
-    err = np.abs(edge_errors(rec, scn, idx))
+    err = np.abs(shape_errors(rec)[idx])
     if not err.max() < 0.02 * margin:
         problems.append(f"edge errors up to {err.max() * 1e3:.1f} mm while holding")
     for me, other, mu_hat, mu_true in estimates_against_truth(rec, scn, t - 3.0, t):
@@ -214,7 +215,7 @@ def rejoin_problems(rec, scn) -> list[str]:
     if not len(late) > 0.8 * 5 * 8:
         problems.append(f"robot 4: {len(late)} telemetry samples in the last 8 s")
     idx = window(rec.truth.log_time_ns, end - 5.0, end)
-    err = np.abs(edge_errors(rec, scn, idx))
+    err = np.abs(shape_errors(rec)[idx])
     if not err.max() < 0.02:
         problems.append(f"edge errors up to {err.max() * 1e3:.1f} mm after the rejoin")
     return problems
@@ -234,7 +235,7 @@ def test_square_settles_and_mu_hat_converges_as_on_one_host(run):
     rec, scn = run.recording, run.scenario
     idx = window(rec.truth.log_time_ns, run.t_translate - 8.0, run.t_translate)
     assert len(idx) > 100
-    err = np.abs(edge_errors(rec, scn, idx))
+    err = np.abs(shape_errors(rec)[idx])
     print(f"worst edge error while holding: {err.max() * 1e3:.1f} mm")
     assert err.max() < 0.02, f"edge errors up to {err.max() * 1e3:.1f} mm while holding"
     estimates = estimates_against_truth(rec, scn, run.t_translate - 3.0, run.t_translate)
@@ -279,7 +280,7 @@ def test_a_cut_link_stops_only_the_robot_behind_it(run):
 
 
 def test_the_robot_rejoins_after_the_link_is_back(run):
-    rec, scn = run.recording, run.scenario
+    rec = run.recording
     tel = rec.telemetry[4]
     after = window(tel.log_time_ns, run.t_up, run.t_up + 60.0)
     assert len(after) > 0, "robot 4 never came back"
@@ -289,6 +290,6 @@ def test_the_robot_rejoins_after_the_link_is_back(run):
     late = window(tel.log_time_ns, end - 8.0, end)
     assert len(late) > 0.8 * 5 * 8, f"robot 4: {len(late)} telemetry samples in the last 8 s"
     idx = window(rec.truth.log_time_ns, end - 5.0, end)
-    err = np.abs(edge_errors(rec, scn, idx))
+    err = np.abs(shape_errors(rec)[idx])
     print(f"worst edge error in the last 5 s: {err.max() * 1e3:.1f} mm")
     assert err.max() < 0.02, f"edge errors up to {err.max() * 1e3:.1f} mm after the rejoin"

@@ -32,10 +32,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from phalanx.analysis.report import shape_errors
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from phalanx.wire.codec import any_decoder
-from tests.runtime.helpers import edge_errors, estimates_against_truth, free_port, wait_for_recording
+from tests.runtime.helpers import estimates_against_truth, free_port, wait_for_recording
 
 pytestmark = pytest.mark.multiprocess
 
@@ -238,7 +239,7 @@ def holding_problems(rec, scenario, t: float, margin: float = 1.0) -> list[str]:
     if len(idx) <= 100:
         return [f"{len(idx)} truth samples in the last 8 s"]
     problems = []
-    err = np.abs(edge_errors(rec, scenario, idx))
+    err = np.abs(shape_errors(rec)[idx])
     if not err.max() < 0.02 * margin:
         problems.append(f"edge errors up to {err.max() * 1e3:.1f} mm")
     c = rec.truth.centroids[idx]
@@ -260,11 +261,11 @@ def test_every_process_stayed_up_and_stopped_cleanly(run):
 
 
 def test_square_settles_and_holds(run):
-    rec, scn = run.recording, run.fleet.scenario
+    rec = run.recording
     t_end_static = run.times["translate_start"]
     idx = window(rec, t_end_static - 8.0, t_end_static)
     assert len(idx) > 100
-    err = np.abs(edge_errors(rec, scn, idx))
+    err = np.abs(shape_errors(rec)[idx])
     assert err.max() < 0.02, f"edge errors up to {err.max() * 1e3:.1f} mm while holding"
     c = rec.truth.centroids[idx]
     assert np.linalg.norm(c[-1] - c[0]) < 0.01, "the square drifted while holding"
