@@ -105,7 +105,17 @@ def run(path: Path, overrides: list[str], seed: int, tmp: Path) -> dict:
     mu_err = [abs(e.mu_error_m) for e in rep.edges if e.mu_error_m is not None]
     mu_std = [e.mu_hat_std_m for e in rep.edges if e.mu_hat_std_m is not None]
     i100 = np.searchsorted(t, 100.0)
+    threshold = scn.world.friction_deadzone_m_s
+    over = [
+        float(np.mean(np.hypot(cmd.vx, cmd.vy)[cmd.t > 30.0] >= threshold))
+        for cmd in rec.commands.values()
+        if (cmd.t > 30.0).any()
+    ]
+    steps = np.diff(rec.truth.positions[np.searchsorted(t, 30.0) :], axis=0)
     return dict(
+        over_least=min(over) if over else None,
+        over_most=max(over) if over else None,
+        path=float(np.linalg.norm(steps, axis=2).sum(axis=0).mean()) if len(steps) else None,
         settle=rep.settling_time_s,
         drift=rep.centroid_drift_m,
         wander=float(np.linalg.norm(late - late[0], axis=1).max()),
@@ -245,6 +255,11 @@ def regime_part(seeds: range, tmp: Path) -> None:
             print(
                 f"  {run_label:28s} total {fmt([r['total'] for r in rows], 100)} cm, "
                 f"wander** {fmt([r['wander'] for r in rows], 100)} cm, |muhat-mu| {fmt([r['mu'] for r in rows], 1000)} mm"
+            )
+            print(
+                f"  {'':28s} commands at or over the threshold (t > 30 s): least robot "
+                f"{fmt([r['over_least'] for r in rows], 100)} %, most {fmt([r['over_most'] for r in rows], 100)} %; "
+                f"path per robot {fmt([r['path'] for r in rows], 100)} cm"
             )
 
 
