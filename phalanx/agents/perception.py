@@ -1,6 +1,8 @@
 """From a robot's own LIDAR scan to its neighbours' relative positions, in its own body frame.
 
-Pipeline, vectorised over beams and clusters (one scan costs about a hundred numpy calls):
+Pipeline: the returns are picked out of the scan with numpy, steps 1-3 run per return and per
+cluster in plain floats (a scan holds a dozen returns or so, too few to pay for array calls), and
+the fit is batched over the clusters with numpy again (about 70 us a scan):
 
 1. **Despike.** A return nearer than both adjacent beams by more than a housing's curvature
    allows (plus noise), at a range where a housing would show at least two beams, is a spike (a
@@ -142,12 +144,14 @@ class Circles:
 
 
 _NO_CIRCLES = Circles(_EMPTY2, np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0))
+_FIVE = np.arange(5)[:, None]  # offsets of the five normal-equation sums in one bincount
 
 
 class ScanGeometry:
-    """Beam directions of a scan layout: ``cos``/``sin`` (beams,), ``full_circle``, ``increment`` [rad]."""
+    """Beam directions of a scan layout: ``cos``/``sin`` (beams,) (and as lists, ``cos_list``/``sin_list``),
+    ``full_circle``, ``increment`` [rad]."""
 
-    __slots__ = ("key", "cos", "sin", "full_circle", "increment", "beams")
+    __slots__ = ("key", "cos", "sin", "cos_list", "sin_list", "full_circle", "increment", "beams")
 
     def __init__(self, angle_min: float, angle_increment: float, beams: int):
         if not (math.isfinite(angle_min) and math.isfinite(angle_increment) and angle_increment > 0 and beams > 0):
@@ -159,6 +163,8 @@ class ScanGeometry:
         a = angle_min + angle_increment * np.arange(beams)
         self.cos = np.cos(a)
         self.sin = np.sin(a)
+        self.cos_list: list[float] = self.cos.tolist()  # the same values, for per-beam arithmetic
+        self.sin_list: list[float] = self.sin.tolist()
         self.increment = float(angle_increment)
         self.beams = int(beams)
         self.full_circle = abs(beams * angle_increment - 2 * math.pi) < 0.5 * angle_increment
@@ -183,166 +189,235 @@ def detect_circles(
     if r.shape != (n,):
         raise ValueError(f"ranges has shape {r.shape}, expected ({n},) for this scan layout")
     full = geometry.full_circle
-    valid = (r >= params.min_range_m) & (r <= params.max_range_m)
-    jump = params.jump_fraction * r
-    jump += params.jump_m + R
+    inc = geometry.increment
+    # A scan has a dozen returns or so: past this line the work is per return and per cluster,
+    # in plain floats (the same IEEE operations as the array forms), then batched again for the fit.
+    vi = ((r >= params.min_range_m) & (r <= params.max_range_m)).nonzero()[0]
+    nv = len(vi)
+    if nv == 0:
+        return _NO_CIRCLES
+    il: list[int] = vi.tolist()
+    rl: list[float] = r[vi].tolist()
+    cos, sin = geometry.cos_list, geometry.sin_list
 
-    # 1. spikes and dropouts: compare each beam with both neighbours (wrapping on a full circle)
-    buf = np.empty(n + 2)
-    rv = buf[1:-1]
-    np.copyto(rv, _FAR)
-    np.copyto(rv, r, where=valid)
-    buf[0] = rv[-1] if full else _FAR
-    buf[-1] = rv[0] if full else _FAR
-    dp = buf[:-2] - r
-    dn = buf[2:] - r
+    # 1. spikes and dropouts: compare each return with both beams beside it (no return there:
+    # far; wrapping on a full circle)
+    jump_k = params.jump_m + R
+    curve_k = R * R
     # a housing at range r shows >= 2 beams when 2 asin(R / (r + R)) >= 2 increments; there a
     # beam is nearer than both beside it by at most the housing's curvature over one beam
     # spacing (plus noise), and a beam nearer than that is a chassis return
-    spike_range = R / math.sin(min(geometry.increment, math.pi / 2)) - R
-    spacing = np.minimum(r * geometry.increment, R)
-    curve = R - np.sqrt(R * R - spacing * spacing)
-    curve += params.spike_m + params.spike_fraction * r
-    short = (np.minimum(dp, dn) > curve) & (r < spike_range)
-    long_ = (np.maximum(dp, dn) < -jump) & (np.abs(dp - dn) < jump)
-    short |= long_
-    valid &= ~short
-    idx = np.flatnonzero(valid)
+    spike_range = R / math.sin(min(inc, math.pi / 2)) - R
+    last = n - 1
+    wrap_prev = rl[-1] if full and il[-1] == last else _FAR
+    wrap_next = rl[0] if full and il[0] == 0 else _FAR
+    idx: list[int] = []  # the kept beams, their ranges [m] and range-jump thresholds [m]
+    rk: list[float] = []
+    jk: list[float] = []
+    prev_i, prev_r = -2, _FAR
+    for k in range(nv):
+        i = il[k]
+        ri = rl[k]
+        dp = (prev_r if prev_i == i - 1 else wrap_prev if i == 0 else _FAR) - ri
+        if k + 1 < nv:
+            dn = (rl[k + 1] if il[k + 1] == i + 1 else _FAR) - ri
+        else:
+            dn = (wrap_next if i == last else _FAR) - ri
+        prev_i, prev_r = i, ri
+        jump = params.jump_fraction * ri + jump_k
+        spacing = min(ri * inc, R)
+        curve = R - math.sqrt(curve_k - spacing * spacing) + (params.spike_m + params.spike_fraction * ri)
+        short = min(dp, dn) > curve and ri < spike_range
+        if short or (max(dp, dn) < -jump and abs(dp - dn) < jump):
+            continue
+        idx.append(i)
+        rk.append(ri)
+        jk.append(jump)
     L = len(idx)
     if L == 0:
         return _NO_CIRCLES
 
-    # 2. segmentation: link[i] says beams idx[i] and idx[i + 1] (cyclically) are one object
-    rk = r[idx]
-    jk = jump[idx]
-    gaps = np.empty(L, dtype=np.int64)
-    np.subtract(idx[1:], idx[:-1], out=gaps[:-1])
-    gaps[-1] = idx[0] + n - idx[-1] if full else n  # a partial scan's two ends are not neighbours
-    steps = np.empty(L)
-    np.subtract(rk[1:], rk[:-1], out=steps[:-1])
-    steps[-1] = rk[0] - rk[-1]
-    thr = np.empty(L)
-    np.minimum(jk[1:], jk[:-1], out=thr[:-1])
-    thr[-1] = min(jk[0], jk[-1])
+    # 2. segmentation: a break after kept beam k unless it and beam k + 1 (cyclically) are one
+    # object; gaps[k] joins them (a partial scan's two ends are not neighbours)
     max_step = params.max_gap_beams + 1
-    link = (gaps <= max_step) & (np.abs(steps) <= thr)
-    brk = np.flatnonzero(~link)
-    if len(brk) == 0:
+    gaps = [idx[k + 1] - idx[k] for k in range(L - 1)]
+    gaps.append(idx[0] + n - idx[-1] if full else n)
+    brk = []
+    for k in range(L):
+        k1 = k + 1 if k + 1 < L else 0
+        if not (gaps[k] <= max_step and abs(rk[k1] - rk[k]) <= min(jk[k1], jk[k])):
+            brk.append(k)
+    if not brk:
         return _NO_CIRCLES  # one closed contour all around: a room, not a neighbour
-    if link[-1]:  # the last cluster wraps around the scan's seam: start the sequence with it
-        shift = int(brk[-1]) + 1
-        order = np.arange(shift, shift + L) % L
-        idx, rk, jk, link, gaps = idx[order], rk[order], jk[order], link[order], gaps[order]
-        brk = brk - shift + L
-        brk[-1] = L - 1
-    starts = np.empty(len(brk), dtype=np.int64)
-    starts[0] = 0
-    starts[1:] = brk[:-1] + 1
-    ends = brk
-    counts = ends - starts + 1
+    if brk[-1] != L - 1:  # the last cluster wraps around the scan's seam: start the sequence with it
+        shift = brk[-1] + 1
+        idx, rk, gaps = idx[shift:] + idx[:shift], rk[shift:] + rk[:shift], gaps[shift:] + gaps[:shift]
+        brk = [b - shift + L for b in brk]
 
     # 3. prefilter: the beam count of a circle of radius R at this range, near a track, not a surface
-    cos, sin = geometry.cos, geometry.sin
-    rmin = np.minimum.reduceat(rk, starts)
-    expected = np.minimum(1.0, R / (rmin + R))
-    np.arcsin(expected, out=expected)
-    expected *= 2.0 / geometry.increment
-    i0, i1 = idx[starts], idx[ends]
-    r0, r1 = rk[starts], rk[ends]
-    x0, y0, x1, y1 = r0 * cos[i0], r0 * sin[i0], r1 * cos[i1], r1 * sin[i1]
-    cand = counts <= np.ceil(expected) + params.extra_beams
-    cand &= counts >= np.maximum(1.0, np.floor(expected) - 1.0)
+    beams_per_rad = 2.0 / inc
     if near is not None:
-        near = np.asarray(near, dtype=float).reshape(-1, 2)
-        mid = idx[(starts + ends) // 2]
-        dist = rmin + R
-        gx = dist * cos[mid]
-        gy = dist * sin[mid]
-        dd = np.min(np.hypot(gx[:, None] - near[:, 0], gy[:, None] - near[:, 1]), axis=1, initial=np.inf)
-        cand &= dd <= near_radius_m + 2.0 * R
-    sel = np.flatnonzero(cand)
-    if len(sel) == 0:
-        return _NO_CIRCLES
-    # a surface seen at a grazing angle breaks into short pieces by range jumps; a piece lies on
-    # the line through the returns right beside it (before and after, or two on one side),
-    # a housing stands out of it (gaps[j] joins kept beam j to j + 1, cyclically)
-    s0, e0 = starts[sel], ends[sel]
-    before = (s0 - 1) % L
-    after = (e0 + 1) % L
-    near_b = gaps[before] <= max_step
-    near_a = gaps[e0] <= max_step
-    surface_tol = params.surface_m + params.surface_fraction * rmin[sel]
-    x0, y0, x1, y1 = x0[sel], y0[sel], x1[sel], y1[sel]
-    # the three lines of each candidate, stacked: (before, after), (before-1, before), (after, after+1)
-    a = np.concatenate((before, (before - 1) % L, after))
-    b = np.concatenate((after, before, (after + 1) % L))
-    ok = np.concatenate((near_b & near_a, near_b & (gaps[before - 1] <= max_step), near_a & (gaps[after] <= max_step)))
-    if ok.any():
-        ia, ib = idx[a], idx[b]
-        px, py = rk[a] * cos[ia], rk[a] * sin[ia]
-        lx, ly = rk[b] * cos[ib] - px, rk[b] * sin[ib] - py
-        x0, y0, x1, y1 = (np.tile(v, 3) for v in (x0, y0, x1, y1))
-        off = np.maximum(np.abs(lx * (y0 - py) - ly * (x0 - px)), np.abs(lx * (y1 - py) - ly * (x1 - px)))
-        on_line = ok & (off <= np.tile(surface_tol, 3) * np.maximum(np.hypot(lx, ly), 1e-9))
-        keep = ~on_line.reshape(3, -1).any(axis=0)
-    else:
-        keep = np.ones(len(sel), dtype=bool)
-    sel = sel[keep]
+        anchors: list[list[float]] = np.asarray(near, dtype=float).reshape(-1, 2).tolist()
+        near_limit = near_radius_m + 2.0 * R
+    sel: list[tuple[int, int]] = []  # (first, last) kept beam of each candidate
+    end = -1
+    for e in brk:
+        s, end = end + 1, e
+        count = e - s + 1
+        rmin = min(rk[s : e + 1])
+        expected = math.asin(min(1.0, R / (rmin + R))) * beams_per_rad
+        if count > math.ceil(expected) + params.extra_beams or count < max(1.0, math.floor(expected) - 1.0):
+            continue
+        if near is not None:
+            mid = idx[(s + e) // 2]
+            dist = rmin + R
+            gx, gy = dist * cos[mid], dist * sin[mid]
+            if not min((math.hypot(gx - ax, gy - ay) for ax, ay in anchors), default=math.inf) <= near_limit:
+                continue
+        # a surface seen at a grazing angle breaks into short pieces by range jumps; a piece lies on
+        # the line through the returns right beside it (before and after, or two on one side),
+        # a housing stands out of it
+        before, after = (s - 1) % L, (e + 1) % L
+        near_b, near_a = gaps[before] <= max_step, gaps[e] <= max_step
+        lines = []
+        if near_b and near_a:
+            lines.append((before, after))
+        if near_b and gaps[before - 1] <= max_step:
+            lines.append(((before - 1) % L, before))
+        if near_a and gaps[after] <= max_step:
+            lines.append((after, (after + 1) % L))
+        if lines:
+            tol = params.surface_m + params.surface_fraction * rmin
+            x0, y0, x1, y1 = rk[s] * cos[idx[s]], rk[s] * sin[idx[s]], rk[e] * cos[idx[e]], rk[e] * sin[idx[e]]
+            on_line = False
+            for a, b in lines:
+                px, py = rk[a] * cos[idx[a]], rk[a] * sin[idx[a]]
+                lx, ly = rk[b] * cos[idx[b]] - px, rk[b] * sin[idx[b]] - py
+                off = max(abs(lx * (y0 - py) - ly * (x0 - px)), abs(lx * (y1 - py) - ly * (x1 - px)))
+                on_line = on_line or off <= tol * max(math.hypot(lx, ly), 1e-9)
+            if on_line:
+                continue
+        sel.append((s, e))
     m = len(sel)
     if m == 0:
         return _NO_CIRCLES
 
-    # 4. known-radius circle fit, batched over the m candidates (beams labelled g = 0..m-1)
-    lens = counts[sel]
-    total = int(lens.sum())
-    first = np.cumsum(lens) - lens
-    pos = np.repeat(starts[sel] - first, lens) + np.arange(total)
-    g = np.repeat(np.arange(m), lens)
-    beam = idx[pos]
-    br = rk[pos]
-    bx = br * cos[beam]
-    by = br * sin[beam]
-    cnt = lens.astype(float)
-    mx = np.bincount(g, bx, m) / cnt
-    my = np.bincount(g, by, m) / cnt
-    grow = 1.0 + 0.8 * R / np.hypot(mx, my)
-    ccx, ccy = mx * grow, my * grow
-    g5 = (g + m * np.arange(5)[:, None]).ravel()
+    # 4. known-radius circle fit, batched over the m candidates (beams labelled g = 0..m-1);
+    # sums run in beam order, as a bincount's do
+    gl: list[int] = []
+    bxl: list[float] = []
+    byl: list[float] = []
+    brl: list[float] = []
+    lens: list[int] = []
+    cx: list[float] = []
+    cy: list[float] = []
+    for c, (s, e) in enumerate(sel):
+        lens.append(e - s + 1)
+        sx = sy = 0.0
+        for p in range(s, e + 1):
+            x, y = rk[p] * cos[idx[p]], rk[p] * sin[idx[p]]
+            gl.append(c)
+            brl.append(rk[p])
+            bxl.append(x)
+            byl.append(y)
+            sx += x
+            sy += y
+        cx.append(sx / (e - s + 1))
+        cy.append(sy / (e - s + 1))
+    B = np.array((bxl, byl))
+    g = np.array(gl)
+    g5 = (g + _FIVE * m).ravel()
+    grow = 0.8 * R
+    for c, h in enumerate(np.hypot(cx, cy).tolist()):  # start a little behind the returns' mean
+        cx[c] *= 1.0 + grow / h
+        cy[c] *= 1.0 + grow / h
     for _ in range(params.fit_iterations):
-        ccx, ccy, _f = _gauss_newton(ccx, ccy, bx, by, g, g5, None, m, R)
-    f = np.hypot(bx - ccx[g], by - ccy[g]) - R
+        cx, cy = _gauss_newton(cx, cy, B, g, g5, None, m, R)
+    f = np.hypot(B[0] - np.array(cx)[g], B[1] - np.array(cy)[g]) - R
+    fl: list[float] = f.tolist()
+    if all(abs(fv) <= params.inlier_m + params.inlier_fraction * rv for fv, rv in zip(fl, brl)):
+        wl = [1.0] * len(fl)
+    else:  # a beam off the least-squares circle
+        cx, cy, fl, wl = _refit(cx, cy, B, g, g5, f, np.array(brl), lens, sel, idx, geometry, params)
+    n_in = [0.0] * m
+    sq = [0.0] * m
+    for c, wv, fv in zip(gl, wl, fl):
+        n_in[c] += wv
+        sq[c] += wv * fv * fv
+    rho = np.hypot(cx, cy).tolist()
+    centers, rhos, counts, rmss = [], [], [], []
+    p = 0
+    for c in range(m):
+        x, y, d = cx[c], cy[c], rho[c]
+        if lens[c] == 1:
+            # one beam cannot tell where across the housing it hit: its offset is uniform over the
+            # diameter, so the centre is on average (pi / 4) R behind the return, not R
+            shrink = (brl[p] + 0.25 * math.pi * R) / d
+            x, y, d = x * shrink, y * shrink, d * shrink
+        p += lens[c]
+        rms = math.sqrt(sq[c] / max(n_in[c], 1.0))
+        ok = n_in[c] >= max(1.0, 0.5 * lens[c]) and rms <= params.residual_m + params.residual_fraction * d
+        if ok and d - R >= params.min_range_m:
+            centers.append((x, y))
+            rhos.append(d)
+            counts.append(lens[c])
+            rmss.append(rms)
+    if not rhos:
+        return _NO_CIRCLES
+    return Circles(np.array(centers), np.array(rhos), np.array(counts, dtype=np.int64), np.array(rmss))
+
+
+def _refit(
+    cx: list[float],
+    cy: list[float],
+    B: np.ndarray,
+    g: np.ndarray,
+    g5: np.ndarray,
+    f: np.ndarray,
+    br: np.ndarray,
+    lens: list[int],
+    sel: list[tuple[int, int]],
+    idx: list[int],
+    geometry: ScanGeometry,
+    params: PerceptionParams,
+) -> tuple[list[float], list[float], list[float], list[float]]:
+    """Restart the clusters with a beam off the circle ``f`` (N,) [m] from the consensus circle
+    (robust to chassis returns), then refit every cluster on its inliers.
+
+    Returns the centres (m,) [m], the residuals (N,) [m] and the inlier weights (N,)."""
+    R = params.sensor_radius_m
+    m = len(lens)
+    counts = np.array(lens)
+    first = np.cumsum(counts) - counts
     tol = params.inlier_m + params.inlier_fraction * br
-    inlier = np.abs(f) <= tol
-    if not inlier.all():
-        # a beam off the least-squares circle: restart those clusters from the consensus
-        # circle (robust to chassis returns), then refit every cluster on its inliers
-        w = inlier.astype(float)
-        redo = (np.bincount(g, 1.0 - w, m) > 0) & (lens >= 3)
-        if redo.any():
-            ccx, ccy, w = _consensus(bx, by, br, cos[beam], sin[beam], g, first, lens, 2.0 * tol, R, ccx, ccy, w, redo)
-            ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, g5, w, m, R)
-            # the inliers of the refined circle (a two-beam hypothesis is noisier than the fit)
-            f = np.hypot(bx - ccx[g], by - ccy[g]) - R
-            w = np.where(redo[g], np.abs(f) <= tol, w)
-        for _ in range(params.fit_iterations):
-            ccx, ccy, f = _gauss_newton(ccx, ccy, bx, by, g, g5, w, m, R)
-        f = np.hypot(bx - ccx[g], by - ccy[g]) - R
-    else:
-        w = inlier.astype(float)
-    n_in = np.bincount(g, w, m)
-    rms = np.sqrt(np.bincount(g, w * f * f, m) / np.maximum(n_in, 1.0))
-    rho = np.hypot(ccx, ccy)
-    one = lens == 1
-    if one.any():
-        # one beam cannot tell where across the housing it hit: its offset is uniform over the
-        # diameter, so the centre is on average (pi / 4) R behind the return, not R
-        shrink = np.where(one, (br[first] + 0.25 * math.pi * R) / rho, 1.0)
-        ccx, ccy, rho = ccx * shrink, ccy * shrink, rho * shrink
-    ok = (n_in >= np.maximum(1.0, 0.5 * cnt)) & (rms <= params.residual_m + params.residual_fraction * rho)
-    ok &= rho - R >= params.min_range_m
-    if not ok.all():
-        ccx, ccy, rho, rms, lens = ccx[ok], ccy[ok], rho[ok], rms[ok], lens[ok]
-    return Circles(np.column_stack((ccx, ccy)), rho, lens.astype(np.int64), rms)
+    w = (np.abs(f) <= tol).astype(float)
+    redo = (np.bincount(g, 1.0 - w, m) > 0) & (counts >= 3)
+    if redo.any():
+        beam = np.array([idx[p] for s, e in sel for p in range(s, e + 1)])
+        ccx, ccy, w = _consensus(
+            B[0],
+            B[1],
+            br,
+            geometry.cos[beam],
+            geometry.sin[beam],
+            g,
+            first,
+            counts,
+            2.0 * tol,
+            R,
+            np.array(cx),
+            np.array(cy),
+            w,
+            redo,
+        )
+        cx, cy = _gauss_newton(ccx.tolist(), ccy.tolist(), B, g, g5, w, m, R)
+        # the inliers of the refined circle (a two-beam hypothesis is noisier than the fit)
+        f = np.hypot(B[0] - np.array(cx)[g], B[1] - np.array(cy)[g]) - R
+        w = np.where(redo[g], np.abs(f) <= tol, w)
+    for _ in range(params.fit_iterations):
+        cx, cy = _gauss_newton(cx, cy, B, g, g5, w, m, R)
+    f = np.hypot(B[0] - np.array(cx)[g], B[1] - np.array(cy)[g]) - R
+    return cx, cy, f.tolist(), w.tolist()
 
 
 def _consensus(
@@ -424,41 +499,41 @@ def _consensus(
 
 
 def _gauss_newton(
-    cx: np.ndarray,
-    cy: np.ndarray,
-    bx: np.ndarray,
-    by: np.ndarray,
+    cx: list[float],
+    cy: list[float],
+    B: np.ndarray,
     g: np.ndarray,
     g5: np.ndarray,
     w: np.ndarray | None,
     m: int,
     R: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[list[float], list[float]]:
     """One Gauss-Newton step of ``min sum w (|p - c| - R)^2`` for each cluster's centre ``c``.
 
-    ``g5`` stacks ``g`` five times (offset by m) so one bincount sums the normal equations.
-    Returns the new centres and the residuals ``|p - c| - R`` at the old ones. ``w`` None: all 1.
+    ``cx, cy`` (m,) the centres [m], ``B`` (2, N) the beams' returns [m], ``g`` (N,) their
+    clusters; ``g5`` stacks ``g`` five times (offset by m) so one bincount sums the normal
+    equations. Returns the new centres. ``w`` (N,) None: all 1.
     """
-    dx = cx[g] - bx
-    dy = cy[g] - by
-    dist = np.hypot(dx, dy)
+    D = np.array((cx, cy))[:, g] - B
+    dist = np.hypot(D[0], D[1])
     f = dist - R
-    ux = dx / dist
-    uy = dy / dist
+    U = D / dist
+    W = U if w is None else U * w
     terms = np.empty((5, len(g)))
-    wux, wuy = (ux, uy) if w is None else (np.multiply(w, ux, out=terms[3]), np.multiply(w, uy, out=terms[4]))
-    np.multiply(wux, ux, out=terms[0])
-    np.multiply(wux, uy, out=terms[1])
-    np.multiply(wuy, uy, out=terms[2])
-    np.multiply(wux, f, out=terms[3])
-    np.multiply(wuy, f, out=terms[4])
-    sums: np.ndarray = np.bincount(g5, terms.ravel(), 5 * m)  # float64 sums (weighted bincount)
-    sxx, sxy, syy, rx, ry = sums.reshape(5, m)
-    lam = 1e-6 * (sxx + syy) + 1e-12  # keeps a one-beam cluster on its beam
-    sxx += lam
-    syy += lam
-    det = sxx * syy - sxy * sxy
-    return cx - (syy * rx - sxy * ry) / det, cy - (sxx * ry - sxy * rx) / det, f
+    np.multiply(W[0], U, out=terms[0:2])
+    np.multiply(W[1], U[1], out=terms[2])
+    np.multiply(W, f, out=terms[3:5])
+    sums: list[float] = np.bincount(g5, terms.ravel(), 5 * m).tolist()  # float64 sums (weighted bincount)
+    nx, ny = [], []
+    for c in range(m):  # the 2 x 2 normal equations of each cluster
+        sxx, sxy, syy, rx, ry = sums[c], sums[m + c], sums[2 * m + c], sums[3 * m + c], sums[4 * m + c]
+        lam = 1e-6 * (sxx + syy) + 1e-12  # keeps a one-beam cluster on its beam
+        sxx += lam
+        syy += lam
+        det = sxx * syy - sxy * sxy
+        nx.append(cx[c] - (syy * rx - sxy * ry) / det)
+        ny.append(cy[c] - (sxx * ry - sxy * rx) / det)
+    return nx, ny
 
 
 def associate(predicted: np.ndarray, detected: np.ndarray, gate_m: float) -> np.ndarray:
