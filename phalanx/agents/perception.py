@@ -546,16 +546,14 @@ def associate(predicted: np.ndarray, detected: np.ndarray, gate_m: float) -> np.
     if k == 0 or m == 0:
         return match
     dist = np.hypot(predicted[:, None, 0] - detected[None, :, 0], predicted[:, None, 1] - detected[None, :, 1])
-    dist[dist > gate_m] = np.inf
-    flat = dist.ravel()
-    for _ in range(min(k, m)):
-        pair = int(np.argmin(flat))
-        if flat[pair] == np.inf:
-            break
+    # the pairs within the gate, nearest first (ties: the first track, then the first detection)
+    pairs = sorted((d, p) for p, d in enumerate(dist.ravel().tolist()) if d <= gate_m)
+    free_track, free_detection = [True] * k, [True] * m
+    for _, pair in pairs:
         i, j = divmod(pair, m)
-        match[i] = j
-        dist[i, :] = np.inf
-        dist[:, j] = np.inf
+        if free_track[i] and free_detection[j]:
+            match[i] = j
+            free_track[i] = free_detection[j] = False
     return match
 
 
@@ -684,26 +682,45 @@ class Perception:
             self._has_suspect = np.zeros_like(hit)
             self._reacquire(ranges, geo, received_at, hit, circles.centers[:0])
             return
-        centers = circles.centers[np.maximum(match, 0)]
         # validation: a neighbour tracked a moment ago cannot jump; a measurement far from its
         # prediction is held back once (a glitch, e.g. most of a housing's beams off the chassis)
-        # and taken when the next scan confirms it
-        age = received_at - self.last_seen
-        limit = self.params.validate_m + self.params.validate_speed_m_s * age
-        jump = np.hypot(*(centers - self.track).T) > limit
-        suspect = hit & jump & (age <= self.lost_timeout_s)
-        confirmed = suspect & self._has_suspect & (np.hypot(*(centers - self._suspect).T) <= limit)
-        use = hit & (~suspect | confirmed)
-        self._suspect[suspect] = centers[suspect]
-        self._has_suspect = suspect & ~confirmed
-        self._measured = use
-        if use.any():
-            self._learn_velocity(use, centers, received_at)
-            self.track[use] = centers[use]
-            self._meas_pos[use] = centers[use]
-            self._meas_rho[use] = circles.rho[match[use]]
-            self.last_seen[use] = received_at
-            self._ever_seen |= use
+        # and taken when the next scan confirms it (per neighbour, in floats: a robot has a few)
+        centers: list[list[float]] = circles.centers.tolist()
+        track: list[list[float]] = self.track.tolist()
+        held: list[list[float]] = self._suspect.tolist()
+        last_seen: list[float] = self.last_seen.tolist()
+        had_suspect: list[bool] = self._has_suspect.tolist()
+        k = len(track)
+        use = [False] * k
+        has_suspect = [False] * k
+        for n, j in enumerate(match.tolist()):
+            if j < 0:
+                continue
+            cx, cy = centers[j]
+            age = received_at - last_seen[n]
+            limit = self.params.validate_m + self.params.validate_speed_m_s * age
+            tx, ty = track[n]
+            if math.hypot(cx - tx, cy - ty) > limit and age <= self.lost_timeout_s:  # a suspect
+                sx, sy = held[n]
+                if had_suspect[n] and math.hypot(cx - sx, cy - sy) <= limit:  # confirmed
+                    use[n] = True
+                else:
+                    has_suspect[n] = True
+                self._suspect[n] = cx, cy
+            else:
+                use[n] = True
+        self._has_suspect = np.array(has_suspect)
+        self._measured = np.array(use)
+        if any(use):
+            self._learn_velocity(use, centers, match, received_at)
+            rho: list[float] = circles.rho.tolist()
+            for n, j in enumerate(match.tolist()):
+                if use[n]:
+                    self.track[n] = centers[j]
+                    self._meas_pos[n] = centers[j]
+                    self._meas_rho[n] = rho[j]
+                    self.last_seen[n] = received_at
+                    self._ever_seen[n] = True
         self._reacquire(ranges, geo, received_at, hit, circles.centers[match[hit]])
 
     def _reacquire(
@@ -717,6 +734,11 @@ class Perception:
         """
         # a neighbour never seen (its guess outside the gate) counts as lost since the first scan
         first = received_at if self._first_scan_at is None else self._first_scan_at
+        seen, ever, gone = self.last_seen.tolist(), self._ever_seen.tolist(), hit.tolist()
+        if not any(
+            received_at - (t if e else first) - self.lost_timeout_s > 0 and not h for t, e, h in zip(seen, ever, gone)
+        ):
+            return  # nothing lost (the usual case: the same test as below, in floats)
         lost_for = received_at - np.where(self._ever_seen, self.last_seen, first) - self.lost_timeout_s
         lost = (lost_for > 0) & ~hit
         if not lost.any():
@@ -747,17 +769,29 @@ class Perception:
             cost[a, :] = np.inf
             cost[:, c] = np.inf
 
-    def _learn_velocity(self, use: np.ndarray, centers: np.ndarray, received_at: float) -> None:
-        """Update ``v_j`` of the neighbours measured now from their last measured position."""
-        dt = received_at - self.last_seen
-        ok = use & (dt > 1e-3) & (dt <= self.params.velocity_window_s)
-        if ok.any():
-            raw = (centers[ok] - self._meas_pos[ok] + self._ego_since[ok]) / dt[ok, None]
-            beta = self.params.velocity_smoothing
-            self._neighbor_velocity[ok] += beta * (raw - self._neighbor_velocity[ok])
-        stale = use & ~ok
-        self._neighbor_velocity[stale] = 0.0
-        self._ego_since[use] = 0.0
+    def _learn_velocity(
+        self, use: list[bool], centers: list[list[float]], match: np.ndarray, received_at: float
+    ) -> None:
+        """Update ``v_j`` of the neighbours measured now (``use``; neighbour ``n`` at ``centers[match[n]]``)
+        from their last measured position."""
+        window = self.params.velocity_window_s
+        beta = self.params.velocity_smoothing
+        last_seen: list[float] = self.last_seen.tolist()
+        for n, j in enumerate(match.tolist()):
+            if not use[n]:
+                continue
+            dt = received_at - last_seen[n]
+            if dt > 1e-3 and dt <= window:
+                cx, cy = centers[j]
+                mx, my = self._meas_pos[n].tolist()
+                ex, ey = self._ego_since[n].tolist()
+                vx, vy = self._neighbor_velocity[n].tolist()
+                vx += beta * ((cx - mx + ex) / dt - vx)
+                vy += beta * ((cy - my + ey) / dt - vy)
+                self._neighbor_velocity[n] = vx, vy
+            else:
+                self._neighbor_velocity[n] = 0.0
+            self._ego_since[n] = 0.0
 
     def _update_ideal(self, msg: RangeBearingReading, received_at: float) -> None:
         rho = msg.ranges.astype(float)
