@@ -205,7 +205,13 @@ class Controller:
             if est.any():
                 self.muhat[est] = estimator_step(self.muhat[est], rho[est], self.d[est], s, self.c, dt)
         active = obs.tracked & (rho > 0)
-        if active.any():
+        if active.all():  # the usual case: every neighbour, no copies to take
+            zhat = -obs.position / rho[:, None]
+            feedforward = float(np.linalg.norm(sigma @ zhat))
+            if feedforward > self.max_motion:
+                sigma = sigma * (self.max_motion / feedforward)
+            u = robot_velocity(zhat, rho, self.d, s, self.muhat, self.estimates, sigma, self.kappa)
+        elif active.any():
             zhat = -obs.position[active] / rho[active, None]
             feedforward = float(np.linalg.norm(sigma[active] @ zhat))
             if feedforward > self.max_motion:

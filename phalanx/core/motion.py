@@ -8,6 +8,7 @@ scaling rate); each robot's sigmas are the minimum-norm solution of the 2 x deg(
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import overload
 
@@ -136,10 +137,14 @@ def scale_ramp(
     target with ``s' = 0``. Before the ramp (``elapsed < 0``) it is at ``scale0``. ``elapsed``
     may be an array; the result then has its shape.
     """
-    raw = np.asarray(elapsed, dtype=float)
-    e = np.maximum(raw, 0.0)
     gap = float(target) - float(scale0)
     speed = abs(float(rate))
+    if isinstance(elapsed, (float, int)) and math.isfinite(elapsed + gap + speed):  # one time: the same steps in floats
+        step = min(speed * max(float(elapsed), 0.0), abs(gap))
+        direction = 1.0 if gap > 0 else -1.0 if gap < 0 else 0.0
+        return float(scale0) + direction * step, (direction * speed if step < abs(gap) and elapsed >= 0 else 0.0)
+    raw = np.asarray(elapsed, dtype=float)
+    e = np.maximum(raw, 0.0)
     step = np.minimum(speed * e, abs(gap))
     direction = float(np.sign(gap))
     s = float(scale0) + direction * step

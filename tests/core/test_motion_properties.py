@@ -9,6 +9,8 @@ points; commands are random.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -121,3 +123,18 @@ def test_scale_ramp_scalars_stay_scalars():
     assert isinstance(s, float) and isinstance(s_dot, float)
     assert (s, s_dot) == (1.5, 0.5)
     assert scale_ramp(1.0, 1.0, 0.5, 3.0) == (1.0, 0.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    s0=st.floats(0.1, 5.0),
+    target=st.floats(0.1, 5.0),
+    rate=st.floats(-2.0, 2.0),
+    elapsed=st.one_of(st.floats(-10.0, 10.0), st.sampled_from([0.0, -0.0, math.inf, -math.inf, math.nan])),
+)
+def test_scale_ramp_of_one_time_equals_the_array_form(s0, target, rate, elapsed):
+    """A float time takes a path of its own; it gives the array form's values, bit for bit."""
+    s, s_dot = scale_ramp(s0, target, rate, elapsed)
+    with np.errstate(invalid="ignore"):  # 0 * inf, in both forms
+        s_arr, s_dot_arr = scale_ramp(s0, target, rate, np.array([elapsed]))
+    np.testing.assert_array_equal([s, s_dot], [s_arr[0], s_dot_arr[0]])
