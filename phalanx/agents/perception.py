@@ -547,7 +547,7 @@ def associate(predicted: np.ndarray, detected: np.ndarray, gate_m: float) -> np.
         return match
     dist = np.hypot(predicted[:, None, 0] - detected[None, :, 0], predicted[:, None, 1] - detected[None, :, 1])
     # the pairs within the gate, nearest first (ties: the first track, then the first detection)
-    pairs = sorted((d, p) for p, d in enumerate(dist.ravel().tolist()) if d <= gate_m)
+    pairs = sorted((d, p) for p, d in enumerate(dist.ravel().tolist()) if d <= gate_m and d < math.inf)
     free_track, free_detection = [True] * k, [True] * m
     for _, pair in pairs:
         i, j = divmod(pair, m)
