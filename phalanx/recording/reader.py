@@ -34,6 +34,7 @@ from phalanx.recording.segments import segments
 from phalanx.scenario import Scenario, scenario_from_json
 from phalanx.wire import keys
 from phalanx.wire.messages import (
+    F32,
     OperatorCommand,
     RangeBearing,
     Scan,
@@ -438,13 +439,12 @@ def _truth_series(items: list[tuple[int, Truth]], n_hint: int | None, problems: 
     rows = []
     n = n_hint
     for log_ns, msg in items:
-        pos = unpack_f32(msg.positions)
         if n is None:
-            n = len(pos) // 2
-        if len(pos) != 2 * n or len(unpack_f32(msg.velocities)) != 2 * n or len(unpack_f32(msg.headings)) != n:
+            n = len(msg.positions) // 8
+        if len(msg.positions) != 8 * n or len(msg.velocities) != 8 * n or len(msg.headings) != 4 * n:
             problems.append(f"truth at {log_ns} ns has arrays for a different fleet size; skipped")
             continue
-        rows.append((log_ns, msg, pos))
+        rows.append((log_ns, msg))
     n = n or 0
     if not rows:
         empty = np.zeros((0,))
@@ -456,14 +456,34 @@ def _truth_series(items: list[tuple[int, Truth]], n_hint: int | None, problems: 
             np.zeros((0, n, 2)),
             np.zeros((0,), np.int64),
         )
+
+    def stacked(field: str, shape: tuple[int, ...]) -> np.ndarray:
+        joined = b"".join(getattr(m, field) for _, m in rows)
+        return np.frombuffer(joined, dtype=F32).astype(np.float64).reshape(len(rows), *shape)
+
     return TruthSeries(
-        t=_f([m.stamp for _, m, _ in rows]),
-        log_time_ns=np.array([ns for ns, _, _ in rows], dtype=np.int64),
-        positions=np.stack([p.reshape(n, 2) for _, _, p in rows]),
-        headings=np.stack([unpack_f32(m.headings) for _, m, _ in rows]),
-        velocities=np.stack([unpack_f32(m.velocities).reshape(n, 2) for _, m, _ in rows]),
-        dropped=np.array([m.dropped for _, m, _ in rows], dtype=np.int64),
+        t=_f([m.stamp for _, m in rows]),
+        log_time_ns=np.array([ns for ns, _ in rows], dtype=np.int64),
+        positions=stacked("positions", (n, 2)),
+        headings=stacked("headings", (n,)),
+        velocities=stacked("velocities", (n, 2)),
+        dropped=np.array([m.dropped for _, m in rows], dtype=np.int64),
     )
+
+
+def _fill_columns(arr: np.ndarray, rows: list[int], cols: list[int], values: list, f32: bool) -> None:
+    """``arr[row, cols] = value`` for each row and its value (float32 bytes if ``f32``, else a
+    sequence); a value whose length does not fit ``cols`` leaves its row as it was."""
+    if not cols:
+        return
+    width = 4 * len(cols) if f32 else len(cols)
+    if all(len(v) == width for v in values):  # every row fits: one array for the group
+        block = np.frombuffer(b"".join(values), dtype=F32).reshape(len(rows), len(cols)) if f32 else values
+        arr[np.ix_(rows, cols)] = block
+        return
+    for row, v in zip(rows, values):
+        if len(v) == width:
+            arr[row, cols] = unpack_f32(v) if f32 else v
 
 
 def _telemetry_series(robot: int, items: list[tuple[int, Telemetry]], to_t) -> TelemetrySeries:
@@ -478,18 +498,18 @@ def _telemetry_series(robot: int, items: list[tuple[int, Telemetry]], to_t) -> T
     tracked = np.zeros((K, d), dtype=bool)
     suffixes = sorted({s for _, m in items for s in m.received})
     received = {s: np.zeros(K, dtype=np.int64) for s in suffixes}
+    rows_by_neighbors: dict[tuple[int, ...], list[int]] = defaultdict(list)
     for row, (_, m) in enumerate(items):
-        cols = [neighbors.index(j) for j in m.neighbors]
-        for name, arr in per.items():
-            values = unpack_f32(getattr(m, name))
-            if len(values) == len(cols):
-                arr[row, cols] = values
-        if len(m.estimates) == len(cols):
-            estimates[row, cols] = m.estimates
-        if len(m.tracked) == len(cols):
-            tracked[row, cols] = m.tracked
+        rows_by_neighbors[tuple(m.neighbors)].append(row)
         for s, count in m.received.items():
             received[s][row] = count
+    for nbs, rows in rows_by_neighbors.items():  # usually one group: a robot keeps its neighbours
+        cols = [neighbors.index(j) for j in nbs]
+        group = [items[row][1] for row in rows]
+        for name, arr in per.items():
+            _fill_columns(arr, rows, cols, [getattr(m, name) for m in group], f32=True)
+        _fill_columns(estimates, rows, cols, [m.estimates for m in group], f32=False)
+        _fill_columns(tracked, rows, cols, [m.tracked for m in group], f32=False)
     log_ns = np.array([ns for ns, _ in items], dtype=np.int64)
     return TelemetrySeries(
         robot=robot,

@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import make_reader
 
 from phalanx.errors import InputError, WireError
-from phalanx.recording import McapRecorder, codec, read_recording
+from phalanx.recording import McapRecorder, RecordingBuilder, codec, read_recording
 from phalanx.scenario import ScenarioFile, resolve
 from phalanx.wire import keys
 from phalanx.wire.messages import (
@@ -235,3 +235,56 @@ def test_messages_validate_against_their_schemas_when_jsonschema_is_installed(re
     with open(path, "rb") as f:
         for schema, _channel, message in make_reader(f).iter_messages():
             jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+
+
+def test_telemetry_columns_follow_each_rows_neighbours():
+    """A robot's telemetry rows are placed by neighbour id, also when its neighbour list changes
+    order or members, and a row whose array does not fit its neighbours leaves NaN (checked
+    against the rows themselves, one cell at a time)."""
+
+    def tel(k: int, nbs: list[int], ranges: list[float], tracked: list[bool]) -> Telemetry:
+        return Telemetry(
+            robot=1,
+            seq=k,
+            stamp=0.2 * k,
+            tick_period=0.2,
+            compute_time=0.0,
+            scan_seq=k,
+            scan_age=0.0,
+            neighbors=nbs,
+            ranges=pack_f32(ranges),
+            bearings=pack_f32([0.1 * j for j in nbs]),
+            errors=pack_f32([0.0] * len(nbs)),
+            muhat=pack_f32([0.0] * len(nbs)),
+            estimates=[j == 2 for j in nbs],
+            tracked=tracked,
+            scale=1.0,
+            vx=0.0,
+            vy=0.0,
+        )
+
+    rows = [
+        tel(0, [2, 3], [1.0, 1.5], [True, True]),
+        tel(1, [3, 2], [1.6, 1.1], [True, False]),
+        tel(2, [2, 3, 4], [1.2, 1.7, 2.0], [True, True, True]),
+        tel(3, [2, 3], [1.3], [True]),  # arrays one short: nothing of this row is placed
+        tel(4, [2, 3], [1.4, 1.8], [False, True]),
+    ]
+    builder = RecordingBuilder()
+    for k, m in enumerate(rows):
+        builder.add(keys.telemetry("t", 1), 1_000_000_000 + k * 200_000_000, m)
+    series = builder.build("mem.mcap", "t").telemetry[1]
+    assert series.neighbors == [2, 3, 4]
+    for row, m in enumerate(rows):
+        values = np.frombuffer(m.ranges, dtype="<f4")
+        for col, j in enumerate(series.neighbors):
+            if j in m.neighbors and len(values) == len(m.neighbors):
+                assert series.ranges[row, col] == values[m.neighbors.index(j)]
+                assert series.bearings[row, col] == np.float32(0.1 * j)
+                assert series.estimates[row, col] == (j == 2)
+            else:
+                assert np.isnan(series.ranges[row, col])
+            if j in m.neighbors and len(m.tracked) == len(m.neighbors):
+                assert series.tracked[row, col] == m.tracked[m.neighbors.index(j)]
+            else:
+                assert not series.tracked[row, col]
