@@ -71,6 +71,9 @@ REACQUIRE_GATE_M = 1.0
 REACQUIRE_GROWTH_M_S = 0.1
 """How fast that search radius grows, from ``gate_m``, while the neighbour stays lost [m/s]."""
 _FAR = 1e6  # stands for "no return" when comparing a beam with its neighbours [m]
+FLOAT_RETURNS = 48
+"""Up to this many returns in a scan, :func:`detect_circles` splits it per return in plain floats,
+beyond as arrays (each costs about 0.7 us a return against 30 us a scan; both give the same bits)."""
 
 
 @dataclass(frozen=True)
@@ -170,35 +173,21 @@ class ScanGeometry:
         self.full_circle = abs(beams * angle_increment - 2 * math.pi) < 0.5 * angle_increment
 
 
-def detect_circles(
-    ranges: np.ndarray,
-    geometry: ScanGeometry,
-    params: PerceptionParams,
-    near: np.ndarray | None = None,
-    near_radius_m: float = math.inf,
-) -> Circles:
-    """Every cluster of ``ranges`` (beams,) [m] that is a circle of radius ``params.sensor_radius_m``.
-
-    ``near`` (k, 2) [m; body frame] with ``near_radius_m`` [m]: fit only clusters whose rough
-    centre lies within that distance of one of these points (saves work; None fits all).
-    Returns the circles in beam order (from the first cluster that does not wrap around).
-    """
+def _split_floats(
+    r: np.ndarray, valid: np.ndarray, geometry: ScanGeometry, params: PerceptionParams
+) -> tuple[list[int], list[float], list[int], list[int]] | None:
+    """Steps 1 and 2 of :func:`detect_circles` per return, in plain floats: the kept beams, their
+    ranges [m], ``gaps[k]`` (beams from kept beam k to the next, cyclically) and the breaks
+    (the last kept beam of each cluster), starting with a cluster that does not wrap around the
+    scan's seam; None if nothing is left or one contour closes all around."""
     R = params.sensor_radius_m
     n = geometry.beams
-    r = np.asarray(ranges, dtype=float)
-    if r.shape != (n,):
-        raise ValueError(f"ranges has shape {r.shape}, expected ({n},) for this scan layout")
     full = geometry.full_circle
     inc = geometry.increment
-    # A scan has a dozen returns or so: past this line the work is per return and per cluster,
-    # in plain floats (the same IEEE operations as the array forms), then batched again for the fit.
-    vi = ((r >= params.min_range_m) & (r <= params.max_range_m)).nonzero()[0]
+    vi = valid.nonzero()[0]
     nv = len(vi)
-    if nv == 0:
-        return _NO_CIRCLES
     il: list[int] = vi.tolist()
     rl: list[float] = r[vi].tolist()
-    cos, sin = geometry.cos_list, geometry.sin_list
 
     # 1. spikes and dropouts: compare each return with both beams beside it (no return there:
     # far; wrapping on a full circle)
@@ -235,7 +224,7 @@ def detect_circles(
         jk.append(jump)
     L = len(idx)
     if L == 0:
-        return _NO_CIRCLES
+        return None
 
     # 2. segmentation: a break after kept beam k unless it and beam k + 1 (cyclically) are one
     # object; gaps[k] joins them (a partial scan's two ends are not neighbours)
@@ -248,11 +237,106 @@ def detect_circles(
         if not (gaps[k] <= max_step and abs(rk[k1] - rk[k]) <= min(jk[k1], jk[k])):
             brk.append(k)
     if not brk:
-        return _NO_CIRCLES  # one closed contour all around: a room, not a neighbour
+        return None  # one closed contour all around: a room, not a neighbour
     if brk[-1] != L - 1:  # the last cluster wraps around the scan's seam: start the sequence with it
         shift = brk[-1] + 1
         idx, rk, gaps = idx[shift:] + idx[:shift], rk[shift:] + rk[:shift], gaps[shift:] + gaps[:shift]
         brk = [b - shift + L for b in brk]
+
+    return idx, rk, gaps, brk
+
+
+def _split_arrays(
+    r: np.ndarray, valid: np.ndarray, geometry: ScanGeometry, params: PerceptionParams
+) -> tuple[list[int], list[float], list[int], list[int]] | None:
+    """:func:`_split_floats` vectorised over the beams, for scans with many returns (walls in range)."""
+    R = params.sensor_radius_m
+    n = geometry.beams
+    full = geometry.full_circle
+    valid = valid.copy()
+    jump = params.jump_fraction * r
+    jump += params.jump_m + R
+
+    # 1. spikes and dropouts: compare each beam with both neighbours (wrapping on a full circle)
+    buf = np.empty(n + 2)
+    rv = buf[1:-1]
+    np.copyto(rv, _FAR)
+    np.copyto(rv, r, where=valid)
+    buf[0] = rv[-1] if full else _FAR
+    buf[-1] = rv[0] if full else _FAR
+    dp = buf[:-2] - r
+    dn = buf[2:] - r
+    spike_range = R / math.sin(min(geometry.increment, math.pi / 2)) - R
+    spacing = np.minimum(r * geometry.increment, R)
+    curve = R - np.sqrt(R * R - spacing * spacing)
+    curve += params.spike_m + params.spike_fraction * r
+    short = (np.minimum(dp, dn) > curve) & (r < spike_range)
+    long_ = (np.maximum(dp, dn) < -jump) & (np.abs(dp - dn) < jump)
+    short |= long_
+    valid &= ~short
+    idx = np.flatnonzero(valid)
+    L = len(idx)
+    if L == 0:
+        return None
+
+    # 2. segmentation: link[i] says beams idx[i] and idx[i + 1] (cyclically) are one object
+    rk = r[idx]
+    jk = jump[idx]
+    gaps = np.empty(L, dtype=np.int64)
+    np.subtract(idx[1:], idx[:-1], out=gaps[:-1])
+    gaps[-1] = idx[0] + n - idx[-1] if full else n  # a partial scan's two ends are not neighbours
+    steps = np.empty(L)
+    np.subtract(rk[1:], rk[:-1], out=steps[:-1])
+    steps[-1] = rk[0] - rk[-1]
+    thr = np.empty(L)
+    np.minimum(jk[1:], jk[:-1], out=thr[:-1])
+    thr[-1] = min(jk[0], jk[-1])
+    link = (gaps <= params.max_gap_beams + 1) & (np.abs(steps) <= thr)
+    brk = np.flatnonzero(~link)
+    if len(brk) == 0:
+        return None  # one closed contour all around: a room, not a neighbour
+    if link[-1]:  # the last cluster wraps around the scan's seam: start the sequence with it
+        shift = int(brk[-1]) + 1
+        order = np.arange(shift, shift + L) % L
+        idx, rk, gaps = idx[order], rk[order], gaps[order]
+        brk = brk - shift + L
+    return idx.tolist(), rk.tolist(), gaps.tolist(), brk.tolist()
+
+
+def detect_circles(
+    ranges: np.ndarray,
+    geometry: ScanGeometry,
+    params: PerceptionParams,
+    near: np.ndarray | None = None,
+    near_radius_m: float = math.inf,
+) -> Circles:
+    """Every cluster of ``ranges`` (beams,) [m] that is a circle of radius ``params.sensor_radius_m``.
+
+    ``near`` (k, 2) [m; body frame] with ``near_radius_m`` [m]: fit only clusters whose rough
+    centre lies within that distance of one of these points (saves work; None fits all).
+    Returns the circles in beam order (from the first cluster that does not wrap around).
+    """
+    R = params.sensor_radius_m
+    n = geometry.beams
+    r = np.asarray(ranges, dtype=float)
+    if r.shape != (n,):
+        raise ValueError(f"ranges has shape {r.shape}, expected ({n},) for this scan layout")
+    inc = geometry.increment
+    valid = (r >= params.min_range_m) & (r <= params.max_range_m)
+    nv = int(np.count_nonzero(valid))
+    if nv == 0:
+        return _NO_CIRCLES
+    # Steps 1 and 2 per return in plain floats when there are few returns (a robot in the open sees
+    # a dozen or so); with walls in range (hundreds) as arrays: the same IEEE operations either way.
+    split = (
+        _split_floats(r, valid, geometry, params) if nv <= FLOAT_RETURNS else _split_arrays(r, valid, geometry, params)
+    )
+    if split is None:
+        return _NO_CIRCLES
+    idx, rk, gaps, brk = split
+    L = len(idx)
+    cos, sin = geometry.cos_list, geometry.sin_list
+    max_step = params.max_gap_beams + 1
 
     # 3. prefilter: the beam count of a circle of radius R at this range, near a track, not a surface
     beams_per_rad = 2.0 / inc

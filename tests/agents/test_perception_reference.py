@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from phalanx.agents import perception
 from phalanx.agents.perception import PerceptionParams, ScanGeometry, detect_circles
 from tests.agents import perception_reference as ref
 from tests.agents import synthetic as S
@@ -46,7 +47,10 @@ def random_scan(rng: np.random.Generator, beams: int, angle_min: float, incremen
         (720, 0.0, math.pi / 360),
     ],
 )
-def test_detect_circles_equals_its_array_form(layout):
+@pytest.mark.parametrize("float_returns", [0, 48, 10_000], ids=["arrays", "by-count", "floats"])
+def test_detect_circles_equals_its_array_form(layout, float_returns, monkeypatch):
+    """Both ways of splitting a scan (per return in floats, or as arrays) find the reference's circles."""
+    monkeypatch.setattr(perception, "FLOAT_RETURNS", float_returns)
     beams, angle_min, increment = layout
     geo = ScanGeometry(angle_min, increment, beams)
     rng = np.random.default_rng([beams, int(1000 * abs(angle_min))])
