@@ -1,8 +1,9 @@
 """From a robot's own LIDAR scan to its neighbours' relative positions, in its own body frame.
 
-Pipeline: the returns are picked out of the scan with numpy, steps 1-3 run per return and per
-cluster in plain floats (a scan holds a dozen returns or so, too few to pay for array calls), and
-the fit is batched over the clusters with numpy again (about 70 us a scan):
+Pipeline: the returns are picked out of the scan with numpy; steps 1-2 run per return in plain
+floats when a scan has few (a robot in the open sees a dozen or so, too few to pay for array
+calls) and as arrays when walls are in range (:data:`FLOAT_RETURNS`), step 3 per cluster in
+floats, and the fit is batched over the clusters with numpy (about 70 us a scan in the open):
 
 1. **Despike.** A return nearer than both adjacent beams by more than a housing's curvature
    allows (plus noise), at a range where a housing would show at least two beams, is a spike (a
