@@ -73,6 +73,7 @@ class Agent:
         # the commands still to send after the tick's: (when [s; own clock], (vx, vy) [m/s])
         self._pending: list[tuple[float, tuple[float, float]]] = []
         self._seq = 0
+        self._ticks = 0
         self.received: dict[str, int] = {}
         self.dropped = 0
         self.operator_refused: dict[str, int] = {}
@@ -215,5 +216,7 @@ class Agent:
             operator_state=self.controller.operator_state(now),
             operator_refused=dict(self.operator_refused),
             operator_clamped=self.controller.clamped,
+            tick=self._ticks,
         )
+        self._ticks += 1
         return cmd, telemetry

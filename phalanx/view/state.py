@@ -44,7 +44,7 @@ SCAN_POINTS = 120
 class _RobotHealth:
     telemetry: Telemetry | None = None
     received_at: float = -math.inf
-    seqs: deque[int] = field(default_factory=lambda: deque(maxlen=WINDOW))
+    ticks: deque[int] = field(default_factory=lambda: deque(maxlen=WINDOW))
     periods: deque[float] = field(default_factory=lambda: deque(maxlen=WINDOW))
     scan: Scan | RangeBearing | None = None
 
@@ -104,12 +104,15 @@ class ViewState:
             h = self._robots.get(msg.robot)
             if h is None:
                 return
-            if h.seqs and msg.seq < h.seqs[-1]:  # the agent restarted: start its window again
-                h.seqs.clear()
+            # count ticks: a tick can send more commands than its own (friction pulses), so
+            # gaps in seq are not lost telemetry; seq only from an agent that does not count
+            count = msg.tick if msg.tick >= 0 else msg.seq
+            if h.ticks and count < h.ticks[-1]:  # the agent restarted: start its window again
+                h.ticks.clear()
                 h.periods.clear()
             h.telemetry = msg
             h.received_at = now
-            h.seqs.append(msg.seq)
+            h.ticks.append(count)
             h.periods.append(msg.tick_period)
 
     def on_scan(self, msg: Scan | RangeBearing, now: float) -> None:
@@ -214,8 +217,8 @@ class ViewState:
                     reasons.append(f"robot {rid}: no telemetry yet")
                 else:
                     age = now - hl.received_at
-                    span = hl.seqs[-1] - hl.seqs[0] + 1 if hl.seqs else 1
-                    lost = 1.0 - len(hl.seqs) / span if span > 0 else 0.0
+                    span = hl.ticks[-1] - hl.ticks[0] + 1 if hl.ticks else 1
+                    lost = 1.0 - len(hl.ticks) / span if span > 0 else 0.0
                     on_time = sum(1 for d in hl.periods if 0.5 * nominal <= d <= 1.5 * nominal) / max(
                         len(hl.periods), 1
                     )

@@ -145,6 +145,11 @@ class Telemetry(_Message, tag="telemetry", frozen=True):
     taken, by reason (``mismatch``: built for another fleet or robot; a decoder reason such as
     ``non_finite`` or ``schema``: malformed); ``operator_clamped`` counts accepted commands cut
     down to the robot's limits.
+
+    ``seq`` is that of the tick's velocity command; a tick can send more commands after it (a
+    friction pulse's start and stop), so gaps in ``seq`` are no lost telemetry. ``tick`` counts
+    the agent's ticks (0, 1, 2, ...; -1 from an agent that does not count them): a gap in it is a
+    lost message.
     """
 
     robot: int
@@ -170,6 +175,7 @@ class Telemetry(_Message, tag="telemetry", frozen=True):
     operator_state: str = "none"
     operator_refused: dict[str, int] = {}
     operator_clamped: int = 0
+    tick: Annotated[int, msgspec.Meta(ge=-1)] = -1
 
 
 class Truth(_Message, tag="truth", frozen=True):

@@ -220,3 +220,41 @@ def test_server_beyond_loopback_needs_a_token(scenario):
         assert err.value.code == 403
         assert _get(base + "/?token=s3cret").status == 200
         assert srv.url.endswith("/?token=s3cret")
+
+
+def test_a_fleet_whose_ticks_send_friction_pulses_shows_no_telemetry_lost(tmp_path):
+    """The shipped square with its friction compensator: ticks send pulse starts and stops
+    between them, which take command seqs; the cockpit counts ticks, so a run that lost no
+    telemetry shows 0 % lost, and one that lost every third message shows a third."""
+    from phalanx.sim.lockstep import run_lockstep  # the whole simulator: only this test needs it
+
+    scn = load_scenario(default_scenario_path())
+    rec = run_lockstep(scn, 20.0, tmp_path / "run.mcap").recorded
+    assert rec is not None
+    ticks = {rid: len(tel) for rid, tel in rec.telemetry.items()}
+    cmds = {rid: len(c) for rid, c in rec.commands.items()}
+    assert all(cmds[rid] > ticks[rid] for rid in ticks), "the run sent no pulses: nothing is tested"
+    for drop_every, want in ((0, 0.0), (3, 100 / 3)):
+        st = ViewState()
+        st.on_meta(meta(scn), 0.0)
+        st.on_truth(truth(scn.shape_positions()), 0.0)
+        for messages in _telemetry_messages(tmp_path / "run.mcap").values():
+            for k, msg in enumerate(messages):
+                if not (drop_every and k % drop_every == 1):
+                    st.on_telemetry(msg, 0.0)
+        for row in st.frame(0.0)["robots"]:
+            assert row["lost"] == pytest.approx(want, abs=2.5), (drop_every, row)
+
+
+def _telemetry_messages(path) -> dict[int, list[Telemetry]]:
+    from mcap.reader import make_reader
+
+    from phalanx.recording import codec
+
+    out: dict[int, list[Telemetry]] = {}
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            if "/telemetry/" in channel.topic:
+                msg = codec.decode_json(message.data, Telemetry)
+                out.setdefault(msg.robot, []).append(msg)
+    return out
