@@ -3,6 +3,7 @@
 Every step vectorised over all beams and clusters (masks, ``reduceat``, ``bincount``), written
 before the pipeline moved its per-return work to plain floats; tests check that both find the
 same circles, to the last bit, on scans of every kind (tests/agents/test_perception_reference.py).
+The consensus start of the robust refit did not change and is the package's own.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import math
 
 import numpy as np
 
-from phalanx.agents.perception import _FAR, _NO_CIRCLES, Circles, PerceptionParams, ScanGeometry
+from phalanx.agents.perception import _FAR, _NO_CIRCLES, Circles, PerceptionParams, ScanGeometry, _consensus
 
 
 def detect_circles(
@@ -193,84 +194,6 @@ def detect_circles(
     if not ok.all():
         ccx, ccy, rho, rms, lens = ccx[ok], ccy[ok], rho[ok], rms[ok], lens[ok]
     return Circles(np.column_stack((ccx, ccy)), rho, lens.astype(np.int64), rms)
-
-
-def _consensus(
-    bx: np.ndarray,
-    by: np.ndarray,
-    br: np.ndarray,
-    ux: np.ndarray,
-    uy: np.ndarray,
-    g: np.ndarray,
-    first: np.ndarray,
-    lens: np.ndarray,
-    tol: np.ndarray,
-    R: float,
-    cx: np.ndarray,
-    cy: np.ndarray,
-    w: np.ndarray,
-    redo: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Robust start for the clusters ``redo`` (m,): the circle through two of a cluster's beams
-    that most of its beams agree with.
-
-    Hypotheses are the circles of radius ``R`` through beams ``(k, k + 1)`` and ``(k, k + 2)``
-    of a cluster, centred on the far side of the chord. A beam agrees when its range is within
-    ``tol`` of where it would hit the circle; a beam that would have to pass through the
-    circle's front to reach its return is impossible and counts against the hypothesis, while a
-    return in front of the circle (a chassis spike) or beside it is only an outlier. Of equal
-    hypotheses the farther wins (spikes pull circles forward).
-
-    Returns the centres ``cx, cy`` (m,) [m] and inlier weights ``w`` (N,), replaced for the
-    clusters in ``redo`` (each of which must have at least two beams).
-    """
-    cx, cy, w = cx.copy(), cy.copy(), w.copy()
-    want = redo[g]
-    k1 = np.flatnonzero((g[1:] == g[:-1]) & want[1:])
-    k2 = np.flatnonzero((g[2:] == g[:-2]) & want[2:])
-    ha = np.concatenate((k1, k2))
-    hb = np.concatenate((k1 + 1, k2 + 2))
-    order = np.argsort(ha, kind="stable")  # hypotheses grouped by cluster
-    ha, hb = ha[order], hb[order]
-    hc = g[ha]
-    mx = 0.5 * (bx[ha] + bx[hb])
-    my = 0.5 * (by[ha] + by[hb])
-    dx = bx[hb] - bx[ha]
-    dy = by[hb] - by[ha]
-    chord = np.maximum(np.hypot(dx, dy), 1e-12)
-    depth = np.sqrt(np.maximum(R * R - 0.25 * chord * chord, 0.0)) / chord
-    side = np.where(dy * mx - dx * my > 0, 1.0, -1.0)  # the normal pointing away from the robot
-    hx = mx + side * dy * depth
-    hy = my - side * dx * depth
-    # every beam of the hypothesis' cluster against it
-    nb = lens[hc]
-    total = int(nb.sum())
-    eh = np.repeat(np.arange(len(ha)), nb)
-    ej = np.repeat(first[hc] - (np.cumsum(nb) - nb), nb) + np.arange(total)
-    cxe, cye = hx[eh], hy[eh]
-    t = ux[ej] * cxe + uy[ej] * cye
-    disc = R * R - (cxe * cxe + cye * cye - t * t)
-    hit = disc >= 0.0
-    err = br[ej] - (t - np.sqrt(np.maximum(disc, 0.0)))
-    te = tol[ej]
-    agree = hit & (np.abs(err) <= te)
-    score = np.bincount(eh, agree - 2.0 * (hit & (err > te)), len(ha))
-    # the best hypothesis of each cluster
-    ranked = np.lexsort((-(hx * hx + hy * hy), -score, hc))  # equals: the farther (spikes pull forward)
-    hr = hc[ranked]
-    lead = np.empty(len(ranked), dtype=bool)
-    lead[0] = True
-    np.not_equal(hr[1:], hr[:-1], out=lead[1:])
-    best = ranked[lead]
-    clusters = hc[best]
-    cx[clusters] = hx[best]
-    cy[clusters] = hy[best]
-    is_best = np.zeros(len(ha), dtype=bool)
-    is_best[best] = True
-    rows = is_best[eh]
-    w[want] = 0.0
-    w[ej[rows]] = agree[rows]
-    return cx, cy, w
 
 
 def _gauss_newton_arrays(
