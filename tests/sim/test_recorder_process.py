@@ -1,11 +1,13 @@
 """The simulator's recording process: the same recording as inline, and a finished file when the
 simulator is killed or interrupted."""
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +39,11 @@ def test_the_recording_process_writes_what_the_inline_recorder_writes(tmp_path, 
     assert report_to_json(compute_report(beside.recorded)) == report_to_json(compute_report(b))
 
 
-def _sim(tmp_path: Path, out: Path) -> subprocess.Popen:
-    return subprocess.Popen(
+@contextlib.contextmanager
+def _running_sim(tmp_path: Path, out: Path) -> Iterator[subprocess.Popen]:
+    """``phalanx sim`` writing ``out`` in a process group of its own, once it has written data;
+    the group (the recording process too) is killed at the end."""
+    proc = subprocess.Popen(
         [sys.executable, "-m", "phalanx", "sim", "--sensor", "ideal", "--duration", "100000", "--no-figures"]
         + ["--no-progress", "--out", str(out)],
         cwd=tmp_path,
@@ -46,6 +51,15 @@ def _sim(tmp_path: Path, out: Path) -> subprocess.Popen:
         stderr=subprocess.PIPE,
         start_new_session=True,  # its own process group: the test can end the recording process too
     )
+    try:
+        _wait_for_data(out, proc)
+        yield proc
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(timeout=DEADLINE_S)
 
 
 def _wait_for_data(out: Path, proc: subprocess.Popen) -> None:
@@ -71,37 +85,21 @@ def _finished(out: Path):
 @pytest.mark.multiprocess
 def test_killing_the_simulator_leaves_a_finished_recording(tmp_path):
     out = tmp_path / "run.mcap"
-    proc = _sim(tmp_path, out)
-    try:
-        _wait_for_data(out, proc)
+    with _running_sim(tmp_path, out) as proc:
         os.kill(proc.pid, signal.SIGKILL)  # the simulator only: the recording process lives on
         proc.wait(timeout=DEADLINE_S)
         rec = _finished(out)
         assert not rec.truncated
         assert rec.duration_s > 10.0
         assert len(rec.truth) > 100 and set(rec.telemetry) == {1, 2, 3, 4}
-    finally:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        proc.wait(timeout=DEADLINE_S)
 
 
 @pytest.mark.multiprocess
 def test_ctrl_c_ends_the_run_with_a_finished_recording(tmp_path):
     out = tmp_path / "run.mcap"
-    proc = _sim(tmp_path, out)
-    try:
-        _wait_for_data(out, proc)
+    with _running_sim(tmp_path, out) as proc:
         os.killpg(proc.pid, signal.SIGINT)  # as a terminal does: the whole process group
         _, err = proc.communicate(timeout=DEADLINE_S)
         assert b"Traceback" not in err, err.decode()
         rec = _finished(out)
         assert not rec.truncated and rec.duration_s > 10.0
-    finally:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        proc.wait(timeout=DEADLINE_S)
