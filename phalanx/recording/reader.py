@@ -34,7 +34,6 @@ from phalanx.recording.segments import segments
 from phalanx.scenario import Scenario, scenario_from_json
 from phalanx.wire import keys
 from phalanx.wire.messages import (
-    F32,
     OperatorCommand,
     RangeBearing,
     Scan,
@@ -458,8 +457,7 @@ def _truth_series(items: list[tuple[int, Truth]], n_hint: int | None, problems: 
         )
 
     def stacked(field: str, shape: tuple[int, ...]) -> np.ndarray:
-        joined = b"".join(getattr(m, field) for _, m in rows)
-        return np.frombuffer(joined, dtype=F32).astype(np.float64).reshape(len(rows), *shape)
+        return unpack_f32(b"".join(getattr(m, field) for _, m in rows)).reshape(len(rows), *shape)
 
     return TruthSeries(
         t=_f([m.stamp for _, m in rows]),
@@ -478,7 +476,7 @@ def _fill_columns(arr: np.ndarray, rows: list[int], cols: list[int], values: lis
         return
     width = 4 * len(cols) if f32 else len(cols)
     if all(len(v) == width for v in values):  # every row fits: one array for the group
-        block = np.frombuffer(b"".join(values), dtype=F32).reshape(len(rows), len(cols)) if f32 else values
+        block = unpack_f32(b"".join(values)).reshape(len(rows), len(cols)) if f32 else values
         arr[np.ix_(rows, cols)] = block
         return
     for row, v in zip(rows, values):
