@@ -57,7 +57,7 @@
         "retries": 3,
         "start_period": "15s"
       },
-      "restart": "no",
+      "restart": "on-failure",
       "stop_signal": "SIGINT",
       "stop_grace_period": "10s"
     },
@@ -97,7 +97,7 @@
         "retries": 3,
         "start_period": "30s"
       },
-      "restart": "no",
+      "restart": "on-failure",
       "stop_signal": "SIGINT",
       "stop_grace_period": "10s"
     },
@@ -134,7 +134,7 @@
         "retries": 3,
         "start_period": "30s"
       },
-      "restart": "no",
+      "restart": "on-failure",
       "stop_signal": "SIGINT",
       "stop_grace_period": "10s"
     },
@@ -174,7 +174,7 @@
         "retries": 3,
         "start_period": "30s"
       },
-      "restart": "no",
+      "restart": "on-failure",
       "stop_signal": "SIGINT",
       "stop_grace_period": "10s"
     },
@@ -213,7 +213,7 @@
         "retries": 3,
         "start_period": "30s"
       },
-      "restart": "no",
+      "restart": "on-failure",
       "stop_signal": "SIGINT",
       "stop_grace_period": "10s"
     },
@@ -252,7 +252,7 @@
         "retries": 3,
         "start_period": "30s"
       },
-      "restart": "no",
+      "restart": "on-failure",
       "stop_signal": "SIGINT",
       "stop_grace_period": "10s"
     },
@@ -291,7 +291,7 @@
         "retries": 3,
         "start_period": "30s"
       },
-      "restart": "no",
+      "restart": "on-failure",
       "stop_signal": "SIGINT",
       "stop_grace_period": "10s"
     },
@@ -330,7 +330,7 @@
         "retries": 3,
         "start_period": "30s"
       },
-      "restart": "no",
+      "restart": "on-failure",
       "stop_signal": "SIGINT",
       "stop_grace_period": "10s"
     }

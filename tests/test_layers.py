@@ -20,23 +20,42 @@ ALLOWED: dict[str, set[str]] = {
     "scenario": {"core", "errors"},
     "scenario_doc": {"scenario", "errors"},
     "wire": {"errors", "core"},
-    "world": {"core", "errors", "scenario", "wire", "clock", "loop"},
-    "agents": {"core", "errors", "scenario", "wire", "clock", "loop"},
-    "operator": {"core", "errors", "scenario", "wire", "clock", "loop"},
+    "roles": {"errors", "wire"},
+    "build": {"core", "errors", "scenario", "wire", "clock", "loop", "roles", "world", "agents", "operator"},
+    "world": {"core", "errors", "scenario", "wire", "clock", "loop", "roles"},
+    "agents": {"core", "errors", "scenario", "wire", "clock", "loop", "roles"},
+    "operator": {"core", "errors", "scenario", "wire", "clock", "loop", "roles"},
     "recording": {
         "errors",
         "wire",
+        "roles",
         "scenario",
         "core",
     },  # the reader resolves world/meta's scenario JSON; the Foxglove scene fits the shape
     "analysis": {"core", "errors", "scenario", "wire", "recording"},
-    "sim": {"core", "errors", "scenario", "wire", "clock", "loop", "world", "agents", "operator", "recording"},
-    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},
+    "sim": {
+        "core",
+        "errors",
+        "scenario",
+        "wire",
+        "clock",
+        "loop",
+        "roles",
+        "build",
+        "world",
+        "agents",
+        "operator",
+        "recording",
+    },
+    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "roles", "operator", "recording", "analysis"},
     "runtime": {"*"},
     "cli": {"*"},
     "__main__": {"cli", "runtime"},  # runtime.supervisor: a child adopts parent death first
     "__init__": set(),
 }
+# a module whose own allowance differs from its layer's: the session module derives the router's
+# ACL from the role table, which itself names keys (wire.keys)
+ALLOWED_BY_FILE: dict[str, set[str]] = {"wire/session.py": ALLOWED["wire"] | {"roles"}}
 # third-party modules only some layers may touch
 RESTRICTED = {
     "zenoh": {"wire/session.py", "runtime"},
@@ -76,8 +95,8 @@ def test_every_import_goes_down_the_layer_table(path):
     assert layer in ALLOWED, (
         f"{path.relative_to(PACKAGE)}: layer {layer!r} is not in the table; add it here and in docs/ARCHITECTURE.md"
     )
-    allowed = ALLOWED[layer]
     rel = str(path.relative_to(PACKAGE))
+    allowed = ALLOWED_BY_FILE.get(rel, ALLOWED[layer])
     for line, module, _ in imports(path):
         root, *rest = module.split(".")
         if root == "phalanx" and rest:

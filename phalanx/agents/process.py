@@ -16,6 +16,7 @@ import logging
 import threading
 from dataclasses import dataclass
 
+from phalanx import roles
 from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
 from phalanx.agents.inputs import operator_input, scan_input
@@ -84,8 +85,9 @@ class AgentProcess:
         self._telemetry_key = keys.telemetry(config.fleet, self.robot)
         self._scans = NewestSample(clock.now)
         self._operator = Mailbox(OPERATOR_MAILBOX)
-        transport.subscribe(keys.scan(config.fleet, self.robot), self._scans.put)
-        transport.subscribe(keys.op(config.fleet, self.robot), self._operator.put)
+        roles.subscribe(
+            roles.AGENT, transport, config.fleet, {"scan": self._scans.put, "op": self._operator.put}, robot=self.robot
+        )
         start = clock.now()
         self._next = schedule.next()
         while self._next < start:

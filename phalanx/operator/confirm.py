@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from phalanx.wire import keys
+from phalanx import roles
 from phalanx.wire.codec import decoder_for_kind
 from phalanx.wire.messages import FleetShape, Telemetry
 from phalanx.wire.transport import Transport
@@ -86,8 +86,13 @@ class FleetWatch:
         self._lock = threading.Lock()
         self._shape: FleetShape | None = None
         self._heard: dict[int, Heard] = {}
-        transport.subscribe(keys.world_shape(fleet), self._on_shape)
-        transport.subscribe(keys.telemetry(fleet, "*"), self._on_telemetry)
+        roles.subscribe(
+            roles.OPERATOR,
+            transport,
+            fleet,
+            {"world/shape": self._on_shape, "telemetry": self._on_telemetry},
+            elsewhere={"op"},  # the operator's keeper listens on op/*
+        )
 
     def _on_shape(self, key: str, payload: bytes) -> None:
         msg = self._shape_decoder.decode(key, payload)

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import msgspec
 
+from phalanx import roles
 from phalanx.clock import Clock
 from phalanx.core.motion import scale_ramp
 from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion
@@ -88,7 +89,7 @@ class CommandKeeper:
         self._started = False
         self.dropped = 0
         self.republished = 0
-        transport.subscribe(keys.op(self.fleet, "*"), self.receive)
+        roles.subscribe(roles.KEEPER, transport, self.fleet, {"op": self.receive})
 
     def receive(self, key: str, payload: bytes) -> None:
         msg = self.decoder.decode(key, payload)

@@ -46,6 +46,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.live import Live
 
+from phalanx import roles
 from phalanx.analysis.report import compute_report, format_report, report_to_json
 from phalanx.errors import InputError
 from phalanx.recording import read_recording
@@ -54,7 +55,6 @@ from phalanx.runtime.plan import build_plan, write_agent_configs
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
 from phalanx.scenario import find_scenario, load_scenario
-from phalanx.wire import keys
 from phalanx.wire.session import create_run_dir, open_client
 
 log = logging.getLogger("phalanx.up")
@@ -174,6 +174,7 @@ class Fleet:
         stop_timeout_s: float = 5.0,
         router_config: Path | None = None,
         force: bool = False,
+        restart: bool = True,
     ):
         self.scenario_path = find_scenario(scenario_path).resolve()
         self.overrides = list(overrides)
@@ -209,6 +210,7 @@ class Fleet:
             play_script=play_script,
             agents=self.agent_ids,
             extra_agent_args=self.extra_agent_args,
+            restart=restart,
         )
         self.children: dict[str, Child] = {}
         self.died: list[Child] = []
@@ -380,6 +382,10 @@ class Fleet:
 # ---------------------------------------------------------------- live status
 
 
+STATUS_KINDS = ("telemetry", "truth", "op")
+"""What ``up``'s status listens to, of what the recorder's user may read (:data:`phalanx.roles.RECORDER`)."""
+
+
 def _monitor(fleet: Fleet, board):
     """Open the launcher's own session (as the recorder role: it may only listen): telemetry,
     truth and the operator's commands, for the status and the verdict, and every session's
@@ -387,8 +393,9 @@ def _monitor(fleet: Fleet, board):
     session = open_client(fleet.creds("recorder"), connect_timeout_ms=5000)
     f = fleet.scenario.fleet
     subs = [
-        session.declare_subscriber(k, lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
-        for k in (keys.telemetry(f, "*"), keys.truth(f), keys.op(f, "*"))
+        session.declare_subscriber(use.expr(f), lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
+        for use in roles.RECORDER.reads
+        if use.kind in STATUS_KINDS
     ]
     return session, subs, SessionCensus(session, f)
 
@@ -418,6 +425,7 @@ def up(opts: LaunchOptions) -> int:
         extra_agent_args=opts.extra_agent_args,
         stop_timeout_s=opts.stop_timeout_s,
         force=opts.force,
+        restart=opts.restart,
     )
     duration = float(opts.duration_s if opts.duration_s is not None else fleet.scenario.duration_s)
     if duration <= 0:

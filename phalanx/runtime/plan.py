@@ -20,8 +20,10 @@ clients connect to the endpoint in their credentials file (``tcp/127.0.0.1:PORT`
 ``/run/phalanx/agent.json``; host paths relative to the compose file's directory) and connects to
 ``tcp/router:7447`` on the compose network.
 
-Supervision matches ``phalanx up`` on both targets: nothing is restarted (``restart="no"``); a
-process that dies is reported, and the run's other processes go on.
+Supervision is the role table's (:mod:`phalanx.roles`) on both targets: a process whose roles
+restart has ``restart="on-failure"`` (``phalanx up``'s supervisor restarts it with the role's
+backoff and budget, resuming from its snapshot or state file; Compose restarts its container),
+every other ``"no"``; ``restart=False`` (``up --no-restart``) makes every process ``"no"``.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from typing import Any, Literal
 import msgspec
 
 from phalanx.errors import InputError
+from phalanx.roles import process_policy
 from phalanx.runtime import health
 from phalanx.scenario import AgentConfig, Scenario, agent_config
 from phalanx.wire.session import FIXED_USERS, agent_user
@@ -164,6 +167,7 @@ def build_plan(
     scenario_mount: str | None = None,
     out_dir: str = "./out",
     edge: str | None = None,
+    restart: bool = True,
 ) -> FleetPlan:
     """The plan of a run of ``scenario`` (resolved from ``scenario_path`` with ``overrides``).
 
@@ -179,8 +183,14 @@ def build_plan(
     router ``router-<edge>``, which is on both and links to the hub as user ``router-<edge>``
     (``phalanx router --edge``); its uplink is its first interface, ``eth0`` (``hub`` has the
     higher priority).
+
+    ``restart``: each process's restart as the role table says (False: none restarts).
     """
     overrides = list(overrides)
+
+    def restart_of(process: str) -> Restart:
+        return "on-failure" if restart and process_policy(process).restart else "no"
+
     robots = [r.id for r in scenario.robots]
     agent_ids = list(robots if agents is None else agents)
     for r in agent_ids:
@@ -222,6 +232,7 @@ def build_plan(
         Process(
             name="router",
             role="router",
+            restart=restart_of("router"),
             user=None,
             argv=router_argv,
             credentials=None,
@@ -238,6 +249,7 @@ def build_plan(
         Process(
             name="recorder",
             role="recorder",
+            restart=restart_of("recorder"),
             user="recorder",
             argv=[
                 PROGRAM,
@@ -260,6 +272,7 @@ def build_plan(
         Process(
             name="world",
             role="world",
+            restart=restart_of("world"),
             user="world",
             argv=[
                 PROGRAM,
@@ -280,6 +293,7 @@ def build_plan(
         Process(
             name="operator",
             role="operator",
+            restart=restart_of("operator"),
             user="operator",
             argv=[
                 PROGRAM,
@@ -310,6 +324,7 @@ def build_plan(
             Process(
                 name=name,
                 role="router",
+                restart=restart_of("router"),
                 user=name,
                 argv=[
                     PROGRAM,
@@ -340,6 +355,7 @@ def build_plan(
             Process(
                 name=u,
                 role="agent",
+                restart=restart_of("agent"),
                 user=u,
                 argv=[PROGRAM, "agent", "--config", config[r], "--credentials", creds[u], *endpoint, *extra_agent_args],
                 credentials=creds[u],

@@ -1,7 +1,7 @@
 """The recorder process: every message of a fleet, decoded and validated, into MCAP segments.
 
 It connects as user ``recorder`` (read-only by the ACL) and subscribes each key kind of the
-fleet (:func:`phalanx.wire.keys.record_key_exprs`) with its own bounded ring
+fleet (:data:`phalanx.roles.RECORDER`'s reads) with its own bounded ring
 (``zenoh.handlers.RingChannel``): Zenoh fills the rings without running any Python, so a flood
 on one key costs the recorder nothing until it is read. A writer thread polls every ring (at
 most :data:`MAX_POPS_PER_POLL` samples per ring per poll, every :data:`POLL_S`), admits each
@@ -41,11 +41,12 @@ from typing import Any
 
 import zenoh
 
+from phalanx import roles
 from phalanx.errors import InputError
 from phalanx.recording import McapRecorder
 from phalanx.recording.segments import next_segment
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
-from phalanx.wire import codec, keys
+from phalanx.wire import codec
 from phalanx.wire import session as wire_session
 
 log = logging.getLogger("phalanx.recorder")
@@ -195,7 +196,7 @@ class Recorder:
         if self.path != self.requested_path:
             log.info("recorder found %s; writing the next segment %s", self.requested_path, self.path.name)
         self._writer = self._make_writer()
-        for key in keys.record_key_exprs(self.fleet):
+        for key in roles.RECORDER.read_exprs(self.fleet):
             self._subscribers.append(self.session.declare_subscriber(key, zenoh.handlers.RingChannel(self._queue_size)))
         self._thread = threading.Thread(target=self._run, name="phalanx-recorder-writer", daemon=True)
         self._thread.start()

@@ -2,7 +2,7 @@
 
 :class:`Supervisor` watches the children of a :class:`phalanx.runtime.launcher.Fleet`. A child
 that exits on its own is restarted after a backoff that grows with every quick death of the
-same child (:class:`RestartPolicy`, one per role: router, world, recorder, operator, agent), up
+same child (:class:`~phalanx.roles.RestartPolicy`, declared per role in :mod:`phalanx.roles`), up
 to a budget of restarts in a sliding window; past it the supervisor gives up on that child
 and the run ends unhealthy. Every restart is logged and counted::
 
@@ -48,6 +48,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from phalanx.roles import NO_RESTART, ROLES, RestartPolicy, process_policy
+
 log = logging.getLogger("phalanx.up")
 
 PARENT_ENV = "PHALANX_PARENT_PID"
@@ -79,39 +81,10 @@ def adopt_parent_death(environ: dict | None = None) -> bool:
     return True
 
 
-@dataclass(frozen=True)
-class RestartPolicy:
-    """When and how often a role is restarted.
-
-    The ``k``-th quick restart in a row waits ``min(initial_backoff_s * factor**(k-1),
-    max_backoff_s)`` [s]; a child that ran ``healthy_after_s`` [s] before dying starts again
-    from ``initial_backoff_s``. More than ``max_restarts`` restarts within ``window_s`` [s]:
-    give up on it (the run ends unhealthy).
-    """
-
-    restart: bool = True
-    initial_backoff_s: float = 0.5
-    factor: float = 2.0
-    max_backoff_s: float = 8.0
-    healthy_after_s: float = 10.0
-    max_restarts: int = 5
-    window_s: float = 60.0
-
-    def backoff(self, quick_deaths: int) -> float:
-        """The wait [s] before a restart after ``quick_deaths`` quick deaths in a row (0: the first)."""
-        return min(self.initial_backoff_s * self.factor ** max(quick_deaths, 0), self.max_backoff_s)
-
-
 DEFAULT_POLICIES: dict[str, RestartPolicy] = {
-    # every client waits for the router: bring it back at once, and keep trying
-    "router": RestartPolicy(initial_backoff_s=0.1, max_backoff_s=2.0, max_restarts=10),
-    # the physics stands still while the world is down: back soon
-    "world": RestartPolicy(initial_backoff_s=0.2),
-    "recorder": RestartPolicy(initial_backoff_s=0.2),
-    "operator": RestartPolicy(initial_backoff_s=0.2),
-    "agent": RestartPolicy(initial_backoff_s=0.5),
+    p: process_policy(p) for p in dict.fromkeys(r.process for r in ROLES.values() if r.process) if process_policy(p).restart
 }
-NO_RESTART = RestartPolicy(restart=False)
+"""Process role -> its restart policy, from the role table (:data:`phalanx.roles.ROLES`)."""
 
 
 def role_of(name: str) -> str:

@@ -23,6 +23,7 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
+from phalanx import roles
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
 from phalanx.operator.keeper import OperatorLink, keeper_for
@@ -31,22 +32,16 @@ from phalanx.scenario import Scenario
 from phalanx.view.foxglove_live import FoxgloveLive
 from phalanx.view.live import LiveView
 from phalanx.view.server import LOOPBACK, ViewServer, make_token
-from phalanx.wire import codec, keys
+from phalanx.wire import codec
 from phalanx.wire import session as wire_session
 
 log = logging.getLogger("phalanx.view")
 
 
 def view_key_exprs(fleet: str, scans: bool) -> list[tuple[str, str]]:
-    """``(kind, key expression)`` the view subscribes: one per kind."""
-    out = [
-        ("world/meta", keys.world_meta(fleet)),
-        ("truth", keys.truth(fleet)),
-        ("telemetry", keys.telemetry(fleet, "*")),
-    ]
-    if scans:
-        out.append(("scan", keys.scan(fleet, "*")))
-    return out
+    """``(kind, key expression)`` the view subscribes: the view role's reads
+    (:data:`phalanx.roles.VIEW`), one per kind, scans only if asked for."""
+    return [(use.kind, use.expr(fleet)) for use in roles.VIEW.reads if scans or use.kind != "scan"]
 
 
 def _operator_link(transport: ZenohTransport, clock: WallClock) -> Callable[[Scenario], OperatorLink]:

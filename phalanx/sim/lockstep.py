@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from phalanx import roles
 from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
 from phalanx.agents.process import AgentProcess
@@ -108,7 +109,7 @@ def run_lockstep(
     if out is not None:
         recorder = (ProcessRecorder if recorder_process else InlineRecorder)(Path(out), fleet, include_scans)
         sink = RecordingSink(recorder, timebase, scenario.recording_epoch_s)
-        for key_expr in keys.record_key_exprs(fleet):
+        for key_expr in roles.RECORDER.read_exprs(fleet):
             if include_scans or key_expr != keys.scan(fleet, "*"):  # unrecorded scans are not decoded
                 bus.subscribe(key_expr, sink.receive)
     recorded = None

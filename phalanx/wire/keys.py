@@ -74,20 +74,24 @@ def parse_alive(key: str) -> tuple[str, str, str]:
     return parts[1], parts[3], parts[4]
 
 
+FLEET_KINDS = ("truth", "world/meta", "world/shape")
+"""The kinds of key a fleet has once (not per robot)."""
+
+
+def of_kind(fleet: str, kind: str, robot: int | str | None = None) -> str:
+    """The key of ``kind`` (one of :data:`PER_ROBOT` or :data:`FLEET_KINDS`): robot ``robot``'s
+    (``"*"`` for every robot's) for a per-robot kind, the fleet's for the others."""
+    if kind in PER_ROBOT:
+        if robot is None:
+            raise ValueError(f"a {kind} key names a robot (or '*')")
+        return robot_key(fleet, kind, robot)
+    if kind not in FLEET_KINDS:
+        raise ValueError(f"unknown key kind {kind!r}")
+    return f"{ROOT}/{check_fleet(fleet)}/{kind}"
+
+
 def everything(fleet: str) -> str:
     return f"{ROOT}/{check_fleet(fleet)}/**"
-
-
-def record_key_exprs(fleet: str) -> list[str]:
-    """The key expressions that cover a fleet's traffic, one per kind: subscribe these (not
-    ``phalanx/<fleet>/**``) to see everything.
-
-    A declared publisher is only told about subscriptions its ACL ``matching`` rule includes;
-    a ``**`` subscription is included by none, so it would get only each publisher's first
-    sample (measured).
-    """
-    f = check_fleet(fleet)
-    return [*(robot_key(f, kind, "*") for kind in PER_ROBOT), truth(f), world_meta(f), world_shape(f)]
 
 
 @functools.lru_cache(maxsize=4096)

@@ -44,17 +44,19 @@ from typing import Any
 
 import zenoh
 
+from phalanx import roles
 from phalanx.errors import InputError
 from phalanx.wire import keys
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the router listens and clients connect unless told otherwise (loopback only)."""
 
-WORLD = "world"
-OPERATOR = "operator"
-RECORDER = "recorder"
-VIEW = "view"
-FIXED_USERS = (WORLD, OPERATOR, RECORDER, VIEW)
+WORLD = roles.WORLD.user or "world"
+OPERATOR = roles.OPERATOR.user or "operator"
+RECORDER = roles.RECORDER.user or "recorder"
+VIEW = roles.VIEW.user or "view"
+FIXED_USERS = roles.FIXED_USERS
+"""The users that are not per robot, from the role table."""
 
 CLIENT_LEASE_MS = 2000
 """Client transport lease [ms]: a hung client is declared gone after this long."""
@@ -372,33 +374,24 @@ def _watch_alive(prefix: str, fleet: str) -> list[dict[str, Any]]:
 
 
 def user_rules(fleet: str, user: str) -> list[dict[str, Any]]:
-    """The allow rules of one user (rule ids are prefixed with the user name)."""
+    """The allow rules of one user (rule ids are prefixed with the user name), derived from the
+    role table (:data:`phalanx.roles.ROLES`): subscribe exactly what the user's roles read, put
+    exactly what they write, told of matching subscriptions at the kind level."""
     f = keys.check_fleet(fleet)
-    if user == WORLD:
-        world_out = [keys.scan(f, "*"), keys.truth(f), keys.world_meta(f), keys.world_shape(f)]
-        return _receive(user, [keys.cmd(f, "*")]) + _publish(user, world_out, world_out) + _alive(user, f, user)
-    if user == OPERATOR:
-        ops = [keys.op(f, "*")]
-        return (
-            _receive(user, ops + [keys.telemetry(f, "*"), keys.world_shape(f)])
-            + _publish(user, ops, ops)
-            + _alive(user, f, user)
-        )
-    if user == RECORDER:
-        return _receive(user, [keys.everything(f)]) + _alive(user, f, user) + _watch_alive(user, f)
-    if user == VIEW:
-        return _receive(user, [keys.truth(f), keys.world_meta(f), keys.telemetry(f, "*"), keys.scan(f, "*")]) + _alive(
-            user, f, user
-        )
     m = _AGENT_USER.match(user)
-    if m:
-        k = int(m.group(1))
-        return (
-            _receive(user, [keys.scan(f, k), keys.op(f, k)])
-            + _publish(user, [keys.cmd(f, k), keys.telemetry(f, k)], [keys.cmd(f, "*"), keys.telemetry(f, "*")])
-            + _alive(user, f, user)
-        )
-    raise InputError(f"unknown user {user!r}; users are world, operator, recorder, view, agent-<id>")
+    robot = int(m.group(1)) if m else None
+    if not roles.roles_of_user(user):
+        raise InputError(f"unknown user {user!r}; users are world, operator, recorder, view, agent-<id>")
+    allowed = roles.user_keys(f, user, robot)
+    out: list[dict[str, Any]] = []
+    if allowed.reads:
+        out += _receive(user, allowed.reads)
+    if allowed.writes:
+        out += _publish(user, allowed.writes, allowed.matching)
+    out += _alive(user, f, user)
+    if any(r.watches_sessions for r in roles.roles_of_user(user)):
+        out += _watch_alive(user, f)
+    return out
 
 
 def _mirror(rule: dict[str, Any], prefix: str) -> dict[str, Any]:
@@ -428,7 +421,7 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     Every publisher is also told about matching subscriptions at the kind level (egress
     ``declare_subscriber`` on ``cmd/*``, ``telemetry/*`` for agents), so declared publishers
     work. Subscribers that must see declared publishers subscribe per kind, not ``**``: see
-    :func:`phalanx.wire.keys.record_key_exprs`.
+    :data:`phalanx.roles.RECORDER`'s reads.
     """
     robots = _check_robots(robots)
     edges = check_edges(edges, robots)

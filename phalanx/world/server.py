@@ -26,6 +26,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from phalanx import roles
 from phalanx.clock import Clock
 from phalanx.loop import run_loops
 from phalanx.wire import keys
@@ -102,7 +103,7 @@ class WorldServer:
         self.snapshot_path = None if snapshot_path is None else Path(snapshot_path)
         self.snapshot_period = snapshot_period_s
         self._next_snapshot = world.time
-        transport.subscribe(keys.cmd(self.fleet, "*"), self.receive)
+        roles.subscribe(roles.WORLD, transport, self.fleet, {"cmd": self.receive})
 
     # ------------------------------------------------------------ input (any thread)
 

@@ -12,6 +12,7 @@ import time
 import pytest
 import zenoh
 
+from phalanx import roles
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
 from tests.runtime.helpers import SETTLE_S, Collector
@@ -75,7 +76,7 @@ def test_agent_cannot_move_another_robot(router, open_client):
     agent1, agent2 = open_client("agent-1"), open_client("agent-2")
     at_world, at_recorder = Collector(), Collector()
     world.declare_subscriber(keys.cmd(f, "*"), at_world)
-    for key in keys.record_key_exprs(f):
+    for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     time.sleep(SETTLE_S)
     _publish(agent2, keys.cmd(f, 1))  # forged: agent 2 on robot 1's key
@@ -97,7 +98,7 @@ def test_agent_publishes_its_own_command_and_telemetry(router, open_client, decl
     world, recorder, agent3 = open_client("world"), open_client("recorder"), open_client("agent-3")
     at_world, at_recorder = Collector(), Collector()
     world.declare_subscriber(keys.cmd(f, "*"), at_world)
-    for key in keys.record_key_exprs(f):
+    for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     time.sleep(SETTLE_S)
     _publish(agent3, keys.cmd(f, 3), declared=declared)
@@ -114,7 +115,7 @@ def test_recorder_sees_the_whole_fleet_and_publishes_nothing(router, open_client
     world, operator, agent1 = open_client("world"), open_client("operator"), open_client("agent-1")
     recorder = open_client("recorder")
     at_recorder, at_agent1 = Collector(), Collector()
-    for key in keys.record_key_exprs(f):
+    for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     agent1.declare_subscriber(keys.op(f, 1), at_agent1)
     time.sleep(SETTLE_S)
@@ -157,7 +158,7 @@ def test_operator_hears_telemetry_and_the_fleet_shape_but_never_truth(router, op
     at_operator, at_recorder = Collector(), Collector()
     for key in (keys.telemetry(f, "*"), keys.world_shape(f), keys.world_meta(f), keys.truth(f)):
         operator.declare_subscriber(key, at_operator)  # the last two are denied
-    for key in keys.record_key_exprs(f):
+    for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     time.sleep(SETTLE_S)
     for key in (keys.world_shape(f), keys.world_meta(f), keys.truth(f)):

@@ -49,7 +49,8 @@ def test_compose_services_are_the_plan_one_process_each_with_only_its_own_files(
         s = svc[p.name]
         assert p.argv[0] == "phalanx" and s["command"] == p.argv[1:]
         assert s["command"][0] == {"recorder": "record"}.get(p.role, p.role)
-        assert s["init"] is True and s["stop_signal"] == "SIGINT" and s["restart"] == "no"
+        assert s["init"] is True and s["stop_signal"] == "SIGINT"
+        assert s["restart"] == p.restart == "on-failure"  # every role of the plan restarts (phalanx.roles)
         assert s["healthcheck"]["test"][:3] == ["CMD", "grep", "-qE"]  # no Python started per probe
         assert "ports" not in s, "the router's port is published only when asked (--publish)"
         if p.name != "router":
@@ -145,7 +146,7 @@ def test_agent_config_errors_name_the_file_and_the_fix(tmp_path):
 def test_validate_plan_prints_the_plan_as_text_and_json():
     res = CliRunner().invoke(app, ["validate", str(SCENARIO), "--plan"])
     assert res.exit_code == 0, res.output
-    assert "agent-3: role=agent user=agent-3 restart=no after=router" in res.stdout
+    assert "agent-3: role=agent user=agent-3 restart=on-failure after=router" in res.stdout
     assert "argv: phalanx agent --config '<run dir>/agents/agent-3.json'" in res.stdout
     res = CliRunner().invoke(
         app, ["validate", str(SCENARIO), "--plan", "--json", "--target", "compose", "--agents", "6"]

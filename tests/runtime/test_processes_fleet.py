@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from phalanx import roles
 from phalanx.analysis.report import shape_errors
 from phalanx.wire import keys
 from phalanx.wire import session as wire_session
@@ -177,7 +178,7 @@ def run(tmp_path_factory) -> RunResult:
         fleet.start()
         t0 = time.monotonic()
         with wire_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
-            subs = [session.declare_subscriber(k, audit) for k in keys.record_key_exprs(fleet.scenario.fleet)]
+            subs = [session.declare_subscriber(k, audit) for k in roles.RECORDER.read_exprs(fleet.scenario.fleet)]
             sleep_until(t0, 8.0)
             for r in fleet.robots:
                 sockets[r] = sockets_of(fleet.children[f"agent-{r}"].pid)

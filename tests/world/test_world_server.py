@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from phalanx import roles
 from phalanx.clock import Clock, MonotonicTimebase, SimClock, SimTimebase
 from phalanx.scenario import load_scenario
 from phalanx.sim.bus import InMemoryBus
@@ -30,7 +31,7 @@ class Tap:
 
     def __init__(self, bus: InMemoryBus, fleet: str):
         self.sent: list[tuple[str, bytes]] = []
-        for expr in keys.record_key_exprs(fleet):
+        for expr in roles.RECORDER.read_exprs(fleet):
             bus.subscribe(expr, lambda k, p: self.sent.append((k, p)))
 
     def on(self, key):
