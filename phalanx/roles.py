@@ -195,10 +195,11 @@ KEEPER = Role(
 )
 PLAYER = Role(
     "player",
-    "the scenario's [[script]] played on the keeper's clock, through the keeper's link",
+    "the scenario's [[script]] on world time (its 0 s is the world's), sent through the keeper's link",
     config="phalanx.scenario.Scenario",
     user="operator",
     process="operator",  # hosted by the keeper's process, restarted with it; resumes where it was
+    reads=(fleet_key("world/shape"),),  # world time: the script's 0 s is the world's
     writes=(every("op"),),
     restart=RestartPolicy(initial_backoff_s=0.2),
 )

@@ -16,15 +16,16 @@ ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "core": {"errors"},
     "clock": set(),
+    "seeding": set(),
     "loop": {"clock"},
     "scenario": {"core", "errors"},
     "scenario_doc": {"scenario", "errors"},
     "wire": {"errors", "core"},
     "roles": {"errors", "wire"},
-    "build": {"core", "errors", "scenario", "wire", "clock", "loop", "roles", "world", "agents", "operator"},
-    "world": {"core", "errors", "scenario", "wire", "clock", "loop", "roles"},
-    "agents": {"core", "errors", "scenario", "wire", "clock", "loop", "roles"},
-    "operator": {"core", "errors", "scenario", "wire", "clock", "loop", "roles"},
+    "build": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles", "world", "agents", "operator"},
+    "world": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles"},
+    "agents": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles"},
+    "operator": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles"},
     "recording": {
         "errors",
         "wire",
@@ -34,6 +35,7 @@ ALLOWED: dict[str, set[str]] = {
     },  # the reader resolves world/meta's scenario JSON; the Foxglove scene fits the shape
     "analysis": {"core", "errors", "scenario", "wire", "recording"},
     "sim": {
+        "seeding",
         "core",
         "errors",
         "scenario",

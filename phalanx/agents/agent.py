@@ -24,14 +24,13 @@ from collections.abc import Callable
 
 import numpy as np
 
+from phalanx import seeding
 from phalanx.agents.actuation import Drive, FrictionCompensator
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import OperatorInput, ScanInput
 from phalanx.agents.perception import Perception, PerceptionParams
 from phalanx.scenario import AgentConfig
 from phalanx.wire.messages import F32, Telemetry, VelocityCommand, pack_f32
-
-_DITHER_STREAM = 0x7075_6C73  # seeds the pulse dither apart from the agent's other streams
 
 
 class Agent:
@@ -40,8 +39,8 @@ class Agent:
     ``timer`` is only used to measure the CPU time of a tick for telemetry (``compute_time``)
     [s] (default ``time.thread_time``: this thread's CPU time, blind to preemption); inject a
     fake one for deterministic telemetry. ``rng`` dithers where each friction-compensation pulse
-    starts within its tick (default: seeded from ``config.seed``, so a seed gives the same run
-    whichever loop hosts the agent).
+    starts within its tick (default: :func:`phalanx.seeding.agent_dither` of ``config.seed``, so a
+    seed gives the same run whichever loop hosts the agent).
     """
 
     def __init__(
@@ -56,7 +55,7 @@ class Agent:
         self.perception = Perception(config, perception_params)
         self.controller = Controller(config)
         if rng is None:
-            rng = np.random.default_rng([config.seed, _DITHER_STREAM])
+            rng = seeding.agent_dither(config.seed)
         self.actuation = FrictionCompensator(
             config.friction_compensation_m_s, 1.0 / config.rate_hz, config.friction_pulse_min_s, rng
         )
@@ -152,8 +151,9 @@ class Agent:
         self._seq += 1
         return VelocityCommand(robot=self.config.robot, seq=seq, stamp=float(now), vx=vx, vy=vy)
 
-    def tick(self, now: float) -> tuple[VelocityCommand, Telemetry]:
-        """One control step at ``now`` [s; own clock]: the command and what led to it."""
+    def tick(self, now: float, jitter_s: float = 0.0) -> tuple[VelocityCommand, Telemetry]:
+        """One control step at ``now`` [s; own clock]: the command and what led to it.
+        ``jitter_s`` [s]: how far the tick schedule put this tick from its nominal time (telemetry)."""
         t0 = self._timer()
         now = float(now)
         period = 0.0 if self._last_tick is None else max(0.0, now - self._last_tick)
@@ -217,6 +217,7 @@ class Agent:
             operator_refused=dict(self.operator_refused),
             operator_clamped=self.controller.clamped,
             tick=self._ticks,
+            tick_jitter=float(jitter_s),
         )
         self._ticks += 1
         return cmd, telemetry

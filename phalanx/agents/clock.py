@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from phalanx import seeding
+
 if TYPE_CHECKING:
     from phalanx.scenario import AgentConfig
 
@@ -59,9 +61,10 @@ class TickSchedule:
     @classmethod
     def for_agent(cls, config: AgentConfig, start_s: float, rng: np.random.Generator | None = None) -> TickSchedule:
         """The tick schedule of robot ``config`` (``rate_hz``, ``clock_jitter_s``, ``tick_phase_s``)
-        from local time ``start_s`` [s; its clock]; ``rng`` defaults to one seeded from ``config.seed``."""
+        from local time ``start_s`` [s; its clock]; ``rng`` defaults to its tick-jitter stream
+        (:func:`phalanx.seeding.agent_ticks` of ``config.seed``), the same in both run modes."""
         if rng is None:
-            rng = np.random.default_rng(config.seed)
+            rng = seeding.agent_ticks(config.seed)
         return cls(config.rate_hz, config.clock_jitter_s, config.tick_phase_s, rng, start_s=start_s)
 
     @property
@@ -75,7 +78,13 @@ class TickSchedule:
 
     def next(self) -> float:
         """The next tick time [s; local clock]; strictly later than the previous one."""
-        t = self.nominal(self._k)
+        return self.next_with_jitter()[0]
+
+    def next_with_jitter(self) -> tuple[float, float]:
+        """``(time, jitter)`` of the next tick [s; local clock]: its time, strictly later than
+        the previous one, and how far that is from its nominal time (the clipped draw)."""
+        nominal = self.nominal(self._k)
+        t = nominal
         if self.jitter_s > 0 and self._rng is not None:  # __init__ requires rng when jittery
             j = self._rng.normal(0.0, self.jitter_s)
             t += min(max(j, -self._clip), self._clip)
@@ -83,4 +92,4 @@ class TickSchedule:
         if t <= self._last:  # only reachable through float rounding at huge k
             t = math.nextafter(self._last, math.inf)
         self._last = t
-        return t
+        return t, t - nominal

@@ -89,9 +89,9 @@ class AgentProcess:
             roles.AGENT, transport, config.fleet, {"scan": self._scans.put, "op": self._operator.put}, robot=self.robot
         )
         start = clock.now()
-        self._next = schedule.next()
+        self._next, self._next_jitter = schedule.next_with_jitter()
         while self._next < start:
-            self._next = schedule.next()
+            self._next, self._next_jitter = schedule.next_with_jitter()
 
     def _dropped(self) -> None:
         self.agent.note_dropped()
@@ -122,18 +122,29 @@ class AgentProcess:
             else:
                 self._dropped()
 
-    def tick_once(self, scheduled: float) -> None:
-        """One control tick scheduled at ``scheduled`` [s; local clock]."""
+    def tick_once(self, scheduled: float, jitter_s: float = 0.0) -> None:
+        """One control tick scheduled at ``scheduled`` [s; local clock], ``jitter_s`` [s] from its
+        nominal time."""
         now = self.clock.now()
         late = now - scheduled
         if late > self.late_tolerance_s:
             self.stats.late_ticks += 1
         self.stats.max_late_s = max(self.stats.max_late_s, late)
         self.take_input(now)
-        cmd, telemetry = self.agent.tick(now)
+        cmd, telemetry = self.agent.tick(now, jitter_s)
         self.transport.publish(self._cmd_key, encode(cmd))
         self.transport.publish(self._telemetry_key, encode(telemetry))
         self.stats.ticks += 1
+
+    def clock_line(self) -> str:
+        """The robot's clock parameters as its start-up log states them (``key=value``): offset [s],
+        skew, tick rate [Hz], phase [s], jitter [s; standard deviation], the first tick [s; own
+        clock] and its jitter draw [s]. The same values in ``phalanx sim`` and ``phalanx up``."""
+        return (
+            f"clock_offset_s={self.clock.model.offset_s:.6f} clock_skew={self.clock.model.skew:.6f} "
+            f"rate_hz={self.schedule.rate_hz:g} tick_phase_s={self.schedule.phase_s:.6f} "
+            f"jitter_s={self.schedule.jitter_s:.6f} first_jitter_s={self._next_jitter:.6f}"
+        )
 
     # ------------------------------------------------------------ the loop
 
@@ -146,9 +157,9 @@ class AgentProcess:
         if at is not None and at < self._next:  # a friction-compensation pulse starts or ends first
             self.transport.publish(self._cmd_key, encode(self.agent.next_command(self.clock.now())))
             return
-        scheduled = self._next
-        self._next = self.schedule.next()
-        self.tick_once(scheduled)
+        scheduled, jitter = self._next, self._next_jitter
+        self._next, self._next_jitter = self.schedule.next_with_jitter()
+        self.tick_once(scheduled, jitter)
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> AgentStats:
         """Tick on this clock's timebase until ``stop`` is set (or ``duration_s`` [s]); the stats."""

@@ -36,7 +36,7 @@ from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion
 from phalanx.scenario import Scenario, ScriptStep
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
-from phalanx.wire.messages import SEQ_MODULUS, OperatorCommand, seq_after, seq_newer
+from phalanx.wire.messages import SEQ_MODULUS, FleetShape, OperatorCommand, seq_after, seq_newer
 from phalanx.wire.transport import Transport
 
 log = logging.getLogger("phalanx.operator")
@@ -197,40 +197,95 @@ class OperatorLink:
 
 
 class ScriptPlayer:
-    """A loop that sends each change of a timed script at its time [s since the player started].
+    """A loop that sends each change of a timed script at its time [s; script time].
 
-    It starts ``start_after_s`` [s] after construction, from the motion in force at its first
-    change (``link.current()``, else stop). A change at 0 s is sent only if the script has a
-    step at 0 s.
+    The script's clock: with ``world`` (a transport; the scenario's own script, as ``phalanx
+    sim`` and ``phalanx up`` play it) its 0 s is **world time 0**, the moment the world's physics
+    starts, in both run modes. The player learns it from the world's ``world/shape`` (stamped
+    with world time, published every second): the origin is the earliest ``arrival - stamp`` on
+    the player's clock. Until then it sends nothing; a change whose time has passed when it
+    learns the origin is sent at once, in order (logged with how late), unless ``resume``: a
+    restarted keeper's player skips the changes the world's time has passed, whose commands the
+    keeper restored. Without ``world`` (``phalanx operator play FILE``) its 0 s is
+    ``start_after_s`` [s] after construction.
+
+    It starts from the motion in force at its first change (``link.current()``, else stop). A
+    change at 0 s is sent only if the script has a step at 0 s. Each change is logged::
+
+        operator script change at_s=10.000 world_s=10.004 label=translate
     """
 
     priority = 1
-    reactive = False
+    reactive = True  # learning the world's origin moves its next wake-up
 
-    def __init__(self, link: OperatorLink, steps: list[ScriptStep], clock: Clock, *, start_after_s: float = 0.0):
+    def __init__(
+        self,
+        link: OperatorLink,
+        steps: list[ScriptStep],
+        clock: Clock,
+        *,
+        start_after_s: float = 0.0,
+        world: Transport | None = None,
+        resume: bool = False,
+    ):
         self.link = link
         self.steps = list(steps)
         self.clock = clock
-        self._t0 = clock.now() + start_after_s
+        self.resume = resume
+        self._lock = threading.Lock()
+        self._t0: float | None = None if world is not None else clock.now() + start_after_s
         self._timeline: ScriptTimeline | None = None
         starts_at_zero = any(s.at_s == 0.0 for s in self.steps)
         timeline = ScriptTimeline(self.steps)
         self._times = [t for t in timeline.change_times() if t > 0.0 or starts_at_zero]
         self.sent = 0
+        self.sent_at: list[tuple[float, float]] = []
+        """``(script time, world time)`` [s] of each change sent: when it was due and when it went."""
+        if world is not None:
+            self._shape_decoder = decoder_for_kind("world/shape", link.model.fleet)
+            roles.subscribe(roles.PLAYER, world, link.model.fleet, {"world/shape": self._on_shape})
+
+    @property
+    def origin(self) -> float | None:
+        """The player's clock reading at script time 0 [s], None until known."""
+        return self._t0
+
+    def _on_shape(self, key: str, payload: bytes) -> None:
+        msg = self._shape_decoder.decode(key, payload)
+        if not isinstance(msg, FleetShape):
+            return
+        origin = self.clock.now() - msg.stamp
+        with self._lock:
+            first = self._t0 is None
+            self._t0 = origin if self._t0 is None else min(self._t0, origin)
+            if first and self.resume:
+                self.sent = sum(1 for t in self._times if t < msg.stamp)
+                log.info("operator script resumed at_s=%.1f changes_done=%d", msg.stamp, self.sent)
 
     @property
     def done(self) -> bool:
         return self.sent >= len(self._times)
 
     def next_wake(self) -> float:
-        return math.inf if self.done else self._t0 + self._times[self.sent]
+        with self._lock:
+            if self.done or self._t0 is None:
+                return math.inf
+            return self._t0 + self._times[self.sent]
 
     def wake(self) -> None:
+        with self._lock:
+            if self.done or self._t0 is None:
+                return
+            t0 = self._t0
         if self._timeline is None:
             self._timeline = ScriptTimeline(self.steps, initial=self.link.current() or ShapeMotion())
         t = self._times[self.sent]
-        self.link.send(self._timeline.motion_at(t))
+        motion = self._timeline.motion_at(t)
+        self.link.send(motion)
         self.sent += 1
+        now = self.clock.now() - t0
+        self.sent_at.append((t, now))
+        log.info("operator script change at_s=%.3f world_s=%.3f label=%s", t, now, motion.label)
 
 
 def describe(motion: ShapeMotion | None) -> str:

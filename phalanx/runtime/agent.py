@@ -12,11 +12,8 @@ import logging
 import threading
 from pathlib import Path
 
-import numpy as np
-
-from phalanx.agents.agent import Agent
-from phalanx.agents.clock import TickSchedule
-from phalanx.agents.process import AgentProcess, AgentStats
+from phalanx.agents.process import AgentStats
+from phalanx.build import build_agent
 from phalanx.clock import WallClock
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario import AgentConfig
@@ -35,19 +32,15 @@ def serve(
     """Run robot ``config.robot`` until ``stop`` is set (or ``duration_s`` [s] have passed)."""
     robot = config.robot
     clock = WallClock(config.clock_offset_s, config.clock_skew)
-    rng = np.random.default_rng(config.seed + 7919)
-    schedule = TickSchedule(config.rate_hz, config.clock_jitter_s, config.tick_phase_s, rng, start_s=clock.now())
     with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
-        proc = AgentProcess(Agent(config), transport, clock, schedule)
+        proc = build_agent(config, transport, clock)
         log.info(
-            "agent %d started fleet=%s zid=%s neighbors=%s clock_offset_s=%.3f clock_skew=%.4f rate_hz=%g",
+            "agent %d started fleet=%s zid=%s neighbors=%s %s",
             robot,
             config.fleet,
             session.zid(),
             config.neighbors,
-            config.clock_offset_s,
-            config.clock_skew,
-            config.rate_hz,
+            proc.clock_line(),
         )
         stats = proc.run(stop, duration_s)
         log.info(

@@ -30,6 +30,7 @@ import msgspec
 import typer
 import zenoh
 
+from phalanx.build import build_keeper, build_player
 from phalanx.clock import WallClock
 from phalanx.core.motion import scale_ramp
 from phalanx.errors import InputError
@@ -40,7 +41,7 @@ from phalanx.operator.keeper import CommandKeeper, OperatorLink, ScriptPlayer, d
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.transport import ZenohTransport
-from phalanx.scenario import ScriptStep, load_scenario, parse_scenario_file
+from phalanx.scenario import Scenario, ScriptStep, load_scenario, parse_scenario_file
 from phalanx.wire import keys as wire_keys
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand
@@ -59,15 +60,22 @@ class _Ctx:
     credentials: Optional[Path]
     endpoint: Optional[str]
     listen_s: float
+    _scenario: Scenario | None = None
 
     @property
     def explicit(self) -> bool:
         """Whether the user named a scenario (or overrides) rather than asking the fleet."""
         return self.scenario_path is not None or bool(self.overrides)
 
+    def scenario(self) -> Scenario:
+        """The scenario named (or the default one), loaded and resolved once per process."""
+        if self._scenario is None:
+            self._scenario = load_scenario(self.scenario_path, self.overrides)
+        return self._scenario
+
     def model(self) -> OperatorModel:
         """The operator's model of the scenario named (only its shape, graph and limits)."""
-        return OperatorModel(load_scenario(self.scenario_path, self.overrides))
+        return OperatorModel(self.scenario())
 
 
 app = typer.Typer(
@@ -129,6 +137,7 @@ class Session:
     keeper: CommandKeeper
     watch: FleetWatch
     clock: WallClock
+    transport: ZenohTransport
 
 
 def _finite(**values: float) -> None:
@@ -181,9 +190,9 @@ def _with_fleet(
                         model = running
                 if model is None:
                     fail("no fleet to command: name it with --scenario, or start it (phalanx up)", 1)
-                keeper = CommandKeeper(model, transport, clock, period_s=period_s, listen_s=c.listen_s)
+                keeper = build_keeper(model, transport, clock, period_s=period_s, listen_s=c.listen_s)
                 try:
-                    body(Session(model, keeper, watch, clock))
+                    body(Session(model, keeper, watch, clock, transport))
                 finally:
                     time.sleep(0.1)  # let the last puts leave before the session closes
     except InputError as exc:
@@ -438,14 +447,11 @@ def serve(
     def body(s: Session) -> None:
         keeper, clock = s.keeper, s.clock
         loops: list = [keeper]
-        scn = load_scenario(ctx.obj.scenario_path, ctx.obj.overrides)
+        scn = ctx.obj.scenario()
         saved = KeeperState(state, keeper, clock) if state is not None else None
         restored = saved.restore() if saved is not None else None
         if play_scenario and scn.script:
-            player = ScriptPlayer(keeper.link, scn.script, clock, start_after_s=ctx.obj.listen_s)
-            if saved is not None:
-                saved.resume_script(player, restored)
-            loops.append(player)
+            loops.append(build_player(scn, keeper, s.transport, clock, resume=restored is not None))
         if saved is not None:
             loops.append(saved)
         until = None if duration is None else clock.timebase.now() + duration
@@ -462,13 +468,13 @@ def serve(
 
 
 class KeeperState:
-    """A loop that saves the keeper's commands in force (and when the script started) to a file,
-    atomically, every ``period_s`` [s]; :meth:`restore` loads them into a new keeper.
+    """A loop that saves the keeper's commands in force to a file, atomically, every
+    ``period_s`` [s]; :meth:`restore` loads them into a new keeper.
 
     After a keeper's crash nobody republishes ``op/*``: a new keeper that only listened would
     hear nothing and put a stop in force. With its state file it restores the commands in force
-    instead (the same ``seq``: agents that hold them ignore the republication), and a script
-    player resumes at the change it had reached.
+    instead (the same ``seq``: agents that hold them ignore the republication), and its script
+    player resumes at the world's time (the script runs on world time: :class:`ScriptPlayer`).
     """
 
     priority = 2
@@ -479,7 +485,6 @@ class KeeperState:
         self.keeper = keeper
         self.clock = clock
         self.period_s = period_s
-        self.script_t0_epoch: float | None = None
         self._next = clock.now()
         self._last = ""
 
@@ -503,18 +508,6 @@ class KeeperState:
         log.info("operator restored commands=%d from=%s", n, self.path)
         return data
 
-    def resume_script(self, player: ScriptPlayer, restored: dict | None) -> None:
-        """Resume ``player`` where the saved script was: same origin, changes already sent skipped."""
-        t0 = None if restored is None else restored.get("script_t0_epoch")
-        if t0 is None:
-            self.script_t0_epoch = time.time() + (player._t0 - self.clock.now())
-            return
-        self.script_t0_epoch = float(t0)
-        player._t0 = self.clock.now() - (time.time() - float(t0))
-        elapsed = self.clock.now() - player._t0
-        player.sent = sum(1 for t in player._times if t <= elapsed)
-        log.info("operator script resumed at_s=%.1f changes_done=%d", elapsed, player.sent)
-
     def save(self) -> None:
         now = self.clock.now()
         with self.keeper._lock:
@@ -526,7 +519,7 @@ class KeeperState:
                 scale, _ = scale_ramp(cmd.scale, cmd.scale_target, cmd.scale_rate, now - h.since)
                 cmd = msgspec.structs.replace(cmd, scale=scale)
             cmds.append(msgspec.to_builtins(cmd))
-        text = json.dumps({"commands": cmds, "script_t0_epoch": self.script_t0_epoch}, default=str)
+        text = json.dumps({"commands": cmds}, default=str)
         if text == self._last:
             return
         tmp = self.path.with_name(self.path.name + ".tmp")

@@ -82,7 +82,9 @@ def adopt_parent_death(environ: dict | None = None) -> bool:
 
 
 DEFAULT_POLICIES: dict[str, RestartPolicy] = {
-    p: process_policy(p) for p in dict.fromkeys(r.process for r in ROLES.values() if r.process) if process_policy(p).restart
+    p: process_policy(p)
+    for p in dict.fromkeys(r.process for r in ROLES.values() if r.process)
+    if process_policy(p).restart
 }
 """Process role -> its restart policy, from the role table (:data:`phalanx.roles.ROLES`)."""
 

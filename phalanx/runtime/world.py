@@ -1,4 +1,4 @@
-"""``phalanx world``: the world server loop hosted over Zenoh on wall time."""
+"""``phalanx world``: the world loop (:func:`phalanx.build.build_world`) hosted over Zenoh on wall time."""
 
 from __future__ import annotations
 
@@ -7,15 +7,13 @@ import logging
 import threading
 from pathlib import Path
 
-import numpy as np
-
+from phalanx.build import build_world, world_model
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario import Scenario
 from phalanx.wire.session import open_client
-from phalanx.world.model import World
-from phalanx.world.server import WorldServer, WorldStats
+from phalanx.world.server import WorldStats
 
 log = logging.getLogger("phalanx.world")
 
@@ -34,26 +32,14 @@ def serve(
     ``snapshot``: write the world's state there every second; ``resume``: start from such a file
     (world time and positions) instead of the scenario's start.
     """
-    if resume is None:
-        world = World(scenario, np.random.default_rng(scenario.seed))
-    else:
-        snap = load_snapshot(resume)
-        # the noise is not replayed: a resumed world draws from a generator of its own
-        world = World(scenario, np.random.default_rng([scenario.seed, int(float(snap.get("time", 0)) * 1000)]))
-        try:
-            world.restore(snap)
-        except (KeyError, ValueError) as exc:
-            raise InputError(f"--resume {resume}: {exc}; pass a snapshot this fleet's world wrote") from None
+    try:
+        world = world_model(scenario, resume=None if resume is None else load_snapshot(resume))
+    except (KeyError, ValueError) as exc:
+        raise InputError(f"--resume {resume}: {exc}; pass a snapshot this fleet's world wrote") from None
+    if resume is not None:
         log.info("world resumed from=%s time_s=%.3f", resume, world.time)
     with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
-        server = WorldServer(
-            world,
-            transport,
-            WallClock(),
-            physics_rate_hz=scenario.world.physics_rate_hz,
-            truth_rate_hz=scenario.world.truth_rate_hz,
-            snapshot_path=snapshot,
-        )
+        server = build_world(scenario, transport, WallClock(), world=world, snapshot_path=snapshot)
         log.info(
             "world started fleet=%s robots=%d physics_hz=%g sensor=%s",
             scenario.fleet,

@@ -1,7 +1,7 @@
 """The whole fleet in one process, lock-stepped on simulated time: the same loops as ``up``.
 
-``phalanx sim`` builds the very loop objects the distributed runtime hosts in separate
-processes (:class:`~phalanx.world.server.WorldServer`, one
+``phalanx sim`` builds (:func:`phalanx.build.build_lockstep`) the very loop objects the
+distributed runtime hosts in separate processes (:class:`~phalanx.world.server.WorldServer`, one
 :class:`~phalanx.agents.process.AgentProcess` per robot, the operator's
 :class:`~phalanx.operator.keeper.CommandKeeper` and :class:`~phalanx.operator.keeper.ScriptPlayer`),
 connects them through an :class:`~phalanx.sim.bus.InMemoryBus` that carries encoded bytes to
@@ -16,26 +16,16 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from phalanx import roles
-from phalanx.agents.agent import Agent
-from phalanx.agents.clock import TickSchedule
-from phalanx.agents.process import AgentProcess
+from phalanx.build import TransportFor, build_lockstep
 from phalanx.clock import SimClock, SimTimebase
 from phalanx.loop import run_loops
-from phalanx.operator.keeper import ScriptPlayer, keeper_for
 from phalanx.recording import Recording
-from phalanx.scenario import Scenario, agent_config
+from phalanx.scenario import Scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.sim.recorder import InlineRecorder, ProcessRecorder
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
-from phalanx.world.model import World
-from phalanx.world.server import WorldServer
-
-KEEPER_PERIOD_S = 0.5
-"""The operator keeper republishes the command in force this often [s], as under ``up``."""
 
 
 @dataclass
@@ -91,6 +81,7 @@ def run_lockstep(
     include_scans: bool = False,
     progress: Callable[[float, float], None] | None = None,
     recorder_process: bool = False,
+    transport_for: TransportFor | None = None,
 ) -> SimResult:
     """Run ``scenario`` for ``duration_s`` simulated seconds (default: the scenario's).
 
@@ -98,41 +89,26 @@ def run_lockstep(
     :attr:`SimResult.recorded` (the :class:`~phalanx.recording.Recording` reading the file back
     gives, without reading it). ``recorder_process`` writes it from a process of its own, beside
     the loops (:class:`~phalanx.sim.recorder.ProcessRecorder`; the same file). ``progress(t,
-    duration)`` is called about every simulated second.
+    duration)`` is called about every simulated second. ``transport_for(role, robot)``: the
+    transport each role is given (default: the bus itself; :func:`phalanx.build.build_lockstep`).
     """
     duration = float(scenario.duration_s if duration_s is None else duration_s)
-    world_seed, agents_seed = np.random.SeedSequence(scenario.seed).spawn(2)
     timebase = SimTimebase()
     bus = InMemoryBus()
+    transports: TransportFor = transport_for or (lambda role, robot: bus)
     fleet = scenario.fleet
     recorder: InlineRecorder | ProcessRecorder | None = None
     if out is not None:
         recorder = (ProcessRecorder if recorder_process else InlineRecorder)(Path(out), fleet, include_scans)
         sink = RecordingSink(recorder, timebase, scenario.recording_epoch_s)
-        for key_expr in roles.RECORDER.read_exprs(fleet):
-            if include_scans or key_expr != keys.scan(fleet, "*"):  # unrecorded scans are not decoded
-                bus.subscribe(key_expr, sink.receive)
+        every_kind = {use.kind: sink.receive for use in roles.RECORDER.reads}
+        skip = () if include_scans else ("scan",)  # unrecorded scans are not decoded
+        roles.subscribe(roles.RECORDER, transports("recorder", None), fleet, every_kind, skip=skip)
     recorded = None
     try:  # the recording process is ended whatever happens from here on
-        world = World(scenario, np.random.default_rng(world_seed))
-        server = WorldServer(
-            world,
-            bus,
-            SimClock(timebase),
-            physics_rate_hz=scenario.world.physics_rate_hz,
-            truth_rate_hz=scenario.world.truth_rate_hz,
-        )
-        keeper = keeper_for(
-            scenario, bus, SimClock(timebase), period_s=KEEPER_PERIOD_S, seq_clock=lambda: int(timebase.now() * 1000)
-        )
-        loops: list = [server, keeper, ScriptPlayer(keeper.link, scenario.script, SimClock(timebase))]
-        agents: list[AgentProcess] = []
-        for robot, seed in zip((r.id for r in scenario.robots), agents_seed.spawn(scenario.n)):
-            config = agent_config(scenario, robot)
-            clock = SimClock(timebase, config.clock_offset_s, config.clock_skew)
-            schedule = TickSchedule.for_agent(config, start_s=clock.now(), rng=np.random.default_rng(seed))
-            agents.append(AgentProcess(Agent(config), bus, clock, schedule))
-        loops += agents
+        built = build_lockstep(scenario, timebase, transports)
+        world, server, agents = built.world.world, built.world, built.agents
+        loops: list = built.loops
         if progress is not None:
             loops.append(Progress(SimClock(timebase), duration, progress))
         run_loops(loops, timebase, until=duration)

@@ -35,9 +35,9 @@ class RecordingAgent(Agent):
         self.ops.append(msg)
         super().on_operator(msg, now)
 
-    def tick(self, now):
+    def tick(self, now, jitter_s=0.0):
         self.ticks.append(now)
-        return super().tick(now)
+        return super().tick(now, jitter_s)
 
 
 def scan_payload(seq, **kw):

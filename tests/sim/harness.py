@@ -1,5 +1,7 @@
-"""The lock-step fleet opened up for tests: the same loops as ``phalanx sim``, on the bus, with
-handles on the world, the keeper and the agents, so a test can drive, fault and measure them.
+"""The lock-step fleet opened up for tests: the loops ``phalanx sim`` runs, built by the same
+builder (:func:`phalanx.build.build_lockstep`), on the bus, with handles on the world, the
+keeper and the agents, so a test can drive, fault and measure them. The script player is built
+but not run (tests drive the keeper's link themselves).
 
 ``fleet = SimFleet(scenario)``; ``fleet.run_until(t)`` [s; simulated]; ``fleet.send(motion)``
 sends through the operator's link; ``fleet.keeper_alive = False`` stops the keeper's
@@ -11,51 +13,29 @@ from __future__ import annotations
 
 import numpy as np
 
-from phalanx.agents.agent import Agent
-from phalanx.agents.clock import TickSchedule
-from phalanx.agents.process import AgentProcess
-from phalanx.clock import SimClock, SimTimebase
+from phalanx.build import TransportFor, build_lockstep
+from phalanx.clock import SimTimebase
 from phalanx.loop import run_loops
 from phalanx.operator.commands import ShapeMotion
-from phalanx.operator.keeper import keeper_for
-from phalanx.scenario import Scenario, agent_config
+from phalanx.scenario import Scenario
 from phalanx.sim.bus import InMemoryBus
-from phalanx.sim.lockstep import KEEPER_PERIOD_S
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind
 from phalanx.wire.messages import Telemetry
-from phalanx.world.model import World
-from phalanx.world.server import WorldServer
 
 
 class SimFleet:
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, transport_for: TransportFor | None = None):
         self.scenario = scenario
-        world_seed, agents_seed = np.random.SeedSequence(scenario.seed).spawn(2)
         self.timebase = SimTimebase()
         self.bus = InMemoryBus()
-        self.world = World(scenario, np.random.default_rng(world_seed))
-        self.server = WorldServer(
-            self.world,
-            self.bus,
-            SimClock(self.timebase),
-            physics_rate_hz=scenario.world.physics_rate_hz,
-            truth_rate_hz=scenario.world.truth_rate_hz,
-        )
-        self.keeper = keeper_for(
-            scenario,
-            self.bus,
-            SimClock(self.timebase),
-            period_s=KEEPER_PERIOD_S,
-            seq_clock=lambda: int(self.timebase.now() * 1000),
-        )
+        built = build_lockstep(scenario, self.timebase, transport_for or (lambda role, robot: self.bus))
+        self.built = built
+        self.server = built.world
+        self.world = built.world.world
+        self.keeper = built.keeper
         self.keeper_alive = True
-        self.agents: list[AgentProcess] = []
-        for robot, seed in zip((r.id for r in scenario.robots), agents_seed.spawn(scenario.n)):
-            config = agent_config(scenario, robot)
-            clock = SimClock(self.timebase, config.clock_offset_s, config.clock_skew)
-            schedule = TickSchedule.for_agent(config, start_s=clock.now(), rng=np.random.default_rng(seed))
-            self.agents.append(AgentProcess(Agent(config), self.bus, clock, schedule))
+        self.agents = built.agents
         self.telemetry: dict[int, Telemetry] = {}
         decoder = decoder_for_kind("telemetry", scenario.fleet)
 
