@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from phalanx.recording import McapRecorder
-from phalanx.scenario import default_scenario_path, load_scenario, scenario_to_json
+from phalanx.scenario.examples import default_scenario_path
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.schema import scenario_to_json
 from phalanx.wire import keys
 from phalanx.wire.messages import OperatorCommand, Telemetry, Truth, WorldMeta, pack_f32
 

@@ -33,7 +33,7 @@ from pathlib import Path
 
 from phalanx.analysis.report import compute_report
 from phalanx.recording import read_recording
-from phalanx.scenario import load_scenario
+from phalanx.scenario.load import load_scenario
 from phalanx.sim.lockstep import run_lockstep
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "paper_static_calibrated.toml"

@@ -17,7 +17,9 @@ import urllib.request
 import numpy as np
 
 from phalanx.runtime.launcher import fleet_overrides
-from phalanx.scenario import default_scenario_path, load_scenario, scenario_to_json
+from phalanx.scenario.examples import default_scenario_path
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.schema import scenario_to_json
 from phalanx.view.live import LiveView
 from phalanx.view.server import ViewServer
 from phalanx.wire.messages import Scan, Telemetry, Truth, WorldMeta, pack_f32

@@ -21,7 +21,8 @@ import time
 import msgspec
 import numpy as np
 
-from phalanx.scenario import ScenarioFile, resolve
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.schema import ScenarioFile
 from phalanx.wire.messages import VelocityCommand
 from phalanx.world.model import World
 

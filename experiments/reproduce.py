@@ -39,7 +39,7 @@ from pure_law import drift_velocity
 from phalanx.analysis.report import compute_report, shape_errors
 from phalanx.core import shapes
 from phalanx.recording import read_recording
-from phalanx.scenario import load_scenario
+from phalanx.scenario.load import load_scenario
 from phalanx.sim.lockstep import run_lockstep
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -22,15 +22,9 @@ import typer
 from phalanx import LOG_FORMAT
 from phalanx.errors import InputError
 from phalanx.runtime.commands import register as register_runtime
-from phalanx.scenario import (
-    DEFAULT_EXAMPLE,
-    Scenario,
-    copy_examples,
-    example_names,
-    example_summary,
-    find_scenario,
-    load_scenario,
-)
+from phalanx.scenario.examples import DEFAULT_EXAMPLE, copy_examples, example_names, example_summary, find_scenario
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.schema import Scenario
 
 if TYPE_CHECKING:
     from phalanx.recording import Recording
@@ -366,7 +360,7 @@ def _print_plan(scenario: Path | None, overrides: list[str], target: str, agents
 
 
 def _field_reference(check: Path | None, write: Path | None) -> None:
-    from phalanx import scenario_doc  # start-up: only for the field reference
+    from phalanx.scenario import doc as scenario_doc  # start-up: only for the field reference
 
     target = write if write is not None else check
     if target is None:

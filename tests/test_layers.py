@@ -11,17 +11,17 @@ import pytest
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "phalanx"
 
-# layer -> the Phalanx layers it may import (its own always allowed); "*" = any
+# layer -> the Phalanx layers it may import (its own always allowed); "*" = any; a dotted entry
+# allows one module of a layer only (agents read their own config, never the scenario file)
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "core": {"errors"},
     "clock": set(),
     "loop": {"clock"},
     "scenario": {"core", "errors"},
-    "scenario_doc": {"scenario", "errors"},
     "wire": {"errors", "core"},
     "world": {"core", "errors", "scenario", "wire", "clock", "loop"},
-    "agents": {"core", "errors", "scenario", "wire", "clock", "loop"},
+    "agents": {"core", "errors", "scenario.agent_config", "wire", "clock", "loop"},
     "operator": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "recording": {
         "errors",
@@ -82,7 +82,8 @@ def test_every_import_goes_down_the_layer_table(path):
         root, *rest = module.split(".")
         if root == "phalanx" and rest:
             target = rest[0]
-            assert "*" in allowed or target == layer or target in allowed, (
+            module_of_layer = ".".join(rest[:2])
+            assert "*" in allowed or target == layer or target in allowed or module_of_layer in allowed, (
                 f"{rel}:{line} imports {module}: {layer} may import only {sorted(allowed)}"
             )
         if root in RESTRICTED:
@@ -112,3 +113,39 @@ def test_domain_code_never_parses_wire_bytes():
             assert "frombuffer" not in path.read_text(), (
                 f"{path.relative_to(PACKAGE)} parses bytes; decode in the transport layer"
             )
+
+
+def loaded_at_import(module: str) -> set[str]:
+    """The Phalanx modules that importing ``module`` runs: its imports at top level (not those
+    under ``if TYPE_CHECKING``), theirs, and every package on the way."""
+    seen: set[str] = set()
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        parts = name.split(".")
+        todo += [".".join(parts[:k]) for k in range(2, len(parts))]  # importing a.b.c runs a.b's __init__ first
+        seen.add(name)
+        rel = pathlib.Path(*parts[1:])
+        path = PACKAGE / rel / "__init__.py" if (PACKAGE / rel).is_dir() else PACKAGE / rel.with_suffix(".py")
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith("phalanx."):
+                todo.append(node.module or "")
+            elif isinstance(node, ast.Import):
+                todo += [a.name for a in node.names if a.name.startswith("phalanx.")]
+    return seen
+
+
+def test_an_agent_config_loads_nothing_else_of_the_scenario():
+    """What a robot may know is importable without the file's schema, parser or resolver."""
+    scenario_modules = {
+        m for m in loaded_at_import("phalanx.scenario.agent_config") if m.startswith("phalanx.scenario")
+    }
+    assert scenario_modules == {
+        "phalanx.scenario",
+        "phalanx.scenario.agent_config",
+        "phalanx.scenario.base",
+        "phalanx.scenario.limits",
+    }, scenario_modules
+    assert "phalanx.scenario.schema" in loaded_at_import("phalanx.scenario.load")  # the walk does see the rest

@@ -16,7 +16,8 @@ from typer.testing import CliRunner
 import phalanx
 from phalanx.cli import app
 from phalanx.errors import ScenarioError
-from phalanx.scenario import DEFAULT_EXAMPLE, example_names, example_path, find_scenario, load_scenario
+from phalanx.scenario.examples import DEFAULT_EXAMPLE, example_names, example_path, find_scenario
+from phalanx.scenario.load import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGED = Path(phalanx.__file__).resolve().parent / "examples"

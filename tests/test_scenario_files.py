@@ -10,7 +10,12 @@ from typer.testing import CliRunner
 
 from phalanx.cli import app
 from phalanx.errors import ScenarioError
-from phalanx.scenario import ScenarioFile, agent_config, example_names, load_scenario, parse_scenario_file, resolve
+from phalanx.scenario.agent_config import agent_config
+from phalanx.scenario.examples import example_names
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.parse import parse_scenario_file
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.schema import ScenarioFile
 
 
 def resolve_text(text: str, overrides=()):
@@ -171,7 +176,7 @@ def test_console_script_exit_status_for_a_typo(tmp_path):
 
 
 def test_scenario_round_trips_through_json():
-    from phalanx.scenario import scenario_from_json, scenario_to_json
+    from phalanx.scenario.schema import scenario_from_json, scenario_to_json
 
     scn = load_scenario("paper_office_motion")
     assert scenario_from_json(scenario_to_json(scn)) == scn

@@ -8,9 +8,12 @@ import msgspec
 import msgspec.inspect as mi
 import pytest
 
-from phalanx import scenario_doc
 from phalanx.errors import ScenarioError
-from phalanx.scenario import AgentSpec, RobotSpec, ScenarioFile, _example, parse_scenario_file, resolve
+from phalanx.scenario import doc as scenario_doc
+from phalanx.scenario.parse import parse_scenario_file
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.schema import AgentSpec, RobotSpec, ScenarioFile
+from phalanx.scenario.validate import example_value
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "SCENARIOS.md"
 
@@ -43,7 +46,7 @@ def _minimal_entry(st: mi.StructType) -> dict:
     entry = {st.tag_field: st.tag} if st.tag_field else {}
     for f in st.fields:
         if f.required:
-            entry[f.encode_name] = tomllib.loads(f"v = {_example(f.type)}")["v"]
+            entry[f.encode_name] = tomllib.loads(f"v = {example_value(f.type)}")["v"]
     return entry
 
 

@@ -28,7 +28,7 @@ from phalanx.agents.actuation import Drive, FrictionCompensator
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import OperatorInput, ScanInput
 from phalanx.agents.perception import Perception, PerceptionParams
-from phalanx.scenario import AgentConfig
+from phalanx.scenario.agent_config import AgentConfig
 from phalanx.wire.messages import F32, Telemetry, VelocityCommand, pack_f32
 
 _DITHER_STREAM = 0x7075_6C73  # seeds the pulse dither apart from the agent's other streams

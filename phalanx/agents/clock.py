@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from phalanx.scenario import AgentConfig
+    from phalanx.scenario.agent_config import AgentConfig
 
 
 class TickSchedule:

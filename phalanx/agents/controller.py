@@ -37,7 +37,7 @@ from phalanx.agents.inputs import OperatorInput
 from phalanx.agents.perception import Observation
 from phalanx.core.control import edge_errors, estimator_step, robot_velocity
 from phalanx.core.motion import combined_sigma, scale_ramp
-from phalanx.scenario import AgentConfig
+from phalanx.scenario.agent_config import AgentConfig
 from phalanx.wire.messages import seq_newer
 
 

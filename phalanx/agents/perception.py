@@ -64,7 +64,7 @@ from typing import Any
 import numpy as np
 
 from phalanx.agents.inputs import LidarSweep, RangeBearingReading, ScanInput
-from phalanx.scenario import AgentConfig
+from phalanx.scenario.agent_config import AgentConfig
 
 _EMPTY2 = np.zeros((0, 2))
 REACQUIRE_GATE_M = 1.0

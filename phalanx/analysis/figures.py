@@ -40,7 +40,7 @@ from matplotlib.patches import Circle, Polygon
 from phalanx.analysis import report as rpt
 from phalanx.errors import InputError
 from phalanx.recording.reader import Recording
-from phalanx.scenario import CircleObstacle, RectangleObstacle, WallObstacle
+from phalanx.scenario.schema import CircleObstacle, RectangleObstacle, WallObstacle
 
 DPI = 150
 FORMATS = ("png", "pdf", "svg")

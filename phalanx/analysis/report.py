@@ -44,7 +44,7 @@ import numpy as np
 from phalanx.core.motion import motion_basis, motion_from_sigmas, scale_ramp
 from phalanx.errors import InputError
 from phalanx.recording.reader import Recording
-from phalanx.scenario import Scenario
+from phalanx.scenario.schema import Scenario
 from phalanx.wire.messages import unpack_f32
 
 TOLERANCE_M = 0.02

@@ -18,7 +18,8 @@ import numpy as np
 
 from phalanx.core.motion import motion_basis, motion_from_sigmas, scale_ramp
 from phalanx.errors import InputError, ShapeError
-from phalanx.scenario import LimitsSpec, RotateStep, ScaleStep, Scenario, ScriptStep, StopStep, TranslateStep
+from phalanx.scenario.limits import LimitsSpec
+from phalanx.scenario.schema import RotateStep, ScaleStep, Scenario, ScriptStep, StopStep, TranslateStep
 from phalanx.wire.messages import FleetShape, OperatorCommand, pack_f32, unpack_f32
 
 

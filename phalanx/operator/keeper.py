@@ -32,7 +32,7 @@ import msgspec
 from phalanx.clock import Clock
 from phalanx.core.motion import scale_ramp
 from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion
-from phalanx.scenario import Scenario, ScriptStep
+from phalanx.scenario.schema import Scenario, ScriptStep
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import SEQ_MODULUS, OperatorCommand, seq_after, seq_newer

@@ -29,7 +29,7 @@ from foxglove import messages as fg
 from mcap.writer import Writer
 
 from phalanx.core.shapes import fit_shape
-from phalanx.scenario import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
+from phalanx.scenario.schema import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
 from phalanx.wire.messages import OperatorCommand, Scan, Telemetry, Truth, WorldMeta, unpack_f32
 
 FoxgloveMessage = fg.FrameTransforms | fg.PosesInFrame | fg.SceneUpdate | fg.LaserScan | fg.Log

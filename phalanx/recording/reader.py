@@ -31,7 +31,7 @@ from mcap.stream_reader import StreamReader
 from phalanx.errors import InputError, WireError
 from phalanx.recording import codec
 from phalanx.recording.segments import segments
-from phalanx.scenario import Scenario, scenario_from_json
+from phalanx.scenario.schema import Scenario, scenario_from_json
 from phalanx.wire import keys
 from phalanx.wire.messages import (
     OperatorCommand,

@@ -1,6 +1,6 @@
 """``phalanx agent --config FILE``: one robot's loop hosted over Zenoh on its own wall clock.
 
-The process builds the agent from its :class:`phalanx.scenario.AgentConfig` only, read from its
+The process builds the agent from its :class:`phalanx.scenario.agent_config.AgentConfig` only, read from its
 own file (:func:`phalanx.runtime.plan.read_agent_config`; it never opens the scenario, so it
 cannot know the other robots), subscribes ``scan/K`` and ``op/K`` and nothing else, and stamps its samples with
 its session's id (``source_info``) so an audit can tell who sent what.
@@ -19,7 +19,7 @@ from phalanx.agents.clock import TickSchedule
 from phalanx.agents.process import AgentProcess, AgentStats
 from phalanx.clock import WallClock
 from phalanx.runtime.transport import ZenohTransport
-from phalanx.scenario import AgentConfig
+from phalanx.scenario.agent_config import AgentConfig
 from phalanx.wire.session import open_client
 
 log = logging.getLogger("phalanx.agent")

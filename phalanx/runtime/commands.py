@@ -23,7 +23,8 @@ import zenoh
 from phalanx.errors import InputError
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.operator import app as operator_app
-from phalanx.scenario import Scenario, load_scenario
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.schema import Scenario
 from phalanx.wire.session import parse_edge
 
 ScenarioArg = Annotated[

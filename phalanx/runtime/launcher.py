@@ -7,7 +7,7 @@ each ``phalanx <role> ...`` started with :mod:`subprocess` (this process never f
 Zenoh session is open: its own monitoring session opens only once every child is running).
 Each child gets the path of its own credentials file in the run directory and writes its log
 to ``<run dir>/logs/<name>.log``; agent K gets its own ``<run dir>/agents/agent-K.json``
-(:class:`phalanx.scenario.AgentConfig`, 0600) and never the scenario.
+(:class:`phalanx.scenario.agent_config.AgentConfig`, 0600) and never the scenario.
 
 :func:`up` adds supervision (a dead child is restarted with backoff, children die with the
 launcher: :mod:`phalanx.runtime.supervisor`), the live status table and its health verdict
@@ -53,7 +53,8 @@ from phalanx.runtime.logins import SessionCensus
 from phalanx.runtime.plan import build_plan, write_agent_configs
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
-from phalanx.scenario import find_scenario, load_scenario
+from phalanx.scenario.examples import find_scenario
+from phalanx.scenario.load import load_scenario
 from phalanx.wire import keys
 from phalanx.wire.session import create_run_dir, open_client
 

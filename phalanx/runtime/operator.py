@@ -40,7 +40,9 @@ from phalanx.operator.keeper import CommandKeeper, OperatorLink, ScriptPlayer, d
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.transport import ZenohTransport
-from phalanx.scenario import ScriptStep, load_scenario, parse_scenario_file
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.parse import parse_scenario_file
+from phalanx.scenario.schema import ScriptStep
 from phalanx.wire import keys as wire_keys
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand

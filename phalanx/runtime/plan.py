@@ -2,7 +2,7 @@
 
 A :class:`FleetPlan` lists, per process: its name, role, Zenoh user, command line (always
 ``phalanx <role> ...``), its own credentials file, its own configuration file (agents: the
-:class:`phalanx.scenario.AgentConfig` written by :func:`write_agent_configs`), the processes it
+:class:`phalanx.scenario.agent_config.AgentConfig` written by :func:`write_agent_configs`), the processes it
 needs first, its restart policy and its health check. Three things are made from one plan and
 nothing else:
 
@@ -37,7 +37,8 @@ import msgspec
 
 from phalanx.errors import InputError
 from phalanx.runtime import health
-from phalanx.scenario import AgentConfig, Scenario, agent_config
+from phalanx.scenario.agent_config import AgentConfig, agent_config
+from phalanx.scenario.schema import Scenario
 from phalanx.wire.session import FIXED_USERS, agent_user
 
 Role = Literal["router", "recorder", "world", "operator", "agent"]
@@ -63,7 +64,7 @@ ROBOTS_NETWORK = "robots"
 """The two networks of ``phalanx compose --multihost`` (``robots`` is internal: no way out but the edge router)."""
 
 AGENTS_DIR = "agents"
-"""``<run dir>/agents/agent-K.json``: robot K's :class:`~phalanx.scenario.AgentConfig`, 0600."""
+"""``<run dir>/agents/agent-K.json``: robot K's :class:`~phalanx.scenario.agent_config.AgentConfig`, 0600."""
 
 
 class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
@@ -393,7 +394,7 @@ def write_private(path: Path, data: bytes) -> None:
 
 
 def write_agent_configs(scenario: Scenario, run_dir: Path, robots: list[int] | None = None) -> dict[int, Path]:
-    """Write robot K's :class:`~phalanx.scenario.AgentConfig` to ``<run dir>/agents/agent-K.json``
+    """Write robot K's :class:`~phalanx.scenario.agent_config.AgentConfig` to ``<run dir>/agents/agent-K.json``
     (msgspec JSON, mode 0600, directory 0700) for every robot; returns the paths."""
     d = Path(run_dir) / AGENTS_DIR
     d.mkdir(mode=0o700, exist_ok=True)
@@ -407,7 +408,7 @@ def write_agent_configs(scenario: Scenario, run_dir: Path, robots: list[int] | N
 
 
 def read_agent_config(path: str | Path) -> AgentConfig:
-    """The :class:`~phalanx.scenario.AgentConfig` in ``path`` (written by :func:`write_agent_configs`)."""
+    """The :class:`~phalanx.scenario.agent_config.AgentConfig` in ``path`` (written by :func:`write_agent_configs`)."""
     p = Path(path)
     try:
         data = p.read_bytes()

@@ -305,9 +305,11 @@ def fleet_size_overrides(scenario_path: Path, overrides: list[str], agents: int)
     from phalanx.errors import (
         InputError,  # start-up: this module loads first in every process, before parent death is adopted
     )
-    from phalanx.scenario import (  # start-up: this module loads first in every process, before parent death is adopted
-        find_scenario,
-        load_scenario,
+    from phalanx.scenario.examples import (
+        find_scenario,  # start-up: this module loads first in every process, before parent death is adopted
+    )
+    from phalanx.scenario.load import (
+        load_scenario,  # start-up: this module loads first in every process, before parent death is adopted
     )
 
     path = find_scenario(scenario_path)

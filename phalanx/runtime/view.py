@@ -27,7 +27,7 @@ from phalanx.clock import WallClock
 from phalanx.errors import InputError
 from phalanx.operator.keeper import OperatorLink, keeper_for
 from phalanx.runtime.transport import ZenohTransport
-from phalanx.scenario import Scenario
+from phalanx.scenario.schema import Scenario
 from phalanx.view.foxglove_live import FoxgloveLive
 from phalanx.view.live import LiveView
 from phalanx.view.server import LOOPBACK, ViewServer, make_token

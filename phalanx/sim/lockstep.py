@@ -25,7 +25,8 @@ from phalanx.clock import SimClock, SimTimebase
 from phalanx.loop import run_loops
 from phalanx.operator.keeper import ScriptPlayer, keeper_for
 from phalanx.recording import Recording
-from phalanx.scenario import Scenario, agent_config
+from phalanx.scenario.agent_config import agent_config
+from phalanx.scenario.schema import Scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.sim.recorder import InlineRecorder, ProcessRecorder
 from phalanx.wire import keys

@@ -16,7 +16,7 @@ from typing import Any
 
 from phalanx.errors import InputError
 from phalanx.operator.commands import ShapeMotion
-from phalanx.scenario import Scenario
+from phalanx.scenario.schema import Scenario
 from phalanx.view.drive import Drive, Link
 from phalanx.view.state import ViewState
 from phalanx.wire.messages import RangeBearing, Scan, Telemetry, Truth, WorldMeta

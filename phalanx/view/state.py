@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from phalanx.core.shapes import fit_shape
-from phalanx.scenario import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
+from phalanx.scenario.schema import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
 from phalanx.wire.messages import RangeBearing, Scan, Telemetry, Truth, WorldMeta, unpack_f32
 
 SILENT_S = 2.0

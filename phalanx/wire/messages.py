@@ -192,7 +192,7 @@ class Truth(_Message, tag="truth", frozen=True):
 class WorldMeta(_Message, tag="world_meta", frozen=True):
     """What the world knows and no agent may: the resolved scenario as JSON (biases included).
 
-    ``scenario_json`` is :class:`phalanx.scenario.Scenario` encoded with msgspec JSON. Sent for
+    ``scenario_json`` is :class:`phalanx.scenario.schema.Scenario` encoded with msgspec JSON. Sent for
     recording at start and periodically.
     """
 

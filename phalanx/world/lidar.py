@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phalanx.scenario import BodySpec, CircleObstacle, LidarSpec, Obstacle, RectangleObstacle, WallObstacle
+from phalanx.scenario.schema import BodySpec, CircleObstacle, LidarSpec, Obstacle, RectangleObstacle, WallObstacle
 
 _TINY = 1e-15
 

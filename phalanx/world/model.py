@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from phalanx.scenario import Scenario, scenario_to_json
+from phalanx.scenario.schema import Scenario, scenario_to_json
 from phalanx.wire.messages import (
     FleetShape,
     RangeBearing,
@@ -60,7 +60,9 @@ class World:
 
     def __init__(self, scenario: Scenario, rng: np.random.Generator):
         if not isinstance(scenario, Scenario):
-            raise TypeError(f"scenario is a {type(scenario).__name__}; pass a resolved phalanx.scenario.Scenario")
+            raise TypeError(
+                f"scenario is a {type(scenario).__name__}; pass a resolved phalanx.scenario.schema.Scenario"
+            )
         if not isinstance(rng, np.random.Generator):
             raise TypeError(
                 f"rng is a {type(rng).__name__}; pass a numpy.random.Generator, "
@@ -69,7 +71,7 @@ class World:
         ids = [r.id for r in scenario.robots]
         if ids != list(range(1, len(ids) + 1)):
             raise ValueError(
-                f"robot ids {ids} are not 1..n in order; resolve the scenario with phalanx.scenario.resolve"
+                f"robot ids {ids} are not 1..n in order; resolve the scenario with phalanx.scenario.resolve.resolve"
             )
         self._scenario = scenario
         self._rng = rng

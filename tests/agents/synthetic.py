@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from phalanx.agents.inputs import LidarSweep, RangeBearingReading, scan_input
-from phalanx.scenario import AgentConfig
+from phalanx.scenario.agent_config import AgentConfig
 from phalanx.wire.messages import RangeBearing, Scan, pack_f32
 
 BEAMS = 360

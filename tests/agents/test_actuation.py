@@ -9,7 +9,10 @@ import pytest
 from phalanx.agents.actuation import Drive, FrictionCompensator
 from phalanx.agents.agent import Agent
 from phalanx.errors import ScenarioError
-from phalanx.scenario import ScenarioFile, agent_config, load_scenario, resolve
+from phalanx.scenario.agent_config import agent_config
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.schema import ScenarioFile
 from phalanx.wire.messages import VelocityCommand
 from phalanx.world.kinematics import tick_at_or_before
 from phalanx.world.model import World

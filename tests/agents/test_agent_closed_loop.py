@@ -13,7 +13,7 @@ import numpy as np
 from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
 from phalanx.clock import ClockModel
-from phalanx.scenario import AgentConfig
+from phalanx.scenario.agent_config import AgentConfig
 from phalanx.wire.messages import unpack_f32
 from tests.agents import synthetic as S
 

@@ -7,7 +7,7 @@ import pytest
 
 from phalanx.agents.agent import Agent
 from phalanx.agents.inputs import operator_input
-from phalanx.scenario import LimitsSpec
+from phalanx.scenario.limits import LimitsSpec
 from phalanx.wire.messages import OperatorCommand, pack_f32, unpack_f32
 from tests.agents import synthetic as S
 

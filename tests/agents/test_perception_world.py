@@ -11,7 +11,9 @@ import numpy as np
 
 from phalanx.agents.inputs import scan_input
 from phalanx.agents.perception import Perception
-from phalanx.scenario import agent_config, parse_scenario_file, resolve
+from phalanx.scenario.agent_config import agent_config
+from phalanx.scenario.parse import parse_scenario_file
+from phalanx.scenario.resolve import resolve
 from phalanx.world.model import World
 
 SCENARIO = """

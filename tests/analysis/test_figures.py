@@ -13,7 +13,7 @@ from phalanx.analysis.figures import LEGEND_MAX, _mean_speeds, make_figures, wri
 from phalanx.analysis.report import compute_report
 from phalanx.errors import InputError
 from phalanx.recording import McapRecorder, read_recording
-from phalanx.scenario import CircleObstacle, RectangleObstacle, WallObstacle
+from phalanx.scenario.schema import CircleObstacle, RectangleObstacle, WallObstacle
 from phalanx.wire import keys
 from phalanx.wire.messages import VelocityCommand
 from tests.recording import synthetic
@@ -159,7 +159,7 @@ def _inside(fig) -> bool:
 
 @pytest.fixture(scope="module")
 def lattice16(tmp_path_factory):
-    from phalanx.scenario import load_scenario
+    from phalanx.scenario.load import load_scenario
     from phalanx.sim.lockstep import run_lockstep
 
     tmp = tmp_path_factory.mktemp("lat16")

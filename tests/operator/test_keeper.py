@@ -12,7 +12,8 @@ from phalanx.loop import run_loops
 from phalanx.operator.commands import OperatorModel, ShapeMotion
 from phalanx.operator.keeper import ScriptPlayer, keeper_for
 from phalanx.operator.teleop import QUIT, Teleop, parse_keys
-from phalanx.scenario import RotateStep, StopStep, TranslateStep, load_scenario
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.schema import RotateStep, StopStep, TranslateStep
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode

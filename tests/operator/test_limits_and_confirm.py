@@ -23,7 +23,8 @@ from phalanx.errors import InputError, ScenarioError
 from phalanx.operator.commands import LimitError, OperatorModel, ShapeMotion, within_limits
 from phalanx.operator.confirm import FleetWatch
 from phalanx.operator.teleop import Teleop
-from phalanx.scenario import LimitsSpec, load_scenario
+from phalanx.scenario.limits import LimitsSpec
+from phalanx.scenario.load import load_scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode

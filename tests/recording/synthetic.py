@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phalanx.recording import McapRecorder
-from phalanx.scenario import RobotSpec, Scenario, ScenarioFile, resolve, scenario_to_json
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.schema import RobotSpec, Scenario, ScenarioFile, scenario_to_json
 from phalanx.wire import keys
 from phalanx.wire.messages import (
     OperatorCommand,

@@ -11,7 +11,8 @@ from mcap.reader import make_reader
 
 from phalanx.errors import InputError, WireError
 from phalanx.recording import McapRecorder, RecordingBuilder, codec, read_recording
-from phalanx.scenario import ScenarioFile, resolve
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.schema import ScenarioFile
 from phalanx.wire import keys
 from phalanx.wire.messages import (
     MESSAGE_TYPES,

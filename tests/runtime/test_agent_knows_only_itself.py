@@ -12,7 +12,7 @@ import sys
 import pytest
 
 from phalanx.runtime.plan import write_agent_configs
-from phalanx.scenario import load_scenario
+from phalanx.scenario.load import load_scenario
 from phalanx.wire import session as wire_session
 from tests.runtime.helpers import REPO, free_port
 

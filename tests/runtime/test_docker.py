@@ -18,7 +18,8 @@ from typer.testing import CliRunner
 from phalanx.cli import app
 from phalanx.runtime import plan as fleet_plan
 from phalanx.runtime.compose import compose_for, compose_plan, setup_compose_dir
-from phalanx.scenario import agent_config, load_scenario
+from phalanx.scenario.agent_config import agent_config
+from phalanx.scenario.load import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 DOCKER = REPO / "docker"

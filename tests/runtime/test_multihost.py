@@ -80,7 +80,7 @@ def run(tmp_path_factory) -> Run:
         pytest.skip(f"several hosts need network namespaces: {reason}")
     from phalanx.recording import read_recording
     from phalanx.runtime.plan import write_agent_configs
-    from phalanx.scenario import load_scenario
+    from phalanx.scenario.load import load_scenario
 
     tmp = tmp_path_factory.mktemp("multihost")
     scn = load_scenario(SCENARIO, [])

@@ -17,7 +17,8 @@ from phalanx.agents.clock import TickSchedule
 from phalanx.agents.process import AgentProcess
 from phalanx.clock import SimClock, SimTimebase, WallClock
 from phalanx.runtime.transport import ZenohTransport
-from phalanx.scenario import agent_config, load_scenario
+from phalanx.scenario.agent_config import agent_config
+from phalanx.scenario.load import load_scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.world.model import World

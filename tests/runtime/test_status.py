@@ -18,7 +18,7 @@ import pytest
 from rich.console import Console
 
 from phalanx.runtime.status import STALE_S, FleetStatus, verdict
-from phalanx.scenario import load_scenario
+from phalanx.scenario.load import load_scenario
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand, Telemetry, Truth, pack_f32

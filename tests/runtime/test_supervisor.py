@@ -24,7 +24,7 @@ from phalanx.runtime.supervisor import (
     prepare_run_dir,
     restart_argv,
 )
-from phalanx.scenario import load_scenario
+from phalanx.scenario.load import load_scenario
 from phalanx.wire.session import create_run_dir
 from tests.runtime.helpers import REPO, child_env, free_port, wait_until
 

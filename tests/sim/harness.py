@@ -18,7 +18,8 @@ from phalanx.clock import SimClock, SimTimebase
 from phalanx.loop import run_loops
 from phalanx.operator.commands import ShapeMotion
 from phalanx.operator.keeper import keeper_for
-from phalanx.scenario import Scenario, agent_config
+from phalanx.scenario.agent_config import agent_config
+from phalanx.scenario.schema import Scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.sim.lockstep import KEEPER_PERIOD_S
 from phalanx.wire import keys

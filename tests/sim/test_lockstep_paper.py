@@ -8,7 +8,7 @@ import pytest
 
 from phalanx.analysis.report import compute_report, report_to_json
 from phalanx.recording import read_recording
-from phalanx.scenario import load_scenario
+from phalanx.scenario.load import load_scenario
 from phalanx.sim.lockstep import run_lockstep
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"

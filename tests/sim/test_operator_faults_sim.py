@@ -18,7 +18,7 @@ import pytest
 
 from phalanx.core.motion import scale_ramp
 from phalanx.operator.commands import ShapeMotion
-from phalanx.scenario import load_scenario
+from phalanx.scenario.load import load_scenario
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import SEQ_MODULUS, OperatorCommand, pack_f32

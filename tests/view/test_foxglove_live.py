@@ -8,7 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from phalanx.scenario import default_scenario_path, load_scenario, scenario_to_json
+from phalanx.scenario.examples import default_scenario_path
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.schema import scenario_to_json
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
 from tests.runtime.helpers import free_port
 

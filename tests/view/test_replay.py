@@ -8,7 +8,8 @@ import pytest
 from phalanx.errors import InputError
 from phalanx.recording import read_recording
 from phalanx.recording.stream import RecordingStream
-from phalanx.scenario import default_scenario_path, load_scenario
+from phalanx.scenario.examples import default_scenario_path
+from phalanx.scenario.load import load_scenario
 from phalanx.sim.lockstep import run_lockstep
 from phalanx.view.replay import Replay
 

@@ -12,7 +12,9 @@ import pytest
 
 from phalanx.errors import InputError
 from phalanx.operator.commands import ShapeMotion
-from phalanx.scenario import default_scenario_path, load_scenario, scenario_to_json
+from phalanx.scenario.examples import default_scenario_path
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.schema import scenario_to_json
 from phalanx.view.drive import Drive
 from phalanx.view.live import VIEW_ONLY, LiveView
 from phalanx.view.server import ViewServer

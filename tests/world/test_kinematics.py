@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from phalanx.scenario import RobotSpec, ScenarioFile, WorldSpec, resolve
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.schema import RobotSpec, ScenarioFile, WorldSpec
 from phalanx.wire.messages import VelocityCommand
 from phalanx.world import kinematics as kin
 from phalanx.world.model import World

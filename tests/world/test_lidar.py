@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from phalanx.scenario import (
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.schema import (
     BodySpec,
     CircleObstacle,
     LidarSpec,
@@ -16,7 +17,6 @@ from phalanx.scenario import (
     ScenarioFile,
     WallObstacle,
     WorldSpec,
-    resolve,
 )
 from phalanx.wire.messages import Scan, VelocityCommand, unpack_f32
 from phalanx.world import lidar as lid

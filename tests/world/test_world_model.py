@@ -8,7 +8,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from phalanx.scenario import LidarSpec, Scenario, ScenarioFile, WorldSpec, resolve, scenario_from_json
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.schema import LidarSpec, Scenario, ScenarioFile, WorldSpec, scenario_from_json
 from phalanx.wire.messages import RangeBearing, Scan, Truth, VelocityCommand, WorldMeta, unpack_f32
 from phalanx.world.model import BEARING_NOISE_RAD, World
 

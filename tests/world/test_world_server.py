@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from phalanx.clock import Clock, MonotonicTimebase, SimClock, SimTimebase
-from phalanx.scenario import load_scenario
+from phalanx.scenario.load import load_scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode

@@ -1,4 +1,4 @@
-"""The scenario field reference, generated from the schema in :mod:`phalanx.scenario`.
+"""The scenario field reference, generated from the schema in :mod:`phalanx.scenario.schema`.
 
 Every table of docs/SCENARIOS.md between ``<!-- fields: SECTION -->`` and ``<!-- end fields -->``
 is rendered here from ``msgspec.inspect``: field, type, default, allowed range, unit and the
@@ -19,7 +19,8 @@ from typing import Any, cast
 import msgspec
 import msgspec.inspect as mi
 
-from phalanx.scenario import ScenarioFile, bounds_text, declared_choices, toml_literal, type_text
+from phalanx.scenario.schema import ScenarioFile
+from phalanx.scenario.validate import bounds_text, declared_choices, toml_literal, type_text
 
 _UNITS = [
     ("_m_s", "m/s"),
@@ -77,7 +78,7 @@ def _bare(t: Any) -> Any:
     return t.type if isinstance(t, mi.Metadata) else t
 
 
-def _meta(t: Any) -> tuple[Any, dict, dict]:
+def _meta(t: Any) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """(the type under its metadata, its json-schema extras, its ``extra``), looking inside ``X | None``."""
     if isinstance(t, mi.UnionType):
         members = [m for m in t.types if not isinstance(m, mi.NoneType)]
@@ -105,9 +106,9 @@ def _range(t: Any) -> str:
     return ""
 
 
-def _unit(name: str, extra: dict) -> str:
+def _unit(name: str, extra: dict[str, Any]) -> str:
     if "unit" in extra:
-        return extra["unit"]
+        return str(extra["unit"])
     for suffix, unit in _UNITS:
         if name.endswith(suffix):
             return unit
@@ -169,7 +170,7 @@ def render_section(section: Section) -> str:
 
 
 def render_all() -> str:
-    """Every section's table, each under its marker (what ``python -m phalanx.scenario_doc`` prints)."""
+    """Every section's table, each under its marker (what ``phalanx validate --fields`` prints)."""
     return "\n".join(f"<!-- fields: {s.name} -->\n{render_section(s)}<!-- end fields -->\n" for s in sections())
 
 
@@ -178,8 +179,8 @@ def update_doc(text: str) -> str:
     marker naming no section."""
     table = {s.name: s for s in sections()}
 
-    def fill(m: re.Match) -> str:
-        return m.group(1) + render_section(table[m.group("name")]) + m.group(4)
+    def fill(m: re.Match[str]) -> str:
+        return str(m.group(1)) + render_section(table[m.group("name")]) + str(m.group(4))
 
     return _BLOCK.sub(fill, text)
 
