@@ -32,9 +32,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from phalanx.runtime import session as runtime_session  # noqa: E402
 from phalanx.runtime.launcher import Fleet, fleet_overrides  # noqa: E402
 from phalanx.wire import keys  # noqa: E402
-from phalanx.wire import session as wire_session  # noqa: E402
 
 CLK_TCK = 100
 
@@ -63,7 +63,10 @@ def round_trips(fleet: Fleet, count: int = 300) -> list[float]:
     ping, pong = keys.op(f, 9001), keys.op(f, 9002)
     got = threading.Event()
     rtts = []
-    with wire_session.open_client(fleet.creds("operator")) as a, wire_session.open_client(fleet.creds("operator")) as b:
+    with (
+        runtime_session.open_client(fleet.creds("operator")) as a,
+        runtime_session.open_client(fleet.creds("operator")) as b,
+    ):
         pub_b = b.declare_publisher(pong, express=True)
         sub_b = b.declare_subscriber(ping, lambda s: pub_b.put(s.payload.to_bytes()))
         sub_a = a.declare_subscriber(pong, lambda s: got.set())

@@ -1,7 +1,7 @@
 """How long a legitimate login takes while idle TCP connections flood the router.
 
 For each router configuration (Zenoh's defaults for the handshake, then Phalanx's: see
-``ACCEPT_TIMEOUT_MS`` and ``ACCEPT_PENDING`` in phalanx/wire/session.py) and each flood size,
+``ACCEPT_TIMEOUT_MS`` and ``ACCEPT_PENDING`` in phalanx/runtime/session.py) and each flood size,
 starts a router process on loopback, floods it with ``N`` idle connections that are topped up
 whenever the router closes one (tests/runtime/flood.py), and logs in as ``agent-1`` with the
 agents' own client configuration (``connect_timeout_ms=10000``) ``--logins`` times in a row.
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import zenoh
 
-from phalanx.wire import session as wire_session
+from phalanx.runtime import session as runtime_session
 
 REPO = Path(__file__).resolve().parents[1]
 ROUTER = (
@@ -54,8 +54,8 @@ def rss_mb(pid: int) -> float:
 
 def case(label: str, unicast: dict | None, flood_n: int, logins: int, seconds: float, tmp: Path) -> None:
     port = free_port()
-    run = wire_session.create_run_dir("bench", [1], f"tcp/127.0.0.1:{port}", path=tmp / f"{label}-{flood_n}")
-    conf = wire_session.router_config(run)
+    run = runtime_session.create_run_dir("bench", [1], f"tcp/127.0.0.1:{port}", path=tmp / f"{label}-{flood_n}")
+    conf = runtime_session.router_config(run)
     if unicast is None:
         del conf["transport"]["unicast"]
     path = run.path / "router.json5"
@@ -75,7 +75,7 @@ def case(label: str, unicast: dict | None, flood_n: int, logins: int, seconds: f
         assert flood.stdout.readline().startswith("flood ready")
         time.sleep(1.0)
         times, failed = [], 0
-        conf_client = wire_session.client_config(run, "agent-1", connect_timeout_ms=10000)
+        conf_client = runtime_session.client_config(run, "agent-1", connect_timeout_ms=10000)
         for _ in range(logins):
             t0 = time.monotonic()
             try:
@@ -105,9 +105,9 @@ def main() -> None:
     args = ap.parse_args()
     floods = [int(x) for x in args.floods.split(",")]
     phalanx = {
-        "accept_timeout": wire_session.ACCEPT_TIMEOUT_MS,
-        "accept_pending": wire_session.ACCEPT_PENDING,
-        "max_sessions": wire_session.MAX_SESSIONS,
+        "accept_timeout": runtime_session.ACCEPT_TIMEOUT_MS,
+        "accept_pending": runtime_session.ACCEPT_PENDING,
+        "max_sessions": runtime_session.MAX_SESSIONS,
         "max_links": 1,
     }
     with tempfile.TemporaryDirectory() as tmp:

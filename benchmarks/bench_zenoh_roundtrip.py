@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 
 REPO = Path(__file__).resolve().parents[1]
 FLEET = "bench"
@@ -42,7 +42,7 @@ def pong(credentials: Path, duration_s: float) -> None:
     """The world side: echo every ``cmd/1`` payload on ``scan/1`` until SIGTERM or ``duration_s``."""
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with wire_session.open_client(credentials) as session:
+    with runtime_session.open_client(credentials) as session:
         pub = session.declare_publisher(keys.scan(FLEET, 1))
         sub = session.declare_subscriber(keys.cmd(FLEET, "*"), lambda s: pub.put(s.payload))
         print("pong ready", flush=True)
@@ -60,7 +60,7 @@ def ping(credentials: Path, sizes: list[int], count: int, warmup: int) -> dict[i
         if struct.unpack_from("<q", sample.payload.to_bytes())[0] == expected[0]:
             reply.set()
 
-    with wire_session.open_client(credentials) as session:
+    with runtime_session.open_client(credentials) as session:
         session.declare_subscriber(keys.scan(FLEET, 1), on_reply)
         pub = session.declare_publisher(keys.cmd(FLEET, 1))
         time.sleep(0.5)
@@ -83,7 +83,7 @@ def ping(credentials: Path, sizes: list[int], count: int, warmup: int) -> dict[i
 def main(count: int, sizes: list[int], warmup: int) -> None:
     """Start router and pong, run ping, print the numbers, stop everything."""
     base = Path(tempfile.mkdtemp(prefix="phalanx-bench-"))
-    run = wire_session.create_run_dir(FLEET, [1, 2, 3, 4], f"tcp/127.0.0.1:{_free_port()}", path=base / "run")
+    run = runtime_session.create_run_dir(FLEET, [1, 2, 3, 4], f"tcp/127.0.0.1:{_free_port()}", path=base / "run")
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     router = subprocess.Popen(
         [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run.path)],

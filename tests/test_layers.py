@@ -1,6 +1,6 @@
 """docs/ARCHITECTURE.md's layer table, as a test: every import of every module, top level or
-inside a function, goes down the table, never back up; Zenoh only in the session module and the
-process shells; a function-local import says on its line why it is not at the top."""
+inside a function, goes down the table, never back up; Zenoh only in runtime (the session module and
+the process shells); a function-local import says on its line why it is not at the top."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ ALLOWED: dict[str, set[str]] = {
 }
 # third-party modules only some layers may touch
 RESTRICTED = {
-    "zenoh": {"wire/session.py", "runtime"},
+    "zenoh": {"runtime"},
     "matplotlib": {"analysis"},
     "typer": {"cli", "runtime"},
     "rich": {"cli", "runtime"},

@@ -18,9 +18,9 @@ from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
 from phalanx.agents.process import AgentProcess, AgentStats
 from phalanx.clock import WallClock
+from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.agent_config import AgentConfig
-from phalanx.wire.session import open_client
 
 log = logging.getLogger("phalanx.agent")
 

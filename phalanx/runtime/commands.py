@@ -23,9 +23,9 @@ import zenoh
 from phalanx.errors import InputError
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.operator import app as operator_app
+from phalanx.runtime.session import parse_edge
 from phalanx.scenario.load import load_scenario
 from phalanx.scenario.schema import Scenario
-from phalanx.wire.session import parse_edge
 
 ScenarioArg = Annotated[
     Optional[Path],

@@ -20,10 +20,10 @@ from pathlib import Path
 from phalanx.errors import InputError
 from phalanx.runtime import plan as fleet_plan
 from phalanx.runtime.launcher import fleet_overrides
+from phalanx.runtime.session import RUN_FILE, create_run_dir
 from phalanx.scenario.examples import example_names, example_path, find_scenario
 from phalanx.scenario.load import load_scenario
 from phalanx.scenario.schema import Scenario
-from phalanx.wire.session import RUN_FILE, create_run_dir
 
 log = logging.getLogger("phalanx.compose")
 

@@ -51,12 +51,12 @@ from phalanx.errors import InputError
 from phalanx.recording import read_recording
 from phalanx.runtime.logins import SessionCensus
 from phalanx.runtime.plan import build_plan, write_agent_configs
+from phalanx.runtime.session import create_run_dir, open_client
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
 from phalanx.scenario.examples import find_scenario
 from phalanx.scenario.load import load_scenario
 from phalanx.wire import keys
-from phalanx.wire.session import create_run_dir, open_client
 
 log = logging.getLogger("phalanx.up")
 

@@ -3,7 +3,7 @@
 Two observers run inside the router process (``phalanx router``) and log stable lines:
 
 - :class:`SessionCensus`: every client session declares the liveliness token
-  ``phalanx/<fleet>/alive/<user>/<zid>`` (:func:`phalanx.wire.session.open_client`), and the
+  ``phalanx/<fleet>/alive/<user>/<zid>`` (:func:`phalanx.runtime.session.open_client`), and the
   ACL lets a user declare tokens under its own name only. The census subscribes to those tokens
   (with history) and so knows every live session per user, behind edge routers too. A second
   live session of an agent (or of the world) is a duplicate login::
@@ -43,8 +43,8 @@ from pathlib import Path
 
 import zenoh
 
+from phalanx.runtime.session import OPERATOR, RECORDER
 from phalanx.wire import keys
-from phalanx.wire.session import OPERATOR, RECORDER
 
 log = logging.getLogger("phalanx.router")
 

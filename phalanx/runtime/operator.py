@@ -39,6 +39,7 @@ from phalanx.operator.confirm import FleetWatch
 from phalanx.operator.keeper import CommandKeeper, OperatorLink, ScriptPlayer, describe
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
+from phalanx.runtime.session import OPERATOR, load_credentials, open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.load import load_scenario
 from phalanx.scenario.parse import parse_scenario_file
@@ -46,7 +47,6 @@ from phalanx.scenario.schema import ScriptStep
 from phalanx.wire import keys as wire_keys
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand
-from phalanx.wire.session import OPERATOR, load_credentials, open_client
 
 SHAPE_WAIT_S = 2.5
 """How long a verb listens for the fleet's shape (the world publishes it every second) [s]."""

@@ -37,9 +37,9 @@ import msgspec
 
 from phalanx.errors import InputError
 from phalanx.runtime import health
+from phalanx.runtime.session import FIXED_USERS, agent_user
 from phalanx.scenario.agent_config import AgentConfig, agent_config
 from phalanx.scenario.schema import Scenario
-from phalanx.wire.session import FIXED_USERS, agent_user
 
 Role = Literal["router", "recorder", "world", "operator", "agent"]
 Restart = Literal["no", "on-failure", "always", "unless-stopped"]

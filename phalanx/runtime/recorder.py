@@ -44,9 +44,9 @@ import zenoh
 from phalanx.errors import InputError
 from phalanx.recording import McapRecorder
 from phalanx.recording.segments import next_segment
+from phalanx.runtime import session as runtime_session
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
 from phalanx.wire import codec, keys
-from phalanx.wire import session as wire_session
 
 log = logging.getLogger("phalanx.recorder")
 
@@ -309,15 +309,17 @@ def run_recorder(
     ``credentials_file``: the recorder's credentials (its fleet and router endpoint are read
     from it; ``endpoint`` overrides the latter). Returns the final stats.
     """
-    creds = wire_session.load_credentials(credentials_file)
-    if creds.user != wire_session.RECORDER:
+    creds = runtime_session.load_credentials(credentials_file)
+    if creds.user != runtime_session.RECORDER:
         log.warning(
-            "recorder running as user %s; the ACL lets only %s read the whole fleet", creds.user, wire_session.RECORDER
+            "recorder running as user %s; the ACL lets only %s read the whole fleet",
+            creds.user,
+            runtime_session.RECORDER,
         )
     stop = stop or threading.Event()
     previous = install_stop_signals(stop, "recorder")
     try:
-        with wire_session.open_client(credentials_file, endpoint, connect_timeout_ms) as session:
+        with runtime_session.open_client(credentials_file, endpoint, connect_timeout_ms) as session:
             with Recorder(session, creds.fleet, path, include_scans=include_scans) as recorder:
                 wait_for_stop(stop, duration_s)
             return recorder.stats

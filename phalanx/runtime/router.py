@@ -34,10 +34,10 @@ from typing import Any
 import zenoh
 
 from phalanx.errors import InputError
+from phalanx.runtime import session as runtime_session
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
 from phalanx.runtime.logins import FailedLoginWatch, SessionCensus
-from phalanx.wire import session as wire_session
-from phalanx.wire.session import DEFAULT_ENDPOINT, RUN_FILE, RunDir
+from phalanx.runtime.session import DEFAULT_ENDPOINT, RUN_FILE, RunDir
 
 log = logging.getLogger("phalanx.router")
 
@@ -50,7 +50,7 @@ def raise_file_limit(needed: int) -> tuple[int, int]:
     """Raise this process's open-file soft limit towards ``needed`` (up to the hard limit).
 
     Every pending handshake holds a socket; with the default soft limit (often 1024) a flood
-    would exhaust the router's descriptors before :data:`~phalanx.wire.session.ACCEPT_PENDING`.
+    would exhaust the router's descriptors before :data:`~phalanx.runtime.session.ACCEPT_PENDING`.
     Returns (old, new) soft limits.
     """
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
@@ -82,21 +82,21 @@ def run_router(
 ) -> None:
     """Run the router until ``stop`` is set, ``duration_s`` [s] has passed, or SIGINT/SIGTERM.
 
-    Opens a router-mode session with :func:`phalanx.wire.session.router_config` (``edge``,
+    Opens a router-mode session with :func:`phalanx.runtime.session.router_config` (``edge``,
     ``connect`` and ``uplink_interfaces`` make it an edge router, see there), logs
     ``router listening on <endpoint> fleet=<fleet> robots=<n>``, runs the login census and the
     failed-login watch (:mod:`phalanx.runtime.logins`), blocks, closes the session.
     Raises :class:`RouterError` if the session cannot be opened (e.g. the port is in use).
     """
     stop = stop or threading.Event()
-    data = wire_session.router_config(
+    data = runtime_session.router_config(
         run_dir, listen=listen, edge=edge, connect=connect, uplink_interfaces=uplink_interfaces
     )
     endpoints = data["listen"]["endpoints"]
     endpoint = " ".join(endpoints)
     conf = zenoh.Config.from_json5(json.dumps(data))
     zenoh.try_init_log_from_env()  # RUST_LOG=zenoh_transport=debug shows why handshakes fail
-    old, new = raise_file_limit(wire_session.ACCEPT_PENDING + wire_session.MAX_SESSIONS + 256)
+    old, new = raise_file_limit(runtime_session.ACCEPT_PENDING + runtime_session.MAX_SESSIONS + 256)
     if new != old:
         log.info("router file limit %d -> %d", old, new)
     previous = install_stop_signals(stop, "router")
@@ -110,7 +110,7 @@ def run_router(
             ) from None
         with session:
             census = SessionCensus(session, run_dir.fleet)
-            watch = FailedLoginWatch(session, _ports(endpoints), wire_session.ACCEPT_TIMEOUT_MS / 1000.0)
+            watch = FailedLoginWatch(session, _ports(endpoints), runtime_session.ACCEPT_TIMEOUT_MS / 1000.0)
             try:
                 if edge is None:
                     log.info("router listening on %s fleet=%s robots=%d", endpoint, run_dir.fleet, len(run_dir.robots))
@@ -141,7 +141,7 @@ def prepare_run_dir(
 ) -> RunDir:
     """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None)."""
     if run_dir is not None and (Path(run_dir) / RUN_FILE).exists():
-        run = wire_session.load_run_dir(run_dir)
+        run = runtime_session.load_run_dir(run_dir)
         if edges and edges != run.edges:
             raise InputError(
                 f"--edges applies to a new run directory only; {run.path} has edges "
@@ -150,7 +150,7 @@ def prepare_run_dir(
         log.info("router run dir %s (loaded)", run.path)
         return run
     robots = list(robots) if robots is not None else [1, 2, 3, 4]
-    run = wire_session.create_run_dir(fleet, robots, endpoint, path=run_dir, edges=edges)
+    run = runtime_session.create_run_dir(fleet, robots, endpoint, path=run_dir, edges=edges)
     log.info("router run dir %s (created)", run.path)
     return run
 
@@ -180,7 +180,7 @@ def router_main(
     run = prepare_run_dir(run_dir, fleet, robots, endpoint, edges)
     opts: dict[str, Any] = dict(listen=listen, edge=edge, connect=connect, uplink_interfaces=uplink_interfaces)
     if print_config:
-        sys.stdout.write(wire_session.router_config_json5(run, **opts))
+        sys.stdout.write(runtime_session.router_config_json5(run, **opts))
         return 0
     run_router(run, duration_s=duration_s, **opts)
     return 0

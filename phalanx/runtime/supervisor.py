@@ -254,7 +254,7 @@ def prepare_run_dir(path: Path | None, force: bool) -> Path | None:
     from phalanx.errors import (
         InputError,  # start-up: this module loads first in every process, before parent death is adopted
     )
-    from phalanx.wire.session import (
+    from phalanx.runtime.session import (
         RUN_FILE,  # start-up: this module loads first in every process, before parent death is adopted
     )
 

@@ -26,13 +26,13 @@ from pathlib import Path
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
 from phalanx.operator.keeper import OperatorLink, keeper_for
+from phalanx.runtime import session as runtime_session
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.schema import Scenario
 from phalanx.view.foxglove_live import FoxgloveLive
 from phalanx.view.live import LiveView
 from phalanx.view.server import LOOPBACK, ViewServer, make_token
 from phalanx.wire import codec, keys
-from phalanx.wire import session as wire_session
 
 log = logging.getLogger("phalanx.view")
 
@@ -75,26 +75,26 @@ def run_view(
     """Serve the live cockpit until ``stop`` is set. ``on_ready(url)`` is called once serving.
 
     ``foxglove_port``: also serve the Foxglove channels live on ``ws://127.0.0.1:<port>``."""
-    creds = wire_session.load_credentials(credentials)
-    if creds.user != wire_session.VIEW:
+    creds = runtime_session.load_credentials(credentials)
+    if creds.user != runtime_session.VIEW:
         log.warning(
-            "view running as user %s; the ACL gives the %s user what the view needs", creds.user, wire_session.VIEW
+            "view running as user %s; the ACL gives the %s user what the view needs", creds.user, runtime_session.VIEW
         )
     if operator_credentials is not None:
-        op = wire_session.load_credentials(operator_credentials)
-        if op.user != wire_session.OPERATOR:
+        op = runtime_session.load_credentials(operator_credentials)
+        if op.user != runtime_session.OPERATOR:
             raise InputError(
                 f"--operator-credentials {operator_credentials} belongs to {op.user!r}; "
                 "give the operator's file, <run dir>/credentials/operator.json"
             )
     token = None if host in LOOPBACK else make_token()
     with contextlib.ExitStack() as stack:
-        session = stack.enter_context(wire_session.open_client(credentials, endpoint, connect_timeout_ms))
+        session = stack.enter_context(runtime_session.open_client(credentials, endpoint, connect_timeout_ms))
         transport = stack.enter_context(ZenohTransport(session))
         make_link = None
         if operator_credentials is not None:
             op_session = stack.enter_context(
-                wire_session.open_client(operator_credentials, endpoint, connect_timeout_ms)
+                runtime_session.open_client(operator_credentials, endpoint, connect_timeout_ms)
             )
             make_link = _operator_link(stack.enter_context(ZenohTransport(op_session)), WallClock())
         live = LiveView(make_link)

@@ -11,9 +11,9 @@ import numpy as np
 
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
+from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.schema import Scenario
-from phalanx.wire.session import open_client
 from phalanx.world.model import World
 from phalanx.world.server import WorldServer, WorldStats
 

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import pytest
 
-from phalanx.wire import session as wire_session
-from phalanx.wire.session import RunDir
+from phalanx.runtime import session as runtime_session
+from phalanx.runtime.session import RunDir
 from tests.runtime.helpers import ROUTER_START_TIMEOUT_S, RouterProcess, free_port, spawn
 
 
@@ -35,7 +35,7 @@ def make_run_dir(tmp_path: Path) -> Callable[..., RunDir]:
     def _make(fleet: str = "test", robots=(1, 2, 3)) -> RunDir:
         nonlocal count
         count += 1
-        return wire_session.create_run_dir(
+        return runtime_session.create_run_dir(
             fleet, list(robots), f"tcp/127.0.0.1:{free_port()}", path=tmp_path / f"run{count}"
         )
 
@@ -80,7 +80,7 @@ def open_client(run_dir: RunDir) -> Iterator[Callable[..., object]]:
     sessions = []
 
     def _open(user: str, run: RunDir | None = None):
-        s = wire_session.open_session(run or run_dir, user)
+        s = runtime_session.open_session(run or run_dir, user)
         sessions.append(s)
         return s
 

@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import codec, keys
-from phalanx.wire import session as wire_session
 from phalanx.wire.messages import OperatorCommand, Scan, Telemetry, VelocityCommand, pack_f32
 
 
@@ -63,7 +63,7 @@ def message_for(key: str, seq: int):
 def main(credentials: str, key: str, seconds: float) -> None:
     payloads = [codec.encode(message_for(key, seq)) for seq in range(1, 257)]
     sent = 0
-    with wire_session.open_client(credentials) as session:
+    with runtime_session.open_client(credentials) as session:
         pub = session.declare_publisher(key)
         time.sleep(0.3)
         start = time.monotonic()

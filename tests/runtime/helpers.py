@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from phalanx.recording import read_recording
-from phalanx.wire.session import RunDir
+from phalanx.runtime.session import RunDir
 
 REPO = Path(__file__).resolve().parents[2]
 ROUTER_START_TIMEOUT_S = 15.0

@@ -12,8 +12,8 @@ import time
 import pytest
 import zenoh
 
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 from tests.runtime.helpers import SETTLE_S, Collector
 
 pytestmark = pytest.mark.multiprocess
@@ -133,17 +133,17 @@ def test_recorder_sees_the_whole_fleet_and_publishes_nothing(router, open_client
 
 def test_wrong_password_is_refused_at_once(router):
     creds = router.run_dir.credentials("agent-1")
-    forged = wire_session.Credentials(creds.user, creds.password + "x", creds.fleet, creds.endpoint)
-    conf = zenoh.Config.from_json5(json.dumps(wire_session.client_config_dict(forged)))
+    forged = runtime_session.Credentials(creds.user, creds.password + "x", creds.fleet, creds.endpoint)
+    conf = zenoh.Config.from_json5(json.dumps(runtime_session.client_config_dict(forged)))
     t0 = time.monotonic()
     with pytest.raises(zenoh.ZError):
         zenoh.open(conf)
     assert time.monotonic() - t0 < 2.0
     # Another user's password is no better than a wrong one.
-    other = wire_session.Credentials("agent-1", router.run_dir.password("agent-2"), creds.fleet, creds.endpoint)
+    other = runtime_session.Credentials("agent-1", router.run_dir.password("agent-2"), creds.fleet, creds.endpoint)
     with pytest.raises(zenoh.ZError):
-        zenoh.open(zenoh.Config.from_json5(json.dumps(wire_session.client_config_dict(other))))
-    with wire_session.open_client(creds.path):
+        zenoh.open(zenoh.Config.from_json5(json.dumps(runtime_session.client_config_dict(other))))
+    with runtime_session.open_client(creds.path):
         pass  # the right one works
 
 

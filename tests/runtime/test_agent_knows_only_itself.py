@@ -11,9 +11,9 @@ import sys
 
 import pytest
 
+from phalanx.runtime import session as runtime_session
 from phalanx.runtime.plan import write_agent_configs
 from phalanx.scenario.load import load_scenario
-from phalanx.wire import session as wire_session
 from tests.runtime.helpers import REPO, free_port
 
 pytestmark = pytest.mark.multiprocess
@@ -33,7 +33,7 @@ def test_agent_runs_from_its_config_alone_and_opens_nothing_of_the_fleet(tmp_pat
     scenario.parent.mkdir()
     shutil.copy(REPO / "examples" / "paper_static_calibrated.toml", scenario)
     scn = load_scenario(scenario)
-    run = wire_session.create_run_dir(
+    run = runtime_session.create_run_dir(
         scn.fleet, [r.id for r in scn.robots], f"tcp/127.0.0.1:{free_port()}", path=tmp_path / "run"
     )
     configs = write_agent_configs(scn, run.path)

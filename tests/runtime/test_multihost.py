@@ -38,7 +38,7 @@ import numpy as np
 import pytest
 
 from phalanx.analysis.report import shape_errors
-from phalanx.wire import session as wire_session
+from phalanx.runtime import session as runtime_session
 from tests.runtime import netns
 from tests.runtime.helpers import estimates_against_truth, wait_for_recording
 
@@ -84,7 +84,7 @@ def run(tmp_path_factory) -> Run:
 
     tmp = tmp_path_factory.mktemp("multihost")
     scn = load_scenario(SCENARIO, [])
-    run_dir = wire_session.create_run_dir(
+    run_dir = runtime_session.create_run_dir(
         scn.fleet, [r.id for r in scn.robots], ENDPOINT, path=tmp / "run", edges=EDGES
     )
     creds = lambda user: str(run_dir.credentials_file(user))  # noqa: E731

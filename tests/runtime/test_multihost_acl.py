@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from phalanx.wire import session as wire_session
+from phalanx.runtime import session as runtime_session
 from tests.runtime import netns
 
 pytestmark = pytest.mark.multiprocess
@@ -75,7 +75,7 @@ def test_linked_routers_pass_only_each_hosts_flows(tmp_path: Path):
     reason = netns.unavailable()
     if reason:
         pytest.skip(f"several hosts need network namespaces: {reason}")
-    run = wire_session.create_run_dir(
+    run = runtime_session.create_run_dir(
         FLEET, [1, 2, 3], ENDPOINT, path=tmp_path / "run", edges={"robots-a": [1, 2], "robots-b": [3]}
     )
     phalanx = [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run.path)]
@@ -105,7 +105,7 @@ def test_linked_routers_pass_only_each_hosts_flows(tmp_path: Path):
         )
         assert edge.wait_for_log("router listening on", 20), edge.log_text()
         # the rogue: robots-b's password, everything else allowed on its side
-        rogue_conf = wire_session.router_config(
+        rogue_conf = runtime_session.router_config(
             run, edge="robots-b", connect=["tcp/10.77.2.1:7447"], uplink_interfaces=[hosts.iface("b", "hub")]
         )
         del rogue_conf["access_control"]

@@ -32,8 +32,8 @@ from pathlib import Path
 import pytest
 
 from phalanx.recording import read_recording
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import OperatorCommand
 from tests.runtime.helpers import REPO, Process, free_port, wait_until
@@ -158,8 +158,8 @@ def live(tmp_path_factory):
 
 def forge_max_seq(run_dir: Path) -> str:
     """Put an op message with seq 2**64 - 1 on every robot's key, with the operator's credentials."""
-    with wire_session.open_client(run_dir / "credentials" / "operator.json") as s:
-        creds = wire_session.load_credentials(run_dir / "credentials" / "operator.json")
+    with runtime_session.open_client(run_dir / "credentials" / "operator.json") as s:
+        creds = runtime_session.load_credentials(run_dir / "credentials" / "operator.json")
         for robot in range(1, AGENTS + 1):
             cmd = OperatorCommand(
                 robot=robot,
@@ -178,7 +178,7 @@ def forge_max_seq(run_dir: Path) -> str:
 def kill_keeper_and_watch(run_dir: Path, up: Process) -> dict:
     """kill -9 the keeper; the time after which every robot reports its lease lapsed, and the
     largest commanded speed of any robot from then on for 3 s [m/s]."""
-    creds = wire_session.load_credentials(run_dir / "credentials" / "operator.json")
+    creds = runtime_session.load_credentials(run_dir / "credentials" / "operator.json")
     decoder = decoder_for_kind("telemetry", creds.fleet)
     rows: list[tuple[float, int, str, float]] = []
 
@@ -188,7 +188,7 @@ def kill_keeper_and_watch(run_dir: Path, up: Process) -> dict:
             rows.append((time.monotonic(), msg.robot, msg.operator_state, (msg.vx**2 + msg.vy**2) ** 0.5))
 
     pid = int(re.findall(r"up started name=operator pid=(\d+)", up.log_text())[-1])
-    with wire_session.open_client(run_dir / "credentials" / "operator.json") as s:
+    with runtime_session.open_client(run_dir / "credentials" / "operator.json") as s:
         s.declare_subscriber(keys.telemetry(creds.fleet, "*"), on_sample)
         time.sleep(1.5)
         moving_before = max(v for _, _, _, v in rows)

@@ -33,8 +33,8 @@ import numpy as np
 import pytest
 
 from phalanx.analysis.report import shape_errors
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 from phalanx.wire.codec import any_decoder
 from tests.runtime.helpers import estimates_against_truth, free_port, wait_for_recording
 
@@ -176,7 +176,7 @@ def run(tmp_path_factory) -> RunResult:
     try:
         fleet.start()
         t0 = time.monotonic()
-        with wire_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
+        with runtime_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
             subs = [session.declare_subscriber(k, audit) for k in keys.record_key_exprs(fleet.scenario.fleet)]
             sleep_until(t0, 8.0)
             for r in fleet.robots:

@@ -13,8 +13,8 @@ import zenoh
 
 from phalanx.errors import InputError
 from phalanx.runtime import router as runtime_router
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 from tests.runtime.helpers import REPO, child_env, free_port, spawn
 
 
@@ -34,7 +34,7 @@ def test_run_dir_has_private_per_user_credentials(run_dir):
     for user in run_dir.users:
         path = run_dir.credentials_file(user)
         assert _mode(path) == 0o600
-        creds = wire_session.load_credentials(path)
+        creds = runtime_session.load_credentials(path)
         assert (creds.user, creds.password, creds.fleet, creds.endpoint) == (
             user,
             table[user],
@@ -44,31 +44,31 @@ def test_run_dir_has_private_per_user_credentials(run_dir):
         assert len(creds.password) >= 24 and ":" not in creds.password
         assert creds.password not in repr(creds)
     # run.json carries no secret
-    assert not any(pw in (run_dir.path / wire_session.RUN_FILE).read_text() for pw in table.values())
+    assert not any(pw in (run_dir.path / runtime_session.RUN_FILE).read_text() for pw in table.values())
 
 
 def test_load_run_dir_round_trips(run_dir):
-    assert wire_session.load_run_dir(run_dir.path) == run_dir
-    assert wire_session.load_run_dir(str(run_dir.path)).password("agent-2") == run_dir.password("agent-2")
+    assert runtime_session.load_run_dir(run_dir.path) == run_dir
+    assert runtime_session.load_run_dir(str(run_dir.path)).password("agent-2") == run_dir.password("agent-2")
 
 
 def test_bad_inputs_name_the_fix(tmp_path, run_dir):
     with pytest.raises(InputError, match="not a run directory"):
-        wire_session.load_run_dir(tmp_path)
+        runtime_session.load_run_dir(tmp_path)
     with pytest.raises(InputError, match="not part of this run"):
         run_dir.credentials_file("agent-9")
     with pytest.raises(InputError, match="duplicates"):
-        wire_session.create_run_dir("f", [1, 1], base=tmp_path)
+        runtime_session.create_run_dir("f", [1, 1], base=tmp_path)
     with pytest.raises(InputError, match="not a Zenoh locator"):
-        wire_session.create_run_dir("f", [1], "127.0.0.1:7447", base=tmp_path)
+        runtime_session.create_run_dir("f", [1], "127.0.0.1:7447", base=tmp_path)
     with pytest.raises(InputError, match="not empty"):
-        wire_session.create_run_dir("f", [1], path=run_dir.path)
+        runtime_session.create_run_dir("f", [1], path=run_dir.path)
     with pytest.raises(InputError, match="belongs to"):
-        wire_session.client_config(run_dir, "agent-1", run_dir.credentials_file("agent-2"))
+        runtime_session.client_config(run_dir, "agent-1", run_dir.credentials_file("agent-2"))
 
 
 def test_acl_is_default_deny_with_one_policy_per_user():
-    acl = wire_session.acl_rules("paper", [1, 2, 3, 4])
+    acl = runtime_session.acl_rules("paper", [1, 2, 3, 4])
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
     assert len(rules) == len(acl["rules"])
@@ -76,7 +76,7 @@ def test_acl_is_default_deny_with_one_policy_per_user():
     assert (
         {p["id"] for p in acl["policies"]}
         == {s["id"] for s in acl["subjects"]}
-        == set(wire_session.users([1, 2, 3, 4]))
+        == set(runtime_session.users([1, 2, 3, 4]))
     )
     for policy in acl["policies"]:
         assert set(policy["rules"]) <= set(rules)
@@ -98,8 +98,8 @@ def test_acl_is_default_deny_with_one_policy_per_user():
 
 
 def test_router_config_is_json_without_multicast_and_loads_into_zenoh(run_dir):
-    conf = wire_session.router_config(run_dir)
-    text = wire_session.router_config_json5(run_dir)
+    conf = runtime_session.router_config(run_dir)
+    text = runtime_session.router_config_json5(run_dir)
     assert json.loads(text) == conf  # strict JSON is json5
     assert conf["mode"] == "router"
     assert conf["listen"]["endpoints"] == [run_dir.endpoint]
@@ -115,13 +115,13 @@ def test_router_config_is_json_without_multicast_and_loads_into_zenoh(run_dir):
 
 
 def test_client_config_is_a_loopback_client_without_scouting(run_dir):
-    conf = wire_session.client_config(run_dir, "agent-2")
+    conf = runtime_session.client_config(run_dir, "agent-2")
     assert json.loads(conf.get_json("mode")) == "client"
     assert json.loads(conf.get_json("connect/endpoints")) == [run_dir.endpoint]
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
     assert json.loads(conf.get_json("transport/auth/usrpwd/user")) == "agent-2"
-    assert json.loads(conf.get_json("transport/link/tx/lease")) == wire_session.CLIENT_LEASE_MS
-    over = wire_session.client_config_from_credentials(run_dir.credentials_file("world"), "tcp/127.0.0.1:1")
+    assert json.loads(conf.get_json("transport/link/tx/lease")) == runtime_session.CLIENT_LEASE_MS
+    over = runtime_session.client_config_from_credentials(run_dir.credentials_file("world"), "tcp/127.0.0.1:1")
     assert json.loads(over.get_json("connect/endpoints")) == ["tcp/127.0.0.1:1"]
 
 
@@ -135,16 +135,16 @@ def test_print_config_output_reloads_into_zenoh(run_dir):
         env=child_env(),
     )
     assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout) == wire_session.router_config(run_dir)
+    assert json.loads(out.stdout) == runtime_session.router_config(run_dir)
     zenoh.Config.from_json5(out.stdout)
 
 
 def test_router_main_creates_a_run_dir_when_missing(tmp_path, capsys):
     assert runtime_router.router_main(tmp_path / "new", print_config=True, fleet="demo", robots=[1, 2]) == 0
     printed = json.loads(capsys.readouterr().out)
-    run = wire_session.load_run_dir(tmp_path / "new")
+    run = runtime_session.load_run_dir(tmp_path / "new")
     assert (run.fleet, run.robots) == ("demo", [1, 2])
-    assert printed == wire_session.router_config(run)
+    assert printed == runtime_session.router_config(run)
 
 
 @pytest.mark.multiprocess
@@ -172,10 +172,10 @@ def test_second_router_on_a_busy_port_fails_clearly(router, tmp_path):
 
 @pytest.mark.multiprocess
 def test_client_without_router_fails_at_once_or_waits_if_asked(run_dir):
-    conf = wire_session.client_config(run_dir, "world", endpoint=f"tcp/127.0.0.1:{free_port()}")
+    conf = runtime_session.client_config(run_dir, "world", endpoint=f"tcp/127.0.0.1:{free_port()}")
     with pytest.raises(zenoh.ZError):
         zenoh.open(conf)
-    waiting = wire_session.client_config(
+    waiting = runtime_session.client_config(
         run_dir, "world", endpoint=f"tcp/127.0.0.1:{free_port()}", connect_timeout_ms=300
     )
     with pytest.raises(zenoh.ZError):

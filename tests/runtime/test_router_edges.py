@@ -15,8 +15,8 @@ import pytest
 import zenoh
 
 from phalanx.errors import InputError
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 from tests.runtime.helpers import REPO, child_env
 
 EDGES = {"robots-a": [1, 2, 3], "robots-b": [4]}
@@ -24,7 +24,7 @@ EDGES = {"robots-a": [1, 2, 3], "robots-b": [4]}
 
 @pytest.fixture
 def multi(tmp_path):
-    return wire_session.create_run_dir("paper", [1, 2, 3, 4], path=tmp_path / "run", edges=EDGES)
+    return runtime_session.create_run_dir("paper", [1, 2, 3, 4], path=tmp_path / "run", edges=EDGES)
 
 
 def _flows(acl: dict, policy_id: str) -> set[tuple[str, str, str]]:
@@ -42,7 +42,7 @@ def _flows(acl: dict, policy_id: str) -> set[tuple[str, str, str]]:
 def test_run_dir_has_an_edge_user_and_a_dictionary_of_only_its_agents(multi):
     assert multi.edges == EDGES
     assert multi.users[-2:] == ["router-robots-a", "router-robots-b"]
-    assert wire_session.load_run_dir(multi.path) == multi
+    assert runtime_session.load_run_dir(multi.path) == multi
     full = dict(line.split(":", 1) for line in multi.dictionary_file.read_text().splitlines())
     assert set(full) == set(multi.users)
     for edge, robots in EDGES.items():
@@ -55,19 +55,19 @@ def test_run_dir_has_an_edge_user_and_a_dictionary_of_only_its_agents(multi):
 
 def test_bad_edges_name_the_fix(tmp_path):
     with pytest.raises(InputError, match="robot 5 is not in the fleet"):
-        wire_session.create_run_dir("f", [1, 2], base=tmp_path, edges={"a": [5]})
+        runtime_session.create_run_dir("f", [1, 2], base=tmp_path, edges={"a": [5]})
     with pytest.raises(InputError, match="behind two edge routers"):
-        wire_session.create_run_dir("f", [1, 2], base=tmp_path, edges={"a": [1], "b": [1, 2]})
+        runtime_session.create_run_dir("f", [1, 2], base=tmp_path, edges={"a": [1], "b": [1, 2]})
     with pytest.raises(InputError, match="edge router name"):
-        wire_session.create_run_dir("f", [1, 2], base=tmp_path, edges={"A b": [1]})
-    assert wire_session.parse_edge("robots-a=1,2,3") == ("robots-a", [1, 2, 3])
+        runtime_session.create_run_dir("f", [1, 2], base=tmp_path, edges={"A b": [1]})
+    assert runtime_session.parse_edge("robots-a=1,2,3") == ("robots-a", [1, 2, 3])
     for bad in ("robots-a", "robots-a=", "robots-a=x", "=1"):
         with pytest.raises(InputError):
-            wire_session.parse_edge(bad)
+            runtime_session.parse_edge(bad)
 
 
 def test_hub_gives_an_edge_router_exactly_its_agents_flows(multi):
-    acl = wire_session.acl_rules(multi.fleet, multi.robots, multi.edges)
+    acl = runtime_session.acl_rules(multi.fleet, multi.robots, multi.edges)
     subject = next(s for s in acl["subjects"] if s["id"] == "router-robots-a")
     assert subject == {"id": "router-robots-a", "usernames": ["router-robots-a"]}
     union = set().union(*(_flows(acl, f"agent-{r}") for r in EDGES["robots-a"]))
@@ -77,7 +77,7 @@ def test_hub_gives_an_edge_router_exactly_its_agents_flows(multi):
 
 
 def test_edge_router_acl_has_its_agents_and_a_mirrored_uplink(multi):
-    conf = wire_session.router_config(
+    conf = runtime_session.router_config(
         multi, edge="robots-a", connect=["tcp/10.77.1.1:7447"], uplink_interfaces=["eth1"], listen="tcp/127.0.0.1:7447"
     )
     assert conf["connect"]["endpoints"] == ["tcp/10.77.1.1:7447"]
@@ -89,7 +89,7 @@ def test_edge_router_acl_has_its_agents_and_a_mirrored_uplink(multi):
     assert acl["default_permission"] == "deny"
     assert {p["id"] for p in acl["policies"]} == {"agent-1", "agent-2", "agent-3", "uplink"}
     assert {"id": "uplink", "interfaces": ["eth1"]} in acl["subjects"]
-    hub = wire_session.acl_rules(multi.fleet, multi.robots)
+    hub = runtime_session.acl_rules(multi.fleet, multi.robots)
     swap = {"ingress": "egress", "egress": "ingress"}
     mirrored = {(swap[f], m, k) for r in (1, 2, 3) for f, m, k in _flows(hub, f"agent-{r}")}
     assert _flows(acl, "uplink") == mirrored
@@ -99,15 +99,15 @@ def test_edge_router_acl_has_its_agents_and_a_mirrored_uplink(multi):
 
 def test_edge_options_are_checked(multi, run_dir):
     with pytest.raises(InputError, match="add --edge NAME"):
-        wire_session.router_config(multi, connect=["tcp/10.0.0.1:7447"])
+        runtime_session.router_config(multi, connect=["tcp/10.0.0.1:7447"])
     with pytest.raises(InputError, match="not part of this run"):
-        wire_session.router_config(multi, edge="robots-c", connect=["tcp/10.0.0.1:7447"], uplink_interfaces=["eth0"])
+        runtime_session.router_config(multi, edge="robots-c", connect=["tcp/10.0.0.1:7447"], uplink_interfaces=["eth0"])
     with pytest.raises(InputError, match="needs the hub's endpoint"):
-        wire_session.router_config(multi, edge="robots-a", uplink_interfaces=["eth0"])
+        runtime_session.router_config(multi, edge="robots-a", uplink_interfaces=["eth0"])
     with pytest.raises(InputError, match="uplink-interface"):
-        wire_session.router_config(multi, edge="robots-a", connect=["tcp/10.0.0.1:7447"])
+        runtime_session.router_config(multi, edge="robots-a", connect=["tcp/10.0.0.1:7447"])
     with pytest.raises(InputError, match="not a Zenoh locator"):
-        wire_session.router_config(run_dir, listen=["tcp/127.0.0.1:7447", "10.0.0.1:7447"])
+        runtime_session.router_config(run_dir, listen=["tcp/127.0.0.1:7447", "10.0.0.1:7447"])
 
 
 def _phalanx(*args: str) -> subprocess.CompletedProcess:
@@ -135,7 +135,7 @@ def test_cli_creates_a_multi_host_run_dir_and_prints_each_routers_config(tmp_pat
     assert hub.returncode == 0, hub.stderr
     conf = json.loads(hub.stdout)
     assert conf["listen"]["endpoints"] == ["tcp/127.0.0.1:7447", "tcp/10.77.1.1:7447"]
-    assert wire_session.load_run_dir(run).edges == EDGES
+    assert runtime_session.load_run_dir(run).edges == EDGES
     edge = _phalanx(
         "router",
         "--run-dir",
@@ -160,7 +160,9 @@ def test_an_edge_router_started_before_its_hub_connects_when_the_hub_comes(tmp_p
     from tests.runtime.helpers import Collector, Process, free_port
 
     hub_port, edge_port = free_port(), free_port()
-    run = wire_session.create_run_dir("t", [1], f"tcp/127.0.0.1:{edge_port}", path=tmp_path / "run", edges={"e": [1]})
+    run = runtime_session.create_run_dir(
+        "t", [1], f"tcp/127.0.0.1:{edge_port}", path=tmp_path / "run", edges={"e": [1]}
+    )
     router = [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run.path)]
     edge = Process(
         [*router, "--edge", "e", "--connect", f"tcp/127.0.0.1:{hub_port}", "--uplink-interface", "lo"],
@@ -174,8 +176,8 @@ def test_an_edge_router_started_before_its_hub_connects_when_the_hub_comes(tmp_p
         assert hub.wait_for_log("router listening on", 20), hub.log_text()
         got = Collector()
         with (
-            wire_session.open_client(run.credentials_file("agent-1")) as agent,
-            wire_session.open_client(run.credentials_file("world"), f"tcp/127.0.0.1:{hub_port}") as world,
+            runtime_session.open_client(run.credentials_file("agent-1")) as agent,
+            runtime_session.open_client(run.credentials_file("world"), f"tcp/127.0.0.1:{hub_port}") as world,
         ):
             agent.declare_subscriber(keys.scan("t", 1), got)
             for _ in range(100):  # bounded: ~10 s

@@ -2,7 +2,7 @@
 
 Finding (issue 7): 150 idle TCP connections to the router, topped up, made every new login
 fail for 30 s (Zenoh's default handshake: 100 pending connections, 10 s each). The router's
-handshake limits (phalanx/wire/session.py) make a login under that flood go through at once;
+handshake limits (phalanx/runtime/session.py) make a login under that flood go through at once;
 benchmarks/bench_router_flood.py measures both configurations.
 """
 
@@ -19,8 +19,8 @@ import pytest
 import zenoh
 
 from phalanx.runtime import logins
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 from tests.runtime.helpers import ROUTER_START_TIMEOUT_S, Process, wait_until
 
 FLOOD = 150
@@ -39,18 +39,18 @@ def start_router(run, log_path: Path, *extra: str) -> Process:
 
 
 def test_router_config_tunes_the_handshake_against_floods(run_dir):
-    conf = wire_session.router_config(run_dir)
+    conf = runtime_session.router_config(run_dir)
     unicast = conf["transport"]["unicast"]
-    assert unicast["accept_timeout"] == wire_session.ACCEPT_TIMEOUT_MS < 10000  # Zenoh's default: 10 s
-    assert unicast["accept_pending"] == wire_session.ACCEPT_PENDING > 1024  # default 100; > one host's fd limit
+    assert unicast["accept_timeout"] == runtime_session.ACCEPT_TIMEOUT_MS < 10000  # Zenoh's default: 10 s
+    assert unicast["accept_pending"] == runtime_session.ACCEPT_PENDING > 1024  # default 100; > one host's fd limit
     assert unicast["max_links"] == 1
-    z = zenoh.Config.from_json5(wire_session.router_config_json5(run_dir))
-    assert json.loads(z.get_json("transport/unicast/accept_pending")) == wire_session.ACCEPT_PENDING
-    assert json.loads(z.get_json("transport/link/tx/lease")) == wire_session.ROUTER_LEASE_MS
+    z = zenoh.Config.from_json5(runtime_session.router_config_json5(run_dir))
+    assert json.loads(z.get_json("transport/unicast/accept_pending")) == runtime_session.ACCEPT_PENDING
+    assert json.loads(z.get_json("transport/link/tx/lease")) == runtime_session.ROUTER_LEASE_MS
 
 
 def test_every_user_may_declare_only_its_own_liveliness_token():
-    acl = wire_session.acl_rules("paper", [1, 2])
+    acl = runtime_session.acl_rules("paper", [1, 2])
     rules = {r["id"]: r for r in acl["rules"]}
     for policy in acl["policies"]:
         tokens = [
@@ -163,7 +163,7 @@ def test_tcp_table_addresses_decode(tmp_path):
 
 def _login_seconds(run, user: str, timeout_ms: int) -> float:
     t0 = time.monotonic()
-    with wire_session.open_client(run.credentials_file(user), connect_timeout_ms=timeout_ms):
+    with runtime_session.open_client(run.credentials_file(user), connect_timeout_ms=timeout_ms):
         return time.monotonic() - t0
 
 
@@ -176,7 +176,7 @@ def test_logins_go_through_a_topped_up_flood_of_idle_connections(run_dir, tmp_pa
     )
     try:
         assert flood.wait_for_log("flood ready", 20.0), flood.log_text()
-        time.sleep(2 * wire_session.ACCEPT_TIMEOUT_MS / 1000)  # the router has closed and the flood replaced some
+        time.sleep(2 * runtime_session.ACCEPT_TIMEOUT_MS / 1000)  # the router has closed and the flood replaced some
         # Zenoh's defaults refused every one of these for the whole flood (bench_router_flood.py)
         took = [_login_seconds(run_dir, "agent-1", 5000) for _ in range(3)]
         assert len(took) == 3
@@ -198,7 +198,7 @@ def test_logins_go_through_a_topped_up_flood_of_idle_connections(run_dir, tmp_pa
 def test_wrong_password_is_logged_as_a_failed_login(run_dir, tmp_path):
     router = start_router(run_dir, tmp_path / "router.log")
     try:
-        data = wire_session.client_config_dict(run_dir.credentials("agent-2"))
+        data = runtime_session.client_config_dict(run_dir.credentials("agent-2"))
         data["transport"]["auth"]["usrpwd"]["password"] = "not-the-password"
         # the watch polls the TCP table (every 0.25 s): a rejected handshake whose connection
         # opens and closes between two polls leaves nothing to see, so try up to three times
@@ -218,14 +218,14 @@ def test_a_second_session_of_a_live_agent_is_visible(run_dir, tmp_path):
     router = start_router(run_dir, tmp_path / "router.log")
     try:
         with (
-            wire_session.open_client(run_dir.credentials_file("recorder")) as watcher_session,
-            wire_session.open_client(run_dir.credentials_file("agent-1")) as first,
+            runtime_session.open_client(run_dir.credentials_file("recorder")) as watcher_session,
+            runtime_session.open_client(run_dir.credentials_file("agent-1")) as first,
         ):
             zid1 = str(first.info.zid())
             assert router.wait_for_log(f"router login user=agent-1 session={zid1} sessions=1", 5.0), router.log_text()
             # the same census runs in any session allowed to follow the tokens (the recorder's role)
             census = logins.SessionCensus(watcher_session, run_dir.fleet)
-            with wire_session.open_client(run_dir.credentials_file("agent-1")) as second:
+            with runtime_session.open_client(run_dir.credentials_file("agent-1")) as second:
                 zid2 = str(second.info.zid())
                 assert router.wait_for_log("router duplicate login user=agent-1 sessions=2", 5.0), router.log_text()
                 assert wait_until(lambda: census.duplicates() == {"agent-1": sorted([zid1, zid2])}, 5.0), (

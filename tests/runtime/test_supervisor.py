@@ -17,6 +17,7 @@ import pytest
 from phalanx.errors import InputError
 from phalanx.recording.segments import next_segment
 from phalanx.runtime.launcher import fleet_overrides, port_free
+from phalanx.runtime.session import create_run_dir
 from phalanx.runtime.supervisor import (
     PARENT_ENV,
     RestartPolicy,
@@ -25,7 +26,6 @@ from phalanx.runtime.supervisor import (
     restart_argv,
 )
 from phalanx.scenario.load import load_scenario
-from phalanx.wire.session import create_run_dir
 from tests.runtime.helpers import REPO, child_env, free_port, wait_until
 
 

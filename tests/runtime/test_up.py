@@ -145,7 +145,7 @@ def test_up_reports_a_dead_agent_stops_the_rest_on_ctrl_c_and_exits_1(tmp_path):
 
 
 def test_a_second_session_with_an_agents_credentials_shows_in_status_and_the_verdict(tmp_path):
-    from phalanx.wire.session import open_client
+    from phalanx.runtime.session import open_client
 
     up, _ = start_up(tmp_path, "--duration", "16", "--no-restart")
     try:

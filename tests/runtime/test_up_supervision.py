@@ -33,8 +33,8 @@ import numpy as np
 import pytest
 
 from phalanx.recording import read_recording
+from phalanx.runtime.session import create_run_dir
 from phalanx.scenario.load import load_scenario
-from phalanx.wire.session import create_run_dir
 from tests.runtime.helpers import REPO, Process, free_port, wait_for_recording, wait_until
 from tests.runtime.test_up import SCENARIO, START_BOUND_S, STOP_BOUND_S, operator_command, wait_for_exit
 from tests.runtime.test_up import start_up as start_up_in

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 import zenoh
 
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand, Scan, Telemetry, Truth, VelocityCommand, pack_f32
 from tests.runtime.helpers import free_port
@@ -40,7 +40,7 @@ def privileged_router(fleet, path: Path) -> tuple[Path, dict]:
     dictionary = path / "usrpwd-flood.txt"
     dictionary.write_text(run.dictionary_file.read_text() + f"flooder:{password}\n")
     dictionary.chmod(0o600)
-    cfg = wire_session.router_config(run, dictionary_file=dictionary)
+    cfg = runtime_session.router_config(run, dictionary_file=dictionary)
     acl = cfg["access_control"]
     acl["rules"].append(
         {
@@ -55,8 +55,8 @@ def privileged_router(fleet, path: Path) -> tuple[Path, dict]:
     acl["policies"].append({"id": "flooder", "rules": ["flooder-put"], "subjects": ["flooder"]})
     conf = path / "router-flood.json5"
     conf.write_text(json.dumps(cfg, indent=2))
-    creds = wire_session.Credentials(user="flooder", password=password, fleet=run.fleet, endpoint=run.endpoint)
-    return conf, wire_session.client_config_dict(creds)
+    creds = runtime_session.Credentials(user="flooder", password=password, fleet=run.fleet, endpoint=run.endpoint)
+    return conf, runtime_session.client_config_dict(creds)
 
 
 def bad_payloads(fleet: str, kind: str, robot: int | None, rng: np.random.Generator) -> list[bytes]:

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 from phalanx.wire.codec import decoder_for_kind
 from phalanx.wire.messages import unpack_f32
 from tests.runtime.helpers import free_port
@@ -66,7 +66,7 @@ def live(tmp_path_factory):
     proc = watcher = None
     try:
         fleet.start()
-        with wire_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
+        with runtime_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
             truth = TruthLog(fleet.scenario.fleet)
             session.declare_subscriber(keys.truth(fleet.scenario.fleet), truth)
             proc, url = start_view(
