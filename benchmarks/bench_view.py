@@ -5,11 +5,16 @@ robot's telemetry at 5 Hz (plus scans with --scans), serves it with the real
 :class:`phalanx.view.server.ViewServer`, and reads the event stream with N clients.
 
     .venv/bin/python benchmarks/bench_view.py [--robots 16] [--clients 2] [--seconds 5] [--scans]
+        [--attempts 300]
+
+``--attempts N``: while the clients read, N more connections each ask for ``/events`` at once
+and hold what they get open (a stream flood); it prints how many were served and refused.
 """
 
 from __future__ import annotations
 
 import argparse
+import socket
 import threading
 import time
 import urllib.request
@@ -30,6 +35,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--rate", type=float, default=20.0)
     ap.add_argument("--scans", action="store_true")
+    ap.add_argument("--attempts", type=int, default=0, help="event streams attempted at once during the run")
     a = ap.parse_args()
     s = load_scenario(default_scenario_path(), fleet_overrides(None, [], a.robots))
     live = LiveView(None)
@@ -111,11 +117,20 @@ def main() -> None:
                     counts[i] += buf.count(b"event: frame")
                     buf = buf[buf.rfind(b"\n\n") + 2 :] if b"\n\n" in buf else buf
 
+        def attempt() -> socket.socket:
+            sock = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
+            sock.sendall(f"GET /events HTTP/1.1\r\nHost: 127.0.0.1:{srv.port}\r\n\r\n".encode())
+            return sock
+
         threads = [threading.Thread(target=client, args=(i,)) for i in range(a.clients)]
         for t in threads:
             t.start()
+        flood = [attempt() for _ in range(a.attempts)]
+        answers = [sock.recv(12)[9:12] for sock in flood]
         for t in threads:
             t.join()
+        for sock in flood:
+            sock.close()
     stop.set()
     print(f"robots={s.n} edges={len(s.edges)} scans={a.scans}")
     print(f"frame(): {per_frame_ms:.2f} ms per frame, {size / 1024:.1f} KiB JSON")
@@ -123,6 +138,11 @@ def main() -> None:
         f"pushed at {a.rate:g} Hz to {a.clients} clients for {a.seconds:g} s: "
         + ", ".join(f"{c / a.seconds:.1f} frames/s" for c in counts)
     )
+    if a.attempts:
+        print(
+            f"under {a.attempts} attempted streams: {answers.count(b'200')} served, "
+            f"{answers.count(b'503')} refused (cap {srv.max_streams})"
+        )
 
 
 if __name__ == "__main__":

@@ -50,6 +50,7 @@ class LiveView:
         self._lock = threading.Lock()
         self.link: Link | None = None
         self.drive: Drive | None = None
+        self.driver: str | None = None  # the event stream of the page whose motion is in force
 
     @property
     def can_drive(self) -> bool:
@@ -96,7 +97,9 @@ class LiveView:
             self.state.set_command(cmd)
         return self.state.frame(self.clock())
 
-    def post(self, verb: str, body: dict[str, Any]) -> dict[str, Any]:
+    def post(self, verb: str, body: dict[str, Any], client: str = "") -> dict[str, Any]:
+        """A page's ``drive``, ``scale`` or ``stop``; ``client`` (its event stream) becomes the
+        driver when the motion it sends moves the formation. Any open page may stop it."""
         if verb not in ("drive", "scale", "stop"):
             raise InputError(f"unknown verb {verb!r}; the page posts drive, scale or stop")
         if not self.can_drive:
@@ -106,13 +109,17 @@ class LiveView:
             raise InputError("no world/meta heard yet: the view does not know the fleet's shape, so it cannot drive")
         if verb == "drive":
             try:
-                return drive.stick(body.get("x", 0.0), body.get("y", 0.0), body.get("w", 0.0))
+                reply = drive.stick(body.get("x", 0.0), body.get("y", 0.0), body.get("w", 0.0))
             except InputError:
                 drive.release()
                 raise
-        if verb == "scale":
-            return drive.scale(body.get("dir"))
-        return drive.release()
+        elif verb == "scale":
+            reply = drive.scale(body.get("dir"))
+        else:
+            reply = drive.release()
+        if _moving(drive):
+            self.driver = client
+        return reply
 
     def tick(self) -> None:
         """Dead-man check, whether or not a page is connected; call a few times a second."""
@@ -120,12 +127,14 @@ class LiveView:
         if drive is not None:
             drive.tick()
 
-    def client_gone(self) -> None:
-        """A page closed its event stream: dead-man, stop a moving formation."""
+    def client_gone(self, client: str) -> None:
+        """A page closed its event stream: if it is the one driving, dead-man, stop the formation.
+        Another page's stream closing changes nothing."""
         drive = self.drive
-        if (
-            drive is not None
-            and drive.motion is not None
-            and (drive.motion.vx, drive.motion.vy, drive.motion.omega) != (0.0, 0.0, 0.0)
-        ):
+        if drive is not None and client == self.driver and _moving(drive):
             drive.release()
+
+
+def _moving(drive: Drive) -> bool:
+    m = drive.motion
+    return m is not None and (m.vx, m.vy, m.omega) != (0.0, 0.0, 0.0)

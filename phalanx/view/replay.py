@@ -12,6 +12,7 @@ Times are log times [s] from the first message; speed is 1x to 50x of log time.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -138,7 +139,7 @@ class Replay:
             }
             return self.live.state.frame(self.t)
 
-    def post(self, verb: str, body: dict[str, Any]) -> dict[str, Any]:
+    def post(self, verb: str, body: dict[str, Any], client: str = "") -> dict[str, Any]:
         if verb != "replay":
             raise InputError(f"{verb!r}: a replay cannot command a fleet; it takes replay actions only")
         action = body.get("action")
@@ -163,7 +164,7 @@ class Replay:
                 self._restart_clock()
         elif action == "seek":
             value = body.get("value")
-            if not isinstance(value, (int, float)):
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
                 raise InputError(f"replay seek {value!r}: give a time in seconds from the start")
             self.seek(value)
         else:
@@ -177,7 +178,7 @@ class Replay:
             if not self.ended:
                 self.t = target
 
-    def client_gone(self) -> None:
+    def client_gone(self, client: str) -> None:
         pass
 
     def close(self) -> None:

@@ -198,7 +198,8 @@ def test_without_operator_credentials_the_page_is_view_only_and_says_so(live, pa
     assert "view only" in page.locator("#viewonly").inner_text()
     assert "disabled" in page.locator("#controls").get_attribute("class")
     reply = page.evaluate(
-        "fetch('api/drive', {method: 'POST', headers: {'Content-Type': 'application/json'}, "
+        "fetch('api/drive', {method: 'POST', headers: {'Content-Type': 'application/json', "
+        "'X-Phalanx-Client': window.phalanx.client}, "
         "body: JSON.stringify({x: 1, y: 0})}).then(r => r.json())"
     )
     assert "view only" in reply["error"]

@@ -15,7 +15,7 @@ from phalanx.operator.commands import ShapeMotion
 from phalanx.scenario import default_scenario_path, load_scenario, scenario_to_json
 from phalanx.view.drive import Drive
 from phalanx.view.live import VIEW_ONLY, LiveView
-from phalanx.view.server import ViewServer
+from phalanx.view.server import CLIENT_HEADER, ViewServer
 from phalanx.view.state import ViewState, fit_shape
 from phalanx.wire.messages import Telemetry, Truth, WorldMeta, pack_f32
 
@@ -167,7 +167,7 @@ def test_a_view_without_operator_credentials_refuses_to_drive(scenario):
     live.receive(meta(scenario), 0.0)
     assert live.setup()["operator"] is False and live.setup()["operator_note"] == VIEW_ONLY
     with pytest.raises(InputError, match="view only"):
-        live.post("drive", {"x": 1, "y": 0})
+        live.post("drive", {"x": 1, "y": 0}, "page")
 
 
 def _get(url, timeout=5.0):
@@ -203,7 +203,20 @@ def test_server_serves_the_page_streams_frames_and_guards_posts(scenario):
         )
         with pytest.raises(urllib.error.HTTPError) as err:
             _get(req)
-        assert err.value.code == 400 and "view only" in err.value.read().decode()
+        assert err.value.code == 403  # names no open stream of this server
+        with _get(base + "/events") as ev:  # the page's own stream, open while it posts
+            hello = b""
+            while b"\n\n" not in hello:
+                hello += ev.read1(65536)
+            client = json.loads(hello.split(b"data: ")[1].split(b"\n\n")[0])["client"]
+            req = urllib.request.Request(
+                base + "/api/drive",
+                data=b'{"x": 1}',
+                headers={"Content-Type": "application/json", CLIENT_HEADER: client},
+            )
+            with pytest.raises(urllib.error.HTTPError) as err:
+                _get(req)
+            assert err.value.code == 400 and "view only" in err.value.read().decode()
         with pytest.raises(urllib.error.HTTPError) as err:
             _get(base + "/static/../state.py")
         assert err.value.code == 404

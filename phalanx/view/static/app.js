@@ -2,7 +2,7 @@
 "use strict";
 const Q = location.search;                 // carries ?token=... when the server needs one
 const $ = (id) => document.getElementById(id);
-const state = { setup: null, frame: null, frames: 0, history: [], view: null, posts: 0, lastReply: null };
+const state = { setup: null, frame: null, frames: 0, history: [], view: null, posts: 0, lastReply: null, client: "" };
 window.phalanx = state;                    // tests read the page's state here
 const HISTORY_S = 30;
 const PALETTE = ["#58a6ff", "#3fb950", "#e3b341", "#f85149", "#bc8cff", "#39c5cf", "#ff9bce", "#d29922",
@@ -11,6 +11,7 @@ const PALETTE = ["#58a6ff", "#3fb950", "#e3b341", "#f85149", "#bc8cff", "#39c5cf
 // ------------------------------------------------------------------ stream
 function connect() {
   const es = new EventSource("events" + Q);
+  es.addEventListener("hello", (ev) => { state.client = JSON.parse(ev.data).client; });  // this page's stream: POSTs name it
   es.addEventListener("setup", (ev) => { state.setup = JSON.parse(ev.data); state.history = []; onSetup(); });
   es.addEventListener("frame", (ev) => { const f = JSON.parse(ev.data); state.frame = f; state.frames++; onFrame(f); });
   es.onerror = () => { $("verdict").className = "badge down"; $("verdict").textContent = "disconnected"; };
@@ -238,7 +239,7 @@ const input = { stick: [0, 0], rot: 0, keys: new Set(), pad: [0, 0, 0], held: fa
 
 function post(verb, body) {
   state.posts++;
-  return fetch(`api/${verb}${Q}`, { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body), keepalive: true })
+  return fetch(`api/${verb}${Q}`, { method: "POST", headers: { "Content-Type": "application/json", "X-Phalanx-Client": state.client }, body: JSON.stringify(body), keepalive: true })
     .then((r) => r.json()).then((j) => { state.lastReply = j; if (j.error) $("input").textContent = j.error; return j; })
     .catch(() => null);
 }
