@@ -17,7 +17,8 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 
 from phalanx.operator.commands import ShapeMotion
-from phalanx.scenario import default_scenario_path, load_scenario
+from phalanx.scenario.examples import default_scenario_path
+from phalanx.scenario.load import load_scenario
 from phalanx.view.live import LiveView
 from phalanx.view.server import CLIENT_HEADER, ViewServer
 from tests.view.test_state import meta, truth
