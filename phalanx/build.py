@@ -32,7 +32,8 @@ from phalanx.clock import Clock, SimClock, SimTimebase
 from phalanx.loop import Loop
 from phalanx.operator.commands import OperatorModel
 from phalanx.operator.keeper import CommandKeeper, ScriptPlayer
-from phalanx.scenario import AgentConfig, Scenario, agent_config
+from phalanx.scenario.agent_config import AgentConfig, agent_config
+from phalanx.scenario.schema import Scenario
 from phalanx.wire.transport import Transport
 from phalanx.world.model import World
 from phalanx.world.server import WorldServer

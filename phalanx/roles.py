@@ -4,7 +4,7 @@ A *role* is one job in a fleet: the router, the world, an agent, the operator's 
 script player, the operator's verbs, the recorder, the view. :data:`ROLES` is the table; what
 the rest of Phalanx wires is derived from it, never written again:
 
-- the router's access-control list (:func:`phalanx.wire.session.user_rules`): a user may
+- the router's access-control list (:func:`phalanx.runtime.session.user_rules`): a user may
   subscribe exactly what its roles read and put exactly what they write;
 - every subscription a loop or a shell declares (the world's ``cmd/*``, agent K's ``scan/K``
   and ``op/K``, the keeper's ``op/*``, the view's and the recorder's kinds,
@@ -156,7 +156,7 @@ class Role:
 ROUTER = Role(
     "router",
     "the Zenoh router: authenticates every session and enforces the access-control list derived from this table",
-    config="phalanx.wire.session.RunDir",
+    config="phalanx.runtime.session.RunDir",
     user=None,
     process="router",
     # every client waits for the router: bring it back at once, and keep trying
@@ -165,7 +165,7 @@ ROUTER = Role(
 WORLD = Role(
     "world",
     "the world loop: integrates the robots' commands, ray-casts each robot's scan, publishes truth",
-    config="phalanx.scenario.Scenario",
+    config="phalanx.scenario.schema.Scenario",
     user="world",
     process="world",
     reads=(every("cmd"),),
@@ -176,7 +176,7 @@ WORLD = Role(
 AGENT = Role(
     "agent",
     "robot K's loop on its own clock: its scan and its operator command in, its velocity command and telemetry out",
-    config="phalanx.scenario.AgentConfig",
+    config="phalanx.scenario.agent_config.AgentConfig",
     user=AGENT_USER,
     process="agent",
     reads=(own("scan"), own("op")),
@@ -186,7 +186,7 @@ AGENT = Role(
 KEEPER = Role(
     "keeper",
     "the operator's keeper: holds every robot's command in force and republishes it (late joiners, leases)",
-    config="phalanx.scenario.Scenario",
+    config="phalanx.scenario.schema.Scenario",
     user="operator",
     process="operator",
     reads=(every("op"),),
@@ -196,7 +196,7 @@ KEEPER = Role(
 PLAYER = Role(
     "player",
     "the scenario's [[script]] on world time (its 0 s is the world's), sent through the keeper's link",
-    config="phalanx.scenario.Scenario",
+    config="phalanx.scenario.schema.Scenario",
     user="operator",
     process="operator",  # hosted by the keeper's process, restarted with it; resumes where it was
     reads=(fleet_key("world/shape"),),  # world time: the script's 0 s is the world's
@@ -215,7 +215,7 @@ OPERATOR = Role(
 RECORDER = Role(
     "recorder",
     "the recorder: every key of the fleet into MCAP; up's status listens as this user too",
-    config="phalanx.wire.session.Credentials",
+    config="phalanx.runtime.session.Credentials",
     user="recorder",
     process="recorder",
     # every kind, one expression per kind, not ``phalanx/<fleet>/**``: a declared publisher is
@@ -228,7 +228,7 @@ RECORDER = Role(
 VIEW = Role(
     "view",
     "the cockpit: what the robots report and the truth, drawn in a browser (its joystick is the operator's)",
-    config="phalanx.wire.session.Credentials",
+    config="phalanx.runtime.session.Credentials",
     user="view",
     process="view",  # `up --view` only
     reads=(fleet_key("world/meta"), fleet_key("truth"), every("telemetry"), every("scan")),

@@ -1,6 +1,6 @@
 """docs/ARCHITECTURE.md's layer table, as a test: every import of every module, top level or
-inside a function, goes down the table, never back up; Zenoh only in the session module and the
-process shells; a function-local import says on its line why it is not at the top."""
+inside a function, goes down the table, never back up; Zenoh only in runtime (the session module and
+the process shells); a function-local import says on its line why it is not at the top."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import pytest
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "phalanx"
 
-# layer -> the Phalanx layers it may import (its own always allowed); "*" = any
+# layer -> the Phalanx layers it may import (its own always allowed); "*" = any; a dotted entry
+# allows one module of a layer only (agents read their own config, never the scenario file)
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "core": {"errors"},
@@ -19,12 +20,11 @@ ALLOWED: dict[str, set[str]] = {
     "seeding": set(),
     "loop": {"clock"},
     "scenario": {"core", "errors"},
-    "scenario_doc": {"scenario", "errors"},
     "wire": {"errors", "core"},
     "roles": {"errors", "wire"},
     "build": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles", "world", "agents", "operator"},
     "world": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles"},
-    "agents": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles"},
+    "agents": {"seeding", "core", "errors", "scenario.agent_config", "wire", "clock", "loop", "roles"},
     "operator": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles"},
     "recording": {
         "errors",
@@ -55,12 +55,9 @@ ALLOWED: dict[str, set[str]] = {
     "__main__": {"cli", "runtime"},  # runtime.supervisor: a child adopts parent death first
     "__init__": set(),
 }
-# a module whose own allowance differs from its layer's: the session module derives the router's
-# ACL from the role table, which itself names keys (wire.keys)
-ALLOWED_BY_FILE: dict[str, set[str]] = {"wire/session.py": ALLOWED["wire"] | {"roles"}}
 # third-party modules only some layers may touch
 RESTRICTED = {
-    "zenoh": {"wire/session.py", "runtime"},
+    "zenoh": {"runtime"},
     "matplotlib": {"analysis"},
     "typer": {"cli", "runtime"},
     "rich": {"cli", "runtime"},
@@ -83,6 +80,10 @@ def imports(path: pathlib.Path) -> list[tuple[int, str, bool]]:
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             out += [(node.lineno, a.name, id(node) in top) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module == "phalanx":
+            out += [
+                (node.lineno, f"phalanx.{a.name}", id(node) in top) for a in node.names
+            ]  # from phalanx import roles
         elif isinstance(node, ast.ImportFrom) and node.level == 0:
             out.append((node.lineno, node.module or "", id(node) in top))
     return out
@@ -98,12 +99,13 @@ def test_every_import_goes_down_the_layer_table(path):
         f"{path.relative_to(PACKAGE)}: layer {layer!r} is not in the table; add it here and in docs/ARCHITECTURE.md"
     )
     rel = str(path.relative_to(PACKAGE))
-    allowed = ALLOWED_BY_FILE.get(rel, ALLOWED[layer])
+    allowed = ALLOWED[layer]
     for line, module, _ in imports(path):
         root, *rest = module.split(".")
         if root == "phalanx" and rest:
             target = rest[0]
-            assert "*" in allowed or target == layer or target in allowed, (
+            module_of_layer = ".".join(rest[:2])
+            assert "*" in allowed or target == layer or target in allowed or module_of_layer in allowed, (
                 f"{rel}:{line} imports {module}: {layer} may import only {sorted(allowed)}"
             )
         if root in RESTRICTED:
@@ -133,3 +135,39 @@ def test_domain_code_never_parses_wire_bytes():
             assert "frombuffer" not in path.read_text(), (
                 f"{path.relative_to(PACKAGE)} parses bytes; decode in the transport layer"
             )
+
+
+def loaded_at_import(module: str) -> set[str]:
+    """The Phalanx modules that importing ``module`` runs: its imports at top level (not those
+    under ``if TYPE_CHECKING``), theirs, and every package on the way."""
+    seen: set[str] = set()
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        parts = name.split(".")
+        todo += [".".join(parts[:k]) for k in range(2, len(parts))]  # importing a.b.c runs a.b's __init__ first
+        seen.add(name)
+        rel = pathlib.Path(*parts[1:])
+        path = PACKAGE / rel / "__init__.py" if (PACKAGE / rel).is_dir() else PACKAGE / rel.with_suffix(".py")
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith("phalanx."):
+                todo.append(node.module or "")
+            elif isinstance(node, ast.Import):
+                todo += [a.name for a in node.names if a.name.startswith("phalanx.")]
+    return seen
+
+
+def test_an_agent_config_loads_nothing_else_of_the_scenario():
+    """What a robot may know is importable without the file's schema, parser or resolver."""
+    scenario_modules = {
+        m for m in loaded_at_import("phalanx.scenario.agent_config") if m.startswith("phalanx.scenario")
+    }
+    assert scenario_modules == {
+        "phalanx.scenario",
+        "phalanx.scenario.agent_config",
+        "phalanx.scenario.base",
+        "phalanx.scenario.limits",
+    }, scenario_modules
+    assert "phalanx.scenario.schema" in loaded_at_import("phalanx.scenario.load")  # the walk does see the rest

@@ -15,7 +15,7 @@ import numpy as np
 from phalanx import seeding
 
 if TYPE_CHECKING:
-    from phalanx.scenario import AgentConfig
+    from phalanx.scenario.agent_config import AgentConfig
 
 
 class TickSchedule:

@@ -10,9 +10,9 @@ from pathlib import Path
 from phalanx.build import build_world, world_model
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
+from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
-from phalanx.scenario import Scenario
-from phalanx.wire.session import open_client
+from phalanx.scenario.schema import Scenario
 from phalanx.world.server import WorldStats
 
 log = logging.getLogger("phalanx.world")

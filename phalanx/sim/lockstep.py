@@ -21,7 +21,7 @@ from phalanx.build import TransportFor, build_lockstep
 from phalanx.clock import SimClock, SimTimebase
 from phalanx.loop import run_loops
 from phalanx.recording import Recording
-from phalanx.scenario import Scenario
+from phalanx.scenario.schema import Scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.sim.recorder import InlineRecorder, ProcessRecorder
 from phalanx.wire import keys

@@ -17,7 +17,7 @@ from phalanx.build import TransportFor, build_lockstep
 from phalanx.clock import SimTimebase
 from phalanx.loop import run_loops
 from phalanx.operator.commands import ShapeMotion
-from phalanx.scenario import Scenario
+from phalanx.scenario.schema import Scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind
