@@ -33,7 +33,7 @@ from phalanx import roles
 from phalanx.clock import Clock
 from phalanx.core.motion import scale_ramp
 from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion
-from phalanx.scenario.schema import Scenario, ScriptStep
+from phalanx.scenario.schema import ScriptStep
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import SEQ_MODULUS, FleetShape, OperatorCommand, seq_after, seq_newer
@@ -296,8 +296,3 @@ def describe(motion: ShapeMotion | None) -> str:
         f"scale={motion.scale:g} target={motion.scale_target:g} rate={motion.scale_rate:g} 1/s "
         f"label={motion.label!r}"
     )
-
-
-def keeper_for(scenario: Scenario, transport: Transport, clock: Clock, **kwargs) -> CommandKeeper:
-    """A keeper for ``scenario``'s fleet (its desired shape and graph only)."""
-    return CommandKeeper(OperatorModel(scenario), transport, clock, **kwargs)

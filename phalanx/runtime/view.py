@@ -24,9 +24,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from phalanx import roles
+from phalanx.build import build_keeper
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
-from phalanx.operator.keeper import OperatorLink, keeper_for
+from phalanx.operator.keeper import OperatorLink
 from phalanx.runtime import session as runtime_session
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.schema import Scenario
@@ -48,7 +49,7 @@ def _operator_link(transport: ZenohTransport, clock: WallClock) -> Callable[[Sce
     """``make_link(scenario)`` for the joystick: a listening keeper on ``op/*`` and its link."""
 
     def make_link(scenario: Scenario) -> OperatorLink:
-        return keeper_for(scenario, transport, clock, period_s=None).link
+        return build_keeper(scenario, transport, clock, period_s=None).link
 
     return make_link
 

@@ -7,10 +7,11 @@ from pathlib import Path
 
 import pytest
 
+from phalanx.build import build_keeper
 from phalanx.clock import SimClock, SimTimebase
 from phalanx.loop import run_loops
 from phalanx.operator.commands import OperatorModel, ShapeMotion
-from phalanx.operator.keeper import ScriptPlayer, keeper_for
+from phalanx.operator.keeper import ScriptPlayer
 from phalanx.operator.teleop import QUIT, Teleop, parse_keys
 from phalanx.scenario.load import load_scenario
 from phalanx.scenario.schema import RotateStep, StopStep, TranslateStep
@@ -46,7 +47,7 @@ def test_the_shape_motion_is_recovered_from_the_sigmas(scenario):
 def test_keeper_keeps_the_newest_per_robot_and_republishes_the_scale_reached(scenario):
     timebase = SimTimebase()
     bus = InMemoryBus()
-    keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=0.5)
+    keeper = build_keeper(scenario, bus, SimClock(timebase), period_s=0.5)
     model = OperatorModel(scenario)
     for c in model.commands(ShapeMotion().scaling(1.0, 2.0, 10.0), 100):
         bus.publish(keys.op(scenario.fleet, c.robot), encode(c))
@@ -66,7 +67,7 @@ def test_a_keeper_that_hears_nothing_puts_a_stop_in_force_then_republishes_every
     timebase = SimTimebase()
     bus = InMemoryBus()
     tap = Tap(bus, scenario.fleet)
-    keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=0.5, listen_s=1.0, seq_clock=lambda: 0)
+    keeper = build_keeper(scenario, bus, SimClock(timebase), period_s=0.5, listen_s=1.0, seq_clock=lambda: 0)
     run_loops([keeper], timebase, until=3.0)
     first = tap.sent[:4]
     assert {o.label for o in first} == {"stop"} and {o.seq for o in first} == {0}
@@ -76,7 +77,7 @@ def test_a_keeper_that_hears_nothing_puts_a_stop_in_force_then_republishes_every
 
 def test_operator_link_composes_commands_with_growing_seq(scenario):
     bus = InMemoryBus()
-    keeper = keeper_for(scenario, bus, SimClock(SimTimebase()), period_s=None)
+    keeper = build_keeper(scenario, bus, SimClock(SimTimebase()), period_s=None)
     tap = Tap(bus, scenario.fleet)
     s1 = keeper.link.send(ShapeMotion().translated(0.1, 0.0))
     s2 = keeper.link.send(keeper.link.current().rotated(math.radians(10)))
@@ -89,7 +90,7 @@ def test_operator_link_composes_commands_with_growing_seq(scenario):
 def test_the_script_player_sends_each_change_at_its_time(scenario):
     timebase = SimTimebase()
     bus = InMemoryBus()
-    keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=None)
+    keeper = build_keeper(scenario, bus, SimClock(timebase), period_s=None)
     sent_at = []
     bus.subscribe(keys.op(scenario.fleet, 1), lambda k, p: sent_at.append(timebase.now()))
     steps = [TranslateStep(at_s=0.0, vx_m_s=0.1, vy_m_s=0.0), RotateStep(at_s=1.0, omega_deg_s=5.0), StopStep(at_s=2.0)]
