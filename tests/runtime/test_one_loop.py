@@ -12,16 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phalanx.agents.agent import Agent
-from phalanx.agents.clock import TickSchedule
 from phalanx.agents.process import AgentProcess
+from phalanx.build import build_agent, build_world
 from phalanx.clock import SimClock, SimTimebase, WallClock
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.agent_config import agent_config
 from phalanx.scenario.load import load_scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
-from phalanx.world.model import World
 from phalanx.world.server import WorldServer
 from tests.runtime.helpers import wait_until
 from tests.runtime.test_wire_flood import bad_payloads
@@ -83,21 +81,13 @@ def test_the_world_server_drops_the_same_samples_for_the_same_reasons_in_both_mo
     key = keys.cmd(scenario.fleet, 1)
 
     bus = Counting(InMemoryBus())
-    sim = WorldServer(
-        World(scenario, np.random.default_rng(1)),
-        bus,
-        SimClock(SimTimebase()),
-        physics_rate_hz=100.0,
-        truth_rate_hz=20.0,
-    )
+    sim = build_world(scenario, bus, SimClock(SimTimebase()))
     feed(samples, bus, lambda p: bus.publish(key, p), lambda: sim.step(sim.world.time))
 
     run = make_run_dir(fleet=scenario.fleet, robots=(1, 2, 3, 4))
     start_router(run)
     zenoh_in = Counting(ZenohTransport(open_client("world", run)))
-    real = WorldServer(
-        World(scenario, np.random.default_rng(1)), zenoh_in, WallClock(), physics_rate_hz=100.0, truth_rate_hz=20.0
-    )
+    real = build_world(scenario, zenoh_in, WallClock())
     sender = ZenohTransport(open_client("agent-1", run))
     wait_until(lambda: False, 0.5)  # let the subscription reach the router
     feed(samples, zenoh_in, lambda p: sender.publish(key, p), lambda: real.step(real.world.time))
@@ -114,7 +104,7 @@ def test_the_agent_drops_the_same_samples_for_the_same_reasons_in_both_modes(
     scans, ops = samples_for(scenario, "scan"), samples_for(scenario, "op")
 
     def make(transport, clock):
-        return AgentProcess(Agent(config), transport, clock, TickSchedule(5.0, 0.0, 0.0, start_s=clock.now()))
+        return build_agent(config, transport, clock)
 
     bus = Counting(InMemoryBus())
     sim = make(bus, SimClock(SimTimebase()))

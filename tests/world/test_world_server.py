@@ -9,14 +9,13 @@ import numpy as np
 import pytest
 
 from phalanx import roles
+from phalanx.build import build_world
 from phalanx.clock import Clock, MonotonicTimebase, SimClock, SimTimebase
 from phalanx.scenario.load import load_scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import Truth, VelocityCommand
-from phalanx.world.model import World
-from phalanx.world.server import WorldServer
 
 SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
 
@@ -41,10 +40,7 @@ class Tap:
 def make_server(scenario, clock):
     bus = InMemoryBus()
     tap = Tap(bus, scenario.fleet)
-    world = World(scenario, np.random.default_rng(1))
-    server = WorldServer(
-        world, bus, clock, physics_rate_hz=scenario.world.physics_rate_hz, truth_rate_hz=scenario.world.truth_rate_hz
-    )
+    server = build_world(scenario, bus, clock)
     return server, bus, tap
 
 

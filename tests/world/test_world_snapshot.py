@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from phalanx.build import build_world, world_model
 from phalanx.clock import SimClock, SimTimebase
 from phalanx.scenario.load import load_scenario
 from phalanx.sim.bus import InMemoryBus
@@ -16,7 +17,6 @@ from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind
 from phalanx.wire.messages import VelocityCommand, unpack_f32
 from phalanx.world.model import World
-from phalanx.world.server import WorldServer
 
 SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
 
@@ -71,30 +71,16 @@ def test_world_server_writes_a_snapshot_every_second_that_a_new_server_resumes_f
     path = tmp_path / "world.snapshot.json"
     bus = InMemoryBus()
     clock = SimClock(SimTimebase())
-    server = WorldServer(
-        World(scenario, np.random.default_rng(1)),
-        bus,
-        clock,
-        physics_rate_hz=scenario.world.physics_rate_hz,
-        truth_rate_hz=scenario.world.truth_rate_hz,
-        snapshot_path=path,
-    )
+    server = build_world(scenario, bus, clock, snapshot_path=path)
     server.run(threading.Event(), duration_s=2.5)
     snap = json.loads(path.read_text())
     assert 1.9 <= snap["time"] <= 2.5
     # a second world resumes from the file: its first truth is at the snapshot's time and positions
-    w2 = World(scenario, np.random.default_rng(3))
-    w2.restore(snap)
+    w2 = world_model(scenario, resume=snap)
     truths = []
     bus2 = InMemoryBus()
     bus2.subscribe(keys.truth(scenario.fleet), lambda k, p: truths.append(p))
-    server2 = WorldServer(
-        w2,
-        bus2,
-        SimClock(SimTimebase()),
-        physics_rate_hz=scenario.world.physics_rate_hz,
-        truth_rate_hz=scenario.world.truth_rate_hz,
-    )
+    server2 = build_world(scenario, bus2, SimClock(SimTimebase()), world=w2)
     server2.run(threading.Event(), duration_s=0.5)
     dec = decoder_for_kind("truth", scenario.fleet)
     first = dec.decode(keys.truth(scenario.fleet), truths[0])
