@@ -52,8 +52,9 @@ class AgentProcess:
     """Drives ``agent`` at the ticks of ``schedule`` on ``clock``, over ``transport``.
 
     ``clock``: the agent's own clock (:class:`phalanx.clock.Clock`); ``schedule``: its
-    :class:`~phalanx.agents.clock.TickSchedule` on that clock. A tick scheduled before the loop
-    starts (jittered before the start) is skipped.
+    :class:`~phalanx.agents.clock.TickSchedule` on that clock, from the loop's start. The first
+    tick is the schedule's first (jittered before the start, it runs at the start), so the
+    ``n``-th tick takes the schedule's ``n``-th jitter draw however late the process started.
     """
 
     priority = 2
@@ -88,10 +89,8 @@ class AgentProcess:
         roles.subscribe(
             roles.AGENT, transport, config.fleet, {"scan": self._scans.put, "op": self._operator.put}, robot=self.robot
         )
-        start = clock.now()
         self._next, self._next_jitter = schedule.next_with_jitter()
-        while self._next < start:
-            self._next, self._next_jitter = schedule.next_with_jitter()
+        self._next = max(self._next, clock.now())  # jittered before the start: it runs at the start
 
     def _dropped(self) -> None:
         self.agent.note_dropped()

@@ -12,6 +12,7 @@ phase), so the run is as asynchronous as the real one, and deterministic for a s
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +27,8 @@ from phalanx.sim.bus import InMemoryBus
 from phalanx.sim.recorder import InlineRecorder, ProcessRecorder
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
+
+log = logging.getLogger("phalanx.sim")
 
 
 @dataclass
@@ -109,6 +112,8 @@ def run_lockstep(
         built = build_lockstep(scenario, timebase, transports)
         world, server, agents = built.world.world, built.world, built.agents
         loops: list = built.loops
+        for agent in agents:  # what `phalanx agent` states at start-up, for the same comparison
+            log.debug("sim agent %d %s", agent.robot, agent.clock_line())
         if progress is not None:
             loops.append(Progress(SimClock(timebase), duration, progress))
         run_loops(loops, timebase, until=duration)
