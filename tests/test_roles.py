@@ -14,6 +14,7 @@ import pytest
 from phalanx import roles
 from phalanx.build import build_keeper, build_lockstep
 from phalanx.clock import SimClock, SimTimebase
+from phalanx.errors import InputError
 from phalanx.operator.confirm import FleetWatch
 from phalanx.runtime import plan as fleet_plan
 from phalanx.runtime import session
@@ -193,3 +194,24 @@ def test_roles_that_share_a_process_share_its_restart_policy():
         if r.process:
             by_process.setdefault(r.process, set()).add(r.restart)
     assert all(len(policies) == 1 for policies in by_process.values()), by_process
+
+
+def test_up_resolves_the_scenario_once_and_its_children_read_it_as_it_is(tmp_path, monkeypatch):
+    import phalanx.scenario.load as scenario_load
+    from phalanx.runtime.launcher import Fleet, resolve_fleet
+    from tests.runtime.helpers import free_port
+
+    resolved: list[str] = []
+    real = scenario_load.resolve
+    monkeypatch.setattr(scenario_load, "resolve", lambda scn, source="": resolved.append(source) or real(scn, source))
+
+    overrides, scenario = resolve_fleet(SCENARIO, ["seed=3"], None)
+    fleet = Fleet(SCENARIO, overrides, port=free_port(), run_dir=tmp_path / "run", scenario=scenario)
+    assert resolved == [str(SCENARIO)]  # once, for the launcher, the plan, the agents' configs
+    for name in ("world", "operator"):
+        argv = fleet.plan.process(name).argv
+        assert str(fleet.resolved) in argv and "--set" not in argv, argv
+    assert load_scenario(fleet.resolved) == scenario  # what they read: the same scenario, not resolved again
+    assert resolved == [str(SCENARIO)]
+    with pytest.raises(InputError, match="takes no overrides"):
+        load_scenario(fleet.resolved, ["seed=4"])

@@ -56,9 +56,13 @@ from phalanx.runtime.session import create_run_dir, open_client
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
 from phalanx.scenario.examples import find_scenario
-from phalanx.scenario.load import load_scenario
+from phalanx.scenario.load import load_scenario, write_resolved
+from phalanx.scenario.schema import Scenario
 
 log = logging.getLogger("phalanx.up")
+
+RESOLVED_FILE = "scenario.resolved.json"
+"""``<run dir>/scenario.resolved.json``: the run's scenario, resolved once by ``up``."""
 
 COMMAND = [sys.executable, "-m", "phalanx"]
 """How a child process is started: the one ``phalanx`` command line of this interpreter."""
@@ -85,18 +89,22 @@ class LaunchOptions:
     restart: bool = True
 
 
-def fleet_overrides(scenario_path: Path | None, overrides: list[str], agents: int | None) -> list[str]:
-    """Scenario overrides for ``--agents N``: the scenario's own shape when it has N robots,
-    otherwise the rigid lattice of N robots (the triangle for 3)."""
+def resolve_fleet(scenario_path: Path | None, overrides: list[str], agents: int | None) -> tuple[list[str], Scenario]:
+    """The scenario of a run, resolved once, and the overrides that make it: with ``--agents N``
+    the scenario's own shape when it has N robots, otherwise the rigid lattice of N robots (the
+    triangle for 3)."""
     out = list(overrides)
-    if agents is None:
-        return out
-    if agents < 3:
+    if agents is not None and agents < 3:
         raise InputError(f"--agents {agents}: a rigid formation in the plane needs at least 3 robots")
     scn = load_scenario(scenario_path, out)
-    if scn.n == agents:
-        return out
+    if agents is None or scn.n == agents:
+        return out, scn
     return fleet_size_overrides(find_scenario(scenario_path), out, agents)
+
+
+def fleet_overrides(scenario_path: Path | None, overrides: list[str], agents: int | None) -> list[str]:
+    """The overrides of :func:`resolve_fleet`."""
+    return resolve_fleet(scenario_path, overrides, agents)[0]
 
 
 @dataclass
@@ -156,8 +164,9 @@ def port_free(port: int, host: str = "127.0.0.1") -> bool:
 class Fleet:
     """The processes of one run. ``start()`` them, ``stop()`` them; a context manager too.
 
-    ``scenario`` is resolved once here (for the fleet, robots and the status table); every
-    child resolves the same file with the same ``overrides`` itself.
+    ``scenario`` is resolved once (by the caller, or here) and written to
+    ``<run dir>/scenario.resolved.json``, which the world and the keeper read as it is: no process
+    of the run resolves the scenario again.
     """
 
     def __init__(
@@ -176,10 +185,11 @@ class Fleet:
         router_config: Path | None = None,
         force: bool = False,
         restart: bool = True,
+        scenario: Scenario | None = None,
     ):
         self.scenario_path = find_scenario(scenario_path).resolve()
         self.overrides = list(overrides)
-        self.scenario = load_scenario(self.scenario_path, self.overrides)
+        self.scenario = load_scenario(self.scenario_path, self.overrides) if scenario is None else scenario
         self.robots = [r.id for r in self.scenario.robots]
         self.agent_ids = list(self.robots if agents is None else agents)
         self.port = int(port)
@@ -199,6 +209,7 @@ class Fleet:
         self.snapshot_path = self.run.path / "world.snapshot.json"
         self.keeper_state_path = self.run.path / "operator.state.json"
         self.agent_configs = write_agent_configs(self.scenario, self.run.path, self.agent_ids)
+        self.resolved = write_resolved(self.scenario, self.run.path / RESOLVED_FILE)
         self.plan = build_plan(
             self.scenario,
             str(self.scenario_path),
@@ -212,6 +223,7 @@ class Fleet:
             agents=self.agent_ids,
             extra_agent_args=self.extra_agent_args,
             restart=restart,
+            resolved=str(self.resolved),
         )
         self.children: dict[str, Child] = {}
         self.died: list[Child] = []
@@ -236,17 +248,9 @@ class Fleet:
         return [*COMMAND, *self.plan.process(name).argv[1:]]
 
     def operator_cli_prefix(self) -> list[str]:
-        """``phalanx operator`` with this run's scenario, overrides and operator credentials
-        (the keeper runs its ``serve`` verb; a user at another terminal its other verbs)."""
-        return [
-            "phalanx",
-            "operator",
-            "--scenario",
-            str(self.scenario_path),
-            *self._sets(),
-            "--credentials",
-            self.creds("operator"),
-        ]
+        """``phalanx operator`` with this run's resolved scenario and operator credentials (the
+        keeper runs its ``serve`` verb; a user at another terminal its other verbs)."""
+        return ["phalanx", "operator", "--scenario", str(self.resolved), "--credentials", self.creds("operator")]
 
     def view_argv(self, port: int) -> list[str]:
         """``phalanx view`` of this run, with the operator's credentials (the joystick)."""
@@ -415,7 +419,7 @@ def up(opts: LaunchOptions) -> int:
     false); the run ends with a health verdict (:mod:`phalanx.runtime.status`): 0 only if it is
     healthy and every process still running at the stop exited cleanly.
     """
-    overrides = fleet_overrides(opts.scenario, opts.overrides, opts.agents)
+    overrides, scenario = resolve_fleet(opts.scenario, opts.overrides, opts.agents)
     fleet = Fleet(
         opts.scenario,
         overrides,
@@ -427,6 +431,7 @@ def up(opts: LaunchOptions) -> int:
         stop_timeout_s=opts.stop_timeout_s,
         force=opts.force,
         restart=opts.restart,
+        scenario=scenario,
     )
     duration = float(opts.duration_s if opts.duration_s is not None else fleet.scenario.duration_s)
     if duration <= 0:

@@ -130,6 +130,8 @@ class FleetPlan(_Spec, frozen=True):
     """The recording the recorder writes, as the recorder sees it."""
     processes: list[Process]
     image: str = IMAGE
+    resolved: str | None = None
+    """The resolved scenario file the world and the keeper read (``phalanx up``), if any."""
 
     def process(self, name: str) -> Process:
         for p in self.processes:
@@ -169,6 +171,7 @@ def build_plan(
     out_dir: str = "./out",
     edge: str | None = None,
     restart: bool = True,
+    resolved: str | None = None,
 ) -> FleetPlan:
     """The plan of a run of ``scenario`` (resolved from ``scenario_path`` with ``overrides``).
 
@@ -186,6 +189,8 @@ def build_plan(
     higher priority).
 
     ``restart``: each process's restart as the role table says (False: none restarts).
+    ``resolved`` (local only): the scenario resolved once (``<run dir>/scenario.resolved.json``),
+    which the world and the keeper read instead of resolving ``scenario_path`` themselves.
     """
     overrides = list(overrides)
 
@@ -201,7 +206,9 @@ def build_plan(
     local = target == "local"
     rd = str(run_dir)
     if local:
-        scen = str(scenario_path)
+        scen = str(scenario_path) if resolved is None else resolved
+        if resolved is not None:
+            sets = []  # applied before it was resolved
         creds = {u: f"{rd}/credentials/{u}.json" for u in _users(agent_ids)}
         config = {r: f"{rd}/{AGENTS_DIR}/agent-{r}.json" for r in agent_ids}
         rec = str(record) if record is not None else f"{rd}/run.mcap"
@@ -378,11 +385,12 @@ def build_plan(
         target=target,
         fleet=scenario.fleet,
         robots=robots,
-        scenario=scen,
+        scenario=str(scenario_path) if local else scen,
         overrides=overrides,
         run_dir=rd,
         record=rec,
         processes=procs,
+        resolved=resolved if local else None,
     )
 
 

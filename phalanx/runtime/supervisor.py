@@ -47,6 +47,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from phalanx.roles import NO_RESTART, ROLES, RestartPolicy, process_policy
 
@@ -270,11 +271,12 @@ def _toml_value(v) -> str:
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
-def fleet_size_overrides(scenario_path: Path, overrides: list[str], agents: int) -> list[str]:
+def fleet_size_overrides(scenario_path: Path, overrides: list[str], agents: int) -> tuple[list[str], Any]:
     """Overrides that make ``scenario_path`` a fleet of ``agents`` robots (its own shape when it
     has that many): the triangle for 3, else the triangular lattice if it is rigid, else the
     triangulated polygon (rigid for every n). Per-robot entries of robots beyond ``agents`` are
-    dropped (the paper's square sets a bias for robot 4)."""
+    dropped (the paper's square sets a bias for robot 4). Returns them with the scenario they
+    resolve to (resolved once, here)."""
     import tomllib  # start-up: this module loads first in every process, before parent death is adopted
 
     from phalanx.errors import (
@@ -304,8 +306,9 @@ def fleet_size_overrides(scenario_path: Path, overrides: list[str], agents: int)
     for shape in shapes:
         candidate = list(overrides) + trim + shape
         try:
-            if load_scenario(path, candidate).n == agents:
-                return candidate
+            scenario = load_scenario(path, candidate)
+            if scenario.n == agents:
+                return candidate, scenario
         except (InputError, ValueError) as exc:
             last = exc
     raise InputError(
