@@ -29,7 +29,6 @@ ALLOWED: dict[str, set[str]] = {
     "recording": {
         "errors",
         "wire",
-        "roles",
         "scenario",
         "core",
     },  # the reader resolves world/meta's scenario JSON; the Foxglove scene fits the shape
@@ -49,7 +48,7 @@ ALLOWED: dict[str, set[str]] = {
         "operator",
         "recording",
     },
-    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "roles", "operator", "recording", "analysis"},
+    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},
     "runtime": {"*"},
     "cli": {"*"},
     "__main__": {"cli", "runtime"},  # runtime.supervisor: a child adopts parent death first
