@@ -34,6 +34,7 @@ import json
 import logging
 import secrets
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -164,8 +165,6 @@ class _Server(ThreadingHTTPServer):
 
     def handle_error(self, request: Any, client_address: Any) -> None:
         """One counted line, never the traceback socketserver prints by default."""
-        import sys
-
         exc = sys.exc_info()[1]
         self.refusals.count("connection-error", str(client_address[0]), f"{type(exc).__name__}: {exc}")
 
