@@ -1,8 +1,8 @@
 """Phalanx's error hierarchy, in one module.
 
 The library raises these with a message that names the offending value and the fix; only the
-command line turns them into exit codes (status 2 for bad input). This module imports nothing,
-so the pure core may use it.
+command line turns them into exit codes (status 2 for bad input, 1 for a run that cannot go
+on). This module imports nothing, so the pure core may use it.
 """
 
 
@@ -15,6 +15,11 @@ class InputError(PhalanxError):
 
     The command line prints the message and exits with status 2.
     """
+
+
+class RunError(PhalanxError):
+    """A run cannot go on through no fault of the command typed: no router to reach, no fleet
+    heard. The command line prints the message and exits with status 1."""
 
 
 class ScenarioError(InputError):

@@ -39,9 +39,9 @@ ALLOWED: dict[str, set[str]] = {
 }
 # third-party modules only some layers may touch
 RESTRICTED = {
-    "zenoh": {"runtime"},
+    "zenoh": {"runtime", "cli/options.py"},  # the command line: only to name an unreachable router
     "matplotlib": {"analysis"},
-    "typer": {"cli", "runtime"},
+    "typer": {"cli"},
     "rich": {"cli", "runtime"},
     "mcap": {"recording", "runtime"},
 }

@@ -1,4 +1,5 @@
-"""``phalanx operator``: the operator's verbs over Zenoh, and the keeper process.
+"""The operator's verbs over Zenoh, and the keeper process (the command line of
+``phalanx operator`` is :mod:`phalanx.cli.operator`).
 
 - ``phalanx operator serve`` (the *keeper*, started by ``phalanx up``) hosts
   :class:`phalanx.operator.keeper.CommandKeeper` (and, with ``--play-scenario``, the scenario's
@@ -24,15 +25,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, NoReturn, Optional
+from typing import Any
 
 import msgspec
-import typer
 import zenoh
 
 from phalanx.clock import WallClock
 from phalanx.core.motion import scale_ramp
-from phalanx.errors import InputError
+from phalanx.errors import InputError, RunError
 from phalanx.loop import run_loops
 from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion, within_limits
 from phalanx.operator.confirm import FleetWatch
@@ -55,11 +55,13 @@ log = logging.getLogger("phalanx.operator")
 
 
 @dataclass
-class _Ctx:
-    scenario_path: Optional[Path]
+class OperatorTarget:
+    """The fleet a verb commands: the options every operator verb shares."""
+
+    scenario_path: Path | None
     overrides: list[str]
-    credentials: Optional[Path]
-    endpoint: Optional[str]
+    credentials: Path | None
+    endpoint: str | None
     listen_s: float
 
     @property
@@ -72,57 +74,6 @@ class _Ctx:
         return OperatorModel(load_scenario(self.scenario_path, self.overrides))
 
 
-app = typer.Typer(
-    help="Operator: command the formation's motion (per-robot sigmas and scale on op/K).",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    context_settings={"help_option_names": ["-h", "--help"]},
-)
-
-
-@app.callback()
-def _options(
-    ctx: typer.Context,
-    scenario: Annotated[
-        Optional[Path],
-        typer.Option(
-            help=(
-                "Scenario of the running fleet; optional: the verbs learn the fleet from world/shape, and refuse "
-                "a scenario that does not match it."
-            )
-        ),
-    ] = None,
-    set_: Annotated[
-        Optional[list[str]], typer.Option("--set", help="Scenario overrides, the same as the fleet's (repeatable).")
-    ] = None,
-    credentials: Annotated[
-        Optional[Path],
-        typer.Option(
-            envvar="PHALANX_CREDENTIALS", help="The operator's credentials file, <run dir>/credentials/operator.json."
-        ),
-    ] = None,
-    endpoint: Annotated[
-        Optional[str], typer.Option(help="Router endpoint instead of the one in the credentials file.")
-    ] = None,
-    listen: Annotated[float, typer.Option(help="Seconds to listen for the command in force before changing it.")] = 1.2,
-) -> None:
-    ctx.obj = _Ctx(scenario, list(set_ or []), credentials, endpoint, listen)
-
-
-def fail(message: str, code: int = 2) -> NoReturn:
-    """Print an error and exit with ``code`` (2: bad input), no traceback."""
-    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
-    raise typer.Exit(code=code)
-
-
-WaitOpt = Annotated[float, typer.Option("--wait", help="Seconds to wait for every robot to confirm the command.")]
-NoWaitOpt = Annotated[bool, typer.Option("--no-wait", help="Send and exit 0 without waiting for confirmations.")]
-ClampOpt = Annotated[
-    bool, typer.Option("--clamp", help="Cut a value beyond the fleet's [limits] down to them instead of refusing it.")
-]
-
-
 @dataclass
 class Session:
     """What a verb body works with: the fleet's model, the keeper, the fleet watch, the clock."""
@@ -133,33 +84,31 @@ class Session:
     clock: WallClock
 
 
-def _finite(**values: float) -> None:
-    """Refuse a non-finite argument before anything is opened."""
-    for name, value in values.items():
-        if not math.isfinite(value):
-            fail(f"{name.upper()} = {value!r} is not a finite number; give a number")
-
-
-def _with_fleet(
-    ctx: typer.Context, body: Callable[[Session], None], *, period_s: float | None = None, from_fleet: bool = True
+def with_fleet(
+    target: OperatorTarget,
+    body: Callable[[Session], None],
+    *,
+    period_s: float | None = None,
+    from_fleet: bool = True,
 ) -> None:
     """Open the operator's session, learn the fleet, and run ``body`` with a keeper that hears
     ``op/*`` (and republishes every ``period_s`` when hosted as a loop).
 
     ``from_fleet``: learn robots, shape and limits from ``world/shape`` (a scenario given must
-    match them); else (the keeper ``serve``) use the scenario given or the default one.
+    match them); else (the keeper ``serve``) use the scenario given or the default one. Raises
+    ``InputError`` for a bad option, ``RunError`` when there is no router or no fleet to command.
     """
-    c: _Ctx = ctx.obj
+    c = target
     if c.credentials is None:
-        fail("--credentials (or PHALANX_CREDENTIALS) is required: the operator's file in the run directory")
+        raise InputError("--credentials (or PHALANX_CREDENTIALS) is required: the operator's file in the run directory")
+    creds = load_credentials(c.credentials)
+    if creds.user != OPERATOR:
+        raise InputError(
+            f"{c.credentials} holds the credentials of {creds.user!r}, which may not command the fleet; "
+            "use <run dir>/credentials/operator.json"
+        )
+    named = c.model() if (c.explicit or not from_fleet) else None
     try:
-        creds = load_credentials(c.credentials)
-        if creds.user != OPERATOR:
-            fail(
-                f"{c.credentials} holds the credentials of {creds.user!r}, which may not command the fleet; "
-                "use <run dir>/credentials/operator.json"
-            )
-        named = c.model() if (c.explicit or not from_fleet) else None
         with open_client(c.credentials, c.endpoint, connect_timeout_ms=5000) as session:
             with ZenohTransport(session) as transport:
                 clock = WallClock()
@@ -168,30 +117,27 @@ def _with_fleet(
                 if from_fleet:
                     shape = watch.wait_for_shape(max(c.listen_s, SHAPE_WAIT_S))
                     if shape is None and named is None:
-                        fail(
+                        raise RunError(
                             f"heard no fleet shape on world/shape within {max(c.listen_s, SHAPE_WAIT_S):g} s: is the "
-                            f"fleet {creds.fleet!r} running (phalanx up)? Or name it with --scenario",
-                            1,
+                            f"fleet {creds.fleet!r} running (phalanx up)? Or name it with --scenario"
                         )
                     if shape is not None:
                         running = OperatorModel.from_fleet_shape(shape)
                         if named is not None and (why := named.mismatch(running)) is not None:
-                            fail(
+                            raise InputError(
                                 f"--scenario {c.scenario_path or '(default)'} does not match the running fleet: it has "
                                 f"{why}; drop --scenario to use the running fleet's own"
                             )
                         model = running
                 if model is None:
-                    fail("no fleet to command: name it with --scenario, or start it (phalanx up)", 1)
+                    raise RunError("no fleet to command: name it with --scenario, or start it (phalanx up)")
                 keeper = CommandKeeper(model, transport, clock, period_s=period_s, listen_s=c.listen_s)
                 try:
                     body(Session(model, keeper, watch, clock))
                 finally:
                     time.sleep(0.1)  # let the last puts leave before the session closes
-    except InputError as exc:
-        fail(str(exc))
     except zenoh.ZError as exc:
-        fail(f"cannot open the operator's session ({exc}); is the router running?", 1)
+        raise RunError(f"cannot open the operator's session ({exc}); is the router running?") from None
 
 
 def send_confirmed(
@@ -202,7 +148,7 @@ def send_confirmed(
     no_wait: bool,
     clamp: bool,
     from_scale: float | None = None,
-    echo: Callable[[str], None] = typer.echo,
+    echo: Callable[[str], None] = print,
 ) -> bool:
     """Check ``motion`` against the fleet's limits, send it, and wait for every robot to confirm.
 
@@ -221,94 +167,80 @@ def send_confirmed(
     return outcome.ok
 
 
-def _change(
-    ctx: typer.Context, change: Callable[[ShapeMotion], ShapeMotion], wait_s: float, no_wait: bool, clamp: bool
-) -> None:
+def change(
+    target: OperatorTarget,
+    edit: Callable[[ShapeMotion], ShapeMotion],
+    *,
+    wait_s: float,
+    no_wait: bool,
+    clamp: bool,
+    echo: Callable[[str], None] = print,
+) -> bool:
+    """Apply ``edit`` to the command in force (stop at scale 1 if none is heard), send it to
+    every robot and wait for them; returns whether every robot confirmed."""
     ok = True
 
     def body(s: Session) -> None:
         nonlocal ok
-        current = s.keeper.link.wait_for_state(ctx.obj.listen_s)
+        current = s.keeper.link.wait_for_state(target.listen_s)
         if current is None:
             log.info("operator heard no command in force; starting from stop at scale 1")
             current = ShapeMotion()
-        ok = send_confirmed(s, change(current), wait_s=wait_s, no_wait=no_wait, clamp=clamp, from_scale=current.scale)
+        ok = send_confirmed(
+            s, edit(current), wait_s=wait_s, no_wait=no_wait, clamp=clamp, from_scale=current.scale, echo=echo
+        )
 
-    _with_fleet(ctx, body)
-    if not ok:
-        raise typer.Exit(code=1)
-
-
-@app.command()
-def translate(
-    ctx: typer.Context,
-    vx: Annotated[float, typer.Argument(help="Centroid velocity x [m/s; shape frame].")],
-    vy: Annotated[float, typer.Argument(help="Centroid velocity y [m/s; shape frame].")],
-    wait: WaitOpt = 3.0,
-    no_wait: NoWaitOpt = False,
-    clamp: ClampOpt = False,
-) -> None:
-    """Translate the formation at (VX, VY) in m/s, shape frame; rotation and scale stay."""
-    _finite(vx=vx, vy=vy)
-    _change(ctx, lambda m: m.translated(vx, vy), wait, no_wait, clamp)
+    with_fleet(target, body)
+    return ok
 
 
-@app.command()
-def rotate(
-    ctx: typer.Context,
-    omega: Annotated[
-        float, typer.Argument(help="Angular velocity about the centroid [deg/s], counter-clockwise positive.")
-    ],
-    wait: WaitOpt = 3.0,
-    no_wait: NoWaitOpt = False,
-    clamp: ClampOpt = False,
-) -> None:
-    """Rotate the formation about its centroid at OMEGA deg/s; translation and scale stay."""
-    _finite(omega=omega)
-    _change(ctx, lambda m: m.rotated(math.radians(omega)), wait, no_wait, clamp)
+@dataclass(frozen=True)
+class FleetStatus:
+    """What ``operator status`` shows: per robot what was sent and what it reports, and the command in force."""
+
+    robots: dict[int, dict[str, Any]]
+    in_force: ShapeMotion | None
+
+    def to_json(self) -> dict[str, Any]:
+        motion = self.in_force
+        return {
+            "robots": {str(r): row for r, row in self.robots.items()},
+            "in_force": None
+            if motion is None
+            else {
+                "vx_m_s": motion.vx,
+                "vy_m_s": motion.vy,
+                "omega_deg_s": math.degrees(motion.omega),
+                "scale": motion.scale,
+                "scale_target": motion.scale_target,
+                "scale_rate": motion.scale_rate,
+                "label": motion.label,
+            },
+        }
+
+    def lines(self) -> list[str]:
+        out = []
+        for r, row in self.robots.items():
+            mark = "confirmed" if row["confirmed"] else "NOT confirmed"
+            out.append(
+                f"robot {r}: sent seq={row['sent_seq']} label={row['label']!r} robot seq={row['robot_seq']} "
+                f"state={row['state']} {mark}"
+            )
+        out.append(f"in force: {describe(self.in_force)}")
+        return out
 
 
-@app.command()
-def scale(
-    ctx: typer.Context,
-    factor: Annotated[float, typer.Argument(help="Target scale factor (1 = the desired shape's size).")],
-    over: Annotated[
-        float,
-        typer.Option(
-            help="Ramp to FACTOR over this many seconds (0 = at once, which the limits refuse unless already there)."
-        ),
-    ] = 5.0,
-    wait: WaitOpt = 3.0,
-    no_wait: NoWaitOpt = False,
-    clamp: ClampOpt = False,
-) -> None:
-    """Scale the formation to FACTOR over --over seconds; motion stays."""
-    _finite(factor=factor, over=over)
-    if factor <= 0:
-        fail(f"FACTOR = {factor!r}; a scale factor must be greater than zero")
-    _change(ctx, lambda m: m.scaling(m.scale, factor, over), wait, no_wait, clamp)
-
-
-@app.command()
-def stop(ctx: typer.Context, wait: WaitOpt = 3.0, no_wait: NoWaitOpt = False) -> None:
-    """Stop translating and rotating (the scale stays)."""
-    _change(ctx, lambda m: m.stopped(), wait, no_wait, True)
-
-
-@app.command()
-def status(
-    ctx: typer.Context,
-    json_: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of lines.")] = False,
-) -> None:
-    """Print the command in force, as the keeper republishes it, and what every robot reports."""
+def fleet_status(target: OperatorTarget) -> FleetStatus:
+    """The command in force, as the keeper republishes it, and what every robot reports."""
+    result: list[FleetStatus] = []
 
     def body(s: Session) -> None:
-        motion = s.keeper.link.wait_for_state(max(ctx.obj.listen_s, 1.2))
+        motion = s.keeper.link.wait_for_state(max(target.listen_s, 1.2))
         held = s.keeper.in_force()
         heard = s.watch.heard()
         now = s.watch.now()
 
-        def robot_row(r: int) -> dict:
+        def robot_row(r: int) -> dict[str, Any]:
             cmd, h = held.get(r), heard.get(r)
             row: dict[str, object] = {
                 "sent_seq": None if cmd is None else cmd.seq,
@@ -329,36 +261,10 @@ def status(
             row["confirmed"] = cmd is not None and h is not None and h.telemetry.operator_seq == cmd.seq
             return row
 
-        rows = {r: robot_row(r) for r in s.model.robot_ids}
-        if json_:
-            typer.echo(
-                json.dumps(
-                    {
-                        "robots": {str(r): row for r, row in rows.items()},
-                        "in_force": None
-                        if motion is None
-                        else {
-                            "vx_m_s": motion.vx,
-                            "vy_m_s": motion.vy,
-                            "omega_deg_s": math.degrees(motion.omega),
-                            "scale": motion.scale,
-                            "scale_target": motion.scale_target,
-                            "scale_rate": motion.scale_rate,
-                            "label": motion.label,
-                        },
-                    }
-                )
-            )
-            return
-        for r, row in rows.items():
-            mark = "confirmed" if row["confirmed"] else "NOT confirmed"
-            typer.echo(
-                f"robot {r}: sent seq={row['sent_seq']} label={row['label']!r} robot seq={row['robot_seq']} "
-                f"state={row['state']} {mark}"
-            )
-        typer.echo(f"in force: {describe(motion)}")
+        result.append(FleetStatus({r: robot_row(r) for r in s.model.robot_ids}, motion))
 
-    _with_fleet(ctx, body)
+    with_fleet(target, body)
+    return result[0]
 
 
 def load_script(path: Path) -> list[ScriptStep]:
@@ -389,68 +295,58 @@ def play_script(
     return player.sent
 
 
-@app.command()
-def play(
-    ctx: typer.Context,
-    script: Annotated[Path, typer.Argument(help="TOML file with [[script]] steps (at_s in seconds from now).")],
-) -> None:
-    """Play a timed sequence of commands, starting from the command in force."""
-    try:
-        steps = load_script(script)
-    except InputError as exc:
-        fail(str(exc))
+def play(target: OperatorTarget, steps: list[ScriptStep]) -> int:
+    """Play a timed sequence of commands, starting from the command in force, until its last
+    change or SIGINT/SIGTERM; the whole script is refused before it starts if a change is beyond
+    the limits. Returns the changes sent."""
     stop_event = threading.Event()
     install_stop_signals(stop_event, "operator play")
+    sent = 0
 
     def body(s: Session) -> None:
-        s.keeper.link.wait_for_state(ctx.obj.listen_s)
+        nonlocal sent
+        s.keeper.link.wait_for_state(target.listen_s)
         timeline = ScriptTimeline(steps, initial=s.keeper.link.current() or ShapeMotion())
         for t in timeline.change_times():
             within_limits(timeline.motion_at(t), s.model.limits)  # refuse the whole script before it starts
-        n = play_script(s.keeper.link, steps, stop_event, s.clock)
-        typer.echo(f"played {n} changes from {script}")
+        sent = play_script(s.keeper.link, steps, stop_event, s.clock)
 
-    _with_fleet(ctx, body)
+    with_fleet(target, body)
+    return sent
 
 
-@app.command()
-def serve(
-    ctx: typer.Context,
-    period: Annotated[float, typer.Option(help="Republish the command in force every this many seconds.")] = 0.5,
-    play_scenario: Annotated[
-        bool, typer.Option("--play-scenario/--no-play-scenario", help="Also play the scenario's [[script]] from start.")
-    ] = False,
-    duration: Annotated[
-        Optional[float], typer.Option(help="Stop after this many seconds (default: until SIGINT/SIGTERM).")
-    ] = None,
-    state: Annotated[
-        Optional[Path],
-        typer.Option(
-            help="Keep the commands in force (and the script's progress) in this file; a restarted keeper restores them from it."
-        ),
-    ] = None,
+def serve_keeper(
+    target: OperatorTarget,
+    *,
+    period_s: float,
+    play_scenario: bool,
+    duration_s: float | None,
+    state: Path | None,
 ) -> None:
-    """Keep the command in force and republish it to every robot (late joiners get it within a
-    second; the republish renews every robot's lease on it)."""
-    if period <= 0 or period > 1.0:
-        fail(f"--period {period!r} s; pick a period in (0, 1] s so late joiners get the command within a second")
+    """Keep the command in force and republish it to every robot until SIGINT/SIGTERM or
+    ``duration_s`` (late joiners get it within a second; the republish renews every robot's
+    lease on it); ``state``: the file a restarted keeper restores the commands in force from."""
+    if period_s <= 0 or period_s > 1.0:
+        raise InputError(
+            f"--period {period_s!r} s; pick a period in (0, 1] s so late joiners get the command within a second"
+        )
     stop_event = threading.Event()
     install_stop_signals(stop_event, "operator")
 
     def body(s: Session) -> None:
         keeper, clock = s.keeper, s.clock
-        loops: list = [keeper]
-        scn = load_scenario(ctx.obj.scenario_path, ctx.obj.overrides)
+        loops: list[Any] = [keeper]
+        scn = load_scenario(target.scenario_path, target.overrides)
         saved = KeeperState(state, keeper, clock) if state is not None else None
         restored = saved.restore() if saved is not None else None
         if play_scenario and scn.script:
-            player = ScriptPlayer(keeper.link, scn.script, clock, start_after_s=ctx.obj.listen_s)
+            player = ScriptPlayer(keeper.link, scn.script, clock, start_after_s=target.listen_s)
             if saved is not None:
                 saved.resume_script(player, restored)
             loops.append(player)
         if saved is not None:
             loops.append(saved)
-        until = None if duration is None else clock.timebase.now() + duration
+        until = None if duration_s is None else clock.timebase.now() + duration_s
         run_loops(
             loops,
             clock.timebase,
@@ -460,7 +356,7 @@ def serve(
         )
         log.info("operator keeper stopped republished=%d dropped=%d", s.keeper.republished, s.keeper.dropped)
 
-    _with_fleet(ctx, body, period_s=period, from_fleet=False)
+    with_fleet(target, body, period_s=period_s, from_fleet=False)
 
 
 class KeeperState:
@@ -547,20 +443,11 @@ class KeeperState:
         self._next = self.clock.now() + self.period_s
 
 
-@app.command()
-def drive(
-    ctx: typer.Context,
-    clamp: Annotated[
-        bool,
-        typer.Option(
-            "--clamp/--no-clamp", help="Cut keys that would go beyond the limits down to them (default) or ignore them."
-        ),
-    ] = True,
-) -> None:
-    """Keyboard teleop: arrows/wasd translate, q/e rotate, +/- scale, space stop, x quit (quitting stops the formation)."""
+def drive(target: OperatorTarget, *, clamp: bool, echo: Callable[[str], None] = print) -> None:
+    """Keyboard teleop on this terminal until x; then report which robots confirmed the last key."""
 
     def body(s: Session) -> None:
-        current = s.keeper.link.wait_for_state(ctx.obj.listen_s) or ShapeMotion()
+        current = s.keeper.link.wait_for_state(target.listen_s) or ShapeMotion()
         lim = s.model.limits
         teleop = Teleop(
             current,
@@ -583,6 +470,6 @@ def drive(
         run_terminal(teleop, send)
         if s.keeper.link.last_seq is not None:
             for line in s.watch.confirm(s.keeper.link.last_seq, s.model.robot_ids, {}, {}, 3.0).lines():
-                typer.echo(line, err=True)
+                echo(line)
 
-    _with_fleet(ctx, body)
+    with_fleet(target, body)

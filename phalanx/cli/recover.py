@@ -1,0 +1,33 @@
+"""``phalanx recover``: a crashed recording's complete records copied into a finished MCAP file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from phalanx.cli.options import fail
+from phalanx.errors import InputError
+
+
+def recover(
+    source: Annotated[
+        Path,
+        typer.Argument(help="MCAP file whose writer crashed (killed recorder or sim): no summary, maybe a torn tail."),
+    ],
+    out: Annotated[
+        Path, typer.Argument(help="New MCAP file to write: finished and indexed, opens in any MCAP reader.")
+    ],
+    force: Annotated[bool, typer.Option(help="Replace OUT if it exists.")] = False,
+) -> None:
+    """Copy every complete record of a crashed recording into a finished MCAP file."""
+    from phalanx.recording.recover import recover as recover_file  # start-up: only here
+
+    try:
+        result = recover_file(source, out, force=force)
+    except InputError as exc:
+        fail(str(exc))
+    for line in result.problems:
+        typer.echo(f"  {line}")
+    typer.echo(result.line())
