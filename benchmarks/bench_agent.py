@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from phalanx.agents.agent import Agent
+from phalanx.agents.circles import PerceptionParams, ScanGeometry, detect_circles
 from phalanx.agents.inputs import operator_input, scan_input
-from phalanx.agents.perception import PerceptionParams, ScanGeometry, detect_circles
 from phalanx.scenario.agent_config import AgentConfig
 from phalanx.wire.messages import OperatorCommand, Scan, pack_f32
 

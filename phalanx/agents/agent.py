@@ -25,9 +25,10 @@ from collections.abc import Callable
 import numpy as np
 
 from phalanx.agents.actuation import Drive, FrictionCompensator
+from phalanx.agents.circles import PerceptionParams
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import OperatorInput, ScanInput
-from phalanx.agents.perception import Perception, PerceptionParams
+from phalanx.agents.tracker import Perception
 from phalanx.scenario.agent_config import AgentConfig
 from phalanx.wire.messages import F32, Telemetry, VelocityCommand, pack_f32
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from phalanx.agents.inputs import OperatorInput
-from phalanx.agents.perception import Observation
+from phalanx.agents.tracker import Observation
 from phalanx.core.control import edge_errors, estimator_step, robot_velocity
 from phalanx.core.motion import combined_sigma, scale_ramp
 from phalanx.scenario.agent_config import AgentConfig

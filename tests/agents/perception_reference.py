@@ -1,4 +1,4 @@
-"""The array form of :func:`phalanx.agents.perception.detect_circles`, for tests only.
+"""The array form of :func:`phalanx.agents.circles.detect_circles`, for tests only.
 
 Every step vectorised over all beams and clusters (masks, ``reduceat``, ``bincount``), written
 before the pipeline moved its per-return work to plain floats; tests check that both find the
@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from phalanx.agents.perception import _FAR, _NO_CIRCLES, Circles, PerceptionParams, ScanGeometry, _consensus
+from phalanx.agents.circles import _FAR, NO_CIRCLES, Circles, PerceptionParams, ScanGeometry, _consensus
 
 
 def detect_circles(
@@ -61,7 +61,7 @@ def detect_circles(
     idx = np.flatnonzero(valid)
     L = len(idx)
     if L == 0:
-        return _NO_CIRCLES
+        return NO_CIRCLES
 
     # 2. segmentation: link[i] says beams idx[i] and idx[i + 1] (cyclically) are one object
     rk = r[idx]
@@ -79,7 +79,7 @@ def detect_circles(
     link = (gaps <= max_step) & (np.abs(steps) <= thr)
     brk = np.flatnonzero(~link)
     if len(brk) == 0:
-        return _NO_CIRCLES  # one closed contour all around: a room, not a neighbour
+        return NO_CIRCLES  # one closed contour all around: a room, not a neighbour
     if link[-1]:  # the last cluster wraps around the scan's seam: start the sequence with it
         shift = int(brk[-1]) + 1
         order = np.arange(shift, shift + L) % L
@@ -113,7 +113,7 @@ def detect_circles(
         cand &= dd <= near_radius_m + 2.0 * R
     sel = np.flatnonzero(cand)
     if len(sel) == 0:
-        return _NO_CIRCLES
+        return NO_CIRCLES
     # a surface seen at a grazing angle breaks into short pieces by range jumps; a piece lies on
     # the line through the returns right beside it (before and after, or two on one side),
     # a housing stands out of it (gaps[j] joins kept beam j to j + 1, cyclically)
@@ -141,7 +141,7 @@ def detect_circles(
     sel = sel[keep]
     m = len(sel)
     if m == 0:
-        return _NO_CIRCLES
+        return NO_CIRCLES
 
     # 4. known-radius circle fit, batched over the m candidates (beams labelled g = 0..m-1)
     lens = counts[sel]

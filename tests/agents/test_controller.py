@@ -7,7 +7,7 @@ import pytest
 
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import operator_input
-from phalanx.agents.perception import Observation
+from phalanx.agents.tracker import Observation
 from phalanx.scenario.limits import LimitsSpec
 from phalanx.wire.messages import OperatorCommand, pack_f32
 from tests.agents import synthetic as S

@@ -6,7 +6,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from phalanx.agents.perception import Perception, PerceptionParams, ScanGeometry, associate, detect_circles
+from phalanx.agents.circles import PerceptionParams, ScanGeometry, detect_circles
+from phalanx.agents.tracker import Perception, associate
 from tests.agents import synthetic as S
 
 NEIGHBOURS = np.array([(1.02, 0.03), (0.98, 1.01), (-0.02, 0.99)])  # robots 2, 3, 4 [m; body frame]

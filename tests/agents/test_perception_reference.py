@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from phalanx.agents import perception
-from phalanx.agents.perception import PerceptionParams, ScanGeometry, detect_circles
+from phalanx.agents import circles
+from phalanx.agents.circles import PerceptionParams, ScanGeometry, detect_circles
 from tests.agents import perception_reference as ref
 from tests.agents import synthetic as S
 
@@ -50,7 +50,7 @@ def random_scan(rng: np.random.Generator, beams: int, angle_min: float, incremen
 @pytest.mark.parametrize("float_returns", [0, 48, 10_000], ids=["arrays", "by-count", "floats"])
 def test_detect_circles_equals_its_array_form(layout, float_returns, monkeypatch):
     """Both ways of splitting a scan (per return in floats, or as arrays) find the reference's circles."""
-    monkeypatch.setattr(perception, "FLOAT_RETURNS", float_returns)
+    monkeypatch.setattr(circles, "FLOAT_RETURNS", float_returns)
     beams, angle_min, increment = layout
     geo = ScanGeometry(angle_min, increment, beams)
     rng = np.random.default_rng([beams, int(1000 * abs(angle_min))])

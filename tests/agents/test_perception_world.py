@@ -10,7 +10,7 @@ beams return from the chassis in front of it.
 import numpy as np
 
 from phalanx.agents.inputs import scan_input
-from phalanx.agents.perception import Perception
+from phalanx.agents.tracker import Perception
 from phalanx.scenario.agent_config import agent_config
 from phalanx.scenario.parse import parse_scenario_file
 from phalanx.scenario.resolve import resolve

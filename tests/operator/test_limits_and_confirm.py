@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import operator_input
-from phalanx.agents.perception import Observation
+from phalanx.agents.tracker import Observation
 from phalanx.cli import app
 from phalanx.errors import InputError, ScenarioError
 from phalanx.operator.commands import LimitError, OperatorModel, ShapeMotion, within_limits
