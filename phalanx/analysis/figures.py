@@ -39,7 +39,7 @@ from matplotlib.patches import Circle, Polygon
 
 from phalanx.analysis import report as rpt
 from phalanx.errors import InputError
-from phalanx.recording.reader import Recording
+from phalanx.recording.model import Recording
 from phalanx.scenario.schema import CircleObstacle, RectangleObstacle, WallObstacle
 
 DPI = 150

@@ -43,7 +43,7 @@ import numpy as np
 
 from phalanx.core.motion import motion_basis, motion_from_sigmas, scale_ramp
 from phalanx.errors import InputError
-from phalanx.recording.reader import Recording
+from phalanx.recording.model import Recording
 from phalanx.scenario.schema import Scenario
 from phalanx.wire.messages import unpack_f32
 

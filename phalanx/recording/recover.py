@@ -16,7 +16,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from phalanx.errors import InputError
-from phalanx.recording import reader as _reader
+from phalanx.recording.segment_io import SegmentRecords
 
 LIBRARY = "phalanx-recover"
 
@@ -57,7 +57,7 @@ def recover(source: str | Path, out: str | Path, *, force: bool = False) -> Reco
         raise InputError(f"recover {src} into a new file, not over itself: give another OUT path")
     if dst.exists() and not force:
         raise InputError(f"{dst} already exists; give a new OUT path, or --force to replace it")
-    segment = _reader._Segment(src)
+    segment = SegmentRecords(src)
     tmp = dst.with_name(dst.name + ".part")
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}

@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 
 from phalanx.errors import InputError
 from phalanx.recording import codec
-from phalanx.recording.reader import MAGIC, read_messages
+from phalanx.recording.segment_io import MAGIC, read_messages
 from phalanx.wire import keys
 
 
