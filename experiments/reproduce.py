@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import math
 import tempfile
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +49,8 @@ CAL = "paper_static_calibrated.toml"
 PAPER = ["agent.profile='paper'"]
 LONG = ["duration_s=300"]
 NO_BIAS = [f"robots.{i}.range_bias_m=0" for i in range(1, 5)]
-STICTION = ["world.friction_kinetic_m_s=0.005"]  # a moving robot keeps moving down to 0.5 cm/s
+DEADZONE = ["world.base='deadzone'", "world.friction_kinetic_m_s=0.015"]  # the open-loop base, no stiction
+STICTION = DEADZONE[:1] + ["world.friction_kinetic_m_s=0.005"]  # a moving robot keeps moving down to 0.5 cm/s
 IDEAL = ["sensor='ideal'", "world.lidar.noise_fraction=0", "world.lidar.noise_floor_m=0"]
 
 PAPER_ROWS = [
@@ -103,6 +105,10 @@ def run(path: Path, overrides: list[str], seed: int, tmp: Path) -> dict:
     late = c[np.searchsorted(t, 30.0) :]
     shape_err = np.abs(shape_errors(rec))
     mu_err = [abs(e.mu_error_m) for e in rep.edges if e.mu_error_m is not None]
+    mu_final = [abs(e.mu_error_final_m) for e in rep.edges if e.mu_error_final_m is not None]
+    moved = c[-1] - c[0]
+    pure = drift_velocity(shapes.square(), np.array([r.range_bias_m for r in scn.robots])) if scn.n == 4 else None
+    turn = math.radians(scn.world.formation_rotation_deg)
     mu_std = [e.mu_hat_std_m for e in rep.edges if e.mu_hat_std_m is not None]
     i100 = np.searchsorted(t, 100.0)
     threshold = scn.world.friction_deadzone_m_s
@@ -123,9 +129,29 @@ def run(path: Path, overrides: list[str], seed: int, tmp: Path) -> dict:
         speed=float(np.linalg.norm(c[-1] - c[i100]) / (t[-1] - t[i100])) if i100 < len(t) - 1 else None,
         shape=float(np.median(shape_err[t >= 30.0].max(axis=1))) if (t >= 30.0).any() else rep.final_shape_error_m,
         mu=max(mu_err) if mu_err else None,
+        mu_final=max(mu_final) if mu_final else None,
+        angle=_angle_deg(moved, pure, turn) if pure is not None and np.linalg.norm(pure) > 1e-9 else None,
+        pure=float(np.linalg.norm(pure)) if pure is not None else None,
         jitter=max(mu_std) if mu_std else None,
-        scenario=scn,
     )
+
+
+def _angle_deg(moved: np.ndarray, pure_shape: np.ndarray, turn_rad: float) -> float:
+    """The angle [deg] between the centroid's displacement (2,) [m; world frame] and the pure law's
+    drift (2,) [m/s; shape frame], the shape frame turned by ``turn_rad`` in the world."""
+    c, s_ = math.cos(turn_rad), math.sin(turn_rad)
+    pure = np.array([c * pure_shape[0] - s_ * pure_shape[1], s_ * pure_shape[0] + c * pure_shape[1]])
+    cos = float(moved @ pure / (np.linalg.norm(moved) * np.linalg.norm(pure) + 1e-300))
+    return math.degrees(math.acos(max(-1.0, min(1.0, cos))))
+
+
+def run_many(jobs: list[tuple[Path, list[str], int]], tmp: Path, workers: int) -> list[dict]:
+    """:func:`run` for each ``(path, overrides, seed)``, on ``workers`` processes (1: in this one)."""
+    if workers <= 1:
+        return [run(path, overrides, seed, tmp) for path, overrides, seed in jobs]
+    with ProcessPoolExecutor(workers) as pool:
+        futures = [pool.submit(run, path, overrides, seed, tmp) for path, overrides, seed in jobs]
+        return [f.result() for f in futures]
 
 
 def fmt(values, scale=1.0):
@@ -224,6 +250,103 @@ def friction_part(seeds: range, tmp: Path) -> None:
         )
 
 
+COMPENSATOR = ["agent.friction_compensation_m_s=0.015"]  # the pulse-width compensator at the breakaway
+
+BASES = [
+    ("PI base, paper profile", PAPER, ("uncalibrated", "zero biases", "calibrated")),
+    ("PI base, phalanx profile (the base's loop)", [], ("uncalibrated", "calibrated")),
+    ("PI base, phalanx profile + compensator", COMPENSATOR, ("uncalibrated", "calibrated")),
+    ("dead-zone base, paper profile", PAPER + DEADZONE, ("uncalibrated", "zero biases", "calibrated")),
+    ("dead-zone base, phalanx profile (compensator)", DEADZONE, ("uncalibrated", "calibrated")),
+]
+"""The bases part's rows: (label, overrides, runs); a run is the uncalibrated example, the same with
+zero biases, or the calibrated example, each 300 s. The phalanx profile compensates friction by
+default on the dead-zone base only (the PI base's own loop executes slow commands)."""
+
+BASE_RUNS = {"uncalibrated": (UNCAL, []), "zero biases": (UNCAL, NO_BIAS), "calibrated": (CAL, LONG)}
+
+BASE_SWEEP = [
+    ("ki 2.5/s", ["world.pi.ki_per_s=2.5"]),
+    ("ki 10/s", ["world.pi.ki_per_s=10.0"]),
+    ("kp 0.2", ["world.pi.kp=0.2"]),
+    ("kp 1", ["world.pi.kp=1.0"]),
+    ("kinetic 0.5 cm/s", ["world.friction_kinetic_m_s=0.005"]),
+    ("kinetic 1.3 cm/s", ["world.friction_kinetic_m_s=0.013"]),
+    (
+        "Stribeck 1.5 -> 0.3 cm/s, 5 mm/s wide",
+        ["world.friction_kinetic_m_s=0.003", "world.pi.stribeck_speed_m_s=0.005"],
+    ),
+]
+"""The base sweep's variants of the PI base (paper profile), each away from the examples' defaults
+(kp 0.5, ki 5/s, kinetic 1 cm/s, no Stribeck curve) in one parameter."""
+
+
+def _base_header() -> None:
+    print(
+        f"{'base, profile':46s} {'run':13s} {'moved [cm]':>12s} {'angle* [deg]':>13s} {'wander** [cm]':>14s} "
+        f"{'rate***':>14s} {'|mu err| 30 s [mm]':>19s} {'|mu err| end [mm]':>18s}"
+    )
+
+
+def _base_row(label: str, run_label: str, rows: list[dict]) -> None:
+    col = lambda k: [r[k] for r in rows]  # noqa: E731
+    rate = [None if r["pure"] is None or r["speed"] is None else r["speed"] / r["pure"] for r in rows]
+    print(
+        f"{label:46s} {run_label:13s} {fmt(col('total'), 100):>12s} {fmt(col('angle')):>13s} "
+        f"{fmt(col('wander'), 100):>14s} {fmt(rate):>14s} {fmt(col('mu'), 1000):>19s} {fmt(col('mu_final'), 1000):>18s}",
+        flush=True,
+    )
+
+
+def _base_footer() -> None:
+    print(
+        "* between the centroid's displacement and the pure law's drift; ** largest centroid displacement after "
+        "t = 30 s (the report's centroid_wander_m);\n*** centroid speed from t = 100 s to the end over the pure "
+        "law's (3.317 mm/s; n/a at zero biases); |mu err|: max over edges, the estimate averaged over the last 30 s "
+        "and its final value"
+    )
+
+
+def bases_part(seeds: range, tmp: Path, workers: int = 1) -> None:
+    """The three bases side by side (issue: the paper's robots modelled): the paper profile on the
+    dead-zone and on the PI base, and the compensated (phalanx) profile on both, 300 s each."""
+    print(
+        f"The paper's square on each base: median (worst) over seeds {seeds.start}..{seeds.stop - 1}, LIDAR, 300 s, "
+        "the example's biases (mu_1 = 6 mm), 0.2 % range noise, 2 % chassis spikes"
+    )
+    _base_header()
+    for label, overrides, runs in BASES:
+        for run_label in runs:
+            name, extra = BASE_RUNS[run_label]
+            rows = run_many([(EXAMPLES / name, overrides + extra, s_) for s_ in seeds], tmp, workers)
+            _base_row(label, run_label, rows)
+    _base_footer()
+    print("drift / pure law with the ideal noise-free sensor, uncalibrated, median (range) over the same seeds:")
+    for label, overrides in (
+        ("PI base, phalanx profile (the base's loop)", []),
+        ("PI base, phalanx profile + compensator", COMPENSATOR),
+        ("dead-zone base, phalanx profile (compensator)", DEADZONE),
+    ):
+        rows = run_many([(EXAMPLES / UNCAL, IDEAL + overrides, s_) for s_ in seeds], tmp, workers)
+        rate = [r["speed"] / r["pure"] for r in rows]
+        print(f"  {label:46s} {np.median(rate):.4f} ({min(rate):.4f}-{max(rate):.4f})", flush=True)
+
+
+def base_sweep_part(seeds: range, tmp: Path, workers: int = 1) -> None:
+    """The paper profile on the PI base with its gain and the floor's kinetic friction moved."""
+    print(
+        f"The paper profile on the PI base, one parameter moved: median (worst) over seeds {seeds.start}.."
+        f"{seeds.stop - 1}, LIDAR, 300 s"
+    )
+    _base_header()
+    for label, overrides in BASE_SWEEP:
+        for run_label in ("uncalibrated", "calibrated"):
+            name, extra = BASE_RUNS[run_label]
+            rows = run_many([(EXAMPLES / name, PAPER + overrides + extra, s_) for s_ in seeds], tmp, workers)
+            _base_row(label, run_label, rows)
+    _base_footer()
+
+
 REGIME_B4_M = 0.0135
 """Robot 4's bias in the regime part [m]: with mu_1 = 6 mm kept, the steady command nears the threshold."""
 
@@ -305,9 +428,12 @@ def motion_part(seeds: range, tmp: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument(
-        "--part", default="all", choices=["biases", "paper", "regime", "friction", "phase", "motion", "all"]
+        "--part",
+        default="all",
+        choices=["biases", "bases", "base-sweep", "paper", "regime", "friction", "phase", "motion", "all"],
     )
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--jobs", type=int, default=1, help="runs at once, each in a process of its own (bases parts)")
     args = ap.parse_args()
     seeds = range(1, args.seeds + 1)
     with tempfile.TemporaryDirectory() as d:
@@ -322,6 +448,10 @@ def main() -> None:
         ):
             if args.part in (part, "all"):
                 fn(seeds, tmp)
+                print()
+        for part, base_fn in (("bases", bases_part), ("base-sweep", base_sweep_part)):
+            if args.part in (part, "all"):
+                base_fn(seeds, tmp, args.jobs)
                 print()
 
 

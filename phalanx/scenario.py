@@ -196,7 +196,8 @@ class AgentSpec(_Spec, frozen=True):
                 ge=0,
                 description=(
                     "breakaway speed the sigma-delta friction compensator pulses at, 0 for none; default: "
-                    "world.friction_deadzone_m_s (phalanx), 0 (paper)"
+                    "world.friction_deadzone_m_s (phalanx profile on the deadzone base), 0 (paper profile, or the pi "
+                    "base, whose own loop executes slow commands)"
                 ),
             ),
         ]
@@ -282,14 +283,64 @@ class BodySpec(_Spec, frozen=True):
     chassis_offset_m: Annotated[float, Meta(description="the chassis is centred this far behind the sensor")] = 0.15
 
 
+PI_BASE_MIN_RATE_HZ = 200.0
+"""The slowest physics rate [Hz] at which the PI base's wheel-speed loop is integrated."""
+
+
+class WheelLoopSpec(_Spec, frozen=True):
+    """The wheel-speed PI loop of a base with integral action (``world.base = "pi"``).
+
+    The loop's drive runs the motor once it exceeds the floor's friction threshold (the breakaway
+    ``world.friction_deadzone_m_s`` from rest, ``world.friction_kinetic_m_s`` or the Stribeck
+    curve while moving); it is integrated on every physics tick (``world.physics_rate_hz``, at
+    least 200 Hz), its integrator kept across commands and reset by the motor watchdog.
+    """
+
+    kp: Annotated[
+        float, Meta(ge=0, le=10, description="proportional gain of the wheel-speed loop (drive per speed error)")
+    ] = 0.5
+    ki_per_s: Annotated[
+        float,
+        Meta(gt=0, le=100, description="integral gain of the wheel-speed loop", extra={"unit": "1/s"}),
+    ] = 5.0
+    motor_time_constant_s: Annotated[
+        float, Meta(gt=0, le=5, description="first-order lag of the motor's speed behind the loop's drive")
+    ] = 0.1
+    stribeck_speed_m_s: Annotated[
+        float,
+        Meta(
+            ge=0,
+            description=(
+                "width of the Stribeck curve: the threshold falls from the breakaway to the kinetic level as "
+                "exp(-(speed / this)^2); 0: straight to the kinetic level once moving"
+            ),
+        ),
+    ] = 0.0
+
+
 class WorldSpec(_Spec, frozen=True):
     physics_rate_hz: Annotated[
         float, Meta(gt=0, description="fixed integration rate, zero-order hold on each robot's last command")
     ] = 100.0
     max_speed_m_s: Annotated[float, Meta(gt=0, description="speed saturation")] = 1.0
+    base: Annotated[
+        Literal["deadzone", "pi"],
+        Meta(
+            description=(
+                "the robots' base: deadzone (open loop: a command under the breakaway does not move the robot) or pi "
+                "(a wheel-speed PI loop over the same friction: see world.pi)"
+            )
+        ),
+    ] = "deadzone"
     friction_deadzone_m_s: Annotated[
         float,
-        Meta(ge=0, description=("commanded speeds below this do not move the robot (the paper's floor friction)")),
+        Meta(
+            ge=0,
+            description=(
+                "the floor's breakaway (the paper's floor friction): on the deadzone base a commanded speed below it "
+                "does not move the robot; on the pi base the motor drive must exceed it to start a robot at rest"
+            ),
+        ),
     ] = 0.015
     friction_kinetic_m_s: (
         Annotated[
@@ -297,14 +348,15 @@ class WorldSpec(_Spec, frozen=True):
             Meta(
                 ge=0,
                 description=(
-                    "stiction: a moving robot keeps moving while its command is at least this (kinetic friction), "
-                    "a robot at rest needs friction_deadzone_m_s; at most friction_deadzone_m_s; default: "
-                    "friction_deadzone_m_s (a hard dead-zone, no stiction)"
+                    "kinetic friction: a moving robot keeps moving while its command (deadzone base) or its drive "
+                    "(pi base) is at least this, a robot at rest needs friction_deadzone_m_s; at most "
+                    "friction_deadzone_m_s; default: friction_deadzone_m_s (no stiction)"
                 ),
             ),
         ]
         | None
     ) = None
+    pi: WheelLoopSpec = WheelLoopSpec()
     command_timeout_s: Annotated[
         float, Meta(gt=0, description="motor watchdog: a robot with no fresh command stops")
     ] = 0.6
@@ -547,14 +599,17 @@ def agent_software(scenario: Scenario) -> tuple[Literal["robust", "paper"], floa
 
     Explicit ``agent`` fields win; otherwise the profile decides: ``"phalanx"`` compensates at
     the platform's own breakaway speed (``world.friction_deadzone_m_s``: a robot knows its base,
-    and a base without friction gets no compensation), ``"paper"`` sends plain commands.
+    and a base without friction gets no compensation) on the dead-zone base, and not at all on
+    the PI base, whose wheel-speed loop already executes commands under the breakaway;
+    ``"paper"`` sends plain commands.
     """
     a = scenario.agent
     perception: Literal["robust", "paper"] = a.perception or ("paper" if a.profile == "paper" else "robust")
     if a.friction_compensation_m_s is not None:
         breakaway = a.friction_compensation_m_s
     else:
-        breakaway = 0.0 if a.profile == "paper" else scenario.world.friction_deadzone_m_s
+        compensates = a.profile == "phalanx" and scenario.world.base == "deadzone"
+        breakaway = scenario.world.friction_deadzone_m_s if compensates else 0.0
     return perception, float(breakaway)
 
 
@@ -1257,6 +1312,13 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
             "world.lidar.min_range_m",
             f"{w.lidar.min_range_m!r} is not below max_range_m "
             f"({w.lidar.max_range_m!r}); make the LIDAR's range window non-empty",
+            source,
+        )
+    if w.base == "pi" and w.physics_rate_hz < PI_BASE_MIN_RATE_HZ:
+        raise ScenarioError(
+            "world.physics_rate_hz",
+            f"{w.physics_rate_hz:g} is too slow for world.base = 'pi': its wheel-speed loop runs on the physics "
+            f"ticks; set world.physics_rate_hz to at least {PI_BASE_MIN_RATE_HZ:g}",
             source,
         )
     for k in range(1, len(scn.script)):

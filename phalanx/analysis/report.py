@@ -50,6 +50,7 @@ from phalanx.wire.messages import unpack_f32
 TOLERANCE_M = 0.02
 WINDOW_S = 5.0
 ESTIMATE_WINDOW_S = 30.0
+WANDER_FROM_S = 30.0
 TRANSIENT_S = 2.0
 
 
@@ -63,6 +64,8 @@ class EdgeReport(msgspec.Struct, kw_only=True):
     of the two ends together). ``mu_hat_m`` estimates ``mu_true_m`` (for an edge estimated at both ends: tail's estimate
     minus head's), ``mu_error_m = mu_hat_m - mu_true_m``; ``mu_hat_tail_m`` / ``mu_hat_head_m``
     each end's own estimate where that end estimates the edge (None elsewhere).
+    ``mu_hat_final_m`` is the estimate's last value (for a both-ends edge, tail's last minus
+    head's), ``mu_error_final_m = mu_hat_final_m - mu_true_m``.
     """
 
     edge: tuple[int, int]
@@ -77,6 +80,8 @@ class EdgeReport(msgspec.Struct, kw_only=True):
     mu_hat_tail_m: float | None
     mu_hat_head_m: float | None
     mu_hat_std_m: float | None
+    mu_hat_final_m: float | None = None
+    mu_error_final_m: float | None = None
     error_tail_m: float | None
     error_head_m: float | None
 
@@ -141,8 +146,11 @@ class Report(msgspec.Struct, kw_only=True):
     end (None if never settled): ``centroid_displacement_m`` the centroid's true displacement,
     ``commanded_displacement_m`` what the operator's commands moved it by (module docstring), and
     ``centroid_drift_m`` the length of their difference, the motion nobody commanded (for a run
-    without operator motion, the displacement). ``driven``: some operator command asked for
-    motion. ``final_shape_error_m``: max over edges of the shape error at the end;
+    without operator motion, the displacement). ``centroid_wander_m``: after the estimators have
+    converged, the largest distance of the centroid, net of the commanded motion, from where it
+    was at ``wander_from_s`` (30 s, or half the run if that is shorter), over the rest of the
+    run; the drift since settling also holds the estimators' start-up transient, this does
+    not. ``driven``: some operator command asked for motion. ``final_shape_error_m``: max over edges of the shape error at the end;
     ``rms_shape_error_m``: RMS over edges and samples in the window. ``final_speed_max_m_s``:
     max over robots of the speed averaged over the window.
     """
@@ -159,6 +167,8 @@ class Report(msgspec.Struct, kw_only=True):
     estimate_window_s: float
     settling_time_s: float | None
     centroid_drift_m: float | None
+    wander_from_s: float
+    centroid_wander_m: float
     centroid_displacement_m: float | None
     commanded_displacement_m: float | None
     driven: bool
@@ -490,26 +500,35 @@ def compute_report(
         displacement = float(np.linalg.norm(raw))
         moved_by_command = float(np.linalg.norm(cmd))
         drift = float(np.linalg.norm(raw - cmd))
+    wander_from = min(WANDER_FROM_S, 0.5 * (t_end - t0))
+    i_wander = int(np.searchsorted(t, t0 + wander_from))
+    uncommanded = centroids[i_wander:] - commanded[i_wander:]
+    wander = float(np.linalg.norm(uncommanded - uncommanded[0], axis=1).max())
 
     mean_speed = truth.speeds[window].mean(axis=0)  # (n,)
     mu_true = true_discrepancy(recording)[-1]
 
     edges = []
     for k, ((i, j), (estimator, by, _first, _second)) in enumerate(zip(scenario.edges, edge_roles(scenario))):
-        ends, spread = {}, []
+        ends, last, spread = {}, {}, []
         for me, other in ((i, j), (j, i)):
             if me in by:
                 tt, mh = telemetry_column(recording, me, other, "muhat")
                 late = mh[tt >= t_end - estimate_window_s]
                 ends[me] = _mean(late)
+                reported = mh[np.isfinite(mh)]
+                last[me] = float(reported[-1]) if len(reported) else None
                 late = late[np.isfinite(late)]
                 spread.append(float(np.var(late)) if len(late) else math.nan)
         mu_std = _num(math.sqrt(sum(spread))) if spread else None
         end_i, end_j = ends.get(i), ends.get(j)
         if len(by) == 2:
             mu_hat = None if end_i is None or end_j is None else end_i - end_j
+            last_i, last_j = last.get(i), last.get(j)
+            mu_final = None if last_i is None or last_j is None else last_i - last_j
         else:
             mu_hat = None if estimator is None else ends.get(estimator)
+            mu_final = None if estimator is None else last.get(estimator)
         tt, e_tail = telemetry_column(recording, i, j, "errors")
         th, e_head = telemetry_column(recording, j, i, "errors")
         edges.append(
@@ -526,6 +545,8 @@ def compute_report(
                 mu_hat_tail_m=ends.get(i),
                 mu_hat_head_m=ends.get(j),
                 mu_hat_std_m=mu_std,
+                mu_hat_final_m=mu_final,
+                mu_error_final_m=None if mu_final is None else float(mu_final - mu_true[k]),
                 error_tail_m=_mean(e_tail[tt >= t_end - window_s]),
                 error_head_m=_mean(e_head[th >= t_end - window_s]),
             )
@@ -586,6 +607,8 @@ def compute_report(
         estimate_window_s=estimate_window_s,
         settling_time_s=settling_time,
         centroid_drift_m=drift,
+        wander_from_s=wander_from,
+        centroid_wander_m=wander,
         centroid_displacement_m=displacement,
         commanded_displacement_m=moved_by_command,
         driven=driven,
@@ -637,18 +660,21 @@ def format_report(report: Report) -> str:
         f"{report.duration_s:.1f} s recorded ({status})",
         f"settling (all distances within {report.tolerance_m * 1000:.0f} mm): {settle}",
         f"centroid drift since settling: {drift}",
+        f"centroid wander after t = {report.wander_from_s:g} s: {report.centroid_wander_m:.3f} m "
+        f"({'net of the commanded motion, ' if report.driven else ''}largest distance from where it was then)",
         f"final shape error: max {report.final_shape_error_m * 1000:.1f} mm, "
         f"RMS over the last {report.window_s:.0f} s {report.rms_shape_error_m * 1000:.1f} mm (scale {report.final_scale:g})",
         f"final speed (max over robots, mean over the last {report.window_s:.0f} s): {report.final_speed_max_m_s * 100:.2f} cm/s",
         "",
-        "edge     estimator  mu_true  mu_hat  mu_err  hat_tail hat_head  err_tail err_head  [mm]",
+        "edge     estimator  mu_true  mu_hat  mu_err  mu_end  hat_tail hat_head  err_tail err_head  [mm]",
     ]
     for e in report.edges:
         who = "-" if e.estimator is None else ("both" if len(e.estimated_by) == 2 else str(e.estimator))
         lines.append(
             f"{e.edge[0]}-{e.edge[1]:<6} {who:>9}  {_mm(e.mu_true_m)}  {_mm(e.mu_hat_m)}  {_mm(e.mu_error_m)}  "
-            f"{_mm(e.mu_hat_tail_m)}   {_mm(e.mu_hat_head_m)}  {_mm(e.error_tail_m)}   {_mm(e.error_head_m)}"
+            f"{_mm(e.mu_hat_final_m)}  {_mm(e.mu_hat_tail_m)}   {_mm(e.mu_hat_head_m)}  {_mm(e.error_tail_m)}   {_mm(e.error_head_m)}"
         )
+    lines.append(f"(mu_hat, mu_err: mean over the last {report.estimate_window_s:g} s; mu_end: the final value)")
     lines += ["", "robot  ticks  rate[Hz]  lost[%]  dropped  compute[ms]"]
     for r in report.per_robot:
         rate = "  n/a" if r.tick_rate_hz is None else f"{r.tick_rate_hz:5.2f}"

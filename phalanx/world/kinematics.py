@@ -137,3 +137,123 @@ def relatch(motion: Motion, robots, t_latch: float, velocity, stop) -> Motion:
         vel[i, 0], vel[i, 1] = vx, vy
         halt[i] = s
     return Motion(start, anchor, vel, halt)
+
+
+# ------------------------------------------------------------------ the wheel-speed PI base
+
+
+@dataclass(frozen=True)
+class WheelLoop:
+    """Parameters of a base whose wheel-speed loop integrates its error (``world.base = "pi"``).
+
+    A proportional-integral speed loop sees the wheels' speed (encoders) and drives the motor;
+    the drive ``d`` [m/s] is the speed the motor runs at once it turns, reached with a
+    first-order lag. Friction on the floor decides whether it turns (stiction)::
+
+        e  = u - v                  u the command (saturated at max_speed), v the base's velocity
+        z' = ki * e                 the integrator [m/s], kept across commands, each axis within max_speed + static
+        d  = kp * e + z
+        tau * v' = d - v            while |d| > f(|v|), else v = 0 (the floor holds the robot)
+
+    The friction threshold ``f`` is a speed: ``f(0) = static`` (the breakaway, from rest) and
+    ``f(s) = kinetic + (static - kinetic) * exp(-(s / stribeck)^2)`` while moving (a Stribeck
+    curve; ``stribeck = 0``: ``kinetic`` at any speed). A command under the breakaway still
+    moves the robot: the integrator winds the drive up to the breakaway, the robot slips off,
+    runs past the command, the drive falls under the kinetic threshold and it sticks again
+    (stick-slip), at a mean speed that the integrator holds to the command. ``kp`` [-],
+    ``ki`` [1/s], ``tau`` [s], speeds [m/s], ``dt`` [s] the integration step (one physics tick).
+    """
+
+    kp: float
+    ki: float
+    tau: float
+    static: float
+    kinetic: float
+    stribeck: float
+    max_speed: float
+    dt: float
+
+
+@dataclass(frozen=True, eq=False)
+class WheelLoopState:
+    """The PI bases of n robots: ``velocity`` (n, 2) [m/s; body frame] held over the last tick,
+    ``integral`` (n, 2) [m/s] the speed loop's integrator (each axis within ``max_speed + static``), ``enabled`` (n,) 1.0 while the loop
+    drives the motor and 0.0 after the motor watchdog (drive off, integrator held at zero)."""
+
+    velocity: np.ndarray
+    integral: np.ndarray
+    enabled: np.ndarray
+
+    @staticmethod
+    def at_rest(n: int) -> WheelLoopState:
+        """n bases standing still, integrators at zero, motors enabled."""
+        return WheelLoopState(np.zeros((n, 2)), np.zeros((n, 2)), np.ones(n))
+
+
+def friction_speed(speed: np.ndarray, loop: WheelLoop) -> np.ndarray:
+    """The drive [m/s] the floor holds at ``speed`` (n,) [m/s]: the breakaway at rest, the Stribeck
+    curve (or the kinetic level) while moving."""
+    if loop.stribeck > 0.0:
+        moving = loop.kinetic + (loop.static - loop.kinetic) * np.exp(-((speed / loop.stribeck) ** 2))
+    else:
+        moving = np.full_like(speed, loop.kinetic)
+    return np.where(speed > 0.0, moving, loop.static)
+
+
+def saturate(command: np.ndarray, max_speed: float) -> np.ndarray:
+    """Commands (n, 2) [m/s] cut down to ``max_speed`` [m/s] in norm, their direction kept."""
+    speed = np.hypot(command[:, 0], command[:, 1])
+    over = speed > max_speed
+    if not over.any():
+        return command
+    out = command.copy()
+    out[over] *= (max_speed / speed[over])[:, None]
+    return out
+
+
+def wheel_loop_step(state: WheelLoopState, command: np.ndarray, loop: WheelLoop) -> WheelLoopState:
+    """One physics tick of n PI bases: the velocity (n, 2) [m/s; body frame] they hold over the tick.
+
+    ``command`` (n, 2) [m/s; body frame], already saturated (:func:`saturate`); zero for a robot
+    whose watchdog fired. Explicit Euler on the loop and the motor lag, the friction threshold
+    taken at the speed of the tick before. The input is not changed.
+    """
+    v, en = state.velocity, state.enabled[:, None]
+    err = command - v
+    limit = loop.max_speed + loop.static
+    z = np.clip((state.integral + (loop.ki * loop.dt) * err) * en, -limit, limit)
+    drive = (loop.kp * err + z) * en
+    a = loop.dt / loop.tau
+    speed = np.hypot(v[:, 0], v[:, 1])
+    runs = np.hypot(drive[:, 0], drive[:, 1]) > friction_speed(speed, loop)
+    velocity = (v + a * (drive - v)) * runs[:, None]
+    return WheelLoopState(velocity, z, state.enabled)
+
+
+def wheel_loop_run(
+    state: WheelLoopState, command: np.ndarray, loop: WheelLoop, first_tick: int, ticks: int, watchdog: np.ndarray
+) -> tuple[WheelLoopState, np.ndarray]:
+    """``ticks`` physics ticks of n PI bases from tick ``first_tick`` on, the command held.
+
+    ``command`` (n, 2) [m/s; body frame], saturated; ``watchdog`` (n,) the tick at which each
+    robot's motor watchdog fires (from then on its command is zero, its drive off and its
+    integrator reset to zero). Returns the state after the last tick and the velocities (ticks,
+    n, 2) [m/s; body frame] held over each tick. The inputs are not changed.
+    """
+    n = len(command)
+    out = np.empty((ticks, n, 2))
+    u = command * state.enabled[:, None]
+    fire = watchdog[state.enabled > 0.0]
+    next_fire = int(fire.min()) if len(fire) else None
+    for j in range(ticks):
+        k = first_tick + j
+        if next_fire is not None and k >= next_fire:
+            stale = watchdog <= k
+            u = np.where(stale[:, None], 0.0, u)
+            enabled = np.where(stale, 0.0, state.enabled)
+            state = WheelLoopState(state.velocity, state.integral * enabled[:, None], enabled)
+            later = watchdog[enabled > 0.0]
+            next_fire = int(later.min()) if len(later) else None
+        state = wheel_loop_step(state, u, loop)
+        out[j] = state.velocity
+    return state, out

@@ -51,6 +51,9 @@ from phalanx.world import lidar as lid
 BEARING_NOISE_RAD = math.radians(0.2)
 """Standard deviation of the ideal sensor's bearing noise [rad]."""
 
+_NO_WATCHDOG = 2**62
+"""The watchdog tick of a PI base that has had no command (never)."""
+
 
 class World:
     """Ground truth and sensors of the fleet in ``scenario``; randomness from ``rng`` only.
@@ -97,6 +100,21 @@ class World:
         self._obstacles = lid.obstacles_from_spec(scenario.obstacles)
 
         self._motion = kin.Motion.at_rest([r.position_m for r in robots])
+        # The PI base (world.base = "pi"): its wheel-speed loops, stepped on every physics tick.
+        self._wheels: kin.WheelLoop | None = None
+        if w.base == "pi":
+            self._wheels = kin.WheelLoop(
+                kp=float(w.pi.kp),
+                ki=float(w.pi.ki_per_s),
+                tau=float(w.pi.motor_time_constant_s),
+                static=self._deadzone,
+                kinetic=self._kinetic,
+                stribeck=float(w.pi.stribeck_speed_m_s),
+                max_speed=self._max_speed,
+                dt=1.0 / self._rate,
+            )
+        self._reset_wheels()
+        self._cos, self._sin = np.cos(self._headings), np.sin(self._headings)
         self._tick = 0
         self._time = 0.0
         self._pending: dict[int, tuple[float, float, float]] = {}
@@ -224,6 +242,7 @@ class World:
         self._time = t
         self._tick = kin.tick_at_or_before(t, self._rate)
         self._pending.clear()
+        self._reset_wheels()
         m = kin.Motion.at_rest(pos)
         self._motion = kin.Motion(np.full(self._n, t), m.anchor, m.velocity, m.stop)
         self._hist[:] = 0.0
@@ -268,6 +287,8 @@ class World:
         m.anchor[i] = p
         self._motion = m
         self._pending.pop(i, None)
+        self._wheel_state.velocity[i] = 0.0
+        self._wheel_state.integral[i] = 0.0
         self._record(t)
 
     def next_scan_time(self) -> float:
@@ -286,6 +307,8 @@ class World:
         if until < self._time:
             raise ValueError(f"until={until!r} is before the world time {self._time!r}; time only moves forward")
         target = kin.tick_at_or_before(until, self._rate)
+        if self._wheels is not None:
+            return self._advance_wheels(self._wheels, until, target)
         if target > self._tick:
             if self._pending:
                 self._latch(self._tick + 1)
@@ -311,13 +334,86 @@ class World:
         self._motion = kin.relatch(self._motion, idx, t_latch, vel, stop)
         self._record(t_latch)
 
-    def _record(self, t_latch: float) -> None:
-        if self._nhist == self._hist.shape[2]:
+    def _reset_wheels(self) -> None:
+        """PI bases at rest: no velocity, integrators at zero, no command, no watchdog pending."""
+        self._wheel_state = kin.WheelLoopState.at_rest(self._n)
+        self._wheel_command = np.zeros((self._n, 2))
+        self._wheel_watchdog = np.full(self._n, _NO_WATCHDOG, dtype=np.int64)
+
+    def _advance_wheels(self, wheels: kin.WheelLoop, until: float, target: int) -> list[ScanMessage]:
+        """:meth:`advance` on the PI base: every physics tick up to ``target`` stepped, in chunks
+        that the pose history holds, each chunk's finished scans cast before the next."""
+        out: list[ScanMessage] = []
+        while True:
+            if self._tick < target:
+                if self._pending:
+                    self._latch_wheels(self._tick + 1)
+                self._run_wheels(wheels, min(target, self._tick + self._keep))
+            done = self._tick >= target
+            horizon = until if done else min(until, (self._tick + 1) / self._rate)
+            if self._next_stamp <= horizon:
+                out.extend(self._finish_scans(horizon))
+            if done:
+                break
+        self._time = until
+        return out
+
+    def _latch_wheels(self, tick: int) -> None:
+        """The pending commands become the PI loops' commands at ``tick`` (saturated, body frame);
+        each re-arms its robot's watchdog and re-enables its motor."""
+        for i, (vx, vy, t_applied) in self._pending.items():
+            self._wheel_command[i] = (vx, vy)
+            self._wheel_watchdog[i] = max(kin.watchdog_tick(t_applied, self._timeout, self._rate), tick)
+            self._wheel_state.enabled[i] = 1.0
+        self._pending.clear()
+        self._wheel_command = kin.saturate(self._wheel_command, self._max_speed)
+
+    def _run_wheels(self, wheels: kin.WheelLoop, end: int) -> None:
+        """Step the PI bases through ticks ``tick + 1 .. end`` and record each tick's motion."""
+        first = self._tick + 1
+        ticks = end - self._tick
+        self._wheel_state, body = kin.wheel_loop_run(
+            self._wheel_state, self._wheel_command, wheels, first, ticks, self._wheel_watchdog
+        )
+        vx = self._cos * body[:, :, 0] - self._sin * body[:, :, 1]  # (ticks, n) [m/s; world frame]
+        vy = self._sin * body[:, :, 0] + self._cos * body[:, :, 1]
+        dt = 1.0 / self._rate
+        # anchors tick by tick, p[k + 1] = p[k] + dt v[k], summed in order from the last tick's
+        # motion: the same additions however advance() calls split time, so the same bits
+        m = self._motion
+        ax = np.add.accumulate(np.vstack([m.anchor[:, 0] + dt * m.velocity[:, 0], dt * vx[:-1]]), axis=0)
+        ay = np.add.accumulate(np.vstack([m.anchor[:, 1] + dt * m.velocity[:, 1], dt * vy[:-1]]), axis=0)
+        starts = np.arange(first, end + 1) / self._rate
+        self._make_room(ticks)
+        j = self._nhist
+        h = self._hist
+        h[0, :, j : j + ticks] = ax.T
+        h[1, :, j : j + ticks] = ay.T
+        h[2, :, j : j + ticks] = vx.T
+        h[3, :, j : j + ticks] = vy.T
+        h[4, :, j : j + ticks] = starts
+        h[5, :, j : j + ticks] = np.inf
+        self._hist_start[j : j + ticks] = starts
+        self._nhist = j + ticks
+        self._motion = kin.Motion(
+            np.full(self._n, starts[-1]),
+            np.stack([ax[-1], ay[-1]], axis=1),
+            np.stack([vx[-1], vy[-1]], axis=1),
+            np.full(self._n, np.inf),
+        )
+        self._tick = end
+
+    def _make_room(self, entries: int) -> None:
+        """Drop the older half of the pose history if ``entries`` more would not fit."""
+        if self._nhist + entries > self._hist.shape[2]:
             keep = self._keep
-            self._hist[:, :, :keep] = self._hist[:, :, -keep:]
-            self._hist_start[:keep] = self._hist_start[-keep:]
+            self._hist[:, :, :keep] = self._hist[:, :, self._nhist - keep : self._nhist]
+            self._hist_start[:keep] = self._hist_start[self._nhist - keep : self._nhist]
             self._hist_start[keep:] = np.inf
             self._nhist = keep
+
+    def _record(self, t_latch: float) -> None:
+        self._make_room(1)
         j = self._nhist
         m = self._motion
         h = self._hist

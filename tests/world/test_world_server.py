@@ -22,7 +22,7 @@ SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "paper_static_cali
 
 @pytest.fixture(scope="module")
 def scenario():
-    return load_scenario(SCENARIO)
+    return load_scenario(SCENARIO, ["world.base='deadzone'"])  # commands take effect at once
 
 
 class Tap:

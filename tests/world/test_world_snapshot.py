@@ -23,7 +23,7 @@ SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "paper_static_cali
 
 @pytest.fixture(scope="module")
 def scenario():
-    return load_scenario(SCENARIO)
+    return load_scenario(SCENARIO, ["world.base='deadzone'"])  # commands take effect at once
 
 
 def moved_world(scenario) -> World:
