@@ -12,7 +12,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from phalanx.scenario import ScenarioFile, WheelLoopSpec, WorldSpec, resolve
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.schema import ScenarioFile, WheelLoopSpec, WorldSpec
 from phalanx.wire.messages import VelocityCommand
 from phalanx.world import kinematics as kin
 from phalanx.world.model import World
