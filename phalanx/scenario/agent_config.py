@@ -88,14 +88,17 @@ def agent_software(scenario: Scenario) -> tuple[Literal["robust", "paper"], floa
 
     Explicit ``agent`` fields win; otherwise the profile decides: ``"phalanx"`` compensates at
     the platform's own breakaway speed (``world.friction_deadzone_m_s``: a robot knows its base,
-    and a base without friction gets no compensation), ``"paper"`` sends plain commands.
+    and a base without friction gets no compensation) on the dead-zone base, and not at all on
+    the PI base, whose wheel-speed loop already executes commands under the breakaway;
+    ``"paper"`` sends plain commands.
     """
     a = scenario.agent
     perception: Literal["robust", "paper"] = a.perception or ("paper" if a.profile == "paper" else "robust")
     if a.friction_compensation_m_s is not None:
         breakaway = a.friction_compensation_m_s
     else:
-        breakaway = 0.0 if a.profile == "paper" else scenario.world.friction_deadzone_m_s
+        compensates = a.profile == "phalanx" and scenario.world.base == "deadzone"
+        breakaway = scenario.world.friction_deadzone_m_s if compensates else 0.0
     return perception, float(breakaway)
 
 
