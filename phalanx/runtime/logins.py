@@ -1,6 +1,18 @@
 """Who is logged in to a router, and who failed to: what the router process can observe.
 
-Two observers run inside the router process (``phalanx router``) and log stable lines:
+Three observers run inside the router process (``phalanx router``) and log stable lines:
+
+- :class:`SessionWatch`: the router's own transport sessions, whatever the clients declare.
+  The world and every agent are bound to one session id (their credentials file carries it,
+  the ACL grants their rules to that id only, :func:`phalanx.wire.session.session_bound`), and
+  Zenoh admits one transport per id, so a second session with an agent's file is refused at
+  its handshake (the failed-login watch below sees it) and one with the password alone may do
+  nothing. The watch names every bound session, and warns of any client session that has no
+  liveliness token 1.5 s after it opened (a raw client, or a password without its session id)::
+
+      router session user=agent-2 zid=9f3c... from 127.0.0.1:40312 (bound)
+      router unidentified session zid=4d30... from 127.0.0.1:40318: no identity declared 1.5 s after opening; it gets only what the password it used allows a session without its id (nothing for the world or an agent)
+      router session closed user=agent-2 zid=9f3c...
 
 - :class:`SessionCensus`: every client session declares the liveliness token
   ``phalanx/<fleet>/alive/<user>/<zid>`` (:func:`phalanx.wire.session.open_client`), and the
@@ -109,6 +121,117 @@ class SessionCensus:
 
     def close(self) -> None:
         self._sub.undeclare()
+
+    def user_of(self, zid: str) -> str | None:
+        """The user whose liveliness token names session ``zid``, or None."""
+        with self._lock:
+            for user, zids in self._sessions.items():
+                if zid in zids:
+                    return user
+        return None
+
+
+class SessionWatch:
+    """Every client transport session at this router, named by its bound session id or its token.
+
+    ``SessionWatch(session, census, bound)`` listens to the router's transport events at once
+    (history included); ``bound`` maps user -> session id (:meth:`RunDir.session_ids`). A client
+    session that is neither bound nor named by a liveliness token ``grace_s`` after it opened is
+    *unidentified*: logged once, listed by :meth:`unidentified`. :meth:`poll` runs on a daemon
+    thread every ``interval_s``; :meth:`close` stops it.
+    """
+
+    def __init__(
+        self,
+        session,
+        census: SessionCensus,
+        bound: dict[str, str],
+        *,
+        grace_s: float = 1.5,
+        interval_s: float = 0.25,
+        logger: logging.Logger = log,
+    ):
+        self._session = session
+        self._census = census
+        self._user_of_id = {sid: user for user, sid in bound.items()}
+        self.grace_s = grace_s
+        self.interval_s = interval_s
+        self._log = logger
+        self._lock = threading.Lock()
+        self._opened: dict[str, float] = {}
+        """zid -> when its transport opened, for client sessions not yet judged."""
+        self._unidentified: dict[str, str] = {}
+        """zid -> remote address, for client sessions judged unidentified and still open."""
+        self._stop = threading.Event()
+        self._listener = session.info.declare_transport_events_listener(self._on_transport, history=True)
+        self._thread = threading.Thread(target=self._run, name="session-watch", daemon=True)
+        self._thread.start()
+
+    def _address(self, zid: str) -> str:
+        for link in self._session.info.links():
+            if str(link.zid) == zid:
+                ep = _locator_endpoint(link.dst)
+                if ep is not None:
+                    return f"{ep[0]}:{ep[1]}"
+        return "?"
+
+    def _on_transport(self, event) -> None:
+        zid = str(event.transport.zid)
+        if str(event.transport.whatami).lower() != "client":
+            return  # an edge router: its own user and ACL subject
+        user = self._user_of_id.get(zid)
+        if event.kind == zenoh.SampleKind.PUT:
+            if user is not None:
+                self._log.info("router session user=%s zid=%s from %s (bound)", user, zid, self._address(zid))
+                return
+            with self._lock:
+                self._opened[zid] = time.monotonic()
+            return
+        with self._lock:
+            self._opened.pop(zid, None)
+            was_unidentified = self._unidentified.pop(zid, None) is not None
+        if user is not None:
+            self._log.info("router session closed user=%s zid=%s", user, zid)
+        elif was_unidentified:
+            self._log.info("router unidentified session closed zid=%s", zid)
+
+    def poll(self, now: float | None = None) -> None:
+        """Judge the client sessions open for ``grace_s`` (the thread calls this)."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            due = [z for z, t in self._opened.items() if now - t >= self.grace_s]
+            for z in due:
+                del self._opened[z]
+        for zid in due:
+            if self._census.user_of(zid) is not None:
+                continue
+            addr = self._address(zid)
+            with self._lock:
+                self._unidentified[zid] = addr
+            self._log.warning(
+                "router unidentified session zid=%s from %s: no identity declared %.1f s after opening; it gets "
+                "only what the password it used allows a session without its id (nothing for the world or an agent)",
+                zid,
+                addr,
+                self.grace_s,
+            )
+
+    def unidentified(self) -> dict[str, str]:
+        """zid -> remote address of the open client sessions that no bound id or token names."""
+        with self._lock:
+            return dict(self._unidentified)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            try:
+                self.poll()
+            except Exception:  # noqa: BLE001 - an observer must never take the router down
+                log.exception("router session watch error")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._listener.undeclare()
 
 
 # --------------------------------------------------------------------------- failed logins

@@ -10,6 +10,7 @@ Log lines (stable, greppable)::
     router run dir /tmp/phalanx-paper-x1 (created)
     router listening on tcp/127.0.0.1:7447 fleet=paper robots=4
     router login user=agent-1 session=6f1c... sessions=1      (see phalanx/runtime/logins.py)
+    router session user=agent-1 zid=6f1c... from 127.0.0.1:40312 (bound)
     router stopping (signal SIGTERM)
     router stopped
 
@@ -35,7 +36,7 @@ import zenoh
 
 from phalanx.errors import InputError
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
-from phalanx.runtime.logins import FailedLoginWatch, SessionCensus
+from phalanx.runtime.logins import FailedLoginWatch, SessionCensus, SessionWatch
 from phalanx.wire import session as wire_session
 from phalanx.wire.session import DEFAULT_ENDPOINT, RUN_FILE, RunDir
 
@@ -110,6 +111,7 @@ def run_router(
             ) from None
         with session:
             census = SessionCensus(session, run_dir.fleet)
+            sessions = SessionWatch(session, census, run_dir.session_ids())
             watch = FailedLoginWatch(session, _ports(endpoints), wire_session.ACCEPT_TIMEOUT_MS / 1000.0)
             try:
                 if edge is None:
@@ -126,6 +128,7 @@ def run_router(
                 wait_for_stop(stop, duration_s)
             finally:
                 watch.close()
+                sessions.close()
                 census.close()
         log.info("router stopped")
     finally:

@@ -166,15 +166,41 @@ def _check_robots(robots: Iterable[object]) -> list[int]:
     return sorted(out)
 
 
+_SESSION_ID = re.compile(r"^[1-9a-f][0-9a-f]{31}$")
+
+
+def session_bound(user: str) -> bool:
+    """Whether ``user`` is one process, so its credentials bind it to one session id.
+
+    The world and every agent are one process each: the router's ACL grants their rules only
+    to a session whose Zenoh id is the one in their credentials file, and Zenoh admits one
+    transport per id. So a second session with the same file is refused at its handshake, and
+    one with the password alone (any other id) matches no subject and may do nothing. The
+    operator, recorder and view are shared (verbs beside the keeper, the status monitor beside
+    the recorder, the launcher's checks) and stay bound to their password only."""
+    return user == WORLD or bool(_AGENT_USER.match(user))
+
+
+def new_session_id() -> str:
+    """A fresh random Zenoh session id: 32 hex digits, the first not 0 (Zenoh prints ids
+    without leading zeros, so the ACL and the id the router shows are the same text)."""
+    while True:
+        sid = secrets.token_hex(16)
+        if sid[0] != "0":
+            return sid
+
+
 @dataclass(frozen=True)
 class Credentials:
-    """One user's credentials file: who it is, its password, and where its router is."""
+    """One user's credentials file: who it is, its password, where its router is, and for a
+    single-process user (:func:`session_bound`) the Zenoh session id it must connect as."""
 
     user: str
     password: str = field(repr=False)
     fleet: str
     endpoint: str
     path: Path | None = None
+    session_id: str | None = None
 
 
 def load_credentials(path: str | Path) -> Credentials:
@@ -182,12 +208,16 @@ def load_credentials(path: str | Path) -> Credentials:
     p = Path(path)
     try:
         data = json.loads(p.read_text())
+        session_id = data["session_id"] if "session_id" in data else None  # files of older runs have none
+        if session_id is not None and not _SESSION_ID.match(str(session_id)):
+            raise ValueError(f"session_id {session_id!r} is not 32 hex digits")
         return Credentials(
             user=str(data["user"]),
             password=str(data["password"]),
             fleet=keys.check_fleet(str(data["fleet"])),
             endpoint=check_endpoint(str(data["endpoint"])),
             path=p,
+            session_id=None if session_id is None else str(session_id),
         )
     except FileNotFoundError:
         raise InputError(
@@ -245,6 +275,15 @@ class RunDir:
         """``user``'s password, read from its credentials file."""
         return self.credentials(user).password
 
+    def session_ids(self) -> dict[str, str]:
+        """user -> the session id its credentials bind it to (single-process users of new runs)."""
+        out = {}
+        for u in self.users:
+            sid = self.credentials(u).session_id
+            if sid is not None:
+                out[u] = sid
+        return out
+
 
 def _write_private(path: Path, text: str) -> None:
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
@@ -295,8 +334,10 @@ def create_run_dir(
         local = [agent_user(r) for r in ids]
         _write_private(run.edge_dictionary_file(edge), "".join(f"{u}:{passwords[u]}\n" for u in local))
     for u, pw in passwords.items():
-        text = json.dumps({"user": u, "password": pw, "fleet": fleet, "endpoint": endpoint}, indent=2)
-        _write_private(run.credentials_file(u), text + "\n")
+        entry: dict[str, Any] = {"user": u, "password": pw, "fleet": fleet, "endpoint": endpoint}
+        if session_bound(u):
+            entry["session_id"] = new_session_id()
+        _write_private(run.credentials_file(u), json.dumps(entry, indent=2) + "\n")
     meta: dict[str, Any] = {"fleet": fleet, "robots": robots, "endpoint": endpoint}
     if edges:
         meta["edges"] = edges
@@ -407,7 +448,21 @@ def _mirror(rule: dict[str, Any], prefix: str) -> dict[str, Any]:
     return {**rule, "id": f"{prefix}-{rule['id']}", "flows": [swap[x] for x in rule["flows"]]}
 
 
-def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None = None) -> dict[str, Any]:
+def _subject(user: str, session_ids: dict[str, str] | None) -> dict[str, Any]:
+    """The ACL subject of ``user``: its username, and its session id when it is bound to one."""
+    subject: dict[str, Any] = {"id": user, "usernames": [user]}
+    sid = (session_ids or {}).get(user)
+    if sid is not None:
+        subject["zids"] = [sid]
+    return subject
+
+
+def acl_rules(
+    fleet: str,
+    robots: list[int],
+    edges: dict[str, list[int]] | None = None,
+    session_ids: dict[str, str] | None = None,
+) -> dict[str, Any]:
     """The router's ``access_control`` section for a fleet: default deny, one policy per user.
 
     - ``agent-K``: subscribe + be delivered ``scan/K`` and ``op/K``; put ``cmd/K`` and
@@ -424,6 +479,8 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     - every user: declare the liveliness token ``alive/<user>/<zid>`` of its own sessions.
     - ``router-<edge>`` (``edges``): an edge router carries the flows of the agents behind it,
       exactly the union of their rules and nothing more.
+    - ``session_ids`` (user -> id, :func:`session_bound` users): that user's rules apply only
+      to the session with that Zenoh id, so at most one session holds them.
 
     Every publisher is also told about matching subscriptions at the kind level (egress
     ``declare_subscriber`` on ``cmd/*``, ``telemetry/*`` for agents), so declared publishers
@@ -440,7 +497,7 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
         r = user_rules(fleet, u)
         rules.extend(r)
         by_user[u] = [x["id"] for x in r]
-        subjects.append({"id": u, "usernames": [u]})
+        subjects.append(_subject(u, session_ids))
         policies.append({"id": u, "rules": by_user[u], "subjects": [u]})
     for name, ids in edges.items():
         u = edge_user(name)
@@ -449,7 +506,9 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
-def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) -> dict[str, Any]:
+def edge_acl_rules(
+    fleet: str, robots: list[int], uplink_interfaces: list[str], session_ids: dict[str, str] | None = None
+) -> dict[str, Any]:
     """The ``access_control`` section of an edge router: the agents of ``robots`` connect to it.
 
     Each local agent gets its own policy (as on the hub). The uplink to the hub is matched by
@@ -474,7 +533,7 @@ def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) 
         mirrored = [_mirror(x, "uplink") for x in own]
         rules.extend(own + mirrored)
         uplink.extend(x["id"] for x in mirrored)
-        subjects.append({"id": u, "usernames": [u]})
+        subjects.append(_subject(u, session_ids))
         policies.append({"id": u, "rules": [x["id"] for x in own], "subjects": [u]})
     subjects.append({"id": "uplink", "interfaces": list(uplink_interfaces)})
     policies.append({"id": "uplink", "rules": uplink, "subjects": ["uplink"]})
@@ -482,6 +541,7 @@ def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) 
 
 
 # --- configs --------------------------------------------------------------------------------
+
 
 _NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
 
@@ -537,7 +597,7 @@ def router_config(
                 "--connect and --uplink-interface are for an edge router; add --edge NAME "
                 f"(this run's edges: {', '.join(run_dir.edges) or 'none'})"
             )
-        conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges)
+        conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges, run_dir.session_ids())
         return conf
     if edge not in run_dir.edges:
         raise InputError(
@@ -553,7 +613,9 @@ def router_config(
         dictionary_file=str(dictionary_file or run_dir.edge_dictionary_file(edge)),
     )
     conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": -1, "exit_on_failure": False}
-    conf["access_control"] = edge_acl_rules(run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []))
+    conf["access_control"] = edge_acl_rules(
+        run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []), run_dir.session_ids()
+    )
     return conf
 
 
@@ -583,6 +645,8 @@ def client_config_dict(
             "link": {"tx": {"lease": CLIENT_LEASE_MS}},
         },
     }
+    if credentials.session_id is not None:
+        data["id"] = credentials.session_id  # the one session the router's ACL grants this user's rules
     if connect_timeout_ms:
         if connect_timeout_ms < 0:
             raise InputError(f"connect timeout {connect_timeout_ms} ms must be >= 0")

@@ -1,0 +1,87 @@
+"""One session per identity at a real router, whatever the client declares.
+
+Red-team finding: a raw Zenoh client with agent-2's credentials and no liveliness token put
+``cmd/2`` at 50 Hz for 8 s; robot 2 drove off, the router logged nothing and the census (which
+counts only sessions that declare a token) showed no duplicate. The world and every agent are
+now bound to the session id in their credentials file: the ACL grants their rules to that id
+only, and Zenoh admits one transport per id.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import pytest
+import zenoh
+
+from phalanx.wire import keys
+from phalanx.wire import session as wire_session
+from tests.runtime.helpers import Collector, wait_until
+
+pytestmark = pytest.mark.multiprocess
+
+FLOOD_HZ = 50.0
+
+
+def _password_only(run, user: str) -> zenoh.Config:
+    """A raw client with ``user``'s name and password and nothing else (no session id, no token)."""
+    creds = run.credentials(user)
+    stolen = wire_session.Credentials(creds.user, creds.password, creds.fleet, creds.endpoint)
+    return zenoh.Config.from_json5(json.dumps(wire_session.client_config_dict(stolen)))
+
+
+def test_run_dir_binds_the_world_and_every_agent_to_one_session_id(run_dir):
+    ids = run_dir.session_ids()
+    assert sorted(ids) == ["agent-1", "agent-2", "agent-3", "world"]
+    assert len(set(ids.values())) == 4
+    subjects = {s["id"]: s for s in wire_session.router_config(run_dir)["access_control"]["subjects"]}
+    assert subjects["agent-2"]["zids"] == [ids["agent-2"]]
+    assert "zids" not in subjects["operator"] and "zids" not in subjects["recorder"]  # shared users
+    data = wire_session.client_config_dict(run_dir.credentials("agent-2"))
+    assert data["id"] == ids["agent-2"]
+
+
+def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_session(router, tmp_path):
+    run = router.run_dir
+    fleet = run.fleet
+    seen = Collector()
+    with (
+        wire_session.open_client(run.credentials_file("world")) as world,
+        wire_session.open_client(run.credentials_file("agent-2")) as agent,
+    ):
+        world.declare_subscriber(keys.cmd(fleet, "*"), seen)
+        # positive control: the real agent's commands reach the world
+        assert wait_until(lambda: (agent.put(keys.cmd(fleet, 2), b"real"), seen.count() > 0)[1], 5.0)
+        real = seen.count()
+        with zenoh.open(_password_only(run, "agent-2")) as thief:
+            zid = str(thief.info.zid())
+            stop = threading.Event()
+            sent = 0
+            for _ in range(int(2.5 * FLOOD_HZ)):  # 2.5 s of cmd/2 at 50 Hz
+                thief.put(keys.cmd(fleet, 2), b"stolen")
+                sent += 1
+                stop.wait(1.0 / FLOOD_HZ)
+            agent.put(keys.cmd(fleet, 2), b"real")  # the real agent still gets through meanwhile
+            assert seen.wait_for(real + 1, timeout_s=5.0)
+            assert sent > 100
+            stolen = [p for _, p in seen.samples if p == b"stolen"]
+            assert not stolen, f"a session with agent-2's password alone put {len(stolen)} commands for robot 2"
+            assert router.process.wait_for_log(f"router unidentified session zid={zid}", 5.0), router.log_text()
+    text = router.log_text()
+    assert f"router session user=agent-2 zid={run.session_ids()['agent-2']}" in text
+
+
+def test_a_second_session_with_an_agents_whole_file_is_refused_while_the_first_lives(router):
+    run = router.run_dir
+    file = run.credentials_file("agent-1")
+    first = wire_session.open_client(file)
+    try:
+        with pytest.raises(zenoh.ZError):
+            wire_session.open_client(file)
+    finally:
+        first.close()
+    # a restarted agent (the same file, once the first session is gone) is admitted again
+    assert router.process.wait_for_log("router session closed user=agent-1", 5.0), router.log_text()
+    with wire_session.open_client(file) as again:
+        assert str(again.info.zid()) == run.session_ids()["agent-1"]
