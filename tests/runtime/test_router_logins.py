@@ -230,9 +230,7 @@ def test_a_second_session_of_a_single_session_user_is_visible_in_the_census(run_
             with wire_session.open_client(run_dir.credentials_file("view")) as second:
                 zid2 = str(second.info.zid())
                 assert router.wait_for_log("router duplicate login user=view sessions=2", 5.0), router.log_text()
-                assert wait_until(lambda: census.duplicates() == {"view": sorted([zid1, zid2])}, 5.0), (
-                    census.sessions()
-                )
+                assert wait_until(lambda: census.duplicates() == {"view": sorted([zid1, zid2])}, 5.0), census.sessions()
                 assert census.sessions()["recorder"] == [str(watcher_session.info.zid())]
             assert router.wait_for_log(f"router logout user=view session={zid2} sessions=1", 5.0)
             census.close()
