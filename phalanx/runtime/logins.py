@@ -4,7 +4,7 @@ Three observers run inside the router process (``phalanx router``) and log stabl
 
 - :class:`SessionWatch`: the router's own transport sessions, whatever the clients declare.
   The world and every agent are bound to one session id (their credentials file carries it,
-  the ACL grants their rules to that id only, :func:`phalanx.wire.session.session_bound`), and
+  the ACL grants their rules to that id only, :func:`phalanx.runtime.session.session_bound`), and
   Zenoh admits one transport per id, so a second session with an agent's file is refused at
   its handshake (the failed-login watch below sees it) and one with the password alone may do
   nothing. The watch names every bound session, and warns of any client session that has no
@@ -15,7 +15,7 @@ Three observers run inside the router process (``phalanx router``) and log stabl
       router session closed user=agent-2 zid=9f3c...
 
 - :class:`SessionCensus`: every client session declares the liveliness token
-  ``phalanx/<fleet>/alive/<user>/<zid>`` (:func:`phalanx.wire.session.open_client`), and the
+  ``phalanx/<fleet>/alive/<user>/<zid>`` (:func:`phalanx.runtime.session.open_client`), and the
   ACL lets a user declare tokens under its own name only. The census subscribes to those tokens
   (with history) and so knows every live session per user, behind edge routers too. A second
   live session of an agent (or of the world) is a duplicate login::
@@ -55,8 +55,8 @@ from pathlib import Path
 
 import zenoh
 
+from phalanx.runtime.session import OPERATOR, RECORDER
 from phalanx.wire import keys
-from phalanx.wire.session import OPERATOR, RECORDER
 
 log = logging.getLogger("phalanx.router")
 

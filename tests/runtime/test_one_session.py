@@ -15,8 +15,8 @@ import threading
 import pytest
 import zenoh
 
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 from tests.runtime.helpers import Collector, wait_until
 
 pytestmark = pytest.mark.multiprocess
@@ -27,18 +27,18 @@ FLOOD_HZ = 50.0
 def _password_only(run, user: str) -> zenoh.Config:
     """A raw client with ``user``'s name and password and nothing else (no session id, no token)."""
     creds = run.credentials(user)
-    stolen = wire_session.Credentials(creds.user, creds.password, creds.fleet, creds.endpoint)
-    return zenoh.Config.from_json5(json.dumps(wire_session.client_config_dict(stolen)))
+    stolen = runtime_session.Credentials(creds.user, creds.password, creds.fleet, creds.endpoint)
+    return zenoh.Config.from_json5(json.dumps(runtime_session.client_config_dict(stolen)))
 
 
 def test_run_dir_binds_the_world_and_every_agent_to_one_session_id(run_dir):
     ids = run_dir.session_ids()
     assert sorted(ids) == ["agent-1", "agent-2", "agent-3", "world"]
     assert len(set(ids.values())) == 4
-    subjects = {s["id"]: s for s in wire_session.router_config(run_dir)["access_control"]["subjects"]}
+    subjects = {s["id"]: s for s in runtime_session.router_config(run_dir)["access_control"]["subjects"]}
     assert subjects["agent-2"]["zids"] == [ids["agent-2"]]
     assert "zids" not in subjects["operator"] and "zids" not in subjects["recorder"]  # shared users
-    data = wire_session.client_config_dict(run_dir.credentials("agent-2"))
+    data = runtime_session.client_config_dict(run_dir.credentials("agent-2"))
     assert data["id"] == ids["agent-2"]
 
 
@@ -47,8 +47,8 @@ def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_
     fleet = run.fleet
     seen = Collector()
     with (
-        wire_session.open_client(run.credentials_file("world")) as world,
-        wire_session.open_client(run.credentials_file("agent-2")) as agent,
+        runtime_session.open_client(run.credentials_file("world")) as world,
+        runtime_session.open_client(run.credentials_file("agent-2")) as agent,
     ):
         world.declare_subscriber(keys.cmd(fleet, "*"), seen)
         # positive control: the real agent's commands reach the world
@@ -75,13 +75,13 @@ def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_
 def test_a_second_session_with_an_agents_whole_file_is_refused_while_the_first_lives(router):
     run = router.run_dir
     file = run.credentials_file("agent-1")
-    first = wire_session.open_client(file)
+    first = runtime_session.open_client(file)
     try:
         with pytest.raises(zenoh.ZError):
-            wire_session.open_client(file)
+            runtime_session.open_client(file)
     finally:
         first.close()
     # a restarted agent (the same file, once the first session is gone) is admitted again
     assert router.process.wait_for_log("router session closed user=agent-1", 5.0), router.log_text()
-    with wire_session.open_client(file) as again:
+    with runtime_session.open_client(file) as again:
         assert str(again.info.zid()) == run.session_ids()["agent-1"]
