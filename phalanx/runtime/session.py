@@ -79,6 +79,12 @@ ROUTER_LEASE_MS = 4000
 """Router-to-router transport lease [ms] (Zenoh's default: 10 s): an uplink cut for longer than
 this is closed and the edge router reconnects by itself once the link is back."""
 
+KEY_RATE_LIMIT_HZ = 1000.0
+"""Router: puts per second [1/s] it takes from any one session on any one key of the fleet
+(Zenoh's ``downsampling``, on ingress); more are dropped before they are routed. Fifty times
+the default truth rate and far above any loop's; a writer flooding its own key (200k puts/s)
+reaches its subscribers at this rate and cannot starve the world (docs/DEPLOY.md)."""
+
 CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 500, "period_increase_factor": 1.5}
 """How often a client tries its router again after losing it [ms]: at most every 0.5 s, so a
 restarted router has every client back within a second of listening (Zenoh's default backs
@@ -543,6 +549,23 @@ def edge_acl_rules(
 # --- configs --------------------------------------------------------------------------------
 
 
+def rate_limits(fleet: str, robots: list[int], hz: float = KEY_RATE_LIMIT_HZ) -> list[dict[str, Any]]:
+    """The router's ``downsampling`` section: at most ``hz`` puts per second per session on
+    every concrete key of the fleet. One rule per key, because Zenoh keeps one timer per rule
+    (a wildcard rule would let ``op/1`` starve ``op/2``); per session, because it keeps one
+    set of timers per transport."""
+    f = keys.check_fleet(fleet)
+    per_robot = [keys.robot_key(f, kind, r) for r in _check_robots(robots) for kind in keys.PER_ROBOT]
+    fleet_wide = [keys.truth(f), keys.world_meta(f), keys.world_shape(f)]
+    return [
+        {
+            "id": "key-rate-limit",
+            "flows": ["ingress"],
+            "messages": ["put"],
+            "rules": [{"key_expr": k, "freq": float(hz)} for k in per_robot + fleet_wide],
+        }
+    ]
+
 _NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
 
 
@@ -567,8 +590,9 @@ def router_config(
     Router mode, listening on ``listen`` (one endpoint or a list; default ``run_dir.endpoint``;
     a container may pass ``tcp/0.0.0.0:7447``), multicast scouting and gossip off, timestamping
     off (no process may use Zenoh timestamps), usrpwd authentication against the run's
-    dictionary, the fleet's access-control list, and a handshake tuned against floods of idle
-    connections (:data:`ACCEPT_TIMEOUT_MS`, :data:`ACCEPT_PENDING`, :data:`MAX_SESSIONS`).
+    dictionary, the fleet's access-control list, per-key rate limits (:func:`rate_limits`) and a
+    handshake tuned against floods of idle connections (:data:`ACCEPT_TIMEOUT_MS`,
+    :data:`ACCEPT_PENDING`, :data:`MAX_SESSIONS`).
     Only keys the Python router and ``zenohd`` share.
 
     Several hosts: the *hub* (the world's host; ``edge`` None) also admits the run's edge
@@ -598,6 +622,7 @@ def router_config(
                 f"(this run's edges: {', '.join(run_dir.edges) or 'none'})"
             )
         conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges, run_dir.session_ids())
+        conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.robots)
         return conf
     if edge not in run_dir.edges:
         raise InputError(
@@ -616,6 +641,7 @@ def router_config(
     conf["access_control"] = edge_acl_rules(
         run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []), run_dir.session_ids()
     )
+    conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.edges[edge])
     return conf
 
 
