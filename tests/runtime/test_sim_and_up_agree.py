@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from phalanx.recording.reader import stream_messages
+from phalanx.recording.segment_io import stream_messages
 from phalanx.wire.messages import Scan, Telemetry
 from tests.runtime.helpers import free_port
 
