@@ -34,8 +34,8 @@ CHANGE = re.compile(r"operator script change at_s=(\S+) world_s=(\S+) label=(.*)
 
 
 def still_scenario(path: Path) -> Path:
-    """The paper's calibrated square for 10 s with a two-step script; nothing moves (a dead-zone of
-    1 m/s under the paper's robots, which send plain commands)."""
+    """The paper's calibrated square for 10 s with a two-step script; nothing moves (the open-loop
+    base with a dead-zone of 1 m/s under the paper's robots, which send plain commands)."""
     text = (REPO / "examples" / "paper_static_calibrated.toml").read_text()
     text = text.replace("friction_deadzone_m_s = 0.015", "friction_deadzone_m_s = 1.0")
     assert "friction_deadzone_m_s = 1.0" in text
@@ -86,7 +86,7 @@ def recorded(path: Path) -> tuple[dict[int, dict[int, float]], dict[int, dict[in
 
 def test_a_seed_gives_the_same_clocks_noise_and_script_times_in_sim_and_up(tmp_path):
     scenario = still_scenario(tmp_path / "still.toml")
-    paper = ["--set", "agent.profile=paper"]
+    paper = ["--set", "agent.profile=paper", "--set", 'world.base="deadzone"']
     sim_log = run(
         ["-v", "sim", str(scenario), *paper, "--scans", "--out", str(tmp_path / "sim.mcap")], tmp_path / "sim.log", 120
     )
