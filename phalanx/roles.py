@@ -1,7 +1,7 @@
 """Every role of a run, declared once: its configuration, the keys it reads and writes, its restart.
 
 A *role* is one job in a fleet: the router, the world, an agent, the operator's keeper, the
-script player, the operator's verbs, the recorder, the view. :data:`ROLES` is the table; what
+script player, the operator's verbs, the recorder, the view, the monitor. :data:`ROLES` is the table; what
 the rest of Phalanx wires is derived from it, never written again:
 
 - the router's access-control list (:func:`phalanx.runtime.session.user_rules`): a user may
@@ -234,11 +234,20 @@ VIEW = Role(
     reads=(fleet_key("world/meta"), fleet_key("truth"), every("telemetry"), every("scan")),
 )
 
-ROLES: dict[str, Role] = {r.name: r for r in (ROUTER, WORLD, AGENT, KEEPER, PLAYER, OPERATOR, RECORDER, VIEW)}
+MONITOR = Role(
+    "monitor",
+    "a person's read-only look at a running fleet (`phalanx topic`): what the robots report and the operator sends",
+    config="phalanx.runtime.session.Credentials",
+    user="monitor",
+    process=None,  # a person's command, never restarted
+    reads=(every("telemetry"), every("op"), fleet_key("world/shape")),  # never truth, world/meta or scans
+)
+
+ROLES: dict[str, Role] = {r.name: r for r in (ROUTER, WORLD, AGENT, KEEPER, PLAYER, OPERATOR, RECORDER, VIEW, MONITOR)}
 """The table, in start order (the router first)."""
 
 FIXED_USERS: tuple[str, ...] = tuple(dict.fromkeys(r.user for r in ROLES.values() if r.user and r.user != AGENT_USER))
-"""The usernames that are not per robot: ``world``, ``operator``, ``recorder``, ``view``."""
+"""The usernames that are not per robot: ``world``, ``operator``, ``recorder``, ``view``, ``monitor``."""
 
 
 def role(name: str) -> Role:

@@ -27,6 +27,7 @@ from phalanx.cli import (
     report,
     router,
     sim,
+    topic,
     up,
     validate,
     view,
@@ -52,6 +53,7 @@ VERBS: list[Callable[..., None]] = [
 for verb in VERBS:
     app.command(verb.__name__)(verb)
 app.add_typer(operator.app, name="operator")
+app.add_typer(topic.app, name="topic")
 app.command("up")(up.up)
 
 __all__ = ["app", "main"]

@@ -8,7 +8,8 @@ A *run directory* holds everything a run's processes need to authenticate::
       router/usrpwd-<edge>.txt  an edge router's dictionary: its agents only (several hosts)
       credentials/<user>.json   one file per user (0600): user, password, fleet, endpoint
 
-Users (roles) are ``world``, ``operator``, ``recorder``, ``view``, ``agent-1`` .. ``agent-N`` and, for a
+Users are those of the role table (:mod:`phalanx.roles`): ``world``, ``operator``, ``recorder``, ``view``,
+``monitor``, ``agent-1`` .. ``agent-N`` and, for a
 fleet over several hosts, ``router-<edge>`` per edge router (docs/DEPLOY.md). Each
 process is handed the path of its *own* credentials file only, so no process can authenticate
 as another. The router's access-control list (:func:`acl_rules`) is default-deny and allows
@@ -428,7 +429,7 @@ def user_rules(fleet: str, user: str) -> list[dict[str, Any]]:
     m = _AGENT_USER.match(user)
     robot = int(m.group(1)) if m else None
     if not roles.roles_of_user(user):
-        raise InputError(f"unknown user {user!r}; users are world, operator, recorder, view, agent-<id>")
+        raise InputError(f"unknown user {user!r}; users are {', '.join(roles.FIXED_USERS)}, agent-<id>")
     allowed = roles.user_keys(f, user, robot)
     out: list[dict[str, Any]] = []
     if allowed.reads:

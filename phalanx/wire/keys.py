@@ -90,6 +90,19 @@ def of_kind(fleet: str, kind: str, robot: int | str | None = None) -> str:
     return f"{ROOT}/{check_fleet(fleet)}/{kind}"
 
 
+def includes(key_expr: str, key: str) -> bool:
+    """Whether ``key_expr`` matches every key ``key`` matches (``*``: one chunk, ``**``: any number)."""
+
+    def match(e: list[str], k: list[str]) -> bool:
+        if not e:
+            return not k
+        if e[0] == "**":
+            return any(match(e[1:], k[i:]) for i in range(len(k) + 1))
+        return bool(k) and (e[0] == "*" or e[0] == k[0]) and k[0] != "**" and match(e[1:], k[1:])
+
+    return match(str(key_expr).split("/"), str(key).split("/"))
+
+
 def everything(fleet: str) -> str:
     return f"{ROOT}/{check_fleet(fleet)}/**"
 
