@@ -64,9 +64,9 @@ def test_the_monitor_reads_telemetry_op_and_shape_and_never_truth_meta_or_scans(
         agent1.put(keys.telemetry(f, 1), encode(telemetry(robot=1, neighbors=(2, 3))))
         monitor.put(keys.op(f, 1), encode(operator(robot=1, neighbors=(2, 3))))  # denied (its own subscriber sees it)
         op_session.put(keys.op(f, 1), encode(operator(robot=1, neighbors=(2, 3))))
-    assert wait_until(lambda: heard.count(keys.world_shape(f)) > n and heard.count(keys.telemetry(f, 1)) >= n, 10), (
-        {k: heard.count(k) for k in set(heard.keys)}
-    )
+    assert wait_until(lambda: heard.count(keys.world_shape(f)) > n and heard.count(keys.telemetry(f, 1)) >= n, 10), {
+        k: heard.count(k) for k in set(heard.keys)
+    }
     assert wait_until(lambda: heard.count(keys.op(f, 1)) >= n and at_agent.count(keys.op(f, 1)) >= n, 10)
     assert heard.count(keys.truth(f)) == heard.count(keys.world_meta(f)) == heard.count(keys.scan(f, 1)) == 0
     assert at_agent.count(keys.op(f, 1)) == n  # the operator's, none of the monitor's
