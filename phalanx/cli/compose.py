@@ -46,7 +46,7 @@ def compose(
         typer.Option(
             "--multihost",
             help="Two hosts in containers: world, recorder, operator and the hub router on "
-            "network hub; the agents on network robots with their own edge router, linked to the hub.",
+            "network hub; the agents on network robots with their own site router, linked to the hub.",
         ),
     ] = False,
 ) -> None:

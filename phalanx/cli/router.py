@@ -8,7 +8,8 @@ from typing import Annotated, Optional
 import typer
 
 from phalanx.cli.options import DurationOpt, SetOpt, load, run_guarded
-from phalanx.runtime.session import parse_edge
+from phalanx.errors import InputError
+from phalanx.runtime.session import parse_site
 
 
 def router(
@@ -32,25 +33,29 @@ def router(
         ),
     ] = None,
     duration: DurationOpt = None,
-    edges: Annotated[
+    sites: Annotated[
         Optional[list[str]],
         typer.Option(
-            "--edges",
-            help="For a new run directory spread over hosts: an edge router and the robots whose agents connect to it, NAME=ID,ID (repeatable), e.g. --edges robots-a=1,2,3.",
+            "--sites",
+            help="For a new run directory spread over hosts: a site router and the robots whose agents connect to it, NAME=ID,ID (repeatable), e.g. --sites robots-a=1,2,3.",
         ),
     ] = None,
-    edge: Annotated[
+    site: Annotated[
         Optional[str],
-        typer.Option(help="Run as this edge router of the run (a host of agents) instead of the hub."),
+        typer.Option(help="Run as this site router of the run (a host of agents) instead of the hub."),
     ] = None,
+    old_sites: Annotated[
+        Optional[list[str]], typer.Option("--edges", hidden=True, help="The old name of --sites.")
+    ] = None,
+    old_site: Annotated[Optional[str], typer.Option("--edge", hidden=True, help="The old name of --site.")] = None,
     connect: Annotated[
         Optional[list[str]],
-        typer.Option(help="Edge router: the hub's endpoint, e.g. tcp/10.77.1.1:7447 (repeatable)."),
+        typer.Option(help="Site router: the hub's endpoint, e.g. tcp/10.77.1.1:7447 (repeatable)."),
     ] = None,
     uplink_interface: Annotated[
         Optional[list[str]],
         typer.Option(
-            help="Edge router: the network interface the hub is reached through (eth0); the uplink's ACL is matched by it."
+            help="Site router: the network interface the hub is reached through (eth0); the uplink's ACL is matched by it."
         ),
     ] = None,
     config: Annotated[
@@ -65,6 +70,8 @@ def router(
     )
 
     def go():
+        if old_site is not None and site is not None and old_site != site:
+            raise InputError(f"--edge {old_site!r} and --site {site!r}: give --site only (--edge is its old name)")
         if config is not None:
             serve_router_config(config)
             return
@@ -80,8 +87,8 @@ def router(
             endpoint=endpoint,
             listen=listen or None,
             duration_s=duration,
-            edges=dict(parse_edge(e) for e in edges or []),
-            edge=edge,
+            sites=dict(parse_site(e) for e in [*(sites or []), *(old_sites or [])]),
+            site=site if site is not None else old_site,
             connect=connect,
             uplink_interfaces=uplink_interface,
         )

@@ -28,8 +28,8 @@ from phalanx.scenario.schema import Scenario
 log = logging.getLogger("phalanx.compose")
 
 SETUP_DIR = "/setup"
-EDGE = "robots"
-"""The edge router of ``--multihost``: ``router-robots``, serving every agent."""
+SITE = "robots"
+"""The site router of ``--multihost``: ``router-robots``, serving every agent."""
 """Where the ``setup`` service sees the compose file's directory."""
 
 
@@ -64,7 +64,7 @@ def compose_plan(
     path, sets, scn = _resolve(scenario, list(overrides), agents)
     arg, mount = _in_image(path)
     plan = fleet_plan.build_plan(
-        scn, arg, sets, target="compose", publish=publish, scenario_mount=mount, edge=EDGE if multihost else None
+        scn, arg, sets, target="compose", publish=publish, scenario_mount=mount, site=SITE if multihost else None
     )
     setup_argv = [
         fleet_plan.PROGRAM,
@@ -89,7 +89,7 @@ def compose_for(
     multihost: bool = False,
 ) -> str:
     """The Compose file (text) of a fleet: ``setup``, router, recorder, world, operator, N agents
-    (``multihost``: and the agents' edge router, on a network of their own)."""
+    (``multihost``: and the agents' site router, on a network of their own)."""
     plan, path, mount, setup_argv = compose_plan(scenario, overrides, agents, publish=publish, multihost=multihost)
     cmd = ["phalanx compose", plan.scenario if mount is None else str(path)]
     cmd += [f"--agents {agents}"] if agents is not None else []
@@ -163,8 +163,8 @@ def setup_compose_dir(
         shutil.rmtree(run)
     endpoint = f"tcp/127.0.0.1:{port}" if local else f"tcp/router:{fleet_plan.ROUTER_PORT}"
     robots = [r.id for r in scn.robots]
-    edges = {EDGE: robots} if multihost and not local else None
-    made = create_run_dir(scn.fleet, robots, endpoint, path=run, edges=edges)
+    sites = {SITE: robots} if multihost and not local else None
+    made = create_run_dir(scn.fleet, robots, endpoint, path=run, sites=sites)
     fleet_plan.write_agent_configs(scn, made.path)
     out = directory / "out"
     out.mkdir(mode=0o755, exist_ok=True)

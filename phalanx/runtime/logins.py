@@ -5,7 +5,7 @@ Two observers run inside the router process (``phalanx router``) and log stable 
 - :class:`SessionCensus`: every client session declares the liveliness token
   ``phalanx/<fleet>/alive/<user>/<zid>`` (:func:`phalanx.runtime.session.open_client`), and the
   ACL lets a user declare tokens under its own name only. The census subscribes to those tokens
-  (with history) and so knows every live session per user, behind edge routers too. A second
+  (with history) and so knows every live session per user, behind site routers too. A second
   live session of an agent (or of the world) is a duplicate login::
 
       router login user=agent-2 session=6f1c... sessions=1

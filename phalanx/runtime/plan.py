@@ -61,7 +61,7 @@ IMAGE_UID = 1000
 
 HUB_NETWORK = "hub"
 ROBOTS_NETWORK = "robots"
-"""The two networks of ``phalanx compose --multihost`` (``robots`` is internal: no way out but the edge router)."""
+"""The two networks of ``phalanx compose --multihost`` (``robots`` is internal: no way out but the site router)."""
 
 AGENTS_DIR = "agents"
 """``<run dir>/agents/agent-K.json``: robot K's :class:`~phalanx.scenario.agent_config.AgentConfig`, 0600."""
@@ -164,7 +164,7 @@ def build_plan(
     publish: str | None = None,
     scenario_mount: str | None = None,
     out_dir: str = "./out",
-    edge: str | None = None,
+    site: str | None = None,
 ) -> FleetPlan:
     """The plan of a run of ``scenario`` (resolved from ``scenario_path`` with ``overrides``).
 
@@ -175,10 +175,10 @@ def build_plan(
     ``scenario_mount`` is a host file mounted there; ``publish`` (``[HOST:]PORT``) publishes the
     router's port on the host. ``agents`` restricts the agents started (default: every robot).
 
-    ``edge`` (compose only): two hosts in containers. The hub router, world, recorder and
-    operator are on network ``hub``; the agents are on network ``robots`` (internal) with an edge
-    router ``router-<edge>``, which is on both and links to the hub as user ``router-<edge>``
-    (``phalanx router --edge``); its uplink is its first interface, ``eth0`` (``hub`` has the
+    ``site`` (compose only): two hosts in containers. The hub router, world, recorder and
+    operator are on network ``hub``; the agents are on network ``robots`` (internal) with a site
+    router ``router-<site>``, which is on both and links to the hub as user ``router-<site>``
+    (``phalanx router --site``); its uplink is its first interface, ``eth0`` (``hub`` has the
     higher priority).
     """
     overrides = list(overrides)
@@ -216,9 +216,9 @@ def build_plan(
 
     scen_mounts = [] if local or not scenario_mount else [Mount(source=scenario_mount, target=CONTAINER_SCENARIO)]
     deps = ["router"]
-    if edge is not None and local:
-        raise InputError("edge routers are rendered for compose only (--multihost); on hosts see docs/DEPLOY.md")
-    hub_net = [] if edge is None else [HUB_NETWORK]
+    if site is not None and local:
+        raise InputError("site routers are rendered for compose only (--multihost); on hosts see docs/DEPLOY.md")
+    hub_net = [] if site is None else [HUB_NETWORK]
     procs = [
         Process(
             name="router",
@@ -303,8 +303,8 @@ def build_plan(
         ),
     ]
     agent_deps, agent_nets = deps, []
-    if edge is not None:
-        name = f"router-{edge}"
+    if site is not None:
+        name = f"router-{site}"
         own_creds = f"{CONTAINER_RUN_DIR}/credentials/{name}.json"
         procs.insert(
             1,
@@ -317,8 +317,8 @@ def build_plan(
                     "router",
                     "--run-dir",
                     CONTAINER_RUN_DIR,
-                    "--edge",
-                    edge,
+                    "--site",
+                    site,
                     "--connect",
                     f"tcp/router:{ROUTER_PORT}",
                     "--uplink-interface",

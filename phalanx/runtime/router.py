@@ -14,11 +14,11 @@ Log lines (stable, greppable)::
     router stopped
 
 Several hosts (docs/DEPLOY.md): the hub runs on the world's host; each host of agents runs an
-edge router that connects to it::
+site router that connects to it::
 
     phalanx router --run-dir DIR --listen tcp/10.77.1.1:7447                      # hub
-    phalanx router --run-dir DIR --edge robots-a --connect tcp/10.77.1.1:7447 \
-        --uplink-interface eth0 --listen tcp/127.0.0.1:7447                       # edge
+    phalanx router --run-dir DIR --site robots-a --connect tcp/10.77.1.1:7447 \
+        --uplink-interface eth0 --listen tcp/127.0.0.1:7447                       # site
 """
 
 from __future__ import annotations
@@ -76,21 +76,21 @@ def run_router(
     duration_s: float | None = None,
     *,
     listen: str | list[str] | None = None,
-    edge: str | None = None,
+    site: str | None = None,
     connect: list[str] | None = None,
     uplink_interfaces: list[str] | None = None,
 ) -> None:
     """Run the router until ``stop`` is set, ``duration_s`` [s] has passed, or SIGINT/SIGTERM.
 
-    Opens a router-mode session with :func:`phalanx.runtime.session.router_config` (``edge``,
-    ``connect`` and ``uplink_interfaces`` make it an edge router, see there), logs
+    Opens a router-mode session with :func:`phalanx.runtime.session.router_config` (``site``,
+    ``connect`` and ``uplink_interfaces`` make it a site router, see there), logs
     ``router listening on <endpoint> fleet=<fleet> robots=<n>``, runs the login census and the
     failed-login watch (:mod:`phalanx.runtime.logins`), blocks, closes the session.
     Raises :class:`RouterError` if the session cannot be opened (e.g. the port is in use).
     """
     stop = stop or threading.Event()
     data = runtime_session.router_config(
-        run_dir, listen=listen, edge=edge, connect=connect, uplink_interfaces=uplink_interfaces
+        run_dir, listen=listen, site=site, connect=connect, uplink_interfaces=uplink_interfaces
     )
     endpoints = data["listen"]["endpoints"]
     endpoint = " ".join(endpoints)
@@ -112,15 +112,15 @@ def run_router(
             census = SessionCensus(session, run_dir.fleet)
             watch = FailedLoginWatch(session, _ports(endpoints), runtime_session.ACCEPT_TIMEOUT_MS / 1000.0)
             try:
-                if edge is None:
+                if site is None:
                     log.info("router listening on %s fleet=%s robots=%d", endpoint, run_dir.fleet, len(run_dir.robots))
                 else:
                     log.info(
-                        "router listening on %s fleet=%s robots=%d edge=%s hub=%s",
+                        "router listening on %s fleet=%s robots=%d site=%s hub=%s",
                         endpoint,
                         run_dir.fleet,
-                        len(run_dir.edges[edge]),
-                        edge,
+                        len(run_dir.sites[site]),
+                        site,
                         ",".join(connect or []),
                     )
                 wait_for_stop(stop, duration_s)
@@ -137,20 +137,20 @@ def prepare_run_dir(
     fleet: str = "paper",
     robots: list[int] | None = None,
     endpoint: str = DEFAULT_ENDPOINT,
-    edges: dict[str, list[int]] | None = None,
+    sites: dict[str, list[int]] | None = None,
 ) -> RunDir:
     """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None)."""
     if run_dir is not None and (Path(run_dir) / RUN_FILE).exists():
         run = runtime_session.load_run_dir(run_dir)
-        if edges and edges != run.edges:
+        if sites and sites != run.sites:
             raise InputError(
-                f"--edges applies to a new run directory only; {run.path} has edges "
-                f"{run.edges or 'none'}: create a new one to change them"
+                f"--sites applies to a new run directory only; {run.path} has sites "
+                f"{run.sites or 'none'}: create a new one to change them"
             )
         log.info("router run dir %s (loaded)", run.path)
         return run
     robots = list(robots) if robots is not None else [1, 2, 3, 4]
-    run = runtime_session.create_run_dir(fleet, robots, endpoint, path=run_dir, edges=edges)
+    run = runtime_session.create_run_dir(fleet, robots, endpoint, path=run_dir, sites=sites)
     log.info("router run dir %s (created)", run.path)
     return run
 
@@ -164,21 +164,21 @@ def router_main(
     endpoint: str = DEFAULT_ENDPOINT,
     listen: str | list[str] | None = None,
     duration_s: float | None = None,
-    edges: dict[str, list[int]] | None = None,
-    edge: str | None = None,
+    sites: dict[str, list[int]] | None = None,
+    site: str | None = None,
     connect: list[str] | None = None,
     uplink_interfaces: list[str] | None = None,
 ) -> int:
     """``phalanx router``: run the router of ``run_dir`` (created if missing) or print its config.
 
-    ``fleet``, ``robots``, ``endpoint`` and ``edges`` are used only when a new run directory is
+    ``fleet``, ``robots``, ``endpoint`` and ``sites`` are used only when a new run directory is
     created. ``listen`` overrides the listening endpoint(s) (e.g. ``tcp/0.0.0.0:7447`` in a
-    container). ``edge``, ``connect``, ``uplink_interfaces``: run as that edge router.
+    container). ``site``, ``connect``, ``uplink_interfaces``: run as that site router.
     With ``print_config`` the json5 configuration goes to stdout and nothing runs. Returns the
     process exit status.
     """
-    run = prepare_run_dir(run_dir, fleet, robots, endpoint, edges)
-    opts: dict[str, Any] = dict(listen=listen, edge=edge, connect=connect, uplink_interfaces=uplink_interfaces)
+    run = prepare_run_dir(run_dir, fleet, robots, endpoint, sites)
+    opts: dict[str, Any] = dict(listen=listen, site=site, connect=connect, uplink_interfaces=uplink_interfaces)
     if print_config:
         sys.stdout.write(runtime_session.router_config_json5(run, **opts))
         return 0

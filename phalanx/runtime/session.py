@@ -5,11 +5,11 @@ A *run directory* holds everything a run's processes need to authenticate::
     <run dir>/              0700
       run.json              fleet, robots, endpoint (no secrets)
       router/usrpwd.txt     the router's ``user:password`` dictionary (0600)
-      router/usrpwd-<edge>.txt  an edge router's dictionary: its agents only (several hosts)
+      router/usrpwd-<site>.txt  a site router's dictionary: its agents only (several hosts)
       credentials/<user>.json   one file per user (0600): user, password, fleet, endpoint
 
 Users (roles) are ``world``, ``operator``, ``recorder``, ``view``, ``agent-1`` .. ``agent-N`` and, for a
-fleet over several hosts, ``router-<edge>`` per edge router (docs/DEPLOY.md). Each
+fleet over several hosts, ``router-<site>`` per site router (docs/DEPLOY.md). Each
 process is handed the path of its *own* credentials file only, so no process can authenticate
 as another. The router's access-control list (:func:`acl_rules`) is default-deny and allows
 each user exactly the flows its role needs; "no inter-agent traffic" is enforced by the router,
@@ -77,7 +77,7 @@ process plus operator verbs; only holders of a password can use these slots."""
 
 ROUTER_LEASE_MS = 4000
 """Router-to-router transport lease [ms] (Zenoh's default: 10 s): an uplink cut for longer than
-this is closed and the edge router reconnects by itself once the link is back."""
+this is closed and the site router reconnects by itself once the link is back."""
 
 CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 500, "period_increase_factor": 1.5}
 """How often a client tries its router again after losing it [ms]: at most every 0.5 s, so a
@@ -88,10 +88,10 @@ RUN_FILE = "run.json"
 DICTIONARY_FILE = Path("router") / "usrpwd.txt"
 CREDENTIALS_DIR = "credentials"
 
-EDGE_USER_PREFIX = "router-"
+SITE_USER_PREFIX = "router-"
 
 _AGENT_USER = re.compile(r"^agent-([1-9][0-9]*)$")
-_EDGE_NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,31}$")
+_SITE_NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,31}$")
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/.+:[0-9]+$")
 
 
@@ -102,47 +102,47 @@ def agent_user(robot: int) -> str:
     return f"agent-{robot}"
 
 
-def edge_user(edge: str) -> str:
-    """The username edge router ``edge`` authenticates with at the hub: ``router-<edge>``."""
-    if not isinstance(edge, str) or not _EDGE_NAME.match(edge):
+def site_user(site: str) -> str:
+    """The username site router ``site`` authenticates with at the hub: ``router-<site>``."""
+    if not isinstance(site, str) or not _SITE_NAME.match(site):
         raise InputError(
-            f"edge router name {edge!r} must be 1-32 lowercase letters, digits, '-' or '_' (e.g. robots-a)"
+            f"site router name {site!r} must be 1-32 lowercase letters, digits, '-' or '_' (e.g. robots-a)"
         )
-    return f"{EDGE_USER_PREFIX}{edge}"
+    return f"{SITE_USER_PREFIX}{site}"
 
 
-def users(robots: list[int], edges: dict[str, list[int]] | None = None) -> list[str]:
-    """Every username of a fleet: the fixed roles, one agent per robot id, one per edge router."""
-    return [*FIXED_USERS, *(agent_user(r) for r in robots), *(edge_user(e) for e in (edges or {}))]
+def users(robots: list[int], sites: dict[str, list[int]] | None = None) -> list[str]:
+    """Every username of a fleet: the fixed roles, one agent per robot id, one per site router."""
+    return [*FIXED_USERS, *(agent_user(r) for r in robots), *(site_user(e) for e in (sites or {}))]
 
 
-def check_edges(edges: dict[str, list[int]] | None, robots: list[int]) -> dict[str, list[int]]:
-    """Validate edge routers: name -> the robot ids whose agents run behind it (each robot at most once)."""
+def check_sites(sites: dict[str, list[int]] | None, robots: list[int]) -> dict[str, list[int]]:
+    """Validate site routers: name -> the robot ids whose agents run behind it (each robot at most once)."""
     out: dict[str, list[int]] = {}
     seen: dict[int, str] = {}
-    for name, ids in (edges or {}).items():
-        edge_user(name)
+    for name, ids in (sites or {}).items():
+        site_user(name)
         ids = _check_robots(list(ids))
         for r in ids:
             if r not in robots:
-                raise InputError(f"edge router {name!r}: robot {r} is not in the fleet (robots {robots})")
+                raise InputError(f"site router {name!r}: robot {r} is not in the fleet (robots {robots})")
             if r in seen:
-                raise InputError(f"robot {r} is behind two edge routers ({seen[r]!r} and {name!r}); give it one")
+                raise InputError(f"robot {r} is behind two site routers ({seen[r]!r} and {name!r}); give it one")
             seen[r] = name
         out[name] = ids
     return out
 
 
-def parse_edge(text: str) -> tuple[str, list[int]]:
-    """``"robots-a=1,2,3"`` -> ``("robots-a", [1, 2, 3])`` (the ``--edges`` option of ``phalanx router``)."""
+def parse_site(text: str) -> tuple[str, list[int]]:
+    """``"robots-a=1,2,3"`` -> ``("robots-a", [1, 2, 3])`` (the ``--sites`` option of ``phalanx router``)."""
     name, sep, ids = str(text).partition("=")
     try:
         robots = [int(x) for x in ids.split(",") if x.strip()]
     except ValueError:
         robots = []
     if not sep or not robots:
-        raise InputError(f"edge {text!r} must read NAME=ID,ID,... (e.g. robots-a=1,2,3)")
-    edge_user(name)
+        raise InputError(f"site {text!r} must read NAME=ID,ID,... (e.g. robots-a=1,2,3)")
+    site_user(name)
     return name, robots
 
 
@@ -212,24 +212,24 @@ class RunDir:
     fleet: str
     robots: list[int]
     endpoint: str
-    edges: dict[str, list[int]] = field(default_factory=dict)
-    """Edge routers (one per host of agents; name -> robot ids behind it); empty on one host."""
+    sites: dict[str, list[int]] = field(default_factory=dict)
+    """Site routers (one per host of agents; name -> robot ids behind it); empty on one host."""
 
     @property
     def users(self) -> list[str]:
-        """Every user of this run (fixed roles first, then agents, then edge routers)."""
-        return users(self.robots, self.edges)
+        """Every user of this run (fixed roles first, then agents, then site routers)."""
+        return users(self.robots, self.sites)
 
     @property
     def dictionary_file(self) -> Path:
         """The router's ``user:password`` dictionary file."""
         return self.path / DICTIONARY_FILE
 
-    def edge_dictionary_file(self, edge: str) -> Path:
-        """Edge router ``edge``'s dictionary: only the agents behind it (copy this one to its host)."""
-        if edge not in self.edges:
-            raise InputError(f"edge router {edge!r} is not part of this run (edges: {', '.join(self.edges) or 'none'})")
-        return self.path / DICTIONARY_FILE.parent / f"usrpwd-{edge}.txt"
+    def site_dictionary_file(self, site: str) -> Path:
+        """Site router ``site``'s dictionary: only the agents behind it (copy this one to its host)."""
+        if site not in self.sites:
+            raise InputError(f"site router {site!r} is not part of this run (sites: {', '.join(self.sites) or 'none'})")
+        return self.path / DICTIONARY_FILE.parent / f"usrpwd-{site}.txt"
 
     def credentials_file(self, user: str) -> Path:
         """Path of ``user``'s credentials file (give a process this path and nothing else)."""
@@ -260,11 +260,11 @@ def create_run_dir(
     base: Path | None = None,
     *,
     path: Path | None = None,
-    edges: dict[str, list[int]] | None = None,
+    sites: dict[str, list[int]] | None = None,
 ) -> RunDir:
     """Create a run directory with a fresh random password for every user.
 
-    ``edges``: edge routers of a fleet spread over several hosts (name -> the robot ids whose
+    ``sites``: site routers of a fleet spread over several hosts (name -> the robot ids whose
     agents connect to it); each gets a ``router-<name>`` user to authenticate at the hub.
 
     ``base``: parent of a new uniquely named directory (default: the system temp dir).
@@ -275,7 +275,7 @@ def create_run_dir(
     fleet = keys.check_fleet(fleet)
     robots = _check_robots(robots)
     endpoint = check_endpoint(endpoint)
-    edges = check_edges(edges, robots)
+    sites = check_sites(sites, robots)
     if path is not None:
         root = Path(path)
         if root.exists() and any(root.iterdir()):
@@ -288,18 +288,18 @@ def create_run_dir(
     os.chmod(root, 0o700)
     (root / DICTIONARY_FILE.parent).mkdir(mode=0o700)
     (root / CREDENTIALS_DIR).mkdir(mode=0o700)
-    run = RunDir(path=root.resolve(), fleet=fleet, robots=robots, endpoint=endpoint, edges=edges)
+    run = RunDir(path=root.resolve(), fleet=fleet, robots=robots, endpoint=endpoint, sites=sites)
     passwords = {u: secrets.token_urlsafe(24) for u in run.users}
     _write_private(run.dictionary_file, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
-    for edge, ids in edges.items():
+    for site, ids in sites.items():
         local = [agent_user(r) for r in ids]
-        _write_private(run.edge_dictionary_file(edge), "".join(f"{u}:{passwords[u]}\n" for u in local))
+        _write_private(run.site_dictionary_file(site), "".join(f"{u}:{passwords[u]}\n" for u in local))
     for u, pw in passwords.items():
         text = json.dumps({"user": u, "password": pw, "fleet": fleet, "endpoint": endpoint}, indent=2)
         _write_private(run.credentials_file(u), text + "\n")
     meta: dict[str, Any] = {"fleet": fleet, "robots": robots, "endpoint": endpoint}
-    if edges:
-        meta["edges"] = edges
+    if sites:
+        meta["sites"] = sites
     (run.path / RUN_FILE).write_text(json.dumps(meta, indent=2) + "\n")
     return run
 
@@ -315,7 +315,7 @@ def load_run_dir(path: str | Path) -> RunDir:
             fleet=keys.check_fleet(str(data["fleet"])),
             robots=robots,
             endpoint=check_endpoint(str(data["endpoint"])),
-            edges=check_edges(dict(data.get("edges", {})), robots),
+            sites=check_sites(dict(data.get("sites", data.get("edges", {}))), robots),  # "edges": their first name
         )
     except FileNotFoundError:
         raise InputError(
@@ -407,7 +407,7 @@ def _mirror(rule: dict[str, Any], prefix: str) -> dict[str, Any]:
     return {**rule, "id": f"{prefix}-{rule['id']}", "flows": [swap[x] for x in rule["flows"]]}
 
 
-def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None = None) -> dict[str, Any]:
+def acl_rules(fleet: str, robots: list[int], sites: dict[str, list[int]] | None = None) -> dict[str, Any]:
     """The router's ``access_control`` section for a fleet: default deny, one policy per user.
 
     - ``agent-K``: subscribe + be delivered ``scan/K`` and ``op/K``; put ``cmd/K`` and
@@ -422,7 +422,7 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     - ``view``: subscribe ``truth``, ``world/meta``, ``telemetry/*`` and ``scan/*``; put
       nothing (its joystick publishes with the operator's credentials, when given them).
     - every user: declare the liveliness token ``alive/<user>/<zid>`` of its own sessions.
-    - ``router-<edge>`` (``edges``): an edge router carries the flows of the agents behind it,
+    - ``router-<site>`` (``sites``): a site router carries the flows of the agents behind it,
       exactly the union of their rules and nothing more.
 
     Every publisher is also told about matching subscriptions at the kind level (egress
@@ -431,7 +431,7 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     :func:`phalanx.wire.keys.record_key_exprs`.
     """
     robots = _check_robots(robots)
-    edges = check_edges(edges, robots)
+    sites = check_sites(sites, robots)
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -442,26 +442,26 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
         by_user[u] = [x["id"] for x in r]
         subjects.append({"id": u, "usernames": [u]})
         policies.append({"id": u, "rules": by_user[u], "subjects": [u]})
-    for name, ids in edges.items():
-        u = edge_user(name)
+    for name, ids in sites.items():
+        u = site_user(name)
         subjects.append({"id": u, "usernames": [u]})
         policies.append({"id": u, "rules": [x for r in ids for x in by_user[agent_user(r)]], "subjects": [u]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
-def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) -> dict[str, Any]:
-    """The ``access_control`` section of an edge router: the agents of ``robots`` connect to it.
+def site_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) -> dict[str, Any]:
+    """The ``access_control`` section of a site router: the agents of ``robots`` connect to it.
 
     Each local agent gets its own policy (as on the hub). The uplink to the hub is matched by
-    the network interface it leaves through (``uplink_interfaces``; the edge listens on
+    the network interface it leaves through (``uplink_interfaces``; the site listens on
     loopback only, so no local client arrives there) and may carry exactly the agents' flows,
-    mirrored: the hub delivers ``scan/K`` and ``op/K`` and declares its subscriptions; the edge
+    mirrored: the hub delivers ``scan/K`` and ``op/K`` and declares its subscriptions; the site
     forwards ``cmd/K``, ``telemetry/K``, the agents' subscriptions and liveliness tokens.
     """
     robots = _check_robots(robots)
     if not uplink_interfaces or not all(isinstance(i, str) and i for i in uplink_interfaces):
         raise InputError(
-            f"uplink interfaces {uplink_interfaces!r}: name the interface the edge "
+            f"uplink interfaces {uplink_interfaces!r}: name the interface the site "
             "router reaches the hub through (e.g. --uplink-interface eth0)"
         )
     rules: list[dict[str, Any]] = []
@@ -498,7 +498,7 @@ def router_config(
     *,
     listen: str | list[str] | None = None,
     dictionary_file: str | Path | None = None,
-    edge: str | None = None,
+    site: str | None = None,
     connect: list[str] | None = None,
     uplink_interfaces: list[str] | None = None,
 ) -> dict[str, Any]:
@@ -511,10 +511,10 @@ def router_config(
     connections (:data:`ACCEPT_TIMEOUT_MS`, :data:`ACCEPT_PENDING`, :data:`MAX_SESSIONS`).
     Only keys the Python router and ``zenohd`` share.
 
-    Several hosts: the *hub* (the world's host; ``edge`` None) also admits the run's edge
-    routers (``run_dir.edges``) with their own users. An *edge* router (``edge`` = its name)
+    Several hosts: the *hub* (the world's host; ``site`` None) also admits the run's site
+    routers (``run_dir.sites``) with their own users. A *site* router (``site`` = its name)
     serves the agents of its robots, ``connect``s to the hub (its endpoints) as
-    ``router-<edge>`` with the password of ``credentials/router-<edge>.json``, and lets the
+    ``router-<site>`` with the password of ``credentials/router-<site>.json``, and lets the
     uplink (matched by ``uplink_interfaces``) carry only those agents' flows.
     """
     unicast = {
@@ -531,29 +531,29 @@ def router_config(
         "timestamping": {"enabled": {"router": False, "peer": False, "client": False}},
         "transport": {"unicast": unicast, "link": {"tx": {"lease": ROUTER_LEASE_MS}}, "auth": {"usrpwd": usrpwd}},
     }
-    if edge is None:
+    if site is None:
         if connect or uplink_interfaces:
             raise InputError(
-                "--connect and --uplink-interface are for an edge router; add --edge NAME "
-                f"(this run's edges: {', '.join(run_dir.edges) or 'none'})"
+                "--connect and --uplink-interface are for a site router; add --site NAME "
+                f"(this run's sites: {', '.join(run_dir.sites) or 'none'})"
             )
-        conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges)
+        conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.sites)
         return conf
-    if edge not in run_dir.edges:
+    if site not in run_dir.sites:
         raise InputError(
-            f"edge router {edge!r} is not part of this run (edges: {', '.join(run_dir.edges) or 'none'}); "
-            "create the run directory with --edge NAME=IDS"
+            f"site router {site!r} is not part of this run (sites: {', '.join(run_dir.sites) or 'none'}); "
+            "create the run directory with phalanx router --run-dir DIR --sites NAME=ID,ID"
         )
     if not connect:
-        raise InputError(f"edge router {edge!r} needs the hub's endpoint: pass --connect tcp/<hub address>:7447")
-    creds = run_dir.credentials(edge_user(edge))
+        raise InputError(f"site router {site!r} needs the hub's endpoint: pass --connect tcp/<hub address>:7447")
+    creds = run_dir.credentials(site_user(site))
     usrpwd.update(
         user=creds.user,
         password=creds.password,
-        dictionary_file=str(dictionary_file or run_dir.edge_dictionary_file(edge)),
+        dictionary_file=str(dictionary_file or run_dir.site_dictionary_file(site)),
     )
     conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": -1, "exit_on_failure": False}
-    conf["access_control"] = edge_acl_rules(run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []))
+    conf["access_control"] = site_acl_rules(run_dir.fleet, run_dir.sites[site], list(uplink_interfaces or []))
     return conf
 
 

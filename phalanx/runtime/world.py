@@ -14,8 +14,8 @@ from phalanx.errors import InputError
 from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.schema import Scenario
+from phalanx.world.loop import WorldServer, WorldStats
 from phalanx.world.model import World
-from phalanx.world.server import WorldServer, WorldStats
 
 log = logging.getLogger("phalanx.world")
 

@@ -1,7 +1,7 @@
 """The whole fleet in one process, lock-stepped on simulated time: the same loops as ``up``.
 
 ``phalanx sim`` builds the very loop objects the distributed runtime hosts in separate
-processes (:class:`~phalanx.world.server.WorldServer`, one
+processes (:class:`~phalanx.world.loop.WorldServer`, one
 :class:`~phalanx.agents.process.AgentProcess` per robot, the operator's
 :class:`~phalanx.operator.keeper.CommandKeeper` and :class:`~phalanx.operator.keeper.ScriptPlayer`),
 connects them through an :class:`~phalanx.sim.bus.InMemoryBus` that carries encoded bytes to
@@ -31,8 +31,8 @@ from phalanx.sim.bus import InMemoryBus
 from phalanx.sim.recorder import InlineRecorder, ProcessRecorder
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
+from phalanx.world.loop import WorldServer
 from phalanx.world.model import World
-from phalanx.world.server import WorldServer
 
 KEEPER_PERIOD_S = 0.5
 """The operator keeper republishes the command in force this often [s], as under ``up``."""

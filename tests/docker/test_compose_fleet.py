@@ -10,7 +10,7 @@ every container healthy; each agent container's only TCP connection is to the ro
 container; the recording written to the host shows the square settled and every mu-hat near
 its true value; nothing of the project (containers, networks) is left. The second fleet is
 ``phalanx compose --multihost``: world and agents on two networks, a router on each, the
-routers linked; the same checks, and each agent's only connection is to its edge router.
+routers linked; the same checks, and each agent's only connection is to its site router.
 
 A Docker daemon is started for the session when none runs and ``dockerd`` can be run (root),
 and stopped afterwards; without one the tests skip and say why.
@@ -332,8 +332,8 @@ def test_compose_fleet_across_two_networks_with_linked_routers(tool, image, tmp_
     """World and agents on two networks, a router on each, the routers linked (--multihost)."""
     if tool is None:
         pytest.skip("neither `docker compose` nor `docker-compose` is installed (bash .ci/install-docker)")
-    if "--edge" not in sh(["docker", "run", "--rm", "--network", "none", IMAGE, "router", "--help"], 120).stdout:
-        pytest.skip("this Phalanx's router has no --edge (linked routers)")
+    if "--site" not in sh(["docker", "run", "--rm", "--network", "none", IMAGE, "router", "--help"], 120).stdout:
+        pytest.skip("this Phalanx's router has no --site (linked routers)")
     done = subprocess.run(
         [sys.executable, "-m", "phalanx", "compose", "--multihost"],
         capture_output=True,
@@ -351,12 +351,12 @@ def test_compose_fleet_across_two_networks_with_linked_routers(tool, image, tmp_
         assert list(nets[a]) == ["robots"], (a, list(nets[a]))
     assert sorted(nets["router-robots"]) == ["hub", "robots"]
     assert seen["eth0"]["router-robots"] == nets["router-robots"]["hub"]["MacAddress"], (
-        "the edge router's eth0 (its --uplink-interface) must be its link to the hub"
+        "the site router's eth0 (its --uplink-interface) must be its link to the hub"
     )
-    edge_ip = nets["router-robots"]["robots"]["IPAddress"]
+    site_ip = nets["router-robots"]["robots"]["IPAddress"]
     hub_ip = nets["router"]["hub"]["IPAddress"]
     for a in AGENTS:
         conns = seen["connections"][a]
-        assert conns and all(c == (edge_ip, 7447) for c in conns), f"{a}: {conns}, only {edge_ip}:7447 allowed"
-    assert (hub_ip, 7447) in seen["connections"]["router-robots"], "the edge router is not linked to the hub"
+        assert conns and all(c == (site_ip, 7447) for c in conns), f"{a}: {conns}, only {site_ip}:7447 allowed"
+    assert (hub_ip, 7447) in seen["connections"]["router-robots"], "the site router is not linked to the hub"
     check_recording(tmp_path / "out" / "run.mcap", f"two networks, {' '.join(tool)}", seen)

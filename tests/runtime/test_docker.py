@@ -267,12 +267,12 @@ def test_compose_multihost_puts_world_and_agents_on_two_networks_with_linked_rou
     ]
     for name in ("router", "recorder", "world", "operator"):
         assert svc[name]["networks"] == ["hub"]
-    edge = svc["router-robots"]
-    assert edge["networks"] == {"hub": {"priority": 200}, "robots": {"priority": 100}}  # hub first: eth0
-    c = edge["command"]
-    assert c[c.index("--edge") + 1] == "robots" and c[c.index("--connect") + 1] == "tcp/router:7447"
+    site = svc["router-robots"]
+    assert site["networks"] == {"hub": {"priority": 200}, "robots": {"priority": 100}}  # hub first: eth0
+    c = site["command"]
+    assert c[c.index("--site") + 1] == "robots" and c[c.index("--connect") + 1] == "tcp/router:7447"
     assert c[c.index("--uplink-interface") + 1] == "eth0"
-    assert "./run/credentials/router-robots.json:/run/phalanx/run/credentials/router-robots.json:ro" in edge["volumes"]
+    assert "./run/credentials/router-robots.json:/run/phalanx/run/credentials/router-robots.json:ro" in site["volumes"]
     for k in range(1, 5):
         a = svc[f"agent-{k}"]
         assert a["networks"] == ["robots"] and a["depends_on"] == {"router-robots": {"condition": "service_healthy"}}

@@ -2,14 +2,14 @@
 
 Three network namespaces joined by veth pairs (made and removed by the test):
 
-    hub      10.77.1.1 ── 10.77.1.2   robots-a    edge router, agents 1, 2, 3
+    hub      10.77.1.1 ── 10.77.1.2   robots-a    site router, agents 1, 2, 3
     (hub router, world,
      recorder, keeper)
-             10.77.2.1 ── 10.77.2.2   robots-b    edge router, agent 4
+             10.77.2.1 ── 10.77.2.2   robots-b    site router, agent 4
 
-Every process is a client of the router on its own host's loopback; the edge routers connect to
+Every process is a client of the router on its own host's loopback; the site routers connect to
 the hub over their veth as ``router-robots-a`` / ``router-robots-b``, and both ends' ACLs let
-through only the flows of the agents behind that edge. Timeline (wall time after start; the
+through only the flows of the agents behind that site. Timeline (wall time after start; the
 recording on the hub is read while it is written to see when a step's condition holds):
 
     0 s    all processes start; the square settles and the estimators converge
@@ -46,9 +46,9 @@ pytestmark = pytest.mark.multiprocess
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
-EDGES = {"robots-a": [1, 2, 3], "robots-b": [4]}
+SITES = {"robots-a": [1, 2, 3], "robots-b": [4]}
 HUB_ADDR = {"robots-a": "10.77.1.1", "robots-b": "10.77.2.1"}
-EDGE_ADDR = {"robots-a": "10.77.1.2", "robots-b": "10.77.2.2"}
+SITE_ADDR = {"robots-a": "10.77.1.2", "robots-b": "10.77.2.2"}
 ENDPOINT = "tcp/127.0.0.1:7447"  # every host's own loopback
 TRANSLATE_AT, CUT_AT, CUT_S, STOP_AFTER_S, END_AFTER_S = 24.0, 30.0, 5.0, 2.0, 20.0
 WAIT_MARGIN = 0.7
@@ -85,7 +85,7 @@ def run(tmp_path_factory) -> Run:
     tmp = tmp_path_factory.mktemp("multihost")
     scn = load_scenario(SCENARIO, [])
     run_dir = runtime_session.create_run_dir(
-        scn.fleet, [r.id for r in scn.robots], ENDPOINT, path=tmp / "run", edges=EDGES
+        scn.fleet, [r.id for r in scn.robots], ENDPOINT, path=tmp / "run", sites=SITES
     )
     creds = lambda user: str(run_dir.credentials_file(user))  # noqa: E731
     configs = write_agent_configs(scn, run_dir.path)  # each agent knows only itself
@@ -95,9 +95,9 @@ def run(tmp_path_factory) -> Run:
     procs = {}
     with netns.Hosts("phx") as hosts:
         hosts.add("hub")
-        for edge in EDGES:
-            hosts.add(edge)
-            hosts.link("hub", edge, HUB_ADDR[edge], EDGE_ADDR[edge])
+        for site in SITES:
+            hosts.add(site)
+            hosts.link("hub", site, HUB_ADDR[site], SITE_ADDR[site])
 
         def start(host: str, name: str, argv: list[str], ready: str | None = None):
             procs[name] = p = hosts.spawn(host, argv, logs / f"{name}.log")
@@ -105,27 +105,27 @@ def run(tmp_path_factory) -> Run:
                 pytest.fail(f"{name} did not start:\n{p.log_text()}")
             return p
 
-        listen = [x for e in EDGES for x in ("--listen", f"tcp/{HUB_ADDR[e]}:7447")]
+        listen = [x for e in SITES for x in ("--listen", f"tcp/{HUB_ADDR[e]}:7447")]
         start(
             "hub",
             "router-hub",
             phalanx("router", "--run-dir", str(run_dir.path), "--listen", ENDPOINT, *listen),
             "router listening on",
         )
-        for edge in EDGES:
+        for site in SITES:
             start(
-                edge,
-                f"router-{edge}",
+                site,
+                f"router-{site}",
                 phalanx(
                     "router",
                     "--run-dir",
                     str(run_dir.path),
-                    "--edge",
-                    edge,
+                    "--site",
+                    site,
                     "--connect",
-                    f"tcp/{HUB_ADDR[edge]}:7447",
+                    f"tcp/{HUB_ADDR[site]}:7447",
                     "--uplink-interface",
-                    hosts.iface(edge, "hub"),
+                    hosts.iface(site, "hub"),
                     "--listen",
                     ENDPOINT,
                 ),
@@ -148,10 +148,10 @@ def run(tmp_path_factory) -> Run:
                 "--no-play-scenario",
             ),
         )
-        for edge, robots in EDGES.items():
+        for site, robots in SITES.items():
             for r in robots:
                 start(
-                    edge,
+                    site,
                     f"agent-{r}",
                     phalanx("agent", "--config", str(configs[r]), "--credentials", creds(f"agent-{r}")),
                 )
@@ -221,13 +221,13 @@ def rejoin_problems(rec, scn) -> list[str]:
     return problems
 
 
-def test_routers_link_and_see_every_agent_behind_the_edges(run):
+def test_routers_link_and_see_every_agent_behind_the_sites(run):
     hub = run.logs["router-hub"]
-    for edge, robots in EDGES.items():
-        assert f"edge={edge} hub=tcp/{HUB_ADDR[edge]}:7447" in run.logs[f"router-{edge}"]
+    for site, robots in SITES.items():
+        assert f"site={site} hub=tcp/{HUB_ADDR[site]}:7447" in run.logs[f"router-{site}"]
         for r in robots:
-            assert f"router login user=agent-{r} " in hub, hub  # its token crossed the edge router
-            assert f"router login user=agent-{r} " in run.logs[f"router-{edge}"]
+            assert f"router login user=agent-{r} " in hub, hub  # its token crossed the site router
+            assert f"router login user=agent-{r} " in run.logs[f"router-{site}"]
     assert "duplicate login" not in hub
 
 

@@ -3,7 +3,7 @@
 Two network namespaces joined by a veth pair: the hub (world) and one host of agents. Each
 denial sits beside a positive control in the same run:
 
-- edge router ``robots-a`` (robots 1, 2): agent 1 behind it gets ``scan/1`` and not ``scan/2``;
+- site router ``robots-a`` (robots 1, 2): agent 1 behind it gets ``scan/1`` and not ``scan/2``;
   the world gets ``cmd/1`` and ``cmd/2`` across the link.
 - a rogue router holding ``router-robots-b``'s password (robot 3) but with no ACL of its own:
   the hub still gives it ``scan/3`` only, and takes ``cmd/3`` only, not ``cmd/1``.
@@ -76,7 +76,7 @@ def test_linked_routers_pass_only_each_hosts_flows(tmp_path: Path):
     if reason:
         pytest.skip(f"several hosts need network namespaces: {reason}")
     run = runtime_session.create_run_dir(
-        FLEET, [1, 2, 3], ENDPOINT, path=tmp_path / "run", edges={"robots-a": [1, 2], "robots-b": [3]}
+        FLEET, [1, 2, 3], ENDPOINT, path=tmp_path / "run", sites={"robots-a": [1, 2], "robots-b": [3]}
     )
     phalanx = [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run.path)]
     with netns.Hosts("phxacl") as hosts:
@@ -90,23 +90,23 @@ def test_linked_routers_pass_only_each_hosts_flows(tmp_path: Path):
             tmp_path / "hub.log",
         )
         assert hub.wait_for_log("router listening on", 20), hub.log_text()
-        edge = hosts.spawn(
+        site = hosts.spawn(
             "a",
             [
                 *phalanx,
-                "--edge",
+                "--site",
                 "robots-a",
                 "--connect",
                 "tcp/10.77.1.1:7447",
                 "--uplink-interface",
                 hosts.iface("a", "hub"),
             ],
-            tmp_path / "edge.log",
+            tmp_path / "site.log",
         )
-        assert edge.wait_for_log("router listening on", 20), edge.log_text()
+        assert site.wait_for_log("router listening on", 20), site.log_text()
         # the rogue: robots-b's password, everything else allowed on its side
         rogue_conf = runtime_session.router_config(
-            run, edge="robots-b", connect=["tcp/10.77.2.1:7447"], uplink_interfaces=[hosts.iface("b", "hub")]
+            run, site="robots-b", connect=["tcp/10.77.2.1:7447"], uplink_interfaces=[hosts.iface("b", "hub")]
         )
         del rogue_conf["access_control"]
         (tmp_path / "rogue-users.txt").write_text("rogue:rogue-password\n")
@@ -131,6 +131,6 @@ def test_linked_routers_pass_only_each_hosts_flows(tmp_path: Path):
         )
         intruder = hosts.spawn("b", [sys.executable, "-c", CLIENT, "rogue", ENDPOINT, seconds], tmp_path / "rogue.log")
         got_world, got_agent1, got_rogue = _got(world), _got(agent1), _got(intruder)
-    assert got_agent1 == ["scan/1=world"]  # not scan/2: the edge router's own ACL
+    assert got_agent1 == ["scan/1=world"]  # not scan/2: the site router's own ACL
     assert got_rogue == ["scan/3=world"]  # not scan/1: the hub's policy for router-robots-b
     assert got_world == ["cmd/1=agent-1", "cmd/3=rogue"]  # the rogue's cmd/1 refused by the hub

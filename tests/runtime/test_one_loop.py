@@ -21,8 +21,8 @@ from phalanx.scenario.agent_config import agent_config
 from phalanx.scenario.load import load_scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
+from phalanx.world.loop import WorldServer
 from phalanx.world.model import World
-from phalanx.world.server import WorldServer
 from tests.runtime.helpers import wait_until
 from tests.runtime.test_wire_flood import bad_payloads
 

@@ -25,8 +25,8 @@ from phalanx.sim.lockstep import KEEPER_PERIOD_S
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind
 from phalanx.wire.messages import Telemetry
+from phalanx.world.loop import WorldServer
 from phalanx.world.model import World
-from phalanx.world.server import WorldServer
 
 
 class SimFleet:

@@ -14,8 +14,8 @@ from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import Truth, VelocityCommand
+from phalanx.world.loop import WorldServer
 from phalanx.world.model import World
-from phalanx.world.server import WorldServer
 
 SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
 
