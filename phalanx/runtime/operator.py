@@ -30,6 +30,7 @@ from typing import Any
 import msgspec
 import zenoh
 
+from phalanx.build import build_keeper, build_player
 from phalanx.clock import WallClock
 from phalanx.core.motion import scale_ramp
 from phalanx.errors import InputError, RunError
@@ -43,7 +44,7 @@ from phalanx.runtime.session import OPERATOR, load_credentials, open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.load import load_scenario
 from phalanx.scenario.parse import parse_scenario_file
-from phalanx.scenario.schema import ScriptStep
+from phalanx.scenario.schema import Scenario, ScriptStep
 from phalanx.wire import keys as wire_keys
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand
@@ -63,15 +64,22 @@ class OperatorTarget:
     credentials: Path | None
     endpoint: str | None
     listen_s: float
+    _scenario: Scenario | None = None
 
     @property
     def explicit(self) -> bool:
         """Whether the user named a scenario (or overrides) rather than asking the fleet."""
         return self.scenario_path is not None or bool(self.overrides)
 
+    def scenario(self) -> Scenario:
+        """The scenario named (or the default one), loaded and resolved once per process."""
+        if self._scenario is None:
+            self._scenario = load_scenario(self.scenario_path, self.overrides)
+        return self._scenario
+
     def model(self) -> OperatorModel:
         """The operator's model of the scenario named (only its shape, graph and limits)."""
-        return OperatorModel(load_scenario(self.scenario_path, self.overrides))
+        return OperatorModel(self.scenario())
 
 
 @dataclass
@@ -82,6 +90,7 @@ class Session:
     keeper: CommandKeeper
     watch: FleetWatch
     clock: WallClock
+    transport: ZenohTransport
 
 
 def with_fleet(
@@ -131,9 +140,9 @@ def with_fleet(
                         model = running
                 if model is None:
                     raise RunError("no fleet to command: name it with --scenario, or start it (phalanx up)")
-                keeper = CommandKeeper(model, transport, clock, period_s=period_s, listen_s=c.listen_s)
+                keeper = build_keeper(model, transport, clock, period_s=period_s, listen_s=c.listen_s)
                 try:
-                    body(Session(model, keeper, watch, clock))
+                    body(Session(model, keeper, watch, clock, transport))
                 finally:
                     time.sleep(0.1)  # let the last puts leave before the session closes
     except zenoh.ZError as exc:
@@ -336,14 +345,11 @@ def serve_keeper(
     def body(s: Session) -> None:
         keeper, clock = s.keeper, s.clock
         loops: list[Any] = [keeper]
-        scn = load_scenario(target.scenario_path, target.overrides)
+        scn = target.scenario()
         saved = KeeperState(state, keeper, clock) if state is not None else None
         restored = saved.restore() if saved is not None else None
         if play_scenario and scn.script:
-            player = ScriptPlayer(keeper.link, scn.script, clock, start_after_s=target.listen_s)
-            if saved is not None:
-                saved.resume_script(player, restored)
-            loops.append(player)
+            loops.append(build_player(scn, keeper, s.transport, clock, resume=restored is not None))
         if saved is not None:
             loops.append(saved)
         until = None if duration_s is None else clock.timebase.now() + duration_s
@@ -360,13 +366,13 @@ def serve_keeper(
 
 
 class KeeperState:
-    """A loop that saves the keeper's commands in force (and when the script started) to a file,
-    atomically, every ``period_s`` [s]; :meth:`restore` loads them into a new keeper.
+    """A loop that saves the keeper's commands in force to a file, atomically, every
+    ``period_s`` [s]; :meth:`restore` loads them into a new keeper.
 
     After a keeper's crash nobody republishes ``op/*``: a new keeper that only listened would
     hear nothing and put a stop in force. With its state file it restores the commands in force
-    instead (the same ``seq``: agents that hold them ignore the republication), and a script
-    player resumes at the change it had reached.
+    instead (the same ``seq``: agents that hold them ignore the republication), and its script
+    player resumes at the world's time (the script runs on world time: :class:`ScriptPlayer`).
     """
 
     priority = 2
@@ -377,7 +383,6 @@ class KeeperState:
         self.keeper = keeper
         self.clock = clock
         self.period_s = period_s
-        self.script_t0_epoch: float | None = None
         self._next = clock.now()
         self._last = ""
 
@@ -401,18 +406,6 @@ class KeeperState:
         log.info("operator restored commands=%d from=%s", n, self.path)
         return data
 
-    def resume_script(self, player: ScriptPlayer, restored: dict | None) -> None:
-        """Resume ``player`` where the saved script was: same origin, changes already sent skipped."""
-        t0 = None if restored is None else restored.get("script_t0_epoch")
-        if t0 is None:
-            self.script_t0_epoch = time.time() + (player._t0 - self.clock.now())
-            return
-        self.script_t0_epoch = float(t0)
-        player._t0 = self.clock.now() - (time.time() - float(t0))
-        elapsed = self.clock.now() - player._t0
-        player.sent = sum(1 for t in player._times if t <= elapsed)
-        log.info("operator script resumed at_s=%.1f changes_done=%d", elapsed, player.sent)
-
     def save(self) -> None:
         now = self.clock.now()
         with self.keeper._lock:
@@ -424,7 +417,7 @@ class KeeperState:
                 scale, _ = scale_ramp(cmd.scale, cmd.scale_target, cmd.scale_rate, now - h.since)
                 cmd = msgspec.structs.replace(cmd, scale=scale)
             cmds.append(msgspec.to_builtins(cmd))
-        text = json.dumps({"commands": cmds, "script_t0_epoch": self.script_t0_epoch}, default=str)
+        text = json.dumps({"commands": cmds}, default=str)
         if text == self._last:
             return
         tmp = self.path.with_name(self.path.name + ".tmp")

@@ -15,6 +15,7 @@ from phalanx.core import shapes as core_shapes
 from phalanx.core.motion import scale_ramp
 from phalanx.errors import AssignmentError, ScenarioError, ShapeError
 from phalanx.scenario.schema import (
+    PI_BASE_MIN_RATE_HZ,
     FormationSpec,
     RobotSpec,
     RobotState,
@@ -207,6 +208,13 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
             "world.lidar.min_range_m",
             f"{w.lidar.min_range_m!r} is not below max_range_m "
             f"({w.lidar.max_range_m!r}); make the LIDAR's range window non-empty",
+            source,
+        )
+    if w.base == "pi" and w.physics_rate_hz < PI_BASE_MIN_RATE_HZ:
+        raise ScenarioError(
+            "world.physics_rate_hz",
+            f"{w.physics_rate_hz:g} is too slow for world.base = 'pi': its wheel-speed loop runs on the physics "
+            f"ticks; set world.physics_rate_hz to at least {PI_BASE_MIN_RATE_HZ:g}",
             source,
         )
     for k in range(1, len(scn.script)):

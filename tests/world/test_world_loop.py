@@ -8,21 +8,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from phalanx import roles
+from phalanx.build import build_world
 from phalanx.clock import Clock, MonotonicTimebase, SimClock, SimTimebase
 from phalanx.scenario.load import load_scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import Truth, VelocityCommand
-from phalanx.world.loop import WorldServer
-from phalanx.world.model import World
 
 SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
 
 
 @pytest.fixture(scope="module")
 def scenario():
-    return load_scenario(SCENARIO)
+    return load_scenario(SCENARIO, ["world.base='deadzone'"])  # commands take effect at once
 
 
 class Tap:
@@ -30,7 +30,7 @@ class Tap:
 
     def __init__(self, bus: InMemoryBus, fleet: str):
         self.sent: list[tuple[str, bytes]] = []
-        for expr in keys.record_key_exprs(fleet):
+        for expr in roles.RECORDER.read_exprs(fleet):
             bus.subscribe(expr, lambda k, p: self.sent.append((k, p)))
 
     def on(self, key):
@@ -40,10 +40,7 @@ class Tap:
 def make_server(scenario, clock):
     bus = InMemoryBus()
     tap = Tap(bus, scenario.fleet)
-    world = World(scenario, np.random.default_rng(1))
-    server = WorldServer(
-        world, bus, clock, physics_rate_hz=scenario.world.physics_rate_hz, truth_rate_hz=scenario.world.truth_rate_hz
-    )
+    server = build_world(scenario, bus, clock)
     return server, bus, tap
 
 
