@@ -116,6 +116,8 @@ def decode_json(data: bytes, cls: type | None = None) -> Message:
         obj = msgspec.json.decode(data)
     except msgspec.DecodeError as exc:
         raise WireError(f"recorded message is not JSON: {exc}") from None
+    except RecursionError:
+        raise WireError("recorded message is JSON nested too deep to be a message") from None
     if not isinstance(obj, dict):
         raise WireError("recorded message is not a JSON object")
     if cls is None:
@@ -135,3 +137,5 @@ def decode_json(data: bytes, cls: type | None = None) -> Message:
         return msgspec.convert(obj, cls)
     except msgspec.ValidationError as exc:
         raise WireError(f"recorded {cls.__name__} is invalid: {exc}") from None
+    except RecursionError:
+        raise WireError(f"recorded {cls.__name__} is nested too deep") from None

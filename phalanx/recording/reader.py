@@ -12,21 +12,31 @@ time, never by the senders' own stamps (each agent stamps with its own offset, s
 
 A file whose writer crashed (no summary, maybe a truncated last chunk) is read linearly up to
 the last complete record; :attr:`Recording.complete` and :attr:`Recording.truncated` say so.
+
+Hostile files: reading holds one chunk at a time, and a chunk is decompressed only if it
+declares at most :func:`chunk_limit` bytes (:data:`MAX_CHUNK_BYTES`, and at most
+:data:`MAX_CHUNK_RATIO` times the file's size), streamed, and never past what it declared. A
+chunk over the limit, one whose data is not what it declares, or whose records are malformed,
+is skipped; so is a message whose log time is beyond 2^63-1 ns or whose JSON does not decode
+(too deep, not a message). Each skip is counted by reason in ``problems``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+import lz4.frame
 import numpy as np
+import zstandard
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from phalanx.errors import InputError, WireError
 from phalanx.recording import codec
@@ -46,6 +56,68 @@ from phalanx.wire.messages import (
 log = logging.getLogger(__name__)
 
 MAGIC = b"\x89MCAP0\r\n"
+
+MAX_CHUNK_BYTES = 64 * 2**20
+"""A chunk's decompressed size [bytes] the reader accepts at most; Phalanx's writers make
+chunks of 1 MiB. Reading a recording holds one chunk and its decoded messages at a time."""
+
+MAX_CHUNK_RATIO = 1000
+"""A chunk may declare at most this many times the file's size, decompressed (a 136 KB file
+cannot hold a 1.5 GiB chunk of anything Phalanx writes)."""
+
+MAX_LOG_TIME_NS = 2**63 - 1
+"""Log times beyond this [ns] (no int64 holds them) are out of range: such messages are skipped."""
+
+
+def chunk_limit(file_size: int) -> int:
+    """The largest decompressed chunk [bytes] the reader accepts in a file of ``file_size`` bytes."""
+    return min(MAX_CHUNK_BYTES, MAX_CHUNK_RATIO * max(file_size, 1))
+
+
+class BadChunk(ValueError):
+    """A chunk the reader will not open: ``reason`` (a short, countable phrase) and ``detail``."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+def chunk_records(chunk: Chunk, limit: int, offset: int) -> list:
+    """The records inside ``chunk`` (at byte ``offset`` of its file), decompressed only if it
+    declares at most ``limit`` bytes and streamed no further; :class:`BadChunk` otherwise."""
+    where = f"chunk at byte {offset} declares {chunk.uncompressed_size} bytes"
+    if chunk.uncompressed_size > limit:
+        raise BadChunk("chunk over the size limit", f"{where}, over the {limit} the reader accepts")
+    try:
+        data = _decompressed(chunk, chunk.uncompressed_size)
+    except (ValueError, zstandard.ZstdError, RuntimeError) as exc:
+        raise BadChunk("chunk that does not decompress", f"{where} ({type(exc).__name__}: {exc})") from None
+    if len(data) != chunk.uncompressed_size:
+        held = "more" if len(data) > chunk.uncompressed_size else str(len(data))
+        raise BadChunk("chunk whose size lies", f"{where} and holds {held}")
+    try:
+        return breakup_chunk(dataclasses.replace(chunk, compression="", data=data))
+    except Exception as exc:  # noqa: BLE001 - the mcap package raises anything on a malformed chunk
+        raise BadChunk("chunk with malformed records", f"{where} ({type(exc).__name__})") from None
+
+
+def _decompressed(chunk: Chunk, limit: int) -> bytes:
+    """``chunk``'s data decompressed, streamed, reading at most ``limit`` + 1 bytes."""
+    if chunk.compression == "":
+        return bytes(chunk.data[: limit + 1])
+    if chunk.compression == "zstd":
+        out = bytearray()
+        with zstandard.ZstdDecompressor().stream_reader(chunk.data) as r:
+            while len(out) <= limit:
+                piece = r.read(min(1 << 20, limit + 1 - len(out)))
+                if not piece:
+                    break
+                out += piece
+        return bytes(out)
+    if chunk.compression == "lz4":
+        return bytes(lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=limit + 1))
+    raise ValueError(f"unknown compression {chunk.compression!r}")
 
 
 class RecordedMessage(NamedTuple):
@@ -90,6 +162,28 @@ class _Segment:
         self.truncated = False
         self.metadata: dict[str, dict[str, str]] = {}
         self.problems: list[str] = []
+        self.skipped: Counter[str] = Counter()
+        """Records skipped, by reason (``chunk over the size limit``, ``log time out of range``, ...)."""
+
+    def _skip(self, reason: str, detail: str) -> None:
+        self.skipped[reason] += 1
+        if self.skipped[reason] <= 3:
+            self.problems.append(f"{reason}: {detail}; skipped")
+        elif self.skipped[reason] == 4:
+            self.problems.append(f"{reason}: more of these skipped (counted at the end)")
+
+    def _summarise_skips(self) -> None:
+        for reason, n in sorted(self.skipped.items()):
+            if n > 3:
+                self.problems.append(f"{reason}: {n} in all skipped")
+
+    def _chunk_records(self, chunk: Chunk, limit: int, offset: int) -> list:
+        """The records of ``chunk``, or none (counted as skipped) if it is not what it says."""
+        try:
+            return chunk_records(chunk, limit, offset)
+        except BadChunk as exc:
+            self._skip(exc.reason, exc.detail)
+            return []
 
     def __iter__(self) -> Iterator[tuple[Schema | None, Channel, Message]]:
         with open(self.path, "rb") as f:
@@ -98,6 +192,7 @@ class _Segment:
             self.complete = self._has_summary(f)
             f.seek(0)
             yield from self._linear(f)
+            self._summarise_skips()
 
     @staticmethod
     def _has_summary(f) -> bool:
@@ -117,11 +212,22 @@ class _Segment:
         size = f.seek(0, 2)
         f.seek(0)
         good_end = 0
-        records = StreamReader(f, skip_magic=False).records
+        limit = chunk_limit(size)
+        # a record longer than the file is a lie: the reader stops there instead of reading it
+        records = StreamReader(f, skip_magic=False, emit_chunks=True, record_size_limit=size).records
         unknown = 0
+        pending: list = []
         while True:
             try:
-                record = next(records)
+                if pending:
+                    record = pending.pop()
+                else:
+                    offset = good_end
+                    record = next(records)
+                    good_end = f.tell()
+                    if isinstance(record, Chunk):
+                        pending = self._chunk_records(record, limit, offset)[::-1]
+                        continue
             except StopIteration:
                 break
             except Exception as exc:  # noqa: BLE001 - a crashed writer leaves a partial record: keep what came before
@@ -132,7 +238,6 @@ class _Segment:
                         f"end ({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})"
                     )
                 break
-            good_end = f.tell()
             if isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):
@@ -143,6 +248,9 @@ class _Segment:
                     unknown += 1
                     if unknown <= 5:
                         self.problems.append(f"message on unknown channel {record.channel_id} skipped")
+                    continue
+                if record.log_time > MAX_LOG_TIME_NS:
+                    self._skip("log time out of range", f"{ch.topic} at {record.log_time} ns")
                     continue
                 yield schemas.get(ch.schema_id), ch, record
             elif isinstance(record, Metadata):
