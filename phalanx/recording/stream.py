@@ -25,7 +25,7 @@ from mcap.records import Chunk, ChunkIndex, Message
 
 from phalanx.errors import InputError
 from phalanx.recording import codec
-from phalanx.recording.reader import MAGIC, MAX_LOG_TIME_NS, BadChunk, chunk_limit, chunk_records, read_messages
+from phalanx.recording.segment_io import MAGIC, MAX_LOG_TIME_NS, BadChunk, chunk_limit, chunk_records, read_messages
 from phalanx.wire import keys
 
 

@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 from phalanx.cli import app
 from phalanx.errors import InputError
 from phalanx.recording import read_recording
-from phalanx.recording.reader import MAX_CHUNK_BYTES, chunk_limit
+from phalanx.recording.segment_io import MAX_CHUNK_BYTES, chunk_limit
 from phalanx.view.replay import Replay
 from tests.recording import synthetic
 from tests.recording.hostile import CASES, hostile_file, mutations
