@@ -9,6 +9,7 @@ Prints, per case, how many logins succeeded, the median and worst time to an ope
 the router's resident memory at the end of the logins.
 
     .venv/bin/python benchmarks/bench_router_flood.py [--floods 150,1000] [--logins 5] [--seconds 30]
+        [--phalanx-only]
 """
 
 from __future__ import annotations
@@ -102,6 +103,7 @@ def main() -> None:
     ap.add_argument("--floods", default="150,1000", help="comma-separated flood sizes [connections]")
     ap.add_argument("--logins", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=40.0, help="how long each flood lasts at most [s]")
+    ap.add_argument("--phalanx-only", action="store_true", help="skip Zenoh's defaults (each login fails after 10 s)")
     args = ap.parse_args()
     floods = [int(x) for x in args.floods.split(",")]
     phalanx = {
@@ -112,7 +114,8 @@ def main() -> None:
     }
     with tempfile.TemporaryDirectory() as tmp:
         for n in floods:
-            case("zenoh defaults", None, n, args.logins, args.seconds, Path(tmp))
+            if not args.phalanx_only:
+                case("zenoh defaults", None, n, args.logins, args.seconds, Path(tmp))
             case("phalanx router", phalanx, n, args.logins, args.seconds, Path(tmp))
 
 
