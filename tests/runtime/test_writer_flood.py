@@ -55,7 +55,7 @@ def test_the_router_limits_every_key_of_the_fleet_on_its_own(run_dir):
 
 
 @pytest.mark.multiprocess
-@pytest.mark.parametrize("kind,user", [("op", "operator"), ("telemetry", "agent-2")])
+@pytest.mark.parametrize("kind,user", [("op", "operator"), ("telemetry", "agent-2"), ("cmd", "agent-2")])
 def test_a_writer_flooding_its_own_key_does_not_stall_the_world(kind, user, tmp_path):
     from phalanx.runtime.launcher import Fleet
 
