@@ -50,7 +50,7 @@ from phalanx import roles
 from phalanx.analysis.report import compute_report, format_report, report_to_json
 from phalanx.errors import InputError
 from phalanx.recording import read_recording
-from phalanx.runtime.logins import SessionCensus
+from phalanx.runtime.logins import UNIDENTIFIED, SessionCensus
 from phalanx.runtime.plan import build_plan, write_agent_configs
 from phalanx.runtime.session import create_run_dir, open_client
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
@@ -486,6 +486,11 @@ def up(opts: LaunchOptions) -> int:
                         if user not in duplicates:
                             log.warning("up duplicate login user=%s sessions=%d", user, len(zids))
                         duplicates[user] = max(duplicates.get(user, 0), len(zids))
+                    strangers = census.unidentified()  # announced by the router (runtime/logins.py)
+                    if strangers:
+                        if UNIDENTIFIED not in duplicates:
+                            log.warning("up unidentified session %s: no identity names it", ",".join(strangers))
+                        duplicates[UNIDENTIFIED] = max(duplicates.get(UNIDENTIFIED, 0), len(strangers))
                 if live is not None:
                     title = (
                         f"phalanx up  fleet={fleet.scenario.fleet}  t={elapsed:5.1f}/{duration:g} s  "

@@ -14,6 +14,10 @@ Three observers run inside the router process (``phalanx router``) and log stabl
       router unidentified session zid=4d30... from 127.0.0.1:40318: no identity declared 1.5 s after opening; it gets only what the password it used allows a session without its id (nothing for the world or an agent)
       router session closed user=agent-2 zid=9f3c...
 
+  The router also announces each unidentified session, while it lasts, as the liveliness token
+  ``phalanx/<fleet>/alive/unidentified/<zid>`` (:data:`UNIDENTIFIED`: no user has that name), so
+  every census (``phalanx up``'s status and verdict) names it without a key of its own.
+
 - :class:`SessionCensus`: every client session declares the liveliness token
   ``phalanx/<fleet>/alive/<user>/<zid>`` (:func:`phalanx.runtime.session.open_client`), and the
   ACL lets a user declare tokens under its own name only. The census subscribes to those tokens
@@ -60,6 +64,8 @@ from phalanx.wire import keys
 
 log = logging.getLogger("phalanx.router")
 
+UNIDENTIFIED = keys.UNIDENTIFIED
+
 SHARED_USERS = (OPERATOR, RECORDER)
 """Users that legitimately hold several sessions (operator verbs beside the keeper, the
 launcher's status monitor beside the recorder); every other user is one process."""
@@ -100,6 +106,8 @@ class SessionCensus:
                 live.discard(zid)
                 event = "logout"
             count, others = len(live), sorted(live)
+        if user == UNIDENTIFIED:
+            return  # the router's own announcement (SessionWatch logs it)
         self._log.info("router %s user=%s session=%s sessions=%d", event, user, zid, count)
         if event == "login" and count > 1 and user not in SHARED_USERS:
             self._log.warning(
@@ -117,7 +125,11 @@ class SessionCensus:
 
     def duplicates(self) -> dict[str, list[str]]:
         """Users other than :data:`SHARED_USERS` with more than one live session."""
-        return {u: z for u, z in self.sessions().items() if len(z) > 1 and u not in SHARED_USERS}
+        return {u: z for u, z in self.sessions().items() if len(z) > 1 and u not in SHARED_USERS and u != UNIDENTIFIED}
+
+    def unidentified(self) -> list[str]:
+        """The zids of the sessions the router announces as unidentified (see :class:`SessionWatch`)."""
+        return self.sessions().get(UNIDENTIFIED, [])
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -147,6 +159,7 @@ class SessionWatch:
         census: SessionCensus,
         bound: dict[str, str],
         *,
+        fleet: str | None = None,
         grace_s: float = 1.5,
         interval_s: float = 0.25,
         logger: logging.Logger = log,
@@ -162,6 +175,9 @@ class SessionWatch:
         """zid -> when its transport opened, for client sessions not yet judged."""
         self._unidentified: dict[str, str] = {}
         """zid -> remote address, for client sessions judged unidentified and still open."""
+        self._fleet = census.fleet if fleet is None else keys.check_fleet(fleet)
+        self._tokens: dict[str, zenoh.LivelinessToken] = {}
+        """zid -> the router's liveliness token announcing that unidentified session."""
         self._stop = threading.Event()
         self._listener = session.info.declare_transport_events_listener(self._on_transport, history=True)
         self._thread = threading.Thread(target=self._run, name="session-watch", daemon=True)
@@ -190,6 +206,9 @@ class SessionWatch:
         with self._lock:
             self._opened.pop(zid, None)
             was_unidentified = self._unidentified.pop(zid, None) is not None
+            token = self._tokens.pop(zid, None)
+        if token is not None:
+            token.undeclare()
         if user is not None:
             self._log.info("router session closed user=%s zid=%s", user, zid)
         elif was_unidentified:
@@ -206,8 +225,10 @@ class SessionWatch:
             if self._census.user_of(zid) is not None:
                 continue
             addr = self._address(zid)
+            token = self._session.liveliness().declare_token(keys.alive(self._fleet, UNIDENTIFIED, zid))
             with self._lock:
                 self._unidentified[zid] = addr
+                self._tokens[zid] = token
             self._log.warning(
                 "router unidentified session zid=%s from %s: no identity declared %.1f s after opening; it gets "
                 "only what the password it used allows a session without its id (nothing for the world or an agent)",
@@ -232,6 +253,10 @@ class SessionWatch:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self._listener.undeclare()
+        with self._lock:
+            tokens, self._tokens = list(self._tokens.values()), {}
+        for token in tokens:
+            token.undeclare()
 
 
 # --------------------------------------------------------------------------- failed logins

@@ -38,6 +38,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from phalanx.wire.codec import decoder_for_kind
+from phalanx.wire.keys import UNIDENTIFIED as UNIDENTIFIED_SESSIONS
 from phalanx.wire.messages import OperatorCommand, Telemetry, Truth, unpack_f32
 
 STALE_S = 1.5
@@ -273,10 +274,12 @@ class FleetStatus:
             parts.append(f"recorded {recorder_bytes / 1e6:.1f} MB")
         if restarts:
             parts.append(restarts)
-        if duplicate_logins:
-            parts.append(
-                "DUPLICATE LOGIN " + ", ".join(f"{u} ({n} sessions)" for u, n in sorted(duplicate_logins.items()))
-            )
+        strangers = (duplicate_logins or {}).get(UNIDENTIFIED_SESSIONS, 0)
+        doubles = {u: n for u, n in (duplicate_logins or {}).items() if u != UNIDENTIFIED_SESSIONS}
+        if doubles:
+            parts.append("DUPLICATE LOGIN " + ", ".join(f"{u} ({n} sessions)" for u, n in sorted(doubles.items())))
+        if strangers:
+            parts.append(f"UNIDENTIFIED SESSION ({strangers}: a password used without its session id, or a raw client)")
         return "  ".join(parts)
 
 
@@ -299,8 +302,9 @@ def verdict(
 ) -> Verdict:
     """Healthy only if every robot tracks all its neighbours, was heard lately and sent finite
     numbers, the true shape error is within ``band_m`` [m], no process is dead, no user's
-    credentials were held by two sessions at once (``duplicate_logins``) and the report was
-    written."""
+    credentials were held by two sessions at once (``duplicate_logins``; the name
+    :data:`UNIDENTIFIED_SESSIONS` there: a session the router could not name) and the report
+    was written."""
     reasons = []
     lost = [r for r, s in snap["robots"].items() if s["tracked"] < s["expected"]]
     if lost:
@@ -318,8 +322,11 @@ def verdict(
         reasons.append(f"true shape error {err:.1f} mm beyond the {band_m * 1e3:.0f} mm band")
     if dead:
         reasons.append("process dead: " + ",".join(dead))
-    if duplicate_logins:
-        reasons.append("two sessions logged in as " + ",".join(sorted(duplicate_logins)))
+    doubles = sorted(u for u in duplicate_logins if u != UNIDENTIFIED_SESSIONS)
+    if doubles:
+        reasons.append("two sessions logged in as " + ",".join(doubles))
+    if UNIDENTIFIED_SESSIONS in duplicate_logins:
+        reasons.append("a session that no identity names logged in (the router's log has its address)")
     if report_error:
         reasons.append(f"report failed: {report_error}")
     return Verdict(not reasons, reasons)

@@ -58,6 +58,11 @@ def world_shape(fleet: str) -> str:
     return f"{ROOT}/{check_fleet(fleet)}/world/shape"
 
 
+UNIDENTIFIED = "unidentified"
+"""The name under ``alive/`` that the router announces a session by when no bound session id
+or token of its own names it (no user has this name, so no client may declare it)."""
+
+
 def alive(fleet: str, user: str, session: str = "*") -> str:
     """``phalanx/<fleet>/alive/<user>/<session zid>``: the liveliness token of one session of
     ``user`` (``"*"`` in either place for a liveliness subscription). Not a data key."""

@@ -11,17 +11,18 @@ from __future__ import annotations
 
 import json
 import threading
+from pathlib import Path
 
 import pytest
 import zenoh
 
+from phalanx.runtime import logins
 from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
 from tests.runtime.helpers import Collector, wait_until
 
-pytestmark = pytest.mark.multiprocess
-
 FLOOD_HZ = 50.0
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
 
 
 def _password_only(run, user: str) -> zenoh.Config:
@@ -42,6 +43,7 @@ def test_run_dir_binds_the_world_and_every_agent_to_one_session_id(run_dir):
     assert data["id"] == ids["agent-2"]
 
 
+@pytest.mark.multiprocess
 def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_session(router, tmp_path):
     run = router.run_dir
     fleet = run.fleet
@@ -49,7 +51,9 @@ def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_
     with (
         runtime_session.open_client(run.credentials_file("world")) as world,
         runtime_session.open_client(run.credentials_file("agent-2")) as agent,
+        runtime_session.open_client(run.credentials_file("recorder")) as watcher,
     ):
+        census = logins.SessionCensus(watcher, fleet)  # as `phalanx up`'s status follows the sessions
         world.declare_subscriber(keys.cmd(fleet, "*"), seen)
         # positive control: the real agent's commands reach the world
         assert wait_until(lambda: (agent.put(keys.cmd(fleet, 2), b"real"), seen.count() > 0)[1], 5.0)
@@ -68,10 +72,16 @@ def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_
             stolen = [p for _, p in seen.samples if p == b"stolen"]
             assert not stolen, f"a session with agent-2's password alone put {len(stolen)} commands for robot 2"
             assert router.process.wait_for_log(f"router unidentified session zid={zid}", 5.0), router.log_text()
+            # the router announces it, so up's status and verdict name it (runtime/status.py)
+            assert wait_until(lambda: census.unidentified() == [zid], 5.0), census.sessions()
+            assert census.duplicates() == {}
+        assert wait_until(lambda: census.unidentified() == [], 5.0), "the announcement outlived the session"
+        census.close()
     text = router.log_text()
     assert f"router session user=agent-2 zid={run.session_ids()['agent-2']}" in text
 
 
+@pytest.mark.multiprocess
 def test_a_second_session_with_an_agents_whole_file_is_refused_while_the_first_lives(router):
     run = router.run_dir
     file = run.credentials_file("agent-1")
@@ -85,3 +95,19 @@ def test_a_second_session_with_an_agents_whole_file_is_refused_while_the_first_l
     assert router.process.wait_for_log("router session closed user=agent-1", 5.0), router.log_text()
     with runtime_session.open_client(file) as again:
         assert str(again.info.zid()) == run.session_ids()["agent-1"]
+
+
+def test_up_names_an_unidentified_session_in_its_status_line_and_verdict():
+    from phalanx.runtime.status import FleetStatus, verdict
+    from phalanx.scenario.load import load_scenario
+
+    snap = {"robots": {}, "true_error_mm": 1.0}
+    v = verdict(snap, duplicate_logins=[logins.UNIDENTIFIED, "view"])
+    assert not v.healthy
+    assert "a session that no identity names logged in" in v.line()
+    assert "two sessions logged in as view" in v.line() and "as unidentified" not in v.line()
+    assert verdict(snap).healthy
+    board = FleetStatus(load_scenario(EXAMPLE))
+    line = board.fleet_line(duplicate_logins={logins.UNIDENTIFIED: 1})
+    assert "UNIDENTIFIED SESSION (1" in line and "DUPLICATE LOGIN" not in line
+    assert "UNIDENTIFIED" not in board.fleet_line()
