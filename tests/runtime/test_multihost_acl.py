@@ -28,7 +28,8 @@ FLEET = "acl"
 CLIENT = r"""
 import json, sys, time
 import zenoh
-from phalanx.wire import keys, session as ws
+from phalanx.wire import keys
+from phalanx.runtime import session as ws
 role, arg, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
 if role == "rogue":  # the rogue router's own user
     conf = {"mode": "client", "connect": {"endpoints": [arg], "timeout_ms": 5000},
