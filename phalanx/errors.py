@@ -27,6 +27,10 @@ class ScenarioError(InputError):
         super().__init__(f"{where}{field}: {message}")
 
 
+class LimitError(InputError):
+    """A command beyond the fleet's ``[limits]`` (the message names the limit and the fix)."""
+
+
 class ShapeError(InputError):
     """A formation graph or shape is unusable (not rigid, degenerate, inconsistent)."""
 

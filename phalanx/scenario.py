@@ -38,6 +38,7 @@ from msgspec import Meta
 
 from phalanx.core import assignment as core_assignment
 from phalanx.core import shapes as core_shapes
+from phalanx.core.limits import Limits, MotionValues
 from phalanx.core.motion import motion_basis, scale_ramp
 from phalanx.errors import AssignmentError, InputError, ScenarioError, ShapeError
 
@@ -252,6 +253,18 @@ class LimitsSpec(_Spec, frozen=True):
             extra={"hint": "the longest edge times max_scale must stay within the LIDAR's range"},
         ),
     ] = 1.5
+    max_accel_m_s2: Annotated[
+        float,
+        Meta(
+            gt=0,
+            le=100,
+            description=(
+                "how fast a robot lets its motion parameters (sigma) change: a new command, a stop or a lapse "
+                "is ramped at this rate, never taken as a jump"
+            ),
+            extra={"unit": "m/s^2"},
+        ),
+    ] = 0.5
 
 
 class LidarSpec(_Spec, frozen=True):
@@ -1193,46 +1206,23 @@ def _check_script_limits(scn: ScenarioFile, source: str) -> None:
             "(the shape as given, where every run starts)",
             source,
         )
+    limits = Limits.of(lim)
+    field = {"speed": "vx_m_s", "rotation": "omega_deg_s", "scale": "factor", "scale_rate": "over_s"}
     scale, target, rate, since = 1.0, 1.0, 0.0, 0.0
     for k, step in enumerate(scn.script):
-        at = f"script[{k}]"
         if isinstance(step, TranslateStep):
-            speed = math.hypot(step.vx_m_s, step.vy_m_s)
-            if speed > lim.max_speed_m_s:
-                raise ScenarioError(
-                    f"{at}.vx_m_s",
-                    f"translation speed {speed:g} m/s is beyond limits.max_speed_m_s = "
-                    f"{lim.max_speed_m_s:g}; slow the step down or raise the limit",
-                    source,
-                )
+            motion = MotionValues(step.vx_m_s, step.vy_m_s, 0.0, scale, scale, 0.0)
         elif isinstance(step, RotateStep):
-            if abs(step.omega_deg_s) > lim.max_rotation_deg_s:
-                raise ScenarioError(
-                    f"{at}.omega_deg_s",
-                    f"{step.omega_deg_s:g} deg/s is beyond limits.max_rotation_deg_s "
-                    f"= {lim.max_rotation_deg_s:g}; turn slower or raise the limit",
-                    source,
-                )
+            motion = MotionValues(0.0, 0.0, math.radians(step.omega_deg_s), scale, scale, 0.0)
         elif isinstance(step, ScaleStep):
-            if not lim.min_scale <= step.factor <= lim.max_scale:
-                raise ScenarioError(
-                    f"{at}.factor",
-                    f"{step.factor:g} is outside the limits' scale range "
-                    f"[{lim.min_scale:g}, {lim.max_scale:g}]; pick a factor inside it",
-                    source,
-                )
             scale = scale_ramp(scale, target, rate, step.at_s - since)[0]
-            new_rate = abs(step.factor - scale) / step.over_s
-            if new_rate > lim.max_scale_rate * (1 + 1e-9):
-                need = abs(step.factor - scale) / lim.max_scale_rate
-                raise ScenarioError(
-                    f"{at}.over_s",
-                    f"scaling from {scale:g} to {step.factor:g} over {step.over_s:g} s "
-                    f"is {new_rate:g}/s, beyond limits.max_scale_rate = {lim.max_scale_rate:g}; "
-                    f"set over_s to at least {need:.3g}",
-                    source,
-                )
-            target, rate, since = step.factor, new_rate, step.at_s
+            motion = MotionValues(0.0, 0.0, 0.0, scale, step.factor, (step.factor - scale) / step.over_s)
+            target, rate, since = step.factor, abs(motion.scale_rate), step.at_s
+        else:
+            continue
+        found = limits.excesses(motion)
+        if found:
+            raise ScenarioError(f"script[{k}].{field[found[0].quantity]}", found[0].explain("raise the limit"), source)
 
 
 def _rot(theta: float) -> np.ndarray:

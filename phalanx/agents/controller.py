@@ -15,14 +15,20 @@ on each accepted command ``s = msg.scale``, then it moves toward ``msg.scale_tar
 is that signed rate while ramping, else 0. Before any command: ``s = 1``, ``sigma = 0``.
 
 Limits and the dead-man (:meth:`Controller.accept_operator`, :meth:`Controller.scale_at`,
-:meth:`Controller.sigma_at`): whatever arrives is clamped to the robot's ``config.limits``
-(scale into ``[min_scale, max_scale]``, ``|s'| <= max_scale_rate``, ``|sigma| <=
-config.max_sigma_m_s``, and the operator's part of the command ``|sum_j zhat_j sigma_j| <=
-config.max_motion_m_s``), so no finite value, however absurd, reaches the control law beyond
-what the limits permit. A command is held for ``config.operator_lease_s`` [s; own clock]
-after it was last heard (the keeper republishes it, renewing the lease); when the lease lapses
-sigma drops to zero and the scale stays where it is: the shape holds still. Hearing the same
-command again after a lapse takes it up again, as if new.
+:meth:`Controller.sigma_at`, :meth:`Controller.step`): whatever arrives is clamped to the robot's
+``config.limits`` (one :class:`~phalanx.core.limits.Limits`) in value and in rate. The scale
+stays in ``[min_scale, max_scale]`` and never changes faster than ``max_scale_rate``: a new
+command's ramp starts where this robot's scale is (the first command ever sets it), so a
+command that would make the scale jump is executed as a ramp at ``max_scale_rate``. The motion
+parameters stay within ``|sigma| <= config.max_sigma_m_s`` and the operator's part of the
+command within ``|sum_j zhat_j sigma_j| <= config.max_motion_m_s``, and the sigma in use moves
+toward the commanded one by at most ``limits.max_accel_m_s2`` per second (a jump, a stop and a
+lapse alike become ramps). So no finite value, however absurd, and no sequence of them reaches
+the control law faster or larger than the limits permit. A command is held for
+``config.operator_lease_s`` [s; own clock] after it was last heard (the keeper republishes it,
+renewing the lease); when the lease lapses sigma ramps to zero and the scale stays where it
+is: the shape holds still. The lapse is latched: the lapsed command heard again (a restarted
+keeper republishing it) renews nothing and moves nothing; only a newer ``seq`` does.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ import numpy as np
 from phalanx.agents.inputs import OperatorInput
 from phalanx.agents.perception import Observation
 from phalanx.core.control import edge_errors, estimator_step, robot_velocity
+from phalanx.core.limits import Limits
 from phalanx.core.motion import combined_sigma, scale_ramp
 from phalanx.scenario import AgentConfig
 from phalanx.wire.messages import seq_newer
@@ -47,6 +54,7 @@ class OperatorOutcome(enum.Enum):
     ACCEPTED = "accepted"
     RENEWED = "renewed"  # the command in force heard again: its lease is renewed
     STALE = "stale"  # an older seq than the one in force: a reordered or superseded command
+    LATCHED = "latched"  # the command whose lease lapsed, heard again: it stays lapsed (only a newer seq moves)
     MISMATCH = "mismatch"  # wrong robot, neighbour ids or array lengths: to be counted as dropped
 
 
@@ -87,7 +95,7 @@ class Controller:
         self.sigma_basis = np.zeros((3, k))  # translation, rotation, scaling [m/s]
         self.operator_seq = -1
         self.lease_s = float(config.operator_lease_s)
-        self.limits = config.limits
+        self.limits = Limits.of(config.limits)
         self.max_sigma = math.inf if config.max_sigma_m_s is None else float(config.max_sigma_m_s)
         self.max_motion = math.inf if config.max_motion_m_s is None else float(config.max_motion_m_s)
         self.clamped = 0
@@ -99,6 +107,7 @@ class Controller:
         self._heard: float | None = None  # [s; own clock] the command in force was last heard
         self._lapsed_at: float | None = None
         self._lapsed_scale = 1.0
+        self._sigma = np.zeros(k)  # [m/s] the sigma in use, moved toward the commanded one at a bounded rate
 
     # ------------------------------------------------------------------ operator
 
@@ -114,16 +123,20 @@ class Controller:
 
     def accept_operator(self, msg: OperatorInput, now: float) -> OperatorOutcome:
         """Take ``msg`` at ``now`` [s; own clock] if it is new and fits this robot; the command in
-        force heard again renews its lease (and takes it up again if the lease had lapsed)."""
+        force heard again renews its lease while it is live. Once the lease has lapsed the lapse is
+        latched: the same command heard again (a restarted keeper republishing it) is
+        :attr:`OperatorOutcome.LATCHED` and moves nothing; only a newer ``seq`` is taken."""
         if msg.robot != self.robot:
             return OperatorOutcome.MISMATCH
         now = float(now)
         heard = self._heard
-        renew = msg.seq == self.operator_seq and heard is not None
-        if renew and heard is not None and self.lease_active(now):
-            self._heard = max(heard, now)
-            return OperatorOutcome.RENEWED
-        if not renew and not seq_newer(msg.seq, self.operator_seq):
+        if msg.seq == self.operator_seq and heard is not None:
+            if self.lease_active(now):
+                self._heard = max(heard, now)
+                return OperatorOutcome.RENEWED
+            self._lapse(now)
+            return OperatorOutcome.LATCHED
+        if not seq_newer(msg.seq, self.operator_seq):
             return OperatorOutcome.STALE
         ids = list(msg.neighbors)
         if len(ids) != len(self.neighbors) or set(ids) != self._neighbor_set:
@@ -138,16 +151,21 @@ class Controller:
             return OperatorOutcome.MISMATCH
         order = [ids.index(j) for j in self.neighbors]
         lim = self.limits
-        s0 = _clip(float(msg.scale), lim.min_scale, lim.max_scale)
-        target = _clip(float(msg.scale_target), lim.min_scale, lim.max_scale)
-        rate = min(abs(float(msg.scale_rate)), lim.max_scale_rate)
+        # the first command sets the scale; after it, the ramp starts where this robot's scale is
+        s_now = None if self._t0 is None else self.scale_at(now)[0]
+        s0, target, rate = lim.ramp_from(s_now, float(msg.scale), float(msg.scale_target), float(msg.scale_rate))
         basis = basis[:, order]
         worst = max(
             np.linalg.norm(combined_sigma(basis[0], basis[1], basis[2], s, r))
             for s in (lim.min_scale, lim.max_scale)
             for r in (-rate, rate)
         )
-        if (s0, target, rate) != (msg.scale, msg.scale_target, abs(msg.scale_rate)) or worst > self.max_sigma:
+        cut = (
+            abs(s0 - msg.scale) > 1e-3  # a jump from where this robot's scale is
+            or target != msg.scale_target
+            or rate != abs(msg.scale_rate)  # too fast, or "at once"
+        )
+        if cut or worst > self.max_sigma:
             self.clamped += 1
         self.sigma_basis = basis
         self.operator_seq = msg.seq
@@ -189,6 +207,17 @@ class Controller:
             sigma = sigma * (self.max_sigma / norm)
         return sigma
 
+    def _slew(self, goal: np.ndarray, dt: float) -> np.ndarray:
+        """Move the sigma in use toward ``goal`` (k,) [m/s] by at most ``max_accel_m_s2 * dt``
+        (its norm) and return it: a jump of the command becomes a ramp."""
+        delta = goal - self._sigma
+        reach = self.limits.max_accel_m_s2 * max(float(dt), 0.0)
+        norm = float(np.linalg.norm(delta))
+        if norm > reach:
+            delta = delta * (reach / norm)
+        self._sigma = self._sigma + delta
+        return self._sigma.copy()
+
     # ------------------------------------------------------------------ control
 
     def step(self, obs: Observation, now: float, dt: float) -> ControlOutput:
@@ -198,7 +227,8 @@ class Controller:
         scan in use; neighbours that are not tracked contribute nothing to the command.
         """
         s, s_dot = self.scale_at(now)
-        sigma = self.sigma_at(s, s_dot) if self.lease_active(now) else np.zeros(len(self.neighbors))
+        goal = self.sigma_at(s, s_dot) if self.lease_active(now) else np.zeros(len(self.neighbors))
+        sigma = self._slew(goal, dt)
         rho = obs.rho
         if dt > 0:
             est = self.estimates & obs.measured

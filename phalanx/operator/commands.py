@@ -5,7 +5,8 @@ scenario file, or learned from the running fleet's :class:`~phalanx.wire.message
 (:meth:`OperatorModel.from_fleet_shape`). For a :class:`ShapeMotion` it computes every robot's
 minimum-norm motion parameters at the desired shape (:func:`phalanx.core.motion.motion_basis`)
 and wraps them in one :class:`~phalanx.wire.messages.OperatorCommand` per robot.
-:func:`within_limits` refuses (or clamps) a motion beyond the limits before anything is sent.
+:func:`within_limits` refuses (or clamps) a motion beyond the limits before anything is sent,
+with the fleet's one :class:`~phalanx.core.limits.Limits` (``OperatorModel.limits``).
 """
 
 from __future__ import annotations
@@ -16,10 +17,13 @@ from dataclasses import dataclass, replace
 import msgspec
 import numpy as np
 
+from phalanx.core.limits import Limits
 from phalanx.core.motion import motion_basis, motion_from_sigmas, scale_ramp
-from phalanx.errors import InputError, ShapeError
+from phalanx.errors import InputError, LimitError, ShapeError
 from phalanx.scenario import LimitsSpec, RotateStep, ScaleStep, Scenario, ScriptStep, StopStep, TranslateStep
 from phalanx.wire.messages import FleetShape, OperatorCommand, pack_f32, unpack_f32
+
+__all__ = ["LimitError", "OperatorModel", "ScriptTimeline", "ShapeMotion", "apply_step", "clamped", "within_limits"]
 
 
 @dataclass(frozen=True)
@@ -76,7 +80,7 @@ class OperatorModel:
             [r.id for r in scenario.robots],
             scenario.edges,
             scenario.shape_positions(),
-            scenario.limits,
+            Limits.of(scenario.limits),
             scenario.source,
         )
 
@@ -93,7 +97,7 @@ class OperatorModel:
         if shape.size != 2 * n or unpack_f32(msg.distances).size != len(msg.edges):
             raise InputError(f"the fleet's shape has {shape.size} coordinates for {n} robots; the world is broken")
         try:
-            limits = msgspec.convert(msg.limits, LimitsSpec)
+            limits = Limits.of(msgspec.convert(msg.limits, LimitsSpec))
         except msgspec.ValidationError as exc:
             raise InputError(
                 f"the fleet's limits do not decode ({exc}); is the world a different Phalanx version?"
@@ -102,7 +106,7 @@ class OperatorModel:
         return model
 
     def _setup(
-        self, fleet: str, robot_ids: list[int], edges_ids, positions: np.ndarray, limits: LimitsSpec, source: str
+        self, fleet: str, robot_ids: list[int], edges_ids, positions: np.ndarray, limits: Limits, source: str
     ) -> None:
         self.fleet = fleet
         self.robot_ids = list(robot_ids)
@@ -183,16 +187,13 @@ class OperatorModel:
         )
 
 
-class LimitError(InputError):
-    """A command beyond the fleet's ``[limits]`` (the message names the limit and the fix)."""
-
-
 def within_limits(
-    motion: ShapeMotion, limits: LimitsSpec, *, clamp: bool = False, from_scale: float | None = None
+    motion: ShapeMotion, limits: Limits, *, clamp: bool = False, from_scale: float | None = None
 ) -> ShapeMotion:
     """``motion`` if it is finite and within ``limits``; else a :class:`LimitError` naming the
-    limit, or with ``clamp`` the nearest motion within them (speed and turn rate cut down, the
-    scale target kept in range, a ramp too fast for ``max_scale_rate`` made longer).
+    limit (:meth:`Limits.check`), or with ``clamp`` the nearest motion within them
+    (:meth:`Limits.clamp`: speed and turn rate cut down, the scale target kept in range, a ramp
+    too fast for ``max_scale_rate`` made longer, its label marked ``(clamped)``).
     ``from_scale``: the scale in force before ``motion``; a motion whose scale differs from it
     jumps at once (``scale F --over 0``), which the scale rate limit refuses.
 
@@ -202,60 +203,19 @@ def within_limits(
         value = getattr(motion, name)
         if not math.isfinite(value):
             raise InputError(f"{name} = {value!r} is not a finite number; give a number")
-    m = motion
-    speed = math.hypot(m.vx, m.vy)
-    if speed > limits.max_speed_m_s * (1 + 1e-9):
-        if not clamp:
-            raise LimitError(
-                f"translation speed {speed:g} m/s is beyond limits.max_speed_m_s = "
-                f"{limits.max_speed_m_s:g} m/s; go slower or pass --clamp"
-            )
-        k = limits.max_speed_m_s / speed
-        m = replace(m, vx=m.vx * k, vy=m.vy * k, label=f"translate {m.vx * k:g} {m.vy * k:g} (clamped)")
-    max_omega = math.radians(limits.max_rotation_deg_s)
-    if abs(m.omega) > max_omega * (1 + 1e-9):
-        if not clamp:
-            raise LimitError(
-                f"rotation {math.degrees(m.omega):g} deg/s is beyond limits.max_rotation_deg_s = "
-                f"{limits.max_rotation_deg_s:g} deg/s; turn slower or pass --clamp"
-            )
-        omega = math.copysign(max_omega, m.omega)
-        m = replace(m, omega=omega, label=f"rotate {math.degrees(omega):g} deg/s (clamped)")
-    lo, hi = limits.min_scale, limits.max_scale
-    if not lo <= m.scale_target <= hi:
-        if not clamp:
-            raise LimitError(
-                f"scale {m.scale_target:g} is outside the limits' scale range [{lo:g}, {hi:g}]; "
-                "pick a factor inside it or pass --clamp"
-            )
-        m = replace(m, scale_target=min(max(m.scale_target, lo), hi), label=f"{m.label} (clamped)")
-    if from_scale is not None and math.isfinite(from_scale) and abs(m.scale - from_scale) > 1e-9:
-        if not clamp:
-            raise LimitError(
-                f"scaling from {from_scale:g} to {m.scale:g} at once is beyond limits.max_scale_rate = "
-                f"{limits.max_scale_rate:g}/s; use --over {abs(m.scale - from_scale) / limits.max_scale_rate:.3g} "
-                "or more, or pass --clamp"
-            )
-        m = replace(m, scale=from_scale, scale_rate=math.copysign(limits.max_scale_rate, m.scale_target - from_scale))
-    if not lo <= m.scale <= hi:
-        m = replace(m, scale=min(max(m.scale, lo), hi))
-    gap = m.scale_target - m.scale
-    jump = m.scale_rate == 0.0 and abs(gap) > 1e-9
-    if jump or abs(m.scale_rate) > limits.max_scale_rate * (1 + 1e-9):
-        need = abs(gap) / limits.max_scale_rate
-        if not clamp:
-            what = "at once" if jump else f"at {abs(m.scale_rate):g}/s"
-            raise LimitError(
-                f"scaling from {m.scale:g} to {m.scale_target:g} {what} is beyond "
-                f"limits.max_scale_rate = {limits.max_scale_rate:g}/s; use --over {need:.3g} or more, "
-                "or pass --clamp"
-            )
-        m = replace(
-            m,
-            scale_rate=math.copysign(limits.max_scale_rate, gap),
-            label=f"scale {m.scale_target:g} over {need:.3g} s (clamped)",
-        )
-    return m
+    if not clamp:
+        limits.check(motion, from_scale)
+        return motion
+    return clamped(motion, limits, from_scale)
+
+
+def clamped(motion: ShapeMotion, limits: Limits, from_scale: float | None = None) -> ShapeMotion:
+    """``motion`` cut down to ``limits`` (:meth:`Limits.clamp`); the label says so if anything was cut."""
+    values = limits.clamp(motion, from_scale)
+    if values == (motion.vx, motion.vy, motion.omega, motion.scale, motion.scale_target, motion.scale_rate):
+        return motion
+    label = motion.label if motion.label.endswith("(clamped)") else f"{motion.label} (clamped)"
+    return ShapeMotion(*values, label=label)
 
 
 def _clean(x: float, eps: float = 1e-6) -> float:

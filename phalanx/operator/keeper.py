@@ -8,7 +8,13 @@ state lives on the wire:
   restarts gets the command in force within a second without hearing from any other agent. A
   republished command keeps its ``seq`` (agents ignore it) but carries the scale reached so far
   (:func:`phalanx.core.motion.scale_ramp`), so a late joiner starts a ramp where the others are.
-  If it has heard nothing ``listen_s`` after it starts, it puts a stop at scale 1 in force.
+  The keeper follows every command as the robots execute it (the fleet's
+  :class:`~phalanx.core.limits.Limits`: :meth:`~phalanx.core.limits.Limits.ramp_from` for the
+  scale, :meth:`~phalanx.core.limits.Limits.clamp` for the motion), so what it republishes and
+  what :meth:`CommandKeeper.current` says is in force are the clamped command, not what was asked.
+  If it has heard nothing ``listen_s`` after it starts, it puts a stop at scale 1 in force;
+  :meth:`CommandKeeper.hold_restored` puts the restored command in force held (stopped, the scale
+  where it was), never moving, after a restart.
 - :class:`OperatorLink` learns the command in force from a keeper (the shape motion comes back
   exactly from the sigmas, :meth:`OperatorModel.motion`), and publishes every robot its new
   command with a larger ``seq``.
@@ -31,7 +37,7 @@ import msgspec
 
 from phalanx.clock import Clock
 from phalanx.core.motion import scale_ramp
-from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion
+from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion, clamped
 from phalanx.scenario import Scenario, ScriptStep
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
@@ -47,10 +53,23 @@ def clock_ms() -> int:
     return (time.time_ns() // 1_000_000) % SEQ_MODULUS
 
 
+RESTART_HOLD = "hold after keeper restart"
+"""The label of what a restarted keeper puts in force: the command it restored, stopped."""
+
+
 @dataclass
 class _Held:
     cmd: OperatorCommand
     since: float  # [s; keeper's clock] when this seq was first heard
+    ramp: tuple[float, float, float]  # the scale ramp the robots execute: start, target, rate [1/s]
+
+    def scale_at(self, now: float) -> float:
+        return scale_ramp(*self.ramp, now - self.since)[0]
+
+    def as_executed(self, now: float) -> OperatorCommand:
+        """The command with the scale reached at ``now`` and the ramp the robots execute."""
+        start, target, rate = self.ramp
+        return msgspec.structs.replace(self.cmd, scale=self.scale_at(now), scale_target=target, scale_rate=rate)
 
 
 class CommandKeeper:
@@ -96,32 +115,47 @@ class CommandKeeper:
             self.dropped += 1
             return
         now = self.clock.now()
+        lim = self.model.limits
         with self._lock:
             held = self._held.get(msg.robot)
             if held is None or seq_newer(msg.seq, held.cmd.seq):
-                self._held[msg.robot] = _Held(msg, now)
+                s_now = None if held is None else held.scale_at(now)
+                ramp = lim.ramp_from(s_now, msg.scale, msg.scale_target, msg.scale_rate)
+                self._held[msg.robot] = _Held(msg, now, ramp)
 
     def in_force(self) -> dict[int, OperatorCommand]:
+        """Every robot's command in force as the robots execute it now (the scale reached, the
+        clamped ramp)."""
+        now = self.clock.now()
         with self._lock:
-            return {r: h.cmd for r, h in self._held.items()}
+            return {r: h.as_executed(now) for r, h in self._held.items()}
 
     def current(self) -> ShapeMotion | None:
-        """The shape motion in force as heard, or None if nothing has been heard."""
+        """The shape motion in force as the robots execute it (cut down to the limits, the scale
+        where it is now), or None if nothing has been heard."""
         held = self.in_force()
-        return self.model.motion(held) if held else None
+        motion = self.model.motion(held) if held else None
+        return None if motion is None else clamped(motion, self.model.limits)
 
     def republish(self, now: float) -> int:
         """Publish every command in force, its scale evaluated at ``now`` [s; keeper's clock]."""
         with self._lock:
-            held = list(self._held.values())
-        for h in held:
-            cmd = h.cmd
-            if cmd.scale_rate != 0.0:
-                scale, _ = scale_ramp(cmd.scale, cmd.scale_target, cmd.scale_rate, now - h.since)
-                cmd = msgspec.structs.replace(cmd, scale=scale)
+            cmds = [h.as_executed(now) for h in self._held.values()]
+        for cmd in cmds:
             self.transport.publish(keys.op(self.fleet, cmd.robot), encode(cmd))
-        self.republished += len(held)
-        return len(held)
+        self.republished += len(cmds)
+        return len(cmds)
+
+    def hold_restored(self) -> int | None:
+        """After a restart: put the restored command in force held, not moving (translation and
+        rotation stopped, the scale where it is, no ramp), with a new ``seq``, so no robot moves
+        until an operator sends a new command. Returns the seq, or None if nothing was restored."""
+        motion = self.current()
+        if motion is None:
+            return None
+        was = motion.label.removesuffix(" (clamped)")
+        label = was if was.startswith(RESTART_HOLD) else f"{RESTART_HOLD} (was {was})"
+        return self.link.send(ShapeMotion(scale=motion.scale, scale_target=motion.scale, label=label))
 
     # ------------------------------------------------------------ the loop
 

@@ -6,7 +6,8 @@ down/s -y, right/d +x, left/a -x) by ``translate_step`` per press; q/e rotate co
 ``scale_step`` over ``scale_over_s`` (longer if the scale rate limit needs it, and never out of
 ``[min_scale, max_scale]``); space stops translating and rotating; x (or Ctrl-C, Ctrl-D, or the
 end of input) quits, and quitting stops the formation: a joystick let go leaves nothing moving.
-Speeds and turn rates stop at the fleet's limits (``max_speed``, ``max_rotate_deg``).
+Every motion a key makes is cut down to the fleet's :class:`~phalanx.core.limits.Limits`
+(:func:`~phalanx.operator.commands.clamped`): speed and turn rate stop at the limits.
 
 :class:`Teleop` maps keys to shape motions and does no I/O; :func:`parse_keys` turns a byte
 stream (escape sequences included) into key names; :func:`run_terminal` reads the terminal in
@@ -22,7 +23,8 @@ import sys
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
-from phalanx.operator.commands import ShapeMotion
+from phalanx.core.limits import Limits
+from phalanx.operator.commands import ShapeMotion, clamped
 
 QUIT = "quit"
 
@@ -74,15 +76,11 @@ class Teleop:
     """The joystick's state: the shape motion in force, changed key by key."""
 
     motion: ShapeMotion = ShapeMotion()
+    limits: Limits = Limits()
     translate_step: float = 0.02
-    max_speed: float = 0.15
     rotate_step_deg: float = 2.0
-    max_rotate_deg: float = 10.0
     scale_step: float = 1.1
     scale_over_s: float = 2.0
-    min_scale: float = 0.75
-    max_scale: float = 1.5
-    max_scale_rate: float = 0.025
 
     def key(self, name: str) -> ShapeMotion | str | None:
         """The new motion for key ``name``, :data:`QUIT`, or None (key ignored, nothing to send)."""
@@ -91,24 +89,20 @@ class Teleop:
         moves = {"up": (0.0, step), "down": (0.0, -step), "right": (step, 0.0), "left": (-step, 0.0)}
         if name in moves:
             dx, dy = moves[name]
-            vx = _clamp(m.vx + dx, self.max_speed)
-            vy = _clamp(m.vy + dy, self.max_speed)
-            new = m.translated(round(vx, 6), round(vy, 6))
+            new = m.translated(round(m.vx + dx, 6), round(m.vy + dy, 6))
         elif name in ("q", "e"):
             sign = 1.0 if name == "q" else -1.0
-            lim = math.radians(self.max_rotate_deg)
-            new = m.rotated(_clamp(m.omega + sign * math.radians(self.rotate_step_deg), lim))
+            new = m.rotated(m.omega + sign * math.radians(self.rotate_step_deg))
         elif name in ("+", "-"):
             factor = m.scale_target * (self.scale_step if name == "+" else 1.0 / self.scale_step)
-            factor = min(max(round(factor, 6), self.min_scale), self.max_scale)
-            over = max(self.scale_over_s, abs(factor - m.scale) / self.max_scale_rate)
-            new = m.scaling(m.scale, factor, over)
+            new = m.scaling(m.scale, self.limits.clip_scale(round(factor, 6)), self.scale_over_s)
         elif name == "space":
             new = m.stopped()
         elif name == "x":
             return QUIT
         else:
             return None
+        new = clamped(new, self.limits)
         self.motion = new
         return new
 
@@ -142,10 +136,6 @@ class Teleop:
             f"vx {m.vx:+.2f} vy {m.vy:+.2f} m/s  omega {math.degrees(m.omega):+.1f} deg/s  "
             f"scale {m.scale:.2f} -> {m.scale_target:.2f}"
         )
-
-
-def _clamp(x: float, lim: float) -> float:
-    return max(-lim, min(lim, x))
 
 
 HELP = "arrows/wasd translate, q/e rotate, +/- scale, space stop, x quit"

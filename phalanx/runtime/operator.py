@@ -31,12 +31,11 @@ import typer
 import zenoh
 
 from phalanx.clock import WallClock
-from phalanx.core.motion import scale_ramp
 from phalanx.errors import InputError
 from phalanx.loop import run_loops
 from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion, within_limits
 from phalanx.operator.confirm import FleetWatch
-from phalanx.operator.keeper import CommandKeeper, OperatorLink, ScriptPlayer, describe
+from phalanx.operator.keeper import RESTART_HOLD, CommandKeeper, OperatorLink, ScriptPlayer, describe
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.transport import ZenohTransport
@@ -343,6 +342,7 @@ def status(
                             "scale_target": motion.scale_target,
                             "scale_rate": motion.scale_rate,
                             "label": motion.label,
+                            "held_after_restart": motion.label.startswith(RESTART_HOLD),
                         },
                     }
                 )
@@ -355,6 +355,11 @@ def status(
                 f"state={row['state']} {mark}"
             )
         typer.echo(f"in force: {describe(motion)}")
+        if motion is not None and motion.label.startswith(RESTART_HOLD):
+            typer.echo(
+                "the keeper restarted: the command in force before it died is held (stopped, scale kept), "
+                "not moving; send a new command to move"
+            )
 
     _with_fleet(ctx, body)
 
@@ -466,9 +471,11 @@ class KeeperState:
     atomically, every ``period_s`` [s]; :meth:`restore` loads them into a new keeper.
 
     After a keeper's crash nobody republishes ``op/*``: a new keeper that only listened would
-    hear nothing and put a stop in force. With its state file it restores the commands in force
-    instead (the same ``seq``: agents that hold them ignore the republication), and a script
-    player resumes at the change it had reached.
+    hear nothing and put a stop at scale 1 in force. With its state file it restores the commands
+    in force instead, and puts them in force *held* (:meth:`CommandKeeper.hold_restored`: stopped,
+    the scale where it was, a new ``seq``): nobody was at the controls while the keeper was down,
+    so nothing moves again until an operator sends a new command. A script player resumes at the
+    change it had reached.
     """
 
     priority = 2
@@ -500,7 +507,8 @@ class KeeperState:
                 continue
             self.keeper.receive(wire_keys.op(self.keeper.fleet, cmd.robot), encode(cmd))
             n += 1
-        log.info("operator restored commands=%d from=%s", n, self.path)
+        seq = self.keeper.hold_restored()
+        log.info("operator restored commands=%d from=%s held seq=%s", n, self.path, seq)
         return data
 
     def resume_script(self, player: ScriptPlayer, restored: dict | None) -> None:
@@ -516,16 +524,7 @@ class KeeperState:
         log.info("operator script resumed at_s=%.1f changes_done=%d", elapsed, player.sent)
 
     def save(self) -> None:
-        now = self.clock.now()
-        with self.keeper._lock:
-            held = list(self.keeper._held.values())
-        cmds = []
-        for h in held:
-            cmd = h.cmd
-            if cmd.scale_rate != 0.0:
-                scale, _ = scale_ramp(cmd.scale, cmd.scale_target, cmd.scale_rate, now - h.since)
-                cmd = msgspec.structs.replace(cmd, scale=scale)
-            cmds.append(msgspec.to_builtins(cmd))
+        cmds = [msgspec.to_builtins(cmd) for cmd in self.keeper.in_force().values()]
         text = json.dumps({"commands": cmds, "script_t0_epoch": self.script_t0_epoch}, default=str)
         if text == self._last:
             return
@@ -560,14 +559,7 @@ def drive(
     def body(s: Session) -> None:
         current = s.keeper.link.wait_for_state(ctx.obj.listen_s) or ShapeMotion()
         lim = s.model.limits
-        teleop = Teleop(
-            current,
-            max_speed=lim.max_speed_m_s,
-            max_rotate_deg=lim.max_rotation_deg_s,
-            min_scale=lim.min_scale,
-            max_scale=lim.max_scale,
-            max_scale_rate=lim.max_scale_rate,
-        )
+        teleop = Teleop(current, limits=lim)
 
         teleop_scale = [current.scale]
 

@@ -2,12 +2,17 @@
 
 The page sends the stick's deflection ``x, y`` in [-1, 1] (shape frame: x right, y up) and
 the rotation control's ``w`` in [-1, 1] (counter-clockwise positive) about 10 times a second
-while it is held, and zeros when it is released. :class:`Drive` scales them to the limits
-(``max_speed`` [m/s], ``max_omega`` [rad/s]), quantises them so that a steady hand does not
-publish a new command every message, and sends a changed motion through an
+while it is held, and zeros when it is released. :class:`Drive` scales them to the fleet's
+:class:`~phalanx.core.limits.Limits` (:meth:`~phalanx.core.limits.Limits.stick`: full deflection
+is ``max_speed_m_s`` and ``max_rotation_deg_s`` exactly), quantises them so that a steady hand
+does not publish a new command every message (and cuts the quantised motion back to the limits,
+so rounding never goes beyond them), and sends a changed motion through an
 :class:`phalanx.operator.keeper.OperatorLink` (per-robot sigmas from
 :class:`phalanx.operator.commands.OperatorModel`, a fresh ``seq``, on ``op/K``; the keeper
 holds and republishes it).
+
+The scale buttons ramp the scale by ``scale_step`` over ``scale_over_s``, or longer where
+``max_scale_rate`` needs it, and never out of ``[min_scale, max_scale]``.
 
 Dead-man: :meth:`Drive.tick` stops a moving formation when no stick message came for
 ``deadman_s`` [s] (the page was closed, the tab hidden, the network lost); a page that goes
@@ -20,13 +25,15 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any, Protocol
 
+from phalanx.core.limits import Limits
 from phalanx.errors import InputError
-from phalanx.operator.commands import ShapeMotion
+from phalanx.operator.commands import ShapeMotion, clamped
 
-SPEED_STEP_M_S = 0.005
-OMEGA_STEP_RAD_S = math.radians(0.5)
+DEFLECTION_STEP = 1 / 32
+"""The stick's deflection is quantised to this (a power of two: full deflection stays exactly 1)."""
 
 
 def _clamp(v: float, lim: float = 1.0) -> float:
@@ -36,7 +43,7 @@ def _clamp(v: float, lim: float = 1.0) -> float:
 
 
 def _quantise(v: float, step: float) -> float:
-    return round(round(v / step) * step, 6)
+    return round(v / step) * step
 
 
 class Link(Protocol):
@@ -53,23 +60,17 @@ class Drive:
     def __init__(
         self,
         link: Link,
+        limits: Limits,
         *,
-        max_speed: float = 0.2,
-        max_omega: float = math.radians(20.0),
         scale_step: float = 1.1,
         scale_over_s: float = 2.0,
-        scale_limits: tuple[float, float] = (0.25, 4.0),
         deadman_s: float = 0.6,
         clock: Callable[[], float] = time.monotonic,
     ):
-        if not max_speed > 0 or not max_omega > 0:
-            raise InputError(f"joystick limits max_speed={max_speed!r} m/s, max_omega={max_omega!r} rad/s must be > 0")
         self.link = link
-        self.max_speed = float(max_speed)
-        self.max_omega = float(max_omega)
+        self.limits = limits
         self.scale_step = scale_step
         self.scale_over_s = scale_over_s
-        self.scale_limits = scale_limits
         self.deadman_s = deadman_s
         self.clock = clock
         self._lock = threading.Lock()
@@ -107,25 +108,17 @@ class Drive:
         norm = math.hypot(x, y)
         if norm > 1.0:
             x, y = x / norm, y / norm
-        vx = _quantise(x * self.max_speed, SPEED_STEP_M_S)
-        vy = _quantise(y * self.max_speed, SPEED_STEP_M_S)
-        omega = _quantise(w * self.max_omega, OMEGA_STEP_RAD_S)
+        q = DEFLECTION_STEP
+        vx, vy, omega = self.limits.stick(_quantise(x, q), _quantise(y, q), _quantise(w, q))
         with self._lock:
             self._last_input = self.clock()
             base = self._base()
-            if (base.vx, base.vy, base.omega) != (vx, vy, omega):
-                if vx == vy == omega == 0.0:
-                    new = base.stopped()
-                else:
-                    new = ShapeMotion(
-                        vx=vx,
-                        vy=vy,
-                        omega=omega,
-                        scale=base.scale,
-                        scale_target=base.scale_target,
-                        scale_rate=base.scale_rate,
-                        label=f"drive {vx:g} {vy:g} m/s {math.degrees(omega):g} deg/s",
-                    )
+            if vx == vy == omega == 0.0:
+                new = base.stopped()
+            else:
+                label = f"drive {vx:g} {vy:g} m/s {math.degrees(omega):g} deg/s"
+                new = clamped(replace(base, vx=vx, vy=vy, omega=omega, label=label), self.limits)
+            if (base.vx, base.vy, base.omega) != (new.vx, new.vy, new.omega):
                 self._send(new)
             return self.status()
 
@@ -134,15 +127,15 @@ class Drive:
         return self.stick(0.0, 0.0, 0.0)
 
     def scale(self, direction: object) -> dict[str, Any]:
-        """Scale the formation up (``+1``) or down (``-1``) by ``scale_step`` over ``scale_over_s``."""
+        """Scale the formation up (``+1``) or down (``-1``) by ``scale_step`` over ``scale_over_s``
+        (longer if ``max_scale_rate`` needs it)."""
         if direction not in (1, -1):
             raise InputError(f"scale direction {direction!r}: use 1 (bigger) or -1 (smaller)")
         with self._lock:
             base = self._base()
             target = base.scale_target * (self.scale_step if direction > 0 else 1.0 / self.scale_step)
-            target = round(min(max(target, self.scale_limits[0]), self.scale_limits[1]), 6)
-            new = base.scaling(base.scale, target, self.scale_over_s)
-            self._send(new)
+            target = self.limits.clip_scale(round(target, 6))
+            self._send(clamped(base.scaling(base.scale, target, self.scale_over_s), self.limits))
             return self.status()
 
     def tick(self) -> bool:
@@ -160,6 +153,6 @@ class Drive:
         return {
             "sent_seq": self.sent_seq,
             "sent_label": self.sent_label,
-            "max_speed": self.max_speed,
-            "max_omega_deg": round(math.degrees(self.max_omega), 3),
+            "max_speed": self.limits.max_speed_m_s,
+            "max_omega_deg": self.limits.max_rotation_deg_s,
         }

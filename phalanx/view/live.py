@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from phalanx.core.limits import Limits
 from phalanx.errors import InputError
 from phalanx.operator.commands import ShapeMotion
 from phalanx.scenario import Scenario
@@ -71,7 +72,8 @@ class LiveView:
         with self._lock:
             if self.drive is None and self._make_link is not None and self.state.scenario is not None:
                 self.link = self._make_link(self.state.scenario)
-                self.drive = Drive(self.link, clock=self.clock, **self._drive_options)
+                limits = Limits.of(self.state.scenario.limits)
+                self.drive = Drive(self.link, limits, clock=self.clock, **self._drive_options)
             return self.drive
 
     # ------------------------------------------------------------------ Source
@@ -84,7 +86,8 @@ class LiveView:
         s["operator"] = self.can_drive
         s["operator_note"] = "" if self.can_drive else VIEW_ONLY
         if self.drive is not None:
-            s["limits"] = {"max_speed": self.drive.max_speed, "max_omega_deg": math.degrees(self.drive.max_omega)}
+            lim = self.drive.limits
+            s["limits"] = {"max_speed": lim.max_speed_m_s, "max_omega_deg": lim.max_rotation_deg_s}
         return s
 
     def frame(self) -> dict[str, Any]:

@@ -38,14 +38,22 @@ def command(seq, neighbors=(2, 3), translation=None, rotation=None, scaling=None
     )
 
 
+def ramped(ctl: Controller, now: float) -> None:
+    """Let the sigma in use reach the command's (the robot ramps it at ``max_accel_m_s2``) without
+    advancing any estimator: a long step with nothing measured."""
+    k = len(ctl.neighbors)
+    ctl.step(observation(np.ones((k, 2)), measured=[False] * k), now=now, dt=10.0)
+
+
 def test_the_command_is_the_papers_law_by_hand():
     # robot 1 sees robot 2 at (1, 0) and robot 3 at (0, 2) in its own frame, estimates edge (1, 2)
     cfg = S.config(
         neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 2.0)), distances=(0.9, 2.5), estimates=(True, False), kappa=1.5
     )
     ctl = Controller(cfg)
-    ctl.muhat[:] = [0.04, 0.07]  # the 0.07 must not count: robot 1 does not estimate edge (1, 3)
     ctl.accept_operator(command(1, translation=(0.2, -0.1)), now=0.0)
+    ramped(ctl, 0.0)
+    ctl.muhat[:] = [0.04, 0.07]  # the 0.07 must not count: robot 1 does not estimate edge (1, 3)
     out = ctl.step(observation([(1.0, 0.0), (0.0, 2.0)]), now=0.0, dt=0.0)
     # zhat from each neighbour to robot 1: (-1, 0) and (0, -1)
     # e_2 = 1 - 0.9 - 0.04 = 0.06 -> -1.5 * 0.06 + 0.2 = 0.11 along (-1, 0)
@@ -60,6 +68,7 @@ def test_the_scale_enters_the_error_and_the_sigma():
     ctl.accept_operator(
         command(1, neighbors=(2,), translation=(0.1,), rotation=(0.2,), scale=1.25, scale_target=1.25), 0.0
     )
+    ramped(ctl, 0.0)
     out = ctl.step(observation([(3.0, 4.0)]), now=0.0, dt=0.0)
     # e = 5 - 1.25 * 4 = 0; sigma = 0.1 + 1.25 * 0.2 = 0.35; zhat = -(3, 4) / 5
     np.testing.assert_allclose(out.velocity, [-0.21, -0.28], atol=1e-7)
@@ -144,13 +153,20 @@ def test_the_scale_ramps_on_the_robots_own_clock():
     s, rate = ctl.scale_at(t0 + 12.0)
     assert s == pytest.approx(1.0) and rate == pytest.approx(-0.25)
     assert ctl.scale_at(t0 + 14.0) == (0.5, 0.0)
-    # a command republished with its seq does not restart the ramp
+    # a command republished with its seq does not restart the ramp; one that says the scale is
+    # 1.0 while this robot's is 0.5 does not make it jump: the ramp starts at 0.5
+    clamped = ctl.clamped
     ctl.accept_operator(command(5, scale=1.0, scale_target=2.0, scale_rate=0.5), t0 + 20.0)
+    assert ctl.clamped == clamped + 1
     assert (
         ctl.accept_operator(command(5, scale=1.0, scale_target=2.0, scale_rate=0.5), t0 + 21.0)
         is OperatorOutcome.RENEWED
     )
-    assert ctl.scale_at(t0 + 21.0) == (1.5, 0.5)
+    assert ctl.scale_at(t0 + 21.0) == (1.0, 0.5)
+    # "at once" (rate 0) is a ramp at max_scale_rate
+    ctl.accept_operator(command(6, scale=2.0, scale_target=0.5, scale_rate=0.0), t0 + 30.0)
+    assert ctl.scale_at(t0 + 30.5) == (pytest.approx(1.5), -1.0)
+    assert ctl.scale_at(t0 + 32.0) == (0.5, 0.0)
 
 
 def test_operator_arrays_are_reordered_by_neighbour_id():

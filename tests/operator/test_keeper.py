@@ -47,7 +47,7 @@ def test_keeper_keeps_the_newest_per_robot_and_republishes_the_scale_reached(sce
     bus = InMemoryBus()
     keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=0.5)
     model = OperatorModel(scenario)
-    for c in model.commands(ShapeMotion().scaling(1.0, 2.0, 10.0), 100):
+    for c in model.commands(ShapeMotion().scaling(1.0, 1.25, 10.0), 100):  # 0.025/s: the limit
         bus.publish(keys.op(scenario.fleet, c.robot), encode(c))
     timebase.t = 1.0
     for c in model.commands(ShapeMotion(), 50):  # older seq: ignored
@@ -58,7 +58,29 @@ def test_keeper_keeps_the_newest_per_robot_and_republishes_the_scale_reached(sce
     timebase.t = 5.0
     assert keeper.republish(timebase.now()) == 4
     assert {o.seq for o in tap.sent} == {100}
-    assert all(o.scale == pytest.approx(1.5) for o in tap.sent)  # 5 s into a 1 -> 2 ramp over 10 s
+    assert all(o.scale == pytest.approx(1.125) for o in tap.sent)  # 5 s into a 1 -> 1.25 ramp over 10 s
+
+
+def test_the_keeper_holds_and_shows_what_the_robots_execute_not_what_was_asked(scenario):
+    """A raw command beyond the limits (2 m/s, scale 1 -> 3 at once) is held as the robots clamp
+    it: the speed cut to max_speed_m_s, the scale ramping from where it was toward max_scale at
+    max_scale_rate; that is what it republishes and what "in force" says."""
+    timebase = SimTimebase()
+    bus = InMemoryBus()
+    keeper = keeper_for(scenario, bus, SimClock(timebase), period_s=0.5)
+    lim = keeper.model.limits
+    model = OperatorModel(scenario)
+    for seq, motion in ((7, ShapeMotion()), (8, ShapeMotion(vx=2.0, scale=3.0, scale_target=3.0))):
+        for c in model.commands(motion, seq):
+            bus.publish(keys.op(scenario.fleet, c.robot), encode(c))
+    timebase.t = 4.0
+    m = keeper.current()
+    assert (m.vx, m.vy) == pytest.approx((lim.max_speed_m_s, 0.0), abs=1e-6)
+    assert m.scale == pytest.approx(1.0 + 4.0 * lim.max_scale_rate)
+    assert m.scale_target == lim.max_scale and m.scale_rate == pytest.approx(lim.max_scale_rate)
+    tap = Tap(bus, scenario.fleet)
+    keeper.republish(timebase.now())
+    assert {(o.scale_target, o.scale_rate) for o in tap.sent} == {(lim.max_scale, lim.max_scale_rate)}
 
 
 def test_a_keeper_that_hears_nothing_puts_a_stop_in_force_then_republishes_every_period(scenario):

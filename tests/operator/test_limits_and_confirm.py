@@ -19,6 +19,7 @@ from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import operator_input
 from phalanx.agents.perception import Observation
 from phalanx.cli import app
+from phalanx.core.limits import Limits
 from phalanx.errors import InputError, ScenarioError
 from phalanx.operator.commands import LimitError, OperatorModel, ShapeMotion, within_limits
 from phalanx.operator.confirm import FleetWatch
@@ -31,7 +32,7 @@ from phalanx.wire.messages import SEQ_MODULUS, OperatorCommand, Telemetry, pack_
 from phalanx.world.model import fleet_shape
 from tests.agents import synthetic as S
 
-LIM = LimitsSpec()
+LIM = Limits.of(LimitsSpec())
 
 
 @pytest.mark.parametrize(
@@ -95,7 +96,7 @@ def test_validate_refuses_script_steps_beyond_the_limits(tmp_path, step, field):
 
 def test_the_packaged_examples_are_within_the_default_limits():
     for name in ("paper_office_motion", "paper_static_calibrated", "paper_static_uncalibrated"):
-        assert load_scenario(name).limits == LIM
+        assert Limits.of(load_scenario(name).limits) == LIM
 
 
 def test_serial_numbers_wrap_and_never_lock():
@@ -156,9 +157,10 @@ def test_the_fleet_shape_carries_the_shape_and_limits_and_no_truth():
 
 def test_teleop_quit_stops_the_formation_and_keys_stop_at_the_limits():
     sent = []
-    tele = Teleop(max_speed=0.05)
-    tele.feed(["right"] * 5 + ["q", "x", "right"], sent.append)
+    tele = Teleop(limits=Limits(max_speed_m_s=0.05))
+    tele.feed(["right"] * 5 + ["up"] * 3 + ["q", "x", "right"], sent.append)
     assert sent[1].vx == pytest.approx(0.04) and sent[2].vx == sent[4].vx == pytest.approx(0.05)  # held at the limit
+    assert math.hypot(sent[7].vx, sent[7].vy) == pytest.approx(0.05)  # diagonally too: the speed, not each axis
     assert (sent[-1].vx, sent[-1].vy, sent[-1].omega, sent[-1].label) == (0.0, 0.0, 0.0, "stop")
     sent.clear()
     Teleop().feed(iter(["up"]), sent.append)  # the end of input (Ctrl-D, a closed pipe) stops too
@@ -215,23 +217,22 @@ def test_confirmation_names_each_robot_that_did_not_take_the_command_and_why():
     assert out.lines()[0] == "not confirmed seq=42: 5 of 6 robots did not take it"
 
 
-def test_a_lapsed_lease_zeroes_sigma_and_freezes_the_scale_and_a_renewal_takes_it_up_again():
+def test_a_lapsed_lease_zeroes_sigma_and_freezes_the_scale_and_is_latched_until_a_newer_command():
     cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), operator_lease_s=2.0)
     ctl = Controller(cfg)
     z = pack_f32([0.0, 0.0])
-    cmd = operator_input(
-        OperatorCommand(
-            robot=1,
-            seq=9,
-            neighbors=[2, 3],
-            sigma_translation=pack_f32([0.1, 0.2]),
-            sigma_rotation=z,
-            sigma_scaling=pack_f32([1.0, 1.0]),
-            scale=1.0,
-            scale_target=1.5,
-            scale_rate=0.025,
-        )
+    cmd_msg = OperatorCommand(
+        robot=1,
+        seq=9,
+        neighbors=[2, 3],
+        sigma_translation=pack_f32([0.1, 0.2]),
+        sigma_rotation=z,
+        sigma_scaling=pack_f32([1.0, 1.0]),
+        scale=1.0,
+        scale_target=1.5,
+        scale_rate=0.025,
     )
+    cmd = operator_input(cmd_msg)
     assert ctl.accept_operator(cmd, 50.0) is OperatorOutcome.ACCEPTED
     assert ctl.accept_operator(cmd, 51.5) is OperatorOutcome.RENEWED  # the keeper's republish
     assert ctl.operator_state(53.5) == "active" and ctl.operator_state(53.6) == "lapsed"
@@ -239,11 +240,17 @@ def test_a_lapsed_lease_zeroes_sigma_and_freezes_the_scale_and_a_renewal_takes_i
     pos = np.array([(1.0, 0.0), (0.0, 1.0)])
     obs = Observation(pos, np.hypot(*pos.T), np.arctan2(pos[:, 1], pos[:, 0]), np.ones(2, bool), np.ones(2, bool))
     assert np.abs(ctl.step(obs, 52.0, 0.2).sigma).max() > 0.05  # held: moving
-    lapsed = ctl.step(obs, 60.0, 0.2)
+    lapsed = ctl.step(obs, 60.0, 1.0)  # sigma ramps down at max_accel_m_s2 (0.5 m/s^2): 1 s is enough
     np.testing.assert_array_equal(lapsed.sigma, [0.0, 0.0])
     # shape keeping only, at the frozen scale: u = sum zhat_j (-kappa (rho_j - s d_j))
     s_frozen = 1.0 + 0.025 * 3.5
     expected = ((-(1.0 - s_frozen)) * (-pos)).sum(axis=0)
     np.testing.assert_allclose(lapsed.velocity, expected, atol=1e-12)
-    assert ctl.accept_operator(cmd, 61.0) is OperatorOutcome.ACCEPTED  # heard again: taken up
-    assert ctl.operator_state(61.0) == "active"
+    # the same command heard again (a restarted keeper republishing it) is latched: nothing moves
+    assert ctl.accept_operator(cmd, 61.0) is OperatorOutcome.LATCHED
+    assert ctl.operator_state(61.0) == "lapsed"
+    np.testing.assert_array_equal(ctl.step(obs, 61.2, 0.2).sigma, [0.0, 0.0])
+    # a newer command (an operator at the controls) is taken up, from the frozen scale
+    newer = operator_input(msgspec.structs.replace(cmd_msg, seq=10))
+    assert ctl.accept_operator(newer, 62.0) is OperatorOutcome.ACCEPTED
+    assert ctl.operator_state(62.0) == "active" and ctl.scale_at(62.0)[0] == pytest.approx(s_frozen)

@@ -173,12 +173,9 @@ def test_stop_brings_the_formation_back_after_a_robot_is_teleported():
     assert all(all(tel.tracked) for tel in f.telemetry.values())
 
 
-def test_stop_brings_the_formation_back_after_a_translation_beyond_the_limits():
-    """Limits overridden: 0.4 m/s for 3 s and an abrupt stop break the square (tracks lost, several
-    of centimetres); perception re-acquires and the shape is back within 2 cm within 30 s.
-    (Measured: from 1 m/s, or 0.3 m/s while turning 30 deg/s, some robots re-acquire the wrong
-    neighbour and the square settles 0.4-0.9 m off: not recovered.)"""
-    f = SimFleet(load_scenario("paper_static_calibrated", ["limits.max_speed_m_s=1"]))
+def _fast_translation_then_stop(overrides: list[str]) -> tuple[bool, float, SimFleet]:
+    """0.4 m/s for 3 s, then a stop; ``(any track lost, worst shape error [m], fleet)`` over 30 s."""
+    f = SimFleet(load_scenario("paper_static_calibrated", ["limits.max_speed_m_s=1", *overrides]))
     f.run_until(10.0)
     f.send(ShapeMotion().translated(0.4, 0.0))
     f.run_until(13.0)
@@ -189,7 +186,25 @@ def test_stop_brings_the_formation_back_after_a_translation_beyond_the_limits():
         f.run_until(f.t + 0.2)
         lost |= any(not all(tel.tracked) for tel in f.telemetry.values())
         worst = max(worst, f.shape_error())
-    print(f"after stop: worst {worst * 1000:.0f} mm, final {f.shape_error() * 1000:.1f} mm")
+    print(f"after stop: worst {worst * 1000:.0f} mm, final {f.shape_error() * 1000:.1f} mm, lost {lost}")
+    return lost, worst, f
+
+
+def test_stop_brings_the_formation_back_after_a_translation_beyond_the_limits():
+    """Limits overridden, the robots' ramp too (``max_accel_m_s2`` 100: a step): 0.4 m/s for 3 s and
+    an abrupt stop break the square (tracks lost, several centimetres); perception re-acquires and
+    the shape is back within 2 cm within 30 s. (Measured: from 1 m/s, or 0.3 m/s while turning
+    30 deg/s, some robots re-acquire the wrong neighbour and the square settles 0.4-0.9 m off:
+    not recovered.)"""
+    lost, worst, f = _fast_translation_then_stop(["limits.max_accel_m_s2=100"])
     assert lost and worst > 0.05
     assert f.shape_error() < 0.02
     assert all(all(tel.tracked) for tel in f.telemetry.values())
+
+
+def test_the_robots_ramp_turns_the_same_abrupt_stop_into_one_that_loses_no_track():
+    """The same 0.4 m/s and stop with the robots' default ramp (0.5 m/s^2): no track is lost
+    (measured: worst 62 mm, against tracks lost with a step)."""
+    lost, worst, f = _fast_translation_then_stop([])
+    assert not lost
+    assert f.shape_error() < 0.02

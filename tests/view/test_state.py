@@ -10,6 +10,7 @@ import urllib.request
 import numpy as np
 import pytest
 
+from phalanx.core.limits import Limits
 from phalanx.errors import InputError
 from phalanx.operator.commands import ShapeMotion
 from phalanx.scenario import default_scenario_path, load_scenario, scenario_to_json
@@ -130,14 +131,16 @@ class FakeLink:
 def test_drive_scales_quantises_and_stops_on_release_and_silence():
     now = [0.0]
     link = FakeLink()
-    d = Drive(link, max_speed=0.2, max_omega=math.radians(20), deadman_s=0.5, clock=lambda: now[0])
+    lim = Limits(max_speed_m_s=0.2, max_rotation_deg_s=20.0)
+    d = Drive(link, lim, deadman_s=0.5, clock=lambda: now[0])
     d.stick(1.0, 0.0)
     assert (link.sent[-1].vx, link.sent[-1].vy, link.sent[-1].omega) == (0.2, 0.0, 0.0)
     d.stick(1.0, 0.001)  # below one quantum: no new command
     assert len(link.sent) == 1
     d.stick(3.0, 4.0, -1.0)  # clamped to the unit disc, then to the limits
     m = link.sent[-1]
-    assert (m.vx, m.vy) == pytest.approx((0.12, 0.16)) and m.omega == pytest.approx(-math.radians(20), abs=1e-3)
+    assert math.hypot(m.vx, m.vy) <= 0.2 + 1e-12 and (m.vx, m.vy) == pytest.approx((0.12, 0.16), abs=0.005)
+    assert m.omega == -math.radians(20)
     d.release()
     assert link.sent[-1].label == "stop" and link.sent[-1].vx == 0.0
     d.stick(0.0, -0.5)
@@ -150,14 +153,41 @@ def test_drive_scales_quantises_and_stops_on_release_and_silence():
         d.stick(float("nan"), 0.0)
 
 
-def test_drive_scale_buttons_ramp_within_limits():
+@pytest.mark.parametrize("lim", [Limits(), Limits(max_speed_m_s=0.153, max_rotation_deg_s=7.3)])
+def test_the_sticks_full_deflection_is_the_limit_exactly_and_never_beyond(lim):
+    """Full stick on an axis is max_speed_m_s / max_rotation_deg_s exactly (whatever rounding the
+    quantiser does), and no deflection, corners included, goes beyond them."""
     link = FakeLink()
-    d = Drive(link, scale_step=2.0, scale_over_s=2.0, scale_limits=(0.5, 3.0))
+    d = Drive(link, lim)
+    d.stick(1.0, 0.0, -1.0)
+    assert (link.sent[-1].vx, link.sent[-1].omega) == (lim.max_speed_m_s, -lim.max_omega_rad_s)
+    d.stick(0.0, -1.0, 1.0)
+    assert (link.sent[-1].vy, link.sent[-1].omega) == (-lim.max_speed_m_s, lim.max_omega_rad_s)
+    for x, y in [(1, 1), (-1, 1), (0.7072, 0.7072), (5, -5), (0.99, 0.2), (0.3, 0.97)]:
+        d.stick(x, y, 1.0)
+        m = link.sent[-1]
+        assert math.hypot(m.vx, m.vy) <= lim.max_speed_m_s and abs(m.omega) <= lim.max_omega_rad_s
+        assert lim.excesses(m) == []
+    d.stick(1.0, 1.0)
+    assert math.hypot(link.sent[-1].vx, link.sent[-1].vy) == pytest.approx(lim.max_speed_m_s)
+
+
+def test_drive_scale_buttons_ramp_within_the_scale_rate_and_range():
+    """The buttons step the scale by 1.1 over 2 s, or longer where max_scale_rate needs it (here
+    0.1 over 4 s, 0.025/s, not 0.05/s), and stop at max_scale / min_scale."""
+    link = FakeLink()
+    lim = Limits()
+    d = Drive(link, lim, scale_step=1.1, scale_over_s=2.0)
     d.scale(1)
     m = link.sent[-1]
-    assert (m.scale, m.scale_target, m.scale_rate) == (1.0, 2.0, 0.5)
-    d.scale(1)
-    assert link.sent[-1].scale_target == 3.0
+    assert (m.scale, m.scale_target) == (1.0, pytest.approx(1.1)) and m.scale_rate == pytest.approx(lim.max_scale_rate)
+    assert lim.excesses(m, from_scale=1.0) == []
+    for _ in range(10):
+        d.scale(1)
+    assert link.sent[-1].scale_target == lim.max_scale and abs(link.sent[-1].scale_rate) <= lim.max_scale_rate
+    for _ in range(20):
+        d.scale(-1)
+    assert link.sent[-1].scale_target == lim.min_scale and abs(link.sent[-1].scale_rate) <= lim.max_scale_rate
     with pytest.raises(InputError, match="direction"):
         d.scale(2)
 
