@@ -11,7 +11,8 @@ recording (truth) and from the launcher's own lines:
   scenario's start);
 - router: every client (the agents, the world, the launcher's monitor) heard again within
   3 s of the new router listening;
-- keeper: the command in force (seq and label) is the same after its restart;
+- keeper: the command in force is restored after its restart, held (a new seq, stopped: the
+  lapse is latched, tests/runtime/test_lapse_latched.py);
 - recorder: the restart writes the next segment (``run.001.mcap``), which holds truth and every robot;
 - launcher SIGKILL: every child stops within 10 s;
 - an unhealthy end (a robot far from its place: tracks lost, shape off) exits 1 with the reasons.
@@ -216,7 +217,10 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
         assert status.returncode == 0, status.stderr
         held = json.loads(status.stdout)["robots"]
         assert {int(r) for r in held} == {1, 2, 3, 4}
-        assert all(c["sent_seq"] == seq and c["label"].startswith("rotate") for c in held.values()), held
+        # restored held, not moving: a new seq, labelled with what it holds
+        assert all(c["label"].startswith("hold after keeper restart (was rotate") for c in held.values()), held
+        seq = held["1"]["sent_seq"]
+        assert all(c["sent_seq"] == seq for c in held.values()), held
         t_restored = time.time_ns()
 
         time.sleep(2.0)

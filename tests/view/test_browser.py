@@ -8,6 +8,8 @@ a screenshot in its tmp dir.
 
 from __future__ import annotations
 
+import math
+import re
 import sys
 import threading
 import time
@@ -178,13 +180,48 @@ def test_joystick_drag_moves_the_centroid_that_way_and_release_stops_it(live, pa
     c3 = centroid(truth)
     page.screenshot(path=str(tmp_path / "joystick-released.png"))
     moved = c1 - c0
-    assert sent["sent_label"].startswith("drive 0.2 0"), sent
+    assert sent["sent_label"].startswith("drive 0.15 0"), sent  # full deflection: limits.max_speed_m_s
     assert float(moved @ shape_x) > 0.3, f"centroid moved {moved} m in 5 s, shape x is {shape_x}"
     assert float(moved @ shape_x) / np.linalg.norm(moved) > 0.9, f"centroid moved {moved}, not along {shape_x}"
     stopped = float(np.linalg.norm(c3 - c2))
     assert stopped < 0.02, f"after release the centroid still moved {stopped * 100:.1f} cm in 2 s"
     after = page.evaluate("window.phalanx.frame.command")
     assert after["sent_label"] == "stop" and after["in_force"].startswith("stop")
+
+
+def test_the_stick_in_its_corner_drives_the_robots_at_the_speed_limit_and_not_beyond(live, page, tmp_path):
+    """The stick pushed to the box's corner (deflection (1, 1), beyond the unit disc): the robots
+    move at ``limits.max_speed_m_s`` (0.15 m/s), not the 0.2 m/s the cockpit used to send, and
+    "in force" shows the command within the limit."""
+    limit = live["fleet"].scenario.limits.max_speed_m_s
+    truth = live["truth"]
+    page.goto(live["url"])
+    page.wait_for_function("window.phalanx.frame && window.phalanx.frame.command", timeout=15000)
+    box = page.locator("#stick").bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.move(cx + box["width"], cy - box["height"], steps=8)  # past the corner, up and right
+    try:
+        page.wait_for_function("window.phalanx.frame.command.sent_label.startsWith('drive')", timeout=5000)
+        page.wait_for_timeout(2000)  # the robots ramp to the command (max_accel_m_s2) and hold it
+        samples = []
+        for _ in range(3):  # the centroid's speed over three 1 s windows, from the world's truth
+            t0, c0 = time.monotonic(), centroid(truth)
+            page.wait_for_timeout(1000)
+            samples.append(float(np.linalg.norm(centroid(truth) - c0)) / (time.monotonic() - t0))
+        with truth.lock:
+            recent = list(truth.by_stamp.items())[-40:]
+        stamps = np.array([t for t, _ in recent])
+        speeds = np.linalg.norm(np.diff(np.stack([p for _, p in recent]), axis=0), axis=2) / np.diff(stamps)[:, None]
+        command = page.evaluate("window.phalanx.frame.command")
+        page.screenshot(path=str(tmp_path / "joystick-corner.png"))
+    finally:
+        page.mouse.up()
+    vx, vy = (float(v) for v in re.search(r"vx ([-+\d.]+) vy ([-+\d.]+) m/s", command["in_force"]).groups())
+    assert math.hypot(vx, vy) <= limit + 1e-3, command
+    assert 0.85 * limit <= min(samples) and max(samples) <= 1.05 * limit, (samples, limit)
+    assert float(np.median(speeds)) <= 1.1 * limit, float(np.median(speeds))  # every robot, from the world's truth
 
 
 def test_without_operator_credentials_the_page_is_view_only_and_says_so(live, page, tmp_path):
