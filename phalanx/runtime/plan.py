@@ -2,7 +2,7 @@
 
 A :class:`FleetPlan` lists, per process: its name, role, Zenoh user, command line (always
 ``phalanx <role> ...``), its own credentials file, its own configuration file (agents: the
-:class:`phalanx.scenario.AgentConfig` written by :func:`write_agent_configs`), the processes it
+:class:`phalanx.scenario.agent_config.AgentConfig` written by :func:`write_agent_configs`), the processes it
 needs first, its restart policy and its health check. Three things are made from one plan and
 nothing else:
 
@@ -20,8 +20,10 @@ clients connect to the endpoint in their credentials file (``tcp/127.0.0.1:PORT`
 ``/run/phalanx/agent.json``; host paths relative to the compose file's directory) and connects to
 ``tcp/router:7447`` on the compose network.
 
-Supervision matches ``phalanx up`` on both targets: nothing is restarted (``restart="no"``); a
-process that dies is reported, and the run's other processes go on.
+Supervision is the role table's (:mod:`phalanx.roles`) on both targets: a process whose roles
+restart has ``restart="on-failure"`` (``phalanx up``'s supervisor restarts it with the role's
+backoff and budget, resuming from its snapshot or state file; Compose restarts its container),
+every other ``"no"``; ``restart=False`` (``up --no-restart``) makes every process ``"no"``.
 """
 
 from __future__ import annotations
@@ -36,9 +38,11 @@ from typing import Any, Literal
 import msgspec
 
 from phalanx.errors import InputError
+from phalanx.roles import process_policy
 from phalanx.runtime import health
-from phalanx.scenario import AgentConfig, Scenario, agent_config
-from phalanx.wire.session import FIXED_USERS, agent_user
+from phalanx.runtime.session import FIXED_USERS, agent_user
+from phalanx.scenario.agent_config import AgentConfig, agent_config
+from phalanx.scenario.schema import Scenario
 
 Role = Literal["router", "recorder", "world", "operator", "agent"]
 Restart = Literal["no", "on-failure", "always", "unless-stopped"]
@@ -63,7 +67,7 @@ ROBOTS_NETWORK = "robots"
 """The two networks of ``phalanx compose --multihost`` (``robots`` is internal: no way out but the edge router)."""
 
 AGENTS_DIR = "agents"
-"""``<run dir>/agents/agent-K.json``: robot K's :class:`~phalanx.scenario.AgentConfig`, 0600."""
+"""``<run dir>/agents/agent-K.json``: robot K's :class:`~phalanx.scenario.agent_config.AgentConfig`, 0600."""
 
 
 class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
@@ -164,6 +168,7 @@ def build_plan(
     scenario_mount: str | None = None,
     out_dir: str = "./out",
     edge: str | None = None,
+    restart: bool = True,
 ) -> FleetPlan:
     """The plan of a run of ``scenario`` (resolved from ``scenario_path`` with ``overrides``).
 
@@ -179,8 +184,14 @@ def build_plan(
     router ``router-<edge>``, which is on both and links to the hub as user ``router-<edge>``
     (``phalanx router --edge``); its uplink is its first interface, ``eth0`` (``hub`` has the
     higher priority).
+
+    ``restart``: each process's restart as the role table says (False: none restarts).
     """
     overrides = list(overrides)
+
+    def restart_of(process: str) -> Restart:
+        return "on-failure" if restart and process_policy(process).restart else "no"
+
     robots = [r.id for r in scenario.robots]
     agent_ids = list(robots if agents is None else agents)
     for r in agent_ids:
@@ -222,6 +233,7 @@ def build_plan(
         Process(
             name="router",
             role="router",
+            restart=restart_of("router"),
             user=None,
             argv=router_argv,
             credentials=None,
@@ -238,6 +250,7 @@ def build_plan(
         Process(
             name="recorder",
             role="recorder",
+            restart=restart_of("recorder"),
             user="recorder",
             argv=[
                 PROGRAM,
@@ -260,6 +273,7 @@ def build_plan(
         Process(
             name="world",
             role="world",
+            restart=restart_of("world"),
             user="world",
             argv=[
                 PROGRAM,
@@ -280,6 +294,7 @@ def build_plan(
         Process(
             name="operator",
             role="operator",
+            restart=restart_of("operator"),
             user="operator",
             argv=[
                 PROGRAM,
@@ -310,6 +325,7 @@ def build_plan(
             Process(
                 name=name,
                 role="router",
+                restart=restart_of("router"),
                 user=name,
                 argv=[
                     PROGRAM,
@@ -340,6 +356,7 @@ def build_plan(
             Process(
                 name=u,
                 role="agent",
+                restart=restart_of("agent"),
                 user=u,
                 argv=[PROGRAM, "agent", "--config", config[r], "--credentials", creds[u], *endpoint, *extra_agent_args],
                 credentials=creds[u],
@@ -393,7 +410,7 @@ def write_private(path: Path, data: bytes) -> None:
 
 
 def write_agent_configs(scenario: Scenario, run_dir: Path, robots: list[int] | None = None) -> dict[int, Path]:
-    """Write robot K's :class:`~phalanx.scenario.AgentConfig` to ``<run dir>/agents/agent-K.json``
+    """Write robot K's :class:`~phalanx.scenario.agent_config.AgentConfig` to ``<run dir>/agents/agent-K.json``
     (msgspec JSON, mode 0600, directory 0700) for every robot; returns the paths."""
     d = Path(run_dir) / AGENTS_DIR
     d.mkdir(mode=0o700, exist_ok=True)
@@ -407,7 +424,7 @@ def write_agent_configs(scenario: Scenario, run_dir: Path, robots: list[int] | N
 
 
 def read_agent_config(path: str | Path) -> AgentConfig:
-    """The :class:`~phalanx.scenario.AgentConfig` in ``path`` (written by :func:`write_agent_configs`)."""
+    """The :class:`~phalanx.scenario.agent_config.AgentConfig` in ``path`` (written by :func:`write_agent_configs`)."""
     p = Path(path)
     try:
         data = p.read_bytes()

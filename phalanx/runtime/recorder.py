@@ -1,7 +1,7 @@
 """The recorder process: every message of a fleet, decoded and validated, into MCAP segments.
 
 It connects as user ``recorder`` (read-only by the ACL) and subscribes each key kind of the
-fleet (:func:`phalanx.wire.keys.record_key_exprs`) with its own bounded ring
+fleet (:data:`phalanx.roles.RECORDER`'s reads) with its own bounded ring
 (``zenoh.handlers.RingChannel``): Zenoh fills the rings without running any Python, so a flood
 on one key costs the recorder nothing until it is read. A writer thread polls every ring (at
 most :data:`MAX_POPS_PER_POLL` samples per ring per poll, every :data:`POLL_S`), admits each
@@ -41,12 +41,13 @@ from typing import Any
 
 import zenoh
 
+from phalanx import roles
 from phalanx.errors import InputError
 from phalanx.recording import McapRecorder
 from phalanx.recording.segments import next_segment
+from phalanx.runtime import session as runtime_session
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
-from phalanx.wire import codec, keys
-from phalanx.wire import session as wire_session
+from phalanx.wire import codec
 
 log = logging.getLogger("phalanx.recorder")
 
@@ -195,7 +196,7 @@ class Recorder:
         if self.path != self.requested_path:
             log.info("recorder found %s; writing the next segment %s", self.requested_path, self.path.name)
         self._writer = self._make_writer()
-        for key in keys.record_key_exprs(self.fleet):
+        for key in roles.RECORDER.read_exprs(self.fleet):
             self._subscribers.append(self.session.declare_subscriber(key, zenoh.handlers.RingChannel(self._queue_size)))
         self._thread = threading.Thread(target=self._run, name="phalanx-recorder-writer", daemon=True)
         self._thread.start()
@@ -309,15 +310,17 @@ def run_recorder(
     ``credentials_file``: the recorder's credentials (its fleet and router endpoint are read
     from it; ``endpoint`` overrides the latter). Returns the final stats.
     """
-    creds = wire_session.load_credentials(credentials_file)
-    if creds.user != wire_session.RECORDER:
+    creds = runtime_session.load_credentials(credentials_file)
+    if creds.user != runtime_session.RECORDER:
         log.warning(
-            "recorder running as user %s; the ACL lets only %s read the whole fleet", creds.user, wire_session.RECORDER
+            "recorder running as user %s; the ACL lets only %s read the whole fleet",
+            creds.user,
+            runtime_session.RECORDER,
         )
     stop = stop or threading.Event()
     previous = install_stop_signals(stop, "recorder")
     try:
-        with wire_session.open_client(credentials_file, endpoint, connect_timeout_ms) as session:
+        with runtime_session.open_client(credentials_file, endpoint, connect_timeout_ms) as session:
             with Recorder(session, creds.fleet, path, include_scans=include_scans) as recorder:
                 wait_for_stop(stop, duration_s)
             return recorder.stats

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from phalanx.core.limits import Limits, MotionValues
 from phalanx.errors import LimitError
-from phalanx.scenario import LimitsSpec
+from phalanx.scenario.limits import LimitsSpec
 
 LIM = Limits()
 finite = st.floats(min_value=-1e300, max_value=1e300, allow_nan=False)

@@ -17,14 +17,15 @@ from typer.testing import CliRunner
 
 from phalanx.agents.controller import Controller, OperatorOutcome
 from phalanx.agents.inputs import operator_input
-from phalanx.agents.perception import Observation
+from phalanx.agents.tracker import Observation
 from phalanx.cli import app
 from phalanx.core.limits import Limits
 from phalanx.errors import InputError, ScenarioError
 from phalanx.operator.commands import LimitError, OperatorModel, ShapeMotion, within_limits
 from phalanx.operator.confirm import FleetWatch
 from phalanx.operator.teleop import Teleop
-from phalanx.scenario import LimitsSpec, load_scenario
+from phalanx.scenario.limits import LimitsSpec
+from phalanx.scenario.load import load_scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode

@@ -12,8 +12,9 @@ import time
 import pytest
 import zenoh
 
+from phalanx import roles
+from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from phalanx.wire import session as wire_session
 from tests.runtime.helpers import SETTLE_S, Collector
 
 pytestmark = pytest.mark.multiprocess
@@ -75,7 +76,7 @@ def test_agent_cannot_move_another_robot(router, open_client):
     agent1, agent2 = open_client("agent-1"), open_client("agent-2")
     at_world, at_recorder = Collector(), Collector()
     world.declare_subscriber(keys.cmd(f, "*"), at_world)
-    for key in keys.record_key_exprs(f):
+    for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     time.sleep(SETTLE_S)
     _publish(agent2, keys.cmd(f, 1))  # forged: agent 2 on robot 1's key
@@ -97,7 +98,7 @@ def test_agent_publishes_its_own_command_and_telemetry(router, open_client, decl
     world, recorder, agent3 = open_client("world"), open_client("recorder"), open_client("agent-3")
     at_world, at_recorder = Collector(), Collector()
     world.declare_subscriber(keys.cmd(f, "*"), at_world)
-    for key in keys.record_key_exprs(f):
+    for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     time.sleep(SETTLE_S)
     _publish(agent3, keys.cmd(f, 3), declared=declared)
@@ -114,7 +115,7 @@ def test_recorder_sees_the_whole_fleet_and_publishes_nothing(router, open_client
     world, operator, agent1 = open_client("world"), open_client("operator"), open_client("agent-1")
     recorder = open_client("recorder")
     at_recorder, at_agent1 = Collector(), Collector()
-    for key in keys.record_key_exprs(f):
+    for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     agent1.declare_subscriber(keys.op(f, 1), at_agent1)
     time.sleep(SETTLE_S)
@@ -133,17 +134,17 @@ def test_recorder_sees_the_whole_fleet_and_publishes_nothing(router, open_client
 
 def test_wrong_password_is_refused_at_once(router):
     creds = router.run_dir.credentials("agent-1")
-    forged = wire_session.Credentials(creds.user, creds.password + "x", creds.fleet, creds.endpoint)
-    conf = zenoh.Config.from_json5(json.dumps(wire_session.client_config_dict(forged)))
+    forged = runtime_session.Credentials(creds.user, creds.password + "x", creds.fleet, creds.endpoint)
+    conf = zenoh.Config.from_json5(json.dumps(runtime_session.client_config_dict(forged)))
     t0 = time.monotonic()
     with pytest.raises(zenoh.ZError):
         zenoh.open(conf)
     assert time.monotonic() - t0 < 2.0
     # Another user's password is no better than a wrong one.
-    other = wire_session.Credentials("agent-1", router.run_dir.password("agent-2"), creds.fleet, creds.endpoint)
+    other = runtime_session.Credentials("agent-1", router.run_dir.password("agent-2"), creds.fleet, creds.endpoint)
     with pytest.raises(zenoh.ZError):
-        zenoh.open(zenoh.Config.from_json5(json.dumps(wire_session.client_config_dict(other))))
-    with wire_session.open_client(creds.path):
+        zenoh.open(zenoh.Config.from_json5(json.dumps(runtime_session.client_config_dict(other))))
+    with runtime_session.open_client(creds.path):
         pass  # the right one works
 
 
@@ -157,7 +158,7 @@ def test_operator_hears_telemetry_and_the_fleet_shape_but_never_truth(router, op
     at_operator, at_recorder = Collector(), Collector()
     for key in (keys.telemetry(f, "*"), keys.world_shape(f), keys.world_meta(f), keys.truth(f)):
         operator.declare_subscriber(key, at_operator)  # the last two are denied
-    for key in keys.record_key_exprs(f):
+    for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     time.sleep(SETTLE_S)
     for key in (keys.world_shape(f), keys.world_meta(f), keys.truth(f)):
