@@ -32,12 +32,11 @@ import zenoh
 
 from phalanx.build import build_keeper, build_player
 from phalanx.clock import WallClock
-from phalanx.core.motion import scale_ramp
 from phalanx.errors import InputError, RunError
 from phalanx.loop import run_loops
 from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion, within_limits
 from phalanx.operator.confirm import FleetWatch
-from phalanx.operator.keeper import CommandKeeper, OperatorLink, ScriptPlayer, describe
+from phalanx.operator.keeper import RESTART_HOLD, CommandKeeper, OperatorLink, ScriptPlayer, describe
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.session import OPERATOR, load_credentials, open_client
@@ -224,6 +223,7 @@ class FleetStatus:
                 "scale_target": motion.scale_target,
                 "scale_rate": motion.scale_rate,
                 "label": motion.label,
+                "held_after_restart": motion.label.startswith(RESTART_HOLD),
             },
         }
 
@@ -236,6 +236,11 @@ class FleetStatus:
                 f"state={row['state']} {mark}"
             )
         out.append(f"in force: {describe(self.in_force)}")
+        if self.in_force is not None and self.in_force.label.startswith(RESTART_HOLD):
+            out.append(
+                "the keeper restarted: the command in force before it died is held (stopped, scale kept), "
+                "not moving; send a new command to move"
+            )
         return out
 
 
@@ -371,8 +376,10 @@ class KeeperState:
 
     After a keeper's crash nobody republishes ``op/*``: a new keeper that only listened would
     hear nothing and put a stop in force. With its state file it restores the commands in force
-    instead (the same ``seq``: agents that hold them ignore the republication), and its script
-    player resumes at the world's time (the script runs on world time: :class:`ScriptPlayer`).
+    instead, and puts them in force *held* (:meth:`CommandKeeper.hold_restored`: stopped, the scale
+    where it was, a new ``seq``): nobody was at the controls while the keeper was down, so nothing
+    moves again until an operator sends a new command. Its script player resumes at the world's
+    time (the script runs on world time: :class:`ScriptPlayer`).
     """
 
     priority = 2
@@ -403,20 +410,12 @@ class KeeperState:
                 continue
             self.keeper.receive(wire_keys.op(self.keeper.fleet, cmd.robot), encode(cmd))
             n += 1
-        log.info("operator restored commands=%d from=%s", n, self.path)
+        seq = self.keeper.hold_restored()
+        log.info("operator restored commands=%d from=%s held seq=%s", n, self.path, seq)
         return data
 
     def save(self) -> None:
-        now = self.clock.now()
-        with self.keeper._lock:
-            held = list(self.keeper._held.values())
-        cmds = []
-        for h in held:
-            cmd = h.cmd
-            if cmd.scale_rate != 0.0:
-                scale, _ = scale_ramp(cmd.scale, cmd.scale_target, cmd.scale_rate, now - h.since)
-                cmd = msgspec.structs.replace(cmd, scale=scale)
-            cmds.append(msgspec.to_builtins(cmd))
+        cmds = [msgspec.to_builtins(cmd) for cmd in self.keeper.in_force().values()]
         text = json.dumps({"commands": cmds}, default=str)
         if text == self._last:
             return
@@ -442,14 +441,7 @@ def drive(target: OperatorTarget, *, clamp: bool, echo: Callable[[str], None] = 
     def body(s: Session) -> None:
         current = s.keeper.link.wait_for_state(target.listen_s) or ShapeMotion()
         lim = s.model.limits
-        teleop = Teleop(
-            current,
-            max_speed=lim.max_speed_m_s,
-            max_rotate_deg=lim.max_rotation_deg_s,
-            min_scale=lim.min_scale,
-            max_scale=lim.max_scale,
-            max_scale_rate=lim.max_scale_rate,
-        )
+        teleop = Teleop(current, limits=lim)
 
         teleop_scale = [current.scale]
 

@@ -36,3 +36,15 @@ class LimitsSpec(Spec, frozen=True):
             extra={"hint": "the longest edge times max_scale must stay within the LIDAR's range"},
         ),
     ] = 1.5
+    max_accel_m_s2: Annotated[
+        float,
+        Meta(
+            gt=0,
+            le=100,
+            description=(
+                "how fast a robot lets its motion parameters (sigma) change: a new command, a stop or a lapse "
+                "is ramped at this rate, never taken as a jump"
+            ),
+            extra={"unit": "m/s^2"},
+        ),
+    ] = 0.5
