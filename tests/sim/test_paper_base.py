@@ -1,0 +1,76 @@
+"""The paper's two outcomes from the paper's own mechanism, at a small scale (one seed, 60 s; the
+full numbers, seeds 1-5 and 300 s, are ``python experiments/reproduce.py --part bases``).
+
+The paper profile (nearest returns, spikes included, plain commands; 120 s calibrated, so that
+the estimates averaged over the last 30 s have converged) on the PI base, with the
+example's biases and the LIDAR: uncalibrated, the square moves along the pure law's drift at
+about its rate, which the dead-zone base does not do; calibrated, it stands still once the
+estimators have converged, and the estimates end near the truth. Real lock-step runs, their
+recordings written and read back.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phalanx.analysis.report import compute_report
+from phalanx.core import control, shapes
+from phalanx.recording.reader import read_recording
+from phalanx.scenario.load import load_scenario
+from phalanx.sim.lockstep import run_lockstep
+
+PAPER = ["agent.profile='paper'", "duration_s=60", "seed=1"]
+DEADZONE = ["world.base='deadzone'", "world.friction_kinetic_m_s=0.015"]
+
+
+def pure_law_drift(bias: np.ndarray) -> np.ndarray:
+    """The pure law's steady drift (2,) [m/s; shape frame] on the square, every robot controlling
+    every edge with its own range bias: integrated here from the desired shape, apart from the
+    world and the agents."""
+    sq = shapes.square()
+    offsets = np.column_stack([bias[sq.edges[:, 0]], bias[sq.edges[:, 1]]])
+    p = sq.positions.copy()
+    for _ in range(4000):
+        p = p + 0.05 * control.stacked_velocity(sq.edges, p, sq.distances, kappa=1.0, range_offsets=offsets)
+    return control.stacked_velocity(sq.edges, p, sq.distances, kappa=1.0, range_offsets=offsets).mean(axis=0)
+
+
+def lockstep(tmp_path: Path, example: str, overrides: list[str]):
+    scn = load_scenario(example, overrides)
+    out = tmp_path / f"{example}-{len(overrides)}.mcap"
+    run_lockstep(scn, None, out)
+    rec = read_recording(out)
+    return scn, rec, compute_report(rec)
+
+
+def centroid_motion(rec, since_s: float) -> np.ndarray:
+    """The centroid's displacement (2,) [m; world frame] from ``since_s`` to the end."""
+    t, c = rec.truth.t, rec.truth.centroids
+    return c[-1] - c[np.searchsorted(t, since_s)]
+
+
+def test_uncalibrated_the_pi_base_carries_the_biases_drift_and_the_dead_zone_does_not(tmp_path):
+    scn, rec, _ = lockstep(tmp_path, "paper_static_uncalibrated", PAPER)
+    pure = pure_law_drift(np.array([r.range_bias_m for r in scn.robots]))
+    assert np.linalg.norm(pure) == pytest.approx(3.317e-3, rel=0.01)  # the paper's metre in five minutes
+    moved = centroid_motion(rec, 20.0)
+    expect = 40.0 * np.linalg.norm(pure)
+    assert 0.6 * expect < np.linalg.norm(moved) < 1.6 * expect
+    angle = math.degrees(math.acos(moved @ pure / (np.linalg.norm(moved) * np.linalg.norm(pure))))
+    assert angle < 30.0
+    _, rec_dz, _ = lockstep(tmp_path, "paper_static_uncalibrated", PAPER + DEADZONE)
+    assert np.linalg.norm(centroid_motion(rec_dz, 20.0)) < 0.5 * np.linalg.norm(moved)
+
+
+def test_calibrated_the_pi_base_stands_still_once_the_estimators_converged(tmp_path):
+    _, _, rep = lockstep(tmp_path, "paper_static_calibrated", PAPER + ["duration_s=120"])
+    assert rep.wander_from_s == 30.0
+    assert rep.centroid_wander_m < 0.01
+    errors = [abs(e.mu_error_m) for e in rep.edges if e.mu_error_m is not None]
+    # 3.3 mm at worst for this seed at 120 s (docs/REPRODUCTION.md gives seeds 1-5 at 300 s); the
+    # dead-zone base leaves them about 10 mm off (a robot frozen under the breakaway holds its error)
+    assert len(errors) == 5 and max(errors) < 0.004
