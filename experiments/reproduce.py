@@ -50,6 +50,9 @@ PAPER = ["agent.profile='paper'"]
 LONG = ["duration_s=300"]
 NO_BIAS = [f"robots.{i}.range_bias_m=0" for i in range(1, 5)]
 DEADZONE = ["world.base='deadzone'", "world.friction_kinetic_m_s=0.015"]  # the open-loop base, no stiction
+OPEN_LOOP = DEADZONE + ["world.physics_rate_hz=100"]
+"""The world the paper, regime, friction, phase and motion parts were measured in (docs/REPRODUCTION.md
+sections 3-7): the dead-zone base at 100 Hz, the examples' base and rate before the PI base."""
 STICTION = DEADZONE[:1] + ["world.friction_kinetic_m_s=0.005"]  # a moving robot keeps moving down to 0.5 cm/s
 IDEAL = ["sensor='ideal'", "world.lidar.noise_fraction=0", "world.lidar.noise_floor_m=0"]
 
@@ -193,7 +196,7 @@ def paper_part(seeds: range, tmp: Path) -> None:
         f"{'shape*** [mm]':>14s} {'|muhat-mu| [mm]':>16s}"
     )
     for label, name, overrides in PAPER_ROWS:
-        rows = [run(EXAMPLES / name, overrides, s, tmp) for s in seeds]
+        rows = [run(EXAMPLES / name, OPEN_LOOP + overrides, s, tmp) for s in seeds]
         col = lambda k, rows=rows: [r[k] for r in rows]  # noqa: E731
         print(
             f"{label:42s} {fmt(col('settle')):>12s} {fmt(col('drift'), 100):>13s} {fmt(col('wander'), 100):>14s} "
@@ -217,7 +220,7 @@ def friction_part(seeds: range, tmp: Path) -> None:
         ("ideal noise-free sensor, dead-zone, compensated", []),
         ("ideal noise-free sensor, no dead-zone", ["world.friction_deadzone_m_s=0"]),
     ):
-        speeds = [run(EXAMPLES / UNCAL, IDEAL + extra, s, tmp)["speed"] for s in seeds]
+        speeds = [run(EXAMPLES / UNCAL, OPEN_LOOP + IDEAL + extra, s, tmp)["speed"] for s in seeds]
         ratio = np.array(speeds) / pure
         print(
             f"  {label:50s} drift / pure law: median {np.median(ratio):.4f}, range {ratio.min():.4f}-{ratio.max():.4f}"
@@ -242,7 +245,7 @@ def friction_part(seeds: range, tmp: Path) -> None:
         ("lattice 16, LIDAR, 120 s, guesses of 0.1 m", lattice(tmp, 16, "lidar", 120.0, 0.1), [], seeds),
     ]
     for label, path, overrides, ss in cases:
-        rows = [run(path, overrides, s, tmp) for s in ss]
+        rows = [run(path, OPEN_LOOP + overrides, s, tmp) for s in ss]
         label = f"{label} (seeds {ss.start}..{ss.stop - 1})"
         print(
             f"{label:58s} {fmt([r['mu'] for r in rows], 1000):>16s} {fmt([r['jitter'] for r in rows], 1000):>14s} "
@@ -374,7 +377,7 @@ def regime_part(seeds: range, tmp: Path) -> None:
             f"= {pure / threshold:.2f} of the threshold; pure law {pure * 300:.2f} m in 300 s"
         )
         for run_label, extra in (("uncalibrated", []), ("calibrated (estimators on)", ["estimators.mode='auto'"])):
-            rows = [run(EXAMPLES / UNCAL, PAPER + sets + extra, s_, tmp) for s_ in seeds]
+            rows = [run(EXAMPLES / UNCAL, OPEN_LOOP + PAPER + sets + extra, s_, tmp) for s_ in seeds]
             print(
                 f"  {run_label:28s} total {fmt([r['total'] for r in rows], 100)} cm, "
                 f"wander** {fmt([r['wander'] for r in rows], 100)} cm, |muhat-mu| {fmt([r['mu'] for r in rows], 1000)} mm"
@@ -398,8 +401,10 @@ def phase_part(seeds: range, tmp: Path) -> None:
         drawn = load_scenario(EXAMPLES / UNCAL, IDEAL + [f"seed={s}"])
         skews = [r.clock_skew for r in drawn.robots]
         moved = [math.copysign(max(abs(k), 0.01), k) for k in skews]
-        a = run(EXAMPLES / UNCAL, IDEAL, s, tmp)["speed"] / pure
-        b = run(EXAMPLES / UNCAL, IDEAL + [f"robots.{i}.clock_skew={k}" for i, k in enumerate(moved, 1)], s, tmp)
+        a = run(EXAMPLES / UNCAL, OPEN_LOOP + IDEAL, s, tmp)["speed"] / pure
+        b = run(
+            EXAMPLES / UNCAL, OPEN_LOOP + IDEAL + [f"robots.{i}.clock_skew={k}" for i, k in enumerate(moved, 1)], s, tmp
+        )
         print(
             f"  seed {s}: skews {' '.join(f'{k * 100:+.2f}' for k in skews)}: {a:.4f};  "
             f"skews {' '.join(f'{k * 100:+.2f}' for k in moved)}: {b['speed'] / pure:.4f}"
@@ -421,7 +426,7 @@ def motion_part(seeds: range, tmp: Path) -> None:
         ("rotating at 5 deg/s", ["script=[{action='rotate', at_s=0.0, omega_deg_s=5.0}]"]),
         ("rotating at 9 deg/s (office)", ["script=[{action='rotate', at_s=0.0, omega_deg_s=9.0}]"]),
     ):
-        rows = [run(EXAMPLES / CAL, base + script, s, tmp) for s in seeds]
+        rows = [run(EXAMPLES / CAL, OPEN_LOOP + base + script, s, tmp) for s in seeds]
         print(f"  {label:32s} {fmt([r['mu'] for r in rows], 1000):>16s} mm")
 
 
