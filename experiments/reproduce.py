@@ -256,11 +256,11 @@ def friction_part(seeds: range, tmp: Path) -> None:
 COMPENSATOR = ["agent.friction_compensation_m_s=0.015"]  # the pulse-width compensator at the breakaway
 
 BASES = [
-    ("PI base, paper profile", PAPER, ("uncalibrated", "zero biases", "calibrated")),
-    ("PI base, phalanx profile (the base's loop)", [], ("uncalibrated", "calibrated")),
-    ("PI base, phalanx profile + compensator", COMPENSATOR, ("uncalibrated", "calibrated")),
-    ("dead-zone base, paper profile", PAPER + DEADZONE, ("uncalibrated", "zero biases", "calibrated")),
-    ("dead-zone base, phalanx profile (compensator)", DEADZONE, ("uncalibrated", "calibrated")),
+    ("PI base, paper profile", PAPER, ("uncalibrated", "calibrated", "zero biases")),
+    ("PI base, phalanx profile (the base's loop)", [], ("calibrated", "uncalibrated")),
+    ("dead-zone base, paper profile", PAPER + DEADZONE, ("uncalibrated", "calibrated", "zero biases")),
+    ("dead-zone base, phalanx profile (compensator)", DEADZONE, ("calibrated", "uncalibrated")),
+    ("PI base, phalanx profile + compensator", COMPENSATOR, ("calibrated", "uncalibrated")),
 ]
 """The bases part's rows: (label, overrides, runs); a run is the uncalibrated example, the same with
 zero biases, or the calibrated example, each 300 s. The phalanx profile compensates friction by
@@ -293,7 +293,7 @@ def _base_header() -> None:
 
 def _base_row(label: str, run_label: str, rows: list[dict]) -> None:
     col = lambda k: [r[k] for r in rows]  # noqa: E731
-    rate = [None if r["pure"] is None or r["speed"] is None else r["speed"] / r["pure"] for r in rows]
+    rate = [r["speed"] / r["pure"] if r["pure"] and r["speed"] is not None else None for r in rows]
     print(
         f"{label:46s} {run_label:13s} {fmt(col('total'), 100):>12s} {fmt(col('angle')):>13s} "
         f"{fmt(col('wander'), 100):>14s} {fmt(rate):>14s} {fmt(col('mu'), 1000):>19s} {fmt(col('mu_final'), 1000):>18s}",
