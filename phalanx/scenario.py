@@ -40,6 +40,7 @@ from phalanx.core import assignment as core_assignment
 from phalanx.core import shapes as core_shapes
 from phalanx.core.motion import motion_basis, scale_ramp
 from phalanx.errors import AssignmentError, InputError, ScenarioError, ShapeError
+from phalanx.network.spec import NetworkSpec
 
 Vec2 = tuple[float, float]
 Positive = Annotated[float, Meta(gt=0)]
@@ -414,6 +415,7 @@ class ScenarioFile(_Spec, frozen=True):
     robots: list[RobotSpec] = []
     obstacles: list[Obstacle] = []
     script: list[ScriptStep] = []
+    network: NetworkSpec | None = None
 
 
 class RobotState(_Spec, frozen=True):
@@ -461,6 +463,7 @@ class Scenario(_Spec, frozen=True):
     source: str = ""
     limits: LimitsSpec = LimitsSpec()
     recording_epoch_s: float = 1767225600.0
+    network: NetworkSpec | None = None
 
     @property
     def n(self) -> int:
@@ -512,6 +515,7 @@ class AgentConfig(_Spec, frozen=True):
     max_sigma_m_s: float | None = None
     max_motion_m_s: float | None = None
     perception: Literal["robust", "paper"] = "robust"
+    network: NetworkSpec | None = None
 
 
 def max_sigma_norm(scenario: Scenario, robot: int) -> float:
@@ -600,6 +604,7 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
         sensor_radius_m=scenario.world.body.sensor_radius_m,
         max_range_m=scenario.world.lidar.max_range_m,
         seed=scenario.seed * 1000 + robot,
+        network=scenario.network,
     )
 
 
@@ -1388,10 +1393,24 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
         estimates=[(bool(a), bool(b)) for a, b in est],
         source=source,
         recording_epoch_s=float(scn.recording_epoch_s),
+        network=_seeded_network(scn),
     )
 
 
+def _seeded_network(scn: ScenarioFile) -> NetworkSpec | None:
+    """The ``[network]`` section with its seed filled in (the scenario's, unless it names one)."""
+    if scn.network is None or scn.network.seed is not None:
+        return scn.network
+    return msgspec.structs.replace(scn.network, seed=scn.seed)
+
+
 def scenario_to_json(scenario: Scenario) -> str:
+    """``scenario`` as msgspec JSON; without a ``[network]`` section the key is left out, so the
+    text (and every recording's world/meta) is what it was before the section existed."""
+    if scenario.network is None:
+        data = msgspec.to_builtins(scenario)
+        del data["network"]
+        return msgspec.json.encode(data).decode()
     return msgspec.json.encode(scenario).decode()
 
 

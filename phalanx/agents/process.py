@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from phalanx.agents.agent import Agent
@@ -148,11 +149,14 @@ class AgentProcess:
         self._next = self.schedule.next()
         self.tick_once(scheduled)
 
-    def run(self, stop: threading.Event, duration_s: float | None = None) -> AgentStats:
-        """Tick on this clock's timebase until ``stop`` is set (or ``duration_s`` [s]); the stats."""
+    def run(self, stop: threading.Event, duration_s: float | None = None, beside: Sequence[Loop] = ()) -> AgentStats:
+        """Tick on this clock's timebase until ``stop`` is set (or ``duration_s`` [s]); the stats.
+
+        ``beside``: loops the host runs on the same timebase (a network model's deliveries).
+        """
         timebase = self.clock.timebase
         until = None if duration_s is None else timebase.now() + duration_s
-        run_loops([self], timebase, stop=stop, until=until, on_error=self._log_error)
+        run_loops([*beside, self], timebase, stop=stop, until=until, on_error=self._log_error)
         return self.stats
 
     def _log_error(self, loop: Loop, exc: Exception) -> None:

@@ -18,6 +18,7 @@ from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
 from phalanx.agents.process import AgentProcess, AgentStats
 from phalanx.clock import WallClock
+from phalanx.network.model import with_network
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario import AgentConfig
 from phalanx.wire.session import open_client
@@ -37,7 +38,9 @@ def serve(
     clock = WallClock(config.clock_offset_s, config.clock_skew)
     rng = np.random.default_rng(config.seed + 7919)
     schedule = TickSchedule(config.rate_hz, config.clock_jitter_s, config.tick_phase_s, rng, start_s=clock.now())
-    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
+    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
+        # the scenario's seed, as the simulator's network model has it (agent seeds are seed * 1000 + id)
+        transport, network = with_network(zenoh_t, config.network, clock.timebase, config.seed // 1000)
         proc = AgentProcess(Agent(config), transport, clock, schedule)
         log.info(
             "agent %d started fleet=%s zid=%s neighbors=%s clock_offset_s=%.3f clock_skew=%.4f rate_hz=%g",
@@ -49,7 +52,7 @@ def serve(
             config.clock_skew,
             config.rate_hz,
         )
-        stats = proc.run(stop, duration_s)
+        stats = proc.run(stop, duration_s, beside=network)
         log.info(
             "agent %d stopped ticks=%d late_ticks=%d max_late_ms=%.1f scans=%d operator=%d dropped=%d",
             robot,

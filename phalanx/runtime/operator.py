@@ -22,7 +22,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, NoReturn, Optional
 
@@ -33,7 +33,8 @@ import zenoh
 from phalanx.clock import WallClock
 from phalanx.core.motion import scale_ramp
 from phalanx.errors import InputError
-from phalanx.loop import run_loops
+from phalanx.loop import Loop, run_loops
+from phalanx.network.model import with_network
 from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion, within_limits
 from phalanx.operator.confirm import FleetWatch
 from phalanx.operator.keeper import CommandKeeper, OperatorLink, ScriptPlayer, describe
@@ -45,6 +46,7 @@ from phalanx.wire import keys as wire_keys
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand
 from phalanx.wire.session import OPERATOR, load_credentials, open_client
+from phalanx.wire.transport import Transport
 
 SHAPE_WAIT_S = 2.5
 """How long a verb listens for the fleet's shape (the world publishes it every second) [s]."""
@@ -129,6 +131,7 @@ class Session:
     keeper: CommandKeeper
     watch: FleetWatch
     clock: WallClock
+    network: list[Loop] = field(default_factory=list)
 
 
 def _finite(**values: float) -> None:
@@ -159,9 +162,14 @@ def _with_fleet(
             )
         named = c.model() if (c.explicit or not from_fleet) else None
         with open_client(c.credentials, c.endpoint, connect_timeout_ms=5000) as session:
-            with ZenohTransport(session) as transport:
+            with ZenohTransport(session) as zenoh_t:
                 clock = WallClock()
-                watch = FleetWatch(transport, creds.fleet)
+                watch = FleetWatch(zenoh_t, creds.fleet)
+                transport: Transport = zenoh_t
+                network: list[Loop] = []
+                if not from_fleet:  # the keeper's op/K go through the scenario's network model
+                    scn = load_scenario(c.scenario_path, c.overrides)
+                    transport, network = with_network(zenoh_t, scn.network, clock.timebase, scn.seed)
                 model = named
                 if from_fleet:
                     shape = watch.wait_for_shape(max(c.listen_s, SHAPE_WAIT_S))
@@ -183,7 +191,7 @@ def _with_fleet(
                     fail("no fleet to command: name it with --scenario, or start it (phalanx up)", 1)
                 keeper = CommandKeeper(model, transport, clock, period_s=period_s, listen_s=c.listen_s)
                 try:
-                    body(Session(model, keeper, watch, clock))
+                    body(Session(model, keeper, watch, clock, network))
                 finally:
                     time.sleep(0.1)  # let the last puts leave before the session closes
     except InputError as exc:
@@ -437,7 +445,7 @@ def serve(
 
     def body(s: Session) -> None:
         keeper, clock = s.keeper, s.clock
-        loops: list = [keeper]
+        loops: list = [*s.network, keeper]
         scn = load_scenario(ctx.obj.scenario_path, ctx.obj.overrides)
         saved = KeeperState(state, keeper, clock) if state is not None else None
         restored = saved.restore() if saved is not None else None

@@ -11,6 +11,7 @@ import numpy as np
 
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
+from phalanx.network.model import with_network
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario import Scenario
 from phalanx.wire.session import open_client
@@ -45,11 +46,13 @@ def serve(
         except (KeyError, ValueError) as exc:
             raise InputError(f"--resume {resume}: {exc}; pass a snapshot this fleet's world wrote") from None
         log.info("world resumed from=%s time_s=%.3f", resume, world.time)
-    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
+    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
+        clock = WallClock()
+        transport, network = with_network(zenoh_t, scenario.network, clock.timebase, scenario.seed)
         server = WorldServer(
             world,
             transport,
-            WallClock(),
+            clock,
             physics_rate_hz=scenario.world.physics_rate_hz,
             truth_rate_hz=scenario.world.truth_rate_hz,
             snapshot_path=snapshot,
@@ -61,7 +64,7 @@ def serve(
             scenario.world.physics_rate_hz,
             scenario.sensor,
         )
-        stats = server.run(stop, duration_s)
+        stats = server.run(stop, duration_s, beside=network)
         log.info(
             "world stopped steps=%d late_steps=%d max_lag_ms=%.1f scans=%d commands=%d dropped=%d truths=%d",
             stats.steps,

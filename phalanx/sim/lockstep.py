@@ -23,6 +23,7 @@ from phalanx.agents.clock import TickSchedule
 from phalanx.agents.process import AgentProcess
 from phalanx.clock import SimClock, SimTimebase
 from phalanx.loop import run_loops
+from phalanx.network.model import LinkStats, network_stats, with_network
 from phalanx.operator.keeper import ScriptPlayer, keeper_for
 from phalanx.recording import Recording
 from phalanx.scenario import Scenario, agent_config
@@ -48,6 +49,7 @@ class SimResult:
     dropped: int = 0
     recording: Path | None = None
     recorded: Recording | None = None
+    network: dict[str, LinkStats] = field(default_factory=dict)
 
 
 class RecordingSink:
@@ -112,25 +114,31 @@ def run_lockstep(
             if include_scans or key_expr != keys.scan(fleet, "*"):  # unrecorded scans are not decoded
                 bus.subscribe(key_expr, sink.receive)
     recorded = None
+    # the loops see the bus through the network model (if any); the recording hears what arrives
+    transport, network = with_network(bus, scenario.network, timebase, scenario.seed)
     try:  # the recording process is ended whatever happens from here on
         world = World(scenario, np.random.default_rng(world_seed))
         server = WorldServer(
             world,
-            bus,
+            transport,
             SimClock(timebase),
             physics_rate_hz=scenario.world.physics_rate_hz,
             truth_rate_hz=scenario.world.truth_rate_hz,
         )
         keeper = keeper_for(
-            scenario, bus, SimClock(timebase), period_s=KEEPER_PERIOD_S, seq_clock=lambda: int(timebase.now() * 1000)
+            scenario,
+            transport,
+            SimClock(timebase),
+            period_s=KEEPER_PERIOD_S,
+            seq_clock=lambda: int(timebase.now() * 1000),
         )
-        loops: list = [server, keeper, ScriptPlayer(keeper.link, scenario.script, SimClock(timebase))]
+        loops: list = [*network, server, keeper, ScriptPlayer(keeper.link, scenario.script, SimClock(timebase))]
         agents: list[AgentProcess] = []
         for robot, seed in zip((r.id for r in scenario.robots), agents_seed.spawn(scenario.n)):
             config = agent_config(scenario, robot)
             clock = SimClock(timebase, config.clock_offset_s, config.clock_skew)
             schedule = TickSchedule.for_agent(config, start_s=clock.now(), rng=np.random.default_rng(seed))
-            agents.append(AgentProcess(Agent(config), bus, clock, schedule))
+            agents.append(AgentProcess(Agent(config), transport, clock, schedule))
         loops += agents
         if progress is not None:
             loops.append(Progress(SimClock(timebase), duration, progress))
@@ -153,4 +161,5 @@ def run_lockstep(
         dropped=server.dropped + sum(a.stats.dropped for a in agents),
         recording=Path(out) if out is not None else None,
         recorded=recorded,
+        network=network_stats(network),
     )

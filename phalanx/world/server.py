@@ -20,6 +20,7 @@ import json
 import logging
 import os
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,7 +28,7 @@ import msgspec
 import numpy as np
 
 from phalanx.clock import Clock
-from phalanx.loop import run_loops
+from phalanx.loop import Loop, run_loops
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import Truth, VelocityCommand
@@ -204,11 +205,14 @@ class WorldServer:
         except Exception as exc:  # noqa: BLE001 - a transport hiccup must not stop the physics
             log.warning("world publish failed key=%s error=%s", key, exc)
 
-    def run(self, stop: threading.Event, duration_s: float | None = None) -> WorldStats:
-        """Run on this clock's timebase until ``stop`` is set (or ``duration_s`` [s] have passed)."""
+    def run(self, stop: threading.Event, duration_s: float | None = None, beside: Sequence[Loop] = ()) -> WorldStats:
+        """Run on this clock's timebase until ``stop`` is set (or ``duration_s`` [s] have passed).
+
+        ``beside``: loops the host runs on the same timebase (a network model's deliveries).
+        """
         timebase = self.clock.timebase
         until = None if duration_s is None else timebase.now() + duration_s
-        run_loops([self], timebase, stop=stop, until=until, max_sleep_s=self.dt, on_error=_log_error)
+        run_loops([*beside, self], timebase, stop=stop, until=until, max_sleep_s=self.dt, on_error=_log_error)
         return self.stats
 
 

@@ -1,0 +1,5 @@
+"""A model of the network between the processes: delay, loss, bursts, duplicates, reordering.
+
+:mod:`phalanx.network.spec` is the scenario's ``[network]`` section; :mod:`phalanx.network.model`
+the transport decorator that applies it, the same in ``phalanx sim`` and under ``phalanx up``.
+"""
