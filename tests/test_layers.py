@@ -45,6 +45,7 @@ ALLOWED: dict[str, set[str]] = {
         "recording",
     },
     "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},
+    "api": {"errors", "scenario", "sim", "analysis", "recording"},
     "runtime": {"*"},
     "cli": {"*"},
     "__main__": {"cli", "runtime"},  # runtime.supervisor: a child adopts parent death first

@@ -28,7 +28,7 @@ from phalanx.operator.keeper import ScriptPlayer, keeper_for
 from phalanx.recording import Recording
 from phalanx.scenario import Scenario, agent_config
 from phalanx.sim.bus import InMemoryBus
-from phalanx.sim.recorder import InlineRecorder, ProcessRecorder
+from phalanx.sim.recorder import InlineRecorder, MemoryRecorder, ProcessRecorder
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
 from phalanx.world.model import World
@@ -56,7 +56,9 @@ class RecordingSink:
     """Everything on the bus, stamped with the simulated time of delivery [ns] after
     ``epoch_s`` [s; Unix time], into ``recorder`` (:mod:`phalanx.sim.recorder`)."""
 
-    def __init__(self, recorder: InlineRecorder | ProcessRecorder, timebase: SimTimebase, epoch_s: float = 0.0):
+    def __init__(
+        self, recorder: InlineRecorder | ProcessRecorder | MemoryRecorder, timebase: SimTimebase, epoch_s: float = 0.0
+    ):
         self.recorder = recorder
         self.timebase = timebase
         self.epoch_ns = int(round(epoch_s * 1e9))
@@ -92,6 +94,7 @@ def run_lockstep(
     include_scans: bool = False,
     progress: Callable[[float, float], None] | None = None,
     recorder_process: bool = False,
+    in_memory: bool = False,
 ) -> SimResult:
     """Run ``scenario`` for ``duration_s`` simulated seconds (default: the scenario's).
 
@@ -99,16 +102,20 @@ def run_lockstep(
     :attr:`SimResult.recorded` (the :class:`~phalanx.recording.Recording` reading the file back
     gives, without reading it). ``recorder_process`` writes it from a process of its own, beside
     the loops (:class:`~phalanx.sim.recorder.ProcessRecorder`; the same file). ``progress(t,
-    duration)`` is called about every simulated second.
+    duration)`` is called about every simulated second. ``in_memory`` without ``out``: no file,
+    but :attr:`SimResult.recorded` all the same (what a report needs).
     """
     duration = float(scenario.duration_s if duration_s is None else duration_s)
     world_seed, agents_seed = np.random.SeedSequence(scenario.seed).spawn(2)
     timebase = SimTimebase()
     bus = InMemoryBus()
     fleet = scenario.fleet
-    recorder: InlineRecorder | ProcessRecorder | None = None
+    recorder: InlineRecorder | ProcessRecorder | MemoryRecorder | None = None
     if out is not None:
         recorder = (ProcessRecorder if recorder_process else InlineRecorder)(Path(out), fleet, include_scans)
+    elif in_memory:
+        recorder = MemoryRecorder(fleet, include_scans)
+    if recorder is not None:
         sink = RecordingSink(recorder, timebase, scenario.recording_epoch_s)
         for key_expr in keys.record_key_exprs(fleet):
             if include_scans or key_expr != keys.scan(fleet, "*"):  # unrecorded scans are not decoded

@@ -87,6 +87,27 @@ class InlineRecorder:
         self._writer.close()
 
 
+class MemoryRecorder:
+    """No file: decodes the samples as the recorder does and keeps them for the report only
+    (a sweep's run that was not asked to keep its recording)."""
+
+    def __init__(self, fleet: str, include_scans: bool = False):
+        self.fleet = fleet
+        self.decoder = any_decoder(fleet)
+        self.builder = RecordingBuilder(include_scans)
+
+    def record(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        msg = self.decoder.decode(key, payload)
+        if msg is not None:
+            self.builder.add(key, log_time_ns, msg)
+
+    def finish(self) -> Recording:
+        return self.builder.build(Path("(in memory)"), self.fleet)
+
+    def abort(self) -> None:
+        pass
+
+
 def _widen(pipe: IO[bytes]) -> None:
     """Widen the pipe's buffer to :data:`PIPE_BYTES` where the system allows it (Linux)."""
     try:
