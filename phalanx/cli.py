@@ -234,8 +234,19 @@ def report(
         str, typer.Option("--format", help="Figure file format: png, pdf or svg (vector, for papers).")
     ] = "png",
     dpi: Annotated[float, typer.Option(help="Figure resolution [dots per inch] of PNG files; 300 for print.")] = 150.0,
+    metric: Annotated[
+        Optional[str],
+        typer.Option(help="A sweep directory: the metric to map (default: the sweep file's `metric`)."),
+    ] = None,
+    x: Annotated[
+        Optional[str], typer.Option(help="A sweep directory: the map's x field (default: the first varied).")
+    ] = None,
+    y: Annotated[
+        Optional[str], typer.Option(help="A sweep directory: the map's y field (default: the second varied).")
+    ] = None,
 ) -> None:
-    """Summarise a recording: settling, drift, shape error, mu-hat against the true discrepancies."""
+    """Summarise a recording (settling, drift, shape error, mu-hat against the true discrepancies),
+    or a sweep's directory (its table's summary, a robustness map and line plots)."""
     if not recording.exists():
         fail(f"{recording}: no such recording; run `phalanx sim` first")
     if format_ not in ("png", "pdf", "svg"):
@@ -243,9 +254,51 @@ def report(
     if not dpi > 0:
         fail(f"--dpi {dpi!r} must be a positive number of dots per inch (e.g. 150, or 300 for print)")
     try:
-        _report_and_figures(recording, figures, as_json=json_, fig_format=format_, dpi=dpi)
+        if recording.is_dir():
+            _sweep_report(recording, figures, metric, x, y, fig_format=format_, dpi=dpi, as_json=json_)
+        else:
+            _report_and_figures(recording, figures, as_json=json_, fig_format=format_, dpi=dpi)
     except InputError as exc:
         fail(str(exc))
+
+
+def _sweep_report(
+    directory: Path,
+    figures_dir: Path | None,
+    metric: str | None,
+    x: str | None,
+    y: str | None,
+    *,
+    fig_format: str,
+    dpi: float,
+    as_json: bool,
+) -> None:
+    """A sweep directory's summary; its map (two varied fields) and a line plot per varied field."""
+    from phalanx.analysis import maps  # matplotlib: seconds of start-up, only here
+    from phalanx.sweep import table as sweep_table  # start-up: only the sweep verbs
+    from phalanx.sweep.runner import saved_metric  # start-up: only the sweep verbs
+
+    tab = sweep_table.read_table(directory)
+    if metric is None:
+        metric = saved_metric(directory)
+    if as_json:
+        typer.echo(json.dumps({"table": str(tab.path), "fields": tab.fields, "rows": tab.rows}))
+    else:
+        typer.echo(sweep_table.summary(tab))
+    out = figures_dir if figures_dir is not None else directory / "figures"
+    written = []
+    if len(tab.fields) >= 2 or (x is not None and y is not None):
+        xf = x or tab.fields[0]
+        yf = y or next(f for f in tab.fields if f != xf)
+        g = sweep_table.grid(tab, xf, yf, metric)
+        band = 0.02 if metric in ("final_shape_error_m", "rms_shape_error_m") else None  # the report's band
+        fig = maps.map_figure(g.x, g.y, g.median, g.worst, x_label=xf, y_label=yf, metric=metric, threshold=band)
+        written.append(maps.save(fig, out / f"map_{metric}.{fig_format}", dpi))
+    for field in tab.fields:
+        xs, med, bad = sweep_table.line(tab, field, metric)
+        fig = maps.line_figure(xs, med, bad, x_label=field, metric=metric)
+        written.append(maps.save(fig, out / f"line_{field}_{metric}.{fig_format}", dpi))
+    log.info("figures written to %s: %s", out, ", ".join(p.name for p in written))
 
 
 @app.command()
@@ -396,6 +449,83 @@ def examples(
     for name in example_names():
         mark = " (default)" if name == DEFAULT_EXAMPLE else ""
         typer.echo(f"{name}{mark}: {example_summary(name)}")
+
+
+@app.command()
+def sweep(
+    sweep_file: Annotated[
+        Optional[str],
+        typer.Argument(metavar="SWEEP", help="A sweep file (TOML), or the name of one shipped in the package."),
+    ] = None,
+    out: Annotated[
+        Optional[Path],
+        typer.Option(help="The sweep's directory: its table, sweep file and recordings (default: runs/<sweep>/)."),
+    ] = None,
+    jobs: Annotated[
+        Optional[int], typer.Option(help="Local processes running runs side by side (default: one per core).")
+    ] = None,
+    scheduler: Annotated[
+        Optional[str],
+        typer.Option(
+            help="Run on this Dask cluster instead (tcp://HOST:PORT of its `dask scheduler`; needs phalanx[dask])."
+        ),
+    ] = None,
+    force: Annotated[bool, typer.Option(help="Start over: drop the table a previous sweep left in --out.")] = False,
+    retry_errors: Annotated[bool, typer.Option(help="Run the runs that failed last time again.")] = False,
+    list_: Annotated[
+        bool, typer.Option("--list", help="List the sweep files shipped in the package and exit.")
+    ] = False,
+    progress: Annotated[
+        bool, typer.Option(help="Show a progress bar with runs done and time left (on a terminal).")
+    ] = True,
+) -> None:
+    """Run a parameter sweep: every run of a sweep file, one row each in <out>/results.csv.
+
+    A re-started sweep skips the runs it finished; a run that fails is recorded with its error.
+    `phalanx report <out>` prints the summary and draws the maps.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn  # start-up: only here
+
+    from phalanx.sweep.runner import executor_for, run_sweep  # start-up: only the sweep verbs
+    from phalanx.sweep.spec import load_sweep, sweep_names  # start-up: only the sweep verbs
+
+    if list_:
+        for name in sweep_names():
+            typer.echo(name)
+        return
+    if sweep_file is None:
+        fail("give a sweep file (or the name of a packaged one: phalanx sweep --list)")
+        return
+    try:
+        spec = load_sweep(sweep_file)
+        directory = out if out is not None else Path("runs") / Path(spec.source).stem
+        log.info("sweep %s: %d runs of %s into %s", spec.source, len(spec.runs), spec.scenario_source, directory)
+        with executor_for(jobs, scheduler) as executor:
+            if progress and sys.stderr.isatty():
+                columns = (
+                    *Progress.get_default_columns()[:1],
+                    BarColumn(),
+                    MofNCompleteColumn(),
+                    TimeRemainingColumn(),
+                )
+                with Progress(*columns, transient=True) as bar:
+                    task = bar.add_task("runs", total=len(spec.runs))
+                    result = run_sweep(
+                        spec,
+                        directory,
+                        executor,
+                        force=force,
+                        retry_errors=retry_errors,
+                        progress=lambda done, total: bar.update(task, completed=done),
+                    )
+            else:
+                result = run_sweep(spec, directory, executor, force=force, retry_errors=retry_errors)
+    except InputError as exc:
+        fail(str(exc))
+    typer.echo(
+        f"sweep {directory}: {result.total} runs, {result.skipped} finished before, {result.ran} run now "
+        f"({result.failed} failed) in {result.wall_s:.1f} s; table {result.table}"
+    )
 
 
 register_runtime(app)

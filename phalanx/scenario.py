@@ -43,6 +43,7 @@ from phalanx.errors import AssignmentError, InputError, ScenarioError, ShapeErro
 from phalanx.network.spec import NetworkSpec
 
 Vec2 = tuple[float, float]
+_T = typing.TypeVar("_T")
 Positive = Annotated[float, Meta(gt=0)]
 
 
@@ -796,13 +797,20 @@ def decode_scenario_data(data: dict[str, Any], source: str = "<scenario>") -> Sc
     the same data to find the first bad field and say what it must be, so no error message
     depends on msgspec's wording.
     """
+    return decode_checked(data, ScenarioFile, source)
+
+
+def decode_checked(data: dict[str, Any], struct: type[_T], source: str) -> _T:
+    """Decode plain data (a TOML document's tables) into ``struct`` with the scenario's checks:
+    NaN refused, and the first bad field named with its fix (:class:`ScenarioError`). Sweep
+    files use it too."""
     _check_finite(data, (), source)
     try:
-        return msgspec.convert(data, ScenarioFile)
+        return msgspec.convert(data, struct)
     except msgspec.ValidationError as exc:
-        _locate(data, _schema(), (), None, source)
+        _locate(data, _schema() if struct is ScenarioFile else mi.type_info(struct), (), None, source)
         raise ScenarioError(
-            "(file)", f"does not fit the scenario schema (msgspec: {exc}); see phalanx validate --help", source
+            "(file)", f"does not fit the schema (msgspec: {exc}); see the field reference in the docs", source
         ) from None
 
 

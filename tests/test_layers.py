@@ -46,6 +46,7 @@ ALLOWED: dict[str, set[str]] = {
     },
     "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},
     "api": {"errors", "scenario", "sim", "analysis", "recording"},
+    "sweep": {"errors", "scenario", "api"},
     "runtime": {"*"},
     "cli": {"*"},
     "__main__": {"cli", "runtime"},  # runtime.supervisor: a child adopts parent death first
@@ -58,6 +59,7 @@ RESTRICTED = {
     "typer": {"cli", "runtime"},
     "rich": {"cli", "runtime"},
     "mcap": {"recording", "runtime"},
+    "distributed": {"sweep/runner.py"},
 }
 PURE_CORE = {"numpy", "math", "dataclasses", "typing", "__future__", "phalanx"}
 
