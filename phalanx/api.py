@@ -27,7 +27,9 @@ import numpy as np
 from phalanx.analysis.report import Report, compute_report
 from phalanx.errors import InputError
 from phalanx.recording import Recording
-from phalanx.scenario import Scenario, load_scenario, toml_literal
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.schema import Scenario
+from phalanx.scenario.validate import toml_literal
 from phalanx.sim.lockstep import run_lockstep
 
 METRICS = (

@@ -1,7 +1,7 @@
 """The network model as a transport decorator: the loops never know it is there.
 
 :class:`NetworkTransport` wraps any :class:`~phalanx.wire.transport.Transport` (the simulator's
-in-memory bus, or a process's Zenoh transport) and applies a :class:`~phalanx.network.spec.NetworkSpec`
+in-memory bus, or a process's Zenoh transport) and applies a :class:`~phalanx.scenario.network.NetworkSpec`
 to what is *published* through it: each message of a modelled channel is lost, or delivered
 (possibly twice) after its delay. It is also a loop (:mod:`phalanx.loop`): held messages are
 delivered when the host's scheduler wakes it, on the host's timebase, so a delay is simulated
@@ -30,7 +30,7 @@ import numpy as np
 
 from phalanx.clock import Clock, Timebase
 from phalanx.loop import Loop
-from phalanx.network.spec import CHANNEL_OF_KIND, ChannelSpec, NetworkSpec
+from phalanx.scenario.network import CHANNEL_OF_KIND, ChannelSpec, NetworkSpec
 from phalanx.wire import keys
 from phalanx.wire.transport import Handler, Transport
 

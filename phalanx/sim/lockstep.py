@@ -26,7 +26,8 @@ from phalanx.loop import run_loops
 from phalanx.network.model import LinkStats, network_stats, with_network
 from phalanx.operator.keeper import ScriptPlayer, keeper_for
 from phalanx.recording import Recording
-from phalanx.scenario import Scenario, agent_config
+from phalanx.scenario.agent_config import agent_config
+from phalanx.scenario.schema import Scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.sim.recorder import InlineRecorder, MemoryRecorder, ProcessRecorder
 from phalanx.wire import keys

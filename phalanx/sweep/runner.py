@@ -30,7 +30,9 @@ import msgspec
 
 from phalanx import api
 from phalanx.errors import InputError
-from phalanx.scenario import decode_checked, parse_scenario_file, resolve
+from phalanx.scenario.parse import parse_scenario_file
+from phalanx.scenario.resolve import resolve
+from phalanx.scenario.validate import decode_checked
 from phalanx.sweep.spec import Run, Sweep, SweepFile
 from phalanx.sweep.table import TABLE, cell_text, columns, read_table
 

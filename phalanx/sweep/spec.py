@@ -41,7 +41,9 @@ from msgspec import Meta
 
 from phalanx.api import overrides_to_sets
 from phalanx.errors import InputError, ScenarioError
-from phalanx.scenario import decode_checked, find_scenario, load_scenario, toml_literal
+from phalanx.scenario.examples import find_scenario
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.validate import decode_checked, toml_literal
 
 
 class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):

@@ -12,8 +12,8 @@ import pytest
 from phalanx.clock import SimClock, SimTimebase
 from phalanx.loop import run_loops
 from phalanx.network.model import NetworkTransport, delay_sampler, with_network
-from phalanx.network.spec import ChannelSpec, NetworkSpec
-from phalanx.scenario import load_scenario
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.network import ChannelSpec, NetworkSpec
 from phalanx.sim.bus import InMemoryBus
 from phalanx.sim.lockstep import run_lockstep
 from phalanx.wire import keys
@@ -197,7 +197,7 @@ def test_an_all_zero_section_changes_no_published_byte():
 
 
 def test_without_the_section_the_recorded_scenario_does_not_name_it():
-    from phalanx.scenario import scenario_to_json
+    from phalanx.scenario.schema import scenario_to_json
 
     assert '"network"' not in scenario_to_json(load_scenario(None))
     assert '"network"' in scenario_to_json(load_scenario(None, ["network.scan.loss=0.1"]))

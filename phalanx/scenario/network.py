@@ -14,17 +14,14 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-import msgspec
 from msgspec import Meta
+
+from phalanx.scenario.base import Spec
 
 Probability = Annotated[float, Meta(ge=0, lt=1)]
 
 
-class _Spec(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
-    pass
-
-
-class ChannelSpec(_Spec, frozen=True):
+class ChannelSpec(Spec, frozen=True):
     """One channel's link model, applied to every message its publisher sends.
 
     Each message is first lost or kept (independent ``loss``, then the Gilbert-Elliott burst
@@ -83,7 +80,7 @@ CHANNEL_OF_KIND = {"scan": "scan", "cmd": "command", "op": "operator", "telemetr
 """Key kind (:func:`phalanx.wire.keys.parse`) -> channel."""
 
 
-class NetworkSpec(_Spec, frozen=True):
+class NetworkSpec(Spec, frozen=True):
     """``[network]``: one :class:`ChannelSpec` per channel (``[network.scan]``, ...), seeded."""
 
     seed: Annotated[int, Meta(ge=0, description="seeds the network's draws (default: the scenario's seed)")] | None = (
