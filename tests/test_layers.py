@@ -163,5 +163,6 @@ def test_an_agent_config_loads_nothing_else_of_the_scenario():
         "phalanx.scenario.agent_config",
         "phalanx.scenario.base",
         "phalanx.scenario.limits",
+        "phalanx.scenario.network",  # the robot publishes through the network model, if one is set
     }, scenario_modules
     assert "phalanx.scenario.schema" in loaded_at_import("phalanx.scenario.load")  # the walk does see the rest

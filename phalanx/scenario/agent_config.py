@@ -1,6 +1,6 @@
 """All a robot may know: :class:`AgentConfig`, derived from a resolved scenario by
 :func:`agent_config`. The one scenario module agent code imports; it loads only the shared
-tables (``base``, ``limits``), never the file's schema, parser or resolver."""
+tables (``base``, ``limits``, ``network``), never the file's schema, parser or resolver."""
 
 from __future__ import annotations
 
