@@ -7,7 +7,6 @@ in the fields' own units (a theory's boundary, e.g. the linearised delay margin)
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -141,20 +140,3 @@ def save(fig: Figure, path: str | Path, dpi: float = 110.0) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(p, dpi=dpi)
     return p
-
-
-def delay_margin_gain(delay_s: np.ndarray | float, rate_hz: float) -> np.ndarray:
-    """The largest gain kappa [1/s] for which the linearised gradient law, sampled at
-    ``rate_hz`` with its measurement ``delay_s`` [s] old, is stable (docs/REPRODUCTION.md).
-
-    Per mode of the linearised formation, ``e[k+1] = e[k] - g e[k - d]`` with ``g = lambda kappa T``
-    (``T = 1 / rate_hz``, ``d = delay / T`` ticks, the delay rounded up to whole ticks since a
-    robot uses its newest scan at each tick). The characteristic root leaves the unit circle at
-    ``g* = 2 sin(pi / (2 (2 d + 1)))``; the fastest mode of a distance-based rigid formation
-    with unit gain has ``lambda`` about 2 (the paper's square: 2.0 at unit scale, computed in
-    :func:`phalanx.core` terms in the docs), so ``kappa* = g* / (2 T)``.
-    """
-    period = 1.0 / rate_hz
-    d = np.ceil(np.asarray(delay_s, dtype=float) / period - 1e-9)
-    g = 2.0 * np.sin(math.pi / (2.0 * (2.0 * d + 1.0)))
-    return g / (2.0 * period)

@@ -164,7 +164,9 @@ def summary(table: Table) -> str:
     lines = [f"sweep {table.path.parent}: {len(rows)} runs, {len(ok)} ok, {len(rows) - len(ok)} failed"]
     for f in table.fields:
         values = sorted({r[f] for r in rows}, key=_order)
-        shown = ", ".join(cell_text(v) for v in values[:8]) + (", ..." if len(values) > 8 else "")
+        shown = ", ".join(f"{v:.4g}" if isinstance(v, float) else cell_text(v) for v in values[:8]) + (
+            ", ..." if len(values) > 8 else ""
+        )
         lines.append(f"  {f}: {len(values)} values ({shown})")
     if ok:
         settled = sum(1 for r in ok if r["settled"])
