@@ -229,6 +229,30 @@ def with_network(
     return network, [network]
 
 
+class NetworkedTransports:
+    """One :class:`NetworkTransport` per inner transport, for a host that hands several roles
+    their transports (the simulator: :func:`phalanx.build.build_lockstep`'s ``transport_for``);
+    :attr:`loops` are the models to host. Without a model, :meth:`wrap` returns its argument."""
+
+    def __init__(self, spec: NetworkSpec | None, timebase: Timebase, seed: int):
+        self.spec = spec
+        self.timebase = timebase
+        self.seed = seed
+        self.loops: list[NetworkTransport] = []
+        self._wrapped: dict[int, NetworkTransport] = {}
+
+    def wrap(self, transport: Transport) -> Transport:
+        if self.spec is None:
+            return transport
+        network = self._wrapped.get(id(transport))
+        if network is None:
+            network = self._wrapped[id(transport)] = NetworkTransport(
+                transport, self.spec, Clock(self.timebase), self.seed
+            )
+            self.loops.append(network)
+        return network
+
+
 def network_stats(loops: Sequence[object]) -> dict[str, LinkStats]:
     """The per-channel :class:`LinkStats` of the network models among ``loops`` (summed)."""
     out: dict[str, LinkStats] = {}

@@ -12,11 +12,8 @@ import logging
 import threading
 from pathlib import Path
 
-import numpy as np
-
-from phalanx.agents.agent import Agent
-from phalanx.agents.clock import TickSchedule
-from phalanx.agents.process import AgentProcess, AgentStats
+from phalanx.agents.process import AgentStats
+from phalanx.build import build_agent
 from phalanx.clock import WallClock
 from phalanx.network.model import with_network
 from phalanx.runtime.session import open_client
@@ -36,21 +33,17 @@ def serve(
     """Run robot ``config.robot`` until ``stop`` is set (or ``duration_s`` [s] have passed)."""
     robot = config.robot
     clock = WallClock(config.clock_offset_s, config.clock_skew)
-    rng = np.random.default_rng(config.seed + 7919)
-    schedule = TickSchedule(config.rate_hz, config.clock_jitter_s, config.tick_phase_s, rng, start_s=clock.now())
     with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
-        # the scenario's seed, as the simulator's network model has it (agent seeds are seed * 1000 + id)
-        transport, network = with_network(zenoh_t, config.network, clock.timebase, config.seed // 1000)
-        proc = AgentProcess(Agent(config), transport, clock, schedule)
+        # the network model carries the scenario's seed (resolved into it), as in the simulator
+        transport, network = with_network(zenoh_t, config.network, clock.timebase, config.seed)
+        proc = build_agent(config, transport, clock)
         log.info(
-            "agent %d started fleet=%s zid=%s neighbors=%s clock_offset_s=%.3f clock_skew=%.4f rate_hz=%g",
+            "agent %d started fleet=%s zid=%s neighbors=%s %s",
             robot,
             config.fleet,
             session.zid(),
             config.neighbors,
-            config.clock_offset_s,
-            config.clock_skew,
-            config.rate_hz,
+            proc.clock_line(),
         )
         stats = proc.run(stop, duration_s, beside=network)
         log.info(

@@ -44,17 +44,19 @@ from typing import Any
 
 import zenoh
 
+from phalanx import roles
 from phalanx.errors import InputError
 from phalanx.wire import keys
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the router listens and clients connect unless told otherwise (loopback only)."""
 
-WORLD = "world"
-OPERATOR = "operator"
-RECORDER = "recorder"
-VIEW = "view"
-FIXED_USERS = (WORLD, OPERATOR, RECORDER, VIEW)
+WORLD = roles.WORLD.user or "world"
+OPERATOR = roles.OPERATOR.user or "operator"
+RECORDER = roles.RECORDER.user or "recorder"
+VIEW = roles.VIEW.user or "view"
+FIXED_USERS = roles.FIXED_USERS
+"""The users that are not per robot, from the role table."""
 
 CLIENT_LEASE_MS = 2000
 """Client transport lease [ms]: a hung client is declared gone after this long."""
@@ -78,6 +80,12 @@ process plus operator verbs; only holders of a password can use these slots."""
 ROUTER_LEASE_MS = 4000
 """Router-to-router transport lease [ms] (Zenoh's default: 10 s): an uplink cut for longer than
 this is closed and the edge router reconnects by itself once the link is back."""
+
+KEY_RATE_LIMIT_HZ = 1000.0
+"""Router: puts per second [1/s] it takes from any one session on any one key of the fleet
+(Zenoh's ``downsampling``, on ingress); more are dropped before they are routed. Fifty times
+the default truth rate and far above any loop's; a writer flooding its own key (200k puts/s)
+reaches its subscribers at this rate and cannot starve the world (docs/DEPLOY.md)."""
 
 CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 500, "period_increase_factor": 1.5}
 """How often a client tries its router again after losing it [ms]: at most every 0.5 s, so a
@@ -166,15 +174,41 @@ def _check_robots(robots: Iterable[object]) -> list[int]:
     return sorted(out)
 
 
+_SESSION_ID = re.compile(r"^[1-9a-f][0-9a-f]{31}$")
+
+
+def session_bound(user: str) -> bool:
+    """Whether ``user`` is one process, so its credentials bind it to one session id.
+
+    The world and every agent are one process each: the router's ACL grants their rules only
+    to a session whose Zenoh id is the one in their credentials file, and Zenoh admits one
+    transport per id. So a second session with the same file is refused at its handshake, and
+    one with the password alone (any other id) matches no subject and may do nothing. The
+    operator, recorder and view are shared (verbs beside the keeper, the status monitor beside
+    the recorder, the launcher's checks) and stay bound to their password only."""
+    return user == WORLD or bool(_AGENT_USER.match(user))
+
+
+def new_session_id() -> str:
+    """A fresh random Zenoh session id: 32 hex digits, the first not 0 (Zenoh prints ids
+    without leading zeros, so the ACL and the id the router shows are the same text)."""
+    while True:
+        sid = secrets.token_hex(16)
+        if sid[0] != "0":
+            return sid
+
+
 @dataclass(frozen=True)
 class Credentials:
-    """One user's credentials file: who it is, its password, and where its router is."""
+    """One user's credentials file: who it is, its password, where its router is, and for a
+    single-process user (:func:`session_bound`) the Zenoh session id it must connect as."""
 
     user: str
     password: str = field(repr=False)
     fleet: str
     endpoint: str
     path: Path | None = None
+    session_id: str | None = None
 
 
 def load_credentials(path: str | Path) -> Credentials:
@@ -182,12 +216,16 @@ def load_credentials(path: str | Path) -> Credentials:
     p = Path(path)
     try:
         data = json.loads(p.read_text())
+        session_id = data["session_id"] if "session_id" in data else None  # files of older runs have none
+        if session_id is not None and not _SESSION_ID.match(str(session_id)):
+            raise ValueError(f"session_id {session_id!r} is not 32 hex digits")
         return Credentials(
             user=str(data["user"]),
             password=str(data["password"]),
             fleet=keys.check_fleet(str(data["fleet"])),
             endpoint=check_endpoint(str(data["endpoint"])),
             path=p,
+            session_id=None if session_id is None else str(session_id),
         )
     except FileNotFoundError:
         raise InputError(
@@ -245,6 +283,15 @@ class RunDir:
         """``user``'s password, read from its credentials file."""
         return self.credentials(user).password
 
+    def session_ids(self) -> dict[str, str]:
+        """user -> the session id its credentials bind it to (single-process users of new runs)."""
+        out = {}
+        for u in self.users:
+            sid = self.credentials(u).session_id
+            if sid is not None:
+                out[u] = sid
+        return out
+
 
 def _write_private(path: Path, text: str) -> None:
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
@@ -295,8 +342,10 @@ def create_run_dir(
         local = [agent_user(r) for r in ids]
         _write_private(run.edge_dictionary_file(edge), "".join(f"{u}:{passwords[u]}\n" for u in local))
     for u, pw in passwords.items():
-        text = json.dumps({"user": u, "password": pw, "fleet": fleet, "endpoint": endpoint}, indent=2)
-        _write_private(run.credentials_file(u), text + "\n")
+        entry: dict[str, Any] = {"user": u, "password": pw, "fleet": fleet, "endpoint": endpoint}
+        if session_bound(u):
+            entry["session_id"] = new_session_id()
+        _write_private(run.credentials_file(u), json.dumps(entry, indent=2) + "\n")
     meta: dict[str, Any] = {"fleet": fleet, "robots": robots, "endpoint": endpoint}
     if edges:
         meta["edges"] = edges
@@ -372,33 +421,24 @@ def _watch_alive(prefix: str, fleet: str) -> list[dict[str, Any]]:
 
 
 def user_rules(fleet: str, user: str) -> list[dict[str, Any]]:
-    """The allow rules of one user (rule ids are prefixed with the user name)."""
+    """The allow rules of one user (rule ids are prefixed with the user name), derived from the
+    role table (:data:`phalanx.roles.ROLES`): subscribe exactly what the user's roles read, put
+    exactly what they write, told of matching subscriptions at the kind level."""
     f = keys.check_fleet(fleet)
-    if user == WORLD:
-        world_out = [keys.scan(f, "*"), keys.truth(f), keys.world_meta(f), keys.world_shape(f)]
-        return _receive(user, [keys.cmd(f, "*")]) + _publish(user, world_out, world_out) + _alive(user, f, user)
-    if user == OPERATOR:
-        ops = [keys.op(f, "*")]
-        return (
-            _receive(user, ops + [keys.telemetry(f, "*"), keys.world_shape(f)])
-            + _publish(user, ops, ops)
-            + _alive(user, f, user)
-        )
-    if user == RECORDER:
-        return _receive(user, [keys.everything(f)]) + _alive(user, f, user) + _watch_alive(user, f)
-    if user == VIEW:
-        return _receive(user, [keys.truth(f), keys.world_meta(f), keys.telemetry(f, "*"), keys.scan(f, "*")]) + _alive(
-            user, f, user
-        )
     m = _AGENT_USER.match(user)
-    if m:
-        k = int(m.group(1))
-        return (
-            _receive(user, [keys.scan(f, k), keys.op(f, k)])
-            + _publish(user, [keys.cmd(f, k), keys.telemetry(f, k)], [keys.cmd(f, "*"), keys.telemetry(f, "*")])
-            + _alive(user, f, user)
-        )
-    raise InputError(f"unknown user {user!r}; users are world, operator, recorder, view, agent-<id>")
+    robot = int(m.group(1)) if m else None
+    if not roles.roles_of_user(user):
+        raise InputError(f"unknown user {user!r}; users are world, operator, recorder, view, agent-<id>")
+    allowed = roles.user_keys(f, user, robot)
+    out: list[dict[str, Any]] = []
+    if allowed.reads:
+        out += _receive(user, allowed.reads)
+    if allowed.writes:
+        out += _publish(user, allowed.writes, allowed.matching)
+    out += _alive(user, f, user)
+    if any(r.watches_sessions for r in roles.roles_of_user(user)):
+        out += _watch_alive(user, f)
+    return out
 
 
 def _mirror(rule: dict[str, Any], prefix: str) -> dict[str, Any]:
@@ -407,7 +447,21 @@ def _mirror(rule: dict[str, Any], prefix: str) -> dict[str, Any]:
     return {**rule, "id": f"{prefix}-{rule['id']}", "flows": [swap[x] for x in rule["flows"]]}
 
 
-def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None = None) -> dict[str, Any]:
+def _subject(user: str, session_ids: dict[str, str] | None) -> dict[str, Any]:
+    """The ACL subject of ``user``: its username, and its session id when it is bound to one."""
+    subject: dict[str, Any] = {"id": user, "usernames": [user]}
+    sid = (session_ids or {}).get(user)
+    if sid is not None:
+        subject["zids"] = [sid]
+    return subject
+
+
+def acl_rules(
+    fleet: str,
+    robots: list[int],
+    edges: dict[str, list[int]] | None = None,
+    session_ids: dict[str, str] | None = None,
+) -> dict[str, Any]:
     """The router's ``access_control`` section for a fleet: default deny, one policy per user.
 
     - ``agent-K``: subscribe + be delivered ``scan/K`` and ``op/K``; put ``cmd/K`` and
@@ -424,11 +478,13 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     - every user: declare the liveliness token ``alive/<user>/<zid>`` of its own sessions.
     - ``router-<edge>`` (``edges``): an edge router carries the flows of the agents behind it,
       exactly the union of their rules and nothing more.
+    - ``session_ids`` (user -> id, :func:`session_bound` users): that user's rules apply only
+      to the session with that Zenoh id, so at most one session holds them.
 
     Every publisher is also told about matching subscriptions at the kind level (egress
     ``declare_subscriber`` on ``cmd/*``, ``telemetry/*`` for agents), so declared publishers
     work. Subscribers that must see declared publishers subscribe per kind, not ``**``: see
-    :func:`phalanx.wire.keys.record_key_exprs`.
+    :data:`phalanx.roles.RECORDER`'s reads.
     """
     robots = _check_robots(robots)
     edges = check_edges(edges, robots)
@@ -440,7 +496,7 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
         r = user_rules(fleet, u)
         rules.extend(r)
         by_user[u] = [x["id"] for x in r]
-        subjects.append({"id": u, "usernames": [u]})
+        subjects.append(_subject(u, session_ids))
         policies.append({"id": u, "rules": by_user[u], "subjects": [u]})
     for name, ids in edges.items():
         u = edge_user(name)
@@ -449,7 +505,9 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
-def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) -> dict[str, Any]:
+def edge_acl_rules(
+    fleet: str, robots: list[int], uplink_interfaces: list[str], session_ids: dict[str, str] | None = None
+) -> dict[str, Any]:
     """The ``access_control`` section of an edge router: the agents of ``robots`` connect to it.
 
     Each local agent gets its own policy (as on the hub). The uplink to the hub is matched by
@@ -474,7 +532,7 @@ def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) 
         mirrored = [_mirror(x, "uplink") for x in own]
         rules.extend(own + mirrored)
         uplink.extend(x["id"] for x in mirrored)
-        subjects.append({"id": u, "usernames": [u]})
+        subjects.append(_subject(u, session_ids))
         policies.append({"id": u, "rules": [x["id"] for x in own], "subjects": [u]})
     subjects.append({"id": "uplink", "interfaces": list(uplink_interfaces)})
     policies.append({"id": "uplink", "rules": uplink, "subjects": ["uplink"]})
@@ -482,6 +540,25 @@ def edge_acl_rules(fleet: str, robots: list[int], uplink_interfaces: list[str]) 
 
 
 # --- configs --------------------------------------------------------------------------------
+
+
+def rate_limits(fleet: str, robots: list[int], hz: float = KEY_RATE_LIMIT_HZ) -> list[dict[str, Any]]:
+    """The router's ``downsampling`` section: at most ``hz`` puts per second per session on
+    every concrete key of the fleet. One rule per key, because Zenoh keeps one timer per rule
+    (a wildcard rule would let ``op/1`` starve ``op/2``); per session, because it keeps one
+    set of timers per transport."""
+    f = keys.check_fleet(fleet)
+    per_robot = [keys.robot_key(f, kind, r) for r in _check_robots(robots) for kind in keys.PER_ROBOT]
+    fleet_wide = [keys.truth(f), keys.world_meta(f), keys.world_shape(f)]
+    return [
+        {
+            "id": "key-rate-limit",
+            "flows": ["ingress"],
+            "messages": ["put"],
+            "rules": [{"key_expr": k, "freq": float(hz)} for k in per_robot + fleet_wide],
+        }
+    ]
+
 
 _NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
 
@@ -507,8 +584,9 @@ def router_config(
     Router mode, listening on ``listen`` (one endpoint or a list; default ``run_dir.endpoint``;
     a container may pass ``tcp/0.0.0.0:7447``), multicast scouting and gossip off, timestamping
     off (no process may use Zenoh timestamps), usrpwd authentication against the run's
-    dictionary, the fleet's access-control list, and a handshake tuned against floods of idle
-    connections (:data:`ACCEPT_TIMEOUT_MS`, :data:`ACCEPT_PENDING`, :data:`MAX_SESSIONS`).
+    dictionary, the fleet's access-control list, per-key rate limits (:func:`rate_limits`) and a
+    handshake tuned against floods of idle connections (:data:`ACCEPT_TIMEOUT_MS`,
+    :data:`ACCEPT_PENDING`, :data:`MAX_SESSIONS`).
     Only keys the Python router and ``zenohd`` share.
 
     Several hosts: the *hub* (the world's host; ``edge`` None) also admits the run's edge
@@ -537,7 +615,8 @@ def router_config(
                 "--connect and --uplink-interface are for an edge router; add --edge NAME "
                 f"(this run's edges: {', '.join(run_dir.edges) or 'none'})"
             )
-        conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges)
+        conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges, run_dir.session_ids())
+        conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.robots)
         return conf
     if edge not in run_dir.edges:
         raise InputError(
@@ -553,7 +632,10 @@ def router_config(
         dictionary_file=str(dictionary_file or run_dir.edge_dictionary_file(edge)),
     )
     conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": -1, "exit_on_failure": False}
-    conf["access_control"] = edge_acl_rules(run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []))
+    conf["access_control"] = edge_acl_rules(
+        run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []), run_dir.session_ids()
+    )
+    conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.edges[edge])
     return conf
 
 
@@ -583,6 +665,8 @@ def client_config_dict(
             "link": {"tx": {"lease": CLIENT_LEASE_MS}},
         },
     }
+    if credentials.session_id is not None:
+        data["id"] = credentials.session_id  # the one session the router's ACL grants this user's rules
     if connect_timeout_ms:
         if connect_timeout_ms < 0:
             raise InputError(f"connect timeout {connect_timeout_ms} ms must be >= 0")

@@ -162,7 +162,8 @@ class AgentSpec(Spec, frozen=True):
                 ge=0,
                 description=(
                     "breakaway speed the sigma-delta friction compensator pulses at, 0 for none; default: "
-                    "world.friction_deadzone_m_s (phalanx), 0 (paper)"
+                    "world.friction_deadzone_m_s (phalanx profile on the deadzone base), 0 (paper profile, or the pi "
+                    "base, whose own loop executes slow commands)"
                 ),
             ),
         ]
@@ -220,14 +221,64 @@ class BodySpec(Spec, frozen=True):
     chassis_offset_m: Annotated[float, Meta(description="the chassis is centred this far behind the sensor")] = 0.15
 
 
+PI_BASE_MIN_RATE_HZ = 200.0
+"""The slowest physics rate [Hz] at which the PI base's wheel-speed loop is integrated."""
+
+
+class WheelLoopSpec(Spec, frozen=True):
+    """The wheel-speed PI loop of a base with integral action (``world.base = "pi"``).
+
+    The loop's drive runs the motor once it exceeds the floor's friction threshold (the breakaway
+    ``world.friction_deadzone_m_s`` from rest, ``world.friction_kinetic_m_s`` or the Stribeck
+    curve while moving); it is integrated on every physics tick (``world.physics_rate_hz``, at
+    least 200 Hz), its integrator kept across commands and reset by the motor watchdog.
+    """
+
+    kp: Annotated[
+        float, Meta(ge=0, le=10, description="proportional gain of the wheel-speed loop (drive per speed error)")
+    ] = 0.5
+    ki_per_s: Annotated[
+        float,
+        Meta(gt=0, le=100, description="integral gain of the wheel-speed loop", extra={"unit": "1/s"}),
+    ] = 5.0
+    motor_time_constant_s: Annotated[
+        float, Meta(gt=0, le=5, description="first-order lag of the motor's speed behind the loop's drive")
+    ] = 0.1
+    stribeck_speed_m_s: Annotated[
+        float,
+        Meta(
+            ge=0,
+            description=(
+                "width of the Stribeck curve: the threshold falls from the breakaway to the kinetic level as "
+                "exp(-(speed / this)^2); 0: straight to the kinetic level once moving"
+            ),
+        ),
+    ] = 0.0
+
+
 class WorldSpec(Spec, frozen=True):
     physics_rate_hz: Annotated[
         float, Meta(gt=0, description="fixed integration rate, zero-order hold on each robot's last command")
     ] = 100.0
     max_speed_m_s: Annotated[float, Meta(gt=0, description="speed saturation")] = 1.0
+    base: Annotated[
+        Literal["deadzone", "pi"],
+        Meta(
+            description=(
+                "the robots' base: deadzone (open loop: a command under the breakaway does not move the robot) or pi "
+                "(a wheel-speed PI loop over the same friction: see world.pi)"
+            )
+        ),
+    ] = "deadzone"
     friction_deadzone_m_s: Annotated[
         float,
-        Meta(ge=0, description=("commanded speeds below this do not move the robot (the paper's floor friction)")),
+        Meta(
+            ge=0,
+            description=(
+                "the floor's breakaway (the paper's floor friction): on the deadzone base a commanded speed below it "
+                "does not move the robot; on the pi base the motor drive must exceed it to start a robot at rest"
+            ),
+        ),
     ] = 0.015
     friction_kinetic_m_s: (
         Annotated[
@@ -235,14 +286,15 @@ class WorldSpec(Spec, frozen=True):
             Meta(
                 ge=0,
                 description=(
-                    "stiction: a moving robot keeps moving while its command is at least this (kinetic friction), "
-                    "a robot at rest needs friction_deadzone_m_s; at most friction_deadzone_m_s; default: "
-                    "friction_deadzone_m_s (a hard dead-zone, no stiction)"
+                    "kinetic friction: a moving robot keeps moving while its command (deadzone base) or its drive "
+                    "(pi base) is at least this, a robot at rest needs friction_deadzone_m_s; at most "
+                    "friction_deadzone_m_s; default: friction_deadzone_m_s (no stiction)"
                 ),
             ),
         ]
         | None
     ) = None
+    pi: WheelLoopSpec = WheelLoopSpec()
     command_timeout_s: Annotated[
         float, Meta(gt=0, description="motor watchdog: a robot with no fresh command stops")
     ] = 0.6

@@ -134,7 +134,7 @@ def test_the_command_line_runs_a_sweep_and_reports_it(tmp_path):
         assert len(list(csv.DictReader(f))) == 8
     report = runner.invoke(app, ["report", str(out)])
     assert report.exit_code == 0, report.output
-    assert "8 runs, 8 ok, 0 failed" in report.output and "gains.kappa: 2 values (0.5, 2.0)" in report.output
+    assert "8 runs, 8 ok, 0 failed" in report.output and "gains.kappa: 2 values (0.5, 2)" in report.output
     names = sorted(p.name for p in (out / "figures").iterdir())
     assert names == [
         "line_gains.kappa_final_shape_error_m.png",
