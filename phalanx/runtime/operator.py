@@ -23,7 +23,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,8 @@ import zenoh
 from phalanx.build import build_keeper, build_player
 from phalanx.clock import WallClock
 from phalanx.errors import InputError, RunError
-from phalanx.loop import run_loops
+from phalanx.loop import Loop, run_loops
+from phalanx.network.model import with_network
 from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion, within_limits
 from phalanx.operator.confirm import FleetWatch
 from phalanx.operator.keeper import RESTART_HOLD, CommandKeeper, OperatorLink, ScriptPlayer, describe
@@ -47,6 +48,7 @@ from phalanx.scenario.schema import Scenario, ScriptStep
 from phalanx.wire import keys as wire_keys
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand
+from phalanx.wire.transport import Transport
 
 SHAPE_WAIT_S = 2.5
 """How long a verb listens for the fleet's shape (the world publishes it every second) [s]."""
@@ -90,6 +92,7 @@ class Session:
     watch: FleetWatch
     clock: WallClock
     transport: ZenohTransport
+    network: list[Loop] = field(default_factory=list)
 
 
 def with_fleet(
@@ -118,9 +121,14 @@ def with_fleet(
     named = c.model() if (c.explicit or not from_fleet) else None
     try:
         with open_client(c.credentials, c.endpoint, connect_timeout_ms=5000) as session:
-            with ZenohTransport(session) as transport:
+            with ZenohTransport(session) as zenoh_t:
                 clock = WallClock()
-                watch = FleetWatch(transport, creds.fleet)
+                watch = FleetWatch(zenoh_t, creds.fleet)
+                transport: Transport = zenoh_t
+                network: list[Loop] = []
+                if not from_fleet:  # the keeper's op/K go through the scenario's network model
+                    scn = c.scenario()
+                    transport, network = with_network(zenoh_t, scn.network, clock.timebase, scn.seed)
                 model = named
                 if from_fleet:
                     shape = watch.wait_for_shape(max(c.listen_s, SHAPE_WAIT_S))
@@ -141,7 +149,7 @@ def with_fleet(
                     raise RunError("no fleet to command: name it with --scenario, or start it (phalanx up)")
                 keeper = build_keeper(model, transport, clock, period_s=period_s, listen_s=c.listen_s)
                 try:
-                    body(Session(model, keeper, watch, clock, transport))
+                    body(Session(model, keeper, watch, clock, zenoh_t, network))
                 finally:
                     time.sleep(0.1)  # let the last puts leave before the session closes
     except zenoh.ZError as exc:
@@ -349,7 +357,7 @@ def serve_keeper(
 
     def body(s: Session) -> None:
         keeper, clock = s.keeper, s.clock
-        loops: list[Any] = [keeper]
+        loops: list[Any] = [*s.network, keeper]
         scn = target.scenario()
         saved = KeeperState(state, keeper, clock) if state is not None else None
         restored = saved.restore() if saved is not None else None

@@ -15,6 +15,7 @@ from phalanx.core import shapes as core_shapes
 from phalanx.core.limits import Limits, MotionValues
 from phalanx.core.motion import scale_ramp
 from phalanx.errors import AssignmentError, ScenarioError, ShapeError
+from phalanx.scenario.network import NetworkSpec
 from phalanx.scenario.schema import (
     PI_BASE_MIN_RATE_HZ,
     FormationSpec,
@@ -324,4 +325,12 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
         estimates=[(bool(a), bool(b)) for a, b in est],
         source=source,
         recording_epoch_s=float(scn.recording_epoch_s),
+        network=_seeded_network(scn),
     )
+
+
+def _seeded_network(scn: ScenarioFile) -> NetworkSpec | None:
+    """The ``[network]`` section with its seed filled in (the scenario's, unless it names one)."""
+    if scn.network is None or scn.network.seed is not None:
+        return scn.network
+    return msgspec.structs.replace(scn.network, seed=scn.seed)
