@@ -24,7 +24,16 @@ parameters stay within ``|sigma| <= config.max_sigma_m_s`` and the operator's pa
 command within ``|sum_j zhat_j sigma_j| <= config.max_motion_m_s``, and the sigma in use moves
 toward the commanded one by at most ``limits.max_accel_m_s2`` per second (a jump, a stop and a
 lapse alike become ramps). So no finite value, however absurd, and no sequence of them reaches
-the control law faster or larger than the limits permit. A command is held for
+the control law faster or larger than the limits permit.
+
+The shape comes first (:meth:`Controller._shape_first`): a robot follows the operator's motion,
+and goes on with its scale ramp, in full only while it tracks every neighbour and every edge it
+measures is within ``limits.shape_first_error_m`` of its length, less and less beyond, and not
+at all from twice that (its scale ramp then goes on at :data:`SCALE_FOLLOW_MIN` of its rate, so
+robots whose scales disagree never wait for each other for good). An edge that far off is
+distorted, not biased: its bias estimator waits until it is back. Commands that disagree from
+robot to robot (each robot gets its own ``op/K``) can then distort the shape by about that
+much, not by metres, and a stop brings it back. A command is held for
 ``config.operator_lease_s`` [s; own clock] after it was last heard (the keeper republishes it,
 renewing the lease); when the lease lapses sigma ramps to zero and the scale stays where it
 is: the shape holds still. The lapse is latched: the lapsed command heard again (a restarted
@@ -46,6 +55,10 @@ from phalanx.core.limits import Limits
 from phalanx.core.motion import combined_sigma, scale_ramp
 from phalanx.scenario.agent_config import AgentConfig
 from phalanx.wire.messages import seq_newer
+
+SCALE_FOLLOW_MIN = 0.2
+"""However far the shape is off, a robot's scale ramp goes on at least at this fraction of its rate
+(so robots whose scales disagree never wait for each other for good)."""
 
 
 class OperatorOutcome(enum.Enum):
@@ -218,6 +231,17 @@ class Controller:
         self._sigma = self._sigma + delta
         return self._sigma.copy()
 
+    def _shape_first(self, obs: Observation, scale: float) -> float:
+        """How much of the operator's motion this robot follows (0-1): all of it while it tracks
+        every neighbour and every edge is within ``limits.shape_first_error_m`` of its length (as
+        measured, bias estimates left out: they are millimetres, and an estimator must not hide a
+        distortion), none from twice that or with a neighbour lost: the shape comes first."""
+        e0 = self.limits.shape_first_error_m
+        if not (obs.tracked & (obs.rho > 0)).all():
+            return 0.0
+        worst = float(np.max(np.abs(obs.rho - scale * self.d), initial=0.0))
+        return min(max(2.0 - worst / e0, 0.0), 1.0)
+
     # ------------------------------------------------------------------ control
 
     def step(self, obs: Observation, now: float, dt: float) -> ControlOutput:
@@ -228,10 +252,14 @@ class Controller:
         """
         s, s_dot = self.scale_at(now)
         goal = self.sigma_at(s, s_dot) if self.lease_active(now) else np.zeros(len(self.neighbors))
-        sigma = self._slew(goal, dt)
         rho = obs.rho
+        follow = self._shape_first(obs, s)
+        sigma = self._slew(goal, dt) * follow  # the command ramps; the guard cuts at once
+        if self._t0 is not None and self._rate > 0.0 and dt > 0:  # the scale ramp waits for the shape too
+            self._t0 += dt * (1.0 - max(follow, SCALE_FOLLOW_MIN))
         if dt > 0:
-            est = self.estimates & obs.measured
+            # an edge this far off is distorted, not biased: its estimator waits for the shape
+            est = self.estimates & obs.measured & (np.abs(rho - s * self.d) < self.limits.shape_first_error_m)
             if est.any():
                 self.muhat[est] = estimator_step(self.muhat[est], rho[est], self.d[est], s, self.c, dt)
         active = obs.tracked & (rho > 0)

@@ -13,7 +13,12 @@ Steps 5-6 of the scan pipeline (1-4 are the detector's):
 6. **Re-acquire.** (:meth:`Perception._reacquire`, only while a neighbour is lost) a lost track
    stops coasting on the neighbour's estimated velocity, and is searched for in a gate that grows
    with the time it has been lost (``REACQUIRE_GROWTH_M_S``, up to ``REACQUIRE_GATE_M``) around
-   two anchors: its last measured position and the robot's a-priori guess. A neighbour never
+   two anchors: its last measured position and the robot's a-priori guess. While another
+   neighbour is tracked, the shape says where the lost one is instead (the guess turned and
+   scaled by the similarity that maps the tracked neighbours' guesses onto their tracks): a
+   track lost to the formation's own motion (it turned, scaled, or was pushed about) is searched
+   for where the shape puts it now, not where it was last seen or where it started, which a
+   robot that is not this one's neighbour may have taken. A neighbour never
    seen (its guess farther than ``gate_m`` from where it stands) is lost from the first scan on,
    and searched for around its guess alone. The nearest circle not
    already taken by a tracked neighbour becomes its predicted position, and the next scan confirms
@@ -263,6 +268,9 @@ class Perception:
             return
         self._neighbor_velocity[lost] = 0.0  # a lost track no longer drifts on an old velocity estimate
         last = np.where(self._ever_seen[:, None], self._meas_pos, self.guess)  # never measured: the guess only
+        expected = self._expected_from_shape(~lost & self._ever_seen)
+        if expected is not None:  # the shape says where: the last position and the guess may be stale
+            last = np.where(lost[:, None], expected, last)
         anchors = np.concatenate([last[lost], self.guess[lost]])
         gate = np.minimum(self.gate_m + REACQUIRE_GROWTH_M_S * lost_for[lost], REACQUIRE_GATE_M)
         circles = detect_circles(ranges, geo, self.params, near=anchors, near_radius_m=float(gate.max()))
@@ -276,7 +284,7 @@ class Perception:
         # distance of each circle from the nearer of each lost neighbour's two anchors
         d_last = np.hypot(*(centers[None, :, :] - last[idx][:, None, :]).transpose(2, 0, 1))
         d_guess = np.hypot(*(centers[None, :, :] - self.guess[idx][:, None, :]).transpose(2, 0, 1))
-        cost = np.minimum(d_last, d_guess)
+        cost = d_last if expected is not None else np.minimum(d_last, d_guess)
         cost[cost > gate[:, None]] = np.inf
         for _ in range(min(len(idx), len(centers))):
             pair = int(np.argmin(cost))
@@ -286,6 +294,21 @@ class Perception:
             self.track[idx[a]] = centers[c]
             cost[a, :] = np.inf
             cost[:, c] = np.inf
+
+    def _expected_from_shape(self, known: np.ndarray) -> np.ndarray | None:
+        """Where every neighbour should be (k, 2) [m; body frame] if the formation kept its shape,
+        from the neighbours in ``known`` (tracked now): the a-priori guess turned and scaled about
+        this robot by the similarity that best maps the known neighbours' guesses onto their
+        tracks (a formation that turned or scaled since the guess was made moves its lost members
+        with it). None without a known neighbour."""
+        if not known.any():
+            return None
+        g = self.guess[:, 0] + 1j * self.guess[:, 1]
+        t = self.track[known, 0] + 1j * self.track[known, 1]
+        gk = g[known]
+        z = complex(np.sum(np.conj(gk) * t) / np.sum(np.abs(gk) ** 2))
+        w = z * g
+        return np.column_stack([w.real, w.imag])
 
     def _learn_velocity(
         self, use: list[bool], centers: list[list[float]], match: np.ndarray, received_at: float

@@ -82,7 +82,10 @@ class Limits:
     """The operator's limits: ``max_speed_m_s`` [m/s] of the centroid, ``max_rotation_deg_s``
     [deg/s] about it, ``max_scale_rate`` [1/s], the scale range ``[min_scale, max_scale]``, and
     ``max_accel_m_s2`` [m/s^2], how fast a robot lets its motion parameters change (the robots'
-    own clamp: the operator's commands are steps, the robots ramp them)."""
+    own clamp: the operator's commands are steps, the robots ramp them), and
+    ``shape_first_error_m`` [m]: a robot follows the operator's motion in full while every edge it
+    measures is within this of its length, less and less beyond, not at all from twice it or
+    with a neighbour lost (the shape comes first)."""
 
     max_speed_m_s: float = 0.15
     max_rotation_deg_s: float = 10.0
@@ -90,6 +93,7 @@ class Limits:
     min_scale: float = 0.75
     max_scale: float = 1.5
     max_accel_m_s2: float = 0.5
+    shape_first_error_m: float = 0.05
 
     @classmethod
     def of(cls, spec: object) -> Limits:

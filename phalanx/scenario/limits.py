@@ -48,3 +48,15 @@ class LimitsSpec(Spec, frozen=True):
             extra={"unit": "m/s^2"},
         ),
     ] = 0.5
+    shape_first_error_m: Annotated[
+        float,
+        Meta(
+            gt=0,
+            le=1,
+            description=(
+                "a robot follows the operator's motion (and its scale ramp) in full while every edge it measures "
+                "is within this of its length, less and less beyond, not at all from twice it or with a neighbour "
+                "lost: the shape comes first"
+            ),
+        ),
+    ] = 0.05

@@ -38,6 +38,10 @@ def command(seq, neighbors=(2, 3), translation=None, rotation=None, scaling=None
     )
 
 
+FOLLOW_ANY_SHAPE = LimitsSpec(shape_first_error_m=1.0)
+"""The law by hand, with edges far off their lengths: the shape-first guard out of the way."""
+
+
 def ramped(ctl: Controller, now: float) -> None:
     """Let the sigma in use reach the command's (the robot ramps it at ``max_accel_m_s2``) without
     advancing any estimator: a long step with nothing measured."""
@@ -48,7 +52,12 @@ def ramped(ctl: Controller, now: float) -> None:
 def test_the_command_is_the_papers_law_by_hand():
     # robot 1 sees robot 2 at (1, 0) and robot 3 at (0, 2) in its own frame, estimates edge (1, 2)
     cfg = S.config(
-        neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 2.0)), distances=(0.9, 2.5), estimates=(True, False), kappa=1.5
+        neighbors=(2, 3),
+        guess=((1.0, 0.0), (0.0, 2.0)),
+        distances=(0.9, 2.5),
+        estimates=(True, False),
+        kappa=1.5,
+        limits=FOLLOW_ANY_SHAPE,
     )
     ctl = Controller(cfg)
     ctl.accept_operator(command(1, translation=(0.2, -0.1)), now=0.0)
@@ -63,7 +72,7 @@ def test_the_command_is_the_papers_law_by_hand():
 
 
 def test_the_scale_enters_the_error_and_the_sigma():
-    cfg = S.config(neighbors=(2,), guess=((3.0, 4.0),), distances=(4.0,), kappa=2.0)
+    cfg = S.config(neighbors=(2,), guess=((3.0, 4.0),), distances=(4.0,), kappa=2.0, limits=FOLLOW_ANY_SHAPE)
     ctl = Controller(cfg)
     ctl.accept_operator(
         command(1, neighbors=(2,), translation=(0.1,), rotation=(0.2,), scale=1.25, scale_target=1.25), 0.0
@@ -205,3 +214,32 @@ def test_stale_commands_are_ignored():
     np.testing.assert_allclose(ctl.sigma_at(1.0, 0.0), [0.1, 0.2], rtol=1e-6)
     assert ctl.accept_operator(command(8, translation=(0.5, 0.5)), 0.3) is OperatorOutcome.ACCEPTED
     np.testing.assert_allclose(ctl.sigma_at(1.0, 0.0), [0.5, 0.5], rtol=1e-6)
+
+
+def test_the_shape_comes_first_the_motion_fades_out_with_the_edge_error_and_stops_with_a_lost_neighbour():
+    """Full motion within shape_first_error_m (5 cm) of every edge, half at 7.5 cm, none from 10 cm
+    or with a neighbour lost; the scale ramp waits too (at a fifth of its rate at least)."""
+    cfg = S.config(neighbors=(2, 3), guess=((1.0, 0.0), (0.0, 1.0)), distances=(1.0, 1.0), operator_lease_s=60.0)
+    ctl = Controller(cfg)
+    ctl.accept_operator(command(1, translation=(0.1, 0.0)), 0.0)
+    ramped(ctl, 0.0)
+    np.testing.assert_allclose(ctl.step(observation([(1.0, 0.0), (0.0, 1.0)]), 0.2, 0.2).sigma, [0.1, 0.0], rtol=1e-6)
+    half = ctl.step(observation([(1.075, 0.0), (0.0, 1.0)]), now=0.4, dt=0.2).sigma
+    np.testing.assert_allclose(half, [0.05, 0.0], rtol=1e-6)
+    assert not ctl.step(observation([(0.88, 0.0), (0.0, 1.0)]), now=0.6, dt=0.2).sigma.any()
+    lost = observation([(1.0, 0.0), (0.0, 1.0)], measured=[True, False], tracked=[True, False])
+    assert not ctl.step(lost, now=0.8, dt=0.2).sigma.any()
+    # the scale ramp: a tick 12 cm off goes on at a fifth of the rate, one at the shape at all of it
+    ramp = Controller(cfg)
+    ramp.accept_operator(command(1, scale_target=1.5, scale_rate=0.025), 0.0)
+    ramp.step(observation([(0.88, 0.0), (0.0, 1.0)]), now=0.0, dt=0.2)
+    assert ramp.scale_at(0.2)[0] == pytest.approx(1.0 + 0.025 * 0.2 * 0.2, abs=1e-12)
+
+
+def test_an_edge_far_off_its_length_is_distorted_not_biased_its_estimator_waits():
+    cfg = S.config(neighbors=(2,), guess=((1.0, 0.0),), distances=(1.0,), estimates=(True,))
+    ctl = Controller(cfg)
+    ctl.step(observation([(1.2, 0.0)]), now=0.2, dt=0.2)  # 20 cm off: no estimate learnt from it
+    assert ctl.muhat[0] == 0.0
+    ctl.step(observation([(1.004, 0.0)]), now=0.4, dt=0.2)  # 4 mm: a bias, learnt
+    assert ctl.muhat[0] == pytest.approx(0.004 * (1 - math.exp(-0.2)), rel=1e-9)

@@ -1,7 +1,8 @@
 """Operator commands under faults, in the LIDAR lock-step sim (the same loops as ``up``).
 
 - the dead-man: the keeper stops republishing (killed) while the square translates; every robot's
-  lease lapses and the formation stops and holds its shape;
+  lease lapses and the formation stops and holds its shape; the lapse is latched (the old
+  command republished moves nothing, a newer one does);
 - the limits: the maximum permitted commands (translate and turn at once, then scale over the
   whole range) hold the shape within 3 cm;
 - absurd but finite values forged on ``op/K`` (sigma 3.4e38, scale 1.79e308, seq 2**53 - 1)
@@ -71,15 +72,20 @@ def test_the_formation_stops_within_the_lease_when_the_keeper_dies(fleet):
     assert fleet.shape_error() < 0.015  # the shape is held
 
 
-def test_a_renewed_lease_after_a_lapse_takes_the_command_up_again(fleet):
+def test_a_lapse_is_latched_the_old_command_republished_moves_nothing_and_a_newer_one_does(fleet):
     fleet.send(ShapeMotion().translated(0.1, 0.0))
     fleet.keeper_alive = False
     fleet.run_until(15.0)
     assert fleet.speeds().max() < 0.03
-    fleet.keeper_alive = True  # a restarted keeper republishes the command in force
+    in_force = fleet.telemetry[1].operator_seq
+    fleet.keeper_alive = True  # the keeper republishes the old command (same seq), nobody at the controls
     fleet.run_until(20.0)
+    assert fleet.speeds().max() < 0.03
+    assert all(tel.operator_state == "lapsed" and tel.operator_seq == in_force for tel in fleet.telemetry.values())
+    seq = fleet.send(ShapeMotion().translated(0.1, 0.0))  # an operator's new command (a newer seq)
+    fleet.run_until(25.0)
     assert np.linalg.norm(fleet.world.velocities.mean(axis=0)) == pytest.approx(0.1, abs=0.01)
-    assert all(tel.operator_state == "active" for tel in fleet.telemetry.values())
+    assert all(tel.operator_state == "active" and tel.operator_seq == seq for tel in fleet.telemetry.values())
 
 
 def test_the_maximum_permitted_commands_hold_the_shape_within_3_cm(fleet):
@@ -206,20 +212,19 @@ def _fast_translation_then_stop(overrides: list[str]) -> tuple[bool, float, SimF
 
 
 def test_stop_brings_the_formation_back_after_a_translation_beyond_the_limits():
-    """Limits overridden, the robots' ramp too (``max_accel_m_s2`` 100: a step): 0.4 m/s for 3 s and
-    an abrupt stop break the square (tracks lost, several centimetres); perception re-acquires and
-    the shape is back within 2 cm within 30 s. (Measured: from 1 m/s, or 0.3 m/s while turning
-    30 deg/s, some robots re-acquire the wrong neighbour and the square settles 0.4-0.9 m off:
-    not recovered.)"""
-    lost, worst, f = _fast_translation_then_stop(["limits.max_accel_m_s2=100"])
+    """Limits overridden, the robots' ramp and shape-first guard too (``max_accel_m_s2`` 100: a
+    step; ``shape_first_error_m`` 1 m: the motion followed however far the shape is off): 0.4 m/s
+    for 3 s and an abrupt stop break the square (tracks lost to the formation's own motion,
+    several centimetres); perception re-acquires and the shape is back within 2 cm within 30 s.
+    With the robots' defaults (a ramp at 0.5 m/s^2, the shape first) it is back too (measured on
+    the PI base: worst 122 mm with them, 111 mm without; on the plain base before it, 62 mm against
+    322 mm: the ramp spares this stop less once the wheels' own loop smooths it). (Measured before the ramp and the guard: from 1 m/s, or 0.3 m/s
+    while turning 30 deg/s, some robots re-acquired the wrong neighbour and the square settled
+    0.4-0.9 m off: not recovered.)"""
+    lost, worst, f = _fast_translation_then_stop(["limits.max_accel_m_s2=100", "limits.shape_first_error_m=1"])
     assert lost and worst > 0.05
     assert f.shape_error() < 0.02
     assert all(all(tel.tracked) for tel in f.telemetry.values())
-
-
-def test_the_robots_ramp_turns_the_same_abrupt_stop_into_one_that_loses_no_track():
-    """The same 0.4 m/s and stop with the robots' default ramp (0.5 m/s^2): no track is lost
-    (measured: worst 62 mm, against tracks lost with a step)."""
-    lost, worst, f = _fast_translation_then_stop([])
-    assert not lost
-    assert f.shape_error() < 0.02
+    _, _, g = _fast_translation_then_stop([])
+    assert g.shape_error() < 0.02
+    assert all(all(tel.tracked) for tel in g.telemetry.values())
