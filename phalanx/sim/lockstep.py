@@ -1,7 +1,7 @@
 """The whole fleet in one process, lock-stepped on simulated time: the same loops as ``up``.
 
 ``phalanx sim`` builds (:func:`phalanx.build.build_lockstep`) the very loop objects the
-distributed runtime hosts in separate processes (:class:`~phalanx.world.server.WorldServer`, one
+distributed runtime hosts in separate processes (:class:`~phalanx.world.loop.WorldServer`, one
 :class:`~phalanx.agents.process.AgentProcess` per robot, the operator's
 :class:`~phalanx.operator.keeper.CommandKeeper` and :class:`~phalanx.operator.keeper.ScriptPlayer`),
 connects them through an :class:`~phalanx.sim.bus.InMemoryBus` that carries encoded bytes to
@@ -21,12 +21,14 @@ from phalanx import roles
 from phalanx.build import TransportFor, build_lockstep
 from phalanx.clock import SimClock, SimTimebase
 from phalanx.loop import run_loops
+from phalanx.network.model import LinkStats, NetworkedTransports, network_stats
 from phalanx.recording import Recording
 from phalanx.scenario.schema import Scenario
 from phalanx.sim.bus import InMemoryBus
-from phalanx.sim.recorder import InlineRecorder, ProcessRecorder
+from phalanx.sim.recorder import InlineRecorder, MemoryRecorder, ProcessRecorder
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
+from phalanx.wire.transport import Transport
 
 log = logging.getLogger("phalanx.sim")
 
@@ -42,13 +44,16 @@ class SimResult:
     dropped: int = 0
     recording: Path | None = None
     recorded: Recording | None = None
+    network: dict[str, LinkStats] = field(default_factory=dict)
 
 
 class RecordingSink:
     """Everything on the bus, stamped with the simulated time of delivery [ns] after
     ``epoch_s`` [s; Unix time], into ``recorder`` (:mod:`phalanx.sim.recorder`)."""
 
-    def __init__(self, recorder: InlineRecorder | ProcessRecorder, timebase: SimTimebase, epoch_s: float = 0.0):
+    def __init__(
+        self, recorder: InlineRecorder | ProcessRecorder | MemoryRecorder, timebase: SimTimebase, epoch_s: float = 0.0
+    ):
         self.recorder = recorder
         self.timebase = timebase
         self.epoch_ns = int(round(epoch_s * 1e9))
@@ -85,6 +90,7 @@ def run_lockstep(
     progress: Callable[[float, float], None] | None = None,
     recorder_process: bool = False,
     transport_for: TransportFor | None = None,
+    in_memory: bool = False,
 ) -> SimResult:
     """Run ``scenario`` for ``duration_s`` simulated seconds (default: the scenario's).
 
@@ -93,16 +99,27 @@ def run_lockstep(
     gives, without reading it). ``recorder_process`` writes it from a process of its own, beside
     the loops (:class:`~phalanx.sim.recorder.ProcessRecorder`; the same file). ``progress(t,
     duration)`` is called about every simulated second. ``transport_for(role, robot)``: the
-    transport each role is given (default: the bus itself; :func:`phalanx.build.build_lockstep`).
+    transport each role is given (default: the bus itself; :func:`phalanx.build.build_lockstep`),
+    seen through the scenario's network model if it has one. ``in_memory`` without ``out``: no
+    file, but :attr:`SimResult.recorded` all the same (what a report needs).
     """
     duration = float(scenario.duration_s if duration_s is None else duration_s)
     timebase = SimTimebase()
     bus = InMemoryBus()
-    transports: TransportFor = transport_for or (lambda role, robot: bus)
+    given: TransportFor = transport_for or (lambda role, robot: bus)
+    # every role's transport through the network model (if any); the recording hears what arrives
+    network = NetworkedTransports(scenario.network, timebase, scenario.seed)
+
+    def transports(role: str, robot: int | None) -> Transport:
+        return given(role, robot) if role == "recorder" else network.wrap(given(role, robot))
+
     fleet = scenario.fleet
-    recorder: InlineRecorder | ProcessRecorder | None = None
+    recorder: InlineRecorder | ProcessRecorder | MemoryRecorder | None = None
     if out is not None:
         recorder = (ProcessRecorder if recorder_process else InlineRecorder)(Path(out), fleet, include_scans)
+    elif in_memory:
+        recorder = MemoryRecorder(fleet, include_scans)
+    if recorder is not None:
         sink = RecordingSink(recorder, timebase, scenario.recording_epoch_s)
         every_kind = {use.kind: sink.receive for use in roles.RECORDER.reads}
         skip = () if include_scans else ("scan",)  # unrecorded scans are not decoded
@@ -111,7 +128,7 @@ def run_lockstep(
     try:  # the recording process is ended whatever happens from here on
         built = build_lockstep(scenario, timebase, transports)
         world, server, agents = built.world.world, built.world, built.agents
-        loops: list = built.loops
+        loops: list = [*network.loops, *built.loops]
         for agent in agents:  # what `phalanx agent` states at start-up, for the same comparison
             log.debug("sim agent %d %s", agent.robot, agent.clock_line())
         if progress is not None:
@@ -135,4 +152,5 @@ def run_lockstep(
         dropped=server.dropped + sum(a.stats.dropped for a in agents),
         recording=Path(out) if out is not None else None,
         recorded=recorded,
+        network=network_stats(network.loops),
     )
