@@ -10,6 +10,7 @@ nowhere else, so the two run modes cannot drift apart in how a role is made:
   (its tick jitter and pulse dither from its own seed, :mod:`phalanx.seeding`);
 - :func:`build_keeper`: the operator's keeper (the command in force, republished);
 - :func:`build_player`: the scenario's script on world time (its 0 s is world time 0);
+  :func:`build_file_player`: a script file played from now (``phalanx operator play``);
 - :func:`build_lockstep`: all of them for one simulated timebase, each given the transport that
   ``transport_for(role, robot)`` returns: the one place where a run's transports are chosen, so a
   network model (delay, loss) wraps every role's transport here.
@@ -31,9 +32,9 @@ from phalanx.agents.process import AgentProcess
 from phalanx.clock import Clock, SimClock, SimTimebase
 from phalanx.loop import Loop
 from phalanx.operator.commands import OperatorModel
-from phalanx.operator.keeper import CommandKeeper, ScriptPlayer
+from phalanx.operator.keeper import CommandKeeper, OperatorLink, ScriptPlayer
 from phalanx.scenario.agent_config import AgentConfig, agent_config
-from phalanx.scenario.schema import Scenario
+from phalanx.scenario.schema import Scenario, ScriptStep
 from phalanx.wire.transport import Transport
 from phalanx.world.loop import WorldServer
 from phalanx.world.model import World
@@ -120,6 +121,14 @@ def build_player(
     """The scenario's ``[[script]]`` on world time, sent through ``keeper``'s link (``resume``: a
     restarted keeper's player, which skips the changes the world's time has passed)."""
     return ScriptPlayer(keeper.link, scenario.script, clock, world=transport, resume=resume)
+
+
+def build_file_player(
+    link: OperatorLink, steps: list[ScriptStep], clock: Clock, *, start_after_s: float = 0.0
+) -> ScriptPlayer:
+    """A script from a file (``phalanx operator play FILE``): its 0 s is ``start_after_s`` [s]
+    after now on ``clock``, not world time (a person plays it into a running fleet)."""
+    return ScriptPlayer(link, steps, clock, start_after_s=start_after_s)
 
 
 def build(role: str, config: Any, transport: Transport, clock: Clock, seed: int | None = None, **options: Any) -> Loop:

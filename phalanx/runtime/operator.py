@@ -30,14 +30,14 @@ from typing import Any
 import msgspec
 import zenoh
 
-from phalanx.build import build_keeper, build_player
+from phalanx.build import build_file_player, build_keeper, build_player
 from phalanx.clock import WallClock
 from phalanx.errors import InputError, RunError
 from phalanx.loop import Loop, run_loops
 from phalanx.network.model import with_network
 from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion, within_limits
 from phalanx.operator.confirm import FleetWatch
-from phalanx.operator.keeper import RESTART_HOLD, CommandKeeper, OperatorLink, ScriptPlayer, describe
+from phalanx.operator.keeper import RESTART_HOLD, CommandKeeper, OperatorLink, describe
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.session import OPERATOR, load_credentials, open_client
@@ -312,7 +312,7 @@ def play_script(
     start_after_s: float = 0.0,
 ) -> int:
     """Publish each change of a timed script at its time [s since start]; returns changes sent."""
-    player = ScriptPlayer(link, steps, clock, start_after_s=start_after_s)
+    player = build_file_player(link, steps, clock, start_after_s=start_after_s)
     run_loops([player], clock.timebase, stop=stop_event)
     return player.sent
 
