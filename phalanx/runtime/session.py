@@ -559,6 +559,7 @@ def rate_limits(fleet: str, robots: list[int], hz: float = KEY_RATE_LIMIT_HZ) ->
         }
     ]
 
+
 _NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
 
 
