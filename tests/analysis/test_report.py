@@ -58,6 +58,18 @@ def test_settling_time_and_drift(settled):
     assert rep.truth_samples == 261 and rep.truth_dropped == 2
 
 
+def test_wander_after_convergence_counts_only_the_motion_from_its_start(settled):
+    """13 s recorded: the wander starts at half the run (6.5 s, before 30 s); the centroid moves
+    0.5 m linearly from 3 s to 13 s, so 0.5 * 6.5 / 10 m of it after 6.5 s."""
+    rec, rep = settled
+    assert rep.wander_from_s == pytest.approx(6.5, abs=1e-3)
+    i = int(np.searchsorted(rec.truth.t, rec.truth.t[0] + rep.wander_from_s))
+    by_hand = np.linalg.norm(rec.truth.centroids[i:] - rec.truth.centroids[i], axis=1).max()
+    assert rep.centroid_wander_m == pytest.approx(by_hand, abs=1e-9)
+    assert rep.centroid_wander_m == pytest.approx(0.5 * (13.0 - 6.5) / 10.0, abs=0.003)
+    assert "centroid wander after t = 6.5 s: 0.32" in format_report(rep)
+
+
 def test_edges_mu_true_mu_hat_and_errors_by_end(settled):
     _, rep = settled
     assert [tuple(e.edge) for e in rep.edges] == [(1, 2), (2, 3), (2, 4), (1, 4), (3, 4)]
@@ -68,6 +80,8 @@ def test_edges_mu_true_mu_hat_and_errors_by_end(settled):
         assert e.mu_true_m == pytest.approx(MU_TRUE[(i, j)], abs=1e-9)
         assert e.mu_hat_m == pytest.approx(MU_TRUE[(i, j)], abs=1e-6)
         assert e.mu_error_m == pytest.approx(0.0, abs=1e-6)
+        assert e.mu_hat_final_m == pytest.approx(MU_TRUE[(i, j)], abs=1e-6)  # the estimates are steady
+        assert e.mu_error_final_m == pytest.approx(0.0, abs=1e-6)
         tail, head = (e.mu_hat_tail_m, e.mu_hat_head_m) if e.estimator == i else (e.mu_hat_head_m, e.mu_hat_tail_m)
         assert tail == pytest.approx(MU_TRUE[(i, j)], abs=1e-6) and head is None
         assert e.error_tail_m == pytest.approx(synthetic.tel_error(i, j), rel=1e-5)
