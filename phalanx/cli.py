@@ -21,6 +21,7 @@ import typer
 
 from phalanx import LOG_FORMAT
 from phalanx.errors import InputError
+from phalanx.runtime.commands import path_not_option
 from phalanx.runtime.commands import register as register_runtime
 from phalanx.scenario import (
     DEFAULT_EXAMPLE,
@@ -121,7 +122,8 @@ def sim(
         typer.Option(help="Random seed; the same seed gives the same recording (default: the scenario's)."),
     ] = None,
     out: Annotated[
-        Optional[Path], typer.Option(help="MCAP recording to write (default: runs/<scenario>/run.mcap).")
+        Optional[Path],
+        typer.Option(help="MCAP recording to write (default: runs/<scenario>/run.mcap).", callback=path_not_option),
     ] = None,
     sensor: Annotated[
         Optional[str],
@@ -229,7 +231,9 @@ def report(
         Path, typer.Argument(help="MCAP recording from `phalanx sim`, `phalanx record` or `phalanx up`.")
     ],
     json_: JsonOpt = False,
-    figures: Annotated[Optional[Path], typer.Option(help="Directory to write the figures into.")] = None,
+    figures: Annotated[
+        Optional[Path], typer.Option(help="Directory to write the figures into.", callback=path_not_option)
+    ] = None,
     format_: Annotated[
         str, typer.Option("--format", help="Figure file format: png, pdf or svg (vector, for papers).")
     ] = "png",
@@ -255,7 +259,10 @@ def recover(
         typer.Argument(help="MCAP file whose writer crashed (killed recorder or sim): no summary, maybe a torn tail."),
     ],
     out: Annotated[
-        Path, typer.Argument(help="New MCAP file to write: finished and indexed, opens in any MCAP reader.")
+        Path,
+        typer.Argument(
+            help="New MCAP file to write: finished and indexed, opens in any MCAP reader.", callback=path_not_option
+        ),
     ],
     force: Annotated[bool, typer.Option(help="Replace OUT if it exists.")] = False,
 ) -> None:
@@ -381,7 +388,10 @@ def _field_reference(check: Path | None, write: Path | None) -> None:
 @app.command()
 def examples(
     copy: Annotated[
-        Optional[Path], typer.Option(help="Copy every example into this directory (created if missing) to edit.")
+        Optional[Path],
+        typer.Option(
+            help="Copy every example into this directory (created if missing) to edit.", callback=path_not_option
+        ),
     ] = None,
 ) -> None:
     """List the example scenarios shipped with Phalanx (run one by name: `phalanx sim paper_office_motion`)."""

@@ -66,6 +66,22 @@ def fail(message: str, code: int = 2) -> NoReturn:
     raise typer.Exit(code=code)
 
 
+def path_not_option(param: typer.CallbackParam, value: Path | None) -> Path | None:
+    """A path option's callback: refuse a value that starts with ``-``.
+
+    Click takes the word after ``--out`` as its value even when it is an option, so
+    ``--out -p`` wrote a recording named ``-p`` (and a typo'd flag became a file in the working
+    directory). A file whose name starts with ``-`` is still reachable by its full path
+    (``./-p`` is the same path as ``-p`` once parsed).
+    """
+    if value is not None and str(value).startswith("-"):
+        name = (param.opts or [param.name or "PATH"])[0]
+        raise typer.BadParameter(
+            f"{str(value)!r} looks like an option, not a path; give {name} a path (a file of that name by its full path)"
+        )
+    return value
+
+
 def load(scenario: Path | None, overrides: list[str] | None) -> Scenario:
     """The resolved scenario (the paper's square when no path is given)."""
     return load_scenario(scenario, list(overrides or []))
@@ -102,7 +118,10 @@ def register(app: typer.Typer) -> None:
     @app.command("router")
     def router_cmd(
         run_dir: Annotated[
-            Optional[Path], typer.Option(help="Run directory (credentials, ACL); created if it has no run.json.")
+            Optional[Path],
+            typer.Option(
+                help="Run directory (credentials, ACL); created if it has no run.json.", callback=path_not_option
+            ),
         ] = None,
         print_config: Annotated[
             bool, typer.Option(help="Print the router's json5 config (for zenohd -c) and exit.")
@@ -187,7 +206,10 @@ def register(app: typer.Typer) -> None:
         endpoint: EndpointOpt = None,
         duration: DurationOpt = None,
         snapshot: Annotated[
-            Optional[Path], typer.Option(help="Write the world's state (time, positions) to this file every second.")
+            Optional[Path],
+            typer.Option(
+                help="Write the world's state (time, positions) to this file every second.", callback=path_not_option
+            ),
         ] = None,
         resume: Annotated[
             Optional[Path],
@@ -238,7 +260,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("record")
     def record_cmd(
-        out: Annotated[Path, typer.Option(help="MCAP file to write (same format as `phalanx sim`).")],
+        out: Annotated[
+            Path, typer.Option(help="MCAP file to write (same format as `phalanx sim`).", callback=path_not_option)
+        ],
         credentials: CredentialsOpt,
         endpoint: EndpointOpt = None,
         scans: Annotated[bool, typer.Option(help="Record every LIDAR scan too (large files).")] = True,
@@ -398,12 +422,16 @@ def register(app: typer.Typer) -> None:
             Optional[float], typer.Option(help="Stop after this many seconds (default: the scenario's duration_s).")
         ] = None,
         record: Annotated[
-            Optional[Path], typer.Option(help="MCAP recording to write (default: <run dir>/run.mcap).")
+            Optional[Path],
+            typer.Option(help="MCAP recording to write (default: <run dir>/run.mcap).", callback=path_not_option),
         ] = None,
         set_: SetOpt = None,
         port: Annotated[int, typer.Option(help="Router TCP port on 127.0.0.1.")] = 7447,
         run_dir: Annotated[
-            Optional[Path], typer.Option(help="Run directory for credentials and logs (default: a new temp dir).")
+            Optional[Path],
+            typer.Option(
+                help="Run directory for credentials and logs (default: a new temp dir).", callback=path_not_option
+            ),
         ] = None,
         status: Annotated[bool, typer.Option(help="Show the live status table.")] = True,
         report: Annotated[bool, typer.Option(help="Write and print the report at the end.")] = True,

@@ -27,6 +27,7 @@ import json
 import logging
 import resource
 import sys
+import tempfile
 import threading
 from pathlib import Path
 from typing import Any
@@ -174,11 +175,20 @@ def router_main(
     ``fleet``, ``robots``, ``endpoint`` and ``edges`` are used only when a new run directory is
     created. ``listen`` overrides the listening endpoint(s) (e.g. ``tcp/0.0.0.0:7447`` in a
     container). ``edge``, ``connect``, ``uplink_interfaces``: run as that edge router.
-    With ``print_config`` the json5 configuration goes to stdout and nothing runs. Returns the
-    process exit status.
+    With ``print_config`` the json5 configuration goes to stdout and nothing runs; without a
+    ``run_dir`` it is a sample whose run directory (its passwords) is deleted again, since no
+    client could ever learn them. Returns the process exit status.
     """
-    run = prepare_run_dir(run_dir, fleet, robots, endpoint, edges)
     opts: dict[str, Any] = dict(listen=listen, edge=edge, connect=connect, uplink_interfaces=uplink_interfaces)
+    if print_config and run_dir is None:
+        with tempfile.TemporaryDirectory(prefix="phalanx-print-config-") as scratch:
+            run = prepare_run_dir(Path(scratch) / "run", fleet, robots, endpoint, edges)
+            sys.stdout.write(wire_session.router_config_json5(run, **opts))
+        log.warning(
+            "router config printed for a run directory that is gone again: give --run-dir to keep its credentials"
+        )
+        return 0
+    run = prepare_run_dir(run_dir, fleet, robots, endpoint, edges)
     if print_config:
         sys.stdout.write(wire_session.router_config_json5(run, **opts))
         return 0
