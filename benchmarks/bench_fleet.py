@@ -5,7 +5,7 @@
 For each N it starts the router, recorder, world, operator keeper and N agents (the paper's
 square for 4, the rigid lattice beyond), lets the fleet run, and prints:
 
-- the fraction of agent ticks on time (started within 20 ms of their schedule, from each
+- the fraction of agent ticks not late (started within 20 ms of their schedule, from each
   agent's stop line),
 - scan-to-command latency p50/p99: from the recorder's receipt of scan (K, s) to its receipt of
   the command robot K computed from that scan (telemetry links the command's seq to scan s);
@@ -154,7 +154,7 @@ def bench(n: int, duration: float, workdir: Path, sets: list[str] | None = None)
         "startup_s": ready_s,
         "died": died,
         "ticks": ticks,
-        "on_time": (ticks - late) / ticks if ticks else float("nan"),
+        "not_late": (ticks - late) / ticks if ticks else float("nan"),
         "latency_p50_ms": float(np.percentile(lat, 50) * 1e3) if lat else float("nan"),
         "latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat else float("nan"),
         "rtt_p50_ms": statistics.median(rtts) * 1e3 if rtts else float("nan"),
@@ -182,7 +182,7 @@ def main() -> None:
     args = parser.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     print(
-        f"{'N':>4} {'on time':>8} {'scan->cmd p50/p99 [ms]':>23} {'rtt p50/p99 [ms]':>17} "
+        f"{'N':>4} {'not late':>8} {'scan->cmd p50/p99 [ms]':>23} {'rtt p50/p99 [ms]':>17} "
         f"{'agent CPU [%]':>13} {'agent RSS [MB]':>14} {'world CPU [%]':>13} {'startup [s]':>11} died"
     )
     for n in args.agents:
@@ -190,7 +190,7 @@ def main() -> None:
         if args.json:
             print(json.dumps(r))
         print(
-            f"{n:>4} {r['on_time'] * 100:7.1f}% {r['latency_p50_ms']:11.1f} / {r['latency_p99_ms']:<9.1f}"
+            f"{n:>4} {r['not_late'] * 100:7.1f}% {r['latency_p50_ms']:11.1f} / {r['latency_p99_ms']:<9.1f}"
             f"{r['rtt_p50_ms']:8.2f} / {r['rtt_p99_ms']:<7.2f} {r['agent_cpu_pct']:13.1f} {r['agent_rss_mb']:14.1f} "
             f"{r['world_cpu_pct']:13.1f} {r['startup_s']:11.1f} {len(r['died'])}",
             flush=True,

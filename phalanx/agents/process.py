@@ -36,7 +36,9 @@ OPERATOR_MAILBOX = 64
 class AgentStats:
     """Tick timing and message counts of one run, for the stop line and tests.
 
-    A tick is *on time* when it starts within ``late_tolerance_s`` [s] of its schedule.
+    A tick is *late* when it starts more than ``late_tolerance_s`` [s] after its schedule (only
+    the agent knows its schedule; the health metric "ticks on time" is another measure, from
+    tick periods: :func:`phalanx.analysis.health.ticks_on_time`).
     """
 
     ticks: int = 0

@@ -11,7 +11,9 @@ last ``window_s`` seconds before the last truth sample.
 
 Shape error: ``|D_k(t) - s(t) d_k|`` with ``D_k`` the TRUE distance from ground truth, ``d_k``
 the desired distance at scale 1 and ``s(t)`` the scale the operator commanded at that time
-(1 without operator commands).
+(1 without operator commands). It, the commanded scale, lost neighbours, telemetry gaps and
+ticks on time are the functions of :mod:`phalanx.analysis.health`, which ``phalanx up``'s status
+and the cockpit call too (docs/ARCHITECTURE.md, "Health metrics").
 
 True discrepancy ``mu_k``: the difference of the two ends' range readings at the true distance
 ``D``, with ``reading_r = D (1 + range_scale_error_r) + range_bias_m_r``: the estimating robot's
@@ -41,10 +43,12 @@ import math
 import msgspec
 import numpy as np
 
-from phalanx.core.motion import motion_basis, motion_from_sigmas, scale_ramp
+from phalanx.analysis import health
+from phalanx.core.motion import motion_basis, motion_from_sigmas
 from phalanx.errors import InputError
 from phalanx.recording.reader import Recording
 from phalanx.scenario import Scenario
+from phalanx.wire import keys
 from phalanx.wire.messages import unpack_f32
 
 TOLERANCE_M = 0.02
@@ -87,7 +91,9 @@ class RobotReport(msgspec.Struct, kw_only=True):
     ``tick_rate_hz`` ticks per second of world time; ``tick_period_mean_s`` on its own clock;
     ``compute_time_*_s`` [s]; ``dropped`` the last reported count of malformed messages dropped;
     ``lost_fraction`` the share of (tick, neighbour) pairs with the neighbour not tracked, over
-    the whole run, and per neighbour (keys are robot ids as strings); ``final_speed_m_s`` true
+    the whole run, and per neighbour (keys are robot ids as strings); ``telemetry_gaps`` the
+    share of its ticks whose telemetry is not in the recording; ``on_time_fraction`` the share of
+    ticks on time (:mod:`phalanx.analysis.health` defines all three); ``final_speed_m_s`` true
     speed averaged over the window.
     """
 
@@ -102,6 +108,8 @@ class RobotReport(msgspec.Struct, kw_only=True):
     lost_fraction: float | None
     lost_fraction_by_neighbor: dict[str, float]
     final_speed_m_s: float | None
+    telemetry_gaps: float | None = None
+    on_time_fraction: float | None = None
 
 
 class OperatorSegment(msgspec.Struct, kw_only=True):
@@ -226,15 +234,8 @@ def scale_events(recording: Recording) -> list[tuple[float, int, float, float, f
 
 
 def _scale_and_rate(events, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Commanded scale and scale rate [1/s] at times ``t`` [s]: each event's ramp until the next."""
-    t = np.asarray(t, dtype=float)
-    s = np.ones_like(t)
-    rate = np.zeros_like(t)
-    for idx, (t0, _seq, s0, target, r, _label) in enumerate(events):
-        t1 = events[idx + 1][0] if idx + 1 < len(events) else np.inf
-        sel = (t >= t0) & (t < t1)
-        s[sel], rate[sel] = scale_ramp(s0, target, r, t[sel] - t0)
-    return s, rate
+    """Commanded scale and scale rate [1/s] at times ``t`` [s] (:func:`health.commanded_scale`)."""
+    return health.commanded_scale([(t0, s0, target, r) for t0, _seq, s0, target, r, _label in events], t)
 
 
 def commanded_scale(recording: Recording, t) -> np.ndarray:
@@ -258,8 +259,10 @@ def desired_distances(recording: Recording) -> np.ndarray:
 
 
 def shape_errors(recording: Recording) -> np.ndarray:
-    """Signed shape errors (T, m) [m]: true distance minus desired distance, per edge."""
-    return edge_distances(recording) - desired_distances(recording)
+    """Signed shape errors (T, m) [m] at the truth samples (:func:`health.shape_errors`)."""
+    scenario = _require(recording)
+    s = commanded_scale(recording, recording.truth.t)
+    return health.shape_errors(recording.truth.positions, scenario.edges, scenario.distances_m, s)
 
 
 def edge_roles(scenario: Scenario) -> list[tuple[int | None, list[int], int, int]]:
@@ -476,7 +479,7 @@ def compute_report(
 
     D = edge_distances(recording)
     desired = desired_distances(recording)
-    err = D - desired
+    err = shape_errors(recording)
     ok = np.all(np.abs(err) <= tolerance_m, axis=1)
     i_settle = settling_index(ok)
     centroids = truth.centroids
@@ -538,9 +541,9 @@ def compute_report(
         if tel is not None and len(tel):
             span = float(tel.t[-1] - tel.t[0])
             rate = (len(tel) - 1) / span if span > 0 else None
-            tracked = tel.tracked
-            lost = None if tracked.size == 0 else float(1.0 - tracked.sum() / tracked.size)
-            by_nbr = {str(j): float(1.0 - tracked[:, c].sum() / len(tel)) for c, j in enumerate(tel.neighbors)}
+            lost = _num(health.lost_neighbours(tel.tracked))
+            by_nbr = dict(zip(map(str, tel.neighbors), map(float, health.lost_neighbours_each(tel.tracked))))
+            whole = keys.telemetry(scenario.fleet, r) not in recording.decimated and bool(np.all(tel.tick >= 0))
             per_robot.append(
                 RobotReport(
                     robot=r,
@@ -554,6 +557,8 @@ def compute_report(
                     lost_fraction=lost,
                     lost_fraction_by_neighbor=by_nbr,
                     final_speed_m_s=_num(mean_speed[idx]),
+                    telemetry_gaps=health.telemetry_gaps(tel.tick) if whole else None,
+                    on_time_fraction=_mean(health.ticks_on_time(tel.tick_period, scenario.agent.rate_hz)),
                 )
             )
         else:
@@ -615,6 +620,10 @@ def _mm(x: float | None) -> str:
     return "   n/a" if x is None else f"{x * 1000:+6.1f}"
 
 
+def _pct(fraction: float | None) -> str:
+    return "  n/a" if fraction is None else f"{fraction * 100:5.1f}"
+
+
 def format_report(report: Report) -> str:
     """A short human summary of a report (lengths in mm where they are small)."""
     settle = "never" if report.settling_time_s is None else f"{report.settling_time_s:.2f} s"
@@ -649,12 +658,14 @@ def format_report(report: Report) -> str:
             f"{e.edge[0]}-{e.edge[1]:<6} {who:>9}  {_mm(e.mu_true_m)}  {_mm(e.mu_hat_m)}  {_mm(e.mu_error_m)}  "
             f"{_mm(e.mu_hat_tail_m)}   {_mm(e.mu_hat_head_m)}  {_mm(e.error_tail_m)}   {_mm(e.error_head_m)}"
         )
-    lines += ["", "robot  ticks  rate[Hz]  lost[%]  dropped  compute[ms]"]
+    lines += ["", "robot  ticks  rate[Hz]  nbrs lost[%]  gaps[%]  on time[%]  dropped  compute[ms]"]
     for r in report.per_robot:
         rate = "  n/a" if r.tick_rate_hz is None else f"{r.tick_rate_hz:5.2f}"
-        lost = "  n/a" if r.lost_fraction is None else f"{r.lost_fraction * 100:5.1f}"
         comp = "  n/a" if r.compute_time_mean_s is None else f"{r.compute_time_mean_s * 1000:5.2f}"
-        lines.append(f"{r.robot:>5}  {r.ticks:>5}  {rate:>8}  {lost:>7}  {r.dropped:>7}  {comp:>11}")
+        lost, gaps, on_time = (_pct(x) for x in (r.lost_fraction, r.telemetry_gaps, r.on_time_fraction))
+        lines.append(
+            f"{r.robot:>5}  {r.ticks:>5}  {rate:>8}  {lost:>12}  {gaps:>7}  {on_time:>10}  {r.dropped:>7}  {comp:>11}"
+        )
     if report.operator_following:
         width = max(11, *(len(s.label) for s in report.operator_following))
         lines += [

@@ -294,7 +294,8 @@ class TelemetrySeries:
     ``tracked`` are booleans (False where not reported). Per-tick arrays (K,): ``t`` [s; world
     clock via log time], ``log_time_ns`` [ns], ``stamp`` [s; the robot's own clock], ``seq``,
     ``tick_period`` [s; own clock], ``compute_time`` [s], ``scan_seq``, ``scan_age`` [s],
-    ``scale``, ``vx``, ``vy`` [m/s; body frame], ``operator_seq``, ``dropped``; ``received`` maps a
+    ``scale``, ``vx``, ``vy`` [m/s; body frame], ``operator_seq``, ``dropped``, ``tick`` (the
+    agent's tick count, -1 from one that does not count); ``received`` maps a
     key suffix (``scan/3``) to its running count (K,) (0 before it first appears).
     """
 
@@ -320,6 +321,7 @@ class TelemetrySeries:
     operator_seq: np.ndarray
     dropped: np.ndarray
     received: dict[str, np.ndarray]
+    tick: np.ndarray
 
     def __len__(self) -> int:
         return len(self.t)
@@ -532,6 +534,7 @@ def _telemetry_series(robot: int, items: list[tuple[int, Telemetry]], to_t) -> T
         operator_seq=np.array([m.operator_seq for _, m in items], dtype=np.int64),
         dropped=np.array([m.dropped for _, m in items], dtype=np.int64),
         received=received,
+        tick=np.array([m.tick for _, m in items], dtype=np.int64),
     )
 
 

@@ -4,23 +4,27 @@
 ``recorder`` user it may subscribe everything of the fleet): ``telemetry/K``, ``truth`` and
 ``op/K``. It keeps, per robot (:class:`RobotStatus`):
 
-- tracked / expected neighbours, and the share of ticks with a neighbour lost [%];
+- tracked / expected neighbours, neighbours lost [%] and telemetry gaps [%] over its last
+  :data:`~phalanx.analysis.health.WINDOW_TICKS` ticks;
 - the worst edge error [mm] over the *tracked* neighbours only (an untracked neighbour's
   error is reported as 0 on the wire: it is not an error of 0, it is no measurement) and the
   mu-hats [mm]; a non-finite value (the codec drops such a sample) is shown and counted as
   such, never skipped (a skipped sample froze the old table at its last finite value);
-- the operator command in force (seq and label as heard on ``op/K``), ticks on time (a tick
-  period within half a nominal period of ``1 / rate``), and when the robot was last heard: a
-  row not heard for :data:`STALE_S` is shown stale.
+- the operator command in force (seq and label as heard on ``op/K``), ticks on time [%] over
+  the same window, and when the robot was last heard: a row not heard for :data:`STALE_S` is
+  shown stale.
 
-And for the fleet: the *true* shape error (largest ``| |p_i - p_j| - s d_ij |`` over the edges,
-from ``truth``, scale ``s`` from the commands in force), world lag (the largest excess of wall
+And for the fleet: the *true* shape error (from ``truth``, against the scale the operator
+commanded, from the ``op/K`` commands heard), world lag (the largest excess of wall
 time over world time between two truth samples [ms]) and late truth samples (gaps of more
 than two truth periods), the recorder's bytes written, restarts.
 
 :func:`verdict` turns the final status into a :class:`Verdict`: healthy, or unhealthy with
 reasons (tracks lost, shape beyond its band, a process dead, the report failed, non-finite
 telemetry). ``phalanx up`` prints it last and exits 1 when it is unhealthy.
+
+Shape error, commanded scale, neighbours lost, telemetry gaps and ticks on time are the
+functions of :mod:`phalanx.analysis.health`, which the cockpit and the report call too.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,8 +42,9 @@ import numpy as np
 from rich.markup import escape
 from rich.table import Table
 
+from phalanx.analysis import health
 from phalanx.wire.codec import decoder_for_kind
-from phalanx.wire.messages import OperatorCommand, Telemetry, Truth, unpack_f32
+from phalanx.wire.messages import OperatorCommand, Telemetry, Truth, seq_newer, unpack_f32
 
 STALE_S = 1.5
 """A robot not heard for this long [s] is stale (about 7 ticks at 5 Hz)."""
@@ -53,18 +59,32 @@ class RobotStatus:
     expected: int
     ticks: int = 0
     tracked: int = 0
-    lost_ticks: int = 0
-    on_time: int = 0
     worst_error_m: float = math.nan  # over tracked neighbours; nan: none tracked or never heard
     nonfinite: int = 0  # ticks with a non-finite error or mu-hat
     muhat_m: dict[int, float] = field(default_factory=dict)
     operator_seq: int = -1
     scale: float = 1.0
     last_heard: float | None = None  # [s; monotonic]
+    # the last health.WINDOW_TICKS ticks: tracked flags, tick counts, tick periods [s; own clock]
+    window_tracked: deque[list[bool]] = field(default_factory=lambda: deque(maxlen=health.WINDOW_TICKS))
+    window_ticks: deque[int] = field(default_factory=lambda: deque(maxlen=health.WINDOW_TICKS))
+    window_periods: deque[float] = field(default_factory=lambda: deque(maxlen=health.WINDOW_TICKS))
 
-    @property
     def lost_pct(self) -> float:
-        return 100.0 * self.lost_ticks / self.ticks if self.ticks else 0.0
+        """Neighbours lost [%] over the window (:func:`health.lost_neighbours`); 0 before any tick."""
+        if not self.window_tracked or not self.expected:
+            return 0.0
+        return 100.0 * float(health.lost_neighbours([row[: self.expected] for row in self.window_tracked]))
+
+    def gaps_pct(self) -> float:
+        """Telemetry gaps [%] over the window (:func:`health.telemetry_gaps`)."""
+        return 100.0 * health.telemetry_gaps(list(self.window_ticks))
+
+    def on_time_pct(self, rate_hz: float) -> float | None:
+        """Ticks on time [%] over the window (:func:`health.ticks_on_time`); None before any tick."""
+        if not self.window_periods:
+            return None
+        return 100.0 * float(np.mean(health.ticks_on_time(list(self.window_periods), rate_hz)))
 
     def stale(self, now: float) -> bool:
         return self.last_heard is None or now - self.last_heard > STALE_S
@@ -79,8 +99,10 @@ class FleetStatus:
         self.clock = clock
         self.rate_hz = float(scenario.agent.rate_hz)
         self.truth_period = 1.0 / float(scenario.world.truth_rate_hz)
-        self.edges = np.asarray(scenario.edges, dtype=np.int64).reshape(-1, 2) - 1
+        self.edges = np.asarray(scenario.edges, dtype=np.int64).reshape(-1, 2)
         self.distances = np.asarray(scenario.distances_m, dtype=float)
+        self.scale_commands: list[health.ScaleCommand] = []  # (heard [s; monotonic], scale, target, rate)
+        self._newest_seq = -1
         self.robots = {r.id: RobotStatus(r.id, len(r.neighbors)) for r in scenario.robots}
         self.labels: dict[tuple[int, int], str] = {}  # (robot, seq) -> label, from op/K
         self.true_error_m = math.nan
@@ -110,8 +132,17 @@ class FleetStatus:
         elif isinstance(msg, Truth):
             self.truth(msg)
         elif isinstance(msg, OperatorCommand):
-            with self._lock:
-                self.labels[(msg.robot, msg.seq)] = msg.label
+            self.operator(msg)
+
+    def operator(self, msg: OperatorCommand, now: float | None = None) -> None:
+        """An ``op/K`` sample: its label, and a new command's scale ramp from when it was first heard."""
+        now = self.clock() if now is None else now
+        with self._lock:
+            self.labels[(msg.robot, msg.seq)] = msg.label
+            if seq_newer(msg.seq, self._newest_seq):
+                self._newest_seq = msg.seq
+                self.scale_commands.append((now, msg.scale, msg.scale_target, msg.scale_rate))
+                del self.scale_commands[:-1]  # only the newest ramp decides the scale from now on
 
     def invalid_telemetry(self, key: str, now: float | None = None) -> None:
         """A telemetry sample the codec dropped (non-finite or malformed): the robot was heard,
@@ -137,14 +168,18 @@ class FleetStatus:
         tracked = np.asarray(msg.tracked, dtype=bool)[: len(errors)]
         est = np.asarray(msg.estimates, dtype=bool)[: len(mu)]
         finite = bool(np.all(np.isfinite(errors)) and np.all(np.isfinite(mu)))
-        on_time = abs(float(msg.tick_period) - 1.0 / self.rate_hz) <= 0.5 / self.rate_hz
         with self._lock:
             row.ticks += 1
             row.last_heard = now
             row.tracked = int(np.count_nonzero(tracked))
-            if row.tracked < row.expected:
-                row.lost_ticks += 1
-            row.on_time += bool(on_time)
+            flags = [bool(x) for x in msg.tracked] + [False] * max(row.expected - len(msg.tracked), 0)
+            if row.window_ticks and msg.tick < row.window_ticks[-1]:  # the agent restarted: a new window
+                row.window_tracked.clear()
+                row.window_ticks.clear()
+                row.window_periods.clear()
+            row.window_tracked.append(flags)
+            row.window_ticks.append(msg.tick if msg.tick >= 0 else msg.seq)
+            row.window_periods.append(float(msg.tick_period))
             if not finite:
                 row.nonfinite += 1
             e = errors[tracked] if len(tracked) == len(errors) else errors[:0]
@@ -169,15 +204,9 @@ class FleetStatus:
             self.truth_heard = now
             self.truth_stamp = float(msg.stamp)
             self.truths += 1
-            if len(self.edges) and len(p) > int(self.edges.max()):
-                scale = self._scale()
-                d = np.linalg.norm(p[self.edges[:, 0]] - p[self.edges[:, 1]], axis=1)
-                err = np.abs(d - scale * self.distances)
-                self.true_error_m = float(np.max(err)) if np.all(np.isfinite(err)) else math.inf
-
-    def _scale(self) -> float:
-        scales = [r.scale for r in self.robots.values() if r.ticks and math.isfinite(r.scale)]
-        return float(np.median(scales)) if scales else 1.0
+            if len(self.edges) and len(p) >= int(self.edges.max()):
+                scale = float(health.commanded_scale(self.scale_commands, now)[0])
+                self.true_error_m = health.shape_error(p, self.edges, self.distances, scale)
 
     # ------------------------------------------------------------ output
 
@@ -190,9 +219,10 @@ class FleetStatus:
                 robots[r] = {
                     "tracked": s.tracked,
                     "expected": s.expected,
-                    "lost_pct": s.lost_pct,
+                    "lost_pct": s.lost_pct(),
+                    "gaps_pct": s.gaps_pct(),
                     "ticks": s.ticks,
-                    "on_time": s.on_time,
+                    "on_time_pct": s.on_time_pct(self.rate_hz),
                     "worst_error_mm": s.worst_error_m * 1e3,
                     "nonfinite": s.nonfinite,
                     "muhat_mm": {j: m * 1e3 for j, m in s.muhat_m.items()},
@@ -219,7 +249,8 @@ class FleetStatus:
             "pid",
             "alive",
             "tracked",
-            "lost [%]",
+            "nbrs lost [%]",
+            "gaps [%]",
             "max |e| [mm]",
             "mu-hat [mm]",
             "command",
@@ -230,7 +261,7 @@ class FleetStatus:
         for name, (pid, alive, note) in processes.items():
             alive_txt = "yes" if alive else f"[red]no[/red] {note}".strip()
             if not name.startswith("agent-"):
-                t.add_row(name, str(pid), alive_txt, "", "", "", "", "", "", "")
+                t.add_row(name, str(pid), alive_txt, "", "", "", "", "", "", "", "")
                 continue
             r = snap["robots"].get(int(name.split("-")[1]))
             if r is None:
@@ -252,8 +283,9 @@ class FleetStatus:
             heard = "never" if r["last_heard_s"] is None else f"{r['last_heard_s']:.1f}"
             if stale:
                 heard = f"[red]{heard} STALE[/red]"
-            on_time = f"{100.0 * r['on_time'] / r['ticks']:.0f} %" if r["ticks"] else "-"
-            t.add_row(name, str(pid), alive_txt, tracked, f"{r['lost_pct']:.0f}", err_txt, mu, cmd, on_time, heard)
+            on_time = "-" if r["on_time_pct"] is None else f"{r['on_time_pct']:.0f} %"
+            lost, gaps = f"{r['lost_pct']:.0f}", f"{r['gaps_pct']:.0f}"
+            t.add_row(name, str(pid), alive_txt, tracked, lost, gaps, err_txt, mu, cmd, on_time, heard)
         return t
 
     def fleet_line(

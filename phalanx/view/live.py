@@ -19,7 +19,7 @@ from phalanx.operator.commands import ShapeMotion
 from phalanx.scenario import Scenario
 from phalanx.view.drive import Drive, Link
 from phalanx.view.state import ViewState
-from phalanx.wire.messages import RangeBearing, Scan, Telemetry, Truth, WorldMeta
+from phalanx.wire.messages import OperatorCommand, RangeBearing, Scan, Telemetry, Truth, WorldMeta
 
 VIEW_ONLY = "view only: started without --operator-credentials, so this page cannot command the fleet"
 
@@ -66,6 +66,8 @@ class LiveView:
             self.state.on_scan(msg, t)
         elif isinstance(msg, WorldMeta):
             self.state.on_meta(msg, t)
+        elif isinstance(msg, OperatorCommand):
+            self.state.on_operator(msg, t)
 
     def _ensure_drive(self) -> Drive | None:
         with self._lock:

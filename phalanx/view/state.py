@@ -11,6 +11,12 @@ scans, and the operator's command in force when it has one) and produces two JSO
 
 ``now`` arguments are the view's own clock [s]: wall time live, log time in a replay. Nothing
 here uses another process's stamp except to label the frame with the world time of its truth.
+
+Shape error (against the scale the operator commanded), neighbours lost, telemetry gaps and
+ticks on time are the functions of :mod:`phalanx.analysis.health`, which ``phalanx up``'s status
+and the report call too. The commanded scale comes from the ``op/K`` commands the view hears
+(:meth:`ViewState.on_operator`: a replay's recording, or a live view that may read them); a view
+that hears none takes the scale in the robots' telemetry, the command as they run it.
 """
 
 from __future__ import annotations
@@ -23,9 +29,19 @@ from typing import Any
 
 import numpy as np
 
+from phalanx.analysis import health
 from phalanx.core.shapes import fit_shape
 from phalanx.scenario import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
-from phalanx.wire.messages import RangeBearing, Scan, Telemetry, Truth, WorldMeta, unpack_f32
+from phalanx.wire.messages import (
+    OperatorCommand,
+    RangeBearing,
+    Scan,
+    Telemetry,
+    Truth,
+    WorldMeta,
+    seq_newer,
+    unpack_f32,
+)
 
 SILENT_S = 2.0
 """A robot whose telemetry is older than this [s; view clock] is reported silent."""
@@ -33,8 +49,8 @@ SILENT_S = 2.0
 ERROR_DEGRADED_M = 0.05
 """An edge whose true error exceeds this [m] makes the verdict ``degraded``."""
 
-WINDOW = 50
-"""Telemetry messages per robot over which lost % and ticks-on-time % are computed."""
+WINDOW = health.WINDOW_TICKS
+"""Telemetry messages per robot over which gaps %, neighbours lost % and ticks-on-time % are computed."""
 
 SCAN_POINTS = 120
 """At most this many points of each robot's scan are sent to the page."""
@@ -46,6 +62,7 @@ class _RobotHealth:
     received_at: float = -math.inf
     ticks: deque[int] = field(default_factory=lambda: deque(maxlen=WINDOW))
     periods: deque[float] = field(default_factory=lambda: deque(maxlen=WINDOW))
+    tracked: deque[list[bool]] = field(default_factory=lambda: deque(maxlen=WINDOW))
     scan: Scan | RangeBearing | None = None
 
 
@@ -67,6 +84,8 @@ class ViewState:
         self.replay: dict[str, Any] | None = None
         self.messages = 0
         self._meta_json: str | None = None
+        self._scale_commands: list[health.ScaleCommand] = []  # the newest op/K command heard
+        self._newest_seq = -1
         if scenario is not None:
             self._set_scenario(scenario)
 
@@ -110,10 +129,20 @@ class ViewState:
             if h.ticks and count < h.ticks[-1]:  # the agent restarted: start its window again
                 h.ticks.clear()
                 h.periods.clear()
+                h.tracked.clear()
             h.telemetry = msg
             h.received_at = now
             h.ticks.append(count)
             h.periods.append(msg.tick_period)
+            h.tracked.append(list(msg.tracked))
+
+    def on_operator(self, msg: OperatorCommand, now: float) -> None:
+        """An ``op/K`` command: a new one's scale ramp counts from ``now`` (the commanded scale)."""
+        with self._lock:
+            self.messages += 1
+            if seq_newer(msg.seq, self._newest_seq):
+                self._newest_seq = msg.seq
+                self._scale_commands = [(now, msg.scale, msg.scale_target, msg.scale_rate)]
 
     def on_scan(self, msg: Scan | RangeBearing, now: float) -> None:
         with self._lock:
@@ -131,6 +160,7 @@ class ViewState:
         """Forget everything but the scenario (a replay seeks)."""
         with self._lock:
             self._truth = None
+            self._scale_commands, self._newest_seq = [], -1
             if self.scenario is not None:
                 self._robots = {r.id: _RobotHealth() for r in self.scenario.robots}
 
@@ -202,7 +232,6 @@ class ViewState:
                 if len(p) == 2 * n and len(h) == n:
                     pos, heads = p.reshape(n, 2), h
             out["t"] = None if self._truth is None else _r(self._truth.stamp, 3)
-            nominal = 1.0 / s.agent.rate_hz
             scales = []
             robots = []
             reasons = []
@@ -217,18 +246,18 @@ class ViewState:
                     reasons.append(f"robot {rid}: no telemetry yet")
                 else:
                     age = now - hl.received_at
-                    span = hl.ticks[-1] - hl.ticks[0] + 1 if hl.ticks else 1
-                    lost = 1.0 - len(hl.ticks) / span if span > 0 else 0.0
-                    on_time = sum(1 for d in hl.periods if 0.5 * nominal <= d <= 1.5 * nominal) / max(
-                        len(hl.periods), 1
-                    )
+                    gaps = health.telemetry_gaps(list(hl.ticks))
+                    on_time = float(np.mean(health.ticks_on_time(list(hl.periods), s.agent.rate_hz)))
+                    m = len(tm.neighbors)
+                    lost = health.lost_neighbours([(t + [False] * m)[:m] for t in hl.tracked]) if m else 0.0
                     tracked = sum(1 for t in tm.tracked if t)
                     row.update(
                         age=_r(age, 2),
                         silent=age > SILENT_S,
                         tracked=tracked,
                         neighbors=len(tm.neighbors),
-                        lost=_r(100 * max(lost, 0.0), 1),
+                        gaps=_r(100 * gaps, 1),
+                        lost=_r(100 * float(lost), 1),
                         on_time=_r(100 * on_time, 1),
                         scale=_r(tm.scale, 4),
                         operator_seq=tm.operator_seq,
@@ -245,14 +274,18 @@ class ViewState:
                     row["scan"] = self._scan_points(hl.scan, pos[i], heads[i])
                 robots.append(row)
             out["robots"] = robots
-            scale = float(np.mean(scales)) if scales else 1.0
+            if self._scale_commands:
+                scale = float(health.commanded_scale(self._scale_commands, now)[0])
+            else:  # no op/K heard: the command as the robots run it
+                scale = float(np.median(scales)) if scales else 1.0
             out["scale"] = _r(scale, 4)
             edges = []
             worst: tuple[float, tuple[int, int] | None] = (0.0, None)
-            for (a, b), d in zip(s.edges, s.distances_m):
+            errors = None if pos is None else health.shape_errors(pos, s.edges, s.distances_m, scale)
+            for k, ((a, b), d) in enumerate(zip(s.edges, s.distances_m)):
                 e: dict[str, Any] = {"a": a, "b": b, "d": _r(d * scale)}
-                if pos is not None:
-                    err = float(np.linalg.norm(pos[a - 1] - pos[b - 1]) - d * scale)
+                if errors is not None:
+                    err = float(errors[k])
                     e["err"] = _r(err)
                     if abs(err) > abs(worst[0]):
                         worst = (err, (a, b))

@@ -131,7 +131,8 @@ def test_every_track_lost_with_a_337_mm_shape_error_is_not_a_zero_error(scenario
     text = render(st.table("t", {f"agent-{r.id}": (1, True, "") for r in scenario.robots}))
     assert set(cells(text, "max |e| [mm]").values()) == {"lost"}  # the old table: 0.0
     assert cells(text, "tracked")["agent-1"] == "0/2"
-    assert set(cells(text, "lost [%]").values()) == {"100"}
+    assert set(cells(text, "nbrs lost [%]").values()) == {"100"}
+    assert set(cells(text, "gaps [%]").values()) == {"0"}
     v = verdict(snap)
     assert not v.healthy
     assert any("tracks lost" in r for r in v.reasons)
@@ -177,7 +178,7 @@ def test_a_healthy_fleet_is_healthy_and_rows_go_stale_visibly(scenario):
     feed_truth(st, scenario, shape(scenario, 0.004))
     snap = st.snapshot()
     assert snap["robots"][1]["label"] == "stop" and snap["robots"][1]["operator_seq"] == 77
-    assert snap["robots"][1]["on_time"] == 1
+    assert snap["robots"][1]["on_time_pct"] == 100.0
     v = verdict(snap)
     assert v.healthy, v.reasons
     assert verdict(snap, dead=["world"]).reasons == ["process dead: world"]

@@ -94,7 +94,8 @@ def test_frame_carries_truth_edges_and_health(scenario):
     e12 = next(e for e in f["edges"] if (e["a"], e["b"]) == (1, 2))
     assert e12["err"] == pytest.approx(0.03, abs=1e-5)
     r1 = f["robots"][0]
-    assert r1["lost"] == pytest.approx(25.0) and r1["on_time"] == pytest.approx(100 * 2 / 3, abs=0.1)
+    assert r1["gaps"] == pytest.approx(25.0) and r1["on_time"] == pytest.approx(100 * 2 / 3, abs=0.1)
+    assert r1["lost"] == 0.0  # every neighbour tracked on every tick
     assert f["health"]["verdict"] == "ok"
     # silence makes it degraded, a lost neighbour too
     f = st.frame(10.0)
@@ -243,7 +244,7 @@ def test_a_fleet_whose_ticks_send_friction_pulses_shows_no_telemetry_lost(tmp_pa
                 if not (drop_every and k % drop_every == 1):
                     st.on_telemetry(msg, 0.0)
         for row in st.frame(0.0)["robots"]:
-            assert row["lost"] == pytest.approx(want, abs=2.5), (drop_every, row)
+            assert row["gaps"] == pytest.approx(want, abs=2.5), (drop_every, row)
 
 
 def _telemetry_messages(path) -> dict[int, list[Telemetry]]:

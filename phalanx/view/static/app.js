@@ -61,12 +61,14 @@ function table(f) {
   const body = $("robots").tBodies[0];
   const newest = Math.max(...f.robots.map((r) => (r.operator_seq == null ? -1 : r.operator_seq)));
   const rows = f.robots.map((r) => {
-    if (r.tracked == null) return `<tr><td>${r.id}</td><td class="bad" colspan="6">no telemetry</td></tr>`;
+    if (r.tracked == null) return `<tr><td>${r.id}</td><td class="bad" colspan="7">no telemetry</td></tr>`;
     const tr = r.tracked < r.neighbors ? "bad" : "";
     const lost = r.lost > 5 ? "bad" : r.lost > 0 ? "warn" : "";
+    const gaps = r.gaps > 5 ? "bad" : r.gaps > 0 ? "warn" : "";
     const ot = r.on_time < 90 ? "warn" : "";
     const age = r.silent ? "bad" : "";
     return `<tr><td>${r.id}</td><td class="${tr}">${r.tracked}/${r.neighbors}</td><td class="${lost}">${r.lost.toFixed(1)}%</td>` +
+      `<td class="${gaps}">${r.gaps.toFixed(1)}%</td>` +
       `<td class="${ot}">${r.on_time.toFixed(0)}%</td><td class="${age}">${r.age.toFixed(1)} s</td>` +
       `<td>${r.scale.toFixed(2)}</td>` +
       (r.operator_seq < 0 ? `<td class="bad">none</td>` : r.operator_seq === newest ? `<td>newest</td>` : `<td class="warn">older</td>`) + `</tr>`;
