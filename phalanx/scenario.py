@@ -229,7 +229,7 @@ class AgentSpec(_Spec, frozen=True):
 class LimitsSpec(_Spec, frozen=True):
     """How fast the operator may move the shape: what the LIDAR and perception can follow.
 
-    Measured in the LIDAR sim (tests/sim/test_limits_sim.py): the paper's square holds its shape
+    Measured in the LIDAR sim (tests/sim/test_operator_faults_sim.py): the paper's square holds its shape
     within 3 cm under each of these maxima (translating and turning at once, then scaling over the
     whole range), 3 s after each change; a stop from full speed and turn peaks near 3.6 cm for
     under 3 s. The scale ramps on every robot's own (skewed) clock, so the scale rate is the
