@@ -43,7 +43,9 @@ def docstrings(path: Path) -> str:
 
 
 def sources() -> list[tuple[str, str]]:
-    out = [(str(p.relative_to(REPO)), p.read_text()) for p in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]]
+    out = [
+        (str(p.relative_to(REPO)), p.read_text()) for p in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    ]
     for top in ("phalanx", "tests", "benchmarks", "experiments"):
         for p in sorted((REPO / top).rglob("*.py")):
             out.append((str(p.relative_to(REPO)), docstrings(p)))

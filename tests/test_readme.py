@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 README = (REPO / "README.md").read_text()
 
@@ -27,6 +29,7 @@ def printed_summary() -> list[str]:
     return m[1].rstrip("\n").splitlines()
 
 
+@pytest.mark.multiprocess
 def test_the_readme_demo_prints_the_summary_the_readme_shows(tmp_path):
     (tmp_path / "examples").symlink_to(REPO / "examples")  # the command's relative path, from a scratch dir
     done = subprocess.run(

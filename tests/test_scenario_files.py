@@ -159,6 +159,7 @@ def test_cli_exits_2_with_one_message_and_no_traceback(tmp_path, text, field, fi
     assert "Traceback" not in out
 
 
+@pytest.mark.multiprocess
 def test_console_script_exit_status_for_a_typo(tmp_path):
     bad = tmp_path / "typo.toml"
     bad.write_text("[world]\nmax_sped_m_s = 2\n")

@@ -27,9 +27,10 @@ from phalanx.scenario import LimitsSpec, load_scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
-from phalanx.wire.messages import SEQ_MODULUS, OperatorCommand, Telemetry, pack_f32, seq_after, seq_newer
+from phalanx.wire.messages import SEQ_MODULUS, OperatorCommand, pack_f32, seq_after, seq_newer
 from phalanx.world.model import fleet_shape
 from tests.agents import synthetic as S
+from tests.factories import telemetry
 
 LIM = LimitsSpec()
 
@@ -168,45 +169,18 @@ def test_teleop_quit_stops_the_formation_and_keys_stop_at_the_limits():
     assert sent == []
 
 
-def _telemetry(robot: int, seq: int, refused=None) -> bytes:
-    z = pack_f32([0.0])
-    return encode(
-        Telemetry(
-            robot=robot,
-            seq=1,
-            stamp=0.0,
-            tick_period=0.2,
-            compute_time=0.0,
-            scan_seq=0,
-            scan_age=0.0,
-            neighbors=[9],
-            ranges=z,
-            bearings=z,
-            errors=z,
-            muhat=z,
-            estimates=[False],
-            tracked=[True],
-            scale=1.0,
-            vx=0.0,
-            vy=0.0,
-            operator_seq=seq,
-            operator_refused=refused or {},
-        )
-    )
-
-
 def test_confirmation_names_each_robot_that_did_not_take_the_command_and_why():
     bus = InMemoryBus()
     now = [100.0]
     watch = FleetWatch(bus, "paper", now=lambda: now[0])
-    bus.publish(keys.telemetry("paper", 4), _telemetry(4, 3))
-    bus.publish(keys.telemetry("paper", 5), _telemetry(5, 3))
+    bus.publish(keys.telemetry("paper", 4), encode(telemetry(4, operator_seq=3)))
+    bus.publish(keys.telemetry("paper", 5), encode(telemetry(5, operator_seq=3)))
     base = watch.baseline()
     now[0] += 5.0  # robot 5 heard last 5 s ago
-    bus.publish(keys.telemetry("paper", 1), _telemetry(1, 42))
-    bus.publish(keys.telemetry("paper", 2), _telemetry(2, 3, {"mismatch": 1}))
-    bus.publish(keys.telemetry("paper", 4), _telemetry(4, 3, {"non_finite": 2}))
-    bus.publish(keys.telemetry("paper", 6), _telemetry(6, 3))
+    bus.publish(keys.telemetry("paper", 1), encode(telemetry(1, operator_seq=42)))
+    bus.publish(keys.telemetry("paper", 2), encode(telemetry(2, operator_seq=3, operator_refused={"mismatch": 1})))
+    bus.publish(keys.telemetry("paper", 4), encode(telemetry(4, operator_seq=3, operator_refused={"non_finite": 2})))
+    bus.publish(keys.telemetry("paper", 6), encode(telemetry(6, operator_seq=3)))
     out = watch.confirm(42, [1, 2, 3, 4, 5, 6], base, {}, 0.0, sleep=lambda s: None)
     assert not out.ok and out.confirmed == [1]
     assert "mismatch" in out.missing[2] and "malformed (non_finite x2)" in out.missing[4]

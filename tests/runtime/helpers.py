@@ -1,7 +1,7 @@
 """Helpers for tests that start real processes and a real Zenoh router (the fixtures that use
 them are in conftest.py).
 
-- :func:`free_port`, :func:`wait_until`, :func:`child_env`;
+- :func:`free_port`, :func:`wait_until`, :func:`wait_matched`, :func:`child_env`;
 - :class:`Process` and :func:`spawn` (start any ``phalanx <verb>`` with its log in a file);
 - :func:`wait_for_recording` (poll a recording while it is written, bounded);
 - :class:`Collector` (a callback that records samples, with bounded waits);
@@ -51,6 +51,17 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, interval_s: floa
         if time.monotonic() >= deadline:
             return False
         time.sleep(interval_s)
+
+
+MATCH_TIMEOUT_S = 20.0
+"""How long a publisher may wait for its subscribers to be known through the router (a loaded
+machine takes seconds where an idle one takes milliseconds)."""
+
+
+def wait_matched(*publishers, timeout_s: float = MATCH_TIMEOUT_S) -> bool:
+    """Wait (bounded) until every Zenoh publisher has a matching subscriber: from then on the
+    router delivers what it puts, so a test need not guess a settling time."""
+    return wait_until(lambda: all(p.matching_status.matching for p in publishers), timeout_s)
 
 
 def wait_for_recording(path: Path, ok: Callable[..., bool], timeout_s: float, interval_s: float = 1.0) -> bool:

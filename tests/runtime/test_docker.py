@@ -173,6 +173,7 @@ def test_compose_setup_writes_private_files_for_the_image_user(tmp_path):
         assert (tmp_path / "out").stat().st_uid == 1000
 
 
+@pytest.mark.multiprocess
 def test_health_probes_are_grep_over_the_socket_tables(tmp_path):
     from phalanx.runtime import health
 
@@ -209,6 +210,7 @@ def test_dockerfile_has_a_base_argument_a_non_root_user_and_enters_phalanx():
     assert re.search(r"^USER phalanx$", text, flags=re.M) and "--uid 1000" in text
 
 
+@pytest.mark.multiprocess
 def test_shell_scripts_are_valid_shell():
     for name in ("run-fleet.sh", "build-base.sh"):
         assert subprocess.run(["sh", "-n", str(DOCKER / name)]).returncode == 0

@@ -15,12 +15,13 @@ recording on the hub is read while it is written to see when a step's condition 
     0 s    all processes start; the square settles and the estimators converge
     T      `phalanx operator translate 0.02 0` (on the hub) once the recording shows the square
            held and every mu-hat converged over the last seconds (what the tests check), at
-           most 24 s
+           most 90 s (about 20 s on an idle machine)
     T+6 s  robots-b's link goes down (``ip link set ... down``) for 5 s (later if the
            translate verb took long: at least 3 s after it returned)
     +5 s   the link is back; robot 4 rejoins
     +2 s   `phalanx operator stop`
-    +20 s  at most: stop once the recording shows robot 4 back and the square holding
+    +90 s  at most: stop once the recording shows robot 4 back and the square holding (a few
+           seconds on an idle machine; a loaded one reconnects and settles later)
 
 The recording (written on the hub) must show what one host shows: the square settled and mu-hat
 converged; during the cut only robot 4 stops (the world's motor watchdog) while robots 1-3
@@ -50,7 +51,10 @@ EDGES = {"robots-a": [1, 2, 3], "robots-b": [4]}
 HUB_ADDR = {"robots-a": "10.77.1.1", "robots-b": "10.77.2.1"}
 EDGE_ADDR = {"robots-a": "10.77.1.2", "robots-b": "10.77.2.2"}
 ENDPOINT = "tcp/127.0.0.1:7447"  # every host's own loopback
-TRANSLATE_AT, CUT_AT, CUT_S, STOP_AFTER_S, END_AFTER_S = 24.0, 30.0, 5.0, 2.0, 20.0
+CUT_AFTER_S, CUT_S, STOP_AFTER_S = 6.0, 5.0, 2.0
+HOLD_WAIT_S = REJOIN_WAIT_S = 90.0
+"""Bounds on the waits for a condition (the square held, robot 4 back): each wait ends as soon as
+the recording shows it, so the bound only matters on a machine too loaded to get there sooner."""
 WAIT_MARGIN = 0.7
 """The wait for the square to hold asks for this fraction of each bound the tests then check."""
 MOVING_S = 3.0  # the cut comes at least this long after the translate verb returned
@@ -158,12 +162,12 @@ def run(tmp_path_factory) -> Run:
         t0 = time.monotonic()
         at = lambda t: time.sleep(max(0.0, t0 + t - time.monotonic()))  # noqa: E731
         operator = phalanx("operator", "--scenario", str(SCENARIO), "--credentials", creds("operator"))
-        wait_for_recording(record, lambda rec: not holding_problems(rec, scn, time.time(), WAIT_MARGIN), TRANSLATE_AT)
+        wait_for_recording(record, lambda rec: not holding_problems(rec, scn, time.time(), WAIT_MARGIN), HOLD_WAIT_S)
         translate_at = time.monotonic() - t0
         t_translate = time.time()
         hosts.run("hub", [*operator, "translate", str(V), "0"])  # waits for every robot to confirm
         t_sent = time.time()
-        cut_at = max(translate_at + CUT_AT - TRANSLATE_AT, time.monotonic() - t0 + MOVING_S)
+        cut_at = max(translate_at + CUT_AFTER_S, time.monotonic() - t0 + MOVING_S)
         at(cut_at)
         t_cut = time.time()
         hosts.set_link("robots-b", "hub", up=False)
@@ -172,8 +176,7 @@ def run(tmp_path_factory) -> Run:
         hosts.set_link("robots-b", "hub", up=True)
         at(cut_at + CUT_S + STOP_AFTER_S)
         hosts.run("hub", [*operator, "stop"])
-        end_at = cut_at + CUT_S + STOP_AFTER_S + END_AFTER_S
-        wait_for_recording(record, lambda rec: not rejoin_problems(rec, scn), max(0.0, t0 + end_at - time.monotonic()))
+        wait_for_recording(record, lambda rec: not rejoin_problems(rec, scn), REJOIN_WAIT_S)
         died = {n: p.popen.returncode for n, p in procs.items() if p.popen.poll() is not None}
         for name in [n for n in procs if n.startswith("agent-")] + ["operator", "world", "recorder"]:
             procs[name].stop()

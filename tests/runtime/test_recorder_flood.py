@@ -24,7 +24,7 @@ from phalanx.runtime.recorder import KEY_BUDGET_HZ
 from phalanx.runtime.transport import publisher_priority
 from phalanx.wire import codec, keys
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
-from tests.runtime.helpers import SETTLE_S, Process, free_port
+from tests.runtime.helpers import Process, free_port, wait_for_recording, wait_matched
 
 pytestmark = pytest.mark.multiprocess
 
@@ -50,7 +50,7 @@ def test_truth_and_meta_stay_whole_under_a_flood_on_one_key(kind, user, router, 
         # as the world publishes them (phalanx.runtime.transport)
         truth_pub = world.declare_publisher(keys.truth(fleet), priority=publisher_priority(keys.truth(fleet)))
         meta_pub = world.declare_publisher(keys.world_meta(fleet), priority=publisher_priority(keys.world_meta(fleet)))
-        time.sleep(SETTLE_S)
+        assert wait_matched(truth_pub, meta_pub), "the recorder's subscriptions never reached the world"
         flood_key = keys.robot_key(fleet, kind, 2)
         flooder = Process(
             [sys.executable, "-m", "tests.runtime.flooder", str(run.credentials_file(user)), flood_key, str(FLOOD_S)],
@@ -72,7 +72,13 @@ def test_truth_and_meta_stay_whole_under_a_flood_on_one_key(kind, user, router, 
             k += 1
             time.sleep(max(0.0, start + k / TRUTH_HZ - time.monotonic()))
         assert flooder.popen.wait(20) == 0, flooder.log_text()
-        time.sleep(1.0)
+
+        def holds_everything_sent(rec) -> bool:
+            counts = rec.message_counts
+            return counts.get(keys.truth(fleet), 0) >= sent_truth and counts.get(keys.world_meta(fleet), 0) >= sent_meta
+
+        # what is still in the router or the recorder's rings is written before the recorder stops
+        wait_for_recording(out, holds_everything_sent, timeout_s=30.0)
     finally:
         if flooder is not None:
             flooder.stop()
@@ -104,7 +110,11 @@ def test_a_running_fleet_records_truth_whole_while_op2_is_flooded(tmp_path):
     flood_s = 10.0
     try:
         fleet.start()
-        time.sleep(5.0)
+        robots = [r.id for r in fleet.scenario.robots]
+        # the fleet is up once its recording holds truth and every robot's telemetry
+        assert wait_for_recording(
+            fleet.record, lambda rec: len(rec.truth) > 0 and all(r in rec.telemetry for r in robots), timeout_s=60.0
+        ), "the fleet never showed up in its recording"
         flooder = Process(
             [
                 sys.executable,
@@ -120,7 +130,10 @@ def test_a_running_fleet_records_truth_whole_while_op2_is_flooded(tmp_path):
         assert flooder.popen.wait(flood_s + 20) == 0, flooder.log_text()
         t_end = time.time_ns()
         flooder.stop()
-        time.sleep(2.0)
+        # truth stamped 1 s after the flood is recorded: the samples of the flood are all through
+        assert wait_for_recording(fleet.record, lambda rec: rec.truth.t[-1] > rec.to_t(t_end) + 1.0, timeout_s=30.0), (
+            "the recording stopped growing after the flood"
+        )
         died = fleet.check()
     finally:
         fleet.stop()
@@ -148,9 +161,11 @@ def test_a_running_fleet_records_truth_whole_while_op2_is_flooded(tmp_path):
     )
     assert rate > 20_000
     # every truth sample the world published is in the file (before: 13-25 %, gaps of 3.7 s),
-    # but for its first one or two, sent before it learnt of the recorder's subscription; a
-    # world that is itself late on a loaded machine skips samples (and logs late_steps)
-    assert len(rec.truth) >= published - 3 and rec.truth.t[0] < 0.5
+    # but those sent before it learnt of the recorder's subscription (the first recorded stamp
+    # says how many: a loaded machine takes longer to propagate it); a world that is itself late
+    # on a loaded machine skips samples (and logs late_steps)
+    before_recorder = int(round(rec.truth.t[0] * hz))
+    assert len(rec.truth) >= published - before_recorder - 1
     assert during.sum() >= 0.7 * expected
     assert gaps.max() < 1.0
     assert write_report(fleet.record)

@@ -125,6 +125,7 @@ def test_client_config_is_a_loopback_client_without_scouting(run_dir):
     assert json.loads(over.get_json("connect/endpoints")) == ["tcp/127.0.0.1:1"]
 
 
+@pytest.mark.multiprocess
 def test_print_config_output_reloads_into_zenoh(run_dir):
     out = subprocess.run(
         [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run_dir.path), "--print-config"],

@@ -116,6 +116,7 @@ def _phalanx(*args: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.multiprocess
 def test_cli_creates_a_multi_host_run_dir_and_prints_each_routers_config(tmp_path):
     run = tmp_path / "run"
     hub = _phalanx(

@@ -21,7 +21,8 @@ from phalanx.runtime.status import STALE_S, FleetStatus, verdict
 from phalanx.scenario import load_scenario
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
-from phalanx.wire.messages import OperatorCommand, Telemetry, Truth, pack_f32
+from phalanx.wire.messages import OperatorCommand, Truth, pack_f32
+from tests.factories import telemetry
 
 
 @pytest.fixture(scope="module")
@@ -37,34 +38,13 @@ class Clock:
         return self.t
 
 
-def telemetry(robot, neighbors, errors, tracked, muhat=None, seq=1, operator_seq=-1, period=0.2):
-    n = len(neighbors)
-    return Telemetry(
-        robot=robot,
-        seq=seq,
-        stamp=seq * 0.2,
-        tick_period=period,
-        compute_time=0.001,
-        scan_seq=seq,
-        scan_age=0.01,
-        neighbors=list(neighbors),
-        ranges=pack_f32(np.ones(n)),
-        bearings=pack_f32(np.zeros(n)),
-        errors=pack_f32(errors),
-        muhat=pack_f32(np.zeros(n) if muhat is None else muhat),
-        estimates=[True] * n,
-        tracked=list(tracked),
-        scale=1.0,
-        vx=0.0,
-        vy=0.0,
-        operator_seq=operator_seq,
-    )
-
-
 def feed_robot(status, scn, robot, errors=None, tracked=True, **kw):
     nb = scn.robots[robot - 1].neighbors
     errors = np.zeros(len(nb)) if errors is None else errors
-    status.receive(keys.telemetry(scn.fleet, robot), encode(telemetry(robot, nb, errors, [tracked] * len(nb), **kw)))
+    status.receive(
+        keys.telemetry(scn.fleet, robot),
+        encode(telemetry(robot, nb, errors=errors, tracked=[tracked] * len(nb), estimates=[True] * len(nb), **kw)),
+    )
 
 
 def feed_truth(status, scn, positions, stamp=1.0):

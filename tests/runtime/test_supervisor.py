@@ -130,6 +130,7 @@ def test_restart_argv_resumes_the_world_from_its_snapshot_and_the_recorder_into_
     assert next_segment(tmp_path / "run.mcap") == tmp_path / "run.002.mcap"
 
 
+@pytest.mark.multiprocess
 def test_a_child_gets_sigterm_when_its_launcher_is_killed_with_sigkill(tmp_path):
     """The real thing: a launcher process starts ``python -m phalanx`` (which adopts parent
     death first), the launcher is SIGKILLed, and the child stops by itself on SIGTERM."""
@@ -234,6 +235,7 @@ def test_agents_below_three_is_refused():
         fleet_overrides(None, [], 2)
 
 
+@pytest.mark.multiprocess
 @pytest.mark.parametrize(
     "content, expect",
     [

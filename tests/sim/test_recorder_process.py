@@ -19,9 +19,12 @@ from phalanx.scenario import load_scenario
 from phalanx.sim.lockstep import run_lockstep
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
-DEADLINE_S = 30.0
+DEADLINE_S = 120.0
+"""Bound on each wait for a condition (data written, the file finished): each ends as soon as the
+condition holds; at load 8-10 on two cores the simulator's start-up alone took most of 30 s."""
 
 
+@pytest.mark.multiprocess  # the recording process
 @pytest.mark.parametrize("sensor", ["ideal", "lidar"])
 def test_the_recording_process_writes_what_the_inline_recorder_writes(tmp_path, sensor):
     scn = load_scenario(EXAMPLES / "paper_office_motion.toml", [f"sensor={sensor}"])

@@ -18,6 +18,7 @@ from phalanx.view.live import VIEW_ONLY, LiveView
 from phalanx.view.server import ViewServer
 from phalanx.view.state import ViewState, fit_shape
 from phalanx.wire.messages import Telemetry, Truth, WorldMeta, pack_f32
+from tests.factories import telemetry
 
 
 @pytest.fixture(scope="module")
@@ -36,31 +37,6 @@ def truth(positions, stamp=1.0) -> Truth:
         positions=pack_f32(p.ravel()),
         headings=pack_f32(np.zeros(len(p))),
         velocities=pack_f32(np.zeros(p.size)),
-    )
-
-
-def telemetry(robot, seq, neighbors, tracked=None, period=0.2, muhat=None, estimates=None, scale=1.0) -> Telemetry:
-    k = len(neighbors)
-    z = pack_f32(np.zeros(k))
-    return Telemetry(
-        robot=robot,
-        seq=seq,
-        stamp=seq * period,
-        tick_period=period,
-        compute_time=0.001,
-        scan_seq=seq,
-        scan_age=0.01,
-        neighbors=list(neighbors),
-        ranges=z,
-        bearings=z,
-        errors=z,
-        muhat=pack_f32(muhat if muhat is not None else np.zeros(k)),
-        estimates=list(estimates or [False] * k),
-        tracked=list(tracked or [True] * k),
-        scale=scale,
-        vx=0.0,
-        vy=0.0,
-        operator_seq=7,
     )
 
 
@@ -86,7 +62,7 @@ def test_frame_carries_truth_edges_and_health(scenario):
     for r in scenario.robots:
         nb = r.neighbors
         for seq in (1, 2, 4):  # seq 3 lost
-            st.on_telemetry(telemetry(r.id, seq, nb, period=0.2 if seq != 4 else 0.4), 0.0)
+            st.on_telemetry(telemetry(r.id, nb, seq=seq, period=0.2 if seq != 4 else 0.4), 0.0)
     f = st.frame(0.5)
     assert f["t"] == 4.25
     shown = np.array([[r["x"], r["y"]] for r in f["robots"]])
@@ -106,9 +82,7 @@ def test_muhat_is_shown_only_where_a_robot_estimates(scenario):
     st = ViewState(scenario)
     r1 = scenario.robots[0]
     flags = [True] + [False] * (len(r1.neighbors) - 1)
-    st.on_telemetry(
-        telemetry(1, 1, r1.neighbors, muhat=[0.004] + [0.0] * (len(r1.neighbors) - 1), estimates=flags), 0.0
-    )
+    st.on_telemetry(telemetry(1, r1.neighbors, muhat=[0.004] + [0.0] * (len(r1.neighbors) - 1), estimates=flags), 0.0)
     f = st.frame(0.0)
     other = r1.neighbors[0]
     edge = next(e for e in f["edges"] if {e["a"], e["b"]} == {1, other})

@@ -15,12 +15,12 @@ from phalanx.wire.messages import (
     RangeBearing,
     Scan,
     ScanMessage,
-    Telemetry,
     Truth,
     VelocityCommand,
     WorldMeta,
     pack_f32,
 )
+from tests.factories import telemetry
 
 FLEET = "paper"
 
@@ -70,33 +70,6 @@ def operator(robot=2, neighbors=(1, 3, 4), **kw):
     return OperatorCommand(**{**fields, **kw})
 
 
-def telemetry(robot=2, neighbors=(1, 3), **kw):
-    k = len(neighbors)
-    a = pack_f32(np.zeros(k))
-    fields = dict(
-        robot=robot,
-        seq=10,
-        stamp=5.0,
-        tick_period=0.2,
-        compute_time=0.001,
-        scan_seq=9,
-        scan_age=0.02,
-        neighbors=list(neighbors),
-        ranges=a,
-        bearings=a,
-        errors=a,
-        muhat=a,
-        estimates=[True] * k,
-        tracked=[True] * k,
-        scale=1.0,
-        vx=0.0,
-        vy=0.0,
-        received={"scan/2": 9},
-        dropped=0,
-    )
-    return Telemetry(**{**fields, **kw})
-
-
 def truth(n=4, **kw):
     fields = dict(
         stamp=3.0,
@@ -116,7 +89,7 @@ VALID = [
     (keys.scan(FLEET, 2), range_bearing()),
     (keys.cmd(FLEET, 2), command()),
     (keys.op(FLEET, 2), operator()),
-    (keys.telemetry(FLEET, 2), telemetry()),
+    (keys.telemetry(FLEET, 2), telemetry(2, (1, 3))),
     (keys.truth(FLEET), truth()),
     (keys.world_meta(FLEET), meta()),
 ]
@@ -154,7 +127,7 @@ def _forge(msg, **fields) -> bytes:
 BAD = [
     ("garbage", keys.cmd(FLEET, 2), "cmd", b"\xc1\xc1\xc1 not msgpack", "undecodable"),
     ("empty", keys.cmd(FLEET, 2), "cmd", b"", "undecodable"),
-    ("truncated", keys.telemetry(FLEET, 2), "telemetry", codec.encode(telemetry())[:-7], "undecodable"),
+    ("truncated", keys.telemetry(FLEET, 2), "telemetry", codec.encode(telemetry(2, (1, 3)))[:-7], "undecodable"),
     ("not_a_map", keys.cmd(FLEET, 2), "cmd", msgspec.msgpack.encode([1, 2, 3]), "schema"),
     ("wrong_type", keys.cmd(FLEET, 2), "cmd", codec.encode(operator()), "schema"),
     ("missing_field", keys.cmd(FLEET, 2), "cmd", msgspec.msgpack.encode({"type": "cmd", "robot": 2}), "schema"),
@@ -182,14 +155,14 @@ BAD = [
         "telemetry_array_length",
         keys.telemetry(FLEET, 2),
         "telemetry",
-        codec.encode(telemetry(muhat=pack_f32([0.0]))),
+        codec.encode(telemetry(2, (1, 3), muhat=pack_f32([0.0]))),
         "bad_array",
     ),
     (
         "telemetry_flags_length",
         keys.telemetry(FLEET, 2),
         "telemetry",
-        codec.encode(telemetry(tracked=[True])),
+        codec.encode(telemetry(2, (1, 3), tracked=[True])),
         "bad_array",
     ),
     (
@@ -218,7 +191,7 @@ BAD = [
         "neighbor_twice",
         keys.telemetry(FLEET, 2),
         "telemetry",
-        codec.encode(telemetry(neighbors=(1, 1))),
+        codec.encode(telemetry(2, (1, 1))),
         "bad_neighbors",
     ),
     ("id_not_matching_key", keys.cmd(FLEET, 3), "cmd", codec.encode(command(robot=2)), "robot_mismatch"),
