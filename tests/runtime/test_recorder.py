@@ -22,7 +22,7 @@ from phalanx.wire.messages import (
     WorldMeta,
     pack_f32,
 )
-from tests.runtime.helpers import SETTLE_S, spawn, wait_until
+from tests.runtime.helpers import spawn, wait_matched, wait_until
 
 pytestmark = pytest.mark.multiprocess
 
@@ -105,12 +105,25 @@ def publish_traffic(open_client, fleet: str, traffic, bad: int = 0) -> None:
         sessions.setdefault(user, open_client(user))
         if key not in pubs:
             pubs[key] = sessions[user].declare_publisher(key)
-    time.sleep(SETTLE_S)
+    assert wait_matched(*pubs.values()), "the recorder's subscriptions never reached the publishers"
     for _, key, msg in traffic:
         pubs[key].put(codec.encode(msg))
         time.sleep(0.002)
     for _ in range(bad):
         pubs[keys.telemetry(fleet, 2)].put(b"\xc1 junk")
+
+
+def wait_for_messages(path, n: int, timeout_s: float = 30.0) -> bool:
+    """Wait (bounded) until the file being written holds ``n`` messages (it is flushed about once a
+    second; its world/meta carries no scenario, so it is read as raw messages)."""
+
+    def holds() -> bool:
+        try:
+            return len(read_messages(path).messages) >= n
+        except Exception:  # noqa: BLE001 - a file being written may not parse yet: poll again
+            return False
+
+    return wait_until(holds, timeout_s, interval_s=0.2)
 
 
 def _expected(traffic) -> list[tuple[str, object]]:
@@ -132,7 +145,7 @@ def test_recorder_process_finishes_its_file_on_sigterm(router, open_client, tmp_
         assert proc.wait_for_log("recorder writing", 15), proc.log_text()
         traffic = fleet_traffic(fleet)
         publish_traffic(open_client, fleet, traffic, bad=2)
-        time.sleep(0.5)
+        assert wait_for_messages(out, len(traffic)), "the recorder's file never held the traffic"
     finally:
         code = proc.stop(signal.SIGTERM)
     log = proc.log_text()
@@ -155,10 +168,9 @@ def test_recorder_in_process_with_stop_event(router, open_client, tmp_path):
     )
     thread.start()
     try:
-        time.sleep(0.8)  # connect + subscribe
         traffic = fleet_traffic(fleet, rounds=2)
-        publish_traffic(open_client, fleet, traffic)
-        time.sleep(0.5)
+        publish_traffic(open_client, fleet, traffic)  # once the recorder's subscriptions match
+        assert wait_for_messages(out, len(traffic)), "the recorder's file never held the traffic"
     finally:
         stop.set()
         thread.join(15)
@@ -182,7 +194,7 @@ def test_recorder_crash_loses_at_most_about_a_second(router, open_client, tmp_pa
         assert proc.wait_for_log("recorder writing", 15), proc.log_text()
         traffic = fleet_traffic(fleet, rounds=2)
         publish_traffic(open_client, fleet, traffic)
-        time.sleep(1.5)  # more than the flush interval
+        assert wait_for_messages(out, len(traffic)), "the recorder never flushed the traffic"
     finally:
         proc.stop(signal.SIGKILL)
     rec = read_messages(out)
@@ -227,16 +239,25 @@ def test_a_stalled_writer_never_stalls_zenoh(router, open_client, tmp_path):
     )
     rec.start()
     try:
-        time.sleep(SETTLE_S)
         msg = Scan(
             robot=1, seq=0, stamp=0.0, angle_min=0.0, angle_increment=0.1, sweep_period=0.2, ranges=pack_f32([1.0])
         )
         pub = world.declare_publisher(keys.scan(fleet, 1))
+        probes = 0
+
+        def recorder_took_one() -> bool:  # its writer is then stuck on that first message
+            nonlocal probes
+            probes += 1
+            pub.put(codec.encode(msg))
+            return wait_until(lambda: rec.stats.received > 0, 0.2)
+
+        assert wait_until(recorder_took_one, 20.0), "the recorder never received a sample"
         for _ in range(200):
             pub.put(codec.encode(msg))
         # The agent gets everything although the recorder's writer is stuck on the first message.
-        assert wait_until(lambda: len(got) == 200, 5.0), len(got)
-        time.sleep(0.2)
+        assert wait_until(lambda: len(got) == probes + 200, 20.0), (len(got), probes)
+        writers[0].release.set()  # unstuck, it takes what its ring kept: the newest 10
+        assert wait_until(lambda: rec.stats.received >= 11, 20.0), rec.stats
     finally:
         writers[0].release.set()
         stats = rec.stop()

@@ -23,7 +23,7 @@ from phalanx.recording import read_recording
 from phalanx.runtime.transport import publisher_priority
 from phalanx.wire import codec, keys
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
-from tests.runtime.helpers import REPO, SETTLE_S, Process, child_env, wait_until
+from tests.runtime.helpers import REPO, Process, child_env, wait_matched, wait_until
 
 pytestmark = pytest.mark.multiprocess
 
@@ -88,7 +88,7 @@ def test_recorder_kill9_loses_about_a_second_recover_and_next_segment(router, op
     try:
         assert first.wait_for_log("recorder writing", 20), first.log_text()
         world = World(open_client("world"), fleet)
-        time.sleep(SETTLE_S)
+        assert wait_matched(world.truth, world.meta), "the recorder's subscriptions never reached the world"
         world.publish_for(4.0)
         sent_first = world.k
     finally:
@@ -116,7 +116,7 @@ def test_recorder_kill9_loses_about_a_second_recover_and_next_segment(router, op
     try:
         assert second.wait_for_log("recorder writing", 20), second.log_text()
         assert "run.001.mcap" in second.log_text()
-        time.sleep(SETTLE_S)
+        assert wait_matched(world.truth, world.meta), "the restarted recorder's subscriptions never reached the world"
         world.publish_for(2.0)
     finally:
         code = second.stop(signal.SIGTERM)
