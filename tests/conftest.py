@@ -1,6 +1,8 @@
-"""Suite-wide rules, enforced: a test that starts a process or opens a Zenoh session is marked.
+"""Suite-wide fixtures and rules.
 
-The fast stage (``-m "not (multiprocess or browser or docker)"``) must not start OS processes,
+Each test leaves the root logger as it found it (:func:`_logging_restored`).
+
+A test that starts a process or opens a Zenoh session is marked, enforced. The fast stage (``-m "not (multiprocess or browser or docker)"``) must not start OS processes,
 routers, browsers or containers: those tests carry the ``multiprocess`` (or ``browser`` /
 ``docker``) marker, so CI runs them in the second stage and a newcomer's quick run stays quick.
 For every test without one of those markers, starting a process (``subprocess``,
@@ -11,6 +13,7 @@ at that call, naming what it started and the marker to add.
 from __future__ import annotations
 
 import _posixsubprocess
+import logging
 import os
 import subprocess
 from collections.abc import Iterator
@@ -19,6 +22,22 @@ from typing import Any
 import pytest
 
 PROCESS_MARKERS = ("multiprocess", "browser", "docker")
+
+
+@pytest.fixture(autouse=True)
+def _logging_restored() -> Iterator[None]:
+    """Each test leaves the root logger as it found it.
+
+    ``phalanx.cli.setup_logging`` points the root handler at the ``sys.stderr`` of the moment,
+    which under typer's ``CliRunner`` is a capture stream closed when the call returns; a later
+    test's log lines would then fail in ``emit`` ("--- Logging error ---" and a traceback on the
+    real stderr) instead of reaching pytest's capture.
+    """
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
 
 
 class UnmarkedProcessError(RuntimeError):

@@ -47,7 +47,7 @@ from phalanx.analysis import health
 from phalanx.core.motion import motion_basis, motion_from_sigmas
 from phalanx.errors import InputError
 from phalanx.recording.reader import Recording
-from phalanx.scenario import Scenario
+from phalanx.scenario.schema import Scenario
 from phalanx.wire import keys
 from phalanx.wire.messages import unpack_f32
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from phalanx.analysis import health
 from phalanx.core.shapes import fit_shape
-from phalanx.scenario import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
+from phalanx.scenario.schema import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
 from phalanx.wire.messages import (
     OperatorCommand,
     RangeBearing,

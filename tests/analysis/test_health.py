@@ -12,7 +12,7 @@ from phalanx.analysis import health
 from phalanx.analysis.report import compute_report
 from phalanx.recording import read_recording, stream_messages
 from phalanx.runtime.status import FleetStatus
-from phalanx.scenario import load_scenario
+from phalanx.scenario.load import load_scenario
 from phalanx.sim.lockstep import run_lockstep
 from phalanx.view.state import ViewState
 from phalanx.wire.messages import OperatorCommand, Telemetry, Truth, WorldMeta
