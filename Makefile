@@ -42,7 +42,7 @@ format: dev
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
 
-## types: mypy (strict on core, wire, scenario, agents, clock, loop)
+## types: mypy (strict on core, wire, scenario, agents, clock, loop, world, operator, recording, analysis)
 types: dev
 	$(BIN)/mypy
 

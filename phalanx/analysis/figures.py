@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import BoundaryNorm, ListedColormap
@@ -40,7 +42,7 @@ from matplotlib.patches import Circle, Polygon
 from phalanx.analysis import report as rpt
 from phalanx.errors import InputError
 from phalanx.recording.reader import Recording
-from phalanx.scenario.schema import CircleObstacle, RectangleObstacle, WallObstacle
+from phalanx.scenario.schema import CircleObstacle, RectangleObstacle, Scenario, WallObstacle
 
 DPI = 150
 FORMATS = ("png", "pdf", "svg")
@@ -50,14 +52,14 @@ SERIES = "series"  # gid of the per-robot / per-edge lines that a colourbar name
 NAMES = ("errors_tail", "errors_head", "speeds", "muhat", "shape_error", "trajectories", "centroid_drift", "motion")
 
 
-def _figure(size=SIZE, rows: int = 1, sharex: bool = True) -> tuple[Figure, list]:
+def _figure(size: tuple[float, float] = SIZE, rows: int = 1, sharex: bool = True) -> tuple[Figure, list[Axes]]:
     fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, 1, sharex=sharex, squeeze=False)[:, 0]
     return fig, list(axes)
 
 
-def _colors(count: int) -> list:
+def _colors(count: int) -> list[Any]:
     """``count`` colours spread over viridis (its yellow end left out: too light on white)."""
     cmap = colormaps["viridis"]
     if count <= 1:
@@ -65,7 +67,7 @@ def _colors(count: int) -> list:
     return [cmap(0.88 * k / (count - 1)) for k in range(count)]
 
 
-def _key(fig: Figure, axes, labels: list[str], title: str) -> None:
+def _key(fig: Figure, axes: list[Axes], labels: list[str], title: str) -> None:
     """A colourbar naming ``labels`` (one colour each, as :func:`_colors`) beside ``axes``."""
     n = len(labels)
     cmap = ListedColormap(_colors(n))
@@ -78,7 +80,9 @@ def _key(fig: Figure, axes, labels: list[str], title: str) -> None:
     bar.set_label(title)
 
 
-def _legend_or_key(fig: Figure, ax, axes, labels: list[str], title: str, extra_handles: bool = False) -> None:
+def _legend_or_key(
+    fig: Figure, ax: Axes, axes: list[Axes], labels: list[str], title: str, extra_handles: bool = False
+) -> None:
     """A legend for a few series, a colourbar for many (plus a legend of the other artists)."""
     if len(labels) <= LEGEND_MAX:
         ax.legend(fontsize="small", ncol=2 if len(labels) > 4 else 1)
@@ -90,11 +94,11 @@ def _legend_or_key(fig: Figure, ax, axes, labels: list[str], title: str, extra_h
             ax.legend(handles=handles, fontsize="small")
 
 
-def _edge_label(edge) -> str:
+def _edge_label(edge: tuple[int, int]) -> str:
     return f"{edge[0]}-{edge[1]}"
 
 
-def _settle_line(ax, recording: Recording, report: rpt.Report) -> None:
+def _settle_line(ax: Axes, recording: Recording, report: rpt.Report) -> None:
     if report.settling_time_s is not None:
         ax.axvline(recording.truth.t[0] + report.settling_time_s, color="k", ls=":", lw=1.0, label="settled")
 
@@ -158,7 +162,9 @@ def _speeds_figure(recording: Recording) -> Figure:
     return fig
 
 
-def _estimate_series(recording: Recording, edge, by: list[int], estimator):
+def _estimate_series(
+    recording: Recording, edge: tuple[int, int], by: list[int], estimator: int | None
+) -> tuple[np.ndarray, np.ndarray]:
     """``(t, estimate of mu)`` for one edge: the estimator's, or tail's minus head's (on tail's ticks)."""
     i, j = edge
     if len(by) == 2:
@@ -168,6 +174,8 @@ def _estimate_series(recording: Recording, edge, by: list[int], estimator):
             return np.zeros(0), np.zeros(0)
         ok = np.isfinite(head)
         return t, tail - np.interp(t, th[ok], head[ok]) if ok.sum() >= 2 else np.full(len(t), np.nan)
+    if estimator is None:  # nobody estimates the edge
+        return np.zeros(0), np.zeros(0)
     other = j if estimator == i else i
     return rpt.telemetry_column(recording, estimator, other, "muhat")
 
@@ -251,7 +259,7 @@ def _shape_error_figure(recording: Recording, report: rpt.Report) -> Figure:
     return fig
 
 
-def _draw_obstacles(ax, scenario) -> None:
+def _draw_obstacles(ax: Axes, scenario: Scenario) -> None:
     for ob in scenario.obstacles:
         if isinstance(ob, CircleObstacle):
             ax.add_patch(Circle(ob.center_m, ob.radius_m, color="0.6", alpha=0.6))
@@ -274,7 +282,11 @@ def _trajectories_figure(recording: Recording) -> Figure:
     colors = _colors(recording.n)
     for idx in range(recording.n):
         ax.plot(truth.positions[:, idx, 0], truth.positions[:, idx, 1], lw=0.8, color=colors[idx])
-    for row, style, label in ((0, dict(ls="--", color="0.45"), "start"), (-1, dict(ls="-", color="k"), "end")):
+    styles: tuple[tuple[int, dict[str, Any], str], ...] = (
+        (0, dict(ls="--", color="0.45"), "start"),
+        (-1, dict(ls="-", color="k"), "end"),
+    )
+    for row, style, label in styles:
         p = truth.positions[row]
         for a, b in e:
             ax.plot(p[[a, b], 0], p[[a, b], 1], lw=1.0, **style)
@@ -320,11 +332,12 @@ def _drift_figure(recording: Recording, report: rpt.Report) -> Figure:
     _v, _w, disp = rpt.commanded_centroid_motion(recording)
     raw = c - c[i0]
     cmd = disp - disp[i0]
-    for series, style, label in (
+    lines: tuple[tuple[np.ndarray, dict[str, Any], str], ...] = (
         (raw, dict(color="C0", lw=1.2), "centroid displacement (measured)"),
         (cmd, dict(color="C1", lw=1.2, ls="--"), "displacement commanded"),
         (raw - cmd, dict(color="C3", lw=1.4), "drift (measured minus commanded)"),
-    ):
+    )
+    for series, style, label in lines:
         d = np.linalg.norm(series, axis=1) * 100
         d[:i0] = np.nan
         ax.plot(truth.t, d, label=label, **style)

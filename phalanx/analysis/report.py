@@ -39,9 +39,11 @@ frame fitted to the truth at that time and integrated along the truth samples
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import msgspec
 import numpy as np
+from numpy.typing import ArrayLike
 
 from phalanx.analysis import health
 from phalanx.core.motion import motion_basis, motion_from_sigmas
@@ -184,14 +186,14 @@ class Report(msgspec.Struct, kw_only=True):
 # ---------------------------------------------------------------------- helpers (data)
 
 
-def _num(x) -> float | None:
+def _num(x: float | np.floating[Any] | None) -> float | None:
     if x is None:
         return None
     x = float(x)
     return x if math.isfinite(x) else None
 
 
-def _mean(values) -> float | None:
+def _mean(values: ArrayLike) -> float | None:
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     return float(v.mean()) if len(v) else None
@@ -216,7 +218,7 @@ def scale_events(recording: Recording) -> list[tuple[float, int, float, float, f
 
     A command counts from the first time any robot's copy of that ``seq`` was recorded.
     """
-    first: dict[int, tuple] = {}
+    first: dict[int, tuple[float, int, float, float, float, str]] = {}
     for series in recording.operator.values():
         for k in range(len(series)):
             seq = int(series.seq[k])
@@ -233,12 +235,14 @@ def scale_events(recording: Recording) -> list[tuple[float, int, float, float, f
     return sorted(first.values())
 
 
-def _scale_and_rate(events, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _scale_and_rate(
+    events: list[tuple[float, int, float, float, float, str]], t: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """Commanded scale and scale rate [1/s] at times ``t`` [s] (:func:`health.commanded_scale`)."""
     return health.commanded_scale([(t0, s0, target, r) for t0, _seq, s0, target, r, _label in events], t)
 
 
-def commanded_scale(recording: Recording, t) -> np.ndarray:
+def commanded_scale(recording: Recording, t: ArrayLike) -> np.ndarray:
     """The scale the operator commanded at times ``t`` [s] (1 before any command), ramps included."""
     return _scale_and_rate(scale_events(recording), t)[0]
 
@@ -248,14 +252,14 @@ def edge_distances(recording: Recording) -> np.ndarray:
     scenario = _require(recording)
     e = scenario.edge_index()
     p = recording.truth.positions
-    return np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2)
+    return np.asarray(np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2), dtype=float)
 
 
 def desired_distances(recording: Recording) -> np.ndarray:
     """Desired distances (T, m) [m] at the truth samples: ``d_k`` times the commanded scale."""
     scenario = _require(recording)
     s = commanded_scale(recording, recording.truth.t)
-    return s[:, None] * np.asarray(scenario.distances_m)[None, :]
+    return np.asarray(s[:, None] * np.asarray(scenario.distances_m)[None, :], dtype=float)
 
 
 def shape_errors(recording: Recording) -> np.ndarray:
@@ -288,7 +292,7 @@ def true_discrepancy(recording: Recording) -> np.ndarray:
     roles = edge_roles(scenario)
     first = np.array([r[2] for r in roles]) - 1
     second = np.array([r[3] for r in roles]) - 1
-    return D * (gain[first] - gain[second])[None, :] + (bias[first] - bias[second])[None, :]
+    return np.asarray(D * (gain[first] - gain[second])[None, :] + (bias[first] - bias[second])[None, :], dtype=float)
 
 
 def telemetry_column(recording: Recording, robot: int, neighbor: int, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -333,7 +337,7 @@ def fitted_frames(recording: Recording) -> tuple[np.ndarray, np.ndarray]:
     return Q, angle * det
 
 
-def _commanded_motion(recording: Recording, scenario: Scenario, seq: int):
+def _commanded_motion(recording: Recording, scenario: Scenario, seq: int) -> tuple[np.ndarray, float] | None:
     """Centroid velocity (2,) [m/s; shape frame] and omega [rad/s] the sigmas of ``seq`` command."""
     heard = {}
     for r in range(1, scenario.n + 1):
@@ -675,7 +679,7 @@ def format_report(report: Report) -> str:
         ]
         for s in report.operator_following:
 
-            def f(x, w=6, p=3):
+            def f(x: float | None, w: int = 6, p: int = 3) -> str:
                 return f"{'n/a':>{w}}" if x is None else f"{x:{w}.{p}f}"
 
             lines.append(

@@ -11,6 +11,7 @@ and wraps them in one :class:`~phalanx.wire.messages.OperatorCommand` per robot.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 
 import msgspec
@@ -103,7 +104,13 @@ class OperatorModel:
         return model
 
     def _setup(
-        self, fleet: str, robot_ids: list[int], edges_ids, positions: np.ndarray, limits: LimitsSpec, source: str
+        self,
+        fleet: str,
+        robot_ids: list[int],
+        edges_ids: Iterable[Sequence[int]],
+        positions: np.ndarray,
+        limits: LimitsSpec,
+        source: str,
     ) -> None:
         self.fleet = fleet
         self.robot_ids = list(robot_ids)

@@ -26,6 +26,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import msgspec
 
@@ -242,6 +243,6 @@ def describe(motion: ShapeMotion | None) -> str:
     )
 
 
-def keeper_for(scenario: Scenario, transport: Transport, clock: Clock, **kwargs) -> CommandKeeper:
+def keeper_for(scenario: Scenario, transport: Transport, clock: Clock, **kwargs: Any) -> CommandKeeper:
     """A keeper for ``scenario``'s fleet (its desired shape and graph only)."""
     return CommandKeeper(OperatorModel(scenario), transport, clock, **kwargs)

@@ -21,6 +21,7 @@ import select
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
+from typing import TextIO
 
 from phalanx.operator.commands import ShapeMotion
 
@@ -151,7 +152,9 @@ def _clamp(x: float, lim: float) -> float:
 HELP = "arrows/wasd translate, q/e rotate, +/- scale, space stop, x quit"
 
 
-def run_terminal(teleop: Teleop, send: Callable[[ShapeMotion], object], stdin=None, out=None) -> int:
+def run_terminal(
+    teleop: Teleop, send: Callable[[ShapeMotion], object], stdin: TextIO | None = None, out: TextIO | None = None
+) -> int:
     """Read keys from the terminal in raw mode until x; ``send`` each new motion."""
     stdin = stdin or sys.stdin
     out = out or sys.stderr

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 from functools import cache
-from typing import cast
+from typing import Any, cast
 
 import msgspec
 import numpy as np
@@ -73,11 +73,12 @@ def _schema_text(cls: type) -> bytes:
     return json.dumps(schema, sort_keys=False).encode()
 
 
-def json_schema(cls: type) -> dict:
+def json_schema(cls: type) -> dict[str, Any]:
     """The JSON Schema (a dict) of message type ``cls`` as recorded: float32 fields are arrays of numbers."""
     if cls not in MESSAGE_TYPES:
         raise WireError(f"{cls!r} is not a Phalanx message type; use one of phalanx.wire.messages.MESSAGE_TYPES")
-    return json.loads(_schema_text(cls))
+    schema: dict[str, Any] = json.loads(_schema_text(cls))
+    return schema
 
 
 def json_schema_bytes(cls: type) -> bytes:

@@ -18,15 +18,16 @@ from __future__ import annotations
 
 import logging
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, BinaryIO, NamedTuple
 
 import numpy as np
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+from numpy.typing import ArrayLike
 
 from phalanx.errors import InputError, WireError
 from phalanx.recording import codec
@@ -100,7 +101,7 @@ class _Segment:
             yield from self._linear(f)
 
     @staticmethod
-    def _has_summary(f) -> bool:
+    def _has_summary(f: BinaryIO) -> bool:
         f.seek(-8, 2)
         if f.read(8) != MAGIC:
             return False
@@ -111,7 +112,7 @@ class _Segment:
             return False
         return summary is not None and bool(summary.chunk_indexes)
 
-    def _linear(self, f):
+    def _linear(self, f: BinaryIO) -> Iterator[tuple[Schema | None, Channel, Message]]:
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
         size = f.seek(0, 2)
@@ -276,12 +277,12 @@ class TruthSeries:
     @property
     def speeds(self) -> np.ndarray:
         """Speed of each robot (T, n) [m/s]."""
-        return np.linalg.norm(self.velocities, axis=2)
+        return np.asarray(np.linalg.norm(self.velocities, axis=2), dtype=float)
 
     @property
     def centroids(self) -> np.ndarray:
         """Centroid of the fleet (T, 2) [m; world frame]."""
-        return self.positions.mean(axis=1)
+        return np.asarray(self.positions.mean(axis=1), dtype=float)
 
 
 @dataclass(frozen=True, eq=False)
@@ -427,12 +428,12 @@ class Recording:
     def n(self) -> int:
         return len(self.robots)
 
-    def to_t(self, log_time_ns) -> np.ndarray:
+    def to_t(self, log_time_ns: ArrayLike) -> np.ndarray:
         """Log times [ns] as times on the recording's axis [s; world clock]."""
         return (np.asarray(log_time_ns, dtype=np.int64) - self.time_origin_ns) / 1e9
 
 
-def _f(values) -> np.ndarray:
+def _f(values: ArrayLike) -> np.ndarray:
     return np.asarray(values, dtype=float)
 
 
@@ -471,7 +472,7 @@ def _truth_series(items: list[tuple[int, Truth]], n_hint: int | None, problems: 
     )
 
 
-def _fill_columns(arr: np.ndarray, rows: list[int], cols: list[int], values: list, f32: bool) -> None:
+def _fill_columns(arr: np.ndarray, rows: list[int], cols: list[int], values: list[Any], f32: bool) -> None:
     """``arr[row, cols] = value`` for each row and its value (float32 bytes if ``f32``, else a
     sequence); a value whose length does not fit ``cols`` leaves its row as it was."""
     if not cols:
@@ -486,7 +487,9 @@ def _fill_columns(arr: np.ndarray, rows: list[int], cols: list[int], values: lis
             arr[row, cols] = unpack_f32(v) if f32 else v
 
 
-def _telemetry_series(robot: int, items: list[tuple[int, Telemetry]], to_t) -> TelemetrySeries:
+def _telemetry_series(
+    robot: int, items: list[tuple[int, Telemetry]], to_t: Callable[[ArrayLike], np.ndarray]
+) -> TelemetrySeries:
     neighbors: list[int] = []
     for _, m in items:
         for j in m.neighbors:
@@ -552,7 +555,7 @@ class _Kept:
 
     __slots__ = ("items", "stride", "seen")
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.items: list[tuple[int, object]] = []
         self.stride = 1
         self.seen = 0
@@ -635,7 +638,7 @@ class RecordingBuilder:
             problems.append(
                 f"{topic}: {self._counts[topic]} messages, every {stride}th kept (max_per_key={self.max_per_key})"
             )
-        by_kind: dict[str, list] = defaultdict(list)
+        by_kind: dict[str, list[tuple[int | None, int, object]]] = defaultdict(list)
         for topic, k in self._kept.items():
             try:
                 f, kind, robot = keys.parse(topic)
@@ -712,7 +715,7 @@ def read_recording(path: str | Path, include_scans: bool = False, max_per_key: i
 def _assemble(
     path: Path,
     fleet: str,
-    by_kind: dict[str, list],
+    by_kind: dict[str, list[tuple[int | None, int, object]]],
     counts: dict[str, int],
     start_ns: int,
     end_ns: int,
@@ -739,22 +742,25 @@ def _assemble(
     else:
         origin = start_ns
 
-    def to_t(log_ns):
+    def to_t(log_ns: ArrayLike) -> np.ndarray:
         return (np.asarray(log_ns, dtype=np.int64) - origin) / 1e9
 
-    per_robot: dict[str, dict[int, list]] = {k: defaultdict(list) for k in ("telemetry", "cmd", "op", "scan")}
+    per_robot: dict[str, dict[int, list[tuple[int, Any]]]] = {
+        k: defaultdict(list) for k in ("telemetry", "cmd", "op", "scan")
+    }
     for kind in per_robot:
         for robot, ns, m in by_kind[kind]:
-            per_robot[kind][robot].append((ns, m))
+            if robot is not None:  # per-robot kinds always carry their robot's id
+                per_robot[kind][robot].append((ns, m))
 
     telemetry = {r: _telemetry_series(r, items, to_t) for r, items in sorted(per_robot["telemetry"].items())}
     commands = {}
     for r, items in sorted(per_robot["cmd"].items()):
-        ns = np.array([n for n, _ in items], dtype=np.int64)
+        cmd_ns = np.array([n for n, _ in items], dtype=np.int64)
         commands[r] = CommandSeries(
             robot=r,
-            t=to_t(ns),
-            log_time_ns=ns,
+            t=to_t(cmd_ns),
+            log_time_ns=cmd_ns,
             stamp=_f([m.stamp for _, m in items]),
             seq=np.array([m.seq for _, m in items], dtype=np.int64),
             vx=_f([m.vx for _, m in items]),
@@ -762,12 +768,12 @@ def _assemble(
         )
     operator = {}
     for r, items in sorted(per_robot["op"].items()):
-        ns = np.array([n for n, _ in items], dtype=np.int64)
+        op_ns = np.array([n for n, _ in items], dtype=np.int64)
         msgs = [m for _, m in items]
         operator[r] = OperatorSeries(
             robot=r,
-            t=to_t(ns),
-            log_time_ns=ns,
+            t=to_t(op_ns),
+            log_time_ns=op_ns,
             seq=np.array([m.seq for m in msgs], dtype=np.int64),
             scale=_f([m.scale for m in msgs]),
             scale_target=_f([m.scale_target for m in msgs]),

@@ -111,7 +111,7 @@ class McapRecorder:
     def __enter__(self) -> McapRecorder:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     # ------------------------------------------------------------------ writing

@@ -20,9 +20,11 @@ does not depend on how a caller splits time into calls.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 _TICK_TOLERANCE = 1e-9
 
@@ -70,14 +72,22 @@ class Motion:
     stop: np.ndarray
 
     @staticmethod
-    def at_rest(positions) -> Motion:
+    def at_rest(positions: ArrayLike) -> Motion:
         """Robots standing still at ``positions`` (n, 2) [m; world frame] from time 0."""
         p = np.array(positions, dtype=float).reshape(-1, 2)
         n = len(p)
         return Motion(np.zeros(n), p, np.zeros((n, 2)), np.full(n, np.inf))
 
 
-def track(anchor_x, anchor_y, vx, vy, start, stop, t) -> tuple[np.ndarray, np.ndarray]:
+def track(
+    anchor_x: np.ndarray,
+    anchor_y: np.ndarray,
+    vx: np.ndarray,
+    vy: np.ndarray,
+    start: np.ndarray,
+    stop: np.ndarray,
+    t: np.ndarray | float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Straight-line motion held until ``stop``: ``x = anchor_x + vx * (min(t, stop) - start)``.
 
     Arguments broadcast: anchors [m], velocities [m/s], ``start``, ``stop`` and ``t`` [s], with
@@ -87,11 +97,11 @@ def track(anchor_x, anchor_y, vx, vy, start, stop, t) -> tuple[np.ndarray, np.nd
     return anchor_x + vx * moved, anchor_y + vy * moved
 
 
-def positions_at(motion: Motion, t) -> np.ndarray:
+def positions_at(motion: Motion, t: ArrayLike) -> np.ndarray:
     """Positions [m; world frame] at time ``t`` [s]: (n, 2) for a scalar, (k, n, 2) for times (k,)."""
     if np.ndim(t) == 0:
-        moved = np.minimum(t, motion.stop) - motion.start
-        return motion.anchor + motion.velocity * moved[:, None]
+        moved = np.minimum(float(np.asarray(t)), motion.stop) - motion.start
+        return np.asarray(motion.anchor + motion.velocity * moved[:, None], dtype=float)
     tt = np.asarray(t, dtype=float)
     tk = tt.reshape(-1, 1)
     x, y = track(
@@ -106,15 +116,21 @@ def positions_at(motion: Motion, t) -> np.ndarray:
     return np.stack([x, y], axis=-1)
 
 
-def velocities_at(motion: Motion, t) -> np.ndarray:
+def velocities_at(motion: Motion, t: ArrayLike) -> np.ndarray:
     """Velocities [m/s; world frame] in force at time ``t`` [s]: (n, 2), or (k, n, 2) for times (k,)."""
     if np.ndim(t) == 0:
-        return motion.velocity * (t < motion.stop)[:, None]
+        return np.asarray(motion.velocity * (float(np.asarray(t)) < motion.stop)[:, None], dtype=float)
     moving = np.asarray(t, dtype=float).reshape(-1, 1) < motion.stop[None, :]
     return motion.velocity[None, :, :] * moving[:, :, None]
 
 
-def relatch(motion: Motion, robots, t_latch: float, velocity, stop) -> Motion:
+def relatch(
+    motion: Motion,
+    robots: Sequence[int],
+    t_latch: float,
+    velocity: Sequence[tuple[float, float]],
+    stop: Sequence[float],
+) -> Motion:
     """Latch new world-frame ``velocity`` (r, 2) [m/s] for ``robots`` (r,) indices at time ``t_latch`` [s].
 
     Each one's new anchor is where the old motion put it at ``t_latch``; ``stop`` (r,) [s] gives

@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from phalanx.scenario.schema import BodySpec, CircleObstacle, LidarSpec, Obstacle, RectangleObstacle, WallObstacle
 
@@ -79,7 +80,15 @@ def obstacles_from_spec(obstacles: list[Obstacle]) -> Obstacles:
 # starts inside the shape.
 
 
-def ray_circles(ox, oy, dx, dy, cx, cy, radius) -> np.ndarray:
+def ray_circles(
+    ox: np.ndarray,
+    oy: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    radius: np.ndarray | float,
+) -> np.ndarray:
     """Distance along each ray to where it enters each circle (centre ``cx, cy``, ``radius``)."""
     wx = cx - ox
     wy = cy - oy
@@ -90,7 +99,18 @@ def ray_circles(ox, oy, dx, dy, cx, cy, radius) -> np.ndarray:
     return np.where((disc >= 0.0) & (near > 0.0), near, np.inf)
 
 
-def ray_rectangles(ox, oy, dx, dy, cx, cy, ux, uy, half_length, half_width) -> np.ndarray:
+def ray_rectangles(
+    ox: np.ndarray,
+    oy: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    ux: np.ndarray,
+    uy: np.ndarray,
+    half_length: np.ndarray,
+    half_width: np.ndarray,
+) -> np.ndarray:
     """Distance to where each ray enters each rectangle (slab method).
 
     The rectangle is centred at ``cx, cy``, its length axis along the unit vector ``ux, uy``
@@ -115,7 +135,16 @@ def ray_rectangles(ox, oy, dx, dy, cx, cy, ux, uy, half_length, half_width) -> n
     return np.where((t_out >= t_in) & (t_in > 0.0), t_in, np.inf)
 
 
-def ray_segments(ox, oy, dx, dy, x0, y0, x1, y1) -> np.ndarray:
+def ray_segments(
+    ox: np.ndarray,
+    oy: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    x0: np.ndarray,
+    y0: np.ndarray,
+    x1: np.ndarray,
+    y1: np.ndarray,
+) -> np.ndarray:
     """Distance along each ray to where it crosses each segment from ``(x0, y0)`` to ``(x1, y1)``."""
     ex = x1 - x0
     ey = y1 - y0
@@ -129,7 +158,7 @@ def ray_segments(ox, oy, dx, dy, x0, y0, x1, y1) -> np.ndarray:
     return np.where(ok, t, np.inf)
 
 
-def obstacle_ranges(ox, oy, dx, dy, obstacles: Obstacles) -> np.ndarray:
+def obstacle_ranges(ox: ArrayLike, oy: ArrayLike, dx: ArrayLike, dy: ArrayLike, obstacles: Obstacles) -> np.ndarray:
     """Nearest obstacle hit along each ray (r,) [m], inf if none. Ray components are (r,)."""
     ox, oy, dx, dy = (np.asarray(a, dtype=float).reshape(-1, 1) for a in (ox, oy, dx, dy))
     best = np.full(ox.shape[0], np.inf)
@@ -180,7 +209,7 @@ def beam_angles(heading: float, beams: int) -> np.ndarray:
     return heading + (2.0 * math.pi / beams) * np.arange(beams)
 
 
-def sweep_geometry(heading: float, beams: int, target_headings, body: BodySpec) -> SweepGeometry:
+def sweep_geometry(heading: float, beams: int, target_headings: ArrayLike, body: BodySpec) -> SweepGeometry:
     """The :class:`SweepGeometry` of a sensor with ``heading`` [rad] against targets' headings (m,) [rad]."""
     ang = beam_angles(heading, beams)
     dx, dy = np.cos(ang), np.sin(ang)
@@ -207,7 +236,14 @@ def sweep_geometry(heading: float, beams: int, target_headings, body: BodySpec) 
 
 
 def cast_sweep(
-    ox, oy, px, py, geometry: SweepGeometry, body: BodySpec, obstacles: Obstacles, chassis_hit=None
+    ox: np.ndarray,
+    oy: np.ndarray,
+    px: np.ndarray,
+    py: np.ndarray,
+    geometry: SweepGeometry,
+    body: BodySpec,
+    obstacles: Obstacles,
+    chassis_hit: np.ndarray | None = None,
 ) -> np.ndarray:
     """True ranges (b,) [m] of one sweep's b beams; inf where nothing is hit.
 
@@ -243,10 +279,16 @@ def cast_sweep(
     best = hit.min(axis=0, initial=np.inf)
     if not obstacles.empty:
         best = np.minimum(best, obstacle_ranges(ox, oy, g.beam_dx, g.beam_dy, obstacles))
-    return best
+    return np.asarray(best, dtype=float)
 
 
-def measure(true_ranges, scale_error, bias, lidar: LidarSpec, normals) -> np.ndarray:
+def measure(
+    true_ranges: ArrayLike,
+    scale_error: np.ndarray | float,
+    bias: np.ndarray | float,
+    lidar: LidarSpec,
+    normals: np.ndarray,
+) -> np.ndarray:
     """The sensor's reading of true ranges (r,) [m]: scale error, bias, noise, range limits.
 
     ``measured = true * (1 + scale_error) + bias + noise`` with
@@ -267,13 +309,13 @@ def ideal(
     ox: float,
     oy: float,
     heading: float,
-    tx,
-    ty,
+    tx: ArrayLike,
+    ty: ArrayLike,
     scale_error: float,
     bias: float,
     lidar: LidarSpec,
-    range_normals,
-    bearing_normals,
+    range_normals: np.ndarray,
+    bearing_normals: np.ndarray,
     bearing_sigma_rad: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ideal sensor: ranges (k,) [m] and bearings (k,) [rad; body frame, in (-pi, pi]] of k targets.

@@ -31,8 +31,10 @@ output depends on the seed and the command times, not on how ``advance`` calls s
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from phalanx.scenario.schema import Scenario, scenario_to_json
 from phalanx.wire.messages import (
@@ -197,7 +199,7 @@ class World:
         """The desired shape, graph and limits, for the operator (:func:`fleet_shape`)."""
         return fleet_shape(self._scenario, self._time)
 
-    def snapshot(self) -> dict:
+    def snapshot(self) -> dict[str, Any]:
         """The state a restarted world resumes from: world time [s], positions (n, 2) [m; world],
         scan sequence numbers. JSON-ready; see :meth:`restore`."""
         return {
@@ -207,7 +209,7 @@ class World:
             "seq": list(self._seq),
         }
 
-    def restore(self, snap: dict) -> None:
+    def restore(self, snap: dict[str, Any]) -> None:
         """Resume from :meth:`snapshot`: robots at rest at its positions at its world time.
 
         Commands in flight are not restored (the motor watchdog would have stopped them);
@@ -256,7 +258,7 @@ class World:
             )
         self._pending[cmd.robot - 1] = (float(cmd.vx), float(cmd.vy), self._time)
 
-    def teleport(self, robot: int, position) -> None:
+    def teleport(self, robot: int, position: ArrayLike) -> None:
         """Put robot ``robot`` (id) at ``position`` (2,) [m; world frame], at rest, from the last
         physics tick on (a fault for tests: a robot kicked away from its neighbours)."""
         if not 1 <= robot <= self._n:

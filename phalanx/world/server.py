@@ -27,10 +27,10 @@ import msgspec
 import numpy as np
 
 from phalanx.clock import Clock
-from phalanx.loop import run_loops
+from phalanx.loop import Loop, run_loops
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
-from phalanx.wire.messages import Truth, VelocityCommand
+from phalanx.wire.messages import Message, Truth, VelocityCommand
 from phalanx.wire.transport import Transport
 from phalanx.world.model import World
 
@@ -198,7 +198,7 @@ class WorldServer:
         except OSError as exc:  # a full disk must not stop the physics
             log.warning("world snapshot failed path=%s error=%s", self.snapshot_path, exc)
 
-    def _put(self, key: str, msg) -> None:
+    def _put(self, key: str, msg: Message) -> None:
         try:
             self.transport.publish(key, encode(msg))
         except Exception as exc:  # noqa: BLE001 - a transport hiccup must not stop the physics
@@ -212,7 +212,7 @@ class WorldServer:
         return self.stats
 
 
-def _log_error(loop, exc: Exception) -> None:
+def _log_error(loop: Loop, exc: Exception) -> None:
     log.error("world step failed: %s", exc, exc_info=exc)
 
 
