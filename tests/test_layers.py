@@ -17,21 +17,39 @@ ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "core": {"errors"},
     "clock": set(),
+    "seeding": set(),
     "loop": {"clock"},
     "scenario": {"core", "errors"},
     "wire": {"errors", "core"},
-    "world": {"core", "errors", "scenario", "wire", "clock", "loop"},
-    "agents": {"core", "errors", "scenario.agent_config", "wire", "clock", "loop"},
-    "operator": {"core", "errors", "scenario", "wire", "clock", "loop"},
+    "roles": {"errors", "wire"},
+    "build": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles", "world", "agents", "operator"},
+    "world": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles"},
+    "agents": {"seeding", "core", "errors", "scenario.agent_config", "wire", "clock", "loop", "roles"},
+    "operator": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles"},
     "recording": {
         "errors",
         "wire",
+        "roles",
         "scenario",
         "core",
     },  # the reader resolves world/meta's scenario JSON; the Foxglove scene fits the shape
     "analysis": {"core", "errors", "scenario", "wire", "recording"},
-    "sim": {"core", "errors", "scenario", "wire", "clock", "loop", "world", "agents", "operator", "recording"},
-    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},
+    "sim": {
+        "seeding",
+        "core",
+        "errors",
+        "scenario",
+        "wire",
+        "clock",
+        "loop",
+        "roles",
+        "build",
+        "world",
+        "agents",
+        "operator",
+        "recording",
+    },
+    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "roles", "operator", "recording", "analysis"},
     "runtime": {"*"},
     "cli": {"*"},
     "__main__": {"cli", "runtime"},  # runtime.supervisor: a child adopts parent death first
@@ -39,9 +57,9 @@ ALLOWED: dict[str, set[str]] = {
 }
 # third-party modules only some layers may touch
 RESTRICTED = {
-    "zenoh": {"runtime"},
+    "zenoh": {"runtime", "cli/options.py"},  # the command line: only to name an unreachable router
     "matplotlib": {"analysis"},
-    "typer": {"cli", "runtime"},
+    "typer": {"cli"},
     "rich": {"cli", "runtime"},
     "mcap": {"recording", "runtime"},
 }
@@ -62,6 +80,10 @@ def imports(path: pathlib.Path) -> list[tuple[int, str, bool]]:
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             out += [(node.lineno, a.name, id(node) in top) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module == "phalanx":
+            out += [
+                (node.lineno, f"phalanx.{a.name}", id(node) in top) for a in node.names
+            ]  # from phalanx import roles
         elif isinstance(node, ast.ImportFrom) and node.level == 0:
             out.append((node.lineno, node.module or "", id(node) in top))
     return out
@@ -76,8 +98,8 @@ def test_every_import_goes_down_the_layer_table(path):
     assert layer in ALLOWED, (
         f"{path.relative_to(PACKAGE)}: layer {layer!r} is not in the table; add it here and in docs/ARCHITECTURE.md"
     )
-    allowed = ALLOWED[layer]
     rel = str(path.relative_to(PACKAGE))
+    allowed = ALLOWED[layer]
     for line, module, _ in imports(path):
         root, *rest = module.split(".")
         if root == "phalanx" and rest:

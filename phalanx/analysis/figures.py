@@ -41,7 +41,7 @@ from matplotlib.patches import Circle, Polygon
 
 from phalanx.analysis import report as rpt
 from phalanx.errors import InputError
-from phalanx.recording.reader import Recording
+from phalanx.recording.model import Recording
 from phalanx.scenario.schema import CircleObstacle, RectangleObstacle, Scenario, WallObstacle
 
 DPI = 150
