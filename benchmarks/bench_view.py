@@ -30,7 +30,7 @@ from phalanx.view.server import ViewServer
 from phalanx.wire.messages import Scan, Telemetry, Truth, WorldMeta, pack_f32
 
 
-def main() -> None:
+def main() -> None:  # noqa: C901 - a benchmark's measurements in the order it prints them
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", type=int, default=16)
     ap.add_argument("--clients", type=int, default=2)

@@ -38,7 +38,7 @@ class Loop(Protocol):
     def wake(self) -> None: ...
 
 
-def run_loops(
+def run_loops(  # noqa: C901 - the one scheduler: wall and simulated time, stop, until and reactive wake-ups share its loop
     loops: Sequence[Loop],
     timebase: Timebase,
     *,

@@ -271,7 +271,7 @@ def _split_arrays(
     return idx.tolist(), rk.tolist(), gaps.tolist(), brk.tolist()
 
 
-def detect_circles(
+def detect_circles(  # noqa: C901 - one vectorised pass over the scan (segment, split, fit, gate); tests/agents/perception_reference.py holds it to a plain reference
     ranges: np.ndarray,
     geometry: ScanGeometry,
     params: PerceptionParams,

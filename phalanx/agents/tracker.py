@@ -184,7 +184,7 @@ class Perception:
         self._measured = measured
         self._has_suspect = np.zeros_like(measured)
 
-    def _update_lidar(self, msg: LidarSweep, received_at: float) -> None:
+    def _update_lidar(self, msg: LidarSweep, received_at: float) -> None:  # noqa: C901 - one scan's association steps in the order they run, each a branch on what the scan held
         if self._first_scan_at is None:
             self._first_scan_at = received_at
         ranges = msg.ranges

@@ -559,49 +559,7 @@ def compute_report(
             )
         )
 
-    per_robot = []
-    for idx, r in enumerate(recording.robots):
-        tel = recording.telemetry.get(r)
-        cmds = recording.commands.get(r)
-        if tel is not None and len(tel):
-            span = float(tel.t[-1] - tel.t[0])
-            rate = (len(tel) - 1) / span if span > 0 else None
-            lost = _num(health.lost_neighbours(tel.tracked))
-            by_nbr = dict(zip(map(str, tel.neighbors), map(float, health.lost_neighbours_each(tel.tracked))))
-            whole = keys.telemetry(scenario.fleet, r) not in recording.decimated and bool(np.all(tel.tick >= 0))
-            per_robot.append(
-                RobotReport(
-                    robot=r,
-                    ticks=len(tel),
-                    commands=len(cmds) if cmds is not None else 0,
-                    tick_rate_hz=_num(rate),
-                    tick_period_mean_s=_mean(tel.tick_period),
-                    compute_time_mean_s=_mean(tel.compute_time),
-                    compute_time_max_s=_num(np.max(tel.compute_time)),
-                    dropped=int(tel.dropped[-1]),
-                    lost_fraction=lost,
-                    lost_fraction_by_neighbor=by_nbr,
-                    final_speed_m_s=_num(mean_speed[idx]),
-                    telemetry_gaps=health.telemetry_gaps(tel.tick) if whole else None,
-                    on_time_fraction=_mean(health.ticks_on_time(tel.tick_period, scenario.agent.rate_hz)),
-                )
-            )
-        else:
-            per_robot.append(
-                RobotReport(
-                    robot=r,
-                    ticks=0,
-                    commands=len(cmds) if cmds is not None else 0,
-                    tick_rate_hz=None,
-                    tick_period_mean_s=None,
-                    compute_time_mean_s=None,
-                    compute_time_max_s=None,
-                    dropped=0,
-                    lost_fraction=None,
-                    lost_fraction_by_neighbor={},
-                    final_speed_m_s=_num(mean_speed[idx]),
-                )
-            )
+    per_robot = [_robot_report(recording, scenario, r, _num(mean_speed[idx])) for idx, r in enumerate(recording.robots)]
 
     return Report(
         fleet=scenario.fleet,
@@ -630,6 +588,46 @@ def compute_report(
         edges=edges,
         per_robot=per_robot,
         operator_following=_operator_following(recording, scenario, transient_s, ok),
+    )
+
+
+def _robot_report(recording: Recording, scenario: Scenario, r: int, final_speed: float | None) -> RobotReport:
+    """Robot ``r``'s :class:`RobotReport` from its telemetry and commands (``final_speed`` [m/s] from the truth)."""
+    tel = recording.telemetry.get(r)
+    cmds = recording.commands.get(r)
+    commands = len(cmds) if cmds is not None else 0
+    if tel is None or not len(tel):
+        return RobotReport(
+            robot=r,
+            ticks=0,
+            commands=commands,
+            tick_rate_hz=None,
+            tick_period_mean_s=None,
+            compute_time_mean_s=None,
+            compute_time_max_s=None,
+            dropped=0,
+            lost_fraction=None,
+            lost_fraction_by_neighbor={},
+            final_speed_m_s=final_speed,
+        )
+    span = float(tel.t[-1] - tel.t[0])
+    rate = (len(tel) - 1) / span if span > 0 else None
+    by_nbr = dict(zip(map(str, tel.neighbors), map(float, health.lost_neighbours_each(tel.tracked))))
+    whole = keys.telemetry(scenario.fleet, r) not in recording.decimated and bool(np.all(tel.tick >= 0))
+    return RobotReport(
+        robot=r,
+        ticks=len(tel),
+        commands=commands,
+        tick_rate_hz=_num(rate),
+        tick_period_mean_s=_mean(tel.tick_period),
+        compute_time_mean_s=_mean(tel.compute_time),
+        compute_time_max_s=_num(np.max(tel.compute_time)),
+        dropped=int(tel.dropped[-1]),
+        lost_fraction=_num(health.lost_neighbours(tel.tracked)),
+        lost_fraction_by_neighbor=by_nbr,
+        final_speed_m_s=final_speed,
+        telemetry_gaps=health.telemetry_gaps(tel.tick) if whole else None,
+        on_time_fraction=_mean(health.ticks_on_time(tel.tick_period, scenario.agent.rate_hz)),
     )
 
 

@@ -131,7 +131,7 @@ def _anchor_quality(p: np.ndarray, v: int, a: int, b: int) -> float:
     return quality
 
 
-def auto_assignment(edges: npt.ArrayLike, positions: npt.ArrayLike) -> np.ndarray:
+def auto_assignment(edges: npt.ArrayLike, positions: npt.ArrayLike) -> np.ndarray:  # noqa: C901 - the leader / first-follower / followers order step by step, as its docstring states it
     """A valid assignment (m, 2) by a leader / first-follower / followers order.
 
     Each robot after the first two controls two edges to robots placed before it (chosen as the

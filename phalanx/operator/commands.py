@@ -195,7 +195,7 @@ class LimitError(InputError):
     """A command beyond the fleet's ``[limits]`` (the message names the limit and the fix)."""
 
 
-def within_limits(
+def within_limits(  # noqa: C901 - one branch per limit (speed, turn, scale, scale rate) in check and clamp modes, each naming its limit
     motion: ShapeMotion, limits: LimitsSpec, *, clamp: bool = False, from_scale: float | None = None
 ) -> ShapeMotion:
     """``motion`` if it is finite and within ``limits``; else a :class:`LimitError` naming the

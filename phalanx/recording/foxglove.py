@@ -114,7 +114,7 @@ class FoxgloveState:
         self.frames: dict[int, str] = {}
 
 
-def convert(state: FoxgloveState, fleet: str, msg: object, log_time_ns: int) -> Iterator[tuple[str, FoxgloveMessage]]:
+def convert(state: FoxgloveState, fleet: str, msg: object, log_time_ns: int) -> Iterator[tuple[str, FoxgloveMessage]]:  # noqa: C901 - a dispatch on the message type, one short branch per Foxglove channel
     """The Foxglove messages ``(topic, message)`` for one Phalanx message at ``log_time_ns``."""
     ts = _stamp(log_time_ns)
     if isinstance(msg, WorldMeta):

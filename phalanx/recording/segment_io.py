@@ -87,7 +87,7 @@ class SegmentRecords:
             return False
         return summary is not None and bool(summary.chunk_indexes)
 
-    def _linear(self, f: BinaryIO) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    def _linear(self, f: BinaryIO) -> Iterator[tuple[Schema | None, Channel, Message]]:  # noqa: C901 - one branch per MCAP record type while streaming, and the torn tail
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
         size = f.seek(0, 2)

@@ -408,7 +408,7 @@ def write_report(recording: Path) -> str:
     return format_report(rep)
 
 
-def up(opts: LaunchOptions) -> int:
+def up(opts: LaunchOptions) -> int:  # noqa: C901 - the run's life in order: start, supervise, status, stop, report, verdict
     """Run a fleet until ``opts.duration_s`` or SIGINT/SIGTERM; returns the exit status.
 
     Dead children are restarted (:mod:`phalanx.runtime.supervisor`, unless ``opts.restart`` is

@@ -358,7 +358,7 @@ class FailedLoginWatch:
         with self._lock:
             return self._pending
 
-    def poll(self, now: float | None = None) -> None:
+    def poll(self, now: float | None = None) -> None:  # noqa: C901 - one pass over the TCP table counting each state and session change
         """One look at the TCP table (the thread calls this every ``interval_s``)."""
         now = time.monotonic() if now is None else now
         if self._window_start is None:

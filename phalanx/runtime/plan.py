@@ -491,7 +491,7 @@ def _duration(s: float) -> str:
     return f"{s:g}s"
 
 
-def compose_document(
+def compose_document(  # noqa: C901 - one branch per Compose key a process may carry
     plan: FleetPlan,
     *,
     build_context: str = "..",

@@ -54,7 +54,7 @@ def _operator_link(transport: ZenohTransport, clock: WallClock) -> Callable[[Sce
     return make_link
 
 
-def run_view(
+def run_view(  # noqa: C901 - the shell's set-up and teardown in order: sessions, subscriptions, server, wait
     credentials: Path,
     stop: threading.Event,
     *,

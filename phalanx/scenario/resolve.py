@@ -28,7 +28,7 @@ from phalanx.scenario.schema import (
 from phalanx.scenario.validate import decode_scenario_data
 
 
-def _build_shape(f: FormationSpec, rng: np.random.Generator, source: str) -> core_shapes.Shape:
+def _build_shape(f: FormationSpec, rng: np.random.Generator, source: str) -> core_shapes.Shape:  # noqa: C901 - one branch per shape kind and its field checks
     try:
         if f.shape != "custom":
             if f.positions_m is not None or f.edges is not None or f.distances_m is not None:
@@ -88,7 +88,7 @@ def _build_shape(f: FormationSpec, rng: np.random.Generator, source: str) -> cor
         raise ScenarioError("formation", str(exc), source) from None
 
 
-def _assignment(scn: ScenarioFile, shape: core_shapes.Shape, source: str) -> np.ndarray:
+def _assignment(scn: ScenarioFile, shape: core_shapes.Shape, source: str) -> np.ndarray:  # noqa: C901 - one branch per estimator mode and its checks
     mode = scn.estimators.mode
     m = len(shape.edges)
     if mode == "off":
@@ -197,7 +197,7 @@ def _numpy_scalar(obj: Any) -> Any:
     raise NotImplementedError(f"{type(obj).__name__} is not a scenario value")
 
 
-def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
+def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:  # noqa: C901 - the resolution steps in their documented order, each raising its own field's error
     """Fill seeded defaults, build the shape, check everything, and return a :class:`Scenario`."""
     # The declared ranges hold for Structs built in code too: check them on the plain data.
     scn = decode_scenario_data(msgspec.to_builtins(scn, enc_hook=_numpy_scalar), source)

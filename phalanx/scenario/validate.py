@@ -117,7 +117,7 @@ def bounds_text(t: Any) -> str:
     return " and ".join(f"{word} {_num(v)}" for v, word in words if v is not None)
 
 
-def type_text(t: Any) -> str:
+def type_text(t: Any) -> str:  # noqa: C901 - a dispatch on the schema's type kinds
     """A schema type in words, as the scenario docs and errors name it."""
     t = t.type if isinstance(t, mi.Metadata) else t
     if isinstance(t, mi.FloatType):
@@ -153,7 +153,7 @@ def _bare(t: Any) -> Any:
     return t.type if isinstance(t, mi.Metadata) else t
 
 
-def example_value(t: Any) -> str:
+def example_value(t: Any) -> str:  # noqa: C901 - a dispatch on the schema's type kinds
     t = _bare(t)
     if isinstance(t, (mi.FloatType, mi.IntType)):
         lo = t.ge if t.ge is not None else t.gt
@@ -193,7 +193,7 @@ def declared_choices(cls: type, name: str) -> tuple[Any, ...] | None:
     return None
 
 
-def _locate(
+def _locate(  # noqa: C901 - a walk over the schema's type kinds that names where a value breaks it
     value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, source: str, owner: type | None = None
 ) -> None:
     """Raise ``ScenarioError`` for the first place in ``value`` that type ``t`` refuses; else return."""

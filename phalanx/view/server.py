@@ -347,7 +347,7 @@ def make_token() -> str:
     return secrets.token_urlsafe(18)
 
 
-def _handler_for(server: ViewServer) -> type[BaseHTTPRequestHandler]:
+def _handler_for(server: ViewServer) -> type[BaseHTTPRequestHandler]:  # noqa: C901 - the HTTP handler class with all its routes, one closure over the server
     class Handler(BaseHTTPRequestHandler):
         protocol_version = "HTTP/1.1"
         server_version = "phalanx-view"

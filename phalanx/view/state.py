@@ -232,66 +232,18 @@ class ViewState:
                 if len(p) == 2 * n and len(h) == n:
                     pos, heads = p.reshape(n, 2), h
             out["t"] = None if self._truth is None else _r(self._truth.stamp, 3)
-            scales = []
-            robots = []
-            reasons = []
-            for i, rid in enumerate(ids):
-                hl = self._robots[rid]
-                tm = hl.telemetry
-                row: dict[str, Any] = {"id": rid}
-                if pos is not None and heads is not None:
-                    row.update(x=_r(pos[i, 0]), y=_r(pos[i, 1]), h=_r(heads[i], 4))
-                if tm is None:
-                    row.update(silent=True)
-                    reasons.append(f"robot {rid}: no telemetry yet")
-                else:
-                    age = now - hl.received_at
-                    gaps = health.telemetry_gaps(list(hl.ticks))
-                    on_time = float(np.mean(health.ticks_on_time(list(hl.periods), s.agent.rate_hz)))
-                    m = len(tm.neighbors)
-                    lost = health.lost_neighbours([(t + [False] * m)[:m] for t in hl.tracked]) if m else 0.0
-                    tracked = sum(1 for t in tm.tracked if t)
-                    row.update(
-                        age=_r(age, 2),
-                        silent=age > SILENT_S,
-                        tracked=tracked,
-                        neighbors=len(tm.neighbors),
-                        gaps=_r(100 * gaps, 1),
-                        lost=_r(100 * float(lost), 1),
-                        on_time=_r(100 * on_time, 1),
-                        scale=_r(tm.scale, 4),
-                        operator_seq=tm.operator_seq,
-                        vx=_r(tm.vx, 4),
-                        vy=_r(tm.vy, 4),
-                        dropped=tm.dropped,
-                    )
-                    scales.append(tm.scale)
-                    if age > SILENT_S:
-                        reasons.append(f"robot {rid}: silent for {age:.1f} s")
-                    elif tracked < len(tm.neighbors):
-                        reasons.append(f"robot {rid}: tracks {tracked} of {len(tm.neighbors)} neighbours")
-                if pos is not None and heads is not None and hl.scan is not None:
-                    row["scan"] = self._scan_points(hl.scan, pos[i], heads[i])
-                robots.append(row)
-            out["robots"] = robots
+            reasons: list[str] = []
+            out["robots"] = robots = [
+                self._robot_row(rid, i, pos, heads, now, s.agent.rate_hz, reasons) for i, rid in enumerate(ids)
+            ]
+            scales = [tm.scale for rid in ids if (tm := self._robots[rid].telemetry) is not None]
             if self._scale_commands:
                 scale = float(health.commanded_scale(self._scale_commands, now)[0])
             else:  # no op/K heard: the command as the robots run it
                 scale = float(np.median(scales)) if scales else 1.0
             out["scale"] = _r(scale, 4)
-            edges = []
-            worst: tuple[float, tuple[int, int] | None] = (0.0, None)
-            errors = None if pos is None else health.shape_errors(pos, s.edges, s.distances_m, scale)
-            for k, ((a, b), d) in enumerate(zip(s.edges, s.distances_m)):
-                e: dict[str, Any] = {"a": a, "b": b, "d": _r(d * scale)}
-                if errors is not None:
-                    err = float(errors[k])
-                    e["err"] = _r(err)
-                    if abs(err) > abs(worst[0]):
-                        worst = (err, (a, b))
-                e["muhat"] = [self._muhat(a, b), self._muhat(b, a)]
-                edges.append(e)
-            out["edges"] = edges
+            out["edges"] = edges = self._edge_rows(s, pos, scale)
+            worst = max(edges, key=lambda e: abs(e.get("err", 0.0)), default=None)
             if pos is not None:
                 ghost, theta, c = fit_shape(pos, s.shape_positions() * scale)
                 out["ghost"] = [[_r(x), _r(y)] for x, y in ghost]
@@ -299,11 +251,73 @@ class ViewState:
                 out["centroid"] = [_r(c[0]), _r(c[1])]
             else:
                 reasons.insert(0, "no truth heard yet")
-            if worst[1] is not None and abs(worst[0]) > ERROR_DEGRADED_M:
-                reasons.append(f"edge {worst[1][0]}-{worst[1][1]}: off by {100 * worst[0]:+.1f} cm")
+            if worst is not None and abs(worst.get("err", 0.0)) > ERROR_DEGRADED_M:
+                reasons.append(f"edge {worst['a']}-{worst['b']}: off by {100 * worst['err']:+.1f} cm")
             verdict = "ok" if not reasons else ("down" if all(r.get("silent", False) for r in robots) else "degraded")
             out["health"] = {"verdict": verdict, "reasons": reasons[:6]}
             return out
+
+    def _robot_row(
+        self,
+        rid: int,
+        i: int,
+        pos: np.ndarray | None,
+        heads: np.ndarray | None,
+        now: float,
+        rate_hz: float,
+        reasons: list[str],
+    ) -> dict[str, Any]:
+        """Robot ``rid``'s row (index ``i`` in the truth); what is wrong with it goes to ``reasons``."""
+        hl = self._robots[rid]
+        tm = hl.telemetry
+        row: dict[str, Any] = {"id": rid}
+        if pos is not None and heads is not None:
+            row.update(x=_r(pos[i, 0]), y=_r(pos[i, 1]), h=_r(heads[i], 4))
+            if hl.scan is not None:
+                row["scan"] = self._scan_points(hl.scan, pos[i], heads[i])
+        if tm is None:
+            row.update(silent=True)
+            reasons.append(f"robot {rid}: no telemetry yet")
+            return row
+        row.update(self._telemetry_row(hl, tm, now, rate_hz))
+        if row["silent"]:
+            reasons.append(f"robot {rid}: silent for {row['age']:.1f} s")
+        elif row["tracked"] < row["neighbors"]:
+            reasons.append(f"robot {rid}: tracks {row['tracked']} of {row['neighbors']} neighbours")
+        return row
+
+    def _edge_rows(self, s: Scenario, pos: np.ndarray | None, scale: float) -> list[dict[str, Any]]:
+        """Each edge's desired length at ``scale``, its true error (the shape error) and both ends' mu-hats."""
+        errors = None if pos is None else health.shape_errors(pos, s.edges, s.distances_m, scale)
+        edges = []
+        for k, ((a, b), d) in enumerate(zip(s.edges, s.distances_m)):
+            e: dict[str, Any] = {"a": a, "b": b, "d": _r(d * scale)}
+            if errors is not None:
+                e["err"] = _r(float(errors[k]))
+            e["muhat"] = [self._muhat(a, b), self._muhat(b, a)]
+            edges.append(e)
+        return edges
+
+    @staticmethod
+    def _telemetry_row(hl: _RobotHealth, tm: Telemetry, now: float, rate_hz: float) -> dict[str, Any]:
+        """One robot's health from its newest telemetry ``tm`` and its window (:mod:`phalanx.analysis.health`)."""
+        age = now - hl.received_at
+        m = len(tm.neighbors)
+        lost = health.lost_neighbours([(t + [False] * m)[:m] for t in hl.tracked]) if m else 0.0
+        return dict(
+            age=_r(age, 2),
+            silent=age > SILENT_S,
+            tracked=sum(1 for t in tm.tracked if t),
+            neighbors=m,
+            gaps=_r(100 * health.telemetry_gaps(list(hl.ticks)), 1),
+            lost=_r(100 * float(lost), 1),
+            on_time=_r(100 * float(np.mean(health.ticks_on_time(list(hl.periods), rate_hz))), 1),
+            scale=_r(tm.scale, 4),
+            operator_seq=tm.operator_seq,
+            vx=_r(tm.vx, 4),
+            vy=_r(tm.vy, 4),
+            dropped=tm.dropped,
+        )
 
     def _muhat(self, robot: int, other: int) -> float | None:
         tm = self._robots[robot].telemetry

@@ -230,7 +230,7 @@ class Decoder:
         self.stats.add(reason)
         self._log.drop(reason, key, detail)
 
-    def _decode(self, key: str, payload: Any) -> Message:
+    def _decode(self, key: str, payload: Any) -> Message:  # noqa: C901 - the decoder's checks in order, each its own drop reason
         if isinstance(payload, (bytes, bytearray, memoryview)):
             data = payload
         elif isinstance(payload, int) or not callable(getattr(payload, "to_bytes", None)):
@@ -261,7 +261,7 @@ class Decoder:
         self._check_values(msg, t)
         return cast(Message, msg)  # msgspec decoded it against the Message union
 
-    def _check_values(self, msg: Any, t: type[Message]) -> None:
+    def _check_values(self, msg: Any, t: type[Message]) -> None:  # noqa: C901 - one check per field kind (finite, length, flags), each its own drop reason
         spec = _SPECS[t]
         for name in spec.floats:
             v = getattr(msg, name)

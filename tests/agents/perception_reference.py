@@ -15,7 +15,7 @@ import numpy as np
 from phalanx.agents.circles import _FAR, NO_CIRCLES, Circles, PerceptionParams, ScanGeometry, _consensus
 
 
-def detect_circles(
+def detect_circles(  # noqa: C901 - a plain reference in straight-line loops on purpose, to hold the vectorised detector to
     ranges: np.ndarray,
     geometry: ScanGeometry,
     params: PerceptionParams,

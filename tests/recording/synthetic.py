@@ -83,7 +83,7 @@ def world_positions(
     return (k * shape) @ R.T + ORIGIN + np.array([drift, 0.0])
 
 
-def build(
+def build(  # noqa: C901 - one optional part of a synthetic recording per branch
     scn: Scenario | None = None,
     *,
     T: float = 13.0,
