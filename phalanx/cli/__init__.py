@@ -27,6 +27,7 @@ from phalanx.cli import (
     report,
     router,
     sim,
+    sweep,
     up,
     validate,
     view,
@@ -38,6 +39,7 @@ from phalanx.errors import InputError
 # in the order `phalanx --help` lists them: the science first, then the processes of a run
 VERBS: list[Callable[..., None]] = [
     sim.sim,
+    sweep.sweep,
     report.report,
     recover.recover,
     validate.validate,

@@ -108,7 +108,7 @@ def encode_json(msg: Message) -> bytes:
     return msgspec.json.encode(obj)
 
 
-def decode_json(data: bytes, cls: type | None = None) -> Message:
+def decode_json(data: bytes, cls: type | None = None) -> Message:  # noqa: C901 - the recorded message's checks in order, each raising its own WireError
     """A message from recorded JSON bytes; ``cls`` (or the ``type`` tag) picks the message type.
 
     Raises :class:`phalanx.errors.WireError` naming the problem if the JSON is not a valid message.
@@ -117,6 +117,8 @@ def decode_json(data: bytes, cls: type | None = None) -> Message:
         obj = msgspec.json.decode(data)
     except msgspec.DecodeError as exc:
         raise WireError(f"recorded message is not JSON: {exc}") from None
+    except RecursionError:
+        raise WireError("recorded message is JSON nested too deep to be a message") from None
     if not isinstance(obj, dict):
         raise WireError("recorded message is not a JSON object")
     if cls is None:
@@ -136,3 +138,5 @@ def decode_json(data: bytes, cls: type | None = None) -> Message:
         return msgspec.convert(obj, cls)
     except msgspec.ValidationError as exc:
         raise WireError(f"recorded {cls.__name__} is invalid: {exc}") from None
+    except RecursionError:
+        raise WireError(f"recorded {cls.__name__} is nested too deep") from None

@@ -10,10 +10,11 @@ from pathlib import Path
 from phalanx.build import build_world, world_model
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
+from phalanx.network.model import with_network
 from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.schema import Scenario
-from phalanx.world.server import WorldStats
+from phalanx.world.loop import WorldStats
 
 log = logging.getLogger("phalanx.world")
 
@@ -38,8 +39,10 @@ def serve(
         raise InputError(f"--resume {resume}: {exc}; pass a snapshot this fleet's world wrote") from None
     if resume is not None:
         log.info("world resumed from=%s time_s=%.3f", resume, world.time)
-    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
-        server = build_world(scenario, transport, WallClock(), world=world, snapshot_path=snapshot)
+    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
+        clock = WallClock()
+        transport, network = with_network(zenoh_t, scenario.network, clock.timebase, scenario.seed)
+        server = build_world(scenario, transport, clock, world=world, snapshot_path=snapshot)
         log.info(
             "world started fleet=%s robots=%d physics_hz=%g sensor=%s",
             scenario.fleet,
@@ -47,7 +50,7 @@ def serve(
             scenario.world.physics_rate_hz,
             scenario.sensor,
         )
-        stats = server.run(stop, duration_s)
+        stats = server.run(stop, duration_s, beside=network)
         log.info(
             "world stopped steps=%d late_steps=%d max_lag_ms=%.1f scans=%d commands=%d dropped=%d truths=%d",
             stats.steps,

@@ -36,3 +36,27 @@ class LimitsSpec(Spec, frozen=True):
             extra={"hint": "the longest edge times max_scale must stay within the LIDAR's range"},
         ),
     ] = 1.5
+    max_accel_m_s2: Annotated[
+        float,
+        Meta(
+            gt=0,
+            le=100,
+            description=(
+                "how fast a robot lets its motion parameters (sigma) change: a new command, a stop or a lapse "
+                "is ramped at this rate, never taken as a jump"
+            ),
+            extra={"unit": "m/s^2"},
+        ),
+    ] = 0.5
+    shape_first_error_m: Annotated[
+        float,
+        Meta(
+            gt=0,
+            le=1,
+            description=(
+                "a robot follows the operator's motion (and its scale ramp) in full while every edge it measures "
+                "is within this of its length, less and less beyond, not at all from twice it or with a neighbour "
+                "lost: the shape comes first"
+            ),
+        ),
+    ] = 0.05
