@@ -1,7 +1,7 @@
 """Helpers for tests that start real processes and a real Zenoh router (the fixtures that use
 them are in conftest.py).
 
-- :func:`free_port`, :func:`wait_until`, :func:`wait_matched`, :func:`child_env`;
+- :func:`free_port`, :func:`wait_until`, :func:`wait_matched`, :func:`wait_delivering`, :func:`child_env`;
 - :class:`Process` and :func:`spawn` (start any ``phalanx <verb>`` with its log in a file);
 - :func:`wait_for_recording` (poll a recording while it is written, bounded);
 - :class:`Collector` (a callback that records samples, with bounded waits);
@@ -62,6 +62,18 @@ def wait_matched(*publishers, timeout_s: float = MATCH_TIMEOUT_S) -> bool:
     """Wait (bounded) until every Zenoh publisher has a matching subscriber: from then on the
     router delivers what it puts, so a test need not guess a settling time."""
     return wait_until(lambda: all(p.matching_status.matching for p in publishers), timeout_s)
+
+
+def wait_delivering(session, *key_exprs: str, timeout_s: float = MATCH_TIMEOUT_S) -> bool:
+    """Wait (bounded) until the router would deliver what ``session`` puts on each key to some
+    subscriber (a publisher declared there for the check matches; it is undeclared again).
+    Only for keys ``session`` may publish: a denied publisher never matches."""
+    publishers = [session.declare_publisher(k) for k in key_exprs]
+    try:
+        return wait_matched(*publishers, timeout_s=timeout_s)
+    finally:
+        for p in publishers:
+            p.undeclare()
 
 
 def wait_for_recording(path: Path, ok: Callable[..., bool], timeout_s: float, interval_s: float = 1.0) -> bool:

@@ -15,7 +15,7 @@ import zenoh
 from phalanx import roles
 from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from tests.runtime.helpers import SETTLE_S, Collector
+from tests.runtime.helpers import SETTLE_S, Collector, wait_delivering
 
 pytestmark = pytest.mark.multiprocess
 
@@ -38,7 +38,7 @@ def test_agent_cannot_receive_another_agents_scan_or_operator_command(router, op
     for key in (keys.scan(f, 1), keys.op(f, 1)):
         agent1.declare_subscriber(key, got1)
         agent2.declare_subscriber(key, got2)  # denied: not agent 2's keys
-    time.sleep(SETTLE_S)
+    assert wait_delivering(world, keys.scan(f, 1)) and wait_delivering(operator, keys.op(f, 1))
     _publish(world, keys.scan(f, 1), declared=True)
     _publish(operator, keys.op(f, 1))
 
@@ -52,7 +52,7 @@ def test_agent_cannot_subscribe_a_wildcard_of_other_robots(router, open_client):
     world, agent2 = open_client("world"), open_client("agent-2")
     own, star = Collector(), Collector()
     agent2.declare_subscriber(keys.scan(f, "*"), star)  # denied: a rule on scan/2 does not allow scan/*
-    time.sleep(SETTLE_S)
+    time.sleep(SETTLE_S)  # a denied subscription leaves nothing to wait on; the second half is the control
     for robot in (1, 2, 3):
         _publish(world, keys.scan(f, robot), n=2)
     time.sleep(DENIAL_WAIT_S)
@@ -61,7 +61,7 @@ def test_agent_cannot_subscribe_a_wildcard_of_other_robots(router, open_client):
     # Its own key works; and with its own subscription in place, scan/* sees only its own key
     # (the session dispatches what the router delivered to it, and that is scan/2 only).
     agent2.declare_subscriber(keys.scan(f, 2), own)
-    time.sleep(SETTLE_S)
+    assert wait_delivering(world, keys.scan(f, 2))
     for robot in (1, 2, 3):
         _publish(world, keys.scan(f, robot), n=2)
     assert own.wait_for(2, keys.scan(f, 2))
@@ -78,7 +78,7 @@ def test_agent_cannot_move_another_robot(router, open_client):
     world.declare_subscriber(keys.cmd(f, "*"), at_world)
     for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
-    time.sleep(SETTLE_S)
+    assert wait_delivering(agent1, keys.cmd(f, 1))
     _publish(agent2, keys.cmd(f, 1))  # forged: agent 2 on robot 1's key
     _publish(agent2, keys.cmd(f, 1), declared=True)
     _publish(agent2, keys.scan(f, 1))  # agents cannot publish scans either
@@ -100,7 +100,7 @@ def test_agent_publishes_its_own_command_and_telemetry(router, open_client, decl
     world.declare_subscriber(keys.cmd(f, "*"), at_world)
     for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
-    time.sleep(SETTLE_S)
+    assert wait_delivering(agent3, keys.cmd(f, 3), keys.telemetry(f, 3))
     _publish(agent3, keys.cmd(f, 3), declared=declared)
     _publish(agent3, keys.telemetry(f, 3), declared=declared)
 
@@ -118,8 +118,9 @@ def test_recorder_sees_the_whole_fleet_and_publishes_nothing(router, open_client
     for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
     agent1.declare_subscriber(keys.op(f, 1), at_agent1)
-    time.sleep(SETTLE_S)
     sent = [keys.scan(f, 2), keys.truth(f), keys.world_meta(f)]
+    assert wait_delivering(world, *sent) and wait_delivering(operator, keys.op(f, 3))
+    assert wait_delivering(agent1, keys.telemetry(f, 1))
     for key in sent:
         _publish(world, key, n=2, declared=True)
     _publish(operator, keys.op(f, 3), n=2, declared=True)
@@ -160,7 +161,8 @@ def test_operator_hears_telemetry_and_the_fleet_shape_but_never_truth(router, op
         operator.declare_subscriber(key, at_operator)  # the last two are denied
     for key in roles.RECORDER.read_exprs(f):
         recorder.declare_subscriber(key, at_recorder)
-    time.sleep(SETTLE_S)
+    assert wait_delivering(world, keys.world_shape(f), keys.world_meta(f), keys.truth(f))
+    assert wait_delivering(agent2, keys.telemetry(f, 2))
     for key in (keys.world_shape(f), keys.world_meta(f), keys.truth(f)):
         _publish(world, key, n=2, declared=True)
     _publish(agent2, keys.telemetry(f, 2), n=2, declared=True)
@@ -184,7 +186,7 @@ def test_an_agent_may_not_hear_other_robots_telemetry_or_the_fleet_shape(router,
         agent1.declare_subscriber(key, at_agent1)  # all denied
     operator.declare_subscriber(keys.telemetry(f, "*"), at_operator)
     operator.declare_subscriber(keys.world_shape(f), at_operator)
-    time.sleep(SETTLE_S)
+    assert wait_delivering(agent2, keys.telemetry(f, 2)) and wait_delivering(world, keys.world_shape(f))
     _publish(agent2, keys.telemetry(f, 2), n=2, declared=True)
     _publish(world, keys.world_shape(f), n=2, declared=True)
     assert at_operator.wait_for(2, keys.telemetry(f, 2)) and at_operator.wait_for(2, keys.world_shape(f))

@@ -11,7 +11,7 @@ import pytest
 
 from phalanx.runtime.view import view_key_exprs
 from phalanx.wire import keys
-from tests.runtime.helpers import SETTLE_S, Collector
+from tests.runtime.helpers import Collector, wait_delivering
 from tests.runtime.test_acl import DENIAL_WAIT_S, _publish
 
 pytestmark = pytest.mark.multiprocess
@@ -23,8 +23,8 @@ def test_view_receives_truth_meta_telemetry_and_scans_from_declared_publishers(r
     got = Collector()
     for _, key in view_key_exprs(f, scans=True):
         view.declare_subscriber(key, got)
-    time.sleep(SETTLE_S)
     sent = [keys.truth(f), keys.world_meta(f), keys.scan(f, 3)]
+    assert wait_delivering(world, *sent) and wait_delivering(agent2, keys.telemetry(f, 2))
     for key in sent:
         _publish(world, key, declared=True)
     _publish(agent2, keys.telemetry(f, 2), declared=True)
@@ -39,7 +39,7 @@ def test_view_cannot_read_commands_or_publish_anything(router, open_client):
     view.declare_subscriber(keys.op(f, "*"), at_view)  # denied
     view.declare_subscriber(keys.cmd(f, "*"), at_view)  # denied
     agent1.declare_subscriber(keys.op(f, 1), at_agent1)
-    time.sleep(SETTLE_S)
+    assert wait_delivering(operator, keys.op(f, 1))
     _publish(operator, keys.op(f, 1), declared=True)
     _publish(agent1, keys.cmd(f, 1), declared=True)
     assert at_agent1.wait_for(5, keys.op(f, 1))  # positive control
