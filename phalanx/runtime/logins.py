@@ -177,42 +177,78 @@ class SessionWatch:
         """zid -> remote address, for client sessions judged unidentified and still open."""
         self._fleet = census.fleet if fleet is None else keys.check_fleet(fleet)
         self._tokens: dict[str, zenoh.LivelinessToken] = {}
+        self._by_user: dict[str, set[str]] = {}
+        self._user_of_zid: dict[str, str] = {}
         """zid -> the router's liveliness token announcing that unidentified session."""
         self._stop = threading.Event()
         self._listener = session.info.declare_transport_events_listener(self._on_transport, history=True)
         self._thread = threading.Thread(target=self._run, name="session-watch", daemon=True)
         self._thread.start()
 
-    def _address(self, zid: str) -> str:
+    def _link(self, zid: str) -> tuple[str, str | None]:
+        """The remote address of session ``zid``'s link and its certificate's common name (TLS)."""
         for link in self._session.info.links():
             if str(link.zid) == zid:
                 ep = _locator_endpoint(link.dst)
-                if ep is not None:
-                    return f"{ep[0]}:{ep[1]}"
-        return "?"
+                return (f"{ep[0]}:{ep[1]}" if ep is not None else "?"), link.auth_identifier
+        return "?", None
 
     def _on_transport(self, event) -> None:
         zid = str(event.transport.zid)
         if str(event.transport.whatami).lower() != "client":
             return  # an edge router: its own user and ACL subject
-        user = self._user_of_id.get(zid)
         if event.kind == zenoh.SampleKind.PUT:
-            if user is not None:
-                self._log.info("router session user=%s zid=%s from %s (bound)", user, zid, self._address(zid))
+            addr, common_name = self._link(zid)
+            user, how = self._user_of_id.get(zid), "bound"
+            if common_name is not None:  # TLS: the certificate names the session, whatever its id
+                if user is not None and user != common_name:
+                    self._log.warning(
+                        "router mismatched session zid=%s from %s: %s's session id with %s's certificate; "
+                        "it matches no subject and may do nothing",
+                        zid,
+                        addr,
+                        user,
+                        common_name,
+                    )
+                user, how = common_name, "certificate"
+            if user is None:
+                with self._lock:
+                    self._opened[zid] = time.monotonic()
                 return
             with self._lock:
-                self._opened[zid] = time.monotonic()
+                live = self._by_user.setdefault(user, set())
+                live.add(zid)
+                self._user_of_zid[zid] = user
+                count, others = len(live), sorted(live)
+            self._log.info("router session user=%s zid=%s from %s (%s)", user, zid, addr, how)
+            if count > 1 and user not in SHARED_USERS:
+                self._log.warning(
+                    "router duplicate session user=%s sessions=%d (%s): two processes hold %s's %s",
+                    user,
+                    count,
+                    ", ".join(others),
+                    user,
+                    "certificate" if how == "certificate" else "credentials",
+                )
             return
         with self._lock:
             self._opened.pop(zid, None)
             was_unidentified = self._unidentified.pop(zid, None) is not None
             token = self._tokens.pop(zid, None)
+            user = self._user_of_zid.pop(zid, None)
+            if user is not None:
+                self._by_user.get(user, set()).discard(zid)
         if token is not None:
             token.undeclare()
         if user is not None:
             self._log.info("router session closed user=%s zid=%s", user, zid)
         elif was_unidentified:
             self._log.info("router unidentified session closed zid=%s", zid)
+
+    def sessions(self) -> dict[str, list[str]]:
+        """user -> zids of its open sessions, as the router names them (bound id or certificate)."""
+        with self._lock:
+            return {u: sorted(z) for u, z in sorted(self._by_user.items()) if z}
 
     def poll(self, now: float | None = None) -> None:
         """Judge the client sessions open for ``grace_s`` (the thread calls this)."""
@@ -224,7 +260,7 @@ class SessionWatch:
         for zid in due:
             if self._census.user_of(zid) is not None:
                 continue
-            addr = self._address(zid)
+            addr = self._link(zid)[0]
             token = self._session.liveliness().declare_token(keys.alive(self._fleet, UNIDENTIFIED, zid))
             with self._lock:
                 self._unidentified[zid] = addr

@@ -175,6 +175,15 @@ def _check_robots(robots: Iterable[object]) -> list[int]:
 
 
 _SESSION_ID = re.compile(r"^[1-9a-f][0-9a-f]{31}$")
+_CLIENT_TLS = ("root_ca_certificate", "connect_certificate", "connect_private_key")
+_ROUTER_TLS = ("root_ca_certificate", "listen_certificate", "listen_private_key")
+
+
+def _tls_files(value: object, names: tuple[str, ...]) -> dict[str, str]:
+    """A ``tls`` entry of a credentials or run file: exactly ``names``, each a file path."""
+    if not isinstance(value, dict) or sorted(value) != sorted(names):
+        raise ValueError(f"tls must name exactly {', '.join(names)}")
+    return {k: str(value[k]) for k in names}
 
 
 def session_bound(user: str) -> bool:
@@ -209,6 +218,9 @@ class Credentials:
     endpoint: str
     path: Path | None = None
     session_id: str | None = None
+    tls: dict[str, str] | None = None
+    """With TLS (:func:`enable_tls`): Zenoh's ``transport.link.tls`` keys for this client
+    (``root_ca_certificate``, ``connect_certificate``, ``connect_private_key``: file paths)."""
 
 
 def load_credentials(path: str | Path) -> Credentials:
@@ -226,6 +238,7 @@ def load_credentials(path: str | Path) -> Credentials:
             endpoint=check_endpoint(str(data["endpoint"])),
             path=p,
             session_id=None if session_id is None else str(session_id),
+            tls=_tls_files(data["tls"], _CLIENT_TLS) if "tls" in data else None,
         )
     except FileNotFoundError:
         raise InputError(
@@ -252,6 +265,8 @@ class RunDir:
     endpoint: str
     edges: dict[str, list[int]] = field(default_factory=dict)
     """Edge routers (one per host of agents; name -> robot ids behind it); empty on one host."""
+    tls: dict[str, str] | None = None
+    """With TLS (:func:`enable_tls`): the router's ``transport.link.tls`` files."""
 
     @property
     def users(self) -> list[str]:
@@ -365,6 +380,7 @@ def load_run_dir(path: str | Path) -> RunDir:
             robots=robots,
             endpoint=check_endpoint(str(data["endpoint"])),
             edges=check_edges(dict(data.get("edges", {})), robots),
+            tls=_tls_files(data["tls"], _ROUTER_TLS) if "tls" in data else None,
         )
     except FileNotFoundError:
         raise InputError(
@@ -373,6 +389,45 @@ def load_run_dir(path: str | Path) -> RunDir:
         ) from None
     except (ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{root / RUN_FILE} is damaged ({exc}); create the run directory again") from None
+
+
+def enable_tls(
+    run_dir: RunDir, ca: Path, router: tuple[Path, Path], clients: dict[str, tuple[Path, Path]], endpoint: str
+) -> RunDir:
+    """Turn ``run_dir`` into a TLS run with client certificates (Zenoh's own mutual TLS).
+
+    ``ca``: the certificate authority's certificate (PEM) that signed every other one;
+    ``router``: the router's ``(certificate, private key)``, its certificate naming the address
+    clients connect to; ``clients``: per user ``(certificate, private key)`` whose common name is
+    the user's name (``agent-2``). ``endpoint`` is the router's ``tls/<host>:<port>``. Writes the
+    paths into ``run.json`` and every user's credentials file; the router then requires a client
+    certificate signed by ``ca`` on every link and its ACL matches each user's certificate's
+    common name as well as its password (and session id). Every user needs a certificate.
+    """
+    endpoint = check_endpoint(endpoint)
+    if not endpoint.startswith("tls/"):
+        raise InputError(f"TLS endpoint {endpoint!r}: give tls/<host>:<port>")
+    missing = [u for u in run_dir.users if u not in clients]
+    if missing:
+        raise InputError(f"TLS needs a client certificate for every user; missing: {', '.join(missing)}")
+    files = [ca, *router, *(p for pair in clients.values() for p in pair)]
+    absent = [str(p) for p in files if not Path(p).is_file()]
+    if absent:
+        raise InputError(f"TLS files not found: {', '.join(absent)}")
+    meta = json.loads((run_dir.path / RUN_FILE).read_text())
+    meta["endpoint"] = endpoint
+    meta["tls"] = dict(zip(_ROUTER_TLS, (str(Path(ca).resolve()), *(str(Path(p).resolve()) for p in router))))
+    (run_dir.path / RUN_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+    for user in run_dir.users:
+        path = run_dir.credentials_file(user)
+        entry = json.loads(path.read_text())
+        cert, key = clients[user]
+        entry["endpoint"] = endpoint
+        entry["tls"] = dict(
+            zip(_CLIENT_TLS, (str(Path(ca).resolve()), str(Path(cert).resolve()), str(Path(key).resolve())))
+        )
+        _write_private(path, json.dumps(entry, indent=2) + "\n")
+    return load_run_dir(run_dir.path)
 
 
 # --- access control -------------------------------------------------------------------------
@@ -447,9 +502,12 @@ def _mirror(rule: dict[str, Any], prefix: str) -> dict[str, Any]:
     return {**rule, "id": f"{prefix}-{rule['id']}", "flows": [swap[x] for x in rule["flows"]]}
 
 
-def _subject(user: str, session_ids: dict[str, str] | None) -> dict[str, Any]:
-    """The ACL subject of ``user``: its username, and its session id when it is bound to one."""
+def _subject(user: str, session_ids: dict[str, str] | None, tls: bool = False) -> dict[str, Any]:
+    """The ACL subject of ``user``: its username, its session id when it is bound to one, and
+    with ``tls`` its client certificate's common name (the user's name)."""
     subject: dict[str, Any] = {"id": user, "usernames": [user]}
+    if tls:
+        subject["cert_common_names"] = [user]
     sid = (session_ids or {}).get(user)
     if sid is not None:
         subject["zids"] = [sid]
@@ -461,6 +519,7 @@ def acl_rules(
     robots: list[int],
     edges: dict[str, list[int]] | None = None,
     session_ids: dict[str, str] | None = None,
+    tls: bool = False,
 ) -> dict[str, Any]:
     """The router's ``access_control`` section for a fleet: default deny, one policy per user.
 
@@ -496,7 +555,7 @@ def acl_rules(
         r = user_rules(fleet, u)
         rules.extend(r)
         by_user[u] = [x["id"] for x in r]
-        subjects.append(_subject(u, session_ids))
+        subjects.append(_subject(u, session_ids, tls))
         policies.append({"id": u, "rules": by_user[u], "subjects": [u]})
     for name, ids in edges.items():
         u = edge_user(name)
@@ -615,8 +674,12 @@ def router_config(
                 "--connect and --uplink-interface are for an edge router; add --edge NAME "
                 f"(this run's edges: {', '.join(run_dir.edges) or 'none'})"
             )
-        conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges, run_dir.session_ids())
+        conf["access_control"] = acl_rules(
+            run_dir.fleet, run_dir.robots, run_dir.edges, run_dir.session_ids(), tls=run_dir.tls is not None
+        )
         conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.robots)
+        if run_dir.tls is not None:
+            conf["transport"]["link"]["tls"] = {**run_dir.tls, "enable_mtls": True}
         return conf
     if edge not in run_dir.edges:
         raise InputError(
@@ -667,6 +730,8 @@ def client_config_dict(
     }
     if credentials.session_id is not None:
         data["id"] = credentials.session_id  # the one session the router's ACL grants this user's rules
+    if credentials.tls is not None:
+        data["transport"]["link"]["tls"] = {**credentials.tls, "enable_mtls": True}
     if connect_timeout_ms:
         if connect_timeout_ms < 0:
             raise InputError(f"connect timeout {connect_timeout_ms} ms must be >= 0")
