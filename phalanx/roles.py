@@ -211,6 +211,7 @@ OPERATOR = Role(
     process=None,  # a person's command, never restarted
     reads=(every("op"), every("telemetry"), fleet_key("world/shape")),
     writes=(every("op"),),
+    watches_sessions=True,  # `operator status` names duplicate and unidentified sessions
 )
 RECORDER = Role(
     "recorder",

@@ -23,7 +23,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,7 @@ from phalanx.operator.confirm import FleetWatch
 from phalanx.operator.keeper import CommandKeeper, OperatorLink, ScriptPlayer, describe
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
+from phalanx.runtime.logins import SessionCensus
 from phalanx.runtime.session import OPERATOR, load_credentials, open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.load import load_scenario
@@ -209,11 +210,17 @@ class FleetStatus:
 
     robots: dict[int, dict[str, Any]]
     in_force: ShapeMotion | None
+    duplicate_logins: dict[str, list[str]] = field(default_factory=dict)
+    """user -> zids of its sessions, for single-session users logged in twice (the census)."""
+    unidentified_sessions: list[str] = field(default_factory=list)
+    """zids of sessions the router announces as named by no identity (runtime/logins.py)."""
 
     def to_json(self) -> dict[str, Any]:
         motion = self.in_force
         return {
             "robots": {str(r): row for r, row in self.robots.items()},
+            "duplicate_logins": self.duplicate_logins,
+            "unidentified_sessions": self.unidentified_sessions,
             "in_force": None
             if motion is None
             else {
@@ -236,6 +243,13 @@ class FleetStatus:
                 f"state={row['state']} {mark}"
             )
         out.append(f"in force: {describe(self.in_force)}")
+        for user, zids in sorted(self.duplicate_logins.items()):
+            out.append(f"DUPLICATE LOGIN {user}: {len(zids)} sessions ({', '.join(zids)})")
+        if self.unidentified_sessions:
+            out.append(
+                f"UNIDENTIFIED SESSION {', '.join(self.unidentified_sessions)}: no identity names it "
+                "(a password used without its session id, or a raw client); the router's log has its address"
+            )
         return out
 
 
@@ -244,6 +258,7 @@ def fleet_status(target: OperatorTarget) -> FleetStatus:
     result: list[FleetStatus] = []
 
     def body(s: Session) -> None:
+        census = SessionCensus(s.transport.session, s.model.fleet)  # with history: who is in now
         motion = s.keeper.link.wait_for_state(max(target.listen_s, 1.2))
         held = s.keeper.in_force()
         heard = s.watch.heard()
@@ -270,7 +285,15 @@ def fleet_status(target: OperatorTarget) -> FleetStatus:
             row["confirmed"] = cmd is not None and h is not None and h.telemetry.operator_seq == cmd.seq
             return row
 
-        result.append(FleetStatus({r: robot_row(r) for r in s.model.robot_ids}, motion))
+        result.append(
+            FleetStatus(
+                {r: robot_row(r) for r in s.model.robot_ids},
+                motion,
+                duplicate_logins=census.duplicates(),
+                unidentified_sessions=census.unidentified(),
+            )
+        )
+        census.close()
 
     with_fleet(target, body)
     return result[0]

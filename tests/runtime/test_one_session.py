@@ -19,7 +19,7 @@ import zenoh
 from phalanx.runtime import logins
 from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from tests.runtime.helpers import Collector, wait_until
+from tests.runtime.helpers import Collector, free_port, wait_until
 
 FLOOD_HZ = 50.0
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
@@ -111,3 +111,33 @@ def test_up_names_an_unidentified_session_in_its_status_line_and_verdict():
     line = board.fleet_line(duplicate_logins={logins.UNIDENTIFIED: 1})
     assert "UNIDENTIFIED SESSION (1" in line and "DUPLICATE LOGIN" not in line
     assert "UNIDENTIFIED" not in board.fleet_line()
+
+
+@pytest.mark.multiprocess
+def test_operator_status_names_an_unidentified_session(tmp_path):
+    from phalanx.errors import RunError
+    from phalanx.runtime.launcher import Fleet
+    from phalanx.runtime.operator import OperatorTarget, fleet_status
+
+    fleet = Fleet(EXAMPLE, [], port=free_port(), run_dir=tmp_path / "run", include_scans=False, play_script=False)
+    try:
+        fleet.start()
+        target = OperatorTarget(None, [], Path(fleet.creds("operator")), None, 1.5)
+
+        def status_once_up():
+            try:
+                return fleet_status(target)
+            except RunError:  # the world has not published its shape yet
+                return None
+
+        got = []
+        assert wait_until(lambda: got.append(status_once_up()) or got[-1] is not None, 60.0), "no fleet to ask"
+        clean = got[-1]
+        assert clean.unidentified_sessions == [] and clean.duplicate_logins == {}
+        with zenoh.open(_password_only(fleet.run, "agent-2")) as thief:
+            zid = str(thief.info.zid())
+            assert wait_until(lambda: zid in fleet_status(target).unidentified_sessions, 20.0)
+            lines = fleet_status(target).lines()
+        assert any(line.startswith(f"UNIDENTIFIED SESSION {zid}") for line in lines), lines
+    finally:
+        fleet.stop()
