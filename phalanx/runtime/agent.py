@@ -15,6 +15,7 @@ from pathlib import Path
 from phalanx.agents.process import AgentStats
 from phalanx.build import build_agent
 from phalanx.clock import WallClock
+from phalanx.network.model import with_network
 from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.agent_config import AgentConfig
@@ -32,7 +33,9 @@ def serve(
     """Run robot ``config.robot`` until ``stop`` is set (or ``duration_s`` [s] have passed)."""
     robot = config.robot
     clock = WallClock(config.clock_offset_s, config.clock_skew)
-    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
+    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
+        # the network model carries the scenario's seed (resolved into it), as in the simulator
+        transport, network = with_network(zenoh_t, config.network, clock.timebase, config.seed)
         proc = build_agent(config, transport, clock)
         log.info(
             "agent %d started fleet=%s zid=%s neighbors=%s %s",
@@ -42,7 +45,7 @@ def serve(
             config.neighbors,
             proc.clock_line(),
         )
-        stats = proc.run(stop, duration_s)
+        stats = proc.run(stop, duration_s, beside=network)
         log.info(
             "agent %d stopped ticks=%d late_ticks=%d max_late_ms=%.1f scans=%d operator=%d dropped=%d",
             robot,

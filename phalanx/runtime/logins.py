@@ -21,7 +21,7 @@ Three observers run inside the router process (``phalanx router``) and log stabl
 - :class:`SessionCensus`: every client session declares the liveliness token
   ``phalanx/<fleet>/alive/<user>/<zid>`` (:func:`phalanx.runtime.session.open_client`), and the
   ACL lets a user declare tokens under its own name only. The census subscribes to those tokens
-  (with history) and so knows every live session per user, behind edge routers too. A second
+  (with history) and so knows every live session per user, behind site routers too. A second
   live session of an agent (or of the world) is a duplicate login::
 
       router login user=agent-2 session=6f1c... sessions=1
@@ -196,7 +196,7 @@ class SessionWatch:
     def _on_transport(self, event) -> None:
         zid = str(event.transport.zid)
         if str(event.transport.whatami).lower() != "client":
-            return  # an edge router: its own user and ACL subject
+            return  # a site router: its own user and ACL subject
         if event.kind == zenoh.SampleKind.PUT:
             addr, common_name = self._link(zid)
             user, how = self._user_of_id.get(zid), "bound"

@@ -64,7 +64,7 @@ IMAGE_UID = 1000
 
 HUB_NETWORK = "hub"
 ROBOTS_NETWORK = "robots"
-"""The two networks of ``phalanx compose --multihost`` (``robots`` is internal: no way out but the edge router)."""
+"""The two networks of ``phalanx compose --multihost`` (``robots`` is internal: no way out but the site router)."""
 
 AGENTS_DIR = "agents"
 """``<run dir>/agents/agent-K.json``: robot K's :class:`~phalanx.scenario.agent_config.AgentConfig`, 0600."""
@@ -130,6 +130,8 @@ class FleetPlan(_Spec, frozen=True):
     """The recording the recorder writes, as the recorder sees it."""
     processes: list[Process]
     image: str = IMAGE
+    resolved: str | None = None
+    """The resolved scenario file the world and the keeper read (``phalanx up``), if any."""
 
     def process(self, name: str) -> Process:
         for p in self.processes:
@@ -167,8 +169,9 @@ def build_plan(
     publish: str | None = None,
     scenario_mount: str | None = None,
     out_dir: str = "./out",
-    edge: str | None = None,
+    site: str | None = None,
     restart: bool = True,
+    resolved: str | None = None,
 ) -> FleetPlan:
     """The plan of a run of ``scenario`` (resolved from ``scenario_path`` with ``overrides``).
 
@@ -179,13 +182,15 @@ def build_plan(
     ``scenario_mount`` is a host file mounted there; ``publish`` (``[HOST:]PORT``) publishes the
     router's port on the host. ``agents`` restricts the agents started (default: every robot).
 
-    ``edge`` (compose only): two hosts in containers. The hub router, world, recorder and
-    operator are on network ``hub``; the agents are on network ``robots`` (internal) with an edge
-    router ``router-<edge>``, which is on both and links to the hub as user ``router-<edge>``
-    (``phalanx router --edge``); its uplink is its first interface, ``eth0`` (``hub`` has the
+    ``site`` (compose only): two hosts in containers. The hub router, world, recorder and
+    operator are on network ``hub``; the agents are on network ``robots`` (internal) with a site
+    router ``router-<site>``, which is on both and links to the hub as user ``router-<site>``
+    (``phalanx router --site``); its uplink is its first interface, ``eth0`` (``hub`` has the
     higher priority).
 
     ``restart``: each process's restart as the role table says (False: none restarts).
+    ``resolved`` (local only): the scenario resolved once (``<run dir>/scenario.resolved.json``),
+    which the world and the keeper read instead of resolving ``scenario_path`` themselves.
     """
     overrides = list(overrides)
 
@@ -201,7 +206,9 @@ def build_plan(
     local = target == "local"
     rd = str(run_dir)
     if local:
-        scen = str(scenario_path)
+        scen = str(scenario_path) if resolved is None else resolved
+        if resolved is not None:
+            sets = []  # applied before it was resolved
         creds = {u: f"{rd}/credentials/{u}.json" for u in _users(agent_ids)}
         config = {r: f"{rd}/{AGENTS_DIR}/agent-{r}.json" for r in agent_ids}
         rec = str(record) if record is not None else f"{rd}/run.mcap"
@@ -226,9 +233,9 @@ def build_plan(
 
     scen_mounts = [] if local or not scenario_mount else [Mount(source=scenario_mount, target=CONTAINER_SCENARIO)]
     deps = ["router"]
-    if edge is not None and local:
-        raise InputError("edge routers are rendered for compose only (--multihost); on hosts see docs/DEPLOY.md")
-    hub_net = [] if edge is None else [HUB_NETWORK]
+    if site is not None and local:
+        raise InputError("site routers are rendered for compose only (--multihost); on hosts see docs/DEPLOY.md")
+    hub_net = [] if site is None else [HUB_NETWORK]
     procs = [
         Process(
             name="router",
@@ -317,8 +324,8 @@ def build_plan(
         ),
     ]
     agent_deps, agent_nets = deps, []
-    if edge is not None:
-        name = f"router-{edge}"
+    if site is not None:
+        name = f"router-{site}"
         own_creds = f"{CONTAINER_RUN_DIR}/credentials/{name}.json"
         procs.insert(
             1,
@@ -332,8 +339,8 @@ def build_plan(
                     "router",
                     "--run-dir",
                     CONTAINER_RUN_DIR,
-                    "--edge",
-                    edge,
+                    "--site",
+                    site,
                     "--connect",
                     f"tcp/router:{ROUTER_PORT}",
                     "--uplink-interface",
@@ -378,11 +385,12 @@ def build_plan(
         target=target,
         fleet=scenario.fleet,
         robots=robots,
-        scenario=scen,
+        scenario=str(scenario_path) if local else scen,
         overrides=overrides,
         run_dir=rd,
         record=rec,
         processes=procs,
+        resolved=resolved if local else None,
     )
 
 
