@@ -164,10 +164,11 @@ class NetworkTransport:
         return _Link(spec, rng, delay_sampler(spec), stats)
 
     def publish(self, key: str, payload: bytes) -> None:
-        if key in self._links:
-            link = self._links[key]
-        else:
-            link = self._links[key] = self._link(key)
+        with self._lock:  # publishers on several threads (a process shell's) share the links
+            if key in self._links:
+                link = self._links[key]
+            else:
+                link = self._links[key] = self._link(key)
         if link is None:
             self.inner.publish(key, payload)
             return
