@@ -42,7 +42,7 @@ from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion
 from phalanx.scenario.schema import ScriptStep
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
-from phalanx.wire.messages import SEQ_MODULUS, FleetShape, OperatorCommand, seq_after, seq_newer
+from phalanx.wire.messages import F32, SEQ_MODULUS, FleetShape, OperatorCommand, seq_after, seq_newer
 from phalanx.wire.transport import Transport
 
 log = logging.getLogger("phalanx.operator")
@@ -110,9 +110,19 @@ class CommandKeeper:
         self.republished = 0
         roles.subscribe(roles.KEEPER, transport, self.fleet, {"op": self.receive})
 
+    def fits(self, msg: OperatorCommand) -> bool:
+        """Whether a robot would take ``msg`` at all: its neighbours (any order), one sigma per
+        neighbour in each array, a scale and target above zero. The keeper holds nothing a robot
+        refuses: republished with its scale clamped, a refused command would become one it takes."""
+        nbrs = self.model.neighbors(msg.robot)
+        if sorted(msg.neighbors) != sorted(nbrs) or not (msg.scale > 0 and msg.scale_target > 0):
+            return False
+        arrays = (msg.sigma_translation, msg.sigma_rotation, msg.sigma_scaling)
+        return all(len(a) == F32.itemsize * len(nbrs) for a in arrays)
+
     def receive(self, key: str, payload: bytes) -> None:
         msg = self.decoder.decode(key, payload)
-        if not isinstance(msg, OperatorCommand) or msg.robot not in self.robots:
+        if not isinstance(msg, OperatorCommand) or msg.robot not in self.robots or not self.fits(msg):
             self.dropped += 1
             return
         now = self.clock.now()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from phalanx.build import build_keeper
@@ -134,3 +135,23 @@ def test_teleop_maps_keys_to_motions():
     assert sent[4].scale_target == pytest.approx(1.1)
     assert (sent[5].vx, sent[5].vy, sent[5].omega) == (0.0, 0.0, 0.0)
     assert tele.key("x") == QUIT and tele.key("z") is None
+
+
+def test_the_keeper_holds_nothing_a_robot_refuses_so_its_republish_never_launders_one(scenario):
+    """A raw command with a negative scale (or the wrong neighbours) is refused by every robot; the
+    keeper drops it too: held and republished with its scale clamped into range, it would become
+    a command the robots take."""
+    timebase = SimTimebase()
+    bus = InMemoryBus()
+    keeper = build_keeper(scenario, bus, SimClock(timebase), period_s=0.5)
+    model = OperatorModel(scenario)
+    good = model.command(1, ShapeMotion(), 7)
+    bus.publish(keys.op(scenario.fleet, 1), encode(good))
+    for bad in (
+        msgspec.structs.replace(good, seq=8, scale=-5e16),
+        msgspec.structs.replace(good, seq=9, scale_target=0.0),
+        msgspec.structs.replace(good, seq=10, neighbors=[9, 8]),
+        msgspec.structs.replace(good, seq=11, sigma_translation=good.sigma_translation[:4]),
+    ):
+        bus.publish(keys.op(scenario.fleet, 1), encode(bad))
+    assert keeper.dropped == 4 and keeper.in_force()[1].seq == 7
