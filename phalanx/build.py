@@ -35,8 +35,8 @@ from phalanx.operator.keeper import CommandKeeper, ScriptPlayer
 from phalanx.scenario.agent_config import AgentConfig, agent_config
 from phalanx.scenario.schema import Scenario
 from phalanx.wire.transport import Transport
+from phalanx.world.loop import WorldServer
 from phalanx.world.model import World
-from phalanx.world.server import WorldServer
 
 KEEPER_PERIOD_S = 0.5
 """The operator keeper republishes the command in force this often [s], in both modes."""

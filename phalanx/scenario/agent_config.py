@@ -1,6 +1,6 @@
 """All a robot may know: :class:`AgentConfig`, derived from a resolved scenario by
 :func:`agent_config`. The one scenario module agent code imports; it loads only the shared
-tables (``base``, ``limits``), never the file's schema, parser or resolver."""
+tables (``base``, ``limits``, ``network``), never the file's schema, parser or resolver."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from phalanx.core.motion import motion_basis
 from phalanx.errors import ScenarioError
 from phalanx.scenario.base import Spec, Vec2
 from phalanx.scenario.limits import LimitsSpec
+from phalanx.scenario.network import NetworkSpec
 
 if TYPE_CHECKING:
     from phalanx.scenario.schema import Scenario
@@ -53,6 +54,7 @@ class AgentConfig(Spec, frozen=True):
     max_sigma_m_s: float | None = None
     max_motion_m_s: float | None = None
     perception: Literal["robust", "paper"] = "robust"
+    network: NetworkSpec | None = None
 
 
 def max_sigma_norm(scenario: Scenario, robot: int) -> float:
@@ -144,4 +146,5 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
         sensor_radius_m=scenario.world.body.sensor_radius_m,
         max_range_m=scenario.world.lidar.max_range_m,
         seed=scenario.seed * 1000 + robot,
+        network=scenario.network,
     )
