@@ -8,8 +8,9 @@ are no message at all, to one robot or several, with any dwell between them. The
 stops (the keeper's link, a stop at scale 1). In every case the paper's square must be back
 within 20 mm of the commanded shape, every robot tracking every neighbour, within 30 s.
 
-The fast stage runs a few examples (about 3 s each); the full run is an environment variable
-away, and a failure prints the sequence that broke the formation (not shrunk: an example costs
+The fast stage runs three examples (about 3 s each), the same three every run; the full run is
+an environment variable away (fresh random examples, or ``--hypothesis-seed=N`` to repeat a
+run), and a failure prints the sequence that broke the formation (not shrunk: an example costs
 seconds)::
 
     PHALANX_HEALING_EXAMPLES=2000 pytest tests/sim/test_self_healing.py
@@ -31,7 +32,8 @@ from phalanx.wire.codec import encode
 from phalanx.wire.messages import SEQ_MODULUS, OperatorCommand, pack_f32
 from tests.sim.harness import SimFleet
 
-EXAMPLES = int(os.environ.get("PHALANX_HEALING_EXAMPLES", "3"))
+EXAMPLES = int(os.environ.get("PHALANX_HEALING_EXAMPLES", "0")) or None
+"""None: the fast stage's few examples, the same ones every run (derandomized)."""
 SCENARIO = load_scenario("paper_static_calibrated")
 RECOVER_S = 30.0
 BAND_M = 0.02
@@ -122,7 +124,8 @@ def recovered_within(fleet: SimFleet, seconds: float) -> tuple[bool, float]:
 
 
 @settings(
-    max_examples=EXAMPLES,
+    max_examples=EXAMPLES or 3,
+    derandomize=EXAMPLES is None,
     deadline=None,
     database=None,
     phases=[Phase.explicit, Phase.generate],  # no shrinking: an example costs seconds; the failing one is printed
