@@ -224,14 +224,22 @@ class OperatorLink:
         return self.keeper.current()
 
     def send(self, motion: ShapeMotion) -> int:
-        """Publish ``motion`` to every robot with a fresh sequence number; returns it."""
-        seen = [c.seq for c in self.keeper.in_force().values()]
+        """Publish ``motion`` to every robot with a fresh sequence number; returns it.
+
+        The seq is newer than every seq in force. Seqs planted half the serial range apart
+        (possible with the operator's credentials) may leave no seq newer than all of them; then
+        a robot whose seq in force the common one is not newer than gets the successor of its own
+        (so no robot stays locked on a planted command), and the common seq is returned."""
+        held = {r: c.seq for r, c in self.keeper.in_force().items()}
+        seen = list(held.values())
         if self.last_seq is not None:
             seen.append(self.last_seq)
         clock = int(self.seq_clock()) % SEQ_MODULUS
         seq = clock if all(seq_newer(clock, s) for s in seen) else seq_after(*seen)
         self.last_seq = seq
-        for cmd in self.model.commands(motion, seq):
+        for robot in self.model.robot_ids:
+            own = held.get(robot)
+            cmd = self.model.command(robot, motion, seq if seq_newer(seq, own) else seq_after(own or 0))
             payload = encode(cmd)
             key = keys.op(self.model.fleet, cmd.robot)
             self.transport.publish(key, payload)

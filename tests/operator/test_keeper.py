@@ -19,6 +19,7 @@ from phalanx.scenario.schema import RotateStep, StopStep, TranslateStep
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
+from phalanx.wire.messages import SEQ_MODULUS, seq_newer
 
 SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
 
@@ -155,3 +156,23 @@ def test_the_keeper_holds_nothing_a_robot_refuses_so_its_republish_never_launder
     ):
         bus.publish(keys.op(scenario.fleet, 1), encode(bad))
     assert keeper.dropped == 4 and keeper.in_force()[1].seq == 7
+
+
+def test_seqs_planted_half_the_range_apart_lock_no_robot_the_next_command_reaches_every_one(scenario):
+    """Robot 1 holds a seq planted 2**52 - 1 ahead, robot 2 one a little past that, robots 3 and 4
+    the operator's: no single seq is newer than all of them, so the robots whose seq the common
+    one is not newer than get their own successor; every robot's next command is newer than the
+    one it holds."""
+    timebase = SimTimebase()
+    bus = InMemoryBus()
+    keeper = build_keeper(scenario, bus, SimClock(timebase), period_s=0.5, seq_clock=lambda: 1000)
+    model = OperatorModel(scenario)
+    c = 1000
+    planted = {1: c + SEQ_MODULUS // 2 - 1, 2: c + SEQ_MODULUS // 2 + 500, 3: c, 4: c}
+    for robot, seq in planted.items():
+        bus.publish(keys.op(scenario.fleet, robot), encode(model.command(robot, ShapeMotion(), seq)))
+    tap = Tap(bus, scenario.fleet)
+    keeper.link.send(ShapeMotion())
+    sent = {o.robot: o.seq for o in tap.sent}
+    assert sorted(sent) == [1, 2, 3, 4]
+    assert all(seq_newer(sent[r], planted[r]) for r in planted), (sent, planted)
