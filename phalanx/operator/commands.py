@@ -215,8 +215,12 @@ def clamped(motion: ShapeMotion, limits: Limits, from_scale: float | None = None
     values = limits.clamp(motion, from_scale)
     if values == (motion.vx, motion.vy, motion.omega, motion.scale, motion.scale_target, motion.scale_rate):
         return motion
-    label = motion.label if motion.label.endswith("(clamped)") else f"{motion.label} (clamped)"
-    return ShapeMotion(*values, label=label)
+    base = motion.label.removesuffix(" (clamped)")
+    if base.startswith("translate "):  # the label says what is executed
+        base = f"translate {values.vx:g} {values.vy:g}"
+    elif base.startswith("rotate "):
+        base = f"rotate {math.degrees(values.omega):g} deg/s"
+    return ShapeMotion(*values, label=f"{base} (clamped)")
 
 
 def _clean(x: float, eps: float = 1e-6) -> float:
