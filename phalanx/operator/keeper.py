@@ -42,7 +42,7 @@ from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion
 from phalanx.scenario.schema import ScriptStep
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
-from phalanx.wire.messages import SEQ_MODULUS, FleetShape, OperatorCommand, seq_after, seq_newer
+from phalanx.wire.messages import F32, SEQ_MODULUS, FleetShape, OperatorCommand, seq_after, seq_newer
 from phalanx.wire.transport import Transport
 
 log = logging.getLogger("phalanx.operator")
@@ -110,9 +110,19 @@ class CommandKeeper:
         self.republished = 0
         roles.subscribe(roles.KEEPER, transport, self.fleet, {"op": self.receive})
 
+    def fits(self, msg: OperatorCommand) -> bool:
+        """Whether a robot would take ``msg`` at all: its neighbours (any order), one sigma per
+        neighbour in each array, a scale and target above zero. The keeper holds nothing a robot
+        refuses: republished with its scale clamped, a refused command would become one it takes."""
+        nbrs = self.model.neighbors(msg.robot)
+        if sorted(msg.neighbors) != sorted(nbrs) or not (msg.scale > 0 and msg.scale_target > 0):
+            return False
+        arrays = (msg.sigma_translation, msg.sigma_rotation, msg.sigma_scaling)
+        return all(len(a) == F32.itemsize * len(nbrs) for a in arrays)
+
     def receive(self, key: str, payload: bytes) -> None:
         msg = self.decoder.decode(key, payload)
-        if not isinstance(msg, OperatorCommand) or msg.robot not in self.robots:
+        if not isinstance(msg, OperatorCommand) or msg.robot not in self.robots or not self.fits(msg):
             self.dropped += 1
             return
         now = self.clock.now()
@@ -214,14 +224,22 @@ class OperatorLink:
         return self.keeper.current()
 
     def send(self, motion: ShapeMotion) -> int:
-        """Publish ``motion`` to every robot with a fresh sequence number; returns it."""
-        seen = [c.seq for c in self.keeper.in_force().values()]
+        """Publish ``motion`` to every robot with a fresh sequence number; returns it.
+
+        The seq is newer than every seq in force. Seqs planted half the serial range apart
+        (possible with the operator's credentials) may leave no seq newer than all of them; then
+        a robot whose seq in force the common one is not newer than gets the successor of its own
+        (so no robot stays locked on a planted command), and the common seq is returned."""
+        held = {r: c.seq for r, c in self.keeper.in_force().items()}
+        seen = list(held.values())
         if self.last_seq is not None:
             seen.append(self.last_seq)
         clock = int(self.seq_clock()) % SEQ_MODULUS
         seq = clock if all(seq_newer(clock, s) for s in seen) else seq_after(*seen)
         self.last_seq = seq
-        for cmd in self.model.commands(motion, seq):
+        for robot in self.model.robot_ids:
+            own = held.get(robot)
+            cmd = self.model.command(robot, motion, seq if seq_newer(seq, own) else seq_after(own or 0))
             payload = encode(cmd)
             key = keys.op(self.model.fleet, cmd.robot)
             self.transport.publish(key, payload)
