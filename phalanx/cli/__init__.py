@@ -27,6 +27,8 @@ from phalanx.cli import (
     report,
     router,
     sim,
+    sweep,
+    topic,
     up,
     validate,
     view,
@@ -38,6 +40,7 @@ from phalanx.errors import InputError
 # in the order `phalanx --help` lists them: the science first, then the processes of a run
 VERBS: list[Callable[..., None]] = [
     sim.sim,
+    sweep.sweep,
     report.report,
     recover.recover,
     validate.validate,
@@ -52,6 +55,7 @@ VERBS: list[Callable[..., None]] = [
 for verb in VERBS:
     app.command(verb.__name__)(verb)
 app.add_typer(operator.app, name="operator")
+app.add_typer(topic.app, name="topic")
 app.command("up")(up.up)
 
 __all__ = ["app", "main"]

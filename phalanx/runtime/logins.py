@@ -14,10 +14,14 @@ Three observers run inside the router process (``phalanx router``) and log stabl
       router unidentified session zid=4d30... from 127.0.0.1:40318: no identity declared 1.5 s after opening; it gets only what the password it used allows a session without its id (nothing for the world or an agent)
       router session closed user=agent-2 zid=9f3c...
 
+  The router also announces each unidentified session, while it lasts, as the liveliness token
+  ``phalanx/<fleet>/alive/unidentified/<zid>`` (:data:`UNIDENTIFIED`: no user has that name), so
+  every census (``phalanx up``'s status and verdict) names it without a key of its own.
+
 - :class:`SessionCensus`: every client session declares the liveliness token
   ``phalanx/<fleet>/alive/<user>/<zid>`` (:func:`phalanx.runtime.session.open_client`), and the
   ACL lets a user declare tokens under its own name only. The census subscribes to those tokens
-  (with history) and so knows every live session per user, behind edge routers too. A second
+  (with history) and so knows every live session per user, behind site routers too. A second
   live session of an agent (or of the world) is a duplicate login::
 
       router login user=agent-2 session=6f1c... sessions=1
@@ -60,6 +64,8 @@ from phalanx.wire import keys
 
 log = logging.getLogger("phalanx.router")
 
+UNIDENTIFIED = keys.UNIDENTIFIED
+
 SHARED_USERS = (OPERATOR, RECORDER)
 """Users that legitimately hold several sessions (operator verbs beside the keeper, the
 launcher's status monitor beside the recorder); every other user is one process."""
@@ -100,6 +106,8 @@ class SessionCensus:
                 live.discard(zid)
                 event = "logout"
             count, others = len(live), sorted(live)
+        if user == UNIDENTIFIED:
+            return  # the router's own announcement (SessionWatch logs it)
         self._log.info("router %s user=%s session=%s sessions=%d", event, user, zid, count)
         if event == "login" and count > 1 and user not in SHARED_USERS:
             self._log.warning(
@@ -117,7 +125,11 @@ class SessionCensus:
 
     def duplicates(self) -> dict[str, list[str]]:
         """Users other than :data:`SHARED_USERS` with more than one live session."""
-        return {u: z for u, z in self.sessions().items() if len(z) > 1 and u not in SHARED_USERS}
+        return {u: z for u, z in self.sessions().items() if len(z) > 1 and u not in SHARED_USERS and u != UNIDENTIFIED}
+
+    def unidentified(self) -> list[str]:
+        """The zids of the sessions the router announces as unidentified (see :class:`SessionWatch`)."""
+        return self.sessions().get(UNIDENTIFIED, [])
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -147,6 +159,7 @@ class SessionWatch:
         census: SessionCensus,
         bound: dict[str, str],
         *,
+        fleet: str | None = None,
         grace_s: float = 1.5,
         interval_s: float = 0.25,
         logger: logging.Logger = log,
@@ -162,38 +175,80 @@ class SessionWatch:
         """zid -> when its transport opened, for client sessions not yet judged."""
         self._unidentified: dict[str, str] = {}
         """zid -> remote address, for client sessions judged unidentified and still open."""
+        self._fleet = census.fleet if fleet is None else keys.check_fleet(fleet)
+        self._tokens: dict[str, zenoh.LivelinessToken] = {}
+        self._by_user: dict[str, set[str]] = {}
+        self._user_of_zid: dict[str, str] = {}
+        """zid -> the router's liveliness token announcing that unidentified session."""
         self._stop = threading.Event()
         self._listener = session.info.declare_transport_events_listener(self._on_transport, history=True)
         self._thread = threading.Thread(target=self._run, name="session-watch", daemon=True)
         self._thread.start()
 
-    def _address(self, zid: str) -> str:
+    def _link(self, zid: str) -> tuple[str, str | None]:
+        """The remote address of session ``zid``'s link and its certificate's common name (TLS)."""
         for link in self._session.info.links():
             if str(link.zid) == zid:
                 ep = _locator_endpoint(link.dst)
-                if ep is not None:
-                    return f"{ep[0]}:{ep[1]}"
-        return "?"
+                return (f"{ep[0]}:{ep[1]}" if ep is not None else "?"), link.auth_identifier
+        return "?", None
 
     def _on_transport(self, event) -> None:
         zid = str(event.transport.zid)
         if str(event.transport.whatami).lower() != "client":
-            return  # an edge router: its own user and ACL subject
-        user = self._user_of_id.get(zid)
+            return  # a site router: its own user and ACL subject
         if event.kind == zenoh.SampleKind.PUT:
-            if user is not None:
-                self._log.info("router session user=%s zid=%s from %s (bound)", user, zid, self._address(zid))
+            addr, common_name = self._link(zid)
+            user, how = self._user_of_id.get(zid), "bound"
+            if common_name is not None:  # TLS: the certificate names the session, whatever its id
+                if user is not None and user != common_name:
+                    self._log.warning(
+                        "router mismatched session zid=%s from %s: %s's session id with %s's certificate; "
+                        "it matches no subject and may do nothing",
+                        zid,
+                        addr,
+                        user,
+                        common_name,
+                    )
+                user, how = common_name, "certificate"
+            if user is None:
+                with self._lock:
+                    self._opened[zid] = time.monotonic()
                 return
             with self._lock:
-                self._opened[zid] = time.monotonic()
+                live = self._by_user.setdefault(user, set())
+                live.add(zid)
+                self._user_of_zid[zid] = user
+                count, others = len(live), sorted(live)
+            self._log.info("router session user=%s zid=%s from %s (%s)", user, zid, addr, how)
+            if count > 1 and user not in SHARED_USERS:
+                self._log.warning(
+                    "router duplicate session user=%s sessions=%d (%s): two processes hold %s's %s",
+                    user,
+                    count,
+                    ", ".join(others),
+                    user,
+                    "certificate" if how == "certificate" else "credentials",
+                )
             return
         with self._lock:
             self._opened.pop(zid, None)
             was_unidentified = self._unidentified.pop(zid, None) is not None
+            token = self._tokens.pop(zid, None)
+            user = self._user_of_zid.pop(zid, None)
+            if user is not None:
+                self._by_user.get(user, set()).discard(zid)
+        if token is not None:
+            token.undeclare()
         if user is not None:
             self._log.info("router session closed user=%s zid=%s", user, zid)
         elif was_unidentified:
             self._log.info("router unidentified session closed zid=%s", zid)
+
+    def sessions(self) -> dict[str, list[str]]:
+        """user -> zids of its open sessions, as the router names them (bound id or certificate)."""
+        with self._lock:
+            return {u: sorted(z) for u, z in sorted(self._by_user.items()) if z}
 
     def poll(self, now: float | None = None) -> None:
         """Judge the client sessions open for ``grace_s`` (the thread calls this)."""
@@ -205,9 +260,11 @@ class SessionWatch:
         for zid in due:
             if self._census.user_of(zid) is not None:
                 continue
-            addr = self._address(zid)
+            addr = self._link(zid)[0]
+            token = self._session.liveliness().declare_token(keys.alive(self._fleet, UNIDENTIFIED, zid))
             with self._lock:
                 self._unidentified[zid] = addr
+                self._tokens[zid] = token
             self._log.warning(
                 "router unidentified session zid=%s from %s: no identity declared %.1f s after opening; it gets "
                 "only what the password it used allows a session without its id (nothing for the world or an agent)",
@@ -232,6 +289,10 @@ class SessionWatch:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self._listener.undeclare()
+        with self._lock:
+            tokens, self._tokens = list(self._tokens.values()), {}
+        for token in tokens:
+            token.undeclare()
 
 
 # --------------------------------------------------------------------------- failed logins
@@ -358,7 +419,7 @@ class FailedLoginWatch:
         with self._lock:
             return self._pending
 
-    def poll(self, now: float | None = None) -> None:
+    def poll(self, now: float | None = None) -> None:  # noqa: C901 - one pass over the TCP table counting each state and session change
         """One look at the TCP table (the thread calls this every ``interval_s``)."""
         now = time.monotonic() if now is None else now
         if self._window_start is None:
