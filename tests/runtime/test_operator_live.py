@@ -64,6 +64,15 @@ def operator(
     )
 
 
+def fleet_listed(run_dir: Path) -> bool:
+    """Whether ``operator status --json`` lists every robot (the fleet's shape and each robot heard)."""
+    res = operator(run_dir, "status", "--json")
+    try:
+        return res.returncode == 0 and len(json.loads(res.stdout)["robots"]) == AGENTS
+    except (ValueError, KeyError):
+        return False
+
+
 def status_once_confirmed(run_dir: Path, timeout_s: float = 10.0) -> subprocess.CompletedProcess:
     """``operator status --json`` once every robot shows the command in force as confirmed, or
     the last one taken within ``timeout_s`` (on a loaded machine a robot's telemetry can come
@@ -114,8 +123,8 @@ def live(tmp_path_factory):
     results: dict[str, object] = {}
     try:
         assert up.wait_for_log(f"alive={AGENTS + 4}/{AGENTS + 4}", START_BOUND_S), up.log_text()[-3000:]
-        # let every agent tick and the world publish its shape
-        time.sleep(4.0)
+        # every agent ticking and the world's shape heard: the status lists every robot
+        assert wait_until(lambda: fleet_listed(run_dir), START_BOUND_S, 0.5), up.log_text()[-3000:]
         results["translate"] = operator(run_dir, "translate", "0.1", "0")
         # the refusals (each must send nothing, so none depends on another): a few at a time
         refusals = {
@@ -145,7 +154,6 @@ def live(tmp_path_factory):
         results["drive"] = operator(run_dir, "drive", stdin=b"ddd" + b"x")
         results["after_drive"] = status_once_confirmed(run_dir)
         results["before_kill"] = operator(run_dir, "translate", "0.1", "0")
-        time.sleep(2.0)
         results["deadman"] = kill_keeper_and_watch(run_dir, up)
         up.popen.send_signal(signal.SIGINT)
         assert wait_until(lambda: up.popen.poll() is not None, 90.0, 0.2), up.log_text()[-3000:]
@@ -190,11 +198,20 @@ def kill_keeper_and_watch(run_dir: Path, up: Process) -> dict:
     pid = int(re.findall(r"up started name=operator pid=(\d+)", up.log_text())[-1])
     with runtime_session.open_client(run_dir / "credentials" / "operator.json") as s:
         s.declare_subscriber(keys.telemetry(creds.fleet, "*"), on_sample)
-        time.sleep(1.5)
+        # every robot heard moving under the translate in force (bounded; moments on an idle machine)
+        wait_until(lambda: len({r for _, r, state, v in list(rows) if state == "active" and v > 0.05}) == AGENTS, 30.0)
         moving_before = max(v for _, _, _, v in rows)
         t_kill = time.monotonic()
         os.kill(pid, signal.SIGKILL)
-        time.sleep(LEASE_S + 5.0)
+
+        def watched_after_lapse() -> bool:  # every robot lapsed, then 3 s of its telemetry after that
+            first: dict[int, float] = {}
+            for t, r, state, _ in list(rows):
+                if t > t_kill and state == "lapsed":
+                    first.setdefault(r, t)
+            return len(first) == AGENTS and max(t for t, *_ in rows) > max(first.values()) + 3.0
+
+        wait_until(watched_after_lapse, LEASE_S + 60.0, 0.1)
     lapsed_at = {}
     for t, robot, state, _ in rows:
         if t > t_kill and state == "lapsed" and robot not in lapsed_at:
