@@ -28,6 +28,7 @@ from phalanx.cli import (
     router,
     sim,
     sweep,
+    topic,
     up,
     validate,
     view,
@@ -54,6 +55,7 @@ VERBS: list[Callable[..., None]] = [
 for verb in VERBS:
     app.command(verb.__name__)(verb)
 app.add_typer(operator.app, name="operator")
+app.add_typer(topic.app, name="topic")
 app.command("up")(up.up)
 
 __all__ = ["app", "main"]
