@@ -193,7 +193,7 @@ class SessionWatch:
                 return (f"{ep[0]}:{ep[1]}" if ep is not None else "?"), link.auth_identifier
         return "?", None
 
-    def _on_transport(self, event) -> None:
+    def _on_transport(self, event) -> None:  # noqa: C901 - a session's open and close, each naming its user by id or certificate and warning on a mismatch or a second session
         zid = str(event.transport.zid)
         if str(event.transport.whatami).lower() != "client":
             return  # a site router: its own user and ACL subject

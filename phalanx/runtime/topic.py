@@ -135,7 +135,7 @@ def message_json(msg: object) -> str:
     return encode_json(msg).decode()  # type: ignore[arg-type]  # any_decoder returns wire messages only
 
 
-def run_topic(
+def run_topic(  # noqa: C901 - the three verbs (list, echo, hz) share one session, one wait and one end condition
     verb: str,
     credentials: Path,
     stop: threading.Event,
