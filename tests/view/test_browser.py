@@ -204,23 +204,22 @@ def test_the_stick_in_its_corner_drives_the_robots_at_the_speed_limit_and_not_be
     page.mouse.move(cx + box["width"], cy - box["height"], steps=8)  # past the corner, up and right
     try:
         page.wait_for_function("window.phalanx.frame.command.sent_label.startsWith('drive')", timeout=5000)
-        page.wait_for_timeout(2000)  # the robots ramp to the command (max_accel_m_s2) and hold it
-        samples = []
-        for _ in range(3):  # the centroid's speed over three 1 s windows, from the world's truth
-            t0, c0 = time.monotonic(), centroid(truth)
-            page.wait_for_timeout(1000)
-            samples.append(float(np.linalg.norm(centroid(truth) - c0)) / (time.monotonic() - t0))
+        page.wait_for_timeout(5000)  # the robots ramp to the command (max_accel_m_s2), then 3 s at full stick
         with truth.lock:
-            recent = list(truth.by_stamp.items())[-40:]
+            recent = list(truth.by_stamp.items())[-60:]
         stamps = np.array([t for t, _ in recent])
-        speeds = np.linalg.norm(np.diff(np.stack([p for _, p in recent]), axis=0), axis=2) / np.diff(stamps)[:, None]
+        positions = np.stack([p for _, p in recent])  # (T, n, 2) [m]
+        # the centroid's velocity: a straight-line fit over the stamps (the world's own clock)
+        fit = np.polyfit(stamps - stamps[0], positions.mean(axis=1), 1)[0]
+        centroid_speed = float(np.hypot(*fit))
+        speeds = np.linalg.norm(np.diff(positions, axis=0), axis=2) / np.diff(stamps)[:, None]
         command = page.evaluate("window.phalanx.frame.command")
         page.screenshot(path=str(tmp_path / "joystick-corner.png"))
     finally:
         page.mouse.up()
     vx, vy = (float(v) for v in re.search(r"vx ([-+\d.]+) vy ([-+\d.]+) m/s", command["in_force"]).groups())
     assert math.hypot(vx, vy) <= limit + 1e-3, command
-    assert 0.85 * limit <= min(samples) and max(samples) <= 1.05 * limit, (samples, limit)
+    assert 0.9 * limit <= centroid_speed <= 1.03 * limit, (centroid_speed, limit)
     assert float(np.median(speeds)) <= 1.1 * limit, float(np.median(speeds))  # every robot, from the world's truth
 
 
