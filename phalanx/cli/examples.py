@@ -7,14 +7,17 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import fail
+from phalanx.cli.options import fail, path_not_option
 from phalanx.errors import InputError
 from phalanx.scenario.examples import DEFAULT_EXAMPLE, copy_examples, example_names, example_summary
 
 
 def examples(
     copy: Annotated[
-        Optional[Path], typer.Option(help="Copy every example into this directory (created if missing) to edit.")
+        Optional[Path],
+        typer.Option(
+            help="Copy every example into this directory (created if missing) to edit.", callback=path_not_option
+        ),
     ] = None,
 ) -> None:
     """List the example scenarios shipped with Phalanx (run one by name: `phalanx sim paper_office_motion`)."""

@@ -56,6 +56,22 @@ DurationOpt = Annotated[
 ]
 
 
+def path_not_option(param: typer.CallbackParam, value: Path | None) -> Path | None:
+    """A path option's callback: refuse a value that starts with ``-``.
+
+    Click takes the word after ``--out`` as its value even when it is an option, so
+    ``--out -p`` wrote a recording named ``-p`` (and a typo'd flag became a file in the working
+    directory). A file whose name starts with ``-`` is still reachable by its full path
+    (``./-p`` is the same path as ``-p`` once parsed).
+    """
+    if value is not None and str(value).startswith("-"):
+        name = (param.opts or [param.name or "PATH"])[0]
+        raise typer.BadParameter(
+            f"{str(value)!r} looks like an option, not a path; give {name} a path (a file of that name by its full path)"
+        )
+    return value
+
+
 def fail(message: str, code: int = 2) -> NoReturn:
     """Print an error and exit with ``code`` (2: bad input, 1: the run cannot go on), no traceback."""
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)

@@ -7,11 +7,13 @@ from typing import Annotated
 
 import typer
 
-from phalanx.cli.options import CredentialsOpt, DurationOpt, EndpointOpt, run_guarded
+from phalanx.cli.options import CredentialsOpt, DurationOpt, EndpointOpt, path_not_option, run_guarded
 
 
 def record(
-    out: Annotated[Path, typer.Option(help="MCAP file to write (same format as `phalanx sim`).")],
+    out: Annotated[
+        Path, typer.Option(help="MCAP file to write (same format as `phalanx sim`).", callback=path_not_option)
+    ],
     credentials: CredentialsOpt,
     endpoint: EndpointOpt = None,
     scans: Annotated[bool, typer.Option(help="Record every LIDAR scan too (large files).")] = True,

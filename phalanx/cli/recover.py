@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from phalanx.cli.options import fail
+from phalanx.cli.options import fail, path_not_option
 from phalanx.errors import InputError
 
 
@@ -17,7 +17,10 @@ def recover(
         typer.Argument(help="MCAP file whose writer crashed (killed recorder or sim): no summary, maybe a torn tail."),
     ],
     out: Annotated[
-        Path, typer.Argument(help="New MCAP file to write: finished and indexed, opens in any MCAP reader.")
+        Path,
+        typer.Argument(
+            help="New MCAP file to write: finished and indexed, opens in any MCAP reader.", callback=path_not_option
+        ),
     ],
     force: Annotated[bool, typer.Option(help="Replace OUT if it exists.")] = False,
 ) -> None:

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import JsonOpt, fail
+from phalanx.cli.options import JsonOpt, fail, path_not_option
 from phalanx.errors import InputError
 
 if TYPE_CHECKING:
@@ -51,7 +51,9 @@ def report(
         Path, typer.Argument(help="MCAP recording from `phalanx sim`, `phalanx record` or `phalanx up`.")
     ],
     json_: JsonOpt = False,
-    figures: Annotated[Optional[Path], typer.Option(help="Directory to write the figures into.")] = None,
+    figures: Annotated[
+        Optional[Path], typer.Option(help="Directory to write the figures into.", callback=path_not_option)
+    ] = None,
     format_: Annotated[
         str, typer.Option("--format", help="Figure file format: png, pdf or svg (vector, for papers).")
     ] = "png",

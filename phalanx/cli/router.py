@@ -7,14 +7,15 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import DurationOpt, SetOpt, load, run_guarded
+from phalanx.cli.options import DurationOpt, SetOpt, load, path_not_option, run_guarded
 from phalanx.errors import InputError
 from phalanx.runtime.session import parse_site
 
 
 def router(
     run_dir: Annotated[
-        Optional[Path], typer.Option(help="Run directory (credentials, ACL); created if it has no run.json.")
+        Optional[Path],
+        typer.Option(help="Run directory (credentials, ACL); created if it has no run.json.", callback=path_not_option),
     ] = None,
     print_config: Annotated[
         bool, typer.Option(help="Print the router's json5 config (for zenohd -c) and exit.")

@@ -14,6 +14,7 @@ from phalanx.cli.options import (
     ScenarioArg,
     SetOpt,
     load,
+    path_not_option,
     run_guarded,
     stop_after,
     stop_event,
@@ -27,7 +28,10 @@ def world(
     endpoint: EndpointOpt = None,
     duration: DurationOpt = None,
     snapshot: Annotated[
-        Optional[Path], typer.Option(help="Write the world's state (time, positions) to this file every second.")
+        Optional[Path],
+        typer.Option(
+            help="Write the world's state (time, positions) to this file every second.", callback=path_not_option
+        ),
     ] = None,
     resume: Annotated[
         Optional[Path],

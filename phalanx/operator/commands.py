@@ -12,6 +12,7 @@ with the fleet's one :class:`~phalanx.core.limits.Limits` (``OperatorModel.limit
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 
 import msgspec
@@ -107,7 +108,13 @@ class OperatorModel:
         return model
 
     def _setup(
-        self, fleet: str, robot_ids: list[int], edges_ids, positions: np.ndarray, limits: Limits, source: str
+        self,
+        fleet: str,
+        robot_ids: list[int],
+        edges_ids: Iterable[Sequence[int]],
+        positions: np.ndarray,
+        limits: Limits,
+        source: str,
     ) -> None:
         self.fleet = fleet
         self.robot_ids = list(robot_ids)
