@@ -31,7 +31,8 @@ and goes on with its scale ramp, in full only while it tracks every neighbour an
 measures is within ``limits.shape_first_error_m`` of its length, less and less beyond, and not
 at all from twice that (its scale ramp then goes on at :data:`SCALE_FOLLOW_MIN` of its rate, so
 robots whose scales disagree never wait for each other for good). An edge that far off is
-distorted, not biased: its bias estimator waits until it is back. Commands that disagree from
+distorted, not biased: its bias estimator waits until it is back (not on the paper's robots as
+built, ``perception = "paper"``, whose estimators take every reading, chassis spikes included). Commands that disagree from
 robot to robot (each robot gets its own ``op/K``) can then distort the shape by about that
 much, not by metres, and a stop brings it back. A command is held for
 ``config.operator_lease_s`` [s; own clock] after it was last heard (the keeper republishes it,
@@ -109,6 +110,9 @@ class Controller:
         self.operator_seq = -1
         self.lease_s = float(config.operator_lease_s)
         self.limits = Limits.of(config.limits)
+        # the paper's robots as built (perception "paper") feed their estimators every reading,
+        # chassis spikes of several centimetres included: the wait would skip those and bias them
+        self.estimator_waits = config.perception != "paper"
         self.max_sigma = math.inf if config.max_sigma_m_s is None else float(config.max_sigma_m_s)
         self.max_motion = math.inf if config.max_motion_m_s is None else float(config.max_motion_m_s)
         self.clamped = 0
@@ -258,8 +262,9 @@ class Controller:
         if self._t0 is not None and self._rate > 0.0 and dt > 0:  # the scale ramp waits for the shape too
             self._t0 += dt * (1.0 - max(follow, SCALE_FOLLOW_MIN))
         if dt > 0:
-            # an edge this far off is distorted, not biased: its estimator waits for the shape
-            est = self.estimates & obs.measured & (np.abs(rho - s * self.d) < self.limits.shape_first_error_m)
+            est = self.estimates & obs.measured
+            if self.estimator_waits:  # an edge this far off is distorted, not biased: its estimator waits
+                est &= np.abs(rho - s * self.d) < self.limits.shape_first_error_m
             if est.any():
                 self.muhat[est] = estimator_step(self.muhat[est], rho[est], self.d[est], s, self.c, dt)
         active = obs.tracked & (rho > 0)
