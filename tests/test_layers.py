@@ -30,7 +30,6 @@ ALLOWED: dict[str, set[str]] = {
     "recording": {
         "errors",
         "wire",
-        "roles",
         "scenario",
         "core",
     },  # the reader resolves world/meta's scenario JSON; the Foxglove scene fits the shape
@@ -51,7 +50,7 @@ ALLOWED: dict[str, set[str]] = {
         "operator",
         "recording",
     },
-    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "roles", "operator", "recording", "analysis"},
+    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},
     "api": {"errors", "scenario", "sim", "analysis", "recording"},
     "sweep": {"errors", "scenario", "api"},
     "runtime": {"*"},

@@ -14,7 +14,7 @@ from phalanx.network.model import with_network
 from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.schema import Scenario
-from phalanx.world.server import WorldStats
+from phalanx.world.loop import WorldStats
 
 log = logging.getLogger("phalanx.world")
 

@@ -1,7 +1,7 @@
 """The whole fleet in one process, lock-stepped on simulated time: the same loops as ``up``.
 
 ``phalanx sim`` builds (:func:`phalanx.build.build_lockstep`) the very loop objects the
-distributed runtime hosts in separate processes (:class:`~phalanx.world.server.WorldServer`, one
+distributed runtime hosts in separate processes (:class:`~phalanx.world.loop.WorldServer`, one
 :class:`~phalanx.agents.process.AgentProcess` per robot, the operator's
 :class:`~phalanx.operator.keeper.CommandKeeper` and :class:`~phalanx.operator.keeper.ScriptPlayer`),
 connects them through an :class:`~phalanx.sim.bus.InMemoryBus` that carries encoded bytes to
@@ -12,6 +12,7 @@ phase), so the run is as asynchronous as the real one, and deterministic for a s
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,8 @@ from phalanx.sim.recorder import InlineRecorder, MemoryRecorder, ProcessRecorder
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
 from phalanx.wire.transport import Transport
+
+log = logging.getLogger("phalanx.sim")
 
 
 @dataclass
@@ -79,7 +82,7 @@ class Progress:
         self._next += 1.0
 
 
-def run_lockstep(
+def run_lockstep(  # noqa: C901 - the run's set-up and teardown in order: recorder inline or beside, loops, progress, finish or abort
     scenario: Scenario,
     duration_s: float | None = None,
     out: Path | str | None = None,
@@ -126,6 +129,8 @@ def run_lockstep(
         built = build_lockstep(scenario, timebase, transports)
         world, server, agents = built.world.world, built.world, built.agents
         loops: list = [*network.loops, *built.loops]
+        for agent in agents:  # what `phalanx agent` states at start-up, for the same comparison
+            log.debug("sim agent %d %s", agent.robot, agent.clock_line())
         if progress is not None:
             loops.append(Progress(SimClock(timebase), duration, progress))
         run_loops(loops, timebase, until=duration)

@@ -112,7 +112,7 @@ class Sweep(msgspec.Struct, frozen=True, kw_only=True):
         return {**self.fixed, **run.values}
 
 
-def _values(v: VarySpec, k: int, seed: int, source: str) -> tuple[list[str], list[tuple[Any, ...]]]:
+def _values(v: VarySpec, k: int, seed: int, source: str) -> tuple[list[str], list[tuple[Any, ...]]]:  # noqa: C901 - one branch per way a vary table names its values, each with its own error
     where = f"vary[{k}]"
     if (v.field is None) == (v.fields is None):
         raise ScenarioError(where, 'give either field = "..." or fields = [...]', source)
@@ -157,7 +157,7 @@ def run_seeds(spec: SweepFile) -> list[int]:
     return [int(np.random.SeedSequence([spec.seed, k]).generate_state(1)[0] >> 1) for k in range(spec.seeds)]
 
 
-def parse_sweep(text: str, source: str = "<sweep>", base_dir: Path | None = None) -> Sweep:
+def parse_sweep(text: str, source: str = "<sweep>", base_dir: Path | None = None) -> Sweep:  # noqa: C901 - the sweep file's checks in order, each naming its field
     """Decode and expand a sweep file's text; every varied value is checked against the scenario's
     schema (one run with each value alone), so a typo stops the sweep before it starts."""
     try:

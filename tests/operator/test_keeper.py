@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from phalanx.build import build_keeper
@@ -18,6 +19,7 @@ from phalanx.scenario.schema import RotateStep, StopStep, TranslateStep
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
+from phalanx.wire.messages import SEQ_MODULUS, seq_newer
 
 SCENARIO = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
 
@@ -49,7 +51,7 @@ def test_keeper_keeps_the_newest_per_robot_and_republishes_the_scale_reached(sce
     bus = InMemoryBus()
     keeper = build_keeper(scenario, bus, SimClock(timebase), period_s=0.5)
     model = OperatorModel(scenario)
-    for c in model.commands(ShapeMotion().scaling(1.0, 2.0, 10.0), 100):
+    for c in model.commands(ShapeMotion().scaling(1.0, 1.25, 10.0), 100):  # 0.025/s: the limit
         bus.publish(keys.op(scenario.fleet, c.robot), encode(c))
     timebase.t = 1.0
     for c in model.commands(ShapeMotion(), 50):  # older seq: ignored
@@ -60,7 +62,29 @@ def test_keeper_keeps_the_newest_per_robot_and_republishes_the_scale_reached(sce
     timebase.t = 5.0
     assert keeper.republish(timebase.now()) == 4
     assert {o.seq for o in tap.sent} == {100}
-    assert all(o.scale == pytest.approx(1.5) for o in tap.sent)  # 5 s into a 1 -> 2 ramp over 10 s
+    assert all(o.scale == pytest.approx(1.125) for o in tap.sent)  # 5 s into a 1 -> 1.25 ramp over 10 s
+
+
+def test_the_keeper_holds_and_shows_what_the_robots_execute_not_what_was_asked(scenario):
+    """A raw command beyond the limits (2 m/s, scale 1 -> 3 at once) is held as the robots clamp
+    it: the speed cut to max_speed_m_s, the scale ramping from where it was toward max_scale at
+    max_scale_rate; that is what it republishes and what "in force" says."""
+    timebase = SimTimebase()
+    bus = InMemoryBus()
+    keeper = build_keeper(scenario, bus, SimClock(timebase), period_s=0.5)
+    lim = keeper.model.limits
+    model = OperatorModel(scenario)
+    for seq, motion in ((7, ShapeMotion()), (8, ShapeMotion(vx=2.0, scale=3.0, scale_target=3.0))):
+        for c in model.commands(motion, seq):
+            bus.publish(keys.op(scenario.fleet, c.robot), encode(c))
+    timebase.t = 4.0
+    m = keeper.current()
+    assert (m.vx, m.vy) == pytest.approx((lim.max_speed_m_s, 0.0), abs=1e-6)
+    assert m.scale == pytest.approx(1.0 + 4.0 * lim.max_scale_rate)
+    assert m.scale_target == lim.max_scale and m.scale_rate == pytest.approx(lim.max_scale_rate)
+    tap = Tap(bus, scenario.fleet)
+    keeper.republish(timebase.now())
+    assert {(o.scale_target, o.scale_rate) for o in tap.sent} == {(lim.max_scale, lim.max_scale_rate)}
 
 
 def test_a_keeper_that_hears_nothing_puts_a_stop_in_force_then_republishes_every_period(scenario):
@@ -112,3 +136,43 @@ def test_teleop_maps_keys_to_motions():
     assert sent[4].scale_target == pytest.approx(1.1)
     assert (sent[5].vx, sent[5].vy, sent[5].omega) == (0.0, 0.0, 0.0)
     assert tele.key("x") == QUIT and tele.key("z") is None
+
+
+def test_the_keeper_holds_nothing_a_robot_refuses_so_its_republish_never_launders_one(scenario):
+    """A raw command with a negative scale (or the wrong neighbours) is refused by every robot; the
+    keeper drops it too: held and republished with its scale clamped into range, it would become
+    a command the robots take."""
+    timebase = SimTimebase()
+    bus = InMemoryBus()
+    keeper = build_keeper(scenario, bus, SimClock(timebase), period_s=0.5)
+    model = OperatorModel(scenario)
+    good = model.command(1, ShapeMotion(), 7)
+    bus.publish(keys.op(scenario.fleet, 1), encode(good))
+    for bad in (
+        msgspec.structs.replace(good, seq=8, scale=-5e16),
+        msgspec.structs.replace(good, seq=9, scale_target=0.0),
+        msgspec.structs.replace(good, seq=10, neighbors=[9, 8]),
+        msgspec.structs.replace(good, seq=11, sigma_translation=good.sigma_translation[:4]),
+    ):
+        bus.publish(keys.op(scenario.fleet, 1), encode(bad))
+    assert keeper.dropped == 4 and keeper.in_force()[1].seq == 7
+
+
+def test_seqs_planted_half_the_range_apart_lock_no_robot_the_next_command_reaches_every_one(scenario):
+    """Robot 1 holds a seq planted 2**52 - 1 ahead, robot 2 one a little past that, robots 3 and 4
+    the operator's: no single seq is newer than all of them, so the robots whose seq the common
+    one is not newer than get their own successor; every robot's next command is newer than the
+    one it holds."""
+    timebase = SimTimebase()
+    bus = InMemoryBus()
+    keeper = build_keeper(scenario, bus, SimClock(timebase), period_s=0.5, seq_clock=lambda: 1000)
+    model = OperatorModel(scenario)
+    c = 1000
+    planted = {1: c + SEQ_MODULUS // 2 - 1, 2: c + SEQ_MODULUS // 2 + 500, 3: c, 4: c}
+    for robot, seq in planted.items():
+        bus.publish(keys.op(scenario.fleet, robot), encode(model.command(robot, ShapeMotion(), seq)))
+    tap = Tap(bus, scenario.fleet)
+    keeper.link.send(ShapeMotion())
+    sent = {o.robot: o.seq for o in tap.sent}
+    assert sorted(sent) == [1, 2, 3, 4]
+    assert all(seq_newer(sent[r], planted[r]) for r in planted), (sent, planted)

@@ -24,7 +24,7 @@ def _mode(path) -> int:
 
 def test_run_dir_has_private_per_user_credentials(run_dir):
     assert _mode(run_dir.path) == 0o700
-    assert run_dir.users == ["world", "operator", "recorder", "view", "agent-1", "agent-2", "agent-3"]
+    assert run_dir.users == ["world", "operator", "recorder", "view", "monitor", "agent-1", "agent-2", "agent-3"]
     lines = run_dir.dictionary_file.read_text().splitlines()
     assert _mode(run_dir.dictionary_file) == 0o600
     assert not any(line.startswith("#") or not line.strip() for line in lines)
@@ -125,6 +125,7 @@ def test_client_config_is_a_loopback_client_without_scouting(run_dir):
     assert json.loads(over.get_json("connect/endpoints")) == ["tcp/127.0.0.1:1"]
 
 
+@pytest.mark.multiprocess
 def test_print_config_output_reloads_into_zenoh(run_dir):
     out = subprocess.run(
         [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run_dir.path), "--print-config"],
