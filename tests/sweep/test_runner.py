@@ -1,5 +1,6 @@
 """Running sweeps: a real process pool, restarts that skip finished runs, failures kept as rows,
-recordings only when asked, and the command line."""
+recordings only when asked, and the command line. The tests on a pool of worker processes carry
+the multiprocess marker; the rest run on a thread pool (any executor will do)."""
 
 from __future__ import annotations
 
@@ -47,6 +48,7 @@ def pooled(tmp_path_factory):
     return sweep, out, result
 
 
+@pytest.mark.multiprocess  # a pool of spawned worker processes
 def test_every_run_is_a_row_equal_to_the_api_run_with_its_seed_and_values(pooled):
     sweep, out, result = pooled
     assert (result.total, result.ran, result.failed) == (8, 8, 0)
@@ -60,6 +62,7 @@ def test_every_run_is_a_row_equal_to_the_api_run_with_its_seed_and_values(pooled
         assert row["seed"] == run.seed and row["gains.kappa"] == run.values["gains.kappa"]
 
 
+@pytest.mark.multiprocess  # a pool of spawned worker processes
 def test_a_restarted_sweep_skips_what_it_finished(pooled, tmp_path):
     sweep, out, _ = pooled
     before = (out / "results.csv").read_text()
@@ -79,6 +82,7 @@ def test_a_restarted_sweep_skips_what_it_finished(pooled, tmp_path):
     assert rows_without_wall_time(half) == rows_without_wall_time(out)
 
 
+@pytest.mark.multiprocess  # a pool of spawned worker processes
 def test_a_directory_of_another_sweep_is_refused_unless_forced(pooled, tmp_path):
     sweep, out, _ = pooled
     other = parse_sweep(SWEEP.format(extra="seed = 5"))
@@ -122,6 +126,7 @@ def test_recordings_are_kept_only_when_asked(tmp_path):
     assert not list((tmp_path / "none").rglob("*.mcap"))
 
 
+@pytest.mark.multiprocess  # a pool of spawned worker processes
 def test_the_command_line_runs_a_sweep_and_reports_it(tmp_path):
     sweep_file = tmp_path / "s.toml"
     sweep_file.write_text(SWEEP.format(extra=""))
