@@ -11,7 +11,9 @@ last ``window_s`` seconds before the last truth sample.
 
 Shape error: ``|D_k(t) - s(t) d_k|`` with ``D_k`` the TRUE distance from ground truth, ``d_k``
 the desired distance at scale 1 and ``s(t)`` the scale the operator commanded at that time
-(1 without operator commands).
+(1 without operator commands). It, the commanded scale, lost neighbours, telemetry gaps and
+ticks on time are the functions of :mod:`phalanx.analysis.health`, which ``phalanx up``'s status
+and the cockpit call too (docs/ARCHITECTURE.md, "Health metrics").
 
 True discrepancy ``mu_k``: the difference of the two ends' range readings at the true distance
 ``D``, with ``reading_r = D (1 + range_scale_error_r) + range_bias_m_r``: the estimating robot's
@@ -37,14 +39,18 @@ frame fitted to the truth at that time and integrated along the truth samples
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import msgspec
 import numpy as np
+from numpy.typing import ArrayLike
 
-from phalanx.core.motion import motion_basis, motion_from_sigmas, scale_ramp
+from phalanx.analysis import health
+from phalanx.core.motion import motion_basis, motion_from_sigmas
 from phalanx.errors import InputError
 from phalanx.recording.model import Recording
 from phalanx.scenario.schema import Scenario
+from phalanx.wire import keys
 from phalanx.wire.messages import unpack_f32
 
 TOLERANCE_M = 0.02
@@ -92,7 +98,9 @@ class RobotReport(msgspec.Struct, kw_only=True):
     ``tick_rate_hz`` ticks per second of world time; ``tick_period_mean_s`` on its own clock;
     ``compute_time_*_s`` [s]; ``dropped`` the last reported count of malformed messages dropped;
     ``lost_fraction`` the share of (tick, neighbour) pairs with the neighbour not tracked, over
-    the whole run, and per neighbour (keys are robot ids as strings); ``final_speed_m_s`` true
+    the whole run, and per neighbour (keys are robot ids as strings); ``telemetry_gaps`` the
+    share of its ticks whose telemetry is not in the recording; ``on_time_fraction`` the share of
+    ticks on time (:mod:`phalanx.analysis.health` defines all three); ``final_speed_m_s`` true
     speed averaged over the window.
     """
 
@@ -107,6 +115,8 @@ class RobotReport(msgspec.Struct, kw_only=True):
     lost_fraction: float | None
     lost_fraction_by_neighbor: dict[str, float]
     final_speed_m_s: float | None
+    telemetry_gaps: float | None = None
+    on_time_fraction: float | None = None
 
 
 class OperatorSegment(msgspec.Struct, kw_only=True):
@@ -186,14 +196,14 @@ class Report(msgspec.Struct, kw_only=True):
 # ---------------------------------------------------------------------- helpers (data)
 
 
-def _num(x) -> float | None:
+def _num(x: float | np.floating[Any] | None) -> float | None:
     if x is None:
         return None
     x = float(x)
     return x if math.isfinite(x) else None
 
 
-def _mean(values) -> float | None:
+def _mean(values: ArrayLike) -> float | None:
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     return float(v.mean()) if len(v) else None
@@ -218,7 +228,7 @@ def scale_events(recording: Recording) -> list[tuple[float, int, float, float, f
 
     A command counts from the first time any robot's copy of that ``seq`` was recorded.
     """
-    first: dict[int, tuple] = {}
+    first: dict[int, tuple[float, int, float, float, float, str]] = {}
     for series in recording.operator.values():
         for k in range(len(series)):
             seq = int(series.seq[k])
@@ -235,19 +245,14 @@ def scale_events(recording: Recording) -> list[tuple[float, int, float, float, f
     return sorted(first.values())
 
 
-def _scale_and_rate(events, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Commanded scale and scale rate [1/s] at times ``t`` [s]: each event's ramp until the next."""
-    t = np.asarray(t, dtype=float)
-    s = np.ones_like(t)
-    rate = np.zeros_like(t)
-    for idx, (t0, _seq, s0, target, r, _label) in enumerate(events):
-        t1 = events[idx + 1][0] if idx + 1 < len(events) else np.inf
-        sel = (t >= t0) & (t < t1)
-        s[sel], rate[sel] = scale_ramp(s0, target, r, t[sel] - t0)
-    return s, rate
+def _scale_and_rate(
+    events: list[tuple[float, int, float, float, float, str]], t: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
+    """Commanded scale and scale rate [1/s] at times ``t`` [s] (:func:`health.commanded_scale`)."""
+    return health.commanded_scale([(t0, s0, target, r) for t0, _seq, s0, target, r, _label in events], t)
 
 
-def commanded_scale(recording: Recording, t) -> np.ndarray:
+def commanded_scale(recording: Recording, t: ArrayLike) -> np.ndarray:
     """The scale the operator commanded at times ``t`` [s] (1 before any command), ramps included."""
     return _scale_and_rate(scale_events(recording), t)[0]
 
@@ -257,19 +262,21 @@ def edge_distances(recording: Recording) -> np.ndarray:
     scenario = _require(recording)
     e = scenario.edge_index()
     p = recording.truth.positions
-    return np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2)
+    return np.asarray(np.linalg.norm(p[:, e[:, 0]] - p[:, e[:, 1]], axis=2), dtype=float)
 
 
 def desired_distances(recording: Recording) -> np.ndarray:
     """Desired distances (T, m) [m] at the truth samples: ``d_k`` times the commanded scale."""
     scenario = _require(recording)
     s = commanded_scale(recording, recording.truth.t)
-    return s[:, None] * np.asarray(scenario.distances_m)[None, :]
+    return np.asarray(s[:, None] * np.asarray(scenario.distances_m)[None, :], dtype=float)
 
 
 def shape_errors(recording: Recording) -> np.ndarray:
-    """Signed shape errors (T, m) [m]: true distance minus desired distance, per edge."""
-    return edge_distances(recording) - desired_distances(recording)
+    """Signed shape errors (T, m) [m] at the truth samples (:func:`health.shape_errors`)."""
+    scenario = _require(recording)
+    s = commanded_scale(recording, recording.truth.t)
+    return health.shape_errors(recording.truth.positions, scenario.edges, scenario.distances_m, s)
 
 
 def edge_roles(scenario: Scenario) -> list[tuple[int | None, list[int], int, int]]:
@@ -295,7 +302,7 @@ def true_discrepancy(recording: Recording) -> np.ndarray:
     roles = edge_roles(scenario)
     first = np.array([r[2] for r in roles]) - 1
     second = np.array([r[3] for r in roles]) - 1
-    return D * (gain[first] - gain[second])[None, :] + (bias[first] - bias[second])[None, :]
+    return np.asarray(D * (gain[first] - gain[second])[None, :] + (bias[first] - bias[second])[None, :], dtype=float)
 
 
 def telemetry_column(recording: Recording, robot: int, neighbor: int, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -340,7 +347,7 @@ def fitted_frames(recording: Recording) -> tuple[np.ndarray, np.ndarray]:
     return Q, angle * det
 
 
-def _commanded_motion(recording: Recording, scenario: Scenario, seq: int):
+def _commanded_motion(recording: Recording, scenario: Scenario, seq: int) -> tuple[np.ndarray, float] | None:
     """Centroid velocity (2,) [m/s; shape frame] and omega [rad/s] the sigmas of ``seq`` command."""
     heard = {}
     for r in range(1, scenario.n + 1):
@@ -486,7 +493,7 @@ def compute_report(
 
     D = edge_distances(recording)
     desired = desired_distances(recording)
-    err = D - desired
+    err = shape_errors(recording)
     ok = np.all(np.abs(err) <= tolerance_m, axis=1)
     i_settle = settling_index(ok)
     centroids = truth.centroids
@@ -552,47 +559,7 @@ def compute_report(
             )
         )
 
-    per_robot = []
-    for idx, r in enumerate(recording.robots):
-        tel = recording.telemetry.get(r)
-        cmds = recording.commands.get(r)
-        if tel is not None and len(tel):
-            span = float(tel.t[-1] - tel.t[0])
-            rate = (len(tel) - 1) / span if span > 0 else None
-            tracked = tel.tracked
-            lost = None if tracked.size == 0 else float(1.0 - tracked.sum() / tracked.size)
-            by_nbr = {str(j): float(1.0 - tracked[:, c].sum() / len(tel)) for c, j in enumerate(tel.neighbors)}
-            per_robot.append(
-                RobotReport(
-                    robot=r,
-                    ticks=len(tel),
-                    commands=len(cmds) if cmds is not None else 0,
-                    tick_rate_hz=_num(rate),
-                    tick_period_mean_s=_mean(tel.tick_period),
-                    compute_time_mean_s=_mean(tel.compute_time),
-                    compute_time_max_s=_num(np.max(tel.compute_time)),
-                    dropped=int(tel.dropped[-1]),
-                    lost_fraction=lost,
-                    lost_fraction_by_neighbor=by_nbr,
-                    final_speed_m_s=_num(mean_speed[idx]),
-                )
-            )
-        else:
-            per_robot.append(
-                RobotReport(
-                    robot=r,
-                    ticks=0,
-                    commands=len(cmds) if cmds is not None else 0,
-                    tick_rate_hz=None,
-                    tick_period_mean_s=None,
-                    compute_time_mean_s=None,
-                    compute_time_max_s=None,
-                    dropped=0,
-                    lost_fraction=None,
-                    lost_fraction_by_neighbor={},
-                    final_speed_m_s=_num(mean_speed[idx]),
-                )
-            )
+    per_robot = [_robot_report(recording, scenario, r, _num(mean_speed[idx])) for idx, r in enumerate(recording.robots)]
 
     return Report(
         fleet=scenario.fleet,
@@ -624,6 +591,46 @@ def compute_report(
     )
 
 
+def _robot_report(recording: Recording, scenario: Scenario, r: int, final_speed: float | None) -> RobotReport:
+    """Robot ``r``'s :class:`RobotReport` from its telemetry and commands (``final_speed`` [m/s] from the truth)."""
+    tel = recording.telemetry.get(r)
+    cmds = recording.commands.get(r)
+    commands = len(cmds) if cmds is not None else 0
+    if tel is None or not len(tel):
+        return RobotReport(
+            robot=r,
+            ticks=0,
+            commands=commands,
+            tick_rate_hz=None,
+            tick_period_mean_s=None,
+            compute_time_mean_s=None,
+            compute_time_max_s=None,
+            dropped=0,
+            lost_fraction=None,
+            lost_fraction_by_neighbor={},
+            final_speed_m_s=final_speed,
+        )
+    span = float(tel.t[-1] - tel.t[0])
+    rate = (len(tel) - 1) / span if span > 0 else None
+    by_nbr = dict(zip(map(str, tel.neighbors), map(float, health.lost_neighbours_each(tel.tracked))))
+    whole = keys.telemetry(scenario.fleet, r) not in recording.decimated and bool(np.all(tel.tick >= 0))
+    return RobotReport(
+        robot=r,
+        ticks=len(tel),
+        commands=commands,
+        tick_rate_hz=_num(rate),
+        tick_period_mean_s=_mean(tel.tick_period),
+        compute_time_mean_s=_mean(tel.compute_time),
+        compute_time_max_s=_num(np.max(tel.compute_time)),
+        dropped=int(tel.dropped[-1]),
+        lost_fraction=_num(health.lost_neighbours(tel.tracked)),
+        lost_fraction_by_neighbor=by_nbr,
+        final_speed_m_s=final_speed,
+        telemetry_gaps=health.telemetry_gaps(tel.tick) if whole else None,
+        on_time_fraction=_mean(health.ticks_on_time(tel.tick_period, scenario.agent.rate_hz)),
+    )
+
+
 def report_to_json(report: Report) -> str:
     """The report as one JSON object."""
     return msgspec.json.encode(report).decode()
@@ -636,6 +643,10 @@ def report_from_json(text: str) -> Report:
 
 def _mm(x: float | None) -> str:
     return "   n/a" if x is None else f"{x * 1000:+6.1f}"
+
+
+def _pct(fraction: float | None) -> str:
+    return "  n/a" if fraction is None else f"{fraction * 100:5.1f}"
 
 
 def format_report(report: Report) -> str:
@@ -675,12 +686,14 @@ def format_report(report: Report) -> str:
             f"{_mm(e.mu_hat_final_m)}  {_mm(e.mu_hat_tail_m)}   {_mm(e.mu_hat_head_m)}  {_mm(e.error_tail_m)}   {_mm(e.error_head_m)}"
         )
     lines.append(f"(mu_hat, mu_err: mean over the last {report.estimate_window_s:g} s; mu_end: the final value)")
-    lines += ["", "robot  ticks  rate[Hz]  lost[%]  dropped  compute[ms]"]
+    lines += ["", "robot  ticks  rate[Hz]  nbrs lost[%]  gaps[%]  on time[%]  dropped  compute[ms]"]
     for r in report.per_robot:
         rate = "  n/a" if r.tick_rate_hz is None else f"{r.tick_rate_hz:5.2f}"
-        lost = "  n/a" if r.lost_fraction is None else f"{r.lost_fraction * 100:5.1f}"
         comp = "  n/a" if r.compute_time_mean_s is None else f"{r.compute_time_mean_s * 1000:5.2f}"
-        lines.append(f"{r.robot:>5}  {r.ticks:>5}  {rate:>8}  {lost:>7}  {r.dropped:>7}  {comp:>11}")
+        lost, gaps, on_time = (_pct(x) for x in (r.lost_fraction, r.telemetry_gaps, r.on_time_fraction))
+        lines.append(
+            f"{r.robot:>5}  {r.ticks:>5}  {rate:>8}  {lost:>12}  {gaps:>7}  {on_time:>10}  {r.dropped:>7}  {comp:>11}"
+        )
     if report.operator_following:
         width = max(11, *(len(s.label) for s in report.operator_following))
         lines += [
@@ -690,7 +703,7 @@ def format_report(report: Report) -> str:
         ]
         for s in report.operator_following:
 
-            def f(x, w=6, p=3):
+            def f(x: float | None, w: int = 6, p: int = 3) -> str:
                 return f"{'n/a':>{w}}" if x is None else f"{x:{w}.{p}f}"
 
             lines.append(

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import ScenarioArg, SetOpt, run_guarded
+from phalanx.cli.options import ScenarioArg, SetOpt, path_not_option, run_guarded
 
 
 def up(
@@ -19,12 +19,16 @@ def up(
         Optional[float], typer.Option(help="Stop after this many seconds (default: the scenario's duration_s).")
     ] = None,
     record: Annotated[
-        Optional[Path], typer.Option(help="MCAP recording to write (default: <run dir>/run.mcap).")
+        Optional[Path],
+        typer.Option(help="MCAP recording to write (default: <run dir>/run.mcap).", callback=path_not_option),
     ] = None,
     set_: SetOpt = None,
     port: Annotated[int, typer.Option(help="Router TCP port on 127.0.0.1.")] = 7447,
     run_dir: Annotated[
-        Optional[Path], typer.Option(help="Run directory for credentials and logs (default: a new temp dir).")
+        Optional[Path],
+        typer.Option(
+            help="Run directory for credentials and logs (default: a new temp dir).", callback=path_not_option
+        ),
     ] = None,
     status: Annotated[bool, typer.Option(help="Show the live status table.")] = True,
     report: Annotated[bool, typer.Option(help="Write and print the report at the end.")] = True,

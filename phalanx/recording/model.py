@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from phalanx.errors import InputError
 from phalanx.scenario.schema import Scenario
@@ -36,12 +37,12 @@ class TruthSeries:
     @property
     def speeds(self) -> np.ndarray:
         """Speed of each robot (T, n) [m/s]."""
-        return np.linalg.norm(self.velocities, axis=2)
+        return np.asarray(np.linalg.norm(self.velocities, axis=2), dtype=float)
 
     @property
     def centroids(self) -> np.ndarray:
         """Centroid of the fleet (T, 2) [m; world frame]."""
-        return self.positions.mean(axis=1)
+        return np.asarray(self.positions.mean(axis=1), dtype=float)
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,7 +55,8 @@ class TelemetrySeries:
     ``tracked`` are booleans (False where not reported). Per-tick arrays (K,): ``t`` [s; world
     clock via log time], ``log_time_ns`` [ns], ``stamp`` [s; the robot's own clock], ``seq``,
     ``tick_period`` [s; own clock], ``compute_time`` [s], ``scan_seq``, ``scan_age`` [s],
-    ``scale``, ``vx``, ``vy`` [m/s; body frame], ``operator_seq``, ``dropped``; ``received`` maps a
+    ``scale``, ``vx``, ``vy`` [m/s; body frame], ``operator_seq``, ``dropped``, ``tick`` (the
+    agent's tick count, -1 from one that does not count); ``received`` maps a
     key suffix (``scan/3``) to its running count (K,) (0 before it first appears).
     """
 
@@ -80,6 +82,7 @@ class TelemetrySeries:
     operator_seq: np.ndarray
     dropped: np.ndarray
     received: dict[str, np.ndarray]
+    tick: np.ndarray
 
     def __len__(self) -> int:
         return len(self.t)
@@ -185,6 +188,6 @@ class Recording:
     def n(self) -> int:
         return len(self.robots)
 
-    def to_t(self, log_time_ns) -> np.ndarray:
+    def to_t(self, log_time_ns: ArrayLike) -> np.ndarray:
         """Log times [ns] as times on the recording's axis [s; world clock]."""
         return (np.asarray(log_time_ns, dtype=np.int64) - self.time_origin_ns) / 1e9

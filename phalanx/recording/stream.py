@@ -21,7 +21,7 @@ from pathlib import Path
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Chunk, ChunkIndex, Message
+from mcap.records import Chunk, ChunkIndex, McapRecord, Message
 
 from phalanx.errors import InputError
 from phalanx.recording import codec
@@ -116,7 +116,7 @@ class RecordingStream:
             t, _, cid, m = heapq.heappop(heap)
             yield t, cid, m
 
-    def _chunk(self, index: ChunkIndex) -> list:
+    def _chunk(self, index: ChunkIndex) -> list[McapRecord]:
         """The records of the chunk ``index`` points at, or none (counted) if it is not a sound chunk."""
         f = self._file
         if not 0 <= index.chunk_start_offset < self._size - 9:

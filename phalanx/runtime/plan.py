@@ -153,7 +153,7 @@ def _sets(overrides: list[str]) -> list[str]:
     return out
 
 
-def build_plan(
+def build_plan(  # noqa: C901 - one branch per process kind and target of the fleet's plan
     scenario: Scenario,
     scenario_path: str,
     overrides: Sequence[str] = (),
@@ -499,7 +499,7 @@ def _duration(s: float) -> str:
     return f"{s:g}s"
 
 
-def compose_document(
+def compose_document(  # noqa: C901 - one branch per Compose key a process may carry
     plan: FleetPlan,
     *,
     build_context: str = "..",

@@ -21,7 +21,8 @@ from phalanx.runtime.status import STALE_S, FleetStatus, verdict
 from phalanx.scenario.load import load_scenario
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
-from phalanx.wire.messages import OperatorCommand, Telemetry, Truth, pack_f32
+from phalanx.wire.messages import OperatorCommand, Truth, pack_f32
+from tests.factories import telemetry
 
 
 @pytest.fixture(scope="module")
@@ -37,34 +38,13 @@ class Clock:
         return self.t
 
 
-def telemetry(robot, neighbors, errors, tracked, muhat=None, seq=1, operator_seq=-1, period=0.2):
-    n = len(neighbors)
-    return Telemetry(
-        robot=robot,
-        seq=seq,
-        stamp=seq * 0.2,
-        tick_period=period,
-        compute_time=0.001,
-        scan_seq=seq,
-        scan_age=0.01,
-        neighbors=list(neighbors),
-        ranges=pack_f32(np.ones(n)),
-        bearings=pack_f32(np.zeros(n)),
-        errors=pack_f32(errors),
-        muhat=pack_f32(np.zeros(n) if muhat is None else muhat),
-        estimates=[True] * n,
-        tracked=list(tracked),
-        scale=1.0,
-        vx=0.0,
-        vy=0.0,
-        operator_seq=operator_seq,
-    )
-
-
 def feed_robot(status, scn, robot, errors=None, tracked=True, **kw):
     nb = scn.robots[robot - 1].neighbors
     errors = np.zeros(len(nb)) if errors is None else errors
-    status.receive(keys.telemetry(scn.fleet, robot), encode(telemetry(robot, nb, errors, [tracked] * len(nb), **kw)))
+    status.receive(
+        keys.telemetry(scn.fleet, robot),
+        encode(telemetry(robot, nb, errors=errors, tracked=[tracked] * len(nb), estimates=[True] * len(nb), **kw)),
+    )
 
 
 def feed_truth(status, scn, positions, stamp=1.0):
@@ -131,7 +111,8 @@ def test_every_track_lost_with_a_337_mm_shape_error_is_not_a_zero_error(scenario
     text = render(st.table("t", {f"agent-{r.id}": (1, True, "") for r in scenario.robots}))
     assert set(cells(text, "max |e| [mm]").values()) == {"lost"}  # the old table: 0.0
     assert cells(text, "tracked")["agent-1"] == "0/2"
-    assert set(cells(text, "lost [%]").values()) == {"100"}
+    assert set(cells(text, "nbrs lost [%]").values()) == {"100"}
+    assert set(cells(text, "gaps [%]").values()) == {"0"}
     v = verdict(snap)
     assert not v.healthy
     assert any("tracks lost" in r for r in v.reasons)
@@ -177,7 +158,7 @@ def test_a_healthy_fleet_is_healthy_and_rows_go_stale_visibly(scenario):
     feed_truth(st, scenario, shape(scenario, 0.004))
     snap = st.snapshot()
     assert snap["robots"][1]["label"] == "stop" and snap["robots"][1]["operator_seq"] == 77
-    assert snap["robots"][1]["on_time"] == 1
+    assert snap["robots"][1]["on_time_pct"] == 100.0
     v = verdict(snap)
     assert v.healthy, v.reasons
     assert verdict(snap, dead=["world"]).reasons == ["process dead: world"]
