@@ -268,7 +268,7 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "paper_static_uncal
     ],
 )
 def test_the_profile_sets_what_each_robot_is_told(overrides, perception, breakaway):
-    scn = load_scenario(EXAMPLE, overrides)
+    scn = load_scenario(EXAMPLE, ["world.base='deadzone'", *overrides])  # the compensator is the deadzone base's
     for r in scn.robots:
         cfg = agent_config(scn, r.id)
         assert (cfg.perception, cfg.friction_compensation_m_s) == (perception, breakaway)

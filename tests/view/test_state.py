@@ -243,12 +243,12 @@ def test_server_beyond_loopback_needs_a_token(scenario):
 
 
 def test_a_fleet_whose_ticks_send_friction_pulses_shows_no_telemetry_lost(tmp_path):
-    """The shipped square with its friction compensator: ticks send pulse starts and stops
+    """The shipped square on the deadzone base, with its friction compensator: ticks send pulse starts and stops
     between them, which take command seqs; the cockpit counts ticks, so a run that lost no
     telemetry shows 0 % lost, and one that lost every third message shows a third."""
     from phalanx.sim.lockstep import run_lockstep  # the whole simulator: only this test needs it
 
-    scn = load_scenario(default_scenario_path())
+    scn = load_scenario(default_scenario_path(), ["world.base='deadzone'"])  # the compensator's pulses
     rec = run_lockstep(scn, 20.0, tmp_path / "run.mcap").recorded
     assert rec is not None
     ticks = {rid: len(tel) for rid, tel in rec.telemetry.items()}
