@@ -26,7 +26,7 @@ import numpy as np
 
 from phalanx.agents.actuation import Drive, FrictionCompensator
 from phalanx.agents.controller import Controller, OperatorOutcome
-from phalanx.agents.inputs import OperatorInput, ScanInput
+from phalanx.agents.inputs import LINK_LOST, OperatorInput, ScanInput
 from phalanx.agents.perception import Perception, PerceptionParams
 from phalanx.scenario import AgentConfig
 from phalanx.wire.messages import F32, Telemetry, VelocityCommand, pack_f32
@@ -77,6 +77,8 @@ class Agent:
         self.received: dict[str, int] = {}
         self.dropped = 0
         self.operator_refused: dict[str, int] = {}
+        self.links: dict[str, str] = {}
+        self._link_lost = False
 
     # ------------------------------------------------------------------ inputs
 
@@ -116,6 +118,13 @@ class Agent:
     def note_dropped(self) -> None:
         """Count one malformed message the transport dropped."""
         self.dropped += 1
+
+    def note_links(self, links: dict[str, str]) -> None:
+        """The state of each device link of the agent's port (``{"lidar": "ok", "motor": "lost"}``;
+        empty for the Phalanx world). While any link is ``lost`` every tick commands zero
+        velocity, and the tracks coast by that; the states go out in ``Telemetry.links``."""
+        self.links = dict(links)
+        self._link_lost = any(state == LINK_LOST for state in links.values())
 
     # ------------------------------------------------------------------ tick
 
@@ -166,7 +175,7 @@ class Agent:
             self._scan_used = True
         obs = perception.observe(now)
         out = self.controller.step(obs, now, period)
-        if self._scan is None:
+        if self._scan is None or self._link_lost:
             drive = Drive(np.zeros(2))
         else:
             drive = self.actuation.command(out.velocity, period)
@@ -217,6 +226,7 @@ class Agent:
             operator_refused=dict(self.operator_refused),
             operator_clamped=self.controller.clamped,
             tick=self._ticks,
+            links=dict(self.links),
         )
         self._ticks += 1
         return cmd, telemetry

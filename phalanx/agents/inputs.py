@@ -84,3 +84,11 @@ def operator_input(msg: OperatorCommand) -> OperatorInput:
         scale_rate=msg.scale_rate,
         label=msg.label,
     )
+
+
+LINK_OK = "ok"
+"""A device link that delivers (a scan within its timeout, a motor acknowledgement)."""
+LINK_WAITING = "waiting"
+"""A device link not heard from since the port opened."""
+LINK_LOST = "lost"
+"""A device link that went quiet, failed or was unplugged: the agent commands zero velocity."""

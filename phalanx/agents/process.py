@@ -1,11 +1,12 @@
-"""One robot's loop: the agent on its own clock, fed by a transport.
+"""One robot's loop: the agent on its own clock, fed by a transport and its I/O port.
 
-:class:`AgentProcess` is a loop (:mod:`phalanx.loop`) and knows nothing of Zenoh. It subscribes
-``scan/K`` (newest sample only, with its arrival time on the agent's clock) and ``op/K``
-(every command, in a small mailbox), and on each tick of its own schedule decodes what arrived
-with the wire's validating decoders, hands the agent the decoded arrays
-(:mod:`phalanx.agents.inputs`), runs :meth:`phalanx.agents.agent.Agent.tick` and publishes
-``cmd/K`` and ``telemetry/K``. A sample that fails to decode is dropped and counted in the
+:class:`AgentProcess` is a loop (:mod:`phalanx.loop`) and knows nothing of Zenoh. Its scans come
+from and its velocity goes to a port (:mod:`phalanx.agents.ports`: by default the Phalanx
+world's ``scan/K`` and ``cmd/K``; ROS 2 or a serial RPLIDAR and motor link on a real robot). It
+subscribes ``op/K`` (every command, in a small mailbox), and on each tick of its own schedule
+decodes what arrived with the wire's validating decoders, hands the agent the decoded arrays
+(:mod:`phalanx.agents.inputs`), runs :meth:`phalanx.agents.agent.Agent.tick`, sends the command
+through the port and publishes ``telemetry/K``. A sample that fails to decode is dropped and counted in the
 agent's telemetry. ``phalanx agent`` (:mod:`phalanx.runtime.agent`) hosts it over Zenoh on
 wall time; ``phalanx sim`` hosts the same object on the in-memory bus and simulated time.
 """
@@ -18,13 +19,14 @@ from dataclasses import dataclass
 
 from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
-from phalanx.agents.inputs import operator_input, scan_input
+from phalanx.agents.inputs import operator_input
+from phalanx.agents.ports import AgentPort, WorldPort
 from phalanx.clock import Clock
 from phalanx.loop import Loop, run_loops
 from phalanx.wire import keys
 from phalanx.wire.codec import DropStats, decoder_for_kind, encode
-from phalanx.wire.messages import OperatorCommand, RangeBearing, Scan
-from phalanx.wire.transport import Mailbox, NewestSample, Transport
+from phalanx.wire.messages import OperatorCommand
+from phalanx.wire.transport import Mailbox, Transport
 
 log = logging.getLogger("phalanx.agent")
 
@@ -52,7 +54,8 @@ class AgentProcess:
 
     ``clock``: the agent's own clock (:class:`phalanx.clock.Clock`); ``schedule``: its
     :class:`~phalanx.agents.clock.TickSchedule` on that clock. A tick scheduled before the loop
-    starts (jittered before the start) is skipped.
+    starts (jittered before the start) is skipped. ``port``: where scans come from and commands
+    go (default :class:`~phalanx.agents.ports.WorldPort` on ``transport``).
     """
 
     priority = 2
@@ -66,6 +69,7 @@ class AgentProcess:
         schedule: TickSchedule,
         *,
         late_tolerance_s: float = 0.02,
+        port: AgentPort | None = None,
     ):
         config = agent.config
         self.agent = agent
@@ -76,15 +80,14 @@ class AgentProcess:
         self.late_tolerance_s = late_tolerance_s
         self.stats = AgentStats()
         self.drops = DropStats()
-        self._scan_decoder = decoder_for_kind("scan", config.fleet, stats=self.drops)
+        self.port: AgentPort = (
+            WorldPort(transport, config.fleet, self.robot, clock, self.drops) if port is None else port
+        )
+        self._port_dropped = 0
         self._op_decoder = decoder_for_kind("op", config.fleet, stats=self.drops)
-        self._scan_suffix = keys.suffix("scan", self.robot)
         self._op_suffix = keys.suffix("op", self.robot)
-        self._cmd_key = keys.cmd(config.fleet, self.robot)
         self._telemetry_key = keys.telemetry(config.fleet, self.robot)
-        self._scans = NewestSample(clock.now)
         self._operator = Mailbox(OPERATOR_MAILBOX)
-        transport.subscribe(keys.scan(config.fleet, self.robot), self._scans.put)
         transport.subscribe(keys.op(config.fleet, self.robot), self._operator.put)
         start = clock.now()
         self._next = schedule.next()
@@ -109,16 +112,15 @@ class AgentProcess:
                     if count > before.get(reason, 0):
                         self.agent.note_operator_refused(reason)
                 self._dropped()
-        sample = self._scans.take()
-        if sample is not None:
-            key, payload, arrived = sample
-            msg = self._scan_decoder.decode(key, payload)
-            if isinstance(msg, (Scan, RangeBearing)):
-                self.agent.note_received(self._scan_suffix)
-                self.agent.on_scan(scan_input(msg), arrived)
-                self.stats.scans += 1
-            else:
-                self._dropped()
+        scan = self.port.take_scan()
+        while self._port_dropped < self.port.dropped:
+            self._port_dropped += 1
+            self._dropped()
+        if scan is not None:
+            self.agent.note_received(scan.source)
+            self.agent.on_scan(scan.scan, scan.arrived)
+            self.stats.scans += 1
+        self.agent.note_links(self.port.links())
 
     def tick_once(self, scheduled: float) -> None:
         """One control tick scheduled at ``scheduled`` [s; local clock]."""
@@ -129,7 +131,7 @@ class AgentProcess:
         self.stats.max_late_s = max(self.stats.max_late_s, late)
         self.take_input(now)
         cmd, telemetry = self.agent.tick(now)
-        self.transport.publish(self._cmd_key, encode(cmd))
+        self.port.send(cmd)
         self.transport.publish(self._telemetry_key, encode(telemetry))
         self.stats.ticks += 1
 
@@ -142,7 +144,7 @@ class AgentProcess:
     def wake(self) -> None:
         at = self.agent.next_command_at
         if at is not None and at < self._next:  # a friction-compensation pulse starts or ends first
-            self.transport.publish(self._cmd_key, encode(self.agent.next_command(self.clock.now())))
+            self.port.send(self.agent.next_command(self.clock.now()))
             return
         scheduled = self._next
         self._next = self.schedule.next()

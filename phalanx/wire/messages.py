@@ -149,7 +149,9 @@ class Telemetry(_Message, tag="telemetry", frozen=True):
     ``seq`` is that of the tick's velocity command; a tick can send more commands after it (a
     friction pulse's start and stop), so gaps in ``seq`` are no lost telemetry. ``tick`` counts
     the agent's ticks (0, 1, 2, ...; -1 from an agent that does not count them): a gap in it is a
-    lost message.
+    lost message. ``links`` is the state of each device link of the agent's port (docs/ROBOTS.md):
+    ``{"lidar": "ok", "motor": "lost"}``, ``ok``, ``waiting`` (not heard yet) or ``lost``; empty on
+    the Phalanx world's port. While a link is ``lost`` the agent commands zero velocity.
     """
 
     robot: int
@@ -176,6 +178,7 @@ class Telemetry(_Message, tag="telemetry", frozen=True):
     operator_refused: dict[str, int] = {}
     operator_clamped: int = 0
     tick: Annotated[int, msgspec.Meta(ge=-1)] = -1
+    links: dict[str, str] = {}
 
 
 class Truth(_Message, tag="truth", frozen=True):
