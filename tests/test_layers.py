@@ -22,6 +22,7 @@ ALLOWED: dict[str, set[str]] = {
     "wire": {"errors", "core"},
     "world": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "agents": {"core", "errors", "scenario", "wire", "clock", "loop"},
+    "devices": {"agents"},  # the link states a device reports (agents.inputs)
     "operator": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "recording": {
         "errors",
@@ -44,6 +45,7 @@ RESTRICTED = {
     "typer": {"cli", "runtime"},
     "rich": {"cli", "runtime"},
     "mcap": {"recording", "runtime"},
+    "serial": {"runtime/serial_port.py"},
 }
 PURE_CORE = {"numpy", "math", "dataclasses", "typing", "__future__", "phalanx"}
 

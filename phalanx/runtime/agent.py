@@ -13,11 +13,13 @@ import threading
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
+from phalanx.agents.ports import AgentPort
 from phalanx.agents.process import AgentProcess, AgentStats
-from phalanx.clock import WallClock
+from phalanx.clock import Clock, WallClock
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario import AgentConfig
 from phalanx.wire.session import open_client
@@ -38,18 +40,23 @@ def serve(
     rng = np.random.default_rng(config.seed + 7919)
     schedule = TickSchedule(config.rate_hz, config.clock_jitter_s, config.tick_phase_s, rng, start_s=clock.now())
     with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
-        proc = AgentProcess(Agent(config), transport, clock, schedule)
+        port = open_port(config, clock, session)
+        proc = AgentProcess(Agent(config), transport, clock, schedule, port=port)
         log.info(
-            "agent %d started fleet=%s zid=%s neighbors=%s clock_offset_s=%.3f clock_skew=%.4f rate_hz=%g",
+            "agent %d started fleet=%s port=%s zid=%s neighbors=%s clock_offset_s=%.3f clock_skew=%.4f rate_hz=%g",
             robot,
             config.fleet,
+            proc.port.kind,
             session.zid(),
             config.neighbors,
             config.clock_offset_s,
             config.clock_skew,
             config.rate_hz,
         )
-        stats = proc.run(stop, duration_s)
+        try:
+            stats = proc.run(stop, duration_s)
+        finally:
+            proc.port.close()
         log.info(
             "agent %d stopped ticks=%d late_ticks=%d max_late_ms=%.1f scans=%d operator=%d dropped=%d",
             robot,
@@ -61,3 +68,13 @@ def serve(
             stats.dropped,
         )
         return stats
+
+
+def open_port(config: AgentConfig, clock: Clock, session: zenoh.Session) -> AgentPort | None:
+    """The port ``config.port`` chooses; ``None`` for the Phalanx world (the agent's own transport)."""
+    kind = config.port.kind
+    if kind == "serial":
+        from phalanx.runtime.serial_port import SerialPort  # pyserial is only needed on a serial robot
+
+        return SerialPort(config.port.serial, config.robot, clock)
+    return None
