@@ -23,6 +23,7 @@ ALLOWED: dict[str, set[str]] = {
     "world": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "agents": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "devices": {"agents"},  # the link states a device reports (agents.inputs)
+    "ros2": {"agents"},  # a LaserScan becomes an agents.inputs.LidarSweep
     "operator": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "recording": {
         "errors",
@@ -46,6 +47,8 @@ RESTRICTED = {
     "rich": {"cli", "runtime"},
     "mcap": {"recording", "runtime"},
     "serial": {"runtime/serial_port.py"},
+    "rosbags": {"ros2"},
+    "xxhash": {"ros2"},
 }
 PURE_CORE = {"numpy", "math", "dataclasses", "typing", "__future__", "phalanx"}
 

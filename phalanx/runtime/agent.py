@@ -77,4 +77,8 @@ def open_port(config: AgentConfig, clock: Clock, session: zenoh.Session) -> Agen
         from phalanx.runtime.serial_port import SerialPort  # pyserial is only needed on a serial robot
 
         return SerialPort(config.port.serial, config.robot, clock)
+    if kind == "ros2":
+        from phalanx.runtime.ros2_port import Ros2Port  # rosbags is only needed on a ROS 2 robot
+
+        return Ros2Port(session, config.port.ros2, config.robot, clock)
     return None
