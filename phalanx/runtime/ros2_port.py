@@ -23,7 +23,7 @@ from phalanx.clock import Clock
 from phalanx.ros2 import graph
 from phalanx.ros2 import messages as m
 from phalanx.runtime.ros2_node import Ros2Node
-from phalanx.scenario import Ros2PortSpec
+from phalanx.scenario.port import Ros2PortSpec
 from phalanx.wire.messages import VelocityCommand
 from phalanx.wire.transport import NewestSample
 

@@ -25,7 +25,7 @@ from phalanx.agents.inputs import LINK_LOST, LINK_OK, LINK_WAITING, LidarSweep
 from phalanx.agents.ports import PortScan
 from phalanx.clock import Clock
 from phalanx.devices import motor_link, rplidar
-from phalanx.scenario import SerialPortSpec
+from phalanx.scenario.port import SerialPortSpec
 from phalanx.wire.messages import VelocityCommand
 
 log = logging.getLogger("phalanx.serial")

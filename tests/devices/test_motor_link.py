@@ -14,7 +14,9 @@ from phalanx.agents.process import AgentProcess
 from phalanx.clock import WallClock
 from phalanx.devices import motor_link
 from phalanx.runtime.serial_port import MotorLink, SerialPort
-from phalanx.scenario import SerialPortSpec, agent_config, load_scenario
+from phalanx.scenario.agent_config import agent_config
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.port import SerialPortSpec
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind

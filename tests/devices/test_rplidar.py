@@ -15,7 +15,8 @@ from phalanx.agents.perception import Perception
 from phalanx.clock import WallClock
 from phalanx.devices import rplidar
 from phalanx.runtime.serial_port import RplidarReader
-from phalanx.scenario import agent_config, load_scenario
+from phalanx.scenario.agent_config import agent_config
+from phalanx.scenario.load import load_scenario
 from phalanx.world.lidar import ray_circles
 from tests.devices.emulators import RplidarEmulator, circle_at
 from tests.runtime.helpers import wait_until

@@ -17,7 +17,7 @@ from phalanx.clock import WallClock
 from phalanx.ros2 import graph
 from phalanx.ros2 import messages as m
 from phalanx.runtime.ros2_port import Ros2Port
-from phalanx.scenario import PortSpec, Ros2PortSpec, port_for_robot
+from phalanx.scenario.port import PortSpec, Ros2PortSpec, port_for_robot
 from phalanx.wire.messages import VelocityCommand
 from tests.runtime.helpers import free_port, wait_until
 
