@@ -20,7 +20,7 @@ from pathlib import Path
 from phalanx.errors import InputError
 from phalanx.runtime import plan as fleet_plan
 from phalanx.runtime.launcher import fleet_overrides
-from phalanx.runtime.session import RUN_FILE, create_run_dir
+from phalanx.runtime.session import RUN_FILE, create_run_dir, fleet_ros2_keys
 from phalanx.scenario.examples import example_names, example_path, find_scenario
 from phalanx.scenario.load import load_scenario
 from phalanx.scenario.schema import Scenario
@@ -164,7 +164,7 @@ def setup_compose_dir(
     endpoint = f"tcp/127.0.0.1:{port}" if local else f"tcp/router:{fleet_plan.ROUTER_PORT}"
     robots = [r.id for r in scn.robots]
     edges = {EDGE: robots} if multihost and not local else None
-    made = create_run_dir(scn.fleet, robots, endpoint, path=run, edges=edges)
+    made = create_run_dir(scn.fleet, robots, endpoint, path=run, edges=edges, ros2=fleet_ros2_keys(scn))
     fleet_plan.write_agent_configs(scn, made.path)
     out = directory / "out"
     out.mkdir(mode=0o755, exist_ok=True)

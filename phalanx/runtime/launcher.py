@@ -51,7 +51,7 @@ from phalanx.errors import InputError
 from phalanx.recording import read_recording
 from phalanx.runtime.logins import SessionCensus
 from phalanx.runtime.plan import build_plan, write_agent_configs
-from phalanx.runtime.session import create_run_dir, open_client
+from phalanx.runtime.session import create_run_dir, fleet_ros2_keys, open_client
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
 from phalanx.scenario.examples import find_scenario
@@ -185,7 +185,11 @@ class Fleet:
         if not port_free(self.port):
             raise InputError(f"port {self.port} on 127.0.0.1 is in use; pass --port with a free one")
         self.run = create_run_dir(
-            self.scenario.fleet, self.robots, f"tcp/127.0.0.1:{self.port}", path=prepare_run_dir(run_dir, force)
+            self.scenario.fleet,
+            self.robots,
+            f"tcp/127.0.0.1:{self.port}",
+            path=prepare_run_dir(run_dir, force),
+            ros2=fleet_ros2_keys(self.scenario),
         )
         self.logs = self.run.path / "logs"
         self.logs.mkdir(mode=0o700, exist_ok=True)

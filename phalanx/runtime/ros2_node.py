@@ -9,8 +9,9 @@ the bare topic names and nothing else is declared: the bridge announces its own 
 
 from __future__ import annotations
 
+import itertools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import zenoh
 
@@ -39,7 +40,10 @@ class Ros2Publisher:
 
 
 class Ros2Node:
-    """Node ``name`` in ``namespace`` (``""`` for the root) of ROS 2 domain ``domain_id``."""
+    """Node ``name`` in ``namespace`` (``""`` for the root) of ROS 2 domain ``domain_id``.
+
+    ``ids``: where node and entity ids come from; nodes sharing a session share one counter
+    (ids are unique per session, as rmw_zenoh's are per context)."""
 
     def __init__(
         self,
@@ -49,15 +53,15 @@ class Ros2Node:
         name: str,
         *,
         key_format: str = "rmw_zenoh",
-        node_id: int = 0,
+        ids: Iterator[int] | None = None,
         wall_ns: Callable[[], int] = time.time_ns,
     ):
         self.session = session
         self.domain_id = domain_id
         self.key_format = key_format
-        self.name = graph.NodeName(domain_id, str(session.zid()), node_id, namespace, name)
+        self._ids = itertools.count() if ids is None else ids
+        self.name = graph.NodeName(domain_id, str(session.zid()), next(self._ids), namespace, name)
         self._wall_ns = wall_ns
-        self._next_entity = node_id + 1
         self._declared: list[zenoh.LivelinessToken | zenoh.Publisher | zenoh.Subscriber] = []
         self.tokens: list[str] = []
         if self._graph:
@@ -76,8 +80,7 @@ class Ros2Node:
         return graph.topic_key(self.domain_id, topic, dds_type(typename), type_hash(typename), self.key_format)
 
     def _endpoint(self, kind: str, topic: str, typename: str, qos: str) -> str:
-        entity = self._next_entity
-        self._next_entity += 1
+        entity = next(self._ids)
         token = self.name.endpoint_token(entity, kind, topic, dds_type(typename), type_hash(typename), qos)
         if self._graph:
             self._token(token)

@@ -40,12 +40,15 @@ import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
 from phalanx.errors import InputError
 from phalanx.wire import keys
+
+if TYPE_CHECKING:
+    from phalanx.scenario.schema import Scenario
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the router listens and clients connect unless told otherwise (loopback only)."""
@@ -201,6 +204,30 @@ def load_credentials(path: str | Path) -> Credentials:
 
 
 @dataclass(frozen=True)
+class Ros2Keys:
+    """One robot's ROS 2 key expressions, when its agent is on the ROS 2 port (docs/ROBOTS.md):
+    the data keys of its ``scan``, ``cmd_vel`` and ``odom`` topics and of ``/tf``, and what
+    matches the liveliness tokens of its agent's node, its stand-in's node and the world's node."""
+
+    scan: str
+    cmd_vel: str
+    odom: str
+    tf: str
+    agent_tokens: str
+    robot_tokens: str
+    world_tokens: str
+
+
+def fleet_ros2_keys(scenario: Scenario) -> dict[int, Ros2Keys]:
+    """Each robot's :class:`Ros2Keys` when ``scenario``'s agents are on the ROS 2 port, else empty."""
+    if scenario.port.kind != "ros2":
+        return {}
+    from phalanx.runtime.ros2_robots import ros2_keys  # rosbags: only when the agents are on ROS 2
+
+    return ros2_keys(scenario)
+
+
+@dataclass(frozen=True)
 class RunDir:
     """A run directory: fleet, robot ids, router endpoint, and the users' credentials files.
 
@@ -214,6 +241,8 @@ class RunDir:
     endpoint: str
     edges: dict[str, list[int]] = field(default_factory=dict)
     """Edge routers (one per host of agents; name -> robot ids behind it); empty on one host."""
+    ros2: dict[int, Ros2Keys] = field(default_factory=dict)
+    """Per robot, its ROS 2 keys when the agents are on the ROS 2 port; empty otherwise."""
 
     @property
     def users(self) -> list[str]:
@@ -261,8 +290,12 @@ def create_run_dir(
     *,
     path: Path | None = None,
     edges: dict[str, list[int]] | None = None,
+    ros2: dict[int, Ros2Keys] | None = None,
 ) -> RunDir:
     """Create a run directory with a fresh random password for every user.
+
+    ``ros2``: each robot's ROS 2 keys when the agents are on the ROS 2 port (the ACL then gives
+    agents and world those instead of ``scan/K`` and ``cmd/K``).
 
     ``edges``: edge routers of a fleet spread over several hosts (name -> the robot ids whose
     agents connect to it); each gets a ``router-<name>`` user to authenticate at the hub.
@@ -288,7 +321,8 @@ def create_run_dir(
     os.chmod(root, 0o700)
     (root / DICTIONARY_FILE.parent).mkdir(mode=0o700)
     (root / CREDENTIALS_DIR).mkdir(mode=0o700)
-    run = RunDir(path=root.resolve(), fleet=fleet, robots=robots, endpoint=endpoint, edges=edges)
+    ros2 = dict(ros2 or {})
+    run = RunDir(path=root.resolve(), fleet=fleet, robots=robots, endpoint=endpoint, edges=edges, ros2=ros2)
     passwords = {u: secrets.token_urlsafe(24) for u in run.users}
     _write_private(run.dictionary_file, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
     for edge, ids in edges.items():
@@ -300,6 +334,8 @@ def create_run_dir(
     meta: dict[str, Any] = {"fleet": fleet, "robots": robots, "endpoint": endpoint}
     if edges:
         meta["edges"] = edges
+    if ros2:
+        meta["ros2"] = {str(r): vars(k) for r, k in ros2.items()}
     (run.path / RUN_FILE).write_text(json.dumps(meta, indent=2) + "\n")
     return run
 
@@ -316,6 +352,7 @@ def load_run_dir(path: str | Path) -> RunDir:
             robots=robots,
             endpoint=check_endpoint(str(data["endpoint"])),
             edges=check_edges(dict(data.get("edges", {})), robots),
+            ros2={int(r): Ros2Keys(**k) for r, k in dict(data.get("ros2", {})).items()},
         )
     except FileNotFoundError:
         raise InputError(
@@ -371,12 +408,55 @@ def _watch_alive(prefix: str, fleet: str) -> list[dict[str, Any]]:
     ]
 
 
-def user_rules(fleet: str, user: str) -> list[dict[str, Any]]:
-    """The allow rules of one user (rule ids are prefixed with the user name)."""
+def _tokens(prefix: str, key_exprs: list[str]) -> list[dict[str, Any]]:
+    """The rule that lets a user declare ROS 2 liveliness tokens matching ``key_exprs``."""
+    return [_rule(f"{prefix}-ros2-tokens", ["ingress"], ["liveliness_token"], key_exprs)]
+
+
+def _watch_ros2(prefix: str, ros2: dict[int, Ros2Keys]) -> list[dict[str, Any]]:
+    """Rules that let a ROS 2 tool (with the view's credentials) see the robots: their tokens
+    (``ros2 node list``, ``ros2 topic list``) and their topics (``ros2 topic echo``)."""
+    graph = sorted({k.tf.split("/", 1)[0] for k in ros2.values()})
+    every = [f"@ros2_lv/{domain}/**" for domain in graph]
+    topics = sorted({x for k in ros2.values() for x in (k.scan, k.cmd_vel, k.odom, k.tf)})
+    return _receive(f"{prefix}-ros2", topics) + [
+        _rule(f"{prefix}-ros2-watch", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], every),
+        _rule(f"{prefix}-ros2-graph", ["egress"], ["liveliness_token", "reply"], every),
+    ]
+
+
+def _ros2_rules(user: str, k: int | None, ros2: dict[int, Ros2Keys]) -> list[dict[str, Any]]:
+    if user == WORLD:
+        out = sorted({x for r in ros2.values() for x in (r.scan, r.odom, r.tf)})
+        tokens = sorted({x for r in ros2.values() for x in (r.robot_tokens, r.world_tokens)})
+        cmds = sorted(r.cmd_vel for r in ros2.values())
+        return _receive(f"{user}-ros2", cmds) + _publish(f"{user}-ros2", out, out) + _tokens(user, tokens)
+    if user == VIEW:
+        return _watch_ros2(user, ros2)
+    if k is not None and k in ros2:
+        r = ros2[k]
+        return (
+            _receive(f"{user}-ros2", [r.scan])
+            + _publish(f"{user}-ros2", [r.cmd_vel], [r.cmd_vel])
+            + _tokens(user, [r.agent_tokens])
+        )
+    return []
+
+
+def user_rules(fleet: str, user: str, ros2: dict[int, Ros2Keys] | None = None) -> list[dict[str, Any]]:
+    """The allow rules of one user (rule ids are prefixed with the user name).
+
+    ``ros2``: per robot, its ROS 2 keys when the agents are on the ROS 2 port: an agent is then
+    given its robot's ROS 2 scan and cmd_vel instead of ``scan/K`` and ``cmd/K``, the world every
+    robot's ROS 2 keys besides its own, the view (for ROS 2 tools) the ROS 2 graph.
+    """
     f = keys.check_fleet(fleet)
+    ros2 = ros2 or {}
+    m = _AGENT_USER.match(user)
+    extra = _ros2_rules(user, int(m.group(1)) if m else None, ros2) if ros2 else []
     if user == WORLD:
         world_out = [keys.scan(f, "*"), keys.truth(f), keys.world_meta(f), keys.world_shape(f)]
-        return _receive(user, [keys.cmd(f, "*")]) + _publish(user, world_out, world_out) + _alive(user, f, user)
+        return _receive(user, [keys.cmd(f, "*")]) + _publish(user, world_out, world_out) + _alive(user, f, user) + extra
     if user == OPERATOR:
         ops = [keys.op(f, "*")]
         return (
@@ -387,12 +467,20 @@ def user_rules(fleet: str, user: str) -> list[dict[str, Any]]:
     if user == RECORDER:
         return _receive(user, [keys.everything(f)]) + _alive(user, f, user) + _watch_alive(user, f)
     if user == VIEW:
-        return _receive(user, [keys.truth(f), keys.world_meta(f), keys.telemetry(f, "*"), keys.scan(f, "*")]) + _alive(
-            user, f, user
+        return (
+            _receive(user, [keys.truth(f), keys.world_meta(f), keys.telemetry(f, "*"), keys.scan(f, "*")])
+            + _alive(user, f, user)
+            + extra
         )
-    m = _AGENT_USER.match(user)
     if m:
         k = int(m.group(1))
+        if k in ros2:  # the ROS 2 port: its scans and velocity travel as ROS 2 topics only
+            return (
+                _receive(user, [keys.op(f, k)])
+                + _publish(user, [keys.telemetry(f, k)], [keys.telemetry(f, "*")])
+                + _alive(user, f, user)
+                + extra
+            )
         return (
             _receive(user, [keys.scan(f, k), keys.op(f, k)])
             + _publish(user, [keys.cmd(f, k), keys.telemetry(f, k)], [keys.cmd(f, "*"), keys.telemetry(f, "*")])
@@ -407,7 +495,12 @@ def _mirror(rule: dict[str, Any], prefix: str) -> dict[str, Any]:
     return {**rule, "id": f"{prefix}-{rule['id']}", "flows": [swap[x] for x in rule["flows"]]}
 
 
-def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None = None) -> dict[str, Any]:
+def acl_rules(
+    fleet: str,
+    robots: list[int],
+    edges: dict[str, list[int]] | None = None,
+    ros2: dict[int, Ros2Keys] | None = None,
+) -> dict[str, Any]:
     """The router's ``access_control`` section for a fleet: default deny, one policy per user.
 
     - ``agent-K``: subscribe + be delivered ``scan/K`` and ``op/K``; put ``cmd/K`` and
@@ -424,6 +517,10 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     - every user: declare the liveliness token ``alive/<user>/<zid>`` of its own sessions.
     - ``router-<edge>`` (``edges``): an edge router carries the flows of the agents behind it,
       exactly the union of their rules and nothing more.
+    - ``ros2`` (agents on the ROS 2 port): ``agent-K`` subscribes its robot's ROS 2 scan and
+      publishes its cmd_vel instead of ``scan/K`` and ``cmd/K``, and declares its node's tokens;
+      the world also publishes every robot's ROS 2 scan, odom and ``/tf``, subscribes their
+      cmd_vel and declares the stand-in nodes' tokens; the view may follow the ROS 2 graph.
 
     Every publisher is also told about matching subscriptions at the kind level (egress
     ``declare_subscriber`` on ``cmd/*``, ``telemetry/*`` for agents), so declared publishers
@@ -437,7 +534,7 @@ def acl_rules(fleet: str, robots: list[int], edges: dict[str, list[int]] | None 
     policies: list[dict[str, Any]] = []
     by_user: dict[str, list[str]] = {}
     for u in users(robots):
-        r = user_rules(fleet, u)
+        r = user_rules(fleet, u, ros2)
         rules.extend(r)
         by_user[u] = [x["id"] for x in r]
         subjects.append({"id": u, "usernames": [u]})
@@ -537,7 +634,7 @@ def router_config(
                 "--connect and --uplink-interface are for an edge router; add --edge NAME "
                 f"(this run's edges: {', '.join(run_dir.edges) or 'none'})"
             )
-        conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges)
+        conf["access_control"] = acl_rules(run_dir.fleet, run_dir.robots, run_dir.edges, run_dir.ros2)
         return conf
     if edge not in run_dir.edges:
         raise InputError(

@@ -14,6 +14,7 @@ from phalanx.errors import InputError
 from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.schema import Scenario
+from phalanx.wire.transport import Transport
 from phalanx.world.model import World
 from phalanx.world.server import WorldServer, WorldStats
 
@@ -46,9 +47,16 @@ def serve(
             raise InputError(f"--resume {resume}: {exc}; pass a snapshot this fleet's world wrote") from None
         log.info("world resumed from=%s time_s=%.3f", resume, world.time)
     with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
+        robots_io: Transport = transport
+        stand_in = None
+        if scenario.port.kind == "ros2":
+            from phalanx.runtime.ros2_robots import Ros2Robots  # rosbags: only when robots are on ROS 2
+
+            stand_in = robots_io = Ros2Robots(transport, session, scenario)
+            log.info("world serves robots as ROS 2 nodes domain_id=%d", scenario.port.ros2.domain_id)
         server = WorldServer(
             world,
-            transport,
+            robots_io,
             WallClock(),
             physics_rate_hz=scenario.world.physics_rate_hz,
             truth_rate_hz=scenario.world.truth_rate_hz,
@@ -61,7 +69,11 @@ def serve(
             scenario.world.physics_rate_hz,
             scenario.sensor,
         )
-        stats = server.run(stop, duration_s)
+        try:
+            stats = server.run(stop, duration_s)
+        finally:
+            if stand_in is not None:
+                stand_in.close()
         log.info(
             "world stopped steps=%d late_steps=%d max_lag_ms=%.1f scans=%d commands=%d dropped=%d truths=%d",
             stats.steps,

@@ -41,12 +41,21 @@ class Ros2PortSpec(Spec, frozen=True):
     cmd_vel_topic: Annotated[str, Meta(pattern=ROS_NAME, description="the velocity topic the agent publishes")] = (
         "/robot{robot}/cmd_vel"
     )
+    odom_topic: Annotated[
+        str, Meta(pattern=ROS_NAME, description="the nav_msgs/msg/Odometry topic the world's ROS 2 stand-in publishes")
+    ] = "/robot{robot}/odom"
     twist_stamped: Annotated[
         bool, Meta(description="publish geometry_msgs/msg/TwistStamped instead of geometry_msgs/msg/Twist")
     ] = False
     base_frame: Annotated[
-        str, Meta(description="frame_id of TwistStamped commands and of the stand-in's odometry child frame")
-    ] = "base_link"
+        str,
+        Meta(
+            min_length=1,
+            description=(
+                "the robot's body frame: frame_id of TwistStamped commands, of the stand-in's scans, odometry child and tf"
+            ),
+        ),
+    ] = "robot{robot}/base_link"
     scan_frames: Annotated[
         list[str],
         Meta(
@@ -141,5 +150,7 @@ def port_for_robot(port: PortSpec, robot: int) -> PortSpec:
         namespace=ros2.namespace.replace("{robot}", str(robot)),
         scan_topic=ros_topic(ros2.namespace, ros2.scan_topic, robot),
         cmd_vel_topic=ros_topic(ros2.namespace, ros2.cmd_vel_topic, robot),
+        odom_topic=ros_topic(ros2.namespace, ros2.odom_topic, robot),
+        base_frame=ros2.base_frame.replace("{robot}", str(robot)),
     )
     return msgspec.structs.replace(port, ros2=resolved)
