@@ -23,7 +23,7 @@ ALLOWED: dict[str, set[str]] = {
     "world": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "agents": {"core", "errors", "scenario.agent_config", "wire", "clock", "loop"},
     "devices": {"agents"},  # the link states a device reports (agents.inputs)
-    "ros2": {"agents"},  # a LaserScan becomes an agents.inputs.LidarSweep
+    "ros2": {"agents", "wire", "errors", "scenario", "recording"},  # LaserScan -> LidarSweep; a recording -> a bag
     "operator": {"core", "errors", "scenario", "wire", "clock", "loop"},
     "recording": {
         "errors",

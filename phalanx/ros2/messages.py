@@ -174,3 +174,31 @@ def transforms(t_s: float, parent: str, poses: list[tuple[str, float, float, flo
             _T["geometry_msgs/msg/TransformStamped"](header=header(t_s, parent), child_frame_id=child, transform=tr)
         )
     return _T[TF_MESSAGE](transforms=out)
+
+
+def pose_array(t_s: float, frame_id: str, poses: list[tuple[float, float, float]]) -> Any:
+    """``geometry_msgs/msg/PoseArray`` of planar poses ``(x, y, yaw)`` [m, m, rad]."""
+    out = [
+        _T["geometry_msgs/msg/Pose"](
+            position=_T["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0), orientation=_quaternion_yaw(h)
+        )
+        for x, y, h in poses
+    ]
+    return _T[POSE_ARRAY](header=header(t_s, frame_id), poses=out)
+
+
+def polygon(t_s: float, frame_id: str, points: np.ndarray) -> Any:
+    """``geometry_msgs/msg/PolygonStamped`` through ``points`` (k, 2) [m]."""
+    pts = [_T["geometry_msgs/msg/Point32"](x=float(x), y=float(y), z=0.0) for x, y in points]
+    return _T[POLYGON_STAMPED](header=header(t_s, frame_id), polygon=_T["geometry_msgs/msg/Polygon"](points=pts))
+
+
+def float64_array(values: np.ndarray, label: str, ids: list[int]) -> Any:
+    """``std_msgs/msg/Float64MultiArray`` of ``values`` (k,), one dimension named ``label``
+    with the ``ids`` (e.g. neighbour ids) in its label: ``neighbors 2,4``."""
+    v = np.asarray(values, dtype=np.float64)
+    dim = _T["std_msgs/msg/MultiArrayDimension"](
+        label=f"{label} {','.join(str(i) for i in ids)}", size=len(v), stride=len(v)
+    )
+    layout = _T["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=0)
+    return _T[FLOAT64_ARRAY](layout=layout, data=v)
