@@ -23,7 +23,7 @@ import zenoh
 from phalanx.errors import InputError
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.operator import app as operator_app
-from phalanx.runtime.session import parse_edge
+from phalanx.runtime.session import fleet_ros2_keys, parse_edge
 from phalanx.scenario.load import load_scenario
 from phalanx.scenario.schema import Scenario
 
@@ -158,10 +158,10 @@ def register(app: typer.Typer) -> None:
             if config is not None:
                 serve_router_config(config)
                 return
-            fleet, robots = "paper", [1, 2, 3, 4]
+            fleet, robots, ros2 = "paper", [1, 2, 3, 4], {}
             if scenario is not None or set_:
                 scn = load(scenario, set_)
-                fleet, robots = scn.fleet, [r.id for r in scn.robots]
+                fleet, robots, ros2 = scn.fleet, [r.id for r in scn.robots], fleet_ros2_keys(scn)
             code = router_main(
                 run_dir,
                 print_config,
@@ -174,6 +174,7 @@ def register(app: typer.Typer) -> None:
                 edge=edge,
                 connect=connect,
                 uplink_interfaces=uplink_interface,
+                ros2=ros2,
             )
             if code:
                 raise typer.Exit(code)

@@ -37,7 +37,7 @@ from phalanx.errors import InputError
 from phalanx.runtime import session as runtime_session
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
 from phalanx.runtime.logins import FailedLoginWatch, SessionCensus
-from phalanx.runtime.session import DEFAULT_ENDPOINT, RUN_FILE, RunDir
+from phalanx.runtime.session import DEFAULT_ENDPOINT, RUN_FILE, Ros2Keys, RunDir
 
 log = logging.getLogger("phalanx.router")
 
@@ -138,8 +138,10 @@ def prepare_run_dir(
     robots: list[int] | None = None,
     endpoint: str = DEFAULT_ENDPOINT,
     edges: dict[str, list[int]] | None = None,
+    ros2: dict[int, Ros2Keys] | None = None,
 ) -> RunDir:
-    """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None)."""
+    """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None);
+    ``ros2``: the robots' ROS 2 keys for a new one whose agents are on the ROS 2 port."""
     if run_dir is not None and (Path(run_dir) / RUN_FILE).exists():
         run = runtime_session.load_run_dir(run_dir)
         if edges and edges != run.edges:
@@ -150,7 +152,7 @@ def prepare_run_dir(
         log.info("router run dir %s (loaded)", run.path)
         return run
     robots = list(robots) if robots is not None else [1, 2, 3, 4]
-    run = runtime_session.create_run_dir(fleet, robots, endpoint, path=run_dir, edges=edges)
+    run = runtime_session.create_run_dir(fleet, robots, endpoint, path=run_dir, edges=edges, ros2=ros2)
     log.info("router run dir %s (created)", run.path)
     return run
 
@@ -168,16 +170,17 @@ def router_main(
     edge: str | None = None,
     connect: list[str] | None = None,
     uplink_interfaces: list[str] | None = None,
+    ros2: dict[int, Ros2Keys] | None = None,
 ) -> int:
     """``phalanx router``: run the router of ``run_dir`` (created if missing) or print its config.
 
-    ``fleet``, ``robots``, ``endpoint`` and ``edges`` are used only when a new run directory is
-    created. ``listen`` overrides the listening endpoint(s) (e.g. ``tcp/0.0.0.0:7447`` in a
+    ``fleet``, ``robots``, ``endpoint``, ``edges`` and ``ros2`` are used only when a new run
+    directory is created. ``listen`` overrides the listening endpoint(s) (e.g. ``tcp/0.0.0.0:7447`` in a
     container). ``edge``, ``connect``, ``uplink_interfaces``: run as that edge router.
     With ``print_config`` the json5 configuration goes to stdout and nothing runs. Returns the
     process exit status.
     """
-    run = prepare_run_dir(run_dir, fleet, robots, endpoint, edges)
+    run = prepare_run_dir(run_dir, fleet, robots, endpoint, edges, ros2)
     opts: dict[str, Any] = dict(listen=listen, edge=edge, connect=connect, uplink_interfaces=uplink_interfaces)
     if print_config:
         sys.stdout.write(runtime_session.router_config_json5(run, **opts))
