@@ -14,7 +14,7 @@ two upper-case hex digits (NMEA's checksum). Host to controller:
 Controller to host: ``A,<seq>`` (applied), ``E,<seq>,<reason>`` (refused: ``checksum``, ``range``,
 ``syntax``; ``seq`` is -1 when it could not be read) and ``F,<reason>`` (a fault the controller
 detected, e.g. ``watchdog`` when it stopped the wheels on its own). ``seq`` counts up from 0 on
-the host and wraps at 2**31. Example: ``V,12,150,-30,0*2B``.
+the host and wraps at 2**31. Example: ``V,12,150,-30,0*7F``.
 
 :class:`MotorLinkState` tells from the acknowledgements whether the link is up: ``lost`` when a
 set-point went unacknowledged for ``ack_timeout_s`` or the controller reported a fault.
