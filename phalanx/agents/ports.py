@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+from phalanx import roles
 from phalanx.agents.inputs import ScanInput, scan_input
 from phalanx.clock import Clock
 from phalanx.wire import keys
@@ -79,7 +80,8 @@ class WorldPort:
         self._source = keys.suffix("scan", robot)
         self._cmd_key = keys.cmd(fleet, robot)
         self._scans = NewestSample(clock.now)
-        transport.subscribe(keys.scan(fleet, robot), self._scans.put)
+        # the agent's scan, as the role table declares it (its op/K is the agent loop's)
+        roles.subscribe(roles.AGENT, transport, fleet, {"scan": self._scans.put}, robot=robot, elsewhere=("op",))
 
     def take_scan(self) -> PortScan | None:
         sample = self._scans.take()

@@ -32,7 +32,7 @@ from typing import Any
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from phalanx.errors import InputError
-from phalanx.recording.reader import stream_messages
+from phalanx.recording.segment_io import stream_messages
 from phalanx.ros2 import messages as m
 from phalanx.scenario.schema import scenario_from_json
 from phalanx.wire import keys

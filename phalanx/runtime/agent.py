@@ -12,13 +12,11 @@ import logging
 import threading
 from pathlib import Path
 
-import numpy as np
 import zenoh
 
-from phalanx.agents.agent import Agent
-from phalanx.agents.clock import TickSchedule
 from phalanx.agents.ports import AgentPort
-from phalanx.agents.process import AgentProcess, AgentStats
+from phalanx.agents.process import AgentStats
+from phalanx.build import build_agent
 from phalanx.clock import Clock, WallClock
 from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
@@ -37,21 +35,16 @@ def serve(
     """Run robot ``config.robot`` until ``stop`` is set (or ``duration_s`` [s] have passed)."""
     robot = config.robot
     clock = WallClock(config.clock_offset_s, config.clock_skew)
-    rng = np.random.default_rng(config.seed + 7919)
-    schedule = TickSchedule(config.rate_hz, config.clock_jitter_s, config.tick_phase_s, rng, start_s=clock.now())
     with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
-        port = open_port(config, clock, session)
-        proc = AgentProcess(Agent(config), transport, clock, schedule, port=port)
+        proc = build_agent(config, transport, clock, port=open_port(config, clock, session))
         log.info(
-            "agent %d started fleet=%s port=%s zid=%s neighbors=%s clock_offset_s=%.3f clock_skew=%.4f rate_hz=%g",
+            "agent %d started fleet=%s port=%s zid=%s neighbors=%s %s",
             robot,
             config.fleet,
             proc.port.kind,
             session.zid(),
             config.neighbors,
-            config.clock_offset_s,
-            config.clock_skew,
-            config.rate_hz,
+            proc.clock_line(),
         )
         try:
             stats = proc.run(stop, duration_s)

@@ -23,37 +23,33 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
+from phalanx import roles
+from phalanx.build import build_keeper
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
-from phalanx.operator.keeper import OperatorLink, keeper_for
+from phalanx.operator.keeper import OperatorLink
 from phalanx.runtime import session as runtime_session
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.schema import Scenario
 from phalanx.view.foxglove_live import FoxgloveLive
 from phalanx.view.live import LiveView
 from phalanx.view.server import LOOPBACK, ViewServer, make_token
-from phalanx.wire import codec, keys
+from phalanx.wire import codec
 
 log = logging.getLogger("phalanx.view")
 
 
 def view_key_exprs(fleet: str, scans: bool) -> list[tuple[str, str]]:
-    """``(kind, key expression)`` the view subscribes: one per kind."""
-    out = [
-        ("world/meta", keys.world_meta(fleet)),
-        ("truth", keys.truth(fleet)),
-        ("telemetry", keys.telemetry(fleet, "*")),
-    ]
-    if scans:
-        out.append(("scan", keys.scan(fleet, "*")))
-    return out
+    """``(kind, key expression)`` the view subscribes: the view role's reads
+    (:data:`phalanx.roles.VIEW`), one per kind, scans only if asked for."""
+    return [(use.kind, use.expr(fleet)) for use in roles.VIEW.reads if scans or use.kind != "scan"]
 
 
 def _operator_link(transport: ZenohTransport, clock: WallClock) -> Callable[[Scenario], OperatorLink]:
     """``make_link(scenario)`` for the joystick: a listening keeper on ``op/*`` and its link."""
 
     def make_link(scenario: Scenario) -> OperatorLink:
-        return keeper_for(scenario, transport, clock, period_s=None).link
+        return build_keeper(scenario, transport, clock, period_s=None).link
 
     return make_link
 

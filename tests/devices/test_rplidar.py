@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from phalanx.agents.inputs import LINK_LOST, LINK_OK, LINK_WAITING, LidarSweep
-from phalanx.agents.perception import Perception
+from phalanx.agents.tracker import Perception
 from phalanx.clock import WallClock
 from phalanx.devices import rplidar
 from phalanx.runtime.serial_port import RplidarReader
