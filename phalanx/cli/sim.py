@@ -72,6 +72,8 @@ def sim(
         scn.seed,
         total,
     )
+    if scn.port.kind != "world":
+        log.info("sim runs every agent on the world's port (port.kind=%s is for phalanx up and agents)", scn.port.kind)
     beside = (os.cpu_count() or 1) > 1  # the recording in its own process, beside the loops
     if progress and sys.stderr.isatty():
         with Progress(transient=True) as bar:

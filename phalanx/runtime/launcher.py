@@ -180,6 +180,12 @@ class Fleet:
         self.scenario_path = find_scenario(scenario_path).resolve()
         self.overrides = list(overrides)
         self.scenario = load_scenario(self.scenario_path, self.overrides)
+        if self.scenario.port.kind == "serial":
+            raise InputError(
+                'port.kind: "serial" drives a real RPLIDAR and motor controller, one robot per computer; '
+                "phalanx up runs every agent on this host: run `phalanx agent` on each robot (docs/ROBOTS.md), "
+                'or use port.kind = "world" or "ros2" here'
+            )
         self.robots = [r.id for r in self.scenario.robots]
         self.agent_ids = list(self.robots if agents is None else agents)
         self.port = int(port)

@@ -2,7 +2,8 @@
 loopback): a LaserScan put on rmw_zenoh's documented key reaches the agent as a sweep with the
 message's angles, the Twist it sends is decoded with the right values and attachment, its node
 and endpoints are visible as liveliness tokens, bad scans are dropped and counted, and the
-zenoh-bridge-ros2dds format uses bare topic keys."""
+zenoh-bridge-ros2dds format uses bare topic keys; the world's ROS 2 stand-in serves LaserScan,
+Odometry and tf, and turns a Twist into the robot's command."""
 
 from __future__ import annotations
 
@@ -17,8 +18,13 @@ from phalanx.clock import WallClock
 from phalanx.ros2 import graph
 from phalanx.ros2 import messages as m
 from phalanx.runtime.ros2_port import Ros2Port
+from phalanx.runtime.ros2_robots import Ros2Robots, ros2_keys
+from phalanx.scenario.load import load_scenario
 from phalanx.scenario.port import PortSpec, Ros2PortSpec, port_for_robot
-from phalanx.wire.messages import VelocityCommand
+from phalanx.sim.bus import InMemoryBus
+from phalanx.wire import keys
+from phalanx.wire.codec import decoder_for_kind, encode
+from phalanx.wire.messages import Scan, Truth, VelocityCommand, pack_f32
 from tests.runtime.helpers import free_port, wait_until
 
 NO_SCOUTING = '{"multicast": {"enabled": false}, "gossip": {"enabled": false}}'
@@ -172,3 +178,75 @@ def test_the_bridge_format_uses_bare_topic_keys_and_declares_no_tokens(sessions)
         assert wait_until(arrives, 10.0)
     finally:
         port.close()
+
+
+def test_the_worlds_stand_in_serves_scans_odometry_tf_and_takes_twists(sessions):
+    world_session, tool = sessions
+    scenario = load_scenario(None, ["port.kind=ros2"])
+    fleet = scenario.fleet
+    bus = InMemoryBus()
+    on_bus: list[str] = []
+    bus.subscribe(keys.scan(fleet, "*"), lambda k, p: on_bus.append(k))
+    stand_in = Ros2Robots(bus, world_session, scenario, wall_time=lambda: 50.0)
+    got: dict[str, list[bytes]] = {"scan": [], "odom": [], "tf": []}
+    ros2 = ros2_keys(scenario)
+    subs = [
+        tool.declare_subscriber(ros2[2].scan, lambda s: got["scan"].append(s.payload.to_bytes())),
+        tool.declare_subscriber(ros2[3].odom, lambda s: got["odom"].append(s.payload.to_bytes())),
+        tool.declare_subscriber(ros2[1].tf, lambda s: got["tf"].append(s.payload.to_bytes())),
+    ]
+    commands: list[tuple[str, bytes]] = []
+    stand_in.subscribe(keys.cmd(fleet, "*"), lambda k, p: commands.append((k, p)))
+    ranges = np.zeros(360, dtype=np.float32)
+    ranges[90] = 0.8
+    scan = Scan(
+        robot=2,
+        seq=5,
+        stamp=1.0,
+        angle_min=0.0,
+        angle_increment=2 * math.pi / 360,
+        sweep_period=0.1,
+        ranges=pack_f32(ranges),
+    )
+    n = scenario.n
+    truth = Truth(
+        stamp=1.0,
+        positions=pack_f32(np.arange(2 * n, dtype=float)),
+        headings=pack_f32(np.full(n, 0.5)),
+        velocities=pack_f32(np.zeros(2 * n)),
+    )
+    try:
+
+        def served() -> bool:
+            stand_in.publish(keys.scan(fleet, 2), encode(scan))
+            stand_in.publish(keys.truth(fleet), encode(truth))
+            return all(got.values())
+
+        assert wait_until(served, 10.0)
+        assert on_bus and on_bus[0] == keys.scan(fleet, 2)  # the Phalanx scan still goes to the recorder
+        laser = m.decode(got["scan"][0], m.LASER_SCAN)
+        assert laser.header.frame_id == "robot2/base_link" and laser.ranges[90] == np.float32(0.8)
+        assert math.isinf(laser.ranges[0]) and laser.range_max == np.float32(scenario.world.lidar.max_range_m)
+        odom = m.decode(got["odom"][0], m.ODOMETRY)
+        assert (odom.pose.pose.position.x, odom.pose.pose.position.y) == (4.0, 5.0)  # robot 3: positions[2]
+        tf = m.decode(got["tf"][0], m.TF_MESSAGE)
+        assert [t.child_frame_id for t in tf.transforms] == [f"robot{k}/base_link" for k in range(1, n + 1)]
+
+        def driven() -> bool:
+            tool.put(ros2[2].cmd_vel, m.encode(m.twist(0.07, -0.02)))
+            return bool(commands)
+
+        assert wait_until(driven, 10.0)
+        key, payload = commands[0]
+        cmd = decoder_for_kind("cmd", fleet).decode(key, payload)
+        assert key == keys.cmd(fleet, 2) and (cmd.robot, cmd.vx, cmd.vy) == (2, 0.07, -0.02)
+
+        def dropped() -> bool:
+            tool.put(ros2[2].cmd_vel, b"not a twist")
+            return stand_in.dropped > 0
+
+        assert wait_until(dropped, 10.0)
+    finally:
+        for s in subs:
+            s.undeclare()
+        stand_in.close()
