@@ -61,6 +61,7 @@ class RobotStatus:
     operator_seq: int = -1
     scale: float = 1.0
     last_heard: float | None = None  # [s; monotonic]
+    links_lost: list[str] = field(default_factory=list)  # the port's device links lost at the last tick
 
     @property
     def lost_pct(self) -> float:
@@ -155,6 +156,7 @@ class FleetStatus:
             row.muhat_m = {int(j): float(m) for j, m, k in zip(msg.neighbors, mu, est) if k}
             row.operator_seq = int(getattr(msg, "operator_seq", -1))
             row.scale = float(msg.scale)
+            row.links_lost = sorted(name for name, state in getattr(msg, "links", {}).items() if state == "lost")
 
     def truth(self, msg, now: float | None = None) -> None:
         now = self.clock() if now is None else now
@@ -200,6 +202,7 @@ class FleetStatus:
                     "label": self.labels.get((r, s.operator_seq), ""),
                     "stale": s.stale(now),
                     "last_heard_s": None if s.last_heard is None else now - s.last_heard,
+                    "links_lost": list(s.links_lost),
                 }
             return {
                 "robots": robots,
@@ -252,6 +255,8 @@ class FleetStatus:
             heard = "never" if r["last_heard_s"] is None else f"{r['last_heard_s']:.1f}"
             if stale:
                 heard = f"[red]{heard} STALE[/red]"
+            if r["links_lost"]:
+                heard = f"{heard} [red]{','.join(r['links_lost'])} LOST[/red]"
             on_time = f"{100.0 * r['on_time'] / r['ticks']:.0f} %" if r["ticks"] else "-"
             t.add_row(name, str(pid), alive_txt, tracked, f"{r['lost_pct']:.0f}", err_txt, mu, cmd, on_time, heard)
         return t
@@ -297,8 +302,8 @@ def verdict(
     band_m: float = SHAPE_BAND_M,
     duplicate_logins: list[str] | tuple[str, ...] = (),
 ) -> Verdict:
-    """Healthy only if every robot tracks all its neighbours, was heard lately and sent finite
-    numbers, the true shape error is within ``band_m`` [m], no process is dead, no user's
+    """Healthy only if every robot tracks all its neighbours, was heard lately with none of its
+    port's device links lost and sent finite numbers, the true shape error is within ``band_m`` [m], no process is dead, no user's
     credentials were held by two sessions at once (``duplicate_logins``) and the report was
     written."""
     reasons = []
@@ -308,6 +313,9 @@ def verdict(
     stale = [r for r, s in snap["robots"].items() if s["stale"]]
     if stale:
         reasons.append("no telemetry lately from robot " + ",".join(map(str, sorted(stale))))
+    links = [f"{r} ({','.join(s['links_lost'])})" for r, s in sorted(snap["robots"].items()) if s.get("links_lost")]
+    if links:
+        reasons.append("device link lost on robot " + ", ".join(links))
     bad = [r for r, s in snap["robots"].items() if s["nonfinite"]]
     if bad:
         reasons.append("non-finite telemetry from robot " + ",".join(map(str, sorted(bad))))
