@@ -596,7 +596,11 @@ def acl_rules(
 
 
 def edge_acl_rules(
-    fleet: str, robots: list[int], uplink_interfaces: list[str], session_ids: dict[str, str] | None = None
+    fleet: str,
+    robots: list[int],
+    uplink_interfaces: list[str],
+    session_ids: dict[str, str] | None = None,
+    ros2: dict[int, Ros2Keys] | None = None,
 ) -> dict[str, Any]:
     """The ``access_control`` section of an edge router: the agents of ``robots`` connect to it.
 
@@ -604,7 +608,8 @@ def edge_acl_rules(
     the network interface it leaves through (``uplink_interfaces``; the edge listens on
     loopback only, so no local client arrives there) and may carry exactly the agents' flows,
     mirrored: the hub delivers ``scan/K`` and ``op/K`` and declares its subscriptions; the edge
-    forwards ``cmd/K``, ``telemetry/K``, the agents' subscriptions and liveliness tokens.
+    forwards ``cmd/K``, ``telemetry/K``, the agents' subscriptions and liveliness tokens (with
+    ``ros2``, agents on the ROS 2 port: their robots' ROS 2 scan and cmd_vel instead).
     """
     robots = _check_robots(robots)
     if not uplink_interfaces or not all(isinstance(i, str) and i for i in uplink_interfaces):
@@ -618,7 +623,7 @@ def edge_acl_rules(
     uplink: list[str] = []
     for r in robots:
         u = agent_user(r)
-        own = user_rules(fleet, u)
+        own = user_rules(fleet, u, ros2)
         mirrored = [_mirror(x, "uplink") for x in own]
         rules.extend(own + mirrored)
         uplink.extend(x["id"] for x in mirrored)
@@ -632,14 +637,18 @@ def edge_acl_rules(
 # --- configs --------------------------------------------------------------------------------
 
 
-def rate_limits(fleet: str, robots: list[int], hz: float = KEY_RATE_LIMIT_HZ) -> list[dict[str, Any]]:
+def rate_limits(
+    fleet: str, robots: list[int], hz: float = KEY_RATE_LIMIT_HZ, ros2: dict[int, Ros2Keys] | None = None
+) -> list[dict[str, Any]]:
     """The router's ``downsampling`` section: at most ``hz`` puts per second per session on
-    every concrete key of the fleet. One rule per key, because Zenoh keeps one timer per rule
-    (a wildcard rule would let ``op/1`` starve ``op/2``); per session, because it keeps one
-    set of timers per transport."""
+    every concrete key of the fleet (and, with ``ros2``, on the robots' ROS 2 topics). One rule
+    per key, because Zenoh keeps one timer per rule (a wildcard rule would let ``op/1`` starve
+    ``op/2``); per session, because it keeps one set of timers per transport."""
     f = keys.check_fleet(fleet)
     per_robot = [keys.robot_key(f, kind, r) for r in _check_robots(robots) for kind in keys.PER_ROBOT]
     fleet_wide = [keys.truth(f), keys.world_meta(f), keys.world_shape(f)]
+    ros2_keys = sorted({k for r in (ros2 or {}).values() for k in (r.scan, r.cmd_vel, r.odom, r.tf)})
+    fleet_wide += ros2_keys
     return [
         {
             "id": "key-rate-limit",
@@ -708,7 +717,7 @@ def router_config(
         conf["access_control"] = acl_rules(
             run_dir.fleet, run_dir.robots, run_dir.edges, run_dir.session_ids(), ros2=run_dir.ros2
         )
-        conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.robots)
+        conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.robots, ros2=run_dir.ros2)
         return conf
     if edge not in run_dir.edges:
         raise InputError(
@@ -725,9 +734,9 @@ def router_config(
     )
     conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": -1, "exit_on_failure": False}
     conf["access_control"] = edge_acl_rules(
-        run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []), run_dir.session_ids()
+        run_dir.fleet, run_dir.edges[edge], list(uplink_interfaces or []), run_dir.session_ids(), ros2=run_dir.ros2
     )
-    conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.edges[edge])
+    conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.edges[edge], ros2=run_dir.ros2)
     return conf
 
 
