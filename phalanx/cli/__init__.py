@@ -28,6 +28,7 @@ from phalanx.cli import (
     report,
     router,
     sim,
+    sweep,
     up,
     validate,
     view,
@@ -39,6 +40,7 @@ from phalanx.errors import InputError
 # in the order `phalanx --help` lists them: the science first, then the processes of a run
 VERBS: list[Callable[..., None]] = [
     sim.sim,
+    sweep.sweep,
     report.report,
     recover.recover,
     export.export,

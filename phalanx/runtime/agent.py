@@ -18,6 +18,7 @@ from phalanx.agents.ports import AgentPort
 from phalanx.agents.process import AgentStats
 from phalanx.build import build_agent
 from phalanx.clock import Clock, WallClock
+from phalanx.network.model import with_network
 from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.agent_config import AgentConfig
@@ -35,7 +36,9 @@ def serve(
     """Run robot ``config.robot`` until ``stop`` is set (or ``duration_s`` [s] have passed)."""
     robot = config.robot
     clock = WallClock(config.clock_offset_s, config.clock_skew)
-    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
+    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
+        # the network model carries the scenario's seed (resolved into it), as in the simulator
+        transport, network = with_network(zenoh_t, config.network, clock.timebase, config.seed)
         proc = build_agent(config, transport, clock, port=open_port(config, clock, session))
         log.info(
             "agent %d started fleet=%s port=%s zid=%s neighbors=%s %s",
@@ -47,7 +50,7 @@ def serve(
             proc.clock_line(),
         )
         try:
-            stats = proc.run(stop, duration_s)
+            stats = proc.run(stop, duration_s, beside=network)
         finally:
             proc.port.close()
         log.info(

@@ -10,11 +10,12 @@ from pathlib import Path
 from phalanx.build import build_world, world_model
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
+from phalanx.network.model import with_network
 from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.schema import Scenario
 from phalanx.wire.transport import Transport
-from phalanx.world.server import WorldStats
+from phalanx.world.loop import WorldStats
 
 log = logging.getLogger("phalanx.world")
 
@@ -39,15 +40,18 @@ def serve(
         raise InputError(f"--resume {resume}: {exc}; pass a snapshot this fleet's world wrote") from None
     if resume is not None:
         log.info("world resumed from=%s time_s=%.3f", resume, world.time)
-    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as transport:
+    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
+        clock = WallClock()
+        transport, network = with_network(zenoh_t, scenario.network, clock.timebase, scenario.seed)
         robots_io: Transport = transport
         stand_in = None
         if scenario.port.kind == "ros2":
             from phalanx.runtime.ros2_robots import Ros2Robots  # rosbags: only when robots are on ROS 2
 
+            # its ROS 2 topics go straight over the session: the network model is Phalanx's keys'
             stand_in = robots_io = Ros2Robots(transport, session, scenario)
             log.info("world serves robots as ROS 2 nodes domain_id=%d", scenario.port.ros2.domain_id)
-        server = build_world(scenario, robots_io, WallClock(), world=world, snapshot_path=snapshot)
+        server = build_world(scenario, robots_io, clock, world=world, snapshot_path=snapshot)
         log.info(
             "world started fleet=%s robots=%d physics_hz=%g sensor=%s",
             scenario.fleet,
@@ -56,7 +60,7 @@ def serve(
             scenario.sensor,
         )
         try:
-            stats = server.run(stop, duration_s)
+            stats = server.run(stop, duration_s, beside=network)
         finally:
             if stand_in is not None:
                 stand_in.close()

@@ -12,8 +12,10 @@ import numpy as np
 
 from phalanx.core import assignment as core_assignment
 from phalanx.core import shapes as core_shapes
+from phalanx.core.limits import Limits, MotionValues
 from phalanx.core.motion import scale_ramp
 from phalanx.errors import AssignmentError, ScenarioError, ShapeError
+from phalanx.scenario.network import NetworkSpec
 from phalanx.scenario.schema import (
     PI_BASE_MIN_RATE_HZ,
     FormationSpec,
@@ -144,46 +146,23 @@ def _check_script_limits(scn: ScenarioFile, source: str) -> None:
             "(the shape as given, where every run starts)",
             source,
         )
+    limits = Limits.of(lim)
+    field = {"speed": "vx_m_s", "rotation": "omega_deg_s", "scale": "factor", "scale_rate": "over_s"}
     scale, target, rate, since = 1.0, 1.0, 0.0, 0.0
     for k, step in enumerate(scn.script):
-        at = f"script[{k}]"
         if isinstance(step, TranslateStep):
-            speed = math.hypot(step.vx_m_s, step.vy_m_s)
-            if speed > lim.max_speed_m_s:
-                raise ScenarioError(
-                    f"{at}.vx_m_s",
-                    f"translation speed {speed:g} m/s is beyond limits.max_speed_m_s = "
-                    f"{lim.max_speed_m_s:g}; slow the step down or raise the limit",
-                    source,
-                )
+            motion = MotionValues(step.vx_m_s, step.vy_m_s, 0.0, scale, scale, 0.0)
         elif isinstance(step, RotateStep):
-            if abs(step.omega_deg_s) > lim.max_rotation_deg_s:
-                raise ScenarioError(
-                    f"{at}.omega_deg_s",
-                    f"{step.omega_deg_s:g} deg/s is beyond limits.max_rotation_deg_s "
-                    f"= {lim.max_rotation_deg_s:g}; turn slower or raise the limit",
-                    source,
-                )
+            motion = MotionValues(0.0, 0.0, math.radians(step.omega_deg_s), scale, scale, 0.0)
         elif isinstance(step, ScaleStep):
-            if not lim.min_scale <= step.factor <= lim.max_scale:
-                raise ScenarioError(
-                    f"{at}.factor",
-                    f"{step.factor:g} is outside the limits' scale range "
-                    f"[{lim.min_scale:g}, {lim.max_scale:g}]; pick a factor inside it",
-                    source,
-                )
             scale = scale_ramp(scale, target, rate, step.at_s - since)[0]
-            new_rate = abs(step.factor - scale) / step.over_s
-            if new_rate > lim.max_scale_rate * (1 + 1e-9):
-                need = abs(step.factor - scale) / lim.max_scale_rate
-                raise ScenarioError(
-                    f"{at}.over_s",
-                    f"scaling from {scale:g} to {step.factor:g} over {step.over_s:g} s "
-                    f"is {new_rate:g}/s, beyond limits.max_scale_rate = {lim.max_scale_rate:g}; "
-                    f"set over_s to at least {need:.3g}",
-                    source,
-                )
-            target, rate, since = step.factor, new_rate, step.at_s
+            motion = MotionValues(0.0, 0.0, 0.0, scale, step.factor, (step.factor - scale) / step.over_s)
+            target, rate, since = step.factor, abs(motion.scale_rate), step.at_s
+        else:
+            continue
+        found = limits.excesses(motion)
+        if found:
+            raise ScenarioError(f"script[{k}].{field[found[0].quantity]}", found[0].explain("raise the limit"), source)
 
 
 def _rot(theta: float) -> np.ndarray:
@@ -347,4 +326,12 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:
         source=source,
         recording_epoch_s=float(scn.recording_epoch_s),
         port=scn.port,
+        network=_seeded_network(scn),
     )
+
+
+def _seeded_network(scn: ScenarioFile) -> NetworkSpec | None:
+    """The ``[network]`` section with its seed filled in (the scenario's, unless it names one)."""
+    if scn.network is None or scn.network.seed is not None:
+        return scn.network
+    return msgspec.structs.replace(scn.network, seed=scn.seed)

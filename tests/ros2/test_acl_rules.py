@@ -1,6 +1,6 @@
 """The ACL's rules for agents on the ROS 2 port, as data (the live checks are in
 test_ros2_fleet.py): agent K keeps op/K and telemetry/K, trades scan/K and cmd/K for its
-robot's ROS 2 scan and cmd_vel, and an edge router and the rate limits carry the same."""
+robot's ROS 2 scan and cmd_vel, and a site router and the rate limits carry the same."""
 
 from __future__ import annotations
 
@@ -28,10 +28,10 @@ def test_an_agent_on_the_ros2_port_is_given_its_robots_ros2_keys_instead_of_scan
     assert {ros2[k].scan for k in ros2} | {ros2[1].tf} <= _keys(world, "ingress", "put")
 
 
-def test_an_edge_router_and_the_rate_limits_carry_the_ros2_keys():
+def test_a_site_router_and_the_rate_limits_carry_the_ros2_keys():
     scn = load_scenario(None, ["port.kind=ros2"])
     ros2, f = ros2_keys(scn), scn.fleet
-    edge = session.edge_acl_rules(f, [1, 2], ["eth0"], ros2=ros2)
+    edge = session.site_acl_rules(f, [1, 2], ["eth0"], ros2=ros2)
     uplink = [r for r in edge["rules"] if r["id"].startswith("uplink-")]
     assert ros2[1].cmd_vel in _keys(uplink, "egress", "put") and keys.cmd(f, 1) not in _keys(uplink, "egress", "put")
     limited = {r["key_expr"] for r in session.rate_limits(f, [1, 2, 3, 4], ros2=ros2)[0]["rules"]}

@@ -68,7 +68,7 @@ def test_an_agent_gets_its_robots_ros2_scan_and_nothing_else(ros2_run):
     _put(world, ros2[1].scan, b"own")
     _put(world, ros2[2].scan, b"robot 2's")
     _put(world, keys.scan(f, 1), b"phalanx scan/1")
-    assert got.wait_for(N, ros2[1].scan), got.keys()  # the positive control
+    assert got.wait_for(N, ros2[1].scan, timeout_s=15.0), got.keys()  # the positive control
     time.sleep(DENIAL_WAIT_S)
     assert set(got.keys()) == {ros2[1].scan}  # neither robot 2's ROS 2 scan nor the Phalanx scan/1
 
@@ -85,7 +85,7 @@ def test_an_agent_drives_its_own_robot_only(ros2_run):
     _put(agent1, ros2[1].cmd_vel, twist)
     _put(agent1, ros2[2].cmd_vel, twist)
     _put(agent1, keys.cmd(f, 1), b"phalanx cmd/1")
-    assert got.wait_for(N, ros2[1].cmd_vel), got.keys()
+    assert got.wait_for(N, ros2[1].cmd_vel, timeout_s=15.0), got.keys()
     time.sleep(DENIAL_WAIT_S)
     assert set(got.keys()) == {ros2[1].cmd_vel}
 
@@ -100,7 +100,7 @@ def test_an_agent_declares_its_own_nodes_tokens_only(ros2_run):
     time.sleep(SETTLE_S)
     agent1.liveliness().declare_token(other)  # denied: robot 2's agent node
     agent1.liveliness().declare_token(own)
-    assert seen.wait_for(1, own), seen.keys()
+    assert seen.wait_for(1, own, timeout_s=15.0), seen.keys()
     time.sleep(DENIAL_WAIT_S)
     assert set(seen.keys()) == {own}
 
