@@ -29,6 +29,7 @@ from phalanx.cli import (
     router,
     sim,
     sweep,
+    topic,
     up,
     validate,
     view,
@@ -56,6 +57,7 @@ VERBS: list[Callable[..., None]] = [
 for verb in VERBS:
     app.command(verb.__name__)(verb)
 app.add_typer(operator.app, name="operator")
+app.add_typer(topic.app, name="topic")
 app.command("up")(up.up)
 
 __all__ = ["app", "main"]

@@ -5,9 +5,12 @@ time axis (:mod:`phalanx.recording.reader` describes it)."""
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from phalanx.errors import InputError
 from phalanx.recording.model import CommandSeries, OperatorSeries, Recording, TelemetrySeries, TruthSeries
@@ -17,7 +20,7 @@ from phalanx.wire import keys
 from phalanx.wire.messages import Telemetry, Truth, WorldMeta, unpack_f32
 
 
-def _f(values) -> np.ndarray:
+def _f(values: ArrayLike) -> np.ndarray:
     return np.asarray(values, dtype=float)
 
 
@@ -56,7 +59,7 @@ def _truth_series(items: list[tuple[int, Truth]], n_hint: int | None, problems: 
     )
 
 
-def _fill_columns(arr: np.ndarray, rows: list[int], cols: list[int], values: list, f32: bool) -> None:
+def _fill_columns(arr: np.ndarray, rows: list[int], cols: list[int], values: list[Any], f32: bool) -> None:
     """``arr[row, cols] = value`` for each row and its value (float32 bytes if ``f32``, else a
     sequence); a value whose length does not fit ``cols`` leaves its row as it was."""
     if not cols:
@@ -71,7 +74,9 @@ def _fill_columns(arr: np.ndarray, rows: list[int], cols: list[int], values: lis
             arr[row, cols] = unpack_f32(v) if f32 else v
 
 
-def _telemetry_series(robot: int, items: list[tuple[int, Telemetry]], to_t) -> TelemetrySeries:
+def _telemetry_series(
+    robot: int, items: list[tuple[int, Telemetry]], to_t: Callable[[ArrayLike], np.ndarray]
+) -> TelemetrySeries:
     neighbors: list[int] = []
     for _, m in items:
         for j in m.neighbors:
@@ -119,6 +124,7 @@ def _telemetry_series(robot: int, items: list[tuple[int, Telemetry]], to_t) -> T
         operator_seq=np.array([m.operator_seq for _, m in items], dtype=np.int64),
         dropped=np.array([m.dropped for _, m in items], dtype=np.int64),
         received=received,
+        tick=np.array([m.tick for _, m in items], dtype=np.int64),
     )
 
 
@@ -136,7 +142,7 @@ class _Kept:
 
     __slots__ = ("items", "stride", "seen")
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.items: list[tuple[int, object]] = []
         self.stride = 1
         self.seen = 0
@@ -219,7 +225,7 @@ class RecordingBuilder:
             problems.append(
                 f"{topic}: {self._counts[topic]} messages, every {stride}th kept (max_per_key={self.max_per_key})"
             )
-        by_kind: dict[str, list] = defaultdict(list)
+        by_kind: dict[str, list[tuple[int | None, int, object]]] = defaultdict(list)
         for topic, k in self._kept.items():
             try:
                 f, kind, robot = keys.parse(topic)
@@ -249,7 +255,7 @@ class RecordingBuilder:
 def _assemble(
     path: Path,
     fleet: str,
-    by_kind: dict[str, list],
+    by_kind: dict[str, list[tuple[int | None, int, object]]],
     counts: dict[str, int],
     start_ns: int,
     end_ns: int,
@@ -276,22 +282,25 @@ def _assemble(
     else:
         origin = start_ns
 
-    def to_t(log_ns):
+    def to_t(log_ns: ArrayLike) -> np.ndarray:
         return (np.asarray(log_ns, dtype=np.int64) - origin) / 1e9
 
-    per_robot: dict[str, dict[int, list]] = {k: defaultdict(list) for k in ("telemetry", "cmd", "op", "scan")}
+    per_robot: dict[str, dict[int, list[tuple[int, Any]]]] = {
+        k: defaultdict(list) for k in ("telemetry", "cmd", "op", "scan")
+    }
     for kind in per_robot:
         for robot, ns, m in by_kind[kind]:
-            per_robot[kind][robot].append((ns, m))
+            if robot is not None:  # per-robot kinds always carry their robot's id
+                per_robot[kind][robot].append((ns, m))
 
     telemetry = {r: _telemetry_series(r, items, to_t) for r, items in sorted(per_robot["telemetry"].items())}
     commands = {}
     for r, items in sorted(per_robot["cmd"].items()):
-        ns = np.array([n for n, _ in items], dtype=np.int64)
+        cmd_ns = np.array([n for n, _ in items], dtype=np.int64)
         commands[r] = CommandSeries(
             robot=r,
-            t=to_t(ns),
-            log_time_ns=ns,
+            t=to_t(cmd_ns),
+            log_time_ns=cmd_ns,
             stamp=_f([m.stamp for _, m in items]),
             seq=np.array([m.seq for _, m in items], dtype=np.int64),
             vx=_f([m.vx for _, m in items]),
@@ -299,12 +308,12 @@ def _assemble(
         )
     operator = {}
     for r, items in sorted(per_robot["op"].items()):
-        ns = np.array([n for n, _ in items], dtype=np.int64)
+        op_ns = np.array([n for n, _ in items], dtype=np.int64)
         msgs = [m for _, m in items]
         operator[r] = OperatorSeries(
             robot=r,
-            t=to_t(ns),
-            log_time_ns=ns,
+            t=to_t(op_ns),
+            log_time_ns=op_ns,
             seq=np.array([m.seq for m in msgs], dtype=np.int64),
             scale=_f([m.scale for m in msgs]),
             scale_target=_f([m.scale_target for m in msgs]),

@@ -82,7 +82,7 @@ class Progress:
         self._next += 1.0
 
 
-def run_lockstep(
+def run_lockstep(  # noqa: C901 - the run's set-up and teardown in order: recorder inline or beside, loops, progress, finish or abort
     scenario: Scenario,
     duration_s: float | None = None,
     out: Path | str | None = None,

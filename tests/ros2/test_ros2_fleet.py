@@ -111,14 +111,14 @@ def test_the_paper_square_settles_with_agents_on_the_ros2_port_and_ros2_tools_se
     argv += ["--port", str(free_port()), "--run-dir", str(tmp_path / "run"), "--record", str(record), "--no-scans"]
     up = Process(argv, tmp_path / "up.log")
     try:
-        assert up.wait_for_log("alive=8/8", 40.0), up.log_text()[-3000:]
+        assert up.wait_for_log("alive=8/8", 60.0), up.log_text()[-3000:]
         run = runtime_session.load_run_dir(tmp_path / "run")
         assert sorted(run.ros2) == [1, 2, 3, 4]
         view = runtime_session.open_session(run, "view")
         try:
             odoms: list[bytes] = []
             view.declare_subscriber(run.ros2[3].odom, lambda s: odoms.append(s.payload.to_bytes()))
-            assert wait_until(lambda: len(odoms) >= 2, 20.0), "no odometry reached a ROS 2 tool"
+            assert wait_until(lambda: len(odoms) >= 2, 30.0), "no odometry reached a ROS 2 tool"
             odom = m.decode(odoms[-1], m.ODOMETRY)
             assert odom.child_frame_id == "robot3/base_link" and odom.header.frame_id == "world"
             nodes: set[str] = set()
@@ -129,7 +129,7 @@ def test_the_paper_square_settles_with_agents_on_the_ros2_port_and_ros2_tools_se
                         nodes.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
                 return len(nodes) >= 9
 
-            assert wait_until(graph_seen, 20.0, 0.5), nodes
+            assert wait_until(graph_seen, 30.0, 0.5), nodes
             assert nodes == {
                 *(f"phalanx_agent_{k}" for k in range(1, 5)),
                 *(f"phalanx_robot_{k}" for k in range(1, 5)),

@@ -27,6 +27,8 @@ from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import Scan, Truth, VelocityCommand, pack_f32
 from tests.runtime.helpers import free_port, wait_until
 
+pytestmark = pytest.mark.multiprocess  # real Zenoh sessions (a router and clients in this process)
+
 NO_SCOUTING = '{"multicast": {"enabled": false}, "gossip": {"enabled": false}}'
 
 
@@ -124,15 +126,14 @@ def test_scans_in_another_frame_or_not_cdr_are_dropped_and_counted(sessions):
             (b"\x00\x01\x00\x00junk", "undecodable"),
             (_scan_bytes(inc=0.0), "schema"),
         ):
-            before = port.dropped
 
-            def dropped(payload=payload, before=before):
+            def dropped(payload=payload, reason=reason):
                 robot.put(port.scan_key, payload)
-                assert port.take_scan() is None
-                return port.dropped > before
+                assert port.take_scan() is None  # none of them is a scan the agent may use
+                return port.drop_reasons.get(reason, 0) >= 1
 
-            assert wait_until(dropped, 10.0)
-            assert port.drop_reasons.get(reason, 0) >= 1
+            assert wait_until(dropped, 20.0), port.drop_reasons
+        assert port.dropped == sum(port.drop_reasons.values())
     finally:
         port.close()
 

@@ -4,14 +4,14 @@ clears it."""
 
 from __future__ import annotations
 
-import msgspec
 import numpy as np
 
 from phalanx.runtime.status import FleetStatus, verdict
 from phalanx.scenario.load import load_scenario
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
-from tests.runtime.test_status import Clock, cells, feed_truth, render, shape, telemetry
+from tests.factories import telemetry
+from tests.runtime.test_status import Clock, cells, feed_truth, render, shape
 
 
 def test_a_lost_lidar_shows_in_the_table_and_the_verdict():
@@ -20,7 +20,7 @@ def test_a_lost_lidar_shows_in_the_table_and_the_verdict():
 
     def feed(robot: int, links: dict[str, str]) -> None:
         nb = scn.robots[robot - 1].neighbors
-        msg = msgspec.structs.replace(telemetry(robot, nb, np.zeros(len(nb)), [True] * len(nb)), links=links)
+        msg = telemetry(robot, nb, errors=np.zeros(len(nb)), tracked=[True] * len(nb), links=links)
         st.receive(keys.telemetry(scn.fleet, robot), encode(msg))
 
     for r in scn.robots:
