@@ -76,10 +76,12 @@ def router(
         if config is not None:
             serve_router_config(config)
             return
-        fleet, robots = "paper", [1, 2, 3, 4]
+        from phalanx.runtime.session import fleet_ros2_keys  # start-up: with the router's own modules
+
+        fleet, robots, ros2 = "paper", [1, 2, 3, 4], {}
         if scenario is not None or set_:
             scn = load(scenario, set_)
-            fleet, robots = scn.fleet, [r.id for r in scn.robots]
+            fleet, robots, ros2 = scn.fleet, [r.id for r in scn.robots], fleet_ros2_keys(scn)
         code = router_main(
             run_dir,
             print_config,
@@ -92,6 +94,7 @@ def router(
             site=site if site is not None else old_site,
             connect=connect,
             uplink_interfaces=uplink_interface,
+            ros2=ros2,
         )
         if code:
             raise typer.Exit(code)

@@ -41,13 +41,16 @@ import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
 from phalanx import roles
 from phalanx.errors import InputError
 from phalanx.wire import keys
+
+if TYPE_CHECKING:
+    from phalanx.scenario.schema import Scenario
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the router listens and clients connect unless told otherwise (loopback only)."""
@@ -253,6 +256,30 @@ def load_credentials(path: str | Path) -> Credentials:
 
 
 @dataclass(frozen=True)
+class Ros2Keys:
+    """One robot's ROS 2 key expressions, when its agent is on the ROS 2 port (docs/ROBOTS.md):
+    the data keys of its ``scan``, ``cmd_vel`` and ``odom`` topics and of ``/tf``, and what
+    matches the liveliness tokens of its agent's node, its stand-in's node and the world's node."""
+
+    scan: str
+    cmd_vel: str
+    odom: str
+    tf: str
+    agent_tokens: str
+    robot_tokens: str
+    world_tokens: str
+
+
+def fleet_ros2_keys(scenario: Scenario) -> dict[int, Ros2Keys]:
+    """Each robot's :class:`Ros2Keys` when ``scenario``'s agents are on the ROS 2 port, else empty."""
+    if scenario.port.kind != "ros2":
+        return {}
+    from phalanx.runtime.ros2_robots import ros2_keys  # rosbags: only when the agents are on ROS 2
+
+    return ros2_keys(scenario)
+
+
+@dataclass(frozen=True)
 class RunDir:
     """A run directory: fleet, robot ids, router endpoint, and the users' credentials files.
 
@@ -266,6 +293,8 @@ class RunDir:
     endpoint: str
     sites: dict[str, list[int]] = field(default_factory=dict)
     """Site routers (one per host of agents; name -> robot ids behind it); empty on one host."""
+    ros2: dict[int, Ros2Keys] = field(default_factory=dict)
+    """Per robot, its ROS 2 keys when the agents are on the ROS 2 port; empty otherwise."""
     tls: dict[str, str] | None = None
     """With TLS (:func:`enable_tls`): the router's ``transport.link.tls`` files."""
 
@@ -324,8 +353,12 @@ def create_run_dir(
     *,
     path: Path | None = None,
     sites: dict[str, list[int]] | None = None,
+    ros2: dict[int, Ros2Keys] | None = None,
 ) -> RunDir:
     """Create a run directory with a fresh random password for every user.
+
+    ``ros2``: each robot's ROS 2 keys when the agents are on the ROS 2 port (the ACL then gives
+    agents and world those instead of ``scan/K`` and ``cmd/K``).
 
     ``sites``: site routers of a fleet spread over several hosts (name -> the robot ids whose
     agents connect to it); each gets a ``router-<name>`` user to authenticate at the hub.
@@ -351,7 +384,8 @@ def create_run_dir(
     os.chmod(root, 0o700)
     (root / DICTIONARY_FILE.parent).mkdir(mode=0o700)
     (root / CREDENTIALS_DIR).mkdir(mode=0o700)
-    run = RunDir(path=root.resolve(), fleet=fleet, robots=robots, endpoint=endpoint, sites=sites)
+    ros2 = dict(ros2 or {})
+    run = RunDir(path=root.resolve(), fleet=fleet, robots=robots, endpoint=endpoint, sites=sites, ros2=ros2)
     passwords = {u: secrets.token_urlsafe(24) for u in run.users}
     _write_private(run.dictionary_file, "".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
     for site, ids in sites.items():
@@ -365,6 +399,8 @@ def create_run_dir(
     meta: dict[str, Any] = {"fleet": fleet, "robots": robots, "endpoint": endpoint}
     if sites:
         meta["sites"] = sites
+    if ros2:
+        meta["ros2"] = {str(r): vars(k) for r, k in ros2.items()}
     (run.path / RUN_FILE).write_text(json.dumps(meta, indent=2) + "\n")
     return run
 
@@ -381,6 +417,7 @@ def load_run_dir(path: str | Path) -> RunDir:
             robots=robots,
             endpoint=check_endpoint(str(data["endpoint"])),
             sites=check_sites(dict(data.get("sites", data.get("edges", {}))), robots),  # "edges": their first name
+            ros2={int(r): Ros2Keys(**k) for r, k in dict(data.get("ros2", {})).items()},
             tls=_tls_files(data["tls"], _ROUTER_TLS) if "tls" in data else None,
         )
     except FileNotFoundError:
@@ -476,24 +513,72 @@ def _watch_alive(prefix: str, fleet: str) -> list[dict[str, Any]]:
     ]
 
 
-def user_rules(fleet: str, user: str) -> list[dict[str, Any]]:
+def _tokens(prefix: str, key_exprs: list[str]) -> list[dict[str, Any]]:
+    """The rule that lets a user declare ROS 2 liveliness tokens matching ``key_exprs``."""
+    return [_rule(f"{prefix}-ros2-tokens", ["ingress"], ["liveliness_token"], key_exprs)]
+
+
+def _watch_ros2(prefix: str, ros2: dict[int, Ros2Keys]) -> list[dict[str, Any]]:
+    """Rules that let a ROS 2 tool (with the view's credentials) see the robots: their tokens
+    (``ros2 node list``, ``ros2 topic list``) and their topics (``ros2 topic echo``)."""
+    graph = sorted({k.tf.split("/", 1)[0] for k in ros2.values()})
+    every = [f"@ros2_lv/{domain}/**" for domain in graph]
+    topics = sorted({x for k in ros2.values() for x in (k.scan, k.cmd_vel, k.odom, k.tf)})
+    return _receive(f"{prefix}-ros2", topics) + [
+        _rule(f"{prefix}-ros2-watch", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], every),
+        _rule(f"{prefix}-ros2-graph", ["egress"], ["liveliness_token", "reply"], every),
+    ]
+
+
+def _ros2_rules(user: str, k: int | None, ros2: dict[int, Ros2Keys]) -> list[dict[str, Any]]:
+    if user == WORLD:
+        out = sorted({x for r in ros2.values() for x in (r.scan, r.odom, r.tf)})
+        tokens = sorted({x for r in ros2.values() for x in (r.robot_tokens, r.world_tokens)})
+        cmds = sorted(r.cmd_vel for r in ros2.values())
+        return _receive(f"{user}-ros2", cmds) + _publish(f"{user}-ros2", out, out) + _tokens(user, tokens)
+    if user == VIEW:
+        return _watch_ros2(user, ros2)
+    if k is not None and k in ros2:
+        r = ros2[k]
+        return (
+            _receive(f"{user}-ros2", [r.scan])
+            + _publish(f"{user}-ros2", [r.cmd_vel], [r.cmd_vel])
+            + _tokens(user, [r.agent_tokens])
+        )
+    return []
+
+
+def user_rules(fleet: str, user: str, ros2: dict[int, Ros2Keys] | None = None) -> list[dict[str, Any]]:
     """The allow rules of one user (rule ids are prefixed with the user name), derived from the
     role table (:data:`phalanx.roles.ROLES`): subscribe exactly what the user's roles read, put
-    exactly what they write, told of matching subscriptions at the kind level."""
+    exactly what they write, told of matching subscriptions at the kind level.
+
+    ``ros2``: per robot, its ROS 2 keys when the agents are on the ROS 2 port. Agent K's ``scan``
+    and ``cmd`` then travel as robot K's ROS 2 topics only: it is given those (and its node's
+    tokens) instead of ``scan/K`` and ``cmd/K``; the world also gets every robot's ROS 2 keys,
+    the view (for ROS 2 tools) the ROS 2 graph.
+    """
     f = keys.check_fleet(fleet)
     m = _AGENT_USER.match(user)
     robot = int(m.group(1)) if m else None
     if not roles.roles_of_user(user):
         raise InputError(f"unknown user {user!r}; users are {', '.join(roles.FIXED_USERS)}, agent-<id>")
     allowed = roles.user_keys(f, user, robot)
+    reads, writes, matching = allowed.reads, allowed.writes, allowed.matching
+    ros2 = ros2 or {}
+    if robot is not None and robot in ros2:  # the ROS 2 port: its scans and velocity are ROS 2 topics
+        replaced = {keys.scan(f, robot), keys.cmd(f, robot), keys.cmd(f, "*")}
+        reads, writes, matching = ([x for x in xs if x not in replaced] for xs in (reads, writes, matching))
     out: list[dict[str, Any]] = []
-    if allowed.reads:
-        out += _receive(user, allowed.reads)
-    if allowed.writes:
-        out += _publish(user, allowed.writes, allowed.matching)
+    if reads:
+        out += _receive(user, reads)
+    if writes:
+        out += _publish(user, writes, matching)
     out += _alive(user, f, user)
     if any(r.watches_sessions for r in roles.roles_of_user(user)):
         out += _watch_alive(user, f)
+    if ros2:
+        out += _ros2_rules(user, robot, ros2)
     return out
 
 
@@ -520,6 +605,7 @@ def acl_rules(
     robots: list[int],
     sites: dict[str, list[int]] | None = None,
     session_ids: dict[str, str] | None = None,
+    ros2: dict[int, Ros2Keys] | None = None,
     tls: bool = False,
 ) -> dict[str, Any]:
     """The router's ``access_control`` section for a fleet: default deny, one policy per user.
@@ -540,6 +626,10 @@ def acl_rules(
       exactly the union of their rules and nothing more.
     - ``session_ids`` (user -> id, :func:`session_bound` users): that user's rules apply only
       to the session with that Zenoh id, so at most one session holds them.
+    - ``ros2`` (agents on the ROS 2 port): ``agent-K`` subscribes its robot's ROS 2 scan and
+      publishes its cmd_vel instead of ``scan/K`` and ``cmd/K``, and declares its node's tokens;
+      the world also publishes every robot's ROS 2 scan, odom and ``/tf``, subscribes their
+      cmd_vel and declares the stand-in nodes' tokens; the view may follow the ROS 2 graph.
 
     Every publisher is also told about matching subscriptions at the kind level (egress
     ``declare_subscriber`` on ``cmd/*``, ``telemetry/*`` for agents), so declared publishers
@@ -553,7 +643,7 @@ def acl_rules(
     policies: list[dict[str, Any]] = []
     by_user: dict[str, list[str]] = {}
     for u in users(robots):
-        r = user_rules(fleet, u)
+        r = user_rules(fleet, u, ros2)
         rules.extend(r)
         by_user[u] = [x["id"] for x in r]
         subjects.append(_subject(u, session_ids, tls))
@@ -566,7 +656,11 @@ def acl_rules(
 
 
 def site_acl_rules(
-    fleet: str, robots: list[int], uplink_interfaces: list[str], session_ids: dict[str, str] | None = None
+    fleet: str,
+    robots: list[int],
+    uplink_interfaces: list[str],
+    session_ids: dict[str, str] | None = None,
+    ros2: dict[int, Ros2Keys] | None = None,
 ) -> dict[str, Any]:
     """The ``access_control`` section of a site router: the agents of ``robots`` connect to it.
 
@@ -574,7 +668,8 @@ def site_acl_rules(
     the network interface it leaves through (``uplink_interfaces``; the site listens on
     loopback only, so no local client arrives there) and may carry exactly the agents' flows,
     mirrored: the hub delivers ``scan/K`` and ``op/K`` and declares its subscriptions; the site
-    forwards ``cmd/K``, ``telemetry/K``, the agents' subscriptions and liveliness tokens.
+    forwards ``cmd/K``, ``telemetry/K``, the agents' subscriptions and liveliness tokens (with
+    ``ros2``, agents on the ROS 2 port: their robots' ROS 2 scan and cmd_vel instead).
     """
     robots = _check_robots(robots)
     if not uplink_interfaces or not all(isinstance(i, str) and i for i in uplink_interfaces):
@@ -588,7 +683,7 @@ def site_acl_rules(
     uplink: list[str] = []
     for r in robots:
         u = agent_user(r)
-        own = user_rules(fleet, u)
+        own = user_rules(fleet, u, ros2)
         mirrored = [_mirror(x, "uplink") for x in own]
         rules.extend(own + mirrored)
         uplink.extend(x["id"] for x in mirrored)
@@ -602,14 +697,18 @@ def site_acl_rules(
 # --- configs --------------------------------------------------------------------------------
 
 
-def rate_limits(fleet: str, robots: list[int], hz: float = KEY_RATE_LIMIT_HZ) -> list[dict[str, Any]]:
+def rate_limits(
+    fleet: str, robots: list[int], hz: float = KEY_RATE_LIMIT_HZ, ros2: dict[int, Ros2Keys] | None = None
+) -> list[dict[str, Any]]:
     """The router's ``downsampling`` section: at most ``hz`` puts per second per session on
-    every concrete key of the fleet. One rule per key, because Zenoh keeps one timer per rule
-    (a wildcard rule would let ``op/1`` starve ``op/2``); per session, because it keeps one
-    set of timers per transport."""
+    every concrete key of the fleet (and, with ``ros2``, on the robots' ROS 2 topics). One rule
+    per key, because Zenoh keeps one timer per rule (a wildcard rule would let ``op/1`` starve
+    ``op/2``); per session, because it keeps one set of timers per transport."""
     f = keys.check_fleet(fleet)
     per_robot = [keys.robot_key(f, kind, r) for r in _check_robots(robots) for kind in keys.PER_ROBOT]
     fleet_wide = [keys.truth(f), keys.world_meta(f), keys.world_shape(f)]
+    ros2_keys = sorted({k for r in (ros2 or {}).values() for k in (r.scan, r.cmd_vel, r.odom, r.tf)})
+    fleet_wide += ros2_keys
     return [
         {
             "id": "key-rate-limit",
@@ -676,9 +775,14 @@ def router_config(
                 f"(this run's sites: {', '.join(run_dir.sites) or 'none'})"
             )
         conf["access_control"] = acl_rules(
-            run_dir.fleet, run_dir.robots, run_dir.sites, run_dir.session_ids(), tls=run_dir.tls is not None
+            run_dir.fleet,
+            run_dir.robots,
+            run_dir.sites,
+            run_dir.session_ids(),
+            tls=run_dir.tls is not None,
+            ros2=run_dir.ros2,
         )
-        conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.robots)
+        conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.robots, ros2=run_dir.ros2)
         if run_dir.tls is not None:
             conf["transport"]["link"]["tls"] = {**run_dir.tls, "enable_mtls": True}
         return conf
@@ -697,9 +801,9 @@ def router_config(
     )
     conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": -1, "exit_on_failure": False}
     conf["access_control"] = site_acl_rules(
-        run_dir.fleet, run_dir.sites[site], list(uplink_interfaces or []), run_dir.session_ids()
+        run_dir.fleet, run_dir.sites[site], list(uplink_interfaces or []), run_dir.session_ids(), ros2=run_dir.ros2
     )
-    conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.sites[site])
+    conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.sites[site], ros2=run_dir.ros2)
     return conf
 
 

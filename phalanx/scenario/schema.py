@@ -13,6 +13,7 @@ from msgspec import Meta
 from phalanx.scenario.base import Positive, Spec, Vec2
 from phalanx.scenario.limits import LimitsSpec
 from phalanx.scenario.network import NetworkSpec
+from phalanx.scenario.port import PortSpec
 
 
 class FormationSpec(Spec, frozen=True):
@@ -401,6 +402,7 @@ class ScenarioFile(Spec, frozen=True):
     agent: AgentSpec = AgentSpec()
     limits: LimitsSpec = LimitsSpec()
     world: WorldSpec = WorldSpec()
+    port: PortSpec = PortSpec()
     robots: list[RobotSpec] = []
     obstacles: list[Obstacle] = []
     script: list[ScriptStep] = []
@@ -452,6 +454,7 @@ class Scenario(Spec, frozen=True):
     source: str = ""
     limits: LimitsSpec = LimitsSpec()
     recording_epoch_s: float = 1767225600.0
+    port: PortSpec = PortSpec()
     network: NetworkSpec | None = None
 
     @property
