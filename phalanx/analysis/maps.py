@@ -54,7 +54,7 @@ def _axis(values: Sequence[Any]) -> tuple[np.ndarray, np.ndarray, list[str] | No
     return idx, _edges(idx), [str(v) for v in values]
 
 
-def map_figure(
+def map_figure(  # noqa: C901 - both panels drawn in one loop, each optional layer (log scale, never-settled marks, threshold contour, lines, axis kinds) a branch
     x: Sequence[Any],
     y: Sequence[Any],
     median: np.ndarray,

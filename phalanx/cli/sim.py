@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import JsonOpt, ScenarioArg, SetOpt, fail, load
+from phalanx.cli.options import JsonOpt, ScenarioArg, SetOpt, fail, load, path_not_option
 from phalanx.cli.report import report_and_figures
 from phalanx.errors import InputError
 
@@ -27,7 +27,8 @@ def sim(
         typer.Option(help="Random seed; the same seed gives the same recording (default: the scenario's)."),
     ] = None,
     out: Annotated[
-        Optional[Path], typer.Option(help="MCAP recording to write (default: runs/<scenario>/run.mcap).")
+        Optional[Path],
+        typer.Option(help="MCAP recording to write (default: runs/<scenario>/run.mcap).", callback=path_not_option),
     ] = None,
     sensor: Annotated[
         Optional[str],
@@ -72,6 +73,8 @@ def sim(
         scn.seed,
         total,
     )
+    if scn.port.kind != "world":
+        log.info("sim runs every agent on the world's port (port.kind=%s is for phalanx up and agents)", scn.port.kind)
     beside = (os.cpu_count() or 1) > 1  # the recording in its own process, beside the loops
     if progress and sys.stderr.isatty():
         with Progress(transient=True) as bar:

@@ -17,12 +17,12 @@ from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import BinaryIO, NamedTuple
 
 import lz4.frame
 import zstandard
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.records import Channel, Chunk, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from phalanx.errors import InputError, WireError
@@ -60,7 +60,7 @@ class BadChunk(ValueError):
         self.detail = detail
 
 
-def chunk_records(chunk: Chunk, limit: int, offset: int) -> list:
+def chunk_records(chunk: Chunk, limit: int, offset: int) -> list[McapRecord]:
     """The records inside ``chunk`` (at byte ``offset`` of its file), decompressed only if it
     declares at most ``limit`` bytes and streamed no further; :class:`BadChunk` otherwise."""
     where = f"chunk at byte {offset} declares {chunk.uncompressed_size} bytes"
@@ -154,7 +154,7 @@ class SegmentRecords:
             if n > 3:
                 self.problems.append(f"{reason}: {n} in all skipped")
 
-    def _chunk_records(self, chunk: Chunk, limit: int, offset: int) -> list:
+    def _chunk_records(self, chunk: Chunk, limit: int, offset: int) -> list[McapRecord]:
         """The records of ``chunk``, or none (counted as skipped) if it is not what it says."""
         try:
             return chunk_records(chunk, limit, offset)
@@ -172,7 +172,7 @@ class SegmentRecords:
             self._summarise_skips()
 
     @staticmethod
-    def _has_summary(f) -> bool:
+    def _has_summary(f: BinaryIO) -> bool:
         f.seek(-8, 2)
         if f.read(8) != MAGIC:
             return False
@@ -183,7 +183,7 @@ class SegmentRecords:
             return False
         return summary is not None and bool(summary.chunk_indexes)
 
-    def _linear(self, f):
+    def _linear(self, f: BinaryIO) -> Iterator[tuple[Schema | None, Channel, Message]]:  # noqa: C901 - one branch per MCAP record type while streaming, and the torn tail
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
         size = f.seek(0, 2)
@@ -193,7 +193,7 @@ class SegmentRecords:
         # a record longer than the file is a lie: the reader stops there instead of reading it
         records = StreamReader(f, skip_magic=False, emit_chunks=True, record_size_limit=size).records
         unknown = 0
-        pending: list = []
+        pending: list[McapRecord] = []
         while True:
             try:
                 if pending:

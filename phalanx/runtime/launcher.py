@@ -52,7 +52,7 @@ from phalanx.errors import InputError
 from phalanx.recording import read_recording
 from phalanx.runtime.logins import UNIDENTIFIED, SessionCensus
 from phalanx.runtime.plan import build_plan, write_agent_configs
-from phalanx.runtime.session import create_run_dir, open_client
+from phalanx.runtime.session import create_run_dir, fleet_ros2_keys, open_client
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
 from phalanx.scenario.examples import find_scenario
@@ -190,13 +190,23 @@ class Fleet:
         self.scenario_path = find_scenario(scenario_path).resolve()
         self.overrides = list(overrides)
         self.scenario = load_scenario(self.scenario_path, self.overrides) if scenario is None else scenario
+        if self.scenario.port.kind == "serial":
+            raise InputError(
+                'port.kind: "serial" drives a real RPLIDAR and motor controller, one robot per computer; '
+                "phalanx up runs every agent on this host: run `phalanx agent` on each robot (docs/ROBOTS.md), "
+                'or use port.kind = "world" or "ros2" here'
+            )
         self.robots = [r.id for r in self.scenario.robots]
         self.agent_ids = list(self.robots if agents is None else agents)
         self.port = int(port)
         if not port_free(self.port):
             raise InputError(f"port {self.port} on 127.0.0.1 is in use; pass --port with a free one")
         self.run = create_run_dir(
-            self.scenario.fleet, self.robots, f"tcp/127.0.0.1:{self.port}", path=prepare_run_dir(run_dir, force)
+            self.scenario.fleet,
+            self.robots,
+            f"tcp/127.0.0.1:{self.port}",
+            path=prepare_run_dir(run_dir, force),
+            ros2=fleet_ros2_keys(self.scenario),
         )
         self.logs = self.run.path / "logs"
         self.logs.mkdir(mode=0o700, exist_ok=True)
@@ -412,7 +422,7 @@ def write_report(recording: Path) -> str:
     return format_report(rep)
 
 
-def up(opts: LaunchOptions) -> int:
+def up(opts: LaunchOptions) -> int:  # noqa: C901 - the run's life in order: start, supervise, status, stop, report, verdict
     """Run a fleet until ``opts.duration_s`` or SIGINT/SIGTERM; returns the exit status.
 
     Dead children are restarted (:mod:`phalanx.runtime.supervisor`, unless ``opts.restart`` is

@@ -14,6 +14,7 @@ from phalanx.network.model import with_network
 from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.schema import Scenario
+from phalanx.wire.transport import Transport
 from phalanx.world.loop import WorldStats
 
 log = logging.getLogger("phalanx.world")
@@ -42,7 +43,15 @@ def serve(
     with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
         clock = WallClock()
         transport, network = with_network(zenoh_t, scenario.network, clock.timebase, scenario.seed)
-        server = build_world(scenario, transport, clock, world=world, snapshot_path=snapshot)
+        robots_io: Transport = transport
+        stand_in = None
+        if scenario.port.kind == "ros2":
+            from phalanx.runtime.ros2_robots import Ros2Robots  # rosbags: only when robots are on ROS 2
+
+            # its ROS 2 topics go straight over the session: the network model is Phalanx's keys'
+            stand_in = robots_io = Ros2Robots(transport, session, scenario)
+            log.info("world serves robots as ROS 2 nodes domain_id=%d", scenario.port.ros2.domain_id)
+        server = build_world(scenario, robots_io, clock, world=world, snapshot_path=snapshot)
         log.info(
             "world started fleet=%s robots=%d physics_hz=%g sensor=%s",
             scenario.fleet,
@@ -50,7 +59,11 @@ def serve(
             scenario.world.physics_rate_hz,
             scenario.sensor,
         )
-        stats = server.run(stop, duration_s, beside=network)
+        try:
+            stats = server.run(stop, duration_s, beside=network)
+        finally:
+            if stand_in is not None:
+                stand_in.close()
         log.info(
             "world stopped steps=%d late_steps=%d max_lag_ms=%.1f scans=%d commands=%d dropped=%d truths=%d",
             stats.steps,
