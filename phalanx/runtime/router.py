@@ -39,7 +39,7 @@ from phalanx.errors import InputError
 from phalanx.runtime import session as runtime_session
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
 from phalanx.runtime.logins import FailedLoginWatch, SessionCensus, SessionWatch
-from phalanx.runtime.session import DEFAULT_ENDPOINT, RUN_FILE, RunDir
+from phalanx.runtime.session import DEFAULT_ENDPOINT, RUN_FILE, Ros2Keys, RunDir
 
 log = logging.getLogger("phalanx.router")
 
@@ -142,8 +142,10 @@ def prepare_run_dir(
     robots: list[int] | None = None,
     endpoint: str = DEFAULT_ENDPOINT,
     sites: dict[str, list[int]] | None = None,
+    ros2: dict[int, Ros2Keys] | None = None,
 ) -> RunDir:
-    """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None)."""
+    """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None);
+    ``ros2``: the robots' ROS 2 keys for a new one whose agents are on the ROS 2 port."""
     if run_dir is not None and (Path(run_dir) / RUN_FILE).exists():
         run = runtime_session.load_run_dir(run_dir)
         if sites and sites != run.sites:
@@ -154,7 +156,7 @@ def prepare_run_dir(
         log.info("router run dir %s (loaded)", run.path)
         return run
     robots = list(robots) if robots is not None else [1, 2, 3, 4]
-    run = runtime_session.create_run_dir(fleet, robots, endpoint, path=run_dir, sites=sites)
+    run = runtime_session.create_run_dir(fleet, robots, endpoint, path=run_dir, sites=sites, ros2=ros2)
     log.info("router run dir %s (created)", run.path)
     return run
 
@@ -172,11 +174,12 @@ def router_main(
     site: str | None = None,
     connect: list[str] | None = None,
     uplink_interfaces: list[str] | None = None,
+    ros2: dict[int, Ros2Keys] | None = None,
 ) -> int:
     """``phalanx router``: run the router of ``run_dir`` (created if missing) or print its config.
 
-    ``fleet``, ``robots``, ``endpoint`` and ``sites`` are used only when a new run directory is
-    created. ``listen`` overrides the listening endpoint(s) (e.g. ``tcp/0.0.0.0:7447`` in a
+    ``fleet``, ``robots``, ``endpoint``, ``sites`` and ``ros2`` are used only when a new run
+    directory is created. ``listen`` overrides the listening endpoint(s) (e.g. ``tcp/0.0.0.0:7447`` in a
     container). ``site``, ``connect``, ``uplink_interfaces``: run as that site router.
     With ``print_config`` the json5 configuration goes to stdout and nothing runs; without a
     ``run_dir`` it is a sample whose run directory (its passwords) is deleted again, since no
@@ -185,13 +188,13 @@ def router_main(
     opts: dict[str, Any] = dict(listen=listen, site=site, connect=connect, uplink_interfaces=uplink_interfaces)
     if print_config and run_dir is None:
         with tempfile.TemporaryDirectory(prefix="phalanx-print-config-") as scratch:
-            run = prepare_run_dir(Path(scratch) / "run", fleet, robots, endpoint, sites)
+            run = prepare_run_dir(Path(scratch) / "run", fleet, robots, endpoint, sites, ros2)
             sys.stdout.write(runtime_session.router_config_json5(run, **opts))
         log.warning(
             "router config printed for a run directory that is gone again: give --run-dir to keep its credentials"
         )
         return 0
-    run = prepare_run_dir(run_dir, fleet, robots, endpoint, sites)
+    run = prepare_run_dir(run_dir, fleet, robots, endpoint, sites, ros2)
     if print_config:
         sys.stdout.write(runtime_session.router_config_json5(run, **opts))
         return 0
