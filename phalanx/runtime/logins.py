@@ -198,39 +198,50 @@ class SessionWatch:
         if str(event.transport.whatami).lower() != "client":
             return  # a site router: its own user and ACL subject
         if event.kind == zenoh.SampleKind.PUT:
-            addr, common_name = self._link(zid)
-            user, how = self._user_of_id.get(zid), "bound"
-            if common_name is not None:  # TLS: the certificate names the session, whatever its id
-                if user is not None and user != common_name:
-                    self._log.warning(
-                        "router mismatched session zid=%s from %s: %s's session id with %s's certificate; "
-                        "it matches no subject and may do nothing",
-                        zid,
-                        addr,
-                        user,
-                        common_name,
-                    )
-                user, how = common_name, "certificate"
-            if user is None:
-                with self._lock:
-                    self._opened[zid] = time.monotonic()
-                return
+            self._opened_session(zid)
+        else:
+            self._closed_session(zid)
+
+    def _name(self, zid: str, addr: str, common_name: str | None) -> tuple[str | None, str]:
+        """Who session ``zid`` is: its certificate's name (TLS), else its bound id's user."""
+        user = self._user_of_id.get(zid)
+        if common_name is None:
+            return user, "bound"
+        if user is not None and user != common_name:
+            self._log.warning(
+                "router mismatched session zid=%s from %s: %s's session id with %s's certificate; "
+                "it matches no subject and may do nothing",
+                zid,
+                addr,
+                user,
+                common_name,
+            )
+        return common_name, "certificate"
+
+    def _opened_session(self, zid: str) -> None:
+        addr, common_name = self._link(zid)
+        user, how = self._name(zid, addr, common_name)
+        if user is None:  # judged in poll() once it had time to declare a token
             with self._lock:
-                live = self._by_user.setdefault(user, set())
-                live.add(zid)
-                self._user_of_zid[zid] = user
-                count, others = len(live), sorted(live)
-            self._log.info("router session user=%s zid=%s from %s (%s)", user, zid, addr, how)
-            if count > 1 and user not in SHARED_USERS:
-                self._log.warning(
-                    "router duplicate session user=%s sessions=%d (%s): two processes hold %s's %s",
-                    user,
-                    count,
-                    ", ".join(others),
-                    user,
-                    "certificate" if how == "certificate" else "credentials",
-                )
+                self._opened[zid] = time.monotonic()
             return
+        with self._lock:
+            live = self._by_user.setdefault(user, set())
+            live.add(zid)
+            self._user_of_zid[zid] = user
+            count, others = len(live), sorted(live)
+        self._log.info("router session user=%s zid=%s from %s (%s)", user, zid, addr, how)
+        if count > 1 and user not in SHARED_USERS:
+            self._log.warning(
+                "router duplicate session user=%s sessions=%d (%s): two processes hold %s's %s",
+                user,
+                count,
+                ", ".join(others),
+                user,
+                "certificate" if how == "certificate" else "credentials",
+            )
+
+    def _closed_session(self, zid: str) -> None:
         with self._lock:
             self._opened.pop(zid, None)
             was_unidentified = self._unidentified.pop(zid, None) is not None
