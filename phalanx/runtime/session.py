@@ -83,10 +83,15 @@ ROUTER_LEASE_MS = 4000
 this is closed and the site router reconnects by itself once the link is back."""
 
 KEY_RATE_LIMIT_HZ = 1000.0
-"""Router: puts per second [1/s] it takes from any one session on any one key of the fleet
-(Zenoh's ``downsampling``, on ingress); more are dropped before they are routed. Fifty times
-the default truth rate and far above any loop's; a writer flooding its own key (200k puts/s)
-reaches its subscribers at this rate and cannot starve the world (docs/DEPLOY.md)."""
+"""Router: puts per second [1/s] it takes from any one session on any one fleet-wide key
+(``truth``, ``world/meta``, ``world/shape``; Zenoh's ``downsampling``, on ingress); more are
+dropped before they are routed. Fifty times the default truth rate."""
+
+ROBOT_KEY_RATE_LIMIT_HZ = 200.0
+"""Router: the same for each robot's keys (``cmd/K``, ``op/K``, ``telemetry/K``, ``scan/K``):
+forty times the paper's 5 Hz loop, and room for a loop at 50 Hz with two commands a tick. A
+writer flooding its own key (200k puts/s and more) reaches its subscribers at this rate, which
+the world decodes without falling behind (docs/DEPLOY.md)."""
 
 CLIENT_RETRY = {"period_init_ms": 250, "period_max_ms": 500, "period_increase_factor": 1.5}
 """How often a client tries its router again after losing it [ms]: at most every 0.5 s, so a
@@ -602,11 +607,13 @@ def site_acl_rules(
 # --- configs --------------------------------------------------------------------------------
 
 
-def rate_limits(fleet: str, robots: list[int], hz: float = KEY_RATE_LIMIT_HZ) -> list[dict[str, Any]]:
-    """The router's ``downsampling`` section: at most ``hz`` puts per second per session on
-    every concrete key of the fleet. One rule per key, because Zenoh keeps one timer per rule
-    (a wildcard rule would let ``op/1`` starve ``op/2``); per session, because it keeps one
-    set of timers per transport."""
+def rate_limits(
+    fleet: str, robots: list[int], hz: float = KEY_RATE_LIMIT_HZ, robot_hz: float = ROBOT_KEY_RATE_LIMIT_HZ
+) -> list[dict[str, Any]]:
+    """The router's ``downsampling`` section: at most ``robot_hz`` puts per second per session
+    on each robot's keys and ``hz`` on the fleet-wide ones. One rule per key, because Zenoh
+    keeps one timer per rule (a wildcard rule would let ``op/1`` starve ``op/2``); per session,
+    because it keeps one set of timers per transport."""
     f = keys.check_fleet(fleet)
     per_robot = [keys.robot_key(f, kind, r) for r in _check_robots(robots) for kind in keys.PER_ROBOT]
     fleet_wide = [keys.truth(f), keys.world_meta(f), keys.world_shape(f)]
@@ -615,7 +622,8 @@ def rate_limits(fleet: str, robots: list[int], hz: float = KEY_RATE_LIMIT_HZ) ->
             "id": "key-rate-limit",
             "flows": ["ingress"],
             "messages": ["put"],
-            "rules": [{"key_expr": k, "freq": float(hz)} for k in per_robot + fleet_wide],
+            "rules": [{"key_expr": k, "freq": float(robot_hz)} for k in per_robot]
+            + [{"key_expr": k, "freq": float(hz)} for k in fleet_wide],
         }
     ]
 

@@ -5,8 +5,9 @@ skip 51-74 of ~302 truth samples (world lag up to 2 s) and the true shape error 
 Here ``phalanx up``'s processes run the paper's square; the operator's credentials flood
 ``op/2``, or agent 2's own identity (its process replaced by the flooder) floods ``telemetry/2``,
 as fast as one process can for a few seconds (niced: in a deployment the writer's CPU is on
-another host). The world must keep at least 99 % of its truth samples, fall no more than
-250 ms behind, and the true shape error must stay under 20 mm.
+another host). The world must keep at least 99 % of the truth samples it keeps unflooded (its
+rate in the seconds before the flood, on this machine now: a loaded machine costs samples by
+itself), fall no more than 250 ms behind, and the true shape error must stay under 20 mm.
 """
 
 from __future__ import annotations
@@ -50,8 +51,8 @@ def test_the_router_limits_every_key_of_the_fleet_on_its_own(run_dir):
     assert all("*" not in k for k in limited)
     for r in run_dir.robots:
         for kind in keys.PER_ROBOT:
-            assert limited[keys.robot_key(name, kind, r)] == runtime_session.KEY_RATE_LIMIT_HZ
-    assert keys.truth(name) in limited
+            assert limited[keys.robot_key(name, kind, r)] == runtime_session.ROBOT_KEY_RATE_LIMIT_HZ
+    assert limited[keys.truth(name)] == runtime_session.KEY_RATE_LIMIT_HZ
     zenoh.Config.from_json5(runtime_session.router_config_json5(run_dir))  # Zenoh accepts it
 
 
@@ -65,8 +66,14 @@ def test_a_writer_flooding_its_own_key_does_not_stall_the_world(kind, user, tmp_
     flooder = None
     try:
         fleet.start()
-        assert wait_until(lambda: (fleet.logs / "world.log").exists(), 20.0)
-        time.sleep(3.0)  # the formation settles (the paper's square starts in shape)
+
+        def logged(name: str, text: str) -> bool:
+            path = fleet.logs / f"{name}.log"
+            return path.exists() and text in path.read_text(errors="replace")
+
+        assert wait_until(lambda: logged("world", "world started") and logged("recorder", "recorder writing"), 30.0)
+        t_calm = time.time_ns()
+        time.sleep(4.0)  # the formation settles; and the control: the world's truth rate unflooded
         if user.startswith("agent-"):  # agent 2 itself turns flooder: its process is replaced
             fleet.stop_child(fleet.children[user])
         # niced: in a deployment the writer runs on its own host (an agent's robot, the operator's
@@ -102,7 +109,10 @@ def test_a_writer_flooding_its_own_key_does_not_stall_the_world(kind, user, tmp_
     t0, t1 = rec.to_t(t_start) + 0.5, rec.to_t(t_end) - 0.5
     logged = (rec.truth.log_time_ns - rec.time_origin_ns) / 1e9
     during = int(((logged >= t0) & (logged <= t1)).sum())
-    expected = hz * (t1 - t0)
+    # what the world keeps unflooded, on this machine now (a loaded machine already costs samples)
+    c0, c1 = rec.to_t(t_calm) + 1.0, rec.to_t(t_start) - 0.2
+    calm_hz = float(((logged >= c0) & (logged <= c1)).sum()) / (c1 - c0)
+    expected = min(hz, calm_hz) * (t1 - t0)
     sel = (rec.truth.t >= t0) & (rec.truth.t <= t1)
     error_mm = float(np.abs(shape_errors(rec)[sel]).max()) * 1000.0
     # the world's lag: how far its truth stamps fall behind the wall clock, against before the flood
@@ -111,7 +121,7 @@ def test_a_writer_flooding_its_own_key_does_not_stall_the_world(kind, user, tmp_
     lag_ms = float((lag[sel].max() - np.median(outside if len(outside) else lag)) * 1000.0)
     print(
         f"flood on {kind}/2 as {user}: {rate} puts/s; world steps={steps} late={late}; truth logged "
-        f"{during} of {expected:.0f} expected; world lag {lag_ms:.0f} ms; worst true edge error {error_mm:.1f} mm"
+        f"{during} of {expected:.0f} expected (unflooded {calm_hz:.1f} of {hz:g} Hz); world lag {lag_ms:.0f} ms; worst true edge error {error_mm:.1f} mm"
     )
     assert rate > 50_000, f"the flooder reached only {rate} puts/s: no flood"
     assert during >= 0.99 * expected - 1, f"{during} truth samples during the flood, {expected:.0f} expected"
