@@ -12,9 +12,12 @@ import logging
 import threading
 from pathlib import Path
 
+import zenoh
+
+from phalanx.agents.ports import AgentPort
 from phalanx.agents.process import AgentStats
 from phalanx.build import build_agent
-from phalanx.clock import WallClock
+from phalanx.clock import Clock, WallClock
 from phalanx.network.model import with_network
 from phalanx.runtime.session import open_client
 from phalanx.runtime.transport import ZenohTransport
@@ -36,16 +39,20 @@ def serve(
     with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
         # the network model carries the scenario's seed (resolved into it), as in the simulator
         transport, network = with_network(zenoh_t, config.network, clock.timebase, config.seed)
-        proc = build_agent(config, transport, clock)
+        proc = build_agent(config, transport, clock, port=open_port(config, clock, session))
         log.info(
-            "agent %d started fleet=%s zid=%s neighbors=%s %s",
+            "agent %d started fleet=%s port=%s zid=%s neighbors=%s %s",
             robot,
             config.fleet,
+            proc.port.kind,
             session.zid(),
             config.neighbors,
             proc.clock_line(),
         )
-        stats = proc.run(stop, duration_s, beside=network)
+        try:
+            stats = proc.run(stop, duration_s, beside=network)
+        finally:
+            proc.port.close()
         log.info(
             "agent %d stopped ticks=%d late_ticks=%d max_late_ms=%.1f scans=%d operator=%d dropped=%d",
             robot,
@@ -57,3 +64,17 @@ def serve(
             stats.dropped,
         )
         return stats
+
+
+def open_port(config: AgentConfig, clock: Clock, session: zenoh.Session) -> AgentPort | None:
+    """The port ``config.port`` chooses; ``None`` for the Phalanx world (the agent's own transport)."""
+    kind = config.port.kind
+    if kind == "serial":
+        from phalanx.runtime.serial_port import SerialPort  # pyserial is only needed on a serial robot
+
+        return SerialPort(config.port.serial, config.robot, clock)
+    if kind == "ros2":
+        from phalanx.runtime.ros2_port import Ros2Port  # rosbags is only needed on a ROS 2 robot
+
+        return Ros2Port(session, config.port.ros2, config.robot, clock)
+    return None

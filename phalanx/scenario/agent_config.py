@@ -1,6 +1,6 @@
 """All a robot may know: :class:`AgentConfig`, derived from a resolved scenario by
 :func:`agent_config`. The one scenario module agent code imports; it loads only the shared
-tables (``base``, ``limits``, ``network``), never the file's schema, parser or resolver."""
+tables (``base``, ``limits``, ``network``, ``port``), never the file's schema, parser or resolver."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from phalanx.errors import ScenarioError
 from phalanx.scenario.base import Spec, Vec2
 from phalanx.scenario.limits import LimitsSpec
 from phalanx.scenario.network import NetworkSpec
+from phalanx.scenario.port import PortSpec, port_for_robot
 
 if TYPE_CHECKING:
     from phalanx.scenario.schema import Scenario
@@ -54,6 +55,7 @@ class AgentConfig(Spec, frozen=True):
     max_sigma_m_s: float | None = None
     max_motion_m_s: float | None = None
     perception: Literal["robust", "paper"] = "robust"
+    port: PortSpec = PortSpec()
     network: NetworkSpec | None = None
 
 
@@ -146,5 +148,6 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
         sensor_radius_m=scenario.world.body.sensor_radius_m,
         max_range_m=scenario.world.lidar.max_range_m,
         seed=scenario.seed * 1000 + robot,
+        port=port_for_robot(scenario.port, robot),
         network=scenario.network,
     )
