@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+from typing import NoReturn
 
 import typer
+from typer._click import exceptions as click_errors  # typer's own click: its errors are not re-exported
 
 from phalanx.cli import (
     agent,
@@ -32,8 +34,9 @@ from phalanx.cli import (
     view,
     world,
 )
+from phalanx.cli.options import checked, file_problem
 from phalanx.cli.root import app
-from phalanx.errors import InputError
+from phalanx.errors import InputError, RunError
 
 # in the order `phalanx --help` lists them: the science first, then the processes of a run
 VERBS: list[Callable[..., None]] = [
@@ -50,18 +53,42 @@ VERBS: list[Callable[..., None]] = [
     compose.compose,
 ]
 for verb in VERBS:
-    app.command(verb.__name__)(verb)
+    app.command(verb.__name__)(checked(verb))
+for info in operator.app.registered_commands:
+    info.callback = checked(info.callback) if info.callback is not None else None
+if operator.app.registered_callback is not None and operator.app.registered_callback.callback is not None:
+    operator.app.registered_callback.callback = checked(operator.app.registered_callback.callback)
 app.add_typer(operator.app, name="operator")
-app.command("up")(up.up)
+app.command("up")(checked(up.up))
 
 __all__ = ["app", "main"]
 
 
+def _error(message: str, code: int) -> NoReturn:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    sys.exit(code)
+
+
 def main() -> None:
+    """``phalanx``: every mistake ends in one line on stderr (what, the value, the fix) and exit
+    status 2, never a traceback; a run that cannot go on exits 1; Ctrl-C 130."""
     try:
-        app()
+        code = app(standalone_mode=False)
+    except click_errors.NoArgsIsHelpError as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except click_errors.ClickException as exc:
+        ctx = getattr(exc, "ctx", None)
+        where = f"; see {ctx.command_path} -h" if ctx is not None else ""
+        _error(f"{exc.format_message()}{where}", exc.exit_code)
+    except typer.Abort:
+        sys.exit(1)
     except InputError as exc:
-        typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
-        sys.exit(2)
+        _error(str(exc), 2)
+    except RunError as exc:
+        _error(str(exc), 1)
+    except OSError as exc:
+        _error(file_problem(exc), 2)
     except KeyboardInterrupt:
         sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)

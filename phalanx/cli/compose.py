@@ -8,14 +8,16 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import ScenarioArg, SetOpt, run_guarded
+from phalanx.cli.options import PORT, Range, ScenarioArg, SetOpt, run_guarded
 from phalanx.errors import InputError
 
 
 def compose(
     scenario: ScenarioArg = None,
     agents: Annotated[
-        Optional[int], typer.Option(help="Number of agents; more than 4 uses a rigid lattice of that many robots.")
+        Optional[int],
+        typer.Option(help="Number of agents; more than 4 uses a rigid lattice of that many robots."),
+        Range(ge=2),
     ] = None,
     set_: SetOpt = None,
     publish: Annotated[
@@ -40,7 +42,7 @@ def compose(
             "(with --setup DIR: a run directory DIR/run on 127.0.0.1:--port, the lines on stdout).",
         ),
     ] = False,
-    port: Annotated[int, typer.Option(help="With --shell: the router's port on 127.0.0.1.")] = 7447,
+    port: Annotated[int, typer.Option(help="With --shell: the router's port on 127.0.0.1."), PORT] = 7447,
     multihost: Annotated[
         bool,
         typer.Option(

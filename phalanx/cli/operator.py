@@ -12,7 +12,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import fail, run_guarded
+from phalanx.cli.options import NON_NEGATIVE, POSITIVE, Range, fail, run_guarded
 from phalanx.operator.commands import ShapeMotion
 from phalanx.runtime import operator as fleet_operator
 from phalanx.runtime.operator import OperatorTarget
@@ -50,12 +50,16 @@ def _options(
     endpoint: Annotated[
         Optional[str], typer.Option(help="Router endpoint instead of the one in the credentials file.")
     ] = None,
-    listen: Annotated[float, typer.Option(help="Seconds to listen for the command in force before changing it.")] = 1.2,
+    listen: Annotated[
+        float, typer.Option(help="Seconds to listen for the command in force before changing it."), NON_NEGATIVE
+    ] = 1.2,
 ) -> None:
     ctx.obj = OperatorTarget(scenario, list(set_ or []), credentials, endpoint, listen)
 
 
-WaitOpt = Annotated[float, typer.Option("--wait", help="Seconds to wait for every robot to confirm the command.")]
+WaitOpt = Annotated[
+    float, typer.Option("--wait", help="Seconds to wait for every robot to confirm the command."), NON_NEGATIVE
+]
 NoWaitOpt = Annotated[bool, typer.Option("--no-wait", help="Send and exit 0 without waiting for confirmations.")]
 ClampOpt = Annotated[
     bool, typer.Option("--clamp", help="Cut a value beyond the fleet's [limits] down to them instead of refusing it.")
@@ -115,12 +119,13 @@ def rotate(
 @app.command()
 def scale(
     ctx: typer.Context,
-    factor: Annotated[float, typer.Argument(help="Target scale factor (1 = the desired shape's size).")],
+    factor: Annotated[float, typer.Argument(help="Target scale factor (1 = the desired shape's size)."), POSITIVE],
     over: Annotated[
         float,
         typer.Option(
             help="Ramp to FACTOR over this many seconds (0 = at once, which the limits refuse unless already there)."
         ),
+        NON_NEGATIVE,
     ] = 5.0,
     wait: WaitOpt = 3.0,
     no_wait: NoWaitOpt = False,
@@ -175,12 +180,14 @@ def play(
 @app.command()
 def serve(
     ctx: typer.Context,
-    period: Annotated[float, typer.Option(help="Republish the command in force every this many seconds.")] = 0.5,
+    period: Annotated[
+        float, typer.Option(help="Republish the command in force every this many seconds."), Range(gt=0, le=1)
+    ] = 0.5,
     play_scenario: Annotated[
         bool, typer.Option("--play-scenario/--no-play-scenario", help="Also play the scenario's [[script]] from start.")
     ] = False,
     duration: Annotated[
-        Optional[float], typer.Option(help="Stop after this many seconds (default: until SIGINT/SIGTERM).")
+        Optional[float], typer.Option(help="Stop after this many seconds (default: until SIGINT/SIGTERM)."), POSITIVE
     ] = None,
     state: Annotated[
         Optional[Path],

@@ -24,6 +24,12 @@ def recover(
     """Copy every complete record of a crashed recording into a finished MCAP file."""
     from phalanx.recording.recover import recover as recover_file  # start-up: only here
 
+    if source.is_dir():
+        fail(f"{source} is a directory; give the crashed recording in it (e.g. {source / 'run.mcap'})")
+    if out.is_dir():
+        fail(f"OUT {out} is a directory; give the new file's path (e.g. {out / 'recovered.mcap'})")
+    if not out.parent.is_dir():
+        fail(f"OUT {out}: its directory {out.parent} does not exist; create it or write elsewhere")
     try:
         result = recover_file(source, out, force=force)
     except InputError as exc:

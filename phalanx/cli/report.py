@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import JsonOpt, fail
+from phalanx.cli.options import POSITIVE, JsonOpt, fail
 from phalanx.errors import InputError
 
 if TYPE_CHECKING:
@@ -53,7 +53,9 @@ def report(
     format_: Annotated[
         str, typer.Option("--format", help="Figure file format: png, pdf or svg (vector, for papers).")
     ] = "png",
-    dpi: Annotated[float, typer.Option(help="Figure resolution [dots per inch] of PNG files; 300 for print.")] = 150.0,
+    dpi: Annotated[
+        float, typer.Option(help="Figure resolution [dots per inch] of PNG files; 300 for print."), POSITIVE
+    ] = 150.0,
 ) -> None:
     """Summarise a recording: settling, drift, shape error, mu-hat against the true discrepancies."""
     if not recording.exists():
@@ -62,6 +64,13 @@ def report(
         fail(f"--format {format_!r}: choose png, pdf or svg")
     if not dpi > 0:
         fail(f"--dpi {dpi!r} must be a positive number of dots per inch (e.g. 150, or 300 for print)")
+    if recording.is_dir():
+        fail(f"{recording} is a directory; give the recording in it (e.g. {recording / 'run.mcap'})")
+    if figures is not None:
+        try:
+            figures.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            fail(f"--figures {figures}: cannot make the directory ({exc.strerror}); give a writable place")
     try:
         report_and_figures(recording, figures, as_json=json_, fig_format=format_, dpi=dpi)
     except InputError as exc:

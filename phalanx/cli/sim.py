@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import JsonOpt, ScenarioArg, SetOpt, fail, load
+from phalanx.cli.options import NON_NEGATIVE, POSITIVE, JsonOpt, ScenarioArg, SetOpt, fail, load
 from phalanx.cli.report import report_and_figures
 from phalanx.errors import InputError
 
@@ -20,15 +20,21 @@ log = logging.getLogger("phalanx")
 def sim(
     scenario: ScenarioArg = None,
     duration: Annotated[
-        Optional[float], typer.Option(help="Simulated seconds to run (default: the scenario's duration_s).")
+        Optional[float], typer.Option(help="Simulated seconds to run (default: the scenario's duration_s)."), POSITIVE
     ] = None,
     seed: Annotated[
         Optional[int],
         typer.Option(help="Random seed; the same seed gives the same recording (default: the scenario's)."),
+        NON_NEGATIVE,
     ] = None,
     out: Annotated[
-        Optional[Path], typer.Option(help="MCAP recording to write (default: runs/<scenario>/run.mcap).")
+        Optional[Path],
+        typer.Option(
+            help="MCAP recording to write (default: runs/<scenario>/run.mcap, replaced on every run); "
+            "an existing one is kept unless --force."
+        ),
     ] = None,
+    force: Annotated[bool, typer.Option(help="Replace --out if it exists.")] = False,
     sensor: Annotated[
         Optional[str],
         typer.Option(
@@ -59,6 +65,10 @@ def sim(
         fail(str(exc))
     stem = Path(scn.source).stem if scn.source else "run"
     out_path = out if out is not None else Path("runs") / stem / "run.mcap"
+    if out is not None and out.is_dir():
+        fail(f"--out {out} is a directory; give the recording's file name (e.g. {out / 'run.mcap'})")
+    if out is not None and out.exists() and not force:
+        fail(f"--out {out} exists; give a new path, or --force to replace it")
     out_path.parent.mkdir(parents=True, exist_ok=True)
     total = float(duration if duration is not None else scn.duration_s)
     if total <= 0:

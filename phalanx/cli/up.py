@@ -7,22 +7,26 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import ScenarioArg, SetOpt, run_guarded
+from phalanx.cli.options import PORT, POSITIVE, Range, ScenarioArg, SetOpt, run_guarded
 
 
 def up(
     scenario: ScenarioArg = None,
     agents: Annotated[
-        Optional[int], typer.Option(help="Number of agents; more than 4 uses a rigid lattice of that many robots.")
+        Optional[int],
+        typer.Option(help="Number of agents; more than 4 uses a rigid lattice of that many robots."),
+        Range(ge=2),
     ] = None,
     duration: Annotated[
-        Optional[float], typer.Option(help="Stop after this many seconds (default: the scenario's duration_s).")
+        Optional[float],
+        typer.Option(help="Stop after this many seconds (default: the scenario's duration_s)."),
+        POSITIVE,
     ] = None,
     record: Annotated[
         Optional[Path], typer.Option(help="MCAP recording to write (default: <run dir>/run.mcap).")
     ] = None,
     set_: SetOpt = None,
-    port: Annotated[int, typer.Option(help="Router TCP port on 127.0.0.1.")] = 7447,
+    port: Annotated[int, typer.Option(help="Router TCP port on 127.0.0.1."), PORT] = 7447,
     run_dir: Annotated[
         Optional[Path], typer.Option(help="Run directory for credentials and logs (default: a new temp dir).")
     ] = None,
@@ -33,7 +37,7 @@ def up(
         bool,
         typer.Option(help="Also serve the cockpit (phalanx view, with the joystick) on 127.0.0.1:--view-port."),
     ] = False,
-    view_port: Annotated[int, typer.Option(help="HTTP port of the cockpit with --view.")] = 8765,
+    view_port: Annotated[int, typer.Option(help="HTTP port of the cockpit with --view."), PORT] = 8765,
     force: Annotated[
         bool, typer.Option(help="Reuse --run-dir if it holds an old run (its content is deleted).")
     ] = False,

@@ -9,7 +9,7 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-from phalanx.cli.options import JsonOpt, ScenarioArg, SetOpt, fail, load
+from phalanx.cli.options import JsonOpt, Range, ScenarioArg, SetOpt, fail, load
 from phalanx.errors import InputError
 from phalanx.scenario.examples import find_scenario
 from phalanx.scenario.load import load_scenario
@@ -31,7 +31,7 @@ def validate(
         typer.Option(help="With --plan: local (what `phalanx up` starts) or compose (what `phalanx compose` renders)."),
     ] = "local",
     agents: Annotated[
-        Optional[int], typer.Option(help="With --plan: number of agents (more than 4: a rigid lattice).")
+        Optional[int], typer.Option(help="With --plan: number of agents (more than 4: a rigid lattice)."), Range(ge=2)
     ] = None,
     fields: Annotated[
         bool,

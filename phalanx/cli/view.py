@@ -7,7 +7,16 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import DurationOpt, EndpointOpt, run_guarded, stop_after, stop_event
+from phalanx.cli.options import (
+    PORT,
+    PORT_OR_ANY,
+    POSITIVE,
+    DurationOpt,
+    EndpointOpt,
+    run_guarded,
+    stop_after,
+    stop_event,
+)
 from phalanx.errors import InputError
 
 
@@ -30,12 +39,12 @@ def view(
     host: Annotated[
         str, typer.Option(help="Address the page is served on; beyond loopback the URL carries a per-run token.")
     ] = "127.0.0.1",
-    port: Annotated[int, typer.Option(help="HTTP port of the page (0 picks a free one).")] = 8765,
+    port: Annotated[int, typer.Option(help="HTTP port of the page (0 picks a free one)."), PORT_OR_ANY] = 8765,
     endpoint: EndpointOpt = None,
     scans: Annotated[
         bool, typer.Option(help="Also subscribe every robot's LIDAR scan (drawn when ticked in the page).")
     ] = True,
-    rate: Annotated[float, typer.Option(help="Frames pushed to the page per second.")] = 20.0,
+    rate: Annotated[float, typer.Option(help="Frames pushed to the page per second."), POSITIVE] = 20.0,
     foxglove: Annotated[
         bool,
         typer.Option(
@@ -43,7 +52,7 @@ def view(
         ),
     ] = False,
     foxglove_port: Annotated[
-        int, typer.Option(help="Port of the Foxglove WebSocket server with --foxglove (loopback).")
+        int, typer.Option(help="Port of the Foxglove WebSocket server with --foxglove (loopback)."), PORT
     ] = 8766,
     duration: DurationOpt = None,
 ) -> None:
@@ -59,6 +68,10 @@ def view(
             typer.echo(f"view: open {url}", err=False)
 
         if recording is not None:
+            if recording.is_dir():
+                raise InputError(
+                    f"{recording} is a directory; give the recording in it (e.g. {recording / 'run.mcap'})"
+                )
             run_replay(recording, stop, host=host, port=port, rate_hz=rate, on_ready=ready)
             return
         if credentials is None:
