@@ -12,6 +12,7 @@ command line turns it into exit status 2 (:class:`~phalanx.errors.RunError`: 1).
 
 from __future__ import annotations
 
+import errno
 import sys
 from collections.abc import Callable
 from typing import NoReturn
@@ -23,6 +24,7 @@ from phalanx.cli import (
     agent,
     compose,
     examples,
+    info,
     operator,
     record,
     recover,
@@ -43,6 +45,7 @@ VERBS: list[Callable[..., None]] = [
     sim.sim,
     report.report,
     recover.recover,
+    info.info,
     validate.validate,
     examples.examples,
     router.router,
@@ -54,8 +57,8 @@ VERBS: list[Callable[..., None]] = [
 ]
 for verb in VERBS:
     app.command(verb.__name__)(checked(verb))
-for info in operator.app.registered_commands:
-    info.callback = checked(info.callback) if info.callback is not None else None
+for registered in operator.app.registered_commands:
+    registered.callback = checked(registered.callback) if registered.callback is not None else None
 if operator.app.registered_callback is not None and operator.app.registered_callback.callback is not None:
     operator.app.registered_callback.callback = checked(operator.app.registered_callback.callback)
 app.add_typer(operator.app, name="operator")
@@ -88,6 +91,8 @@ def main() -> None:
     except RunError as exc:
         _error(str(exc), 1)
     except OSError as exc:
+        if exc.errno == errno.EPIPE:  # stdout closed early (| head): nothing to say, like any tool
+            sys.exit(1)
         _error(file_problem(exc), 2)
     except KeyboardInterrupt:
         sys.exit(130)

@@ -5,6 +5,7 @@ on, never a traceback."""
 
 from __future__ import annotations
 
+import errno
 import functools
 import inspect
 import math
@@ -165,6 +166,8 @@ def run_guarded(fn: Callable[[], Any]) -> None:
     except InputError as exc:
         fail(str(exc))
     except OSError as exc:
+        if exc.errno == errno.EPIPE:
+            raise
         fail(file_problem(exc))
     except RunError as exc:
         fail(str(exc), 1)

@@ -19,6 +19,10 @@ from phalanx.errors import InputError
 from phalanx.recording.segment_io import SegmentRecords
 
 LIBRARY = "phalanx-recover"
+RECOVERED = "phalanx.recovered"
+"""The metadata record a recovered file carries: the file it came from (``from``), whether that
+file's writer had finished (``writer_finished``), the bytes of a torn last record that were lost
+(``torn_tail_bytes``) and the messages copied (``messages``). ``phalanx info`` shows it."""
 
 
 @dataclass(frozen=True)
@@ -91,7 +95,17 @@ def recover(source: str | Path, out: str | Path, *, force: bool = False) -> Reco
                 )
                 messages += 1
             for name, values in segment.metadata.items():
-                writer.add_metadata(name, values)
+                if name != RECOVERED:
+                    writer.add_metadata(name, values)
+            writer.add_metadata(
+                RECOVERED,
+                {
+                    "from": src.name,
+                    "writer_finished": "true" if segment.complete else "false",
+                    "torn_tail_bytes": str(segment.skipped_bytes),
+                    "messages": str(messages),
+                },
+            )
             writer.finish()
         tmp.replace(dst)
     finally:

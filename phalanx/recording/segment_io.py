@@ -64,6 +64,7 @@ class SegmentRecords:
         self.path = path
         self.complete = False
         self.truncated = False
+        self.skipped_bytes = 0
         self.metadata: dict[str, dict[str, str]] = {}
         self.problems: list[str] = []
 
@@ -103,6 +104,7 @@ class SegmentRecords:
             except Exception as exc:  # noqa: BLE001 - a crashed writer leaves a partial record: keep what came before
                 if good_end < size:
                     self.truncated = True
+                    self.skipped_bytes = size - good_end
                     self.problems.append(
                         f"skipped {size - good_end} bytes of a damaged or truncated record at the "
                         f"end ({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})"
