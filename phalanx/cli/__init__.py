@@ -25,7 +25,9 @@ from phalanx.cli import (
     compose,
     examples,
     info,
+    logs,
     operator,
+    ps,
     record,
     recover,
     report,
@@ -63,6 +65,8 @@ if operator.app.registered_callback is not None and operator.app.registered_call
     operator.app.registered_callback.callback = checked(operator.app.registered_callback.callback)
 app.add_typer(operator.app, name="operator")
 app.command("up")(checked(up.up))
+app.command("ps")(checked(ps.ps))
+app.command("logs")(checked(logs.logs))
 
 __all__ = ["app", "main"]
 

@@ -50,6 +50,7 @@ from phalanx import roles
 from phalanx.analysis.report import compute_report, format_report, report_to_json
 from phalanx.errors import InputError
 from phalanx.recording import read_recording
+from phalanx.runtime.fleets import Registration
 from phalanx.runtime.logins import SessionCensus
 from phalanx.runtime.plan import build_plan, write_agent_configs
 from phalanx.runtime.session import create_run_dir, open_client
@@ -455,8 +456,23 @@ def up(opts: LaunchOptions) -> int:
     def processes() -> dict:
         return {n: (c.pid, c.alive(), f"rc={c.returncode}") for n, c in fleet.children.items()}
 
+    registration: Registration | None = None
+
+    def publish_state(elapsed: float) -> None:  # for phalanx ps
+        if registration is not None:
+            restarts = supervisor.restarts_by_name()
+            registration.update(
+                {
+                    n: {"pid": c.pid, "alive": c.alive(), "restarts": restarts.get(n, 0)}
+                    for n, c in fleet.children.items()
+                },
+                elapsed,
+                duration,
+            )
+
     try:
         fleet.start()
+        registration = Registration(fleet.scenario.fleet, fleet.run.path, fleet.port)
         if opts.view_port is not None:  # --view: the cockpit (phalanx/view), stopped with the agents
             fleet.spawn("view", fleet.view_argv(opts.view_port))
             log.info("up view at http://127.0.0.1:%d/", opts.view_port)
@@ -470,11 +486,15 @@ def up(opts: LaunchOptions) -> int:
             live = Live(board.table("phalanx up", processes()), console=Console(stderr=True), refresh_per_second=2)
             live.start()
         next_line = 5.0
+        next_state = 0.0
         try:
             while not stop.is_set():
                 elapsed = time.monotonic() - t0
                 if elapsed >= duration:
                     break
+                if elapsed >= next_state:
+                    publish_state(elapsed)
+                    next_state = elapsed + 1.0
                 if "router" in supervisor.poll():  # the main thread: see the supervisor on parent death
                     reconnect.started()
                 reconnect.poll(board)
@@ -526,6 +546,8 @@ def up(opts: LaunchOptions) -> int:
             if live is not None:
                 live.stop()
     finally:
+        if registration is not None:
+            registration.close()
         supervisor.poll(start=False)
         final = board.snapshot()
         dead_at_stop = sorted(

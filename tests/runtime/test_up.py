@@ -23,8 +23,11 @@ import time
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
+from phalanx.cli import app
 from phalanx.recording import read_recording
+from phalanx.runtime import fleets
 from tests.runtime.helpers import REPO, Process, free_port, wait_until
 
 pytestmark = pytest.mark.multiprocess
@@ -103,9 +106,27 @@ def test_up_runs_to_its_duration_stops_every_process_cleanly_and_reports(tmp_pat
         )
         assert status.returncode == 0, status.stderr
         assert "label='stop'" in status.stdout, status.stdout  # the keeper's command in force
+        # phalanx ps and logs see it from outside: every process running, the world's own log
+        run = (tmp_path / "run").resolve()
+
+        def listed():
+            return next((f for f in fleets.running() if f.run_dir.resolve() == run), None)
+
+        assert wait_until(
+            lambda: (
+                (f := listed()) is not None
+                and sorted(f.processes) == sorted(CHILDREN)
+                and all(p["alive"] for p in f.processes.values())
+            ),
+            10.0,
+        ), listed()
+        assert listed().pid == up.popen.pid
+        world_log = CliRunner().invoke(app, ["logs", "world", "--run-dir", str(run)])
+        assert world_log.exit_code == 0 and "world" in world_log.stdout
         rc, log = wait_for_exit(up, START_BOUND_S + 20 + STOP_BOUND_S, "end by itself")
     finally:
         up.stop()
+    assert listed() is None  # it took its entry with it
     assert rc == 0, log[-3000:]
     assert "up done exit=0 died=0 unclean=0" in log
     assert re.search(r"up status t=\d+\.\d alive=8/8 ticks=[1-9]", log), "no status line with all 8 alive"
