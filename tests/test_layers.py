@@ -20,6 +20,7 @@ ALLOWED: dict[str, set[str]] = {
     "seeding": set(),
     "loop": {"clock"},
     "scenario": {"core", "errors"},
+    "network": {"errors", "clock", "loop", "wire", "scenario"},
     "wire": {"errors", "core"},
     "roles": {"errors", "wire"},
     "build": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles", "world", "agents", "operator"},
@@ -29,7 +30,6 @@ ALLOWED: dict[str, set[str]] = {
     "recording": {
         "errors",
         "wire",
-        "roles",
         "scenario",
         "core",
     },  # the reader resolves world/meta's scenario JSON; the Foxglove scene fits the shape
@@ -42,6 +42,7 @@ ALLOWED: dict[str, set[str]] = {
         "wire",
         "clock",
         "loop",
+        "network",
         "roles",
         "build",
         "world",
@@ -49,7 +50,9 @@ ALLOWED: dict[str, set[str]] = {
         "operator",
         "recording",
     },
-    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "roles", "operator", "recording", "analysis"},
+    "view": {"core", "errors", "scenario", "wire", "clock", "loop", "operator", "recording", "analysis"},
+    "api": {"errors", "scenario", "sim", "analysis", "recording"},
+    "sweep": {"errors", "scenario", "api"},
     "runtime": {"*"},
     "cli": {"*"},
     "__main__": {"cli", "runtime"},  # runtime.supervisor: a child adopts parent death first
@@ -62,6 +65,7 @@ RESTRICTED = {
     "typer": {"cli"},
     "rich": {"cli", "runtime"},
     "mcap": {"recording", "runtime"},
+    "distributed": {"sweep/runner.py"},
 }
 PURE_CORE = {"numpy", "math", "dataclasses", "typing", "__future__", "phalanx"}
 
@@ -169,5 +173,6 @@ def test_an_agent_config_loads_nothing_else_of_the_scenario():
         "phalanx.scenario.agent_config",
         "phalanx.scenario.base",
         "phalanx.scenario.limits",
+        "phalanx.scenario.network",  # the robot publishes through the network model, if one is set
     }, scenario_modules
     assert "phalanx.scenario.schema" in loaded_at_import("phalanx.scenario.load")  # the walk does see the rest

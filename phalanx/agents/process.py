@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from phalanx import roles
@@ -37,7 +38,9 @@ OPERATOR_MAILBOX = 64
 class AgentStats:
     """Tick timing and message counts of one run, for the stop line and tests.
 
-    A tick is *on time* when it starts within ``late_tolerance_s`` [s] of its schedule.
+    A tick is *late* when it starts more than ``late_tolerance_s`` [s] after its schedule (only
+    the agent knows its schedule; the health metric "ticks on time" is another measure, from
+    tick periods: :func:`phalanx.analysis.health.ticks_on_time`).
     """
 
     ticks: int = 0
@@ -52,8 +55,9 @@ class AgentProcess:
     """Drives ``agent`` at the ticks of ``schedule`` on ``clock``, over ``transport``.
 
     ``clock``: the agent's own clock (:class:`phalanx.clock.Clock`); ``schedule``: its
-    :class:`~phalanx.agents.clock.TickSchedule` on that clock. A tick scheduled before the loop
-    starts (jittered before the start) is skipped.
+    :class:`~phalanx.agents.clock.TickSchedule` on that clock, from the loop's start. The first
+    tick is the schedule's first (jittered before the start, it runs at the start), so the
+    ``n``-th tick takes the schedule's ``n``-th jitter draw however late the process started.
     """
 
     priority = 2
@@ -88,10 +92,8 @@ class AgentProcess:
         roles.subscribe(
             roles.AGENT, transport, config.fleet, {"scan": self._scans.put, "op": self._operator.put}, robot=self.robot
         )
-        start = clock.now()
         self._next, self._next_jitter = schedule.next_with_jitter()
-        while self._next < start:
-            self._next, self._next_jitter = schedule.next_with_jitter()
+        self._next = max(self._next, clock.now())  # jittered before the start: it runs at the start
 
     def _dropped(self) -> None:
         self.agent.note_dropped()
@@ -161,11 +163,14 @@ class AgentProcess:
         self._next, self._next_jitter = self.schedule.next_with_jitter()
         self.tick_once(scheduled, jitter)
 
-    def run(self, stop: threading.Event, duration_s: float | None = None) -> AgentStats:
-        """Tick on this clock's timebase until ``stop`` is set (or ``duration_s`` [s]); the stats."""
+    def run(self, stop: threading.Event, duration_s: float | None = None, beside: Sequence[Loop] = ()) -> AgentStats:
+        """Tick on this clock's timebase until ``stop`` is set (or ``duration_s`` [s]); the stats.
+
+        ``beside``: loops the host runs on the same timebase (a network model's deliveries).
+        """
         timebase = self.clock.timebase
         until = None if duration_s is None else timebase.now() + duration_s
-        run_loops([self], timebase, stop=stop, until=until, on_error=self._log_error)
+        run_loops([*beside, self], timebase, stop=stop, until=until, on_error=self._log_error)
         return self.stats
 
     def _log_error(self, loop: Loop, exc: Exception) -> None:

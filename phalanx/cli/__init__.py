@@ -33,6 +33,8 @@ from phalanx.cli import (
     report,
     router,
     sim,
+    sweep,
+    topic,
     up,
     validate,
     view,
@@ -45,6 +47,7 @@ from phalanx.errors import InputError, RunError
 # in the order `phalanx --help` lists them: the science first, then the processes of a run
 VERBS: list[Callable[..., None]] = [
     sim.sim,
+    sweep.sweep,
     report.report,
     recover.recover,
     info.info,
@@ -59,11 +62,13 @@ VERBS: list[Callable[..., None]] = [
 ]
 for verb in VERBS:
     app.command(verb.__name__)(checked(verb))
-for registered in operator.app.registered_commands:
-    registered.callback = checked(registered.callback) if registered.callback is not None else None
-if operator.app.registered_callback is not None and operator.app.registered_callback.callback is not None:
-    operator.app.registered_callback.callback = checked(operator.app.registered_callback.callback)
+for group in (operator.app, topic.app):  # their verbs' numbers are checked the same way
+    for registered in group.registered_commands:
+        registered.callback = checked(registered.callback) if registered.callback is not None else None
+    if group.registered_callback is not None and group.registered_callback.callback is not None:
+        group.registered_callback.callback = checked(group.registered_callback.callback)
 app.add_typer(operator.app, name="operator")
+app.add_typer(topic.app, name="topic")
 app.command("up")(checked(up.up))
 app.command("ps")(checked(ps.ps))
 app.command("logs")(checked(logs.logs))

@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import NON_NEGATIVE, POSITIVE, JsonOpt, ScenarioArg, SetOpt, fail, load
+from phalanx.cli.options import NON_NEGATIVE, POSITIVE, JsonOpt, ScenarioArg, SetOpt, fail, load, path_not_option
 from phalanx.cli.report import report_and_figures
 from phalanx.errors import InputError
 
@@ -31,7 +31,8 @@ def sim(
         Optional[Path],
         typer.Option(
             help="MCAP recording to write (default: runs/<scenario>/run.mcap, replaced on every run); "
-            "an existing one is kept unless --force."
+            "an existing one is kept unless --force.",
+            callback=path_not_option,
         ),
     ] = None,
     force: Annotated[bool, typer.Option(help="Replace --out if it exists.")] = False,

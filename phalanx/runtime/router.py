@@ -28,6 +28,7 @@ import json
 import logging
 import resource
 import sys
+import tempfile
 import threading
 from pathlib import Path
 from typing import Any
@@ -177,11 +178,20 @@ def router_main(
     ``fleet``, ``robots``, ``endpoint`` and ``sites`` are used only when a new run directory is
     created. ``listen`` overrides the listening endpoint(s) (e.g. ``tcp/0.0.0.0:7447`` in a
     container). ``site``, ``connect``, ``uplink_interfaces``: run as that site router.
-    With ``print_config`` the json5 configuration goes to stdout and nothing runs. Returns the
-    process exit status.
+    With ``print_config`` the json5 configuration goes to stdout and nothing runs; without a
+    ``run_dir`` it is a sample whose run directory (its passwords) is deleted again, since no
+    client could ever learn them. Returns the process exit status.
     """
-    run = prepare_run_dir(run_dir, fleet, robots, endpoint, sites)
     opts: dict[str, Any] = dict(listen=listen, site=site, connect=connect, uplink_interfaces=uplink_interfaces)
+    if print_config and run_dir is None:
+        with tempfile.TemporaryDirectory(prefix="phalanx-print-config-") as scratch:
+            run = prepare_run_dir(Path(scratch) / "run", fleet, robots, endpoint, sites)
+            sys.stdout.write(runtime_session.router_config_json5(run, **opts))
+        log.warning(
+            "router config printed for a run directory that is gone again: give --run-dir to keep its credentials"
+        )
+        return 0
+    run = prepare_run_dir(run_dir, fleet, robots, endpoint, sites)
     if print_config:
         sys.stdout.write(runtime_session.router_config_json5(run, **opts))
         return 0

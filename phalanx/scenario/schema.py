@@ -12,6 +12,7 @@ from msgspec import Meta
 
 from phalanx.scenario.base import Positive, Spec, Vec2
 from phalanx.scenario.limits import LimitsSpec
+from phalanx.scenario.network import NetworkSpec
 
 
 class FormationSpec(Spec, frozen=True):
@@ -403,6 +404,7 @@ class ScenarioFile(Spec, frozen=True):
     robots: list[RobotSpec] = []
     obstacles: list[Obstacle] = []
     script: list[ScriptStep] = []
+    network: NetworkSpec | None = None
 
 
 class RobotState(Spec, frozen=True):
@@ -450,6 +452,7 @@ class Scenario(Spec, frozen=True):
     source: str = ""
     limits: LimitsSpec = LimitsSpec()
     recording_epoch_s: float = 1767225600.0
+    network: NetworkSpec | None = None
 
     @property
     def n(self) -> int:
@@ -467,6 +470,12 @@ class Scenario(Spec, frozen=True):
 
 
 def scenario_to_json(scenario: Scenario) -> str:
+    """``scenario`` as msgspec JSON; without a ``[network]`` section the key is left out, so the
+    text (and every recording's world/meta) is what it was before the section existed."""
+    if scenario.network is None:
+        data = msgspec.to_builtins(scenario)
+        del data["network"]
+        return msgspec.json.encode(data).decode()
     return msgspec.json.encode(scenario).decode()
 
 

@@ -20,6 +20,8 @@ import msgspec.inspect as mi
 from phalanx.errors import ScenarioError
 from phalanx.scenario.schema import ScenarioFile
 
+_T = typing.TypeVar("_T")
+
 # A path into a scenario is a tuple of field names (str) and list indices (int); a [[robots]]
 # entry is named by its id, ``robots.2.range_bias_m`` (the address ``--set`` takes), unless its id
 # is itself the problem: ``robots[0].id``.
@@ -60,13 +62,20 @@ def decode_scenario_data(data: dict[str, Any], source: str = "<scenario>") -> Sc
     the same data to find the first bad field and say what it must be, so no error message
     depends on msgspec's wording.
     """
+    return decode_checked(data, ScenarioFile, source)
+
+
+def decode_checked(data: dict[str, Any], struct: type[_T], source: str) -> _T:
+    """Decode plain data (a TOML document's tables) into ``struct`` with the scenario's checks:
+    NaN refused, and the first bad field named with its fix (:class:`ScenarioError`). Sweep
+    files use it too."""
     _check_finite(data, (), source)
     try:
-        return msgspec.convert(data, ScenarioFile)
+        return msgspec.convert(data, struct)
     except msgspec.ValidationError as exc:
-        _locate(data, _schema(), (), None, source)
+        _locate(data, _schema() if struct is ScenarioFile else mi.type_info(struct), (), None, source)
         raise ScenarioError(
-            "(file)", f"does not fit the scenario schema (msgspec: {exc}); see phalanx validate --help", source
+            "(file)", f"does not fit the schema (msgspec: {exc}); see the field reference in the docs", source
         ) from None
 
 
@@ -117,7 +126,7 @@ def bounds_text(t: Any) -> str:
     return " and ".join(f"{word} {_num(v)}" for v, word in words if v is not None)
 
 
-def type_text(t: Any) -> str:
+def type_text(t: Any) -> str:  # noqa: C901 - a dispatch on the schema's type kinds
     """A schema type in words, as the scenario docs and errors name it."""
     t = t.type if isinstance(t, mi.Metadata) else t
     if isinstance(t, mi.FloatType):
@@ -153,7 +162,7 @@ def _bare(t: Any) -> Any:
     return t.type if isinstance(t, mi.Metadata) else t
 
 
-def example_value(t: Any) -> str:
+def example_value(t: Any) -> str:  # noqa: C901 - a dispatch on the schema's type kinds
     t = _bare(t)
     if isinstance(t, (mi.FloatType, mi.IntType)):
         lo = t.ge if t.ge is not None else t.gt
@@ -193,7 +202,7 @@ def declared_choices(cls: type, name: str) -> tuple[Any, ...] | None:
     return None
 
 
-def _locate(
+def _locate(  # noqa: C901 - a walk over the schema's type kinds that names where a value breaks it
     value: Any, t: Any, path: tuple[Any, ...], field: mi.Field | None, source: str, owner: type | None = None
 ) -> None:
     """Raise ``ScenarioError`` for the first place in ``value`` that type ``t`` refuses; else return."""

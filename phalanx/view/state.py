@@ -11,6 +11,12 @@ scans, and the operator's command in force when it has one) and produces two JSO
 
 ``now`` arguments are the view's own clock [s]: wall time live, log time in a replay. Nothing
 here uses another process's stamp except to label the frame with the world time of its truth.
+
+Shape error (against the scale the operator commanded), neighbours lost, telemetry gaps and
+ticks on time are the functions of :mod:`phalanx.analysis.health`, which ``phalanx up``'s status
+and the report call too. The commanded scale comes from the ``op/K`` commands the view hears
+(:meth:`ViewState.on_operator`: a replay's recording, or a live view that may read them); a view
+that hears none takes the scale in the robots' telemetry, the command as they run it.
 """
 
 from __future__ import annotations
@@ -23,9 +29,19 @@ from typing import Any
 
 import numpy as np
 
+from phalanx.analysis import health
 from phalanx.core.shapes import fit_shape
 from phalanx.scenario.schema import CircleObstacle, RectangleObstacle, Scenario, WallObstacle, scenario_from_json
-from phalanx.wire.messages import RangeBearing, Scan, Telemetry, Truth, WorldMeta, unpack_f32
+from phalanx.wire.messages import (
+    OperatorCommand,
+    RangeBearing,
+    Scan,
+    Telemetry,
+    Truth,
+    WorldMeta,
+    seq_newer,
+    unpack_f32,
+)
 
 SILENT_S = 2.0
 """A robot whose telemetry is older than this [s; view clock] is reported silent."""
@@ -33,8 +49,8 @@ SILENT_S = 2.0
 ERROR_DEGRADED_M = 0.05
 """An edge whose true error exceeds this [m] makes the verdict ``degraded``."""
 
-WINDOW = 50
-"""Telemetry messages per robot over which lost % and ticks-on-time % are computed."""
+WINDOW = health.WINDOW_TICKS
+"""Telemetry messages per robot over which gaps %, neighbours lost % and ticks-on-time % are computed."""
 
 SCAN_POINTS = 120
 """At most this many points of each robot's scan are sent to the page."""
@@ -46,6 +62,7 @@ class _RobotHealth:
     received_at: float = -math.inf
     ticks: deque[int] = field(default_factory=lambda: deque(maxlen=WINDOW))
     periods: deque[float] = field(default_factory=lambda: deque(maxlen=WINDOW))
+    tracked: deque[list[bool]] = field(default_factory=lambda: deque(maxlen=WINDOW))
     scan: Scan | RangeBearing | None = None
 
 
@@ -67,6 +84,8 @@ class ViewState:
         self.replay: dict[str, Any] | None = None
         self.messages = 0
         self._meta_json: str | None = None
+        self._scale_commands: list[health.ScaleCommand] = []  # the newest op/K command heard
+        self._newest_seq = -1
         if scenario is not None:
             self._set_scenario(scenario)
 
@@ -110,10 +129,20 @@ class ViewState:
             if h.ticks and count < h.ticks[-1]:  # the agent restarted: start its window again
                 h.ticks.clear()
                 h.periods.clear()
+                h.tracked.clear()
             h.telemetry = msg
             h.received_at = now
             h.ticks.append(count)
             h.periods.append(msg.tick_period)
+            h.tracked.append(list(msg.tracked))
+
+    def on_operator(self, msg: OperatorCommand, now: float) -> None:
+        """An ``op/K`` command: a new one's scale ramp counts from ``now`` (the commanded scale)."""
+        with self._lock:
+            self.messages += 1
+            if seq_newer(msg.seq, self._newest_seq):
+                self._newest_seq = msg.seq
+                self._scale_commands = [(now, msg.scale, msg.scale_target, msg.scale_rate)]
 
     def on_scan(self, msg: Scan | RangeBearing, now: float) -> None:
         with self._lock:
@@ -131,6 +160,7 @@ class ViewState:
         """Forget everything but the scenario (a replay seeks)."""
         with self._lock:
             self._truth = None
+            self._scale_commands, self._newest_seq = [], -1
             if self.scenario is not None:
                 self._robots = {r.id: _RobotHealth() for r in self.scenario.robots}
 
@@ -202,63 +232,18 @@ class ViewState:
                 if len(p) == 2 * n and len(h) == n:
                     pos, heads = p.reshape(n, 2), h
             out["t"] = None if self._truth is None else _r(self._truth.stamp, 3)
-            nominal = 1.0 / s.agent.rate_hz
-            scales = []
-            robots = []
-            reasons = []
-            for i, rid in enumerate(ids):
-                hl = self._robots[rid]
-                tm = hl.telemetry
-                row: dict[str, Any] = {"id": rid}
-                if pos is not None and heads is not None:
-                    row.update(x=_r(pos[i, 0]), y=_r(pos[i, 1]), h=_r(heads[i], 4))
-                if tm is None:
-                    row.update(silent=True)
-                    reasons.append(f"robot {rid}: no telemetry yet")
-                else:
-                    age = now - hl.received_at
-                    span = hl.ticks[-1] - hl.ticks[0] + 1 if hl.ticks else 1
-                    lost = 1.0 - len(hl.ticks) / span if span > 0 else 0.0
-                    on_time = sum(1 for d in hl.periods if 0.5 * nominal <= d <= 1.5 * nominal) / max(
-                        len(hl.periods), 1
-                    )
-                    tracked = sum(1 for t in tm.tracked if t)
-                    row.update(
-                        age=_r(age, 2),
-                        silent=age > SILENT_S,
-                        tracked=tracked,
-                        neighbors=len(tm.neighbors),
-                        lost=_r(100 * max(lost, 0.0), 1),
-                        on_time=_r(100 * on_time, 1),
-                        scale=_r(tm.scale, 4),
-                        operator_seq=tm.operator_seq,
-                        vx=_r(tm.vx, 4),
-                        vy=_r(tm.vy, 4),
-                        dropped=tm.dropped,
-                    )
-                    scales.append(tm.scale)
-                    if age > SILENT_S:
-                        reasons.append(f"robot {rid}: silent for {age:.1f} s")
-                    elif tracked < len(tm.neighbors):
-                        reasons.append(f"robot {rid}: tracks {tracked} of {len(tm.neighbors)} neighbours")
-                if pos is not None and heads is not None and hl.scan is not None:
-                    row["scan"] = self._scan_points(hl.scan, pos[i], heads[i])
-                robots.append(row)
-            out["robots"] = robots
-            scale = float(np.mean(scales)) if scales else 1.0
+            reasons: list[str] = []
+            out["robots"] = robots = [
+                self._robot_row(rid, i, pos, heads, now, s.agent.rate_hz, reasons) for i, rid in enumerate(ids)
+            ]
+            scales = [tm.scale for rid in ids if (tm := self._robots[rid].telemetry) is not None]
+            if self._scale_commands:
+                scale = float(health.commanded_scale(self._scale_commands, now)[0])
+            else:  # no op/K heard: the command as the robots run it
+                scale = float(np.median(scales)) if scales else 1.0
             out["scale"] = _r(scale, 4)
-            edges = []
-            worst: tuple[float, tuple[int, int] | None] = (0.0, None)
-            for (a, b), d in zip(s.edges, s.distances_m):
-                e: dict[str, Any] = {"a": a, "b": b, "d": _r(d * scale)}
-                if pos is not None:
-                    err = float(np.linalg.norm(pos[a - 1] - pos[b - 1]) - d * scale)
-                    e["err"] = _r(err)
-                    if abs(err) > abs(worst[0]):
-                        worst = (err, (a, b))
-                e["muhat"] = [self._muhat(a, b), self._muhat(b, a)]
-                edges.append(e)
-            out["edges"] = edges
+            out["edges"] = edges = self._edge_rows(s, pos, scale)
+            worst = max(edges, key=lambda e: abs(e.get("err", 0.0)), default=None)
             if pos is not None:
                 ghost, theta, c = fit_shape(pos, s.shape_positions() * scale)
                 out["ghost"] = [[_r(x), _r(y)] for x, y in ghost]
@@ -266,11 +251,73 @@ class ViewState:
                 out["centroid"] = [_r(c[0]), _r(c[1])]
             else:
                 reasons.insert(0, "no truth heard yet")
-            if worst[1] is not None and abs(worst[0]) > ERROR_DEGRADED_M:
-                reasons.append(f"edge {worst[1][0]}-{worst[1][1]}: off by {100 * worst[0]:+.1f} cm")
+            if worst is not None and abs(worst.get("err", 0.0)) > ERROR_DEGRADED_M:
+                reasons.append(f"edge {worst['a']}-{worst['b']}: off by {100 * worst['err']:+.1f} cm")
             verdict = "ok" if not reasons else ("down" if all(r.get("silent", False) for r in robots) else "degraded")
             out["health"] = {"verdict": verdict, "reasons": reasons[:6]}
             return out
+
+    def _robot_row(
+        self,
+        rid: int,
+        i: int,
+        pos: np.ndarray | None,
+        heads: np.ndarray | None,
+        now: float,
+        rate_hz: float,
+        reasons: list[str],
+    ) -> dict[str, Any]:
+        """Robot ``rid``'s row (index ``i`` in the truth); what is wrong with it goes to ``reasons``."""
+        hl = self._robots[rid]
+        tm = hl.telemetry
+        row: dict[str, Any] = {"id": rid}
+        if pos is not None and heads is not None:
+            row.update(x=_r(pos[i, 0]), y=_r(pos[i, 1]), h=_r(heads[i], 4))
+            if hl.scan is not None:
+                row["scan"] = self._scan_points(hl.scan, pos[i], heads[i])
+        if tm is None:
+            row.update(silent=True)
+            reasons.append(f"robot {rid}: no telemetry yet")
+            return row
+        row.update(self._telemetry_row(hl, tm, now, rate_hz))
+        if row["silent"]:
+            reasons.append(f"robot {rid}: silent for {row['age']:.1f} s")
+        elif row["tracked"] < row["neighbors"]:
+            reasons.append(f"robot {rid}: tracks {row['tracked']} of {row['neighbors']} neighbours")
+        return row
+
+    def _edge_rows(self, s: Scenario, pos: np.ndarray | None, scale: float) -> list[dict[str, Any]]:
+        """Each edge's desired length at ``scale``, its true error (the shape error) and both ends' mu-hats."""
+        errors = None if pos is None else health.shape_errors(pos, s.edges, s.distances_m, scale)
+        edges = []
+        for k, ((a, b), d) in enumerate(zip(s.edges, s.distances_m)):
+            e: dict[str, Any] = {"a": a, "b": b, "d": _r(d * scale)}
+            if errors is not None:
+                e["err"] = _r(float(errors[k]))
+            e["muhat"] = [self._muhat(a, b), self._muhat(b, a)]
+            edges.append(e)
+        return edges
+
+    @staticmethod
+    def _telemetry_row(hl: _RobotHealth, tm: Telemetry, now: float, rate_hz: float) -> dict[str, Any]:
+        """One robot's health from its newest telemetry ``tm`` and its window (:mod:`phalanx.analysis.health`)."""
+        age = now - hl.received_at
+        m = len(tm.neighbors)
+        lost = health.lost_neighbours([(t + [False] * m)[:m] for t in hl.tracked]) if m else 0.0
+        return dict(
+            age=_r(age, 2),
+            silent=age > SILENT_S,
+            tracked=sum(1 for t in tm.tracked if t),
+            neighbors=m,
+            gaps=_r(100 * health.telemetry_gaps(list(hl.ticks)), 1),
+            lost=_r(100 * float(lost), 1),
+            on_time=_r(100 * float(np.mean(health.ticks_on_time(list(hl.periods), rate_hz))), 1),
+            scale=_r(tm.scale, 4),
+            operator_seq=tm.operator_seq,
+            vx=_r(tm.vx, 4),
+            vy=_r(tm.vy, 4),
+            dropped=tm.dropped,
+        )
 
     def _muhat(self, robot: int, other: int) -> float | None:
         tm = self._robots[robot].telemetry

@@ -58,6 +58,11 @@ def world_shape(fleet: str) -> str:
     return f"{ROOT}/{check_fleet(fleet)}/world/shape"
 
 
+UNIDENTIFIED = "unidentified"
+"""The name under ``alive/`` that the router announces a session by when no bound session id
+or token of its own names it (no user has this name, so no client may declare it)."""
+
+
 def alive(fleet: str, user: str, session: str = "*") -> str:
     """``phalanx/<fleet>/alive/<user>/<session zid>``: the liveliness token of one session of
     ``user`` (``"*"`` in either place for a liveliness subscription). Not a data key."""
@@ -88,6 +93,19 @@ def of_kind(fleet: str, kind: str, robot: int | str | None = None) -> str:
     if kind not in FLEET_KINDS:
         raise ValueError(f"unknown key kind {kind!r}")
     return f"{ROOT}/{check_fleet(fleet)}/{kind}"
+
+
+def includes(key_expr: str, key: str) -> bool:
+    """Whether ``key_expr`` matches every key ``key`` matches (``*``: one chunk, ``**``: any number)."""
+
+    def match(e: list[str], k: list[str]) -> bool:
+        if not e:
+            return not k
+        if e[0] == "**":
+            return any(match(e[1:], k[i:]) for i in range(len(k) + 1))
+        return bool(k) and (e[0] == "*" or e[0] == k[0]) and k[0] != "**" and match(e[1:], k[1:])
+
+    return match(str(key_expr).split("/"), str(key).split("/"))
 
 
 def everything(fleet: str) -> str:

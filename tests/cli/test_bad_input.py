@@ -37,7 +37,10 @@ def _verbs():
         yield [info.name], info.callback, []
     for group in app.registered_groups:
         sub = group.typer_instance
-        yield [group.name], sub.registered_callback.callback, ["status"]
+        if sub.registered_callback is not None and sub.registered_callback.callback is not None:
+            # the group's own options (operator --listen) go before a verb that needs nothing more
+            bare = next(c for c in sub.registered_commands if not any(p[-1] for p in _params(c.callback)))
+            yield [group.name], sub.registered_callback.callback, [bare.name or bare.callback.__name__]
         for info in sub.registered_commands:
             yield [group.name, info.name or info.callback.__name__], info.callback, []
 
