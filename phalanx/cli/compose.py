@@ -23,7 +23,7 @@ def compose(
     publish: Annotated[
         Optional[str],
         typer.Option(
-            help="Publish the router's port on the host as [HOST:]PORT (default: not published; HOST defaults to 127.0.0.1)."
+            help="Publish the router's port on the host as \\[HOST:]PORT (default: not published; HOST defaults to 127.0.0.1)."
         ),
     ] = None,
     setup: Annotated[

@@ -62,7 +62,7 @@ WaitOpt = Annotated[
 ]
 NoWaitOpt = Annotated[bool, typer.Option("--no-wait", help="Send and exit 0 without waiting for confirmations.")]
 ClampOpt = Annotated[
-    bool, typer.Option("--clamp", help="Cut a value beyond the fleet's [limits] down to them instead of refusing it.")
+    bool, typer.Option("--clamp", help="Cut a value beyond the fleet's \\[limits] down to them instead of refusing it.")
 ]
 
 
@@ -90,8 +90,8 @@ def _change(
 @app.command()
 def translate(
     ctx: typer.Context,
-    vx: Annotated[float, typer.Argument(help="Centroid velocity x [m/s; shape frame].")],
-    vy: Annotated[float, typer.Argument(help="Centroid velocity y [m/s; shape frame].")],
+    vx: Annotated[float, typer.Argument(help="Centroid velocity x \\[m/s; shape frame].")],
+    vy: Annotated[float, typer.Argument(help="Centroid velocity y \\[m/s; shape frame].")],
     wait: WaitOpt = 3.0,
     no_wait: NoWaitOpt = False,
     clamp: ClampOpt = False,
@@ -105,7 +105,7 @@ def translate(
 def rotate(
     ctx: typer.Context,
     omega: Annotated[
-        float, typer.Argument(help="Angular velocity about the centroid [deg/s], counter-clockwise positive.")
+        float, typer.Argument(help="Angular velocity about the centroid \\[deg/s], counter-clockwise positive.")
     ],
     wait: WaitOpt = 3.0,
     no_wait: NoWaitOpt = False,
@@ -165,7 +165,7 @@ def status(
 @app.command()
 def play(
     ctx: typer.Context,
-    script: Annotated[Path, typer.Argument(help="TOML file with [[script]] steps (at_s in seconds from now).")],
+    script: Annotated[Path, typer.Argument(help="TOML file with \\[\\[script]] steps (at_s in seconds from now).")],
 ) -> None:
     """Play a timed sequence of commands, starting from the command in force."""
 
@@ -184,7 +184,7 @@ def serve(
         float, typer.Option(help="Republish the command in force every this many seconds."), Range(gt=0, le=1)
     ] = 0.5,
     play_scenario: Annotated[
-        bool, typer.Option("--play-scenario/--no-play-scenario", help="Also play the scenario's [[script]] from start.")
+        bool, typer.Option("--play-scenario/--no-play-scenario", help="Also play the scenario's \\[\\[script]] from start.")
     ] = False,
     duration: Annotated[
         Optional[float], typer.Option(help="Stop after this many seconds (default: until SIGINT/SIGTERM)."), POSITIVE

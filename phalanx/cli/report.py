@@ -58,7 +58,7 @@ def report(
         str, typer.Option("--format", help="Figure file format: png, pdf or svg (vector, for papers).")
     ] = "png",
     dpi: Annotated[
-        float, typer.Option(help="Figure resolution [dots per inch] of PNG files; 300 for print."), POSITIVE
+        float, typer.Option(help="Figure resolution \\[dots per inch] of PNG files; 300 for print."), POSITIVE
     ] = 150.0,
     metric: Annotated[
         Optional[str],

@@ -30,7 +30,7 @@ def sweep(
     scheduler: Annotated[
         Optional[str],
         typer.Option(
-            help="Run on this Dask cluster instead (tcp://HOST:PORT of its `dask scheduler`; needs phalanx[dask])."
+            help="Run on this Dask cluster instead (tcp://HOST:PORT of its `dask scheduler`; needs phalanx\\[dask])."
         ),
     ] = None,
     force: Annotated[bool, typer.Option(help="Start over: drop the table a previous sweep left in --out.")] = False,
