@@ -184,7 +184,8 @@ def serve(
         float, typer.Option(help="Republish the command in force every this many seconds."), Range(gt=0, le=1)
     ] = 0.5,
     play_scenario: Annotated[
-        bool, typer.Option("--play-scenario/--no-play-scenario", help="Also play the scenario's \\[\\[script]] from start.")
+        bool,
+        typer.Option("--play-scenario/--no-play-scenario", help="Also play the scenario's \\[\\[script]] from start."),
     ] = False,
     duration: Annotated[
         Optional[float], typer.Option(help="Stop after this many seconds (default: until SIGINT/SIGTERM)."), POSITIVE

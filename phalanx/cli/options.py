@@ -8,6 +8,7 @@ from __future__ import annotations
 import errno
 import functools
 import inspect
+import json
 import math
 import threading
 import typing
@@ -155,8 +156,11 @@ def path_not_option(param: typer.CallbackParam, value: Path | None) -> Path | No
     return value
 
 
-def fail(message: str, code: int = 2) -> NoReturn:
-    """Print an error and exit with ``code`` (2: bad input, 1: the run cannot go on), no traceback."""
+def fail(message: str, code: int = 2, *, as_json: bool = False) -> NoReturn:
+    """Print an error and exit with ``code`` (2: bad input, 1: the run cannot go on), no traceback.
+    ``as_json`` (a verb's ``--json``): stdout gets ``{"ok": false, "error": message}`` too."""
+    if as_json:
+        typer.echo(json.dumps({"ok": False, "error": message}))
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
     raise typer.Exit(code=code)
 

@@ -63,7 +63,7 @@ def sim(
     try:
         scn = load(scenario, set_, **extra)
     except InputError as exc:
-        fail(str(exc))
+        fail(str(exc), as_json=json_)
     stem = Path(scn.source).stem if scn.source else "run"
     out_path = out if out is not None else Path("runs") / stem / "run.mcap"
     if out is not None and out.is_dir():

@@ -59,7 +59,7 @@ def validate(
     try:
         scn = load(scenario, set_)
     except InputError as exc:
-        fail(str(exc))
+        fail(str(exc), as_json=json_)
     edges: list[dict[str, Any]] = []
     for (a, b), d, (ta, tb) in zip(scn.edges, scn.distances_m, scn.estimates):
         edges.append({"edge": [a, b], "distance_m": d, "estimated_by": [r for r, flag in ((a, ta), (b, tb)) if flag]})

@@ -420,6 +420,11 @@ def up(opts: LaunchOptions) -> int:  # noqa: C901 - the run's life in order: sta
     false); the run ends with a health verdict (:mod:`phalanx.runtime.status`): 0 only if it is
     healthy and every process still running at the stop exited cleanly.
     """
+    if opts.view_port is not None:  # checked with the router's, before anything starts
+        if opts.view_port == opts.port:
+            raise InputError(f"--view-port {opts.view_port} is the router's --port; give the cockpit another one")
+        if not port_free(opts.view_port):
+            raise InputError(f"--view-port {opts.view_port} on 127.0.0.1 is in use; pass --view-port with a free one")
     overrides, scenario = resolve_fleet(opts.scenario, opts.overrides, opts.agents)
     fleet = Fleet(
         opts.scenario,

@@ -34,6 +34,13 @@ def load_scenario(path: str | Path | None = None, overrides: Sequence[str] = ())
         raise ScenarioError("(file)", f"cannot read it: {exc.strerror}; check the path", str(p)) from None
     if p.name.endswith(RESOLVED_SUFFIX):
         return _resolved(text, str(p), overrides)
+    if not any(line.split("#", 1)[0].strip() for line in text.splitlines()) and not overrides:
+        raise ScenarioError(
+            "(file)",
+            "is empty: it would run the default square without saying so; write the fields to change "
+            "(phalanx validate --fields lists them), or name a packaged example (phalanx examples)",
+            str(p),
+        )
     return resolve(parse_scenario_file(text, str(p), overrides), source=str(p))
 
 

@@ -11,6 +11,7 @@ each check fails before anything is started.
 from __future__ import annotations
 
 import inspect
+import json
 import sys
 import typing
 from pathlib import Path
@@ -173,3 +174,29 @@ def test_bad_paths_end_in_one_line_and_status_2(argv, says, recording, tmp_path,
     assert lines and lines[-1].startswith("error: ") and says in lines[-1], err
     assert "Traceback" not in err
     assert recording.stat().st_mtime_ns == before  # sim --out without --force left it alone
+
+
+@pytest.mark.parametrize("verb", ["validate", "sim"])
+@pytest.mark.parametrize("text", ["", "# only a comment\n\n"])
+def test_an_empty_scenario_is_refused_and_json_errors_are_json_on_stdout(verb, text, tmp_path, monkeypatch, capsys):
+    empty = tmp_path / "empty.toml"
+    empty.write_text(text)
+    code, out, err = _run([verb, str(empty), "--json"], monkeypatch, capsys)
+    assert code == 2 and "Traceback" not in err
+    answer = json.loads(out)
+    assert answer["ok"] is False and "is empty" in answer["error"] and str(empty) in answer["error"]
+    assert err.strip() == f"error: {answer['error']}"
+
+
+def test_a_busy_view_port_is_refused_before_anything_starts(tmp_path, monkeypatch, capsys):
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        code, _, err = _run(
+            ["up", "--view", "--view-port", str(port), "--run-dir", str(tmp_path / "run")], monkeypatch, capsys
+        )
+    assert code == 2 and f"--view-port {port} on 127.0.0.1 is in use" in err
+    assert not (tmp_path / "run").exists()  # no run directory, no process
