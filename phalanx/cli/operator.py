@@ -4,6 +4,7 @@ that ``phalanx up`` starts). The bodies over Zenoh are :mod:`phalanx.runtime.ope
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Callable
@@ -66,6 +67,30 @@ ClampOpt = Annotated[
 ]
 
 
+CredentialsHere = Annotated[
+    Optional[Path],
+    typer.Option(
+        "--credentials",
+        help="The operator's credentials file, here or before the verb (or PHALANX_CREDENTIALS).",
+    ),
+]
+EndpointHere = Annotated[
+    Optional[str],
+    typer.Option("--endpoint", help="Router endpoint instead of the credentials file's, here or before the verb."),
+]
+
+
+def _target(ctx: typer.Context, credentials: Path | None, endpoint: str | None) -> OperatorTarget:
+    """The fleet the verb commands: ``--credentials`` and ``--endpoint`` given after the verb win
+    over those before it (the options work where people put them)."""
+    given: OperatorTarget = ctx.obj
+    return dataclasses.replace(
+        given,
+        credentials=credentials if credentials is not None else given.credentials,
+        endpoint=endpoint if endpoint is not None else given.endpoint,
+    )
+
+
 def _finite(**values: float) -> None:
     """Refuse a non-finite argument before anything is opened."""
     for name, value in values.items():
@@ -74,13 +99,13 @@ def _finite(**values: float) -> None:
 
 
 def _change(
-    ctx: typer.Context, edit: Callable[[ShapeMotion], ShapeMotion], wait_s: float, no_wait: bool, clamp: bool
+    target: OperatorTarget, edit: Callable[[ShapeMotion], ShapeMotion], wait_s: float, no_wait: bool, clamp: bool
 ) -> None:
     ok = True
 
     def go() -> None:
         nonlocal ok
-        ok = fleet_operator.change(ctx.obj, edit, wait_s=wait_s, no_wait=no_wait, clamp=clamp, echo=typer.echo)
+        ok = fleet_operator.change(target, edit, wait_s=wait_s, no_wait=no_wait, clamp=clamp, echo=typer.echo)
 
     run_guarded(go)
     if not ok:
@@ -95,10 +120,12 @@ def translate(
     wait: WaitOpt = 3.0,
     no_wait: NoWaitOpt = False,
     clamp: ClampOpt = False,
+    credentials: CredentialsHere = None,
+    endpoint: EndpointHere = None,
 ) -> None:
     """Translate the formation at (VX, VY) in m/s, shape frame; rotation and scale stay."""
     _finite(vx=vx, vy=vy)
-    _change(ctx, lambda m: m.translated(vx, vy), wait, no_wait, clamp)
+    _change(_target(ctx, credentials, endpoint), lambda m: m.translated(vx, vy), wait, no_wait, clamp)
 
 
 @app.command()
@@ -110,10 +137,12 @@ def rotate(
     wait: WaitOpt = 3.0,
     no_wait: NoWaitOpt = False,
     clamp: ClampOpt = False,
+    credentials: CredentialsHere = None,
+    endpoint: EndpointHere = None,
 ) -> None:
     """Rotate the formation about its centroid at OMEGA deg/s; translation and scale stay."""
     _finite(omega=omega)
-    _change(ctx, lambda m: m.rotated(math.radians(omega)), wait, no_wait, clamp)
+    _change(_target(ctx, credentials, endpoint), lambda m: m.rotated(math.radians(omega)), wait, no_wait, clamp)
 
 
 @app.command()
@@ -130,29 +159,39 @@ def scale(
     wait: WaitOpt = 3.0,
     no_wait: NoWaitOpt = False,
     clamp: ClampOpt = False,
+    credentials: CredentialsHere = None,
+    endpoint: EndpointHere = None,
 ) -> None:
     """Scale the formation to FACTOR over --over seconds; motion stays."""
     _finite(factor=factor, over=over)
     if factor <= 0:
         fail(f"FACTOR = {factor!r}; a scale factor must be greater than zero")
-    _change(ctx, lambda m: m.scaling(m.scale, factor, over), wait, no_wait, clamp)
+    _change(_target(ctx, credentials, endpoint), lambda m: m.scaling(m.scale, factor, over), wait, no_wait, clamp)
 
 
 @app.command()
-def stop(ctx: typer.Context, wait: WaitOpt = 3.0, no_wait: NoWaitOpt = False) -> None:
+def stop(
+    ctx: typer.Context,
+    wait: WaitOpt = 3.0,
+    no_wait: NoWaitOpt = False,
+    credentials: CredentialsHere = None,
+    endpoint: EndpointHere = None,
+) -> None:
     """Stop translating and rotating (the scale stays)."""
-    _change(ctx, lambda m: m.stopped(), wait, no_wait, True)
+    _change(_target(ctx, credentials, endpoint), lambda m: m.stopped(), wait, no_wait, True)
 
 
 @app.command()
 def status(
     ctx: typer.Context,
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of lines.")] = False,
+    credentials: CredentialsHere = None,
+    endpoint: EndpointHere = None,
 ) -> None:
     """Print the command in force, as the keeper republishes it, and what every robot reports."""
 
     def go() -> None:
-        report = fleet_operator.fleet_status(ctx.obj)
+        report = fleet_operator.fleet_status(_target(ctx, credentials, endpoint))
         if json_:
             typer.echo(json.dumps(report.to_json()))
             return
@@ -166,12 +205,14 @@ def status(
 def play(
     ctx: typer.Context,
     script: Annotated[Path, typer.Argument(help="TOML file with \\[\\[script]] steps (at_s in seconds from now).")],
+    credentials: CredentialsHere = None,
+    endpoint: EndpointHere = None,
 ) -> None:
     """Play a timed sequence of commands, starting from the command in force."""
 
     def go() -> None:
         steps = fleet_operator.load_script(script)
-        n = fleet_operator.play(ctx.obj, steps)
+        n = fleet_operator.play(_target(ctx, credentials, endpoint), steps)
         typer.echo(f"played {n} changes from {script}")
 
     run_guarded(go)
@@ -196,12 +237,18 @@ def serve(
             help="Keep the commands in force (and the script's progress) in this file; a restarted keeper restores them from it."
         ),
     ] = None,
+    credentials: CredentialsHere = None,
+    endpoint: EndpointHere = None,
 ) -> None:
     """Keep the command in force and republish it to every robot (late joiners get it within a
     second; the republish renews every robot's lease on it)."""
     run_guarded(
         lambda: fleet_operator.serve_keeper(
-            ctx.obj, period_s=period, play_scenario=play_scenario, duration_s=duration, state=state
+            _target(ctx, credentials, endpoint),
+            period_s=period,
+            play_scenario=play_scenario,
+            duration_s=duration,
+            state=state,
         )
     )
 
@@ -215,6 +262,12 @@ def drive(
             "--clamp/--no-clamp", help="Cut keys that would go beyond the limits down to them (default) or ignore them."
         ),
     ] = True,
+    credentials: CredentialsHere = None,
+    endpoint: EndpointHere = None,
 ) -> None:
     """Keyboard teleop: arrows/wasd translate, q/e rotate, +/- scale, space stop, x quit (quitting stops the formation)."""
-    run_guarded(lambda: fleet_operator.drive(ctx.obj, clamp=clamp, echo=lambda line: typer.echo(line, err=True)))
+    run_guarded(
+        lambda: fleet_operator.drive(
+            _target(ctx, credentials, endpoint), clamp=clamp, echo=lambda line: typer.echo(line, err=True)
+        )
+    )

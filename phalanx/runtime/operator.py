@@ -112,7 +112,10 @@ def with_fleet(
     """
     c = target
     if c.credentials is None:
-        raise InputError("--credentials (or PHALANX_CREDENTIALS) is required: the operator's file in the run directory")
+        raise InputError(
+            "--credentials FILE is required (after the verb, before it, or as PHALANX_CREDENTIALS): "
+            "the operator's file in the run directory, <run dir>/credentials/operator.json"
+        )
     creds = load_credentials(c.credentials)
     if creds.user != OPERATOR:
         raise InputError(

@@ -200,3 +200,15 @@ def test_a_busy_view_port_is_refused_before_anything_starts(tmp_path, monkeypatc
         )
     assert code == 2 and f"--view-port {port} on 127.0.0.1 is in use" in err
     assert not (tmp_path / "run").exists()  # no run directory, no process
+
+
+@pytest.mark.parametrize("where", ["before", "after"])
+def test_the_operators_credentials_work_before_and_after_the_verb(where, tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("PHALANX_CREDENTIALS", raising=False)
+    creds = ["--credentials", str(tmp_path / "operator.json")]
+    argv = ["operator", *creds, "status"] if where == "before" else ["operator", "status", *creds]
+    code, _, err = _run(argv, monkeypatch, capsys)
+    assert code == 2 and "No such option" not in err
+    assert f"credentials file {tmp_path / 'operator.json'} does not exist" in err
+    code, _, err = _run(["operator", "status"], monkeypatch, capsys)
+    assert code == 2 and "after the verb, before it, or as PHALANX_CREDENTIALS" in err
