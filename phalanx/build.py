@@ -27,6 +27,7 @@ from typing import Any
 from phalanx import roles, seeding
 from phalanx.agents.agent import Agent
 from phalanx.agents.clock import TickSchedule
+from phalanx.agents.ports import AgentPort
 from phalanx.agents.process import AgentProcess
 from phalanx.clock import Clock, SimClock, SimTimebase
 from phalanx.loop import Loop
@@ -82,12 +83,16 @@ def build_world(
     )
 
 
-def build_agent(config: AgentConfig, transport: Transport, clock: Clock, seed: int | None = None) -> AgentProcess:
+def build_agent(
+    config: AgentConfig, transport: Transport, clock: Clock, seed: int | None = None, *, port: AgentPort | None = None
+) -> AgentProcess:
     """Robot ``config.robot``'s loop on ``clock`` (its own clock: offset and skew applied by the
-    caller's :class:`~phalanx.clock.Clock`). ``seed``: the robot's own (``config.seed`` by default)."""
+    caller's :class:`~phalanx.clock.Clock`). ``seed``: the robot's own (``config.seed`` by default).
+    ``port``: where its scans come from and its velocity goes (:mod:`phalanx.agents.ports`; by
+    default the Phalanx world's ``scan/K`` and ``cmd/K`` on ``transport``)."""
     seed = config.seed if seed is None else seed
     schedule = TickSchedule.for_agent(config, start_s=clock.now(), rng=seeding.agent_ticks(seed))
-    return AgentProcess(Agent(config, rng=seeding.agent_dither(seed)), transport, clock, schedule)
+    return AgentProcess(Agent(config, rng=seeding.agent_dither(seed)), transport, clock, schedule, port=port)
 
 
 def agent_clock(config: AgentConfig, timebase: SimTimebase) -> SimClock:

@@ -26,6 +26,8 @@ ALLOWED: dict[str, set[str]] = {
     "build": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles", "world", "agents", "operator"},
     "world": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles"},
     "agents": {"seeding", "core", "errors", "scenario.agent_config", "wire", "clock", "loop", "roles"},
+    "devices": {"agents"},  # the link states a device reports (agents.inputs)
+    "ros2": {"agents", "wire", "errors", "scenario", "recording"},  # LaserScan -> LidarSweep; a recording -> a bag
     "operator": {"seeding", "core", "errors", "scenario", "wire", "clock", "loop", "roles"},
     "recording": {
         "errors",
@@ -65,6 +67,9 @@ RESTRICTED = {
     "typer": {"cli"},
     "rich": {"cli", "runtime"},
     "mcap": {"recording", "runtime"},
+    "serial": {"runtime/serial_port.py"},
+    "rosbags": {"ros2"},
+    "xxhash": {"ros2"},
     "distributed": {"sweep/runner.py"},
 }
 PURE_CORE = {"numpy", "math", "dataclasses", "typing", "__future__", "phalanx"}
@@ -173,6 +178,7 @@ def test_an_agent_config_loads_nothing_else_of_the_scenario():
         "phalanx.scenario.agent_config",
         "phalanx.scenario.base",
         "phalanx.scenario.limits",
+        "phalanx.scenario.port",
         "phalanx.scenario.network",  # the robot publishes through the network model, if one is set
     }, scenario_modules
     assert "phalanx.scenario.schema" in loaded_at_import("phalanx.scenario.load")  # the walk does see the rest

@@ -66,6 +66,7 @@ class RobotStatus:
     operator_seq: int = -1
     scale: float = 1.0
     last_heard: float | None = None  # [s; monotonic]
+    links_lost: list[str] = field(default_factory=list)  # the port's device links lost at the last tick
     # the last health.WINDOW_TICKS ticks: tracked flags, tick counts, tick periods [s; own clock]
     window_tracked: deque[list[bool]] = field(default_factory=lambda: deque(maxlen=health.WINDOW_TICKS))
     window_ticks: deque[int] = field(default_factory=lambda: deque(maxlen=health.WINDOW_TICKS))
@@ -191,6 +192,7 @@ class FleetStatus:
             row.muhat_m = {int(j): float(m) for j, m, k in zip(msg.neighbors, mu, est) if k}
             row.operator_seq = int(getattr(msg, "operator_seq", -1))
             row.scale = float(msg.scale)
+            row.links_lost = sorted(name for name, state in getattr(msg, "links", {}).items() if state == "lost")
 
     def truth(self, msg, now: float | None = None) -> None:
         now = self.clock() if now is None else now
@@ -231,6 +233,7 @@ class FleetStatus:
                     "label": self.labels.get((r, s.operator_seq), ""),
                     "stale": s.stale(now),
                     "last_heard_s": None if s.last_heard is None else now - s.last_heard,
+                    "links_lost": list(s.links_lost),
                 }
             return {
                 "robots": robots,
@@ -286,6 +289,8 @@ class FleetStatus:
                 heard = f"[red]{heard} STALE[/red]"
             on_time = "-" if r["on_time_pct"] is None else f"{r['on_time_pct']:.0f} %"
             lost, gaps = f"{r['lost_pct']:.0f}", f"{r['gaps_pct']:.0f}"
+            if r["links_lost"]:
+                heard = f"{heard} [red]{','.join(r['links_lost'])} LOST[/red]"
             t.add_row(name, str(pid), alive_txt, tracked, lost, gaps, err_txt, mu, cmd, on_time, heard)
         return t
 
@@ -324,6 +329,25 @@ class Verdict:
         return "up verdict healthy" if self.healthy else "up verdict UNHEALTHY: " + "; ".join(self.reasons)
 
 
+def _robot_reasons(robots: dict) -> list[str]:
+    """The verdict's reasons that are about robots: lost tracks, silence, a lost device link of
+    the agent's port, non-finite numbers."""
+    reasons = []
+    lost = [r for r, s in robots.items() if s["tracked"] < s["expected"]]
+    if lost:
+        reasons.append("tracks lost by robot " + ",".join(map(str, sorted(lost))))
+    stale = [r for r, s in robots.items() if s["stale"]]
+    if stale:
+        reasons.append("no telemetry lately from robot " + ",".join(map(str, sorted(stale))))
+    links = [f"{r} ({','.join(s['links_lost'])})" for r, s in sorted(robots.items()) if s.get("links_lost")]
+    if links:
+        reasons.append("device link lost on robot " + ", ".join(links))
+    bad = [r for r, s in robots.items() if s["nonfinite"]]
+    if bad:
+        reasons.append("non-finite telemetry from robot " + ",".join(map(str, sorted(bad))))
+    return reasons
+
+
 def verdict(
     snap: dict,
     *,
@@ -332,21 +356,12 @@ def verdict(
     band_m: float = SHAPE_BAND_M,
     duplicate_logins: list[str] | tuple[str, ...] = (),
 ) -> Verdict:
-    """Healthy only if every robot tracks all its neighbours, was heard lately and sent finite
-    numbers, the true shape error is within ``band_m`` [m], no process is dead, no user's
-    credentials were held by two sessions at once (``duplicate_logins``; the name
-    :data:`UNIDENTIFIED_SESSIONS` there: a session the router could not name) and the report
-    was written."""
-    reasons = []
-    lost = [r for r, s in snap["robots"].items() if s["tracked"] < s["expected"]]
-    if lost:
-        reasons.append("tracks lost by robot " + ",".join(map(str, sorted(lost))))
-    stale = [r for r, s in snap["robots"].items() if s["stale"]]
-    if stale:
-        reasons.append("no telemetry lately from robot " + ",".join(map(str, sorted(stale))))
-    bad = [r for r, s in snap["robots"].items() if s["nonfinite"]]
-    if bad:
-        reasons.append("non-finite telemetry from robot " + ",".join(map(str, sorted(bad))))
+    """Healthy only if every robot tracks all its neighbours, was heard lately with none of its
+    port's device links lost and sent finite numbers, the true shape error is within ``band_m``
+    [m], no process is dead, no user's credentials were held by two sessions at once
+    (``duplicate_logins``; the name :data:`UNIDENTIFIED_SESSIONS` there: a session the router
+    could not name) and the report was written."""
+    reasons = _robot_reasons(snap["robots"])
     err = snap["true_error_mm"]
     if math.isnan(err):
         reasons.append("no ground truth heard")
