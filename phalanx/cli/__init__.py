@@ -18,7 +18,11 @@ from collections.abc import Callable
 from typing import NoReturn
 
 import typer
-from typer._click import exceptions as click_errors  # typer's own click: its errors are not re-exported
+
+try:  # typer 0.29 carries its own click, whose errors it does not re-export
+    from typer._click import exceptions as click_errors
+except ImportError:  # an older typer on click itself
+    from click import exceptions as click_errors  # type: ignore[no-redef]
 
 from phalanx.cli import (
     agent,
