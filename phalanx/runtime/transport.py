@@ -10,21 +10,33 @@ Congestion control per key kind: ``op`` blocks (an operator's command must not b
 locally); everything else drops under congestion, and ``scan`` and ``cmd`` are sent express
 (no batching: they are on the control path). Priority per key kind: ``truth`` and
 ``world/meta`` one step above the rest (:func:`publisher_priority`).
+
+Puts on one key are paced to the router's per-key rate limit
+(:data:`~phalanx.runtime.session.ROBOT_KEY_RATE_LIMIT_HZ`): the router drops a put that comes
+sooner than that after the one before, and the one dropped would be the newest (a teleop's
+stop right after its last key), so a put that would come too soon waits out the rest of the
+interval instead (twice the router's, :data:`PACE_MARGIN`: at most 10 ms; only bursts wait).
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 
 import zenoh
 
+from phalanx.runtime.session import ROBOT_KEY_RATE_LIMIT_HZ
 from phalanx.wire import keys
 from phalanx.wire.transport import Handler
 
 log = logging.getLogger("phalanx.transport")
 
 _EXPRESS = ("scan", "cmd")
+PACE_MARGIN = 2.0
+"""Puts on one key are spaced this many times the router's per-key interval: the router times
+their arrival, and two puts spaced exactly at the limit can reach it closer together (measured:
+a burst of 20 paced at exactly 5 ms lost 2 at the router)."""
 _BLOCKING = ("op",)
 _HIGH_PRIORITY = ("truth", "world/meta")
 
@@ -48,8 +60,15 @@ def publisher_priority(key: str) -> zenoh.Priority:
 class ZenohTransport:
     """:class:`phalanx.wire.transport.Transport` over ``session``; :meth:`close` undeclares."""
 
-    def __init__(self, session: zenoh.Session):
+    def __init__(self, session: zenoh.Session, min_put_interval_s: float | None = None):
+        """``min_put_interval_s`` [s]: the least time between two puts on one key (default: the
+        router's per-key limit; 0 turns pacing off)."""
         self.session = session
+        self.min_put_interval_s = (
+            PACE_MARGIN / ROBOT_KEY_RATE_LIMIT_HZ if min_put_interval_s is None else min_put_interval_s
+        )
+        self._next_put: dict[str, float] = {}  # [s; time.monotonic] the earliest the router takes the next put
+        self._pace = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
         self._sn = 0
@@ -68,8 +87,13 @@ class ZenohTransport:
                 key, congestion_control=congestion, express=kind in _EXPRESS, priority=publisher_priority(key)
             )
             self._publishers[key] = pub
-        self._sn += 1
-        pub.put(payload, source_info=zenoh.SourceInfo(pub.id, self._sn))
+        with self._pace:
+            wait = self._next_put.get(key, 0.0) - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            self._next_put[key] = time.monotonic() + self.min_put_interval_s
+            self._sn += 1
+            pub.put(payload, source_info=zenoh.SourceInfo(pub.id, self._sn))
 
     def subscribe(self, key_expr: str, handler: Handler) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
