@@ -27,11 +27,15 @@ import numpy as np
 
 from phalanx.recording import read_recording
 from phalanx.runtime.session import RunDir
+from phalanx.runtime.transport import PACE_MARGIN, ROBOT_KEY_RATE_LIMIT_HZ
 
 REPO = Path(__file__).resolve().parents[2]
 ROUTER_START_TIMEOUT_S = 15.0
 STOP_TIMEOUT_S = 10.0
 SETTLE_S = 0.3
+PUT_SPACING_S = PACE_MARGIN / ROBOT_KEY_RATE_LIMIT_HZ
+"""Space between two raw puts on one key that all must arrive: the router's per-key rate limit
+drops what comes sooner (``ZenohTransport`` paces its own puts the same way)."""
 """How long to let subscription declarations propagate through the router before publishing."""
 
 

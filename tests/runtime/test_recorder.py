@@ -22,7 +22,7 @@ from phalanx.wire.messages import (
     WorldMeta,
     pack_f32,
 )
-from tests.runtime.helpers import spawn, wait_matched, wait_until
+from tests.runtime.helpers import PUT_SPACING_S, spawn, wait_matched, wait_until
 
 pytestmark = pytest.mark.multiprocess
 
@@ -102,15 +102,17 @@ def publish_traffic(open_client, fleet: str, traffic, bad: int = 0) -> None:
     sessions: dict[str, object] = {}
     pubs: dict[str, object] = {}
     for user, key, _ in traffic:
-        sessions.setdefault(user, open_client(user))
+        if user not in sessions:  # one session per identity: the router refuses a second while the first lives
+            sessions[user] = open_client(user)
         if key not in pubs:
             pubs[key] = sessions[user].declare_publisher(key)
     assert wait_matched(*pubs.values()), "the recorder's subscriptions never reached the publishers"
     for _, key, msg in traffic:
         pubs[key].put(codec.encode(msg))
-        time.sleep(0.002)
+        time.sleep(PUT_SPACING_S)
     for _ in range(bad):
         pubs[keys.telemetry(fleet, 2)].put(b"\xc1 junk")
+        time.sleep(PUT_SPACING_S)
 
 
 def wait_for_messages(path, n: int, timeout_s: float = 30.0) -> bool:
@@ -254,6 +256,7 @@ def test_a_stalled_writer_never_stalls_zenoh(router, open_client, tmp_path):
         assert wait_until(recorder_took_one, 20.0), "the recorder never received a sample"
         for _ in range(200):
             pub.put(codec.encode(msg))
+            time.sleep(PUT_SPACING_S)
         # The agent gets everything although the recorder's writer is stuck on the first message.
         assert wait_until(lambda: len(got) == probes + 200, 20.0), (len(got), probes)
         writers[0].release.set()  # unstuck, it takes what its ring kept: the newest 10
