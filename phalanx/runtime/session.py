@@ -86,9 +86,11 @@ ROUTER_LEASE_MS = 4000
 this is closed and the site router reconnects by itself once the link is back."""
 
 KEY_RATE_LIMIT_HZ = 1000.0
-"""Router: puts per second [1/s] it takes from any one session on any one fleet-wide key
-(``truth``, ``world/meta``, ``world/shape``; Zenoh's ``downsampling``, on ingress); more are
-dropped before they are routed. Fifty times the default truth rate."""
+"""Router: puts per second [1/s] it takes from any one session on each robot's ROS 2 topic
+(Zenoh's ``downsampling``, on ingress); more are dropped before they are routed. The world's
+fleet-wide keys (``truth``, ``world/meta``, ``world/shape``) are not limited: only the world,
+bound to one session, writes them, and the router times a put's arrival, so a backlog the
+world's link sends in one batch (during a flood on another key) lost a truth sample at 1000/s."""
 
 ROBOT_KEY_RATE_LIMIT_HZ = 200.0
 """Router: the same for each robot's keys (``cmd/K``, ``op/K``, ``telemetry/K``, ``scan/K``):
@@ -716,16 +718,14 @@ def rate_limits(
     per transport."""
     f = keys.check_fleet(fleet)
     per_robot = [keys.robot_key(f, kind, r) for r in _check_robots(robots) for kind in keys.PER_ROBOT]
-    fleet_wide = [keys.truth(f), keys.world_meta(f), keys.world_shape(f)]
     ros2_keys = sorted({k for r in (ros2 or {}).values() for k in (r.scan, r.cmd_vel, r.odom, r.tf)})
-    fleet_wide += ros2_keys
     return [
         {
             "id": "key-rate-limit",
             "flows": ["ingress"],
             "messages": ["put"],
             "rules": [{"key_expr": k, "freq": float(robot_hz)} for k in per_robot]
-            + [{"key_expr": k, "freq": float(hz)} for k in fleet_wide],
+            + [{"key_expr": k, "freq": float(hz)} for k in ros2_keys],
         }
     ]
 

@@ -7,7 +7,8 @@ a handler is logged (at a limited rate) and never reaches Zenoh. Puts carry ``so
 (the publisher's id and a sequence number), so an audit can tell who sent every sample.
 
 Congestion control per key kind: ``op`` blocks (an operator's command must not be dropped
-locally); everything else drops under congestion, and ``scan`` and ``cmd`` are sent express
+locally), and so do ``truth`` and ``world/meta`` (the record of the run: a flood on another key
+cost the recorder one truth sample in 180 when they dropped); everything else drops under congestion, and ``scan`` and ``cmd`` are sent express
 (no batching: they are on the control path). Priority per key kind: ``truth`` and
 ``world/meta`` one step above the rest (:func:`publisher_priority`).
 
@@ -23,6 +24,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import Any
 
 import zenoh
 
@@ -37,7 +39,7 @@ PACE_MARGIN = 2.0
 """Puts on one key are spaced this many times the router's per-key interval: the router times
 their arrival, and two puts spaced exactly at the limit can reach it closer together (measured:
 a burst of 20 paced at exactly 5 ms lost 2 at the router)."""
-_BLOCKING = ("op",)
+_BLOCKING = ("op", "truth", "world/meta")
 _HIGH_PRIORITY = ("truth", "world/meta")
 
 
@@ -55,6 +57,17 @@ def publisher_priority(key: str) -> zenoh.Priority:
     except ValueError:
         kind = ""
     return zenoh.Priority.DATA_HIGH if kind in _HIGH_PRIORITY else zenoh.Priority.DATA
+
+
+def publisher_options(key: str) -> dict[str, Any]:
+    """How :class:`ZenohTransport` declares the publisher of ``key``: congestion control,
+    express and priority by its kind (``declare_publisher``'s keyword arguments)."""
+    try:
+        kind = keys.parse(key)[1]
+    except ValueError:
+        kind = ""
+    congestion = zenoh.CongestionControl.BLOCK if kind in _BLOCKING else zenoh.CongestionControl.DROP
+    return {"congestion_control": congestion, "express": kind in _EXPRESS, "priority": publisher_priority(key)}
 
 
 class ZenohTransport:
@@ -78,14 +91,7 @@ class ZenohTransport:
     def publish(self, key: str, payload: bytes) -> None:
         pub = self._publishers.get(key)
         if pub is None:
-            try:
-                kind = keys.parse(key)[1]
-            except ValueError:
-                kind = ""
-            congestion = zenoh.CongestionControl.BLOCK if kind in _BLOCKING else zenoh.CongestionControl.DROP
-            pub = self.session.declare_publisher(
-                key, congestion_control=congestion, express=kind in _EXPRESS, priority=publisher_priority(key)
-            )
+            pub = self.session.declare_publisher(key, **publisher_options(key))
             self._publishers[key] = pub
         with self._pace:
             wait = self._next_put.get(key, 0.0) - time.monotonic()

@@ -21,7 +21,8 @@ import pytest
 
 from phalanx.recording import read_recording
 from phalanx.runtime.recorder import KEY_BUDGET_HZ
-from phalanx.runtime.transport import publisher_priority
+from phalanx.runtime.session import ROBOT_KEY_RATE_LIMIT_HZ
+from phalanx.runtime.transport import publisher_options
 from phalanx.wire import codec, keys
 from phalanx.wire.messages import Truth, WorldMeta, pack_f32
 from tests.runtime.helpers import Process, free_port, wait_for_recording, wait_matched
@@ -37,7 +38,9 @@ def record_argv(credentials, out) -> list[str]:
     return [sys.executable, "-m", "phalanx", "record", "--credentials", str(credentials), "--out", str(out)]
 
 
-@pytest.mark.parametrize("kind,user", [("op", "operator"), ("scan", "world"), ("cmd", "agent-2")])
+# (the world's own scan key is not flooded here: this test publishes the truth as the world,
+# and the router admits one session per world identity)
+@pytest.mark.parametrize("kind,user", [("op", "operator"), ("telemetry", "agent-2"), ("cmd", "agent-2")])
 def test_truth_and_meta_stay_whole_under_a_flood_on_one_key(kind, user, router, open_client, tmp_path):
     run, fleet = router.run_dir, router.run_dir.fleet
     out = tmp_path / "flood.mcap"
@@ -48,8 +51,8 @@ def test_truth_and_meta_stay_whole_under_a_flood_on_one_key(kind, user, router, 
         assert recorder.wait_for_log("recorder writing", 20), recorder.log_text()
         world = open_client("world")
         # as the world publishes them (phalanx.runtime.transport)
-        truth_pub = world.declare_publisher(keys.truth(fleet), priority=publisher_priority(keys.truth(fleet)))
-        meta_pub = world.declare_publisher(keys.world_meta(fleet), priority=publisher_priority(keys.world_meta(fleet)))
+        truth_pub = world.declare_publisher(keys.truth(fleet), **publisher_options(keys.truth(fleet)))
+        meta_pub = world.declare_publisher(keys.world_meta(fleet), **publisher_options(keys.world_meta(fleet)))
         assert wait_matched(truth_pub, meta_pub), "the recorder's subscriptions never reached the world"
         flood_key = keys.robot_key(fleet, kind, 2)
         flooder = Process(
@@ -95,9 +98,10 @@ def test_truth_and_meta_stay_whole_under_a_flood_on_one_key(kind, user, router, 
     print(f"recorded truth {got_truth}/{sent_truth}, meta {got_meta}/{sent_meta}, {flood_key} {flooded}")
     assert got_truth == sent_truth, rec_log[-2000:]
     assert got_meta == sent_meta, rec_log[-2000:]
-    # the flooded key is held to its budget (plus one second's burst)
-    assert 0 < flooded <= KEY_BUDGET_HZ * (FLOOD_S + 3.0)
-    assert re.search(r"recorder stopped .*over_budget=[1-9]", rec_log), rec_log[-2000:]
+    # the flooded key is held to the router's per-key limit, below the recorder's own budget
+    # (which a flood from a router without the limit meets: test_recorder_budget)
+    assert ROBOT_KEY_RATE_LIMIT_HZ < KEY_BUDGET_HZ
+    assert 0 < flooded <= ROBOT_KEY_RATE_LIMIT_HZ * (FLOOD_S + 3.0)
 
 
 def test_a_running_fleet_records_truth_whole_while_op2_is_flooded(tmp_path):

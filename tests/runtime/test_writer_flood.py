@@ -52,7 +52,8 @@ def test_the_router_limits_every_key_of_the_fleet_on_its_own(run_dir):
     for r in run_dir.robots:
         for kind in keys.PER_ROBOT:
             assert limited[keys.robot_key(name, kind, r)] == runtime_session.ROBOT_KEY_RATE_LIMIT_HZ
-    assert limited[keys.truth(name)] == runtime_session.KEY_RATE_LIMIT_HZ
+    # the world's own record is not limited: a backlog sent in one batch would lose samples
+    assert not {keys.truth(name), keys.world_meta(name), keys.world_shape(name)} & set(limited)
     zenoh.Config.from_json5(runtime_session.router_config_json5(run_dir))  # Zenoh accepts it
 
 
