@@ -365,7 +365,7 @@ def test_a_restarted_agent_gets_the_command_in_force_within_a_second(run):
 def test_audit_every_cmd_and_telemetry_sample_comes_from_its_own_agent(run):
     fleet = run.fleet
     all_zids = {z: r for r, zs in run.zids.items() for z in zs}
-    assert len(all_zids) == len(fleet.robots) + 1  # agent 4 twice (restarted)
+    assert len(all_zids) == len(fleet.robots)  # agent 4 restarted comes back with its own bound session id
     counted = 0
     for _, key, zid, _ in run.audit.samples:
         _, kind, robot = keys.parse(key)

@@ -165,17 +165,22 @@ def test_up_reports_a_dead_agent_stops_the_rest_on_ctrl_c_and_exits_1(tmp_path):
     check_recording_and_report(record)
 
 
-def test_a_second_session_with_an_agents_credentials_shows_in_status_and_the_verdict(tmp_path):
+def test_a_second_session_with_an_agents_credentials_is_refused_and_the_fleet_runs_on(tmp_path):
+    """Under ``up``, the whole of agent-1's credentials file opens no second session while the
+    agent lives (its session id is bound at the router), and the fleet ends healthy; a session
+    with the password alone is named in the status and the verdict (tests/runtime/test_one_session.py)."""
+    import zenoh
+
     from phalanx.runtime.session import open_client
 
     up, _ = start_up(tmp_path, "--duration", "16", "--no-restart")
     try:
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
-        with open_client(tmp_path / "run" / "credentials" / "agent-1.json", connect_timeout_ms=5000):
-            assert up.wait_for_log("up duplicate login user=agent-1 sessions=2", 10.0), up.log_text()[-3000:]
+        with pytest.raises(zenoh.ZError):
+            with open_client(tmp_path / "run" / "credentials" / "agent-1.json", connect_timeout_ms=5000):
+                pass
         rc, log = wait_for_exit(up, START_BOUND_S + 16 + STOP_BOUND_S, "end by itself")
     finally:
         up.stop()
-    assert re.search(r"up status t=\S+ .* duplicate_logins=agent-1:2", log), "the status line does not show it"
-    assert "verdict UNHEALTHY" in log and "two sessions logged in as agent-1" in log
-    assert rc == 1
+    assert "verdict healthy" in log, log[-3000:]
+    assert rc == 0
