@@ -8,17 +8,13 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import PORT, Range, ScenarioArg, SetOpt, run_guarded
+from phalanx.cli.options import PORT, AgentsOpt, ScenarioArg, SetOpt, run_guarded
 from phalanx.errors import InputError
 
 
 def compose(
     scenario: ScenarioArg = None,
-    agents: Annotated[
-        Optional[int],
-        typer.Option(help="Number of agents; more than 4 uses a rigid lattice of that many robots."),
-        Range(ge=2),
-    ] = None,
+    agents: AgentsOpt = None,
     set_: SetOpt = None,
     publish: Annotated[
         Optional[str],

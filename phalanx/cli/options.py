@@ -74,6 +74,11 @@ SetOpt = Annotated[
         "give every process of a run the same overrides).",
     ),
 ]
+AgentsOpt = Annotated[
+    Optional[int],
+    typer.Option(help="Number of agents; more than 4 uses a rigid lattice of that many robots."),
+    Range(ge=2),
+]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of the text summary.")]
 CredentialsOpt = Annotated[
     Path,

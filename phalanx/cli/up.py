@@ -7,16 +7,12 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import PORT, POSITIVE, Range, ScenarioArg, SetOpt, path_not_option, run_guarded
+from phalanx.cli.options import PORT, POSITIVE, AgentsOpt, ScenarioArg, SetOpt, path_not_option, run_guarded
 
 
 def up(
     scenario: ScenarioArg = None,
-    agents: Annotated[
-        Optional[int],
-        typer.Option(help="Number of agents; more than 4 uses a rigid lattice of that many robots."),
-        Range(ge=2),
-    ] = None,
+    agents: AgentsOpt = None,
     duration: Annotated[
         Optional[float],
         typer.Option(help="Stop after this many seconds (default: the scenario's duration_s)."),
