@@ -343,12 +343,26 @@ def test_operator_status_prints_the_command_in_force(run):
     assert "vx=0.1 m/s" in run.outputs["rotate"]  # rotate kept the translation
 
 
+def restarted_rows(run, key: str, decoder) -> list:
+    """Agent 4's telemetry from its second process: (receipt time, Telemetry) rows.
+
+    Both processes log in with the one session id of agent 4's credentials (one session per
+    identity), so the zid does not tell them apart: the new process counts its telemetry seq
+    from 0 again, the first drop of seq after the restart began is where it starts.
+    """
+    zid = run.zids[4][-1]
+    rows = [(t, decoder.decode(k, p)) for t, k, z, p in run.audit.of(key) if z == zid]
+    for i in range(1, len(rows)):
+        if rows[i][0] > run.restart["at"] and rows[i][1].seq < rows[i - 1][1].seq:
+            return rows[i:]
+    return []
+
+
 def test_a_restarted_agent_gets_the_command_in_force_within_a_second(run):
     fleet = run.fleet
     key = keys.telemetry(fleet.scenario.fleet, 4)
     decoder = any_decoder(fleet.scenario.fleet)
-    new_zid = run.zids[4][-1]
-    rows = [(t, decoder.decode(k, p)) for t, k, z, p in run.audit.of(key) if z == new_zid]
+    rows = restarted_rows(run, key, decoder)
     assert rows, "no telemetry from the restarted agent"
     stop_seq = max(
         c.seq
@@ -365,7 +379,9 @@ def test_a_restarted_agent_gets_the_command_in_force_within_a_second(run):
 def test_audit_every_cmd_and_telemetry_sample_comes_from_its_own_agent(run):
     fleet = run.fleet
     all_zids = {z: r for r, zs in run.zids.items() for z in zs}
-    assert len(all_zids) == len(fleet.robots) + 1  # agent 4 twice (restarted)
+    # agent 4 started twice (restarted), both times with its credentials' one session id
+    assert len(run.zids[4]) == 2 and run.zids[4][0] == run.zids[4][1], run.zids[4]
+    assert len(all_zids) == len(fleet.robots)
     counted = 0
     for _, key, zid, _ in run.audit.samples:
         _, kind, robot = keys.parse(key)
