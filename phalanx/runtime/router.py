@@ -112,7 +112,7 @@ def run_router(
             ) from None
         with session:
             census = SessionCensus(session, run_dir.fleet)
-            sessions = SessionWatch(session, census, run_dir.session_ids())
+            sessions = SessionWatch(session, census, run_dir.session_ids(site))
             watch = FailedLoginWatch(session, _ports(endpoints), runtime_session.ACCEPT_TIMEOUT_MS / 1000.0)
             try:
                 if site is None:

@@ -6,6 +6,8 @@ A *run directory* holds everything a run's processes need to authenticate::
       run.json              fleet, robots, endpoint (no secrets)
       router/usrpwd.txt     the router's ``user:password`` dictionary (0600)
       router/usrpwd-<site>.txt  a site router's dictionary: its agents only (several hosts)
+      router/sessions.json  user -> session id of the world and every agent (0600; the ACL's ids)
+      router/sessions-<site>.json  a site router's: its agents only (several hosts)
       credentials/<user>.json   one file per user (0600): user, password, fleet, endpoint
 
 Users are those of the role table (:mod:`phalanx.roles`): ``world``, ``operator``, ``recorder``, ``view``,
@@ -105,6 +107,10 @@ off to 4 s)."""
 
 RUN_FILE = "run.json"
 DICTIONARY_FILE = Path("router") / "usrpwd.txt"
+SESSIONS_FILE = Path("router") / "sessions.json"
+"""The router's copy of the session ids its ACL binds users to (:func:`session_bound`): the
+router reads its own directory and run.json only, never the users' credentials files (a
+router's container and the hub of several hosts have none of them)."""
 CREDENTIALS_DIR = "credentials"
 
 SITE_USER_PREFIX = "router-"
@@ -321,6 +327,16 @@ class RunDir:
             raise InputError(f"site router {site!r} is not part of this run (sites: {', '.join(self.sites) or 'none'})")
         return self.path / DICTIONARY_FILE.parent / f"usrpwd-{site}.txt"
 
+    @property
+    def sessions_file(self) -> Path:
+        """The router's ``user -> session id`` file (the world and every agent)."""
+        return self.path / SESSIONS_FILE
+
+    def site_sessions_file(self, site: str) -> Path:
+        """Site router ``site``'s session ids: only the agents behind it (copy it with its dictionary)."""
+        self.site_dictionary_file(site)  # checks the site
+        return self.path / SESSIONS_FILE.parent / f"sessions-{site}.json"
+
     def credentials_file(self, user: str) -> Path:
         """Path of ``user``'s credentials file (give a process this path and nothing else)."""
         if user not in self.users:
@@ -335,14 +351,31 @@ class RunDir:
         """``user``'s password, read from its credentials file."""
         return self.credentials(user).password
 
-    def session_ids(self) -> dict[str, str]:
-        """user -> the session id its credentials bind it to (single-process users of new runs)."""
-        out = {}
-        for u in self.users:
-            sid = self.credentials(u).session_id
-            if sid is not None:
-                out[u] = sid
-        return out
+    def session_ids(self, site: str | None = None) -> dict[str, str]:
+        """user -> the session id its credentials bind it to (single-process users of new runs),
+        as the router reads it: from :meth:`sessions_file` (``site``: :meth:`site_sessions_file`,
+        that site's agents only). A run directory without that file (made before it existed)
+        has the ids in the credentials files only: they are read from there."""
+        path = self.sessions_file if site is None else self.site_sessions_file(site)
+        wanted = self.users if site is None else [agent_user(r) for r in self.sites[site]]
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            out = {}
+            for u in wanted:
+                sid = self.credentials(u).session_id
+                if sid is not None:
+                    out[u] = sid
+            return out
+        except ValueError as exc:
+            raise InputError(f"{path} is damaged ({exc}); create the run directory again") from None
+        if not isinstance(data, dict) or not all(
+            u in wanted and isinstance(sid, str) and _SESSION_ID.match(sid) for u, sid in data.items()
+        ):
+            raise InputError(
+                f"{path} is damaged (want user -> 32 hex digits for users of this run); create the run directory again"
+            )
+        return dict(data)
 
 
 def _write_private(path: Path, text: str) -> None:
@@ -398,11 +431,16 @@ def create_run_dir(
     for site, ids in sites.items():
         local = [agent_user(r) for r in ids]
         _write_private(run.site_dictionary_file(site), "".join(f"{u}:{passwords[u]}\n" for u in local))
+    session_ids = {u: new_session_id() for u in passwords if session_bound(u)}
     for u, pw in passwords.items():
         entry: dict[str, Any] = {"user": u, "password": pw, "fleet": fleet, "endpoint": endpoint}
-        if session_bound(u):
-            entry["session_id"] = new_session_id()
+        if u in session_ids:
+            entry["session_id"] = session_ids[u]
         _write_private(run.credentials_file(u), json.dumps(entry, indent=2) + "\n")
+    _write_private(run.sessions_file, json.dumps(session_ids, indent=2) + "\n")
+    for site, ids in sites.items():
+        behind = {agent_user(r): session_ids[agent_user(r)] for r in ids}
+        _write_private(run.site_sessions_file(site), json.dumps(behind, indent=2) + "\n")
     meta: dict[str, Any] = {"fleet": fleet, "robots": robots, "endpoint": endpoint}
     if sites:
         meta["sites"] = sites
@@ -812,7 +850,11 @@ def router_config(
     )
     conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": -1, "exit_on_failure": False}
     conf["access_control"] = site_acl_rules(
-        run_dir.fleet, run_dir.sites[site], list(uplink_interfaces or []), run_dir.session_ids(), ros2=run_dir.ros2
+        run_dir.fleet,
+        run_dir.sites[site],
+        list(uplink_interfaces or []),
+        run_dir.session_ids(site),
+        ros2=run_dir.ros2,
     )
     conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.sites[site], ros2=run_dir.ros2)
     return conf

@@ -43,6 +43,24 @@ def test_run_dir_binds_the_world_and_every_agent_to_one_session_id(run_dir):
     assert data["id"] == ids["agent-2"]
 
 
+def test_the_router_reads_the_session_ids_from_its_own_directory_without_any_credentials_file(tmp_path):
+    """A router's container (compose) and the hub of several hosts get run.json and router/
+    only: the ACL's session ids must come from there, not from the users' credentials files."""
+    import shutil
+
+    run = runtime_session.create_run_dir("test", [1, 2, 3], path=tmp_path / "run", sites={"robots": [2, 3]})
+    ids = run.session_ids()
+    assert ids == {u: run.credentials(u).session_id for u in ("world", "agent-1", "agent-2", "agent-3")}
+    shutil.rmtree(run.path / runtime_session.CREDENTIALS_DIR)
+    router_only = runtime_session.load_run_dir(run.path)
+    assert router_only.session_ids() == ids
+    assert router_only.session_ids("robots") == {u: ids[u] for u in ("agent-2", "agent-3")}
+    subjects = {s["id"]: s for s in runtime_session.router_config(router_only)["access_control"]["subjects"]}
+    assert subjects["agent-2"]["zids"] == [ids["agent-2"]]
+    for f in (run.sessions_file, run.site_sessions_file("robots")):
+        assert f.stat().st_mode & 0o777 == 0o600
+
+
 @pytest.mark.multiprocess
 def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_session(router, tmp_path):
     run = router.run_dir
