@@ -78,7 +78,7 @@ def router(
             return
         from phalanx.runtime.session import fleet_ros2_keys  # start-up: with the router's own modules
 
-        fleet, robots, ros2 = "paper", [1, 2, 3, 4], {}
+        fleet, robots, ros2, scn = "paper", [1, 2, 3, 4], {}, None
         if scenario is not None or set_:
             scn = load(scenario, set_)
             fleet, robots, ros2 = scn.fleet, [r.id for r in scn.robots], fleet_ros2_keys(scn)
@@ -95,6 +95,7 @@ def router(
             connect=connect,
             uplink_interfaces=uplink_interface,
             ros2=ros2,
+            scenario=scn,
         )
         if code:
             raise typer.Exit(code)

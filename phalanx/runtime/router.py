@@ -31,7 +31,7 @@ import sys
 import tempfile
 import threading
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
@@ -40,6 +40,9 @@ from phalanx.runtime import session as runtime_session
 from phalanx.runtime.lifecycle import install_stop_signals, restore_signals, wait_for_stop
 from phalanx.runtime.logins import FailedLoginWatch, SessionCensus, SessionWatch
 from phalanx.runtime.session import DEFAULT_ENDPOINT, RUN_FILE, Ros2Keys, RunDir
+
+if TYPE_CHECKING:
+    from phalanx.scenario.schema import Scenario
 
 log = logging.getLogger("phalanx.router")
 
@@ -143,9 +146,12 @@ def prepare_run_dir(
     endpoint: str = DEFAULT_ENDPOINT,
     sites: dict[str, list[int]] | None = None,
     ros2: dict[int, Ros2Keys] | None = None,
+    scenario: Scenario | None = None,
 ) -> RunDir:
     """Load ``run_dir`` if it holds a run, otherwise create one there (or in a temp dir if None);
-    ``ros2``: the robots' ROS 2 keys for a new one whose agents are on the ROS 2 port."""
+    ``ros2``: the robots' ROS 2 keys for a new one whose agents are on the ROS 2 port;
+    ``scenario``: a new one also gets each robot's ``agents/agent-K.json`` (all ``phalanx agent``
+    reads), so a host of agents needs nothing else from the scenario (docs/DEPLOY.md)."""
     if run_dir is not None and (Path(run_dir) / RUN_FILE).exists():
         run = runtime_session.load_run_dir(run_dir)
         if sites and sites != run.sites:
@@ -157,6 +163,10 @@ def prepare_run_dir(
         return run
     robots = list(robots) if robots is not None else [1, 2, 3, 4]
     run = runtime_session.create_run_dir(fleet, robots, endpoint, path=run_dir, sites=sites, ros2=ros2)
+    if scenario is not None:
+        from phalanx.runtime.plan import write_agent_configs  # start-up: only when made from a scenario
+
+        write_agent_configs(scenario, run.path)
     log.info("router run dir %s (created)", run.path)
     return run
 
@@ -175,6 +185,7 @@ def router_main(
     connect: list[str] | None = None,
     uplink_interfaces: list[str] | None = None,
     ros2: dict[int, Ros2Keys] | None = None,
+    scenario: Scenario | None = None,
 ) -> int:
     """``phalanx router``: run the router of ``run_dir`` (created if missing) or print its config.
 
@@ -194,7 +205,7 @@ def router_main(
             "router config printed for a run directory that is gone again: give --run-dir to keep its credentials"
         )
         return 0
-    run = prepare_run_dir(run_dir, fleet, robots, endpoint, sites, ros2)
+    run = prepare_run_dir(run_dir, fleet, robots, endpoint, sites, ros2, scenario)
     if print_config:
         sys.stdout.write(runtime_session.router_config_json5(run, **opts))
         return 0

@@ -84,3 +84,19 @@ def test_print_config_without_a_run_dir_leaves_no_credentials_behind(tmp_path, m
     assert scratch in dictionary.parents  # the sample's run directory was made where counted
     assert list(scratch.iterdir()) == []
     assert "give --run-dir" in res.output
+
+
+def test_a_run_directory_made_from_a_scenario_holds_each_robots_config(tmp_path):
+    """A host of agents (docs/DEPLOY.md) needs only its robots' ``agents/agent-K.json``: the
+    router writes them when it makes the run directory from a scenario."""
+    from phalanx.runtime.plan import read_agent_config
+    from phalanx.scenario.agent_config import agent_config
+    from phalanx.scenario.load import load_scenario
+
+    res = CliRunner().invoke(
+        app, ["router", "--run-dir", str(tmp_path / "rd"), "--scenario", "paper_static_calibrated", "--print-config"]
+    )
+    assert res.exit_code == 0, res.output
+    scn = load_scenario("paper_static_calibrated")
+    for r in scn.robots:
+        assert read_agent_config(tmp_path / "rd" / "agents" / f"agent-{r.id}.json") == agent_config(scn, r.id)
