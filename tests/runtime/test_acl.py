@@ -24,9 +24,12 @@ N = 5
 
 
 def _publish(session, key: str, n: int = N, declared: bool = False) -> None:
-    pub = session.declare_publisher(key) if declared else None
+    """``n`` samples on ``key``; they block rather than drop under congestion (a loaded machine
+    fills the queues), so "nothing arrived" can only mean "denied"."""
+    block = zenoh.CongestionControl.BLOCK
+    pub = session.declare_publisher(key, congestion_control=block) if declared else None
     for i in range(n):
-        (pub.put if pub else lambda p: session.put(key, p))(f"{key}#{i}".encode())
+        (pub.put if pub else lambda p: session.put(key, p, congestion_control=block))(f"{key}#{i}".encode())
         time.sleep(0.01)
 
 

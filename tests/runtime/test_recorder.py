@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from phalanx.recording import read_messages
 from phalanx.runtime.recorder import Recorder, run_recorder
@@ -104,7 +105,8 @@ def publish_traffic(open_client, fleet: str, traffic, bad: int = 0) -> None:
     for user, key, _ in traffic:
         sessions.setdefault(user, open_client(user))
         if key not in pubs:
-            pubs[key] = sessions[user].declare_publisher(key)
+            # blocking, not dropping, under congestion: the test counts every sample
+            pubs[key] = sessions[user].declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
     assert wait_matched(*pubs.values()), "the recorder's subscriptions never reached the publishers"
     for _, key, msg in traffic:
         pubs[key].put(codec.encode(msg))
