@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import JsonOpt, fail, path_not_option
+from phalanx.cli.options import POSITIVE, JsonOpt, fail, path_not_option
 from phalanx.errors import InputError
 
 if TYPE_CHECKING:
@@ -57,7 +57,9 @@ def report(
     format_: Annotated[
         str, typer.Option("--format", help="Figure file format: png, pdf or svg (vector, for papers).")
     ] = "png",
-    dpi: Annotated[float, typer.Option(help="Figure resolution [dots per inch] of PNG files; 300 for print.")] = 150.0,
+    dpi: Annotated[
+        float, typer.Option(help="Figure resolution \\[dots per inch] of PNG files; 300 for print."), POSITIVE
+    ] = 150.0,
     metric: Annotated[
         Optional[str],
         typer.Option(help="A sweep directory: the metric to map (default: the sweep file's `metric`)."),
@@ -77,6 +79,18 @@ def report(
         fail(f"--format {format_!r}: choose png, pdf or svg")
     if not dpi > 0:
         fail(f"--dpi {dpi!r} must be a positive number of dots per inch (e.g. 150, or 300 for print)")
+    from phalanx.sweep.table import TABLE  # start-up: only to tell a sweep directory
+
+    if recording.is_dir() and not (recording / TABLE).is_file():
+        fail(
+            f"{recording} is a directory but not a sweep's (no {TABLE}); give the recording in it "
+            f"(e.g. {recording / 'run.mcap'}) or a phalanx sweep output directory"
+        )
+    if figures is not None:
+        try:
+            figures.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            fail(f"--figures {figures}: cannot make the directory ({exc.strerror}); give a writable place")
     try:
         if recording.is_dir():
             _sweep_report(recording, figures, metric, x, y, fig_format=format_, dpi=dpi, as_json=json_)

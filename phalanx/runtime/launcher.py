@@ -50,9 +50,10 @@ from phalanx import roles
 from phalanx.analysis.report import compute_report, format_report, report_to_json
 from phalanx.errors import InputError
 from phalanx.recording import read_recording
+from phalanx.runtime.fleets import Registration
 from phalanx.runtime.logins import UNIDENTIFIED, SessionCensus
 from phalanx.runtime.plan import build_plan, write_agent_configs
-from phalanx.runtime.session import create_run_dir, open_client
+from phalanx.runtime.session import create_run_dir, fleet_ros2_keys, open_client
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
 from phalanx.scenario.examples import find_scenario
@@ -190,13 +191,23 @@ class Fleet:
         self.scenario_path = find_scenario(scenario_path).resolve()
         self.overrides = list(overrides)
         self.scenario = load_scenario(self.scenario_path, self.overrides) if scenario is None else scenario
+        if self.scenario.port.kind == "serial":
+            raise InputError(
+                'port.kind: "serial" drives a real RPLIDAR and motor controller, one robot per computer; '
+                "phalanx up runs every agent on this host: run `phalanx agent` on each robot (docs/ROBOTS.md), "
+                'or use port.kind = "world" or "ros2" here'
+            )
         self.robots = [r.id for r in self.scenario.robots]
         self.agent_ids = list(self.robots if agents is None else agents)
         self.port = int(port)
         if not port_free(self.port):
             raise InputError(f"port {self.port} on 127.0.0.1 is in use; pass --port with a free one")
         self.run = create_run_dir(
-            self.scenario.fleet, self.robots, f"tcp/127.0.0.1:{self.port}", path=prepare_run_dir(run_dir, force)
+            self.scenario.fleet,
+            self.robots,
+            f"tcp/127.0.0.1:{self.port}",
+            path=prepare_run_dir(run_dir, force),
+            ros2=fleet_ros2_keys(self.scenario),
         )
         self.logs = self.run.path / "logs"
         self.logs.mkdir(mode=0o700, exist_ok=True)
@@ -419,6 +430,11 @@ def up(opts: LaunchOptions) -> int:  # noqa: C901 - the run's life in order: sta
     false); the run ends with a health verdict (:mod:`phalanx.runtime.status`): 0 only if it is
     healthy and every process still running at the stop exited cleanly.
     """
+    if opts.view_port is not None:  # checked with the router's, before anything starts
+        if opts.view_port == opts.port:
+            raise InputError(f"--view-port {opts.view_port} is the router's --port; give the cockpit another one")
+        if not port_free(opts.view_port):
+            raise InputError(f"--view-port {opts.view_port} on 127.0.0.1 is in use; pass --view-port with a free one")
     overrides, scenario = resolve_fleet(opts.scenario, opts.overrides, opts.agents)
     fleet = Fleet(
         opts.scenario,
@@ -460,8 +476,23 @@ def up(opts: LaunchOptions) -> int:  # noqa: C901 - the run's life in order: sta
     def processes() -> dict:
         return {n: (c.pid, c.alive(), f"rc={c.returncode}") for n, c in fleet.children.items()}
 
+    registration: Registration | None = None
+
+    def publish_state(elapsed: float) -> None:  # for phalanx ps
+        if registration is not None:
+            restarts = supervisor.restarts_by_name()
+            registration.update(
+                {
+                    n: {"pid": c.pid, "alive": c.alive(), "restarts": restarts.get(n, 0)}
+                    for n, c in fleet.children.items()
+                },
+                elapsed,
+                duration,
+            )
+
     try:
         fleet.start()
+        registration = Registration(fleet.scenario.fleet, fleet.run.path, fleet.port)
         if opts.view_port is not None:  # --view: the cockpit (phalanx/view), stopped with the agents
             fleet.spawn("view", fleet.view_argv(opts.view_port))
             log.info("up view at http://127.0.0.1:%d/", opts.view_port)
@@ -475,11 +506,15 @@ def up(opts: LaunchOptions) -> int:  # noqa: C901 - the run's life in order: sta
             live = Live(board.table("phalanx up", processes()), console=Console(stderr=True), refresh_per_second=2)
             live.start()
         next_line = 5.0
+        next_state = 0.0
         try:
             while not stop.is_set():
                 elapsed = time.monotonic() - t0
                 if elapsed >= duration:
                     break
+                if elapsed >= next_state:
+                    publish_state(elapsed)
+                    next_state = elapsed + 1.0
                 if "router" in supervisor.poll():  # the main thread: see the supervisor on parent death
                     reconnect.started()
                 reconnect.poll(board)
@@ -536,6 +571,8 @@ def up(opts: LaunchOptions) -> int:  # noqa: C901 - the run's life in order: sta
             if live is not None:
                 live.stop()
     finally:
+        if registration is not None:
+            registration.close()
         supervisor.poll(start=False)
         final = board.snapshot()
         dead_at_stop = sorted(

@@ -30,14 +30,14 @@ from typing import Any
 import msgspec
 import zenoh
 
-from phalanx.build import build_keeper, build_player
+from phalanx.build import build_file_player, build_keeper, build_player
 from phalanx.clock import WallClock
 from phalanx.errors import InputError, RunError
 from phalanx.loop import Loop, run_loops
 from phalanx.network.model import with_network
 from phalanx.operator.commands import OperatorModel, ScriptTimeline, ShapeMotion, within_limits
 from phalanx.operator.confirm import FleetWatch
-from phalanx.operator.keeper import RESTART_HOLD, CommandKeeper, OperatorLink, ScriptPlayer, describe
+from phalanx.operator.keeper import RESTART_HOLD, CommandKeeper, OperatorLink, describe
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.logins import SessionCensus
@@ -112,7 +112,10 @@ def with_fleet(
     """
     c = target
     if c.credentials is None:
-        raise InputError("--credentials (or PHALANX_CREDENTIALS) is required: the operator's file in the run directory")
+        raise InputError(
+            "--credentials FILE is required (after the verb, before it, or as PHALANX_CREDENTIALS): "
+            "the operator's file in the run directory, <run dir>/credentials/operator.json"
+        )
     creds = load_credentials(c.credentials)
     if creds.user != OPERATOR:
         raise InputError(
@@ -335,7 +338,7 @@ def play_script(
     start_after_s: float = 0.0,
 ) -> int:
     """Publish each change of a timed script at its time [s since start]; returns changes sent."""
-    player = ScriptPlayer(link, steps, clock, start_after_s=start_after_s)
+    player = build_file_player(link, steps, clock, start_after_s=start_after_s)
     run_loops([player], clock.timebase, stop=stop_event)
     return player.sent
 
