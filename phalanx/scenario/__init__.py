@@ -12,6 +12,8 @@ a robot importing its config loads nothing else):
 
 - ``base``: the Struct every table derives from, and the small types they share.
 - ``limits``: ``[limits]``, how fast the operator may move the shape (the file and every robot hold it).
+- ``port``: ``[port]``, where the agents' scans come from and their velocity goes (the world, ROS 2,
+  serial devices; the file and every robot hold it).
 - ``schema``: every other table of a scenario file as written (``ScenarioFile``) and the resolved
   ``Scenario``, with its JSON form.
 - ``agent_config``: ``AgentConfig`` and ``agent_config(scenario, id)``, all a robot may know; the

@@ -325,6 +325,7 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:  # noqa:
         estimates=[(bool(a), bool(b)) for a, b in est],
         source=source,
         recording_epoch_s=float(scn.recording_epoch_s),
+        port=scn.port,
         network=_seeded_network(scn),
     )
 
