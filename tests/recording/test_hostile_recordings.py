@@ -1,4 +1,4 @@
-"""Files can't take the tools down: hostile and mutated recordings through report, recover and view.
+"""Files can't take the tools down: hostile and mutated recordings through report, recover, info and view.
 
 Red-team findings: a 136 KB MCAP with one 1.5 GiB chunk took ``report``, ``recover`` and
 ``view`` to 3.2 GB RSS; deep JSON crashed ``report`` and ``view`` (RecursionError); a log time of
@@ -38,7 +38,7 @@ def base_recording(tmp_path_factory) -> bytes:
 
 
 def _tools_survive(path: Path, tmp: Path) -> dict[str, int]:
-    """Run report, recover and a replay on ``path``; return each CLI's exit status. Fails on any
+    """Run report, recover, info and a replay on ``path``; return each CLI's exit status. Fails on any
     traceback (an exception that is not the CLI's own exit) or an exit status other than 0/1/2."""
     runner = CliRunner()
     out: dict[str, int] = {}
@@ -46,6 +46,8 @@ def _tools_survive(path: Path, tmp: Path) -> dict[str, int]:
         "report": ["report", str(path)],
         "report-json": ["report", str(path), "--json"],
         "recover": ["recover", str(path), str(tmp / "recovered.mcap"), "--force"],
+        "info": ["info", str(path)],
+        "info-json": ["info", str(path), "--json"],
     }.items():
         res = runner.invoke(app, argv)
         assert res.exception is None or isinstance(res.exception, SystemExit), (
@@ -122,7 +124,7 @@ def test_reading_a_chunk_bomb_stays_within_the_memory_bound(verb, tmp_path):
     assert rss_mb < 400, f"peak RSS {rss_mb:.0f} MB (the chunk was decompressed?)"
 
 
-def test_mutated_recordings_never_take_report_recover_or_view_down(base_recording, tmp_path):
+def test_mutated_recordings_never_take_report_recover_info_or_view_down(base_recording, tmp_path):
     rng = np.random.default_rng(18)
     seen: dict[str, int] = {}
     for name, data in mutations(base_recording, rng, FUZZ_CASES):
