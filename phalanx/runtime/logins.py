@@ -54,6 +54,7 @@ import logging
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -143,6 +144,29 @@ class SessionCensus:
         return None
 
 
+class PollThread:
+    """Calls ``poll()`` every ``interval_s`` [s] on a daemon thread named ``name`` until
+    :meth:`stop`; an error is logged as ``router <what> error``, never raised (an observer must
+    never take the router down)."""
+
+    def __init__(self, poll: Callable[[], None], interval_s: float, name: str, what: str):
+        self._poll, self._interval_s, self._what = poll, interval_s, what
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._interval_s):
+            try:
+                self._poll()
+            except Exception:  # noqa: BLE001 - an observer must never take the router down
+                log.exception("router %s error", self._what)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
 class SessionWatch:
     """Every client transport session at this router, named by its bound session id or its token.
 
@@ -180,10 +204,8 @@ class SessionWatch:
         self._by_user: dict[str, set[str]] = {}
         self._user_of_zid: dict[str, str] = {}
         """zid -> the router's liveliness token announcing that unidentified session."""
-        self._stop = threading.Event()
         self._listener = session.info.declare_transport_events_listener(self._on_transport, history=True)
-        self._thread = threading.Thread(target=self._run, name="session-watch", daemon=True)
-        self._thread.start()
+        self._poller = PollThread(self.poll, interval_s, "session-watch", "session watch")
 
     def _link(self, zid: str) -> tuple[str, str | None]:
         """The remote address of session ``zid``'s link and its certificate's common name (TLS)."""
@@ -289,16 +311,8 @@ class SessionWatch:
         with self._lock:
             return dict(self._unidentified)
 
-    def _run(self) -> None:
-        while not self._stop.wait(self.interval_s):
-            try:
-                self.poll()
-            except Exception:  # noqa: BLE001 - an observer must never take the router down
-                log.exception("router session watch error")
-
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
+        self._poller.stop()
         self._listener.undeclare()
         with self._lock:
             tokens, self._tokens = list(self._tokens.values()), {}
@@ -411,12 +425,10 @@ class FailedLoginWatch:
         self._window_start: float | None = None
         self._last_poll: float | None = None
         self._pending = 0
-        self._stop = threading.Event()
         self._before = {(_expand_v6(ip), port) for ip, port in tcp_connections(self.ports, proc_net)}
         """Connections that predate the router (TIME_WAIT of an earlier one): never judged."""
         self._listener = session.info.declare_link_events_listener(self._on_link, history=True)
-        self._thread = threading.Thread(target=self._run, name="failed-logins", daemon=True)
-        self._thread.start()
+        self._poller = PollThread(self.poll, interval_s, "failed-logins", "failed-login watch")
 
     def _on_link(self, event) -> None:
         ep = _locator_endpoint(event.link.dst)
@@ -491,15 +503,7 @@ class FailedLoginWatch:
         self._window.clear()
         self._window_start = now
 
-    def _run(self) -> None:
-        while not self._stop.wait(self.interval_s):
-            try:
-                self.poll()
-            except Exception:  # noqa: BLE001 - an observer must never take the router down
-                log.exception("router failed-login watch error")
-
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
+        self._poller.stop()
         self._listener.undeclare()
         self._summarise(time.monotonic() if self._last_poll is None else self._last_poll)
