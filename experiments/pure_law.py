@@ -45,10 +45,19 @@ def drift_velocity(
     (n,) [m] (exact geometry, no noise, no friction); integrated from the desired shape for
     ``duration_s`` [s], after which every robot moves at the same velocity, returned here.
     """
+    offsets = biased_edges(shape.edges, np.zeros((len(shape.edges), 2), dtype=bool), np.asarray(bias, dtype=float))
+    return offsets_drift_velocity(shape, offsets.offsets, kappa, dt, duration_s)
+
+
+def offsets_drift_velocity(
+    shape, offsets: np.ndarray, kappa: float = 1.0, dt: float = 0.05, duration_s: float = 300.0
+) -> np.ndarray:
+    """:func:`drift_velocity` for what each end of each edge adds to its reading, ``offsets`` (m, 2)
+    [m] (tail, head): a robot's bias is the same on all its edges, a mean error of its perception
+    (e.g. spikes) need not be."""
     from phalanx.core import control
 
     e = shape.edges
-    offsets = biased_edges(e, np.zeros((len(e), 2), dtype=bool), np.asarray(bias, dtype=float)).offsets
     p = shape.positions.copy()
     for _ in range(int(duration_s / dt)):
         p = p + dt * control.stacked_velocity(e, p, shape.distances, kappa=kappa, range_offsets=offsets)

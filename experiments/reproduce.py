@@ -35,7 +35,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from pure_law import drift_velocity
+from pure_law import drift_velocity, offsets_drift_velocity
 
 from phalanx.analysis.report import compute_report, shape_errors
 from phalanx.core import shapes
@@ -148,12 +148,12 @@ def _angle_deg(moved: np.ndarray, pure_shape: np.ndarray, turn_rad: float) -> fl
     return math.degrees(math.acos(max(-1.0, min(1.0, cos))))
 
 
-def run_many(jobs: list[tuple[Path, list[str], int]], tmp: Path, workers: int) -> list[dict]:
-    """:func:`run` for each ``(path, overrides, seed)``, on ``workers`` processes (1: in this one)."""
+def run_many(jobs: list[tuple[Path, list[str], int]], tmp: Path, workers: int, measure=run) -> list[dict]:
+    """``measure`` (:func:`run`) for each ``(path, overrides, seed)``, on ``workers`` processes (1: in this one)."""
     if workers <= 1:
-        return [run(path, overrides, seed, tmp) for path, overrides, seed in jobs]
+        return [measure(path, overrides, seed, tmp) for path, overrides, seed in jobs]
     with ProcessPoolExecutor(workers) as pool:
-        futures = [pool.submit(run, path, overrides, seed, tmp) for path, overrides, seed in jobs]
+        futures = [pool.submit(measure, path, overrides, seed, tmp) for path, overrides, seed in jobs]
         return [f.result() for f in futures]
 
 
@@ -268,27 +268,32 @@ default on the dead-zone base only (the PI base's own loop executes slow command
 
 BASE_RUNS = {"uncalibrated": (UNCAL, []), "zero biases": (UNCAL, NO_BIAS), "calibrated": (CAL, LONG)}
 
+SWEEP_KI_PER_S = (2.5, 10.0)
+SWEEP_KINETIC_M_S = (0.005, 0.013)
 BASE_SWEEP = [
-    ("ki 2.5/s", ["world.pi.ki_per_s=2.5"]),
-    ("ki 10/s", ["world.pi.ki_per_s=10.0"]),
-    ("kp 0.2", ["world.pi.kp=0.2"]),
-    ("kp 1", ["world.pi.kp=1.0"]),
-    ("kinetic 0.5 cm/s", ["world.friction_kinetic_m_s=0.005"]),
-    ("kinetic 1.3 cm/s", ["world.friction_kinetic_m_s=0.013"]),
     (
-        "Stribeck 1.5 -> 0.3 cm/s, 5 mm/s wide",
-        ["world.friction_kinetic_m_s=0.003", "world.pi.stribeck_speed_m_s=0.005"],
-    ),
+        f"ki {ki:g}/s, kinetic {kinetic * 100:g} cm/s",
+        [f"world.pi.ki_per_s={ki}", f"world.friction_kinetic_m_s={kinetic}"],
+    )
+    for ki in SWEEP_KI_PER_S
+    for kinetic in SWEEP_KINETIC_M_S
 ]
-"""The base sweep's variants of the PI base (paper profile), each away from the examples' defaults
-(kp 0.5, ki 5/s, kinetic 1 cm/s, no Stribeck curve) in one parameter."""
+"""The base sweep's variants of the PI base (paper profile): the integral gain at half and twice the
+examples' 5/s against the floor's kinetic friction at 0.5 and 1.3 cm/s (the examples' 1 cm/s; the
+bases part's row is the centre), the breakaway (1.5 cm/s), kp (0.5) and the motor (0.1 s) kept."""
 
 
 def _base_header() -> None:
     print(
         f"{'base, profile':46s} {'run':13s} {'moved [cm]':>12s} {'angle* [deg]':>13s} {'wander** [cm]':>14s} "
-        f"{'rate***':>14s} {'|mu err| 30 s [mm]':>19s} {'|mu err| end [mm]':>18s}"
+        f"{'rate***':>20s} {'|mu err| 30 s [mm]':>19s} {'|mu err| end [mm]':>18s}"
     )
+
+
+def fmt_range(values) -> str:
+    """Median (smallest-largest) of the values that are not None; n/a if none."""
+    vals = [v for v in values if v is not None]
+    return f"{np.median(vals):.3g} ({min(vals):.3g}-{max(vals):.3g})" if vals else "n/a"
 
 
 def _base_row(label: str, run_label: str, rows: list[dict]) -> None:
@@ -296,7 +301,8 @@ def _base_row(label: str, run_label: str, rows: list[dict]) -> None:
     rate = [r["speed"] / r["pure"] if r["pure"] and r["speed"] is not None else None for r in rows]
     print(
         f"{label:46s} {run_label:13s} {fmt(col('total'), 100):>12s} {fmt(col('angle')):>13s} "
-        f"{fmt(col('wander'), 100):>14s} {fmt(rate):>14s} {fmt(col('mu'), 1000):>19s} {fmt(col('mu_final'), 1000):>18s}",
+        f"{fmt(col('wander'), 100):>14s} {fmt_range(rate):>20s} {fmt(col('mu'), 1000):>19s} "
+        f"{fmt(col('mu_final'), 1000):>18s}",
         flush=True,
     )
 
@@ -305,7 +311,7 @@ def _base_footer() -> None:
     print(
         "* between the centroid's displacement and the pure law's drift; ** largest centroid displacement after "
         "t = 30 s (the report's centroid_wander_m);\n*** centroid speed from t = 100 s to the end over the pure "
-        "law's (3.317 mm/s; n/a at zero biases); |mu err|: max over edges, the estimate averaged over the last 30 s "
+        "law's (3.317 mm/s; n/a at zero biases), median (slowest-fastest seed); |mu err|: max over edges, the estimate averaged over the last 30 s "
         "and its final value"
     )
 
@@ -331,23 +337,95 @@ def bases_part(seeds: range, tmp: Path, workers: int = 1) -> None:
         ("dead-zone base, phalanx profile (compensator)", DEADZONE),
     ):
         rows = run_many([(EXAMPLES / UNCAL, IDEAL + overrides, s_) for s_ in seeds], tmp, workers)
-        rate = [r["speed"] / r["pure"] for r in rows]
-        print(f"  {label:46s} {np.median(rate):.4f} ({min(rate):.4f}-{max(rate):.4f})", flush=True)
+        print(f"  {label:46s} {fmt_range([r['speed'] / r['pure'] for r in rows])}", flush=True)
 
 
-def base_sweep_part(seeds: range, tmp: Path, workers: int = 1) -> None:
-    """The paper profile on the PI base with its gain and the floor's kinetic friction moved."""
+def base_sweep_part(seeds: range, tmp: Path, workers: int = 1, duration_s: float = 300.0) -> None:
+    """The paper profile on the PI base with its integral gain and the floor's kinetic friction moved
+    (BASE_SWEEP), each run ``duration_s`` [s] long (the uncalibrated rate is measured from t = 100 s)."""
     print(
-        f"The paper profile on the PI base, one parameter moved: median (worst) over seeds {seeds.start}.."
-        f"{seeds.stop - 1}, LIDAR, 300 s"
+        f"The paper profile on the PI base, its integral gain and the floor's kinetic friction moved: median (worst) "
+        f"over seeds {seeds.start}..{seeds.stop - 1}, LIDAR, {duration_s:g} s"
     )
     _base_header()
     for label, overrides in BASE_SWEEP:
         for run_label in ("uncalibrated", "calibrated"):
             name, extra = BASE_RUNS[run_label]
-            rows = run_many([(EXAMPLES / name, PAPER + overrides + extra, s_) for s_ in seeds], tmp, workers)
+            jobs = [(EXAMPLES / name, PAPER + overrides + extra + [f"duration_s={duration_s}"], s_) for s_ in seeds]
+            rows = run_many(jobs, tmp, workers)
             _base_row(label, run_label, rows)
     _base_footer()
+
+
+HELD = [
+    "world.base='deadzone'",
+    "world.friction_deadzone_m_s=0.9",
+    "world.friction_kinetic_m_s=0.9",
+    "randomize.position_spread_m=0",
+    "duration_s=120",
+]
+"""The square held still on the desired shape (a floor that holds every command under 0.9 m/s), so that
+every reading can be compared with the true distance."""
+
+SPIKE_PROBABILITIES = (0.02, 0.002, 0.0)
+"""The spikes part's chance that a beam crossing a neighbour's chassis hits it: the examples' before
+the spikes were measured, the examples' now, none."""
+
+
+def reading_offsets(path: Path, overrides: list[str], seed: int, tmp: Path) -> dict:
+    """The mean error of every robot's reading of every neighbour on the held-still square (zero biases).
+
+    Returns ``offsets`` (m, 2) [m] (what the tail and the head of each edge add to their reading
+    on average), ``spiked`` the largest share of one robot's readings of one neighbour that are
+    over 1 cm short, and ``drift`` [m/s] the speed of the pure law with these offsets as the only
+    error (every robot controlling every edge).
+    """
+    scn = load_scenario(path, overrides + HELD + NO_BIAS + [f"seed={seed}"])
+    out = tmp / f"held-{path.stem}-{seed}.mcap"
+    run_lockstep(scn, None, out)
+    rec = read_recording(out)
+    out.unlink()
+    truth = rec.truth.positions[-1]
+    mean: dict[tuple[int, int], float] = {}
+    spiked = 0.0
+    for i, tel in rec.telemetry.items():
+        for n, j in enumerate(tel.neighbors):
+            r = tel.ranges[:, n]
+            r = r[np.isfinite(r) & (tel.t > 2.0)]
+            err = r - np.linalg.norm(truth[i - 1] - truth[j - 1])
+            mean[(i, j)] = float(err.mean())
+            spiked = max(spiked, float(np.mean(err < -0.01)))
+    square = shapes.square()
+    offsets = np.array([[mean[(a + 1, b + 1)], mean[(b + 1, a + 1)]] for a, b in square.edges])
+    drift = float(np.linalg.norm(offsets_drift_velocity(square, offsets)))
+    return dict(offsets=offsets, spiked=spiked, drift=drift)
+
+
+def spikes_part(seeds: range, tmp: Path, workers: int = 1) -> None:
+    """What the paper profile's readings add to the true distance on a square held still: per edge end,
+    the spikes' mean is a bias of its own, and the pure law drifts with it as with the sensors'."""
+    print(
+        f"The paper profile's readings on the square held still (zero biases, 120 s): median (worst) over seeds "
+        f"{seeds.start}..{seeds.stop - 1}"
+    )
+    print(
+        f"{'chance a beam over a chassis hits it':38s} {'spiked readings* [%]':>21s} {'largest mean error** [mm]':>26s} "
+        f"{'pure-law drift*** [cm in 300 s]':>32s}"
+    )
+    for p in SPIKE_PROBABILITIES:
+        overrides = PAPER + [f"world.lidar.outlier_probability={p}"]
+        rows = run_many([(EXAMPLES / UNCAL, overrides, s_) for s_ in seeds], tmp, workers, reading_offsets)
+        largest = [float(np.abs(r["offsets"]).max()) for r in rows]
+        print(
+            f"{p:<38g} {fmt([r['spiked'] for r in rows], 100):>21s} {fmt(largest, 1000):>26s} "
+            f"{fmt([r['drift'] for r in rows], 300 * 100):>32s}",
+            flush=True,
+        )
+    print(
+        "* the largest share, over robots and neighbours, of one robot's readings of one neighbour that are over 1 cm "
+        "short;\n** the largest, over robots and neighbours, mean reading minus the true distance; *** the pure law's "
+        "drift with these mean errors as the only error, over 300 s"
+    )
 
 
 REGIME_B4_M = 0.0135
@@ -435,10 +513,11 @@ def main() -> None:
     ap.add_argument(
         "--part",
         default="all",
-        choices=["biases", "bases", "base-sweep", "paper", "regime", "friction", "phase", "motion", "all"],
+        choices=["biases", "spikes", "bases", "base-sweep", "paper", "regime", "friction", "phase", "motion", "all"],
     )
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--jobs", type=int, default=1, help="runs at once, each in a process of its own (bases parts)")
+    ap.add_argument("--duration", type=float, default=300.0, help="seconds per run of the base-sweep part (over 100)")
     args = ap.parse_args()
     seeds = range(1, args.seeds + 1)
     with tempfile.TemporaryDirectory() as d:
@@ -454,10 +533,12 @@ def main() -> None:
             if args.part in (part, "all"):
                 fn(seeds, tmp)
                 print()
-        for part, base_fn in (("bases", bases_part), ("base-sweep", base_sweep_part)):
+        for part, base_fn in (("spikes", spikes_part), ("bases", bases_part)):
             if args.part in (part, "all"):
                 base_fn(seeds, tmp, args.jobs)
                 print()
+        if args.part in ("base-sweep", "all"):
+            base_sweep_part(seeds, tmp, args.jobs, args.duration)
 
 
 if __name__ == "__main__":

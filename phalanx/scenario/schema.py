@@ -208,7 +208,12 @@ class LidarSpec(Spec, frozen=True):
     outlier_probability: Annotated[
         float,
         Meta(
-            ge=0, le=1, description=("chance that a beam crossing a neighbour's chassis hits it (the paper's spikes)")
+            ge=0,
+            le=1,
+            description=(
+                "chance that a beam crossing a neighbour's chassis hits it (the spikes); their mean acts as a bias of "
+                "its own, the paper examples set 0.002 (docs/REPRODUCTION.md)"
+            ),
         ),
     ] = 0.02
 
