@@ -401,6 +401,18 @@ def commanded_centroid_motion(recording: Recording) -> tuple[np.ndarray, np.ndar
     return velocity, omega, displacement
 
 
+def _slope(t: np.ndarray, y: np.ndarray) -> float | None:
+    """Least-squares slope of y over t, centred so absolute clock times cost no precision.
+
+    None when the times don't spread (one instant repeated): no rate can be read from them.
+    """
+    dt = t - t.mean()
+    spread = float(dt @ dt)
+    if spread <= 0.0:
+        return None
+    return float(dt @ (y - y.mean())) / spread
+
+
 def _operator_following(
     recording: Recording, scenario: Scenario, transient_s: float, ok: np.ndarray
 ) -> list[OperatorSegment]:
@@ -427,7 +439,7 @@ def _operator_following(
                 world_cmd = np.einsum("tij,j->ti", Q[sel], v_cmd)
                 speed = float(np.linalg.norm(vc[sel], axis=1).mean())
                 err = float(np.linalg.norm(vc[sel] - world_cmd, axis=1).mean())
-                omega = float(np.polyfit(truth.t[sel], angle[sel], 1)[0])
+                omega = _slope(truth.t[sel], angle[sel])
         out.append(
             OperatorSegment(
                 seq=int(seq),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -289,3 +290,16 @@ def test_report_needs_scenario_and_truth(tmp_path):
     rec, _ = _read(tmp_path, name="r.mcap")
     with pytest.raises(InputError, match="window_s"):
         compute_report(rec, window_s=0)
+
+
+def test_segment_rotation_rate_keeps_precision_at_absolute_clock_times() -> None:
+    """A rate fitted over epoch-sized times equals the fit over times from zero; no RankWarning."""
+    from phalanx.analysis.report import _slope
+
+    rng = np.random.default_rng(1)
+    t = 1.7e9 + np.sort(rng.uniform(0.0, 30.0, 200))
+    angle = 0.05 * (t - t[0]) + rng.normal(0.0, 1e-3, t.size)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _slope(t, angle) == pytest.approx(np.polyfit(t - t[0], angle, 1)[0], rel=1e-9)
+    assert _slope(np.full(3, 5.0), np.arange(3.0)) is None
