@@ -2,9 +2,11 @@
 
 Conventions: every array is split into x and y components [m; world frame]. A ray starts at
 its sensor position ``(ox, oy)`` and points along the unit vector ``(dx, dy)``. The obstacle
-primitives take rays as rows and shapes as columns; a sweep (:func:`cast_sweep`) takes the
-other robots as rows ``j`` and its beams as columns ``b``, each beam with the poses of its own
-time, so one call casts a whole sweep.
+primitives take rays as rows and shapes as columns; a sweep (:func:`cast_pairs`) takes the
+(beam, robot) pairs that can hit, each robot at the pose of its beam's time, so one call casts
+a whole sweep. Which pairs can hit is decided by :func:`range_cut` (robots beyond it cannot change
+a reading) and :func:`beam_windows` (the beams that can enter a disc about a robot), so a
+sweep's cost grows with the robots within range, not with the fleet.
 
 What a beam can hit:
 
@@ -179,29 +181,6 @@ def obstacle_ranges(ox: ArrayLike, oy: ArrayLike, dx: ArrayLike, dy: ArrayLike, 
 # ---------------------------------------------------------------- the LIDAR
 
 
-@dataclass(frozen=True, eq=False)
-class SweepGeometry:
-    """Direction-only terms of one robot's sweep against m other robots, fixed by the headings.
-
-    ``beam_dx, beam_dy`` (b,) unit beam directions [world frame], ``dx, dy`` (m, b) the same
-    repeated for each target; ``ux, uy`` (m, b) the targets' heading unit vectors (repeated
-    along the beams); ``mid_x, mid_y`` (m, b) the slab factors ``-1 / e`` of each beam's direction
-    ``e`` in each target's chassis frame; ``half_x, half_y`` (m, b) the chassis half extents
-    over ``|e|`` (how long the beam takes to cross each slab) [m].
-    """
-
-    beam_dx: np.ndarray
-    beam_dy: np.ndarray
-    dx: np.ndarray
-    dy: np.ndarray
-    ux: np.ndarray
-    uy: np.ndarray
-    mid_x: np.ndarray
-    mid_y: np.ndarray
-    half_x: np.ndarray
-    half_y: np.ndarray
-
-
 def beam_angles(heading: float, beams: int) -> np.ndarray:
     """World-frame angles (b,) [rad] of a sweep's beams: ``heading + b * 2 pi / beams``."""
     if beams < 1:
@@ -209,77 +188,121 @@ def beam_angles(heading: float, beams: int) -> np.ndarray:
     return heading + (2.0 * math.pi / beams) * np.arange(beams)
 
 
-def sweep_geometry(heading: float, beams: int, target_headings: ArrayLike, body: BodySpec) -> SweepGeometry:
-    """The :class:`SweepGeometry` of a sensor with ``heading`` [rad] against targets' headings (m,) [rad]."""
-    ang = beam_angles(heading, beams)
-    dx, dy = np.cos(ang), np.sin(ang)
-    th = np.asarray(target_headings, dtype=float).reshape(-1, 1)
-    ux, uy = np.cos(th), np.sin(th)
-    ex = dx[None, :] * ux + dy[None, :] * uy
-    ey = dy[None, :] * ux - dx[None, :] * uy
-    ex = np.where(np.abs(ex) < _TINY, _TINY, ex)
-    ey = np.where(np.abs(ey) < _TINY, _TINY, ey)
-    full = ex.shape
-    dxm, dym, ux, uy = (np.broadcast_to(a, full).copy() for a in (dx, dy, ux, uy))
-    return SweepGeometry(
-        dx,
-        dy,
-        dxm,
-        dym,
-        ux,
-        uy,
-        -1.0 / ex,
-        -1.0 / ey,
-        0.5 * body.chassis_length_m / np.abs(ex),
-        0.5 * body.chassis_width_m / np.abs(ey),
-    )
+def chassis_reach(body: BodySpec) -> float:
+    """Distance [m] from a robot's sensor to the farthest corner of its chassis."""
+    return math.hypot(abs(body.chassis_offset_m) + 0.5 * body.chassis_length_m, 0.5 * body.chassis_width_m)
 
 
-def cast_sweep(
+def range_cut(normals: np.ndarray, scale_error: float, bias: float, lidar: LidarSpec) -> float:
+    """A true range [m] beyond which every beam of a sweep reads no return (0.0), or inf.
+
+    With the sweep's standard normals ``normals`` (b,) and its sensor's ``scale_error`` and
+    ``bias`` [m], :func:`measure` reads more than ``max_range_m`` for every true range beyond
+    it: ``r (1 + s) + bias + sigma(r) z`` grows with ``r`` at a rate of at least
+    ``1 + s - |z| noise_fraction`` for the most negative draw ``z`` (``sigma(r) <= noise_fraction r +
+    noise_floor_m``). Bodies farther than this cannot change the sweep's readings, so the caster
+    may leave them out. inf when the noise could outgrow the range (no such range).
+    """
+    z = max(0.0, -float(np.min(normals, initial=0.0)))
+    slope = 1.0 + float(scale_error) - z * lidar.noise_fraction
+    if slope <= 0.0:
+        return math.inf
+    cut = (lidar.max_range_m - float(bias) + z * lidar.noise_floor_m) / slope
+    return cut * (1.0 + 1e-9) + 1e-9  # beyond the rounding of measure()'s few operations
+
+
+def beam_windows(
+    ox: float, oy: float, heading: float, beams: int, tx: np.ndarray, ty: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The beams (b = 0..beams-1, at ``heading + b * 2 pi / beams`` [rad]) that can enter a disc
+    of ``radius`` [m] about each of k targets ``tx, ty`` (k,) [m; world frame] from ``ox, oy``.
+
+    Returns ``(lo, count)`` (k,): target t's beams are ``(lo[t] + 0..count[t]-1) % beams`` (a
+    conservative window, two beams wider on each side than the disc subtends; all beams when the
+    sensor is in the disc).
+    """
+    rx = np.asarray(tx, dtype=float) - ox
+    ry = np.asarray(ty, dtype=float) - oy
+    d = np.hypot(rx, ry)
+    inc = 2.0 * math.pi / beams
+    inside = d <= radius
+    half = np.arcsin(np.where(inside, 1.0, radius / np.where(inside, 1.0, d))) / inc + 2.0
+    centre = np.mod(np.arctan2(ry, rx) - heading, 2.0 * math.pi) / inc
+    lo = np.floor(centre - half).astype(np.int64)
+    count = np.minimum(np.ceil(centre + half).astype(np.int64) - lo + 1, beams)
+    count = np.where(inside, beams, count)
+    lo = np.where(inside, 0, lo)
+    return np.mod(lo, beams), count
+
+
+def expand_windows(lo: np.ndarray, count: np.ndarray, beams: int) -> tuple[np.ndarray, np.ndarray]:
+    """The (target, beam) pairs (K,), (K,) of :func:`beam_windows`' windows, target by target."""
+    total = int(count.sum())
+    offset = np.cumsum(count) - count
+    target = np.repeat(np.arange(len(count)), count)
+    beam = np.mod(np.repeat(lo - offset, count) + np.arange(total), beams)
+    return target, beam
+
+
+def cast_pairs(
     ox: np.ndarray,
     oy: np.ndarray,
-    px: np.ndarray,
-    py: np.ndarray,
-    geometry: SweepGeometry,
+    beam_dx: np.ndarray,
+    beam_dy: np.ndarray,
+    housing: tuple[np.ndarray, np.ndarray, np.ndarray],
+    chassis: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None,
     body: BodySpec,
     obstacles: Obstacles,
-    chassis_hit: np.ndarray | None = None,
 ) -> np.ndarray:
     """True ranges (b,) [m] of one sweep's b beams; inf where nothing is hit.
 
-    ``ox, oy`` (b,) the sensor's position at each beam's time and ``px, py`` (m, b) the other
-    robots' positions at those times [m; world frame] (the sensor's own robot is not among
-    them). ``chassis_hit`` (m, b) bool says whether beam b would return from robot j's chassis
-    if it crossed it first (draw it as ``rng.random((m, b)) < outlier_probability``); None means
-    never (beams always pass over the chassis).
+    ``ox, oy`` (b,) the sensor's position at each beam's time, ``beam_dx, beam_dy`` (b,) the
+    beams' unit directions [world frame]. Each test is a (beam, robot) pair, the robot's position
+    taken at that beam's time:
+
+    - ``housing = (beam, px, py)`` (K,): the beam against that robot's LIDAR housing (a circle of
+      ``sensor_radius_m``); pairs left out are beams that miss it;
+    - ``chassis = (beam, px, py, ux, uy)`` (Q,), with the robot's heading unit vector ``ux, uy``:
+      the beam against that robot's chassis footprint, for the pairs drawn to return from a
+      chassis it crosses first (the caller's draw ``< outlier_probability``); None: none.
+
+    Every pair's arithmetic is elementwise, so a pair gives the same bits whichever other pairs
+    are cast beside it.
     """
-    g = geometry
-    wx = px - ox
-    wy = py - oy
-    along = wx * g.dx + wy * g.dy
-    across = wx * g.dy - wy * g.dx
-    r = body.sensor_radius_m
-    disc = r * r - across * across
-    near = along - np.sqrt(np.maximum(disc, 0.0))
-    hit = np.where((disc >= 0.0) & (near > 0.0), near, np.inf)
-    if chassis_hit is not None:
-        # Only the (robot, beam) pairs drawn to return from a chassis need the slab test.
-        k = np.flatnonzero(chassis_hit)
-        if len(k):
-            kx, ky = wx.ravel()[k], wy.ravel()[k]
-            ux, uy = g.ux.ravel()[k], g.uy.ravel()[k]
-            # The sensor relative to the chassis centre (offset behind the robot's sensor), in the chassis frame.
-            cx = (body.chassis_offset_m - (kx * ux + ky * uy)) * g.mid_x.ravel()[k]
-            cy = (kx * uy - ky * ux) * g.mid_y.ravel()[k]
-            hx, hy = g.half_x.ravel()[k], g.half_y.ravel()[k]
-            t_in = np.maximum(cx - hx, cy - hy)
-            t_out = np.minimum(cx + hx, cy + hy)
-            flat = hit.ravel()
-            flat[k] = np.where((t_out >= t_in) & (t_in > 0.0), np.minimum(flat[k], t_in), flat[k])
-    best = hit.min(axis=0, initial=np.inf)
+    b = len(ox)
+    best = np.full(b, np.inf)
+    beam, px, py = housing
+    if len(beam):
+        dx, dy = beam_dx[beam], beam_dy[beam]
+        wx = px - ox[beam]
+        wy = py - oy[beam]
+        along = wx * dx + wy * dy
+        across = wx * dy - wy * dx
+        r = body.sensor_radius_m
+        disc = r * r - across * across
+        near = along - np.sqrt(np.maximum(disc, 0.0))
+        np.minimum.at(best, beam, np.where((disc >= 0.0) & (near > 0.0), near, np.inf))
+    if chassis is not None and len(chassis[0]):
+        beam, px, py, ux, uy = chassis
+        dx, dy = beam_dx[beam], beam_dy[beam]
+        kx = px - ox[beam]
+        ky = py - oy[beam]
+        # each beam's direction in the chassis frame (guarded against a beam along an axis)
+        ex = dx * ux + dy * uy
+        ey = dy * ux - dx * uy
+        ex = np.where(np.abs(ex) < _TINY, _TINY, ex)
+        ey = np.where(np.abs(ey) < _TINY, _TINY, ey)
+        hx = 0.5 * body.chassis_length_m / np.abs(ex)
+        hy = 0.5 * body.chassis_width_m / np.abs(ey)
+        # The sensor relative to the chassis centre (offset behind the robot's sensor), in the chassis frame.
+        cx = (body.chassis_offset_m - (kx * ux + ky * uy)) * (-1.0 / ex)
+        cy = (kx * uy - ky * ux) * (-1.0 / ey)
+        t_in = np.maximum(cx - hx, cy - hy)
+        t_out = np.minimum(cx + hx, cy + hy)
+        np.minimum.at(best, beam, np.where((t_out >= t_in) & (t_in > 0.0), t_in, np.inf))
     if not obstacles.empty:
-        best = np.minimum(best, obstacle_ranges(ox, oy, g.beam_dx, g.beam_dy, obstacles))
-    return np.asarray(best, dtype=float)
+        best = np.minimum(best, obstacle_ranges(ox, oy, beam_dx, beam_dy, obstacles))
+    return best
 
 
 def measure(

@@ -91,6 +91,7 @@ class World:
         kinetic = w.friction_kinetic_m_s
         self._kinetic = self._deadzone if kinetic is None else min(float(kinetic), self._deadzone)
         self._ideal = scenario.sensor == "ideal"
+        self._spikes = w.lidar.outlier_probability > 0.0
         n = len(ids)
         self._n = n
         self._ids = ids
@@ -101,6 +102,7 @@ class World:
         self._bias = np.array([r.range_bias_m for r in robots], dtype=float)
         self._neighbors = [list(r.neighbors) for r in robots]
         self._neighbor_index = [np.asarray(r.neighbors, dtype=np.int64) - 1 for r in robots]
+        self._sensed = [np.concatenate([[k], nb]) for k, nb in enumerate(self._neighbor_index)]
         self._obstacles = lid.obstacles_from_spec(scenario.obstacles)
 
         self._motion = kin.Motion.at_rest([r.position_m for r in robots])
@@ -137,9 +139,12 @@ class World:
         self._stamps = [self._sweep_stamp(i) for i in range(n)]
         self._next_stamp = min(self._stamps)
         self._others = [np.array([j for j in range(n) if j != i], dtype=np.int64) for i in range(n)]
-        self._geometry = [
-            lid.sweep_geometry(self._headings[i], beams, self._headings[self._others[i]], self._body) for i in range(n)
-        ]
+        angles = [lid.beam_angles(h, beams) for h in self._headings]
+        self._beam_dx = [np.cos(a) for a in angles]
+        self._beam_dy = [np.sin(a) for a in angles]
+        # how far from a robot's sensor a beam can still hit that robot [m]: its housing, and its
+        # chassis when beams can return from one
+        self._reach = max(self._body.sensor_radius_m, lid.chassis_reach(self._body) if self._spikes else 0.0)
 
         # Pose history: the motion in force from each of the latest latches on. Latches fall on
         # distinct ticks, so ``keep`` of them cover more than a sweep; the buffer holds twice that
@@ -148,6 +153,9 @@ class World:
         self._keep = math.ceil(period * self._rate) + 4
         self._hist = np.zeros((6, n, 2 * self._keep))
         self._hist_start = np.full(2 * self._keep, np.inf)
+        # an upper bound of every robot's speed over each entry [m/s] (|vx| + |vy|; inf across a
+        # teleport): how far robots can move during a sweep, for the ray casting's culling
+        self._hist_speed = np.zeros(2 * self._keep)
         self._nhist = 0
         self._record(0.0)
         self._scenario_json: str | None = None
@@ -251,6 +259,7 @@ class World:
         self._motion = kin.Motion(np.full(self._n, t), m.anchor, m.velocity, m.stop)
         self._hist[:] = 0.0
         self._hist_start[:] = np.inf
+        self._hist_speed[:] = 0.0
         self._nhist = 0
         self._record(t)
         self._sweep = [max(0, math.ceil((t - self._phase[i]) / self._period - 1e-9)) for i in range(self._n)]
@@ -294,6 +303,7 @@ class World:
         self._wheel_state.velocity[i] = 0.0
         self._wheel_state.integral[i] = 0.0
         self._record(t)
+        self._hist_speed[self._nhist - 1] = np.inf  # a jump: no sweep across it is culled
 
     def next_scan_time(self) -> float:
         """World time [s] at which the next scan (of any robot) completes, after ``time``."""
@@ -398,6 +408,7 @@ class World:
         h[4, :, j : j + ticks] = starts
         h[5, :, j : j + ticks] = np.inf
         self._hist_start[j : j + ticks] = starts
+        self._hist_speed[j : j + ticks] = np.max(np.abs(vx) + np.abs(vy), axis=1)
         self._nhist = j + ticks
         self._motion = kin.Motion(
             np.full(self._n, starts[-1]),
@@ -414,6 +425,7 @@ class World:
             self._hist[:, :, :keep] = self._hist[:, :, self._nhist - keep : self._nhist]
             self._hist_start[:keep] = self._hist_start[self._nhist - keep : self._nhist]
             self._hist_start[keep:] = np.inf
+            self._hist_speed[:keep] = self._hist_speed[self._nhist - keep : self._nhist]
             self._nhist = keep
 
     def _record(self, t_latch: float) -> None:
@@ -428,26 +440,32 @@ class World:
         h[4, :, j] = m.start
         h[5, :, j] = m.stop
         self._hist_start[j] = t_latch
+        self._hist_speed[j] = float(np.max(np.abs(m.velocity[:, 0]) + np.abs(m.velocity[:, 1]), initial=0.0))
         self._nhist = j + 1
 
-    def _poses_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions x, y (n, r) [m; world frame] of every robot at sorted times ``t`` (r,)."""
+    def _segments(self, t: np.ndarray) -> np.ndarray:
+        """The pose history's entry (r,) in force at each of the sorted times ``t`` (r,) [s]."""
         newest = self._nhist - 1
         if t[0] >= self._hist_start[newest]:  # the whole sweep since the last latch
-            g = self._hist[:, :, newest, None]
-        else:
-            seg = np.searchsorted(self._hist_start, t, side="right") - 1
-            if seg[0] < 0:
-                raise RuntimeError(f"pose history starts at {self._hist_start[0]} s; time {t[0]} s is older")
-            g = self._hist.take(seg, axis=2)
+            return np.full(len(t), newest)
+        seg = np.searchsorted(self._hist_start, t, side="right") - 1
+        if seg[0] < 0:
+            raise RuntimeError(f"pose history starts at {self._hist_start[0]} s; time {t[0]} s is older")
+        return seg
+
+    def _track(self, robots: np.ndarray | int, seg: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions x, y [m; world frame] of ``robots`` at times ``t`` in history entries ``seg``
+        (all three broadcast together); elementwise, so a robot's position has the same bits
+        whichever others are computed beside it."""
+        g = self._hist[:, robots, seg]
         return kin.track(g[0], g[1], g[2], g[3], g[4], g[5], t)
 
-    def _pose_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Positions x, y (n,) [m; world frame] of every robot at one time ``t`` [s]."""
+    def _pose_at(self, t: float, robots: np.ndarray | slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Positions x, y (n,) [m; world frame] of every robot (or ``robots``) at one time ``t`` [s]."""
         j = int(np.searchsorted(self._hist_start, t, side="right")) - 1
         if j < 0:
             raise RuntimeError(f"pose history starts at {self._hist_start[0]} s; time {t} s is older")
-        g = self._hist[:, :, j]
+        g = self._hist[:, robots, j]
         return kin.track(g[0], g[1], g[2], g[3], g[4], g[5], t)
 
     # ---------------------------------------------------------------- sensors
@@ -474,16 +492,37 @@ class World:
         return self._seq[i]
 
     def _scan(self, stamp: float, i: int, sweep: int) -> Scan:
+        """Robot ``i``'s sweep ``sweep``: each beam cast at its own time against the robots that
+        can change its reading (:meth:`_within_range`), each of them only by the beams that can
+        reach it (:func:`lidar.beam_windows`)."""
         beams = self._beams
         t = self._phase[i] + (sweep * beams + self._beam_index) * self._beam_dt
-        px, py = self._poses_at(t)
-        p_out = self._lidar.outlier_probability
-        others = self._others[i]
+        seg = self._segments(t)
+        ox, oy = self._track(i, seg, t)
         normals = self._rng.standard_normal(beams)
-        chassis_hit = self._rng.random((len(others), beams)) < p_out if p_out > 0.0 else None
-        true = lid.cast_sweep(
-            px[i], py[i], px[others], py[others], self._geometry[i], self._body, self._obstacles, chassis_hit
-        )
+        cut = lid.range_cut(normals, self._scale[i], self._bias[i], self._lidar)
+        rows, mx, my, cx, cy = self._within_range(i, t, seg, cut)
+        targets = self._others[i][rows]
+        heading, body, dx, dy = self._headings_list[i], self._body, self._beam_dx[i], self._beam_dy[i]
+        # how far sensor and target can move from where they are at mid-sweep, together [m]
+        slack = float(self._hist_speed[seg[0] : seg[-1] + 1].max()) * (t[-1] - t[0])
+        lo, count = lid.beam_windows(cx, cy, heading, beams, mx, my, body.sensor_radius_m + slack)
+        k, beam = lid.expand_windows(lo, count, beams)
+        px, py = self._track(targets[k], seg[beam], t[beam])
+        housing = (beam, px, py)
+        chassis = None
+        if self._spikes:
+            # the spikes are drawn (robot, beam) for every other robot in order, as if each were
+            # cast; the rows of robots out of range are skipped, not drawn
+            drawn = self._draw_rows(len(self._others[i]), rows) < self._lidar.outlier_probability
+            lo, count = lid.beam_windows(cx, cy, heading, beams, mx, my, lid.chassis_reach(body) + slack)
+            k, beam = lid.expand_windows(lo, count, beams)
+            hit = drawn[k, beam]
+            k, beam = k[hit], beam[hit]
+            j = targets[k]
+            qx, qy = self._track(j, seg[beam], t[beam])
+            chassis = (beam, qx, qy, self._cos[j], self._sin[j])
+        true = lid.cast_pairs(ox, oy, dx, dy, housing, chassis, body, self._obstacles)
         ranges = lid.measure(true, self._scale[i], self._bias[i], self._lidar, normals)
         return Scan(
             robot=i + 1,
@@ -495,18 +534,69 @@ class World:
             ranges=pack_f32(ranges),
         )
 
+    def _within_range(
+        self, i: int, t: np.ndarray, seg: np.ndarray, cut: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+        """The other robots that can change robot ``i``'s sweep at beam times ``t`` (b,) (history
+        entries ``seg``), whose readings are no return beyond the true range ``cut`` [m].
+
+        Returns their rows in ``_others[i]`` (ascending), their positions x, y at mid-sweep and the
+        sensor's there [m; world frame]. A robot is left out when, at mid-sweep, it is farther
+        than ``cut`` plus its reach (:func:`lidar.chassis_reach`) plus how far the two can move
+        apart during the sweep (the history's speed bound): no beam can hit it short of ``cut``.
+        """
+        mid = 0.5 * (t[0] + t[-1])
+        x, y = self._pose_at(mid)
+        others = self._others[i]
+        mx, my = x[others], y[others]
+        cx, cy = float(x[i]), float(y[i])
+        slack = float(self._hist_speed[seg[0] : seg[-1] + 1].max()) * (t[-1] - t[0])
+        reach = cut + self._reach + slack
+        if not math.isfinite(reach):
+            return np.arange(len(others)), mx, my, cx, cy
+        rows = np.flatnonzero(np.hypot(mx - cx, my - cy) <= reach)
+        return rows, mx[rows], my[rows], cx, cy
+
+    def _draw_rows(self, total: int, rows: np.ndarray) -> np.ndarray:
+        """Uniform draws (len(rows), beams) of the given rows of a (total, beams) block, the rest
+        of the block skipped: the generator ends where drawing the whole block leaves it."""
+        beams = self._beams
+        if len(rows) == total:
+            return self._rng.random((total, beams))
+        out = np.empty((len(rows), beams))
+        breaks = np.flatnonzero(np.diff(rows) != 1) + 1
+        at = 0  # the block's row the generator stands at
+        for run in np.split(np.arange(len(rows)), breaks) if len(rows) else []:
+            first = int(rows[run[0]])
+            self._skip((first - at) * beams)
+            out[run[0] : run[-1] + 1] = self._rng.random((len(run), beams))
+            at = first + len(run)
+        self._skip((total - at) * beams)
+        return out
+
+    def _skip(self, draws: int) -> None:
+        """Move the generator on by ``draws`` uniform draws without making them (PCG64 jumps;
+        a generator that cannot is drawn and the draws dropped)."""
+        if draws <= 0:
+            return
+        advance = getattr(self._rng.bit_generator, "advance", None)
+        if advance is not None:
+            advance(draws)
+        else:
+            self._rng.random(draws)
+
     def _range_bearing(self, stamp: float, i: int, sweep: int) -> RangeBearing:
-        px, py = self._pose_at(stamp)
-        nb = self._neighbor_index[i]
-        k = len(nb)
+        k = len(self._neighbor_index[i])
+        # the robot and its neighbours only: row 0 is the robot
+        px, py = self._pose_at(stamp, self._sensed[i])
         range_normals = self._rng.standard_normal(k)
         bearing_normals = self._rng.standard_normal(k)
         ranges, bearings = lid.ideal(
-            px[i],
-            py[i],
+            px[0],
+            py[0],
             self._headings[i],
-            px[nb],
-            py[nb],
+            px[1:],
+            py[1:],
             self._scale[i],
             self._bias[i],
             self._lidar,

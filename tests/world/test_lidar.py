@@ -244,24 +244,21 @@ def test_moving_sensor_casts_from_where_it_was():
         assert ranges[b] == pytest.approx(circle_entry(o, b * scan.angle_increment, (0.0, 1.0), RADIUS), abs=2e-6)
 
 
-def test_cast_sweep_pure_function():
+def test_cast_pairs_pure_function():
     body = BodySpec()
-    geom = lid.sweep_geometry(0.0, 8, [0.0], body)
+    angles = lid.beam_angles(0.0, 8)
+    dx, dy = np.cos(angles), np.sin(angles)
     ox = np.zeros(8)
-    true = lid.cast_sweep(ox, ox, np.full((1, 8), 2.0), np.zeros((1, 8)), geom, body, lid.obstacles_from_spec([]))
+    beam = np.arange(8)
+    target = (np.full(8, 2.0), np.zeros(8))
+    none = lid.obstacles_from_spec([])
+    true = lid.cast_pairs(ox, ox, dx, dy, (beam, *target), None, body, none)
     assert true[0] == pytest.approx(2.0 - body.sensor_radius_m)
     assert np.all(np.isinf(true[1:]))
-    spikes = lid.cast_sweep(
-        ox,
-        ox,
-        np.full((1, 8), 2.0),
-        np.zeros((1, 8)),
-        geom,
-        body,
-        lid.obstacles_from_spec([]),
-        chassis_hit=np.ones((1, 8), bool),
-    )
+    heading = (np.ones(8), np.zeros(8))
+    spikes = lid.cast_pairs(ox, ox, dx, dy, (beam[:0], *(a[:0] for a in target)), (beam, *target, *heading), body, none)
     assert spikes[0] == pytest.approx(2.0 - body.chassis_offset_m - body.chassis_length_m / 2)
+    assert np.all(np.isinf(spikes[1:]))
     measured = lid.measure(np.array([1.0, np.inf, 0.1, 7.0]), 0.0, 0.0, LidarSpec(), np.zeros(4))
     np.testing.assert_array_equal(measured, [1.0, 0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="no length"):
