@@ -1,13 +1,15 @@
-"""Wall time of the world model alone on the paper's default scenario.
+"""CPU of the world loop alone, per robot, as the fleet grows; and the paper square's speed.
 
-Advances 300 simulated seconds (``--duration``) with every robot commanded to move slowly: each
-robot gets a new VelocityCommand every 0.2 s on its own phase, as its agent would send one, a
-truth sample is taken at ``world.truth_rate_hz``, and the world is advanced event by event
-(next command, truth sample or scan, whichever comes first), the way the lock-step simulator
-drives it. Runs the LIDAR and the ideal sensor and prints the wall
-time and the real-time factor of each.
+The world server (built as ``phalanx world`` and ``phalanx sim`` build it, publishing encoded
+scans and truth onto an in-memory bus) advances ``--duration`` simulated seconds with every robot
+commanded to move slowly: each robot sends a new VelocityCommand every 0.2 s on its own phase,
+as its agent would, the world stepped to each command's time, the way the lock-step simulator
+and the live world drive it. Fleets are the paper's square (4) and the lattice
+``phalanx up --agents N`` builds beyond. For each N and sensor it prints the world's CPU per
+simulated second (the share of a core the live world needs at that size), the same per robot,
+and the CPU per scan.
 
-    .venv/bin/python benchmarks/bench_world.py [--duration 300] [--repeat 3] [--profile]
+    .venv/bin/python benchmarks/bench_world.py [--agents 16 64 128 256] [--duration 10] [--repeat 1] [--profile]
 """
 
 from __future__ import annotations
@@ -18,74 +20,79 @@ import math
 import pstats
 import time
 
-import msgspec
-import numpy as np
-
-from phalanx.scenario.resolve import resolve
-from phalanx.scenario.schema import ScenarioFile
+from phalanx.build import build_world
+from phalanx.clock import SimClock, SimTimebase
+from phalanx.runtime.supervisor import fleet_size_overrides
+from phalanx.scenario.load import load_scenario
+from phalanx.scenario.schema import Scenario
+from phalanx.sim.bus import InMemoryBus
+from phalanx.wire import keys
+from phalanx.wire.codec import encode
 from phalanx.wire.messages import VelocityCommand
-from phalanx.world.model import World
 
+EXAMPLE = "paper_static_calibrated"
 COMMAND_PERIOD_S = 0.2
 SPEED_M_S = 0.03
 
 
-def run(sensor: str, duration_s: float) -> tuple[float, int, int]:
-    """Advance the paper scenario ``duration_s`` [s] with ``sensor``; returns (wall s, scans, advance calls)."""
-    scenario = resolve(msgspec.structs.replace(ScenarioFile(), sensor=sensor))
-    world = World(scenario, np.random.default_rng(scenario.seed))
+def fleet(agents: int, sensor: str) -> Scenario:
+    """The paper's square (4 robots) or the lattice ``phalanx up --agents N`` makes."""
+    overrides = [f'sensor="{sensor}"']
+    if agents == 4:
+        return load_scenario(EXAMPLE, overrides)
+    scenario = fleet_size_overrides(EXAMPLE, overrides, agents)[1]
+    assert isinstance(scenario, Scenario)
+    return scenario
+
+
+def run(scenario: Scenario, duration_s: float) -> tuple[float, int]:
+    """CPU seconds of ``duration_s`` [s] of the world loop under scripted commands, and the scans."""
+    server = build_world(scenario, InMemoryBus(), SimClock(SimTimebase()))
     n = scenario.n
     next_cmd = [r.tick_phase_s % COMMAND_PERIOD_S for r in scenario.robots]
-    truth_dt = 1.0 / scenario.world.truth_rate_hz
-    next_truth = 0.0
+    cmd_keys = [keys.cmd(scenario.fleet, i + 1) for i in range(n)]
     seq = [0] * n
-    scans = calls = 0
-    start = time.perf_counter()
-    while world.time < duration_s:
-        t_cmd = min(next_cmd)
-        until = min(t_cmd, next_truth, world.next_scan_time(), duration_s)
-        scans += len(world.advance(until))
-        calls += 1
-        if until == next_truth:
-            world.truth()
-            next_truth += truth_dt
-        if until == t_cmd:
-            i = next_cmd.index(t_cmd)
-            angle = 0.3 * until + i
-            seq[i] += 1
-            world.apply_command(
-                VelocityCommand(
-                    robot=i + 1, seq=seq[i], stamp=until, vx=SPEED_M_S * math.cos(angle), vy=SPEED_M_S * math.sin(angle)
-                )
-            )
-            next_cmd[i] += COMMAND_PERIOD_S
-    return time.perf_counter() - start, scans, calls
-
-
-def main(duration_s: float, repeat: int, profile: bool) -> None:
-    for sensor in ("lidar", "ideal"):
-        if profile:
-            prof = cProfile.Profile()
-            prof.enable()
-        walls = []
-        for _ in range(repeat):
-            wall, scans, calls = run(sensor, duration_s)
-            walls.append(wall)
-        if profile:
-            prof.disable()
-            pstats.Stats(prof).sort_stats("tottime").print_stats(15)
-        best = min(walls)
-        print(
-            f"{sensor:6s} {duration_s:.0f} s simulated in {best:.3f} s wall, best of {repeat} "
-            f"(median {sorted(walls)[len(walls) // 2]:.3f} s; real-time factor {duration_s / best:.0f}x; "
-            f"{scans} scans, {calls} advance calls, {1e6 * best / calls:.1f} us per call)"
+    start = time.process_time()
+    while (t := min(next_cmd)) <= duration_s:
+        server.step(t)
+        i = next_cmd.index(t)
+        angle = 0.3 * t + i
+        seq[i] += 1
+        cmd = VelocityCommand(
+            robot=i + 1, seq=seq[i], stamp=t, vx=SPEED_M_S * math.cos(angle), vy=SPEED_M_S * math.sin(angle)
         )
+        server.receive(cmd_keys[i], encode(cmd))
+        next_cmd[i] += COMMAND_PERIOD_S
+    server.step(duration_s)
+    return time.process_time() - start, server.stats.scans
+
+
+def main(agents: list[int], duration_s: float, repeat: int, profile: bool) -> None:
+    print(f"world loop alone, {duration_s:g} simulated s, best of {repeat} (CPU: user + system of this process)")
+    print("| N | sensor | world CPU (share of a core) | per robot | per scan |")
+    print("|---|---|---|---|---|")
+    for n in agents:
+        for sensor in ("lidar", "ideal"):
+            scenario = fleet(n, sensor)
+            prof = cProfile.Profile() if profile else None
+            if prof is not None:
+                prof.enable()
+            cpu, scans = min(run(scenario, duration_s) for _ in range(repeat))
+            if prof is not None:
+                prof.disable()
+                pstats.Stats(prof).sort_stats("tottime").print_stats(12)
+            share = cpu / duration_s
+            print(
+                f"| {n} | {sensor} | {100 * share:.1f} % | {100 * share / n:.3f} % | {1e6 * cpu / max(scans, 1):.0f} us |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=300.0, help="simulated time [s]")
-    parser.add_argument("--repeat", type=int, default=3, help="runs per sensor; the best wall time is reported")
-    parser.add_argument("--profile", action="store_true", help="print the top of a cProfile run")
+    parser.add_argument("--agents", type=int, nargs="+", default=[16, 64, 128, 256], help="fleet sizes")
+    parser.add_argument("--duration", type=float, default=10.0, help="simulated time [s]")
+    parser.add_argument("--repeat", type=int, default=1, help="runs per row; the least CPU is reported")
+    parser.add_argument("--profile", action="store_true", help="print the top of a cProfile run per row")
     args = parser.parse_args()
-    main(args.duration, max(1, args.repeat), args.profile)
+    main(args.agents, args.duration, max(1, args.repeat), args.profile)

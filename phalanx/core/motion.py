@@ -163,19 +163,36 @@ def motion_basis(edges: npt.ArrayLike, positions: npt.ArrayLike) -> MotionBasis:
     p = np.asarray(positions, dtype=float)
     n = len(p)
     e = as_edges(edges, n)
-    unit = np.eye(4)
-    fields = np.stack([shape_velocities(p, *unit[c]) for c in range(4)], axis=2)  # (n, 2, 4)
+    fields = _unit_fields(p)
     index = neighbors(e, n)
-    per_robot = []
-    for i in range(n):
-        ks = index[i]
-        others = np.where(e[ks, 0] == i, e[ks, 1], e[ks, 0])
-        z = p[i] - p[others]
-        Z = (z / np.linalg.norm(z, axis=1)[:, None]).T  # (2, deg)
-        if len(ks) == 0 or np.linalg.matrix_rank(Z, tol=1e-9) < 2:
-            raise ShapeError(
-                f"robot {i + 1}'s neighbour directions do not span the plane, so it cannot follow "
-                "an arbitrary shape motion; give it a second, non-collinear neighbour"
-            )
-        per_robot.append(np.linalg.pinv(Z) @ fields[i])
+    per_robot = [_robot_basis(e, p, fields[i], index[i], i) for i in range(n)]
     return MotionBasis(edge_index=index, per_robot=per_robot)
+
+
+def robot_motion_basis(edges: npt.ArrayLike, positions: npt.ArrayLike, robot: int) -> np.ndarray:
+    """Robot ``robot``'s (index) sigma basis (deg, 4): ``motion_basis(edges, positions).per_robot[robot]``,
+    computed for that robot alone (the same bits; a fleet of n robots does not cost n bases)."""
+    p = np.asarray(positions, dtype=float)
+    e = as_edges(edges, len(p))
+    ks = np.flatnonzero((e[:, 0] == robot) | (e[:, 1] == robot))
+    return _robot_basis(e, p, _unit_fields(p)[robot], ks, robot)
+
+
+def _unit_fields(p: np.ndarray) -> np.ndarray:
+    """The velocity fields (n, 2, 4) of unit vx, vy, omega and scale rate at positions ``p``."""
+    unit = np.eye(4)
+    return np.stack([shape_velocities(p, *unit[c]) for c in range(4)], axis=2)
+
+
+def _robot_basis(e: np.ndarray, p: np.ndarray, field: np.ndarray, ks: np.ndarray, i: int) -> np.ndarray:
+    """Robot ``i``'s basis (deg, 4) from its edges ``ks`` and its unit fields ``field`` (2, 4)."""
+    others = np.where(e[ks, 0] == i, e[ks, 1], e[ks, 0])
+    z = p[i] - p[others]
+    Z = (z / np.linalg.norm(z, axis=1)[:, None]).T  # (2, deg)
+    if len(ks) == 0 or np.linalg.matrix_rank(Z, tol=1e-9) < 2:
+        raise ShapeError(
+            f"robot {i + 1}'s neighbour directions do not span the plane, so it cannot follow "
+            "an arbitrary shape motion; give it a second, non-collinear neighbour"
+        )
+    basis: np.ndarray = np.linalg.pinv(Z) @ field
+    return basis

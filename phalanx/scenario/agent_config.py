@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from phalanx.core.motion import motion_basis
+from phalanx.core.motion import robot_motion_basis
 from phalanx.errors import ScenarioError
 from phalanx.scenario.base import Spec, Vec2
 from phalanx.scenario.limits import LimitsSpec
@@ -67,7 +67,7 @@ def max_sigma_norm(scenario: Scenario, robot: int) -> float:
     rounding on the wire. What a robot clamps its sigma to.
     """
     lim = scenario.limits
-    b = motion_basis(scenario.edge_index(), scenario.shape_positions()).per_robot[robot - 1]
+    b = robot_motion_basis(scenario.edge_index(), scenario.shape_positions(), robot - 1)
     bound = (
         np.linalg.norm(b[:, :2], 2) * lim.max_speed_m_s
         + lim.max_scale * np.linalg.norm(b[:, 2]) * math.radians(lim.max_rotation_deg_s)
