@@ -1,8 +1,9 @@
 """Every sample a lock-step run puts on the bus is pinned (sha256 of key and bytes, in order),
 recorded before the world's ray casting and the simulator were reworked for large fleets: the
 same seed must still give the same run, bit for bit, at 4 and 16 robots. World/meta (its
-scenario text) is left out, and a telemetry's compute time (the host's CPU time for the tick)
-is zeroed before hashing."""
+scenario text) is left out, a telemetry's compute time (the host's CPU time for the tick) is
+zeroed and the fleet shape's source (the scenario file's path on this host) is blanked before
+hashing, so the digest is the same in any checkout."""
 
 from __future__ import annotations
 
@@ -14,14 +15,14 @@ import pytest
 from phalanx.sim.bus import InMemoryBus
 from phalanx.sim.lockstep import run_lockstep
 from phalanx.wire.codec import any_decoder, encode
-from phalanx.wire.messages import Telemetry
+from phalanx.wire.messages import FleetShape, Telemetry
 from tests.world.scripted import fleet
 
 PINNED = [
-    (4, [], 10.0, "e4baa21977a6bc887a3b835c7ed2d394e6253cdab0322522d13c4866c16b10b6", 890),
-    (16, [], 5.0, "9abfa570eeba6a7e3d08fd298e58da83ab880927e79531eeeb16ee00ed25449e", 1469),
-    (4, ['sensor="ideal"'], 10.0, "83d84d0cf2e2bf630e828524d3fa86561908a3725fe78331650e1120539a7736", 890),
-    (16, ['sensor="ideal"'], 5.0, "be99d7b858a583b892a8808a1eaf994d4832905416656e5a932928d8d9f63327", 1469),
+    (4, [], 10.0, "3bfccf8674840bd472a7a0b87ab8c88bf03fcc9f6aa9f21e5398dc19faf06e67", 890),
+    (16, [], 5.0, "8d0a27061a58ddf1995fdfdccc0b633eb655e482049cd271dd703964012d62ba", 1469),
+    (4, ['sensor="ideal"'], 10.0, "e0ce41eab6cf2585d3cbd2958a6b3404fb9dcc4f41d5d8af4d796e7b76df016a", 890),
+    (16, ['sensor="ideal"'], 5.0, "0220a0a4dcb7a400d8cb1633ea835151d85c6468e5d57878baab74f35e314a00", 1469),
 ]
 
 
@@ -39,6 +40,8 @@ def bus_digest(robots: int, overrides: list[str], duration_s: float) -> tuple[st
         msg = decoder.decode(key, payload)
         if isinstance(msg, Telemetry):
             payload = encode(msgspec.structs.replace(msg, compute_time=0.0))
+        elif isinstance(msg, FleetShape):
+            payload = encode(msgspec.structs.replace(msg, source=""))
         digest.update(key.encode() + b"\0" + payload)
         count += 1
 
