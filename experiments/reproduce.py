@@ -1,12 +1,20 @@
 """The paper's experiments over several seeds: what Phalanx measures, as tables.
 
-    python experiments/reproduce.py [--part biases|paper|regime|friction|phase|motion|all] [--seeds 5]
+    python experiments/reproduce.py [--part biases|spikes|bases|base-sweep|paper|regime|friction|phase|motion|all]
+                                    [--seeds 5] [--jobs 1] [--duration 300]
 
 Every row runs a shipped example (or a lattice) lock-stepped for seeds 1..N, everything else
 as shipped plus the row's overrides, and gives the median and the worst value over the seeds.
 
 - ``biases``: how the uncalibrated example's biases were chosen (the pure law's drift is linear
   in them).
+- ``spikes``: the paper profile's readings on the square held still, against the true distances:
+  the spikes' mean per robot and neighbour at three chances of a chassis hit, and the pure law's
+  drift with those means as its only error.
+- ``bases``: the paper's robots on the PI base and on the dead-zone base, each profile,
+  uncalibrated, calibrated and with zero biases (seeds 1-5, 300 s).
+- ``base-sweep``: the paper profile on the PI base with its integral gain and the floor's kinetic
+  friction moved (``--duration`` seconds per run).
 - ``paper``: the paper's static square with both robot profiles side by side: ``paper`` (the
   paper's robots as built: ranges as the scanner gives them, spikes included, plain velocity
   commands through the 1.5 cm/s floor friction) and ``phalanx`` (robust perception, pulse-width
@@ -50,9 +58,10 @@ PAPER = ["agent.profile='paper'"]
 LONG = ["duration_s=300"]
 NO_BIAS = [f"robots.{i}.range_bias_m=0" for i in range(1, 5)]
 DEADZONE = ["world.base='deadzone'", "world.friction_kinetic_m_s=0.015"]  # the open-loop base, no stiction
-OPEN_LOOP = DEADZONE + ["world.physics_rate_hz=100"]
+OPEN_LOOP = DEADZONE + ["world.physics_rate_hz=100", "world.lidar.outlier_probability=0.02"]
 """The world the paper, regime, friction, phase and motion parts were measured in (docs/REPRODUCTION.md
-sections 3-7): the dead-zone base at 100 Hz, the examples' base and rate before the PI base."""
+sections 3-7): the dead-zone base at 100 Hz and chassis spikes at 2 % per beam, the examples' base,
+rate and spikes before the PI base and the spikes' measurement (the spikes part)."""
 STICTION = DEADZONE[:1] + ["world.friction_kinetic_m_s=0.005"]  # a moving robot keeps moving down to 0.5 cm/s
 IDEAL = ["sensor='ideal'", "world.lidar.noise_fraction=0", "world.lidar.noise_floor_m=0"]
 
@@ -321,7 +330,7 @@ def bases_part(seeds: range, tmp: Path, workers: int = 1) -> None:
     dead-zone and on the PI base, and the compensated (phalanx) profile on both, 300 s each."""
     print(
         f"The paper's square on each base: median (worst) over seeds {seeds.start}..{seeds.stop - 1}, LIDAR, 300 s, "
-        "the example's biases (mu_1 = 6 mm), 0.2 % range noise, 2 % chassis spikes"
+        "the example's biases (mu_1 = 6 mm), 0.2 % range noise, chassis spikes at 0.2 % per beam"
     )
     _base_header()
     for label, overrides, runs in BASES:
