@@ -627,7 +627,7 @@ def _robot_report(recording: Recording, scenario: Scenario, r: int, final_speed:
         lost_fraction_by_neighbor=by_nbr,
         final_speed_m_s=final_speed,
         telemetry_gaps=health.telemetry_gaps(tel.tick) if whole else None,
-        on_time_fraction=_mean(health.ticks_on_time(tel.tick_period, scenario.agent.rate_hz)),
+        on_time_fraction=_mean(health.ticks_on_time(tel.tick_period, scenario.robots[r - 1].rate_hz)),
     )
 
 

@@ -99,7 +99,7 @@ class FleetStatus:
         self.scenario = scenario
         self.fleet = scenario.fleet
         self.clock = clock
-        self.rate_hz = float(scenario.agent.rate_hz)
+        self.rates_hz = {r.id: float(r.rate_hz) for r in scenario.robots}  # each robot's own control rate
         self.truth_period = 1.0 / float(scenario.world.truth_rate_hz)
         self.edges = np.asarray(scenario.edges, dtype=np.int64).reshape(-1, 2)
         self.distances = np.asarray(scenario.distances_m, dtype=float)
@@ -225,7 +225,7 @@ class FleetStatus:
                     "lost_pct": s.lost_pct(),
                     "gaps_pct": s.gaps_pct(),
                     "ticks": s.ticks,
-                    "on_time_pct": s.on_time_pct(self.rate_hz),
+                    "on_time_pct": s.on_time_pct(self.rates_hz[r]),
                     "worst_error_mm": s.worst_error_m * 1e3,
                     "nonfinite": s.nonfinite,
                     "muhat_mm": {j: m * 1e3 for j, m in s.muhat_m.items()},

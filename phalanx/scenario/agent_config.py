@@ -130,7 +130,7 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
         guess_m=list(r.guess_m),
         kappa=scenario.gains.kappa,
         c=scenario.gains.c,
-        rate_hz=scenario.agent.rate_hz,
+        rate_hz=r.rate_hz,
         clock_offset_s=r.clock_offset_s,
         clock_skew=r.clock_skew,
         clock_jitter_s=r.clock_jitter_s,

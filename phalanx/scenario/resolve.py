@@ -227,6 +227,13 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:  # noqa:
         specs[r.id] = r
 
     rnd = scn.randomize
+    if rnd.rate_spread_hz >= scn.agent.rate_hz:
+        raise ScenarioError(
+            "randomize.rate_spread_hz",
+            f"{rnd.rate_spread_hz:g} would draw control rates down to {scn.agent.rate_hz - rnd.rate_spread_hz:g} Hz "
+            f"(agent.rate_hz {scn.agent.rate_hz:g} +- {rnd.rate_spread_hz:g}); keep it below agent.rate_hz",
+            source,
+        )
     rot0 = _rot(math.radians(w.formation_rotation_deg))
     placed = shape.positions @ rot0.T + np.asarray(w.formation_offset_m)
     period = 1.0 / scn.agent.rate_hz
@@ -248,6 +255,9 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:  # noqa:
                 guess_noise=rng.normal(size=(n, 2)),
             )
         )
+    # The rate spread is drawn last, after every other draw, so that scenarios without it draw
+    # exactly what they drew before the field existed.
+    rate_draws = rng.uniform(-1.0, 1.0, size=n)
     nbrs: list[list[int]] = [[] for _ in range(n)]
     for a, b in shape.edges:
         nbrs[a].append(int(b))
@@ -264,6 +274,9 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:  # noqa:
         s = specs.get(i + 1, RobotSpec(id=i + 1))
         d = draws[i]
         guess_err = s.guess_error_m if s.guess_error_m is not None else rnd.guess_error_m
+        rate = s.rate_hz if s.rate_hz is not None else scn.agent.rate_hz + rnd.rate_spread_hz * rate_draws[i]
+        # Its first tick falls within its own period: the phase drawn for the fleet's, scaled.
+        tick_phase = d["tick_phase"] * (scn.agent.rate_hz / rate)
         world_to_body = _rot(headings[i]).T
         guess = []
         for j in nbrs[i]:
@@ -279,7 +292,8 @@ def resolve(scn: ScenarioFile, source: str = "<scenario>") -> Scenario:  # noqa:
                 clock_offset_s=float(s.clock_offset_s if s.clock_offset_s is not None else d["offset"]),
                 clock_skew=float(s.clock_skew if s.clock_skew is not None else d["skew"]),
                 clock_jitter_s=float(s.clock_jitter_s if s.clock_jitter_s is not None else d["jitter"]),
-                tick_phase_s=float(s.tick_phase_s if s.tick_phase_s is not None else d["tick_phase"]),
+                rate_hz=float(rate),
+                tick_phase_s=float(s.tick_phase_s if s.tick_phase_s is not None else tick_phase),
                 sweep_phase_s=float(s.sweep_phase_s if s.sweep_phase_s is not None else d["sweep_phase"]),
                 neighbors=[j + 1 for j in nbrs[i]],
                 guess_m=guess,

@@ -89,6 +89,16 @@ class RandomizeSpec(Spec, frozen=True):
     guess_error_m: Annotated[
         float, Meta(ge=0, description="std of the error of each robot's a-priori guess of its neighbours")
     ] = 0.1
+    rate_spread_hz: Annotated[
+        float,
+        Meta(
+            ge=0,
+            description=(
+                "each robot's control rate drawn uniform(agent.rate_hz +- this), below agent.rate_hz; 0: every "
+                "robot at agent.rate_hz"
+            ),
+        ),
+    ] = 0.0
 
 
 class RobotSpec(Spec, frozen=True):
@@ -116,6 +126,13 @@ class RobotSpec(Spec, frozen=True):
         | None
     ) = None
     clock_jitter_s: Annotated[float, Meta(ge=0, description="std of its tick jitter")] | None = None
+    rate_hz: (
+        Annotated[
+            float,
+            Meta(gt=0, description="its control rate (default: agent.rate_hz, spread by randomize.rate_spread_hz)"),
+        ]
+        | None
+    ) = None
     tick_phase_s: Annotated[float, Meta(ge=0, description="its first control tick after start")] | None = None
     sweep_phase_s: Annotated[float, Meta(ge=0, description="its LIDAR's first sweep start after start")] | None = None
     guess_error_m: (
@@ -421,6 +438,7 @@ class RobotState(Spec, frozen=True):
     clock_offset_s: float
     clock_skew: float
     clock_jitter_s: float
+    rate_hz: float
     tick_phase_s: float
     sweep_phase_s: float
     neighbors: list[int]
@@ -483,4 +501,14 @@ def scenario_to_json(scenario: Scenario) -> str:
 
 
 def scenario_from_json(text: str) -> Scenario:
-    return msgspec.json.decode(text, type=Scenario)
+    """The :class:`Scenario` of ``text`` (:func:`scenario_to_json`). A recording made before robots
+    had rates of their own (no ``robots[].rate_hz``) gets the fleet's ``agent.rate_hz``, which is
+    what its robots ran at."""
+    data = msgspec.json.decode(text)
+    if isinstance(data, dict) and isinstance(data.get("robots"), list):
+        agent = data.get("agent")
+        fleet_rate = agent.get("rate_hz", AgentSpec().rate_hz) if isinstance(agent, dict) else AgentSpec().rate_hz
+        for robot in data["robots"]:
+            if isinstance(robot, dict):
+                robot.setdefault("rate_hz", fleet_rate)
+    return msgspec.convert(data, type=Scenario)

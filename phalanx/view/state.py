@@ -234,7 +234,7 @@ class ViewState:
             out["t"] = None if self._truth is None else _r(self._truth.stamp, 3)
             reasons: list[str] = []
             out["robots"] = robots = [
-                self._robot_row(rid, i, pos, heads, now, s.agent.rate_hz, reasons) for i, rid in enumerate(ids)
+                self._robot_row(rid, i, pos, heads, now, s.robots[i].rate_hz, reasons) for i, rid in enumerate(ids)
             ]
             scales = [tm.scale for rid in ids if (tm := self._robots[rid].telemetry) is not None]
             if self._scale_commands:

@@ -2,7 +2,8 @@
 router), compared on what the seed and the script fix, whatever the host:
 
 - every robot's clock parameters (offset, skew, rate, tick phase, jitter and its first draw), as
-  the agent states them at start-up and the simulator at debug level;
+  the agent states them at start-up and the simulator at debug level, each robot at a rate of
+  its own (``randomize.rate_spread_hz``);
 - every robot's tick-jitter stream (``Telemetry.tick_jitter``, tick by tick);
 - the world's noise: the robots stand still (the floor's dead-zone is above any command), so a
   scan's ranges depend only on the world's noise stream, and robot K's scans of the same
@@ -86,7 +87,8 @@ def recorded(path: Path) -> tuple[dict[int, dict[int, float]], dict[int, dict[in
 
 def test_a_seed_gives_the_same_clocks_noise_and_script_times_in_sim_and_up(tmp_path):
     scenario = still_scenario(tmp_path / "still.toml")
-    paper = ["--set", "agent.profile=paper", "--set", 'world.base="deadzone"']
+    # every robot at a rate of its own (3 to 7 Hz), drawn from the seed in both modes
+    paper = ["--set", "agent.profile=paper", "--set", 'world.base="deadzone"', "--set", "randomize.rate_spread_hz=2"]
     sim_log = run(
         ["-v", "sim", str(scenario), *paper, "--scans", "--out", str(tmp_path / "sim.mcap")], tmp_path / "sim.log", 120
     )
@@ -98,6 +100,8 @@ def test_a_seed_gives_the_same_clocks_noise_and_script_times_in_sim_and_up(tmp_p
     up_clocks = {r: clocks((run_dir / "logs" / f"agent-{r}.log").read_text())[r] for r in ROBOTS}
     assert sorted(sim_clocks) == list(ROBOTS)
     assert up_clocks == sim_clocks
+    rates = {re.search(r"rate_hz=(\S+)", line)[1] for line in sim_clocks.values()}
+    assert len(rates) == len(ROBOTS), f"the robots' rates are not their own: {rates}"
 
     sim_jitter, sim_scans, sim_truth = recorded(tmp_path / "sim.mcap")
     up_jitter, up_scans, up_truth = recorded(run_dir / "run.mcap")
