@@ -194,6 +194,26 @@ def _write(path: Path, header: list[str], rows: list[dict[str, Any]]) -> None:
     os.replace(tmp, path)
 
 
+WORKER_ENVIRON = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+"""What a local pool's workers start with (unless already set): one BLAS thread each, as Dask's
+nanny starts its workers (``distributed.nanny.pre-spawn-environ``). A run is single-threaded and
+the pool already fills the cores; with BLAS's own threads on top, a 169 x 128 SVD (a 64-robot
+lattice's rigidity check) took 80 to 450 ms on a busy 2-core machine instead of 1 ms."""
+
+
+@contextmanager
+def worker_environ() -> Iterator[None]:
+    """:data:`WORKER_ENVIRON` in ``os.environ`` while the pool spawns its workers (they inherit it;
+    this process's own libraries are loaded already), the caller's values kept, and put back after."""
+    added = {k: v for k, v in WORKER_ENVIRON.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
 @contextmanager
 def executor_for(jobs: int | None = None, scheduler: str | None = None) -> Iterator[Executor]:
     """The executor a sweep runs on: a pool of ``jobs`` local processes (default: one per core),
@@ -201,10 +221,14 @@ def executor_for(jobs: int | None = None, scheduler: str | None = None) -> Itera
     if scheduler is None:
         if jobs is not None and jobs < 1:
             raise InputError(f"--jobs {jobs}: give at least 1 process")
-        # spawn: workers start clean, whatever threads the parent runs (its progress bar)
-        with ProcessPoolExecutor(
-            max_workers=jobs or os.cpu_count() or 1, mp_context=multiprocessing.get_context("spawn")
-        ) as pool:
+        # spawn: workers start clean, whatever threads the parent runs (its progress bar); they
+        # are spawned as runs are submitted, so the environment holds while the pool is in use
+        with (
+            worker_environ(),
+            ProcessPoolExecutor(
+                max_workers=jobs or os.cpu_count() or 1, mp_context=multiprocessing.get_context("spawn")
+            ) as pool,
+        ):
             yield pool
         return
     try:

@@ -150,3 +150,24 @@ def test_the_command_line_runs_a_sweep_and_reports_it(tmp_path):
     assert bad.exit_code == 2 and "no such sweep file" in bad.output
     bad_metric = runner.invoke(app, ["report", str(out), "--metric", "speed"])
     assert bad_metric.exit_code == 2 and "metric 'speed'" in bad_metric.output
+
+
+def blas_threads() -> dict[str, str | None]:
+    import os
+
+    return {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+
+
+@pytest.mark.multiprocess  # a pool of spawned worker processes
+def test_pool_workers_run_one_blas_thread_each_unless_told_otherwise(monkeypatch):
+    """The local pool's workers start as Dask's nanny starts its own: one BLAS thread each (the
+    pool fills the cores; BLAS threads on top slowed a 64-robot rigidity check 100-fold), a value
+    the caller set is kept, and this process's environment is as it was afterwards."""
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")
+    before = blas_threads()
+    with executor_for(jobs=1) as pool:
+        seen = pool.submit(blas_threads).result(timeout=120)
+    assert seen == {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "3", "OPENBLAS_NUM_THREADS": "1"}
+    assert blas_threads() == before == {"OMP_NUM_THREADS": None, "MKL_NUM_THREADS": "3", "OPENBLAS_NUM_THREADS": None}
