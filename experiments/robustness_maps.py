@@ -86,7 +86,7 @@ def draw_rates(directory: Path, out: Path) -> Path:
     spreads = np.linspace(min(g.x), max(g.x), 200)
     slowest = delay_margin_g(0) * (rate - spreads) / lam
     lines = [
-        (spreads, slowest, "margin at the slowest rate"),
+        (spreads, slowest, "margin of a fleet all at the slowest rate"),
         (spreads, np.full_like(spreads, delay_margin_g(0) * rate / lam), f"margin at {rate:g} Hz"),
     ]
     for spread in g.x:
@@ -94,8 +94,9 @@ def draw_rates(directory: Path, out: Path) -> Path:
             f"  spread {spread:g} Hz: rates {rate - spread:g}-{rate + spread:g} Hz, "
             f"kappa* at the slowest {float(delay_margin_g(0)) * (rate - spread) / lam:.2f} 1/s"
         )
+    label = f"rate spread [Hz] (rates {rate:g} +- this)"
     fig = maps.map_figure(
-        g.x, g.y, g.median, g.worst, x_label=x, y_label=y, metric=METRIC, lines=lines, threshold=BAND_M
+        g.x, g.y, g.median, g.worst, x_label=label, y_label=y, metric=METRIC, lines=lines, threshold=BAND_M
     )
     return maps.save(fig, out / "rate_spread_vs_gain.png", dpi=70)
 

@@ -20,6 +20,9 @@ from matplotlib.figure import Figure
 Line = tuple[Sequence[float], Sequence[float], str]
 """A line on a map: x values, y values (the fields' units) and its legend label."""
 
+LINE_COLORS = ["tab:red", "tab:orange", "white"]
+"""The lines' colours on a map, in order (the first line red)."""
+
 
 def _numeric(values: Sequence[Any]) -> bool:
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
@@ -91,8 +94,8 @@ def map_figure(  # noqa: C901 - both panels drawn in one loop, each optional lay
         if threshold is not None and len(xc) > 1 and len(yc) > 1 and np.isfinite(shown).any():
             finite = np.where(np.isfinite(data), data, np.nanmax(np.where(np.isfinite(data), data, np.nan)) * 10)
             ax.contour(xc, yc, finite, levels=[threshold], colors="white", linewidths=1.5)
-        for lx, ly, label in lines:
-            ax.plot(lx, ly, color="tab:red", linewidth=2, label=label)
+        for (lx, ly, label), color in zip(lines, LINE_COLORS * len(lines)):
+            ax.plot(lx, ly, color=color, linewidth=2, label=label)
         if geometric(x):
             ax.set_xscale("log")
         if geometric(y):
