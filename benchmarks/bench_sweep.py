@@ -24,11 +24,13 @@ others load too the ratios fall; the load average is printed beside them.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import statistics
 import tempfile
 import time
 from pathlib import Path
+from threading import Barrier
 
 from phalanx.sweep.runner import WORKER_ENVIRON
 
@@ -58,8 +60,10 @@ def timed_run(duration_s: float) -> float:
     return time.perf_counter() - start
 
 
-def warm_worker() -> int:
-    """Nothing: a worker that ran it has started and imported Phalanx (the sweep's module)."""
+def warm_worker(started: Barrier) -> int:
+    """Wait until every worker runs this: then all have started and imported Phalanx (the
+    sweep's module), and none ran two of them."""
+    started.wait(timeout=600)
     return os.getpid()
 
 
@@ -74,14 +78,16 @@ def main() -> None:
     fixed = statistics.median(timed_run(SHORT_S) for _ in range(5))
     sweep = parse_sweep(SWEEP.format(duration=args.duration, runs=args.runs))
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
-        with executor_for(jobs=args.jobs) as pool:
-            pids = {f.result() for f in [pool.submit(warm_worker) for _ in range(4 * args.jobs)]}
-            pool_start = time.perf_counter() - start
+        with multiprocessing.get_context("spawn").Manager() as manager:
+            started = manager.Barrier(args.jobs)  # the manager's own start is not the pool's
             start = time.perf_counter()
-            result = run_sweep(sweep, Path(tmp), pool)
-            wall = time.perf_counter() - start
-        run_walls = [float(r["wall_s"]) for r in read_table(Path(tmp)).ok()]
+            with executor_for(jobs=args.jobs) as pool:
+                pids = {f.result() for f in [pool.submit(warm_worker, started) for _ in range(args.jobs)]}
+                pool_start = time.perf_counter() - start
+                start = time.perf_counter()
+                result = run_sweep(sweep, Path(tmp), pool)
+                wall = time.perf_counter() - start
+            run_walls = [float(r["wall_s"]) for r in read_table(Path(tmp)).ok()]
     if result.failed:
         raise SystemExit(f"{result.failed} runs failed")
     jobs = args.jobs
