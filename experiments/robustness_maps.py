@@ -153,9 +153,11 @@ def draw_fleet(directory: Path, out: Path) -> Path:
         d_max = max(stable) if stable else -1
         tolerated.append((d_max + 0.5) * period)  # the delays that round to a stable tick count
         print(f"  {n} robots: lambda_max {lam:.3f}, stable up to {d_max} ticks of delay at kappa {kappa:g}")
-    lines = [(list(map(float, g.x)), tolerated, f"largest delay, linearised (kappa {kappa:g})")]
+    # one column per lattice (evenly spaced, labelled by size), the line through their centres
+    lines = [(list(map(float, range(len(g.x)))), tolerated, f"largest delay, linearised (kappa {kappa:g})")]
+    sizes = [f"{n} robots" for n in g.x]
     fig = maps.map_figure(
-        g.x, g.y, g.median, g.worst, x_label=x, y_label=y, metric=METRIC, lines=lines, threshold=BAND_M
+        sizes, g.y, g.median, g.worst, x_label=x, y_label=y, metric=METRIC, lines=lines, threshold=BAND_M
     )
     return maps.save(fig, out / "fleet_size_delay.png", dpi=70)
 
