@@ -87,8 +87,9 @@ def recorded(path: Path) -> tuple[dict[int, dict[int, float]], dict[int, dict[in
 
 def test_a_seed_gives_the_same_clocks_noise_and_script_times_in_sim_and_up(tmp_path):
     scenario = still_scenario(tmp_path / "still.toml")
-    # every robot at a rate of its own (3 to 7 Hz), drawn from the seed in both modes
-    paper = ["--set", "agent.profile=paper", "--set", 'world.base="deadzone"', "--set", "randomize.rate_spread_hz=2"]
+    # every robot at a rate of its own (4 to 6 Hz, so each has 40 ticks in 10 s at least), drawn
+    # from the seed in both modes
+    paper = ["--set", "agent.profile=paper", "--set", 'world.base="deadzone"', "--set", "randomize.rate_spread_hz=1"]
     sim_log = run(
         ["-v", "sim", str(scenario), *paper, "--scans", "--out", str(tmp_path / "sim.mcap")], tmp_path / "sim.log", 120
     )
