@@ -1,7 +1,7 @@
 """Each robot's sigma bound (``AgentConfig.max_sigma_m_s``, what it clamps the operator's sigma
 to) against the sigmas of motions at the limits, computed from a fresh motion basis of the fleet:
-every robot's bound holds for its own sigmas and is not loose, in a fleet whose bases are
-computed once for all its robots."""
+every robot's bound (from its own basis, ``core.motion.robot_motion_basis``) holds for its own
+sigmas and is not loose."""
 
 from __future__ import annotations
 
