@@ -229,7 +229,7 @@ class LidarSpec(Spec, frozen=True):
             le=1,
             description=(
                 "chance that a beam crossing a neighbour's chassis hits it (the spikes); their mean acts as a bias of "
-                "its own, the paper examples set 0.002 (docs/REPRODUCTION.md)"
+                "its own, the static paper examples set 0.002 (docs/REPRODUCTION.md)"
             ),
         ),
     ] = 0.02
