@@ -1,7 +1,7 @@
 """Every role of a run, declared once: its configuration, the keys it reads and writes, its restart.
 
 A *role* is one job in a fleet: the router, the world, an agent, the operator's keeper, the
-script player, the operator's verbs, the recorder, the view, the monitor. :data:`ROLES` is the table; what
+script player, the operator's verbs, the recorder, the view, the monitor, the replay. :data:`ROLES` is the table; what
 the rest of Phalanx wires is derived from it, never written again:
 
 - the router's access-control list (:func:`phalanx.runtime.session.user_rules`): a user may
@@ -244,11 +244,30 @@ MONITOR = Role(
     reads=(every("telemetry"), every("op"), fleet_key("world/shape")),  # never truth, world/meta or scans
 )
 
-ROLES: dict[str, Role] = {r.name: r for r in (ROUTER, WORLD, AGENT, KEEPER, PLAYER, OPERATOR, RECORDER, VIEW, MONITOR)}
+REPLAY = Role(
+    "replay",
+    "`phalanx play`: a recording's truth, scans and commands put back on a live router as recorded",
+    config="phalanx.runtime.session.Credentials",
+    user="replay",
+    process=None,  # a person's command, never restarted
+    # what the world, the agents and the operator wrote; never telemetry (a re-run agent's own)
+    writes=(
+        every("scan"),
+        every("cmd"),
+        every("op"),
+        fleet_key("truth"),
+        fleet_key("world/meta"),
+        fleet_key("world/shape"),
+    ),
+)
+
+ROLES: dict[str, Role] = {
+    r.name: r for r in (ROUTER, WORLD, AGENT, KEEPER, PLAYER, OPERATOR, RECORDER, VIEW, MONITOR, REPLAY)
+}
 """The table, in start order (the router first)."""
 
 FIXED_USERS: tuple[str, ...] = tuple(dict.fromkeys(r.user for r in ROLES.values() if r.user and r.user != AGENT_USER))
-"""The usernames that are not per robot: ``world``, ``operator``, ``recorder``, ``view``, ``monitor``."""
+"""The usernames that are not per robot: ``world``, ``operator``, ``recorder``, ``view``, ``monitor``, ``replay``."""
 
 
 def role(name: str) -> Role:

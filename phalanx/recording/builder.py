@@ -276,11 +276,7 @@ def _assemble(
     truth_items = [(ns, m) for _, ns, m in by_kind["truth"] if isinstance(m, Truth)]
     truth = _truth_series(truth_items, scenario.n if scenario is not None else None, problems)
 
-    if len(truth):
-        offsets = np.sort(truth.log_time_ns - np.round(truth.t * 1e9).astype(np.int64))
-        origin = int(offsets[(len(offsets) - 1) // 2])  # median in integer ns (float64 would round epoch times)
-    else:
-        origin = start_ns
+    origin = time_origin_ns(truth.log_time_ns, truth.t, start_ns)
 
     def to_t(log_ns: ArrayLike) -> np.ndarray:
         return (np.asarray(log_ns, dtype=np.int64) - origin) / 1e9
@@ -342,3 +338,14 @@ def _assemble(
         decimated=decimated,
         segments=paths,
     )
+
+
+def time_origin_ns(log_time_ns: ArrayLike, stamps_s: ArrayLike, start_ns: int) -> int:
+    """The recording's time origin [ns; log time]: the (lower) median of ``log_time_ns - stamp``
+    over the truth samples (log times [ns] and their world-clock stamps [s]), so ``t = (log_time
+    - origin) / 1e9`` is world time; ``start_ns`` (the first log time) when there is no truth."""
+    log_ns = np.asarray(log_time_ns, dtype=np.int64)
+    if not len(log_ns):
+        return int(start_ns)
+    offsets = np.sort(log_ns - np.round(np.asarray(stamps_s, dtype=float) * 1e9).astype(np.int64))
+    return int(offsets[(len(offsets) - 1) // 2])  # median in integer ns (float64 would round epoch times)

@@ -91,8 +91,7 @@ class ZenohTransport:
     def publish(self, key: str, payload: bytes) -> None:
         pub = self._publishers.get(key)
         if pub is None:
-            pub = self.session.declare_publisher(key, **publisher_options(key))
-            self._publishers[key] = pub
+            pub = self._publishers[key] = self.session.declare_publisher(key, **publisher_options(key))
         with self._pace:
             wait = self._next_put.get(key, 0.0) - time.monotonic()
             if wait > 0:
@@ -100,6 +99,14 @@ class ZenohTransport:
             self._next_put[key] = time.monotonic() + self.min_put_interval_s
             self._sn += 1
             pub.put(payload, source_info=zenoh.SourceInfo(pub.id, self._sn))
+
+    def matching(self, key: str) -> bool:
+        """Whether the router would deliver a put on ``key`` to some subscriber now (its
+        publisher is declared here if it was not)."""
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._publishers[key] = self.session.declare_publisher(key, **publisher_options(key))
+        return bool(pub.matching_status.matching)  # type: ignore[attr-defined]  # the stub says bool; 1.x returns MatchingStatus
 
     def subscribe(self, key_expr: str, handler: Handler) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
