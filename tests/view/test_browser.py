@@ -131,6 +131,8 @@ def test_page_shows_every_robot_within_5_s(live, page, tmp_path):
     rows = page.locator("#robots tbody tr").count()
     assert rows == n
     assert page.locator("#viewonly").is_hidden(), "with operator credentials the page must offer the joystick"
+    assert page.locator("#replaybar").is_hidden(), "a live fleet has no replay controls"
+    assert page.locator("#replaybar").bounding_box() is None  # not laid out at all (display: none)
     assert elapsed < 5.0
     assert page.locator("#verdict").inner_text().strip().lower() in ("ok", "degraded")
 
