@@ -172,6 +172,7 @@ class Report(msgspec.Struct, kw_only=True):
     duration_s: float
     complete: bool
     truncated: bool
+    recovered: dict[str, str] | None = None
     tolerance_m: float
     window_s: float
     estimate_window_s: float
@@ -569,6 +570,7 @@ def compute_report(
         duration_s=recording.duration_s,
         complete=recording.complete,
         truncated=recording.truncated,
+        recovered=recording.recovered,
         tolerance_m=tolerance_m,
         window_s=window_s,
         estimate_window_s=estimate_window_s,
@@ -631,6 +633,24 @@ def _robot_report(recording: Recording, scenario: Scenario, r: int, final_speed:
     )
 
 
+def recording_state(report: Report) -> str:
+    """How the recording was left, in words: complete, recovered (from which file, and what was
+    lost), or a crashed writer's file read up to its last complete record."""
+    r = report.recovered
+    if r is not None:
+        if r.get("writer_finished") == "true":
+            return f"recovered from {r.get('from', '?')}, whose writer had finished: nothing lost"
+        lost = int(r.get("torn_tail_bytes", "0") or 0)
+        tail = f"a torn tail of {lost} bytes lost" if lost else "no torn tail"
+        return (
+            f"recovered from {r.get('from', '?')} after its writer crashed: {r.get('messages', '?')} messages kept, "
+            f"{tail}, and what the writer had not yet flushed (about its last second) was never in the file"
+        )
+    if report.complete:
+        return "complete"
+    return "crashed writer, truncated tail skipped" if report.truncated else "crashed writer (no summary)"
+
+
 def report_to_json(report: Report) -> str:
     """The report as one JSON object."""
     return msgspec.json.encode(report).decode()
@@ -661,11 +681,7 @@ def format_report(report: Report) -> str:
         )
     else:
         drift = f"{report.centroid_drift_m:.3f} m"
-    status = (
-        "complete"
-        if report.complete
-        else ("crashed writer, truncated tail skipped" if report.truncated else "crashed writer (no summary)")
-    )
+    status = recording_state(report)
     lines = [
         f"fleet {report.fleet}: {report.robots} robots, shape {report.shape}, sensor {report.sensor}, "
         f"{report.duration_s:.1f} s recorded ({status})",

@@ -168,6 +168,10 @@ class Recording:
     problems: list[str] = field(default_factory=list)
     decimated: dict[str, int] = field(default_factory=dict)
     segments: list[Path] = field(default_factory=list)
+    recovered: dict[str, str] | None = None
+    """The ``phalanx.recovered`` metadata of a file ``phalanx recover`` wrote (the file it came
+    from, whether that file's writer had finished, the bytes of a torn tail lost, the messages
+    copied); None for a file as its writer left it."""
 
     @property
     def duration_s(self) -> float:

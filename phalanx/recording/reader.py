@@ -13,16 +13,20 @@ lock-step simulator). So telemetry, commands and truth share one axis and are al
 time, never by the senders' own stamps (each agent stamps with its own offset, skewed clock).
 
 A file whose writer crashed (no summary, maybe a truncated last chunk) is read linearly up to
-the last complete record; :attr:`Recording.complete` and :attr:`Recording.truncated` say so.
+the last complete record; :attr:`Recording.complete` and :attr:`Recording.truncated` say so. A
+file that ``phalanx recover`` wrote is complete, and :attr:`Recording.recovered` says where it
+came from and what was lost.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
 
 from phalanx.recording.builder import MAX_PER_KEY, RecordingBuilder
 from phalanx.recording.model import Recording
+from phalanx.recording.recover import RECOVERED
 from phalanx.recording.segment_io import Decodes, SegmentRecords, existing_segments, segment_problems
 
 log = logging.getLogger(__name__)
@@ -72,4 +76,6 @@ def read_recording(path: str | Path, include_scans: bool = False, max_per_key: i
     )
     for line in rec.problems:
         log.warning("%s: %s", path, line)
+    if RECOVERED in metadata:
+        rec = dataclasses.replace(rec, recovered=dict(metadata[RECOVERED]))
     return rec

@@ -77,3 +77,26 @@ def test_the_verb_prints_the_table_and_json(recording, tmp_path):
     as_json = runner.invoke(app, ["info", str(recording), "--json"])
     assert json.loads(as_json.stdout) == json.loads(json.dumps(recording_info(recording).to_json()))
     assert runner.invoke(app, ["info", str(tmp_path)]).exit_code == 2
+
+
+def test_report_on_a_recovered_file_says_recovered_and_what_was_lost(recording, tmp_path):
+    data = recording.read_bytes()
+    crashed, fixed = tmp_path / "crashed.mcap", tmp_path / "fixed.mcap"
+    crashed.write_bytes(data[: len(data) * 2 // 3])
+    lost = recording_info(crashed).segments[0].skipped_bytes
+    recover(crashed, fixed)
+    text = CliRunner().invoke(app, ["report", str(fixed)])
+    assert text.exit_code == 0, text.output
+    first = text.output.splitlines()[0]
+    assert "(complete)" not in first
+    assert (
+        f"recovered from crashed.mcap after its writer crashed: {recording_info(crashed).messages} messages kept, "
+        in first
+    )
+    assert f"a torn tail of {lost} bytes lost" in first
+    as_json = CliRunner().invoke(app, ["report", str(fixed), "--json"])
+    report = json.loads(as_json.output)
+    assert report["complete"] is True and report["recovered"]["torn_tail_bytes"] == str(lost)
+    plain = json.loads(CliRunner().invoke(app, ["report", str(recording), "--json"]).output)
+    assert plain["recovered"] is None
+    assert "(complete)" in CliRunner().invoke(app, ["report", str(recording)]).output.splitlines()[0]
