@@ -47,7 +47,7 @@ from phalanx.cli import (
     world,
 )
 from phalanx.cli.options import checked, file_problem
-from phalanx.cli.root import app
+from phalanx.cli.root import app, hoist_global_options
 from phalanx.errors import InputError, RunError
 
 # in the order `phalanx --help` lists them: the science first, then the processes of a run
@@ -93,7 +93,7 @@ def main() -> None:
     """``phalanx``: every mistake ends in one line on stderr (what, the value, the fix) and exit
     status 2, never a traceback; a run that cannot go on exits 1; Ctrl-C 130."""
     try:
-        code = app(standalone_mode=False)
+        code = app(args=hoist_global_options(sys.argv[1:]), prog_name="phalanx", standalone_mode=False)
     except click_errors.NoArgsIsHelpError as exc:
         exc.show()
         sys.exit(exc.exit_code)
