@@ -423,6 +423,22 @@ def write_report(recording: Path) -> str:
     return format_report(rep)
 
 
+def say(text: str) -> None:
+    """Print a result line on stdout. A reader that went away does not end the run: with ``up |
+    tee up.log``, Ctrl-C reaches tee too and it dies first, so the pipe is closed; from then on
+    stdout goes to /dev/null (also for the interpreter's flush at exit, which would turn the exit
+    status into 120), and the verdict, ``up.json`` and the exit status are what they would be."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, sys.stdout.fileno())
+        finally:
+            os.close(devnull)
+        log.info("up stdout closed (its reader is gone); results are in the run directory")
+
+
 def up(opts: LaunchOptions) -> int:  # noqa: C901 - the run's life in order: start, supervise, status, stop, report, verdict
     """Run a fleet until ``opts.duration_s`` or SIGINT/SIGTERM; returns the exit status.
 
@@ -595,15 +611,17 @@ def up(opts: LaunchOptions) -> int:  # noqa: C901 - the run's life in order: sta
     if opts.report:
         if fleet.record.exists():
             try:
-                print(write_report(fleet.record))
-                print(f"recording {fleet.record}  report {fleet.record.with_suffix('.report.json')}")
+                summary = write_report(fleet.record)
             except Exception as exc:  # noqa: BLE001 - a failed report is a verdict, not a crash
                 report_error = f"{type(exc).__name__}: {exc}"
                 log.warning("up report failed: %s", report_error)
+            else:
+                say(summary)
+                say(f"recording {fleet.record}  report {fleet.record.with_suffix('.report.json')}")
         else:
             report_error = f"no recording at {fleet.record}"
     v = verdict(final, dead=dead_at_stop, report_error=report_error, duplicate_logins=sorted(duplicates))
-    print(v.line().removeprefix("up "))
+    say(v.line().removeprefix("up "))
     log.info(v.line())
     code = 0 if v.healthy and not unclean else 1
     log.info(
