@@ -4,335 +4,284 @@
 #   docker compose -f docker/compose.yaml run --rm setup    # build the image, write docker/run, docker/out
 #   docker compose -f docker/compose.yaml up -d             # the recording goes to docker/out/run.mcap
 #   docker compose -f docker/compose.yaml down
-{
-  "services": {
-    "setup": {
-      "image": "phalanx:latest",
-      "build": {
-        "context": "..",
-        "dockerfile": "docker/Dockerfile"
-      },
-      "profiles": [
-        "setup"
-      ],
-      "user": "0:0",
-      "network_mode": "none",
-      "command": [
-        "compose",
-        "paper_static_calibrated",
-        "--setup",
-        "/setup",
-        "--owner",
-        "1000:1000"
-      ],
-      "volumes": [
-        ".:/setup"
-      ]
-    },
-    "router": {
-      "image": "phalanx:latest",
-      "init": true,
-      "command": [
-        "router",
-        "--run-dir",
-        "/run/phalanx/run",
-        "--listen",
-        "tcp/0.0.0.0:7447"
-      ],
-      "volumes": [
-        "./run/run.json:/run/phalanx/run/run.json:ro",
-        "./run/router:/run/phalanx/run/router:ro"
-      ],
-      "healthcheck": {
-        "test": [
-          "CMD",
-          "grep",
-          "-qE",
-          "^ *[0-9]+: [0-9A-F]+:1D17 [0-9A-F]+:[0-9A-F]{4} 0A ",
-          "/proc/net/tcp",
-          "/proc/net/tcp6"
-        ],
-        "interval": "2s",
-        "timeout": "10s",
-        "retries": 3,
-        "start_period": "15s"
-      },
-      "restart": "on-failure",
-      "stop_signal": "SIGINT",
-      "stop_grace_period": "10s"
-    },
-    "recorder": {
-      "image": "phalanx:latest",
-      "init": true,
-      "command": [
-        "record",
-        "--out",
-        "/run/phalanx/out/run.mcap",
-        "--credentials",
-        "/run/phalanx/credentials.json",
-        "--endpoint",
-        "tcp/router:7447",
-        "--scans"
-      ],
-      "volumes": [
-        "./run/credentials/recorder.json:/run/phalanx/credentials.json:ro",
-        "./out:/run/phalanx/out"
-      ],
-      "depends_on": {
-        "router": {
-          "condition": "service_healthy"
-        }
-      },
-      "healthcheck": {
-        "test": [
-          "CMD",
-          "grep",
-          "-qE",
-          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
-          "/proc/net/tcp",
-          "/proc/net/tcp6"
-        ],
-        "interval": "2s",
-        "timeout": "10s",
-        "retries": 3,
-        "start_period": "30s"
-      },
-      "restart": "on-failure",
-      "stop_signal": "SIGINT",
-      "stop_grace_period": "10s"
-    },
-    "world": {
-      "image": "phalanx:latest",
-      "init": true,
-      "command": [
-        "world",
-        "paper_static_calibrated",
-        "--credentials",
-        "/run/phalanx/credentials.json",
-        "--endpoint",
-        "tcp/router:7447"
-      ],
-      "volumes": [
-        "./run/credentials/world.json:/run/phalanx/credentials.json:ro"
-      ],
-      "depends_on": {
-        "router": {
-          "condition": "service_healthy"
-        }
-      },
-      "healthcheck": {
-        "test": [
-          "CMD",
-          "grep",
-          "-qE",
-          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
-          "/proc/net/tcp",
-          "/proc/net/tcp6"
-        ],
-        "interval": "2s",
-        "timeout": "10s",
-        "retries": 3,
-        "start_period": "30s"
-      },
-      "restart": "on-failure",
-      "stop_signal": "SIGINT",
-      "stop_grace_period": "10s"
-    },
-    "operator": {
-      "image": "phalanx:latest",
-      "init": true,
-      "command": [
-        "operator",
-        "--scenario",
-        "paper_static_calibrated",
-        "--credentials",
-        "/run/phalanx/credentials.json",
-        "--endpoint",
-        "tcp/router:7447",
-        "serve",
-        "--play-scenario"
-      ],
-      "volumes": [
-        "./run/credentials/operator.json:/run/phalanx/credentials.json:ro"
-      ],
-      "depends_on": {
-        "router": {
-          "condition": "service_healthy"
-        }
-      },
-      "healthcheck": {
-        "test": [
-          "CMD",
-          "grep",
-          "-qE",
-          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
-          "/proc/net/tcp",
-          "/proc/net/tcp6"
-        ],
-        "interval": "2s",
-        "timeout": "10s",
-        "retries": 3,
-        "start_period": "30s"
-      },
-      "restart": "on-failure",
-      "stop_signal": "SIGINT",
-      "stop_grace_period": "10s"
-    },
-    "agent-1": {
-      "image": "phalanx:latest",
-      "init": true,
-      "command": [
-        "agent",
-        "--config",
-        "/run/phalanx/agent.json",
-        "--credentials",
-        "/run/phalanx/credentials.json",
-        "--endpoint",
-        "tcp/router:7447"
-      ],
-      "volumes": [
-        "./run/credentials/agent-1.json:/run/phalanx/credentials.json:ro",
-        "./run/agents/agent-1.json:/run/phalanx/agent.json:ro"
-      ],
-      "depends_on": {
-        "router": {
-          "condition": "service_healthy"
-        }
-      },
-      "healthcheck": {
-        "test": [
-          "CMD",
-          "grep",
-          "-qE",
-          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
-          "/proc/net/tcp",
-          "/proc/net/tcp6"
-        ],
-        "interval": "2s",
-        "timeout": "10s",
-        "retries": 3,
-        "start_period": "30s"
-      },
-      "restart": "on-failure",
-      "stop_signal": "SIGINT",
-      "stop_grace_period": "10s"
-    },
-    "agent-2": {
-      "image": "phalanx:latest",
-      "init": true,
-      "command": [
-        "agent",
-        "--config",
-        "/run/phalanx/agent.json",
-        "--credentials",
-        "/run/phalanx/credentials.json",
-        "--endpoint",
-        "tcp/router:7447"
-      ],
-      "volumes": [
-        "./run/credentials/agent-2.json:/run/phalanx/credentials.json:ro",
-        "./run/agents/agent-2.json:/run/phalanx/agent.json:ro"
-      ],
-      "depends_on": {
-        "router": {
-          "condition": "service_healthy"
-        }
-      },
-      "healthcheck": {
-        "test": [
-          "CMD",
-          "grep",
-          "-qE",
-          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
-          "/proc/net/tcp",
-          "/proc/net/tcp6"
-        ],
-        "interval": "2s",
-        "timeout": "10s",
-        "retries": 3,
-        "start_period": "30s"
-      },
-      "restart": "on-failure",
-      "stop_signal": "SIGINT",
-      "stop_grace_period": "10s"
-    },
-    "agent-3": {
-      "image": "phalanx:latest",
-      "init": true,
-      "command": [
-        "agent",
-        "--config",
-        "/run/phalanx/agent.json",
-        "--credentials",
-        "/run/phalanx/credentials.json",
-        "--endpoint",
-        "tcp/router:7447"
-      ],
-      "volumes": [
-        "./run/credentials/agent-3.json:/run/phalanx/credentials.json:ro",
-        "./run/agents/agent-3.json:/run/phalanx/agent.json:ro"
-      ],
-      "depends_on": {
-        "router": {
-          "condition": "service_healthy"
-        }
-      },
-      "healthcheck": {
-        "test": [
-          "CMD",
-          "grep",
-          "-qE",
-          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
-          "/proc/net/tcp",
-          "/proc/net/tcp6"
-        ],
-        "interval": "2s",
-        "timeout": "10s",
-        "retries": 3,
-        "start_period": "30s"
-      },
-      "restart": "on-failure",
-      "stop_signal": "SIGINT",
-      "stop_grace_period": "10s"
-    },
-    "agent-4": {
-      "image": "phalanx:latest",
-      "init": true,
-      "command": [
-        "agent",
-        "--config",
-        "/run/phalanx/agent.json",
-        "--credentials",
-        "/run/phalanx/credentials.json",
-        "--endpoint",
-        "tcp/router:7447"
-      ],
-      "volumes": [
-        "./run/credentials/agent-4.json:/run/phalanx/credentials.json:ro",
-        "./run/agents/agent-4.json:/run/phalanx/agent.json:ro"
-      ],
-      "depends_on": {
-        "router": {
-          "condition": "service_healthy"
-        }
-      },
-      "healthcheck": {
-        "test": [
-          "CMD",
-          "grep",
-          "-qE",
-          "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 ",
-          "/proc/net/tcp",
-          "/proc/net/tcp6"
-        ],
-        "interval": "2s",
-        "timeout": "10s",
-        "retries": 3,
-        "start_period": "30s"
-      },
-      "restart": "on-failure",
-      "stop_signal": "SIGINT",
-      "stop_grace_period": "10s"
-    }
-  }
-}
+# One container per process; each sees only its own credentials.
+services:
+  # Run once before `up`: writes ./run (credentials, the router's inputs, each agent's own
+  # configuration) and ./out, owned by the image's user; the only service that builds the image.
+  setup:
+    image: phalanx:latest
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+    profiles:
+      - setup
+    user: "0:0"
+    network_mode: none
+    command:
+      - compose
+      - paper_static_calibrated
+      - "--setup"
+      - /setup
+      - "--owner"
+      - "1000:1000"
+    volumes:
+      - .:/setup
+  # the Zenoh router: authenticates every session and enforces the access-control list derived from the role table
+  router:
+    image: phalanx:latest
+    init: true
+    command:
+      - router
+      - "--run-dir"
+      - /run/phalanx/run
+      - "--listen"
+      - tcp/0.0.0.0:7447
+    volumes:
+      - ./run/run.json:/run/phalanx/run/run.json:ro
+      - ./run/router:/run/phalanx/run/router:ro
+    healthcheck:
+      test:
+        - CMD
+        - grep
+        - "-qE"
+        - "^ *[0-9]+: [0-9A-F]+:1D17 [0-9A-F]+:[0-9A-F]{4} 0A "
+        - /proc/net/tcp
+        - /proc/net/tcp6
+      interval: "2s"
+      timeout: "10s"
+      retries: 3
+      start_period: "15s"
+    restart: on-failure
+    stop_signal: SIGINT
+    stop_grace_period: "10s"
+  # the recorder: every key of the fleet into MCAP; up's status listens as this user too
+  recorder:
+    image: phalanx:latest
+    init: true
+    command:
+      - record
+      - "--out"
+      - /run/phalanx/out/run.mcap
+      - "--credentials"
+      - /run/phalanx/credentials.json
+      - "--endpoint"
+      - tcp/router:7447
+      - "--scans"
+    volumes:
+      - ./run/credentials/recorder.json:/run/phalanx/credentials.json:ro
+      - ./out:/run/phalanx/out
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test:
+        - CMD
+        - grep
+        - "-qE"
+        - "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 "
+        - /proc/net/tcp
+        - /proc/net/tcp6
+      interval: "2s"
+      timeout: "10s"
+      retries: 3
+      start_period: "30s"
+    restart: on-failure
+    stop_signal: SIGINT
+    stop_grace_period: "10s"
+  # the world loop: integrates the robots' commands, ray-casts each robot's scan, publishes truth
+  world:
+    image: phalanx:latest
+    init: true
+    command:
+      - world
+      - paper_static_calibrated
+      - "--credentials"
+      - /run/phalanx/credentials.json
+      - "--endpoint"
+      - tcp/router:7447
+    volumes:
+      - ./run/credentials/world.json:/run/phalanx/credentials.json:ro
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test:
+        - CMD
+        - grep
+        - "-qE"
+        - "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 "
+        - /proc/net/tcp
+        - /proc/net/tcp6
+      interval: "2s"
+      timeout: "10s"
+      retries: 3
+      start_period: "30s"
+    restart: on-failure
+    stop_signal: SIGINT
+    stop_grace_period: "10s"
+  # the operator's keeper: holds every robot's command in force and republishes it (late joiners, leases)
+  operator:
+    image: phalanx:latest
+    init: true
+    command:
+      - operator
+      - "--scenario"
+      - paper_static_calibrated
+      - "--credentials"
+      - /run/phalanx/credentials.json
+      - "--endpoint"
+      - tcp/router:7447
+      - serve
+      - "--play-scenario"
+    volumes:
+      - ./run/credentials/operator.json:/run/phalanx/credentials.json:ro
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test:
+        - CMD
+        - grep
+        - "-qE"
+        - "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 "
+        - /proc/net/tcp
+        - /proc/net/tcp6
+      interval: "2s"
+      timeout: "10s"
+      retries: 3
+      start_period: "30s"
+    restart: on-failure
+    stop_signal: SIGINT
+    stop_grace_period: "10s"
+  # robot 1's loop on its own clock: its scan and its operator command in, its velocity command and telemetry out
+  agent-1:
+    image: phalanx:latest
+    init: true
+    command:
+      - agent
+      - "--config"
+      - /run/phalanx/agent.json
+      - "--credentials"
+      - /run/phalanx/credentials.json
+      - "--endpoint"
+      - tcp/router:7447
+    volumes:
+      - ./run/credentials/agent-1.json:/run/phalanx/credentials.json:ro
+      - ./run/agents/agent-1.json:/run/phalanx/agent.json:ro
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test:
+        - CMD
+        - grep
+        - "-qE"
+        - "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 "
+        - /proc/net/tcp
+        - /proc/net/tcp6
+      interval: "2s"
+      timeout: "10s"
+      retries: 3
+      start_period: "30s"
+    restart: on-failure
+    stop_signal: SIGINT
+    stop_grace_period: "10s"
+  # robot 2's loop on its own clock: its scan and its operator command in, its velocity command and telemetry out
+  agent-2:
+    image: phalanx:latest
+    init: true
+    command:
+      - agent
+      - "--config"
+      - /run/phalanx/agent.json
+      - "--credentials"
+      - /run/phalanx/credentials.json
+      - "--endpoint"
+      - tcp/router:7447
+    volumes:
+      - ./run/credentials/agent-2.json:/run/phalanx/credentials.json:ro
+      - ./run/agents/agent-2.json:/run/phalanx/agent.json:ro
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test:
+        - CMD
+        - grep
+        - "-qE"
+        - "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 "
+        - /proc/net/tcp
+        - /proc/net/tcp6
+      interval: "2s"
+      timeout: "10s"
+      retries: 3
+      start_period: "30s"
+    restart: on-failure
+    stop_signal: SIGINT
+    stop_grace_period: "10s"
+  # robot 3's loop on its own clock: its scan and its operator command in, its velocity command and telemetry out
+  agent-3:
+    image: phalanx:latest
+    init: true
+    command:
+      - agent
+      - "--config"
+      - /run/phalanx/agent.json
+      - "--credentials"
+      - /run/phalanx/credentials.json
+      - "--endpoint"
+      - tcp/router:7447
+    volumes:
+      - ./run/credentials/agent-3.json:/run/phalanx/credentials.json:ro
+      - ./run/agents/agent-3.json:/run/phalanx/agent.json:ro
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test:
+        - CMD
+        - grep
+        - "-qE"
+        - "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 "
+        - /proc/net/tcp
+        - /proc/net/tcp6
+      interval: "2s"
+      timeout: "10s"
+      retries: 3
+      start_period: "30s"
+    restart: on-failure
+    stop_signal: SIGINT
+    stop_grace_period: "10s"
+  # robot 4's loop on its own clock: its scan and its operator command in, its velocity command and telemetry out
+  agent-4:
+    image: phalanx:latest
+    init: true
+    command:
+      - agent
+      - "--config"
+      - /run/phalanx/agent.json
+      - "--credentials"
+      - /run/phalanx/credentials.json
+      - "--endpoint"
+      - tcp/router:7447
+    volumes:
+      - ./run/credentials/agent-4.json:/run/phalanx/credentials.json:ro
+      - ./run/agents/agent-4.json:/run/phalanx/agent.json:ro
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      test:
+        - CMD
+        - grep
+        - "-qE"
+        - "^ *[0-9]+: [0-9A-F]+:[0-9A-F]{4} [0-9A-F]+:1D17 01 "
+        - /proc/net/tcp
+        - /proc/net/tcp6
+      interval: "2s"
+      timeout: "10s"
+      retries: 3
+      start_period: "30s"
+    restart: on-failure
+    stop_signal: SIGINT
+    stop_grace_period: "10s"

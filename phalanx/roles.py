@@ -155,7 +155,7 @@ class Role:
 
 ROUTER = Role(
     "router",
-    "the Zenoh router: authenticates every session and enforces the access-control list derived from this table",
+    "the Zenoh router: authenticates every session and enforces the access-control list derived from the role table",
     config="phalanx.runtime.session.RunDir",
     user=None,
     process="router",

@@ -38,8 +38,8 @@ from typing import Any, Literal
 import msgspec
 
 from phalanx.errors import InputError
-from phalanx.roles import process_policy
-from phalanx.runtime import health
+from phalanx.roles import ROLES, process_policy
+from phalanx.runtime import health, yaml_text
 from phalanx.runtime.session import FIXED_USERS, agent_user
 from phalanx.scenario.agent_config import AgentConfig, agent_config
 from phalanx.scenario.schema import Scenario
@@ -562,7 +562,20 @@ def compose_document(  # noqa: C901 - one branch per Compose key a process may c
     return doc
 
 
+SETUP_COMMENT = (
+    "Run once before `up`: writes ./run (credentials, the router's inputs, each agent's own\n"
+    "configuration) and ./out, owned by the image's user; the only service that builds the image."
+)
+
+
 def compose_text(plan: FleetPlan, header: list[str], **kwargs: Any) -> str:
-    """:func:`compose_document` serialized as JSON (valid YAML) under ``#`` comment lines."""
-    body = json.dumps(compose_document(plan, **kwargs), indent=2)
-    return "".join(f"# {line}\n" for line in header) + body + "\n"
+    """:func:`compose_document` as YAML (:mod:`phalanx.runtime.yaml_text`) under ``#`` header
+    lines, each service with a comment saying what it runs (its role's summary)."""
+    comments = {("services", "setup"): SETUP_COMMENT}
+    for p in plan.processes:
+        hosted = [r for r in ROLES.values() if r.process == p.role]  # the operator's: the keeper first
+        summary = hosted[0].summary if hosted else p.name
+        robot = p.name.removeprefix("agent-")
+        comments[("services", p.name)] = summary.replace("robot K", f"robot {robot}") if robot.isdigit() else summary
+    comments[("services",)] = "One container per process; each sees only its own credentials."
+    return yaml_text.dump(compose_document(plan, **kwargs), comments, header)

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 from typer.testing import CliRunner
 
 from phalanx.cli import app
@@ -27,8 +28,8 @@ SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
 
 
 def body(text: str) -> dict:
-    """The compose file's document: JSON under ``#`` comment lines (both valid YAML)."""
-    return json.loads("\n".join(line for line in text.splitlines() if not line.startswith("#")))
+    """The compose file's document, read by PyYAML (the reader docker-compose 1.29 uses)."""
+    return yaml.safe_load(text)
 
 
 def test_committed_compose_file_is_the_rendering_of_the_paper_square():
