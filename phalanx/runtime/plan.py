@@ -28,7 +28,6 @@ every other ``"no"``; ``restart=False`` (``up --no-restart``) makes every proces
 
 from __future__ import annotations
 
-import json
 import os
 import shlex
 from collections.abc import Sequence
@@ -571,7 +570,7 @@ SETUP_COMMENT = (
 def compose_text(plan: FleetPlan, header: list[str], **kwargs: Any) -> str:
     """:func:`compose_document` as YAML (:mod:`phalanx.runtime.yaml_text`) under ``#`` header
     lines, each service with a comment saying what it runs (its role's summary)."""
-    comments = {("services", "setup"): SETUP_COMMENT}
+    comments: dict[tuple[str, ...], str] = {("services", "setup"): SETUP_COMMENT}
     for p in plan.processes:
         hosted = [r for r in ROLES.values() if r.process == p.role]  # the operator's: the keeper first
         summary = hosted[0].summary if hosted else p.name
