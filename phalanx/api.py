@@ -49,8 +49,8 @@ METRICS = (
 class RunMetrics(msgspec.Struct, frozen=True, kw_only=True):
     """What one run did, from its recording (the report's definitions, docs/REPRODUCTION.md).
 
-    ``settled``: every true distance came within the report's band (20 mm) of the commanded
-    shape and stayed there to the end; ``settling_time_s`` [s] when (None if never);
+    ``settled``: every true distance came within the report's band (20 mm up to four robots,
+    :func:`phalanx.analysis.health.shape_band_m`) of the commanded shape and stayed there to the end; ``settling_time_s`` [s] when (None if never);
     ``final_shape_error_m`` the largest edge error at the end, ``rms_shape_error_m`` the RMS
     over edges in the last 5 s [m]; ``wander_m`` how far the centroid moved after settling,
     net of commanded motion (the report's centroid drift; None if never settled);

@@ -14,6 +14,10 @@ metrics") gives each definition in words.
   the robot did not track that neighbour.
 - **Telemetry gaps** (:func:`telemetry_gaps`): the share of a robot's ticks whose telemetry
   never arrived (gaps in its tick count; an agent that restarted counts from 0 again).
+- **Shape band** (:func:`shape_band_m`): the shape error a healthy formation of ``n`` robots
+  stays within: 20 mm for the paper's square and smaller fleets, growing with the square root
+  of the fleet's size beyond four robots (a 16-robot lattice: 40 mm). The report's settling
+  band and ``phalanx up``'s verdict are this number.
 - **Ticks on time** (:func:`ticks_on_time`): a tick is on time when its period (on the robot's
   own clock, since its previous tick) is within :data:`ON_TIME_TOLERANCE` of the nominal period
   ``1 / rate``.
@@ -24,6 +28,7 @@ the report applies them to the whole run.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -33,6 +38,12 @@ from phalanx.core.motion import scale_ramp
 
 ON_TIME_TOLERANCE = 0.5
 """A tick is on time when its period is within this fraction of the nominal period."""
+
+SHAPE_BAND_M = 0.02
+"""The shape band [m] of the paper's square (:data:`BAND_ROBOTS` robots) and of any smaller fleet."""
+
+BAND_ROBOTS = 4
+"""The fleet size whose band is :data:`SHAPE_BAND_M`; a larger fleet's grows with sqrt(n / this)."""
 
 WINDOW_TICKS = 50
 """Ticks per robot over which the live views compute lost neighbours, gaps and ticks on time (10 s at 5 Hz)."""
@@ -83,6 +94,21 @@ def shape_error(positions: ArrayLike, edges: ArrayLike, distances: ArrayLike, sc
     if err.size == 0:
         return 0.0
     return float(np.max(err)) if np.all(np.isfinite(err)) else float("inf")
+
+
+def shape_band_m(n_robots: int) -> float:
+    """The settling band [m] of a formation of ``n_robots``: ``SHAPE_BAND_M * sqrt(n / 4)``, and
+    never less than :data:`SHAPE_BAND_M` (20 mm up to four robots, 30 mm at 9, 40 mm at 16).
+
+    Why it grows: every robot calibrates against its neighbours only, so the residual of each
+    bias estimate is handed on along the estimator graph, and a larger lattice has more edges
+    that each carry a few of them. Measured in the simulator (paper_static_calibrated, 60 s,
+    seeds 1, 2, 3; the largest shape error after 30 s): 3.8-4.4 mm on the square, 14.9-28.5 mm
+    on the 16-robot lattice (docs/ARCHITECTURE.md, "Health metrics").
+    """
+    if n_robots < 1:
+        raise ValueError(f"a fleet of {n_robots} robots has no shape band; give at least 1")
+    return SHAPE_BAND_M * max(1.0, math.sqrt(n_robots / BAND_ROBOTS))
 
 
 def lost_neighbours(tracked: ArrayLike) -> float:

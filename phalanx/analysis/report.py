@@ -53,7 +53,8 @@ from phalanx.scenario.schema import Scenario
 from phalanx.wire import keys
 from phalanx.wire.messages import unpack_f32
 
-TOLERANCE_M = 0.02
+TOLERANCE_M = health.SHAPE_BAND_M
+"""The settling band [m] of a fleet of up to four robots (larger ones: :func:`phalanx.analysis.health.shape_band_m`)."""
 WINDOW_S = 5.0
 ESTIMATE_WINDOW_S = 30.0
 WANDER_FROM_S = 30.0
@@ -472,32 +473,42 @@ def settling_index(ok: np.ndarray) -> int | None:
 # ---------------------------------------------------------------------- the report
 
 
-def compute_report(
-    recording: Recording,
-    *,
-    tolerance_m: float = TOLERANCE_M,
-    window_s: float = WINDOW_S,
-    transient_s: float = TRANSIENT_S,
-    estimate_window_s: float = ESTIMATE_WINDOW_S,
-) -> Report:
-    """Metrics of a recorded run (see :class:`Report`).
-
-    ``tolerance_m`` [m] the settling band on every true distance, ``window_s`` [s] the final
-    averaging window, ``estimate_window_s`` [s] the final averaging window of the bias
-    estimates (at most the second half of the run, at least ``window_s``; the report gives the
-    one used), ``transient_s`` [s] what is skipped at the start of each operator command
-    before measuring how the shape follows it. Raises :class:`phalanx.errors.InputError` if the
-    recording has no scenario (world/meta) or no truth.
-    """
-    if not tolerance_m > 0:
-        raise InputError(f"tolerance_m={tolerance_m!r} must be > 0 m; the default is {TOLERANCE_M}")
+def _check_options(tolerance_m: float | None, window_s: float, transient_s: float, estimate_window_s: float) -> None:
+    """:func:`compute_report`'s options, each with the error that names it and its default."""
+    if tolerance_m is not None and not tolerance_m > 0:
+        raise InputError(
+            f"tolerance_m={tolerance_m!r} must be > 0 m; the default is the fleet's shape band (20 mm for 4 robots)"
+        )
     if not window_s > 0:
         raise InputError(f"window_s={window_s!r} must be > 0 s; the default is {WINDOW_S}")
     if not estimate_window_s > 0:
         raise InputError(f"estimate_window_s={estimate_window_s!r} must be > 0 s; the default is {ESTIMATE_WINDOW_S}")
     if transient_s < 0:
         raise InputError(f"transient_s={transient_s!r} must be >= 0 s; the default is {TRANSIENT_S}")
+
+
+def compute_report(
+    recording: Recording,
+    *,
+    tolerance_m: float | None = None,
+    window_s: float = WINDOW_S,
+    transient_s: float = TRANSIENT_S,
+    estimate_window_s: float = ESTIMATE_WINDOW_S,
+) -> Report:
+    """Metrics of a recorded run (see :class:`Report`).
+
+    ``tolerance_m`` [m] the settling band on every true distance (default: the fleet's
+    :func:`phalanx.analysis.health.shape_band_m`, 20 mm up to four robots), ``window_s`` [s] the final
+    averaging window, ``estimate_window_s`` [s] the final averaging window of the bias
+    estimates (at most the second half of the run, at least ``window_s``; the report gives the
+    one used), ``transient_s`` [s] what is skipped at the start of each operator command
+    before measuring how the shape follows it. Raises :class:`phalanx.errors.InputError` if the
+    recording has no scenario (world/meta) or no truth.
+    """
+    _check_options(tolerance_m, window_s, transient_s, estimate_window_s)
     scenario = _require(recording)
+    if tolerance_m is None:
+        tolerance_m = health.shape_band_m(scenario.n)
     truth = recording.truth
     t = truth.t
     t0, t_end = float(t[0]), float(t[-1])

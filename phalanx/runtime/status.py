@@ -50,9 +50,6 @@ from phalanx.wire.messages import OperatorCommand, Telemetry, Truth, seq_newer, 
 STALE_S = 1.5
 """A robot not heard for this long [s] is stale (about 7 ticks at 5 Hz)."""
 
-SHAPE_BAND_M = 0.02
-"""The shape error [m] beyond which the formation is unhealthy (the report's settling band)."""
-
 
 @dataclass
 class RobotStatus:
@@ -238,6 +235,7 @@ class FleetStatus:
             return {
                 "robots": robots,
                 "true_error_mm": self.true_error_m * 1e3,
+                "band_mm": health.shape_band_m(len(self.robots)) * 1e3,
                 "truths": self.truths,
                 "world_lag_ms": self.world_lag_s * 1e3,
                 "late_truths": self.late_truths,
@@ -353,20 +351,23 @@ def verdict(
     *,
     dead: list[str] | tuple[str, ...] = (),
     report_error: str | None = None,
-    band_m: float = SHAPE_BAND_M,
+    band_m: float | None = None,
     duplicate_logins: list[str] | tuple[str, ...] = (),
 ) -> Verdict:
     """Healthy only if every robot tracks all its neighbours, was heard lately with none of its
     port's device links lost and sent finite numbers, the true shape error is within ``band_m``
-    [m], no process is dead, no user's credentials were held by two sessions at once
+    [m] (default: the fleet's, :func:`phalanx.analysis.health.shape_band_m`, in the snapshot), no process is dead, no user's credentials were held by two sessions at once
     (``duplicate_logins``; the name :data:`UNIDENTIFIED_SESSIONS` there: a session the router
     could not name) and the report was written."""
     reasons = _robot_reasons(snap["robots"])
     err = snap["true_error_mm"]
+    band_mm = band_m * 1e3 if band_m is not None else snap.get("band_mm", health.SHAPE_BAND_M * 1e3)
     if math.isnan(err):
         reasons.append("no ground truth heard")
-    elif not err <= band_m * 1e3:
-        reasons.append(f"true shape error {err:.1f} mm beyond the {band_m * 1e3:.0f} mm band")
+    elif not err <= band_mm:
+        reasons.append(
+            f"true shape error {err:.1f} mm beyond the {band_mm:.0f} mm band of {len(snap['robots'])} robots"
+        )
     if dead:
         reasons.append("process dead: " + ",".join(dead))
     doubles = sorted(u for u in duplicate_logins if u != UNIDENTIFIED_SESSIONS)

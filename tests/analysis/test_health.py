@@ -172,3 +172,20 @@ def test_status_cockpit_and_report_agree_on_lost_gaps_and_on_time(scaled_run):
         assert whole[robot].lost_fraction == pytest.approx(1.0 - series.tracked.mean())
         want = np.mean(np.abs(series.tick_period - 0.2) <= 0.1)
         assert whole[robot].on_time_fraction == pytest.approx(want)
+
+
+@pytest.mark.parametrize(("n", "band_mm"), [(1, 20.0), (3, 20.0), (4, 20.0), (9, 30.0), (16, 40.0), (64, 80.0)])
+def test_the_shape_band_is_the_squares_up_to_four_robots_and_grows_with_the_square_root_beyond(n, band_mm):
+    assert health.shape_band_m(n) * 1e3 == pytest.approx(band_mm)
+
+
+def test_the_report_settles_a_fleet_within_its_own_band():
+    from phalanx.runtime.supervisor import fleet_size_overrides
+    from phalanx.scenario.examples import find_scenario
+
+    sets, _ = fleet_size_overrides(find_scenario(None), [], 9)
+    scn = load_scenario(find_scenario(None), [*sets, 'sensor="ideal"'])
+    report = compute_report(run_lockstep(scn, 2.0, in_memory=True).recorded)
+    assert report.tolerance_m == pytest.approx(0.03)
+    square = compute_report(run_lockstep(load_scenario(None, ['sensor="ideal"']), 2.0, in_memory=True).recorded)
+    assert square.tolerance_m == pytest.approx(0.02)

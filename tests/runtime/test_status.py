@@ -185,3 +185,25 @@ def test_world_lag_and_late_truth_from_the_truth_stream(scenario):
     snap = st.snapshot()
     assert snap["late_truths"] == 1
     assert snap["world_lag_ms"] == pytest.approx(2000.0, abs=1.0)
+
+
+@pytest.mark.parametrize(("stretch_m", "healthy"), [(0.03, True), (0.05, False)])
+def test_a_16_robot_lattice_is_judged_by_its_own_band(stretch_m, healthy):
+    from phalanx.runtime.supervisor import fleet_size_overrides
+    from phalanx.scenario.examples import find_scenario
+
+    _, scn = fleet_size_overrides(find_scenario(None), [], 16)
+    st = FleetStatus(scn, clock=Clock())
+    for r in scn.robots:
+        feed_robot(st, scn, r.id)
+    p = np.array(scn.shape_positions(), dtype=float)
+    p[0, 0] -= stretch_m
+    feed_truth(st, scn, p)
+    snap = st.snapshot()
+    expected = true_max_edge_error(scn, p)
+    assert snap["true_error_mm"] == pytest.approx(expected * 1e3, abs=0.01)
+    assert snap["band_mm"] == pytest.approx(40.0)  # 20 mm * sqrt(16 / 4)
+    v = verdict(snap)
+    assert v.healthy is healthy, v.reasons
+    assert healthy or any(f"{expected * 1e3:.1f} mm beyond the 40 mm band of 16 robots" in r for r in v.reasons)
+    assert not verdict(snap, band_m=0.02).healthy  # the square's band would fail both
