@@ -39,6 +39,7 @@ from phalanx.cli import (
     router,
     sim,
     sweep,
+    template,
     topic,
     up,
     validate,
@@ -78,6 +79,7 @@ app.add_typer(topic.app, name="topic")
 app.command("up")(checked(up.up))
 app.command("ps")(checked(ps.ps))
 app.command("logs")(checked(logs.logs))
+app.command("agent-template", hidden=True)(template.agent_template)
 
 __all__ = ["app", "main"]
 

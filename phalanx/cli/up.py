@@ -42,6 +42,13 @@ def up(
         bool, typer.Option(help="Reuse --run-dir if it holds an old run (its content is deleted).")
     ] = False,
     restart: Annotated[bool, typer.Option(help="Restart a process that dies (with backoff).")] = True,
+    fork_agents: Annotated[
+        bool,
+        typer.Option(
+            help="Fork each agent from one pre-imported template process (fast start-up, shared pages; "
+            "still one OS process per robot); --no-fork-agents starts each as its own interpreter."
+        ),
+    ] = True,
 ) -> None:
     """Start the router, world, operator, recorder and N agents as separate processes; stop them cleanly."""
     from phalanx.runtime.launcher import (  # start-up: each process loads only its own role's modules
@@ -68,6 +75,7 @@ def up(
                 view_port=view_port if view else None,
                 force=force,
                 restart=restart,
+                fork_agents=fork_agents,
             )
         )
 

@@ -20,7 +20,7 @@ from phalanx.build import build_agent
 from phalanx.clock import Clock, WallClock
 from phalanx.network.model import with_network
 from phalanx.runtime.session import open_client
-from phalanx.runtime.transport import ZenohTransport
+from phalanx.runtime.transport import TransportTrace, ZenohTransport
 from phalanx.scenario.agent_config import AgentConfig
 
 log = logging.getLogger("phalanx.agent")
@@ -36,7 +36,10 @@ def serve(
     """Run robot ``config.robot`` until ``stop`` is set (or ``duration_s`` [s] have passed)."""
     robot = config.robot
     clock = WallClock(config.clock_offset_s, config.clock_skew)
-    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
+    with (
+        open_client(credentials, endpoint, connect_timeout_ms=round(config.connect_timeout_s * 1e3)) as session,
+        ZenohTransport(session, trace=TransportTrace.from_env(f"agent-{robot}")) as zenoh_t,
+    ):
         # the network model carries the scenario's seed (resolved into it), as in the simulator
         transport, network = with_network(zenoh_t, config.network, clock.timebase, config.seed)
         proc = build_agent(config, transport, clock, port=open_port(config, clock, session))

@@ -56,6 +56,7 @@ from phalanx.runtime.plan import build_plan, write_agent_configs
 from phalanx.runtime.session import create_run_dir, fleet_ros2_keys, open_client
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
+from phalanx.runtime.template import AgentTemplate, ForkedProcess, TemplateError
 from phalanx.scenario.examples import find_scenario
 from phalanx.scenario.load import load_scenario, write_resolved
 from phalanx.scenario.schema import Scenario
@@ -67,6 +68,17 @@ RESOLVED_FILE = "scenario.resolved.json"
 
 COMMAND = [sys.executable, "-m", "phalanx"]
 """How a child process is started: the one ``phalanx`` command line of this interpreter."""
+
+START_WAVE = 16
+"""Agents started at once: ``up`` starts the next wave when every agent of this one has logged
+its start line (its session open, its loop built) or :data:`WAVE_TIMEOUT_S` has passed, so
+start-up never has more than this many logins in the router's handshake at a time."""
+
+WAVE_TIMEOUT_S = 20.0
+"""The longest ``up`` waits for one wave of agents before it starts the next [s]."""
+
+AGENT_STARTED = b" started fleet="
+"""What an agent's start line holds (:func:`phalanx.runtime.agent.serve`)."""
 
 
 @dataclass
@@ -88,6 +100,7 @@ class LaunchOptions:
     view_port: int | None = None  # `phalanx up --view`: serve the cockpit on this loopback port
     force: bool = False
     restart: bool = True
+    fork_agents: bool = True  # agents forked from one pre-imported template (phalanx/runtime/template.py)
 
 
 def resolve_fleet(scenario_path: Path | None, overrides: list[str], agents: int | None) -> tuple[list[str], Scenario]:
@@ -115,7 +128,7 @@ class Child:
     name: str
     argv: list[str]
     log_path: Path
-    proc: subprocess.Popen | None = None
+    proc: subprocess.Popen | ForkedProcess | None = None
     started_at: float = 0.0
     died: bool = False
     stopped: bool = False
@@ -133,7 +146,7 @@ class Child:
         return None if self.proc is None else self.proc.returncode
 
 
-def wait_for_port(host: str, port: int, timeout_s: float, proc: subprocess.Popen | None = None) -> None:
+def wait_for_port(host: str, port: int, timeout_s: float, proc: subprocess.Popen | ForkedProcess | None = None) -> None:
     """Wait until ``host:port`` accepts TCP connections (the router is up)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -187,6 +200,7 @@ class Fleet:
         force: bool = False,
         restart: bool = True,
         scenario: Scenario | None = None,
+        fork_agents: bool = True,
     ):
         self.scenario_path = find_scenario(scenario_path).resolve()
         self.overrides = list(overrides)
@@ -239,6 +253,8 @@ class Fleet:
         self.children: dict[str, Child] = {}
         self.died: list[Child] = []
         self.stopping = False
+        self.fork_agents = fork_agents
+        self.template: AgentTemplate | None = None
 
     # ------------------------------------------------------------ argv
 
@@ -278,34 +294,86 @@ class Fleet:
 
     # ------------------------------------------------------------ lifecycle
 
-    def spawn(self, name: str, argv: list[str]) -> Child:
-        """Start one child (replacing a stopped one of the same name)."""
-        child = Child(name, argv, self.logs / f"{name}.log")
-        fh = open(child.log_path, "ab")
+    def child_env(self) -> dict[str, str]:
+        """The environment of every child: this one's, unbuffered output, the launcher's pid
+        (parent death), and never the user's ``PHALANX_CREDENTIALS``."""
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_ENV: str(os.getpid())})
+        env.pop("PHALANX_CREDENTIALS", None)
+        return env
+
+    def start_template(self) -> None:
+        """Start the agent template (:mod:`phalanx.runtime.template`); without it (it failed to
+        start, or ``fork_agents`` is off) every agent is spawned as its own interpreter."""
+        if not self.fork_agents or self.template is not None:
+            return
         try:
-            env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_ENV: str(os.getpid())})
-            env.pop("PHALANX_CREDENTIALS", None)
-            child.proc = subprocess.Popen(
-                argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True
-            )
-        finally:
-            fh.close()
+            self.template = AgentTemplate(COMMAND, self.logs / "agent-template.log", self.child_env())
+        except (TemplateError, OSError) as exc:
+            log.warning("up agent template unavailable (%s); agents start as interpreters of their own", exc)
+            self.fork_agents = False
+            return
+        log.info("up started name=agent-template pid=%d", self.template.pid)
+
+    def spawn(self, name: str, argv: list[str]) -> Child:
+        """Start one child (replacing a stopped one of the same name): an agent forked from the
+        template when there is one, anything else (and an agent without it) with :mod:`subprocess`."""
+        child = Child(name, argv, self.logs / f"{name}.log")
+        open(child.log_path, "ab").close()  # there from the start, whoever writes it
+        if self.template is not None and name.startswith("agent-") and argv[: len(COMMAND)] == COMMAND:
+            try:
+                child.proc = self.template.fork(argv[len(COMMAND) :], child.log_path)
+            except TemplateError as exc:
+                log.warning("up agent template failed (%s); %s starts as an interpreter of its own", exc, name)
+        if child.proc is None:
+            fh = open(child.log_path, "ab")
+            try:
+                child.proc = subprocess.Popen(
+                    argv,
+                    stdin=subprocess.DEVNULL,
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    env=self.child_env(),
+                    start_new_session=True,
+                )
+            finally:
+                fh.close()
         child.started_at = time.monotonic()
         self.children[name] = child
         log.info("up started name=%s pid=%d", name, child.pid)
         return child
+
+    def await_started(self, wave: list[Child], timeout_s: float = WAVE_TIMEOUT_S) -> list[Child]:
+        """Wait until every agent of ``wave`` has logged its start line or exited, at most
+        ``timeout_s``; returns those still starting then (they may yet: the next wave goes on)."""
+        pending = list(wave)
+        deadline = time.monotonic() + timeout_s
+        while pending and time.monotonic() < deadline:
+            pending = [c for c in pending if c.alive() and AGENT_STARTED not in _read(c.log_path)]
+            if pending:
+                time.sleep(0.05)  # polling log files for their start line
+        return pending
 
     def start(self, router_timeout_s: float = 15.0) -> Fleet:
         log.info(
             "up run dir %s fleet=%s robots=%d port=%d", self.run.path, self.scenario.fleet, len(self.robots), self.port
         )
         needed = {d for p in self.plan.processes for d in p.depends_on}
+        wave: list[Child] = []
         for p in self.plan.processes:
+            if p.role == "agent":
+                self.start_template()
             child = self.spawn(p.name, self.argv(p.name))
             if p.name in needed:
                 if p.role != "router":
                     raise InputError(f"plan: {p.name} is a dependency, but up waits only for the router")
                 wait_for_port("127.0.0.1", self.port, router_timeout_s, child.proc)
+            if p.role == "agent":
+                wave.append(child)
+                if len(wave) == START_WAVE:
+                    late = self.await_started(wave)
+                    if late:
+                        log.warning("up wave started late: %s", ",".join(c.name for c in late))
+                    wave = []
         log.info(
             "up operator commands: %s translate 0.1 0 (or rotate, scale, stop, status, drive)",
             shlex.join(self.operator_cli_prefix()),
@@ -376,6 +444,9 @@ class Fleet:
         for group in order:
             if group:
                 self.stop_group(group)
+        if self.template is not None:
+            self.template.close()
+            self.template = None
 
     def unclean(self) -> list[Child]:
         """Children that did not exit with status 0 on SIGINT (or that died)."""
@@ -393,6 +464,13 @@ class Fleet:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def _read(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        return b""
 
 
 # ---------------------------------------------------------------- live status
@@ -448,6 +526,7 @@ def up(opts: LaunchOptions) -> int:  # noqa: C901 - the run's life in order: sta
         force=opts.force,
         restart=opts.restart,
         scenario=scenario,
+        fork_agents=opts.fork_agents,
     )
     duration = float(opts.duration_s if opts.duration_s is not None else fleet.scenario.duration_s)
     if duration <= 0:

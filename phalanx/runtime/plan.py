@@ -40,7 +40,7 @@ import msgspec
 from phalanx.errors import InputError
 from phalanx.roles import process_policy
 from phalanx.runtime import health
-from phalanx.runtime.session import FIXED_USERS, agent_user
+from phalanx.runtime.session import FIXED_USERS, agent_user, connect_timeout_ms
 from phalanx.scenario.agent_config import AgentConfig, agent_config
 from phalanx.scenario.schema import Scenario
 
@@ -417,6 +417,14 @@ def write_private(path: Path, data: bytes) -> None:
     os.chmod(path, 0o600)
 
 
+def run_agent_config(scenario: Scenario, robot: int) -> AgentConfig:
+    """Robot ``robot``'s configuration as a run writes it: :func:`~phalanx.scenario.agent_config.agent_config`
+    with the connect timeout of the fleet's size (:func:`~phalanx.runtime.session.connect_timeout_ms`)."""
+    return msgspec.structs.replace(
+        agent_config(scenario, robot), connect_timeout_s=connect_timeout_ms(scenario.n) / 1e3
+    )
+
+
 def write_agent_configs(scenario: Scenario, run_dir: Path, robots: list[int] | None = None) -> dict[int, Path]:
     """Write robot K's :class:`~phalanx.scenario.agent_config.AgentConfig` to ``<run dir>/agents/agent-K.json``
     (msgspec JSON, mode 0600, directory 0700) for every robot; returns the paths."""
@@ -426,7 +434,7 @@ def write_agent_configs(scenario: Scenario, run_dir: Path, robots: list[int] | N
     out = {}
     for r in robots if robots is not None else [x.id for x in scenario.robots]:
         p = d / f"agent-{r}.json"
-        write_private(p, msgspec.json.format(msgspec.json.encode(agent_config(scenario, r)), indent=2) + b"\n")
+        write_private(p, msgspec.json.format(msgspec.json.encode(run_agent_config(scenario, r)), indent=2) + b"\n")
         out[r] = p
     return out
 

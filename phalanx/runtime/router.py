@@ -101,7 +101,8 @@ def run_router(
     endpoint = " ".join(endpoints)
     conf = zenoh.Config.from_json5(json.dumps(data))
     zenoh.try_init_log_from_env()  # RUST_LOG=zenoh_transport=debug shows why handshakes fail
-    old, new = raise_file_limit(runtime_session.ACCEPT_PENDING + runtime_session.MAX_SESSIONS + 256)
+    unicast = data["transport"]["unicast"]
+    old, new = raise_file_limit(runtime_session.ACCEPT_PENDING + unicast["max_sessions"] + 256)
     if new != old:
         log.info("router file limit %d -> %d", old, new)
     previous = install_stop_signals(stop, "router")
@@ -116,10 +117,17 @@ def run_router(
         with session:
             census = SessionCensus(session, run_dir.fleet)
             sessions = SessionWatch(session, census, run_dir.session_ids(site))
-            watch = FailedLoginWatch(session, _ports(endpoints), runtime_session.ACCEPT_TIMEOUT_MS / 1000.0)
+            watch = FailedLoginWatch(session, _ports(endpoints), unicast["accept_timeout"] / 1000.0)
             try:
                 if site is None:
-                    log.info("router listening on %s fleet=%s robots=%d", endpoint, run_dir.fleet, len(run_dir.robots))
+                    log.info(
+                        "router listening on %s fleet=%s robots=%d max_sessions=%d accept_timeout_ms=%d",
+                        endpoint,
+                        run_dir.fleet,
+                        len(run_dir.robots),
+                        unicast["max_sessions"],
+                        unicast["accept_timeout"],
+                    )
                 else:
                     log.info(
                         "router listening on %s fleet=%s robots=%d site=%s hub=%s",

@@ -80,8 +80,38 @@ what one attacking host holds without raising its file limit (1024 by default); 
 raises its own file limit to fit (docs/DEPLOY.md)."""
 
 MAX_SESSIONS = 256
-"""Router: authenticated sessions alive at once (Zenoh's default: 1000). A fleet needs one per
-process plus operator verbs; only holders of a password can use these slots."""
+"""Router: authenticated sessions alive at once (Zenoh's default: 1000), at least: a fleet's
+router allows :func:`max_sessions` of its size. A fleet needs one per process plus operator
+verbs; only holders of a password can use these slots."""
+
+CONNECT_TIMEOUT_MS = 10000
+"""A process of a run keeps trying to reach its router this long [ms] at start-up, at least
+(:func:`connect_timeout_ms` of the fleet's size)."""
+
+
+def max_sessions(robots: int) -> int:
+    """The router's session cap for a fleet of ``robots``: every process of the run (an agent
+    per robot, the world, recorder, keeper, view, ``up``'s monitor: the fixed users) twice over,
+    since a restarted process's old session lingers until its lease lapses, plus 64 for operator
+    verbs and ``phalanx topic``; never below :data:`MAX_SESSIONS`. 586 at 256 robots."""
+    return max(MAX_SESSIONS, 2 * (int(robots) + len(FIXED_USERS)) + 64)
+
+
+def accept_timeout_ms(robots: int) -> int:
+    """The router's handshake timeout for a fleet of ``robots`` [ms]: :data:`ACCEPT_TIMEOUT_MS`
+    plus 10 ms per robot (4.6 s at 256). After a router restart every client logs in again at
+    once, and on a loaded machine a handshake waits for the router's turn on a core; an idle
+    connection still holds its pending slot for seconds, not Zenoh's default 10 s."""
+    return ACCEPT_TIMEOUT_MS + 10 * int(robots)
+
+
+def connect_timeout_ms(robots: int) -> int:
+    """How long a process of a fleet of ``robots`` tries to reach its router at start-up [ms]:
+    :data:`CONNECT_TIMEOUT_MS` plus 100 ms per robot (35.6 s at 256), so that the last agents
+    of a large fleet's start-up, or all of them after a router restart, are not given up on
+    while the router works through the logins before theirs."""
+    return CONNECT_TIMEOUT_MS + 100 * int(robots)
+
 
 ROUTER_LEASE_MS = 4000
 """Router-to-router transport lease [ms] (Zenoh's default: 10 s): an uplink cut for longer than
@@ -793,8 +823,8 @@ def router_config(
     a container may pass ``tcp/0.0.0.0:7447``), multicast scouting and gossip off, timestamping
     off (no process may use Zenoh timestamps), usrpwd authentication against the run's
     dictionary, the fleet's access-control list, per-key rate limits (:func:`rate_limits`) and a
-    handshake tuned against floods of idle connections (:data:`ACCEPT_TIMEOUT_MS`,
-    :data:`ACCEPT_PENDING`, :data:`MAX_SESSIONS`).
+    handshake tuned against floods of idle connections (:func:`accept_timeout_ms`,
+    :data:`ACCEPT_PENDING`, :func:`max_sessions`: both from the fleet's size).
     Only keys the Python router and ``zenohd`` share.
 
     Several hosts: the *hub* (the world's host; ``site`` None) also admits the run's site
@@ -803,10 +833,11 @@ def router_config(
     ``router-<site>`` with the password of ``credentials/router-<site>.json``, and lets the
     uplink (matched by ``uplink_interfaces``) carry only those agents' flows.
     """
+    n = len(run_dir.robots)
     unicast = {
-        "accept_timeout": ACCEPT_TIMEOUT_MS,
+        "accept_timeout": accept_timeout_ms(n),
         "accept_pending": ACCEPT_PENDING,
-        "max_sessions": MAX_SESSIONS,
+        "max_sessions": max_sessions(n),
         "max_links": 1,
     }
     usrpwd: dict[str, Any] = {"dictionary_file": str(dictionary_file or run_dir.dictionary_file)}

@@ -17,13 +17,23 @@ Puts on one key are paced to the router's per-key rate limit
 sooner than that after the one before, and the one dropped would be the newest (a teleop's
 stop right after its last key), so a put that would come too soon waits out the rest of the
 interval instead (twice the router's, :data:`PACE_MARGIN`: at most 10 ms; only bursts wait).
+
+**Transport trace** (off unless asked): with :data:`TRACE_ENV` set to a directory, the world and
+every agent write ``<dir>/<name>.<pid>.trace``, one line per put (``p KEY SN T``, when the loop
+hands the sample over) and per sample received (``r KEY SN T``, when its callback runs), ``T``
+from ``CLOCK_MONOTONIC`` [s], which every process of one host shares, and ``SN`` the sender's
+``source_info`` sequence number. ``benchmarks/bench_fleet.py`` pairs them into the latency the
+transport adds (docs/SCALING.md). Off, it costs one ``is None`` test per sample; the loops never
+see it and keep their own clocks.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -40,6 +50,8 @@ PACE_MARGIN = 2.0
 their arrival, and two puts spaced exactly at the limit can reach it closer together (measured:
 a burst of 20 paced at exactly 5 ms lost 2 at the router)."""
 _BLOCKING = ("op", "truth", "world/meta")
+TRACE_ENV = "PHALANX_TRACE_DIR"
+"""Environment variable: the directory the transport trace is written to (module doc); unset, no trace."""
 _HIGH_PRIORITY = ("truth", "world/meta")
 
 
@@ -70,13 +82,57 @@ def publisher_options(key: str) -> dict[str, Any]:
     return {"congestion_control": congestion, "express": kind in _EXPRESS, "priority": publisher_priority(key)}
 
 
+class TransportTrace:
+    """The transport trace of one process (module doc): lines kept in memory, written to its file
+    every :attr:`FLUSH_EVERY` lines and at :meth:`close`."""
+
+    FLUSH_EVERY = 2000
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._lines: list[str] = []
+        self._lock = threading.Lock()
+
+    @classmethod
+    def from_env(cls, name: str) -> TransportTrace | None:
+        """The trace of process ``name`` if :data:`TRACE_ENV` names a directory, else None."""
+        where = os.environ.get(TRACE_ENV)
+        if not where:
+            return None
+        Path(where).mkdir(parents=True, exist_ok=True)
+        return cls(Path(where) / f"{name}.{os.getpid()}.trace")
+
+    def note(self, what: str, key: str, sn: int) -> None:
+        line = f"{what} {key} {sn} {time.monotonic():.6f}\n"  # CLOCK_MONOTONIC: one clock for the host
+        with self._lock:
+            self._lines.append(line)
+            if len(self._lines) >= self.FLUSH_EVERY:
+                self._flush()
+
+    def _flush(self) -> None:
+        with open(self.path, "a") as f:
+            f.writelines(self._lines)
+        self._lines.clear()
+
+    def close(self) -> None:
+        with self._lock:
+            self._flush()
+
+
 class ZenohTransport:
     """:class:`phalanx.wire.transport.Transport` over ``session``; :meth:`close` undeclares."""
 
-    def __init__(self, session: zenoh.Session, min_put_interval_s: float | None = None):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        min_put_interval_s: float | None = None,
+        trace: TransportTrace | None = None,
+    ):
         """``min_put_interval_s`` [s]: the least time between two puts on one key (default: the
-        router's per-key limit; 0 turns pacing off)."""
+        router's per-key limit; 0 turns pacing off). ``trace``: note every put and sample
+        received there (module doc)."""
         self.session = session
+        self.trace = trace
         self.min_put_interval_s = (
             PACE_MARGIN / ROBOT_KEY_RATE_LIMIT_HZ if min_put_interval_s is None else min_put_interval_s
         )
@@ -94,15 +150,21 @@ class ZenohTransport:
             pub = self.session.declare_publisher(key, **publisher_options(key))
             self._publishers[key] = pub
         with self._pace:
+            self._sn += 1
+            if self.trace is not None:
+                self.trace.note("p", key, self._sn)
             wait = self._next_put.get(key, 0.0) - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
             self._next_put[key] = time.monotonic() + self.min_put_interval_s
-            self._sn += 1
             pub.put(payload, source_info=zenoh.SourceInfo(pub.id, self._sn))
 
     def subscribe(self, key_expr: str, handler: Handler) -> None:
+        trace = self.trace
+
         def on_sample(sample: zenoh.Sample) -> None:
+            if trace is not None and sample.source_info is not None:
+                trace.note("r", str(sample.key_expr), sample.source_info.source_sn)
             try:
                 handler(str(sample.key_expr), sample.payload.to_bytes())
             except Exception as exc:  # noqa: BLE001 - never raise into Zenoh
@@ -130,6 +192,8 @@ class ZenohTransport:
                 pass
         self._subscribers.clear()
         self._publishers.clear()
+        if self.trace is not None:
+            self.trace.close()
 
     def __enter__(self) -> ZenohTransport:
         return self

@@ -11,8 +11,8 @@ from phalanx.build import build_world, world_model
 from phalanx.clock import WallClock
 from phalanx.errors import InputError
 from phalanx.network.model import with_network
-from phalanx.runtime.session import open_client
-from phalanx.runtime.transport import ZenohTransport
+from phalanx.runtime.session import connect_timeout_ms, open_client
+from phalanx.runtime.transport import TransportTrace, ZenohTransport
 from phalanx.scenario.schema import Scenario
 from phalanx.wire.transport import Transport
 from phalanx.world.loop import WorldStats
@@ -40,7 +40,10 @@ def serve(
         raise InputError(f"--resume {resume}: {exc}; pass a snapshot this fleet's world wrote") from None
     if resume is not None:
         log.info("world resumed from=%s time_s=%.3f", resume, world.time)
-    with open_client(credentials, endpoint, connect_timeout_ms=10000) as session, ZenohTransport(session) as zenoh_t:
+    with (
+        open_client(credentials, endpoint, connect_timeout_ms=connect_timeout_ms(scenario.n)) as session,
+        ZenohTransport(session, trace=TransportTrace.from_env("world")) as zenoh_t,
+    ):
         clock = WallClock()
         transport, network = with_network(zenoh_t, scenario.network, clock.timebase, scenario.seed)
         robots_io: Transport = transport

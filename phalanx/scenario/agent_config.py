@@ -57,6 +57,9 @@ class AgentConfig(Spec, frozen=True):
     perception: Literal["robust", "paper"] = "robust"
     port: PortSpec = PortSpec()
     network: NetworkSpec | None = None
+    connect_timeout_s: float = 10.0
+    """How long the agent tries to reach its router at start-up [s]; the run's plan sets it
+    from the fleet's size (:func:`phalanx.runtime.session.connect_timeout_ms`)."""
 
 
 def max_sigma_norm(scenario: Scenario, robot: int) -> float:

@@ -89,8 +89,7 @@ def test_print_config_without_a_run_dir_leaves_no_credentials_behind(tmp_path, m
 def test_a_run_directory_made_from_a_scenario_holds_each_robots_config(tmp_path):
     """A host of agents (docs/DEPLOY.md) needs only its robots' ``agents/agent-K.json``: the
     router writes them when it makes the run directory from a scenario."""
-    from phalanx.runtime.plan import read_agent_config
-    from phalanx.scenario.agent_config import agent_config
+    from phalanx.runtime.plan import read_agent_config, run_agent_config
     from phalanx.scenario.load import load_scenario
 
     res = CliRunner().invoke(
@@ -99,4 +98,4 @@ def test_a_run_directory_made_from_a_scenario_holds_each_robots_config(tmp_path)
     assert res.exit_code == 0, res.output
     scn = load_scenario("paper_static_calibrated")
     for r in scn.robots:
-        assert read_agent_config(tmp_path / "rd" / "agents" / f"agent-{r.id}.json") == agent_config(scn, r.id)
+        assert read_agent_config(tmp_path / "rd" / "agents" / f"agent-{r.id}.json") == run_agent_config(scn, r.id)

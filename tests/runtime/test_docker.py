@@ -128,7 +128,7 @@ def test_agent_config_files_are_private_and_decode_to_the_agents_own_config(tmp_
     for r in (1, 2, 3, 4):
         path = fleet.run.path / "agents" / f"agent-{r}.json"
         assert oct(path.stat().st_mode & 0o777) == "0o600"
-        assert fleet_plan.read_agent_config(path) == agent_config(scn, r)
+        assert fleet_plan.read_agent_config(path) == fleet_plan.run_agent_config(scn, r)
         other = [x for x in (1, 2, 3, 4) if x not in agent_config(scn, r).neighbors and x != r]
         text = path.read_text()
         assert '"range_bias_m"' not in text and '"position_m"' not in text, "no truth of any robot"

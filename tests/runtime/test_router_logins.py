@@ -41,12 +41,33 @@ def start_router(run, log_path: Path, *extra: str) -> Process:
 def test_router_config_tunes_the_handshake_against_floods(run_dir):
     conf = runtime_session.router_config(run_dir)
     unicast = conf["transport"]["unicast"]
-    assert unicast["accept_timeout"] == runtime_session.ACCEPT_TIMEOUT_MS < 10000  # Zenoh's default: 10 s
+    n = len(run_dir.robots)
+    assert unicast["accept_timeout"] == runtime_session.accept_timeout_ms(n) < 10000  # Zenoh's default: 10 s
     assert unicast["accept_pending"] == runtime_session.ACCEPT_PENDING > 1024  # default 100; > one host's fd limit
     assert unicast["max_links"] == 1
     z = zenoh.Config.from_json5(runtime_session.router_config_json5(run_dir))
     assert json.loads(z.get_json("transport/unicast/accept_pending")) == runtime_session.ACCEPT_PENDING
     assert json.loads(z.get_json("transport/link/tx/lease")) == runtime_session.ROUTER_LEASE_MS
+
+
+def test_the_session_cap_and_the_timeouts_grow_with_the_fleet(tmp_path):
+    """At 256 robots the old fixed cap (256) was below the fleet's own processes; the cap now
+    holds every process of the run twice (a restarted one's old session lingers for a lease)."""
+    from phalanx.runtime.plan import build_plan, run_agent_config
+    from phalanx.runtime.supervisor import fleet_size_overrides
+    from phalanx.scenario.examples import find_scenario
+
+    for n in (4, 64, 256):
+        run = runtime_session.create_run_dir("paper", list(range(1, n + 1)), path=tmp_path / f"run{n}")
+        unicast = runtime_session.router_config(run)["transport"]["unicast"]
+        overrides, scn = fleet_size_overrides(find_scenario(None), [], n)
+        plan = build_plan(scn, "paper", overrides, target="local", run_dir=run.path, port=7447, record=run.path / "r")
+        clients = [p for p in plan.processes if p.role != "router"]
+        assert len(clients) >= n
+        assert unicast["max_sessions"] >= 2 * (len(clients) + 2) and unicast["max_sessions"] >= 256
+        assert unicast["accept_timeout"] == runtime_session.ACCEPT_TIMEOUT_MS + 10 * n
+        assert run_agent_config(scn, 1).connect_timeout_s == (runtime_session.CONNECT_TIMEOUT_MS + 100 * n) / 1e3
+    assert runtime_session.max_sessions(256) == 586 and runtime_session.max_sessions(4) == 256
 
 
 def test_every_user_may_declare_only_its_own_liveliness_token():

@@ -267,8 +267,10 @@ def test_children_die_with_the_launcher_on_sigkill_restarted_ones_too(tmp_path):
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
         kill9(up, "agent-3")  # the old finding: a restarted agent outlived `up`
         assert up.wait_for_log("up restarted name=agent-3", 10.0), up.log_text()[-3000:]
-        children = pids(up.log_text())
-        assert len(children) == 8
+        children = pids(up.log_text())  # the agents' template (they are forked from it) dies with up too
+        assert sorted(children) == sorted(
+            ["router", "recorder", "world", "operator", "agent-template", *(f"agent-{k}" for k in range(1, 5))]
+        )
         assert wait_until(lambda: alive(children["agent-3"]), 5.0)
         up.popen.kill()
         up.popen.wait(5)
