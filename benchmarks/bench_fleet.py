@@ -185,11 +185,11 @@ def bench(n: int, duration: float, workdir: Path, sets: list[str] | None = None,
         stop_timeout_s=10.0,
         fork_agents=fork_agents,
     )
-    del os.environ[TRACE_ENV]
     bare = None
     try:
         t_start = time.monotonic()
         fleet.start()
+        del os.environ[TRACE_ENV]
         ready_s = wait_ready(fleet, t_start, timeout_s=240.0)
         bare = subprocess.Popen(
             [
@@ -218,6 +218,7 @@ def bench(n: int, duration: float, workdir: Path, sets: list[str] | None = None,
         pss_uss = {p: pss_uss_mb(p) for p in cpu0}
         died = [c.name for c in fleet.check()]
     finally:
+        os.environ.pop(TRACE_ENV, None)
         if bare is not None:
             bare.kill()
             bare.wait(timeout=10)
