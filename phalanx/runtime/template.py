@@ -33,6 +33,7 @@ Log lines (the template's own log)::
 from __future__ import annotations
 
 import ctypes
+import gc
 import json
 import logging
 import os
@@ -263,6 +264,8 @@ def serve_template(stdin: IO[bytes], stdout_fd: int) -> int:
     launcher = os.getppid()
     t0 = time.monotonic()
     preload()
+    gc.collect()
+    gc.freeze()  # the imported objects out of the collector's reach: its passes would copy their pages in every agent
     log.info("agent-template ready pid=%d imports_s=%.2f", os.getpid(), time.monotonic() - t0)
     os.write(stdout_fd, b'{"ready": true}\n')
     forked = 0
