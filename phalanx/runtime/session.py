@@ -99,18 +99,21 @@ def max_sessions(robots: int) -> int:
 
 def accept_timeout_ms(robots: int) -> int:
     """The router's handshake timeout for a fleet of ``robots`` [ms]: :data:`ACCEPT_TIMEOUT_MS`
-    plus 10 ms per robot (4.6 s at 256). After a router restart every client logs in again at
-    once, and on a loaded machine a handshake waits for the router's turn on a core; an idle
-    connection still holds its pending slot for seconds, not Zenoh's default 10 s."""
-    return ACCEPT_TIMEOUT_MS + 10 * int(robots)
+    plus 20 ms per robot (7.1 s at 256). After a router restart every client logs in again at
+    once, and on a loaded machine a handshake waits for the router's turn on a core: one closed
+    for its timeout is retried from the start, so a timeout too short for the load turns into
+    a storm of retries (measured at 256 on an overloaded machine with 4.6 s: 80-135 failed
+    logins per 10 s and 33 agents gave up). An idle connection still holds its pending slot
+    for seconds, not Zenoh's default 10 s."""
+    return ACCEPT_TIMEOUT_MS + 20 * int(robots)
 
 
 def connect_timeout_ms(robots: int) -> int:
     """How long a process of a fleet of ``robots`` tries to reach its router at start-up [ms]:
-    :data:`CONNECT_TIMEOUT_MS` plus 100 ms per robot (35.6 s at 256), so that the last agents
+    :data:`CONNECT_TIMEOUT_MS` plus 200 ms per robot (61 s at 256), so that the last agents
     of a large fleet's start-up, or all of them after a router restart, are not given up on
     while the router works through the logins before theirs."""
-    return CONNECT_TIMEOUT_MS + 100 * int(robots)
+    return CONNECT_TIMEOUT_MS + 200 * int(robots)
 
 
 ROUTER_LEASE_MS = 4000
