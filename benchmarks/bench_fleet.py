@@ -39,6 +39,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -58,7 +59,10 @@ def free_port() -> int:
 
 
 def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except FileNotFoundError:  # it died during the measurement
+        return float("nan")
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
@@ -83,7 +87,10 @@ def context_switches(pid: int) -> int:
     """Voluntary and involuntary context switches of every thread of ``pid`` so far: one per
     wake-up, about."""
     total = 0
-    for task in Path(f"/proc/{pid}/task").iterdir():
+    tasks = Path(f"/proc/{pid}/task")
+    if not tasks.exists():  # it died during the measurement
+        return -1
+    for task in tasks.iterdir():
         try:
             for line in (task / "status").read_text().splitlines():
                 if line.endswith("ctxt_switches:") or "ctxt_switches:" in line:
@@ -120,8 +127,8 @@ def round_trips(fleet: Fleet, count: int = 300) -> list[float]:
     got = threading.Event()
     rtts = []
     with (
-        runtime_session.open_client(fleet.creds("operator")) as a,
-        runtime_session.open_client(fleet.creds("operator")) as b,
+        runtime_session.open_client(fleet.creds("operator"), connect_timeout_ms=60000) as a,
+        runtime_session.open_client(fleet.creds("operator"), connect_timeout_ms=60000) as b,
     ):
         pub_b = b.declare_publisher(pong, express=True)
         sub_b = b.declare_subscriber(ping, lambda s: pub_b.put(s.payload.to_bytes()))
@@ -201,22 +208,27 @@ def bench(n: int, duration: float, workdir: Path, sets: list[str] | None = None,
             stdout=subprocess.DEVNULL,
         )
         time.sleep(3.0)  # the first scans and commands flow, the bare client is connected
-        agents = {name: c.pid for name, c in fleet.children.items() if name.startswith("agent-")}
+        agents = {name: c.pid for name, c in fleet.children.items() if name.startswith("agent-") and c.alive()}
         world = fleet.children["world"].pid
         watched = [*agents.values(), world, bare.pid]
         cpu0 = {p: cpu_seconds(p) for p in watched}
         ctx0 = {p: context_switches(p) for p in watched}
         t0 = time.monotonic()
-        rtts = round_trips(fleet)
+        try:
+            rtts = round_trips(fleet)
+        except zenoh.ZError as exc:  # a router too busy to let the operator in: the row goes on without
+            print(f"round trip not measured: {exc}", file=sys.stderr)
+            rtts = []
         remaining = duration - (time.monotonic() - t0)
         if remaining > 0:
             time.sleep(remaining)
         wall = time.monotonic() - t0
         cpu = {p: (cpu_seconds(p) - cpu0[p]) / wall * 100 for p in cpu0}
         wakeups = {p: (context_switches(p) - ctx0[p]) / wall for p in ctx0}
-        rss = {p: rss_mb(p) for p in cpu0}
-        pss_uss = {p: pss_uss_mb(p) for p in cpu0}
         died = [c.name for c in fleet.check()]
+        agents = {n: p for n, p in agents.items() if fleet.children[n].alive()}  # the memory of the living
+        rss = {p: rss_mb(p) for p in [*agents.values(), world, bare.pid]}
+        pss_uss = {p: pss_uss_mb(p) for p in rss}
     finally:
         os.environ.pop(TRACE_ENV, None)
         if bare is not None:
