@@ -67,9 +67,12 @@ def cpu_seconds(pid: int) -> float:
 
 
 def rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:  # it died during the measurement
+        pass
     return float("nan")
 
 
@@ -77,9 +80,14 @@ def pss_uss_mb(pid: int) -> tuple[float, float]:
     """Proportional and unique set size [MB] (pages shared with n processes count 1/n in PSS,
     not at all in USS), from /proc/PID/smaps_rollup."""
     kb: dict[str, int] = {}
-    for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()[1:]:
-        name, _, rest = line.partition(":")
-        kb[name] = int(rest.split()[0])
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()[1:]:
+            name, _, rest = line.partition(":")
+            kb[name] = int(rest.split()[0])
+    except OSError:  # it died during the measurement
+        return float("nan"), float("nan")
+    if "Pss" not in kb:  # a zombie: it died during the measurement
+        return float("nan"), float("nan")
     return kb["Pss"] / 1024, (kb["Private_Clean"] + kb["Private_Dirty"]) / 1024
 
 

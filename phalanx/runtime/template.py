@@ -18,6 +18,14 @@ reparented to ``up``, which waits for it with :func:`os.waitpid` like any child 
 (:class:`ForkedProcess`). The agent then asks for SIGTERM on ``up``'s death as every child does
 (:func:`phalanx.runtime.supervisor.adopt_parent_death`).
 
+Every agent stays in the template's session (the template is started in a session of its own,
+away from the terminal's Ctrl-C), so all of a fleet's agents are *one* scheduling group where
+the kernel groups by session (``sched_autogroup``, on by default on desktop and many server
+kernels): on a machine short of cores the router and the world, each a group of its own, then
+get as much CPU as all the agents together, not 1/256 of it each. Measured at 256 agents on a
+2-core machine oversubscribed by other work, with one session per agent: the router got 5 % of
+a core, logins timed out and were retried, 16 to 33 agents gave up.
+
 The protocol on the template's stdin and stdout is one JSON object per line: a request
 ``{"argv": [...], "log": PATH}`` (the ``phalanx`` arguments of the agent and its log file), the
 answer ``{"pid": PID}`` once the agent is ``up``'s child, or ``{"error": TEXT}``. The template
@@ -235,10 +243,9 @@ def fork_agent(argv: list[str], log_path: str, launcher_pid: int) -> int:
     once the intermediate process has exited. Returns the agent's pid."""
     read_end, write_end = os.pipe()
     middle = os.fork()
-    if middle == 0:  # the intermediate process: a new session, the agent, then exit
+    if middle == 0:  # the intermediate process: the agent, then exit
         try:
             os.close(read_end)
-            os.setsid()
             agent = os.fork()
             if agent == 0:
                 os.close(write_end)
