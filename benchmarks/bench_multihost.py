@@ -36,6 +36,7 @@ import os
 import re
 import subprocess
 import sys
+import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -263,7 +264,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--agents", type=int, default=128)
     parser.add_argument("--duration", type=float, default=30.0, help="measured seconds")
-    parser.add_argument("--workdir", type=Path, default=Path("/tmp/phalanx-bench"))
+    parser.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "phalanx-bench")
     parser.add_argument("--probe", nargs="+", help=argparse.SUPPRESS)  # CREDENTIALS OWN FORBIDDEN...
     args = parser.parse_args()
     if args.probe:
