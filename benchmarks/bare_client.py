@@ -6,7 +6,8 @@ RingChannel subscriber, as an agent does, and nothing else (no numpy, no Phalanx
 It logs in with a Phalanx credentials file (the operator's: it may put and subscribe ``op/*``)
 and publishes 64 bytes on ``phalanx/<fleet>/op/9003`` every 0.2 s, subscribed to the same key.
 ``benchmarks/bench_fleet.py`` starts it beside each fleet and measures its CPU and memory as it
-measures the agents'.
+measures the agents'. Its 64 bytes are no Phalanx message: the fleet's recorder (which
+subscribes ``op/*``) drops them as malformed and counts them, 5 a second, in its ``dropped``.
 """
 
 from __future__ import annotations
