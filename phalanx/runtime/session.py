@@ -91,9 +91,9 @@ CONNECT_TIMEOUT_MS = 10000
 
 def max_sessions(robots: int) -> int:
     """The router's session cap for a fleet of ``robots``: every process of the run (an agent
-    per robot, the world, recorder, keeper, view, ``up``'s monitor: the fixed users) twice over,
+    per robot, the fixed users: world, recorder, keeper, view, monitor, replay) twice over,
     since a restarted process's old session lingers until its lease lapses, plus 64 for operator
-    verbs and ``phalanx topic``; never below :data:`MAX_SESSIONS`. 586 at 256 robots."""
+    verbs and ``phalanx topic``; never below :data:`MAX_SESSIONS`. 588 at 256 robots with six fixed users."""
     return max(MAX_SESSIONS, 2 * (int(robots) + len(FIXED_USERS)) + 64)
 
 

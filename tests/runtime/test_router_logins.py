@@ -67,7 +67,8 @@ def test_the_session_cap_and_the_timeouts_grow_with_the_fleet(tmp_path):
         assert unicast["max_sessions"] >= 2 * (len(clients) + 2) and unicast["max_sessions"] >= 256
         assert unicast["accept_timeout"] == runtime_session.ACCEPT_TIMEOUT_MS + 20 * n
         assert run_agent_config(scn, 1).connect_timeout_s == (runtime_session.CONNECT_TIMEOUT_MS + 200 * n) / 1e3
-    assert runtime_session.max_sessions(256) == 586 and runtime_session.max_sessions(4) == 256
+    assert runtime_session.max_sessions(256) == 2 * (256 + len(runtime_session.FIXED_USERS)) + 64
+    assert runtime_session.max_sessions(4) == 256
 
 
 def test_every_user_may_declare_only_its_own_liveliness_token():
