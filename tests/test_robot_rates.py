@@ -18,8 +18,7 @@ from phalanx.build import agent_clock, build_agent
 from phalanx.cli import app
 from phalanx.clock import SimTimebase
 from phalanx.errors import ScenarioError
-from phalanx.runtime.plan import read_agent_config, write_agent_configs
-from phalanx.scenario.agent_config import agent_config
+from phalanx.runtime.plan import read_agent_config, run_agent_config, write_agent_configs
 from phalanx.scenario.parse import parse_scenario_file
 from phalanx.scenario.resolve import resolve
 from phalanx.scenario.schema import RobotState, scenario_from_json, scenario_to_json
@@ -130,7 +129,7 @@ def test_the_agent_config_up_writes_carries_the_robots_rate_and_its_loop_ticks_a
     timebase = SimTimebase()
     for r in scn.robots:
         config = read_agent_config(paths[r.id])
-        assert config == agent_config(scn, r.id) and config.rate_hz == r.rate_hz
+        assert config == run_agent_config(scn, r.id) and config.rate_hz == r.rate_hz
         proc = build_agent(config, InMemoryBus(), agent_clock(config, timebase))
         assert proc.schedule.rate_hz == r.rate_hz
         assert f"rate_hz={r.rate_hz:g} " in proc.clock_line()
