@@ -114,12 +114,16 @@ def agent_config(scenario: Scenario, robot: int) -> AgentConfig:
     r = scenario.robots[robot - 1]
     perception, breakaway = agent_software(scenario)
     dist, est, edges = [], [], []
+    mine: dict[int, list[int]] = {}  # neighbour -> its edges with this robot, in edge order (one pass)
+    for k, (a, b) in enumerate(scenario.edges):
+        if a == robot or b == robot:
+            mine.setdefault(b if a == robot else a, []).append(k)
     for j in r.neighbors:
-        for k, (a, b) in enumerate(scenario.edges):
-            if {a, b} == {robot, j}:
-                dist.append(scenario.distances_m[k])
-                est.append(scenario.estimates[k][0 if a == robot else 1])
-                edges.append((a, b))
+        for k in mine.get(j, []):
+            a, b = scenario.edges[k]
+            dist.append(scenario.distances_m[k])
+            est.append(scenario.estimates[k][0 if a == robot else 1])
+            edges.append((a, b))
     return AgentConfig(
         fleet=scenario.fleet,
         robot=robot,
