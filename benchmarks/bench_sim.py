@@ -19,6 +19,14 @@ For the LIDAR and the ideal sensor, best of N:
 Wall seconds and CPU seconds (user + system: less sensitive to a busy machine) are printed;
 the real-time factor is simulated seconds per wall second. Targets (issue: one loop): end to
 end at least 100x with the LIDAR and 400x with the ideal sensor.
+
+    python benchmarks/bench_sim.py --agents 4 16 64 256 [--duration 10]
+
+prints instead the simulator's speed as the fleet grows (the paper's square for 4, the lattice
+``phalanx sim --agents N`` builds beyond): for each N and sensor, the set-up (building every
+loop), and simulated seconds per CPU second of the loops alone and of the loops writing their
+recording inline (everything on one core, as ``phalanx sim`` runs on a one-core machine).
+Targets (issue: swarm size): at 256 robots, 2x with the LIDAR and 10x with the ideal sensor.
 """
 
 from __future__ import annotations
@@ -32,8 +40,12 @@ import time
 from pathlib import Path
 
 from phalanx.analysis.report import compute_report
+from phalanx.build import build_lockstep
+from phalanx.clock import SimTimebase
 from phalanx.recording import read_recording
+from phalanx.runtime.launcher import resolve_fleet
 from phalanx.scenario.load import load_scenario
+from phalanx.sim.bus import InMemoryBus
 from phalanx.sim.lockstep import run_lockstep
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "paper_static_calibrated.toml"
@@ -72,7 +84,11 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=300.0, help="simulated seconds per run")
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure (the best is printed)")
+    ap.add_argument("--agents", type=int, nargs="+", help="fleet sizes: print the speed as the fleet grows instead")
     args = ap.parse_args()
+    if args.agents:
+        swarm(args.agents, 10.0 if args.duration == 300.0 else args.duration)
+        return
     d = args.duration
     print(f"phalanx sim, paper square (4 robots), {d:g} simulated s, best of {args.repeat}; wall s / cpu s")
     with tempfile.TemporaryDirectory() as tmp:
@@ -113,6 +129,28 @@ def main() -> None:
                 f"its process {child:5.2f} cpu s"
             )
             print(f"         report {report[0]:5.2f} / {report[1]:5.2f}, reading the file first {reread[0]:5.2f}")
+
+
+def swarm(agents: list[int], d: float) -> None:
+    """The simulator's speed at each fleet size, with the LIDAR and the ideal sensor."""
+    print(f"phalanx sim at fleet sizes {agents}, {d:g} simulated s; speed = simulated s per cpu s (one core)")
+    print("| N | sensor | set-up | loops alone | with the recording inline | recording's share |")
+    print("|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in agents:
+            for sensor in ("lidar", "ideal"):
+                scn = resolve_fleet(EXAMPLE, [f'sensor="{sensor}"'], n)[1]
+                bus = InMemoryBus()
+                setup = best_call(lambda scn=scn, bus=bus: build_lockstep(scn, SimTimebase(), lambda r, k: bus), 1)
+                loops = best_call(lambda scn=scn: run_lockstep(scn, d), 1)
+                out = Path(tmp) / "run.mcap"
+                inline = best_call(lambda scn=scn, out=out: run_lockstep(scn, d, out), 1)
+                share = (inline[1] - loops[1]) / inline[1]
+                print(
+                    f"| {n} | {sensor} | {setup[1]:.2f} s | {d / (loops[1] - setup[1]):.1f}x | "
+                    f"{d / (inline[1] - setup[1]):.1f}x | {100 * share:.0f} % |",
+                    flush=True,
+                )
 
 
 def best_beside(scn, d: float, out: Path, repeat: int) -> tuple[tuple[float, float], float]:

@@ -10,7 +10,17 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import NON_NEGATIVE, POSITIVE, JsonOpt, ScenarioArg, SetOpt, fail, load, path_not_option
+from phalanx.cli.options import (
+    NON_NEGATIVE,
+    POSITIVE,
+    AgentsOpt,
+    JsonOpt,
+    ScenarioArg,
+    SetOpt,
+    fail,
+    load,
+    path_not_option,
+)
 from phalanx.cli.report import report_and_figures
 from phalanx.errors import InputError
 
@@ -45,6 +55,7 @@ def sim(
     figures: Annotated[bool, typer.Option(help="Also write the report's figures next to the recording.")] = True,
     scans: Annotated[bool, typer.Option(help="Record every LIDAR scan too (large files).")] = False,
     set_: SetOpt = None,
+    agents: AgentsOpt = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar (on a terminal).")] = True,
     json_: JsonOpt = False,
 ) -> None:
@@ -62,6 +73,12 @@ def sim(
         extra["sensor"] = f'"{sensor}"'
     try:
         scn = load(scenario, set_, **extra)
+        if agents is not None and agents != scn.n:
+            # start-up: the fleet-size rule lives with up's launcher; only --agents loads it
+            from phalanx.runtime.launcher import resolve_fleet
+
+            sets = list(set_ or []) + [f"{k}={v}" for k, v in extra.items()]
+            scn = resolve_fleet(scenario, sets, agents)[1]
     except InputError as exc:
         fail(str(exc), as_json=json_)
     stem = Path(scn.source).stem if scn.source else "run"
