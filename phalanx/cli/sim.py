@@ -23,6 +23,7 @@ from phalanx.cli.options import (
 )
 from phalanx.cli.report import report_and_figures
 from phalanx.errors import InputError
+from phalanx.scenario.schema import Scenario
 
 log = logging.getLogger("phalanx")
 
@@ -72,13 +73,7 @@ def sim(
             fail(f"--sensor {sensor!r}: choose lidar or ideal")
         extra["sensor"] = f'"{sensor}"'
     try:
-        scn = load(scenario, set_, **extra)
-        if agents is not None and agents != scn.n:
-            # start-up: the fleet-size rule lives with up's launcher; only --agents loads it
-            from phalanx.runtime.launcher import resolve_fleet
-
-            sets = list(set_ or []) + [f"{k}={v}" for k, v in extra.items()]
-            scn = resolve_fleet(scenario, sets, agents)[1]
+        scn = _scenario(scenario, set_, extra, agents)
     except InputError as exc:
         fail(str(exc), as_json=json_)
     stem = Path(scn.source).stem if scn.source else "run"
@@ -130,3 +125,16 @@ def sim(
         write_json=out_path.with_suffix(".report.json"),
         recorded=result.recorded,
     )
+
+
+def _scenario(
+    scenario: Path | None, overrides: list[str] | None, extra: dict[str, str], agents: int | None
+) -> Scenario:
+    """The run's scenario; with ``agents``, the fleet ``phalanx up --agents N`` would start."""
+    scn = load(scenario, overrides, **extra)
+    if agents is None or agents == scn.n:
+        return scn
+    from phalanx.runtime.launcher import resolve_fleet  # start-up: only --agents loads up's fleet-size rule
+
+    sets = list(overrides or []) + [f"{k}={v}" for k, v in extra.items()]
+    return resolve_fleet(scenario, sets, agents)[1]
