@@ -212,27 +212,29 @@ def range_cut(normals: np.ndarray, scale_error: float, bias: float, lidar: Lidar
 
 
 def beam_windows(
-    ox: float, oy: float, heading: float, beams: int, tx: np.ndarray, ty: np.ndarray, radius: float
-) -> tuple[np.ndarray, np.ndarray]:
+    ox: float, oy: float, heading: float, beams: int, tx: np.ndarray, ty: np.ndarray, radii: tuple[float, ...]
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """The beams (b = 0..beams-1, at ``heading + b * 2 pi / beams`` [rad]) that can enter a disc
-    of ``radius`` [m] about each of k targets ``tx, ty`` (k,) [m; world frame] from ``ox, oy``.
+    of each radius in ``radii`` [m] about each of k targets ``tx, ty`` (k,) [m; world frame] from
+    ``ox, oy``.
 
-    Returns ``(lo, count)`` (k,): target t's beams are ``(lo[t] + 0..count[t]-1) % beams`` (a
-    conservative window, two beams wider on each side than the disc subtends; all beams when the
-    sensor is in the disc).
+    Returns one ``(lo, count)`` (k,) per radius: target t's beams are ``(lo[t] + 0..count[t]-1) %
+    beams`` (a conservative window, two beams wider on each side than the disc subtends; all
+    beams when the sensor is in the disc).
     """
     rx = np.asarray(tx, dtype=float) - ox
     ry = np.asarray(ty, dtype=float) - oy
     d = np.hypot(rx, ry)
     inc = 2.0 * math.pi / beams
-    inside = d <= radius
-    half = np.arcsin(np.where(inside, 1.0, radius / np.where(inside, 1.0, d))) / inc + 2.0
     centre = np.mod(np.arctan2(ry, rx) - heading, 2.0 * math.pi) / inc
-    lo = np.floor(centre - half).astype(np.int64)
-    count = np.minimum(np.ceil(centre + half).astype(np.int64) - lo + 1, beams)
-    count = np.where(inside, beams, count)
-    lo = np.where(inside, 0, lo)
-    return np.mod(lo, beams), count
+    out = []
+    for radius in radii:
+        inside = d <= radius
+        half = np.arcsin(np.where(inside, 1.0, radius / np.where(inside, 1.0, d))) / inc + 2.0
+        lo = np.floor(centre - half).astype(np.int64)
+        count = np.minimum(np.ceil(centre + half).astype(np.int64) - lo + 1, beams)
+        out.append((np.mod(np.where(inside, 0, lo), beams), np.where(inside, beams, count)))
+    return out
 
 
 def expand_windows(lo: np.ndarray, count: np.ndarray, beams: int) -> tuple[np.ndarray, np.ndarray]:

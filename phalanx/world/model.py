@@ -501,23 +501,27 @@ class World:
         ox, oy = self._track(i, seg, t)
         normals = self._rng.standard_normal(beams)
         cut = lid.range_cut(normals, self._scale[i], self._bias[i], self._lidar)
-        rows, mx, my, cx, cy = self._within_range(i, t, seg, cut)
-        targets = self._others[i][rows]
-        heading, body, dx, dy = self._headings_list[i], self._body, self._beam_dx[i], self._beam_dy[i]
         # how far sensor and target can move from where they are at mid-sweep, together [m]
         slack = float(self._hist_speed[seg[0] : seg[-1] + 1].max()) * (t[-1] - t[0])
-        lo, count = lid.beam_windows(cx, cy, heading, beams, mx, my, body.sensor_radius_m + slack)
-        k, beam = lid.expand_windows(lo, count, beams)
+        rows, mx, my, cx, cy = self._within_range(i, t, cut + self._reach + slack)
+        targets = self._others[i][rows]
+        heading, body, dx, dy = self._headings_list[i], self._body, self._beam_dx[i], self._beam_dy[i]
+        radii = (
+            (body.sensor_radius_m + slack, lid.chassis_reach(body) + slack)
+            if self._spikes
+            else (body.sensor_radius_m + slack,)
+        )
+        windows = lid.beam_windows(cx, cy, heading, beams, mx, my, radii)
+        k, beam = lid.expand_windows(*windows[0], beams)
         px, py = self._track(targets[k], seg[beam], t[beam])
         housing = (beam, px, py)
         chassis = None
         if self._spikes:
             # the spikes are drawn (robot, beam) for every other robot in order, as if each were
             # cast; the rows of robots out of range are skipped, not drawn
-            drawn = self._draw_rows(len(self._others[i]), rows) < self._lidar.outlier_probability
-            lo, count = lid.beam_windows(cx, cy, heading, beams, mx, my, lid.chassis_reach(body) + slack)
-            k, beam = lid.expand_windows(lo, count, beams)
-            hit = drawn[k, beam]
+            drawn = self._draw_rows(len(self._others[i]), rows)
+            k, beam = lid.expand_windows(*windows[1], beams)
+            hit = drawn[k, beam] < self._lidar.outlier_probability
             k, beam = k[hit], beam[hit]
             j = targets[k]
             qx, qy = self._track(j, seg[beam], t[beam])
@@ -535,23 +539,20 @@ class World:
         )
 
     def _within_range(
-        self, i: int, t: np.ndarray, seg: np.ndarray, cut: float
+        self, i: int, t: np.ndarray, reach: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
-        """The other robots that can change robot ``i``'s sweep at beam times ``t`` (b,) (history
-        entries ``seg``), whose readings are no return beyond the true range ``cut`` [m].
+        """The other robots within ``reach`` [m] of robot ``i`` at mid-sweep (beam times ``t``).
 
         Returns their rows in ``_others[i]`` (ascending), their positions x, y at mid-sweep and the
-        sensor's there [m; world frame]. A robot is left out when, at mid-sweep, it is farther
-        than ``cut`` plus its reach (:func:`lidar.chassis_reach`) plus how far the two can move
-        apart during the sweep (the history's speed bound): no beam can hit it short of ``cut``.
+        sensor's there [m; world frame]. The caller's ``reach`` is the sweep's range cut (beyond it
+        every reading is no return) plus how far from its sensor a beam can hit a robot
+        (:func:`lidar.chassis_reach`) plus how far the two can move apart during the sweep: no
+        beam can hit a robot beyond it short of the cut.
         """
-        mid = 0.5 * (t[0] + t[-1])
-        x, y = self._pose_at(mid)
+        x, y = self._pose_at(0.5 * (t[0] + t[-1]))
         others = self._others[i]
         mx, my = x[others], y[others]
         cx, cy = float(x[i]), float(y[i])
-        slack = float(self._hist_speed[seg[0] : seg[-1] + 1].max()) * (t[-1] - t[0])
-        reach = cut + self._reach + slack
         if not math.isfinite(reach):
             return np.arange(len(others)), mx, my, cx, cy
         rows = np.flatnonzero(np.hypot(mx - cx, my - cy) <= reach)

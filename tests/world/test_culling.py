@@ -54,7 +54,7 @@ def test_the_windows_hold_every_beam_that_can_enter_the_disc(seed):
     tx, ty = rng.uniform(-4, 4, 30), rng.uniform(-4, 4, 30)
     radius = rng.uniform(0.02, 0.6)
     heading = rng.uniform(-4, 4)
-    lo, count = lid.beam_windows(0.1, -0.2, heading, beams, tx, ty, radius)
+    ((lo, count),) = lid.beam_windows(0.1, -0.2, heading, beams, tx, ty, (radius,))
     k, beam = lid.expand_windows(lo, count, beams)
     for t in range(30):
         window = set(beam[k == t].tolist())
@@ -85,10 +85,9 @@ def _cast_everything(monkeypatch):
     monkeypatch.setattr(
         world_model.lid,
         "beam_windows",
-        lambda ox, oy, heading, beams, tx, ty, radius: (
-            np.zeros(len(tx), dtype=np.int64),
-            np.full(len(tx), beams, dtype=np.int64),
-        ),
+        lambda ox, oy, heading, beams, tx, ty, radii: [
+            (np.zeros(len(tx), dtype=np.int64), np.full(len(tx), beams, dtype=np.int64)) for _ in radii
+        ],
     )
 
 
