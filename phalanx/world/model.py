@@ -565,13 +565,15 @@ class World:
         if len(rows) == total:
             return self._rng.random((total, beams))
         out = np.empty((len(rows), beams))
-        breaks = np.flatnonzero(np.diff(rows) != 1) + 1
+        # runs of consecutive rows: where each starts in ``rows`` and how many rows it holds
+        starts = np.flatnonzero(np.diff(rows, prepend=-2) != 1).tolist()
+        ends = [*starts[1:], len(rows)]
         at = 0  # the block's row the generator stands at
-        for run in np.split(np.arange(len(rows)), breaks) if len(rows) else []:
-            first = int(rows[run[0]])
+        for lo, hi in zip(starts, ends):
+            first = int(rows[lo])
             self._skip((first - at) * beams)
-            out[run[0] : run[-1] + 1] = self._rng.random((len(run), beams))
-            at = first + len(run)
+            out[lo:hi] = self._rng.random((hi - lo, beams))
+            at = first + hi - lo
         self._skip((total - at) * beams)
         return out
 
