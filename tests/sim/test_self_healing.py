@@ -123,6 +123,10 @@ def recovered_within(fleet: SimFleet, seconds: float) -> tuple[bool, float]:
     return False, fleet.shape_error()
 
 
+sequences = st.lists(puts(), min_size=1, max_size=6)
+"""What one example puts: up to six bursts."""
+
+
 @settings(
     max_examples=EXAMPLES or 3,
     derandomize=EXAMPLES is None,
@@ -131,8 +135,15 @@ def recovered_within(fleet: SimFleet, seconds: float) -> tuple[bool, float]:
     phases=[Phase.explicit, Phase.generate],  # no shrinking: an example costs seconds; the failing one is printed
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
-@given(st.lists(puts(), min_size=1, max_size=6))
+@given(sequences)
 def test_any_raw_operator_input_then_a_stop_leaves_the_formation_whole_within_30_s(bursts):
+    back, error, tracked = run_example(bursts)
+    assert back, f"{RECOVER_S:g} s after the stop: shape error {error * 1000:.0f} mm, tracked {tracked}"
+
+
+def run_example(bursts: list[Put]) -> tuple[bool, float, dict[int, tuple[bool, ...]]]:
+    """Settle the square, put ``bursts``, stop through the keeper, wait up to :data:`RECOVER_S`:
+    ``(back, shape error at the end [m], each robot's tracked flags)``."""
     fleet = SimFleet(SCENARIO)
     fleet.run_until(6.0)  # the calibrated square settles in under 5 s
     seq = fleet.telemetry[1].operator_seq
@@ -143,5 +154,4 @@ def test_any_raw_operator_input_then_a_stop_leaves_the_formation_whole_within_30
         fleet.run_until(fleet.t + burst.dwell_s)
     fleet.send(ShapeMotion())  # the operator's stop, at scale 1, through the keeper
     back, error = recovered_within(fleet, RECOVER_S)
-    tracked = {r: t.tracked for r, t in fleet.telemetry.items()}
-    assert back, f"{RECOVER_S:g} s after the stop: shape error {error * 1000:.0f} mm, tracked {tracked}"
+    return back, error, {r: tuple(t.tracked) for r, t in fleet.telemetry.items()}
