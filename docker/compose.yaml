@@ -153,7 +153,8 @@
         "--play-scenario"
       ],
       "volumes": [
-        "./run/credentials/operator.json:/run/phalanx/credentials.json:ro"
+        "./run/credentials/keeper.json:/run/phalanx/credentials.json:ro",
+        "./run/credentials/operator.json:/run/phalanx/operator.json:ro"
       ],
       "depends_on": {
         "router": {

@@ -1,7 +1,8 @@
 """Every role of a run, declared once: its configuration, the keys it reads and writes, its restart.
 
 A *role* is one job in a fleet: the router, the world, an agent, the operator's keeper, the
-script player, the operator's verbs, the recorder, the view, the monitor. :data:`ROLES` is the table; what
+script player, the operator's verbs, the recorder, up's status, the view, the monitor. :data:`ROLES` is the
+table; what
 the rest of Phalanx wires is derived from it, never written again:
 
 - the router's access-control list (:func:`phalanx.runtime.session.user_rules`): a user may
@@ -103,6 +104,11 @@ class RestartPolicy:
 
 NO_RESTART = RestartPolicy(restart=False)
 
+EVERY_KIND = (*(every(k) for k in keys.PER_ROBOT), *(fleet_key(k) for k in keys.FLEET_KINDS))
+"""Every kind of the fleet, one expression per kind, not ``phalanx/<fleet>/**``: a declared
+publisher is told only of subscriptions its ACL ``matching`` rule includes, and a ``**``
+subscription is included by none, so it would get only each publisher's first sample (measured)."""
+
 AGENT_USER = "agent-{robot}"
 """The Zenoh username of robot K's agent (``agent-3``); the other roles' users are fixed names."""
 
@@ -187,7 +193,7 @@ KEEPER = Role(
     "keeper",
     "the operator's keeper: holds every robot's command in force and republishes it (late joiners, leases)",
     config="phalanx.scenario.schema.Scenario",
-    user="operator",
+    user="keeper",  # its own identity, bound to one session: a person's verbs log in as the operator
     process="operator",
     reads=(every("op"),),
     writes=(every("op"),),
@@ -197,7 +203,7 @@ PLAYER = Role(
     "player",
     "the scenario's [[script]] on world time (its 0 s is the world's), sent through the keeper's link",
     config="phalanx.scenario.schema.Scenario",
-    user="operator",
+    user="keeper",
     process="operator",  # hosted by the keeper's process, restarted with it; resumes where it was
     reads=(fleet_key("world/shape"),),  # world time: the script's 0 s is the world's
     writes=(every("op"),),
@@ -215,15 +221,21 @@ OPERATOR = Role(
 )
 RECORDER = Role(
     "recorder",
-    "the recorder: every key of the fleet into MCAP; up's status listens as this user too",
+    "the recorder: every key of the fleet into MCAP",
     config="phalanx.runtime.session.Credentials",
     user="recorder",
     process="recorder",
-    # every kind, one expression per kind, not ``phalanx/<fleet>/**``: a declared publisher is
-    # told only of subscriptions its ACL ``matching`` rule includes, and a ``**`` subscription is
-    # included by none, so it would get only each publisher's first sample (measured)
-    reads=(*(every(k) for k in keys.PER_ROBOT), *(fleet_key(k) for k in keys.FLEET_KINDS)),
+    reads=EVERY_KIND,
     restart=RestartPolicy(initial_backoff_s=0.2),  # writes the next segment
+)
+STATUS = Role(
+    "status",
+    "a read-only look at the whole fleet beside the recorder: up's status line and verdict (telemetry, truth, "
+    "the operator's commands, who is logged in), an audit of a run",
+    config="phalanx.runtime.session.Credentials",
+    user="status",
+    process=None,  # the launcher's own session, never restarted
+    reads=EVERY_KIND,  # what the recorder reads: the recorder is bound to one session, so an audit needs its own user
     watches_sessions=True,
 )
 VIEW = Role(
@@ -244,11 +256,14 @@ MONITOR = Role(
     reads=(every("telemetry"), every("op"), fleet_key("world/shape")),  # never truth, world/meta or scans
 )
 
-ROLES: dict[str, Role] = {r.name: r for r in (ROUTER, WORLD, AGENT, KEEPER, PLAYER, OPERATOR, RECORDER, VIEW, MONITOR)}
+ROLES: dict[str, Role] = {
+    r.name: r for r in (ROUTER, WORLD, AGENT, KEEPER, PLAYER, OPERATOR, RECORDER, STATUS, VIEW, MONITOR)
+}
 """The table, in start order (the router first)."""
 
 FIXED_USERS: tuple[str, ...] = tuple(dict.fromkeys(r.user for r in ROLES.values() if r.user and r.user != AGENT_USER))
-"""The usernames that are not per robot: ``world``, ``operator``, ``recorder``, ``view``, ``monitor``."""
+"""The usernames that are not per robot: ``world``, ``keeper``, ``operator``, ``recorder``, ``status``,
+``view``, ``monitor``."""
 
 
 def role(name: str) -> Role:

@@ -16,9 +16,8 @@ from phalanx.build import build_keeper, build_lockstep
 from phalanx.clock import SimClock, SimTimebase
 from phalanx.errors import InputError
 from phalanx.operator.confirm import FleetWatch
+from phalanx.runtime import launcher, session
 from phalanx.runtime import plan as fleet_plan
-from phalanx.runtime import session
-from phalanx.runtime.launcher import STATUS_KINDS
 from phalanx.runtime.recorder import Recorder
 from phalanx.runtime.supervisor import DEFAULT_POLICIES, Supervisor
 from phalanx.runtime.view import view_key_exprs
@@ -133,8 +132,16 @@ def test_the_operators_verbs_subscribe_what_the_operator_role_reads():
 def test_the_view_and_ups_status_read_what_their_users_may():
     assert [k for _, k in view_key_exprs("paper", scans=True)] == roles.VIEW.read_exprs("paper")
     assert keys.scan("paper", "*") not in [k for _, k in view_key_exprs("paper", scans=False)]
-    recorder_kinds = {u.kind for u in roles.RECORDER.reads}
-    assert set(STATUS_KINDS) <= recorder_kinds  # up's status listens as the recorder's user
+    session_ = mock.MagicMock()
+    fleet = mock.MagicMock()
+    fleet.scenario.fleet = "paper"
+    with mock.patch.object(launcher, "open_client", return_value=session_) as opened:
+        launcher._monitor(fleet, mock.MagicMock())
+    fleet.creds.assert_called_once_with(session.STATUS)  # its own user, not the recorder's (bound to one session)
+    assert opened.call_args.args[0] == fleet.creds.return_value
+    subscribed = [c.args[0] for c in session_.declare_subscriber.call_args_list]
+    assert subscribed == [u.expr("paper") for u in roles.STATUS.reads if u.kind in launcher.STATUS_KINDS]
+    assert sorted(subscribed) == sorted([keys.telemetry("paper", "*"), keys.truth("paper"), keys.op("paper", "*")])
 
 
 def test_both_recorders_subscribe_every_kind_the_recorder_role_reads(tmp_path):

@@ -45,7 +45,8 @@ def _options(
     credentials: Annotated[
         Optional[Path],
         typer.Option(
-            envvar="PHALANX_CREDENTIALS", help="The operator's credentials file, <run dir>/credentials/operator.json."
+            envvar="PHALANX_CREDENTIALS",
+            help="The operator's credentials file, <run dir>/credentials/operator.json (serve: the keeper's, keeper.json).",
         ),
     ] = None,
     endpoint: Annotated[
@@ -72,6 +73,14 @@ CredentialsHere = Annotated[
     typer.Option(
         "--credentials",
         help="The operator's credentials file, here or before the verb (or PHALANX_CREDENTIALS).",
+    ),
+]
+KeeperCredentialsHere = Annotated[
+    Optional[Path],
+    typer.Option(
+        "--credentials",
+        help="The keeper's credentials file, <run dir>/credentials/keeper.json, here or before the verb "
+        "(it is bound to one session: a second keeper with it is refused).",
     ),
 ]
 EndpointHere = Annotated[
@@ -237,11 +246,11 @@ def serve(
             help="Keep the commands in force (and the script's progress) in this file; a restarted keeper restores them from it."
         ),
     ] = None,
-    credentials: CredentialsHere = None,
+    credentials: KeeperCredentialsHere = None,
     endpoint: EndpointHere = None,
 ) -> None:
     """Keep the command in force and republish it to every robot (late joiners get it within a
-    second; the republish renews every robot's lease on it)."""
+    second; the republish renews every robot's lease on it), as the keeper's own identity."""
     run_guarded(
         lambda: fleet_operator.serve_keeper(
             _target(ctx, credentials, endpoint),

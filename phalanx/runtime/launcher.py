@@ -53,7 +53,7 @@ from phalanx.recording import read_recording
 from phalanx.runtime.fleets import Registration
 from phalanx.runtime.logins import UNIDENTIFIED, SessionCensus
 from phalanx.runtime.plan import build_plan, write_agent_configs
-from phalanx.runtime.session import create_run_dir, fleet_ros2_keys, open_client
+from phalanx.runtime.session import STATUS, create_run_dir, fleet_ros2_keys, open_client
 from phalanx.runtime.status import FleetStatus, verdict, write_summary
 from phalanx.runtime.supervisor import PARENT_ENV, ReconnectWatch, Supervisor, fleet_size_overrides, prepare_run_dir
 from phalanx.scenario.examples import find_scenario
@@ -259,8 +259,8 @@ class Fleet:
         return [*COMMAND, *self.plan.process(name).argv[1:]]
 
     def operator_cli_prefix(self) -> list[str]:
-        """``phalanx operator`` with this run's resolved scenario and operator credentials (the
-        keeper runs its ``serve`` verb; a user at another terminal its other verbs)."""
+        """``phalanx operator`` with this run's resolved scenario and operator credentials: what a
+        user at another terminal runs its verbs with (the keeper's ``serve`` has its own, keeper.json)."""
         return ["phalanx", "operator", "--scenario", str(self.resolved), "--credentials", self.creds("operator")]
 
     def view_argv(self, port: int) -> list[str]:
@@ -399,18 +399,19 @@ class Fleet:
 
 
 STATUS_KINDS = ("telemetry", "truth", "op")
-"""What ``up``'s status listens to, of what the recorder's user may read (:data:`phalanx.roles.RECORDER`)."""
+"""What ``up``'s status listens to, of what its user may read (:data:`phalanx.roles.STATUS`)."""
 
 
 def _monitor(fleet: Fleet, board):
-    """Open the launcher's own session (as the recorder role: it may only listen): telemetry,
-    truth and the operator's commands, for the status and the verdict, and every session's
-    liveliness token (a second session holding one user's credentials)."""
-    session = open_client(fleet.creds("recorder"), connect_timeout_ms=5000)
+    """Open the launcher's own session (as the status role, :data:`phalanx.roles.STATUS`: it
+    may only listen): telemetry, truth and the operator's commands, for the status and the
+    verdict, and every session's liveliness token (a second session holding one user's
+    credentials)."""
+    session = open_client(fleet.creds(STATUS), connect_timeout_ms=5000)
     f = fleet.scenario.fleet
     subs = [
         session.declare_subscriber(use.expr(f), lambda s: board.receive(str(s.key_expr), s.payload.to_bytes()))
-        for use in roles.RECORDER.reads
+        for use in roles.STATUS.reads
         if use.kind in STATUS_KINDS
     ]
     return session, subs, SessionCensus(session, f)

@@ -3,15 +3,15 @@
 Three observers run inside the router process (``phalanx router``) and log stable lines:
 
 - :class:`SessionWatch`: the router's own transport sessions, whatever the clients declare.
-  The world and every agent are bound to one session id (their credentials file carries it,
-  the ACL grants their rules to that id only, :func:`phalanx.runtime.session.session_bound`), and
-  Zenoh admits one transport per id, so a second session with an agent's file is refused at
-  its handshake (the failed-login watch below sees it) and one with the password alone may do
+  The world, the keeper, the recorder and every agent are bound to one session id (their
+  credentials file carries it, the ACL grants their rules to that id only,
+  :func:`phalanx.runtime.session.session_bound`), and Zenoh admits one transport per id, so a
+  second session with such a file is refused at its handshake (the failed-login watch below sees it) and one with the password alone may do
   nothing. The watch names every bound session, and warns of any client session that has no
   liveliness token 1.5 s after it opened (a raw client, or a password without its session id)::
 
       router session user=agent-2 zid=9f3c... from 127.0.0.1:40312 (bound)
-      router unidentified session zid=4d30... from 127.0.0.1:40318: no identity declared 1.5 s after opening; it gets only what the password it used allows a session without its id (nothing for the world or an agent)
+      router unidentified session zid=4d30... from 127.0.0.1:40318: no identity declared 1.5 s after opening; it gets only what the password it used allows a session without its id (nothing for the world, the keeper, the recorder or an agent)
       router session closed user=agent-2 zid=9f3c...
 
   The router also announces each unidentified session, while it lasts, as the liveliness token
@@ -60,16 +60,16 @@ from pathlib import Path
 
 import zenoh
 
-from phalanx.runtime.session import OPERATOR, RECORDER
+from phalanx.runtime.session import OPERATOR, STATUS
 from phalanx.wire import keys
 
 log = logging.getLogger("phalanx.router")
 
 UNIDENTIFIED = keys.UNIDENTIFIED
 
-SHARED_USERS = (OPERATOR, RECORDER)
-"""Users that legitimately hold several sessions (operator verbs beside the keeper, the
-launcher's status monitor beside the recorder); every other user is one process."""
+SHARED_USERS = (OPERATOR, STATUS)
+"""Users that legitimately hold several sessions (a person's operator verbs at once, up's
+status beside a test's or a person's look with the same file); every other user is one process."""
 
 
 class SessionCensus:
@@ -300,7 +300,8 @@ class SessionWatch:
                 self._tokens[zid] = token
             self._log.warning(
                 "router unidentified session zid=%s from %s: no identity declared %.1f s after opening; it gets "
-                "only what the password it used allows a session without its id (nothing for the world or an agent)",
+                "only what the password it used allows a session without its id "
+                "(nothing for the world, the keeper, the recorder or an agent)",
                 zid,
                 addr,
                 self.grace_s,

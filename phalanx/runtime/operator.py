@@ -41,7 +41,7 @@ from phalanx.operator.keeper import RESTART_HOLD, CommandKeeper, OperatorLink, d
 from phalanx.operator.teleop import Teleop, run_terminal
 from phalanx.runtime.lifecycle import install_stop_signals
 from phalanx.runtime.logins import SessionCensus
-from phalanx.runtime.session import OPERATOR, load_credentials, open_client
+from phalanx.runtime.session import KEEPER, OPERATOR, load_credentials, open_client
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.scenario.load import load_scenario
 from phalanx.scenario.parse import parse_scenario_file
@@ -111,16 +111,17 @@ def with_fleet(
     ``InputError`` for a bad option, ``RunError`` when there is no router or no fleet to command.
     """
     c = target
+    user = OPERATOR if from_fleet else KEEPER  # the keeper has an identity of its own, bound to one session
     if c.credentials is None:
         raise InputError(
             "--credentials FILE is required (after the verb, before it, or as PHALANX_CREDENTIALS): "
-            "the operator's file in the run directory, <run dir>/credentials/operator.json"
+            f"the {user}'s file in the run directory, <run dir>/credentials/{user}.json"
         )
     creds = load_credentials(c.credentials)
-    if creds.user != OPERATOR:
+    if creds.user != user:
         raise InputError(
-            f"{c.credentials} holds the credentials of {creds.user!r}, which may not command the fleet; "
-            "use <run dir>/credentials/operator.json"
+            f"{c.credentials} holds the credentials of {creds.user!r}, which may not "
+            f"{'command the fleet' if from_fleet else 'keep its commands'}; use <run dir>/credentials/{user}.json"
         )
     named = c.model() if (c.explicit or not from_fleet) else None
     try:

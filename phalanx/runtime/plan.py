@@ -54,6 +54,9 @@ PROGRAM = "phalanx"
 ROUTER_PORT = 7447
 CONTAINER_DIR = "/run/phalanx"
 CONTAINER_CREDENTIALS = f"{CONTAINER_DIR}/credentials.json"
+CONTAINER_OPERATOR_CREDENTIALS = f"{CONTAINER_DIR}/operator.json"
+"""The operator's credentials in the keeper's container, for a person's verbs run there (the
+keeper itself logs in as ``keeper``, bound to one session)."""
 CONTAINER_AGENT_CONFIG = f"{CONTAINER_DIR}/agent.json"
 CONTAINER_RUN_DIR = f"{CONTAINER_DIR}/run"
 CONTAINER_OUT_DIR = f"{CONTAINER_DIR}/out"
@@ -302,7 +305,7 @@ def build_plan(  # noqa: C901 - one branch per process kind and target of the fl
             name="operator",
             role="operator",
             restart=restart_of("operator"),
-            user="operator",
+            user="keeper",
             argv=[
                 PROGRAM,
                 "operator",
@@ -310,17 +313,25 @@ def build_plan(  # noqa: C901 - one branch per process kind and target of the fl
                 scen,
                 *sets,
                 "--credentials",
-                creds["operator"],
+                creds["keeper"],
                 *endpoint,
                 "serve",
                 "--play-scenario" if play_script else "--no-play-scenario",
                 *(["--state", f"{rd}/operator.state.json"] if local else []),
             ],
-            credentials=creds["operator"],
+            credentials=creds["keeper"],
             depends_on=deps,
             healthcheck=Healthcheck(argv=client_health),
             networks=hub_net,
-            mounts=own("operator", *scen_mounts),
+            mounts=own(
+                "keeper",
+                *scen_mounts,
+                *(
+                    []
+                    if local
+                    else [Mount(source=f"{rd}/credentials/operator.json", target=CONTAINER_OPERATOR_CREDENTIALS)]
+                ),
+            ),
         ),
     ]
     agent_deps, agent_nets = deps, []

@@ -6,12 +6,12 @@ A *run directory* holds everything a run's processes need to authenticate::
       run.json              fleet, robots, endpoint (no secrets)
       router/usrpwd.txt     the router's ``user:password`` dictionary (0600)
       router/usrpwd-<site>.txt  a site router's dictionary: its agents only (several hosts)
-      router/sessions.json  user -> session id of the world and every agent (0600; the ACL's ids)
+      router/sessions.json  user -> session id of the world, keeper, recorder and every agent (0600; the ACL's ids)
       router/sessions-<site>.json  a site router's: its agents only (several hosts)
       credentials/<user>.json   one file per user (0600): user, password, fleet, endpoint
 
-Users are those of the role table (:mod:`phalanx.roles`): ``world``, ``operator``, ``recorder``, ``view``,
-``monitor``, ``agent-1`` .. ``agent-N`` and, for a
+Users are those of the role table (:mod:`phalanx.roles`): ``world``, ``keeper``, ``operator``, ``recorder``,
+``status``, ``view``, ``monitor``, ``agent-1`` .. ``agent-N`` and, for a
 fleet over several hosts, ``router-<site>`` per site router (docs/DEPLOY.md). Each
 process is handed the path of its *own* credentials file only, so no process can authenticate
 as another. The router's access-control list (:func:`acl_rules`) is default-deny and allows
@@ -58,8 +58,10 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the router listens and clients connect unless told otherwise (loopback only)."""
 
 WORLD = roles.WORLD.user or "world"
+KEEPER = roles.KEEPER.user or "keeper"
 OPERATOR = roles.OPERATOR.user or "operator"
 RECORDER = roles.RECORDER.user or "recorder"
+STATUS = roles.STATUS.user or "status"
 VIEW = roles.VIEW.user or "view"
 FIXED_USERS = roles.FIXED_USERS
 """The users that are not per robot, from the role table."""
@@ -203,16 +205,22 @@ def _tls_files(value: object, names: tuple[str, ...]) -> dict[str, str]:
     return {k: str(value[k]) for k in names}
 
 
+SESSION_BOUND_USERS = (WORLD, KEEPER, RECORDER)
+"""The fixed users that are one process each (with every agent): :func:`session_bound`."""
+
+
 def session_bound(user: str) -> bool:
     """Whether ``user`` is one process, so its credentials bind it to one session id.
 
-    The world and every agent are one process each: the router's ACL grants their rules only
-    to a session whose Zenoh id is the one in their credentials file, and Zenoh admits one
-    transport per id. So a second session with the same file is refused at its handshake, and
-    one with the password alone (any other id) matches no subject and may do nothing. The
-    operator, recorder and view are shared (verbs beside the keeper, the status monitor beside
-    the recorder, the launcher's checks) and stay bound to their password only."""
-    return user == WORLD or bool(_AGENT_USER.match(user))
+    The world, the keeper, the recorder and every agent are one process each: the router's
+    ACL grants their rules only to a session whose Zenoh id is the one in their credentials
+    file, and Zenoh admits one transport per id. So a second session with the same file is
+    refused at its handshake, and one with the password alone (any other id) matches no
+    subject and may do nothing. A restarted process (the same file, once the router has closed
+    the dead one's transport) is admitted again. The operator, up's status, the view and the
+    monitor are people's tools that may run several at once, and stay bound to their password
+    only."""
+    return user in SESSION_BOUND_USERS or bool(_AGENT_USER.match(user))
 
 
 def new_session_id() -> str:
@@ -329,7 +337,7 @@ class RunDir:
 
     @property
     def sessions_file(self) -> Path:
-        """The router's ``user -> session id`` file (the world and every agent)."""
+        """The router's ``user -> session id`` file (:func:`session_bound` users)."""
         return self.path / SESSIONS_FILE
 
     def site_sessions_file(self, site: str) -> Path:
@@ -662,8 +670,11 @@ def acl_rules(
       ``telemetry/*`` (to confirm that every robot took a command) and ``world/shape`` (the
       fleet's desired shape and limits). Not ``world/meta`` or ``truth``: the operator never
       receives ground truth (biases, poses).
-    - ``recorder``: subscribe everything under ``phalanx/<fleet>/**``; put nothing; follow
-      every session's liveliness token (who is logged in, for status).
+    - ``keeper`` (the keeper and the script player): put and subscribe ``op/*``, subscribe
+      ``world/shape`` (world time, for the script).
+    - ``recorder``: subscribe every kind under ``phalanx/<fleet>/``; put nothing.
+    - ``status`` (``up``'s status): subscribe ``telemetry/*``, ``truth`` and ``op/*``; put
+      nothing; follow every session's liveliness token (who is logged in).
     - ``view``: subscribe ``truth``, ``world/meta``, ``telemetry/*`` and ``scan/*``; put
       nothing (its joystick publishes with the operator's credentials, when given them).
     - every user: declare the liveliness token ``alive/<user>/<zid>`` of its own sessions.

@@ -67,6 +67,11 @@ def test_compose_services_are_the_plan_one_process_each_with_only_its_own_files(
         assert s["command"][:3] == ["agent", "--config", "/run/phalanx/agent.json"]
         assert not any(a.endswith(".toml") for a in s["command"]), "an agent never gets the scenario"
     assert svc["recorder"]["volumes"][1] == "./out:/run/phalanx/out"
+    # the keeper logs in as itself; a person's verbs in its container as the operator
+    assert svc["operator"]["volumes"] == [
+        "./run/credentials/keeper.json:/run/phalanx/credentials.json:ro",
+        "./run/credentials/operator.json:/run/phalanx/operator.json:ro",
+    ]
     assert svc["router"]["volumes"] == [
         "./run/run.json:/run/phalanx/run/run.json:ro",
         "./run/router:/run/phalanx/run/router:ro",

@@ -147,7 +147,7 @@ def run(tmp_path_factory) -> Run:
                 "--scenario",
                 str(SCENARIO),
                 "--credentials",
-                creds("operator"),
+                creds("keeper"),
                 "serve",
                 "--no-play-scenario",
             ),

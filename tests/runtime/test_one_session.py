@@ -2,9 +2,9 @@
 
 Red-team finding: a raw Zenoh client with agent-2's credentials and no liveliness token put
 ``cmd/2`` at 50 Hz for 8 s; robot 2 drove off, the router logged nothing and the census (which
-counts only sessions that declare a token) showed no duplicate. The world and every agent are
-now bound to the session id in their credentials file: the ACL grants their rules to that id
-only, and Zenoh admits one transport per id.
+counts only sessions that declare a token) showed no duplicate. The world, the keeper, the
+recorder and every agent are now bound to the session id in their credentials file: the ACL
+grants their rules to that id only, and Zenoh admits one transport per id.
 """
 
 from __future__ import annotations
@@ -32,15 +32,21 @@ def _password_only(run, user: str) -> zenoh.Config:
     return zenoh.Config.from_json5(json.dumps(runtime_session.client_config_dict(stolen)))
 
 
-def test_run_dir_binds_the_world_and_every_agent_to_one_session_id(run_dir):
+BOUND = ["agent-1", "agent-2", "agent-3", "keeper", "recorder", "world"]
+"""The users of the ``run_dir`` fixture's three-robot run bound to one session each."""
+
+
+def test_run_dir_binds_the_world_the_keeper_the_recorder_and_every_agent_to_one_session_id(run_dir):
     ids = run_dir.session_ids()
-    assert sorted(ids) == ["agent-1", "agent-2", "agent-3", "world"]
-    assert len(set(ids.values())) == 4
+    assert sorted(ids) == BOUND
+    assert len(set(ids.values())) == len(BOUND)
     subjects = {s["id"]: s for s in runtime_session.router_config(run_dir)["access_control"]["subjects"]}
-    assert subjects["agent-2"]["zids"] == [ids["agent-2"]]
-    assert "zids" not in subjects["operator"] and "zids" not in subjects["recorder"]  # shared users
-    data = runtime_session.client_config_dict(run_dir.credentials("agent-2"))
-    assert data["id"] == ids["agent-2"]
+    for user in BOUND:
+        assert subjects[user]["zids"] == [ids[user]], user
+        assert runtime_session.client_config_dict(run_dir.credentials(user))["id"] == ids[user]
+    for shared in ("operator", "status", "view", "monitor"):  # a person's tools, several at once
+        assert "zids" not in subjects[shared], shared
+        assert run_dir.credentials(shared).session_id is None
 
 
 def test_the_router_reads_the_session_ids_from_its_own_directory_without_any_credentials_file(tmp_path):
@@ -50,7 +56,9 @@ def test_the_router_reads_the_session_ids_from_its_own_directory_without_any_cre
 
     run = runtime_session.create_run_dir("test", [1, 2, 3], path=tmp_path / "run", sites={"robots": [2, 3]})
     ids = run.session_ids()
-    assert ids == {u: run.credentials(u).session_id for u in ("world", "agent-1", "agent-2", "agent-3")}
+    assert ids == {
+        u: run.credentials(u).session_id for u in ("world", "keeper", "recorder", "agent-1", "agent-2", "agent-3")
+    }
     shutil.rmtree(run.path / runtime_session.CREDENTIALS_DIR)
     router_only = runtime_session.load_run_dir(run.path)
     assert router_only.session_ids() == ids
@@ -69,7 +77,7 @@ def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_
     with (
         runtime_session.open_client(run.credentials_file("world")) as world,
         runtime_session.open_client(run.credentials_file("agent-2")) as agent,
-        runtime_session.open_client(run.credentials_file("recorder")) as watcher,
+        runtime_session.open_client(run.credentials_file("status")) as watcher,
     ):
         census = logins.SessionCensus(watcher, fleet)  # as `phalanx up`'s status follows the sessions
         world.declare_subscriber(keys.cmd(fleet, "*"), seen)
@@ -100,19 +108,54 @@ def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_
 
 
 @pytest.mark.multiprocess
-def test_a_second_session_with_an_agents_whole_file_is_refused_while_the_first_lives(router):
+@pytest.mark.parametrize("user", ["agent-1", "keeper", "recorder", "world"])
+def test_a_second_session_with_a_bound_users_whole_file_is_refused_while_the_first_lives(router, user):
     run = router.run_dir
-    file = run.credentials_file("agent-1")
+    file = run.credentials_file(user)
     first = runtime_session.open_client(file)
     try:
-        with pytest.raises(zenoh.ZError):
+        assert router.process.wait_for_log(f"router session user={user} zid={run.session_ids()[user]}", 5.0)
+        with pytest.raises(zenoh.ZError):  # at its handshake, at once (no connect timeout)
             runtime_session.open_client(file)
     finally:
         first.close()
-    # a restarted agent (the same file, once the first session is gone) is admitted again
-    assert router.process.wait_for_log("router session closed user=agent-1", 5.0), router.log_text()
+    # a restarted process (the same file, once the first session is gone) is admitted again
+    assert router.process.wait_for_log(f"router session closed user={user}", 5.0), router.log_text()
     with runtime_session.open_client(file) as again:
-        assert str(again.info.zid()) == run.session_ids()["agent-1"]
+        assert str(again.info.zid()) == run.session_ids()[user]
+
+
+@pytest.mark.multiprocess
+def test_the_keepers_and_the_recorders_passwords_alone_neither_command_nor_read(router):
+    """A raw client with the keeper's password (no session id) puts ``op/2``; one with the
+    recorder's subscribes to the truth. Neither gets through, and the router names both; the
+    real keeper's command and the status's truth (positive controls) do."""
+    run = router.run_dir
+    fleet = run.fleet
+    heard, truth, control = Collector(), Collector(), Collector()
+    with (
+        runtime_session.open_client(run.credentials_file("agent-2")) as agent,
+        runtime_session.open_client(run.credentials_file("keeper")) as keeper,
+        runtime_session.open_client(run.credentials_file("world")) as world,
+        runtime_session.open_client(run.credentials_file("status")) as status,
+        zenoh.open(_password_only(run, "keeper")) as keeper_thief,
+        zenoh.open(_password_only(run, "recorder")) as recorder_thief,
+    ):
+        agent.declare_subscriber(keys.op(fleet, 2), heard)
+        recorder_thief.declare_subscriber(keys.truth(fleet), truth)
+        status.declare_subscriber(keys.truth(fleet), control)
+        for _ in range(20):
+            keeper_thief.put(keys.op(fleet, 2), b"stolen")
+        assert wait_until(lambda: (keeper.put(keys.op(fleet, 2), b"kept"), heard.count() > 0)[1], 5.0)
+        assert [p for _, p in heard.samples if p == b"stolen"] == []
+        assert wait_until(lambda: (world.put(keys.truth(fleet), b"t"), control.count() > 0)[1], 5.0)
+        seen = control.count()
+        world.put(keys.truth(fleet), b"t")  # after the thief's subscription: the status gets it, the thief not
+        assert control.wait_for(seen + 1, timeout_s=5.0)
+        for thief in (keeper_thief, recorder_thief):
+            zid = str(thief.info.zid())
+            assert router.process.wait_for_log(f"router unidentified session zid={zid}", 5.0), router.log_text()
+        assert truth.count() == 0, "a session with the recorder's password alone read the truth"
 
 
 def test_up_names_an_unidentified_session_in_its_status_line_and_verdict():

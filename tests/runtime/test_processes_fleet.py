@@ -12,7 +12,7 @@ four agents, each its own process, driven like an operator would:
     T+20 s `phalanx operator stop`, then `phalanx operator status`
     T+22 s agent 4 is stopped and started again (a restart must get the command in force); 8 s more
 
-A test process session (the recorder's role: it may only listen) audits every sample with the
+A test process session (the status role: it may only listen) audits every sample with the
 session id its publisher stamped in ``source_info``. The tests then judge the recording, the
 audit, the agents' logs and their sockets.
 
@@ -177,8 +177,8 @@ def run(tmp_path_factory) -> RunResult:
     try:
         fleet.start()
         t0 = time.monotonic()
-        with runtime_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
-            subs = [session.declare_subscriber(k, audit) for k in roles.RECORDER.read_exprs(fleet.scenario.fleet)]
+        with runtime_session.open_client(fleet.creds("status"), connect_timeout_ms=5000) as session:
+            subs = [session.declare_subscriber(k, audit) for k in roles.STATUS.read_exprs(fleet.scenario.fleet)]
             sleep_until(t0, 8.0)
             for r in fleet.robots:
                 sockets[r] = sockets_of(fleet.children[f"agent-{r}"].pid)

@@ -24,7 +24,18 @@ def _mode(path) -> int:
 
 def test_run_dir_has_private_per_user_credentials(run_dir):
     assert _mode(run_dir.path) == 0o700
-    assert run_dir.users == ["world", "operator", "recorder", "view", "monitor", "agent-1", "agent-2", "agent-3"]
+    assert run_dir.users == [
+        "world",
+        "keeper",
+        "operator",
+        "recorder",
+        "status",
+        "view",
+        "monitor",
+        "agent-1",
+        "agent-2",
+        "agent-3",
+    ]
     lines = run_dir.dictionary_file.read_text().splitlines()
     assert _mode(run_dir.dictionary_file) == 0o600
     assert not any(line.startswith("#") or not line.strip() for line in lines)

@@ -215,27 +215,28 @@ def test_wrong_password_is_logged_as_a_failed_login(run_dir, tmp_path):
 
 @pytest.mark.multiprocess
 def test_a_second_session_of_a_single_session_user_is_visible_in_the_census(run_dir, tmp_path):
-    # the view is not bound to a session id (the world and the agents are, and a second
-    # session of theirs is refused: tests/runtime/test_one_session.py), so it can log in twice
+    # the view is not bound to a session id (the world, the keeper, the recorder and the agents
+    # are, and a second session of theirs is refused: tests/runtime/test_one_session.py), so it
+    # can log in twice
     router = start_router(run_dir, tmp_path / "router.log")
     try:
         with (
-            runtime_session.open_client(run_dir.credentials_file("recorder")) as watcher_session,
+            runtime_session.open_client(run_dir.credentials_file("status")) as watcher_session,
             runtime_session.open_client(run_dir.credentials_file("view")) as first,
         ):
             zid1 = str(first.info.zid())
             assert router.wait_for_log(f"router login user=view session={zid1} sessions=1", 5.0), router.log_text()
-            # the same census runs in any session allowed to follow the tokens (the recorder's role)
+            # the same census runs in any session allowed to follow the tokens (up's status role)
             census = logins.SessionCensus(watcher_session, run_dir.fleet)
             with runtime_session.open_client(run_dir.credentials_file("view")) as second:
                 zid2 = str(second.info.zid())
                 assert router.wait_for_log("router duplicate login user=view sessions=2", 5.0), router.log_text()
                 assert wait_until(lambda: census.duplicates() == {"view": sorted([zid1, zid2])}, 5.0), census.sessions()
-                assert census.sessions()["recorder"] == [str(watcher_session.info.zid())]
+                assert census.sessions()["status"] == [str(watcher_session.info.zid())]
             assert router.wait_for_log(f"router logout user=view session={zid2} sessions=1", 5.0)
             census.close()
     finally:
         router.stop()
     text = router.log_text()
     assert f"({', '.join(sorted([zid1, zid2]))}): two processes hold view's credentials" in text
-    assert "router duplicate login user=recorder" not in text
+    assert "router duplicate login user=status" not in text

@@ -68,7 +68,7 @@ def live(tmp_path_factory):
     proc = watcher = None
     try:
         fleet.start()
-        with runtime_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
+        with runtime_session.open_client(fleet.creds("status"), connect_timeout_ms=5000) as session:
             truth = TruthLog(fleet.scenario.fleet)
             session.declare_subscriber(keys.truth(fleet.scenario.fleet), truth)
             proc, url = start_view(
