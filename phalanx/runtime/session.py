@@ -317,7 +317,10 @@ class RunDir:
     ros2: dict[int, Ros2Keys] = field(default_factory=dict)
     """Per robot, its ROS 2 keys when the agents are on the ROS 2 port; empty otherwise."""
     tls: dict[str, str] | None = None
-    """With TLS (:func:`enable_tls`): the router's ``transport.link.tls`` files."""
+    """With TLS (:func:`enable_tls`, :func:`enable_site_tls`): the hub router's ``transport.link.tls`` files."""
+    tls_users: list[str] | None = None
+    """The users whose links are TLS with a client certificate: None for every user
+    (:func:`enable_tls`), the site routers only with :func:`enable_site_tls`."""
 
     @property
     def users(self) -> list[str]:
@@ -472,6 +475,7 @@ def load_run_dir(path: str | Path) -> RunDir:
             sites=check_sites(dict(data.get("sites", data.get("edges", {}))), robots),  # "edges": their first name
             ros2={int(r): Ros2Keys(**k) for r, k in dict(data.get("ros2", {})).items()},
             tls=_tls_files(data["tls"], _ROUTER_TLS) if "tls" in data else None,
+            tls_users=[str(u) for u in data["tls_users"]] if "tls_users" in data else None,
         )
     except FileNotFoundError:
         raise InputError(
@@ -498,6 +502,11 @@ def enable_tls(
     endpoint = check_endpoint(endpoint)
     if not endpoint.startswith("tls/"):
         raise InputError(f"TLS endpoint {endpoint!r}: give tls/<host>:<port>")
+    if run_dir.sites:
+        raise InputError(
+            "enable_tls is for the clients of one router; a run with site routers runs their links "
+            "to the hub over TLS with enable_site_tls (docs/DEPLOY.md)"
+        )
     missing = [u for u in run_dir.users if u not in clients]
     if missing:
         raise InputError(f"TLS needs a client certificate for every user; missing: {', '.join(missing)}")
@@ -517,6 +526,47 @@ def enable_tls(
         entry["tls"] = dict(
             zip(_CLIENT_TLS, (str(Path(ca).resolve()), str(Path(cert).resolve()), str(Path(key).resolve())))
         )
+        _write_private(path, json.dumps(entry, indent=2) + "\n")
+    return load_run_dir(run_dir.path)
+
+
+def enable_site_tls(run_dir: RunDir, ca: Path, hub: tuple[Path, Path], sites: dict[str, tuple[Path, Path]]) -> RunDir:
+    """Run the links between the hub and its site routers over Zenoh's mutual TLS.
+
+    ``ca``: the certificate authority's certificate (PEM) that signed the others; ``hub``: the
+    hub router's ``(certificate, private key)``, naming the addresses site routers connect to;
+    ``sites``: per site router of the run, its ``(certificate, private key)`` whose common name
+    is its user (``router-robots-a``). Everything on one host (the hub's world, keeper,
+    recorder, a site's agents) stays on loopback TCP: the hub listens on ``tls/<address>`` for
+    its sites (``phalanx router --listen tls/10.0.0.1:7447``) and requires a client certificate
+    signed by ``ca`` there; each site router connects with its own (``--connect
+    tls/10.0.0.1:7447``), and the hub's ACL matches a site router by its certificate's common
+    name as well as its password. Writes the paths into ``run.json`` and each site router's
+    credentials file; every site needs a certificate.
+    """
+    wanted = sorted(run_dir.sites)
+    if run_dir.tls is not None:
+        raise InputError(f"{run_dir.path} is a TLS run already; create the run directory again")
+    if not wanted:
+        raise InputError("TLS for site routers needs a run with site routers (phalanx router --sites NAME=ID,ID)")
+    if sorted(sites) != wanted:
+        raise InputError(
+            f"TLS for site routers needs one certificate per site router of the run ({', '.join(wanted)}); "
+            f"given: {', '.join(sorted(sites)) or 'none'}"
+        )
+    files = [ca, *hub, *(p for pair in sites.values() for p in pair)]
+    absent = [str(p) for p in files if not Path(p).is_file()]
+    if absent:
+        raise InputError(f"TLS files not found: {', '.join(absent)}")
+    resolved = str(Path(ca).resolve())
+    meta = json.loads((run_dir.path / RUN_FILE).read_text())
+    meta["tls"] = dict(zip(_ROUTER_TLS, (resolved, *(str(Path(p).resolve()) for p in hub))))
+    meta["tls_users"] = [site_user(s) for s in wanted]
+    (run_dir.path / RUN_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+    for site, (cert, key) in sites.items():
+        path = run_dir.credentials_file(site_user(site))
+        entry = json.loads(path.read_text())
+        entry["tls"] = dict(zip(_CLIENT_TLS, (resolved, str(Path(cert).resolve()), str(Path(key).resolve()))))
         _write_private(path, json.dumps(entry, indent=2) + "\n")
     return load_run_dir(run_dir.path)
 
@@ -660,6 +710,7 @@ def acl_rules(
     session_ids: dict[str, str] | None = None,
     ros2: dict[int, Ros2Keys] | None = None,
     tls: bool = False,
+    tls_users: list[str] | None = None,
 ) -> dict[str, Any]:
     """The router's ``access_control`` section for a fleet: default deny, one policy per user.
 
@@ -686,6 +737,8 @@ def acl_rules(
       publishes its cmd_vel instead of ``scan/K`` and ``cmd/K``, and declares its node's tokens;
       the world also publishes every robot's ROS 2 scan, odom and ``/tf``, subscribes their
       cmd_vel and declares the stand-in nodes' tokens; the view may follow the ROS 2 graph.
+    - ``tls``: a subject also names its user's client certificate (``cert_common_names``), for
+      every user or, with ``tls_users``, for those only (the site routers: :func:`enable_site_tls`).
 
     Every publisher is also told about matching subscriptions at the kind level (egress
     ``declare_subscriber`` on ``cmd/*``, ``telemetry/*`` for agents), so declared publishers
@@ -698,15 +751,16 @@ def acl_rules(
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     by_user: dict[str, list[str]] = {}
+    certified = set(users(robots, sites) if tls_users is None else tls_users) if tls else set()
     for u in users(robots):
         r = user_rules(fleet, u, ros2)
         rules.extend(r)
         by_user[u] = [x["id"] for x in r]
-        subjects.append(_subject(u, session_ids, tls))
+        subjects.append(_subject(u, session_ids, u in certified))
         policies.append({"id": u, "rules": by_user[u], "subjects": [u]})
     for name, ids in sites.items():
         u = site_user(name)
-        subjects.append({"id": u, "usernames": [u]})
+        subjects.append(_subject(u, None, u in certified))
         policies.append({"id": u, "rules": [x for r in ids for x in by_user[agent_user(r)]], "subjects": [u]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
@@ -812,7 +866,9 @@ def router_config(
     routers (``run_dir.sites``) with their own users. A *site* router (``site`` = its name)
     serves the agents of its robots, ``connect``s to the hub (its endpoints) as
     ``router-<site>`` with the password of ``credentials/router-<site>.json``, and lets the
-    uplink (matched by ``uplink_interfaces``) carry only those agents' flows.
+    uplink (matched by ``uplink_interfaces``) carry only those agents' flows. When that file
+    carries a certificate (:func:`enable_site_tls`) the uplink is mutual TLS: ``connect`` must
+    be ``tls/`` endpoints, and the hub matches the site router by its certificate too.
     """
     unicast = {
         "accept_timeout": ACCEPT_TIMEOUT_MS,
@@ -840,6 +896,7 @@ def router_config(
             run_dir.sites,
             run_dir.session_ids(),
             tls=run_dir.tls is not None,
+            tls_users=run_dir.tls_users,
             ros2=run_dir.ros2,
         )
         conf["downsampling"] = rate_limits(run_dir.fleet, run_dir.robots, ros2=run_dir.ros2)
@@ -859,7 +916,16 @@ def router_config(
         password=creds.password,
         dictionary_file=str(dictionary_file or run_dir.site_dictionary_file(site)),
     )
-    conf["connect"] = {"endpoints": [check_endpoint(e) for e in connect], "timeout_ms": -1, "exit_on_failure": False}
+    connect = [check_endpoint(e) for e in connect]
+    if creds.tls is not None:
+        plain = [e for e in connect if not e.startswith("tls/")]
+        if plain:
+            raise InputError(
+                f"site router {site!r} has a certificate (a TLS run): connect to the hub over TLS, "
+                f"--connect tls/<hub address>:7447, not {', '.join(plain)}"
+            )
+        conf["transport"]["link"]["tls"] = {**creds.tls, "enable_mtls": True}
+    conf["connect"] = {"endpoints": connect, "timeout_ms": -1, "exit_on_failure": False}
     conf["access_control"] = site_acl_rules(
         run_dir.fleet,
         run_dir.sites[site],

@@ -6,10 +6,15 @@ certificate's common name. An agent on the other host logs in with its own certi
 drives its robot's key; a client with agent-2's password and session id but agent-1's
 certificate reaches nothing, one without a certificate does not connect, and the router names
 every session by its certificate.
+
+Site routers link to the hub the same way (``enable_site_tls``): the hub listens on ``tls/`` on
+each site's link, a site router connects with its own certificate, and the hub's ACL matches it
+by that certificate's common name as well as its password.
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -19,6 +24,7 @@ import pytest
 
 from phalanx.runtime import session as runtime_session
 from tests.runtime import netns
+from tests.runtime.helpers import wait_until
 
 pytestmark = pytest.mark.multiprocess
 
@@ -62,12 +68,13 @@ def _openssl(*args: str, cwd: Path) -> None:
     subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, timeout=60)
 
 
-def make_certificates(d: Path, users: list[str], router_ip: str) -> tuple[Path, tuple[Path, Path], dict]:
-    """A CA, the router's certificate (for ``router_ip``) and one per user (CN = the user)."""
+def make_certificates(d: Path, users: list[str], router_ip: str | list[str]) -> tuple[Path, tuple[Path, Path], dict]:
+    """A CA, the router's certificate (for ``router_ip``, one address or several) and one per user (CN = the user)."""
     _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem",
              "-days", "2", "-subj", "/CN=phalanx-test-ca", cwd=d)  # fmt: skip
     pairs = {}
-    for name, alt in [("router", f"IP:{router_ip}"), *((u, f"DNS:{u}") for u in users)]:
+    router_alt = ",".join(f"IP:{a}" for a in ([router_ip] if isinstance(router_ip, str) else router_ip))
+    for name, alt in [("router", router_alt), *((u, f"DNS:{u}") for u in users)]:
         (d / f"{name}.ext").write_text(f"subjectAltName={alt}\n")
         _openssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{name}.key", "-out", f"{name}.csr",
                  "-subj", f"/CN={name}", cwd=d)  # fmt: skip
@@ -139,3 +146,123 @@ def test_agents_over_tls_with_client_certificates_between_two_hosts(tmp_path: Pa
     assert "router session user=agent-2 zid=" in text and "(certificate)" in text
     # the wrong-certificate session is named by its certificate, and the mismatch is told
     assert "router mismatched session zid=" in text and "agent-2's session id with agent-1's certificate" in text
+
+
+WORLD = r"""
+import sys, time
+from phalanx.runtime import session as ws
+from phalanx.wire import keys
+c = ws.load_credentials(sys.argv[1])
+heard = set()
+def hear(sample):
+    sender = sample.payload.to_bytes().decode()
+    if sender not in heard:
+        heard.add(sender)
+        print("HEARD " + sender, flush=True)
+with ws.open_client(sys.argv[1]) as session:
+    session.declare_subscriber(keys.cmd(c.fleet, "*"), hear)
+    print("LISTENING", flush=True)
+    end = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end:
+        time.sleep(0.1)
+"""
+
+AGENT = r"""
+import sys, time
+from phalanx.runtime import session as ws
+from phalanx.wire import keys
+c = ws.load_credentials(sys.argv[1])
+robot = int(c.user.split("-")[1])
+with ws.open_client(sys.argv[1], connect_timeout_ms=20000) as session:
+    end = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end:
+        session.put(keys.cmd(c.fleet, robot), c.user.encode())
+        time.sleep(0.05)
+"""
+
+SITE_HUB = {"a": "10.77.8.1", "b": "10.77.7.1"}
+SITE_ADDR = {"a": "10.77.8.2", "b": "10.77.7.2"}
+
+
+def test_site_routers_link_to_the_hub_over_tls_and_are_matched_by_their_certificate(tmp_path: Path):
+    """Agent 2 behind site ``a`` drives ``cmd/2`` at the hub's world over the TLS uplink. Site
+    ``b``'s router connects with a valid certificate of the CA but site ``a``'s (another
+    common name): its link comes up, and agent 3 behind it reaches nothing; with its own
+    certificate (the positive control) it does. A site router given a plain ``tcp/`` hub
+    endpoint in a TLS run is refused with one line."""
+    reason = netns.unavailable()
+    if reason:
+        pytest.skip(f"several hosts need network namespaces: {reason}")
+    if shutil.which("openssl") is None:
+        pytest.skip("no openssl command to make the test's certificates")
+    run = runtime_session.create_run_dir(
+        FLEET, [1, 2, 3], "tcp/127.0.0.1:7447", path=tmp_path / "run", sites={"a": [2], "b": [3]}
+    )
+    certs = tmp_path / "certs"
+    certs.mkdir()
+    ca, hub_pair, pairs = make_certificates(certs, ["router-a", "router-b"], list(SITE_HUB.values()))
+    sites = {"a": pairs["router-a"], "b": pairs["router-b"]}
+    run = runtime_session.enable_site_tls(run, ca, hub_pair, sites)
+    hub_conf = runtime_session.router_config(run)
+    subjects = {s["id"]: s for s in hub_conf["access_control"]["subjects"]}
+    assert subjects["router-a"]["cert_common_names"] == ["router-a"]
+    assert "cert_common_names" not in subjects["world"]  # the hub's own clients stay on loopback TCP
+    assert run.endpoint == "tcp/127.0.0.1:7447" and run.credentials("agent-2").tls is None
+    # site b's host holds a copy of the run directory whose certificate is site a's
+    run_b = tmp_path / "run-b"
+    shutil.copytree(run.path, run_b)
+    creds_b = run_b / "credentials" / "router-b.json"
+    own_b = creds_b.read_text()
+    wrong = json.loads(own_b)
+    wrong["tls"].update(connect_certificate=str(pairs["router-a"][0]), connect_private_key=str(pairs["router-a"][1]))
+    creds_b.write_text(json.dumps(wrong))
+
+    def site_router(hosts, site: str, run_path: Path, log: str, hub: str | None = None):
+        argv = [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run_path), "--site", site]
+        argv += ["--connect", hub or f"tls/{SITE_HUB[site]}:7447", "--uplink-interface", hosts.iface(site, "hub")]
+        return hosts.spawn(site, [*argv, "--listen", "tcp/127.0.0.1:7447"], tmp_path / log)
+
+    def linked(hosts, site: str) -> bool:
+        return f"{SITE_ADDR[site]}:" in hosts.run("hub", ["ss", "-tnH", "state", "established"])
+
+    with netns.Hosts("phxstls") as hosts:
+        hosts.add("hub")
+        for site in SITE_HUB:
+            hosts.add(site)
+            hosts.link("hub", site, SITE_HUB[site], SITE_ADDR[site])
+        listen = [x for a in SITE_HUB.values() for x in ("--listen", f"tls/{a}:7447")]
+        hub = hosts.spawn(
+            "hub",
+            [sys.executable, "-m", "phalanx", "router", "--run-dir", str(run.path), "--listen", run.endpoint, *listen],
+            tmp_path / "hub.log",
+        )
+        assert hub.wait_for_log(f"router listening on {run.endpoint} tls/", 20), hub.log_text()
+        world = hosts.spawn(
+            "hub", [sys.executable, "-c", WORLD, str(run.credentials_file("world")), "90"], tmp_path / "world.log"
+        )
+        assert world.wait_for_log("LISTENING", 30), world.log_text()
+        plain = site_router(hosts, "a", run.path, "plain.log", hub=f"tcp/{SITE_HUB['a']}:7447")
+        assert plain.popen.wait(30) == 2, plain.log_text()
+        assert "connect to the hub over TLS" in plain.log_text() and "Traceback" not in plain.log_text()
+        site_a = site_router(hosts, "a", run.path, "site-a.log")
+        site_b = site_router(hosts, "b", run_b, "site-b-wrong.log")
+        for proc in (site_a, site_b):
+            assert proc.wait_for_log("router listening on", 20), proc.log_text()
+        agent3_file = run_b / "credentials" / "agent-3.json"
+        agents = [
+            hosts.spawn(
+                "a", [sys.executable, "-c", AGENT, str(run.credentials_file("agent-2")), "60"], tmp_path / "a2.log"
+            ),
+            hosts.spawn("b", [sys.executable, "-c", AGENT, str(agent3_file), "60"], tmp_path / "a3.log"),
+        ]
+        assert world.wait_for_log("HEARD agent-2", 40), world.log_text() + hub.log_text() + site_a.log_text()
+        assert wait_until(lambda: linked(hosts, "b"), 20), "site b's router never linked to the hub"
+        assert wait_until(lambda: "HEARD agent-3" in world.log_text(), 3.0) is False, (
+            "agent 3 reached the hub through a site router holding another site's certificate"
+        )
+        site_b.stop()
+        creds_b.write_text(own_b)
+        site_b = site_router(hosts, "b", run_b, "site-b.log")
+        assert world.wait_for_log("HEARD agent-3", 40), world.log_text() + site_b.log_text()
+        for proc in agents:
+            proc.stop()
