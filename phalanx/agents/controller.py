@@ -264,7 +264,10 @@ class Controller:
         if dt > 0:
             est = self.estimates & obs.measured
             if self.estimator_waits:  # an edge this far off is distorted, not biased: its estimator waits
-                est &= np.abs(rho - s * self.d) < self.limits.shape_first_error_m
+                far = est & (np.abs(rho - s * self.d) >= self.limits.shape_first_error_m)
+                est &= ~far
+                if far.any():  # and lets go of what it learnt, toward no bias: an estimate must not hold a distortion
+                    self.muhat[far] *= math.exp(-self.c * dt)
             if est.any():
                 self.muhat[est] = estimator_step(self.muhat[est], rho[est], self.d[est], s, self.c, dt)
         active = obs.tracked & (rho > 0)
