@@ -31,7 +31,9 @@ and goes on with its scale ramp, in full only while it tracks every neighbour an
 measures is within ``limits.shape_first_error_m`` of its length, less and less beyond, and not
 at all from twice that (its scale ramp then goes on at :data:`SCALE_FOLLOW_MIN` of its rate, so
 robots whose scales disagree never wait for each other for good). An edge that far off is
-distorted, not biased: its bias estimator waits until it is back (not on the paper's robots as
+distorted, not biased: its bias estimator waits until it is back, and meanwhile lets its estimate
+decay toward zero at its rate ``c`` (an estimate learnt during a disturbance must not hold the
+distortion it causes: it froze the square 0.1 m off for good) (not on the paper's robots as
 built, ``perception = "paper"``, whose estimators take every reading, chassis spikes included). Commands that disagree from
 robot to robot (each robot gets its own ``op/K``) can then distort the shape by about that
 much, not by metres, and a stop brings it back. A command is held for

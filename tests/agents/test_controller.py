@@ -243,3 +243,25 @@ def test_an_edge_far_off_its_length_is_distorted_not_biased_its_estimator_waits(
     assert ctl.muhat[0] == 0.0
     ctl.step(observation([(1.004, 0.0)]), now=0.4, dt=0.2)  # 4 mm: a bias, learnt
     assert ctl.muhat[0] == pytest.approx(0.004 * (1 - math.exp(-0.2)), rel=1e-9)
+
+
+def test_an_estimate_whose_edge_is_then_distorted_lets_go_toward_no_bias_and_learns_again_once_it_is_back():
+    """Self-healing census: an estimator learnt -49 mm during a disturbance (inside the 50 mm
+    band), the shape that estimate made put its edge 51 mm short, and the estimate was frozen
+    there for good; the square stayed 0.1 m off. Now it decays at the estimator's rate c."""
+    c = 1.0
+    cfg = S.config(neighbors=(2,), guess=((1.0, 0.0),), distances=(1.0,), estimates=(True,), c=c)
+    ctl = Controller(cfg)
+    ctl.muhat[0] = -0.049
+    t = 0.0
+    for _ in range(5):  # 1 s at 5 Hz, the edge 51 mm short: beyond shape_first_error_m
+        t += 0.2
+        out = ctl.step(observation([(0.949, 0.0)]), now=t, dt=0.2)
+    assert ctl.muhat[0] == pytest.approx(-0.049 * math.exp(-1.0 * c), rel=1e-9)
+    assert out.errors[0] < -0.02  # the robot sees the distortion again and pushes against it
+    for _ in range(50):  # 10 s more: the estimate is gone
+        t += 0.2
+        ctl.step(observation([(0.949, 0.0)]), now=t, dt=0.2)
+    assert abs(ctl.muhat[0]) < 1e-5
+    ctl.step(observation([(1.004, 0.0)]), now=t + 0.2, dt=0.2)  # back within the band: a bias is learnt again
+    assert ctl.muhat[0] > 0.0
