@@ -5,9 +5,12 @@ skip 51-74 of ~302 truth samples (world lag up to 2 s) and the true shape error 
 Here ``phalanx up``'s processes run the paper's square; the operator's credentials flood
 ``op/2``, or agent 2's own identity (its process replaced by the flooder) floods ``telemetry/2``,
 as fast as one process can for a few seconds (niced: in a deployment the writer's CPU is on
-another host). The world must keep at least 99 % of the truth samples it keeps unflooded (its
-rate in the seconds before the flood, on this machine now: a loaded machine costs samples by
-itself), fall no more than 250 ms behind, and the true shape error must stay under 20 mm.
+another host). The world must keep at least 99 % of its truth samples, counted in its own time
+(its truth grid over the flood: a starved or stalled world skips grid points to catch up), fall
+no more than 250 ms behind, and the true shape error must stay under 20 mm. The test prints the
+world's CPU and the time its threads waited for a CPU (the kernel's schedstat), unflooded and
+flooded, so a miss says whether the flood made the world work (its ingestion) or the machine
+kept it waiting.
 """
 
 from __future__ import annotations
@@ -31,6 +34,20 @@ REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
 FLOOD_S = 5.0
 SETTLED_MM = 20.0
+
+
+def cpu_and_wait_ns(pid: int) -> tuple[int, int]:
+    """(CPU time, time runnable but waiting for a CPU) [ns] of every thread of process ``pid``
+    so far, from the kernel's ``/proc/<pid>/task/*/schedstat``: how much the world ran, and how
+    much the machine kept it waiting."""
+    cpu = wait = 0
+    for stat in Path(f"/proc/{pid}/task").glob("*/schedstat"):
+        try:
+            ran, waited, _ = stat.read_text().split()
+        except (OSError, ValueError):
+            continue  # a thread that ended between the listing and the read
+        cpu, wait = cpu + int(ran), wait + int(waited)
+    return cpu, wait
 
 
 def _world_counts(fleet) -> tuple[int, int]:
@@ -73,7 +90,8 @@ def test_a_writer_flooding_its_own_key_does_not_stall_the_world(kind, user, tmp_
             return path.exists() and text in path.read_text(errors="replace")
 
         assert wait_until(lambda: logged("world", "world started") and logged("recorder", "recorder writing"), 30.0)
-        t_calm = time.time_ns()
+        world_pid = fleet.children["world"].pid
+        t_calm, calm0 = time.time_ns(), cpu_and_wait_ns(world_pid)
         time.sleep(4.0)  # the formation settles; and the control: the world's truth rate unflooded
         if user.startswith("agent-"):  # agent 2 itself turns flooder: its process is replaced
             fleet.stop_child(fleet.children[user])
@@ -93,9 +111,9 @@ def test_a_writer_flooding_its_own_key_does_not_stall_the_world(kind, user, tmp_
             ],
             tmp_path / "flooder.log",
         )
-        t_start = time.time_ns()
+        t_start, flood0 = time.time_ns(), cpu_and_wait_ns(world_pid)
         assert flooder.popen.wait(FLOOD_S + 30) == 0, flooder.log_text()
-        t_end = time.time_ns()
+        t_end, flood1 = time.time_ns(), cpu_and_wait_ns(world_pid)
         died = [c.name for c in fleet.check() if c.name != user]
     finally:
         if flooder is not None:
@@ -113,18 +131,34 @@ def test_a_writer_flooding_its_own_key_does_not_stall_the_world(kind, user, tmp_
     # what the world keeps unflooded, on this machine now (a loaded machine already costs samples)
     c0, c1 = rec.to_t(t_calm) + 1.0, rec.to_t(t_start) - 0.2
     calm_hz = float(((logged >= c0) & (logged <= c1)).sum()) / (c1 - c0)
-    expected = min(hz, calm_hz) * (t1 - t0)
+    # in the world's own time: of its truth grid (one sample per 1/hz of world time) over the
+    # flood, the samples it published (a world starved or stalled skips grid points to catch up)
+    offset = float(np.median(logged - rec.truth.t))
+    w0, w1 = t0 - offset, t1 - offset
+    kept = int(np.unique(np.round(rec.truth.t[(rec.truth.t >= w0) & (rec.truth.t <= w1)] * hz)).size)
+    grid = int(np.floor(w1 * hz + 1e-6) - np.ceil(w0 * hz - 1e-6)) + 1
     sel = (rec.truth.t >= t0) & (rec.truth.t <= t1)
     error_mm = float(np.abs(shape_errors(rec)[sel]).max()) * 1000.0
     # the world's lag: how far its truth stamps fall behind the wall clock, against before the flood
     lag = logged - rec.truth.t
     outside = lag[~sel]
     lag_ms = float((lag[sel].max() - np.median(outside if len(outside) else lag)) * 1000.0)
+    calm_s, flood_s = (t_start - t_calm) / 1e9, (t_end - t_start) / 1e9
+    ran_calm, wait_calm = ((b - a) / 1e6 / calm_s for a, b in zip(calm0, flood0))
+    ran_flood, wait_flood = ((b - a) / 1e6 / flood_s for a, b in zip(flood0, flood1))
     print(
-        f"flood on {kind}/2 as {user}: {rate} puts/s; world steps={steps} late={late}; truth logged "
-        f"{during} of {expected:.0f} expected (unflooded {calm_hz:.1f} of {hz:g} Hz); world lag {lag_ms:.0f} ms; worst true edge error {error_mm:.1f} mm"
+        f"world CPU {ran_calm:.0f} ms/s calm, {ran_flood:.0f} ms/s flooded; waiting for a CPU "
+        f"{wait_calm:.0f} ms/s calm, {wait_flood:.0f} ms/s flooded"
+    )
+    print(
+        f"flood on {kind}/2 as {user}: {rate} puts/s; world steps={steps} late={late}; truth kept {kept} of "
+        f"{grid} in world time, logged {during} during the flood (unflooded {calm_hz:.1f} of {hz:g} Hz); "
+        f"world lag {lag_ms:.0f} ms; worst true edge error {error_mm:.1f} mm"
     )
     assert rate > 50_000, f"the flooder reached only {rate} puts/s: no flood"
-    assert during >= 0.99 * expected - 1, f"{during} truth samples during the flood, {expected:.0f} expected"
+    assert kept >= 0.99 * grid, (
+        f"the world kept {kept} of its {grid} truth samples during the flood; it ran {ran_flood:.0f} ms/s "
+        f"({ran_calm:.0f} unflooded) and waited {wait_flood:.0f} ms/s for a CPU ({wait_calm:.0f} unflooded)"
+    )
     assert lag_ms < 250.0, f"the world fell {lag_ms:.0f} ms behind"
     assert error_mm < SETTLED_MM
