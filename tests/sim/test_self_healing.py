@@ -14,6 +14,9 @@ run), and a failure prints the sequence that broke the formation (not shrunk: an
 seconds)::
 
     PHALANX_HEALING_EXAMPLES=2000 pytest tests/sim/test_self_healing.py
+
+That run stops at the first failure; ``python -m tests.sim.healing_census --examples N`` runs N
+examples through the same body and counts (and writes, for a replay) every failing one.
 """
 
 from __future__ import annotations
