@@ -32,6 +32,7 @@ def test_run_dir_has_private_per_user_credentials(run_dir):
         "status",
         "view",
         "monitor",
+        "replay",
         "agent-1",
         "agent-2",
         "agent-3",
