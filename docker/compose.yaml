@@ -54,7 +54,7 @@ services:
     restart: on-failure
     stop_signal: SIGINT
     stop_grace_period: "10s"
-  # the recorder: every key of the fleet into MCAP; up's status listens as this user too
+  # the recorder: every key of the fleet into MCAP
   recorder:
     image: phalanx:latest
     init: true
@@ -134,7 +134,8 @@ services:
       - serve
       - "--play-scenario"
     volumes:
-      - ./run/credentials/operator.json:/run/phalanx/credentials.json:ro
+      - ./run/credentials/keeper.json:/run/phalanx/credentials.json:ro
+      - ./run/credentials/operator.json:/run/phalanx/operator.json:ro
     depends_on:
       router:
         condition: service_healthy

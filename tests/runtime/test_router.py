@@ -26,8 +26,10 @@ def test_run_dir_has_private_per_user_credentials(run_dir):
     assert _mode(run_dir.path) == 0o700
     assert run_dir.users == [
         "world",
+        "keeper",
         "operator",
         "recorder",
+        "status",
         "view",
         "monitor",
         "replay",
