@@ -39,7 +39,7 @@ import msgspec
 from phalanx.errors import InputError
 from phalanx.roles import ROLES, process_policy
 from phalanx.runtime import health, yaml_text
-from phalanx.runtime.session import FIXED_USERS, agent_user
+from phalanx.runtime.session import FIXED_USERS, agent_user, connect_timeout_ms
 from phalanx.scenario.agent_config import AgentConfig, agent_config
 from phalanx.scenario.schema import Scenario
 
@@ -53,6 +53,9 @@ PROGRAM = "phalanx"
 ROUTER_PORT = 7447
 CONTAINER_DIR = "/run/phalanx"
 CONTAINER_CREDENTIALS = f"{CONTAINER_DIR}/credentials.json"
+CONTAINER_OPERATOR_CREDENTIALS = f"{CONTAINER_DIR}/operator.json"
+"""The operator's credentials in the keeper's container, for a person's verbs run there (the
+keeper itself logs in as ``keeper``, bound to one session)."""
 CONTAINER_AGENT_CONFIG = f"{CONTAINER_DIR}/agent.json"
 CONTAINER_RUN_DIR = f"{CONTAINER_DIR}/run"
 CONTAINER_OUT_DIR = f"{CONTAINER_DIR}/out"
@@ -301,7 +304,7 @@ def build_plan(  # noqa: C901 - one branch per process kind and target of the fl
             name="operator",
             role="operator",
             restart=restart_of("operator"),
-            user="operator",
+            user="keeper",
             argv=[
                 PROGRAM,
                 "operator",
@@ -309,17 +312,25 @@ def build_plan(  # noqa: C901 - one branch per process kind and target of the fl
                 scen,
                 *sets,
                 "--credentials",
-                creds["operator"],
+                creds["keeper"],
                 *endpoint,
                 "serve",
                 "--play-scenario" if play_script else "--no-play-scenario",
                 *(["--state", f"{rd}/operator.state.json"] if local else []),
             ],
-            credentials=creds["operator"],
+            credentials=creds["keeper"],
             depends_on=deps,
             healthcheck=Healthcheck(argv=client_health),
             networks=hub_net,
-            mounts=own("operator", *scen_mounts),
+            mounts=own(
+                "keeper",
+                *scen_mounts,
+                *(
+                    []
+                    if local
+                    else [Mount(source=f"{rd}/credentials/operator.json", target=CONTAINER_OPERATOR_CREDENTIALS)]
+                ),
+            ),
         ),
     ]
     agent_deps, agent_nets = deps, []
@@ -416,6 +427,14 @@ def write_private(path: Path, data: bytes) -> None:
     os.chmod(path, 0o600)
 
 
+def run_agent_config(scenario: Scenario, robot: int) -> AgentConfig:
+    """Robot ``robot``'s configuration as a run writes it: :func:`~phalanx.scenario.agent_config.agent_config`
+    with the connect timeout of the fleet's size (:func:`~phalanx.runtime.session.connect_timeout_ms`)."""
+    return msgspec.structs.replace(
+        agent_config(scenario, robot), connect_timeout_s=connect_timeout_ms(scenario.n) / 1e3
+    )
+
+
 def write_agent_configs(scenario: Scenario, run_dir: Path, robots: list[int] | None = None) -> dict[int, Path]:
     """Write robot K's :class:`~phalanx.scenario.agent_config.AgentConfig` to ``<run dir>/agents/agent-K.json``
     (msgspec JSON, mode 0600, directory 0700) for every robot; returns the paths."""
@@ -425,7 +444,7 @@ def write_agent_configs(scenario: Scenario, run_dir: Path, robots: list[int] | N
     out = {}
     for r in robots if robots is not None else [x.id for x in scenario.robots]:
         p = d / f"agent-{r}.json"
-        write_private(p, msgspec.json.format(msgspec.json.encode(agent_config(scenario, r)), indent=2) + b"\n")
+        write_private(p, msgspec.json.format(msgspec.json.encode(run_agent_config(scenario, r)), indent=2) + b"\n")
         out[r] = p
     return out
 

@@ -68,6 +68,11 @@ def test_compose_services_are_the_plan_one_process_each_with_only_its_own_files(
         assert s["command"][:3] == ["agent", "--config", "/run/phalanx/agent.json"]
         assert not any(a.endswith(".toml") for a in s["command"]), "an agent never gets the scenario"
     assert svc["recorder"]["volumes"][1] == "./out:/run/phalanx/out"
+    # the keeper logs in as itself; a person's verbs in its container as the operator
+    assert svc["operator"]["volumes"] == [
+        "./run/credentials/keeper.json:/run/phalanx/credentials.json:ro",
+        "./run/credentials/operator.json:/run/phalanx/operator.json:ro",
+    ]
     assert svc["router"]["volumes"] == [
         "./run/run.json:/run/phalanx/run/run.json:ro",
         "./run/router:/run/phalanx/run/router:ro",
@@ -129,7 +134,7 @@ def test_agent_config_files_are_private_and_decode_to_the_agents_own_config(tmp_
     for r in (1, 2, 3, 4):
         path = fleet.run.path / "agents" / f"agent-{r}.json"
         assert oct(path.stat().st_mode & 0o777) == "0o600"
-        assert fleet_plan.read_agent_config(path) == agent_config(scn, r)
+        assert fleet_plan.read_agent_config(path) == fleet_plan.run_agent_config(scn, r)
         other = [x for x in (1, 2, 3, 4) if x not in agent_config(scn, r).neighbors and x != r]
         text = path.read_text()
         assert '"range_bias_m"' not in text and '"position_m"' not in text, "no truth of any robot"
