@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 
 import pytest
+import zenoh
 
 from phalanx.recording import read_recording
 from phalanx.ros2 import messages as m
@@ -17,20 +17,22 @@ from phalanx.runtime import session as runtime_session
 from phalanx.runtime.ros2_robots import ros2_keys
 from phalanx.scenario.load import load_scenario
 from phalanx.wire import keys
-from tests.runtime.helpers import REPO, SETTLE_S, Collector, Process, free_port, wait_until
+from tests.runtime.helpers import REPO, Collector, KeyPacer, Process, free_port, wait_delivering, wait_until
 
 pytestmark = pytest.mark.multiprocess
 
-DENIAL_WAIT_S = 0.5
-N = 5
+N = 3
 SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
 
 
 def _put(session, key: str, payload: bytes, n: int = N) -> None:
-    pub = session.declare_publisher(key)
+    """``n`` samples on ``key``, blocking rather than dropping under congestion (a loaded machine
+    fills the queues), so "nothing arrived" can only mean "denied"."""
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    pace = KeyPacer()
     for _ in range(n):
+        pace(key)
         pub.put(payload)
-        time.sleep(0.01)
 
 
 @pytest.fixture
@@ -62,14 +64,13 @@ def test_an_agent_gets_its_robots_ros2_scan_and_nothing_else(ros2_run):
     f = run.fleet
     world, agent1 = open_as("world"), open_as("agent-1")
     got = Collector()
-    for key in (ros2[1].scan, ros2[2].scan, keys.scan(f, 1)):
+    for key in (ros2[2].scan, keys.scan(f, 1), ros2[1].scan):  # its own last: the control's way in
         agent1.declare_subscriber(key, got)
-    time.sleep(SETTLE_S)
-    _put(world, ros2[1].scan, b"own")
+    assert wait_delivering(world, ros2[1].scan)
     _put(world, ros2[2].scan, b"robot 2's")
     _put(world, keys.scan(f, 1), b"phalanx scan/1")
-    assert got.wait_for(N, ros2[1].scan, timeout_s=15.0), got.keys()  # the positive control
-    time.sleep(DENIAL_WAIT_S)
+    _put(world, ros2[1].scan, b"own")  # the positive control, sent after the denied
+    assert got.wait_for(N, ros2[1].scan), got.keys()
     assert set(got.keys()) == {ros2[1].scan}  # neither robot 2's ROS 2 scan nor the Phalanx scan/1
 
 
@@ -78,31 +79,32 @@ def test_an_agent_drives_its_own_robot_only(ros2_run):
     f = run.fleet
     world, agent1 = open_as("world"), open_as("agent-1")
     got = Collector()
-    for key in (ros2[1].cmd_vel, ros2[2].cmd_vel, keys.cmd(f, 1)):
+    for key in (ros2[2].cmd_vel, keys.cmd(f, 1), ros2[1].cmd_vel):
         world.declare_subscriber(key, got)
-    time.sleep(SETTLE_S)
+    assert wait_delivering(agent1, ros2[1].cmd_vel)
     twist = m.encode(m.twist(0.1, 0.0))
-    _put(agent1, ros2[1].cmd_vel, twist)
     _put(agent1, ros2[2].cmd_vel, twist)
     _put(agent1, keys.cmd(f, 1), b"phalanx cmd/1")
-    assert got.wait_for(N, ros2[1].cmd_vel, timeout_s=15.0), got.keys()
-    time.sleep(DENIAL_WAIT_S)
+    _put(agent1, ros2[1].cmd_vel, twist)  # the positive control, sent after the denied
+    assert got.wait_for(N, ros2[1].cmd_vel), got.keys()
     assert set(got.keys()) == {ros2[1].cmd_vel}
 
 
 def test_an_agent_declares_its_own_nodes_tokens_only(ros2_run):
     run, ros2, open_as = ros2_run
     agent1, view = open_as("agent-1"), open_as("view")
-    own = ros2[1].agent_tokens.replace("*/*/*/*", "z/0/0/NN").removesuffix("/**")
+    own, own_later = (ros2[1].agent_tokens.replace("*/*/*/*", f"z/0/{n}/NN").removesuffix("/**") for n in (0, 1))
     other = ros2[2].agent_tokens.replace("*/*/*/*", "z/0/0/NN").removesuffix("/**")
     seen = Collector()
-    view.liveliness().declare_subscriber("@ros2_lv/0/**", seen)
-    time.sleep(SETTLE_S)
-    agent1.liveliness().declare_token(other)  # denied: robot 2's agent node
-    agent1.liveliness().declare_token(own)
-    assert seen.wait_for(1, own, timeout_s=15.0), seen.keys()
-    time.sleep(DENIAL_WAIT_S)
-    assert set(seen.keys()) == {own}
+    view.liveliness().declare_subscriber("@ros2_lv/0/**", seen, history=True)
+    # one of its own tokens first, until the view sees it (as history if the view's subscription
+    # reaches the router later): from then on the view's subscription is in place
+    tokens = [agent1.liveliness().declare_token(own)]
+    assert seen.wait_for(1, own), seen.keys()
+    tokens.append(agent1.liveliness().declare_token(other))  # denied: robot 2's agent node
+    tokens.append(agent1.liveliness().declare_token(own_later))  # the control, declared after it
+    assert seen.wait_for(1, own_later), seen.keys()
+    assert set(seen.keys()) == {own, own_later}
 
 
 def test_the_paper_square_settles_with_agents_on_the_ros2_port_and_ros2_tools_see_the_robots(tmp_path):

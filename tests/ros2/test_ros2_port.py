@@ -25,7 +25,7 @@ from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import Scan, Truth, VelocityCommand, pack_f32
-from tests.runtime.helpers import free_port, wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, free_port, wait_until
 
 pytestmark = pytest.mark.multiprocess  # real Zenoh sessions (a router and clients in this process)
 
@@ -79,7 +79,7 @@ def test_a_scan_arrives_and_the_twist_goes_out_as_rmw_zenoh_lays_them_out(sessio
             scan = port.take_scan()
             return scan is not None
 
-        assert wait_until(scan_arrives, 10.0)
+        assert wait_until(scan_arrives, CONDITION_BOUND_S)
         sweep = scan.scan
         assert scan.source == "/robot1/scan" and port.last_frame == "robot1/laser"
         np.testing.assert_allclose(
@@ -92,7 +92,7 @@ def test_a_scan_arrives_and_the_twist_goes_out_as_rmw_zenoh_lays_them_out(sessio
             port.send(VelocityCommand(robot=1, seq=0, stamp=0.0, vx=0.12, vy=-0.03))
             return len(got) >= 2
 
-        assert wait_until(twist_arrives, 10.0)
+        assert wait_until(twist_arrives, CONDITION_BOUND_S)
         first, second = got[0], got[1]
         assert m.velocity_from_twist(m.decode(first.payload.to_bytes(), m.TWIST)) == (0.12, -0.03, 0.0)
         a1 = graph.parse_attachment(first.attachment.to_bytes())
@@ -107,10 +107,11 @@ def test_a_scan_arrives_and_the_twist_goes_out_as_rmw_zenoh_lays_them_out(sessio
         )
         assert a1.gid == graph.gid(pub_token)
         assert any("/MS/" in t and "%robot1%scan" in t for t in tokens)
-        assert wait_until(lambda: port.links() == {"lidar": LINK_LOST}, 5.0)  # no scan for 0.5 s
+        assert wait_until(lambda: port.links() == {"lidar": LINK_LOST}, CONDITION_BOUND_S)  # no scan for 0.5 s
         port.close()  # closing stops the robot
         assert wait_until(
-            lambda: m.velocity_from_twist(m.decode(got[-1].payload.to_bytes(), m.TWIST)) == (0.0, 0.0, 0.0), 5.0
+            lambda: m.velocity_from_twist(m.decode(got[-1].payload.to_bytes(), m.TWIST)) == (0.0, 0.0, 0.0),
+            CONDITION_BOUND_S,
         )
     finally:
         sub.undeclare()
@@ -152,7 +153,7 @@ def test_twist_stamped_carries_the_base_frame_and_the_wall_time(sessions):
             port.send(VelocityCommand(robot=1, seq=0, stamp=0.0, vx=0.2, vy=0.1))
             return bool(got)
 
-        assert wait_until(arrives, 10.0)
+        assert wait_until(arrives, CONDITION_BOUND_S)
         msg = m.decode(got[0], m.TWIST_STAMPED)
         assert m.velocity_from_twist(msg) == (0.2, 0.1, 0.0)
         assert (msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec) == (
@@ -176,7 +177,7 @@ def test_the_bridge_format_uses_bare_topic_keys_and_declares_no_tokens(sessions)
             robot.put("lab/robot1/scan", _scan_bytes())
             return port.take_scan() is not None
 
-        assert wait_until(arrives, 10.0)
+        assert wait_until(arrives, CONDITION_BOUND_S)
     finally:
         port.close()
 
@@ -223,7 +224,7 @@ def test_the_worlds_stand_in_serves_scans_odometry_tf_and_takes_twists(sessions)
             stand_in.publish(keys.truth(fleet), encode(truth))
             return all(got.values())
 
-        assert wait_until(served, 10.0)
+        assert wait_until(served, CONDITION_BOUND_S)
         assert on_bus and on_bus[0] == keys.scan(fleet, 2)  # the Phalanx scan still goes to the recorder
         laser = m.decode(got["scan"][0], m.LASER_SCAN)
         assert laser.header.frame_id == "robot2/base_link" and laser.ranges[90] == np.float32(0.8)
@@ -237,7 +238,7 @@ def test_the_worlds_stand_in_serves_scans_odometry_tf_and_takes_twists(sessions)
             tool.put(ros2[2].cmd_vel, m.encode(m.twist(0.07, -0.02)))
             return bool(commands)
 
-        assert wait_until(driven, 10.0)
+        assert wait_until(driven, CONDITION_BOUND_S)
         key, payload = commands[0]
         cmd = decoder_for_kind("cmd", fleet).decode(key, payload)
         assert key == keys.cmd(fleet, 2) and (cmd.robot, cmd.vx, cmd.vy) == (2, 0.07, -0.02)
@@ -246,7 +247,7 @@ def test_the_worlds_stand_in_serves_scans_odometry_tf_and_takes_twists(sessions)
             tool.put(ros2[2].cmd_vel, b"not a twist")
             return stand_in.dropped > 0
 
-        assert wait_until(dropped, 10.0)
+        assert wait_until(dropped, CONDITION_BOUND_S)
     finally:
         for s in subs:
             s.undeclare()

@@ -2,6 +2,7 @@
 them are in conftest.py).
 
 - :func:`free_port`, :func:`wait_until`, :func:`wait_matched`, :func:`wait_delivering`, :func:`child_env`;
+- :func:`control_arrives` (the positive control that proves a denial without a sleep);
 - :class:`Process` and :func:`spawn` (start any ``phalanx <verb>`` with its log in a file);
 - :func:`wait_for_recording` (poll a recording while it is written, bounded);
 - :class:`Collector` (a callback that records samples, with bounded waits);
@@ -24,18 +25,40 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from phalanx.recording import read_recording
 from phalanx.runtime.session import RunDir
-from phalanx.runtime.transport import PACE_MARGIN, ROBOT_KEY_RATE_LIMIT_HZ
+from phalanx.runtime.transport import ROBOT_KEY_RATE_LIMIT_HZ
 
 REPO = Path(__file__).resolve().parents[2]
 ROUTER_START_TIMEOUT_S = 15.0
 STOP_TIMEOUT_S = 10.0
 SETTLE_S = 0.3
-PUT_SPACING_S = PACE_MARGIN / ROBOT_KEY_RATE_LIMIT_HZ
-"""Space between two raw puts on one key that all must arrive: the router's per-key rate limit
-drops what comes sooner (``ZenohTransport`` paces its own puts the same way)."""
+PUT_SPACING_S = 20.0 / ROBOT_KEY_RATE_LIMIT_HZ
+"""Space [s] between two raw puts on one key that all must arrive (:class:`KeyPacer`). The
+router's per-key rate limit drops a put that *arrives* sooner than 1/limit (5 ms) after the one
+before, and a loaded machine that holds back the sender's or the router's thread delivers two
+puts at once: twice the interval (what ``ZenohTransport`` paces at) lost a put in twenty at load
+12 on two cores, five times it still lost some. 100 ms survives a stall of 95 ms, and is still
+twice as dense as the paper's 5 Hz loop, which sends a robot's keys every 200 ms."""
+
+
+class KeyPacer:
+    """Spaces puts on each key by :data:`PUT_SPACING_S` (puts on other keys go at once)."""
+
+    def __init__(self, spacing_s: float = PUT_SPACING_S) -> None:
+        self.spacing_s = spacing_s
+        self._last: dict[str, float] = {}
+
+    def __call__(self, key: str) -> None:
+        """Wait until a put on ``key`` may go, and count it as gone now."""
+        wait = self._last.get(key, -1e9) + self.spacing_s - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)  # pacing, not a wait for a condition: the router's limit is on time
+        self._last[key] = time.monotonic()
+
+
 """How long to let subscription declarations propagate through the router before publishing."""
 
 
@@ -56,6 +79,11 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, interval_s: floa
             return False
         time.sleep(interval_s)
 
+
+CONDITION_BOUND_S = 30.0
+"""Bound on a wait for a condition that holds within a second on an idle machine (a log line, a
+sample, a restart): the wait ends as soon as it holds, so the bound costs nothing unless the
+machine is too loaded to get there sooner, and then it must not be what fails the test."""
 
 MATCH_TIMEOUT_S = 20.0
 """How long a publisher may wait for its subscribers to be known through the router (a loaded
@@ -78,6 +106,24 @@ def wait_delivering(session, *key_exprs: str, timeout_s: float = MATCH_TIMEOUT_S
     finally:
         for p in publishers:
             p.undeclare()
+
+
+def control_arrives(session, key: str, receiver: Collector, timeout_s: float = MATCH_TIMEOUT_S) -> bool:
+    """The positive control of a denial: put one sample on ``key`` from ``session`` (allowed to
+    reach ``receiver``'s session), *after* the traffic that must be denied, and wait (bounded)
+    until ``receiver`` has it.
+
+    Zenoh delivers the samples of one session that share a priority and a reliability in the
+    order they were put, through the router and on to each subscribing session. So once the
+    control has arrived, anything the same session put before it on the same way would have
+    arrived too, had the router let it through: "nothing else arrived" then means "denied",
+    with no sleep and no guess at how long a loaded machine takes. The receiver's subscription
+    to ``key`` must be declared after the denied ones (the router handles one session's
+    declarations in order, so a publisher that is told of the later one was told of the earlier)."""
+    payload = f"{key}#control#{time.monotonic_ns()}".encode()
+    time.sleep(PUT_SPACING_S)  # pacing, not a wait: the router's per-key limit drops a put that comes sooner
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    return wait_until(lambda: any(p == payload for _, p in receiver.samples_copy()), timeout_s)
 
 
 def wait_for_recording(path: Path, ok: Callable[..., bool], timeout_s: float, interval_s: float = 1.0) -> bool:
@@ -108,11 +154,16 @@ class Collector:
         with self._lock:
             return [k for k, _ in self.samples]
 
+    def samples_copy(self) -> list[tuple[str, bytes]]:
+        with self._lock:
+            return list(self.samples)
+
     def count(self, key: str | None = None) -> int:
         return sum(1 for k in self.keys() if key is None or k == key)
 
-    def wait_for(self, n: int, key: str | None = None, timeout_s: float = 5.0) -> bool:
-        """Wait (bounded) until at least ``n`` samples (on ``key``, if given) have arrived."""
+    def wait_for(self, n: int, key: str | None = None, timeout_s: float = MATCH_TIMEOUT_S) -> bool:
+        """Wait (bounded) until at least ``n`` samples (on ``key``, if given) have arrived (it
+        returns as soon as they have: the bound only matters on a machine too loaded to deliver sooner)."""
         return wait_until(lambda: self.count(key) >= n, timeout_s)
 
 

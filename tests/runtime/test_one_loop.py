@@ -21,7 +21,7 @@ from phalanx.scenario.load import load_scenario
 from phalanx.sim.bus import InMemoryBus
 from phalanx.wire import keys
 from phalanx.world.loop import WorldServer
-from tests.runtime.helpers import wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, wait_delivering, wait_until
 from tests.runtime.test_wire_flood import bad_payloads
 
 pytestmark = pytest.mark.multiprocess
@@ -52,7 +52,9 @@ def feed(samples, transport: Counting, send, after_each) -> None:
     for payload in samples:
         before = transport.delivered
         send(payload)
-        assert wait_until(lambda before=before: transport.delivered > before, 5.0), "a sample never arrived"
+        assert wait_until(lambda before=before: transport.delivered > before, CONDITION_BOUND_S), (
+            "a sample never arrived"
+        )
         after_each()
 
 
@@ -88,8 +90,9 @@ def test_the_world_server_drops_the_same_samples_for_the_same_reasons_in_both_mo
     start_router(run)
     zenoh_in = Counting(ZenohTransport(open_client("world", run)))
     real = build_world(scenario, zenoh_in, WallClock())
-    sender = ZenohTransport(open_client("agent-1", run))
-    wait_until(lambda: False, 0.5)  # let the subscription reach the router
+    sender_session = open_client("agent-1", run)
+    sender = ZenohTransport(sender_session)
+    assert wait_delivering(sender_session, key), "the world's subscription never reached the sender"
     feed(samples, zenoh_in, lambda p: sender.publish(key, p), lambda: real.step(real.world.time))
 
     assert world_drops(real) == world_drops(sim)
@@ -115,8 +118,11 @@ def test_the_agent_drops_the_same_samples_for_the_same_reasons_in_both_modes(
     start_router(run)
     zenoh_in = Counting(ZenohTransport(open_client("agent-1", run)))
     real = make(zenoh_in, WallClock())
-    world, operator = ZenohTransport(open_client("world", run)), ZenohTransport(open_client("operator", run))
-    wait_until(lambda: False, 0.5)  # let the subscriptions reach the router
+    world_session, operator_session = open_client("world", run), open_client("operator", run)
+    world, operator = ZenohTransport(world_session), ZenohTransport(operator_session)
+    assert wait_delivering(world_session, scan_key) and wait_delivering(operator_session, op_key), (
+        "the agent's subscriptions never reached the senders"
+    )
     feed(scans, zenoh_in, lambda p: world.publish(scan_key, p), real.wake)
     feed(ops, zenoh_in, lambda p: operator.publish(op_key, p), real.wake)
 

@@ -19,7 +19,7 @@ import zenoh
 from phalanx.runtime import logins
 from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from tests.runtime.helpers import Collector, free_port, wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, Collector, free_port, wait_until
 
 FLOOD_HZ = 50.0
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "paper_static_calibrated.toml"
@@ -74,7 +74,7 @@ def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_
         census = logins.SessionCensus(watcher, fleet)  # as `phalanx up`'s status follows the sessions
         world.declare_subscriber(keys.cmd(fleet, "*"), seen)
         # positive control: the real agent's commands reach the world
-        assert wait_until(lambda: (agent.put(keys.cmd(fleet, 2), b"real"), seen.count() > 0)[1], 5.0)
+        assert wait_until(lambda: (agent.put(keys.cmd(fleet, 2), b"real"), seen.count() > 0)[1], CONDITION_BOUND_S)
         real = seen.count()
         with zenoh.open(_password_only(run, "agent-2")) as thief:
             zid = str(thief.info.zid())
@@ -85,15 +85,19 @@ def test_a_stolen_agent_password_cannot_move_its_robot_and_the_router_names_the_
                 sent += 1
                 stop.wait(1.0 / FLOOD_HZ)
             agent.put(keys.cmd(fleet, 2), b"real")  # the real agent still gets through meanwhile
-            assert seen.wait_for(real + 1, timeout_s=5.0)
+            assert seen.wait_for(real + 1)
             assert sent > 100
             stolen = [p for _, p in seen.samples if p == b"stolen"]
             assert not stolen, f"a session with agent-2's password alone put {len(stolen)} commands for robot 2"
-            assert router.process.wait_for_log(f"router unidentified session zid={zid}", 5.0), router.log_text()
+            assert router.process.wait_for_log(f"router unidentified session zid={zid}", CONDITION_BOUND_S), (
+                router.log_text()
+            )
             # the router announces it, so up's status and verdict name it (runtime/status.py)
-            assert wait_until(lambda: census.unidentified() == [zid], 5.0), census.sessions()
+            assert wait_until(lambda: census.unidentified() == [zid], CONDITION_BOUND_S), census.sessions()
             assert census.duplicates() == {}
-        assert wait_until(lambda: census.unidentified() == [], 5.0), "the announcement outlived the session"
+        assert wait_until(lambda: census.unidentified() == [], CONDITION_BOUND_S), (
+            "the announcement outlived the session"
+        )
         census.close()
     text = router.log_text()
     assert f"router session user=agent-2 zid={run.session_ids()['agent-2']}" in text
@@ -110,7 +114,7 @@ def test_a_second_session_with_an_agents_whole_file_is_refused_while_the_first_l
     finally:
         first.close()
     # a restarted agent (the same file, once the first session is gone) is admitted again
-    assert router.process.wait_for_log("router session closed user=agent-1", 5.0), router.log_text()
+    assert router.process.wait_for_log("router session closed user=agent-1", CONDITION_BOUND_S), router.log_text()
     with runtime_session.open_client(file) as again:
         assert str(again.info.zid()) == run.session_ids()["agent-1"]
 

@@ -23,9 +23,12 @@ from phalanx.wire.messages import (
     WorldMeta,
     pack_f32,
 )
-from tests.runtime.helpers import PUT_SPACING_S, spawn, wait_matched, wait_until
+from tests.runtime.helpers import KeyPacer, spawn, wait_matched, wait_until
 
 pytestmark = pytest.mark.multiprocess
+
+SENT_WHILE_STUCK = 50
+"""Scans put while the recorder's writer is stuck: five times what its ring (10) keeps."""
 
 
 def fleet_traffic(fleet: str, rounds: int = 3) -> list[tuple[str, str, object]]:
@@ -109,12 +112,13 @@ def publish_traffic(open_client, fleet: str, traffic, bad: int = 0) -> None:
             # blocking, not dropping, under congestion: the test counts every sample
             pubs[key] = sessions[user].declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
     assert wait_matched(*pubs.values()), "the recorder's subscriptions never reached the publishers"
+    pace = KeyPacer()
     for _, key, msg in traffic:
+        pace(key)
         pubs[key].put(codec.encode(msg))
-        time.sleep(PUT_SPACING_S)
     for _ in range(bad):
+        pace(keys.telemetry(fleet, 2))
         pubs[keys.telemetry(fleet, 2)].put(b"\xc1 junk")
-        time.sleep(PUT_SPACING_S)
 
 
 def wait_for_messages(path, n: int, timeout_s: float = 30.0) -> bool:
@@ -256,11 +260,12 @@ def test_a_stalled_writer_never_stalls_zenoh(router, open_client, tmp_path):
             return wait_until(lambda: rec.stats.received > 0, 0.2)
 
         assert wait_until(recorder_took_one, 20.0), "the recorder never received a sample"
-        for _ in range(200):
+        pace = KeyPacer()
+        for _ in range(SENT_WHILE_STUCK):
+            pace(keys.scan(fleet, 1))
             pub.put(codec.encode(msg))
-            time.sleep(PUT_SPACING_S)
         # The agent gets everything although the recorder's writer is stuck on the first message.
-        assert wait_until(lambda: len(got) == probes + 200, 20.0), (len(got), probes)
+        assert wait_until(lambda: len(got) == probes + SENT_WHILE_STUCK, 20.0), (len(got), probes)
         writers[0].release.set()  # unstuck, it takes what its ring kept: the newest 10
         assert wait_until(lambda: rec.stats.received >= 11, 20.0), rec.stats
     finally:

@@ -21,7 +21,7 @@ import zenoh
 from phalanx.runtime import logins
 from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
-from tests.runtime.helpers import ROUTER_START_TIMEOUT_S, Process, wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, ROUTER_START_TIMEOUT_S, Process, wait_until
 
 FLOOD = 150
 FLOOD_S = 14.0
@@ -224,15 +224,21 @@ def test_a_second_session_of_a_single_session_user_is_visible_in_the_census(run_
             runtime_session.open_client(run_dir.credentials_file("view")) as first,
         ):
             zid1 = str(first.info.zid())
-            assert router.wait_for_log(f"router login user=view session={zid1} sessions=1", 5.0), router.log_text()
+            assert router.wait_for_log(f"router login user=view session={zid1} sessions=1", CONDITION_BOUND_S), (
+                router.log_text()
+            )
             # the same census runs in any session allowed to follow the tokens (the recorder's role)
             census = logins.SessionCensus(watcher_session, run_dir.fleet)
             with runtime_session.open_client(run_dir.credentials_file("view")) as second:
                 zid2 = str(second.info.zid())
-                assert router.wait_for_log("router duplicate login user=view sessions=2", 5.0), router.log_text()
-                assert wait_until(lambda: census.duplicates() == {"view": sorted([zid1, zid2])}, 5.0), census.sessions()
+                assert router.wait_for_log("router duplicate login user=view sessions=2", CONDITION_BOUND_S), (
+                    router.log_text()
+                )
+                assert wait_until(lambda: census.duplicates() == {"view": sorted([zid1, zid2])}, CONDITION_BOUND_S), (
+                    census.sessions()
+                )
                 assert census.sessions()["recorder"] == [str(watcher_session.info.zid())]
-            assert router.wait_for_log(f"router logout user=view session={zid2} sessions=1", 5.0)
+            assert router.wait_for_log(f"router logout user=view session={zid2} sessions=1", CONDITION_BOUND_S)
             census.close()
     finally:
         router.stop()

@@ -20,7 +20,7 @@ from phalanx.scenario.load import load_scenario
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
 from phalanx.world.model import fleet_shape
-from tests.runtime.helpers import REPO, wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, PUT_SPACING_S, REPO, wait_until
 from tests.wire.test_codec import operator, telemetry, truth
 
 SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
@@ -51,12 +51,14 @@ def test_the_monitor_reads_telemetry_op_and_shape_and_never_truth_meta_or_scans(
     subs = [monitor.declare_subscriber(k, heard) for k in wanted]
     at_agent = Heard()
     agent1.declare_subscriber(keys.op(f, 1), at_agent)
-    shape, n = shape_payload(f), 20
+    shape, n = shape_payload(f), 10
     # each denied key is published just before an allowed one by the same session: once the
     # allowed samples are all in, the denied ones would have been too
-    assert wait_until(lambda: (world.put(keys.world_shape(f), shape), heard.count(keys.world_shape(f)) > 0)[1], 10)
+    assert wait_until(
+        lambda: (world.put(keys.world_shape(f), shape), heard.count(keys.world_shape(f)) > 0)[1], CONDITION_BOUND_S
+    )
     for _ in range(n):
-        time.sleep(0.01)  # pace the publishers: the router holds each session to 1000 puts/s per key
+        time.sleep(PUT_SPACING_S)  # pace the publishers: the router's per-key limit drops a put that comes sooner
         world.put(keys.truth(f), encode(truth(n=3)))
         world.put(keys.scan(f, 1), b"scan")
         world.put(keys.world_meta(f), b"meta")
@@ -64,10 +66,10 @@ def test_the_monitor_reads_telemetry_op_and_shape_and_never_truth_meta_or_scans(
         agent1.put(keys.telemetry(f, 1), encode(telemetry(robot=1, neighbors=(2, 3))))
         monitor.put(keys.op(f, 1), encode(operator(robot=1, neighbors=(2, 3))))  # denied (its own subscriber sees it)
         op_session.put(keys.op(f, 1), encode(operator(robot=1, neighbors=(2, 3))))
-    assert wait_until(lambda: heard.count(keys.world_shape(f)) > n and heard.count(keys.telemetry(f, 1)) >= n, 10), {
-        k: heard.count(k) for k in set(heard.keys)
-    }
-    assert wait_until(lambda: heard.count(keys.op(f, 1)) >= n and at_agent.count(keys.op(f, 1)) >= n, 10)
+    assert wait_until(
+        lambda: heard.count(keys.world_shape(f)) > n and heard.count(keys.telemetry(f, 1)) >= n, CONDITION_BOUND_S
+    ), {k: heard.count(k) for k in set(heard.keys)}
+    assert wait_until(lambda: heard.count(keys.op(f, 1)) >= n and at_agent.count(keys.op(f, 1)) >= n, CONDITION_BOUND_S)
     assert heard.count(keys.truth(f)) == heard.count(keys.world_meta(f)) == heard.count(keys.scan(f, 1)) == 0
     assert at_agent.count(keys.op(f, 1)) == n  # the operator's, none of the monitor's
     for s in subs:

@@ -8,7 +8,7 @@ import pytest
 
 from phalanx.runtime.transport import ZenohTransport
 from phalanx.wire import keys
-from tests.runtime.helpers import Collector, wait_delivering
+from tests.runtime.helpers import Collector, control_arrives, wait_delivering
 
 pytestmark = pytest.mark.multiprocess
 
@@ -26,8 +26,10 @@ def test_a_burst_on_one_key_arrives_whole_and_its_last_put_last(router, open_cli
         for k in range(BURST):
             transport.publish(keys.op(f, 1), b"%d" % k)
         if paced:
-            assert got.wait_for(BURST, timeout_s=10.0), got.count()
+            assert got.wait_for(BURST), got.count()
             assert [p for _, p in got.samples] == [b"%d" % k for k in range(BURST)]
         else:  # the control: unpaced, the router's limit drops most of the burst
-            assert got.wait_for(1, timeout_s=10.0)
-            assert not got.wait_for(BURST, timeout_s=1.0), "the router's rate limit dropped nothing: nothing is tested"
+            assert got.wait_for(1)
+            # a put after the burst (paced) has arrived, so whatever the router let through has too
+            assert control_arrives(operator, keys.op(f, 1), got)
+            assert got.count() - 1 < BURST, "the router's rate limit dropped nothing: nothing is tested"

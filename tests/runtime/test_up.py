@@ -28,7 +28,7 @@ from typer.testing import CliRunner
 from phalanx.cli import app
 from phalanx.recording import read_recording
 from phalanx.runtime import fleets
-from tests.runtime.helpers import REPO, Process, free_port, wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, REPO, Process, free_port, wait_until
 
 pytestmark = pytest.mark.multiprocess
 
@@ -148,8 +148,8 @@ def test_up_reports_a_dead_agent_stops_the_rest_on_ctrl_c_and_exits_1(tmp_path):
         time.sleep(4.0)
         victim = started_pids(up.log_text())["agent-2"]
         os.kill(victim, signal.SIGKILL)
-        assert up.wait_for_log("up died name=agent-2 rc=-9", 10.0), up.log_text()[-3000:]
-        assert up.wait_for_log("alive=7/8", 10.0), up.log_text()[-3000:]
+        assert up.wait_for_log("up died name=agent-2 rc=-9", CONDITION_BOUND_S), up.log_text()[-3000:]
+        assert up.wait_for_log("alive=7/8", CONDITION_BOUND_S), up.log_text()[-3000:]
         up.popen.send_signal(signal.SIGINT)
         rc, log = wait_for_exit(up, STOP_BOUND_S, "stop on SIGINT")
     finally:

@@ -303,9 +303,47 @@ def test_oversized_headers_are_refused(scenario, capfd):
     assert "Traceback" not in capfd.readouterr().err
 
 
+class PagePacedSource:
+    """A source whose next frame waits (bounded, :data:`WAIT_S`) until ``page`` has read the
+    last one: the server then makes frames no faster than that page reads them, so a page that
+    misses a frame was starved for :data:`WAIT_S`, not merely slower than the frame rate on a
+    loaded machine (the server sends the newest frame, never a backlog, by design)."""
+
+    def __init__(self, live: LiveView) -> None:
+        self.live = live
+        self.page: Stream | None = None
+        self.made = 0
+        self.released = False
+
+    def setup(self):
+        return self.live.setup()
+
+    def frame(self):
+        page = self.page
+        if page is not None and self.made:
+            with page.seen:
+                page.seen.wait_for(lambda: self.released or (page.frame_ids or [0])[-1] >= self.made, WAIT_S)
+        self.made += 1
+        return self.live.frame()
+
+    def post(self, verb, body, client):
+        return self.live.post(verb, body, client)
+
+    def client_gone(self, client):
+        self.live.client_gone(client)
+
+    def release(self) -> None:
+        page = self.page
+        self.released = True
+        if page is not None:
+            with page.seen:
+                page.seen.notify_all()
+
+
 def test_event_streams_beyond_the_cap_are_refused_and_the_first_page_misses_no_frame(scenario):
-    with ViewServer(_live(scenario), "127.0.0.1", 0, max_streams=8) as srv:
-        page = Stream(srv.port)
+    source = PagePacedSource(_live(scenario))
+    with ViewServer(source, "127.0.0.1", 0, max_streams=8) as srv:
+        page = source.page = Stream(srv.port)
         held: list[Stream] = []
         try:
             before = page.wait_frames(3)
@@ -322,11 +360,11 @@ def test_event_streams_beyond_the_cap_are_refused_and_the_first_page_misses_no_f
             assert srv.streams == 8
             after = page.wait_frames(len(before) + 40)
             ids = after[len(before) - 1 :]
-            span = ids[-1] - ids[0] + 1
-            # every frame the server made reached the page, but for what a loaded reader skips
-            # (the server sends the newest frame, never a backlog): at most 5 %
-            assert len(ids) >= 0.95 * span, f"the page got {len(ids)} of {span} frames under the stream flood"
+            # every frame the server made during and after the flood reached the page, each within
+            # WAIT_S of the one before (the source waits for it; a starved page times that out)
+            assert ids == list(range(ids[0], ids[0] + len(ids))), f"the page missed frames under the flood: {ids}"
         finally:
+            source.release()
             for s in held:
                 s.close()
             page.close()
