@@ -1,16 +1,17 @@
 """The paper's square as separate OS processes on loopback: one fleet run, many proofs.
 
-One module-scoped run (at most about 55 s of wall time) of router, recorder, world, operator keeper and
+One module-scoped run (about 50 s of wall time on an idle machine) of router, recorder, world, operator keeper and
 four agents, each its own process, driven like an operator would:
 
     0 s    start; the keeper puts "stop" in force
-    ~8 s   every agent's sockets are read from /proc
+    ~3 s   every agent's sockets are read from /proc, once the test session hears each publish
     T      `phalanx operator translate 0.1 0` (each verb returns once every robot confirmed), as
            soon as the recording (read while it is written) shows the square held and every
            mu-hat converged over the seconds before (what the tests check), at most 25 s
     T+10 s `phalanx operator rotate 10`     (the translation stays: the centroid circles)
     T+20 s `phalanx operator stop`, then `phalanx operator status`
-    T+22 s agent 4 is stopped and started again (a restart must get the command in force); 8 s more
+    T+22 s agent 4 is stopped and started again (a restart must get the command in force); the run
+           ends once the test session has heard it report that command five times
 
 A test process session (the recorder's role: it may only listen) audits every sample with the
 session id its publisher stamped in ``source_info``. The tests then judge the recording, the
@@ -37,14 +38,17 @@ from phalanx.analysis.report import shape_errors
 from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
 from phalanx.wire.codec import any_decoder
-from tests.runtime.helpers import estimates_against_truth, free_port, wait_for_recording
+from tests.runtime.helpers import estimates_against_truth, free_port, wait_for_recording, wait_until
 
 pytestmark = pytest.mark.multiprocess
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
 OVERRIDES: list[str] = []
-TRANSLATE_AT, ROTATE_AT, STOP_AT, RESTART_AT, END_AT = 25.0, 35.0, 45.0, 47.0, 55.0
+TRANSLATE_AT, ROTATE_AT, STOP_AT, RESTART_AT = 25.0, 35.0, 45.0, 47.0
+START_BOUND_S = 60.0
+"""Bound on the waits for the agents to publish and for the restarted one to report (seconds on
+an idle machine)."""
 WAIT_MARGIN = 0.7
 """The wait for the square to hold asks for this fraction of each bound the tests then check."""
 V, OMEGA_DEG = 0.1, 10.0
@@ -176,10 +180,13 @@ def run(tmp_path_factory) -> RunResult:
     restart: dict = {}
     try:
         fleet.start()
-        t0 = time.monotonic()
         with runtime_session.open_client(fleet.creds("recorder"), connect_timeout_ms=5000) as session:
             subs = [session.declare_subscriber(k, audit) for k in roles.RECORDER.read_exprs(fleet.scenario.fleet)]
-            sleep_until(t0, 8.0)
+            # every agent heard publishing: its sockets are open, and read from /proc
+            tel_keys = [keys.telemetry(fleet.scenario.fleet, r) for r in fleet.robots]
+            assert wait_until(lambda: all(audit.of(k) for k in tel_keys), START_BOUND_S, 0.1), (
+                "an agent never published"
+            )
             for r in fleet.robots:
                 sockets[r] = sockets_of(fleet.children[f"agent-{r}"].pid)
             # each verb returns once every robot has confirmed the command: time it from there
@@ -204,7 +211,9 @@ def run(tmp_path_factory) -> RunResult:
             restart["at"] = time.monotonic()
             child = fleet.restart("agent-4")
             restart["pid"] = child.pid
-            time.sleep(END_AT - RESTART_AT)
+            # the restarted agent heard reporting the command in force, then a few ticks more
+            back = lambda: restarted_ticks_in_force(audit, fleet.scenario.fleet, restart["at"]) >= 5  # noqa: E731
+            assert wait_until(back, START_BOUND_S, 0.25), "the restarted agent never reported the command in force"
             for s in subs:
                 s.undeclare()
         fleet.check()
@@ -341,6 +350,18 @@ def test_operator_status_prints_the_command_in_force(run):
     assert "in force: vx=0 m/s vy=0 m/s omega=0 deg/s" in out
     assert "sent seq=" in run.outputs["rotate"] and "omega=10 deg/s" in run.outputs["rotate"]
     assert "vx=0.1 m/s" in run.outputs["rotate"]  # rotate kept the translation
+
+
+def restarted_ticks_in_force(audit: Audit, fleet: str, since: float) -> int:
+    """Agent 4's telemetry samples received after ``since`` [s; monotonic] that report the last
+    command the keeper sent it (the test below finds the restarted process's first one)."""
+    decoder = any_decoder(fleet)
+    ops = [decoder.decode(k, p) for _, k, _, p in audit.of(keys.op(fleet, 4))]
+    if not ops:
+        return 0
+    in_force = max(c.seq for c in ops if c is not None)
+    rows = [decoder.decode(k, p) for t, k, _, p in audit.of(keys.telemetry(fleet, 4)) if t > since]
+    return sum(1 for tel in rows if tel is not None and tel.operator_seq == in_force)
 
 
 def restarted_rows(run, key: str, decoder) -> list:

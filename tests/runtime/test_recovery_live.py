@@ -1,5 +1,5 @@
 """Recovery in ``phalanx up``: limits overridden, a translation the LIDAR cannot follow (0.4 m/s
-for 3 s, then an abrupt stop) breaks the square's tracks; ``phalanx operator stop`` and perception re-acquires its neighbours from
+for up to 3 s, then an abrupt stop) breaks the square's tracks; ``phalanx operator stop`` and perception re-acquires its neighbours from
 their last estimates and the a-priori guess: the shape is back within 2 cm within 30 s.
 
 Judged from the recording (ground truth), one bounded run: it is stopped once the recording
@@ -25,6 +25,8 @@ pytestmark = pytest.mark.multiprocess
 
 START_BOUND_S = 60.0
 RECOVER_S = 30.0
+FAST_S = 3.0
+"""The longest the fast translation runs before the stop (shorter once the square is seen broken)."""
 BACK_SAMPLES = 60
 """Truth samples (20 Hz: the last three seconds) within the band that end the run early."""
 
@@ -34,6 +36,14 @@ def back_since(rec, t_stop: float) -> bool:
     if len(rec.truth.t) < BACK_SAMPLES or rec.truth.log_time_ns[-BACK_SAMPLES] / 1e9 <= t_stop:
         return False
     return bool(np.abs(shape_errors(rec)[-BACK_SAMPLES:]).max() < 0.02)
+
+
+def broken_since(rec, t_fast: float) -> bool:
+    """A robot has lost a track and the shape is 5 cm off since wall time ``t_fast``."""
+    after = rec.truth.log_time_ns / 1e9 >= t_fast
+    if not after.any() or not np.abs(shape_errors(rec)[after]).max() > 0.05:
+        return False
+    return any((~tel.tracked[tel.log_time_ns / 1e9 >= t_fast]).any() for tel in rec.telemetry.values())
 
 
 def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
@@ -72,11 +82,13 @@ def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
 
     try:
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
-        time.sleep(8.0)  # settled
+        settled = wait_for_recording(record, lambda rec: back_since(rec, 0.0), START_BOUND_S)
+        assert settled, "the square never settled"
         t_fast = time.time()
         fast = operator("translate", "0.4", "0", "--no-wait")
         assert fast.returncode == 0, fast.stderr
-        time.sleep(3.0)
+        # the stop once the recording shows the square broken, at most FAST_S after the translation
+        wait_for_recording(record, lambda rec: broken_since(rec, t_fast), FAST_S, interval_s=0.2)
         stop = operator("stop")
         assert stop.returncode == 0, stop.stdout + stop.stderr
         t_stop = time.time()

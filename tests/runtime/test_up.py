@@ -19,7 +19,6 @@ import shlex
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -28,7 +27,7 @@ from typer.testing import CliRunner
 from phalanx.cli import app
 from phalanx.recording import read_recording
 from phalanx.runtime import fleets
-from tests.runtime.helpers import CONDITION_BOUND_S, REPO, Process, free_port, wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, REPO, Process, free_port, wait_for_recording, wait_until
 
 pytestmark = pytest.mark.multiprocess
 
@@ -142,10 +141,12 @@ def test_up_reports_a_dead_agent_stops_the_rest_on_ctrl_c_and_exits_1(tmp_path):
     up, record = start_up(tmp_path, "--duration", "120", "--no-restart")
     try:
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
-        # the victim ticking for a few seconds (on a loaded machine a process is alive long before it ticks)
-        agent_log = tmp_path / "run" / "logs" / "agent-2.log"
-        assert wait_until(lambda: agent_log.exists() and "agent 2 started" in agent_log.read_text(), START_BOUND_S)
-        time.sleep(4.0)
+        # every robot's telemetry recorded, the victim's too (what check_recording_and_report
+        # asks of the file): on a loaded machine a process is alive long before it ticks
+        recorded = wait_for_recording(
+            record, lambda rec: all(len(rec.telemetry.get(r, ())) > 10 for r in (1, 2, 3, 4)), START_BOUND_S
+        )
+        assert recorded, up.log_text()[-3000:]
         victim = started_pids(up.log_text())["agent-2"]
         os.kill(victim, signal.SIGKILL)
         assert up.wait_for_log("up died name=agent-2 rc=-9", CONDITION_BOUND_S), up.log_text()[-3000:]

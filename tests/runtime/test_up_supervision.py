@@ -36,7 +36,7 @@ import pytest
 from phalanx.recording import read_recording
 from phalanx.runtime.session import create_run_dir
 from phalanx.scenario.load import load_scenario
-from tests.runtime.helpers import REPO, Process, free_port, wait_for_recording, wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, REPO, Process, free_port, wait_for_recording, wait_until
 from tests.runtime.test_up import SCENARIO, START_BOUND_S, STOP_BOUND_S, operator_command, wait_for_exit
 from tests.runtime.test_up import start_up as start_up_in
 
@@ -134,13 +134,14 @@ def test_a_killed_agent_and_a_killed_world_are_restarted_and_the_fleet_resumes(t
     up, record = start_up(tmp_path, "--duration", "120")  # the upper bound; ended by Ctrl-C once back
     try:
         wait_ticking(up, tmp_path)
-        time.sleep(3.0)
+        assert wait_until((tmp_path / "run" / "world.snapshot.json").exists, CONDITION_BOUND_S)
         t_agent = kill9(up, "agent-2")
-        assert up.wait_for_log("up restarted name=agent-2", 10.0), up.log_text()[-3000:]
-        assert (tmp_path / "run" / "world.snapshot.json").exists()
-        time.sleep(6.0)
+        assert up.wait_for_log("up restarted name=agent-2", CONDITION_BOUND_S), up.log_text()[-3000:]
+        # the fleet back after the agent's restart (a status line in the band) before the world goes
+        back = wait_until(lambda: fleet_back(up.log_text(), "up restarted name=agent-2", lines=1), 45.0, 0.25)
+        assert back, up.log_text()[-3000:]
         t_world = kill9(up, "world")
-        assert up.wait_for_log("up restarted name=world", 10.0), up.log_text()[-3000:]
+        assert up.wait_for_log("up restarted name=world", CONDITION_BOUND_S), up.log_text()[-3000:]
         assert "resume=" in up.log_text().split("up restarted name=world")[1].split("\n")[0]
         # the fleet back (two status lines, 5 s apart, in the band) well within the duration, then Ctrl-C
         back = wait_until(lambda: fleet_back(up.log_text(), "up restarted name=world"), 45.0, 0.25)
@@ -193,18 +194,19 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
         )
         assert sent.returncode == 0, sent.stderr
         seq = int(re.search(r"sent seq=(\d+)", sent.stdout)[1])
-        time.sleep(2.0)
+        # the keeper has saved the rotation (every 0.5 s) for its restart below
+        state = tmp_path / "run" / "operator.state.json"
+        assert wait_until(lambda: keeper_saved(state, seq), CONDITION_BOUND_S), state.read_text()
 
         kill9(up, "router")
-        assert up.wait_for_log("up restarted name=router", 10.0), up.log_text()[-3000:]
+        assert up.wait_for_log("up restarted name=router", CONDITION_BOUND_S), up.log_text()[-3000:]
         assert up.wait_for_log("up reconnected after router restart", 30.0), up.log_text()[-3000:]
         m = re.search(r"up reconnected after router restart clients=(\d+) in_s=([\d.]+)", up.log_text())
         assert int(m[1]) == 5  # 4 agents and the world, heard by the launcher's own (reconnected) session
         assert float(m[2]) <= RECONNECT_S, m[0]
 
-        time.sleep(2.0)
         kill9(up, "operator")
-        assert up.wait_for_log("up restarted name=operator", 10.0), up.log_text()[-3000:]
+        assert up.wait_for_log("up restarted name=operator", CONDITION_BOUND_S), up.log_text()[-3000:]
         op_log = tmp_path / "run" / "logs" / "operator.log"
         assert wait_until(lambda: "operator restored commands=4" in op_log.read_text(), 20.0), op_log.read_text()
         status = subprocess.run(
@@ -223,9 +225,8 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
         assert all(c["sent_seq"] == seq for c in held.values()), held
         t_restored = time.time_ns()
 
-        time.sleep(2.0)
         t_rec = kill9(up, "recorder")
-        assert up.wait_for_log("up restarted name=recorder", 10.0), up.log_text()[-3000:]
+        assert up.wait_for_log("up restarted name=recorder", CONDITION_BOUND_S), up.log_text()[-3000:]
         # the new segment (flushed about once a second) holding what is checked below, then Ctrl-C
         segment = record.with_name("run.001.mcap")
         held = wait_for_recording(segment, lambda rec: segment_holds(rec, max(t_restored, t_rec), seq), 45.0)
@@ -249,6 +250,15 @@ def test_router_keeper_and_recorder_killed_are_restarted_clients_reconnect_and_t
         assert np.all(tel.operator_seq[after] == seq), (r, set(tel.operator_seq[after]))
 
 
+def keeper_saved(state: Path, seq: int) -> bool:
+    """Whether the keeper's state file holds command ``seq`` for all four robots."""
+    try:
+        commands = json.loads(state.read_text())["commands"]
+    except (OSError, ValueError, KeyError):
+        return False
+    return len(commands) == 4 and all(c.get("seq") == seq for c in commands)
+
+
 def segment_holds(rec, since_ns: int, seq: int) -> bool:
     """More than 100 truth samples, and more than 20 telemetry samples of every robot after
     ``since_ns`` each with operator command ``seq`` (what the test above asserts at the end)."""
@@ -266,10 +276,10 @@ def test_children_die_with_the_launcher_on_sigkill_restarted_ones_too(tmp_path):
     try:
         assert up.wait_for_log("alive=8/8", START_BOUND_S), up.log_text()[-3000:]
         kill9(up, "agent-3")  # the old finding: a restarted agent outlived `up`
-        assert up.wait_for_log("up restarted name=agent-3", 10.0), up.log_text()[-3000:]
+        assert up.wait_for_log("up restarted name=agent-3", CONDITION_BOUND_S), up.log_text()[-3000:]
         children = pids(up.log_text())
         assert len(children) == 8
-        assert wait_until(lambda: alive(children["agent-3"]), 5.0)
+        assert wait_until(lambda: alive(children["agent-3"]), CONDITION_BOUND_S)
         up.popen.kill()
         up.popen.wait(5)
         gone = wait_until(lambda: not any(alive(p) for p in children.values()), 10.0, 0.1)

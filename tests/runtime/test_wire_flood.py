@@ -24,13 +24,16 @@ from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
 from phalanx.wire.codec import encode
 from phalanx.wire.messages import OperatorCommand, Scan, Telemetry, Truth, VelocityCommand, pack_f32
-from tests.runtime.helpers import free_port
+from tests.runtime.helpers import free_port, wait_for_recording
 
 pytestmark = pytest.mark.multiprocess
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "examples" / "paper_static_calibrated.toml"
 FLOOD_S = 6.0
+BOUND_S = 60.0
+"""Bound on the waits for the fleet to show up and for the drops to be reported (seconds on an
+idle machine)."""
 
 
 def privileged_router(fleet, path: Path) -> tuple[Path, dict]:
@@ -140,7 +143,12 @@ def flooded(tmp_path_factory):
     sent = 0
     try:
         fleet.start()
-        time.sleep(6.0)
+        robots = fleet.robots
+        # the fleet is up once its recording holds truth and every robot's telemetry
+        up = wait_for_recording(
+            fleet.record, lambda rec: len(rec.truth) > 0 and all(r in rec.telemetry for r in robots), BOUND_S
+        )
+        assert up, "the fleet never showed up in its recording"
         rng = np.random.default_rng(3)
         fleet_name = fleet.scenario.fleet
         targets = [(keys.robot_key(fleet_name, kind, r), kind, r) for kind in keys.PER_ROBOT for r in fleet.robots]
@@ -154,13 +162,21 @@ def flooded(tmp_path_factory):
                             continue  # a few big ones, not a gigabyte
                         session.put(key, payload)
                         sent += 1
-                time.sleep(0.05)
-        time.sleep(3.0)
+                time.sleep(0.05)  # the flood's pace: rounds of every bad payload on every key
+        # every agent and the world have reported their drops since (what the tests below check)
+        wait_for_recording(fleet.record, lambda rec: reported_drops(rec, robots), BOUND_S)
         died = fleet.check()
         alive = {n: c.alive() for n, c in fleet.children.items()}
     finally:
         fleet.stop()
     return fleet, read_recording(fleet.record), sent, died, alive
+
+
+def reported_drops(rec, robots) -> bool:
+    """Every robot's telemetry and the truth count more than 50 dropped messages."""
+    if not rec.truth.dropped.size or rec.truth.dropped[-1] <= 50:
+        return False
+    return all(r in rec.telemetry and rec.telemetry[r].dropped[-1] > 50 for r in robots)
 
 
 def test_every_process_stays_up(flooded):

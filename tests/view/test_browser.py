@@ -23,7 +23,7 @@ from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind
 from phalanx.wire.messages import unpack_f32
-from tests.runtime.helpers import free_port
+from tests.runtime.helpers import free_port, wait_until
 from tests.view.conftest import start_view, stop_view
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.browser]
@@ -57,6 +57,15 @@ class TruthLog:
     def at(self, stamp: float) -> np.ndarray | None:
         with self.lock:
             return self.by_stamp.get(round(stamp, 3))
+
+    def last_stamp(self) -> float:
+        with self.lock:
+            return next(reversed(self.by_stamp)) if self.by_stamp else -1.0
+
+    def between(self, t_from: float, t_to: float) -> list[tuple[float, np.ndarray]]:
+        """The samples with world stamps in [t_from, t_to] [s]."""
+        with self.lock:
+            return [(t, p) for t, p in self.by_stamp.items() if t_from <= t <= t_to]
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +102,11 @@ def live(tmp_path_factory):
             while not truth.by_stamp and time.monotonic() < deadline:
                 time.sleep(0.2)
             assert truth.by_stamp, "no truth from the world within 30 s"
-            time.sleep(3.0)  # agents up and publishing telemetry; the keeper's stop in force
+            # agents up and publishing telemetry, each with the keeper's stop in force
+            in_force = InForce(fleet.scenario.fleet)
+            session.declare_subscriber(keys.telemetry(fleet.scenario.fleet, "*"), in_force)
+            robots = [r.id for r in fleet.scenario.robots]
+            assert wait_until(lambda: in_force.robots() >= set(robots), 60.0, 0.1), in_force.robots()
             yield {"fleet": fleet, "url": url, "watch_url": watch_url, "truth": truth, "tmp": tmp}
     finally:
         for p in (proc, watcher):
@@ -153,6 +166,32 @@ def test_page_positions_match_world_truth_within_1_cm(live, page):
     assert worst < 0.01, f"page positions differ from truth by up to {worst * 100:.2f} cm"
 
 
+class InForce:
+    """The robots whose telemetry reports an operator command in force (from a read-only session)."""
+
+    def __init__(self, fleet: str):
+        self.decoder = decoder_for_kind("telemetry", fleet)
+        self._robots: set[int] = set()
+        self.lock = threading.Lock()
+
+    def __call__(self, sample) -> None:
+        msg = self.decoder.decode_sample(sample)
+        if msg is not None and msg.operator_seq >= 0:
+            with self.lock:
+                self._robots.add(msg.robot)
+
+    def robots(self) -> set[int]:
+        with self.lock:
+            return set(self._robots)
+
+
+def wait_for_world_time(truth: TruthLog, stamp: float, bound_s: float = 60.0) -> None:
+    """Wait (bounded, wall time) until the truth heard reaches world time ``stamp`` [s]."""
+    assert wait_until(lambda: truth.last_stamp() >= stamp, bound_s), (
+        f"the world's truth never reached t={stamp:.1f} s (last heard {truth.last_stamp():.1f} s)"
+    )
+
+
 def centroid(truth: TruthLog) -> np.ndarray:
     return truth.latest().mean(axis=0)
 
@@ -169,14 +208,16 @@ def test_joystick_drag_moves_the_centroid_that_way_and_release_stops_it(live, pa
     page.mouse.move(cx, cy)
     page.mouse.down()
     page.mouse.move(cx + box["width"] / 2, cy, steps=8)  # full right: +x in the shape's frame
-    page.wait_for_timeout(5000)
+    held_from = truth.last_stamp()
+    wait_for_world_time(truth, held_from + 5.0)  # 5 s held, on the world's clock
     page.screenshot(path=str(tmp_path / "joystick-held.png"))
     c1 = centroid(truth)
     sent = page.evaluate("window.phalanx.frame.command")
     page.mouse.up()
-    page.wait_for_timeout(2500)
+    released = truth.last_stamp()
+    wait_for_world_time(truth, released + 2.5)
     c2 = centroid(truth)
-    page.wait_for_timeout(2000)
+    wait_for_world_time(truth, released + 4.5)
     c3 = centroid(truth)
     page.screenshot(path=str(tmp_path / "joystick-released.png"))
     moved = c1 - c0
@@ -193,7 +234,8 @@ def test_the_stick_in_its_corner_drives_the_robots_at_the_speed_limit_and_not_be
     """The stick pushed to the box's corner (deflection (1, 1), beyond the unit disc): the robots
     move at ``limits.max_speed_m_s`` (0.15 m/s), not the 0.2 m/s the cockpit used to send, and
     "in force" shows the command within the limit."""
-    limit = live["fleet"].scenario.limits.max_speed_m_s
+    limits = live["fleet"].scenario.limits
+    limit = limits.max_speed_m_s
     truth = live["truth"]
     page.goto(live["url"])
     page.wait_for_function("window.phalanx.frame && window.phalanx.frame.command", timeout=15000)
@@ -203,10 +245,11 @@ def test_the_stick_in_its_corner_drives_the_robots_at_the_speed_limit_and_not_be
     page.mouse.down()
     page.mouse.move(cx + box["width"], cy - box["height"], steps=8)  # past the corner, up and right
     try:
-        page.wait_for_function("window.phalanx.frame.command.sent_label.startsWith('drive')", timeout=5000)
-        page.wait_for_timeout(5000)  # the robots ramp to the command (max_accel_m_s2), then 3 s at full stick
-        with truth.lock:
-            recent = list(truth.by_stamp.items())[-60:]
+        page.wait_for_function("window.phalanx.frame.command.sent_label.startsWith('drive')", timeout=30000)
+        # the robots ramp to the command (max_accel_m_s2), then 3 s at full stick, on the world's clock
+        t_full = truth.last_stamp() + limit / limits.max_accel_m_s2 + 0.5
+        wait_for_world_time(truth, t_full + 3.0)
+        recent = truth.between(t_full, t_full + 3.0)
         stamps = np.array([t for t, _ in recent])
         positions = np.stack([p for _, p in recent])  # (T, n, 2) [m]
         # the centroid's velocity: a straight-line fit over the stamps (the world's own clock)
@@ -252,14 +295,16 @@ def test_closing_the_page_while_driving_stops_the_formation(browser, live, tmp_p
     pg.mouse.move(cx, cy)
     pg.mouse.down()
     pg.mouse.move(cx, cy - box["height"] / 2, steps=8)  # full up: +y in the shape's frame
-    pg.wait_for_timeout(2500)
+    held_from = truth.last_stamp()  # the windows below are on the world's clock
+    wait_for_world_time(truth, held_from + 2.5)
     c0 = centroid(truth)
-    pg.wait_for_timeout(1000)
+    wait_for_world_time(truth, held_from + 3.5)
     moving = float(np.linalg.norm(centroid(truth) - c0))
     ctx.close()  # the tab goes away with the stick held
-    time.sleep(3.0)
+    closed = truth.last_stamp()
+    wait_for_world_time(truth, closed + 3.0)
     c1 = centroid(truth)
-    time.sleep(2.0)
+    wait_for_world_time(truth, closed + 5.0)
     after = float(np.linalg.norm(centroid(truth) - c1))
     assert moving > 0.1, f"the formation moved only {moving * 100:.1f} cm in 1 s while the stick was held"
     assert after < 0.02, f"{after * 100:.1f} cm in 2 s after the page closed: the dead-man did not stop it"
