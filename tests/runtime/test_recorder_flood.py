@@ -90,7 +90,9 @@ def test_truth_and_meta_stay_whole_under_a_flood_on_one_key(kind, user, router, 
     rate = int(re.search(r"flooder sent=\d+ rate=(\d+)", flood_log).group(1))
     print(f"flood on {kind}/2: {rate} puts/s; truth sent {sent_truth}, meta sent {sent_meta}")
     assert code == 0, rec_log
-    assert rate > 20_000, f"the flooder reached only {rate} puts/s: no flood"
+    # a flood whatever the machine's load: five times the recorder's own budget, 25 times the
+    # router's limit (idle, the flooder reaches 100-200k puts/s; at load 20 a tenth of that)
+    assert rate > 5 * KEY_BUDGET_HZ, f"the flooder reached only {rate} puts/s: no flood"
     rec = read_recording(out, include_scans=True)
     got_truth = rec.message_counts.get(keys.truth(fleet), 0)
     got_meta = rec.message_counts.get(keys.world_meta(fleet), 0)
@@ -163,7 +165,7 @@ def test_a_running_fleet_records_truth_whole_while_op2_is_flooded(tmp_path):
         f"the world published {published} truth samples, the recording has {len(rec.truth)}; "
         + re.search(r"world stopped (.*)", world_log).group(1)
     )
-    assert rate > 20_000
+    assert rate > 5 * KEY_BUDGET_HZ, f"the flooder reached only {rate} puts/s: no flood"
     # every truth sample the world published is in the file (before: 13-25 %, gaps of 3.7 s),
     # but those sent before it learnt of the recorder's subscription (the first recorded stamp
     # says how many: a loaded machine takes longer to propagate it); a world that is itself late

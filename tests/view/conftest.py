@@ -50,8 +50,9 @@ def browser():
             b.close()
 
 
-def start_view(argv: list[str], log_path: Path, timeout_s: float = 20.0) -> tuple[subprocess.Popen, str]:
-    """Start ``phalanx view ...`` and return it with the URL it printed."""
+def start_view(argv: list[str], log_path: Path, timeout_s: float = 60.0) -> tuple[subprocess.Popen, str]:
+    """Start ``phalanx view ...`` and return it with the URL it printed (within ``timeout_s``: it
+    returns as soon as it is printed; at load 25 a view took more than 20 s to start)."""
     fh = open(log_path, "wb")
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=fh, stdin=subprocess.DEVNULL)
     fh.close()
