@@ -8,7 +8,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -168,6 +167,20 @@ def _alive(pid: int) -> bool:
         return False
 
 
+TCP_FIN_WAIT2, TCP_TIME_WAIT = "05", "06"
+"""Connection states as ``/proc/net/tcp`` writes them (hex)."""
+
+
+def tcp_states(port: int) -> set[str]:
+    """The states of the loopback connections whose local end is ``port`` (``/proc/net/tcp``)."""
+    states = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        if int(local.split(":")[1], 16) == port:
+            states.add(state)
+    return states
+
+
 def test_port_check_tolerates_time_wait():
     """A port whose last connection is in TIME_WAIT (the router closed it first) is free for a
     new router (which binds with SO_REUSEADDR); the old check said 'in use'."""
@@ -180,9 +193,9 @@ def test_port_check_tolerates_time_wait():
     conn, _ = srv.accept()
     conn.close()  # the server side closes first: its end goes to TIME_WAIT
     srv.close()
-    time.sleep(0.1)
+    assert wait_until(lambda: TCP_FIN_WAIT2 in tcp_states(port), 10.0), tcp_states(port)  # the client acked the FIN
     cli.close()
-    time.sleep(0.1)
+    assert wait_until(lambda: TCP_TIME_WAIT in tcp_states(port), 10.0), tcp_states(port)
     plain = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     try:
         with pytest.raises(OSError):
