@@ -34,7 +34,6 @@ from phalanx.runtime.transport import ROBOT_KEY_RATE_LIMIT_HZ
 REPO = Path(__file__).resolve().parents[2]
 ROUTER_START_TIMEOUT_S = 15.0
 STOP_TIMEOUT_S = 10.0
-SETTLE_S = 0.3
 PUT_SPACING_S = 20.0 / ROBOT_KEY_RATE_LIMIT_HZ
 """Space [s] between two raw puts on one key that all must arrive (:class:`KeyPacer`). The
 router's per-key rate limit drops a put that *arrives* sooner than 1/limit (5 ms) after the one
@@ -57,9 +56,6 @@ class KeyPacer:
         if wait > 0:
             time.sleep(wait)  # pacing, not a wait for a condition: the router's limit is on time
         self._last[key] = time.monotonic()
-
-
-"""How long to let subscription declarations propagate through the router before publishing."""
 
 
 def free_port() -> int:
