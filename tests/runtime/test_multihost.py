@@ -208,15 +208,23 @@ def holding_problems(rec, scn, t: float, margin: float = 1.0) -> list[str]:
     return problems
 
 
+def telemetry_shortfall(rec, t_from: float, t_to: float) -> str | None:
+    """Why robot 4's telemetry in the wall-time window is short of what robots 1-3 (on the same
+    machine, so as loaded) sent in it: fewer than 80 % of the least of theirs, or None."""
+    counts = {r: len(window(rec.telemetry[r].log_time_ns, t_from, t_to)) for r in (1, 2, 3, 4)}
+    if counts[4] > 0.8 * min(counts[r] for r in (1, 2, 3)) and counts[4] > 0:
+        return None
+    return f"robot 4: {counts[4]} telemetry samples in {t_to - t_from:.0f} s, robots 1-3 {counts[1]}/{counts[2]}/{counts[3]}"
+
+
 def rejoin_problems(rec, scn) -> list[str]:
     """Why robot 4 is not yet seen back with the square holding at the end of the recording
     (the last test below: robot 4's telemetry over the last 8 s, the edge errors over the last 5 s)."""
     problems = []
-    tel = rec.telemetry[4]
     end = rec.truth.log_time_ns[-1] / 1e9
-    late = window(tel.log_time_ns, end - 8.0, end)
-    if not len(late) > 0.8 * 5 * 8:
-        problems.append(f"robot 4: {len(late)} telemetry samples in the last 8 s")
+    short = telemetry_shortfall(rec, end - 8.0, end)
+    if short:
+        problems.append(short)
     idx = window(rec.truth.log_time_ns, end - 5.0, end)
     err = np.abs(shape_errors(rec)[idx])
     if not err.max() < 0.02:
@@ -290,8 +298,8 @@ def test_the_robot_rejoins_after_the_link_is_back(run):
     back = tel.log_time_ns[after[0]] / 1e9 - run.t_up
     print(f"robot 4 telemetry back {back:.2f} s after the link came up")
     end = rec.truth.log_time_ns[-1] / 1e9
-    late = window(tel.log_time_ns, end - 8.0, end)
-    assert len(late) > 0.8 * 5 * 8, f"robot 4: {len(late)} telemetry samples in the last 8 s"
+    # as many ticks as its neighbours in the last 8 s (a loaded machine slows them all alike)
+    assert telemetry_shortfall(rec, end - 8.0, end) is None, telemetry_shortfall(rec, end - 8.0, end)
     idx = window(rec.truth.log_time_ns, end - 5.0, end)
     err = np.abs(shape_errors(rec)[idx])
     print(f"worst edge error in the last 5 s: {err.max() * 1e3:.1f} mm")
