@@ -22,7 +22,7 @@ from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind
 from phalanx.wire.messages import Telemetry
 from tests.devices.emulators import MotorEmulator, RplidarEmulator, circle_at
-from tests.runtime.helpers import wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, wait_until
 
 
 def test_lines_carry_the_nmea_checksum():
@@ -66,17 +66,17 @@ def controller():
 def test_set_points_reach_the_controller_and_are_acknowledged(controller):
     link = MotorLink(controller.path, 115200, WallClock(), watchdog_ms=300).start()
     try:
-        assert wait_until(lambda: controller.watchdog_ms == 300, 5.0)
+        assert wait_until(lambda: controller.watchdog_ms == 300, CONDITION_BOUND_S)
         link.send(0.12, -0.05)
-        assert wait_until(lambda: controller.setpoints and link.state() == LINK_OK, 5.0)
+        assert wait_until(lambda: controller.setpoints and link.state() == LINK_OK, CONDITION_BOUND_S)
         assert controller.setpoints[-1][1:] == (120, -50, 0) and controller.wheels == (120, -50)
         assert controller.bad_lines == 0
         # no set-point for longer than the watchdog: the controller stops on its own and says so
-        assert wait_until(lambda: controller.watchdog_stops == 1, 5.0)
+        assert wait_until(lambda: controller.watchdog_stops == 1, CONDITION_BOUND_S)
         assert controller.wheels == (0, 0)
-        assert wait_until(lambda: link.state() == LINK_LOST, 5.0)
+        assert wait_until(lambda: link.state() == LINK_LOST, CONDITION_BOUND_S)
         link.send(0.01, 0.0)  # a fresh set-point acknowledged clears the fault
-        assert wait_until(lambda: link.state() == LINK_OK, 5.0)
+        assert wait_until(lambda: link.state() == LINK_OK, CONDITION_BOUND_S)
     finally:
         link.close()
     assert controller.wheels == (0, 0)  # closing sends S
@@ -86,10 +86,10 @@ def test_a_controller_that_stops_answering_is_a_lost_link(controller):
     link = MotorLink(controller.path, 115200, WallClock(), watchdog_ms=200).start()
     try:
         link.send(0.0, 0.0)
-        assert wait_until(lambda: link.state() == LINK_OK, 5.0)
+        assert wait_until(lambda: link.state() == LINK_OK, CONDITION_BOUND_S)
         controller.muted = True
         link.send(0.05, 0.0)
-        assert wait_until(lambda: link.state() == LINK_LOST, 5.0)
+        assert wait_until(lambda: link.state() == LINK_LOST, CONDITION_BOUND_S)
     finally:
         link.close()
 
@@ -98,9 +98,9 @@ def test_an_unplugged_controller_is_a_lost_link(controller):
     link = MotorLink(controller.path, 115200, WallClock(), watchdog_ms=200).start()
     try:
         link.send(0.0, 0.0)
-        assert wait_until(lambda: link.state() == LINK_OK, 5.0)
+        assert wait_until(lambda: link.state() == LINK_OK, CONDITION_BOUND_S)
         controller.unplug()
-        assert wait_until(lambda: link.state() == LINK_LOST, 5.0)
+        assert wait_until(lambda: link.state() == LINK_LOST, CONDITION_BOUND_S)
     finally:
         link.close()
 
@@ -131,17 +131,19 @@ def test_losing_a_device_stops_the_robot_and_shows_in_telemetry(lost):
 
             return wait_until(step, timeout_s, interval_s=0.05)
 
-        assert tick_until(lambda: telemetry[-1].links == {"lidar": "ok", "motor": "ok"} and proc.stats.scans > 0, 10.0)
-        assert tick_until(lambda: motor.wheels != (0, 0), 5.0), "the robot never moved toward its shape"
+        assert tick_until(
+            lambda: telemetry[-1].links == {"lidar": "ok", "motor": "ok"} and proc.stats.scans > 0, CONDITION_BOUND_S
+        )
+        assert tick_until(lambda: motor.wheels != (0, 0), CONDITION_BOUND_S), "the robot never moved toward its shape"
         assert telemetry[-1].received.get("lidar", 0) > 0
         if lost == "lidar":
             lidar.unplug()
         else:
             motor.muted = True
-        assert tick_until(lambda: telemetry[-1].links[lost] == LINK_LOST, 5.0)
+        assert tick_until(lambda: telemetry[-1].links[lost] == LINK_LOST, CONDITION_BOUND_S)
         assert (telemetry[-1].vx, telemetry[-1].vy) == (0.0, 0.0)
         if lost == "lidar":  # the controller still hears the agent, and what it hears is a stop
-            assert tick_until(lambda: motor.wheels == (0, 0), 2.0)
+            assert tick_until(lambda: motor.wheels == (0, 0), CONDITION_BOUND_S)
     finally:
         port.close()
         lidar.close()

@@ -19,7 +19,7 @@ from phalanx.scenario.agent_config import agent_config
 from phalanx.scenario.load import load_scenario
 from phalanx.world.lidar import ray_circles
 from tests.devices.emulators import RplidarEmulator, circle_at
-from tests.runtime.helpers import wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, wait_until
 
 # ------------------------------------------------------------------ the protocol, by hand
 
@@ -108,7 +108,7 @@ def reader_of():
 def test_the_reader_starts_the_device_and_delivers_revolutions(emulator, reader_of):
     reader = reader_of(emulator)
     assert reader.state() in (LINK_WAITING, LINK_OK)
-    assert wait_until(lambda: reader.revolutions >= 3, 10.0), reader.failure
+    assert wait_until(lambda: reader.revolutions >= 3, CONDITION_BOUND_S), reader.failure
     assert emulator.requests[:4] == [rplidar.STOP, rplidar.GET_HEALTH, rplidar.GET_INFO, rplidar.SET_MOTOR_PWM]
     assert rplidar.SCAN in emulator.requests
     assert emulator.motor_pwm == rplidar.DEFAULT_MOTOR_PWM and emulator.bad_request_checksums == 0
@@ -125,7 +125,7 @@ def test_the_reader_starts_the_device_and_delivers_revolutions(emulator, reader_
 def test_corrupted_nodes_are_dropped_and_the_stream_goes_on(emulator, reader_of):
     emulator.corrupt_every = 50
     reader = reader_of(emulator)
-    assert wait_until(lambda: reader.revolutions >= 3, 10.0), reader.failure
+    assert wait_until(lambda: reader.revolutions >= 3, CONDITION_BOUND_S), reader.failure
     assert reader.bad_nodes > 0
     assert reader.state() == LINK_OK
     rev, _, _ = reader.take()
@@ -134,19 +134,19 @@ def test_corrupted_nodes_are_dropped_and_the_stream_goes_on(emulator, reader_of)
 
 def test_a_stalled_stream_is_a_lost_link(emulator, reader_of):
     reader = reader_of(emulator, scan_timeout_s=0.3)
-    assert wait_until(lambda: reader.state() == LINK_OK, 10.0), reader.failure
+    assert wait_until(lambda: reader.state() == LINK_OK, CONDITION_BOUND_S), reader.failure
     emulator.stalled = True
-    assert wait_until(lambda: reader.state() == LINK_LOST, 5.0)
+    assert wait_until(lambda: reader.state() == LINK_LOST, CONDITION_BOUND_S)
     assert reader.failure is None  # the port is still open: it just went quiet
     emulator.stalled = False
-    assert wait_until(lambda: reader.state() == LINK_OK, 5.0)
+    assert wait_until(lambda: reader.state() == LINK_OK, CONDITION_BOUND_S)
 
 
 def test_an_unplugged_lidar_is_a_lost_link(emulator, reader_of):
     reader = reader_of(emulator)
-    assert wait_until(lambda: reader.state() == LINK_OK, 10.0), reader.failure
+    assert wait_until(lambda: reader.state() == LINK_OK, CONDITION_BOUND_S), reader.failure
     emulator.unplug()
-    assert wait_until(lambda: reader.state() == LINK_LOST, 5.0)
+    assert wait_until(lambda: reader.state() == LINK_LOST, CONDITION_BOUND_S)
     assert reader.failure is not None and emulator.path in reader.failure
 
 
@@ -158,7 +158,7 @@ def test_a_device_that_never_answers_is_lost_not_waiting(tmp_path, reader_of):
     emu = Silent(SCENE).start()
     try:
         reader = reader_of(emu)
-        assert wait_until(lambda: reader.state() == LINK_LOST, 5.0)
+        assert wait_until(lambda: reader.state() == LINK_LOST, CONDITION_BOUND_S)
         assert "no descriptor" in (reader.failure or "")
     finally:
         emu.close()
@@ -183,7 +183,7 @@ def test_a_revolution_goes_through_perception_as_the_worlds_scan_does(reader_of)
     emu = RplidarEmulator(circles, nodes=1440).start()
     try:
         reader = reader_of(emu)
-        assert wait_until(lambda: reader.revolutions >= 2, 10.0), reader.failure
+        assert wait_until(lambda: reader.revolutions >= 2, CONDITION_BOUND_S), reader.failure
         rev, _, period = reader.take()
     finally:
         emu.close()
