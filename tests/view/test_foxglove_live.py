@@ -39,7 +39,7 @@ def test_a_websocket_client_is_advertised_the_channels_and_receives_frame_transf
         fox.receive(truth(0))
         with ws_client.connect(f"ws://127.0.0.1:{fox.port}", subprotocols=["foxglove.sdk.v1"], open_timeout=5) as ws:
             channels: dict[str, dict] = {}
-            deadline = time.monotonic() + 5
+            deadline = time.monotonic() + 30
             while "/phalanx/paper/tf" not in channels and time.monotonic() < deadline:
                 m = json.loads(ws.recv(timeout=5))
                 if m["op"] == "advertise":
@@ -48,14 +48,18 @@ def test_a_websocket_client_is_advertised_the_channels_and_receives_frame_transf
             assert (tf["encoding"], tf["schemaName"]) == ("protobuf", "foxglove.FrameTransforms")
             assert {"/phalanx/paper/poses", "/phalanx/paper/formation", "/phalanx/paper/log"} <= set(channels)
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": tf["id"]}]}))
-            time.sleep(0.3)
-            fox.receive(truth(3))
+            # the truth again until the subscription is in place and its message comes (bounded)
             got = None
-            deadline = time.monotonic() + 5
+            deadline = time.monotonic() + 30
             while got is None and time.monotonic() < deadline:
-                m = ws.recv(timeout=5)
+                fox.receive(truth(3))
+                try:
+                    m = ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
                 if isinstance(m, bytes) and m[0] == 0x01 and int.from_bytes(m[1:5], "little") == 7:
                     got = m[13:]  # opcode, subscription id (4), log time (8), payload
+            assert got is not None, "no message on the subscribed tf channel within 30 s"
         import base64
 
         cls = parser("foxglove.FrameTransforms", base64.b64decode(tf["schema"]))
