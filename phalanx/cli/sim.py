@@ -10,9 +10,20 @@ from typing import Annotated, Optional
 
 import typer
 
-from phalanx.cli.options import NON_NEGATIVE, POSITIVE, JsonOpt, ScenarioArg, SetOpt, fail, load, path_not_option
+from phalanx.cli.options import (
+    NON_NEGATIVE,
+    POSITIVE,
+    AgentsOpt,
+    JsonOpt,
+    ScenarioArg,
+    SetOpt,
+    fail,
+    load,
+    path_not_option,
+)
 from phalanx.cli.report import report_and_figures
 from phalanx.errors import InputError
+from phalanx.scenario.schema import Scenario
 
 log = logging.getLogger("phalanx")
 
@@ -45,6 +56,7 @@ def sim(
     figures: Annotated[bool, typer.Option(help="Also write the report's figures next to the recording.")] = True,
     scans: Annotated[bool, typer.Option(help="Record every LIDAR scan too (large files).")] = False,
     set_: SetOpt = None,
+    agents: AgentsOpt = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar (on a terminal).")] = True,
     json_: JsonOpt = False,
 ) -> None:
@@ -61,7 +73,7 @@ def sim(
             fail(f"--sensor {sensor!r}: choose lidar or ideal")
         extra["sensor"] = f'"{sensor}"'
     try:
-        scn = load(scenario, set_, **extra)
+        scn = _scenario(scenario, set_, extra, agents)
     except InputError as exc:
         fail(str(exc), as_json=json_)
     stem = Path(scn.source).stem if scn.source else "run"
@@ -113,3 +125,16 @@ def sim(
         write_json=out_path.with_suffix(".report.json"),
         recorded=result.recorded,
     )
+
+
+def _scenario(
+    scenario: Path | None, overrides: list[str] | None, extra: dict[str, str], agents: int | None
+) -> Scenario:
+    """The run's scenario; with ``agents``, the fleet ``phalanx up --agents N`` would start."""
+    scn = load(scenario, overrides, **extra)
+    if agents is None or agents == scn.n:
+        return scn
+    from phalanx.runtime.launcher import resolve_fleet  # start-up: only --agents loads up's fleet-size rule
+
+    sets = list(overrides or []) + [f"{k}={v}" for k, v in extra.items()]
+    return resolve_fleet(scenario, sets, agents)[1]
