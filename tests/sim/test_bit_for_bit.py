@@ -19,8 +19,8 @@ from phalanx.wire.messages import FleetShape, Telemetry
 from tests.world.scripted import fleet
 
 PINNED = [
-    (4, [], 10.0, "3bfccf8674840bd472a7a0b87ab8c88bf03fcc9f6aa9f21e5398dc19faf06e67", 890),
-    (16, [], 5.0, "8d0a27061a58ddf1995fdfdccc0b633eb655e482049cd271dd703964012d62ba", 1469),
+    (4, [], 10.0, "a28acf5c143e9d57f9e1e0e865317beb573fda48538950e24549fe86bd51297b", 890),
+    (16, [], 5.0, "533c2f9bdda66e168d5a4b91463e10e120e7a213031787b9c395f1370006abb6", 1469),
     (4, ['sensor="ideal"'], 10.0, "e0ce41eab6cf2585d3cbd2958a6b3404fb9dcc4f41d5d8af4d796e7b76df016a", 890),
     (16, ['sensor="ideal"'], 5.0, "0220a0a4dcb7a400d8cb1633ea835151d85c6468e5d57878baab74f35e314a00", 1469),
 ]

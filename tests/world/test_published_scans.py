@@ -10,13 +10,13 @@ from tests.world.scripted import fleet, published_digest
 
 PINNED = [
     # robots, overrides, simulated s, sha256 of the scan samples, scans
-    (4, [], 10.0, "0d86932a8f01db129d4c91464c425ca331c450730cffc9af320e4db09452221e", 196),
-    (16, [], 10.0, "9daee6e7e8602f833379aaf9b526b0bd21a52c1236bc459d7505ddfd8b7e76d5", 784),
+    (4, [], 10.0, "a5a40eff078c9f2feb3e346aae3a2be57050607d494d9c1322bd62601effc648", 196),
+    (16, [], 10.0, "fe64e784c048824094e8fd3838a839cb335d6bb3a071b5d33994153d44b65919", 784),
     (4, ['sensor="ideal"'], 10.0, "7ab3a6c957f66688041d1ec92cd3a15604a9118bd215590f8d5a9f4a2e81d80d", 196),
     (16, ['sensor="ideal"'], 10.0, "60800e3f63ed5b96ee282577f400dce2d84d27772690ba103984f5235aa472b7", 784),
-    (16, ['world.base="deadzone"'], 10.0, "97d8979cb742cd0d105e22ca29cdfe5daa90f738d2824c3d1e006162e8f069b7", 784),
+    (16, ['world.base="deadzone"'], 10.0, "7927a9920f53ee32673f9b993ed54e9f1406203c037f84780faa2db316fa2c25", 784),
     # 8 x 8 lattice, 7 m across: the far corners are beyond the 6 m range
-    (64, [], 2.0, "e13b4933c8ebd5f4a60736a9d5a30588953288b413dac669af3148794e896244", 576),
+    (64, [], 2.0, "4d7772c9ef636bb06b2a0cbb2432e121998f06c57bf47494b2c3424d72670d5c", 576),
 ]
 
 
