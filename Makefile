@@ -28,7 +28,7 @@ test: $(BIN)/phalanx
 
 ## test-fast: skip the tests that start real processes, a router, a browser or containers
 test-fast: $(BIN)/phalanx
-	$(BIN)/pytest -m "not (multiprocess or browser or docker)"
+	$(BIN)/pytest -m "not (multiprocess or browser or docker or slow)"
 
 ## dev: the test tools plus ruff, mypy and pre-commit
 dev: $(BIN)/ruff

@@ -2,7 +2,7 @@
 
 Each test leaves the root logger as it found it (:func:`_logging_restored`).
 
-A test that starts a process or opens a Zenoh session is marked, enforced. The fast stage (``-m "not (multiprocess or browser or docker)"``) must not start OS processes,
+A test that starts a process or opens a Zenoh session is marked, enforced. The fast stage (``-m "not (multiprocess or browser or docker or slow)"``) must not start OS processes,
 routers, browsers or containers: those tests carry the ``multiprocess`` (or ``browser`` /
 ``docker``) marker, so CI runs them in the second stage and a newcomer's quick run stays quick.
 For every test without one of those markers, starting a process (``subprocess``,

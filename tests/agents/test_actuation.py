@@ -224,6 +224,7 @@ def test_a_pulse_through_the_world_moves_the_robot_by_its_length_to_a_physics_ti
     assert abs(errors.mean()) < 0.3 * B / rate  # and about zero on average over the tick's phase
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dithered", [False, True])
 def test_zero_mean_noise_gives_zero_mean_motion(dithered):
     rng = np.random.default_rng(0)

@@ -74,6 +74,7 @@ def _png_size(path):
     return struct.unpack(">II", data[16:24])
 
 
+@pytest.mark.slow
 def test_formats_and_resolution(tmp_path):
     rec = _recording(tmp_path)
     report = compute_report(rec)

@@ -124,6 +124,7 @@ def test_reading_a_chunk_bomb_stays_within_the_memory_bound(verb, tmp_path):
     assert rss_mb < 400, f"peak RSS {rss_mb:.0f} MB (the chunk was decompressed?)"
 
 
+@pytest.mark.slow
 def test_mutated_recordings_never_take_report_recover_info_or_view_down(base_recording, tmp_path):
     rng = np.random.default_rng(18)
     seen: dict[str, int] = {}

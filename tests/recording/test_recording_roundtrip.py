@@ -230,6 +230,7 @@ def test_operator_commands_are_read_per_robot(tmp_path):
     np.testing.assert_allclose(series.scale_target, 1.5)
 
 
+@pytest.mark.slow
 def test_messages_validate_against_their_schemas_when_jsonschema_is_installed(recorded):
     jsonschema = pytest.importorskip("jsonschema")
     path, _ = recorded

@@ -74,6 +74,7 @@ def test_agents_ran_on_their_own_clocks(calibrated):
         assert slopes[r.id] == pytest.approx(1.0 + r.clock_skew, abs=1e-3)
 
 
+@pytest.mark.slow
 def test_uncalibrated_square_wanders(tmp_path):
     _, rep = run(tmp_path, "paper_static_uncalibrated.toml")
     assert rep["duration_s"] == pytest.approx(300, abs=0.5)
@@ -97,6 +98,7 @@ def _pure_law_drift_speed(scn) -> float:
     return float(np.linalg.norm(control.stacked_velocity(e, p, d, range_offsets=offsets).mean(axis=0)))
 
 
+@pytest.mark.slow
 def test_compensated_uncalibrated_square_drifts_at_the_pure_law_rate(tmp_path):
     """Friction compensation executes the law: through the paper's 1.5 cm/s dead-zone, with an
     ideal noise-free sensor, the square drifts within 2 % of the pure law's speed."""
@@ -148,6 +150,7 @@ def test_edges_estimated_at_both_ends_report_both_estimates_and_their_difference
             assert abs(e.mu_error_m) < 1e-3, e  # the lattice's slowest modes are still settling at 60 s
 
 
+@pytest.mark.slow
 def test_office_drive_follows_the_script_without_losing_a_neighbour(tmp_path):
     rec, rep = run(tmp_path, "paper_office_motion.toml")
     t = rec.truth.t

@@ -53,6 +53,7 @@ def centroid_motion(rec, since_s: float) -> np.ndarray:
     return c[-1] - c[np.searchsorted(t, since_s)]
 
 
+@pytest.mark.slow
 def test_uncalibrated_the_pi_base_carries_the_biases_drift_and_the_dead_zone_does_not(tmp_path):
     scn, rec, _ = lockstep(tmp_path, "paper_static_uncalibrated", PAPER)
     pure = pure_law_drift(np.array([r.range_bias_m for r in scn.robots]))
@@ -66,6 +67,7 @@ def test_uncalibrated_the_pi_base_carries_the_biases_drift_and_the_dead_zone_doe
     assert np.linalg.norm(centroid_motion(rec_dz, 20.0)) < 0.5 * np.linalg.norm(moved)
 
 
+@pytest.mark.slow
 def test_calibrated_the_pi_base_stands_still_once_the_estimators_converged(tmp_path):
     _, _, rep = lockstep(tmp_path, "paper_static_calibrated", PAPER + ["duration_s=120"])
     assert rep.wander_from_s == 30.0
@@ -115,6 +117,7 @@ def spikes_drift_and_motion(tmp_path: Path, outlier_probability: float) -> tuple
     return offsets_drift(reading_offsets(held)), centroid_motion(rec, 10.0)
 
 
+@pytest.mark.slow
 def test_the_spikes_mean_is_a_bias_of_its_own_and_the_zero_bias_square_drifts_with_it(tmp_path):
     """A beam that hits a neighbour's chassis reads short, always, and only where the chassis is in
     line: at 2 % per beam (the examples' chance before it was measured) the spikes' mean is an
@@ -128,6 +131,7 @@ def test_the_spikes_mean_is_a_bias_of_its_own_and_the_zero_bias_square_drifts_wi
     assert 0.5 < np.linalg.norm(moved) / (80.0 * np.linalg.norm(drift)) < 1.5  # 0.76
 
 
+@pytest.mark.slow
 def test_at_the_examples_spike_chance_the_zero_bias_square_stands(tmp_path):
     """At the examples' 0.2 % per beam the mean reading errors drift the pure law at under a tenth of
     the example's biases' 3.3 mm/s, and the zero-bias square stays within 3 cm."""
