@@ -19,12 +19,10 @@ from phalanx import roles
 from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
 from tests.runtime.helpers import (
-    MATCH_TIMEOUT_S,
     Collector,
     KeyPacer,
     control_arrives,
     wait_delivering,
-    wait_until,
 )
 
 pytestmark = pytest.mark.multiprocess
@@ -127,8 +125,12 @@ def test_recorder_sees_the_whole_fleet_and_publishes_nothing(router, open_client
     world, operator, agent1 = open_client("world"), open_client("operator"), open_client("agent-1")
     recorder = open_client("recorder")
     at_recorder, at_agent1 = Collector(), Collector()
+    # every kind the recorder reads, but of the scans only robot 2's: robot 3's is kept for the
+    # ordered control below
     for key in roles.RECORDER.read_exprs(f):
-        recorder.declare_subscriber(key, at_recorder)
+        if key != keys.scan(f, "*"):
+            recorder.declare_subscriber(key, at_recorder)
+    recorder.declare_subscriber(keys.scan(f, 2), at_recorder)
     agent1.declare_subscriber(keys.op(f, 1), at_agent1)
     sent = [keys.scan(f, 2), keys.truth(f), keys.world_meta(f)]
     assert wait_delivering(world, *sent) and wait_delivering(operator, keys.op(f, 3), keys.op(f, 1))
@@ -141,13 +143,12 @@ def test_recorder_sees_the_whole_fleet_and_publishes_nothing(router, open_client
 
     for key in [*sent, keys.op(f, 3), keys.telemetry(f, 1)]:
         assert at_recorder.wait_for(2, key), (key, at_recorder.keys())
-    # The recorder may put nothing, so its own way holds no control. A liveliness query (it
-    # may ask who is logged in) is answered by the router after it has handled the puts before
-    # it on the recorder's link; the operator's command to robot 1, sent after the answer,
-    # reaches agent 1 behind whatever the router forwarded then.
-    runtime_session.declare_alive(world, f, "world")  # something to answer with
-    answered = lambda: bool(list(recorder.liveliness().get(keys.alive(f, "*", "*"), timeout=2.0)))  # noqa: E731
-    assert wait_until(answered, MATCH_TIMEOUT_S), "the router never answered the recorder's liveliness query"
+    # The recorder may put nothing, so its own way holds no control. It declares a subscription
+    # after its puts: the router handles the two in order, so once the world is told of that
+    # subscription, the puts were handled (forwarded, had they been allowed); the operator's
+    # command to robot 1, sent after that, reaches agent 1 behind whatever was forwarded then.
+    recorder.declare_subscriber(keys.scan(f, 3), Collector())
+    assert wait_delivering(world, keys.scan(f, 3)), "the recorder's subscription never reached the world"
     assert control_arrives(operator, keys.op(f, 1), at_agent1)
     assert len(at_agent1.keys()) == 1  # the control only
 
