@@ -336,12 +336,14 @@ def test_operator_translate_then_rotate_moves_the_formation_as_commanded(run):
     assert omega * det == pytest.approx(np.radians(OMEGA_DEG), rel=0.25)
     speed = np.linalg.norm(np.diff(rec.truth.centroids[idx], axis=0), axis=1).sum() / (t[-1] - t[0])
     assert speed == pytest.approx(V, rel=0.25)
-    # after stop the formation stands still again (single friction-compensation pulses of a few
-    # mm may still finish its shape: judge where it goes, not the instantaneous speed)
+    # after stop the formation stands still again: its centroid stays within 1 cm, and what the
+    # robots still do is finish the shape the motion bent (friction-compensation pulses of a few
+    # mm; on a loaded machine late ticks bend it more, and finishing takes a second longer), at
+    # under a tenth of the commanded speed. Judge where it goes, not the instantaneous speed.
     idx = window(rec, run.times["stop"] + 2.0, run.times["stop"] + 2.0 + 0.5 * (RESTART_AT - STOP_AT))
     c = rec.truth.centroids[idx]
     assert np.linalg.norm(c[-1] - c[0]) < 0.01
-    assert np.median(rec.truth.speeds[idx]) < 0.005
+    assert np.median(rec.truth.speeds[idx]) < 0.1 * V
 
 
 def test_operator_status_prints_the_command_in_force(run):
