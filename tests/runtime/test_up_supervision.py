@@ -164,7 +164,10 @@ def test_a_killed_agent_and_a_killed_world_are_restarted_and_the_fleet_resumes(t
     # the restarted world's first sample (one the killed world sent just before its kill can
     # still arrive just after it; a restart takes longer than this margin)
     after = np.flatnonzero(truth.log_time_ns > t_world + STRAGGLER_NS)[0]
-    assert truth.t[after] > 10.0  # not the scenario's start
+    # not the scenario's start: a fresh world would begin at 0 s, the resumed one within its
+    # snapshot period (1 s) of where the killed one was (the kill comes once the fleet is back
+    # from the agent's restart, some seconds in, not at a fixed time)
+    assert truth.t[before] > 3.0 and truth.t[after] > 1.5
     assert truth.t[before] - 1.2 <= truth.t[after] <= truth.t[before] + 0.1
     jump = np.linalg.norm(truth.positions[after] - truth.positions[before], axis=1)
     assert np.all(jump < 0.02), jump
