@@ -16,54 +16,32 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import math
 import pstats
+import sys
 import time
+from pathlib import Path
 
 from phalanx.build import build_world
 from phalanx.clock import SimClock, SimTimebase
-from phalanx.runtime.supervisor import fleet_size_overrides
-from phalanx.scenario.load import load_scenario
 from phalanx.scenario.schema import Scenario
 from phalanx.sim.bus import InMemoryBus
-from phalanx.wire import keys
-from phalanx.wire.codec import encode
-from phalanx.wire.messages import VelocityCommand
 
-EXAMPLE = "paper_static_calibrated"
-COMMAND_PERIOD_S = 0.2
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the scripted drive lives with the tests
+from tests.world import scripted  # noqa: E402
+
 SPEED_M_S = 0.03
 
 
 def fleet(agents: int, sensor: str) -> Scenario:
     """The paper's square (4 robots) or the lattice ``phalanx up --agents N`` makes."""
-    overrides = [f'sensor="{sensor}"']
-    if agents == 4:
-        return load_scenario(EXAMPLE, overrides)
-    scenario = fleet_size_overrides(EXAMPLE, overrides, agents)[1]
-    assert isinstance(scenario, Scenario)
-    return scenario
+    return scripted.fleet(agents, [f'sensor="{sensor}"'])
 
 
 def run(scenario: Scenario, duration_s: float) -> tuple[float, int]:
     """CPU seconds of ``duration_s`` [s] of the world loop under scripted commands, and the scans."""
     server = build_world(scenario, InMemoryBus(), SimClock(SimTimebase()))
-    n = scenario.n
-    next_cmd = [r.tick_phase_s % COMMAND_PERIOD_S for r in scenario.robots]
-    cmd_keys = [keys.cmd(scenario.fleet, i + 1) for i in range(n)]
-    seq = [0] * n
     start = time.process_time()
-    while (t := min(next_cmd)) <= duration_s:
-        server.step(t)
-        i = next_cmd.index(t)
-        angle = 0.3 * t + i
-        seq[i] += 1
-        cmd = VelocityCommand(
-            robot=i + 1, seq=seq[i], stamp=t, vx=SPEED_M_S * math.cos(angle), vy=SPEED_M_S * math.sin(angle)
-        )
-        server.receive(cmd_keys[i], encode(cmd))
-        next_cmd[i] += COMMAND_PERIOD_S
-    server.step(duration_s)
+    scripted.drive(server, scenario, duration_s, speed_m_s=SPEED_M_S)
     return time.process_time() - start, server.stats.scans
 
 
