@@ -210,6 +210,25 @@ def child_env() -> dict:
     return env
 
 
+def up_argv(scenario: Path, run_dir: Path, record: Path, *args: str) -> list[str]:
+    """``phalanx up`` of ``scenario`` in ``run_dir`` on a free port, recording ``record`` without scans."""
+    return [
+        sys.executable,
+        "-m",
+        "phalanx",
+        "up",
+        str(scenario),
+        "--port",
+        str(free_port()),
+        "--run-dir",
+        str(run_dir),
+        "--record",
+        str(record),
+        "--no-scans",
+        *args,
+    ]
+
+
 def spawn(verb: str, *args: str, log_path: Path) -> Process:
     """Start ``phalanx <verb> <args>`` with this interpreter; its output goes to ``log_path``."""
     return Process([sys.executable, "-m", "phalanx", *verb.split(), *args], log_path)

@@ -27,7 +27,7 @@ from typer.testing import CliRunner
 from phalanx.cli import app
 from phalanx.recording import read_recording
 from phalanx.runtime import fleets
-from tests.runtime.helpers import CONDITION_BOUND_S, REPO, Process, free_port, wait_for_recording, wait_until
+from tests.runtime.helpers import CONDITION_BOUND_S, REPO, Process, up_argv, wait_for_recording, wait_until
 
 pytestmark = pytest.mark.multiprocess
 
@@ -43,21 +43,7 @@ def start_up(tmp_path: Path, *args: str, record: Path | None = None) -> tuple[Pr
     """``phalanx up`` of the paper's square in ``tmp_path/run`` on a free port, not yet waited for;
     the recording goes to ``record`` (default ``tmp_path/run.mcap``)."""
     record = tmp_path / "run.mcap" if record is None else record
-    argv = [
-        sys.executable,
-        "-m",
-        "phalanx",
-        "up",
-        str(SCENARIO),
-        "--port",
-        str(free_port()),
-        "--run-dir",
-        str(tmp_path / "run"),
-        "--record",
-        str(record),
-        "--no-scans",
-        *args,
-    ]
+    argv = up_argv(SCENARIO, tmp_path / "run", record, *args)
     return Process(argv, tmp_path / "up.log"), record
 
 

@@ -12,12 +12,11 @@ import re
 import shlex
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from tests.runtime.helpers import REPO, child_env, free_port, wait_until
+from tests.runtime.helpers import REPO, child_env, up_argv, wait_until
 
 pytestmark = pytest.mark.multiprocess
 
@@ -29,23 +28,8 @@ HEALTHY_LINE = re.compile(r"up status t=(1\d|[2-9]\d)\.\d alive=8/8 .* tracked=(
 """A status line from 10 s on: every process alive, every neighbour tracked, no robot stale."""
 
 
-def up_argv(tmp_path: Path, name: str) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "phalanx",
-        "up",
-        str(SCENARIO),
-        "--port",
-        str(free_port()),
-        "--run-dir",
-        str(tmp_path / name),
-        "--record",
-        str(tmp_path / f"{name}.mcap"),
-        "--no-scans",
-        "--duration",
-        "300",
-    ]
+def piped_up_argv(tmp_path: Path, name: str) -> list[str]:
+    return up_argv(SCENARIO, tmp_path / name, tmp_path / f"{name}.mcap", "--duration", "300")
 
 
 def ctrl_c(leader: subprocess.Popen, log: Path, procs: list[subprocess.Popen]) -> None:
@@ -81,7 +65,7 @@ def test_ctrl_c_through_a_pipe_ends_as_it_does_without(tmp_path):
     # `up 2>&1 | tee` run by a shell that leads the process group, as a terminal's job; the
     # shell notes up's own exit status (bash goes on after a child that handled SIGINT itself)
     piped_log, rc_file = tmp_path / "piped.log", tmp_path / "piped.rc"
-    line = f"{{ {shlex.join(up_argv(tmp_path, 'piped'))} 2>&1; echo $? > {shlex.quote(str(rc_file))}; }} | tee {shlex.quote(str(piped_log))} > /dev/null"
+    line = f"{{ {shlex.join(piped_up_argv(tmp_path, 'piped'))} 2>&1; echo $? > {shlex.quote(str(rc_file))}; }} | tee {shlex.quote(str(piped_log))} > /dev/null"
     shell = subprocess.Popen(["bash", "-c", line], cwd=REPO, env=env, start_new_session=True)
     ctrl_c(shell, piped_log, [shell])
     piped_text = piped_log.read_text(errors="replace")
@@ -92,7 +76,12 @@ def test_ctrl_c_through_a_pipe_ends_as_it_does_without(tmp_path):
     plain_log = tmp_path / "plain.log"
     with open(plain_log, "wb") as out:
         plain = subprocess.Popen(
-            up_argv(tmp_path, "plain"), stdout=out, stderr=subprocess.STDOUT, cwd=REPO, env=env, start_new_session=True
+            piped_up_argv(tmp_path, "plain"),
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            cwd=REPO,
+            env=env,
+            start_new_session=True,
         )
         ctrl_c(plain, plain_log, [plain])
     plain_text = plain_log.read_text(errors="replace")
