@@ -210,14 +210,16 @@ def child_env() -> dict:
     return env
 
 
-def up_argv(scenario: Path, run_dir: Path, record: Path, *args: str) -> list[str]:
-    """``phalanx up`` of ``scenario`` in ``run_dir`` on a free port, recording ``record`` without scans."""
+def up_argv(run_dir: Path, record: Path, *args: str, scenario: Path | None = None) -> list[str]:
+    """``phalanx up`` (of ``scenario``, else the default square) in ``run_dir`` on a free port,
+    recording ``record`` without scans; ``args`` are more of up's options."""
     return [
         sys.executable,
         "-m",
         "phalanx",
         "up",
-        str(scenario),
+        *([] if scenario is None else [str(scenario)]),
+        *args,
         "--port",
         str(free_port()),
         "--run-dir",
@@ -225,7 +227,6 @@ def up_argv(scenario: Path, run_dir: Path, record: Path, *args: str) -> list[str
         "--record",
         str(record),
         "--no-scans",
-        *args,
     ]
 
 

@@ -36,7 +36,7 @@ from phalanx.runtime import session as runtime_session
 from phalanx.wire import keys
 from phalanx.wire.codec import decoder_for_kind, encode
 from phalanx.wire.messages import OperatorCommand
-from tests.runtime.helpers import REPO, Process, free_port, wait_until
+from tests.runtime.helpers import REPO, Process, up_argv, wait_until
 
 pytestmark = pytest.mark.multiprocess
 
@@ -100,24 +100,15 @@ def live(tmp_path_factory):
     run_dir = tmp / "run"
     record = tmp / "run.mcap"
     up = Process(
-        [
-            sys.executable,
-            "-m",
-            "phalanx",
-            "up",
+        up_argv(
+            run_dir,
+            record,
             "--no-restart",  # the keeper killed here must stay dead: the lease, not a restart, stops the fleet
             "--agents",
             str(AGENTS),
             "--duration",
             "240",
-            "--port",
-            str(free_port()),
-            "--run-dir",
-            str(run_dir),
-            "--record",
-            str(record),
-            "--no-scans",
-        ],
+        ),
         tmp / "up.log",
     )
     results: dict[str, object] = {}

@@ -19,7 +19,7 @@ import pytest
 
 from phalanx.analysis.report import shape_errors
 from phalanx.recording import read_recording
-from tests.runtime.helpers import Process, free_port, wait_for_recording
+from tests.runtime.helpers import Process, up_argv, wait_for_recording
 
 pytestmark = pytest.mark.multiprocess
 
@@ -49,23 +49,7 @@ def broken_since(rec, t_fast: float) -> bool:
 def test_stop_brings_the_square_back_after_its_tracks_are_lost(tmp_path):
     run_dir, record = tmp_path / "run", tmp_path / "run.mcap"
     up = Process(
-        [
-            sys.executable,
-            "-m",
-            "phalanx",
-            "up",
-            "--duration",
-            "300",
-            "--set",
-            "limits.max_speed_m_s=1",
-            "--port",
-            str(free_port()),
-            "--run-dir",
-            str(run_dir),
-            "--record",
-            str(record),
-            "--no-scans",
-        ],
+        up_argv(run_dir, record, "--duration", "300", "--set", "limits.max_speed_m_s=1"),
         tmp_path / "up.log",
     )
     env = dict(os.environ, PHALANX_CREDENTIALS=str(run_dir / "credentials" / "operator.json"))

@@ -43,7 +43,7 @@ def start_up(tmp_path: Path, *args: str, record: Path | None = None) -> tuple[Pr
     """``phalanx up`` of the paper's square in ``tmp_path/run`` on a free port, not yet waited for;
     the recording goes to ``record`` (default ``tmp_path/run.mcap``)."""
     record = tmp_path / "run.mcap" if record is None else record
-    argv = up_argv(SCENARIO, tmp_path / "run", record, *args)
+    argv = up_argv(tmp_path / "run", record, *args, scenario=SCENARIO)
     return Process(argv, tmp_path / "up.log"), record
 
 

@@ -29,7 +29,7 @@ HEALTHY_LINE = re.compile(r"up status t=(1\d|[2-9]\d)\.\d alive=8/8 .* tracked=(
 
 
 def piped_up_argv(tmp_path: Path, name: str) -> list[str]:
-    return up_argv(SCENARIO, tmp_path / name, tmp_path / f"{name}.mcap", "--duration", "300")
+    return up_argv(tmp_path / name, tmp_path / f"{name}.mcap", "--duration", "300", scenario=SCENARIO)
 
 
 def ctrl_c(leader: subprocess.Popen, log: Path, procs: list[subprocess.Popen]) -> None:
